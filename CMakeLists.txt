@@ -1,0 +1,60 @@
+cmake_minimum_required(VERSION 3.18)
+project(hitpr VERSION 0.1.0 LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+
+# HITPR_MODEL_ONLY builds common/, pointcloud/ and model/ with LibTorch and CMake alone
+# (no gRPC, FAISS, SQLite, spdlog), for GPU machines that only have PyTorch's LibTorch.
+option(HITPR_MODEL_ONLY "Build only common/, pointcloud/ and model/ (LibTorch + CMake)" OFF)
+option(HITPR_BUILD_TESTS "Build the GoogleTest suites" ON)
+
+find_program(CCACHE_PROGRAM ccache)
+if(CCACHE_PROGRAM)
+  set(CMAKE_CXX_COMPILER_LAUNCHER "${CCACHE_PROGRAM}")
+endif()
+
+set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
+set(CMAKE_LIBRARY_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/lib)
+set(CMAKE_ARCHIVE_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/lib)
+
+# Warnings for our own code only (an interface target every hitpr target links privately).
+add_library(hitpr_warnings INTERFACE)
+target_compile_options(hitpr_warnings INTERFACE -Wall -Wextra -Wno-unused-parameter)
+
+find_package(Threads REQUIRED)
+find_package(OpenMP)
+
+# absl: Debian ships a CMake config. GPU machines without it use the small shim in
+# common/absl_shim (HITPR_MODEL_ONLY only), so model/ still builds with LibTorch alone.
+find_package(absl CONFIG QUIET)
+if(NOT absl_FOUND)
+  if(HITPR_MODEL_ONLY)
+    message(FATAL_ERROR "absl not found: install libabsl-dev (or abseil from source)")
+  else()
+    message(FATAL_ERROR "absl not found: run scripts/install-deps.sh")
+  endif()
+endif()
+
+find_package(PNG REQUIRED)
+
+if(HITPR_BUILD_TESTS)
+  find_package(GTest REQUIRED)
+  include(GoogleTest)
+  enable_testing()
+endif()
+
+if(NOT HITPR_MODEL_ONLY)
+  find_package(CLI11 CONFIG REQUIRED)
+endif()
+
+add_subdirectory(common)
+add_subdirectory(pointcloud)
+if(HITPR_BUILD_TESTS)
+  add_subdirectory(tests)
+endif()

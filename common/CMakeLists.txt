@@ -1,0 +1,8 @@
+add_library(hitpr_common
+  point_cloud.cc
+  strings.cc
+)
+target_include_directories(hitpr_common PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(hitpr_common
+  PUBLIC absl::status absl::statusor absl::strings absl::span
+  PRIVATE hitpr_warnings)

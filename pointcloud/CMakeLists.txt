@@ -1,0 +1,15 @@
+add_library(hitpr_pointcloud
+  bev.cc
+  dataset.cc
+  io.cc
+  preprocess.cc
+  synthetic.cc
+)
+target_link_libraries(hitpr_pointcloud
+  PUBLIC hitpr_common
+  PRIVATE PNG::PNG absl::str_format hitpr_warnings)
+
+if(NOT HITPR_MODEL_ONLY)
+  add_executable(hitpr-cloud hitpr_cloud_main.cc)
+  target_link_libraries(hitpr-cloud PRIVATE hitpr_pointcloud CLI11::CLI11 absl::str_format hitpr_warnings)
+endif()

@@ -1,0 +1,91 @@
+#pragma once
+
+// Bird's-eye-view (BEV) occupancy: the 2.5-D voxel-column representation of the kitti-bev
+// frames (BEVPlace's generator): a square grid of `cell` metre columns around the sensor,
+// each holding the number of occupied `cell`-sized voxels in that column, capped at `max_count`.
+//
+// Grid geometry (as measured on ../shared/data/kitti-bev, see its README): the sensor is at
+// pixel (half, half) with half = floor(range / cell); row = half - floor(x / cell),
+// col = half - floor(y / cell) (x forward, y left). With range 30 m and 0.4 m cells the grid is
+// 151 x 151.
+
+#include <cstdint>
+#include <string>
+
+#include "absl/strings/string_view.h"
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "common/point_cloud.h"
+
+namespace hitpr::pointcloud {
+
+struct BevGridOptions {
+  float range = 30.f;     // metres either side of the sensor
+  float cell = 0.4f;      // metres per pixel and per voxel
+  int max_count = 10;     // voxels per column at which the count saturates
+  // Lifting: the z of the lowest voxel centre of a column, metres. Heights above it are
+  // cell * (i + 0.5) for i = 0 .. count-1.
+  float lift_base_z = 0.f;
+
+  int half() const;  // floor(range / cell)
+  int size() const { return 2 * half() + 1; }
+  absl::Status Validate() const;
+};
+
+// Per-column voxel counts, row-major [rows, cols].
+struct BevImage {
+  int rows = 0;
+  int cols = 0;
+  std::vector<uint8_t> counts;
+
+  uint8_t at(int r, int c) const { return counts[static_cast<std::size_t>(r) * cols + c]; }
+  std::size_t occupied() const;
+};
+
+// How a raw metric scan becomes column counts.
+struct BevRasterOptions {
+  BevGridOptions grid;
+  // Defaults reproduce the kitti-bev frames best (measured on the 15 raw scans of
+  // ../shared/data/kitti-scans against their PNGs: mean occupied-column IoU 0.523, min 0.497;
+  // see pointcloud/README.md for the variants tried).
+  // Points outside |x|, |y| < crop_xy or |z| < crop_z are dropped first (the generator's crop).
+  float crop_xy = 25.f;
+  float crop_z = 25.f;
+  // Points at or below this height (sensor frame, metres) are dropped: a height cut that
+  // removes the road (the sensor sits 1.73 m above it on the KITTI car).
+  float min_z = -1.2f;
+  // Columns with at most this many occupied voxels are cleared (the generator clears <= 1,
+  // which removes flat ground). 0 keeps every column.
+  int min_count_exclusive = 0;
+  // Voxel grid origin: false = voxels aligned to multiples of `cell` from the sensor origin;
+  // true = anchored at the cloud's minimum corner minus half a cell (Open3D voxel_down_sample,
+  // which the generator used), with each voxel represented by the centroid of its points.
+  bool open3d_voxels = false;
+};
+
+// Rasterises a metric scan (sensor frame) into column counts.
+absl::StatusOr<BevImage> RasterizeBev(const PointCloud& scan, const BevRasterOptions& options);
+
+// Lifts column counts to a 2.5-D cloud: `count` points stacked at the column's centre.
+PointCloud LiftBev(const BevImage& image, const BevGridOptions& grid);
+
+// The kitti-bev PNG encoding: pixel = round(count * 255 / max_count); decoding inverts it
+// (a pixel value v means round(v * max_count / 255) voxels).
+absl::StatusOr<BevImage> DecodeBevPng(absl::string_view png_bytes, absl::string_view name,
+                                      const BevGridOptions& grid);
+absl::StatusOr<std::string> EncodeBevPng(const BevImage& image, const BevGridOptions& grid);
+
+// Intersection over union of the occupied columns of two images of the same size.
+absl::StatusOr<double> OccupancyIoU(const BevImage& a, const BevImage& b);
+
+// 8-bit grayscale PNG codec (libpng). Errors name the input.
+struct Gray8 {
+  int rows = 0;
+  int cols = 0;
+  std::vector<uint8_t> pixels;
+};
+absl::StatusOr<Gray8> DecodeGray8Png(absl::string_view png_bytes, absl::string_view name);
+absl::StatusOr<std::string> EncodeGray8Png(const Gray8& image);
+
+}  // namespace hitpr::pointcloud

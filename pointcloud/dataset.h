@@ -1,0 +1,60 @@
+#pragma once
+
+// Datasets on disk: an ordered list of frames (cloud files) with optional timestamps and
+// poses. Opening a dataset reads only its index files (poses, CSVs, directory listings);
+// clouds are read on demand with ReadFrame.
+
+#include <array>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "common/point_cloud.h"
+#include "pointcloud/io.h"
+
+namespace hitpr::pointcloud {
+
+struct Pose {
+  std::array<double, 3> position{0, 0, 0};       // metres
+  std::array<double, 4> orientation{1, 0, 0, 0};  // unit quaternion w, x, y, z
+};
+
+struct Frame {
+  std::string path;        // the cloud file
+  std::string key;         // stable identifier within the dataset (file name without folder)
+  int64_t index = 0;       // frame number (from the file name where the format numbers them)
+  double timestamp = 0;    // seconds; 0 when the dataset has none
+  std::optional<Pose> pose;
+};
+
+enum class DatasetFormat {
+  kKittiBev,  // PATH/imgs/NNNNNN.png + PATH/pose.txt (3x4 LiDAR poses, one line per frame)
+  kKitti,     // odometry sequence: PATH/velodyne/*.bin, poses.txt, calib.txt, times.txt
+  kPnv,       // PointNetVLAD run folder: pointcloud_locations_*.csv + pointcloud_*/ *.bin
+  kFiles,     // PATH/*.bin|*.pcd|*.png sorted by name, optional PATH/poses.csv
+};
+
+absl::StatusOr<DatasetFormat> ParseDatasetFormat(absl::string_view name);
+const char* DatasetFormatName(DatasetFormat format);
+
+struct Dataset {
+  DatasetFormat format = DatasetFormat::kFiles;
+  std::string root;
+  CloudFormat cloud_format = CloudFormat::kAuto;
+  std::vector<Frame> frames;
+};
+
+// Opens the dataset at `path`. Errors name the file and line that is malformed.
+absl::StatusOr<Dataset> OpenDataset(DatasetFormat format, const std::string& path);
+
+// Reads the cloud of one frame in the dataset's cloud format.
+absl::StatusOr<PointCloud> ReadFrame(const Dataset& dataset, const Frame& frame);
+
+// Parses a 3x4 row-major pose (12 numbers) into a Pose. `what` names the input in errors.
+absl::StatusOr<Pose> PoseFromMatrix3x4(const std::array<double, 12>& m, absl::string_view what);
+
+// Rotation matrix (row-major 3x3) <-> unit quaternion (w, x, y, z, w >= 0).
+std::array<double, 4> QuaternionFromRotation(const std::array<double, 9>& r);
+
+}  // namespace hitpr::pointcloud

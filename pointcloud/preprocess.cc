@@ -1,0 +1,340 @@
+#include "pointcloud/preprocess.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <map>
+#include <numeric>
+#include <random>
+#include <tuple>
+
+#include "absl/strings/str_cat.h"
+#include "common/status.h"
+
+namespace hitpr::pointcloud {
+
+absl::Status ValidateCloud(const PointCloud& cloud, std::size_t min_points, const char* what) {
+  HITPR_RETURN_IF_ERROR(cloud.Validate(what));
+  if (cloud.size() < min_points) {
+    return absl::InvalidArgumentError(absl::StrCat(what, " has ", cloud.size(),
+                                                   " points; at least ", min_points,
+                                                   " are needed"));
+  }
+  return absl::OkStatus();
+}
+
+namespace {
+
+template <typename Keep>
+PointCloud Filter(const PointCloud& cloud, Keep keep) {
+  PointCloud out;
+  out.Reserve(cloud.size(), cloud.has_intensity());
+  for (std::size_t i = 0; i < cloud.size(); ++i) {
+    if (!keep(cloud.point(i))) continue;
+    const float* p = cloud.point(i);
+    if (cloud.has_intensity()) {
+      out.Add(p[0], p[1], p[2], cloud.intensity()[i]);
+    } else {
+      out.Add(p[0], p[1], p[2]);
+    }
+  }
+  return out;
+}
+
+// Indices of the points in lexicographic order of (x, y, z, intensity): a canonical order
+// that makes order-dependent algorithms (RANSAC sampling) depend on geometry alone.
+std::vector<std::size_t> CanonicalOrder(const PointCloud& cloud) {
+  std::vector<std::size_t> idx(cloud.size());
+  std::iota(idx.begin(), idx.end(), 0);
+  auto key = [&](std::size_t i) {
+    return std::make_tuple(cloud.x(i), cloud.y(i), cloud.z(i),
+                           cloud.has_intensity() ? cloud.intensity()[i] : 0.f);
+  };
+  std::sort(idx.begin(), idx.end(), [&](std::size_t a, std::size_t b) { return key(a) < key(b); });
+  return idx;
+}
+
+uint64_t SplitMix64(uint64_t x) {
+  x += 0x9e3779b97f4a7c15ULL;
+  x = (x ^ (x >> 30)) * 0xbf58476d1ce4e5b9ULL;
+  x = (x ^ (x >> 27)) * 0x94d049bb133111ebULL;
+  return x ^ (x >> 31);
+}
+
+uint64_t PointHash(const float* p) {
+  uint64_t h = 0x1234567ULL;
+  for (int a = 0; a < 3; ++a) {
+    float v = p[a] == 0.f ? 0.f : p[a];  // +0 and -0 hash alike
+    uint32_t bits;
+    std::memcpy(&bits, &v, 4);
+    h = SplitMix64(h ^ bits);
+  }
+  return h;
+}
+
+}  // namespace
+
+PointCloud CropRange(const PointCloud& cloud, float min_range, float max_range) {
+  const float lo = min_range * min_range, hi = max_range * max_range;
+  return Filter(cloud, [&](const float* p) {
+    const float r2 = p[0] * p[0] + p[1] * p[1];
+    return r2 >= lo && r2 <= hi;
+  });
+}
+
+PointCloud CropBox(const PointCloud& cloud, const std::array<float, 3>& min,
+                   const std::array<float, 3>& max) {
+  return Filter(cloud, [&](const float* p) {
+    for (int a = 0; a < 3; ++a)
+      if (p[a] < min[a] || p[a] > max[a]) return false;
+    return true;
+  });
+}
+
+absl::StatusOr<Plane> FitGroundPlane(const PointCloud& cloud, const GroundOptions& options) {
+  std::vector<std::size_t> order = CanonicalOrder(cloud);
+  std::vector<std::size_t> seeds;
+  for (std::size_t i : order)
+    if (cloud.z(i) <= options.seed_max_z) seeds.push_back(i);
+  if (seeds.size() < 3) {
+    return absl::NotFoundError(absl::StrCat("ground fit: ", seeds.size(),
+                                            " candidate points; at least 3 are needed"));
+  }
+  const double cos_tilt = std::cos(options.max_tilt_deg * M_PI / 180.0);
+  std::mt19937_64 rng(options.seed);
+  std::uniform_int_distribution<std::size_t> pick(0, seeds.size() - 1);
+  Plane best;
+  best.inliers = 0;
+  // Score hypotheses on a fixed subsample for speed on 120k-point scans; refit on all.
+  const std::size_t stride = std::max<std::size_t>(1, order.size() / 20000);
+  for (int it = 0; it < options.iterations; ++it) {
+    const float* a = cloud.point(seeds[pick(rng)]);
+    const float* b = cloud.point(seeds[pick(rng)]);
+    const float* c = cloud.point(seeds[pick(rng)]);
+    const double u[3] = {b[0] - a[0], b[1] - a[1], b[2] - a[2]};
+    const double v[3] = {c[0] - a[0], c[1] - a[1], c[2] - a[2]};
+    double n[3] = {u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2],
+                   u[0] * v[1] - u[1] * v[0]};
+    const double norm = std::sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
+    if (norm < 1e-9) continue;
+    for (double& x : n) x /= norm;
+    if (n[2] < 0)
+      for (double& x : n) x = -x;
+    if (n[2] < cos_tilt) continue;
+    const double d = -(n[0] * a[0] + n[1] * a[1] + n[2] * a[2]);
+    std::size_t inliers = 0;
+    for (std::size_t k = 0; k < order.size(); k += stride) {
+      const float* p = cloud.point(order[k]);
+      if (std::fabs(n[0] * p[0] + n[1] * p[1] + n[2] * p[2] + d) <= options.distance) ++inliers;
+    }
+    if (inliers > best.inliers) {
+      best.normal = {n[0], n[1], n[2]};
+      best.d = d;
+      best.inliers = inliers;
+    }
+  }
+  if (best.inliers < 3) {
+    return absl::NotFoundError("ground fit: no near-horizontal plane with 3 or more inliers");
+  }
+  // Least-squares refit z = alpha x + beta y + gamma on the inliers (normal equations).
+  double s[6] = {0, 0, 0, 0, 0, 0}, t[3] = {0, 0, 0};
+  std::size_t count = 0;
+  for (std::size_t i : order) {
+    const float* p = cloud.point(i);
+    const auto& n = best.normal;
+    if (std::fabs(n[0] * p[0] + n[1] * p[1] + n[2] * p[2] + best.d) > options.distance) continue;
+    s[0] += p[0] * p[0]; s[1] += p[0] * p[1]; s[2] += p[0];
+    s[3] += p[1] * p[1]; s[4] += p[1]; s[5] += 1;
+    t[0] += p[0] * p[2]; t[1] += p[1] * p[2]; t[2] += p[2];
+    ++count;
+  }
+  // Solve the symmetric 3x3 system by Cramer's rule; keep the RANSAC plane if singular.
+  const double m[3][3] = {{s[0], s[1], s[2]}, {s[1], s[3], s[4]}, {s[2], s[4], s[5]}};
+  auto det3 = [](const double a[3][3]) {
+    return a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[2][1]) -
+           a[0][1] * (a[1][0] * a[2][2] - a[1][2] * a[2][0]) +
+           a[0][2] * (a[1][0] * a[2][1] - a[1][1] * a[2][0]);
+  };
+  const double det = det3(m);
+  if (count >= 3 && std::fabs(det) > 1e-9) {
+    double sol[3];
+    for (int col = 0; col < 3; ++col) {
+      double mm[3][3];
+      for (int r = 0; r < 3; ++r)
+        for (int c = 0; c < 3; ++c) mm[r][c] = (c == col) ? t[r] : m[r][c];
+      sol[col] = det3(mm) / det;
+    }
+    // z = a x + b y + g  <=>  -a x - b y + z - g = 0
+    double n[3] = {-sol[0], -sol[1], 1.0};
+    const double norm = std::sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
+    if (n[2] / norm >= cos_tilt) {
+      best.normal = {n[0] / norm, n[1] / norm, n[2] / norm};
+      best.d = -sol[2] / norm;
+    }
+  }
+  best.inliers = count;
+  return best;
+}
+
+PointCloud RemoveGround(const PointCloud& cloud, const GroundOptions& options) {
+  auto plane = FitGroundPlane(cloud, options);
+  if (!plane.ok()) return cloud;
+  const auto& n = plane->normal;
+  const double d = plane->d;
+  return Filter(cloud, [&](const float* p) {
+    return n[0] * p[0] + n[1] * p[1] + n[2] * p[2] + d > options.distance;
+  });
+}
+
+PointCloud VoxelDownsample(const PointCloud& cloud, float voxel) {
+  struct Acc {
+    double sum[4] = {0, 0, 0, 0};
+    int n = 0;
+  };
+  std::map<std::tuple<int64_t, int64_t, int64_t>, Acc> voxels;
+  for (std::size_t i = 0; i < cloud.size(); ++i) {
+    const float* p = cloud.point(i);
+    auto key = std::make_tuple(static_cast<int64_t>(std::floor(p[0] / voxel)),
+                               static_cast<int64_t>(std::floor(p[1] / voxel)),
+                               static_cast<int64_t>(std::floor(p[2] / voxel)));
+    Acc& acc = voxels[key];
+    for (int a = 0; a < 3; ++a) acc.sum[a] += p[a];
+    if (cloud.has_intensity()) acc.sum[3] += cloud.intensity()[i];
+    ++acc.n;
+  }
+  PointCloud out;
+  out.Reserve(voxels.size(), cloud.has_intensity());
+  for (const auto& [key, acc] : voxels) {
+    const float x = static_cast<float>(acc.sum[0] / acc.n);
+    const float y = static_cast<float>(acc.sum[1] / acc.n);
+    const float z = static_cast<float>(acc.sum[2] / acc.n);
+    if (cloud.has_intensity()) {
+      out.Add(x, y, z, static_cast<float>(acc.sum[3] / acc.n));
+    } else {
+      out.Add(x, y, z);
+    }
+  }
+  return out;
+}
+
+PointCloud ResampleToN(const PointCloud& cloud, std::size_t n) {
+  PointCloud out;
+  if (cloud.empty() || n == 0) return out;
+  std::vector<std::pair<uint64_t, std::size_t>> ranked(cloud.size());
+  for (std::size_t i = 0; i < cloud.size(); ++i) ranked[i] = {PointHash(cloud.point(i)), i};
+  auto less = [&](const auto& a, const auto& b) {
+    if (a.first != b.first) return a.first < b.first;
+    const float* p = cloud.point(a.second);
+    const float* q = cloud.point(b.second);
+    return std::lexicographical_compare(p, p + 3, q, q + 3);
+  };
+  if (cloud.size() > n) {
+    std::nth_element(ranked.begin(), ranked.begin() + n, ranked.end(), less);
+    ranked.resize(n);
+  }
+  std::sort(ranked.begin(), ranked.end(), less);
+  out.Reserve(n, cloud.has_intensity());
+  for (std::size_t k = 0; k < n; ++k) out.AddFrom(cloud, ranked[k % ranked.size()].second);
+  return out;
+}
+
+PointCloud NormalizePnv(const PointCloud& cloud, float mean_radius, float clip) {
+  PointCloud out = cloud;
+  if (cloud.empty()) return out;
+  double c[3] = {0, 0, 0};
+  for (std::size_t i = 0; i < cloud.size(); ++i)
+    for (int a = 0; a < 3; ++a) c[a] += cloud.point(i)[a];
+  for (double& v : c) v /= static_cast<double>(cloud.size());
+  double mean_r = 0;
+  for (std::size_t i = 0; i < cloud.size(); ++i) {
+    const float* p = cloud.point(i);
+    mean_r += std::sqrt((p[0] - c[0]) * (p[0] - c[0]) + (p[1] - c[1]) * (p[1] - c[1]) +
+                        (p[2] - c[2]) * (p[2] - c[2]));
+  }
+  mean_r /= static_cast<double>(cloud.size());
+  const double scale = mean_r > 1e-12 ? mean_radius / mean_r : 1.0;
+  absl::Span<float> xyz = out.mutable_xyz();
+  for (std::size_t k = 0; k < xyz.size(); ++k) {
+    const double v = (xyz[k] - c[k % 3]) * scale;
+    xyz[k] = static_cast<float>(std::clamp<double>(v, -clip, clip));
+  }
+  return out;
+}
+
+absl::Status PreprocessOptions::Validate() const {
+  if (crop_range && !(min_range >= 0 && max_range > min_range)) {
+    return absl::InvalidArgumentError(absl::StrCat("range crop [", min_range, ", ", max_range,
+                                                   "]; expected 0 <= min_range < max_range"));
+  }
+  for (int a = 0; a < 3; ++a) {
+    if (crop_box && !(box_min[a] < box_max[a])) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("crop box axis ", a, ": min ", box_min[a], " >= max ", box_max[a]));
+    }
+  }
+  if (voxel && !(voxel_size > 0 && std::isfinite(voxel_size))) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("voxel_size = ", voxel_size, "; expected > 0 metres"));
+  }
+  if (remove_ground && (ground.iterations < 1 || !(ground.distance > 0))) {
+    return absl::InvalidArgumentError(
+        "ground removal needs iterations >= 1 and distance > 0 metres");
+  }
+  if (bev) HITPR_RETURN_IF_ERROR(bev_options.grid.Validate());
+  if (num_points > (1u << 22)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("num_points = ", num_points, "; expected at most ", 1u << 22));
+  }
+  return absl::OkStatus();
+}
+
+absl::StatusOr<PreprocessOptions> NamedPipeline(absl::string_view name) {
+  PreprocessOptions o;
+  o.name = std::string(name);
+  if (name == "pnv") {
+    o.crop_range = true;
+    o.min_range = 2.f;   // the vehicle itself
+    o.max_range = 40.f;
+    o.remove_ground = true;
+    o.ground.seed_max_z = -1.0f;  // roof-mounted sensor: the road is well below it
+    o.voxel = true;
+    o.voxel_size = 0.3f;
+    return o;
+  }
+  if (name == "bev") {
+    o.bev = true;
+    return o;
+  }
+  if (name == "none" || name == "normalized") {
+    o.normalize = false;
+    o.min_input_points = 1;
+    o.min_points_after = 1;
+    return o;
+  }
+  return absl::InvalidArgumentError(
+      absl::StrCat("pipeline '", name, "' is unknown; expected pnv, bev or none"));
+}
+
+absl::StatusOr<PointCloud> Preprocess(const PointCloud& cloud, const PreprocessOptions& options) {
+  HITPR_RETURN_IF_ERROR(options.Validate());
+  HITPR_RETURN_IF_ERROR(ValidateCloud(cloud, options.min_input_points, "input cloud"));
+  PointCloud current = cloud;
+  if (options.crop_range) current = CropRange(current, options.min_range, options.max_range);
+  if (options.crop_box) current = CropBox(current, options.box_min, options.box_max);
+  if (options.remove_ground) current = RemoveGround(current, options.ground);
+  if (options.voxel) current = VoxelDownsample(current, options.voxel_size);
+  if (options.bev) {
+    HITPR_ASSIGN_OR_RETURN(BevImage image, RasterizeBev(current, options.bev_options));
+    current = LiftBev(image, options.bev_options.grid);
+  }
+  if (current.size() < options.min_points_after) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "input cloud has ", current.size(), " points left after pipeline '", options.name,
+        "' (from ", cloud.size(), "); at least ", options.min_points_after, " are needed"));
+  }
+  if (options.num_points > 0) current = ResampleToN(current, options.num_points);
+  if (options.normalize) current = NormalizePnv(current);
+  return current;
+}
+
+}  // namespace hitpr::pointcloud

@@ -1,0 +1,102 @@
+#pragma once
+
+// Preprocessing: each step is a pure function of its input and options (deterministic, no
+// global state), and `Preprocess` composes the enabled ones into the pipeline that turns a
+// raw metric scan into the model's input.
+
+#include <cstdint>
+#include <limits>
+#include <string>
+
+#include "absl/strings/string_view.h"
+
+#include "absl/status/statusor.h"
+#include "common/point_cloud.h"
+#include "pointcloud/bev.h"
+
+namespace hitpr::pointcloud {
+
+// Fails with the numbers when the cloud is malformed or has fewer than `min_points` points.
+absl::Status ValidateCloud(const PointCloud& cloud, std::size_t min_points,
+                           const char* what = "cloud");
+
+// Keeps points whose horizontal range sqrt(x^2 + y^2) lies in [min_range, max_range].
+PointCloud CropRange(const PointCloud& cloud, float min_range, float max_range);
+
+// Keeps points inside the axis-aligned box [min, max] (inclusive).
+PointCloud CropBox(const PointCloud& cloud, const std::array<float, 3>& min,
+                   const std::array<float, 3>& max);
+
+struct GroundOptions {
+  int iterations = 100;           // RANSAC hypotheses
+  float distance = 0.25f;         // metres from the plane counted as ground
+  float max_tilt_deg = 20.f;      // plane normals further than this from +z are rejected
+  // Only points below this height (sensor frame) can seed hypotheses: ground lies below a
+  // roof-mounted sensor, and a wall or car roof must not win the fit.
+  float seed_max_z = std::numeric_limits<float>::infinity();
+  uint64_t seed = 1;              // RNG seed: the same input gives the same output
+};
+
+struct Plane {
+  // n . p + d = 0 with |n| = 1 and n_z > 0.
+  std::array<double, 3> normal{0, 0, 1};
+  double d = 0;
+  std::size_t inliers = 0;
+};
+
+// Robust ground-plane fit: RANSAC over near-horizontal planes, then a least-squares refit on
+// the inliers. NotFound when no hypothesis has at least 3 inliers. Deterministic for a given
+// seed and independent of the order of the input points.
+absl::StatusOr<Plane> FitGroundPlane(const PointCloud& cloud, const GroundOptions& options);
+
+// Removes the points within options.distance of the fitted ground plane (and below it).
+// A cloud with no plane found is returned unchanged.
+PointCloud RemoveGround(const PointCloud& cloud, const GroundOptions& options);
+
+// Voxel-grid downsampling: one point per occupied voxel of edge `voxel` metres aligned to the
+// origin, at the centroid of its points (intensity averaged). Output sorted by voxel index,
+// so it is independent of the input order.
+PointCloud VoxelDownsample(const PointCloud& cloud, float voxel);
+
+// Exactly `n` points, deterministically and independently of the input order: points are
+// ranked by a hash of their coordinates; more than n keeps the n lowest ranks (an unbiased
+// spatial subsample), fewer repeats points in rank order until n are reached.
+PointCloud ResampleToN(const PointCloud& cloud, std::size_t n);
+
+// PointNetVLAD benchmark normalisation: centre on the centroid, scale so that the mean
+// distance to the centre is `mean_radius`, clip every coordinate to [-clip, clip].
+PointCloud NormalizePnv(const PointCloud& cloud, float mean_radius = 0.5f, float clip = 1.f);
+
+struct PreprocessOptions {
+  std::string name = "custom";
+  std::size_t min_input_points = 33;  // before any step (the model needs K + 1 for K = 32)
+  bool crop_range = false;
+  float min_range = 0.f;
+  float max_range = std::numeric_limits<float>::infinity();
+  bool crop_box = false;
+  std::array<float, 3> box_min{-1e9f, -1e9f, -1e9f};
+  std::array<float, 3> box_max{1e9f, 1e9f, 1e9f};
+  bool remove_ground = false;
+  GroundOptions ground;
+  bool voxel = false;
+  float voxel_size = 0.3f;
+  // BEV: rasterise the scan into voxel-column counts and lift them back (kitti-bev form).
+  // A cloud read from a kitti-bev PNG is already in that form and passes unchanged
+  // (re-rasterising a lifted cloud reproduces its counts).
+  bool bev = false;
+  BevRasterOptions bev_options;
+  std::size_t min_points_after = 33;  // after cropping / ground removal / voxelisation
+  std::size_t num_points = 4096;       // 0 keeps the count
+  bool normalize = true;
+
+  absl::Status Validate() const;
+};
+
+// Named pipelines: "pnv" (range crop 0-80 m, ground removal, 0.3 m voxels, 4096 points,
+// normalised; what PointNetVLAD did to its Oxford submaps, applied to one scan) and "bev"
+// (the kitti-bev voxel-column form, 4096 points, normalised). InvalidArgument otherwise.
+absl::StatusOr<PreprocessOptions> NamedPipeline(absl::string_view name);
+
+absl::StatusOr<PointCloud> Preprocess(const PointCloud& cloud, const PreprocessOptions& options);
+
+}  // namespace hitpr::pointcloud
