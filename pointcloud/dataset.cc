@@ -209,7 +209,9 @@ absl::Status OpenKitti(Dataset& ds) {
   if (fs::exists(pose_path)) {
     HITPR_ASSIGN_OR_RETURN(poses, ReadMatrices(pose_path.string()));
   }
-  Mat4 tr = {1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1};
+  // The KITTI camera looks along the LiDAR's x; used when calib.txt has no Tr.
+  static constexpr Mat4 kNominalTr = {0, -1, 0, 0, 0, 0, -1, 0, 1, 0, 0, 0, 0, 0, 0, 1};
+  Mat4 tr = kNominalTr;
   if (fs::exists(root / "calib.txt")) {
     HITPR_ASSIGN_OR_RETURN(std::string calib, ReadFileToString((root / "calib.txt").string()));
     bool found = false;
@@ -230,10 +232,18 @@ absl::Status OpenKitti(Dataset& ds) {
       tr = ToMat4(m);
       found = true;
     }
+    if (!found) tr = kNominalTr;
     if (!found && !poses.empty()) {
-      return absl::InvalidArgumentError(
-          absl::StrCat((root / "calib.txt").string(), ": no 'Tr:' line (velodyne to camera)"));
+      ds.warnings.push_back(absl::StrCat(
+          (root / "calib.txt").string(),
+          ": no 'Tr:' line; assuming the nominal velodyne-to-camera axes (x_cam = -y_velo, "
+          "y_cam = -z_velo, z_cam = x_velo) without the ~0.3 m lever arm"));
     }
+  } else if (!poses.empty()) {
+    tr = kNominalTr;
+    ds.warnings.push_back(absl::StrCat(root.string(),
+                                       ": no calib.txt; assuming the nominal velodyne-to-camera "
+                                       "axes for the poses"));
   }
   const Mat4 tr_inv = InverseRigid(tr);
   std::vector<double> times;

@@ -43,6 +43,8 @@ struct Dataset {
   std::string root;
   CloudFormat cloud_format = CloudFormat::kAuto;
   std::vector<Frame> frames;
+  // Things the caller should tell the user (e.g. a calibration that had to be assumed).
+  std::vector<std::string> warnings;
 };
 
 // Opens the dataset at `path`. Errors name the file and line that is malformed.

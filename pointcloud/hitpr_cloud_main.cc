@@ -69,9 +69,18 @@ int Convert(const std::string& in, const std::string& out, const std::string& in
 
 int Prep(const std::string& in, const std::string& out, const std::string& in_format,
          const std::string& pipeline, std::size_t points) {
-  auto cloud = Read(in, in_format);
+  auto format = ParseCloudFormat(in_format);
+  if (!format.ok()) return Fail(format.status());
+  if (*format == CloudFormat::kAuto) {
+    auto detected = DetectFormat(in);
+    if (!detected.ok()) return Fail(detected.status());
+    format = *detected;
+  }
+  ReadOptions read_options;
+  read_options.format = *format;
+  auto cloud = ReadCloud(in, read_options);
   if (!cloud.ok()) return Fail(cloud.status());
-  auto options = NamedPipeline(pipeline);
+  auto options = PipelineForInput(pipeline, *format);
   if (!options.ok()) return Fail(options.status());
   options->num_points = points;
   const bool want_png = out.size() > 4 && out.substr(out.size() - 4) == ".png";

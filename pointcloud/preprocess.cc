@@ -315,6 +315,13 @@ absl::StatusOr<PreprocessOptions> NamedPipeline(absl::string_view name) {
       absl::StrCat("pipeline '", name, "' is unknown; expected pnv, bev or none"));
 }
 
+absl::StatusOr<PreprocessOptions> PipelineForInput(absl::string_view name,
+                                                   CloudFormat input_format) {
+  HITPR_ASSIGN_OR_RETURN(PreprocessOptions options, NamedPipeline(name));
+  if (input_format == CloudFormat::kBevPng) options.bev = false;
+  return options;
+}
+
 absl::StatusOr<PointCloud> Preprocess(const PointCloud& cloud, const PreprocessOptions& options) {
   HITPR_RETURN_IF_ERROR(options.Validate());
   HITPR_RETURN_IF_ERROR(ValidateCloud(cloud, options.min_input_points, "input cloud"));

@@ -13,6 +13,7 @@
 #include "absl/status/statusor.h"
 #include "common/point_cloud.h"
 #include "pointcloud/bev.h"
+#include "pointcloud/io.h"
 
 namespace hitpr::pointcloud {
 
@@ -81,8 +82,9 @@ struct PreprocessOptions {
   bool voxel = false;
   float voxel_size = 0.3f;
   // BEV: rasterise the scan into voxel-column counts and lift them back (kitti-bev form).
-  // A cloud read from a kitti-bev PNG is already in that form and passes unchanged
-  // (re-rasterising a lifted cloud reproduces its counts).
+  // A cloud read from a kitti-bev PNG is already in that form: PipelineForInput turns this
+  // step off for it (the 25 m crop would otherwise cut the frame's outermost columns, whose
+  // lifted centres lie exactly on the crop boundary).
   bool bev = false;
   BevRasterOptions bev_options;
   std::size_t min_points_after = 33;  // after cropping / ground removal / voxelisation
@@ -96,6 +98,10 @@ struct PreprocessOptions {
 // normalised; what PointNetVLAD did to its Oxford submaps, applied to one scan) and "bev"
 // (the kitti-bev voxel-column form, 4096 points, normalised). InvalidArgument otherwise.
 absl::StatusOr<PreprocessOptions> NamedPipeline(absl::string_view name);
+
+// NamedPipeline(name), adjusted for clouds read in `input_format` (a kitti-bev PNG skips the
+// rasterisation step of the "bev" pipeline, being in that form already).
+absl::StatusOr<PreprocessOptions> PipelineForInput(absl::string_view name, CloudFormat input_format);
 
 absl::StatusOr<PointCloud> Preprocess(const PointCloud& cloud, const PreprocessOptions& options);
 

@@ -1,1 +1,215 @@
+#include "pointcloud/preprocess.h"
+
+#include <algorithm>
+#include <cmath>
+#include <random>
+#include <set>
+#include <tuple>
+
+#include <gmock/gmock.h>
 #include <gtest/gtest.h>
+
+#include "pointcloud/synthetic.h"
+
+namespace hitpr::pointcloud {
+namespace {
+
+using ::testing::HasSubstr;
+
+PointCloud Shuffled(const PointCloud& c, uint64_t seed) {
+  std::vector<std::size_t> idx(c.size());
+  for (std::size_t i = 0; i < idx.size(); ++i) idx[i] = i;
+  std::mt19937_64 rng(seed);
+  std::shuffle(idx.begin(), idx.end(), rng);
+  PointCloud out;
+  for (std::size_t i : idx) out.AddFrom(c, i);
+  return out;
+}
+
+std::multiset<std::tuple<float, float, float>> AsSet(const PointCloud& c) {
+  std::multiset<std::tuple<float, float, float>> s;
+  for (std::size_t i = 0; i < c.size(); ++i) s.insert({c.x(i), c.y(i), c.z(i)});
+  return s;
+}
+
+PointCloud RandomCloud(std::size_t n, uint64_t seed, float scale = 10.f) {
+  std::mt19937_64 rng(seed);
+  std::uniform_real_distribution<float> u(-scale, scale);
+  PointCloud c;
+  for (std::size_t i = 0; i < n; ++i) c.Add(u(rng), u(rng), u(rng));
+  return c;
+}
+
+TEST(ValidateCloudTest, TooFewPointsNamesTheNumbers) {
+  PointCloud c = RandomCloud(12, 1);
+  absl::Status s = ValidateCloud(c, 33, "cloud");
+  EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(s.message(), "cloud has 12 points; at least 33 are needed");
+  EXPECT_TRUE(ValidateCloud(c, 12).ok());
+}
+
+TEST(CropTest, RangeAndBoxExact) {
+  PointCloud c({1, 0, 5, 3, 4, 0, 0, 10, -1, 0.5f, 0.5f, 0.5f});
+  PointCloud r = CropRange(c, 2.f, 6.f);  // ranges 1, 5, 10, 0.707
+  ASSERT_EQ(r.size(), 1u);
+  EXPECT_FLOAT_EQ(r.x(0), 3);
+  PointCloud b = CropBox(c, {0, 0, 0}, {3, 4, 5});
+  EXPECT_EQ(b.size(), 3u);  // (1,0,5), (3,4,0), (0.5,0.5,0.5); inclusive bounds
+}
+
+// A sloped road plane z = 0.05 x - 1.7 with noise, plus a box of "building" points.
+PointCloud RoadAndBox(uint64_t seed) {
+  std::mt19937_64 rng(seed);
+  std::uniform_real_distribution<float> u(-20.f, 20.f);
+  std::normal_distribution<float> n(0.f, 0.02f);
+  PointCloud c;
+  for (int i = 0; i < 4000; ++i) {
+    const float x = u(rng), y = u(rng);
+    c.Add(x, y, 0.05f * x - 1.7f + n(rng));
+  }
+  for (int i = 0; i < 1000; ++i) {
+    c.Add(10.f + 0.05f * u(rng), 5.f + 0.05f * u(rng), 0.1f * (u(rng) + 20.f) / 4.f);
+  }
+  return c;
+}
+
+TEST(GroundTest, FitsSlopedPlaneAndKeepsObjects) {
+  PointCloud c = RoadAndBox(3);
+  auto plane = FitGroundPlane(c, GroundOptions{});
+  ASSERT_TRUE(plane.ok()) << plane.status();
+  // Expected normal of z - 0.05 x + 1.7 = 0, normalised.
+  const double nn = std::sqrt(1 + 0.05 * 0.05);
+  EXPECT_NEAR(plane->normal[0], -0.05 / nn, 2e-3);
+  EXPECT_NEAR(plane->normal[1], 0.0, 2e-3);
+  EXPECT_NEAR(plane->d, 1.7 / nn, 1e-2);
+  PointCloud kept = RemoveGround(c, GroundOptions{});
+  // All 1000 box points are well above the road (z >= 0); almost no road point survives.
+  EXPECT_GE(kept.size(), 1000u);
+  EXPECT_LE(kept.size(), 1010u);
+  EXPECT_EQ(AsSet(RemoveGround(Shuffled(c, 9), GroundOptions{})), AsSet(kept));
+}
+
+TEST(GroundTest, RejectsSteepPlanesAndTinyClouds) {
+  // A vertical wall only: no near-horizontal plane exists.
+  PointCloud wall;
+  for (int i = 0; i < 100; ++i) wall.Add(5.f, 0.1f * i, 0.05f * (i % 37));
+  EXPECT_EQ(FitGroundPlane(wall, GroundOptions{}).status().code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(RemoveGround(wall, GroundOptions{}).size(), wall.size());
+  EXPECT_FALSE(FitGroundPlane(PointCloud({1, 2, 3}), GroundOptions{}).ok());
+}
+
+TEST(VoxelTest, CentroidsExactAndOrderFree) {
+  PointCloud c({0.1f, 0.1f, 0.1f, 0.3f, 0.3f, 0.3f, 1.5f, 0.2f, 0.2f}, {1.f, 3.f, 5.f});
+  PointCloud v = VoxelDownsample(c, 1.0f);
+  ASSERT_EQ(v.size(), 2u);
+  EXPECT_FLOAT_EQ(v.x(0), 0.2f);
+  EXPECT_FLOAT_EQ(v.intensity()[0], 2.f);
+  EXPECT_FLOAT_EQ(v.x(1), 1.5f);
+  PointCloud big = RandomCloud(5000, 4);
+  EXPECT_EQ(VoxelDownsample(big, 2.f), VoxelDownsample(Shuffled(big, 5), 2.f));
+  // Negative coordinates fall into their own voxels (floor, not truncation).
+  PointCloud neg({-0.1f, 0, 0, 0.1f, 0, 0});
+  EXPECT_EQ(VoxelDownsample(neg, 1.f).size(), 2u);
+}
+
+TEST(ResampleTest, DownsamplesToASubsetDeterministically) {
+  PointCloud c = RandomCloud(10000, 6);
+  PointCloud r = ResampleToN(c, 4096);
+  ASSERT_EQ(r.size(), 4096u);
+  auto all = AsSet(c);
+  auto picked = AsSet(r);
+  EXPECT_EQ(picked.size(), 4096u);
+  for (const auto& p : picked) EXPECT_TRUE(all.count(p));
+  EXPECT_EQ(ResampleToN(c, 4096), r);
+  EXPECT_EQ(ResampleToN(Shuffled(c, 7), 4096), r);  // identical sequence, not just set
+  // The subsample is spatially unbiased: its centroid is close to the full one (~0).
+  double mx = 0;
+  for (std::size_t i = 0; i < r.size(); ++i) mx += r.x(i);
+  EXPECT_NEAR(mx / r.size(), 0.0, 0.5);
+}
+
+TEST(ResampleTest, PadsByRepetition) {
+  PointCloud c = RandomCloud(1000, 8);
+  PointCloud r = ResampleToN(c, 4096);
+  ASSERT_EQ(r.size(), 4096u);
+  auto picked = AsSet(r);
+  auto all = AsSet(c);
+  std::set<std::tuple<float, float, float>> distinct(picked.begin(), picked.end());
+  EXPECT_EQ(distinct.size(), 1000u);  // every input point is kept
+  for (const auto& p : distinct) EXPECT_TRUE(all.count(p));
+  EXPECT_EQ(ResampleToN(Shuffled(c, 2), 4096), r);
+  EXPECT_EQ(ResampleToN(PointCloud(), 10).size(), 0u);
+}
+
+TEST(NormalizeTest, CentreScaleAndClip) {
+  // Four points on a square of radius 2 around (10, 10, 10): after normalisation the mean
+  // radius is 0.5 and the centroid is 0.
+  PointCloud c({12, 10, 10, 8, 10, 10, 10, 12, 10, 10, 8, 10});
+  PointCloud n = NormalizePnv(c);
+  EXPECT_FLOAT_EQ(n.x(0), 0.5f);
+  EXPECT_FLOAT_EQ(n.x(1), -0.5f);
+  EXPECT_FLOAT_EQ(n.y(2), 0.5f);
+  EXPECT_FLOAT_EQ(n.z(3), 0.f);
+  // One far outlier: scaled beyond 1 and clipped.
+  PointCloud o({0, 0, 0, 0, 0, 0, 0, 0, 0, 100, 0, 0});
+  PointCloud on = NormalizePnv(o);
+  for (float v : on.xyz()) {
+    EXPECT_LE(v, 1.f);
+    EXPECT_GE(v, -1.f);
+  }
+  EXPECT_FLOAT_EQ(on.x(3), 1.f);
+}
+
+TEST(PipelineTest, PnvOnASyntheticScan) {
+  SyntheticScene scene = MakeStreetScene(SceneOptions{});
+  PointCloud scan = ScanScene(scene, 30, 0, 0.3f, LidarOptions{});
+  ASSERT_GT(scan.size(), 10000u);
+  auto options = NamedPipeline("pnv");
+  ASSERT_TRUE(options.ok());
+  auto out = Preprocess(scan, *options);
+  ASSERT_TRUE(out.ok()) << out.status();
+  EXPECT_EQ(out->size(), 4096u);
+  double cx = 0, r = 0;
+  for (std::size_t i = 0; i < out->size(); ++i) {
+    cx += out->x(i);
+    r += std::sqrt(out->x(i) * out->x(i) + out->y(i) * out->y(i) + out->z(i) * out->z(i));
+  }
+  EXPECT_NEAR(cx / 4096, 0.0, 0.05);
+  EXPECT_NEAR(r / 4096, 0.5, 0.05);  // clipping shrinks it slightly
+  // Deterministic and independent of the input order.
+  EXPECT_EQ(*Preprocess(scan, *options), *out);
+  EXPECT_EQ(*Preprocess(Shuffled(scan, 3), *options), *out);
+}
+
+TEST(PipelineTest, BevOnASyntheticScanAndLiftedForm) {
+  SyntheticScene scene = MakeStreetScene(SceneOptions{});
+  PointCloud scan = ScanScene(scene, 60, 0, 0.f, LidarOptions{});
+  auto options = NamedPipeline("bev");
+  ASSERT_TRUE(options.ok());
+  auto out = Preprocess(scan, *options);
+  ASSERT_TRUE(out.ok()) << out.status();
+  EXPECT_EQ(out->size(), 4096u);
+  auto lifted = PipelineForInput("bev", CloudFormat::kBevPng);
+  EXPECT_FALSE(lifted->bev);
+}
+
+TEST(PipelineTest, ErrorsNameTheNumbers) {
+  auto options = NamedPipeline("pnv");
+  auto few = Preprocess(RandomCloud(10, 1), *options);
+  EXPECT_THAT(std::string(few.status().message()), HasSubstr("has 10 points; at least 33"));
+  // All points inside the vehicle radius: nothing left after the range crop.
+  auto cropped = Preprocess(RandomCloud(100, 1, 1.f), *options);
+  EXPECT_THAT(std::string(cropped.status().message()), HasSubstr("0 points left"));
+  EXPECT_FALSE(NamedPipeline("fancy").ok());
+  PreprocessOptions bad;
+  bad.voxel = true;
+  bad.voxel_size = -1;
+  EXPECT_THAT(std::string(Preprocess(RandomCloud(100, 1), bad).status().message()),
+              HasSubstr("voxel_size"));
+  PointCloud nan = RandomCloud(100, 1);
+  nan.mutable_xyz()[5] = std::nanf("");
+  EXPECT_FALSE(Preprocess(nan, *options).ok());
+}
+
+}  // namespace
+}  // namespace hitpr::pointcloud
