@@ -42,6 +42,10 @@ if(NOT absl_FOUND)
 endif()
 
 find_package(PNG REQUIRED)
+# LibTorch: found without a prefix path on Debian; on GPU machines pass
+# -DCMAKE_PREFIX_PATH=$(python3 -c 'import torch; print(torch.utils.cmake_prefix_path)').
+# Its imported targets are directory-scoped, hence found here for every folder.
+find_package(Torch REQUIRED)
 
 if(HITPR_BUILD_TESTS)
   find_package(GTest REQUIRED)
@@ -55,6 +59,7 @@ endif()
 
 add_subdirectory(common)
 add_subdirectory(pointcloud)
+add_subdirectory(model)
 if(HITPR_BUILD_TESTS)
   add_subdirectory(tests)
 endif()

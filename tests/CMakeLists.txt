@@ -6,3 +6,4 @@ target_compile_definitions(hitpr_test_support INTERFACE
 
 add_subdirectory(common)
 add_subdirectory(pointcloud)
+add_subdirectory(model)

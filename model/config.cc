@@ -1,0 +1,223 @@
+#include "model/config.h"
+
+#include <cctype>
+#include <map>
+#include <vector>
+
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+
+namespace hitpr::model {
+
+namespace {
+
+// The integer fields, in serialisation order.
+std::vector<std::pair<const char*, int HiTPRConfig::*>> IntFields() {
+  return {{"num_points", &HiTPRConfig::num_points}, {"tau", &HiTPRConfig::tau},
+          {"k", &HiTPRConfig::k},                   {"d_embed", &HiTPRConfig::d_embed},
+          {"d_attn", &HiTPRConfig::d_attn},         {"d_short", &HiTPRConfig::d_short},
+          {"d_long", &HiTPRConfig::d_long},         {"d_key", &HiTPRConfig::d_key},
+          {"d_value", &HiTPRConfig::d_value},       {"num_long_blocks", &HiTPRConfig::num_long_blocks},
+          {"d_global", &HiTPRConfig::d_global}};
+}
+
+}  // namespace
+
+absl::Status HiTPRConfig::Validate() const {
+  for (const auto& [key, field] : IntFields()) {
+    if (this->*field < 1 || this->*field > 1 << 20) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("config '", name, "': ", key, " = ", this->*field, "; expected 1..2^20"));
+    }
+  }
+  if (num_points % tau != 0) {
+    return absl::InvalidArgumentError(absl::StrCat("config '", name, "': num_points ", num_points,
+                                                   " is not divisible by tau ", tau));
+  }
+  if (d_value != d_long) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "config '", name, "': d_value ", d_value, " must equal d_long ", d_long,
+        " (each long-range block adds its output to its input)"));
+  }
+  if (k + 1 > num_points) {
+    return absl::InvalidArgumentError(absl::StrCat("config '", name, "': k + 1 = ", k + 1,
+                                                   " exceeds num_points ", num_points));
+  }
+  return absl::OkStatus();
+}
+
+std::string HiTPRConfig::ToJson() const {
+  std::string out = absl::StrCat("{\"name\": \"", name, "\"");
+  for (const auto& [key, field] : IntFields()) absl::StrAppend(&out, ", \"", key, "\": ", this->*field);
+  out += "}";
+  return out;
+}
+
+absl::StatusOr<HiTPRConfig> HiTPRConfig::FromJson(absl::string_view json) {
+  // A flat object of string and integer values: all this format ever holds.
+  std::map<std::string, std::string> values;
+  std::size_t i = 0;
+  auto err = [&](absl::string_view what) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("model config JSON: ", what, " at offset ", i, " in '", json.substr(0, 200), "'"));
+  };
+  auto skip = [&] {
+    while (i < json.size() && std::isspace(static_cast<unsigned char>(json[i]))) ++i;
+  };
+  auto read_string = [&](std::string* out) -> bool {
+    if (i >= json.size() || json[i] != '"') return false;
+    ++i;
+    out->clear();
+    while (i < json.size() && json[i] != '"') {
+      if (json[i] == '\\' || static_cast<unsigned char>(json[i]) < 0x20) return false;
+      out->push_back(json[i++]);
+    }
+    if (i >= json.size()) return false;
+    ++i;
+    return true;
+  };
+  skip();
+  if (i >= json.size() || json[i] != '{') return err("expected '{'");
+  ++i;
+  skip();
+  bool first = true;
+  while (i < json.size() && json[i] != '}') {
+    if (!first) {
+      if (json[i] != ',') return err("expected ','");
+      ++i;
+      skip();
+    }
+    first = false;
+    std::string key, value;
+    if (!read_string(&key)) return err("expected a quoted key");
+    skip();
+    if (i >= json.size() || json[i] != ':') return err("expected ':'");
+    ++i;
+    skip();
+    if (i < json.size() && json[i] == '"') {
+      if (!read_string(&value)) return err("bad string value");
+      value = "\"" + value;  // mark as string
+    } else {
+      while (i < json.size() && (std::isdigit(static_cast<unsigned char>(json[i])) || json[i] == '-')) {
+        value.push_back(json[i++]);
+      }
+      if (value.empty()) return err("expected a string or an integer");
+    }
+    if (values.count(key)) return err(absl::StrCat("duplicate key '", key, "'"));
+    values[key] = value;
+    skip();
+  }
+  if (i >= json.size()) return err("expected '}'");
+  HiTPRConfig c;
+  auto name = values.find("name");
+  if (name == values.end() || name->second.empty() || name->second[0] != '"') {
+    return absl::InvalidArgumentError("model config JSON: missing string field 'name'");
+  }
+  c.name = name->second.substr(1);
+  values.erase(name);
+  for (const auto& [key, field] : IntFields()) {
+    auto it = values.find(key);
+    if (it == values.end()) {
+      return absl::InvalidArgumentError(absl::StrCat("model config JSON: missing field '", key, "'"));
+    }
+    if (!absl::SimpleAtoi(it->second, &(c.*field))) {
+      return absl::InvalidArgumentError(absl::StrCat("model config JSON: field '", key, "' = ",
+                                                     it->second, "; expected an integer"));
+    }
+    values.erase(it);
+  }
+  if (!values.empty()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("model config JSON: unknown field '", values.begin()->first, "'"));
+  }
+  if (auto s = c.Validate(); !s.ok()) return s;
+  return c;
+}
+
+absl::StatusOr<HiTPRConfig> NamedConfig(absl::string_view name) {
+  HiTPRConfig c;
+  c.name = std::string(name);
+  if (name == "paper") return c;
+  if (name == "paper-s8") {
+    c.tau = 8;
+    return c;
+  }
+  if (name == "lite") {
+    // Chosen by measurement on the 2-core CPU (model/README.md): 8x fewer per-pair
+    // multiply-adds than paper through tau 8, K 16 and 128-wide attention.
+    c.tau = 8;
+    c.k = 16;
+    c.d_attn = 128;
+    c.d_long = 128;
+    c.d_value = 128;
+    c.d_global = 256;
+    return c;
+  }
+  if (name == "tiny") {
+    c.num_points = 256;
+    c.tau = 8;
+    c.k = 8;
+    c.d_embed = 16;
+    c.d_attn = 32;
+    c.d_short = 16;
+    c.d_long = 32;
+    c.d_key = 16;
+    c.d_value = 32;
+    c.num_long_blocks = 2;
+    c.d_global = 64;
+    return c;
+  }
+  return absl::InvalidArgumentError(
+      absl::StrCat("model config '", name, "' is unknown; expected paper, paper-s8, lite or tiny"));
+}
+
+int64_t CountParameters(const HiTPRConfig& c) {
+  auto lin = [](int64_t in, int64_t out, bool bias) { return in * out + (bias ? out : 0); };
+  auto norm = [](int64_t ch) { return 2 * ch; };
+  int64_t p = 0;
+  // Embedding: Lin(3, D_I) + BN + ReLU, Lin(D_I, D_I) + BN + ReLU.
+  p += lin(3, c.d_embed, true) + norm(c.d_embed) + lin(c.d_embed, c.d_embed, true) + norm(c.d_embed);
+  // SRT: q, k, v; delta (two layers); attention MLP (two layers); LayerNorm; output.
+  p += 3 * lin(c.d_embed, c.d_attn, true);
+  p += lin(3, c.d_attn, true) + lin(c.d_attn, c.d_attn, true);
+  p += 2 * lin(c.d_attn, c.d_attn, true);
+  p += norm(c.d_attn);
+  p += lin(c.d_attn, c.d_short, true);
+  // LRT input MLP: two Lin(no bias) + BN.
+  p += lin(c.d_short, c.d_long, false) + norm(c.d_long) + lin(c.d_long, c.d_long, false) +
+       norm(c.d_long);
+  // Blocks: q, k (no bias), v and output transform (bias), BN. Block input width: d_long for
+  // the first, d_value after (each block's output feeds the next).
+  for (int m = 0; m < c.num_long_blocks; ++m) {
+    const int64_t in = m == 0 ? c.d_long : c.d_value;
+    p += 2 * lin(in, c.d_key, false) + lin(in, c.d_value, true) +
+         lin(c.d_value, c.d_value, true) + norm(c.d_value);
+  }
+  // Aggregation: Lin(D_L, D_G, no bias) + BN.
+  p += lin(c.d_concat(), c.d_global, false) + norm(c.d_global);
+  return p;
+}
+
+FlopCount CountFlops(const HiTPRConfig& c) {
+  const double P = c.num_points, N = c.num_cells(), K = c.k;
+  const double A = c.d_attn, E = c.d_embed;
+  FlopCount f;
+  f.embed = P * (3 * E + E * E);
+  // Per point: k and v projections, first delta layer (3 -> A).
+  const double per_point = P * (2 * E * A + 3 * A);
+  // Per cell: q projection, output projection.
+  const double per_cell = N * (E * A + A * c.d_short);
+  // Per pair: second delta layer, two attention MLP layers.
+  f.srt_pairwise = N * K * (3 * A * A);
+  f.srt = per_point + per_cell + f.srt_pairwise;
+  f.lrt = N * (c.d_short * c.d_long + c.d_long * c.d_long);
+  for (int m = 0; m < c.num_long_blocks; ++m) {
+    const double in = m == 0 ? c.d_long : c.d_value;
+    f.lrt += N * (2 * in * c.d_key + in * c.d_value + c.d_value * c.d_value);  // projections
+    f.lrt += N * N * (c.d_key + c.d_value);  // Q K^T and A V
+  }
+  f.aggregate = N * c.d_concat() * c.d_global;
+  return f;
+}
+
+}  // namespace hitpr::model

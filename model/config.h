@@ -1,0 +1,58 @@
+#pragma once
+
+// HiTPR hyper-parameters. Torch-free: other folders and tools read configurations without
+// pulling in LibTorch. Every hyper-parameter is a field; named configurations are presets.
+
+#include <cstdint>
+#include <string>
+
+#include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
+
+namespace hitpr::model {
+
+struct HiTPRConfig {
+  std::string name = "paper";
+  int num_points = 4096;  // points per input cloud
+  int tau = 4;            // down-sampling ratio: num_cells = num_points / tau
+  int k = 32;             // neighbours per cell (a cell is its centre plus k points)
+  int d_embed = 64;       // D_I: per-point embedding
+  int d_attn = 512;       // width of Q/K/V, delta and the attention MLP (Eq. 2)
+  int d_short = 64;       // D_S: short-range transformer output
+  int d_long = 256;       // width of the long-range transformer features
+  int d_key = 64;         // D_k of the long-range attention
+  int d_value = 256;      // D_v of the long-range attention
+  int num_long_blocks = 4;  // M
+  int d_global = 1024;    // D_G: descriptor size
+
+  int num_cells() const { return num_points / tau; }
+  int d_concat() const { return d_value * num_long_blocks; }  // D_L
+
+  absl::Status Validate() const;
+
+  // Flat JSON object with every field; ParseJson accepts exactly that form (unknown keys and
+  // missing keys are errors, so a checkpoint cannot silently mean another network).
+  std::string ToJson() const;
+  static absl::StatusOr<HiTPRConfig> FromJson(absl::string_view json);
+
+  bool operator==(const HiTPRConfig& o) const { return ToJson() == o.ToJson(); }
+};
+
+// "paper" (tau 4, K 32, the paper's widths: 2.72 M parameters), "paper-s8" (tau 8), "lite"
+// (the CPU configuration chosen by measurement, see model/README.md), "tiny" (for tests).
+absl::StatusOr<HiTPRConfig> NamedConfig(absl::string_view name);
+
+// Trainable parameters of the network for `config` (weights, biases, norm affine terms),
+// counted from the layer shapes; equals the LibTorch module's count (a test checks it).
+int64_t CountParameters(const HiTPRConfig& config);
+
+// Multiply-adds per cloud, by stage, as the implementation computes them (K/V projections and
+// the first delta layer once per point, the rest per cell-neighbour pair).
+struct FlopCount {
+  double embed = 0, srt = 0, srt_pairwise = 0, lrt = 0, aggregate = 0;
+  double total_macs() const { return embed + srt + lrt + aggregate; }
+  double total_gflop() const { return 2 * total_macs() / 1e9; }  // 1 MAC = 2 FLOP
+};
+FlopCount CountFlops(const HiTPRConfig& config);
+
+}  // namespace hitpr::model

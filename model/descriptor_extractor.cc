@@ -1,0 +1,184 @@
+#include "model/descriptor_extractor.h"
+
+#include <ATen/Parallel.h>
+#include <omp.h>
+#include <torch/torch.h>
+
+#include <cmath>
+#include <cstdlib>
+#include <filesystem>
+#include <mutex>
+#include <thread>
+
+#include "absl/strings/match.h"
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+#include "common/status.h"
+#include "model/internal/checkpoint.h"
+#include "model/internal/hitpr_net.h"
+
+#ifndef HITPR_SOURCE_DIR
+#define HITPR_SOURCE_DIR ""
+#endif
+#ifndef HITPR_INSTALL_DATADIR
+#define HITPR_INSTALL_DATADIR ""
+#endif
+
+namespace hitpr::model {
+
+void SetComputeThreads(int threads) {
+  const int n = threads > 0 ? threads : static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+  torch::set_num_threads(n);
+  omp_set_num_threads(n);
+}
+
+std::string DefaultCheckpointPath() {
+  if (const char* env = std::getenv("HITPR_MODEL"); env && *env) return env;
+  for (const std::string& dir : {std::string(HITPR_INSTALL_DATADIR), std::string(HITPR_SOURCE_DIR) + "/model/default"}) {
+    if (dir.empty() || dir == "/model/default") continue;
+    const std::string path = dir + "/hitpr-default.pt";
+    std::error_code ec;
+    if (std::filesystem::is_regular_file(path, ec)) return path;
+  }
+  return "";
+}
+
+struct DescriptorExtractor::Impl {
+  HiTPRConfig config;
+  internal::HiTPRNet net{nullptr};
+  torch::Device device{torch::kCPU};
+  torch::Dtype dtype = torch::kFloat32;
+  std::string version;
+  int max_batch = 16;
+  std::mutex mu;
+};
+
+namespace {
+
+absl::StatusOr<torch::Device> ResolveDevice(const std::string& name) {
+  if (name == "cpu") return torch::Device(torch::kCPU);
+  if (name == "auto") {
+    return torch::cuda::is_available() ? torch::Device(torch::kCUDA, 0) : torch::Device(torch::kCPU);
+  }
+  if (absl::StartsWith(name, "cuda")) {
+    int index = 0;
+    if (name != "cuda" && !(name.size() > 5 && name[4] == ':' && absl::SimpleAtoi(name.substr(5), &index))) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("device '", name, "'; expected auto, cpu, cuda or cuda:N"));
+    }
+    if (!torch::cuda::is_available()) {
+      return absl::FailedPreconditionError(absl::StrCat(
+          "device '", name, "' was asked for but this machine has no usable CUDA device "
+          "(or LibTorch was built without CUDA); use --device cpu or auto"));
+    }
+    const int count = static_cast<int>(torch::cuda::device_count());
+    if (index < 0 || index >= count) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("device '", name, "': this machine has ", count, " CUDA device(s)"));
+    }
+    return torch::Device(torch::kCUDA, static_cast<c10::DeviceIndex>(index));
+  }
+  return absl::InvalidArgumentError(
+      absl::StrCat("device '", name, "'; expected auto, cpu, cuda or cuda:N"));
+}
+
+}  // namespace
+
+absl::StatusOr<std::unique_ptr<DescriptorExtractor>> DescriptorExtractor::Create(
+    const DescriptorExtractorOptions& options) {
+  if (options.max_batch < 1 || options.max_batch > 4096) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("max_batch = ", options.max_batch, "; expected 1..4096"));
+  }
+  if (options.threads < 0) {
+    return absl::InvalidArgumentError(absl::StrCat("threads = ", options.threads, "; expected >= 0"));
+  }
+  auto impl = std::make_unique<Impl>();
+  HITPR_ASSIGN_OR_RETURN(impl->device, ResolveDevice(options.device));
+  if (options.precision == "fp32") {
+    impl->dtype = torch::kFloat32;
+  } else if (options.precision == "bf16" || options.precision == "fp16") {
+    if (!impl->device.is_cuda()) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "precision ", options.precision, " needs a CUDA device; the CPU runs fp32"));
+    }
+    impl->dtype = options.precision == "bf16" ? torch::kBFloat16 : torch::kFloat16;
+  } else {
+    return absl::InvalidArgumentError(
+        absl::StrCat("precision '", options.precision, "'; expected fp32, bf16 or fp16"));
+  }
+  SetComputeThreads(options.threads);
+  try {
+    if (!options.checkpoint.empty()) {
+      HITPR_ASSIGN_OR_RETURN(auto loaded, internal::LoadCheckpoint(options.checkpoint));
+      impl->config = loaded.config;
+      impl->net = loaded.net;
+      impl->version = loaded.version;
+    } else {
+      HITPR_ASSIGN_OR_RETURN(impl->config, NamedConfig(options.config));
+      torch::manual_seed(options.seed);
+      impl->net = internal::HiTPRNet(impl->config);
+      impl->version = internal::ModelVersion(impl->net);
+    }
+    impl->net->eval();
+    impl->net->to(impl->device, impl->dtype);
+  } catch (const std::exception& e) {
+    return absl::InternalError(absl::StrCat("loading the model failed: ", e.what()));
+  }
+  impl->max_batch = options.max_batch;
+  return std::unique_ptr<DescriptorExtractor>(new DescriptorExtractor(std::move(impl)));
+}
+
+DescriptorExtractor::DescriptorExtractor(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
+DescriptorExtractor::~DescriptorExtractor() = default;
+
+const HiTPRConfig& DescriptorExtractor::config() const { return impl_->config; }
+std::string DescriptorExtractor::model_version() const { return impl_->version; }
+int DescriptorExtractor::max_batch() const { return impl_->max_batch; }
+std::string DescriptorExtractor::device() const {
+  return impl_->device.is_cuda() ? absl::StrCat("cuda:", static_cast<int>(impl_->device.index()))
+                                 : "cpu";
+}
+
+absl::StatusOr<Descriptors> DescriptorExtractor::Extract(absl::Span<const PointCloud> clouds) {
+  const int p = impl_->config.num_points;
+  for (std::size_t i = 0; i < clouds.size(); ++i) {
+    if (static_cast<int>(clouds[i].size()) != p) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "cloud ", i, " has ", clouds[i].size(), " points; the model takes exactly ", p,
+          " (preprocess it first)"));
+    }
+    HITPR_RETURN_IF_ERROR(clouds[i].Validate(absl::StrCat("cloud ", i).c_str()));
+  }
+  Descriptors out;
+  out.count = static_cast<int>(clouds.size());
+  out.dim = impl_->config.d_global;
+  out.values.resize(static_cast<std::size_t>(out.count) * out.dim);
+  if (clouds.empty()) return out;
+  std::lock_guard<std::mutex> lock(impl_->mu);
+  try {
+    // InferenceMode is thread-local: set on the thread that runs the forward pass.
+    c10::InferenceMode guard;
+    for (std::size_t start = 0; start < clouds.size(); start += impl_->max_batch) {
+      const int64_t b = std::min<int64_t>(impl_->max_batch, clouds.size() - start);
+      auto points = torch::empty({b, p, 3}, torch::kFloat32);
+      float* dst = points.data_ptr<float>();
+      for (int64_t i = 0; i < b; ++i) {
+        std::copy(clouds[start + i].xyz().begin(), clouds[start + i].xyz().end(), dst + i * p * 3);
+      }
+      auto dev_points = points.to(impl_->device);
+      auto [centers, neighbors] =
+          internal::ComputeCellsTensor(dev_points, impl_->config.num_cells(), impl_->config.k);
+      auto desc = impl_->net->forward(dev_points.to(impl_->dtype), centers, neighbors)
+                      .to(torch::kCPU, torch::kFloat32)
+                      .contiguous();
+      std::copy(desc.data_ptr<float>(), desc.data_ptr<float>() + b * out.dim,
+                out.values.begin() + static_cast<std::ptrdiff_t>(start) * out.dim);
+    }
+  } catch (const std::exception& e) {
+    return absl::InternalError(absl::StrCat("descriptor extraction failed: ", e.what()));
+  }
+  return out;
+}
+
+}  // namespace hitpr::model

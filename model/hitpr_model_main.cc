@@ -1,0 +1,257 @@
+// hitpr-model: model tools. Builds with LibTorch + CMake alone (no CLI11 on GPU machines),
+// hence the small hand-written argument parser.
+//   hitpr-model info  --config C
+//   hitpr-model bench --config C [--device D] [--batch 1,4,16] [--repeats 5] [--threads T]
+//                     [--precision fp32|bf16|fp16] [--json]
+
+#include <torch/cuda.h>
+#include <torch/torch.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cstdio>
+#include <iostream>
+#include <map>
+#include <string>
+#include <vector>
+
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_format.h"
+#include "absl/strings/str_split.h"
+#include "model/config.h"
+#include "model/descriptor_extractor.h"
+#include "model/internal/hitpr_net.h"
+
+namespace hitpr::model {
+namespace {
+
+struct Args {
+  std::string command;
+  std::map<std::string, std::string> values;
+  std::vector<std::string> flags;
+  bool Has(const std::string& flag) const {
+    return std::find(flags.begin(), flags.end(), flag) != flags.end();
+  }
+  std::string Get(const std::string& key, const std::string& def) const {
+    auto it = values.find(key);
+    return it == values.end() ? def : it->second;
+  }
+};
+
+constexpr const char* kUsage =
+    "usage: hitpr-model <command> [options]\n"
+    "  info  --config C                 parameters and GFLOP per cloud of a configuration\n"
+    "  bench --config C [--device auto|cpu|cuda:N] [--batch 1,4,16] [--repeats 5]\n"
+    "        [--threads T] [--precision fp32|bf16|fp16] [--json]\n"
+    "                                   throughput and a per-stage time split\n"
+    "configurations: paper, paper-s8, lite, tiny\n";
+
+int Usage(const std::string& error) {
+  if (!error.empty()) std::cerr << "hitpr-model: " << error << "\n";
+  std::cerr << kUsage;
+  return 2;
+}
+
+bool ParseArgs(int argc, char** argv, const std::vector<std::string>& bool_flags, Args* args,
+               std::string* error) {
+  if (argc < 2) {
+    *error = "no command";
+    return false;
+  }
+  args->command = argv[1];
+  for (int i = 2; i < argc; ++i) {
+    std::string a = argv[i];
+    if (a.rfind("--", 0) != 0) {
+      *error = "unexpected argument '" + a + "'";
+      return false;
+    }
+    if (std::find(bool_flags.begin(), bool_flags.end(), a) != bool_flags.end()) {
+      args->flags.push_back(a);
+      continue;
+    }
+    auto eq = a.find('=');
+    if (eq != std::string::npos) {
+      args->values[a.substr(2, eq - 2)] = a.substr(eq + 1);
+    } else if (i + 1 < argc) {
+      args->values[a.substr(2)] = argv[++i];
+    } else {
+      *error = "option " + a + " needs a value";
+      return false;
+    }
+  }
+  return true;
+}
+
+int Info(const Args& args) {
+  auto config = NamedConfig(args.Get("config", "paper"));
+  if (!config.ok()) return Usage(std::string(config.status().message()));
+  torch::manual_seed(1);
+  internal::HiTPRNet net(*config);
+  int64_t params = 0;
+  for (const auto& p : net->parameters()) params += p.numel();
+  const FlopCount f = CountFlops(*config);
+  std::printf("config: %s\n%s\n", config->name.c_str(), config->ToJson().c_str());
+  std::printf("parameters: %lld\n", static_cast<long long>(params));
+  std::printf("gflop_per_cloud: %.3f\n", f.total_gflop());
+  std::printf("macs: embed %.3fG, srt %.3fG (pairwise MLPs %.3fG), lrt %.3fG, aggregate %.3fG\n",
+              f.embed / 1e9, f.srt / 1e9, f.srt_pairwise / 1e9, f.lrt / 1e9, f.aggregate / 1e9);
+  return 0;
+}
+
+double Now() {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
+}
+
+double Median(std::vector<double> v) {
+  std::sort(v.begin(), v.end());
+  const std::size_t n = v.size();
+  return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
+}
+
+void Sync(const torch::Device& d) {
+  if (d.is_cuda()) torch::cuda::synchronize(d.index());
+}
+
+// Best of several large matmuls on the same device, threads and precision: the sgemm peak
+// that achieved throughput is compared against.
+double MeasurePeak(const torch::Device& device, torch::Dtype dtype) {
+  const int64_t n = device.is_cuda() ? 8192 : 2048;
+  auto a = torch::randn({n, n}, torch::TensorOptions().device(device).dtype(dtype));
+  auto b = torch::randn({n, n}, torch::TensorOptions().device(device).dtype(dtype));
+  auto c = torch::mm(a, b);
+  Sync(device);
+  double best = 0;
+  for (int i = 0; i < 5; ++i) {
+    const double t0 = Now();
+    torch::mm_out(c, a, b);
+    Sync(device);
+    best = std::max(best, 2.0 * n * n * n / (Now() - t0) / 1e9);
+  }
+  return best;
+}
+
+int Bench(const Args& args) {
+  auto config = NamedConfig(args.Get("config", "paper"));
+  if (!config.ok()) return Usage(std::string(config.status().message()));
+  std::vector<int> batches;
+  for (absl::string_view s : absl::StrSplit(args.Get("batch", "1,4,16"), ',')) {
+    int b;
+    if (!absl::SimpleAtoi(s, &b) || b < 1 || b > 1024) {
+      return Usage(absl::StrCat("--batch: '", s, "' is not a batch size in 1..1024"));
+    }
+    batches.push_back(b);
+  }
+  int repeats = 5, threads = 0;
+  if (!absl::SimpleAtoi(args.Get("repeats", "5"), &repeats) || repeats < 1) {
+    return Usage("--repeats must be a positive integer");
+  }
+  if (!absl::SimpleAtoi(args.Get("threads", "0"), &threads) || threads < 0) {
+    return Usage("--threads must be a non-negative integer");
+  }
+  const bool json = args.Has("--json");
+  const std::string device_name = args.Get("device", "auto");
+  const std::string precision = args.Get("precision", "fp32");
+  // Reuse the facade's validation of device and precision.
+  DescriptorExtractorOptions options;
+  options.config = config->name;
+  options.device = device_name;
+  options.precision = precision;
+  options.threads = threads;
+  auto extractor = DescriptorExtractor::Create(options);
+  if (!extractor.ok()) {
+    std::cerr << "hitpr-model: " << extractor.status().message() << "\n";
+    return 2;
+  }
+  const std::string dev_str = (*extractor)->device();
+  torch::Device device(dev_str);
+  const torch::Dtype dtype = precision == "bf16"   ? torch::kBFloat16
+                             : precision == "fp16" ? torch::kFloat16
+                                                   : torch::kFloat32;
+  SetComputeThreads(threads);
+  c10::InferenceMode guard;
+  torch::manual_seed(1);
+  internal::HiTPRNet net(*config);
+  net->eval();
+  net->to(device, dtype);
+  const double peak = MeasurePeak(device, dtype);
+  const FlopCount flops = CountFlops(*config);
+  const double gflop = flops.total_gflop();
+  if (!json) {
+    std::printf("config %s on %s (%s, %d threads): %.2f GFLOP per cloud, sgemm peak %.1f GFLOP/s\n",
+                config->name.c_str(), dev_str.c_str(), precision.c_str(), torch::get_num_threads(),
+                gflop, peak);
+    std::printf("%6s %10s %10s %9s %9s %9s %9s %9s %7s\n", "batch", "clouds/s", "ms/cloud",
+                "cells", "srt", "lrt", "agg", "GFLOP/s", "peak%");
+  }
+  for (int b : batches) {
+    // Random clouds in the unit ball (normalised model input).
+    auto pts = torch::randn({b, config->num_points, 3});
+    pts = (pts / pts.norm(2, -1, true) * torch::rand({b, config->num_points, 1}).pow(1.0 / 3))
+              .to(device);
+    std::vector<double> t_cells, t_srt, t_lrt, t_agg, t_total;
+    for (int r = 0; r < repeats + 1; ++r) {  // the first run warms up and is not counted
+      Sync(device);
+      const double t0 = Now();
+      auto [centers, neighbors] = internal::ComputeCellsTensor(pts, config->num_cells(), config->k);
+      Sync(device);
+      const double t1 = Now();
+      auto x = pts.to(dtype);
+      auto s = net->srt->forward(x, net->Embed(x), centers, neighbors);
+      Sync(device);
+      const double t2 = Now();
+      auto l = net->LongRange(s);
+      Sync(device);
+      const double t3 = Now();
+      auto d = net->Aggregate(l);
+      Sync(device);
+      const double t4 = Now();
+      if (r == 0) continue;
+      t_cells.push_back(t1 - t0);
+      t_srt.push_back(t2 - t1);
+      t_lrt.push_back(t3 - t2);
+      t_agg.push_back(t4 - t3);
+      t_total.push_back(t4 - t0);
+    }
+    const double total = Median(t_total);
+    const double per_cloud_ms = 1e3 * total / b;
+    const double achieved = gflop * b / total;
+    if (json) {
+      std::printf(
+          "{\"config\": \"%s\", \"device\": \"%s\", \"precision\": \"%s\", \"threads\": %d, "
+          "\"batch\": %d, \"repeats\": %d, \"clouds_per_s\": %.3f, \"ms_per_cloud\": %.3f, "
+          "\"ms_cells\": %.3f, \"ms_srt\": %.3f, \"ms_lrt\": %.3f, \"ms_aggregate\": %.3f, "
+          "\"gflop_per_cloud\": %.4f, \"gflops\": %.2f, \"peak_gflops\": %.2f, "
+          "\"peak_share\": %.4f}\n",
+          config->name.c_str(), dev_str.c_str(), precision.c_str(), torch::get_num_threads(), b,
+          repeats, b / total, per_cloud_ms, 1e3 * Median(t_cells) / b, 1e3 * Median(t_srt) / b,
+          1e3 * Median(t_lrt) / b, 1e3 * Median(t_agg) / b, gflop, achieved, peak,
+          achieved / peak);
+    } else {
+      std::printf("%6d %10.2f %10.2f %9.2f %9.2f %9.2f %9.2f %9.1f %6.1f%%\n", b, b / total,
+                  per_cloud_ms, 1e3 * Median(t_cells) / b, 1e3 * Median(t_srt) / b,
+                  1e3 * Median(t_lrt) / b, 1e3 * Median(t_agg) / b, achieved,
+                  100 * achieved / peak);
+    }
+    std::fflush(stdout);
+  }
+  return 0;
+}
+
+}  // namespace
+}  // namespace hitpr::model
+
+int main(int argc, char** argv) {
+  using namespace hitpr::model;
+  Args args;
+  std::string error;
+  if (!ParseArgs(argc, argv, {"--json", "--help"}, &args, &error)) return Usage(error);
+  if (args.command == "--help" || args.command == "help" || args.Has("--help")) return Usage("") && 0;
+  try {
+    if (args.command == "info") return Info(args);
+    if (args.command == "bench") return Bench(args);
+  } catch (const std::exception& e) {
+    std::cerr << "hitpr-model: " << e.what() << "\n";
+    return 1;
+  }
+  return Usage("unknown command '" + args.command + "'");
+}

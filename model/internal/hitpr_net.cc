@@ -1,0 +1,234 @@
+#include "model/internal/hitpr_net.h"
+
+#include <ATen/Parallel.h>
+
+#include <cmath>
+
+#include "model/cells.h"
+
+namespace hitpr::model::internal {
+
+namespace {
+
+// x [B, P, C], idx [B, M] (int64) -> [B, M, C], gathering along P per batch.
+torch::Tensor GatherRows(const torch::Tensor& x, const torch::Tensor& idx) {
+  const int64_t b = x.size(0), p = x.size(1), c = x.size(2);
+  auto offsets = torch::arange(b, idx.options()).mul_(p).view({b, 1});
+  auto flat = (idx.view({b, -1}) + offsets).view(-1);
+  auto sizes = idx.sizes().vec();
+  sizes.push_back(c);
+  return x.reshape({b * p, c}).index_select(0, flat).view(sizes);
+}
+
+}  // namespace
+
+LinearBnReluImpl::LinearBnReluImpl(int64_t in, int64_t out, bool bias) {
+  lin = register_module("lin", torch::nn::Linear(torch::nn::LinearOptions(in, out).bias(bias)));
+  bn = register_module("bn", torch::nn::BatchNorm1d(out));
+}
+
+torch::Tensor LinearBnReluImpl::forward(const torch::Tensor& x) {
+  auto y = lin->forward(x);
+  auto shape = y.sizes().vec();
+  y = bn->forward(y.reshape({-1, shape.back()}));
+  return torch::relu(y).view(shape);
+}
+
+ShortRangeImpl::ShortRangeImpl(const HiTPRConfig& c) : d_attn_(c.d_attn), k_(c.k) {
+  const int64_t e = c.d_embed, a = c.d_attn;
+  q = register_module("q", torch::nn::Linear(e, a));
+  k = register_module("k", torch::nn::Linear(e, a));
+  v = register_module("v", torch::nn::Linear(e, a));
+  delta1 = register_module("delta1", torch::nn::Linear(3, a));
+  delta2 = register_module("delta2", torch::nn::Linear(a, a));
+  attn1 = register_module("attn1", torch::nn::Linear(a, a));
+  attn2 = register_module("attn2", torch::nn::Linear(a, a));
+  norm = register_module("norm", torch::nn::LayerNorm(torch::nn::LayerNormOptions({a})));
+  out = register_module("out", torch::nn::Linear(a, c.d_short));
+}
+
+torch::Tensor ShortRangeImpl::forward(const torch::Tensor& points, const torch::Tensor& feats,
+                                      const torch::Tensor& centers,
+                                      const torch::Tensor& neighbors) {
+  if (!torch::GradMode::is_enabled() && !is_training()) {
+    return ForwardInference(points, feats, centers, neighbors);
+  }
+  // Eq. 2, written for autograd. K/V are projected once per point and gathered (equivalent
+  // to projecting each neighbour), and the first, linear delta layer splits into per-point
+  // terms: W (p_n - p_nk) + b = W p_n - W p_nk + b.
+  auto qc = q->forward(GatherRows(feats, centers));                 // [B, N, A]
+  auto kp = k->forward(feats), vp = v->forward(feats);              // [B, P, A]
+  auto kg = GatherRows(kp, neighbors), vg = GatherRows(vp, neighbors);  // [B, N, K, A]
+  auto wp = torch::matmul(points, delta1->weight.t());             // [B, P, A]
+  auto d1 = GatherRows(wp, centers).unsqueeze(2) - GatherRows(wp, neighbors) + delta1->bias;
+  auto delta = delta2->forward(torch::relu(d1));                    // [B, N, K, A]
+  auto logits = attn2->forward(torch::relu(attn1->forward(qc.unsqueeze(2) - kg + delta)));
+  auto weights = torch::softmax(norm->forward(logits), /*dim=*/2);  // over the K neighbours
+  auto s = (weights * (vg + delta)).sum(2);                         // [B, N, A]
+  return out->forward(s);
+}
+
+torch::Tensor ShortRangeImpl::ForwardInference(const torch::Tensor& points,
+                                               const torch::Tensor& feats,
+                                               const torch::Tensor& centers,
+                                               const torch::Tensor& neighbors) {
+  const int64_t b = points.size(0), p = points.size(1), n = centers.size(1), kk = k_;
+  const int64_t a = d_attn_;
+  // Per-point terms, flattened over the batch.
+  auto kp = k->forward(feats).reshape({b * p, a});
+  auto vp = v->forward(feats).reshape({b * p, a});
+  auto wp = torch::matmul(points, delta1->weight.t()).reshape({b * p, a});
+  auto offsets = torch::arange(b, centers.options()).mul_(p).view({b, 1});
+  auto cflat = (centers + offsets).view(-1);                         // [B N]
+  auto nflat = (neighbors.view({b, -1}) + offsets).view({b * n, kk});  // [B N, K]
+  auto qc = q->forward(feats.reshape({b * p, -1}).index_select(0, cflat));  // [B N, A]
+
+  // Chunks of cells: every per-pair buffer is [rows, A] with rows = chunk * K, allocated once
+  // and reused (fresh large tensors cost page faults on this hot path).
+  const int64_t total = b * n;
+  const int64_t chunk = std::max<int64_t>(1, std::min<int64_t>(total, 16384 / kk));
+  const int64_t rows = chunk * kk;
+  auto opts = points.options();
+  if (workspace_.size() != 5 || workspace_[0].size(0) != rows || workspace_[0].size(1) != a ||
+      workspace_[0].device() != points.device() || workspace_[0].dtype() != points.dtype()) {
+    workspace_.clear();
+    for (int i = 0; i < 5; ++i) workspace_.push_back(torch::empty({rows, a}, opts));
+  }
+  auto result = torch::empty({total, a}, opts);
+  auto w2t = delta2->weight.t(), a1t = attn1->weight.t(), a2t = attn2->weight.t();
+  for (int64_t start = 0; start < total; start += chunk) {
+    const int64_t m = std::min(chunk, total - start);
+    const int64_t r = m * kk;
+    auto nidx = nflat.narrow(0, start, m).reshape(-1);
+    auto cidx = cflat.narrow(0, start, m);
+    auto d1 = workspace_[0].narrow(0, 0, r);
+    auto delta = workspace_[1].narrow(0, 0, r);
+    auto t = workspace_[2].narrow(0, 0, r);
+    auto h = workspace_[3].narrow(0, 0, r);
+    auto g = workspace_[4].narrow(0, 0, r);
+    // delta = W2 relu(W1 p_n - W1 p_nk + b1) + b2
+    at::index_select_out(d1, wp, 0, nidx);
+    d1.view({m, kk, a}).neg_().add_(wp.index_select(0, cidx).unsqueeze(1)).add_(delta1->bias);
+    d1.relu_();
+    at::addmm_out(delta, delta2->bias, d1, w2t);
+    // t = q - k + delta
+    at::index_select_out(t, kp, 0, nidx);
+    t.view({m, kk, a}).neg_().add_(qc.narrow(0, start, m).unsqueeze(1)).add_(delta.view({m, kk, a}));
+    at::addmm_out(h, attn1->bias, t, a1t);
+    h.relu_();
+    at::addmm_out(g, attn2->bias, h, a2t);
+    auto weights = torch::softmax(
+        at::layer_norm(g, {a}, norm->weight, norm->bias, norm->options.eps()).view({m, kk, a}),
+        /*dim=*/1);
+    // (v + delta), reusing d1's buffer.
+    at::index_select_out(d1, vp, 0, nidx);
+    d1.add_(delta);
+    auto dst = result.narrow(0, start, m);
+    at::sum_out(dst, weights.mul_(d1.view({m, kk, a})), {1});
+  }
+  return out->forward(result).view({b, n, -1});
+}
+
+LongRangeBlockImpl::LongRangeBlockImpl(const HiTPRConfig& c)
+    : scale_(1.0 / std::sqrt(static_cast<double>(c.d_key))) {
+  q = register_module("q", torch::nn::Linear(torch::nn::LinearOptions(c.d_long, c.d_key).bias(false)));
+  k = register_module("k", torch::nn::Linear(torch::nn::LinearOptions(c.d_long, c.d_key).bias(false)));
+  v = register_module("v", torch::nn::Linear(c.d_long, c.d_value));
+  out = register_module("out", LinearBnRelu(c.d_value, c.d_value, /*bias=*/true));
+}
+
+torch::Tensor LongRangeBlockImpl::forward(const torch::Tensor& x) {
+  // Eq. 3-4: A = softmax(Q K^T / sqrt(D_k)) V across all cells of a cloud.
+  auto att = torch::softmax(torch::bmm(q->forward(x), k->forward(x).transpose(1, 2)) * scale_, -1);
+  auto a = torch::bmm(att, v->forward(x));
+  // Eq. 5: Lin + BN + ReLU, with a residual connection.
+  return x + out->forward(a);
+}
+
+HiTPRNetImpl::HiTPRNetImpl(const HiTPRConfig& c) : config_(c) {
+  embed1 = register_module("embed1", LinearBnRelu(3, c.d_embed, true));
+  embed2 = register_module("embed2", LinearBnRelu(c.d_embed, c.d_embed, true));
+  srt = register_module("srt", ShortRange(c));
+  lrt_in1 = register_module("lrt_in1", LinearBnRelu(c.d_short, c.d_long, false));
+  lrt_in2 = register_module("lrt_in2", LinearBnRelu(c.d_long, c.d_long, false));
+  for (int m = 0; m < c.num_long_blocks; ++m) {
+    blocks.push_back(register_module("lrt_block" + std::to_string(m), LongRangeBlock(c)));
+  }
+  aggregate = register_module("aggregate", LinearBnRelu(c.d_concat(), c.d_global, false));
+}
+
+torch::Tensor HiTPRNetImpl::Embed(const torch::Tensor& points) {
+  return embed2->forward(embed1->forward(points));
+}
+
+torch::Tensor HiTPRNetImpl::LongRange(const torch::Tensor& short_feats) {
+  auto x = lrt_in2->forward(lrt_in1->forward(short_feats));
+  std::vector<torch::Tensor> outs;
+  for (auto& block : blocks) {
+    x = block->forward(x);
+    outs.push_back(x);
+  }
+  return torch::cat(outs, /*dim=*/-1);  // Eq. 6: D_L = M * d_value
+}
+
+torch::Tensor HiTPRNetImpl::Aggregate(const torch::Tensor& long_feats) {
+  auto g = std::get<0>(aggregate->forward(long_feats).max(/*dim=*/1));
+  return torch::nn::functional::normalize(
+      g, torch::nn::functional::NormalizeFuncOptions().p(2).dim(1).eps(1e-12));
+}
+
+torch::Tensor HiTPRNetImpl::forward(const torch::Tensor& points, const torch::Tensor& centers,
+                                    const torch::Tensor& neighbors) {
+  auto feats = Embed(points);
+  auto s = srt->forward(points, feats, centers, neighbors);
+  return Aggregate(LongRange(s));
+}
+
+std::pair<torch::Tensor, torch::Tensor> ComputeCellsTensor(const torch::Tensor& points,
+                                                            int num_cells, int k) {
+  const int64_t b = points.size(0), p = points.size(1);
+  if (points.device().is_cpu()) {
+    auto pts = points.to(torch::kFloat32).contiguous();
+    auto centers = torch::empty({b, num_cells}, torch::kInt64);
+    auto neighbors = torch::empty({b, num_cells, k}, torch::kInt64);
+    const float* base = pts.data_ptr<float>();
+    int64_t* cptr = centers.data_ptr<int64_t>();
+    int64_t* nptr = neighbors.data_ptr<int64_t>();
+    at::parallel_for(0, b, 1, [&](int64_t begin, int64_t end) {
+      for (int64_t i = begin; i < end; ++i) {
+        Cells cells = ComputeCells(base + i * p * 3, static_cast<int>(p), num_cells, k);
+        std::copy(cells.centers.begin(), cells.centers.end(), cptr + i * num_cells);
+        std::copy(cells.neighbors.begin(), cells.neighbors.end(), nptr + i * num_cells * k);
+      }
+    });
+    return {centers, neighbors};
+  }
+  // CUDA: batched over the clouds, one step per centre for the whole batch.
+  torch::NoGradGuard no_grad;
+  auto pts = points.to(torch::kFloat32);
+  auto centroid = pts.mean(1, /*keepdim=*/true);
+  auto current = (pts - centroid).pow(2).sum(-1).argmax(1);  // [B]
+  auto min_d = torch::full({b, p}, std::numeric_limits<float>::infinity(), pts.options());
+  auto centers = torch::empty({b, num_cells}, torch::TensorOptions().dtype(torch::kInt64).device(pts.device()));
+  auto batch = torch::arange(b, centers.options());
+  for (int s = 0; s < num_cells; ++s) {
+    centers.select(1, s).copy_(current);
+    auto c = pts.index({batch, current}).unsqueeze(1);  // [B, 1, 3]
+    torch::minimum_out(min_d, min_d, (pts - c).pow(2).sum(-1));
+    current = min_d.argmax(1);
+  }
+  auto cpts = GatherRows(pts, centers);  // [B, N, 3]
+  // Exact squared differences (not |a|^2 + |b|^2 - 2ab, whose cancellation could put another
+  // point before the centre itself), in chunks of cells to bound memory.
+  std::vector<torch::Tensor> parts;
+  const int64_t chunk = std::max<int64_t>(1, (1 << 24) / std::max<int64_t>(1, b * p * 3));
+  for (int64_t s = 0; s < num_cells; s += chunk) {
+    const int64_t m = std::min<int64_t>(chunk, num_cells - s);
+    auto d = (cpts.narrow(1, s, m).unsqueeze(2) - pts.unsqueeze(1)).pow(2).sum(-1);  // [B, m, P]
+    auto idx = std::get<1>(d.topk(k + 1, /*dim=*/-1, /*largest=*/false, /*sorted=*/true));
+    parts.push_back(idx.narrow(2, 1, k));
+  }
+  return {centers, torch::cat(parts, 1)};
+}
+
+}  // namespace hitpr::model::internal

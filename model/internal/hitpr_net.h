@@ -1,0 +1,101 @@
+#pragma once
+
+// The HiTPR network in LibTorch (Hou et al., ICRA 2022). Internal to model/: only model/
+// sources include this header (it pulls in <torch/torch.h>). Every layout choice the paper
+// leaves open is listed in model/README.md with the equation it implements.
+//
+// Shapes: B clouds, P = config.num_points points, N = P / tau cells, K neighbours per cell.
+
+#include <torch/torch.h>
+
+#include <vector>
+
+#include "model/config.h"
+
+namespace hitpr::model::internal {
+
+// Linear over the last dimension followed by BatchNorm1d over the channels and ReLU.
+class LinearBnReluImpl : public torch::nn::Module {
+ public:
+  LinearBnReluImpl(int64_t in, int64_t out, bool bias);
+  torch::Tensor forward(const torch::Tensor& x);  // [..., in] -> [..., out]
+
+  torch::nn::Linear lin{nullptr};
+  torch::nn::BatchNorm1d bn{nullptr};
+};
+TORCH_MODULE(LinearBnRelu);
+
+// Short-range transformer (Eq. 2), vector attention over the K neighbours of each cell.
+class ShortRangeImpl : public torch::nn::Module {
+ public:
+  explicit ShortRangeImpl(const HiTPRConfig& c);
+  // points [B, P, 3], feats [B, P, E], centers [B, N], neighbors [B, N, K] (int64)
+  // -> [B, N, D_S]. Under InferenceMode / NoGrad it takes a chunked, buffer-reusing path
+  // that computes the same values.
+  torch::Tensor forward(const torch::Tensor& points, const torch::Tensor& feats,
+                        const torch::Tensor& centers, const torch::Tensor& neighbors);
+
+  torch::nn::Linear q{nullptr}, k{nullptr}, v{nullptr};
+  torch::nn::Linear delta1{nullptr}, delta2{nullptr};
+  torch::nn::Linear attn1{nullptr}, attn2{nullptr};
+  torch::nn::LayerNorm norm{nullptr};
+  torch::nn::Linear out{nullptr};
+
+ private:
+  torch::Tensor ForwardInference(const torch::Tensor& points, const torch::Tensor& feats,
+                                 const torch::Tensor& centers, const torch::Tensor& neighbors);
+  int d_attn_, k_;
+  std::vector<torch::Tensor> workspace_;  // reused across chunks and calls (single owner)
+};
+TORCH_MODULE(ShortRange);
+
+// One long-range block (Eq. 3-5): scaled dot-product attention across cells, then
+// Lin + BN + ReLU, added to the block input.
+class LongRangeBlockImpl : public torch::nn::Module {
+ public:
+  explicit LongRangeBlockImpl(const HiTPRConfig& c);
+  torch::Tensor forward(const torch::Tensor& x);  // [B, N, d_long] -> same
+
+  torch::nn::Linear q{nullptr}, k{nullptr}, v{nullptr};
+  LinearBnRelu out{nullptr};
+
+ private:
+  double scale_;
+};
+TORCH_MODULE(LongRangeBlock);
+
+class HiTPRNetImpl : public torch::nn::Module {
+ public:
+  explicit HiTPRNetImpl(const HiTPRConfig& config);
+
+  // points [B, P, 3] float; centers [B, N], neighbors [B, N, K] int64 (from Cells or
+  // ComputeCellsTensor) -> [B, D_G] unit-norm descriptors.
+  torch::Tensor forward(const torch::Tensor& points, const torch::Tensor& centers,
+                        const torch::Tensor& neighbors);
+
+  // The stages, for benchmarks: Embed -> ShortRange -> LongRange -> Aggregate.
+  torch::Tensor Embed(const torch::Tensor& points);           // [B, P, E]
+  torch::Tensor LongRange(const torch::Tensor& short_feats);  // [B, N, D_L]
+  torch::Tensor Aggregate(const torch::Tensor& long_feats);   // [B, D_G], unit norm
+
+  const HiTPRConfig& config() const { return config_; }
+
+  LinearBnRelu embed1{nullptr}, embed2{nullptr};
+  ShortRange srt{nullptr};
+  LinearBnRelu lrt_in1{nullptr}, lrt_in2{nullptr};
+  std::vector<LongRangeBlock> blocks;
+  LinearBnRelu aggregate{nullptr};
+
+ private:
+  HiTPRConfig config_;
+};
+TORCH_MODULE(HiTPRNet);
+
+// Cell generation for a batch: points [B, P, 3] -> (centers [B, N], neighbors [B, N, K])
+// int64 on the points' device. CPU: the tight C++ implementation of model/cells.h, parallel
+// over the batch. CUDA: batched FPS (one arg-max per step for the whole batch) and exact
+// squared distances + topk for the kNN.
+std::pair<torch::Tensor, torch::Tensor> ComputeCellsTensor(const torch::Tensor& points,
+                                                            int num_cells, int k);
+
+}  // namespace hitpr::model::internal

@@ -1,0 +1,62 @@
+#include "model/config.h"
+
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
+namespace hitpr::model {
+namespace {
+
+using ::testing::HasSubstr;
+
+TEST(ConfigTest, PaperParameterCountWithinOnePercentOfPaper) {
+  auto paper = NamedConfig("paper");
+  ASSERT_TRUE(paper.ok());
+  const double p = static_cast<double>(CountParameters(*paper));
+  EXPECT_NEAR(p, 2.72e6, 0.01 * 2.72e6);
+  EXPECT_EQ(paper->num_cells(), 1024);
+  EXPECT_EQ(paper->d_concat(), 1024);
+}
+
+TEST(ConfigTest, FlopCountAgreesWithHandCount) {
+  // By hand for paper: 29.4 G multiply-adds, 25.8 G of them in the two 512-wide per-pair MLPs
+  // (delta's second layer and the two attention layers: 3 * 512^2 * 1024 cells * 32 pairs).
+  const FlopCount f = CountFlops(*NamedConfig("paper"));
+  EXPECT_NEAR(f.srt_pairwise, 3.0 * 512 * 512 * 1024 * 32, 1);
+  EXPECT_NEAR(f.total_macs() / 1e9, 29.4, 0.3);
+  // tau 8 halves the cells: pairwise work halves, LRT attention quarters.
+  const FlopCount s8 = CountFlops(*NamedConfig("paper-s8"));
+  EXPECT_NEAR(s8.srt_pairwise * 2, f.srt_pairwise, 1);
+}
+
+TEST(ConfigTest, JsonRoundTripAndStrictParsing) {
+  for (const char* name : {"paper", "paper-s8", "lite", "tiny"}) {
+    auto c = NamedConfig(name);
+    ASSERT_TRUE(c.ok());
+    auto back = HiTPRConfig::FromJson(c->ToJson());
+    ASSERT_TRUE(back.ok()) << back.status();
+    EXPECT_EQ(*back, *c);
+  }
+  std::string json = NamedConfig("tiny")->ToJson();
+  std::string unknown = json.substr(0, json.size() - 1) + ", \"dropout\": 1}";
+  EXPECT_THAT(std::string(HiTPRConfig::FromJson(unknown).status().message()),
+              HasSubstr("unknown field 'dropout'"));
+  EXPECT_THAT(std::string(HiTPRConfig::FromJson("{\"name\": \"x\"}").status().message()),
+              HasSubstr("missing field"));
+  EXPECT_FALSE(HiTPRConfig::FromJson("not json").ok());
+  EXPECT_FALSE(NamedConfig("huge").ok());
+}
+
+TEST(ConfigTest, ValidateRejectsInconsistentShapes) {
+  HiTPRConfig c = *NamedConfig("tiny");
+  c.tau = 7;  // 256 is not divisible by 7
+  EXPECT_THAT(std::string(c.Validate().message()), HasSubstr("not divisible"));
+  c = *NamedConfig("tiny");
+  c.d_value = 8;
+  EXPECT_FALSE(c.Validate().ok());
+  c = *NamedConfig("tiny");
+  c.k = 0;
+  EXPECT_FALSE(c.Validate().ok());
+}
+
+}  // namespace
+}  // namespace hitpr::model

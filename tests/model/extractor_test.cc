@@ -1,0 +1,134 @@
+#include "model/descriptor_extractor.h"
+
+#include <cmath>
+#include <random>
+
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+#include <torch/cuda.h>
+
+namespace hitpr::model {
+namespace {
+
+using ::testing::HasSubstr;
+
+std::unique_ptr<DescriptorExtractor> Tiny(uint64_t seed = 1, int max_batch = 16) {
+  DescriptorExtractorOptions o;
+  o.config = "tiny";
+  o.seed = seed;
+  o.device = "cpu";
+  o.threads = 2;
+  o.max_batch = max_batch;
+  auto e = DescriptorExtractor::Create(o);
+  EXPECT_TRUE(e.ok()) << e.status();
+  return std::move(e).value();
+}
+
+PointCloud RandomCloud(int n, uint64_t seed) {
+  std::mt19937_64 rng(seed);
+  std::uniform_real_distribution<float> u(-1.f, 1.f);
+  PointCloud c;
+  for (int i = 0; i < n; ++i) c.Add(u(rng), u(rng), 0.3f * u(rng));
+  return c;
+}
+
+float MaxDiff(const float* a, const float* b, int n) {
+  float m = 0;
+  for (int i = 0; i < n; ++i) m = std::max(m, std::fabs(a[i] - b[i]));
+  return m;
+}
+
+TEST(ExtractorTest, ShapeAndUnitNorm) {
+  auto e = Tiny();
+  std::vector<PointCloud> clouds = {RandomCloud(256, 1), RandomCloud(256, 2), RandomCloud(256, 3)};
+  auto d = e->Extract(clouds);
+  ASSERT_TRUE(d.ok()) << d.status();
+  EXPECT_EQ(d->count, 3);
+  EXPECT_EQ(d->dim, 64);
+  for (int i = 0; i < 3; ++i) {
+    double n = 0;
+    for (int j = 0; j < 64; ++j) n += d->row(i)[j] * d->row(i)[j];
+    EXPECT_NEAR(n, 1.0, 1e-5);
+  }
+  EXPECT_GT(MaxDiff(d->row(0), d->row(1), 64), 1e-3f);  // different clouds differ
+  EXPECT_EQ(e->device(), "cpu");
+  EXPECT_THAT(e->model_version(), ::testing::StartsWith("tiny-"));
+}
+
+TEST(ExtractorTest, InvariantToPointOrder) {
+  auto e = Tiny();
+  PointCloud c = RandomCloud(256, 4);
+  std::vector<std::size_t> perm(256);
+  for (std::size_t i = 0; i < perm.size(); ++i) perm[i] = i;
+  std::shuffle(perm.begin(), perm.end(), std::mt19937_64(5));
+  PointCloud s;
+  for (std::size_t i : perm) s.AddFrom(c, i);
+  auto a = e->Extract({&c, 1});
+  auto b = e->Extract({&s, 1});
+  ASSERT_TRUE(a.ok() && b.ok());
+  EXPECT_LT(MaxDiff(a->row(0), b->row(0), 64), 1e-5f);
+}
+
+TEST(ExtractorTest, AloneEqualsInsideABatchOfEight) {
+  auto e = Tiny(1, 3);  // batches of 3: the 8 clouds span three forward passes
+  std::vector<PointCloud> clouds;
+  for (int i = 0; i < 8; ++i) clouds.push_back(RandomCloud(256, 10 + i));
+  auto all = e->Extract(clouds);
+  ASSERT_TRUE(all.ok());
+  for (int i : {0, 4, 7}) {
+    auto one = e->Extract({&clouds[i], 1});
+    ASSERT_TRUE(one.ok());
+    EXPECT_LT(MaxDiff(one->row(0), all->row(i), 64), 1e-5f) << i;
+  }
+}
+
+TEST(ExtractorTest, DeterministicAcrossRunsAndInstances) {
+  PointCloud c = RandomCloud(256, 20);
+  auto a = Tiny(7)->Extract({&c, 1});
+  auto b = Tiny(7)->Extract({&c, 1});
+  auto other = Tiny(8)->Extract({&c, 1});
+  ASSERT_TRUE(a.ok() && b.ok() && other.ok());
+  EXPECT_EQ(a->values, b->values);
+  EXPECT_NE(a->values, other->values);
+}
+
+TEST(ExtractorTest, BadInputIsAStatusNotACrash) {
+  auto e = Tiny();
+  PointCloud few = RandomCloud(100, 1);
+  auto r = e->Extract({&few, 1});
+  EXPECT_EQ(r.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(std::string(r.status().message()),
+              HasSubstr("cloud 0 has 100 points; the model takes exactly 256"));
+  PointCloud nan = RandomCloud(256, 1);
+  nan.mutable_xyz()[10] = std::nanf("");
+  EXPECT_THAT(std::string(e->Extract({&nan, 1}).status().message()), HasSubstr("point 3"));
+  EXPECT_EQ(e->Extract({}).value().count, 0);
+}
+
+TEST(ExtractorTest, OptionErrors) {
+  DescriptorExtractorOptions o;
+  o.config = "tiny";
+  o.device = "cuda:0";
+  if (!torch::cuda::is_available()) {
+    EXPECT_EQ(DescriptorExtractor::Create(o).status().code(),
+              absl::StatusCode::kFailedPrecondition);
+  }
+  o.device = "gpu";
+  EXPECT_EQ(DescriptorExtractor::Create(o).status().code(), absl::StatusCode::kInvalidArgument);
+  o.device = "cpu";
+  o.precision = "bf16";
+  EXPECT_THAT(std::string(DescriptorExtractor::Create(o).status().message()),
+              HasSubstr("needs a CUDA device"));
+  o.precision = "fp32";
+  o.max_batch = 0;
+  EXPECT_FALSE(DescriptorExtractor::Create(o).ok());
+  o.max_batch = 4;
+  o.checkpoint = "/nonexistent/model.pt";
+  EXPECT_EQ(DescriptorExtractor::Create(o).status().code(), absl::StatusCode::kNotFound);
+  o.checkpoint = "";
+  o.config = "nope";
+  EXPECT_FALSE(DescriptorExtractor::Create(o).ok());
+}
+
+}  // namespace
+}  // namespace hitpr::model

@@ -1,0 +1,159 @@
+#include "model/internal/hitpr_net.h"
+
+#include <filesystem>
+
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
+#include "model/internal/checkpoint.h"
+#include "absl/strings/str_replace.h"
+#include "common/strings.h"
+#include "tests/test_support.h"
+
+namespace hitpr::model::internal {
+namespace {
+
+using ::testing::HasSubstr;
+
+HiTPRConfig Tiny() { return *NamedConfig("tiny"); }
+
+torch::Tensor RandomPoints(int64_t b, int64_t p, uint64_t seed) {
+  torch::manual_seed(seed);
+  return torch::rand({b, p, 3}) * 2 - 1;
+}
+
+torch::Tensor Describe(HiTPRNet& net, const torch::Tensor& pts) {
+  auto [c, n] = ComputeCellsTensor(pts, net->config().num_cells(), net->config().k);
+  return net->forward(pts, c, n);
+}
+
+TEST(NetTest, ModuleParameterCountEqualsAnalyticCount) {
+  for (const char* name : {"paper", "paper-s8", "lite", "tiny"}) {
+    HiTPRConfig c = *NamedConfig(name);
+    HiTPRNet net(c);
+    int64_t n = 0;
+    for (const auto& p : net->parameters()) n += p.numel();
+    EXPECT_EQ(n, CountParameters(c)) << name;
+  }
+}
+
+TEST(NetTest, InferencePathEqualsAutogradPath) {
+  torch::manual_seed(3);
+  HiTPRNet net(Tiny());
+  net->eval();
+  auto pts = RandomPoints(3, 256, 4);
+  torch::Tensor reference, fast;
+  reference = Describe(net, pts);  // grad mode on: the autograd formulation
+  {
+    c10::InferenceMode guard;
+    fast = Describe(net, pts);     // chunked, buffer-reusing formulation
+  }
+  EXPECT_TRUE(reference.requires_grad());
+  EXPECT_LT((reference.detach() - fast).abs().max().item<float>(), 1e-5);
+  EXPECT_EQ(fast.sizes(), (std::vector<int64_t>{3, 64}));
+  auto norms = fast.norm(2, 1);
+  EXPECT_LT((norms - 1).abs().max().item<float>(), 1e-5);
+}
+
+// Lazy triplet loss on unit descriptors (the training tool has the full quadruplet loss).
+torch::Tensor Triplet(const torch::Tensor& d, double margin) {
+  auto q = d[0], pos = d[1], neg = d[2];
+  return torch::relu(margin + (q - pos).pow(2).sum() - (q - neg).pow(2).sum());
+}
+
+TEST(NetTest, OptimiserStepsReduceATripletLossAndGradientsReachEveryBlock) {
+  torch::manual_seed(5);
+  HiTPRNet net(Tiny());
+  net->train();
+  // Query and positive: the same cloud with jitter; negative: another cloud.
+  auto base = RandomPoints(1, 256, 6);
+  auto other = RandomPoints(1, 256, 7);
+  auto batch = torch::cat({base, base + 0.01 * torch::randn_like(base), other}, 0);
+  auto [c, n] = ComputeCellsTensor(batch, net->config().num_cells(), net->config().k);
+  torch::optim::Adam opt(net->parameters(), torch::optim::AdamOptions(1e-3));
+  float first = 0, last = 0;
+  for (int step = 0; step < 15; ++step) {
+    opt.zero_grad();
+    auto loss = Triplet(net->forward(batch, c, n), 0.5);
+    if (step == 0) {
+      first = loss.item<float>();
+      loss.backward();
+      for (const auto& p : net->named_parameters()) {
+        ASSERT_TRUE(p.value().grad().defined()) << p.key();
+        EXPECT_GT(p.value().grad().abs().sum().item<float>(), 0.f) << "no gradient at " << p.key();
+      }
+    } else {
+      loss.backward();
+    }
+    opt.step();
+    last = loss.item<float>();
+  }
+  EXPECT_GT(first, 0.f);
+  EXPECT_LT(last, 0.5f * first);
+}
+
+TEST(CheckpointTest, RoundTripKeepsDescriptorsAndVersion) {
+  const std::string dir = hitpr::testing::TempDir("ckpt");
+  torch::manual_seed(8);
+  HiTPRNet net(Tiny());
+  net->eval();
+  const std::string path = dir + "/tiny.pt";
+  ASSERT_TRUE(SaveCheckpoint(net, path, {{"step", "12"}}).ok());
+  auto loaded = LoadCheckpoint(path);
+  ASSERT_TRUE(loaded.ok()) << loaded.status();
+  EXPECT_EQ(loaded->config, Tiny());
+  EXPECT_EQ(loaded->version, ModelVersion(net));
+  EXPECT_THAT(loaded->version, ::testing::StartsWith("tiny-"));
+  EXPECT_EQ(loaded->extra.at("step"), "12");
+  loaded->net->eval();
+  auto pts = RandomPoints(2, 256, 9);
+  c10::InferenceMode guard;
+  EXPECT_TRUE(torch::equal(Describe(net, pts), Describe(loaded->net, pts)));
+  // Another network has another version.
+  HiTPRNet other(Tiny());
+  EXPECT_NE(ModelVersion(other), ModelVersion(net));
+}
+
+TEST(CheckpointTest, MismatchesNameTheFirstBadKey) {
+  const std::string dir = hitpr::testing::TempDir("ckpt_bad");
+  HiTPRConfig c = Tiny();
+  HiTPRNet net(c);
+  ASSERT_TRUE(SaveCheckpoint(net, dir + "/ok.pt").ok());
+  HiTPRConfig lite = *NamedConfig("lite");
+  auto wrong = LoadCheckpoint(dir + "/ok.pt", &lite);
+  EXPECT_EQ(wrong.status().code(), absl::StatusCode::kFailedPrecondition);
+
+  // Archives written by hand: the configuration says tiny, the tensors disagree.
+  auto write = [&](const std::string& path, const std::string& skip, const std::string& reshape,
+                   bool extra) {
+    torch::serialize::OutputArchive a;
+    a.write("hitpr__config", c10::IValue(c.ToJson()));
+    for (const auto& p : net->named_parameters()) {
+      if (p.key() == skip) continue;
+      auto t = p.value().detach();
+      if (p.key() == reshape) t = torch::zeros({3, 3});
+      a.write(absl::StrReplaceAll(p.key(), {{".", "__"}}), t);
+    }
+    for (const auto& b : net->named_buffers()) {
+      a.write(absl::StrReplaceAll(b.key(), {{".", "__"}}), b.value().to(torch::kFloat32), true);
+    }
+    if (extra) a.write("mystery", torch::zeros({1}));
+    a.save_to(path);
+  };
+  write(dir + "/missing.pt", "srt.attn1.weight", "", false);
+  EXPECT_THAT(std::string(LoadCheckpoint(dir + "/missing.pt").status().message()),
+              HasSubstr("missing key 'srt.attn1.weight'"));
+  write(dir + "/shape.pt", "", "srt.q.weight", false);
+  EXPECT_THAT(std::string(LoadCheckpoint(dir + "/shape.pt").status().message()),
+              HasSubstr("key 'srt.q.weight' has shape [3, 3]; configuration 'tiny' needs [32, 16]"));
+  write(dir + "/extra.pt", "", "", true);
+  EXPECT_THAT(std::string(LoadCheckpoint(dir + "/extra.pt").status().message()),
+              HasSubstr("unexpected key 'mystery'"));
+  ASSERT_TRUE(hitpr::WriteStringToFile(dir + "/junk.pt", "garbage").ok());
+  EXPECT_THAT(std::string(LoadCheckpoint(dir + "/junk.pt").status().message()),
+              HasSubstr("not a readable LibTorch archive"));
+  EXPECT_EQ(LoadCheckpoint(dir + "/none.pt").status().code(), absl::StatusCode::kNotFound);
+}
+
+}  // namespace
+}  // namespace hitpr::model::internal
