@@ -1,5 +1,6 @@
 add_library(hitpr_common
   point_cloud.cc
+  runtime.cc
   strings.cc
 )
 target_include_directories(hitpr_common PUBLIC ${PROJECT_SOURCE_DIR})

@@ -23,37 +23,45 @@ inline float Dist2(const float* p, const float* q) {
 
 std::vector<int32_t> FarthestPointSampling(const float* xyz, int n, int m) {
   std::vector<int32_t> centers(m);
-  // Start: the point farthest from the centroid.
+  // Structure of arrays so that the distance update and the max reduction vectorise.
+  std::vector<float> xs(n), ys(n), zs(n);
   double c[3] = {0, 0, 0};
-  for (int i = 0; i < n; ++i)
+  for (int i = 0; i < n; ++i) {
+    xs[i] = xyz[3 * i];
+    ys[i] = xyz[3 * i + 1];
+    zs[i] = xyz[3 * i + 2];
     for (int a = 0; a < 3; ++a) c[a] += xyz[3 * i + a];
+  }
   const float cf[3] = {static_cast<float>(c[0] / n), static_cast<float>(c[1] / n),
                        static_cast<float>(c[2] / n)};
-  int first = 0;
-  float best = -1;
-  for (int i = 0; i < n; ++i) {
-    const float d = Dist2(xyz + 3 * i, cf);
-    if (d > best || (d == best && CoordLess(xyz + 3 * i, xyz + 3 * first))) {
-      best = d;
-      first = i;
+  std::vector<float> min_d(n);
+  for (int i = 0; i < n; ++i) min_d[i] = Dist2(xyz + 3 * i, cf);
+  // The arg-max with coordinate tie-break: the max value first (vectorised), then the
+  // coordinate-smallest point holding it.
+  auto argmax = [&]() {
+    float best = min_d[0];
+    for (int i = 1; i < n; ++i) best = min_d[i] > best ? min_d[i] : best;
+    int pick = -1;
+    for (int i = 0; i < n; ++i) {
+      if (min_d[i] == best && (pick < 0 || CoordLess(xyz + 3 * i, xyz + 3 * pick))) pick = i;
     }
-  }
-  std::vector<float> min_d(n, std::numeric_limits<float>::infinity());
-  int current = first;
+    return pick;
+  };
+  int current = argmax();  // the start: the point farthest from the centroid
+  std::fill(min_d.begin(), min_d.end(), std::numeric_limits<float>::infinity());
   for (int s = 0; s < m; ++s) {
     centers[s] = current;
-    const float* p = xyz + 3 * current;
-    int next = 0;
-    float far = -1;
+    const float px = xs[current], py = ys[current], pz = zs[current];
+    float* md = min_d.data();
+    const float* X = xs.data();
+    const float* Y = ys.data();
+    const float* Z = zs.data();
     for (int i = 0; i < n; ++i) {
-      const float d = std::min(min_d[i], Dist2(xyz + 3 * i, p));
-      min_d[i] = d;
-      if (d > far || (d == far && CoordLess(xyz + 3 * i, xyz + 3 * next))) {
-        far = d;
-        next = i;
-      }
+      const float dx = X[i] - px, dy = Y[i] - py, dz = Z[i] - pz;
+      const float d = dx * dx + dy * dy + dz * dz;
+      md[i] = d < md[i] ? d : md[i];
     }
-    current = next;
+    current = argmax();
   }
   return centers;
 }
@@ -67,21 +75,49 @@ Cells ComputeCells(const float* xyz, int n, int num_cells, int k) {
   cells.k = k;
   cells.centers = FarthestPointSampling(xyz, n, num_cells);
   cells.neighbors.resize(static_cast<std::size_t>(num_cells) * k);
-  std::vector<float> d(n);
-  std::vector<int32_t> idx(n);
-  for (int c = 0; c < num_cells; ++c) {
-    const float* p = xyz + 3 * cells.centers[c];
-    for (int i = 0; i < n; ++i) d[i] = Dist2(xyz + 3 * i, p);
-    std::iota(idx.begin(), idx.end(), 0);
-    auto less = [&](int32_t a, int32_t b) {
-      if (d[a] != d[b]) return d[a] < d[b];
-      return CoordLess(xyz + 3 * a, xyz + 3 * b);
-    };
-    // The k + 1 nearest include the centre itself (distance 0); it is dropped, the rest sorted.
-    std::nth_element(idx.begin(), idx.begin() + k, idx.end(), less);
-    std::sort(idx.begin(), idx.begin() + k + 1, less);
-    std::copy(idx.begin() + 1, idx.begin() + k + 1,
-              cells.neighbors.begin() + static_cast<std::ptrdiff_t>(c) * k);
+  // kNN per centre: one pass over vectorised squared distances keeping the k + 1 best in a
+  // max-heap (most points are rejected by one comparison with its top); the coordinate
+  // tie-break orders equal distances. Parallel over centres (a nested region inside a
+  // parallel batch loop runs serially).
+  std::vector<float> xs(n), ys(n), zs(n);
+  for (int i = 0; i < n; ++i) {
+    xs[i] = xyz[3 * i];
+    ys[i] = xyz[3 * i + 1];
+    zs[i] = xyz[3 * i + 2];
+  }
+#pragma omp parallel
+  {
+    std::vector<float> d(n);
+    std::vector<int32_t> heap;
+    heap.reserve(k + 1);
+#pragma omp for schedule(static)
+    for (int c = 0; c < num_cells; ++c) {
+      const int32_t ci = cells.centers[c];
+      const float px = xs[ci], py = ys[ci], pz = zs[ci];
+      for (int i = 0; i < n; ++i) {
+        const float dx = xs[i] - px, dy = ys[i] - py, dz = zs[i] - pz;
+        d[i] = dx * dx + dy * dy + dz * dz;
+      }
+      auto less = [&](int32_t a, int32_t b) {
+        if (d[a] != d[b]) return d[a] < d[b];
+        return CoordLess(xyz + 3 * a, xyz + 3 * b);
+      };
+      heap.clear();
+      for (int i = 0; i <= k; ++i) heap.push_back(i);
+      std::make_heap(heap.begin(), heap.end(), less);
+      for (int i = k + 1; i < n; ++i) {
+        if (d[i] > d[heap.front()]) continue;  // the common case: not among the k + 1 best
+        if (less(i, heap.front())) {
+          std::pop_heap(heap.begin(), heap.end(), less);
+          heap.back() = i;
+          std::push_heap(heap.begin(), heap.end(), less);
+        }
+      }
+      std::sort_heap(heap.begin(), heap.end(), less);
+      // The k + 1 nearest include the centre itself (distance 0); it is dropped.
+      std::copy(heap.begin() + 1, heap.end(),
+                cells.neighbors.begin() + static_cast<std::ptrdiff_t>(c) * k);
+    }
   }
   return cells;
 }

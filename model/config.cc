@@ -6,6 +6,7 @@
 
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_split.h"
 
 namespace hitpr::model {
 
@@ -169,6 +170,30 @@ absl::StatusOr<HiTPRConfig> NamedConfig(absl::string_view name) {
   }
   return absl::InvalidArgumentError(
       absl::StrCat("model config '", name, "' is unknown; expected paper, paper-s8, lite or tiny"));
+}
+
+absl::StatusOr<HiTPRConfig> ApplyOverrides(HiTPRConfig config, absl::string_view overrides) {
+  if (overrides.empty()) return config;
+  for (absl::string_view item : absl::StrSplit(overrides, ',', absl::SkipEmpty())) {
+    std::vector<absl::string_view> kv = absl::StrSplit(item, absl::MaxSplits('=', 1));
+    bool found = false;
+    for (const auto& [key, field] : IntFields()) {
+      if (kv.size() == 2 && kv[0] == key) {
+        if (!absl::SimpleAtoi(kv[1], &(config.*field))) {
+          return absl::InvalidArgumentError(
+              absl::StrCat("config override '", item, "': expected an integer value"));
+        }
+        found = true;
+      }
+    }
+    if (!found) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "config override '", item, "': expected key=value with a key of ", HiTPRConfig().ToJson()));
+    }
+  }
+  config.name = absl::StrCat(config.name, "+", overrides);
+  if (auto s = config.Validate(); !s.ok()) return s;
+  return config;
 }
 
 int64_t CountParameters(const HiTPRConfig& c) {

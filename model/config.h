@@ -42,6 +42,10 @@ struct HiTPRConfig {
 // (the CPU configuration chosen by measurement, see model/README.md), "tiny" (for tests).
 absl::StatusOr<HiTPRConfig> NamedConfig(absl::string_view name);
 
+// Applies "key=value,key=value" overrides (the JSON field names, e.g. "tau=8,k=16") to a
+// configuration and validates the result; the name gets a "+overrides" suffix.
+absl::StatusOr<HiTPRConfig> ApplyOverrides(HiTPRConfig config, absl::string_view overrides);
+
 // Trainable parameters of the network for `config` (weights, biases, norm affine terms),
 // counted from the layer shapes; equals the LibTorch module's count (a test checks it).
 int64_t CountParameters(const HiTPRConfig& config);

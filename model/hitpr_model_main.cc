@@ -18,6 +18,7 @@
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_split.h"
+#include "common/runtime.h"
 #include "model/config.h"
 #include "model/descriptor_extractor.h"
 #include "model/internal/hitpr_net.h"
@@ -40,6 +41,7 @@ struct Args {
 
 constexpr const char* kUsage =
     "usage: hitpr-model <command> [options]\n"
+    "  (every command takes --set key=value,... to override configuration fields)\n"
     "  info  --config C                 parameters and GFLOP per cloud of a configuration\n"
     "  bench --config C [--device auto|cpu|cuda:N] [--batch 1,4,16] [--repeats 5]\n"
     "        [--threads T] [--precision fp32|bf16|fp16] [--json]\n"
@@ -82,8 +84,14 @@ bool ParseArgs(int argc, char** argv, const std::vector<std::string>& bool_flags
   return true;
 }
 
-int Info(const Args& args) {
+absl::StatusOr<HiTPRConfig> ConfigFromArgs(const Args& args) {
   auto config = NamedConfig(args.Get("config", "paper"));
+  if (!config.ok()) return config.status();
+  return ApplyOverrides(*config, args.Get("set", ""));
+}
+
+int Info(const Args& args) {
+  auto config = ConfigFromArgs(args);
   if (!config.ok()) return Usage(std::string(config.status().message()));
   torch::manual_seed(1);
   internal::HiTPRNet net(*config);
@@ -131,7 +139,7 @@ double MeasurePeak(const torch::Device& device, torch::Dtype dtype) {
 }
 
 int Bench(const Args& args) {
-  auto config = NamedConfig(args.Get("config", "paper"));
+  auto config = ConfigFromArgs(args);
   if (!config.ok()) return Usage(std::string(config.status().message()));
   std::vector<int> batches;
   for (absl::string_view s : absl::StrSplit(args.Get("batch", "1,4,16"), ',')) {
@@ -153,7 +161,7 @@ int Bench(const Args& args) {
   const std::string precision = args.Get("precision", "fp32");
   // Reuse the facade's validation of device and precision.
   DescriptorExtractorOptions options;
-  options.config = config->name;
+  options.config = "tiny";  // validation only; the benchmarked network is built below
   options.device = device_name;
   options.precision = precision;
   options.threads = threads;
@@ -195,14 +203,21 @@ int Bench(const Args& args) {
       auto [centers, neighbors] = internal::ComputeCellsTensor(pts, config->num_cells(), config->k);
       Sync(device);
       const double t1 = Now();
+      // The network's forward runs CPU batches one cloud at a time; so do the stages here.
+      const int64_t step = device.is_cpu() ? 1 : b;
+      std::vector<torch::Tensor> s(b), l(b);
       auto x = pts.to(dtype);
-      auto s = net->srt->forward(x, net->Embed(x), centers, neighbors);
+      for (int64_t i = 0; i < b; i += step) {
+        auto xi = x.narrow(0, i, step);
+        s[i] = net->srt->forward(xi, net->Embed(xi), centers.narrow(0, i, step),
+                                 neighbors.narrow(0, i, step));
+      }
       Sync(device);
       const double t2 = Now();
-      auto l = net->LongRange(s);
+      for (int64_t i = 0; i < b; i += step) l[i] = net->LongRange(s[i]);
       Sync(device);
       const double t3 = Now();
-      auto d = net->Aggregate(l);
+      for (int64_t i = 0; i < b; i += step) net->Aggregate(l[i]);
       Sync(device);
       const double t4 = Now();
       if (r == 0) continue;
@@ -241,6 +256,7 @@ int Bench(const Args& args) {
 }  // namespace hitpr::model
 
 int main(int argc, char** argv) {
+  hitpr::EnsurePassiveOpenMpWait(argv);
   using namespace hitpr::model;
   Args args;
   std::string error;

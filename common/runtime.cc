@@ -1,0 +1,16 @@
+#include "common/runtime.h"
+
+#include <unistd.h>
+
+#include <cstdlib>
+
+namespace hitpr {
+
+void EnsurePassiveOpenMpWait(char** argv) {
+  if (std::getenv("OMP_WAIT_POLICY") != nullptr) return;
+  setenv("OMP_WAIT_POLICY", "PASSIVE", /*overwrite=*/0);
+  execv("/proc/self/exe", argv);
+  // exec failed (no /proc): carry on with the spinning default.
+}
+
+}  // namespace hitpr
