@@ -1,6 +1,7 @@
 #include "model/descriptor_extractor.h"
 
 #include <cmath>
+#include <cstdlib>
 #include <random>
 
 #include <gmock/gmock.h>
@@ -12,11 +13,17 @@ namespace {
 
 using ::testing::HasSubstr;
 
+// HITPR_TEST_DEVICE=cuda:0 runs these on a GPU (scripts/gpu-check.sh).
+std::string TestDevice() {
+  const char* d = std::getenv("HITPR_TEST_DEVICE");
+  return d ? d : "cpu";
+}
+
 std::unique_ptr<DescriptorExtractor> Tiny(uint64_t seed = 1, int max_batch = 16) {
   DescriptorExtractorOptions o;
   o.config = "tiny";
   o.seed = seed;
-  o.device = "cpu";
+  o.device = TestDevice();
   o.threads = 2;
   o.max_batch = max_batch;
   auto e = DescriptorExtractor::Create(o);
@@ -51,7 +58,7 @@ TEST(ExtractorTest, ShapeAndUnitNorm) {
     EXPECT_NEAR(n, 1.0, 1e-5);
   }
   EXPECT_GT(MaxDiff(d->row(0), d->row(1), 64), 1e-3f);  // different clouds differ
-  EXPECT_EQ(e->device(), "cpu");
+  EXPECT_EQ(e->device(), TestDevice());
   EXPECT_THAT(e->model_version(), ::testing::StartsWith("tiny-"));
 }
 
