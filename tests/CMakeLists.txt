@@ -7,3 +7,6 @@ target_compile_definitions(hitpr_test_support INTERFACE
 add_subdirectory(common)
 add_subdirectory(pointcloud)
 add_subdirectory(model)
+if(NOT HITPR_MODEL_ONLY)
+  add_subdirectory(server)
+endif()

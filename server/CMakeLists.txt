@@ -1,0 +1,22 @@
+# server/: store (SQLite), index (FAISS), batcher, core and the gRPC service.
+add_library(hitpr_server_core
+  batcher.cc
+  core.cc
+  index.cc
+  store.cc)
+target_link_libraries(hitpr_server_core
+  PUBLIC hitpr_model hitpr_pointcloud hitpr_common
+  PRIVATE faiss SQLite::SQLite3 spdlog::spdlog hitpr_warnings)
+
+add_library(hitpr_server_grpc grpc/service.cc)
+target_link_libraries(hitpr_server_grpc
+  PUBLIC hitpr_server_core hitpr_proto
+  PRIVATE gRPC::grpc++_reflection spdlog::spdlog hitpr_warnings)
+
+add_library(hitpr_server_config config.cc)
+target_link_libraries(hitpr_server_config
+  PUBLIC hitpr_server_grpc
+  PRIVATE yaml-cpp CLI11::CLI11 hitpr_warnings)
+
+add_executable(hitpr-server hitpr_server_main.cc)
+target_link_libraries(hitpr-server PRIVATE hitpr_server_config spdlog::spdlog hitpr_warnings)

@@ -1,0 +1,184 @@
+#include "server/config.h"
+
+#include <yaml-cpp/yaml.h>
+
+#include <CLI/CLI.hpp>
+#include <functional>
+#include <iostream>
+#include <map>
+
+#include "absl/strings/ascii.h"
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+#include "common/status.h"
+#include "model/descriptor_extractor.h"
+
+namespace hitpr::server {
+
+namespace {
+
+struct Option {
+  std::string key;
+  std::string help;
+  std::function<absl::Status(const std::string&)> set;
+  std::function<std::string()> get;
+};
+
+template <typename T>
+Option Num(const std::string& key, const std::string& help, T* target, T min, T max) {
+  return {key, help,
+          [key, target, min, max](const std::string& v) -> absl::Status {
+            double d;
+            if (!absl::SimpleAtod(v, &d) || d < static_cast<double>(min) || d > static_cast<double>(max)) {
+              return absl::InvalidArgumentError(absl::StrCat(
+                  "configuration '", key, "' = '", v, "'; expected a number in [", min, ", ", max, "]"));
+            }
+            *target = static_cast<T>(d);
+            return absl::OkStatus();
+          },
+          [target] { return absl::StrCat(*target); }};
+}
+
+Option Str(const std::string& key, const std::string& help, std::string* target,
+           std::vector<std::string> allowed = {}) {
+  return {key, help,
+          [key, target, allowed](const std::string& v) -> absl::Status {
+            if (!allowed.empty() && std::find(allowed.begin(), allowed.end(), v) == allowed.end()) {
+              std::string list;
+              for (const auto& a : allowed) absl::StrAppend(&list, list.empty() ? "" : ", ", a);
+              return absl::InvalidArgumentError(
+                  absl::StrCat("configuration '", key, "' = '", v, "'; expected one of ", list));
+            }
+            *target = v;
+            return absl::OkStatus();
+          },
+          [target] { return *target; }};
+}
+
+std::string EnvName(const std::string& key) {
+  return "HITPR_" + absl::AsciiStrToUpper(key);
+}
+
+}  // namespace
+
+absl::StatusOr<LoadedConfig> LoadServerConfig(
+    int argc, char** argv, const std::vector<std::pair<std::string, std::string>>& env) {
+  LoadedConfig out;
+  ServerConfig& c = out.server;
+  CoreOptions& core = c.core;
+  std::string model = "default";
+  std::string model_config = "lite";
+  std::vector<Option> options = {
+      Str("listen", "host:port to listen on (port 0 picks a free port)", &c.listen),
+      Str("data_dir", "directory of the durable store", &core.data_dir),
+      Str("model", "checkpoint path, 'default' (the shipped model) or 'random' (random weights of model_config)", &model),
+      Str("model_config", "configuration for model=random: paper, paper-s8, lite, tiny", &model_config,
+          {"paper", "paper-s8", "lite", "tiny"}),
+      Str("device", "auto, cpu or cuda:N", &core.model.device),
+      Num("threads", "compute threads for the model and FAISS (0 = all cores)", &core.model.threads, 0, 1024),
+      Str("precision", "fp32, bf16 or fp16 (half precisions on CUDA only)", &core.model.precision,
+          {"fp32", "bf16", "fp16"}),
+      Num("max_batch_size", "clouds per forward pass", &core.batcher.max_batch_size, 1, 1024),
+      Num("max_queue_delay_us", "longest a request waits for a batch to fill", &core.batcher.max_queue_delay_us,
+          int64_t{0}, int64_t{10'000'000}),
+      Num("max_queue_requests", "descriptor queue bound (requests)", &core.batcher.max_queue_requests, 1, 1 << 20),
+      Num("max_queue_bytes", "descriptor queue bound (bytes)", &core.batcher.max_queue_bytes, int64_t{1},
+          int64_t{1} << 40),
+      Num("max_message_bytes", "largest gRPC message", &c.max_message_bytes, int64_t{1024}, int64_t{1} << 30),
+      Num("max_points", "most points accepted per cloud", &core.limits.max_points, int64_t{1}, int64_t{1} << 26),
+      Num("max_k", "most matches per query", &core.limits.max_k, 1, 10000),
+      Num("max_attributes", "most attributes per place", &core.limits.max_attributes, 0, 4096),
+      Num("slow_request_ms", "requests slower than this are logged", &c.slow_request_ms, 0.0, 1e9),
+      Num("drain_timeout_s", "how long SIGTERM waits for in-flight requests", &c.drain_timeout_s, 0.0, 3600.0),
+      Str("default_pipeline", "pipeline of maps created without one", &core.default_map_settings.pipeline,
+          {"pnv", "bev"}),
+      Str("default_index", "index type of maps created without one", &core.default_map_settings.index_type,
+          {"flat", "hnsw", "ivf"}),
+      Str("log_level", "trace, debug, info, warn, error", &out.log_level,
+          {"trace", "debug", "info", "warn", "error"}),
+  };
+  core.model.max_batch = core.batcher.max_batch_size;
+
+  CLI::App app{"hitpr-server: the LiDAR place-recognition map server (gRPC)"};
+  std::string config_file;
+  app.add_option("--config", config_file, "YAML file of the options below (keys as named)")
+      ->envname("HITPR_CONFIG");
+  std::map<std::string, std::string> flags;
+  for (const Option& o : options) {
+    std::string flag = "--" + o.key;
+    std::replace(flag.begin(), flag.end(), '_', '-');
+    app.add_option(flag, flags[o.key], absl::StrCat(o.help, " [env ", EnvName(o.key), ", default ", o.get(), "]"));
+  }
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::CallForHelp& e) {
+    std::cout << app.help();
+    out.help_shown = true;
+    return out;
+  } catch (const CLI::ParseError& e) {
+    return absl::InvalidArgumentError(absl::StrCat("command line: ", e.what()));
+  }
+  for (const auto& [k, v] : env) {
+    if (k == "HITPR_CONFIG" && config_file.empty()) config_file = v;
+  }
+  // Defaults < YAML < environment < flags.
+  if (!config_file.empty()) {
+    try {
+      YAML::Node root = YAML::LoadFile(config_file);
+      if (!root.IsMap()) return absl::InvalidArgumentError(absl::StrCat(config_file, ": expected a mapping of options"));
+      for (const auto& kv : root) {
+        const std::string key = kv.first.as<std::string>();
+        auto it = std::find_if(options.begin(), options.end(), [&](const Option& o) { return o.key == key; });
+        if (it == options.end()) {
+          return absl::InvalidArgumentError(absl::StrCat(config_file, ": unknown option '", key, "'"));
+        }
+        if (!kv.second.IsScalar()) {
+          return absl::InvalidArgumentError(absl::StrCat(config_file, ": option '", key, "' must be a scalar"));
+        }
+        auto s = it->set(kv.second.as<std::string>());
+        if (!s.ok()) return absl::InvalidArgumentError(absl::StrCat(config_file, ": ", s.message()));
+      }
+    } catch (const YAML::Exception& e) {
+      return absl::InvalidArgumentError(absl::StrCat(config_file, ": ", e.what()));
+    }
+  }
+  for (const Option& o : options) {
+    for (const auto& [k, v] : env) {
+      if (k == EnvName(o.key)) {
+        auto s = o.set(v);
+        if (!s.ok()) return absl::InvalidArgumentError(absl::StrCat("environment ", k, ": ", s.message()));
+      }
+    }
+  }
+  for (const Option& o : options) {
+    std::string flag = "--" + o.key;
+    std::replace(flag.begin(), flag.end(), '_', '-');
+    if (app.count(flag) > 0) {
+      auto s = o.set(flags[o.key]);
+      if (!s.ok()) return absl::InvalidArgumentError(absl::StrCat("flag ", flag, ": ", s.message()));
+    }
+  }
+  core.model.max_batch = core.batcher.max_batch_size;
+  if (model == "random") {
+    core.model.checkpoint = "";
+    core.model.config = model_config;
+    out.model_note = absl::StrCat("random-initialised weights of configuration '", model_config, "' (model=random)");
+  } else if (model == "default") {
+    core.model.checkpoint = model::DefaultCheckpointPath();
+    if (core.model.checkpoint.empty()) {
+      core.model.config = model_config;
+      out.model_note = absl::StrCat(
+          "no default checkpoint is installed (model/default/hitpr-default.pt): using "
+          "random-initialised weights of configuration '", model_config, "'; pass --model PATH");
+    } else {
+      out.model_note = absl::StrCat("default checkpoint ", core.model.checkpoint);
+    }
+  } else {
+    core.model.checkpoint = model;
+    out.model_note = absl::StrCat("checkpoint ", model);
+  }
+  for (const Option& o : options) out.effective.emplace_back(o.key, o.get());
+  return out;
+}
+
+}  // namespace hitpr::server

@@ -1,0 +1,488 @@
+#include "server/core.h"
+
+#include <spdlog/spdlog.h>
+
+#include <cmath>
+#include <cstring>
+#include <filesystem>
+#include <future>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
+#include "common/status.h"
+#include "pointcloud/preprocess.h"
+
+namespace hitpr::server {
+
+namespace {
+
+thread_local int64_t g_retry_after_ms = 0;
+
+double UnixNow() {
+  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
+}
+
+uint64_t Fnv(uint64_t h, const void* data, std::size_t n) {
+  const auto* p = static_cast<const unsigned char*>(data);
+  for (std::size_t i = 0; i < n; ++i) h = (h ^ p[i]) * 0x100000001b3ULL;
+  return h;
+}
+uint64_t FnvStr(uint64_t h, const std::string& s) {
+  const uint64_t n = s.size();
+  return Fnv(Fnv(h, &n, sizeof(n)), s.data(), s.size());
+}
+
+}  // namespace
+
+absl::Status ValidateMapName(const std::string& name) {
+  if (name.empty()) return absl::InvalidArgumentError("map: empty; a map name is required");
+  if (name.size() > 128) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("map: ", name.size(), " characters; at most 128 are allowed"));
+  }
+  for (char c : name) {
+    if (!(std::isalnum(static_cast<unsigned char>(c)) || c == '_' || c == '-' || c == '.')) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "map: '", name, "' has the character '", std::string(1, c),
+          "'; expected letters, digits, '_', '-' and '.'"));
+    }
+  }
+  return absl::OkStatus();
+}
+
+uint64_t ContentHash(const PlaceInput& p) {
+  uint64_t h = 0xcbf29ce484222325ULL;
+  const uint8_t kind = p.cloud ? (p.cloud->raw ? 1 : 2) : 3;
+  h = Fnv(h, &kind, 1);
+  if (p.cloud) {
+    h = Fnv(h, p.cloud->cloud.xyz().data(), p.cloud->cloud.xyz().size() * sizeof(float));
+    h = Fnv(h, p.cloud->cloud.intensity().data(), p.cloud->cloud.intensity().size() * sizeof(float));
+  } else {
+    h = Fnv(h, p.descriptor.data(), p.descriptor.size() * sizeof(float));
+  }
+  h = FnvStr(h, p.session);
+  h = Fnv(h, &p.timestamp, sizeof(double));
+  if (p.pose) {
+    h = Fnv(h, p.pose->position.data(), sizeof(double) * 3);
+    h = Fnv(h, p.pose->orientation.data(), sizeof(double) * 4);
+  }
+  for (const auto& [k, v] : p.attributes) h = FnvStr(FnvStr(h, k), v);
+  return h;
+}
+
+int64_t MapCore::LastRetryAfterMs() { return g_retry_after_ms; }
+
+absl::StatusOr<std::unique_ptr<MapCore>> MapCore::Create(const CoreOptions& options) {
+  std::unique_ptr<MapCore> core(new MapCore(options));
+  std::error_code ec;
+  std::filesystem::create_directories(options.data_dir, ec);
+  if (ec) {
+    return absl::FailedPreconditionError(
+        absl::StrCat("data directory ", options.data_dir, ": ", ec.message()));
+  }
+  HITPR_ASSIGN_OR_RETURN(core->store_, Store::Create({options.data_dir + "/hitpr.db"}));
+  HITPR_ASSIGN_OR_RETURN(auto extractor, model::DescriptorExtractor::Create(options.model));
+  spdlog::info("model {} on {} ({} threads requested), descriptor dim {}", extractor->model_version(),
+               extractor->device(), options.model.threads, extractor->dim());
+  HITPR_ASSIGN_OR_RETURN(core->batcher_, Batcher::Create(options.batcher, std::move(extractor)));
+  // Rebuild every map's index from the store.
+  HITPR_ASSIGN_OR_RETURN(auto maps, core->store_->ListMaps());
+  const std::string version = core->model_version();
+  for (const MapRecord& m : maps) {
+    const auto t0 = std::chrono::steady_clock::now();
+    auto entry = std::make_shared<MapEntry>();
+    entry->record = m;
+    HITPR_ASSIGN_OR_RETURN(auto index, MapIndex::Create(core->descriptor_dim(), m.settings));
+    entry->index = std::move(index);
+    std::vector<uint64_t> ids;
+    std::vector<float> vecs;
+    std::vector<IndexedMeta> meta;
+    uint64_t stale = 0, wrong_dim = 0;
+    absl::Status scan = core->store_->ForEachPlace(m.name, [&](const PlaceRecord& p) {
+      if (static_cast<int>(p.descriptor.size()) != core->descriptor_dim()) {
+        ++wrong_dim;
+        return;
+      }
+      if (p.model_version != version) ++stale;
+      ids.push_back(p.id);
+      vecs.insert(vecs.end(), p.descriptor.begin(), p.descriptor.end());
+      meta.push_back({p.session, p.timestamp});
+    });
+    HITPR_RETURN_IF_ERROR(scan);
+    HITPR_RETURN_IF_ERROR(entry->index->Add(ids, vecs.data(), meta));
+    const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    spdlog::info("map '{}': rebuilt {} index of {} places from the store in {:.3f} s", m.name,
+                 m.settings.index_type, ids.size(), s);
+    if (stale) {
+      spdlog::warn("map '{}': {} places carry descriptors of another model than {}; they are "
+                   "searched as they are", m.name, stale, version);
+    }
+    if (wrong_dim) {
+      spdlog::error("map '{}': {} places have descriptors of another dimension than {} and are "
+                    "not searchable with this model", m.name, wrong_dim, core->descriptor_dim());
+    }
+    core->maps_[m.name] = entry;
+  }
+  return core;
+}
+
+MapCore::~MapCore() = default;
+
+int MapCore::descriptor_dim() const { return batcher_->extractor().dim(); }
+std::string MapCore::model_version() const { return batcher_->extractor().model_version(); }
+
+absl::StatusOr<std::shared_ptr<MapCore::MapEntry>> MapCore::FindMap(const std::string& name) const {
+  HITPR_RETURN_IF_ERROR(ValidateMapName(name));
+  std::shared_lock lock(maps_mu_);
+  auto it = maps_.find(name);
+  if (it == maps_.end()) return absl::NotFoundError(absl::StrCat("map '", name, "' does not exist"));
+  return it->second;
+}
+
+absl::StatusOr<MapInfo> MapCore::CreateMap(const std::string& name, const MapSettings& settings) {
+  HITPR_RETURN_IF_ERROR(ValidateMapName(name));
+  MapSettings s = settings;
+  if (s.pipeline.empty()) s.pipeline = options_.default_map_settings.pipeline;
+  if (s.index_type.empty()) s.index_type = options_.default_map_settings.index_type;
+  if (s.pipeline != "pnv" && s.pipeline != "bev") {
+    return absl::InvalidArgumentError(
+        absl::StrCat("settings.pipeline '", s.pipeline, "'; expected pnv or bev"));
+  }
+  HITPR_ASSIGN_OR_RETURN(auto index, MapIndex::Create(descriptor_dim(), s));
+  auto entry = std::make_shared<MapEntry>();
+  entry->record = {name, s, UnixNow()};
+  entry->index = std::move(index);
+  std::unique_lock lock(maps_mu_);
+  if (maps_.count(name)) return absl::AlreadyExistsError(absl::StrCat("map '", name, "' already exists"));
+  HITPR_RETURN_IF_ERROR(store_->CreateMap(entry->record));
+  maps_[name] = entry;
+  return MapInfo{entry->record, 0};
+}
+
+std::vector<MapInfo> MapCore::ListMaps() const {
+  std::shared_lock lock(maps_mu_);
+  std::vector<MapInfo> out;
+  for (const auto& [name, e] : maps_) out.push_back({e->record, e->index->size()});
+  return out;
+}
+
+absl::StatusOr<uint64_t> MapCore::DeleteMap(const std::string& name) {
+  HITPR_RETURN_IF_ERROR(ValidateMapName(name));
+  std::unique_lock lock(maps_mu_);
+  if (!maps_.count(name)) return absl::NotFoundError(absl::StrCat("map '", name, "' does not exist"));
+  HITPR_ASSIGN_OR_RETURN(uint64_t n, store_->DeleteMap(name));
+  maps_.erase(name);
+  return n;
+}
+
+absl::StatusOr<PointCloud> MapCore::ModelInput(const MapRecord& map, CloudInput in) const {
+  const int num_points = batcher_->extractor().config().num_points;
+  if (static_cast<int64_t>(in.cloud.size()) > options_.limits.max_points) {
+    return absl::InvalidArgumentError(absl::StrCat("cloud has ", in.cloud.size(),
+                                                   " points; at most ", options_.limits.max_points,
+                                                   " are accepted"));
+  }
+  HITPR_RETURN_IF_ERROR(in.cloud.Validate("cloud"));
+  if (!in.raw) {
+    if (static_cast<int>(in.cloud.size()) != num_points) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "cloud has ", in.cloud.size(), " points but raw = false: model input must have exactly ",
+          num_points, " points (send raw = true to have the server preprocess it)"));
+    }
+    return std::move(in.cloud);
+  }
+  HITPR_ASSIGN_OR_RETURN(auto pipeline, pointcloud::NamedPipeline(map.settings.pipeline));
+  pipeline.num_points = static_cast<std::size_t>(num_points);
+  const std::size_t need = static_cast<std::size_t>(batcher_->extractor().config().k) + 1;
+  pipeline.min_input_points = need;
+  pipeline.min_points_after = need;
+  auto out = pointcloud::Preprocess(in.cloud, pipeline);
+  if (!out.ok()) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        out.status().message(), " (K+1 for K=", need - 1, ", map pipeline '",
+        map.settings.pipeline, "')"));
+  }
+  return out;
+}
+
+absl::StatusOr<std::vector<float>> MapCore::Describe(const MapRecord& map, CloudInput cloud,
+                                                     Deadline deadline) {
+  HITPR_ASSIGN_OR_RETURN(PointCloud input, ModelInput(map, std::move(cloud)));
+  int64_t retry = 0;
+  auto r = batcher_->Compute(std::move(input), deadline, &retry);
+  if (!r.ok() && r.status().code() == absl::StatusCode::kResourceExhausted) g_retry_after_ms = retry;
+  return r;
+}
+
+absl::Status MapCore::ValidateDescriptor(std::vector<float>& d) const {
+  if (static_cast<int>(d.size()) != descriptor_dim()) {
+    return absl::InvalidArgumentError(absl::StrCat("descriptor has ", d.size(),
+                                                   " values; this server's model produces ",
+                                                   descriptor_dim()));
+  }
+  double n = 0;
+  for (float v : d) {
+    if (!std::isfinite(v)) return absl::InvalidArgumentError("descriptor has a non-finite value");
+    n += static_cast<double>(v) * v;
+  }
+  if (n < 1e-12) return absl::InvalidArgumentError("descriptor has zero norm");
+  const float inv = static_cast<float>(1.0 / std::sqrt(n));
+  for (float& v : d) v *= inv;
+  return absl::OkStatus();
+}
+
+absl::Status MapCore::ValidatePlace(const PlaceInput& p) const {
+  const Limits& l = options_.limits;
+  if (static_cast<int>(p.session.size()) > l.max_name_bytes) {
+    return absl::InvalidArgumentError(absl::StrCat("session: ", p.session.size(),
+                                                   " bytes; at most ", l.max_name_bytes));
+  }
+  if (static_cast<int>(p.idempotency_key.size()) > l.max_name_bytes) {
+    return absl::InvalidArgumentError(absl::StrCat("idempotency_key: ", p.idempotency_key.size(),
+                                                   " bytes; at most ", l.max_name_bytes));
+  }
+  if (!std::isfinite(p.timestamp)) {
+    return absl::InvalidArgumentError("timestamp: not a finite number of seconds");
+  }
+  if (static_cast<int>(p.attributes.size()) > l.max_attributes) {
+    return absl::InvalidArgumentError(absl::StrCat("attributes: ", p.attributes.size(),
+                                                   " entries; at most ", l.max_attributes));
+  }
+  for (const auto& [k, v] : p.attributes) {
+    if (static_cast<int>(k.size() + v.size()) > l.max_attribute_bytes) {
+      return absl::InvalidArgumentError(absl::StrCat("attributes['", k.substr(0, 64), "']: ",
+                                                     k.size() + v.size(), " bytes; at most ",
+                                                     l.max_attribute_bytes));
+    }
+  }
+  if (p.pose) {
+    for (double v : p.pose->position)
+      if (!std::isfinite(v)) return absl::InvalidArgumentError("pose.position: not finite");
+    double n = 0;
+    for (double v : p.pose->orientation) {
+      if (!std::isfinite(v)) return absl::InvalidArgumentError("pose.orientation: not finite");
+      n += v * v;
+    }
+    if (n < 1e-12) {
+      return absl::InvalidArgumentError(
+          "pose.orientation: quaternion has zero norm; expected a unit quaternion (w, x, y, z)");
+    }
+  }
+  if (!p.cloud && p.descriptor.empty()) {
+    return absl::InvalidArgumentError("place: neither a cloud nor a descriptor was given");
+  }
+  return absl::OkStatus();
+}
+
+absl::StatusOr<std::vector<AddResult>> MapCore::AddPlaces(const std::string& map,
+                                                          std::vector<PlaceInput> places,
+                                                          Deadline deadline) {
+  HITPR_ASSIGN_OR_RETURN(auto entry, FindMap(map));
+  std::vector<AddResult> results(places.size());
+  std::vector<PlaceRecord> records(places.size());
+  std::vector<bool> pending(places.size(), false);
+  std::vector<std::future<absl::StatusOr<std::vector<float>>>> futures(places.size());
+  const std::string version = model_version();
+  for (std::size_t i = 0; i < places.size(); ++i) {
+    PlaceInput& p = places[i];
+    if (auto s = ValidatePlace(p); !s.ok()) {
+      results[i].status = s;
+      continue;
+    }
+    std::sort(p.attributes.begin(), p.attributes.end());
+    PlaceRecord& r = records[i];
+    r.map = map;
+    r.session = p.session;
+    r.timestamp = p.timestamp;
+    r.pose = p.pose;
+    if (r.pose) {
+      double n = 0;
+      for (double v : r.pose->orientation) n += v * v;
+      for (double& v : r.pose->orientation) v /= std::sqrt(n);
+    }
+    r.attributes = p.attributes;
+    r.model_version = version;
+    r.idempotency_key = p.idempotency_key;
+    r.content_hash = ContentHash(p);
+    // A key seen before needs no descriptor: answer from the store.
+    if (!p.idempotency_key.empty()) {
+      auto found = store_->FindKey(map, p.idempotency_key);
+      if (!found.ok()) return found.status();
+      if (found->has_value()) {
+        if ((*found)->second == r.content_hash) {
+          results[i] = {absl::OkStatus(), (*found)->first, true};
+        } else {
+          results[i].status = absl::InvalidArgumentError(absl::StrCat(
+              "idempotency_key '", p.idempotency_key, "' was already used in map '", map,
+              "' for a place with other content (place ", (*found)->first, ")"));
+        }
+        continue;
+      }
+    }
+    if (!p.cloud) {
+      r.descriptor = std::move(p.descriptor);
+      if (auto s = ValidateDescriptor(r.descriptor); !s.ok()) {
+        results[i].status = s;
+        continue;
+      }
+      pending[i] = true;
+      continue;
+    }
+    auto input = ModelInput(entry->record, std::move(*p.cloud));
+    if (!input.ok()) {
+      results[i].status = input.status();
+      continue;
+    }
+    auto promise = std::make_shared<std::promise<absl::StatusOr<std::vector<float>>>>();
+    futures[i] = promise->get_future();
+    int64_t retry = 0;
+    absl::Status s = batcher_->Submit(
+        std::move(*input), deadline,
+        [promise](absl::StatusOr<std::vector<float>> d) { promise->set_value(std::move(d)); }, &retry);
+    if (!s.ok()) {
+      if (s.code() == absl::StatusCode::kResourceExhausted) g_retry_after_ms = retry;
+      results[i].status = s;
+      futures[i] = {};
+      continue;
+    }
+    pending[i] = true;
+  }
+  // Collect descriptors, then store the group in one transaction.
+  std::vector<PlaceRecord> to_store;
+  std::vector<std::size_t> where;
+  for (std::size_t i = 0; i < places.size(); ++i) {
+    if (!pending[i]) continue;
+    if (futures[i].valid()) {
+      auto d = futures[i].get();
+      if (!d.ok()) {
+        results[i].status = d.status();
+        continue;
+      }
+      records[i].descriptor = std::move(*d);
+    }
+    to_store.push_back(std::move(records[i]));
+    where.push_back(i);
+  }
+  if (to_store.empty()) return results;
+  HITPR_ASSIGN_OR_RETURN(auto stored, store_->InsertPlaces(to_store));
+  std::vector<uint64_t> ids;
+  std::vector<float> vecs;
+  std::vector<IndexedMeta> meta;
+  for (std::size_t j = 0; j < stored.size(); ++j) {
+    results[where[j]] = {stored[j].status, stored[j].id, stored[j].duplicate};
+    if (stored[j].status.ok() && !stored[j].duplicate) {
+      ids.push_back(stored[j].id);
+      vecs.insert(vecs.end(), to_store[j].descriptor.begin(), to_store[j].descriptor.end());
+      meta.push_back({to_store[j].session, to_store[j].timestamp});
+    }
+  }
+  if (auto s = entry->index->Add(ids, vecs.data(), meta); !s.ok()) {
+    // The places are durable; the index is rebuilt from the store at the next start.
+    spdlog::error("map '{}': {} stored places could not be indexed: {}", map, ids.size(), std::string(s.message()));
+    return absl::InternalError(absl::StrCat("places were stored but not indexed: ", s.message()));
+  }
+  return results;
+}
+
+absl::Status MapCore::ValidateK(int k) const {
+  if (k < 1 || k > options_.limits.max_k) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("k = ", k, "; expected 1..", options_.limits.max_k));
+  }
+  return absl::OkStatus();
+}
+
+absl::StatusOr<std::vector<Match>> MapCore::SearchAndFetch(const MapEntry& map, const float* q,
+                                                           int k, const QueryFilter& filter) {
+  HITPR_ASSIGN_OR_RETURN(auto hits, map.index->Search(q, k, filter));
+  std::vector<uint64_t> ids;
+  for (const auto& h : hits) ids.push_back(h.first);
+  auto places = store_->GetPlaces(map.record.name, ids);
+  if (!places.ok()) {
+    // A place deleted between the search and the fetch: retry once against the new state.
+    if (places.status().code() != absl::StatusCode::kNotFound) return places.status();
+    HITPR_ASSIGN_OR_RETURN(hits, map.index->Search(q, k, filter));
+    ids.clear();
+    for (const auto& h : hits) ids.push_back(h.first);
+    HITPR_ASSIGN_OR_RETURN(places, store_->GetPlaces(map.record.name, ids));
+  }
+  std::vector<Match> out;
+  for (std::size_t i = 0; i < hits.size(); ++i) {
+    Match m;
+    m.place = std::move((*places)[i]);
+    m.score = hits[i].second;
+    m.distance = std::max(0.f, 2.f - 2.f * hits[i].second);
+    out.push_back(std::move(m));
+  }
+  return out;
+}
+
+absl::StatusOr<std::vector<Match>> MapCore::Query(const std::string& map, CloudInput cloud, int k,
+                                                  const QueryFilter& filter, Deadline deadline) {
+  HITPR_ASSIGN_OR_RETURN(auto entry, FindMap(map));
+  HITPR_RETURN_IF_ERROR(ValidateK(k));
+  HITPR_ASSIGN_OR_RETURN(auto d, Describe(entry->record, std::move(cloud), deadline));
+  return SearchAndFetch(*entry, d.data(), k, filter);
+}
+
+absl::StatusOr<std::vector<Match>> MapCore::QueryByDescriptor(const std::string& map,
+                                                              std::vector<float> descriptor,
+                                                              int k, const QueryFilter& filter) {
+  HITPR_ASSIGN_OR_RETURN(auto entry, FindMap(map));
+  HITPR_RETURN_IF_ERROR(ValidateK(k));
+  HITPR_RETURN_IF_ERROR(ValidateDescriptor(descriptor));
+  return SearchAndFetch(*entry, descriptor.data(), k, filter);
+}
+
+absl::StatusOr<std::vector<float>> MapCore::ComputeDescriptor(const std::string& map,
+                                                              CloudInput cloud, Deadline deadline) {
+  HITPR_ASSIGN_OR_RETURN(auto entry, FindMap(map));
+  return Describe(entry->record, std::move(cloud), deadline);
+}
+
+absl::StatusOr<PlaceRecord> MapCore::GetPlace(const std::string& map, uint64_t id,
+                                              bool with_descriptor) {
+  HITPR_ASSIGN_OR_RETURN(auto entry, FindMap(map));
+  return store_->GetPlace(map, id, with_descriptor);
+}
+
+absl::StatusOr<uint64_t> MapCore::DeletePlaces(const std::string& map,
+                                               const std::vector<uint64_t>& ids,
+                                               const std::string& session) {
+  HITPR_ASSIGN_OR_RETURN(auto entry, FindMap(map));
+  if (ids.empty() && session.empty()) {
+    return absl::InvalidArgumentError("delete: give ids or a session");
+  }
+  HITPR_ASSIGN_OR_RETURN(auto deleted, store_->DeletePlaces(map, ids, session));
+  entry->index->Remove(deleted);
+  return deleted.size();
+}
+
+CoreStats MapCore::Stats() const {
+  CoreStats s;
+  {
+    std::shared_lock lock(maps_mu_);
+    for (const auto& [name, e] : maps_) s.maps.push_back({name, {e->index->size(), e->index->type()}});
+  }
+  s.batcher = batcher_->Stats();
+  s.model_version = model_version();
+  s.device = batcher_->extractor().device();
+  s.uptime_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - started_).count();
+  return s;
+}
+
+absl::Status MapCore::CheckConsistency() {
+  std::shared_lock lock(maps_mu_);
+  for (const auto& [name, e] : maps_) {
+    std::vector<uint64_t> stored;
+    HITPR_RETURN_IF_ERROR(store_->ForEachPlace(name, [&](const PlaceRecord& p) { stored.push_back(p.id); }));
+    const std::vector<uint64_t> indexed = e->index->Ids();
+    if (stored != indexed) {
+      return absl::InternalError(absl::StrCat("map '", name, "': store has ", stored.size(),
+                                              " places, index ", indexed.size(), " (or other ids)"));
+    }
+  }
+  return absl::OkStatus();
+}
+
+}  // namespace hitpr::server

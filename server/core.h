@@ -1,0 +1,149 @@
+#pragma once
+
+// The map server's core: maps, places, descriptors and queries, with no gRPC in sight (the
+// gRPC service in server/grpc/ is a thin translation layer over it). Owns the store (source of
+// truth), one index per map (rebuilt from the store at start-up) and the batcher (which owns
+// the model). Thread-safe.
+
+#include <atomic>
+#include <chrono>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <optional>
+#include <shared_mutex>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "common/point_cloud.h"
+#include "model/descriptor_extractor.h"
+#include "server/batcher.h"
+#include "server/index.h"
+#include "server/store.h"
+#include "server/types.h"
+
+namespace hitpr::server {
+
+struct Limits {
+  int64_t max_points = 2'000'000;   // per cloud (a 130 k-point HDL-64 scan fits easily)
+  int max_k = 100;
+  int max_attributes = 64;
+  int max_attribute_bytes = 4096;   // per key + value
+  int max_name_bytes = 256;         // session, idempotency key
+};
+
+struct CoreOptions {
+  std::string data_dir = "./hitpr-data";
+  model::DescriptorExtractorOptions model;
+  BatcherOptions batcher;
+  Limits limits;
+  MapSettings default_map_settings;
+};
+
+struct CloudInput {
+  PointCloud cloud;
+  bool raw = true;  // raw metric scan (preprocessed with the map's pipeline) or model input
+};
+
+struct PlaceInput {
+  std::optional<CloudInput> cloud;
+  std::vector<float> descriptor;  // used when `cloud` is absent
+  std::string session;
+  double timestamp = 0;
+  std::optional<PoseData> pose;
+  Attributes attributes;
+  std::string idempotency_key;
+};
+
+struct AddResult {
+  absl::Status status;
+  uint64_t id = 0;
+  bool duplicate = false;
+};
+
+struct MapInfo {
+  MapRecord record;
+  uint64_t num_places = 0;
+};
+
+struct CoreStats {
+  std::vector<std::pair<std::string, std::pair<uint64_t, std::string>>> maps;  // name, (size, type)
+  BatcherStats batcher;
+  std::string model_version;
+  std::string device;
+  double uptime_s = 0;
+};
+
+class MapCore {
+ public:
+  using Deadline = std::chrono::steady_clock::time_point;
+
+  // Opens (or creates) data_dir/hitpr.db, loads the model, rebuilds every map's index.
+  static absl::StatusOr<std::unique_ptr<MapCore>> Create(const CoreOptions& options);
+  ~MapCore();
+
+  absl::StatusOr<MapInfo> CreateMap(const std::string& name, const MapSettings& settings);
+  std::vector<MapInfo> ListMaps() const;
+  absl::StatusOr<uint64_t> DeleteMap(const std::string& name);
+
+  // Adds one group of places: descriptors for all of them go through the batcher together,
+  // then one transaction stores them (durable when this returns), then the index. Per-place
+  // results; the call itself fails only for an unknown map or a store failure.
+  absl::StatusOr<std::vector<AddResult>> AddPlaces(const std::string& map,
+                                                   std::vector<PlaceInput> places,
+                                                   Deadline deadline);
+
+  absl::StatusOr<std::vector<Match>> Query(const std::string& map, CloudInput cloud, int k,
+                                           const QueryFilter& filter, Deadline deadline);
+  absl::StatusOr<std::vector<Match>> QueryByDescriptor(const std::string& map,
+                                                       std::vector<float> descriptor, int k,
+                                                       const QueryFilter& filter);
+  absl::StatusOr<std::vector<float>> ComputeDescriptor(const std::string& map, CloudInput cloud,
+                                                       Deadline deadline);
+  absl::StatusOr<PlaceRecord> GetPlace(const std::string& map, uint64_t id, bool with_descriptor);
+  absl::StatusOr<uint64_t> DeletePlaces(const std::string& map, const std::vector<uint64_t>& ids,
+                                        const std::string& session);
+
+  CoreStats Stats() const;
+  // Checks that store and index hold the same ids for every map (tests, operators).
+  absl::Status CheckConsistency();
+
+  // The last ResourceExhausted's suggested retry delay on this thread (for trailing metadata).
+  static int64_t LastRetryAfterMs();
+
+  const Limits& limits() const { return options_.limits; }
+  int descriptor_dim() const;
+  std::string model_version() const;
+
+ private:
+  struct MapEntry {
+    MapRecord record;
+    std::shared_ptr<MapIndex> index;
+  };
+  explicit MapCore(const CoreOptions& options) : options_(options) {}
+  absl::StatusOr<std::shared_ptr<MapEntry>> FindMap(const std::string& name) const;
+  absl::StatusOr<PointCloud> ModelInput(const MapRecord& map, CloudInput cloud) const;
+  absl::StatusOr<std::vector<float>> Describe(const MapRecord& map, CloudInput cloud,
+                                              Deadline deadline);
+  absl::Status ValidatePlace(const PlaceInput& p) const;
+  absl::StatusOr<std::vector<Match>> SearchAndFetch(const MapEntry& map, const float* q, int k,
+                                                    const QueryFilter& filter);
+  absl::Status ValidateK(int k) const;
+  absl::Status ValidateDescriptor(std::vector<float>& d) const;
+
+  CoreOptions options_;
+  std::unique_ptr<Store> store_;
+  std::unique_ptr<Batcher> batcher_;
+  mutable std::shared_mutex maps_mu_;
+  std::map<std::string, std::shared_ptr<MapEntry>> maps_;
+  std::chrono::steady_clock::time_point started_ = std::chrono::steady_clock::now();
+};
+
+// Map names: 1..128 characters of [A-Za-z0-9_.-].
+absl::Status ValidateMapName(const std::string& name);
+
+// A stable hash of a place's content (cloud or descriptor and metadata), for idempotency.
+uint64_t ContentHash(const PlaceInput& p);
+
+}  // namespace hitpr::server

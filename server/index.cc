@@ -1,0 +1,239 @@
+#include "server/index.h"
+
+#include <faiss/IndexFlat.h>
+#include <faiss/IndexHNSW.h>
+#include <faiss/IndexIDMap.h>
+#include <faiss/IndexIVFFlat.h>
+#include <faiss/IndexPreTransform.h>
+#include <faiss/VectorTransform.h>
+#include <faiss/impl/AuxIndexStructures.h>
+#include <faiss/impl/IDSelector.h>
+
+#include <algorithm>
+#include <cmath>
+#include <shared_mutex>
+#include <unordered_map>
+#include <unordered_set>
+
+#include "absl/strings/str_cat.h"
+
+namespace hitpr::server {
+
+using idx_t = faiss::Index::idx_t;
+
+struct MapIndex::Impl {
+  int dim = 0;
+  MapSettings settings;
+  mutable std::shared_mutex mu;
+  // Exact index: the only one for "flat"; storage and fallback for the ANN types.
+  std::unique_ptr<faiss::IndexIDMap2> exact;
+  std::unique_ptr<faiss::Index> ann;         // hnsw / ivf (wrapped in an IndexIDMap2)
+  std::unordered_set<uint64_t> tombstones;   // hnsw: deleted but still in the graph
+  std::size_t trained_at = 0;                // ivf: size when last trained
+  std::unordered_map<uint64_t, IndexedMeta> meta;
+
+  bool Passes(uint64_t id, const QueryFilter& f) const {
+    if (tombstones.count(id)) return false;
+    auto it = meta.find(id);
+    if (it == meta.end()) return false;
+    const IndexedMeta& m = it->second;
+    if (!f.include_sessions.empty() &&
+        std::find(f.include_sessions.begin(), f.include_sessions.end(), m.session) ==
+            f.include_sessions.end()) {
+      return false;
+    }
+    if (std::find(f.exclude_sessions.begin(), f.exclude_sessions.end(), m.session) !=
+        f.exclude_sessions.end()) {
+      return false;
+    }
+    if (f.min_timestamp && m.timestamp < *f.min_timestamp) return false;
+    if (f.max_timestamp && m.timestamp > *f.max_timestamp) return false;
+    return true;
+  }
+
+  void RebuildAnn() {
+    ann.reset();
+    tombstones.clear();
+    const idx_t n = exact->ntotal;
+    if (settings.index_type == "hnsw") {
+      if (n == 0) return;
+      auto* graph = new faiss::IndexHNSWFlat(dim, settings.hnsw_m, faiss::METRIC_INNER_PRODUCT);
+      auto map = std::make_unique<faiss::IndexIDMap2>(graph);
+      map->own_fields = true;
+      std::vector<float> all(static_cast<std::size_t>(n) * dim);
+      exact->index->reconstruct_n(0, n, all.data());
+      map->add_with_ids(n, all.data(), exact->id_map.data());
+      ann = std::move(map);
+    } else if (settings.index_type == "ivf") {
+      if (n < 1024) return;  // exact until there is enough data to train on
+      const int nlist = settings.ivf_nlist > 0
+                            ? settings.ivf_nlist
+                            : std::clamp(static_cast<int>(4 * std::sqrt(static_cast<double>(n))), 16, 65536);
+      const int d = settings.pca_dim > 0 ? settings.pca_dim : dim;
+      auto* quantizer = new faiss::IndexFlatIP(d);
+      auto* ivf = new faiss::IndexIVFFlat(quantizer, d, nlist, faiss::METRIC_INNER_PRODUCT);
+      ivf->own_fields = true;
+      ivf->nprobe = std::max(1, settings.ivf_nprobe);
+      faiss::Index* inner = ivf;
+      if (settings.pca_dim > 0) {
+        auto* pca = new faiss::PCAMatrix(dim, settings.pca_dim);
+        auto* pre = new faiss::IndexPreTransform(pca, ivf);
+        pre->own_fields = true;
+        inner = pre;
+      }
+      std::vector<float> all(static_cast<std::size_t>(n) * dim);
+      exact->index->reconstruct_n(0, n, all.data());
+      // Train on at most 64 points per list (FAISS's own guidance tops out at 256).
+      const idx_t train_n = std::min<idx_t>(n, static_cast<idx_t>(nlist) * 64);
+      inner->train(train_n, all.data());
+      auto map = std::make_unique<faiss::IndexIDMap2>(inner);
+      map->own_fields = true;
+      map->add_with_ids(n, all.data(), exact->id_map.data());
+      ann = std::move(map);
+      trained_at = static_cast<std::size_t>(n);
+    }
+  }
+};
+
+absl::StatusOr<std::unique_ptr<MapIndex>> MapIndex::Create(int dim, const MapSettings& settings) {
+  if (dim < 1) return absl::InvalidArgumentError(absl::StrCat("index dim ", dim));
+  if (settings.index_type != "flat" && settings.index_type != "hnsw" && settings.index_type != "ivf") {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "settings.index_type '", settings.index_type, "'; expected flat, hnsw or ivf"));
+  }
+  if (settings.index_type == "hnsw" && (settings.hnsw_m < 4 || settings.hnsw_m > 256)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("settings.hnsw_m = ", settings.hnsw_m, "; expected 4..256"));
+  }
+  if (settings.index_type == "ivf" &&
+      (settings.ivf_nlist < 0 || settings.ivf_nlist > 65536 || settings.ivf_nprobe < 1 ||
+       settings.pca_dim < 0 || settings.pca_dim > dim)) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "ivf settings nlist ", settings.ivf_nlist, " nprobe ", settings.ivf_nprobe, " pca_dim ",
+        settings.pca_dim, "; expected nlist 0..65536, nprobe >= 1, pca_dim 0..", dim));
+  }
+  auto impl = std::make_unique<Impl>();
+  impl->dim = dim;
+  impl->settings = settings;
+  auto* flat = new faiss::IndexFlatIP(dim);
+  impl->exact = std::make_unique<faiss::IndexIDMap2>(flat);
+  impl->exact->own_fields = true;
+  return std::unique_ptr<MapIndex>(new MapIndex(std::move(impl)));
+}
+
+MapIndex::MapIndex(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
+MapIndex::~MapIndex() = default;
+
+absl::Status MapIndex::Add(const std::vector<uint64_t>& ids, const float* vectors,
+                           const std::vector<IndexedMeta>& meta) {
+  if (ids.empty()) return absl::OkStatus();
+  std::unique_lock lock(impl_->mu);
+  std::vector<idx_t> fid(ids.begin(), ids.end());
+  try {
+    impl_->exact->add_with_ids(static_cast<idx_t>(ids.size()), vectors, fid.data());
+    for (std::size_t i = 0; i < ids.size(); ++i) impl_->meta[ids[i]] = meta[i];
+    const std::string& type = impl_->settings.index_type;
+    if (type == "hnsw") {
+      if (!impl_->ann) {
+        impl_->RebuildAnn();
+      } else {
+        impl_->ann->add_with_ids(static_cast<idx_t>(ids.size()), vectors, fid.data());
+      }
+    } else if (type == "ivf") {
+      const std::size_t n = static_cast<std::size_t>(impl_->exact->ntotal);
+      if (!impl_->ann ? n >= 1024 : n >= 4 * impl_->trained_at) {
+        impl_->RebuildAnn();
+      } else if (impl_->ann) {
+        impl_->ann->add_with_ids(static_cast<idx_t>(ids.size()), vectors, fid.data());
+      }
+    }
+  } catch (const std::exception& e) {
+    return absl::InternalError(absl::StrCat("index add failed: ", e.what()));
+  }
+  return absl::OkStatus();
+}
+
+std::size_t MapIndex::Remove(const std::vector<uint64_t>& ids) {
+  std::unique_lock lock(impl_->mu);
+  std::vector<idx_t> fid;
+  for (uint64_t id : ids)
+    if (impl_->meta.erase(id)) fid.push_back(static_cast<idx_t>(id));
+  if (fid.empty()) return 0;
+  faiss::IDSelectorBatch sel(fid.size(), fid.data());
+  const std::size_t removed = impl_->exact->remove_ids(sel);
+  if (impl_->ann) {
+    if (impl_->settings.index_type == "hnsw") {
+      // HNSW graphs cannot drop nodes: tombstone them, rebuild when a quarter is dead.
+      for (idx_t id : fid) impl_->tombstones.insert(static_cast<uint64_t>(id));
+      if (impl_->tombstones.size() * 4 > static_cast<std::size_t>(impl_->ann->ntotal)) {
+        impl_->RebuildAnn();
+      }
+    } else {
+      impl_->ann->remove_ids(sel);
+    }
+  }
+  return removed;
+}
+
+absl::StatusOr<std::vector<std::pair<uint64_t, float>>> MapIndex::Search(
+    const float* query, int k, const QueryFilter& filter) const {
+  std::shared_lock lock(impl_->mu);
+  std::vector<std::pair<uint64_t, float>> out;
+  const idx_t total = impl_->exact->ntotal;
+  if (k <= 0 || total == 0) return out;
+  auto run = [&](faiss::Index* index, idx_t fetch) {
+    std::vector<float> dist(fetch);
+    std::vector<idx_t> labels(fetch);
+    index->search(1, query, fetch, dist.data(), labels.data());
+    out.clear();
+    for (idx_t i = 0; i < fetch && static_cast<int>(out.size()) < k; ++i) {
+      if (labels[i] < 0) continue;
+      const uint64_t id = static_cast<uint64_t>(labels[i]);
+      if (impl_->Passes(id, filter)) out.emplace_back(id, dist[i]);
+    }
+  };
+  try {
+    // Over-fetch for filters: start at 4k + 16 candidates and double until k pass or every
+    // place was looked at. ANN candidates that cannot fill k fall back to the exact index.
+    faiss::Index* first = impl_->ann ? impl_->ann.get() : impl_->exact.get();
+    idx_t fetch = std::min<idx_t>(total + static_cast<idx_t>(impl_->tombstones.size()),
+                                  4 * static_cast<idx_t>(k) + 16);
+    const idx_t limit = impl_->ann ? std::min<idx_t>(first->ntotal, 4096) : total;
+    for (;;) {
+      run(first, std::min(fetch, std::max<idx_t>(1, first->ntotal)));
+      if (static_cast<int>(out.size()) >= k || fetch >= limit) break;
+      fetch = std::min(fetch * 2, limit);
+    }
+    if (static_cast<int>(out.size()) < k && impl_->ann) {
+      fetch = std::min<idx_t>(total, 4 * static_cast<idx_t>(k) + 16);
+      for (;;) {
+        run(impl_->exact.get(), fetch);
+        if (static_cast<int>(out.size()) >= k || fetch >= total) break;
+        fetch = std::min(fetch * 2, total);
+      }
+    }
+  } catch (const std::exception& e) {
+    return absl::InternalError(absl::StrCat("index search failed: ", e.what()));
+  }
+  return out;
+}
+
+std::size_t MapIndex::size() const {
+  std::shared_lock lock(impl_->mu);
+  return static_cast<std::size_t>(impl_->exact->ntotal);
+}
+int MapIndex::dim() const { return impl_->dim; }
+std::string MapIndex::type() const { return impl_->settings.index_type; }
+bool MapIndex::trained_ann() const {
+  std::shared_lock lock(impl_->mu);
+  return impl_->ann != nullptr;
+}
+
+std::vector<uint64_t> MapIndex::Ids() const {
+  std::shared_lock lock(impl_->mu);
+  std::vector<uint64_t> ids(impl_->exact->id_map.begin(), impl_->exact->id_map.end());
+  std::sort(ids.begin(), ids.end());
+  return ids;
+}
+
+}  // namespace hitpr::server

@@ -1,0 +1,56 @@
+#pragma once
+
+// One FAISS index per map: inner product on unit descriptors (= 1 - squared L2 / 2).
+// Types: "flat" (exact, default), "hnsw" (HNSW graph; deletes are tombstones until 25 % of the
+// graph is dead, then it is rebuilt), "ivf" (inverted lists, optionally after PCA; exact until
+// the map has 1,024 places, then trained on the map's own descriptors and re-trained each time
+// the map has grown 4x since). ANN types keep an exact copy for rebuilds and for filters that
+// the ANN candidates cannot satisfy.
+// Thread safety: searches take a shared lock, mutations an exclusive one. FAISS types stop
+// here (pimpl).
+
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "server/types.h"
+
+namespace hitpr::server {
+
+struct IndexedMeta {
+  std::string session;
+  double timestamp = 0;
+};
+
+class MapIndex {
+ public:
+  static absl::StatusOr<std::unique_ptr<MapIndex>> Create(int dim, const MapSettings& settings);
+  ~MapIndex();
+
+  // `vectors`: [ids.size(), dim] unit-norm descriptors. Ids must be new.
+  absl::Status Add(const std::vector<uint64_t>& ids, const float* vectors,
+                   const std::vector<IndexedMeta>& meta);
+  // Removes the ids that exist; returns how many did.
+  std::size_t Remove(const std::vector<uint64_t>& ids);
+
+  // The k best places that pass `filter`, best first: (id, inner product). Fewer than k only
+  // when fewer than k places pass the filter.
+  absl::StatusOr<std::vector<std::pair<uint64_t, float>>> Search(const float* query, int k,
+                                                                 const QueryFilter& filter) const;
+
+  std::size_t size() const;
+  int dim() const;
+  std::string type() const;
+  std::vector<uint64_t> Ids() const;  // sorted
+  bool trained_ann() const;           // ivf: trained; hnsw: graph present
+
+ private:
+  struct Impl;
+  explicit MapIndex(std::unique_ptr<Impl> impl);
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace hitpr::server

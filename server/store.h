@@ -1,0 +1,77 @@
+#pragma once
+
+// The durable store, source of truth for maps and places: one SQLite database in WAL mode
+// with synchronous=FULL, so that a committed transaction survives kill -9 and power loss.
+// Thread-safe: one connection behind a mutex (SQLite serialises writers anyway).
+
+#include <functional>
+#include <memory>
+#include <mutex>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "server/types.h"
+
+struct sqlite3;
+
+namespace hitpr::server {
+
+struct StoreOptions {
+  std::string path;  // database file; its directory must exist
+};
+
+struct InsertResult {
+  absl::Status status;  // per place: OK, or InvalidArgument for a key reused with other content
+  uint64_t id = 0;
+  bool duplicate = false;
+};
+
+class Store {
+ public:
+  static absl::StatusOr<std::unique_ptr<Store>> Create(const StoreOptions& options);
+  ~Store();
+
+  absl::Status CreateMap(const MapRecord& map);  // AlreadyExists if present
+  absl::StatusOr<std::vector<MapRecord>> ListMaps();
+  // Deletes the map and all its places; returns the number of places deleted.
+  absl::StatusOr<uint64_t> DeleteMap(const std::string& name);
+
+  // Looks up an idempotency key; nullopt when unused.
+  absl::StatusOr<std::optional<std::pair<uint64_t, uint64_t>>> FindKey(
+      const std::string& map, const std::string& key);  // -> (id, content_hash)
+
+  // Inserts all places of one group in one transaction and commits it (durable on return).
+  // Each place's id is assigned here (ids are never reused). A place whose idempotency key
+  // already exists is a duplicate (same content hash: its original id) or an error (other
+  // content); either way the rest of the group is stored.
+  absl::StatusOr<std::vector<InsertResult>> InsertPlaces(std::vector<PlaceRecord>& places);
+
+  // NotFound when the place does not exist in that map.
+  absl::StatusOr<PlaceRecord> GetPlace(const std::string& map, uint64_t id, bool with_descriptor);
+  absl::StatusOr<std::vector<PlaceRecord>> GetPlaces(const std::string& map,
+                                                     const std::vector<uint64_t>& ids);
+
+  // Deletes by ids and/or session; returns the ids actually deleted.
+  absl::StatusOr<std::vector<uint64_t>> DeletePlaces(const std::string& map,
+                                                     const std::vector<uint64_t>& ids,
+                                                     const std::string& session);
+
+  // Calls `fn` for every place of `map` (with descriptor), in id order.
+  absl::Status ForEachPlace(const std::string& map,
+                            const std::function<void(const PlaceRecord&)>& fn);
+
+  absl::StatusOr<uint64_t> CountPlaces(const std::string& map);
+
+ private:
+  explicit Store(sqlite3* db) : db_(db) {}
+  absl::Status Exec(const char* sql);
+  sqlite3* db_;
+  std::mutex mu_;
+};
+
+// Settings <-> the text stored in the maps table ("key=value;..."), validated.
+std::string EncodeSettings(const MapSettings& s);
+absl::StatusOr<MapSettings> DecodeSettings(const std::string& text);
+
+}  // namespace hitpr::server

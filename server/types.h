@@ -1,0 +1,62 @@
+#pragma once
+
+// Plain types shared by the server's core, store and index (no proto, no FAISS, no SQLite).
+
+#include <array>
+#include <cstdint>
+#include <optional>
+#include <string>
+#include <utility>
+#include <vector>
+
+namespace hitpr::server {
+
+struct MapSettings {
+  std::string pipeline = "pnv";   // preprocessing of raw clouds: "pnv" or "bev"
+  std::string index_type = "flat";  // "flat" (exact), "hnsw" or "ivf"
+  int hnsw_m = 32;
+  int ivf_nlist = 0;    // 0: about 4 * sqrt(places), re-trained as the map grows
+  int ivf_nprobe = 16;
+  int pca_dim = 0;      // IVF only: PCA to this many dimensions first (0 = off)
+};
+
+struct MapRecord {
+  std::string name;
+  MapSettings settings;
+  double created_at = 0;  // unix seconds
+};
+
+struct PoseData {
+  std::array<double, 3> position{0, 0, 0};
+  std::array<double, 4> orientation{1, 0, 0, 0};  // w x y z, unit
+};
+
+using Attributes = std::vector<std::pair<std::string, std::string>>;  // sorted by key
+
+struct PlaceRecord {
+  uint64_t id = 0;
+  std::string map;
+  std::string session;
+  double timestamp = 0;
+  std::optional<PoseData> pose;
+  Attributes attributes;
+  std::string model_version;
+  std::string idempotency_key;  // empty: none
+  uint64_t content_hash = 0;    // of the input, for idempotency checks
+  std::vector<float> descriptor;
+};
+
+struct QueryFilter {
+  std::vector<std::string> include_sessions;
+  std::vector<std::string> exclude_sessions;
+  std::optional<double> min_timestamp;
+  std::optional<double> max_timestamp;
+};
+
+struct Match {
+  PlaceRecord place;  // without descriptor
+  float distance = 0;  // squared L2 of unit descriptors
+  float score = 0;     // cosine similarity
+};
+
+}  // namespace hitpr::server

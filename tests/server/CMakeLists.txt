@@ -1,0 +1,8 @@
+add_executable(hitpr_server_test store_test.cc index_test.cc batcher_test.cc service_test.cc
+  config_test.cc)
+target_link_libraries(hitpr_server_test PRIVATE hitpr_server_config hitpr_test_support
+  GTest::gtest_main GTest::gmock hitpr_warnings)
+target_compile_definitions(hitpr_server_test PRIVATE
+  HITPR_SERVER_BINARY="$<TARGET_FILE:hitpr-server>")
+add_dependencies(hitpr_server_test hitpr-server)
+gtest_discover_tests(hitpr_server_test DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)

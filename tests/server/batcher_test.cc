@@ -1,0 +1,85 @@
+#include "server/batcher.h"
+
+#include <atomic>
+#include <future>
+#include <thread>
+
+#include <gtest/gtest.h>
+
+#include "tests/server/test_util.h"
+
+namespace hitpr::server {
+namespace {
+
+using Clock = Batcher::Clock;
+
+std::unique_ptr<Batcher> MakeBatcher(BatcherOptions o) {
+  auto e = model::DescriptorExtractor::Create(testing::TinyModel());
+  EXPECT_TRUE(e.ok());
+  auto b = Batcher::Create(o, std::move(*e));
+  EXPECT_TRUE(b.ok());
+  return std::move(*b);
+}
+
+TEST(BatcherTest, ConcurrentRequestsAreBatchedAndEqualSingleResults) {
+  BatcherOptions o;
+  o.max_batch_size = 8;
+  o.max_queue_delay_us = 50'000;
+  auto b = MakeBatcher(o);
+  auto single = b->Compute(testing::ModelInput(3), Clock::now() + std::chrono::seconds(30));
+  ASSERT_TRUE(single.ok());
+  std::vector<std::future<absl::StatusOr<std::vector<float>>>> futures;
+  for (int i = 0; i < 16; ++i) {
+    futures.push_back(std::async(std::launch::async, [&b, i] {
+      return b->Compute(testing::ModelInput(i), Clock::now() + std::chrono::seconds(30));
+    }));
+  }
+  for (int i = 0; i < 16; ++i) {
+    auto r = futures[i].get();
+    ASSERT_TRUE(r.ok()) << r.status();
+    if (i == 3) {
+      for (std::size_t j = 0; j < r->size(); ++j) EXPECT_NEAR((*r)[j], (*single)[j], 1e-5);
+    }
+  }
+  BatcherStats s = b->Stats();
+  EXPECT_EQ(s.computed, 17u);
+  uint64_t big = 0;
+  for (std::size_t i = 1; i < s.histogram.size(); ++i) big += s.histogram[i];
+  EXPECT_GT(big, 0u) << "no batch held more than one request";
+  EXPECT_LT(s.batches, 17u);
+}
+
+TEST(BatcherTest, FullQueueFailsFastAndExpiredRequestsAreDropped) {
+  BatcherOptions o;
+  o.max_batch_size = 1;
+  o.max_queue_requests = 2;
+  o.max_queue_delay_us = 0;
+  auto b = MakeBatcher(o);
+  std::atomic<int> ok{0}, exhausted{0}, expired{0};
+  std::vector<std::thread> threads;
+  for (int i = 0; i < 40; ++i) {
+    threads.emplace_back([&, i] {
+      int64_t retry = -1;
+      auto r = b->Compute(testing::ModelInput(i), Clock::now() + std::chrono::seconds(30), &retry);
+      if (r.ok()) ++ok;
+      if (r.status().code() == absl::StatusCode::kResourceExhausted) {
+        ++exhausted;
+        EXPECT_GT(retry, 0);
+      }
+    });
+  }
+  for (auto& t : threads) t.join();
+  EXPECT_GT(exhausted.load(), 0);
+  EXPECT_GT(ok.load(), 0);
+  EXPECT_EQ(ok.load() + exhausted.load(), 40);
+  // A deadline already in the past is answered DEADLINE_EXCEEDED without compute.
+  const uint64_t before = b->Stats().computed;
+  auto late = b->Compute(testing::ModelInput(1), Clock::now() - std::chrono::milliseconds(1));
+  EXPECT_EQ(late.status().code(), absl::StatusCode::kDeadlineExceeded);
+  EXPECT_EQ(b->Stats().computed, before);
+  EXPECT_EQ(b->Stats().rejected_deadline, 1u);
+  (void)expired;
+}
+
+}  // namespace
+}  // namespace hitpr::server

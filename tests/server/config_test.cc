@@ -1,0 +1,54 @@
+#include "server/config.h"
+
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
+#include "common/strings.h"
+#include "tests/test_support.h"
+
+namespace hitpr::server {
+namespace {
+
+using ::testing::HasSubstr;
+
+absl::StatusOr<LoadedConfig> Load(std::vector<std::string> args,
+                                  std::vector<std::pair<std::string, std::string>> env = {}) {
+  args.insert(args.begin(), "hitpr-server");
+  std::vector<char*> argv;
+  for (auto& a : args) argv.push_back(a.data());
+  return LoadServerConfig(static_cast<int>(argv.size()), argv.data(), env);
+}
+
+TEST(ServerConfigTest, DefaultsAndPrecedenceFlagOverEnvOverYaml) {
+  auto d = Load({});
+  ASSERT_TRUE(d.ok()) << d.status();
+  EXPECT_EQ(d->server.listen, "127.0.0.1:50051");
+  EXPECT_EQ(d->server.core.data_dir, "./hitpr-data");
+  EXPECT_EQ(d->server.max_message_bytes, 16 << 20);
+  const std::string dir = hitpr::testing::TempDir("cfg");
+  ASSERT_TRUE(WriteStringToFile(dir + "/c.yaml", "listen: 0.0.0.0:1\nmax_k: 7\nmax_batch_size: 4\n").ok());
+  auto y = Load({"--config", dir + "/c.yaml"});
+  ASSERT_TRUE(y.ok()) << y.status();
+  EXPECT_EQ(y->server.listen, "0.0.0.0:1");
+  EXPECT_EQ(y->server.core.limits.max_k, 7);
+  EXPECT_EQ(y->server.core.model.max_batch, 4);
+  auto e = Load({"--config", dir + "/c.yaml"}, {{"HITPR_MAX_K", "9"}, {"HITPR_DATA_DIR", "/tmp/x"}});
+  EXPECT_EQ(e->server.core.limits.max_k, 9);
+  EXPECT_EQ(e->server.core.data_dir, "/tmp/x");
+  auto f = Load({"--config", dir + "/c.yaml", "--max-k", "11"}, {{"HITPR_MAX_K", "9"}});
+  EXPECT_EQ(f->server.core.limits.max_k, 11);
+}
+
+TEST(ServerConfigTest, BadValuesNameTheSource) {
+  EXPECT_THAT(std::string(Load({"--max-k", "zero"}).status().message()), HasSubstr("flag --max-k"));
+  EXPECT_THAT(std::string(Load({}, {{"HITPR_PRECISION", "int8"}}).status().message()),
+              HasSubstr("HITPR_PRECISION"));
+  const std::string dir = hitpr::testing::TempDir("cfg_bad");
+  ASSERT_TRUE(WriteStringToFile(dir + "/c.yaml", "lisen: x\n").ok());
+  EXPECT_THAT(std::string(Load({"--config", dir + "/c.yaml"}).status().message()),
+              HasSubstr("unknown option 'lisen'"));
+  EXPECT_FALSE(Load({"--no-such-flag", "1"}).ok());
+}
+
+}  // namespace
+}  // namespace hitpr::server

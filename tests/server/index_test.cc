@@ -1,0 +1,150 @@
+#include "server/index.h"
+
+#include <cmath>
+#include <cstdio>
+#include <random>
+#include <set>
+
+#include <gtest/gtest.h>
+
+namespace hitpr::server {
+namespace {
+
+std::vector<float> RandomUnit(int n, int d, uint64_t seed) {
+  std::mt19937_64 rng(seed);
+  std::normal_distribution<float> g;
+  std::vector<float> v(static_cast<std::size_t>(n) * d);
+  for (int i = 0; i < n; ++i) {
+    double norm = 0;
+    for (int j = 0; j < d; ++j) norm += std::pow(v[i * d + j] = g(rng), 2);
+    for (int j = 0; j < d; ++j) v[i * d + j] /= static_cast<float>(std::sqrt(norm));
+  }
+  return v;
+}
+
+// Exact top-k by brute force: an independent computation to compare against.
+std::vector<uint64_t> BruteForce(const std::vector<float>& base, int n, int d, const float* q, int k,
+                                 const std::set<uint64_t>& allowed) {
+  std::vector<std::pair<float, uint64_t>> s;
+  for (int i = 0; i < n; ++i) {
+    if (!allowed.count(i + 1)) continue;
+    float ip = 0;
+    for (int j = 0; j < d; ++j) ip += base[i * d + j] * q[j];
+    s.push_back({-ip, static_cast<uint64_t>(i + 1)});
+  }
+  std::sort(s.begin(), s.end());
+  std::vector<uint64_t> out;
+  for (int i = 0; i < k && i < static_cast<int>(s.size()); ++i) out.push_back(s[i].second);
+  return out;
+}
+
+struct Fixture {
+  int n = 2000, d = 32;
+  std::vector<float> base = RandomUnit(n, d, 1);
+  std::vector<uint64_t> ids;
+  std::vector<IndexedMeta> meta;
+  Fixture() {
+    for (int i = 0; i < n; ++i) {
+      ids.push_back(i + 1);
+      meta.push_back({i % 2 ? "odd" : "even", static_cast<double>(i)});
+    }
+  }
+};
+
+TEST(IndexTest, FlatMatchesBruteForceWithFiltersAndDeletes) {
+  Fixture f;
+  auto index = MapIndex::Create(f.d, MapSettings{});
+  ASSERT_TRUE(index.ok());
+  ASSERT_TRUE((*index)->Add(f.ids, f.base.data(), f.meta).ok());
+  auto queries = RandomUnit(20, f.d, 2);
+  std::set<uint64_t> all(f.ids.begin(), f.ids.end());
+  for (int q = 0; q < 20; ++q) {
+    auto hits = (*index)->Search(&queries[q * f.d], 10, {});
+    std::vector<uint64_t> got;
+    for (auto& h : *hits) got.push_back(h.first);
+    EXPECT_EQ(got, BruteForce(f.base, f.n, f.d, &queries[q * f.d], 10, all));
+  }
+  // Filter: odd session, timestamps in [100, 1500].
+  QueryFilter filter;
+  filter.include_sessions = {"odd"};
+  filter.min_timestamp = 100;
+  filter.max_timestamp = 1500;
+  std::set<uint64_t> allowed;
+  for (int i = 100; i <= 1500; ++i)
+    if (i % 2) allowed.insert(i + 1);
+  auto hits = (*index)->Search(queries.data(), 25, filter);
+  std::vector<uint64_t> got;
+  for (auto& h : *hits) got.push_back(h.first);
+  EXPECT_EQ(got, BruteForce(f.base, f.n, f.d, queries.data(), 25, allowed));
+  // Exclusion leaving fewer than k places: all of them come back.
+  QueryFilter narrow;
+  narrow.min_timestamp = 1995;
+  EXPECT_EQ((*index)->Search(queries.data(), 10, narrow)->size(), 5u);
+  // Deletes really remove results.
+  std::vector<uint64_t> top(got.begin(), got.begin() + 5);
+  EXPECT_EQ((*index)->Remove(top), 5u);
+  for (uint64_t id : top) allowed.erase(id);
+  hits = (*index)->Search(queries.data(), 25, filter);
+  got.clear();
+  for (auto& h : *hits) got.push_back(h.first);
+  EXPECT_EQ(got, BruteForce(f.base, f.n, f.d, queries.data(), 25, allowed));
+  EXPECT_EQ((*index)->size(), 1995u);
+}
+
+TEST(IndexTest, IvfAndHnswRecallAgainstExact) {
+  Fixture f;
+  for (const char* type : {"ivf", "hnsw"}) {
+    MapSettings s;
+    s.index_type = type;
+    s.ivf_nprobe = 32;
+    auto index = MapIndex::Create(f.d, s);
+    ASSERT_TRUE(index.ok());
+    ASSERT_TRUE((*index)->Add(f.ids, f.base.data(), f.meta).ok());
+    EXPECT_TRUE((*index)->trained_ann()) << type;
+    // Queries near stored vectors: the ANN index should find their neighbourhoods.
+    auto noise = RandomUnit(50, f.d, 3);
+    std::set<uint64_t> all(f.ids.begin(), f.ids.end());
+    int found = 0, total = 0;
+    for (int q = 0; q < 50; ++q) {
+      std::vector<float> query(f.d);
+      double norm = 0;
+      for (int j = 0; j < f.d; ++j) norm += std::pow(query[j] = f.base[q * 37 * f.d + j] + 0.3f * noise[q * f.d + j], 2);
+      for (float& v : query) v /= static_cast<float>(std::sqrt(norm));
+      auto exact = BruteForce(f.base, f.n, f.d, query.data(), 10, all);
+      auto hits = (*index)->Search(query.data(), 10, {});
+      ASSERT_EQ(hits->size(), 10u);
+      std::set<uint64_t> got;
+      for (auto& h : *hits) got.insert(h.first);
+      for (uint64_t id : exact) found += got.count(id);
+      total += 10;
+    }
+    const double recall = static_cast<double>(found) / total;
+    std::printf("%s recall@10 against exact: %.3f\n", type, recall);
+    EXPECT_GT(recall, 0.75) << type;  // measured: ivf 0.812 (nprobe 32 of 178 lists), hnsw 0.994
+    // Deletes: removed ids never come back.
+    std::vector<uint64_t> gone;
+    for (uint64_t i = 1; i <= 700; ++i) gone.push_back(i);
+    (*index)->Remove(gone);
+    for (int q = 0; q < 5; ++q) {
+      auto hits = (*index)->Search(&f.base[q * f.d], 10, {});
+      ASSERT_TRUE(hits.ok());
+      for (auto& h : *hits) EXPECT_GT(h.first, 700u) << type;
+    }
+    EXPECT_EQ((*index)->size(), 1300u);
+  }
+}
+
+TEST(IndexTest, SettingsValidated) {
+  MapSettings s;
+  s.index_type = "lsh";
+  EXPECT_FALSE(MapIndex::Create(8, s).ok());
+  s.index_type = "hnsw";
+  s.hnsw_m = 1;
+  EXPECT_FALSE(MapIndex::Create(8, s).ok());
+  s.index_type = "ivf";
+  s.pca_dim = 9;
+  EXPECT_FALSE(MapIndex::Create(8, s).ok());
+}
+
+}  // namespace
+}  // namespace hitpr::server

@@ -1,0 +1,583 @@
+#include "server/grpc/service.h"
+
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+#include <netinet/in.h>
+#include <sys/socket.h>
+
+#include <atomic>
+#include <cstring>
+#include <thread>
+
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
+#include "grpc/health/v1/health.grpc.pb.h"
+#include "hitpr/v1/hitpr.grpc.pb.h"
+#include "pointcloud/synthetic.h"
+#include "tests/server/test_util.h"
+#include "tests/test_support.h"
+
+namespace hitpr::server {
+namespace {
+
+using ::testing::HasSubstr;
+
+v1::PointCloud Wire(const PointCloud& c, bool raw) {
+  v1::PointCloud w;
+  w.set_layout(v1::PointCloud::XYZ);
+  w.set_num_points(static_cast<uint32_t>(c.size()));
+  w.set_data(std::string(reinterpret_cast<const char*>(c.xyz().data()), c.xyz().size() * 4));
+  w.set_raw(raw);
+  return w;
+}
+
+ServerConfig TestConfig(const std::string& dir) {
+  ServerConfig c;
+  c.listen = "127.0.0.1:0";
+  c.drain_timeout_s = 2;
+  c.core.data_dir = dir;
+  c.core.model = testing::TinyModel();
+  c.core.batcher.max_queue_delay_us = 2000;
+  return c;
+}
+
+struct Running {
+  std::unique_ptr<HitprServer> server;
+  std::unique_ptr<v1::MapServer::Stub> stub;
+  std::shared_ptr<grpc::Channel> channel;
+};
+
+Running Start(const ServerConfig& config) {
+  Running r;
+  auto s = HitprServer::Start(config);
+  EXPECT_TRUE(s.ok()) << s.status();
+  r.server = std::move(*s);
+  EXPECT_TRUE(r.server->WaitReady().ok());
+  r.channel = grpc::CreateChannel("127.0.0.1:" + std::to_string(r.server->port()),
+                                  grpc::InsecureChannelCredentials());
+  r.stub = v1::MapServer::NewStub(r.channel);
+  return r;
+}
+
+std::unique_ptr<grpc::ClientContext> Ctx(int ms = 30000) {
+  auto ctx = std::make_unique<grpc::ClientContext>();
+  ctx->set_deadline(std::chrono::system_clock::now() + std::chrono::milliseconds(ms));
+  return ctx;
+}
+
+void CreateMap(Running& r, const std::string& name, const std::string& pipeline = "pnv") {
+  v1::CreateMapRequest req;
+  req.set_name(name);
+  req.mutable_settings()->set_pipeline(pipeline);
+  v1::CreateMapResponse resp;
+  auto s = r.stub->CreateMap(Ctx().get(), req, &resp);
+  ASSERT_TRUE(s.ok()) << s.error_message();
+}
+
+uint64_t Add(Running& r, const std::string& map, const PointCloud& c, const std::string& session,
+             double ts, const std::string& key = "") {
+  v1::AddPlaceRequest req;
+  req.set_map(map);
+  *req.mutable_place()->mutable_cloud() = Wire(c, false);
+  req.mutable_place()->set_session(session);
+  req.mutable_place()->set_timestamp(ts);
+  req.mutable_place()->set_idempotency_key(key);
+  (*req.mutable_place()->mutable_attributes())["frame"] = std::to_string(ts);
+  auto* pose = req.mutable_place()->mutable_pose();
+  pose->mutable_position()->set_x(ts);
+  pose->mutable_orientation()->set_w(2);  // normalised by the server
+  v1::AddPlaceResponse resp;
+  auto s = r.stub->AddPlace(Ctx().get(), req, &resp);
+  EXPECT_TRUE(s.ok()) << s.error_message();
+  return resp.id();
+}
+
+v1::QueryPlaceResponse Query(Running& r, const std::string& map, const PointCloud& c, int k,
+                             grpc::Status* status = nullptr, const v1::QueryFilter* f = nullptr) {
+  v1::QueryPlaceRequest req;
+  req.set_map(map);
+  *req.mutable_cloud() = Wire(c, false);
+  req.set_k(k);
+  if (f) *req.mutable_filter() = *f;
+  v1::QueryPlaceResponse resp;
+  auto s = r.stub->QueryPlace(Ctx().get(), req, &resp);
+  if (status) *status = s;
+  else EXPECT_TRUE(s.ok()) << s.error_message();
+  return resp;
+}
+
+TEST(ServiceTest, EveryRpc) {
+  Running r = Start(TestConfig(hitpr::testing::TempDir("svc_all")));
+  // Health: SERVING once loaded.
+  auto health = grpc::health::v1::Health::NewStub(r.channel);
+  grpc::health::v1::HealthCheckRequest hreq;
+  grpc::health::v1::HealthCheckResponse hresp;
+  ASSERT_TRUE(health->Check(Ctx().get(), hreq, &hresp).ok());
+  EXPECT_EQ(hresp.status(), grpc::health::v1::HealthCheckResponse::SERVING);
+
+  CreateMap(r, "city");
+  {
+    v1::CreateMapRequest again;
+    again.set_name("city");
+    v1::CreateMapResponse resp;
+    EXPECT_EQ(r.stub->CreateMap(Ctx().get(), again, &resp).error_code(), grpc::StatusCode::ALREADY_EXISTS);
+  }
+  std::vector<uint64_t> ids;
+  for (int i = 0; i < 6; ++i) ids.push_back(Add(r, "city", testing::ModelInput(i), i < 3 ? "a" : "b", i));
+  // A raw synthetic scan goes through the map's pnv pipeline.
+  auto scene = pointcloud::MakeStreetScene({});
+  PointCloud scan = pointcloud::ScanScene(scene, 30, 0, 0, {});
+  {
+    v1::AddPlaceRequest req;
+    req.set_map("city");
+    *req.mutable_place()->mutable_cloud() = Wire(scan, true);
+    req.mutable_place()->set_session("raw");
+    v1::AddPlaceResponse resp;
+    auto s = r.stub->AddPlace(Ctx().get(), req, &resp);
+    ASSERT_TRUE(s.ok()) << s.error_message();
+  }
+  {
+    v1::ListMapsResponse resp;
+    ASSERT_TRUE(r.stub->ListMaps(Ctx().get(), v1::ListMapsRequest(), &resp).ok());
+    ASSERT_EQ(resp.maps_size(), 1);
+    EXPECT_EQ(resp.maps(0).num_places(), 7u);
+    EXPECT_EQ(resp.maps(0).descriptor_dim(), 64u);
+  }
+  // The stored cloud queried again: itself first, at distance ~0.
+  auto q = Query(r, "city", testing::ModelInput(4), 3);
+  ASSERT_EQ(q.matches_size(), 3);
+  EXPECT_EQ(q.matches(0).place().id(), ids[4]);
+  EXPECT_NEAR(q.matches(0).distance(), 0.f, 1e-4);
+  EXPECT_NEAR(q.matches(0).score(), 1.f, 1e-4);
+  EXPECT_EQ(q.matches(0).place().session(), "b");
+  EXPECT_EQ(q.matches(0).place().attributes().at("frame"), std::to_string(4.0));
+  EXPECT_NEAR(q.matches(0).place().pose().orientation().w(), 1.0, 1e-12);
+  EXPECT_LE(q.matches(0).distance(), q.matches(1).distance());
+  // Filters: excluding session b (a SLAM client excluding its own drive), a time window.
+  v1::QueryFilter f;
+  f.add_exclude_sessions("b");
+  auto qf = Query(r, "city", testing::ModelInput(4), 10, nullptr, &f);
+  for (const auto& m : qf.matches()) EXPECT_NE(m.place().session(), "b");
+  EXPECT_EQ(qf.matches_size(), 4);  // a x3 + raw
+  v1::QueryFilter window;
+  window.set_min_timestamp(1);
+  window.set_max_timestamp(2);
+  window.add_include_sessions("a");
+  EXPECT_EQ(Query(r, "city", testing::ModelInput(4), 10, nullptr, &window).matches_size(), 2);
+  // GetPlace with descriptor; QueryByDescriptor and ComputeDescriptor agree with it.
+  v1::GetPlaceRequest greq;
+  greq.set_map("city");
+  greq.set_id(ids[2]);
+  greq.set_include_descriptor(true);
+  v1::GetPlaceResponse gresp;
+  ASSERT_TRUE(r.stub->GetPlace(Ctx().get(), greq, &gresp).ok());
+  EXPECT_EQ(gresp.descriptor_values_size(), 64);
+  EXPECT_EQ(gresp.place().session(), "a");
+  v1::QueryByDescriptorRequest dreq;
+  dreq.set_map("city");
+  *dreq.mutable_descriptor_values() = gresp.descriptor_values();
+  dreq.set_k(1);
+  v1::QueryPlaceResponse dresp;
+  ASSERT_TRUE(r.stub->QueryByDescriptor(Ctx().get(), dreq, &dresp).ok());
+  EXPECT_EQ(dresp.matches(0).place().id(), ids[2]);
+  v1::ComputeDescriptorRequest creq;
+  creq.set_map("city");
+  *creq.mutable_cloud() = Wire(testing::ModelInput(2), false);
+  v1::ComputeDescriptorResponse cresp;
+  ASSERT_TRUE(r.stub->ComputeDescriptor(Ctx().get(), creq, &cresp).ok());
+  for (int j = 0; j < 64; ++j) EXPECT_NEAR(cresp.descriptor_values(j), gresp.descriptor_values(j), 1e-5);
+  // Deletes by id and by session really remove results.
+  v1::DeletePlacesRequest del;
+  del.set_map("city");
+  del.add_ids(ids[4]);
+  v1::DeletePlacesResponse delr;
+  ASSERT_TRUE(r.stub->DeletePlaces(Ctx().get(), del, &delr).ok());
+  EXPECT_EQ(delr.deleted(), 1u);
+  auto after_delete = Query(r, "city", testing::ModelInput(4), 10);
+  for (const auto& m : after_delete.matches()) EXPECT_NE(m.place().id(), ids[4]);
+  v1::DeletePlacesRequest dels;
+  dels.set_map("city");
+  dels.set_session("a");
+  ASSERT_TRUE(r.stub->DeletePlaces(Ctx().get(), dels, &delr).ok());
+  EXPECT_EQ(delr.deleted(), 3u);
+  greq.set_id(ids[0]);
+  EXPECT_EQ(r.stub->GetPlace(Ctx().get(), greq, &gresp).error_code(), grpc::StatusCode::NOT_FOUND);
+  v1::GetStatsResponse stats;
+  ASSERT_TRUE(r.stub->GetStats(Ctx().get(), v1::GetStatsRequest(), &stats).ok());
+  EXPECT_EQ(stats.maps(0).places(), 3u);
+  EXPECT_GE(stats.descriptors_computed(), 10u);
+  EXPECT_THAT(stats.model_version(), ::testing::StartsWith("tiny-"));
+  EXPECT_TRUE(r.server->core()->CheckConsistency().ok());
+  v1::DeleteMapRequest dm;
+  dm.set_name("city");
+  v1::DeleteMapResponse dmr;
+  ASSERT_TRUE(r.stub->DeleteMap(Ctx().get(), dm, &dmr).ok());
+  EXPECT_EQ(dmr.places_deleted(), 3u);
+  EXPECT_EQ(r.stub->DeleteMap(Ctx().get(), dm, &dmr).error_code(), grpc::StatusCode::NOT_FOUND);
+}
+
+std::vector<v1::IngestAck> Ingest(Running& r, const std::string& map, int n, int offset,
+                                  const std::string& key_prefix) {
+  grpc::ClientContext ctx;
+  auto stream = r.stub->IngestPlaces(&ctx);
+  std::vector<v1::IngestAck> acks;
+  std::thread reader([&] {
+    v1::IngestResponse resp;
+    while (stream->Read(&resp))
+      for (const auto& a : resp.acks()) acks.push_back(a);
+  });
+  for (int i = 0; i < n; ++i) {
+    v1::IngestRequest req;
+    req.set_map(map);
+    req.set_sequence(i);
+    *req.mutable_place()->mutable_cloud() = Wire(testing::ModelInput(offset + i), false);
+    req.mutable_place()->set_session("drive");
+    req.mutable_place()->set_timestamp(i);
+    req.mutable_place()->set_idempotency_key(key_prefix + std::to_string(i));
+    EXPECT_TRUE(stream->Write(req));
+  }
+  stream->WritesDone();
+  reader.join();
+  EXPECT_TRUE(stream->Finish().ok());
+  return acks;
+}
+
+TEST(ServiceTest, IngestStreamIsIdempotent) {
+  Running r = Start(TestConfig(hitpr::testing::TempDir("svc_ingest")));
+  CreateMap(r, "m");
+  auto first = Ingest(r, "m", 40, 0, "k");
+  ASSERT_EQ(first.size(), 40u);
+  for (const auto& a : first) {
+    EXPECT_EQ(a.code(), 0) << a.error();
+    EXPECT_FALSE(a.duplicate());
+  }
+  // Resumed ingest: same keys and content -> duplicates with the original ids.
+  auto again = Ingest(r, "m", 40, 0, "k");
+  ASSERT_EQ(again.size(), 40u);
+  for (std::size_t i = 0; i < 40; ++i) {
+    EXPECT_TRUE(again[i].duplicate());
+    EXPECT_EQ(again[i].id(), first[i].id());
+    EXPECT_EQ(again[i].sequence(), first[i].sequence());
+  }
+  // Same key, other content: INVALID_ARGUMENT for that place only.
+  auto clash = Ingest(r, "m", 3, 100, "k");
+  ASSERT_EQ(clash.size(), 3u);
+  EXPECT_EQ(clash[0].code(), static_cast<int>(grpc::StatusCode::INVALID_ARGUMENT));
+  EXPECT_THAT(clash[0].error(), HasSubstr("other content"));
+  v1::GetStatsResponse stats;
+  ASSERT_TRUE(r.stub->GetStats(Ctx().get(), v1::GetStatsRequest(), &stats).ok());
+  EXPECT_EQ(stats.maps(0).places(), 40u);
+  EXPECT_TRUE(r.server->core()->CheckConsistency().ok());
+}
+
+TEST(ServiceTest, ConcurrentQueriesAreBatched) {
+  ServerConfig c = TestConfig(hitpr::testing::TempDir("svc_batch"));
+  c.core.batcher.max_batch_size = 8;
+  c.core.batcher.max_queue_delay_us = 100'000;
+  Running r = Start(c);
+  CreateMap(r, "m");
+  Add(r, "m", testing::ModelInput(1), "s", 0);
+  std::vector<std::thread> threads;
+  std::atomic<int> ok{0};
+  for (int i = 0; i < 16; ++i) {
+    threads.emplace_back([&, i] {
+      grpc::Status s;
+      Query(r, "m", testing::ModelInput(100 + i), 1, &s);
+      ok += s.ok();
+    });
+  }
+  for (auto& t : threads) t.join();
+  EXPECT_EQ(ok.load(), 16);
+  v1::GetStatsResponse stats;
+  ASSERT_TRUE(r.stub->GetStats(Ctx().get(), v1::GetStatsRequest(), &stats).ok());
+  uint64_t multi = 0;
+  for (int i = 1; i < stats.batch_size_histogram_size(); ++i) multi += stats.batch_size_histogram(i);
+  EXPECT_GT(multi, 0u) << "no forward pass held more than one request";
+  EXPECT_LT(stats.batches(), 17u);
+}
+
+TEST(ServiceTest, BackpressureRejectsFastAndKeepsServing) {
+  ServerConfig c = TestConfig(hitpr::testing::TempDir("svc_flood"));
+  c.core.batcher.max_batch_size = 1;
+  c.core.batcher.max_queue_requests = 1;
+  c.core.batcher.max_queue_delay_us = 0;
+  Running r = Start(c);
+  CreateMap(r, "m");
+  std::atomic<int> ok{0}, exhausted{0}, with_hint{0};
+  std::vector<std::thread> threads;
+  for (int i = 0; i < 24; ++i) {
+    threads.emplace_back([&, i] {
+      v1::QueryPlaceRequest req;
+      req.set_map("m");
+      *req.mutable_cloud() = Wire(testing::ModelInput(i), false);
+      req.set_k(1);
+      v1::QueryPlaceResponse resp;
+      grpc::ClientContext ctx;
+      auto s = r.stub->QueryPlace(&ctx, req, &resp);
+      if (s.ok()) ++ok;
+      if (s.error_code() == grpc::StatusCode::RESOURCE_EXHAUSTED) {
+        ++exhausted;
+        if (ctx.GetServerTrailingMetadata().count("retry-after-ms")) ++with_hint;
+      }
+    });
+  }
+  for (auto& t : threads) t.join();
+  EXPECT_GT(exhausted.load(), 0);
+  EXPECT_EQ(with_hint.load(), exhausted.load());
+  EXPECT_EQ(ok.load() + exhausted.load(), 24);
+  grpc::Status s;
+  Query(r, "m", testing::ModelInput(1), 1, &s);
+  EXPECT_TRUE(s.ok()) << s.error_message();
+}
+
+TEST(ServiceTest, RestartKeepsEveryPlaceAndAnswersTheSame) {
+  const std::string dir = hitpr::testing::TempDir("svc_restart");
+  std::vector<uint64_t> before_ids;
+  std::vector<float> before_dist;
+  {
+    Running r = Start(TestConfig(dir));
+    CreateMap(r, "m");
+    v1::CreateMapRequest ivf;
+    ivf.set_name("big");
+    ivf.mutable_settings()->set_index_type("hnsw");
+    v1::CreateMapResponse resp;
+    ASSERT_TRUE(r.stub->CreateMap(Ctx().get(), ivf, &resp).ok());
+    for (int i = 0; i < 20; ++i) Add(r, i % 2 ? "m" : "big", testing::ModelInput(i), "s", i);
+    v1::DeletePlacesRequest del;
+    del.set_map("m");
+    del.add_ids(2);
+    v1::DeletePlacesResponse dr;
+    ASSERT_TRUE(r.stub->DeletePlaces(Ctx().get(), del, &dr).ok());
+    auto before = Query(r, "m", testing::ModelInput(7), 5);
+    for (const auto& m : before.matches()) {
+      before_ids.push_back(m.place().id());
+      before_dist.push_back(m.distance());
+    }
+    r.server->Shutdown();
+  }
+  Running r = Start(TestConfig(dir));
+  EXPECT_TRUE(r.server->core()->CheckConsistency().ok());
+  auto after = Query(r, "m", testing::ModelInput(7), 5);
+  ASSERT_EQ(after.matches_size(), static_cast<int>(before_ids.size()));
+  for (int i = 0; i < after.matches_size(); ++i) {
+    EXPECT_EQ(after.matches(i).place().id(), before_ids[i]);
+    EXPECT_NEAR(after.matches(i).distance(), before_dist[i], 1e-6);
+  }
+  v1::ListMapsResponse maps;
+  ASSERT_TRUE(r.stub->ListMaps(Ctx().get(), v1::ListMapsRequest(), &maps).ok());
+  ASSERT_EQ(maps.maps_size(), 2);
+  EXPECT_EQ(maps.maps(0).settings().index_type(), "hnsw");
+  EXPECT_EQ(maps.maps(0).num_places() + maps.maps(1).num_places(), 19u);
+}
+
+// The bad-input catalogue: each malformed request gets its code and a message naming the
+// field, and the server keeps serving.
+TEST(ServiceTest, BadInputCatalogue) {
+  ServerConfig config = TestConfig(hitpr::testing::TempDir("svc_bad"));
+  config.core.limits.max_points = 50'000;
+  Running r = Start(config);
+  CreateMap(r, "m");
+  const uint64_t id = Add(r, "m", testing::ModelInput(1), "s", 0, "key1");
+  struct Case {
+    std::string name;
+    std::function<grpc::Status()> call;
+    grpc::StatusCode code;
+    std::string message;
+  };
+  auto query = [&](std::function<void(v1::QueryPlaceRequest&)> edit) {
+    return [&r, edit] {
+      v1::QueryPlaceRequest req;
+      req.set_map("m");
+      *req.mutable_cloud() = Wire(testing::ModelInput(2), false);
+      req.set_k(3);
+      edit(req);
+      v1::QueryPlaceResponse resp;
+      return r.stub->QueryPlace(Ctx().get(), req, &resp);
+    };
+  };
+  auto add = [&](std::function<void(v1::AddPlaceRequest&)> edit) {
+    return [&r, edit] {
+      v1::AddPlaceRequest req;
+      req.set_map("m");
+      *req.mutable_place()->mutable_cloud() = Wire(testing::ModelInput(3), false);
+      edit(req);
+      v1::AddPlaceResponse resp;
+      return r.stub->AddPlace(Ctx().get(), req, &resp);
+    };
+  };
+  const float nan = std::nanf("");
+  std::vector<Case> cases = {
+      {"byte length", query([](auto& q) { q.mutable_cloud()->mutable_data()->resize(30); }),
+       grpc::StatusCode::INVALID_ARGUMENT, "not a multiple of 12"},
+      {"count mismatch", query([](auto& q) { q.mutable_cloud()->set_num_points(7); }),
+       grpc::StatusCode::INVALID_ARGUMENT, "num_points = 7"},
+      {"no layout", query([](auto& q) { q.mutable_cloud()->set_layout(v1::PointCloud::LAYOUT_UNSPECIFIED); }),
+       grpc::StatusCode::INVALID_ARGUMENT, "layout"},
+      {"NaN", query([nan](auto& q) { std::memcpy(q.mutable_cloud()->mutable_data()->data() + 4, &nan, 4); }),
+       grpc::StatusCode::INVALID_ARGUMENT, "point 0 has y"},
+      {"too few raw", query([](auto& q) { *q.mutable_cloud() = Wire(testing::ModelInput(1, 10), true); }),
+       grpc::StatusCode::INVALID_ARGUMENT, "at least 9 are needed (K+1 for K=8"},
+      {"wrong model input size", query([](auto& q) { *q.mutable_cloud() = Wire(testing::ModelInput(1, 100), false); }),
+       grpc::StatusCode::INVALID_ARGUMENT, "exactly 256 points"},
+      {"too many points", query([](auto& q) { *q.mutable_cloud() = Wire(testing::ModelInput(1, 50'001), true); }),
+       grpc::StatusCode::INVALID_ARGUMENT, "50001 points; at most 50000"},
+      {"over the message limit", query([](auto& q) { *q.mutable_cloud() = Wire(testing::ModelInput(1, 1'500'000), true); }),
+       grpc::StatusCode::RESOURCE_EXHAUSTED, "larger than max"},
+      {"k = 0", query([](auto& q) { q.set_k(0); }), grpc::StatusCode::INVALID_ARGUMENT, "k = 0"},
+      {"k too big", query([](auto& q) { q.set_k(101); }), grpc::StatusCode::INVALID_ARGUMENT, "expected 1..100"},
+      {"empty map", query([](auto& q) { q.set_map(""); }), grpc::StatusCode::INVALID_ARGUMENT, "map: empty"},
+      {"bad map name", query([](auto& q) { q.set_map("a b"); }), grpc::StatusCode::INVALID_ARGUMENT, "character ' '"},
+      {"unknown map", query([](auto& q) { q.set_map("nope"); }), grpc::StatusCode::NOT_FOUND, "'nope' does not exist"},
+      {"zero quaternion", add([](auto& a) { a.mutable_place()->mutable_pose()->mutable_position()->set_x(1); }),
+       grpc::StatusCode::INVALID_ARGUMENT, "quaternion has zero norm"},
+      {"key reused", add([](auto& a) { a.mutable_place()->set_idempotency_key("key1"); }),
+       grpc::StatusCode::INVALID_ARGUMENT, "already used"},
+      {"no cloud", add([](auto& a) { a.mutable_place()->clear_cloud(); }), grpc::StatusCode::INVALID_ARGUMENT,
+       "neither a cloud nor a descriptor"},
+      {"bad descriptor", [&] {
+         v1::QueryByDescriptorRequest req;
+         req.set_map("m");
+         req.set_k(1);
+         req.add_descriptor_values(1.f);
+         v1::QueryPlaceResponse resp;
+         return r.stub->QueryByDescriptor(Ctx().get(), req, &resp);
+       }, grpc::StatusCode::INVALID_ARGUMENT, "descriptor has 1 values; this server's model produces 64"},
+      {"unknown id", [&] {
+         v1::GetPlaceRequest req;
+         req.set_map("m");
+         req.set_id(id + 1000);
+         v1::GetPlaceResponse resp;
+         return r.stub->GetPlace(Ctx().get(), req, &resp);
+       }, grpc::StatusCode::NOT_FOUND, "does not exist in map 'm'"},
+      {"too many attributes", add([](auto& a) {
+         for (int i = 0; i < 70; ++i) (*a.mutable_place()->mutable_attributes())[std::to_string(i)] = "v";
+       }), grpc::StatusCode::INVALID_ARGUMENT, "attributes: 70 entries"},
+      {"bad index type", [&] {
+         v1::CreateMapRequest req;
+         req.set_name("x");
+         req.mutable_settings()->set_index_type("lsh");
+         v1::CreateMapResponse resp;
+         return r.stub->CreateMap(Ctx().get(), req, &resp);
+       }, grpc::StatusCode::INVALID_ARGUMENT, "index_type 'lsh'"},
+  };
+  for (const Case& c : cases) {
+    grpc::Status s = c.call();
+    EXPECT_EQ(s.error_code(), c.code) << c.name << ": " << s.error_message();
+    EXPECT_THAT(s.error_message(), HasSubstr(c.message)) << c.name;
+  }
+  // Still serving, nothing was added by the bad requests.
+  auto q = Query(r, "m", testing::ModelInput(1), 5);
+  ASSERT_EQ(q.matches_size(), 1);
+  EXPECT_EQ(q.matches(0).place().id(), id);
+}
+
+int FreePort() {
+  int fd = socket(AF_INET, SOCK_STREAM, 0);
+  sockaddr_in addr{};
+  addr.sin_family = AF_INET;
+  addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  addr.sin_port = 0;
+  bind(fd, reinterpret_cast<sockaddr*>(&addr), sizeof(addr));
+  socklen_t len = sizeof(addr);
+  getsockname(fd, reinterpret_cast<sockaddr*>(&addr), &len);
+  close(fd);
+  return ntohs(addr.sin_port);
+}
+
+pid_t SpawnServer(const std::string& dir, int port) {
+  pid_t pid = fork();
+  if (pid == 0) {
+    const std::string listen = "127.0.0.1:" + std::to_string(port);
+    const std::string log = dir + "/server.log";
+    freopen(log.c_str(), "a", stdout);
+    freopen(log.c_str(), "a", stderr);
+    execl(HITPR_SERVER_BINARY, "hitpr-server", "--listen", listen.c_str(), "--data-dir", dir.c_str(),
+          "--model", "random", "--model-config", "tiny", "--threads", "1", nullptr);
+    _exit(127);
+  }
+  return pid;
+}
+
+bool WaitServing(const std::string& target, int seconds) {
+  for (int i = 0; i < seconds * 10; ++i) {
+    // A fresh channel each time: a channel that failed to connect backs off for seconds.
+    auto channel = grpc::CreateChannel(target, grpc::InsecureChannelCredentials());
+    auto health = grpc::health::v1::Health::NewStub(channel);
+    grpc::health::v1::HealthCheckRequest req;
+    grpc::health::v1::HealthCheckResponse resp;
+    if (health->Check(Ctx(500).get(), req, &resp).ok() &&
+        resp.status() == grpc::health::v1::HealthCheckResponse::SERVING) {
+      return true;
+    }
+    usleep(100'000);
+  }
+  return false;
+}
+
+// kill -9 in the middle of an ingest stream: every acknowledged place is there afterwards.
+TEST(ServiceTest, SigkillDuringIngestLosesNoAcknowledgedPlace) {
+  const std::string dir = hitpr::testing::TempDir("svc_kill");
+  const int port = FreePort();
+  const std::string target = "127.0.0.1:" + std::to_string(port);
+  pid_t pid = SpawnServer(dir, port);
+  ASSERT_TRUE(WaitServing(target, 60));
+  auto channel = grpc::CreateChannel(target, grpc::InsecureChannelCredentials());
+  auto stub = v1::MapServer::NewStub(channel);
+  {
+    v1::CreateMapRequest req;
+    req.set_name("m");
+    v1::CreateMapResponse resp;
+    ASSERT_TRUE(stub->CreateMap(Ctx().get(), req, &resp).ok());
+  }
+  std::vector<uint64_t> acked;
+  {
+    grpc::ClientContext ctx;
+    auto stream = stub->IngestPlaces(&ctx);
+    std::atomic<bool> killed{false};
+    std::thread reader([&] {
+      v1::IngestResponse resp;
+      while (stream->Read(&resp)) {
+        for (const auto& a : resp.acks())
+          if (a.code() == 0) acked.push_back(a.id());
+        if (acked.size() >= 60 && !killed.exchange(true)) kill(pid, SIGKILL);
+      }
+    });
+    for (int i = 0; i < 2000 && !killed.load(); ++i) {
+      v1::IngestRequest req;
+      req.set_map("m");
+      req.set_sequence(i);
+      *req.mutable_place()->mutable_cloud() = Wire(testing::ModelInput(i), false);
+      req.mutable_place()->set_idempotency_key("k" + std::to_string(i));
+      if (!stream->Write(req)) break;
+    }
+    stream->WritesDone();
+    reader.join();
+    stream->Finish();
+  }
+  int status = 0;
+  waitpid(pid, &status, 0);
+  ASSERT_TRUE(WIFSIGNALED(status));
+  ASSERT_GE(acked.size(), 60u);
+  pid = SpawnServer(dir, port);
+  ASSERT_TRUE(WaitServing(target, 60));
+  channel = grpc::CreateChannel(target, grpc::InsecureChannelCredentials());
+  stub = v1::MapServer::NewStub(channel);
+  for (uint64_t id : acked) {
+    v1::GetPlaceRequest req;
+    req.set_map("m");
+    req.set_id(id);
+    v1::GetPlaceResponse resp;
+    EXPECT_TRUE(stub->GetPlace(Ctx().get(), req, &resp).ok()) << "acknowledged place " << id << " lost";
+  }
+  v1::GetStatsResponse stats;
+  ASSERT_TRUE(stub->GetStats(Ctx().get(), v1::GetStatsRequest(), &stats).ok());
+  EXPECT_GE(stats.maps(0).places(), acked.size());
+  kill(pid, SIGTERM);
+  waitpid(pid, &status, 0);
+  EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << "SIGTERM should drain and exit 0";
+}
+
+}  // namespace
+}  // namespace hitpr::server
