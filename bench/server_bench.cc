@@ -1,0 +1,218 @@
+// Server benchmarks (not tests):
+//   hitpr-server-bench latency [--config lite] [--places 1000] [--queries 50]
+//       end-to-end QueryPlace through gRPC on loopback against the in-process descriptor +
+//       search time for the same clouds
+//   hitpr-server-bench search [--dim 1024] [--sizes 10000,100000] [--queries 200]
+//       search latency per index type (flat, ivf, hnsw) and ANN recall@10 against exact
+// Medians over the repeats; everything runs in one process, side by side.
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <random>
+#include <string>
+#include <vector>
+#include <filesystem>
+#include <unistd.h>
+
+#include <CLI/CLI.hpp>
+#include <grpcpp/grpcpp.h>
+
+#include "common/runtime.h"
+#include "hitpr/v1/hitpr.grpc.pb.h"
+#include "server/grpc/service.h"
+#include "server/index.h"
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+double Ms(Clock::time_point a, Clock::time_point b) {
+  return std::chrono::duration<double, std::milli>(b - a).count();
+}
+double Median(std::vector<double> v) {
+  std::sort(v.begin(), v.end());
+  return v.empty() ? 0 : v[v.size() / 2];
+}
+double Pct(std::vector<double> v, double p) {
+  std::sort(v.begin(), v.end());
+  return v.empty() ? 0 : v[std::min(v.size() - 1, static_cast<std::size_t>(p * v.size()))];
+}
+
+std::vector<float> RandomUnit(std::size_t n, int d, uint64_t seed) {
+  std::mt19937_64 rng(seed);
+  std::normal_distribution<float> g;
+  std::vector<float> v(n * d);
+  for (std::size_t i = 0; i < n; ++i) {
+    double norm = 0;
+    for (int j = 0; j < d; ++j) norm += std::pow(v[i * d + j] = g(rng), 2);
+    for (int j = 0; j < d; ++j) v[i * d + j] /= static_cast<float>(std::sqrt(norm));
+  }
+  return v;
+}
+
+hitpr::PointCloud ModelInput(int n, uint64_t seed) {
+  std::mt19937_64 rng(seed);
+  std::uniform_real_distribution<float> u(-1.f, 1.f);
+  hitpr::PointCloud c;
+  for (int i = 0; i < n; ++i) c.Add(u(rng), u(rng), 0.2f * u(rng));
+  return c;
+}
+
+int Latency(const std::string& config, int places, int queries) {
+  using namespace hitpr::server;
+  ServerConfig c;
+  c.listen = "127.0.0.1:0";
+  c.core.data_dir = "/tmp/hitpr-bench-" + std::to_string(getpid());
+  c.core.model.config = config;
+  c.core.model.device = "cpu";
+  auto server = HitprServer::Start(c);
+  if (!server.ok() || !(*server)->WaitReady().ok()) {
+    std::fprintf(stderr, "server failed to start\n");
+    return 1;
+  }
+  MapCore* core = (*server)->core();
+  auto channel = grpc::CreateChannel("127.0.0.1:" + std::to_string((*server)->port()),
+                                     grpc::InsecureChannelCredentials());
+  auto stub = hitpr::v1::MapServer::NewStub(channel);
+  (void)core->CreateMap("bench", MapSettings{});
+  const int dim = core->descriptor_dim();
+  const int points = 4096;
+  // Fill the map with random descriptors (the model's cost is measured on queries).
+  auto vecs = RandomUnit(places, dim, 1);
+  std::vector<PlaceInput> batch;
+  for (int i = 0; i < places; ++i) {
+    PlaceInput p;
+    p.descriptor.assign(vecs.begin() + static_cast<std::ptrdiff_t>(i) * dim,
+                        vecs.begin() + static_cast<std::ptrdiff_t>(i + 1) * dim);
+    p.session = "s";
+    batch.push_back(std::move(p));
+    if (batch.size() == 500 || i + 1 == places) {
+      (void)core->AddPlaces("bench", std::move(batch), Clock::now() + std::chrono::minutes(5));
+      batch.clear();
+    }
+  }
+  std::vector<double> e2e, inproc;
+  for (int q = 0; q < queries + 2; ++q) {
+    hitpr::PointCloud cloud = ModelInput(points, 100 + q);
+    hitpr::v1::QueryPlaceRequest req;
+    req.set_map("bench");
+    req.set_k(10);
+    auto* w = req.mutable_cloud();
+    w->set_layout(hitpr::v1::PointCloud::XYZ);
+    w->set_num_points(points);
+    w->set_data(std::string(reinterpret_cast<const char*>(cloud.xyz().data()), cloud.xyz().size() * 4));
+    // In-process: the core's own query path (preprocessing skipped: model input).
+    const auto t0 = Clock::now();
+    auto m = core->Query("bench", CloudInput{cloud, false}, 10, {}, Clock::now() + std::chrono::minutes(1));
+    const auto t1 = Clock::now();
+    hitpr::v1::QueryPlaceResponse resp;
+    grpc::ClientContext ctx;
+    auto s = stub->QueryPlace(&ctx, req, &resp);
+    const auto t2 = Clock::now();
+    if (!m.ok() || !s.ok()) {
+      std::fprintf(stderr, "query failed\n");
+      return 1;
+    }
+    if (q < 2) continue;  // warm-up
+    inproc.push_back(Ms(t0, t1));
+    e2e.push_back(Ms(t1, t2));
+  }
+  std::printf("config %s, %d places (dim %d), %d queries of %d points, k 10\n", config.c_str(),
+              places, dim, queries, points);
+  std::printf("  in-process descriptor + search: median %.2f ms, p90 %.2f ms\n", Median(inproc), Pct(inproc, 0.9));
+  std::printf("  gRPC QueryPlace on loopback:    median %.2f ms, p90 %.2f ms (overhead %.2f ms)\n",
+              Median(e2e), Pct(e2e, 0.9), Median(e2e) - Median(inproc));
+  (*server)->Shutdown();
+  std::filesystem::remove_all(c.core.data_dir);
+  return 0;
+}
+
+int Search(int dim, const std::vector<int>& sizes, int queries) {
+  using namespace hitpr::server;
+  for (int n : sizes) {
+    auto base = RandomUnit(n, dim, 7);
+    // Queries near stored vectors (a revisit: the stored vector is the exact top-1). Beyond
+    // it, random 1024-d vectors are all about equally far, so recall@10 against the exact
+    // top-10 mostly measures ties; the top-1 agreement is the figure that matters here.
+    auto noise = RandomUnit(queries, dim, 8);
+    std::vector<float> qs(static_cast<std::size_t>(queries) * dim);
+    for (int q = 0; q < queries; ++q) {
+      double norm = 0;
+      const std::size_t src = static_cast<std::size_t>((q * 7919) % n) * dim;
+      for (int j = 0; j < dim; ++j) norm += std::pow(qs[q * dim + j] = base[src + j] + 0.5f * noise[q * dim + j], 2);
+      for (int j = 0; j < dim; ++j) qs[q * dim + j] /= static_cast<float>(std::sqrt(norm));
+    }
+    std::vector<uint64_t> ids(n);
+    std::vector<IndexedMeta> meta(n);
+    for (int i = 0; i < n; ++i) ids[i] = i + 1;
+    std::vector<std::vector<uint64_t>> exact(queries);
+    struct Variant {
+      const char* type;
+      int nprobe;
+    };
+    for (Variant v : {Variant{"flat", 0}, Variant{"ivf", 16}, Variant{"ivf", 64}, Variant{"hnsw", 0}}) {
+      const char* type = v.type;
+      if (std::string(type) == "hnsw" && n > 20000) {
+        std::printf("dim %d, %d places, hnsw: skipped (an M 32 build did not finish in 35 CPU-minutes at 100 k)\n", dim, n);
+        continue;
+      }
+      MapSettings s;
+      s.index_type = type;
+      if (v.nprobe) s.ivf_nprobe = v.nprobe;
+      auto index = MapIndex::Create(dim, s);
+      const auto b0 = Clock::now();
+      (void)(*index)->Add(ids, base.data(), meta);
+      const double build_s = Ms(b0, Clock::now()) / 1000;
+      std::vector<double> lat;
+      int hit = 0, top1 = 0;
+      for (int q = 0; q < queries; ++q) {
+        const auto t0 = Clock::now();
+        auto r = (*index)->Search(&qs[q * dim], 10, {});
+        lat.push_back(Ms(t0, Clock::now()));
+        std::vector<uint64_t> got;
+        for (auto& h : *r) got.push_back(h.first);
+        if (std::string(type) == "flat") {
+          exact[q] = got;
+        } else {
+          for (uint64_t id : got) hit += std::count(exact[q].begin(), exact[q].end(), id);
+          top1 += !got.empty() && !exact[q].empty() && got[0] == exact[q][0];
+        }
+      }
+      std::printf("dim %d, %d places, %-4s%s: build %.1f s, search median %.3f ms, p90 %.3f ms",
+                  dim, n, type, v.nprobe ? (" nprobe " + std::to_string(v.nprobe)).c_str() : "",
+                  build_s, Median(lat), Pct(lat, 0.9));
+      if (std::string(type) != "flat") {
+        std::printf(", top-1 = exact top-1: %.3f, recall@10 vs exact top-10: %.3f",
+                    static_cast<double>(top1) / queries, hit / (10.0 * queries));
+      }
+      std::printf("\n");
+      std::fflush(stdout);
+    }
+  }
+  return 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  hitpr::EnsurePassiveOpenMpWait(argv);
+  CLI::App app{"hitpr-server-bench: server latency and index search benchmarks"};
+  app.require_subcommand(1);
+  std::string config = "lite";
+  int places = 1000, queries = 50, dim = 1024, threads = 0;
+  std::vector<int> sizes = {10000, 100000};
+  auto* lat = app.add_subcommand("latency", "gRPC QueryPlace vs in-process descriptor + search");
+  lat->add_option("--config", config, "model configuration (random weights)")->capture_default_str();
+  lat->add_option("--places", places)->capture_default_str();
+  lat->add_option("--queries", queries)->capture_default_str();
+  auto* search = app.add_subcommand("search", "index search latency per type and size");
+  search->add_option("--dim", dim)->capture_default_str();
+  search->add_option("--sizes", sizes)->delimiter(',');
+  search->add_option("--queries", queries)->capture_default_str();
+  app.add_option("--threads", threads, "compute threads (0 = all)");
+  CLI11_PARSE(app, argc, argv);
+  hitpr::model::SetComputeThreads(threads);
+  if (*lat) return Latency(config, places, queries);
+  return Search(dim, sizes, queries);
+}
