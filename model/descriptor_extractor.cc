@@ -116,6 +116,7 @@ absl::StatusOr<std::unique_ptr<DescriptorExtractor>> DescriptorExtractor::Create
       impl->version = loaded.version;
     } else {
       HITPR_ASSIGN_OR_RETURN(impl->config, NamedConfig(options.config));
+      HITPR_ASSIGN_OR_RETURN(impl->config, ApplyOverrides(impl->config, options.config_overrides));
       torch::manual_seed(options.seed);
       impl->net = internal::HiTPRNet(impl->config);
       impl->version = internal::ModelVersion(impl->net);

@@ -24,6 +24,7 @@ struct DescriptorExtractorOptions {
   // `config` (seeded by `seed`), for tests and for the random-weights baseline.
   std::string checkpoint;
   std::string config = "paper";  // only used without a checkpoint; a checkpoint has its own
+  std::string config_overrides;  // "key=value,..." applied to `config` (see ApplyOverrides)
   uint64_t seed = 1;
   // "auto" (the first CUDA device if there is one, else the CPU), "cpu" or "cuda:N". A CUDA
   // device on a machine without one is an error, never a silent CPU fallback.

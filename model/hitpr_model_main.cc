@@ -20,6 +20,9 @@
 #include "absl/strings/str_split.h"
 #include "common/runtime.h"
 #include "model/config.h"
+#include "model/eval/kitti_revisit.h"
+#include "pointcloud/dataset.h"
+#include "pointcloud/preprocess.h"
 #include "model/descriptor_extractor.h"
 #include "model/internal/hitpr_net.h"
 
@@ -46,6 +49,9 @@ constexpr const char* kUsage =
     "  bench --config C [--device auto|cpu|cuda:N] [--batch 1,4,16] [--repeats 5]\n"
     "        [--threads T] [--precision fp32|bf16|fp16] [--json]\n"
     "                                   throughput and a per-stage time split\n"
+    "  eval  --dataset kitti-bev:PATH [--checkpoint FILE | --config C [--seed S]]\n"
+    "        [--protocol kitti-revisit] [--threads T] [--limit N]\n"
+    "                                   embeds every frame and reports recall@1 / @1%\n"
     "configurations: paper, paper-s8, lite, tiny\n";
 
 int Usage(const std::string& error) {
@@ -252,6 +258,93 @@ int Bench(const Args& args) {
   return 0;
 }
 
+int Eval(const Args& args) {
+  const std::string spec = args.Get("dataset", "");
+  const auto colon = spec.find(':');
+  if (colon == std::string::npos) return Usage("--dataset FORMAT:PATH is required");
+  auto format = pointcloud::ParseDatasetFormat(spec.substr(0, colon));
+  if (!format.ok()) return Usage(std::string(format.status().message()));
+  if (args.Get("protocol", "kitti-revisit") != "kitti-revisit") {
+    return Usage("only --protocol kitti-revisit exists so far");
+  }
+  auto dataset = pointcloud::OpenDataset(*format, spec.substr(colon + 1));
+  if (!dataset.ok()) {
+    std::cerr << "hitpr-model: " << dataset.status().message() << "\n";
+    return 2;
+  }
+  int limit = 0, threads = 0, seed = 1;
+  absl::SimpleAtoi(args.Get("limit", "0"), &limit);
+  absl::SimpleAtoi(args.Get("threads", "0"), &threads);
+  absl::SimpleAtoi(args.Get("seed", "1"), &seed);
+  DescriptorExtractorOptions options;
+  options.checkpoint = args.Get("checkpoint", "");
+  options.config = args.Get("config", "lite");
+  options.config_overrides = args.Get("set", "");
+  options.seed = static_cast<uint64_t>(seed);
+  options.threads = threads;
+  options.device = args.Get("device", "auto");
+  auto extractor = DescriptorExtractor::Create(options);
+  if (!extractor.ok()) {
+    std::cerr << "hitpr-model: " << extractor.status().message() << "\n";
+    return 2;
+  }
+  // kitti-bev frames are already in the BEV form; raw KITTI scans go through the
+  // BEV-compatible pipeline so that both meet the model in the same representation.
+  auto pipeline = pointcloud::PipelineForInput("bev", dataset->cloud_format);
+  pipeline->num_points = static_cast<std::size_t>((*extractor)->config().num_points);
+  std::size_t n = dataset->frames.size();
+  if (limit > 0) n = std::min<std::size_t>(n, static_cast<std::size_t>(limit));
+  std::vector<std::array<double, 3>> positions;
+  std::vector<float> descriptors;
+  const double t0 = Now();
+  std::vector<PointCloud> batch;
+  auto flush = [&]() -> bool {
+    auto d = (*extractor)->Extract(batch);
+    if (!d.ok()) {
+      std::cerr << "hitpr-model: " << d.status().message() << "\n";
+      return false;
+    }
+    descriptors.insert(descriptors.end(), d->values.begin(), d->values.end());
+    batch.clear();
+    return true;
+  };
+  for (std::size_t i = 0; i < n; ++i) {
+    const auto& f = dataset->frames[i];
+    if (!f.pose) {
+      std::cerr << "hitpr-model: frame " << f.key << " has no pose; the protocol needs poses\n";
+      return 2;
+    }
+    positions.push_back(f.pose->position);
+    auto cloud = pointcloud::ReadFrame(*dataset, f);
+    if (!cloud.ok()) {
+      std::cerr << "hitpr-model: " << cloud.status().message() << "\n";
+      return 2;
+    }
+    auto input = pointcloud::Preprocess(*cloud, *pipeline);
+    if (!input.ok()) {
+      std::cerr << "hitpr-model: " << f.path << ": " << input.status().message() << "\n";
+      return 2;
+    }
+    batch.push_back(std::move(*input));
+    if (batch.size() == 16 && !flush()) return 1;
+    if ((i + 1) % 100 == 0 || i + 1 == n) {
+      const double el = Now() - t0;
+      std::fprintf(stderr, "\rembedding %zu/%zu frames, %.1f frames/s, ETA %.0f s   ", i + 1, n,
+                   (i + 1) / el, (n - i - 1) / ((i + 1) / el));
+    }
+  }
+  if (!batch.empty() && !flush()) return 1;
+  std::fprintf(stderr, "\n");
+  const double embed_s = Now() - t0;
+  auto r = eval::EvaluateRevisit(positions, descriptors, (*extractor)->dim());
+  std::printf("model %s on %s: %d frames, %d queries, embedding %.1f s (%.1f frames/s)\n",
+              (*extractor)->model_version().c_str(), spec.c_str(), r.frames, r.queries, embed_s,
+              r.frames / embed_s);
+  std::printf("recall@1 %.1f  recall@1%% (top %d) %.1f\n", 100 * r.recall_at[0], r.one_percent_n,
+              100 * r.recall_one_percent);
+  return 0;
+}
+
 }  // namespace
 }  // namespace hitpr::model
 
@@ -265,6 +358,7 @@ int main(int argc, char** argv) {
   try {
     if (args.command == "info") return Info(args);
     if (args.command == "bench") return Bench(args);
+    if (args.command == "eval") return Eval(args);
   } catch (const std::exception& e) {
     std::cerr << "hitpr-model: " << e.what() << "\n";
     return 1;

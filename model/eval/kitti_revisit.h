@@ -1,0 +1,34 @@
+#pragma once
+
+// The KITTI revisit protocol (../shared/data/README.md), torch-free:
+// - the database of query frame q is every frame j <= q - exclude (exclude = 100, 10 s);
+// - a database frame is a true match when its x-y distance to q is at most `radius` (10 m);
+// - the queries are the frames with at least one true match;
+// - recall@N: share of queries whose N nearest descriptors (L2) contain a true match;
+//   recall@1% uses N = max(round(frames / 100), 1).
+
+#include <array>
+#include <vector>
+
+namespace hitpr::model::eval {
+
+struct RevisitOptions {
+  int exclude = 100;
+  double radius = 10.0;
+  int max_n = 25;  // recall@1..max_n is reported
+};
+
+struct RevisitResult {
+  int frames = 0;
+  int queries = 0;
+  int one_percent_n = 1;
+  std::vector<double> recall_at;  // [0] = recall@1 ... [max_n - 1]
+  double recall_one_percent = 0;
+};
+
+// positions: [frames] x-y(-z) positions; descriptors: row-major [frames, dim].
+RevisitResult EvaluateRevisit(const std::vector<std::array<double, 3>>& positions,
+                              const std::vector<float>& descriptors, int dim,
+                              const RevisitOptions& options = {});
+
+}  // namespace hitpr::model::eval
