@@ -155,13 +155,13 @@ PointCloud ScanScene(const SyntheticScene& scene, float x, float y, float yaw,
   return cloud;
 }
 
-std::vector<Pose> DrivePoses(const SyntheticScene& scene, float spacing, float laps) {
+std::vector<Pose> DrivePoses(const SyntheticScene& scene, float spacing, float laps, float start) {
   const float w = scene.loop_width, h = scene.loop_height;
   const float perimeter = 2 * (w + h);
   std::vector<Pose> poses;
   const int n = static_cast<int>(std::floor(perimeter * laps / spacing));
   for (int i = 0; i < n; ++i) {
-    float s = std::fmod(i * spacing, perimeter);
+    float s = std::fmod(start + i * spacing, perimeter);
     float x, y, yaw;
     if (s < w) { x = s; y = 0; yaw = 0; }
     else if ((s -= w) < h) { x = w; y = s; yaw = float(M_PI) / 2; }

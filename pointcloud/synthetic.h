@@ -57,6 +57,8 @@ PointCloud ScanScene(const SyntheticScene& scene, float x, float y, float yaw,
 
 // Poses along the loop every `spacing` metres, `laps` times round (position z = 0, heading
 // along the road). The second lap revisits the first one's places.
-std::vector<Pose> DrivePoses(const SyntheticScene& scene, float spacing, float laps);
+// `start`: arc length (m) of the first pose, so a second drive can pass between the first's.
+std::vector<Pose> DrivePoses(const SyntheticScene& scene, float spacing, float laps,
+                             float start = 0.f);
 
 }  // namespace hitpr::pointcloud

@@ -129,6 +129,7 @@ absl::StatusOr<std::unique_ptr<MapCore>> MapCore::Create(const CoreOptions& opti
 MapCore::~MapCore() = default;
 
 int MapCore::descriptor_dim() const { return batcher_->extractor().dim(); }
+int MapCore::model_points() const { return batcher_->extractor().config().num_points; }
 std::string MapCore::model_version() const { return batcher_->extractor().model_version(); }
 
 absl::StatusOr<std::shared_ptr<MapCore::MapEntry>> MapCore::FindMap(const std::string& name) const {

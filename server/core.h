@@ -114,6 +114,7 @@ class MapCore {
 
   const Limits& limits() const { return options_.limits; }
   int descriptor_dim() const;
+  int model_points() const;  // points per model-input cloud
   std::string model_version() const;
 
  private:

@@ -10,3 +10,12 @@ add_subdirectory(model)
 if(NOT HITPR_MODEL_ONLY)
   add_subdirectory(server)
 endif()
+
+if(NOT HITPR_MODEL_ONLY)
+  add_subdirectory(client)
+  if(GRPC_PYTHON_PLUGIN)
+    add_test(NAME python_example_client
+      COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/python/run_example.sh ${CMAKE_BINARY_DIR} ${PROJECT_SOURCE_DIR})
+    set_tests_properties(python_example_client PROPERTIES TIMEOUT 120)
+  endif()
+endif()

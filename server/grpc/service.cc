@@ -82,6 +82,7 @@ void ToProto(const MapInfo& m, const MapCore& core, v1::MapInfo* out) {
   out->set_model_version(core.model_version());
   out->set_descriptor_dim(core.descriptor_dim());
   out->set_created_at(m.record.created_at);
+  out->set_model_points(core.model_points());
 }
 
 absl::StatusOr<PlaceInput> FromProto(const v1::PlaceInput& in, const Limits& limits) {
@@ -187,7 +188,9 @@ grpc::Status MapService::Handle(const char* rpc, grpc::ServerContext* ctx, Fn fn
     spdlog::warn("{} from {} failed: {} {}", rpc, ctx->peer(), absl::StatusCodeToString(s.code()),
                  std::string(s.message()));
     if (s.code() == absl::StatusCode::kResourceExhausted) {
-      ctx->AddTrailingMetadata("retry-after-ms", std::to_string(std::max<int64_t>(1, MapCore::LastRetryAfterMs())));
+      const std::string hint = std::to_string(std::max<int64_t>(1, MapCore::LastRetryAfterMs()));
+      ctx->AddTrailingMetadata("retry-after-ms", hint);
+      if (std::string(rpc) != "IngestPlaces") ctx->AddInitialMetadata("retry-after-ms", hint);
     }
   } else if (ms > slow_ms_) {
     spdlog::info("slow request: {} from {} took {:.1f} ms", rpc, ctx->peer(), ms);

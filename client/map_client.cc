@@ -1,0 +1,283 @@
+#include "client/map_client.h"
+
+#include <condition_variable>
+#include <deque>
+#include <mutex>
+#include <random>
+#include <thread>
+
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+#include "grpc/health/v1/health.grpc.pb.h"
+
+namespace hitpr::client {
+
+namespace {
+using SysClock = std::chrono::system_clock;
+}
+
+absl::Status FromGrpc(const grpc::Status& s, const char* what) {
+  if (s.ok()) return absl::OkStatus();
+  return absl::Status(static_cast<absl::StatusCode>(static_cast<int>(s.error_code())),
+                      absl::StrCat(what, ": ", s.error_message()));
+}
+
+absl::StatusOr<std::unique_ptr<MapClient>> MapClient::Create(const MapClientOptions& options) {
+  if (options.target.empty()) return absl::InvalidArgumentError("client: empty target");
+  if (options.max_attempts < 1 || options.deadline_ms < 1) {
+    return absl::InvalidArgumentError("client: max_attempts and deadline_ms must be >= 1");
+  }
+  if (options.tls || !options.token.empty()) {
+    return absl::UnimplementedError(
+        "client: TLS and tokens are not supported by the server yet; connect without them");
+  }
+  grpc::ChannelArguments args;
+  args.SetMaxReceiveMessageSize(64 << 20);
+  args.SetMaxSendMessageSize(64 << 20);
+  auto channel = grpc::CreateCustomChannel(options.target, grpc::InsecureChannelCredentials(), args);
+  return std::unique_ptr<MapClient>(new MapClient(options, v1::MapServer::NewStub(channel), channel));
+}
+
+std::unique_ptr<MapClient> MapClient::CreateWithStub(
+    const MapClientOptions& options, std::unique_ptr<v1::MapServer::StubInterface> stub,
+    std::shared_ptr<grpc::Channel> channel) {
+  return std::unique_ptr<MapClient>(new MapClient(options, std::move(stub), std::move(channel)));
+}
+
+MapClient::MapClient(const MapClientOptions& options,
+                     std::unique_ptr<v1::MapServer::StubInterface> stub,
+                     std::shared_ptr<grpc::Channel> channel)
+    : options_(options), channel_(std::move(channel)), stub_(std::move(stub)) {}
+
+void MapClient::Prepare(grpc::ClientContext* ctx, SysClock::time_point deadline) const {
+  ctx->set_deadline(deadline);
+}
+
+template <typename Call>
+absl::Status MapClient::WithRetry(const char* what, bool retry_unavailable, Call call) {
+  const auto deadline = SysClock::now() + std::chrono::milliseconds(options_.deadline_ms);
+  int64_t backoff = options_.initial_backoff_ms;
+  thread_local std::mt19937_64 rng(std::random_device{}());
+  for (int attempt = 1;; ++attempt) {
+    grpc::ClientContext ctx;
+    Prepare(&ctx, deadline);
+    const grpc::Status s = call(&ctx);
+    if (s.ok()) return absl::OkStatus();
+    const bool retriable = s.error_code() == grpc::StatusCode::RESOURCE_EXHAUSTED ||
+                           (retry_unavailable && s.error_code() == grpc::StatusCode::UNAVAILABLE);
+    if (!retriable || attempt >= options_.max_attempts) return FromGrpc(s, what);
+    // Full jitter over [backoff / 2, backoff], at least what the server asked for.
+    std::uniform_int_distribution<int64_t> jitter(backoff / 2, std::max<int64_t>(backoff, 1));
+    int64_t wait = jitter(rng);
+    // The server sends the hint in its trailing and initial metadata. gRPC asserts when the
+    // initial metadata of a call that never ran is read, which is what a mock stub without a
+    // channel gives: such clients read the trailers only.
+    std::vector<const std::multimap<grpc::string_ref, grpc::string_ref>*> sources = {
+        &ctx.GetServerTrailingMetadata()};
+    if (channel_) sources.push_back(&ctx.GetServerInitialMetadata());
+    for (const auto* md : sources) {
+      if (auto it = md->find("retry-after-ms"); it != md->end()) {
+        int64_t hint = 0;
+        if (absl::SimpleAtoi(absl::string_view(it->second.data(), it->second.size()), &hint)) {
+          wait = std::max(wait, hint);
+        }
+      }
+    }
+    if (SysClock::now() + std::chrono::milliseconds(wait) >= deadline) return FromGrpc(s, what);
+    std::this_thread::sleep_for(std::chrono::milliseconds(wait));
+    backoff = std::min(backoff * 2, options_.max_backoff_ms);
+  }
+}
+
+absl::StatusOr<v1::MapInfo> MapClient::CreateMap(const std::string& name, const v1::MapSettings& settings) {
+  v1::CreateMapRequest req;
+  req.set_name(name);
+  *req.mutable_settings() = settings;
+  v1::CreateMapResponse resp;
+  auto s = WithRetry("CreateMap", true, [&](grpc::ClientContext* c) { return stub_->CreateMap(c, req, &resp); });
+  if (!s.ok()) return s;
+  return resp.map();
+}
+
+absl::StatusOr<v1::ListMapsResponse> MapClient::ListMaps() {
+  v1::ListMapsResponse resp;
+  auto s = WithRetry("ListMaps", true, [&](grpc::ClientContext* c) { return stub_->ListMaps(c, {}, &resp); });
+  if (!s.ok()) return s;
+  return resp;
+}
+
+absl::StatusOr<uint64_t> MapClient::DeleteMap(const std::string& name) {
+  v1::DeleteMapRequest req;
+  req.set_name(name);
+  v1::DeleteMapResponse resp;
+  auto s = WithRetry("DeleteMap", true, [&](grpc::ClientContext* c) { return stub_->DeleteMap(c, req, &resp); });
+  if (!s.ok()) return s;
+  return resp.places_deleted();
+}
+
+absl::StatusOr<v1::AddPlaceResponse> MapClient::AddPlace(const std::string& map, const v1::PlaceInput& place) {
+  v1::AddPlaceRequest req;
+  req.set_map(map);
+  *req.mutable_place() = place;
+  v1::AddPlaceResponse resp;
+  auto s = WithRetry("AddPlace", !place.idempotency_key().empty(),
+                     [&](grpc::ClientContext* c) { return stub_->AddPlace(c, req, &resp); });
+  if (!s.ok()) return s;
+  return resp;
+}
+
+absl::StatusOr<v1::QueryPlaceResponse> MapClient::QueryPlace(const v1::QueryPlaceRequest& req) {
+  v1::QueryPlaceResponse resp;
+  auto s = WithRetry("QueryPlace", true, [&](grpc::ClientContext* c) { return stub_->QueryPlace(c, req, &resp); });
+  if (!s.ok()) return s;
+  return resp;
+}
+
+absl::StatusOr<v1::QueryPlaceResponse> MapClient::QueryByDescriptor(const v1::QueryByDescriptorRequest& req) {
+  v1::QueryPlaceResponse resp;
+  auto s = WithRetry("QueryByDescriptor", true,
+                     [&](grpc::ClientContext* c) { return stub_->QueryByDescriptor(c, req, &resp); });
+  if (!s.ok()) return s;
+  return resp;
+}
+
+absl::StatusOr<v1::ComputeDescriptorResponse> MapClient::ComputeDescriptor(
+    const v1::ComputeDescriptorRequest& req) {
+  v1::ComputeDescriptorResponse resp;
+  auto s = WithRetry("ComputeDescriptor", true,
+                     [&](grpc::ClientContext* c) { return stub_->ComputeDescriptor(c, req, &resp); });
+  if (!s.ok()) return s;
+  return resp;
+}
+
+absl::StatusOr<v1::GetPlaceResponse> MapClient::GetPlace(const std::string& map, uint64_t id,
+                                                         bool with_descriptor) {
+  v1::GetPlaceRequest req;
+  req.set_map(map);
+  req.set_id(id);
+  req.set_include_descriptor(with_descriptor);
+  v1::GetPlaceResponse resp;
+  auto s = WithRetry("GetPlace", true, [&](grpc::ClientContext* c) { return stub_->GetPlace(c, req, &resp); });
+  if (!s.ok()) return s;
+  return resp;
+}
+
+absl::StatusOr<uint64_t> MapClient::DeletePlaces(const v1::DeletePlacesRequest& req) {
+  v1::DeletePlacesResponse resp;
+  auto s = WithRetry("DeletePlaces", true, [&](grpc::ClientContext* c) { return stub_->DeletePlaces(c, req, &resp); });
+  if (!s.ok()) return s;
+  return resp.deleted();
+}
+
+absl::StatusOr<v1::GetStatsResponse> MapClient::GetStats() {
+  v1::GetStatsResponse resp;
+  auto s = WithRetry("GetStats", true, [&](grpc::ClientContext* c) { return stub_->GetStats(c, {}, &resp); });
+  if (!s.ok()) return s;
+  return resp;
+}
+
+absl::Status MapClient::Health() {
+  if (!channel_) return absl::UnimplementedError("health: no channel (stub-only client)");
+  auto stub = grpc::health::v1::Health::NewStub(channel_);
+  grpc::ClientContext ctx;
+  ctx.set_deadline(SysClock::now() + std::chrono::milliseconds(std::min<int64_t>(options_.deadline_ms, 5000)));
+  grpc::health::v1::HealthCheckRequest req;
+  grpc::health::v1::HealthCheckResponse resp;
+  auto s = stub->Check(&ctx, req, &resp);
+  if (!s.ok()) return FromGrpc(s, "health");
+  if (resp.status() != grpc::health::v1::HealthCheckResponse::SERVING) {
+    return absl::UnavailableError(absl::StrCat("health: server is ",
+                                               grpc::health::v1::HealthCheckResponse::ServingStatus_Name(resp.status())));
+  }
+  return absl::OkStatus();
+}
+
+absl::StatusOr<IngestSummary> MapClient::Ingest(
+    const std::string& map, const std::function<std::optional<v1::PlaceInput>()>& next,
+    const std::function<void(const v1::IngestAck&)>& on_ack, int window) {
+  IngestSummary summary;
+  std::mutex mu;
+  std::condition_variable cv;
+  std::deque<v1::IngestRequest> unacked;  // sent (or to resend), not yet acknowledged
+  uint64_t next_seq = 0;
+  bool source_done = false;
+  int64_t backoff = options_.initial_backoff_ms;
+  for (int attempt = 1;; ++attempt) {
+    grpc::ClientContext ctx;
+    auto stream = stub_->IngestPlaces(&ctx);
+    bool broken = false;
+    std::thread reader([&] {
+      v1::IngestResponse resp;
+      while (stream->Read(&resp)) {
+        std::lock_guard<std::mutex> lock(mu);
+        for (const auto& a : resp.acks()) {
+          while (!unacked.empty() && unacked.front().sequence() <= a.sequence()) unacked.pop_front();
+          if (a.code() == 0) {
+            a.duplicate() ? ++summary.duplicates : ++summary.added;
+          } else {
+            ++summary.failed;
+            if (summary.failures.size() < 20) summary.failures.push_back(a.error());
+          }
+          if (on_ack) on_ack(a);
+        }
+        cv.notify_all();
+      }
+      std::lock_guard<std::mutex> lock(mu);
+      broken = true;
+      cv.notify_all();
+    });
+    // Resend what was not acknowledged before a reconnect, then continue with the source.
+    std::vector<v1::IngestRequest> resend;
+    {
+      std::lock_guard<std::mutex> lock(mu);
+      resend.assign(unacked.begin(), unacked.end());
+    }
+    bool write_ok = true;
+    for (const auto& r : resend) {
+      if (!(write_ok = stream->Write(r))) break;
+    }
+    while (write_ok) {
+      v1::IngestRequest req;
+      {
+        std::unique_lock<std::mutex> lock(mu);
+        cv.wait(lock, [&] { return broken || static_cast<int>(unacked.size()) < window; });
+        if (broken || source_done) break;
+      }
+      std::optional<v1::PlaceInput> place = next();
+      if (!place) {
+        std::lock_guard<std::mutex> lock(mu);
+        source_done = true;
+        break;
+      }
+      req.set_map(map);
+      req.set_sequence(next_seq++);
+      *req.mutable_place() = std::move(*place);
+      {
+        std::lock_guard<std::mutex> lock(mu);
+        unacked.push_back(req);
+        ++summary.sent;
+      }
+      write_ok = stream->Write(req);
+    }
+    stream->WritesDone();
+    reader.join();
+    const grpc::Status status = stream->Finish();
+    bool complete;
+    {
+      std::lock_guard<std::mutex> lock(mu);
+      complete = source_done && unacked.empty();
+    }
+    if (status.ok() && complete) return summary;
+    const bool retriable = status.error_code() == grpc::StatusCode::UNAVAILABLE ||
+                           status.error_code() == grpc::StatusCode::RESOURCE_EXHAUSTED ||
+                           (status.ok() && !complete);
+    if (!retriable || attempt >= options_.max_attempts) {
+      if (status.ok()) return absl::DataLossError("ingest: the stream ended with places unacknowledged");
+      return FromGrpc(status, "ingest");
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(backoff));
+    backoff = std::min(backoff * 2, options_.max_backoff_ms);
+  }
+}
+
+}  // namespace hitpr::client

@@ -1,0 +1,95 @@
+#pragma once
+
+// hitpr::client::MapClient: what a robot links to talk to a hitpr map server. Links proto and
+// pointcloud only (never torch or server/).
+//
+// One channel, reused. Every call has a deadline (options.deadline_ms). Calls are retried with
+// exponential backoff and jitter on UNAVAILABLE and on RESOURCE_EXHAUSTED (honouring the
+// server's "retry-after-ms" trailer), up to options.max_attempts, never past the deadline.
+// AddPlace is retried on UNAVAILABLE only when the place carries an idempotency key (otherwise
+// a retry could add it twice); RESOURCE_EXHAUSTED is always safe to retry (rejected before any
+// work). Thread-safe: one MapClient can serve many threads.
+
+#include <chrono>
+#include <functional>
+#include <memory>
+#include <optional>
+#include <string>
+
+#include <grpcpp/grpcpp.h>
+
+#include "absl/status/statusor.h"
+#include "hitpr/v1/hitpr.grpc.pb.h"
+
+namespace hitpr::client {
+
+struct MapClientOptions {
+  std::string target = "127.0.0.1:50051";
+  int64_t deadline_ms = 30'000;       // per call, retries included
+  int max_attempts = 5;
+  int64_t initial_backoff_ms = 50;
+  int64_t max_backoff_ms = 2'000;
+  // TLS and bearer tokens: used once the server supports them (production issue).
+  bool tls = false;
+  std::string token;
+};
+
+// The result of an ingest stream.
+struct IngestSummary {
+  uint64_t sent = 0;
+  uint64_t added = 0;
+  uint64_t duplicates = 0;
+  uint64_t failed = 0;
+  std::vector<std::string> failures;  // the first 20 reasons
+};
+
+class MapClient {
+ public:
+  static absl::StatusOr<std::unique_ptr<MapClient>> Create(const MapClientOptions& options);
+  // For tests: a client over any stub (e.g. the generated MockMapServerStub).
+  static std::unique_ptr<MapClient> CreateWithStub(
+      const MapClientOptions& options, std::unique_ptr<v1::MapServer::StubInterface> stub,
+      std::shared_ptr<grpc::Channel> channel = nullptr);
+
+  absl::StatusOr<v1::MapInfo> CreateMap(const std::string& name, const v1::MapSettings& settings = {});
+  absl::StatusOr<v1::ListMapsResponse> ListMaps();
+  absl::StatusOr<uint64_t> DeleteMap(const std::string& name);
+  absl::StatusOr<v1::AddPlaceResponse> AddPlace(const std::string& map, const v1::PlaceInput& place);
+  absl::StatusOr<v1::QueryPlaceResponse> QueryPlace(const v1::QueryPlaceRequest& request);
+  absl::StatusOr<v1::QueryPlaceResponse> QueryByDescriptor(const v1::QueryByDescriptorRequest& request);
+  absl::StatusOr<v1::ComputeDescriptorResponse> ComputeDescriptor(const v1::ComputeDescriptorRequest& request);
+  absl::StatusOr<v1::GetPlaceResponse> GetPlace(const std::string& map, uint64_t id, bool with_descriptor);
+  absl::StatusOr<uint64_t> DeletePlaces(const v1::DeletePlacesRequest& request);
+  absl::StatusOr<v1::GetStatsResponse> GetStats();
+  // grpc.health.v1 Check of the whole server: OK only when SERVING.
+  absl::Status Health();
+
+  // Streams places to `map`: `next` yields the next place (nullopt at the end); `on_ack` sees
+  // every ack as it arrives (in order). At most `window` places are in flight unacknowledged
+  // (flow control). When the stream breaks (UNAVAILABLE, the server restarted) it reconnects
+  // and resends every unacknowledged place, up to max_attempts times: places need idempotency
+  // keys for that, so that nothing is added twice.
+  absl::StatusOr<IngestSummary> Ingest(const std::string& map,
+                                       const std::function<std::optional<v1::PlaceInput>()>& next,
+                                       const std::function<void(const v1::IngestAck&)>& on_ack,
+                                       int window = 256);
+
+  const MapClientOptions& options() const { return options_; }
+
+ private:
+  MapClient(const MapClientOptions& options, std::unique_ptr<v1::MapServer::StubInterface> stub,
+            std::shared_ptr<grpc::Channel> channel);
+  // Runs `call` with retries; `retry_unavailable` false for calls that are not idempotent.
+  template <typename Call>
+  absl::Status WithRetry(const char* what, bool retry_unavailable, Call call);
+  void Prepare(grpc::ClientContext* ctx, std::chrono::system_clock::time_point deadline) const;
+
+  MapClientOptions options_;
+  std::shared_ptr<grpc::Channel> channel_;
+  std::unique_ptr<v1::MapServer::StubInterface> stub_;
+};
+
+// grpc::Status -> absl::Status, keeping the server's code and message.
+absl::Status FromGrpc(const grpc::Status& s, const char* what);
+
+}  // namespace hitpr::client

@@ -1,0 +1,70 @@
+#include "client/places.h"
+
+#include "absl/strings/str_cat.h"
+#include "client/wire.h"
+#include "common/status.h"
+#include "pointcloud/io.h"
+#include "pointcloud/preprocess.h"
+
+namespace hitpr::client {
+
+std::string PipelineForFormat(pointcloud::DatasetFormat format) {
+  switch (format) {
+    case pointcloud::DatasetFormat::kKittiBev:
+    case pointcloud::DatasetFormat::kKitti: return "bev";
+    default: return "pnv";
+  }
+}
+
+namespace {
+
+absl::StatusOr<v1::PointCloud> Encode(const PointCloud& cloud, pointcloud::CloudFormat format,
+                                      int model_points) {
+  if (format == pointcloud::CloudFormat::kBevPng || format == pointcloud::CloudFormat::kPnvBin) {
+    // Already in the model's representation: resample and normalise here, send as model input.
+    pointcloud::PreprocessOptions o;
+    if (format == pointcloud::CloudFormat::kBevPng) {
+      HITPR_ASSIGN_OR_RETURN(o, pointcloud::PipelineForInput("bev", format));
+    } else {
+      HITPR_ASSIGN_OR_RETURN(o, pointcloud::NamedPipeline("none"));
+      o.normalize = false;  // PNV submaps are normalised by the benchmark already
+    }
+    o.num_points = static_cast<std::size_t>(model_points);
+    HITPR_ASSIGN_OR_RETURN(PointCloud input, pointcloud::Preprocess(cloud, o));
+    return ToWire(input, /*raw=*/false);
+  }
+  return ToWire(cloud, /*raw=*/true);
+}
+
+}  // namespace
+
+absl::StatusOr<v1::PlaceInput> PlaceFromFrame(const pointcloud::Dataset& dataset,
+                                              const pointcloud::Frame& frame,
+                                              const std::string& session, int model_points) {
+  HITPR_ASSIGN_OR_RETURN(PointCloud cloud, pointcloud::ReadFrame(dataset, frame));
+  pointcloud::CloudFormat format = dataset.cloud_format;
+  if (format == pointcloud::CloudFormat::kAuto) {
+    HITPR_ASSIGN_OR_RETURN(format, pointcloud::DetectFormat(frame.path));
+  }
+  v1::PlaceInput p;
+  HITPR_ASSIGN_OR_RETURN(*p.mutable_cloud(), Encode(cloud, format, model_points));
+  p.set_session(session);
+  p.set_timestamp(frame.timestamp);
+  if (frame.pose) ToWire(*frame.pose, p.mutable_pose());
+  (*p.mutable_attributes())["frame"] = frame.key;
+  p.set_idempotency_key(absl::StrCat(session, "/", frame.key));
+  return p;
+}
+
+absl::StatusOr<v1::PointCloud> QueryCloudFromFile(const std::string& path, const std::string& format,
+                                                  int model_points) {
+  pointcloud::ReadOptions ro;
+  HITPR_ASSIGN_OR_RETURN(ro.format, pointcloud::ParseCloudFormat(format == "files" ? "auto" : format));
+  if (ro.format == pointcloud::CloudFormat::kAuto) {
+    HITPR_ASSIGN_OR_RETURN(ro.format, pointcloud::DetectFormat(path));
+  }
+  HITPR_ASSIGN_OR_RETURN(PointCloud cloud, pointcloud::ReadCloud(path, ro));
+  return Encode(cloud, ro.format, model_points);
+}
+
+}  // namespace hitpr::client

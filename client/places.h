@@ -1,0 +1,30 @@
+#pragma once
+
+// Turning dataset frames into places to send: how each format meets the server.
+
+#include <string>
+
+#include "absl/status/statusor.h"
+#include "hitpr/v1/hitpr.pb.h"
+#include "pointcloud/dataset.h"
+
+namespace hitpr::client {
+
+// The map pipeline a format's clouds need when `hitpr ingest` creates the map: kitti-bev and
+// KITTI scans -> "bev" (the same voxel-column form), PointNetVLAD submaps and files -> "pnv".
+std::string PipelineForFormat(pointcloud::DatasetFormat format);
+
+// Reads one frame and builds its PlaceInput: the cloud (kitti-bev frames and PNV submaps are
+// preprocessed here into `model_points`-point model input, raw = false; KITTI scans and files
+// go raw, for the server's map pipeline), session, timestamp, pose, the frame key as an
+// attribute, and the idempotency key "<session>/<frame key>".
+absl::StatusOr<v1::PlaceInput> PlaceFromFrame(const pointcloud::Dataset& dataset,
+                                              const pointcloud::Frame& frame,
+                                              const std::string& session, int model_points);
+
+// A single query file of a given format ("auto" decides by extension; "kitti-bev" PNGs are
+// preprocessed locally like ingested frames).
+absl::StatusOr<v1::PointCloud> QueryCloudFromFile(const std::string& path, const std::string& format,
+                                                  int model_points);
+
+}  // namespace hitpr::client

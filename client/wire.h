@@ -1,0 +1,15 @@
+#pragma once
+
+// Conversions between hitpr's PointCloud/Pose and the hitpr.v1 wire messages.
+
+#include "common/point_cloud.h"
+#include "hitpr/v1/hitpr.pb.h"
+#include "pointcloud/dataset.h"
+
+namespace hitpr::client {
+
+// XYZI when the cloud has intensities, else XYZ; little-endian float32.
+v1::PointCloud ToWire(const PointCloud& cloud, bool raw);
+void ToWire(const pointcloud::Pose& pose, v1::Pose* out);
+
+}  // namespace hitpr::client

@@ -1,0 +1,220 @@
+// The `hitpr` command line against a real in-process server: every ingest format on small
+// fixtures written here, resume after a kill, output formats.
+
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <cstdio>
+#include <filesystem>
+#include <regex>
+
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "absl/strings/str_split.h"
+#include "common/strings.h"
+#include "pointcloud/io.h"
+#include "pointcloud/synthetic.h"
+#include "server/grpc/service.h"
+#include "tests/test_support.h"
+
+namespace hitpr::client {
+namespace {
+
+using ::testing::HasSubstr;
+namespace fs = std::filesystem;
+
+class CliTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    server::ServerConfig c;
+    c.listen = "127.0.0.1:0";
+    c.core.data_dir = hitpr::testing::TempDir(std::string("cli_") +
+                                              ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    c.core.model.config = "tiny";
+    c.core.model.device = "cpu";
+    c.core.model.threads = 1;
+    auto s = server::HitprServer::Start(c);
+    ASSERT_TRUE(s.ok());
+    server_ = std::move(*s);
+    ASSERT_TRUE(server_->WaitReady().ok());
+    target_ = "127.0.0.1:" + std::to_string(server_->port());
+    dir_ = c.core.data_dir + "/fixtures";
+    fs::create_directories(dir_);
+  }
+
+  // Runs the CLI; returns (exit status, stdout).
+  std::pair<int, std::string> Run(const std::string& args) {
+    const std::string cmd = absl::StrCat(HITPR_CLI_BINARY, " --server ", target_, " ", args, " 2>/dev/null");
+    FILE* p = popen(cmd.c_str(), "r");
+    std::string out;
+    char buf[4096];
+    while (std::size_t n = fread(buf, 1, sizeof(buf), p)) out.append(buf, n);
+    const int status = pclose(p);
+    return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, out};
+  }
+
+  uint64_t Places(const std::string& map) {
+    for (const auto& m : server_->core()->ListMaps())
+      if (m.record.name == map) return m.num_places;
+    return 0;
+  }
+
+  void KittiBevFixture(const std::string& path, int frames) {
+    fs::create_directories(path + "/imgs");
+    std::string poses;
+    for (int i = 0; i < frames; ++i) {
+      pointcloud::Gray8 img{151, 151, std::vector<uint8_t>(151 * 151, 0)};
+      for (int k = 0; k < 300; ++k) img.pixels[(i * 7919 + k * 104729) % (151 * 151)] = 26 * (1 + (k + i) % 10);
+      ASSERT_TRUE(WriteStringToFile(absl::StrFormat("%s/imgs/%06d.png", path, i), *pointcloud::EncodeGray8Png(img)).ok());
+      absl::StrAppend(&poses, "1 0 0 ", 2.0 * i, " 0 1 0 0 0 0 1 0\n");
+    }
+    ASSERT_TRUE(WriteStringToFile(path + "/pose.txt", poses).ok());
+  }
+
+  std::unique_ptr<server::HitprServer> server_;
+  std::string target_, dir_;
+};
+
+TEST_F(CliTest, IngestEveryFormatAndRerunAddsNothing) {
+  const auto scene = pointcloud::MakeStreetScene({});
+  // kitti-bev
+  KittiBevFixture(dir_ + "/bev", 6);
+  // kitti: velodyne scans with poses, calib and times
+  fs::create_directories(dir_ + "/kitti/velodyne");
+  std::string poses, times;
+  for (int i = 0; i < 4; ++i) {
+    PointCloud scan = pointcloud::ScanScene(scene, 10.f * i, 0, 0, {});
+    ASSERT_TRUE(pointcloud::WriteCloud(scan, absl::StrFormat("%s/kitti/velodyne/%06d.bin", dir_, i),
+                                       pointcloud::CloudFormat::kKittiBin).ok());
+    absl::StrAppend(&poses, "1 0 0 0 0 1 0 0 0 0 1 ", 10.0 * i, "\n");
+    absl::StrAppend(&times, 0.1 * i, "\n");
+  }
+  ASSERT_TRUE(WriteStringToFile(dir_ + "/kitti/poses.txt", poses).ok());
+  ASSERT_TRUE(WriteStringToFile(dir_ + "/kitti/times.txt", times).ok());
+  ASSERT_TRUE(WriteStringToFile(dir_ + "/kitti/calib.txt", "Tr: 0 -1 0 0 0 0 -1 0 1 0 0 0\n").ok());
+  // pnv run folder
+  fs::create_directories(dir_ + "/pnv/pointcloud_20m");
+  std::string csv = "timestamp,northing,easting\n";
+  for (int i = 0; i < 3; ++i) {
+    PointCloud sub;
+    for (int j = 0; j < 4096; ++j) sub.Add(std::sin(j * 0.37f + i) * 0.9f, std::cos(j * 0.11f) * 0.9f, 0.1f * std::sin(j * 1.3f));
+    const std::string ts = std::to_string(1400000000000000LL + i * 1000000);
+    ASSERT_TRUE(pointcloud::WriteCloud(sub, dir_ + "/pnv/pointcloud_20m/" + ts + ".bin", pointcloud::CloudFormat::kPnvBin).ok());
+    absl::StrAppend(&csv, ts, ",", 5735000 + 20 * i, ",620000\n");
+  }
+  ASSERT_TRUE(WriteStringToFile(dir_ + "/pnv/pointcloud_locations_20m.csv", csv).ok());
+  // files: a KITTI .bin and a PCD, with a poses CSV
+  fs::create_directories(dir_ + "/files");
+  ASSERT_TRUE(pointcloud::WriteCloud(pointcloud::ScanScene(scene, 50, 0, 0, {}), dir_ + "/files/a.bin").ok());
+  ASSERT_TRUE(pointcloud::WriteCloud(pointcloud::ScanScene(scene, 60, 0, 0, {}), dir_ + "/files/b.pcd").ok());
+  ASSERT_TRUE(WriteStringToFile(dir_ + "/files/poses.csv", "file,timestamp,x,y,z\na.bin,1,50,0,0\nb.pcd,2,60,0,0\n").ok());
+
+  struct Case {
+    std::string format, path;
+    uint64_t n;
+  };
+  for (const Case& c : {Case{"kitti-bev", dir_ + "/bev", 6}, Case{"kitti", dir_ + "/kitti", 4},
+                        Case{"pnv", dir_ + "/pnv", 3}, Case{"files", dir_ + "/files", 2}}) {
+    auto [rc, out] = Run(absl::StrCat("ingest --map m-", c.format, " --format ", c.format, " ", c.path));
+    EXPECT_EQ(rc, 0) << c.format << ": " << out;
+    EXPECT_THAT(out, HasSubstr(absl::StrCat(c.n, " added, 0 already there"))) << c.format;
+    EXPECT_EQ(Places("m-" + c.format), c.n);
+    auto [rc2, out2] = Run(absl::StrCat("ingest --map m-", c.format, " --format ", c.format, " ", c.path));
+    EXPECT_EQ(rc2, 0);
+    EXPECT_THAT(out2, HasSubstr(absl::StrCat("0 added, ", c.n, " already there"))) << c.format;
+    EXPECT_EQ(Places("m-" + c.format), c.n);
+  }
+  auto maps = server_->core()->ListMaps();
+  for (const auto& m : maps) {
+    const std::string want = (m.record.name == "m-kitti-bev" || m.record.name == "m-kitti") ? "bev" : "pnv";
+    EXPECT_EQ(m.record.settings.pipeline, want) << m.record.name;
+  }
+  // A missing folder: exit status non-zero, nothing added.
+  EXPECT_NE(Run("ingest --map m-x --format kitti " + dir_ + "/nope").first, 0);
+}
+
+TEST_F(CliTest, QueryStatsAndHealthOutputFormats) {
+  KittiBevFixture(dir_ + "/bev", 8);
+  ASSERT_EQ(Run("ingest --map city --format kitti-bev " + dir_ + "/bev").first, 0);
+  auto [rc, out] = Run(absl::StrCat("query --map city --k 3 --format kitti-bev --json ", dir_,
+                                    "/bev/imgs/000002.png ", dir_, "/bev/imgs/000005.png"));
+  EXPECT_EQ(rc, 0) << out;
+  std::vector<std::string> lines = absl::StrSplit(out, '\n', absl::SkipEmpty());
+  ASSERT_EQ(lines.size(), 2u);
+  const std::regex line_re(
+      R"(^\{"file": ".*000002\.png", "matches": \[\{"place_id": \d+, "distance": [-0-9.e]+, "score": [-0-9.e]+, "session": "bev", "timestamp": [0-9.]+, "position": \[4\.000000, 0\.000000, 0\.000000\], "orientation": \[1\.0+, 0\.0+, 0\.0+, 0\.0+\]\}, .*\]\}$)");
+  EXPECT_TRUE(std::regex_match(lines[0], line_re)) << lines[0];
+  EXPECT_EQ(std::count(lines[1].begin(), lines[1].end(), '{'), 4);  // the object + 3 matches
+  auto [trc, table] = Run("query --map city --format kitti-bev " + dir_ + "/bev/imgs/000001.png");
+  EXPECT_EQ(trc, 0);
+  EXPECT_THAT(table, HasSubstr("rank"));
+  auto [src, stats] = Run("stats --json");
+  EXPECT_EQ(src, 0);
+  EXPECT_THAT(stats, HasSubstr("{\"maps\": [{\"name\": \"city\", \"places\": 8, \"index_type\": \"flat\"}]"));
+  EXPECT_THAT(stats, HasSubstr("\"batch_size_histogram\": ["));
+  auto [hrc, health] = Run("health");
+  EXPECT_EQ(hrc, 0);
+  EXPECT_EQ(health, "SERVING\n");
+  EXPECT_EQ(Run("query --map nope " + dir_ + "/bev/imgs/000001.png").first, 1);
+  auto [mrc, maps] = Run("maps");
+  EXPECT_THAT(maps, HasSubstr("city"));
+  EXPECT_EQ(Run("delete --map city --session bev").first, 0);
+  EXPECT_EQ(Places("city"), 0u);
+  // No server there: health fails.
+  const std::string saved = target_;
+  target_ = "127.0.0.1:1";
+  EXPECT_EQ(Run("--deadline-ms 500 health").first, 1);
+  target_ = saved;
+}
+
+TEST_F(CliTest, ResumeAfterAKillAddsNothingTwice) {
+  KittiBevFixture(dir_ + "/long", 200);
+  const std::string cmd = absl::StrCat(HITPR_CLI_BINARY, " --server ", target_,
+                                       " ingest --map long --format kitti-bev ", dir_, "/long");
+  pid_t pid = fork();
+  if (pid == 0) {
+    freopen("/dev/null", "w", stdout);
+    freopen("/dev/null", "w", stderr);
+    execl("/bin/sh", "sh", "-c", ("exec " + cmd).c_str(), nullptr);
+    _exit(127);
+  }
+  // Kill it once part of the drive is stored.
+  for (int i = 0; i < 600 && Places("long") < 40; ++i) usleep(20'000);
+  kill(pid, SIGKILL);
+  int status = 0;
+  waitpid(pid, &status, 0);
+  // The server still commits what it had already received from the killed client; wait
+  // until the count settles.
+  uint64_t before = Places("long");
+  for (int stable = 0; stable < 10;) {
+    usleep(30'000);
+    const uint64_t now = Places("long");
+    stable = now == before ? stable + 1 : 0;
+    before = now;
+  }
+  ASSERT_GE(before, 40u);
+  ASSERT_LT(before, 200u) << "the ingest finished before it could be killed";
+  auto [rc, out] = Run("ingest --map long --format kitti-bev " + dir_ + "/long");
+  EXPECT_EQ(rc, 0) << out;
+  EXPECT_EQ(Places("long"), 200u);
+  EXPECT_THAT(out, HasSubstr(absl::StrCat(200 - before, " added, ", before, " already there")));
+  EXPECT_TRUE(server_->core()->CheckConsistency().ok());
+}
+
+TEST_F(CliTest, RealKittiBevFrames) {
+  HITPR_REQUIRE_SHARED_DATA(data);
+  auto [rc, out] = Run("ingest --map kb06 --format kitti-bev --limit 60 " + data + "/kitti-bev/06");
+  EXPECT_EQ(rc, 0) << out;
+  EXPECT_EQ(Places("kb06"), 60u);
+  auto [qrc, q] = Run("query --map kb06 --k 1 --format kitti-bev --json " + data + "/kitti-bev/06/imgs/000030.png");
+  EXPECT_EQ(qrc, 0);
+  // The frame itself is in the map: it is its own best match (distance ~0).
+  EXPECT_THAT(q, HasSubstr("\"distance\": 0"));
+}
+
+}  // namespace
+}  // namespace hitpr::client
