@@ -214,6 +214,17 @@ TEST_F(CliTest, RealKittiBevFrames) {
   EXPECT_EQ(qrc, 0);
   // The frame itself is in the map: it is its own best match (distance ~0).
   EXPECT_THAT(q, HasSubstr("\"distance\": 0"));
+  // Raw KITTI scans (server-side BEV pipeline) and the real PCD files (pnv pipeline).
+  auto [krc, kout] = Run("ingest --map k00 --format kitti " + data + "/kitti-scans/sequences/00");
+  EXPECT_EQ(krc, 0) << kout;
+  EXPECT_EQ(Places("k00"), 15u);
+  auto [prc, pout] = Run("ingest --map pcd --format files " + data + "/pcd");
+  EXPECT_EQ(prc, 0) << pout;
+  EXPECT_EQ(Places("pcd"), 4u);
+  auto [qrc2, q2] = Run("query --map k00 --k 1 --format kitti --json " + data +
+                        "/kitti-scans/sequences/00/velodyne/000094.bin");
+  EXPECT_EQ(qrc2, 0);
+  EXPECT_THAT(q2, HasSubstr("\"distance\": 0"));
 }
 
 }  // namespace
