@@ -2,6 +2,8 @@
 
 #include <unistd.h>
 
+#include <malloc.h>
+
 #include <cstdlib>
 
 namespace hitpr {
@@ -11,6 +13,11 @@ void EnsurePassiveOpenMpWait(char** argv) {
   setenv("OMP_WAIT_POLICY", "PASSIVE", /*overwrite=*/0);
   execv("/proc/self/exe", argv);
   // exec failed (no /proc): carry on with the spinning default.
+}
+
+void ConfigureAllocatorForTensors() {
+  mallopt(M_MMAP_THRESHOLD, 256 << 20);
+  mallopt(M_TRIM_THRESHOLD, 1 << 30);
 }
 
 }  // namespace hitpr

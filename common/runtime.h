@@ -10,4 +10,12 @@ namespace hitpr {
 // program (same pid, same arguments). An explicit setting by the user is left alone.
 void EnsurePassiveOpenMpWait(char** argv);
 
+// glibc serves allocations above its mmap threshold with fresh mmap()s whose pages fault in
+// on first touch, and unmaps them on free. LibTorch's per-forward tensors of a few MB each
+// hit that on every call: measured on the lite model, 63 ms per cloud against 24 ms once the
+// threshold is raised (a big allocation early in a process raises it by accident, which is why
+// benchmarks looked faster than servers). Raises the mmap threshold to 256 MB and the trim
+// threshold to 1 GB, so freed tensor memory is reused instead. Process-wide; idempotent.
+void ConfigureAllocatorForTensors();
+
 }  // namespace hitpr

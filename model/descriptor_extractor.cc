@@ -13,6 +13,7 @@
 #include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "common/runtime.h"
 #include "common/status.h"
 #include "model/internal/checkpoint.h"
 #include "model/internal/hitpr_net.h"
@@ -108,6 +109,7 @@ absl::StatusOr<std::unique_ptr<DescriptorExtractor>> DescriptorExtractor::Create
         absl::StrCat("precision '", options.precision, "'; expected fp32, bf16 or fp16"));
   }
   SetComputeThreads(options.threads);
+  ConfigureAllocatorForTensors();
   try {
     if (!options.checkpoint.empty()) {
       HITPR_ASSIGN_OR_RETURN(auto loaded, internal::LoadCheckpoint(options.checkpoint));
