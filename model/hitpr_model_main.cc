@@ -21,6 +21,7 @@
 #include "common/runtime.h"
 #include "model/config.h"
 #include "model/eval/kitti_revisit.h"
+#include "model/eval/scan_context.h"
 #include "pointcloud/dataset.h"
 #include "pointcloud/preprocess.h"
 #include "model/descriptor_extractor.h"
@@ -49,7 +50,8 @@ constexpr const char* kUsage =
     "  bench --config C [--device auto|cpu|cuda:N] [--batch 1,4,16] [--repeats 5]\n"
     "        [--threads T] [--precision fp32|bf16|fp16] [--json]\n"
     "                                   throughput and a per-stage time split\n"
-    "  eval  --dataset kitti-bev:PATH [--checkpoint FILE | --config C [--seed S]]\n"
+    "  eval  --dataset kitti-bev:PATH [--method hitpr|scancontext]\n"
+    "        [--checkpoint FILE | --config C [--seed S]]\n"
     "        [--protocol kitti-revisit] [--threads T] [--limit N]\n"
     "                                   embeds every frame and reports recall@1 / @1%\n"
     "configurations: paper, paper-s8, lite, tiny\n";
@@ -276,6 +278,34 @@ int Eval(const Args& args) {
   absl::SimpleAtoi(args.Get("limit", "0"), &limit);
   absl::SimpleAtoi(args.Get("threads", "0"), &threads);
   absl::SimpleAtoi(args.Get("seed", "1"), &seed);
+  const std::string method = args.Get("method", "hitpr");
+  if (method == "scancontext") {
+    std::vector<std::array<double, 3>> positions;
+    std::vector<eval::ScanContext> contexts;
+    const double t0 = Now();
+    std::size_t n = dataset->frames.size();
+    if (limit > 0) n = std::min<std::size_t>(n, static_cast<std::size_t>(limit));
+    for (std::size_t i = 0; i < n; ++i) {
+      const auto& f = dataset->frames[i];
+      if (!f.pose) return Usage("frame " + f.key + " has no pose");
+      auto cloud = pointcloud::ReadFrame(*dataset, f);
+      if (!cloud.ok()) {
+        std::cerr << "hitpr-model: " << cloud.status().message() << "\n";
+        return 2;
+      }
+      positions.push_back(f.pose->position);
+      contexts.push_back(eval::MakeScanContext(*cloud));
+    }
+    auto r = eval::EvaluateRevisitWith(positions, [&](int q, int k) {
+      return eval::ScanContextNearest(contexts, q, 100, k);
+    });
+    std::printf("scan context (20 rings x 60 sectors, 30 m) on %s: %d frames, %d queries, %.1f s\n",
+                spec.c_str(), r.frames, r.queries, Now() - t0);
+    std::printf("recall@1 %.1f  recall@1%% (top %d) %.1f\n", 100 * r.recall_at[0], r.one_percent_n,
+                100 * r.recall_one_percent);
+    return 0;
+  }
+  if (method != "hitpr") return Usage("--method: expected hitpr or scancontext");
   DescriptorExtractorOptions options;
   options.checkpoint = args.Get("checkpoint", "");
   options.config = args.Get("config", "lite");

@@ -6,9 +6,9 @@
 
 namespace hitpr::model::eval {
 
-RevisitResult EvaluateRevisit(const std::vector<std::array<double, 3>>& positions,
-                              const std::vector<float>& descriptors, int dim,
-                              const RevisitOptions& options) {
+RevisitResult EvaluateRevisitWith(const std::vector<std::array<double, 3>>& positions,
+                                  const std::function<std::vector<int>(int, int)>& nearest,
+                                  const RevisitOptions& options) {
   RevisitResult r;
   const int n = static_cast<int>(positions.size());
   r.frames = n;
@@ -16,31 +16,20 @@ RevisitResult EvaluateRevisit(const std::vector<std::array<double, 3>>& position
   const int max_n = std::max(options.max_n, r.one_percent_n);
   std::vector<int> hits(max_n + 1, 0);
   const double r2 = options.radius * options.radius;
-  std::vector<std::pair<float, int>> dist;
+  auto close = [&](int j, int q) {
+    const double dx = positions[j][0] - positions[q][0], dy = positions[j][1] - positions[q][1];
+    return dx * dx + dy * dy <= r2;
+  };
   for (int q = 0; q < n; ++q) {
     const int db = q - options.exclude + 1;  // frames 0 .. q - exclude
     if (db <= 0) continue;
     bool any = false;
-    for (int j = 0; j < db && !any; ++j) {
-      const double dx = positions[j][0] - positions[q][0], dy = positions[j][1] - positions[q][1];
-      any = dx * dx + dy * dy <= r2;
-    }
+    for (int j = 0; j < db && !any; ++j) any = close(j, q);
     if (!any) continue;
     ++r.queries;
-    dist.resize(db);
-    const float* dq = descriptors.data() + static_cast<std::size_t>(q) * dim;
-    for (int j = 0; j < db; ++j) {
-      const float* dj = descriptors.data() + static_cast<std::size_t>(j) * dim;
-      float s = 0;
-      for (int k = 0; k < dim; ++k) s += (dq[k] - dj[k]) * (dq[k] - dj[k]);
-      dist[j] = {s, j};
-    }
-    const int top = std::min(max_n, db);
-    std::partial_sort(dist.begin(), dist.begin() + top, dist.end());
-    for (int rank = 0; rank < top; ++rank) {
-      const int j = dist[rank].second;
-      const double dx = positions[j][0] - positions[q][0], dy = positions[j][1] - positions[q][1];
-      if (dx * dx + dy * dy <= r2) {
+    const std::vector<int> ranked = nearest(q, max_n);
+    for (std::size_t rank = 0; rank < ranked.size(); ++rank) {
+      if (close(ranked[rank], q)) {
         ++hits[rank];  // first true match at this rank
         break;
       }
@@ -54,6 +43,29 @@ RevisitResult EvaluateRevisit(const std::vector<std::array<double, 3>>& position
     if (i + 1 == r.one_percent_n) r.recall_one_percent = recall;
   }
   return r;
+}
+
+RevisitResult EvaluateRevisit(const std::vector<std::array<double, 3>>& positions,
+                              const std::vector<float>& descriptors, int dim,
+                              const RevisitOptions& options) {
+  std::vector<std::pair<float, int>> dist;
+  auto nearest = [&](int q, int n) {
+    const int db = q - options.exclude + 1;
+    dist.resize(db);
+    const float* dq = descriptors.data() + static_cast<std::size_t>(q) * dim;
+    for (int j = 0; j < db; ++j) {
+      const float* dj = descriptors.data() + static_cast<std::size_t>(j) * dim;
+      float s = 0;
+      for (int k = 0; k < dim; ++k) s += (dq[k] - dj[k]) * (dq[k] - dj[k]);
+      dist[j] = {s, j};
+    }
+    const int top = std::min(n, db);
+    std::partial_sort(dist.begin(), dist.begin() + top, dist.end());
+    std::vector<int> out(top);
+    for (int i = 0; i < top; ++i) out[i] = dist[i].second;
+    return out;
+  };
+  return EvaluateRevisitWith(positions, nearest, options);
 }
 
 }  // namespace hitpr::model::eval

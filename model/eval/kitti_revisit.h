@@ -8,6 +8,7 @@
 //   recall@1% uses N = max(round(frames / 100), 1).
 
 #include <array>
+#include <functional>
 #include <vector>
 
 namespace hitpr::model::eval {
@@ -25,6 +26,12 @@ struct RevisitResult {
   std::vector<double> recall_at;  // [0] = recall@1 ... [max_n - 1]
   double recall_one_percent = 0;
 };
+
+// `nearest(q, n)`: the n best database frames (indices 0 .. q - exclude) for query q, best
+// first. Lets methods without an L2 descriptor (Scan Context) use the same protocol.
+RevisitResult EvaluateRevisitWith(const std::vector<std::array<double, 3>>& positions,
+                                  const std::function<std::vector<int>(int q, int n)>& nearest,
+                                  const RevisitOptions& options = {});
 
 // positions: [frames] x-y(-z) positions; descriptors: row-major [frames, dim].
 RevisitResult EvaluateRevisit(const std::vector<std::array<double, 3>>& positions,

@@ -2,6 +2,10 @@
 
 #include <gtest/gtest.h>
 
+#include <cmath>
+
+#include "common/point_cloud.h"
+
 namespace hitpr::model::eval {
 namespace {
 
@@ -42,6 +46,40 @@ TEST(RevisitTest, DatabaseExcludesRecentFrames) {
   EXPECT_EQ(r.queries, 150);
   EXPECT_DOUBLE_EQ(r.recall_at[0], 1.0);
   EXPECT_EQ(r.one_percent_n, 3);  // round(250 / 100)
+}
+
+}  // namespace
+}  // namespace hitpr::model::eval
+
+#include "model/eval/scan_context.h"
+
+namespace hitpr::model::eval {
+namespace {
+
+TEST(ScanContextTest, BinsAndRotationInvariantDistance) {
+  PointCloud c;
+  c.Add(1.0f, 0.1f, 2.0f);    // ring 0, sector just past pi -> 30
+  c.Add(1.0f, 0.1f, 1.0f);    // same bin, lower: max kept
+  c.Add(-20.f, 0.01f, 0.5f);  // ring 13, sector 59
+  c.Add(40.f, 0, 3.f);        // beyond 30 m: dropped
+  ScanContext sc = MakeScanContext(c);
+  EXPECT_FLOAT_EQ(sc.bins[0 * 60 + 30], 2.f);
+  EXPECT_FLOAT_EQ(sc.bins[13 * 60 + 59], 0.5f);
+  float total = 0;
+  for (float v : sc.bins) total += v;
+  EXPECT_FLOAT_EQ(total, 2.5f);
+  // A cloud rotated by exactly 6 sectors (36 degrees) has distance 0 to the original.
+  PointCloud a, b;
+  for (int i = 0; i < 200; ++i) {
+    const double r = 2 + (i * 7 % 25), th = (i * 0.37);
+    const double th2 = th + 2 * M_PI * 6 / 60;
+    a.Add(r * std::cos(th), r * std::sin(th), 0.1f * (i % 13));
+    b.Add(r * std::cos(th2), r * std::sin(th2), 0.1f * (i % 13));
+  }
+  EXPECT_NEAR(ScanContextDistance(MakeScanContext(a), MakeScanContext(b)), 0.0, 0.05);
+  PointCloud other;
+  for (int i = 0; i < 200; ++i) other.Add((i % 17) - 8.f, (i % 5) * 3.f, 0.3f * (i % 7));
+  EXPECT_GT(ScanContextDistance(MakeScanContext(a), MakeScanContext(other)), 0.2);
 }
 
 }  // namespace
