@@ -3,6 +3,7 @@ add_executable(hitpr_model_test
   config_test.cc
   eval_test.cc
   pnv_protocol_test.cc
+  train_test.cc
   extractor_test.cc
   net_test.cc)
 target_link_libraries(hitpr_model_test PRIVATE hitpr_model_internal hitpr_test_support
