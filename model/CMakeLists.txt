@@ -13,9 +13,10 @@ add_library(hitpr_model
   internal/checkpoint.cc
   internal/hitpr_net.cc
   train/loss.cc
+  train/trainer.cc
 )
 target_link_libraries(hitpr_model
-  PUBLIC hitpr_model_config hitpr_common
+  PUBLIC hitpr_model_config hitpr_common hitpr_pointcloud
   PRIVATE ${TORCH_LIBRARIES} absl::str_format hitpr_warnings)
 if(OpenMP_CXX_FOUND)
   target_link_libraries(hitpr_model PRIVATE OpenMP::OpenMP_CXX)

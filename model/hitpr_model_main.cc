@@ -22,6 +22,7 @@
 #include "model/config.h"
 #include "model/eval/kitti_revisit.h"
 #include "model/eval/scan_context.h"
+#include "model/train/trainer.h"
 #include "pointcloud/dataset.h"
 #include "pointcloud/preprocess.h"
 #include "model/descriptor_extractor.h"
@@ -54,6 +55,10 @@ constexpr const char* kUsage =
     "        [--checkpoint FILE | --config C [--seed S]]\n"
     "        [--protocol kitti-revisit] [--threads T] [--limit N]\n"
     "                                   embeds every frame and reports recall@1 / @1%\n"
+    "  train --train kitti-bev:PATH[,kitti-bev:PATH] [--val kitti-bev:PATH] --out DIR\n"
+    "        [--config C] [--steps 10000] [--tuples-per-step 2] [--lr 5e-5] [--lr-final 1e-5]\n"
+    "        [--checkpoint-every 200] [--eval-every 1000] [--exclude-window 50] [--jitter 0]\n"
+    "        [--no-yaw] [--seed 1] [--threads T] [--resume]\n"
     "configurations: paper, paper-s8, lite, tiny\n";
 
 int Usage(const std::string& error) {
@@ -375,6 +380,38 @@ int Eval(const Args& args) {
   return 0;
 }
 
+int TrainCommand(const Args& args) {
+  auto config = ConfigFromArgs(args);
+  if (!config.ok()) return Usage(std::string(config.status().message()));
+  train::TrainOptions o;
+  o.config = *config;
+  for (absl::string_view t : absl::StrSplit(args.Get("train", ""), ',', absl::SkipEmpty())) o.train.emplace_back(t);
+  o.val = args.Get("val", "");
+  o.out_dir = args.Get("out", "");
+  bool ok = absl::SimpleAtoi(args.Get("steps", "10000"), &o.steps) &&
+            absl::SimpleAtoi(args.Get("tuples-per-step", "2"), &o.tuples_per_step) &&
+            absl::SimpleAtod(args.Get("lr", "5e-5"), &o.lr) &&
+            absl::SimpleAtod(args.Get("lr-final", "1e-5"), &o.lr_final) &&
+            absl::SimpleAtoi(args.Get("checkpoint-every", "200"), &o.checkpoint_every) &&
+            absl::SimpleAtoi(args.Get("eval-every", "1000"), &o.eval_every) &&
+            absl::SimpleAtoi(args.Get("exclude-window", "50"), &o.exclude_window) &&
+            absl::SimpleAtod(args.Get("jitter", "0"), &o.jitter) &&
+            absl::SimpleAtoi(args.Get("threads", "0"), &o.threads) &&
+            absl::SimpleAtoi(args.Get("limit", "0"), &o.limit_frames);
+  uint64_t seed = 1;
+  ok = ok && absl::SimpleAtoi(args.Get("seed", "1"), &seed);
+  if (!ok) return Usage("train: a numeric option is not a number");
+  o.seed = seed;
+  o.yaw_augment = !args.Has("--no-yaw");
+  o.resume = args.Has("--resume");
+  auto s = train::Train(o);
+  if (!s.ok()) {
+    std::cerr << "hitpr-model: " << s.message() << "\n";
+    return 1;
+  }
+  return 0;
+}
+
 }  // namespace
 }  // namespace hitpr::model
 
@@ -383,12 +420,13 @@ int main(int argc, char** argv) {
   using namespace hitpr::model;
   Args args;
   std::string error;
-  if (!ParseArgs(argc, argv, {"--json", "--help"}, &args, &error)) return Usage(error);
+  if (!ParseArgs(argc, argv, {"--json", "--help", "--resume", "--no-yaw"}, &args, &error)) return Usage(error);
   if (args.command == "--help" || args.command == "help" || args.Has("--help")) return Usage("") && 0;
   try {
     if (args.command == "info") return Info(args);
     if (args.command == "bench") return Bench(args);
     if (args.command == "eval") return Eval(args);
+    if (args.command == "train") return TrainCommand(args);
   } catch (const std::exception& e) {
     std::cerr << "hitpr-model: " << e.what() << "\n";
     return 1;

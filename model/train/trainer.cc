@@ -1,0 +1,317 @@
+#include "model/train/trainer.h"
+
+#include <ATen/Parallel.h>
+#include <torch/torch.h>
+
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <random>
+
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+#include "common/runtime.h"
+#include "common/status.h"
+#include "model/cells.h"
+#include "model/descriptor_extractor.h"
+#include "model/eval/kitti_revisit.h"
+#include "model/internal/checkpoint.h"
+#include "model/internal/hitpr_net.h"
+#include "model/train/loss.h"
+#include "model/train/tuples.h"
+#include "pointcloud/dataset.h"
+#include "pointcloud/preprocess.h"
+
+namespace hitpr::model::train {
+
+namespace {
+
+namespace fs = std::filesystem;
+using Clock = std::chrono::steady_clock;
+
+// One sequence in memory: model-input clouds, their cells, positions, tuple miner.
+struct Sequence {
+  std::string name;
+  int points = 0, cells = 0, k = 0;
+  std::vector<float> xyz;           // [frames, points, 3]
+  std::vector<int64_t> centers;     // [frames, cells]
+  std::vector<int64_t> neighbors;   // [frames, cells, k]
+  std::vector<std::array<double, 3>> positions;
+  std::unique_ptr<TupleMiner> miner;
+  int frames() const { return static_cast<int>(positions.size()); }
+};
+
+absl::StatusOr<Sequence> LoadSequence(const std::string& spec, const HiTPRConfig& config,
+                                      const TupleOptions& tuples, int limit, bool quiet) {
+  const auto colon = spec.find(':');
+  if (colon == std::string::npos) {
+    return absl::InvalidArgumentError(absl::StrCat("dataset '", spec, "': expected FORMAT:PATH"));
+  }
+  HITPR_ASSIGN_OR_RETURN(auto format, pointcloud::ParseDatasetFormat(spec.substr(0, colon)));
+  HITPR_ASSIGN_OR_RETURN(auto ds, pointcloud::OpenDataset(format, spec.substr(colon + 1)));
+  HITPR_ASSIGN_OR_RETURN(auto pipeline, pointcloud::PipelineForInput("bev", ds.cloud_format));
+  pipeline.num_points = static_cast<std::size_t>(config.num_points);
+  Sequence s;
+  s.name = spec;
+  s.points = config.num_points;
+  s.cells = config.num_cells();
+  s.k = config.k;
+  int n = static_cast<int>(ds.frames.size());
+  if (limit > 0) n = std::min(n, limit);
+  s.xyz.resize(static_cast<std::size_t>(n) * s.points * 3);
+  s.centers.resize(static_cast<std::size_t>(n) * s.cells);
+  s.neighbors.resize(static_cast<std::size_t>(n) * s.cells * s.k);
+  s.positions.resize(n);
+  std::vector<absl::Status> errors(n);
+  const auto t0 = Clock::now();
+  // Preprocessing and cell generation once per cloud, in parallel.
+  at::parallel_for(0, n, 1, [&](int64_t begin, int64_t end) {
+    for (int64_t i = begin; i < end; ++i) {
+      const auto& f = ds.frames[i];
+      if (!f.pose) {
+        errors[i] = absl::InvalidArgumentError(absl::StrCat(f.path, ": no pose"));
+        continue;
+      }
+      s.positions[i] = f.pose->position;
+      auto cloud = pointcloud::ReadFrame(ds, f);
+      if (!cloud.ok()) {
+        errors[i] = cloud.status();
+        continue;
+      }
+      auto input = pointcloud::Preprocess(*cloud, pipeline);
+      if (!input.ok()) {
+        errors[i] = input.status();
+        continue;
+      }
+      std::copy(input->xyz().begin(), input->xyz().end(), s.xyz.begin() + i * s.points * 3);
+      Cells c = ComputeCells(input->xyz().data(), s.points, s.cells, s.k);
+      std::copy(c.centers.begin(), c.centers.end(), s.centers.begin() + i * s.cells);
+      std::copy(c.neighbors.begin(), c.neighbors.end(), s.neighbors.begin() + i * s.cells * s.k);
+    }
+  });
+  for (const auto& e : errors) HITPR_RETURN_IF_ERROR(e);
+  s.miner = std::make_unique<TupleMiner>(s.positions, tuples);
+  if (!quiet) {
+    std::fprintf(stderr, "%s: %d frames, %zu queries with >= 2 positives, cached in %.1f s\n",
+                 spec.c_str(), n, s.miner->queries().size(),
+                 std::chrono::duration<double>(Clock::now() - t0).count());
+  }
+  return s;
+}
+
+// Unit descriptors of every frame of `s` in eval mode (restores train mode after).
+torch::Tensor Embed(internal::HiTPRNet& net, const Sequence& s) {
+  net->eval();
+  std::vector<torch::Tensor> out;
+  {
+    torch::NoGradGuard no_grad;
+    for (int start = 0; start < s.frames(); start += 16) {
+      const int b = std::min(16, s.frames() - start);
+      auto pts = torch::from_blob(const_cast<float*>(s.xyz.data()) + static_cast<std::size_t>(start) * s.points * 3,
+                                  {b, s.points, 3}, torch::kFloat32);
+      auto c = torch::from_blob(const_cast<int64_t*>(s.centers.data()) + static_cast<std::size_t>(start) * s.cells,
+                                {b, s.cells}, torch::kInt64);
+      auto nb = torch::from_blob(const_cast<int64_t*>(s.neighbors.data()) + static_cast<std::size_t>(start) * s.cells * s.k,
+                                 {b, s.cells, s.k}, torch::kInt64);
+      out.push_back(net->forward(pts, c, nb).clone());
+    }
+  }
+  net->train();
+  return torch::cat(out, 0);
+}
+
+eval::RevisitResult Validate(internal::HiTPRNet& net, const Sequence& val) {
+  auto d = Embed(net, val).contiguous();
+  std::vector<float> desc(d.data_ptr<float>(), d.data_ptr<float>() + d.numel());
+  return eval::EvaluateRevisit(val.positions, desc, static_cast<int>(d.size(1)));
+}
+
+// Rotation about z by a random angle, plus optional jitter, on a copy of one cloud.
+void Augment(float* xyz, int points, std::mt19937_64& rng, bool yaw, double jitter) {
+  if (yaw) {
+    std::uniform_real_distribution<double> a(0, 2 * M_PI);
+    const double t = a(rng), c = std::cos(t), s = std::sin(t);
+    for (int i = 0; i < points; ++i) {
+      const double x = xyz[3 * i], y = xyz[3 * i + 1];
+      xyz[3 * i] = static_cast<float>(c * x - s * y);
+      xyz[3 * i + 1] = static_cast<float>(s * x + c * y);
+    }
+  }
+  if (jitter > 0) {
+    std::normal_distribution<double> g(0, jitter);
+    for (int i = 0; i < 3 * points; ++i) xyz[i] = static_cast<float>(std::clamp(xyz[i] + g(rng), -1.0, 1.0));
+  }
+}
+
+}  // namespace
+
+absl::Status Train(const TrainOptions& o) {
+  HITPR_RETURN_IF_ERROR(o.config.Validate());
+  if (o.train.empty()) return absl::InvalidArgumentError("train: no --train dataset");
+  if (o.out_dir.empty()) return absl::InvalidArgumentError("train: --out DIR is required");
+  if (o.steps < 1 || o.tuples_per_step < 1 || o.checkpoint_every < 1 || o.eval_every < 1) {
+    return absl::InvalidArgumentError("train: steps, tuples_per_step, checkpoint_every, eval_every >= 1");
+  }
+  SetComputeThreads(o.threads);
+  ConfigureAllocatorForTensors();
+  std::error_code ec;
+  fs::create_directories(o.out_dir, ec);
+  if (ec) return absl::FailedPreconditionError(absl::StrCat(o.out_dir, ": ", ec.message()));
+  TupleOptions tuples;
+  tuples.exclude_window = o.exclude_window;
+  tuples.positive_radius = o.positive_radius;
+  tuples.negative_radius = o.negative_radius;
+  std::vector<Sequence> train;
+  for (const auto& spec : o.train) {
+    HITPR_ASSIGN_OR_RETURN(auto s, LoadSequence(spec, o.config, tuples, o.limit_frames, o.quiet));
+    if (s.miner->queries().empty()) {
+      return absl::InvalidArgumentError(absl::StrCat(spec, ": no frame has 2 positives"));
+    }
+    train.push_back(std::move(s));
+  }
+  std::optional<Sequence> val;
+  if (!o.val.empty()) {
+    TupleOptions vt = tuples;
+    vt.exclude_window = 0;
+    HITPR_ASSIGN_OR_RETURN(auto v, LoadSequence(o.val, o.config, vt, o.limit_frames, o.quiet));
+    val = std::move(v);
+  }
+
+  torch::manual_seed(o.seed);
+  internal::HiTPRNet net(nullptr);
+  int step = 0;
+  double best_r1 = -1, best_r1p = -1;
+  const std::string last = o.out_dir + "/last.pt", optim = o.out_dir + "/last.optim.pt",
+                    best = o.out_dir + "/best.pt", log_path = o.out_dir + "/train_log.csv";
+  const bool resuming = o.resume && fs::exists(last);
+  if (resuming) {
+    HITPR_ASSIGN_OR_RETURN(auto loaded, internal::LoadCheckpoint(last, &o.config));
+    net = loaded.net;
+    absl::SimpleAtoi(loaded.extra["step"], &step);
+    absl::SimpleAtod(loaded.extra["best_r1"], &best_r1);
+    absl::SimpleAtod(loaded.extra["best_r1p"], &best_r1p);
+  } else {
+    net = internal::HiTPRNet(o.config);
+  }
+  torch::optim::Adam adam(net->parameters(), torch::optim::AdamOptions(o.lr));
+  if (resuming) {
+    try {
+      torch::load(adam, optim);
+    } catch (const std::exception& e) {
+      return absl::DataLossError(absl::StrCat(optim, ": cannot restore the optimizer: ", e.what()));
+    }
+    if (!o.quiet) std::fprintf(stderr, "resumed from %s at step %d\n", last.c_str(), step);
+  } else {
+    std::ofstream(log_path) << "step,loss,lr,elapsed_s,val_recall1,val_recall1pct\n";
+  }
+  net->train();
+  std::ofstream log(log_path, std::ios::app);
+  const int per = 1 + 2 + 8 + 1;  // query, positives, negatives, other negative
+  const int b = o.tuples_per_step * per;
+  const auto& any = train[0];
+  std::vector<float> batch_xyz(static_cast<std::size_t>(b) * any.points * 3);
+  std::vector<int64_t> batch_c(static_cast<std::size_t>(b) * any.cells);
+  std::vector<int64_t> batch_n(static_cast<std::size_t>(b) * any.cells * any.k);
+  const auto t0 = Clock::now();
+  const int start_step = step;
+  double loss_sum = 0;
+  int loss_count = 0;
+  auto save = [&](int at) -> absl::Status {
+    HITPR_RETURN_IF_ERROR(internal::SaveCheckpoint(net, last, {{"step", std::to_string(at)},
+                                                               {"best_r1", std::to_string(best_r1)},
+                                                               {"best_r1p", std::to_string(best_r1p)}}));
+    try {
+      torch::save(adam, optim + ".tmp");
+      fs::rename(optim + ".tmp", optim);
+    } catch (const std::exception& e) {
+      return absl::InternalError(absl::StrCat(optim, ": ", e.what()));
+    }
+    return absl::OkStatus();
+  };
+  std::size_t total_queries = 0;
+  for (const auto& s : train) total_queries += s.miner->queries().size();
+  while (step < o.steps) {
+    // The sampling of step t depends on (seed, t) alone, so a resumed run continues the
+    // same sequence of tuples.
+    std::mt19937_64 rng(o.seed * 1000003ULL + static_cast<uint64_t>(step));
+    for (int t = 0; t < o.tuples_per_step; ++t) {
+      // A sequence in proportion to its queries, then a query of it.
+      std::uniform_int_distribution<std::size_t> pick(0, total_queries - 1);
+      std::size_t r = pick(rng);
+      const Sequence* s = &train[0];
+      for (const auto& cand : train) {
+        if (r < cand.miner->queries().size()) {
+          s = &cand;
+          break;
+        }
+        r -= cand.miner->queries().size();
+      }
+      const Tuple tup = s->miner->Sample(s->miner->queries()[r], rng);
+      std::vector<int> frames = {tup.query};
+      frames.insert(frames.end(), tup.positives.begin(), tup.positives.end());
+      frames.insert(frames.end(), tup.negatives.begin(), tup.negatives.end());
+      frames.push_back(tup.other_negative >= 0 ? tup.other_negative : tup.negatives.back());
+      for (int i = 0; i < per; ++i) {
+        const int slot = t * per + i, f = frames[i];
+        std::copy_n(s->xyz.begin() + static_cast<std::ptrdiff_t>(f) * s->points * 3, s->points * 3,
+                    batch_xyz.begin() + static_cast<std::ptrdiff_t>(slot) * s->points * 3);
+        Augment(batch_xyz.data() + static_cast<std::size_t>(slot) * s->points * 3, s->points, rng, o.yaw_augment, o.jitter);
+        std::copy_n(s->centers.begin() + static_cast<std::ptrdiff_t>(f) * s->cells, s->cells,
+                    batch_c.begin() + static_cast<std::ptrdiff_t>(slot) * s->cells);
+        std::copy_n(s->neighbors.begin() + static_cast<std::ptrdiff_t>(f) * s->cells * s->k, s->cells * s->k,
+                    batch_n.begin() + static_cast<std::ptrdiff_t>(slot) * s->cells * s->k);
+      }
+    }
+    const double progress = static_cast<double>(step) / std::max(1, o.steps - 1);
+    const double lr = o.lr * std::pow(o.lr_final / o.lr, progress);  // exponential decay
+    for (auto& g : adam.param_groups()) static_cast<torch::optim::AdamOptions&>(g.options()).lr(lr);
+    auto pts = torch::from_blob(batch_xyz.data(), {b, any.points, 3}, torch::kFloat32);
+    auto c = torch::from_blob(batch_c.data(), {b, any.cells}, torch::kInt64);
+    auto nb = torch::from_blob(batch_n.data(), {b, any.cells, any.k}, torch::kInt64);
+    auto d = net->forward(pts, c, nb).view({o.tuples_per_step, per, -1});
+    auto loss = LazyQuadrupletLoss(d.select(1, 0), d.narrow(1, 1, 2), d.narrow(1, 3, 8), d.select(1, per - 1));
+    adam.zero_grad();
+    loss.backward();
+    adam.step();
+    ++step;
+    loss_sum += loss.item<double>();
+    ++loss_count;
+    const double elapsed = std::chrono::duration<double>(Clock::now() - t0).count();
+    const bool do_eval = val && (step % o.eval_every == 0 || step == o.steps);
+    std::string r1 = "", r1p = "";
+    if (do_eval) {
+      auto r = Validate(net, *val);
+      r1 = absl::StrCat(100 * r.recall_at[0]);
+      r1p = absl::StrCat(100 * r.recall_one_percent);
+      if (!o.quiet) {
+        std::fprintf(stderr, "\nstep %d: validation recall@1 %.1f recall@1%% %.1f on %s\n", step,
+                     100 * r.recall_at[0], 100 * r.recall_one_percent, val->name.c_str());
+      }
+      if (r.recall_at[0] > best_r1 || (r.recall_at[0] == best_r1 && r.recall_one_percent > best_r1p)) {
+        best_r1 = r.recall_at[0];
+        best_r1p = r.recall_one_percent;
+        HITPR_RETURN_IF_ERROR(internal::SaveCheckpoint(net, best, {{"step", std::to_string(step)},
+                                                                   {"val_recall1", r1},
+                                                                   {"val_recall1pct", r1p}}));
+      }
+    }
+    if (step % 10 == 0 || do_eval || step == o.steps) {
+      log << step << "," << loss_sum / loss_count << "," << lr << "," << elapsed << "," << r1 << "," << r1p << "\n";
+      log.flush();
+      if (!o.quiet) {
+        const double rate = (step - start_step) / std::max(elapsed, 1e-9);
+        std::fprintf(stderr, "\rstep %d/%d loss %.4f lr %.2e %.2f steps/s ETA %.0f min   ", step, o.steps,
+                     loss_sum / loss_count, lr, rate, (o.steps - step) / std::max(rate, 1e-9) / 60);
+      }
+      loss_sum = 0;
+      loss_count = 0;
+    }
+    if (step % o.checkpoint_every == 0 || step == o.steps) HITPR_RETURN_IF_ERROR(save(step));
+  }
+  if (!o.quiet) std::fprintf(stderr, "\n");
+  return absl::OkStatus();
+}
+
+}  // namespace hitpr::model::train

@@ -1,0 +1,40 @@
+#pragma once
+
+// hitpr-model train: HiTPR on kitti-bev / KITTI sequences with PointNetVLAD tuples and the
+// lazy quadruplet loss. Internal to model/ (torch). Checkpoints every `checkpoint_every` steps
+// (last.pt + optimizer state), validation recall every `eval_every` steps (best.pt kept), a
+// CSV log, and --resume continues from last.pt with the same sampling sequence.
+
+#include <string>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "model/config.h"
+
+namespace hitpr::model::train {
+
+struct TrainOptions {
+  HiTPRConfig config;
+  std::vector<std::string> train;  // "kitti-bev:PATH" or "kitti:PATH"
+  std::string val;                 // same form; empty: no validation
+  std::string out_dir;
+  int steps = 10000;
+  int tuples_per_step = 2;
+  double lr = 5e-5;          // the paper's schedule: 5e-5 decaying to 1e-5
+  double lr_final = 1e-5;
+  int checkpoint_every = 200;
+  int eval_every = 1000;
+  int exclude_window = 50;   // frames: temporal neighbours are no positives (single sequences)
+  double positive_radius = 10, negative_radius = 50;
+  bool yaw_augment = true;   // a random rotation about z per training cloud
+  double jitter = 0.0;       // Gaussian noise (normalised units) per coordinate
+  bool resume = false;
+  uint64_t seed = 1;
+  int threads = 0;
+  int limit_frames = 0;      // per dataset, for quick runs and tests (0 = all)
+  bool quiet = false;
+};
+
+absl::Status Train(const TrainOptions& options);
+
+}  // namespace hitpr::model::train

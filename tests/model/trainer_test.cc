@@ -1,0 +1,117 @@
+#include "model/train/trainer.h"
+
+#include <filesystem>
+#include <fstream>
+
+#include <gtest/gtest.h>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "absl/strings/str_split.h"
+#include "common/strings.h"
+#include "model/internal/checkpoint.h"
+#include "pointcloud/bev.h"
+#include "pointcloud/synthetic.h"
+#include "tests/test_support.h"
+
+namespace hitpr::model::train {
+namespace {
+
+// A kitti-bev-style sequence from the synthetic street: two laps of BEV frames with poses.
+std::string SyntheticSequence(const std::string& dir) {
+  std::filesystem::create_directories(dir + "/imgs");
+  const auto scene = pointcloud::MakeStreetScene({});
+  const auto poses = pointcloud::DrivePoses(scene, 6.f, 2.f);
+  pointcloud::LidarOptions lidar;
+  lidar.beams = 16;
+  lidar.azimuth_steps = 360;
+  std::string pose_txt;
+  for (std::size_t i = 0; i < poses.size(); ++i) {
+    const auto& p = poses[i];
+    const float yaw = 2 * std::atan2(static_cast<float>(p.orientation[3]), static_cast<float>(p.orientation[0]));
+    lidar.seed = 11 + i;  // each pass sees other noise
+    auto scan = pointcloud::ScanScene(scene, p.position[0], p.position[1], yaw, lidar);
+    auto image = pointcloud::RasterizeBev(scan, pointcloud::BevRasterOptions{});
+    EXPECT_TRUE(image.ok());
+    auto png = pointcloud::EncodeBevPng(*image, pointcloud::BevGridOptions{});
+    EXPECT_TRUE(WriteStringToFile(absl::StrFormat("%s/imgs/%06d.png", dir, i), *png).ok());
+    absl::StrAppend(&pose_txt, "1 0 0 ", p.position[0], " 0 1 0 ", p.position[1], " 0 0 1 0\n");
+  }
+  EXPECT_TRUE(WriteStringToFile(dir + "/pose.txt", pose_txt).ok());
+  return "kitti-bev:" + dir;
+}
+
+TrainOptions Tiny(const std::string& data, const std::string& out) {
+  TrainOptions o;
+  o.config = *NamedConfig("tiny");
+  o.train = {data};
+  o.out_dir = out;
+  o.steps = 30;
+  o.tuples_per_step = 1;
+  o.lr = 1e-3;
+  o.lr_final = 1e-3;
+  o.checkpoint_every = 10;
+  o.eval_every = 1000;
+  o.exclude_window = 3;
+  o.threads = 1;
+  o.quiet = true;
+  return o;
+}
+
+std::vector<double> LoggedLosses(const std::string& out) {
+  auto text = ReadFileToString(out + "/train_log.csv");
+  std::vector<double> losses;
+  std::vector<std::string> lines = absl::StrSplit(*text, '\n', absl::SkipEmpty());
+  for (std::size_t i = 1; i < lines.size(); ++i) {
+    std::vector<std::string> v = absl::StrSplit(lines[i], ',');
+    losses.push_back(std::stod(v[1]));
+  }
+  return losses;
+}
+
+TEST(TrainerTest, ShortRunLowersTheLossAndResumeReproducesTheState) {
+  const std::string dir = hitpr::testing::TempDir("trainer");
+  const std::string data = SyntheticSequence(dir + "/seq");
+  // Straight run of 30 steps.
+  TrainOptions longer = Tiny(data, dir + "/long");
+  longer.steps = 150;
+  longer.tuples_per_step = 2;
+  ASSERT_TRUE(Train(longer).ok());
+  auto losses = LoggedLosses(dir + "/long");
+  ASSERT_EQ(losses.size(), 15u);
+  const double first = (losses[0] + losses[1] + losses[2]) / 3;
+  const double last = (losses[12] + losses[13] + losses[14]) / 3;
+  std::printf("mean loss of steps 1-30: %.4f, of steps 121-150: %.4f\n", first, last);
+  EXPECT_LT(last, 0.9 * first) << "loss did not go down";  // measured 0.942 -> 0.788 (seeded)
+  TrainOptions straight = Tiny(data, dir + "/a");
+  ASSERT_TRUE(Train(straight).ok());
+  // The same run interrupted after 10 steps and resumed.
+  TrainOptions part = Tiny(data, dir + "/b");
+  part.steps = 10;
+  ASSERT_TRUE(Train(part).ok());
+  TrainOptions rest = Tiny(data, dir + "/b");
+  rest.resume = true;
+  ASSERT_TRUE(Train(rest).ok());
+  auto a = internal::LoadCheckpoint(dir + "/a/last.pt");
+  auto b = internal::LoadCheckpoint(dir + "/b/last.pt");
+  ASSERT_TRUE(a.ok() && b.ok());
+  EXPECT_EQ(a->extra.at("step"), "30");
+  EXPECT_EQ(b->extra.at("step"), "30");
+  auto pa = a->net->named_parameters();
+  auto pb = b->net->named_parameters();
+  float max_diff = 0;
+  for (const auto& p : pa) max_diff = std::max(max_diff, (p.value() - pb[p.key()]).abs().max().item<float>());
+  EXPECT_LT(max_diff, 1e-5) << "resumed weights differ from the straight run";
+}
+
+TEST(TrainerTest, BadOptionsAreErrors) {
+  TrainOptions o;
+  o.config = *NamedConfig("tiny");
+  EXPECT_FALSE(Train(o).ok());  // no dataset
+  o.train = {"kitti-bev:/nonexistent"};
+  o.out_dir = hitpr::testing::TempDir("trainer_bad");
+  EXPECT_EQ(Train(o).code(), absl::StatusCode::kNotFound);
+}
+
+}  // namespace
+}  // namespace hitpr::model::train
