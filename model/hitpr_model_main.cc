@@ -8,6 +8,11 @@
 #include <torch/torch.h>
 
 #include <algorithm>
+#include <array>
+#include <cmath>
+#include <fstream>
+#include <optional>
+#include <random>
 #include <chrono>
 #include <cstdio>
 #include <iostream>
@@ -19,8 +24,11 @@
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_split.h"
 #include "common/runtime.h"
+#include "common/status.h"
+#include "common/strings.h"
 #include "model/config.h"
 #include "model/eval/kitti_revisit.h"
+#include "model/eval/npy.h"
 #include "model/eval/scan_context.h"
 #include "model/train/trainer.h"
 #include "pointcloud/dataset.h"
@@ -53,8 +61,11 @@ constexpr const char* kUsage =
     "                                   throughput and a per-stage time split\n"
     "  eval  --dataset kitti-bev:PATH [--method hitpr|scancontext]\n"
     "        [--checkpoint FILE | --config C [--seed S]]\n"
-    "        [--protocol kitti-revisit] [--threads T] [--limit N]\n"
+    "        [--protocol kitti-revisit] [--threads T] [--limit N] [--rotate-queries SEED]\n"
+    "        [--csv FILE]\n"
     "                                   embeds every frame and reports recall@1 / @1%\n"
+    "  embed --dataset kitti-bev:PATH|kitti:PATH [--checkpoint C] --out FILE.npy\n"
+    "                                   descriptors of every frame as float32 [N, D]\n"
     "  train --train kitti-bev:PATH[,kitti-bev:PATH] [--val kitti-bev:PATH] --out DIR\n"
     "        [--config C] [--steps 10000] [--tuples-per-step 2] [--lr 5e-5] [--lr-final 1e-5]\n"
     "        [--checkpoint-every 200] [--eval-every 1000] [--exclude-window 50] [--jitter 0]\n"
@@ -265,6 +276,103 @@ int Bench(const Args& args) {
   return 0;
 }
 
+// Descriptors of every frame (first `limit` when > 0), in frame order; with `yaw_seed` each
+// cloud is first rotated about z by a random angle drawn from that seed.
+absl::StatusOr<std::vector<float>> EmbedDataset(DescriptorExtractor& extractor,
+                                                const pointcloud::Dataset& dataset, int limit,
+                                                std::optional<uint64_t> yaw_seed,
+                                                std::vector<std::array<double, 3>>* positions) {
+  // kitti-bev frames are already in the BEV form; raw KITTI scans go through the
+  // BEV-compatible pipeline so that both meet the model in the same representation.
+  HITPR_ASSIGN_OR_RETURN(auto pipeline, pointcloud::PipelineForInput("bev", dataset.cloud_format));
+  pipeline.num_points = static_cast<std::size_t>(extractor.config().num_points);
+  std::size_t n = dataset.frames.size();
+  if (limit > 0) n = std::min<std::size_t>(n, static_cast<std::size_t>(limit));
+  std::vector<float> descriptors;
+  std::vector<PointCloud> batch;
+  std::mt19937_64 rng(yaw_seed.value_or(0));
+  const double t0 = Now();
+  auto flush = [&]() -> absl::Status {
+    HITPR_ASSIGN_OR_RETURN(auto d, extractor.Extract(batch));
+    descriptors.insert(descriptors.end(), d.values.begin(), d.values.end());
+    batch.clear();
+    return absl::OkStatus();
+  };
+  for (std::size_t i = 0; i < n; ++i) {
+    const auto& f = dataset.frames[i];
+    if (positions) {
+      if (!f.pose) return absl::InvalidArgumentError(absl::StrCat("frame ", f.key, " has no pose"));
+      positions->push_back(f.pose->position);
+    }
+    HITPR_ASSIGN_OR_RETURN(PointCloud cloud, pointcloud::ReadFrame(dataset, f));
+    if (yaw_seed) {
+      std::uniform_real_distribution<double> a(0, 2 * M_PI);
+      const double t = a(rng), c = std::cos(t), sn = std::sin(t);
+      auto xyz = cloud.mutable_xyz();
+      for (std::size_t k = 0; k < cloud.size(); ++k) {
+        const double x = xyz[3 * k], y = xyz[3 * k + 1];
+        xyz[3 * k] = static_cast<float>(c * x - sn * y);
+        xyz[3 * k + 1] = static_cast<float>(sn * x + c * y);
+      }
+    }
+    auto input = pointcloud::Preprocess(cloud, pipeline);
+    if (!input.ok()) return absl::InvalidArgumentError(absl::StrCat(f.path, ": ", input.status().message()));
+    batch.push_back(std::move(*input));
+    if (batch.size() == 16) HITPR_RETURN_IF_ERROR(flush());
+    if ((i + 1) % 100 == 0 || i + 1 == n) {
+      const double el = Now() - t0;
+      std::fprintf(stderr, "\rembedding %zu/%zu frames, %.1f frames/s, ETA %.0f s   ", i + 1, n,
+                   (i + 1) / el, (n - i - 1) / ((i + 1) / el));
+    }
+  }
+  if (!batch.empty()) HITPR_RETURN_IF_ERROR(flush());
+  std::fprintf(stderr, "\n");
+  return descriptors;
+}
+
+int Embed(const Args& args) {
+  const std::string spec = args.Get("dataset", "");
+  const auto colon = spec.find(':');
+  if (colon == std::string::npos) return Usage("--dataset FORMAT:PATH is required");
+  if (!args.values.count("out")) return Usage("--out FILE.npy is required");
+  auto format = pointcloud::ParseDatasetFormat(spec.substr(0, colon));
+  if (!format.ok()) return Usage(std::string(format.status().message()));
+  auto dataset = pointcloud::OpenDataset(*format, spec.substr(colon + 1));
+  if (!dataset.ok()) {
+    std::cerr << "hitpr-model: " << dataset.status().message() << "\n";
+    return 2;
+  }
+  DescriptorExtractorOptions options;
+  options.checkpoint = args.Get("checkpoint", DefaultCheckpointPath());
+  if (options.checkpoint.empty()) {
+    options.config = args.Get("config", "lite");
+    std::fprintf(stderr, "hitpr-model: no default checkpoint is installed; random-initialised %s\n",
+                 options.config.c_str());
+  }
+  options.device = args.Get("device", "auto");
+  auto extractor = DescriptorExtractor::Create(options);
+  if (!extractor.ok()) {
+    std::cerr << "hitpr-model: " << extractor.status().message() << "\n";
+    return 2;
+  }
+  int limit = 0;
+  absl::SimpleAtoi(args.Get("limit", "0"), &limit);
+  auto d = EmbedDataset(**extractor, *dataset, limit, std::nullopt, nullptr);
+  if (!d.ok()) {
+    std::cerr << "hitpr-model: " << d.status().message() << "\n";
+    return 2;
+  }
+  const int dim = (*extractor)->dim();
+  const int rows = static_cast<int>(d->size() / dim);
+  if (auto s = WriteStringToFile(args.Get("out", ""), eval::EncodeNpy(*d, rows, dim)); !s.ok()) {
+    std::cerr << "hitpr-model: " << s.message() << "\n";
+    return 2;
+  }
+  std::printf("wrote %d x %d descriptors (%s) to %s\n", rows, dim, (*extractor)->model_version().c_str(),
+              args.Get("out", "").c_str());
+  return 0;
+}
+
 int Eval(const Args& args) {
   const std::string spec = args.Get("dataset", "");
   const auto colon = spec.find(':');
@@ -323,60 +431,58 @@ int Eval(const Args& args) {
     std::cerr << "hitpr-model: " << extractor.status().message() << "\n";
     return 2;
   }
-  // kitti-bev frames are already in the BEV form; raw KITTI scans go through the
-  // BEV-compatible pipeline so that both meet the model in the same representation.
-  auto pipeline = pointcloud::PipelineForInput("bev", dataset->cloud_format);
-  pipeline->num_points = static_cast<std::size_t>((*extractor)->config().num_points);
-  std::size_t n = dataset->frames.size();
-  if (limit > 0) n = std::min<std::size_t>(n, static_cast<std::size_t>(limit));
   std::vector<std::array<double, 3>> positions;
-  std::vector<float> descriptors;
   const double t0 = Now();
-  std::vector<PointCloud> batch;
-  auto flush = [&]() -> bool {
-    auto d = (*extractor)->Extract(batch);
-    if (!d.ok()) {
-      std::cerr << "hitpr-model: " << d.status().message() << "\n";
-      return false;
-    }
-    descriptors.insert(descriptors.end(), d->values.begin(), d->values.end());
-    batch.clear();
-    return true;
-  };
-  for (std::size_t i = 0; i < n; ++i) {
-    const auto& f = dataset->frames[i];
-    if (!f.pose) {
-      std::cerr << "hitpr-model: frame " << f.key << " has no pose; the protocol needs poses\n";
-      return 2;
-    }
-    positions.push_back(f.pose->position);
-    auto cloud = pointcloud::ReadFrame(*dataset, f);
-    if (!cloud.ok()) {
-      std::cerr << "hitpr-model: " << cloud.status().message() << "\n";
-      return 2;
-    }
-    auto input = pointcloud::Preprocess(*cloud, *pipeline);
-    if (!input.ok()) {
-      std::cerr << "hitpr-model: " << f.path << ": " << input.status().message() << "\n";
-      return 2;
-    }
-    batch.push_back(std::move(*input));
-    if (batch.size() == 16 && !flush()) return 1;
-    if ((i + 1) % 100 == 0 || i + 1 == n) {
-      const double el = Now() - t0;
-      std::fprintf(stderr, "\rembedding %zu/%zu frames, %.1f frames/s, ETA %.0f s   ", i + 1, n,
-                   (i + 1) / el, (n - i - 1) / ((i + 1) / el));
-    }
+  auto descriptors = EmbedDataset(**extractor, *dataset, limit, std::nullopt, &positions);
+  if (!descriptors.ok()) {
+    std::cerr << "hitpr-model: " << descriptors.status().message() << "\n";
+    return 2;
   }
-  if (!batch.empty() && !flush()) return 1;
-  std::fprintf(stderr, "\n");
   const double embed_s = Now() - t0;
-  auto r = eval::EvaluateRevisit(positions, descriptors, (*extractor)->dim());
+  const int dim = (*extractor)->dim();
+  eval::RevisitResult r;
+  std::string label = (*extractor)->model_version();
+  if (args.values.count("rotate-queries")) {
+    // Every query rotated by a random yaw (seeded), searched against unrotated frames.
+    uint64_t rot_seed = 1;
+    absl::SimpleAtoi(args.Get("rotate-queries", "1"), &rot_seed);
+    auto rotated = EmbedDataset(**extractor, *dataset, limit, rot_seed, nullptr);
+    if (!rotated.ok()) {
+      std::cerr << "hitpr-model: " << rotated.status().message() << "\n";
+      return 2;
+    }
+    r = eval::EvaluateRevisitWith(positions, [&](int q, int k) {
+      std::vector<std::pair<float, int>> d(q - 100 + 1);
+      for (int j = 0; j <= q - 100; ++j) {
+        float s2 = 0;
+        for (int c = 0; c < dim; ++c) {
+          const float diff = (*rotated)[static_cast<std::size_t>(q) * dim + c] - (*descriptors)[static_cast<std::size_t>(j) * dim + c];
+          s2 += diff * diff;
+        }
+        d[j] = {s2, j};
+      }
+      const int top = std::min<int>(k, d.size());
+      std::partial_sort(d.begin(), d.begin() + top, d.end());
+      std::vector<int> out;
+      for (int i = 0; i < top; ++i) out.push_back(d[i].second);
+      return out;
+    });
+    label += " (queries rotated by random yaw, seed " + std::to_string(rot_seed) + ")";
+  } else {
+    r = eval::EvaluateRevisit(positions, *descriptors, dim);
+  }
   std::printf("model %s on %s: %d frames, %d queries, embedding %.1f s (%.1f frames/s)\n",
-              (*extractor)->model_version().c_str(), spec.c_str(), r.frames, r.queries, embed_s,
-              r.frames / embed_s);
+              label.c_str(), spec.c_str(), r.frames, r.queries, embed_s, r.frames / embed_s);
   std::printf("recall@1 %.1f  recall@1%% (top %d) %.1f\n", 100 * r.recall_at[0], r.one_percent_n,
               100 * r.recall_one_percent);
+  if (args.values.count("csv")) {
+    std::ofstream csv(args.Get("csv", ""), std::ios::app);
+    csv << "method,dataset,n,recall\n";
+    for (std::size_t i = 0; i < r.recall_at.size(); ++i) {
+      csv << label << "," << spec << "," << i + 1 << "," << 100 * r.recall_at[i] << "\n";
+    }
+    csv << label << "," << spec << ",1%," << 100 * r.recall_one_percent << "\n";
+  }
   return 0;
 }
 
@@ -427,6 +533,7 @@ int main(int argc, char** argv) {
     if (args.command == "bench") return Bench(args);
     if (args.command == "eval") return Eval(args);
     if (args.command == "train") return TrainCommand(args);
+    if (args.command == "embed") return Embed(args);
   } catch (const std::exception& e) {
     std::cerr << "hitpr-model: " << e.what() << "\n";
     return 1;

@@ -84,3 +84,30 @@ TEST(ScanContextTest, BinsAndRotationInvariantDistance) {
 
 }  // namespace
 }  // namespace hitpr::model::eval
+
+#include <cstring>
+
+#include "model/eval/npy.h"
+
+namespace hitpr::model::eval {
+namespace {
+
+TEST(NpyTest, HeaderAndDataLayout) {
+  const std::string npy = EncodeNpy({1.f, 2.f, 3.f, 4.f, 5.f, 6.f}, 3, 2);
+  ASSERT_EQ(npy.substr(0, 6), "\x93NUMPY");
+  EXPECT_EQ(npy[6], '\x01');
+  uint16_t len;
+  std::memcpy(&len, npy.data() + 8, 2);
+  EXPECT_EQ((10 + len) % 64, 0);
+  const std::string header = npy.substr(10, len);
+  EXPECT_NE(header.find("'descr': '<f4'"), std::string::npos);
+  EXPECT_NE(header.find("'shape': (3, 2)"), std::string::npos);
+  EXPECT_EQ(header.back(), '\n');
+  ASSERT_EQ(npy.size(), 10u + len + 24u);
+  float last;
+  std::memcpy(&last, npy.data() + npy.size() - 4, 4);
+  EXPECT_EQ(last, 6.f);
+}
+
+}  // namespace
+}  // namespace hitpr::model::eval
