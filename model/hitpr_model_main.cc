@@ -29,6 +29,7 @@
 #include "model/config.h"
 #include "model/eval/kitti_revisit.h"
 #include "model/eval/npy.h"
+#include "model/eval/plot.h"
 #include "model/eval/scan_context.h"
 #include "model/train/trainer.h"
 #include "pointcloud/dataset.h"
@@ -59,8 +60,8 @@ constexpr const char* kUsage =
     "  bench --config C [--device auto|cpu|cuda:N] [--batch 1,4,16] [--repeats 5]\n"
     "        [--threads T] [--precision fp32|bf16|fp16] [--json]\n"
     "                                   throughput and a per-stage time split\n"
-    "  eval  --dataset kitti-bev:PATH [--method hitpr|scancontext]\n"
-    "        [--checkpoint FILE | --config C [--seed S]]\n"
+    "  eval  --dataset kitti-bev:PATH [--methods hitpr,random,scancontext]\n"
+    "        [--checkpoint FILE] [--config C [--set S]] [--seed S] [--plot FILE.png]\n"
     "        [--protocol kitti-revisit] [--threads T] [--limit N] [--rotate-queries SEED]\n"
     "        [--csv FILE]\n"
     "                                   embeds every frame and reports recall@1 / @1%\n"
@@ -373,6 +374,79 @@ int Embed(const Args& args) {
   return 0;
 }
 
+// Recall of one method under the revisit protocol; `rotate` evaluates rotated queries
+// against unrotated frames.
+absl::StatusOr<eval::RevisitResult> EvalDescriptors(DescriptorExtractor& extractor,
+                                                    const pointcloud::Dataset& dataset, int limit,
+                                                    std::optional<uint64_t> rotate,
+                                                    double* seconds) {
+  std::vector<std::array<double, 3>> positions;
+  const double t0 = Now();
+  HITPR_ASSIGN_OR_RETURN(auto db, EmbedDataset(extractor, dataset, limit, std::nullopt, &positions));
+  std::vector<float> queries = db;
+  if (rotate) {
+    HITPR_ASSIGN_OR_RETURN(queries, EmbedDataset(extractor, dataset, limit, rotate, nullptr));
+  }
+  *seconds = Now() - t0;
+  const int dim = extractor.dim();
+  return eval::EvaluateRevisitWith(positions, [&](int q, int k) {
+    std::vector<std::pair<float, int>> d(q - 100 + 1);
+    for (int j = 0; j <= q - 100; ++j) {
+      float s2 = 0;
+      for (int c = 0; c < dim; ++c) {
+        const float diff = queries[static_cast<std::size_t>(q) * dim + c] - db[static_cast<std::size_t>(j) * dim + c];
+        s2 += diff * diff;
+      }
+      d[j] = {s2, j};
+    }
+    const int top = std::min<int>(k, static_cast<int>(d.size()));
+    std::partial_sort(d.begin(), d.begin() + top, d.end());
+    std::vector<int> out;
+    for (int i = 0; i < top; ++i) out.push_back(d[i].second);
+    return out;
+  });
+}
+
+absl::StatusOr<eval::RevisitResult> EvalScanContext(const pointcloud::Dataset& dataset, int limit,
+                                                    std::optional<uint64_t> rotate, double* seconds) {
+  const double t0 = Now();
+  std::size_t n = dataset.frames.size();
+  if (limit > 0) n = std::min<std::size_t>(n, static_cast<std::size_t>(limit));
+  std::vector<std::array<double, 3>> positions;
+  std::vector<eval::ScanContext> db, queries;
+  std::mt19937_64 rng(rotate.value_or(0));
+  for (std::size_t i = 0; i < n; ++i) {
+    const auto& f = dataset.frames[i];
+    if (!f.pose) return absl::InvalidArgumentError(absl::StrCat("frame ", f.key, " has no pose"));
+    HITPR_ASSIGN_OR_RETURN(PointCloud cloud, pointcloud::ReadFrame(dataset, f));
+    positions.push_back(f.pose->position);
+    db.push_back(eval::MakeScanContext(cloud));
+    if (rotate) {
+      std::uniform_real_distribution<double> a(0, 2 * M_PI);
+      const double t = a(rng), c = std::cos(t), sn = std::sin(t);
+      auto xyz = cloud.mutable_xyz();
+      for (std::size_t k = 0; k < cloud.size(); ++k) {
+        const double x = xyz[3 * k], y = xyz[3 * k + 1];
+        xyz[3 * k] = static_cast<float>(c * x - sn * y);
+        xyz[3 * k + 1] = static_cast<float>(sn * x + c * y);
+      }
+      queries.push_back(eval::MakeScanContext(cloud));
+    }
+  }
+  auto r = eval::EvaluateRevisitWith(positions, [&](int q, int k) {
+    if (!rotate) return eval::ScanContextNearest(db, q, 100, k);
+    std::vector<std::pair<double, int>> d(q - 100 + 1);
+    for (int j = 0; j <= q - 100; ++j) d[j] = {eval::ScanContextDistance(queries[q], db[j]), j};
+    const int top = std::min<int>(k, static_cast<int>(d.size()));
+    std::partial_sort(d.begin(), d.begin() + top, d.end());
+    std::vector<int> out;
+    for (int i = 0; i < top; ++i) out.push_back(d[i].second);
+    return out;
+  });
+  *seconds = Now() - t0;
+  return r;
+}
+
 int Eval(const Args& args) {
   const std::string spec = args.Get("dataset", "");
   const auto colon = spec.find(':');
@@ -380,7 +454,8 @@ int Eval(const Args& args) {
   auto format = pointcloud::ParseDatasetFormat(spec.substr(0, colon));
   if (!format.ok()) return Usage(std::string(format.status().message()));
   if (args.Get("protocol", "kitti-revisit") != "kitti-revisit") {
-    return Usage("only --protocol kitti-revisit exists so far");
+    return Usage("only --protocol kitti-revisit runs on kitti-bev/KITTI data; the PointNetVLAD "
+                 "protocol needs the benchmark clouds (not wired into eval yet)");
   }
   auto dataset = pointcloud::OpenDataset(*format, spec.substr(colon + 1));
   if (!dataset.ok()) {
@@ -391,97 +466,96 @@ int Eval(const Args& args) {
   absl::SimpleAtoi(args.Get("limit", "0"), &limit);
   absl::SimpleAtoi(args.Get("threads", "0"), &threads);
   absl::SimpleAtoi(args.Get("seed", "1"), &seed);
-  const std::string method = args.Get("method", "hitpr");
-  if (method == "scancontext") {
-    std::vector<std::array<double, 3>> positions;
-    std::vector<eval::ScanContext> contexts;
-    const double t0 = Now();
-    std::size_t n = dataset->frames.size();
-    if (limit > 0) n = std::min<std::size_t>(n, static_cast<std::size_t>(limit));
-    for (std::size_t i = 0; i < n; ++i) {
-      const auto& f = dataset->frames[i];
-      if (!f.pose) return Usage("frame " + f.key + " has no pose");
-      auto cloud = pointcloud::ReadFrame(*dataset, f);
-      if (!cloud.ok()) {
-        std::cerr << "hitpr-model: " << cloud.status().message() << "\n";
+  std::optional<uint64_t> rotate;
+  if (args.values.count("rotate-queries")) {
+    uint64_t r = 1;
+    if (!absl::SimpleAtoi(args.Get("rotate-queries", "1"), &r)) return Usage("--rotate-queries SEED");
+    rotate = r;
+  }
+  // Methods: the model (a checkpoint), the same network with random weights, Scan Context.
+  std::string methods = args.Get("methods", args.Get("method", "hitpr,random,scancontext"));
+  const std::string checkpoint = args.Get("checkpoint", "");
+  struct Row {
+    std::string label;
+    eval::RevisitResult result;
+    double seconds;
+  };
+  std::vector<Row> rows;
+  std::string config_name = args.Get("config", "lite");
+  for (absl::string_view m : absl::StrSplit(methods, ',', absl::SkipEmpty())) {
+    double secs = 0;
+    if (m == "scancontext") {
+      auto r = EvalScanContext(*dataset, limit, rotate, &secs);
+      if (!r.ok()) {
+        std::cerr << "hitpr-model: " << r.status().message() << "\n";
         return 2;
       }
-      positions.push_back(f.pose->position);
-      contexts.push_back(eval::MakeScanContext(*cloud));
+      rows.push_back({"scan context 20x60", *r, secs});
+      continue;
     }
-    auto r = eval::EvaluateRevisitWith(positions, [&](int q, int k) {
-      return eval::ScanContextNearest(contexts, q, 100, k);
-    });
-    std::printf("scan context (20 rings x 60 sectors, 30 m) on %s: %d frames, %d queries, %.1f s\n",
-                spec.c_str(), r.frames, r.queries, Now() - t0);
-    std::printf("recall@1 %.1f  recall@1%% (top %d) %.1f\n", 100 * r.recall_at[0], r.one_percent_n,
-                100 * r.recall_one_percent);
-    return 0;
-  }
-  if (method != "hitpr") return Usage("--method: expected hitpr or scancontext");
-  DescriptorExtractorOptions options;
-  options.checkpoint = args.Get("checkpoint", "");
-  options.config = args.Get("config", "lite");
-  options.config_overrides = args.Get("set", "");
-  options.seed = static_cast<uint64_t>(seed);
-  options.threads = threads;
-  options.device = args.Get("device", "auto");
-  auto extractor = DescriptorExtractor::Create(options);
-  if (!extractor.ok()) {
-    std::cerr << "hitpr-model: " << extractor.status().message() << "\n";
-    return 2;
-  }
-  std::vector<std::array<double, 3>> positions;
-  const double t0 = Now();
-  auto descriptors = EmbedDataset(**extractor, *dataset, limit, std::nullopt, &positions);
-  if (!descriptors.ok()) {
-    std::cerr << "hitpr-model: " << descriptors.status().message() << "\n";
-    return 2;
-  }
-  const double embed_s = Now() - t0;
-  const int dim = (*extractor)->dim();
-  eval::RevisitResult r;
-  std::string label = (*extractor)->model_version();
-  if (args.values.count("rotate-queries")) {
-    // Every query rotated by a random yaw (seeded), searched against unrotated frames.
-    uint64_t rot_seed = 1;
-    absl::SimpleAtoi(args.Get("rotate-queries", "1"), &rot_seed);
-    auto rotated = EmbedDataset(**extractor, *dataset, limit, rot_seed, nullptr);
-    if (!rotated.ok()) {
-      std::cerr << "hitpr-model: " << rotated.status().message() << "\n";
+    if (m != "hitpr" && m != "random") return Usage("--methods: hitpr, random, scancontext");
+    DescriptorExtractorOptions options;
+    options.threads = threads;
+    options.device = args.Get("device", "auto");
+    options.seed = static_cast<uint64_t>(seed);
+    if (m == "hitpr" && !checkpoint.empty()) {
+      options.checkpoint = checkpoint;
+    } else if (m == "random" || checkpoint.empty()) {
+      if (m == "hitpr" && methods.find("random") != std::string::npos) continue;  // same network
+      options.config = config_name;
+      options.config_overrides = args.Get("set", "");
+    }
+    auto extractor = DescriptorExtractor::Create(options);
+    if (!extractor.ok()) {
+      std::cerr << "hitpr-model: " << extractor.status().message() << "\n";
       return 2;
     }
-    r = eval::EvaluateRevisitWith(positions, [&](int q, int k) {
-      std::vector<std::pair<float, int>> d(q - 100 + 1);
-      for (int j = 0; j <= q - 100; ++j) {
-        float s2 = 0;
-        for (int c = 0; c < dim; ++c) {
-          const float diff = (*rotated)[static_cast<std::size_t>(q) * dim + c] - (*descriptors)[static_cast<std::size_t>(j) * dim + c];
-          s2 += diff * diff;
-        }
-        d[j] = {s2, j};
-      }
-      const int top = std::min<int>(k, d.size());
-      std::partial_sort(d.begin(), d.begin() + top, d.end());
-      std::vector<int> out;
-      for (int i = 0; i < top; ++i) out.push_back(d[i].second);
-      return out;
-    });
-    label += " (queries rotated by random yaw, seed " + std::to_string(rot_seed) + ")";
-  } else {
-    r = eval::EvaluateRevisit(positions, *descriptors, dim);
-  }
-  std::printf("model %s on %s: %d frames, %d queries, embedding %.1f s (%.1f frames/s)\n",
-              label.c_str(), spec.c_str(), r.frames, r.queries, embed_s, r.frames / embed_s);
-  std::printf("recall@1 %.1f  recall@1%% (top %d) %.1f\n", 100 * r.recall_at[0], r.one_percent_n,
-              100 * r.recall_one_percent);
-  if (args.values.count("csv")) {
-    std::ofstream csv(args.Get("csv", ""), std::ios::app);
-    csv << "method,dataset,n,recall\n";
-    for (std::size_t i = 0; i < r.recall_at.size(); ++i) {
-      csv << label << "," << spec << "," << i + 1 << "," << 100 * r.recall_at[i] << "\n";
+    if (m == "hitpr") config_name = (*extractor)->config().name;
+    auto r = EvalDescriptors(**extractor, *dataset, limit, rotate, &secs);
+    if (!r.ok()) {
+      std::cerr << "hitpr-model: " << r.status().message() << "\n";
+      return 2;
     }
-    csv << label << "," << spec << ",1%," << 100 * r.recall_one_percent << "\n";
+    rows.push_back({options.checkpoint.empty() ? absl::StrCat("random ", (*extractor)->model_version())
+                                                : (*extractor)->model_version(),
+                    *r, secs});
+  }
+  if (rows.empty()) return Usage("no method to evaluate");
+  std::printf("KITTI revisit protocol on %s%s: %d frames, %d queries, top 1%% = %d\n", spec.c_str(),
+              rotate ? absl::StrCat(" (queries rotated by random yaw, seed ", *rotate, ")").c_str() : "",
+              rows[0].result.frames, rows[0].result.queries, rows[0].result.one_percent_n);
+  std::printf("  %-40s %9s %10s %9s %9s\n", "method", "recall@1", "recall@1%", "recall@5", "time (s)");
+  for (const auto& row : rows) {
+    std::printf("  %-40s %9.1f %10.1f %9.1f %9.1f\n", row.label.c_str(), 100 * row.result.recall_at[0],
+                100 * row.result.recall_one_percent, 100 * row.result.recall_at[4], row.seconds);
+  }
+  if (args.values.count("csv")) {
+    std::string csv = "method,dataset,rotated,n,recall\n";
+    for (const auto& row : rows) {
+      for (std::size_t i = 0; i < row.result.recall_at.size(); ++i) {
+        absl::StrAppend(&csv, row.label, ",", spec, ",", rotate ? 1 : 0, ",", i + 1, ",",
+                        100 * row.result.recall_at[i], "\n");
+      }
+      absl::StrAppend(&csv, row.label, ",", spec, ",", rotate ? 1 : 0, ",1%,", 100 * row.result.recall_one_percent, "\n");
+    }
+    if (auto st = WriteStringToFile(args.Get("csv", ""), csv); !st.ok()) {
+      std::cerr << "hitpr-model: " << st.message() << "\n";
+      return 2;
+    }
+  }
+  if (args.values.count("plot")) {
+    std::vector<eval::Series> series;
+    for (const auto& row : rows) {
+      eval::Series s{row.label, {}};
+      for (double v : row.result.recall_at) s.recall.push_back(100 * v);
+      series.push_back(std::move(s));
+    }
+    auto png = eval::PlotRecallPng(series, absl::StrCat("RECALL@N ", spec.substr(spec.rfind('/') + 1),
+                                                        rotate ? " ROTATED" : ""));
+    if (!png.ok() || !WriteStringToFile(args.Get("plot", ""), *png).ok()) {
+      std::cerr << "hitpr-model: cannot write the plot " << args.Get("plot", "") << "\n";
+      return 2;
+    }
   }
   return 0;
 }

@@ -188,6 +188,28 @@ absl::StatusOr<std::string> EncodeGray8Png(const Gray8& image) {
   return out;
 }
 
+absl::StatusOr<std::string> EncodeRgb8Png(int rows, int cols, const std::vector<uint8_t>& rgb) {
+  if (rows < 1 || cols < 1 || rgb.size() != static_cast<std::size_t>(rows) * cols * 3) {
+    return absl::InvalidArgumentError("RGB image: size does not match rows x cols x 3");
+  }
+  png_image img;
+  std::memset(&img, 0, sizeof(img));
+  img.version = PNG_IMAGE_VERSION;
+  img.width = static_cast<png_uint_32>(cols);
+  img.height = static_cast<png_uint_32>(rows);
+  img.format = PNG_FORMAT_RGB;
+  png_alloc_size_t size = 0;
+  if (!png_image_write_to_memory(&img, nullptr, &size, 0, rgb.data(), 0, nullptr)) {
+    return absl::InternalError(absl::StrCat("PNG encoding failed: ", img.message));
+  }
+  std::string out(size, '\0');
+  if (!png_image_write_to_memory(&img, out.data(), &size, 0, rgb.data(), 0, nullptr)) {
+    return absl::InternalError(absl::StrCat("PNG encoding failed: ", img.message));
+  }
+  out.resize(size);
+  return out;
+}
+
 absl::StatusOr<BevImage> DecodeBevPng(absl::string_view png_bytes, absl::string_view name,
                                       const BevGridOptions& grid) {
   if (auto s = grid.Validate(); !s.ok()) return s;

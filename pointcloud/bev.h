@@ -87,5 +87,7 @@ struct Gray8 {
 };
 absl::StatusOr<Gray8> DecodeGray8Png(absl::string_view png_bytes, absl::string_view name);
 absl::StatusOr<std::string> EncodeGray8Png(const Gray8& image);
+// 8-bit RGB, row-major [rows, cols, 3] (for plots).
+absl::StatusOr<std::string> EncodeRgb8Png(int rows, int cols, const std::vector<uint8_t>& rgb);
 
 }  // namespace hitpr::pointcloud

@@ -1,0 +1,20 @@
+#pragma once
+
+// A recall@N line plot (N = 1..25) as a PNG: one coloured line per method, axes with ticks,
+// a legend. Rendered with a built-in 5x7 pixel font (upper-case letters, digits, a few signs).
+
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+
+namespace hitpr::model::eval {
+
+struct Series {
+  std::string label;
+  std::vector<double> recall;  // percent, [0] = recall@1
+};
+
+absl::StatusOr<std::string> PlotRecallPng(const std::vector<Series>& series, const std::string& title);
+
+}  // namespace hitpr::model::eval
