@@ -111,3 +111,29 @@ TEST(NpyTest, HeaderAndDataLayout) {
 
 }  // namespace
 }  // namespace hitpr::model::eval
+
+#include "model/eval/plot.h"
+#include "pointcloud/bev.h"
+
+namespace hitpr::model::eval {
+namespace {
+
+TEST(PlotTest, WritesADecodablePngWithTheLines) {
+  std::vector<double> a, b;
+  for (int i = 0; i < 25; ++i) {
+    a.push_back(80 + 0.5 * i);
+    b.push_back(60 + i);
+  }
+  auto png = PlotRecallPng({{"hitpr", a}, {"scan context", b}}, "RECALL@N 06");
+  ASSERT_TRUE(png.ok()) << png.status();
+  auto gray = pointcloud::DecodeGray8Png(*png, "plot");
+  ASSERT_TRUE(gray.ok()) << gray.status();
+  EXPECT_EQ(gray->cols, 800);
+  EXPECT_EQ(gray->rows, 520);
+  std::size_t dark = 0;
+  for (uint8_t p : gray->pixels) dark += p < 200;
+  EXPECT_GT(dark, 2000u);  // axes, grid labels, two thick lines and the legend
+}
+
+}  // namespace
+}  // namespace hitpr::model::eval
