@@ -102,7 +102,7 @@ absl::StatusOr<std::string> PlotRecallPng(const std::vector<Series>& series, con
   }
   c.Line(left, bottom, right, bottom, black);
   c.Line(left, top, left, bottom, black);
-  c.Text(left, 12, title, black);
+  c.Text(right - 12 * static_cast<int>(title.size()), 14, title, black);
   c.Text((left + right) / 2 - 60, bottom + 32, "TOP N CANDIDATES", black);
   c.Text(8, top - 24, "RECALL@N %", black);
   for (std::size_t k = 0; k < series.size(); ++k) {
