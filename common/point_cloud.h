@@ -37,7 +37,11 @@ class PointCloud {
   float z(std::size_t i) const { return xyz_[3 * i + 2]; }
 
   void Reserve(std::size_t n, bool with_intensity);
-  void Add(float x, float y, float z) { xyz_.insert(xyz_.end(), {x, y, z}); }
+  void Add(float x, float y, float z) {
+    xyz_.push_back(x);
+    xyz_.push_back(y);
+    xyz_.push_back(z);
+  }
   void Add(float x, float y, float z, float intensity) {
     Add(x, y, z);
     intensity_.push_back(intensity);
