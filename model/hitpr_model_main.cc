@@ -70,7 +70,7 @@ constexpr const char* kUsage =
     "  train --train kitti-bev:PATH[,kitti-bev:PATH] [--val kitti-bev:PATH] --out DIR\n"
     "        [--config C] [--steps 10000] [--tuples-per-step 2] [--lr 5e-5] [--lr-final 1e-5]\n"
     "        [--checkpoint-every 200] [--eval-every 1000] [--exclude-window 50] [--jitter 0]\n"
-    "        [--no-yaw] [--seed 1] [--threads T] [--resume]\n"
+    "        [--no-yaw] [--hard-every 0] [--hard-pool 2000] [--seed 1] [--threads T] [--resume]\n"
     "configurations: paper, paper-s8, lite, tiny\n";
 
 int Usage(const std::string& error) {
@@ -577,7 +577,9 @@ int TrainCommand(const Args& args) {
             absl::SimpleAtoi(args.Get("exclude-window", "50"), &o.exclude_window) &&
             absl::SimpleAtod(args.Get("jitter", "0"), &o.jitter) &&
             absl::SimpleAtoi(args.Get("threads", "0"), &o.threads) &&
-            absl::SimpleAtoi(args.Get("limit", "0"), &o.limit_frames);
+            absl::SimpleAtoi(args.Get("limit", "0"), &o.limit_frames) &&
+            absl::SimpleAtoi(args.Get("hard-every", "0"), &o.hard_every) &&
+            absl::SimpleAtoi(args.Get("hard-pool", "2000"), &o.hard_pool);
   uint64_t seed = 1;
   ok = ok && absl::SimpleAtoi(args.Get("seed", "1"), &seed);
   if (!ok) return Usage("train: a numeric option is not a number");

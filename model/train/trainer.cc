@@ -40,6 +40,10 @@ struct Sequence {
   std::vector<int64_t> neighbors;   // [frames, cells, k]
   std::vector<std::array<double, 3>> positions;
   std::unique_ptr<TupleMiner> miner;
+  // Hard-negative cache: frames, their descriptors [pool, D], row of each frame (-1 absent).
+  std::vector<int> pool;
+  torch::Tensor pool_desc;
+  std::vector<int> row_of;
   int frames() const { return static_cast<int>(positions.size()); }
 };
 
@@ -120,6 +124,63 @@ torch::Tensor Embed(internal::HiTPRNet& net, const Sequence& s) {
   }
   net->train();
   return torch::cat(out, 0);
+}
+
+// Descriptors of the given frames in eval mode (restores train mode after).
+torch::Tensor EmbedFrames(internal::HiTPRNet& net, const Sequence& s, const std::vector<int>& frames) {
+  net->eval();
+  std::vector<torch::Tensor> out;
+  {
+    torch::NoGradGuard no_grad;
+    for (std::size_t start = 0; start < frames.size(); start += 16) {
+      const int b = static_cast<int>(std::min<std::size_t>(16, frames.size() - start));
+      auto pts = torch::empty({b, s.points, 3});
+      auto c = torch::empty({b, s.cells}, torch::kInt64);
+      auto nb = torch::empty({b, s.cells, s.k}, torch::kInt64);
+      for (int i = 0; i < b; ++i) {
+        const int f = frames[start + i];
+        std::copy_n(s.xyz.begin() + static_cast<std::ptrdiff_t>(f) * s.points * 3, s.points * 3, pts.data_ptr<float>() + i * s.points * 3);
+        std::copy_n(s.centers.begin() + static_cast<std::ptrdiff_t>(f) * s.cells, s.cells, c.data_ptr<int64_t>() + i * s.cells);
+        std::copy_n(s.neighbors.begin() + static_cast<std::ptrdiff_t>(f) * s.cells * s.k, s.cells * s.k,
+                    nb.data_ptr<int64_t>() + i * s.cells * s.k);
+      }
+      out.push_back(net->forward(pts, c, nb).clone());
+    }
+  }
+  net->train();
+  return torch::cat(out, 0);
+}
+
+void RefreshHardNegatives(internal::HiTPRNet& net, Sequence& s, int pool_size, uint64_t seed, bool quiet) {
+  const auto t0 = Clock::now();
+  std::vector<int> pool = s.miner->queries();
+  std::vector<char> in(s.frames(), 0);
+  for (int q : pool) in[q] = 1;
+  std::vector<int> others;
+  for (int i = 0; i < s.frames(); ++i)
+    if (!in[i]) others.push_back(i);
+  std::mt19937_64 rng(seed);
+  std::shuffle(others.begin(), others.end(), rng);
+  others.resize(std::min<std::size_t>(others.size(), static_cast<std::size_t>(pool_size)));
+  pool.insert(pool.end(), others.begin(), others.end());
+  s.pool = pool;
+  s.pool_desc = EmbedFrames(net, s, pool);
+  s.row_of.assign(s.frames(), -1);
+  for (std::size_t r = 0; r < pool.size(); ++r) s.row_of[pool[r]] = static_cast<int>(r);
+  if (!quiet) {
+    std::fprintf(stderr, "\nhard negatives: %s: %zu frames embedded in %.1f s\n", s.name.c_str(), pool.size(),
+                 std::chrono::duration<double>(Clock::now() - t0).count());
+  }
+}
+
+// The pool frames nearest to `query` in descriptor space, nearest first (empty without cache).
+std::vector<int> HardCandidates(const Sequence& s, int query, int count) {
+  if (!s.pool_desc.defined() || s.row_of[query] < 0) return {};
+  auto d = (s.pool_desc - s.pool_desc[s.row_of[query]]).pow(2).sum(1);
+  auto idx = std::get<1>(d.topk(std::min<int64_t>(count, d.size(0)), 0, /*largest=*/false));
+  std::vector<int> out;
+  for (int64_t i = 0; i < idx.size(0); ++i) out.push_back(s.pool[idx[i].item<int64_t>()]);
+  return out;
 }
 
 eval::RevisitResult Validate(internal::HiTPRNet& net, const Sequence& val) {
@@ -232,7 +293,13 @@ absl::Status Train(const TrainOptions& o) {
   };
   std::size_t total_queries = 0;
   for (const auto& s : train) total_queries += s.miner->queries().size();
+  if (o.hard_every > 0 && step >= o.hard_every) {
+    for (auto& s : train) RefreshHardNegatives(net, s, o.hard_pool, o.seed + step, o.quiet);
+  }
   while (step < o.steps) {
+    if (o.hard_every > 0 && step > 0 && step % o.hard_every == 0 && step != start_step) {
+      for (auto& s : train) RefreshHardNegatives(net, s, o.hard_pool, o.seed + step, o.quiet);
+    }
     // The sampling of step t depends on (seed, t) alone, so a resumed run continues the
     // same sequence of tuples.
     std::mt19937_64 rng(o.seed * 1000003ULL + static_cast<uint64_t>(step));
@@ -240,15 +307,16 @@ absl::Status Train(const TrainOptions& o) {
       // A sequence in proportion to its queries, then a query of it.
       std::uniform_int_distribution<std::size_t> pick(0, total_queries - 1);
       std::size_t r = pick(rng);
-      const Sequence* s = &train[0];
-      for (const auto& cand : train) {
+      Sequence* s = &train[0];
+      for (auto& cand : train) {
         if (r < cand.miner->queries().size()) {
           s = &cand;
           break;
         }
         r -= cand.miner->queries().size();
       }
-      const Tuple tup = s->miner->Sample(s->miner->queries()[r], rng);
+      const int query = s->miner->queries()[r];
+      const Tuple tup = s->miner->Sample(query, rng, HardCandidates(*s, query, 64));
       std::vector<int> frames = {tup.query};
       frames.insert(frames.end(), tup.positives.begin(), tup.positives.end());
       frames.insert(frames.end(), tup.negatives.begin(), tup.negatives.end());

@@ -28,6 +28,13 @@ struct TrainOptions {
   double positive_radius = 10, negative_radius = 50;
   bool yaw_augment = true;   // a random rotation about z per training cloud
   double jitter = 0.0;       // Gaussian noise (normalised units) per coordinate
+  // Hard-negative mining: every `hard_every` steps (0 = off) the training frames' descriptors
+  // are refreshed (every query plus up to `hard_pool` other frames per sequence) and half of
+  // each tuple's negatives are the query's nearest negatives in descriptor space. After a
+  // resume the cache is rebuilt from the restored weights (so a resumed run with mining on
+  // follows its own sequence of tuples from there).
+  int hard_every = 0;
+  int hard_pool = 2000;
   bool resume = false;
   uint64_t seed = 1;
   int threads = 0;

@@ -104,6 +104,24 @@ TEST(TrainerTest, ShortRunLowersTheLossAndResumeReproducesTheState) {
   EXPECT_LT(max_diff, 1e-5) << "resumed weights differ from the straight run";
 }
 
+TEST(TrainerTest, HardNegativeMiningRuns) {
+  const std::string dir = hitpr::testing::TempDir("trainer_hard");
+  const std::string data = SyntheticSequence(dir + "/seq");
+  TrainOptions o = Tiny(data, dir + "/out");
+  o.steps = 40;
+  o.hard_every = 10;
+  o.hard_pool = 20;
+  ASSERT_TRUE(Train(o).ok());
+  auto losses = LoggedLosses(dir + "/out");
+  ASSERT_EQ(losses.size(), 4u);
+  for (double l : losses) EXPECT_TRUE(std::isfinite(l));
+  // Resume across a refresh point works (the cache is rebuilt from the restored weights).
+  o.steps = 50;
+  o.resume = true;
+  ASSERT_TRUE(Train(o).ok());
+  EXPECT_EQ(LoggedLosses(dir + "/out").size(), 5u);
+}
+
 TEST(TrainerTest, BadOptionsAreErrors) {
   TrainOptions o;
   o.config = *NamedConfig("tiny");
