@@ -31,3 +31,8 @@ target_link_libraries(hitpr_model_internal INTERFACE hitpr_model ${TORCH_LIBRARI
 
 add_executable(hitpr-model hitpr_model_main.cc)
 target_link_libraries(hitpr-model PRIVATE hitpr_model_internal hitpr_pointcloud absl::str_format hitpr_warnings)
+
+if(NOT HITPR_MODEL_ONLY)
+  install(TARGETS hitpr-model RUNTIME DESTINATION bin)
+endif()
+install(FILES ${CMAKE_CURRENT_SOURCE_DIR}/default/hitpr-default.pt DESTINATION share/hitpr)

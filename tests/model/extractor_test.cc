@@ -139,3 +139,25 @@ TEST(ExtractorTest, OptionErrors) {
 
 }  // namespace
 }  // namespace hitpr::model
+
+namespace hitpr::model {
+namespace {
+
+// The shipped default checkpoint loads, is the lite configuration, and its stored version
+// matches its weights (LoadCheckpoint checks the hash).
+TEST(DefaultModelTest, ShippedCheckpointLoads) {
+  const std::string path = DefaultCheckpointPath();
+  ASSERT_FALSE(path.empty()) << "model/default/hitpr-default.pt not found";
+  DescriptorExtractorOptions o;
+  o.checkpoint = path;
+  o.device = "cpu";
+  o.threads = 1;
+  auto e = DescriptorExtractor::Create(o);
+  ASSERT_TRUE(e.ok()) << e.status();
+  EXPECT_EQ((*e)->config().name, "lite");
+  EXPECT_EQ((*e)->dim(), 256);
+  EXPECT_THAT((*e)->model_version(), ::testing::StartsWith("lite-"));
+}
+
+}  // namespace
+}  // namespace hitpr::model
