@@ -306,16 +306,7 @@ absl::StatusOr<std::vector<float>> EmbedDataset(DescriptorExtractor& extractor,
       positions->push_back(f.pose->position);
     }
     HITPR_ASSIGN_OR_RETURN(PointCloud cloud, pointcloud::ReadFrame(dataset, f));
-    if (yaw_seed) {
-      std::uniform_real_distribution<double> a(0, 2 * M_PI);
-      const double t = a(rng), c = std::cos(t), sn = std::sin(t);
-      auto xyz = cloud.mutable_xyz();
-      for (std::size_t k = 0; k < cloud.size(); ++k) {
-        const double x = xyz[3 * k], y = xyz[3 * k + 1];
-        xyz[3 * k] = static_cast<float>(c * x - sn * y);
-        xyz[3 * k + 1] = static_cast<float>(sn * x + c * y);
-      }
-    }
+    if (yaw_seed) pointcloud::RotateAboutZ(cloud, std::uniform_real_distribution<double>(0, 2 * M_PI)(rng));
     auto input = pointcloud::Preprocess(cloud, pipeline);
     if (!input.ok()) return absl::InvalidArgumentError(absl::StrCat(f.path, ": ", input.status().message()));
     batch.push_back(std::move(*input));
@@ -388,23 +379,7 @@ absl::StatusOr<eval::RevisitResult> EvalDescriptors(DescriptorExtractor& extract
     HITPR_ASSIGN_OR_RETURN(queries, EmbedDataset(extractor, dataset, limit, rotate, nullptr));
   }
   *seconds = Now() - t0;
-  const int dim = extractor.dim();
-  return eval::EvaluateRevisitWith(positions, [&](int q, int k) {
-    std::vector<std::pair<float, int>> d(q - 100 + 1);
-    for (int j = 0; j <= q - 100; ++j) {
-      float s2 = 0;
-      for (int c = 0; c < dim; ++c) {
-        const float diff = queries[static_cast<std::size_t>(q) * dim + c] - db[static_cast<std::size_t>(j) * dim + c];
-        s2 += diff * diff;
-      }
-      d[j] = {s2, j};
-    }
-    const int top = std::min<int>(k, static_cast<int>(d.size()));
-    std::partial_sort(d.begin(), d.begin() + top, d.end());
-    std::vector<int> out;
-    for (int i = 0; i < top; ++i) out.push_back(d[i].second);
-    return out;
-  });
+  return eval::EvaluateRevisit(positions, queries, db, extractor.dim());
 }
 
 absl::StatusOr<eval::RevisitResult> EvalScanContext(const pointcloud::Dataset& dataset, int limit,
@@ -422,14 +397,7 @@ absl::StatusOr<eval::RevisitResult> EvalScanContext(const pointcloud::Dataset& d
     positions.push_back(f.pose->position);
     db.push_back(eval::MakeScanContext(cloud));
     if (rotate) {
-      std::uniform_real_distribution<double> a(0, 2 * M_PI);
-      const double t = a(rng), c = std::cos(t), sn = std::sin(t);
-      auto xyz = cloud.mutable_xyz();
-      for (std::size_t k = 0; k < cloud.size(); ++k) {
-        const double x = xyz[3 * k], y = xyz[3 * k + 1];
-        xyz[3 * k] = static_cast<float>(c * x - sn * y);
-        xyz[3 * k + 1] = static_cast<float>(sn * x + c * y);
-      }
+      pointcloud::RotateAboutZ(cloud, std::uniform_real_distribution<double>(0, 2 * M_PI)(rng));
       queries.push_back(eval::MakeScanContext(cloud));
     }
   }

@@ -238,6 +238,15 @@ PointCloud ResampleToN(const PointCloud& cloud, std::size_t n) {
   return out;
 }
 
+void RotateAboutZ(float* xyz, std::size_t n, double angle) {
+  const double c = std::cos(angle), s = std::sin(angle);
+  for (std::size_t k = 0; k < n; ++k) {
+    const double x = xyz[3 * k], y = xyz[3 * k + 1];
+    xyz[3 * k] = static_cast<float>(c * x - s * y);
+    xyz[3 * k + 1] = static_cast<float>(s * x + c * y);
+  }
+}
+
 PointCloud NormalizePnv(const PointCloud& cloud, float mean_radius, float clip) {
   PointCloud out = cloud;
   if (cloud.empty()) return out;

@@ -64,6 +64,12 @@ PointCloud VoxelDownsample(const PointCloud& cloud, float voxel);
 // spatial subsample), fewer repeats points in rank order until n are reached.
 PointCloud ResampleToN(const PointCloud& cloud, std::size_t n);
 
+// Rotates `xyz` ([n, 3] row-major) about the z axis by `angle` radians, in place.
+void RotateAboutZ(float* xyz, std::size_t n, double angle);
+inline void RotateAboutZ(PointCloud& cloud, double angle) {
+  RotateAboutZ(cloud.mutable_xyz().data(), cloud.size(), angle);
+}
+
 // PointNetVLAD benchmark normalisation: centre on the centroid, scale so that the mean
 // distance to the centre is `mean_radius`, clip every coordinate to [-clip, clip].
 PointCloud NormalizePnv(const PointCloud& cloud, float mean_radius = 0.5f, float clip = 1.f);

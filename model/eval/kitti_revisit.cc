@@ -48,13 +48,20 @@ RevisitResult EvaluateRevisitWith(const std::vector<std::array<double, 3>>& posi
 RevisitResult EvaluateRevisit(const std::vector<std::array<double, 3>>& positions,
                               const std::vector<float>& descriptors, int dim,
                               const RevisitOptions& options) {
+  return EvaluateRevisit(positions, descriptors, descriptors, dim, options);
+}
+
+RevisitResult EvaluateRevisit(const std::vector<std::array<double, 3>>& positions,
+                              const std::vector<float>& query_descriptors,
+                              const std::vector<float>& database_descriptors, int dim,
+                              const RevisitOptions& options) {
   std::vector<std::pair<float, int>> dist;
   auto nearest = [&](int q, int n) {
     const int db = q - options.exclude + 1;
     dist.resize(db);
-    const float* dq = descriptors.data() + static_cast<std::size_t>(q) * dim;
+    const float* dq = query_descriptors.data() + static_cast<std::size_t>(q) * dim;
     for (int j = 0; j < db; ++j) {
-      const float* dj = descriptors.data() + static_cast<std::size_t>(j) * dim;
+      const float* dj = database_descriptors.data() + static_cast<std::size_t>(j) * dim;
       float s = 0;
       for (int k = 0; k < dim; ++k) s += (dq[k] - dj[k]) * (dq[k] - dj[k]);
       dist[j] = {s, j};

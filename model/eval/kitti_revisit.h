@@ -33,9 +33,15 @@ RevisitResult EvaluateRevisitWith(const std::vector<std::array<double, 3>>& posi
                                   const std::function<std::vector<int>(int q, int n)>& nearest,
                                   const RevisitOptions& options = {});
 
-// positions: [frames] x-y(-z) positions; descriptors: row-major [frames, dim].
+// positions: [frames] x-y(-z) positions; descriptors: row-major [frames, dim]; nearest by L2.
 RevisitResult EvaluateRevisit(const std::vector<std::array<double, 3>>& positions,
                               const std::vector<float>& descriptors, int dim,
+                              const RevisitOptions& options = {});
+// The same with other descriptors for the queries (e.g. of rotated clouds) than for the
+// database frames; both row-major [frames, dim].
+RevisitResult EvaluateRevisit(const std::vector<std::array<double, 3>>& positions,
+                              const std::vector<float>& query_descriptors,
+                              const std::vector<float>& database_descriptors, int dim,
                               const RevisitOptions& options = {});
 
 }  // namespace hitpr::model::eval

@@ -191,15 +191,7 @@ eval::RevisitResult Validate(internal::HiTPRNet& net, const Sequence& val) {
 
 // Rotation about z by a random angle, plus optional jitter, on a copy of one cloud.
 void Augment(float* xyz, int points, std::mt19937_64& rng, bool yaw, double jitter) {
-  if (yaw) {
-    std::uniform_real_distribution<double> a(0, 2 * M_PI);
-    const double t = a(rng), c = std::cos(t), s = std::sin(t);
-    for (int i = 0; i < points; ++i) {
-      const double x = xyz[3 * i], y = xyz[3 * i + 1];
-      xyz[3 * i] = static_cast<float>(c * x - s * y);
-      xyz[3 * i + 1] = static_cast<float>(s * x + c * y);
-    }
-  }
+  if (yaw) pointcloud::RotateAboutZ(xyz, points, std::uniform_real_distribution<double>(0, 2 * M_PI)(rng));
   if (jitter > 0) {
     std::normal_distribution<double> g(0, jitter);
     for (int i = 0; i < 3 * points; ++i) xyz[i] = static_cast<float>(std::clamp(xyz[i] + g(rng), -1.0, 1.0));

@@ -213,3 +213,19 @@ TEST(PipelineTest, ErrorsNameTheNumbers) {
 
 }  // namespace
 }  // namespace hitpr::pointcloud
+
+namespace hitpr::pointcloud {
+namespace {
+
+TEST(RotateTest, AboutZByAQuarterTurn) {
+  PointCloud c({1, 0, 5, 0, 2, -1});
+  RotateAboutZ(c, M_PI / 2);
+  EXPECT_NEAR(c.x(0), 0, 1e-6);
+  EXPECT_NEAR(c.y(0), 1, 1e-6);
+  EXPECT_FLOAT_EQ(c.z(0), 5);
+  EXPECT_NEAR(c.x(1), -2, 1e-6);
+  EXPECT_NEAR(c.y(1), 0, 1e-6);
+}
+
+}  // namespace
+}  // namespace hitpr::pointcloud
