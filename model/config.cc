@@ -40,6 +40,10 @@ absl::Status HiTPRConfig::Validate() const {
         "config '", name, "': d_value ", d_value, " must equal d_long ", d_long,
         " (each long-range block adds its output to its input)"));
   }
+  if (query_rotations < 1 || query_rotations > 360) {
+    return absl::InvalidArgumentError(absl::StrCat("config '", name, "': query_rotations = ",
+                                                   query_rotations, "; expected 1..360"));
+  }
   if (k + 1 > num_points) {
     return absl::InvalidArgumentError(absl::StrCat("config '", name, "': k + 1 = ", k + 1,
                                                    " exceeds num_points ", num_points));
@@ -50,6 +54,7 @@ absl::Status HiTPRConfig::Validate() const {
 std::string HiTPRConfig::ToJson() const {
   std::string out = absl::StrCat("{\"name\": \"", name, "\"");
   for (const auto& [key, field] : IntFields()) absl::StrAppend(&out, ", \"", key, "\": ", this->*field);
+  if (query_rotations != 1) absl::StrAppend(&out, ", \"query_rotations\": ", query_rotations);
   out += "}";
   return out;
 }
@@ -127,6 +132,13 @@ absl::StatusOr<HiTPRConfig> HiTPRConfig::FromJson(absl::string_view json) {
     }
     values.erase(it);
   }
+  if (auto it = values.find("query_rotations"); it != values.end()) {  // optional
+    if (!absl::SimpleAtoi(it->second, &c.query_rotations)) {
+      return absl::InvalidArgumentError(absl::StrCat("model config JSON: field 'query_rotations' = ",
+                                                     it->second, "; expected an integer"));
+    }
+    values.erase(it);
+  }
   if (!values.empty()) {
     return absl::InvalidArgumentError(
         absl::StrCat("model config JSON: unknown field '", values.begin()->first, "'"));
@@ -177,7 +189,9 @@ absl::StatusOr<HiTPRConfig> ApplyOverrides(HiTPRConfig config, absl::string_view
   for (absl::string_view item : absl::StrSplit(overrides, ',', absl::SkipEmpty())) {
     std::vector<absl::string_view> kv = absl::StrSplit(item, absl::MaxSplits('=', 1));
     bool found = false;
-    for (const auto& [key, field] : IntFields()) {
+    auto fields = IntFields();
+    fields.emplace_back("query_rotations", &HiTPRConfig::query_rotations);
+    for (const auto& [key, field] : fields) {
       if (kv.size() == 2 && kv[0] == key) {
         if (!absl::SimpleAtoi(kv[1], &(config.*field))) {
           return absl::InvalidArgumentError(
@@ -188,7 +202,8 @@ absl::StatusOr<HiTPRConfig> ApplyOverrides(HiTPRConfig config, absl::string_view
     }
     if (!found) {
       return absl::InvalidArgumentError(absl::StrCat(
-          "config override '", item, "': expected key=value with a key of ", HiTPRConfig().ToJson()));
+          "config override '", item, "': expected key=value with a key of ", HiTPRConfig().ToJson(),
+          " or query_rotations"));
     }
   }
   config.name = absl::StrCat(config.name, "+", overrides);

@@ -24,6 +24,11 @@ struct HiTPRConfig {
   int d_value = 256;      // D_v of the long-range attention
   int num_long_blocks = 4;  // M
   int d_global = 1024;    // D_G: descriptor size
+  // Inference only (no weights depend on it): a query is embedded as this many copies turned
+  // about z by 360/R degrees apart and each candidate keeps its best distance, so a place
+  // revisited in another heading is still found. 1 = off. Serialised only when != 1, so the
+  // JSON (and version) of a configuration without it is what it always was.
+  int query_rotations = 1;
 
   int num_cells() const { return num_points / tau; }
   int d_concat() const { return d_value * num_long_blocks; }  // D_L

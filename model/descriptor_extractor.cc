@@ -123,6 +123,13 @@ absl::StatusOr<std::unique_ptr<DescriptorExtractor>> DescriptorExtractor::Create
       impl->net = internal::HiTPRNet(impl->config);
       impl->version = internal::ModelVersion(impl->net);
     }
+    if (options.query_rotations != 0) {
+      if (options.query_rotations < 1 || options.query_rotations > 360) {
+        return absl::InvalidArgumentError(
+            absl::StrCat("query_rotations = ", options.query_rotations, "; expected 1..360 (0: the model's)"));
+      }
+      impl->config.query_rotations = options.query_rotations;  // inference only: weights unchanged
+    }
     impl->net->eval();
     impl->net->to(impl->device, impl->dtype);
   } catch (const std::exception& e) {

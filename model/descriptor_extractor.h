@@ -32,6 +32,8 @@ struct DescriptorExtractorOptions {
   int threads = 0;               // CPU threads for LibTorch (and OpenMP); 0 = all cores
   std::string precision = "fp32";  // fp32; bf16 and fp16 on CUDA only
   int max_batch = 16;            // clouds per forward pass
+  // Query-time rotation copies (HiTPRConfig::query_rotations); 0 keeps the checkpoint's.
+  int query_rotations = 0;
 };
 
 // Row-major [count, dim] unit-norm descriptors.

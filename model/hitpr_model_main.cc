@@ -63,6 +63,7 @@ constexpr const char* kUsage =
     "  eval  --dataset kitti-bev:PATH [--methods hitpr,random,scancontext]\n"
     "        [--checkpoint FILE] [--config C [--set S]] [--seed S] [--plot FILE.png]\n"
     "        [--protocol kitti-revisit] [--threads T] [--limit N] [--rotate-queries SEED]\n"
+    "        [--query-rotations N]   (default checkpoint: the shipped model)\n"
     "        [--csv FILE]\n"
     "                                   embeds every frame and reports recall@1 / @1%\n"
     "  embed --dataset kitti-bev:PATH|kitti:PATH [--checkpoint C] --out FILE.npy\n"
@@ -70,7 +71,8 @@ constexpr const char* kUsage =
     "  train --train kitti-bev:PATH[,kitti-bev:PATH] [--val kitti-bev:PATH] --out DIR\n"
     "        [--config C] [--steps 10000] [--tuples-per-step 2] [--lr 5e-5] [--lr-final 1e-5]\n"
     "        [--checkpoint-every 200] [--eval-every 1000] [--exclude-window 50] [--jitter 0]\n"
-    "        [--no-yaw] [--hard-every 0] [--hard-pool 2000] [--seed 1] [--threads T] [--resume]\n"
+    "        [--no-yaw] [--yaw-max 180] [--dropout 0] [--hard-every 0] [--hard-pool 2000]\n"
+    "        [--init CKPT] [--query-rotations 1] [--seed 1] [--threads T] [--resume]\n"
     "configurations: paper, paper-s8, lite, tiny\n";
 
 int Usage(const std::string& error) {
@@ -278,11 +280,14 @@ int Bench(const Args& args) {
 }
 
 // Descriptors of every frame (first `limit` when > 0), in frame order; with `yaw_seed` each
-// cloud is first rotated about z by a random angle drawn from that seed.
+// cloud is first rotated about z by a random angle drawn from that seed. With copies > 1 each
+// frame gives `copies` rows: its model input turned by 360 c / copies degrees, c = 0..copies-1
+// (query-time rotation, see HiTPRConfig::query_rotations).
 absl::StatusOr<std::vector<float>> EmbedDataset(DescriptorExtractor& extractor,
                                                 const pointcloud::Dataset& dataset, int limit,
                                                 std::optional<uint64_t> yaw_seed,
-                                                std::vector<std::array<double, 3>>* positions) {
+                                                std::vector<std::array<double, 3>>* positions,
+                                                int copies = 1) {
   // kitti-bev frames are already in the BEV form; raw KITTI scans go through the
   // BEV-compatible pipeline so that both meet the model in the same representation.
   HITPR_ASSIGN_OR_RETURN(auto pipeline, pointcloud::PipelineForInput("bev", dataset.cloud_format));
@@ -309,8 +314,13 @@ absl::StatusOr<std::vector<float>> EmbedDataset(DescriptorExtractor& extractor,
     if (yaw_seed) pointcloud::RotateAboutZ(cloud, std::uniform_real_distribution<double>(0, 2 * M_PI)(rng));
     auto input = pointcloud::Preprocess(cloud, pipeline);
     if (!input.ok()) return absl::InvalidArgumentError(absl::StrCat(f.path, ": ", input.status().message()));
-    batch.push_back(std::move(*input));
-    if (batch.size() == 16) HITPR_RETURN_IF_ERROR(flush());
+    for (int c = 1; c < copies; ++c) {
+      PointCloud turned = *input;
+      pointcloud::RotateAboutZ(turned, 2 * M_PI * c / copies);
+      batch.push_back(std::move(turned));
+    }
+    batch.insert(batch.end() - (copies - 1), std::move(*input));
+    if (batch.size() >= 16) HITPR_RETURN_IF_ERROR(flush());
     if ((i + 1) % 100 == 0 || i + 1 == n) {
       const double el = Now() - t0;
       std::fprintf(stderr, "\rembedding %zu/%zu frames, %.1f frames/s, ETA %.0f s   ", i + 1, n,
@@ -370,16 +380,24 @@ int Embed(const Args& args) {
 absl::StatusOr<eval::RevisitResult> EvalDescriptors(DescriptorExtractor& extractor,
                                                     const pointcloud::Dataset& dataset, int limit,
                                                     std::optional<uint64_t> rotate,
-                                                    double* seconds) {
+                                                    int copies, double* seconds) {
   std::vector<std::array<double, 3>> positions;
   const double t0 = Now();
-  HITPR_ASSIGN_OR_RETURN(auto db, EmbedDataset(extractor, dataset, limit, std::nullopt, &positions));
+  const int dim = extractor.dim();
+  HITPR_ASSIGN_OR_RETURN(auto db, EmbedDataset(extractor, dataset, limit, std::nullopt, &positions,
+                                               rotate ? 1 : copies));
   std::vector<float> queries = db;
   if (rotate) {
-    HITPR_ASSIGN_OR_RETURN(queries, EmbedDataset(extractor, dataset, limit, rotate, nullptr));
+    HITPR_ASSIGN_OR_RETURN(queries, EmbedDataset(extractor, dataset, limit, rotate, nullptr, copies));
+  } else if (copies > 1) {  // the database is copy 0 of every frame
+    std::vector<float> first;
+    for (std::size_t row = 0; row < db.size() / dim; row += copies) {
+      first.insert(first.end(), db.begin() + row * dim, db.begin() + (row + 1) * dim);
+    }
+    db = std::move(first);
   }
   *seconds = Now() - t0;
-  return eval::EvaluateRevisit(positions, queries, db, extractor.dim());
+  return eval::EvaluateRevisit(positions, queries, db, dim, {}, copies);
 }
 
 absl::StatusOr<eval::RevisitResult> EvalScanContext(const pointcloud::Dataset& dataset, int limit,
@@ -442,7 +460,14 @@ int Eval(const Args& args) {
   }
   // Methods: the model (a checkpoint), the same network with random weights, Scan Context.
   std::string methods = args.Get("methods", args.Get("method", "hitpr,random,scancontext"));
-  const std::string checkpoint = args.Get("checkpoint", "");
+  const std::string checkpoint = args.Get("checkpoint", DefaultCheckpointPath());
+  // Query-time rotation: copies per query; default: what the checkpoint's configuration says.
+  int query_rotations = 0;
+  if (args.values.count("query-rotations") &&
+      (!absl::SimpleAtoi(args.Get("query-rotations", ""), &query_rotations) || query_rotations < 1 ||
+       query_rotations > 360)) {
+    return Usage("--query-rotations N: expected 1..360");
+  }
   struct Row {
     std::string label;
     eval::RevisitResult result;
@@ -470,8 +495,10 @@ int Eval(const Args& args) {
       options.checkpoint = checkpoint;
     } else if (m == "random" || checkpoint.empty()) {
       if (m == "hitpr" && methods.find("random") != std::string::npos) continue;  // same network
-      options.config = config_name;
-      options.config_overrides = args.Get("set", "");
+      // A checkpoint's configuration name carries its overrides after '+'.
+      const auto plus = config_name.find('+');
+      options.config = config_name.substr(0, plus);
+      options.config_overrides = plus == std::string::npos ? args.Get("set", "") : config_name.substr(plus + 1);
     }
     auto extractor = DescriptorExtractor::Create(options);
     if (!extractor.ok()) {
@@ -479,13 +506,14 @@ int Eval(const Args& args) {
       return 2;
     }
     if (m == "hitpr") config_name = (*extractor)->config().name;
-    auto r = EvalDescriptors(**extractor, *dataset, limit, rotate, &secs);
+    const int copies = query_rotations > 0 ? query_rotations : (*extractor)->config().query_rotations;
+    auto r = EvalDescriptors(**extractor, *dataset, limit, rotate, copies, &secs);
     if (!r.ok()) {
       std::cerr << "hitpr-model: " << r.status().message() << "\n";
       return 2;
     }
-    rows.push_back({options.checkpoint.empty() ? absl::StrCat("random ", (*extractor)->model_version())
-                                                : (*extractor)->model_version(),
+    rows.push_back({absl::StrCat(options.checkpoint.empty() ? "random " : "", (*extractor)->model_version(),
+                                 copies > 1 ? absl::StrCat(" x", copies, " yaw") : ""),
                     *r, secs});
   }
   if (rows.empty()) return Usage("no method to evaluate");
@@ -547,12 +575,18 @@ int TrainCommand(const Args& args) {
             absl::SimpleAtoi(args.Get("threads", "0"), &o.threads) &&
             absl::SimpleAtoi(args.Get("limit", "0"), &o.limit_frames) &&
             absl::SimpleAtoi(args.Get("hard-every", "0"), &o.hard_every) &&
-            absl::SimpleAtoi(args.Get("hard-pool", "2000"), &o.hard_pool);
+            absl::SimpleAtoi(args.Get("hard-pool", "2000"), &o.hard_pool) &&
+            absl::SimpleAtod(args.Get("yaw-max", "180"), &o.yaw_max_deg) &&
+            absl::SimpleAtod(args.Get("dropout", "0"), &o.dropout) &&
+            absl::SimpleAtoi(args.Get("query-rotations", "1"), &o.config.query_rotations);
   uint64_t seed = 1;
   ok = ok && absl::SimpleAtoi(args.Get("seed", "1"), &seed);
   if (!ok) return Usage("train: a numeric option is not a number");
   o.seed = seed;
   o.yaw_augment = !args.Has("--no-yaw");
+  o.init = args.Get("init", "");
+  if (o.yaw_max_deg < 0 || o.yaw_max_deg > 180) return Usage("train: --yaw-max DEG: expected 0..180");
+  if (o.dropout < 0 || o.dropout >= 1) return Usage("train: --dropout P: expected 0 <= P < 1");
   o.resume = args.Has("--resume");
   auto s = train::Train(o);
   if (!s.ok()) {

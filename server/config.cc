@@ -78,6 +78,8 @@ absl::StatusOr<LoadedConfig> LoadServerConfig(
       Num("threads", "compute threads for the model and FAISS (0 = all cores)", &core.model.threads, 0, 1024),
       Str("precision", "fp32, bf16 or fp16 (half precisions on CUDA only)", &core.model.precision,
           {"fp32", "bf16", "fp16"}),
+      Num("query_rotations", "yaw-turned copies per query cloud, best match kept (0 = what the model says)",
+          &core.model.query_rotations, 0, 360),
       Num("max_batch_size", "clouds per forward pass", &core.batcher.max_batch_size, 1, 1024),
       Num("max_queue_delay_us", "longest a request waits for a batch to fill", &core.batcher.max_queue_delay_us,
           int64_t{0}, int64_t{10'000'000}),

@@ -2,10 +2,12 @@
 
 #include <spdlog/spdlog.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <filesystem>
 #include <future>
+#include <unordered_map>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
@@ -393,16 +395,70 @@ absl::Status MapCore::ValidateK(int k) const {
   return absl::OkStatus();
 }
 
+absl::StatusOr<std::vector<std::vector<float>>> MapCore::DescribeTurned(const MapRecord& map,
+                                                                         CloudInput cloud, int copies,
+                                                                         Deadline deadline) {
+  HITPR_ASSIGN_OR_RETURN(PointCloud input, ModelInput(map, std::move(cloud)));
+  using Result = absl::StatusOr<std::vector<float>>;
+  std::vector<std::future<Result>> futures;
+  for (int c = 0; c < copies; ++c) {
+    PointCloud turned = c + 1 < copies ? input : std::move(input);
+    if (c > 0) pointcloud::RotateAboutZ(turned, 2 * M_PI * c / copies);
+    auto promise = std::make_shared<std::promise<Result>>();
+    futures.push_back(promise->get_future());
+    int64_t retry = 0;
+    absl::Status s = batcher_->Submit(std::move(turned), deadline,
+                                      [promise](Result r) { promise->set_value(std::move(r)); }, &retry);
+    if (!s.ok()) {
+      // Copies already queued complete on their own (their promises live in the callbacks).
+      if (s.code() == absl::StatusCode::kResourceExhausted) g_retry_after_ms = retry;
+      return s;
+    }
+  }
+  std::vector<std::vector<float>> out;
+  for (auto& f : futures) {
+    Result r = f.get();
+    if (!r.ok()) return r.status();
+    out.push_back(std::move(*r));
+  }
+  return out;
+}
+
+absl::StatusOr<std::vector<std::pair<uint64_t, float>>> MapCore::SearchAll(
+    const MapEntry& map, const std::vector<const float*>& queries, int k, const QueryFilter& filter) {
+  if (queries.size() == 1) return map.index->Search(queries[0], k, filter);
+  std::unordered_map<uint64_t, float> best;
+  for (const float* q : queries) {
+    HITPR_ASSIGN_OR_RETURN(auto hits, map.index->Search(q, k, filter));
+    for (const auto& [id, score] : hits) {
+      auto [it, inserted] = best.emplace(id, score);
+      if (!inserted) it->second = std::max(it->second, score);
+    }
+  }
+  std::vector<std::pair<uint64_t, float>> merged(best.begin(), best.end());
+  std::sort(merged.begin(), merged.end(), [](const auto& a, const auto& b) {
+    return a.second != b.second ? a.second > b.second : a.first < b.first;
+  });
+  if (merged.size() > static_cast<std::size_t>(k)) merged.resize(k);
+  return merged;
+}
+
 absl::StatusOr<std::vector<Match>> MapCore::SearchAndFetch(const MapEntry& map, const float* q,
                                                            int k, const QueryFilter& filter) {
-  HITPR_ASSIGN_OR_RETURN(auto hits, map.index->Search(q, k, filter));
+  return SearchAndFetch(map, std::vector<const float*>{q}, k, filter);
+}
+
+absl::StatusOr<std::vector<Match>> MapCore::SearchAndFetch(const MapEntry& map,
+                                                           const std::vector<const float*>& queries,
+                                                           int k, const QueryFilter& filter) {
+  HITPR_ASSIGN_OR_RETURN(auto hits, SearchAll(map, queries, k, filter));
   std::vector<uint64_t> ids;
   for (const auto& h : hits) ids.push_back(h.first);
   auto places = store_->GetPlaces(map.record.name, ids);
   if (!places.ok()) {
     // A place deleted between the search and the fetch: retry once against the new state.
     if (places.status().code() != absl::StatusCode::kNotFound) return places.status();
-    HITPR_ASSIGN_OR_RETURN(hits, map.index->Search(q, k, filter));
+    HITPR_ASSIGN_OR_RETURN(hits, SearchAll(map, queries, k, filter));
     ids.clear();
     for (const auto& h : hits) ids.push_back(h.first);
     HITPR_ASSIGN_OR_RETURN(places, store_->GetPlaces(map.record.name, ids));
@@ -422,6 +478,13 @@ absl::StatusOr<std::vector<Match>> MapCore::Query(const std::string& map, CloudI
                                                   const QueryFilter& filter, Deadline deadline) {
   HITPR_ASSIGN_OR_RETURN(auto entry, FindMap(map));
   HITPR_RETURN_IF_ERROR(ValidateK(k));
+  const int copies = batcher_->extractor().config().query_rotations;
+  if (copies > 1) {
+    HITPR_ASSIGN_OR_RETURN(auto turned, DescribeTurned(entry->record, std::move(cloud), copies, deadline));
+    std::vector<const float*> queries;
+    for (const auto& d : turned) queries.push_back(d.data());
+    return SearchAndFetch(*entry, queries, k, filter);
+  }
   HITPR_ASSIGN_OR_RETURN(auto d, Describe(entry->record, std::move(cloud), deadline));
   return SearchAndFetch(*entry, d.data(), k, filter);
 }

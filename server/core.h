@@ -128,6 +128,17 @@ class MapCore {
   absl::StatusOr<std::vector<float>> Describe(const MapRecord& map, CloudInput cloud,
                                               Deadline deadline);
   absl::Status ValidatePlace(const PlaceInput& p) const;
+  // The descriptors of `copies` copies of the cloud's model input turned about z by
+  // 360 c / copies degrees (query-time rotation), computed in one go by the batcher.
+  absl::StatusOr<std::vector<std::vector<float>>> DescribeTurned(const MapRecord& map, CloudInput cloud,
+                                                                 int copies, Deadline deadline);
+  // With several query vectors (rotated copies) each place keeps its best score.
+  absl::StatusOr<std::vector<Match>> SearchAndFetch(const MapEntry& map,
+                                                    const std::vector<const float*>& queries, int k,
+                                                    const QueryFilter& filter);
+  absl::StatusOr<std::vector<std::pair<uint64_t, float>>> SearchAll(const MapEntry& map,
+                                                                    const std::vector<const float*>& queries,
+                                                                    int k, const QueryFilter& filter);
   absl::StatusOr<std::vector<Match>> SearchAndFetch(const MapEntry& map, const float* q, int k,
                                                     const QueryFilter& filter);
   absl::Status ValidateK(int k) const;

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <numeric>
 
 namespace hitpr::model::eval {
@@ -54,17 +55,22 @@ RevisitResult EvaluateRevisit(const std::vector<std::array<double, 3>>& position
 RevisitResult EvaluateRevisit(const std::vector<std::array<double, 3>>& positions,
                               const std::vector<float>& query_descriptors,
                               const std::vector<float>& database_descriptors, int dim,
-                              const RevisitOptions& options) {
+                              const RevisitOptions& options, int copies) {
   std::vector<std::pair<float, int>> dist;
+  copies = std::max(copies, 1);
   auto nearest = [&](int q, int n) {
     const int db = q - options.exclude + 1;
     dist.resize(db);
-    const float* dq = query_descriptors.data() + static_cast<std::size_t>(q) * dim;
     for (int j = 0; j < db; ++j) {
       const float* dj = database_descriptors.data() + static_cast<std::size_t>(j) * dim;
-      float s = 0;
-      for (int k = 0; k < dim; ++k) s += (dq[k] - dj[k]) * (dq[k] - dj[k]);
-      dist[j] = {s, j};
+      float best = std::numeric_limits<float>::infinity();
+      for (int c = 0; c < copies; ++c) {
+        const float* dq = query_descriptors.data() + (static_cast<std::size_t>(q) * copies + c) * dim;
+        float s = 0;
+        for (int k = 0; k < dim; ++k) s += (dq[k] - dj[k]) * (dq[k] - dj[k]);
+        best = std::min(best, s);
+      }
+      dist[j] = {best, j};
     }
     const int top = std::min(n, db);
     std::partial_sort(dist.begin(), dist.begin() + top, dist.end());

@@ -38,10 +38,12 @@ RevisitResult EvaluateRevisit(const std::vector<std::array<double, 3>>& position
                               const std::vector<float>& descriptors, int dim,
                               const RevisitOptions& options = {});
 // The same with other descriptors for the queries (e.g. of rotated clouds) than for the
-// database frames; both row-major [frames, dim].
+// database frames. database_descriptors: [frames, dim]; query_descriptors: [frames * copies,
+// dim], frame-major (row q * copies + c is copy c of frame q, e.g. the query turned by
+// 360 c / copies degrees); a database frame's distance to q is its smallest over the copies.
 RevisitResult EvaluateRevisit(const std::vector<std::array<double, 3>>& positions,
                               const std::vector<float>& query_descriptors,
                               const std::vector<float>& database_descriptors, int dim,
-                              const RevisitOptions& options = {});
+                              const RevisitOptions& options = {}, int copies = 1);
 
 }  // namespace hitpr::model::eval

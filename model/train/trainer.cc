@@ -189,13 +189,54 @@ eval::RevisitResult Validate(internal::HiTPRNet& net, const Sequence& val) {
   return eval::EvaluateRevisit(val.positions, desc, static_cast<int>(d.size(1)));
 }
 
-// Rotation about z by a random angle, plus optional jitter, on a copy of one cloud.
-void Augment(float* xyz, int points, std::mt19937_64& rng, bool yaw, double jitter) {
-  if (yaw) pointcloud::RotateAboutZ(xyz, points, std::uniform_real_distribution<double>(0, 2 * M_PI)(rng));
-  if (jitter > 0) {
-    std::normal_distribution<double> g(0, jitter);
+// Augmentation of one training cloud (a copy) in place: point dropout (then its cells are
+// recomputed into centers/neighbors), rotation about z, jitter.
+void Augment(float* xyz, int64_t* centers, int64_t* neighbors, int points, int cells, int k,
+             uint64_t seed, const TrainOptions& o) {
+  std::mt19937_64 rng(seed);
+  if (o.dropout > 0) {
+    const double share = std::uniform_real_distribution<double>(0, o.dropout)(rng);
+    std::vector<int> keep, drop;
+    std::bernoulli_distribution dropped(share);
+    for (int i = 0; i < points; ++i) (dropped(rng) ? drop : keep).push_back(i);
+    if (!drop.empty() && static_cast<int>(keep.size()) > k) {
+      std::uniform_int_distribution<std::size_t> any(0, keep.size() - 1);
+      for (int i : drop) std::copy_n(xyz + 3 * keep[any(rng)], 3, xyz + 3 * i);
+      Cells c = ComputeCells(xyz, points, cells, k);
+      std::copy(c.centers.begin(), c.centers.end(), centers);
+      std::copy(c.neighbors.begin(), c.neighbors.end(), neighbors);
+    }
+  }
+  if (o.yaw_augment) {
+    const double m = o.yaw_max_deg * M_PI / 180;
+    pointcloud::RotateAboutZ(xyz, points, std::uniform_real_distribution<double>(-m, m)(rng));
+  }
+  if (o.jitter > 0) {
+    std::normal_distribution<double> g(0, o.jitter);
     for (int i = 0; i < 3 * points; ++i) xyz[i] = static_cast<float>(std::clamp(xyz[i] + g(rng), -1.0, 1.0));
   }
+}
+
+// Copies the weights of `from` into `to` (same layer shapes).
+absl::Status CopyWeights(internal::HiTPRNet& from, internal::HiTPRNet& to, const std::string& what) {
+  torch::NoGradGuard no_grad;
+  auto src = from->named_parameters();
+  for (auto& p : to->named_parameters()) {
+    const auto* s = src.find(p.key());
+    if (!s || !s->sizes().equals(p.value().sizes())) {
+      return absl::InvalidArgumentError(absl::StrCat(what, ": no matching weight for ", p.key()));
+    }
+    p.value().copy_(*s);
+  }
+  auto src_buffers = from->named_buffers();
+  for (auto& b : to->named_buffers()) {
+    const auto* s = src_buffers.find(b.key());
+    if (!s || !s->sizes().equals(b.value().sizes())) {
+      return absl::InvalidArgumentError(absl::StrCat(what, ": no matching buffer for ", b.key()));
+    }
+    b.value().copy_(*s);
+  }
+  return absl::OkStatus();
 }
 
 }  // namespace
@@ -247,6 +288,18 @@ absl::Status Train(const TrainOptions& o) {
     absl::SimpleAtod(loaded.extra["best_r1p"], &best_r1p);
   } else {
     net = internal::HiTPRNet(o.config);
+    if (!o.init.empty()) {
+      HITPR_ASSIGN_OR_RETURN(auto init, internal::LoadCheckpoint(o.init));
+      HiTPRConfig same = init.config;
+      same.name = o.config.name;
+      same.query_rotations = o.config.query_rotations;
+      if (!(same == o.config)) {
+        return absl::InvalidArgumentError(absl::StrCat("--init ", o.init, " holds configuration ",
+                                                       init.config.ToJson(), "; training ", o.config.ToJson()));
+      }
+      HITPR_RETURN_IF_ERROR(CopyWeights(init.net, net, o.init));
+      if (!o.quiet) std::fprintf(stderr, "initial weights from %s (%s)\n", o.init.c_str(), init.version.c_str());
+    }
   }
   torch::optim::Adam adam(net->parameters(), torch::optim::AdamOptions(o.lr));
   if (resuming) {
@@ -267,6 +320,7 @@ absl::Status Train(const TrainOptions& o) {
   std::vector<float> batch_xyz(static_cast<std::size_t>(b) * any.points * 3);
   std::vector<int64_t> batch_c(static_cast<std::size_t>(b) * any.cells);
   std::vector<int64_t> batch_n(static_cast<std::size_t>(b) * any.cells * any.k);
+  std::vector<uint64_t> slot_seeds(b);
   const auto t0 = Clock::now();
   const int start_step = step;
   double loss_sum = 0;
@@ -317,13 +371,20 @@ absl::Status Train(const TrainOptions& o) {
         const int slot = t * per + i, f = frames[i];
         std::copy_n(s->xyz.begin() + static_cast<std::ptrdiff_t>(f) * s->points * 3, s->points * 3,
                     batch_xyz.begin() + static_cast<std::ptrdiff_t>(slot) * s->points * 3);
-        Augment(batch_xyz.data() + static_cast<std::size_t>(slot) * s->points * 3, s->points, rng, o.yaw_augment, o.jitter);
         std::copy_n(s->centers.begin() + static_cast<std::ptrdiff_t>(f) * s->cells, s->cells,
                     batch_c.begin() + static_cast<std::ptrdiff_t>(slot) * s->cells);
         std::copy_n(s->neighbors.begin() + static_cast<std::ptrdiff_t>(f) * s->cells * s->k, s->cells * s->k,
                     batch_n.begin() + static_cast<std::ptrdiff_t>(slot) * s->cells * s->k);
+        slot_seeds[slot] = rng();
       }
     }
+    // Augmentation (with dropout: new cells) of every slot, in parallel.
+    at::parallel_for(0, b, 1, [&](int64_t begin, int64_t end) {
+      for (int64_t slot = begin; slot < end; ++slot) {
+        Augment(batch_xyz.data() + slot * any.points * 3, batch_c.data() + slot * any.cells,
+                batch_n.data() + slot * any.cells * any.k, any.points, any.cells, any.k, slot_seeds[slot], o);
+      }
+    });
     const double progress = static_cast<double>(step) / std::max(1, o.steps - 1);
     const double lr = o.lr * std::pow(o.lr_final / o.lr, progress);  // exponential decay
     for (auto& g : adam.param_groups()) static_cast<torch::optim::AdamOptions&>(g.options()).lr(lr);

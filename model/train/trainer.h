@@ -27,7 +27,15 @@ struct TrainOptions {
   int exclude_window = 50;   // frames: temporal neighbours are no positives (single sequences)
   double positive_radius = 10, negative_radius = 50;
   bool yaw_augment = true;   // a random rotation about z per training cloud
+  double yaw_max_deg = 180;  // ... uniform in [-yaw_max_deg, yaw_max_deg] (180: any heading)
   double jitter = 0.0;       // Gaussian noise (normalised units) per coordinate
+  // Point dropout: each training cloud loses a share of its points drawn uniformly from
+  // [0, dropout]; they are replaced by copies of kept points (the count stays num_points)
+  // and the cloud's cells are recomputed.
+  double dropout = 0.0;
+  // Initial weights (fine-tuning): a checkpoint of the same network (query_rotations and the
+  // name may differ). Ignored when resuming.
+  std::string init;
   // Hard-negative mining: every `hard_every` steps (0 = off) the training frames' descriptors
   // are refreshed (every query plus up to `hard_pool` other frames per sequence) and half of
   // each tuple's negatives are the query's nearest negatives in descriptor space. After a

@@ -46,6 +46,27 @@ TEST(ConfigTest, JsonRoundTripAndStrictParsing) {
   EXPECT_FALSE(NamedConfig("huge").ok());
 }
 
+// query_rotations is inference-only: absent from the JSON at 1 (older checkpoints parse, and
+// their version hash is unchanged), written and read back otherwise, validated, overridable.
+TEST(ConfigTest, QueryRotationsIsOptionalInJson) {
+  HiTPRConfig c = *NamedConfig("lite");
+  EXPECT_EQ(c.query_rotations, 1);
+  EXPECT_EQ(c.ToJson().find("query_rotations"), std::string::npos);
+  c.query_rotations = 8;
+  const std::string json = c.ToJson();
+  EXPECT_THAT(json, HasSubstr("\"query_rotations\": 8"));
+  auto back = HiTPRConfig::FromJson(json);
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_EQ(back->query_rotations, 8);
+  EXPECT_EQ(*back, c);
+  c.query_rotations = 0;
+  EXPECT_THAT(std::string(c.Validate().message()), HasSubstr("query_rotations = 0"));
+  auto over = ApplyOverrides(*NamedConfig("tiny"), "query_rotations=4");
+  ASSERT_TRUE(over.ok()) << over.status();
+  EXPECT_EQ(over->query_rotations, 4);
+  EXPECT_FALSE(ApplyOverrides(*NamedConfig("tiny"), "query_rotations=400").ok());
+}
+
 TEST(ConfigTest, ValidateRejectsInconsistentShapes) {
   HiTPRConfig c = *NamedConfig("tiny");
   c.tau = 7;  // 256 is not divisible by 7

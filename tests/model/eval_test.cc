@@ -37,6 +37,24 @@ TEST(RevisitTest, HandMadeCase) {
   EXPECT_DOUBLE_EQ(r.recall_one_percent, 3.0 / 5);
 }
 
+// Query-time rotation: each query has two descriptor copies; the best copy decides. Frame 3
+// revisits frame 0, and only its second copy looks like it.
+TEST(RevisitTest, QueryCopiesKeepTheBestDistance) {
+  std::vector<std::array<double, 3>> pos = {{0, 0, 0}, {20, 0, 0}, {40, 0, 0}, {1, 0, 0}};
+  const std::vector<float> db = {0.f, 5.f, 9.f, 4.f};
+  std::vector<float> q;
+  for (float v : db) q.insert(q.end(), {v, v});  // copy 0 = database descriptor
+  q[3 * 2 + 1] = 0.2f;                             // frame 3, copy 1: near frame 0
+  RevisitOptions o;
+  o.exclude = 2;  // the database of frame 3 is frames 0 and 1
+  o.max_n = 2;
+  RevisitResult one = EvaluateRevisit(pos, db, db, 1, o, 1);
+  EXPECT_EQ(one.queries, 1);
+  EXPECT_DOUBLE_EQ(one.recall_at[0], 0.0);  // 4 is nearest to frame 1 (5)
+  RevisitResult two = EvaluateRevisit(pos, q, db, 1, o, 2);
+  EXPECT_DOUBLE_EQ(two.recall_at[0], 1.0);
+}
+
 TEST(RevisitTest, DatabaseExcludesRecentFrames) {
   // Standing still: every frame is within 10 m of every other, but only frames at least
   // `exclude` earlier count, so the first `exclude` frames are no queries.

@@ -122,6 +122,39 @@ TEST(TrainerTest, HardNegativeMiningRuns) {
   EXPECT_EQ(LoggedLosses(dir + "/out").size(), 5u);
 }
 
+// --init starts from another checkpoint's weights: with a vanishing learning rate the
+// trained parameters stay those of the initial checkpoint; dropout (which recomputes cells)
+// and a narrow yaw range run; a checkpoint of another network is refused.
+TEST(TrainerTest, InitFromCheckpointAndAugmentations) {
+  const std::string dir = hitpr::testing::TempDir("trainer_init");
+  const std::string data = SyntheticSequence(dir + "/seq");
+  TrainOptions first = Tiny(data, dir + "/first");
+  first.steps = 10;
+  ASSERT_TRUE(Train(first).ok());
+  TrainOptions o = Tiny(data, dir + "/tuned");
+  o.steps = 3;
+  o.lr = o.lr_final = 1e-12;
+  o.init = dir + "/first/last.pt";
+  o.dropout = 0.5;
+  o.yaw_max_deg = 10;
+  o.config.query_rotations = 4;
+  ASSERT_TRUE(Train(o).ok());
+  auto a = internal::LoadCheckpoint(dir + "/first/last.pt");
+  auto b = internal::LoadCheckpoint(dir + "/tuned/last.pt");
+  ASSERT_TRUE(a.ok() && b.ok());
+  EXPECT_EQ(b->config.query_rotations, 4);
+  auto pa = a->net->named_parameters();
+  auto pb = b->net->named_parameters();
+  float max_diff = 0;
+  for (const auto& p : pa) max_diff = std::max(max_diff, (p.value() - pb[p.key()]).abs().max().item<float>());
+  EXPECT_LT(max_diff, 1e-8) << "initial weights were not copied";
+  for (double l : LoggedLosses(dir + "/tuned")) EXPECT_TRUE(std::isfinite(l));
+  TrainOptions other = Tiny(data, dir + "/other");
+  other.config = *ApplyOverrides(*NamedConfig("tiny"), "d_global=32");
+  other.init = dir + "/first/last.pt";
+  EXPECT_EQ(Train(other).code(), absl::StatusCode::kInvalidArgument);
+}
+
 TEST(TrainerTest, BadOptionsAreErrors) {
   TrainOptions o;
   o.config = *NamedConfig("tiny");

@@ -1,9 +1,11 @@
 #include "server/core.h"
 
+#include <cmath>
 #include <random>
 
 #include <gtest/gtest.h>
 
+#include "pointcloud/preprocess.h"
 #include "tests/server/test_util.h"
 #include "tests/test_support.h"
 
@@ -87,6 +89,47 @@ TEST(CoreTest, StoreAndIndexAgreeAfterRandomAddsDeletesAndRestarts) {
     ASSERT_EQ(m->size(), 1u);
     EXPECT_NEAR((*m)[0].score, 1.f, 1e-5);
   }
+}
+
+// Query-time rotation: with query_rotations = 4 a query turned by 90 degrees is embedded as
+// four copies, one of which is the stored cloud again, so the stored place comes back with a
+// score of 1; without rotations the same query scores lower.
+TEST(CoreTest, QueryRotationsFindATurnedRevisit) {
+  auto turned = testing::ModelInput(7);
+  pointcloud::RotateAboutZ(turned, M_PI / 2);
+  const auto deadline = [] { return std::chrono::steady_clock::now() + std::chrono::seconds(60); };
+  float score[2] = {0, 0};
+  for (int rotations : {1, 4}) {
+    const std::string dir = hitpr::testing::TempDir("core_rot" + std::to_string(rotations));
+    CoreOptions o = Options(dir);
+    o.model.query_rotations = rotations;
+    auto core = MapCore::Create(o);
+    ASSERT_TRUE(core.ok()) << core.status();
+    ASSERT_TRUE((*core)->CreateMap("m", {}).ok());
+    std::vector<PlaceInput> group;
+    for (uint64_t seed = 1; seed <= 10; ++seed) {
+      PlaceInput p;
+      p.cloud = CloudInput{testing::ModelInput(seed), false};
+      group.push_back(std::move(p));
+    }
+    auto added = (*core)->AddPlaces("m", std::move(group), deadline());
+    ASSERT_TRUE(added.ok()) << added.status();
+    const uint64_t target = (*added)[6].id;  // seed 7
+    auto m = (*core)->Query("m", CloudInput{turned, false}, 10, {}, deadline());
+    ASSERT_TRUE(m.ok()) << m.status();
+    ASSERT_EQ(m->size(), 10u);
+    for (std::size_t i = 1; i < m->size(); ++i) EXPECT_GE((*m)[i - 1].score, (*m)[i].score);
+    for (const auto& match : *m)
+      if (match.place.id == target) score[rotations == 4] = match.score;
+    if (rotations == 4) {
+      EXPECT_EQ((*m)[0].place.id, target);
+      EXPECT_NEAR((*m)[0].score, 1.f, 1e-4);
+    }
+  }
+  // Random-initialised descriptors are all close together, so compare distances 1 - score.
+  std::printf("1 - score of the turned revisit: %.3g without, %.3g with 4 query rotations\n",
+              1 - score[0], 1 - score[1]);
+  EXPECT_LT(1 - score[1], 0.1 * (1 - score[0]));
 }
 
 }  // namespace
