@@ -61,6 +61,8 @@ if(NOT HITPR_MODEL_ONLY)
   find_package(spdlog CONFIG REQUIRED)
   find_package(yaml-cpp CONFIG REQUIRED)
   find_package(SQLite3 REQUIRED)
+  find_package(PkgConfig REQUIRED)
+  pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET cpp-httplib)  # Prometheus /metrics
 endif()
 
 add_subdirectory(common)

@@ -9,6 +9,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <fstream>
 #include <iostream>
 #include <map>
 #include <mutex>
@@ -476,6 +477,14 @@ int main(int argc, char** argv) {
   if (env && *env) options.target = env;
   app.add_option("--server", options.target, "HOST:PORT of hitpr-server [env HITPR_SERVER]")->capture_default_str();
   app.add_option("--deadline-ms", options.deadline_ms, "per-call deadline, retries included")->capture_default_str();
+  app.add_flag("--tls", options.tls, "connect with TLS (system roots unless --tls-ca)");
+  app.add_option("--tls-ca", options.tls_ca, "PEM CA bundle that signed the server certificate (implies --tls)");
+  app.add_option("--tls-cert", options.tls_cert, "PEM client certificate (mutual TLS)");
+  app.add_option("--tls-key", options.tls_key, "PEM key of --tls-cert");
+  app.add_option("--tls-server-name", options.tls_server_name, "name to verify in the server certificate");
+  std::string token_file;
+  app.add_option("--token-file", token_file, "file holding the bearer token [env HITPR_TOKEN: the token]");
+  if (const char* t = std::getenv("HITPR_TOKEN"); t && *t) options.token = t;
 
   std::string map, session, format = "files", path, kitti_bev;
   int k = 5, limit = 0, concurrency = 4, queries = 20;
@@ -525,6 +534,15 @@ int main(int argc, char** argv) {
 
   CLI11_PARSE(app, argc, argv);
   if (format == "auto" && *ingest) format = "files";
+  if (!token_file.empty()) {
+    std::ifstream in(token_file);
+    std::string token;
+    if (!in || !(in >> token)) {
+      std::cerr << "hitpr: --token-file " << token_file << ": cannot read a token from it\n";
+      return 2;
+    }
+    options.token = token;
+  }
   auto client = MapClient::Create(options);
   if (!client.ok()) {
     std::cerr << "hitpr: " << client.status().message() << "\n";

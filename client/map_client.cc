@@ -2,8 +2,10 @@
 
 #include <condition_variable>
 #include <deque>
+#include <fstream>
 #include <mutex>
 #include <random>
+#include <sstream>
 #include <thread>
 
 #include "absl/strings/numbers.h"
@@ -27,14 +29,34 @@ absl::StatusOr<std::unique_ptr<MapClient>> MapClient::Create(const MapClientOpti
   if (options.max_attempts < 1 || options.deadline_ms < 1) {
     return absl::InvalidArgumentError("client: max_attempts and deadline_ms must be >= 1");
   }
-  if (options.tls || !options.token.empty()) {
-    return absl::UnimplementedError(
-        "client: TLS and tokens are not supported by the server yet; connect without them");
-  }
   grpc::ChannelArguments args;
   args.SetMaxReceiveMessageSize(64 << 20);
   args.SetMaxSendMessageSize(64 << 20);
-  auto channel = grpc::CreateCustomChannel(options.target, grpc::InsecureChannelCredentials(), args);
+  std::shared_ptr<grpc::ChannelCredentials> creds = grpc::InsecureChannelCredentials();
+  if (options.tls || !options.tls_ca.empty() || !options.tls_cert.empty() || !options.tls_key.empty()) {
+    grpc::SslCredentialsOptions ssl;
+    auto read = [](const std::string& path, const char* what, std::string* out) -> absl::Status {
+      if (path.empty()) return absl::OkStatus();
+      std::ifstream in(path, std::ios::binary);
+      if (!in) return absl::NotFoundError(absl::StrCat("client: ", what, " ", path, ": cannot be read"));
+      std::ostringstream ss;
+      ss << in.rdbuf();
+      *out = ss.str();
+      return absl::OkStatus();
+    };
+    if (options.tls_cert.empty() != options.tls_key.empty()) {
+      return absl::InvalidArgumentError("client: tls_cert and tls_key go together (mutual TLS)");
+    }
+    if (auto s = read(options.tls_ca, "tls_ca", &ssl.pem_root_certs); !s.ok()) return s;
+    if (auto s = read(options.tls_cert, "tls_cert", &ssl.pem_cert_chain); !s.ok()) return s;
+    if (auto s = read(options.tls_key, "tls_key", &ssl.pem_private_key); !s.ok()) return s;
+    creds = grpc::SslCredentials(ssl);
+    if (!options.tls_server_name.empty()) args.SetSslTargetNameOverride(options.tls_server_name);
+  }
+  for (char c : options.token) {
+    if (c < 0x21 || c > 0x7e) return absl::InvalidArgumentError("client: token has a space or control character");
+  }
+  auto channel = grpc::CreateCustomChannel(options.target, creds, args);
   return std::unique_ptr<MapClient>(new MapClient(options, v1::MapServer::NewStub(channel), channel));
 }
 
@@ -51,6 +73,11 @@ MapClient::MapClient(const MapClientOptions& options,
 
 void MapClient::Prepare(grpc::ClientContext* ctx, SysClock::time_point deadline) const {
   ctx->set_deadline(deadline);
+  Authorize(ctx);
+}
+
+void MapClient::Authorize(grpc::ClientContext* ctx) const {
+  if (!options_.token.empty()) ctx->AddMetadata("authorization", "Bearer " + options_.token);
 }
 
 template <typename Call>
@@ -204,6 +231,7 @@ absl::StatusOr<IngestSummary> MapClient::Ingest(
   int64_t backoff = options_.initial_backoff_ms;
   for (int attempt = 1;; ++attempt) {
     grpc::ClientContext ctx;
+    Authorize(&ctx);
     auto stream = stub_->IngestPlaces(&ctx);
     bool broken = false;
     std::thread reader([&] {

@@ -29,8 +29,13 @@ struct MapClientOptions {
   int max_attempts = 5;
   int64_t initial_backoff_ms = 50;
   int64_t max_backoff_ms = 2'000;
-  // TLS and bearer tokens: used once the server supports them (production issue).
+  // TLS: on when `tls` is set or any tls_* file is given. tls_ca: PEM roots that sign the
+  // server's certificate (empty: the system roots); tls_cert + tls_key: a client certificate
+  // for servers that require mutual TLS; tls_server_name: the name to verify instead of the
+  // target's host (e.g. "localhost" when connecting to 127.0.0.1).
   bool tls = false;
+  std::string tls_ca, tls_cert, tls_key, tls_server_name;
+  // Bearer token sent as 'authorization: Bearer <token>' on every call (never logged).
   std::string token;
 };
 
@@ -85,6 +90,7 @@ class MapClient {
   void Prepare(grpc::ClientContext* ctx, std::chrono::system_clock::time_point deadline) const;
 
   MapClientOptions options_;
+  void Authorize(grpc::ClientContext* ctx) const;
   std::shared_ptr<grpc::Channel> channel_;
   std::unique_ptr<v1::MapServer::StubInterface> stub_;
 };

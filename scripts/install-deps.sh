@@ -16,7 +16,9 @@ PACKAGES=(
   libgtest-dev libgmock-dev libbenchmark-dev
   libcli11-dev libyaml-cpp-dev nlohmann-json3-dev libsqlite3-dev libpng-dev
   libopenblas0-pthread
-  python3-grpcio python3-grpc-tools python3-numpy
+  python3-grpcio python3-grpc-tools python3-numpy python3-yaml
+  libcpp-httplib-dev openssl
+  clang libclang-rt-14-dev
 )
 
 missing=()

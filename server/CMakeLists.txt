@@ -1,8 +1,10 @@
 # server/: store (SQLite), index (FAISS), batcher, core and the gRPC service.
 add_library(hitpr_server_core
+  auth.cc
   batcher.cc
   core.cc
   index.cc
+  metrics.cc
   store.cc)
 target_link_libraries(hitpr_server_core
   PUBLIC hitpr_model hitpr_pointcloud hitpr_common
@@ -11,7 +13,7 @@ target_link_libraries(hitpr_server_core
 add_library(hitpr_server_grpc grpc/service.cc)
 target_link_libraries(hitpr_server_grpc
   PUBLIC hitpr_server_core hitpr_proto
-  PRIVATE gRPC::grpc++_reflection spdlog::spdlog hitpr_warnings)
+  PRIVATE gRPC::grpc++_reflection PkgConfig::HTTPLIB spdlog::spdlog hitpr_warnings)
 
 add_library(hitpr_server_config config.cc)
 target_link_libraries(hitpr_server_config

@@ -3,6 +3,7 @@
 #include <future>
 
 #include "absl/strings/str_cat.h"
+#include "server/metrics.h"
 
 namespace hitpr::server {
 
@@ -130,6 +131,7 @@ void Batcher::Run() {
       ++stats_.histogram[live.size() - 1];
       ema_batch_ms_ = ema_batch_ms_ == 0 ? ms : 0.8 * ema_batch_ms_ + 0.2 * ms;
     }
+    Metrics::Global().ObserveBatch(static_cast<int>(live.size()), ms / 1000);
     for (std::size_t i = 0; i < live.size(); ++i) {
       if (!result.ok()) {
         live[i].callback(result.status());

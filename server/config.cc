@@ -67,10 +67,17 @@ absl::StatusOr<LoadedConfig> LoadServerConfig(
   ServerConfig& c = out.server;
   CoreOptions& core = c.core;
   std::string model = "default";
+  c.metrics_listen = "127.0.0.1:9464";
   std::string model_config = "lite";
   std::vector<Option> options = {
       Str("listen", "host:port to listen on (port 0 picks a free port)", &c.listen),
       Str("data_dir", "directory of the durable store", &core.data_dir),
+      Str("metrics_listen", "host:port of the Prometheus /metrics endpoint (empty = off)", &c.metrics_listen),
+      Str("tls_cert", "PEM server certificate chain (with tls_key: TLS on)", &c.tls_cert),
+      Str("tls_key", "PEM private key of tls_cert", &c.tls_key),
+      Str("tls_client_ca", "PEM CA bundle; set: clients must present a certificate it signed (mTLS)", &c.tls_client_ca),
+      Str("tokens_file", "bearer tokens, one 'NAME SCOPE TOKEN' per line (scopes read < write < admin)", &c.tokens_file),
+      Str("tokens", "bearer tokens inline, 'NAME SCOPE TOKEN' entries separated by ';'", &c.tokens),
       Str("model", "checkpoint path, 'default' (the shipped model) or 'random' (random weights of model_config)", &model),
       Str("model_config", "configuration for model=random: paper, paper-s8, lite, tiny", &model_config,
           {"paper", "paper-s8", "lite", "tiny"}),
@@ -179,7 +186,11 @@ absl::StatusOr<LoadedConfig> LoadServerConfig(
     core.model.checkpoint = model;
     out.model_note = absl::StrCat("checkpoint ", model);
   }
-  for (const Option& o : options) out.effective.emplace_back(o.key, o.get());
+  for (const Option& o : options) {
+    std::string v = o.get();
+    if (o.key == "tokens" && !v.empty()) v = "(set, not shown)";  // secrets are never logged
+    out.effective.emplace_back(o.key, v);
+  }
   return out;
 }
 

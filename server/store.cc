@@ -2,10 +2,12 @@
 
 #include <sqlite3.h>
 
+#include <chrono>
 #include <cstring>
 #include <map>
 
 #include "absl/strings/numbers.h"
+#include "server/metrics.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
 #include "common/status.h"
@@ -197,6 +199,13 @@ absl::Status Store::Exec(const char* sql) {
   return absl::OkStatus();
 }
 
+absl::Status Store::Commit() {
+  const auto t0 = std::chrono::steady_clock::now();
+  absl::Status s = Exec("COMMIT");
+  Metrics::Global().ObserveCommit(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+  return s;
+}
+
 absl::Status Store::CreateMap(const MapRecord& map) {
   std::lock_guard<std::mutex> lock(mu_);
   Stmt s(db_, "INSERT INTO maps(name, settings, created_at) VALUES(?, ?, ?)");
@@ -249,7 +258,7 @@ absl::StatusOr<uint64_t> Store::DeleteMap(const std::string& name) {
     Exec("ROLLBACK").IgnoreError();
     return absl::NotFoundError(absl::StrCat("map '", name, "' does not exist"));
   }
-  HITPR_RETURN_IF_ERROR(Exec("COMMIT"));
+  HITPR_RETURN_IF_ERROR(Commit());
   return n;
 }
 
@@ -337,7 +346,7 @@ absl::StatusOr<std::vector<InsertResult>> Store::InsertPlaces(std::vector<PlaceR
     results[i] = {absl::OkStatus(), p.id, false};
     if (!p.idempotency_key.empty()) group_keys[p.idempotency_key] = {p.id, p.content_hash};
   }
-  if (auto s = Exec("COMMIT"); !s.ok()) {
+  if (auto s = Commit(); !s.ok()) {
     Exec("ROLLBACK").IgnoreError();
     return s;
   }
@@ -410,7 +419,7 @@ absl::StatusOr<std::vector<uint64_t>> Store::DeletePlaces(const std::string& map
       return SqlError(db_, "delete session");
     }
   }
-  HITPR_RETURN_IF_ERROR(Exec("COMMIT"));
+  HITPR_RETURN_IF_ERROR(Commit());
   return deleted;
 }
 

@@ -66,6 +66,7 @@ class Store {
  private:
   explicit Store(sqlite3* db) : db_(db) {}
   absl::Status Exec(const char* sql);
+  absl::Status Commit();  // COMMIT, timed into the store-commit histogram
   sqlite3* db_;
   std::mutex mu_;
 };

@@ -1,6 +1,7 @@
 #include "server/grpc/service.h"
 
 #include <grpcpp/ext/proto_server_reflection_plugin.h>
+#include <httplib.h>
 #include <grpcpp/health_check_service_interface.h>
 #include <spdlog/spdlog.h>
 
@@ -9,7 +10,11 @@
 #include <deque>
 #include <thread>
 
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "common/status.h"
+#include "common/strings.h"
+#include "server/metrics.h"
 
 namespace hitpr::server {
 
@@ -173,29 +178,43 @@ absl::StatusOr<CloudInput> DecodeCloud(const v1::PointCloud& cloud, int64_t max_
 
 template <typename Fn>
 grpc::Status MapService::Handle(const char* rpc, grpc::ServerContext* ctx, Fn fn) {
-  MapCore* core = core_.load();
-  if (draining_.load()) return grpc::Status(grpc::StatusCode::UNAVAILABLE, "server is draining");
-  if (!core) return grpc::Status(grpc::StatusCode::UNAVAILABLE, "server is starting (loading the model and indexes)");
   const auto t0 = Clock::now();
-  absl::Status s;
-  try {
-    s = fn(*core);
-  } catch (const std::exception& e) {
-    s = absl::InternalError(absl::StrCat("unexpected error: ", e.what()));
+  absl::Status s = Admit(rpc, ctx);
+  MapCore* core = core_.load();
+  if (s.ok() && draining_.load()) s = absl::UnavailableError("server is draining");
+  if (s.ok() && !core) s = absl::UnavailableError("server is starting (loading the model and indexes)");
+  if (s.ok()) {
+    try {
+      s = fn(*core);
+    } catch (const std::exception& e) {
+      s = absl::InternalError(absl::StrCat("unexpected error: ", e.what()));
+    }
   }
-  const double ms = std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+  const double seconds = std::chrono::duration<double>(Clock::now() - t0).count();
+  Metrics::Global().ObserveRequest(rpc, absl::StatusCodeToString(s.code()), seconds);
   if (!s.ok()) {
-    spdlog::warn("{} from {} failed: {} {}", rpc, ctx->peer(), absl::StatusCodeToString(s.code()),
-                 std::string(s.message()));
+    spdlog::warn("{} from {} failed in {:.1f} ms: {} {}", rpc, ctx->peer(), 1e3 * seconds,
+                 absl::StatusCodeToString(s.code()), std::string(s.message()));
     if (s.code() == absl::StatusCode::kResourceExhausted) {
       const std::string hint = std::to_string(std::max<int64_t>(1, MapCore::LastRetryAfterMs()));
       ctx->AddTrailingMetadata("retry-after-ms", hint);
       if (std::string(rpc) != "IngestPlaces") ctx->AddInitialMetadata("retry-after-ms", hint);
     }
-  } else if (ms > slow_ms_) {
-    spdlog::info("slow request: {} from {} took {:.1f} ms", rpc, ctx->peer(), ms);
+  } else if (1e3 * seconds > slow_ms_) {
+    spdlog::info("slow request: {} from {} took {:.1f} ms", rpc, ctx->peer(), 1e3 * seconds);
   }
   return ToGrpcStatus(s);
+}
+
+absl::Status MapService::Admit(const char* rpc, const grpc::ServerContext* ctx) const {
+  std::shared_ptr<const TokenTable> tokens = std::atomic_load(&tokens_);
+  if (!tokens || tokens->empty()) return absl::OkStatus();  // authorisation off
+  const auto& md = ctx->client_metadata();
+  auto it = md.find("authorization");
+  const std::string value = it == md.end() ? "" : std::string(it->second.data(), it->second.size());
+  auto who = tokens->Authorize(value, RequiredScope(rpc));
+  if (!who.ok()) return who.status();  // messages never contain the token
+  return absl::OkStatus();
 }
 
 grpc::Status MapService::CreateMap(grpc::ServerContext* ctx, const v1::CreateMapRequest* req,
@@ -454,8 +473,51 @@ absl::StatusOr<std::unique_ptr<HitprServer>> HitprServer::Start(const ServerConf
   s->service_.set_slow_request_ms(config.slow_request_ms);
   grpc::EnableDefaultHealthCheckService(true);
   grpc::reflection::InitProtoReflectionServerBuilderPlugin();
+  // Tokens and TLS material are read (and checked) before anything listens.
+  std::string token_text = config.tokens;
+  if (!config.tokens_file.empty()) {
+    auto text = ReadFileToString(config.tokens_file);
+    if (!text.ok()) return absl::InvalidArgumentError(absl::StrCat("tokens_file: ", text.status().message()));
+    token_text = absl::StrCat(*text, "\n", token_text);
+  }
+  auto tokens = TokenTable::Parse(token_text, config.tokens_file.empty() ? "tokens" : config.tokens_file);
+  if (!tokens.ok()) return tokens.status();
+  s->service_.SetTokens(std::make_shared<const TokenTable>(std::move(*tokens)));
+  std::shared_ptr<grpc::ServerCredentials> creds = grpc::InsecureServerCredentials();
+  if (!config.tls_cert.empty() || !config.tls_key.empty() || !config.tls_client_ca.empty()) {
+    if (config.tls_cert.empty() || config.tls_key.empty()) {
+      return absl::InvalidArgumentError("tls_cert and tls_key: both are needed for TLS");
+    }
+    grpc::SslServerCredentialsOptions ssl;
+    grpc::SslServerCredentialsOptions::PemKeyCertPair pair;
+    auto cert = ReadFileToString(config.tls_cert);
+    if (!cert.ok()) return absl::InvalidArgumentError(absl::StrCat("tls_cert: ", cert.status().message()));
+    auto key = ReadFileToString(config.tls_key);
+    if (!key.ok()) return absl::InvalidArgumentError(absl::StrCat("tls_key: ", key.status().message()));
+    if (cert->find("-----BEGIN CERTIFICATE-----") == std::string::npos) {
+      return absl::InvalidArgumentError(absl::StrCat("tls_cert ", config.tls_cert, ": no PEM certificate in it"));
+    }
+    if (key->find("PRIVATE KEY-----") == std::string::npos) {
+      return absl::InvalidArgumentError(absl::StrCat("tls_key ", config.tls_key, ": no PEM private key in it"));
+    }
+    pair.cert_chain = *cert;
+    pair.private_key = *key;
+    ssl.pem_key_cert_pairs.push_back(pair);
+    if (!config.tls_client_ca.empty()) {
+      auto ca = ReadFileToString(config.tls_client_ca);
+      if (!ca.ok()) return absl::InvalidArgumentError(absl::StrCat("tls_client_ca: ", ca.status().message()));
+      ssl.pem_root_certs = *ca;
+      ssl.client_certificate_request = GRPC_SSL_REQUEST_AND_REQUIRE_CLIENT_CERTIFICATE_AND_VERIFY;
+    }
+    creds = grpc::SslServerCredentials(ssl);
+  }
+  if (s->service_.token_count() > 0) {
+    spdlog::info("authorisation on: {} bearer tokens", s->service_.token_count());
+  } else if (config.listen.rfind("127.0.0.1:", 0) != 0 && config.listen.rfind("localhost:", 0) != 0) {
+    spdlog::warn("no tokens configured: every client that reaches {} may read, write and delete", config.listen);
+  }
   grpc::ServerBuilder builder;
-  builder.AddListeningPort(config.listen, grpc::InsecureServerCredentials(), &s->port_);
+  builder.AddListeningPort(config.listen, creds, &s->port_);
   builder.SetMaxReceiveMessageSize(static_cast<int>(config.max_message_bytes));
   builder.SetMaxSendMessageSize(static_cast<int>(config.max_message_bytes));
   builder.RegisterService(&s->service_);
@@ -466,7 +528,9 @@ absl::StatusOr<std::unique_ptr<HitprServer>> HitprServer::Start(const ServerConf
   }
   auto* health = s->server_->GetHealthCheckService();
   health->SetServingStatus(false);
-  spdlog::info("listening on {} (port {}); loading", config.listen, s->port_);
+  spdlog::info("listening on {} (port {}, {}); loading", config.listen, s->port_,
+               config.tls_cert.empty() ? "plaintext" : (config.tls_client_ca.empty() ? "TLS" : "mutual TLS"));
+  if (!config.metrics_listen.empty()) HITPR_RETURN_IF_ERROR(s->StartMetrics());
   HitprServer* raw = s.get();
   s->loader_ = std::thread([raw] {
     const auto t0 = Clock::now();
@@ -511,10 +575,42 @@ void HitprServer::Shutdown() {
                     std::chrono::milliseconds(static_cast<int64_t>(config_.drain_timeout_s * 1000)));
   server_->Wait();
   service_.SetCore(nullptr);
+  if (metrics_http_) metrics_http_->stop();  // its handler reads the core
+  if (metrics_thread_.joinable()) metrics_thread_.join();
   core_.reset();  // closes the store
   spdlog::info("stopped; store closed");
 }
 
-HitprServer::~HitprServer() { Shutdown(); }
+absl::Status HitprServer::StartMetrics() {
+  const auto colon = config_.metrics_listen.rfind(':');
+  int port = -1;
+  if (colon == std::string::npos || !absl::SimpleAtoi(config_.metrics_listen.substr(colon + 1), &port) || port < 0 ||
+      port > 65535) {
+    return absl::InvalidArgumentError(absl::StrCat("metrics_listen '", config_.metrics_listen, "': expected HOST:PORT"));
+  }
+  const std::string host = config_.metrics_listen.substr(0, colon);
+  metrics_http_ = std::make_unique<httplib::Server>();
+  HitprServer* self = this;
+  metrics_http_->Get("/metrics", [self](const httplib::Request&, httplib::Response& res) {
+    MapCore* core = self->service_.core();
+    std::optional<CoreStats> stats;
+    if (core) stats = core->Stats();
+    res.set_content(Metrics::Global().Render(stats ? &*stats : nullptr), "text/plain; version=0.0.4; charset=utf-8");
+  });
+  metrics_port_ = port == 0 ? metrics_http_->bind_to_any_port(host) : (metrics_http_->bind_to_port(host, port) ? port : -1);
+  if (metrics_port_ <= 0) {
+    metrics_port_ = 0;
+    return absl::UnavailableError(absl::StrCat("metrics_listen: cannot listen on ", config_.metrics_listen));
+  }
+  metrics_thread_ = std::thread([self] { self->metrics_http_->listen_after_bind(); });
+  spdlog::info("metrics on http://{}:{}/metrics", host, metrics_port_);
+  return absl::OkStatus();
+}
+
+HitprServer::~HitprServer() {
+  Shutdown();
+  if (metrics_http_) metrics_http_->stop();
+  if (metrics_thread_.joinable()) metrics_thread_.join();
+}
 
 }  // namespace hitpr::server

@@ -12,7 +12,12 @@
 
 #include "absl/status/statusor.h"
 #include "hitpr/v1/hitpr.grpc.pb.h"
+#include "server/auth.h"
 #include "server/core.h"
+
+namespace httplib {
+class Server;
+}
 
 namespace hitpr::server {
 
@@ -31,6 +36,13 @@ class MapService final : public v1::MapServer::Service {
   void SetCore(MapCore* core) { core_.store(core); }
   void StartDraining() { draining_.store(true); }
   void set_slow_request_ms(double ms) { slow_ms_ = ms; }
+  // Bearer tokens: null or empty = every call is admitted (no authorisation).
+  void SetTokens(std::shared_ptr<const TokenTable> tokens) { std::atomic_store(&tokens_, std::move(tokens)); }
+  std::size_t token_count() const {
+    auto t = std::atomic_load(&tokens_);
+    return t ? t->size() : 0;
+  }
+  MapCore* core() const { return core_.load(); }
 
   grpc::Status CreateMap(grpc::ServerContext*, const v1::CreateMapRequest*, v1::CreateMapResponse*) override;
   grpc::Status ListMaps(grpc::ServerContext*, const v1::ListMapsRequest*, v1::ListMapsResponse*) override;
@@ -51,6 +63,9 @@ class MapService final : public v1::MapServer::Service {
  private:
   template <typename Fn>
   grpc::Status Handle(const char* rpc, grpc::ServerContext* ctx, Fn fn);
+  // UNAUTHENTICATED / PERMISSION_DENIED before anything else runs when tokens are set.
+  absl::Status Admit(const char* rpc, const grpc::ServerContext* ctx) const;
+  std::shared_ptr<const TokenTable> tokens_;
   std::atomic<MapCore*> core_{nullptr};
   std::atomic<bool> draining_{false};
   double slow_ms_;
@@ -58,6 +73,12 @@ class MapService final : public v1::MapServer::Service {
 
 struct ServerConfig {
   std::string listen = "127.0.0.1:50051";
+  // Prometheus text format at http://<metrics_listen>/metrics; empty = off; port 0 = any.
+  std::string metrics_listen;  // hitpr-server defaults to 127.0.0.1:9464
+  // TLS: PEM files; with tls_client_ca every client must present a certificate it signed.
+  std::string tls_cert, tls_key, tls_client_ca;
+  // Bearer tokens (see server/auth.h): a file, and/or entries inline (env HITPR_TOKENS).
+  std::string tokens_file, tokens;
   int64_t max_message_bytes = 16 << 20;
   double slow_request_ms = 1000;
   double drain_timeout_s = 30;
@@ -72,6 +93,7 @@ class HitprServer {
   ~HitprServer();  // Shutdown() if still running
 
   int port() const { return port_; }
+  int metrics_port() const { return metrics_port_; }  // 0 when metrics are off
   // Blocks until the core is loaded (OK) or failed to load.
   absl::Status WaitReady();
   // Health NOT_SERVING, refuse new RPCs, let in-flight ones finish (up to the drain timeout),
@@ -81,6 +103,7 @@ class HitprServer {
 
  private:
   HitprServer() = default;
+  absl::Status StartMetrics();
   ServerConfig config_;
   MapService service_;
   std::unique_ptr<grpc::Server> server_;
@@ -92,6 +115,9 @@ class HitprServer {
   bool loaded_ = false;
   bool shut_down_ = false;
   int port_ = 0;
+  int metrics_port_ = 0;
+  std::unique_ptr<httplib::Server> metrics_http_;
+  std::thread metrics_thread_;
 };
 
 }  // namespace hitpr::server

@@ -1,5 +1,5 @@
-add_executable(hitpr_client_test client_test.cc cli_test.cc)
-target_link_libraries(hitpr_client_test PRIVATE hitpr_client hitpr_server_grpc hitpr_test_support
+add_executable(hitpr_client_test client_test.cc cli_test.cc secure_test.cc)
+target_link_libraries(hitpr_client_test PRIVATE hitpr_client hitpr_server_grpc PkgConfig::HTTPLIB spdlog::spdlog hitpr_test_support
   GTest::gtest_main GTest::gmock hitpr_warnings)
 target_compile_definitions(hitpr_client_test PRIVATE HITPR_CLI_BINARY="$<TARGET_FILE:hitpr>")
 add_dependencies(hitpr_client_test hitpr)

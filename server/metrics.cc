@@ -1,0 +1,130 @@
+#include "server/metrics.h"
+
+#include <cmath>
+
+#include "absl/strings/str_cat.h"
+#include "server/core.h"
+
+namespace hitpr::server {
+
+namespace {
+
+std::vector<double> LatencyBounds() {
+  return {0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10, 30};
+}
+
+std::string Num(double v) {
+  if (std::isinf(v)) return v > 0 ? "+Inf" : "-Inf";
+  return absl::StrCat(v);
+}
+
+void Header(std::string* out, const char* name, const char* type, const char* help) {
+  absl::StrAppend(out, "# HELP ", name, " ", help, "\n# TYPE ", name, " ", type, "\n");
+}
+
+}  // namespace
+
+void Histogram::Observe(double v) {
+  std::size_t i = 0;
+  while (i < bounds_.size() && v > bounds_[i]) ++i;
+  ++counts_[i];
+  sum_ += v;
+  ++count_;
+}
+
+void Histogram::Render(const std::string& name, const std::string& labels, std::string* out) const {
+  uint64_t cum = 0;
+  for (std::size_t i = 0; i <= bounds_.size(); ++i) {
+    cum += counts_[i];
+    const std::string le = i < bounds_.size() ? Num(bounds_[i]) : "+Inf";
+    absl::StrAppend(out, name, "_bucket{", labels, "le=\"", le, "\"} ", cum, "\n");
+  }
+  const std::string l = labels.empty() ? "" : absl::StrCat("{", labels.substr(0, labels.size() - 1), "}");
+  absl::StrAppend(out, name, "_sum", l, " ", Num(sum_), "\n", name, "_count", l, " ", count_, "\n");
+}
+
+Metrics& Metrics::Global() {
+  static Metrics* m = new Metrics();  // never destroyed: threads may record during exit
+  return *m;
+}
+
+Metrics::Metrics()
+    : batch_size_({1, 2, 4, 8, 16, 32, 64, 128}),
+      batch_seconds_(LatencyBounds()),
+      commit_seconds_({0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1}) {}
+
+std::string Metrics::EscapeLabel(const std::string& v) {
+  std::string out;
+  for (char c : v) {
+    if (c == '\\') out += "\\\\";
+    else if (c == '"') out += "\\\"";
+    else if (c == '\n') out += "\\n";
+    else out += c;
+  }
+  return out;
+}
+
+void Metrics::ObserveRequest(const std::string& method, const std::string& code, double seconds) {
+  std::lock_guard<std::mutex> lock(mu_);
+  ++requests_[{method, code}];
+  durations_.try_emplace(method, LatencyBounds()).first->second.Observe(seconds);
+}
+
+void Metrics::ObserveBatch(int size, double seconds) {
+  std::lock_guard<std::mutex> lock(mu_);
+  batch_size_.Observe(size);
+  batch_seconds_.Observe(seconds);
+}
+
+void Metrics::ObserveCommit(double seconds) {
+  std::lock_guard<std::mutex> lock(mu_);
+  commit_seconds_.Observe(seconds);
+}
+
+std::string Metrics::Render(const CoreStats* core) const {
+  std::string out;
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    Header(&out, "hitpr_requests_total", "counter", "gRPC requests by method and status code.");
+    for (const auto& [key, n] : requests_) {
+      absl::StrAppend(&out, "hitpr_requests_total{method=\"", EscapeLabel(key.first), "\",code=\"",
+                      EscapeLabel(key.second), "\"} ", n, "\n");
+    }
+    Header(&out, "hitpr_request_duration_seconds", "histogram", "gRPC request latency by method.");
+    for (const auto& [method, h] : durations_) {
+      h.Render("hitpr_request_duration_seconds", absl::StrCat("method=\"", EscapeLabel(method), "\","), &out);
+    }
+    Header(&out, "hitpr_batch_size", "histogram", "Clouds per model forward pass.");
+    batch_size_.Render("hitpr_batch_size", "", &out);
+    Header(&out, "hitpr_model_batch_duration_seconds", "histogram", "Model compute time per batch.");
+    batch_seconds_.Render("hitpr_model_batch_duration_seconds", "", &out);
+    Header(&out, "hitpr_store_commit_duration_seconds", "histogram", "Durable store COMMIT latency (fsync included).");
+    commit_seconds_.Render("hitpr_store_commit_duration_seconds", "", &out);
+  }
+  if (core) {
+    Header(&out, "hitpr_queue_depth", "gauge", "Requests waiting for the descriptor worker.");
+    absl::StrAppend(&out, "hitpr_queue_depth ", core->batcher.queue_depth, "\n");
+    Header(&out, "hitpr_queue_capacity", "gauge", "Bound of the descriptor queue (requests).");
+    absl::StrAppend(&out, "hitpr_queue_capacity ", core->batcher.queue_capacity, "\n");
+    Header(&out, "hitpr_rejected_total", "counter", "Descriptor requests rejected, by reason.");
+    absl::StrAppend(&out, "hitpr_rejected_total{reason=\"queue_full\"} ", core->batcher.rejected_full, "\n");
+    absl::StrAppend(&out, "hitpr_rejected_total{reason=\"deadline\"} ", core->batcher.rejected_deadline, "\n");
+    Header(&out, "hitpr_descriptors_computed_total", "counter", "Descriptors computed by the model.");
+    absl::StrAppend(&out, "hitpr_descriptors_computed_total ", core->batcher.computed, "\n");
+    Header(&out, "hitpr_index_places", "gauge", "Places in each map's index.");
+    for (const auto& [name, sz] : core->maps) {
+      absl::StrAppend(&out, "hitpr_index_places{map=\"", EscapeLabel(name), "\",index=\"", EscapeLabel(sz.second),
+                      "\"} ", sz.first, "\n");
+    }
+    Header(&out, "hitpr_model_info", "gauge", "The loaded model (always 1).");
+    absl::StrAppend(&out, "hitpr_model_info{version=\"", EscapeLabel(core->model_version), "\",device=\"",
+                    EscapeLabel(core->device), "\"} 1\n");
+    Header(&out, "hitpr_uptime_seconds", "gauge", "Seconds since the core was loaded.");
+    absl::StrAppend(&out, "hitpr_uptime_seconds ", Num(core->uptime_s), "\n");
+  }
+  Header(&out, "hitpr_up", "gauge", "1 once the model and indexes are loaded, else 0.");
+  absl::StrAppend(&out, "hitpr_up ", core ? 1 : 0, "\n");
+  return out;
+}
+
+}  // namespace hitpr::server

@@ -1,0 +1,64 @@
+#pragma once
+
+// Process-wide Prometheus metrics (torch-free, gRPC-free): counters and histograms recorded
+// where things happen (service, batcher, store), gauges read from the core at scrape time,
+// rendered in the Prometheus text exposition format (version 0.0.4).
+//
+//   hitpr_requests_total{method,code}             counter
+//   hitpr_request_duration_seconds{method}        histogram
+//   hitpr_batch_size                              histogram (clouds per forward pass)
+//   hitpr_model_batch_duration_seconds            histogram (model time per batch)
+//   hitpr_store_commit_duration_seconds           histogram (SQLite COMMIT incl. fsync)
+//   hitpr_queue_depth, hitpr_queue_capacity       gauges (descriptor queue, requests)
+//   hitpr_rejected_total{reason}                  counter (queue_full, deadline)
+//   hitpr_descriptors_computed_total              counter
+//   hitpr_index_places{map,index}                 gauge
+//   hitpr_model_info{version,device}              gauge (1)
+//   hitpr_uptime_seconds                          gauge
+
+#include <map>
+#include <mutex>
+#include <string>
+#include <vector>
+
+namespace hitpr::server {
+
+struct CoreStats;
+
+class Histogram {
+ public:
+  explicit Histogram(std::vector<double> bounds) : bounds_(std::move(bounds)), counts_(bounds_.size() + 1, 0) {}
+  void Observe(double v);
+  // Lines "<name>_bucket{<labels>le=...} n", _sum, _count. `labels`: "" or `a="b",`.
+  void Render(const std::string& name, const std::string& labels, std::string* out) const;
+
+ private:
+  std::vector<double> bounds_;
+  std::vector<uint64_t> counts_;  // per bucket (not cumulative); last = +Inf
+  double sum_ = 0;
+  uint64_t count_ = 0;
+};
+
+class Metrics {
+ public:
+  static Metrics& Global();
+
+  void ObserveRequest(const std::string& method, const std::string& code, double seconds);
+  void ObserveBatch(int size, double seconds);
+  void ObserveCommit(double seconds);
+
+  // The whole exposition; `core` (may be null while starting) supplies the gauges.
+  std::string Render(const CoreStats* core) const;
+
+  // Escapes a label value (backslash, quote, newline) for the text format.
+  static std::string EscapeLabel(const std::string& v);
+
+ private:
+  Metrics();
+  mutable std::mutex mu_;
+  std::map<std::pair<std::string, std::string>, uint64_t> requests_;  // (method, code)
+  std::map<std::string, Histogram> durations_;                        // method
+  Histogram batch_size_, batch_seconds_, commit_seconds_;
+};
+
+}  // namespace hitpr::server

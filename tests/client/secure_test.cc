@@ -1,0 +1,200 @@
+// Production security and metrics end to end: a real server with mutual TLS and bearer
+// tokens, reached through MapClient; then a scrape of its Prometheus endpoint.
+
+#include <httplib.h>
+#include <spdlog/sinks/ostream_sink.h>
+#include <spdlog/spdlog.h>
+
+#include <cstdlib>
+#include <regex>
+#include <sstream>
+
+#include <gtest/gtest.h>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_split.h"
+#include "client/map_client.h"
+#include "server/auth.h"
+#include "server/grpc/service.h"
+#include "tests/test_support.h"
+
+namespace hitpr {
+namespace {
+
+constexpr char kAdmin[] = "adm1n-t0ken-0123456789abcdef";
+constexpr char kWriter[] = "wr1ter-t0ken-0123456789abcdef";
+constexpr char kReader[] = "re4der-t0ken-0123456789abcdef";
+
+// A CA, a server certificate for localhost/127.0.0.1 and a client certificate, by openssl.
+bool MakeCertificates(const std::string& d) {
+  const std::string cmd = absl::StrCat(
+      "cd ", d, " && (",
+      "openssl req -x509 -newkey rsa:2048 -nodes -days 2 -subj /CN=hitpr-test-ca -keyout ca.key -out ca.crt && ",
+      "openssl req -newkey rsa:2048 -nodes -subj /CN=localhost -keyout server.key -out server.csr && ",
+      "printf 'subjectAltName=DNS:localhost,IP:127.0.0.1' > san.ext && ",
+      "openssl x509 -req -in server.csr -CA ca.crt -CAkey ca.key -CAcreateserial -days 2 -extfile san.ext -out server.crt && ",
+      "openssl req -newkey rsa:2048 -nodes -subj /CN=robot -keyout client.key -out client.csr && ",
+      "openssl x509 -req -in client.csr -CA ca.crt -CAkey ca.key -CAcreateserial -days 2 -out client.crt",
+      ") > openssl.log 2>&1");
+  return std::system(cmd.c_str()) == 0;
+}
+
+v1::PlaceInput SomePlace(uint32_t seed) {
+  v1::PlaceInput p;
+  auto* c = p.mutable_cloud();
+  c->set_layout(v1::PointCloud::XYZ);
+  c->set_num_points(256);
+  std::string data(256 * 12, '\0');
+  float* f = reinterpret_cast<float*>(data.data());
+  for (int i = 0; i < 256 * 3; ++i) f[i] = static_cast<float>(((i * 7919 + seed * 104729) % 2000) / 1000.0 - 1.0);
+  c->set_data(data);
+  return p;
+}
+
+TEST(SecureServerTest, MutualTlsTokensScopesAndMetrics) {
+  const std::string dir = hitpr::testing::TempDir("secure");
+  if (std::system("openssl version > /dev/null 2>&1") != 0) GTEST_SKIP() << "no openssl binary";
+  ASSERT_TRUE(MakeCertificates(dir)) << "openssl failed; see " << dir << "/openssl.log";
+  // Every log line of this test, to check that no token ever reaches the log.
+  std::ostringstream log;
+  auto sink = std::make_shared<spdlog::sinks::ostream_sink_mt>(log);
+  auto previous = spdlog::default_logger();
+  spdlog::set_default_logger(std::make_shared<spdlog::logger>("capture", sink));
+
+  server::ServerConfig c;
+  c.listen = "127.0.0.1:0";
+  c.metrics_listen = "127.0.0.1:0";
+  c.core.data_dir = dir + "/data";
+  c.core.model.config = "tiny";
+  c.core.model.device = "cpu";
+  c.core.model.threads = 1;
+  c.tls_cert = dir + "/server.crt";
+  c.tls_key = dir + "/server.key";
+  c.tls_client_ca = dir + "/ca.crt";
+  c.tokens = absl::StrCat("ops admin ", kAdmin, "; mapper write ", kWriter, "; robot read ", kReader);
+  auto srv = server::HitprServer::Start(c);
+  ASSERT_TRUE(srv.ok()) << srv.status();
+  ASSERT_TRUE((*srv)->WaitReady().ok());
+  const std::string target = absl::StrCat("127.0.0.1:", (*srv)->port());
+
+  auto connect = [&](const std::string& token, bool client_cert = true, bool tls = true) {
+    client::MapClientOptions o;
+    o.target = target;
+    o.deadline_ms = 5000;
+    o.max_attempts = 1;
+    o.tls = tls;
+    if (tls) {
+      o.tls_ca = dir + "/ca.crt";
+      if (client_cert) {
+        o.tls_cert = dir + "/client.crt";
+        o.tls_key = dir + "/client.key";
+      }
+    }
+    o.token = token;
+    auto cl = client::MapClient::Create(o);
+    EXPECT_TRUE(cl.ok()) << cl.status();
+    return std::move(*cl);
+  };
+  auto admin = connect(kAdmin), writer = connect(kWriter), reader = connect(kReader);
+  // admin: maps; write: places; read: queries. Scopes are ordered read < write < admin.
+  ASSERT_TRUE(admin->CreateMap("m").ok());
+  EXPECT_EQ(writer->CreateMap("n").status().code(), absl::StatusCode::kPermissionDenied);
+  ASSERT_TRUE(writer->AddPlace("m", SomePlace(1)).ok());
+  auto denied = reader->AddPlace("m", SomePlace(2));
+  EXPECT_EQ(denied.status().code(), absl::StatusCode::kPermissionDenied);
+  EXPECT_NE(std::string(denied.status().message()).find("needs write"), std::string::npos) << denied.status();
+  auto maps = reader->ListMaps();
+  ASSERT_TRUE(maps.ok()) << maps.status();
+  ASSERT_EQ(maps->maps_size(), 1);
+  EXPECT_EQ(maps->maps(0).num_places(), 1u);
+  EXPECT_TRUE(admin->AddPlace("m", SomePlace(3)).ok());  // admin may write
+  // Missing or wrong tokens: UNAUTHENTICATED, whatever the call.
+  EXPECT_EQ(connect("")->ListMaps().status().code(), absl::StatusCode::kUnauthenticated);
+  EXPECT_EQ(connect("not-a-token-0123456789")->ListMaps().status().code(), absl::StatusCode::kUnauthenticated);
+  EXPECT_EQ(connect(std::string(kReader) + "x")->ListMaps().status().code(), absl::StatusCode::kUnauthenticated);
+  // Health stays open for probes (no token), over the same mutual TLS.
+  EXPECT_TRUE(connect("")->Health().ok());
+  // Without a client certificate or without TLS there is no connection at all.
+  EXPECT_EQ(connect(kAdmin, /*client_cert=*/false)->ListMaps().status().code(), absl::StatusCode::kUnavailable);
+  EXPECT_EQ(connect(kAdmin, false, /*tls=*/false)->ListMaps().status().code(), absl::StatusCode::kUnavailable);
+
+  // The Prometheus endpoint.
+  httplib::Client http("127.0.0.1", (*srv)->metrics_port());
+  auto res = http.Get("/metrics");
+  ASSERT_TRUE(res) << "metrics endpoint unreachable";
+  ASSERT_EQ(res->status, 200);
+  EXPECT_NE(res->get_header_value("Content-Type").find("text/plain"), std::string::npos);
+  const std::string& text = res->body;
+  for (const char* want : {"hitpr_requests_total{method=\"CreateMap\",code=\"OK\"} 1\n",
+                           "hitpr_requests_total{method=\"CreateMap\",code=\"PERMISSION_DENIED\"} 1\n",
+                           "hitpr_requests_total{method=\"ListMaps\",code=\"UNAUTHENTICATED\"} 3\n",
+                           "hitpr_requests_total{method=\"AddPlace\",code=\"OK\"} 2\n",
+                           "hitpr_index_places{map=\"m\",index=\"flat\"} 2\n", "hitpr_up 1\n",
+                           "# TYPE hitpr_request_duration_seconds histogram\n",
+                           "hitpr_request_duration_seconds_count{method=\"AddPlace\"} 3\n"}) {
+    EXPECT_NE(text.find(want), std::string::npos) << "missing: " << want << "in\n" << text;
+  }
+  // Every sample line is well formed; buckets are cumulative and end in _count.
+  const std::regex sample(R"(^[a-zA-Z_:][a-zA-Z0-9_:]*(\{([a-zA-Z_][a-zA-Z0-9_]*="[^"]*",?)*\})? [-+0-9.eInf]+$)");
+  std::map<std::string, double> last_bucket;
+  for (absl::string_view line : absl::StrSplit(text, '\n', absl::SkipEmpty())) {
+    if (line[0] == '#') continue;
+    EXPECT_TRUE(std::regex_match(std::string(line), sample)) << "malformed: " << line;
+  }
+  for (const char* hist : {"hitpr_batch_size", "hitpr_model_batch_duration_seconds", "hitpr_store_commit_duration_seconds"}) {
+    double prev = -1, inf = -1, count = -2;
+    for (absl::string_view line : absl::StrSplit(text, '\n', absl::SkipEmpty())) {
+      const std::string l(line);
+      if (l.rfind(absl::StrCat(hist, "_bucket{"), 0) == 0) {
+        const double v = std::stod(l.substr(l.rfind(' ') + 1));
+        EXPECT_GE(v, prev) << l;
+        prev = v;
+        if (l.find("le=\"+Inf\"") != std::string::npos) inf = v;
+      } else if (l.rfind(absl::StrCat(hist, "_count "), 0) == 0) {
+        count = std::stod(l.substr(l.rfind(' ') + 1));
+      }
+    }
+    EXPECT_EQ(inf, count) << hist;
+    EXPECT_GE(count, 1) << hist;
+  }
+  (*srv)->Shutdown();
+  spdlog::set_default_logger(previous);
+  const std::string logged = log.str();
+  EXPECT_NE(logged.find("PERMISSION_DENIED"), std::string::npos) << "failed requests are logged";
+  for (const char* t : {kAdmin, kWriter, kReader}) EXPECT_EQ(logged.find(t), std::string::npos) << "a token was logged";
+}
+
+TEST(TokenTableTest, ParseAuthorizeAndErrors) {
+  auto t = server::TokenTable::Parse("# fleet\nops admin aaaaaaaaaaaaaaaa1\nrobot read bbbbbbbbbbbbbbbb2  # r\n",
+                                     "tokens.txt");
+  ASSERT_TRUE(t.ok()) << t.status();
+  EXPECT_EQ(t->size(), 2u);
+  EXPECT_EQ(*t->Authorize("Bearer aaaaaaaaaaaaaaaa1", server::Scope::kAdmin), "ops");
+  EXPECT_EQ(*t->Authorize("Bearer bbbbbbbbbbbbbbbb2", server::Scope::kRead), "robot");
+  EXPECT_EQ(t->Authorize("Bearer bbbbbbbbbbbbbbbb2", server::Scope::kWrite).status().code(),
+            absl::StatusCode::kPermissionDenied);
+  EXPECT_EQ(t->Authorize("", server::Scope::kRead).status().code(), absl::StatusCode::kUnauthenticated);
+  EXPECT_EQ(t->Authorize("Basic aaaaaaaaaaaaaaaa1", server::Scope::kRead).status().code(),
+            absl::StatusCode::kUnauthenticated);
+  EXPECT_EQ(t->Authorize("Bearer aaaaaaaaaaaaaaaa", server::Scope::kRead).status().code(),
+            absl::StatusCode::kUnauthenticated);  // a prefix of a token is no token
+  EXPECT_EQ(server::RequiredScope("QueryPlace"), server::Scope::kRead);
+  EXPECT_EQ(server::RequiredScope("IngestPlaces"), server::Scope::kWrite);
+  EXPECT_EQ(server::RequiredScope("DeleteMap"), server::Scope::kAdmin);
+  EXPECT_TRUE(server::ConstantTimeEquals("abc", "abc"));
+  EXPECT_FALSE(server::ConstantTimeEquals("abc", "abd"));
+  EXPECT_FALSE(server::ConstantTimeEquals("abc", "abcd"));
+  EXPECT_FALSE(server::ConstantTimeEquals("", "a"));
+  // Errors name the input and the entry, never the token.
+  auto bad = server::TokenTable::Parse("ops superuser cccccccccccccccc3", "tokens.txt");
+  EXPECT_NE(std::string(bad.status().message()).find("tokens.txt: entry 1: scope 'superuser'"), std::string::npos)
+      << bad.status();
+  auto shortt = server::TokenTable::Parse("ops read short", "env HITPR_TOKENS");
+  EXPECT_NE(std::string(shortt.status().message()).find("at least 16"), std::string::npos);
+  EXPECT_EQ(std::string(shortt.status().message()).find("short"), std::string::npos);
+  EXPECT_FALSE(server::TokenTable::Parse("a read dddddddddddddddd4\na read eeeeeeeeeeeeeeee5", "t").ok());
+  EXPECT_FALSE(server::TokenTable::Parse("a read dddddddd dddddddd4", "t").ok());
+}
+
+}  // namespace
+}  // namespace hitpr
