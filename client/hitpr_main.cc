@@ -478,13 +478,21 @@ int main(int argc, char** argv) {
   app.add_option("--server", options.target, "HOST:PORT of hitpr-server [env HITPR_SERVER]")->capture_default_str();
   app.add_option("--deadline-ms", options.deadline_ms, "per-call deadline, retries included")->capture_default_str();
   app.add_flag("--tls", options.tls, "connect with TLS (system roots unless --tls-ca)");
-  app.add_option("--tls-ca", options.tls_ca, "PEM CA bundle that signed the server certificate (implies --tls)");
-  app.add_option("--tls-cert", options.tls_cert, "PEM client certificate (mutual TLS)");
-  app.add_option("--tls-key", options.tls_key, "PEM key of --tls-cert");
-  app.add_option("--tls-server-name", options.tls_server_name, "name to verify in the server certificate");
+  app.add_option("--tls-ca", options.tls_ca, "PEM CA bundle that signed the server certificate (implies --tls) [env HITPR_TLS_CA]");
+  app.add_option("--tls-cert", options.tls_cert, "PEM client certificate (mutual TLS) [env HITPR_CLIENT_TLS_CERT]");
+  app.add_option("--tls-key", options.tls_key, "PEM key of --tls-cert [env HITPR_CLIENT_TLS_KEY]");
+  app.add_option("--tls-server-name", options.tls_server_name, "name to verify in the server certificate [env HITPR_TLS_SERVER_NAME]");
   std::string token_file;
   app.add_option("--token-file", token_file, "file holding the bearer token [env HITPR_TOKEN: the token]");
   if (const char* t = std::getenv("HITPR_TOKEN"); t && *t) options.token = t;
+  // For container health checks and jobs: TLS settings from the environment too.
+  for (auto [name, field] : std::initializer_list<std::pair<const char*, std::string*>>{
+           {"HITPR_TLS_CA", &options.tls_ca},
+           {"HITPR_CLIENT_TLS_CERT", &options.tls_cert},
+           {"HITPR_CLIENT_TLS_KEY", &options.tls_key},
+           {"HITPR_TLS_SERVER_NAME", &options.tls_server_name}}) {
+    if (const char* v = std::getenv(name); v && *v) *field = v;
+  }
 
   std::string map, session, format = "files", path, kitti_bev;
   int k = 5, limit = 0, concurrency = 4, queries = 20;

@@ -6,6 +6,15 @@ set -euo pipefail
 SUDO=""
 if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
 
+# --runtime: only what the built binaries load (the container's runtime stage); the build
+# and test packages otherwise. tests/deploy/check_deploy.py checks RUNTIME_PACKAGES against
+# the shared libraries the binaries really need.
+RUNTIME_PACKAGES=(
+  libtorch1.13 libgrpc++1.51 libgrpc29 libprotobuf32 libabsl20220623
+  libspdlog1.10 libfmt9 libyaml-cpp0.7 libsqlite3-0 libpng16-16 libcpp-httplib0.11 libssl3
+  libopenblas0-pthread libgomp1 libstdc++6
+)
+
 PACKAGES=(
   build-essential cmake ninja-build ccache pkg-config git
   libgrpc++-dev protobuf-compiler-grpc libprotobuf-dev protobuf-compiler
@@ -21,6 +30,16 @@ PACKAGES=(
   clang libclang-rt-14-dev
 )
 
+if [ "${1:-}" = "--runtime" ]; then
+  PACKAGES=("${RUNTIME_PACKAGES[@]}")
+elif [ "${1:-}" = "--list-runtime" ]; then
+  echo "${RUNTIME_PACKAGES[@]}"
+  exit 0
+elif [ -n "${1:-}" ]; then
+  echo "usage: install-deps.sh [--runtime | --list-runtime]" >&2
+  exit 2
+fi
+
 missing=()
 for p in "${PACKAGES[@]}"; do
   if ! dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed"; then
@@ -34,13 +53,14 @@ if [ "${#missing[@]}" -gt 0 ]; then
   # A fresh machine has no package lists yet; refresh them once.
   $SUDO apt-get update -q
   $SUDO apt-get install -y -q --no-install-recommends "${missing[@]}"
+  if [ "${1:-}" = "--runtime" ]; then $SUDO rm -rf /var/lib/apt/lists/*; fi
 else
   echo "install-deps: all ${#PACKAGES[@]} packages already installed"
 fi
 
 # Debian's libtorch and faiss link libblas.so.3 / liblapack.so.3 through the alternatives
 # system. The reference BLAS is ~30x slower than OpenBLAS for the same LibTorch matmul.
-arch_triplet="$(dpkg-architecture -qDEB_HOST_MULTIARCH 2>/dev/null || gcc -dumpmachine)"
+arch_triplet="$(dpkg-architecture -qDEB_HOST_MULTIARCH 2>/dev/null || gcc -dumpmachine 2>/dev/null || echo "$(uname -m)-linux-gnu")"
 openblas_dir="/usr/lib/${arch_triplet}/openblas-pthread"
 for lib in libblas.so.3 liblapack.so.3; do
   target="${openblas_dir}/${lib}"

@@ -22,3 +22,4 @@ target_link_libraries(hitpr_server_config
 
 add_executable(hitpr-server hitpr_server_main.cc)
 target_link_libraries(hitpr-server PRIVATE hitpr_server_config spdlog::spdlog hitpr_warnings)
+install(TARGETS hitpr-server RUNTIME DESTINATION bin)

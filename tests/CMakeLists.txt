@@ -19,3 +19,9 @@ if(NOT HITPR_MODEL_ONLY)
     set_tests_properties(python_example_client PROPERTIES TIMEOUT 120)
   endif()
 endif()
+
+if(NOT HITPR_MODEL_ONLY)
+  add_test(NAME deploy_manifests
+    COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/deploy/check_deploy.py ${PROJECT_SOURCE_DIR} ${CMAKE_BINARY_DIR})
+  set_tests_properties(deploy_manifests PROPERTIES TIMEOUT 120)
+endif()
