@@ -86,9 +86,8 @@ absl::StatusOr<BevImage> RasterizeBev(const PointCloud& scan, const BevRasterOpt
     voxels.reserve(kept.size() / 4 + 16);
     for (std::size_t i : kept) {
       const float* p = scan.point(i);
-      VoxelKey key{static_cast<int64_t>(std::floor((p[0] - origin[0]) / cell)),
-                   static_cast<int64_t>(std::floor((p[1] - origin[1]) / cell)),
-                   static_cast<int64_t>(std::floor((p[2] - origin[2]) / cell))};
+      VoxelKey key{FloorIndex(p[0] - origin[0], cell), FloorIndex(p[1] - origin[1], cell),
+                   FloorIndex(p[2] - origin[2], cell)};
       Acc& acc = voxels[key];
       for (int a = 0; a < 3; ++a) acc.sum[a] += p[a];
       ++acc.n;
@@ -110,8 +109,8 @@ absl::StatusOr<BevImage> RasterizeBev(const PointCloud& scan, const BevRasterOpt
   image.rows = image.cols = n;
   image.counts.assign(static_cast<std::size_t>(n) * n, 0);
   for (const auto& p : voxel_points) {
-    const int row = half - static_cast<int>(std::floor(p[0] / cell));
-    const int col = half - static_cast<int>(std::floor(p[1] / cell));
+    const int64_t row = half - FloorIndex(p[0], cell);
+    const int64_t col = half - FloorIndex(p[1], cell);
     if (row < 0 || row >= n || col < 0 || col >= n) continue;
     uint8_t& c = image.counts[static_cast<std::size_t>(row) * n + col];
     if (c < grid.max_count) ++c;

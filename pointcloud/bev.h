@@ -1,5 +1,8 @@
 #pragma once
 
+#include <cmath>
+#include <cstdint>
+
 // Bird's-eye-view (BEV) occupancy: the 2.5-D voxel-column representation of the kitti-bev
 // frames (BEVPlace's generator): a square grid of `cell` metre columns around the sensor,
 // each holding the number of occupied `cell`-sized voxels in that column, capped at `max_count`.
@@ -19,6 +22,17 @@
 #include "common/point_cloud.h"
 
 namespace hitpr::pointcloud {
+
+// floor(v / cell) as an integer index, clamped to +-2^40 (and NaN to the lower bound) so that
+// hostile coordinates such as 1e30 cannot overflow the float-to-integer conversion (which is
+// undefined behaviour; found by fuzz/fuzz_preprocess).
+inline int64_t FloorIndex(double v, double cell) {
+  constexpr double kMax = 1099511627776.0;  // 2^40
+  const double q = std::floor(v / cell);
+  if (!(q > -kMax)) return -static_cast<int64_t>(kMax);
+  if (q > kMax) return static_cast<int64_t>(kMax);
+  return static_cast<int64_t>(q);
+}
 
 struct BevGridOptions {
   float range = 30.f;     // metres either side of the sensor

@@ -194,9 +194,7 @@ PointCloud VoxelDownsample(const PointCloud& cloud, float voxel) {
   std::map<std::tuple<int64_t, int64_t, int64_t>, Acc> voxels;
   for (std::size_t i = 0; i < cloud.size(); ++i) {
     const float* p = cloud.point(i);
-    auto key = std::make_tuple(static_cast<int64_t>(std::floor(p[0] / voxel)),
-                               static_cast<int64_t>(std::floor(p[1] / voxel)),
-                               static_cast<int64_t>(std::floor(p[2] / voxel)));
+    auto key = std::make_tuple(FloorIndex(p[0], voxel), FloorIndex(p[1], voxel), FloorIndex(p[2], voxel));
     Acc& acc = voxels[key];
     for (int a = 0; a < 3; ++a) acc.sum[a] += p[a];
     if (cloud.has_intensity()) acc.sum[3] += cloud.intensity()[i];

@@ -25,35 +25,12 @@
 
 namespace hitpr::server {
 
-struct Limits {
-  int64_t max_points = 2'000'000;   // per cloud (a 130 k-point HDL-64 scan fits easily)
-  int max_k = 100;
-  int max_attributes = 64;
-  int max_attribute_bytes = 4096;   // per key + value
-  int max_name_bytes = 256;         // session, idempotency key
-};
-
 struct CoreOptions {
   std::string data_dir = "./hitpr-data";
   model::DescriptorExtractorOptions model;
   BatcherOptions batcher;
   Limits limits;
   MapSettings default_map_settings;
-};
-
-struct CloudInput {
-  PointCloud cloud;
-  bool raw = true;  // raw metric scan (preprocessed with the map's pipeline) or model input
-};
-
-struct PlaceInput {
-  std::optional<CloudInput> cloud;
-  std::vector<float> descriptor;  // used when `cloud` is absent
-  std::string session;
-  double timestamp = 0;
-  std::optional<PoseData> pose;
-  Attributes attributes;
-  std::string idempotency_key;
 };
 
 struct AddResult {

@@ -9,6 +9,8 @@
 #include <utility>
 #include <vector>
 
+#include "common/point_cloud.h"
+
 namespace hitpr::server {
 
 struct MapSettings {
@@ -57,6 +59,30 @@ struct Match {
   PlaceRecord place;  // without descriptor
   float distance = 0;  // squared L2 of unit descriptors
   float score = 0;     // cosine similarity
+};
+
+// Request limits and request inputs (what the gRPC layer decodes into).
+struct Limits {
+  int64_t max_points = 2'000'000;   // per cloud (a 130 k-point HDL-64 scan fits easily)
+  int max_k = 100;
+  int max_attributes = 64;
+  int max_attribute_bytes = 4096;   // per key + value
+  int max_name_bytes = 256;         // session, idempotency key
+};
+
+struct CloudInput {
+  PointCloud cloud;
+  bool raw = true;  // raw metric scan (preprocessed with the map's pipeline) or model input
+};
+
+struct PlaceInput {
+  std::optional<CloudInput> cloud;
+  std::vector<float> descriptor;  // used when `cloud` is absent
+  std::string session;
+  double timestamp = 0;
+  std::optional<PoseData> pose;
+  Attributes attributes;
+  std::string idempotency_key;
 };
 
 }  // namespace hitpr::server

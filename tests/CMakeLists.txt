@@ -25,3 +25,11 @@ if(NOT HITPR_MODEL_ONLY)
     COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/deploy/check_deploy.py ${PROJECT_SOURCE_DIR} ${CMAKE_BINARY_DIR})
   set_tests_properties(deploy_manifests PROPERTIES TIMEOUT 120)
 endif()
+
+# libFuzzer smoke run: every target 15 s (scripts/fuzz.sh SECONDS for longer runs). Needs clang.
+find_program(CLANGXX clang++)
+if(CLANGXX AND NOT HITPR_MODEL_ONLY)
+  add_test(NAME fuzz_smoke COMMAND bash ${PROJECT_SOURCE_DIR}/scripts/fuzz.sh 15)
+  set_tests_properties(fuzz_smoke PROPERTIES TIMEOUT 900
+    ENVIRONMENT "HITPR_FUZZ_BUILD_DIR=${CMAKE_BINARY_DIR}/fuzz")
+endif()

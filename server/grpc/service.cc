@@ -14,6 +14,7 @@
 #include "absl/strings/str_cat.h"
 #include "common/status.h"
 #include "common/strings.h"
+#include "server/grpc/decode.h"
 #include "server/metrics.h"
 
 namespace hitpr::server {
@@ -90,33 +91,6 @@ void ToProto(const MapInfo& m, const MapCore& core, v1::MapInfo* out) {
   out->set_model_points(core.model_points());
 }
 
-absl::StatusOr<PlaceInput> FromProto(const v1::PlaceInput& in, const Limits& limits) {
-  PlaceInput p;
-  if (in.has_cloud()) {
-    auto cloud = DecodeCloud(in.cloud(), limits.max_points, "place.cloud");
-    if (!cloud.ok()) return cloud.status();
-    p.cloud = std::move(*cloud);
-  } else {
-    p.descriptor.assign(in.descriptor_values().begin(), in.descriptor_values().end());
-  }
-  p.session = in.session();
-  p.timestamp = in.timestamp();
-  if (in.has_pose()) {
-    PoseData pose;
-    pose.position = {in.pose().position().x(), in.pose().position().y(), in.pose().position().z()};
-    pose.orientation = {in.pose().orientation().w(), in.pose().orientation().x(),
-                        in.pose().orientation().y(), in.pose().orientation().z()};
-    p.pose = pose;
-  }
-  if (in.attributes_size() > limits.max_attributes) {
-    return absl::InvalidArgumentError(absl::StrCat("place.attributes: ", in.attributes_size(),
-                                                   " entries; at most ", limits.max_attributes));
-  }
-  for (const auto& [k, v] : in.attributes()) p.attributes.emplace_back(k, v);
-  p.idempotency_key = in.idempotency_key();
-  return p;
-}
-
 void MatchesToProto(const std::vector<Match>& matches, v1::QueryPlaceResponse* out) {
   for (const Match& m : matches) {
     auto* pm = out->add_matches();
@@ -131,49 +105,6 @@ void MatchesToProto(const std::vector<Match>& matches, v1::QueryPlaceResponse* o
 grpc::Status ToGrpcStatus(const absl::Status& s) {
   if (s.ok()) return grpc::Status::OK;
   return grpc::Status(Code(s.code()), std::string(s.message()));
-}
-
-absl::StatusOr<CloudInput> DecodeCloud(const v1::PointCloud& cloud, int64_t max_points,
-                                       const char* field) {
-  int stride = 0;
-  switch (cloud.layout()) {
-    case v1::PointCloud::XYZ: stride = 12; break;
-    case v1::PointCloud::XYZI: stride = 16; break;
-    default:
-      return absl::InvalidArgumentError(absl::StrCat(
-          field, ".layout: ", static_cast<int>(cloud.layout()), "; expected XYZ (1) or XYZI (2)"));
-  }
-  const std::string& data = cloud.data();
-  if (data.size() % stride != 0) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        field, ".data: ", data.size(), " bytes is not a multiple of ", stride, " (",
-        stride == 12 ? "XYZ" : "XYZI", " float32 per point)"));
-  }
-  const uint64_t n = data.size() / stride;
-  if (n != cloud.num_points()) {
-    return absl::InvalidArgumentError(absl::StrCat(field, ".num_points = ", cloud.num_points(),
-                                                   " but data holds ", n, " points"));
-  }
-  if (n == 0) return absl::InvalidArgumentError(absl::StrCat(field, ": no points"));
-  if (static_cast<int64_t>(n) > max_points) {
-    return absl::InvalidArgumentError(absl::StrCat(field, ": ", n, " points; at most ", max_points,
-                                                   " are accepted"));
-  }
-  std::vector<float> xyz(n * 3), intensity;
-  if (stride == 16) intensity.resize(n);
-  for (uint64_t i = 0; i < n; ++i) {
-    float v[4];
-    std::memcpy(v, data.data() + i * stride, stride);  // little-endian hosts only (x86, arm)
-    xyz[3 * i] = v[0];
-    xyz[3 * i + 1] = v[1];
-    xyz[3 * i + 2] = v[2];
-    if (stride == 16) intensity[i] = v[3];
-  }
-  CloudInput in;
-  in.cloud = PointCloud(std::move(xyz), std::move(intensity));
-  in.raw = cloud.raw();
-  if (auto s = in.cloud.Validate(field); !s.ok()) return s;
-  return in;
 }
 
 template <typename Fn>
@@ -249,7 +180,7 @@ grpc::Status MapService::AddPlace(grpc::ServerContext* ctx, const v1::AddPlaceRe
                                   v1::AddPlaceResponse* resp) {
   return Handle("AddPlace", ctx, [&](MapCore& core) -> absl::Status {
     if (!req->has_place()) return absl::InvalidArgumentError("place: missing");
-    auto place = FromProto(req->place(), core.limits());
+    auto place = PlaceFromProto(req->place(), core.limits());
     if (!place.ok()) return place.status();
     std::vector<PlaceInput> one;
     one.push_back(std::move(*place));
@@ -326,7 +257,7 @@ grpc::Status MapService::IngestPlaces(
           acks[i].set_error("map: empty; the first message of a stream must name the map");
           continue;
         }
-        auto p = FromProto(group[i].place(), core.limits());
+        auto p = PlaceFromProto(group[i].place(), core.limits());
         if (!p.ok()) {
           acks[i].set_code(static_cast<int>(p.status().code()));
           acks[i].set_error(std::string(p.status().message()));

@@ -14,6 +14,7 @@
 #include "hitpr/v1/hitpr.grpc.pb.h"
 #include "server/auth.h"
 #include "server/core.h"
+#include "server/grpc/decode.h"
 
 namespace httplib {
 class Server;
@@ -24,10 +25,6 @@ namespace hitpr::server {
 // The single place where absl codes become gRPC codes (same numbering, by definition).
 grpc::Status ToGrpcStatus(const absl::Status& s);
 
-// Decodes a wire cloud, checking the byte length against layout and num_points before
-// copying. `max_points` bounds the allocation.
-absl::StatusOr<CloudInput> DecodeCloud(const v1::PointCloud& cloud, int64_t max_points,
-                                       const char* field = "cloud");
 
 class MapService final : public v1::MapServer::Service {
  public:

@@ -1,6 +1,8 @@
 #include "pointcloud/bev.h"
 
 #include <gmock/gmock.h>
+#include <cmath>
+
 #include <gtest/gtest.h>
 
 #include "common/strings.h"
@@ -18,6 +20,15 @@ BevRasterOptions NoCuts() {
   o.crop_z = 1e6f;
   o.min_z = -1e9f;
   return o;
+}
+
+// Hostile coordinates (found by fuzz/fuzz_preprocess: 1e32 overflowed the index cast).
+TEST(BevTest, FloorIndexClampsHugeAndNanCoordinates) {
+  EXPECT_EQ(FloorIndex(-0.1, 0.4), -1);
+  EXPECT_EQ(FloorIndex(0.8, 0.4), 2);
+  EXPECT_EQ(FloorIndex(1e32, 0.4), int64_t{1} << 40);
+  EXPECT_EQ(FloorIndex(-4.6e32, 0.4), -(int64_t{1} << 40));
+  EXPECT_EQ(FloorIndex(std::nan(""), 0.4), -(int64_t{1} << 40));
 }
 
 TEST(BevTest, GridGeometryMatchesKittiBevFrames) {
