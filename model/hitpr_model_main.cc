@@ -10,6 +10,7 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <filesystem>
 #include <fstream>
 #include <optional>
 #include <random>
@@ -29,6 +30,7 @@
 #include "model/config.h"
 #include "model/eval/kitti_revisit.h"
 #include "model/eval/npy.h"
+#include "model/eval/pnv_protocol.h"
 #include "model/eval/plot.h"
 #include "model/eval/scan_context.h"
 #include "model/train/trainer.h"
@@ -60,9 +62,9 @@ constexpr const char* kUsage =
     "  bench --config C [--device auto|cpu|cuda:N] [--batch 1,4,16] [--repeats 5]\n"
     "        [--threads T] [--precision fp32|bf16|fp16] [--json]\n"
     "                                   throughput and a per-stage time split\n"
-    "  eval  --dataset kitti-bev:PATH [--methods hitpr,random,scancontext]\n"
+    "  eval  --dataset kitti-bev:PATH|kitti:PATH|pnv:BENCHMARK_ROOT [--methods hitpr,random,scancontext]\n"
     "        [--checkpoint FILE] [--config C [--set S]] [--seed S] [--plot FILE.png]\n"
-    "        [--protocol kitti-revisit] [--threads T] [--limit N] [--rotate-queries SEED]\n"
+    "        [--protocol kitti-revisit|pnv] [--threads T] [--limit N] [--rotate-queries SEED]\n"
     "        [--query-rotations N]   (default checkpoint: the shipped model)\n"
     "        [--csv FILE]\n"
     "                                   embeds every frame and reports recall@1 / @1%\n"
@@ -433,16 +435,128 @@ absl::StatusOr<eval::RevisitResult> EvalScanContext(const pointcloud::Dataset& d
   return r;
 }
 
+// The PointNetVLAD protocol on a benchmark_datasets folder: the runs are the folders of
+// ROOT/oxford with a pointcloud_locations_20m.csv (sorted by name), every submap is embedded
+// once (queries are a subset of their run's database), recall averaged over run pairs.
+int EvalPnv(const Args& args, const std::string& root) {
+  namespace fs = std::filesystem;
+  std::vector<std::string> runs;
+  std::error_code ec;
+  for (const auto& e : fs::directory_iterator(root + "/oxford", ec)) {
+    if (fs::is_regular_file(e.path() / "pointcloud_locations_20m.csv")) runs.push_back(e.path().filename().string());
+  }
+  if (ec || runs.size() < 2) {
+    std::cerr << "hitpr-model: " << root << "/oxford: expected at least two run folders with "
+              << "pointcloud_locations_20m.csv (the PointNetVLAD benchmark_datasets layout)\n";
+    return 2;
+  }
+  std::sort(runs.begin(), runs.end());
+  auto sets = eval::BuildPnvSetsFromBenchmark(root, runs);
+  if (!sets.ok()) {
+    std::cerr << "hitpr-model: " << sets.status().message() << "\n";
+    return 2;
+  }
+  DescriptorExtractorOptions options;
+  options.checkpoint = args.Get("checkpoint", DefaultCheckpointPath());
+  if (options.checkpoint.empty() || args.Get("methods", "hitpr") == "random") {
+    options.checkpoint.clear();
+    options.config = args.Get("config", "lite");
+    options.config_overrides = args.Get("set", "");
+  }
+  options.device = args.Get("device", "auto");
+  int threads = 0;
+  absl::SimpleAtoi(args.Get("threads", "0"), &threads);
+  options.threads = threads;
+  auto extractor = DescriptorExtractor::Create(options);
+  if (!extractor.ok()) {
+    std::cerr << "hitpr-model: " << extractor.status().message() << "\n";
+    return 2;
+  }
+  // Benchmark submaps are already model input (4096 normalised points): only resampled when
+  // the configuration takes another count.
+  auto pipeline = pointcloud::NamedPipeline("none");
+  if (!pipeline.ok()) return 2;
+  pipeline->num_points = static_cast<std::size_t>((*extractor)->config().num_points);
+  const int dim = (*extractor)->dim();
+  std::vector<std::vector<float>> db(runs.size()), queries(runs.size());
+  std::size_t total = 0, done = 0;
+  for (const auto& r : sets->database) total += r.size();
+  const double t0 = Now();
+  for (std::size_t r = 0; r < runs.size(); ++r) {
+    std::vector<PointCloud> batch;
+    auto flush = [&]() -> bool {
+      auto d = (*extractor)->Extract(batch);
+      if (!d.ok()) {
+        std::cerr << "hitpr-model: " << d.status().message() << "\n";
+        return false;
+      }
+      db[r].insert(db[r].end(), d->values.begin(), d->values.end());
+      batch.clear();
+      return true;
+    };
+    for (const auto& s : sets->database[r]) {
+      pointcloud::ReadOptions ro;
+      ro.format = pointcloud::CloudFormat::kPnvBin;
+      auto cloud = pointcloud::ReadCloud(root + "/" + s.file, ro);
+      if (!cloud.ok()) {
+        std::cerr << "hitpr-model: " << cloud.status().message() << "\n";
+        return 2;
+      }
+      auto input = pointcloud::Preprocess(*cloud, *pipeline);
+      if (!input.ok()) {
+        std::cerr << "hitpr-model: " << s.file << ": " << input.status().message() << "\n";
+        return 2;
+      }
+      batch.push_back(std::move(*input));
+      if (batch.size() == 16 && !flush()) return 2;
+      if (++done % 100 == 0 || done == total) {
+        std::fprintf(stderr, "\rembedding %zu/%zu submaps, %.1f/s   ", done, total, done / (Now() - t0));
+      }
+    }
+    if (!batch.empty() && !flush()) return 2;
+    // Query rows: the same submaps' descriptors (queries are database submaps of the run).
+    std::map<std::string, int> row;
+    for (const auto& s : sets->database[r]) row[s.file] = s.index;
+    for (const auto& q : sets->queries[r]) {
+      const int i = row.at(q.file);
+      queries[r].insert(queries[r].end(), db[r].begin() + static_cast<std::ptrdiff_t>(i) * dim,
+                        db[r].begin() + static_cast<std::ptrdiff_t>(i + 1) * dim);
+    }
+  }
+  std::fprintf(stderr, "\n");
+  const auto neighbours = eval::BuildPnvNeighbours(*sets);
+  const auto result = eval::EvaluatePnv(*sets, neighbours, db, queries, dim);
+  std::printf("PointNetVLAD protocol on %s: %zu runs, %d run pairs, %lld query/run pairs\n", root.c_str(),
+              runs.size(), result.pairs, result.evaluated);
+  std::printf("  %-40s %9s %10s\n", "method", "recall@1", "recall@1%");
+  std::printf("  %-40s %9.1f %10.1f\n", (*extractor)->model_version().c_str(),
+              result.recall_at.empty() ? 0.0 : result.recall_at[0], result.recall_one_percent);
+  if (args.values.count("csv")) {
+    std::string csv = "method,dataset,n,recall\n";
+    for (std::size_t i = 0; i < result.recall_at.size(); ++i) {
+      absl::StrAppend(&csv, (*extractor)->model_version(), ",pnv:", root, ",", i + 1, ",", result.recall_at[i], "\n");
+    }
+    absl::StrAppend(&csv, (*extractor)->model_version(), ",pnv:", root, ",1%,", result.recall_one_percent, "\n");
+    if (auto st = WriteStringToFile(args.Get("csv", ""), csv); !st.ok()) {
+      std::cerr << "hitpr-model: " << st.message() << "\n";
+      return 2;
+    }
+  }
+  return 0;
+}
+
 int Eval(const Args& args) {
   const std::string spec = args.Get("dataset", "");
   const auto colon = spec.find(':');
   if (colon == std::string::npos) return Usage("--dataset FORMAT:PATH is required");
+  const std::string protocol = args.Get("protocol", spec.substr(0, colon) == "pnv" ? "pnv" : "kitti-revisit");
+  if (protocol == "pnv") {
+    if (spec.substr(0, colon) != "pnv") return Usage("--protocol pnv needs --dataset pnv:BENCHMARK_ROOT");
+    return EvalPnv(args, spec.substr(colon + 1));
+  }
+  if (protocol != "kitti-revisit") return Usage("--protocol: kitti-revisit or pnv");
   auto format = pointcloud::ParseDatasetFormat(spec.substr(0, colon));
   if (!format.ok()) return Usage(std::string(format.status().message()));
-  if (args.Get("protocol", "kitti-revisit") != "kitti-revisit") {
-    return Usage("only --protocol kitti-revisit runs on kitti-bev/KITTI data; the PointNetVLAD "
-                 "protocol needs the benchmark clouds (not wired into eval yet)");
-  }
   auto dataset = pointcloud::OpenDataset(*format, spec.substr(colon + 1));
   if (!dataset.ok()) {
     std::cerr << "hitpr-model: " << dataset.status().message() << "\n";

@@ -10,3 +10,6 @@ add_executable(hitpr_model_test
 target_link_libraries(hitpr_model_test PRIVATE hitpr_model_internal hitpr_pointcloud hitpr_test_support
   GTest::gtest_main GTest::gmock hitpr_warnings)
 gtest_discover_tests(hitpr_model_test DISCOVERY_TIMEOUT 60)
+
+add_test(NAME pnv_eval_cli COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/pnv_eval_cli.py $<TARGET_FILE:hitpr-model>)
+set_tests_properties(pnv_eval_cli PROPERTIES TIMEOUT 300)

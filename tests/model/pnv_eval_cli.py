@@ -1,0 +1,33 @@
+#!/usr/bin/python3
+"""hitpr-model eval --protocol pnv on a generated benchmark_datasets folder: two runs over the
+same four places of an Oxford test square, run B's submaps identical to run A's, so every
+query's nearest database submap of the other run is its own place (recall@1 = 100), and the
+CSV is well formed. Usage: pnv_eval_cli.py HITPR_MODEL_BINARY"""
+import os, random, struct, subprocess, sys, tempfile
+
+binary = sys.argv[1]
+root = tempfile.mkdtemp(prefix="hitpr_pnv_")
+random.seed(3)
+clouds = [struct.pack("<12288d", *[random.uniform(-1, 1) for _ in range(12288)]) for _ in range(4)]
+for run, shift in (("2014-05-19-13-20-57", 0.0), ("2014-06-24-14-20-41", 2.0)):
+    d = os.path.join(root, "oxford", run)
+    os.makedirs(os.path.join(d, "pointcloud_20m"))
+    lines = ["timestamp,northing,easting"]
+    for i, c in enumerate(clouds):
+        ts = f"14000000000{i:05d}"
+        lines.append(f"{ts},{5735712.768124 - 100 + 60 * i + shift},{620084.402381}")
+        open(os.path.join(d, "pointcloud_20m", ts + ".bin"), "wb").write(c)
+    open(os.path.join(d, "pointcloud_locations_20m.csv"), "w").write("\n".join(lines) + "\n")
+csv = os.path.join(root, "out.csv")
+r = subprocess.run([binary, "eval", "--dataset", f"pnv:{root}", "--methods", "random", "--config", "tiny",
+                    "--threads", "1", "--csv", csv], capture_output=True, text=True)
+print(r.stdout, r.stderr[-500:])
+assert r.returncode == 0, r.returncode
+assert "2 run pairs, 8 query/run pairs" in r.stdout, r.stdout
+row = [l for l in r.stdout.splitlines() if l.strip().startswith("random") or "tiny" in l][-1].split()
+assert float(row[-2]) == 100.0 and float(row[-1]) == 100.0, row
+lines = open(csv).read().splitlines()
+assert lines[0] == "method,dataset,n,recall" and len(lines) == 1 + 25 + 1, len(lines)
+bad = subprocess.run([binary, "eval", "--dataset", f"pnv:{root}/nonexistent"], capture_output=True, text=True)
+assert bad.returncode != 0 and "benchmark_datasets" in bad.stderr, bad.stderr
+print("pnv eval CLI OK")
