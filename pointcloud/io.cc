@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cctype>
 #include <cmath>
+#include <limits>
 #include <cstring>
 #include <vector>
 
@@ -261,6 +262,14 @@ absl::StatusOr<PcdHeader> ParsePcdHeader(absl::string_view bytes, absl::string_v
   return h;
 }
 
+// Intensity is informational: non-finite becomes 0, out-of-range is clamped to float32 (a
+// plain cast of a larger double is undefined behaviour).
+float IntensityToFloat(double d) {
+  if (!std::isfinite(d)) return 0.f;
+  constexpr double kMax = std::numeric_limits<float>::max();
+  return static_cast<float>(std::clamp(d, -kMax, kMax));
+}
+
 // PCL marks a missing return of an organised scan with x = y = z = NaN (is_dense false);
 // such points are skipped. Any other non-finite coordinate is an error.
 bool IsNoReturn(const char* rec, const PcdField* const axes[3]) {
@@ -323,15 +332,16 @@ absl::StatusOr<PointCloud> ParsePcd(absl::string_view bytes, absl::string_view n
       float v[3];
       for (int a = 0; a < 3; ++a) {
         const double d = ReadScalar(rec + axes[a]->offset, *axes[a]);
-        if (!std::isfinite(d)) {
+        // Finite and within float32 (a larger double would overflow the conversion).
+        if (!std::isfinite(d) || std::fabs(d) > std::numeric_limits<float>::max()) {
           return absl::InvalidArgumentError(absl::StrCat(
               name, ": point ", i, " (byte offset ", h.data_offset + i * h.record_size, ") has ",
-              kAxis[a], " = ", d, "; coordinates must be finite"));
+              kAxis[a], " = ", d, "; coordinates must be finite float32 values"));
         }
         v[a] = static_cast<float>(d);
       }
       if (fi) {
-        cloud.Add(v[0], v[1], v[2], static_cast<float>(ReadScalar(rec + fi->offset, *fi)));
+        cloud.Add(v[0], v[1], v[2], IntensityToFloat(ReadScalar(rec + fi->offset, *fi)));
       } else {
         cloud.Add(v[0], v[1], v[2]);
       }
@@ -361,10 +371,10 @@ absl::StatusOr<PointCloud> ParsePcd(absl::string_view bytes, absl::string_view n
       for (int a = 0; a < 3; ++a) {
         double d;
         absl::string_view t = tok[axes[a]->column];
-        if (!absl::SimpleAtod(t, &d) || !std::isfinite(d)) {
+        if (!absl::SimpleAtod(t, &d) || !std::isfinite(d) || std::fabs(d) > std::numeric_limits<float>::max()) {
           return absl::InvalidArgumentError(absl::StrCat(
               name, ": point ", read - 1, " (data line ", line_no, ") has ", kAxis[a], " = '", t,
-              "'; expected a finite number"));
+              "'; expected a finite float32 number"));
         }
         v[a] = static_cast<float>(d);
       }
@@ -375,7 +385,7 @@ absl::StatusOr<PointCloud> ParsePcd(absl::string_view bytes, absl::string_view n
                                                          fi->name, " = '", tok[fi->column],
                                                          "'; expected a number"));
         }
-        cloud.Add(v[0], v[1], v[2], static_cast<float>(d));
+        cloud.Add(v[0], v[1], v[2], IntensityToFloat(d));
       } else {
         cloud.Add(v[0], v[1], v[2]);
       }
