@@ -1,5 +1,6 @@
 #include "server/batcher.h"
 
+#include <cmath>
 #include <future>
 
 #include "absl/strings/str_cat.h"
@@ -39,11 +40,35 @@ Batcher::~Batcher() {
   worker_.join();
 }
 
+absl::Status Batcher::Admit(int count, Clock::time_point deadline, int64_t* retry_after_ms) {
+  std::lock_guard<std::mutex> lock(mu_);
+  return AdmitLocked(count, deadline, retry_after_ms);
+}
+
+absl::Status Batcher::AdmitLocked(int count, Clock::time_point deadline, int64_t* retry_after_ms) {
+  if (ema_batch_ms_ <= 0) return absl::OkStatus();  // nothing measured yet
+  // The queue ahead plus these clouds, in batches, plus the batch being computed.
+  const int per = std::max(1, options_.max_batch_size);
+  const double batches = std::ceil(static_cast<double>(queue_.size() + count) / per) + 1;
+  const double wait_ms = batches * ema_batch_ms_;
+  const double left_ms = std::chrono::duration<double, std::milli>(deadline - Clock::now()).count();
+  // An already expired request is admitted and answered DEADLINE_EXCEEDED without compute.
+  if (wait_ms <= left_ms || left_ms <= 0) return absl::OkStatus();
+  ++stats_.rejected_full;
+  const int64_t retry = std::max<int64_t>(1, static_cast<int64_t>(wait_ms - left_ms));
+  if (retry_after_ms) *retry_after_ms = retry;
+  return absl::ResourceExhaustedError(absl::StrCat(
+      "overloaded: ", count, " cloud(s) behind ", queue_.size(), " queued would take about ",
+      static_cast<int64_t>(wait_ms), " ms, but the deadline is ", static_cast<int64_t>(std::max(0.0, left_ms)),
+      " ms away; retry after ", retry, " ms"));
+}
+
 absl::Status Batcher::Submit(PointCloud cloud, Clock::time_point deadline, Callback callback,
                              int64_t* retry_after_ms) {
   const int64_t bytes = static_cast<int64_t>(cloud.xyz().size() * sizeof(float)) + 256;
   std::unique_lock<std::mutex> lock(mu_);
   if (stopping_) return absl::UnavailableError("the descriptor worker is shutting down");
+  if (auto s = AdmitLocked(1, deadline, retry_after_ms); !s.ok()) return s;
   if (static_cast<int>(queue_.size()) >= options_.max_queue_requests ||
       queued_bytes_ + bytes > options_.max_queue_bytes) {
     ++stats_.rejected_full;

@@ -56,6 +56,12 @@ class Batcher {
   absl::Status Submit(PointCloud cloud, Clock::time_point deadline, Callback callback,
                       int64_t* retry_after_ms = nullptr);
 
+  // Admission control: ResourceExhausted (counted as rejected_full) when `count` more clouds
+  // would, at the recent batch time, not be computed before `deadline`, so that the excess is
+  // rejected at once instead of expiring in the queue after using a slot. Submit applies it
+  // with count 1; a caller about to submit several clouds for one request checks them at once.
+  absl::Status Admit(int count, Clock::time_point deadline, int64_t* retry_after_ms = nullptr);
+
   // Blocking convenience: Submit and wait for the result.
   absl::StatusOr<std::vector<float>> Compute(PointCloud cloud, Clock::time_point deadline,
                                              int64_t* retry_after_ms = nullptr);
@@ -83,6 +89,7 @@ class Batcher {
   bool stopping_ = false;
   BatcherStats stats_;
   double ema_batch_ms_ = 0;
+  absl::Status AdmitLocked(int count, Clock::time_point deadline, int64_t* retry_after_ms);
   std::thread worker_;
 };
 

@@ -399,6 +399,13 @@ absl::StatusOr<std::vector<std::vector<float>>> MapCore::DescribeTurned(const Ma
                                                                          CloudInput cloud, int copies,
                                                                          Deadline deadline) {
   HITPR_ASSIGN_OR_RETURN(PointCloud input, ModelInput(map, std::move(cloud)));
+  {
+    int64_t retry = 0;
+    if (absl::Status s = batcher_->Admit(copies, deadline, &retry); !s.ok()) {
+      g_retry_after_ms = retry;
+      return s;
+    }
+  }
   using Result = absl::StatusOr<std::vector<float>>;
   std::vector<std::future<Result>> futures;
   for (int c = 0; c < copies; ++c) {

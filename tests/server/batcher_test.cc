@@ -81,5 +81,22 @@ TEST(BatcherTest, FullQueueFailsFastAndExpiredRequestsAreDropped) {
   (void)expired;
 }
 
+// Admission control: once a batch time is measured, clouds that could not be computed before
+// their deadline are rejected at once (ResourceExhausted, with a retry hint), not queued.
+TEST(BatcherTest, PredictedDeadlineMissIsRejectedAtOnce) {
+  BatcherOptions o;
+  o.max_batch_size = 4;
+  auto b = MakeBatcher(o);
+  const auto far = Batcher::Clock::now() + std::chrono::seconds(60);
+  ASSERT_TRUE(b->Compute(testing::ModelInput(1), far).ok());  // measures a batch time
+  EXPECT_TRUE(b->Admit(8, far).ok());
+  int64_t retry = 0;
+  auto s = b->Admit(8, Batcher::Clock::now() + std::chrono::microseconds(1), &retry);
+  EXPECT_EQ(s.code(), absl::StatusCode::kResourceExhausted) << s;
+  EXPECT_GE(retry, 1);
+  EXPECT_EQ(b->Stats().rejected_full, 1u);
+  EXPECT_EQ(b->Stats().queue_depth, 0u);
+}
+
 }  // namespace
 }  // namespace hitpr::server
