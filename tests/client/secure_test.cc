@@ -25,20 +25,6 @@ constexpr char kAdmin[] = "adm1n-t0ken-0123456789abcdef";
 constexpr char kWriter[] = "wr1ter-t0ken-0123456789abcdef";
 constexpr char kReader[] = "re4der-t0ken-0123456789abcdef";
 
-// A CA, a server certificate for localhost/127.0.0.1 and a client certificate, by openssl.
-bool MakeCertificates(const std::string& d) {
-  const std::string cmd = absl::StrCat(
-      "cd ", d, " && (",
-      "openssl req -x509 -newkey rsa:2048 -nodes -days 2 -subj /CN=hitpr-test-ca -keyout ca.key -out ca.crt && ",
-      "openssl req -newkey rsa:2048 -nodes -subj /CN=localhost -keyout server.key -out server.csr && ",
-      "printf 'subjectAltName=DNS:localhost,IP:127.0.0.1' > san.ext && ",
-      "openssl x509 -req -in server.csr -CA ca.crt -CAkey ca.key -CAcreateserial -days 2 -extfile san.ext -out server.crt && ",
-      "openssl req -newkey rsa:2048 -nodes -subj /CN=robot -keyout client.key -out client.csr && ",
-      "openssl x509 -req -in client.csr -CA ca.crt -CAkey ca.key -CAcreateserial -days 2 -out client.crt",
-      ") > openssl.log 2>&1");
-  return std::system(cmd.c_str()) == 0;
-}
-
 v1::PlaceInput SomePlace(uint32_t seed) {
   v1::PlaceInput p;
   auto* c = p.mutable_cloud();
@@ -54,7 +40,7 @@ v1::PlaceInput SomePlace(uint32_t seed) {
 TEST(SecureServerTest, MutualTlsTokensScopesAndMetrics) {
   const std::string dir = hitpr::testing::TempDir("secure");
   if (std::system("openssl version > /dev/null 2>&1") != 0) GTEST_SKIP() << "no openssl binary";
-  ASSERT_TRUE(MakeCertificates(dir)) << "openssl failed; see " << dir << "/openssl.log";
+  ASSERT_TRUE(hitpr::testing::MakeTestCertificates(dir)) << "openssl failed; see " << dir << "/openssl.log";
   // Every log line of this test, to check that no token ever reaches the log.
   std::ostringstream log;
   auto sink = std::make_shared<spdlog::sinks::ostream_sink_mt>(log);

@@ -17,6 +17,7 @@
 #include "hitpr/v1/hitpr.grpc.pb.h"
 #include "pointcloud/synthetic.h"
 #include "tests/server/test_util.h"
+#include "common/strings.h"
 #include "tests/test_support.h"
 
 namespace hitpr::server {
@@ -49,14 +50,28 @@ struct Running {
   std::shared_ptr<grpc::Channel> channel;
 };
 
+// The container configuration (TLS + tokens): when set, Start connects with this CA and
+// client certificate, and every Ctx() carries this bearer token.
+struct SecureClient {
+  std::string ca, cert, key, token;
+};
+SecureClient g_secure;
+
 Running Start(const ServerConfig& config) {
   Running r;
   auto s = HitprServer::Start(config);
   EXPECT_TRUE(s.ok()) << s.status();
   r.server = std::move(*s);
   EXPECT_TRUE(r.server->WaitReady().ok());
-  r.channel = grpc::CreateChannel("127.0.0.1:" + std::to_string(r.server->port()),
-                                  grpc::InsecureChannelCredentials());
+  std::shared_ptr<grpc::ChannelCredentials> creds = grpc::InsecureChannelCredentials();
+  if (!config.tls_cert.empty()) {
+    grpc::SslCredentialsOptions ssl;
+    ssl.pem_root_certs = *ReadFileToString(g_secure.ca);
+    ssl.pem_cert_chain = *ReadFileToString(g_secure.cert);
+    ssl.pem_private_key = *ReadFileToString(g_secure.key);
+    creds = grpc::SslCredentials(ssl);
+  }
+  r.channel = grpc::CreateChannel("127.0.0.1:" + std::to_string(r.server->port()), creds);
   r.stub = v1::MapServer::NewStub(r.channel);
   return r;
 }
@@ -64,6 +79,7 @@ Running Start(const ServerConfig& config) {
 std::unique_ptr<grpc::ClientContext> Ctx(int ms = 30000) {
   auto ctx = std::make_unique<grpc::ClientContext>();
   ctx->set_deadline(std::chrono::system_clock::now() + std::chrono::milliseconds(ms));
+  if (!g_secure.token.empty()) ctx->AddMetadata("authorization", "Bearer " + g_secure.token);
   return ctx;
 }
 
@@ -374,8 +390,7 @@ TEST(ServiceTest, RestartKeepsEveryPlaceAndAnswersTheSame) {
 
 // The bad-input catalogue: each malformed request gets its code and a message naming the
 // field, and the server keeps serving.
-TEST(ServiceTest, BadInputCatalogue) {
-  ServerConfig config = TestConfig(hitpr::testing::TempDir("svc_bad"));
+void RunBadInputCatalogue(ServerConfig config) {
   config.core.limits.max_points = 50'000;
   Running r = Start(config);
   CreateMap(r, "m");
@@ -471,6 +486,24 @@ TEST(ServiceTest, BadInputCatalogue) {
   auto q = Query(r, "m", testing::ModelInput(1), 5);
   ASSERT_EQ(q.matches_size(), 1);
   EXPECT_EQ(q.matches(0).place().id(), id);
+}
+
+TEST(ServiceTest, BadInputCatalogue) { RunBadInputCatalogue(TestConfig(hitpr::testing::TempDir("svc_bad"))); }
+
+// The same catalogue against the container configuration: mutual TLS and bearer tokens on
+// (an admin token, since the catalogue creates maps); every case keeps its code and message.
+TEST(ServiceTest, BadInputCatalogueWithTlsAndTokens) {
+  const std::string dir = hitpr::testing::TempDir("svc_bad_tls");
+  if (std::system("openssl version > /dev/null 2>&1") != 0) GTEST_SKIP() << "no openssl binary";
+  ASSERT_TRUE(hitpr::testing::MakeTestCertificates(dir));
+  ServerConfig config = TestConfig(dir + "/data");
+  config.tls_cert = dir + "/server.crt";
+  config.tls_key = dir + "/server.key";
+  config.tls_client_ca = dir + "/ca.crt";
+  config.tokens = "ops admin catalogue-admin-token-0123456789";
+  g_secure = {dir + "/ca.crt", dir + "/client.crt", dir + "/client.key", "catalogue-admin-token-0123456789"};
+  RunBadInputCatalogue(config);
+  g_secure = {};
 }
 
 int FreePort() {
