@@ -16,6 +16,7 @@
 #include "common/runtime.h"
 #include "common/status.h"
 #include "model/internal/checkpoint.h"
+#include "model/internal/device.h"
 #include "model/internal/hitpr_net.h"
 
 #ifndef HITPR_SOURCE_DIR
@@ -58,7 +59,7 @@ struct DescriptorExtractor::Impl {
   std::mutex mu;
 };
 
-namespace {
+namespace internal {
 
 absl::StatusOr<torch::Device> ResolveDevice(const std::string& name) {
   if (name == "cpu") return torch::Device(torch::kCPU);
@@ -87,7 +88,9 @@ absl::StatusOr<torch::Device> ResolveDevice(const std::string& name) {
       absl::StrCat("device '", name, "'; expected auto, cpu, cuda or cuda:N"));
 }
 
-}  // namespace
+}  // namespace internal
+
+using internal::ResolveDevice;
 
 absl::StatusOr<std::unique_ptr<DescriptorExtractor>> DescriptorExtractor::Create(
     const DescriptorExtractorOptions& options) {

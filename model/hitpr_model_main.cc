@@ -74,7 +74,8 @@ constexpr const char* kUsage =
     "        [--config C] [--steps 10000] [--tuples-per-step 2] [--lr 5e-5] [--lr-final 1e-5]\n"
     "        [--checkpoint-every 200] [--eval-every 1000] [--exclude-window 50] [--jitter 0]\n"
     "        [--no-yaw] [--yaw-max 180] [--dropout 0] [--hard-every 0] [--hard-pool 2000]\n"
-    "        [--init CKPT] [--query-rotations 1] [--seed 1] [--threads T] [--resume]\n"
+    "        [--init CKPT] [--query-rotations 1] [--seed 1] [--threads T] [--device auto|cpu|cuda:N]\n"
+    "        [--resume]   (an epoch = queries / tuples-per-step steps; its end checkpoints and validates)\n"
     "configurations: paper, paper-s8, lite, tiny\n";
 
 int Usage(const std::string& error) {
@@ -699,6 +700,7 @@ int TrainCommand(const Args& args) {
   o.seed = seed;
   o.yaw_augment = !args.Has("--no-yaw");
   o.init = args.Get("init", "");
+  o.device = args.Get("device", "auto");
   if (o.yaw_max_deg < 0 || o.yaw_max_deg > 180) return Usage("train: --yaw-max DEG: expected 0..180");
   if (o.dropout < 0 || o.dropout >= 1) return Usage("train: --dropout P: expected 0 <= P < 1");
   o.resume = args.Has("--resume");

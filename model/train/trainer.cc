@@ -18,6 +18,7 @@
 #include "model/descriptor_extractor.h"
 #include "model/eval/kitti_revisit.h"
 #include "model/internal/checkpoint.h"
+#include "model/internal/device.h"
 #include "model/internal/hitpr_net.h"
 #include "model/train/loss.h"
 #include "model/train/tuples.h"
@@ -113,13 +114,14 @@ torch::Tensor Embed(internal::HiTPRNet& net, const Sequence& s) {
     torch::NoGradGuard no_grad;
     for (int start = 0; start < s.frames(); start += 16) {
       const int b = std::min(16, s.frames() - start);
+      const auto dev = net->parameters().front().device();
       auto pts = torch::from_blob(const_cast<float*>(s.xyz.data()) + static_cast<std::size_t>(start) * s.points * 3,
-                                  {b, s.points, 3}, torch::kFloat32);
+                                  {b, s.points, 3}, torch::kFloat32).to(dev);
       auto c = torch::from_blob(const_cast<int64_t*>(s.centers.data()) + static_cast<std::size_t>(start) * s.cells,
-                                {b, s.cells}, torch::kInt64);
+                                {b, s.cells}, torch::kInt64).to(dev);
       auto nb = torch::from_blob(const_cast<int64_t*>(s.neighbors.data()) + static_cast<std::size_t>(start) * s.cells * s.k,
-                                 {b, s.cells, s.k}, torch::kInt64);
-      out.push_back(net->forward(pts, c, nb).clone());
+                                 {b, s.cells, s.k}, torch::kInt64).to(dev);
+      out.push_back(net->forward(pts, c, nb).to(torch::kCPU).clone());
     }
   }
   net->train();
@@ -144,7 +146,8 @@ torch::Tensor EmbedFrames(internal::HiTPRNet& net, const Sequence& s, const std:
         std::copy_n(s.neighbors.begin() + static_cast<std::ptrdiff_t>(f) * s.cells * s.k, s.cells * s.k,
                     nb.data_ptr<int64_t>() + i * s.cells * s.k);
       }
-      out.push_back(net->forward(pts, c, nb).clone());
+      const auto dev = net->parameters().front().device();
+      out.push_back(net->forward(pts.to(dev), c.to(dev), nb.to(dev)).to(torch::kCPU).clone());
     }
   }
   net->train();
@@ -301,10 +304,13 @@ absl::Status Train(const TrainOptions& o) {
       if (!o.quiet) std::fprintf(stderr, "initial weights from %s (%s)\n", o.init.c_str(), init.version.c_str());
     }
   }
+  HITPR_ASSIGN_OR_RETURN(const torch::Device device, internal::ResolveDevice(o.device));
+  net->to(device);
+  if (!o.quiet) std::fprintf(stderr, "training on %s\n", device.str().c_str());
   torch::optim::Adam adam(net->parameters(), torch::optim::AdamOptions(o.lr));
   if (resuming) {
     try {
-      torch::load(adam, optim);
+      torch::load(adam, optim, device);
     } catch (const std::exception& e) {
       return absl::DataLossError(absl::StrCat(optim, ": cannot restore the optimizer: ", e.what()));
     }
@@ -339,6 +345,8 @@ absl::Status Train(const TrainOptions& o) {
   };
   std::size_t total_queries = 0;
   for (const auto& s : train) total_queries += s.miner->queries().size();
+  const int epoch_steps = static_cast<int>(
+      std::max<std::size_t>(1, (total_queries + o.tuples_per_step - 1) / o.tuples_per_step));
   if (o.hard_every > 0 && step >= o.hard_every) {
     for (auto& s : train) RefreshHardNegatives(net, s, o.hard_pool, o.seed + step, o.quiet);
   }
@@ -388,9 +396,9 @@ absl::Status Train(const TrainOptions& o) {
     const double progress = static_cast<double>(step) / std::max(1, o.steps - 1);
     const double lr = o.lr * std::pow(o.lr_final / o.lr, progress);  // exponential decay
     for (auto& g : adam.param_groups()) static_cast<torch::optim::AdamOptions&>(g.options()).lr(lr);
-    auto pts = torch::from_blob(batch_xyz.data(), {b, any.points, 3}, torch::kFloat32);
-    auto c = torch::from_blob(batch_c.data(), {b, any.cells}, torch::kInt64);
-    auto nb = torch::from_blob(batch_n.data(), {b, any.cells, any.k}, torch::kInt64);
+    auto pts = torch::from_blob(batch_xyz.data(), {b, any.points, 3}, torch::kFloat32).to(device);
+    auto c = torch::from_blob(batch_c.data(), {b, any.cells}, torch::kInt64).to(device);
+    auto nb = torch::from_blob(batch_n.data(), {b, any.cells, any.k}, torch::kInt64).to(device);
     auto d = net->forward(pts, c, nb).view({o.tuples_per_step, per, -1});
     auto loss = LazyQuadrupletLoss(d.select(1, 0), d.narrow(1, 1, 2), d.narrow(1, 3, 8), d.select(1, per - 1));
     adam.zero_grad();
@@ -400,7 +408,9 @@ absl::Status Train(const TrainOptions& o) {
     loss_sum += loss.item<double>();
     ++loss_count;
     const double elapsed = std::chrono::duration<double>(Clock::now() - t0).count();
-    const bool do_eval = val && (step % o.eval_every == 0 || step == o.steps);
+    const bool epoch_end = step % epoch_steps == 0;
+    if (epoch_end && !o.quiet) std::fprintf(stderr, "\nend of epoch %d (step %d)\n", step / epoch_steps, step);
+    const bool do_eval = val && (step % o.eval_every == 0 || step == o.steps || epoch_end);
     std::string r1 = "", r1p = "";
     if (do_eval) {
       auto r = Validate(net, *val);
@@ -429,7 +439,7 @@ absl::Status Train(const TrainOptions& o) {
       loss_sum = 0;
       loss_count = 0;
     }
-    if (step % o.checkpoint_every == 0 || step == o.steps) HITPR_RETURN_IF_ERROR(save(step));
+    if (step % o.checkpoint_every == 0 || step == o.steps || epoch_end) HITPR_RETURN_IF_ERROR(save(step));
   }
   if (!o.quiet) std::fprintf(stderr, "\n");
   return absl::OkStatus();

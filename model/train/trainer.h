@@ -3,7 +3,9 @@
 // hitpr-model train: HiTPR on kitti-bev / KITTI sequences with PointNetVLAD tuples and the
 // lazy quadruplet loss. Internal to model/ (torch). Checkpoints every `checkpoint_every` steps
 // (last.pt + optimizer state), validation recall every `eval_every` steps (best.pt kept), a
-// CSV log, and --resume continues from last.pt with the same sampling sequence.
+// CSV log, and --resume continues from last.pt with the same sampling sequence. An epoch is
+// one pass over the training queries (queries / tuples_per_step steps): its end also
+// checkpoints and validates.
 
 #include <string>
 #include <vector>
@@ -46,6 +48,7 @@ struct TrainOptions {
   bool resume = false;
   uint64_t seed = 1;
   int threads = 0;
+  std::string device = "auto";  // auto (CUDA when there is one), cpu, cuda:N
   int limit_frames = 0;      // per dataset, for quick runs and tests (0 = all)
   bool quiet = false;
 };

@@ -153,6 +153,11 @@ TEST(TrainerTest, InitFromCheckpointAndAugmentations) {
   other.config = *ApplyOverrides(*NamedConfig("tiny"), "d_global=32");
   other.init = dir + "/first/last.pt";
   EXPECT_EQ(Train(other).code(), absl::StatusCode::kInvalidArgument);
+  // A CUDA device that is not there is an error, never a silent CPU fallback.
+  TrainOptions gpu = Tiny(data, dir + "/gpu");
+  gpu.device = "cuda:7";
+  const auto code = Train(gpu).code();
+  EXPECT_TRUE(code == absl::StatusCode::kFailedPrecondition || code == absl::StatusCode::kInvalidArgument) << code;
 }
 
 TEST(TrainerTest, BadOptionsAreErrors) {
