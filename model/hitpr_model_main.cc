@@ -342,10 +342,27 @@ int Embed(const Args& args) {
   if (!args.values.count("out")) return Usage("--out FILE.npy is required");
   auto format = pointcloud::ParseDatasetFormat(spec.substr(0, colon));
   if (!format.ok()) return Usage(std::string(format.status().message()));
-  auto dataset = pointcloud::OpenDataset(*format, spec.substr(colon + 1));
-  if (!dataset.ok()) {
-    std::cerr << "hitpr-model: " << dataset.status().message() << "\n";
-    return 2;
+  // pnv:ROOT of a benchmark_datasets folder: every run under ROOT/oxford, in name order.
+  std::vector<std::string> paths = {spec.substr(colon + 1)};
+  if (*format == pointcloud::DatasetFormat::kPnv) {
+    std::error_code ec;
+    std::vector<std::string> runs;
+    for (const auto& e : std::filesystem::directory_iterator(paths[0] + "/oxford", ec)) {
+      if (std::filesystem::is_directory(e.path())) runs.push_back(e.path().string());
+    }
+    if (!ec && !runs.empty()) {
+      std::sort(runs.begin(), runs.end());
+      paths = runs;
+    }
+  }
+  std::vector<pointcloud::Dataset> datasets;
+  for (const auto& p : paths) {
+    auto dataset = pointcloud::OpenDataset(*format, p);
+    if (!dataset.ok()) {
+      std::cerr << "hitpr-model: " << dataset.status().message() << "\n";
+      return 2;
+    }
+    datasets.push_back(std::move(*dataset));
   }
   DescriptorExtractorOptions options;
   options.checkpoint = args.Get("checkpoint", DefaultCheckpointPath());
@@ -362,14 +379,21 @@ int Embed(const Args& args) {
   }
   int limit = 0;
   absl::SimpleAtoi(args.Get("limit", "0"), &limit);
-  auto d = EmbedDataset(**extractor, *dataset, limit, std::nullopt, nullptr);
-  if (!d.ok()) {
-    std::cerr << "hitpr-model: " << d.status().message() << "\n";
-    return 2;
-  }
+  std::vector<float> all;
   const int dim = (*extractor)->dim();
-  const int rows = static_cast<int>(d->size() / dim);
-  if (auto s = WriteStringToFile(args.Get("out", ""), eval::EncodeNpy(*d, rows, dim)); !s.ok()) {
+  for (std::size_t i = 0; i < datasets.size(); ++i) {
+    auto d = EmbedDataset(**extractor, datasets[i], limit, std::nullopt, nullptr);
+    if (!d.ok()) {
+      std::cerr << "hitpr-model: " << d.status().message() << "\n";
+      return 2;
+    }
+    if (datasets.size() > 1) {
+      std::printf("rows %zu-%zu: %s\n", all.size() / dim, (all.size() + d->size()) / dim - 1, paths[i].c_str());
+    }
+    all.insert(all.end(), d->begin(), d->end());
+  }
+  const int rows = static_cast<int>(all.size() / dim);
+  if (auto s = WriteStringToFile(args.Get("out", ""), eval::EncodeNpy(all, rows, dim)); !s.ok()) {
     std::cerr << "hitpr-model: " << s.message() << "\n";
     return 2;
   }

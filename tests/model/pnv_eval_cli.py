@@ -30,4 +30,12 @@ lines = open(csv).read().splitlines()
 assert lines[0] == "method,dataset,n,recall" and len(lines) == 1 + 25 + 1, len(lines)
 bad = subprocess.run([binary, "eval", "--dataset", f"pnv:{root}/nonexistent"], capture_output=True, text=True)
 assert bad.returncode != 0 and "benchmark_datasets" in bad.stderr, bad.stderr
+# embed of the benchmark root: every run, in name order, one row per submap.
+npy = os.path.join(root, "all.npy")
+e = subprocess.run([binary, "embed", "--dataset", f"pnv:{root}", "--config", "tiny", "--checkpoint", "", "--out", npy],
+                   capture_output=True, text=True)
+assert e.returncode == 0, e.stderr[-500:]
+assert "rows 0-3:" in e.stdout and "rows 4-7:" in e.stdout, e.stdout
+raw = open(npy, "rb").read()
+assert raw[:6] == b"\x93NUMPY" and b"(8, " in raw[:128], raw[:128]
 print("pnv eval CLI OK")
