@@ -2,14 +2,13 @@
 
 #include <condition_variable>
 #include <deque>
-#include <fstream>
 #include <mutex>
 #include <random>
-#include <sstream>
 #include <thread>
 
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "common/strings.h"
 #include "grpc/health/v1/health.grpc.pb.h"
 
 namespace hitpr::client {
@@ -37,11 +36,9 @@ absl::StatusOr<std::unique_ptr<MapClient>> MapClient::Create(const MapClientOpti
     grpc::SslCredentialsOptions ssl;
     auto read = [](const std::string& path, const char* what, std::string* out) -> absl::Status {
       if (path.empty()) return absl::OkStatus();
-      std::ifstream in(path, std::ios::binary);
-      if (!in) return absl::NotFoundError(absl::StrCat("client: ", what, " ", path, ": cannot be read"));
-      std::ostringstream ss;
-      ss << in.rdbuf();
-      *out = ss.str();
+      auto text = ReadFileToString(path);
+      if (!text.ok()) return absl::NotFoundError(absl::StrCat("client: ", what, ": ", text.status().message()));
+      *out = std::move(*text);
       return absl::OkStatus();
     };
     if (options.tls_cert.empty() != options.tls_key.empty()) {

@@ -220,24 +220,19 @@ void Augment(float* xyz, int64_t* centers, int64_t* neighbors, int points, int c
   }
 }
 
-// Copies the weights of `from` into `to` (same layer shapes).
+// Copies the weights and buffers of `from` into `to` (same layer shapes).
 absl::Status CopyWeights(internal::HiTPRNet& from, internal::HiTPRNet& to, const std::string& what) {
   torch::NoGradGuard no_grad;
-  auto src = from->named_parameters();
-  for (auto& p : to->named_parameters()) {
-    const auto* s = src.find(p.key());
-    if (!s || !s->sizes().equals(p.value().sizes())) {
-      return absl::InvalidArgumentError(absl::StrCat(what, ": no matching weight for ", p.key()));
+  using Dict = torch::OrderedDict<std::string, torch::Tensor>;
+  for (auto [src, dst] : {std::pair<Dict, Dict>{from->named_parameters(), to->named_parameters()},
+                          std::pair<Dict, Dict>{from->named_buffers(), to->named_buffers()}}) {
+    for (auto& t : dst) {
+      const auto* s = src.find(t.key());
+      if (!s || !s->sizes().equals(t.value().sizes())) {
+        return absl::InvalidArgumentError(absl::StrCat(what, ": no matching tensor for ", t.key()));
+      }
+      t.value().copy_(*s);
     }
-    p.value().copy_(*s);
-  }
-  auto src_buffers = from->named_buffers();
-  for (auto& b : to->named_buffers()) {
-    const auto* s = src_buffers.find(b.key());
-    if (!s || !s->sizes().equals(b.value().sizes())) {
-      return absl::InvalidArgumentError(absl::StrCat(what, ": no matching buffer for ", b.key()));
-    }
-    b.value().copy_(*s);
   }
   return absl::OkStatus();
 }

@@ -69,6 +69,16 @@ std::vector<double> LoggedLosses(const std::string& out) {
   return losses;
 }
 
+// Largest absolute difference between the parameters of two checkpoints of one network.
+float MaxParameterDiff(internal::LoadedCheckpoint& a, internal::LoadedCheckpoint& b) {
+  auto pb = b.net->named_parameters();
+  float max_diff = 0;
+  for (const auto& p : a.net->named_parameters()) {
+    max_diff = std::max(max_diff, (p.value() - pb[p.key()]).abs().max().item<float>());
+  }
+  return max_diff;
+}
+
 TEST(TrainerTest, ShortRunLowersTheLossAndResumeReproducesTheState) {
   const std::string dir = hitpr::testing::TempDir("trainer");
   const std::string data = SyntheticSequence(dir + "/seq");
@@ -97,11 +107,7 @@ TEST(TrainerTest, ShortRunLowersTheLossAndResumeReproducesTheState) {
   ASSERT_TRUE(a.ok() && b.ok());
   EXPECT_EQ(a->extra.at("step"), "30");
   EXPECT_EQ(b->extra.at("step"), "30");
-  auto pa = a->net->named_parameters();
-  auto pb = b->net->named_parameters();
-  float max_diff = 0;
-  for (const auto& p : pa) max_diff = std::max(max_diff, (p.value() - pb[p.key()]).abs().max().item<float>());
-  EXPECT_LT(max_diff, 1e-5) << "resumed weights differ from the straight run";
+  EXPECT_LT(MaxParameterDiff(*a, *b), 1e-5) << "resumed weights differ from the straight run";
 }
 
 TEST(TrainerTest, HardNegativeMiningRuns) {
@@ -143,11 +149,7 @@ TEST(TrainerTest, InitFromCheckpointAndAugmentations) {
   auto b = internal::LoadCheckpoint(dir + "/tuned/last.pt");
   ASSERT_TRUE(a.ok() && b.ok());
   EXPECT_EQ(b->config.query_rotations, 4);
-  auto pa = a->net->named_parameters();
-  auto pb = b->net->named_parameters();
-  float max_diff = 0;
-  for (const auto& p : pa) max_diff = std::max(max_diff, (p.value() - pb[p.key()]).abs().max().item<float>());
-  EXPECT_LT(max_diff, 1e-8) << "initial weights were not copied";
+  EXPECT_LT(MaxParameterDiff(*a, *b), 1e-8) << "initial weights were not copied";
   for (double l : LoggedLosses(dir + "/tuned")) EXPECT_TRUE(std::isfinite(l));
   TrainOptions other = Tiny(data, dir + "/other");
   other.config = *ApplyOverrides(*NamedConfig("tiny"), "d_global=32");
