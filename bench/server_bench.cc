@@ -21,7 +21,7 @@
 
 #include "common/runtime.h"
 #include "hitpr/v1/hitpr.grpc.pb.h"
-#include "server/grpc/service.h"
+#include "server/grpc/server.h"
 #include "server/index.h"
 
 namespace {

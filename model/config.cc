@@ -44,6 +44,10 @@ absl::Status HiTPRConfig::Validate() const {
     return absl::InvalidArgumentError(absl::StrCat("config '", name, "': query_rotations = ",
                                                    query_rotations, "; expected 1..360"));
   }
+  if (yaw_invariant < 0 || yaw_invariant > 2) {
+    return absl::InvalidArgumentError(absl::StrCat("config '", name, "': yaw_invariant = ",
+                                                   yaw_invariant, "; expected 0 (off), 1 (azimuth) or 2 (isotropic)"));
+  }
   if (k + 1 > num_points) {
     return absl::InvalidArgumentError(absl::StrCat("config '", name, "': k + 1 = ", k + 1,
                                                    " exceeds num_points ", num_points));
@@ -55,6 +59,7 @@ std::string HiTPRConfig::ToJson() const {
   std::string out = absl::StrCat("{\"name\": \"", name, "\"");
   for (const auto& [key, field] : IntFields()) absl::StrAppend(&out, ", \"", key, "\": ", this->*field);
   if (query_rotations != 1) absl::StrAppend(&out, ", \"query_rotations\": ", query_rotations);
+  if (yaw_invariant != 0) absl::StrAppend(&out, ", \"yaw_invariant\": ", yaw_invariant);
   out += "}";
   return out;
 }
@@ -132,9 +137,13 @@ absl::StatusOr<HiTPRConfig> HiTPRConfig::FromJson(absl::string_view json) {
     }
     values.erase(it);
   }
-  if (auto it = values.find("query_rotations"); it != values.end()) {  // optional
-    if (!absl::SimpleAtoi(it->second, &c.query_rotations)) {
-      return absl::InvalidArgumentError(absl::StrCat("model config JSON: field 'query_rotations' = ",
+  for (const auto& [key, field] : std::vector<std::pair<const char*, int HiTPRConfig::*>>{
+           {"query_rotations", &HiTPRConfig::query_rotations},
+           {"yaw_invariant", &HiTPRConfig::yaw_invariant}}) {  // optional fields
+    auto it = values.find(key);
+    if (it == values.end()) continue;
+    if (!absl::SimpleAtoi(it->second, &(c.*field))) {
+      return absl::InvalidArgumentError(absl::StrCat("model config JSON: field '", key, "' = ",
                                                      it->second, "; expected an integer"));
     }
     values.erase(it);
@@ -191,6 +200,7 @@ absl::StatusOr<HiTPRConfig> ApplyOverrides(HiTPRConfig config, absl::string_view
     bool found = false;
     auto fields = IntFields();
     fields.emplace_back("query_rotations", &HiTPRConfig::query_rotations);
+    fields.emplace_back("yaw_invariant", &HiTPRConfig::yaw_invariant);
     for (const auto& [key, field] : fields) {
       if (kv.size() == 2 && kv[0] == key) {
         if (!absl::SimpleAtoi(kv[1], &(config.*field))) {
@@ -203,7 +213,7 @@ absl::StatusOr<HiTPRConfig> ApplyOverrides(HiTPRConfig config, absl::string_view
     if (!found) {
       return absl::InvalidArgumentError(absl::StrCat(
           "config override '", item, "': expected key=value with a key of ", HiTPRConfig().ToJson(),
-          " or query_rotations"));
+          ", query_rotations or yaw_invariant"));
     }
   }
   config.name = absl::StrCat(config.name, "+", overrides);
@@ -233,6 +243,8 @@ int64_t CountParameters(const HiTPRConfig& c) {
     p += 2 * lin(in, c.d_key, false) + lin(in, c.d_value, true) +
          lin(c.d_value, c.d_value, true) + norm(c.d_value);
   }
+  // Yaw-invariant variants: the cell-pair attention bias, Lin(F, M) without bias.
+  if (c.yaw_invariant != 0) p += lin(c.pair_features(), c.num_long_blocks, false);
   // Aggregation: Lin(D_L, D_G, no bias) + BN.
   p += lin(c.d_concat(), c.d_global, false) + norm(c.d_global);
   return p;
@@ -255,6 +267,10 @@ FlopCount CountFlops(const HiTPRConfig& c) {
     const double in = m == 0 ? c.d_long : c.d_value;
     f.lrt += N * (2 * in * c.d_key + in * c.d_value + c.d_value * c.d_value);  // projections
     f.lrt += N * N * (c.d_key + c.d_value);  // Q K^T and A V
+  }
+  if (c.yaw_invariant != 0) {
+    // The pair invariants (three N x N x 2 products) and their linear bias map per pair.
+    f.lrt += N * N * (6 + c.pair_features() * c.num_long_blocks);
   }
   f.aggregate = N * c.d_concat() * c.d_global;
   return f;

@@ -29,8 +29,18 @@ struct HiTPRConfig {
   // revisited in another heading is still found. 1 = off. Serialised only when != 1, so the
   // JSON (and version) of a configuration without it is what it always was.
   int query_rotations = 1;
+  // Yaw invariance by construction (model/README.md, "Yaw-invariant variants"): 0 = the paper's
+  // network (absolute coordinates); 1 = "azimuth": points enter as (range, height, norm),
+  // cell offsets in a frame turned with the cell centre's azimuth, cell pairs as their offsets
+  // in the first cell's azimuth frame (an attention bias); 2 = "isotropic": the same with
+  // offsets reduced to lengths and heights. Serialised only when != 0 (old checkpoints keep
+  // their JSON and version hashes).
+  int yaw_invariant = 0;
 
   int num_cells() const { return num_points / tau; }
+  // Yaw-invariant variants: invariants per cell pair, mapped linearly to one attention bias
+  // per long-range block.
+  int pair_features() const { return yaw_invariant == 1 ? 4 : 3; }
   int d_concat() const { return d_value * num_long_blocks; }  // D_L
 
   absl::Status Validate() const;

@@ -28,10 +28,16 @@
 
 namespace hitpr::model {
 
+extern "C" void openblas_set_num_threads(int) __attribute__((weak));
+
 void SetComputeThreads(int threads) {
   const int n = threads > 0 ? threads : static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
   torch::set_num_threads(n);
   omp_set_num_threads(n);
+  // OpenBLAS (pthread build) keeps its own pool, sized to the cores whatever torch was told:
+  // two 1-thread processes on 2 cores then run 4+ spinning BLAS threads (measured: training
+  // 5x slower). Weak, so that another BLAS behind libblas.so.3 still links.
+  if (openblas_set_num_threads) openblas_set_num_threads(n);
 }
 
 std::string DefaultCheckpointPath() {

@@ -239,12 +239,13 @@ int Bench(const Args& args) {
       auto x = pts.to(dtype);
       for (int64_t i = 0; i < b; i += step) {
         auto xi = x.narrow(0, i, step);
-        s[i] = net->srt->forward(xi, net->Embed(xi), centers.narrow(0, i, step),
-                                 neighbors.narrow(0, i, step));
+        s[i] = net->Short(xi, centers.narrow(0, i, step), neighbors.narrow(0, i, step));
       }
       Sync(device);
       const double t2 = Now();
-      for (int64_t i = 0; i < b; i += step) l[i] = net->LongRange(s[i]);
+      for (int64_t i = 0; i < b; i += step) {
+        l[i] = net->LongRange(s[i], net->PairBias(x.narrow(0, i, step), centers.narrow(0, i, step)));
+      }
       Sync(device);
       const double t3 = Now();
       for (int64_t i = 0; i < b; i += step) net->Aggregate(l[i]);

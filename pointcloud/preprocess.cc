@@ -61,14 +61,24 @@ uint64_t SplitMix64(uint64_t x) {
   return x ^ (x >> 31);
 }
 
-uint64_t PointHash(const float* p) {
-  uint64_t h = 0x1234567ULL;
-  for (int a = 0; a < 3; ++a) {
-    float v = p[a] == 0.f ? 0.f : p[a];  // +0 and -0 hash alike
-    uint32_t bits;
-    std::memcpy(&bits, &v, 4);
-    h = SplitMix64(h ^ bits);
-  }
+uint64_t FloatBits(float v) {
+  if (v == 0.f) v = 0.f;  // +0 and -0 hash alike
+  uint32_t bits;
+  std::memcpy(&bits, &v, 4);
+  return bits;
+}
+
+// A hash of what a turn about the sensor's z axis keeps: the horizontal range quantised to
+// kRankRangeQuantum (a turn moves it by float rounding only, ~1e-6 m, so a point changes rank
+// only when it lies that close to a quantum boundary), the height and the intensity.
+constexpr double kRankRangeQuantum = 0.01;  // metres
+uint64_t PointHash(const PointCloud& cloud, std::size_t i) {
+  const float* p = cloud.point(i);
+  const double r = std::sqrt(static_cast<double>(p[0]) * p[0] + static_cast<double>(p[1]) * p[1]);
+  const int64_t rq = FloorIndex(r, kRankRangeQuantum);
+  uint64_t h = SplitMix64(0x1234567ULL ^ static_cast<uint64_t>(rq));
+  h = SplitMix64(h ^ FloatBits(p[2]));
+  if (cloud.has_intensity()) h = SplitMix64(h ^ FloatBits(cloud.intensity()[i]));
   return h;
 }
 
@@ -219,7 +229,7 @@ PointCloud ResampleToN(const PointCloud& cloud, std::size_t n) {
   PointCloud out;
   if (cloud.empty() || n == 0) return out;
   std::vector<std::pair<uint64_t, std::size_t>> ranked(cloud.size());
-  for (std::size_t i = 0; i < cloud.size(); ++i) ranked[i] = {PointHash(cloud.point(i)), i};
+  for (std::size_t i = 0; i < cloud.size(); ++i) ranked[i] = {PointHash(cloud, i), i};
   auto less = [&](const auto& a, const auto& b) {
     if (a.first != b.first) return a.first < b.first;
     const float* p = cloud.point(a.second);
@@ -245,7 +255,7 @@ void RotateAboutZ(float* xyz, std::size_t n, double angle) {
   }
 }
 
-PointCloud NormalizePnv(const PointCloud& cloud, float mean_radius, float clip) {
+PointCloud NormalizePnv(const PointCloud& cloud, float mean_radius, float clip, bool radial) {
   PointCloud out = cloud;
   if (cloud.empty()) return out;
   double c[3] = {0, 0, 0};
@@ -261,9 +271,23 @@ PointCloud NormalizePnv(const PointCloud& cloud, float mean_radius, float clip) 
   mean_r /= static_cast<double>(cloud.size());
   const double scale = mean_r > 1e-12 ? mean_radius / mean_r : 1.0;
   absl::Span<float> xyz = out.mutable_xyz();
-  for (std::size_t k = 0; k < xyz.size(); ++k) {
-    const double v = (xyz[k] - c[k % 3]) * scale;
-    xyz[k] = static_cast<float>(std::clamp<double>(v, -clip, clip));
+  for (std::size_t i = 0; i < cloud.size(); ++i) {
+    double v[3];
+    for (int a = 0; a < 3; ++a) v[a] = (xyz[3 * i + a] - c[a]) * scale;
+    if (radial) {
+      // A cylinder instead of a cube: the horizontal part is shortened to `clip`, which a turn
+      // about z leaves alone (a per-axis clip would cut the corners differently per heading).
+      const double h = std::sqrt(v[0] * v[0] + v[1] * v[1]);
+      if (h > clip) {
+        // Shrink a hair below clip so that float rounding cannot leave |x| or |y| above it.
+        const double f = clip * (1 - 1e-6) / h;
+        v[0] *= f;
+        v[1] *= f;
+      }
+    }
+    for (int a = 0; a < 3; ++a) {
+      xyz[3 * i + a] = static_cast<float>(std::clamp<double>(v[a], -clip, clip));
+    }
   }
   return out;
 }
@@ -310,6 +334,14 @@ absl::StatusOr<PreprocessOptions> NamedPipeline(absl::string_view name) {
   }
   if (name == "bev") {
     o.bev = true;
+    // A disc, not the generator's square: a turn about the sensor's z axis maps the disc onto
+    // itself, so a place seen in another heading gives the same points. 24.9 m lies between
+    // lifted column centres (whose ranges are 0.4 m * sqrt((a+0.5)^2 + (b+0.5)^2)), so no
+    // point sits on the boundary where float rounding of a turn could move it across.
+    o.crop_range = true;
+    o.min_range = 0.f;
+    o.max_range = 24.9f;
+    o.radial_clip = true;
     return o;
   }
   if (name == "none" || name == "normalized") {
@@ -347,7 +379,7 @@ absl::StatusOr<PointCloud> Preprocess(const PointCloud& cloud, const PreprocessO
         "' (from ", cloud.size(), "); at least ", options.min_points_after, " are needed"));
   }
   if (options.num_points > 0) current = ResampleToN(current, options.num_points);
-  if (options.normalize) current = NormalizePnv(current);
+  if (options.normalize) current = NormalizePnv(current, 0.5f, 1.f, options.radial_clip);
   return current;
 }
 

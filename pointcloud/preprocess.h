@@ -60,8 +60,10 @@ PointCloud RemoveGround(const PointCloud& cloud, const GroundOptions& options);
 PointCloud VoxelDownsample(const PointCloud& cloud, float voxel);
 
 // Exactly `n` points, deterministically and independently of the input order: points are
-// ranked by a hash of their coordinates; more than n keeps the n lowest ranks (an unbiased
-// spatial subsample), fewer repeats points in rank order until n are reached.
+// ranked by a hash of what a turn about z keeps (horizontal range quantised to 1 cm, height,
+// intensity; ties by coordinates); more than n keeps the n lowest ranks (an unbiased spatial
+// subsample), fewer repeats points in rank order until n are reached. A cloud turned about
+// the z axis therefore keeps the same points (up to range-quantum boundary cases).
 PointCloud ResampleToN(const PointCloud& cloud, std::size_t n);
 
 // Rotates `xyz` ([n, 3] row-major) about the z axis by `angle` radians, in place.
@@ -71,8 +73,11 @@ inline void RotateAboutZ(PointCloud& cloud, double angle) {
 }
 
 // PointNetVLAD benchmark normalisation: centre on the centroid, scale so that the mean
-// distance to the centre is `mean_radius`, clip every coordinate to [-clip, clip].
-PointCloud NormalizePnv(const PointCloud& cloud, float mean_radius = 0.5f, float clip = 1.f);
+// distance to the centre is `mean_radius`, clip every coordinate to [-clip, clip]. With
+// `radial`, the horizontal part of a point is first shortened to length `clip` (a cylinder,
+// which commutes with turns about z; the per-axis clip then changes nothing in x and y).
+PointCloud NormalizePnv(const PointCloud& cloud, float mean_radius = 0.5f, float clip = 1.f,
+                        bool radial = false);
 
 struct PreprocessOptions {
   std::string name = "custom";
@@ -96,13 +101,16 @@ struct PreprocessOptions {
   std::size_t min_points_after = 33;  // after cropping / ground removal / voxelisation
   std::size_t num_points = 4096;       // 0 keeps the count
   bool normalize = true;
+  bool radial_clip = false;  // NormalizePnv's `radial`: clip to a cylinder, not a cube
 
   absl::Status Validate() const;
 };
 
-// Named pipelines: "pnv" (range crop 0-80 m, ground removal, 0.3 m voxels, 4096 points,
+// Named pipelines: "pnv" (range crop 2-40 m, ground removal, 0.3 m voxels, 4096 points,
 // normalised; what PointNetVLAD did to its Oxford submaps, applied to one scan) and "bev"
-// (the kitti-bev voxel-column form, 4096 points, normalised). InvalidArgument otherwise.
+// (a 24.9 m disc, the kitti-bev voxel-column form, 4096 points, normalised and clipped to a
+// cylinder: every step commutes with a turn about the sensor's z axis, except the
+// axis-aligned rasterisation of raw scans). InvalidArgument otherwise.
 absl::StatusOr<PreprocessOptions> NamedPipeline(absl::string_view name);
 
 // NamedPipeline(name), adjusted for clouds read in `input_format` (a kitti-bev PNG skips the

@@ -47,36 +47,55 @@ bool ConstantTimeEquals(absl::string_view a, absl::string_view b) {
 }
 
 absl::StatusOr<TokenTable> TokenTable::Parse(absl::string_view text, absl::string_view source) {
+  return Parse({{std::string(text), std::string(source)}});
+}
+
+absl::StatusOr<TokenTable> TokenTable::Parse(const std::vector<std::pair<std::string, std::string>>& sources) {
   TokenTable t;
   std::set<std::string> names;
-  int line_no = 0;
-  for (absl::string_view line : absl::StrSplit(text, absl::ByAnyChar("\n;"))) {
-    ++line_no;
-    if (auto hash = line.find('#'); hash != absl::string_view::npos) line = line.substr(0, hash);
-    line = absl::StripAsciiWhitespace(line);
-    if (line.empty()) continue;
-    std::vector<absl::string_view> f = absl::StrSplit(line, absl::ByAnyChar(" \t"), absl::SkipEmpty());
-    const std::string where = absl::StrCat(source, ": entry ", line_no);
-    if (f.size() != 3) {
-      return absl::InvalidArgumentError(absl::StrCat(where, ": expected 'NAME SCOPE TOKEN', got ",
-                                                     f.size(), " fields"));
-    }
-    auto scope = ParseScope(f[1]);
-    if (!scope.ok()) return absl::InvalidArgumentError(absl::StrCat(where, ": ", scope.status().message()));
-    if (f[2].size() < 16) {
-      return absl::InvalidArgumentError(absl::StrCat(where, " ('", f[0], "'): token has ", f[2].size(),
-                                                     " characters; at least 16 expected"));
-    }
-    for (char c : f[2]) {
-      if (!absl::ascii_isalnum(static_cast<unsigned char>(c)) && std::string("._~+/=-").find(c) == std::string::npos) {
-        return absl::InvalidArgumentError(absl::StrCat(where, " ('", f[0],
-                                                       "'): token has a character outside [A-Za-z0-9._~+/=-]"));
+  for (const auto& [text, source] : sources) {
+    int line_no = 0;
+    for (absl::string_view file_line : absl::StrSplit(text, '\n')) {
+      ++line_no;
+      int entry_no = 0;
+      const bool several = file_line.find(';') != absl::string_view::npos;
+      for (absl::string_view line : absl::StrSplit(file_line, ';')) {
+        ++entry_no;
+        if (auto hash = line.find('#'); hash != absl::string_view::npos) line = line.substr(0, hash);
+        line = absl::StripAsciiWhitespace(line);
+        if (line.empty()) continue;
+        std::vector<absl::string_view> f = absl::StrSplit(line, absl::ByAnyChar(" \t"), absl::SkipEmpty());
+        const std::string where =
+            several ? absl::StrCat(source, ":", line_no, ": entry ", entry_no) : absl::StrCat(source, ":", line_no);
+        if (f.size() != 3) {
+          return absl::InvalidArgumentError(absl::StrCat(where, ": expected 'NAME SCOPE TOKEN', got ", f.size(),
+                                                         f.size() == 1 ? " field" : " fields"));
+        }
+        auto scope = ParseScope(f[1]);
+        if (!scope.ok()) return absl::InvalidArgumentError(absl::StrCat(where, ": ", scope.status().message()));
+        if (f[2].size() < 16) {
+          return absl::InvalidArgumentError(absl::StrCat(where, " ('", f[0], "'): token has ", f[2].size(),
+                                                         " characters; at least 16 expected"));
+        }
+        for (char c : f[2]) {
+          if (!absl::ascii_isalnum(static_cast<unsigned char>(c)) && std::string("._~+/=-").find(c) == std::string::npos) {
+            return absl::InvalidArgumentError(absl::StrCat(where, " ('", f[0],
+                                                           "'): token has a character outside [A-Za-z0-9._~+/=-]"));
+          }
+        }
+        if (!names.insert(std::string(f[0])).second) {
+          return absl::InvalidArgumentError(absl::StrCat(where, ": duplicate name '", f[0], "'"));
+        }
+        for (const Entry& e : t.entries_) {
+          if (e.token == f[2]) {
+            // The token itself is never printed; the names tell the operator which lines.
+            return absl::InvalidArgumentError(absl::StrCat(where, " ('", f[0], "'): the same token as '", e.name,
+                                                           "'; each token must be listed once, with one scope"));
+          }
+        }
+        t.entries_.push_back({std::string(f[0]), *scope, std::string(f[2])});
       }
     }
-    if (!names.insert(std::string(f[0])).second) {
-      return absl::InvalidArgumentError(absl::StrCat(where, ": duplicate name '", f[0], "'"));
-    }
-    t.entries_.push_back({std::string(f[0]), *scope, std::string(f[2])});
   }
   return t;
 }

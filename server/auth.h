@@ -10,6 +10,7 @@
 // From the environment the same entries may be separated by ';' on one line.
 
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "absl/status/statusor.h"
@@ -37,9 +38,12 @@ class TokenTable {
     std::string token;
   };
 
-  // `source` names the input in errors (a file path or an environment variable). Tokens must
-  // be at least 16 characters of [A-Za-z0-9._~+/=-]; names must be unique.
+  // `source` names the input in errors (a file path or an environment variable), with the line
+  // (and the entry, for ';'-separated lines). Tokens must be at least 16 characters of
+  // [A-Za-z0-9._~+/=-]; names must be unique, and so must tokens (one token, one scope).
   static absl::StatusOr<TokenTable> Parse(absl::string_view text, absl::string_view source);
+  // Several sources (text, source name) into one table, uniqueness checked across them.
+  static absl::StatusOr<TokenTable> Parse(const std::vector<std::pair<std::string, std::string>>& sources);
 
   bool empty() const { return entries_.empty(); }
   std::size_t size() const { return entries_.size(); }

@@ -1,5 +1,7 @@
 #include "server/batcher.h"
 
+#include <spdlog/spdlog.h>
+
 #include <cmath>
 #include <future>
 
@@ -145,6 +147,8 @@ void Batcher::Run() {
     std::vector<PointCloud> clouds;
     clouds.reserve(live.size());
     for (auto& r : live) clouds.push_back(std::move(r.cloud));
+    std::vector<std::size_t> input_points;
+    for (const auto& c : clouds) input_points.push_back(c.size());
     const auto t0 = Clock::now();
     absl::StatusOr<model::Descriptors> result = extractor_->Extract(clouds);
     const double ms = std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
@@ -161,8 +165,19 @@ void Batcher::Run() {
       if (!result.ok()) {
         live[i].callback(result.status());
       } else {
-        live[i].callback(std::vector<float>(result->row(static_cast<int>(i)),
-                                            result->row(static_cast<int>(i)) + result->dim));
+        const float* row = result->row(static_cast<int>(i));
+        // Whatever produced it, a non-finite descriptor is never stored, indexed or returned:
+        // this request fails with INTERNAL and the input's shape is logged.
+        bool finite = true;
+        for (int j = 0; j < result->dim && finite; ++j) finite = std::isfinite(row[j]);
+        if (!finite) {
+          spdlog::error("the model produced a non-finite descriptor for a cloud of {} points "
+                        "(batch of {}); the request fails with INTERNAL", input_points[i], live.size());
+          live[i].callback(absl::InternalError(
+              "the model produced a non-finite descriptor for this cloud; nothing was stored"));
+          continue;
+        }
+        live[i].callback(std::vector<float>(row, row + result->dim));
       }
     }
   }

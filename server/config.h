@@ -8,7 +8,7 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
-#include "server/grpc/service.h"
+#include "server/server_config.h"
 
 namespace hitpr::server {
 

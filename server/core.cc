@@ -12,6 +12,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
 #include "common/status.h"
+#include "common/strings.h"
 #include "pointcloud/preprocess.h"
 
 namespace hitpr::server {
@@ -39,15 +40,34 @@ uint64_t FnvStr(uint64_t h, const std::string& s) {
 absl::Status ValidateMapName(const std::string& name) {
   if (name.empty()) return absl::InvalidArgumentError("map: empty; a map name is required");
   if (name.size() > 128) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("map: ", name.size(), " characters; at most 128 are allowed"));
+    return absl::InvalidArgumentError(absl::StrCat("map: ", name.size(), " bytes (", Quoted(name, 32),
+                                                   "); at most 128 characters are allowed"));
   }
-  for (char c : name) {
-    if (!(std::isalnum(static_cast<unsigned char>(c)) || c == '_' || c == '-' || c == '.')) {
+  for (std::size_t i = 0; i < name.size(); ++i) {
+    const unsigned char c = static_cast<unsigned char>(name[i]);
+    if (!(c < 0x80 && (std::isalnum(c) || c == '_' || c == '-' || c == '.'))) {
+      // Quoted: a newline, NUL or a byte of a multi-byte character is shown as \xNN, so the
+      // message can neither forge a log line nor be invalid UTF-8 on the wire.
       return absl::InvalidArgumentError(absl::StrCat(
-          "map: '", name, "' has the character '", std::string(1, c),
-          "'; expected letters, digits, '_', '-' and '.'"));
+          "map: ", Quoted(name), " has the byte ", Quoted(name.substr(i, 1)), " at offset ", i,
+          "; expected only letters, digits, '_', '-' and '.' (ASCII)"));
     }
+  }
+  return absl::OkStatus();
+}
+
+absl::Status ValidateFilter(const QueryFilter& f) {
+  for (const auto* d : {&f.min_timestamp, &f.max_timestamp}) {
+    if (*d && !std::isfinite(**d)) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "filter.", d == &f.min_timestamp ? "min_timestamp" : "max_timestamp", " = ", **d,
+          "; expected a finite number of seconds (or leave it unset)"));
+    }
+  }
+  if (f.min_timestamp && f.max_timestamp && *f.min_timestamp > *f.max_timestamp) {
+    return absl::InvalidArgumentError(absl::StrCat("filter.min_timestamp = ", *f.min_timestamp,
+                                                   " is after filter.max_timestamp = ", *f.max_timestamp,
+                                                   "; expected min_timestamp <= max_timestamp"));
   }
   return absl::OkStatus();
 }
@@ -91,41 +111,95 @@ absl::StatusOr<std::unique_ptr<MapCore>> MapCore::Create(const CoreOptions& opti
   HITPR_ASSIGN_OR_RETURN(auto maps, core->store_->ListMaps());
   const std::string version = core->model_version();
   for (const MapRecord& m : maps) {
-    const auto t0 = std::chrono::steady_clock::now();
-    auto entry = std::make_shared<MapEntry>();
-    entry->record = m;
-    HITPR_ASSIGN_OR_RETURN(auto index, MapIndex::Create(core->descriptor_dim(), m.settings));
-    entry->index = std::move(index);
-    std::vector<uint64_t> ids;
-    std::vector<float> vecs;
-    std::vector<IndexedMeta> meta;
-    uint64_t stale = 0, wrong_dim = 0;
-    absl::Status scan = core->store_->ForEachPlace(m.name, [&](const PlaceRecord& p) {
-      if (static_cast<int>(p.descriptor.size()) != core->descriptor_dim()) {
-        ++wrong_dim;
-        return;
-      }
-      if (p.model_version != version) ++stale;
-      ids.push_back(p.id);
-      vecs.insert(vecs.end(), p.descriptor.begin(), p.descriptor.end());
-      meta.push_back({p.session, p.timestamp});
-    });
-    HITPR_RETURN_IF_ERROR(scan);
-    HITPR_RETURN_IF_ERROR(entry->index->Add(ids, vecs.data(), meta));
-    const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    spdlog::info("map '{}': rebuilt {} index of {} places from the store in {:.3f} s", m.name,
-                 m.settings.index_type, ids.size(), s);
-    if (stale) {
-      spdlog::warn("map '{}': {} places carry descriptors of another model than {}; they are "
-                   "searched as they are", m.name, stale, version);
+    // One map's content never stops the server: a map whose index cannot be built is loaded
+    // as unavailable (FAILED_PRECONDITION with the reason) and the others serve.
+    auto entry = core->LoadMap(m, /*drop_invalid=*/false);
+    if (!entry.ok()) {
+      auto bad = std::make_shared<MapEntry>();
+      bad->record = m;
+      bad->unavailable = std::string(entry.status().message());
+      spdlog::error("map {} is unavailable: {}; the other maps serve (delete it, or rebuild it "
+                    "with RebuildMap drop_invalid)", Quoted(m.name), bad->unavailable);
+      core->maps_[m.name] = std::move(bad);
+      continue;
     }
-    if (wrong_dim) {
-      spdlog::error("map '{}': {} places have descriptors of another dimension than {} and are "
-                    "not searchable with this model", m.name, wrong_dim, core->descriptor_dim());
-    }
-    core->maps_[m.name] = entry;
+    core->maps_[m.name] = std::move(*entry);
   }
   return core;
+}
+
+absl::StatusOr<std::shared_ptr<MapCore::MapEntry>> MapCore::LoadMap(const MapRecord& m,
+                                                                   bool drop_invalid,
+                                                                   uint64_t* dropped) {
+  const auto t0 = std::chrono::steady_clock::now();
+  const std::string version = model_version();
+  auto entry = std::make_shared<MapEntry>();
+  entry->record = m;
+  HITPR_ASSIGN_OR_RETURN(auto index, MapIndex::Create(descriptor_dim(), m.settings));
+  entry->index = std::move(index);
+  std::vector<uint64_t> ids, invalid;
+  std::vector<float> vecs;
+  std::vector<IndexedMeta> meta;
+  uint64_t stale = 0, wrong_dim = 0;
+  absl::Status scan = store_->ForEachPlace(m.name, [&](const PlaceRecord& p) {
+    if (static_cast<int>(p.descriptor.size()) != descriptor_dim()) {
+      ++wrong_dim;
+      return;
+    }
+    bool finite = true;
+    for (float v : p.descriptor) finite = finite && std::isfinite(v);
+    if (!finite) {
+      invalid.push_back(p.id);
+      return;
+    }
+    if (p.model_version != version) ++stale;
+    ids.push_back(p.id);
+    vecs.insert(vecs.end(), p.descriptor.begin(), p.descriptor.end());
+    meta.push_back({p.session, p.timestamp});
+  });
+  HITPR_RETURN_IF_ERROR(scan);
+  if (!invalid.empty()) {
+    if (!drop_invalid) {
+      return absl::FailedPreconditionError(absl::StrCat(
+          invalid.size(), " stored places have non-finite descriptors (first: place ", invalid[0],
+          ") and cannot be indexed"));
+    }
+    HITPR_ASSIGN_OR_RETURN(auto deleted, store_->DeletePlaces(m.name, invalid, ""));
+    spdlog::warn("map {}: deleted {} places with non-finite descriptors", Quoted(m.name), deleted.size());
+    if (dropped) *dropped = deleted.size();
+  }
+  if (auto s = entry->index->Add(ids, vecs.data(), meta); !s.ok()) {
+    return absl::FailedPreconditionError(absl::StrCat("its index cannot be built: ", s.message()));
+  }
+  const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  spdlog::info("map {}: rebuilt {} index of {} places from the store in {:.3f} s", Quoted(m.name),
+               m.settings.index_type, ids.size(), s);
+  if (stale) {
+    spdlog::warn("map {}: {} places carry descriptors of another model than {}; they are "
+                 "searched as they are", Quoted(m.name), stale, version);
+  }
+  if (wrong_dim) {
+    spdlog::error("map {}: {} places have descriptors of another dimension than {} and are "
+                  "not searchable with this model", Quoted(m.name), wrong_dim, descriptor_dim());
+  }
+  return entry;
+}
+
+absl::StatusOr<uint64_t> MapCore::RebuildMap(const std::string& name, bool drop_invalid) {
+  HITPR_ASSIGN_OR_RETURN(std::shared_ptr<MapEntry> old, FindMapEvenUnavailable(name));
+  // Writers to this map are excluded while its index is rebuilt from the store.
+  std::unique_lock write(old->write_mu);
+  uint64_t dropped = 0;
+  HITPR_ASSIGN_OR_RETURN(auto entry, LoadMap(old->record, drop_invalid, &dropped));
+  std::unique_lock lock(maps_mu_);
+  auto it = maps_.find(name);
+  if (it == maps_.end() || it->second != old) {
+    return absl::AbortedError(absl::StrCat("map ", Quoted(name), " was deleted or rebuilt meanwhile"));
+  }
+  it->second = std::move(entry);
+  old->retired = true;
+  spdlog::info("map {}: rebuilt by request ({} invalid places dropped)", Quoted(name), dropped);
+  return dropped;
 }
 
 MapCore::~MapCore() = default;
@@ -134,12 +208,21 @@ int MapCore::descriptor_dim() const { return batcher_->extractor().dim(); }
 int MapCore::model_points() const { return batcher_->extractor().config().num_points; }
 std::string MapCore::model_version() const { return batcher_->extractor().model_version(); }
 
-absl::StatusOr<std::shared_ptr<MapCore::MapEntry>> MapCore::FindMap(const std::string& name) const {
+absl::StatusOr<std::shared_ptr<MapCore::MapEntry>> MapCore::FindMapEvenUnavailable(const std::string& name) const {
   HITPR_RETURN_IF_ERROR(ValidateMapName(name));
   std::shared_lock lock(maps_mu_);
   auto it = maps_.find(name);
-  if (it == maps_.end()) return absl::NotFoundError(absl::StrCat("map '", name, "' does not exist"));
+  if (it == maps_.end()) return absl::NotFoundError(absl::StrCat("map ", Quoted(name), " does not exist"));
   return it->second;
+}
+
+absl::StatusOr<std::shared_ptr<MapCore::MapEntry>> MapCore::FindMap(const std::string& name) const {
+  HITPR_ASSIGN_OR_RETURN(std::shared_ptr<MapEntry> entry, FindMapEvenUnavailable(name));
+  if (!entry->unavailable.empty()) {
+    return absl::FailedPreconditionError(absl::StrCat("map ", Quoted(name), " is unavailable: ", entry->unavailable,
+                                                      "; delete it or rebuild it (RebuildMap)"));
+  }
+  return entry;
 }
 
 absl::StatusOr<MapInfo> MapCore::CreateMap(const std::string& name, const MapSettings& settings) {
@@ -149,14 +232,14 @@ absl::StatusOr<MapInfo> MapCore::CreateMap(const std::string& name, const MapSet
   if (s.index_type.empty()) s.index_type = options_.default_map_settings.index_type;
   if (s.pipeline != "pnv" && s.pipeline != "bev") {
     return absl::InvalidArgumentError(
-        absl::StrCat("settings.pipeline '", s.pipeline, "'; expected pnv or bev"));
+        absl::StrCat("settings.pipeline ", Quoted(s.pipeline), "; expected pnv or bev"));
   }
   HITPR_ASSIGN_OR_RETURN(auto index, MapIndex::Create(descriptor_dim(), s));
   auto entry = std::make_shared<MapEntry>();
   entry->record = {name, s, UnixNow()};
   entry->index = std::move(index);
   std::unique_lock lock(maps_mu_);
-  if (maps_.count(name)) return absl::AlreadyExistsError(absl::StrCat("map '", name, "' already exists"));
+  if (maps_.count(name)) return absl::AlreadyExistsError(absl::StrCat("map ", Quoted(name), " already exists"));
   HITPR_RETURN_IF_ERROR(store_->CreateMap(entry->record));
   maps_[name] = entry;
   return MapInfo{entry->record, 0};
@@ -165,17 +248,31 @@ absl::StatusOr<MapInfo> MapCore::CreateMap(const std::string& name, const MapSet
 std::vector<MapInfo> MapCore::ListMaps() const {
   std::shared_lock lock(maps_mu_);
   std::vector<MapInfo> out;
-  for (const auto& [name, e] : maps_) out.push_back({e->record, e->index->size()});
+  for (const auto& [name, e] : maps_) out.push_back({e->record, e->index ? e->index->size() : 0, e->unavailable});
   return out;
 }
 
 absl::StatusOr<uint64_t> MapCore::DeleteMap(const std::string& name) {
-  HITPR_RETURN_IF_ERROR(ValidateMapName(name));
+  HITPR_ASSIGN_OR_RETURN(std::shared_ptr<MapEntry> entry, FindMapEvenUnavailable(name));
+  // Lock order (as in RebuildMap): the map's writer lock, then the map table.
+  std::unique_lock write(entry->write_mu);
   std::unique_lock lock(maps_mu_);
-  if (!maps_.count(name)) return absl::NotFoundError(absl::StrCat("map '", name, "' does not exist"));
+  auto it = maps_.find(name);
+  if (it == maps_.end() || it->second != entry) {
+    return absl::AbortedError(absl::StrCat("map ", Quoted(name), " was deleted or rebuilt meanwhile"));
+  }
   HITPR_ASSIGN_OR_RETURN(uint64_t n, store_->DeleteMap(name));
-  maps_.erase(name);
+  entry->retired = true;
+  maps_.erase(it);
   return n;
+}
+
+absl::Status MapCore::CheckCurrent(const MapEntry& entry) const {
+  if (entry.retired) {
+    return absl::AbortedError(absl::StrCat("map ", Quoted(entry.record.name),
+                                           " was deleted or rebuilt while this request waited; retry"));
+  }
+  return absl::OkStatus();
 }
 
 absl::StatusOr<PointCloud> MapCore::ModelInput(const MapRecord& map, CloudInput in) const {
@@ -186,13 +283,32 @@ absl::StatusOr<PointCloud> MapCore::ModelInput(const MapRecord& map, CloudInput 
                                                    " are accepted"));
   }
   HITPR_RETURN_IF_ERROR(in.cloud.Validate("cloud"));
+  static const char* kAxis[] = {"x", "y", "z"};
+  const auto xyz = in.cloud.xyz();
   if (!in.raw) {
     if (static_cast<int>(in.cloud.size()) != num_points) {
       return absl::InvalidArgumentError(absl::StrCat(
           "cloud has ", in.cloud.size(), " points but raw = false: model input must have exactly ",
           num_points, " points (send raw = true to have the server preprocess it)"));
     }
+    // Model input is normalised to [-1, 1] (a hair of float slack).
+    for (std::size_t k = 0; k < xyz.size(); ++k) {
+      if (!(std::fabs(xyz[k]) <= 1.0f + 1e-5f)) {
+        return absl::InvalidArgumentError(absl::StrCat(
+            "cloud: point ", k / 3, " has ", kAxis[k % 3], " = ", xyz[k],
+            " but raw = false: model input coordinates must lie in [-1, 1] (send raw = true for "
+            "metric clouds)"));
+      }
+    }
     return std::move(in.cloud);
+  }
+  const double limit = options_.limits.max_abs_coordinate_m;
+  for (std::size_t k = 0; k < xyz.size(); ++k) {
+    if (!(std::fabs(xyz[k]) <= limit)) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "cloud: point ", k / 3, " has ", kAxis[k % 3], " = ", xyz[k], " m; raw coordinates must lie "
+          "within +-", limit, " m of the sensor"));
+    }
   }
   HITPR_ASSIGN_OR_RETURN(auto pipeline, pointcloud::NamedPipeline(map.settings.pipeline));
   pipeline.num_points = static_cast<std::size_t>(num_points);
@@ -202,8 +318,8 @@ absl::StatusOr<PointCloud> MapCore::ModelInput(const MapRecord& map, CloudInput 
   auto out = pointcloud::Preprocess(in.cloud, pipeline);
   if (!out.ok()) {
     return absl::InvalidArgumentError(absl::StrCat(
-        out.status().message(), " (K+1 for K=", need - 1, ", map pipeline '",
-        map.settings.pipeline, "')"));
+        out.status().message(), " (K+1 for K=", need - 1, ", map pipeline ",
+        Quoted(map.settings.pipeline), ")"));
   }
   return out;
 }
@@ -316,8 +432,8 @@ absl::StatusOr<std::vector<AddResult>> MapCore::AddPlaces(const std::string& map
           results[i] = {absl::OkStatus(), (*found)->first, true};
         } else {
           results[i].status = absl::InvalidArgumentError(absl::StrCat(
-              "idempotency_key '", p.idempotency_key, "' was already used in map '", map,
-              "' for a place with other content (place ", (*found)->first, ")"));
+              "idempotency_key ", Quoted(p.idempotency_key), " was already used in map ", Quoted(map),
+              " for a place with other content (place ", (*found)->first, ")"));
         }
         continue;
       }
@@ -367,6 +483,11 @@ absl::StatusOr<std::vector<AddResult>> MapCore::AddPlaces(const std::string& map
     where.push_back(i);
   }
   if (to_store.empty()) return results;
+  std::shared_lock write(entry->write_mu);  // a RebuildMap of this map waits for the group
+  if (absl::Status s = CheckCurrent(*entry); !s.ok()) {
+    for (std::size_t i : where) results[i].status = s;
+    return results;
+  }
   HITPR_ASSIGN_OR_RETURN(auto stored, store_->InsertPlaces(to_store));
   std::vector<uint64_t> ids;
   std::vector<float> vecs;
@@ -380,14 +501,20 @@ absl::StatusOr<std::vector<AddResult>> MapCore::AddPlaces(const std::string& map
     }
   }
   if (auto s = entry->index->Add(ids, vecs.data(), meta); !s.ok()) {
-    // The places are durable; the index is rebuilt from the store at the next start.
-    spdlog::error("map '{}': {} stored places could not be indexed: {}", map, ids.size(), std::string(s.message()));
-    return absl::InternalError(absl::StrCat("places were stored but not indexed: ", s.message()));
+    // The places are durable and acknowledged as such; the index is rebuilt from the store
+    // (RebuildMap, or the next start). The index's own text stays in the log.
+    spdlog::error("map {}: {} stored places could not be indexed: {}", Quoted(map), ids.size(),
+                  std::string(s.message()));
+  }
+  if (std::string e = entry->index->TakeTrainingError(); !e.empty()) {
+    // Index (re)training is the index's problem: it keeps answering exactly meanwhile.
+    spdlog::error("map {}: ANN training failed ({}); the map is searched exactly until a later "
+                  "training succeeds", Quoted(map), e);
   }
   return results;
 }
 
-absl::Status MapCore::ValidateK(int k) const {
+absl::Status MapCore::ValidateK(int64_t k) const {
   if (k < 1 || k > options_.limits.max_k) {
     return absl::InvalidArgumentError(
         absl::StrCat("k = ", k, "; expected 1..", options_.limits.max_k));
@@ -481,28 +608,30 @@ absl::StatusOr<std::vector<Match>> MapCore::SearchAndFetch(const MapEntry& map,
   return out;
 }
 
-absl::StatusOr<std::vector<Match>> MapCore::Query(const std::string& map, CloudInput cloud, int k,
+absl::StatusOr<std::vector<Match>> MapCore::Query(const std::string& map, CloudInput cloud, int64_t k,
                                                   const QueryFilter& filter, Deadline deadline) {
   HITPR_ASSIGN_OR_RETURN(auto entry, FindMap(map));
   HITPR_RETURN_IF_ERROR(ValidateK(k));
+  HITPR_RETURN_IF_ERROR(ValidateFilter(filter));
   const int copies = batcher_->extractor().config().query_rotations;
   if (copies > 1) {
     HITPR_ASSIGN_OR_RETURN(auto turned, DescribeTurned(entry->record, std::move(cloud), copies, deadline));
     std::vector<const float*> queries;
     for (const auto& d : turned) queries.push_back(d.data());
-    return SearchAndFetch(*entry, queries, k, filter);
+    return SearchAndFetch(*entry, queries, static_cast<int>(k), filter);
   }
   HITPR_ASSIGN_OR_RETURN(auto d, Describe(entry->record, std::move(cloud), deadline));
-  return SearchAndFetch(*entry, d.data(), k, filter);
+  return SearchAndFetch(*entry, d.data(), static_cast<int>(k), filter);
 }
 
 absl::StatusOr<std::vector<Match>> MapCore::QueryByDescriptor(const std::string& map,
                                                               std::vector<float> descriptor,
-                                                              int k, const QueryFilter& filter) {
+                                                              int64_t k, const QueryFilter& filter) {
   HITPR_ASSIGN_OR_RETURN(auto entry, FindMap(map));
   HITPR_RETURN_IF_ERROR(ValidateK(k));
+  HITPR_RETURN_IF_ERROR(ValidateFilter(filter));
   HITPR_RETURN_IF_ERROR(ValidateDescriptor(descriptor));
-  return SearchAndFetch(*entry, descriptor.data(), k, filter);
+  return SearchAndFetch(*entry, descriptor.data(), static_cast<int>(k), filter);
 }
 
 absl::StatusOr<std::vector<float>> MapCore::ComputeDescriptor(const std::string& map,
@@ -524,6 +653,13 @@ absl::StatusOr<uint64_t> MapCore::DeletePlaces(const std::string& map,
   if (ids.empty() && session.empty()) {
     return absl::InvalidArgumentError("delete: give ids or a session");
   }
+  if (!ids.empty() && !session.empty()) {
+    // The API says one or the other: a delete never silently widens to both sets.
+    return absl::InvalidArgumentError(absl::StrCat("delete: both ", ids.size(), " ids and session ",
+                                                   Quoted(session), " were given; expected one or the other"));
+  }
+  std::shared_lock write(entry->write_mu);
+  HITPR_RETURN_IF_ERROR(CheckCurrent(*entry));
   HITPR_ASSIGN_OR_RETURN(auto deleted, store_->DeletePlaces(map, ids, session));
   entry->index->Remove(deleted);
   return deleted.size();
@@ -533,7 +669,9 @@ CoreStats MapCore::Stats() const {
   CoreStats s;
   {
     std::shared_lock lock(maps_mu_);
-    for (const auto& [name, e] : maps_) s.maps.push_back({name, {e->index->size(), e->index->type()}});
+    for (const auto& [name, e] : maps_) {
+      s.maps.push_back({name, e->index ? e->index->size() : 0, e->record.settings.index_type, e->unavailable});
+    }
   }
   s.batcher = batcher_->Stats();
   s.model_version = model_version();
@@ -545,11 +683,12 @@ CoreStats MapCore::Stats() const {
 absl::Status MapCore::CheckConsistency() {
   std::shared_lock lock(maps_mu_);
   for (const auto& [name, e] : maps_) {
+    if (!e->unavailable.empty()) continue;
     std::vector<uint64_t> stored;
     HITPR_RETURN_IF_ERROR(store_->ForEachPlace(name, [&](const PlaceRecord& p) { stored.push_back(p.id); }));
     const std::vector<uint64_t> indexed = e->index->Ids();
     if (stored != indexed) {
-      return absl::InternalError(absl::StrCat("map '", name, "': store has ", stored.size(),
+      return absl::InternalError(absl::StrCat("map ", Quoted(name), ": store has ", stored.size(),
                                               " places, index ", indexed.size(), " (or other ids)"));
     }
   }

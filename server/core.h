@@ -42,10 +42,18 @@ struct AddResult {
 struct MapInfo {
   MapRecord record;
   uint64_t num_places = 0;
+  std::string unavailable;  // empty: serving; else why the map cannot be served
+};
+
+struct MapStats {
+  std::string name;
+  uint64_t places = 0;  // in its index
+  std::string index_type;
+  std::string unavailable;  // empty: serving; else why not
 };
 
 struct CoreStats {
-  std::vector<std::pair<std::string, std::pair<uint64_t, std::string>>> maps;  // name, (size, type)
+  std::vector<MapStats> maps;
   BatcherStats batcher;
   std::string model_version;
   std::string device;
@@ -62,7 +70,14 @@ class MapCore {
 
   absl::StatusOr<MapInfo> CreateMap(const std::string& name, const MapSettings& settings);
   std::vector<MapInfo> ListMaps() const;
+  // OK when `name` is a valid name of a map that serves; else its InvalidArgument, NotFound
+  // or FailedPrecondition (unavailable).
+  absl::Status CheckMap(const std::string& name) const { return FindMap(name).status(); }
   absl::StatusOr<uint64_t> DeleteMap(const std::string& name);
+  // Rebuilds a map's index from the store (admin): the way back for a map loaded as
+  // unavailable. With drop_invalid, places whose stored descriptors cannot be indexed
+  // (non-finite) are deleted first; returns how many were.
+  absl::StatusOr<uint64_t> RebuildMap(const std::string& name, bool drop_invalid);
 
   // Adds one group of places: descriptors for all of them go through the batcher together,
   // then one transaction stores them (durable when this returns), then the index. Per-place
@@ -71,10 +86,11 @@ class MapCore {
                                                    std::vector<PlaceInput> places,
                                                    Deadline deadline);
 
-  absl::StatusOr<std::vector<Match>> Query(const std::string& map, CloudInput cloud, int k,
+  // `k` is validated here (1..limits().max_k), once, for every caller.
+  absl::StatusOr<std::vector<Match>> Query(const std::string& map, CloudInput cloud, int64_t k,
                                            const QueryFilter& filter, Deadline deadline);
   absl::StatusOr<std::vector<Match>> QueryByDescriptor(const std::string& map,
-                                                       std::vector<float> descriptor, int k,
+                                                       std::vector<float> descriptor, int64_t k,
                                                        const QueryFilter& filter);
   absl::StatusOr<std::vector<float>> ComputeDescriptor(const std::string& map, CloudInput cloud,
                                                        Deadline deadline);
@@ -97,10 +113,21 @@ class MapCore {
  private:
   struct MapEntry {
     MapRecord record;
-    std::shared_ptr<MapIndex> index;
+    std::shared_ptr<MapIndex> index;  // null when unavailable
+    std::string unavailable;          // non-empty: why this map cannot be served
+    // Shared by writers (add, delete), exclusive for RebuildMap.
+    std::shared_mutex write_mu;
+    // Set (under write_mu) when the entry is replaced or deleted: a writer that waited on
+    // write_mu must not write to it.
+    std::atomic<bool> retired{false};
   };
+  absl::Status CheckCurrent(const MapEntry& entry) const;
   explicit MapCore(const CoreOptions& options) : options_(options) {}
-  absl::StatusOr<std::shared_ptr<MapEntry>> FindMap(const std::string& name) const;
+  // Builds a map's index from the store; FailedPrecondition with the reason when it cannot.
+  absl::StatusOr<std::shared_ptr<MapEntry>> LoadMap(const MapRecord& record, bool drop_invalid,
+                                                    uint64_t* dropped = nullptr);
+  absl::StatusOr<std::shared_ptr<MapEntry>> FindMap(const std::string& name) const;  // serving maps
+  absl::StatusOr<std::shared_ptr<MapEntry>> FindMapEvenUnavailable(const std::string& name) const;
   absl::StatusOr<PointCloud> ModelInput(const MapRecord& map, CloudInput cloud) const;
   absl::StatusOr<std::vector<float>> Describe(const MapRecord& map, CloudInput cloud,
                                               Deadline deadline);
@@ -118,7 +145,7 @@ class MapCore {
                                                                     int k, const QueryFilter& filter);
   absl::StatusOr<std::vector<Match>> SearchAndFetch(const MapEntry& map, const float* q, int k,
                                                     const QueryFilter& filter);
-  absl::Status ValidateK(int k) const;
+  absl::Status ValidateK(int64_t k) const;
   absl::Status ValidateDescriptor(std::vector<float>& d) const;
 
   CoreOptions options_;
@@ -131,6 +158,9 @@ class MapCore {
 
 // Map names: 1..128 characters of [A-Za-z0-9_.-].
 absl::Status ValidateMapName(const std::string& name);
+
+// Timestamp bounds finite, min <= max.
+absl::Status ValidateFilter(const QueryFilter& filter);
 
 // A stable hash of a place's content (cloud or descriptor and metadata), for idempotency.
 uint64_t ContentHash(const PlaceInput& p);

@@ -10,7 +10,7 @@
 #include "common/runtime.h"
 #include "model/descriptor_extractor.h"
 #include "server/config.h"
-#include "server/grpc/service.h"
+#include "server/grpc/server.h"
 
 extern char** environ;
 
@@ -51,8 +51,10 @@ int main(int argc, char** argv) {
 
   auto server = hitpr::server::HitprServer::Start(config->server);
   if (!server.ok()) {
-    spdlog::error("{}", std::string(server.status().message()));
-    return 1;
+    // A refusal before anything listens (a configuration file, the data directory's lock, the
+    // address): one line on stderr and status 2, like a flag error.
+    std::cerr << "hitpr-server: " << server.status().message() << "\n";
+    return 2;
   }
   // Wait for the load or a signal, whichever comes first.
   std::thread ready([&] {

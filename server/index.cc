@@ -14,6 +14,7 @@
 #include <shared_mutex>
 #include <unordered_map>
 #include <unordered_set>
+#include <utility>
 
 #include "absl/strings/str_cat.h"
 
@@ -30,6 +31,8 @@ struct MapIndex::Impl {
   std::unique_ptr<faiss::Index> ann;         // hnsw / ivf (wrapped in an IndexIDMap2)
   std::unordered_set<uint64_t> tombstones;   // hnsw: deleted but still in the graph
   std::size_t trained_at = 0;                // ivf: size when last trained
+  std::size_t retry_at = 0;                  // ivf: after a failed training, the size to retry at
+  std::string training_error;                // the last failed (re)training, until taken
   std::unordered_map<uint64_t, IndexedMeta> meta;
 
   bool Passes(uint64_t id, const QueryFilter& f) const {
@@ -49,6 +52,20 @@ struct MapIndex::Impl {
     if (f.min_timestamp && m.timestamp < *f.min_timestamp) return false;
     if (f.max_timestamp && m.timestamp > *f.max_timestamp) return false;
     return true;
+  }
+
+  // Rebuilds the ANN structure; a failure (FAISS throws) leaves none, so the map is searched
+  // exactly, and is recorded in training_error.
+  void RebuildAnnOrFallBack() {
+    try {
+      RebuildAnn();
+      retry_at = 0;
+    } catch (const std::exception& e) {
+      ann.reset();
+      tombstones.clear();
+      training_error = e.what();
+      retry_at = 2 * static_cast<std::size_t>(exact->ntotal);
+    }
   }
 
   void RebuildAnn() {
@@ -105,12 +122,20 @@ absl::StatusOr<std::unique_ptr<MapIndex>> MapIndex::Create(int dim, const MapSet
     return absl::InvalidArgumentError(
         absl::StrCat("settings.hnsw_m = ", settings.hnsw_m, "; expected 4..256"));
   }
-  if (settings.index_type == "ivf" &&
-      (settings.ivf_nlist < 0 || settings.ivf_nlist > 65536 || settings.ivf_nprobe < 1 ||
-       settings.pca_dim < 0 || settings.pca_dim > dim)) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "ivf settings nlist ", settings.ivf_nlist, " nprobe ", settings.ivf_nprobe, " pca_dim ",
-        settings.pca_dim, "; expected nlist 0..65536, nprobe >= 1, pca_dim 0..", dim));
+  if (settings.index_type == "ivf") {
+    // Each setting on its own, with the value received.
+    if (settings.ivf_nlist < 0 || settings.ivf_nlist > 65536) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("settings.ivf_nlist = ", settings.ivf_nlist, "; expected 0..65536 (0 = automatic)"));
+    }
+    if (settings.ivf_nprobe < 1 || settings.ivf_nprobe > 65536) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("settings.ivf_nprobe = ", settings.ivf_nprobe, "; expected 1..65536"));
+    }
+    if (settings.pca_dim < 0 || settings.pca_dim > dim) {
+      return absl::InvalidArgumentError(absl::StrCat("settings.pca_dim = ", settings.pca_dim,
+                                                     "; expected 0..", dim, " (0 = off)"));
+    }
   }
   auto impl = std::make_unique<Impl>();
   impl->dim = dim;
@@ -127,28 +152,46 @@ MapIndex::~MapIndex() = default;
 absl::Status MapIndex::Add(const std::vector<uint64_t>& ids, const float* vectors,
                            const std::vector<IndexedMeta>& meta) {
   if (ids.empty()) return absl::OkStatus();
+  const std::size_t values = ids.size() * static_cast<std::size_t>(impl_->dim);
+  for (std::size_t i = 0; i < values; ++i) {
+    if (!std::isfinite(vectors[i])) {
+      return absl::InvalidArgumentError(absl::StrCat("descriptor of place ", ids[i / impl_->dim],
+                                                     " has a non-finite value; nothing was indexed"));
+    }
+  }
   std::unique_lock lock(impl_->mu);
   std::vector<idx_t> fid(ids.begin(), ids.end());
   try {
     impl_->exact->add_with_ids(static_cast<idx_t>(ids.size()), vectors, fid.data());
     for (std::size_t i = 0; i < ids.size(); ++i) impl_->meta[ids[i]] = meta[i];
-    const std::string& type = impl_->settings.index_type;
-    if (type == "hnsw") {
-      if (!impl_->ann) {
-        impl_->RebuildAnn();
-      } else {
-        impl_->ann->add_with_ids(static_cast<idx_t>(ids.size()), vectors, fid.data());
-      }
-    } else if (type == "ivf") {
-      const std::size_t n = static_cast<std::size_t>(impl_->exact->ntotal);
-      if (!impl_->ann ? n >= 1024 : n >= 4 * impl_->trained_at) {
-        impl_->RebuildAnn();
-      } else if (impl_->ann) {
-        impl_->ann->add_with_ids(static_cast<idx_t>(ids.size()), vectors, fid.data());
-      }
-    }
   } catch (const std::exception& e) {
     return absl::InternalError(absl::StrCat("index add failed: ", e.what()));
+  }
+  // The exact index holds the places now; the ANN structure is an accelerator whose failure
+  // falls back to exact search instead of failing the add.
+  const std::string& type = impl_->settings.index_type;
+  if (type == "hnsw") {
+    if (!impl_->ann) {
+      impl_->RebuildAnnOrFallBack();
+    } else {
+      try {
+        impl_->ann->add_with_ids(static_cast<idx_t>(ids.size()), vectors, fid.data());
+      } catch (const std::exception&) {
+        impl_->RebuildAnnOrFallBack();
+      }
+    }
+  } else if (type == "ivf") {
+    const std::size_t n = static_cast<std::size_t>(impl_->exact->ntotal);
+    const bool due = !impl_->ann ? (n >= 1024 && n >= impl_->retry_at) : n >= 4 * impl_->trained_at;
+    if (due) {
+      impl_->RebuildAnnOrFallBack();
+    } else if (impl_->ann) {
+      try {
+        impl_->ann->add_with_ids(static_cast<idx_t>(ids.size()), vectors, fid.data());
+      } catch (const std::exception&) {
+        impl_->RebuildAnnOrFallBack();
+      }
+    }
   }
   return absl::OkStatus();
 }
@@ -166,7 +209,7 @@ std::size_t MapIndex::Remove(const std::vector<uint64_t>& ids) {
       // HNSW graphs cannot drop nodes: tombstone them, rebuild when a quarter is dead.
       for (idx_t id : fid) impl_->tombstones.insert(static_cast<uint64_t>(id));
       if (impl_->tombstones.size() * 4 > static_cast<std::size_t>(impl_->ann->ntotal)) {
-        impl_->RebuildAnn();
+        impl_->RebuildAnnOrFallBack();
       }
     } else {
       impl_->ann->remove_ids(sel);
@@ -227,6 +270,11 @@ std::string MapIndex::type() const { return impl_->settings.index_type; }
 bool MapIndex::trained_ann() const {
   std::shared_lock lock(impl_->mu);
   return impl_->ann != nullptr;
+}
+
+std::string MapIndex::TakeTrainingError() {
+  std::unique_lock lock(impl_->mu);
+  return std::exchange(impl_->training_error, std::string());
 }
 
 std::vector<uint64_t> MapIndex::Ids() const {

@@ -30,7 +30,8 @@ class MapIndex {
   static absl::StatusOr<std::unique_ptr<MapIndex>> Create(int dim, const MapSettings& settings);
   ~MapIndex();
 
-  // `vectors`: [ids.size(), dim] unit-norm descriptors. Ids must be new.
+  // `vectors`: [ids.size(), dim] unit-norm descriptors. Ids must be new. InvalidArgument (and
+  // nothing added) when a value is not finite.
   absl::Status Add(const std::vector<uint64_t>& ids, const float* vectors,
                    const std::vector<IndexedMeta>& meta);
   // Removes the ids that exist; returns how many did.
@@ -46,6 +47,10 @@ class MapIndex {
   std::string type() const;
   std::vector<uint64_t> Ids() const;  // sorted
   bool trained_ann() const;           // ivf: trained; hnsw: graph present
+  // The text of the last failed ANN (re)training since the previous call, or empty. A failed
+  // training never fails Add: the index answers exactly (as flat) until a later training,
+  // retried once the map has doubled, succeeds.
+  std::string TakeTrainingError();
 
  private:
   struct Impl;

@@ -70,6 +70,11 @@ void Metrics::ObserveRequest(const std::string& method, const std::string& code,
   durations_.try_emplace(method, LatencyBounds()).first->second.Observe(seconds);
 }
 
+void Metrics::ObserveIngestPlace(const std::string& code) {
+  std::lock_guard<std::mutex> lock(mu_);
+  ++ingest_places_[code];
+}
+
 void Metrics::ObserveBatch(int size, double seconds) {
   std::lock_guard<std::mutex> lock(mu_);
   batch_size_.Observe(size);
@@ -89,6 +94,10 @@ std::string Metrics::Render(const CoreStats* core) const {
     for (const auto& [key, n] : requests_) {
       absl::StrAppend(&out, "hitpr_requests_total{method=\"", EscapeLabel(key.first), "\",code=\"",
                       EscapeLabel(key.second), "\"} ", n, "\n");
+    }
+    Header(&out, "hitpr_ingest_places_total", "counter", "Places of ingest streams by the code of their ack.");
+    for (const auto& [code, n] : ingest_places_) {
+      absl::StrAppend(&out, "hitpr_ingest_places_total{code=\"", EscapeLabel(code), "\"} ", n, "\n");
     }
     Header(&out, "hitpr_request_duration_seconds", "histogram", "gRPC request latency by method.");
     for (const auto& [method, h] : durations_) {
@@ -112,9 +121,13 @@ std::string Metrics::Render(const CoreStats* core) const {
     Header(&out, "hitpr_descriptors_computed_total", "counter", "Descriptors computed by the model.");
     absl::StrAppend(&out, "hitpr_descriptors_computed_total ", core->batcher.computed, "\n");
     Header(&out, "hitpr_index_places", "gauge", "Places in each map's index.");
-    for (const auto& [name, sz] : core->maps) {
-      absl::StrAppend(&out, "hitpr_index_places{map=\"", EscapeLabel(name), "\",index=\"", EscapeLabel(sz.second),
-                      "\"} ", sz.first, "\n");
+    for (const MapStats& m : core->maps) {
+      absl::StrAppend(&out, "hitpr_index_places{map=\"", EscapeLabel(m.name), "\",index=\"", EscapeLabel(m.index_type),
+                      "\"} ", m.places, "\n");
+    }
+    Header(&out, "hitpr_map_available", "gauge", "1 when a map serves, 0 when it loaded as unavailable.");
+    for (const MapStats& m : core->maps) {
+      absl::StrAppend(&out, "hitpr_map_available{map=\"", EscapeLabel(m.name), "\"} ", m.unavailable.empty() ? 1 : 0, "\n");
     }
     Header(&out, "hitpr_model_info", "gauge", "The loaded model (always 1).");
     absl::StrAppend(&out, "hitpr_model_info{version=\"", EscapeLabel(core->model_version), "\",device=\"",

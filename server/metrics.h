@@ -4,7 +4,8 @@
 // where things happen (service, batcher, store), gauges read from the core at scrape time,
 // rendered in the Prometheus text exposition format (version 0.0.4).
 //
-//   hitpr_requests_total{method,code}             counter
+//   hitpr_requests_total{method,code}             counter (final code of every RPC)
+//   hitpr_ingest_places_total{code}               counter (each place of an ingest stream)
 //   hitpr_request_duration_seconds{method}        histogram
 //   hitpr_batch_size                              histogram (clouds per forward pass)
 //   hitpr_model_batch_duration_seconds            histogram (model time per batch)
@@ -13,6 +14,7 @@
 //   hitpr_rejected_total{reason}                  counter (queue_full, deadline)
 //   hitpr_descriptors_computed_total              counter
 //   hitpr_index_places{map,index}                 gauge
+//   hitpr_map_available{map}                      gauge (0: loaded as unavailable)
 //   hitpr_model_info{version,device}              gauge (1)
 //   hitpr_uptime_seconds                          gauge
 
@@ -44,6 +46,7 @@ class Metrics {
   static Metrics& Global();
 
   void ObserveRequest(const std::string& method, const std::string& code, double seconds);
+  void ObserveIngestPlace(const std::string& code);
   void ObserveBatch(int size, double seconds);
   void ObserveCommit(double seconds);
 
@@ -58,6 +61,7 @@ class Metrics {
   mutable std::mutex mu_;
   std::map<std::pair<std::string, std::string>, uint64_t> requests_;  // (method, code)
   std::map<std::string, Histogram> durations_;                        // method
+  std::map<std::string, uint64_t> ingest_places_;                     // code
   Histogram batch_size_, batch_seconds_, commit_seconds_;
 };
 

@@ -68,6 +68,9 @@ struct Limits {
   int max_attributes = 64;
   int max_attribute_bytes = 4096;   // per key + value
   int max_name_bytes = 256;         // session, idempotency key
+  // Raw (metric) clouds: every coordinate within +- this many metres of the sensor. A LiDAR
+  // sees a few hundred metres; 1e30 would overflow the preprocessing's squares to inf/NaN.
+  double max_abs_coordinate_m = 100'000;
 };
 
 struct CloudInput {

@@ -21,7 +21,54 @@ torch::Tensor GatherRows(const torch::Tensor& x, const torch::Tensor& idx) {
   return x.reshape({b * p, c}).index_select(0, flat).view(sizes);
 }
 
+// The unit azimuth frame of each centre: e_r = c_xy / |c_xy| and e_t = (-e_r.y, e_r.x), both
+// [..., 2]. A centre on the axis (|c_xy| < 1e-6) gets a short e_r instead of a NaN.
+std::pair<torch::Tensor, torch::Tensor> AzimuthFrame(const torch::Tensor& c) {
+  auto xy = c.narrow(-1, 0, 2);
+  auto er = xy / xy.norm(2, -1, /*keepdim=*/true).clamp_min(1e-6);
+  auto et = torch::stack({-er.select(-1, 1), er.select(-1, 0)}, -1);
+  return {er, et};
+}
+
 }  // namespace
+
+torch::Tensor PointInvariants(const torch::Tensor& points) {
+  auto r = points.narrow(-1, 0, 2).norm(2, -1, /*keepdim=*/true);
+  return torch::cat({r, points.narrow(-1, 2, 1), points.norm(2, -1, /*keepdim=*/true)}, -1);
+}
+
+torch::Tensor CellOffsetInvariants(const torch::Tensor& points, const torch::Tensor& centers,
+                                   const torch::Tensor& neighbors, int mode) {
+  auto c = GatherRows(points, centers);                    // [B, N, 3]
+  auto o = GatherRows(points, neighbors) - c.unsqueeze(2);  // [B, N, K, 3]
+  auto oxy = o.narrow(-1, 0, 2), oz = o.narrow(-1, 2, 1);
+  if (mode == 1) {
+    auto [er, et] = AzimuthFrame(c);
+    auto radial = (oxy * er.unsqueeze(2)).sum(-1, /*keepdim=*/true);
+    auto tangential = (oxy * et.unsqueeze(2)).sum(-1, /*keepdim=*/true);
+    return torch::cat({radial, tangential, oz}, -1);
+  }
+  return torch::cat({oxy.norm(2, -1, true), oz, o.norm(2, -1, true)}, -1);
+}
+
+torch::Tensor PairInvariants(const torch::Tensor& cell_points, int mode) {
+  // Built from outer products rather than an explicit [B, N, N, 3] difference tensor: with
+  // d = c_j - c_i, d . e(i) = e(i) . c_j - e(i) . c_i.
+  auto cxy = cell_points.narrow(-1, 0, 2), z = cell_points.narrow(-1, 2, 1);  // [B, N, 2], [B, N, 1]
+  auto dz = z.transpose(1, 2) - z;                                              // [B, i, j]
+  auto sq = cell_points.pow(2).sum(-1, /*keepdim=*/true);                      // [B, N, 1]
+  auto dist = (sq + sq.transpose(1, 2) - 2 * torch::bmm(cell_points, cell_points.transpose(1, 2)))
+                  .clamp_min(0).sqrt();                                        // [B, i, j]
+  if (mode == 1) {
+    auto [er, et] = AzimuthFrame(cell_points);
+    auto radial = torch::bmm(er, cxy.transpose(1, 2)) - (er * cxy).sum(-1, /*keepdim=*/true);
+    auto tangential = torch::bmm(et, cxy.transpose(1, 2)) - (et * cxy).sum(-1, /*keepdim=*/true);
+    return torch::stack({radial, tangential, dz, dist}, 1);  // [B, 4, N, N]
+  }
+  auto sqxy = cxy.pow(2).sum(-1, /*keepdim=*/true);
+  auto dxy = (sqxy + sqxy.transpose(1, 2) - 2 * torch::bmm(cxy, cxy.transpose(1, 2))).clamp_min(0).sqrt();
+  return torch::stack({dxy, dz, dist}, 1);  // [B, 3, N, N]
+}
 
 LinearBnReluImpl::LinearBnReluImpl(int64_t in, int64_t out, bool bias) {
   lin = register_module("lin", torch::nn::Linear(torch::nn::LinearOptions(in, out).bias(bias)));
@@ -50,9 +97,10 @@ ShortRangeImpl::ShortRangeImpl(const HiTPRConfig& c) : d_attn_(c.d_attn), k_(c.k
 
 torch::Tensor ShortRangeImpl::forward(const torch::Tensor& points, const torch::Tensor& feats,
                                       const torch::Tensor& centers,
-                                      const torch::Tensor& neighbors) {
+                                      const torch::Tensor& neighbors,
+                                      const torch::Tensor& offsets) {
   if (!torch::GradMode::is_enabled() && !is_training()) {
-    return ForwardInference(points, feats, centers, neighbors);
+    return ForwardInference(points, feats, centers, neighbors, offsets);
   }
   // Eq. 2, written for autograd. K/V are projected once per point and gathered (equivalent
   // to projecting each neighbour), and the first, linear delta layer splits into per-point
@@ -60,8 +108,13 @@ torch::Tensor ShortRangeImpl::forward(const torch::Tensor& points, const torch::
   auto qc = q->forward(GatherRows(feats, centers));                 // [B, N, A]
   auto kp = k->forward(feats), vp = v->forward(feats);              // [B, P, A]
   auto kg = GatherRows(kp, neighbors), vg = GatherRows(vp, neighbors);  // [B, N, K, A]
-  auto wp = torch::matmul(points, delta1->weight.t());             // [B, P, A]
-  auto d1 = GatherRows(wp, centers).unsqueeze(2) - GatherRows(wp, neighbors) + delta1->bias;
+  torch::Tensor d1;
+  if (offsets.defined()) {
+    d1 = delta1->forward(offsets);  // [B, N, K, A]
+  } else {
+    auto wp = torch::matmul(points, delta1->weight.t());  // [B, P, A]
+    d1 = GatherRows(wp, centers).unsqueeze(2) - GatherRows(wp, neighbors) + delta1->bias;
+  }
   auto delta = delta2->forward(torch::relu(d1));                    // [B, N, K, A]
   auto logits = attn2->forward(torch::relu(attn1->forward(qc.unsqueeze(2) - kg + delta)));
   auto weights = torch::softmax(norm->forward(logits), /*dim=*/2);  // over the K neighbours
@@ -72,16 +125,20 @@ torch::Tensor ShortRangeImpl::forward(const torch::Tensor& points, const torch::
 torch::Tensor ShortRangeImpl::ForwardInference(const torch::Tensor& points,
                                                const torch::Tensor& feats,
                                                const torch::Tensor& centers,
-                                               const torch::Tensor& neighbors) {
+                                               const torch::Tensor& neighbors,
+                                               const torch::Tensor& offsets) {
   const int64_t b = points.size(0), p = points.size(1), n = centers.size(1), kk = k_;
   const int64_t a = d_attn_;
   // Per-point terms, flattened over the batch.
   auto kp = k->forward(feats).reshape({b * p, a});
   auto vp = v->forward(feats).reshape({b * p, a});
-  auto wp = torch::matmul(points, delta1->weight.t()).reshape({b * p, a});
-  auto offsets = torch::arange(b, centers.options()).mul_(p).view({b, 1});
-  auto cflat = (centers + offsets).view(-1);                         // [B N]
-  auto nflat = (neighbors.view({b, -1}) + offsets).view({b * n, kk});  // [B N, K]
+  const bool invariant = offsets.defined();
+  auto wp = invariant ? torch::Tensor() : torch::matmul(points, delta1->weight.t()).reshape({b * p, a});
+  auto off = invariant ? offsets.reshape({b * n * kk, 3}).contiguous() : torch::Tensor();
+  auto w1t = delta1->weight.t();
+  auto base = torch::arange(b, centers.options()).mul_(p).view({b, 1});
+  auto cflat = (centers + base).view(-1);                         // [B N]
+  auto nflat = (neighbors.view({b, -1}) + base).view({b * n, kk});  // [B N, K]
   auto qc = q->forward(feats.reshape({b * p, -1}).index_select(0, cflat));  // [B N, A]
 
   // Chunks of cells: every per-pair buffer is [rows, A] with rows = chunk * K, allocated once
@@ -110,9 +167,13 @@ torch::Tensor ShortRangeImpl::ForwardInference(const torch::Tensor& points,
     auto t = workspace_[2].narrow(0, 0, r);
     auto h = workspace_[3].narrow(0, 0, r);
     auto g = workspace_[4].narrow(0, 0, r);
-    // delta = W2 relu(W1 p_n - W1 p_nk + b1) + b2
-    at::index_select_out(d1, wp, 0, nidx);
-    d1.view({m, kk, a}).neg_().add_(wp.index_select(0, cidx).unsqueeze(1)).add_(delta1->bias);
+    // delta = W2 relu(W1 p_n - W1 p_nk + b1) + b2, or W2 relu(W1 offsets + b1) + b2
+    if (invariant) {
+      at::addmm_out(d1, delta1->bias, off.narrow(0, start * kk, r), w1t);
+    } else {
+      at::index_select_out(d1, wp, 0, nidx);
+      d1.view({m, kk, a}).neg_().add_(wp.index_select(0, cidx).unsqueeze(1)).add_(delta1->bias);
+    }
     d1.relu_();
     at::addmm_out(delta, delta2->bias, d1, w2t);
     // t = q - k + delta
@@ -141,19 +202,23 @@ LongRangeBlockImpl::LongRangeBlockImpl(const HiTPRConfig& c)
   out = register_module("out", LinearBnRelu(c.d_value, c.d_value, /*bias=*/true));
 }
 
-torch::Tensor LongRangeBlockImpl::forward(const torch::Tensor& x) {
-  // Eq. 3-4: A = softmax(Q K^T / sqrt(D_k)) V across all cells of a cloud.
+torch::Tensor LongRangeBlockImpl::forward(const torch::Tensor& x, const torch::Tensor& bias) {
+  // Eq. 3-4: A = softmax(Q K^T / sqrt(D_k) [+ bias]) V across all cells of a cloud.
   auto qx = q->forward(x), kx = k->forward(x), vx = v->forward(x);
   torch::Tensor a;
   if (x.is_cuda()) {
-    auto att = torch::softmax(torch::bmm(qx, kx.transpose(1, 2)) * scale_, -1);
+    auto logits = torch::bmm(qx, kx.transpose(1, 2)) * scale_;
+    if (bias.defined()) logits = logits + bias;
+    auto att = torch::softmax(logits, -1);
     a = torch::bmm(att, vx);
   } else {
     // On the CPU one mm per cloud is 3x faster than bmm (measured at batch 4: 45 vs 143 ms
     // per cloud), whose batched path parallelises badly with OpenBLAS.
     std::vector<torch::Tensor> parts;
     for (int64_t i = 0; i < x.size(0); ++i) {
-      auto att = torch::softmax(torch::mm(qx[i], kx[i].t()) * scale_, -1);
+      auto logits = torch::mm(qx[i], kx[i].t()) * scale_;
+      if (bias.defined()) logits = logits + bias[i];
+      auto att = torch::softmax(logits, -1);
       parts.push_back(torch::mm(att, vx[i]));
     }
     a = torch::stack(parts);
@@ -171,18 +236,38 @@ HiTPRNetImpl::HiTPRNetImpl(const HiTPRConfig& c) : config_(c) {
   for (int m = 0; m < c.num_long_blocks; ++m) {
     blocks.push_back(register_module("lrt_block" + std::to_string(m), LongRangeBlock(c)));
   }
+  if (c.yaw_invariant != 0) {
+    // Linear in the pair invariants and without bias (a constant cancels in the softmax).
+    pair = register_module("pair", torch::nn::Linear(
+                                       torch::nn::LinearOptions(c.pair_features(), c.num_long_blocks).bias(false)));
+  }
   aggregate = register_module("aggregate", LinearBnRelu(c.d_concat(), c.d_global, false));
 }
 
-torch::Tensor HiTPRNetImpl::Embed(const torch::Tensor& points) {
-  return embed2->forward(embed1->forward(points));
+torch::Tensor HiTPRNetImpl::Short(const torch::Tensor& points, const torch::Tensor& centers,
+                                  const torch::Tensor& neighbors) {
+  const int mode = config_.yaw_invariant;
+  if (mode == 0) {
+    return srt->forward(points, embed2->forward(embed1->forward(points)), centers, neighbors);
+  }
+  auto feats = embed2->forward(embed1->forward(PointInvariants(points)));
+  return srt->forward(points, feats, centers, neighbors,
+                      CellOffsetInvariants(points, centers, neighbors, mode));
 }
 
-torch::Tensor HiTPRNetImpl::LongRange(const torch::Tensor& short_feats) {
+torch::Tensor HiTPRNetImpl::PairBias(const torch::Tensor& points, const torch::Tensor& centers) {
+  if (config_.yaw_invariant == 0) return {};
+  auto pairs = PairInvariants(GatherRows(points, centers), config_.yaw_invariant);  // [B, F, N, N]
+  const int64_t b = pairs.size(0), f = pairs.size(1), n = pairs.size(2);
+  // [M, F] x [B, F, N N] -> [B, M, N, N]
+  return torch::matmul(pair->weight, pairs.view({b, f, n * n})).view({b, -1, n, n});
+}
+
+torch::Tensor HiTPRNetImpl::LongRange(const torch::Tensor& short_feats, const torch::Tensor& bias) {
   auto x = lrt_in2->forward(lrt_in1->forward(short_feats));
   std::vector<torch::Tensor> outs;
-  for (auto& block : blocks) {
-    x = block->forward(x);
+  for (std::size_t m = 0; m < blocks.size(); ++m) {
+    x = blocks[m]->forward(x, bias.defined() ? bias.select(1, static_cast<int64_t>(m)) : torch::Tensor());
     outs.push_back(x);
   }
   return torch::cat(outs, /*dim=*/-1);  // Eq. 6: D_L = M * d_value
@@ -207,9 +292,7 @@ torch::Tensor HiTPRNetImpl::forward(const torch::Tensor& points, const torch::Te
     }
     return torch::cat(out, 0);
   }
-  auto feats = Embed(points);
-  auto s = srt->forward(points, feats, centers, neighbors);
-  return Aggregate(LongRange(s));
+  return Aggregate(LongRange(Short(points, centers, neighbors), PairBias(points, centers)));
 }
 
 std::pair<torch::Tensor, torch::Tensor> ComputeCellsTensor(const torch::Tensor& points,

@@ -30,10 +30,13 @@ class ShortRangeImpl : public torch::nn::Module {
  public:
   explicit ShortRangeImpl(const HiTPRConfig& c);
   // points [B, P, 3], feats [B, P, E], centers [B, N], neighbors [B, N, K] (int64)
-  // -> [B, N, D_S]. Under InferenceMode / NoGrad it takes a chunked, buffer-reusing path
-  // that computes the same values.
+  // -> [B, N, D_S]. `offsets` [B, N, K, 3], when defined, replaces the neighbour offsets
+  // p_n - p_nk as the input of the position encoding delta (the yaw-invariant variants pass
+  // them in a frame that turns with the cloud). Under InferenceMode / NoGrad it takes a
+  // chunked, buffer-reusing path that computes the same values.
   torch::Tensor forward(const torch::Tensor& points, const torch::Tensor& feats,
-                        const torch::Tensor& centers, const torch::Tensor& neighbors);
+                        const torch::Tensor& centers, const torch::Tensor& neighbors,
+                        const torch::Tensor& offsets = {});
 
   torch::nn::Linear q{nullptr}, k{nullptr}, v{nullptr};
   torch::nn::Linear delta1{nullptr}, delta2{nullptr};
@@ -43,7 +46,8 @@ class ShortRangeImpl : public torch::nn::Module {
 
  private:
   torch::Tensor ForwardInference(const torch::Tensor& points, const torch::Tensor& feats,
-                                 const torch::Tensor& centers, const torch::Tensor& neighbors);
+                                 const torch::Tensor& centers, const torch::Tensor& neighbors,
+                                 const torch::Tensor& offsets);
   int d_attn_, k_;
   std::vector<torch::Tensor> workspace_;  // reused across chunks and calls (single owner)
 };
@@ -54,7 +58,8 @@ TORCH_MODULE(ShortRange);
 class LongRangeBlockImpl : public torch::nn::Module {
  public:
   explicit LongRangeBlockImpl(const HiTPRConfig& c);
-  torch::Tensor forward(const torch::Tensor& x);  // [B, N, d_long] -> same
+  // x [B, N, d_long] -> same; bias [B, N, N], when defined, is added to the attention logits.
+  torch::Tensor forward(const torch::Tensor& x, const torch::Tensor& bias = {});
 
   torch::nn::Linear q{nullptr}, k{nullptr}, v{nullptr};
   LinearBnRelu out{nullptr};
@@ -73,9 +78,16 @@ class HiTPRNetImpl : public torch::nn::Module {
   torch::Tensor forward(const torch::Tensor& points, const torch::Tensor& centers,
                         const torch::Tensor& neighbors);
 
-  // The stages, for benchmarks: Embed -> ShortRange -> LongRange -> Aggregate.
-  torch::Tensor Embed(const torch::Tensor& points);           // [B, P, E]
-  torch::Tensor LongRange(const torch::Tensor& short_feats);  // [B, N, D_L]
+  // The stages, for benchmarks: Short -> (PairBias) -> LongRange -> Aggregate.
+  // points [B, P, 3], centers [B, N], neighbors [B, N, K] -> [B, N, D_S]: the point embedding
+  // and the short-range transformer.
+  torch::Tensor Short(const torch::Tensor& points, const torch::Tensor& centers,
+                      const torch::Tensor& neighbors);
+  // points [B, P, 3], centers [B, N] -> [B, M, N, N] attention bias per long-range block from
+  // the cell pairs' invariant offsets; undefined for the paper's network (yaw_invariant 0).
+  torch::Tensor PairBias(const torch::Tensor& points, const torch::Tensor& centers);
+  // [B, N, D_S] (+ bias [B, M, N, N] or undefined) -> [B, N, D_L]
+  torch::Tensor LongRange(const torch::Tensor& short_feats, const torch::Tensor& bias = {});
   torch::Tensor Aggregate(const torch::Tensor& long_feats);   // [B, D_G], unit norm
 
   const HiTPRConfig& config() const { return config_; }
@@ -84,12 +96,24 @@ class HiTPRNetImpl : public torch::nn::Module {
   ShortRange srt{nullptr};
   LinearBnRelu lrt_in1{nullptr}, lrt_in2{nullptr};
   std::vector<LongRangeBlock> blocks;
+  torch::nn::Linear pair{nullptr};  // yaw-invariant variants only: pair invariants -> bias per block
   LinearBnRelu aggregate{nullptr};
 
  private:
   HiTPRConfig config_;
 };
 TORCH_MODULE(HiTPRNet);
+
+// The yaw-invariant inputs (model/README.md, "Yaw-invariant variants"), each unchanged by a
+// turn of `points` about the z axis. Per point: (r, z, |p|) with r = |p_xy|, [B, P, 3]. Per
+// neighbour of a cell with centre c and offset o = p_nk - c, [B, N, K, 3]: mode 1 (azimuth)
+// (o . e_r, o . e_t, o_z) with e_r = c_xy / |c_xy| and e_t = e_z x e_r; mode 2 (isotropic)
+// (|o_xy|, o_z, |o|). Per ordered cell pair (i, j), d = c_j - c_i, [B, F, N, N]: mode 1
+// (d . e_r(i), d . e_t(i), d_z, |d|); mode 2 (|d_xy|, d_z, |d|).
+torch::Tensor PointInvariants(const torch::Tensor& points);
+torch::Tensor CellOffsetInvariants(const torch::Tensor& points, const torch::Tensor& centers,
+                                   const torch::Tensor& neighbors, int mode);
+torch::Tensor PairInvariants(const torch::Tensor& cell_points, int mode);
 
 // Cell generation for a batch: points [B, P, 3] -> (centers [B, N], neighbors [B, N, K])
 // int64 on the points' device. CPU: the tight C++ implementation of model/cells.h, parallel

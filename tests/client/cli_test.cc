@@ -18,7 +18,7 @@
 #include "common/strings.h"
 #include "pointcloud/io.h"
 #include "pointcloud/synthetic.h"
-#include "server/grpc/service.h"
+#include "server/grpc/server.h"
 #include "tests/test_support.h"
 
 namespace hitpr::client {

@@ -10,7 +10,7 @@
 #include <gtest/gtest.h>
 
 #include "hitpr/v1/hitpr_mock.grpc.pb.h"
-#include "server/grpc/service.h"
+#include "server/grpc/server.h"
 #include "tests/test_support.h"
 
 namespace hitpr::client {

@@ -15,7 +15,7 @@
 #include "absl/strings/str_split.h"
 #include "client/map_client.h"
 #include "server/auth.h"
-#include "server/grpc/service.h"
+#include "server/grpc/server.h"
 #include "tests/test_support.h"
 
 namespace hitpr {
@@ -172,9 +172,21 @@ TEST(TokenTableTest, ParseAuthorizeAndErrors) {
   EXPECT_FALSE(server::ConstantTimeEquals("abc", "abcd"));
   EXPECT_FALSE(server::ConstantTimeEquals("", "a"));
   // Errors name the input and the entry, never the token.
-  auto bad = server::TokenTable::Parse("ops superuser cccccccccccccccc3", "tokens.txt");
-  EXPECT_NE(std::string(bad.status().message()).find("tokens.txt: entry 1: scope 'superuser'"), std::string::npos)
+  auto bad = server::TokenTable::Parse("# ops\n\nops superuser cccccccccccccccc3", "tokens.txt");
+  EXPECT_NE(std::string(bad.status().message()).find("tokens.txt:3: scope 'superuser'"), std::string::npos)
       << bad.status();
+  auto env = server::TokenTable::Parse("a read dddddddddddddddd4;b write", "HITPR_TOKENS");
+  EXPECT_NE(std::string(env.status().message()).find("HITPR_TOKENS:1: entry 2: expected 'NAME SCOPE TOKEN', got 2 fields"),
+            std::string::npos)
+      << env.status();
+  // One token listed twice (even with two scopes, even across sources) is refused, naming
+  // both entries but not the token.
+  auto twice = server::TokenTable::Parse(
+      {{"a read dddddddddddddddd4", "tokens.txt"}, {"b admin dddddddddddddddd4", "HITPR_TOKENS"}});
+  ASSERT_FALSE(twice.ok());
+  EXPECT_NE(std::string(twice.status().message()).find("HITPR_TOKENS:1 ('b'): the same token as 'a'"), std::string::npos)
+      << twice.status();
+  EXPECT_EQ(std::string(twice.status().message()).find("dddddddddddddddd4"), std::string::npos);
   auto shortt = server::TokenTable::Parse("ops read short", "env HITPR_TOKENS");
   EXPECT_NE(std::string(shortt.status().message()).find("at least 16"), std::string::npos);
   EXPECT_EQ(std::string(shortt.status().message()).find("short"), std::string::npos);

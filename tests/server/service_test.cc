@@ -1,4 +1,5 @@
 #include "server/grpc/service.h"
+#include "server/grpc/server.h"
 
 #include <signal.h>
 #include <sys/wait.h>
@@ -8,6 +9,7 @@
 
 #include <atomic>
 #include <cstring>
+#include <limits>
 #include <thread>
 
 #include <gmock/gmock.h>
@@ -422,6 +424,21 @@ void RunBadInputCatalogue(ServerConfig config) {
       return r.stub->AddPlace(Ctx().get(), req, &resp);
     };
   };
+  // A one-message ingest stream to `map`; the stream's final status.
+  auto ingest_one = [&r](const std::string& map) {
+    grpc::ClientContext ctx;
+    if (!g_secure.token.empty()) ctx.AddMetadata("authorization", "Bearer " + g_secure.token);
+    auto stream = r.stub->IngestPlaces(&ctx);
+    v1::IngestRequest req;
+    req.set_map(map);
+    *req.mutable_place()->mutable_cloud() = Wire(testing::ModelInput(5), false);
+    stream->Write(req);
+    stream->WritesDone();
+    v1::IngestResponse resp;
+    while (stream->Read(&resp)) {
+    }
+    return stream->Finish();
+  };
   const float nan = std::nanf("");
   std::vector<Case> cases = {
       {"byte length", query([](auto& q) { q.mutable_cloud()->mutable_data()->resize(30); }),
@@ -443,7 +460,87 @@ void RunBadInputCatalogue(ServerConfig config) {
       {"k = 0", query([](auto& q) { q.set_k(0); }), grpc::StatusCode::INVALID_ARGUMENT, "k = 0"},
       {"k too big", query([](auto& q) { q.set_k(101); }), grpc::StatusCode::INVALID_ARGUMENT, "expected 1..100"},
       {"empty map", query([](auto& q) { q.set_map(""); }), grpc::StatusCode::INVALID_ARGUMENT, "map: empty"},
-      {"bad map name", query([](auto& q) { q.set_map("a b"); }), grpc::StatusCode::INVALID_ARGUMENT, "character ' '"},
+      {"bad map name", query([](auto& q) { q.set_map("a b"); }), grpc::StatusCode::INVALID_ARGUMENT,
+       "has the byte ' ' at offset 1"},
+      // A newline or NUL in a name is escaped in the message (and so in the log line).
+      {"newline in map name", query([](auto& q) { q.set_map("m\n[error] forged line"); }),
+       grpc::StatusCode::INVALID_ARGUMENT, "'m\\x0a[error] forged line' has the byte '\\x0a' at offset 1"},
+      {"NUL in map name", query([](auto& q) { q.set_map(std::string("a\0b", 3)); }),
+       grpc::StatusCode::INVALID_ARGUMENT, "'a\\x00b'"},
+      // Non-ASCII: every byte of the multi-byte character escaped (valid UTF-8 on the wire).
+      {"non-ASCII map name", query([](auto& q) { q.set_map("caf\xc3\xa9"); }),
+       grpc::StatusCode::INVALID_ARGUMENT, "'caf\\xc3\\xa9' has the byte '\\xc3' at offset 3"},
+      // Model input (raw = false) must be normalised: finite, in [-1, 1], the model's count.
+      {"model input out of range", query([](auto& q) {
+         const float v = 900.f;
+         std::memcpy(q.mutable_cloud()->mutable_data()->data() + 12 * 5, &v, 4);
+       }), grpc::StatusCode::INVALID_ARGUMENT, "point 5 has x = 900 but raw = false: model input coordinates must lie in [-1, 1]"},
+      {"model input 1e30 (add)", add([](auto& a) {
+         const float v = 1e30f;
+         std::memcpy(a.mutable_place()->mutable_cloud()->mutable_data()->data() + 8, &v, 4);
+       }), grpc::StatusCode::INVALID_ARGUMENT, "point 0 has z = 1e+30"},
+      {"raw cloud 3e38", query([](auto& q) {
+         PointCloud c = testing::ModelInput(4, 500);
+         c.mutable_xyz()[3 * 7 + 1] = 3e38f;
+         *q.mutable_cloud() = Wire(c, true);
+       }), grpc::StatusCode::INVALID_ARGUMENT, "point 7 has y = 3e+38 m; raw coordinates must lie within +-100000 m"},
+      {"filter min > max", query([](auto& q) {
+         q.mutable_filter()->set_min_timestamp(10);
+         q.mutable_filter()->set_max_timestamp(5);
+       }), grpc::StatusCode::INVALID_ARGUMENT, "filter.min_timestamp = 10 is after filter.max_timestamp = 5"},
+      {"filter NaN bound", query([nan](auto& q) { q.mutable_filter()->set_max_timestamp(nan); }),
+       grpc::StatusCode::INVALID_ARGUMENT, "filter.max_timestamp = nan; expected a finite number"},
+      {"filter infinite bound (by descriptor)", [&] {
+         v1::QueryByDescriptorRequest req;
+         req.set_map("m");
+         req.set_k(1);
+         for (int i = 0; i < 64; ++i) req.add_descriptor_values(1.f);
+         req.mutable_filter()->set_min_timestamp(-std::numeric_limits<double>::infinity());
+         v1::QueryPlaceResponse resp;
+         return r.stub->QueryByDescriptor(Ctx().get(), req, &resp);
+       }, grpc::StatusCode::INVALID_ARGUMENT, "filter.min_timestamp = -inf"},
+      {"delete ids and session", [&] {
+         v1::DeletePlacesRequest req;
+         req.set_map("m");
+         req.add_ids(id);
+         req.set_session("s");
+         v1::DeletePlacesResponse resp;
+         return r.stub->DeletePlaces(Ctx().get(), req, &resp);
+       }, grpc::StatusCode::INVALID_ARGUMENT, "both 1 ids and session 's' were given; expected one or the other"},
+      {"ingest to an unknown map", [&] { return ingest_one("nope"); }, grpc::StatusCode::NOT_FOUND,
+       "map 'nope' does not exist"},
+      {"ingest without a map", [&] { return ingest_one(""); }, grpc::StatusCode::INVALID_ARGUMENT,
+       "the first message of an ingest stream must name the map"},
+      {"ivf_nlist beyond any range", [&] {
+         v1::CreateMapRequest req;
+         req.set_name("x");
+         req.mutable_settings()->set_index_type("ivf");
+         req.mutable_settings()->set_ivf_nlist(4000000000u);
+         v1::CreateMapResponse resp;
+         return r.stub->CreateMap(Ctx().get(), req, &resp);
+       }, grpc::StatusCode::INVALID_ARGUMENT, "settings.ivf_nlist = 4000000000; expected at most 65536"},
+      {"ivf_nlist out of range, only that field named", [&] {
+         v1::CreateMapRequest req;
+         req.set_name("x");
+         req.mutable_settings()->set_index_type("ivf");
+         req.mutable_settings()->set_ivf_nlist(70000);
+         v1::CreateMapResponse resp;
+         return r.stub->CreateMap(Ctx().get(), req, &resp);
+       }, grpc::StatusCode::INVALID_ARGUMENT, "settings.ivf_nlist = 70000; expected 0..65536 (0 = automatic)"},
+      {"pca_dim too big", [&] {
+         v1::CreateMapRequest req;
+         req.set_name("x");
+         req.mutable_settings()->set_index_type("ivf");
+         req.mutable_settings()->set_pca_dim(65);
+         v1::CreateMapResponse resp;
+         return r.stub->CreateMap(Ctx().get(), req, &resp);
+       }, grpc::StatusCode::INVALID_ARGUMENT, "settings.pca_dim = 65; expected 0..64 (0 = off)"},
+      {"create a map with a newline", [&] {
+         v1::CreateMapRequest req;
+         req.set_name("x\ny");
+         v1::CreateMapResponse resp;
+         return r.stub->CreateMap(Ctx().get(), req, &resp);
+       }, grpc::StatusCode::INVALID_ARGUMENT, "'x\\x0ay'"},
       {"unknown map", query([](auto& q) { q.set_map("nope"); }), grpc::StatusCode::NOT_FOUND, "'nope' does not exist"},
       {"zero quaternion", add([](auto& a) { a.mutable_place()->mutable_pose()->mutable_position()->set_x(1); }),
        grpc::StatusCode::INVALID_ARGUMENT, "quaternion has zero norm"},
@@ -481,6 +578,39 @@ void RunBadInputCatalogue(ServerConfig config) {
     grpc::Status s = c.call();
     EXPECT_EQ(s.error_code(), c.code) << c.name << ": " << s.error_message();
     EXPECT_THAT(s.error_message(), HasSubstr(c.message)) << c.name;
+    for (unsigned char ch : s.error_message()) {
+      ASSERT_TRUE(ch >= 0x20 && ch < 0x7f) << c.name << ": a message byte outside printable ASCII";
+    }
+  }
+  // Two ingest messages with one sequence number: the second is rejected in its ack.
+  {
+    grpc::ClientContext ctx;
+    if (!g_secure.token.empty()) ctx.AddMetadata("authorization", "Bearer " + g_secure.token);
+    auto stream = r.stub->IngestPlaces(&ctx);
+    for (int i = 0; i < 2; ++i) {
+      v1::IngestRequest req;
+      req.set_map("m");
+      req.set_sequence(7);
+      *req.mutable_place()->mutable_cloud() = Wire(testing::ModelInput(40 + i), false);
+      ASSERT_TRUE(stream->Write(req));
+    }
+    stream->WritesDone();
+    std::vector<v1::IngestAck> acks;
+    v1::IngestResponse resp;
+    while (stream->Read(&resp)) acks.insert(acks.end(), resp.acks().begin(), resp.acks().end());
+    ASSERT_TRUE(stream->Finish().ok());
+    ASSERT_EQ(acks.size(), 2u);
+    EXPECT_EQ(acks[0].code(), 0);
+    EXPECT_EQ(acks[1].code(), static_cast<int>(grpc::StatusCode::INVALID_ARGUMENT));
+    EXPECT_THAT(acks[1].error(), HasSubstr("sequence 7 was already used by message 0 of this stream"));
+    EXPECT_EQ(acks[1].id(), 0u);
+    // Undo the one place it added, so the checks below see the catalogue's map unchanged.
+    v1::DeletePlacesRequest del;
+    del.set_map("m");
+    del.add_ids(acks[0].id());
+    v1::DeletePlacesResponse dresp;
+    ASSERT_TRUE(r.stub->DeletePlaces(Ctx().get(), del, &dresp).ok());
+    EXPECT_EQ(dresp.deleted(), 1u);
   }
   // Still serving, nothing was added by the bad requests.
   auto q = Query(r, "m", testing::ModelInput(1), 5);
@@ -527,7 +657,7 @@ pid_t SpawnServer(const std::string& dir, int port) {
     freopen(log.c_str(), "a", stdout);
     freopen(log.c_str(), "a", stderr);
     execl(HITPR_SERVER_BINARY, "hitpr-server", "--listen", listen.c_str(), "--data-dir", dir.c_str(),
-          "--model", "random", "--model-config", "tiny", "--threads", "1", nullptr);
+          "--model", "random", "--model-config", "tiny", "--threads", "1", "--metrics-listen", "", nullptr);
     _exit(127);
   }
   return pid;
@@ -610,6 +740,124 @@ TEST(ServiceTest, SigkillDuringIngestLosesNoAcknowledgedPlace) {
   kill(pid, SIGTERM);
   waitpid(pid, &status, 0);
   EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << "SIGTERM should drain and exit 0";
+}
+
+// ---- Start-up: refuse clearly (exit 2, one line on stderr), never crash ------------------
+
+struct Exit {
+  int status = -1;  // exit status, or 128 + signal
+  std::string err;  // stderr
+};
+
+// Runs hitpr-server with `args` (plus a tiny random model, one thread, no metrics) until it
+// exits or `seconds` pass (then it is killed and status is -1).
+Exit RunServer(const std::string& dir, std::vector<std::string> args, int seconds = 60) {
+  const std::string err_path = dir + "/stderr.txt";
+  std::vector<std::string> all = {"hitpr-server"};
+  for (auto [flag, value] : {std::pair<std::string, std::string>{"--model", "random"}, {"--model-config", "tiny"},
+                             {"--threads", "1"}, {"--metrics-listen", ""}}) {
+    if (std::find(args.begin(), args.end(), flag) == args.end()) {
+      all.push_back(flag);
+      all.push_back(value);
+    }
+  }
+  all.insert(all.end(), args.begin(), args.end());
+  pid_t pid = fork();
+  if (pid == 0) {
+    freopen("/dev/null", "w", stdout);
+    freopen(err_path.c_str(), "w", stderr);
+    std::vector<char*> argv;
+    for (auto& a : all) argv.push_back(a.data());
+    argv.push_back(nullptr);
+    execv(HITPR_SERVER_BINARY, argv.data());
+    _exit(127);
+  }
+  Exit e;
+  int status = 0;
+  for (int i = 0; i < seconds * 20; ++i) {
+    if (waitpid(pid, &status, WNOHANG) == pid) {
+      e.status = WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
+      break;
+    }
+    usleep(50'000);
+  }
+  if (e.status == -1) {
+    kill(pid, SIGKILL);
+    waitpid(pid, &status, 0);
+  }
+  e.err = ReadFileToString(err_path).value_or("");
+  return e;
+}
+
+TEST(StartupTest, BadConfigurationsExitWithStatus2AndOneLine) {
+  const std::string dir = hitpr::testing::TempDir("startup_bad");
+  auto write = [&](const std::string& name, const std::string& text) {
+    const std::string path = dir + "/" + name;
+    EXPECT_TRUE(WriteStringToFile(path, text).ok());
+    return path;
+  };
+  const std::string unknown_scope = write("scope.txt", "# fleet\nops superuser aaaaaaaaaaaaaaaa1\n");
+  const std::string missing_field = write("field.txt", "ops admin\n");
+  const std::string short_token = write("short.txt", "ops admin abc\n");
+  const std::string empty = write("empty.txt", "# nothing here\n\n");
+  const std::string twice = write("twice.txt", "a read aaaaaaaaaaaaaaaa1\nb admin aaaaaaaaaaaaaaaa1\n");
+  struct Case {
+    std::vector<std::string> args;
+    std::string message;
+  };
+  const std::string data = "--data-dir=" + dir + "/data";
+  std::vector<Case> cases = {
+      {{"--tokens-file", unknown_scope}, unknown_scope + ":2: scope 'superuser'; expected read, write or admin"},
+      {{"--tokens-file", missing_field}, missing_field + ":1: expected 'NAME SCOPE TOKEN', got 2 fields"},
+      {{"--tokens-file", dir + "/missing.txt"}, "tokens_file " + dir + "/missing.txt: " + dir + "/missing.txt: no such file"},
+      {{"--tokens-file", short_token}, short_token + ":1 ('ops'): token has 3 characters; at least 16 expected"},
+      {{"--tokens-file", empty}, empty + ": no token in it"},
+      {{"--tokens-file", twice}, twice + ":2 ('b'): the same token as 'a'"},
+      {{"--tokens", "ops admin"}, "tokens (HITPR_TOKENS):1: expected 'NAME SCOPE TOKEN', got 2 fields"},
+      {{"--tls-cert", dir + "/none.crt", "--tls-key", dir + "/none.key"}, "tls_cert " + dir + "/none.crt: "},
+      {{"--tls-cert", unknown_scope, "--tls-key", unknown_scope}, "no PEM certificate in it"},
+      {{"--tls-cert", unknown_scope}, "tls_cert and tls_key: both are needed for TLS (got no tls_key)"},
+      {{"--model", dir + "/no-such.pt"}, "model " + dir + "/no-such.pt: no such file"},
+      {{"--metrics-listen", "nonsense"}, "metrics_listen 'nonsense': expected HOST:PORT"},
+  };
+  for (auto& c : cases) {
+    c.args.push_back(data);
+    c.args.push_back("--listen=127.0.0.1:0");
+    Exit e = RunServer(dir, c.args);
+    std::string joined;
+    for (const auto& a : c.args) joined += a + " ";
+    EXPECT_EQ(e.status, 2) << joined << "\n" << e.err;
+    EXPECT_THAT(e.err, HasSubstr(c.message)) << joined;
+    EXPECT_EQ(std::count(e.err.begin(), e.err.end(), '\n'), 1) << joined << ": not one line:\n" << e.err;
+  }
+}
+
+TEST(StartupTest, ASecondServerOnThePortOrTheDataDirectoryIsRefused) {
+  const std::string dir = hitpr::testing::TempDir("startup_second");
+  const int port = FreePort();
+  const std::string target = "127.0.0.1:" + std::to_string(port);
+  pid_t first = SpawnServer(dir + "/a", port);
+  ASSERT_TRUE(WaitServing(target, 60));
+  // Same port (port reuse is off, so the bind fails), another data directory.
+  Exit port_taken = RunServer(dir, {"--listen", target, "--data-dir", dir + "/b"});
+  EXPECT_EQ(port_taken.status, 2) << port_taken.err;
+  EXPECT_THAT(port_taken.err, HasSubstr("listen " + target + ": cannot bind"));
+  // Same data directory, another port: the lock names the holder.
+  Exit dir_taken = RunServer(dir, {"--listen", "127.0.0.1:0", "--data-dir", dir + "/a"});
+  EXPECT_EQ(dir_taken.status, 2) << dir_taken.err;
+  EXPECT_THAT(dir_taken.err, HasSubstr("data_dir " + dir + "/a is in use by another hitpr-server (pid " +
+                                       std::to_string(first) + ","));
+  // The first one still serves, alone.
+  EXPECT_TRUE(WaitServing(target, 5));
+  // kill -9 leaves no stale lock: a restart on the same directory serves.
+  kill(first, SIGKILL);
+  int status = 0;
+  waitpid(first, &status, 0);
+  pid_t again = SpawnServer(dir + "/a", port);
+  EXPECT_TRUE(WaitServing(target, 60)) << "the restart after kill -9 was blocked";
+  kill(again, SIGTERM);
+  waitpid(again, &status, 0);
+  EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0);
 }
 
 }  // namespace
