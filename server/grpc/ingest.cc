@@ -98,11 +98,21 @@ class StreamReader {
 }  // namespace
 
 absl::Status RunIngest(MapCore& core, grpc::ServerContext* ctx,
-                       grpc::ServerReaderWriter<v1::IngestResponse, v1::IngestRequest>* stream) {
+                       grpc::ServerReaderWriter<v1::IngestResponse, v1::IngestRequest>* stream,
+                       int64_t max_message_bytes) {
+  auto too_big = [&](const v1::IngestRequest& m) -> absl::Status {
+    const std::size_t bytes = m.ByteSizeLong();
+    if (max_message_bytes > 0 && bytes > static_cast<std::size_t>(max_message_bytes)) {
+      return absl::ResourceExhaustedError(absl::StrCat("ingest message of ", bytes, " bytes; at most ",
+                                                       max_message_bytes, " are accepted (max_message_bytes)"));
+    }
+    return absl::OkStatus();
+  };
   // The first message decides the map, before any thread starts: an unknown map ends the
   // stream with its own code (not CANCELLED).
   v1::IngestRequest first;
   if (!stream->Read(&first)) return absl::OkStatus();  // an empty stream
+  if (absl::Status s = too_big(first); !s.ok()) return s;
   const std::string map = first.map();
   if (map.empty()) {
     return absl::InvalidArgumentError("map: empty; the first message of an ingest stream must name the map");
@@ -123,6 +133,13 @@ absl::Status RunIngest(MapCore& core, grpc::ServerContext* ctx,
     v1::IngestResponse resp;
     std::vector<PlaceInput> inputs;
     std::vector<std::size_t> where;
+    absl::Status oversized;
+    for (std::size_t i = 0; i < group.size(); ++i) {
+      if (oversized = too_big(group[i]); !oversized.ok()) {
+        group.resize(i);  // acks for the messages before it, then the stream ends
+        break;
+      }
+    }
     std::vector<v1::IngestAck> acks(group.size());
     for (std::size_t i = 0; i < group.size(); ++i, ++message_index) {
       v1::IngestAck& ack = acks[i];
@@ -165,7 +182,10 @@ absl::Status RunIngest(MapCore& core, grpc::ServerContext* ctx,
       Metrics::Global().ObserveIngestPlace(absl::StatusCodeToString(static_cast<absl::StatusCode>(a.code())));
       *resp.add_acks() = std::move(a);
     }
-    if (!stream->Write(resp)) return absl::CancelledError("the client went away before its acks were written");
+    if (resp.acks_size() > 0 && !stream->Write(resp)) {
+      return absl::CancelledError("the client went away before its acks were written");
+    }
+    if (!oversized.ok()) return oversized;
     group.clear();
   }
   return absl::OkStatus();

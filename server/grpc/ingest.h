@@ -15,7 +15,10 @@
 
 namespace hitpr::server {
 
+// A message above `max_message_bytes` (0 = no limit) ends the stream with RESOURCE_EXHAUSTED,
+// after the acks of the messages before it.
 absl::Status RunIngest(MapCore& core, grpc::ServerContext* ctx,
-                       grpc::ServerReaderWriter<v1::IngestResponse, v1::IngestRequest>* stream);
+                       grpc::ServerReaderWriter<v1::IngestResponse, v1::IngestRequest>* stream,
+                       int64_t max_message_bytes);
 
 }  // namespace hitpr::server

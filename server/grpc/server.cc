@@ -12,6 +12,7 @@
 #include <chrono>
 #include <cstring>
 #include <filesystem>
+#include <limits>
 
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
@@ -152,7 +153,13 @@ absl::StatusOr<std::unique_ptr<HitprServer>> HitprServer::Start(const ServerConf
   // port and take a share of the connections: off, so a second bind fails.
   builder.AddChannelArgument(GRPC_ARG_ALLOW_REUSEPORT, 0);
   builder.AddListeningPort(config.listen, creds, &s->port_);
-  builder.SetMaxReceiveMessageSize(static_cast<int>(config.max_message_bytes));
+  // The configured limit is enforced by the handlers (so that such requests are answered and
+  // counted like any other); the transport refuses, uncounted, only what is beyond twice that
+  // (at least 4 MiB more), which bounds what one request can make the server buffer.
+  const int64_t hard_limit = std::min<int64_t>(
+      std::numeric_limits<int>::max(), std::max(2 * config.max_message_bytes, config.max_message_bytes + (4 << 20)));
+  builder.SetMaxReceiveMessageSize(static_cast<int>(hard_limit));
+  s->service_.set_max_message_bytes(config.max_message_bytes);
   builder.SetMaxSendMessageSize(static_cast<int>(config.max_message_bytes));
   builder.RegisterService(&s->service_);
   std::vector<std::unique_ptr<grpc::experimental::ServerInterceptorFactoryInterface>> interceptors;

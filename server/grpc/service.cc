@@ -114,11 +114,22 @@ grpc::Status ToGrpcStatus(const absl::Status& s) {
   return grpc::Status(Code(s.code()), Escaped(s.message()));
 }
 
+absl::Status CheckMessageSize(const google::protobuf::Message& m, int64_t limit) {
+  const std::size_t bytes = m.ByteSizeLong();
+  if (limit > 0 && bytes > static_cast<std::size_t>(limit)) {
+    return absl::ResourceExhaustedError(absl::StrCat("request of ", bytes, " bytes; at most ", limit,
+                                                     " are accepted (max_message_bytes)"));
+  }
+  return absl::OkStatus();
+}
+
 template <typename Fn>
-grpc::Status MapService::Handle(const char* rpc, grpc::ServerContext* ctx, Fn fn) {
+grpc::Status MapService::Handle(const char* rpc, grpc::ServerContext* ctx, const google::protobuf::Message* req,
+                                Fn fn) {
   const auto t0 = Clock::now();
   const std::string peer = ctx->peer();  // now: later (a cancelled stream) it reads "unknown"
   absl::Status s = Admit(rpc, ctx);
+  if (s.ok() && req) s = CheckMessageSize(*req, max_message_bytes_);
   MapCore* core = core_.load();
   if (s.ok() && draining_.load()) s = absl::UnavailableError("server is draining");
   if (s.ok() && !core) s = absl::UnavailableError("server is starting (loading the model and indexes)");
@@ -158,7 +169,7 @@ absl::Status MapService::Admit(const char* rpc, const grpc::ServerContext* ctx) 
 
 grpc::Status MapService::CreateMap(grpc::ServerContext* ctx, const v1::CreateMapRequest* req,
                                    v1::CreateMapResponse* resp) {
-  return Handle("CreateMap", ctx, [&](MapCore& core) -> absl::Status {
+  return Handle("CreateMap", ctx, req, [&](MapCore& core) -> absl::Status {
     HITPR_RETURN_IF_ERROR(ValidateMapName(req->name()));
     HITPR_ASSIGN_OR_RETURN(MapSettings settings, FromProto(req->settings()));
     auto info = core.CreateMap(req->name(), settings);
@@ -170,7 +181,7 @@ grpc::Status MapService::CreateMap(grpc::ServerContext* ctx, const v1::CreateMap
 
 grpc::Status MapService::ListMaps(grpc::ServerContext* ctx, const v1::ListMapsRequest*,
                                   v1::ListMapsResponse* resp) {
-  return Handle("ListMaps", ctx, [&](MapCore& core) -> absl::Status {
+  return Handle("ListMaps", ctx, nullptr, [&](MapCore& core) -> absl::Status {
     for (const MapInfo& m : core.ListMaps()) ToProto(m, core, resp->add_maps());
     return absl::OkStatus();
   });
@@ -178,7 +189,7 @@ grpc::Status MapService::ListMaps(grpc::ServerContext* ctx, const v1::ListMapsRe
 
 grpc::Status MapService::DeleteMap(grpc::ServerContext* ctx, const v1::DeleteMapRequest* req,
                                    v1::DeleteMapResponse* resp) {
-  return Handle("DeleteMap", ctx, [&](MapCore& core) -> absl::Status {
+  return Handle("DeleteMap", ctx, req, [&](MapCore& core) -> absl::Status {
     auto n = core.DeleteMap(req->name());
     if (!n.ok()) return n.status();
     resp->set_places_deleted(*n);
@@ -188,7 +199,7 @@ grpc::Status MapService::DeleteMap(grpc::ServerContext* ctx, const v1::DeleteMap
 
 grpc::Status MapService::RebuildMap(grpc::ServerContext* ctx, const v1::RebuildMapRequest* req,
                                     v1::RebuildMapResponse* resp) {
-  return Handle("RebuildMap", ctx, [&](MapCore& core) -> absl::Status {
+  return Handle("RebuildMap", ctx, req, [&](MapCore& core) -> absl::Status {
     HITPR_ASSIGN_OR_RETURN(uint64_t dropped, core.RebuildMap(req->name(), req->drop_invalid()));
     resp->set_places_dropped(dropped);
     for (const MapInfo& m : core.ListMaps()) {
@@ -200,7 +211,7 @@ grpc::Status MapService::RebuildMap(grpc::ServerContext* ctx, const v1::RebuildM
 
 grpc::Status MapService::AddPlace(grpc::ServerContext* ctx, const v1::AddPlaceRequest* req,
                                   v1::AddPlaceResponse* resp) {
-  return Handle("AddPlace", ctx, [&](MapCore& core) -> absl::Status {
+  return Handle("AddPlace", ctx, req, [&](MapCore& core) -> absl::Status {
     if (!req->has_place()) return absl::InvalidArgumentError("place: missing");
     auto place = PlaceFromProto(req->place(), core.limits());
     if (!place.ok()) return place.status();
@@ -217,12 +228,14 @@ grpc::Status MapService::AddPlace(grpc::ServerContext* ctx, const v1::AddPlaceRe
 
 grpc::Status MapService::IngestPlaces(
     grpc::ServerContext* ctx, grpc::ServerReaderWriter<v1::IngestResponse, v1::IngestRequest>* stream) {
-  return Handle("IngestPlaces", ctx, [&](MapCore& core) { return RunIngest(core, ctx, stream); });
+  return Handle("IngestPlaces", ctx, nullptr, [&](MapCore& core) {
+    return RunIngest(core, ctx, stream, max_message_bytes_);
+  });
 }
 
 grpc::Status MapService::QueryPlace(grpc::ServerContext* ctx, const v1::QueryPlaceRequest* req,
                                     v1::QueryPlaceResponse* resp) {
-  return Handle("QueryPlace", ctx, [&](MapCore& core) -> absl::Status {
+  return Handle("QueryPlace", ctx, req, [&](MapCore& core) -> absl::Status {
     if (!req->has_cloud()) return absl::InvalidArgumentError("cloud: missing");
     HITPR_ASSIGN_OR_RETURN(QueryFilter filter, FromProto(req->filter()));
     auto cloud = DecodeCloud(req->cloud(), core.limits().max_points);
@@ -238,7 +251,7 @@ grpc::Status MapService::QueryPlace(grpc::ServerContext* ctx, const v1::QueryPla
 grpc::Status MapService::QueryByDescriptor(grpc::ServerContext* ctx,
                                            const v1::QueryByDescriptorRequest* req,
                                            v1::QueryPlaceResponse* resp) {
-  return Handle("QueryByDescriptor", ctx, [&](MapCore& core) -> absl::Status {
+  return Handle("QueryByDescriptor", ctx, req, [&](MapCore& core) -> absl::Status {
     HITPR_ASSIGN_OR_RETURN(QueryFilter filter, FromProto(req->filter()));
     std::vector<float> d(req->descriptor_values().begin(), req->descriptor_values().end());
     auto m = core.QueryByDescriptor(req->map(), std::move(d), req->k(), filter);
@@ -252,7 +265,7 @@ grpc::Status MapService::QueryByDescriptor(grpc::ServerContext* ctx,
 grpc::Status MapService::ComputeDescriptor(grpc::ServerContext* ctx,
                                            const v1::ComputeDescriptorRequest* req,
                                            v1::ComputeDescriptorResponse* resp) {
-  return Handle("ComputeDescriptor", ctx, [&](MapCore& core) -> absl::Status {
+  return Handle("ComputeDescriptor", ctx, req, [&](MapCore& core) -> absl::Status {
     if (!req->has_cloud()) return absl::InvalidArgumentError("cloud: missing");
     auto cloud = DecodeCloud(req->cloud(), core.limits().max_points);
     if (!cloud.ok()) return cloud.status();
@@ -266,7 +279,7 @@ grpc::Status MapService::ComputeDescriptor(grpc::ServerContext* ctx,
 
 grpc::Status MapService::GetPlace(grpc::ServerContext* ctx, const v1::GetPlaceRequest* req,
                                   v1::GetPlaceResponse* resp) {
-  return Handle("GetPlace", ctx, [&](MapCore& core) -> absl::Status {
+  return Handle("GetPlace", ctx, req, [&](MapCore& core) -> absl::Status {
     auto p = core.GetPlace(req->map(), req->id(), req->include_descriptor());
     if (!p.ok()) return p.status();
     ToProto(*p, resp->mutable_place());
@@ -277,7 +290,7 @@ grpc::Status MapService::GetPlace(grpc::ServerContext* ctx, const v1::GetPlaceRe
 
 grpc::Status MapService::DeletePlaces(grpc::ServerContext* ctx, const v1::DeletePlacesRequest* req,
                                       v1::DeletePlacesResponse* resp) {
-  return Handle("DeletePlaces", ctx, [&](MapCore& core) -> absl::Status {
+  return Handle("DeletePlaces", ctx, req, [&](MapCore& core) -> absl::Status {
     std::vector<uint64_t> ids(req->ids().begin(), req->ids().end());
     auto n = core.DeletePlaces(req->map(), ids, req->session());
     if (!n.ok()) return n.status();
@@ -288,7 +301,7 @@ grpc::Status MapService::DeletePlaces(grpc::ServerContext* ctx, const v1::Delete
 
 grpc::Status MapService::GetStats(grpc::ServerContext* ctx, const v1::GetStatsRequest*,
                                   v1::GetStatsResponse* resp) {
-  return Handle("GetStats", ctx, [&](MapCore& core) -> absl::Status {
+  return Handle("GetStats", ctx, nullptr, [&](MapCore& core) -> absl::Status {
     const CoreStats s = core.Stats();
     for (const MapStats& ms : s.maps) {
       auto* m = resp->add_maps();

@@ -30,6 +30,10 @@ class MapService final : public v1::MapServer::Service {
   void SetCore(MapCore* core) { core_.store(core); }
   void StartDraining() { draining_.store(true); }
   void set_slow_request_ms(double ms) { slow_ms_ = ms; }
+  // Requests (and ingest messages) above this many bytes get RESOURCE_EXHAUSTED from the
+  // handler, so that they are counted and logged; the transport's own limit sits above it
+  // (server.cc) and bounds the memory a request can take. 0 = no check here.
+  void set_max_message_bytes(int64_t bytes) { max_message_bytes_ = bytes; }
   // Bearer tokens: null or empty = every call is admitted (no authorisation).
   void SetTokens(std::shared_ptr<const TokenTable> tokens) { std::atomic_store(&tokens_, std::move(tokens)); }
   std::size_t token_count() const {
@@ -57,13 +61,14 @@ class MapService final : public v1::MapServer::Service {
 
  private:
   template <typename Fn>
-  grpc::Status Handle(const char* rpc, grpc::ServerContext* ctx, Fn fn);
+  grpc::Status Handle(const char* rpc, grpc::ServerContext* ctx, const google::protobuf::Message* req, Fn fn);
   // UNAUTHENTICATED / PERMISSION_DENIED before anything else runs when tokens are set.
   absl::Status Admit(const char* rpc, const grpc::ServerContext* ctx) const;
   std::shared_ptr<const TokenTable> tokens_;
   std::atomic<MapCore*> core_{nullptr};
   std::atomic<bool> draining_{false};
   double slow_ms_;
+  int64_t max_message_bytes_ = 0;
 };
 
 }  // namespace hitpr::server

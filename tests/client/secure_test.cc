@@ -5,9 +5,18 @@
 #include <spdlog/sinks/ostream_sink.h>
 #include <spdlog/spdlog.h>
 
+#include <arpa/inet.h>
+#include <netinet/in.h>
+#include <sys/socket.h>
+#include <unistd.h>
+
+#include <chrono>
 #include <cstdlib>
 #include <regex>
 #include <sstream>
+
+#include <grpcpp/generic/generic_stub.h>
+#include <grpcpp/impl/codegen/client_unary_call.h>
 
 #include <gtest/gtest.h>
 
@@ -192,6 +201,160 @@ TEST(TokenTableTest, ParseAuthorizeAndErrors) {
   EXPECT_EQ(std::string(shortt.status().message()).find("short"), std::string::npos);
   EXPECT_FALSE(server::TokenTable::Parse("a read dddddddddddddddd4\na read eeeeeeeeeeeeeeee5", "t").ok());
   EXPECT_FALSE(server::TokenTable::Parse("a read dddddddd dddddddd4", "t").ok());
+}
+
+// The value of one sample line ("name{labels} value") in a scrape, 0 when absent.
+double Sample(const std::string& text, const std::string& series) {
+  const auto at = text.find(series + " ");
+  if (at == std::string::npos || (at > 0 && text[at - 1] != '\n')) return 0;
+  return std::stod(text.substr(at + series.size() + 1));
+}
+
+std::string Scrape(int port) {
+  httplib::Client http("127.0.0.1", port);
+  http.set_read_timeout(10, 0);
+  auto res = http.Get("/metrics");
+  return res && res->status == 200 ? res->body : "";
+}
+
+// hitpr_requests_total counts what the client sees, also for calls that never reach a
+// handler; ingest streams count each place; slow HTTP clients cannot block a scrape.
+TEST(MetricsTest, EveryCallIsCountedAndSlowClientsCannotBlockAScrape) {
+  const std::string dir = hitpr::testing::TempDir("metrics");
+  std::ostringstream log;
+  auto sink = std::make_shared<spdlog::sinks::ostream_sink_mt>(log);
+  auto previous = spdlog::default_logger();
+  spdlog::set_default_logger(std::make_shared<spdlog::logger>("capture", sink));
+  server::ServerConfig c;
+  c.listen = "127.0.0.1:0";
+  c.metrics_listen = "127.0.0.1:0";
+  c.max_message_bytes = 1 << 20;
+  c.core.data_dir = dir + "/data";
+  c.core.model.config = "tiny";
+  c.core.model.device = "cpu";
+  c.core.model.threads = 1;
+  auto srv = server::HitprServer::Start(c);
+  ASSERT_TRUE(srv.ok()) << srv.status();
+  ASSERT_TRUE((*srv)->WaitReady().ok());
+  const int mport = (*srv)->metrics_port();
+  const std::string before = Scrape(mport);
+  auto channel = grpc::CreateChannel(absl::StrCat("127.0.0.1:", (*srv)->port()), grpc::InsecureChannelCredentials());
+  auto stub = v1::MapServer::NewStub(channel);
+  auto ctx = [] {
+    auto x = std::make_unique<grpc::ClientContext>();
+    x->set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(20));
+    return x;
+  };
+  {
+    v1::CreateMapRequest req;
+    req.set_name("m");
+    v1::CreateMapResponse resp;
+    ASSERT_TRUE(stub->CreateMap(ctx().get(), req, &resp).ok());
+  }
+  // Over the message limit: refused by gRPC before any handler runs.
+  {
+    v1::QueryPlaceRequest req;
+    req.set_map("m");
+    req.set_k(1);
+    req.mutable_cloud()->set_data(std::string(2 << 20, 'x'));
+    v1::QueryPlaceResponse resp;
+    EXPECT_EQ(stub->QueryPlace(ctx().get(), req, &resp).error_code(), grpc::StatusCode::RESOURCE_EXHAUSTED);
+  }
+  // Bytes that are no protobuf, and a method that does not exist.
+  auto raw_call = [&](const std::string& method, const std::string& bytes) {
+    grpc::Slice slice(bytes);
+    grpc::ByteBuffer req(&slice, 1), resp;
+    auto x = ctx();
+    return grpc::internal::BlockingUnaryCall<grpc::ByteBuffer, grpc::ByteBuffer>(
+        channel.get(), grpc::internal::RpcMethod(method.c_str(), grpc::internal::RpcMethod::NORMAL_RPC), x.get(), req,
+        &resp);
+  };
+  EXPECT_EQ(raw_call("/hitpr.v1.MapServer/QueryPlace", std::string("\xff\xff\xff\xff", 4)).error_code(),
+            grpc::StatusCode::INTERNAL);
+  EXPECT_EQ(raw_call("/hitpr.v1.MapServer/NoSuchMethod", "").error_code(), grpc::StatusCode::UNIMPLEMENTED);
+  EXPECT_EQ(raw_call("/evil\n\"label/x", "").error_code(), grpc::StatusCode::UNIMPLEMENTED);
+  // An ingest stream with one good and one bad place: the stream is OK, the places count
+  // by their acks.
+  {
+    auto x = ctx();
+    auto stream = stub->IngestPlaces(x.get());
+    v1::IngestRequest good;
+    good.set_map("m");
+    good.set_sequence(1);
+    *good.mutable_place() = SomePlace(1);
+    v1::IngestRequest bad = good;
+    bad.set_sequence(2);
+    bad.mutable_place()->mutable_cloud()->set_num_points(3);
+    ASSERT_TRUE(stream->Write(good));
+    ASSERT_TRUE(stream->Write(bad));
+    stream->WritesDone();
+    v1::IngestResponse resp;
+    while (stream->Read(&resp)) {
+    }
+    EXPECT_TRUE(stream->Finish().ok());
+  }
+  // An ingest to an unknown map: the client sees NOT_FOUND, and the log names the real peer.
+  {
+    auto x = ctx();
+    auto stream = stub->IngestPlaces(x.get());
+    v1::IngestRequest req;
+    req.set_map("nope");
+    *req.mutable_place() = SomePlace(2);
+    stream->Write(req);
+    stream->WritesDone();
+    v1::IngestResponse resp;
+    while (stream->Read(&resp)) {
+    }
+    EXPECT_EQ(stream->Finish().error_code(), grpc::StatusCode::NOT_FOUND);
+  }
+  // A client string with a newline and a NUL cannot forge a log line.
+  {
+    v1::QueryByDescriptorRequest req;
+    req.set_map(std::string("x\n[2026-01-01 00:00:00.000] [error] forged\0", 43));
+    req.set_k(1);
+    v1::QueryPlaceResponse resp;
+    EXPECT_EQ(stub->QueryByDescriptor(ctx().get(), req, &resp).error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  }
+  const std::string after = Scrape(mport);
+  auto delta = [&](const std::string& series) { return Sample(after, series) - Sample(before, series); };
+  EXPECT_EQ(delta("hitpr_requests_total{method=\"QueryPlace\",code=\"RESOURCE_EXHAUSTED\"}"), 1) << after;
+  EXPECT_EQ(delta("hitpr_requests_total{method=\"QueryPlace\",code=\"INTERNAL\"}"), 1) << after;
+  EXPECT_EQ(delta("hitpr_requests_total{method=\"unknown\",code=\"UNIMPLEMENTED\"}"), 2) << after;
+  EXPECT_EQ(delta("hitpr_requests_total{method=\"IngestPlaces\",code=\"OK\"}"), 1) << after;
+  EXPECT_EQ(delta("hitpr_requests_total{method=\"IngestPlaces\",code=\"NOT_FOUND\"}"), 1) << after;
+  EXPECT_EQ(delta("hitpr_requests_total{method=\"CreateMap\",code=\"OK\"}"), 1) << after;
+  EXPECT_EQ(delta("hitpr_ingest_places_total{code=\"OK\"}"), 1) << after;
+  EXPECT_EQ(delta("hitpr_ingest_places_total{code=\"INVALID_ARGUMENT\"}"), 1) << after;
+  EXPECT_EQ(after.find("evil"), std::string::npos) << "a client's method name became a label";
+
+  // Twelve connections that never finish their request headers.
+  std::vector<int> slow;
+  for (int i = 0; i < 12; ++i) {
+    int fd = socket(AF_INET, SOCK_STREAM, 0);
+    sockaddr_in addr{};
+    addr.sin_family = AF_INET;
+    addr.sin_port = htons(static_cast<uint16_t>(mport));
+    inet_pton(AF_INET, "127.0.0.1", &addr.sin_addr);
+    ASSERT_EQ(connect(fd, reinterpret_cast<sockaddr*>(&addr), sizeof(addr)), 0);
+    const char partial[] = "GET /metrics HTTP/1.1\r\nHost: x\r\n";
+    ASSERT_GT(write(fd, partial, sizeof(partial) - 1), 0);
+    slow.push_back(fd);
+  }
+  const auto t0 = std::chrono::steady_clock::now();
+  const std::string during = Scrape(mport);
+  const double waited = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  EXPECT_NE(during.find("hitpr_up 1"), std::string::npos);
+  // Before the fix a scrape waited ~5 s behind them; it now gets a worker of its own.
+  EXPECT_LT(waited, 1.5) << "the scrape waited behind slow clients";
+  for (int fd : slow) close(fd);
+  (*srv)->Shutdown();
+  spdlog::set_default_logger(previous);
+  const std::string logged = log.str();
+  EXPECT_NE(logged.find("IngestPlaces from ipv4:127.0.0.1:"), std::string::npos) << logged;
+  EXPECT_EQ(logged.find("from unknown"), std::string::npos) << logged;
+  EXPECT_EQ(logged.find("\n[2026-01-01 00:00:00.000] [error] forged"), std::string::npos) << logged;
+  EXPECT_NE(logged.find("'x\\x0a[2026-01-01 00:00:00.000] [error] forged\\x00'"), std::string::npos) << logged;
+  EXPECT_EQ(logged.find('\0'), std::string::npos) << "a NUL byte reached the log";
 }
 
 }  // namespace

@@ -1,6 +1,7 @@
 add_executable(hitpr_server_test core_test.cc store_test.cc index_test.cc batcher_test.cc service_test.cc
+  poisoned_model.cc
   config_test.cc)
-target_link_libraries(hitpr_server_test PRIVATE hitpr_server_config hitpr_test_support
+target_link_libraries(hitpr_server_test PRIVATE hitpr_server_config hitpr_test_support hitpr_model_internal
   GTest::gtest_main GTest::gmock hitpr_warnings)
 target_compile_definitions(hitpr_server_test PRIVATE
   HITPR_SERVER_BINARY="$<TARGET_FILE:hitpr-server>")

@@ -6,6 +6,8 @@
 #include <gtest/gtest.h>
 
 #include "pointcloud/preprocess.h"
+#include "server/store.h"
+#include "tests/server/poisoned_model.h"
 #include "tests/server/test_util.h"
 #include "tests/test_support.h"
 
@@ -130,6 +132,134 @@ TEST(CoreTest, QueryRotationsFindATurnedRevisit) {
   std::printf("1 - score of the turned revisit: %.3g without, %.3g with 4 query rotations\n",
               1 - score[0], 1 - score[1]);
   EXPECT_LT(1 - score[1], 0.1 * (1 - score[0]));
+}
+
+std::vector<float> UnitDescriptor(uint64_t seed, int dim = 64) {
+  std::mt19937_64 rng(seed);
+  std::normal_distribution<float> g;
+  std::vector<float> d(dim);
+  double n = 0;
+  for (float& v : d) {
+    v = g(rng);
+    n += v * v;
+  }
+  for (float& v : d) v = static_cast<float>(v / std::sqrt(n));
+  return d;
+}
+
+// A store whose map "bad" holds a row that cannot be indexed (a NaN descriptor, as older
+// versions could store): start-up serves the other maps, "bad" answers FAILED_PRECONDITION
+// with the reason, GetStats shows it, and RebuildMap(drop_invalid) brings it back.
+TEST(CoreTest, APoisonedMapLoadsAsUnavailableAndCanBeRepaired) {
+  const std::string dir = hitpr::testing::TempDir("core_poison");
+  {
+    auto store = Store::Create({dir + "/hitpr.db"});
+    ASSERT_TRUE(store.ok()) << store.status();
+    for (const char* name : {"good", "bad", "worse"}) ASSERT_TRUE((*store)->CreateMap({name, {}, 1.0}).ok());
+    for (const char* name : {"good", "bad", "worse"}) {
+      std::vector<PlaceRecord> rows;
+      for (uint64_t i = 0; i < 5; ++i) {
+        PlaceRecord p;
+        p.map = name;
+        p.descriptor = UnitDescriptor(i);
+        if (std::string(name) != "good" && i == 2) p.descriptor[10] = std::nanf("");
+        rows.push_back(p);
+      }
+      ASSERT_TRUE((*store)->InsertPlaces(rows).ok());
+    }
+  }
+  auto core = MapCore::Create(Options(dir));
+  ASSERT_TRUE(core.ok()) << "one map's content must not stop start-up: " << core.status();
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(60);
+  auto good = (*core)->QueryByDescriptor("good", UnitDescriptor(3), 1, {});
+  ASSERT_TRUE(good.ok()) << good.status();
+  EXPECT_NEAR((*good)[0].score, 1.f, 1e-5);
+  auto bad = (*core)->QueryByDescriptor("bad", UnitDescriptor(3), 1, {});
+  EXPECT_EQ(bad.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_NE(std::string(bad.status().message()).find("map 'bad' is unavailable: 1 stored places have non-finite "
+                                                     "descriptors (first: place "),
+            std::string::npos)
+      << bad.status();
+  PlaceInput p;
+  p.descriptor = UnitDescriptor(9);
+  EXPECT_EQ((*core)->AddPlaces("bad", {p}, deadline).status().code(), absl::StatusCode::kFailedPrecondition);
+  const CoreStats stats = (*core)->Stats();
+  ASSERT_EQ(stats.maps.size(), 3u);
+  for (const MapStats& m : stats.maps) EXPECT_EQ(m.unavailable.empty(), m.name == "good") << m.name;
+  EXPECT_TRUE((*core)->CheckConsistency().ok());
+  // Repair without a restart: without drop_invalid the rebuild still cannot index it.
+  EXPECT_EQ((*core)->RebuildMap("bad", false).status().code(), absl::StatusCode::kFailedPrecondition);
+  auto dropped = (*core)->RebuildMap("bad", true);
+  ASSERT_TRUE(dropped.ok()) << dropped.status();
+  EXPECT_EQ(*dropped, 1u);
+  auto repaired = (*core)->QueryByDescriptor("bad", UnitDescriptor(3), 5, {});
+  ASSERT_TRUE(repaired.ok()) << repaired.status();
+  EXPECT_EQ(repaired->size(), 4u);
+  EXPECT_NEAR((*repaired)[0].score, 1.f, 1e-5);
+  // An unavailable map can be deleted.
+  auto deleted = (*core)->DeleteMap("worse");
+  ASSERT_TRUE(deleted.ok()) << deleted.status();
+  EXPECT_EQ(*deleted, 5u);
+  EXPECT_EQ((*core)->ListMaps().size(), 2u);
+  EXPECT_TRUE((*core)->CheckConsistency().ok());
+}
+
+// A model that outputs NaN: the request fails with INTERNAL, nothing is stored or indexed.
+TEST(CoreTest, ANonFiniteDescriptorIsNeverStored) {
+  const std::string dir = hitpr::testing::TempDir("core_nan_model");
+  ASSERT_TRUE(testing::WriteNanModel(dir + "/nan.pt"));
+  CoreOptions o = Options(dir + "/data");
+  o.model.checkpoint = dir + "/nan.pt";
+  auto core = MapCore::Create(o);
+  ASSERT_TRUE(core.ok()) << core.status();
+  ASSERT_TRUE((*core)->CreateMap("m", {}).ok());
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(60);
+  PlaceInput p;
+  p.cloud = CloudInput{testing::ModelInput(1), false};
+  auto r = (*core)->AddPlaces("m", {p}, deadline);
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_EQ((*r)[0].status.code(), absl::StatusCode::kInternal);
+  EXPECT_NE(std::string((*r)[0].status.message()).find("non-finite descriptor"), std::string::npos);
+  EXPECT_EQ((*core)->ListMaps()[0].num_places, 0u);
+  auto q = (*core)->Query("m", CloudInput{testing::ModelInput(1), false}, 1, {}, deadline);
+  EXPECT_EQ(q.status().code(), absl::StatusCode::kInternal);
+  auto d = (*core)->ComputeDescriptor("m", CloudInput{testing::ModelInput(1), false}, deadline);
+  EXPECT_EQ(d.status().code(), absl::StatusCode::kInternal);
+}
+
+// IVF training that FAISS refuses (more lists than places to train on) is the index's
+// problem: every valid place is stored and indexed, and search stays exact.
+TEST(CoreTest, AFailedIvfTrainingKeepsEveryPlaceAndExactSearch) {
+  const std::string dir = hitpr::testing::TempDir("core_ivf_fail");
+  auto core = MapCore::Create(Options(dir));
+  ASSERT_TRUE(core.ok()) << core.status();
+  MapSettings ivf;
+  ivf.index_type = "ivf";
+  ivf.ivf_nlist = 4096;  // k-means needs at least 4096 training points; 1,100 are there
+  ASSERT_TRUE((*core)->CreateMap("m", ivf).ok());
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(60);
+  std::vector<uint64_t> ids;
+  for (int group = 0; group < 11; ++group) {
+    std::vector<PlaceInput> places;
+    for (int i = 0; i < 100; ++i) {
+      PlaceInput p;
+      p.descriptor = UnitDescriptor(100 * group + i);
+      places.push_back(std::move(p));
+    }
+    auto r = (*core)->AddPlaces("m", std::move(places), deadline);
+    ASSERT_TRUE(r.ok()) << "group " << group << ": " << r.status();
+    for (const auto& a : *r) {
+      ASSERT_TRUE(a.status.ok()) << a.status;
+      ids.push_back(a.id);
+    }
+  }
+  EXPECT_EQ((*core)->ListMaps()[0].num_places, 1100u);
+  EXPECT_TRUE((*core)->CheckConsistency().ok());
+  for (int i : {0, 517, 1099}) {
+    auto m = (*core)->QueryByDescriptor("m", UnitDescriptor(i), 1, {});
+    ASSERT_TRUE(m.ok()) << m.status();
+    EXPECT_EQ((*m)[0].place.id, ids[i]);
+  }
 }
 
 }  // namespace

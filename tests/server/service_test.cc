@@ -456,7 +456,7 @@ void RunBadInputCatalogue(ServerConfig config) {
       {"too many points", query([](auto& q) { *q.mutable_cloud() = Wire(testing::ModelInput(1, 50'001), true); }),
        grpc::StatusCode::INVALID_ARGUMENT, "50001 points; at most 50000"},
       {"over the message limit", query([](auto& q) { *q.mutable_cloud() = Wire(testing::ModelInput(1, 1'500'000), true); }),
-       grpc::StatusCode::RESOURCE_EXHAUSTED, "larger than max"},
+       grpc::StatusCode::RESOURCE_EXHAUSTED, "bytes; at most 16777216 are accepted (max_message_bytes)"},
       {"k = 0", query([](auto& q) { q.set_k(0); }), grpc::StatusCode::INVALID_ARGUMENT, "k = 0"},
       {"k too big", query([](auto& q) { q.set_k(101); }), grpc::StatusCode::INVALID_ARGUMENT, "expected 1..100"},
       {"empty map", query([](auto& q) { q.set_map(""); }), grpc::StatusCode::INVALID_ARGUMENT, "map: empty"},
