@@ -13,6 +13,18 @@ endif()
 # (no gRPC, FAISS, SQLite, spdlog), for GPU machines that only have PyTorch's LibTorch.
 option(HITPR_MODEL_ONLY "Build only common/, pointcloud/ and model/ (LibTorch + CMake)" OFF)
 option(HITPR_BUILD_TESTS "Build the GoogleTest suites" ON)
+# Sanitizers for every target: "address" (AddressSanitizer + UndefinedBehaviorSanitizer) or
+# "thread" (ThreadSanitizer). The system libraries (LibTorch, gRPC, FAISS) stay uninstrumented.
+set(HITPR_SANITIZE "" CACHE STRING "address, thread or empty")
+if(HITPR_SANITIZE STREQUAL "address")
+  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
+  add_link_options(-fsanitize=address,undefined)
+elseif(HITPR_SANITIZE STREQUAL "thread")
+  add_compile_options(-fsanitize=thread -fno-omit-frame-pointer)
+  add_link_options(-fsanitize=thread)
+elseif(NOT HITPR_SANITIZE STREQUAL "")
+  message(FATAL_ERROR "HITPR_SANITIZE='${HITPR_SANITIZE}': expected address, thread or empty")
+endif()
 
 find_program(CCACHE_PROGRAM ccache)
 if(CCACHE_PROGRAM)

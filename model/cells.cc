@@ -2,6 +2,9 @@
 
 #include <algorithm>
 #include <cassert>
+#include <cmath>
+#include <cstdint>
+#include <cstring>
 #include <limits>
 #include <numeric>
 
@@ -9,7 +12,8 @@ namespace hitpr::model {
 
 namespace {
 
-// Lexicographic coordinate order: the tie-breaker that keeps everything order independent.
+// Lexicographic coordinate order: the last tie-breaker, which keeps everything order
+// independent.
 inline bool CoordLess(const float* p, const float* q) {
   if (p[0] != q[0]) return p[0] < q[0];
   if (p[1] != q[1]) return p[1] < q[1];
@@ -21,36 +25,112 @@ inline float Dist2(const float* p, const float* q) {
   return dx * dx + dy * dy + dz * dz;
 }
 
-std::vector<int32_t> FarthestPointSampling(const float* xyz, int n, int m) {
-  std::vector<int32_t> centers(m);
+inline uint64_t Mix(uint64_t x) {
+  x += 0x9e3779b97f4a7c15ULL;
+  x = (x ^ (x >> 30)) * 0xbf58476d1ce4e5b9ULL;
+  x = (x ^ (x >> 27)) * 0x94d049bb133111ebULL;
+  return x ^ (x >> 31);
+}
+
+// What a turn about the z axis keeps of a point: its height (bit for bit: a turn does not
+// touch z) and its horizontal range quantised to 2^-12 (a turn moves it by float rounding,
+// ~1e-7), hashed. Ties of distances (common on gridded clouds such as lifted BEV frames,
+// whose exact ties float rounding breaks differently in every heading) are broken by this key
+// before the coordinates, so that a turned cloud picks the same centres and neighbours.
+inline uint64_t TurnKey(const float* p) {
+  const double r = std::sqrt(static_cast<double>(p[0]) * p[0] + static_cast<double>(p[1]) * p[1]);
+  const int64_t rq = static_cast<int64_t>(std::floor(r * 4096.0));
+  float z = p[2] == 0.f ? 0.f : p[2];
+  uint32_t zbits;
+  std::memcpy(&zbits, &z, 4);
+  return Mix(Mix(static_cast<uint64_t>(rq)) ^ zbits);
+}
+
+// FPS arg-max: distances within kFpsTieRel of the largest are ties (float rounding of a
+// turned cloud moves a small squared distance by up to ~1e-5 relative), broken by the larger
+// TurnKey, then by the smaller coordinates.
+constexpr float kFpsTieRel = 1e-4f;
+// kNN order: squared distance quantised to 2^-16 (on a 0.4 m grid scaled by 1 / 24.9 m,
+// distinct squared distances are multiples of 2.6e-4 apart and rounding noise is ~1e-9),
+// then TurnKey, then coordinates.
+inline uint64_t NeighbourKey(float d2, uint64_t turn_key) {
+  const uint64_t dq = static_cast<uint64_t>(std::min(static_cast<double>(d2), 65536.0) * 65536.0);
+  return (dq << 24) | (turn_key >> 40);
+}
+
+// Secondary tie-breakers for FPS, for points that TurnKey cannot tell apart (mirror images
+// of each other on a grid): their dot product with the centroid, then their squared distance
+// to the first and second centres, each quantised to 2^-20; all unchanged by a turn.
+struct FpsContext {
+  const float* xyz;
+  const std::vector<uint64_t>* keys;
+  double centroid[3];
+  const std::vector<int32_t>* centers;  // chosen so far
+  int64_t Quantised(int i, int what) const {
+    const float* p = xyz + 3 * i;
+    double v = 0;
+    if (what == 0) {
+      v = p[0] * centroid[0] + p[1] * centroid[1] + p[2] * centroid[2];
+    } else {
+      v = Dist2(p, xyz + 3 * (*centers)[what - 1]);
+    }
+    return static_cast<int64_t>(std::floor(v * 1048576.0));
+  }
+  // True when candidate a is preferred over b.
+  bool Prefer(int a, int b) const {
+    if ((*keys)[a] != (*keys)[b]) return (*keys)[a] > (*keys)[b];
+    const int levels = 1 + std::min<int>(2, static_cast<int>(centers->size()));
+    for (int w = 0; w < levels; ++w) {
+      const int64_t qa = Quantised(a, w), qb = Quantised(b, w);
+      if (qa != qb) return qa > qb;
+    }
+    return CoordLess(xyz + 3 * a, xyz + 3 * b);
+  }
+};
+
+int ArgMaxWithTies(const std::vector<float>& d, const FpsContext& ctx) {
+  const int n = static_cast<int>(d.size());
+  float best = d[0];
+  for (int i = 1; i < n; ++i) best = d[i] > best ? d[i] : best;
+  const float floor_value = best - kFpsTieRel * best;
+  int pick = -1;
+  for (int i = 0; i < n; ++i) {
+    if (d[i] < floor_value) continue;
+    if (pick < 0 || ctx.Prefer(i, pick)) pick = i;
+  }
+  return pick;
+}
+
+FpsContext MakeFpsContext(const float* xyz, int n, const std::vector<uint64_t>& keys,
+                          const std::vector<int32_t>& centers) {
+  FpsContext ctx{xyz, &keys, {0, 0, 0}, &centers};
+  for (int i = 0; i < n; ++i)
+    for (int a = 0; a < 3; ++a) ctx.centroid[a] += xyz[3 * i + a];
+  for (double& c : ctx.centroid) c /= n;
+  return ctx;
+}
+
+std::vector<int32_t> FarthestPointSampling(const float* xyz, int n, int m, const std::vector<uint64_t>& keys) {
+  std::vector<int32_t> centers;
+  centers.reserve(m);
+  const FpsContext ctx = MakeFpsContext(xyz, n, keys, centers);
   // Structure of arrays so that the distance update and the max reduction vectorise.
   std::vector<float> xs(n), ys(n), zs(n);
-  double c[3] = {0, 0, 0};
   for (int i = 0; i < n; ++i) {
     xs[i] = xyz[3 * i];
     ys[i] = xyz[3 * i + 1];
     zs[i] = xyz[3 * i + 2];
-    for (int a = 0; a < 3; ++a) c[a] += xyz[3 * i + a];
   }
-  const float cf[3] = {static_cast<float>(c[0] / n), static_cast<float>(c[1] / n),
-                       static_cast<float>(c[2] / n)};
+  // The start: the point farthest from the origin, which is the centroid of PNV-normalised
+  // input and the sensor of sensor-normalised input (where a centroid would move with the
+  // resampling's choices).
+  const float cf[3] = {0.f, 0.f, 0.f};
   std::vector<float> min_d(n);
   for (int i = 0; i < n; ++i) min_d[i] = Dist2(xyz + 3 * i, cf);
-  // The arg-max with coordinate tie-break: the max value first (vectorised), then the
-  // coordinate-smallest point holding it.
-  auto argmax = [&]() {
-    float best = min_d[0];
-    for (int i = 1; i < n; ++i) best = min_d[i] > best ? min_d[i] : best;
-    int pick = -1;
-    for (int i = 0; i < n; ++i) {
-      if (min_d[i] == best && (pick < 0 || CoordLess(xyz + 3 * i, xyz + 3 * pick))) pick = i;
-    }
-    return pick;
-  };
-  int current = argmax();  // the start: the point farthest from the centroid
+  int current = ArgMaxWithTies(min_d, ctx);
   std::fill(min_d.begin(), min_d.end(), std::numeric_limits<float>::infinity());
   for (int s = 0; s < m; ++s) {
-    centers[s] = current;
+    centers.push_back(current);
     const float px = xs[current], py = ys[current], pz = zs[current];
     float* md = min_d.data();
     const float* X = xs.data();
@@ -61,9 +141,15 @@ std::vector<int32_t> FarthestPointSampling(const float* xyz, int n, int m) {
       const float d = dx * dx + dy * dy + dz * dz;
       md[i] = d < md[i] ? d : md[i];
     }
-    current = argmax();
+    current = ArgMaxWithTies(min_d, ctx);
   }
   return centers;
+}
+
+std::vector<uint64_t> TurnKeys(const float* xyz, int n) {
+  std::vector<uint64_t> keys(n);
+  for (int i = 0; i < n; ++i) keys[i] = TurnKey(xyz + 3 * i);
+  return keys;
 }
 
 }  // namespace
@@ -73,12 +159,14 @@ Cells ComputeCells(const float* xyz, int n, int num_cells, int k) {
   Cells cells;
   cells.num_cells = num_cells;
   cells.k = k;
-  cells.centers = FarthestPointSampling(xyz, n, num_cells);
+  const std::vector<uint64_t> keys = TurnKeys(xyz, n);
+  cells.centers = FarthestPointSampling(xyz, n, num_cells, keys);
   cells.neighbors.resize(static_cast<std::size_t>(num_cells) * k);
   // kNN per centre: one pass over vectorised squared distances keeping the k + 1 best in a
-  // max-heap (most points are rejected by one comparison with its top); the coordinate
-  // tie-break orders equal distances. Parallel over centres (a nested region inside a
-  // parallel batch loop runs serially).
+  // max-heap of NeighbourKeys (most points are rejected by one comparison with its top). The
+  // centre itself has distance 0 and is dropped below, as is any exact duplicate of it that
+  // sorts first (coordinates equal: either is the same geometry). Parallel over centres (a
+  // nested region inside a parallel batch loop runs serially).
   std::vector<float> xs(n), ys(n), zs(n);
   for (int i = 0; i < n; ++i) {
     xs[i] = xyz[3 * i];
@@ -88,6 +176,7 @@ Cells ComputeCells(const float* xyz, int n, int num_cells, int k) {
 #pragma omp parallel
   {
     std::vector<float> d(n);
+    std::vector<uint64_t> nk(n);
     std::vector<int32_t> heap;
     heap.reserve(k + 1);
 #pragma omp for schedule(static)
@@ -98,15 +187,17 @@ Cells ComputeCells(const float* xyz, int n, int num_cells, int k) {
         const float dx = xs[i] - px, dy = ys[i] - py, dz = zs[i] - pz;
         d[i] = dx * dx + dy * dy + dz * dz;
       }
+      for (int i = 0; i < n; ++i) nk[i] = NeighbourKey(d[i], keys[i]);
       auto less = [&](int32_t a, int32_t b) {
-        if (d[a] != d[b]) return d[a] < d[b];
+        if (a == ci || b == ci) return a == ci && b != ci;  // the centre first
+        if (nk[a] != nk[b]) return nk[a] < nk[b];
         return CoordLess(xyz + 3 * a, xyz + 3 * b);
       };
       heap.clear();
       for (int i = 0; i <= k; ++i) heap.push_back(i);
       std::make_heap(heap.begin(), heap.end(), less);
       for (int i = k + 1; i < n; ++i) {
-        if (d[i] > d[heap.front()]) continue;  // the common case: not among the k + 1 best
+        if (i != ci && nk[i] > nk[heap.front()] && heap.front() != ci) continue;  // the common case
         if (less(i, heap.front())) {
           std::pop_heap(heap.begin(), heap.end(), less);
           heap.back() = i;
@@ -114,9 +205,8 @@ Cells ComputeCells(const float* xyz, int n, int num_cells, int k) {
         }
       }
       std::sort_heap(heap.begin(), heap.end(), less);
-      // The k + 1 nearest include the centre itself (distance 0); it is dropped.
-      std::copy(heap.begin() + 1, heap.end(),
-                cells.neighbors.begin() + static_cast<std::ptrdiff_t>(c) * k);
+      // The k + 1 nearest include the centre itself (first); it is dropped.
+      std::copy(heap.begin() + 1, heap.end(), cells.neighbors.begin() + static_cast<std::ptrdiff_t>(c) * k);
     }
   }
   return cells;
@@ -126,44 +216,34 @@ Cells ComputeCellsReference(const float* xyz, int n, int num_cells, int k) {
   Cells cells;
   cells.num_cells = num_cells;
   cells.k = k;
+  const std::vector<uint64_t> keys = TurnKeys(xyz, n);
   // FPS written directly from its definition: each new centre maximises the distance to the
-  // nearest centre chosen so far (recomputed from scratch every step).
-  double c[3] = {0, 0, 0};
-  for (int i = 0; i < n; ++i)
-    for (int a = 0; a < 3; ++a) c[a] += xyz[3 * i + a];
-  const float cf[3] = {static_cast<float>(c[0] / n), static_cast<float>(c[1] / n),
-                       static_cast<float>(c[2] / n)};
-  std::vector<int> order(n);
-  std::iota(order.begin(), order.end(), 0);
-  std::sort(order.begin(), order.end(), [&](int a, int b) {
-    const float da = Dist2(xyz + 3 * a, cf), db = Dist2(xyz + 3 * b, cf);
-    if (da != db) return da > db;
-    return CoordLess(xyz + 3 * a, xyz + 3 * b);
-  });
-  cells.centers.push_back(order[0]);
+  // nearest centre chosen so far (recomputed from scratch every step), ties as in ComputeCells.
+  const float cf[3] = {0.f, 0.f, 0.f};  // the start: farthest from the origin
+  const FpsContext ctx = MakeFpsContext(xyz, n, keys, cells.centers);
+  std::vector<float> d(n);
+  for (int i = 0; i < n; ++i) d[i] = Dist2(xyz + 3 * i, cf);
+  cells.centers.push_back(ArgMaxWithTies(d, ctx));
   while (static_cast<int>(cells.centers.size()) < num_cells) {
-    int best_i = -1;
-    float best_d = -1;
     for (int i = 0; i < n; ++i) {
       float nearest = std::numeric_limits<float>::infinity();
       for (int32_t s : cells.centers) nearest = std::min(nearest, Dist2(xyz + 3 * i, xyz + 3 * s));
-      if (nearest > best_d || (nearest == best_d && CoordLess(xyz + 3 * i, xyz + 3 * best_i))) {
-        best_d = nearest;
-        best_i = i;
-      }
+      d[i] = nearest;
     }
-    cells.centers.push_back(best_i);
+    cells.centers.push_back(ArgMaxWithTies(d, ctx));
   }
   for (int32_t center : cells.centers) {
-    std::vector<int> all(n);
-    std::iota(all.begin(), all.end(), 0);
+    std::vector<int> all;
+    for (int i = 0; i < n; ++i)
+      if (i != center) all.push_back(i);
     const float* p = xyz + 3 * center;
     std::stable_sort(all.begin(), all.end(), [&](int a, int b) {
-      const float da = Dist2(xyz + 3 * a, p), db = Dist2(xyz + 3 * b, p);
-      if (da != db) return da < db;
+      const uint64_t ka = NeighbourKey(Dist2(xyz + 3 * a, p), keys[a]);
+      const uint64_t kb = NeighbourKey(Dist2(xyz + 3 * b, p), keys[b]);
+      if (ka != kb) return ka < kb;
       return CoordLess(xyz + 3 * a, xyz + 3 * b);
     });
-    cells.neighbors.insert(cells.neighbors.end(), all.begin() + 1, all.begin() + 1 + k);
+    cells.neighbors.insert(cells.neighbors.end(), all.begin(), all.begin() + k);
   }
   return cells;
 }

@@ -4,10 +4,13 @@
 // centres, and each cell is its centre plus the k nearest other points of the cloud.
 // Torch-free so that it is testable and usable by data loaders without LibTorch.
 //
-// Determinism and order independence: FPS starts from the point farthest from the centroid
-// and every arg-max / nearest-neighbour tie is broken by the points' coordinates
-// (lexicographically), never by their index, so a permuted cloud gives cells with the same
-// coordinates in the same order.
+// Determinism, order independence and turns: FPS starts from the point farthest from the
+// origin (the centroid of PNV-normalised input, the sensor of sensor-normalised input);
+// squared distances within 1e-6 (relative, FPS) or 2^-20 (kNN) of each other are ties, broken
+// by a hash of what a turn about z keeps (range and height), then by the coordinates, never by
+// index. A permuted cloud gives the same cells; a cloud turned about z gives the same cells
+// (up to quantisation boundary cases) where plain float comparisons would break the exact
+// ties of gridded clouds differently in each heading.
 
 #include <cstdint>
 #include <vector>

@@ -292,6 +292,23 @@ PointCloud NormalizePnv(const PointCloud& cloud, float mean_radius, float clip, 
   return out;
 }
 
+PointCloud NormalizeAboutSensor(const PointCloud& cloud, float radius) {
+  PointCloud out = cloud;
+  const double inv = 1.0 / radius;
+  absl::Span<float> xyz = out.mutable_xyz();
+  for (std::size_t i = 0; i < cloud.size(); ++i) {
+    double v[3];
+    for (int a = 0; a < 3; ++a) v[a] = xyz[3 * i + a] * inv;
+    const double h = std::sqrt(v[0] * v[0] + v[1] * v[1]);
+    if (h > 1.0) {  // outside the disc: shortened onto it (a turn leaves that alone)
+      v[0] *= (1 - 1e-6) / h;
+      v[1] *= (1 - 1e-6) / h;
+    }
+    for (int a = 0; a < 3; ++a) xyz[3 * i + a] = static_cast<float>(std::clamp(v[a], -1.0, 1.0));
+  }
+  return out;
+}
+
 absl::Status PreprocessOptions::Validate() const {
   if (crop_range && !(min_range >= 0 && max_range > min_range)) {
     return absl::InvalidArgumentError(absl::StrCat("range crop [", min_range, ", ", max_range,
@@ -312,6 +329,9 @@ absl::Status PreprocessOptions::Validate() const {
         "ground removal needs iterations >= 1 and distance > 0 metres");
   }
   if (bev) HITPR_RETURN_IF_ERROR(bev_options.grid.Validate());
+  if (normalize_about_sensor && !(sensor_radius > 0 && std::isfinite(sensor_radius))) {
+    return absl::InvalidArgumentError(absl::StrCat("sensor_radius = ", sensor_radius, "; expected > 0 metres"));
+  }
   if (num_points > (1u << 22)) {
     return absl::InvalidArgumentError(
         absl::StrCat("num_points = ", num_points, "; expected at most ", 1u << 22));
@@ -341,7 +361,11 @@ absl::StatusOr<PreprocessOptions> NamedPipeline(absl::string_view name) {
     o.crop_range = true;
     o.min_range = 0.f;
     o.max_range = 24.9f;
-    o.radial_clip = true;
+    // Scaled about the sensor, not the centroid: a turn about the sensor's z axis is then
+    // exactly a turn of the model input about its z axis (a centroid would move with which
+    // points the resampling kept).
+    o.normalize_about_sensor = true;
+    o.sensor_radius = 24.9f;
     return o;
   }
   if (name == "none" || name == "normalized") {
@@ -379,7 +403,10 @@ absl::StatusOr<PointCloud> Preprocess(const PointCloud& cloud, const PreprocessO
         "' (from ", cloud.size(), "); at least ", options.min_points_after, " are needed"));
   }
   if (options.num_points > 0) current = ResampleToN(current, options.num_points);
-  if (options.normalize) current = NormalizePnv(current, 0.5f, 1.f, options.radial_clip);
+  if (options.normalize) {
+    current = options.normalize_about_sensor ? NormalizeAboutSensor(current, options.sensor_radius)
+                                             : NormalizePnv(current, 0.5f, 1.f, options.radial_clip);
+  }
   return current;
 }
 

@@ -79,6 +79,11 @@ inline void RotateAboutZ(PointCloud& cloud, double angle) {
 PointCloud NormalizePnv(const PointCloud& cloud, float mean_radius = 0.5f, float clip = 1.f,
                         bool radial = false);
 
+// Model input about the sensor: every coordinate divided by `radius` (metres), the horizontal
+// part shortened onto the unit disc where it lies outside, z clipped to [-1, 1]. A turn of the
+// scan about the sensor's z axis is exactly the same turn of the result.
+PointCloud NormalizeAboutSensor(const PointCloud& cloud, float radius);
+
 struct PreprocessOptions {
   std::string name = "custom";
   std::size_t min_input_points = 33;  // before any step (the model needs K + 1 for K = 32)
@@ -102,14 +107,17 @@ struct PreprocessOptions {
   std::size_t num_points = 4096;       // 0 keeps the count
   bool normalize = true;
   bool radial_clip = false;  // NormalizePnv's `radial`: clip to a cylinder, not a cube
+  // Instead of NormalizePnv: NormalizeAboutSensor(sensor_radius).
+  bool normalize_about_sensor = false;
+  float sensor_radius = 24.9f;
 
   absl::Status Validate() const;
 };
 
 // Named pipelines: "pnv" (range crop 2-40 m, ground removal, 0.3 m voxels, 4096 points,
 // normalised; what PointNetVLAD did to its Oxford submaps, applied to one scan) and "bev"
-// (a 24.9 m disc, the kitti-bev voxel-column form, 4096 points, normalised and clipped to a
-// cylinder: every step commutes with a turn about the sensor's z axis, except the
+// (a 24.9 m disc, the kitti-bev voxel-column form, 4096 points, scaled about the sensor by
+// 1 / 24.9 m: every step commutes with a turn about the sensor's z axis, except the
 // axis-aligned rasterisation of raw scans). InvalidArgument otherwise.
 absl::StatusOr<PreprocessOptions> NamedPipeline(absl::string_view name);
 

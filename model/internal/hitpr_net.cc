@@ -317,8 +317,7 @@ std::pair<torch::Tensor, torch::Tensor> ComputeCellsTensor(const torch::Tensor& 
   // CUDA: batched over the clouds, one step per centre for the whole batch.
   torch::NoGradGuard no_grad;
   auto pts = points.to(torch::kFloat32);
-  auto centroid = pts.mean(1, /*keepdim=*/true);
-  auto current = (pts - centroid).pow(2).sum(-1).argmax(1);  // [B]
+  auto current = pts.pow(2).sum(-1).argmax(1);  // [B]: farthest from the origin, as on the CPU
   auto min_d = torch::full({b, p}, std::numeric_limits<float>::infinity(), pts.options());
   auto centers = torch::empty({b, num_cells}, torch::TensorOptions().dtype(torch::kInt64).device(pts.device()));
   auto batch = torch::arange(b, centers.options());

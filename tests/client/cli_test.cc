@@ -224,7 +224,10 @@ TEST_F(CliTest, RealKittiBevFrames) {
   auto [qrc2, q2] = Run("query --map k00 --k 1 --format kitti --json " + data +
                         "/kitti-scans/sequences/00/velodyne/000094.bin");
   EXPECT_EQ(qrc2, 0);
-  EXPECT_THAT(q2, HasSubstr("\"distance\": 0"));
+  // The same scan again: its own match, up to float rounding (batches of other sizes).
+  std::smatch m;
+  ASSERT_TRUE(std::regex_search(q2, m, std::regex(R"("distance": ([-0-9.e+]+))"))) << q2;
+  EXPECT_LT(std::stod(m[1].str()), 1e-5) << q2;
 }
 
 }  // namespace

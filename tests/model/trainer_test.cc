@@ -86,13 +86,14 @@ TEST(TrainerTest, ShortRunLowersTheLossAndResumeReproducesTheState) {
   TrainOptions longer = Tiny(data, dir + "/long");
   longer.steps = 150;
   longer.tuples_per_step = 2;
+  longer.config.yaw_invariant = 1;  // the shipped design; turns cannot be what it fails to learn
   ASSERT_TRUE(Train(longer).ok());
   auto losses = LoggedLosses(dir + "/long");
   ASSERT_EQ(losses.size(), 15u);
   const double first = (losses[0] + losses[1] + losses[2]) / 3;
   const double last = (losses[12] + losses[13] + losses[14]) / 3;
   std::printf("mean loss of steps 1-30: %.4f, of steps 121-150: %.4f\n", first, last);
-  EXPECT_LT(last, 0.9 * first) << "loss did not go down";  // measured 0.942 -> 0.788 (seeded)
+  EXPECT_LT(last, 0.9 * first) << "loss did not go down";  // measured 0.728 -> 0.624 (seeded)
   TrainOptions straight = Tiny(data, dir + "/a");
   ASSERT_TRUE(Train(straight).ok());
   // The same run interrupted after 10 steps and resumed.
