@@ -17,6 +17,7 @@
 #include <chrono>
 #include <cstdio>
 #include <iostream>
+#include <limits>
 #include <map>
 #include <string>
 #include <vector>
@@ -64,7 +65,8 @@ constexpr const char* kUsage =
     "                                   throughput and a per-stage time split\n"
     "  eval  --dataset kitti-bev:PATH|kitti:PATH|pnv:BENCHMARK_ROOT [--methods hitpr,random,scancontext]\n"
     "        [--checkpoint FILE] [--config C [--set S]] [--seed S] [--plot FILE.png]\n"
-    "        [--protocol kitti-revisit|pnv] [--threads T] [--limit N] [--rotate-queries SEED]\n"
+    "        [--protocol kitti-revisit|bevplace|f1max|pnv] [--db-frames N] [--pr-plot FILE.png]\n"
+        "        [--threads T] [--limit N] [--rotate-queries SEED]\n"
     "        [--query-rotations N]   (default checkpoint: the shipped model)\n"
     "        [--csv FILE]\n"
     "                                   embeds every frame and reports recall@1 / @1%\n"
@@ -405,10 +407,21 @@ int Embed(const Args& args) {
 
 // Recall of one method under the revisit protocol; `rotate` evaluates rotated queries
 // against unrotated frames.
-absl::StatusOr<eval::RevisitResult> EvalDescriptors(DescriptorExtractor& extractor,
-                                                    const pointcloud::Dataset& dataset, int limit,
-                                                    std::optional<uint64_t> rotate,
-                                                    int copies, double* seconds) {
+// How a method is scored: the retrieval protocol (revisit or BEVPlace split) and, for
+// --protocol f1max, the LoGG3D-Net detection protocol as well.
+struct Scoring {
+  eval::RevisitOptions retrieval;
+  bool f1 = false;
+  eval::F1Options f1_options;
+};
+struct Scored {
+  eval::RevisitResult retrieval;
+  eval::F1Result f1;
+};
+
+absl::StatusOr<Scored> EvalDescriptors(DescriptorExtractor& extractor, const pointcloud::Dataset& dataset, int limit,
+                                       std::optional<uint64_t> rotate, int copies, const Scoring& scoring,
+                                       double* seconds) {
   std::vector<std::array<double, 3>> positions;
   const double t0 = Now();
   const int dim = extractor.dim();
@@ -425,11 +438,18 @@ absl::StatusOr<eval::RevisitResult> EvalDescriptors(DescriptorExtractor& extract
     db = std::move(first);
   }
   *seconds = Now() - t0;
-  return eval::EvaluateRevisit(positions, queries, db, dim, {}, copies);
+  Scored out;
+  out.retrieval = eval::EvaluateRevisit(positions, queries, db, dim, scoring.retrieval, copies);
+  if (scoring.f1) {
+    out.f1 = eval::EvaluateF1Max(positions,
+                                 eval::Top1ByDescriptor(queries, db, dim, scoring.f1_options.exclude, copies),
+                                 scoring.f1_options);
+  }
+  return out;
 }
 
-absl::StatusOr<eval::RevisitResult> EvalScanContext(const pointcloud::Dataset& dataset, int limit,
-                                                    std::optional<uint64_t> rotate, double* seconds) {
+absl::StatusOr<Scored> EvalScanContext(const pointcloud::Dataset& dataset, int limit,
+                                       std::optional<uint64_t> rotate, const Scoring& scoring, double* seconds) {
   const double t0 = Now();
   std::size_t n = dataset.frames.size();
   if (limit > 0) n = std::min<std::size_t>(n, static_cast<std::size_t>(limit));
@@ -447,18 +467,35 @@ absl::StatusOr<eval::RevisitResult> EvalScanContext(const pointcloud::Dataset& d
       queries.push_back(eval::MakeScanContext(cloud));
     }
   }
-  auto r = eval::EvaluateRevisitWith(positions, [&](int q, int k) {
-    if (!rotate) return eval::ScanContextNearest(db, q, 100, k);
-    std::vector<std::pair<double, int>> d(q - 100 + 1);
-    for (int j = 0; j <= q - 100; ++j) d[j] = {eval::ScanContextDistance(queries[q], db[j]), j};
+  Scored out;
+  out.retrieval = eval::EvaluateRevisitWith(positions, [&](int q, int k) {
+    const int size = eval::DatabaseSize(scoring.retrieval, q);
+    if (!rotate) return eval::ScanContextNearest(db, q, size, k);
+    std::vector<std::pair<double, int>> d(std::max(size, 0));
+    for (int j = 0; j < size; ++j) d[j] = {eval::ScanContextDistance(queries[q], db[j]), j};
     const int top = std::min<int>(k, static_cast<int>(d.size()));
     std::partial_sort(d.begin(), d.begin() + top, d.end());
     std::vector<int> out;
     for (int i = 0; i < top; ++i) out.push_back(d[i].second);
     return out;
-  });
+  }, scoring.retrieval);
+  if (scoring.f1) {
+    std::vector<std::pair<int, double>> top1(db.size(), {-1, 0.0});
+    for (std::size_t q = 0; q < db.size(); ++q) {
+      const auto& query = rotate ? queries[q] : db[q];
+      double best = std::numeric_limits<double>::infinity();
+      for (int j = 0; j <= static_cast<int>(q) - scoring.f1_options.exclude; ++j) {
+        const double d = eval::ScanContextDistance(query, db[j]);
+        if (d < best) {
+          best = d;
+          top1[q] = {j, d};
+        }
+      }
+    }
+    out.f1 = eval::EvaluateF1Max(positions, top1, scoring.f1_options);
+  }
   *seconds = Now() - t0;
-  return r;
+  return out;
 }
 
 // The PointNetVLAD protocol on a benchmark_datasets folder: the runs are the folders of
@@ -580,7 +617,30 @@ int Eval(const Args& args) {
     if (spec.substr(0, colon) != "pnv") return Usage("--protocol pnv needs --dataset pnv:BENCHMARK_ROOT");
     return EvalPnv(args, spec.substr(colon + 1));
   }
-  if (protocol != "kitti-revisit") return Usage("--protocol: kitti-revisit or pnv");
+  if (protocol != "kitti-revisit" && protocol != "bevplace" && protocol != "f1max") {
+    return Usage("--protocol: kitti-revisit, bevplace, f1max or pnv");
+  }
+  Scoring scoring;
+  std::string protocol_title = "KITTI revisit protocol";
+  if (protocol == "bevplace") {
+    std::string seq = spec.substr(colon + 1);
+    while (!seq.empty() && seq.back() == '/') seq.pop_back();
+    seq = seq.substr(seq.rfind('/') + 1);
+    int n = eval::BevPlaceDatabaseFrames(seq);
+    if (args.values.count("db-frames") && (!absl::SimpleAtoi(args.Get("db-frames", ""), &n) || n < 1)) {
+      return Usage("--db-frames N: expected a positive number of database frames");
+    }
+    if (n <= 0) {
+      return Usage(absl::StrCat("--protocol bevplace: no database size is known for sequence '", seq,
+                                "' (00, 02, 05, 06); give --db-frames N"));
+    }
+    scoring.retrieval = eval::BevPlaceProtocol(n);
+    protocol_title = absl::StrCat("BEVPlace protocol (database frames 0..", n - 1, ", queries from ", n + 200,
+                                  ", 5 m)");
+  } else if (protocol == "f1max") {
+    scoring.f1 = true;
+    protocol_title = "KITTI revisit protocol + LoGG3D-Net F1max (revisit 3 m, far 20 m, last 30 s excluded)";
+  }
   auto format = pointcloud::ParseDatasetFormat(spec.substr(0, colon));
   if (!format.ok()) return Usage(std::string(format.status().message()));
   auto dataset = pointcloud::OpenDataset(*format, spec.substr(colon + 1));
@@ -612,18 +672,19 @@ int Eval(const Args& args) {
     std::string label;
     eval::RevisitResult result;
     double seconds;
+    eval::F1Result f1;
   };
   std::vector<Row> rows;
   std::string config_name = args.Get("config", "lite");
   for (absl::string_view m : absl::StrSplit(methods, ',', absl::SkipEmpty())) {
     double secs = 0;
     if (m == "scancontext") {
-      auto r = EvalScanContext(*dataset, limit, rotate, &secs);
+      auto r = EvalScanContext(*dataset, limit, rotate, scoring, &secs);
       if (!r.ok()) {
         std::cerr << "hitpr-model: " << r.status().message() << "\n";
         return 2;
       }
-      rows.push_back({"scan context 20x60", *r, secs});
+      rows.push_back({"scan context 20x60", r->retrieval, secs, r->f1});
       continue;
     }
     if (m != "hitpr" && m != "random") return Usage("--methods: hitpr, random, scancontext");
@@ -647,23 +708,50 @@ int Eval(const Args& args) {
     }
     if (m == "hitpr") config_name = (*extractor)->config().name;
     const int copies = query_rotations > 0 ? query_rotations : (*extractor)->config().query_rotations;
-    auto r = EvalDescriptors(**extractor, *dataset, limit, rotate, copies, &secs);
+    auto r = EvalDescriptors(**extractor, *dataset, limit, rotate, copies, scoring, &secs);
     if (!r.ok()) {
       std::cerr << "hitpr-model: " << r.status().message() << "\n";
       return 2;
     }
     rows.push_back({absl::StrCat(options.checkpoint.empty() ? "random " : "", (*extractor)->model_version(),
                                  copies > 1 ? absl::StrCat(" x", copies, " yaw") : ""),
-                    *r, secs});
+                    r->retrieval, secs, r->f1});
   }
   if (rows.empty()) return Usage("no method to evaluate");
-  std::printf("KITTI revisit protocol on %s%s: %d frames, %d queries, top 1%% = %d\n", spec.c_str(),
+  std::printf("%s on %s%s: %d frames, %d queries, top 1%% = %d\n", protocol_title.c_str(), spec.c_str(),
               rotate ? absl::StrCat(" (queries rotated by random yaw, seed ", *rotate, ")").c_str() : "",
               rows[0].result.frames, rows[0].result.queries, rows[0].result.one_percent_n);
   std::printf("  %-40s %9s %10s %9s %9s\n", "method", "recall@1", "recall@1%", "recall@5", "time (s)");
   for (const auto& row : rows) {
     std::printf("  %-40s %9.1f %10.1f %9.1f %9.1f\n", row.label.c_str(), 100 * row.result.recall_at[0],
                 100 * row.result.recall_one_percent, 100 * row.result.recall_at[4], row.seconds);
+  }
+  if (scoring.f1) {
+    std::printf("  %-40s %9s %10s %9s %9s  (%d queries, %d revisits)\n", "method", "F1max", "precision", "recall",
+                "threshold", rows[0].f1.queries, rows[0].f1.revisits);
+    for (const auto& row : rows) {
+      std::printf("  %-40s %9.3f %10.3f %9.3f %9.4g\n", row.label.c_str(), row.f1.f1max, row.f1.precision,
+                  row.f1.recall, row.f1.threshold);
+    }
+  }
+  if (args.values.count("pr-plot")) {
+    if (!scoring.f1) return Usage("--pr-plot needs --protocol f1max");
+    std::vector<eval::Curve> curves;
+    for (const auto& row : rows) {
+      eval::Curve c{absl::StrCat(row.label, " F1 ", absl::StrFormat("%.3f", row.f1.f1max)), {}, {}};
+      for (const auto& p : row.f1.curve) {
+        c.x.push_back(100 * p.recall);
+        c.y.push_back(100 * p.precision);
+      }
+      curves.push_back(std::move(c));
+    }
+    auto png = eval::PlotCurvesPng(curves, absl::StrCat("PRECISION-RECALL ", spec.substr(spec.rfind('/') + 1),
+                                                        rotate ? " ROTATED" : ""),
+                                   "RECALL %", "PRECISION %");
+    if (!png.ok() || !WriteStringToFile(args.Get("pr-plot", ""), *png).ok()) {
+      std::cerr << "hitpr-model: cannot write the plot " << args.Get("pr-plot", "") << "\n";
+      return 2;
+    }
   }
   if (args.values.count("csv")) {
     std::string csv = "method,dataset,rotated,n,recall\n";

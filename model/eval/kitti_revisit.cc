@@ -13,7 +13,8 @@ RevisitResult EvaluateRevisitWith(const std::vector<std::array<double, 3>>& posi
   RevisitResult r;
   const int n = static_cast<int>(positions.size());
   r.frames = n;
-  r.one_percent_n = std::max(static_cast<int>(std::lround(n / 100.0)), 1);
+  const int one_percent_of = options.database_end >= 0 ? std::min(options.database_end, n) : n;
+  r.one_percent_n = std::max(static_cast<int>(std::lround(one_percent_of / 100.0)), 1);
   const int max_n = std::max(options.max_n, r.one_percent_n);
   std::vector<int> hits(max_n + 1, 0);
   const double r2 = options.radius * options.radius;
@@ -22,7 +23,7 @@ RevisitResult EvaluateRevisitWith(const std::vector<std::array<double, 3>>& posi
     return dx * dx + dy * dy <= r2;
   };
   for (int q = 0; q < n; ++q) {
-    const int db = q - options.exclude + 1;  // frames 0 .. q - exclude
+    const int db = std::min(DatabaseSize(options, q), n);
     if (db <= 0) continue;
     bool any = false;
     for (int j = 0; j < db && !any; ++j) any = close(j, q);
@@ -59,7 +60,7 @@ RevisitResult EvaluateRevisit(const std::vector<std::array<double, 3>>& position
   std::vector<std::pair<float, int>> dist;
   copies = std::max(copies, 1);
   auto nearest = [&](int q, int n) {
-    const int db = q - options.exclude + 1;
+    const int db = DatabaseSize(options, q);
     dist.resize(db);
     for (int j = 0; j < db; ++j) {
       const float* dj = database_descriptors.data() + static_cast<std::size_t>(j) * dim;
@@ -79,6 +80,90 @@ RevisitResult EvaluateRevisit(const std::vector<std::array<double, 3>>& position
     return out;
   };
   return EvaluateRevisitWith(positions, nearest, options);
+}
+
+int BevPlaceDatabaseFrames(const std::string& sequence) {
+  if (sequence == "00") return 3000;
+  if (sequence == "02") return 3400;
+  if (sequence == "05") return 1000;
+  if (sequence == "06") return 600;
+  return 0;
+}
+
+RevisitOptions BevPlaceProtocol(int database_frames) {
+  RevisitOptions o;
+  o.radius = 5.0;
+  o.database_end = database_frames;
+  o.query_begin = database_frames + 200;
+  return o;
+}
+
+std::vector<std::pair<int, double>> Top1ByDescriptor(const std::vector<float>& query_descriptors,
+                                                     const std::vector<float>& database_descriptors, int dim,
+                                                     int exclude, int copies) {
+  copies = std::max(copies, 1);
+  const int n = static_cast<int>(database_descriptors.size() / dim);
+  std::vector<std::pair<int, double>> out(n, {-1, 0.0});
+  for (int q = 0; q < n; ++q) {
+    double best = std::numeric_limits<double>::infinity();
+    for (int j = 0; j <= q - exclude; ++j) {
+      const float* dj = database_descriptors.data() + static_cast<std::size_t>(j) * dim;
+      for (int c = 0; c < copies; ++c) {
+        const float* dq = query_descriptors.data() + (static_cast<std::size_t>(q) * copies + c) * dim;
+        double s = 0;
+        for (int k = 0; k < dim; ++k) s += (static_cast<double>(dq[k]) - dj[k]) * (dq[k] - dj[k]);
+        if (s < best) {
+          best = s;
+          out[q] = {j, s};
+        }
+      }
+    }
+  }
+  return out;
+}
+
+F1Result EvaluateF1Max(const std::vector<std::array<double, 3>>& positions,
+                       const std::vector<std::pair<int, double>>& top1, const F1Options& options) {
+  F1Result r;
+  const int n = static_cast<int>(positions.size());
+  auto dist = [&](int a, int b) { return std::hypot(positions[a][0] - positions[b][0], positions[a][1] - positions[b][1]); };
+  struct Q {
+    double d;  // descriptor distance of the top-1
+    bool revisit, tp, fp;
+  };
+  std::vector<Q> qs;
+  for (int q = 0; q < n && q < static_cast<int>(top1.size()); ++q) {
+    if (top1[q].first < 0 || q - options.exclude < 0) continue;
+    bool revisit = false;
+    for (int j = 0; j <= q - options.exclude && !revisit; ++j) revisit = dist(j, q) <= options.revisit_m;
+    const double place = dist(top1[q].first, q);
+    qs.push_back({top1[q].second, revisit, place <= options.revisit_m, place > options.far_m});
+    r.revisits += revisit;
+  }
+  r.queries = static_cast<int>(qs.size());
+  // Sweep the threshold over every distinct top-1 distance, ascending.
+  std::sort(qs.begin(), qs.end(), [](const Q& a, const Q& b) { return a.d < b.d; });
+  int tp = 0, fp = 0, fn_detected_revisits = 0;
+  for (std::size_t i = 0; i < qs.size(); ++i) {
+    tp += qs[i].tp;
+    fp += qs[i].fp;
+    fn_detected_revisits += qs[i].revisit;
+    if (i + 1 < qs.size() && qs[i + 1].d == qs[i].d) continue;
+    // Undetected revisits are false negatives; detected revisits whose top-1 is wrong are
+    // neither TP nor FN (LoGG3D-Net counts them as FP only beyond far_m).
+    const int fn = r.revisits - fn_detected_revisits;
+    const double precision = tp + fp ? static_cast<double>(tp) / (tp + fp) : 1.0;
+    const double recall = tp + fn ? static_cast<double>(tp) / (tp + fn) : 0.0;
+    r.curve.push_back({qs[i].d, precision, recall});
+    const double f1 = precision + recall > 0 ? 2 * precision * recall / (precision + recall) : 0;
+    if (f1 > r.f1max) {
+      r.f1max = f1;
+      r.threshold = qs[i].d;
+      r.precision = precision;
+      r.recall = recall;
+    }
+  }
+  return r;
 }
 
 }  // namespace hitpr::model::eval

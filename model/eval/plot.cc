@@ -79,9 +79,41 @@ struct Canvas {
 
 }  // namespace
 
+const std::array<std::array<uint8_t, 3>, 6> kColours = {
+    {{31, 119, 180}, {255, 127, 14}, {44, 160, 44}, {214, 39, 40}, {148, 103, 189}, {140, 86, 75}}};
+
+absl::StatusOr<std::string> PlotCurvesPng(const std::vector<Curve>& curves, const std::string& title,
+                                          const std::string& x_label, const std::string& y_label) {
+  Canvas c(800, 520);
+  const int left = 70, right = 780, top = 50, bottom = 460;
+  auto px = [&](double v) { return left + (right - left) * std::clamp(v, 0.0, 100.0) / 100.0; };
+  auto py = [&](double v) { return bottom - (bottom - top) * std::clamp(v, 0.0, 100.0) / 100.0; };
+  const std::array<uint8_t, 3> grey = {200, 200, 200}, black = {0, 0, 0};
+  for (int v = 0; v <= 100; v += 10) {
+    c.Line(left, py(v), right, py(v), grey);
+    c.Text(left - 40, static_cast<int>(py(v)) - 7, absl::StrCat(v), black);
+    c.Line(px(v), bottom, px(v), bottom + 5, black);
+    c.Text(static_cast<int>(px(v)) - 6, bottom + 10, absl::StrCat(v), black);
+  }
+  c.Line(left, bottom, right, bottom, black);
+  c.Line(left, top, left, bottom, black);
+  c.Text(right - 12 * static_cast<int>(title.size()), 14, title, black);
+  c.Text((left + right) / 2 - 6 * static_cast<int>(x_label.size()), bottom + 32, x_label, black);
+  c.Text(8, top - 24, y_label, black);
+  for (std::size_t k = 0; k < curves.size(); ++k) {
+    const auto& s = curves[k];
+    const auto colour = kColours[k % kColours.size()];
+    for (std::size_t i = 1; i < std::min(s.x.size(), s.y.size()); ++i) {
+      c.Line(px(s.x[i - 1]), py(s.y[i - 1]), px(s.x[i]), py(s.y[i]), colour, 3);
+    }
+    const int ly = bottom - 30 - 22 * static_cast<int>(curves.size() - 1 - k);
+    c.Line(left + 30, ly + 7, left + 60, ly + 7, colour, 3);
+    c.Text(left + 68, ly, s.label.substr(0, 40), black);
+  }
+  return pointcloud::EncodeRgb8Png(c.h, c.w, c.rgb);
+}
+
 absl::StatusOr<std::string> PlotRecallPng(const std::vector<Series>& series, const std::string& title) {
-  static const std::array<std::array<uint8_t, 3>, 6> kColours = {
-      {{31, 119, 180}, {255, 127, 14}, {44, 160, 44}, {214, 39, 40}, {148, 103, 189}, {140, 86, 75}}};
   Canvas c(800, 520);
   const int left = 70, right = 780, top = 50, bottom = 460;
   double lo = 100;

@@ -17,4 +17,12 @@ struct Series {
 
 absl::StatusOr<std::string> PlotRecallPng(const std::vector<Series>& series, const std::string& title);
 
+// Lines through (x, y) points, both axes 0..100 (e.g. a precision-recall curve in percent).
+struct Curve {
+  std::string label;
+  std::vector<double> x, y;
+};
+absl::StatusOr<std::string> PlotCurvesPng(const std::vector<Curve>& curves, const std::string& title,
+                                          const std::string& x_label, const std::string& y_label);
+
 }  // namespace hitpr::model::eval

@@ -70,8 +70,7 @@ double ScanContextDistance(const ScanContext& a, const ScanContext& b) {
   return Distance(UnitColumns(a), UnitColumns(b), a.sectors, a.rings);
 }
 
-std::vector<int> ScanContextNearest(const std::vector<ScanContext>& all, int q, int exclude, int n) {
-  const int db = q - exclude + 1;
+std::vector<int> ScanContextNearest(const std::vector<ScanContext>& all, int q, int db, int n) {
   if (db <= 0) return {};
   thread_local std::vector<std::vector<float>> cache;
   thread_local const std::vector<ScanContext>* cached_for = nullptr;

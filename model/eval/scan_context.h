@@ -34,6 +34,7 @@ double ScanContextDistance(const ScanContext& a, const ScanContext& b);
 // Pairwise distances are too slow to pass through descriptor L2 search, so the revisit
 // protocol gets a direct nearest-neighbour function: for query q, the `n` best database frames
 // among 0 .. q - exclude, best first.
-std::vector<int> ScanContextNearest(const std::vector<ScanContext>& all, int q, int exclude, int n);
+// The n best of frames 0 .. db - 1 for frame q, best first.
+std::vector<int> ScanContextNearest(const std::vector<ScanContext>& all, int q, int db, int n);
 
 }  // namespace hitpr::model::eval

@@ -74,6 +74,81 @@ TEST(RevisitTest, DatabaseExcludesRecentFrames) {
 namespace hitpr::model::eval {
 namespace {
 
+// The BEVPlace split: a fixed database (frames 0..4 here), queries only from database + 200
+// on, a true match within 5 m, recall@1% over the database size.
+TEST(RevisitTest, BevPlaceSplit) {
+  std::vector<std::array<double, 3>> pos;
+  std::vector<float> d;
+  for (int i = 0; i < 5; ++i) {  // database: every 100 m
+    pos.push_back({100.0 * i, 0, 0});
+    d.push_back(static_cast<float>(i));
+  }
+  for (int i = 5; i < 205; ++i) {  // the gap: revisits of the database, but never queries
+    pos.push_back({0.0, 0, 0});
+    d.push_back(0.f);
+  }
+  // Queries: 205 and 206 revisit places 1 and 2 within 5 m (206 looks like place 3); 207 is
+  // 6 m from place 4 (no true match: not a query); 208 revisits place 0 4 m away.
+  const double qx[] = {101, 202, 406, 4};
+  const float qd[] = {1.f, 3.f, 4.f, 0.f};
+  for (int i = 0; i < 4; ++i) {
+    pos.push_back({qx[i], 0, 0});
+    d.push_back(qd[i]);
+  }
+  RevisitOptions o = BevPlaceProtocol(5);
+  EXPECT_EQ(o.radius, 5.0);
+  EXPECT_EQ(DatabaseSize(o, 204), 0);
+  EXPECT_EQ(DatabaseSize(o, 205), 5);
+  o.max_n = 2;
+  RevisitResult r = EvaluateRevisit(pos, d, 1, o);
+  EXPECT_EQ(r.queries, 3);  // 205, 206, 208; the gap frames and 207 are not queries
+  EXPECT_EQ(r.one_percent_n, 1);  // 1 % of 5 database frames, at least 1
+  EXPECT_NEAR(r.recall_at[0], 2.0 / 3, 1e-12);
+  EXPECT_NEAR(r.recall_at[1], 1.0, 1e-12);  // 206: place 3 first, then its place 2
+  EXPECT_EQ(BevPlaceDatabaseFrames("00"), 3000);
+  EXPECT_EQ(BevPlaceDatabaseFrames("02"), 3400);
+  EXPECT_EQ(BevPlaceDatabaseFrames("06"), 600);
+  EXPECT_EQ(BevPlaceDatabaseFrames("07"), 0);
+}
+
+// F1max by hand: five queries (exclude = 2), their top-1 and its descriptor distance.
+TEST(F1MaxTest, HandMadeCase) {
+  // Frames 0..2 at 0, 100, 200 m; queries 3..7.
+  std::vector<std::array<double, 3>> pos = {{0, 0, 0}, {100, 0, 0}, {200, 0, 0}, {1, 0, 0}, {101, 0, 0},
+                                            {150, 0, 0}, {210, 0, 0}, {500, 0, 0}};
+  // 3: revisit of 0, top-1 0 (TP) at 0.1; 4: revisit of 1, top-1 2 (100 m, FP) at 0.2;
+  // 5: no revisit (50 m from 1), top-1 1 (50 m: FP) at 0.3; 6: 10 m from 2 (no revisit, top-1 2
+  // between 3 and 20 m: neither) at 0.4; 7: no revisit, top-1 0 (FP) at 0.5.
+  std::vector<std::pair<int, double>> top1 = {{-1, 0}, {-1, 0}, {-1, 0}, {0, 0.1}, {2, 0.2},
+                                              {1, 0.3}, {2, 0.4}, {0, 0.5}};
+  F1Options o;
+  o.exclude = 2;
+  F1Result r = EvaluateF1Max(pos, top1, o);
+  // Frame 2's database is frame 0 only (2 - exclude = 0): it has no true revisit, and its
+  // top-1 of -1 keeps it out.
+  EXPECT_EQ(r.queries, 5);
+  EXPECT_EQ(r.revisits, 2);  // 3 and 4
+  ASSERT_EQ(r.curve.size(), 5u);
+  // t = 0.1: TP 1, FP 0, FN 1 (query 4 undetected): P 1, R 0.5, F1 2/3.
+  EXPECT_NEAR(r.curve[0].precision, 1.0, 1e-12);
+  EXPECT_NEAR(r.curve[0].recall, 0.5, 1e-12);
+  // t = 0.2: TP 1, FP 1, FN 0 (4 detected, wrong): P 0.5, R 1, F1 2/3.
+  EXPECT_NEAR(r.curve[1].precision, 0.5, 1e-12);
+  EXPECT_NEAR(r.curve[1].recall, 1.0, 1e-12);
+  // t = 0.5: TP 1, FP 3: P 0.25, R 1.
+  EXPECT_NEAR(r.curve[4].precision, 0.25, 1e-12);
+  EXPECT_NEAR(r.f1max, 2.0 / 3, 1e-12);
+  EXPECT_NEAR(r.threshold, 0.1, 1e-12);  // the first threshold that reaches it
+  // Top1ByDescriptor: 1-d descriptors, nearest among frames <= q - exclude.
+  std::vector<float> d = {0.f, 10.f, 20.f, 0.5f, 19.f};
+  auto t = Top1ByDescriptor(d, d, 1, 2);
+  EXPECT_EQ(t[1].first, -1);
+  EXPECT_EQ(t[3].first, 0);
+  EXPECT_NEAR(t[3].second, 0.25, 1e-6);
+  EXPECT_EQ(t[4].first, 2);
+  EXPECT_NEAR(t[4].second, 1.0, 1e-6);
+}
+
 TEST(ScanContextTest, BinsAndRotationInvariantDistance) {
   PointCloud c;
   c.Add(1.0f, 0.1f, 2.0f);    // ring 0, sector just past pi -> 30
