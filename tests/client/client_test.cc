@@ -80,15 +80,24 @@ TEST(MapClientMockTest, AddPlaceRetriesUnavailableOnlyWithAnIdempotencyKey) {
   EXPECT_TRUE(client->AddPlace("m", p).ok());
 }
 
+// The context keeps string_refs into the peer's copy of the metadata (found by
+// AddressSanitizer: a temporary peer left them dangling), so each peer outlives its call.
+using Peers = std::vector<std::unique_ptr<grpc::testing::ClientContextTestPeer>>;
+void AddServerMetadata(Peers& peers, grpc::ClientContext* ctx, const std::string& key, const std::string& value) {
+  peers.push_back(std::make_unique<grpc::testing::ClientContextTestPeer>(ctx));
+  peers.back()->AddServerInitialMetadata(key, value);
+}
+
 TEST(MapClientMockTest, HonoursTheRetryAfterHint) {
   auto stub = std::make_unique<v1::MockMapServerStub>();
+  Peers peers;
   EXPECT_CALL(*stub, QueryPlace(_, _, _))
-      .WillOnce(Invoke([](grpc::ClientContext* ctx, const v1::QueryPlaceRequest&, v1::QueryPlaceResponse*) {
-        grpc::testing::ClientContextTestPeer(ctx).AddServerInitialMetadata("retry-after-ms", "120");
+      .WillOnce(Invoke([&](grpc::ClientContext* ctx, const v1::QueryPlaceRequest&, v1::QueryPlaceResponse*) {
+        AddServerMetadata(peers, ctx, "retry-after-ms", "120");
         return grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED, "queue full");
       }))
-      .WillOnce(Invoke([](grpc::ClientContext* ctx, const v1::QueryPlaceRequest&, v1::QueryPlaceResponse*) {
-        grpc::testing::ClientContextTestPeer(ctx).AddServerInitialMetadata("x", "y");
+      .WillOnce(Invoke([&](grpc::ClientContext* ctx, const v1::QueryPlaceRequest&, v1::QueryPlaceResponse*) {
+        AddServerMetadata(peers, ctx, "x", "y");
         return grpc::Status::OK;
       }));
   // A channel (never used: the mock answers) makes the client read initial metadata too.
@@ -102,10 +111,11 @@ TEST(MapClientMockTest, HonoursTheRetryAfterHint) {
 
 TEST(MapClientMockTest, RetriesStopAtTheDeadline) {
   auto stub = std::make_unique<v1::MockMapServerStub>();
+  Peers peers;
   EXPECT_CALL(*stub, QueryPlace(_, _, _))
       .Times(1)
-      .WillOnce(Invoke([](grpc::ClientContext* ctx, const v1::QueryPlaceRequest&, v1::QueryPlaceResponse*) {
-        grpc::testing::ClientContextTestPeer(ctx).AddServerInitialMetadata("retry-after-ms", "60000");
+      .WillOnce(Invoke([&](grpc::ClientContext* ctx, const v1::QueryPlaceRequest&, v1::QueryPlaceResponse*) {
+        AddServerMetadata(peers, ctx, "retry-after-ms", "60000");
         return grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED, "queue full");
       }));
   MapClientOptions o = Fast();
