@@ -126,7 +126,7 @@ int Ingest(MapClient& client, const std::string& map, std::string session, const
   auto source = [&]() -> std::optional<v1::PlaceInput> {
     while (next < n) {
       const auto& frame = dataset->frames[next++];
-      auto place = PlaceFromFrame(*dataset, frame, session, model_points);
+      auto place = PlaceFromFrame(*dataset, frame, session, model_points, info->settings().pipeline());
       if (place.ok()) return std::move(*place);
       ++read_errors;
       if (read_failures.size() < 20) read_failures.push_back(std::string(place.status().message()));
@@ -153,15 +153,17 @@ int Query(MapClient& client, const std::string& map, int k, const std::string& f
   if (!maps.ok()) return Fail(maps.status());
   int model_points = 4096;
   bool found = false;
+  std::string pipeline;
   for (const auto& m : maps->maps())
     if (m.name() == map) {
       found = true;
       if (m.model_points()) model_points = static_cast<int>(m.model_points());
+      pipeline = m.settings().pipeline();
     }
   if (!found) return Fail(absl::NotFoundError(absl::StrCat("map '", map, "' does not exist")));
   int rc = 0;
   for (const std::string& file : files) {
-    auto cloud = QueryCloudFromFile(file, format, model_points);
+    auto cloud = QueryCloudFromFile(file, format, model_points, pipeline);
     if (!cloud.ok()) {
       rc = Fail(cloud.status());
       continue;
@@ -292,7 +294,7 @@ int Bench(MapClient& client, const std::string& map, int concurrency, double dur
   // Payloads read once, up front (at most 64 frames), so the bench measures the server.
   std::vector<v1::PlaceInput> payloads;
   for (std::size_t i = 0; i < dataset->frames.size() && payloads.size() < 64; ++i) {
-    auto p = PlaceFromFrame(*dataset, dataset->frames[i], "bench", model_points);
+    auto p = PlaceFromFrame(*dataset, dataset->frames[i], "bench", model_points, info->settings().pipeline());
     if (p.ok()) payloads.push_back(std::move(*p));
   }
   if (payloads.empty()) return Fail(absl::InvalidArgumentError("bench: no readable frame"));
@@ -423,7 +425,7 @@ int Demo(MapClient& client, const std::string& kitti_bev, int queries) {
     std::size_t i = 0, acked = 0;
     auto summary = client.Ingest(map, [&]() -> std::optional<v1::PlaceInput> {
       while (i < frames.size()) {
-        auto p = PlaceFromFrame(*dataset, frames[i++], "drive", model_points);
+        auto p = PlaceFromFrame(*dataset, frames[i++], "drive", model_points, info->settings().pipeline());
         if (p.ok()) return std::move(*p);
       }
       return std::nullopt;
@@ -443,7 +445,7 @@ int Demo(MapClient& client, const std::string& kitti_bev, int queries) {
     }
     for (int n = 0; n < queries && !candidates.empty(); ++n) {
       const std::size_t q = candidates[n * candidates.size() / queries];
-      auto place = PlaceFromFrame(*dataset, frames[q], "drive", model_points);
+      auto place = PlaceFromFrame(*dataset, frames[q], "drive", model_points, info->settings().pipeline());
       if (!place.ok()) return Fail(place.status());
       v1::QueryPlaceRequest req;
       req.set_map(map);

@@ -19,12 +19,13 @@ std::string PipelineForFormat(pointcloud::DatasetFormat format) {
 namespace {
 
 absl::StatusOr<v1::PointCloud> Encode(const PointCloud& cloud, pointcloud::CloudFormat format,
-                                      int model_points) {
+                                      int model_points, const std::string& map_pipeline) {
   if (format == pointcloud::CloudFormat::kBevPng || format == pointcloud::CloudFormat::kPnvBin) {
     // Already in the model's representation: resample and normalise here, send as model input.
     pointcloud::PreprocessOptions o;
     if (format == pointcloud::CloudFormat::kBevPng) {
-      HITPR_ASSIGN_OR_RETURN(o, pointcloud::PipelineForInput("bev", format));
+      const std::string bev = map_pipeline == "bev-disc" ? "bev-disc" : "bev";
+      HITPR_ASSIGN_OR_RETURN(o, pointcloud::PipelineForInput(bev, format));
     } else {
       HITPR_ASSIGN_OR_RETURN(o, pointcloud::NamedPipeline("none"));
       o.normalize = false;  // PNV submaps are normalised by the benchmark already
@@ -40,14 +41,15 @@ absl::StatusOr<v1::PointCloud> Encode(const PointCloud& cloud, pointcloud::Cloud
 
 absl::StatusOr<v1::PlaceInput> PlaceFromFrame(const pointcloud::Dataset& dataset,
                                               const pointcloud::Frame& frame,
-                                              const std::string& session, int model_points) {
+                                              const std::string& session, int model_points,
+                                              const std::string& map_pipeline) {
   HITPR_ASSIGN_OR_RETURN(PointCloud cloud, pointcloud::ReadFrame(dataset, frame));
   pointcloud::CloudFormat format = dataset.cloud_format;
   if (format == pointcloud::CloudFormat::kAuto) {
     HITPR_ASSIGN_OR_RETURN(format, pointcloud::DetectFormat(frame.path));
   }
   v1::PlaceInput p;
-  HITPR_ASSIGN_OR_RETURN(*p.mutable_cloud(), Encode(cloud, format, model_points));
+  HITPR_ASSIGN_OR_RETURN(*p.mutable_cloud(), Encode(cloud, format, model_points, map_pipeline));
   p.set_session(session);
   p.set_timestamp(frame.timestamp);
   if (frame.pose) ToWire(*frame.pose, p.mutable_pose());
@@ -57,14 +59,14 @@ absl::StatusOr<v1::PlaceInput> PlaceFromFrame(const pointcloud::Dataset& dataset
 }
 
 absl::StatusOr<v1::PointCloud> QueryCloudFromFile(const std::string& path, const std::string& format,
-                                                  int model_points) {
+                                                  int model_points, const std::string& map_pipeline) {
   pointcloud::ReadOptions ro;
   HITPR_ASSIGN_OR_RETURN(ro.format, pointcloud::ParseCloudFormat(format == "files" ? "auto" : format));
   if (ro.format == pointcloud::CloudFormat::kAuto) {
     HITPR_ASSIGN_OR_RETURN(ro.format, pointcloud::DetectFormat(path));
   }
   HITPR_ASSIGN_OR_RETURN(PointCloud cloud, pointcloud::ReadCloud(path, ro));
-  return Encode(cloud, ro.format, model_points);
+  return Encode(cloud, ro.format, model_points, map_pipeline);
 }
 
 }  // namespace hitpr::client

@@ -18,13 +18,16 @@ std::string PipelineForFormat(pointcloud::DatasetFormat format);
 // preprocessed here into `model_points`-point model input, raw = false; KITTI scans and files
 // go raw, for the server's map pipeline), session, timestamp, pose, the frame key as an
 // attribute, and the idempotency key "<session>/<frame key>".
+// `map_pipeline`: the map's pipeline; kitti-bev frames are converted with it when it is a BEV
+// pipeline ("bev" or "bev-disc"), else with "bev".
 absl::StatusOr<v1::PlaceInput> PlaceFromFrame(const pointcloud::Dataset& dataset,
                                               const pointcloud::Frame& frame,
-                                              const std::string& session, int model_points);
+                                              const std::string& session, int model_points,
+                                              const std::string& map_pipeline = "bev");
 
 // A single query file of a given format ("auto" decides by extension; "kitti-bev" PNGs are
 // preprocessed locally like ingested frames).
 absl::StatusOr<v1::PointCloud> QueryCloudFromFile(const std::string& path, const std::string& format,
-                                                  int model_points);
+                                                  int model_points, const std::string& map_pipeline = "bev");
 
 }  // namespace hitpr::client

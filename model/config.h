@@ -38,6 +38,10 @@ struct HiTPRConfig {
   int yaw_invariant = 0;
 
   int num_cells() const { return num_points / tau; }
+  // The preprocessing of kitti-bev / KITTI clouds this network is trained and evaluated with:
+  // "bev-disc" (turn-invariant, pointcloud/preprocess.h) for the yaw-invariant variants,
+  // "bev" for the paper's network.
+  const char* bev_pipeline() const { return yaw_invariant != 0 ? "bev-disc" : "bev"; }
   // Yaw-invariant variants: invariants per cell pair, mapped linearly to one attention bias
   // per long-range block.
   int pair_features() const { return yaw_invariant == 1 ? 4 : 3; }

@@ -296,7 +296,8 @@ absl::StatusOr<std::vector<float>> EmbedDataset(DescriptorExtractor& extractor,
                                                 int copies = 1) {
   // kitti-bev frames are already in the BEV form; raw KITTI scans go through the
   // BEV-compatible pipeline so that both meet the model in the same representation.
-  HITPR_ASSIGN_OR_RETURN(auto pipeline, pointcloud::PipelineForInput("bev", dataset.cloud_format));
+  HITPR_ASSIGN_OR_RETURN(auto pipeline,
+                         pointcloud::PipelineForInput(extractor.config().bev_pipeline(), dataset.cloud_format));
   pipeline.num_points = static_cast<std::size_t>(extractor.config().num_points);
   std::size_t n = dataset.frames.size();
   if (limit > 0) n = std::min<std::size_t>(n, static_cast<std::size_t>(limit));

@@ -354,6 +354,10 @@ absl::StatusOr<PreprocessOptions> NamedPipeline(absl::string_view name) {
   }
   if (name == "bev") {
     o.bev = true;
+    return o;
+  }
+  if (name == "bev-disc") {
+    o.bev = true;
     // A disc, not the generator's square: a turn about the sensor's z axis maps the disc onto
     // itself, so a place seen in another heading gives the same points. 24.9 m lies between
     // lifted column centres (whose ranges are 0.4 m * sqrt((a+0.5)^2 + (b+0.5)^2)), so no
@@ -375,7 +379,7 @@ absl::StatusOr<PreprocessOptions> NamedPipeline(absl::string_view name) {
     return o;
   }
   return absl::InvalidArgumentError(
-      absl::StrCat("pipeline '", name, "' is unknown; expected pnv, bev or none"));
+      absl::StrCat("pipeline '", name, "' is unknown; expected pnv, bev, bev-disc or none"));
 }
 
 absl::StatusOr<PreprocessOptions> PipelineForInput(absl::string_view name,

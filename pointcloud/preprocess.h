@@ -115,10 +115,12 @@ struct PreprocessOptions {
 };
 
 // Named pipelines: "pnv" (range crop 2-40 m, ground removal, 0.3 m voxels, 4096 points,
-// normalised; what PointNetVLAD did to its Oxford submaps, applied to one scan) and "bev"
-// (a 24.9 m disc, the kitti-bev voxel-column form, 4096 points, scaled about the sensor by
-// 1 / 24.9 m: every step commutes with a turn about the sensor's z axis, except the
-// axis-aligned rasterisation of raw scans). InvalidArgument otherwise.
+// normalised; what PointNetVLAD did to its Oxford submaps, applied to one scan), "bev" (the
+// kitti-bev voxel-column form, 4096 points, PointNetVLAD-normalised: what the shipped default
+// model was trained on) and "bev-disc" (for the yaw-invariant models: a 24.9 m disc, the
+// voxel-column form, 4096 points, scaled about the sensor by 1 / 24.9 m; every step commutes
+// with a turn about the sensor's z axis, except the axis-aligned rasterisation of raw scans).
+// InvalidArgument otherwise.
 absl::StatusOr<PreprocessOptions> NamedPipeline(absl::string_view name);
 
 // NamedPipeline(name), adjusted for clouds read in `input_format` (a kitti-bev PNG skips the

@@ -6,6 +6,8 @@
 # off because they keep process-lifetime allocations that LeakSanitizer reports at exit.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# ccache: paths relative to the checkout, so another clone (CI) hits the same cache entries.
+export CCACHE_BASEDIR="${CCACHE_BASEDIR:-$PWD}" CCACHE_NOHASHDIR="${CCACHE_NOHASHDIR:-1}"
 mode="${1:-address}"
 case "$mode" in
   address) dir=build-asan ;;

@@ -100,7 +100,7 @@ absl::StatusOr<LoadedConfig> LoadServerConfig(
       Num("slow_request_ms", "requests slower than this are logged", &c.slow_request_ms, 0.0, 1e9),
       Num("drain_timeout_s", "how long SIGTERM waits for in-flight requests", &c.drain_timeout_s, 0.0, 3600.0),
       Str("default_pipeline", "pipeline of maps created without one", &core.default_map_settings.pipeline,
-          {"pnv", "bev"}),
+          {"pnv", "bev", "bev-disc"}),
       Str("default_index", "index type of maps created without one", &core.default_map_settings.index_type,
           {"flat", "hnsw", "ivf"}),
       Str("log_level", "trace, debug, info, warn, error", &out.log_level,

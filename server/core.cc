@@ -230,9 +230,9 @@ absl::StatusOr<MapInfo> MapCore::CreateMap(const std::string& name, const MapSet
   MapSettings s = settings;
   if (s.pipeline.empty()) s.pipeline = options_.default_map_settings.pipeline;
   if (s.index_type.empty()) s.index_type = options_.default_map_settings.index_type;
-  if (s.pipeline != "pnv" && s.pipeline != "bev") {
+  if (s.pipeline != "pnv" && s.pipeline != "bev" && s.pipeline != "bev-disc") {
     return absl::InvalidArgumentError(
-        absl::StrCat("settings.pipeline ", Quoted(s.pipeline), "; expected pnv or bev"));
+        absl::StrCat("settings.pipeline ", Quoted(s.pipeline), "; expected pnv, bev or bev-disc"));
   }
   HITPR_ASSIGN_OR_RETURN(auto index, MapIndex::Create(descriptor_dim(), s));
   auto entry = std::make_shared<MapEntry>();

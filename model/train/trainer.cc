@@ -56,7 +56,7 @@ absl::StatusOr<Sequence> LoadSequence(const std::string& spec, const HiTPRConfig
   }
   HITPR_ASSIGN_OR_RETURN(auto format, pointcloud::ParseDatasetFormat(spec.substr(0, colon)));
   HITPR_ASSIGN_OR_RETURN(auto ds, pointcloud::OpenDataset(format, spec.substr(colon + 1)));
-  HITPR_ASSIGN_OR_RETURN(auto pipeline, pointcloud::PipelineForInput("bev", ds.cloud_format));
+  HITPR_ASSIGN_OR_RETURN(auto pipeline, pointcloud::PipelineForInput(config.bev_pipeline(), ds.cloud_format));
   pipeline.num_points = static_cast<std::size_t>(config.num_points);
   Sequence s;
   s.name = spec;

@@ -40,7 +40,7 @@ Ratios TurnedAgainstUnturned(const std::string& data, const std::string& overrid
   o.threads = 2;
   auto extractor = DescriptorExtractor::Create(o);
   EXPECT_TRUE(extractor.ok()) << extractor.status();
-  auto pipeline = pointcloud::PipelineForInput("bev", ds->cloud_format);
+  auto pipeline = pointcloud::PipelineForInput("bev-disc", ds->cloud_format);
   EXPECT_TRUE(pipeline.ok());
   pipeline->num_points = static_cast<std::size_t>((*extractor)->config().num_points);
   std::mt19937_64 rng(3);
