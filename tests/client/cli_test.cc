@@ -13,12 +13,15 @@
 #include <gtest/gtest.h>
 
 #include "absl/strings/str_cat.h"
+#include "absl/strings/match.h"
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_split.h"
 #include "common/strings.h"
 #include "pointcloud/io.h"
 #include "pointcloud/synthetic.h"
 #include "server/grpc/server.h"
+#include "server/metrics.h"
 #include "tests/test_support.h"
 
 namespace hitpr::client {
@@ -57,6 +60,18 @@ class CliTest : public ::testing::Test {
     return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, out};
   }
 
+  // IngestPlaces calls that have finished on the server, whatever their code (the metrics
+  // interceptor counts each one when its handler returns).
+  static uint64_t FinishedIngests() {
+    uint64_t n = 0;
+    const std::string prefix = "hitpr_requests_total{method=\"IngestPlaces\",";
+    for (absl::string_view line : absl::StrSplit(server::Metrics::Global().Render(nullptr), '\n')) {
+      if (!absl::StartsWith(line, prefix)) continue;
+      uint64_t v = 0;
+      if (absl::SimpleAtoi(line.substr(line.rfind(' ') + 1), &v)) n += v;
+    }
+    return n;
+  }
   uint64_t Places(const std::string& map) {
     for (const auto& m : server_->core()->ListMaps())
       if (m.record.name == map) return m.num_places;
@@ -175,6 +190,7 @@ TEST_F(CliTest, ResumeAfterAKillAddsNothingTwice) {
   KittiBevFixture(dir_ + "/long", 200);
   const std::string cmd = absl::StrCat(HITPR_CLI_BINARY, " --server ", target_,
                                        " ingest --map long --format kitti-bev ", dir_, "/long");
+  const uint64_t ingests_before = FinishedIngests();
   pid_t pid = fork();
   if (pid == 0) {
     freopen("/dev/null", "w", stdout);
@@ -187,15 +203,13 @@ TEST_F(CliTest, ResumeAfterAKillAddsNothingTwice) {
   kill(pid, SIGKILL);
   int status = 0;
   waitpid(pid, &status, 0);
-  // The server still commits what it had already received from the killed client; wait
-  // until the count settles.
-  uint64_t before = Places("long");
-  for (int stable = 0; stable < 10;) {
-    usleep(30'000);
-    const uint64_t now = Places("long");
-    stable = now == before ? stable + 1 : 0;
-    before = now;
-  }
+  // The server still commits the group it had already received from the killed client; its
+  // handler returns only after that group is stored, so the count is final once the stream's
+  // RPC is counted as finished (a timed "count is stable" wait is not: under a sanitizer one
+  // forward pass outlasts any such window).
+  for (int i = 0; i < 1500 && FinishedIngests() < ingests_before + 1; ++i) usleep(20'000);
+  ASSERT_EQ(FinishedIngests(), ingests_before + 1) << "the killed ingest stream never finished on the server";
+  const uint64_t before = Places("long");
   ASSERT_GE(before, 40u);
   ASSERT_LT(before, 200u) << "the ingest finished before it could be killed";
   auto [rc, out] = Run("ingest --map long --format kitti-bev " + dir_ + "/long");
