@@ -77,7 +77,9 @@ constexpr const char* kUsage =
     "        [--checkpoint-every 200] [--eval-every 1000] [--exclude-window 50] [--jitter 0]\n"
     "        [--no-yaw] [--yaw-max 180] [--dropout 0] [--hard-every 0] [--hard-pool 2000]\n"
     "        [--init CKPT] [--query-rotations 1] [--seed 1] [--threads T] [--device auto|cpu|cuda:N]\n"
-    "        [--resume]   (an epoch = queries / tuples-per-step steps; its end checkpoints and validates)\n"
+    "        [--cache-dir DIR] [--resume]\n"
+    "        (an epoch = queries / (tuples-per-step or batch-pairs) steps; its end checkpoints and\n"
+    "        validates; --cache-dir keeps the preprocessed frames for the next run)\n"
     "configurations: paper, paper-s8, lite, tiny\n";
 
 int Usage(const std::string& error) {
@@ -795,6 +797,8 @@ int TrainCommand(const Args& args) {
   o.out_dir = args.Get("out", "");
   bool ok = absl::SimpleAtoi(args.Get("steps", "10000"), &o.steps) &&
             absl::SimpleAtoi(args.Get("tuples-per-step", "2"), &o.tuples_per_step) &&
+            absl::SimpleAtoi(args.Get("batch-pairs", "8"), &o.batch_pairs) &&
+            absl::SimpleAtod(args.Get("margin", "0.2"), &o.margin) &&
             absl::SimpleAtod(args.Get("lr", "5e-5"), &o.lr) &&
             absl::SimpleAtod(args.Get("lr-final", "1e-5"), &o.lr_final) &&
             absl::SimpleAtoi(args.Get("checkpoint-every", "200"), &o.checkpoint_every) &&
@@ -814,6 +818,8 @@ int TrainCommand(const Args& args) {
   o.seed = seed;
   o.yaw_augment = !args.Has("--no-yaw");
   o.init = args.Get("init", "");
+  o.loss = args.Get("loss", "quadruplet");
+  o.cache_dir = args.Get("cache-dir", "");
   o.device = args.Get("device", "auto");
   if (o.yaw_max_deg < 0 || o.yaw_max_deg > 180) return Usage("train: --yaw-max DEG: expected 0..180");
   if (o.dropout < 0 || o.dropout >= 1) return Usage("train: --dropout P: expected 0 <= P < 1");

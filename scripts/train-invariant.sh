@@ -1,8 +1,11 @@
 #!/usr/bin/env bash
 # The long training runs of the yaw-invariant variants (issue 12), resumable: run again after
-# any stop and each continues from its last checkpoint (train-runs/inv-*/last.pt, every 25
-# steps). Both designs train with the same recipe, one thread each, so that their validation
-# curves (train-runs/inv-*/train_log.csv, recall@1 on kitti-bev 06 every 200 steps) compare.
+# any stop and each continues from its last checkpoint (train-runs/inv-*-ms/last.pt, every 25
+# steps). Both designs train with the same recipe (multi-similarity loss over batches of 8
+# place pairs, hard negatives in the batch), one thread each, so that their validation curves
+# (train-runs/inv-*-ms/train_log.csv, recall@1 on kitti-bev 06 every 100 steps) compare. The
+# preprocessed frames are kept in train-runs/cache (both designs share them), so a resume
+# starts training in seconds, not the ~25 min that preprocessing 00, 02 and 06 takes here.
 #   scripts/train-invariant.sh [azimuth|isotropic|both]   (default both, in the background)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -10,15 +13,19 @@ BIN="${HITPR_BUILD_DIR:-build}/bin/hitpr-model"
 DATA="${HITPR_SHARED_DATA:-../shared/data}/kitti-bev"
 which="${1:-both}"
 mkdir -p train-runs
+# Run a copy, so that rebuilding build/ while the runs go on cannot touch them.
+cp "$BIN" train-runs/.hitpr-model.tmp && mv train-runs/.hitpr-model.tmp train-runs/hitpr-model
+BIN=train-runs/hitpr-model
 run() {  # NAME MODE
   local resume=""
-  [ -f "train-runs/inv-$1/last.pt" ] && resume="--resume"
+  [ -f "train-runs/inv-$1-ms/last.pt" ] && resume="--resume"
   # OpenBLAS keeps its own thread pool: one thread per run, or two runs oversubscribe 2 cores.
   OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 nohup "$BIN" train --config lite --set "yaw_invariant=$2" \
-    --train "kitti-bev:$DATA/00,kitti-bev:$DATA/02" --val "kitti-bev:$DATA/06" --out "train-runs/inv-$1" \
-    --steps 6000 --tuples-per-step 2 --lr 1e-4 --lr-final 1e-5 --checkpoint-every 25 --eval-every 200 \
-    --hard-every 400 --dropout 0.1 --jitter 0.005 --threads 1 $resume >> "train-runs/inv-$1.log" 2>&1 &
-  echo "inv-$1: pid $! ${resume:-(new run)}; log train-runs/inv-$1.log"
+    --train "kitti-bev:$DATA/00,kitti-bev:$DATA/02" --val "kitti-bev:$DATA/06" --out "train-runs/inv-$1-ms" \
+    --steps 6000 --loss multi-similarity --batch-pairs 8 --lr 1e-4 --lr-final 1e-5 --checkpoint-every 25 \
+    --eval-every 100 --hard-every 400 --hard-pool 1000 --dropout 0.1 --jitter 0.005 --threads 1 \
+    --cache-dir train-runs/cache $resume >> "train-runs/inv-$1-ms.log" 2>&1 &
+  echo "inv-$1-ms: pid $! ${resume:-(new run)}; log train-runs/inv-$1-ms.log"
 }
 case "$which" in
   azimuth) run azimuth 1 ;;

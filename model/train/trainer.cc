@@ -6,14 +6,20 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <random>
 
+#include <unistd.h>
+
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "absl/strings/string_view.h"
 #include "common/runtime.h"
 #include "common/status.h"
+#include "common/strings.h"
 #include "model/cells.h"
 #include "model/descriptor_extractor.h"
 #include "model/eval/kitti_revisit.h"
@@ -48,8 +54,154 @@ struct Sequence {
   int frames() const { return static_cast<int>(positions.size()); }
 };
 
+// Preprocessing and cells of frame i of `ds` into slot `slot` of `s`.
+absl::Status PrepareFrame(const pointcloud::Dataset& ds, const pointcloud::PreprocessOptions& pipeline, int i,
+                          Sequence& s, int slot) {
+  const auto& f = ds.frames[i];
+  if (!f.pose) return absl::InvalidArgumentError(absl::StrCat(f.path, ": no pose"));
+  s.positions[slot] = f.pose->position;
+  HITPR_ASSIGN_OR_RETURN(auto cloud, pointcloud::ReadFrame(ds, f));
+  HITPR_ASSIGN_OR_RETURN(auto input, pointcloud::Preprocess(cloud, pipeline));
+  const auto at = static_cast<std::ptrdiff_t>(slot);
+  std::copy(input.xyz().begin(), input.xyz().end(), s.xyz.begin() + at * s.points * 3);
+  Cells c = ComputeCells(input.xyz().data(), s.points, s.cells, s.k);
+  std::copy(c.centers.begin(), c.centers.end(), s.centers.begin() + at * s.cells);
+  std::copy(c.neighbors.begin(), c.neighbors.end(), s.neighbors.begin() + at * s.cells * s.k);
+  return absl::OkStatus();
+}
+
+// Storage for `frames` frames of the given sizes.
+void SizeSequence(Sequence& s, int frames, int points, int cells, int k) {
+  s.points = points;
+  s.cells = cells;
+  s.k = k;
+  s.xyz.resize(static_cast<std::size_t>(frames) * points * 3);
+  s.centers.resize(static_cast<std::size_t>(frames) * cells);
+  s.neighbors.resize(static_cast<std::size_t>(frames) * cells * k);
+  s.positions.resize(frames);
+}
+
+// Whether frame `i` of `a` and slot `j` of `b` hold the same data.
+bool SameFrame(const Sequence& a, int i, const Sequence& b, int j) {
+  auto eq = [](const auto& x, std::ptrdiff_t xi, const auto& y, std::ptrdiff_t yi, std::ptrdiff_t n) {
+    return std::equal(x.begin() + xi * n, x.begin() + (xi + 1) * n, y.begin() + yi * n);
+  };
+  return a.positions[i] == b.positions[j] && eq(a.xyz, i, b.xyz, j, a.points * 3) &&
+         eq(a.centers, i, b.centers, j, a.cells) && eq(a.neighbors, i, b.neighbors, j, a.cells * a.k);
+}
+
+// --- The sequence cache: one file per (dataset, pipeline, sizes), written whole to a
+// temporary name and renamed. A file that does not match in every respect (key, sizes,
+// checksum, ranges, and two frames preprocessed again) is ignored and rewritten: it can only cost the
+// preprocessing it was meant to save, never training on stale or corrupt data.
+constexpr char kCacheMagic[8] = {'H', 'I', 'T', 'P', 'R', 'S', 'Q', '1'};
+
+uint64_t Fnv1a(absl::string_view text) {
+  uint64_t h = 1469598103934665603ULL;
+  for (unsigned char c : text) h = (h ^ c) * 1099511628211ULL;
+  return h;
+}
+
+// A running checksum of the payload, 8 bytes at a time (FNV-1a over words).
+struct Checksum {
+  uint64_t h = 1469598103934665603ULL;
+  template <typename T>
+  void Add(const std::vector<T>& v) {
+    const auto* p = reinterpret_cast<const unsigned char*>(v.data());
+    const std::size_t n = v.size() * sizeof(T);
+    std::size_t i = 0;
+    for (; i + 8 <= n; i += 8) {
+      uint64_t w;
+      std::memcpy(&w, p + i, 8);
+      h = (h ^ w) * 1099511628211ULL;
+    }
+    for (; i < n; ++i) h = (h ^ p[i]) * 1099511628211ULL;
+  }
+};
+
+template <typename T>
+void WriteVec(std::ofstream& out, const std::vector<T>& v, Checksum& sum) {
+  out.write(reinterpret_cast<const char*>(v.data()), static_cast<std::streamsize>(v.size() * sizeof(T)));
+  sum.Add(v);
+}
+template <typename T>
+bool ReadVec(std::ifstream& in, std::vector<T>& v, Checksum& sum) {
+  in.read(reinterpret_cast<char*>(v.data()), static_cast<std::streamsize>(v.size() * sizeof(T)));
+  sum.Add(v);
+  return static_cast<std::size_t>(in.gcount()) == v.size() * sizeof(T);
+}
+
+absl::Status WriteCache(const std::string& path, const std::string& key, const Sequence& s) {
+  const std::string tmp = absl::StrCat(path, ".tmp.", getpid());
+  {
+    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
+    const int64_t header[5] = {static_cast<int64_t>(key.size()), s.frames(), s.points, s.cells, s.k};
+    out.write(kCacheMagic, sizeof kCacheMagic);
+    out.write(reinterpret_cast<const char*>(header), sizeof header);
+    out.write(key.data(), static_cast<std::streamsize>(key.size()));
+    std::vector<double> pos;
+    for (const auto& p : s.positions) pos.insert(pos.end(), p.begin(), p.end());
+    Checksum sum;
+    WriteVec(out, pos, sum);
+    WriteVec(out, s.xyz, sum);
+    WriteVec(out, s.centers, sum);
+    WriteVec(out, s.neighbors, sum);
+    out.write(reinterpret_cast<const char*>(&sum.h), sizeof sum.h);
+    out.close();
+    if (!out) return absl::InternalError(absl::StrCat(tmp, ": write failed"));
+  }
+  std::error_code ec;
+  fs::rename(tmp, path, ec);
+  if (ec) return absl::InternalError(absl::StrCat(path, ": ", ec.message()));
+  return absl::OkStatus();
+}
+
+// Fills `s` (sized already) from the cache file; a reason when it cannot be used.
+absl::Status ReadCache(const std::string& path, const std::string& key, Sequence& s) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) return absl::NotFoundError("absent");
+  char magic[8];
+  int64_t header[5];
+  in.read(magic, sizeof magic);
+  in.read(reinterpret_cast<char*>(header), sizeof header);
+  if (!in || !std::equal(magic, magic + 8, kCacheMagic)) return absl::DataLossError("not a sequence cache");
+  if (header[0] != static_cast<int64_t>(key.size())) return absl::DataLossError("made for another dataset or pipeline");
+  std::string stored(key.size(), '\0');
+  in.read(stored.data(), static_cast<std::streamsize>(stored.size()));
+  if (stored != key) return absl::DataLossError("made for another dataset or pipeline");
+  if (header[1] != s.frames() || header[2] != s.points || header[3] != s.cells || header[4] != s.k) {
+    return absl::DataLossError(absl::StrCat("holds ", header[1], " frames of ", header[2], " points; expected ",
+                                            s.frames(), " of ", s.points));
+  }
+  std::vector<double> pos(static_cast<std::size_t>(s.frames()) * 3);
+  Checksum sum;
+  uint64_t stored_sum = 0;
+  if (!ReadVec(in, pos, sum) || !ReadVec(in, s.xyz, sum) || !ReadVec(in, s.centers, sum) ||
+      !ReadVec(in, s.neighbors, sum) || !in.read(reinterpret_cast<char*>(&stored_sum), sizeof stored_sum)) {
+    return absl::DataLossError("truncated");
+  }
+  if (stored_sum != sum.h) return absl::DataLossError("checksum mismatch");
+  if (in.peek() != std::ifstream::traits_type::eof()) return absl::DataLossError("longer than its header says");
+  for (int i = 0; i < s.frames(); ++i) {
+    for (int j = 0; j < 3; ++j) {
+      s.positions[i][j] = pos[3 * i + j];
+      if (!std::isfinite(pos[3 * i + j])) return absl::DataLossError(absl::StrCat("frame ", i, ": position not finite"));
+    }
+  }
+  for (float v : s.xyz) {
+    if (!(v >= -1.f && v <= 1.f)) return absl::DataLossError("a coordinate outside [-1, 1]");
+  }
+  for (const auto* v : {&s.centers, &s.neighbors}) {
+    for (int64_t x : *v) {
+      if (x < 0 || x >= s.points) return absl::DataLossError("a point index out of range");
+    }
+  }
+  return absl::OkStatus();
+}
+
 absl::StatusOr<Sequence> LoadSequence(const std::string& spec, const HiTPRConfig& config,
-                                      const TupleOptions& tuples, int limit, bool quiet) {
+                                      const TupleOptions& tuples, int limit, const std::string& cache_dir,
+                                      bool quiet) {
   const auto colon = spec.find(':');
   if (colon == std::string::npos) {
     return absl::InvalidArgumentError(absl::StrCat("dataset '", spec, "': expected FORMAT:PATH"));
@@ -60,47 +212,56 @@ absl::StatusOr<Sequence> LoadSequence(const std::string& spec, const HiTPRConfig
   pipeline.num_points = static_cast<std::size_t>(config.num_points);
   Sequence s;
   s.name = spec;
-  s.points = config.num_points;
-  s.cells = config.num_cells();
-  s.k = config.k;
   int n = static_cast<int>(ds.frames.size());
   if (limit > 0) n = std::min(n, limit);
-  s.xyz.resize(static_cast<std::size_t>(n) * s.points * 3);
-  s.centers.resize(static_cast<std::size_t>(n) * s.cells);
-  s.neighbors.resize(static_cast<std::size_t>(n) * s.cells * s.k);
-  s.positions.resize(n);
-  std::vector<absl::Status> errors(n);
+  if (n == 0) return absl::InvalidArgumentError(absl::StrCat(spec, ": no frames"));
+  SizeSequence(s, n, config.num_points, config.num_cells(), config.k);
   const auto t0 = Clock::now();
-  // Preprocessing and cell generation once per cloud, in parallel.
-  at::parallel_for(0, n, 1, [&](int64_t begin, int64_t end) {
-    for (int64_t i = begin; i < end; ++i) {
-      const auto& f = ds.frames[i];
-      if (!f.pose) {
-        errors[i] = absl::InvalidArgumentError(absl::StrCat(f.path, ": no pose"));
-        continue;
+  std::error_code ec;
+  const std::string key = absl::StrCat("dataset ", spec.substr(0, colon), ":",
+                                       fs::weakly_canonical(spec.substr(colon + 1), ec).string(), " pipeline ",
+                                       config.bev_pipeline(), " points ", s.points, " cells ", s.cells, " k ", s.k,
+                                       " frames ", n);
+  const std::string cache =
+      cache_dir.empty() ? "" : absl::StrFormat("%s/%016x.seq", cache_dir, Fnv1a(key));
+  bool cached = false;
+  if (!cache.empty()) {
+    absl::Status r = ReadCache(cache, key, s);
+    if (r.ok()) {
+      // Two frames preprocessed again must match what is stored (a cache from a build whose
+      // preprocessing or cells differ is stale).
+      Sequence check;
+      SizeSequence(check, 2, s.points, s.cells, s.k);
+      HITPR_RETURN_IF_ERROR(PrepareFrame(ds, pipeline, 0, check, 0));
+      HITPR_RETURN_IF_ERROR(PrepareFrame(ds, pipeline, n - 1, check, 1));
+      if (!SameFrame(s, 0, check, 0) || !SameFrame(s, n - 1, check, 1)) {
+        r = absl::DataLossError("stale: this build preprocesses those frames differently");
       }
-      s.positions[i] = f.pose->position;
-      auto cloud = pointcloud::ReadFrame(ds, f);
-      if (!cloud.ok()) {
-        errors[i] = cloud.status();
-        continue;
-      }
-      auto input = pointcloud::Preprocess(*cloud, pipeline);
-      if (!input.ok()) {
-        errors[i] = input.status();
-        continue;
-      }
-      std::copy(input->xyz().begin(), input->xyz().end(), s.xyz.begin() + i * s.points * 3);
-      Cells c = ComputeCells(input->xyz().data(), s.points, s.cells, s.k);
-      std::copy(c.centers.begin(), c.centers.end(), s.centers.begin() + i * s.cells);
-      std::copy(c.neighbors.begin(), c.neighbors.end(), s.neighbors.begin() + i * s.cells * s.k);
     }
-  });
-  for (const auto& e : errors) HITPR_RETURN_IF_ERROR(e);
+    cached = r.ok();
+    if (!cached && !absl::IsNotFound(r) && !quiet) {
+      std::fprintf(stderr, "%s: cache %s not used (%s); preprocessing again\n", spec.c_str(), cache.c_str(),
+                   std::string(r.message()).c_str());
+    }
+  }
+  if (!cached) {
+    std::vector<absl::Status> errors(n);
+    // Preprocessing and cell generation once per cloud, in parallel.
+    at::parallel_for(0, n, 1, [&](int64_t begin, int64_t end) {
+      for (int64_t i = begin; i < end; ++i) errors[i] = PrepareFrame(ds, pipeline, static_cast<int>(i), s, static_cast<int>(i));
+    });
+    for (const auto& e : errors) HITPR_RETURN_IF_ERROR(e);
+    if (!cache.empty()) {
+      fs::create_directories(cache_dir, ec);
+      if (absl::Status w = WriteCache(cache, key, s); !w.ok() && !quiet) {
+        std::fprintf(stderr, "%s: cache not written: %s\n", spec.c_str(), std::string(w.message()).c_str());
+      }
+    }
+  }
   s.miner = std::make_unique<TupleMiner>(s.positions, tuples);
   if (!quiet) {
-    std::fprintf(stderr, "%s: %d frames, %zu queries with >= 2 positives, cached in %.1f s\n",
-                 spec.c_str(), n, s.miner->queries().size(),
+    std::fprintf(stderr, "%s: %d frames, %zu queries with >= 2 positives, %s in %.1f s\n", spec.c_str(), n,
+                 s.miner->queries().size(), cached ? "read from the cache" : "preprocessed",
                  std::chrono::duration<double>(Clock::now() - t0).count());
   }
   return s;
@@ -246,6 +407,17 @@ absl::Status Train(const TrainOptions& o) {
   if (o.steps < 1 || o.tuples_per_step < 1 || o.checkpoint_every < 1 || o.eval_every < 1) {
     return absl::InvalidArgumentError("train: steps, tuples_per_step, checkpoint_every, eval_every >= 1");
   }
+  const bool in_batch = o.loss != "quadruplet";
+  if (in_batch && o.loss != "multi-similarity" && o.loss != "batch-hard") {
+    return absl::InvalidArgumentError(absl::StrCat("train: loss ", Quoted(o.loss),
+                                                   " is unknown; expected quadruplet, multi-similarity or batch-hard"));
+  }
+  if (in_batch && (o.batch_pairs < 2 || o.batch_pairs > 1024)) {
+    return absl::InvalidArgumentError(absl::StrCat("train: batch_pairs ", o.batch_pairs, ": expected 2 to 1024"));
+  }
+  if (!(o.margin > 0 && o.margin < 4)) {
+    return absl::InvalidArgumentError(absl::StrCat("train: margin ", o.margin, ": expected 0 < margin < 4"));
+  }
   SetComputeThreads(o.threads);
   ConfigureAllocatorForTensors();
   std::error_code ec;
@@ -257,7 +429,7 @@ absl::Status Train(const TrainOptions& o) {
   tuples.negative_radius = o.negative_radius;
   std::vector<Sequence> train;
   for (const auto& spec : o.train) {
-    HITPR_ASSIGN_OR_RETURN(auto s, LoadSequence(spec, o.config, tuples, o.limit_frames, o.quiet));
+    HITPR_ASSIGN_OR_RETURN(auto s, LoadSequence(spec, o.config, tuples, o.limit_frames, o.cache_dir, o.quiet));
     if (s.miner->queries().empty()) {
       return absl::InvalidArgumentError(absl::StrCat(spec, ": no frame has 2 positives"));
     }
@@ -267,7 +439,7 @@ absl::Status Train(const TrainOptions& o) {
   if (!o.val.empty()) {
     TupleOptions vt = tuples;
     vt.exclude_window = 0;
-    HITPR_ASSIGN_OR_RETURN(auto v, LoadSequence(o.val, o.config, vt, o.limit_frames, o.quiet));
+    HITPR_ASSIGN_OR_RETURN(auto v, LoadSequence(o.val, o.config, vt, o.limit_frames, o.cache_dir, o.quiet));
     val = std::move(v);
   }
 
@@ -316,7 +488,8 @@ absl::Status Train(const TrainOptions& o) {
   net->train();
   std::ofstream log(log_path, std::ios::app);
   const int per = 1 + 2 + 8 + 1;  // query, positives, negatives, other negative
-  const int b = o.tuples_per_step * per;
+  const int b = in_batch ? 2 * o.batch_pairs : o.tuples_per_step * per;
+  std::vector<std::pair<const Sequence*, int>> slots(b);  // (sequence, frame) per batch slot
   const auto& any = train[0];
   std::vector<float> batch_xyz(static_cast<std::size_t>(b) * any.points * 3);
   std::vector<int64_t> batch_c(static_cast<std::size_t>(b) * any.cells);
@@ -340,8 +513,17 @@ absl::Status Train(const TrainOptions& o) {
   };
   std::size_t total_queries = 0;
   for (const auto& s : train) total_queries += s.miner->queries().size();
-  const int epoch_steps = static_cast<int>(
-      std::max<std::size_t>(1, (total_queries + o.tuples_per_step - 1) / o.tuples_per_step));
+  const std::size_t per_step = in_batch ? o.batch_pairs : o.tuples_per_step;
+  const int epoch_steps = static_cast<int>(std::max<std::size_t>(1, (total_queries + per_step - 1) / per_step));
+  // A sequence in proportion to its queries, then a query of it.
+  auto pick_query = [&](std::mt19937_64& rng) -> std::pair<Sequence*, int> {
+    std::size_t r = std::uniform_int_distribution<std::size_t>(0, total_queries - 1)(rng);
+    for (auto& cand : train) {
+      if (r < cand.miner->queries().size()) return {&cand, cand.miner->queries()[r]};
+      r -= cand.miner->queries().size();
+    }
+    return {&train.back(), train.back().miner->queries().back()};
+  };
   if (o.hard_every > 0 && step >= o.hard_every) {
     for (auto& s : train) RefreshHardNegatives(net, s, o.hard_pool, o.seed + step, o.quiet);
   }
@@ -352,34 +534,52 @@ absl::Status Train(const TrainOptions& o) {
     // The sampling of step t depends on (seed, t) alone, so a resumed run continues the
     // same sequence of tuples.
     std::mt19937_64 rng(o.seed * 1000003ULL + static_cast<uint64_t>(step));
-    for (int t = 0; t < o.tuples_per_step; ++t) {
-      // A sequence in proportion to its queries, then a query of it.
-      std::uniform_int_distribution<std::size_t> pick(0, total_queries - 1);
-      std::size_t r = pick(rng);
-      Sequence* s = &train[0];
-      for (auto& cand : train) {
-        if (r < cand.miner->queries().size()) {
-          s = &cand;
-          break;
+    if (in_batch) {
+      // Pairs (anchor, one of its positives); every second anchor, with the mining cache, is
+      // one of the previous anchor's nearest negatives (the batch then holds hard negatives).
+      Sequence* prev_s = nullptr;
+      int prev = -1;
+      for (int j = 0; j < o.batch_pairs; ++j) {
+        Sequence* s = nullptr;
+        int anchor = -1;
+        if (j % 2 == 1 && prev_s) {
+          std::vector<int> hard;
+          for (int c : HardCandidates(*prev_s, prev, 64)) {
+            if (prev_s->miner->IsNegative(prev, c) && !prev_s->miner->positives(c).empty()) hard.push_back(c);
+          }
+          if (!hard.empty()) {
+            s = prev_s;
+            anchor = hard[std::uniform_int_distribution<std::size_t>(0, std::min<std::size_t>(16, hard.size()) - 1)(rng)];
+          }
         }
-        r -= cand.miner->queries().size();
+        if (!s) std::tie(s, anchor) = pick_query(rng);
+        const auto& ps = s->miner->positives(anchor);
+        slots[2 * j] = {s, anchor};
+        slots[2 * j + 1] = {s, ps[std::uniform_int_distribution<std::size_t>(0, ps.size() - 1)(rng)]};
+        prev_s = s;
+        prev = anchor;
       }
-      const int query = s->miner->queries()[r];
-      const Tuple tup = s->miner->Sample(query, rng, HardCandidates(*s, query, 64));
-      std::vector<int> frames = {tup.query};
-      frames.insert(frames.end(), tup.positives.begin(), tup.positives.end());
-      frames.insert(frames.end(), tup.negatives.begin(), tup.negatives.end());
-      frames.push_back(tup.other_negative >= 0 ? tup.other_negative : tup.negatives.back());
-      for (int i = 0; i < per; ++i) {
-        const int slot = t * per + i, f = frames[i];
-        std::copy_n(s->xyz.begin() + static_cast<std::ptrdiff_t>(f) * s->points * 3, s->points * 3,
-                    batch_xyz.begin() + static_cast<std::ptrdiff_t>(slot) * s->points * 3);
-        std::copy_n(s->centers.begin() + static_cast<std::ptrdiff_t>(f) * s->cells, s->cells,
-                    batch_c.begin() + static_cast<std::ptrdiff_t>(slot) * s->cells);
-        std::copy_n(s->neighbors.begin() + static_cast<std::ptrdiff_t>(f) * s->cells * s->k, s->cells * s->k,
-                    batch_n.begin() + static_cast<std::ptrdiff_t>(slot) * s->cells * s->k);
-        slot_seeds[slot] = rng();
+    } else {
+      for (int t = 0; t < o.tuples_per_step; ++t) {
+        auto [s, query] = pick_query(rng);
+        const Tuple tup = s->miner->Sample(query, rng, HardCandidates(*s, query, 64));
+        std::vector<int> frames = {tup.query};
+        frames.insert(frames.end(), tup.positives.begin(), tup.positives.end());
+        frames.insert(frames.end(), tup.negatives.begin(), tup.negatives.end());
+        frames.push_back(tup.other_negative >= 0 ? tup.other_negative : tup.negatives.back());
+        for (int i = 0; i < per; ++i) slots[t * per + i] = {s, frames[i]};
       }
+    }
+    for (int slot = 0; slot < b; ++slot) {
+      const Sequence* s = slots[slot].first;
+      const int f = slots[slot].second;
+      std::copy_n(s->xyz.begin() + static_cast<std::ptrdiff_t>(f) * s->points * 3, s->points * 3,
+                  batch_xyz.begin() + static_cast<std::ptrdiff_t>(slot) * s->points * 3);
+      std::copy_n(s->centers.begin() + static_cast<std::ptrdiff_t>(f) * s->cells, s->cells,
+                  batch_c.begin() + static_cast<std::ptrdiff_t>(slot) * s->cells);
+      std::copy_n(s->neighbors.begin() + static_cast<std::ptrdiff_t>(f) * s->cells * s->k, s->cells * s->k,
+                  batch_n.begin() + static_cast<std::ptrdiff_t>(slot) * s->cells * s->k);
+      slot_seeds[slot] = rng();
     }
     // Augmentation (with dropout: new cells) of every slot, in parallel.
     at::parallel_for(0, b, 1, [&](int64_t begin, int64_t end) {
@@ -394,8 +594,25 @@ absl::Status Train(const TrainOptions& o) {
     auto pts = torch::from_blob(batch_xyz.data(), {b, any.points, 3}, torch::kFloat32).to(device);
     auto c = torch::from_blob(batch_c.data(), {b, any.cells}, torch::kInt64).to(device);
     auto nb = torch::from_blob(batch_n.data(), {b, any.cells, any.k}, torch::kInt64).to(device);
-    auto d = net->forward(pts, c, nb).view({o.tuples_per_step, per, -1});
-    auto loss = LazyQuadrupletLoss(d.select(1, 0), d.narrow(1, 1, 2), d.narrow(1, 3, 8), d.select(1, per - 1));
+    auto desc = net->forward(pts, c, nb);
+    torch::Tensor loss;
+    if (in_batch) {
+      auto rel = torch::zeros({b, b}, torch::kInt8);
+      auto* r = rel.data_ptr<int8_t>();
+      for (int i = 0; i < b; ++i) {
+        for (int j = 0; j < b; ++j) {
+          if (i == j) continue;
+          r[i * b + j] = slots[i].first != slots[j].first
+                             ? -1
+                             : static_cast<int8_t>(slots[i].first->miner->Relation(slots[i].second, slots[j].second));
+        }
+      }
+      rel = rel.to(device);
+      loss = o.loss == "multi-similarity" ? MultiSimilarityLoss(desc, rel) : BatchHardTripletLoss(desc, rel, o.margin);
+    } else {
+      auto d = desc.view({o.tuples_per_step, per, -1});
+      loss = LazyQuadrupletLoss(d.select(1, 0), d.narrow(1, 1, 2), d.narrow(1, 3, 8), d.select(1, per - 1));
+    }
     adam.zero_grad();
     loss.backward();
     adam.step();

@@ -1,7 +1,7 @@
 #pragma once
 
-// hitpr-model train: HiTPR on kitti-bev / KITTI sequences with PointNetVLAD tuples and the
-// lazy quadruplet loss. Internal to model/ (torch). Checkpoints every `checkpoint_every` steps
+// hitpr-model train: HiTPR on kitti-bev / KITTI sequences, with PointNetVLAD tuples and the
+// lazy quadruplet loss, or with batches of place pairs and an in-batch loss (loss.h). Internal to model/ (torch). Checkpoints every `checkpoint_every` steps
 // (last.pt + optimizer state), validation recall every `eval_every` steps (best.pt kept), a
 // CSV log, and --resume continues from last.pt with the same sampling sequence. An epoch is
 // one pass over the training queries (queries / tuples_per_step steps): its end also
@@ -21,7 +21,17 @@ struct TrainOptions {
   std::string val;                 // same form; empty: no validation
   std::string out_dir;
   int steps = 10000;
+  // "quadruplet": tuples_per_step PointNetVLAD tuples of 12 clouds per step. "multi-similarity"
+  // or "batch-hard": batch_pairs (anchor, positive) pairs per step, every pair of the batch
+  // used (loss.h); with hard-negative mining on, every second anchor is one of the previous
+  // anchor's nearest negatives in descriptor space.
+  std::string loss = "quadruplet";
   int tuples_per_step = 2;
+  int batch_pairs = 8;
+  double margin = 0.2;       // batch-hard
+  // Where the preprocessed sequences (model-input clouds and cells) are kept between runs, so
+  // that a resume does not preprocess every frame again; empty: not kept.
+  std::string cache_dir;
   double lr = 5e-5;          // the paper's schedule: 5e-5 decaying to 1e-5
   double lr_final = 1e-5;
   int checkpoint_every = 200;

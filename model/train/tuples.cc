@@ -20,6 +20,12 @@ TupleMiner::TupleMiner(std::vector<std::array<double, 3>> positions, const Tuple
   }
 }
 
+int TupleMiner::Relation(int i, int j) const {
+  const double d2 = Dist2(i, j);
+  if (d2 <= options_.positive_radius * options_.positive_radius) return 1;
+  return d2 > options_.negative_radius * options_.negative_radius ? -1 : 0;
+}
+
 double TupleMiner::Dist2(int i, int j) const {
   const double dx = positions_[i][0] - positions_[j][0], dy = positions_[i][1] - positions_[j][1];
   return dx * dx + dy * dy;

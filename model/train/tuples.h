@@ -39,6 +39,10 @@ class TupleMiner {
   // Frames that can be queries: at least num_positives positives.
   const std::vector<int>& queries() const { return queries_; }
   bool IsNegative(int i, int j) const;
+  // For in-batch losses: 1 when frames i and j show the same place (within positive_radius;
+  // temporal neighbours included, i == j too), -1 when they are farther apart than
+  // negative_radius, 0 in between.
+  int Relation(int i, int j) const;
 
   // A random tuple for `query`. With `hard_negatives` non-empty (candidates ranked hardest
   // first, e.g. nearest in descriptor space), half of the negatives come from them.

@@ -29,6 +29,118 @@ TEST(LossTest, LazyQuadrupletMatchesHandComputation) {
               (0.9f + 0.9f + 0.99f) / 2, 1e-5);
 }
 
+// Unit descriptors for the in-batch tests: 6 random 4-d vectors (3 places x 2 noisy views,
+// noisy enough that both losses have active terms), and the relation of each pair. Row 5 has no negative (it ignores
+// everything but its own positive), so it is no anchor.
+struct InBatchCase {
+  std::vector<std::vector<double>> d;
+  std::vector<std::vector<int>> rel;
+  InBatchCase() {
+    std::mt19937 rng(7);
+    std::normal_distribution<double> g(0, 1);
+    for (int place = 0; place < 3; ++place) {
+      std::vector<double> base(4);
+      for (double& v : base) v = g(rng);
+      for (int view = 0; view < 2; ++view) {
+        std::vector<double> x(4);
+        double n = 0;
+        for (int j = 0; j < 4; ++j) n += (x[j] = base[j] + 1.5 * g(rng)) * x[j];
+        for (double& v : x) v /= std::sqrt(n);
+        d.push_back(x);
+      }
+    }
+    rel.assign(6, std::vector<int>(6, -1));
+    for (int i = 0; i < 6; ++i) {
+      rel[i][i] = 0;
+      rel[i][i ^ 1] = 1;
+    }
+    for (int j = 0; j < 6; ++j) if (j != 4) rel[5][j] = rel[j][5] = 0;
+    rel[0][2] = rel[2][0] = 0;  // between the radii
+  }
+  torch::Tensor D() const {
+    auto t = torch::empty({6, 4});
+    for (int i = 0; i < 6; ++i)
+      for (int j = 0; j < 4; ++j) t[i][j] = d[i][j];
+    return t;
+  }
+  torch::Tensor R() const {
+    auto t = torch::empty({6, 6}, torch::kInt8);
+    for (int i = 0; i < 6; ++i)
+      for (int j = 0; j < 6; ++j) t[i][j] = rel[i][j];
+    return t;
+  }
+  double Dot(int i, int j) const {
+    double s = 0;
+    for (int k = 0; k < 4; ++k) s += d[i][k] * d[j][k];
+    return s;
+  }
+};
+
+// Scalar loops, independent of the vectorised masks.
+TEST(LossTest, InBatchLossesMatchScalarComputation) {
+  const InBatchCase c;
+  const MultiSimilarityParams p;
+  double ms = 0, bh = 0;
+  int anchors = 0;
+  for (int i = 0; i < 6; ++i) {
+    double min_pos = 1e9, max_neg = -1e9, far_pos = -1e9, near_neg = 1e9;
+    for (int j = 0; j < 6; ++j) {
+      const double s = c.Dot(i, j), dist = std::sqrt(std::max(0.0, 2 - 2 * s));
+      if (c.rel[i][j] == 1) min_pos = std::min(min_pos, s), far_pos = std::max(far_pos, dist);
+      if (c.rel[i][j] == -1) max_neg = std::max(max_neg, s), near_neg = std::min(near_neg, dist);
+    }
+    if (far_pos < 0 || near_neg > 1e8) continue;
+    ++anchors;
+    double sp = 0, sn = 0;
+    for (int j = 0; j < 6; ++j) {
+      const double s = c.Dot(i, j);
+      if (c.rel[i][j] == 1 && s - p.eps < max_neg) sp += std::exp(-p.alpha * (s - p.lambda));
+      if (c.rel[i][j] == -1 && s + p.eps > min_pos) sn += std::exp(p.beta * (s - p.lambda));
+    }
+    ms += std::log1p(sp) / p.alpha + std::log1p(sn) / p.beta;
+    bh += std::max(0.0, 0.2 + far_pos - near_neg);
+  }
+  ASSERT_EQ(anchors, 5);
+  EXPECT_GT(ms, 0.01) << "a case where mining keeps nothing tests little";
+  EXPECT_GT(bh, 0.01);
+  EXPECT_NEAR(MultiSimilarityLoss(c.D(), c.R()).item<double>(), ms / anchors, 1e-5);
+  EXPECT_NEAR(BatchHardTripletLoss(c.D(), c.R(), 0.2).item<double>(), bh / anchors, 1e-5);
+  // Large margins make every anchor active; a wide eps keeps every pair.
+  EXPECT_GT(BatchHardTripletLoss(c.D(), c.R(), 5.0).item<double>(), 5.0 - 2.0);
+}
+
+TEST(LossTest, InBatchLossesGradientsAndEdgeCases) {
+  const InBatchCase c;
+  // The relations reversed (every view's own pair a negative, the other places positives): both
+  // losses are large and pull on every descriptor.
+  auto d = c.D().requires_grad_(true);
+  auto reversed = -c.R();
+  auto loss = MultiSimilarityLoss(d, reversed) + BatchHardTripletLoss(d, reversed);
+  EXPECT_GT(loss.item<double>(), 0.5);
+  loss.backward();
+  EXPECT_TRUE(torch::isfinite(d.grad()).all().item<bool>());
+  EXPECT_GT(d.grad().abs().sum().item<double>(), 0);
+  // No anchor with both a positive and a negative: exactly zero, and still differentiable.
+  auto only_pos = torch::zeros({6, 6}, torch::kInt8);
+  only_pos[0][1] = only_pos[1][0] = 1;
+  auto d2 = c.D().requires_grad_(true);
+  auto zero = MultiSimilarityLoss(d2, only_pos) + BatchHardTripletLoss(d2, only_pos);
+  EXPECT_EQ(zero.item<double>(), 0.0);
+  zero.backward();
+  EXPECT_EQ(d2.grad().abs().sum().item<double>(), 0.0);
+  // Identical views and far negatives: batch-hard is 0 beyond the margin; multi-similarity
+  // mines nothing (every positive is more similar than every negative by more than eps) and
+  // is 0 too.
+  auto sep = torch::tensor({{1.f, 0.f}, {1.f, 0.f}, {-1.f, 0.f}, {-1.f, 0.f}});
+  auto rel = torch::tensor({{0, 1, -1, -1}, {1, 0, -1, -1}, {-1, -1, 0, 1}, {-1, -1, 1, 0}}, torch::kInt8);
+  EXPECT_NEAR(BatchHardTripletLoss(sep, rel, 0.2).item<double>(), 0.0, 1e-6);
+  EXPECT_NEAR(MultiSimilarityLoss(sep, rel).item<double>(), 0.0, 1e-6);
+  // Swap the roles: the loss is large.
+  auto swapped = torch::tensor({{0, -1, 1, 1}, {-1, 0, 1, 1}, {1, 1, 0, -1}, {1, 1, -1, 0}}, torch::kInt8);
+  EXPECT_NEAR(BatchHardTripletLoss(sep, swapped, 0.2).item<double>(), 2.2, 1e-5);
+  EXPECT_GT(MultiSimilarityLoss(sep, swapped).item<double>(), 1.0);
+}
+
 TEST(TupleTest, MiningRules) {
   // Frames every 4 m on a line, then a second pass over the first 20 frames.
   std::vector<std::array<double, 3>> pos;

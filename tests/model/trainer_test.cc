@@ -163,6 +163,59 @@ TEST(TrainerTest, InitFromCheckpointAndAugmentations) {
   EXPECT_TRUE(code == absl::StatusCode::kFailedPrecondition || code == absl::StatusCode::kInvalidArgument) << code;
 }
 
+// In-batch losses train (finite, falling loss with mining on); the sequence cache gives
+// bit-identical training to preprocessing, and a corrupted cache file is detected and replaced.
+TEST(TrainerTest, InBatchLossesAndTheSequenceCache) {
+  const std::string dir = hitpr::testing::TempDir("trainer_inbatch");
+  const std::string data = SyntheticSequence(dir + "/seq");
+  TrainOptions ms = Tiny(data, dir + "/ms");
+  ms.loss = "multi-similarity";
+  ms.batch_pairs = 4;
+  ms.steps = 60;
+  ms.hard_every = 20;
+  ms.hard_pool = 20;
+  ms.cache_dir = dir + "/cache";
+  ASSERT_TRUE(Train(ms).ok());
+  auto losses = LoggedLosses(dir + "/ms");
+  ASSERT_EQ(losses.size(), 6u);
+  for (double l : losses) EXPECT_TRUE(std::isfinite(l) && l >= 0);
+  std::vector<std::string> files;
+  for (const auto& e : std::filesystem::directory_iterator(dir + "/cache")) files.push_back(e.path().string());
+  ASSERT_EQ(files.size(), 1u) << "one cache file per dataset";
+  // The same 10 steps without the cache, with it, and with a corrupted one.
+  auto run = [&](const std::string& name, const std::string& cache) {
+    TrainOptions o = Tiny(data, dir + "/" + name);
+    o.loss = "batch-hard";
+    o.batch_pairs = 3;
+    o.steps = 10;
+    o.cache_dir = cache;
+    EXPECT_TRUE(Train(o).ok());
+    return internal::LoadCheckpoint(dir + "/" + name + "/last.pt");
+  };
+  auto plain = run("plain", "");
+  auto cached = run("cached", dir + "/cache");
+  ASSERT_TRUE(plain.ok() && cached.ok());
+  EXPECT_EQ(MaxParameterDiff(*plain, *cached), 0.f) << "training from the cache differs";
+  const auto size = std::filesystem::file_size(files[0]);
+  {
+    std::fstream f(files[0], std::ios::in | std::ios::out | std::ios::binary);
+    f.seekp(static_cast<std::streamoff>(size / 2));
+    char c = 0;
+    f.read(&c, 1);
+    f.seekp(static_cast<std::streamoff>(size / 2));
+    c = static_cast<char>(c ^ 0x01);  // one bit in the middle of the payload
+    f.write(&c, 1);
+  }
+  auto corrupt = run("corrupt", dir + "/cache");
+  ASSERT_TRUE(corrupt.ok());
+  EXPECT_EQ(MaxParameterDiff(*plain, *corrupt), 0.f) << "a corrupted cache was used";
+  // ... and was rewritten whole.
+  auto again = run("again", dir + "/cache");
+  ASSERT_TRUE(again.ok());
+  EXPECT_EQ(MaxParameterDiff(*plain, *again), 0.f);
+  EXPECT_EQ(std::filesystem::file_size(files[0]), size);
+}
+
 TEST(TrainerTest, BadOptionsAreErrors) {
   TrainOptions o;
   o.config = *NamedConfig("tiny");
@@ -170,6 +223,16 @@ TEST(TrainerTest, BadOptionsAreErrors) {
   o.train = {"kitti-bev:/nonexistent"};
   o.out_dir = hitpr::testing::TempDir("trainer_bad");
   EXPECT_EQ(Train(o).code(), absl::StatusCode::kNotFound);
+  TrainOptions bad = o;
+  bad.loss = "contrastive";
+  EXPECT_EQ(Train(bad).code(), absl::StatusCode::kInvalidArgument);
+  bad = o;
+  bad.loss = "batch-hard";
+  bad.batch_pairs = 1;
+  EXPECT_EQ(Train(bad).code(), absl::StatusCode::kInvalidArgument);
+  bad.batch_pairs = 8;
+  bad.margin = 0;
+  EXPECT_EQ(Train(bad).code(), absl::StatusCode::kInvalidArgument);
 }
 
 }  // namespace
