@@ -4,6 +4,13 @@
 //       search time for the same clouds
 //   hitpr-server-bench search [--dim 1024] [--sizes 10000,100000] [--queries 200]
 //       search latency per index type (flat, ivf, hnsw) and ANN recall@10 against exact
+//   hitpr-server-bench search --descriptors FILE.npy [--fill-to 100000] [--queries 200]
+//       [--exclude-recent 50]
+//       the same on real descriptors (hitpr-model embed of one sequence, frame order): the
+//       queries are frames of the second half, held out of the map, each searching the places
+//       at least --exclude-recent frames older (a loop-closure query: not the last few
+//       frames); --fill-to adds noisy copies of the other frames (each keeps its frame's
+//       timestamp) until the map holds that many places
 // Medians over the repeats; everything runs in one process, side by side.
 
 #include <algorithm>
@@ -22,6 +29,8 @@
 #include "common/runtime.h"
 #include "hitpr/v1/hitpr.grpc.pb.h"
 #include "server/grpc/server.h"
+#include "common/strings.h"
+#include "model/eval/npy.h"
 #include "server/index.h"
 
 namespace {
@@ -151,7 +160,7 @@ int Search(int dim, const std::vector<int>& sizes, int queries) {
       const char* type;
       int nprobe;
     };
-    for (Variant v : {Variant{"flat", 0}, Variant{"ivf", 16}, Variant{"ivf", 64}, Variant{"hnsw", 0}}) {
+    for (Variant v : {Variant{"flat", 0}, Variant{"auto", 0}, Variant{"ivf", 16}, Variant{"ivf", 64}, Variant{"hnsw", 0}}) {
       const char* type = v.type;
       if (std::string(type) == "hnsw" && n > 20000) {
         std::printf("dim %d, %d places, hnsw: skipped (an M 32 build did not finish in 35 CPU-minutes at 100 k)\n", dim, n);
@@ -193,6 +202,96 @@ int Search(int dim, const std::vector<int>& sizes, int queries) {
   return 0;
 }
 
+// Search latency and top-1 agreement with exact search on real descriptors (see the top).
+int SearchReal(const std::string& path, int fill_to, int queries, int exclude_recent) {
+  using namespace hitpr::server;
+  auto bytes = hitpr::ReadFileToString(path);
+  if (!bytes.ok()) {
+    std::fprintf(stderr, "%s\n", std::string(bytes.status().message()).c_str());
+    return 1;
+  }
+  auto m = hitpr::model::eval::DecodeNpy(*bytes, path);
+  if (!m.ok()) {
+    std::fprintf(stderr, "%s\n", std::string(m.status().message()).c_str());
+    return 1;
+  }
+  const int n = m->rows, d = m->cols;
+  if (n < 4 || queries < 1 || queries > n / 2) {
+    std::fprintf(stderr, "%s: %d rows; need at least 4 and --queries at most half of them\n", path.c_str(), n);
+    return 1;
+  }
+  std::vector<char> is_query(n, 0);
+  std::vector<int> qrows;
+  for (int q = 0; q < queries; ++q) {
+    const int r = n / 2 + static_cast<int>(static_cast<int64_t>(q) * (n - n / 2) / queries);
+    is_query[r] = 1;
+    qrows.push_back(r);
+  }
+  std::vector<uint64_t> ids;
+  std::vector<IndexedMeta> meta;
+  std::vector<float> base;
+  std::vector<int> source;  // real rows that are in the map
+  for (int r = 0; r < n; ++r) {
+    if (is_query[r]) continue;
+    source.push_back(r);
+    base.insert(base.end(), m->values.begin() + static_cast<std::ptrdiff_t>(r) * d,
+                m->values.begin() + static_cast<std::ptrdiff_t>(r + 1) * d);
+    ids.push_back(ids.size() + 1);
+    meta.push_back({"real", static_cast<double>(r)});
+  }
+  // Fillers: a real row plus noise of about a tenth of the descriptor's norm, renormalised.
+  std::mt19937_64 rng(5);
+  std::normal_distribution<float> g(0.f, 0.1f / std::sqrt(static_cast<float>(d)));
+  std::uniform_int_distribution<std::size_t> any(0, source.size() - 1);
+  while (static_cast<int>(ids.size()) < fill_to) {
+    const int r = source[any(rng)];
+    std::vector<float> v(m->values.begin() + static_cast<std::ptrdiff_t>(r) * d,
+                         m->values.begin() + static_cast<std::ptrdiff_t>(r + 1) * d);
+    double norm = 0;
+    for (float& x : v) norm += std::pow(x += g(rng), 2);
+    for (float& x : v) x /= static_cast<float>(std::sqrt(norm));
+    base.insert(base.end(), v.begin(), v.end());
+    ids.push_back(ids.size() + 1);
+    meta.push_back({"filler", static_cast<double>(r)});
+  }
+  std::printf("%s: %d frames of %d-d, %d queries held out, map of %zu places (%zu real), excluding the "
+              "last %d frames\n", path.c_str(), n, d, queries, ids.size(), source.size(), exclude_recent);
+  std::vector<uint64_t> exact(queries, 0);
+  struct Variant {
+    const char* type;
+    int nprobe;
+  };
+  for (Variant v : {Variant{"flat", 0}, Variant{"auto", 0}, Variant{"ivf", 16}}) {
+    MapSettings s;
+    s.index_type = v.type;
+    if (v.nprobe) s.ivf_nprobe = v.nprobe;
+    auto index = MapIndex::Create(d, s);
+    const auto b0 = Clock::now();
+    if (!index.ok() || !(*index)->Add(ids, base.data(), meta).ok()) return 1;
+    const double build_s = Ms(b0, Clock::now()) / 1000;
+    std::vector<double> lat;
+    int same = 0;
+    for (int q = 0; q < queries; ++q) {
+      QueryFilter f;
+      f.max_timestamp = static_cast<double>(qrows[q] - exclude_recent);
+      const float* query = m->values.data() + static_cast<std::ptrdiff_t>(qrows[q]) * d;
+      const auto t0 = Clock::now();
+      auto r = (*index)->Search(query, 1, f);
+      lat.push_back(Ms(t0, Clock::now()));
+      const uint64_t top = r.ok() && !r->empty() ? (*r)[0].first : 0;
+      if (std::string(v.type) == "flat") exact[q] = top;
+      same += top == exact[q];
+    }
+    std::printf("%zu places, %-4s%s (searched %s): build %.1f s, search median %.3f ms, p99 %.3f ms, "
+                "top-1 = exact top-1 on %d/%d queries (%.1f %%)\n",
+                ids.size(), v.type, v.nprobe ? (" nprobe " + std::to_string(v.nprobe)).c_str() : "",
+                (*index)->search_kind().c_str(), build_s, Median(lat), Pct(lat, 0.99), same, queries,
+                100.0 * same / queries);
+    std::fflush(stdout);
+  }
+  return 0;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -210,9 +309,16 @@ int main(int argc, char** argv) {
   search->add_option("--dim", dim)->capture_default_str();
   search->add_option("--sizes", sizes)->delimiter(',');
   search->add_option("--queries", queries)->capture_default_str();
+  std::string descriptors;
+  int fill_to = 100000, exclude_recent = 50;
+  search->add_option("--descriptors", descriptors, "real descriptors (.npy [N, D] float32, frame order)");
+  search->add_option("--fill-to", fill_to, "with --descriptors: places in the map")->capture_default_str();
+  search->add_option("--exclude-recent", exclude_recent, "with --descriptors: frames a query skips")
+      ->capture_default_str();
   app.add_option("--threads", threads, "compute threads (0 = all)");
   CLI11_PARSE(app, argc, argv);
   hitpr::model::SetComputeThreads(threads);
   if (*lat) return Latency(config, places, queries);
+  if (!descriptors.empty()) return SearchReal(descriptors, fill_to, queries, exclude_recent);
   return Search(dim, sizes, queries);
 }

@@ -229,7 +229,7 @@ int Stats(MapClient& client, bool json) {
     for (int i = 0; i < s->maps_size(); ++i) {
       absl::StrAppend(&out, i ? ", " : "", "{\"name\": \"", JsonEscape(s->maps(i).name()),
                       "\", \"places\": ", s->maps(i).places(), ", \"index_type\": \"",
-                      s->maps(i).index_type(), "\"}");
+                      s->maps(i).index_type(), "\", \"search\": \"", s->maps(i).search(), "\"}");
     }
     std::string hist;
     for (int i = 0; i < s->batch_size_histogram_size(); ++i) {
@@ -254,8 +254,8 @@ int Stats(MapClient& client, bool json) {
               s->mean_batch_ms(), static_cast<unsigned long long>(s->rejected_queue_full()),
               static_cast<unsigned long long>(s->rejected_deadline()));
   for (const auto& m : s->maps()) {
-    std::printf("  %-24s %10llu places (%s)\n", m.name().c_str(), static_cast<unsigned long long>(m.places()),
-                m.index_type().c_str());
+    std::printf("  %-24s %10llu places (%s, searched %s)\n", m.name().c_str(),
+                static_cast<unsigned long long>(m.places()), m.index_type().c_str(), m.search().c_str());
   }
   return 0;
 }

@@ -18,7 +18,8 @@ cmake -S . -B "$dir" -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo -DHITPR_SANITIZE
 ninja -C "$dir" hitpr_server_test hitpr_client_test hitpr-server hitpr
 export ASAN_OPTIONS="detect_leaks=0:abort_on_error=0:halt_on_error=1:detect_odr_violation=0"
 export UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1"
-export TSAN_OPTIONS="halt_on_error=1:second_deadlock_stack=1:report_signal_unsafe=0"
+# Suppressions: races inside uninstrumented system libraries only (see the file).
+export TSAN_OPTIONS="halt_on_error=1:second_deadlock_stack=1:report_signal_unsafe=0:suppressions=$PWD/tests/tsan.supp"
 # The suites of the server and the client (the model's own suite trains networks, which
 # takes too long instrumented; the fuzz targets run under ASan in fuzz_smoke).
 ctest --test-dir "$dir" --output-on-failure -j2 --timeout 900 -R '^(CoreTest|StoreTest|IndexTest|BatcherTest|ServiceTest|StartupTest|ConfigTest|ServerConfigTest|MapClient|CliTest|SecureServerTest|MetricsTest|TokenTable)'

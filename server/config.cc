@@ -102,7 +102,7 @@ absl::StatusOr<LoadedConfig> LoadServerConfig(
       Str("default_pipeline", "pipeline of maps created without one", &core.default_map_settings.pipeline,
           {"pnv", "bev", "bev-disc"}),
       Str("default_index", "index type of maps created without one", &core.default_map_settings.index_type,
-          {"flat", "hnsw", "ivf"}),
+          {"auto", "flat", "hnsw", "ivf"}),
       Str("log_level", "trace, debug, info, warn, error", &out.log_level,
           {"trace", "debug", "info", "warn", "error"}),
   };

@@ -242,7 +242,7 @@ absl::StatusOr<MapInfo> MapCore::CreateMap(const std::string& name, const MapSet
   if (maps_.count(name)) return absl::AlreadyExistsError(absl::StrCat("map ", Quoted(name), " already exists"));
   HITPR_RETURN_IF_ERROR(store_->CreateMap(entry->record));
   maps_[name] = entry;
-  return MapInfo{entry->record, 0};
+  return MapInfo{entry->record, 0, ""};
 }
 
 std::vector<MapInfo> MapCore::ListMaps() const {
@@ -670,7 +670,8 @@ CoreStats MapCore::Stats() const {
   {
     std::shared_lock lock(maps_mu_);
     for (const auto& [name, e] : maps_) {
-      s.maps.push_back({name, e->index ? e->index->size() : 0, e->record.settings.index_type, e->unavailable});
+      s.maps.push_back({name, e->index ? e->index->size() : 0, e->record.settings.index_type, e->unavailable,
+                        e->index ? e->index->search_kind() : "exact"});
     }
   }
   s.batcher = batcher_->Stats();

@@ -50,6 +50,7 @@ struct MapStats {
   uint64_t places = 0;  // in its index
   std::string index_type;
   std::string unavailable;  // empty: serving; else why not
+  std::string search;       // what answers queries now: exact, ivf or hnsw
 };
 
 struct CoreStats {

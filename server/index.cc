@@ -22,6 +22,18 @@ namespace hitpr::server {
 
 using idx_t = faiss::Index::idx_t;
 
+namespace {
+
+// "auto": exact while a flat scan is cheap, IVF from this many places on. A flat scan of 8,192
+// 256-d descriptors takes about 3 ms on the 2-core reference machine; IVF with nprobe 64 keeps
+// 100,000 places at about 2 ms (README, "Index").
+constexpr std::size_t kAutoIvfAt = 8192;
+constexpr int kAutoMinNprobe = 64;
+
+bool IvfFamily(const std::string& type) { return type == "ivf" || type == "auto"; }
+
+}  // namespace
+
 struct MapIndex::Impl {
   int dim = 0;
   MapSettings settings;
@@ -34,6 +46,9 @@ struct MapIndex::Impl {
   std::size_t retry_at = 0;                  // ivf: after a failed training, the size to retry at
   std::string training_error;                // the last failed (re)training, until taken
   std::unordered_map<uint64_t, IndexedMeta> meta;
+
+  // IVF types: the size from which the ANN structure exists.
+  std::size_t IvfMinPlaces() const { return settings.index_type == "auto" ? kAutoIvfAt : 1024; }
 
   bool Passes(uint64_t id, const QueryFilter& f) const {
     if (tombstones.count(id)) return false;
@@ -81,8 +96,8 @@ struct MapIndex::Impl {
       exact->index->reconstruct_n(0, n, all.data());
       map->add_with_ids(n, all.data(), exact->id_map.data());
       ann = std::move(map);
-    } else if (settings.index_type == "ivf") {
-      if (n < 1024) return;  // exact until there is enough data to train on
+    } else if (IvfFamily(settings.index_type)) {
+      if (static_cast<std::size_t>(n) < IvfMinPlaces()) return;  // exact until there is enough data
       const int nlist = settings.ivf_nlist > 0
                             ? settings.ivf_nlist
                             : std::clamp(static_cast<int>(4 * std::sqrt(static_cast<double>(n))), 16, 65536);
@@ -90,7 +105,7 @@ struct MapIndex::Impl {
       auto* quantizer = new faiss::IndexFlatIP(d);
       auto* ivf = new faiss::IndexIVFFlat(quantizer, d, nlist, faiss::METRIC_INNER_PRODUCT);
       ivf->own_fields = true;
-      ivf->nprobe = std::max(1, settings.ivf_nprobe);
+      ivf->nprobe = std::max(settings.index_type == "auto" ? kAutoMinNprobe : 1, settings.ivf_nprobe);
       faiss::Index* inner = ivf;
       if (settings.pca_dim > 0) {
         auto* pca = new faiss::PCAMatrix(dim, settings.pca_dim);
@@ -114,15 +129,15 @@ struct MapIndex::Impl {
 
 absl::StatusOr<std::unique_ptr<MapIndex>> MapIndex::Create(int dim, const MapSettings& settings) {
   if (dim < 1) return absl::InvalidArgumentError(absl::StrCat("index dim ", dim));
-  if (settings.index_type != "flat" && settings.index_type != "hnsw" && settings.index_type != "ivf") {
+  if (settings.index_type != "flat" && settings.index_type != "hnsw" && !IvfFamily(settings.index_type)) {
     return absl::InvalidArgumentError(absl::StrCat(
-        "settings.index_type '", settings.index_type, "'; expected flat, hnsw or ivf"));
+        "settings.index_type '", settings.index_type, "'; expected auto, flat, hnsw or ivf"));
   }
   if (settings.index_type == "hnsw" && (settings.hnsw_m < 4 || settings.hnsw_m > 256)) {
     return absl::InvalidArgumentError(
         absl::StrCat("settings.hnsw_m = ", settings.hnsw_m, "; expected 4..256"));
   }
-  if (settings.index_type == "ivf") {
+  if (IvfFamily(settings.index_type)) {
     // Each setting on its own, with the value received.
     if (settings.ivf_nlist < 0 || settings.ivf_nlist > 65536) {
       return absl::InvalidArgumentError(
@@ -180,9 +195,9 @@ absl::Status MapIndex::Add(const std::vector<uint64_t>& ids, const float* vector
         impl_->RebuildAnnOrFallBack();
       }
     }
-  } else if (type == "ivf") {
+  } else if (IvfFamily(type)) {
     const std::size_t n = static_cast<std::size_t>(impl_->exact->ntotal);
-    const bool due = !impl_->ann ? (n >= 1024 && n >= impl_->retry_at) : n >= 4 * impl_->trained_at;
+    const bool due = !impl_->ann ? (n >= impl_->IvfMinPlaces() && n >= impl_->retry_at) : n >= 4 * impl_->trained_at;
     if (due) {
       impl_->RebuildAnnOrFallBack();
     } else if (impl_->ann) {
@@ -267,6 +282,11 @@ std::size_t MapIndex::size() const {
 }
 int MapIndex::dim() const { return impl_->dim; }
 std::string MapIndex::type() const { return impl_->settings.index_type; }
+std::string MapIndex::search_kind() const {
+  std::shared_lock lock(impl_->mu);
+  if (!impl_->ann) return "exact";
+  return impl_->settings.index_type == "hnsw" ? "hnsw" : "ivf";
+}
 bool MapIndex::trained_ann() const {
   std::shared_lock lock(impl_->mu);
   return impl_->ann != nullptr;

@@ -1,10 +1,11 @@
 #pragma once
 
 // One FAISS index per map: inner product on unit descriptors (= 1 - squared L2 / 2).
-// Types: "flat" (exact, default), "hnsw" (HNSW graph; deletes are tombstones until 25 % of the
-// graph is dead, then it is rebuilt), "ivf" (inverted lists, optionally after PCA; exact until
-// the map has 1,024 places, then trained on the map's own descriptors and re-trained each time
-// the map has grown 4x since). ANN types keep an exact copy for rebuilds and for filters that
+// Types: "flat" (exact), "hnsw" (HNSW graph; deletes are tombstones until 25 % of the graph is
+// dead, then it is rebuilt), "ivf" (inverted lists, optionally after PCA; exact until the map
+// has 1,024 places, then trained on the map's own descriptors and re-trained each time the map
+// has grown 4x since), "auto" (the default: exact until 8,192 places, where a flat scan starts
+// to cost milliseconds, then ivf with nprobe at least 64). ANN types keep an exact copy for rebuilds and for filters that
 // the ANN candidates cannot satisfy.
 // Thread safety: searches take a shared lock, mutations an exclusive one. FAISS types stop
 // here (pimpl).
@@ -47,6 +48,7 @@ class MapIndex {
   std::string type() const;
   std::vector<uint64_t> Ids() const;  // sorted
   bool trained_ann() const;           // ivf: trained; hnsw: graph present
+  std::string search_kind() const;    // what answers queries now: "exact", "ivf" or "hnsw"
   // The text of the last failed ANN (re)training since the previous call, or empty. A failed
   // training never fails Add: the index answers exactly (as flat) until a later training,
   // retried once the map has doubled, succeeds.

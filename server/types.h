@@ -15,7 +15,7 @@ namespace hitpr::server {
 
 struct MapSettings {
   std::string pipeline = "pnv";   // preprocessing of raw clouds: "pnv" or "bev"
-  std::string index_type = "flat";  // "flat" (exact), "hnsw" or "ivf"
+  std::string index_type = "auto";  // "auto" (flat, then ivf from 8,192 places), "flat", "hnsw", "ivf"
   int hnsw_m = 32;
   int ivf_nlist = 0;    // 0: about 4 * sqrt(places), re-trained as the map grows
   int ivf_nprobe = 16;

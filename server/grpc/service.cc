@@ -308,6 +308,7 @@ grpc::Status MapService::GetStats(grpc::ServerContext* ctx, const v1::GetStatsRe
       m->set_name(ms.name);
       m->set_places(ms.places);
       m->set_index_type(ms.index_type);
+      m->set_search(ms.search);
       m->set_index_size(ms.places);
       m->set_unavailable(ms.unavailable);
     }

@@ -169,7 +169,7 @@ TEST_F(CliTest, QueryStatsAndHealthOutputFormats) {
   EXPECT_THAT(table, HasSubstr("rank"));
   auto [src, stats] = Run("stats --json");
   EXPECT_EQ(src, 0);
-  EXPECT_THAT(stats, HasSubstr("{\"maps\": [{\"name\": \"city\", \"places\": 8, \"index_type\": \"flat\"}]"));
+  EXPECT_THAT(stats, HasSubstr("{\"maps\": [{\"name\": \"city\", \"places\": 8, \"index_type\": \"auto\", \"search\": \"exact\"}]"));
   EXPECT_THAT(stats, HasSubstr("\"batch_size_histogram\": ["));
   auto [hrc, health] = Run("health");
   EXPECT_EQ(hrc, 0);

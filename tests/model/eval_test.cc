@@ -202,6 +202,40 @@ TEST(NpyTest, HeaderAndDataLayout) {
   EXPECT_EQ(last, 6.f);
 }
 
+TEST(NpyTest, DecodeRoundTripsAndRefusesOtherForms) {
+  const std::string npy = EncodeNpy({1.f, 2.f, 3.f, 4.f, 5.f, 6.f}, 3, 2);
+  auto m = DecodeNpy(npy, "d.npy");
+  ASSERT_TRUE(m.ok()) << m.status();
+  EXPECT_EQ(m->rows, 3);
+  EXPECT_EQ(m->cols, 2);
+  EXPECT_EQ(m->values, (std::vector<float>{1.f, 2.f, 3.f, 4.f, 5.f, 6.f}));
+  auto expect_error = [](const std::string& bytes, const std::string& field) {
+    auto r = DecodeNpy(bytes, "d.npy");
+    ASSERT_FALSE(r.ok()) << field;
+    EXPECT_EQ(r.status().code(), absl::StatusCode::kInvalidArgument);
+    EXPECT_NE(r.status().message().find("d.npy: "), std::string::npos);
+    EXPECT_NE(r.status().message().find(field), std::string::npos) << r.status().message();
+  };
+  expect_error("hello", "magic");
+  expect_error(npy.substr(0, npy.size() - 1), "data bytes");
+  expect_error(npy + "xxxx", "data bytes");
+  std::string f8 = npy;
+  f8.replace(f8.find("<f4"), 3, "<f8");
+  expect_error(f8, "descr");
+  std::string fortran = npy;
+  fortran.replace(fortran.find("False"), 5, "True ");
+  expect_error(fortran, "fortran_order");
+  std::string shape = npy;
+  shape.replace(shape.find("(3, 2)"), 6, "(3,  )");
+  expect_error(shape, "shape");
+  std::string huge = npy;
+  huge.replace(huge.find("(3, 2)"), 6, "(9999999999, 2)");
+  expect_error(huge, "out of range");
+  std::string v2 = npy;
+  v2[6] = 2;
+  expect_error(v2, "version");
+}
+
 }  // namespace
 }  // namespace hitpr::model::eval
 

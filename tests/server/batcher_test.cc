@@ -90,8 +90,11 @@ TEST(BatcherTest, PredictedDeadlineMissIsRejectedAtOnce) {
   const auto far = Batcher::Clock::now() + std::chrono::seconds(60);
   ASSERT_TRUE(b->Compute(testing::ModelInput(1), far).ok());  // measures a batch time
   EXPECT_TRUE(b->Admit(8, far).ok());
+  // A million clouds cannot be computed in 200 ms at any measured batch time (a deadline only
+  // microseconds away would already have passed on a slow build, and an expired request is
+  // admitted, to be answered DEADLINE_EXCEEDED).
   int64_t retry = 0;
-  auto s = b->Admit(8, Batcher::Clock::now() + std::chrono::microseconds(1), &retry);
+  auto s = b->Admit(1'000'000, Batcher::Clock::now() + std::chrono::milliseconds(200), &retry);
   EXPECT_EQ(s.code(), absl::StatusCode::kResourceExhausted) << s;
   EXPECT_GE(retry, 1);
   EXPECT_EQ(b->Stats().rejected_full, 1u);

@@ -53,7 +53,9 @@ struct Fixture {
 
 TEST(IndexTest, FlatMatchesBruteForceWithFiltersAndDeletes) {
   Fixture f;
-  auto index = MapIndex::Create(f.d, MapSettings{});
+  MapSettings flat;
+  flat.index_type = "flat";
+  auto index = MapIndex::Create(f.d, flat);
   ASSERT_TRUE(index.ok());
   ASSERT_TRUE((*index)->Add(f.ids, f.base.data(), f.meta).ok());
   auto queries = RandomUnit(20, f.d, 2);
@@ -132,6 +134,60 @@ TEST(IndexTest, IvfAndHnswRecallAgainstExact) {
     }
     EXPECT_EQ((*index)->size(), 1300u);
   }
+}
+
+// The default type: exact up to 8,191 places, IVF (nprobe >= 64) from 8,192 on, with the same
+// top-1 as exact for revisit-like queries, filters still exact in what they admit.
+TEST(IndexTest, AutoSwitchesFromExactToIvfAtItsThreshold) {
+  const int n = 8192, d = 24;
+  auto base = RandomUnit(n, d, 11);
+  std::vector<uint64_t> ids;
+  std::vector<IndexedMeta> meta;
+  for (int i = 0; i < n; ++i) {
+    ids.push_back(i + 1);
+    meta.push_back({i % 2 ? "odd" : "even", static_cast<double>(i)});
+  }
+  ASSERT_EQ(MapSettings{}.index_type, "auto");
+  auto index = MapIndex::Create(d, MapSettings{});
+  ASSERT_TRUE(index.ok());
+  std::vector<uint64_t> head(ids.begin(), ids.end() - 1);
+  std::vector<IndexedMeta> head_meta(meta.begin(), meta.end() - 1);
+  ASSERT_TRUE((*index)->Add(head, base.data(), head_meta).ok());
+  EXPECT_EQ((*index)->search_kind(), "exact");
+  EXPECT_FALSE((*index)->trained_ann());
+  ASSERT_TRUE((*index)->Add({ids.back()}, base.data() + static_cast<std::size_t>(n - 1) * d, {meta.back()}).ok());
+  EXPECT_EQ((*index)->search_kind(), "ivf");
+  EXPECT_EQ((*index)->type(), "auto");
+  auto noise = RandomUnit(200, d, 12);
+  std::set<uint64_t> all(ids.begin(), ids.end()), odd;
+  for (uint64_t id : ids)
+    if (id % 2 == 0) odd.insert(id);  // meta index id-1 odd
+  int same = 0;
+  QueryFilter only_odd;
+  only_odd.include_sessions = {"odd"};
+  for (int q = 0; q < 200; ++q) {
+    std::vector<float> query(d);
+    double norm = 0;
+    const std::size_t src = static_cast<std::size_t>((q * 41) % n) * d;
+    for (int j = 0; j < d; ++j) norm += std::pow(query[j] = base[src + j] + 0.25f * noise[q * d + j], 2);
+    for (float& v : query) v /= static_cast<float>(std::sqrt(norm));
+    auto exact = BruteForce(base, n, d, query.data(), 1, all);
+    auto hits = (*index)->Search(query.data(), 1, {});
+    ASSERT_TRUE(hits.ok() && hits->size() == 1u);
+    same += (*hits)[0].first == exact[0];
+    auto filtered = (*index)->Search(query.data(), 5, only_odd);
+    ASSERT_TRUE(filtered.ok());
+    ASSERT_EQ(filtered->size(), 5u);
+    for (auto& h : *filtered) EXPECT_TRUE(odd.count(h.first)) << h.first;
+  }
+  std::printf("auto at %d places: top-1 = exact top-1 on %d/200 queries\n", n, same);
+  EXPECT_GE(same, 196);
+  // nprobe below the floor is raised; a bad value is still refused with its name.
+  MapSettings bad;
+  bad.ivf_nprobe = 0;
+  auto refused = MapIndex::Create(d, bad);
+  ASSERT_FALSE(refused.ok());
+  EXPECT_NE(refused.status().message().find("ivf_nprobe"), std::string::npos);
 }
 
 TEST(IndexTest, SettingsValidated) {
