@@ -124,7 +124,7 @@ TEST(SecureServerTest, MutualTlsTokensScopesAndMetrics) {
                            "hitpr_requests_total{method=\"CreateMap\",code=\"PERMISSION_DENIED\"} 1\n",
                            "hitpr_requests_total{method=\"ListMaps\",code=\"UNAUTHENTICATED\"} 3\n",
                            "hitpr_requests_total{method=\"AddPlace\",code=\"OK\"} 2\n",
-                           "hitpr_index_places{map=\"m\",index=\"flat\"} 2\n", "hitpr_up 1\n",
+                           "hitpr_index_places{map=\"m\",index=\"auto\"} 2\n", "hitpr_up 1\n",
                            "# TYPE hitpr_request_duration_seconds histogram\n",
                            "hitpr_request_duration_seconds_count{method=\"AddPlace\"} 3\n"}) {
     EXPECT_NE(text.find(want), std::string::npos) << "missing: " << want << "in\n" << text;
