@@ -2,7 +2,8 @@
 # Builds the libFuzzer targets in fuzz/ with clang (ASan + UBSan) into build-fuzz/ and runs
 # each for SECONDS (default 60) from a corpus seeded with generated valid inputs.
 #   scripts/fuzz.sh [SECONDS] [TARGET...]     targets: pcd bin preprocess request
-# Crashes are written to build-fuzz/crashes/<target>/ and make the script fail.
+# Crashes are written to build-fuzz/crashes/<target>/ and make the script fail. Add each, once
+# fixed, to fuzz/regressions/<target>/: those inputs replay before every run.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 SECONDS_EACH="${1:-60}"
@@ -55,6 +56,16 @@ for t in "${TARGETS[@]}"; do
   crashes="$B/crashes/$t"
   mkdir -p "$corpus" "$crashes"
   log="$B/fuzz_$t.log"
+  # Inputs that once crashed a target (fuzz/regressions/<target>/) replay first, each once.
+  if [ -d "fuzz/regressions/$t" ] && [ -n "$(ls -A "fuzz/regressions/$t")" ]; then
+    if ! "$B/bin/fuzz_$t" -runs=0 -rss_limit_mb=2048 "fuzz/regressions/$t" >"$B/replay_$t.log" 2>&1; then
+      echo "fuzz_$t: a regression input crashes again; see $B/replay_$t.log" >&2
+      tail -30 "$B/replay_$t.log" >&2
+      status=1
+    else
+      echo "fuzz_$t: $(ls "fuzz/regressions/$t" | wc -l) regression input(s) replayed"
+    fi
+  fi
   echo "fuzz_$t: ${SECONDS_EACH} s"
   if ! "$B/bin/fuzz_$t" -max_total_time="$SECONDS_EACH" -max_len=65536 -rss_limit_mb=2048 \
        -artifact_prefix="$crashes/" "$corpus" "$seed/$t" >"$log" 2>&1; then
