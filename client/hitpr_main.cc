@@ -88,6 +88,13 @@ class Progress {
   double next_ = 0.1;
 };
 
+// The pipeline the server's model takes BEV-style input in ("bev" from a server that does
+// not say).
+std::string ModelBevPipeline(MapClient& client) {
+  auto stats = client.GetStats();
+  return stats.ok() && !stats->bev_pipeline().empty() ? stats->bev_pipeline() : "bev";
+}
+
 absl::StatusOr<v1::MapInfo> EnsureMap(MapClient& client, const std::string& map,
                                       const std::string& pipeline) {
   v1::MapSettings settings;
@@ -113,7 +120,7 @@ int Ingest(MapClient& client, const std::string& map, std::string session, const
   if (!dataset.ok()) return Fail(dataset.status());
   for (const auto& w : dataset->warnings) std::fprintf(stderr, "warning: %s\n", w.c_str());
   if (session.empty()) session = std::filesystem::path(path).filename().string();
-  auto info = EnsureMap(client, map, PipelineForFormat(*f));
+  auto info = EnsureMap(client, map, PipelineForFormat(*f, ModelBevPipeline(client)));
   if (!info.ok()) return Fail(info.status());
   const int model_points = info->model_points() ? static_cast<int>(info->model_points()) : 4096;
   std::size_t n = dataset->frames.size();
@@ -288,7 +295,7 @@ int Bench(MapClient& client, const std::string& map, int concurrency, double dur
   if (!f.ok()) return Fail(f.status());
   auto dataset = pointcloud::OpenDataset(*f, path);
   if (!dataset.ok()) return Fail(dataset.status());
-  auto info = EnsureMap(client, map, PipelineForFormat(*f));
+  auto info = EnsureMap(client, map, PipelineForFormat(*f, ModelBevPipeline(client)));
   if (!info.ok()) return Fail(info.status());
   const int model_points = info->model_points() ? static_cast<int>(info->model_points()) : 4096;
   // Payloads read once, up front (at most 64 frames), so the bench measures the server.
@@ -417,7 +424,7 @@ int Demo(MapClient& client, const std::string& kitti_bev, int queries) {
   } else {
     auto dataset = pointcloud::OpenDataset(pointcloud::DatasetFormat::kKittiBev, kitti_bev);
     if (!dataset.ok()) return Fail(dataset.status());
-    auto info = EnsureMap(client, map, "bev");
+    auto info = EnsureMap(client, map, ModelBevPipeline(client));
     if (!info.ok()) return Fail(info.status());
     const int model_points = info->model_points() ? static_cast<int>(info->model_points()) : 4096;
     const auto& frames = dataset->frames;

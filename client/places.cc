@@ -8,10 +8,10 @@
 
 namespace hitpr::client {
 
-std::string PipelineForFormat(pointcloud::DatasetFormat format) {
+std::string PipelineForFormat(pointcloud::DatasetFormat format, const std::string& bev_pipeline) {
   switch (format) {
     case pointcloud::DatasetFormat::kKittiBev:
-    case pointcloud::DatasetFormat::kKitti: return "bev";
+    case pointcloud::DatasetFormat::kKitti: return bev_pipeline;
     default: return "pnv";
   }
 }

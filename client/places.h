@@ -12,7 +12,7 @@ namespace hitpr::client {
 
 // The map pipeline a format's clouds need when `hitpr ingest` creates the map: kitti-bev and
 // KITTI scans -> "bev" (the same voxel-column form), PointNetVLAD submaps and files -> "pnv".
-std::string PipelineForFormat(pointcloud::DatasetFormat format);
+std::string PipelineForFormat(pointcloud::DatasetFormat format, const std::string& bev_pipeline = "bev");
 
 // Reads one frame and builds its PlaceInput: the cloud (kitti-bev frames and PNV submaps are
 // preprocessed here into `model_points`-point model input, raw = false; KITTI scans and files

@@ -677,6 +677,7 @@ CoreStats MapCore::Stats() const {
   s.batcher = batcher_->Stats();
   s.model_version = model_version();
   s.device = batcher_->extractor().device();
+  s.bev_pipeline = batcher_->extractor().config().bev_pipeline();
   s.uptime_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - started_).count();
   return s;
 }

@@ -58,6 +58,7 @@ struct CoreStats {
   BatcherStats batcher;
   std::string model_version;
   std::string device;
+  std::string bev_pipeline;  // the pipeline the model takes BEV-style input in
   double uptime_s = 0;
 };
 

@@ -323,6 +323,7 @@ grpc::Status MapService::GetStats(grpc::ServerContext* ctx, const v1::GetStatsRe
     resp->set_rejected_deadline(s.batcher.rejected_deadline);
     resp->set_mean_batch_ms(s.batcher.batches ? s.batcher.total_batch_ms / s.batcher.batches : 0);
     resp->set_uptime_s(s.uptime_s);
+    resp->set_bev_pipeline(s.bev_pipeline);
     return absl::OkStatus();
   });
 }

@@ -186,6 +186,36 @@ TEST_F(CliTest, QueryStatsAndHealthOutputFormats) {
   target_ = saved;
 }
 
+// kitti-bev maps created by `hitpr ingest` take the pipeline the server's model wants: "bev"
+// for the paper's network, "bev-disc" for a turn-invariant one (GetStats.bev_pipeline).
+TEST_F(CliTest, IngestGivesKittiBevMapsTheModelsPipeline) {
+  KittiBevFixture(dir_ + "/bev", 3);
+  auto pipeline_of = [](server::HitprServer& s, const std::string& map) {
+    for (const auto& m : s.core()->ListMaps())
+      if (m.record.name == map) return m.record.settings.pipeline;
+    return std::string("(no map)");
+  };
+  ASSERT_EQ(Run("ingest --map plain --format kitti-bev " + dir_ + "/bev").first, 0);
+  EXPECT_EQ(pipeline_of(*server_, "plain"), "bev");
+  server::ServerConfig c;
+  c.listen = "127.0.0.1:0";
+  c.core.data_dir = dir_ + "/invariant-server";
+  c.core.model.config = "tiny";
+  c.core.model.config_overrides = "yaw_invariant=1";
+  c.core.model.device = "cpu";
+  c.core.model.threads = 1;
+  auto invariant = server::HitprServer::Start(c);
+  ASSERT_TRUE(invariant.ok()) << invariant.status();
+  ASSERT_TRUE((*invariant)->WaitReady().ok());
+  const std::string saved = target_;
+  target_ = "127.0.0.1:" + std::to_string((*invariant)->port());
+  auto [rc, out] = Run("ingest --map turned --format kitti-bev " + dir_ + "/bev");
+  target_ = saved;
+  EXPECT_EQ(rc, 0) << out;
+  EXPECT_EQ(pipeline_of(**invariant, "turned"), "bev-disc");
+  EXPECT_EQ((*invariant)->core()->ListMaps().at(0).num_places, 3u);
+}
+
 TEST_F(CliTest, ResumeAfterAKillAddsNothingTwice) {
   KittiBevFixture(dir_ + "/long", 200);
   const std::string cmd = absl::StrCat(HITPR_CLI_BINARY, " --server ", target_,
