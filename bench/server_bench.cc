@@ -9,8 +9,9 @@
 //       the same on real descriptors (hitpr-model embed of one sequence, frame order): the
 //       queries are frames of the second half, held out of the map, each searching the places
 //       at least --exclude-recent frames older (a loop-closure query: not the last few
-//       frames); --fill-to adds noisy copies of the other frames (each keeps its frame's
-//       timestamp) until the map holds that many places
+//       frames; -1: no filter); --fill-to adds noisy copies of the other frames until the map
+//       holds that many places, each stamped with a random frame time (other drives through
+//       the same streets, at other times)
 // Medians over the repeats; everything runs in one process, side by side.
 
 #include <algorithm>
@@ -252,16 +253,18 @@ int SearchReal(const std::string& path, int fill_to, int queries, int exclude_re
     for (float& x : v) x /= static_cast<float>(std::sqrt(norm));
     base.insert(base.end(), v.begin(), v.end());
     ids.push_back(ids.size() + 1);
-    meta.push_back({"filler", static_cast<double>(r)});
+    meta.push_back({"filler", static_cast<double>(std::uniform_int_distribution<int>(0, n - 1)(rng))});
   }
-  std::printf("%s: %d frames of %d-d, %d queries held out, map of %zu places (%zu real), excluding the "
-              "last %d frames\n", path.c_str(), n, d, queries, ids.size(), source.size(), exclude_recent);
+  std::printf("%s: %d frames of %d-d, %d queries held out, map of %zu places (%zu real), %s\n", path.c_str(), n, d,
+              queries, ids.size(), source.size(),
+              exclude_recent >= 0 ? ("each query skipping the last " + std::to_string(exclude_recent) + " frames").c_str()
+                                  : "no filter");
   std::vector<uint64_t> exact(queries, 0);
   struct Variant {
     const char* type;
     int nprobe;
   };
-  for (Variant v : {Variant{"flat", 0}, Variant{"auto", 0}, Variant{"ivf", 16}}) {
+  for (Variant v : {Variant{"flat", 0}, Variant{"auto", 0}, Variant{"ivf", 16}, Variant{"ivf", 32}}) {
     MapSettings s;
     s.index_type = v.type;
     if (v.nprobe) s.ivf_nprobe = v.nprobe;
@@ -273,7 +276,7 @@ int SearchReal(const std::string& path, int fill_to, int queries, int exclude_re
     int same = 0;
     for (int q = 0; q < queries; ++q) {
       QueryFilter f;
-      f.max_timestamp = static_cast<double>(qrows[q] - exclude_recent);
+      if (exclude_recent >= 0) f.max_timestamp = static_cast<double>(qrows[q] - exclude_recent);
       const float* query = m->values.data() + static_cast<std::ptrdiff_t>(qrows[q]) * d;
       const auto t0 = Clock::now();
       auto r = (*index)->Search(query, 1, f);

@@ -10,6 +10,7 @@
 #include <faiss/impl/IDSelector.h>
 
 #include <algorithm>
+#include <functional>
 #include <cmath>
 #include <shared_mutex>
 #include <unordered_map>
@@ -25,12 +26,17 @@ using idx_t = faiss::Index::idx_t;
 namespace {
 
 // "auto": exact while a flat scan is cheap, IVF from this many places on. A flat scan of 8,192
-// 256-d descriptors takes about 3 ms on the 2-core reference machine; IVF with nprobe 64 keeps
-// 100,000 places at about 2 ms (README, "Index").
+// 256-d descriptors takes a few ms on the 2-core reference machine; IVF with nprobe 32 keeps
+// 100,000 places at about 2 ms with the exact top-1 on 200/200 real loop-closure queries and
+// 0.99 of random ones (README, index figures).
 constexpr std::size_t kAutoIvfAt = 8192;
-constexpr int kAutoMinNprobe = 64;
+constexpr int kAutoMinNprobe = 32;
 
 bool IvfFamily(const std::string& type) { return type == "ivf" || type == "auto"; }
+
+bool Unfiltered(const QueryFilter& f) {
+  return f.include_sessions.empty() && f.exclude_sessions.empty() && !f.min_timestamp && !f.max_timestamp;
+}
 
 }  // namespace
 
@@ -233,6 +239,20 @@ std::size_t MapIndex::Remove(const std::vector<uint64_t>& ids) {
   return removed;
 }
 
+namespace {
+
+// A filter as FAISS sees it while it scans the flat index inside the exact IndexIDMap2 (whose
+// own search takes no parameters in FAISS 1.7.3): positions translated to place ids.
+struct FilterSelector : faiss::IDSelector {
+  const std::vector<idx_t>* id_map = nullptr;
+  std::function<bool(uint64_t)> passes;
+  bool is_member(idx_t i) const override {
+    return i >= 0 && static_cast<std::size_t>(i) < id_map->size() && passes(static_cast<uint64_t>((*id_map)[i]));
+  }
+};
+
+}  // namespace
+
 absl::StatusOr<std::vector<std::pair<uint64_t, float>>> MapIndex::Search(
     const float* query, int k, const QueryFilter& filter) const {
   std::shared_lock lock(impl_->mu);
@@ -250,26 +270,48 @@ absl::StatusOr<std::vector<std::pair<uint64_t, float>>> MapIndex::Search(
       if (impl_->Passes(id, filter)) out.emplace_back(id, dist[i]);
     }
   };
+  // Exact search of the places that pass the filter, tested during one scan: a filter that
+  // rejects the nearest places (a loop-closure query skipping the last frames, whose nearest
+  // neighbours are all recent) costs one scan, where over-fetching doubled up to a full sort
+  // of the map (487 ms median at 100 k places, hitpr-server-bench search --descriptors).
+  auto exact_filtered = [&]() {
+    FilterSelector sel;
+    sel.id_map = &impl_->exact->id_map;
+    sel.passes = [&](uint64_t id) { return impl_->Passes(id, filter); };
+    faiss::SearchParameters params;
+    params.sel = &sel;
+    const idx_t fetch = std::min<idx_t>(k, total);
+    std::vector<float> dist(fetch);
+    std::vector<idx_t> pos(fetch);
+    impl_->exact->index->search(1, query, fetch, dist.data(), pos.data(), &params);
+    out.clear();
+    for (idx_t i = 0; i < fetch; ++i) {
+      if (pos[i] >= 0 && static_cast<std::size_t>(pos[i]) < impl_->exact->id_map.size()) {
+        out.emplace_back(static_cast<uint64_t>(impl_->exact->id_map[pos[i]]), dist[i]);
+      }
+    }
+  };
   try {
-    // Over-fetch for filters: start at 4k + 16 candidates and double until k pass or every
-    // place was looked at. ANN candidates that cannot fill k fall back to the exact index.
-    faiss::Index* first = impl_->ann ? impl_->ann.get() : impl_->exact.get();
+    if (!impl_->ann) {
+      if (Unfiltered(filter)) {
+        run(impl_->exact.get(), std::min<idx_t>(total, k));
+      } else {
+        exact_filtered();
+      }
+      return out;
+    }
+    // ANN: over-fetch for filters, from 4k + 16 candidates doubling to at most 4,096; what
+    // the candidates cannot fill comes from the exact index.
+    faiss::Index* ann = impl_->ann.get();
     idx_t fetch = std::min<idx_t>(total + static_cast<idx_t>(impl_->tombstones.size()),
                                   4 * static_cast<idx_t>(k) + 16);
-    const idx_t limit = impl_->ann ? std::min<idx_t>(first->ntotal, 4096) : total;
+    const idx_t limit = std::min<idx_t>(ann->ntotal, 4096);
     for (;;) {
-      run(first, std::min(fetch, std::max<idx_t>(1, first->ntotal)));
+      run(ann, std::min(fetch, std::max<idx_t>(1, ann->ntotal)));
       if (static_cast<int>(out.size()) >= k || fetch >= limit) break;
       fetch = std::min(fetch * 2, limit);
     }
-    if (static_cast<int>(out.size()) < k && impl_->ann) {
-      fetch = std::min<idx_t>(total, 4 * static_cast<idx_t>(k) + 16);
-      for (;;) {
-        run(impl_->exact.get(), fetch);
-        if (static_cast<int>(out.size()) >= k || fetch >= total) break;
-        fetch = std::min(fetch * 2, total);
-      }
-    }
+    if (static_cast<int>(out.size()) < k) exact_filtered();
   } catch (const std::exception& e) {
     return absl::InternalError(absl::StrCat("index search failed: ", e.what()));
   }

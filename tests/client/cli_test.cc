@@ -237,7 +237,7 @@ TEST_F(CliTest, ResumeAfterAKillAddsNothingTwice) {
   // handler returns only after that group is stored, so the count is final once the stream's
   // RPC is counted as finished (a timed "count is stable" wait is not: under a sanitizer one
   // forward pass outlasts any such window).
-  for (int i = 0; i < 1500 && FinishedIngests() < ingests_before + 1; ++i) usleep(20'000);
+  for (int i = 0; i < 6000 && FinishedIngests() < ingests_before + 1; ++i) usleep(20'000);
   ASSERT_EQ(FinishedIngests(), ingests_before + 1) << "the killed ingest stream never finished on the server";
   const uint64_t before = Places("long");
   ASSERT_GE(before, 40u);

@@ -136,7 +136,7 @@ TEST(IndexTest, IvfAndHnswRecallAgainstExact) {
   }
 }
 
-// The default type: exact up to 8,191 places, IVF (nprobe >= 64) from 8,192 on, with the same
+// The default type: exact up to 8,191 places, IVF (nprobe >= 32) from 8,192 on, with the same
 // top-1 as exact for revisit-like queries, filters still exact in what they admit.
 TEST(IndexTest, AutoSwitchesFromExactToIvfAtItsThreshold) {
   const int n = 8192, d = 24;
