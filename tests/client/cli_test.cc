@@ -32,20 +32,30 @@ namespace fs = std::filesystem;
 
 class CliTest : public ::testing::Test {
  protected:
-  void SetUp() override {
+  // A server of the tiny model (with `overrides` of its configuration) on a free port, ready.
+  static absl::StatusOr<std::unique_ptr<server::HitprServer>> StartTinyServer(const std::string& data_dir,
+                                                                              const std::string& overrides = "") {
     server::ServerConfig c;
     c.listen = "127.0.0.1:0";
-    c.core.data_dir = hitpr::testing::TempDir(std::string("cli_") +
-                                              ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    c.core.data_dir = data_dir;
     c.core.model.config = "tiny";
+    c.core.model.config_overrides = overrides;
     c.core.model.device = "cpu";
     c.core.model.threads = 1;
     auto s = server::HitprServer::Start(c);
-    ASSERT_TRUE(s.ok());
+    if (!s.ok()) return s.status();
+    if (absl::Status ready = (*s)->WaitReady(); !ready.ok()) return ready;
+    return s;
+  }
+
+  void SetUp() override {
+    const std::string data_dir =
+        hitpr::testing::TempDir(std::string("cli_") + ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    auto s = StartTinyServer(data_dir);
+    ASSERT_TRUE(s.ok()) << s.status();
     server_ = std::move(*s);
-    ASSERT_TRUE(server_->WaitReady().ok());
     target_ = "127.0.0.1:" + std::to_string(server_->port());
-    dir_ = c.core.data_dir + "/fixtures";
+    dir_ = data_dir + "/fixtures";
     fs::create_directories(dir_);
   }
 
@@ -197,16 +207,8 @@ TEST_F(CliTest, IngestGivesKittiBevMapsTheModelsPipeline) {
   };
   ASSERT_EQ(Run("ingest --map plain --format kitti-bev " + dir_ + "/bev").first, 0);
   EXPECT_EQ(pipeline_of(*server_, "plain"), "bev");
-  server::ServerConfig c;
-  c.listen = "127.0.0.1:0";
-  c.core.data_dir = dir_ + "/invariant-server";
-  c.core.model.config = "tiny";
-  c.core.model.config_overrides = "yaw_invariant=1";
-  c.core.model.device = "cpu";
-  c.core.model.threads = 1;
-  auto invariant = server::HitprServer::Start(c);
+  auto invariant = StartTinyServer(dir_ + "/invariant-server", "yaw_invariant=1");
   ASSERT_TRUE(invariant.ok()) << invariant.status();
-  ASSERT_TRUE((*invariant)->WaitReady().ok());
   const std::string saved = target_;
   target_ = "127.0.0.1:" + std::to_string((*invariant)->port());
   auto [rc, out] = Run("ingest --map turned --format kitti-bev " + dir_ + "/bev");

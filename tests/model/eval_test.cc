@@ -219,18 +219,15 @@ TEST(NpyTest, DecodeRoundTripsAndRefusesOtherForms) {
   expect_error("hello", "magic");
   expect_error(npy.substr(0, npy.size() - 1), "data bytes");
   expect_error(npy + "xxxx", "data bytes");
-  std::string f8 = npy;
-  f8.replace(f8.find("<f4"), 3, "<f8");
-  expect_error(f8, "descr");
-  std::string fortran = npy;
-  fortran.replace(fortran.find("False"), 5, "True ");
-  expect_error(fortran, "fortran_order");
-  std::string shape = npy;
-  shape.replace(shape.find("(3, 2)"), 6, "(3,  )");
-  expect_error(shape, "shape");
-  std::string huge = npy;
-  huge.replace(huge.find("(3, 2)"), 6, "(9999999999, 2)");
-  expect_error(huge, "out of range");
+  // The file with its first `from` replaced by `to`.
+  auto with = [&](const std::string& from, const std::string& to) {
+    std::string s = npy;
+    return s.replace(s.find(from), from.size(), to);
+  };
+  expect_error(with("<f4", "<f8"), "descr");
+  expect_error(with("False", "True "), "fortran_order");
+  expect_error(with("(3, 2)", "(3,  )"), "shape");
+  expect_error(with("(3, 2)", "(9999999999, 2)"), "out of range");
   std::string v2 = npy;
   v2[6] = 2;
   expect_error(v2, "version");
