@@ -54,6 +54,9 @@ if(NOT absl_FOUND)
 endif()
 
 find_package(PNG REQUIRED)
+# Loop-closure verification (pointcloud/registration.cc): header-only Eigen and nanoflann.
+find_package(Eigen3 3.3 REQUIRED NO_MODULE)
+find_package(nanoflann REQUIRED)
 # LibTorch: found without a prefix path on Debian; on GPU machines pass
 # -DCMAKE_PREFIX_PATH=$(python3 -c 'import torch; print(torch.utils.cmake_prefix_path)').
 # Its imported targets are directory-scoped, hence found here for every folder.

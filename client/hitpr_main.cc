@@ -154,8 +154,24 @@ int Ingest(MapClient& client, const std::string& map, std::string session, const
   return summary->failed + read_errors == 0 ? 0 : 1;
 }
 
+// A match's verification as the CLI prints it.
+const char* Verdict(const v1::Match& m) {
+  switch (m.verification()) {
+    case v1::Match::VERIFICATION_VERIFIED: return "verified";
+    case v1::Match::VERIFICATION_REJECTED: return "rejected";
+    case v1::Match::VERIFICATION_NOT_VERIFIABLE: return "no-geometry";
+    case v1::Match::VERIFICATION_NOT_CHECKED: return "not-checked";
+    default: return "-";
+  }
+}
+
+double YawDegrees(const v1::Orientation& q) {
+  return std::atan2(2 * (q.w() * q.z() + q.x() * q.y()), 1 - 2 * (q.y() * q.y() + q.z() * q.z())) *
+         180 / M_PI;
+}
+
 int Query(MapClient& client, const std::string& map, int k, const std::string& format, bool json,
-          const std::vector<std::string>& files) {
+          const std::vector<std::string>& files, bool verify, int verify_k) {
   auto maps = client.ListMaps();
   if (!maps.ok()) return Fail(maps.status());
   int model_points = 4096;
@@ -178,6 +194,8 @@ int Query(MapClient& client, const std::string& map, int k, const std::string& f
     v1::QueryPlaceRequest req;
     req.set_map(map);
     req.set_k(static_cast<uint32_t>(k));
+    req.set_verify(verify);
+    req.set_verify_k(static_cast<uint32_t>(verify_k));
     *req.mutable_cloud() = std::move(*cloud);
     auto resp = client.QueryPlace(req);
     if (!resp.ok()) {
@@ -196,9 +214,22 @@ int Query(MapClient& client, const std::string& map, int k, const std::string& f
                         absl::StrFormat("%.6f", m.place().timestamp()),
                         absl::StrFormat(", \"position\": [%.6f, %.6f, %.6f]", p.position().x(),
                                         p.position().y(), p.position().z()),
-                        absl::StrFormat(", \"orientation\": [%.9f, %.9f, %.9f, %.9f]}",
+                        absl::StrFormat(", \"orientation\": [%.9f, %.9f, %.9f, %.9f]",
                                         p.orientation().w(), p.orientation().x(),
                                         p.orientation().y(), p.orientation().z()));
+        if (verify) {
+          const auto& r = m.relative_pose();
+          absl::StrAppend(&line, ", \"verification\": \"", Verdict(m), "\", \"verified\": ",
+                          m.verified() ? "true" : "false",
+                          absl::StrFormat(", \"fitness\": %.6g, \"rmse\": %.6g", m.fitness(), m.rmse()));
+          if (m.has_relative_pose()) {
+            absl::StrAppend(&line, absl::StrFormat(
+                ", \"relative_pose\": {\"position\": [%.6f, %.6f, %.6f], \"orientation\": "
+                "[%.9f, %.9f, %.9f, %.9f]}", r.position().x(), r.position().y(), r.position().z(),
+                r.orientation().w(), r.orientation().x(), r.orientation().y(), r.orientation().z()));
+          }
+        }
+        line += "}";
       }
       std::printf("%s]}\n", line.c_str());
     } else {
@@ -210,6 +241,16 @@ int Query(MapClient& client, const std::string& map, int k, const std::string& f
         std::printf("  %-4d %-10llu %-9.4f %-9.4f %-16s %-12.3f (%.1f, %.1f, %.1f)\n", i + 1,
                     static_cast<unsigned long long>(m.place().id()), m.distance(), m.score(),
                     m.place().session().c_str(), m.place().timestamp(), pos.x(), pos.y(), pos.z());
+        if (verify) {
+          const auto& r = m.relative_pose();
+          if (m.has_relative_pose()) {
+            std::printf("       %-11s fitness %.3f rmse %.3f m  relative pose x %.2f y %.2f z %.2f m, "
+                        "yaw %.1f deg\n", Verdict(m), m.fitness(), m.rmse(), r.position().x(),
+                        r.position().y(), r.position().z(), YawDegrees(r.orientation()));
+          } else {
+            std::printf("       %s\n", Verdict(m));
+          }
+        }
       }
     }
   }
@@ -369,6 +410,46 @@ double Dist2d(const v1::Pose& a, const pointcloud::Pose& b) {
   return std::hypot(a.position().x() - b.position[0], a.position().y() - b.position[1]);
 }
 
+double YawOfQuaternion(double w, double x, double y, double z) {
+  return std::atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z));
+}
+
+// One demo query, verified: the answer (verified candidates first), the descriptor's own top
+// candidate when verification overruled it, and the relative pose against the ground truth.
+// Returns whether the answer lies within 10 m.
+bool PrintVerifiedAnswer(const std::string& what, const v1::QueryPlaceResponse& resp,
+                         const pointcloud::Pose& truth) {
+  const auto& best = resp.matches(0);
+  const double d = Dist2d(best.place().pose(), truth);
+  std::printf("%s -> place %llu, %5.1f m away, score %.3f, %s: %s\n", what.c_str(),
+              static_cast<unsigned long long>(best.place().id()), d, best.score(), Verdict(best),
+              d <= 10.0 ? "right" : "wrong");
+  int top = 0;  // the descriptor's best
+  for (int i = 1; i < resp.matches_size(); ++i)
+    if (resp.matches(i).score() > resp.matches(top).score()) top = i;
+  if (top != 0) {
+    const auto& t = resp.matches(top);
+    std::printf("    the descriptor's top candidate, place %llu %.1f m away (score %.3f), was %s "
+                "(fitness %.2f, rmse %.2f m)\n", static_cast<unsigned long long>(t.place().id()),
+                Dist2d(t.place().pose(), truth), t.score(), Verdict(t), t.fitness(), t.rmse());
+  }
+  if (best.has_relative_pose() && best.place().has_pose()) {
+    const auto& pp = best.place().pose();
+    const double yaw_p = YawOfQuaternion(pp.orientation().w(), pp.orientation().x(), pp.orientation().y(),
+                                         pp.orientation().z());
+    const double yaw_q = YawOfQuaternion(truth.orientation[0], truth.orientation[1], truth.orientation[2],
+                                         truth.orientation[3]);
+    const double dx = truth.position[0] - pp.position().x(), dy = truth.position[1] - pp.position().y();
+    const double tx = std::cos(yaw_p) * dx + std::sin(yaw_p) * dy, ty = -std::sin(yaw_p) * dx + std::cos(yaw_p) * dy;
+    const double tyaw = std::remainder(yaw_q - yaw_p, 2 * M_PI) * 180 / M_PI;
+    const auto& r = best.relative_pose();
+    std::printf("    relative pose x %.2f y %.2f m yaw %.1f deg (fitness %.2f, rmse %.2f m); ground truth "
+                "x %.2f y %.2f m yaw %.1f deg\n", r.position().x(), r.position().y(),
+                YawDegrees(r.orientation()), best.fitness(), best.rmse(), tx, ty, tyaw);
+  }
+  return d <= 10.0;
+}
+
 // Builds a map from one drive and queries it with a revisit, printing what it found.
 int Demo(MapClient& client, const std::string& kitti_bev, int queries) {
   const std::string map = "demo";
@@ -408,18 +489,14 @@ int Demo(MapClient& client, const std::string& kitti_bev, int queries) {
       PointCloud scan = pointcloud::ScanScene(scene, pose.position[0], pose.position[1], yaw, other);
       v1::QueryPlaceRequest req;
       req.set_map(map);
-      req.set_k(1);
+      req.set_k(10);
+      req.set_verify(true);
       *req.mutable_cloud() = ToWire(scan, true);
       auto resp = client.QueryPlace(req);
       if (!resp.ok()) return Fail(resp.status());
       ++asked;
-      const auto& best = resp->matches(0);
-      const double d = Dist2d(best.place().pose(), pose);
-      correct += d <= 10.0;
-      std::printf("query at (%6.1f, %6.1f) -> place %llu at (%6.1f, %6.1f), %5.1f m away, score %.3f: %s\n",
-                  pose.position[0], pose.position[1], static_cast<unsigned long long>(best.place().id()),
-                  best.place().pose().position().x(), best.place().pose().position().y(), d, best.score(),
-                  d <= 10.0 ? "right" : "wrong");
+      correct += PrintVerifiedAnswer(absl::StrFormat("query at (%6.1f, %6.1f)", pose.position[0], pose.position[1]),
+                                     *resp, pose);
     }
   } else {
     auto dataset = pointcloud::OpenDataset(pointcloud::DatasetFormat::kKittiBev, kitti_bev);
@@ -456,17 +533,14 @@ int Demo(MapClient& client, const std::string& kitti_bev, int queries) {
       if (!place.ok()) return Fail(place.status());
       v1::QueryPlaceRequest req;
       req.set_map(map);
-      req.set_k(1);
+      req.set_k(10);
+      req.set_verify(true);
       *req.mutable_cloud() = place->cloud();
       req.mutable_filter()->set_max_timestamp(frames[q].timestamp - 10.0);
       auto resp = client.QueryPlace(req);
       if (!resp.ok()) return Fail(resp.status());
       ++asked;
-      const auto& best = resp->matches(0);
-      const double d = Dist2d(best.place().pose(), *frames[q].pose);
-      correct += d <= 10.0;
-      std::printf("query frame %s -> %s, %5.1f m away, score %.3f: %s\n", frames[q].key.c_str(),
-                  best.place().attributes().at("frame").c_str(), d, best.score(), d <= 10.0 ? "right" : "wrong");
+      correct += PrintVerifiedAnswer(absl::StrCat("query frame ", frames[q].key), *resp, *frames[q].pose);
     }
   }
   std::printf("demo: %d of %d revisits recognised (recall@1 %.1f %%)\n", correct, asked,
@@ -522,6 +596,13 @@ int main(int argc, char** argv) {
   query->add_option("--k", k, "matches per query")->capture_default_str();
   query->add_option("--format", format, "auto|kitti|pnv|pcd|kitti-bev")->default_str("auto");
   query->add_flag("--json", json, "one JSON object per line and query file");
+  bool verify = false;
+  int verify_k = 10;
+  query->add_flag("--verify", verify,
+                  "register the top candidates against their stored geometry: each match gains "
+                  "its relative pose, fitness, rmse and verdict, verified ones first");
+  query->add_option("--verify-k", verify_k, "candidates verified (1..50)")
+      ->capture_default_str()->check(CLI::Range(1, 50));
   query->add_option("files", files, "query clouds")->required();
 
   auto* maps = app.add_subcommand("maps", "List maps");
@@ -567,7 +648,7 @@ int main(int argc, char** argv) {
   }
   MapClient& c = **client;
   if (*ingest) return Ingest(c, map, session, format, path, limit);
-  if (*query) return Query(c, map, k, format, json, files);
+  if (*query) return Query(c, map, k, format, json, files, verify, verify_k);
   if (*maps) return Maps(c);
   if (*stats) return Stats(c, json);
   if (*del) return Delete(c, map, ids, session, whole_map);

@@ -31,8 +31,17 @@ absl::StatusOr<v1::PointCloud> Encode(const PointCloud& cloud, pointcloud::Cloud
       o.normalize = false;  // PNV submaps are normalised by the benchmark already
     }
     o.num_points = static_cast<std::size_t>(model_points);
-    HITPR_ASSIGN_OR_RETURN(PointCloud input, pointcloud::Preprocess(cloud, o));
-    return ToWire(input, /*raw=*/false);
+    pointcloud::Normalization n;
+    HITPR_ASSIGN_OR_RETURN(PointCloud input, pointcloud::Preprocess(cloud, o, nullptr, &n));
+    v1::PointCloud wire = ToWire(input, /*raw=*/false);
+    if (o.normalize) {
+      // A BEV frame is metric before normalisation: the server keeps its geometry with this.
+      wire.set_metric_scale(n.scale);
+      wire.mutable_metric_origin()->set_x(n.origin[0]);
+      wire.mutable_metric_origin()->set_y(n.origin[1]);
+      wire.mutable_metric_origin()->set_z(n.origin[2]);
+    }
+    return wire;
   }
   return ToWire(cloud, /*raw=*/true);
 }

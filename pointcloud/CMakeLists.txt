@@ -1,13 +1,15 @@
 add_library(hitpr_pointcloud
   bev.cc
   dataset.cc
+  geometry.cc
   io.cc
   preprocess.cc
+  registration.cc
   synthetic.cc
 )
 target_link_libraries(hitpr_pointcloud
   PUBLIC hitpr_common
-  PRIVATE PNG::PNG absl::str_format hitpr_warnings)
+  PRIVATE PNG::PNG absl::str_format Eigen3::Eigen nanoflann::nanoflann hitpr_warnings)
 
 if(NOT HITPR_MODEL_ONLY)
   add_executable(hitpr-cloud hitpr_cloud_main.cc)

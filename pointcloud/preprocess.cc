@@ -255,20 +255,40 @@ void RotateAboutZ(float* xyz, std::size_t n, double angle) {
   }
 }
 
-PointCloud NormalizePnv(const PointCloud& cloud, float mean_radius, float clip, bool radial) {
-  PointCloud out = cloud;
-  if (cloud.empty()) return out;
-  double c[3] = {0, 0, 0};
+namespace {
+
+// Centroid and mean distance to it (PointNetVLAD's normalisation statistics).
+double CentroidAndMeanRadius(const PointCloud& cloud, double c[3]) {
+  c[0] = c[1] = c[2] = 0;
   for (std::size_t i = 0; i < cloud.size(); ++i)
     for (int a = 0; a < 3; ++a) c[a] += cloud.point(i)[a];
-  for (double& v : c) v /= static_cast<double>(cloud.size());
+  for (int a = 0; a < 3; ++a) c[a] /= static_cast<double>(cloud.size());
   double mean_r = 0;
   for (std::size_t i = 0; i < cloud.size(); ++i) {
     const float* p = cloud.point(i);
     mean_r += std::sqrt((p[0] - c[0]) * (p[0] - c[0]) + (p[1] - c[1]) * (p[1] - c[1]) +
                         (p[2] - c[2]) * (p[2] - c[2]));
   }
-  mean_r /= static_cast<double>(cloud.size());
+  return mean_r / static_cast<double>(cloud.size());
+}
+
+}  // namespace
+
+Normalization PnvNormalization(const PointCloud& cloud, float mean_radius) {
+  Normalization n;
+  if (cloud.empty()) return n;
+  double c[3];
+  const double mean_r = CentroidAndMeanRadius(cloud, c);
+  n.scale = mean_r > 1e-12 ? mean_r / mean_radius : 1.0;
+  n.origin = {c[0], c[1], c[2]};
+  return n;
+}
+
+PointCloud NormalizePnv(const PointCloud& cloud, float mean_radius, float clip, bool radial) {
+  PointCloud out = cloud;
+  if (cloud.empty()) return out;
+  double c[3];
+  const double mean_r = CentroidAndMeanRadius(cloud, c);
   const double scale = mean_r > 1e-12 ? mean_radius / mean_r : 1.0;
   absl::Span<float> xyz = out.mutable_xyz();
   for (std::size_t i = 0; i < cloud.size(); ++i) {
@@ -390,6 +410,11 @@ absl::StatusOr<PreprocessOptions> PipelineForInput(absl::string_view name,
 }
 
 absl::StatusOr<PointCloud> Preprocess(const PointCloud& cloud, const PreprocessOptions& options) {
+  return Preprocess(cloud, options, nullptr);
+}
+
+absl::StatusOr<PointCloud> Preprocess(const PointCloud& cloud, const PreprocessOptions& options,
+                                      PointCloud* metric, Normalization* normalization) {
   HITPR_RETURN_IF_ERROR(options.Validate());
   HITPR_RETURN_IF_ERROR(ValidateCloud(cloud, options.min_input_points, "input cloud"));
   PointCloud current = cloud;
@@ -406,8 +431,14 @@ absl::StatusOr<PointCloud> Preprocess(const PointCloud& cloud, const PreprocessO
         "input cloud has ", current.size(), " points left after pipeline '", options.name,
         "' (from ", cloud.size(), "); at least ", options.min_points_after, " are needed"));
   }
+  if (metric) *metric = current;
   if (options.num_points > 0) current = ResampleToN(current, options.num_points);
+  if (normalization) *normalization = Normalization{};
   if (options.normalize) {
+    if (normalization) {
+      *normalization = options.normalize_about_sensor ? Normalization{options.sensor_radius, {0, 0, 0}}
+                                                      : PnvNormalization(current, 0.5f);
+    }
     current = options.normalize_about_sensor ? NormalizeAboutSensor(current, options.sensor_radius)
                                              : NormalizePnv(current, 0.5f, 1.f, options.radial_clip);
   }

@@ -4,6 +4,7 @@
 // global state), and `Preprocess` composes the enabled ones into the pipeline that turns a
 // raw metric scan into the model's input.
 
+#include <array>
 #include <cstdint>
 #include <limits>
 #include <string>
@@ -128,5 +129,18 @@ absl::StatusOr<PreprocessOptions> NamedPipeline(absl::string_view name);
 absl::StatusOr<PreprocessOptions> PipelineForInput(absl::string_view name, CloudFormat input_format);
 
 absl::StatusOr<PointCloud> Preprocess(const PointCloud& cloud, const PreprocessOptions& options);
+// The same, and `metric` (when not null) receives the cloud in metres as it stood before
+// resampling and normalisation: what loop-closure verification keeps of a place.
+// How normalisation maps model units back to metres: metres = value * scale + origin.
+struct Normalization {
+  double scale = 1;                      // metres per model unit
+  std::array<double, 3> origin{0, 0, 0};  // metres, sensor frame
+};
+
+// The normalisation NormalizePnv(cloud, mean_radius) applies (before its clip).
+Normalization PnvNormalization(const PointCloud& cloud, float mean_radius = 0.5f);
+
+absl::StatusOr<PointCloud> Preprocess(const PointCloud& cloud, const PreprocessOptions& options,
+                                      PointCloud* metric, Normalization* normalization = nullptr);
 
 }  // namespace hitpr::pointcloud

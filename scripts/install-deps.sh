@@ -27,6 +27,7 @@ PACKAGES=(
   libopenblas0-pthread
   python3-grpcio python3-grpc-tools python3-numpy python3-yaml
   libcpp-httplib-dev openssl
+  libeigen3-dev libnanoflann-dev
   clang libclang-rt-14-dev
 )
 

@@ -7,11 +7,14 @@
 # preprocessed frames are kept in train-runs/cache (both designs share them), so a resume
 # starts training in seconds, not the ~25 min that preprocessing 00, 02 and 06 takes here.
 #   scripts/train-invariant.sh [azimuth|isotropic|both]   (default both, in the background)
+# Environment: HITPR_TRAIN_STEPS (6000; the learning rate decays over them), HITPR_TRAIN_THREADS
+# (1 per run), HITPR_EVAL_EVERY (100 steps; one validation pass costs minutes here).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN="${HITPR_BUILD_DIR:-build}/bin/hitpr-model"
 DATA="${HITPR_SHARED_DATA:-../shared/data}/kitti-bev"
 which="${1:-both}"
+STEPS="${HITPR_TRAIN_STEPS:-6000}" THREADS="${HITPR_TRAIN_THREADS:-1}" EVAL_EVERY="${HITPR_EVAL_EVERY:-100}"
 mkdir -p train-runs
 # Run a copy, so that rebuilding build/ while the runs go on cannot touch them.
 cp "$BIN" train-runs/.hitpr-model.tmp && mv train-runs/.hitpr-model.tmp train-runs/hitpr-model
@@ -20,10 +23,10 @@ run() {  # NAME MODE
   local resume=""
   [ -f "train-runs/inv-$1-ms/last.pt" ] && resume="--resume"
   # OpenBLAS keeps its own thread pool: one thread per run, or two runs oversubscribe 2 cores.
-  OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 nohup "$BIN" train --config lite --set "yaw_invariant=$2" \
+  OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS="$THREADS" nohup "$BIN" train --config lite --set "yaw_invariant=$2" \
     --train "kitti-bev:$DATA/00,kitti-bev:$DATA/02" --val "kitti-bev:$DATA/06" --out "train-runs/inv-$1-ms" \
-    --steps 6000 --loss multi-similarity --batch-pairs 8 --lr 1e-4 --lr-final 1e-5 --checkpoint-every 25 \
-    --eval-every 100 --hard-every 400 --hard-pool 1000 --dropout 0.1 --jitter 0.005 --threads 1 \
+    --steps "$STEPS" --loss multi-similarity --batch-pairs 8 --lr 1e-4 --lr-final 1e-5 --checkpoint-every 25 \
+    --eval-every "$EVAL_EVERY" --hard-every 400 --hard-pool 1000 --dropout 0.1 --jitter 0.005 --threads "$THREADS" \
     --cache-dir train-runs/cache $resume >> "train-runs/inv-$1-ms.log" 2>&1 &
   echo "inv-$1-ms: pid $! ${resume:-(new run)}; log train-runs/inv-$1-ms.log"
 }

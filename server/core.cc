@@ -13,9 +13,16 @@
 #include "absl/strings/str_join.h"
 #include "common/status.h"
 #include "common/strings.h"
+#include "pointcloud/geometry.h"
 #include "pointcloud/preprocess.h"
+#include "pointcloud/registration.h"
 
 namespace hitpr::server {
+
+namespace {
+// Fewer metric points than this are no geometry to register against.
+constexpr std::size_t kMinGeometryPoints = 32;
+}  // namespace
 
 namespace {
 
@@ -275,7 +282,8 @@ absl::Status MapCore::CheckCurrent(const MapEntry& entry) const {
   return absl::OkStatus();
 }
 
-absl::StatusOr<PointCloud> MapCore::ModelInput(const MapRecord& map, CloudInput in) const {
+absl::StatusOr<PointCloud> MapCore::ModelInput(const MapRecord& map, CloudInput in,
+                                               PointCloud* geometry) const {
   const int num_points = batcher_->extractor().config().num_points;
   if (static_cast<int64_t>(in.cloud.size()) > options_.limits.max_points) {
     return absl::InvalidArgumentError(absl::StrCat("cloud has ", in.cloud.size(),
@@ -300,6 +308,26 @@ absl::StatusOr<PointCloud> MapCore::ModelInput(const MapRecord& map, CloudInput 
             "metric clouds)"));
       }
     }
+    if (in.metric_scale != 0 &&
+        !(std::isfinite(in.metric_scale) && in.metric_scale > 0 && in.metric_scale <= 1000)) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "cloud.metric_scale = ", in.metric_scale,
+          "; expected metres per model unit in (0, 1000], or 0 for none"));
+    }
+    pointcloud::Normalization d;
+    d.scale = in.metric_scale;
+    for (int a = 0; a < 3; ++a) {
+      if (!(std::fabs(in.metric_origin[a]) <= options_.limits.max_abs_coordinate_m)) {
+        return absl::InvalidArgumentError(absl::StrCat(
+            "cloud.metric_origin.", kAxis[a], " = ", in.metric_origin[a], "; expected within +-",
+            options_.limits.max_abs_coordinate_m, " m"));
+      }
+      d.origin[a] = in.metric_origin[a];
+    }
+    if (geometry) {
+      geometry->Clear();
+      if (in.metric_scale != 0) *geometry = pointcloud::MakeGeometry(pointcloud::Denormalize(in.cloud, d));
+    }
     return std::move(in.cloud);
   }
   const double limit = options_.limits.max_abs_coordinate_m;
@@ -315,7 +343,9 @@ absl::StatusOr<PointCloud> MapCore::ModelInput(const MapRecord& map, CloudInput 
   const std::size_t need = static_cast<std::size_t>(batcher_->extractor().config().k) + 1;
   pipeline.min_input_points = need;
   pipeline.min_points_after = need;
-  auto out = pointcloud::Preprocess(in.cloud, pipeline);
+  PointCloud metric;
+  auto out = pointcloud::Preprocess(in.cloud, pipeline, geometry ? &metric : nullptr);
+  if (out.ok() && geometry) *geometry = pointcloud::MakeGeometry(metric);
   if (!out.ok()) {
     return absl::InvalidArgumentError(absl::StrCat(
         out.status().message(), " (K+1 for K=", need - 1, ", map pipeline ",
@@ -327,6 +357,10 @@ absl::StatusOr<PointCloud> MapCore::ModelInput(const MapRecord& map, CloudInput 
 absl::StatusOr<std::vector<float>> MapCore::Describe(const MapRecord& map, CloudInput cloud,
                                                      Deadline deadline) {
   HITPR_ASSIGN_OR_RETURN(PointCloud input, ModelInput(map, std::move(cloud)));
+  return DescribeInput(std::move(input), deadline);
+}
+
+absl::StatusOr<std::vector<float>> MapCore::DescribeInput(PointCloud input, Deadline deadline) {
   int64_t retry = 0;
   auto r = batcher_->Compute(std::move(input), deadline, &retry);
   if (!r.ok() && r.status().code() == absl::StatusCode::kResourceExhausted) g_retry_after_ms = retry;
@@ -447,7 +481,12 @@ absl::StatusOr<std::vector<AddResult>> MapCore::AddPlaces(const std::string& map
       pending[i] = true;
       continue;
     }
-    auto input = ModelInput(entry->record, std::move(*p.cloud));
+    PointCloud geometry;
+    auto input = ModelInput(entry->record, std::move(*p.cloud),
+                            entry->record.settings.store_geometry ? &geometry : nullptr);
+    if (input.ok() && geometry.size() >= kMinGeometryPoints) {
+      r.geometry = pointcloud::EncodeGeometry(geometry);
+    }
     if (!input.ok()) {
       results[i].status = input.status();
       continue;
@@ -522,10 +561,8 @@ absl::Status MapCore::ValidateK(int64_t k) const {
   return absl::OkStatus();
 }
 
-absl::StatusOr<std::vector<std::vector<float>>> MapCore::DescribeTurned(const MapRecord& map,
-                                                                         CloudInput cloud, int copies,
+absl::StatusOr<std::vector<std::vector<float>>> MapCore::DescribeTurned(PointCloud input, int copies,
                                                                          Deadline deadline) {
-  HITPR_ASSIGN_OR_RETURN(PointCloud input, ModelInput(map, std::move(cloud)));
   {
     int64_t retry = 0;
     if (absl::Status s = batcher_->Admit(copies, deadline, &retry); !s.ok()) {
@@ -609,19 +646,84 @@ absl::StatusOr<std::vector<Match>> MapCore::SearchAndFetch(const MapEntry& map,
 }
 
 absl::StatusOr<std::vector<Match>> MapCore::Query(const std::string& map, CloudInput cloud, int64_t k,
-                                                  const QueryFilter& filter, Deadline deadline) {
+                                                  const QueryFilter& filter, Deadline deadline,
+                                                  const VerifyRequest& verify) {
   HITPR_ASSIGN_OR_RETURN(auto entry, FindMap(map));
   HITPR_RETURN_IF_ERROR(ValidateK(k));
   HITPR_RETURN_IF_ERROR(ValidateFilter(filter));
+  if (verify.enabled && (verify.k < 1 || verify.k > VerifyRequest::kMaxVerifyK)) {
+    return absl::InvalidArgumentError(absl::StrCat("verify_k = ", verify.k, "; expected 1..",
+                                                   VerifyRequest::kMaxVerifyK, " (0 = ",
+                                                   VerifyRequest::kDefaultK, ")"));
+  }
+  PointCloud geometry;
+  HITPR_ASSIGN_OR_RETURN(PointCloud input, ModelInput(entry->record, std::move(cloud),
+                                                      verify.enabled ? &geometry : nullptr));
+  // Verification may promote any of its candidates, so it searches at least that many.
+  const int fetch = verify.enabled ? std::max(static_cast<int>(k), static_cast<int>(verify.k))
+                                   : static_cast<int>(k);
+  std::vector<Match> matches;
   const int copies = batcher_->extractor().config().query_rotations;
   if (copies > 1) {
-    HITPR_ASSIGN_OR_RETURN(auto turned, DescribeTurned(entry->record, std::move(cloud), copies, deadline));
+    HITPR_ASSIGN_OR_RETURN(auto turned, DescribeTurned(std::move(input), copies, deadline));
     std::vector<const float*> queries;
     for (const auto& d : turned) queries.push_back(d.data());
-    return SearchAndFetch(*entry, queries, static_cast<int>(k), filter);
+    HITPR_ASSIGN_OR_RETURN(matches, SearchAndFetch(*entry, queries, fetch, filter));
+  } else {
+    HITPR_ASSIGN_OR_RETURN(auto d, DescribeInput(std::move(input), deadline));
+    HITPR_ASSIGN_OR_RETURN(matches, SearchAndFetch(*entry, d.data(), fetch, filter));
   }
-  HITPR_ASSIGN_OR_RETURN(auto d, Describe(entry->record, std::move(cloud), deadline));
-  return SearchAndFetch(*entry, d.data(), static_cast<int>(k), filter);
+  if (verify.enabled) HITPR_RETURN_IF_ERROR(Verify(*entry, geometry, verify, deadline, matches));
+  if (matches.size() > static_cast<std::size_t>(k)) matches.resize(static_cast<std::size_t>(k));
+  return matches;
+}
+
+absl::Status MapCore::Verify(const MapEntry& map, const PointCloud& query_geometry,
+                             const VerifyRequest& verify, Deadline deadline,
+                             std::vector<Match>& matches) {
+  const std::size_t n = std::min(matches.size(), static_cast<std::size_t>(verify.k));
+  for (std::size_t i = n; i < matches.size(); ++i) matches[i].verification = Verification::kNotChecked;
+  std::vector<uint64_t> ids;
+  for (std::size_t i = 0; i < n; ++i) ids.push_back(matches[i].place.id);
+  HITPR_ASSIGN_OR_RETURN(std::vector<std::string> stored, store_->GetGeometries(map.record.name, ids));
+  const MapSettings& s = map.record.settings;
+  absl::StatusOr<pointcloud::PreparedQuery> prepared = absl::FailedPreconditionError("no geometry");
+  if (query_geometry.size() >= kMinGeometryPoints) prepared = pointcloud::PreparedQuery::Prepare(query_geometry);
+  for (std::size_t i = 0; i < n; ++i) {
+    Match& m = matches[i];
+    if (!prepared.ok() || stored[i].empty()) {
+      m.verification = Verification::kNotVerifiable;
+      continue;
+    }
+    if (std::chrono::steady_clock::now() >= deadline) {
+      m.verification = Verification::kNotChecked;
+      continue;
+    }
+    auto place = pointcloud::DecodeGeometry(stored[i], absl::StrCat("place ", m.place.id, " geometry"));
+    if (!place.ok()) {
+      // Damaged bytes in the store are the store's problem, not the query's: logged, and the
+      // candidate cannot be verified.
+      spdlog::error("map {}: {}", Quoted(map.record.name), std::string(place.status().message()));
+      m.verification = Verification::kNotVerifiable;
+      continue;
+    }
+    auto r = prepared->RegisterTo(*place);
+    if (!r.ok()) {
+      m.verification = Verification::kNotVerifiable;
+      continue;
+    }
+    m.fitness = r->fitness;
+    m.rmse = r->rmse;
+    m.relative_pose.position = r->translation;
+    m.relative_pose.orientation = r->orientation();
+    m.verification = r->fitness >= s.verify_min_fitness && r->rmse <= s.verify_max_rmse
+                         ? Verification::kVerified
+                         : Verification::kRejected;
+  }
+  std::stable_partition(matches.begin(), matches.end(), [](const Match& m) {
+    return m.verification == Verification::kVerified;
+  });
+  return absl::OkStatus();
 }
 
 absl::StatusOr<std::vector<Match>> MapCore::QueryByDescriptor(const std::string& map,
@@ -640,10 +742,10 @@ absl::StatusOr<std::vector<float>> MapCore::ComputeDescriptor(const std::string&
   return Describe(entry->record, std::move(cloud), deadline);
 }
 
-absl::StatusOr<PlaceRecord> MapCore::GetPlace(const std::string& map, uint64_t id,
-                                              bool with_descriptor) {
+absl::StatusOr<PlaceRecord> MapCore::GetPlace(const std::string& map, uint64_t id, bool with_descriptor,
+                                               bool with_geometry) {
   HITPR_ASSIGN_OR_RETURN(auto entry, FindMap(map));
-  return store_->GetPlace(map, id, with_descriptor);
+  return store_->GetPlace(map, id, with_descriptor, with_geometry);
 }
 
 absl::StatusOr<uint64_t> MapCore::DeletePlaces(const std::string& map,

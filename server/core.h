@@ -89,14 +89,18 @@ class MapCore {
                                                    Deadline deadline);
 
   // `k` is validated here (1..limits().max_k), once, for every caller.
+  // With verify.enabled, the top verify.k candidates are registered against the query's
+  // geometry on the calling thread (bounded by the deadline) and verified ones rank first.
   absl::StatusOr<std::vector<Match>> Query(const std::string& map, CloudInput cloud, int64_t k,
-                                           const QueryFilter& filter, Deadline deadline);
+                                           const QueryFilter& filter, Deadline deadline,
+                                           const VerifyRequest& verify = {});
   absl::StatusOr<std::vector<Match>> QueryByDescriptor(const std::string& map,
                                                        std::vector<float> descriptor, int64_t k,
                                                        const QueryFilter& filter);
   absl::StatusOr<std::vector<float>> ComputeDescriptor(const std::string& map, CloudInput cloud,
                                                        Deadline deadline);
-  absl::StatusOr<PlaceRecord> GetPlace(const std::string& map, uint64_t id, bool with_descriptor);
+  absl::StatusOr<PlaceRecord> GetPlace(const std::string& map, uint64_t id, bool with_descriptor,
+                                       bool with_geometry = false);
   absl::StatusOr<uint64_t> DeletePlaces(const std::string& map, const std::vector<uint64_t>& ids,
                                         const std::string& session);
 
@@ -130,14 +134,22 @@ class MapCore {
                                                     uint64_t* dropped = nullptr);
   absl::StatusOr<std::shared_ptr<MapEntry>> FindMap(const std::string& name) const;  // serving maps
   absl::StatusOr<std::shared_ptr<MapEntry>> FindMapEvenUnavailable(const std::string& name) const;
-  absl::StatusOr<PointCloud> ModelInput(const MapRecord& map, CloudInput cloud) const;
+  // The model input of a request's cloud; `geometry` (when not null) receives its metric
+  // copy (pointcloud/geometry.h), empty when the cloud carries no metric scale.
+  absl::StatusOr<PointCloud> ModelInput(const MapRecord& map, CloudInput cloud,
+                                        PointCloud* geometry = nullptr) const;
   absl::StatusOr<std::vector<float>> Describe(const MapRecord& map, CloudInput cloud,
                                               Deadline deadline);
+  absl::StatusOr<std::vector<float>> DescribeInput(PointCloud input, Deadline deadline);
+  // Registers the query against the stored geometry of the first verify.k matches, fills
+  // their verification, and moves verified ones first (stable otherwise).
+  absl::Status Verify(const MapEntry& map, const PointCloud& query_geometry,
+                      const VerifyRequest& verify, Deadline deadline, std::vector<Match>& matches);
   absl::Status ValidatePlace(const PlaceInput& p) const;
   // The descriptors of `copies` copies of the cloud's model input turned about z by
   // 360 c / copies degrees (query-time rotation), computed in one go by the batcher.
-  absl::StatusOr<std::vector<std::vector<float>>> DescribeTurned(const MapRecord& map, CloudInput cloud,
-                                                                 int copies, Deadline deadline);
+  absl::StatusOr<std::vector<std::vector<float>>> DescribeTurned(PointCloud input, int copies,
+                                                                 Deadline deadline);
   // With several query vectors (rotated copies) each place keeps its best score.
   absl::StatusOr<std::vector<Match>> SearchAndFetch(const MapEntry& map,
                                                     const std::vector<const float*>& queries, int k,

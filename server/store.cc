@@ -3,6 +3,7 @@
 #include <sqlite3.h>
 
 #include <chrono>
+#include <cmath>
 #include <cstring>
 #include <map>
 
@@ -123,12 +124,36 @@ PlaceRecord ReadPlace(Stmt& s, bool with_descriptor) {
   return p;
 }
 
+// Steps `s` (binding id, map) for each id: on_row(&s, id) for a row, on_row(nullptr, id) when
+// there is none; the first error stops.
+template <typename OnRow>
+absl::Status ForEachId(sqlite3* db, Stmt& s, const std::string& map, const std::vector<uint64_t>& ids,
+                       const char* what, OnRow on_row) {
+  HITPR_RETURN_IF_ERROR(s.status());
+  for (uint64_t id : ids) {
+    s.Reset();
+    s.Bind(1, static_cast<int64_t>(id));
+    s.Bind(2, map);
+    const int rc = s.Step();
+    if (rc == SQLITE_ROW) {
+      HITPR_RETURN_IF_ERROR(on_row(&s, id));
+    } else if (rc == SQLITE_DONE) {
+      HITPR_RETURN_IF_ERROR(on_row(nullptr, id));
+    } else {
+      return SqlError(db, what);
+    }
+  }
+  return absl::OkStatus();
+}
+
 }  // namespace
 
 std::string EncodeSettings(const MapSettings& s) {
   return absl::StrCat("pipeline=", s.pipeline, ";index_type=", s.index_type, ";hnsw_m=", s.hnsw_m,
                       ";ivf_nlist=", s.ivf_nlist, ";ivf_nprobe=", s.ivf_nprobe,
-                      ";pca_dim=", s.pca_dim);
+                      ";pca_dim=", s.pca_dim, ";store_geometry=", s.store_geometry ? 1 : 0,
+                      ";verify_min_fitness=", s.verify_min_fitness,
+                      ";verify_max_rmse=", s.verify_max_rmse);
 }
 
 absl::StatusOr<MapSettings> DecodeSettings(const std::string& text) {
@@ -144,6 +169,21 @@ absl::StatusOr<MapSettings> DecodeSettings(const std::string& text) {
     }
     if (p[0] == "index_type") {
       s.index_type = p[1];
+      continue;
+    }
+    // Maps created before verification (issue 13) have none of the next three: defaults.
+    if (p[0] == "store_geometry") {
+      if (p[1] != "0" && p[1] != "1") {
+        return absl::DataLossError(absl::StrCat("map settings '", text, "': bad '", kv, "'"));
+      }
+      s.store_geometry = p[1] == "1";
+      continue;
+    }
+    if (p[0] == "verify_min_fitness" || p[0] == "verify_max_rmse") {
+      double* v = p[0] == "verify_min_fitness" ? &s.verify_min_fitness : &s.verify_max_rmse;
+      if (!absl::SimpleAtod(p[1], v) || !std::isfinite(*v)) {
+        return absl::DataLossError(absl::StrCat("map settings '", text, "': bad '", kv, "'"));
+      }
       continue;
     }
     bool ok = false;
@@ -178,7 +218,12 @@ absl::StatusOr<std::unique_ptr<Store>> Store::Create(const StoreOptions& options
       "map TEXT NOT NULL REFERENCES maps(name) ON DELETE CASCADE, session TEXT NOT NULL, "
       "timestamp REAL NOT NULL, has_pose INTEGER NOT NULL, px REAL, py REAL, pz REAL, qw REAL, "
       "qx REAL, qy REAL, qz REAL, attributes BLOB NOT NULL, model_version TEXT NOT NULL, "
-      "idem_key TEXT, content_hash INTEGER NOT NULL, descriptor BLOB NOT NULL)"));
+      "idem_key TEXT, content_hash INTEGER NOT NULL, descriptor BLOB NOT NULL, geometry BLOB)"));
+  // Stores from before verification (issue 13) have no geometry column: add it (NULL = none).
+  HITPR_ASSIGN_OR_RETURN(bool has_geometry, store->HasColumn("places", "geometry"));
+  if (!has_geometry) {
+    HITPR_RETURN_IF_ERROR(store->Exec("ALTER TABLE places ADD COLUMN geometry BLOB"));
+  }
   HITPR_RETURN_IF_ERROR(store->Exec(
       "CREATE UNIQUE INDEX IF NOT EXISTS places_idem ON places(map, idem_key) "
       "WHERE idem_key IS NOT NULL"));
@@ -285,8 +330,8 @@ absl::StatusOr<std::vector<InsertResult>> Store::InsertPlaces(std::vector<PlaceR
   Stmt find(db_, "SELECT id, content_hash FROM places WHERE map = ? AND idem_key = ?");
   Stmt ins(db_,
            "INSERT INTO places(map, session, timestamp, has_pose, px, py, pz, qw, qx, qy, qz, "
-           "attributes, model_version, idem_key, content_hash, descriptor) "
-           "VALUES(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)");
+           "attributes, model_version, idem_key, content_hash, descriptor, geometry) "
+           "VALUES(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)");
   if (!find.status().ok() || !ins.status().ok()) {
     Exec("ROLLBACK").IgnoreError();
     return find.status().ok() ? ins.status() : find.status();
@@ -337,6 +382,11 @@ absl::StatusOr<std::vector<InsertResult>> Store::InsertPlaces(std::vector<PlaceR
     }
     ins.Bind(15, static_cast<int64_t>(p.content_hash));
     ins.BindBlob(16, p.descriptor.data(), p.descriptor.size() * sizeof(float));
+    if (p.geometry.empty()) {
+      ins.BindNull(17);
+    } else {
+      ins.BindBlob(17, p.geometry.data(), p.geometry.size());
+    }
     if (ins.Step() != SQLITE_DONE) {
       absl::Status err = SqlError(db_, "insert place");
       Exec("ROLLBACK").IgnoreError();
@@ -354,38 +404,60 @@ absl::StatusOr<std::vector<InsertResult>> Store::InsertPlaces(std::vector<PlaceR
 }
 
 absl::StatusOr<PlaceRecord> Store::GetPlace(const std::string& map, uint64_t id,
-                                            bool with_descriptor) {
+                                            bool with_descriptor, bool with_geometry) {
   std::lock_guard<std::mutex> lock(mu_);
-  Stmt s(db_, absl::StrCat("SELECT ", kPlaceColumns, ", descriptor FROM places WHERE id = ? AND map = ?").c_str());
+  Stmt s(db_, absl::StrCat("SELECT ", kPlaceColumns,
+                           ", descriptor, geometry FROM places WHERE id = ? AND map = ?").c_str());
   HITPR_RETURN_IF_ERROR(s.status());
   s.Bind(1, static_cast<int64_t>(id));
   s.Bind(2, map);
   const int rc = s.Step();
-  if (rc == SQLITE_ROW) return ReadPlace(s, with_descriptor);
+  if (rc == SQLITE_ROW) {
+    PlaceRecord p = ReadPlace(s, with_descriptor);
+    if (with_geometry && !s.IsNull(17)) p.geometry = s.Blob(17);
+    return p;
+  }
   if (rc != SQLITE_DONE) return SqlError(db_, "get place");
   return absl::NotFoundError(absl::StrCat("place ", id, " does not exist in map '", map, "'"));
+}
+
+absl::StatusOr<std::vector<std::string>> Store::GetGeometries(const std::string& map,
+                                                             const std::vector<uint64_t>& ids) {
+  std::lock_guard<std::mutex> lock(mu_);
+  Stmt s(db_, "SELECT geometry FROM places WHERE id = ? AND map = ?");
+  std::vector<std::string> out;
+  out.reserve(ids.size());
+  HITPR_RETURN_IF_ERROR(ForEachId(db_, s, map, ids, "get geometries", [&](Stmt* row, uint64_t) {
+    // No row: deleted since the search, nothing to verify against.
+    out.push_back(row && !row->IsNull(0) ? row->Blob(0) : std::string());
+    return absl::OkStatus();
+  }));
+  return out;
+}
+
+
+absl::StatusOr<bool> Store::HasColumn(const char* table, const char* column) {
+  Stmt s(db_, absl::StrCat("PRAGMA table_info(", table, ")").c_str());
+  HITPR_RETURN_IF_ERROR(s.status());
+  int rc;
+  while ((rc = s.Step()) == SQLITE_ROW) {
+    if (s.Text(1) == column) return true;
+  }
+  if (rc != SQLITE_DONE) return SqlError(db_, "table info");
+  return false;
 }
 
 absl::StatusOr<std::vector<PlaceRecord>> Store::GetPlaces(const std::string& map,
                                                           const std::vector<uint64_t>& ids) {
   std::lock_guard<std::mutex> lock(mu_);
   Stmt s(db_, absl::StrCat("SELECT ", kPlaceColumns, " FROM places WHERE id = ? AND map = ?").c_str());
-  HITPR_RETURN_IF_ERROR(s.status());
   std::vector<PlaceRecord> out;
   out.reserve(ids.size());
-  for (uint64_t id : ids) {
-    s.Reset();
-    s.Bind(1, static_cast<int64_t>(id));
-    s.Bind(2, map);
-    const int rc = s.Step();
-    if (rc == SQLITE_ROW) {
-      out.push_back(ReadPlace(s, false));
-    } else if (rc == SQLITE_DONE) {
-      return absl::NotFoundError(absl::StrCat("place ", id, " does not exist in map '", map, "'"));
-    } else {
-      return SqlError(db_, "get places");
-    }
-  }
+  HITPR_RETURN_IF_ERROR(ForEachId(db_, s, map, ids, "get places", [&](Stmt* row, uint64_t id) {
+    if (!row) return absl::NotFoundError(absl::StrCat("place ", id, " does not exist in map '", map, "'"));
+    out.push_back(ReadPlace(*row, false));
+    return absl::OkStatus();
+  }));
   return out;
 }
 

@@ -48,9 +48,14 @@ class Store {
   absl::StatusOr<std::vector<InsertResult>> InsertPlaces(std::vector<PlaceRecord>& places);
 
   // NotFound when the place does not exist in that map.
-  absl::StatusOr<PlaceRecord> GetPlace(const std::string& map, uint64_t id, bool with_descriptor);
+  absl::StatusOr<PlaceRecord> GetPlace(const std::string& map, uint64_t id, bool with_descriptor,
+                                       bool with_geometry = false);
   absl::StatusOr<std::vector<PlaceRecord>> GetPlaces(const std::string& map,
                                                      const std::vector<uint64_t>& ids);
+  // The stored geometry (HPG1 bytes) of each id, in order; empty where a place has none (or
+  // was deleted meanwhile).
+  absl::StatusOr<std::vector<std::string>> GetGeometries(const std::string& map,
+                                                         const std::vector<uint64_t>& ids);
 
   // Deletes by ids and/or session; returns the ids actually deleted.
   absl::StatusOr<std::vector<uint64_t>> DeletePlaces(const std::string& map,
@@ -66,6 +71,7 @@ class Store {
  private:
   explicit Store(sqlite3* db) : db_(db) {}
   absl::Status Exec(const char* sql);
+  absl::StatusOr<bool> HasColumn(const char* table, const char* column);
   absl::Status Commit();  // COMMIT, timed into the store-commit histogram
   sqlite3* db_;
   std::mutex mu_;

@@ -20,6 +20,15 @@ struct MapSettings {
   int ivf_nlist = 0;    // 0: about 4 * sqrt(places), re-trained as the map grows
   int ivf_nprobe = 16;
   int pca_dim = 0;      // IVF only: PCA to this many dimensions first (0 = off)
+  // Keep each place's metric geometry (pointcloud/geometry.h) for loop-closure verification.
+  bool store_geometry = true;
+  // A verified match: fitness at least this, rmse (metres) at most this.
+  double verify_min_fitness = kDefaultVerifyMinFitness;
+  double verify_max_rmse = kDefaultVerifyMaxRmse;
+
+  // Calibrated on kitti-bev (docs/verification.md).
+  static constexpr double kDefaultVerifyMinFitness = 0.5;
+  static constexpr double kDefaultVerifyMaxRmse = 0.3;
 };
 
 struct MapRecord {
@@ -46,6 +55,7 @@ struct PlaceRecord {
   std::string idempotency_key;  // empty: none
   uint64_t content_hash = 0;    // of the input, for idempotency checks
   std::vector<float> descriptor;
+  std::string geometry;         // HPG1 bytes (pointcloud/geometry.h); empty: none stored
 };
 
 struct QueryFilter {
@@ -55,10 +65,33 @@ struct QueryFilter {
   std::optional<double> max_timestamp;
 };
 
+// What geometric verification said about one match.
+enum class Verification {
+  kNotRequested,   // the query did not ask for verification
+  kVerified,       // registered, fitness and rmse within the map's thresholds
+  kRejected,       // registered, outside the thresholds
+  kNotVerifiable,  // the place or the query has no stored geometry
+  kNotChecked,     // beyond verify_k, or the request's deadline came first
+};
+
 struct Match {
   PlaceRecord place;  // without descriptor
   float distance = 0;  // squared L2 of unit descriptors
   float score = 0;     // cosine similarity
+  Verification verification = Verification::kNotRequested;
+  // kVerified / kRejected: the query sensor's pose in the place's sensor frame
+  // (pose(place) * relative_pose = pose(query)), fitness and rmse of that alignment.
+  PoseData relative_pose;
+  double fitness = 0;
+  double rmse = 0;
+};
+
+// QueryPlace's verification request.
+struct VerifyRequest {
+  bool enabled = false;
+  int64_t k = 10;  // candidates verified (1..kMaxVerifyK; checked by MapCore::Query)
+  static constexpr int kDefaultK = 10;
+  static constexpr int kMaxVerifyK = 50;
 };
 
 // Request limits and request inputs (what the gRPC layer decodes into).
@@ -76,6 +109,10 @@ struct Limits {
 struct CloudInput {
   PointCloud cloud;
   bool raw = true;  // raw metric scan (preprocessed with the map's pipeline) or model input
+  // Model input only: metres = value * metric_scale + metric_origin (the client's
+  // normalisation), so that its geometry can be kept. 0: unknown (no geometry).
+  double metric_scale = 0;
+  std::array<double, 3> metric_origin{0, 0, 0};
 };
 
 struct PlaceInput {

@@ -45,6 +45,10 @@ absl::StatusOr<CloudInput> DecodeCloud(const v1::PointCloud& cloud, int64_t max_
   CloudInput in;
   in.cloud = PointCloud(std::move(xyz), std::move(intensity));
   in.raw = cloud.raw();
+  if (!in.raw) {
+    in.metric_scale = cloud.metric_scale();
+    in.metric_origin = {cloud.metric_origin().x(), cloud.metric_origin().y(), cloud.metric_origin().z()};
+  }
   if (auto s = in.cloud.Validate(field); !s.ok()) return s;
   return in;
 }

@@ -2,11 +2,13 @@
 
 #include <spdlog/spdlog.h>
 
+#include <algorithm>
 #include <chrono>
 
 #include "absl/strings/str_cat.h"
 #include "common/status.h"
 #include "common/strings.h"
+#include "pointcloud/geometry.h"
 #include "server/grpc/decode.h"
 #include "server/grpc/ingest.h"
 
@@ -53,6 +55,21 @@ absl::StatusOr<MapSettings> FromProto(const v1::MapSettings& s) {
   m.ivf_nlist = static_cast<int>(s.ivf_nlist());
   if (s.ivf_nprobe()) m.ivf_nprobe = static_cast<int>(s.ivf_nprobe());
   m.pca_dim = static_cast<int>(s.pca_dim());
+  if (s.has_store_geometry()) m.store_geometry = s.store_geometry();
+  if (s.verify_min_fitness() != 0) {
+    if (!(s.verify_min_fitness() > 0 && s.verify_min_fitness() <= 1)) {
+      return absl::InvalidArgumentError(absl::StrCat("settings.verify_min_fitness = ", s.verify_min_fitness(),
+                                                     "; expected a share in (0, 1], or 0 for the default"));
+    }
+    m.verify_min_fitness = s.verify_min_fitness();
+  }
+  if (s.verify_max_rmse() != 0) {
+    if (!(s.verify_max_rmse() > 0 && s.verify_max_rmse() <= 10)) {
+      return absl::InvalidArgumentError(absl::StrCat("settings.verify_max_rmse = ", s.verify_max_rmse(),
+                                                     " m; expected (0, 10] m, or 0 for the default"));
+    }
+    m.verify_max_rmse = s.verify_max_rmse();
+  }
   return m;
 }
 
@@ -63,6 +80,19 @@ void ToProto(const MapSettings& m, v1::MapSettings* s) {
   s->set_ivf_nlist(m.ivf_nlist);
   s->set_ivf_nprobe(m.ivf_nprobe);
   s->set_pca_dim(m.pca_dim);
+  s->set_store_geometry(m.store_geometry);
+  s->set_verify_min_fitness(m.verify_min_fitness);
+  s->set_verify_max_rmse(m.verify_max_rmse);
+}
+
+void ToProto(const PoseData& p, v1::Pose* pose) {
+  pose->mutable_position()->set_x(p.position[0]);
+  pose->mutable_position()->set_y(p.position[1]);
+  pose->mutable_position()->set_z(p.position[2]);
+  pose->mutable_orientation()->set_w(p.orientation[0]);
+  pose->mutable_orientation()->set_x(p.orientation[1]);
+  pose->mutable_orientation()->set_y(p.orientation[2]);
+  pose->mutable_orientation()->set_z(p.orientation[3]);
 }
 
 void ToProto(const PlaceRecord& p, v1::Place* out) {
@@ -70,16 +100,7 @@ void ToProto(const PlaceRecord& p, v1::Place* out) {
   out->set_map(p.map);
   out->set_session(p.session);
   out->set_timestamp(p.timestamp);
-  if (p.pose) {
-    auto* pose = out->mutable_pose();
-    pose->mutable_position()->set_x(p.pose->position[0]);
-    pose->mutable_position()->set_y(p.pose->position[1]);
-    pose->mutable_position()->set_z(p.pose->position[2]);
-    pose->mutable_orientation()->set_w(p.pose->orientation[0]);
-    pose->mutable_orientation()->set_x(p.pose->orientation[1]);
-    pose->mutable_orientation()->set_y(p.pose->orientation[2]);
-    pose->mutable_orientation()->set_z(p.pose->orientation[3]);
-  }
+  if (p.pose) ToProto(*p.pose, out->mutable_pose());
   for (const auto& [k, v] : p.attributes) (*out->mutable_attributes())[k] = v;
   out->set_model_version(p.model_version);
   out->set_idempotency_key(p.idempotency_key);
@@ -102,6 +123,13 @@ void MatchesToProto(const std::vector<Match>& matches, v1::QueryPlaceResponse* o
     ToProto(m.place, pm->mutable_place());
     pm->set_distance(m.distance);
     pm->set_score(m.score);
+    pm->set_verification(static_cast<v1::Match::Verification>(m.verification));
+    pm->set_verified(m.verification == Verification::kVerified);
+    if (m.verification == Verification::kVerified || m.verification == Verification::kRejected) {
+      ToProto(m.relative_pose, pm->mutable_relative_pose());
+      pm->set_fitness(static_cast<float>(m.fitness));
+      pm->set_rmse(static_cast<float>(m.rmse));
+    }
   }
 }
 
@@ -240,7 +268,10 @@ grpc::Status MapService::QueryPlace(grpc::ServerContext* ctx, const v1::QueryPla
     HITPR_ASSIGN_OR_RETURN(QueryFilter filter, FromProto(req->filter()));
     auto cloud = DecodeCloud(req->cloud(), core.limits().max_points);
     if (!cloud.ok()) return cloud.status();
-    auto m = core.Query(req->map(), std::move(*cloud), req->k(), filter, DeadlineOf(ctx));
+    VerifyRequest verify;
+    verify.enabled = req->verify();
+    verify.k = req->verify_k() == 0 ? VerifyRequest::kDefaultK : static_cast<int64_t>(req->verify_k());
+    auto m = core.Query(req->map(), std::move(*cloud), req->k(), filter, DeadlineOf(ctx), verify);
     if (!m.ok()) return m.status();
     MatchesToProto(*m, resp);
     resp->set_model_version(core.model_version());
@@ -280,10 +311,22 @@ grpc::Status MapService::ComputeDescriptor(grpc::ServerContext* ctx,
 grpc::Status MapService::GetPlace(grpc::ServerContext* ctx, const v1::GetPlaceRequest* req,
                                   v1::GetPlaceResponse* resp) {
   return Handle("GetPlace", ctx, req, [&](MapCore& core) -> absl::Status {
-    auto p = core.GetPlace(req->map(), req->id(), req->include_descriptor());
+    auto p = core.GetPlace(req->map(), req->id(), req->include_descriptor(), req->include_geometry());
     if (!p.ok()) return p.status();
     ToProto(*p, resp->mutable_place());
     resp->mutable_descriptor_values()->Add(p->descriptor.begin(), p->descriptor.end());
+    if (!p->geometry.empty()) {
+      auto g = pointcloud::DecodeGeometry(p->geometry, absl::StrCat("place ", p->id, " geometry"));
+      if (!g.ok()) {
+        spdlog::error("map {}: {}", Quoted(req->map()), std::string(g.status().message()));
+        return absl::DataLossError(absl::StrCat("place ", p->id, ": its stored geometry is damaged"));
+      }
+      auto* out = resp->mutable_geometry();
+      out->set_layout(v1::PointCloud::XYZ);
+      out->set_raw(true);
+      out->set_num_points(static_cast<uint32_t>(g->size()));
+      out->set_data(reinterpret_cast<const char*>(g->xyz().data()), g->xyz().size() * sizeof(float));
+    }
     return absl::OkStatus();
   });
 }

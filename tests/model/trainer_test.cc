@@ -85,15 +85,20 @@ TEST(TrainerTest, ShortRunLowersTheLossAndResumeReproducesTheState) {
   // Straight run of 30 steps.
   TrainOptions longer = Tiny(data, dir + "/long");
   longer.steps = 150;
-  longer.tuples_per_step = 2;
+  // The in-batch loss over 4 place pairs: every step compares 8 clouds with each other, which
+  // the lazy quadruplet's 2 tuples per step are too noisy for in 150 steps (measured: no trend).
+  longer.loss = "multi-similarity";
+  longer.batch_pairs = 4;
   longer.config.yaw_invariant = 1;  // the shipped design; turns cannot be what it fails to learn
   ASSERT_TRUE(Train(longer).ok());
   auto losses = LoggedLosses(dir + "/long");
   ASSERT_EQ(losses.size(), 15u);
-  const double first = (losses[0] + losses[1] + losses[2]) / 3;
-  const double last = (losses[12] + losses[13] + losses[14]) / 3;
-  std::printf("mean loss of steps 1-30: %.4f, of steps 121-150: %.4f\n", first, last);
-  EXPECT_LT(last, 0.9 * first) << "loss did not go down";  // measured 0.728 -> 0.624 (seeded)
+  // Each logged loss is the mean of 10 steps: noisy, so compare the first and last five.
+  const double first = (losses[0] + losses[1] + losses[2] + losses[3] + losses[4]) / 5;
+  const double last = (losses[10] + losses[11] + losses[12] + losses[13] + losses[14]) / 5;
+  std::printf("mean loss of steps 1-50: %.4f, of steps 101-150: %.4f\n", first, last);
+  // Seeded; measured 0.4435 -> 0.3482 on Debian 12's LibTorch 1.13.1+dfsg-4.
+  EXPECT_LT(last, 0.9 * first) << "loss did not go down";
   TrainOptions straight = Tiny(data, dir + "/a");
   ASSERT_TRUE(Train(straight).ok());
   // The same run interrupted after 10 steps and resumed.

@@ -8,6 +8,7 @@
 #include <sys/socket.h>
 
 #include <atomic>
+#include <cmath>
 #include <cstring>
 #include <limits>
 #include <thread>
@@ -17,6 +18,7 @@
 
 #include "grpc/health/v1/health.grpc.pb.h"
 #include "hitpr/v1/hitpr.grpc.pb.h"
+#include "pointcloud/preprocess.h"
 #include "pointcloud/synthetic.h"
 #include "tests/server/test_util.h"
 #include "common/strings.h"
@@ -262,6 +264,104 @@ std::vector<v1::IngestAck> Ingest(Running& r, const std::string& map, int n, int
   return acks;
 }
 
+// Verification over the wire: a raw scan's place and a model-input place that carries its
+// metric scale (as the client converts kitti-bev frames) both keep geometry; a verified match
+// carries its relative pose, GetPlace returns the geometry, and settings round-trip.
+TEST(ServiceTest, VerifiedQueriesCarryTheRelativePose) {
+  Running r = Start(TestConfig(hitpr::testing::TempDir("svc_verify")));
+  CreateMap(r, "m");
+  const auto scene = pointcloud::MakeStreetScene({});
+  pointcloud::LidarOptions lidar;
+  std::vector<uint64_t> ids;
+  for (int i = 0; i < 4; ++i) {
+    v1::AddPlaceRequest req;
+    req.set_map("m");
+    *req.mutable_place()->mutable_cloud() = Wire(pointcloud::ScanScene(scene, 20.f + 15 * i, 0, 0, lidar), true);
+    v1::AddPlaceResponse resp;
+    ASSERT_TRUE(r.stub->AddPlace(Ctx().get(), req, &resp).ok());
+    ids.push_back(resp.id());
+  }
+  // Model input with its metric scale: the same scan, normalised about the sensor by 24.9 m.
+  PointCloud metric = pointcloud::ScanScene(scene, 100, 0, 0, lidar);
+  PointCloud kept;
+  for (std::size_t i = 0; i < metric.size(); ++i)
+    if (metric.z(i) > -1.4f && std::hypot(metric.x(i), metric.y(i)) < 24.f) kept.AddFrom(metric, i);
+  PointCloud input = pointcloud::NormalizeAboutSensor(pointcloud::ResampleToN(kept, 256), 24.9f);
+  {
+    v1::AddPlaceRequest req;
+    req.set_map("m");
+    v1::PointCloud w = Wire(input, false);
+    w.set_metric_scale(24.9);
+    *req.mutable_place()->mutable_cloud() = w;
+    v1::AddPlaceResponse resp;
+    ASSERT_TRUE(r.stub->AddPlace(Ctx().get(), req, &resp).ok());
+    ids.push_back(resp.id());
+  }
+  v1::QueryPlaceRequest req;
+  req.set_map("m");
+  req.set_k(5);
+  req.set_verify(true);
+  *req.mutable_cloud() = Wire(pointcloud::ScanScene(scene, 51.f, 1.f, 3.0f, lidar), true);  // place 2, turned
+  v1::QueryPlaceResponse resp;
+  ASSERT_TRUE(r.stub->QueryPlace(Ctx().get(), req, &resp).ok());
+  ASSERT_EQ(resp.matches_size(), 5);
+  const auto& best = resp.matches(0);
+  EXPECT_EQ(best.place().id(), ids[2]);
+  EXPECT_TRUE(best.verified());
+  EXPECT_EQ(best.verification(), v1::Match::VERIFICATION_VERIFIED);
+  ASSERT_TRUE(best.has_relative_pose());
+  EXPECT_NEAR(best.relative_pose().position().x(), 1.0, 0.3);
+  EXPECT_NEAR(best.relative_pose().position().y(), 1.0, 0.3);
+  const auto& q = best.relative_pose().orientation();
+  EXPECT_NEAR(2 * std::atan2(q.z(), q.w()), 3.0, 0.02);
+  EXPECT_GE(best.fitness(), 0.5f);
+  for (const auto& m : resp.matches()) {
+    if (m.verification() == v1::Match::VERIFICATION_REJECTED) EXPECT_FALSE(m.verified());
+  }
+  // Geometry of both kinds of place.
+  for (uint64_t id : {ids[0], ids[4]}) {
+    v1::GetPlaceRequest g;
+    g.set_map("m");
+    g.set_id(id);
+    g.set_include_geometry(true);
+    v1::GetPlaceResponse gr;
+    ASSERT_TRUE(r.stub->GetPlace(Ctx().get(), g, &gr).ok());
+    ASSERT_TRUE(gr.has_geometry()) << id;
+    EXPECT_TRUE(gr.geometry().raw());
+    EXPECT_GT(gr.geometry().num_points(), 100u);
+    EXPECT_EQ(gr.geometry().data().size(), 12u * gr.geometry().num_points());
+  }
+  // The model-input place's geometry is in metres again (its scan reaches beyond 20 m).
+  {
+    v1::GetPlaceRequest g;
+    g.set_map("m");
+    g.set_id(ids[4]);
+    g.set_include_geometry(true);
+    v1::GetPlaceResponse gr;
+    ASSERT_TRUE(r.stub->GetPlace(Ctx().get(), g, &gr).ok());
+    float max_r = 0;
+    const float* xyz = reinterpret_cast<const float*>(gr.geometry().data().data());
+    for (uint32_t i = 0; i < gr.geometry().num_points(); ++i) max_r = std::max(max_r, std::hypot(xyz[3 * i], xyz[3 * i + 1]));
+    EXPECT_GT(max_r, 20.f);
+    EXPECT_LT(max_r, 24.9f);
+  }
+  // Settings: store_geometry and the thresholds round-trip through ListMaps; bad ones refused.
+  v1::CreateMapRequest c;
+  c.set_name("strict");
+  c.mutable_settings()->set_store_geometry(false);
+  c.mutable_settings()->set_verify_min_fitness(0.8);
+  v1::CreateMapResponse cr;
+  ASSERT_TRUE(r.stub->CreateMap(Ctx().get(), c, &cr).ok());
+  EXPECT_FALSE(cr.map().settings().store_geometry());
+  EXPECT_DOUBLE_EQ(cr.map().settings().verify_min_fitness(), 0.8);
+  EXPECT_DOUBLE_EQ(cr.map().settings().verify_max_rmse(), MapSettings::kDefaultVerifyMaxRmse);
+  c.set_name("bad");
+  c.mutable_settings()->set_verify_min_fitness(1.5);
+  auto bad = r.stub->CreateMap(Ctx().get(), c, &cr);
+  EXPECT_EQ(bad.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_THAT(bad.error_message(), HasSubstr("settings.verify_min_fitness = 1.5"));
+}
+
 TEST(ServiceTest, IngestStreamIsIdempotent) {
   Running r = Start(TestConfig(hitpr::testing::TempDir("svc_ingest")));
   CreateMap(r, "m");
@@ -458,6 +558,19 @@ void RunBadInputCatalogue(ServerConfig config) {
       {"over the message limit", query([](auto& q) { *q.mutable_cloud() = Wire(testing::ModelInput(1, 1'500'000), true); }),
        grpc::StatusCode::RESOURCE_EXHAUSTED, "bytes; at most 16777216 are accepted (max_message_bytes)"},
       {"k = 0", query([](auto& q) { q.set_k(0); }), grpc::StatusCode::INVALID_ARGUMENT, "k = 0"},
+      {"verify_k too big", query([](auto& q) { q.set_verify(true); q.set_verify_k(51); }),
+       grpc::StatusCode::INVALID_ARGUMENT, "verify_k = 51; expected 1..50"},
+      {"verify_k huge", query([](auto& q) { q.set_verify(true); q.set_verify_k(4'000'000'000u); }),
+       grpc::StatusCode::INVALID_ARGUMENT, "verify_k = 4000000000; expected 1..50"},
+      {"NaN metric scale", query([nan](auto& q) { q.mutable_cloud()->set_metric_scale(nan); }),
+       grpc::StatusCode::INVALID_ARGUMENT, "cloud.metric_scale = nan"},
+      {"negative metric scale", add([](auto& a) { a.mutable_place()->mutable_cloud()->set_metric_scale(-2); }),
+       grpc::StatusCode::INVALID_ARGUMENT, "cloud.metric_scale = -2; expected metres per model unit"},
+      {"far metric origin", add([](auto& a) {
+         a.mutable_place()->mutable_cloud()->set_metric_scale(25);
+         a.mutable_place()->mutable_cloud()->mutable_metric_origin()->set_y(1e300);
+       }),
+       grpc::StatusCode::INVALID_ARGUMENT, "cloud.metric_origin.y = 1e+300"},
       {"k too big", query([](auto& q) { q.set_k(101); }), grpc::StatusCode::INVALID_ARGUMENT, "expected 1..100"},
       {"empty map", query([](auto& q) { q.set_map(""); }), grpc::StatusCode::INVALID_ARGUMENT, "map: empty"},
       {"bad map name", query([](auto& q) { q.set_map("a b"); }), grpc::StatusCode::INVALID_ARGUMENT,

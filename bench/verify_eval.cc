@@ -1,0 +1,276 @@
+// hitpr-verify-eval: loop-closure verification (issue 13) on a real kitti-bev sequence, with
+// the server's own pieces: each frame's geometry as the client and server make it (the map
+// pipeline's model input, de-normalised, pointcloud::MakeGeometry), candidates by descriptor
+// (a `hitpr-model embed` .npy), pointcloud::Register on each of the top k, the map's default
+// thresholds. The KITTI revisit protocol's database (frames <= q - exclude); reports
+// - recall@1 (a database frame within 10 m) by descriptor alone and after re-ranking
+//   (the best verified candidate first);
+// - the loop-closure decision: a query's claim is its best verified candidate; a claim is
+//   correct when its relative pose is within 2 m and 5 degrees of the ground truth; precision
+//   over claims, recall over the queries that have a database frame within 5 m; the
+//   precision-recall curve over the fitness threshold (PNG) and F1max;
+// - relative-pose errors of the registrations of candidates within 10 m (median, p95,
+//   success under 2 m and 5 degrees), reverse-direction revisits (heading > 90 degrees from
+//   the true match's) on their own, and the time per registered candidate.
+//   hitpr-verify-eval --dataset kitti-bev:PATH --descriptors D.npy [--k 10] [--limit N]
+//                     [--pipeline bev-disc|bev] [--pr-plot FILE.png] [--csv FILE]
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <fstream>
+#include <numeric>
+#include <sstream>
+
+#include <CLI/CLI.hpp>
+#include <Eigen/Geometry>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "model/eval/npy.h"
+#include "model/eval/plot.h"
+#include "pointcloud/dataset.h"
+#include "pointcloud/geometry.h"
+#include "pointcloud/preprocess.h"
+#include "pointcloud/registration.h"
+#include "server/types.h"
+
+namespace {
+
+using namespace hitpr;
+constexpr double kPi = 3.14159265358979323846;
+
+Eigen::Isometry3d ToIsometry(const pointcloud::Pose& p) {
+  Eigen::Isometry3d t = Eigen::Isometry3d::Identity();
+  t.linear() = Eigen::Quaterniond(p.orientation[0], p.orientation[1], p.orientation[2], p.orientation[3])
+                   .normalized()
+                   .toRotationMatrix();
+  t.translation() = Eigen::Vector3d(p.position[0], p.position[1], p.position[2]);
+  return t;
+}
+
+double YawOf(const Eigen::Matrix3d& r) { return std::atan2(r(1, 0), r(0, 0)); }
+
+double Percentile(std::vector<double> v, double p) {
+  if (v.empty()) return NAN;
+  std::sort(v.begin(), v.end());
+  const std::size_t i = std::min(v.size() - 1, static_cast<std::size_t>(std::floor(p * (v.size() - 1) + 0.5)));
+  return v[i];
+}
+
+struct Candidate {
+  int frame;
+  float distance;
+  pointcloud::RegistrationResult reg;
+  bool verified;
+  double t_err, yaw_err;  // against the ground truth
+};
+
+int Fail(const absl::Status& s) {
+  std::fprintf(stderr, "hitpr-verify-eval: %s\n", std::string(s.message()).c_str());
+  return 1;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"Loop-closure verification on a kitti-bev sequence"};
+  std::string dataset_arg, descriptors_path, pipeline = "bev-disc", pr_plot, csv;
+  int k = 10, limit = 0, exclude = 100, model_points = 4096;
+  app.add_option("--dataset", dataset_arg, "kitti-bev:PATH")->required();
+  app.add_option("--descriptors", descriptors_path, "float32 [frames, dim] .npy (hitpr-model embed)")->required();
+  app.add_option("--k", k, "candidates verified per query")->capture_default_str()->check(CLI::Range(1, 50));
+  app.add_option("--limit", limit, "first N frames only (0 = all)")->check(CLI::NonNegativeNumber);
+  app.add_option("--exclude", exclude, "database = frames <= q - exclude")->capture_default_str()->check(CLI::PositiveNumber);
+  app.add_option("--pipeline", pipeline, "the map pipeline whose model input the client sends")->capture_default_str();
+  app.add_option("--model-points", model_points, "points per model-input cloud")->capture_default_str()->check(CLI::Range(64, 1 << 20));
+  app.add_option("--pr-plot", pr_plot, "precision-recall curve of `verified` (PNG)");
+  app.add_option("--csv", csv, "one row per query");
+  pointcloud::RegistrationOptions reg;
+  app.add_option("--yaw-hypotheses", reg.yaw_hypotheses, "headings tried")->capture_default_str()->check(CLI::Range(1, 60));
+  app.add_option("--coarse-points", reg.coarse_points, "query points, coarse stages")->capture_default_str()->check(CLI::Range(10, 100000));
+  app.add_option("--fine-points", reg.fine_points, "query points, fine stages")->capture_default_str()->check(CLI::Range(10, 100000));
+  app.add_option("--iterations", reg.iterations_per_stage, "ICP iterations per stage")->capture_default_str()->check(CLI::Range(1, 1000));
+  app.add_option("--voxel", reg.voxel, "query voxel (m)")->capture_default_str()->check(CLI::Range(0.05, 10.0));
+  CLI11_PARSE(app, argc, argv);
+
+  if (dataset_arg.rfind("kitti-bev:", 0) != 0) return Fail(absl::InvalidArgumentError("--dataset: expected kitti-bev:PATH"));
+  auto ds = pointcloud::OpenDataset(pointcloud::DatasetFormat::kKittiBev, dataset_arg.substr(10));
+  if (!ds.ok()) return Fail(ds.status());
+  std::ifstream in(descriptors_path, std::ios::binary);
+  if (!in) return Fail(absl::NotFoundError(absl::StrCat("--descriptors: cannot open ", descriptors_path)));
+  std::stringstream buf;
+  buf << in.rdbuf();
+  auto npy = model::eval::DecodeNpy(buf.str(), descriptors_path);
+  if (!npy.ok()) return Fail(npy.status());
+  const int frames = limit ? std::min<int>(limit, static_cast<int>(ds->frames.size())) : static_cast<int>(ds->frames.size());
+  if (npy->rows < frames) {
+    return Fail(absl::InvalidArgumentError(absl::StrCat("--descriptors: ", npy->rows, " rows for ", frames, " frames")));
+  }
+  auto options = pointcloud::PipelineForInput(pipeline, pointcloud::CloudFormat::kBevPng);
+  if (!options.ok()) return Fail(options.status());
+  options->num_points = static_cast<std::size_t>(model_points);
+
+  std::vector<PointCloud> geometry(frames);
+  std::vector<Eigen::Isometry3d> pose(frames);
+  for (int i = 0; i < frames; ++i) {
+    const auto& f = ds->frames[i];
+    if (!f.pose) return Fail(absl::InvalidArgumentError(absl::StrCat(f.path, ": no pose")));
+    pose[i] = ToIsometry(*f.pose);
+    auto cloud = pointcloud::ReadFrame(*ds, f);
+    if (!cloud.ok()) return Fail(cloud.status());
+    pointcloud::Normalization n;
+    auto input = pointcloud::Preprocess(*cloud, *options, nullptr, &n);
+    if (!input.ok()) return Fail(input.status());
+    geometry[i] = pointcloud::MakeGeometry(pointcloud::Denormalize(*input, n));
+    if ((i + 1) % 500 == 0) std::fprintf(stderr, "geometry %d/%d\n", i + 1, frames);
+  }
+  const int dim = npy->cols;
+  const double min_fitness = server::MapSettings::kDefaultVerifyMinFitness;
+  const double max_rmse = server::MapSettings::kDefaultVerifyMaxRmse;
+
+  int queries = 0, positives = 0, hit_before = 0, hit_after = 0, reverse = 0, reverse_before = 0,
+      reverse_after = 0, reverse_success = 0, reverse_registered = 0;
+  std::vector<double> t_errs, yaw_errs, times_ms, query_ms;
+  int near_registered = 0, near_success = 0;
+  struct Claim {
+    double fitness;
+    bool correct;
+  };
+  std::vector<Claim> claims;  // every query's best candidate by fitness among those with rmse ok
+  std::FILE* out = csv.empty() ? nullptr : std::fopen(csv.c_str(), "w");
+  if (out) std::fprintf(out, "query,top1,top1_m,claim,claim_m,claim_fitness,claim_rmse,claim_t_err,claim_yaw_err_deg,verified\n");
+  for (int q = exclude; q < frames; ++q) {
+    const int db = q - exclude + 1;
+    // True matches and the nearest one (for the reverse-direction split).
+    int nearest = -1;
+    double nearest_d = 1e18;
+    for (int j = 0; j < db; ++j) {
+      const double d = (pose[j].translation() - pose[q].translation()).head<2>().norm();
+      if (d < nearest_d) nearest_d = d, nearest = j;
+    }
+    const bool revisit = nearest_d <= 10.0;
+    const bool positive = nearest_d <= 5.0;
+    ++queries;
+    positives += positive;
+    // Top k by descriptor.
+    std::vector<std::pair<float, int>> dist(db);
+    const float* dq = npy->values.data() + static_cast<std::size_t>(q) * dim;
+    for (int j = 0; j < db; ++j) {
+      const float* dj = npy->values.data() + static_cast<std::size_t>(j) * dim;
+      float s = 0;
+      for (int c = 0; c < dim; ++c) s += (dq[c] - dj[c]) * (dq[c] - dj[c]);
+      dist[j] = {s, j};
+    }
+    const int kk = std::min(k, db);
+    std::partial_sort(dist.begin(), dist.begin() + kk, dist.end());
+    std::vector<Candidate> cands;
+    const auto t_query = std::chrono::steady_clock::now();
+    auto prepared = pointcloud::PreparedQuery::Prepare(geometry[q], reg);
+    if (!prepared.ok()) return Fail(prepared.status());
+    for (int c = 0; c < kk; ++c) {
+      Candidate cand{dist[c].second, dist[c].first, {}, false, 0, 0};
+      const auto t0 = std::chrono::steady_clock::now();
+      auto r = prepared->RegisterTo(geometry[cand.frame]);
+      times_ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+      if (!r.ok()) continue;
+      cand.reg = *r;
+      cand.verified = r->fitness >= min_fitness && r->rmse <= max_rmse;
+      const Eigen::Isometry3d truth = pose[cand.frame].inverse() * pose[q];
+      const Eigen::Vector3d t_est(r->translation[0], r->translation[1], r->translation[2]);
+      cand.t_err = (t_est - truth.translation()).head<2>().norm();
+      cand.yaw_err = std::abs(std::remainder(r->yaw - YawOf(truth.linear()), 2 * kPi)) * 180 / kPi;
+      cands.push_back(cand);
+      const double m = (pose[cand.frame].translation() - pose[q].translation()).head<2>().norm();
+      if (m <= 10.0) {
+        ++near_registered;
+        t_errs.push_back(cand.t_err);
+        yaw_errs.push_back(cand.yaw_err);
+        near_success += cand.t_err < 2.0 && cand.yaw_err < 5.0;
+      }
+    }
+    query_ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t_query).count());
+    auto metres = [&](int j) { return (pose[j].translation() - pose[q].translation()).head<2>().norm(); };
+    const bool before = !cands.empty() && metres(cands[0].frame) <= 10.0;
+    const Candidate* best = nullptr;  // the best fitness among candidates with rmse in bound
+    for (const auto& c : cands) {
+      if (c.reg.rmse <= max_rmse && (!best || c.reg.fitness > best->reg.fitness)) best = &c;
+    }
+    const Candidate* first = best && best->verified ? best : (cands.empty() ? nullptr : &cands[0]);
+    const bool after = first && metres(first->frame) <= 10.0;
+    if (revisit) {
+      hit_before += before;
+      hit_after += after;
+      const double heading = std::abs(std::remainder(YawOf((pose[nearest].inverse() * pose[q]).linear()), 2 * kPi));
+      if (heading > kPi / 2) {
+        ++reverse;
+        reverse_before += before;
+        reverse_after += after;
+        for (const auto& c : cands) {
+          if (metres(c.frame) <= 10.0) {
+            ++reverse_registered;
+            reverse_success += c.t_err < 2.0 && c.yaw_err < 5.0;
+          }
+        }
+      }
+    }
+    if (best) claims.push_back({best->reg.fitness, best->t_err < 2.0 && best->yaw_err < 5.0});
+    if (out) {
+      std::fprintf(out, "%d,%d,%.2f,%d,%.2f,%.4f,%.4f,%.3f,%.3f,%d\n", q, cands.empty() ? -1 : cands[0].frame,
+                   cands.empty() ? -1.0 : metres(cands[0].frame), best ? best->frame : -1,
+                   best ? metres(best->frame) : -1.0, best ? best->reg.fitness : 0.0, best ? best->reg.rmse : 0.0,
+                   best ? best->t_err : -1.0, best ? best->yaw_err : -1.0, best && best->verified);
+    }
+  }
+  if (out) std::fclose(out);
+  int revisits = 0;
+  for (int q = exclude; q < frames; ++q) {
+    for (int j = 0; j <= q - exclude; ++j) {
+      if ((pose[j].translation() - pose[q].translation()).head<2>().norm() <= 10.0) {
+        ++revisits;
+        break;
+      }
+    }
+  }
+  // The decision over the fitness threshold (rmse bound fixed).
+  std::sort(claims.begin(), claims.end(), [](const Claim& a, const Claim& b) { return a.fitness > b.fitness; });
+  model::eval::Curve curve{"VERIFIED", {}, {}};
+  double f1max = 0, f1_t = 0, f1_p = 0, f1_r = 0, p_at_default = 0, r_at_default = 0;
+  int tp = 0;
+  for (std::size_t i = 0; i < claims.size(); ++i) {
+    tp += claims[i].correct;
+    const double p = static_cast<double>(tp) / static_cast<double>(i + 1);
+    const double r = positives ? static_cast<double>(tp) / positives : 0;
+    curve.x.push_back(100 * std::min(r, 1.0));
+    curve.y.push_back(100 * p);
+    const double f1 = p + r > 0 ? 2 * p * r / (p + r) : 0;
+    if (f1 > f1max) f1max = f1, f1_t = claims[i].fitness, f1_p = p, f1_r = r;
+    if (claims[i].fitness >= min_fitness) p_at_default = p, r_at_default = r;
+  }
+  std::printf("%s: %d frames, %d queries (%d revisits within 10 m, %d with a frame within 5 m), k = %d\n",
+              dataset_arg.c_str(), frames, queries, revisits, positives, k);
+  std::printf("recall@1 (10 m): %.1f by descriptor, %.1f after verification re-ranking\n",
+              100.0 * hit_before / std::max(revisits, 1), 100.0 * hit_after / std::max(revisits, 1));
+  std::printf("verified (fitness >= %.2f, rmse <= %.2f m): precision %.1f, recall %.1f; F1max %.3f at fitness "
+              "%.3f (P %.1f R %.1f)\n", min_fitness, max_rmse, 100 * p_at_default, 100 * r_at_default, f1max, f1_t,
+              100 * f1_p, 100 * f1_r);
+  std::printf("relative pose of %d candidates within 10 m: translation median %.3f m p95 %.3f m, yaw median "
+              "%.3f deg p95 %.3f deg, success (< 2 m, < 5 deg) %.1f %%\n", near_registered,
+              Percentile(t_errs, 0.5), Percentile(t_errs, 0.95), Percentile(yaw_errs, 0.5),
+              Percentile(yaw_errs, 0.95), 100.0 * near_success / std::max(near_registered, 1));
+  std::printf("reverse-direction revisits: %d; recall@1 %.1f by descriptor, %.1f after; registration success "
+              "%.1f %% of %d candidates within 10 m\n", reverse, 100.0 * reverse_before / std::max(reverse, 1),
+              100.0 * reverse_after / std::max(reverse, 1), 100.0 * reverse_success / std::max(reverse_registered, 1),
+              reverse_registered);
+  std::printf("time per registered candidate: median %.2f ms, p95 %.2f ms (%zu registrations, 1 thread); "
+              "per query (preparation + %d candidates): median %.1f ms, p95 %.1f ms\n",
+              Percentile(times_ms, 0.5), Percentile(times_ms, 0.95), times_ms.size(), k,
+              Percentile(query_ms, 0.5), Percentile(query_ms, 0.95));
+  if (!pr_plot.empty()) {
+    auto png = model::eval::PlotCurvesPng({curve}, "VERIFIED LOOP CLOSURES", "RECALL", "PRECISION");
+    if (!png.ok()) return Fail(png.status());
+    std::ofstream(pr_plot, std::ios::binary) << *png;
+  }
+  return 0;
+}

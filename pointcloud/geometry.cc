@@ -1,0 +1,98 @@
+#include "pointcloud/geometry.h"
+
+#include <cmath>
+#include <cstdint>
+#include <cstring>
+
+#include "absl/strings/str_cat.h"
+#include "pointcloud/preprocess.h"
+
+namespace hitpr::pointcloud {
+
+namespace {
+
+constexpr char kMagic[4] = {'H', 'P', 'G', '1'};
+constexpr std::size_t kHeader = 12;
+
+bool Quantize(float v, int16_t* out) {
+  const double q = std::round(static_cast<double>(v) / kGeometryQuantum);
+  if (!(q >= -32767 && q <= 32767)) return false;  // also false for NaN
+  *out = static_cast<int16_t>(q);
+  return true;
+}
+
+}  // namespace
+
+PointCloud MakeGeometry(const PointCloud& metric) {
+  PointCloud voxels = VoxelDownsample(metric, kGeometryVoxel);
+  PointCloud kept;
+  kept.Reserve(voxels.size(), false);
+  int16_t q;
+  for (std::size_t i = 0; i < voxels.size(); ++i) {
+    const float* p = voxels.point(i);
+    if (Quantize(p[0], &q) && Quantize(p[1], &q) && Quantize(p[2], &q)) kept.Add(p[0], p[1], p[2]);
+  }
+  if (kept.size() > kMaxGeometryPoints) kept = ResampleToN(kept, kMaxGeometryPoints);
+  return kept;
+}
+
+std::string EncodeGeometry(const PointCloud& geometry) {
+  PointCloud g = geometry.size() > kMaxGeometryPoints ? ResampleToN(geometry, kMaxGeometryPoints)
+                                                      : geometry;
+  std::string out(kHeader, '\0');
+  std::memcpy(out.data(), kMagic, 4);
+  const float quantum = kGeometryQuantum;
+  std::memcpy(out.data() + 8, &quantum, 4);
+  uint32_t n = 0;
+  out.reserve(kHeader + 6 * g.size());
+  for (std::size_t i = 0; i < g.size(); ++i) {
+    int16_t v[3];
+    const float* p = g.point(i);
+    if (!Quantize(p[0], &v[0]) || !Quantize(p[1], &v[1]) || !Quantize(p[2], &v[2])) continue;
+    out.append(reinterpret_cast<const char*>(v), sizeof(v));
+    ++n;
+  }
+  std::memcpy(out.data() + 4, &n, 4);
+  return out;
+}
+
+absl::StatusOr<PointCloud> DecodeGeometry(absl::string_view bytes, absl::string_view what) {
+  if (bytes.size() < kHeader || std::memcmp(bytes.data(), kMagic, 4) != 0) {
+    return absl::DataLossError(absl::StrCat(what, ": not an HPG1 geometry (", bytes.size(),
+                                            " bytes; expected the magic 'HPG1' and a 12-byte header)"));
+  }
+  uint32_t n;
+  float quantum;
+  std::memcpy(&n, bytes.data() + 4, 4);
+  std::memcpy(&quantum, bytes.data() + 8, 4);
+  if (n > kMaxGeometryPoints) {
+    return absl::DataLossError(absl::StrCat(what, ": ", n, " points; at most ", kMaxGeometryPoints,
+                                            " are expected"));
+  }
+  if (!(quantum > 0 && quantum <= 1)) {
+    return absl::DataLossError(absl::StrCat(what, ": quantum ", quantum,
+                                            " m; expected a value in (0, 1]"));
+  }
+  if (bytes.size() != kHeader + 6 * static_cast<std::size_t>(n)) {
+    return absl::DataLossError(absl::StrCat(what, ": ", bytes.size(), " bytes for ", n,
+                                            " points; expected ", kHeader + 6 * std::size_t{n}));
+  }
+  std::vector<float> xyz(3 * static_cast<std::size_t>(n));
+  for (std::size_t k = 0; k < xyz.size(); ++k) {
+    int16_t v;
+    std::memcpy(&v, bytes.data() + kHeader + 2 * k, 2);
+    xyz[k] = static_cast<float>(v) * quantum;
+  }
+  return PointCloud(std::move(xyz));
+}
+
+PointCloud Denormalize(const PointCloud& model_input, const Normalization& d) {
+  PointCloud out = model_input;
+  absl::Span<float> xyz = out.mutable_xyz();
+  for (std::size_t k = 0; k < xyz.size(); ++k) {
+    xyz[k] = static_cast<float>(xyz[k] * d.scale + d.origin[k % 3]);
+  }
+  return out;
+}
+
+}  // namespace hitpr::pointcloud

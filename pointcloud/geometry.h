@@ -1,0 +1,43 @@
+#pragma once
+
+// The compact metric copy of a place's cloud that loop-closure verification registers against
+// (issue 13): metres, sensor frame, after the map's preprocessing and before normalisation.
+//
+// Wire / store layout ("HPG1", little-endian, documented in docs/geometry.md):
+//   bytes 0-3   magic "HPG1"
+//   bytes 4-7   uint32 point count N (at most kMaxGeometryPoints)
+//   bytes 8-11  float32 quantum q, metres per unit (kGeometryQuantum)
+//   then N * 3  int16 x y z, point after point; a coordinate is value * q metres.
+// So a place costs at most 12 + 6 * 4000 = 24,012 bytes.
+
+#include <cstddef>
+#include <string>
+
+#include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
+#include "common/point_cloud.h"
+#include "pointcloud/preprocess.h"
+
+namespace hitpr::pointcloud {
+
+inline constexpr std::size_t kMaxGeometryPoints = 4000;
+inline constexpr float kGeometryQuantum = 0.01f;  // 1 cm: +-327 m fits an int16
+inline constexpr float kGeometryVoxel = 0.3f;      // metres
+
+// The metric copy of `metric` (metres, sensor frame): voxel-downsampled to kGeometryVoxel
+// (voxel centroids), points beyond the int16 range dropped, then at most kMaxGeometryPoints by
+// ResampleToN's deterministic, order-independent subsample. Intensity is dropped.
+PointCloud MakeGeometry(const PointCloud& metric);
+
+// Encodes a cloud made by MakeGeometry (any cloud: points beyond the range are dropped, and
+// more than kMaxGeometryPoints are subsampled).
+std::string EncodeGeometry(const PointCloud& geometry);
+
+// Decodes and validates (magic, count, size, quantum); `what` names the input in errors.
+absl::StatusOr<PointCloud> DecodeGeometry(absl::string_view bytes, absl::string_view what);
+
+// The metric cloud of a model-input cloud (points clipped by the normalisation stay where the
+// clip put them).
+PointCloud Denormalize(const PointCloud& model_input, const Normalization& n);
+
+}  // namespace hitpr::pointcloud

@@ -1,0 +1,286 @@
+#include "pointcloud/registration.h"
+
+#include <algorithm>
+#include <cmath>
+#include <map>
+#include <memory>
+#include <tuple>
+#include <utility>
+
+#include <Eigen/Core>
+#include <nanoflann.hpp>
+
+#include "absl/strings/str_cat.h"
+#include "common/status.h"
+#include "pointcloud/bev.h"
+#include "pointcloud/preprocess.h"
+
+namespace hitpr::pointcloud {
+
+namespace {
+
+constexpr double kPi = 3.14159265358979323846;
+
+// nanoflann's view of a PointCloud.
+struct CloudAdaptor {
+  const PointCloud& cloud;
+  std::size_t kdtree_get_point_count() const { return cloud.size(); }
+  float kdtree_get_pt(std::size_t i, std::size_t dim) const { return cloud.point(i)[dim]; }
+  template <class Box>
+  bool kdtree_get_bbox(Box&) const { return false; }
+};
+using KdTree = nanoflann::KDTreeSingleIndexAdaptor<nanoflann::L2_Simple_Adaptor<float, CloudAdaptor>,
+                                                   CloudAdaptor, 3, uint32_t>;
+
+struct Transform4 {
+  double yaw = 0;
+  Eigen::Vector3d t = Eigen::Vector3d::Zero();
+  Eigen::Vector3d Apply(const float* p) const {
+    const double c = std::cos(yaw), s = std::sin(yaw);
+    return {c * p[0] - s * p[1] + t.x(), s * p[0] + c * p[1] + t.y(), p[2] + t.z()};
+  }
+};
+
+// One real point per voxel of `voxel` metres (the one nearest the voxel's centroid; ties by
+// coordinates), so that the query keeps its own measurements (voxel centroids would bias the
+// alignment) at an even density. Independent of the input order.
+PointCloud VoxelRepresentatives(const PointCloud& cloud, float voxel) {
+  struct Acc {
+    double sum[3] = {0, 0, 0};
+    std::vector<std::size_t> members;
+  };
+  std::map<std::tuple<int64_t, int64_t, int64_t>, Acc> voxels;
+  for (std::size_t i = 0; i < cloud.size(); ++i) {
+    const float* p = cloud.point(i);
+    Acc& a = voxels[{FloorIndex(p[0], voxel), FloorIndex(p[1], voxel), FloorIndex(p[2], voxel)}];
+    for (int k = 0; k < 3; ++k) a.sum[k] += p[k];
+    a.members.push_back(i);
+  }
+  PointCloud out;
+  out.Reserve(voxels.size(), false);
+  for (const auto& [key, a] : voxels) {
+    const double n = static_cast<double>(a.members.size());
+    const double c[3] = {a.sum[0] / n, a.sum[1] / n, a.sum[2] / n};
+    std::size_t best = a.members[0];
+    auto d2 = [&](std::size_t i) {
+      const float* p = cloud.point(i);
+      return (p[0] - c[0]) * (p[0] - c[0]) + (p[1] - c[1]) * (p[1] - c[1]) + (p[2] - c[2]) * (p[2] - c[2]);
+    };
+    for (std::size_t i : a.members) {
+      const float* p = cloud.point(i);
+      const float* b = cloud.point(best);
+      if (d2(i) < d2(best) || (d2(i) == d2(best) && std::lexicographical_compare(p, p + 3, b, b + 3))) {
+        best = i;
+      }
+    }
+    const float* p = cloud.point(best);
+    out.Add(p[0], p[1], p[2]);
+  }
+  return out;
+}
+
+// Ring x sector grid of the highest point above the cloud's lowest (0 = empty).
+Eigen::MatrixXf PolarGrid(const PointCloud& cloud, const RegistrationOptions& o) {
+  Eigen::MatrixXf grid = Eigen::MatrixXf::Zero(o.rings, o.sectors);
+  float zmin = std::numeric_limits<float>::infinity();
+  for (std::size_t i = 0; i < cloud.size(); ++i) zmin = std::min(zmin, cloud.z(i));
+  for (std::size_t i = 0; i < cloud.size(); ++i) {
+    const double r = std::hypot(cloud.x(i), cloud.y(i));
+    if (r >= o.max_range) continue;
+    const int ring = std::min(o.rings - 1, static_cast<int>(r / o.max_range * o.rings));
+    const double a = std::atan2(cloud.y(i), cloud.x(i)) + kPi;  // [0, 2 pi]
+    const int sector = std::min(o.sectors - 1, static_cast<int>(a / (2 * kPi) * o.sectors));
+    grid(ring, sector) = std::max(grid(ring, sector), cloud.z(i) - zmin + 0.1f);
+  }
+  return grid;
+}
+
+// The `count` best sector shifts s (a query point at sector j sits at sector j + s in the
+// place), as yaw angles, best first; local maxima of the column-cosine correlation.
+std::vector<double> YawHypotheses(const Eigen::Ref<const Eigen::MatrixXf>& q, const Eigen::MatrixXf& p, int count) {
+  const int sectors = static_cast<int>(q.cols());
+  Eigen::VectorXf qn = q.colwise().norm(), pn = p.colwise().norm();
+  std::vector<double> score(sectors, 0.0);
+  for (int s = 0; s < sectors; ++s) {
+    double sum = 0;
+    for (int j = 0; j < sectors; ++j) {
+      const int k = (j + s) % sectors;
+      if (qn[j] > 0 && pn[k] > 0) sum += q.col(j).dot(p.col(k)) / (qn[j] * pn[k]);
+    }
+    score[s] = sum;
+  }
+  std::vector<int> order;
+  for (int s = 0; s < sectors; ++s) {
+    const double l = score[(s + sectors - 1) % sectors], r = score[(s + 1) % sectors];
+    if (score[s] >= l && score[s] >= r) order.push_back(s);
+  }
+  std::sort(order.begin(), order.end(), [&](int a, int b) {
+    return score[a] != score[b] ? score[a] > score[b] : a < b;
+  });
+  if (static_cast<int>(order.size()) > count) order.resize(count);
+  std::vector<double> yaws;
+  for (int s : order) yaws.push_back(2 * kPi * s / sectors);
+  return yaws;
+}
+
+// The nearest place point to query point `q` moved by T, when within sqrt(max_sq).
+bool Nearest(const KdTree& tree, const Transform4& T, const float* q, double max_sq, uint32_t* idx,
+             float* d2) {
+  const Eigen::Vector3d x = T.Apply(q);
+  const float xf[3] = {static_cast<float>(x.x()), static_cast<float>(x.y()), static_cast<float>(x.z())};
+  return tree.knnSearch(xf, 1, idx, d2) == 1 && *d2 <= max_sq;
+}
+
+// One ICP stage: up to `iterations` closed-form 4-DoF updates with correspondences within
+// `max_distance`.
+int IcpStage(const PointCloud& query, const KdTree& tree, const PointCloud& place,
+             float max_distance, int iterations, Transform4& T) {
+  const double max_sq = static_cast<double>(max_distance) * max_distance;
+  int done = 0;
+  for (int it = 0; it < iterations; ++it, ++done) {
+    Eigen::Vector3d qs = Eigen::Vector3d::Zero(), ps = Eigen::Vector3d::Zero();
+    std::vector<std::pair<Eigen::Vector3d, Eigen::Vector3d>> pairs;
+    pairs.reserve(query.size());
+    for (std::size_t i = 0; i < query.size(); ++i) {
+      uint32_t idx;
+      float d2;
+      if (!Nearest(tree, T, query.point(i), max_sq, &idx, &d2)) continue;
+      const float* q = query.point(i);
+      const float* p = place.point(idx);
+      pairs.emplace_back(Eigen::Vector3d(q[0], q[1], q[2]), Eigen::Vector3d(p[0], p[1], p[2]));
+      qs += pairs.back().first;
+      ps += pairs.back().second;
+    }
+    if (pairs.size() < 3) break;
+    const Eigen::Vector3d qc = qs / static_cast<double>(pairs.size());
+    const Eigen::Vector3d pc = ps / static_cast<double>(pairs.size());
+    double sxx = 0, sxy = 0;  // sum of dot and cross of the centred xy pairs
+    for (const auto& [q, p] : pairs) {
+      const double ax = q.x() - qc.x(), ay = q.y() - qc.y();
+      const double bx = p.x() - pc.x(), by = p.y() - pc.y();
+      sxx += ax * bx + ay * by;
+      sxy += ax * by - ay * bx;
+    }
+    Transform4 next;
+    next.yaw = std::atan2(sxy, sxx);
+    const double c = std::cos(next.yaw), s = std::sin(next.yaw);
+    next.t = {pc.x() - (c * qc.x() - s * qc.y()), pc.y() - (s * qc.x() + c * qc.y()),
+              pc.z() - qc.z()};
+    const double change = std::abs(std::remainder(next.yaw - T.yaw, 2 * kPi)) * 10 +
+                          (next.t - T.t).norm();
+    T = next;
+    if (change < 1e-3) {
+      ++done;
+      break;
+    }
+  }
+  return done;
+}
+
+void Score(const PointCloud& query, const KdTree& tree, float inlier, const Transform4& T,
+           double* fitness, double* rmse) {
+  const double max_sq = static_cast<double>(inlier) * inlier;
+  std::size_t n = 0;
+  double sum = 0;
+  for (std::size_t i = 0; i < query.size(); ++i) {
+    uint32_t idx;
+    float d2;
+    if (Nearest(tree, T, query.point(i), max_sq, &idx, &d2)) {
+      ++n;
+      sum += d2;
+    }
+  }
+  *fitness = query.empty() ? 0 : static_cast<double>(n) / static_cast<double>(query.size());
+  *rmse = n ? std::sqrt(sum / static_cast<double>(n)) : 0;
+}
+
+}  // namespace
+
+absl::Status RegistrationOptions::Validate() const {
+  if (!(max_range > 0) || rings < 1 || sectors < 4 || yaw_hypotheses < 1 || !(voxel > 0) ||
+      coarse_points < 10 || fine_points < 10 || iterations_per_stage < 1 ||
+      !(inlier_distance > 0) || fine_schedule.empty()) {
+    return absl::InvalidArgumentError(
+        "registration options: expected max_range > 0, rings >= 1, sectors >= 4, "
+        "yaw_hypotheses >= 1, voxel > 0, coarse/fine points >= 10, iterations >= 1, "
+        "inlier_distance > 0 and a fine schedule");
+  }
+  return absl::OkStatus();
+}
+
+std::array<double, 4> RegistrationResult::orientation() const {
+  return {std::cos(yaw / 2), 0, 0, std::sin(yaw / 2)};
+}
+
+constexpr std::size_t kMinPoints = 10;
+
+absl::StatusOr<PreparedQuery> PreparedQuery::Prepare(const PointCloud& query,
+                                                     const RegistrationOptions& options) {
+  if (absl::Status s = options.Validate(); !s.ok()) return s;
+  if (query.size() < kMinPoints) {
+    return absl::InvalidArgumentError(absl::StrCat("registration needs at least ", kMinPoints,
+                                                   " points in each cloud (query ", query.size(), ")"));
+  }
+  PreparedQuery p;
+  p.options_ = options;
+  const PointCloud voxels = VoxelRepresentatives(query, options.voxel);
+  auto subsample = [&](int n) {
+    return voxels.size() > static_cast<std::size_t>(n) ? ResampleToN(voxels, n) : voxels;
+  };
+  p.coarse_ = subsample(options.coarse_points);
+  p.fine_ = subsample(options.fine_points);
+  const Eigen::MatrixXf grid = PolarGrid(query, options);
+  p.grid_.assign(grid.data(), grid.data() + grid.size());
+  return p;
+}
+
+absl::StatusOr<RegistrationResult> PreparedQuery::RegisterTo(const PointCloud& place) const {
+  const RegistrationOptions& options = options_;
+  if (place.size() < kMinPoints) {
+    return absl::InvalidArgumentError(absl::StrCat("registration needs at least ", kMinPoints,
+                                                   " points in each cloud (place ", place.size(), ")"));
+  }
+  CloudAdaptor adaptor{place};
+  KdTree tree(3, adaptor, nanoflann::KDTreeSingleIndexAdaptorParams(10));
+  const Eigen::Map<const Eigen::MatrixXf> query_grid(grid_.data(), options.rings, options.sectors);
+  const std::vector<double> yaws =
+      YawHypotheses(query_grid, PolarGrid(place, options), options.yaw_hypotheses);
+  RegistrationResult best;
+  Transform4 best_T;
+  double best_fit = -1, best_rmse = 0;
+  int iterations = 0;
+  for (double yaw : yaws) {
+    Transform4 T;
+    T.yaw = yaw;
+    for (float d : options.coarse_schedule) {
+      iterations += IcpStage(coarse_, tree, place, d, options.iterations_per_stage, T);
+    }
+    double fit, rmse;
+    Score(coarse_, tree, options.coarse_schedule.empty() ? options.inlier_distance
+                                                         : options.coarse_schedule.back(),
+          T, &fit, &rmse);
+    if (fit > best_fit) {
+      best_fit = fit;
+      best_T = T;
+    }
+  }
+  for (float d : options.fine_schedule) {
+    iterations += IcpStage(fine_, tree, place, d, options.iterations_per_stage, best_T);
+  }
+  Score(fine_, tree, options.inlier_distance, best_T, &best_fit, &best_rmse);
+  best.translation = {best_T.t.x(), best_T.t.y(), best_T.t.z()};
+  best.yaw = std::remainder(best_T.yaw, 2 * kPi);
+  best.fitness = best_fit;
+  best.rmse = best_rmse;
+  best.iterations = iterations;
+  best.query_points = static_cast<int>(fine_.size());
+  return best;
+}
+
+absl::StatusOr<RegistrationResult> Register(const PointCloud& query, const PointCloud& place,
+                                            const RegistrationOptions& options) {
+  HITPR_ASSIGN_OR_RETURN(PreparedQuery prepared, PreparedQuery::Prepare(query, options));
+  return prepared.RegisterTo(place);
+}
+
+}  // namespace hitpr::pointcloud

@@ -1,0 +1,78 @@
+#pragma once
+
+// Geometric verification of a loop-closure candidate (issue 13): the query sensor's pose in the
+// candidate place's sensor frame, with a measure of how well the two clouds agree there.
+//
+// A ground robot's revisit differs from the stored place by a turn about the vertical axis
+// (any heading: a street driven the other way) and a few metres; roll and pitch stay small.
+// So the estimate has 4 degrees of freedom (x, y, z, yaw):
+//   1. coarse, at any heading: both clouds become ring x sector grids of the highest point
+//      above the cloud's lowest (Scan Context's polar form); the sector shift that best
+//      correlates the two grids gives `yaw_hypotheses` candidate headings;
+//   2. fine: point-to-point ICP from each heading (translation 0), correspondences from a
+//      nanoflann k-d tree over the place's points, each step solved in closed form (the 2-D
+//      Procrustes rotation about z of the centred xy pairs, the translation from the
+//      centroids), with a shrinking correspondence distance; the best heading after the
+//      coarse stages goes on to the fine ones.
+// fitness = the share of query points whose nearest place point lies within
+// `inlier_distance` after alignment; rmse = the RMS distance of those inliers.
+
+#include <array>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "common/point_cloud.h"
+
+namespace hitpr::pointcloud {
+
+struct RegistrationOptions {
+  float max_range = 30.f;  // metres: the polar grid's radius
+  int rings = 20;
+  int sectors = 60;        // 6 degrees per sector
+  int yaw_hypotheses = 2;
+  // Query points used: one real point per `voxel`-metre voxel, then a deterministic subsample.
+  float voxel = 0.6f;
+  int coarse_points = 200;
+  int fine_points = 400;
+  std::vector<float> coarse_schedule = {4.f, 2.f};  // max correspondence distance per stage
+  std::vector<float> fine_schedule = {1.f, 0.5f};
+  int iterations_per_stage = 8;  // each stage also stops once the update is below 1 mm
+  float inlier_distance = 0.5f;
+
+  absl::Status Validate() const;
+};
+
+struct RegistrationResult {
+  // p_place = Rz(yaw) * p_query + translation: the query sensor's pose in the place's frame.
+  std::array<double, 3> translation{0, 0, 0};
+  double yaw = 0;  // radians, (-pi, pi]
+  double fitness = 0;
+  double rmse = 0;
+  int iterations = 0;
+  int query_points = 0;
+
+  // Unit quaternion (w, x, y, z) of the yaw.
+  std::array<double, 4> orientation() const;
+};
+
+// The query side, prepared once for all of a query's candidates (its subsamples and polar
+// grid). Immutable once made: RegisterTo may be called from several threads.
+class PreparedQuery {
+ public:
+  // InvalidArgument when the query has too few points (< 10) or the options are invalid.
+  static absl::StatusOr<PreparedQuery> Prepare(const PointCloud& query,
+                                               const RegistrationOptions& options = {});
+  // InvalidArgument when the place has too few points (< 10).
+  absl::StatusOr<RegistrationResult> RegisterTo(const PointCloud& place) const;
+
+ private:
+  RegistrationOptions options_;
+  PointCloud coarse_, fine_;
+  std::vector<float> grid_;  // rings x sectors, row-major
+};
+
+// Prepare(query).RegisterTo(place).
+absl::StatusOr<RegistrationResult> Register(const PointCloud& query, const PointCloud& place,
+                                            const RegistrationOptions& options = {});
+
+}  // namespace hitpr::pointcloud

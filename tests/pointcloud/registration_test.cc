@@ -1,0 +1,202 @@
+#include "pointcloud/registration.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <random>
+
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
+#include "pointcloud/geometry.h"
+#include "pointcloud/preprocess.h"
+#include "pointcloud/synthetic.h"
+
+namespace hitpr::pointcloud {
+namespace {
+
+using ::testing::HasSubstr;
+
+constexpr double kPi = 3.14159265358979323846;
+
+double AngleError(double a, double b) { return std::abs(std::remainder(a - b, 2 * kPi)); }
+
+// A scan of the synthetic street from (x, y, yaw), above the road (what the maps' pipelines
+// keep: they remove the ground), as stored geometry.
+PointCloud Scan(const SyntheticScene& scene, float x, float y, float yaw, uint64_t seed) {
+  LidarOptions lidar;
+  lidar.seed = seed;
+  PointCloud scan = ScanScene(scene, x, y, yaw, lidar);
+  PointCloud above;
+  for (std::size_t i = 0; i < scan.size(); ++i) {
+    if (scan.z(i) > -1.4f) above.AddFrom(scan, i);
+  }
+  return MakeGeometry(above);
+}
+
+// Ground truth: the query sensor's pose in the place's sensor frame, both poses planar.
+struct Planar {
+  double x, y, yaw;
+};
+Planar Relative(Planar place, Planar query) {
+  const double dx = query.x - place.x, dy = query.y - place.y;
+  const double c = std::cos(place.yaw), s = std::sin(place.yaw);
+  return {c * dx + s * dy, -s * dx + c * dy, std::remainder(query.yaw - place.yaw, 2 * kPi)};
+}
+
+TEST(RegistrationTest, RecoversAKnownTurnAndShiftOfTheSameCloudExactly) {
+  SyntheticScene scene = MakeStreetScene(SceneOptions{});
+  const PointCloud place = Scan(scene, 40, 0, 0, 1);
+  // query = the place's points seen from a sensor turned by 2.2 rad and shifted: q = R^-1 (p - t).
+  const double yaw = 2.2, tx = 1.5, ty = -2.0, tz = 0.1;
+  PointCloud query;
+  for (std::size_t i = 0; i < place.size(); ++i) {
+    const double px = place.x(i) - tx, py = place.y(i) - ty;
+    query.Add(static_cast<float>(std::cos(yaw) * px + std::sin(yaw) * py),
+              static_cast<float>(-std::sin(yaw) * px + std::cos(yaw) * py),
+              static_cast<float>(place.z(i) - tz));
+  }
+  auto r = Register(query, place);
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_NEAR(r->translation[0], tx, 0.02);
+  EXPECT_NEAR(r->translation[1], ty, 0.02);
+  EXPECT_NEAR(r->translation[2], tz, 0.02);
+  EXPECT_LT(AngleError(r->yaw, yaw), 0.2 * kPi / 180);
+  EXPECT_GT(r->fitness, 0.99);
+  EXPECT_LT(r->rmse, 0.02);
+  const auto q = r->orientation();
+  EXPECT_NEAR(q[0] * q[0] + q[3] * q[3], 1.0, 1e-12);
+  EXPECT_NEAR(2 * std::atan2(q[3], q[0]), r->yaw, 1e-9);
+}
+
+struct Revisit {
+  Planar place, query;
+};
+
+class RevisitTest : public ::testing::TestWithParam<Revisit> {};
+
+TEST_P(RevisitTest, RecoversTheRelativePoseOfAnotherScanAtAnyHeading) {
+  SyntheticScene scene = MakeStreetScene(SceneOptions{});
+  const Revisit v = GetParam();
+  const PointCloud place = Scan(scene, v.place.x, v.place.y, v.place.yaw, 1);
+  const PointCloud query = Scan(scene, v.query.x, v.query.y, v.query.yaw, 2);
+  auto r = Register(query, place);
+  ASSERT_TRUE(r.ok()) << r.status();
+  const Planar truth = Relative(v.place, v.query);
+  EXPECT_NEAR(r->translation[0], truth.x, 0.3);
+  EXPECT_NEAR(r->translation[1], truth.y, 0.3);
+  EXPECT_LT(AngleError(r->yaw, truth.yaw), 1.0 * kPi / 180) << r->yaw << " vs " << truth.yaw;
+  EXPECT_GT(r->fitness, 0.6);
+}
+
+INSTANTIATE_TEST_SUITE_P(
+    Headings, RevisitTest,
+    ::testing::Values(Revisit{{40, 0, 0}, {41.5, 0.8, 0.1}},
+                      Revisit{{40, 0, 0}, {42.5, -0.5, kPi}},            // driven the other way
+                      Revisit{{60, 0, 0}, {58.0, 1.0, kPi / 2 + 0.3}},
+                      Revisit{{160, 50, kPi / 2}, {160.5, 47.0, -kPi / 2 + 0.2}}));
+
+TEST(RegistrationTest, AnotherPlaceFitsFarWorseThanTheSamePlace) {
+  SyntheticScene scene = MakeStreetScene(SceneOptions{});
+  const PointCloud place = Scan(scene, 40, 0, 0, 1);
+  const PointCloud same = Scan(scene, 41, 0.5, 1.0, 2);
+  const PointCloud other = Scan(scene, 120, 100, kPi, 3);
+  auto right = Register(same, place);
+  auto wrong = Register(other, place);
+  ASSERT_TRUE(right.ok() && wrong.ok());
+  EXPECT_GT(right->fitness, 0.6);
+  EXPECT_LT(wrong->fitness, 0.5 * right->fitness) << wrong->fitness << " vs " << right->fitness;
+}
+
+TEST(RegistrationTest, RefusesTooFewPointsAndBadOptions) {
+  PointCloud few;
+  for (int i = 0; i < 5; ++i) few.Add(static_cast<float>(i), 0, 0);
+  SyntheticScene scene = MakeStreetScene(SceneOptions{});
+  const PointCloud place = Scan(scene, 40, 0, 0, 1);
+  auto r = Register(few, place);
+  ASSERT_FALSE(r.ok());
+  EXPECT_THAT(std::string(r.status().message()), HasSubstr("query 5"));
+  RegistrationOptions bad;
+  bad.inlier_distance = 0;
+  EXPECT_EQ(Register(place, place, bad).status().code(), absl::StatusCode::kInvalidArgument);
+}
+
+TEST(GeometryTest, RoundTripsWithinTheQuantumAndStaysUnder24KB) {
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<float> u(-80.f, 80.f);
+  PointCloud big;
+  for (int i = 0; i < 100000; ++i) big.Add(u(rng), u(rng), u(rng) / 10);
+  const PointCloud g = MakeGeometry(big);
+  EXPECT_EQ(g.size(), kMaxGeometryPoints);
+  const std::string bytes = EncodeGeometry(g);
+  EXPECT_EQ(bytes.size(), 12 + 6 * kMaxGeometryPoints);
+  EXPECT_LE(bytes.size(), 24u * 1024);
+  auto back = DecodeGeometry(bytes, "geometry");
+  ASSERT_TRUE(back.ok()) << back.status();
+  ASSERT_EQ(back->size(), g.size());
+  for (std::size_t k = 0; k < g.xyz().size(); ++k) {
+    ASSERT_NEAR(back->xyz()[k], g.xyz()[k], kGeometryQuantum / 2 + 1e-4f);
+  }
+  // Order-independent: the same points in another order give the same bytes.
+  PointCloud reversed;
+  for (std::size_t i = big.size(); i-- > 0;) reversed.AddFrom(big, i);
+  EXPECT_EQ(EncodeGeometry(MakeGeometry(reversed)), bytes);
+}
+
+TEST(GeometryTest, DropsPointsOutsideTheInt16Range) {
+  PointCloud c;
+  c.Add(1, 2, 3);
+  c.Add(400, 0, 0);  // beyond 327.67 m
+  c.Add(-5, -6, -7);
+  auto back = DecodeGeometry(EncodeGeometry(c), "g");
+  ASSERT_TRUE(back.ok());
+  ASSERT_EQ(back->size(), 2u);
+  EXPECT_FLOAT_EQ(back->x(1), -5.f);
+}
+
+TEST(GeometryTest, RefusesDamagedBytesNamingWhatIsWrong) {
+  PointCloud c;
+  for (int i = 0; i < 20; ++i) c.Add(static_cast<float>(i), 0, 0);
+  const std::string good = EncodeGeometry(c);
+  EXPECT_THAT(std::string(DecodeGeometry("", "place 7").status().message()),
+              HasSubstr("place 7: not an HPG1 geometry"));
+  std::string magic = good;
+  magic[0] = 'X';
+  EXPECT_EQ(DecodeGeometry(magic, "g").status().code(), absl::StatusCode::kDataLoss);
+  EXPECT_THAT(std::string(DecodeGeometry(good.substr(0, good.size() - 1), "g").status().message()),
+              HasSubstr("131 bytes for 20 points; expected 132"));
+  std::string count = good;
+  count[4] = '\xff';
+  count[5] = '\xff';
+  EXPECT_THAT(std::string(DecodeGeometry(count, "g").status().message()), HasSubstr("at most 4000"));
+  std::string quantum = good;
+  const float nan = std::nanf("");
+  std::memcpy(quantum.data() + 8, &nan, 4);
+  EXPECT_THAT(std::string(DecodeGeometry(quantum, "g").status().message()), HasSubstr("quantum"));
+}
+
+TEST(GeometryTest, DenormalizeInvertsTheSensorScaling) {
+  PointCloud metric;
+  metric.Add(10, -5, 1);
+  metric.Add(-20, 3, -1.5f);
+  const PointCloud input = NormalizeAboutSensor(metric, 24.9f);
+  Normalization d;
+  d.scale = 24.9;
+  const PointCloud back = Denormalize(input, d);
+  for (std::size_t k = 0; k < 6; ++k) EXPECT_NEAR(back.xyz()[k], metric.xyz()[k], 1e-4);
+  // PointNetVLAD's normalisation, as Preprocess reports it, inverts the same way.
+  PreprocessOptions o;
+  o.num_points = 0;
+  o.min_input_points = 1;
+  o.min_points_after = 1;
+  Normalization applied;
+  PointCloud kept;
+  auto pnv = Preprocess(metric, o, &kept, &applied);
+  ASSERT_TRUE(pnv.ok()) << pnv.status();
+  EXPECT_EQ(kept, metric);
+  const PointCloud back_pnv = Denormalize(*pnv, applied);
+  for (std::size_t k = 0; k < 6; ++k) EXPECT_NEAR(back_pnv.xyz()[k], metric.xyz()[k], 1e-4);
+}
+
+}  // namespace
+}  // namespace hitpr::pointcloud

@@ -1,0 +1,212 @@
+// Loop-closure verification in the query (issue 13), at the core: stored geometry, the
+// relative pose of the right candidate, and what is reported for places without geometry.
+
+#include <sqlite3.h>
+
+#include <cmath>
+
+#include <gtest/gtest.h>
+
+#include "pointcloud/geometry.h"
+#include "pointcloud/synthetic.h"
+#include "server/core.h"
+#include "server/store.h"
+#include "tests/server/test_util.h"
+#include "tests/test_support.h"
+
+namespace hitpr::server {
+namespace {
+
+constexpr double kPi = 3.14159265358979323846;
+
+struct Planar {
+  double x, y, yaw;
+};
+
+class VerifyTest : public ::testing::Test {
+ protected:
+  VerifyTest() : scene_(pointcloud::MakeStreetScene({})) {}
+
+  PointCloud Scan(const Planar& p, uint64_t seed) const {
+    pointcloud::LidarOptions lidar;
+    lidar.seed = seed;
+    return pointcloud::ScanScene(scene_, static_cast<float>(p.x), static_cast<float>(p.y),
+                                 static_cast<float>(p.yaw), lidar);
+  }
+
+  static MapCore::Deadline Later() { return std::chrono::steady_clock::now() + std::chrono::seconds(120); }
+
+  std::unique_ptr<MapCore> Open(const std::string& dir) {
+    CoreOptions o;
+    o.data_dir = dir;
+    o.model = testing::TinyModel();
+    auto core = MapCore::Create(o);
+    EXPECT_TRUE(core.ok()) << core.status();
+    return std::move(*core);
+  }
+
+  // Places every 12 m along the loop's first side, heading along the road.
+  std::vector<uint64_t> AddDrive(MapCore& core, const std::string& map) {
+    std::vector<PlaceInput> group;
+    for (int i = 0; i < 8; ++i) {
+      PlaceInput p;
+      places_.push_back({20.0 + 12 * i, 0, 0});
+      p.cloud = CloudInput{Scan(places_.back(), 100 + i), true};
+      p.timestamp = i;
+      group.push_back(std::move(p));
+    }
+    auto added = core.AddPlaces(map, std::move(group), Later());
+    EXPECT_TRUE(added.ok()) << added.status();
+    std::vector<uint64_t> ids;
+    for (const auto& r : *added) {
+      EXPECT_TRUE(r.status.ok()) << r.status;
+      ids.push_back(r.id);
+    }
+    return ids;
+  }
+
+  pointcloud::SyntheticScene scene_;
+  std::vector<Planar> places_;
+};
+
+// The query sensor's pose in the place's frame, both planar.
+Planar Relative(const Planar& place, const Planar& query) {
+  const double dx = query.x - place.x, dy = query.y - place.y;
+  const double c = std::cos(place.yaw), s = std::sin(place.yaw);
+  return {c * dx + s * dy, -s * dx + c * dy, std::remainder(query.yaw - place.yaw, 2 * kPi)};
+}
+
+double Yaw(const PoseData& p) {
+  const auto& q = p.orientation;
+  return std::atan2(2 * (q[0] * q[3] + q[1] * q[2]), 1 - 2 * (q[2] * q[2] + q[3] * q[3]));
+}
+
+TEST_F(VerifyTest, TheRightPlaceIsVerifiedFirstWithItsRelativePoseAtAnyHeading) {
+  const std::string dir = hitpr::testing::TempDir("verify_core");
+  auto core = Open(dir);
+  ASSERT_TRUE(core->CreateMap("m", {}).ok());
+  const std::vector<uint64_t> ids = AddDrive(*core, "m");
+  // Driven the other way, 1.2 m beside place 4.
+  const Planar query{places_[4].x + 1.0, 1.2, kPi - 0.15};
+  VerifyRequest verify;
+  verify.enabled = true;
+  verify.k = 8;
+  auto m = core->Query("m", CloudInput{Scan(query, 7), true}, 3, {}, Later(), verify);
+  ASSERT_TRUE(m.ok()) << m.status();
+  ASSERT_EQ(m->size(), 3u);  // k, after verification looked at all 8
+  EXPECT_EQ((*m)[0].place.id, ids[4]);
+  EXPECT_EQ((*m)[0].verification, Verification::kVerified);
+  // Every verified match, first or not, carries a relative pose that agrees with the truth.
+  for (const Match& match : *m) {
+    if (match.verification != Verification::kVerified) continue;
+    const std::size_t i = std::find(ids.begin(), ids.end(), match.place.id) - ids.begin();
+    const Planar truth = Relative(places_[i], query);
+    EXPECT_NEAR(match.relative_pose.position[0], truth.x, 0.3) << "place " << i;
+    EXPECT_NEAR(match.relative_pose.position[1], truth.y, 0.3) << "place " << i;
+    EXPECT_LT(std::abs(std::remainder(Yaw(match.relative_pose) - truth.yaw, 2 * kPi)), 1.0 * kPi / 180);
+    EXPECT_GE(match.fitness, MapSettings::kDefaultVerifyMinFitness);
+    EXPECT_LE(match.rmse, MapSettings::kDefaultVerifyMaxRmse);
+  }
+  // Without verify nothing is registered, and the order is the descriptor's.
+  auto plain = core->Query("m", CloudInput{Scan(query, 7), true}, 8, {}, Later());
+  ASSERT_TRUE(plain.ok());
+  for (std::size_t i = 0; i < plain->size(); ++i) {
+    EXPECT_EQ((*plain)[i].verification, Verification::kNotRequested);
+    EXPECT_EQ((*plain)[i].fitness, 0);
+    if (i) EXPECT_GE((*plain)[i - 1].score, (*plain)[i].score);
+  }
+  // A place far from the query is registered and rejected, never verified.
+  verify.k = 50;
+  auto far = core->Query("m", CloudInput{Scan({120, 100, 0.3}, 9), true}, 8, {}, Later(), verify);
+  ASSERT_TRUE(far.ok());
+  for (const Match& match : *far) EXPECT_EQ(match.verification, Verification::kRejected);
+  // The geometry is durable: after a restart the same query verifies the same place.
+  core.reset();
+  core = Open(dir);
+  verify.k = 8;
+  auto again = core->Query("m", CloudInput{Scan(query, 7), true}, 1, {}, Later(), verify);
+  ASSERT_TRUE(again.ok());
+  EXPECT_EQ((*again)[0].place.id, ids[4]);
+  EXPECT_EQ((*again)[0].verification, Verification::kVerified);
+  auto place = core->GetPlace("m", ids[4], false, true);
+  ASSERT_TRUE(place.ok());
+  EXPECT_LE(place->geometry.size(), 24u * 1024);
+  auto g = pointcloud::DecodeGeometry(place->geometry, "place");
+  ASSERT_TRUE(g.ok()) << g.status();
+  EXPECT_GT(g->size(), 500u);
+}
+
+TEST_F(VerifyTest, PlacesWithoutGeometryAreNotVerifiableNeverRejected) {
+  const std::string dir = hitpr::testing::TempDir("verify_nogeo");
+  auto core = Open(dir);
+  MapSettings off;
+  off.store_geometry = false;
+  ASSERT_TRUE(core->CreateMap("off", off).ok());
+  AddDrive(*core, "off");
+  VerifyRequest verify;
+  verify.enabled = true;
+  verify.k = 2;
+  const Planar query{places_[2].x, 0.5, 0.1};
+  auto m = core->Query("off", CloudInput{Scan(query, 7), true}, 4, {}, Later(), verify);
+  ASSERT_TRUE(m.ok()) << m.status();
+  ASSERT_EQ(m->size(), 4u);
+  EXPECT_EQ((*m)[0].verification, Verification::kNotVerifiable);
+  EXPECT_EQ((*m)[1].verification, Verification::kNotVerifiable);
+  EXPECT_EQ((*m)[2].verification, Verification::kNotChecked);  // beyond verify_k
+  // Model input without a metric scale has no geometry either (a PointNetVLAD submap).
+  ASSERT_TRUE(core->CreateMap("on", {}).ok());
+  std::vector<PlaceInput> group(1);
+  group[0].cloud = CloudInput{testing::ModelInput(3), false};
+  ASSERT_TRUE(core->AddPlaces("on", std::move(group), Later()).ok());
+  auto q = core->Query("on", CloudInput{Scan(query, 7), true}, 1, {}, Later(), verify);
+  ASSERT_TRUE(q.ok());
+  EXPECT_EQ((*q)[0].verification, Verification::kNotVerifiable);
+  // verify_k is bounded.
+  verify.k = 51;
+  EXPECT_EQ(core->Query("on", CloudInput{Scan(query, 7), true}, 1, {}, Later(), verify).status().code(),
+            absl::StatusCode::kInvalidArgument);
+}
+
+TEST_F(VerifyTest, AStoreFromBeforeGeometryIsMigratedAndItsPlacesAreNotVerifiable) {
+  const std::string dir = hitpr::testing::TempDir("verify_migrate");
+  {
+    auto core = Open(dir);
+    ASSERT_TRUE(core->CreateMap("m", {}).ok());
+    AddDrive(*core, "m");
+  }
+  {  // Make it an old store: no geometry column, settings without the new keys.
+    sqlite3* db = nullptr;
+    ASSERT_EQ(sqlite3_open((dir + "/hitpr.db").c_str(), &db), SQLITE_OK);
+    char* err = nullptr;
+    ASSERT_EQ(sqlite3_exec(db,
+                           "ALTER TABLE places DROP COLUMN geometry; UPDATE maps SET settings = "
+                           "'pipeline=pnv;index_type=auto;hnsw_m=32;ivf_nlist=0;ivf_nprobe=16;pca_dim=0'",
+                           nullptr, nullptr, &err),
+              SQLITE_OK)
+        << (err ? err : "");
+    sqlite3_close(db);
+  }
+  auto core = Open(dir);
+  auto maps = core->ListMaps();
+  ASSERT_EQ(maps.size(), 1u);
+  EXPECT_EQ(maps[0].num_places, 8u);
+  EXPECT_TRUE(maps[0].record.settings.store_geometry);  // the default for old maps
+  VerifyRequest verify;
+  verify.enabled = true;
+  const Planar query{places_[3].x, 0.5, 0.1};
+  auto m = core->Query("m", CloudInput{Scan(query, 7), true}, 3, {}, Later(), verify);
+  ASSERT_TRUE(m.ok()) << m.status();
+  for (const Match& match : *m) EXPECT_EQ(match.verification, Verification::kNotVerifiable);
+  // New places in the migrated map get geometry.
+  std::vector<PlaceInput> group(1);
+  group[0].cloud = CloudInput{Scan(query, 8), true};
+  auto added = core->AddPlaces("m", std::move(group), Later());
+  ASSERT_TRUE(added.ok());
+  auto again = core->Query("m", CloudInput{Scan(query, 7), true}, 1, {}, Later(), verify);
+  ASSERT_TRUE(again.ok());
+  EXPECT_EQ((*again)[0].place.id, (*added)[0].id);
+  EXPECT_EQ((*again)[0].verification, Verification::kVerified);
+}
+
+}  // namespace
+}  // namespace hitpr::server
