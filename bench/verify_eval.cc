@@ -136,7 +136,8 @@ int main(int argc, char** argv) {
   int near_registered = 0, near_success = 0;
   struct Claim {
     double fitness;
-    bool correct;
+    bool correct;   // its relative pose within 2 m and 5 degrees
+    bool positive;  // the query has a database frame within 5 m
   };
   std::vector<Claim> claims;  // every query's best candidate by fitness among those with rmse ok
   std::FILE* out = csv.empty() ? nullptr : std::fopen(csv.c_str(), "w");
@@ -215,7 +216,7 @@ int main(int argc, char** argv) {
         }
       }
     }
-    if (best) claims.push_back({best->reg.fitness, best->t_err < 2.0 && best->yaw_err < 5.0});
+    if (best) claims.push_back({best->reg.fitness, best->t_err < 2.0 && best->yaw_err < 5.0, positive});
     if (out) {
       std::fprintf(out, "%d,%d,%.2f,%d,%.2f,%.4f,%.4f,%.3f,%.3f,%d\n", q, cands.empty() ? -1 : cands[0].frame,
                    cands.empty() ? -1.0 : metres(cands[0].frame), best ? best->frame : -1,
@@ -237,11 +238,12 @@ int main(int argc, char** argv) {
   std::sort(claims.begin(), claims.end(), [](const Claim& a, const Claim& b) { return a.fitness > b.fitness; });
   model::eval::Curve curve{"VERIFIED", {}, {}};
   double f1max = 0, f1_t = 0, f1_p = 0, f1_r = 0, p_at_default = 0, r_at_default = 0;
-  int tp = 0;
+  int tp = 0, tp_positive = 0;
   for (std::size_t i = 0; i < claims.size(); ++i) {
     tp += claims[i].correct;
+    tp_positive += claims[i].correct && claims[i].positive;
     const double p = static_cast<double>(tp) / static_cast<double>(i + 1);
-    const double r = positives ? static_cast<double>(tp) / positives : 0;
+    const double r = positives ? static_cast<double>(tp_positive) / positives : 0;
     curve.x.push_back(100 * std::min(r, 1.0));
     curve.y.push_back(100 * p);
     const double f1 = p + r > 0 ? 2 * p * r / (p + r) : 0;

@@ -131,6 +131,61 @@ bool Nearest(const KdTree& tree, const Transform4& T, const float* q, double max
   return tree.knnSearch(xf, 1, idx, d2) == 1 && *d2 <= max_sq;
 }
 
+// 2-D occupancy of the place's points, cells of `cell` metres over [-extent, extent]^2.
+struct Occupancy {
+  float cell, extent;
+  int size;
+  std::vector<uint8_t> occupied;
+  Occupancy(const PointCloud& place, float cell_m, float extent_m)
+      : cell(cell_m), extent(extent_m), size(static_cast<int>(std::ceil(2 * extent_m / cell_m))),
+        occupied(static_cast<std::size_t>(size) * size, 0) {
+    for (std::size_t i = 0; i < place.size(); ++i) {
+      const int cx = Cell(place.x(i)), cy = Cell(place.y(i));
+      if (cx >= 0 && cy >= 0) occupied[static_cast<std::size_t>(cy) * size + cx] = 1;
+    }
+  }
+  int Cell(double v) const {
+    const double c = std::floor((v + extent) / cell);
+    return c >= 0 && c < size ? static_cast<int>(c) : -1;
+  }
+  bool At(double x, double y) const {
+    const int cx = Cell(x), cy = Cell(y);
+    return cx >= 0 && cy >= 0 && occupied[static_cast<std::size_t>(cy) * size + cx];
+  }
+};
+
+// The translation on a grid of `step` metres within +-search of the origin that puts the most
+// of the query's points, turned by `yaw`, on occupied place cells; returns that count.
+int BestShift(const PointCloud& query, const Occupancy& place, double yaw, float search, float step,
+              Eigen::Vector3d* t) {
+  const double c = std::cos(yaw), s = std::sin(yaw);
+  std::vector<std::pair<double, double>> xy(query.size());
+  for (std::size_t i = 0; i < query.size(); ++i) {
+    xy[i] = {c * query.x(i) - s * query.y(i), s * query.x(i) + c * query.y(i)};
+  }
+  int best = -1;
+  // Two passes: steps of 2 * step over +-search, then `step` around the best of those.
+  auto scan = [&](double cx, double cy, double range, double grid) {
+    const int n = static_cast<int>(std::floor(range / grid));
+    const Eigen::Vector3d centre(cx, cy, 0);
+    for (int iy = -n; iy <= n; ++iy) {
+      for (int ix = -n; ix <= n; ++ix) {
+        const double dx = centre.x() + ix * grid, dy = centre.y() + iy * grid;
+        int hits = 0;
+        for (const auto& [x, y] : xy) hits += place.At(x + dx, y + dy);
+        // Ties: the smaller shift (revisits are near).
+        if (hits > best || (hits == best && dx * dx + dy * dy < t->x() * t->x() + t->y() * t->y())) {
+          best = hits;
+          *t = {dx, dy, 0};
+        }
+      }
+    }
+  };
+  scan(0, 0, search, 2 * step);
+  scan(t->x(), t->y(), 2 * step, step);
+  return best;
+}
+
 // One ICP stage: up to `iterations` closed-form 4-DoF updates with correspondences within
 // `max_distance`.
 int IcpStage(const PointCloud& query, const KdTree& tree, const PointCloud& place,
@@ -197,7 +252,7 @@ void Score(const PointCloud& query, const KdTree& tree, float inlier, const Tran
 }  // namespace
 
 absl::Status RegistrationOptions::Validate() const {
-  if (!(max_range > 0) || rings < 1 || sectors < 4 || yaw_hypotheses < 1 || !(voxel > 0) ||
+  if (!(max_range > 0) || rings < 1 || sectors < 4 || yaw_hypotheses < 1 || !(voxel > 0) || !(shift_step > 0) || !(shift_search >= 0) || shift_search / shift_step > 100 ||
       coarse_points < 10 || fine_points < 10 || iterations_per_stage < 1 ||
       !(inlier_distance > 0) || fine_schedule.empty()) {
     return absl::InvalidArgumentError(
@@ -243,15 +298,28 @@ absl::StatusOr<RegistrationResult> PreparedQuery::RegisterTo(const PointCloud& p
   CloudAdaptor adaptor{place};
   KdTree tree(3, adaptor, nanoflann::KDTreeSingleIndexAdaptorParams(10));
   const Eigen::Map<const Eigen::MatrixXf> query_grid(grid_.data(), options.rings, options.sectors);
-  const std::vector<double> yaws =
+  // Headings: the best sector shifts and each one turned by half a turn (a street seen the
+  // other way round correlates with its mirror image almost as well); for each, the best
+  // translation on the occupancy grid; the `yaw_hypotheses` best pairs go on to ICP.
+  std::vector<double> yaws =
       YawHypotheses(query_grid, PolarGrid(place, options), options.yaw_hypotheses);
+  for (std::size_t i = 0, n = yaws.size(); i < n; ++i) yaws.push_back(yaws[i] + kPi);
+  const Occupancy occupancy(place, options.shift_step, options.max_range + options.shift_search);
+  std::vector<std::pair<int, Transform4>> starts;
+  for (double yaw : yaws) {
+    Transform4 T;
+    T.yaw = yaw;
+    const int hits = BestShift(coarse_, occupancy, yaw, options.shift_search, options.shift_step, &T.t);
+    starts.emplace_back(hits, T);
+  }
+  std::stable_sort(starts.begin(), starts.end(),
+                   [](const auto& a, const auto& b) { return a.first > b.first; });
+  if (starts.size() > static_cast<std::size_t>(options.yaw_hypotheses)) starts.resize(options.yaw_hypotheses);
   RegistrationResult best;
   Transform4 best_T;
   double best_fit = -1, best_rmse = 0;
   int iterations = 0;
-  for (double yaw : yaws) {
-    Transform4 T;
-    T.yaw = yaw;
+  for (auto& [hits, T] : starts) {
     for (float d : options.coarse_schedule) {
       iterations += IcpStage(coarse_, tree, place, d, options.iterations_per_stage, T);
     }

@@ -9,7 +9,9 @@
 //   1. coarse, at any heading: both clouds become ring x sector grids of the highest point
 //      above the cloud's lowest (Scan Context's polar form); the sector shift that best
 //      correlates the two grids gives `yaw_hypotheses` candidate headings;
-//   2. fine: point-to-point ICP from each heading (translation 0), correspondences from a
+//      each heading and its half-turn get the translation (within +-shift_search) that
+//      lays most query points on the place's 2-D occupancy grid; the best pairs go on;
+//   2. fine: point-to-point ICP from each of those starts, correspondences from a
 //      nanoflann k-d tree over the place's points, each step solved in closed form (the 2-D
 //      Procrustes rotation about z of the centred xy pairs, the translation from the
 //      centroids), with a shrinking correspondence distance; the best heading after the
@@ -30,6 +32,10 @@ struct RegistrationOptions {
   int rings = 20;
   int sectors = 60;        // 6 degrees per sector
   int yaw_hypotheses = 2;
+  // Translation search for each heading: the occupancy grid's best shift within +-shift_search
+  // metres, in steps of shift_step (also the grid's cell).
+  float shift_search = 10.f;
+  float shift_step = 1.f;
   // Query points used: one real point per `voxel`-metre voxel, then a deterministic subsample.
   float voxel = 0.6f;
   int coarse_points = 200;

@@ -26,8 +26,9 @@ struct MapSettings {
   double verify_min_fitness = kDefaultVerifyMinFitness;
   double verify_max_rmse = kDefaultVerifyMaxRmse;
 
-  // Calibrated on kitti-bev (docs/verification.md).
-  static constexpr double kDefaultVerifyMinFitness = 0.5;
+  // Calibrated on kitti-bev 00 (docs/verification.md): the lowest fitness with precision >= 99 %
+  // was 0.76; 0.78 leaves a margin.
+  static constexpr double kDefaultVerifyMinFitness = 0.78;
   static constexpr double kDefaultVerifyMaxRmse = 0.3;
 };
 

@@ -8,9 +8,13 @@
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
+#include <Eigen/Geometry>
+
+#include "pointcloud/dataset.h"
 #include "pointcloud/geometry.h"
 #include "pointcloud/preprocess.h"
 #include "pointcloud/synthetic.h"
+#include "tests/test_support.h"
 
 namespace hitpr::pointcloud {
 namespace {
@@ -196,6 +200,62 @@ TEST(GeometryTest, DenormalizeInvertsTheSensorScaling) {
   EXPECT_EQ(kept, metric);
   const PointCloud back_pnv = Denormalize(*pnv, applied);
   for (std::size_t k = 0; k < 6; ++k) EXPECT_NEAR(back_pnv.xyz()[k], metric.xyz()[k], 1e-4);
+}
+
+}  // namespace
+}  // namespace hitpr::pointcloud
+
+namespace hitpr::pointcloud {
+namespace {
+
+// Real revisits of kitti-bev 06 (the frames from 800 on drive the loop again): every pair's
+// relative pose, from geometry made as client and server make it, lies within 0.5 m and 2
+// degrees of the ground truth; frames 200 m apart do not fit.
+TEST(RegistrationRealDataTest, KittiBevRevisitsOf06RegisterToTheirGroundTruth) {
+  HITPR_REQUIRE_SHARED_DATA(data);
+  auto ds = OpenDataset(DatasetFormat::kKittiBev, data + "/kitti-bev/06");
+  ASSERT_TRUE(ds.ok()) << ds.status();
+  auto options = PipelineForInput("bev-disc", CloudFormat::kBevPng);
+  ASSERT_TRUE(options.ok());
+  auto geometry = [&](int i) {
+    auto cloud = ReadFrame(*ds, ds->frames[i]);
+    EXPECT_TRUE(cloud.ok());
+    Normalization n;
+    auto input = Preprocess(*cloud, *options, nullptr, &n);
+    EXPECT_TRUE(input.ok());
+    return MakeGeometry(Denormalize(*input, n));
+  };
+  auto pose = [&](int i) {
+    const Pose& p = *ds->frames[i].pose;
+    Eigen::Isometry3d t = Eigen::Isometry3d::Identity();
+    t.linear() = Eigen::Quaterniond(p.orientation[0], p.orientation[1], p.orientation[2], p.orientation[3])
+                     .toRotationMatrix();
+    t.translation() = Eigen::Vector3d(p.position[0], p.position[1], p.position[2]);
+    return t;
+  };
+  int pairs = 0, good = 0;
+  for (int q = 800; q < static_cast<int>(ds->frames.size()); q += 20) {
+    int nearest = -1;
+    double best = 3.0;
+    for (int j = 0; j + 100 <= q; ++j) {
+      const double d = (pose(j).translation() - pose(q).translation()).head<2>().norm();
+      if (d < best) best = d, nearest = j;
+    }
+    if (nearest < 0) continue;
+    ++pairs;
+    auto r = Register(geometry(q), geometry(nearest));
+    ASSERT_TRUE(r.ok());
+    const Eigen::Isometry3d truth = pose(nearest).inverse() * pose(q);
+    const double t_err = (Eigen::Vector2d(r->translation[0], r->translation[1]) - truth.translation().head<2>()).norm();
+    const double yaw_err = std::abs(std::remainder(r->yaw - std::atan2(truth.linear()(1, 0), truth.linear()(0, 0)), 2 * kPi));
+    good += t_err < 0.5 && yaw_err < 2 * kPi / 180 && r->fitness > 0.78;
+  }
+  std::printf("%d of %d revisit pairs within 0.5 m and 2 degrees, fitness > 0.78\n", good, pairs);
+  EXPECT_GE(pairs, 8);
+  EXPECT_GE(good, pairs - 1);
+  auto far = Register(geometry(400), geometry(0));
+  ASSERT_TRUE(far.ok());
+  EXPECT_LT(far->fitness, 0.5);
 }
 
 }  // namespace
