@@ -331,7 +331,7 @@ int Delete(MapClient& client, const std::string& map, const std::vector<uint64_t
 
 // Load generator: closed loop (rate 0) or a fixed total rate, for a bounded duration.
 int Bench(MapClient& client, const std::string& map, int concurrency, double duration, double rate,
-          double ingest_share, const std::string& format, const std::string& path) {
+          double ingest_share, const std::string& format, const std::string& path, bool verify) {
   auto f = pointcloud::ParseDatasetFormat(format);
   if (!f.ok()) return Fail(f.status());
   auto dataset = pointcloud::OpenDataset(*f, path);
@@ -378,6 +378,7 @@ int Bench(MapClient& client, const std::string& map, int concurrency, double dur
           v1::QueryPlaceRequest req;
           req.set_map(map);
           req.set_k(5);
+          req.set_verify(verify);
           *req.mutable_cloud() = p.cloud();
           st = client.QueryPlace(req).status();
         }
@@ -396,8 +397,9 @@ int Bench(MapClient& client, const std::string& map, int concurrency, double dur
   };
   uint64_t total = 0;
   for (const auto& [c, n] : codes) total += n;
-  std::printf("bench '%s': %d workers, %.1f s, %s, ingest share %.2f\n", map.c_str(), concurrency, el,
-              rate > 0 ? absl::StrFormat("target %.1f req/s", rate).c_str() : "closed loop", ingest_share);
+  std::printf("bench '%s': %d workers, %.1f s, %s, ingest share %.2f%s\n", map.c_str(), concurrency, el,
+              rate > 0 ? absl::StrFormat("target %.1f req/s", rate).c_str() : "closed loop", ingest_share,
+              verify ? ", queries verified" : "");
   std::printf("  %llu requests, %.2f req/s, %.2f ok/s\n", static_cast<unsigned long long>(total), total / el,
               latencies.size() / el);
   std::printf("  latency of successful requests: p50 %.1f ms, p90 %.1f ms, p99 %.1f ms, max %.1f ms\n", pct(0.5),
@@ -624,6 +626,8 @@ int main(int argc, char** argv) {
   bench->add_option("--rate", rate, "total requests/s (0 = closed loop)")->capture_default_str();
   bench->add_option("--ingest-share", ingest_share, "share of AddPlace requests (rest: QueryPlace)")->capture_default_str();
   bench->add_option("--format", format, "pnv|kitti|kitti-bev|files")->required();
+  bool bench_verify = false;
+  bench->add_flag("--verify", bench_verify, "queries ask for verification (verify_k 10)");
   bench->add_option("path", path, "dataset folder with the payload clouds")->required();
 
   auto* demo = app.add_subcommand("demo", "Build a map from a drive and query it with a revisit");
@@ -661,7 +665,10 @@ int main(int argc, char** argv) {
     std::printf("SERVING\n");
     return 0;
   }
-  if (*bench) return Bench(c, map.empty() ? "bench" : map, concurrency, duration, rate, ingest_share, format, path);
+  if (*bench) {
+    return Bench(c, map.empty() ? "bench" : map, concurrency, duration, rate, ingest_share, format, path,
+                 bench_verify);
+  }
   if (*demo) return Demo(c, kitti_bev, queries);
   return 2;
 }
