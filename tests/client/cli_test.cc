@@ -177,6 +177,19 @@ TEST_F(CliTest, QueryStatsAndHealthOutputFormats) {
   auto [trc, table] = Run("query --map city --format kitti-bev " + dir_ + "/bev/imgs/000001.png");
   EXPECT_EQ(trc, 0);
   EXPECT_THAT(table, HasSubstr("rank"));
+  // Verified: a frame of the map finds itself first, verified, at relative pose ~0 (its
+  // geometry came from the client's conversion with the frame's metric scale).
+  auto [vrc, verified] = Run("query --map city --k 2 --format kitti-bev --json --verify " + dir_ +
+                             "/bev/imgs/000005.png");
+  EXPECT_EQ(vrc, 0) << verified;
+  const std::regex verified_re(
+      R"(\{"place_id": \d+, [^{}]*"position": \[10\.000000, [^{}]*"verification": "verified", "verified": true, "fitness": (1|0\.9[0-9]*), "rmse": [0-9.e-]+, "relative_pose": \{"position": \[(-?0\.0[0-9]*), (-?0\.0[0-9]*), (-?0\.0[0-9]*)\], "orientation": \[(1\.0+|0\.9999[0-9]*), )");
+  EXPECT_TRUE(std::regex_search(verified, verified_re)) << verified;
+  auto [vtrc, vtable] = Run("query --map city --k 1 --format kitti-bev --verify " + dir_ + "/bev/imgs/000005.png");
+  EXPECT_EQ(vtrc, 0);
+  EXPECT_THAT(vtable, HasSubstr("verified    fitness"));
+  EXPECT_THAT(vtable, HasSubstr("relative pose x "));
+  EXPECT_NE(Run("query --map city --verify --verify-k 51 --format kitti-bev " + dir_ + "/bev/imgs/000005.png").first, 0);
   auto [src, stats] = Run("stats --json");
   EXPECT_EQ(src, 0);
   EXPECT_THAT(stats, HasSubstr("{\"maps\": [{\"name\": \"city\", \"places\": 8, \"index_type\": \"auto\", \"search\": \"exact\"}]"));
