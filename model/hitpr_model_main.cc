@@ -54,6 +54,19 @@ struct Args {
     auto it = values.find(key);
     return it == values.end() ? def : it->second;
   }
+  // --key as an integer in [lo, hi] (`def` when absent); anything else is an error naming the
+  // flag, the value given and what was expected (never a silent 0).
+  template <typename T>
+  bool Int(const std::string& key, T def, T lo, T hi, T* out, std::string* error) const {
+    *out = def;
+    auto it = values.find(key);
+    if (it == values.end()) return true;
+    if (!absl::SimpleAtoi(it->second, out) || *out < lo || *out > hi) {
+      *error = absl::StrCat("--", key, " = '", it->second, "'; expected an integer in [", lo, ", ", hi, "]");
+      return false;
+    }
+    return true;
+  }
 };
 
 constexpr const char* kUsage =
@@ -70,7 +83,7 @@ constexpr const char* kUsage =
     "        [--query-rotations N]   (default checkpoint: the shipped model)\n"
     "        [--csv FILE]\n"
     "                                   embeds every frame and reports recall@1 / @1%\n"
-    "  embed --dataset kitti-bev:PATH|kitti:PATH [--checkpoint C] --out FILE.npy\n"
+    "  embed --dataset kitti-bev:PATH|kitti:PATH [--checkpoint C] [--threads T] [--limit N] --out FILE.npy\n"
     "                                   descriptors of every frame as float32 [N, D]\n"
     "  train --train kitti-bev:PATH[,kitti-bev:PATH] [--val kitti-bev:PATH] --out DIR\n"
     "        [--config C] [--steps 10000] [--tuples-per-step 2] [--lr 5e-5] [--lr-final 1e-5]\n"
@@ -378,13 +391,18 @@ int Embed(const Args& args) {
                  options.config.c_str());
   }
   options.device = args.Get("device", "auto");
+  {
+    std::string flag_error;
+    if (!args.Int("threads", 0, 0, 1024, &options.threads, &flag_error)) return Usage(flag_error);
+  }
   auto extractor = DescriptorExtractor::Create(options);
   if (!extractor.ok()) {
     std::cerr << "hitpr-model: " << extractor.status().message() << "\n";
     return 2;
   }
   int limit = 0;
-  absl::SimpleAtoi(args.Get("limit", "0"), &limit);
+  std::string flag_error;
+  if (!args.Int("limit", 0, 0, 1 << 30, &limit, &flag_error)) return Usage(flag_error);
   std::vector<float> all;
   const int dim = (*extractor)->dim();
   for (std::size_t i = 0; i < datasets.size(); ++i) {
@@ -531,7 +549,8 @@ int EvalPnv(const Args& args, const std::string& root) {
   }
   options.device = args.Get("device", "auto");
   int threads = 0;
-  absl::SimpleAtoi(args.Get("threads", "0"), &threads);
+  std::string flag_error;
+  if (!args.Int("threads", 0, 0, 1024, &threads, &flag_error)) return Usage(flag_error);
   options.threads = threads;
   auto extractor = DescriptorExtractor::Create(options);
   if (!extractor.ok()) {
@@ -652,9 +671,12 @@ int Eval(const Args& args) {
     return 2;
   }
   int limit = 0, threads = 0, seed = 1;
-  absl::SimpleAtoi(args.Get("limit", "0"), &limit);
-  absl::SimpleAtoi(args.Get("threads", "0"), &threads);
-  absl::SimpleAtoi(args.Get("seed", "1"), &seed);
+  std::string flag_error;
+  if (!args.Int("limit", 0, 0, 1 << 30, &limit, &flag_error) ||
+      !args.Int("threads", 0, 0, 1024, &threads, &flag_error) ||
+      !args.Int("seed", 1, std::numeric_limits<int>::min(), std::numeric_limits<int>::max(), &seed, &flag_error)) {
+    return Usage(flag_error);
+  }
   std::optional<uint64_t> rotate;
   if (args.values.count("rotate-queries")) {
     uint64_t r = 1;
@@ -842,6 +864,25 @@ int main(int argc, char** argv) {
   std::string error;
   if (!ParseArgs(argc, argv, {"--json", "--help", "--resume", "--no-yaw"}, &args, &error)) return Usage(error);
   if (args.command == "--help" || args.command == "help" || args.Has("--help")) return Usage("") && 0;
+  // Every option a command does not take is an error, not silently ignored.
+  static const std::map<std::string, std::vector<std::string>> kOptions = {
+      {"info", {"config", "set"}},
+      {"bench", {"config", "set", "batch", "device", "precision", "repeats", "threads"}},
+      {"embed", {"checkpoint", "config", "dataset", "device", "limit", "out", "threads"}},
+      {"eval", {"checkpoint", "config", "csv", "dataset", "db-frames", "device", "limit", "method", "methods",
+                "plot", "pr-plot", "protocol", "query-rotations", "rotate-queries", "seed", "set", "threads"}},
+      {"train", {"batch-pairs", "cache-dir", "checkpoint-every", "config", "set", "device", "dropout",
+                 "eval-every", "exclude-window", "hard-every", "hard-pool", "init", "jitter", "limit", "loss",
+                 "lr", "lr-final", "margin", "out", "query-rotations", "seed", "steps", "threads", "train",
+                 "tuples-per-step", "val", "yaw-max"}},
+  };
+  if (auto known = kOptions.find(args.command); known != kOptions.end()) {
+    for (const auto& [key, value] : args.values) {
+      if (std::find(known->second.begin(), known->second.end(), key) == known->second.end()) {
+        return Usage("'" + args.command + "' takes no option --" + key);
+      }
+    }
+  }
   try {
     if (args.command == "info") return Info(args);
     if (args.command == "bench") return Bench(args);
