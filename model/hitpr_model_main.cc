@@ -84,6 +84,8 @@ constexpr const char* kUsage =
     "        [--csv FILE]\n"
     "                                   embeds every frame and reports recall@1 / @1%\n"
     "  embed --dataset kitti-bev:PATH|kitti:PATH [--checkpoint C] [--threads T] [--limit N] --out FILE.npy\n"
+    "  plot-log --log train_log.csv --out FILE.png\n"
+    "                                   the validation curve of a training run\n"
     "                                   descriptors of every frame as float32 [N, D]\n"
     "  train --train kitti-bev:PATH[,kitti-bev:PATH] [--val kitti-bev:PATH] --out DIR\n"
     "        [--config C] [--steps 10000] [--tuples-per-step 2] [--lr 5e-5] [--lr-final 1e-5]\n"
@@ -809,6 +811,58 @@ int Eval(const Args& args) {
   return 0;
 }
 
+// The validation curve of a training log (train_log.csv: step, loss, lr, elapsed_s,
+// val_recall1, val_recall1pct) as a PNG: recall@1 and recall@1% against step.
+int PlotLog(const Args& args) {
+  const std::string log = args.Get("log", ""), out = args.Get("out", "");
+  if (log.empty() || out.empty()) return Usage("plot-log needs --log train_log.csv and --out FILE.png");
+  std::ifstream in(log);
+  if (!in) {
+    std::cerr << "hitpr-model: cannot read " << log << "\n";
+    return 2;
+  }
+  eval::Curve r1{"RECALL@1", {}, {}}, r1pct{"RECALL@1%", {}, {}};
+  std::string line;
+  std::getline(in, line);
+  if (line.rfind("step,loss,lr,elapsed_s,val_recall1,val_recall1pct", 0) != 0) {
+    std::cerr << "hitpr-model: " << log << ": header '" << line
+              << "'; expected step,loss,lr,elapsed_s,val_recall1,val_recall1pct\n";
+    return 2;
+  }
+  double last_step = 0;
+  for (int n = 2; std::getline(in, line); ++n) {
+    std::vector<std::string> v = absl::StrSplit(line, ',');
+    double step, a, b;
+    if (v.size() < 6 || !absl::SimpleAtod(v[0], &step)) {
+      std::cerr << "hitpr-model: " << log << ":" << n << ": expected 6 comma-separated fields\n";
+      return 2;
+    }
+    last_step = std::max(last_step, step);
+    if (v[4].empty()) continue;  // no validation at this step
+    if (!absl::SimpleAtod(v[4], &a) || !absl::SimpleAtod(v[5], &b)) {
+      std::cerr << "hitpr-model: " << log << ":" << n << ": recall values '" << v[4] << "', '" << v[5]
+                << "' are not numbers\n";
+      return 2;
+    }
+    r1.x.push_back(step);
+    r1.y.push_back(a);
+    r1pct.x.push_back(step);
+    r1pct.y.push_back(b);
+  }
+  if (r1.x.empty()) {
+    std::cerr << "hitpr-model: " << log << ": no validation rows\n";
+    return 2;
+  }
+  auto png = eval::PlotCurvesPng({r1, r1pct}, "VALIDATION", "TRAINING STEP", "RECALL %", last_step);
+  if (!png.ok()) {
+    std::cerr << "hitpr-model: " << png.status().message() << "\n";
+    return 1;
+  }
+  std::ofstream(out, std::ios::binary) << *png;
+  std::printf("wrote %s (%zu validation points, steps up to %.0f)\n", out.c_str(), r1.x.size(), last_step);
+  return 0;
+}
+
 int TrainCommand(const Args& args) {
   auto config = ConfigFromArgs(args);
   if (!config.ok()) return Usage(std::string(config.status().message()));
@@ -867,6 +921,7 @@ int main(int argc, char** argv) {
   // Every option a command does not take is an error, not silently ignored.
   static const std::map<std::string, std::vector<std::string>> kOptions = {
       {"info", {"config", "set"}},
+      {"plot-log", {"log", "out"}},
       {"bench", {"config", "set", "batch", "device", "precision", "repeats", "threads"}},
       {"embed", {"checkpoint", "config", "dataset", "device", "limit", "out", "threads"}},
       {"eval", {"checkpoint", "config", "csv", "dataset", "db-frames", "device", "limit", "method", "methods",
@@ -889,6 +944,7 @@ int main(int argc, char** argv) {
     if (args.command == "eval") return Eval(args);
     if (args.command == "train") return TrainCommand(args);
     if (args.command == "embed") return Embed(args);
+    if (args.command == "plot-log") return PlotLog(args);
   } catch (const std::exception& e) {
     std::cerr << "hitpr-model: " << e.what() << "\n";
     return 1;

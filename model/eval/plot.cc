@@ -83,17 +83,25 @@ const std::array<std::array<uint8_t, 3>, 6> kColours = {
     {{31, 119, 180}, {255, 127, 14}, {44, 160, 44}, {214, 39, 40}, {148, 103, 189}, {140, 86, 75}}};
 
 absl::StatusOr<std::string> PlotCurvesPng(const std::vector<Curve>& curves, const std::string& title,
-                                          const std::string& x_label, const std::string& y_label) {
+                                          const std::string& x_label, const std::string& y_label,
+                                          double x_max) {
+  if (!(x_max > 0) || !std::isfinite(x_max)) {
+    return absl::InvalidArgumentError(absl::StrCat("plot: x_max = ", x_max, "; expected > 0"));
+  }
   Canvas c(800, 520);
   const int left = 70, right = 780, top = 50, bottom = 460;
-  auto px = [&](double v) { return left + (right - left) * std::clamp(v, 0.0, 100.0) / 100.0; };
+  auto px = [&](double v) { return left + (right - left) * std::clamp(v, 0.0, x_max) / x_max; };
   auto py = [&](double v) { return bottom - (bottom - top) * std::clamp(v, 0.0, 100.0) / 100.0; };
   const std::array<uint8_t, 3> grey = {200, 200, 200}, black = {0, 0, 0};
   for (int v = 0; v <= 100; v += 10) {
     c.Line(left, py(v), right, py(v), grey);
     c.Text(left - 40, static_cast<int>(py(v)) - 7, absl::StrCat(v), black);
+  }
+  for (int i = 0; i <= 10; ++i) {
+    const double v = x_max * i / 10;
+    const std::string label = absl::StrCat(std::round(v * 10) / 10);
     c.Line(px(v), bottom, px(v), bottom + 5, black);
-    c.Text(static_cast<int>(px(v)) - 6, bottom + 10, absl::StrCat(v), black);
+    c.Text(static_cast<int>(px(v)) - 3 * static_cast<int>(label.size()), bottom + 10, label, black);
   }
   c.Line(left, bottom, right, bottom, black);
   c.Line(left, top, left, bottom, black);

@@ -17,12 +17,14 @@ struct Series {
 
 absl::StatusOr<std::string> PlotRecallPng(const std::vector<Series>& series, const std::string& title);
 
-// Lines through (x, y) points, both axes 0..100 (e.g. a precision-recall curve in percent).
+// Lines through (x, y) points, y in 0..100 and x in 0..x_max (e.g. a precision-recall curve in
+// percent, or recall against training step with x_max = the last step).
 struct Curve {
   std::string label;
   std::vector<double> x, y;
 };
 absl::StatusOr<std::string> PlotCurvesPng(const std::vector<Curve>& curves, const std::string& title,
-                                          const std::string& x_label, const std::string& y_label);
+                                          const std::string& x_label, const std::string& y_label,
+                                          double x_max = 100);
 
 }  // namespace hitpr::model::eval

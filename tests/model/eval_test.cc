@@ -259,5 +259,21 @@ TEST(PlotTest, WritesADecodablePngWithTheLines) {
   EXPECT_GT(dark, 2000u);  // axes, grid labels, two thick lines and the legend
 }
 
+// A curve against training steps: the x axis spans 0..x_max; a point at x_max lands on the
+// right edge of the plot area, not clipped at 100.
+TEST(PlotTest, CurvesSpanTheirXRange) {
+  Curve c{"RECALL@1", {0, 300, 600}, {50, 50, 50}};
+  auto png = PlotCurvesPng({c}, "VALIDATION", "STEP", "RECALL %", 600);
+  ASSERT_TRUE(png.ok()) << png.status();
+  auto gray = pointcloud::DecodeGray8Png(*png, "plot");
+  ASSERT_TRUE(gray.ok());
+  // Row of y = 50 %: bottom 460 - 410 * 0.5 = 255; the line reaches x = 780 (the right edge).
+  auto dark = [&](int row, int col) { return gray->pixels[static_cast<std::size_t>(row) * gray->cols + col] < 200; };
+  EXPECT_TRUE(dark(255, 770));
+  auto clipped = PlotCurvesPng({c}, "VALIDATION", "STEP", "RECALL %");  // x_max 100: 300, 600 clip
+  ASSERT_TRUE(clipped.ok());
+  EXPECT_FALSE(PlotCurvesPng({c}, "T", "X", "Y", 0).ok());
+}
+
 }  // namespace
 }  // namespace hitpr::model::eval
