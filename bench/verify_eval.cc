@@ -238,6 +238,7 @@ int main(int argc, char** argv) {
   std::sort(claims.begin(), claims.end(), [](const Claim& a, const Claim& b) { return a.fitness > b.fitness; });
   model::eval::Curve curve{"VERIFIED", {}, {}};
   double f1max = 0, f1_t = 0, f1_p = 0, f1_r = 0, p_at_default = 0, r_at_default = 0;
+  double p99_fitness = NAN, p99_recall = 0;  // the lowest fitness threshold with precision >= 99 %
   int tp = 0, tp_positive = 0;
   for (std::size_t i = 0; i < claims.size(); ++i) {
     tp += claims[i].correct;
@@ -246,6 +247,7 @@ int main(int argc, char** argv) {
     const double r = positives ? static_cast<double>(tp_positive) / positives : 0;
     curve.x.push_back(100 * std::min(r, 1.0));
     curve.y.push_back(100 * p);
+    if (p >= 0.99) p99_fitness = claims[i].fitness, p99_recall = r;
     const double f1 = p + r > 0 ? 2 * p * r / (p + r) : 0;
     if (f1 > f1max) f1max = f1, f1_t = claims[i].fitness, f1_p = p, f1_r = r;
     if (claims[i].fitness >= min_fitness) p_at_default = p, r_at_default = r;
@@ -257,6 +259,7 @@ int main(int argc, char** argv) {
   std::printf("verified (fitness >= %.2f, rmse <= %.2f m): precision %.1f, recall %.1f; F1max %.3f at fitness "
               "%.3f (P %.1f R %.1f)\n", min_fitness, max_rmse, 100 * p_at_default, 100 * r_at_default, f1max, f1_t,
               100 * f1_p, 100 * f1_r);
+  std::printf("precision >= 99 %% down to fitness %.4f (recall there %.1f)\n", p99_fitness, 100 * p99_recall);
   std::printf("relative pose of %d candidates within 10 m: translation median %.3f m p95 %.3f m, yaw median "
               "%.3f deg p95 %.3f deg, success (< 2 m, < 5 deg) %.1f %%\n", near_registered,
               Percentile(t_errs, 0.5), Percentile(t_errs, 0.95), Percentile(yaw_errs, 0.5),
