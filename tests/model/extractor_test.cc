@@ -1,5 +1,8 @@
 #include "model/descriptor_extractor.h"
 
+#include "pointcloud/preprocess.h"
+#include "pointcloud/synthetic.h"
+
 #include <cmath>
 #include <cstdlib>
 #include <random>
@@ -143,8 +146,8 @@ TEST(ExtractorTest, OptionErrors) {
 namespace hitpr::model {
 namespace {
 
-// The shipped default checkpoint loads, is the lite configuration, and its stored version
-// matches its weights (LoadCheckpoint checks the hash).
+// The shipped default checkpoint loads, is the lite configuration in its turn-invariant form,
+// and its stored version matches its weights (LoadCheckpoint checks the hash).
 TEST(DefaultModelTest, ShippedCheckpointLoads) {
   const std::string path = DefaultCheckpointPath();
   ASSERT_FALSE(path.empty()) << "model/default/hitpr-default.pt not found";
@@ -154,9 +157,32 @@ TEST(DefaultModelTest, ShippedCheckpointLoads) {
   o.threads = 1;
   auto e = DescriptorExtractor::Create(o);
   ASSERT_TRUE(e.ok()) << e.status();
-  EXPECT_EQ((*e)->config().name, "lite");
+  // The turn-invariant "isotropic" design (issue 12), one forward pass per query.
+  EXPECT_EQ((*e)->config().name, "lite+yaw_invariant=2");
+  EXPECT_EQ((*e)->config().yaw_invariant, 2);
+  EXPECT_EQ((*e)->config().query_rotations, 1);
   EXPECT_EQ((*e)->dim(), 256);
-  EXPECT_THAT((*e)->model_version(), ::testing::StartsWith("lite-"));
+  EXPECT_THAT((*e)->model_version(), ::testing::StartsWith("lite+yaw_invariant=2-"));
+
+  // Turn-invariant by construction: model input turned about z keeps its descriptor, to within
+  // 1 % of the distance between two places 40 m apart (synthetic street, bev-disc pipeline).
+  const auto scene = pointcloud::MakeStreetScene({});
+  auto options = pointcloud::NamedPipeline("bev-disc");
+  ASSERT_TRUE(options.ok());
+  auto a = pointcloud::Preprocess(pointcloud::ScanScene(scene, 40, 0, 0, {}), *options);
+  auto b = pointcloud::Preprocess(pointcloud::ScanScene(scene, 80, 0, 0, {}), *options);
+  ASSERT_TRUE(a.ok() && b.ok());
+  PointCloud turned = *a;
+  pointcloud::RotateAboutZ(turned, 2.3);
+  auto d = (*e)->Extract({*a, turned, *b});
+  ASSERT_TRUE(d.ok()) << d.status();
+  auto dist = [&](int i, int j) {
+    double s = 0;
+    for (int c = 0; c < d->dim; ++c) s += (d->row(i)[c] - d->row(j)[c]) * (d->row(i)[c] - d->row(j)[c]);
+    return std::sqrt(s);
+  };
+  EXPECT_GT(dist(0, 2), 0.05);
+  EXPECT_LT(dist(0, 1), 0.01 * dist(0, 2)) << dist(0, 1) << " vs " << dist(0, 2);
 }
 
 }  // namespace
