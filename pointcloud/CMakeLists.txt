@@ -9,7 +9,9 @@ add_library(hitpr_pointcloud
 )
 target_link_libraries(hitpr_pointcloud
   PUBLIC hitpr_common
-  PRIVATE PNG::PNG absl::str_format Eigen3::Eigen nanoflann::nanoflann hitpr_warnings)
+  PRIVATE PNG::PNG absl::str_format hitpr_warnings
+  # Header-only: needed to build this library, not by whoever links it (hitprClient consumers).
+  $<BUILD_INTERFACE:Eigen3::Eigen> $<BUILD_INTERFACE:nanoflann::nanoflann>)
 
 if(NOT HITPR_MODEL_ONLY)
   add_executable(hitpr-cloud hitpr_cloud_main.cc)
