@@ -130,7 +130,7 @@ int main(int argc, char** argv) {
   const double min_fitness = server::MapSettings::kDefaultVerifyMinFitness;
   const double max_rmse = server::MapSettings::kDefaultVerifyMaxRmse;
 
-  int queries = 0, positives = 0, hit_before = 0, hit_after = 0, reverse = 0, reverse_before = 0,
+  int queries = 0, revisits = 0, positives = 0, hit_before = 0, hit_after = 0, reverse = 0, reverse_before = 0,
       reverse_after = 0, reverse_success = 0, reverse_registered = 0;
   std::vector<double> t_errs, yaw_errs, times_ms, query_ms;
   int near_registered = 0, near_success = 0;
@@ -154,6 +154,7 @@ int main(int argc, char** argv) {
     const bool revisit = nearest_d <= 10.0;
     const bool positive = nearest_d <= 5.0;
     ++queries;
+    revisits += revisit;
     positives += positive;
     // Top k by descriptor.
     std::vector<std::pair<float, int>> dist(db);
@@ -225,15 +226,6 @@ int main(int argc, char** argv) {
     }
   }
   if (out) std::fclose(out);
-  int revisits = 0;
-  for (int q = exclude; q < frames; ++q) {
-    for (int j = 0; j <= q - exclude; ++j) {
-      if ((pose[j].translation() - pose[q].translation()).head<2>().norm() <= 10.0) {
-        ++revisits;
-        break;
-      }
-    }
-  }
   // The decision over the fitness threshold (rmse bound fixed).
   std::sort(claims.begin(), claims.end(), [](const Claim& a, const Claim& b) { return a.fitness > b.fitness; });
   model::eval::Curve curve{"VERIFIED", {}, {}};

@@ -165,10 +165,12 @@ const char* Verdict(const v1::Match& m) {
   }
 }
 
-double YawDegrees(const v1::Orientation& q) {
-  return std::atan2(2 * (q.w() * q.z() + q.x() * q.y()), 1 - 2 * (q.y() * q.y() + q.z() * q.z())) *
-         180 / M_PI;
+// The heading (radians) of a unit quaternion (w, x, y, z).
+double YawOfQuaternion(double w, double x, double y, double z) {
+  return std::atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z));
 }
+
+double YawDegrees(const v1::Orientation& q) { return YawOfQuaternion(q.w(), q.x(), q.y(), q.z()) * 180 / M_PI; }
 
 int Query(MapClient& client, const std::string& map, int k, const std::string& format, bool json,
           const std::vector<std::string>& files, bool verify, int verify_k) {
@@ -410,10 +412,6 @@ int Bench(MapClient& client, const std::string& map, int concurrency, double dur
 
 double Dist2d(const v1::Pose& a, const pointcloud::Pose& b) {
   return std::hypot(a.position().x() - b.position[0], a.position().y() - b.position[1]);
-}
-
-double YawOfQuaternion(double w, double x, double y, double z) {
-  return std::atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z));
 }
 
 // One demo query, verified: the answer (verified candidates first), the descriptor's own top
