@@ -1,5 +1,5 @@
 // hitpr: the command line of the hitpr map server.
-//   hitpr [--server HOST:PORT] <ingest|query|maps|stats|delete|health|bench|demo> ...
+//   hitpr [--server HOST:PORT] <ingest|query|maps|stats|delete|health|bench|demo|snapshot> ...
 // Exit status 0 only on success; errors go to stderr with the server's message.
 
 #include <unistd.h>
@@ -17,9 +17,12 @@
 #include <thread>
 
 #include <CLI/CLI.hpp>
+#include <nlohmann/json.hpp>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "client/cli_common.h"
+#include "client/cli_snapshot.h"
 #include "client/map_client.h"
 #include "client/places.h"
 #include "client/wire.h"
@@ -28,13 +31,6 @@
 
 namespace hitpr::client {
 namespace {
-
-using Clock = std::chrono::steady_clock;
-
-int Fail(const absl::Status& s) {
-  std::cerr << "hitpr: " << s.message() << "\n";
-  return s.code() == absl::StatusCode::kInvalidArgument ? 2 : 1;
-}
 
 std::string JsonEscape(const std::string& s) {
   std::string out;
@@ -54,39 +50,6 @@ std::string JsonEscape(const std::string& s) {
   }
   return out;
 }
-
-// Progress on stderr: a bar with rate and ETA on a terminal, plain lines every 10 % otherwise.
-class Progress {
- public:
-  Progress(std::string what, uint64_t total)
-      : what_(std::move(what)), total_(total), tty_(isatty(fileno(stderr))), start_(Clock::now()) {}
-  void Update(uint64_t done) {
-    const double el = std::chrono::duration<double>(Clock::now() - start_).count();
-    const double rate = el > 0 ? done / el : 0;
-    const double eta = rate > 0 ? (total_ - std::min(done, total_)) / rate : 0;
-    const double frac = total_ ? static_cast<double>(done) / total_ : 1;
-    if (tty_) {
-      const int width = 30, filled = static_cast<int>(frac * width);
-      std::fprintf(stderr, "\r%s [%s%s] %3.0f%% %llu/%llu %.1f/s ETA %.0fs   ", what_.c_str(),
-                   std::string(filled, '#').c_str(), std::string(width - filled, ' ').c_str(),
-                   100 * frac, static_cast<unsigned long long>(done),
-                   static_cast<unsigned long long>(total_), rate, eta);
-      if (done >= total_) std::fprintf(stderr, "\n");
-    } else if (done >= total_ || frac >= next_) {
-      std::fprintf(stderr, "%s: %llu/%llu (%.0f%%), %.1f/s, ETA %.0f s\n", what_.c_str(),
-                   static_cast<unsigned long long>(done), static_cast<unsigned long long>(total_),
-                   100 * frac, rate, eta);
-      while (next_ <= frac) next_ += 0.1;
-    }
-  }
-
- private:
-  std::string what_;
-  uint64_t total_;
-  bool tty_;
-  Clock::time_point start_;
-  double next_ = 0.1;
-};
 
 // The pipeline the server's model takes BEV-style input in ("bev" from a server that does
 // not say).
@@ -275,25 +238,29 @@ int Stats(MapClient& client, bool json) {
   auto s = client.GetStats();
   if (!s.ok()) return Fail(s.status());
   if (json) {
-    std::string out = "{\"maps\": [";
-    for (int i = 0; i < s->maps_size(); ++i) {
-      absl::StrAppend(&out, i ? ", " : "", "{\"name\": \"", JsonEscape(s->maps(i).name()),
-                      "\", \"places\": ", s->maps(i).places(), ", \"index_type\": \"",
-                      s->maps(i).index_type(), "\", \"search\": \"", s->maps(i).search(), "\"}");
+    nlohmann::json maps = nlohmann::json::array();
+    for (const auto& m : s->maps()) {
+      maps.push_back({{"name", m.name()}, {"places", m.places()}, {"index_type", m.index_type()},
+                      {"search", m.search()}, {"stored_bytes", m.stored_bytes()}, {"unavailable", m.unavailable()}});
     }
-    std::string hist;
-    for (int i = 0; i < s->batch_size_histogram_size(); ++i) {
-      absl::StrAppend(&hist, i ? ", " : "", s->batch_size_histogram(i));
-    }
-    absl::StrAppend(&out, "], \"model_version\": \"", s->model_version(), "\", \"device\": \"",
-                    s->device(), "\", \"queue_depth\": ", s->queue_depth(), ", \"queue_capacity\": ",
-                    s->queue_capacity(), ", \"batches\": ", s->batches(),
-                    ", \"descriptors_computed\": ", s->descriptors_computed(),
-                    ", \"batch_size_histogram\": [", hist, "], \"rejected_queue_full\": ",
-                    s->rejected_queue_full(), ", \"rejected_deadline\": ", s->rejected_deadline(),
-                    absl::StrFormat(", \"mean_batch_ms\": %.3f, \"uptime_s\": %.1f}", s->mean_batch_ms(),
-                                    s->uptime_s()));
-    std::printf("%s\n", out.c_str());
+    const nlohmann::json out = {
+        {"maps", maps},
+        {"model_version", s->model_version()},
+        {"device", s->device()},
+        {"queue_depth", s->queue_depth()},
+        {"queue_capacity", s->queue_capacity()},
+        {"batches", s->batches()},
+        {"descriptors_computed", s->descriptors_computed()},
+        {"batch_size_histogram",
+         std::vector<uint64_t>(s->batch_size_histogram().begin(), s->batch_size_histogram().end())},
+        {"rejected_queue_full", s->rejected_queue_full()},
+        {"rejected_deadline", s->rejected_deadline()},
+        {"mean_batch_ms", s->mean_batch_ms()},
+        {"uptime_s", s->uptime_s()},
+        {"store_file_bytes", s->store_file_bytes()},
+        {"store_free_bytes", s->store_free_bytes()},
+    };
+    std::printf("%s\n", out.dump().c_str());
     return 0;
   }
   std::printf("model %s on %s, up %.0f s\n", s->model_version().c_str(), s->device().c_str(), s->uptime_s());
@@ -304,9 +271,13 @@ int Stats(MapClient& client, bool json) {
               s->mean_batch_ms(), static_cast<unsigned long long>(s->rejected_queue_full()),
               static_cast<unsigned long long>(s->rejected_deadline()));
   for (const auto& m : s->maps()) {
-    std::printf("  %-24s %10llu places (%s, searched %s)\n", m.name().c_str(),
-                static_cast<unsigned long long>(m.places()), m.index_type().c_str(), m.search().c_str());
+    std::printf("  %-24s %10llu places (%s, searched %s, %.1f MiB stored)%s%s\n", m.name().c_str(),
+                static_cast<unsigned long long>(m.places()), m.index_type().c_str(), m.search().c_str(),
+                m.stored_bytes() / 1048576.0, m.unavailable().empty() ? "" : " UNAVAILABLE: ",
+                m.unavailable().c_str());
   }
+  std::printf("store file %.1f MiB (%.1f MiB free pages)\n", s->store_file_bytes() / 1048576.0,
+              s->store_free_bytes() / 1048576.0);
   return 0;
 }
 
@@ -632,6 +603,9 @@ int main(int argc, char** argv) {
   demo->add_option("--kitti-bev", kitti_bev, "a kitti-bev sequence folder instead of the synthetic drive");
   demo->add_option("--queries", queries, "revisit queries")->capture_default_str();
 
+  SnapshotArgs snapshot_args;
+  auto* snapshot = AddSnapshotCommands(app, snapshot_args);
+
   CLI11_PARSE(app, argc, argv);
   if (format == "auto" && *ingest) format = "files";
   if (!token_file.empty()) {
@@ -668,5 +642,6 @@ int main(int argc, char** argv) {
                  bench_verify);
   }
   if (*demo) return Demo(c, kitti_bev, queries);
+  if (*snapshot) return RunSnapshot(c, snapshot_args);
   return 2;
 }

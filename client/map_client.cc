@@ -1,5 +1,8 @@
 #include "client/map_client.h"
 
+#include <filesystem>
+#include <fstream>
+
 #include <condition_variable>
 #include <deque>
 #include <mutex>
@@ -78,8 +81,8 @@ void MapClient::Authorize(grpc::ClientContext* ctx) const {
 }
 
 template <typename Call>
-absl::Status MapClient::WithRetry(const char* what, bool retry_unavailable, Call call) {
-  const auto deadline = SysClock::now() + std::chrono::milliseconds(options_.deadline_ms);
+absl::Status MapClient::WithRetry(const char* what, bool retry_unavailable, Call call, int64_t deadline_ms) {
+  const auto deadline = SysClock::now() + std::chrono::milliseconds(deadline_ms > 0 ? deadline_ms : options_.deadline_ms);
   int64_t backoff = options_.initial_backoff_ms;
   thread_local std::mt19937_64 rng(std::random_device{}());
   for (int attempt = 1;; ++attempt) {
@@ -191,6 +194,113 @@ absl::StatusOr<uint64_t> MapClient::DeletePlaces(const v1::DeletePlacesRequest& 
   auto s = WithRetry("DeletePlaces", true, [&](grpc::ClientContext* c) { return stub_->DeletePlaces(c, req, &resp); });
   if (!s.ok()) return s;
   return resp.deleted();
+}
+
+absl::StatusOr<v1::SnapshotInfo> MapClient::CreateSnapshot(const std::string& map) {
+  v1::CreateSnapshotRequest req;
+  req.set_map(map);
+  v1::CreateSnapshotResponse resp;
+  auto s = WithRetry(
+      "CreateSnapshot", false, [&](grpc::ClientContext* c) { return stub_->CreateSnapshot(c, req, &resp); },
+      options_.lifecycle_deadline_ms);
+  if (!s.ok()) return s;
+  return resp.snapshot();
+}
+
+absl::StatusOr<v1::ListSnapshotsResponse> MapClient::ListSnapshots() {
+  v1::ListSnapshotsResponse resp;
+  auto s = WithRetry("ListSnapshots", true, [&](grpc::ClientContext* c) { return stub_->ListSnapshots(c, {}, &resp); });
+  if (!s.ok()) return s;
+  return resp;
+}
+
+absl::Status MapClient::DeleteSnapshot(const std::string& id) {
+  v1::DeleteSnapshotRequest req;
+  req.set_id(id);
+  v1::DeleteSnapshotResponse resp;
+  return WithRetry("DeleteSnapshot", true, [&](grpc::ClientContext* c) { return stub_->DeleteSnapshot(c, req, &resp); });
+}
+
+absl::StatusOr<uint64_t> MapClient::DownloadSnapshot(const std::string& id, const std::string& path,
+                                                     const std::function<void(uint64_t, uint64_t)>& progress) {
+  const std::string part = path + ".part";
+  std::ofstream out(part, std::ios::binary | std::ios::trunc);
+  if (!out) return absl::FailedPreconditionError(absl::StrCat("cannot write ", part));
+  uint64_t written = 0, total = 0;
+  const auto deadline = SysClock::now() + std::chrono::milliseconds(options_.lifecycle_deadline_ms);
+  for (int attempt = 1;; ++attempt) {
+    grpc::ClientContext ctx;
+    Prepare(&ctx, deadline);
+    v1::DownloadSnapshotRequest req;
+    req.set_id(id);
+    req.set_offset(written);  // resumes where the last stream broke
+    auto reader = stub_->DownloadSnapshot(&ctx, req);
+    v1::SnapshotChunk chunk;
+    while (reader->Read(&chunk)) {
+      if (chunk.offset() != written) {
+        ctx.TryCancel();
+        return absl::DataLossError(absl::StrCat("DownloadSnapshot: chunk at offset ", chunk.offset(),
+                                                "; expected ", written));
+      }
+      out.write(chunk.data().data(), static_cast<std::streamsize>(chunk.data().size()));
+      if (!out) {
+        ctx.TryCancel();
+        return absl::ResourceExhaustedError(absl::StrCat("writing ", part, " failed (disk full?)"));
+      }
+      written += chunk.data().size();
+      total = chunk.total_bytes();
+      if (progress) progress(written, total);
+    }
+    const grpc::Status s = reader->Finish();
+    if (s.ok()) break;
+    if (s.error_code() != grpc::StatusCode::UNAVAILABLE || attempt >= options_.max_attempts) {
+      return FromGrpc(s, "DownloadSnapshot");
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(options_.initial_backoff_ms << std::min(attempt, 6)));
+  }
+  out.close();
+  if (!out) return absl::ResourceExhaustedError(absl::StrCat("writing ", part, " failed (disk full?)"));
+  if (written != total) {
+    return absl::DataLossError(absl::StrCat("DownloadSnapshot: got ", written, " of ", total, " bytes"));
+  }
+  std::error_code ec;
+  std::filesystem::rename(part, path, ec);
+  if (ec) return absl::FailedPreconditionError(absl::StrCat("renaming ", part, " to ", path, ": ", ec.message()));
+  return written;
+}
+
+absl::StatusOr<v1::RestoreSnapshotResponse> MapClient::RestoreSnapshot(
+    const std::string& path, const std::vector<std::string>& maps, bool replace,
+    const std::function<void(uint64_t, uint64_t)>& progress) {
+  std::error_code ec;
+  const uint64_t total = std::filesystem::file_size(path, ec);
+  if (ec) return absl::NotFoundError(absl::StrCat("snapshot file ", path, ": ", ec.message()));
+  std::ifstream in(path, std::ios::binary);
+  if (!in) return absl::NotFoundError(absl::StrCat("snapshot file ", path, " cannot be read"));
+  grpc::ClientContext ctx;
+  Prepare(&ctx, SysClock::now() + std::chrono::milliseconds(options_.lifecycle_deadline_ms));
+  v1::RestoreSnapshotResponse resp;
+  auto writer = stub_->RestoreSnapshot(&ctx, &resp);
+  v1::RestoreSnapshotRequest msg;
+  for (const auto& m : maps) msg.mutable_options()->add_maps(m);
+  msg.mutable_options()->set_replace(replace);
+  msg.mutable_options()->set_total_bytes(total);
+  bool open = writer->Write(msg);
+  std::string buf(1 << 20, '\0');
+  uint64_t sent = 0;
+  while (open && sent < total) {
+    in.read(buf.data(), static_cast<std::streamsize>(buf.size()));
+    const std::size_t n = static_cast<std::size_t>(in.gcount());
+    if (n == 0) break;
+    msg.set_chunk(buf.data(), n);
+    open = writer->Write(msg);
+    sent += n;
+    if (progress) progress(sent, total);
+  }
+  writer->WritesDone();
+  const grpc::Status s = writer->Finish();
+  if (!s.ok()) return FromGrpc(s, "RestoreSnapshot");
+  return resp;
 }
 
 absl::StatusOr<v1::GetStatsResponse> MapClient::GetStats() {

@@ -26,6 +26,8 @@ namespace hitpr::client {
 struct MapClientOptions {
   std::string target = "127.0.0.1:50051";
   int64_t deadline_ms = 30'000;       // per call, retries included
+  // Snapshot creation, download and restore, which take minutes for large maps.
+  int64_t lifecycle_deadline_ms = 3'600'000;
   int max_attempts = 5;
   int64_t initial_backoff_ms = 50;
   int64_t max_backoff_ms = 2'000;
@@ -66,6 +68,20 @@ class MapClient {
   absl::StatusOr<v1::GetPlaceResponse> GetPlace(const std::string& map, uint64_t id, bool with_descriptor);
   absl::StatusOr<uint64_t> DeletePlaces(const v1::DeletePlacesRequest& request);
   absl::StatusOr<v1::GetStatsResponse> GetStats();
+  // Snapshots (admin scope; docs/lifecycle.md).
+  absl::StatusOr<v1::SnapshotInfo> CreateSnapshot(const std::string& map);  // "" = every map
+  absl::StatusOr<v1::ListSnapshotsResponse> ListSnapshots();
+  absl::Status DeleteSnapshot(const std::string& id);
+  // Writes snapshot `id` to `path` (through path + ".part", renamed when complete); an
+  // interrupted stream resumes from the bytes already written, up to max_attempts times.
+  // `progress(done, total)` after each chunk. Returns the file's size.
+  absl::StatusOr<uint64_t> DownloadSnapshot(const std::string& id, const std::string& path,
+                                            const std::function<void(uint64_t, uint64_t)>& progress = {});
+  // Uploads the snapshot file at `path` and restores `maps` (empty: all) from it.
+  absl::StatusOr<v1::RestoreSnapshotResponse> RestoreSnapshot(
+      const std::string& path, const std::vector<std::string>& maps, bool replace,
+      const std::function<void(uint64_t, uint64_t)>& progress = {});
+
   // grpc.health.v1 Check of the whole server: OK only when SERVING.
   absl::Status Health();
 
@@ -86,7 +102,7 @@ class MapClient {
             std::shared_ptr<grpc::Channel> channel);
   // Runs `call` with retries; `retry_unavailable` false for calls that are not idempotent.
   template <typename Call>
-  absl::Status WithRetry(const char* what, bool retry_unavailable, Call call);
+  absl::Status WithRetry(const char* what, bool retry_unavailable, Call call, int64_t deadline_ms = 0);
   void Prepare(grpc::ClientContext* ctx, std::chrono::system_clock::time_point deadline) const;
 
   MapClientOptions options_;

@@ -8,3 +8,10 @@ target_include_directories(hitpr_common PUBLIC
 target_link_libraries(hitpr_common
   PUBLIC absl::status absl::statusor absl::strings absl::span
   PRIVATE hitpr_warnings)
+
+# SHA-256 for snapshot files (server and the hitpr CLI; not part of the installed client).
+if(NOT HITPR_MODEL_ONLY)
+  find_package(OpenSSL REQUIRED COMPONENTS Crypto)
+  add_library(hitpr_sha256 sha256.cc)
+  target_link_libraries(hitpr_sha256 PUBLIC hitpr_common PRIVATE OpenSSL::Crypto hitpr_warnings)
+endif()

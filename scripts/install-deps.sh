@@ -26,7 +26,7 @@ PACKAGES=(
   libcli11-dev libyaml-cpp-dev nlohmann-json3-dev libsqlite3-dev libpng-dev
   libopenblas0-pthread
   python3-grpcio python3-grpc-tools python3-numpy python3-yaml
-  libcpp-httplib-dev openssl
+  libcpp-httplib-dev openssl libssl-dev
   libeigen3-dev libnanoflann-dev
   clang libclang-rt-14-dev
 )

@@ -103,6 +103,8 @@ absl::StatusOr<LoadedConfig> LoadServerConfig(
           {"pnv", "bev", "bev-disc"}),
       Str("default_index", "index type of maps created without one", &core.default_map_settings.index_type,
           {"auto", "flat", "hnsw", "ivf"}),
+      Num("snapshot_retention", "snapshots kept in data_dir/snapshots (older ones are deleted)",
+          &core.snapshot_retention, 1, 10000),
       Str("log_level", "trace, debug, info, warn, error", &out.log_level,
           {"trace", "debug", "info", "warn", "error"}),
   };

@@ -16,6 +16,7 @@
 #include "pointcloud/geometry.h"
 #include "pointcloud/preprocess.h"
 #include "pointcloud/registration.h"
+#include "server/metrics.h"
 
 namespace hitpr::server {
 
@@ -110,6 +111,8 @@ absl::StatusOr<std::unique_ptr<MapCore>> MapCore::Create(const CoreOptions& opti
         absl::StrCat("data directory ", options.data_dir, ": ", ec.message()));
   }
   HITPR_ASSIGN_OR_RETURN(core->store_, Store::Create({options.data_dir + "/hitpr.db"}));
+  HITPR_ASSIGN_OR_RETURN(core->snapshots_,
+                         SnapshotDir::Create(options.data_dir + "/snapshots", options.snapshot_retention));
   HITPR_ASSIGN_OR_RETURN(auto extractor, model::DescriptorExtractor::Create(options.model));
   spdlog::info("model {} on {} ({} threads requested), descriptor dim {}", extractor->model_version(),
                extractor->device(), options.model.threads, extractor->dim());
@@ -148,6 +151,7 @@ absl::StatusOr<std::shared_ptr<MapCore::MapEntry>> MapCore::LoadMap(const MapRec
   std::vector<float> vecs;
   std::vector<IndexedMeta> meta;
   uint64_t stale = 0, wrong_dim = 0;
+  std::string stale_version;
   absl::Status scan = store_->ForEachPlace(m.name, [&](const PlaceRecord& p) {
     if (static_cast<int>(p.descriptor.size()) != descriptor_dim()) {
       ++wrong_dim;
@@ -159,7 +163,9 @@ absl::StatusOr<std::shared_ptr<MapCore::MapEntry>> MapCore::LoadMap(const MapRec
       invalid.push_back(p.id);
       return;
     }
-    if (p.model_version != version) ++stale;
+    if (p.model_version != version) {
+      if (stale++ == 0) stale_version = p.model_version;
+    }
     ids.push_back(p.id);
     vecs.insert(vecs.end(), p.descriptor.begin(), p.descriptor.end());
     meta.push_back({p.session, p.timestamp});
@@ -175,16 +181,20 @@ absl::StatusOr<std::shared_ptr<MapCore::MapEntry>> MapCore::LoadMap(const MapRec
     spdlog::warn("map {}: deleted {} places with non-finite descriptors", Quoted(m.name), deleted.size());
     if (dropped) *dropped = deleted.size();
   }
+  // Descriptors of two models are never mixed in one index (issue 14): such a map does not
+  // serve until it is re-ingested with this model (or served by a server with its own).
+  if (stale) {
+    return absl::FailedPreconditionError(absl::StrCat(
+        stale, " of its ", ids.size(), " places carry descriptors of model ", Quoted(stale_version),
+        " but this server runs model ", Quoted(version),
+        "; serve the map with a server of that model, or re-ingest it"));
+  }
   if (auto s = entry->index->Add(ids, vecs.data(), meta); !s.ok()) {
     return absl::FailedPreconditionError(absl::StrCat("its index cannot be built: ", s.message()));
   }
   const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   spdlog::info("map {}: rebuilt {} index of {} places from the store in {:.3f} s", Quoted(m.name),
                m.settings.index_type, ids.size(), s);
-  if (stale) {
-    spdlog::warn("map {}: {} places carry descriptors of another model than {}; they are "
-                 "searched as they are", Quoted(m.name), stale, version);
-  }
   if (wrong_dim) {
     spdlog::error("map {}: {} places have descriptors of another dimension than {} and are "
                   "not searchable with this model", Quoted(m.name), wrong_dim, descriptor_dim());
@@ -225,6 +235,9 @@ absl::StatusOr<std::shared_ptr<MapCore::MapEntry>> MapCore::FindMapEvenUnavailab
 
 absl::StatusOr<std::shared_ptr<MapCore::MapEntry>> MapCore::FindMap(const std::string& name) const {
   HITPR_ASSIGN_OR_RETURN(std::shared_ptr<MapEntry> entry, FindMapEvenUnavailable(name));
+  if (entry->restoring) {
+    return absl::UnavailableError(absl::StrCat("map ", Quoted(name), " is being restored from a snapshot; retry"));
+  }
   if (!entry->unavailable.empty()) {
     return absl::FailedPreconditionError(absl::StrCat("map ", Quoted(name), " is unavailable: ", entry->unavailable,
                                                       "; delete it or rebuild it (RebuildMap)"));
@@ -767,13 +780,153 @@ absl::StatusOr<uint64_t> MapCore::DeletePlaces(const std::string& map,
   return deleted.size();
 }
 
-CoreStats MapCore::Stats() const {
+absl::StatusOr<SnapshotInfo> MapCore::CreateSnapshot(const std::string& map) {
+  if (!map.empty()) HITPR_RETURN_IF_ERROR(FindMapEvenUnavailable(map).status());
+  const auto t0 = std::chrono::steady_clock::now();
+  Metrics::Global().BeginLifecycle("snapshot");
+  const std::string db = snapshots_->TempPath("db");
+  auto contents = store_->WriteSnapshot(db, map);
+  absl::StatusOr<SnapshotInfo> info =
+      contents.ok() ? snapshots_->Seal(db, *contents) : absl::StatusOr<SnapshotInfo>(contents.status());
+  std::error_code ec;
+  std::filesystem::remove(db, ec);
+  const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  Metrics::Global().ObserveLifecycle("snapshot", info.ok(), secs);
+  if (!info.ok()) {
+    spdlog::error("snapshot of {} failed after {:.1f} s: {}", map.empty() ? "all maps" : Quoted(map), secs,
+                  std::string(info.status().message()));
+    return info.status();
+  }
+  spdlog::info("snapshot {}: {} maps, {} places, {} bytes in {:.2f} s", info->id, info->maps.size(),
+               info->places, info->bytes, secs);
+  return info;
+}
+
+absl::StatusOr<RestoreResult> MapCore::RestoreSnapshot(const std::string& file, std::vector<std::string> maps,
+                                                       bool replace) {
+  const auto t0 = std::chrono::steady_clock::now();
+  Metrics::Global().BeginLifecycle("restore");
+  const std::string db = snapshots_->TempPath("restore");
+  struct Cleanup {
+    std::string path;
+    ~Cleanup() {
+      std::error_code ec;
+      std::filesystem::remove(path, ec);
+    }
+  } cleanup{db};
+  auto done = [&](absl::Status s) {
+    Metrics::Global().ObserveLifecycle(
+        "restore", s.ok(), std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+    return s;
+  };
+  // 1. Nothing is touched until the file and its database are known good.
+  if (auto sealed = UnsealSnapshot(file, db); !sealed.ok()) return done(sealed.status());
+  auto contents = Store::InspectSnapshot(db, descriptor_dim());
+  if (!contents.ok()) return done(contents.status());
+  std::map<std::string, const SnapshotContents::Map*> in_snapshot;
+  for (const auto& m : contents->maps) in_snapshot[m.record.name] = &m;
+  if (maps.empty()) {
+    for (const auto& [name, m] : in_snapshot) maps.push_back(name);
+  }
+  std::sort(maps.begin(), maps.end());
+  maps.erase(std::unique(maps.begin(), maps.end()), maps.end());
+  RestoreResult result;
+  for (const std::string& name : maps) {
+    if (auto s = ValidateMapName(name); !s.ok()) return done(s);
+    auto it = in_snapshot.find(name);
+    if (it == in_snapshot.end()) {
+      return done(absl::NotFoundError(absl::StrCat("map ", Quoted(name), " is not in the snapshot")));
+    }
+    const std::string& pipeline = it->second->record.settings.pipeline;
+    if (pipeline != "pnv" && pipeline != "bev" && pipeline != "bev-disc") {
+      return done(absl::InvalidArgumentError(
+          absl::StrCat("the snapshot's map ", Quoted(name), " has pipeline ", Quoted(pipeline))));
+    }
+    result.places += it->second->places;
+  }
+  // 2. The maps it replaces: their writers wait (lock order: writer locks by name, then the
+  // map table), their readers are told to retry.
+  std::vector<std::shared_ptr<MapEntry>> old;
+  {
+    std::shared_lock lock(maps_mu_);
+    for (const std::string& name : maps) {
+      auto it = maps_.find(name);
+      if (it == maps_.end()) continue;
+      if (!replace) {
+        return done(absl::AlreadyExistsError(absl::StrCat(
+            "map ", Quoted(name), " exists; restore with replace to overwrite it, or restore the others by name")));
+      }
+      old.push_back(it->second);
+    }
+  }
+  std::vector<std::unique_lock<std::shared_mutex>> writers;
+  for (auto& e : old) writers.emplace_back(e->write_mu);
+  for (auto& e : old) {
+    if (e->retired) return done(absl::AbortedError(absl::StrCat("map ", Quoted(e->record.name), " changed meanwhile; retry")));
+  }
+  for (auto& e : old) e->restoring = true;
+  // 3. One transaction.
+  if (auto s = store_->RestoreSnapshot(db, maps, replace); !s.ok()) {
+    for (auto& e : old) e->restoring = false;
+    if (s.code() == absl::StatusCode::kInvalidArgument) {
+      s = absl::AbortedError(absl::StrCat("restore: ", s.message(), " (a map of the same name was created meanwhile?)"));
+    }
+    return done(s);
+  }
+  // 4. Indexes from the store, then the switch.
+  std::map<std::string, std::shared_ptr<MapEntry>> fresh;
+  HITPR_ASSIGN_OR_RETURN(auto records, store_->ListMaps());
+  for (const MapRecord& r : records) {
+    if (!std::binary_search(maps.begin(), maps.end(), r.name)) continue;
+    auto entry = LoadMap(r, /*drop_invalid=*/false);
+    if (!entry.ok()) {
+      auto bad = std::make_shared<MapEntry>();
+      bad->record = r;
+      bad->unavailable = std::string(entry.status().message());
+      spdlog::error("restored map {} is unavailable: {}", Quoted(r.name), bad->unavailable);
+      entry = bad;
+    }
+    fresh[r.name] = std::move(*entry);
+  }
+  {
+    std::unique_lock lock(maps_mu_);
+    for (auto& e : old) e->retired = true;
+    for (auto& [name, entry] : fresh) maps_[name] = entry;
+  }
+  result.maps = maps;
+  spdlog::info("restored {} maps ({} places) from a snapshot in {:.2f} s{}", maps.size(), result.places,
+               std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(),
+               old.empty() ? "" : absl::StrCat(", replacing ", old.size()));
+  done(absl::OkStatus()).IgnoreError();
+  return result;
+}
+
+CoreStats MapCore::Stats(bool fresh_usage) const {
   CoreStats s;
   {
     std::shared_lock lock(maps_mu_);
     for (const auto& [name, e] : maps_) {
       s.maps.push_back({name, e->index ? e->index->size() : 0, e->record.settings.index_type, e->unavailable,
                         e->index ? e->index->search_kind() : "exact"});
+    }
+  }
+  {
+    // Disk use takes a scan of the store: for scrapes, at most one every 10 s.
+    std::lock_guard<std::mutex> lock(usage_mu_);
+    const auto now = std::chrono::steady_clock::now();
+    if (fresh_usage || !usage_ || now - usage_at_ > std::chrono::seconds(10)) {
+      if (auto usage = store_->Usage(); usage.ok()) {
+        usage_ = std::move(*usage);
+        usage_at_ = now;
+      }
+    }
+    if (usage_) {
+      s.store_file_bytes = usage_->file_bytes;
+      s.store_free_bytes = usage_->free_bytes;
+      for (MapStats& m : s.maps) {
+        auto it = usage_->map_bytes.find(m.name);
+        if (it != usage_->map_bytes.end()) m.stored_bytes = it->second;
+      }
     }
   }
   s.batcher = batcher_->Stats();

@@ -20,6 +20,7 @@
 #include "model/descriptor_extractor.h"
 #include "server/batcher.h"
 #include "server/index.h"
+#include "server/snapshot.h"
 #include "server/store.h"
 #include "server/types.h"
 
@@ -31,6 +32,12 @@ struct CoreOptions {
   BatcherOptions batcher;
   Limits limits;
   MapSettings default_map_settings;
+  int snapshot_retention = 5;  // snapshots kept in data_dir/snapshots (the newest)
+};
+
+struct RestoreResult {
+  std::vector<std::string> maps;  // restored, by name
+  uint64_t places = 0;
 };
 
 struct AddResult {
@@ -51,10 +58,13 @@ struct MapStats {
   std::string index_type;
   std::string unavailable;  // empty: serving; else why not
   std::string search;       // what answers queries now: exact, ivf or hnsw
+  uint64_t stored_bytes = 0;  // the bytes of its places' rows in the store
 };
 
 struct CoreStats {
   std::vector<MapStats> maps;
+  uint64_t store_file_bytes = 0;  // the database file
+  uint64_t store_free_bytes = 0;  // its free pages (reclaimed after deletes)
   BatcherStats batcher;
   std::string model_version;
   std::string device;
@@ -104,7 +114,24 @@ class MapCore {
   absl::StatusOr<uint64_t> DeletePlaces(const std::string& map, const std::vector<uint64_t>& ids,
                                         const std::string& session);
 
-  CoreStats Stats() const;
+  // Snapshots (docs/lifecycle.md). CreateSnapshot copies every map (or `map` alone) while
+  // ingest and queries go on, and keeps the file in data_dir/snapshots.
+  absl::StatusOr<SnapshotInfo> CreateSnapshot(const std::string& map);
+  absl::StatusOr<std::vector<SnapshotInfo>> ListSnapshots() { return snapshots_->List(); }
+  absl::Status DeleteSnapshot(const std::string& id) { return snapshots_->Delete(id); }
+  // The file of a kept snapshot, for downloading it.
+  absl::StatusOr<std::string> SnapshotPath(const std::string& id) { return snapshots_->PathOf(id); }
+  // Where an upload is spooled before RestoreSnapshot (the caller removes it).
+  std::string SnapshotUploadPath() { return snapshots_->TempPath("upload"); }
+  // Restores `maps` (empty: all) from a snapshot file: checksum and content are checked before
+  // anything changes; then one store transaction (all or nothing); then the maps serve. A map
+  // that exists is AlreadyExists unless `replace`. Place ids are kept.
+  absl::StatusOr<RestoreResult> RestoreSnapshot(const std::string& file, std::vector<std::string> maps,
+                                                bool replace);
+
+  // Disk use (stored bytes per map, file and free bytes) takes a scan of the store: it is
+  // measured now with `fresh_usage` (GetStats), else at most every 10 s (metrics scrapes).
+  CoreStats Stats(bool fresh_usage = false) const;
   // Checks that store and index hold the same ids for every map (tests, operators).
   absl::Status CheckConsistency();
 
@@ -126,6 +153,9 @@ class MapCore {
     // Set (under write_mu) when the entry is replaced or deleted: a writer that waited on
     // write_mu must not write to it.
     std::atomic<bool> retired{false};
+    // Set while a restore replaces this map: requests answer Unavailable instead of mixing
+    // the old index with the new rows.
+    std::atomic<bool> restoring{false};
   };
   absl::Status CheckCurrent(const MapEntry& entry) const;
   explicit MapCore(const CoreOptions& options) : options_(options) {}
@@ -165,6 +195,10 @@ class MapCore {
   CoreOptions options_;
   std::unique_ptr<Store> store_;
   std::unique_ptr<Batcher> batcher_;
+  std::unique_ptr<SnapshotDir> snapshots_;
+  mutable std::mutex usage_mu_;
+  mutable std::optional<StoreUsage> usage_;
+  mutable std::chrono::steady_clock::time_point usage_at_;
   mutable std::shared_mutex maps_mu_;
   std::map<std::string, std::shared_ptr<MapEntry>> maps_;
   std::chrono::steady_clock::time_point started_ = std::chrono::steady_clock::now();

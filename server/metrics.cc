@@ -86,6 +86,20 @@ void Metrics::ObserveCommit(double seconds) {
   commit_seconds_.Observe(seconds);
 }
 
+void Metrics::BeginLifecycle(const std::string& op) {
+  std::lock_guard<std::mutex> lock(mu_);
+  ++lifecycle_running_[op];
+}
+
+void Metrics::ObserveLifecycle(const std::string& op, bool ok, double seconds) {
+  std::lock_guard<std::mutex> lock(mu_);
+  --lifecycle_running_[op];
+  ++lifecycle_[{op, ok ? "ok" : "error"}];
+  lifecycle_seconds_
+      .try_emplace(op, std::vector<double>{0.1, 0.25, 0.5, 1, 2.5, 5, 10, 30, 60, 120, 300, 600})
+      .first->second.Observe(seconds);
+}
+
 std::string Metrics::Render(const CoreStats* core) const {
   std::string out;
   {
@@ -109,6 +123,21 @@ std::string Metrics::Render(const CoreStats* core) const {
     batch_seconds_.Render("hitpr_model_batch_duration_seconds", "", &out);
     Header(&out, "hitpr_store_commit_duration_seconds", "histogram", "Durable store COMMIT latency (fsync included).");
     commit_seconds_.Render("hitpr_store_commit_duration_seconds", "", &out);
+    Header(&out, "hitpr_lifecycle_duration_seconds", "histogram", "Snapshot and restore duration by operation.");
+    for (const auto& [op, h] : lifecycle_seconds_) {
+      h.Render("hitpr_lifecycle_duration_seconds", absl::StrCat("op=\"", EscapeLabel(op), "\","), &out);
+    }
+    Header(&out, "hitpr_lifecycle_total", "counter", "Snapshots and restores by operation and result.");
+    for (const auto& [key, n] : lifecycle_) {
+      absl::StrAppend(&out, "hitpr_lifecycle_total{op=\"", EscapeLabel(key.first), "\",result=\"",
+                      EscapeLabel(key.second), "\"} ", n, "\n");
+    }
+    Header(&out, "hitpr_lifecycle_in_progress", "gauge", "Snapshots and restores running now.");
+    for (const char* op : {"snapshot", "restore"}) {
+      auto it = lifecycle_running_.find(op);
+      absl::StrAppend(&out, "hitpr_lifecycle_in_progress{op=\"", op, "\"} ",
+                      it == lifecycle_running_.end() ? 0 : it->second, "\n");
+    }
   }
   if (core) {
     Header(&out, "hitpr_queue_depth", "gauge", "Requests waiting for the descriptor worker.");
@@ -129,6 +158,14 @@ std::string Metrics::Render(const CoreStats* core) const {
     for (const MapStats& m : core->maps) {
       absl::StrAppend(&out, "hitpr_map_available{map=\"", EscapeLabel(m.name), "\"} ", m.unavailable.empty() ? 1 : 0, "\n");
     }
+    Header(&out, "hitpr_map_stored_bytes", "gauge", "Bytes of each map's rows in the store (refreshed every 10 s).");
+    for (const MapStats& m : core->maps) {
+      absl::StrAppend(&out, "hitpr_map_stored_bytes{map=\"", EscapeLabel(m.name), "\"} ", m.stored_bytes, "\n");
+    }
+    Header(&out, "hitpr_store_file_bytes", "gauge", "Size of the store's database file.");
+    absl::StrAppend(&out, "hitpr_store_file_bytes ", core->store_file_bytes, "\n");
+    Header(&out, "hitpr_store_free_bytes", "gauge", "Free pages in the store's database file.");
+    absl::StrAppend(&out, "hitpr_store_free_bytes ", core->store_free_bytes, "\n");
     Header(&out, "hitpr_model_info", "gauge", "The loaded model (always 1).");
     absl::StrAppend(&out, "hitpr_model_info{version=\"", EscapeLabel(core->model_version), "\",device=\"",
                     EscapeLabel(core->device), "\"} 1\n");

@@ -17,6 +17,11 @@
 //   hitpr_map_available{map}                      gauge (0: loaded as unavailable)
 //   hitpr_model_info{version,device}              gauge (1)
 //   hitpr_uptime_seconds                          gauge
+//   hitpr_lifecycle_duration_seconds{op}          histogram (snapshot, restore)
+//   hitpr_lifecycle_total{op,result}              counter (ok, error)
+//   hitpr_lifecycle_in_progress{op}               gauge
+//   hitpr_map_stored_bytes{map}                   gauge (its rows in the store)
+//   hitpr_store_file_bytes, hitpr_store_free_bytes gauges (the database file, its free pages)
 
 #include <map>
 #include <mutex>
@@ -49,6 +54,9 @@ class Metrics {
   void ObserveIngestPlace(const std::string& code);
   void ObserveBatch(int size, double seconds);
   void ObserveCommit(double seconds);
+  // Snapshot / restore: Begin when one starts, Observe when it ends.
+  void BeginLifecycle(const std::string& op);
+  void ObserveLifecycle(const std::string& op, bool ok, double seconds);
 
   // The whole exposition; `core` (may be null while starting) supplies the gauges.
   std::string Render(const CoreStats* core) const;
@@ -63,6 +71,9 @@ class Metrics {
   std::map<std::string, Histogram> durations_;                        // method
   std::map<std::string, uint64_t> ingest_places_;                     // code
   Histogram batch_size_, batch_seconds_, commit_seconds_;
+  std::map<std::string, Histogram> lifecycle_seconds_;                 // op
+  std::map<std::pair<std::string, std::string>, uint64_t> lifecycle_;  // (op, result)
+  std::map<std::string, int64_t> lifecycle_running_;                   // op
 };
 
 }  // namespace hitpr::server

@@ -5,13 +5,16 @@
 #include <chrono>
 #include <cmath>
 #include <cstring>
+#include <filesystem>
 #include <map>
 
 #include "absl/strings/numbers.h"
-#include "server/metrics.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/match.h"
 #include "absl/strings/str_split.h"
 #include "common/status.h"
+#include "server/metrics.h"
+#include "spdlog/spdlog.h"
 
 namespace hitpr::server {
 
@@ -195,41 +198,111 @@ absl::StatusOr<MapSettings> DecodeSettings(const std::string& text) {
   return s;
 }
 
+namespace {
+
+// Schema version 2 (docs/lifecycle.md): place ids are unique per map (so a restored map keeps
+// its ids next to any other map), fresh ids come from meta.next_place_id and are never reused,
+// tables are STRICT (a value of the wrong type is refused, also from a restored snapshot).
+// `db` names the schema ("main", or an attached snapshot).
+std::string SchemaSql(absl::string_view db) {
+  return absl::StrCat(
+      "CREATE TABLE IF NOT EXISTS ", db, ".maps(name TEXT PRIMARY KEY, settings TEXT NOT NULL, "
+      "created_at REAL NOT NULL) STRICT;"
+      "CREATE TABLE IF NOT EXISTS ", db, ".places(pk INTEGER PRIMARY KEY, "
+      "map TEXT NOT NULL REFERENCES maps(name) ON DELETE CASCADE, id INTEGER NOT NULL, "
+      "session TEXT NOT NULL, timestamp REAL NOT NULL, has_pose INTEGER NOT NULL, px REAL, "
+      "py REAL, pz REAL, qw REAL, qx REAL, qy REAL, qz REAL, attributes BLOB NOT NULL, "
+      "model_version TEXT NOT NULL, idem_key TEXT, content_hash INTEGER NOT NULL, "
+      "descriptor BLOB NOT NULL, geometry BLOB, UNIQUE(map, id)) STRICT;"
+      "CREATE TABLE IF NOT EXISTS ", db, ".meta(key TEXT PRIMARY KEY, value TEXT NOT NULL) STRICT;"
+      "CREATE UNIQUE INDEX IF NOT EXISTS ", db, ".places_idem ON places(map, idem_key) "
+      "WHERE idem_key IS NOT NULL;"
+      "CREATE INDEX IF NOT EXISTS ", db, ".places_session ON places(map, session);");
+}
+
+// Every column of a place row but the internal pk, in table order.
+constexpr char kPlaceRowColumns[] =
+    "map, id, session, timestamp, has_pose, px, py, pz, qw, qx, qy, qz, attributes, "
+    "model_version, idem_key, content_hash, descriptor, geometry";
+
+}  // namespace
+
 absl::StatusOr<std::unique_ptr<Store>> Store::Create(const StoreOptions& options) {
   sqlite3* db = nullptr;
+  // URI names are enabled for ATTACH 'file:...?mode=ro' (restoring a snapshot read-only).
   if (sqlite3_open_v2(options.path.c_str(), &db,
-                      SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE | SQLITE_OPEN_FULLMUTEX,
+                      SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE | SQLITE_OPEN_FULLMUTEX |
+                          SQLITE_OPEN_URI,
                       nullptr) != SQLITE_OK) {
     std::string msg = db ? sqlite3_errmsg(db) : "out of memory";
     sqlite3_close(db);
     return absl::FailedPreconditionError(absl::StrCat("store ", options.path, ": ", msg));
   }
   sqlite3_busy_timeout(db, 5000);
-  std::unique_ptr<Store> store(new Store(db));
+  std::unique_ptr<Store> store(new Store(db, options.path));
+  // A new file reclaims the pages of deleted places (PRAGMA incremental_vacuum after deletes);
+  // this only takes before the first table exists.
+  HITPR_RETURN_IF_ERROR(store->Exec("PRAGMA auto_vacuum=INCREMENTAL"));
   // WAL + synchronous=FULL: every commit is fsynced before it returns.
   HITPR_RETURN_IF_ERROR(store->Exec("PRAGMA journal_mode=WAL"));
   HITPR_RETURN_IF_ERROR(store->Exec("PRAGMA synchronous=FULL"));
   HITPR_RETURN_IF_ERROR(store->Exec("PRAGMA foreign_keys=ON"));
-  HITPR_RETURN_IF_ERROR(store->Exec(
-      "CREATE TABLE IF NOT EXISTS maps(name TEXT PRIMARY KEY, settings TEXT NOT NULL, "
-      "created_at REAL NOT NULL)"));
-  HITPR_RETURN_IF_ERROR(store->Exec(
-      "CREATE TABLE IF NOT EXISTS places(id INTEGER PRIMARY KEY AUTOINCREMENT, "
-      "map TEXT NOT NULL REFERENCES maps(name) ON DELETE CASCADE, session TEXT NOT NULL, "
-      "timestamp REAL NOT NULL, has_pose INTEGER NOT NULL, px REAL, py REAL, pz REAL, qw REAL, "
-      "qx REAL, qy REAL, qz REAL, attributes BLOB NOT NULL, model_version TEXT NOT NULL, "
-      "idem_key TEXT, content_hash INTEGER NOT NULL, descriptor BLOB NOT NULL, geometry BLOB)"));
-  // Stores from before verification (issue 13) have no geometry column: add it (NULL = none).
-  HITPR_ASSIGN_OR_RETURN(bool has_geometry, store->HasColumn("places", "geometry"));
-  if (!has_geometry) {
-    HITPR_RETURN_IF_ERROR(store->Exec("ALTER TABLE places ADD COLUMN geometry BLOB"));
-  }
-  HITPR_RETURN_IF_ERROR(store->Exec(
-      "CREATE UNIQUE INDEX IF NOT EXISTS places_idem ON places(map, idem_key) "
-      "WHERE idem_key IS NOT NULL"));
-  HITPR_RETURN_IF_ERROR(
-      store->Exec("CREATE INDEX IF NOT EXISTS places_session ON places(map, session)"));
+  HITPR_RETURN_IF_ERROR(store->Exec("PRAGMA trusted_schema=OFF"));
+  HITPR_RETURN_IF_ERROR(store->Migrate());
   return store;
+}
+
+absl::Status Store::Migrate() {
+  HITPR_ASSIGN_OR_RETURN(bool has_places, HasTable("main", "places"));
+  HITPR_ASSIGN_OR_RETURN(bool has_pk, HasColumn("places", "pk"));
+  if (has_places && !has_pk) {
+    // Schema 1 (before snapshots, issue 14): ids were the table's AUTOINCREMENT rowid, global
+    // across maps. Copy the rows into the schema-2 table in one transaction; the next fresh id
+    // continues after the largest id ever given out, so no id is reused.
+    HITPR_ASSIGN_OR_RETURN(bool has_geometry, HasColumn("places", "geometry"));
+    spdlog::info("store {}: migrating schema 1 to 2 (per-map place ids)", path_);
+    HITPR_RETURN_IF_ERROR(Exec("BEGIN IMMEDIATE"));
+    absl::Status s = Exec("ALTER TABLE places RENAME TO places_v1");
+    if (s.ok()) s = Exec("DROP INDEX IF EXISTS places_idem");
+    if (s.ok()) s = Exec("DROP INDEX IF EXISTS places_session");
+    if (s.ok()) s = Exec("ALTER TABLE maps RENAME TO maps_v1");
+    if (s.ok()) s = Exec(SchemaSql("main").c_str());
+    if (s.ok()) s = Exec("INSERT INTO maps SELECT name, settings, created_at FROM maps_v1");
+    if (s.ok()) {
+      s = Exec(absl::StrCat("INSERT INTO places(", kPlaceRowColumns, ") SELECT map, id, session, "
+                            "timestamp, has_pose, px, py, pz, qw, qx, qy, qz, attributes, "
+                            "model_version, idem_key, content_hash, descriptor, ",
+                            has_geometry ? "geometry" : "NULL", " FROM places_v1")
+                   .c_str());
+    }
+    if (s.ok()) {
+      s = Exec("INSERT INTO meta VALUES('next_place_id', CAST(1 + MAX("
+               "COALESCE((SELECT seq FROM sqlite_sequence WHERE name = 'places_v1'), 0), "
+               "COALESCE((SELECT MAX(id) FROM places_v1), 0)) AS TEXT))");
+    }
+    if (s.ok()) s = Exec("DROP TABLE places_v1");
+    if (s.ok()) s = Exec("DROP TABLE maps_v1");
+    if (s.ok()) s = Exec("INSERT INTO meta VALUES('schema_version', '2')");
+    if (s.ok()) s = Commit();
+    if (!s.ok()) {
+      Exec("ROLLBACK").IgnoreError();
+      return s;
+    }
+    // Rewrite the file once, which also switches it to incremental auto-vacuum.
+    HITPR_RETURN_IF_ERROR(Exec("VACUUM"));
+    return absl::OkStatus();
+  }
+  HITPR_RETURN_IF_ERROR(Exec(SchemaSql("main").c_str()));
+  HITPR_RETURN_IF_ERROR(Exec("INSERT OR IGNORE INTO meta VALUES('next_place_id', '1')"));
+  HITPR_RETURN_IF_ERROR(Exec("INSERT OR IGNORE INTO meta VALUES('schema_version', '2')"));
+  Stmt v(db_, "SELECT value FROM meta WHERE key = 'schema_version'");
+  HITPR_RETURN_IF_ERROR(v.status());
+  if (v.Step() != SQLITE_ROW || v.Text(0) != "2") {
+    return absl::FailedPreconditionError(absl::StrCat(
+        "store ", path_, ": schema version ", v.Text(0),
+        " is newer than this server understands (2); use a newer hitpr-server"));
+  }
+  return absl::OkStatus();
 }
 
 Store::~Store() { sqlite3_close(db_); }
@@ -304,6 +377,7 @@ absl::StatusOr<uint64_t> Store::DeleteMap(const std::string& name) {
     return absl::NotFoundError(absl::StrCat("map '", name, "' does not exist"));
   }
   HITPR_RETURN_IF_ERROR(Commit());
+  ReclaimSpace();
   return n;
 }
 
@@ -328,14 +402,19 @@ absl::StatusOr<std::vector<InsertResult>> Store::InsertPlaces(std::vector<PlaceR
   std::vector<InsertResult> results(places.size());
   HITPR_RETURN_IF_ERROR(Exec("BEGIN IMMEDIATE"));
   Stmt find(db_, "SELECT id, content_hash FROM places WHERE map = ? AND idem_key = ?");
-  Stmt ins(db_,
-           "INSERT INTO places(map, session, timestamp, has_pose, px, py, pz, qw, qx, qy, qz, "
-           "attributes, model_version, idem_key, content_hash, descriptor, geometry) "
-           "VALUES(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)");
+  Stmt ins(db_, absl::StrCat("INSERT INTO places(", kPlaceRowColumns,
+                             ") VALUES(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)")
+                    .c_str());
   if (!find.status().ok() || !ins.status().ok()) {
     Exec("ROLLBACK").IgnoreError();
     return find.status().ok() ? ins.status() : find.status();
   }
+  auto next_id = NextPlaceId();
+  if (!next_id.ok()) {
+    Exec("ROLLBACK").IgnoreError();
+    return next_id.status();
+  }
+  uint64_t next = *next_id;
   // Keys seen earlier in this same group count as existing.
   std::map<std::string, std::pair<uint64_t, uint64_t>> group_keys;
   for (std::size_t i = 0; i < places.size(); ++i) {
@@ -366,39 +445,42 @@ absl::StatusOr<std::vector<InsertResult>> Store::InsertPlaces(std::vector<PlaceR
     }
     ins.Reset();
     ins.Bind(1, p.map);
-    ins.Bind(2, p.session);
-    ins.Bind(3, p.timestamp);
-    ins.Bind(4, static_cast<int64_t>(p.pose.has_value()));
+    ins.Bind(2, static_cast<int64_t>(next));
+    ins.Bind(3, p.session);
+    ins.Bind(4, p.timestamp);
+    ins.Bind(5, static_cast<int64_t>(p.pose.has_value()));
     const PoseData pose = p.pose.value_or(PoseData{});
-    for (int a = 0; a < 3; ++a) ins.Bind(5 + a, pose.position[a]);
-    for (int a = 0; a < 4; ++a) ins.Bind(8 + a, pose.orientation[a]);
+    for (int a = 0; a < 3; ++a) ins.Bind(6 + a, pose.position[a]);
+    for (int a = 0; a < 4; ++a) ins.Bind(9 + a, pose.orientation[a]);
     const std::string attrs = EncodeAttributes(p.attributes);
-    ins.BindBlob(12, attrs.data(), attrs.size());
-    ins.Bind(13, p.model_version);
+    ins.BindBlob(13, attrs.data(), attrs.size());
+    ins.Bind(14, p.model_version);
     if (p.idempotency_key.empty()) {
-      ins.BindNull(14);
+      ins.BindNull(15);
     } else {
-      ins.Bind(14, p.idempotency_key);
+      ins.Bind(15, p.idempotency_key);
     }
-    ins.Bind(15, static_cast<int64_t>(p.content_hash));
-    ins.BindBlob(16, p.descriptor.data(), p.descriptor.size() * sizeof(float));
+    ins.Bind(16, static_cast<int64_t>(p.content_hash));
+    ins.BindBlob(17, p.descriptor.data(), p.descriptor.size() * sizeof(float));
     if (p.geometry.empty()) {
-      ins.BindNull(17);
+      ins.BindNull(18);
     } else {
-      ins.BindBlob(17, p.geometry.data(), p.geometry.size());
+      ins.BindBlob(18, p.geometry.data(), p.geometry.size());
     }
     if (ins.Step() != SQLITE_DONE) {
       absl::Status err = SqlError(db_, "insert place");
       Exec("ROLLBACK").IgnoreError();
       return err;
     }
-    p.id = static_cast<uint64_t>(sqlite3_last_insert_rowid(db_));
+    p.id = next++;
     results[i] = {absl::OkStatus(), p.id, false};
     if (!p.idempotency_key.empty()) group_keys[p.idempotency_key] = {p.id, p.content_hash};
   }
-  if (auto s = Commit(); !s.ok()) {
+  absl::Status done = SetNextPlaceId(next);
+  if (done.ok()) done = Commit();
+  if (!done.ok()) {
     Exec("ROLLBACK").IgnoreError();
-    return s;
+    return done;
   }
   return results;
 }
@@ -447,6 +529,32 @@ absl::StatusOr<bool> Store::HasColumn(const char* table, const char* column) {
   return false;
 }
 
+absl::StatusOr<bool> Store::HasTable(const char* schema, const char* table) {
+  Stmt s(db_, absl::StrCat("SELECT 1 FROM ", schema, ".sqlite_master WHERE type = 'table' AND name = ?").c_str());
+  HITPR_RETURN_IF_ERROR(s.status());
+  s.Bind(1, std::string(table));
+  const int rc = s.Step();
+  if (rc != SQLITE_ROW && rc != SQLITE_DONE) return SqlError(db_, "schema");
+  return rc == SQLITE_ROW;
+}
+
+absl::StatusOr<uint64_t> Store::NextPlaceId() {
+  Stmt s(db_, "SELECT CAST(value AS INTEGER) FROM meta WHERE key = 'next_place_id'");
+  HITPR_RETURN_IF_ERROR(s.status());
+  if (s.Step() != SQLITE_ROW || s.Int(0) < 1) {
+    return absl::DataLossError(absl::StrCat("store ", path_, ": meta.next_place_id is missing"));
+  }
+  return static_cast<uint64_t>(s.Int(0));
+}
+
+absl::Status Store::SetNextPlaceId(uint64_t next) {
+  Stmt s(db_, "UPDATE meta SET value = ? WHERE key = 'next_place_id'");
+  HITPR_RETURN_IF_ERROR(s.status());
+  s.Bind(1, absl::StrCat(next));
+  if (s.Step() != SQLITE_DONE) return SqlError(db_, "next place id");
+  return absl::OkStatus();
+}
+
 absl::StatusOr<std::vector<PlaceRecord>> Store::GetPlaces(const std::string& map,
                                                           const std::vector<uint64_t>& ids) {
   std::lock_guard<std::mutex> lock(mu_);
@@ -492,6 +600,7 @@ absl::StatusOr<std::vector<uint64_t>> Store::DeletePlaces(const std::string& map
     }
   }
   HITPR_RETURN_IF_ERROR(Commit());
+  if (!deleted.empty()) ReclaimSpace();
   return deleted;
 }
 
@@ -513,6 +622,264 @@ absl::StatusOr<uint64_t> Store::CountPlaces(const std::string& map) {
   s.Bind(1, map);
   if (s.Step() != SQLITE_ROW) return SqlError(db_, "count");
   return static_cast<uint64_t>(s.Int(0));
+}
+
+}  // namespace hitpr::server
+
+// --- Snapshots (docs/lifecycle.md) -----------------------------------------------------------
+
+namespace hitpr::server {
+namespace {
+
+absl::Status ExecOn(sqlite3* db, const std::string& sql, absl::string_view what) {
+  char* err = nullptr;
+  if (sqlite3_exec(db, sql.c_str(), nullptr, nullptr, &err) == SQLITE_OK) return absl::OkStatus();
+  const std::string msg = err ? err : sqlite3_errmsg(db);
+  sqlite3_free(err);
+  const int code = sqlite3_errcode(db) & 0xff;
+  const std::string text = absl::StrCat(what, ": ", msg);
+  if (code == SQLITE_FULL) return absl::ResourceExhaustedError(absl::StrCat(text, " (disk full)"));
+  if (code == SQLITE_IOERR || code == SQLITE_CANTOPEN) return absl::UnavailableError(absl::StrCat(text, " (is the disk full?)"));
+  if (code == SQLITE_CORRUPT || code == SQLITE_NOTADB) return absl::DataLossError(text);
+  if (code == SQLITE_CONSTRAINT || code == SQLITE_MISMATCH) return absl::InvalidArgumentError(text);
+  return absl::InternalError(text);
+}
+
+struct Connection {
+  sqlite3* db = nullptr;
+  ~Connection() { sqlite3_close(db); }
+};
+
+absl::Status Open(const std::string& path, int flags, Connection& c) {
+  if (sqlite3_open_v2(path.c_str(), &c.db, flags | SQLITE_OPEN_FULLMUTEX, nullptr) != SQLITE_OK) {
+    return absl::UnavailableError(
+        absl::StrCat(path, ": ", c.db ? sqlite3_errmsg(c.db) : "out of memory"));
+  }
+  sqlite3_busy_timeout(c.db, 5000);
+  return ExecOn(c.db, "PRAGMA trusted_schema=OFF", path);
+}
+
+std::string SqlQuote(const std::string& s) {
+  char* q = sqlite3_mprintf("%Q", s.c_str());
+  std::string out = q ? q : "''";
+  sqlite3_free(q);
+  return out;
+}
+
+// Reads the maps, place counts and model versions of schema `db` on connection `c`.
+absl::StatusOr<SnapshotContents> ReadContents(sqlite3* c, const std::string& db) {
+  SnapshotContents out;
+  {
+    Stmt s(c, absl::StrCat("SELECT name, settings, created_at FROM ", db, ".maps ORDER BY name").c_str());
+    HITPR_RETURN_IF_ERROR(s.status());
+    int rc;
+    while ((rc = s.Step()) == SQLITE_ROW) {
+      SnapshotContents::Map m;
+      m.record.name = s.Text(0);
+      auto settings = DecodeSettings(s.Text(1));
+      if (!settings.ok()) {
+        return absl::DataLossError(absl::StrCat("map '", m.record.name, "': ", settings.status().message()));
+      }
+      m.record.settings = *settings;
+      m.record.created_at = s.Double(2);
+      out.maps.push_back(std::move(m));
+    }
+    if (rc != SQLITE_DONE) return SqlError(c, "snapshot maps");
+  }
+  for (auto& m : out.maps) {
+    Stmt s(c, absl::StrCat("SELECT COUNT(*), COALESCE(MAX(id), 0) FROM ", db, ".places WHERE map = ?").c_str());
+    HITPR_RETURN_IF_ERROR(s.status());
+    s.Bind(1, m.record.name);
+    if (s.Step() != SQLITE_ROW) return SqlError(c, "snapshot counts");
+    m.places = static_cast<uint64_t>(s.Int(0));
+    m.max_id = static_cast<uint64_t>(s.Int(1));
+    out.places += m.places;
+  }
+  Stmt v(c, absl::StrCat("SELECT DISTINCT model_version FROM ", db, ".places ORDER BY 1").c_str());
+  HITPR_RETURN_IF_ERROR(v.status());
+  while (v.Step() == SQLITE_ROW) out.model_versions.push_back(v.Text(0));
+  return out;
+}
+
+}  // namespace
+
+absl::StatusOr<SnapshotContents> Store::WriteSnapshot(const std::string& out, const std::string& map) {
+  std::error_code ec;
+  std::filesystem::remove(out, ec);
+  // A connection of its own: its read transaction is a consistent view of the store (WAL)
+  // while this connection's writers (ingest, deletes) go on.
+  Connection c;
+  HITPR_RETURN_IF_ERROR(Open(path_, SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE, c));
+  const std::string what = absl::StrCat("snapshot ", out);
+  HITPR_RETURN_IF_ERROR(ExecOn(c.db, absl::StrCat("ATTACH ", SqlQuote(out), " AS snap"), what));
+  // The copy is a temporary file until it is sealed (fsynced there): no journal needed.
+  HITPR_RETURN_IF_ERROR(ExecOn(c.db, "PRAGMA snap.journal_mode=OFF; PRAGMA snap.synchronous=OFF", what));
+  HITPR_RETURN_IF_ERROR(ExecOn(c.db, SchemaSql("snap"), what));
+  HITPR_RETURN_IF_ERROR(ExecOn(c.db, "BEGIN", what));
+  const std::string where_map = map.empty() ? "" : absl::StrCat(" WHERE name = ", SqlQuote(map));
+  const std::string where_place = map.empty() ? "" : absl::StrCat(" WHERE map = ", SqlQuote(map));
+  absl::Status s = ExecOn(
+      c.db, absl::StrCat("INSERT INTO snap.maps SELECT name, settings, created_at FROM main.maps", where_map),
+      what);
+  if (s.ok()) {
+    s = ExecOn(c.db,
+               absl::StrCat("INSERT INTO snap.places(", kPlaceRowColumns, ") SELECT ", kPlaceRowColumns,
+                            " FROM main.places", where_place, " ORDER BY map, id"),
+               what);
+  }
+  if (s.ok()) s = ExecOn(c.db, "INSERT INTO snap.meta SELECT key, value FROM main.meta", what);
+  absl::StatusOr<SnapshotContents> contents = SnapshotContents{};
+  if (s.ok()) contents = ReadContents(c.db, "snap");
+  if (s.ok() && contents.ok() && !map.empty() && contents->maps.empty()) {
+    s = absl::NotFoundError(absl::StrCat("map '", map, "' does not exist"));
+  }
+  if (s.ok() && contents.ok()) s = ExecOn(c.db, "COMMIT", what);
+  if (!s.ok() || !contents.ok()) {
+    ExecOn(c.db, "ROLLBACK", what).IgnoreError();
+    ExecOn(c.db, "DETACH snap", what).IgnoreError();
+    std::filesystem::remove(out, ec);
+    return s.ok() ? contents.status() : s;
+  }
+  HITPR_RETURN_IF_ERROR(ExecOn(c.db, "DETACH snap", what));
+  return contents;
+}
+
+absl::StatusOr<SnapshotContents> Store::InspectSnapshot(const std::string& path, int descriptor_dim) {
+  Connection c;
+  HITPR_RETURN_IF_ERROR(Open(path, SQLITE_OPEN_READONLY, c));
+  const std::string what = absl::StrCat("snapshot database ", path);
+  Stmt check(c.db, "PRAGMA quick_check");
+  if (!check.status().ok() || check.Step() != SQLITE_ROW || check.Text(0) != "ok") {
+    return absl::DataLossError(absl::StrCat(what, " fails SQLite's integrity check: ",
+                                            check.status().ok() ? check.Text(0) : sqlite3_errmsg(c.db)));
+  }
+  // The tables must be the schema-2 tables themselves (not views or other shapes).
+  for (const char* table : {"maps", "places", "meta"}) {
+    Stmt t(c.db, "SELECT sql FROM sqlite_master WHERE type = 'table' AND name = ?");
+    HITPR_RETURN_IF_ERROR(t.status());
+    t.Bind(1, std::string(table));
+    if (t.Step() != SQLITE_ROW) {
+      return absl::DataLossError(absl::StrCat(what, " has no table '", table, "'; expected hitpr schema 2"));
+    }
+    const std::string expected = [&] {
+      // The expected CREATE statement, as SQLite keeps it (without IF NOT EXISTS and schema).
+      for (absl::string_view stmt : absl::StrSplit(SchemaSql("main"), ';')) {
+        const std::string head = absl::StrCat("CREATE TABLE IF NOT EXISTS main.", table, "(");
+        if (absl::StartsWith(stmt, head)) {
+          return absl::StrCat("CREATE TABLE ", table, "(", stmt.substr(head.size()));
+        }
+      }
+      return std::string();
+    }();
+    if (t.Text(0) != expected) {
+      return absl::DataLossError(
+          absl::StrCat(what, ": table '", table, "' is not hitpr schema 2 (", t.Text(0), ")"));
+    }
+  }
+  Stmt v(c.db, "SELECT value FROM meta WHERE key = 'schema_version'");
+  HITPR_RETURN_IF_ERROR(v.status());
+  if (v.Step() != SQLITE_ROW || v.Text(0) != "2") {
+    return absl::FailedPreconditionError(absl::StrCat(what, ": schema version '", v.Text(0),
+                                                      "'; this server restores version 2"));
+  }
+  // Every row must be one this store could have written.
+  Stmt bad(c.db,
+           "SELECT id, map FROM places WHERE id < 1 OR length(descriptor) != ? OR "
+           "map NOT IN (SELECT name FROM maps) OR has_pose NOT IN (0, 1) LIMIT 1");
+  HITPR_RETURN_IF_ERROR(bad.status());
+  bad.Bind(1, static_cast<int64_t>(descriptor_dim) * 4);
+  if (const int rc = bad.Step(); rc == SQLITE_ROW) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        what, ": place ", bad.Int(0), " of map '", bad.Text(1),
+        "' is invalid (its descriptor is not ", descriptor_dim,
+        " float32 values, its map is missing, or its id is not positive)"));
+  } else if (rc != SQLITE_DONE) {
+    return SqlError(c.db, "snapshot places");
+  }
+  return ReadContents(c.db, "main");
+}
+
+absl::Status Store::RestoreSnapshot(const std::string& path, const std::vector<std::string>& maps,
+                                    bool replace) {
+  std::lock_guard<std::mutex> lock(mu_);
+  const std::string what = absl::StrCat("restore from ", path);
+  HITPR_RETURN_IF_ERROR(
+      ExecOn(db_, absl::StrCat("ATTACH ", SqlQuote(absl::StrCat("file:", path, "?mode=ro")), " AS snap"), what));
+  absl::Status s = ExecOn(db_, "BEGIN IMMEDIATE", what);
+  if (!s.ok()) {
+    ExecOn(db_, "DETACH snap", what).IgnoreError();
+    return s;
+  }
+  uint64_t max_id = 0;
+  for (const std::string& name : maps) {
+    if (!s.ok()) break;
+    const std::string q = SqlQuote(name);
+    Stmt exists(db_, "SELECT 1 FROM main.maps WHERE name = ?");
+    exists.Bind(1, name);
+    const bool present = exists.Step() == SQLITE_ROW;
+    if (present && !replace) {
+      s = absl::AlreadyExistsError(absl::StrCat("map '", name, "' exists; restore it with replace to overwrite it"));
+      break;
+    }
+    if (present) {
+      s = ExecOn(db_, absl::StrCat("DELETE FROM main.places WHERE map = ", q, "; DELETE FROM main.maps WHERE name = ", q), what);
+    }
+    if (s.ok()) {
+      s = ExecOn(db_, absl::StrCat("INSERT INTO main.maps SELECT name, settings, created_at FROM snap.maps WHERE name = ", q), what);
+    }
+    if (s.ok()) {
+      s = ExecOn(db_,
+                 absl::StrCat("INSERT INTO main.places(", kPlaceRowColumns, ") SELECT ", kPlaceRowColumns,
+                              " FROM snap.places WHERE map = ", q, " ORDER BY id"),
+                 what);
+    }
+    if (s.ok()) {
+      Stmt m(db_, "SELECT COALESCE(MAX(id), 0) FROM snap.places WHERE map = ?");
+      m.Bind(1, name);
+      if (m.Step() == SQLITE_ROW) max_id = std::max<uint64_t>(max_id, m.Int(0));
+    }
+  }
+  // Fresh ids continue after every restored one.
+  if (s.ok()) {
+    auto next = NextPlaceId();
+    s = next.status();
+    if (s.ok() && *next <= max_id) s = SetNextPlaceId(max_id + 1);
+  }
+  if (s.ok()) s = Commit();
+  if (!s.ok()) ExecOn(db_, "ROLLBACK", what).IgnoreError();
+  absl::Status detach = ExecOn(db_, "DETACH snap", what);
+  if (!s.ok()) return s;
+  if (!detach.ok()) spdlog::warn("{}", std::string(detach.message()));
+  return absl::OkStatus();
+}
+
+absl::StatusOr<StoreUsage> Store::Usage() {
+  std::lock_guard<std::mutex> lock(mu_);
+  StoreUsage u;
+  Stmt pages(db_, "SELECT (SELECT page_count FROM pragma_page_count()) * (SELECT page_size FROM pragma_page_size()), "
+                  "(SELECT freelist_count FROM pragma_freelist_count()) * (SELECT page_size FROM pragma_page_size())");
+  HITPR_RETURN_IF_ERROR(pages.status());
+  if (pages.Step() != SQLITE_ROW) return SqlError(db_, "page count");
+  u.file_bytes = static_cast<uint64_t>(pages.Int(0));
+  u.free_bytes = static_cast<uint64_t>(pages.Int(1));
+  // Per map: the bytes of its rows' values (descriptor, geometry, attributes, texts, numbers).
+  Stmt s(db_,
+         "SELECT maps.name, COALESCE(SUM(length(descriptor) + COALESCE(length(geometry), 0) + "
+         "length(attributes) + length(session) + length(model_version) + "
+         "COALESCE(length(idem_key), 0) + 8 * 11), 0) FROM maps LEFT JOIN places ON places.map = maps.name "
+         "GROUP BY maps.name");
+  HITPR_RETURN_IF_ERROR(s.status());
+  int rc;
+  while ((rc = s.Step()) == SQLITE_ROW) u.map_bytes[s.Text(0)] = static_cast<uint64_t>(s.Int(1));
+  if (rc != SQLITE_DONE) return SqlError(db_, "map bytes");
+  return u;
+}
+
+void Store::ReclaimSpace() {
+  // Caller holds mu_. Returns the pages freed by deletes to the file system.
+  if (auto s = Exec("PRAGMA incremental_vacuum"); !s.ok()) {
+    spdlog::warn("store {}: reclaiming free pages failed: {}", path_, std::string(s.message()));
+  }
 }
 
 }  // namespace hitpr::server

@@ -5,6 +5,7 @@
 // Thread-safe: one connection behind a mutex (SQLite serialises writers anyway).
 
 #include <functional>
+#include <map>
 #include <memory>
 #include <mutex>
 #include <string>
@@ -25,6 +26,25 @@ struct InsertResult {
   absl::Status status;  // per place: OK, or InvalidArgument for a key reused with other content
   uint64_t id = 0;
   bool duplicate = false;
+};
+
+// What a snapshot database holds (Store::WriteSnapshot, Store::InspectSnapshot).
+struct SnapshotContents {
+  struct Map {
+    MapRecord record;
+    uint64_t places = 0;
+    uint64_t max_id = 0;
+  };
+  std::vector<Map> maps;
+  uint64_t places = 0;
+  std::vector<std::string> model_versions;  // distinct, of its places' descriptors
+};
+
+// Disk use: the database file, its free pages, and the bytes of each map's rows.
+struct StoreUsage {
+  uint64_t file_bytes = 0;
+  uint64_t free_bytes = 0;
+  std::map<std::string, uint64_t> map_bytes;
 };
 
 class Store {
@@ -68,12 +88,33 @@ class Store {
 
   absl::StatusOr<uint64_t> CountPlaces(const std::string& map);
 
+  // Writes a consistent copy of the maps (all, or only `map`: NotFound when it does not
+  // exist) to a new SQLite database at `path`, on a connection of its own, so that ingest and
+  // queries go on meanwhile. The copy is not fsynced: the caller seals it (server/snapshot.h).
+  absl::StatusOr<SnapshotContents> WriteSnapshot(const std::string& path, const std::string& map);
+  // Checks a snapshot database without changing it: SQLite's quick_check, the schema-2 tables
+  // exactly, and every place row (descriptor of `descriptor_dim` floats, positive id, a map).
+  static absl::StatusOr<SnapshotContents> InspectSnapshot(const std::string& path, int descriptor_dim);
+  // Copies `maps` (ids, descriptors, geometry, settings) from an inspected snapshot database
+  // into the store in one transaction: all or nothing, also across kill -9. A map that exists
+  // is AlreadyExists unless `replace`, which deletes it in the same transaction.
+  absl::Status RestoreSnapshot(const std::string& path, const std::vector<std::string>& maps,
+                               bool replace);
+  absl::StatusOr<StoreUsage> Usage();
+
  private:
-  explicit Store(sqlite3* db) : db_(db) {}
+  Store(sqlite3* db, std::string path) : db_(db), path_(std::move(path)) {}
   absl::Status Exec(const char* sql);
+  absl::Status Migrate();  // to schema 2, at open
   absl::StatusOr<bool> HasColumn(const char* table, const char* column);
+  absl::StatusOr<bool> HasTable(const char* schema, const char* table);
+  // meta.next_place_id, inside a write transaction.
+  absl::StatusOr<uint64_t> NextPlaceId();
+  absl::Status SetNextPlaceId(uint64_t next);
+  void ReclaimSpace();  // incremental vacuum after deletes (mu_ held)
   absl::Status Commit();  // COMMIT, timed into the store-commit histogram
   sqlite3* db_;
+  std::string path_;
   std::mutex mu_;
 };
 

@@ -11,6 +11,7 @@
 #include "pointcloud/geometry.h"
 #include "server/grpc/decode.h"
 #include "server/grpc/ingest.h"
+#include "server/grpc/snapshots.h"
 
 namespace hitpr::server {
 
@@ -345,7 +346,7 @@ grpc::Status MapService::DeletePlaces(grpc::ServerContext* ctx, const v1::Delete
 grpc::Status MapService::GetStats(grpc::ServerContext* ctx, const v1::GetStatsRequest*,
                                   v1::GetStatsResponse* resp) {
   return Handle("GetStats", ctx, nullptr, [&](MapCore& core) -> absl::Status {
-    const CoreStats s = core.Stats();
+    const CoreStats s = core.Stats(/*fresh_usage=*/true);
     for (const MapStats& ms : s.maps) {
       auto* m = resp->add_maps();
       m->set_name(ms.name);
@@ -354,7 +355,10 @@ grpc::Status MapService::GetStats(grpc::ServerContext* ctx, const v1::GetStatsRe
       m->set_search(ms.search);
       m->set_index_size(ms.places);
       m->set_unavailable(ms.unavailable);
+      m->set_stored_bytes(ms.stored_bytes);
     }
+    resp->set_store_file_bytes(s.store_file_bytes);
+    resp->set_store_free_bytes(s.store_free_bytes);
     resp->set_model_version(s.model_version);
     resp->set_device(s.device);
     resp->set_queue_depth(s.batcher.queue_depth);
@@ -369,6 +373,42 @@ grpc::Status MapService::GetStats(grpc::ServerContext* ctx, const v1::GetStatsRe
     resp->set_bev_pipeline(s.bev_pipeline);
     return absl::OkStatus();
   });
+}
+
+grpc::Status MapService::CreateSnapshot(grpc::ServerContext* ctx, const v1::CreateSnapshotRequest* req,
+                                        v1::CreateSnapshotResponse* resp) {
+  return Handle("CreateSnapshot", ctx, req, [&](MapCore& core) -> absl::Status {
+    HITPR_ASSIGN_OR_RETURN(SnapshotInfo info, core.CreateSnapshot(req->map()));
+    ToProto(info, resp->mutable_snapshot());
+    return absl::OkStatus();
+  });
+}
+
+grpc::Status MapService::ListSnapshots(grpc::ServerContext* ctx, const v1::ListSnapshotsRequest*,
+                                       v1::ListSnapshotsResponse* resp) {
+  return Handle("ListSnapshots", ctx, nullptr, [&](MapCore& core) -> absl::Status {
+    HITPR_ASSIGN_OR_RETURN(auto all, core.ListSnapshots());
+    for (const SnapshotInfo& info : all) ToProto(info, resp->add_snapshots());
+    return absl::OkStatus();
+  });
+}
+
+grpc::Status MapService::DeleteSnapshot(grpc::ServerContext* ctx, const v1::DeleteSnapshotRequest* req,
+                                        v1::DeleteSnapshotResponse*) {
+  return Handle("DeleteSnapshot", ctx, req, [&](MapCore& core) { return core.DeleteSnapshot(req->id()); });
+}
+
+grpc::Status MapService::DownloadSnapshot(grpc::ServerContext* ctx, const v1::DownloadSnapshotRequest* req,
+                                          grpc::ServerWriter<v1::SnapshotChunk>* writer) {
+  return Handle("DownloadSnapshot", ctx, req,
+                [&](MapCore& core) { return RunDownload(core, ctx, *req, writer); });
+}
+
+grpc::Status MapService::RestoreSnapshot(grpc::ServerContext* ctx,
+                                         grpc::ServerReader<v1::RestoreSnapshotRequest>* reader,
+                                         v1::RestoreSnapshotResponse* resp) {
+  return Handle("RestoreSnapshot", ctx, nullptr,
+                [&](MapCore& core) { return RunRestore(core, ctx, reader, resp); });
 }
 
 }  // namespace hitpr::server

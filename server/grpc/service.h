@@ -58,6 +58,16 @@ class MapService final : public v1::MapServer::Service {
   grpc::Status DeletePlaces(grpc::ServerContext*, const v1::DeletePlacesRequest*,
                             v1::DeletePlacesResponse*) override;
   grpc::Status GetStats(grpc::ServerContext*, const v1::GetStatsRequest*, v1::GetStatsResponse*) override;
+  grpc::Status CreateSnapshot(grpc::ServerContext*, const v1::CreateSnapshotRequest*,
+                              v1::CreateSnapshotResponse*) override;
+  grpc::Status ListSnapshots(grpc::ServerContext*, const v1::ListSnapshotsRequest*,
+                             v1::ListSnapshotsResponse*) override;
+  grpc::Status DeleteSnapshot(grpc::ServerContext*, const v1::DeleteSnapshotRequest*,
+                              v1::DeleteSnapshotResponse*) override;
+  grpc::Status DownloadSnapshot(grpc::ServerContext*, const v1::DownloadSnapshotRequest*,
+                                grpc::ServerWriter<v1::SnapshotChunk>*) override;
+  grpc::Status RestoreSnapshot(grpc::ServerContext*, grpc::ServerReader<v1::RestoreSnapshotRequest>*,
+                               v1::RestoreSnapshotResponse*) override;
 
  private:
   template <typename Fn>

@@ -11,6 +11,7 @@
 
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
+#include <nlohmann/json.hpp>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/match.h"
@@ -192,8 +193,16 @@ TEST_F(CliTest, QueryStatsAndHealthOutputFormats) {
   EXPECT_NE(Run("query --map city --verify --verify-k 51 --format kitti-bev " + dir_ + "/bev/imgs/000005.png").first, 0);
   auto [src, stats] = Run("stats --json");
   EXPECT_EQ(src, 0);
-  EXPECT_THAT(stats, HasSubstr("{\"maps\": [{\"name\": \"city\", \"places\": 8, \"index_type\": \"auto\", \"search\": \"exact\"}]"));
-  EXPECT_THAT(stats, HasSubstr("\"batch_size_histogram\": ["));
+  const auto j = nlohmann::json::parse(stats);
+  ASSERT_EQ(j["maps"].size(), 1u) << stats;
+  EXPECT_EQ(j["maps"][0]["name"], "city");
+  EXPECT_EQ(j["maps"][0]["places"], 8);
+  EXPECT_EQ(j["maps"][0]["index_type"], "auto");
+  EXPECT_EQ(j["maps"][0]["search"], "exact");
+  // 8 places of a descriptor each (and their geometry): more than 8 descriptors' bytes.
+  EXPECT_GT(j["maps"][0]["stored_bytes"].get<uint64_t>(), 8u * 4 * 64);
+  EXPECT_GT(j["store_file_bytes"].get<uint64_t>(), j["maps"][0]["stored_bytes"].get<uint64_t>());
+  EXPECT_TRUE(j["batch_size_histogram"].is_array());
   auto [hrc, health] = Run("health");
   EXPECT_EQ(hrc, 0);
   EXPECT_EQ(health, "SERVING\n");
@@ -211,6 +220,46 @@ TEST_F(CliTest, QueryStatsAndHealthOutputFormats) {
 
 // kitti-bev maps created by `hitpr ingest` take the pipeline the server's model wants: "bev"
 // for the paper's network, "bev-disc" for a turn-invariant one (GetStats.bev_pipeline).
+TEST_F(CliTest, SnapshotSaveListRestoreDelete) {
+  KittiBevFixture(dir_ + "/bev", 6);
+  ASSERT_EQ(Run("ingest --map city --format kitti-bev " + dir_ + "/bev").first, 0);
+  const std::string file = dir_ + "/city.hps";
+  auto [src, saved] = Run("snapshot save --map city --out " + file);
+  ASSERT_EQ(src, 0) << saved;
+  EXPECT_THAT(saved, HasSubstr("6 places"));
+  EXPECT_THAT(saved, HasSubstr("checksum verified"));
+  ASSERT_TRUE(fs::exists(file));
+  EXPECT_FALSE(fs::exists(file + ".part"));
+  auto [lrc, listed] = Run("snapshot list --json");
+  ASSERT_EQ(lrc, 0);
+  const auto j = nlohmann::json::parse(listed);
+  ASSERT_EQ(j.size(), 1u) << listed;
+  EXPECT_EQ(j[0]["maps"], std::vector<std::string>{"city"});
+  EXPECT_EQ(j[0]["places"], 6);
+  EXPECT_EQ(j[0]["bytes"], fs::file_size(file));
+  const std::string id = j[0]["id"];
+  // The map exists: refused (exit 1), nothing changes; --replace restores it.
+  EXPECT_EQ(Run("snapshot restore " + file).first, 1);
+  ASSERT_EQ(Run("delete --map city --ids 1,2").first, 0);
+  EXPECT_EQ(Places("city"), 4u);
+  auto [rrc, restored] = Run("snapshot restore --replace " + file);
+  ASSERT_EQ(rrc, 0) << restored;
+  EXPECT_THAT(restored, HasSubstr("restored 1 maps (city), 6 places"));
+  EXPECT_EQ(Places("city"), 6u);
+  // A damaged file is refused before it is sent.
+  std::string bytes = *ReadFileToString(file);
+  bytes[bytes.size() / 2] ^= 1;
+  ASSERT_TRUE(WriteStringToFile(dir_ + "/bad.hps", bytes).ok());
+  EXPECT_NE(Run("snapshot restore --replace " + dir_ + "/bad.hps").first, 0);
+  EXPECT_EQ(Places("city"), 6u);
+  // Download again by id, then delete it on the server.
+  ASSERT_EQ(Run("snapshot download " + id + " --out " + dir_ + "/again.hps").first, 0);
+  EXPECT_EQ(*ReadFileToString(dir_ + "/again.hps"), *ReadFileToString(file));
+  ASSERT_EQ(Run("snapshot delete " + id).first, 0);
+  EXPECT_THAT(Run("snapshot list").second, HasSubstr("no snapshots"));
+  EXPECT_EQ(Run("snapshot delete " + id).first, 1);
+}
+
 TEST_F(CliTest, IngestGivesKittiBevMapsTheModelsPipeline) {
   KittiBevFixture(dir_ + "/bev", 3);
   auto pipeline_of = [](server::HitprServer& s, const std::string& map) {

@@ -176,6 +176,10 @@ TEST(TokenTableTest, ParseAuthorizeAndErrors) {
   EXPECT_EQ(server::RequiredScope("QueryPlace"), server::Scope::kRead);
   EXPECT_EQ(server::RequiredScope("IngestPlaces"), server::Scope::kWrite);
   EXPECT_EQ(server::RequiredScope("DeleteMap"), server::Scope::kAdmin);
+  // A snapshot is every place of every map: each snapshot RPC takes admin.
+  for (const char* rpc : {"CreateSnapshot", "ListSnapshots", "DeleteSnapshot", "DownloadSnapshot", "RestoreSnapshot"}) {
+    EXPECT_EQ(server::RequiredScope(rpc), server::Scope::kAdmin) << rpc;
+  }
   EXPECT_TRUE(server::ConstantTimeEquals("abc", "abc"));
   EXPECT_FALSE(server::ConstantTimeEquals("abc", "abd"));
   EXPECT_FALSE(server::ConstantTimeEquals("abc", "abcd"));

@@ -152,6 +152,7 @@ std::vector<float> UnitDescriptor(uint64_t seed, int dim = 64) {
 // with the reason, GetStats shows it, and RebuildMap(drop_invalid) brings it back.
 TEST(CoreTest, APoisonedMapLoadsAsUnavailableAndCanBeRepaired) {
   const std::string dir = hitpr::testing::TempDir("core_poison");
+  const std::string version = (*model::DescriptorExtractor::Create(testing::TinyModel()))->model_version();
   {
     auto store = Store::Create({dir + "/hitpr.db"});
     ASSERT_TRUE(store.ok()) << store.status();
@@ -161,6 +162,7 @@ TEST(CoreTest, APoisonedMapLoadsAsUnavailableAndCanBeRepaired) {
       for (uint64_t i = 0; i < 5; ++i) {
         PlaceRecord p;
         p.map = name;
+        p.model_version = version;
         p.descriptor = UnitDescriptor(i);
         if (std::string(name) != "good" && i == 2) p.descriptor[10] = std::nanf("");
         rows.push_back(p);

@@ -503,6 +503,57 @@ void RunBadInputCatalogue(ServerConfig config) {
     grpc::StatusCode code;
     std::string message;
   };
+  // Snapshot streams (docs/lifecycle.md).
+  auto download = [&r](const std::string& id, uint64_t offset) {
+    auto ctx = Ctx();
+    v1::DownloadSnapshotRequest req;
+    req.set_id(id);
+    req.set_offset(offset);
+    auto reader = r.stub->DownloadSnapshot(ctx.get(), req);
+    v1::SnapshotChunk c;
+    while (reader->Read(&c)) {
+    }
+    return reader->Finish();
+  };
+  auto options = [](uint64_t total) {
+    v1::RestoreSnapshotRequest m;
+    m.mutable_options()->set_total_bytes(total);
+    return m;
+  };
+  auto chunk = [](const std::string& bytes) {
+    v1::RestoreSnapshotRequest m;
+    m.set_chunk(bytes);
+    return m;
+  };
+  auto restore = [&r](const std::vector<v1::RestoreSnapshotRequest>& messages) {
+    auto ctx = Ctx();
+    v1::RestoreSnapshotResponse resp;
+    auto writer = r.stub->RestoreSnapshot(ctx.get(), &resp);
+    for (const auto& m : messages) writer->Write(m);
+    writer->WritesDone();
+    return writer->Finish();
+  };
+  // A real snapshot of "m", downloaded whole.
+  std::string snapshot_id, snapshot_bytes;
+  {
+    v1::CreateSnapshotRequest req;
+    req.set_map("m");
+    v1::CreateSnapshotResponse resp;
+    ASSERT_TRUE(r.stub->CreateSnapshot(Ctx().get(), req, &resp).ok());
+    snapshot_id = resp.snapshot().id();
+    EXPECT_EQ(resp.snapshot().places(), 1u);
+    auto ctx = Ctx();
+    v1::DownloadSnapshotRequest dreq;
+    dreq.set_id(snapshot_id);
+    auto reader = r.stub->DownloadSnapshot(ctx.get(), dreq);
+    v1::SnapshotChunk c;
+    while (reader->Read(&c)) {
+      EXPECT_EQ(c.offset(), snapshot_bytes.size());
+      snapshot_bytes += c.data();
+    }
+    ASSERT_TRUE(reader->Finish().ok());
+    EXPECT_EQ(snapshot_bytes.size(), resp.snapshot().bytes());
+  }
   auto query = [&](std::function<void(v1::QueryPlaceRequest&)> edit) {
     return [&r, edit] {
       v1::QueryPlaceRequest req;
@@ -679,6 +730,47 @@ void RunBadInputCatalogue(ServerConfig config) {
       {"too many attributes", add([](auto& a) {
          for (int i = 0; i < 70; ++i) (*a.mutable_place()->mutable_attributes())[std::to_string(i)] = "v";
        }), grpc::StatusCode::INVALID_ARGUMENT, "attributes: 70 entries"},
+      {"snapshot of an unknown map", [&] {
+         v1::CreateSnapshotRequest req;
+         req.set_map("nope");
+         v1::CreateSnapshotResponse resp;
+         return r.stub->CreateSnapshot(Ctx().get(), req, &resp);
+       }, grpc::StatusCode::NOT_FOUND, "map 'nope' does not exist"},
+      {"download an unknown snapshot", [&] { return download("snap-20260101-000000-1-1", 0); },
+       grpc::StatusCode::NOT_FOUND, "snapshot 'snap-20260101-000000-1-1' does not exist"},
+      {"download a path as a snapshot", [&] { return download("../hitpr.db", 0); },
+       grpc::StatusCode::INVALID_ARGUMENT, "expected snap- followed by letters, digits and '-'"},
+      {"download beyond the end", [&] { return download(snapshot_id, 1ull << 40); },
+       grpc::StatusCode::OUT_OF_RANGE, "is beyond snapshot"},
+      {"delete an unknown snapshot", [&] {
+         v1::DeleteSnapshotRequest req;
+         req.set_id("snap-nope");
+         v1::DeleteSnapshotResponse resp;
+         return r.stub->DeleteSnapshot(Ctx().get(), req, &resp);
+       }, grpc::StatusCode::NOT_FOUND, "snapshot 'snap-nope' does not exist"},
+      {"restore without options first", [&] { return restore({chunk("HITPRSNP")}); },
+       grpc::StatusCode::INVALID_ARGUMENT, "the first message must carry options"},
+      {"restore of nothing", [&] { return restore({}); }, grpc::StatusCode::INVALID_ARGUMENT,
+       "the upload ended before its options"},
+      {"restore with total_bytes 0", [&] { return restore({options(0)}); }, grpc::StatusCode::INVALID_ARGUMENT,
+       "options.total_bytes is 0"},
+      {"restore shorter than declared", [&] { return restore({options(100), chunk(std::string(10, 'x'))}); },
+       grpc::StatusCode::INVALID_ARGUMENT, "the upload ended after 10 of 100 bytes; nothing was changed"},
+      {"restore longer than declared", [&] { return restore({options(4), chunk(std::string(10, 'x'))}); },
+       grpc::StatusCode::INVALID_ARGUMENT, "received more than options.total_bytes = 4"},
+      {"restore options twice", [&] { return restore({options(4), options(4)}); }, grpc::StatusCode::INVALID_ARGUMENT,
+       "options may only come in the first message"},
+      {"restore of a file that is no snapshot", [&] { return restore({options(64), chunk(std::string(64, 'x'))}); },
+       grpc::StatusCode::INVALID_ARGUMENT, "is not a hitpr snapshot"},
+      {"restore larger than the free disk", [&] { return restore({options(1ull << 60)}); },
+       grpc::StatusCode::RESOURCE_EXHAUSTED, "free bytes"},
+      {"restore a map the snapshot lacks", [&] {
+         auto o = options(snapshot_bytes.size());
+         o.mutable_options()->add_maps("nope");
+         return restore({o, chunk(snapshot_bytes)});
+       }, grpc::StatusCode::NOT_FOUND, "map 'nope' is not in the snapshot"},
+      {"restore over an existing map", [&] { return restore({options(snapshot_bytes.size()), chunk(snapshot_bytes)}); },
+       grpc::StatusCode::ALREADY_EXISTS, "map 'm' exists; restore with replace"},
       {"bad index type", [&] {
          v1::CreateMapRequest req;
          req.set_name("x");

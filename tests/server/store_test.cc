@@ -1,8 +1,20 @@
 #include "server/store.h"
 
+#include <signal.h>
+#include <sqlite3.h>
+#include <sys/resource.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <atomic>
+#include <filesystem>
+#include <fstream>
+#include <thread>
+
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
+#include "absl/strings/str_cat.h"
 #include "tests/test_support.h"
 
 namespace hitpr::server {
@@ -78,7 +90,7 @@ TEST(StoreTest, IdempotencyKeysAndIdsNeverReused) {
   EXPECT_EQ(deleted->size(), 1u);
   std::vector<PlaceRecord> c = {Place("m", "", 4, 0.5f)};
   auto r3 = (*store)->InsertPlaces(c);
-  EXPECT_GT((*r3)[0].id, (*r2)[2].id);  // AUTOINCREMENT: a deleted id is not reused
+  EXPECT_GT((*r3)[0].id, (*r2)[2].id);  // meta.next_place_id: a deleted id is not reused
   auto by_session = (*store)->DeletePlaces("m", {}, "s1");
   EXPECT_EQ(by_session->size(), 2u);
   EXPECT_EQ(*(*store)->DeleteMap("m"), 0u);
@@ -96,6 +108,241 @@ TEST(StoreTest, SettingsEncoding) {
   EXPECT_EQ(back->hnsw_m, 48);
   EXPECT_EQ(back->pca_dim, 64);
   EXPECT_FALSE(DecodeSettings("hnsw_m=x").ok());
+}
+
+
+// A schema-1 store (global AUTOINCREMENT ids, before snapshots) as session 5's server wrote it.
+void WriteSchemaOneStore(const std::string& path) {
+  sqlite3* db = nullptr;
+  ASSERT_EQ(sqlite3_open(path.c_str(), &db), SQLITE_OK);
+  const char* sql =
+      "PRAGMA journal_mode=WAL;"
+      "CREATE TABLE maps(name TEXT PRIMARY KEY, settings TEXT NOT NULL, created_at REAL NOT NULL);"
+      "CREATE TABLE places(id INTEGER PRIMARY KEY AUTOINCREMENT, map TEXT NOT NULL REFERENCES "
+      "maps(name) ON DELETE CASCADE, session TEXT NOT NULL, timestamp REAL NOT NULL, has_pose INTEGER "
+      "NOT NULL, px REAL, py REAL, pz REAL, qw REAL, qx REAL, qy REAL, qz REAL, attributes BLOB NOT NULL, "
+      "model_version TEXT NOT NULL, idem_key TEXT, content_hash INTEGER NOT NULL, descriptor BLOB NOT "
+      "NULL, geometry BLOB);"
+      "CREATE UNIQUE INDEX places_idem ON places(map, idem_key) WHERE idem_key IS NOT NULL;"
+      "INSERT INTO maps VALUES('a', 'pipeline=pnv;index_type=flat', 1), ('b', 'pipeline=bev', 2);"
+      "INSERT INTO places(map, session, timestamp, has_pose, px, py, pz, qw, qx, qy, qz, attributes, "
+      "model_version, idem_key, content_hash, descriptor, geometry) VALUES"
+      "('a', 's', 1, 1, 1, 2, 3, 1, 0, 0, 0, x'', 'v1', 'k1', 11, x'0000803f000000000000003f', NULL),"
+      "('b', 's', 2, 0, NULL, NULL, NULL, NULL, NULL, NULL, NULL, x'', 'v1', NULL, 12, x'000000000000803f0000003f', x'0102'),"
+      "('a', 's', 3, 0, NULL, NULL, NULL, NULL, NULL, NULL, NULL, x'', 'v1', 'k3', 13, x'0000003f0000003f0000003f', NULL);"
+      "DELETE FROM places WHERE id = 3;";  // the largest id given out is 3, the largest left 2
+  char* err = nullptr;
+  ASSERT_EQ(sqlite3_exec(db, sql, nullptr, nullptr, &err), SQLITE_OK) << (err ? err : "");
+  sqlite3_close(db);
+}
+
+TEST(StoreTest, MigratesSchemaOneKeepingIdsAndNeverReusingOne) {
+  const std::string dir = hitpr::testing::TempDir("store_migrate");
+  WriteSchemaOneStore(dir + "/h.db");
+  {
+    auto store = Store::Create({dir + "/h.db"});
+    ASSERT_TRUE(store.ok()) << store.status();
+    auto a = (*store)->GetPlace("a", 1, true);
+    ASSERT_TRUE(a.ok()) << a.status();
+    EXPECT_EQ(a->idempotency_key, "k1");
+    EXPECT_EQ(a->descriptor, (std::vector<float>{1, 0, 0.5f}));
+    ASSERT_TRUE(a->pose.has_value());
+    EXPECT_EQ(a->pose->position[2], 3);
+    auto b = (*store)->GetPlace("b", 2, false, true);
+    ASSERT_TRUE(b.ok()) << b.status();
+    EXPECT_EQ(b->geometry, std::string("\x01\x02", 2));
+    EXPECT_EQ((*store)->GetPlace("a", 2, false).status().code(), absl::StatusCode::kNotFound);
+    // Idempotency survives the migration; the next fresh id is after every id ever given out.
+    std::vector<PlaceRecord> again = {Place("a", "k1", 11, 0.1f), Place("a", "", 14, 0.2f)};
+    auto r = (*store)->InsertPlaces(again);
+    ASSERT_TRUE(r.ok()) << r.status();
+    EXPECT_TRUE((*r)[0].duplicate);
+    EXPECT_EQ((*r)[0].id, 1u);
+    EXPECT_EQ((*r)[1].id, 4u);
+  }
+  // Reopening a migrated store changes nothing.
+  auto store = Store::Create({dir + "/h.db"});
+  ASSERT_TRUE(store.ok()) << store.status();
+  EXPECT_EQ(*(*store)->CountPlaces("a"), 2u);
+  std::vector<PlaceRecord> next = {Place("b", "", 15, 0.3f)};
+  EXPECT_EQ((*(*store)->InsertPlaces(next))[0].id, 5u);
+}
+
+PlaceRecord BigPlace(const std::string& map, int i) {
+  PlaceRecord p = Place(map, "key" + std::to_string(i), 1000 + i, 0.01f * i);
+  p.geometry.assign(4096, static_cast<char>(i));
+  return p;
+}
+
+TEST(StoreTest, SnapshotIsConsistentWhileWritersGoOn) {
+  const std::string dir = hitpr::testing::TempDir("store_snap");
+  auto store = Store::Create({dir + "/h.db"});
+  ASSERT_TRUE(store.ok());
+  ASSERT_TRUE((*store)->CreateMap({"m", {}, 1}).ok());
+  ASSERT_TRUE((*store)->CreateMap({"other", {}, 2}).ok());
+  // Groups of 10 commit together: a consistent copy holds whole groups only.
+  std::atomic<bool> stop{false};
+  std::atomic<int> groups{0};
+  std::thread writer([&] {
+    for (int g = 0; !stop; ++g) {
+      std::vector<PlaceRecord> group;
+      for (int i = 0; i < 10; ++i) group.push_back(BigPlace(g % 2 ? "m" : "other", 10 * g + i));
+      ASSERT_TRUE((*store)->InsertPlaces(group).ok());
+      ++groups;
+    }
+  });
+  while (groups < 20) std::this_thread::sleep_for(std::chrono::milliseconds(1));
+  auto all = (*store)->WriteSnapshot(dir + "/all.db", "");
+  auto one = (*store)->WriteSnapshot(dir + "/one.db", "m");
+  stop = true;
+  writer.join();
+  ASSERT_TRUE(all.ok()) << all.status();
+  ASSERT_TRUE(one.ok()) << one.status();
+  EXPECT_EQ(all->maps.size(), 2u);
+  EXPECT_GE(all->places, 200u);
+  EXPECT_EQ(all->places % 10, 0u) << "a group was copied in part";
+  ASSERT_EQ(one->maps.size(), 1u);
+  EXPECT_EQ(one->maps[0].record.name, "m");
+  EXPECT_EQ(one->places % 10, 0u);
+  EXPECT_EQ(one->model_versions, std::vector<std::string>{"tiny-1"});
+  auto inspected = Store::InspectSnapshot(dir + "/all.db", 3);
+  ASSERT_TRUE(inspected.ok()) << inspected.status();
+  EXPECT_EQ(inspected->places, all->places);
+  // The wrong descriptor size is refused, naming a place.
+  auto wrong_dim = Store::InspectSnapshot(dir + "/all.db", 4);
+  EXPECT_EQ(wrong_dim.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(std::string(wrong_dim.status().message()), HasSubstr("is not 4 float32 values"));
+  EXPECT_EQ((*store)->WriteSnapshot(dir + "/none.db", "nope").status().code(), absl::StatusCode::kNotFound);
+}
+
+TEST(StoreTest, RestoreKeepsIdsBesideOtherMapsAndIsAllOrNothing) {
+  const std::string dir = hitpr::testing::TempDir("store_restore");
+  auto src = Store::Create({dir + "/src.db"});
+  ASSERT_TRUE((*src)->CreateMap({"m", {}, 1}).ok());
+  std::vector<PlaceRecord> places;
+  for (int i = 0; i < 5; ++i) places.push_back(BigPlace("m", i));
+  ASSERT_TRUE((*src)->InsertPlaces(places).ok());
+  ASSERT_TRUE((*src)->WriteSnapshot(dir + "/snap.db", "").ok());
+  // The target has its own map whose ids (1..5) are the snapshot's too.
+  auto dst = Store::Create({dir + "/dst.db"});
+  ASSERT_TRUE((*dst)->CreateMap({"mine", {}, 1}).ok());
+  std::vector<PlaceRecord> mine;
+  for (int i = 0; i < 7; ++i) mine.push_back(Place("mine", "", i, 0.5f));
+  ASSERT_TRUE((*dst)->InsertPlaces(mine).ok());
+  ASSERT_TRUE((*dst)->RestoreSnapshot(dir + "/snap.db", {"m"}, false).ok());
+  for (int i = 0; i < 5; ++i) {
+    auto p = (*dst)->GetPlace("m", places[i].id, true, true);
+    ASSERT_TRUE(p.ok()) << p.status();
+    EXPECT_EQ(p->descriptor, places[i].descriptor);
+    EXPECT_EQ(p->geometry, places[i].geometry);
+    EXPECT_EQ(p->idempotency_key, places[i].idempotency_key);
+  }
+  EXPECT_EQ(*(*dst)->CountPlaces("mine"), 7u);
+  // Again without replace: refused, nothing changed; with replace: the same content.
+  auto again = (*dst)->RestoreSnapshot(dir + "/snap.db", {"m"}, false);
+  EXPECT_EQ(again.code(), absl::StatusCode::kAlreadyExists);
+  ASSERT_TRUE((*dst)->DeletePlaces("m", {places[0].id}, "").ok());
+  ASSERT_TRUE((*dst)->RestoreSnapshot(dir + "/snap.db", {"m"}, true).ok());
+  EXPECT_EQ(*(*dst)->CountPlaces("m"), 5u);
+  // Fresh ids continue after the largest id of both.
+  std::vector<PlaceRecord> fresh = {Place("m", "", 99, 0.7f)};
+  EXPECT_EQ((*(*dst)->InsertPlaces(fresh))[0].id, 8u);
+}
+
+TEST(StoreTest, InspectRefusesDatabasesThatAreNotSnapshots) {
+  const std::string dir = hitpr::testing::TempDir("store_inspect");
+  {
+    std::ofstream junk(dir + "/junk.db", std::ios::binary);
+    junk << std::string(8192, 'x');
+  }
+  auto junk = Store::InspectSnapshot(dir + "/junk.db", 3);
+  EXPECT_FALSE(junk.ok());
+  EXPECT_THAT(std::string(junk.status().message()), HasSubstr("junk.db"));
+  // A database with tables of another shape (e.g. a view where a table belongs).
+  sqlite3* db = nullptr;
+  ASSERT_EQ(sqlite3_open((dir + "/other.db").c_str(), &db), SQLITE_OK);
+  ASSERT_EQ(sqlite3_exec(db, "CREATE TABLE maps(name TEXT); CREATE VIEW places AS SELECT 1 AS id;", nullptr,
+                         nullptr, nullptr), SQLITE_OK);
+  sqlite3_close(db);
+  auto other = Store::InspectSnapshot(dir + "/other.db", 3);
+  EXPECT_EQ(other.status().code(), absl::StatusCode::kDataLoss) << other.status();
+  EXPECT_THAT(std::string(other.status().message()), HasSubstr("is not hitpr schema 2"));
+}
+
+TEST(StoreTest, DiskFullDuringASnapshotFailsThatSnapshotOnly) {
+  const std::string dir = hitpr::testing::TempDir("store_full");
+  auto store = Store::Create({dir + "/h.db"});
+  ASSERT_TRUE((*store)->CreateMap({"m", {}, 1}).ok());
+  std::vector<PlaceRecord> places;
+  for (int i = 0; i < 100; ++i) places.push_back(BigPlace("m", i));
+  ASSERT_TRUE((*store)->InsertPlaces(places).ok());
+  // A file-size limit below the snapshot's size stands for a full disk (EFBIG like ENOSPC).
+  signal(SIGXFSZ, SIG_IGN);
+  rlimit old{};
+  ASSERT_EQ(getrlimit(RLIMIT_FSIZE, &old), 0);
+  rlimit tight = old;
+  tight.rlim_cur = 64 * 1024;
+  ASSERT_EQ(setrlimit(RLIMIT_FSIZE, &tight), 0);
+  auto full = (*store)->WriteSnapshot(dir + "/snap.db", "");
+  ASSERT_EQ(setrlimit(RLIMIT_FSIZE, &old), 0);
+  ASSERT_FALSE(full.ok());
+  std::cerr << "full disk: " << full.status() << "\n";
+  EXPECT_TRUE(full.status().code() == absl::StatusCode::kResourceExhausted ||
+              full.status().code() == absl::StatusCode::kUnavailable)
+      << full.status();
+  EXPECT_FALSE(std::filesystem::exists(dir + "/snap.db"));
+  // The store goes on: writes, and the next snapshot.
+  std::vector<PlaceRecord> more = {BigPlace("m", 500)};
+  ASSERT_TRUE((*store)->InsertPlaces(more).ok());
+  auto ok = (*store)->WriteSnapshot(dir + "/snap.db", "");
+  ASSERT_TRUE(ok.ok()) << ok.status();
+  EXPECT_EQ(ok->places, 101u);
+}
+
+// kill -9 at any moment of a restore: afterwards the map is there with every place, or not
+// at all.
+TEST(StoreTest, SigkillDuringARestoreLeavesAllOrNothing) {
+  const std::string dir = hitpr::testing::TempDir("store_kill");
+  {
+    auto src = Store::Create({dir + "/src.db"});
+    ASSERT_TRUE((*src)->CreateMap({"m", {}, 1}).ok());
+    for (int g = 0; g < 20; ++g) {
+      std::vector<PlaceRecord> group;
+      for (int i = 0; i < 100; ++i) group.push_back(BigPlace("m", 100 * g + i));
+      ASSERT_TRUE((*src)->InsertPlaces(group).ok());
+    }
+    ASSERT_TRUE((*src)->WriteSnapshot(dir + "/snap.db", "").ok());
+  }
+  int whole = 0, none = 0;
+  for (int delay_ms : {0, 5, 20, 40, 80, 160, 400}) {
+    const std::string target = absl::StrCat(dir, "/dst", delay_ms, ".db");
+    { ASSERT_TRUE(Store::Create({target}).ok()); }
+    const pid_t pid = fork();
+    ASSERT_GE(pid, 0);
+    if (pid == 0) {
+      auto dst = Store::Create({target});
+      const bool ok = dst.ok() && (*dst)->RestoreSnapshot(dir + "/snap.db", {"m"}, false).ok();
+      _exit(ok ? 0 : 1);
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(delay_ms));
+    kill(pid, SIGKILL);
+    int status = 0;
+    waitpid(pid, &status, 0);
+    auto dst = Store::Create({target});
+    ASSERT_TRUE(dst.ok()) << dst.status();
+    auto maps = (*dst)->ListMaps();
+    ASSERT_TRUE(maps.ok());
+    const uint64_t n = *(*dst)->CountPlaces("m");
+    if (maps->empty()) {
+      EXPECT_EQ(n, 0u) << "after " << delay_ms << " ms";
+      ++none;
+    } else {
+      EXPECT_EQ(n, 2000u) << "after " << delay_ms << " ms: a partial restore";
+      ++whole;
+    }
+  }
+  EXPECT_EQ(whole + none, 7);
+  std::cerr << "restores killed: " << none << " left nothing, " << whole << " had committed\n";
 }
 
 }  // namespace

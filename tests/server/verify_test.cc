@@ -174,12 +174,21 @@ TEST_F(VerifyTest, AStoreFromBeforeGeometryIsMigratedAndItsPlacesAreNotVerifiabl
     ASSERT_TRUE(core->CreateMap("m", {}).ok());
     AddDrive(*core, "m");
   }
-  {  // Make it an old store: no geometry column, settings without the new keys.
+  {  // Make it a store from before geometry: schema 1 without the geometry column, settings
+     // without the new keys.
     sqlite3* db = nullptr;
     ASSERT_EQ(sqlite3_open((dir + "/hitpr.db").c_str(), &db), SQLITE_OK);
     char* err = nullptr;
     ASSERT_EQ(sqlite3_exec(db,
-                           "ALTER TABLE places DROP COLUMN geometry; UPDATE maps SET settings = "
+                           "CREATE TABLE old(id INTEGER PRIMARY KEY AUTOINCREMENT, map TEXT NOT NULL, "
+                           "session TEXT NOT NULL, timestamp REAL NOT NULL, has_pose INTEGER NOT NULL, px REAL, "
+                           "py REAL, pz REAL, qw REAL, qx REAL, qy REAL, qz REAL, attributes BLOB NOT NULL, "
+                           "model_version TEXT NOT NULL, idem_key TEXT, content_hash INTEGER NOT NULL, "
+                           "descriptor BLOB NOT NULL);"
+                           "INSERT INTO old SELECT id, map, session, timestamp, has_pose, px, py, pz, qw, qx, qy, "
+                           "qz, attributes, model_version, idem_key, content_hash, descriptor FROM places;"
+                           "DROP TABLE places; ALTER TABLE old RENAME TO places; DROP TABLE meta;"
+                           "UPDATE maps SET settings = "
                            "'pipeline=pnv;index_type=auto;hnsw_m=32;ivf_nlist=0;ivf_nprobe=16;pca_dim=0'",
                            nullptr, nullptr, &err),
               SQLITE_OK)
