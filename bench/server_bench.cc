@@ -31,7 +31,7 @@
 #include "hitpr/v1/hitpr.grpc.pb.h"
 #include "server/grpc/server.h"
 #include "common/strings.h"
-#include "model/eval/npy.h"
+#include "common/npy.h"
 #include "server/index.h"
 
 namespace {
@@ -211,7 +211,7 @@ int SearchReal(const std::string& path, int fill_to, int queries, int exclude_re
     std::fprintf(stderr, "%s\n", std::string(bytes.status().message()).c_str());
     return 1;
   }
-  auto m = hitpr::model::eval::DecodeNpy(*bytes, path);
+  auto m = hitpr::DecodeNpy(*bytes, path);
   if (!m.ok()) {
     std::fprintf(stderr, "%s\n", std::string(m.status().message()).c_str());
     return 1;

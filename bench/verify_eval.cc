@@ -28,7 +28,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
-#include "model/eval/npy.h"
+#include "common/npy.h"
 #include "model/eval/plot.h"
 #include "pointcloud/dataset.h"
 #include "pointcloud/geometry.h"
@@ -102,7 +102,7 @@ int main(int argc, char** argv) {
   if (!in) return Fail(absl::NotFoundError(absl::StrCat("--descriptors: cannot open ", descriptors_path)));
   std::stringstream buf;
   buf << in.rdbuf();
-  auto npy = model::eval::DecodeNpy(buf.str(), descriptors_path);
+  auto npy = DecodeNpy(buf.str(), descriptors_path);
   if (!npy.ok()) return Fail(npy.status());
   const int frames = limit ? std::min<int>(limit, static_cast<int>(ds->frames.size())) : static_cast<int>(ds->frames.size());
   if (npy->rows < frames) {

@@ -1,5 +1,5 @@
 // hitpr: the command line of the hitpr map server.
-//   hitpr [--server HOST:PORT] <ingest|query|maps|stats|delete|health|bench|demo|snapshot> ...
+//   hitpr [--server HOST:PORT] <ingest|query|maps|stats|delete|health|bench|demo|snapshot|map> ...
 // Exit status 0 only on success; errors go to stderr with the server's message.
 
 #include <unistd.h>
@@ -22,6 +22,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "client/cli_common.h"
+#include "client/cli_map_io.h"
 #include "client/cli_snapshot.h"
 #include "client/map_client.h"
 #include "client/places.h"
@@ -605,6 +606,8 @@ int main(int argc, char** argv) {
 
   SnapshotArgs snapshot_args;
   auto* snapshot = AddSnapshotCommands(app, snapshot_args);
+  MapIoArgs map_io_args;
+  auto* map_io = AddMapIoCommands(app, map_io_args);
 
   CLI11_PARSE(app, argc, argv);
   if (format == "auto" && *ingest) format = "files";
@@ -643,5 +646,6 @@ int main(int argc, char** argv) {
   }
   if (*demo) return Demo(c, kitti_bev, queries);
   if (*snapshot) return RunSnapshot(c, snapshot_args);
+  if (*map_io) return RunMapIo(c, map_io_args);
   return 2;
 }

@@ -196,6 +196,32 @@ absl::StatusOr<uint64_t> MapClient::DeletePlaces(const v1::DeletePlacesRequest& 
   return resp.deleted();
 }
 
+absl::Status MapClient::ExportPlaces(const std::string& map, bool include_geometry,
+                                     const std::function<void(const v1::ExportedPlace&)>& on_place) {
+  uint64_t after = 0;
+  const auto deadline = SysClock::now() + std::chrono::milliseconds(options_.lifecycle_deadline_ms);
+  for (int attempt = 1;; ++attempt) {
+    grpc::ClientContext ctx;
+    Prepare(&ctx, deadline);
+    v1::ExportPlacesRequest req;
+    req.set_map(map);
+    req.set_after_id(after);  // resumes after the last place received
+    req.set_include_geometry(include_geometry);
+    auto reader = stub_->ExportPlaces(&ctx, req);
+    v1::ExportedPlace p;
+    while (reader->Read(&p)) {
+      on_place(p);
+      after = p.place().id();
+    }
+    const grpc::Status s = reader->Finish();
+    if (s.ok()) return absl::OkStatus();
+    if (s.error_code() != grpc::StatusCode::UNAVAILABLE || attempt >= options_.max_attempts) {
+      return FromGrpc(s, "ExportPlaces");
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(options_.initial_backoff_ms << std::min(attempt, 6)));
+  }
+}
+
 absl::StatusOr<v1::SnapshotInfo> MapClient::CreateSnapshot(const std::string& map) {
   v1::CreateSnapshotRequest req;
   req.set_map(map);

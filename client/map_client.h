@@ -68,6 +68,11 @@ class MapClient {
   absl::StatusOr<v1::GetPlaceResponse> GetPlace(const std::string& map, uint64_t id, bool with_descriptor);
   absl::StatusOr<uint64_t> DeletePlaces(const v1::DeletePlacesRequest& request);
   absl::StatusOr<v1::GetStatsResponse> GetStats();
+  // Every place of `map` in id order with its descriptor (and geometry); a broken stream
+  // resumes after the last place received, up to max_attempts times. Admin scope.
+  absl::Status ExportPlaces(const std::string& map, bool include_geometry,
+                            const std::function<void(const v1::ExportedPlace&)>& on_place);
+
   // Snapshots (admin scope; docs/lifecycle.md).
   absl::StatusOr<v1::SnapshotInfo> CreateSnapshot(const std::string& map);  // "" = every map
   absl::StatusOr<v1::ListSnapshotsResponse> ListSnapshots();

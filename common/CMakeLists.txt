@@ -1,4 +1,5 @@
 add_library(hitpr_common
+  npy.cc
   point_cloud.cc
   runtime.cc
   strings.cc

@@ -30,7 +30,7 @@
 #include "common/strings.h"
 #include "model/config.h"
 #include "model/eval/kitti_revisit.h"
-#include "model/eval/npy.h"
+#include "common/npy.h"
 #include "model/eval/pnv_protocol.h"
 #include "model/eval/plot.h"
 #include "model/eval/scan_context.h"
@@ -419,7 +419,7 @@ int Embed(const Args& args) {
     all.insert(all.end(), d->begin(), d->end());
   }
   const int rows = static_cast<int>(all.size() / dim);
-  if (auto s = WriteStringToFile(args.Get("out", ""), eval::EncodeNpy(all, rows, dim)); !s.ok()) {
+  if (auto s = WriteStringToFile(args.Get("out", ""), EncodeNpy(all, rows, dim)); !s.ok()) {
     std::cerr << "hitpr-model: " << s.message() << "\n";
     return 2;
   }

@@ -97,6 +97,7 @@ uint64_t ContentHash(const PlaceInput& p) {
     h = Fnv(h, p.pose->orientation.data(), sizeof(double) * 4);
   }
   for (const auto& [k, v] : p.attributes) h = FnvStr(FnvStr(h, k), v);
+  if (!p.geometry.empty()) h = FnvStr(h, p.geometry);  // (absent before imports: hashes unchanged)
   return h;
 }
 
@@ -392,6 +393,9 @@ absl::Status MapCore::ValidateDescriptor(std::vector<float>& d) const {
     n += static_cast<double>(v) * v;
   }
   if (n < 1e-12) return absl::InvalidArgumentError("descriptor has zero norm");
+  // A descriptor that is unit already (to float precision: an import, an exported map) stays
+  // bit for bit what it was.
+  if (std::abs(n - 1.0) <= 1e-6) return absl::OkStatus();
   const float inv = static_cast<float>(1.0 / std::sqrt(n));
   for (float& v : d) v *= inv;
   return absl::OkStatus();
@@ -436,6 +440,22 @@ absl::Status MapCore::ValidatePlace(const PlaceInput& p) const {
   }
   if (!p.cloud && p.descriptor.empty()) {
     return absl::InvalidArgumentError("place: neither a cloud nor a descriptor was given");
+  }
+  if (!p.geometry.empty() || !p.model_version.empty()) {
+    if (p.cloud) {
+      return absl::InvalidArgumentError(
+          "place: geometry and model_version go with a descriptor, not with a cloud (the server computes both)");
+    }
+    if (!p.model_version.empty() && p.model_version != model_version()) {
+      return absl::FailedPreconditionError(absl::StrCat(
+          "place.model_version ", Quoted(p.model_version), ": this server runs model ", Quoted(model_version()),
+          "; a map never mixes descriptors of two models"));
+    }
+    if (!p.geometry.empty()) {
+      if (auto g = pointcloud::DecodeGeometry(p.geometry, "place.geometry"); !g.ok()) {
+        return absl::InvalidArgumentError(g.status().message());
+      }
+    }
   }
   return absl::OkStatus();
 }
@@ -487,6 +507,7 @@ absl::StatusOr<std::vector<AddResult>> MapCore::AddPlaces(const std::string& map
     }
     if (!p.cloud) {
       r.descriptor = std::move(p.descriptor);
+      if (entry->record.settings.store_geometry) r.geometry = std::move(p.geometry);
       if (auto s = ValidateDescriptor(r.descriptor); !s.ok()) {
         results[i].status = s;
         continue;
@@ -778,6 +799,12 @@ absl::StatusOr<uint64_t> MapCore::DeletePlaces(const std::string& map,
   HITPR_ASSIGN_OR_RETURN(auto deleted, store_->DeletePlaces(map, ids, session));
   entry->index->Remove(deleted);
   return deleted.size();
+}
+
+absl::StatusOr<std::vector<PlaceRecord>> MapCore::ExportPlaces(const std::string& map, uint64_t after_id,
+                                                              int limit, bool with_geometry) {
+  HITPR_RETURN_IF_ERROR(FindMapEvenUnavailable(map).status());
+  return store_->ListPlaces(map, after_id, limit, with_geometry);
 }
 
 absl::StatusOr<SnapshotInfo> MapCore::CreateSnapshot(const std::string& map) {

@@ -114,6 +114,11 @@ class MapCore {
   absl::StatusOr<uint64_t> DeletePlaces(const std::string& map, const std::vector<uint64_t>& ids,
                                         const std::string& session);
 
+  // Up to `limit` places of `map` (also an unavailable one) with descriptors, in id order,
+  // after `after_id`: one page of an export.
+  absl::StatusOr<std::vector<PlaceRecord>> ExportPlaces(const std::string& map, uint64_t after_id, int limit,
+                                                        bool with_geometry);
+
   // Snapshots (docs/lifecycle.md). CreateSnapshot copies every map (or `map` alone) while
   // ingest and queries go on, and keeps the file in data_dir/snapshots.
   absl::StatusOr<SnapshotInfo> CreateSnapshot(const std::string& map);

@@ -616,6 +616,25 @@ absl::Status Store::ForEachPlace(const std::string& map,
   return absl::OkStatus();
 }
 
+absl::StatusOr<std::vector<PlaceRecord>> Store::ListPlaces(const std::string& map, uint64_t after_id, int limit,
+                                                           bool with_geometry) {
+  std::lock_guard<std::mutex> lock(mu_);
+  Stmt s(db_, absl::StrCat("SELECT ", kPlaceColumns, ", descriptor, geometry FROM places WHERE map = ? AND id > ? "
+                           "ORDER BY id LIMIT ?").c_str());
+  HITPR_RETURN_IF_ERROR(s.status());
+  s.Bind(1, map);
+  s.Bind(2, static_cast<int64_t>(std::min<uint64_t>(after_id, INT64_MAX)));
+  s.Bind(3, static_cast<int64_t>(limit));
+  std::vector<PlaceRecord> out;
+  int rc;
+  while ((rc = s.Step()) == SQLITE_ROW) {
+    out.push_back(ReadPlace(s, true));
+    if (with_geometry && !s.IsNull(17)) out.back().geometry = s.Blob(17);
+  }
+  if (rc != SQLITE_DONE) return SqlError(db_, "list places");
+  return out;
+}
+
 absl::StatusOr<uint64_t> Store::CountPlaces(const std::string& map) {
   std::lock_guard<std::mutex> lock(mu_);
   Stmt s(db_, "SELECT COUNT(*) FROM places WHERE map = ?");

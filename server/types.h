@@ -124,6 +124,8 @@ struct PlaceInput {
   std::optional<PoseData> pose;
   Attributes attributes;
   std::string idempotency_key;
+  std::string geometry;       // with a descriptor: HPG1 bytes to keep (an import); empty: none
+  std::string model_version;  // with a descriptor: the model that computed it (empty: unsaid)
 };
 
 }  // namespace hitpr::server

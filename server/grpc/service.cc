@@ -375,6 +375,26 @@ grpc::Status MapService::GetStats(grpc::ServerContext* ctx, const v1::GetStatsRe
   });
 }
 
+grpc::Status MapService::ExportPlaces(grpc::ServerContext* ctx, const v1::ExportPlacesRequest* req,
+                                      grpc::ServerWriter<v1::ExportedPlace>* writer) {
+  return Handle("ExportPlaces", ctx, req, [&](MapCore& core) -> absl::Status {
+    uint64_t after = req->after_id();
+    for (;;) {
+      HITPR_ASSIGN_OR_RETURN(auto page, core.ExportPlaces(req->map(), after, 256, req->include_geometry()));
+      for (const PlaceRecord& p : page) {
+        if (ctx->IsCancelled()) return absl::CancelledError("the client cancelled the export");
+        v1::ExportedPlace out;
+        ToProto(p, out.mutable_place());
+        out.mutable_descriptor_values()->Add(p.descriptor.begin(), p.descriptor.end());
+        out.set_geometry(p.geometry);
+        if (!writer->Write(out)) return absl::CancelledError("the client went away during the export");
+        after = p.id;
+      }
+      if (page.size() < 256) return absl::OkStatus();
+    }
+  });
+}
+
 grpc::Status MapService::CreateSnapshot(grpc::ServerContext* ctx, const v1::CreateSnapshotRequest* req,
                                         v1::CreateSnapshotResponse* resp) {
   return Handle("CreateSnapshot", ctx, req, [&](MapCore& core) -> absl::Status {

@@ -58,6 +58,8 @@ class MapService final : public v1::MapServer::Service {
   grpc::Status DeletePlaces(grpc::ServerContext*, const v1::DeletePlacesRequest*,
                             v1::DeletePlacesResponse*) override;
   grpc::Status GetStats(grpc::ServerContext*, const v1::GetStatsRequest*, v1::GetStatsResponse*) override;
+  grpc::Status ExportPlaces(grpc::ServerContext*, const v1::ExportPlacesRequest*,
+                            grpc::ServerWriter<v1::ExportedPlace>*) override;
   grpc::Status CreateSnapshot(grpc::ServerContext*, const v1::CreateSnapshotRequest*,
                               v1::CreateSnapshotResponse*) override;
   grpc::Status ListSnapshots(grpc::ServerContext*, const v1::ListSnapshotsRequest*,

@@ -60,9 +60,10 @@ class CliTest : public ::testing::Test {
     fs::create_directories(dir_);
   }
 
-  // Runs the CLI; returns (exit status, stdout).
-  std::pair<int, std::string> Run(const std::string& args) {
-    const std::string cmd = absl::StrCat(HITPR_CLI_BINARY, " --server ", target_, " ", args, " 2>/dev/null");
+  // Runs the CLI; returns (exit status, stdout, and stderr when `with_stderr`).
+  std::pair<int, std::string> Run(const std::string& args, bool with_stderr = false) {
+    const std::string cmd =
+        absl::StrCat(HITPR_CLI_BINARY, " --server ", target_, " ", args, with_stderr ? " 2>&1" : " 2>/dev/null");
     FILE* p = popen(cmd.c_str(), "r");
     std::string out;
     char buf[4096];
@@ -258,6 +259,65 @@ TEST_F(CliTest, SnapshotSaveListRestoreDelete) {
   ASSERT_EQ(Run("snapshot delete " + id).first, 0);
   EXPECT_THAT(Run("snapshot list").second, HasSubstr("no snapshots"));
   EXPECT_EQ(Run("snapshot delete " + id).first, 1);
+}
+
+TEST_F(CliTest, MapExportImportRoundTripAndRerunAddsNothing) {
+  KittiBevFixture(dir_ + "/bev", 7);
+  ASSERT_EQ(Run("ingest --map city --format kitti-bev " + dir_ + "/bev").first, 0);
+  const std::string out = dir_ + "/export";
+  auto [erc, exported] = Run("map export --map city --out " + out);
+  ASSERT_EQ(erc, 0) << exported;
+  EXPECT_THAT(exported, HasSubstr("7 places"));
+  for (const char* f : {"manifest.json", "places.jsonl", "descriptors.npy", "geometry.bin"}) {
+    EXPECT_TRUE(fs::exists(out + "/" + f)) << f;
+  }
+  const auto manifest = nlohmann::json::parse(*ReadFileToString(out + "/manifest.json"));
+  EXPECT_EQ(manifest["places"], 7);
+  EXPECT_EQ(manifest["settings"]["pipeline"], server_->core()->ListMaps()[0].record.settings.pipeline);
+  // The documented Python reader (python/read_export.py) reads it with numpy.
+  if (std::system("/usr/bin/python3 -c 'import numpy' 2>/dev/null") == 0) {
+    FILE* p = popen(absl::StrCat("/usr/bin/python3 ", HITPR_SOURCE_DIR, "/python/read_export.py ", out).c_str(), "r");
+    std::string py;
+    char buf[512];
+    while (std::size_t n = fread(buf, 1, sizeof buf, p)) py.append(buf, n);
+    EXPECT_EQ(pclose(p), 0) << py;
+    EXPECT_THAT(py, HasSubstr("map city: 7 places, descriptors (7, 64) float32"));
+    EXPECT_THAT(py, HasSubstr("norms 1.0000..1.0000"));
+    EXPECT_THAT(py, HasSubstr("geometry points"));
+  }
+  auto [irc, imported] = Run("map import " + out + " --map copy");
+  ASSERT_EQ(irc, 0) << imported;
+  EXPECT_THAT(imported, HasSubstr("7 added, 0 already there"));
+  auto [rrc, rerun] = Run("map import " + out + " --map copy");
+  ASSERT_EQ(rrc, 0) << rerun;
+  EXPECT_THAT(rerun, HasSubstr("0 added, 7 already there"));
+  // The same places, descriptors and geometry under the copy's own ids.
+  for (uint64_t id = 1; id <= 7; ++id) {
+    auto a = server_->core()->GetPlace("city", id, true, true);
+    ASSERT_TRUE(a.ok()) << a.status();
+    auto q = server_->core()->QueryByDescriptor("copy", a->descriptor, 1, {});
+    ASSERT_TRUE(q.ok()) << q.status();
+    auto b = server_->core()->GetPlace("copy", (*q)[0].place.id, true, true);
+    EXPECT_EQ(b->idempotency_key, a->idempotency_key);
+    EXPECT_EQ(b->descriptor, a->descriptor);
+    EXPECT_EQ(b->geometry, a->geometry);
+    EXPECT_EQ(b->attributes, a->attributes);
+  }
+  // Another model's export is refused before anything is sent.
+  auto other = manifest;
+  other["model_versions"] = {"paper-0123456789abcdef"};
+  ASSERT_TRUE(WriteStringToFile(out + "/manifest.json", other.dump()).ok());
+  auto [mrc, mismatch] = Run("map import " + out + " --map third", true);
+  EXPECT_EQ(mrc, 1);
+  EXPECT_THAT(mismatch, HasSubstr("holds descriptors of model 'paper-0123456789abcdef'; the server runs model"));
+  // A damaged folder is refused with the file named.
+  ASSERT_TRUE(WriteStringToFile(out + "/manifest.json", manifest.dump()).ok());
+  const std::string npy = *ReadFileToString(out + "/descriptors.npy");
+  ASSERT_TRUE(WriteStringToFile(out + "/descriptors.npy", npy.substr(0, npy.size() - 4)).ok());
+  auto [drc, damaged] = Run("map import " + out + " --map third", true);
+  EXPECT_EQ(drc, 2);
+  EXPECT_THAT(damaged, HasSubstr("descriptors.npy"));
+  EXPECT_EQ(Places("third"), 0u);
 }
 
 TEST_F(CliTest, IngestGivesKittiBevMapsTheModelsPipeline) {

@@ -180,7 +180,7 @@ TEST(ScanContextTest, BinsAndRotationInvariantDistance) {
 
 #include <cstring>
 
-#include "model/eval/npy.h"
+#include "common/npy.h"
 
 namespace hitpr::model::eval {
 namespace {

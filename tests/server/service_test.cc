@@ -730,6 +730,28 @@ void RunBadInputCatalogue(ServerConfig config) {
       {"too many attributes", add([](auto& a) {
          for (int i = 0; i < 70; ++i) (*a.mutable_place()->mutable_attributes())[std::to_string(i)] = "v";
        }), grpc::StatusCode::INVALID_ARGUMENT, "attributes: 70 entries"},
+      {"model_version with a cloud", add([](auto& a) { a.mutable_place()->set_model_version("x"); }),
+       grpc::StatusCode::INVALID_ARGUMENT, "geometry and model_version go with a descriptor, not with a cloud"},
+      {"a descriptor of another model", add([](auto& a) {
+         a.mutable_place()->clear_cloud();
+         for (int i = 0; i < 64; ++i) a.mutable_place()->add_descriptor_values(1.f);
+         a.mutable_place()->set_model_version("paper-0000000000000000");
+       }), grpc::StatusCode::FAILED_PRECONDITION, "place.model_version 'paper-0000000000000000': this server runs model"},
+      {"a descriptor with damaged geometry", add([](auto& a) {
+         a.mutable_place()->clear_cloud();
+         for (int i = 0; i < 64; ++i) a.mutable_place()->add_descriptor_values(1.f);
+         a.mutable_place()->set_geometry("HPG1\x05\x00\x00\x00");
+       }), grpc::StatusCode::INVALID_ARGUMENT, "place.geometry"},
+      {"export an unknown map", [&] {
+         auto ctx = Ctx();
+         v1::ExportPlacesRequest req;
+         req.set_map("nope");
+         auto reader = r.stub->ExportPlaces(ctx.get(), req);
+         v1::ExportedPlace p;
+         while (reader->Read(&p)) {
+         }
+         return reader->Finish();
+       }, grpc::StatusCode::NOT_FOUND, "map 'nope' does not exist"},
       {"snapshot of an unknown map", [&] {
          v1::CreateSnapshotRequest req;
          req.set_map("nope");

@@ -1,4 +1,4 @@
-#include "model/eval/npy.h"
+#include "common/npy.h"
 
 #include <cstdint>
 #include <cstring>
@@ -7,7 +7,7 @@
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 
-namespace hitpr::model::eval {
+namespace hitpr {
 
 std::string EncodeNpy(const std::vector<float>& values, int rows, int cols) {
   std::string header =
@@ -58,4 +58,4 @@ absl::StatusOr<NpyMatrix> DecodeNpy(absl::string_view bytes, const std::string& 
   return out;
 }
 
-}  // namespace hitpr::model::eval
+}  // namespace hitpr

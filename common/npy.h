@@ -6,7 +6,7 @@
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
 
-namespace hitpr::model::eval {
+namespace hitpr {
 
 // A float32 .npy (NumPy format 1.0, little-endian, C order) of shape [rows, cols].
 std::string EncodeNpy(const std::vector<float>& values, int rows, int cols);
@@ -20,4 +20,4 @@ struct NpyMatrix {
 // InvalidArgument naming `what` and the field.
 absl::StatusOr<NpyMatrix> DecodeNpy(absl::string_view bytes, const std::string& what);
 
-}  // namespace hitpr::model::eval
+}  // namespace hitpr

@@ -1,0 +1,30 @@
+#pragma once
+
+// `hitpr map export --map M --out DIR` and `hitpr map import DIR --map M`: a documented,
+// versioned folder for other tools (docs/lifecycle.md):
+//   manifest.json    format "hitpr-map-export", version 1, the map's settings, counts, models
+//   places.jsonl     one place per line, in id order (row i of descriptors.npy)
+//   descriptors.npy  float32 [places, dim]
+//   geometry.bin     the places' HPG1 geometry blobs, back to back (offsets in places.jsonl)
+// The manifest is written last: a folder without one is an interrupted export.
+
+#include <string>
+
+#include <CLI/CLI.hpp>
+
+#include "client/map_client.h"
+
+namespace hitpr::client {
+
+struct MapIoArgs {
+  CLI::App* exp = nullptr;
+  CLI::App* imp = nullptr;
+  std::string map;
+  std::string dir;
+  bool no_geometry = false;
+};
+
+CLI::App* AddMapIoCommands(CLI::App& app, MapIoArgs& args);
+int RunMapIo(MapClient& client, const MapIoArgs& args);
+
+}  // namespace hitpr::client
