@@ -42,8 +42,8 @@ target_compile_options(hitpr_warnings INTERFACE -Wall -Wextra -Wno-unused-parame
 find_package(Threads REQUIRED)
 find_package(OpenMP)
 
-# absl: Debian ships a CMake config. GPU machines without it use the small shim in
-# common/absl_shim (HITPR_MODEL_ONLY only), so model/ still builds with LibTorch alone.
+# absl: Debian ships a CMake config; a GPU machine without it installs libabsl-dev (or
+# abseil from source) even for HITPR_MODEL_ONLY.
 find_package(absl CONFIG QUIET)
 if(NOT absl_FOUND)
   if(HITPR_MODEL_ONLY)

@@ -12,6 +12,10 @@
 //       frames; -1: no filter); --fill-to adds noisy copies of the other frames until the map
 //       holds that many places, each stamped with a random frame time (other drives through
 //       the same streets, at other times)
+//   hitpr-server-bench lifecycle [--config lite] [--places 100000] [--geometry-points 4000]
+//       [--repeats 3]
+//       online snapshot, restore (into a second store) and their rates for a map of that many
+//       places, each with a descriptor of the model's size and that much stored geometry
 // Medians over the repeats; everything runs in one process, side by side.
 
 #include <algorithm>
@@ -33,6 +37,7 @@
 #include "common/strings.h"
 #include "common/npy.h"
 #include "server/index.h"
+#include "pointcloud/geometry.h"
 
 namespace {
 
@@ -297,6 +302,86 @@ int SearchReal(const std::string& path, int fill_to, int queries, int exclude_re
 
 }  // namespace
 
+int Lifecycle(const std::string& config, int places, int geometry_points, int repeats) {
+  using namespace hitpr::server;
+  const std::string root = "/tmp/hitpr-bench-lifecycle-" + std::to_string(getpid());
+  auto options = [&](const std::string& dir) {
+    CoreOptions o;
+    o.data_dir = root + "/" + dir;
+    o.model.config = config;
+    o.model.device = "cpu";
+    return o;
+  };
+  auto a = MapCore::Create(options("a"));
+  if (!a.ok()) {
+    std::fprintf(stderr, "%s\n", a.status().ToString().c_str());
+    return 1;
+  }
+  (void)(*a)->CreateMap("m", MapSettings{});
+  const int dim = (*a)->descriptor_dim();
+  const auto t_fill = Clock::now();
+  std::mt19937_64 rng(7);
+  std::uniform_real_distribution<float> u(-40.f, 40.f);
+  for (int done = 0; done < places;) {
+    const int n = std::min(500, places - done);
+    auto vecs = RandomUnit(n, dim, 1000 + done);
+    std::vector<PlaceInput> batch(n);
+    for (int i = 0; i < n; ++i) {
+      batch[i].descriptor.assign(vecs.begin() + static_cast<std::ptrdiff_t>(i) * dim,
+                                 vecs.begin() + static_cast<std::ptrdiff_t>(i + 1) * dim);
+      hitpr::PointCloud g;
+      for (int k = 0; k < geometry_points; ++k) g.Add(u(rng), u(rng), 0.05f * u(rng));
+      batch[i].geometry = hitpr::pointcloud::EncodeGeometry(g);
+      batch[i].session = "s";
+      batch[i].timestamp = done + i;
+    }
+    auto r = (*a)->AddPlaces("m", std::move(batch), Clock::now() + std::chrono::minutes(5));
+    if (!r.ok()) {
+      std::fprintf(stderr, "fill: %s\n", r.status().ToString().c_str());
+      return 1;
+    }
+    done += n;
+  }
+  const double fill_s = Ms(t_fill, Clock::now()) / 1e3;
+  std::vector<double> snap_s, restore_s;
+  uint64_t bytes = 0;
+  for (int rep = 0; rep < repeats; ++rep) {
+    const auto t0 = Clock::now();
+    auto info = (*a)->CreateSnapshot("");
+    const auto t1 = Clock::now();
+    if (!info.ok()) {
+      std::fprintf(stderr, "snapshot: %s\n", info.status().ToString().c_str());
+      return 1;
+    }
+    bytes = info->bytes;
+    snap_s.push_back(Ms(t0, t1) / 1e3);
+    auto b = MapCore::Create(options("b" + std::to_string(rep)));
+    const auto t2 = Clock::now();
+    auto r = (*b)->RestoreSnapshot(*(*a)->SnapshotPath(info->id), {}, false);
+    const auto t3 = Clock::now();
+    if (!r.ok() || r->places != static_cast<uint64_t>(places)) {
+      std::fprintf(stderr, "restore: %s\n", r.ok() ? "wrong count" : r.status().ToString().c_str());
+      return 1;
+    }
+    restore_s.push_back(Ms(t2, t3) / 1e3);
+    b->reset();
+    std::filesystem::remove_all(root + "/b" + std::to_string(rep));
+    (void)(*a)->DeleteSnapshot(info->id);
+    std::printf("  repeat %d: snapshot %.2f s, restore %.2f s\n", rep + 1, snap_s.back(), restore_s.back());
+  }
+  const double mib = bytes / 1048576.0;
+  std::printf("config %s (dim %d), %d places with %d geometry points each: fill %.1f s (%.0f places/s)\n",
+              config.c_str(), dim, places, geometry_points, fill_s, places / fill_s);
+  std::printf("  snapshot file %.1f MiB\n", mib);
+  std::printf("  CreateSnapshot:  median %.2f s (%.0f places/s, %.0f MiB/s) over %d\n", Median(snap_s),
+              places / Median(snap_s), mib / Median(snap_s), repeats);
+  std::printf("  RestoreSnapshot: median %.2f s (%.0f places/s, %.0f MiB/s) over %d, index rebuild included\n",
+              Median(restore_s), places / Median(restore_s), mib / Median(restore_s), repeats);
+  a->reset();
+  std::filesystem::remove_all(root);
+  return 0;
+}
+
 int main(int argc, char** argv) {
   hitpr::EnsurePassiveOpenMpWait(argv);
   CLI::App app{"hitpr-server-bench: server latency and index search benchmarks"};
@@ -318,10 +403,17 @@ int main(int argc, char** argv) {
   search->add_option("--fill-to", fill_to, "with --descriptors: places in the map")->capture_default_str();
   search->add_option("--exclude-recent", exclude_recent, "with --descriptors: frames a query skips")
       ->capture_default_str();
+  int geometry_points = 4000, repeats = 3;
+  auto* life = app.add_subcommand("lifecycle", "online snapshot and restore of a large map");
+  life->add_option("--config", config, "model configuration (its descriptor size)")->capture_default_str();
+  life->add_option("--places", places)->default_val(100000);
+  life->add_option("--geometry-points", geometry_points, "stored geometry per place")->capture_default_str();
+  life->add_option("--repeats", repeats)->capture_default_str();
   app.add_option("--threads", threads, "compute threads (0 = all)");
   CLI11_PARSE(app, argc, argv);
   hitpr::model::SetComputeThreads(threads);
   if (*lat) return Latency(config, places, queries);
+  if (*life) return Lifecycle(config, places, geometry_points, repeats);
   if (!descriptors.empty()) return SearchReal(descriptors, fill_to, queries, exclude_recent);
   return Search(dim, sizes, queries);
 }

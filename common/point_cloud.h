@@ -51,7 +51,6 @@ class PointCloud {
   void Clear();
 
   // Releases the storage (for zero-copy hand-over to another owner).
-  std::vector<float> TakeXyz() && { return std::move(xyz_); }
 
   // Checks the invariants: xyz size a multiple of 3, intensity empty or one per point,
   // every coordinate finite. The message names `what` (a file or request field), the first

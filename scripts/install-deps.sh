@@ -28,7 +28,7 @@ PACKAGES=(
   python3-grpcio python3-grpc-tools python3-numpy python3-yaml
   libcpp-httplib-dev openssl libssl-dev
   libeigen3-dev libnanoflann-dev
-  clang libclang-rt-14-dev
+  clang libclang-rt-14-dev clang-format
 )
 
 if [ "${1:-}" = "--runtime" ]; then

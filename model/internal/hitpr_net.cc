@@ -283,8 +283,8 @@ torch::Tensor HiTPRNetImpl::forward(const torch::Tensor& points, const torch::Te
                                     const torch::Tensor& neighbors) {
   if (points.is_cpu() && points.size(0) > 1 && !torch::GradMode::is_enabled() && !is_training()) {
     // CPU inference: one cloud at a time keeps the per-point tensors in cache; batching buys
-    // nothing on a CPU whose matrix products are already large (measured: 406 ms per paper
-    // cloud alone, 470 ms inside a batch of 4).
+    // nothing on a CPU whose matrix products are already large (model/README.md: 446 vs
+    // 470 ms per paper cloud).
     std::vector<torch::Tensor> out;
     for (int64_t i = 0; i < points.size(0); ++i) {
       out.push_back(forward(points.narrow(0, i, 1), centers.narrow(0, i, 1),

@@ -76,14 +76,15 @@ absl::Status RunRestore(MapCore& core, grpc::ServerContext* ctx,
   const uint64_t total = options.total_bytes();
   if (total == 0) return absl::InvalidArgumentError("restore: options.total_bytes is 0; expected the file's size");
   Spool spool{core.SnapshotUploadPath()};
-  // The upload and its extracted database both need room: refuse at once when there is none.
+  // The upload, its extracted database and the store's write-ahead log of the restore (one
+  // transaction) each take about the file's size: refuse at once when there is no room.
   struct statvfs fs {};
   const std::string dir = std::filesystem::path(spool.path).parent_path().string();
   if (::statvfs(dir.c_str(), &fs) == 0) {
     const uint64_t free_bytes = static_cast<uint64_t>(fs.f_bavail) * fs.f_frsize;
-    if (free_bytes / 2 < total) {
+    if (free_bytes / 3 < total) {
       return absl::ResourceExhaustedError(absl::StrCat("restore: an upload of ", total, " bytes needs ",
-                                                       2 * total, " free bytes; ", free_bytes, " are free"));
+                                                       3 * total, " free bytes; ", free_bytes, " are free"));
     }
   }
   std::ofstream out(spool.path, std::ios::binary | std::ios::trunc);

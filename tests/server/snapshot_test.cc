@@ -222,7 +222,13 @@ TEST(SnapshotTest, RetentionAndDeletion) {
   const std::string dir = hitpr::testing::TempDir("snap_keep");
   CoreOptions o = Options(dir);
   o.snapshot_retention = 2;
+  // What a snapshot or restore killed midway leaves behind is removed at the next start.
+  fs::create_directories(dir + "/snapshots");
+  std::ofstream(dir + "/snapshots/tmp-db-1-1") << "half a snapshot";
+  std::ofstream(dir + "/snapshots/tmp-upload-1-2") << "half an upload";
   auto core = MapCore::Create(o);
+  EXPECT_FALSE(fs::exists(dir + "/snapshots/tmp-db-1-1"));
+  EXPECT_FALSE(fs::exists(dir + "/snapshots/tmp-upload-1-2"));
   ASSERT_TRUE((*core)->CreateMap("m", {}).ok());
   std::vector<std::string> ids;
   for (int i = 0; i < 3; ++i) {
