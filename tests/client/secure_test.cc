@@ -25,6 +25,7 @@
 #include "client/map_client.h"
 #include "server/auth.h"
 #include "server/grpc/server.h"
+#include "server/metrics.h"
 #include "tests/test_support.h"
 
 namespace hitpr {
@@ -67,6 +68,8 @@ TEST(SecureServerTest, MutualTlsTokensScopesAndMetrics) {
   c.tls_key = dir + "/server.key";
   c.tls_client_ca = dir + "/ca.crt";
   c.tokens = absl::StrCat("ops admin ", kAdmin, "; mapper write ", kWriter, "; robot read ", kReader);
+  // Counters are process-wide: this test checks what its own calls added to them.
+  const std::string before = server::Metrics::Global().Render(nullptr);
   auto srv = server::HitprServer::Start(c);
   ASSERT_TRUE(srv.ok()) << srv.status();
   ASSERT_TRUE((*srv)->WaitReady().ok());
@@ -120,15 +123,24 @@ TEST(SecureServerTest, MutualTlsTokensScopesAndMetrics) {
   ASSERT_EQ(res->status, 200);
   EXPECT_NE(res->get_header_value("Content-Type").find("text/plain"), std::string::npos);
   const std::string& text = res->body;
-  for (const char* want : {"hitpr_requests_total{method=\"CreateMap\",code=\"OK\"} 1\n",
-                           "hitpr_requests_total{method=\"CreateMap\",code=\"PERMISSION_DENIED\"} 1\n",
-                           "hitpr_requests_total{method=\"ListMaps\",code=\"UNAUTHENTICATED\"} 3\n",
-                           "hitpr_requests_total{method=\"AddPlace\",code=\"OK\"} 2\n",
-                           "hitpr_index_places{map=\"m\",index=\"auto\"} 2\n", "hitpr_up 1\n",
-                           "# TYPE hitpr_request_duration_seconds histogram\n",
-                           "hitpr_request_duration_seconds_count{method=\"AddPlace\"} 3\n"}) {
-    EXPECT_NE(text.find(want), std::string::npos) << "missing: " << want << "in\n" << text;
+  // The value of one series (0 when absent).
+  auto value = [](const std::string& exposition, const std::string& series) {
+    const std::string key = "\n" + series + " ";
+    const std::size_t at = ("\n" + exposition).find(key);
+    return at == std::string::npos ? 0.0 : std::stod(("\n" + exposition).substr(at + key.size()));
+  };
+  for (const auto& [series, added] : std::vector<std::pair<std::string, double>>{
+           {"hitpr_requests_total{method=\"CreateMap\",code=\"OK\"}", 1},
+           {"hitpr_requests_total{method=\"CreateMap\",code=\"PERMISSION_DENIED\"}", 1},
+           {"hitpr_requests_total{method=\"ListMaps\",code=\"UNAUTHENTICATED\"}", 3},
+           {"hitpr_requests_total{method=\"AddPlace\",code=\"OK\"}", 2},
+           {"hitpr_request_duration_seconds_count{method=\"AddPlace\"}", 3}}) {
+    EXPECT_EQ(value(text, series) - value(before, series), added) << series << " in\n" << text;
   }
+  // Gauges of this server's core.
+  EXPECT_EQ(value(text, "hitpr_index_places{map=\"m\",index=\"auto\"}"), 2);
+  EXPECT_EQ(value(text, "hitpr_up"), 1);
+  EXPECT_NE(text.find("# TYPE hitpr_request_duration_seconds histogram\n"), std::string::npos);
   // Every sample line is well formed; buckets are cumulative and end in _count.
   const std::regex sample(R"(^[a-zA-Z_:][a-zA-Z0-9_:]*(\{([a-zA-Z_][a-zA-Z0-9_]*="[^"]*",?)*\})? [-+0-9.eInf]+$)");
   std::map<std::string, double> last_bucket;

@@ -22,12 +22,22 @@ TEST(PointCloudTest, AddAndAccess) {
   EXPECT_TRUE(c.Validate().ok());
 }
 
-TEST(PointCloudTest, MoveDoesNotCopyStorage) {
-  PointCloud c(std::vector<float>(300, 1.f));
-  const float* data = c.xyz().data();
+// A cloud handed on (to the batcher, between threads) keeps its points and intensities
+// together, and the cloud it came from is an empty, valid cloud that can be filled again.
+TEST(PointCloudTest, MovedFromCloudIsEmptyValidAndReusable) {
+  PointCloud c;
+  for (int i = 0; i < 100; ++i) c.Add(i, 2.f * i, 3.f * i, 0.5f);
   PointCloud moved = std::move(c);
-  EXPECT_EQ(moved.xyz().data(), data);
-  EXPECT_EQ(moved.size(), 100u);
+  ASSERT_EQ(moved.size(), 100u);
+  EXPECT_FLOAT_EQ(moved.y(99), 198.f);
+  EXPECT_EQ(moved.intensity().size(), 100u);
+  EXPECT_TRUE(moved.Validate().ok());
+  EXPECT_EQ(c.size(), 0u);  // NOLINT(bugprone-use-after-move): the moved-from contract
+  EXPECT_TRUE(c.intensity().empty());
+  EXPECT_TRUE(c.Validate().ok());
+  c.Add(1, 2, 3);
+  EXPECT_EQ(c.size(), 1u);
+  EXPECT_TRUE(c.Validate().ok()) << "a refilled cloud must not carry stale intensities";
 }
 
 TEST(PointCloudTest, ValidateRejectsNonFiniteAndNamesPoint) {

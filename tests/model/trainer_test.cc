@@ -127,6 +127,22 @@ TEST(TrainerTest, HardNegativeMiningRuns) {
   auto losses = LoggedLosses(dir + "/out");
   ASSERT_EQ(losses.size(), 4u);
   for (double l : losses) EXPECT_TRUE(std::isfinite(l));
+  // Mining changes what is trained on: the same seeded run without it ends elsewhere (and
+  // training is deterministic, so the difference is the mining's).
+  TrainOptions plain = Tiny(data, dir + "/plain");
+  plain.steps = 40;
+  ASSERT_TRUE(Train(plain).ok());
+  TrainOptions plain2 = Tiny(data, dir + "/plain2");
+  plain2.steps = 40;
+  ASSERT_TRUE(Train(plain2).ok());
+  {
+    auto mined = internal::LoadCheckpoint(dir + "/out/last.pt");
+    auto a = internal::LoadCheckpoint(dir + "/plain/last.pt");
+    auto b = internal::LoadCheckpoint(dir + "/plain2/last.pt");
+    ASSERT_TRUE(mined.ok() && a.ok() && b.ok());
+    EXPECT_EQ(MaxParameterDiff(*a, *b), 0) << "training is not deterministic";
+    EXPECT_GT(MaxParameterDiff(*mined, *a), 1e-6) << "hard-negative mining changed nothing";
+  }
   // Resume across a refresh point works (the cache is rebuilt from the restored weights).
   o.steps = 50;
   o.resume = true;
@@ -157,6 +173,27 @@ TEST(TrainerTest, InitFromCheckpointAndAugmentations) {
   EXPECT_EQ(b->config.query_rotations, 4);
   EXPECT_LT(MaxParameterDiff(*a, *b), 1e-8) << "initial weights were not copied";
   for (double l : LoggedLosses(dir + "/tuned")) EXPECT_TRUE(std::isfinite(l));
+  // Each augmentation changes what is trained on (training is deterministic: the same run
+  // twice gives the same weights, as the mining test checks).
+  auto weights_after = [&](const std::string& name, double dropout, bool yaw, double jitter) {
+    TrainOptions t = Tiny(data, dir + "/" + name);
+    t.steps = 3;
+    t.dropout = dropout;
+    t.yaw_augment = yaw;
+    t.yaw_max_deg = 90;
+    t.jitter = jitter;
+    EXPECT_TRUE(Train(t).ok());
+    return *internal::LoadCheckpoint(dir + "/" + name + "/last.pt");
+  };
+  auto none = weights_after("none", 0, false, 0);
+  auto none2 = weights_after("none2", 0, false, 0);
+  auto dropped = weights_after("dropout", 0.5, false, 0);
+  auto turned = weights_after("yaw", 0, true, 0);
+  auto jittered = weights_after("jitter", 0, false, 0.01);
+  EXPECT_EQ(MaxParameterDiff(none2, none), 0) << "training is not deterministic";
+  EXPECT_GT(MaxParameterDiff(dropped, none), 1e-6) << "point dropout did nothing";
+  EXPECT_GT(MaxParameterDiff(turned, none), 1e-6) << "yaw augmentation did nothing";
+  EXPECT_GT(MaxParameterDiff(jittered, none), 1e-6) << "jitter did nothing";
   TrainOptions other = Tiny(data, dir + "/other");
   other.config = *ApplyOverrides(*NamedConfig("tiny"), "d_global=32");
   other.init = dir + "/first/last.pt";

@@ -1,8 +1,13 @@
 #include "pointcloud/synthetic.h"
 
 #include <cmath>
+#include <cstdio>
+#include <set>
+#include <tuple>
 
 #include <gtest/gtest.h>
+
+#include "pointcloud/preprocess.h"
 
 namespace hitpr::pointcloud {
 namespace {
@@ -37,6 +42,33 @@ TEST(SyntheticTest, DeterministicAndRotationConsistent) {
   for (std::size_t i = 0; i < a.size(); ++i) ra += std::hypot(a.x(i), a.y(i));
   for (std::size_t i = 0; i < b.size(); ++i) rb += std::hypot(b.x(i), b.y(i));
   EXPECT_NEAR(ra / a.size(), rb / b.size(), 0.5);
+  // And the heading is really applied: b turned back by a quarter turn (one of the two
+  // senses) lands on a's structures, while b as it is does not (the street runs along x).
+  // Only points 0.5 m above the lowest are compared: the ground looks the same either way.
+  float ground = 1e9f;
+  for (std::size_t i = 0; i < a.size(); ++i) ground = std::min(ground, a.z(i));
+  auto overlap = [&](const PointCloud& p) {
+    std::set<std::tuple<int, int, int>> cells;
+    auto key = [](float x, float y, float z) {
+      return std::make_tuple(int(std::floor(x / 0.5f)), int(std::floor(y / 0.5f)), int(std::floor(z / 0.5f)));
+    };
+    for (std::size_t i = 0; i < a.size(); ++i)
+      if (a.z(i) > ground + 0.5f) cells.insert(key(a.x(i), a.y(i), a.z(i)));
+    std::size_t hit = 0, n = 0;
+    for (std::size_t i = 0; i < p.size(); ++i) {
+      if (p.z(i) <= ground + 0.5f) continue;
+      ++n;
+      hit += cells.count(key(p.x(i), p.y(i), p.z(i)));
+    }
+    return static_cast<double>(hit) / std::max<std::size_t>(n, 1);
+  };
+  PointCloud back = b, forth = b;
+  RotateAboutZ(back, M_PI / 2);
+  RotateAboutZ(forth, -M_PI / 2);
+  EXPECT_GT(std::max(overlap(back), overlap(forth)), 0.9);
+  EXPECT_LT(overlap(b), 0.5) << "the heading was ignored";
+  std::printf("structure overlap: turned back %.3f / %.3f, as scanned %.3f\n", overlap(back), overlap(forth),
+              overlap(b));
 }
 
 TEST(SyntheticTest, DriveLoopsBack) {
