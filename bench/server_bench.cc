@@ -18,26 +18,26 @@
 //       places, each with a descriptor of the model's size and that much stored geometry
 // Medians over the repeats; everything runs in one process, side by side.
 
+#include <grpcpp/grpcpp.h>
+#include <unistd.h>
+
+#include <CLI/CLI.hpp>
 #include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <filesystem>
 #include <random>
 #include <string>
 #include <vector>
-#include <filesystem>
-#include <unistd.h>
 
-#include <CLI/CLI.hpp>
-#include <grpcpp/grpcpp.h>
-
-#include "common/runtime.h"
-#include "hitpr/v1/hitpr.grpc.pb.h"
-#include "server/grpc/server.h"
-#include "common/strings.h"
 #include "common/npy.h"
-#include "server/index.h"
+#include "common/runtime.h"
+#include "common/strings.h"
+#include "hitpr/v1/hitpr.grpc.pb.h"
 #include "pointcloud/geometry.h"
+#include "server/grpc/server.h"
+#include "server/index.h"
 
 namespace {
 
@@ -116,10 +116,12 @@ int Latency(const std::string& config, int places, int queries) {
     auto* w = req.mutable_cloud();
     w->set_layout(hitpr::v1::PointCloud::XYZ);
     w->set_num_points(points);
-    w->set_data(std::string(reinterpret_cast<const char*>(cloud.xyz().data()), cloud.xyz().size() * 4));
+    w->set_data(
+        std::string(reinterpret_cast<const char*>(cloud.xyz().data()), cloud.xyz().size() * 4));
     // In-process: the core's own query path (preprocessing skipped: model input).
     const auto t0 = Clock::now();
-    auto m = core->Query("bench", CloudInput{cloud, false}, 10, {}, Clock::now() + std::chrono::minutes(1));
+    auto m = core->Query("bench", CloudInput{cloud, false}, 10, {},
+                         Clock::now() + std::chrono::minutes(1));
     const auto t1 = Clock::now();
     hitpr::v1::QueryPlaceResponse resp;
     grpc::ClientContext ctx;
@@ -135,7 +137,8 @@ int Latency(const std::string& config, int places, int queries) {
   }
   std::printf("config %s, %d places (dim %d), %d queries of %d points, k 10\n", config.c_str(),
               places, dim, queries, points);
-  std::printf("  in-process descriptor + search: median %.2f ms, p90 %.2f ms\n", Median(inproc), Pct(inproc, 0.9));
+  std::printf("  in-process descriptor + search: median %.2f ms, p90 %.2f ms\n", Median(inproc),
+              Pct(inproc, 0.9));
   std::printf("  gRPC QueryPlace on loopback:    median %.2f ms, p90 %.2f ms (overhead %.2f ms)\n",
               Median(e2e), Pct(e2e, 0.9), Median(e2e) - Median(inproc));
   (*server)->Shutdown();
@@ -155,7 +158,8 @@ int Search(int dim, const std::vector<int>& sizes, int queries) {
     for (int q = 0; q < queries; ++q) {
       double norm = 0;
       const std::size_t src = static_cast<std::size_t>((q * 7919) % n) * dim;
-      for (int j = 0; j < dim; ++j) norm += std::pow(qs[q * dim + j] = base[src + j] + 0.5f * noise[q * dim + j], 2);
+      for (int j = 0; j < dim; ++j)
+        norm += std::pow(qs[q * dim + j] = base[src + j] + 0.5f * noise[q * dim + j], 2);
       for (int j = 0; j < dim; ++j) qs[q * dim + j] /= static_cast<float>(std::sqrt(norm));
     }
     std::vector<uint64_t> ids(n);
@@ -166,10 +170,14 @@ int Search(int dim, const std::vector<int>& sizes, int queries) {
       const char* type;
       int nprobe;
     };
-    for (Variant v : {Variant{"flat", 0}, Variant{"auto", 0}, Variant{"ivf", 16}, Variant{"ivf", 64}, Variant{"hnsw", 0}}) {
+    for (Variant v : {Variant{"flat", 0}, Variant{"auto", 0}, Variant{"ivf", 16},
+                      Variant{"ivf", 64}, Variant{"hnsw", 0}}) {
       const char* type = v.type;
       if (std::string(type) == "hnsw" && n > 20000) {
-        std::printf("dim %d, %d places, hnsw: skipped (an M 32 build did not finish in 35 CPU-minutes at 100 k)\n", dim, n);
+        std::printf(
+            "dim %d, %d places, hnsw: skipped (an M 32 build did not finish in 35 CPU-minutes at "
+            "100 k)\n",
+            dim, n);
         continue;
       }
       MapSettings s;
@@ -223,7 +231,8 @@ int SearchReal(const std::string& path, int fill_to, int queries, int exclude_re
   }
   const int n = m->rows, d = m->cols;
   if (n < 4 || queries < 1 || queries > n / 2) {
-    std::fprintf(stderr, "%s: %d rows; need at least 4 and --queries at most half of them\n", path.c_str(), n);
+    std::fprintf(stderr, "%s: %d rows; need at least 4 and --queries at most half of them\n",
+                 path.c_str(), n);
     return 1;
   }
   std::vector<char> is_query(n, 0);
@@ -258,18 +267,22 @@ int SearchReal(const std::string& path, int fill_to, int queries, int exclude_re
     for (float& x : v) x /= static_cast<float>(std::sqrt(norm));
     base.insert(base.end(), v.begin(), v.end());
     ids.push_back(ids.size() + 1);
-    meta.push_back({"filler", static_cast<double>(std::uniform_int_distribution<int>(0, n - 1)(rng))});
+    meta.push_back(
+        {"filler", static_cast<double>(std::uniform_int_distribution<int>(0, n - 1)(rng))});
   }
-  std::printf("%s: %d frames of %d-d, %d queries held out, map of %zu places (%zu real), %s\n", path.c_str(), n, d,
-              queries, ids.size(), source.size(),
-              exclude_recent >= 0 ? ("each query skipping the last " + std::to_string(exclude_recent) + " frames").c_str()
-                                  : "no filter");
+  std::printf(
+      "%s: %d frames of %d-d, %d queries held out, map of %zu places (%zu real), %s\n",
+      path.c_str(), n, d, queries, ids.size(), source.size(),
+      exclude_recent >= 0
+          ? ("each query skipping the last " + std::to_string(exclude_recent) + " frames").c_str()
+          : "no filter");
   std::vector<uint64_t> exact(queries, 0);
   struct Variant {
     const char* type;
     int nprobe;
   };
-  for (Variant v : {Variant{"flat", 0}, Variant{"auto", 0}, Variant{"ivf", 16}, Variant{"ivf", 32}}) {
+  for (Variant v :
+       {Variant{"flat", 0}, Variant{"auto", 0}, Variant{"ivf", 16}, Variant{"ivf", 32}}) {
     MapSettings s;
     s.index_type = v.type;
     if (v.nprobe) s.ivf_nprobe = v.nprobe;
@@ -290,11 +303,12 @@ int SearchReal(const std::string& path, int fill_to, int queries, int exclude_re
       if (std::string(v.type) == "flat") exact[q] = top;
       same += top == exact[q];
     }
-    std::printf("%zu places, %-4s%s (searched %s): build %.1f s, search median %.3f ms, p99 %.3f ms, "
-                "top-1 = exact top-1 on %d/%d queries (%.1f %%)\n",
-                ids.size(), v.type, v.nprobe ? (" nprobe " + std::to_string(v.nprobe)).c_str() : "",
-                (*index)->search_kind().c_str(), build_s, Median(lat), Pct(lat, 0.99), same, queries,
-                100.0 * same / queries);
+    std::printf(
+        "%zu places, %-4s%s (searched %s): build %.1f s, search median %.3f ms, p99 %.3f ms, "
+        "top-1 = exact top-1 on %d/%d queries (%.1f %%)\n",
+        ids.size(), v.type, v.nprobe ? (" nprobe " + std::to_string(v.nprobe)).c_str() : "",
+        (*index)->search_kind().c_str(), build_s, Median(lat), Pct(lat, 0.99), same, queries,
+        100.0 * same / queries);
     std::fflush(stdout);
   }
   return 0;
@@ -367,16 +381,20 @@ int Lifecycle(const std::string& config, int places, int geometry_points, int re
     b->reset();
     std::filesystem::remove_all(root + "/b" + std::to_string(rep));
     (void)(*a)->DeleteSnapshot(info->id);
-    std::printf("  repeat %d: snapshot %.2f s, restore %.2f s\n", rep + 1, snap_s.back(), restore_s.back());
+    std::printf("  repeat %d: snapshot %.2f s, restore %.2f s\n", rep + 1, snap_s.back(),
+                restore_s.back());
   }
   const double mib = bytes / 1048576.0;
-  std::printf("config %s (dim %d), %d places with %d geometry points each: fill %.1f s (%.0f places/s)\n",
-              config.c_str(), dim, places, geometry_points, fill_s, places / fill_s);
+  std::printf(
+      "config %s (dim %d), %d places with %d geometry points each: fill %.1f s (%.0f places/s)\n",
+      config.c_str(), dim, places, geometry_points, fill_s, places / fill_s);
   std::printf("  snapshot file %.1f MiB\n", mib);
-  std::printf("  CreateSnapshot:  median %.2f s (%.0f places/s, %.0f MiB/s) over %d\n", Median(snap_s),
-              places / Median(snap_s), mib / Median(snap_s), repeats);
-  std::printf("  RestoreSnapshot: median %.2f s (%.0f places/s, %.0f MiB/s) over %d, index rebuild included\n",
-              Median(restore_s), places / Median(restore_s), mib / Median(restore_s), repeats);
+  std::printf("  CreateSnapshot:  median %.2f s (%.0f places/s, %.0f MiB/s) over %d\n",
+              Median(snap_s), places / Median(snap_s), mib / Median(snap_s), repeats);
+  std::printf(
+      "  RestoreSnapshot: median %.2f s (%.0f places/s, %.0f MiB/s) over %d, index rebuild "
+      "included\n",
+      Median(restore_s), places / Median(restore_s), mib / Median(restore_s), repeats);
   a->reset();
   std::filesystem::remove_all(root);
   return 0;
@@ -390,7 +408,8 @@ int main(int argc, char** argv) {
   int places = 1000, queries = 50, dim = 1024, threads = 0;
   std::vector<int> sizes = {10000, 100000};
   auto* lat = app.add_subcommand("latency", "gRPC QueryPlace vs in-process descriptor + search");
-  lat->add_option("--config", config, "model configuration (random weights)")->capture_default_str();
+  lat->add_option("--config", config, "model configuration (random weights)")
+      ->capture_default_str();
   lat->add_option("--places", places)->capture_default_str();
   lat->add_option("--queries", queries)->capture_default_str();
   auto* search = app.add_subcommand("search", "index search latency per type and size");
@@ -399,15 +418,19 @@ int main(int argc, char** argv) {
   search->add_option("--queries", queries)->capture_default_str();
   std::string descriptors;
   int fill_to = 100000, exclude_recent = 50;
-  search->add_option("--descriptors", descriptors, "real descriptors (.npy [N, D] float32, frame order)");
-  search->add_option("--fill-to", fill_to, "with --descriptors: places in the map")->capture_default_str();
+  search->add_option("--descriptors", descriptors,
+                     "real descriptors (.npy [N, D] float32, frame order)");
+  search->add_option("--fill-to", fill_to, "with --descriptors: places in the map")
+      ->capture_default_str();
   search->add_option("--exclude-recent", exclude_recent, "with --descriptors: frames a query skips")
       ->capture_default_str();
   int geometry_points = 4000, repeats = 3;
   auto* life = app.add_subcommand("lifecycle", "online snapshot and restore of a large map");
-  life->add_option("--config", config, "model configuration (its descriptor size)")->capture_default_str();
+  life->add_option("--config", config, "model configuration (its descriptor size)")
+      ->capture_default_str();
   life->add_option("--places", places)->default_val(100000);
-  life->add_option("--geometry-points", geometry_points, "stored geometry per place")->capture_default_str();
+  life->add_option("--geometry-points", geometry_points, "stored geometry per place")
+      ->capture_default_str();
   life->add_option("--repeats", repeats)->capture_default_str();
   app.add_option("--threads", threads, "compute threads (0 = all)");
   CLI11_PARSE(app, argc, argv);

@@ -15,6 +15,8 @@
 //   hitpr-verify-eval --dataset kitti-bev:PATH --descriptors D.npy [--k 10] [--limit N]
 //                     [--pipeline bev-disc|bev] [--pr-plot FILE.png] [--csv FILE]
 
+#include <CLI/CLI.hpp>
+#include <Eigen/Geometry>
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -22,9 +24,6 @@
 #include <fstream>
 #include <numeric>
 #include <sstream>
-
-#include <CLI/CLI.hpp>
-#include <Eigen/Geometry>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -43,9 +42,10 @@ constexpr double kPi = 3.14159265358979323846;
 
 Eigen::Isometry3d ToIsometry(const pointcloud::Pose& p) {
   Eigen::Isometry3d t = Eigen::Isometry3d::Identity();
-  t.linear() = Eigen::Quaterniond(p.orientation[0], p.orientation[1], p.orientation[2], p.orientation[3])
-                   .normalized()
-                   .toRotationMatrix();
+  t.linear() =
+      Eigen::Quaterniond(p.orientation[0], p.orientation[1], p.orientation[2], p.orientation[3])
+          .normalized()
+          .toRotationMatrix();
   t.translation() = Eigen::Vector3d(p.position[0], p.position[1], p.position[2]);
   return t;
 }
@@ -55,7 +55,8 @@ double YawOf(const Eigen::Matrix3d& r) { return std::atan2(r(1, 0), r(0, 0)); }
 double Percentile(std::vector<double> v, double p) {
   if (v.empty()) return NAN;
   std::sort(v.begin(), v.end());
-  const std::size_t i = std::min(v.size() - 1, static_cast<std::size_t>(std::floor(p * (v.size() - 1) + 0.5)));
+  const std::size_t i =
+      std::min(v.size() - 1, static_cast<std::size_t>(std::floor(p * (v.size() - 1) + 0.5)));
   return v[i];
 }
 
@@ -79,34 +80,57 @@ int main(int argc, char** argv) {
   std::string dataset_arg, descriptors_path, pipeline = "bev-disc", pr_plot, csv;
   int k = 10, limit = 0, exclude = 100, model_points = 4096;
   app.add_option("--dataset", dataset_arg, "kitti-bev:PATH")->required();
-  app.add_option("--descriptors", descriptors_path, "float32 [frames, dim] .npy (hitpr-model embed)")->required();
-  app.add_option("--k", k, "candidates verified per query")->capture_default_str()->check(CLI::Range(1, 50));
+  app.add_option("--descriptors", descriptors_path,
+                 "float32 [frames, dim] .npy (hitpr-model embed)")
+      ->required();
+  app.add_option("--k", k, "candidates verified per query")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 50));
   app.add_option("--limit", limit, "first N frames only (0 = all)")->check(CLI::NonNegativeNumber);
-  app.add_option("--exclude", exclude, "database = frames <= q - exclude")->capture_default_str()->check(CLI::PositiveNumber);
-  app.add_option("--pipeline", pipeline, "the map pipeline whose model input the client sends")->capture_default_str();
-  app.add_option("--model-points", model_points, "points per model-input cloud")->capture_default_str()->check(CLI::Range(64, 1 << 20));
+  app.add_option("--exclude", exclude, "database = frames <= q - exclude")
+      ->capture_default_str()
+      ->check(CLI::PositiveNumber);
+  app.add_option("--pipeline", pipeline, "the map pipeline whose model input the client sends")
+      ->capture_default_str();
+  app.add_option("--model-points", model_points, "points per model-input cloud")
+      ->capture_default_str()
+      ->check(CLI::Range(64, 1 << 20));
   app.add_option("--pr-plot", pr_plot, "precision-recall curve of `verified` (PNG)");
   app.add_option("--csv", csv, "one row per query");
   pointcloud::RegistrationOptions reg;
-  app.add_option("--yaw-hypotheses", reg.yaw_hypotheses, "headings tried")->capture_default_str()->check(CLI::Range(1, 60));
-  app.add_option("--coarse-points", reg.coarse_points, "query points, coarse stages")->capture_default_str()->check(CLI::Range(10, 100000));
-  app.add_option("--fine-points", reg.fine_points, "query points, fine stages")->capture_default_str()->check(CLI::Range(10, 100000));
-  app.add_option("--iterations", reg.iterations_per_stage, "ICP iterations per stage")->capture_default_str()->check(CLI::Range(1, 1000));
-  app.add_option("--voxel", reg.voxel, "query voxel (m)")->capture_default_str()->check(CLI::Range(0.05, 10.0));
+  app.add_option("--yaw-hypotheses", reg.yaw_hypotheses, "headings tried")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 60));
+  app.add_option("--coarse-points", reg.coarse_points, "query points, coarse stages")
+      ->capture_default_str()
+      ->check(CLI::Range(10, 100000));
+  app.add_option("--fine-points", reg.fine_points, "query points, fine stages")
+      ->capture_default_str()
+      ->check(CLI::Range(10, 100000));
+  app.add_option("--iterations", reg.iterations_per_stage, "ICP iterations per stage")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 1000));
+  app.add_option("--voxel", reg.voxel, "query voxel (m)")
+      ->capture_default_str()
+      ->check(CLI::Range(0.05, 10.0));
   CLI11_PARSE(app, argc, argv);
 
-  if (dataset_arg.rfind("kitti-bev:", 0) != 0) return Fail(absl::InvalidArgumentError("--dataset: expected kitti-bev:PATH"));
+  if (dataset_arg.rfind("kitti-bev:", 0) != 0)
+    return Fail(absl::InvalidArgumentError("--dataset: expected kitti-bev:PATH"));
   auto ds = pointcloud::OpenDataset(pointcloud::DatasetFormat::kKittiBev, dataset_arg.substr(10));
   if (!ds.ok()) return Fail(ds.status());
   std::ifstream in(descriptors_path, std::ios::binary);
-  if (!in) return Fail(absl::NotFoundError(absl::StrCat("--descriptors: cannot open ", descriptors_path)));
+  if (!in)
+    return Fail(absl::NotFoundError(absl::StrCat("--descriptors: cannot open ", descriptors_path)));
   std::stringstream buf;
   buf << in.rdbuf();
   auto npy = DecodeNpy(buf.str(), descriptors_path);
   if (!npy.ok()) return Fail(npy.status());
-  const int frames = limit ? std::min<int>(limit, static_cast<int>(ds->frames.size())) : static_cast<int>(ds->frames.size());
+  const int frames = limit ? std::min<int>(limit, static_cast<int>(ds->frames.size()))
+                           : static_cast<int>(ds->frames.size());
   if (npy->rows < frames) {
-    return Fail(absl::InvalidArgumentError(absl::StrCat("--descriptors: ", npy->rows, " rows for ", frames, " frames")));
+    return Fail(absl::InvalidArgumentError(
+        absl::StrCat("--descriptors: ", npy->rows, " rows for ", frames, " frames")));
   }
   auto options = pointcloud::PipelineForInput(pipeline, pointcloud::CloudFormat::kBevPng);
   if (!options.ok()) return Fail(options.status());
@@ -130,8 +154,8 @@ int main(int argc, char** argv) {
   const double min_fitness = server::MapSettings::kDefaultVerifyMinFitness;
   const double max_rmse = server::MapSettings::kDefaultVerifyMaxRmse;
 
-  int queries = 0, revisits = 0, positives = 0, hit_before = 0, hit_after = 0, reverse = 0, reverse_before = 0,
-      reverse_after = 0, reverse_success = 0, reverse_registered = 0;
+  int queries = 0, revisits = 0, positives = 0, hit_before = 0, hit_after = 0, reverse = 0,
+      reverse_before = 0, reverse_after = 0, reverse_success = 0, reverse_registered = 0;
   std::vector<double> t_errs, yaw_errs, times_ms, query_ms;
   int near_registered = 0, near_success = 0;
   struct Claim {
@@ -141,7 +165,10 @@ int main(int argc, char** argv) {
   };
   std::vector<Claim> claims;  // every query's best candidate by fitness among those with rmse ok
   std::FILE* out = csv.empty() ? nullptr : std::fopen(csv.c_str(), "w");
-  if (out) std::fprintf(out, "query,top1,top1_m,claim,claim_m,claim_fitness,claim_rmse,claim_t_err,claim_yaw_err_deg,verified\n");
+  if (out)
+    std::fprintf(out,
+                 "query,top1,top1_m,claim,claim_m,claim_fitness,claim_rmse,claim_t_err,claim_yaw_"
+                 "err_deg,verified\n");
   for (int q = exclude; q < frames; ++q) {
     const int db = q - exclude + 1;
     // True matches and the nearest one (for the reverse-direction split).
@@ -175,7 +202,8 @@ int main(int argc, char** argv) {
       Candidate cand{dist[c].second, dist[c].first, {}, false, 0, 0};
       const auto t0 = std::chrono::steady_clock::now();
       auto r = prepared->RegisterTo(geometry[cand.frame]);
-      times_ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+      times_ms.push_back(
+          std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
       if (!r.ok()) continue;
       cand.reg = *r;
       cand.verified = r->fitness >= min_fitness && r->rmse <= max_rmse;
@@ -192,8 +220,12 @@ int main(int argc, char** argv) {
         near_success += cand.t_err < 2.0 && cand.yaw_err < 5.0;
       }
     }
-    query_ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t_query).count());
-    auto metres = [&](int j) { return (pose[j].translation() - pose[q].translation()).head<2>().norm(); };
+    query_ms.push_back(
+        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t_query)
+            .count());
+    auto metres = [&](int j) {
+      return (pose[j].translation() - pose[q].translation()).head<2>().norm();
+    };
     const bool before = !cands.empty() && metres(cands[0].frame) <= 10.0;
     const Candidate* best = nullptr;  // the best fitness among candidates with rmse in bound
     for (const auto& c : cands) {
@@ -204,7 +236,8 @@ int main(int argc, char** argv) {
     if (revisit) {
       hit_before += before;
       hit_after += after;
-      const double heading = std::abs(std::remainder(YawOf((pose[nearest].inverse() * pose[q]).linear()), 2 * kPi));
+      const double heading =
+          std::abs(std::remainder(YawOf((pose[nearest].inverse() * pose[q]).linear()), 2 * kPi));
       if (heading > kPi / 2) {
         ++reverse;
         reverse_before += before;
@@ -217,17 +250,21 @@ int main(int argc, char** argv) {
         }
       }
     }
-    if (best) claims.push_back({best->reg.fitness, best->t_err < 2.0 && best->yaw_err < 5.0, positive});
+    if (best)
+      claims.push_back({best->reg.fitness, best->t_err < 2.0 && best->yaw_err < 5.0, positive});
     if (out) {
-      std::fprintf(out, "%d,%d,%.2f,%d,%.2f,%.4f,%.4f,%.3f,%.3f,%d\n", q, cands.empty() ? -1 : cands[0].frame,
+      std::fprintf(out, "%d,%d,%.2f,%d,%.2f,%.4f,%.4f,%.3f,%.3f,%d\n", q,
+                   cands.empty() ? -1 : cands[0].frame,
                    cands.empty() ? -1.0 : metres(cands[0].frame), best ? best->frame : -1,
-                   best ? metres(best->frame) : -1.0, best ? best->reg.fitness : 0.0, best ? best->reg.rmse : 0.0,
-                   best ? best->t_err : -1.0, best ? best->yaw_err : -1.0, best && best->verified);
+                   best ? metres(best->frame) : -1.0, best ? best->reg.fitness : 0.0,
+                   best ? best->reg.rmse : 0.0, best ? best->t_err : -1.0,
+                   best ? best->yaw_err : -1.0, best && best->verified);
     }
   }
   if (out) std::fclose(out);
   // The decision over the fitness threshold (rmse bound fixed).
-  std::sort(claims.begin(), claims.end(), [](const Claim& a, const Claim& b) { return a.fitness > b.fitness; });
+  std::sort(claims.begin(), claims.end(),
+            [](const Claim& a, const Claim& b) { return a.fitness > b.fitness; });
   model::eval::Curve curve{"VERIFIED", {}, {}};
   double f1max = 0, f1_t = 0, f1_p = 0, f1_r = 0, p_at_default = 0, r_at_default = 0;
   double p99_fitness = NAN, p99_recall = 0;  // the lowest fitness threshold with precision >= 99 %
@@ -244,26 +281,38 @@ int main(int argc, char** argv) {
     if (f1 > f1max) f1max = f1, f1_t = claims[i].fitness, f1_p = p, f1_r = r;
     if (claims[i].fitness >= min_fitness) p_at_default = p, r_at_default = r;
   }
-  std::printf("%s: %d frames, %d queries (%d revisits within 10 m, %d with a frame within 5 m), k = %d\n",
-              dataset_arg.c_str(), frames, queries, revisits, positives, k);
+  std::printf(
+      "%s: %d frames, %d queries (%d revisits within 10 m, %d with a frame within 5 m), k = %d\n",
+      dataset_arg.c_str(), frames, queries, revisits, positives, k);
   std::printf("recall@1 (10 m): %.1f by descriptor, %.1f after verification re-ranking\n",
-              100.0 * hit_before / std::max(revisits, 1), 100.0 * hit_after / std::max(revisits, 1));
-  std::printf("verified (fitness >= %.2f, rmse <= %.2f m): precision %.1f, recall %.1f; F1max %.3f at fitness "
-              "%.3f (P %.1f R %.1f)\n", min_fitness, max_rmse, 100 * p_at_default, 100 * r_at_default, f1max, f1_t,
-              100 * f1_p, 100 * f1_r);
-  std::printf("precision >= 99 %% down to fitness %.4f (recall there %.1f)\n", p99_fitness, 100 * p99_recall);
-  std::printf("relative pose of %d candidates within 10 m: translation median %.3f m p95 %.3f m, yaw median "
-              "%.3f deg p95 %.3f deg, success (< 2 m, < 5 deg) %.1f %%\n", near_registered,
-              Percentile(t_errs, 0.5), Percentile(t_errs, 0.95), Percentile(yaw_errs, 0.5),
-              Percentile(yaw_errs, 0.95), 100.0 * near_success / std::max(near_registered, 1));
-  std::printf("reverse-direction revisits: %d; recall@1 %.1f by descriptor, %.1f after; registration success "
-              "%.1f %% of %d candidates within 10 m\n", reverse, 100.0 * reverse_before / std::max(reverse, 1),
-              100.0 * reverse_after / std::max(reverse, 1), 100.0 * reverse_success / std::max(reverse_registered, 1),
-              reverse_registered);
-  std::printf("time per registered candidate: median %.2f ms, p95 %.2f ms (%zu registrations, 1 thread); "
-              "per query (preparation + %d candidates): median %.1f ms, p95 %.1f ms\n",
-              Percentile(times_ms, 0.5), Percentile(times_ms, 0.95), times_ms.size(), k,
-              Percentile(query_ms, 0.5), Percentile(query_ms, 0.95));
+              100.0 * hit_before / std::max(revisits, 1),
+              100.0 * hit_after / std::max(revisits, 1));
+  std::printf(
+      "verified (fitness >= %.2f, rmse <= %.2f m): precision %.1f, recall %.1f; F1max %.3f at "
+      "fitness "
+      "%.3f (P %.1f R %.1f)\n",
+      min_fitness, max_rmse, 100 * p_at_default, 100 * r_at_default, f1max, f1_t, 100 * f1_p,
+      100 * f1_r);
+  std::printf("precision >= 99 %% down to fitness %.4f (recall there %.1f)\n", p99_fitness,
+              100 * p99_recall);
+  std::printf(
+      "relative pose of %d candidates within 10 m: translation median %.3f m p95 %.3f m, yaw "
+      "median "
+      "%.3f deg p95 %.3f deg, success (< 2 m, < 5 deg) %.1f %%\n",
+      near_registered, Percentile(t_errs, 0.5), Percentile(t_errs, 0.95), Percentile(yaw_errs, 0.5),
+      Percentile(yaw_errs, 0.95), 100.0 * near_success / std::max(near_registered, 1));
+  std::printf(
+      "reverse-direction revisits: %d; recall@1 %.1f by descriptor, %.1f after; registration "
+      "success "
+      "%.1f %% of %d candidates within 10 m\n",
+      reverse, 100.0 * reverse_before / std::max(reverse, 1),
+      100.0 * reverse_after / std::max(reverse, 1),
+      100.0 * reverse_success / std::max(reverse_registered, 1), reverse_registered);
+  std::printf(
+      "time per registered candidate: median %.2f ms, p95 %.2f ms (%zu registrations, 1 thread); "
+      "per query (preparation + %d candidates): median %.1f ms, p95 %.1f ms\n",
+      Percentile(times_ms, 0.5), Percentile(times_ms, 0.95), times_ms.size(), k,
+      Percentile(query_ms, 0.5), Percentile(query_ms, 0.95));
   if (!pr_plot.empty()) {
     auto png = model::eval::PlotCurvesPng({curve}, "VERIFIED LOOP CLOSURES", "RECALL", "PRECISION");
     if (!png.ok()) return Fail(png.status());

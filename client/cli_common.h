@@ -27,22 +27,30 @@ class Progress {
  public:
   // `bytes`: counts are bytes, shown in MiB.
   Progress(std::string what, uint64_t total, bool bytes = false)
-      : what_(std::move(what)), total_(total), bytes_(bytes), tty_(isatty(fileno(stderr))), start_(Clock::now()) {}
+      : what_(std::move(what)),
+        total_(total),
+        bytes_(bytes),
+        tty_(isatty(fileno(stderr))),
+        start_(Clock::now()) {}
   void Update(uint64_t done) {
     const double el = std::chrono::duration<double>(Clock::now() - start_).count();
     const double rate = el > 0 ? done / el : 0;
     const double eta = rate > 0 ? (total_ - std::min(done, total_)) / rate : 0;
     const double frac = total_ ? static_cast<double>(done) / total_ : 1;
-    const std::string counts = bytes_ ? absl::StrFormat("%.1f/%.1f MiB %.1f MiB/s", done / kMiB, total_ / kMiB, rate / kMiB)
-                                      : absl::StrFormat("%llu/%llu %.1f/s", static_cast<unsigned long long>(done),
-                                                        static_cast<unsigned long long>(total_), rate);
+    const std::string counts =
+        bytes_
+            ? absl::StrFormat("%.1f/%.1f MiB %.1f MiB/s", done / kMiB, total_ / kMiB, rate / kMiB)
+            : absl::StrFormat("%llu/%llu %.1f/s", static_cast<unsigned long long>(done),
+                              static_cast<unsigned long long>(total_), rate);
     if (tty_) {
       const int width = 30, filled = static_cast<int>(frac * width);
-      std::fprintf(stderr, "\r%s [%s%s] %3.0f%% %s ETA %.0fs   ", what_.c_str(), std::string(filled, '#').c_str(),
-                   std::string(width - filled, ' ').c_str(), 100 * frac, counts.c_str(), eta);
+      std::fprintf(stderr, "\r%s [%s%s] %3.0f%% %s ETA %.0fs   ", what_.c_str(),
+                   std::string(filled, '#').c_str(), std::string(width - filled, ' ').c_str(),
+                   100 * frac, counts.c_str(), eta);
       if (done >= total_) std::fprintf(stderr, "\n");
     } else if (done >= total_ || frac >= next_) {
-      std::fprintf(stderr, "%s: %s (%.0f%%), ETA %.0f s\n", what_.c_str(), counts.c_str(), 100 * frac, eta);
+      std::fprintf(stderr, "%s: %s (%.0f%%), ETA %.0f s\n", what_.c_str(), counts.c_str(),
+                   100 * frac, eta);
       while (next_ <= frac) next_ += 0.1;
     }
   }

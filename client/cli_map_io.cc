@@ -3,10 +3,9 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <nlohmann/json.hpp>
 #include <set>
 #include <sstream>
-
-#include <nlohmann/json.hpp>
 
 #include "absl/strings/str_cat.h"
 #include "client/cli_common.h"
@@ -21,10 +20,14 @@ using nlohmann::json;
 constexpr int kFormatVersion = 1;
 
 json SettingsJson(const v1::MapSettings& s) {
-  return {{"pipeline", s.pipeline()},       {"index_type", s.index_type()},
-          {"hnsw_m", s.hnsw_m()},           {"ivf_nlist", s.ivf_nlist()},
-          {"ivf_nprobe", s.ivf_nprobe()},   {"pca_dim", s.pca_dim()},
-          {"store_geometry", s.store_geometry()}, {"verify_min_fitness", s.verify_min_fitness()},
+  return {{"pipeline", s.pipeline()},
+          {"index_type", s.index_type()},
+          {"hnsw_m", s.hnsw_m()},
+          {"ivf_nlist", s.ivf_nlist()},
+          {"ivf_nprobe", s.ivf_nprobe()},
+          {"pca_dim", s.pca_dim()},
+          {"store_geometry", s.store_geometry()},
+          {"verify_min_fitness", s.verify_min_fitness()},
           {"verify_max_rmse", s.verify_max_rmse()}};
 }
 
@@ -53,8 +56,10 @@ json PlaceJson(const v1::Place& p, uint64_t row) {
   for (const auto& [k, v] : p.attributes()) j["attributes"][k] = v;
   if (p.has_pose()) {
     const auto& q = p.pose();
-    j["pose"] = {{"position", {q.position().x(), q.position().y(), q.position().z()}},
-                 {"orientation", {q.orientation().w(), q.orientation().x(), q.orientation().y(), q.orientation().z()}}};
+    j["pose"] = {
+        {"position", {q.position().x(), q.position().y(), q.position().z()}},
+        {"orientation",
+         {q.orientation().w(), q.orientation().x(), q.orientation().y(), q.orientation().z()}}};
   } else {
     j["pose"] = nullptr;
   }
@@ -90,8 +95,10 @@ int Export(MapClient& client, const MapIoArgs& a) {
   absl::Status bad;
   auto s = client.ExportPlaces(a.map, !a.no_geometry, [&](const v1::ExportedPlace& p) {
     if (p.descriptor_values_size() != dim) {
-      if (bad.ok()) bad = absl::DataLossError(absl::StrCat("place ", p.place().id(), " has ", p.descriptor_values_size(),
-                                                           " descriptor values; the map's model has ", dim));
+      if (bad.ok())
+        bad = absl::DataLossError(absl::StrCat("place ", p.place().id(), " has ",
+                                               p.descriptor_values_size(),
+                                               " descriptor values; the map's model has ", dim));
       return;
     }
     json j = PlaceJson(p.place(), rows);
@@ -103,7 +110,8 @@ int Export(MapClient& client, const MapIoArgs& a) {
       geometry_bytes += p.geometry().size();
     }
     places << j.dump(-1, ' ', false, json::error_handler_t::replace) << "\n";
-    descriptors.insert(descriptors.end(), p.descriptor_values().begin(), p.descriptor_values().end());
+    descriptors.insert(descriptors.end(), p.descriptor_values().begin(),
+                       p.descriptor_values().end());
     versions.insert(p.place().model_version());
     bar.Update(++rows);
   });
@@ -111,8 +119,11 @@ int Export(MapClient& client, const MapIoArgs& a) {
   if (!bad.ok()) return Fail(bad);
   places.close();
   geometry.close();
-  if (!places || !geometry) return Fail(absl::FailedPreconditionError(absl::StrCat("writing into ", a.dir, " failed")));
-  if (auto w = WriteFile(a.dir + "/descriptors.npy", EncodeNpy(descriptors, static_cast<int>(rows), dim)); !w.ok()) {
+  if (!places || !geometry)
+    return Fail(absl::FailedPreconditionError(absl::StrCat("writing into ", a.dir, " failed")));
+  if (auto w = WriteFile(a.dir + "/descriptors.npy",
+                         EncodeNpy(descriptors, static_cast<int>(rows), dim));
+      !w.ok()) {
     return Fail(w);
   }
   const json manifest = {
@@ -123,14 +134,20 @@ int Export(MapClient& client, const MapIoArgs& a) {
       {"places", rows},
       {"descriptor_dim", dim},
       {"model_versions", versions},
-      {"exported_at", std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count()},
-      {"files", {{"places", "places.jsonl"}, {"descriptors", "descriptors.npy"}, {"geometry", "geometry.bin"}}},
+      {"exported_at",
+       std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count()},
+      {"files",
+       {{"places", "places.jsonl"},
+        {"descriptors", "descriptors.npy"},
+        {"geometry", "geometry.bin"}}},
   };
-  if (auto w = WriteFile(a.dir + "/manifest.json", manifest.dump(2) + "\n"); !w.ok()) return Fail(w);
+  if (auto w = WriteFile(a.dir + "/manifest.json", manifest.dump(2) + "\n"); !w.ok())
+    return Fail(w);
   bar.Update(info->num_places());
-  std::printf("exported map '%s': %llu places, %d-dimensional descriptors, %llu bytes of geometry, to %s\n",
-              a.map.c_str(), static_cast<unsigned long long>(rows), dim,
-              static_cast<unsigned long long>(geometry_bytes), a.dir.c_str());
+  std::printf(
+      "exported map '%s': %llu places, %d-dimensional descriptors, %llu bytes of geometry, to %s\n",
+      a.map.c_str(), static_cast<unsigned long long>(rows), dim,
+      static_cast<unsigned long long>(geometry_bytes), a.dir.c_str());
   return 0;
 }
 
@@ -146,15 +163,18 @@ absl::StatusOr<std::string> ReadAll(const std::string& path) {
 absl::StatusOr<std::vector<v1::PlaceInput>> ReadExport(const std::string& dir, json* manifest_out) {
   auto text = ReadAll(dir + "/manifest.json");
   if (!text.ok()) {
-    return absl::NotFoundError(absl::StrCat(dir, "/manifest.json cannot be read: not an export, or an interrupted one"));
+    return absl::NotFoundError(
+        absl::StrCat(dir, "/manifest.json cannot be read: not an export, or an interrupted one"));
   }
   json manifest = json::parse(*text, nullptr, false);
   if (manifest.is_discarded() || manifest.value("format", "") != "hitpr-map-export") {
-    return absl::InvalidArgumentError(absl::StrCat(dir, "/manifest.json: expected format \"hitpr-map-export\""));
+    return absl::InvalidArgumentError(
+        absl::StrCat(dir, "/manifest.json: expected format \"hitpr-map-export\""));
   }
   if (manifest.value("version", 0) != kFormatVersion) {
-    return absl::FailedPreconditionError(absl::StrCat(dir, "/manifest.json: version ", manifest.value("version", 0),
-                                                      "; this hitpr reads version ", kFormatVersion));
+    return absl::FailedPreconditionError(
+        absl::StrCat(dir, "/manifest.json: version ", manifest.value("version", 0),
+                     "; this hitpr reads version ", kFormatVersion));
   }
   auto npy_bytes = ReadAll(dir + "/descriptors.npy");
   if (!npy_bytes.ok()) return npy_bytes.status();
@@ -169,14 +189,17 @@ absl::StatusOr<std::vector<v1::PlaceInput>> ReadExport(const std::string& dir, j
   for (int row = 0; std::getline(lines, line); ++row) {
     const std::string where = absl::StrCat(dir, "/places.jsonl:", row + 1);
     json j = json::parse(line, nullptr, false);
-    if (j.is_discarded() || !j.is_object()) return absl::InvalidArgumentError(absl::StrCat(where, ": not a JSON object"));
+    if (j.is_discarded() || !j.is_object())
+      return absl::InvalidArgumentError(absl::StrCat(where, ": not a JSON object"));
     if (row >= npy->rows) {
-      return absl::InvalidArgumentError(absl::StrCat(where, ": more places than descriptors.npy has rows (", npy->rows, ")"));
+      return absl::InvalidArgumentError(
+          absl::StrCat(where, ": more places than descriptors.npy has rows (", npy->rows, ")"));
     }
     try {
       v1::PlaceInput p;
-      p.mutable_descriptor_values()->Add(npy->values.begin() + static_cast<std::ptrdiff_t>(row) * npy->cols,
-                                         npy->values.begin() + static_cast<std::ptrdiff_t>(row + 1) * npy->cols);
+      p.mutable_descriptor_values()->Add(
+          npy->values.begin() + static_cast<std::ptrdiff_t>(row) * npy->cols,
+          npy->values.begin() + static_cast<std::ptrdiff_t>(row + 1) * npy->cols);
       p.set_session(j.at("session").get<std::string>());
       p.set_timestamp(j.at("timestamp").get<double>());
       p.set_model_version(j.value("model_version", ""));
@@ -184,7 +207,8 @@ absl::StatusOr<std::vector<v1::PlaceInput>> ReadExport(const std::string& dir, j
       std::string key = j.value("idempotency_key", "");
       if (key.empty()) key = absl::StrCat("export:", source, ":", j.at("id").get<uint64_t>());
       p.set_idempotency_key(key);
-      for (const auto& [k, v] : j.at("attributes").items()) (*p.mutable_attributes())[k] = v.get<std::string>();
+      for (const auto& [k, v] : j.at("attributes").items())
+        (*p.mutable_attributes())[k] = v.get<std::string>();
       if (!j.at("pose").is_null()) {
         const auto& pos = j.at("pose").at("position");
         const auto& q = j.at("pose").at("orientation");
@@ -201,7 +225,8 @@ absl::StatusOr<std::vector<v1::PlaceInput>> ReadExport(const std::string& dir, j
         const uint64_t off = j.at("geometry").at("offset"), n = j.at("geometry").at("bytes");
         if (off > geometry->size() || n > geometry->size() - off) {
           return absl::InvalidArgumentError(absl::StrCat(where, ": geometry [", off, ", +", n,
-                                                         ") is beyond geometry.bin (", geometry->size(), " bytes)"));
+                                                         ") is beyond geometry.bin (",
+                                                         geometry->size(), " bytes)"));
         }
         p.set_geometry(geometry->substr(off, n));
       }
@@ -211,8 +236,8 @@ absl::StatusOr<std::vector<v1::PlaceInput>> ReadExport(const std::string& dir, j
     }
   }
   if (static_cast<int>(out.size()) != npy->rows) {
-    return absl::InvalidArgumentError(absl::StrCat(dir, ": places.jsonl has ", out.size(), " places, descriptors.npy ",
-                                                   npy->rows, " rows"));
+    return absl::InvalidArgumentError(absl::StrCat(
+        dir, ": places.jsonl has ", out.size(), " places, descriptors.npy ", npy->rows, " rows"));
   }
   *manifest_out = std::move(manifest);
   return out;
@@ -227,12 +252,13 @@ int Import(MapClient& client, const MapIoArgs& a) {
   if (!stats.ok()) return Fail(stats.status());
   for (const auto& v : manifest.value("model_versions", std::vector<std::string>{})) {
     if (!v.empty() && v != stats->model_version()) {
-      return Fail(absl::FailedPreconditionError(absl::StrCat(
-          a.dir, " holds descriptors of model '", v, "'; the server runs model '", stats->model_version(),
-          "': import it into a server of that model")));
+      return Fail(absl::FailedPreconditionError(
+          absl::StrCat(a.dir, " holds descriptors of model '", v, "'; the server runs model '",
+                       stats->model_version(), "': import it into a server of that model")));
     }
   }
-  auto created = client.CreateMap(a.map, SettingsFromJson(manifest.value("settings", json::object())));
+  auto created =
+      client.CreateMap(a.map, SettingsFromJson(manifest.value("settings", json::object())));
   if (created.ok()) {
     std::fprintf(stderr, "created map '%s' with the export's settings\n", a.map.c_str());
   } else if (created.status().code() != absl::StatusCode::kAlreadyExists) {
@@ -249,9 +275,10 @@ int Import(MapClient& client, const MapIoArgs& a) {
       },
       [&](const v1::IngestAck&) { bar.Update(++acked); });
   if (!summary.ok()) return Fail(summary.status());
-  std::printf("import %s into '%s': %llu added, %llu already there (skipped), %llu failed\n", a.dir.c_str(),
-              a.map.c_str(), static_cast<unsigned long long>(summary->added),
-              static_cast<unsigned long long>(summary->duplicates), static_cast<unsigned long long>(summary->failed));
+  std::printf("import %s into '%s': %llu added, %llu already there (skipped), %llu failed\n",
+              a.dir.c_str(), a.map.c_str(), static_cast<unsigned long long>(summary->added),
+              static_cast<unsigned long long>(summary->duplicates),
+              static_cast<unsigned long long>(summary->failed));
   for (const auto& r : summary->failures) std::printf("  failed: %s\n", r.c_str());
   return summary->failed == 0 ? 0 : 1;
 }
@@ -261,16 +288,21 @@ int Import(MapClient& client, const MapIoArgs& a) {
 CLI::App* AddMapIoCommands(CLI::App& app, MapIoArgs& a) {
   auto* map = app.add_subcommand("map", "Export a map to a folder other tools read, or import one");
   map->require_subcommand(1);
-  a.exp = map->add_subcommand("export", "Write a map's places, descriptors and geometry to a folder");
+  a.exp =
+      map->add_subcommand("export", "Write a map's places, descriptors and geometry to a folder");
   a.exp->add_option("--map", a.map, "map name")->required();
   a.exp->add_option("--out", a.dir, "folder to write")->required();
   a.exp->add_flag("--no-geometry", a.no_geometry, "leave the geometry out");
-  a.imp = map->add_subcommand("import", "Add an exported folder's places to a map (a rerun adds nothing twice)");
+  a.imp = map->add_subcommand(
+      "import", "Add an exported folder's places to a map (a rerun adds nothing twice)");
   a.imp->add_option("dir", a.dir, "an export folder")->required()->check(CLI::ExistingDirectory);
-  a.imp->add_option("--map", a.map, "map name (created with the export's settings if missing)")->required();
+  a.imp->add_option("--map", a.map, "map name (created with the export's settings if missing)")
+      ->required();
   return map;
 }
 
-int RunMapIo(MapClient& client, const MapIoArgs& a) { return *a.exp ? Export(client, a) : Import(client, a); }
+int RunMapIo(MapClient& client, const MapIoArgs& a) {
+  return *a.exp ? Export(client, a) : Import(client, a);
+}
 
 }  // namespace hitpr::client

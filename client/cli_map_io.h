@@ -8,9 +8,8 @@
 //   geometry.bin     the places' HPG1 geometry blobs, back to back (offsets in places.jsonl)
 // The manifest is written last: a folder without one is an interrupted export.
 
-#include <string>
-
 #include <CLI/CLI.hpp>
+#include <string>
 
 #include "client/map_client.h"
 

@@ -3,7 +3,6 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
-
 #include <nlohmann/json.hpp>
 
 #include "absl/strings/str_cat.h"
@@ -16,7 +15,8 @@
 namespace hitpr::client {
 
 CLI::App* AddSnapshotCommands(CLI::App& app, SnapshotArgs& a) {
-  auto* snap = app.add_subcommand("snapshot", "Consistent online snapshots of maps: save, restore, list, delete");
+  auto* snap = app.add_subcommand(
+      "snapshot", "Consistent online snapshots of maps: save, restore, list, delete");
   snap->require_subcommand(1);
   a.save = snap->add_subcommand("save", "Snapshot every map (or --map) and download it to --out");
   a.save->add_option("--map", a.map, "only this map");
@@ -26,10 +26,12 @@ CLI::App* AddSnapshotCommands(CLI::App& app, SnapshotArgs& a) {
   a.download = snap->add_subcommand("download", "Download a kept snapshot");
   a.download->add_option("id", a.id, "snapshot id (see list)")->required();
   a.download->add_option("--out", a.out, "file to write")->required();
-  a.restore = snap->add_subcommand("restore", "Upload a snapshot file and restore its maps (all or nothing)");
+  a.restore = snap->add_subcommand("restore",
+                                   "Upload a snapshot file and restore its maps (all or nothing)");
   a.restore->add_option("file", a.file, "snapshot file")->required()->check(CLI::ExistingFile);
   a.restore->add_option("--map", a.maps, "only these maps (repeat)");
-  a.restore->add_flag("--replace", a.replace, "replace maps that exist (else the restore is refused)");
+  a.restore->add_flag("--replace", a.replace,
+                      "replace maps that exist (else the restore is refused)");
   a.list = snap->add_subcommand("list", "Snapshots kept on the server");
   a.list->add_flag("--json", a.json, "as JSON");
   a.remove = snap->add_subcommand("delete", "Delete a kept snapshot");
@@ -47,14 +49,16 @@ absl::Status VerifySnapshotFile(const std::string& path) {
   std::error_code ec;
   const uint64_t size = std::filesystem::file_size(path, ec);
   if (ec || size != h->file_bytes()) {
-    return absl::DataLossError(absl::StrCat(path, ": ", size, " bytes; its header says ", h->file_bytes()));
+    return absl::DataLossError(
+        absl::StrCat(path, ": ", size, " bytes; its header says ", h->file_bytes()));
   }
   Sha256 sha;
   std::string buf(1 << 20, '\0');
   while (in.read(buf.data(), static_cast<std::streamsize>(buf.size())) || in.gcount() > 0) {
     sha.Update(buf.data(), static_cast<std::size_t>(in.gcount()));
   }
-  if (sha.Final() != h->sha256) return absl::DataLossError(absl::StrCat(path, ": SHA-256 mismatch (damaged)"));
+  if (sha.Final() != h->sha256)
+    return absl::DataLossError(absl::StrCat(path, ": SHA-256 mismatch (damaged)"));
   return absl::OkStatus();
 }
 
@@ -62,7 +66,8 @@ namespace {
 
 void Print(const v1::SnapshotInfo& s) {
   std::printf("%s  %s  %llu places  %.1f MiB  maps: %s  model: %s\n", s.id().c_str(),
-              absl::FormatTime("%Y-%m-%d %H:%M:%S UTC", absl::FromUnixSeconds(static_cast<int64_t>(s.created_at())),
+              absl::FormatTime("%Y-%m-%d %H:%M:%S UTC",
+                               absl::FromUnixSeconds(static_cast<int64_t>(s.created_at())),
                                absl::UTCTimeZone())
                   .c_str(),
               static_cast<unsigned long long>(s.places()), s.bytes() / 1048576.0,
@@ -77,7 +82,8 @@ int Download(MapClient& client, const std::string& id, const std::string& out) {
   });
   if (!n.ok()) return Fail(n.status());
   if (auto s = VerifySnapshotFile(out); !s.ok()) return Fail(s);
-  std::printf("wrote %s (%llu bytes, checksum verified)\n", out.c_str(), static_cast<unsigned long long>(*n));
+  std::printf("wrote %s (%llu bytes, checksum verified)\n", out.c_str(),
+              static_cast<unsigned long long>(*n));
   return 0;
 }
 
@@ -85,7 +91,8 @@ int Download(MapClient& client, const std::string& id, const std::string& out) {
 
 int RunSnapshot(MapClient& client, const SnapshotArgs& a) {
   if (*a.save || *a.create) {
-    std::fprintf(stderr, "snapshot of %s...\n", a.map.empty() ? "every map" : ("map '" + a.map + "'").c_str());
+    std::fprintf(stderr, "snapshot of %s...\n",
+                 a.map.empty() ? "every map" : ("map '" + a.map + "'").c_str());
     auto info = client.CreateSnapshot(a.map);
     if (!info.ok()) return Fail(info.status());
     Print(*info);
@@ -95,9 +102,11 @@ int RunSnapshot(MapClient& client, const SnapshotArgs& a) {
   if (*a.restore) {
     if (auto s = VerifySnapshotFile(a.file); !s.ok()) return Fail(s);
     Progress bar("restore upload", std::filesystem::file_size(a.file), true);
-    auto r = client.RestoreSnapshot(a.file, a.maps, a.replace, [&](uint64_t done, uint64_t) { bar.Update(done); });
+    auto r = client.RestoreSnapshot(a.file, a.maps, a.replace,
+                                    [&](uint64_t done, uint64_t) { bar.Update(done); });
     if (!r.ok()) return Fail(r.status());
-    std::printf("restored %d maps (%s), %llu places\n", r->maps_size(), absl::StrJoin(r->maps(), ",").c_str(),
+    std::printf("restored %d maps (%s), %llu places\n", r->maps_size(),
+                absl::StrJoin(r->maps(), ",").c_str(),
                 static_cast<unsigned long long>(r->places()));
     return 0;
   }
@@ -107,10 +116,13 @@ int RunSnapshot(MapClient& client, const SnapshotArgs& a) {
     if (a.json) {
       nlohmann::json out = nlohmann::json::array();
       for (const auto& s : l->snapshots()) {
-        out.push_back({{"id", s.id()}, {"created_at", s.created_at()}, {"bytes", s.bytes()},
+        out.push_back({{"id", s.id()},
+                       {"created_at", s.created_at()},
+                       {"bytes", s.bytes()},
                        {"maps", std::vector<std::string>(s.maps().begin(), s.maps().end())},
                        {"places", s.places()},
-                       {"model_versions", std::vector<std::string>(s.model_versions().begin(), s.model_versions().end())},
+                       {"model_versions", std::vector<std::string>(s.model_versions().begin(),
+                                                                   s.model_versions().end())},
                        {"sha256", s.sha256()}});
       }
       std::printf("%s\n", out.dump().c_str());

@@ -2,10 +2,9 @@
 
 // `hitpr snapshot save|create|download|restore|list|delete` (docs/lifecycle.md).
 
+#include <CLI/CLI.hpp>
 #include <string>
 #include <vector>
-
-#include <CLI/CLI.hpp>
 
 #include "client/map_client.h"
 
@@ -18,11 +17,11 @@ struct SnapshotArgs {
   CLI::App* restore = nullptr;
   CLI::App* list = nullptr;
   CLI::App* remove = nullptr;
-  std::string map;               // save / create: one map ("" = all)
-  std::vector<std::string> maps; // restore: these maps ("" = all)
-  std::string out;               // save / download
-  std::string file;              // restore
-  std::string id;                // download / delete
+  std::string map;                // save / create: one map ("" = all)
+  std::vector<std::string> maps;  // restore: these maps ("" = all)
+  std::string out;                // save / download
+  std::string file;               // restore
+  std::string id;                 // download / delete
   bool replace = false;
   bool json = false;
 };

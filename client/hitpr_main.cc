@@ -4,6 +4,7 @@
 
 #include <unistd.h>
 
+#include <CLI/CLI.hpp>
 #include <algorithm>
 #include <atomic>
 #include <chrono>
@@ -13,11 +14,9 @@
 #include <iostream>
 #include <map>
 #include <mutex>
+#include <nlohmann/json.hpp>
 #include <random>
 #include <thread>
-
-#include <CLI/CLI.hpp>
-#include <nlohmann/json.hpp>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -37,10 +36,18 @@ std::string JsonEscape(const std::string& s) {
   std::string out;
   for (unsigned char c : s) {
     switch (c) {
-      case '"': out += "\\\""; break;
-      case '\\': out += "\\\\"; break;
-      case '\n': out += "\\n"; break;
-      case '\t': out += "\\t"; break;
+      case '"':
+        out += "\\\"";
+        break;
+      case '\\':
+        out += "\\\\";
+        break;
+      case '\n':
+        out += "\\n";
+        break;
+      case '\t':
+        out += "\\t";
+        break;
       default:
         if (c < 0x20) {
           out += absl::StrFormat("\\u%04x", c);
@@ -76,8 +83,8 @@ absl::StatusOr<v1::MapInfo> EnsureMap(MapClient& client, const std::string& map,
   return absl::NotFoundError(absl::StrCat("map '", map, "' vanished"));
 }
 
-int Ingest(MapClient& client, const std::string& map, std::string session, const std::string& format,
-           const std::string& path, int limit) {
+int Ingest(MapClient& client, const std::string& map, std::string session,
+           const std::string& format, const std::string& path, int limit) {
   auto f = pointcloud::ParseDatasetFormat(format);
   if (!f.ok()) return Fail(f.status());
   auto dataset = pointcloud::OpenDataset(*f, path);
@@ -97,22 +104,25 @@ int Ingest(MapClient& client, const std::string& map, std::string session, const
   auto source = [&]() -> std::optional<v1::PlaceInput> {
     while (next < n) {
       const auto& frame = dataset->frames[next++];
-      auto place = PlaceFromFrame(*dataset, frame, session, model_points, info->settings().pipeline());
+      auto place =
+          PlaceFromFrame(*dataset, frame, session, model_points, info->settings().pipeline());
       if (place.ok()) return std::move(*place);
       ++read_errors;
       if (read_failures.size() < 20) read_failures.push_back(std::string(place.status().message()));
     }
     return std::nullopt;
   };
-  auto summary = client.Ingest(map, source, [&](const v1::IngestAck&) { progress.Update(++acked + read_errors); });
+  auto summary = client.Ingest(
+      map, source, [&](const v1::IngestAck&) { progress.Update(++acked + read_errors); });
   if (!summary.ok()) return Fail(summary.status());
   progress.Update(n);
   const double s = std::chrono::duration<double>(Clock::now() - t0).count();
-  std::printf("ingest %s into '%s' (session %s): %llu added, %llu already there (skipped), %llu failed"
-              ", in %.1f s (%.1f places/s)\n",
-              path.c_str(), map.c_str(), session.c_str(), static_cast<unsigned long long>(summary->added),
-              static_cast<unsigned long long>(summary->duplicates),
-              static_cast<unsigned long long>(summary->failed + read_errors), s, n / std::max(s, 1e-9));
+  std::printf(
+      "ingest %s into '%s' (session %s): %llu added, %llu already there (skipped), %llu failed"
+      ", in %.1f s (%.1f places/s)\n",
+      path.c_str(), map.c_str(), session.c_str(), static_cast<unsigned long long>(summary->added),
+      static_cast<unsigned long long>(summary->duplicates),
+      static_cast<unsigned long long>(summary->failed + read_errors), s, n / std::max(s, 1e-9));
   for (const auto& r : read_failures) std::printf("  failed (read): %s\n", r.c_str());
   for (const auto& r : summary->failures) std::printf("  failed (server): %s\n", r.c_str());
   return summary->failed + read_errors == 0 ? 0 : 1;
@@ -121,11 +131,16 @@ int Ingest(MapClient& client, const std::string& map, std::string session, const
 // A match's verification as the CLI prints it.
 const char* Verdict(const v1::Match& m) {
   switch (m.verification()) {
-    case v1::Match::VERIFICATION_VERIFIED: return "verified";
-    case v1::Match::VERIFICATION_REJECTED: return "rejected";
-    case v1::Match::VERIFICATION_NOT_VERIFIABLE: return "no-geometry";
-    case v1::Match::VERIFICATION_NOT_CHECKED: return "not-checked";
-    default: return "-";
+    case v1::Match::VERIFICATION_VERIFIED:
+      return "verified";
+    case v1::Match::VERIFICATION_REJECTED:
+      return "rejected";
+    case v1::Match::VERIFICATION_NOT_VERIFIABLE:
+      return "no-geometry";
+    case v1::Match::VERIFICATION_NOT_CHECKED:
+      return "not-checked";
+    default:
+      return "-";
   }
 }
 
@@ -134,7 +149,9 @@ double YawOfQuaternion(double w, double x, double y, double z) {
   return std::atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z));
 }
 
-double YawDegrees(const v1::Orientation& q) { return YawOfQuaternion(q.w(), q.x(), q.y(), q.z()) * 180 / M_PI; }
+double YawDegrees(const v1::Orientation& q) {
+  return YawOfQuaternion(q.w(), q.x(), q.y(), q.z()) * 180 / M_PI;
+}
 
 int Query(MapClient& client, const std::string& map, int k, const std::string& format, bool json,
           const std::vector<std::string>& files, bool verify, int verify_k) {
@@ -173,34 +190,38 @@ int Query(MapClient& client, const std::string& map, int k, const std::string& f
       for (int i = 0; i < resp->matches_size(); ++i) {
         const auto& m = resp->matches(i);
         const auto& p = m.place().pose();
-        absl::StrAppend(&line, i ? ", " : "", "{\"place_id\": ", m.place().id(),
-                        ", \"distance\": ", absl::StrFormat("%.6g", m.distance()),
-                        ", \"score\": ", absl::StrFormat("%.6g", m.score()),
-                        ", \"session\": \"", JsonEscape(m.place().session()), "\", \"timestamp\": ",
-                        absl::StrFormat("%.6f", m.place().timestamp()),
-                        absl::StrFormat(", \"position\": [%.6f, %.6f, %.6f]", p.position().x(),
-                                        p.position().y(), p.position().z()),
-                        absl::StrFormat(", \"orientation\": [%.9f, %.9f, %.9f, %.9f]",
-                                        p.orientation().w(), p.orientation().x(),
-                                        p.orientation().y(), p.orientation().z()));
+        absl::StrAppend(
+            &line, i ? ", " : "", "{\"place_id\": ", m.place().id(),
+            ", \"distance\": ", absl::StrFormat("%.6g", m.distance()),
+            ", \"score\": ", absl::StrFormat("%.6g", m.score()), ", \"session\": \"",
+            JsonEscape(m.place().session()),
+            "\", \"timestamp\": ", absl::StrFormat("%.6f", m.place().timestamp()),
+            absl::StrFormat(", \"position\": [%.6f, %.6f, %.6f]", p.position().x(),
+                            p.position().y(), p.position().z()),
+            absl::StrFormat(", \"orientation\": [%.9f, %.9f, %.9f, %.9f]", p.orientation().w(),
+                            p.orientation().x(), p.orientation().y(), p.orientation().z()));
         if (verify) {
           const auto& r = m.relative_pose();
-          absl::StrAppend(&line, ", \"verification\": \"", Verdict(m), "\", \"verified\": ",
-                          m.verified() ? "true" : "false",
-                          absl::StrFormat(", \"fitness\": %.6g, \"rmse\": %.6g", m.fitness(), m.rmse()));
+          absl::StrAppend(
+              &line, ", \"verification\": \"", Verdict(m),
+              "\", \"verified\": ", m.verified() ? "true" : "false",
+              absl::StrFormat(", \"fitness\": %.6g, \"rmse\": %.6g", m.fitness(), m.rmse()));
           if (m.has_relative_pose()) {
-            absl::StrAppend(&line, absl::StrFormat(
-                ", \"relative_pose\": {\"position\": [%.6f, %.6f, %.6f], \"orientation\": "
-                "[%.9f, %.9f, %.9f, %.9f]}", r.position().x(), r.position().y(), r.position().z(),
-                r.orientation().w(), r.orientation().x(), r.orientation().y(), r.orientation().z()));
+            absl::StrAppend(
+                &line,
+                absl::StrFormat(
+                    ", \"relative_pose\": {\"position\": [%.6f, %.6f, %.6f], \"orientation\": "
+                    "[%.9f, %.9f, %.9f, %.9f]}",
+                    r.position().x(), r.position().y(), r.position().z(), r.orientation().w(),
+                    r.orientation().x(), r.orientation().y(), r.orientation().z()));
           }
         }
         line += "}";
       }
       std::printf("%s]}\n", line.c_str());
     } else {
-      std::printf("%s\n  %-4s %-10s %-9s %-9s %-16s %-12s %s\n", file.c_str(), "rank", "place", "distance",
-                  "score", "session", "timestamp", "position");
+      std::printf("%s\n  %-4s %-10s %-9s %-9s %-16s %-12s %s\n", file.c_str(), "rank", "place",
+                  "distance", "score", "session", "timestamp", "position");
       for (int i = 0; i < resp->matches_size(); ++i) {
         const auto& m = resp->matches(i);
         const auto& pos = m.place().pose().position();
@@ -210,9 +231,11 @@ int Query(MapClient& client, const std::string& map, int k, const std::string& f
         if (verify) {
           const auto& r = m.relative_pose();
           if (m.has_relative_pose()) {
-            std::printf("       %-11s fitness %.3f rmse %.3f m  relative pose x %.2f y %.2f z %.2f m, "
-                        "yaw %.1f deg\n", Verdict(m), m.fitness(), m.rmse(), r.position().x(),
-                        r.position().y(), r.position().z(), YawDegrees(r.orientation()));
+            std::printf(
+                "       %-11s fitness %.3f rmse %.3f m  relative pose x %.2f y %.2f z %.2f m, "
+                "yaw %.1f deg\n",
+                Verdict(m), m.fitness(), m.rmse(), r.position().x(), r.position().y(),
+                r.position().z(), YawDegrees(r.orientation()));
           } else {
             std::printf("       %s\n", Verdict(m));
           }
@@ -241,8 +264,12 @@ int Stats(MapClient& client, bool json) {
   if (json) {
     nlohmann::json maps = nlohmann::json::array();
     for (const auto& m : s->maps()) {
-      maps.push_back({{"name", m.name()}, {"places", m.places()}, {"index_type", m.index_type()},
-                      {"search", m.search()}, {"stored_bytes", m.stored_bytes()}, {"unavailable", m.unavailable()}});
+      maps.push_back({{"name", m.name()},
+                      {"places", m.places()},
+                      {"index_type", m.index_type()},
+                      {"search", m.search()},
+                      {"stored_bytes", m.stored_bytes()},
+                      {"unavailable", m.unavailable()}});
     }
     const nlohmann::json out = {
         {"maps", maps},
@@ -264,18 +291,22 @@ int Stats(MapClient& client, bool json) {
     std::printf("%s\n", out.dump().c_str());
     return 0;
   }
-  std::printf("model %s on %s, up %.0f s\n", s->model_version().c_str(), s->device().c_str(), s->uptime_s());
-  std::printf("queue %llu/%llu, %llu batches, %llu descriptors, mean %.1f ms per batch, rejected: "
-              "%llu queue full, %llu deadline\n",
-              static_cast<unsigned long long>(s->queue_depth()), static_cast<unsigned long long>(s->queue_capacity()),
-              static_cast<unsigned long long>(s->batches()), static_cast<unsigned long long>(s->descriptors_computed()),
-              s->mean_batch_ms(), static_cast<unsigned long long>(s->rejected_queue_full()),
-              static_cast<unsigned long long>(s->rejected_deadline()));
+  std::printf("model %s on %s, up %.0f s\n", s->model_version().c_str(), s->device().c_str(),
+              s->uptime_s());
+  std::printf(
+      "queue %llu/%llu, %llu batches, %llu descriptors, mean %.1f ms per batch, rejected: "
+      "%llu queue full, %llu deadline\n",
+      static_cast<unsigned long long>(s->queue_depth()),
+      static_cast<unsigned long long>(s->queue_capacity()),
+      static_cast<unsigned long long>(s->batches()),
+      static_cast<unsigned long long>(s->descriptors_computed()), s->mean_batch_ms(),
+      static_cast<unsigned long long>(s->rejected_queue_full()),
+      static_cast<unsigned long long>(s->rejected_deadline()));
   for (const auto& m : s->maps()) {
     std::printf("  %-24s %10llu places (%s, searched %s, %.1f MiB stored)%s%s\n", m.name().c_str(),
-                static_cast<unsigned long long>(m.places()), m.index_type().c_str(), m.search().c_str(),
-                m.stored_bytes() / 1048576.0, m.unavailable().empty() ? "" : " UNAVAILABLE: ",
-                m.unavailable().c_str());
+                static_cast<unsigned long long>(m.places()), m.index_type().c_str(),
+                m.search().c_str(), m.stored_bytes() / 1048576.0,
+                m.unavailable().empty() ? "" : " UNAVAILABLE: ", m.unavailable().c_str());
   }
   std::printf("store file %.1f MiB (%.1f MiB free pages)\n", s->store_file_bytes() / 1048576.0,
               s->store_free_bytes() / 1048576.0);
@@ -287,7 +318,8 @@ int Delete(MapClient& client, const std::string& map, const std::vector<uint64_t
   if (whole_map) {
     auto n = client.DeleteMap(map);
     if (!n.ok()) return Fail(n.status());
-    std::printf("deleted map '%s' and its %llu places\n", map.c_str(), static_cast<unsigned long long>(*n));
+    std::printf("deleted map '%s' and its %llu places\n", map.c_str(),
+                static_cast<unsigned long long>(*n));
     return 0;
   }
   if (ids.empty() && session.empty()) {
@@ -316,7 +348,8 @@ int Bench(MapClient& client, const std::string& map, int concurrency, double dur
   // Payloads read once, up front (at most 64 frames), so the bench measures the server.
   std::vector<v1::PlaceInput> payloads;
   for (std::size_t i = 0; i < dataset->frames.size() && payloads.size() < 64; ++i) {
-    auto p = PlaceFromFrame(*dataset, dataset->frames[i], "bench", model_points, info->settings().pipeline());
+    auto p = PlaceFromFrame(*dataset, dataset->frames[i], "bench", model_points,
+                            info->settings().pipeline());
     if (p.ok()) payloads.push_back(std::move(*p));
   }
   if (payloads.empty()) return Fail(absl::InvalidArgumentError("bench: no readable frame"));
@@ -325,8 +358,10 @@ int Bench(MapClient& client, const std::string& map, int concurrency, double dur
   std::map<std::string, uint64_t> codes;
   std::atomic<uint64_t> issued{0};
   const auto t0 = Clock::now();
-  const auto end = t0 + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(duration));
-  const uint64_t run_id = static_cast<uint64_t>(std::chrono::system_clock::now().time_since_epoch().count());
+  const auto end =
+      t0 + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(duration));
+  const uint64_t run_id =
+      static_cast<uint64_t>(std::chrono::system_clock::now().time_since_epoch().count());
   std::vector<std::thread> workers;
   for (int w = 0; w < concurrency; ++w) {
     workers.emplace_back([&, w] {
@@ -335,7 +370,8 @@ int Bench(MapClient& client, const std::string& map, int concurrency, double dur
       for (;;) {
         const uint64_t i = issued++;
         if (rate > 0) {
-          const auto due = t0 + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(i / rate));
+          const auto due = t0 + std::chrono::duration_cast<Clock::duration>(
+                                    std::chrono::duration<double>(i / rate));
           if (due >= end) break;
           std::this_thread::sleep_until(due);
         } else if (Clock::now() >= end) {
@@ -367,18 +403,22 @@ int Bench(MapClient& client, const std::string& map, int concurrency, double dur
   const double el = std::chrono::duration<double>(Clock::now() - t0).count();
   std::sort(latencies.begin(), latencies.end());
   auto pct = [&](double q) {
-    return latencies.empty() ? 0.0 : latencies[std::min(latencies.size() - 1, static_cast<std::size_t>(q * latencies.size()))];
+    return latencies.empty() ? 0.0
+                             : latencies[std::min(latencies.size() - 1,
+                                                  static_cast<std::size_t>(q * latencies.size()))];
   };
   uint64_t total = 0;
   for (const auto& [c, n] : codes) total += n;
-  std::printf("bench '%s': %d workers, %.1f s, %s, ingest share %.2f%s\n", map.c_str(), concurrency, el,
-              rate > 0 ? absl::StrFormat("target %.1f req/s", rate).c_str() : "closed loop", ingest_share,
-              verify ? ", queries verified" : "");
-  std::printf("  %llu requests, %.2f req/s, %.2f ok/s\n", static_cast<unsigned long long>(total), total / el,
-              latencies.size() / el);
-  std::printf("  latency of successful requests: p50 %.1f ms, p90 %.1f ms, p99 %.1f ms, max %.1f ms\n", pct(0.5),
-              pct(0.9), pct(0.99), latencies.empty() ? 0.0 : latencies.back());
-  for (const auto& [c, n] : codes) std::printf("  %-20s %llu\n", c.c_str(), static_cast<unsigned long long>(n));
+  std::printf("bench '%s': %d workers, %.1f s, %s, ingest share %.2f%s\n", map.c_str(), concurrency,
+              el, rate > 0 ? absl::StrFormat("target %.1f req/s", rate).c_str() : "closed loop",
+              ingest_share, verify ? ", queries verified" : "");
+  std::printf("  %llu requests, %.2f req/s, %.2f ok/s\n", static_cast<unsigned long long>(total),
+              total / el, latencies.size() / el);
+  std::printf(
+      "  latency of successful requests: p50 %.1f ms, p90 %.1f ms, p99 %.1f ms, max %.1f ms\n",
+      pct(0.5), pct(0.9), pct(0.99), latencies.empty() ? 0.0 : latencies.back());
+  for (const auto& [c, n] : codes)
+    std::printf("  %-20s %llu\n", c.c_str(), static_cast<unsigned long long>(n));
   return 0;
 }
 
@@ -401,23 +441,29 @@ bool PrintVerifiedAnswer(const std::string& what, const v1::QueryPlaceResponse& 
     if (resp.matches(i).score() > resp.matches(top).score()) top = i;
   if (top != 0) {
     const auto& t = resp.matches(top);
-    std::printf("    the descriptor's top candidate, place %llu %.1f m away (score %.3f), was %s "
-                "(fitness %.2f, rmse %.2f m)\n", static_cast<unsigned long long>(t.place().id()),
-                Dist2d(t.place().pose(), truth), t.score(), Verdict(t), t.fitness(), t.rmse());
+    std::printf(
+        "    the descriptor's top candidate, place %llu %.1f m away (score %.3f), was %s "
+        "(fitness %.2f, rmse %.2f m)\n",
+        static_cast<unsigned long long>(t.place().id()), Dist2d(t.place().pose(), truth), t.score(),
+        Verdict(t), t.fitness(), t.rmse());
   }
   if (best.has_relative_pose() && best.place().has_pose()) {
     const auto& pp = best.place().pose();
-    const double yaw_p = YawOfQuaternion(pp.orientation().w(), pp.orientation().x(), pp.orientation().y(),
-                                         pp.orientation().z());
-    const double yaw_q = YawOfQuaternion(truth.orientation[0], truth.orientation[1], truth.orientation[2],
-                                         truth.orientation[3]);
-    const double dx = truth.position[0] - pp.position().x(), dy = truth.position[1] - pp.position().y();
-    const double tx = std::cos(yaw_p) * dx + std::sin(yaw_p) * dy, ty = -std::sin(yaw_p) * dx + std::cos(yaw_p) * dy;
+    const double yaw_p = YawOfQuaternion(pp.orientation().w(), pp.orientation().x(),
+                                         pp.orientation().y(), pp.orientation().z());
+    const double yaw_q = YawOfQuaternion(truth.orientation[0], truth.orientation[1],
+                                         truth.orientation[2], truth.orientation[3]);
+    const double dx = truth.position[0] - pp.position().x(),
+                 dy = truth.position[1] - pp.position().y();
+    const double tx = std::cos(yaw_p) * dx + std::sin(yaw_p) * dy,
+                 ty = -std::sin(yaw_p) * dx + std::cos(yaw_p) * dy;
     const double tyaw = std::remainder(yaw_q - yaw_p, 2 * M_PI) * 180 / M_PI;
     const auto& r = best.relative_pose();
-    std::printf("    relative pose x %.2f y %.2f m yaw %.1f deg (fitness %.2f, rmse %.2f m); ground truth "
-                "x %.2f y %.2f m yaw %.1f deg\n", r.position().x(), r.position().y(),
-                YawDegrees(r.orientation()), best.fitness(), best.rmse(), tx, ty, tyaw);
+    std::printf(
+        "    relative pose x %.2f y %.2f m yaw %.1f deg (fitness %.2f, rmse %.2f m); ground truth "
+        "x %.2f y %.2f m yaw %.1f deg\n",
+        r.position().x(), r.position().y(), YawDegrees(r.orientation()), best.fitness(),
+        best.rmse(), tx, ty, tyaw);
   }
   return d <= 10.0;
 }
@@ -438,27 +484,34 @@ int Demo(MapClient& client, const std::string& kitti_bev, int queries) {
                 2 * (scene.loop_width + scene.loop_height), lap1.size());
     Progress progress("demo: mapping", lap1.size());
     std::size_t i = 0, acked = 0;
-    auto summary = client.Ingest(map, [&]() -> std::optional<v1::PlaceInput> {
-      if (i >= lap1.size()) return std::nullopt;
-      const auto& pose = lap1[i];
-      const float yaw = 2 * std::atan2(static_cast<float>(pose.orientation[3]), static_cast<float>(pose.orientation[0]));
-      PointCloud scan = pointcloud::ScanScene(scene, pose.position[0], pose.position[1], yaw, {});
-      v1::PlaceInput p;
-      *p.mutable_cloud() = ToWire(scan, true);
-      p.set_session("lap1");
-      p.set_timestamp(static_cast<double>(i));
-      ToWire(pose, p.mutable_pose());
-      p.set_idempotency_key(absl::StrCat("lap1/", i));
-      ++i;
-      return p;
-    }, [&](const v1::IngestAck&) { progress.Update(++acked); });
+    auto summary = client.Ingest(
+        map,
+        [&]() -> std::optional<v1::PlaceInput> {
+          if (i >= lap1.size()) return std::nullopt;
+          const auto& pose = lap1[i];
+          const float yaw = 2 * std::atan2(static_cast<float>(pose.orientation[3]),
+                                           static_cast<float>(pose.orientation[0]));
+          PointCloud scan =
+              pointcloud::ScanScene(scene, pose.position[0], pose.position[1], yaw, {});
+          v1::PlaceInput p;
+          *p.mutable_cloud() = ToWire(scan, true);
+          p.set_session("lap1");
+          p.set_timestamp(static_cast<double>(i));
+          ToWire(pose, p.mutable_pose());
+          p.set_idempotency_key(absl::StrCat("lap1/", i));
+          ++i;
+          return p;
+        },
+        [&](const v1::IngestAck&) { progress.Update(++acked); });
     if (!summary.ok()) return Fail(summary.status());
     const auto lap2 = pointcloud::DrivePoses(scene, 4.f * lap1.size() / queries, 1.f, 1.5f);
     pointcloud::LidarOptions other;
     other.seed = 99;
     for (const auto& pose : lap2) {
-      const float yaw = 2 * std::atan2(static_cast<float>(pose.orientation[3]), static_cast<float>(pose.orientation[0]));
-      PointCloud scan = pointcloud::ScanScene(scene, pose.position[0], pose.position[1], yaw, other);
+      const float yaw = 2 * std::atan2(static_cast<float>(pose.orientation[3]),
+                                       static_cast<float>(pose.orientation[0]));
+      PointCloud scan =
+          pointcloud::ScanScene(scene, pose.position[0], pose.position[1], yaw, other);
       v1::QueryPlaceRequest req;
       req.set_map(map);
       req.set_k(10);
@@ -467,8 +520,9 @@ int Demo(MapClient& client, const std::string& kitti_bev, int queries) {
       auto resp = client.QueryPlace(req);
       if (!resp.ok()) return Fail(resp.status());
       ++asked;
-      correct += PrintVerifiedAnswer(absl::StrFormat("query at (%6.1f, %6.1f)", pose.position[0], pose.position[1]),
-                                     *resp, pose);
+      correct += PrintVerifiedAnswer(
+          absl::StrFormat("query at (%6.1f, %6.1f)", pose.position[0], pose.position[1]), *resp,
+          pose);
     }
   } else {
     auto dataset = pointcloud::OpenDataset(pointcloud::DatasetFormat::kKittiBev, kitti_bev);
@@ -479,13 +533,17 @@ int Demo(MapClient& client, const std::string& kitti_bev, int queries) {
     const auto& frames = dataset->frames;
     Progress progress("demo: mapping", frames.size());
     std::size_t i = 0, acked = 0;
-    auto summary = client.Ingest(map, [&]() -> std::optional<v1::PlaceInput> {
-      while (i < frames.size()) {
-        auto p = PlaceFromFrame(*dataset, frames[i++], "drive", model_points, info->settings().pipeline());
-        if (p.ok()) return std::move(*p);
-      }
-      return std::nullopt;
-    }, [&](const v1::IngestAck&) { progress.Update(++acked); });
+    auto summary = client.Ingest(
+        map,
+        [&]() -> std::optional<v1::PlaceInput> {
+          while (i < frames.size()) {
+            auto p = PlaceFromFrame(*dataset, frames[i++], "drive", model_points,
+                                    info->settings().pipeline());
+            if (p.ok()) return std::move(*p);
+          }
+          return std::nullopt;
+        },
+        [&](const v1::IngestAck&) { progress.Update(++acked); });
     if (!summary.ok()) return Fail(summary.status());
     // Queries: frames with a true match at least 100 frames (10 s) earlier, as in the KITTI
     // revisit protocol; the query excludes the last 10 s by a timestamp filter.
@@ -501,7 +559,8 @@ int Demo(MapClient& client, const std::string& kitti_bev, int queries) {
     }
     for (int n = 0; n < queries && !candidates.empty(); ++n) {
       const std::size_t q = candidates[n * candidates.size() / queries];
-      auto place = PlaceFromFrame(*dataset, frames[q], "drive", model_points, info->settings().pipeline());
+      auto place =
+          PlaceFromFrame(*dataset, frames[q], "drive", model_points, info->settings().pipeline());
       if (!place.ok()) return Fail(place.status());
       v1::QueryPlaceRequest req;
       req.set_map(map);
@@ -512,7 +571,8 @@ int Demo(MapClient& client, const std::string& kitti_bev, int queries) {
       auto resp = client.QueryPlace(req);
       if (!resp.ok()) return Fail(resp.status());
       ++asked;
-      correct += PrintVerifiedAnswer(absl::StrCat("query frame ", frames[q].key), *resp, *frames[q].pose);
+      correct +=
+          PrintVerifiedAnswer(absl::StrCat("query frame ", frames[q].key), *resp, *frames[q].pose);
     }
   }
   std::printf("demo: %d of %d revisits recognised (recall@1 %.1f %%)\n", correct, asked,
@@ -530,15 +590,22 @@ int main(int argc, char** argv) {
   MapClientOptions options;
   const char* env = std::getenv("HITPR_SERVER");
   if (env && *env) options.target = env;
-  app.add_option("--server", options.target, "HOST:PORT of hitpr-server [env HITPR_SERVER]")->capture_default_str();
-  app.add_option("--deadline-ms", options.deadline_ms, "per-call deadline, retries included")->capture_default_str();
+  app.add_option("--server", options.target, "HOST:PORT of hitpr-server [env HITPR_SERVER]")
+      ->capture_default_str();
+  app.add_option("--deadline-ms", options.deadline_ms, "per-call deadline, retries included")
+      ->capture_default_str();
   app.add_flag("--tls", options.tls, "connect with TLS (system roots unless --tls-ca)");
-  app.add_option("--tls-ca", options.tls_ca, "PEM CA bundle that signed the server certificate (implies --tls) [env HITPR_TLS_CA]");
-  app.add_option("--tls-cert", options.tls_cert, "PEM client certificate (mutual TLS) [env HITPR_CLIENT_TLS_CERT]");
+  app.add_option(
+      "--tls-ca", options.tls_ca,
+      "PEM CA bundle that signed the server certificate (implies --tls) [env HITPR_TLS_CA]");
+  app.add_option("--tls-cert", options.tls_cert,
+                 "PEM client certificate (mutual TLS) [env HITPR_CLIENT_TLS_CERT]");
   app.add_option("--tls-key", options.tls_key, "PEM key of --tls-cert [env HITPR_CLIENT_TLS_KEY]");
-  app.add_option("--tls-server-name", options.tls_server_name, "name to verify in the server certificate [env HITPR_TLS_SERVER_NAME]");
+  app.add_option("--tls-server-name", options.tls_server_name,
+                 "name to verify in the server certificate [env HITPR_TLS_SERVER_NAME]");
   std::string token_file;
-  app.add_option("--token-file", token_file, "file holding the bearer token [env HITPR_TOKEN: the token]");
+  app.add_option("--token-file", token_file,
+                 "file holding the bearer token [env HITPR_TOKEN: the token]");
   if (const char* t = std::getenv("HITPR_TOKEN"); t && *t) options.token = t;
   // For container health checks and jobs: TLS settings from the environment too.
   for (auto [name, field] : std::initializer_list<std::pair<const char*, std::string*>>{
@@ -557,7 +624,8 @@ int main(int argc, char** argv) {
   std::vector<uint64_t> ids;
 
   auto* ingest = app.add_subcommand("ingest", "Stream a submap database into a map (resumable)");
-  ingest->add_option("--map", map, "map name (created with default settings if missing)")->required();
+  ingest->add_option("--map", map, "map name (created with default settings if missing)")
+      ->required();
   ingest->add_option("--session", session, "session name (default: the folder name)");
   ingest->add_option("--format", format, "pnv|kitti|kitti-bev|files")->required();
   ingest->add_option("--limit", limit, "at most this many frames (0 = all)");
@@ -574,7 +642,8 @@ int main(int argc, char** argv) {
                   "register the top candidates against their stored geometry: each match gains "
                   "its relative pose, fitness, rmse and verdict, verified ones first");
   query->add_option("--verify-k", verify_k, "candidates verified (1..50)")
-      ->capture_default_str()->check(CLI::Range(1, 50));
+      ->capture_default_str()
+      ->check(CLI::Range(1, 50));
   query->add_option("files", files, "query clouds")->required();
 
   auto* maps = app.add_subcommand("maps", "List maps");
@@ -594,14 +663,16 @@ int main(int argc, char** argv) {
   bench->add_option("--concurrency", concurrency)->capture_default_str();
   bench->add_option("--duration", duration, "seconds")->capture_default_str();
   bench->add_option("--rate", rate, "total requests/s (0 = closed loop)")->capture_default_str();
-  bench->add_option("--ingest-share", ingest_share, "share of AddPlace requests (rest: QueryPlace)")->capture_default_str();
+  bench->add_option("--ingest-share", ingest_share, "share of AddPlace requests (rest: QueryPlace)")
+      ->capture_default_str();
   bench->add_option("--format", format, "pnv|kitti|kitti-bev|files")->required();
   bool bench_verify = false;
   bench->add_flag("--verify", bench_verify, "queries ask for verification (verify_k 10)");
   bench->add_option("path", path, "dataset folder with the payload clouds")->required();
 
   auto* demo = app.add_subcommand("demo", "Build a map from a drive and query it with a revisit");
-  demo->add_option("--kitti-bev", kitti_bev, "a kitti-bev sequence folder instead of the synthetic drive");
+  demo->add_option("--kitti-bev", kitti_bev,
+                   "a kitti-bev sequence folder instead of the synthetic drive");
   demo->add_option("--queries", queries, "revisit queries")->capture_default_str();
 
   SnapshotArgs snapshot_args;
@@ -641,8 +712,8 @@ int main(int argc, char** argv) {
     return 0;
   }
   if (*bench) {
-    return Bench(c, map.empty() ? "bench" : map, concurrency, duration, rate, ingest_share, format, path,
-                 bench_verify);
+    return Bench(c, map.empty() ? "bench" : map, concurrency, duration, rate, ingest_share, format,
+                 path, bench_verify);
   }
   if (*demo) return Demo(c, kitti_bev, queries);
   if (*snapshot) return RunSnapshot(c, snapshot_args);

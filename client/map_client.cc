@@ -1,10 +1,9 @@
 #include "client/map_client.h"
 
-#include <filesystem>
-#include <fstream>
-
 #include <condition_variable>
 #include <deque>
+#include <filesystem>
+#include <fstream>
 #include <mutex>
 #include <random>
 #include <thread>
@@ -35,12 +34,14 @@ absl::StatusOr<std::unique_ptr<MapClient>> MapClient::Create(const MapClientOpti
   args.SetMaxReceiveMessageSize(64 << 20);
   args.SetMaxSendMessageSize(64 << 20);
   std::shared_ptr<grpc::ChannelCredentials> creds = grpc::InsecureChannelCredentials();
-  if (options.tls || !options.tls_ca.empty() || !options.tls_cert.empty() || !options.tls_key.empty()) {
+  if (options.tls || !options.tls_ca.empty() || !options.tls_cert.empty() ||
+      !options.tls_key.empty()) {
     grpc::SslCredentialsOptions ssl;
     auto read = [](const std::string& path, const char* what, std::string* out) -> absl::Status {
       if (path.empty()) return absl::OkStatus();
       auto text = ReadFileToString(path);
-      if (!text.ok()) return absl::NotFoundError(absl::StrCat("client: ", what, ": ", text.status().message()));
+      if (!text.ok())
+        return absl::NotFoundError(absl::StrCat("client: ", what, ": ", text.status().message()));
       *out = std::move(*text);
       return absl::OkStatus();
     };
@@ -54,10 +55,12 @@ absl::StatusOr<std::unique_ptr<MapClient>> MapClient::Create(const MapClientOpti
     if (!options.tls_server_name.empty()) args.SetSslTargetNameOverride(options.tls_server_name);
   }
   for (char c : options.token) {
-    if (c < 0x21 || c > 0x7e) return absl::InvalidArgumentError("client: token has a space or control character");
+    if (c < 0x21 || c > 0x7e)
+      return absl::InvalidArgumentError("client: token has a space or control character");
   }
   auto channel = grpc::CreateCustomChannel(options.target, creds, args);
-  return std::unique_ptr<MapClient>(new MapClient(options, v1::MapServer::NewStub(channel), channel));
+  return std::unique_ptr<MapClient>(
+      new MapClient(options, v1::MapServer::NewStub(channel), channel));
 }
 
 std::unique_ptr<MapClient> MapClient::CreateWithStub(
@@ -81,8 +84,10 @@ void MapClient::Authorize(grpc::ClientContext* ctx) const {
 }
 
 template <typename Call>
-absl::Status MapClient::WithRetry(const char* what, bool retry_unavailable, Call call, int64_t deadline_ms) {
-  const auto deadline = SysClock::now() + std::chrono::milliseconds(deadline_ms > 0 ? deadline_ms : options_.deadline_ms);
+absl::Status MapClient::WithRetry(const char* what, bool retry_unavailable, Call call,
+                                  int64_t deadline_ms) {
+  const auto deadline = SysClock::now() + std::chrono::milliseconds(
+                                              deadline_ms > 0 ? deadline_ms : options_.deadline_ms);
   int64_t backoff = options_.initial_backoff_ms;
   thread_local std::mt19937_64 rng(std::random_device{}());
   for (int attempt = 1;; ++attempt) {
@@ -116,19 +121,22 @@ absl::Status MapClient::WithRetry(const char* what, bool retry_unavailable, Call
   }
 }
 
-absl::StatusOr<v1::MapInfo> MapClient::CreateMap(const std::string& name, const v1::MapSettings& settings) {
+absl::StatusOr<v1::MapInfo> MapClient::CreateMap(const std::string& name,
+                                                 const v1::MapSettings& settings) {
   v1::CreateMapRequest req;
   req.set_name(name);
   *req.mutable_settings() = settings;
   v1::CreateMapResponse resp;
-  auto s = WithRetry("CreateMap", true, [&](grpc::ClientContext* c) { return stub_->CreateMap(c, req, &resp); });
+  auto s = WithRetry("CreateMap", true,
+                     [&](grpc::ClientContext* c) { return stub_->CreateMap(c, req, &resp); });
   if (!s.ok()) return s;
   return resp.map();
 }
 
 absl::StatusOr<v1::ListMapsResponse> MapClient::ListMaps() {
   v1::ListMapsResponse resp;
-  auto s = WithRetry("ListMaps", true, [&](grpc::ClientContext* c) { return stub_->ListMaps(c, {}, &resp); });
+  auto s = WithRetry("ListMaps", true,
+                     [&](grpc::ClientContext* c) { return stub_->ListMaps(c, {}, &resp); });
   if (!s.ok()) return s;
   return resp;
 }
@@ -137,12 +145,14 @@ absl::StatusOr<uint64_t> MapClient::DeleteMap(const std::string& name) {
   v1::DeleteMapRequest req;
   req.set_name(name);
   v1::DeleteMapResponse resp;
-  auto s = WithRetry("DeleteMap", true, [&](grpc::ClientContext* c) { return stub_->DeleteMap(c, req, &resp); });
+  auto s = WithRetry("DeleteMap", true,
+                     [&](grpc::ClientContext* c) { return stub_->DeleteMap(c, req, &resp); });
   if (!s.ok()) return s;
   return resp.places_deleted();
 }
 
-absl::StatusOr<v1::AddPlaceResponse> MapClient::AddPlace(const std::string& map, const v1::PlaceInput& place) {
+absl::StatusOr<v1::AddPlaceResponse> MapClient::AddPlace(const std::string& map,
+                                                         const v1::PlaceInput& place) {
   v1::AddPlaceRequest req;
   req.set_map(map);
   *req.mutable_place() = place;
@@ -155,15 +165,18 @@ absl::StatusOr<v1::AddPlaceResponse> MapClient::AddPlace(const std::string& map,
 
 absl::StatusOr<v1::QueryPlaceResponse> MapClient::QueryPlace(const v1::QueryPlaceRequest& req) {
   v1::QueryPlaceResponse resp;
-  auto s = WithRetry("QueryPlace", true, [&](grpc::ClientContext* c) { return stub_->QueryPlace(c, req, &resp); });
+  auto s = WithRetry("QueryPlace", true,
+                     [&](grpc::ClientContext* c) { return stub_->QueryPlace(c, req, &resp); });
   if (!s.ok()) return s;
   return resp;
 }
 
-absl::StatusOr<v1::QueryPlaceResponse> MapClient::QueryByDescriptor(const v1::QueryByDescriptorRequest& req) {
+absl::StatusOr<v1::QueryPlaceResponse> MapClient::QueryByDescriptor(
+    const v1::QueryByDescriptorRequest& req) {
   v1::QueryPlaceResponse resp;
-  auto s = WithRetry("QueryByDescriptor", true,
-                     [&](grpc::ClientContext* c) { return stub_->QueryByDescriptor(c, req, &resp); });
+  auto s = WithRetry("QueryByDescriptor", true, [&](grpc::ClientContext* c) {
+    return stub_->QueryByDescriptor(c, req, &resp);
+  });
   if (!s.ok()) return s;
   return resp;
 }
@@ -171,8 +184,9 @@ absl::StatusOr<v1::QueryPlaceResponse> MapClient::QueryByDescriptor(const v1::Qu
 absl::StatusOr<v1::ComputeDescriptorResponse> MapClient::ComputeDescriptor(
     const v1::ComputeDescriptorRequest& req) {
   v1::ComputeDescriptorResponse resp;
-  auto s = WithRetry("ComputeDescriptor", true,
-                     [&](grpc::ClientContext* c) { return stub_->ComputeDescriptor(c, req, &resp); });
+  auto s = WithRetry("ComputeDescriptor", true, [&](grpc::ClientContext* c) {
+    return stub_->ComputeDescriptor(c, req, &resp);
+  });
   if (!s.ok()) return s;
   return resp;
 }
@@ -184,20 +198,23 @@ absl::StatusOr<v1::GetPlaceResponse> MapClient::GetPlace(const std::string& map,
   req.set_id(id);
   req.set_include_descriptor(with_descriptor);
   v1::GetPlaceResponse resp;
-  auto s = WithRetry("GetPlace", true, [&](grpc::ClientContext* c) { return stub_->GetPlace(c, req, &resp); });
+  auto s = WithRetry("GetPlace", true,
+                     [&](grpc::ClientContext* c) { return stub_->GetPlace(c, req, &resp); });
   if (!s.ok()) return s;
   return resp;
 }
 
 absl::StatusOr<uint64_t> MapClient::DeletePlaces(const v1::DeletePlacesRequest& req) {
   v1::DeletePlacesResponse resp;
-  auto s = WithRetry("DeletePlaces", true, [&](grpc::ClientContext* c) { return stub_->DeletePlaces(c, req, &resp); });
+  auto s = WithRetry("DeletePlaces", true,
+                     [&](grpc::ClientContext* c) { return stub_->DeletePlaces(c, req, &resp); });
   if (!s.ok()) return s;
   return resp.deleted();
 }
 
-absl::Status MapClient::ExportPlaces(const std::string& map, bool include_geometry,
-                                     const std::function<void(const v1::ExportedPlace&)>& on_place) {
+absl::Status MapClient::ExportPlaces(
+    const std::string& map, bool include_geometry,
+    const std::function<void(const v1::ExportedPlace&)>& on_place) {
   uint64_t after = 0;
   const auto deadline = SysClock::now() + std::chrono::milliseconds(options_.lifecycle_deadline_ms);
   for (int attempt = 1;; ++attempt) {
@@ -218,7 +235,8 @@ absl::Status MapClient::ExportPlaces(const std::string& map, bool include_geomet
     if (s.error_code() != grpc::StatusCode::UNAVAILABLE || attempt >= options_.max_attempts) {
       return FromGrpc(s, "ExportPlaces");
     }
-    std::this_thread::sleep_for(std::chrono::milliseconds(options_.initial_backoff_ms << std::min(attempt, 6)));
+    std::this_thread::sleep_for(
+        std::chrono::milliseconds(options_.initial_backoff_ms << std::min(attempt, 6)));
   }
 }
 
@@ -227,7 +245,8 @@ absl::StatusOr<v1::SnapshotInfo> MapClient::CreateSnapshot(const std::string& ma
   req.set_map(map);
   v1::CreateSnapshotResponse resp;
   auto s = WithRetry(
-      "CreateSnapshot", false, [&](grpc::ClientContext* c) { return stub_->CreateSnapshot(c, req, &resp); },
+      "CreateSnapshot", false,
+      [&](grpc::ClientContext* c) { return stub_->CreateSnapshot(c, req, &resp); },
       options_.lifecycle_deadline_ms);
   if (!s.ok()) return s;
   return resp.snapshot();
@@ -235,7 +254,8 @@ absl::StatusOr<v1::SnapshotInfo> MapClient::CreateSnapshot(const std::string& ma
 
 absl::StatusOr<v1::ListSnapshotsResponse> MapClient::ListSnapshots() {
   v1::ListSnapshotsResponse resp;
-  auto s = WithRetry("ListSnapshots", true, [&](grpc::ClientContext* c) { return stub_->ListSnapshots(c, {}, &resp); });
+  auto s = WithRetry("ListSnapshots", true,
+                     [&](grpc::ClientContext* c) { return stub_->ListSnapshots(c, {}, &resp); });
   if (!s.ok()) return s;
   return resp;
 }
@@ -244,11 +264,13 @@ absl::Status MapClient::DeleteSnapshot(const std::string& id) {
   v1::DeleteSnapshotRequest req;
   req.set_id(id);
   v1::DeleteSnapshotResponse resp;
-  return WithRetry("DeleteSnapshot", true, [&](grpc::ClientContext* c) { return stub_->DeleteSnapshot(c, req, &resp); });
+  return WithRetry("DeleteSnapshot", true,
+                   [&](grpc::ClientContext* c) { return stub_->DeleteSnapshot(c, req, &resp); });
 }
 
-absl::StatusOr<uint64_t> MapClient::DownloadSnapshot(const std::string& id, const std::string& path,
-                                                     const std::function<void(uint64_t, uint64_t)>& progress) {
+absl::StatusOr<uint64_t> MapClient::DownloadSnapshot(
+    const std::string& id, const std::string& path,
+    const std::function<void(uint64_t, uint64_t)>& progress) {
   const std::string part = path + ".part";
   std::ofstream out(part, std::ios::binary | std::ios::trunc);
   if (!out) return absl::FailedPreconditionError(absl::StrCat("cannot write ", part));
@@ -265,8 +287,8 @@ absl::StatusOr<uint64_t> MapClient::DownloadSnapshot(const std::string& id, cons
     while (reader->Read(&chunk)) {
       if (chunk.offset() != written) {
         ctx.TryCancel();
-        return absl::DataLossError(absl::StrCat("DownloadSnapshot: chunk at offset ", chunk.offset(),
-                                                "; expected ", written));
+        return absl::DataLossError(absl::StrCat("DownloadSnapshot: chunk at offset ",
+                                                chunk.offset(), "; expected ", written));
       }
       out.write(chunk.data().data(), static_cast<std::streamsize>(chunk.data().size()));
       if (!out) {
@@ -282,16 +304,21 @@ absl::StatusOr<uint64_t> MapClient::DownloadSnapshot(const std::string& id, cons
     if (s.error_code() != grpc::StatusCode::UNAVAILABLE || attempt >= options_.max_attempts) {
       return FromGrpc(s, "DownloadSnapshot");
     }
-    std::this_thread::sleep_for(std::chrono::milliseconds(options_.initial_backoff_ms << std::min(attempt, 6)));
+    std::this_thread::sleep_for(
+        std::chrono::milliseconds(options_.initial_backoff_ms << std::min(attempt, 6)));
   }
   out.close();
-  if (!out) return absl::ResourceExhaustedError(absl::StrCat("writing ", part, " failed (disk full?)"));
+  if (!out)
+    return absl::ResourceExhaustedError(absl::StrCat("writing ", part, " failed (disk full?)"));
   if (written != total) {
-    return absl::DataLossError(absl::StrCat("DownloadSnapshot: got ", written, " of ", total, " bytes"));
+    return absl::DataLossError(
+        absl::StrCat("DownloadSnapshot: got ", written, " of ", total, " bytes"));
   }
   std::error_code ec;
   std::filesystem::rename(part, path, ec);
-  if (ec) return absl::FailedPreconditionError(absl::StrCat("renaming ", part, " to ", path, ": ", ec.message()));
+  if (ec)
+    return absl::FailedPreconditionError(
+        absl::StrCat("renaming ", part, " to ", path, ": ", ec.message()));
   return written;
 }
 
@@ -331,7 +358,8 @@ absl::StatusOr<v1::RestoreSnapshotResponse> MapClient::RestoreSnapshot(
 
 absl::StatusOr<v1::GetStatsResponse> MapClient::GetStats() {
   v1::GetStatsResponse resp;
-  auto s = WithRetry("GetStats", true, [&](grpc::ClientContext* c) { return stub_->GetStats(c, {}, &resp); });
+  auto s = WithRetry("GetStats", true,
+                     [&](grpc::ClientContext* c) { return stub_->GetStats(c, {}, &resp); });
   if (!s.ok()) return s;
   return resp;
 }
@@ -340,14 +368,16 @@ absl::Status MapClient::Health() {
   if (!channel_) return absl::UnimplementedError("health: no channel (stub-only client)");
   auto stub = grpc::health::v1::Health::NewStub(channel_);
   grpc::ClientContext ctx;
-  ctx.set_deadline(SysClock::now() + std::chrono::milliseconds(std::min<int64_t>(options_.deadline_ms, 5000)));
+  ctx.set_deadline(SysClock::now() +
+                   std::chrono::milliseconds(std::min<int64_t>(options_.deadline_ms, 5000)));
   grpc::health::v1::HealthCheckRequest req;
   grpc::health::v1::HealthCheckResponse resp;
   auto s = stub->Check(&ctx, req, &resp);
   if (!s.ok()) return FromGrpc(s, "health");
   if (resp.status() != grpc::health::v1::HealthCheckResponse::SERVING) {
-    return absl::UnavailableError(absl::StrCat("health: server is ",
-                                               grpc::health::v1::HealthCheckResponse::ServingStatus_Name(resp.status())));
+    return absl::UnavailableError(
+        absl::StrCat("health: server is ",
+                     grpc::health::v1::HealthCheckResponse::ServingStatus_Name(resp.status())));
   }
   return absl::OkStatus();
 }
@@ -372,7 +402,8 @@ absl::StatusOr<IngestSummary> MapClient::Ingest(
       while (stream->Read(&resp)) {
         std::lock_guard<std::mutex> lock(mu);
         for (const auto& a : resp.acks()) {
-          while (!unacked.empty() && unacked.front().sequence() <= a.sequence()) unacked.pop_front();
+          while (!unacked.empty() && unacked.front().sequence() <= a.sequence())
+            unacked.pop_front();
           if (a.code() == 0) {
             a.duplicate() ? ++summary.duplicates : ++summary.added;
           } else {
@@ -433,7 +464,8 @@ absl::StatusOr<IngestSummary> MapClient::Ingest(
                            status.error_code() == grpc::StatusCode::RESOURCE_EXHAUSTED ||
                            (status.ok() && !complete);
     if (!retriable || attempt >= options_.max_attempts) {
-      if (status.ok()) return absl::DataLossError("ingest: the stream ended with places unacknowledged");
+      if (status.ok())
+        return absl::DataLossError("ingest: the stream ended with places unacknowledged");
       return FromGrpc(status, "ingest");
     }
     std::this_thread::sleep_for(std::chrono::milliseconds(backoff));

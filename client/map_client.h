@@ -10,13 +10,13 @@
 // a retry could add it twice); RESOURCE_EXHAUSTED is always safe to retry (rejected before any
 // work). Thread-safe: one MapClient can serve many threads.
 
+#include <grpcpp/grpcpp.h>
+
 #include <chrono>
 #include <functional>
 #include <memory>
 #include <optional>
 #include <string>
-
-#include <grpcpp/grpcpp.h>
 
 #include "absl/status/statusor.h"
 #include "hitpr/v1/hitpr.grpc.pb.h"
@@ -25,7 +25,7 @@ namespace hitpr::client {
 
 struct MapClientOptions {
   std::string target = "127.0.0.1:50051";
-  int64_t deadline_ms = 30'000;       // per call, retries included
+  int64_t deadline_ms = 30'000;  // per call, retries included
   // Snapshot creation, download and restore, which take minutes for large maps.
   int64_t lifecycle_deadline_ms = 3'600'000;
   int max_attempts = 5;
@@ -58,14 +58,19 @@ class MapClient {
       const MapClientOptions& options, std::unique_ptr<v1::MapServer::StubInterface> stub,
       std::shared_ptr<grpc::Channel> channel = nullptr);
 
-  absl::StatusOr<v1::MapInfo> CreateMap(const std::string& name, const v1::MapSettings& settings = {});
+  absl::StatusOr<v1::MapInfo> CreateMap(const std::string& name,
+                                        const v1::MapSettings& settings = {});
   absl::StatusOr<v1::ListMapsResponse> ListMaps();
   absl::StatusOr<uint64_t> DeleteMap(const std::string& name);
-  absl::StatusOr<v1::AddPlaceResponse> AddPlace(const std::string& map, const v1::PlaceInput& place);
+  absl::StatusOr<v1::AddPlaceResponse> AddPlace(const std::string& map,
+                                                const v1::PlaceInput& place);
   absl::StatusOr<v1::QueryPlaceResponse> QueryPlace(const v1::QueryPlaceRequest& request);
-  absl::StatusOr<v1::QueryPlaceResponse> QueryByDescriptor(const v1::QueryByDescriptorRequest& request);
-  absl::StatusOr<v1::ComputeDescriptorResponse> ComputeDescriptor(const v1::ComputeDescriptorRequest& request);
-  absl::StatusOr<v1::GetPlaceResponse> GetPlace(const std::string& map, uint64_t id, bool with_descriptor);
+  absl::StatusOr<v1::QueryPlaceResponse> QueryByDescriptor(
+      const v1::QueryByDescriptorRequest& request);
+  absl::StatusOr<v1::ComputeDescriptorResponse> ComputeDescriptor(
+      const v1::ComputeDescriptorRequest& request);
+  absl::StatusOr<v1::GetPlaceResponse> GetPlace(const std::string& map, uint64_t id,
+                                                bool with_descriptor);
   absl::StatusOr<uint64_t> DeletePlaces(const v1::DeletePlacesRequest& request);
   absl::StatusOr<v1::GetStatsResponse> GetStats();
   // Every place of `map` in id order with its descriptor (and geometry); a broken stream
@@ -80,8 +85,9 @@ class MapClient {
   // Writes snapshot `id` to `path` (through path + ".part", renamed when complete); an
   // interrupted stream resumes from the bytes already written, up to max_attempts times.
   // `progress(done, total)` after each chunk. Returns the file's size.
-  absl::StatusOr<uint64_t> DownloadSnapshot(const std::string& id, const std::string& path,
-                                            const std::function<void(uint64_t, uint64_t)>& progress = {});
+  absl::StatusOr<uint64_t> DownloadSnapshot(
+      const std::string& id, const std::string& path,
+      const std::function<void(uint64_t, uint64_t)>& progress = {});
   // Uploads the snapshot file at `path` and restores `maps` (empty: all) from it.
   absl::StatusOr<v1::RestoreSnapshotResponse> RestoreSnapshot(
       const std::string& path, const std::vector<std::string>& maps, bool replace,
@@ -107,7 +113,8 @@ class MapClient {
             std::shared_ptr<grpc::Channel> channel);
   // Runs `call` with retries; `retry_unavailable` false for calls that are not idempotent.
   template <typename Call>
-  absl::Status WithRetry(const char* what, bool retry_unavailable, Call call, int64_t deadline_ms = 0);
+  absl::Status WithRetry(const char* what, bool retry_unavailable, Call call,
+                         int64_t deadline_ms = 0);
   void Prepare(grpc::ClientContext* ctx, std::chrono::system_clock::time_point deadline) const;
 
   MapClientOptions options_;

@@ -11,8 +11,10 @@ namespace hitpr::client {
 std::string PipelineForFormat(pointcloud::DatasetFormat format, const std::string& bev_pipeline) {
   switch (format) {
     case pointcloud::DatasetFormat::kKittiBev:
-    case pointcloud::DatasetFormat::kKitti: return bev_pipeline;
-    default: return "pnv";
+    case pointcloud::DatasetFormat::kKitti:
+      return bev_pipeline;
+    default:
+      return "pnv";
   }
 }
 
@@ -67,10 +69,12 @@ absl::StatusOr<v1::PlaceInput> PlaceFromFrame(const pointcloud::Dataset& dataset
   return p;
 }
 
-absl::StatusOr<v1::PointCloud> QueryCloudFromFile(const std::string& path, const std::string& format,
-                                                  int model_points, const std::string& map_pipeline) {
+absl::StatusOr<v1::PointCloud> QueryCloudFromFile(const std::string& path,
+                                                  const std::string& format, int model_points,
+                                                  const std::string& map_pipeline) {
   pointcloud::ReadOptions ro;
-  HITPR_ASSIGN_OR_RETURN(ro.format, pointcloud::ParseCloudFormat(format == "files" ? "auto" : format));
+  HITPR_ASSIGN_OR_RETURN(ro.format,
+                         pointcloud::ParseCloudFormat(format == "files" ? "auto" : format));
   if (ro.format == pointcloud::CloudFormat::kAuto) {
     HITPR_ASSIGN_OR_RETURN(ro.format, pointcloud::DetectFormat(path));
   }

@@ -12,7 +12,8 @@ namespace hitpr::client {
 
 // The map pipeline a format's clouds need when `hitpr ingest` creates the map: kitti-bev and
 // KITTI scans -> "bev" (the same voxel-column form), PointNetVLAD submaps and files -> "pnv".
-std::string PipelineForFormat(pointcloud::DatasetFormat format, const std::string& bev_pipeline = "bev");
+std::string PipelineForFormat(pointcloud::DatasetFormat format,
+                              const std::string& bev_pipeline = "bev");
 
 // Reads one frame and builds its PlaceInput: the cloud (kitti-bev frames and PNV submaps are
 // preprocessed here into `model_points`-point model input, raw = false; KITTI scans and files
@@ -27,7 +28,8 @@ absl::StatusOr<v1::PlaceInput> PlaceFromFrame(const pointcloud::Dataset& dataset
 
 // A single query file of a given format ("auto" decides by extension; "kitti-bev" PNGs are
 // preprocessed locally like ingested frames).
-absl::StatusOr<v1::PointCloud> QueryCloudFromFile(const std::string& path, const std::string& format,
-                                                  int model_points, const std::string& map_pipeline = "bev");
+absl::StatusOr<v1::PointCloud> QueryCloudFromFile(const std::string& path,
+                                                  const std::string& format, int model_points,
+                                                  const std::string& map_pipeline = "bev");
 
 }  // namespace hitpr::client

@@ -25,7 +25,9 @@ std::string EncodeNpy(const std::vector<float>& values, int rows, int cols) {
 }
 
 absl::StatusOr<NpyMatrix> DecodeNpy(absl::string_view bytes, const std::string& what) {
-  auto bad = [&](const std::string& why) { return absl::InvalidArgumentError(absl::StrCat(what, ": ", why)); };
+  auto bad = [&](const std::string& why) {
+    return absl::InvalidArgumentError(absl::StrCat(what, ": ", why));
+  };
   if (bytes.size() < 10 || bytes.substr(0, 6) != absl::string_view("\x93NUMPY", 6)) {
     return bad("not a .npy file (no \\x93NUMPY magic)");
   }
@@ -35,14 +37,17 @@ absl::StatusOr<NpyMatrix> DecodeNpy(absl::string_view bytes, const std::string& 
   if (bytes.size() < 10u + len) return bad("header longer than the file");
   const std::string header(bytes.substr(10, len));
   std::smatch m;
-  if (!std::regex_search(header, std::regex("'descr':\\s*'<f4'"))) return bad("descr: expected '<f4' (float32)");
-  if (!std::regex_search(header, std::regex("'fortran_order':\\s*False"))) return bad("fortran_order: expected False");
-  if (!std::regex_search(header, m, std::regex("'shape':\\s*\\(\\s*(\\d+)\\s*,\\s*(\\d+)\\s*,?\\s*\\)"))) {
+  if (!std::regex_search(header, std::regex("'descr':\\s*'<f4'")))
+    return bad("descr: expected '<f4' (float32)");
+  if (!std::regex_search(header, std::regex("'fortran_order':\\s*False")))
+    return bad("fortran_order: expected False");
+  if (!std::regex_search(header, m,
+                         std::regex("'shape':\\s*\\(\\s*(\\d+)\\s*,\\s*(\\d+)\\s*,?\\s*\\)"))) {
     return bad("shape: expected (rows, cols)");
   }
   int64_t rows = 0, cols = 0;
-  if (!absl::SimpleAtoi(m[1].str(), &rows) || !absl::SimpleAtoi(m[2].str(), &cols) || rows > (1 << 30) ||
-      cols > (1 << 20) || cols < 1) {
+  if (!absl::SimpleAtoi(m[1].str(), &rows) || !absl::SimpleAtoi(m[2].str(), &cols) ||
+      rows > (1 << 30) || cols > (1 << 20) || cols < 1) {
     return bad(absl::StrCat("shape (", m[1].str(), ", ", m[2].str(), "): out of range"));
   }
   const std::size_t data = bytes.size() - 10 - len;

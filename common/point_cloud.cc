@@ -27,8 +27,8 @@ void PointCloud::Clear() {
 
 absl::Status PointCloud::Validate(const char* what) const {
   if (xyz_.size() % 3 != 0) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        what, ": coordinate array has ", xyz_.size(), " floats; expected a multiple of 3"));
+    return absl::InvalidArgumentError(absl::StrCat(what, ": coordinate array has ", xyz_.size(),
+                                                   " floats; expected a multiple of 3"));
   }
   if (!intensity_.empty() && intensity_.size() != size()) {
     return absl::InvalidArgumentError(absl::StrCat(what, ": ", intensity_.size(),
@@ -38,8 +38,8 @@ absl::Status PointCloud::Validate(const char* what) const {
   for (std::size_t k = 0; k < xyz_.size(); ++k) {
     if (!std::isfinite(xyz_[k])) {
       static const char* kAxis[] = {"x", "y", "z"};
-      return absl::InvalidArgumentError(absl::StrCat(what, ": point ", k / 3, " has ",
-                                                     kAxis[k % 3], " = ", xyz_[k],
+      return absl::InvalidArgumentError(absl::StrCat(what, ": point ", k / 3, " has ", kAxis[k % 3],
+                                                     " = ", xyz_[k],
                                                      "; coordinates must be finite"));
     }
   }

@@ -1,8 +1,7 @@
 #include "common/runtime.h"
 
-#include <unistd.h>
-
 #include <malloc.h>
+#include <unistd.h>
 
 #include <cstdlib>
 

@@ -50,11 +50,13 @@ struct SnapshotHeader {
   // `what` names the input in errors (a file, an upload).
   static absl::StatusOr<SnapshotHeader> Decode(const std::string& bytes, const std::string& what) {
     if (bytes.size() < kSnapshotHeaderBytes) {
-      return absl::InvalidArgumentError(absl::StrCat(what, ": ", bytes.size(), " bytes; a snapshot has a ",
+      return absl::InvalidArgumentError(absl::StrCat(what, ": ", bytes.size(),
+                                                     " bytes; a snapshot has a ",
                                                      kSnapshotHeaderBytes, "-byte header"));
     }
     if (std::memcmp(bytes.data(), kSnapshotMagic, 8) != 0) {
-      return absl::InvalidArgumentError(absl::StrCat(what, " is not a hitpr snapshot (magic HITPRSNP missing)"));
+      return absl::InvalidArgumentError(
+          absl::StrCat(what, " is not a hitpr snapshot (magic HITPRSNP missing)"));
     }
     SnapshotHeader h;
     std::memcpy(&h.format_version, bytes.data() + 8, 4);
@@ -62,15 +64,18 @@ struct SnapshotHeader {
     std::memcpy(&h.payload_bytes, bytes.data() + 16, 8);
     std::memcpy(h.sha256.data(), bytes.data() + 24, 32);
     if (h.format_version != kSnapshotFormatVersion) {
-      return absl::FailedPreconditionError(absl::StrCat(what, ": snapshot format version ", h.format_version,
-                                                        "; this build reads version ", kSnapshotFormatVersion));
+      return absl::FailedPreconditionError(
+          absl::StrCat(what, ": snapshot format version ", h.format_version,
+                       "; this build reads version ", kSnapshotFormatVersion));
     }
     if (h.meta_bytes > kMaxSnapshotMetaBytes) {
-      return absl::InvalidArgumentError(absl::StrCat(what, ": meta of ", h.meta_bytes, " bytes; at most ",
-                                                     kMaxSnapshotMetaBytes, " expected"));
+      return absl::InvalidArgumentError(absl::StrCat(what, ": meta of ", h.meta_bytes,
+                                                     " bytes; at most ", kMaxSnapshotMetaBytes,
+                                                     " expected"));
     }
     if (h.payload_bytes > (uint64_t{1} << 50)) {
-      return absl::InvalidArgumentError(absl::StrCat(what, ": payload of ", h.payload_bytes, " bytes"));
+      return absl::InvalidArgumentError(
+          absl::StrCat(what, ": payload of ", h.payload_bytes, " bytes"));
     }
     return h;
   }

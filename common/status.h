@@ -10,9 +10,9 @@
 #define HITPR_INTERNAL_CONCAT(a, b) HITPR_INTERNAL_CONCAT_IMPL(a, b)
 
 // Evaluates `expr` (an absl::Status) and returns it from the enclosing function if not OK.
-#define HITPR_RETURN_IF_ERROR(expr)                          \
-  do {                                                       \
-    ::absl::Status hitpr_status_internal = (expr);           \
+#define HITPR_RETURN_IF_ERROR(expr)                                \
+  do {                                                             \
+    ::absl::Status hitpr_status_internal = (expr);                 \
     if (!hitpr_status_internal.ok()) return hitpr_status_internal; \
   } while (0)
 

@@ -90,8 +90,7 @@ absl::StatusOr<double> ParseDouble(absl::string_view text, absl::string_view wha
   errno = 0;
   const double v = std::strtod(s.c_str(), &end);
   if (s.empty() || end != s.c_str() + s.size() || errno == ERANGE) {
-    return absl::InvalidArgumentError(
-        absl::StrCat(what, ": '", text, "' is not a valid number"));
+    return absl::InvalidArgumentError(absl::StrCat(what, ": '", text, "' is not a valid number"));
   }
   return v;
 }
@@ -102,8 +101,7 @@ absl::StatusOr<long long> ParseInt(absl::string_view text, absl::string_view wha
   errno = 0;
   const long long v = std::strtoll(s.c_str(), &end, 10);
   if (s.empty() || end != s.c_str() + s.size() || errno == ERANGE) {
-    return absl::InvalidArgumentError(
-        absl::StrCat(what, ": '", text, "' is not a valid integer"));
+    return absl::InvalidArgumentError(absl::StrCat(what, ": '", text, "' is not a valid integer"));
   }
   return v;
 }

@@ -10,7 +10,8 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   auto cloud = hitpr::pointcloud::ParsePcd(bytes, "fuzz.pcd");
   if (cloud.ok()) {
     // What parses must serialise and parse back to the same number of points.
-    auto again = hitpr::pointcloud::ParsePcd(hitpr::pointcloud::SerializePcd(*cloud, true), "again.pcd");
+    auto again =
+        hitpr::pointcloud::ParsePcd(hitpr::pointcloud::SerializePcd(*cloud, true), "again.pcd");
     if (!again.ok() || again->size() != cloud->size()) __builtin_trap();
   }
   return 0;

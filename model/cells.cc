@@ -110,7 +110,8 @@ FpsContext MakeFpsContext(const float* xyz, int n, const std::vector<uint64_t>& 
   return ctx;
 }
 
-std::vector<int32_t> FarthestPointSampling(const float* xyz, int n, int m, const std::vector<uint64_t>& keys) {
+std::vector<int32_t> FarthestPointSampling(const float* xyz, int n, int m,
+                                           const std::vector<uint64_t>& keys) {
   std::vector<int32_t> centers;
   centers.reserve(m);
   const FpsContext ctx = MakeFpsContext(xyz, n, keys, centers);
@@ -206,7 +207,8 @@ Cells ComputeCells(const float* xyz, int n, int num_cells, int k) {
       }
       std::sort_heap(heap.begin(), heap.end(), less);
       // The k + 1 nearest include the centre itself (first); it is dropped.
-      std::copy(heap.begin() + 1, heap.end(), cells.neighbors.begin() + static_cast<std::ptrdiff_t>(c) * k);
+      std::copy(heap.begin() + 1, heap.end(),
+                cells.neighbors.begin() + static_cast<std::ptrdiff_t>(c) * k);
     }
   }
   return cells;

@@ -14,11 +14,16 @@ namespace {
 
 // The integer fields, in serialisation order.
 std::vector<std::pair<const char*, int HiTPRConfig::*>> IntFields() {
-  return {{"num_points", &HiTPRConfig::num_points}, {"tau", &HiTPRConfig::tau},
-          {"k", &HiTPRConfig::k},                   {"d_embed", &HiTPRConfig::d_embed},
-          {"d_attn", &HiTPRConfig::d_attn},         {"d_short", &HiTPRConfig::d_short},
-          {"d_long", &HiTPRConfig::d_long},         {"d_key", &HiTPRConfig::d_key},
-          {"d_value", &HiTPRConfig::d_value},       {"num_long_blocks", &HiTPRConfig::num_long_blocks},
+  return {{"num_points", &HiTPRConfig::num_points},
+          {"tau", &HiTPRConfig::tau},
+          {"k", &HiTPRConfig::k},
+          {"d_embed", &HiTPRConfig::d_embed},
+          {"d_attn", &HiTPRConfig::d_attn},
+          {"d_short", &HiTPRConfig::d_short},
+          {"d_long", &HiTPRConfig::d_long},
+          {"d_key", &HiTPRConfig::d_key},
+          {"d_value", &HiTPRConfig::d_value},
+          {"num_long_blocks", &HiTPRConfig::num_long_blocks},
           {"d_global", &HiTPRConfig::d_global}};
 }
 
@@ -36,28 +41,30 @@ absl::Status HiTPRConfig::Validate() const {
                                                    " is not divisible by tau ", tau));
   }
   if (d_value != d_long) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "config '", name, "': d_value ", d_value, " must equal d_long ", d_long,
-        " (each long-range block adds its output to its input)"));
+    return absl::InvalidArgumentError(
+        absl::StrCat("config '", name, "': d_value ", d_value, " must equal d_long ", d_long,
+                     " (each long-range block adds its output to its input)"));
   }
   if (query_rotations < 1 || query_rotations > 360) {
-    return absl::InvalidArgumentError(absl::StrCat("config '", name, "': query_rotations = ",
-                                                   query_rotations, "; expected 1..360"));
+    return absl::InvalidArgumentError(absl::StrCat(
+        "config '", name, "': query_rotations = ", query_rotations, "; expected 1..360"));
   }
   if (yaw_invariant < 0 || yaw_invariant > 2) {
-    return absl::InvalidArgumentError(absl::StrCat("config '", name, "': yaw_invariant = ",
-                                                   yaw_invariant, "; expected 0 (off), 1 (azimuth) or 2 (isotropic)"));
+    return absl::InvalidArgumentError(
+        absl::StrCat("config '", name, "': yaw_invariant = ", yaw_invariant,
+                     "; expected 0 (off), 1 (azimuth) or 2 (isotropic)"));
   }
   if (k + 1 > num_points) {
-    return absl::InvalidArgumentError(absl::StrCat("config '", name, "': k + 1 = ", k + 1,
-                                                   " exceeds num_points ", num_points));
+    return absl::InvalidArgumentError(
+        absl::StrCat("config '", name, "': k + 1 = ", k + 1, " exceeds num_points ", num_points));
   }
   return absl::OkStatus();
 }
 
 std::string HiTPRConfig::ToJson() const {
   std::string out = absl::StrCat("{\"name\": \"", name, "\"");
-  for (const auto& [key, field] : IntFields()) absl::StrAppend(&out, ", \"", key, "\": ", this->*field);
+  for (const auto& [key, field] : IntFields())
+    absl::StrAppend(&out, ", \"", key, "\": ", this->*field);
   if (query_rotations != 1) absl::StrAppend(&out, ", \"query_rotations\": ", query_rotations);
   if (yaw_invariant != 0) absl::StrAppend(&out, ", \"yaw_invariant\": ", yaw_invariant);
   out += "}";
@@ -69,8 +76,8 @@ absl::StatusOr<HiTPRConfig> HiTPRConfig::FromJson(absl::string_view json) {
   std::map<std::string, std::string> values;
   std::size_t i = 0;
   auto err = [&](absl::string_view what) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("model config JSON: ", what, " at offset ", i, " in '", json.substr(0, 200), "'"));
+    return absl::InvalidArgumentError(absl::StrCat("model config JSON: ", what, " at offset ", i,
+                                                   " in '", json.substr(0, 200), "'"));
   };
   auto skip = [&] {
     while (i < json.size() && std::isspace(static_cast<unsigned char>(json[i]))) ++i;
@@ -109,7 +116,8 @@ absl::StatusOr<HiTPRConfig> HiTPRConfig::FromJson(absl::string_view json) {
       if (!read_string(&value)) return err("bad string value");
       value = "\"" + value;  // mark as string
     } else {
-      while (i < json.size() && (std::isdigit(static_cast<unsigned char>(json[i])) || json[i] == '-')) {
+      while (i < json.size() &&
+             (std::isdigit(static_cast<unsigned char>(json[i])) || json[i] == '-')) {
         value.push_back(json[i++]);
       }
       if (value.empty()) return err("expected a string or an integer");
@@ -129,11 +137,12 @@ absl::StatusOr<HiTPRConfig> HiTPRConfig::FromJson(absl::string_view json) {
   for (const auto& [key, field] : IntFields()) {
     auto it = values.find(key);
     if (it == values.end()) {
-      return absl::InvalidArgumentError(absl::StrCat("model config JSON: missing field '", key, "'"));
+      return absl::InvalidArgumentError(
+          absl::StrCat("model config JSON: missing field '", key, "'"));
     }
     if (!absl::SimpleAtoi(it->second, &(c.*field))) {
-      return absl::InvalidArgumentError(absl::StrCat("model config JSON: field '", key, "' = ",
-                                                     it->second, "; expected an integer"));
+      return absl::InvalidArgumentError(absl::StrCat("model config JSON: field '", key,
+                                                     "' = ", it->second, "; expected an integer"));
     }
     values.erase(it);
   }
@@ -143,8 +152,8 @@ absl::StatusOr<HiTPRConfig> HiTPRConfig::FromJson(absl::string_view json) {
     auto it = values.find(key);
     if (it == values.end()) continue;
     if (!absl::SimpleAtoi(it->second, &(c.*field))) {
-      return absl::InvalidArgumentError(absl::StrCat("model config JSON: field '", key, "' = ",
-                                                     it->second, "; expected an integer"));
+      return absl::InvalidArgumentError(absl::StrCat("model config JSON: field '", key,
+                                                     "' = ", it->second, "; expected an integer"));
     }
     values.erase(it);
   }
@@ -211,9 +220,9 @@ absl::StatusOr<HiTPRConfig> ApplyOverrides(HiTPRConfig config, absl::string_view
       }
     }
     if (!found) {
-      return absl::InvalidArgumentError(absl::StrCat(
-          "config override '", item, "': expected key=value with a key of ", HiTPRConfig().ToJson(),
-          ", query_rotations or yaw_invariant"));
+      return absl::InvalidArgumentError(
+          absl::StrCat("config override '", item, "': expected key=value with a key of ",
+                       HiTPRConfig().ToJson(), ", query_rotations or yaw_invariant"));
     }
   }
   config.name = absl::StrCat(config.name, "+", overrides);
@@ -226,7 +235,8 @@ int64_t CountParameters(const HiTPRConfig& c) {
   auto norm = [](int64_t ch) { return 2 * ch; };
   int64_t p = 0;
   // Embedding: Lin(3, D_I) + BN + ReLU, Lin(D_I, D_I) + BN + ReLU.
-  p += lin(3, c.d_embed, true) + norm(c.d_embed) + lin(c.d_embed, c.d_embed, true) + norm(c.d_embed);
+  p +=
+      lin(3, c.d_embed, true) + norm(c.d_embed) + lin(c.d_embed, c.d_embed, true) + norm(c.d_embed);
   // SRT: q, k, v; delta (two layers); attention MLP (two layers); LayerNorm; output.
   p += 3 * lin(c.d_embed, c.d_attn, true);
   p += lin(3, c.d_attn, true) + lin(c.d_attn, c.d_attn, true);
@@ -240,8 +250,8 @@ int64_t CountParameters(const HiTPRConfig& c) {
   // the first, d_value after (each block's output feeds the next).
   for (int m = 0; m < c.num_long_blocks; ++m) {
     const int64_t in = m == 0 ? c.d_long : c.d_value;
-    p += 2 * lin(in, c.d_key, false) + lin(in, c.d_value, true) +
-         lin(c.d_value, c.d_value, true) + norm(c.d_value);
+    p += 2 * lin(in, c.d_key, false) + lin(in, c.d_value, true) + lin(c.d_value, c.d_value, true) +
+         norm(c.d_value);
   }
   // Yaw-invariant variants: the cell-pair attention bias, Lin(F, M) without bias.
   if (c.yaw_invariant != 0) p += lin(c.pair_features(), c.num_long_blocks, false);
@@ -266,7 +276,7 @@ FlopCount CountFlops(const HiTPRConfig& c) {
   for (int m = 0; m < c.num_long_blocks; ++m) {
     const double in = m == 0 ? c.d_long : c.d_value;
     f.lrt += N * (2 * in * c.d_key + in * c.d_value + c.d_value * c.d_value);  // projections
-    f.lrt += N * N * (c.d_key + c.d_value);  // Q K^T and A V
+    f.lrt += N * N * (c.d_key + c.d_value);                                    // Q K^T and A V
   }
   if (c.yaw_invariant != 0) {
     // The pair invariants (three N x N x 2 products) and their linear bias map per pair.

@@ -13,17 +13,17 @@ namespace hitpr::model {
 
 struct HiTPRConfig {
   std::string name = "paper";
-  int num_points = 4096;  // points per input cloud
-  int tau = 4;            // down-sampling ratio: num_cells = num_points / tau
-  int k = 32;             // neighbours per cell (a cell is its centre plus k points)
-  int d_embed = 64;       // D_I: per-point embedding
-  int d_attn = 512;       // width of Q/K/V, delta and the attention MLP (Eq. 2)
-  int d_short = 64;       // D_S: short-range transformer output
-  int d_long = 256;       // width of the long-range transformer features
-  int d_key = 64;         // D_k of the long-range attention
-  int d_value = 256;      // D_v of the long-range attention
+  int num_points = 4096;    // points per input cloud
+  int tau = 4;              // down-sampling ratio: num_cells = num_points / tau
+  int k = 32;               // neighbours per cell (a cell is its centre plus k points)
+  int d_embed = 64;         // D_I: per-point embedding
+  int d_attn = 512;         // width of Q/K/V, delta and the attention MLP (Eq. 2)
+  int d_short = 64;         // D_S: short-range transformer output
+  int d_long = 256;         // width of the long-range transformer features
+  int d_key = 64;           // D_k of the long-range attention
+  int d_value = 256;        // D_v of the long-range attention
   int num_long_blocks = 4;  // M
-  int d_global = 1024;    // D_G: descriptor size
+  int d_global = 1024;      // D_G: descriptor size
   // Inference only (no weights depend on it): a query is embedded as this many copies turned
   // about z by 360/R degrees apart and each candidate keeps its best distance, so a place
   // revisited in another heading is still found. 1 = off. Serialised only when != 1, so the

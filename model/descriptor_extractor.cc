@@ -31,7 +31,8 @@ namespace hitpr::model {
 extern "C" void openblas_set_num_threads(int) __attribute__((weak));
 
 void SetComputeThreads(int threads) {
-  const int n = threads > 0 ? threads : static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+  const int n =
+      threads > 0 ? threads : static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
   torch::set_num_threads(n);
   omp_set_num_threads(n);
   // OpenBLAS (pthread build) keeps its own pool, sized to the cores whatever torch was told:
@@ -46,7 +47,8 @@ std::string DefaultCheckpointPath() {
       env && *env && std::string(env) != "default" && std::string(env) != "random") {
     return env;
   }
-  for (const std::string& dir : {std::string(HITPR_INSTALL_DATADIR), std::string(HITPR_SOURCE_DIR) + "/model/default"}) {
+  for (const std::string& dir :
+       {std::string(HITPR_INSTALL_DATADIR), std::string(HITPR_SOURCE_DIR) + "/model/default"}) {
     if (dir.empty() || dir == "/model/default") continue;
     const std::string path = dir + "/hitpr-default.pt";
     std::error_code ec;
@@ -70,18 +72,21 @@ namespace internal {
 absl::StatusOr<torch::Device> ResolveDevice(const std::string& name) {
   if (name == "cpu") return torch::Device(torch::kCPU);
   if (name == "auto") {
-    return torch::cuda::is_available() ? torch::Device(torch::kCUDA, 0) : torch::Device(torch::kCPU);
+    return torch::cuda::is_available() ? torch::Device(torch::kCUDA, 0)
+                                       : torch::Device(torch::kCPU);
   }
   if (absl::StartsWith(name, "cuda")) {
     int index = 0;
-    if (name != "cuda" && !(name.size() > 5 && name[4] == ':' && absl::SimpleAtoi(name.substr(5), &index))) {
+    if (name != "cuda" &&
+        !(name.size() > 5 && name[4] == ':' && absl::SimpleAtoi(name.substr(5), &index))) {
       return absl::InvalidArgumentError(
           absl::StrCat("device '", name, "'; expected auto, cpu, cuda or cuda:N"));
     }
     if (!torch::cuda::is_available()) {
-      return absl::FailedPreconditionError(absl::StrCat(
-          "device '", name, "' was asked for but this machine has no usable CUDA device "
-          "(or LibTorch was built without CUDA); use --device cpu or auto"));
+      return absl::FailedPreconditionError(
+          absl::StrCat("device '", name,
+                       "' was asked for but this machine has no usable CUDA device "
+                       "(or LibTorch was built without CUDA); use --device cpu or auto"));
     }
     const int count = static_cast<int>(torch::cuda::device_count());
     if (index < 0 || index >= count) {
@@ -105,7 +110,8 @@ absl::StatusOr<std::unique_ptr<DescriptorExtractor>> DescriptorExtractor::Create
         absl::StrCat("max_batch = ", options.max_batch, "; expected 1..4096"));
   }
   if (options.threads < 0) {
-    return absl::InvalidArgumentError(absl::StrCat("threads = ", options.threads, "; expected >= 0"));
+    return absl::InvalidArgumentError(
+        absl::StrCat("threads = ", options.threads, "; expected >= 0"));
   }
   auto impl = std::make_unique<Impl>();
   HITPR_ASSIGN_OR_RETURN(impl->device, ResolveDevice(options.device));
@@ -113,8 +119,8 @@ absl::StatusOr<std::unique_ptr<DescriptorExtractor>> DescriptorExtractor::Create
     impl->dtype = torch::kFloat32;
   } else if (options.precision == "bf16" || options.precision == "fp16") {
     if (!impl->device.is_cuda()) {
-      return absl::InvalidArgumentError(absl::StrCat(
-          "precision ", options.precision, " needs a CUDA device; the CPU runs fp32"));
+      return absl::InvalidArgumentError(
+          absl::StrCat("precision ", options.precision, " needs a CUDA device; the CPU runs fp32"));
     }
     impl->dtype = options.precision == "bf16" ? torch::kBFloat16 : torch::kFloat16;
   } else {
@@ -138,8 +144,8 @@ absl::StatusOr<std::unique_ptr<DescriptorExtractor>> DescriptorExtractor::Create
     }
     if (options.query_rotations != 0) {
       if (options.query_rotations < 1 || options.query_rotations > 360) {
-        return absl::InvalidArgumentError(
-            absl::StrCat("query_rotations = ", options.query_rotations, "; expected 1..360 (0: the model's)"));
+        return absl::InvalidArgumentError(absl::StrCat(
+            "query_rotations = ", options.query_rotations, "; expected 1..360 (0: the model's)"));
       }
       impl->config.query_rotations = options.query_rotations;  // inference only: weights unchanged
     }
@@ -167,9 +173,9 @@ absl::StatusOr<Descriptors> DescriptorExtractor::Extract(absl::Span<const PointC
   const int p = impl_->config.num_points;
   for (std::size_t i = 0; i < clouds.size(); ++i) {
     if (static_cast<int>(clouds[i].size()) != p) {
-      return absl::InvalidArgumentError(absl::StrCat(
-          "cloud ", i, " has ", clouds[i].size(), " points; the model takes exactly ", p,
-          " (preprocess it first)"));
+      return absl::InvalidArgumentError(absl::StrCat("cloud ", i, " has ", clouds[i].size(),
+                                                     " points; the model takes exactly ", p,
+                                                     " (preprocess it first)"));
     }
     HITPR_RETURN_IF_ERROR(clouds[i].Validate(absl::StrCat("cloud ", i).c_str()));
   }

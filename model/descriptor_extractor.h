@@ -29,9 +29,9 @@ struct DescriptorExtractorOptions {
   // "auto" (the first CUDA device if there is one, else the CPU), "cpu" or "cuda:N". A CUDA
   // device on a machine without one is an error, never a silent CPU fallback.
   std::string device = "auto";
-  int threads = 0;               // CPU threads for LibTorch (and OpenMP); 0 = all cores
+  int threads = 0;                 // CPU threads for LibTorch (and OpenMP); 0 = all cores
   std::string precision = "fp32";  // fp32; bf16 and fp16 on CUDA only
-  int max_batch = 16;            // clouds per forward pass
+  int max_batch = 16;              // clouds per forward pass
   // Query-time rotation copies (HiTPRConfig::query_rotations); 0 keeps the checkpoint's.
   int query_rotations = 0;
 };

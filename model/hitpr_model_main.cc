@@ -9,36 +9,36 @@
 
 #include <algorithm>
 #include <array>
+#include <chrono>
 #include <cmath>
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
-#include <optional>
-#include <random>
-#include <chrono>
-#include <cstdio>
 #include <iostream>
 #include <limits>
 #include <map>
+#include <optional>
+#include <random>
 #include <string>
 #include <vector>
 
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_split.h"
+#include "common/npy.h"
 #include "common/runtime.h"
 #include "common/status.h"
 #include "common/strings.h"
 #include "model/config.h"
+#include "model/descriptor_extractor.h"
 #include "model/eval/kitti_revisit.h"
-#include "common/npy.h"
-#include "model/eval/pnv_protocol.h"
 #include "model/eval/plot.h"
+#include "model/eval/pnv_protocol.h"
 #include "model/eval/scan_context.h"
+#include "model/internal/hitpr_net.h"
 #include "model/train/trainer.h"
 #include "pointcloud/dataset.h"
 #include "pointcloud/preprocess.h"
-#include "model/descriptor_extractor.h"
-#include "model/internal/hitpr_net.h"
 
 namespace hitpr::model {
 namespace {
@@ -62,7 +62,8 @@ struct Args {
     auto it = values.find(key);
     if (it == values.end()) return true;
     if (!absl::SimpleAtoi(it->second, out) || *out < lo || *out > hi) {
-      *error = absl::StrCat("--", key, " = '", it->second, "'; expected an integer in [", lo, ", ", hi, "]");
+      *error = absl::StrCat("--", key, " = '", it->second, "'; expected an integer in [", lo, ", ",
+                            hi, "]");
       return false;
     }
     return true;
@@ -76,14 +77,16 @@ constexpr const char* kUsage =
     "  bench --config C [--device auto|cpu|cuda:N] [--batch 1,4,16] [--repeats 5]\n"
     "        [--threads T] [--precision fp32|bf16|fp16] [--json]\n"
     "                                   throughput and a per-stage time split\n"
-    "  eval  --dataset kitti-bev:PATH|kitti:PATH|pnv:BENCHMARK_ROOT [--methods hitpr,random,scancontext]\n"
+    "  eval  --dataset kitti-bev:PATH|kitti:PATH|pnv:BENCHMARK_ROOT [--methods "
+    "hitpr,random,scancontext]\n"
     "        [--checkpoint FILE] [--config C [--set S]] [--seed S] [--plot FILE.png]\n"
     "        [--protocol kitti-revisit|bevplace|f1max|pnv] [--db-frames N] [--pr-plot FILE.png]\n"
-        "        [--threads T] [--limit N] [--rotate-queries SEED]\n"
+    "        [--threads T] [--limit N] [--rotate-queries SEED]\n"
     "        [--query-rotations N]   (default checkpoint: the shipped model)\n"
     "        [--csv FILE]\n"
     "                                   embeds every frame and reports recall@1 / @1%\n"
-    "  embed --dataset kitti-bev:PATH|kitti:PATH [--checkpoint C] [--threads T] [--limit N] --out FILE.npy\n"
+    "  embed --dataset kitti-bev:PATH|kitti:PATH [--checkpoint C] [--threads T] [--limit N] --out "
+    "FILE.npy\n"
     "  plot-log --log train_log.csv --out FILE.png\n"
     "                                   the validation curve of a training run\n"
     "                                   descriptors of every frame as float32 [N, D]\n"
@@ -91,9 +94,11 @@ constexpr const char* kUsage =
     "        [--config C] [--steps 10000] [--tuples-per-step 2] [--lr 5e-5] [--lr-final 1e-5]\n"
     "        [--checkpoint-every 200] [--eval-every 1000] [--exclude-window 50] [--jitter 0]\n"
     "        [--no-yaw] [--yaw-max 180] [--dropout 0] [--hard-every 0] [--hard-pool 2000]\n"
-    "        [--init CKPT] [--query-rotations 1] [--seed 1] [--threads T] [--device auto|cpu|cuda:N]\n"
+    "        [--init CKPT] [--query-rotations 1] [--seed 1] [--threads T] [--device "
+    "auto|cpu|cuda:N]\n"
     "        [--cache-dir DIR] [--resume]\n"
-    "        (an epoch = queries / (tuples-per-step or batch-pairs) steps; its end checkpoints and\n"
+    "        (an epoch = queries / (tuples-per-step or batch-pairs) steps; its end checkpoints "
+    "and\n"
     "        validates; --cache-dir keeps the preprocessed frames for the next run)\n"
     "configurations: paper, paper-s8, lite, tiny\n";
 
@@ -237,8 +242,8 @@ int Bench(const Args& args) {
     std::printf("config %s on %s (%s, %d threads): %.2f GFLOP per cloud, sgemm peak %.1f GFLOP/s\n",
                 config->name.c_str(), dev_str.c_str(), precision.c_str(), torch::get_num_threads(),
                 gflop, peak);
-    std::printf("%6s %10s %10s %9s %9s %9s %9s %9s %7s\n", "batch", "clouds/s", "ms/cloud",
-                "cells", "srt", "lrt", "agg", "GFLOP/s", "peak%");
+    std::printf("%6s %10s %10s %9s %9s %9s %9s %9s %7s\n", "batch", "clouds/s", "ms/cloud", "cells",
+                "srt", "lrt", "agg", "GFLOP/s", "peak%");
   }
   for (int b : batches) {
     // Random clouds in the unit ball (normalised model input).
@@ -263,7 +268,8 @@ int Bench(const Args& args) {
       Sync(device);
       const double t2 = Now();
       for (int64_t i = 0; i < b; i += step) {
-        l[i] = net->LongRange(s[i], net->PairBias(x.narrow(0, i, step), centers.narrow(0, i, step)));
+        l[i] =
+            net->LongRange(s[i], net->PairBias(x.narrow(0, i, step), centers.narrow(0, i, step)));
       }
       Sync(device);
       const double t3 = Now();
@@ -289,8 +295,7 @@ int Bench(const Args& args) {
           "\"peak_share\": %.4f}\n",
           config->name.c_str(), dev_str.c_str(), precision.c_str(), torch::get_num_threads(), b,
           repeats, b / total, per_cloud_ms, 1e3 * Median(t_cells) / b, 1e3 * Median(t_srt) / b,
-          1e3 * Median(t_lrt) / b, 1e3 * Median(t_agg) / b, gflop, achieved, peak,
-          achieved / peak);
+          1e3 * Median(t_lrt) / b, 1e3 * Median(t_agg) / b, gflop, achieved, peak, achieved / peak);
     } else {
       std::printf("%6d %10.2f %10.2f %9.2f %9.2f %9.2f %9.2f %9.1f %6.1f%%\n", b, b / total,
                   per_cloud_ms, 1e3 * Median(t_cells) / b, 1e3 * Median(t_srt) / b,
@@ -313,8 +318,9 @@ absl::StatusOr<std::vector<float>> EmbedDataset(DescriptorExtractor& extractor,
                                                 int copies = 1) {
   // kitti-bev frames are already in the BEV form; raw KITTI scans go through the
   // BEV-compatible pipeline so that both meet the model in the same representation.
-  HITPR_ASSIGN_OR_RETURN(auto pipeline,
-                         pointcloud::PipelineForInput(extractor.config().bev_pipeline(), dataset.cloud_format));
+  HITPR_ASSIGN_OR_RETURN(
+      auto pipeline,
+      pointcloud::PipelineForInput(extractor.config().bev_pipeline(), dataset.cloud_format));
   pipeline.num_points = static_cast<std::size_t>(extractor.config().num_points);
   std::size_t n = dataset.frames.size();
   if (limit > 0) n = std::min<std::size_t>(n, static_cast<std::size_t>(limit));
@@ -335,9 +341,11 @@ absl::StatusOr<std::vector<float>> EmbedDataset(DescriptorExtractor& extractor,
       positions->push_back(f.pose->position);
     }
     HITPR_ASSIGN_OR_RETURN(PointCloud cloud, pointcloud::ReadFrame(dataset, f));
-    if (yaw_seed) pointcloud::RotateAboutZ(cloud, std::uniform_real_distribution<double>(0, 2 * M_PI)(rng));
+    if (yaw_seed)
+      pointcloud::RotateAboutZ(cloud, std::uniform_real_distribution<double>(0, 2 * M_PI)(rng));
     auto input = pointcloud::Preprocess(cloud, pipeline);
-    if (!input.ok()) return absl::InvalidArgumentError(absl::StrCat(f.path, ": ", input.status().message()));
+    if (!input.ok())
+      return absl::InvalidArgumentError(absl::StrCat(f.path, ": ", input.status().message()));
     for (int c = 1; c < copies; ++c) {
       PointCloud turned = *input;
       pointcloud::RotateAboutZ(turned, 2 * M_PI * c / copies);
@@ -414,7 +422,8 @@ int Embed(const Args& args) {
       return 2;
     }
     if (datasets.size() > 1) {
-      std::printf("rows %zu-%zu: %s\n", all.size() / dim, (all.size() + d->size()) / dim - 1, paths[i].c_str());
+      std::printf("rows %zu-%zu: %s\n", all.size() / dim, (all.size() + d->size()) / dim - 1,
+                  paths[i].c_str());
     }
     all.insert(all.end(), d->begin(), d->end());
   }
@@ -423,8 +432,8 @@ int Embed(const Args& args) {
     std::cerr << "hitpr-model: " << s.message() << "\n";
     return 2;
   }
-  std::printf("wrote %d x %d descriptors (%s) to %s\n", rows, dim, (*extractor)->model_version().c_str(),
-              args.Get("out", "").c_str());
+  std::printf("wrote %d x %d descriptors (%s) to %s\n", rows, dim,
+              (*extractor)->model_version().c_str(), args.Get("out", "").c_str());
   return 0;
 }
 
@@ -442,9 +451,10 @@ struct Scored {
   eval::F1Result f1;
 };
 
-absl::StatusOr<Scored> EvalDescriptors(DescriptorExtractor& extractor, const pointcloud::Dataset& dataset, int limit,
-                                       std::optional<uint64_t> rotate, int copies, const Scoring& scoring,
-                                       double* seconds) {
+absl::StatusOr<Scored> EvalDescriptors(DescriptorExtractor& extractor,
+                                       const pointcloud::Dataset& dataset, int limit,
+                                       std::optional<uint64_t> rotate, int copies,
+                                       const Scoring& scoring, double* seconds) {
   std::vector<std::array<double, 3>> positions;
   const double t0 = Now();
   const int dim = extractor.dim();
@@ -452,7 +462,8 @@ absl::StatusOr<Scored> EvalDescriptors(DescriptorExtractor& extractor, const poi
                                                rotate ? 1 : copies));
   std::vector<float> queries = db;
   if (rotate) {
-    HITPR_ASSIGN_OR_RETURN(queries, EmbedDataset(extractor, dataset, limit, rotate, nullptr, copies));
+    HITPR_ASSIGN_OR_RETURN(queries,
+                           EmbedDataset(extractor, dataset, limit, rotate, nullptr, copies));
   } else if (copies > 1) {  // the database is copy 0 of every frame
     std::vector<float> first;
     for (std::size_t row = 0; row < db.size() / dim; row += copies) {
@@ -464,15 +475,16 @@ absl::StatusOr<Scored> EvalDescriptors(DescriptorExtractor& extractor, const poi
   Scored out;
   out.retrieval = eval::EvaluateRevisit(positions, queries, db, dim, scoring.retrieval, copies);
   if (scoring.f1) {
-    out.f1 = eval::EvaluateF1Max(positions,
-                                 eval::Top1ByDescriptor(queries, db, dim, scoring.f1_options.exclude, copies),
-                                 scoring.f1_options);
+    out.f1 = eval::EvaluateF1Max(
+        positions, eval::Top1ByDescriptor(queries, db, dim, scoring.f1_options.exclude, copies),
+        scoring.f1_options);
   }
   return out;
 }
 
 absl::StatusOr<Scored> EvalScanContext(const pointcloud::Dataset& dataset, int limit,
-                                       std::optional<uint64_t> rotate, const Scoring& scoring, double* seconds) {
+                                       std::optional<uint64_t> rotate, const Scoring& scoring,
+                                       double* seconds) {
   const double t0 = Now();
   std::size_t n = dataset.frames.size();
   if (limit > 0) n = std::min<std::size_t>(n, static_cast<std::size_t>(limit));
@@ -491,17 +503,20 @@ absl::StatusOr<Scored> EvalScanContext(const pointcloud::Dataset& dataset, int l
     }
   }
   Scored out;
-  out.retrieval = eval::EvaluateRevisitWith(positions, [&](int q, int k) {
-    const int size = eval::DatabaseSize(scoring.retrieval, q);
-    if (!rotate) return eval::ScanContextNearest(db, q, size, k);
-    std::vector<std::pair<double, int>> d(std::max(size, 0));
-    for (int j = 0; j < size; ++j) d[j] = {eval::ScanContextDistance(queries[q], db[j]), j};
-    const int top = std::min<int>(k, static_cast<int>(d.size()));
-    std::partial_sort(d.begin(), d.begin() + top, d.end());
-    std::vector<int> out;
-    for (int i = 0; i < top; ++i) out.push_back(d[i].second);
-    return out;
-  }, scoring.retrieval);
+  out.retrieval = eval::EvaluateRevisitWith(
+      positions,
+      [&](int q, int k) {
+        const int size = eval::DatabaseSize(scoring.retrieval, q);
+        if (!rotate) return eval::ScanContextNearest(db, q, size, k);
+        std::vector<std::pair<double, int>> d(std::max(size, 0));
+        for (int j = 0; j < size; ++j) d[j] = {eval::ScanContextDistance(queries[q], db[j]), j};
+        const int top = std::min<int>(k, static_cast<int>(d.size()));
+        std::partial_sort(d.begin(), d.begin() + top, d.end());
+        std::vector<int> out;
+        for (int i = 0; i < top; ++i) out.push_back(d[i].second);
+        return out;
+      },
+      scoring.retrieval);
   if (scoring.f1) {
     std::vector<std::pair<int, double>> top1(db.size(), {-1, 0.0});
     for (std::size_t q = 0; q < db.size(); ++q) {
@@ -529,7 +544,8 @@ int EvalPnv(const Args& args, const std::string& root) {
   std::vector<std::string> runs;
   std::error_code ec;
   for (const auto& e : fs::directory_iterator(root + "/oxford", ec)) {
-    if (fs::is_regular_file(e.path() / "pointcloud_locations_20m.csv")) runs.push_back(e.path().filename().string());
+    if (fs::is_regular_file(e.path() / "pointcloud_locations_20m.csv"))
+      runs.push_back(e.path().filename().string());
   }
   if (ec || runs.size() < 2) {
     std::cerr << "hitpr-model: " << root << "/oxford: expected at least two run folders with "
@@ -597,7 +613,8 @@ int EvalPnv(const Args& args, const std::string& root) {
       batch.push_back(std::move(*input));
       if (batch.size() == 16 && !flush()) return 2;
       if (++done % 100 == 0 || done == total) {
-        std::fprintf(stderr, "\rembedding %zu/%zu submaps, %.1f/s   ", done, total, done / (Now() - t0));
+        std::fprintf(stderr, "\rembedding %zu/%zu submaps, %.1f/s   ", done, total,
+                     done / (Now() - t0));
       }
     }
     if (!batch.empty() && !flush()) return 2;
@@ -613,17 +630,19 @@ int EvalPnv(const Args& args, const std::string& root) {
   std::fprintf(stderr, "\n");
   const auto neighbours = eval::BuildPnvNeighbours(*sets);
   const auto result = eval::EvaluatePnv(*sets, neighbours, db, queries, dim);
-  std::printf("PointNetVLAD protocol on %s: %zu runs, %d run pairs, %lld query/run pairs\n", root.c_str(),
-              runs.size(), result.pairs, result.evaluated);
+  std::printf("PointNetVLAD protocol on %s: %zu runs, %d run pairs, %lld query/run pairs\n",
+              root.c_str(), runs.size(), result.pairs, result.evaluated);
   std::printf("  %-40s %9s %10s\n", "method", "recall@1", "recall@1%");
   std::printf("  %-40s %9.1f %10.1f\n", (*extractor)->model_version().c_str(),
               result.recall_at.empty() ? 0.0 : result.recall_at[0], result.recall_one_percent);
   if (args.values.count("csv")) {
     std::string csv = "method,dataset,n,recall\n";
     for (std::size_t i = 0; i < result.recall_at.size(); ++i) {
-      absl::StrAppend(&csv, (*extractor)->model_version(), ",pnv:", root, ",", i + 1, ",", result.recall_at[i], "\n");
+      absl::StrAppend(&csv, (*extractor)->model_version(), ",pnv:", root, ",", i + 1, ",",
+                      result.recall_at[i], "\n");
     }
-    absl::StrAppend(&csv, (*extractor)->model_version(), ",pnv:", root, ",1%,", result.recall_one_percent, "\n");
+    absl::StrAppend(&csv, (*extractor)->model_version(), ",pnv:", root, ",1%,",
+                    result.recall_one_percent, "\n");
     if (auto st = WriteStringToFile(args.Get("csv", ""), csv); !st.ok()) {
       std::cerr << "hitpr-model: " << st.message() << "\n";
       return 2;
@@ -636,9 +655,11 @@ int Eval(const Args& args) {
   const std::string spec = args.Get("dataset", "");
   const auto colon = spec.find(':');
   if (colon == std::string::npos) return Usage("--dataset FORMAT:PATH is required");
-  const std::string protocol = args.Get("protocol", spec.substr(0, colon) == "pnv" ? "pnv" : "kitti-revisit");
+  const std::string protocol =
+      args.Get("protocol", spec.substr(0, colon) == "pnv" ? "pnv" : "kitti-revisit");
   if (protocol == "pnv") {
-    if (spec.substr(0, colon) != "pnv") return Usage("--protocol pnv needs --dataset pnv:BENCHMARK_ROOT");
+    if (spec.substr(0, colon) != "pnv")
+      return Usage("--protocol pnv needs --dataset pnv:BENCHMARK_ROOT");
     return EvalPnv(args, spec.substr(colon + 1));
   }
   if (protocol != "kitti-revisit" && protocol != "bevplace" && protocol != "f1max") {
@@ -651,19 +672,21 @@ int Eval(const Args& args) {
     while (!seq.empty() && seq.back() == '/') seq.pop_back();
     seq = seq.substr(seq.rfind('/') + 1);
     int n = eval::BevPlaceDatabaseFrames(seq);
-    if (args.values.count("db-frames") && (!absl::SimpleAtoi(args.Get("db-frames", ""), &n) || n < 1)) {
+    if (args.values.count("db-frames") &&
+        (!absl::SimpleAtoi(args.Get("db-frames", ""), &n) || n < 1)) {
       return Usage("--db-frames N: expected a positive number of database frames");
     }
     if (n <= 0) {
-      return Usage(absl::StrCat("--protocol bevplace: no database size is known for sequence '", seq,
-                                "' (00, 02, 05, 06); give --db-frames N"));
+      return Usage(absl::StrCat("--protocol bevplace: no database size is known for sequence '",
+                                seq, "' (00, 02, 05, 06); give --db-frames N"));
     }
     scoring.retrieval = eval::BevPlaceProtocol(n);
-    protocol_title = absl::StrCat("BEVPlace protocol (database frames 0..", n - 1, ", queries from ", n + 200,
-                                  ", 5 m)");
+    protocol_title = absl::StrCat("BEVPlace protocol (database frames 0..", n - 1,
+                                  ", queries from ", n + 200, ", 5 m)");
   } else if (protocol == "f1max") {
     scoring.f1 = true;
-    protocol_title = "KITTI revisit protocol + LoGG3D-Net F1max (revisit 3 m, far 20 m, last 30 s excluded)";
+    protocol_title =
+        "KITTI revisit protocol + LoGG3D-Net F1max (revisit 3 m, far 20 m, last 30 s excluded)";
   }
   auto format = pointcloud::ParseDatasetFormat(spec.substr(0, colon));
   if (!format.ok()) return Usage(std::string(format.status().message()));
@@ -676,13 +699,15 @@ int Eval(const Args& args) {
   std::string flag_error;
   if (!args.Int("limit", 0, 0, 1 << 30, &limit, &flag_error) ||
       !args.Int("threads", 0, 0, 1024, &threads, &flag_error) ||
-      !args.Int("seed", 1, std::numeric_limits<int>::min(), std::numeric_limits<int>::max(), &seed, &flag_error)) {
+      !args.Int("seed", 1, std::numeric_limits<int>::min(), std::numeric_limits<int>::max(), &seed,
+                &flag_error)) {
     return Usage(flag_error);
   }
   std::optional<uint64_t> rotate;
   if (args.values.count("rotate-queries")) {
     uint64_t r = 1;
-    if (!absl::SimpleAtoi(args.Get("rotate-queries", "1"), &r)) return Usage("--rotate-queries SEED");
+    if (!absl::SimpleAtoi(args.Get("rotate-queries", "1"), &r))
+      return Usage("--rotate-queries SEED");
     rotate = r;
   }
   // Methods: the model (a checkpoint), the same network with random weights, Scan Context.
@@ -691,8 +716,8 @@ int Eval(const Args& args) {
   // Query-time rotation: copies per query; default: what the checkpoint's configuration says.
   int query_rotations = 0;
   if (args.values.count("query-rotations") &&
-      (!absl::SimpleAtoi(args.Get("query-rotations", ""), &query_rotations) || query_rotations < 1 ||
-       query_rotations > 360)) {
+      (!absl::SimpleAtoi(args.Get("query-rotations", ""), &query_rotations) ||
+       query_rotations < 1 || query_rotations > 360)) {
     return Usage("--query-rotations N: expected 1..360");
   }
   struct Row {
@@ -726,7 +751,8 @@ int Eval(const Args& args) {
       // A checkpoint's configuration name carries its overrides after '+'.
       const auto plus = config_name.find('+');
       options.config = config_name.substr(0, plus);
-      options.config_overrides = plus == std::string::npos ? args.Get("set", "") : config_name.substr(plus + 1);
+      options.config_overrides =
+          plus == std::string::npos ? args.Get("set", "") : config_name.substr(plus + 1);
     }
     auto extractor = DescriptorExtractor::Create(options);
     if (!extractor.ok()) {
@@ -734,31 +760,36 @@ int Eval(const Args& args) {
       return 2;
     }
     if (m == "hitpr") config_name = (*extractor)->config().name;
-    const int copies = query_rotations > 0 ? query_rotations : (*extractor)->config().query_rotations;
+    const int copies =
+        query_rotations > 0 ? query_rotations : (*extractor)->config().query_rotations;
     auto r = EvalDescriptors(**extractor, *dataset, limit, rotate, copies, scoring, &secs);
     if (!r.ok()) {
       std::cerr << "hitpr-model: " << r.status().message() << "\n";
       return 2;
     }
-    rows.push_back({absl::StrCat(options.checkpoint.empty() ? "random " : "", (*extractor)->model_version(),
-                                 copies > 1 ? absl::StrCat(" x", copies, " yaw") : ""),
-                    r->retrieval, secs, r->f1});
+    rows.push_back(
+        {absl::StrCat(options.checkpoint.empty() ? "random " : "", (*extractor)->model_version(),
+                      copies > 1 ? absl::StrCat(" x", copies, " yaw") : ""),
+         r->retrieval, secs, r->f1});
   }
   if (rows.empty()) return Usage("no method to evaluate");
-  std::printf("%s on %s%s: %d frames, %d queries, top 1%% = %d\n", protocol_title.c_str(), spec.c_str(),
-              rotate ? absl::StrCat(" (queries rotated by random yaw, seed ", *rotate, ")").c_str() : "",
-              rows[0].result.frames, rows[0].result.queries, rows[0].result.one_percent_n);
-  std::printf("  %-40s %9s %10s %9s %9s\n", "method", "recall@1", "recall@1%", "recall@5", "time (s)");
+  std::printf(
+      "%s on %s%s: %d frames, %d queries, top 1%% = %d\n", protocol_title.c_str(), spec.c_str(),
+      rotate ? absl::StrCat(" (queries rotated by random yaw, seed ", *rotate, ")").c_str() : "",
+      rows[0].result.frames, rows[0].result.queries, rows[0].result.one_percent_n);
+  std::printf("  %-40s %9s %10s %9s %9s\n", "method", "recall@1", "recall@1%", "recall@5",
+              "time (s)");
   for (const auto& row : rows) {
-    std::printf("  %-40s %9.1f %10.1f %9.1f %9.1f\n", row.label.c_str(), 100 * row.result.recall_at[0],
-                100 * row.result.recall_one_percent, 100 * row.result.recall_at[4], row.seconds);
+    std::printf("  %-40s %9.1f %10.1f %9.1f %9.1f\n", row.label.c_str(),
+                100 * row.result.recall_at[0], 100 * row.result.recall_one_percent,
+                100 * row.result.recall_at[4], row.seconds);
   }
   if (scoring.f1) {
-    std::printf("  %-40s %9s %10s %9s %9s  (%d queries, %d revisits)\n", "method", "F1max", "precision", "recall",
-                "threshold", rows[0].f1.queries, rows[0].f1.revisits);
+    std::printf("  %-40s %9s %10s %9s %9s  (%d queries, %d revisits)\n", "method", "F1max",
+                "precision", "recall", "threshold", rows[0].f1.queries, rows[0].f1.revisits);
     for (const auto& row : rows) {
-      std::printf("  %-40s %9.3f %10.3f %9.3f %9.4g\n", row.label.c_str(), row.f1.f1max, row.f1.precision,
-                  row.f1.recall, row.f1.threshold);
+      std::printf("  %-40s %9.3f %10.3f %9.3f %9.4g\n", row.label.c_str(), row.f1.f1max,
+                  row.f1.precision, row.f1.recall, row.f1.threshold);
     }
   }
   if (args.values.count("pr-plot")) {
@@ -772,9 +803,11 @@ int Eval(const Args& args) {
       }
       curves.push_back(std::move(c));
     }
-    auto png = eval::PlotCurvesPng(curves, absl::StrCat("PRECISION-RECALL ", spec.substr(spec.rfind('/') + 1),
-                                                        rotate ? " ROTATED" : ""),
-                                   "RECALL %", "PRECISION %");
+    auto png =
+        eval::PlotCurvesPng(curves,
+                            absl::StrCat("PRECISION-RECALL ", spec.substr(spec.rfind('/') + 1),
+                                         rotate ? " ROTATED" : ""),
+                            "RECALL %", "PRECISION %");
     if (!png.ok() || !WriteStringToFile(args.Get("pr-plot", ""), *png).ok()) {
       std::cerr << "hitpr-model: cannot write the plot " << args.Get("pr-plot", "") << "\n";
       return 2;
@@ -787,7 +820,8 @@ int Eval(const Args& args) {
         absl::StrAppend(&csv, row.label, ",", spec, ",", rotate ? 1 : 0, ",", i + 1, ",",
                         100 * row.result.recall_at[i], "\n");
       }
-      absl::StrAppend(&csv, row.label, ",", spec, ",", rotate ? 1 : 0, ",1%,", 100 * row.result.recall_one_percent, "\n");
+      absl::StrAppend(&csv, row.label, ",", spec, ",", rotate ? 1 : 0, ",1%,",
+                      100 * row.result.recall_one_percent, "\n");
     }
     if (auto st = WriteStringToFile(args.Get("csv", ""), csv); !st.ok()) {
       std::cerr << "hitpr-model: " << st.message() << "\n";
@@ -801,8 +835,9 @@ int Eval(const Args& args) {
       for (double v : row.result.recall_at) s.recall.push_back(100 * v);
       series.push_back(std::move(s));
     }
-    auto png = eval::PlotRecallPng(series, absl::StrCat("RECALL@N ", spec.substr(spec.rfind('/') + 1),
-                                                        rotate ? " ROTATED" : ""));
+    auto png = eval::PlotRecallPng(
+        series,
+        absl::StrCat("RECALL@N ", spec.substr(spec.rfind('/') + 1), rotate ? " ROTATED" : ""));
     if (!png.ok() || !WriteStringToFile(args.Get("plot", ""), *png).ok()) {
       std::cerr << "hitpr-model: cannot write the plot " << args.Get("plot", "") << "\n";
       return 2;
@@ -815,7 +850,8 @@ int Eval(const Args& args) {
 // val_recall1, val_recall1pct) as a PNG: recall@1 and recall@1% against step.
 int PlotLog(const Args& args) {
   const std::string log = args.Get("log", ""), out = args.Get("out", "");
-  if (log.empty() || out.empty()) return Usage("plot-log needs --log train_log.csv and --out FILE.png");
+  if (log.empty() || out.empty())
+    return Usage("plot-log needs --log train_log.csv and --out FILE.png");
   std::ifstream in(log);
   if (!in) {
     std::cerr << "hitpr-model: cannot read " << log << "\n";
@@ -840,8 +876,8 @@ int PlotLog(const Args& args) {
     last_step = std::max(last_step, step);
     if (v[4].empty()) continue;  // no validation at this step
     if (!absl::SimpleAtod(v[4], &a) || !absl::SimpleAtod(v[5], &b)) {
-      std::cerr << "hitpr-model: " << log << ":" << n << ": recall values '" << v[4] << "', '" << v[5]
-                << "' are not numbers\n";
+      std::cerr << "hitpr-model: " << log << ":" << n << ": recall values '" << v[4] << "', '"
+                << v[5] << "' are not numbers\n";
       return 2;
     }
     r1.x.push_back(step);
@@ -859,7 +895,8 @@ int PlotLog(const Args& args) {
     return 1;
   }
   std::ofstream(out, std::ios::binary) << *png;
-  std::printf("wrote %s (%zu validation points, steps up to %.0f)\n", out.c_str(), r1.x.size(), last_step);
+  std::printf("wrote %s (%zu validation points, steps up to %.0f)\n", out.c_str(), r1.x.size(),
+              last_step);
   return 0;
 }
 
@@ -868,7 +905,8 @@ int TrainCommand(const Args& args) {
   if (!config.ok()) return Usage(std::string(config.status().message()));
   train::TrainOptions o;
   o.config = *config;
-  for (absl::string_view t : absl::StrSplit(args.Get("train", ""), ',', absl::SkipEmpty())) o.train.emplace_back(t);
+  for (absl::string_view t : absl::StrSplit(args.Get("train", ""), ',', absl::SkipEmpty()))
+    o.train.emplace_back(t);
   o.val = args.Get("val", "");
   o.out_dir = args.Get("out", "");
   bool ok = absl::SimpleAtoi(args.Get("steps", "10000"), &o.steps) &&
@@ -897,7 +935,8 @@ int TrainCommand(const Args& args) {
   o.loss = args.Get("loss", "quadruplet");
   o.cache_dir = args.Get("cache-dir", "");
   o.device = args.Get("device", "auto");
-  if (o.yaw_max_deg < 0 || o.yaw_max_deg > 180) return Usage("train: --yaw-max DEG: expected 0..180");
+  if (o.yaw_max_deg < 0 || o.yaw_max_deg > 180)
+    return Usage("train: --yaw-max DEG: expected 0..180");
   if (o.dropout < 0 || o.dropout >= 1) return Usage("train: --dropout P: expected 0 <= P < 1");
   o.resume = args.Has("--resume");
   auto s = train::Train(o);
@@ -916,20 +955,48 @@ int main(int argc, char** argv) {
   using namespace hitpr::model;
   Args args;
   std::string error;
-  if (!ParseArgs(argc, argv, {"--json", "--help", "--resume", "--no-yaw"}, &args, &error)) return Usage(error);
-  if (args.command == "--help" || args.command == "help" || args.Has("--help")) return Usage("") && 0;
+  if (!ParseArgs(argc, argv, {"--json", "--help", "--resume", "--no-yaw"}, &args, &error))
+    return Usage(error);
+  if (args.command == "--help" || args.command == "help" || args.Has("--help"))
+    return Usage("") && 0;
   // Every option a command does not take is an error, not silently ignored.
   static const std::map<std::string, std::vector<std::string>> kOptions = {
       {"info", {"config", "set"}},
       {"plot-log", {"log", "out"}},
       {"bench", {"config", "set", "batch", "device", "precision", "repeats", "threads"}},
       {"embed", {"checkpoint", "config", "dataset", "device", "limit", "out", "threads"}},
-      {"eval", {"checkpoint", "config", "csv", "dataset", "db-frames", "device", "limit", "method", "methods",
-                "plot", "pr-plot", "protocol", "query-rotations", "rotate-queries", "seed", "set", "threads"}},
-      {"train", {"batch-pairs", "cache-dir", "checkpoint-every", "config", "set", "device", "dropout",
-                 "eval-every", "exclude-window", "hard-every", "hard-pool", "init", "jitter", "limit", "loss",
-                 "lr", "lr-final", "margin", "out", "query-rotations", "seed", "steps", "threads", "train",
-                 "tuples-per-step", "val", "yaw-max"}},
+      {"eval",
+       {"checkpoint", "config", "csv", "dataset", "db-frames", "device", "limit", "method",
+        "methods", "plot", "pr-plot", "protocol", "query-rotations", "rotate-queries", "seed",
+        "set", "threads"}},
+      {"train",
+       {"batch-pairs",
+        "cache-dir",
+        "checkpoint-every",
+        "config",
+        "set",
+        "device",
+        "dropout",
+        "eval-every",
+        "exclude-window",
+        "hard-every",
+        "hard-pool",
+        "init",
+        "jitter",
+        "limit",
+        "loss",
+        "lr",
+        "lr-final",
+        "margin",
+        "out",
+        "query-rotations",
+        "seed",
+        "steps",
+        "threads",
+        "train",
+        "tuples-per-step",
+        "val",
+        "yaw-max"}},
   };
   if (auto known = kOptions.find(args.command); known != kOptions.end()) {
     for (const auto& [key, value] : args.values) {

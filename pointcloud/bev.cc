@@ -99,8 +99,8 @@ absl::StatusOr<BevImage> RasterizeBev(const PointCloud& scan, const BevRasterOpt
                                 static_cast<float>(acc.sum[1] / acc.n),
                                 static_cast<float>(acc.sum[2] / acc.n)});
       } else {
-        voxel_points.push_back({(key.x + 0.5f) * cell, (key.y + 0.5f) * cell,
-                                (key.z + 0.5f) * cell});
+        voxel_points.push_back(
+            {(key.x + 0.5f) * cell, (key.y + 0.5f) * cell, (key.z + 0.5f) * cell});
       }
     }
   }
@@ -152,8 +152,8 @@ absl::StatusOr<Gray8> DecodeGray8Png(absl::string_view png_bytes, absl::string_v
   }
   if (img.width == 0 || img.height == 0 || img.width > 16384 || img.height > 16384) {
     png_image_free(&img);
-    return absl::InvalidArgumentError(absl::StrCat(name, ": PNG is ", img.width, " x ",
-                                                   img.height, "; expected 1..16384 per side"));
+    return absl::InvalidArgumentError(absl::StrCat(name, ": PNG is ", img.width, " x ", img.height,
+                                                   "; expected 1..16384 per side"));
   }
   img.format = PNG_FORMAT_GRAY;
   Gray8 out;

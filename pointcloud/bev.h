@@ -14,11 +14,10 @@
 
 #include <cstdint>
 #include <string>
-
-#include "absl/strings/string_view.h"
 #include <vector>
 
 #include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
 #include "common/point_cloud.h"
 
 namespace hitpr::pointcloud {
@@ -35,9 +34,9 @@ inline int64_t FloorIndex(double v, double cell) {
 }
 
 struct BevGridOptions {
-  float range = 30.f;     // metres either side of the sensor
-  float cell = 0.4f;      // metres per pixel and per voxel
-  int max_count = 10;     // voxels per column at which the count saturates
+  float range = 30.f;  // metres either side of the sensor
+  float cell = 0.4f;   // metres per pixel and per voxel
+  int max_count = 10;  // voxels per column at which the count saturates
   // Lifting: the z of the lowest voxel centre of a column, metres. Heights above it are
   // cell * (i + 0.5) for i = 0 .. count-1.
   float lift_base_z = 0.f;

@@ -30,10 +30,14 @@ absl::StatusOr<DatasetFormat> ParseDatasetFormat(absl::string_view name) {
 
 const char* DatasetFormatName(DatasetFormat format) {
   switch (format) {
-    case DatasetFormat::kKittiBev: return "kitti-bev";
-    case DatasetFormat::kKitti: return "kitti";
-    case DatasetFormat::kPnv: return "pnv";
-    case DatasetFormat::kFiles: return "files";
+    case DatasetFormat::kKittiBev:
+      return "kitti-bev";
+    case DatasetFormat::kKitti:
+      return "kitti";
+    case DatasetFormat::kPnv:
+      return "pnv";
+    case DatasetFormat::kFiles:
+      return "files";
   }
   return "unknown";
 }
@@ -44,16 +48,28 @@ std::array<double, 4> QuaternionFromRotation(const std::array<double, 9>& r) {
   double w, x, y, z;
   if (tr > 0) {
     const double s = std::sqrt(tr + 1.0) * 2;
-    w = 0.25 * s; x = (r[7] - r[5]) / s; y = (r[2] - r[6]) / s; z = (r[3] - r[1]) / s;
+    w = 0.25 * s;
+    x = (r[7] - r[5]) / s;
+    y = (r[2] - r[6]) / s;
+    z = (r[3] - r[1]) / s;
   } else if (r[0] > r[4] && r[0] > r[8]) {
     const double s = std::sqrt(1.0 + r[0] - r[4] - r[8]) * 2;
-    w = (r[7] - r[5]) / s; x = 0.25 * s; y = (r[1] + r[3]) / s; z = (r[2] + r[6]) / s;
+    w = (r[7] - r[5]) / s;
+    x = 0.25 * s;
+    y = (r[1] + r[3]) / s;
+    z = (r[2] + r[6]) / s;
   } else if (r[4] > r[8]) {
     const double s = std::sqrt(1.0 + r[4] - r[0] - r[8]) * 2;
-    w = (r[2] - r[6]) / s; x = (r[1] + r[3]) / s; y = 0.25 * s; z = (r[5] + r[7]) / s;
+    w = (r[2] - r[6]) / s;
+    x = (r[1] + r[3]) / s;
+    y = 0.25 * s;
+    z = (r[5] + r[7]) / s;
   } else {
     const double s = std::sqrt(1.0 + r[8] - r[0] - r[4]) * 2;
-    w = (r[3] - r[1]) / s; x = (r[2] + r[6]) / s; y = (r[5] + r[7]) / s; z = 0.25 * s;
+    w = (r[3] - r[1]) / s;
+    x = (r[2] + r[6]) / s;
+    y = (r[5] + r[7]) / s;
+    z = 0.25 * s;
   }
   const double n = std::sqrt(w * w + x * x + y * y + z * z);
   const double sign = w < 0 ? -1.0 : 1.0;
@@ -91,15 +107,14 @@ absl::StatusOr<std::vector<std::array<double, 12>>> ReadMatrices(const std::stri
     std::vector<absl::string_view> tok = SplitWhitespace(line);
     if (tok.empty()) continue;
     if (tok.size() != 12) {
-      return absl::InvalidArgumentError(absl::StrCat(path, ": line ", line_no, " has ",
-                                                     tok.size(),
+      return absl::InvalidArgumentError(absl::StrCat(path, ": line ", line_no, " has ", tok.size(),
                                                      " values; expected 12 (a 3x4 pose)"));
     }
     std::array<double, 12> m;
     for (int k = 0; k < 12; ++k) {
       if (!absl::SimpleAtod(tok[k], &m[k])) {
-        return absl::InvalidArgumentError(absl::StrCat(path, ": line ", line_no, " value ",
-                                                       k + 1, " '", tok[k], "' is not a number"));
+        return absl::InvalidArgumentError(absl::StrCat(path, ": line ", line_no, " value ", k + 1,
+                                                       " '", tok[k], "' is not a number"));
       }
     }
     out.push_back(m);
@@ -180,9 +195,9 @@ absl::Status OpenKittiBev(Dataset& ds) {
     f.timestamp = 0.1 * static_cast<double>(f.index);  // KITTI scans at 10 Hz
     if (!poses.empty()) {
       if (f.index < 0 || static_cast<std::size_t>(f.index) >= poses.size()) {
-        return absl::InvalidArgumentError(absl::StrCat(
-            (root / "pose.txt").string(), ": has ", poses.size(), " poses; frame ", f.key,
-            " needs line ", f.index + 1));
+        return absl::InvalidArgumentError(absl::StrCat((root / "pose.txt").string(), ": has ",
+                                                       poses.size(), " poses; frame ", f.key,
+                                                       " needs line ", f.index + 1));
       }
       HITPR_ASSIGN_OR_RETURN(f.pose, PoseFromMatrix3x4(poses[f.index], f.key));
     }
@@ -219,14 +234,14 @@ absl::Status OpenKitti(Dataset& ds) {
       if (!absl::StartsWith(line, "Tr:")) continue;
       std::vector<absl::string_view> tok = SplitWhitespace(line.substr(3));
       if (tok.size() != 12) {
-        return absl::InvalidArgumentError(absl::StrCat(
-            (root / "calib.txt").string(), ": Tr has ", tok.size(), " values; expected 12"));
+        return absl::InvalidArgumentError(absl::StrCat((root / "calib.txt").string(), ": Tr has ",
+                                                       tok.size(), " values; expected 12"));
       }
       std::array<double, 12> m;
       for (int k = 0; k < 12; ++k) {
         if (!absl::SimpleAtod(tok[k], &m[k])) {
-          return absl::InvalidArgumentError(
-              absl::StrCat((root / "calib.txt").string(), ": Tr value '", tok[k], "' is not a number"));
+          return absl::InvalidArgumentError(absl::StrCat(
+              (root / "calib.txt").string(), ": Tr value '", tok[k], "' is not a number"));
         }
       }
       tr = ToMat4(m);
@@ -279,9 +294,9 @@ absl::Status OpenKitti(Dataset& ds) {
     }
     if (!poses.empty()) {
       if (idx >= poses.size()) {
-        return absl::InvalidArgumentError(absl::StrCat(pose_path.string(), ": has ",
-                                                       poses.size(), " poses; scan ", f.key,
-                                                       " needs line ", idx + 1));
+        return absl::InvalidArgumentError(absl::StrCat(pose_path.string(), ": has ", poses.size(),
+                                                       " poses; scan ", f.key, " needs line ",
+                                                       idx + 1));
       }
       const Mat4 lidar = Mul(Mul(tr_inv, ToMat4(poses[idx])), tr);
       HITPR_ASSIGN_OR_RETURN(f.pose, PoseFromMatrix3x4(To3x4(lidar), f.key));
@@ -309,13 +324,13 @@ absl::Status OpenPnv(Dataset& ds) {
     if (absl::StartsWith(p.filename().string(), "pointcloud_locations_")) csvs.push_back(p);
   }
   if (csvs.empty()) {
-    return absl::NotFoundError(absl::StrCat(
-        root.string(), ": no pointcloud_locations_*.csv (expected a PointNetVLAD run folder, "
-                       "e.g. benchmark_datasets/oxford/2014-05-19-13-20-57)"));
+    return absl::NotFoundError(
+        absl::StrCat(root.string(),
+                     ": no pointcloud_locations_*.csv (expected a PointNetVLAD run folder, "
+                     "e.g. benchmark_datasets/oxford/2014-05-19-13-20-57)"));
   }
   const fs::path csv = csvs.front();
-  const std::string suffix(
-      absl::StripPrefix(csv.stem().string(), "pointcloud_locations_"));
+  const std::string suffix(absl::StripPrefix(csv.stem().string(), "pointcloud_locations_"));
   const fs::path clouds = root / ("pointcloud_" + suffix);
   HITPR_RETURN_IF_ERROR(RequireDir(clouds, "the submaps named by " + csv.filename().string()));
   HITPR_ASSIGN_OR_RETURN(std::string text, ReadFileToString(csv.string()));
@@ -323,8 +338,8 @@ absl::Status OpenPnv(Dataset& ds) {
   if (lines.empty()) return absl::InvalidArgumentError(absl::StrCat(csv.string(), ": empty"));
   auto cols = CsvColumns(lines[0]);
   if (!cols.count("timestamp") || !cols.count("northing") || !cols.count("easting")) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        csv.string(), ": header '", lines[0], "'; expected timestamp,northing,easting"));
+    return absl::InvalidArgumentError(absl::StrCat(csv.string(), ": header '", lines[0],
+                                                   "'; expected timestamp,northing,easting"));
   }
   ds.cloud_format = CloudFormat::kPnvBin;
   for (std::size_t i = 1; i < lines.size(); ++i) {
@@ -371,9 +386,9 @@ absl::Status OpenFiles(Dataset& ds) {
     if (lines.empty()) return absl::InvalidArgumentError(absl::StrCat(csv.string(), ": empty"));
     auto cols = CsvColumns(lines[0]);
     if (!cols.count("file")) {
-      return absl::InvalidArgumentError(absl::StrCat(
-          csv.string(), ": header '", lines[0],
-          "' has no 'file' column; expected file[,timestamp][,x,y,z[,qw,qx,qy,qz]]"));
+      return absl::InvalidArgumentError(
+          absl::StrCat(csv.string(), ": header '", lines[0],
+                       "' has no 'file' column; expected file[,timestamp][,x,y,z[,qw,qx,qy,qz]]"));
     }
     const bool has_pos = cols.count("x") && cols.count("y") && cols.count("z");
     const bool has_q = cols.count("qw") && cols.count("qx") && cols.count("qy") && cols.count("qz");
@@ -405,10 +420,9 @@ absl::Status OpenFiles(Dataset& ds) {
         if (has_q) {
           const char* names[] = {"qw", "qx", "qy", "qz"};
           for (int a = 0; a < 4; ++a) HITPR_RETURN_IF_ERROR(num(names[a], &p.orientation[a]));
-          const double n = std::sqrt(p.orientation[0] * p.orientation[0] +
-                                     p.orientation[1] * p.orientation[1] +
-                                     p.orientation[2] * p.orientation[2] +
-                                     p.orientation[3] * p.orientation[3]);
+          const double n =
+              std::sqrt(p.orientation[0] * p.orientation[0] + p.orientation[1] * p.orientation[1] +
+                        p.orientation[2] * p.orientation[2] + p.orientation[3] * p.orientation[3]);
           if (n < 1e-9) {
             return absl::InvalidArgumentError(
                 absl::StrCat(csv.string(), ": line ", i + 1, ": quaternion has zero norm"));
@@ -439,10 +453,18 @@ absl::StatusOr<Dataset> OpenDataset(DatasetFormat format, const std::string& pat
   ds.format = format;
   ds.root = path;
   switch (format) {
-    case DatasetFormat::kKittiBev: HITPR_RETURN_IF_ERROR(OpenKittiBev(ds)); break;
-    case DatasetFormat::kKitti: HITPR_RETURN_IF_ERROR(OpenKitti(ds)); break;
-    case DatasetFormat::kPnv: HITPR_RETURN_IF_ERROR(OpenPnv(ds)); break;
-    case DatasetFormat::kFiles: HITPR_RETURN_IF_ERROR(OpenFiles(ds)); break;
+    case DatasetFormat::kKittiBev:
+      HITPR_RETURN_IF_ERROR(OpenKittiBev(ds));
+      break;
+    case DatasetFormat::kKitti:
+      HITPR_RETURN_IF_ERROR(OpenKitti(ds));
+      break;
+    case DatasetFormat::kPnv:
+      HITPR_RETURN_IF_ERROR(OpenPnv(ds));
+      break;
+    case DatasetFormat::kFiles:
+      HITPR_RETURN_IF_ERROR(OpenFiles(ds));
+      break;
   }
   return ds;
 }

@@ -16,15 +16,15 @@
 namespace hitpr::pointcloud {
 
 struct Pose {
-  std::array<double, 3> position{0, 0, 0};       // metres
+  std::array<double, 3> position{0, 0, 0};        // metres
   std::array<double, 4> orientation{1, 0, 0, 0};  // unit quaternion w, x, y, z
 };
 
 struct Frame {
-  std::string path;        // the cloud file
-  std::string key;         // stable identifier within the dataset (file name without folder)
-  int64_t index = 0;       // frame number (from the file name where the format numbers them)
-  double timestamp = 0;    // seconds; 0 when the dataset has none
+  std::string path;      // the cloud file
+  std::string key;       // stable identifier within the dataset (file name without folder)
+  int64_t index = 0;     // frame number (from the file name where the format numbers them)
+  double timestamp = 0;  // seconds; 0 when the dataset has none
   std::optional<Pose> pose;
 };
 

@@ -37,8 +37,8 @@ PointCloud MakeGeometry(const PointCloud& metric) {
 }
 
 std::string EncodeGeometry(const PointCloud& geometry) {
-  PointCloud g = geometry.size() > kMaxGeometryPoints ? ResampleToN(geometry, kMaxGeometryPoints)
-                                                      : geometry;
+  PointCloud g =
+      geometry.size() > kMaxGeometryPoints ? ResampleToN(geometry, kMaxGeometryPoints) : geometry;
   std::string out(kHeader, '\0');
   std::memcpy(out.data(), kMagic, 4);
   const float quantum = kGeometryQuantum;
@@ -58,20 +58,21 @@ std::string EncodeGeometry(const PointCloud& geometry) {
 
 absl::StatusOr<PointCloud> DecodeGeometry(absl::string_view bytes, absl::string_view what) {
   if (bytes.size() < kHeader || std::memcmp(bytes.data(), kMagic, 4) != 0) {
-    return absl::DataLossError(absl::StrCat(what, ": not an HPG1 geometry (", bytes.size(),
-                                            " bytes; expected the magic 'HPG1' and a 12-byte header)"));
+    return absl::DataLossError(
+        absl::StrCat(what, ": not an HPG1 geometry (", bytes.size(),
+                     " bytes; expected the magic 'HPG1' and a 12-byte header)"));
   }
   uint32_t n;
   float quantum;
   std::memcpy(&n, bytes.data() + 4, 4);
   std::memcpy(&quantum, bytes.data() + 8, 4);
   if (n > kMaxGeometryPoints) {
-    return absl::DataLossError(absl::StrCat(what, ": ", n, " points; at most ", kMaxGeometryPoints,
-                                            " are expected"));
+    return absl::DataLossError(
+        absl::StrCat(what, ": ", n, " points; at most ", kMaxGeometryPoints, " are expected"));
   }
   if (!(quantum > 0 && quantum <= 1)) {
-    return absl::DataLossError(absl::StrCat(what, ": quantum ", quantum,
-                                            " m; expected a value in (0, 1]"));
+    return absl::DataLossError(
+        absl::StrCat(what, ": quantum ", quantum, " m; expected a value in (0, 1]"));
   }
   if (bytes.size() != kHeader + 6 * static_cast<std::size_t>(n)) {
     return absl::DataLossError(absl::StrCat(what, ": ", bytes.size(), " bytes for ", n,

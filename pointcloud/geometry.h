@@ -22,7 +22,7 @@ namespace hitpr::pointcloud {
 
 inline constexpr std::size_t kMaxGeometryPoints = 4000;
 inline constexpr float kGeometryQuantum = 0.01f;  // 1 cm: +-327 m fits an int16
-inline constexpr float kGeometryVoxel = 0.3f;      // metres
+inline constexpr float kGeometryVoxel = 0.3f;     // metres
 
 // The metric copy of `metric` (metres, sensor frame): voxel-downsampled to kGeometryVoxel
 // (voxel centroids), points beyond the int16 range dropped, then at most kMaxGeometryPoints by

@@ -5,11 +5,10 @@
 //   hitpr-cloud bev-iou SCAN.bin IMAGE.png   agreement of the BEV pipeline with a frame
 //   hitpr-cloud synth OUT            a synthetic street scan (no real data needed)
 
+#include <CLI/CLI.hpp>
 #include <cstdio>
 #include <iostream>
 #include <string>
-
-#include <CLI/CLI.hpp>
 
 #include "absl/strings/str_format.h"
 #include "common/status.h"

@@ -3,8 +3,8 @@
 #include <algorithm>
 #include <cctype>
 #include <cmath>
-#include <limits>
 #include <cstring>
+#include <limits>
 #include <vector>
 
 #include "absl/strings/ascii.h"
@@ -31,11 +31,16 @@ absl::StatusOr<CloudFormat> ParseCloudFormat(absl::string_view name) {
 
 const char* CloudFormatName(CloudFormat format) {
   switch (format) {
-    case CloudFormat::kAuto: return "auto";
-    case CloudFormat::kKittiBin: return "kitti";
-    case CloudFormat::kPnvBin: return "pnv";
-    case CloudFormat::kPcd: return "pcd";
-    case CloudFormat::kBevPng: return "kitti-bev";
+    case CloudFormat::kAuto:
+      return "auto";
+    case CloudFormat::kKittiBin:
+      return "kitti";
+    case CloudFormat::kPnvBin:
+      return "pnv";
+    case CloudFormat::kPcd:
+      return "pcd";
+    case CloudFormat::kBevPng:
+      return "kitti-bev";
   }
   return "unknown";
 }
@@ -68,8 +73,9 @@ absl::StatusOr<CloudFormat> DetectFormat(const std::string& path) {
     return LooksLikePnv(bytes) ? CloudFormat::kPnvBin : CloudFormat::kKittiBin;
   }
   return absl::InvalidArgumentError(
-      absl::StrCat(path, ": cannot tell the format from the name; expected .bin, .pcd or .png "
-                         "(or name the format explicitly)"));
+      absl::StrCat(path,
+                   ": cannot tell the format from the name; expected .bin, .pcd or .png "
+                   "(or name the format explicitly)"));
 }
 
 absl::StatusOr<PointCloud> ParseKittiBin(absl::string_view bytes, absl::string_view name) {
@@ -78,9 +84,11 @@ absl::StatusOr<PointCloud> ParseKittiBin(absl::string_view bytes, absl::string_v
     return absl::InvalidArgumentError(absl::StrCat(name, ": empty file; expected KITTI points"));
   }
   if (bytes.size() % kStride != 0) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        name, ": ", bytes.size(), " bytes is not a multiple of 16 (float32 x y z reflectance); "
-              "truncated after byte ", bytes.size() / kStride * kStride));
+    return absl::InvalidArgumentError(
+        absl::StrCat(name, ": ", bytes.size(),
+                     " bytes is not a multiple of 16 (float32 x y z reflectance); "
+                     "truncated after byte ",
+                     bytes.size() / kStride * kStride));
   }
   const std::size_t n = bytes.size() / kStride;
   std::vector<float> raw(n * 4);
@@ -99,9 +107,9 @@ absl::StatusOr<PointCloud> ParseKittiBin(absl::string_view bytes, absl::string_v
 
 absl::StatusOr<PointCloud> ParsePnvBin(absl::string_view bytes, absl::string_view name) {
   if (bytes.size() != kPnvFileBytes) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        name, ": ", bytes.size(), " bytes; a PointNetVLAD submap is exactly ", kPnvFileBytes,
-        " bytes (", kPnvPoints, " points of float64 x y z)"));
+    return absl::InvalidArgumentError(
+        absl::StrCat(name, ": ", bytes.size(), " bytes; a PointNetVLAD submap is exactly ",
+                     kPnvFileBytes, " bytes (", kPnvPoints, " points of float64 x y z)"));
   }
   std::vector<float> xyz(kPnvPoints * 3);
   for (std::size_t i = 0; i < kPnvPoints * 3; ++i) {
@@ -144,21 +152,61 @@ struct PcdHeader {
 double ReadScalar(const char* p, const PcdField& f) {
   switch (f.type) {
     case 'F':
-      if (f.size == 4) { float v; std::memcpy(&v, p, 4); return v; }
-      { double v; std::memcpy(&v, p, 8); return v; }
+      if (f.size == 4) {
+        float v;
+        std::memcpy(&v, p, 4);
+        return v;
+      }
+      {
+        double v;
+        std::memcpy(&v, p, 8);
+        return v;
+      }
     case 'I':
       switch (f.size) {
-        case 1: { int8_t v; std::memcpy(&v, p, 1); return v; }
-        case 2: { int16_t v; std::memcpy(&v, p, 2); return v; }
-        case 4: { int32_t v; std::memcpy(&v, p, 4); return v; }
-        default: { int64_t v; std::memcpy(&v, p, 8); return static_cast<double>(v); }
+        case 1: {
+          int8_t v;
+          std::memcpy(&v, p, 1);
+          return v;
+        }
+        case 2: {
+          int16_t v;
+          std::memcpy(&v, p, 2);
+          return v;
+        }
+        case 4: {
+          int32_t v;
+          std::memcpy(&v, p, 4);
+          return v;
+        }
+        default: {
+          int64_t v;
+          std::memcpy(&v, p, 8);
+          return static_cast<double>(v);
+        }
       }
     default:
       switch (f.size) {
-        case 1: { uint8_t v; std::memcpy(&v, p, 1); return v; }
-        case 2: { uint16_t v; std::memcpy(&v, p, 2); return v; }
-        case 4: { uint32_t v; std::memcpy(&v, p, 4); return v; }
-        default: { uint64_t v; std::memcpy(&v, p, 8); return static_cast<double>(v); }
+        case 1: {
+          uint8_t v;
+          std::memcpy(&v, p, 1);
+          return v;
+        }
+        case 2: {
+          uint16_t v;
+          std::memcpy(&v, p, 2);
+          return v;
+        }
+        case 4: {
+          uint32_t v;
+          std::memcpy(&v, p, 4);
+          return v;
+        }
+        default: {
+          uint64_t v;
+          std::memcpy(&v, p, 8);
+          return static_cast<double>(v);
+        }
       }
   }
 }
@@ -196,9 +244,15 @@ absl::StatusOr<PcdHeader> ParsePcdHeader(absl::string_view bytes, absl::string_v
         return absl::InvalidArgumentError(
             absl::StrCat(where(), ": '", tok[1], "' is not a non-negative integer"));
       }
-      if (key == "WIDTH") { h.width = v; h.have_width = true; }
+      if (key == "WIDTH") {
+        h.width = v;
+        h.have_width = true;
+      }
       if (key == "HEIGHT") h.height = v;
-      if (key == "POINTS") { h.points = v; h.have_points = true; }
+      if (key == "POINTS") {
+        h.points = v;
+        h.have_points = true;
+      }
     } else if (key == "VIEWPOINT") {
       continue;
     } else if (key == "DATA") {
@@ -240,8 +294,8 @@ absl::StatusOr<PcdHeader> ParsePcdHeader(absl::string_view bytes, absl::string_v
       return absl::InvalidArgumentError(absl::StrCat(
           name, ": field '", f.name, "' is TYPE F with SIZE ", f.size, "; expected 4 or 8"));
     }
-    if (!counts.empty() && (!absl::SimpleAtoi(counts[i], &f.count) || f.count < 1 ||
-                            f.count > 1 << 20)) {
+    if (!counts.empty() &&
+        (!absl::SimpleAtoi(counts[i], &f.count) || f.count < 1 || f.count > 1 << 20)) {
       return absl::InvalidArgumentError(absl::StrCat(name, ": field '", f.name, "' has COUNT '",
                                                      counts[i], "'; expected a positive integer"));
     }
@@ -307,8 +361,9 @@ absl::StatusOr<PointCloud> ParsePcd(absl::string_view bytes, absl::string_view n
   const PcdField* fi = FindField(h, {"intensity", "reflectance", "i"});
   if (h.data == "binary_compressed") {
     return absl::UnimplementedError(absl::StrCat(
-        name, ": DATA binary_compressed is not supported; convert the file to binary or ascii "
-              "(e.g. pcl_convert_pcd_ascii_binary FILE OUT 1)"));
+        name,
+        ": DATA binary_compressed is not supported; convert the file to binary or ascii "
+        "(e.g. pcl_convert_pcd_ascii_binary FILE OUT 1)"));
   }
   if (h.points == 0) {
     return absl::InvalidArgumentError(absl::StrCat(name, ": header declares 0 points"));
@@ -321,9 +376,10 @@ absl::StatusOr<PointCloud> ParsePcd(absl::string_view bytes, absl::string_view n
   const PcdField* axes[3] = {fx, fy, fz};
   if (h.data == "binary") {
     if (h.record_size == 0 || body / h.record_size < n) {
-      return absl::InvalidArgumentError(absl::StrCat(
-          name, ": header declares ", n, " points of ", h.record_size, " bytes (", n * h.record_size,
-          " bytes from offset ", h.data_offset, ") but only ", body, " bytes follow; truncated?"));
+      return absl::InvalidArgumentError(
+          absl::StrCat(name, ": header declares ", n, " points of ", h.record_size, " bytes (",
+                       n * h.record_size, " bytes from offset ", h.data_offset, ") but only ", body,
+                       " bytes follow; truncated?"));
     }
     cloud.Reserve(n, fi != nullptr);
     for (std::size_t i = 0; i < n; ++i) {
@@ -371,10 +427,11 @@ absl::StatusOr<PointCloud> ParsePcd(absl::string_view bytes, absl::string_view n
       for (int a = 0; a < 3; ++a) {
         double d;
         absl::string_view t = tok[axes[a]->column];
-        if (!absl::SimpleAtod(t, &d) || !std::isfinite(d) || std::fabs(d) > std::numeric_limits<float>::max()) {
-          return absl::InvalidArgumentError(absl::StrCat(
-              name, ": point ", read - 1, " (data line ", line_no, ") has ", kAxis[a], " = '", t,
-              "'; expected a finite float32 number"));
+        if (!absl::SimpleAtod(t, &d) || !std::isfinite(d) ||
+            std::fabs(d) > std::numeric_limits<float>::max()) {
+          return absl::InvalidArgumentError(absl::StrCat(name, ": point ", read - 1, " (data line ",
+                                                         line_no, ") has ", kAxis[a], " = '", t,
+                                                         "'; expected a finite float32 number"));
         }
         v[a] = static_cast<float>(d);
       }
@@ -391,12 +448,12 @@ absl::StatusOr<PointCloud> ParsePcd(absl::string_view bytes, absl::string_view n
       }
     }
     if (read != n) {
-      return absl::InvalidArgumentError(absl::StrCat(
-          name, ": header declares ", n, " points but the ascii data holds ", read));
+      return absl::InvalidArgumentError(
+          absl::StrCat(name, ": header declares ", n, " points but the ascii data holds ", read));
     }
   } else {
-    return absl::InvalidArgumentError(absl::StrCat(
-        name, ": DATA '", h.data, "'; expected ascii, binary (or binary_compressed)"));
+    return absl::InvalidArgumentError(
+        absl::StrCat(name, ": DATA '", h.data, "'; expected ascii, binary (or binary_compressed)"));
   }
   if (cloud.empty()) {
     return absl::InvalidArgumentError(
@@ -417,9 +474,12 @@ absl::StatusOr<PointCloud> ReadCloud(const std::string& path, const ReadOptions&
   }
   HITPR_ASSIGN_OR_RETURN(std::string bytes, ReadFileToString(path));
   switch (format) {
-    case CloudFormat::kKittiBin: return ParseKittiBin(bytes, path);
-    case CloudFormat::kPnvBin: return ParsePnvBin(bytes, path);
-    case CloudFormat::kPcd: return ParsePcd(bytes, path);
+    case CloudFormat::kKittiBin:
+      return ParseKittiBin(bytes, path);
+    case CloudFormat::kPnvBin:
+      return ParsePnvBin(bytes, path);
+    case CloudFormat::kPcd:
+      return ParsePcd(bytes, path);
     case CloudFormat::kBevPng: {
       HITPR_ASSIGN_OR_RETURN(BevImage image, DecodeBevPng(bytes, path, options.bev));
       PointCloud cloud = LiftBev(image, options.bev);
@@ -429,7 +489,8 @@ absl::StatusOr<PointCloud> ReadCloud(const std::string& path, const ReadOptions&
       }
       return cloud;
     }
-    case CloudFormat::kAuto: break;
+    case CloudFormat::kAuto:
+      break;
   }
   return absl::InternalError("unreachable format");
 }
@@ -460,12 +521,12 @@ absl::StatusOr<std::string> SerializePnvBin(const PointCloud& cloud) {
 
 std::string SerializePcd(const PointCloud& cloud, bool binary) {
   const bool wi = cloud.has_intensity();
-  std::string out = absl::StrCat(
-      "# .PCD v0.7 - Point Cloud Data file format (written by hitpr)\nVERSION 0.7\n",
-      wi ? "FIELDS x y z intensity\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\n"
-         : "FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\n",
-      "WIDTH ", cloud.size(), "\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS ", cloud.size(),
-      "\nDATA ", binary ? "binary" : "ascii", "\n");
+  std::string out =
+      absl::StrCat("# .PCD v0.7 - Point Cloud Data file format (written by hitpr)\nVERSION 0.7\n",
+                   wi ? "FIELDS x y z intensity\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\n"
+                      : "FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\n",
+                   "WIDTH ", cloud.size(), "\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS ",
+                   cloud.size(), "\nDATA ", binary ? "binary" : "ascii", "\n");
   if (binary) {
     const std::size_t rec = wi ? 16 : 12;
     const std::size_t base = out.size();
@@ -507,17 +568,21 @@ absl::Status WriteCloud(const PointCloud& cloud, const std::string& path, CloudF
     }
   }
   switch (format) {
-    case CloudFormat::kKittiBin: return WriteStringToFile(path, SerializeKittiBin(cloud));
+    case CloudFormat::kKittiBin:
+      return WriteStringToFile(path, SerializeKittiBin(cloud));
     case CloudFormat::kPnvBin: {
       HITPR_ASSIGN_OR_RETURN(std::string bytes, SerializePnvBin(cloud));
       return WriteStringToFile(path, bytes);
     }
-    case CloudFormat::kPcd: return WriteStringToFile(path, SerializePcd(cloud, pcd_binary));
+    case CloudFormat::kPcd:
+      return WriteStringToFile(path, SerializePcd(cloud, pcd_binary));
     case CloudFormat::kBevPng:
       return absl::InvalidArgumentError(
-          absl::StrCat(path, ": write BEV images with RasterizeBev + EncodeBevPng "
-                             "(hitpr-cloud prep --pipeline bev OUT.png)"));
-    case CloudFormat::kAuto: break;
+          absl::StrCat(path,
+                       ": write BEV images with RasterizeBev + EncodeBevPng "
+                       "(hitpr-cloud prep --pipeline bev OUT.png)"));
+    case CloudFormat::kAuto:
+      break;
   }
   return absl::InternalError("unreachable format");
 }

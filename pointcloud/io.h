@@ -6,20 +6,20 @@
 
 #include <cstdint>
 #include <string>
-#include "absl/strings/string_view.h"
 
 #include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
 #include "common/point_cloud.h"
 #include "pointcloud/bev.h"
 
 namespace hitpr::pointcloud {
 
 enum class CloudFormat {
-  kAuto,       // from the extension (.pcd, .png, .bin: PNV if it looks like one, else KITTI)
-  kKittiBin,   // float32 x y z reflectance, 16 bytes per point, no header
-  kPnvBin,     // PointNetVLAD benchmark submap: float64 x y z, exactly 4096 points
-  kPcd,        // PCD v0.7, DATA ascii or binary
-  kBevPng,     // kitti-bev frame: 8-bit grayscale BEV image lifted to a 2.5-D cloud
+  kAuto,      // from the extension (.pcd, .png, .bin: PNV if it looks like one, else KITTI)
+  kKittiBin,  // float32 x y z reflectance, 16 bytes per point, no header
+  kPnvBin,    // PointNetVLAD benchmark submap: float64 x y z, exactly 4096 points
+  kPcd,       // PCD v0.7, DATA ascii or binary
+  kBevPng,    // kitti-bev frame: 8-bit grayscale BEV image lifted to a 2.5-D cloud
 };
 
 // "auto", "kitti", "pnv", "pcd", "bev" (also "kitti-bev", "png"); InvalidArgument otherwise.

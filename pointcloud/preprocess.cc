@@ -16,9 +16,8 @@ namespace hitpr::pointcloud {
 absl::Status ValidateCloud(const PointCloud& cloud, std::size_t min_points, const char* what) {
   HITPR_RETURN_IF_ERROR(cloud.Validate(what));
   if (cloud.size() < min_points) {
-    return absl::InvalidArgumentError(absl::StrCat(what, " has ", cloud.size(),
-                                                   " points; at least ", min_points,
-                                                   " are needed"));
+    return absl::InvalidArgumentError(
+        absl::StrCat(what, " has ", cloud.size(), " points; at least ", min_points, " are needed"));
   }
   return absl::OkStatus();
 }
@@ -107,8 +106,8 @@ absl::StatusOr<Plane> FitGroundPlane(const PointCloud& cloud, const GroundOption
   for (std::size_t i : order)
     if (cloud.z(i) <= options.seed_max_z) seeds.push_back(i);
   if (seeds.size() < 3) {
-    return absl::NotFoundError(absl::StrCat("ground fit: ", seeds.size(),
-                                            " candidate points; at least 3 are needed"));
+    return absl::NotFoundError(
+        absl::StrCat("ground fit: ", seeds.size(), " candidate points; at least 3 are needed"));
   }
   const double cos_tilt = std::cos(options.max_tilt_deg * M_PI / 180.0);
   std::mt19937_64 rng(options.seed);
@@ -123,8 +122,7 @@ absl::StatusOr<Plane> FitGroundPlane(const PointCloud& cloud, const GroundOption
     const float* c = cloud.point(seeds[pick(rng)]);
     const double u[3] = {b[0] - a[0], b[1] - a[1], b[2] - a[2]};
     const double v[3] = {c[0] - a[0], c[1] - a[1], c[2] - a[2]};
-    double n[3] = {u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2],
-                   u[0] * v[1] - u[1] * v[0]};
+    double n[3] = {u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]};
     const double norm = std::sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
     if (norm < 1e-9) continue;
     for (double& x : n) x /= norm;
@@ -153,9 +151,15 @@ absl::StatusOr<Plane> FitGroundPlane(const PointCloud& cloud, const GroundOption
     const float* p = cloud.point(i);
     const auto& n = best.normal;
     if (std::fabs(n[0] * p[0] + n[1] * p[1] + n[2] * p[2] + best.d) > options.distance) continue;
-    s[0] += p[0] * p[0]; s[1] += p[0] * p[1]; s[2] += p[0];
-    s[3] += p[1] * p[1]; s[4] += p[1]; s[5] += 1;
-    t[0] += p[0] * p[2]; t[1] += p[1] * p[2]; t[2] += p[2];
+    s[0] += p[0] * p[0];
+    s[1] += p[0] * p[1];
+    s[2] += p[0];
+    s[3] += p[1] * p[1];
+    s[4] += p[1];
+    s[5] += 1;
+    t[0] += p[0] * p[2];
+    t[1] += p[1] * p[2];
+    t[2] += p[2];
     ++count;
   }
   // Solve the symmetric 3x3 system by Cramer's rule; keep the RANSAC plane if singular.
@@ -204,7 +208,8 @@ PointCloud VoxelDownsample(const PointCloud& cloud, float voxel) {
   std::map<std::tuple<int64_t, int64_t, int64_t>, Acc> voxels;
   for (std::size_t i = 0; i < cloud.size(); ++i) {
     const float* p = cloud.point(i);
-    auto key = std::make_tuple(FloorIndex(p[0], voxel), FloorIndex(p[1], voxel), FloorIndex(p[2], voxel));
+    auto key =
+        std::make_tuple(FloorIndex(p[0], voxel), FloorIndex(p[1], voxel), FloorIndex(p[2], voxel));
     Acc& acc = voxels[key];
     for (int a = 0; a < 3; ++a) acc.sum[a] += p[a];
     if (cloud.has_intensity()) acc.sum[3] += cloud.intensity()[i];
@@ -350,7 +355,8 @@ absl::Status PreprocessOptions::Validate() const {
   }
   if (bev) HITPR_RETURN_IF_ERROR(bev_options.grid.Validate());
   if (normalize_about_sensor && !(sensor_radius > 0 && std::isfinite(sensor_radius))) {
-    return absl::InvalidArgumentError(absl::StrCat("sensor_radius = ", sensor_radius, "; expected > 0 metres"));
+    return absl::InvalidArgumentError(
+        absl::StrCat("sensor_radius = ", sensor_radius, "; expected > 0 metres"));
   }
   if (num_points > (1u << 22)) {
     return absl::InvalidArgumentError(
@@ -364,7 +370,7 @@ absl::StatusOr<PreprocessOptions> NamedPipeline(absl::string_view name) {
   o.name = std::string(name);
   if (name == "pnv") {
     o.crop_range = true;
-    o.min_range = 2.f;   // the vehicle itself
+    o.min_range = 2.f;  // the vehicle itself
     o.max_range = 40.f;
     o.remove_ground = true;
     o.ground.seed_max_z = -1.0f;  // roof-mounted sensor: the road is well below it
@@ -436,11 +442,13 @@ absl::StatusOr<PointCloud> Preprocess(const PointCloud& cloud, const PreprocessO
   if (normalization) *normalization = Normalization{};
   if (options.normalize) {
     if (normalization) {
-      *normalization = options.normalize_about_sensor ? Normalization{options.sensor_radius, {0, 0, 0}}
-                                                      : PnvNormalization(current, 0.5f);
+      *normalization = options.normalize_about_sensor
+                           ? Normalization{options.sensor_radius, {0, 0, 0}}
+                           : PnvNormalization(current, 0.5f);
     }
-    current = options.normalize_about_sensor ? NormalizeAboutSensor(current, options.sensor_radius)
-                                             : NormalizePnv(current, 0.5f, 1.f, options.radial_clip);
+    current = options.normalize_about_sensor
+                  ? NormalizeAboutSensor(current, options.sensor_radius)
+                  : NormalizePnv(current, 0.5f, 1.f, options.radial_clip);
   }
   return current;
 }

@@ -9,9 +9,8 @@
 #include <limits>
 #include <string>
 
-#include "absl/strings/string_view.h"
-
 #include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
 #include "common/point_cloud.h"
 #include "pointcloud/bev.h"
 #include "pointcloud/io.h"
@@ -30,13 +29,13 @@ PointCloud CropBox(const PointCloud& cloud, const std::array<float, 3>& min,
                    const std::array<float, 3>& max);
 
 struct GroundOptions {
-  int iterations = 100;           // RANSAC hypotheses
-  float distance = 0.25f;         // metres from the plane counted as ground
-  float max_tilt_deg = 20.f;      // plane normals further than this from +z are rejected
+  int iterations = 100;       // RANSAC hypotheses
+  float distance = 0.25f;     // metres from the plane counted as ground
+  float max_tilt_deg = 20.f;  // plane normals further than this from +z are rejected
   // Only points below this height (sensor frame) can seed hypotheses: ground lies below a
   // roof-mounted sensor, and a wall or car roof must not win the fit.
   float seed_max_z = std::numeric_limits<float>::infinity();
-  uint64_t seed = 1;              // RNG seed: the same input gives the same output
+  uint64_t seed = 1;  // RNG seed: the same input gives the same output
 };
 
 struct Plane {
@@ -105,7 +104,7 @@ struct PreprocessOptions {
   bool bev = false;
   BevRasterOptions bev_options;
   std::size_t min_points_after = 33;  // after cropping / ground removal / voxelisation
-  std::size_t num_points = 4096;       // 0 keeps the count
+  std::size_t num_points = 4096;      // 0 keeps the count
   bool normalize = true;
   bool radial_clip = false;  // NormalizePnv's `radial`: clip to a cylinder, not a cube
   // Instead of NormalizePnv: NormalizeAboutSensor(sensor_radius).
@@ -126,14 +125,15 @@ absl::StatusOr<PreprocessOptions> NamedPipeline(absl::string_view name);
 
 // NamedPipeline(name), adjusted for clouds read in `input_format` (a kitti-bev PNG skips the
 // rasterisation step of the "bev" pipeline, being in that form already).
-absl::StatusOr<PreprocessOptions> PipelineForInput(absl::string_view name, CloudFormat input_format);
+absl::StatusOr<PreprocessOptions> PipelineForInput(absl::string_view name,
+                                                   CloudFormat input_format);
 
 absl::StatusOr<PointCloud> Preprocess(const PointCloud& cloud, const PreprocessOptions& options);
 // The same, and `metric` (when not null) receives the cloud in metres as it stood before
 // resampling and normalisation: what loop-closure verification keeps of a place.
 // How normalisation maps model units back to metres: metres = value * scale + origin.
 struct Normalization {
-  double scale = 1;                      // metres per model unit
+  double scale = 1;                       // metres per model unit
   std::array<double, 3> origin{0, 0, 0};  // metres, sensor frame
 };
 

@@ -1,14 +1,13 @@
 #include "pointcloud/registration.h"
 
+#include <Eigen/Core>
 #include <algorithm>
 #include <cmath>
 #include <map>
 #include <memory>
+#include <nanoflann.hpp>
 #include <tuple>
 #include <utility>
-
-#include <Eigen/Core>
-#include <nanoflann.hpp>
 
 #include "absl/strings/str_cat.h"
 #include "common/status.h"
@@ -27,10 +26,13 @@ struct CloudAdaptor {
   std::size_t kdtree_get_point_count() const { return cloud.size(); }
   float kdtree_get_pt(std::size_t i, std::size_t dim) const { return cloud.point(i)[dim]; }
   template <class Box>
-  bool kdtree_get_bbox(Box&) const { return false; }
+  bool kdtree_get_bbox(Box&) const {
+    return false;
+  }
 };
-using KdTree = nanoflann::KDTreeSingleIndexAdaptor<nanoflann::L2_Simple_Adaptor<float, CloudAdaptor>,
-                                                   CloudAdaptor, 3, uint32_t>;
+using KdTree =
+    nanoflann::KDTreeSingleIndexAdaptor<nanoflann::L2_Simple_Adaptor<float, CloudAdaptor>,
+                                        CloudAdaptor, 3, uint32_t>;
 
 struct Transform4 {
   double yaw = 0;
@@ -64,12 +66,14 @@ PointCloud VoxelRepresentatives(const PointCloud& cloud, float voxel) {
     std::size_t best = a.members[0];
     auto d2 = [&](std::size_t i) {
       const float* p = cloud.point(i);
-      return (p[0] - c[0]) * (p[0] - c[0]) + (p[1] - c[1]) * (p[1] - c[1]) + (p[2] - c[2]) * (p[2] - c[2]);
+      return (p[0] - c[0]) * (p[0] - c[0]) + (p[1] - c[1]) * (p[1] - c[1]) +
+             (p[2] - c[2]) * (p[2] - c[2]);
     };
     for (std::size_t i : a.members) {
       const float* p = cloud.point(i);
       const float* b = cloud.point(best);
-      if (d2(i) < d2(best) || (d2(i) == d2(best) && std::lexicographical_compare(p, p + 3, b, b + 3))) {
+      if (d2(i) < d2(best) ||
+          (d2(i) == d2(best) && std::lexicographical_compare(p, p + 3, b, b + 3))) {
         best = i;
       }
     }
@@ -97,7 +101,8 @@ Eigen::MatrixXf PolarGrid(const PointCloud& cloud, const RegistrationOptions& o)
 
 // The `count` best sector shifts s (a query point at sector j sits at sector j + s in the
 // place), as yaw angles, best first; local maxima of the column-cosine correlation.
-std::vector<double> YawHypotheses(const Eigen::Ref<const Eigen::MatrixXf>& q, const Eigen::MatrixXf& p, int count) {
+std::vector<double> YawHypotheses(const Eigen::Ref<const Eigen::MatrixXf>& q,
+                                  const Eigen::MatrixXf& p, int count) {
   const int sectors = static_cast<int>(q.cols());
   Eigen::VectorXf qn = q.colwise().norm(), pn = p.colwise().norm();
   std::vector<double> score(sectors, 0.0);
@@ -114,9 +119,8 @@ std::vector<double> YawHypotheses(const Eigen::Ref<const Eigen::MatrixXf>& q, co
     const double l = score[(s + sectors - 1) % sectors], r = score[(s + 1) % sectors];
     if (score[s] >= l && score[s] >= r) order.push_back(s);
   }
-  std::sort(order.begin(), order.end(), [&](int a, int b) {
-    return score[a] != score[b] ? score[a] > score[b] : a < b;
-  });
+  std::sort(order.begin(), order.end(),
+            [&](int a, int b) { return score[a] != score[b] ? score[a] > score[b] : a < b; });
   if (static_cast<int>(order.size()) > count) order.resize(count);
   std::vector<double> yaws;
   for (int s : order) yaws.push_back(2 * kPi * s / sectors);
@@ -127,7 +131,8 @@ std::vector<double> YawHypotheses(const Eigen::Ref<const Eigen::MatrixXf>& q, co
 bool Nearest(const KdTree& tree, const Transform4& T, const float* q, double max_sq, uint32_t* idx,
              float* d2) {
   const Eigen::Vector3d x = T.Apply(q);
-  const float xf[3] = {static_cast<float>(x.x()), static_cast<float>(x.y()), static_cast<float>(x.z())};
+  const float xf[3] = {static_cast<float>(x.x()), static_cast<float>(x.y()),
+                       static_cast<float>(x.z())};
   return tree.knnSearch(xf, 1, idx, d2) == 1 && *d2 <= max_sq;
 }
 
@@ -137,7 +142,9 @@ struct Occupancy {
   int size;
   std::vector<uint8_t> occupied;
   Occupancy(const PointCloud& place, float cell_m, float extent_m)
-      : cell(cell_m), extent(extent_m), size(static_cast<int>(std::ceil(2 * extent_m / cell_m))),
+      : cell(cell_m),
+        extent(extent_m),
+        size(static_cast<int>(std::ceil(2 * extent_m / cell_m))),
         occupied(static_cast<std::size_t>(size) * size, 0) {
     for (std::size_t i = 0; i < place.size(); ++i) {
       const int cx = Cell(place.x(i)), cy = Cell(place.y(i));
@@ -174,7 +181,8 @@ int BestShift(const PointCloud& query, const Occupancy& place, double yaw, float
         int hits = 0;
         for (const auto& [x, y] : xy) hits += place.At(x + dx, y + dy);
         // Ties: the smaller shift (revisits are near).
-        if (hits > best || (hits == best && dx * dx + dy * dy < t->x() * t->x() + t->y() * t->y())) {
+        if (hits > best ||
+            (hits == best && dx * dx + dy * dy < t->x() * t->x() + t->y() * t->y())) {
           best = hits;
           *t = {dx, dy, 0};
         }
@@ -221,8 +229,8 @@ int IcpStage(const PointCloud& query, const KdTree& tree, const PointCloud& plac
     const double c = std::cos(next.yaw), s = std::sin(next.yaw);
     next.t = {pc.x() - (c * qc.x() - s * qc.y()), pc.y() - (s * qc.x() + c * qc.y()),
               pc.z() - qc.z()};
-    const double change = std::abs(std::remainder(next.yaw - T.yaw, 2 * kPi)) * 10 +
-                          (next.t - T.t).norm();
+    const double change =
+        std::abs(std::remainder(next.yaw - T.yaw, 2 * kPi)) * 10 + (next.t - T.t).norm();
     T = next;
     if (change < 1e-3) {
       ++done;
@@ -252,7 +260,8 @@ void Score(const PointCloud& query, const KdTree& tree, float inlier, const Tran
 }  // namespace
 
 absl::Status RegistrationOptions::Validate() const {
-  if (!(max_range > 0) || rings < 1 || sectors < 4 || yaw_hypotheses < 1 || !(voxel > 0) || !(shift_step > 0) || !(shift_search >= 0) || shift_search / shift_step > 100 ||
+  if (!(max_range > 0) || rings < 1 || sectors < 4 || yaw_hypotheses < 1 || !(voxel > 0) ||
+      !(shift_step > 0) || !(shift_search >= 0) || shift_search / shift_step > 100 ||
       coarse_points < 10 || fine_points < 10 || iterations_per_stage < 1 ||
       !(inlier_distance > 0) || fine_schedule.empty()) {
     return absl::InvalidArgumentError(
@@ -274,7 +283,8 @@ absl::StatusOr<PreparedQuery> PreparedQuery::Prepare(const PointCloud& query,
   if (absl::Status s = options.Validate(); !s.ok()) return s;
   if (query.size() < kMinPoints) {
     return absl::InvalidArgumentError(absl::StrCat("registration needs at least ", kMinPoints,
-                                                   " points in each cloud (query ", query.size(), ")"));
+                                                   " points in each cloud (query ", query.size(),
+                                                   ")"));
   }
   PreparedQuery p;
   p.options_ = options;
@@ -293,7 +303,8 @@ absl::StatusOr<RegistrationResult> PreparedQuery::RegisterTo(const PointCloud& p
   const RegistrationOptions& options = options_;
   if (place.size() < kMinPoints) {
     return absl::InvalidArgumentError(absl::StrCat("registration needs at least ", kMinPoints,
-                                                   " points in each cloud (place ", place.size(), ")"));
+                                                   " points in each cloud (place ", place.size(),
+                                                   ")"));
   }
   CloudAdaptor adaptor{place};
   KdTree tree(3, adaptor, nanoflann::KDTreeSingleIndexAdaptorParams(10));
@@ -309,12 +320,14 @@ absl::StatusOr<RegistrationResult> PreparedQuery::RegisterTo(const PointCloud& p
   for (double yaw : yaws) {
     Transform4 T;
     T.yaw = yaw;
-    const int hits = BestShift(coarse_, occupancy, yaw, options.shift_search, options.shift_step, &T.t);
+    const int hits =
+        BestShift(coarse_, occupancy, yaw, options.shift_search, options.shift_step, &T.t);
     starts.emplace_back(hits, T);
   }
   std::stable_sort(starts.begin(), starts.end(),
                    [](const auto& a, const auto& b) { return a.first > b.first; });
-  if (starts.size() > static_cast<std::size_t>(options.yaw_hypotheses)) starts.resize(options.yaw_hypotheses);
+  if (starts.size() > static_cast<std::size_t>(options.yaw_hypotheses))
+    starts.resize(options.yaw_hypotheses);
   RegistrationResult best;
   Transform4 best_T;
   double best_fit = -1, best_rmse = 0;
@@ -324,9 +337,10 @@ absl::StatusOr<RegistrationResult> PreparedQuery::RegisterTo(const PointCloud& p
       iterations += IcpStage(coarse_, tree, place, d, options.iterations_per_stage, T);
     }
     double fit, rmse;
-    Score(coarse_, tree, options.coarse_schedule.empty() ? options.inlier_distance
-                                                         : options.coarse_schedule.back(),
-          T, &fit, &rmse);
+    Score(
+        coarse_, tree,
+        options.coarse_schedule.empty() ? options.inlier_distance : options.coarse_schedule.back(),
+        T, &fit, &rmse);
     if (fit > best_fit) {
       best_fit = fit;
       best_T = T;

@@ -30,7 +30,7 @@ namespace hitpr::pointcloud {
 struct RegistrationOptions {
   float max_range = 30.f;  // metres: the polar grid's radius
   int rings = 20;
-  int sectors = 60;        // 6 degrees per sector
+  int sectors = 60;  // 6 degrees per sector
   int yaw_hypotheses = 2;
   // Translation search for each heading: the occupancy grid's best shift within +-shift_search
   // metres, in steps of shift_step (also the grid's cell).

@@ -111,8 +111,8 @@ float HitPole(const float o[3], const float d[3], const SyntheticPole& p) {
 
 PointCloud ScanScene(const SyntheticScene& scene, float x, float y, float yaw,
                      const LidarOptions& o) {
-  std::mt19937_64 rng(o.seed ^ static_cast<uint64_t>(std::lround(x * 1000) * 31 +
-                                                     std::lround(y * 1000)));
+  std::mt19937_64 rng(o.seed ^
+                      static_cast<uint64_t>(std::lround(x * 1000) * 31 + std::lround(y * 1000)));
   std::normal_distribution<float> noise(0.f, o.noise);
   const float origin[3] = {x, y, o.sensor_height};
   // Only objects within range can be hit: cull once per scan.
@@ -129,7 +129,8 @@ PointCloud ScanScene(const SyntheticScene& scene, float x, float y, float yaw,
   const float cy = std::cos(yaw), sy = std::sin(yaw);
   for (int beam = 0; beam < o.beams; ++beam) {
     const float el = (o.min_elevation_deg + (o.max_elevation_deg - o.min_elevation_deg) * beam /
-                                                std::max(1, o.beams - 1)) * float(M_PI) / 180.f;
+                                                std::max(1, o.beams - 1)) *
+                     float(M_PI) / 180.f;
     for (int s = 0; s < o.azimuth_steps; ++s) {
       const float az = 2.f * float(M_PI) * s / o.azimuth_steps;
       // Direction in the sensor frame, then rotated into the world by yaw.
@@ -140,11 +141,17 @@ PointCloud ScanScene(const SyntheticScene& scene, float x, float y, float yaw,
       if (d[2] < -1e-6f) t = -origin[2] / d[2];
       for (const auto* b : boxes) {
         const float tb = HitBox(origin, d, *b);
-        if (tb < t) { t = tb; intensity = 0.5f; }
+        if (tb < t) {
+          t = tb;
+          intensity = 0.5f;
+        }
       }
       for (const auto* p : poles) {
         const float tp = HitPole(origin, d, *p);
-        if (tp < t) { t = tp; intensity = 0.9f; }
+        if (tp < t) {
+          t = tp;
+          intensity = 0.9f;
+        }
       }
       if (!(t < o.max_range)) continue;
       t += noise(rng);
@@ -163,10 +170,24 @@ std::vector<Pose> DrivePoses(const SyntheticScene& scene, float spacing, float l
   for (int i = 0; i < n; ++i) {
     float s = std::fmod(start + i * spacing, perimeter);
     float x, y, yaw;
-    if (s < w) { x = s; y = 0; yaw = 0; }
-    else if ((s -= w) < h) { x = w; y = s; yaw = float(M_PI) / 2; }
-    else if ((s -= h) < w) { x = w - s; y = h; yaw = float(M_PI); }
-    else { s -= w; x = 0; y = h - s; yaw = -float(M_PI) / 2; }
+    if (s < w) {
+      x = s;
+      y = 0;
+      yaw = 0;
+    } else if ((s -= w) < h) {
+      x = w;
+      y = s;
+      yaw = float(M_PI) / 2;
+    } else if ((s -= h) < w) {
+      x = w - s;
+      y = h;
+      yaw = float(M_PI);
+    } else {
+      s -= w;
+      x = 0;
+      y = h - s;
+      yaw = -float(M_PI) / 2;
+    }
     Pose p;
     p.position = {x, y, 0};
     p.orientation = {std::cos(yaw / 2), 0, 0, std::sin(yaw / 2)};

@@ -27,14 +27,14 @@ struct SyntheticPole {
 struct SyntheticScene {
   std::vector<SyntheticBox> boxes;
   std::vector<SyntheticPole> poles;
-  float loop_width = 0;   // the road loop is the rectangle [0, width] x [0, height]
+  float loop_width = 0;  // the road loop is the rectangle [0, width] x [0, height]
   float loop_height = 0;
 };
 
 struct SceneOptions {
-  float loop_width = 160.f;   // metres
+  float loop_width = 160.f;  // metres
   float loop_height = 100.f;
-  float setback = 9.f;        // road centre to building front
+  float setback = 9.f;  // road centre to building front
   uint64_t seed = 7;
 };
 
@@ -45,7 +45,7 @@ struct LidarOptions {
   int azimuth_steps = 720;
   float max_range = 60.f;
   float sensor_height = 1.73f;
-  float noise = 0.01f;        // metres, Gaussian range noise
+  float noise = 0.01f;  // metres, Gaussian range noise
   uint64_t seed = 11;
 };
 

@@ -18,16 +18,19 @@ absl::StatusOr<Scope> ParseScope(absl::string_view s) {
 
 const char* ScopeName(Scope s) {
   switch (s) {
-    case Scope::kRead: return "read";
-    case Scope::kWrite: return "write";
-    case Scope::kAdmin: return "admin";
+    case Scope::kRead:
+      return "read";
+    case Scope::kWrite:
+      return "write";
+    case Scope::kAdmin:
+      return "admin";
   }
   return "?";
 }
 
 Scope RequiredScope(absl::string_view rpc) {
-  static const std::set<absl::string_view> read = {"QueryPlace", "QueryByDescriptor", "ComputeDescriptor",
-                                                   "GetPlace",   "GetStats",          "ListMaps"};
+  static const std::set<absl::string_view> read = {
+      "QueryPlace", "QueryByDescriptor", "ComputeDescriptor", "GetPlace", "GetStats", "ListMaps"};
   static const std::set<absl::string_view> write = {"AddPlace", "IngestPlaces", "DeletePlaces"};
   if (read.count(rpc)) return Scope::kRead;
   if (write.count(rpc)) return Scope::kWrite;
@@ -50,7 +53,8 @@ absl::StatusOr<TokenTable> TokenTable::Parse(absl::string_view text, absl::strin
   return Parse({{std::string(text), std::string(source)}});
 }
 
-absl::StatusOr<TokenTable> TokenTable::Parse(const std::vector<std::pair<std::string, std::string>>& sources) {
+absl::StatusOr<TokenTable> TokenTable::Parse(
+    const std::vector<std::pair<std::string, std::string>>& sources) {
   TokenTable t;
   std::set<std::string> names;
   for (const auto& [text, source] : sources) {
@@ -61,26 +65,32 @@ absl::StatusOr<TokenTable> TokenTable::Parse(const std::vector<std::pair<std::st
       const bool several = file_line.find(';') != absl::string_view::npos;
       for (absl::string_view line : absl::StrSplit(file_line, ';')) {
         ++entry_no;
-        if (auto hash = line.find('#'); hash != absl::string_view::npos) line = line.substr(0, hash);
+        if (auto hash = line.find('#'); hash != absl::string_view::npos)
+          line = line.substr(0, hash);
         line = absl::StripAsciiWhitespace(line);
         if (line.empty()) continue;
-        std::vector<absl::string_view> f = absl::StrSplit(line, absl::ByAnyChar(" \t"), absl::SkipEmpty());
-        const std::string where =
-            several ? absl::StrCat(source, ":", line_no, ": entry ", entry_no) : absl::StrCat(source, ":", line_no);
+        std::vector<absl::string_view> f =
+            absl::StrSplit(line, absl::ByAnyChar(" \t"), absl::SkipEmpty());
+        const std::string where = several ? absl::StrCat(source, ":", line_no, ": entry ", entry_no)
+                                          : absl::StrCat(source, ":", line_no);
         if (f.size() != 3) {
-          return absl::InvalidArgumentError(absl::StrCat(where, ": expected 'NAME SCOPE TOKEN', got ", f.size(),
-                                                         f.size() == 1 ? " field" : " fields"));
+          return absl::InvalidArgumentError(
+              absl::StrCat(where, ": expected 'NAME SCOPE TOKEN', got ", f.size(),
+                           f.size() == 1 ? " field" : " fields"));
         }
         auto scope = ParseScope(f[1]);
-        if (!scope.ok()) return absl::InvalidArgumentError(absl::StrCat(where, ": ", scope.status().message()));
+        if (!scope.ok())
+          return absl::InvalidArgumentError(absl::StrCat(where, ": ", scope.status().message()));
         if (f[2].size() < 16) {
-          return absl::InvalidArgumentError(absl::StrCat(where, " ('", f[0], "'): token has ", f[2].size(),
+          return absl::InvalidArgumentError(absl::StrCat(where, " ('", f[0], "'): token has ",
+                                                         f[2].size(),
                                                          " characters; at least 16 expected"));
         }
         for (char c : f[2]) {
-          if (!absl::ascii_isalnum(static_cast<unsigned char>(c)) && std::string("._~+/=-").find(c) == std::string::npos) {
-            return absl::InvalidArgumentError(absl::StrCat(where, " ('", f[0],
-                                                           "'): token has a character outside [A-Za-z0-9._~+/=-]"));
+          if (!absl::ascii_isalnum(static_cast<unsigned char>(c)) &&
+              std::string("._~+/=-").find(c) == std::string::npos) {
+            return absl::InvalidArgumentError(absl::StrCat(
+                where, " ('", f[0], "'): token has a character outside [A-Za-z0-9._~+/=-]"));
           }
         }
         if (!names.insert(std::string(f[0])).second) {
@@ -89,8 +99,9 @@ absl::StatusOr<TokenTable> TokenTable::Parse(const std::vector<std::pair<std::st
         for (const Entry& e : t.entries_) {
           if (e.token == f[2]) {
             // The token itself is never printed; the names tell the operator which lines.
-            return absl::InvalidArgumentError(absl::StrCat(where, " ('", f[0], "'): the same token as '", e.name,
-                                                           "'; each token must be listed once, with one scope"));
+            return absl::InvalidArgumentError(
+                absl::StrCat(where, " ('", f[0], "'): the same token as '", e.name,
+                             "'; each token must be listed once, with one scope"));
           }
         }
         t.entries_.push_back({std::string(f[0]), *scope, std::string(f[2])});
@@ -100,7 +111,8 @@ absl::StatusOr<TokenTable> TokenTable::Parse(const std::vector<std::pair<std::st
   return t;
 }
 
-absl::StatusOr<std::string> TokenTable::Authorize(absl::string_view authorization, Scope need) const {
+absl::StatusOr<std::string> TokenTable::Authorize(absl::string_view authorization,
+                                                  Scope need) const {
   if (authorization.empty()) {
     return absl::UnauthenticatedError("missing 'authorization: Bearer <token>' metadata");
   }
@@ -114,8 +126,9 @@ absl::StatusOr<std::string> TokenTable::Authorize(absl::string_view authorizatio
   }
   if (!found) return absl::UnauthenticatedError("unknown token");
   if (static_cast<int>(found->scope) < static_cast<int>(need)) {
-    return absl::PermissionDeniedError(absl::StrCat("token '", found->name, "' has scope ", ScopeName(found->scope),
-                                                    "; this call needs ", ScopeName(need)));
+    return absl::PermissionDeniedError(absl::StrCat("token '", found->name, "' has scope ",
+                                                    ScopeName(found->scope), "; this call needs ",
+                                                    ScopeName(need)));
   }
   return found->name;
 }

@@ -43,7 +43,8 @@ class TokenTable {
   // [A-Za-z0-9._~+/=-]; names must be unique, and so must tokens (one token, one scope).
   static absl::StatusOr<TokenTable> Parse(absl::string_view text, absl::string_view source);
   // Several sources (text, source name) into one table, uniqueness checked across them.
-  static absl::StatusOr<TokenTable> Parse(const std::vector<std::pair<std::string, std::string>>& sources);
+  static absl::StatusOr<TokenTable> Parse(
+      const std::vector<std::pair<std::string, std::string>>& sources);
 
   bool empty() const { return entries_.empty(); }
   std::size_t size() const { return entries_.size(); }

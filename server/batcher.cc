@@ -61,8 +61,8 @@ absl::Status Batcher::AdmitLocked(int count, Clock::time_point deadline, int64_t
   if (retry_after_ms) *retry_after_ms = retry;
   return absl::ResourceExhaustedError(absl::StrCat(
       "overloaded: ", count, " cloud(s) behind ", queue_.size(), " queued would take about ",
-      static_cast<int64_t>(wait_ms), " ms, but the deadline is ", static_cast<int64_t>(std::max(0.0, left_ms)),
-      " ms away; retry after ", retry, " ms"));
+      static_cast<int64_t>(wait_ms), " ms, but the deadline is ",
+      static_cast<int64_t>(std::max(0.0, left_ms)), " ms away; retry after ", retry, " ms"));
 }
 
 absl::Status Batcher::Submit(PointCloud cloud, Clock::time_point deadline, Callback callback,
@@ -77,12 +77,13 @@ absl::Status Batcher::Submit(PointCloud cloud, Clock::time_point deadline, Callb
     // Suggest waiting about as long as the queue takes to drain at the recent batch rate.
     const double batches_ahead =
         static_cast<double>(queue_.size()) / std::max(1, options_.max_batch_size) + 1;
-    const int64_t retry = std::max<int64_t>(1, static_cast<int64_t>(batches_ahead * std::max(1.0, ema_batch_ms_)));
+    const int64_t retry =
+        std::max<int64_t>(1, static_cast<int64_t>(batches_ahead * std::max(1.0, ema_batch_ms_)));
     if (retry_after_ms) *retry_after_ms = retry;
-    return absl::ResourceExhaustedError(absl::StrCat(
-        "descriptor queue is full (", queue_.size(), " requests, ", queued_bytes_,
-        " bytes queued; limits ", options_.max_queue_requests, " requests, ",
-        options_.max_queue_bytes, " bytes); retry after ", retry, " ms"));
+    return absl::ResourceExhaustedError(
+        absl::StrCat("descriptor queue is full (", queue_.size(), " requests, ", queued_bytes_,
+                     " bytes queued; limits ", options_.max_queue_requests, " requests, ",
+                     options_.max_queue_bytes, " bytes); retry after ", retry, " ms"));
   }
   queue_.push_back({std::move(cloud), deadline, Clock::now(), std::move(callback), bytes});
   queued_bytes_ += bytes;
@@ -95,9 +96,10 @@ absl::StatusOr<std::vector<float>> Batcher::Compute(PointCloud cloud, Clock::tim
                                                     int64_t* retry_after_ms) {
   auto promise = std::make_shared<std::promise<absl::StatusOr<std::vector<float>>>>();
   auto future = promise->get_future();
-  absl::Status s = Submit(std::move(cloud), deadline,
-                          [promise](absl::StatusOr<std::vector<float>> r) { promise->set_value(std::move(r)); },
-                          retry_after_ms);
+  absl::Status s = Submit(
+      std::move(cloud), deadline,
+      [promise](absl::StatusOr<std::vector<float>> r) { promise->set_value(std::move(r)); },
+      retry_after_ms);
   if (!s.ok()) return s;
   return future.get();
 }
@@ -171,8 +173,10 @@ void Batcher::Run() {
         bool finite = true;
         for (int j = 0; j < result->dim && finite; ++j) finite = std::isfinite(row[j]);
         if (!finite) {
-          spdlog::error("the model produced a non-finite descriptor for a cloud of {} points "
-                        "(batch of {}); the request fails with INTERNAL", input_points[i], live.size());
+          spdlog::error(
+              "the model produced a non-finite descriptor for a cloud of {} points "
+              "(batch of {}); the request fails with INTERNAL",
+              input_points[i], live.size());
           live[i].callback(absl::InternalError(
               "the model produced a non-finite descriptor for this cloud; nothing was stored"));
           continue;

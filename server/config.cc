@@ -29,9 +29,11 @@ Option Num(const std::string& key, const std::string& help, T* target, T min, T 
   return {key, help,
           [key, target, min, max](const std::string& v) -> absl::Status {
             double d;
-            if (!absl::SimpleAtod(v, &d) || d < static_cast<double>(min) || d > static_cast<double>(max)) {
-              return absl::InvalidArgumentError(absl::StrCat(
-                  "configuration '", key, "' = '", v, "'; expected a number in [", min, ", ", max, "]"));
+            if (!absl::SimpleAtod(v, &d) || d < static_cast<double>(min) ||
+                d > static_cast<double>(max)) {
+              return absl::InvalidArgumentError(absl::StrCat("configuration '", key, "' = '", v,
+                                                             "'; expected a number in [", min, ", ",
+                                                             max, "]"));
             }
             *target = static_cast<T>(d);
             return absl::OkStatus();
@@ -55,9 +57,7 @@ Option Str(const std::string& key, const std::string& help, std::string* target,
           [target] { return *target; }};
 }
 
-std::string EnvName(const std::string& key) {
-  return "HITPR_" + absl::AsciiStrToUpper(key);
-}
+std::string EnvName(const std::string& key) { return "HITPR_" + absl::AsciiStrToUpper(key); }
 
 }  // namespace
 
@@ -72,37 +72,51 @@ absl::StatusOr<LoadedConfig> LoadServerConfig(
   std::vector<Option> options = {
       Str("listen", "host:port to listen on (port 0 picks a free port)", &c.listen),
       Str("data_dir", "directory of the durable store", &core.data_dir),
-      Str("metrics_listen", "host:port of the Prometheus /metrics endpoint (empty = off)", &c.metrics_listen),
+      Str("metrics_listen", "host:port of the Prometheus /metrics endpoint (empty = off)",
+          &c.metrics_listen),
       Str("tls_cert", "PEM server certificate chain (with tls_key: TLS on)", &c.tls_cert),
       Str("tls_key", "PEM private key of tls_cert", &c.tls_key),
-      Str("tls_client_ca", "PEM CA bundle; set: clients must present a certificate it signed (mTLS)", &c.tls_client_ca),
-      Str("tokens_file", "bearer tokens, one 'NAME SCOPE TOKEN' per line (scopes read < write < admin)", &c.tokens_file),
+      Str("tls_client_ca",
+          "PEM CA bundle; set: clients must present a certificate it signed (mTLS)",
+          &c.tls_client_ca),
+      Str("tokens_file",
+          "bearer tokens, one 'NAME SCOPE TOKEN' per line (scopes read < write < admin)",
+          &c.tokens_file),
       Str("tokens", "bearer tokens inline, 'NAME SCOPE TOKEN' entries separated by ';'", &c.tokens),
-      Str("model", "checkpoint path, 'default' (the shipped model) or 'random' (random weights of model_config)", &model),
-      Str("model_config", "configuration for model=random: paper, paper-s8, lite, tiny", &model_config,
-          {"paper", "paper-s8", "lite", "tiny"}),
+      Str("model",
+          "checkpoint path, 'default' (the shipped model) or 'random' (random weights of "
+          "model_config)",
+          &model),
+      Str("model_config", "configuration for model=random: paper, paper-s8, lite, tiny",
+          &model_config, {"paper", "paper-s8", "lite", "tiny"}),
       Str("device", "auto, cpu or cuda:N", &core.model.device),
-      Num("threads", "compute threads for the model and FAISS (0 = all cores)", &core.model.threads, 0, 1024),
+      Num("threads", "compute threads for the model and FAISS (0 = all cores)", &core.model.threads,
+          0, 1024),
       Str("precision", "fp32, bf16 or fp16 (half precisions on CUDA only)", &core.model.precision,
           {"fp32", "bf16", "fp16"}),
-      Num("query_rotations", "yaw-turned copies per query cloud, best match kept (0 = what the model says)",
+      Num("query_rotations",
+          "yaw-turned copies per query cloud, best match kept (0 = what the model says)",
           &core.model.query_rotations, 0, 360),
       Num("max_batch_size", "clouds per forward pass", &core.batcher.max_batch_size, 1, 1024),
-      Num("max_queue_delay_us", "longest a request waits for a batch to fill", &core.batcher.max_queue_delay_us,
-          int64_t{0}, int64_t{10'000'000}),
-      Num("max_queue_requests", "descriptor queue bound (requests)", &core.batcher.max_queue_requests, 1, 1 << 20),
-      Num("max_queue_bytes", "descriptor queue bound (bytes)", &core.batcher.max_queue_bytes, int64_t{1},
-          int64_t{1} << 40),
-      Num("max_message_bytes", "largest gRPC message", &c.max_message_bytes, int64_t{1024}, int64_t{1} << 30),
-      Num("max_points", "most points accepted per cloud", &core.limits.max_points, int64_t{1}, int64_t{1} << 26),
+      Num("max_queue_delay_us", "longest a request waits for a batch to fill",
+          &core.batcher.max_queue_delay_us, int64_t{0}, int64_t{10'000'000}),
+      Num("max_queue_requests", "descriptor queue bound (requests)",
+          &core.batcher.max_queue_requests, 1, 1 << 20),
+      Num("max_queue_bytes", "descriptor queue bound (bytes)", &core.batcher.max_queue_bytes,
+          int64_t{1}, int64_t{1} << 40),
+      Num("max_message_bytes", "largest gRPC message", &c.max_message_bytes, int64_t{1024},
+          int64_t{1} << 30),
+      Num("max_points", "most points accepted per cloud", &core.limits.max_points, int64_t{1},
+          int64_t{1} << 26),
       Num("max_k", "most matches per query", &core.limits.max_k, 1, 10000),
       Num("max_attributes", "most attributes per place", &core.limits.max_attributes, 0, 4096),
       Num("slow_request_ms", "requests slower than this are logged", &c.slow_request_ms, 0.0, 1e9),
-      Num("drain_timeout_s", "how long SIGTERM waits for in-flight requests", &c.drain_timeout_s, 0.0, 3600.0),
-      Str("default_pipeline", "pipeline of maps created without one", &core.default_map_settings.pipeline,
-          {"pnv", "bev", "bev-disc"}),
-      Str("default_index", "index type of maps created without one", &core.default_map_settings.index_type,
-          {"auto", "flat", "hnsw", "ivf"}),
+      Num("drain_timeout_s", "how long SIGTERM waits for in-flight requests", &c.drain_timeout_s,
+          0.0, 3600.0),
+      Str("default_pipeline", "pipeline of maps created without one",
+          &core.default_map_settings.pipeline, {"pnv", "bev", "bev-disc"}),
+      Str("default_index", "index type of maps created without one",
+          &core.default_map_settings.index_type, {"auto", "flat", "hnsw", "ivf"}),
       Num("snapshot_retention", "snapshots kept in data_dir/snapshots (older ones are deleted)",
           &core.snapshot_retention, 1, 10000),
       Str("log_level", "trace, debug, info, warn, error", &out.log_level,
@@ -118,7 +132,8 @@ absl::StatusOr<LoadedConfig> LoadServerConfig(
   for (const Option& o : options) {
     std::string flag = "--" + o.key;
     std::replace(flag.begin(), flag.end(), '_', '-');
-    app.add_option(flag, flags[o.key], absl::StrCat(o.help, " [env ", EnvName(o.key), ", default ", o.get(), "]"));
+    app.add_option(flag, flags[o.key],
+                   absl::StrCat(o.help, " [env ", EnvName(o.key), ", default ", o.get(), "]"));
   }
   try {
     app.parse(argc, argv);
@@ -136,18 +151,24 @@ absl::StatusOr<LoadedConfig> LoadServerConfig(
   if (!config_file.empty()) {
     try {
       YAML::Node root = YAML::LoadFile(config_file);
-      if (!root.IsMap()) return absl::InvalidArgumentError(absl::StrCat(config_file, ": expected a mapping of options"));
+      if (!root.IsMap())
+        return absl::InvalidArgumentError(
+            absl::StrCat(config_file, ": expected a mapping of options"));
       for (const auto& kv : root) {
         const std::string key = kv.first.as<std::string>();
-        auto it = std::find_if(options.begin(), options.end(), [&](const Option& o) { return o.key == key; });
+        auto it = std::find_if(options.begin(), options.end(),
+                               [&](const Option& o) { return o.key == key; });
         if (it == options.end()) {
-          return absl::InvalidArgumentError(absl::StrCat(config_file, ": unknown option '", key, "'"));
+          return absl::InvalidArgumentError(
+              absl::StrCat(config_file, ": unknown option '", key, "'"));
         }
         if (!kv.second.IsScalar()) {
-          return absl::InvalidArgumentError(absl::StrCat(config_file, ": option '", key, "' must be a scalar"));
+          return absl::InvalidArgumentError(
+              absl::StrCat(config_file, ": option '", key, "' must be a scalar"));
         }
         auto s = it->set(kv.second.as<std::string>());
-        if (!s.ok()) return absl::InvalidArgumentError(absl::StrCat(config_file, ": ", s.message()));
+        if (!s.ok())
+          return absl::InvalidArgumentError(absl::StrCat(config_file, ": ", s.message()));
       }
     } catch (const YAML::Exception& e) {
       return absl::InvalidArgumentError(absl::StrCat(config_file, ": ", e.what()));
@@ -157,7 +178,8 @@ absl::StatusOr<LoadedConfig> LoadServerConfig(
     for (const auto& [k, v] : env) {
       if (k == EnvName(o.key)) {
         auto s = o.set(v);
-        if (!s.ok()) return absl::InvalidArgumentError(absl::StrCat("environment ", k, ": ", s.message()));
+        if (!s.ok())
+          return absl::InvalidArgumentError(absl::StrCat("environment ", k, ": ", s.message()));
       }
     }
   }
@@ -166,21 +188,24 @@ absl::StatusOr<LoadedConfig> LoadServerConfig(
     std::replace(flag.begin(), flag.end(), '_', '-');
     if (app.count(flag) > 0) {
       auto s = o.set(flags[o.key]);
-      if (!s.ok()) return absl::InvalidArgumentError(absl::StrCat("flag ", flag, ": ", s.message()));
+      if (!s.ok())
+        return absl::InvalidArgumentError(absl::StrCat("flag ", flag, ": ", s.message()));
     }
   }
   core.model.max_batch = core.batcher.max_batch_size;
   if (model == "random") {
     core.model.checkpoint = "";
     core.model.config = model_config;
-    out.model_note = absl::StrCat("random-initialised weights of configuration '", model_config, "' (model=random)");
+    out.model_note = absl::StrCat("random-initialised weights of configuration '", model_config,
+                                  "' (model=random)");
   } else if (model == "default") {
     core.model.checkpoint = model::DefaultCheckpointPath();
     if (core.model.checkpoint.empty()) {
       core.model.config = model_config;
       out.model_note = absl::StrCat(
           "no default checkpoint is installed (model/default/hitpr-default.pt): using "
-          "random-initialised weights of configuration '", model_config, "'; pass --model PATH");
+          "random-initialised weights of configuration '",
+          model_config, "'; pass --model PATH");
     } else {
       out.model_note = absl::StrCat("default checkpoint ", core.model.checkpoint);
     }

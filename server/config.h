@@ -21,7 +21,7 @@ struct LoadedConfig {
 };
 
 // `env` is the environment to read (tests pass their own); argv as given to main.
-absl::StatusOr<LoadedConfig> LoadServerConfig(int argc, char** argv,
-                                              const std::vector<std::pair<std::string, std::string>>& env);
+absl::StatusOr<LoadedConfig> LoadServerConfig(
+    int argc, char** argv, const std::vector<std::pair<std::string, std::string>>& env);
 
 }  // namespace hitpr::server

@@ -48,7 +48,8 @@ uint64_t FnvStr(uint64_t h, const std::string& s) {
 absl::Status ValidateMapName(const std::string& name) {
   if (name.empty()) return absl::InvalidArgumentError("map: empty; a map name is required");
   if (name.size() > 128) {
-    return absl::InvalidArgumentError(absl::StrCat("map: ", name.size(), " bytes (", Quoted(name, 32),
+    return absl::InvalidArgumentError(absl::StrCat("map: ", name.size(), " bytes (",
+                                                   Quoted(name, 32),
                                                    "); at most 128 characters are allowed"));
   }
   for (std::size_t i = 0; i < name.size(); ++i) {
@@ -67,15 +68,15 @@ absl::Status ValidateMapName(const std::string& name) {
 absl::Status ValidateFilter(const QueryFilter& f) {
   for (const auto* d : {&f.min_timestamp, &f.max_timestamp}) {
     if (*d && !std::isfinite(**d)) {
-      return absl::InvalidArgumentError(absl::StrCat(
-          "filter.", d == &f.min_timestamp ? "min_timestamp" : "max_timestamp", " = ", **d,
-          "; expected a finite number of seconds (or leave it unset)"));
+      return absl::InvalidArgumentError(
+          absl::StrCat("filter.", d == &f.min_timestamp ? "min_timestamp" : "max_timestamp", " = ",
+                       **d, "; expected a finite number of seconds (or leave it unset)"));
     }
   }
   if (f.min_timestamp && f.max_timestamp && *f.min_timestamp > *f.max_timestamp) {
-    return absl::InvalidArgumentError(absl::StrCat("filter.min_timestamp = ", *f.min_timestamp,
-                                                   " is after filter.max_timestamp = ", *f.max_timestamp,
-                                                   "; expected min_timestamp <= max_timestamp"));
+    return absl::InvalidArgumentError(absl::StrCat(
+        "filter.min_timestamp = ", *f.min_timestamp, " is after filter.max_timestamp = ",
+        *f.max_timestamp, "; expected min_timestamp <= max_timestamp"));
   }
   return absl::OkStatus();
 }
@@ -86,7 +87,8 @@ uint64_t ContentHash(const PlaceInput& p) {
   h = Fnv(h, &kind, 1);
   if (p.cloud) {
     h = Fnv(h, p.cloud->cloud.xyz().data(), p.cloud->cloud.xyz().size() * sizeof(float));
-    h = Fnv(h, p.cloud->cloud.intensity().data(), p.cloud->cloud.intensity().size() * sizeof(float));
+    h = Fnv(h, p.cloud->cloud.intensity().data(),
+            p.cloud->cloud.intensity().size() * sizeof(float));
   } else {
     h = Fnv(h, p.descriptor.data(), p.descriptor.size() * sizeof(float));
   }
@@ -112,11 +114,12 @@ absl::StatusOr<std::unique_ptr<MapCore>> MapCore::Create(const CoreOptions& opti
         absl::StrCat("data directory ", options.data_dir, ": ", ec.message()));
   }
   HITPR_ASSIGN_OR_RETURN(core->store_, Store::Create({options.data_dir + "/hitpr.db"}));
-  HITPR_ASSIGN_OR_RETURN(core->snapshots_,
-                         SnapshotDir::Create(options.data_dir + "/snapshots", options.snapshot_retention));
+  HITPR_ASSIGN_OR_RETURN(core->snapshots_, SnapshotDir::Create(options.data_dir + "/snapshots",
+                                                               options.snapshot_retention));
   HITPR_ASSIGN_OR_RETURN(auto extractor, model::DescriptorExtractor::Create(options.model));
-  spdlog::info("model {} on {} ({} threads requested), descriptor dim {}", extractor->model_version(),
-               extractor->device(), options.model.threads, extractor->dim());
+  spdlog::info("model {} on {} ({} threads requested), descriptor dim {}",
+               extractor->model_version(), extractor->device(), options.model.threads,
+               extractor->dim());
   HITPR_ASSIGN_OR_RETURN(core->batcher_, Batcher::Create(options.batcher, std::move(extractor)));
   // Rebuild every map's index from the store.
   HITPR_ASSIGN_OR_RETURN(auto maps, core->store_->ListMaps());
@@ -129,8 +132,10 @@ absl::StatusOr<std::unique_ptr<MapCore>> MapCore::Create(const CoreOptions& opti
       auto bad = std::make_shared<MapEntry>();
       bad->record = m;
       bad->unavailable = std::string(entry.status().message());
-      spdlog::error("map {} is unavailable: {}; the other maps serve (delete it, or rebuild it "
-                    "with RebuildMap drop_invalid)", Quoted(m.name), bad->unavailable);
+      spdlog::error(
+          "map {} is unavailable: {}; the other maps serve (delete it, or rebuild it "
+          "with RebuildMap drop_invalid)",
+          Quoted(m.name), bad->unavailable);
       core->maps_[m.name] = std::move(bad);
       continue;
     }
@@ -140,8 +145,8 @@ absl::StatusOr<std::unique_ptr<MapCore>> MapCore::Create(const CoreOptions& opti
 }
 
 absl::StatusOr<std::shared_ptr<MapCore::MapEntry>> MapCore::LoadMap(const MapRecord& m,
-                                                                   bool drop_invalid,
-                                                                   uint64_t* dropped) {
+                                                                    bool drop_invalid,
+                                                                    uint64_t* dropped) {
   const auto t0 = std::chrono::steady_clock::now();
   const std::string version = model_version();
   auto entry = std::make_shared<MapEntry>();
@@ -174,21 +179,22 @@ absl::StatusOr<std::shared_ptr<MapCore::MapEntry>> MapCore::LoadMap(const MapRec
   HITPR_RETURN_IF_ERROR(scan);
   if (!invalid.empty()) {
     if (!drop_invalid) {
-      return absl::FailedPreconditionError(absl::StrCat(
-          invalid.size(), " stored places have non-finite descriptors (first: place ", invalid[0],
-          ") and cannot be indexed"));
+      return absl::FailedPreconditionError(
+          absl::StrCat(invalid.size(), " stored places have non-finite descriptors (first: place ",
+                       invalid[0], ") and cannot be indexed"));
     }
     HITPR_ASSIGN_OR_RETURN(auto deleted, store_->DeletePlaces(m.name, invalid, ""));
-    spdlog::warn("map {}: deleted {} places with non-finite descriptors", Quoted(m.name), deleted.size());
+    spdlog::warn("map {}: deleted {} places with non-finite descriptors", Quoted(m.name),
+                 deleted.size());
     if (dropped) *dropped = deleted.size();
   }
   // Descriptors of two models are never mixed in one index (issue 14): such a map does not
   // serve until it is re-ingested with this model (or served by a server with its own).
   if (stale) {
-    return absl::FailedPreconditionError(absl::StrCat(
-        stale, " of its ", ids.size(), " places carry descriptors of model ", Quoted(stale_version),
-        " but this server runs model ", Quoted(version),
-        "; serve the map with a server of that model, or re-ingest it"));
+    return absl::FailedPreconditionError(
+        absl::StrCat(stale, " of its ", ids.size(), " places carry descriptors of model ",
+                     Quoted(stale_version), " but this server runs model ", Quoted(version),
+                     "; serve the map with a server of that model, or re-ingest it"));
   }
   if (auto s = entry->index->Add(ids, vecs.data(), meta); !s.ok()) {
     return absl::FailedPreconditionError(absl::StrCat("its index cannot be built: ", s.message()));
@@ -197,8 +203,10 @@ absl::StatusOr<std::shared_ptr<MapCore::MapEntry>> MapCore::LoadMap(const MapRec
   spdlog::info("map {}: rebuilt {} index of {} places from the store in {:.3f} s", Quoted(m.name),
                m.settings.index_type, ids.size(), s);
   if (wrong_dim) {
-    spdlog::error("map {}: {} places have descriptors of another dimension than {} and are "
-                  "not searchable with this model", Quoted(m.name), wrong_dim, descriptor_dim());
+    spdlog::error(
+        "map {}: {} places have descriptors of another dimension than {} and are "
+        "not searchable with this model",
+        Quoted(m.name), wrong_dim, descriptor_dim());
   }
   return entry;
 }
@@ -212,7 +220,8 @@ absl::StatusOr<uint64_t> MapCore::RebuildMap(const std::string& name, bool drop_
   std::unique_lock lock(maps_mu_);
   auto it = maps_.find(name);
   if (it == maps_.end() || it->second != old) {
-    return absl::AbortedError(absl::StrCat("map ", Quoted(name), " was deleted or rebuilt meanwhile"));
+    return absl::AbortedError(
+        absl::StrCat("map ", Quoted(name), " was deleted or rebuilt meanwhile"));
   }
   it->second = std::move(entry);
   old->retired = true;
@@ -226,21 +235,25 @@ int MapCore::descriptor_dim() const { return batcher_->extractor().dim(); }
 int MapCore::model_points() const { return batcher_->extractor().config().num_points; }
 std::string MapCore::model_version() const { return batcher_->extractor().model_version(); }
 
-absl::StatusOr<std::shared_ptr<MapCore::MapEntry>> MapCore::FindMapEvenUnavailable(const std::string& name) const {
+absl::StatusOr<std::shared_ptr<MapCore::MapEntry>> MapCore::FindMapEvenUnavailable(
+    const std::string& name) const {
   HITPR_RETURN_IF_ERROR(ValidateMapName(name));
   std::shared_lock lock(maps_mu_);
   auto it = maps_.find(name);
-  if (it == maps_.end()) return absl::NotFoundError(absl::StrCat("map ", Quoted(name), " does not exist"));
+  if (it == maps_.end())
+    return absl::NotFoundError(absl::StrCat("map ", Quoted(name), " does not exist"));
   return it->second;
 }
 
 absl::StatusOr<std::shared_ptr<MapCore::MapEntry>> MapCore::FindMap(const std::string& name) const {
   HITPR_ASSIGN_OR_RETURN(std::shared_ptr<MapEntry> entry, FindMapEvenUnavailable(name));
   if (entry->restoring) {
-    return absl::UnavailableError(absl::StrCat("map ", Quoted(name), " is being restored from a snapshot; retry"));
+    return absl::UnavailableError(
+        absl::StrCat("map ", Quoted(name), " is being restored from a snapshot; retry"));
   }
   if (!entry->unavailable.empty()) {
-    return absl::FailedPreconditionError(absl::StrCat("map ", Quoted(name), " is unavailable: ", entry->unavailable,
+    return absl::FailedPreconditionError(absl::StrCat("map ", Quoted(name),
+                                                      " is unavailable: ", entry->unavailable,
                                                       "; delete it or rebuild it (RebuildMap)"));
   }
   return entry;
@@ -260,7 +273,8 @@ absl::StatusOr<MapInfo> MapCore::CreateMap(const std::string& name, const MapSet
   entry->record = {name, s, UnixNow()};
   entry->index = std::move(index);
   std::unique_lock lock(maps_mu_);
-  if (maps_.count(name)) return absl::AlreadyExistsError(absl::StrCat("map ", Quoted(name), " already exists"));
+  if (maps_.count(name))
+    return absl::AlreadyExistsError(absl::StrCat("map ", Quoted(name), " already exists"));
   HITPR_RETURN_IF_ERROR(store_->CreateMap(entry->record));
   maps_[name] = entry;
   return MapInfo{entry->record, 0, ""};
@@ -269,7 +283,8 @@ absl::StatusOr<MapInfo> MapCore::CreateMap(const std::string& name, const MapSet
 std::vector<MapInfo> MapCore::ListMaps() const {
   std::shared_lock lock(maps_mu_);
   std::vector<MapInfo> out;
-  for (const auto& [name, e] : maps_) out.push_back({e->record, e->index ? e->index->size() : 0, e->unavailable});
+  for (const auto& [name, e] : maps_)
+    out.push_back({e->record, e->index ? e->index->size() : 0, e->unavailable});
   return out;
 }
 
@@ -280,7 +295,8 @@ absl::StatusOr<uint64_t> MapCore::DeleteMap(const std::string& name) {
   std::unique_lock lock(maps_mu_);
   auto it = maps_.find(name);
   if (it == maps_.end() || it->second != entry) {
-    return absl::AbortedError(absl::StrCat("map ", Quoted(name), " was deleted or rebuilt meanwhile"));
+    return absl::AbortedError(
+        absl::StrCat("map ", Quoted(name), " was deleted or rebuilt meanwhile"));
   }
   HITPR_ASSIGN_OR_RETURN(uint64_t n, store_->DeleteMap(name));
   entry->retired = true;
@@ -290,8 +306,9 @@ absl::StatusOr<uint64_t> MapCore::DeleteMap(const std::string& name) {
 
 absl::Status MapCore::CheckCurrent(const MapEntry& entry) const {
   if (entry.retired) {
-    return absl::AbortedError(absl::StrCat("map ", Quoted(entry.record.name),
-                                           " was deleted or rebuilt while this request waited; retry"));
+    return absl::AbortedError(
+        absl::StrCat("map ", Quoted(entry.record.name),
+                     " was deleted or rebuilt while this request waited; retry"));
   }
   return absl::OkStatus();
 }
@@ -324,32 +341,35 @@ absl::StatusOr<PointCloud> MapCore::ModelInput(const MapRecord& map, CloudInput 
     }
     if (in.metric_scale != 0 &&
         !(std::isfinite(in.metric_scale) && in.metric_scale > 0 && in.metric_scale <= 1000)) {
-      return absl::InvalidArgumentError(absl::StrCat(
-          "cloud.metric_scale = ", in.metric_scale,
-          "; expected metres per model unit in (0, 1000], or 0 for none"));
+      return absl::InvalidArgumentError(
+          absl::StrCat("cloud.metric_scale = ", in.metric_scale,
+                       "; expected metres per model unit in (0, 1000], or 0 for none"));
     }
     pointcloud::Normalization d;
     d.scale = in.metric_scale;
     for (int a = 0; a < 3; ++a) {
       if (!(std::fabs(in.metric_origin[a]) <= options_.limits.max_abs_coordinate_m)) {
-        return absl::InvalidArgumentError(absl::StrCat(
-            "cloud.metric_origin.", kAxis[a], " = ", in.metric_origin[a], "; expected within +-",
-            options_.limits.max_abs_coordinate_m, " m"));
+        return absl::InvalidArgumentError(absl::StrCat("cloud.metric_origin.", kAxis[a], " = ",
+                                                       in.metric_origin[a], "; expected within +-",
+                                                       options_.limits.max_abs_coordinate_m, " m"));
       }
       d.origin[a] = in.metric_origin[a];
     }
     if (geometry) {
       geometry->Clear();
-      if (in.metric_scale != 0) *geometry = pointcloud::MakeGeometry(pointcloud::Denormalize(in.cloud, d));
+      if (in.metric_scale != 0)
+        *geometry = pointcloud::MakeGeometry(pointcloud::Denormalize(in.cloud, d));
     }
     return std::move(in.cloud);
   }
   const double limit = options_.limits.max_abs_coordinate_m;
   for (std::size_t k = 0; k < xyz.size(); ++k) {
     if (!(std::fabs(xyz[k]) <= limit)) {
-      return absl::InvalidArgumentError(absl::StrCat(
-          "cloud: point ", k / 3, " has ", kAxis[k % 3], " = ", xyz[k], " m; raw coordinates must lie "
-          "within +-", limit, " m of the sensor"));
+      return absl::InvalidArgumentError(absl::StrCat("cloud: point ", k / 3, " has ", kAxis[k % 3],
+                                                     " = ", xyz[k],
+                                                     " m; raw coordinates must lie "
+                                                     "within +-",
+                                                     limit, " m of the sensor"));
     }
   }
   HITPR_ASSIGN_OR_RETURN(auto pipeline, pointcloud::NamedPipeline(map.settings.pipeline));
@@ -361,9 +381,9 @@ absl::StatusOr<PointCloud> MapCore::ModelInput(const MapRecord& map, CloudInput 
   auto out = pointcloud::Preprocess(in.cloud, pipeline, geometry ? &metric : nullptr);
   if (out.ok() && geometry) *geometry = pointcloud::MakeGeometry(metric);
   if (!out.ok()) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        out.status().message(), " (K+1 for K=", need - 1, ", map pipeline ",
-        Quoted(map.settings.pipeline), ")"));
+    return absl::InvalidArgumentError(absl::StrCat(out.status().message(), " (K+1 for K=", need - 1,
+                                                   ", map pipeline ", Quoted(map.settings.pipeline),
+                                                   ")"));
   }
   return out;
 }
@@ -377,15 +397,15 @@ absl::StatusOr<std::vector<float>> MapCore::Describe(const MapRecord& map, Cloud
 absl::StatusOr<std::vector<float>> MapCore::DescribeInput(PointCloud input, Deadline deadline) {
   int64_t retry = 0;
   auto r = batcher_->Compute(std::move(input), deadline, &retry);
-  if (!r.ok() && r.status().code() == absl::StatusCode::kResourceExhausted) g_retry_after_ms = retry;
+  if (!r.ok() && r.status().code() == absl::StatusCode::kResourceExhausted)
+    g_retry_after_ms = retry;
   return r;
 }
 
 absl::Status MapCore::ValidateDescriptor(std::vector<float>& d) const {
   if (static_cast<int>(d.size()) != descriptor_dim()) {
-    return absl::InvalidArgumentError(absl::StrCat("descriptor has ", d.size(),
-                                                   " values; this server's model produces ",
-                                                   descriptor_dim()));
+    return absl::InvalidArgumentError(absl::StrCat(
+        "descriptor has ", d.size(), " values; this server's model produces ", descriptor_dim()));
   }
   double n = 0;
   for (float v : d) {
@@ -404,8 +424,8 @@ absl::Status MapCore::ValidateDescriptor(std::vector<float>& d) const {
 absl::Status MapCore::ValidatePlace(const PlaceInput& p) const {
   const Limits& l = options_.limits;
   if (static_cast<int>(p.session.size()) > l.max_name_bytes) {
-    return absl::InvalidArgumentError(absl::StrCat("session: ", p.session.size(),
-                                                   " bytes; at most ", l.max_name_bytes));
+    return absl::InvalidArgumentError(
+        absl::StrCat("session: ", p.session.size(), " bytes; at most ", l.max_name_bytes));
   }
   if (static_cast<int>(p.idempotency_key.size()) > l.max_name_bytes) {
     return absl::InvalidArgumentError(absl::StrCat("idempotency_key: ", p.idempotency_key.size(),
@@ -415,14 +435,14 @@ absl::Status MapCore::ValidatePlace(const PlaceInput& p) const {
     return absl::InvalidArgumentError("timestamp: not a finite number of seconds");
   }
   if (static_cast<int>(p.attributes.size()) > l.max_attributes) {
-    return absl::InvalidArgumentError(absl::StrCat("attributes: ", p.attributes.size(),
-                                                   " entries; at most ", l.max_attributes));
+    return absl::InvalidArgumentError(
+        absl::StrCat("attributes: ", p.attributes.size(), " entries; at most ", l.max_attributes));
   }
   for (const auto& [k, v] : p.attributes) {
     if (static_cast<int>(k.size() + v.size()) > l.max_attribute_bytes) {
-      return absl::InvalidArgumentError(absl::StrCat("attributes['", k.substr(0, 64), "']: ",
-                                                     k.size() + v.size(), " bytes; at most ",
-                                                     l.max_attribute_bytes));
+      return absl::InvalidArgumentError(absl::StrCat("attributes['", k.substr(0, 64),
+                                                     "']: ", k.size() + v.size(),
+                                                     " bytes; at most ", l.max_attribute_bytes));
     }
   }
   if (p.pose) {
@@ -444,12 +464,13 @@ absl::Status MapCore::ValidatePlace(const PlaceInput& p) const {
   if (!p.geometry.empty() || !p.model_version.empty()) {
     if (p.cloud) {
       return absl::InvalidArgumentError(
-          "place: geometry and model_version go with a descriptor, not with a cloud (the server computes both)");
+          "place: geometry and model_version go with a descriptor, not with a cloud (the server "
+          "computes both)");
     }
     if (!p.model_version.empty() && p.model_version != model_version()) {
-      return absl::FailedPreconditionError(absl::StrCat(
-          "place.model_version ", Quoted(p.model_version), ": this server runs model ", Quoted(model_version()),
-          "; a map never mixes descriptors of two models"));
+      return absl::FailedPreconditionError(
+          absl::StrCat("place.model_version ", Quoted(p.model_version), ": this server runs model ",
+                       Quoted(model_version()), "; a map never mixes descriptors of two models"));
     }
     if (!p.geometry.empty()) {
       if (auto g = pointcloud::DecodeGeometry(p.geometry, "place.geometry"); !g.ok()) {
@@ -499,8 +520,8 @@ absl::StatusOr<std::vector<AddResult>> MapCore::AddPlaces(const std::string& map
           results[i] = {absl::OkStatus(), (*found)->first, true};
         } else {
           results[i].status = absl::InvalidArgumentError(absl::StrCat(
-              "idempotency_key ", Quoted(p.idempotency_key), " was already used in map ", Quoted(map),
-              " for a place with other content (place ", (*found)->first, ")"));
+              "idempotency_key ", Quoted(p.idempotency_key), " was already used in map ",
+              Quoted(map), " for a place with other content (place ", (*found)->first, ")"));
         }
         continue;
       }
@@ -530,7 +551,8 @@ absl::StatusOr<std::vector<AddResult>> MapCore::AddPlaces(const std::string& map
     int64_t retry = 0;
     absl::Status s = batcher_->Submit(
         std::move(*input), deadline,
-        [promise](absl::StatusOr<std::vector<float>> d) { promise->set_value(std::move(d)); }, &retry);
+        [promise](absl::StatusOr<std::vector<float>> d) { promise->set_value(std::move(d)); },
+        &retry);
     if (!s.ok()) {
       if (s.code() == absl::StatusCode::kResourceExhausted) g_retry_after_ms = retry;
       results[i].status = s;
@@ -581,8 +603,10 @@ absl::StatusOr<std::vector<AddResult>> MapCore::AddPlaces(const std::string& map
   }
   if (std::string e = entry->index->TakeTrainingError(); !e.empty()) {
     // Index (re)training is the index's problem: it keeps answering exactly meanwhile.
-    spdlog::error("map {}: ANN training failed ({}); the map is searched exactly until a later "
-                  "training succeeds", Quoted(map), e);
+    spdlog::error(
+        "map {}: ANN training failed ({}); the map is searched exactly until a later "
+        "training succeeds",
+        Quoted(map), e);
   }
   return results;
 }
@@ -595,8 +619,9 @@ absl::Status MapCore::ValidateK(int64_t k) const {
   return absl::OkStatus();
 }
 
-absl::StatusOr<std::vector<std::vector<float>>> MapCore::DescribeTurned(PointCloud input, int copies,
-                                                                         Deadline deadline) {
+absl::StatusOr<std::vector<std::vector<float>>> MapCore::DescribeTurned(PointCloud input,
+                                                                        int copies,
+                                                                        Deadline deadline) {
   {
     int64_t retry = 0;
     if (absl::Status s = batcher_->Admit(copies, deadline, &retry); !s.ok()) {
@@ -612,8 +637,9 @@ absl::StatusOr<std::vector<std::vector<float>>> MapCore::DescribeTurned(PointClo
     auto promise = std::make_shared<std::promise<Result>>();
     futures.push_back(promise->get_future());
     int64_t retry = 0;
-    absl::Status s = batcher_->Submit(std::move(turned), deadline,
-                                      [promise](Result r) { promise->set_value(std::move(r)); }, &retry);
+    absl::Status s = batcher_->Submit(
+        std::move(turned), deadline, [promise](Result r) { promise->set_value(std::move(r)); },
+        &retry);
     if (!s.ok()) {
       // Copies already queued complete on their own (their promises live in the callbacks).
       if (s.code() == absl::StatusCode::kResourceExhausted) g_retry_after_ms = retry;
@@ -630,7 +656,8 @@ absl::StatusOr<std::vector<std::vector<float>>> MapCore::DescribeTurned(PointClo
 }
 
 absl::StatusOr<std::vector<std::pair<uint64_t, float>>> MapCore::SearchAll(
-    const MapEntry& map, const std::vector<const float*>& queries, int k, const QueryFilter& filter) {
+    const MapEntry& map, const std::vector<const float*>& queries, int k,
+    const QueryFilter& filter) {
   if (queries.size() == 1) return map.index->Search(queries[0], k, filter);
   std::unordered_map<uint64_t, float> best;
   for (const float* q : queries) {
@@ -679,16 +706,16 @@ absl::StatusOr<std::vector<Match>> MapCore::SearchAndFetch(const MapEntry& map,
   return out;
 }
 
-absl::StatusOr<std::vector<Match>> MapCore::Query(const std::string& map, CloudInput cloud, int64_t k,
-                                                  const QueryFilter& filter, Deadline deadline,
-                                                  const VerifyRequest& verify) {
+absl::StatusOr<std::vector<Match>> MapCore::Query(const std::string& map, CloudInput cloud,
+                                                  int64_t k, const QueryFilter& filter,
+                                                  Deadline deadline, const VerifyRequest& verify) {
   HITPR_ASSIGN_OR_RETURN(auto entry, FindMap(map));
   HITPR_RETURN_IF_ERROR(ValidateK(k));
   HITPR_RETURN_IF_ERROR(ValidateFilter(filter));
   if (verify.enabled && (verify.k < 1 || verify.k > VerifyRequest::kMaxVerifyK)) {
     return absl::InvalidArgumentError(absl::StrCat("verify_k = ", verify.k, "; expected 1..",
-                                                   VerifyRequest::kMaxVerifyK, " (0 = ",
-                                                   VerifyRequest::kDefaultK, ")"));
+                                                   VerifyRequest::kMaxVerifyK,
+                                                   " (0 = ", VerifyRequest::kDefaultK, ")"));
   }
   PointCloud geometry;
   HITPR_ASSIGN_OR_RETURN(PointCloud input, ModelInput(entry->record, std::move(cloud),
@@ -716,13 +743,16 @@ absl::Status MapCore::Verify(const MapEntry& map, const PointCloud& query_geomet
                              const VerifyRequest& verify, Deadline deadline,
                              std::vector<Match>& matches) {
   const std::size_t n = std::min(matches.size(), static_cast<std::size_t>(verify.k));
-  for (std::size_t i = n; i < matches.size(); ++i) matches[i].verification = Verification::kNotChecked;
+  for (std::size_t i = n; i < matches.size(); ++i)
+    matches[i].verification = Verification::kNotChecked;
   std::vector<uint64_t> ids;
   for (std::size_t i = 0; i < n; ++i) ids.push_back(matches[i].place.id);
-  HITPR_ASSIGN_OR_RETURN(std::vector<std::string> stored, store_->GetGeometries(map.record.name, ids));
+  HITPR_ASSIGN_OR_RETURN(std::vector<std::string> stored,
+                         store_->GetGeometries(map.record.name, ids));
   const MapSettings& s = map.record.settings;
   absl::StatusOr<pointcloud::PreparedQuery> prepared = absl::FailedPreconditionError("no geometry");
-  if (query_geometry.size() >= kMinGeometryPoints) prepared = pointcloud::PreparedQuery::Prepare(query_geometry);
+  if (query_geometry.size() >= kMinGeometryPoints)
+    prepared = pointcloud::PreparedQuery::Prepare(query_geometry);
   for (std::size_t i = 0; i < n; ++i) {
     Match& m = matches[i];
     if (!prepared.ok() || stored[i].empty()) {
@@ -733,7 +763,8 @@ absl::Status MapCore::Verify(const MapEntry& map, const PointCloud& query_geomet
       m.verification = Verification::kNotChecked;
       continue;
     }
-    auto place = pointcloud::DecodeGeometry(stored[i], absl::StrCat("place ", m.place.id, " geometry"));
+    auto place =
+        pointcloud::DecodeGeometry(stored[i], absl::StrCat("place ", m.place.id, " geometry"));
     if (!place.ok()) {
       // Damaged bytes in the store are the store's problem, not the query's: logged, and the
       // candidate cannot be verified.
@@ -754,15 +785,15 @@ absl::Status MapCore::Verify(const MapEntry& map, const PointCloud& query_geomet
                          ? Verification::kVerified
                          : Verification::kRejected;
   }
-  std::stable_partition(matches.begin(), matches.end(), [](const Match& m) {
-    return m.verification == Verification::kVerified;
-  });
+  std::stable_partition(matches.begin(), matches.end(),
+                        [](const Match& m) { return m.verification == Verification::kVerified; });
   return absl::OkStatus();
 }
 
 absl::StatusOr<std::vector<Match>> MapCore::QueryByDescriptor(const std::string& map,
                                                               std::vector<float> descriptor,
-                                                              int64_t k, const QueryFilter& filter) {
+                                                              int64_t k,
+                                                              const QueryFilter& filter) {
   HITPR_ASSIGN_OR_RETURN(auto entry, FindMap(map));
   HITPR_RETURN_IF_ERROR(ValidateK(k));
   HITPR_RETURN_IF_ERROR(ValidateFilter(filter));
@@ -776,8 +807,8 @@ absl::StatusOr<std::vector<float>> MapCore::ComputeDescriptor(const std::string&
   return Describe(entry->record, std::move(cloud), deadline);
 }
 
-absl::StatusOr<PlaceRecord> MapCore::GetPlace(const std::string& map, uint64_t id, bool with_descriptor,
-                                               bool with_geometry) {
+absl::StatusOr<PlaceRecord> MapCore::GetPlace(const std::string& map, uint64_t id,
+                                              bool with_descriptor, bool with_geometry) {
   HITPR_ASSIGN_OR_RETURN(auto entry, FindMap(map));
   return store_->GetPlace(map, id, with_descriptor, with_geometry);
 }
@@ -792,7 +823,8 @@ absl::StatusOr<uint64_t> MapCore::DeletePlaces(const std::string& map,
   if (!ids.empty() && !session.empty()) {
     // The API says one or the other: a delete never silently widens to both sets.
     return absl::InvalidArgumentError(absl::StrCat("delete: both ", ids.size(), " ids and session ",
-                                                   Quoted(session), " were given; expected one or the other"));
+                                                   Quoted(session),
+                                                   " were given; expected one or the other"));
   }
   std::shared_lock write(entry->write_mu);
   HITPR_RETURN_IF_ERROR(CheckCurrent(*entry));
@@ -801,8 +833,9 @@ absl::StatusOr<uint64_t> MapCore::DeletePlaces(const std::string& map,
   return deleted.size();
 }
 
-absl::StatusOr<std::vector<PlaceRecord>> MapCore::ExportPlaces(const std::string& map, uint64_t after_id,
-                                                              int limit, bool with_geometry) {
+absl::StatusOr<std::vector<PlaceRecord>> MapCore::ExportPlaces(const std::string& map,
+                                                               uint64_t after_id, int limit,
+                                                               bool with_geometry) {
   HITPR_RETURN_IF_ERROR(FindMapEvenUnavailable(map).status());
   return store_->ListPlaces(map, after_id, limit, with_geometry);
 }
@@ -813,14 +846,16 @@ absl::StatusOr<SnapshotInfo> MapCore::CreateSnapshot(const std::string& map) {
   Metrics::Global().BeginLifecycle("snapshot");
   const std::string db = snapshots_->TempPath("db");
   auto contents = store_->WriteSnapshot(db, map);
-  absl::StatusOr<SnapshotInfo> info =
-      contents.ok() ? snapshots_->Seal(db, *contents) : absl::StatusOr<SnapshotInfo>(contents.status());
+  absl::StatusOr<SnapshotInfo> info = contents.ok()
+                                          ? snapshots_->Seal(db, *contents)
+                                          : absl::StatusOr<SnapshotInfo>(contents.status());
   std::error_code ec;
   std::filesystem::remove(db, ec);
   const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   Metrics::Global().ObserveLifecycle("snapshot", info.ok(), secs);
   if (!info.ok()) {
-    spdlog::error("snapshot of {} failed after {:.1f} s: {}", map.empty() ? "all maps" : Quoted(map), secs,
+    spdlog::error("snapshot of {} failed after {:.1f} s: {}",
+                  map.empty() ? "all maps" : Quoted(map), secs,
                   std::string(info.status().message()));
     return info.status();
   }
@@ -829,7 +864,8 @@ absl::StatusOr<SnapshotInfo> MapCore::CreateSnapshot(const std::string& map) {
   return info;
 }
 
-absl::StatusOr<RestoreResult> MapCore::RestoreSnapshot(const std::string& file, std::vector<std::string> maps,
+absl::StatusOr<RestoreResult> MapCore::RestoreSnapshot(const std::string& file,
+                                                       std::vector<std::string> maps,
                                                        bool replace) {
   const auto t0 = std::chrono::steady_clock::now();
   Metrics::Global().BeginLifecycle("restore");
@@ -843,7 +879,8 @@ absl::StatusOr<RestoreResult> MapCore::RestoreSnapshot(const std::string& file, 
   } cleanup{db};
   auto done = [&](absl::Status s) {
     Metrics::Global().ObserveLifecycle(
-        "restore", s.ok(), std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+        "restore", s.ok(),
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
     return s;
   };
   // 1. Nothing is touched until the file and its database are known good.
@@ -862,7 +899,8 @@ absl::StatusOr<RestoreResult> MapCore::RestoreSnapshot(const std::string& file, 
     if (auto s = ValidateMapName(name); !s.ok()) return done(s);
     auto it = in_snapshot.find(name);
     if (it == in_snapshot.end()) {
-      return done(absl::NotFoundError(absl::StrCat("map ", Quoted(name), " is not in the snapshot")));
+      return done(
+          absl::NotFoundError(absl::StrCat("map ", Quoted(name), " is not in the snapshot")));
     }
     const std::string& pipeline = it->second->record.settings.pipeline;
     if (pipeline != "pnv" && pipeline != "bev" && pipeline != "bev-disc") {
@@ -881,7 +919,8 @@ absl::StatusOr<RestoreResult> MapCore::RestoreSnapshot(const std::string& file, 
       if (it == maps_.end()) continue;
       if (!replace) {
         return done(absl::AlreadyExistsError(absl::StrCat(
-            "map ", Quoted(name), " exists; restore with replace to overwrite it, or restore the others by name")));
+            "map ", Quoted(name),
+            " exists; restore with replace to overwrite it, or restore the others by name")));
       }
       old.push_back(it->second);
     }
@@ -889,14 +928,17 @@ absl::StatusOr<RestoreResult> MapCore::RestoreSnapshot(const std::string& file, 
   std::vector<std::unique_lock<std::shared_mutex>> writers;
   for (auto& e : old) writers.emplace_back(e->write_mu);
   for (auto& e : old) {
-    if (e->retired) return done(absl::AbortedError(absl::StrCat("map ", Quoted(e->record.name), " changed meanwhile; retry")));
+    if (e->retired)
+      return done(absl::AbortedError(
+          absl::StrCat("map ", Quoted(e->record.name), " changed meanwhile; retry")));
   }
   for (auto& e : old) e->restoring = true;
   // 3. One transaction.
   if (auto s = store_->RestoreSnapshot(db, maps, replace); !s.ok()) {
     for (auto& e : old) e->restoring = false;
     if (s.code() == absl::StatusCode::kInvalidArgument) {
-      s = absl::AbortedError(absl::StrCat("restore: ", s.message(), " (a map of the same name was created meanwhile?)"));
+      s = absl::AbortedError(absl::StrCat("restore: ", s.message(),
+                                          " (a map of the same name was created meanwhile?)"));
     }
     return done(s);
   }
@@ -921,7 +963,8 @@ absl::StatusOr<RestoreResult> MapCore::RestoreSnapshot(const std::string& file, 
     for (auto& [name, entry] : fresh) maps_[name] = entry;
   }
   result.maps = maps;
-  spdlog::info("restored {} maps ({} places) from a snapshot in {:.2f} s{}", maps.size(), result.places,
+  spdlog::info("restored {} maps ({} places) from a snapshot in {:.2f} s{}", maps.size(),
+               result.places,
                std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(),
                old.empty() ? "" : absl::StrCat(", replacing ", old.size()));
   done(absl::OkStatus()).IgnoreError();
@@ -933,8 +976,8 @@ CoreStats MapCore::Stats(bool fresh_usage) const {
   {
     std::shared_lock lock(maps_mu_);
     for (const auto& [name, e] : maps_) {
-      s.maps.push_back({name, e->index ? e->index->size() : 0, e->record.settings.index_type, e->unavailable,
-                        e->index ? e->index->search_kind() : "exact"});
+      s.maps.push_back({name, e->index ? e->index->size() : 0, e->record.settings.index_type,
+                        e->unavailable, e->index ? e->index->search_kind() : "exact"});
     }
   }
   {
@@ -969,11 +1012,13 @@ absl::Status MapCore::CheckConsistency() {
   for (const auto& [name, e] : maps_) {
     if (!e->unavailable.empty()) continue;
     std::vector<uint64_t> stored;
-    HITPR_RETURN_IF_ERROR(store_->ForEachPlace(name, [&](const PlaceRecord& p) { stored.push_back(p.id); }));
+    HITPR_RETURN_IF_ERROR(
+        store_->ForEachPlace(name, [&](const PlaceRecord& p) { stored.push_back(p.id); }));
     const std::vector<uint64_t> indexed = e->index->Ids();
     if (stored != indexed) {
       return absl::InternalError(absl::StrCat("map ", Quoted(name), ": store has ", stored.size(),
-                                              " places, index ", indexed.size(), " (or other ids)"));
+                                              " places, index ", indexed.size(),
+                                              " (or other ids)"));
     }
   }
   return absl::OkStatus();

@@ -56,8 +56,8 @@ struct MapStats {
   std::string name;
   uint64_t places = 0;  // in its index
   std::string index_type;
-  std::string unavailable;  // empty: serving; else why not
-  std::string search;       // what answers queries now: exact, ivf or hnsw
+  std::string unavailable;    // empty: serving; else why not
+  std::string search;         // what answers queries now: exact, ivf or hnsw
   uint64_t stored_bytes = 0;  // the bytes of its places' rows in the store
 };
 
@@ -116,8 +116,8 @@ class MapCore {
 
   // Up to `limit` places of `map` (also an unavailable one) with descriptors, in id order,
   // after `after_id`: one page of an export.
-  absl::StatusOr<std::vector<PlaceRecord>> ExportPlaces(const std::string& map, uint64_t after_id, int limit,
-                                                        bool with_geometry);
+  absl::StatusOr<std::vector<PlaceRecord>> ExportPlaces(const std::string& map, uint64_t after_id,
+                                                        int limit, bool with_geometry);
 
   // Snapshots (docs/lifecycle.md). CreateSnapshot copies every map (or `map` alone) while
   // ingest and queries go on, and keeps the file in data_dir/snapshots.
@@ -131,8 +131,8 @@ class MapCore {
   // Restores `maps` (empty: all) from a snapshot file: checksum and content are checked before
   // anything changes; then one store transaction (all or nothing); then the maps serve. A map
   // that exists is AlreadyExists unless `replace`. Place ids are kept.
-  absl::StatusOr<RestoreResult> RestoreSnapshot(const std::string& file, std::vector<std::string> maps,
-                                                bool replace);
+  absl::StatusOr<RestoreResult> RestoreSnapshot(const std::string& file,
+                                                std::vector<std::string> maps, bool replace);
 
   // Disk use (stored bytes per map, file and free bytes) takes a scan of the store: it is
   // measured now with `fresh_usage` (GetStats), else at most every 10 s (metrics scrapes).
@@ -189,9 +189,9 @@ class MapCore {
   absl::StatusOr<std::vector<Match>> SearchAndFetch(const MapEntry& map,
                                                     const std::vector<const float*>& queries, int k,
                                                     const QueryFilter& filter);
-  absl::StatusOr<std::vector<std::pair<uint64_t, float>>> SearchAll(const MapEntry& map,
-                                                                    const std::vector<const float*>& queries,
-                                                                    int k, const QueryFilter& filter);
+  absl::StatusOr<std::vector<std::pair<uint64_t, float>>> SearchAll(
+      const MapEntry& map, const std::vector<const float*>& queries, int k,
+      const QueryFilter& filter);
   absl::StatusOr<std::vector<Match>> SearchAndFetch(const MapEntry& map, const float* q, int k,
                                                     const QueryFilter& filter);
   absl::Status ValidateK(int64_t k) const;

@@ -27,7 +27,8 @@ int main(int argc, char** argv) {
   for (char** e = environ; *e; ++e) {
     std::string kv(*e);
     auto eq = kv.find('=');
-    if (eq != std::string::npos && kv.rfind("HITPR_", 0) == 0) env.emplace_back(kv.substr(0, eq), kv.substr(eq + 1));
+    if (eq != std::string::npos && kv.rfind("HITPR_", 0) == 0)
+      env.emplace_back(kv.substr(0, eq), kv.substr(eq + 1));
   }
   auto config = hitpr::server::LoadServerConfig(argc, argv, env);
   if (!config.ok()) {

@@ -10,8 +10,8 @@
 #include <faiss/impl/IDSelector.h>
 
 #include <algorithm>
-#include <functional>
 #include <cmath>
+#include <functional>
 #include <shared_mutex>
 #include <unordered_map>
 #include <unordered_set>
@@ -35,7 +35,8 @@ constexpr int kAutoMinNprobe = 32;
 bool IvfFamily(const std::string& type) { return type == "ivf" || type == "auto"; }
 
 bool Unfiltered(const QueryFilter& f) {
-  return f.include_sessions.empty() && f.exclude_sessions.empty() && !f.min_timestamp && !f.max_timestamp;
+  return f.include_sessions.empty() && f.exclude_sessions.empty() && !f.min_timestamp &&
+         !f.max_timestamp;
 }
 
 }  // namespace
@@ -46,11 +47,11 @@ struct MapIndex::Impl {
   mutable std::shared_mutex mu;
   // Exact index: the only one for "flat"; storage and fallback for the ANN types.
   std::unique_ptr<faiss::IndexIDMap2> exact;
-  std::unique_ptr<faiss::Index> ann;         // hnsw / ivf (wrapped in an IndexIDMap2)
-  std::unordered_set<uint64_t> tombstones;   // hnsw: deleted but still in the graph
-  std::size_t trained_at = 0;                // ivf: size when last trained
-  std::size_t retry_at = 0;                  // ivf: after a failed training, the size to retry at
-  std::string training_error;                // the last failed (re)training, until taken
+  std::unique_ptr<faiss::Index> ann;        // hnsw / ivf (wrapped in an IndexIDMap2)
+  std::unordered_set<uint64_t> tombstones;  // hnsw: deleted but still in the graph
+  std::size_t trained_at = 0;               // ivf: size when last trained
+  std::size_t retry_at = 0;                 // ivf: after a failed training, the size to retry at
+  std::string training_error;               // the last failed (re)training, until taken
   std::unordered_map<uint64_t, IndexedMeta> meta;
 
   // IVF types: the size from which the ANN structure exists.
@@ -104,14 +105,16 @@ struct MapIndex::Impl {
       ann = std::move(map);
     } else if (IvfFamily(settings.index_type)) {
       if (static_cast<std::size_t>(n) < IvfMinPlaces()) return;  // exact until there is enough data
-      const int nlist = settings.ivf_nlist > 0
-                            ? settings.ivf_nlist
-                            : std::clamp(static_cast<int>(4 * std::sqrt(static_cast<double>(n))), 16, 65536);
+      const int nlist =
+          settings.ivf_nlist > 0
+              ? settings.ivf_nlist
+              : std::clamp(static_cast<int>(4 * std::sqrt(static_cast<double>(n))), 16, 65536);
       const int d = settings.pca_dim > 0 ? settings.pca_dim : dim;
       auto* quantizer = new faiss::IndexFlatIP(d);
       auto* ivf = new faiss::IndexIVFFlat(quantizer, d, nlist, faiss::METRIC_INNER_PRODUCT);
       ivf->own_fields = true;
-      ivf->nprobe = std::max(settings.index_type == "auto" ? kAutoMinNprobe : 1, settings.ivf_nprobe);
+      ivf->nprobe =
+          std::max(settings.index_type == "auto" ? kAutoMinNprobe : 1, settings.ivf_nprobe);
       faiss::Index* inner = ivf;
       if (settings.pca_dim > 0) {
         auto* pca = new faiss::PCAMatrix(dim, settings.pca_dim);
@@ -135,9 +138,10 @@ struct MapIndex::Impl {
 
 absl::StatusOr<std::unique_ptr<MapIndex>> MapIndex::Create(int dim, const MapSettings& settings) {
   if (dim < 1) return absl::InvalidArgumentError(absl::StrCat("index dim ", dim));
-  if (settings.index_type != "flat" && settings.index_type != "hnsw" && !IvfFamily(settings.index_type)) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "settings.index_type '", settings.index_type, "'; expected auto, flat, hnsw or ivf"));
+  if (settings.index_type != "flat" && settings.index_type != "hnsw" &&
+      !IvfFamily(settings.index_type)) {
+    return absl::InvalidArgumentError(absl::StrCat("settings.index_type '", settings.index_type,
+                                                   "'; expected auto, flat, hnsw or ivf"));
   }
   if (settings.index_type == "hnsw" && (settings.hnsw_m < 4 || settings.hnsw_m > 256)) {
     return absl::InvalidArgumentError(
@@ -146,8 +150,8 @@ absl::StatusOr<std::unique_ptr<MapIndex>> MapIndex::Create(int dim, const MapSet
   if (IvfFamily(settings.index_type)) {
     // Each setting on its own, with the value received.
     if (settings.ivf_nlist < 0 || settings.ivf_nlist > 65536) {
-      return absl::InvalidArgumentError(
-          absl::StrCat("settings.ivf_nlist = ", settings.ivf_nlist, "; expected 0..65536 (0 = automatic)"));
+      return absl::InvalidArgumentError(absl::StrCat("settings.ivf_nlist = ", settings.ivf_nlist,
+                                                     "; expected 0..65536 (0 = automatic)"));
     }
     if (settings.ivf_nprobe < 1 || settings.ivf_nprobe > 65536) {
       return absl::InvalidArgumentError(
@@ -176,8 +180,9 @@ absl::Status MapIndex::Add(const std::vector<uint64_t>& ids, const float* vector
   const std::size_t values = ids.size() * static_cast<std::size_t>(impl_->dim);
   for (std::size_t i = 0; i < values; ++i) {
     if (!std::isfinite(vectors[i])) {
-      return absl::InvalidArgumentError(absl::StrCat("descriptor of place ", ids[i / impl_->dim],
-                                                     " has a non-finite value; nothing was indexed"));
+      return absl::InvalidArgumentError(
+          absl::StrCat("descriptor of place ", ids[i / impl_->dim],
+                       " has a non-finite value; nothing was indexed"));
     }
   }
   std::unique_lock lock(impl_->mu);
@@ -203,7 +208,8 @@ absl::Status MapIndex::Add(const std::vector<uint64_t>& ids, const float* vector
     }
   } else if (IvfFamily(type)) {
     const std::size_t n = static_cast<std::size_t>(impl_->exact->ntotal);
-    const bool due = !impl_->ann ? (n >= impl_->IvfMinPlaces() && n >= impl_->retry_at) : n >= 4 * impl_->trained_at;
+    const bool due = !impl_->ann ? (n >= impl_->IvfMinPlaces() && n >= impl_->retry_at)
+                                 : n >= 4 * impl_->trained_at;
     if (due) {
       impl_->RebuildAnnOrFallBack();
     } else if (impl_->ann) {
@@ -247,7 +253,8 @@ struct FilterSelector : faiss::IDSelector {
   const std::vector<idx_t>* id_map = nullptr;
   std::function<bool(uint64_t)> passes;
   bool is_member(idx_t i) const override {
-    return i >= 0 && static_cast<std::size_t>(i) < id_map->size() && passes(static_cast<uint64_t>((*id_map)[i]));
+    return i >= 0 && static_cast<std::size_t>(i) < id_map->size() &&
+           passes(static_cast<uint64_t>((*id_map)[i]));
   }
 };
 

@@ -39,7 +39,8 @@ void Histogram::Render(const std::string& name, const std::string& labels, std::
     const std::string le = i < bounds_.size() ? Num(bounds_[i]) : "+Inf";
     absl::StrAppend(out, name, "_bucket{", labels, "le=\"", le, "\"} ", cum, "\n");
   }
-  const std::string l = labels.empty() ? "" : absl::StrCat("{", labels.substr(0, labels.size() - 1), "}");
+  const std::string l =
+      labels.empty() ? "" : absl::StrCat("{", labels.substr(0, labels.size() - 1), "}");
   absl::StrAppend(out, name, "_sum", l, " ", Num(sum_), "\n", name, "_count", l, " ", count_, "\n");
 }
 
@@ -56,10 +57,14 @@ Metrics::Metrics()
 std::string Metrics::EscapeLabel(const std::string& v) {
   std::string out;
   for (char c : v) {
-    if (c == '\\') out += "\\\\";
-    else if (c == '"') out += "\\\"";
-    else if (c == '\n') out += "\\n";
-    else out += c;
+    if (c == '\\')
+      out += "\\\\";
+    else if (c == '"')
+      out += "\\\"";
+    else if (c == '\n')
+      out += "\\n";
+    else
+      out += c;
   }
   return out;
 }
@@ -109,25 +114,33 @@ std::string Metrics::Render(const CoreStats* core) const {
       absl::StrAppend(&out, "hitpr_requests_total{method=\"", EscapeLabel(key.first), "\",code=\"",
                       EscapeLabel(key.second), "\"} ", n, "\n");
     }
-    Header(&out, "hitpr_ingest_places_total", "counter", "Places of ingest streams by the code of their ack.");
+    Header(&out, "hitpr_ingest_places_total", "counter",
+           "Places of ingest streams by the code of their ack.");
     for (const auto& [code, n] : ingest_places_) {
-      absl::StrAppend(&out, "hitpr_ingest_places_total{code=\"", EscapeLabel(code), "\"} ", n, "\n");
+      absl::StrAppend(&out, "hitpr_ingest_places_total{code=\"", EscapeLabel(code), "\"} ", n,
+                      "\n");
     }
     Header(&out, "hitpr_request_duration_seconds", "histogram", "gRPC request latency by method.");
     for (const auto& [method, h] : durations_) {
-      h.Render("hitpr_request_duration_seconds", absl::StrCat("method=\"", EscapeLabel(method), "\","), &out);
+      h.Render("hitpr_request_duration_seconds",
+               absl::StrCat("method=\"", EscapeLabel(method), "\","), &out);
     }
     Header(&out, "hitpr_batch_size", "histogram", "Clouds per model forward pass.");
     batch_size_.Render("hitpr_batch_size", "", &out);
-    Header(&out, "hitpr_model_batch_duration_seconds", "histogram", "Model compute time per batch.");
+    Header(&out, "hitpr_model_batch_duration_seconds", "histogram",
+           "Model compute time per batch.");
     batch_seconds_.Render("hitpr_model_batch_duration_seconds", "", &out);
-    Header(&out, "hitpr_store_commit_duration_seconds", "histogram", "Durable store COMMIT latency (fsync included).");
+    Header(&out, "hitpr_store_commit_duration_seconds", "histogram",
+           "Durable store COMMIT latency (fsync included).");
     commit_seconds_.Render("hitpr_store_commit_duration_seconds", "", &out);
-    Header(&out, "hitpr_lifecycle_duration_seconds", "histogram", "Snapshot and restore duration by operation.");
+    Header(&out, "hitpr_lifecycle_duration_seconds", "histogram",
+           "Snapshot and restore duration by operation.");
     for (const auto& [op, h] : lifecycle_seconds_) {
-      h.Render("hitpr_lifecycle_duration_seconds", absl::StrCat("op=\"", EscapeLabel(op), "\","), &out);
+      h.Render("hitpr_lifecycle_duration_seconds", absl::StrCat("op=\"", EscapeLabel(op), "\","),
+               &out);
     }
-    Header(&out, "hitpr_lifecycle_total", "counter", "Snapshots and restores by operation and result.");
+    Header(&out, "hitpr_lifecycle_total", "counter",
+           "Snapshots and restores by operation and result.");
     for (const auto& [key, n] : lifecycle_) {
       absl::StrAppend(&out, "hitpr_lifecycle_total{op=\"", EscapeLabel(key.first), "\",result=\"",
                       EscapeLabel(key.second), "\"} ", n, "\n");
@@ -145,30 +158,37 @@ std::string Metrics::Render(const CoreStats* core) const {
     Header(&out, "hitpr_queue_capacity", "gauge", "Bound of the descriptor queue (requests).");
     absl::StrAppend(&out, "hitpr_queue_capacity ", core->batcher.queue_capacity, "\n");
     Header(&out, "hitpr_rejected_total", "counter", "Descriptor requests rejected, by reason.");
-    absl::StrAppend(&out, "hitpr_rejected_total{reason=\"queue_full\"} ", core->batcher.rejected_full, "\n");
-    absl::StrAppend(&out, "hitpr_rejected_total{reason=\"deadline\"} ", core->batcher.rejected_deadline, "\n");
-    Header(&out, "hitpr_descriptors_computed_total", "counter", "Descriptors computed by the model.");
+    absl::StrAppend(&out, "hitpr_rejected_total{reason=\"queue_full\"} ",
+                    core->batcher.rejected_full, "\n");
+    absl::StrAppend(&out, "hitpr_rejected_total{reason=\"deadline\"} ",
+                    core->batcher.rejected_deadline, "\n");
+    Header(&out, "hitpr_descriptors_computed_total", "counter",
+           "Descriptors computed by the model.");
     absl::StrAppend(&out, "hitpr_descriptors_computed_total ", core->batcher.computed, "\n");
     Header(&out, "hitpr_index_places", "gauge", "Places in each map's index.");
     for (const MapStats& m : core->maps) {
-      absl::StrAppend(&out, "hitpr_index_places{map=\"", EscapeLabel(m.name), "\",index=\"", EscapeLabel(m.index_type),
-                      "\"} ", m.places, "\n");
+      absl::StrAppend(&out, "hitpr_index_places{map=\"", EscapeLabel(m.name), "\",index=\"",
+                      EscapeLabel(m.index_type), "\"} ", m.places, "\n");
     }
-    Header(&out, "hitpr_map_available", "gauge", "1 when a map serves, 0 when it loaded as unavailable.");
+    Header(&out, "hitpr_map_available", "gauge",
+           "1 when a map serves, 0 when it loaded as unavailable.");
     for (const MapStats& m : core->maps) {
-      absl::StrAppend(&out, "hitpr_map_available{map=\"", EscapeLabel(m.name), "\"} ", m.unavailable.empty() ? 1 : 0, "\n");
+      absl::StrAppend(&out, "hitpr_map_available{map=\"", EscapeLabel(m.name), "\"} ",
+                      m.unavailable.empty() ? 1 : 0, "\n");
     }
-    Header(&out, "hitpr_map_stored_bytes", "gauge", "Bytes of each map's rows in the store (refreshed every 10 s).");
+    Header(&out, "hitpr_map_stored_bytes", "gauge",
+           "Bytes of each map's rows in the store (refreshed every 10 s).");
     for (const MapStats& m : core->maps) {
-      absl::StrAppend(&out, "hitpr_map_stored_bytes{map=\"", EscapeLabel(m.name), "\"} ", m.stored_bytes, "\n");
+      absl::StrAppend(&out, "hitpr_map_stored_bytes{map=\"", EscapeLabel(m.name), "\"} ",
+                      m.stored_bytes, "\n");
     }
     Header(&out, "hitpr_store_file_bytes", "gauge", "Size of the store's database file.");
     absl::StrAppend(&out, "hitpr_store_file_bytes ", core->store_file_bytes, "\n");
     Header(&out, "hitpr_store_free_bytes", "gauge", "Free pages in the store's database file.");
     absl::StrAppend(&out, "hitpr_store_free_bytes ", core->store_free_bytes, "\n");
     Header(&out, "hitpr_model_info", "gauge", "The loaded model (always 1).");
-    absl::StrAppend(&out, "hitpr_model_info{version=\"", EscapeLabel(core->model_version), "\",device=\"",
-                    EscapeLabel(core->device), "\"} 1\n");
+    absl::StrAppend(&out, "hitpr_model_info{version=\"", EscapeLabel(core->model_version),
+                    "\",device=\"", EscapeLabel(core->device), "\"} 1\n");
     Header(&out, "hitpr_uptime_seconds", "gauge", "Seconds since the core was loaded.");
     absl::StrAppend(&out, "hitpr_uptime_seconds ", Num(core->uptime_s), "\n");
   }

@@ -34,7 +34,8 @@ struct CoreStats;
 
 class Histogram {
  public:
-  explicit Histogram(std::vector<double> bounds) : bounds_(std::move(bounds)), counts_(bounds_.size() + 1, 0) {}
+  explicit Histogram(std::vector<double> bounds)
+      : bounds_(std::move(bounds)), counts_(bounds_.size() + 1, 0) {}
   void Observe(double v);
   // Lines "<name>_bucket{<labels>le=...} n", _sum, _count. `labels`: "" or `a="b",`.
   void Render(const std::string& name, const std::string& labels, std::string* out) const;

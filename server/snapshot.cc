@@ -81,8 +81,9 @@ absl::Status ValidateId(const std::string& id) {
   bool ok = id.size() > 5 && id.size() <= 64 && id.rfind("snap-", 0) == 0;
   for (char c : id) ok = ok && (std::isalnum(static_cast<unsigned char>(c)) || c == '-');
   if (!ok) {
-    return absl::InvalidArgumentError(absl::StrCat("snapshot id '", id.substr(0, 80),
-                                                   "': expected snap- followed by letters, digits and '-'"));
+    return absl::InvalidArgumentError(
+        absl::StrCat("snapshot id '", id.substr(0, 80),
+                     "': expected snap- followed by letters, digits and '-'"));
   }
   return absl::OkStatus();
 }
@@ -112,16 +113,21 @@ absl::StatusOr<std::string> ReadExactly(std::ifstream& in, std::size_t n, const 
 
 }  // namespace
 
-absl::StatusOr<std::unique_ptr<SnapshotDir>> SnapshotDir::Create(const std::string& dir, int retention) {
+absl::StatusOr<std::unique_ptr<SnapshotDir>> SnapshotDir::Create(const std::string& dir,
+                                                                 int retention) {
   if (retention < 1) {
-    return absl::InvalidArgumentError(absl::StrCat("snapshot_retention ", retention, "; expected at least 1"));
+    return absl::InvalidArgumentError(
+        absl::StrCat("snapshot_retention ", retention, "; expected at least 1"));
   }
   std::error_code ec;
   fs::create_directories(dir, ec);
-  if (ec) return absl::FailedPreconditionError(absl::StrCat("snapshot directory ", dir, ": ", ec.message()));
+  if (ec)
+    return absl::FailedPreconditionError(
+        absl::StrCat("snapshot directory ", dir, ": ", ec.message()));
   for (const auto& e : fs::directory_iterator(dir, ec)) {
     if (e.path().filename().string().rfind("tmp-", 0) == 0) {
-      spdlog::info("snapshots: removing {} (left by an interrupted snapshot or restore)", e.path().string());
+      spdlog::info("snapshots: removing {} (left by an interrupted snapshot or restore)",
+                   e.path().string());
       fs::remove(e.path(), ec);
     }
   }
@@ -133,8 +139,10 @@ std::string SnapshotDir::TempPath(const std::string& what) {
   return absl::StrCat(dir_, "/tmp-", what, "-", ::getpid(), "-", ++counter_);
 }
 
-absl::StatusOr<SnapshotInfo> SnapshotDir::Seal(const std::string& db_path, const SnapshotContents& contents) {
-  const double now = std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
+absl::StatusOr<SnapshotInfo> SnapshotDir::Seal(const std::string& db_path,
+                                               const SnapshotContents& contents) {
+  const double now =
+      std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
   std::string id;
   {
     std::lock_guard<std::mutex> lock(mu_);
@@ -161,14 +169,16 @@ absl::StatusOr<SnapshotInfo> SnapshotDir::Seal(const std::string& db_path, const
   SnapshotHeader h;
   h.meta_bytes = static_cast<uint32_t>(meta.size());
   h.payload_bytes = fs::file_size(db_path, ec);
-  if (ec) return absl::UnavailableError(absl::StrCat("snapshot database ", db_path, ": ", ec.message()));
+  if (ec)
+    return absl::UnavailableError(absl::StrCat("snapshot database ", db_path, ": ", ec.message()));
   // Checksum first (one read), then header + meta + payload (a second read, from the cache).
   Sha256 sha;
   sha.Update(meta.data(), meta.size());
   std::string buf(kChunk, '\0');
   {
     std::ifstream in(db_path, std::ios::binary);
-    while (in.read(buf.data(), kChunk) || in.gcount() > 0) sha.Update(buf.data(), static_cast<std::size_t>(in.gcount()));
+    while (in.read(buf.data(), kChunk) || in.gcount() > 0)
+      sha.Update(buf.data(), static_cast<std::size_t>(in.gcount()));
   }
   h.sha256 = sha.Final();
   const std::string part = TempPath("seal");
@@ -186,7 +196,8 @@ absl::StatusOr<SnapshotInfo> SnapshotDir::Seal(const std::string& db_path, const
       copied += static_cast<uint64_t>(in.gcount());
     }
     if (s.ok() && copied != h.payload_bytes) {
-      s = absl::UnavailableError(absl::StrCat("snapshot database ", db_path, " changed while sealing"));
+      s = absl::UnavailableError(
+          absl::StrCat("snapshot database ", db_path, " changed while sealing"));
     }
     if (s.ok()) s = out.SyncAndClose();
   }
@@ -219,13 +230,15 @@ absl::StatusOr<std::vector<SnapshotInfo>> SnapshotDir::List() {
     if (e.path().extension() != kSuffix) continue;
     auto info = ReadSnapshotInfo(e.path().string());
     if (!info.ok()) {
-      spdlog::warn("snapshots: {} is not readable: {}", e.path().string(), std::string(info.status().message()));
+      spdlog::warn("snapshots: {} is not readable: {}", e.path().string(),
+                   std::string(info.status().message()));
       continue;
     }
     info->id = e.path().stem().string();
     out.push_back(std::move(*info));
   }
-  if (ec) return absl::UnavailableError(absl::StrCat("snapshot directory ", dir_, ": ", ec.message()));
+  if (ec)
+    return absl::UnavailableError(absl::StrCat("snapshot directory ", dir_, ": ", ec.message()));
   std::sort(out.begin(), out.end(), [](const SnapshotInfo& a, const SnapshotInfo& b) {
     return a.created_at != b.created_at ? a.created_at < b.created_at : a.id < b.id;
   });
@@ -270,8 +283,9 @@ absl::StatusOr<SnapshotInfo> UnsealSnapshot(const std::string& file, const std::
   HITPR_ASSIGN_OR_RETURN(std::string head, ReadExactly(in, kSnapshotHeaderBytes, "the snapshot"));
   HITPR_ASSIGN_OR_RETURN(SnapshotHeader h, SnapshotHeader::Decode(head, "the snapshot"));
   if (size != h.file_bytes()) {
-    return absl::InvalidArgumentError(absl::StrCat("the snapshot has ", size, " bytes; its header says ",
-                                                   h.file_bytes(), size < h.file_bytes() ? " (truncated)" : ""));
+    return absl::InvalidArgumentError(absl::StrCat("the snapshot has ", size,
+                                                   " bytes; its header says ", h.file_bytes(),
+                                                   size < h.file_bytes() ? " (truncated)" : ""));
   }
   HITPR_ASSIGN_OR_RETURN(std::string meta, ReadExactly(in, h.meta_bytes, "the snapshot"));
   Sha256 sha;
@@ -296,7 +310,8 @@ absl::StatusOr<SnapshotInfo> UnsealSnapshot(const std::string& file, const std::
     if (s.ok()) s = out.SyncAndClose();
   }
   if (s.ok() && sha.Final() != h.sha256) {
-    s = absl::DataLossError("the snapshot's SHA-256 does not match its header: the file is damaged");
+    s = absl::DataLossError(
+        "the snapshot's SHA-256 does not match its header: the file is damaged");
   }
   if (!s.ok()) {
     fs::remove(db_out, ec);

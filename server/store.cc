@@ -8,9 +8,9 @@
 #include <filesystem>
 #include <map>
 
+#include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
-#include "absl/strings/match.h"
 #include "absl/strings/str_split.h"
 #include "common/status.h"
 #include "server/metrics.h"
@@ -130,8 +130,8 @@ PlaceRecord ReadPlace(Stmt& s, bool with_descriptor) {
 // Steps `s` (binding id, map) for each id: on_row(&s, id) for a row, on_row(nullptr, id) when
 // there is none; the first error stops.
 template <typename OnRow>
-absl::Status ForEachId(sqlite3* db, Stmt& s, const std::string& map, const std::vector<uint64_t>& ids,
-                       const char* what, OnRow on_row) {
+absl::Status ForEachId(sqlite3* db, Stmt& s, const std::string& map,
+                       const std::vector<uint64_t>& ids, const char* what, OnRow on_row) {
   HITPR_RETURN_IF_ERROR(s.status());
   for (uint64_t id : ids) {
     s.Reset();
@@ -206,18 +206,26 @@ namespace {
 // `db` names the schema ("main", or an attached snapshot).
 std::string SchemaSql(absl::string_view db) {
   return absl::StrCat(
-      "CREATE TABLE IF NOT EXISTS ", db, ".maps(name TEXT PRIMARY KEY, settings TEXT NOT NULL, "
+      "CREATE TABLE IF NOT EXISTS ", db,
+      ".maps(name TEXT PRIMARY KEY, settings TEXT NOT NULL, "
       "created_at REAL NOT NULL) STRICT;"
-      "CREATE TABLE IF NOT EXISTS ", db, ".places(pk INTEGER PRIMARY KEY, "
+      "CREATE TABLE IF NOT EXISTS ",
+      db,
+      ".places(pk INTEGER PRIMARY KEY, "
       "map TEXT NOT NULL REFERENCES maps(name) ON DELETE CASCADE, id INTEGER NOT NULL, "
       "session TEXT NOT NULL, timestamp REAL NOT NULL, has_pose INTEGER NOT NULL, px REAL, "
       "py REAL, pz REAL, qw REAL, qx REAL, qy REAL, qz REAL, attributes BLOB NOT NULL, "
       "model_version TEXT NOT NULL, idem_key TEXT, content_hash INTEGER NOT NULL, "
       "descriptor BLOB NOT NULL, geometry BLOB, UNIQUE(map, id)) STRICT;"
-      "CREATE TABLE IF NOT EXISTS ", db, ".meta(key TEXT PRIMARY KEY, value TEXT NOT NULL) STRICT;"
-      "CREATE UNIQUE INDEX IF NOT EXISTS ", db, ".places_idem ON places(map, idem_key) "
+      "CREATE TABLE IF NOT EXISTS ",
+      db,
+      ".meta(key TEXT PRIMARY KEY, value TEXT NOT NULL) STRICT;"
+      "CREATE UNIQUE INDEX IF NOT EXISTS ",
+      db,
+      ".places_idem ON places(map, idem_key) "
       "WHERE idem_key IS NOT NULL;"
-      "CREATE INDEX IF NOT EXISTS ", db, ".places_session ON places(map, session);");
+      "CREATE INDEX IF NOT EXISTS ",
+      db, ".places_session ON places(map, session);");
 }
 
 // Every column of a place row but the internal pk, in table order.
@@ -230,10 +238,10 @@ constexpr char kPlaceRowColumns[] =
 absl::StatusOr<std::unique_ptr<Store>> Store::Create(const StoreOptions& options) {
   sqlite3* db = nullptr;
   // URI names are enabled for ATTACH 'file:...?mode=ro' (restoring a snapshot read-only).
-  if (sqlite3_open_v2(options.path.c_str(), &db,
-                      SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE | SQLITE_OPEN_FULLMUTEX |
-                          SQLITE_OPEN_URI,
-                      nullptr) != SQLITE_OK) {
+  if (sqlite3_open_v2(
+          options.path.c_str(), &db,
+          SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE | SQLITE_OPEN_FULLMUTEX | SQLITE_OPEN_URI,
+          nullptr) != SQLITE_OK) {
     std::string msg = db ? sqlite3_errmsg(db) : "out of memory";
     sqlite3_close(db);
     return absl::FailedPreconditionError(absl::StrCat("store ", options.path, ": ", msg));
@@ -269,16 +277,18 @@ absl::Status Store::Migrate() {
     if (s.ok()) s = Exec(SchemaSql("main").c_str());
     if (s.ok()) s = Exec("INSERT INTO maps SELECT name, settings, created_at FROM maps_v1");
     if (s.ok()) {
-      s = Exec(absl::StrCat("INSERT INTO places(", kPlaceRowColumns, ") SELECT map, id, session, "
+      s = Exec(absl::StrCat("INSERT INTO places(", kPlaceRowColumns,
+                            ") SELECT map, id, session, "
                             "timestamp, has_pose, px, py, pz, qw, qx, qy, qz, attributes, "
                             "model_version, idem_key, content_hash, descriptor, ",
                             has_geometry ? "geometry" : "NULL", " FROM places_v1")
                    .c_str());
     }
     if (s.ok()) {
-      s = Exec("INSERT INTO meta VALUES('next_place_id', CAST(1 + MAX("
-               "COALESCE((SELECT seq FROM sqlite_sequence WHERE name = 'places_v1'), 0), "
-               "COALESCE((SELECT MAX(id) FROM places_v1), 0)) AS TEXT))");
+      s = Exec(
+          "INSERT INTO meta VALUES('next_place_id', CAST(1 + MAX("
+          "COALESCE((SELECT seq FROM sqlite_sequence WHERE name = 'places_v1'), 0), "
+          "COALESCE((SELECT MAX(id) FROM places_v1), 0)) AS TEXT))");
     }
     if (s.ok()) s = Exec("DROP TABLE places_v1");
     if (s.ok()) s = Exec("DROP TABLE maps_v1");
@@ -298,9 +308,9 @@ absl::Status Store::Migrate() {
   Stmt v(db_, "SELECT value FROM meta WHERE key = 'schema_version'");
   HITPR_RETURN_IF_ERROR(v.status());
   if (v.Step() != SQLITE_ROW || v.Text(0) != "2") {
-    return absl::FailedPreconditionError(absl::StrCat(
-        "store ", path_, ": schema version ", v.Text(0),
-        " is newer than this server understands (2); use a newer hitpr-server"));
+    return absl::FailedPreconditionError(
+        absl::StrCat("store ", path_, ": schema version ", v.Text(0),
+                     " is newer than this server understands (2); use a newer hitpr-server"));
   }
   return absl::OkStatus();
 }
@@ -320,7 +330,8 @@ absl::Status Store::Exec(const char* sql) {
 absl::Status Store::Commit() {
   const auto t0 = std::chrono::steady_clock::now();
   absl::Status s = Exec("COMMIT");
-  Metrics::Global().ObserveCommit(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+  Metrics::Global().ObserveCommit(
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
   return s;
 }
 
@@ -489,7 +500,8 @@ absl::StatusOr<PlaceRecord> Store::GetPlace(const std::string& map, uint64_t id,
                                             bool with_descriptor, bool with_geometry) {
   std::lock_guard<std::mutex> lock(mu_);
   Stmt s(db_, absl::StrCat("SELECT ", kPlaceColumns,
-                           ", descriptor, geometry FROM places WHERE id = ? AND map = ?").c_str());
+                           ", descriptor, geometry FROM places WHERE id = ? AND map = ?")
+                  .c_str());
   HITPR_RETURN_IF_ERROR(s.status());
   s.Bind(1, static_cast<int64_t>(id));
   s.Bind(2, map);
@@ -504,7 +516,7 @@ absl::StatusOr<PlaceRecord> Store::GetPlace(const std::string& map, uint64_t id,
 }
 
 absl::StatusOr<std::vector<std::string>> Store::GetGeometries(const std::string& map,
-                                                             const std::vector<uint64_t>& ids) {
+                                                              const std::vector<uint64_t>& ids) {
   std::lock_guard<std::mutex> lock(mu_);
   Stmt s(db_, "SELECT geometry FROM places WHERE id = ? AND map = ?");
   std::vector<std::string> out;
@@ -516,7 +528,6 @@ absl::StatusOr<std::vector<std::string>> Store::GetGeometries(const std::string&
   }));
   return out;
 }
-
 
 absl::StatusOr<bool> Store::HasColumn(const char* table, const char* column) {
   Stmt s(db_, absl::StrCat("PRAGMA table_info(", table, ")").c_str());
@@ -530,7 +541,9 @@ absl::StatusOr<bool> Store::HasColumn(const char* table, const char* column) {
 }
 
 absl::StatusOr<bool> Store::HasTable(const char* schema, const char* table) {
-  Stmt s(db_, absl::StrCat("SELECT 1 FROM ", schema, ".sqlite_master WHERE type = 'table' AND name = ?").c_str());
+  Stmt s(db_,
+         absl::StrCat("SELECT 1 FROM ", schema, ".sqlite_master WHERE type = 'table' AND name = ?")
+             .c_str());
   HITPR_RETURN_IF_ERROR(s.status());
   s.Bind(1, std::string(table));
   const int rc = s.Step();
@@ -558,11 +571,13 @@ absl::Status Store::SetNextPlaceId(uint64_t next) {
 absl::StatusOr<std::vector<PlaceRecord>> Store::GetPlaces(const std::string& map,
                                                           const std::vector<uint64_t>& ids) {
   std::lock_guard<std::mutex> lock(mu_);
-  Stmt s(db_, absl::StrCat("SELECT ", kPlaceColumns, " FROM places WHERE id = ? AND map = ?").c_str());
+  Stmt s(db_,
+         absl::StrCat("SELECT ", kPlaceColumns, " FROM places WHERE id = ? AND map = ?").c_str());
   std::vector<PlaceRecord> out;
   out.reserve(ids.size());
   HITPR_RETURN_IF_ERROR(ForEachId(db_, s, map, ids, "get places", [&](Stmt* row, uint64_t id) {
-    if (!row) return absl::NotFoundError(absl::StrCat("place ", id, " does not exist in map '", map, "'"));
+    if (!row)
+      return absl::NotFoundError(absl::StrCat("place ", id, " does not exist in map '", map, "'"));
     out.push_back(ReadPlace(*row, false));
     return absl::OkStatus();
   }));
@@ -607,7 +622,9 @@ absl::StatusOr<std::vector<uint64_t>> Store::DeletePlaces(const std::string& map
 absl::Status Store::ForEachPlace(const std::string& map,
                                  const std::function<void(const PlaceRecord&)>& fn) {
   std::lock_guard<std::mutex> lock(mu_);
-  Stmt s(db_, absl::StrCat("SELECT ", kPlaceColumns, ", descriptor FROM places WHERE map = ? ORDER BY id").c_str());
+  Stmt s(db_, absl::StrCat("SELECT ", kPlaceColumns,
+                           ", descriptor FROM places WHERE map = ? ORDER BY id")
+                  .c_str());
   HITPR_RETURN_IF_ERROR(s.status());
   s.Bind(1, map);
   int rc;
@@ -616,11 +633,14 @@ absl::Status Store::ForEachPlace(const std::string& map,
   return absl::OkStatus();
 }
 
-absl::StatusOr<std::vector<PlaceRecord>> Store::ListPlaces(const std::string& map, uint64_t after_id, int limit,
+absl::StatusOr<std::vector<PlaceRecord>> Store::ListPlaces(const std::string& map,
+                                                           uint64_t after_id, int limit,
                                                            bool with_geometry) {
   std::lock_guard<std::mutex> lock(mu_);
-  Stmt s(db_, absl::StrCat("SELECT ", kPlaceColumns, ", descriptor, geometry FROM places WHERE map = ? AND id > ? "
-                           "ORDER BY id LIMIT ?").c_str());
+  Stmt s(db_, absl::StrCat("SELECT ", kPlaceColumns,
+                           ", descriptor, geometry FROM places WHERE map = ? AND id > ? "
+                           "ORDER BY id LIMIT ?")
+                  .c_str());
   HITPR_RETURN_IF_ERROR(s.status());
   s.Bind(1, map);
   s.Bind(2, static_cast<int64_t>(std::min<uint64_t>(after_id, INT64_MAX)));
@@ -658,7 +678,8 @@ absl::Status ExecOn(sqlite3* db, const std::string& sql, absl::string_view what)
   const int code = sqlite3_errcode(db) & 0xff;
   const std::string text = absl::StrCat(what, ": ", msg);
   if (code == SQLITE_FULL) return absl::ResourceExhaustedError(absl::StrCat(text, " (disk full)"));
-  if (code == SQLITE_IOERR || code == SQLITE_CANTOPEN) return absl::UnavailableError(absl::StrCat(text, " (is the disk full?)"));
+  if (code == SQLITE_IOERR || code == SQLITE_CANTOPEN)
+    return absl::UnavailableError(absl::StrCat(text, " (is the disk full?)"));
   if (code == SQLITE_CORRUPT || code == SQLITE_NOTADB) return absl::DataLossError(text);
   if (code == SQLITE_CONSTRAINT || code == SQLITE_MISMATCH) return absl::InvalidArgumentError(text);
   return absl::InternalError(text);
@@ -689,7 +710,9 @@ std::string SqlQuote(const std::string& s) {
 absl::StatusOr<SnapshotContents> ReadContents(sqlite3* c, const std::string& db) {
   SnapshotContents out;
   {
-    Stmt s(c, absl::StrCat("SELECT name, settings, created_at FROM ", db, ".maps ORDER BY name").c_str());
+    Stmt s(
+        c,
+        absl::StrCat("SELECT name, settings, created_at FROM ", db, ".maps ORDER BY name").c_str());
     HITPR_RETURN_IF_ERROR(s.status());
     int rc;
     while ((rc = s.Step()) == SQLITE_ROW) {
@@ -697,7 +720,8 @@ absl::StatusOr<SnapshotContents> ReadContents(sqlite3* c, const std::string& db)
       m.record.name = s.Text(0);
       auto settings = DecodeSettings(s.Text(1));
       if (!settings.ok()) {
-        return absl::DataLossError(absl::StrCat("map '", m.record.name, "': ", settings.status().message()));
+        return absl::DataLossError(
+            absl::StrCat("map '", m.record.name, "': ", settings.status().message()));
       }
       m.record.settings = *settings;
       m.record.created_at = s.Double(2);
@@ -706,7 +730,9 @@ absl::StatusOr<SnapshotContents> ReadContents(sqlite3* c, const std::string& db)
     if (rc != SQLITE_DONE) return SqlError(c, "snapshot maps");
   }
   for (auto& m : out.maps) {
-    Stmt s(c, absl::StrCat("SELECT COUNT(*), COALESCE(MAX(id), 0) FROM ", db, ".places WHERE map = ?").c_str());
+    Stmt s(c,
+           absl::StrCat("SELECT COUNT(*), COALESCE(MAX(id), 0) FROM ", db, ".places WHERE map = ?")
+               .c_str());
     HITPR_RETURN_IF_ERROR(s.status());
     s.Bind(1, m.record.name);
     if (s.Step() != SQLITE_ROW) return SqlError(c, "snapshot counts");
@@ -722,7 +748,8 @@ absl::StatusOr<SnapshotContents> ReadContents(sqlite3* c, const std::string& db)
 
 }  // namespace
 
-absl::StatusOr<SnapshotContents> Store::WriteSnapshot(const std::string& out, const std::string& map) {
+absl::StatusOr<SnapshotContents> Store::WriteSnapshot(const std::string& out,
+                                                      const std::string& map) {
   std::error_code ec;
   std::filesystem::remove(out, ec);
   // A connection of its own: its read transaction is a consistent view of the store (WAL)
@@ -732,19 +759,23 @@ absl::StatusOr<SnapshotContents> Store::WriteSnapshot(const std::string& out, co
   const std::string what = absl::StrCat("snapshot ", out);
   HITPR_RETURN_IF_ERROR(ExecOn(c.db, absl::StrCat("ATTACH ", SqlQuote(out), " AS snap"), what));
   // The copy is a temporary file until it is sealed (fsynced there): no journal needed.
-  HITPR_RETURN_IF_ERROR(ExecOn(c.db, "PRAGMA snap.journal_mode=OFF; PRAGMA snap.synchronous=OFF", what));
+  HITPR_RETURN_IF_ERROR(
+      ExecOn(c.db, "PRAGMA snap.journal_mode=OFF; PRAGMA snap.synchronous=OFF", what));
   HITPR_RETURN_IF_ERROR(ExecOn(c.db, SchemaSql("snap"), what));
   HITPR_RETURN_IF_ERROR(ExecOn(c.db, "BEGIN", what));
   const std::string where_map = map.empty() ? "" : absl::StrCat(" WHERE name = ", SqlQuote(map));
   const std::string where_place = map.empty() ? "" : absl::StrCat(" WHERE map = ", SqlQuote(map));
-  absl::Status s = ExecOn(
-      c.db, absl::StrCat("INSERT INTO snap.maps SELECT name, settings, created_at FROM main.maps", where_map),
-      what);
+  absl::Status s =
+      ExecOn(c.db,
+             absl::StrCat("INSERT INTO snap.maps SELECT name, settings, created_at FROM main.maps",
+                          where_map),
+             what);
   if (s.ok()) {
-    s = ExecOn(c.db,
-               absl::StrCat("INSERT INTO snap.places(", kPlaceRowColumns, ") SELECT ", kPlaceRowColumns,
-                            " FROM main.places", where_place, " ORDER BY map, id"),
-               what);
+    s = ExecOn(
+        c.db,
+        absl::StrCat("INSERT INTO snap.places(", kPlaceRowColumns, ") SELECT ", kPlaceRowColumns,
+                     " FROM main.places", where_place, " ORDER BY map, id"),
+        what);
   }
   if (s.ok()) s = ExecOn(c.db, "INSERT INTO snap.meta SELECT key, value FROM main.meta", what);
   absl::StatusOr<SnapshotContents> contents = SnapshotContents{};
@@ -763,14 +794,16 @@ absl::StatusOr<SnapshotContents> Store::WriteSnapshot(const std::string& out, co
   return contents;
 }
 
-absl::StatusOr<SnapshotContents> Store::InspectSnapshot(const std::string& path, int descriptor_dim) {
+absl::StatusOr<SnapshotContents> Store::InspectSnapshot(const std::string& path,
+                                                        int descriptor_dim) {
   Connection c;
   HITPR_RETURN_IF_ERROR(Open(path, SQLITE_OPEN_READONLY, c));
   const std::string what = absl::StrCat("snapshot database ", path);
   Stmt check(c.db, "PRAGMA quick_check");
   if (!check.status().ok() || check.Step() != SQLITE_ROW || check.Text(0) != "ok") {
-    return absl::DataLossError(absl::StrCat(what, " fails SQLite's integrity check: ",
-                                            check.status().ok() ? check.Text(0) : sqlite3_errmsg(c.db)));
+    return absl::DataLossError(
+        absl::StrCat(what, " fails SQLite's integrity check: ",
+                     check.status().ok() ? check.Text(0) : sqlite3_errmsg(c.db)));
   }
   // The tables must be the schema-2 tables themselves (not views or other shapes).
   for (const char* table : {"maps", "places", "meta"}) {
@@ -778,7 +811,8 @@ absl::StatusOr<SnapshotContents> Store::InspectSnapshot(const std::string& path,
     HITPR_RETURN_IF_ERROR(t.status());
     t.Bind(1, std::string(table));
     if (t.Step() != SQLITE_ROW) {
-      return absl::DataLossError(absl::StrCat(what, " has no table '", table, "'; expected hitpr schema 2"));
+      return absl::DataLossError(
+          absl::StrCat(what, " has no table '", table, "'; expected hitpr schema 2"));
     }
     const std::string expected = [&] {
       // The expected CREATE statement, as SQLite keeps it (without IF NOT EXISTS and schema).
@@ -798,8 +832,8 @@ absl::StatusOr<SnapshotContents> Store::InspectSnapshot(const std::string& path,
   Stmt v(c.db, "SELECT value FROM meta WHERE key = 'schema_version'");
   HITPR_RETURN_IF_ERROR(v.status());
   if (v.Step() != SQLITE_ROW || v.Text(0) != "2") {
-    return absl::FailedPreconditionError(absl::StrCat(what, ": schema version '", v.Text(0),
-                                                      "'; this server restores version 2"));
+    return absl::FailedPreconditionError(
+        absl::StrCat(what, ": schema version '", v.Text(0), "'; this server restores version 2"));
   }
   // Every row must be one this store could have written.
   Stmt bad(c.db,
@@ -808,10 +842,10 @@ absl::StatusOr<SnapshotContents> Store::InspectSnapshot(const std::string& path,
   HITPR_RETURN_IF_ERROR(bad.status());
   bad.Bind(1, static_cast<int64_t>(descriptor_dim) * 4);
   if (const int rc = bad.Step(); rc == SQLITE_ROW) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        what, ": place ", bad.Int(0), " of map '", bad.Text(1),
-        "' is invalid (its descriptor is not ", descriptor_dim,
-        " float32 values, its map is missing, or its id is not positive)"));
+    return absl::InvalidArgumentError(
+        absl::StrCat(what, ": place ", bad.Int(0), " of map '", bad.Text(1),
+                     "' is invalid (its descriptor is not ", descriptor_dim,
+                     " float32 values, its map is missing, or its id is not positive)"));
   } else if (rc != SQLITE_DONE) {
     return SqlError(c.db, "snapshot places");
   }
@@ -822,8 +856,9 @@ absl::Status Store::RestoreSnapshot(const std::string& path, const std::vector<s
                                     bool replace) {
   std::lock_guard<std::mutex> lock(mu_);
   const std::string what = absl::StrCat("restore from ", path);
-  HITPR_RETURN_IF_ERROR(
-      ExecOn(db_, absl::StrCat("ATTACH ", SqlQuote(absl::StrCat("file:", path, "?mode=ro")), " AS snap"), what));
+  HITPR_RETURN_IF_ERROR(ExecOn(
+      db_, absl::StrCat("ATTACH ", SqlQuote(absl::StrCat("file:", path, "?mode=ro")), " AS snap"),
+      what));
   absl::Status s = ExecOn(db_, "BEGIN IMMEDIATE", what);
   if (!s.ok()) {
     ExecOn(db_, "DETACH snap", what).IgnoreError();
@@ -837,20 +872,29 @@ absl::Status Store::RestoreSnapshot(const std::string& path, const std::vector<s
     exists.Bind(1, name);
     const bool present = exists.Step() == SQLITE_ROW;
     if (present && !replace) {
-      s = absl::AlreadyExistsError(absl::StrCat("map '", name, "' exists; restore it with replace to overwrite it"));
+      s = absl::AlreadyExistsError(
+          absl::StrCat("map '", name, "' exists; restore it with replace to overwrite it"));
       break;
     }
     if (present) {
-      s = ExecOn(db_, absl::StrCat("DELETE FROM main.places WHERE map = ", q, "; DELETE FROM main.maps WHERE name = ", q), what);
-    }
-    if (s.ok()) {
-      s = ExecOn(db_, absl::StrCat("INSERT INTO main.maps SELECT name, settings, created_at FROM snap.maps WHERE name = ", q), what);
+      s = ExecOn(db_,
+                 absl::StrCat("DELETE FROM main.places WHERE map = ", q,
+                              "; DELETE FROM main.maps WHERE name = ", q),
+                 what);
     }
     if (s.ok()) {
       s = ExecOn(db_,
-                 absl::StrCat("INSERT INTO main.places(", kPlaceRowColumns, ") SELECT ", kPlaceRowColumns,
-                              " FROM snap.places WHERE map = ", q, " ORDER BY id"),
+                 absl::StrCat("INSERT INTO main.maps SELECT name, settings, created_at FROM "
+                              "snap.maps WHERE name = ",
+                              q),
                  what);
+    }
+    if (s.ok()) {
+      s = ExecOn(
+          db_,
+          absl::StrCat("INSERT INTO main.places(", kPlaceRowColumns, ") SELECT ", kPlaceRowColumns,
+                       " FROM snap.places WHERE map = ", q, " ORDER BY id"),
+          what);
     }
     if (s.ok()) {
       Stmt m(db_, "SELECT COALESCE(MAX(id), 0) FROM snap.places WHERE map = ?");
@@ -875,8 +919,11 @@ absl::Status Store::RestoreSnapshot(const std::string& path, const std::vector<s
 absl::StatusOr<StoreUsage> Store::Usage() {
   std::lock_guard<std::mutex> lock(mu_);
   StoreUsage u;
-  Stmt pages(db_, "SELECT (SELECT page_count FROM pragma_page_count()) * (SELECT page_size FROM pragma_page_size()), "
-                  "(SELECT freelist_count FROM pragma_freelist_count()) * (SELECT page_size FROM pragma_page_size())");
+  Stmt pages(db_,
+             "SELECT (SELECT page_count FROM pragma_page_count()) * (SELECT page_size FROM "
+             "pragma_page_size()), "
+             "(SELECT freelist_count FROM pragma_freelist_count()) * (SELECT page_size FROM "
+             "pragma_page_size())");
   HITPR_RETURN_IF_ERROR(pages.status());
   if (pages.Step() != SQLITE_ROW) return SqlError(db_, "page count");
   u.file_bytes = static_cast<uint64_t>(pages.Int(0));
@@ -885,7 +932,8 @@ absl::StatusOr<StoreUsage> Store::Usage() {
   Stmt s(db_,
          "SELECT maps.name, COALESCE(SUM(length(descriptor) + COALESCE(length(geometry), 0) + "
          "length(attributes) + length(session) + length(model_version) + "
-         "COALESCE(length(idem_key), 0) + 8 * 11), 0) FROM maps LEFT JOIN places ON places.map = maps.name "
+         "COALESCE(length(idem_key), 0) + 8 * 11), 0) FROM maps LEFT JOIN places ON places.map = "
+         "maps.name "
          "GROUP BY maps.name");
   HITPR_RETURN_IF_ERROR(s.status());
   int rc;

@@ -89,8 +89,8 @@ class Store {
   absl::StatusOr<uint64_t> CountPlaces(const std::string& map);
   // Up to `limit` places with ids above `after_id`, in id order, with descriptors (and
   // geometry): a page of an export, so that writers wait for one page at most.
-  absl::StatusOr<std::vector<PlaceRecord>> ListPlaces(const std::string& map, uint64_t after_id, int limit,
-                                                      bool with_geometry);
+  absl::StatusOr<std::vector<PlaceRecord>> ListPlaces(const std::string& map, uint64_t after_id,
+                                                      int limit, bool with_geometry);
 
   // Writes a consistent copy of the maps (all, or only `map`: NotFound when it does not
   // exist) to a new SQLite database at `path`, on a connection of its own, so that ingest and
@@ -98,7 +98,8 @@ class Store {
   absl::StatusOr<SnapshotContents> WriteSnapshot(const std::string& path, const std::string& map);
   // Checks a snapshot database without changing it: SQLite's quick_check, the schema-2 tables
   // exactly, and every place row (descriptor of `descriptor_dim` floats, positive id, a map).
-  static absl::StatusOr<SnapshotContents> InspectSnapshot(const std::string& path, int descriptor_dim);
+  static absl::StatusOr<SnapshotContents> InspectSnapshot(const std::string& path,
+                                                          int descriptor_dim);
   // Copies `maps` (ids, descriptors, geometry, settings) from an inspected snapshot database
   // into the store in one transaction: all or nothing, also across kill -9. A map that exists
   // is AlreadyExists unless `replace`, which deletes it in the same transaction.
@@ -115,7 +116,7 @@ class Store {
   // meta.next_place_id, inside a write transaction.
   absl::StatusOr<uint64_t> NextPlaceId();
   absl::Status SetNextPlaceId(uint64_t next);
-  void ReclaimSpace();  // incremental vacuum after deletes (mu_ held)
+  void ReclaimSpace();    // incremental vacuum after deletes (mu_ held)
   absl::Status Commit();  // COMMIT, timed into the store-commit histogram
   sqlite3* db_;
   std::string path_;

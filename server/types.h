@@ -14,12 +14,13 @@
 namespace hitpr::server {
 
 struct MapSettings {
-  std::string pipeline = "pnv";   // preprocessing of raw clouds: "pnv" or "bev"
-  std::string index_type = "auto";  // "auto" (flat, then ivf from 8,192 places), "flat", "hnsw", "ivf"
+  std::string pipeline = "pnv";  // preprocessing of raw clouds: "pnv" or "bev"
+  std::string index_type =
+      "auto";  // "auto" (flat, then ivf from 8,192 places), "flat", "hnsw", "ivf"
   int hnsw_m = 32;
-  int ivf_nlist = 0;    // 0: about 4 * sqrt(places), re-trained as the map grows
+  int ivf_nlist = 0;  // 0: about 4 * sqrt(places), re-trained as the map grows
   int ivf_nprobe = 16;
-  int pca_dim = 0;      // IVF only: PCA to this many dimensions first (0 = off)
+  int pca_dim = 0;  // IVF only: PCA to this many dimensions first (0 = off)
   // Keep each place's metric geometry (pointcloud/geometry.h) for loop-closure verification.
   bool store_geometry = true;
   // A verified match: fitness at least this, rmse (metres) at most this.
@@ -56,7 +57,7 @@ struct PlaceRecord {
   std::string idempotency_key;  // empty: none
   uint64_t content_hash = 0;    // of the input, for idempotency checks
   std::vector<float> descriptor;
-  std::string geometry;         // HPG1 bytes (pointcloud/geometry.h); empty: none stored
+  std::string geometry;  // HPG1 bytes (pointcloud/geometry.h); empty: none stored
 };
 
 struct QueryFilter {
@@ -76,7 +77,7 @@ enum class Verification {
 };
 
 struct Match {
-  PlaceRecord place;  // without descriptor
+  PlaceRecord place;   // without descriptor
   float distance = 0;  // squared L2 of unit descriptors
   float score = 0;     // cosine similarity
   Verification verification = Verification::kNotRequested;
@@ -97,11 +98,11 @@ struct VerifyRequest {
 
 // Request limits and request inputs (what the gRPC layer decodes into).
 struct Limits {
-  int64_t max_points = 2'000'000;   // per cloud (a 130 k-point HDL-64 scan fits easily)
+  int64_t max_points = 2'000'000;  // per cloud (a 130 k-point HDL-64 scan fits easily)
   int max_k = 100;
   int max_attributes = 64;
-  int max_attribute_bytes = 4096;   // per key + value
-  int max_name_bytes = 256;         // session, idempotency key
+  int max_attribute_bytes = 4096;  // per key + value
+  int max_name_bytes = 256;        // session, idempotency key
   // Raw (metric) clouds: every coordinate within +- this many metres of the sensor. A LiDAR
   // sees a few hundred metres; 1e30 would overflow the preprocessing's squares to inf/NaN.
   double max_abs_coordinate_m = 100'000;

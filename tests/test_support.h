@@ -1,10 +1,11 @@
 #pragma once
 
+#include <unistd.h>
+
 #include <cstdlib>
 #include <filesystem>
 #include <optional>
 #include <string>
-#include <unistd.h>
 
 namespace hitpr::testing {
 
@@ -32,21 +33,26 @@ inline std::string TempDir(const std::string& name) {
 // (openssl missing); the log is dir/openssl.log.
 inline bool MakeTestCertificates(const std::string& dir) {
   const std::string cmd =
-      "cd '" + dir + "' && ("
-      "openssl req -x509 -newkey rsa:2048 -nodes -days 2 -subj /CN=hitpr-test-ca -keyout ca.key -out ca.crt && "
-      "openssl req -newkey rsa:2048 -nodes -subj /CN=localhost -keyout server.key -out server.csr && "
+      "cd '" + dir +
+      "' && ("
+      "openssl req -x509 -newkey rsa:2048 -nodes -days 2 -subj /CN=hitpr-test-ca -keyout ca.key "
+      "-out ca.crt && "
+      "openssl req -newkey rsa:2048 -nodes -subj /CN=localhost -keyout server.key -out server.csr "
+      "&& "
       "printf 'subjectAltName=DNS:localhost,IP:127.0.0.1' > san.ext && "
-      "openssl x509 -req -in server.csr -CA ca.crt -CAkey ca.key -CAcreateserial -days 2 -extfile san.ext "
+      "openssl x509 -req -in server.csr -CA ca.crt -CAkey ca.key -CAcreateserial -days 2 -extfile "
+      "san.ext "
       "-out server.crt && "
       "openssl req -newkey rsa:2048 -nodes -subj /CN=robot -keyout client.key -out client.csr && "
-      "openssl x509 -req -in client.csr -CA ca.crt -CAkey ca.key -CAcreateserial -days 2 -out client.crt"
+      "openssl x509 -req -in client.csr -CA ca.crt -CAkey ca.key -CAcreateserial -days 2 -out "
+      "client.crt"
       ") > openssl.log 2>&1";
   return std::system(cmd.c_str()) == 0;
 }
 
 }  // namespace hitpr::testing
 
-#define HITPR_REQUIRE_SHARED_DATA(var)                                         \
-  auto var##_opt = ::hitpr::testing::SharedDataDir();                          \
+#define HITPR_REQUIRE_SHARED_DATA(var)                                                 \
+  auto var##_opt = ::hitpr::testing::SharedDataDir();                                  \
   if (!var##_opt) GTEST_SKIP() << "../shared/data is absent; skipping real-data test"; \
   const std::string var = *var##_opt

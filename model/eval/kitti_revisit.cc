@@ -66,7 +66,8 @@ RevisitResult EvaluateRevisit(const std::vector<std::array<double, 3>>& position
       const float* dj = database_descriptors.data() + static_cast<std::size_t>(j) * dim;
       float best = std::numeric_limits<float>::infinity();
       for (int c = 0; c < copies; ++c) {
-        const float* dq = query_descriptors.data() + (static_cast<std::size_t>(q) * copies + c) * dim;
+        const float* dq =
+            query_descriptors.data() + (static_cast<std::size_t>(q) * copies + c) * dim;
         float s = 0;
         for (int k = 0; k < dim; ++k) s += (dq[k] - dj[k]) * (dq[k] - dj[k]);
         best = std::min(best, s);
@@ -99,8 +100,8 @@ RevisitOptions BevPlaceProtocol(int database_frames) {
 }
 
 std::vector<std::pair<int, double>> Top1ByDescriptor(const std::vector<float>& query_descriptors,
-                                                     const std::vector<float>& database_descriptors, int dim,
-                                                     int exclude, int copies) {
+                                                     const std::vector<float>& database_descriptors,
+                                                     int dim, int exclude, int copies) {
   copies = std::max(copies, 1);
   const int n = static_cast<int>(database_descriptors.size() / dim);
   std::vector<std::pair<int, double>> out(n, {-1, 0.0});
@@ -109,7 +110,8 @@ std::vector<std::pair<int, double>> Top1ByDescriptor(const std::vector<float>& q
     for (int j = 0; j <= q - exclude; ++j) {
       const float* dj = database_descriptors.data() + static_cast<std::size_t>(j) * dim;
       for (int c = 0; c < copies; ++c) {
-        const float* dq = query_descriptors.data() + (static_cast<std::size_t>(q) * copies + c) * dim;
+        const float* dq =
+            query_descriptors.data() + (static_cast<std::size_t>(q) * copies + c) * dim;
         double s = 0;
         for (int k = 0; k < dim; ++k) s += (static_cast<double>(dq[k]) - dj[k]) * (dq[k] - dj[k]);
         if (s < best) {
@@ -126,7 +128,9 @@ F1Result EvaluateF1Max(const std::vector<std::array<double, 3>>& positions,
                        const std::vector<std::pair<int, double>>& top1, const F1Options& options) {
   F1Result r;
   const int n = static_cast<int>(positions.size());
-  auto dist = [&](int a, int b) { return std::hypot(positions[a][0] - positions[b][0], positions[a][1] - positions[b][1]); };
+  auto dist = [&](int a, int b) {
+    return std::hypot(positions[a][0] - positions[b][0], positions[a][1] - positions[b][1]);
+  };
   struct Q {
     double d;  // descriptor distance of the top-1
     bool revisit, tp, fp;
@@ -135,7 +139,8 @@ F1Result EvaluateF1Max(const std::vector<std::array<double, 3>>& positions,
   for (int q = 0; q < n && q < static_cast<int>(top1.size()); ++q) {
     if (top1[q].first < 0 || q - options.exclude < 0) continue;
     bool revisit = false;
-    for (int j = 0; j <= q - options.exclude && !revisit; ++j) revisit = dist(j, q) <= options.revisit_m;
+    for (int j = 0; j <= q - options.exclude && !revisit; ++j)
+      revisit = dist(j, q) <= options.revisit_m;
     const double place = dist(top1[q].first, q);
     qs.push_back({top1[q].second, revisit, place <= options.revisit_m, place > options.far_m});
     r.revisits += revisit;

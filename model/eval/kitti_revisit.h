@@ -46,7 +46,8 @@ struct RevisitResult {
 };
 
 // `nearest(q, n)`: the n best database frames (indices 0 .. DatabaseSize(options, q) - 1)
-// for query q, best first. Lets methods without an L2 descriptor (Scan Context) use the same protocol.
+// for query q, best first. Lets methods without an L2 descriptor (Scan Context) use the same
+// protocol.
 RevisitResult EvaluateRevisitWith(const std::vector<std::array<double, 3>>& positions,
                                   const std::function<std::vector<int>(int q, int n)>& nearest,
                                   const RevisitOptions& options = {});
@@ -78,7 +79,7 @@ struct PrPoint {
   double threshold, precision, recall;
 };
 struct F1Result {
-  int queries = 0;   // frames with a database
+  int queries = 0;  // frames with a database
   int revisits = 0;
   double f1max = 0, threshold = 0, precision = 0, recall = 0;  // at the F1-maximising threshold
   std::vector<PrPoint> curve;  // one point per distinct top-1 distance, ascending threshold
@@ -86,11 +87,12 @@ struct F1Result {
 // top1[q] = (database frame, descriptor distance) of q's best candidate, or frame -1 for
 // frames without a database.
 F1Result EvaluateF1Max(const std::vector<std::array<double, 3>>& positions,
-                       const std::vector<std::pair<int, double>>& top1, const F1Options& options = {});
+                       const std::vector<std::pair<int, double>>& top1,
+                       const F1Options& options = {});
 // The top-1 (frame, squared L2 distance) of every frame among frames <= q - exclude;
 // query_descriptors as in EvaluateRevisit (copies per frame, best copy).
 std::vector<std::pair<int, double>> Top1ByDescriptor(const std::vector<float>& query_descriptors,
-                                                     const std::vector<float>& database_descriptors, int dim,
-                                                     int exclude, int copies = 1);
+                                                     const std::vector<float>& database_descriptors,
+                                                     int dim, int exclude, int copies = 1);
 
 }  // namespace hitpr::model::eval

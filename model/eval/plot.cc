@@ -47,7 +47,8 @@ const std::map<char, std::array<uint8_t, 7>>& Font() {
 struct Canvas {
   int w, h;
   std::vector<uint8_t> rgb;
-  Canvas(int width, int height) : w(width), h(height), rgb(static_cast<std::size_t>(width) * height * 3, 255) {}
+  Canvas(int width, int height)
+      : w(width), h(height), rgb(static_cast<std::size_t>(width) * height * 3, 255) {}
   void Set(int x, int y, std::array<uint8_t, 3> c) {
     if (x < 0 || y < 0 || x >= w || y >= h) return;
     std::copy(c.begin(), c.end(), rgb.begin() + (static_cast<std::size_t>(y) * w + x) * 3);
@@ -82,9 +83,9 @@ struct Canvas {
 const std::array<std::array<uint8_t, 3>, 6> kColours = {
     {{31, 119, 180}, {255, 127, 14}, {44, 160, 44}, {214, 39, 40}, {148, 103, 189}, {140, 86, 75}}};
 
-absl::StatusOr<std::string> PlotCurvesPng(const std::vector<Curve>& curves, const std::string& title,
-                                          const std::string& x_label, const std::string& y_label,
-                                          double x_max) {
+absl::StatusOr<std::string> PlotCurvesPng(const std::vector<Curve>& curves,
+                                          const std::string& title, const std::string& x_label,
+                                          const std::string& y_label, double x_max) {
   if (!(x_max > 0) || !std::isfinite(x_max)) {
     return absl::InvalidArgumentError(absl::StrCat("plot: x_max = ", x_max, "; expected > 0"));
   }
@@ -121,7 +122,8 @@ absl::StatusOr<std::string> PlotCurvesPng(const std::vector<Curve>& curves, cons
   return pointcloud::EncodeRgb8Png(c.h, c.w, c.rgb);
 }
 
-absl::StatusOr<std::string> PlotRecallPng(const std::vector<Series>& series, const std::string& title) {
+absl::StatusOr<std::string> PlotRecallPng(const std::vector<Series>& series,
+                                          const std::string& title) {
   Canvas c(800, 520);
   const int left = 70, right = 780, top = 50, bottom = 460;
   double lo = 100;

@@ -15,7 +15,8 @@ struct Series {
   std::vector<double> recall;  // percent, [0] = recall@1
 };
 
-absl::StatusOr<std::string> PlotRecallPng(const std::vector<Series>& series, const std::string& title);
+absl::StatusOr<std::string> PlotRecallPng(const std::vector<Series>& series,
+                                          const std::string& title);
 
 // Lines through (x, y) points, y in 0..100 and x in 0..x_max (e.g. a precision-recall curve in
 // percent, or recall against training step with x_max = the last step).
@@ -23,8 +24,8 @@ struct Curve {
   std::string label;
   std::vector<double> x, y;
 };
-absl::StatusOr<std::string> PlotCurvesPng(const std::vector<Curve>& curves, const std::string& title,
-                                          const std::string& x_label, const std::string& y_label,
-                                          double x_max = 100);
+absl::StatusOr<std::string> PlotCurvesPng(const std::vector<Curve>& curves,
+                                          const std::string& title, const std::string& x_label,
+                                          const std::string& y_label, double x_max = 100);
 
 }  // namespace hitpr::model::eval

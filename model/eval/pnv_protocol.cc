@@ -23,8 +23,9 @@ absl::Status ReadSet(const std::string& path, std::vector<std::vector<PnvSubmap>
     std::vector<absl::string_view> v = absl::StrSplit(lines[i], ',');
     PnvSubmap s;
     if (v.size() < 5 || !absl::SimpleAtoi(v[0], &s.run) || !absl::SimpleAtoi(v[1], &s.index) ||
-        !absl::SimpleAtod(v[3], &s.northing) || !absl::SimpleAtod(absl::StripAsciiWhitespace(v[4]), &s.easting) ||
-        s.run < 0 || s.run > 10000 || s.index < 0) {
+        !absl::SimpleAtod(v[3], &s.northing) ||
+        !absl::SimpleAtod(absl::StripAsciiWhitespace(v[4]), &s.easting) || s.run < 0 ||
+        s.run > 10000 || s.index < 0) {
       return absl::InvalidArgumentError(
           absl::StrCat(path, ": line ", i + 1, ": expected run_index,index,file,northing,easting"));
     }
@@ -43,7 +44,8 @@ absl::Status ReadSet(const std::string& path, std::vector<std::vector<PnvSubmap>
 
 }  // namespace
 
-absl::StatusOr<PnvSets> LoadPnvSetsCsv(const std::string& database_csv, const std::string& query_csv) {
+absl::StatusOr<PnvSets> LoadPnvSetsCsv(const std::string& database_csv,
+                                       const std::string& query_csv) {
   PnvSets sets;
   HITPR_RETURN_IF_ERROR(ReadSet(database_csv, &sets.database));
   HITPR_RETURN_IF_ERROR(ReadSet(query_csv, &sets.queries));
@@ -72,7 +74,8 @@ absl::StatusOr<PnvSets> BuildPnvSetsFromBenchmark(const std::string& root,
                                                   const std::vector<std::string>& runs) {
   PnvSets sets;
   for (std::size_t r = 0; r < runs.size(); ++r) {
-    const std::string csv = absl::StrCat(root, "/oxford/", runs[r], "/pointcloud_locations_20m.csv");
+    const std::string csv =
+        absl::StrCat(root, "/oxford/", runs[r], "/pointcloud_locations_20m.csv");
     HITPR_ASSIGN_OR_RETURN(std::string text, ReadFileToString(csv));
     std::vector<absl::string_view> lines = absl::StrSplit(text, '\n', absl::SkipWhitespace());
     sets.database.emplace_back();
@@ -86,7 +89,8 @@ absl::StatusOr<PnvSets> BuildPnvSetsFromBenchmark(const std::string& root,
         return absl::InvalidArgumentError(
             absl::StrCat(csv, ": line ", i + 1, ": expected timestamp,northing,easting"));
       }
-      s.file = absl::StrCat("oxford/", runs[r], "/pointcloud_20m/", absl::StripAsciiWhitespace(v[0]), ".bin");
+      s.file = absl::StrCat("oxford/", runs[r], "/pointcloud_20m/",
+                            absl::StripAsciiWhitespace(v[0]), ".bin");
       s.index = static_cast<int>(sets.database.back().size());
       sets.database.back().push_back(s);
       if (InOxfordTestRegion(s.northing, s.easting)) {

@@ -31,12 +31,14 @@ struct PnvSets {
 
 // Reads the evaluation sets in the CSV form of ../shared/data/oxford-pnv-eval
 // (run_index,db_index|query_index,file,northing,easting[,positives]).
-absl::StatusOr<PnvSets> LoadPnvSetsCsv(const std::string& database_csv, const std::string& query_csv);
+absl::StatusOr<PnvSets> LoadPnvSetsCsv(const std::string& database_csv,
+                                       const std::string& query_csv);
 
 // Builds the sets from a benchmark_datasets folder (oxford/<run>/pointcloud_locations_20m.csv):
 // the database is every submap of a run, the queries those inside the four 150 m test squares
 // of the benchmark's generate_test_sets.py. `runs` lists the run folder names in order.
-absl::StatusOr<PnvSets> BuildPnvSetsFromBenchmark(const std::string& root, const std::vector<std::string>& runs);
+absl::StatusOr<PnvSets> BuildPnvSetsFromBenchmark(const std::string& root,
+                                                  const std::vector<std::string>& runs);
 // True when (northing, easting) lies in one of the Oxford test squares.
 bool InOxfordTestRegion(double northing, double easting);
 

@@ -31,7 +31,8 @@ std::vector<float> UnitColumns(const ScanContext& s) {
   std::vector<float> cols(static_cast<std::size_t>(s.sectors) * s.rings, 0.f);
   for (int j = 0; j < s.sectors; ++j) {
     double n = 0;
-    for (int r = 0; r < s.rings; ++r) n += static_cast<double>(s.bins[r * s.sectors + j]) * s.bins[r * s.sectors + j];
+    for (int r = 0; r < s.rings; ++r)
+      n += static_cast<double>(s.bins[r * s.sectors + j]) * s.bins[r * s.sectors + j];
     if (n <= 0) continue;
     const float inv = static_cast<float>(1.0 / std::sqrt(n));
     for (int r = 0; r < s.rings; ++r) cols[j * s.rings + r] = s.bins[r * s.sectors + j] * inv;
@@ -42,8 +43,10 @@ std::vector<float> UnitColumns(const ScanContext& s) {
 double Distance(const std::vector<float>& a, const std::vector<float>& b, int sectors, int rings) {
   std::vector<char> na(sectors), nb(sectors);
   for (int j = 0; j < sectors; ++j) {
-    na[j] = std::any_of(a.begin() + j * rings, a.begin() + (j + 1) * rings, [](float v) { return v != 0; });
-    nb[j] = std::any_of(b.begin() + j * rings, b.begin() + (j + 1) * rings, [](float v) { return v != 0; });
+    na[j] = std::any_of(a.begin() + j * rings, a.begin() + (j + 1) * rings,
+                        [](float v) { return v != 0; });
+    nb[j] = std::any_of(b.begin() + j * rings, b.begin() + (j + 1) * rings,
+                        [](float v) { return v != 0; });
   }
   double best = 1.0;
   for (int s = 0; s < sectors; ++s) {
@@ -80,7 +83,8 @@ std::vector<int> ScanContextNearest(const std::vector<ScanContext>& all, int q, 
     cached_for = &all;
   }
   std::vector<std::pair<double, int>> d(db);
-  for (int j = 0; j < db; ++j) d[j] = {Distance(cache[q], cache[j], all[q].sectors, all[q].rings), j};
+  for (int j = 0; j < db; ++j)
+    d[j] = {Distance(cache[q], cache[j], all[q].sectors, all[q].rings), j};
   const int top = std::min(n, db);
   std::partial_sort(d.begin(), d.begin() + top, d.end());
   std::vector<int> out;

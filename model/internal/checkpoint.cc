@@ -73,7 +73,8 @@ absl::Status SaveCheckpoint(HiTPRNet& net, const std::string& path,
     std::error_code ec;
     std::filesystem::rename(tmp, path, ec);
     if (ec) {
-      return absl::InternalError(absl::StrCat(path, ": cannot move checkpoint into place: ", ec.message()));
+      return absl::InternalError(
+          absl::StrCat(path, ": cannot move checkpoint into place: ", ec.message()));
     }
   } catch (const std::exception& e) {
     return absl::InternalError(absl::StrCat(path, ": writing the checkpoint failed: ", e.what()));
@@ -98,12 +99,13 @@ absl::StatusOr<LoadedCheckpoint> LoadCheckpoint(const std::string& path,
     }
     auto config = HiTPRConfig::FromJson(config_json.toStringRef());
     if (!config.ok()) {
-      return absl::InvalidArgumentError(absl::StrCat("checkpoint ", path, ": ", config.status().message()));
+      return absl::InvalidArgumentError(
+          absl::StrCat("checkpoint ", path, ": ", config.status().message()));
     }
     if (expected && !(*expected == *config)) {
-      return absl::FailedPreconditionError(absl::StrCat(
-          "checkpoint ", path, " holds configuration ", config->ToJson(), "; expected ",
-          expected->ToJson()));
+      return absl::FailedPreconditionError(absl::StrCat("checkpoint ", path,
+                                                        " holds configuration ", config->ToJson(),
+                                                        "; expected ", expected->ToJson()));
     }
     out.config = *config;
     out.net = HiTPRNet(out.config);
@@ -116,14 +118,14 @@ absl::StatusOr<LoadedCheckpoint> LoadCheckpoint(const std::string& path,
       torch::Tensor stored;
       const bool is_buffer = !t.requires_grad();
       if (!archive.try_read(key, stored, is_buffer)) {
-        return absl::InvalidArgumentError(absl::StrCat(
-            "checkpoint ", path, ": missing key '", name, "' of configuration '", out.config.name, "'"));
+        return absl::InvalidArgumentError(absl::StrCat("checkpoint ", path, ": missing key '", name,
+                                                       "' of configuration '", out.config.name,
+                                                       "'"));
       }
       if (stored.sizes() != t.sizes()) {
-        return absl::InvalidArgumentError(absl::StrCat("checkpoint ", path, ": key '", name,
-                                                       "' has shape ", ShapeString(stored),
-                                                       "; configuration '", out.config.name,
-                                                       "' needs ", ShapeString(t)));
+        return absl::InvalidArgumentError(
+            absl::StrCat("checkpoint ", path, ": key '", name, "' has shape ", ShapeString(stored),
+                         "; configuration '", out.config.name, "' needs ", ShapeString(t)));
       }
       t.copy_(stored.to(t.dtype()));
     }
@@ -136,8 +138,9 @@ absl::StatusOr<LoadedCheckpoint> LoadCheckpoint(const std::string& path,
         continue;
       }
       if (!expected_keys.count(key)) {
-        return absl::InvalidArgumentError(absl::StrCat(
-            "checkpoint ", path, ": unexpected key '", key, "' for configuration '", out.config.name, "'"));
+        return absl::InvalidArgumentError(absl::StrCat("checkpoint ", path, ": unexpected key '",
+                                                       key, "' for configuration '",
+                                                       out.config.name, "'"));
       }
     }
     out.version = ModelVersion(out.net);

@@ -39,7 +39,7 @@ torch::Tensor PointInvariants(const torch::Tensor& points) {
 
 torch::Tensor CellOffsetInvariants(const torch::Tensor& points, const torch::Tensor& centers,
                                    const torch::Tensor& neighbors, int mode) {
-  auto c = GatherRows(points, centers);                    // [B, N, 3]
+  auto c = GatherRows(points, centers);                     // [B, N, 3]
   auto o = GatherRows(points, neighbors) - c.unsqueeze(2);  // [B, N, K, 3]
   auto oxy = o.narrow(-1, 0, 2), oz = o.narrow(-1, 2, 1);
   if (mode == 1) {
@@ -54,11 +54,13 @@ torch::Tensor CellOffsetInvariants(const torch::Tensor& points, const torch::Ten
 torch::Tensor PairInvariants(const torch::Tensor& cell_points, int mode) {
   // Built from outer products rather than an explicit [B, N, N, 3] difference tensor: with
   // d = c_j - c_i, d . e(i) = e(i) . c_j - e(i) . c_i.
-  auto cxy = cell_points.narrow(-1, 0, 2), z = cell_points.narrow(-1, 2, 1);  // [B, N, 2], [B, N, 1]
-  auto dz = z.transpose(1, 2) - z;                                              // [B, i, j]
-  auto sq = cell_points.pow(2).sum(-1, /*keepdim=*/true);                      // [B, N, 1]
+  auto cxy = cell_points.narrow(-1, 0, 2),
+       z = cell_points.narrow(-1, 2, 1);                   // [B, N, 2], [B, N, 1]
+  auto dz = z.transpose(1, 2) - z;                         // [B, i, j]
+  auto sq = cell_points.pow(2).sum(-1, /*keepdim=*/true);  // [B, N, 1]
   auto dist = (sq + sq.transpose(1, 2) - 2 * torch::bmm(cell_points, cell_points.transpose(1, 2)))
-                  .clamp_min(0).sqrt();                                        // [B, i, j]
+                  .clamp_min(0)
+                  .sqrt();  // [B, i, j]
   if (mode == 1) {
     auto [er, et] = AzimuthFrame(cell_points);
     auto radial = torch::bmm(er, cxy.transpose(1, 2)) - (er * cxy).sum(-1, /*keepdim=*/true);
@@ -66,7 +68,8 @@ torch::Tensor PairInvariants(const torch::Tensor& cell_points, int mode) {
     return torch::stack({radial, tangential, dz, dist}, 1);  // [B, 4, N, N]
   }
   auto sqxy = cxy.pow(2).sum(-1, /*keepdim=*/true);
-  auto dxy = (sqxy + sqxy.transpose(1, 2) - 2 * torch::bmm(cxy, cxy.transpose(1, 2))).clamp_min(0).sqrt();
+  auto dxy =
+      (sqxy + sqxy.transpose(1, 2) - 2 * torch::bmm(cxy, cxy.transpose(1, 2))).clamp_min(0).sqrt();
   return torch::stack({dxy, dz, dist}, 1);  // [B, 3, N, N]
 }
 
@@ -96,8 +99,7 @@ ShortRangeImpl::ShortRangeImpl(const HiTPRConfig& c) : d_attn_(c.d_attn), k_(c.k
 }
 
 torch::Tensor ShortRangeImpl::forward(const torch::Tensor& points, const torch::Tensor& feats,
-                                      const torch::Tensor& centers,
-                                      const torch::Tensor& neighbors,
+                                      const torch::Tensor& centers, const torch::Tensor& neighbors,
                                       const torch::Tensor& offsets) {
   if (!torch::GradMode::is_enabled() && !is_training()) {
     return ForwardInference(points, feats, centers, neighbors, offsets);
@@ -105,8 +107,8 @@ torch::Tensor ShortRangeImpl::forward(const torch::Tensor& points, const torch::
   // Eq. 2, written for autograd. K/V are projected once per point and gathered (equivalent
   // to projecting each neighbour), and the first, linear delta layer splits into per-point
   // terms: W (p_n - p_nk) + b = W p_n - W p_nk + b.
-  auto qc = q->forward(GatherRows(feats, centers));                 // [B, N, A]
-  auto kp = k->forward(feats), vp = v->forward(feats);              // [B, P, A]
+  auto qc = q->forward(GatherRows(feats, centers));                     // [B, N, A]
+  auto kp = k->forward(feats), vp = v->forward(feats);                  // [B, P, A]
   auto kg = GatherRows(kp, neighbors), vg = GatherRows(vp, neighbors);  // [B, N, K, A]
   torch::Tensor d1;
   if (offsets.defined()) {
@@ -115,7 +117,7 @@ torch::Tensor ShortRangeImpl::forward(const torch::Tensor& points, const torch::
     auto wp = torch::matmul(points, delta1->weight.t());  // [B, P, A]
     d1 = GatherRows(wp, centers).unsqueeze(2) - GatherRows(wp, neighbors) + delta1->bias;
   }
-  auto delta = delta2->forward(torch::relu(d1));                    // [B, N, K, A]
+  auto delta = delta2->forward(torch::relu(d1));  // [B, N, K, A]
   auto logits = attn2->forward(torch::relu(attn1->forward(qc.unsqueeze(2) - kg + delta)));
   auto weights = torch::softmax(norm->forward(logits), /*dim=*/2);  // over the K neighbours
   auto s = (weights * (vg + delta)).sum(2);                         // [B, N, A]
@@ -133,12 +135,13 @@ torch::Tensor ShortRangeImpl::ForwardInference(const torch::Tensor& points,
   auto kp = k->forward(feats).reshape({b * p, a});
   auto vp = v->forward(feats).reshape({b * p, a});
   const bool invariant = offsets.defined();
-  auto wp = invariant ? torch::Tensor() : torch::matmul(points, delta1->weight.t()).reshape({b * p, a});
+  auto wp =
+      invariant ? torch::Tensor() : torch::matmul(points, delta1->weight.t()).reshape({b * p, a});
   auto off = invariant ? offsets.reshape({b * n * kk, 3}).contiguous() : torch::Tensor();
   auto w1t = delta1->weight.t();
   auto base = torch::arange(b, centers.options()).mul_(p).view({b, 1});
-  auto cflat = (centers + base).view(-1);                         // [B N]
-  auto nflat = (neighbors.view({b, -1}) + base).view({b * n, kk});  // [B N, K]
+  auto cflat = (centers + base).view(-1);                                   // [B N]
+  auto nflat = (neighbors.view({b, -1}) + base).view({b * n, kk});          // [B N, K]
   auto qc = q->forward(feats.reshape({b * p, -1}).index_select(0, cflat));  // [B N, A]
 
   // Chunks of cells: every per-pair buffer is [rows, A] with rows = chunk * K, allocated once
@@ -178,7 +181,10 @@ torch::Tensor ShortRangeImpl::ForwardInference(const torch::Tensor& points,
     at::addmm_out(delta, delta2->bias, d1, w2t);
     // t = q - k + delta
     at::index_select_out(t, kp, 0, nidx);
-    t.view({m, kk, a}).neg_().add_(qc.narrow(0, start, m).unsqueeze(1)).add_(delta.view({m, kk, a}));
+    t.view({m, kk, a})
+        .neg_()
+        .add_(qc.narrow(0, start, m).unsqueeze(1))
+        .add_(delta.view({m, kk, a}));
     at::addmm_out(h, attn1->bias, t, a1t);
     h.relu_();
     at::addmm_out(g, attn2->bias, h, a2t);
@@ -196,8 +202,10 @@ torch::Tensor ShortRangeImpl::ForwardInference(const torch::Tensor& points,
 
 LongRangeBlockImpl::LongRangeBlockImpl(const HiTPRConfig& c)
     : scale_(1.0 / std::sqrt(static_cast<double>(c.d_key))) {
-  q = register_module("q", torch::nn::Linear(torch::nn::LinearOptions(c.d_long, c.d_key).bias(false)));
-  k = register_module("k", torch::nn::Linear(torch::nn::LinearOptions(c.d_long, c.d_key).bias(false)));
+  q = register_module("q",
+                      torch::nn::Linear(torch::nn::LinearOptions(c.d_long, c.d_key).bias(false)));
+  k = register_module("k",
+                      torch::nn::Linear(torch::nn::LinearOptions(c.d_long, c.d_key).bias(false)));
   v = register_module("v", torch::nn::Linear(c.d_long, c.d_value));
   out = register_module("out", LinearBnRelu(c.d_value, c.d_value, /*bias=*/true));
 }
@@ -238,8 +246,9 @@ HiTPRNetImpl::HiTPRNetImpl(const HiTPRConfig& c) : config_(c) {
   }
   if (c.yaw_invariant != 0) {
     // Linear in the pair invariants and without bias (a constant cancels in the softmax).
-    pair = register_module("pair", torch::nn::Linear(
-                                       torch::nn::LinearOptions(c.pair_features(), c.num_long_blocks).bias(false)));
+    pair = register_module(
+        "pair", torch::nn::Linear(
+                    torch::nn::LinearOptions(c.pair_features(), c.num_long_blocks).bias(false)));
   }
   aggregate = register_module("aggregate", LinearBnRelu(c.d_concat(), c.d_global, false));
 }
@@ -267,7 +276,8 @@ torch::Tensor HiTPRNetImpl::LongRange(const torch::Tensor& short_feats, const to
   auto x = lrt_in2->forward(lrt_in1->forward(short_feats));
   std::vector<torch::Tensor> outs;
   for (std::size_t m = 0; m < blocks.size(); ++m) {
-    x = blocks[m]->forward(x, bias.defined() ? bias.select(1, static_cast<int64_t>(m)) : torch::Tensor());
+    x = blocks[m]->forward(
+        x, bias.defined() ? bias.select(1, static_cast<int64_t>(m)) : torch::Tensor());
     outs.push_back(x);
   }
   return torch::cat(outs, /*dim=*/-1);  // Eq. 6: D_L = M * d_value
@@ -287,8 +297,8 @@ torch::Tensor HiTPRNetImpl::forward(const torch::Tensor& points, const torch::Te
     // 470 ms per paper cloud).
     std::vector<torch::Tensor> out;
     for (int64_t i = 0; i < points.size(0); ++i) {
-      out.push_back(forward(points.narrow(0, i, 1), centers.narrow(0, i, 1),
-                            neighbors.narrow(0, i, 1)));
+      out.push_back(
+          forward(points.narrow(0, i, 1), centers.narrow(0, i, 1), neighbors.narrow(0, i, 1)));
     }
     return torch::cat(out, 0);
   }
@@ -296,7 +306,7 @@ torch::Tensor HiTPRNetImpl::forward(const torch::Tensor& points, const torch::Te
 }
 
 std::pair<torch::Tensor, torch::Tensor> ComputeCellsTensor(const torch::Tensor& points,
-                                                            int num_cells, int k) {
+                                                           int num_cells, int k) {
   const int64_t b = points.size(0), p = points.size(1);
   if (points.device().is_cpu()) {
     auto pts = points.to(torch::kFloat32).contiguous();
@@ -319,7 +329,8 @@ std::pair<torch::Tensor, torch::Tensor> ComputeCellsTensor(const torch::Tensor& 
   auto pts = points.to(torch::kFloat32);
   auto current = pts.pow(2).sum(-1).argmax(1);  // [B]: farthest from the origin, as on the CPU
   auto min_d = torch::full({b, p}, std::numeric_limits<float>::infinity(), pts.options());
-  auto centers = torch::empty({b, num_cells}, torch::TensorOptions().dtype(torch::kInt64).device(pts.device()));
+  auto centers = torch::empty({b, num_cells},
+                              torch::TensorOptions().dtype(torch::kInt64).device(pts.device()));
   auto batch = torch::arange(b, centers.options());
   for (int s = 0; s < num_cells; ++s) {
     centers.select(1, s).copy_(current);

@@ -88,7 +88,7 @@ class HiTPRNetImpl : public torch::nn::Module {
   torch::Tensor PairBias(const torch::Tensor& points, const torch::Tensor& centers);
   // [B, N, D_S] (+ bias [B, M, N, N] or undefined) -> [B, N, D_L]
   torch::Tensor LongRange(const torch::Tensor& short_feats, const torch::Tensor& bias = {});
-  torch::Tensor Aggregate(const torch::Tensor& long_feats);   // [B, D_G], unit norm
+  torch::Tensor Aggregate(const torch::Tensor& long_feats);  // [B, D_G], unit norm
 
   const HiTPRConfig& config() const { return config_; }
 
@@ -96,7 +96,8 @@ class HiTPRNetImpl : public torch::nn::Module {
   ShortRange srt{nullptr};
   LinearBnRelu lrt_in1{nullptr}, lrt_in2{nullptr};
   std::vector<LongRangeBlock> blocks;
-  torch::nn::Linear pair{nullptr};  // yaw-invariant variants only: pair invariants -> bias per block
+  torch::nn::Linear pair{
+      nullptr};  // yaw-invariant variants only: pair invariants -> bias per block
   LinearBnRelu aggregate{nullptr};
 
  private:
@@ -120,6 +121,6 @@ torch::Tensor PairInvariants(const torch::Tensor& cell_points, int mode);
 // over the batch. CUDA: batched FPS (one arg-max per step for the whole batch) and exact
 // squared distances + topk for the kNN.
 std::pair<torch::Tensor, torch::Tensor> ComputeCellsTensor(const torch::Tensor& points,
-                                                            int num_cells, int k);
+                                                           int num_cells, int k);
 
 }  // namespace hitpr::model::internal

@@ -8,9 +8,9 @@ torch::Tensor LazyQuadrupletLoss(const torch::Tensor& q, const torch::Tensor& po
                                  const torch::Tensor& negatives, const torch::Tensor& other,
                                  double alpha, double beta) {
   auto d_pos = (positives - q.unsqueeze(1)).pow(2).sum(-1).amin(1);        // [B]
-  auto d_neg = (negatives - q.unsqueeze(1)).pow(2).sum(-1);                 // [B, N]
-  auto d_other = (negatives - other.unsqueeze(1)).pow(2).sum(-1);           // [B, N]
-  auto triplet = torch::relu(alpha + d_pos.unsqueeze(1) - d_neg).amax(1);   // lazy: hardest
+  auto d_neg = (negatives - q.unsqueeze(1)).pow(2).sum(-1);                // [B, N]
+  auto d_other = (negatives - other.unsqueeze(1)).pow(2).sum(-1);          // [B, N]
+  auto triplet = torch::relu(alpha + d_pos.unsqueeze(1) - d_neg).amax(1);  // lazy: hardest
   auto second = torch::relu(beta + d_pos.unsqueeze(1) - d_other).amax(1);
   return (triplet + second).mean();
 }
@@ -25,7 +25,8 @@ torch::Tensor MeanOverValidAnchors(const torch::Tensor& per_anchor, const torch:
   auto valid = pos.any(1).logical_and(neg.any(1));
   const int64_t n = valid.sum().item<int64_t>();
   if (n == 0) return d.sum() * 0;
-  return torch::where(valid, per_anchor, torch::zeros_like(per_anchor)).sum() / static_cast<double>(n);
+  return torch::where(valid, per_anchor, torch::zeros_like(per_anchor)).sum() /
+         static_cast<double>(n);
 }
 
 // log(1 + sum over kept of exp(x)) per row, exactly 0 for a row with nothing kept.
@@ -51,7 +52,8 @@ torch::Tensor MultiSimilarityLoss(const torch::Tensor& d, const torch::Tensor& r
   return MeanOverValidAnchors(pos_term + neg_term, pos, neg, d);
 }
 
-torch::Tensor BatchHardTripletLoss(const torch::Tensor& d, const torch::Tensor& relation, double margin) {
+torch::Tensor BatchHardTripletLoss(const torch::Tensor& d, const torch::Tensor& relation,
+                                   double margin) {
   auto sq = d.pow(2).sum(1);
   auto d2 = (sq.unsqueeze(1) + sq.unsqueeze(0) - 2 * torch::matmul(d, d.t())).clamp_min(1e-12);
   auto dist = d2.sqrt();
@@ -60,7 +62,8 @@ torch::Tensor BatchHardTripletLoss(const torch::Tensor& d, const torch::Tensor& 
   auto hardest_neg = torch::where(neg, dist, torch::full_like(dist, kInf)).amin(1);
   auto per_anchor = torch::relu(margin + hardest_pos - hardest_neg);
   // Anchors without a positive or a negative give inf/nan here; they are masked out.
-  per_anchor = torch::where(pos.any(1).logical_and(neg.any(1)), per_anchor, torch::zeros_like(per_anchor));
+  per_anchor =
+      torch::where(pos.any(1).logical_and(neg.any(1)), per_anchor, torch::zeros_like(per_anchor));
   return MeanOverValidAnchors(per_anchor, pos, neg, d);
 }
 

@@ -40,6 +40,7 @@ struct MultiSimilarityParams {
 // d [B, D] unit descriptors, relation [B, B] int8 -> scalar.
 torch::Tensor MultiSimilarityLoss(const torch::Tensor& d, const torch::Tensor& relation,
                                   const MultiSimilarityParams& p = {});
-torch::Tensor BatchHardTripletLoss(const torch::Tensor& d, const torch::Tensor& relation, double margin = 0.2);
+torch::Tensor BatchHardTripletLoss(const torch::Tensor& d, const torch::Tensor& relation,
+                                   double margin = 0.2);
 
 }  // namespace hitpr::model::train

@@ -2,6 +2,7 @@
 
 #include <ATen/Parallel.h>
 #include <torch/torch.h>
+#include <unistd.h>
 
 #include <chrono>
 #include <cmath>
@@ -10,8 +11,6 @@
 #include <filesystem>
 #include <fstream>
 #include <random>
-
-#include <unistd.h>
 
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
@@ -42,9 +41,9 @@ using Clock = std::chrono::steady_clock;
 struct Sequence {
   std::string name;
   int points = 0, cells = 0, k = 0;
-  std::vector<float> xyz;           // [frames, points, 3]
-  std::vector<int64_t> centers;     // [frames, cells]
-  std::vector<int64_t> neighbors;   // [frames, cells, k]
+  std::vector<float> xyz;          // [frames, points, 3]
+  std::vector<int64_t> centers;    // [frames, cells]
+  std::vector<int64_t> neighbors;  // [frames, cells, k]
   std::vector<std::array<double, 3>> positions;
   std::unique_ptr<TupleMiner> miner;
   // Hard-negative cache: frames, their descriptors [pool, D], row of each frame (-1 absent).
@@ -55,8 +54,9 @@ struct Sequence {
 };
 
 // Preprocessing and cells of frame i of `ds` into slot `slot` of `s`.
-absl::Status PrepareFrame(const pointcloud::Dataset& ds, const pointcloud::PreprocessOptions& pipeline, int i,
-                          Sequence& s, int slot) {
+absl::Status PrepareFrame(const pointcloud::Dataset& ds,
+                          const pointcloud::PreprocessOptions& pipeline, int i, Sequence& s,
+                          int slot) {
   const auto& f = ds.frames[i];
   if (!f.pose) return absl::InvalidArgumentError(absl::StrCat(f.path, ": no pose"));
   s.positions[slot] = f.pose->position;
@@ -83,17 +83,19 @@ void SizeSequence(Sequence& s, int frames, int points, int cells, int k) {
 
 // Whether frame `i` of `a` and slot `j` of `b` hold the same data.
 bool SameFrame(const Sequence& a, int i, const Sequence& b, int j) {
-  auto eq = [](const auto& x, std::ptrdiff_t xi, const auto& y, std::ptrdiff_t yi, std::ptrdiff_t n) {
+  auto eq = [](const auto& x, std::ptrdiff_t xi, const auto& y, std::ptrdiff_t yi,
+               std::ptrdiff_t n) {
     return std::equal(x.begin() + xi * n, x.begin() + (xi + 1) * n, y.begin() + yi * n);
   };
   return a.positions[i] == b.positions[j] && eq(a.xyz, i, b.xyz, j, a.points * 3) &&
-         eq(a.centers, i, b.centers, j, a.cells) && eq(a.neighbors, i, b.neighbors, j, a.cells * a.k);
+         eq(a.centers, i, b.centers, j, a.cells) &&
+         eq(a.neighbors, i, b.neighbors, j, a.cells * a.k);
 }
 
 // --- The sequence cache: one file per (dataset, pipeline, sizes), written whole to a
 // temporary name and renamed. A file that does not match in every respect (key, sizes,
-// checksum, ranges, and two frames preprocessed again) is ignored and rewritten: it can only cost the
-// preprocessing it was meant to save, never training on stale or corrupt data.
+// checksum, ranges, and two frames preprocessed again) is ignored and rewritten: it can only cost
+// the preprocessing it was meant to save, never training on stale or corrupt data.
 constexpr char kCacheMagic[8] = {'H', 'I', 'T', 'P', 'R', 'S', 'Q', '1'};
 
 uint64_t Fnv1a(absl::string_view text) {
@@ -121,7 +123,8 @@ struct Checksum {
 
 template <typename T>
 void WriteVec(std::ofstream& out, const std::vector<T>& v, Checksum& sum) {
-  out.write(reinterpret_cast<const char*>(v.data()), static_cast<std::streamsize>(v.size() * sizeof(T)));
+  out.write(reinterpret_cast<const char*>(v.data()),
+            static_cast<std::streamsize>(v.size() * sizeof(T)));
   sum.Add(v);
 }
 template <typename T>
@@ -135,7 +138,8 @@ absl::Status WriteCache(const std::string& path, const std::string& key, const S
   const std::string tmp = absl::StrCat(path, ".tmp.", getpid());
   {
     std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-    const int64_t header[5] = {static_cast<int64_t>(key.size()), s.frames(), s.points, s.cells, s.k};
+    const int64_t header[5] = {static_cast<int64_t>(key.size()), s.frames(), s.points, s.cells,
+                               s.k};
     out.write(kCacheMagic, sizeof kCacheMagic);
     out.write(reinterpret_cast<const char*>(header), sizeof header);
     out.write(key.data(), static_cast<std::streamsize>(key.size()));
@@ -164,28 +168,34 @@ absl::Status ReadCache(const std::string& path, const std::string& key, Sequence
   int64_t header[5];
   in.read(magic, sizeof magic);
   in.read(reinterpret_cast<char*>(header), sizeof header);
-  if (!in || !std::equal(magic, magic + 8, kCacheMagic)) return absl::DataLossError("not a sequence cache");
-  if (header[0] != static_cast<int64_t>(key.size())) return absl::DataLossError("made for another dataset or pipeline");
+  if (!in || !std::equal(magic, magic + 8, kCacheMagic))
+    return absl::DataLossError("not a sequence cache");
+  if (header[0] != static_cast<int64_t>(key.size()))
+    return absl::DataLossError("made for another dataset or pipeline");
   std::string stored(key.size(), '\0');
   in.read(stored.data(), static_cast<std::streamsize>(stored.size()));
   if (stored != key) return absl::DataLossError("made for another dataset or pipeline");
-  if (header[1] != s.frames() || header[2] != s.points || header[3] != s.cells || header[4] != s.k) {
-    return absl::DataLossError(absl::StrCat("holds ", header[1], " frames of ", header[2], " points; expected ",
-                                            s.frames(), " of ", s.points));
+  if (header[1] != s.frames() || header[2] != s.points || header[3] != s.cells ||
+      header[4] != s.k) {
+    return absl::DataLossError(absl::StrCat("holds ", header[1], " frames of ", header[2],
+                                            " points; expected ", s.frames(), " of ", s.points));
   }
   std::vector<double> pos(static_cast<std::size_t>(s.frames()) * 3);
   Checksum sum;
   uint64_t stored_sum = 0;
   if (!ReadVec(in, pos, sum) || !ReadVec(in, s.xyz, sum) || !ReadVec(in, s.centers, sum) ||
-      !ReadVec(in, s.neighbors, sum) || !in.read(reinterpret_cast<char*>(&stored_sum), sizeof stored_sum)) {
+      !ReadVec(in, s.neighbors, sum) ||
+      !in.read(reinterpret_cast<char*>(&stored_sum), sizeof stored_sum)) {
     return absl::DataLossError("truncated");
   }
   if (stored_sum != sum.h) return absl::DataLossError("checksum mismatch");
-  if (in.peek() != std::ifstream::traits_type::eof()) return absl::DataLossError("longer than its header says");
+  if (in.peek() != std::ifstream::traits_type::eof())
+    return absl::DataLossError("longer than its header says");
   for (int i = 0; i < s.frames(); ++i) {
     for (int j = 0; j < 3; ++j) {
       s.positions[i][j] = pos[3 * i + j];
-      if (!std::isfinite(pos[3 * i + j])) return absl::DataLossError(absl::StrCat("frame ", i, ": position not finite"));
+      if (!std::isfinite(pos[3 * i + j]))
+        return absl::DataLossError(absl::StrCat("frame ", i, ": position not finite"));
     }
   }
   for (float v : s.xyz) {
@@ -200,15 +210,16 @@ absl::Status ReadCache(const std::string& path, const std::string& key, Sequence
 }
 
 absl::StatusOr<Sequence> LoadSequence(const std::string& spec, const HiTPRConfig& config,
-                                      const TupleOptions& tuples, int limit, const std::string& cache_dir,
-                                      bool quiet) {
+                                      const TupleOptions& tuples, int limit,
+                                      const std::string& cache_dir, bool quiet) {
   const auto colon = spec.find(':');
   if (colon == std::string::npos) {
     return absl::InvalidArgumentError(absl::StrCat("dataset '", spec, "': expected FORMAT:PATH"));
   }
   HITPR_ASSIGN_OR_RETURN(auto format, pointcloud::ParseDatasetFormat(spec.substr(0, colon)));
   HITPR_ASSIGN_OR_RETURN(auto ds, pointcloud::OpenDataset(format, spec.substr(colon + 1)));
-  HITPR_ASSIGN_OR_RETURN(auto pipeline, pointcloud::PipelineForInput(config.bev_pipeline(), ds.cloud_format));
+  HITPR_ASSIGN_OR_RETURN(auto pipeline,
+                         pointcloud::PipelineForInput(config.bev_pipeline(), ds.cloud_format));
   pipeline.num_points = static_cast<std::size_t>(config.num_points);
   Sequence s;
   s.name = spec;
@@ -219,9 +230,9 @@ absl::StatusOr<Sequence> LoadSequence(const std::string& spec, const HiTPRConfig
   const auto t0 = Clock::now();
   std::error_code ec;
   const std::string key = absl::StrCat("dataset ", spec.substr(0, colon), ":",
-                                       fs::weakly_canonical(spec.substr(colon + 1), ec).string(), " pipeline ",
-                                       config.bev_pipeline(), " points ", s.points, " cells ", s.cells, " k ", s.k,
-                                       " frames ", n);
+                                       fs::weakly_canonical(spec.substr(colon + 1), ec).string(),
+                                       " pipeline ", config.bev_pipeline(), " points ", s.points,
+                                       " cells ", s.cells, " k ", s.k, " frames ", n);
   const std::string cache =
       cache_dir.empty() ? "" : absl::StrFormat("%s/%016x.seq", cache_dir, Fnv1a(key));
   bool cached = false;
@@ -240,28 +251,31 @@ absl::StatusOr<Sequence> LoadSequence(const std::string& spec, const HiTPRConfig
     }
     cached = r.ok();
     if (!cached && !absl::IsNotFound(r) && !quiet) {
-      std::fprintf(stderr, "%s: cache %s not used (%s); preprocessing again\n", spec.c_str(), cache.c_str(),
-                   std::string(r.message()).c_str());
+      std::fprintf(stderr, "%s: cache %s not used (%s); preprocessing again\n", spec.c_str(),
+                   cache.c_str(), std::string(r.message()).c_str());
     }
   }
   if (!cached) {
     std::vector<absl::Status> errors(n);
     // Preprocessing and cell generation once per cloud, in parallel.
     at::parallel_for(0, n, 1, [&](int64_t begin, int64_t end) {
-      for (int64_t i = begin; i < end; ++i) errors[i] = PrepareFrame(ds, pipeline, static_cast<int>(i), s, static_cast<int>(i));
+      for (int64_t i = begin; i < end; ++i)
+        errors[i] = PrepareFrame(ds, pipeline, static_cast<int>(i), s, static_cast<int>(i));
     });
     for (const auto& e : errors) HITPR_RETURN_IF_ERROR(e);
     if (!cache.empty()) {
       fs::create_directories(cache_dir, ec);
       if (absl::Status w = WriteCache(cache, key, s); !w.ok() && !quiet) {
-        std::fprintf(stderr, "%s: cache not written: %s\n", spec.c_str(), std::string(w.message()).c_str());
+        std::fprintf(stderr, "%s: cache not written: %s\n", spec.c_str(),
+                     std::string(w.message()).c_str());
       }
     }
   }
   s.miner = std::make_unique<TupleMiner>(s.positions, tuples);
   if (!quiet) {
-    std::fprintf(stderr, "%s: %d frames, %zu queries with >= 2 positives, %s in %.1f s\n", spec.c_str(), n,
-                 s.miner->queries().size(), cached ? "read from the cache" : "preprocessed",
+    std::fprintf(stderr, "%s: %d frames, %zu queries with >= 2 positives, %s in %.1f s\n",
+                 spec.c_str(), n, s.miner->queries().size(),
+                 cached ? "read from the cache" : "preprocessed",
                  std::chrono::duration<double>(Clock::now() - t0).count());
   }
   return s;
@@ -276,12 +290,18 @@ torch::Tensor Embed(internal::HiTPRNet& net, const Sequence& s) {
     for (int start = 0; start < s.frames(); start += 16) {
       const int b = std::min(16, s.frames() - start);
       const auto dev = net->parameters().front().device();
-      auto pts = torch::from_blob(const_cast<float*>(s.xyz.data()) + static_cast<std::size_t>(start) * s.points * 3,
-                                  {b, s.points, 3}, torch::kFloat32).to(dev);
-      auto c = torch::from_blob(const_cast<int64_t*>(s.centers.data()) + static_cast<std::size_t>(start) * s.cells,
-                                {b, s.cells}, torch::kInt64).to(dev);
-      auto nb = torch::from_blob(const_cast<int64_t*>(s.neighbors.data()) + static_cast<std::size_t>(start) * s.cells * s.k,
-                                 {b, s.cells, s.k}, torch::kInt64).to(dev);
+      auto pts = torch::from_blob(const_cast<float*>(s.xyz.data()) +
+                                      static_cast<std::size_t>(start) * s.points * 3,
+                                  {b, s.points, 3}, torch::kFloat32)
+                     .to(dev);
+      auto c = torch::from_blob(const_cast<int64_t*>(s.centers.data()) +
+                                    static_cast<std::size_t>(start) * s.cells,
+                                {b, s.cells}, torch::kInt64)
+                   .to(dev);
+      auto nb = torch::from_blob(const_cast<int64_t*>(s.neighbors.data()) +
+                                     static_cast<std::size_t>(start) * s.cells * s.k,
+                                 {b, s.cells, s.k}, torch::kInt64)
+                    .to(dev);
       out.push_back(net->forward(pts, c, nb).to(torch::kCPU).clone());
     }
   }
@@ -290,7 +310,8 @@ torch::Tensor Embed(internal::HiTPRNet& net, const Sequence& s) {
 }
 
 // Descriptors of the given frames in eval mode (restores train mode after).
-torch::Tensor EmbedFrames(internal::HiTPRNet& net, const Sequence& s, const std::vector<int>& frames) {
+torch::Tensor EmbedFrames(internal::HiTPRNet& net, const Sequence& s,
+                          const std::vector<int>& frames) {
   net->eval();
   std::vector<torch::Tensor> out;
   {
@@ -302,10 +323,12 @@ torch::Tensor EmbedFrames(internal::HiTPRNet& net, const Sequence& s, const std:
       auto nb = torch::empty({b, s.cells, s.k}, torch::kInt64);
       for (int i = 0; i < b; ++i) {
         const int f = frames[start + i];
-        std::copy_n(s.xyz.begin() + static_cast<std::ptrdiff_t>(f) * s.points * 3, s.points * 3, pts.data_ptr<float>() + i * s.points * 3);
-        std::copy_n(s.centers.begin() + static_cast<std::ptrdiff_t>(f) * s.cells, s.cells, c.data_ptr<int64_t>() + i * s.cells);
-        std::copy_n(s.neighbors.begin() + static_cast<std::ptrdiff_t>(f) * s.cells * s.k, s.cells * s.k,
-                    nb.data_ptr<int64_t>() + i * s.cells * s.k);
+        std::copy_n(s.xyz.begin() + static_cast<std::ptrdiff_t>(f) * s.points * 3, s.points * 3,
+                    pts.data_ptr<float>() + i * s.points * 3);
+        std::copy_n(s.centers.begin() + static_cast<std::ptrdiff_t>(f) * s.cells, s.cells,
+                    c.data_ptr<int64_t>() + i * s.cells);
+        std::copy_n(s.neighbors.begin() + static_cast<std::ptrdiff_t>(f) * s.cells * s.k,
+                    s.cells * s.k, nb.data_ptr<int64_t>() + i * s.cells * s.k);
       }
       const auto dev = net->parameters().front().device();
       out.push_back(net->forward(pts.to(dev), c.to(dev), nb.to(dev)).to(torch::kCPU).clone());
@@ -315,7 +338,8 @@ torch::Tensor EmbedFrames(internal::HiTPRNet& net, const Sequence& s, const std:
   return torch::cat(out, 0);
 }
 
-void RefreshHardNegatives(internal::HiTPRNet& net, Sequence& s, int pool_size, uint64_t seed, bool quiet) {
+void RefreshHardNegatives(internal::HiTPRNet& net, Sequence& s, int pool_size, uint64_t seed,
+                          bool quiet) {
   const auto t0 = Clock::now();
   std::vector<int> pool = s.miner->queries();
   std::vector<char> in(s.frames(), 0);
@@ -332,8 +356,8 @@ void RefreshHardNegatives(internal::HiTPRNet& net, Sequence& s, int pool_size, u
   s.row_of.assign(s.frames(), -1);
   for (std::size_t r = 0; r < pool.size(); ++r) s.row_of[pool[r]] = static_cast<int>(r);
   if (!quiet) {
-    std::fprintf(stderr, "\nhard negatives: %s: %zu frames embedded in %.1f s\n", s.name.c_str(), pool.size(),
-                 std::chrono::duration<double>(Clock::now() - t0).count());
+    std::fprintf(stderr, "\nhard negatives: %s: %zu frames embedded in %.1f s\n", s.name.c_str(),
+                 pool.size(), std::chrono::duration<double>(Clock::now() - t0).count());
   }
 }
 
@@ -377,12 +401,14 @@ void Augment(float* xyz, int64_t* centers, int64_t* neighbors, int points, int c
   }
   if (o.jitter > 0) {
     std::normal_distribution<double> g(0, o.jitter);
-    for (int i = 0; i < 3 * points; ++i) xyz[i] = static_cast<float>(std::clamp(xyz[i] + g(rng), -1.0, 1.0));
+    for (int i = 0; i < 3 * points; ++i)
+      xyz[i] = static_cast<float>(std::clamp(xyz[i] + g(rng), -1.0, 1.0));
   }
 }
 
 // Copies the weights and buffers of `from` into `to` (same layer shapes).
-absl::Status CopyWeights(internal::HiTPRNet& from, internal::HiTPRNet& to, const std::string& what) {
+absl::Status CopyWeights(internal::HiTPRNet& from, internal::HiTPRNet& to,
+                         const std::string& what) {
   torch::NoGradGuard no_grad;
   using Dict = torch::OrderedDict<std::string, torch::Tensor>;
   for (auto [src, dst] : {std::pair<Dict, Dict>{from->named_parameters(), to->named_parameters()},
@@ -405,18 +431,22 @@ absl::Status Train(const TrainOptions& o) {
   if (o.train.empty()) return absl::InvalidArgumentError("train: no --train dataset");
   if (o.out_dir.empty()) return absl::InvalidArgumentError("train: --out DIR is required");
   if (o.steps < 1 || o.tuples_per_step < 1 || o.checkpoint_every < 1 || o.eval_every < 1) {
-    return absl::InvalidArgumentError("train: steps, tuples_per_step, checkpoint_every, eval_every >= 1");
+    return absl::InvalidArgumentError(
+        "train: steps, tuples_per_step, checkpoint_every, eval_every >= 1");
   }
   const bool in_batch = o.loss != "quadruplet";
   if (in_batch && o.loss != "multi-similarity" && o.loss != "batch-hard") {
-    return absl::InvalidArgumentError(absl::StrCat("train: loss ", Quoted(o.loss),
-                                                   " is unknown; expected quadruplet, multi-similarity or batch-hard"));
+    return absl::InvalidArgumentError(
+        absl::StrCat("train: loss ", Quoted(o.loss),
+                     " is unknown; expected quadruplet, multi-similarity or batch-hard"));
   }
   if (in_batch && (o.batch_pairs < 2 || o.batch_pairs > 1024)) {
-    return absl::InvalidArgumentError(absl::StrCat("train: batch_pairs ", o.batch_pairs, ": expected 2 to 1024"));
+    return absl::InvalidArgumentError(
+        absl::StrCat("train: batch_pairs ", o.batch_pairs, ": expected 2 to 1024"));
   }
   if (!(o.margin > 0 && o.margin < 4)) {
-    return absl::InvalidArgumentError(absl::StrCat("train: margin ", o.margin, ": expected 0 < margin < 4"));
+    return absl::InvalidArgumentError(
+        absl::StrCat("train: margin ", o.margin, ": expected 0 < margin < 4"));
   }
   SetComputeThreads(o.threads);
   ConfigureAllocatorForTensors();
@@ -429,7 +459,8 @@ absl::Status Train(const TrainOptions& o) {
   tuples.negative_radius = o.negative_radius;
   std::vector<Sequence> train;
   for (const auto& spec : o.train) {
-    HITPR_ASSIGN_OR_RETURN(auto s, LoadSequence(spec, o.config, tuples, o.limit_frames, o.cache_dir, o.quiet));
+    HITPR_ASSIGN_OR_RETURN(
+        auto s, LoadSequence(spec, o.config, tuples, o.limit_frames, o.cache_dir, o.quiet));
     if (s.miner->queries().empty()) {
       return absl::InvalidArgumentError(absl::StrCat(spec, ": no frame has 2 positives"));
     }
@@ -439,7 +470,8 @@ absl::Status Train(const TrainOptions& o) {
   if (!o.val.empty()) {
     TupleOptions vt = tuples;
     vt.exclude_window = 0;
-    HITPR_ASSIGN_OR_RETURN(auto v, LoadSequence(o.val, o.config, vt, o.limit_frames, o.cache_dir, o.quiet));
+    HITPR_ASSIGN_OR_RETURN(auto v,
+                           LoadSequence(o.val, o.config, vt, o.limit_frames, o.cache_dir, o.quiet));
     val = std::move(v);
   }
 
@@ -465,10 +497,13 @@ absl::Status Train(const TrainOptions& o) {
       same.query_rotations = o.config.query_rotations;
       if (!(same == o.config)) {
         return absl::InvalidArgumentError(absl::StrCat("--init ", o.init, " holds configuration ",
-                                                       init.config.ToJson(), "; training ", o.config.ToJson()));
+                                                       init.config.ToJson(), "; training ",
+                                                       o.config.ToJson()));
       }
       HITPR_RETURN_IF_ERROR(CopyWeights(init.net, net, o.init));
-      if (!o.quiet) std::fprintf(stderr, "initial weights from %s (%s)\n", o.init.c_str(), init.version.c_str());
+      if (!o.quiet)
+        std::fprintf(stderr, "initial weights from %s (%s)\n", o.init.c_str(),
+                     init.version.c_str());
     }
   }
   HITPR_ASSIGN_OR_RETURN(const torch::Device device, internal::ResolveDevice(o.device));
@@ -500,9 +535,10 @@ absl::Status Train(const TrainOptions& o) {
   double loss_sum = 0;
   int loss_count = 0;
   auto save = [&](int at) -> absl::Status {
-    HITPR_RETURN_IF_ERROR(internal::SaveCheckpoint(net, last, {{"step", std::to_string(at)},
-                                                               {"best_r1", std::to_string(best_r1)},
-                                                               {"best_r1p", std::to_string(best_r1p)}}));
+    HITPR_RETURN_IF_ERROR(internal::SaveCheckpoint(net, last,
+                                                   {{"step", std::to_string(at)},
+                                                    {"best_r1", std::to_string(best_r1)},
+                                                    {"best_r1p", std::to_string(best_r1p)}}));
     try {
       torch::save(adam, optim + ".tmp");
       fs::rename(optim + ".tmp", optim);
@@ -514,7 +550,8 @@ absl::Status Train(const TrainOptions& o) {
   std::size_t total_queries = 0;
   for (const auto& s : train) total_queries += s.miner->queries().size();
   const std::size_t per_step = in_batch ? o.batch_pairs : o.tuples_per_step;
-  const int epoch_steps = static_cast<int>(std::max<std::size_t>(1, (total_queries + per_step - 1) / per_step));
+  const int epoch_steps =
+      static_cast<int>(std::max<std::size_t>(1, (total_queries + per_step - 1) / per_step));
   // A sequence in proportion to its queries, then a query of it.
   auto pick_query = [&](std::mt19937_64& rng) -> std::pair<Sequence*, int> {
     std::size_t r = std::uniform_int_distribution<std::size_t>(0, total_queries - 1)(rng);
@@ -545,17 +582,20 @@ absl::Status Train(const TrainOptions& o) {
         if (j % 2 == 1 && prev_s) {
           std::vector<int> hard;
           for (int c : HardCandidates(*prev_s, prev, 64)) {
-            if (prev_s->miner->IsNegative(prev, c) && !prev_s->miner->positives(c).empty()) hard.push_back(c);
+            if (prev_s->miner->IsNegative(prev, c) && !prev_s->miner->positives(c).empty())
+              hard.push_back(c);
           }
           if (!hard.empty()) {
             s = prev_s;
-            anchor = hard[std::uniform_int_distribution<std::size_t>(0, std::min<std::size_t>(16, hard.size()) - 1)(rng)];
+            anchor = hard[std::uniform_int_distribution<std::size_t>(
+                0, std::min<std::size_t>(16, hard.size()) - 1)(rng)];
           }
         }
         if (!s) std::tie(s, anchor) = pick_query(rng);
         const auto& ps = s->miner->positives(anchor);
         slots[2 * j] = {s, anchor};
-        slots[2 * j + 1] = {s, ps[std::uniform_int_distribution<std::size_t>(0, ps.size() - 1)(rng)]};
+        slots[2 * j + 1] = {s,
+                            ps[std::uniform_int_distribution<std::size_t>(0, ps.size() - 1)(rng)]};
         prev_s = s;
         prev = anchor;
       }
@@ -577,7 +617,8 @@ absl::Status Train(const TrainOptions& o) {
                   batch_xyz.begin() + static_cast<std::ptrdiff_t>(slot) * s->points * 3);
       std::copy_n(s->centers.begin() + static_cast<std::ptrdiff_t>(f) * s->cells, s->cells,
                   batch_c.begin() + static_cast<std::ptrdiff_t>(slot) * s->cells);
-      std::copy_n(s->neighbors.begin() + static_cast<std::ptrdiff_t>(f) * s->cells * s->k, s->cells * s->k,
+      std::copy_n(s->neighbors.begin() + static_cast<std::ptrdiff_t>(f) * s->cells * s->k,
+                  s->cells * s->k,
                   batch_n.begin() + static_cast<std::ptrdiff_t>(slot) * s->cells * s->k);
       slot_seeds[slot] = rng();
     }
@@ -585,7 +626,8 @@ absl::Status Train(const TrainOptions& o) {
     at::parallel_for(0, b, 1, [&](int64_t begin, int64_t end) {
       for (int64_t slot = begin; slot < end; ++slot) {
         Augment(batch_xyz.data() + slot * any.points * 3, batch_c.data() + slot * any.cells,
-                batch_n.data() + slot * any.cells * any.k, any.points, any.cells, any.k, slot_seeds[slot], o);
+                batch_n.data() + slot * any.cells * any.k, any.points, any.cells, any.k,
+                slot_seeds[slot], o);
       }
     });
     const double progress = static_cast<double>(step) / std::max(1, o.steps - 1);
@@ -604,14 +646,17 @@ absl::Status Train(const TrainOptions& o) {
           if (i == j) continue;
           r[i * b + j] = slots[i].first != slots[j].first
                              ? -1
-                             : static_cast<int8_t>(slots[i].first->miner->Relation(slots[i].second, slots[j].second));
+                             : static_cast<int8_t>(slots[i].first->miner->Relation(
+                                   slots[i].second, slots[j].second));
         }
       }
       rel = rel.to(device);
-      loss = o.loss == "multi-similarity" ? MultiSimilarityLoss(desc, rel) : BatchHardTripletLoss(desc, rel, o.margin);
+      loss = o.loss == "multi-similarity" ? MultiSimilarityLoss(desc, rel)
+                                          : BatchHardTripletLoss(desc, rel, o.margin);
     } else {
       auto d = desc.view({o.tuples_per_step, per, -1});
-      loss = LazyQuadrupletLoss(d.select(1, 0), d.narrow(1, 1, 2), d.narrow(1, 3, 8), d.select(1, per - 1));
+      loss = LazyQuadrupletLoss(d.select(1, 0), d.narrow(1, 1, 2), d.narrow(1, 3, 8),
+                                d.select(1, per - 1));
     }
     adam.zero_grad();
     loss.backward();
@@ -621,7 +666,8 @@ absl::Status Train(const TrainOptions& o) {
     ++loss_count;
     const double elapsed = std::chrono::duration<double>(Clock::now() - t0).count();
     const bool epoch_end = step % epoch_steps == 0;
-    if (epoch_end && !o.quiet) std::fprintf(stderr, "\nend of epoch %d (step %d)\n", step / epoch_steps, step);
+    if (epoch_end && !o.quiet)
+      std::fprintf(stderr, "\nend of epoch %d (step %d)\n", step / epoch_steps, step);
     const bool do_eval = val && (step % o.eval_every == 0 || step == o.steps || epoch_end);
     std::string r1 = "", r1p = "";
     if (do_eval) {
@@ -632,26 +678,30 @@ absl::Status Train(const TrainOptions& o) {
         std::fprintf(stderr, "\nstep %d: validation recall@1 %.1f recall@1%% %.1f on %s\n", step,
                      100 * r.recall_at[0], 100 * r.recall_one_percent, val->name.c_str());
       }
-      if (r.recall_at[0] > best_r1 || (r.recall_at[0] == best_r1 && r.recall_one_percent > best_r1p)) {
+      if (r.recall_at[0] > best_r1 ||
+          (r.recall_at[0] == best_r1 && r.recall_one_percent > best_r1p)) {
         best_r1 = r.recall_at[0];
         best_r1p = r.recall_one_percent;
-        HITPR_RETURN_IF_ERROR(internal::SaveCheckpoint(net, best, {{"step", std::to_string(step)},
-                                                                   {"val_recall1", r1},
-                                                                   {"val_recall1pct", r1p}}));
+        HITPR_RETURN_IF_ERROR(internal::SaveCheckpoint(
+            net, best,
+            {{"step", std::to_string(step)}, {"val_recall1", r1}, {"val_recall1pct", r1p}}));
       }
     }
     if (step % 10 == 0 || do_eval || step == o.steps) {
-      log << step << "," << loss_sum / loss_count << "," << lr << "," << elapsed << "," << r1 << "," << r1p << "\n";
+      log << step << "," << loss_sum / loss_count << "," << lr << "," << elapsed << "," << r1 << ","
+          << r1p << "\n";
       log.flush();
       if (!o.quiet) {
         const double rate = (step - start_step) / std::max(elapsed, 1e-9);
-        std::fprintf(stderr, "\rstep %d/%d loss %.4f lr %.2e %.2f steps/s ETA %.0f min   ", step, o.steps,
-                     loss_sum / loss_count, lr, rate, (o.steps - step) / std::max(rate, 1e-9) / 60);
+        std::fprintf(stderr, "\rstep %d/%d loss %.4f lr %.2e %.2f steps/s ETA %.0f min   ", step,
+                     o.steps, loss_sum / loss_count, lr, rate,
+                     (o.steps - step) / std::max(rate, 1e-9) / 60);
       }
       loss_sum = 0;
       loss_count = 0;
     }
-    if (step % o.checkpoint_every == 0 || step == o.steps || epoch_end) HITPR_RETURN_IF_ERROR(save(step));
+    if (step % o.checkpoint_every == 0 || step == o.steps || epoch_end)
+      HITPR_RETURN_IF_ERROR(save(step));
   }
   if (!o.quiet) std::fprintf(stderr, "\n");
   return absl::OkStatus();

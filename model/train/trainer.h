@@ -1,11 +1,11 @@
 #pragma once
 
 // hitpr-model train: HiTPR on kitti-bev / KITTI sequences, with PointNetVLAD tuples and the
-// lazy quadruplet loss, or with batches of place pairs and an in-batch loss (loss.h). Internal to model/ (torch). Checkpoints every `checkpoint_every` steps
-// (last.pt + optimizer state), validation recall every `eval_every` steps (best.pt kept), a
-// CSV log, and --resume continues from last.pt with the same sampling sequence. An epoch is
-// one pass over the training queries (queries / tuples_per_step steps): its end also
-// checkpoints and validates.
+// lazy quadruplet loss, or with batches of place pairs and an in-batch loss (loss.h). Internal to
+// model/ (torch). Checkpoints every `checkpoint_every` steps (last.pt + optimizer state),
+// validation recall every `eval_every` steps (best.pt kept), a CSV log, and --resume continues from
+// last.pt with the same sampling sequence. An epoch is one pass over the training queries (queries
+// / tuples_per_step steps): its end also checkpoints and validates.
 
 #include <string>
 #include <vector>
@@ -28,15 +28,15 @@ struct TrainOptions {
   std::string loss = "quadruplet";
   int tuples_per_step = 2;
   int batch_pairs = 8;
-  double margin = 0.2;       // batch-hard
+  double margin = 0.2;  // batch-hard
   // Where the preprocessed sequences (model-input clouds and cells) are kept between runs, so
   // that a resume does not preprocess every frame again; empty: not kept.
   std::string cache_dir;
-  double lr = 5e-5;          // the paper's schedule: 5e-5 decaying to 1e-5
+  double lr = 5e-5;  // the paper's schedule: 5e-5 decaying to 1e-5
   double lr_final = 1e-5;
   int checkpoint_every = 200;
   int eval_every = 1000;
-  int exclude_window = 50;   // frames: temporal neighbours are no positives (single sequences)
+  int exclude_window = 50;  // frames: temporal neighbours are no positives (single sequences)
   double positive_radius = 10, negative_radius = 50;
   bool yaw_augment = true;   // a random rotation about z per training cloud
   double yaw_max_deg = 180;  // ... uniform in [-yaw_max_deg, yaw_max_deg] (180: any heading)
@@ -59,7 +59,7 @@ struct TrainOptions {
   uint64_t seed = 1;
   int threads = 0;
   std::string device = "auto";  // auto (CUDA when there is one), cpu, cuda:N
-  int limit_frames = 0;      // per dataset, for quick runs and tests (0 = all)
+  int limit_frames = 0;         // per dataset, for quick runs and tests (0 = all)
   bool quiet = false;
 };
 

@@ -51,7 +51,8 @@ Tuple TupleMiner::Sample(int query, std::mt19937_64& rng, const std::vector<int>
     if (IsNegative(query, j) && chosen.insert(j).second) t.negatives.push_back(j);
   }
   std::uniform_int_distribution<int> pick(0, n - 1);
-  for (int tries = 0; static_cast<int>(t.negatives.size()) < options_.num_negatives && tries < 100 * n; ++tries) {
+  for (int tries = 0;
+       static_cast<int>(t.negatives.size()) < options_.num_negatives && tries < 100 * n; ++tries) {
     const int j = pick(rng);
     if (IsNegative(query, j) && chosen.insert(j).second) t.negatives.push_back(j);
   }

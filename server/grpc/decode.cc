@@ -10,17 +10,21 @@ absl::StatusOr<CloudInput> DecodeCloud(const v1::PointCloud& cloud, int64_t max_
                                        const char* field) {
   int stride = 0;
   switch (cloud.layout()) {
-    case v1::PointCloud::XYZ: stride = 12; break;
-    case v1::PointCloud::XYZI: stride = 16; break;
+    case v1::PointCloud::XYZ:
+      stride = 12;
+      break;
+    case v1::PointCloud::XYZI:
+      stride = 16;
+      break;
     default:
       return absl::InvalidArgumentError(absl::StrCat(
           field, ".layout: ", static_cast<int>(cloud.layout()), "; expected XYZ (1) or XYZI (2)"));
   }
   const std::string& data = cloud.data();
   if (data.size() % stride != 0) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        field, ".data: ", data.size(), " bytes is not a multiple of ", stride, " (",
-        stride == 12 ? "XYZ" : "XYZI", " float32 per point)"));
+    return absl::InvalidArgumentError(
+        absl::StrCat(field, ".data: ", data.size(), " bytes is not a multiple of ", stride, " (",
+                     stride == 12 ? "XYZ" : "XYZI", " float32 per point)"));
   }
   const uint64_t n = data.size() / stride;
   if (n != cloud.num_points()) {
@@ -29,8 +33,8 @@ absl::StatusOr<CloudInput> DecodeCloud(const v1::PointCloud& cloud, int64_t max_
   }
   if (n == 0) return absl::InvalidArgumentError(absl::StrCat(field, ": no points"));
   if (static_cast<int64_t>(n) > max_points) {
-    return absl::InvalidArgumentError(absl::StrCat(field, ": ", n, " points; at most ", max_points,
-                                                   " are accepted"));
+    return absl::InvalidArgumentError(
+        absl::StrCat(field, ": ", n, " points; at most ", max_points, " are accepted"));
   }
   std::vector<float> xyz(n * 3), intensity;
   if (stride == 16) intensity.resize(n);
@@ -47,7 +51,8 @@ absl::StatusOr<CloudInput> DecodeCloud(const v1::PointCloud& cloud, int64_t max_
   in.raw = cloud.raw();
   if (!in.raw) {
     in.metric_scale = cloud.metric_scale();
-    in.metric_origin = {cloud.metric_origin().x(), cloud.metric_origin().y(), cloud.metric_origin().z()};
+    in.metric_origin = {cloud.metric_origin().x(), cloud.metric_origin().y(),
+                        cloud.metric_origin().z()};
   }
   if (auto s = in.cloud.Validate(field); !s.ok()) return s;
   return in;

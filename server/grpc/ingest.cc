@@ -24,7 +24,9 @@ MapCore::Deadline StreamDeadline(const grpc::ServerContext* ctx) {
   const auto remaining = ctx->deadline() - std::chrono::system_clock::now();
   const auto cap = std::chrono::hours(24);  // no deadline: gRPC reports the far future
   return std::chrono::steady_clock::now() +
-         (remaining > cap ? cap : std::chrono::duration_cast<std::chrono::steady_clock::duration>(remaining));
+         (remaining > cap
+              ? cap
+              : std::chrono::duration_cast<std::chrono::steady_clock::duration>(remaining));
 }
 
 void SetError(v1::IngestAck& ack, const absl::Status& s) {
@@ -103,8 +105,9 @@ absl::Status RunIngest(MapCore& core, grpc::ServerContext* ctx,
   auto too_big = [&](const v1::IngestRequest& m) -> absl::Status {
     const std::size_t bytes = m.ByteSizeLong();
     if (max_message_bytes > 0 && bytes > static_cast<std::size_t>(max_message_bytes)) {
-      return absl::ResourceExhaustedError(absl::StrCat("ingest message of ", bytes, " bytes; at most ",
-                                                       max_message_bytes, " are accepted (max_message_bytes)"));
+      return absl::ResourceExhaustedError(absl::StrCat("ingest message of ", bytes,
+                                                       " bytes; at most ", max_message_bytes,
+                                                       " are accepted (max_message_bytes)"));
     }
     return absl::OkStatus();
   };
@@ -115,7 +118,8 @@ absl::Status RunIngest(MapCore& core, grpc::ServerContext* ctx,
   if (absl::Status s = too_big(first); !s.ok()) return s;
   const std::string map = first.map();
   if (map.empty()) {
-    return absl::InvalidArgumentError("map: empty; the first message of an ingest stream must name the map");
+    return absl::InvalidArgumentError(
+        "map: empty; the first message of an ingest stream must name the map");
   }
   if (absl::Status s = core.CheckMap(map); !s.ok()) return s;
 
@@ -145,14 +149,16 @@ absl::Status RunIngest(MapCore& core, grpc::ServerContext* ctx,
       v1::IngestAck& ack = acks[i];
       ack.set_sequence(group[i].sequence());
       if (auto [it, fresh] = seen.emplace(group[i].sequence(), message_index); !fresh) {
-        SetError(ack, absl::InvalidArgumentError(absl::StrCat(
-                          "sequence ", group[i].sequence(), " was already used by message ", it->second,
-                          " of this stream; sequence numbers must be unique within a stream")));
+        SetError(ack,
+                 absl::InvalidArgumentError(absl::StrCat(
+                     "sequence ", group[i].sequence(), " was already used by message ", it->second,
+                     " of this stream; sequence numbers must be unique within a stream")));
         continue;
       }
       if (!group[i].map().empty() && group[i].map() != map) {
         SetError(ack, absl::InvalidArgumentError(absl::StrCat("map: ", Quoted(group[i].map()),
-                                                              " differs from this stream's map ", Quoted(map))));
+                                                              " differs from this stream's map ",
+                                                              Quoted(map))));
         continue;
       }
       auto p = PlaceFromProto(group[i].place(), core.limits());
@@ -179,7 +185,8 @@ absl::Status RunIngest(MapCore& core, grpc::ServerContext* ctx,
       }
     }
     for (auto& a : acks) {
-      Metrics::Global().ObserveIngestPlace(absl::StatusCodeToString(static_cast<absl::StatusCode>(a.code())));
+      Metrics::Global().ObserveIngestPlace(
+          absl::StatusCodeToString(static_cast<absl::StatusCode>(a.code())));
       *resp.add_acks() = std::move(a);
     }
     if (resp.acks_size() > 0 && !stream->Write(resp)) {

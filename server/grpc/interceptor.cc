@@ -23,7 +23,9 @@ class RequestMetricsInterceptor : public grpc::experimental::Interceptor {
       const grpc::Status s = methods->GetSendStatus();
       const double seconds = std::chrono::duration<double>(Clock::now() - t0_).count();
       Metrics::Global().ObserveRequest(
-          method_, absl::StatusCodeToString(static_cast<absl::StatusCode>(static_cast<int>(s.error_code()))), seconds);
+          method_,
+          absl::StatusCodeToString(static_cast<absl::StatusCode>(static_cast<int>(s.error_code()))),
+          seconds);
     }
     methods->Proceed();
   }
@@ -37,13 +39,20 @@ class RequestMetricsInterceptor : public grpc::experimental::Interceptor {
 
 std::string MethodLabel(const char* full_method) {
   static const std::set<std::string> known = {
-      "/hitpr.v1.MapServer/CreateMap",    "/hitpr.v1.MapServer/ListMaps",
-      "/hitpr.v1.MapServer/DeleteMap",    "/hitpr.v1.MapServer/RebuildMap",
-      "/hitpr.v1.MapServer/AddPlace",     "/hitpr.v1.MapServer/IngestPlaces",
-      "/hitpr.v1.MapServer/QueryPlace",   "/hitpr.v1.MapServer/QueryByDescriptor",
-      "/hitpr.v1.MapServer/ComputeDescriptor", "/hitpr.v1.MapServer/GetPlace",
-      "/hitpr.v1.MapServer/DeletePlaces", "/hitpr.v1.MapServer/GetStats",
-      "/grpc.health.v1.Health/Check",     "/grpc.health.v1.Health/Watch",
+      "/hitpr.v1.MapServer/CreateMap",
+      "/hitpr.v1.MapServer/ListMaps",
+      "/hitpr.v1.MapServer/DeleteMap",
+      "/hitpr.v1.MapServer/RebuildMap",
+      "/hitpr.v1.MapServer/AddPlace",
+      "/hitpr.v1.MapServer/IngestPlaces",
+      "/hitpr.v1.MapServer/QueryPlace",
+      "/hitpr.v1.MapServer/QueryByDescriptor",
+      "/hitpr.v1.MapServer/ComputeDescriptor",
+      "/hitpr.v1.MapServer/GetPlace",
+      "/hitpr.v1.MapServer/DeletePlaces",
+      "/hitpr.v1.MapServer/GetStats",
+      "/grpc.health.v1.Health/Check",
+      "/grpc.health.v1.Health/Watch",
       "/grpc.reflection.v1alpha.ServerReflection/ServerReflectionInfo"};
   const std::string m = full_method ? full_method : "";
   if (!known.count(m)) return "unknown";

@@ -10,9 +10,11 @@
 
 namespace hitpr::server {
 
-class RequestMetricsInterceptorFactory : public grpc::experimental::ServerInterceptorFactoryInterface {
+class RequestMetricsInterceptorFactory
+    : public grpc::experimental::ServerInterceptorFactoryInterface {
  public:
-  grpc::experimental::Interceptor* CreateServerInterceptor(grpc::experimental::ServerRpcInfo* info) override;
+  grpc::experimental::Interceptor* CreateServerInterceptor(
+      grpc::experimental::ServerRpcInfo* info) override;
 };
 
 // "/hitpr.v1.MapServer/QueryPlace" -> "QueryPlace"; health and reflection keep their method

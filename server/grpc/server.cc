@@ -33,7 +33,8 @@ using Clock = std::chrono::steady_clock;
 absl::StatusOr<std::string> ReadConfiguredFile(const char* setting, const std::string& path) {
   auto text = ReadFileToString(path);
   if (!text.ok()) {
-    return absl::InvalidArgumentError(absl::StrCat(setting, " ", path, ": ", text.status().message()));
+    return absl::InvalidArgumentError(
+        absl::StrCat(setting, " ", path, ": ", text.status().message()));
   }
   return text;
 }
@@ -43,26 +44,31 @@ absl::StatusOr<std::shared_ptr<grpc::ServerCredentials>> Credentials(const Serve
     return grpc::InsecureServerCredentials();
   }
   if (config.tls_cert.empty() || config.tls_key.empty()) {
-    return absl::InvalidArgumentError(absl::StrCat("tls_cert and tls_key: both are needed for TLS (got ",
-                                                   config.tls_cert.empty() ? "no tls_cert" : "no tls_key", ")"));
+    return absl::InvalidArgumentError(
+        absl::StrCat("tls_cert and tls_key: both are needed for TLS (got ",
+                     config.tls_cert.empty() ? "no tls_cert" : "no tls_key", ")"));
   }
   HITPR_ASSIGN_OR_RETURN(std::string cert, ReadConfiguredFile("tls_cert", config.tls_cert));
   HITPR_ASSIGN_OR_RETURN(std::string key, ReadConfiguredFile("tls_key", config.tls_key));
   if (cert.find("-----BEGIN CERTIFICATE-----") == std::string::npos) {
     return absl::InvalidArgumentError(
-        absl::StrCat("tls_cert ", config.tls_cert, ": no PEM certificate in it (expected -----BEGIN CERTIFICATE-----)"));
+        absl::StrCat("tls_cert ", config.tls_cert,
+                     ": no PEM certificate in it (expected -----BEGIN CERTIFICATE-----)"));
   }
   if (key.find("PRIVATE KEY-----") == std::string::npos) {
     return absl::InvalidArgumentError(
-        absl::StrCat("tls_key ", config.tls_key, ": no PEM private key in it (expected -----BEGIN ... PRIVATE KEY-----)"));
+        absl::StrCat("tls_key ", config.tls_key,
+                     ": no PEM private key in it (expected -----BEGIN ... PRIVATE KEY-----)"));
   }
   grpc::SslServerCredentialsOptions ssl;
   ssl.pem_key_cert_pairs.push_back({key, cert});
   if (!config.tls_client_ca.empty()) {
-    HITPR_ASSIGN_OR_RETURN(std::string ca, ReadConfiguredFile("tls_client_ca", config.tls_client_ca));
+    HITPR_ASSIGN_OR_RETURN(std::string ca,
+                           ReadConfiguredFile("tls_client_ca", config.tls_client_ca));
     if (ca.find("-----BEGIN CERTIFICATE-----") == std::string::npos) {
-      return absl::InvalidArgumentError(absl::StrCat("tls_client_ca ", config.tls_client_ca,
-                                                     ": no PEM certificate in it (expected -----BEGIN CERTIFICATE-----)"));
+      return absl::InvalidArgumentError(
+          absl::StrCat("tls_client_ca ", config.tls_client_ca,
+                       ": no PEM certificate in it (expected -----BEGIN CERTIFICATE-----)"));
     }
     ssl.pem_root_certs = ca;
     ssl.client_certificate_request = GRPC_SSL_REQUEST_AND_REQUIRE_CLIENT_CERTIFICATE_AND_VERIFY;
@@ -82,10 +88,11 @@ absl::StatusOr<std::shared_ptr<const TokenTable>> Tokens(const ServerConfig& con
   if (sources.empty()) return std::shared_ptr<const TokenTable>();
   HITPR_ASSIGN_OR_RETURN(TokenTable table, TokenTable::Parse(sources));
   if (table.empty()) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        config.tokens_file.empty() ? "tokens (HITPR_TOKENS)" : config.tokens_file,
-        ": no token in it; expected lines 'NAME SCOPE TOKEN' (configure no token source at all to run "
-        "without authorisation)"));
+    return absl::InvalidArgumentError(
+        absl::StrCat(config.tokens_file.empty() ? "tokens (HITPR_TOKENS)" : config.tokens_file,
+                     ": no token in it; expected lines 'NAME SCOPE TOKEN' (configure no token "
+                     "source at all to run "
+                     "without authorisation)"));
   }
   return std::make_shared<const TokenTable>(std::move(table));
 }
@@ -95,27 +102,34 @@ absl::StatusOr<std::shared_ptr<const TokenTable>> Tokens(const ServerConfig& con
 absl::StatusOr<std::unique_ptr<DataDirLock>> DataDirLock::Acquire(const std::string& data_dir) {
   std::error_code ec;
   std::filesystem::create_directories(data_dir, ec);
-  if (ec) return absl::FailedPreconditionError(absl::StrCat("data_dir ", data_dir, ": ", ec.message()));
+  if (ec)
+    return absl::FailedPreconditionError(absl::StrCat("data_dir ", data_dir, ": ", ec.message()));
   const std::string path = data_dir + "/hitpr.lock";
   std::unique_ptr<DataDirLock> lock(new DataDirLock());
   lock->fd_ = ::open(path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
   if (lock->fd_ < 0) {
-    return absl::FailedPreconditionError(absl::StrCat("data_dir lock ", path, ": ", std::strerror(errno)));
+    return absl::FailedPreconditionError(
+        absl::StrCat("data_dir lock ", path, ": ", std::strerror(errno)));
   }
   if (::flock(lock->fd_, LOCK_EX | LOCK_NB) != 0) {
     const int err = errno;
     char buf[64] = {0};
     const ssize_t n = ::pread(lock->fd_, buf, sizeof(buf) - 1, 0);
-    std::string holder = n > 0 ? std::string(absl::StripAsciiWhitespace(absl::string_view(buf, n))) : "?";
+    std::string holder =
+        n > 0 ? std::string(absl::StripAsciiWhitespace(absl::string_view(buf, n))) : "?";
     if (err == EWOULDBLOCK) {
-      return absl::FailedPreconditionError(absl::StrCat("data_dir ", data_dir, " is in use by another hitpr-server (pid ",
-                                                        holder, ", lock ", path, "); one server per data directory"));
+      return absl::FailedPreconditionError(
+          absl::StrCat("data_dir ", data_dir, " is in use by another hitpr-server (pid ", holder,
+                       ", lock ", path, "); one server per data directory"));
     }
-    return absl::FailedPreconditionError(absl::StrCat("data_dir lock ", path, ": ", std::strerror(err)));
+    return absl::FailedPreconditionError(
+        absl::StrCat("data_dir lock ", path, ": ", std::strerror(err)));
   }
   const std::string pid = absl::StrCat(::getpid(), "\n");
-  if (::ftruncate(lock->fd_, 0) != 0 || ::pwrite(lock->fd_, pid.data(), pid.size(), 0) != static_cast<ssize_t>(pid.size())) {
-    return absl::FailedPreconditionError(absl::StrCat("data_dir lock ", path, ": cannot record the pid: ", std::strerror(errno)));
+  if (::ftruncate(lock->fd_, 0) != 0 ||
+      ::pwrite(lock->fd_, pid.data(), pid.size(), 0) != static_cast<ssize_t>(pid.size())) {
+    return absl::FailedPreconditionError(
+        absl::StrCat("data_dir lock ", path, ": cannot record the pid: ", std::strerror(errno)));
   }
   return lock;
 }
@@ -134,8 +148,10 @@ absl::StatusOr<std::unique_ptr<HitprServer>> HitprServer::Start(const ServerConf
   if (const std::string& ckpt = config.core.model.checkpoint; !ckpt.empty()) {
     std::error_code ec;
     if (!std::filesystem::is_regular_file(ckpt, ec)) {
-      return absl::InvalidArgumentError(absl::StrCat("model ", ckpt, ": no such file; expected a checkpoint written by "
-                                                     "hitpr-model train"));
+      return absl::InvalidArgumentError(
+          absl::StrCat("model ", ckpt,
+                       ": no such file; expected a checkpoint written by "
+                       "hitpr-model train"));
     }
   }
   HITPR_ASSIGN_OR_RETURN(s->lock_, DataDirLock::Acquire(config.core.data_dir));
@@ -143,8 +159,11 @@ absl::StatusOr<std::unique_ptr<HitprServer>> HitprServer::Start(const ServerConf
   if (tokens) {
     spdlog::info("authorisation on: {} bearer tokens", tokens->size());
   } else {
-    spdlog::warn("authorisation off: no token source is configured (tokens_file, HITPR_TOKENS), so every client "
-                 "that reaches {} may read, write and delete", config.listen);
+    spdlog::warn(
+        "authorisation off: no token source is configured (tokens_file, HITPR_TOKENS), so every "
+        "client "
+        "that reaches {} may read, write and delete",
+        config.listen);
   }
   grpc::EnableDefaultHealthCheckService(true);
   grpc::reflection::InitProtoReflectionServerBuilderPlugin();
@@ -157,7 +176,8 @@ absl::StatusOr<std::unique_ptr<HitprServer>> HitprServer::Start(const ServerConf
   // counted like any other); the transport refuses, uncounted, only what is beyond twice that
   // (at least 4 MiB more), which bounds what one request can make the server buffer.
   const int64_t hard_limit = std::min<int64_t>(
-      std::numeric_limits<int>::max(), std::max(2 * config.max_message_bytes, config.max_message_bytes + (4 << 20)));
+      std::numeric_limits<int>::max(),
+      std::max(2 * config.max_message_bytes, config.max_message_bytes + (4 << 20)));
   builder.SetMaxReceiveMessageSize(static_cast<int>(hard_limit));
   s->service_.set_max_message_bytes(config.max_message_bytes);
   builder.SetMaxSendMessageSize(static_cast<int>(config.max_message_bytes));
@@ -168,13 +188,15 @@ absl::StatusOr<std::unique_ptr<HitprServer>> HitprServer::Start(const ServerConf
   s->server_ = builder.BuildAndStart();
   if (!s->server_ || s->port_ == 0) {
     s->server_.reset();
-    return absl::UnavailableError(absl::StrCat("listen ", config.listen,
-                                               ": cannot bind (the address is in use, or not an address of this host)"));
+    return absl::UnavailableError(
+        absl::StrCat("listen ", config.listen,
+                     ": cannot bind (the address is in use, or not an address of this host)"));
   }
   auto* health = s->server_->GetHealthCheckService();
   health->SetServingStatus(false);
   spdlog::info("listening on {} (port {}, {}); loading", config.listen, s->port_,
-               config.tls_cert.empty() ? "plaintext" : (config.tls_client_ca.empty() ? "TLS" : "mutual TLS"));
+               config.tls_cert.empty() ? "plaintext"
+                                       : (config.tls_client_ca.empty() ? "TLS" : "mutual TLS"));
   if (!config.metrics_listen.empty()) HITPR_RETURN_IF_ERROR(s->StartMetrics());
   HitprServer* raw = s.get();
   s->loader_ = std::thread([raw] {
@@ -187,7 +209,8 @@ absl::StatusOr<std::unique_ptr<HitprServer>> HitprServer::Start(const ServerConf
         raw->service_.SetCore(raw->core_.get());
         raw->server_->GetHealthCheckService()->SetServingStatus(true);
       }
-      spdlog::info("ready in {:.2f} s: SERVING", std::chrono::duration<double>(Clock::now() - t0).count());
+      spdlog::info("ready in {:.2f} s: SERVING",
+                   std::chrono::duration<double>(Clock::now() - t0).count());
     } else {
       raw->load_status_ = core.status();
       spdlog::error("start-up failed: {}", std::string(core.status().message()));
@@ -215,9 +238,11 @@ void HitprServer::Shutdown() {
   if (server_) {
     server_->GetHealthCheckService()->SetServingStatus(false);
     service_.StartDraining();
-    spdlog::info("draining: NOT_SERVING, waiting up to {:.0f} s for in-flight requests", config_.drain_timeout_s);
-    server_->Shutdown(std::chrono::system_clock::now() +
-                      std::chrono::milliseconds(static_cast<int64_t>(config_.drain_timeout_s * 1000)));
+    spdlog::info("draining: NOT_SERVING, waiting up to {:.0f} s for in-flight requests",
+                 config_.drain_timeout_s);
+    server_->Shutdown(
+        std::chrono::system_clock::now() +
+        std::chrono::milliseconds(static_cast<int64_t>(config_.drain_timeout_s * 1000)));
     server_->Wait();
   }
   service_.SetCore(nullptr);
@@ -232,9 +257,11 @@ void HitprServer::Shutdown() {
 absl::Status HitprServer::StartMetrics() {
   const auto colon = config_.metrics_listen.rfind(':');
   int port = -1;
-  if (colon == std::string::npos || !absl::SimpleAtoi(config_.metrics_listen.substr(colon + 1), &port) || port < 0 ||
+  if (colon == std::string::npos ||
+      !absl::SimpleAtoi(config_.metrics_listen.substr(colon + 1), &port) || port < 0 ||
       port > 65535) {
-    return absl::InvalidArgumentError(absl::StrCat("metrics_listen ", Quoted(config_.metrics_listen), ": expected HOST:PORT"));
+    return absl::InvalidArgumentError(
+        absl::StrCat("metrics_listen ", Quoted(config_.metrics_listen), ": expected HOST:PORT"));
   }
   const std::string host = config_.metrics_listen.substr(0, colon);
   metrics_http_ = std::make_unique<httplib::Server>();
@@ -255,12 +282,15 @@ absl::Status HitprServer::StartMetrics() {
     MapCore* core = self->service_.core();
     std::optional<CoreStats> stats;
     if (core) stats = core->Stats();
-    res.set_content(Metrics::Global().Render(stats ? &*stats : nullptr), "text/plain; version=0.0.4; charset=utf-8");
+    res.set_content(Metrics::Global().Render(stats ? &*stats : nullptr),
+                    "text/plain; version=0.0.4; charset=utf-8");
   });
-  metrics_port_ = port == 0 ? metrics_http_->bind_to_any_port(host) : (metrics_http_->bind_to_port(host, port) ? port : -1);
+  metrics_port_ = port == 0 ? metrics_http_->bind_to_any_port(host)
+                            : (metrics_http_->bind_to_port(host, port) ? port : -1);
   if (metrics_port_ <= 0) {
     metrics_port_ = 0;
-    return absl::UnavailableError(absl::StrCat("metrics_listen ", config_.metrics_listen, ": cannot bind (in use?)"));
+    return absl::UnavailableError(
+        absl::StrCat("metrics_listen ", config_.metrics_listen, ": cannot bind (in use?)"));
   }
   metrics_thread_ = std::thread([self] { self->metrics_http_->listen_after_bind(); });
   spdlog::info("metrics on http://{}:{}/metrics", host, metrics_port_);

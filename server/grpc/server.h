@@ -5,13 +5,13 @@
 // background. Every refusal happens in Start, before anything listens, with a message that
 // names the input, the line and what was expected.
 
+#include <grpcpp/grpcpp.h>
+
 #include <condition_variable>
 #include <memory>
 #include <mutex>
 #include <string>
 #include <thread>
-
-#include <grpcpp/grpcpp.h>
 
 #include "absl/status/statusor.h"
 #include "server/grpc/service.h"

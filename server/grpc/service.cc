@@ -19,13 +19,16 @@ namespace {
 
 using Clock = std::chrono::steady_clock;
 
-grpc::StatusCode Code(absl::StatusCode c) { return static_cast<grpc::StatusCode>(static_cast<int>(c)); }
+grpc::StatusCode Code(absl::StatusCode c) {
+  return static_cast<grpc::StatusCode>(static_cast<int>(c));
+}
 
 MapCore::Deadline DeadlineOf(const grpc::ServerContext* ctx) {
   const auto remaining = ctx->deadline() - std::chrono::system_clock::now();
   // No deadline set: gRPC reports the far future; cap it so arithmetic stays in range.
   const auto cap = std::chrono::hours(24);
-  return Clock::now() + (remaining > cap ? cap : std::chrono::duration_cast<Clock::duration>(remaining));
+  return Clock::now() +
+         (remaining > cap ? cap : std::chrono::duration_cast<Clock::duration>(remaining));
 }
 
 absl::StatusOr<QueryFilter> FromProto(const v1::QueryFilter& f) {
@@ -45,11 +48,13 @@ absl::StatusOr<MapSettings> FromProto(const v1::MapSettings& s) {
   // The index checks each setting's range and names it; values beyond any range are refused
   // here with the value received (never a clamped value the client did not send).
   for (auto [name, value] : {std::pair<const char*, uint32_t>{"hnsw_m", s.hnsw_m()},
-                             {"ivf_nlist", s.ivf_nlist()}, {"ivf_nprobe", s.ivf_nprobe()},
+                             {"ivf_nlist", s.ivf_nlist()},
+                             {"ivf_nprobe", s.ivf_nprobe()},
                              {"pca_dim", s.pca_dim()}}) {
     if (value > (1u << 20)) {
-      return absl::InvalidArgumentError(absl::StrCat("settings.", name, " = ", value, "; expected at most ",
-                                                     std::string(name) == "hnsw_m" ? "256" : "65536"));
+      return absl::InvalidArgumentError(
+          absl::StrCat("settings.", name, " = ", value, "; expected at most ",
+                       std::string(name) == "hnsw_m" ? "256" : "65536"));
     }
   }
   if (s.hnsw_m()) m.hnsw_m = static_cast<int>(s.hnsw_m());
@@ -59,15 +64,17 @@ absl::StatusOr<MapSettings> FromProto(const v1::MapSettings& s) {
   if (s.has_store_geometry()) m.store_geometry = s.store_geometry();
   if (s.verify_min_fitness() != 0) {
     if (!(s.verify_min_fitness() > 0 && s.verify_min_fitness() <= 1)) {
-      return absl::InvalidArgumentError(absl::StrCat("settings.verify_min_fitness = ", s.verify_min_fitness(),
-                                                     "; expected a share in (0, 1], or 0 for the default"));
+      return absl::InvalidArgumentError(
+          absl::StrCat("settings.verify_min_fitness = ", s.verify_min_fitness(),
+                       "; expected a share in (0, 1], or 0 for the default"));
     }
     m.verify_min_fitness = s.verify_min_fitness();
   }
   if (s.verify_max_rmse() != 0) {
     if (!(s.verify_max_rmse() > 0 && s.verify_max_rmse() <= 10)) {
-      return absl::InvalidArgumentError(absl::StrCat("settings.verify_max_rmse = ", s.verify_max_rmse(),
-                                                     " m; expected (0, 10] m, or 0 for the default"));
+      return absl::InvalidArgumentError(
+          absl::StrCat("settings.verify_max_rmse = ", s.verify_max_rmse(),
+                       " m; expected (0, 10] m, or 0 for the default"));
     }
     m.verify_max_rmse = s.verify_max_rmse();
   }
@@ -146,22 +153,23 @@ grpc::Status ToGrpcStatus(const absl::Status& s) {
 absl::Status CheckMessageSize(const google::protobuf::Message& m, int64_t limit) {
   const std::size_t bytes = m.ByteSizeLong();
   if (limit > 0 && bytes > static_cast<std::size_t>(limit)) {
-    return absl::ResourceExhaustedError(absl::StrCat("request of ", bytes, " bytes; at most ", limit,
-                                                     " are accepted (max_message_bytes)"));
+    return absl::ResourceExhaustedError(absl::StrCat("request of ", bytes, " bytes; at most ",
+                                                     limit, " are accepted (max_message_bytes)"));
   }
   return absl::OkStatus();
 }
 
 template <typename Fn>
-grpc::Status MapService::Handle(const char* rpc, grpc::ServerContext* ctx, const google::protobuf::Message* req,
-                                Fn fn) {
+grpc::Status MapService::Handle(const char* rpc, grpc::ServerContext* ctx,
+                                const google::protobuf::Message* req, Fn fn) {
   const auto t0 = Clock::now();
   const std::string peer = ctx->peer();  // now: later (a cancelled stream) it reads "unknown"
   absl::Status s = Admit(rpc, ctx);
   if (s.ok() && req) s = CheckMessageSize(*req, max_message_bytes_);
   MapCore* core = core_.load();
   if (s.ok() && draining_.load()) s = absl::UnavailableError("server is draining");
-  if (s.ok() && !core) s = absl::UnavailableError("server is starting (loading the model and indexes)");
+  if (s.ok() && !core)
+    s = absl::UnavailableError("server is starting (loading the model and indexes)");
   if (s.ok()) {
     try {
       s = fn(*core);
@@ -256,10 +264,10 @@ grpc::Status MapService::AddPlace(grpc::ServerContext* ctx, const v1::AddPlaceRe
 }
 
 grpc::Status MapService::IngestPlaces(
-    grpc::ServerContext* ctx, grpc::ServerReaderWriter<v1::IngestResponse, v1::IngestRequest>* stream) {
-  return Handle("IngestPlaces", ctx, nullptr, [&](MapCore& core) {
-    return RunIngest(core, ctx, stream, max_message_bytes_);
-  });
+    grpc::ServerContext* ctx,
+    grpc::ServerReaderWriter<v1::IngestResponse, v1::IngestRequest>* stream) {
+  return Handle("IngestPlaces", ctx, nullptr,
+                [&](MapCore& core) { return RunIngest(core, ctx, stream, max_message_bytes_); });
 }
 
 grpc::Status MapService::QueryPlace(grpc::ServerContext* ctx, const v1::QueryPlaceRequest* req,
@@ -271,7 +279,8 @@ grpc::Status MapService::QueryPlace(grpc::ServerContext* ctx, const v1::QueryPla
     if (!cloud.ok()) return cloud.status();
     VerifyRequest verify;
     verify.enabled = req->verify();
-    verify.k = req->verify_k() == 0 ? VerifyRequest::kDefaultK : static_cast<int64_t>(req->verify_k());
+    verify.k =
+        req->verify_k() == 0 ? VerifyRequest::kDefaultK : static_cast<int64_t>(req->verify_k());
     auto m = core.Query(req->map(), std::move(*cloud), req->k(), filter, DeadlineOf(ctx), verify);
     if (!m.ok()) return m.status();
     MatchesToProto(*m, resp);
@@ -312,7 +321,8 @@ grpc::Status MapService::ComputeDescriptor(grpc::ServerContext* ctx,
 grpc::Status MapService::GetPlace(grpc::ServerContext* ctx, const v1::GetPlaceRequest* req,
                                   v1::GetPlaceResponse* resp) {
   return Handle("GetPlace", ctx, req, [&](MapCore& core) -> absl::Status {
-    auto p = core.GetPlace(req->map(), req->id(), req->include_descriptor(), req->include_geometry());
+    auto p =
+        core.GetPlace(req->map(), req->id(), req->include_descriptor(), req->include_geometry());
     if (!p.ok()) return p.status();
     ToProto(*p, resp->mutable_place());
     resp->mutable_descriptor_values()->Add(p->descriptor.begin(), p->descriptor.end());
@@ -320,13 +330,15 @@ grpc::Status MapService::GetPlace(grpc::ServerContext* ctx, const v1::GetPlaceRe
       auto g = pointcloud::DecodeGeometry(p->geometry, absl::StrCat("place ", p->id, " geometry"));
       if (!g.ok()) {
         spdlog::error("map {}: {}", Quoted(req->map()), std::string(g.status().message()));
-        return absl::DataLossError(absl::StrCat("place ", p->id, ": its stored geometry is damaged"));
+        return absl::DataLossError(
+            absl::StrCat("place ", p->id, ": its stored geometry is damaged"));
       }
       auto* out = resp->mutable_geometry();
       out->set_layout(v1::PointCloud::XYZ);
       out->set_raw(true);
       out->set_num_points(static_cast<uint32_t>(g->size()));
-      out->set_data(reinterpret_cast<const char*>(g->xyz().data()), g->xyz().size() * sizeof(float));
+      out->set_data(reinterpret_cast<const char*>(g->xyz().data()),
+                    g->xyz().size() * sizeof(float));
     }
     return absl::OkStatus();
   });
@@ -380,14 +392,16 @@ grpc::Status MapService::ExportPlaces(grpc::ServerContext* ctx, const v1::Export
   return Handle("ExportPlaces", ctx, req, [&](MapCore& core) -> absl::Status {
     uint64_t after = req->after_id();
     for (;;) {
-      HITPR_ASSIGN_OR_RETURN(auto page, core.ExportPlaces(req->map(), after, 256, req->include_geometry()));
+      HITPR_ASSIGN_OR_RETURN(auto page,
+                             core.ExportPlaces(req->map(), after, 256, req->include_geometry()));
       for (const PlaceRecord& p : page) {
         if (ctx->IsCancelled()) return absl::CancelledError("the client cancelled the export");
         v1::ExportedPlace out;
         ToProto(p, out.mutable_place());
         out.mutable_descriptor_values()->Add(p.descriptor.begin(), p.descriptor.end());
         out.set_geometry(p.geometry);
-        if (!writer->Write(out)) return absl::CancelledError("the client went away during the export");
+        if (!writer->Write(out))
+          return absl::CancelledError("the client went away during the export");
         after = p.id;
       }
       if (page.size() < 256) return absl::OkStatus();
@@ -395,7 +409,8 @@ grpc::Status MapService::ExportPlaces(grpc::ServerContext* ctx, const v1::Export
   });
 }
 
-grpc::Status MapService::CreateSnapshot(grpc::ServerContext* ctx, const v1::CreateSnapshotRequest* req,
+grpc::Status MapService::CreateSnapshot(grpc::ServerContext* ctx,
+                                        const v1::CreateSnapshotRequest* req,
                                         v1::CreateSnapshotResponse* resp) {
   return Handle("CreateSnapshot", ctx, req, [&](MapCore& core) -> absl::Status {
     HITPR_ASSIGN_OR_RETURN(SnapshotInfo info, core.CreateSnapshot(req->map()));
@@ -413,12 +428,15 @@ grpc::Status MapService::ListSnapshots(grpc::ServerContext* ctx, const v1::ListS
   });
 }
 
-grpc::Status MapService::DeleteSnapshot(grpc::ServerContext* ctx, const v1::DeleteSnapshotRequest* req,
+grpc::Status MapService::DeleteSnapshot(grpc::ServerContext* ctx,
+                                        const v1::DeleteSnapshotRequest* req,
                                         v1::DeleteSnapshotResponse*) {
-  return Handle("DeleteSnapshot", ctx, req, [&](MapCore& core) { return core.DeleteSnapshot(req->id()); });
+  return Handle("DeleteSnapshot", ctx, req,
+                [&](MapCore& core) { return core.DeleteSnapshot(req->id()); });
 }
 
-grpc::Status MapService::DownloadSnapshot(grpc::ServerContext* ctx, const v1::DownloadSnapshotRequest* req,
+grpc::Status MapService::DownloadSnapshot(grpc::ServerContext* ctx,
+                                          const v1::DownloadSnapshotRequest* req,
                                           grpc::ServerWriter<v1::SnapshotChunk>* writer) {
   return Handle("DownloadSnapshot", ctx, req,
                 [&](MapCore& core) { return RunDownload(core, ctx, *req, writer); });

@@ -4,11 +4,11 @@
 // absl::Status codes to gRPC codes (server/grpc/server.h runs it; ingest.h holds the ingest
 // stream). Proto types stop here.
 
+#include <grpcpp/grpcpp.h>
+
 #include <atomic>
 #include <memory>
 #include <string>
-
-#include <grpcpp/grpcpp.h>
 
 #include "absl/status/statusor.h"
 #include "hitpr/v1/hitpr.grpc.pb.h"
@@ -22,7 +22,6 @@ namespace hitpr::server {
 // message is escaped to printable ASCII.
 grpc::Status ToGrpcStatus(const absl::Status& s);
 
-
 class MapService final : public v1::MapServer::Service {
  public:
   explicit MapService(double slow_request_ms = 1000) : slow_ms_(slow_request_ms) {}
@@ -35,29 +34,40 @@ class MapService final : public v1::MapServer::Service {
   // (server.cc) and bounds the memory a request can take. 0 = no check here.
   void set_max_message_bytes(int64_t bytes) { max_message_bytes_ = bytes; }
   // Bearer tokens: null or empty = every call is admitted (no authorisation).
-  void SetTokens(std::shared_ptr<const TokenTable> tokens) { std::atomic_store(&tokens_, std::move(tokens)); }
+  void SetTokens(std::shared_ptr<const TokenTable> tokens) {
+    std::atomic_store(&tokens_, std::move(tokens));
+  }
   std::size_t token_count() const {
     auto t = std::atomic_load(&tokens_);
     return t ? t->size() : 0;
   }
   MapCore* core() const { return core_.load(); }
 
-  grpc::Status CreateMap(grpc::ServerContext*, const v1::CreateMapRequest*, v1::CreateMapResponse*) override;
-  grpc::Status ListMaps(grpc::ServerContext*, const v1::ListMapsRequest*, v1::ListMapsResponse*) override;
-  grpc::Status DeleteMap(grpc::ServerContext*, const v1::DeleteMapRequest*, v1::DeleteMapResponse*) override;
-  grpc::Status RebuildMap(grpc::ServerContext*, const v1::RebuildMapRequest*, v1::RebuildMapResponse*) override;
-  grpc::Status AddPlace(grpc::ServerContext*, const v1::AddPlaceRequest*, v1::AddPlaceResponse*) override;
-  grpc::Status IngestPlaces(grpc::ServerContext*,
-                            grpc::ServerReaderWriter<v1::IngestResponse, v1::IngestRequest>*) override;
-  grpc::Status QueryPlace(grpc::ServerContext*, const v1::QueryPlaceRequest*, v1::QueryPlaceResponse*) override;
+  grpc::Status CreateMap(grpc::ServerContext*, const v1::CreateMapRequest*,
+                         v1::CreateMapResponse*) override;
+  grpc::Status ListMaps(grpc::ServerContext*, const v1::ListMapsRequest*,
+                        v1::ListMapsResponse*) override;
+  grpc::Status DeleteMap(grpc::ServerContext*, const v1::DeleteMapRequest*,
+                         v1::DeleteMapResponse*) override;
+  grpc::Status RebuildMap(grpc::ServerContext*, const v1::RebuildMapRequest*,
+                          v1::RebuildMapResponse*) override;
+  grpc::Status AddPlace(grpc::ServerContext*, const v1::AddPlaceRequest*,
+                        v1::AddPlaceResponse*) override;
+  grpc::Status IngestPlaces(
+      grpc::ServerContext*,
+      grpc::ServerReaderWriter<v1::IngestResponse, v1::IngestRequest>*) override;
+  grpc::Status QueryPlace(grpc::ServerContext*, const v1::QueryPlaceRequest*,
+                          v1::QueryPlaceResponse*) override;
   grpc::Status QueryByDescriptor(grpc::ServerContext*, const v1::QueryByDescriptorRequest*,
                                  v1::QueryPlaceResponse*) override;
   grpc::Status ComputeDescriptor(grpc::ServerContext*, const v1::ComputeDescriptorRequest*,
                                  v1::ComputeDescriptorResponse*) override;
-  grpc::Status GetPlace(grpc::ServerContext*, const v1::GetPlaceRequest*, v1::GetPlaceResponse*) override;
+  grpc::Status GetPlace(grpc::ServerContext*, const v1::GetPlaceRequest*,
+                        v1::GetPlaceResponse*) override;
   grpc::Status DeletePlaces(grpc::ServerContext*, const v1::DeletePlacesRequest*,
                             v1::DeletePlacesResponse*) override;
-  grpc::Status GetStats(grpc::ServerContext*, const v1::GetStatsRequest*, v1::GetStatsResponse*) override;
+  grpc::Status GetStats(grpc::ServerContext*, const v1::GetStatsRequest*,
+                        v1::GetStatsResponse*) override;
   grpc::Status ExportPlaces(grpc::ServerContext*, const v1::ExportPlacesRequest*,
                             grpc::ServerWriter<v1::ExportedPlace>*) override;
   grpc::Status CreateSnapshot(grpc::ServerContext*, const v1::CreateSnapshotRequest*,
@@ -68,12 +78,14 @@ class MapService final : public v1::MapServer::Service {
                               v1::DeleteSnapshotResponse*) override;
   grpc::Status DownloadSnapshot(grpc::ServerContext*, const v1::DownloadSnapshotRequest*,
                                 grpc::ServerWriter<v1::SnapshotChunk>*) override;
-  grpc::Status RestoreSnapshot(grpc::ServerContext*, grpc::ServerReader<v1::RestoreSnapshotRequest>*,
+  grpc::Status RestoreSnapshot(grpc::ServerContext*,
+                               grpc::ServerReader<v1::RestoreSnapshotRequest>*,
                                v1::RestoreSnapshotResponse*) override;
 
  private:
   template <typename Fn>
-  grpc::Status Handle(const char* rpc, grpc::ServerContext* ctx, const google::protobuf::Message* req, Fn fn);
+  grpc::Status Handle(const char* rpc, grpc::ServerContext* ctx,
+                      const google::protobuf::Message* req, Fn fn);
   // UNAUTHENTICATED / PERMISSION_DENIED before anything else runs when tokens are set.
   absl::Status Admit(const char* rpc, const grpc::ServerContext* ctx) const;
   std::shared_ptr<const TokenTable> tokens_;

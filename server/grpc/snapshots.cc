@@ -33,15 +33,16 @@ void ToProto(const SnapshotInfo& info, v1::SnapshotInfo* out) {
   out->set_sha256(info.sha256);
 }
 
-absl::Status RunDownload(MapCore& core, grpc::ServerContext* ctx, const v1::DownloadSnapshotRequest& req,
+absl::Status RunDownload(MapCore& core, grpc::ServerContext* ctx,
+                         const v1::DownloadSnapshotRequest& req,
                          grpc::ServerWriter<v1::SnapshotChunk>* writer) {
   HITPR_ASSIGN_OR_RETURN(std::string path, core.SnapshotPath(req.id()));
   std::error_code ec;
   const uint64_t size = std::filesystem::file_size(path, ec);
   if (ec) return absl::UnavailableError(absl::StrCat("snapshot '", req.id(), "': ", ec.message()));
   if (req.offset() > size) {
-    return absl::OutOfRangeError(absl::StrCat("offset ", req.offset(), " is beyond snapshot '", req.id(),
-                                              "' of ", size, " bytes"));
+    return absl::OutOfRangeError(absl::StrCat("offset ", req.offset(), " is beyond snapshot '",
+                                              req.id(), "' of ", size, " bytes"));
   }
   std::ifstream in(path, std::ios::binary);
   in.seekg(static_cast<std::streamoff>(req.offset()));
@@ -52,13 +53,15 @@ absl::Status RunDownload(MapCore& core, grpc::ServerContext* ctx, const v1::Down
     in.read(buf.data(), kChunkBytes);
     const std::size_t n = static_cast<std::size_t>(in.gcount());
     if (n == 0 && offset < size) {
-      return absl::UnavailableError(absl::StrCat("snapshot '", req.id(), "' was deleted or shortened while read"));
+      return absl::UnavailableError(
+          absl::StrCat("snapshot '", req.id(), "' was deleted or shortened while read"));
     }
     v1::SnapshotChunk chunk;
     chunk.set_offset(offset);
     chunk.set_total_bytes(size);
     chunk.set_data(buf.data(), n);
-    if (!writer->Write(chunk)) return absl::CancelledError("the client went away during the download");
+    if (!writer->Write(chunk))
+      return absl::CancelledError("the client went away during the download");
     offset += n;
   } while (offset < size);
   return absl::OkStatus();
@@ -68,13 +71,17 @@ absl::Status RunRestore(MapCore& core, grpc::ServerContext* ctx,
                         grpc::ServerReader<v1::RestoreSnapshotRequest>* reader,
                         v1::RestoreSnapshotResponse* resp) {
   v1::RestoreSnapshotRequest msg;
-  if (!reader->Read(&msg)) return absl::InvalidArgumentError("restore: the upload ended before its options");
+  if (!reader->Read(&msg))
+    return absl::InvalidArgumentError("restore: the upload ended before its options");
   if (!msg.has_options()) {
-    return absl::InvalidArgumentError("restore: the first message must carry options (maps, replace, total_bytes)");
+    return absl::InvalidArgumentError(
+        "restore: the first message must carry options (maps, replace, total_bytes)");
   }
   const v1::RestoreOptions options = msg.options();
   const uint64_t total = options.total_bytes();
-  if (total == 0) return absl::InvalidArgumentError("restore: options.total_bytes is 0; expected the file's size");
+  if (total == 0)
+    return absl::InvalidArgumentError(
+        "restore: options.total_bytes is 0; expected the file's size");
   Spool spool{core.SnapshotUploadPath()};
   // The upload, its extracted database and the store's write-ahead log of the restore (one
   // transaction) each take about the file's size: refuse at once when there is no room.
@@ -83,8 +90,9 @@ absl::Status RunRestore(MapCore& core, grpc::ServerContext* ctx,
   if (::statvfs(dir.c_str(), &fs) == 0) {
     const uint64_t free_bytes = static_cast<uint64_t>(fs.f_bavail) * fs.f_frsize;
     if (free_bytes / 3 < total) {
-      return absl::ResourceExhaustedError(absl::StrCat("restore: an upload of ", total, " bytes needs ",
-                                                       3 * total, " free bytes; ", free_bytes, " are free"));
+      return absl::ResourceExhaustedError(absl::StrCat("restore: an upload of ", total,
+                                                       " bytes needs ", 3 * total, " free bytes; ",
+                                                       free_bytes, " are free"));
     }
   }
   std::ofstream out(spool.path, std::ios::binary | std::ios::trunc);
@@ -97,20 +105,24 @@ absl::Status RunRestore(MapCore& core, grpc::ServerContext* ctx,
     }
     received += msg.chunk().size();
     if (received > total) {
-      return absl::InvalidArgumentError(absl::StrCat("restore: received more than options.total_bytes = ", total));
+      return absl::InvalidArgumentError(
+          absl::StrCat("restore: received more than options.total_bytes = ", total));
     }
     out.write(msg.chunk().data(), static_cast<std::streamsize>(msg.chunk().size()));
-    if (!out) return absl::ResourceExhaustedError(absl::StrCat("restore: writing the upload failed (disk full?)"));
+    if (!out)
+      return absl::ResourceExhaustedError(
+          absl::StrCat("restore: writing the upload failed (disk full?)"));
   }
   if (ctx->IsCancelled()) return absl::CancelledError("the client cancelled the restore");
   if (received != total) {
-    return absl::InvalidArgumentError(absl::StrCat("restore: the upload ended after ", received, " of ", total,
-                                                   " bytes; nothing was changed"));
+    return absl::InvalidArgumentError(absl::StrCat("restore: the upload ended after ", received,
+                                                   " of ", total, " bytes; nothing was changed"));
   }
   out.close();
   if (!out) return absl::ResourceExhaustedError("restore: writing the upload failed (disk full?)");
   std::vector<std::string> maps(options.maps().begin(), options.maps().end());
-  HITPR_ASSIGN_OR_RETURN(RestoreResult r, core.RestoreSnapshot(spool.path, maps, options.replace()));
+  HITPR_ASSIGN_OR_RETURN(RestoreResult r,
+                         core.RestoreSnapshot(spool.path, maps, options.replace()));
   for (const auto& m : r.maps) resp->add_maps(m);
   resp->set_places(r.places);
   return absl::OkStatus();

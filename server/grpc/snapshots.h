@@ -14,7 +14,8 @@ namespace hitpr::server {
 
 void ToProto(const SnapshotInfo& info, v1::SnapshotInfo* out);
 
-absl::Status RunDownload(MapCore& core, grpc::ServerContext* ctx, const v1::DownloadSnapshotRequest& req,
+absl::Status RunDownload(MapCore& core, grpc::ServerContext* ctx,
+                         const v1::DownloadSnapshotRequest& req,
                          grpc::ServerWriter<v1::SnapshotChunk>* writer);
 
 absl::Status RunRestore(MapCore& core, grpc::ServerContext* ctx,

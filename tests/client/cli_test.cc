@@ -1,21 +1,20 @@
 // The `hitpr` command line against a real in-process server: every ingest format on small
 // fixtures written here, resume after a kill, output formats.
 
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
 #include <signal.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
 #include <cstdio>
 #include <filesystem>
+#include <nlohmann/json.hpp>
 #include <regex>
 
-#include <gmock/gmock.h>
-#include <gtest/gtest.h>
-#include <nlohmann/json.hpp>
-
-#include "absl/strings/str_cat.h"
 #include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_split.h"
 #include "common/strings.h"
@@ -34,8 +33,8 @@ namespace fs = std::filesystem;
 class CliTest : public ::testing::Test {
  protected:
   // A server of the tiny model (with `overrides` of its configuration) on a free port, ready.
-  static absl::StatusOr<std::unique_ptr<server::HitprServer>> StartTinyServer(const std::string& data_dir,
-                                                                              const std::string& overrides = "") {
+  static absl::StatusOr<std::unique_ptr<server::HitprServer>> StartTinyServer(
+      const std::string& data_dir, const std::string& overrides = "") {
     server::ServerConfig c;
     c.listen = "127.0.0.1:0";
     c.core.data_dir = data_dir;
@@ -50,8 +49,8 @@ class CliTest : public ::testing::Test {
   }
 
   void SetUp() override {
-    const std::string data_dir =
-        hitpr::testing::TempDir(std::string("cli_") + ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    const std::string data_dir = hitpr::testing::TempDir(
+        std::string("cli_") + ::testing::UnitTest::GetInstance()->current_test_info()->name());
     auto s = StartTinyServer(data_dir);
     ASSERT_TRUE(s.ok()) << s.status();
     server_ = std::move(*s);
@@ -62,8 +61,8 @@ class CliTest : public ::testing::Test {
 
   // Runs the CLI; returns (exit status, stdout, and stderr when `with_stderr`).
   std::pair<int, std::string> Run(const std::string& args, bool with_stderr = false) {
-    const std::string cmd =
-        absl::StrCat(HITPR_CLI_BINARY, " --server ", target_, " ", args, with_stderr ? " 2>&1" : " 2>/dev/null");
+    const std::string cmd = absl::StrCat(HITPR_CLI_BINARY, " --server ", target_, " ", args,
+                                         with_stderr ? " 2>&1" : " 2>/dev/null");
     FILE* p = popen(cmd.c_str(), "r");
     std::string out;
     char buf[4096];
@@ -95,8 +94,11 @@ class CliTest : public ::testing::Test {
     std::string poses;
     for (int i = 0; i < frames; ++i) {
       pointcloud::Gray8 img{151, 151, std::vector<uint8_t>(151 * 151, 0)};
-      for (int k = 0; k < 300; ++k) img.pixels[(i * 7919 + k * 104729) % (151 * 151)] = 26 * (1 + (k + i) % 10);
-      ASSERT_TRUE(WriteStringToFile(absl::StrFormat("%s/imgs/%06d.png", path, i), *pointcloud::EncodeGray8Png(img)).ok());
+      for (int k = 0; k < 300; ++k)
+        img.pixels[(i * 7919 + k * 104729) % (151 * 151)] = 26 * (1 + (k + i) % 10);
+      ASSERT_TRUE(WriteStringToFile(absl::StrFormat("%s/imgs/%06d.png", path, i),
+                                    *pointcloud::EncodeGray8Png(img))
+                      .ok());
       absl::StrAppend(&poses, "1 0 0 ", 2.0 * i, " 0 1 0 0 0 0 1 0\n");
     }
     ASSERT_TRUE(WriteStringToFile(path + "/pose.txt", poses).ok());
@@ -116,7 +118,8 @@ TEST_F(CliTest, IngestEveryFormatAndRerunAddsNothing) {
   for (int i = 0; i < 4; ++i) {
     PointCloud scan = pointcloud::ScanScene(scene, 10.f * i, 0, 0, {});
     ASSERT_TRUE(pointcloud::WriteCloud(scan, absl::StrFormat("%s/kitti/velodyne/%06d.bin", dir_, i),
-                                       pointcloud::CloudFormat::kKittiBin).ok());
+                                       pointcloud::CloudFormat::kKittiBin)
+                    .ok());
     absl::StrAppend(&poses, "1 0 0 0 0 1 0 0 0 0 1 ", 10.0 * i, "\n");
     absl::StrAppend(&times, 0.1 * i, "\n");
   }
@@ -128,17 +131,27 @@ TEST_F(CliTest, IngestEveryFormatAndRerunAddsNothing) {
   std::string csv = "timestamp,northing,easting\n";
   for (int i = 0; i < 3; ++i) {
     PointCloud sub;
-    for (int j = 0; j < 4096; ++j) sub.Add(std::sin(j * 0.37f + i) * 0.9f, std::cos(j * 0.11f) * 0.9f, 0.1f * std::sin(j * 1.3f));
+    for (int j = 0; j < 4096; ++j)
+      sub.Add(std::sin(j * 0.37f + i) * 0.9f, std::cos(j * 0.11f) * 0.9f,
+              0.1f * std::sin(j * 1.3f));
     const std::string ts = std::to_string(1400000000000000LL + i * 1000000);
-    ASSERT_TRUE(pointcloud::WriteCloud(sub, dir_ + "/pnv/pointcloud_20m/" + ts + ".bin", pointcloud::CloudFormat::kPnvBin).ok());
+    ASSERT_TRUE(pointcloud::WriteCloud(sub, dir_ + "/pnv/pointcloud_20m/" + ts + ".bin",
+                                       pointcloud::CloudFormat::kPnvBin)
+                    .ok());
     absl::StrAppend(&csv, ts, ",", 5735000 + 20 * i, ",620000\n");
   }
   ASSERT_TRUE(WriteStringToFile(dir_ + "/pnv/pointcloud_locations_20m.csv", csv).ok());
   // files: a KITTI .bin and a PCD, with a poses CSV
   fs::create_directories(dir_ + "/files");
-  ASSERT_TRUE(pointcloud::WriteCloud(pointcloud::ScanScene(scene, 50, 0, 0, {}), dir_ + "/files/a.bin").ok());
-  ASSERT_TRUE(pointcloud::WriteCloud(pointcloud::ScanScene(scene, 60, 0, 0, {}), dir_ + "/files/b.pcd").ok());
-  ASSERT_TRUE(WriteStringToFile(dir_ + "/files/poses.csv", "file,timestamp,x,y,z\na.bin,1,50,0,0\nb.pcd,2,60,0,0\n").ok());
+  ASSERT_TRUE(
+      pointcloud::WriteCloud(pointcloud::ScanScene(scene, 50, 0, 0, {}), dir_ + "/files/a.bin")
+          .ok());
+  ASSERT_TRUE(
+      pointcloud::WriteCloud(pointcloud::ScanScene(scene, 60, 0, 0, {}), dir_ + "/files/b.pcd")
+          .ok());
+  ASSERT_TRUE(WriteStringToFile(dir_ + "/files/poses.csv",
+                                "file,timestamp,x,y,z\na.bin,1,50,0,0\nb.pcd,2,60,0,0\n")
+                  .ok());
 
   struct Case {
     std::string format, path;
@@ -146,18 +159,21 @@ TEST_F(CliTest, IngestEveryFormatAndRerunAddsNothing) {
   };
   for (const Case& c : {Case{"kitti-bev", dir_ + "/bev", 6}, Case{"kitti", dir_ + "/kitti", 4},
                         Case{"pnv", dir_ + "/pnv", 3}, Case{"files", dir_ + "/files", 2}}) {
-    auto [rc, out] = Run(absl::StrCat("ingest --map m-", c.format, " --format ", c.format, " ", c.path));
+    auto [rc, out] =
+        Run(absl::StrCat("ingest --map m-", c.format, " --format ", c.format, " ", c.path));
     EXPECT_EQ(rc, 0) << c.format << ": " << out;
     EXPECT_THAT(out, HasSubstr(absl::StrCat(c.n, " added, 0 already there"))) << c.format;
     EXPECT_EQ(Places("m-" + c.format), c.n);
-    auto [rc2, out2] = Run(absl::StrCat("ingest --map m-", c.format, " --format ", c.format, " ", c.path));
+    auto [rc2, out2] =
+        Run(absl::StrCat("ingest --map m-", c.format, " --format ", c.format, " ", c.path));
     EXPECT_EQ(rc2, 0);
     EXPECT_THAT(out2, HasSubstr(absl::StrCat("0 added, ", c.n, " already there"))) << c.format;
     EXPECT_EQ(Places("m-" + c.format), c.n);
   }
   auto maps = server_->core()->ListMaps();
   for (const auto& m : maps) {
-    const std::string want = (m.record.name == "m-kitti-bev" || m.record.name == "m-kitti") ? "bev" : "pnv";
+    const std::string want =
+        (m.record.name == "m-kitti-bev" || m.record.name == "m-kitti") ? "bev" : "pnv";
     EXPECT_EQ(m.record.settings.pipeline, want) << m.record.name;
   }
   // A missing folder: exit status non-zero, nothing added.
@@ -187,11 +203,15 @@ TEST_F(CliTest, QueryStatsAndHealthOutputFormats) {
   const std::regex verified_re(
       R"(\{"place_id": \d+, [^{}]*"position": \[10\.000000, [^{}]*"verification": "verified", "verified": true, "fitness": (1|0\.9[0-9]*), "rmse": [0-9.e-]+, "relative_pose": \{"position": \[(-?0\.0[0-9]*), (-?0\.0[0-9]*), (-?0\.0[0-9]*)\], "orientation": \[(1\.0+|0\.9999[0-9]*), )");
   EXPECT_TRUE(std::regex_search(verified, verified_re)) << verified;
-  auto [vtrc, vtable] = Run("query --map city --k 1 --format kitti-bev --verify " + dir_ + "/bev/imgs/000005.png");
+  auto [vtrc, vtable] =
+      Run("query --map city --k 1 --format kitti-bev --verify " + dir_ + "/bev/imgs/000005.png");
   EXPECT_EQ(vtrc, 0);
   EXPECT_THAT(vtable, HasSubstr("verified    fitness"));
   EXPECT_THAT(vtable, HasSubstr("relative pose x "));
-  EXPECT_NE(Run("query --map city --verify --verify-k 51 --format kitti-bev " + dir_ + "/bev/imgs/000005.png").first, 0);
+  EXPECT_NE(Run("query --map city --verify --verify-k 51 --format kitti-bev " + dir_ +
+                "/bev/imgs/000005.png")
+                .first,
+            0);
   auto [src, stats] = Run("stats --json");
   EXPECT_EQ(src, 0);
   const auto j = nlohmann::json::parse(stats);
@@ -273,10 +293,13 @@ TEST_F(CliTest, MapExportImportRoundTripAndRerunAddsNothing) {
   }
   const auto manifest = nlohmann::json::parse(*ReadFileToString(out + "/manifest.json"));
   EXPECT_EQ(manifest["places"], 7);
-  EXPECT_EQ(manifest["settings"]["pipeline"], server_->core()->ListMaps()[0].record.settings.pipeline);
+  EXPECT_EQ(manifest["settings"]["pipeline"],
+            server_->core()->ListMaps()[0].record.settings.pipeline);
   // The documented Python reader (python/read_export.py) reads it with numpy.
   if (std::system("/usr/bin/python3 -c 'import numpy' 2>/dev/null") == 0) {
-    FILE* p = popen(absl::StrCat("/usr/bin/python3 ", HITPR_SOURCE_DIR, "/python/read_export.py ", out).c_str(), "r");
+    FILE* p = popen(
+        absl::StrCat("/usr/bin/python3 ", HITPR_SOURCE_DIR, "/python/read_export.py ", out).c_str(),
+        "r");
     std::string py;
     char buf[512];
     while (std::size_t n = fread(buf, 1, sizeof buf, p)) py.append(buf, n);
@@ -309,7 +332,9 @@ TEST_F(CliTest, MapExportImportRoundTripAndRerunAddsNothing) {
   ASSERT_TRUE(WriteStringToFile(out + "/manifest.json", other.dump()).ok());
   auto [mrc, mismatch] = Run("map import " + out + " --map third", true);
   EXPECT_EQ(mrc, 1);
-  EXPECT_THAT(mismatch, HasSubstr("holds descriptors of model 'paper-0123456789abcdef'; the server runs model"));
+  EXPECT_THAT(
+      mismatch,
+      HasSubstr("holds descriptors of model 'paper-0123456789abcdef'; the server runs model"));
   // A damaged folder is refused with the file named.
   ASSERT_TRUE(WriteStringToFile(out + "/manifest.json", manifest.dump()).ok());
   const std::string npy = *ReadFileToString(out + "/descriptors.npy");
@@ -362,7 +387,8 @@ TEST_F(CliTest, ResumeAfterAKillAddsNothingTwice) {
   // RPC is counted as finished (a timed "count is stable" wait is not: under a sanitizer one
   // forward pass outlasts any such window).
   for (int i = 0; i < 6000 && FinishedIngests() < ingests_before + 1; ++i) usleep(20'000);
-  ASSERT_EQ(FinishedIngests(), ingests_before + 1) << "the killed ingest stream never finished on the server";
+  ASSERT_EQ(FinishedIngests(), ingests_before + 1)
+      << "the killed ingest stream never finished on the server";
   const uint64_t before = Places("long");
   ASSERT_GE(before, 40u);
   ASSERT_LT(before, 200u) << "the ingest finished before it could be killed";
@@ -378,7 +404,8 @@ TEST_F(CliTest, RealKittiBevFrames) {
   auto [rc, out] = Run("ingest --map kb06 --format kitti-bev --limit 60 " + data + "/kitti-bev/06");
   EXPECT_EQ(rc, 0) << out;
   EXPECT_EQ(Places("kb06"), 60u);
-  auto [qrc, q] = Run("query --map kb06 --k 1 --format kitti-bev --json " + data + "/kitti-bev/06/imgs/000030.png");
+  auto [qrc, q] = Run("query --map kb06 --k 1 --format kitti-bev --json " + data +
+                      "/kitti-bev/06/imgs/000030.png");
   EXPECT_EQ(qrc, 0);
   // The frame itself is in the map: it is its own best match (distance ~0).
   EXPECT_THAT(q, HasSubstr("\"distance\": 0"));

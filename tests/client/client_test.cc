@@ -1,14 +1,11 @@
-#include "client/map_client.h"
-
+#include <gmock/gmock.h>
 #include <grpcpp/grpcpp.h>
-
 #include <grpcpp/test/client_context_test_peer.h>
+#include <gtest/gtest.h>
 
 #include <chrono>
 
-#include <gmock/gmock.h>
-#include <gtest/gtest.h>
-
+#include "client/map_client.h"
 #include "hitpr/v1/hitpr_mock.grpc.pb.h"
 #include "server/grpc/server.h"
 #include "tests/test_support.h"
@@ -35,10 +32,11 @@ TEST(MapClientMockTest, RetriesUnavailableThenSucceeds) {
   EXPECT_CALL(*stub, GetStats(_, _, _))
       .WillOnce(Return(grpc::Status(grpc::StatusCode::UNAVAILABLE, "starting")))
       .WillOnce(Return(grpc::Status(grpc::StatusCode::UNAVAILABLE, "starting")))
-      .WillOnce(Invoke([](grpc::ClientContext*, const v1::GetStatsRequest&, v1::GetStatsResponse* r) {
-        r->set_batches(7);
-        return grpc::Status::OK;
-      }));
+      .WillOnce(
+          Invoke([](grpc::ClientContext*, const v1::GetStatsRequest&, v1::GetStatsResponse* r) {
+            r->set_batches(7);
+            return grpc::Status::OK;
+          }));
   auto client = MapClient::CreateWithStub(Fast(), std::move(stub));
   auto s = client->GetStats();
   ASSERT_TRUE(s.ok()) << s.status();
@@ -83,7 +81,8 @@ TEST(MapClientMockTest, AddPlaceRetriesUnavailableOnlyWithAnIdempotencyKey) {
 // The context keeps string_refs into the peer's copy of the metadata (found by
 // AddressSanitizer: a temporary peer left them dangling), so each peer outlives its call.
 using Peers = std::vector<std::unique_ptr<grpc::testing::ClientContextTestPeer>>;
-void AddServerMetadata(Peers& peers, grpc::ClientContext* ctx, const std::string& key, const std::string& value) {
+void AddServerMetadata(Peers& peers, grpc::ClientContext* ctx, const std::string& key,
+                       const std::string& value) {
   peers.push_back(std::make_unique<grpc::testing::ClientContextTestPeer>(ctx));
   peers.back()->AddServerInitialMetadata(key, value);
 }
@@ -92,17 +91,20 @@ TEST(MapClientMockTest, HonoursTheRetryAfterHint) {
   auto stub = std::make_unique<v1::MockMapServerStub>();
   Peers peers;
   EXPECT_CALL(*stub, QueryPlace(_, _, _))
-      .WillOnce(Invoke([&](grpc::ClientContext* ctx, const v1::QueryPlaceRequest&, v1::QueryPlaceResponse*) {
-        AddServerMetadata(peers, ctx, "retry-after-ms", "120");
-        return grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED, "queue full");
-      }))
-      .WillOnce(Invoke([&](grpc::ClientContext* ctx, const v1::QueryPlaceRequest&, v1::QueryPlaceResponse*) {
-        AddServerMetadata(peers, ctx, "x", "y");
-        return grpc::Status::OK;
-      }));
+      .WillOnce(Invoke(
+          [&](grpc::ClientContext* ctx, const v1::QueryPlaceRequest&, v1::QueryPlaceResponse*) {
+            AddServerMetadata(peers, ctx, "retry-after-ms", "120");
+            return grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED, "queue full");
+          }))
+      .WillOnce(Invoke(
+          [&](grpc::ClientContext* ctx, const v1::QueryPlaceRequest&, v1::QueryPlaceResponse*) {
+            AddServerMetadata(peers, ctx, "x", "y");
+            return grpc::Status::OK;
+          }));
   // A channel (never used: the mock answers) makes the client read initial metadata too.
   auto client = MapClient::CreateWithStub(
-      Fast(), std::move(stub), grpc::CreateChannel("127.0.0.1:1", grpc::InsecureChannelCredentials()));
+      Fast(), std::move(stub),
+      grpc::CreateChannel("127.0.0.1:1", grpc::InsecureChannelCredentials()));
   const auto t0 = std::chrono::steady_clock::now();
   EXPECT_TRUE(client->QueryPlace(v1::QueryPlaceRequest()).ok());
   // Backoff alone would wait at most 5 ms; the server asked for 120.
@@ -114,15 +116,17 @@ TEST(MapClientMockTest, RetriesStopAtTheDeadline) {
   Peers peers;
   EXPECT_CALL(*stub, QueryPlace(_, _, _))
       .Times(1)
-      .WillOnce(Invoke([&](grpc::ClientContext* ctx, const v1::QueryPlaceRequest&, v1::QueryPlaceResponse*) {
-        AddServerMetadata(peers, ctx, "retry-after-ms", "60000");
-        return grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED, "queue full");
-      }));
+      .WillOnce(Invoke(
+          [&](grpc::ClientContext* ctx, const v1::QueryPlaceRequest&, v1::QueryPlaceResponse*) {
+            AddServerMetadata(peers, ctx, "retry-after-ms", "60000");
+            return grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED, "queue full");
+          }));
   MapClientOptions o = Fast();
   o.deadline_ms = 200;
   auto client = MapClient::CreateWithStub(
       o, std::move(stub), grpc::CreateChannel("127.0.0.1:1", grpc::InsecureChannelCredentials()));
-  EXPECT_EQ(client->QueryPlace(v1::QueryPlaceRequest()).status().code(), absl::StatusCode::kResourceExhausted);
+  EXPECT_EQ(client->QueryPlace(v1::QueryPlaceRequest()).status().code(),
+            absl::StatusCode::kResourceExhausted);
 }
 
 // Against a real in-process server: the streaming helper with a small flow-control window.
@@ -150,7 +154,8 @@ TEST(MapClientServerTest, IngestWithFlowControlAndDuplicatesOnRerun) {
         [&]() -> std::optional<v1::PlaceInput> {
           if (i >= n) return std::nullopt;
           v1::PlaceInput p;
-          for (int j = 0; j < 64; ++j) p.add_descriptor_values(static_cast<float>((i * 31 + j * 7) % 13) - 6.f);
+          for (int j = 0; j < 64; ++j)
+            p.add_descriptor_values(static_cast<float>((i * 31 + j * 7) % 13) - 6.f);
           p.set_idempotency_key("k" + std::to_string(i++));
           return p;
         },

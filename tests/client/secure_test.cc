@@ -1,12 +1,14 @@
 // Production security and metrics end to end: a real server with mutual TLS and bearer
 // tokens, reached through MapClient; then a scrape of its Prometheus endpoint.
 
+#include <arpa/inet.h>
+#include <grpcpp/generic/generic_stub.h>
+#include <grpcpp/impl/codegen/client_unary_call.h>
+#include <gtest/gtest.h>
 #include <httplib.h>
+#include <netinet/in.h>
 #include <spdlog/sinks/ostream_sink.h>
 #include <spdlog/spdlog.h>
-
-#include <arpa/inet.h>
-#include <netinet/in.h>
 #include <sys/socket.h>
 #include <unistd.h>
 
@@ -14,11 +16,6 @@
 #include <cstdlib>
 #include <regex>
 #include <sstream>
-
-#include <grpcpp/generic/generic_stub.h>
-#include <grpcpp/impl/codegen/client_unary_call.h>
-
-#include <gtest/gtest.h>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
@@ -42,7 +39,8 @@ v1::PlaceInput SomePlace(uint32_t seed) {
   c->set_num_points(256);
   std::string data(256 * 12, '\0');
   float* f = reinterpret_cast<float*>(data.data());
-  for (int i = 0; i < 256 * 3; ++i) f[i] = static_cast<float>(((i * 7919 + seed * 104729) % 2000) / 1000.0 - 1.0);
+  for (int i = 0; i < 256 * 3; ++i)
+    f[i] = static_cast<float>(((i * 7919 + seed * 104729) % 2000) / 1000.0 - 1.0);
   c->set_data(data);
   return p;
 }
@@ -50,7 +48,8 @@ v1::PlaceInput SomePlace(uint32_t seed) {
 TEST(SecureServerTest, MutualTlsTokensScopesAndMetrics) {
   const std::string dir = hitpr::testing::TempDir("secure");
   if (std::system("openssl version > /dev/null 2>&1") != 0) GTEST_SKIP() << "no openssl binary";
-  ASSERT_TRUE(hitpr::testing::MakeTestCertificates(dir)) << "openssl failed; see " << dir << "/openssl.log";
+  ASSERT_TRUE(hitpr::testing::MakeTestCertificates(dir))
+      << "openssl failed; see " << dir << "/openssl.log";
   // Every log line of this test, to check that no token ever reaches the log.
   std::ostringstream log;
   auto sink = std::make_shared<spdlog::sinks::ostream_sink_mt>(log);
@@ -67,7 +66,8 @@ TEST(SecureServerTest, MutualTlsTokensScopesAndMetrics) {
   c.tls_cert = dir + "/server.crt";
   c.tls_key = dir + "/server.key";
   c.tls_client_ca = dir + "/ca.crt";
-  c.tokens = absl::StrCat("ops admin ", kAdmin, "; mapper write ", kWriter, "; robot read ", kReader);
+  c.tokens =
+      absl::StrCat("ops admin ", kAdmin, "; mapper write ", kWriter, "; robot read ", kReader);
   // Counters are process-wide: this test checks what its own calls added to them.
   const std::string before = server::Metrics::Global().Render(nullptr);
   auto srv = server::HitprServer::Start(c);
@@ -100,7 +100,8 @@ TEST(SecureServerTest, MutualTlsTokensScopesAndMetrics) {
   ASSERT_TRUE(writer->AddPlace("m", SomePlace(1)).ok());
   auto denied = reader->AddPlace("m", SomePlace(2));
   EXPECT_EQ(denied.status().code(), absl::StatusCode::kPermissionDenied);
-  EXPECT_NE(std::string(denied.status().message()).find("needs write"), std::string::npos) << denied.status();
+  EXPECT_NE(std::string(denied.status().message()).find("needs write"), std::string::npos)
+      << denied.status();
   auto maps = reader->ListMaps();
   ASSERT_TRUE(maps.ok()) << maps.status();
   ASSERT_EQ(maps->maps_size(), 1);
@@ -108,13 +109,17 @@ TEST(SecureServerTest, MutualTlsTokensScopesAndMetrics) {
   EXPECT_TRUE(admin->AddPlace("m", SomePlace(3)).ok());  // admin may write
   // Missing or wrong tokens: UNAUTHENTICATED, whatever the call.
   EXPECT_EQ(connect("")->ListMaps().status().code(), absl::StatusCode::kUnauthenticated);
-  EXPECT_EQ(connect("not-a-token-0123456789")->ListMaps().status().code(), absl::StatusCode::kUnauthenticated);
-  EXPECT_EQ(connect(std::string(kReader) + "x")->ListMaps().status().code(), absl::StatusCode::kUnauthenticated);
+  EXPECT_EQ(connect("not-a-token-0123456789")->ListMaps().status().code(),
+            absl::StatusCode::kUnauthenticated);
+  EXPECT_EQ(connect(std::string(kReader) + "x")->ListMaps().status().code(),
+            absl::StatusCode::kUnauthenticated);
   // Health stays open for probes (no token), over the same mutual TLS.
   EXPECT_TRUE(connect("")->Health().ok());
   // Without a client certificate or without TLS there is no connection at all.
-  EXPECT_EQ(connect(kAdmin, /*client_cert=*/false)->ListMaps().status().code(), absl::StatusCode::kUnavailable);
-  EXPECT_EQ(connect(kAdmin, false, /*tls=*/false)->ListMaps().status().code(), absl::StatusCode::kUnavailable);
+  EXPECT_EQ(connect(kAdmin, /*client_cert=*/false)->ListMaps().status().code(),
+            absl::StatusCode::kUnavailable);
+  EXPECT_EQ(connect(kAdmin, false, /*tls=*/false)->ListMaps().status().code(),
+            absl::StatusCode::kUnavailable);
 
   // The Prometheus endpoint.
   httplib::Client http("127.0.0.1", (*srv)->metrics_port());
@@ -142,13 +147,15 @@ TEST(SecureServerTest, MutualTlsTokensScopesAndMetrics) {
   EXPECT_EQ(value(text, "hitpr_up"), 1);
   EXPECT_NE(text.find("# TYPE hitpr_request_duration_seconds histogram\n"), std::string::npos);
   // Every sample line is well formed; buckets are cumulative and end in _count.
-  const std::regex sample(R"(^[a-zA-Z_:][a-zA-Z0-9_:]*(\{([a-zA-Z_][a-zA-Z0-9_]*="[^"]*",?)*\})? [-+0-9.eInf]+$)");
+  const std::regex sample(
+      R"(^[a-zA-Z_:][a-zA-Z0-9_:]*(\{([a-zA-Z_][a-zA-Z0-9_]*="[^"]*",?)*\})? [-+0-9.eInf]+$)");
   std::map<std::string, double> last_bucket;
   for (absl::string_view line : absl::StrSplit(text, '\n', absl::SkipEmpty())) {
     if (line[0] == '#') continue;
     EXPECT_TRUE(std::regex_match(std::string(line), sample)) << "malformed: " << line;
   }
-  for (const char* hist : {"hitpr_batch_size", "hitpr_model_batch_duration_seconds", "hitpr_store_commit_duration_seconds"}) {
+  for (const char* hist : {"hitpr_batch_size", "hitpr_model_batch_duration_seconds",
+                           "hitpr_store_commit_duration_seconds"}) {
     double prev = -1, inf = -1, count = -2;
     for (absl::string_view line : absl::StrSplit(text, '\n', absl::SkipEmpty())) {
       const std::string l(line);
@@ -168,19 +175,21 @@ TEST(SecureServerTest, MutualTlsTokensScopesAndMetrics) {
   spdlog::set_default_logger(previous);
   const std::string logged = log.str();
   EXPECT_NE(logged.find("PERMISSION_DENIED"), std::string::npos) << "failed requests are logged";
-  for (const char* t : {kAdmin, kWriter, kReader}) EXPECT_EQ(logged.find(t), std::string::npos) << "a token was logged";
+  for (const char* t : {kAdmin, kWriter, kReader})
+    EXPECT_EQ(logged.find(t), std::string::npos) << "a token was logged";
 }
 
 TEST(TokenTableTest, ParseAuthorizeAndErrors) {
-  auto t = server::TokenTable::Parse("# fleet\nops admin aaaaaaaaaaaaaaaa1\nrobot read bbbbbbbbbbbbbbbb2  # r\n",
-                                     "tokens.txt");
+  auto t = server::TokenTable::Parse(
+      "# fleet\nops admin aaaaaaaaaaaaaaaa1\nrobot read bbbbbbbbbbbbbbbb2  # r\n", "tokens.txt");
   ASSERT_TRUE(t.ok()) << t.status();
   EXPECT_EQ(t->size(), 2u);
   EXPECT_EQ(*t->Authorize("Bearer aaaaaaaaaaaaaaaa1", server::Scope::kAdmin), "ops");
   EXPECT_EQ(*t->Authorize("Bearer bbbbbbbbbbbbbbbb2", server::Scope::kRead), "robot");
   EXPECT_EQ(t->Authorize("Bearer bbbbbbbbbbbbbbbb2", server::Scope::kWrite).status().code(),
             absl::StatusCode::kPermissionDenied);
-  EXPECT_EQ(t->Authorize("", server::Scope::kRead).status().code(), absl::StatusCode::kUnauthenticated);
+  EXPECT_EQ(t->Authorize("", server::Scope::kRead).status().code(),
+            absl::StatusCode::kUnauthenticated);
   EXPECT_EQ(t->Authorize("Basic aaaaaaaaaaaaaaaa1", server::Scope::kRead).status().code(),
             absl::StatusCode::kUnauthenticated);
   EXPECT_EQ(t->Authorize("Bearer aaaaaaaaaaaaaaaa", server::Scope::kRead).status().code(),
@@ -189,7 +198,8 @@ TEST(TokenTableTest, ParseAuthorizeAndErrors) {
   EXPECT_EQ(server::RequiredScope("IngestPlaces"), server::Scope::kWrite);
   EXPECT_EQ(server::RequiredScope("DeleteMap"), server::Scope::kAdmin);
   // A snapshot is every place of every map: each snapshot RPC takes admin.
-  for (const char* rpc : {"CreateSnapshot", "ListSnapshots", "DeleteSnapshot", "DownloadSnapshot", "RestoreSnapshot"}) {
+  for (const char* rpc : {"CreateSnapshot", "ListSnapshots", "DeleteSnapshot", "DownloadSnapshot",
+                          "RestoreSnapshot"}) {
     EXPECT_EQ(server::RequiredScope(rpc), server::Scope::kAdmin) << rpc;
   }
   EXPECT_TRUE(server::ConstantTimeEquals("abc", "abc"));
@@ -198,10 +208,12 @@ TEST(TokenTableTest, ParseAuthorizeAndErrors) {
   EXPECT_FALSE(server::ConstantTimeEquals("", "a"));
   // Errors name the input and the entry, never the token.
   auto bad = server::TokenTable::Parse("# ops\n\nops superuser cccccccccccccccc3", "tokens.txt");
-  EXPECT_NE(std::string(bad.status().message()).find("tokens.txt:3: scope 'superuser'"), std::string::npos)
+  EXPECT_NE(std::string(bad.status().message()).find("tokens.txt:3: scope 'superuser'"),
+            std::string::npos)
       << bad.status();
   auto env = server::TokenTable::Parse("a read dddddddddddddddd4;b write", "HITPR_TOKENS");
-  EXPECT_NE(std::string(env.status().message()).find("HITPR_TOKENS:1: entry 2: expected 'NAME SCOPE TOKEN', got 2 fields"),
+  EXPECT_NE(std::string(env.status().message())
+                .find("HITPR_TOKENS:1: entry 2: expected 'NAME SCOPE TOKEN', got 2 fields"),
             std::string::npos)
       << env.status();
   // One token listed twice (even with two scopes, even across sources) is refused, naming
@@ -209,13 +221,16 @@ TEST(TokenTableTest, ParseAuthorizeAndErrors) {
   auto twice = server::TokenTable::Parse(
       {{"a read dddddddddddddddd4", "tokens.txt"}, {"b admin dddddddddddddddd4", "HITPR_TOKENS"}});
   ASSERT_FALSE(twice.ok());
-  EXPECT_NE(std::string(twice.status().message()).find("HITPR_TOKENS:1 ('b'): the same token as 'a'"), std::string::npos)
+  EXPECT_NE(
+      std::string(twice.status().message()).find("HITPR_TOKENS:1 ('b'): the same token as 'a'"),
+      std::string::npos)
       << twice.status();
   EXPECT_EQ(std::string(twice.status().message()).find("dddddddddddddddd4"), std::string::npos);
   auto shortt = server::TokenTable::Parse("ops read short", "env HITPR_TOKENS");
   EXPECT_NE(std::string(shortt.status().message()).find("at least 16"), std::string::npos);
   EXPECT_EQ(std::string(shortt.status().message()).find("short"), std::string::npos);
-  EXPECT_FALSE(server::TokenTable::Parse("a read dddddddddddddddd4\na read eeeeeeeeeeeeeeee5", "t").ok());
+  EXPECT_FALSE(
+      server::TokenTable::Parse("a read dddddddddddddddd4\na read eeeeeeeeeeeeeeee5", "t").ok());
   EXPECT_FALSE(server::TokenTable::Parse("a read dddddddd dddddddd4", "t").ok());
 }
 
@@ -254,7 +269,8 @@ TEST(MetricsTest, EveryCallIsCountedAndSlowClientsCannotBlockAScrape) {
   ASSERT_TRUE((*srv)->WaitReady().ok());
   const int mport = (*srv)->metrics_port();
   const std::string before = Scrape(mport);
-  auto channel = grpc::CreateChannel(absl::StrCat("127.0.0.1:", (*srv)->port()), grpc::InsecureChannelCredentials());
+  auto channel = grpc::CreateChannel(absl::StrCat("127.0.0.1:", (*srv)->port()),
+                                     grpc::InsecureChannelCredentials());
   auto stub = v1::MapServer::NewStub(channel);
   auto ctx = [] {
     auto x = std::make_unique<grpc::ClientContext>();
@@ -274,7 +290,8 @@ TEST(MetricsTest, EveryCallIsCountedAndSlowClientsCannotBlockAScrape) {
     req.set_k(1);
     req.mutable_cloud()->set_data(std::string(2 << 20, 'x'));
     v1::QueryPlaceResponse resp;
-    EXPECT_EQ(stub->QueryPlace(ctx().get(), req, &resp).error_code(), grpc::StatusCode::RESOURCE_EXHAUSTED);
+    EXPECT_EQ(stub->QueryPlace(ctx().get(), req, &resp).error_code(),
+              grpc::StatusCode::RESOURCE_EXHAUSTED);
   }
   // Bytes that are no protobuf, and a method that does not exist.
   auto raw_call = [&](const std::string& method, const std::string& bytes) {
@@ -282,12 +299,15 @@ TEST(MetricsTest, EveryCallIsCountedAndSlowClientsCannotBlockAScrape) {
     grpc::ByteBuffer req(&slice, 1), resp;
     auto x = ctx();
     return grpc::internal::BlockingUnaryCall<grpc::ByteBuffer, grpc::ByteBuffer>(
-        channel.get(), grpc::internal::RpcMethod(method.c_str(), grpc::internal::RpcMethod::NORMAL_RPC), x.get(), req,
-        &resp);
+        channel.get(),
+        grpc::internal::RpcMethod(method.c_str(), grpc::internal::RpcMethod::NORMAL_RPC), x.get(),
+        req, &resp);
   };
-  EXPECT_EQ(raw_call("/hitpr.v1.MapServer/QueryPlace", std::string("\xff\xff\xff\xff", 4)).error_code(),
-            grpc::StatusCode::INTERNAL);
-  EXPECT_EQ(raw_call("/hitpr.v1.MapServer/NoSuchMethod", "").error_code(), grpc::StatusCode::UNIMPLEMENTED);
+  EXPECT_EQ(
+      raw_call("/hitpr.v1.MapServer/QueryPlace", std::string("\xff\xff\xff\xff", 4)).error_code(),
+      grpc::StatusCode::INTERNAL);
+  EXPECT_EQ(raw_call("/hitpr.v1.MapServer/NoSuchMethod", "").error_code(),
+            grpc::StatusCode::UNIMPLEMENTED);
   EXPECT_EQ(raw_call("/evil\n\"label/x", "").error_code(), grpc::StatusCode::UNIMPLEMENTED);
   // An ingest stream with one good and one bad place: the stream is OK, the places count
   // by their acks.
@@ -329,11 +349,15 @@ TEST(MetricsTest, EveryCallIsCountedAndSlowClientsCannotBlockAScrape) {
     req.set_map(std::string("x\n[2026-01-01 00:00:00.000] [error] forged\0", 43));
     req.set_k(1);
     v1::QueryPlaceResponse resp;
-    EXPECT_EQ(stub->QueryByDescriptor(ctx().get(), req, &resp).error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+    EXPECT_EQ(stub->QueryByDescriptor(ctx().get(), req, &resp).error_code(),
+              grpc::StatusCode::INVALID_ARGUMENT);
   }
   const std::string after = Scrape(mport);
-  auto delta = [&](const std::string& series) { return Sample(after, series) - Sample(before, series); };
-  EXPECT_EQ(delta("hitpr_requests_total{method=\"QueryPlace\",code=\"RESOURCE_EXHAUSTED\"}"), 1) << after;
+  auto delta = [&](const std::string& series) {
+    return Sample(after, series) - Sample(before, series);
+  };
+  EXPECT_EQ(delta("hitpr_requests_total{method=\"QueryPlace\",code=\"RESOURCE_EXHAUSTED\"}"), 1)
+      << after;
   EXPECT_EQ(delta("hitpr_requests_total{method=\"QueryPlace\",code=\"INTERNAL\"}"), 1) << after;
   EXPECT_EQ(delta("hitpr_requests_total{method=\"unknown\",code=\"UNIMPLEMENTED\"}"), 2) << after;
   EXPECT_EQ(delta("hitpr_requests_total{method=\"IngestPlaces\",code=\"OK\"}"), 1) << after;
@@ -358,7 +382,8 @@ TEST(MetricsTest, EveryCallIsCountedAndSlowClientsCannotBlockAScrape) {
   }
   const auto t0 = std::chrono::steady_clock::now();
   const std::string during = Scrape(mport);
-  const double waited = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  const double waited =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   EXPECT_NE(during.find("hitpr_up 1"), std::string::npos);
   // Before the fix a scrape waited ~5 s behind them; it now gets a worker of its own.
   EXPECT_LT(waited, 1.5) << "the scrape waited behind slow clients";
@@ -369,7 +394,8 @@ TEST(MetricsTest, EveryCallIsCountedAndSlowClientsCannotBlockAScrape) {
   EXPECT_NE(logged.find("IngestPlaces from ipv4:127.0.0.1:"), std::string::npos) << logged;
   EXPECT_EQ(logged.find("from unknown"), std::string::npos) << logged;
   EXPECT_EQ(logged.find("\n[2026-01-01 00:00:00.000] [error] forged"), std::string::npos) << logged;
-  EXPECT_NE(logged.find("'x\\x0a[2026-01-01 00:00:00.000] [error] forged\\x00'"), std::string::npos) << logged;
+  EXPECT_NE(logged.find("'x\\x0a[2026-01-01 00:00:00.000] [error] forged\\x00'"), std::string::npos)
+      << logged;
   EXPECT_EQ(logged.find('\0'), std::string::npos) << "a NUL byte reached the log";
 }
 

@@ -1,9 +1,9 @@
 #include "common/point_cloud.h"
 
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <limits>
-
-#include <gtest/gtest.h>
 
 #include "common/status.h"
 

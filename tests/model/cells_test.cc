@@ -1,9 +1,9 @@
 #include "model/cells.h"
 
+#include <gtest/gtest.h>
+
 #include <algorithm>
 #include <random>
-
-#include <gtest/gtest.h>
 
 #include "model/internal/hitpr_net.h"
 

@@ -1,10 +1,9 @@
-#include "model/eval/kitti_revisit.h"
-
 #include <gtest/gtest.h>
 
 #include <cmath>
 
 #include "common/point_cloud.h"
+#include "model/eval/kitti_revisit.h"
 
 namespace hitpr::model::eval {
 namespace {
@@ -44,7 +43,7 @@ TEST(RevisitTest, QueryCopiesKeepTheBestDistance) {
   const std::vector<float> db = {0.f, 5.f, 9.f, 4.f};
   std::vector<float> q;
   for (float v : db) q.insert(q.end(), {v, v});  // copy 0 = database descriptor
-  q[3 * 2 + 1] = 0.2f;                             // frame 3, copy 1: near frame 0
+  q[3 * 2 + 1] = 0.2f;                           // frame 3, copy 1: near frame 0
   RevisitOptions o;
   o.exclude = 2;  // the database of frame 3 is frames 0 and 1
   o.max_n = 2;
@@ -101,7 +100,7 @@ TEST(RevisitTest, BevPlaceSplit) {
   EXPECT_EQ(DatabaseSize(o, 205), 5);
   o.max_n = 2;
   RevisitResult r = EvaluateRevisit(pos, d, 1, o);
-  EXPECT_EQ(r.queries, 3);  // 205, 206, 208; the gap frames and 207 are not queries
+  EXPECT_EQ(r.queries, 3);        // 205, 206, 208; the gap frames and 207 are not queries
   EXPECT_EQ(r.one_percent_n, 1);  // 1 % of 5 database frames, at least 1
   EXPECT_NEAR(r.recall_at[0], 2.0 / 3, 1e-12);
   EXPECT_NEAR(r.recall_at[1], 1.0, 1e-12);  // 206: place 3 first, then its place 2
@@ -114,13 +113,13 @@ TEST(RevisitTest, BevPlaceSplit) {
 // F1max by hand: five queries (exclude = 2), their top-1 and its descriptor distance.
 TEST(F1MaxTest, HandMadeCase) {
   // Frames 0..2 at 0, 100, 200 m; queries 3..7.
-  std::vector<std::array<double, 3>> pos = {{0, 0, 0}, {100, 0, 0}, {200, 0, 0}, {1, 0, 0}, {101, 0, 0},
-                                            {150, 0, 0}, {210, 0, 0}, {500, 0, 0}};
+  std::vector<std::array<double, 3>> pos = {{0, 0, 0},   {100, 0, 0}, {200, 0, 0}, {1, 0, 0},
+                                            {101, 0, 0}, {150, 0, 0}, {210, 0, 0}, {500, 0, 0}};
   // 3: revisit of 0, top-1 0 (TP) at 0.1; 4: revisit of 1, top-1 2 (100 m, FP) at 0.2;
   // 5: no revisit (50 m from 1), top-1 1 (50 m: FP) at 0.3; 6: 10 m from 2 (no revisit, top-1 2
   // between 3 and 20 m: neither) at 0.4; 7: no revisit, top-1 0 (FP) at 0.5.
-  std::vector<std::pair<int, double>> top1 = {{-1, 0}, {-1, 0}, {-1, 0}, {0, 0.1}, {2, 0.2},
-                                              {1, 0.3}, {2, 0.4}, {0, 0.5}};
+  std::vector<std::pair<int, double>> top1 = {{-1, 0},  {-1, 0},  {-1, 0},  {0, 0.1},
+                                              {2, 0.2}, {1, 0.3}, {2, 0.4}, {0, 0.5}};
   F1Options o;
   o.exclude = 2;
   F1Result r = EvaluateF1Max(pos, top1, o);
@@ -268,7 +267,9 @@ TEST(PlotTest, CurvesSpanTheirXRange) {
   auto gray = pointcloud::DecodeGray8Png(*png, "plot");
   ASSERT_TRUE(gray.ok());
   // Row of y = 50 %: bottom 460 - 410 * 0.5 = 255; the line reaches x = 780 (the right edge).
-  auto dark = [&](int row, int col) { return gray->pixels[static_cast<std::size_t>(row) * gray->cols + col] < 200; };
+  auto dark = [&](int row, int col) {
+    return gray->pixels[static_cast<std::size_t>(row) * gray->cols + col] < 200;
+  };
   EXPECT_TRUE(dark(255, 770));
   auto clipped = PlotCurvesPng({c}, "VALIDATION", "STEP", "RECALL %");  // x_max 100: 300, 600 clip
   ASSERT_TRUE(clipped.ok());

@@ -1,15 +1,14 @@
-#include "model/descriptor_extractor.h"
-
-#include "pointcloud/preprocess.h"
-#include "pointcloud/synthetic.h"
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+#include <torch/cuda.h>
 
 #include <cmath>
 #include <cstdlib>
 #include <random>
 
-#include <gmock/gmock.h>
-#include <gtest/gtest.h>
-#include <torch/cuda.h>
+#include "model/descriptor_extractor.h"
+#include "pointcloud/preprocess.h"
+#include "pointcloud/synthetic.h"
 
 namespace hitpr::model {
 namespace {
@@ -178,7 +177,8 @@ TEST(DefaultModelTest, ShippedCheckpointLoads) {
   ASSERT_TRUE(d.ok()) << d.status();
   auto dist = [&](int i, int j) {
     double s = 0;
-    for (int c = 0; c < d->dim; ++c) s += (d->row(i)[c] - d->row(j)[c]) * (d->row(i)[c] - d->row(j)[c]);
+    for (int c = 0; c < d->dim; ++c)
+      s += (d->row(i)[c] - d->row(j)[c]) * (d->row(i)[c] - d->row(j)[c]);
     return std::sqrt(s);
   };
   EXPECT_GT(dist(0, 2), 0.05);

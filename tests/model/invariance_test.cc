@@ -4,11 +4,11 @@
 // unturned frame to within 1 % of the median distance between different places; the paper's
 // network (yaw_invariant 0) does not, which shows that the check can fail.
 
+#include <gtest/gtest.h>
+
 #include <algorithm>
 #include <cmath>
 #include <random>
-
-#include <gtest/gtest.h>
 
 #include "model/descriptor_extractor.h"
 #include "pointcloud/dataset.h"
@@ -63,7 +63,8 @@ Ratios TurnedAgainstUnturned(const std::string& data, const std::string& overrid
   std::nth_element(between.begin(), between.begin() + between.size() / 2, between.end());
   Ratios r;
   r.median_between = between[between.size() / 2];
-  for (int i = 0; i < a->count; ++i) r.worst = std::max(r.worst, Distance(a->row(i), b->row(i), dim));
+  for (int i = 0; i < a->count; ++i)
+    r.worst = std::max(r.worst, Distance(a->row(i), b->row(i), dim));
   return r;
 }
 
@@ -71,13 +72,13 @@ TEST(YawInvarianceTest, TurnedRealFramesKeepTheirDescriptor) {
   HITPR_REQUIRE_SHARED_DATA(data);
   for (const char* variant : {"yaw_invariant=1", "yaw_invariant=2"}) {
     const Ratios r = TurnedAgainstUnturned(data, variant);
-    std::printf("%s: worst turned distance %.3g, median between places %.3g (%.2f %%)\n", variant, r.worst,
-                r.median_between, 100 * r.worst / r.median_between);
+    std::printf("%s: worst turned distance %.3g, median between places %.3g (%.2f %%)\n", variant,
+                r.worst, r.median_between, 100 * r.worst / r.median_between);
     EXPECT_LE(r.worst, 0.01 * r.median_between) << variant;
   }
   const Ratios paper = TurnedAgainstUnturned(data, "");
-  std::printf("paper network: worst turned distance %.3g, median between places %.3g (%.1f %%)\n", paper.worst,
-              paper.median_between, 100 * paper.worst / paper.median_between);
+  std::printf("paper network: worst turned distance %.3g, median between places %.3g (%.1f %%)\n",
+              paper.worst, paper.median_between, 100 * paper.worst / paper.median_between);
   EXPECT_GT(paper.worst, 0.1 * paper.median_between) << "the check could not fail";
 }
 

@@ -1,13 +1,12 @@
-#include "model/internal/hitpr_net.h"
-
-#include <filesystem>
-
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
-#include "model/internal/checkpoint.h"
+#include <filesystem>
+
 #include "absl/strings/str_replace.h"
 #include "common/strings.h"
+#include "model/internal/checkpoint.h"
+#include "model/internal/hitpr_net.h"
 #include "tests/test_support.h"
 
 namespace hitpr::model::internal {
@@ -46,7 +45,7 @@ TEST(NetTest, InferencePathEqualsAutogradPath) {
   reference = Describe(net, pts);  // grad mode on: the autograd formulation
   {
     c10::InferenceMode guard;
-    fast = Describe(net, pts);     // chunked, buffer-reusing formulation
+    fast = Describe(net, pts);  // chunked, buffer-reusing formulation
   }
   EXPECT_TRUE(reference.requires_grad());
   EXPECT_LT((reference.detach() - fast).abs().max().item<float>(), 1e-5);
@@ -144,8 +143,9 @@ TEST(CheckpointTest, MismatchesNameTheFirstBadKey) {
   EXPECT_THAT(std::string(LoadCheckpoint(dir + "/missing.pt").status().message()),
               HasSubstr("missing key 'srt.attn1.weight'"));
   write(dir + "/shape.pt", "", "srt.q.weight", false);
-  EXPECT_THAT(std::string(LoadCheckpoint(dir + "/shape.pt").status().message()),
-              HasSubstr("key 'srt.q.weight' has shape [3, 3]; configuration 'tiny' needs [32, 16]"));
+  EXPECT_THAT(
+      std::string(LoadCheckpoint(dir + "/shape.pt").status().message()),
+      HasSubstr("key 'srt.q.weight' has shape [3, 3]; configuration 'tiny' needs [32, 16]"));
   write(dir + "/extra.pt", "", "", true);
   EXPECT_THAT(std::string(LoadCheckpoint(dir + "/extra.pt").status().message()),
               HasSubstr("unexpected key 'mystery'"));

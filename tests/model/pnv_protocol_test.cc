@@ -1,8 +1,8 @@
 #include "model/eval/pnv_protocol.h"
 
-#include <set>
-
 #include <gtest/gtest.h>
+
+#include <set>
 
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_split.h"
@@ -46,7 +46,8 @@ TEST(PnvProtocolTest, NeighboursAndRecallOnAHandMadeCase) {
 TEST(PnvProtocolRealDataTest, RebuildsTheOfficialOxfordNeighbourListsExactly) {
   HITPR_REQUIRE_SHARED_DATA(data);
   const std::string dir = data + "/oxford-pnv-eval";
-  auto sets = LoadPnvSetsCsv(dir + "/oxford_evaluation_database.csv", dir + "/oxford_evaluation_query.csv");
+  auto sets =
+      LoadPnvSetsCsv(dir + "/oxford_evaluation_database.csv", dir + "/oxford_evaluation_query.csv");
   ASSERT_TRUE(sets.ok()) << sets.status();
   ASSERT_EQ(sets->database.size(), 23u);
   std::size_t db = 0, q = 0;
@@ -93,7 +94,8 @@ TEST(PnvProtocolRealDataTest, RebuildsTheOfficialOxfordNeighbourListsExactly) {
 TEST(PnvProtocolRealDataTest, TestRegionRuleReproducesTheQuerySets) {
   HITPR_REQUIRE_SHARED_DATA(data);
   const std::string dir = data + "/oxford-pnv-eval";
-  auto sets = LoadPnvSetsCsv(dir + "/oxford_evaluation_database.csv", dir + "/oxford_evaluation_query.csv");
+  auto sets =
+      LoadPnvSetsCsv(dir + "/oxford_evaluation_database.csv", dir + "/oxford_evaluation_query.csv");
   ASSERT_TRUE(sets.ok());
   for (std::size_t r = 0; r < sets->database.size(); ++r) {
     std::vector<std::string> in_region;

@@ -1,8 +1,8 @@
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <random>
 #include <set>
-
-#include <gtest/gtest.h>
 
 #include "model/train/loss.h"
 #include "model/train/tuples.h"
@@ -13,25 +13,27 @@ namespace {
 // A hand computation with 2-d unit descriptors.
 TEST(LossTest, LazyQuadrupletMatchesHandComputation) {
   auto q = torch::tensor({{1.f, 0.f}});
-  auto pos = torch::tensor({{{0.f, 1.f}, {0.6f, 0.8f}}});    // |q-p|^2 = 2, 0.8 -> d_pos 0.8
-  auto neg = torch::tensor({{{0.8f, 0.6f}, {-1.f, 0.f}}});   // |q-n|^2 = 0.4, 4
-  auto other = torch::tensor({{0.f, -1.f}});                 // |o-n|^2 = 0.64+2.56=3.2, 2
+  auto pos = torch::tensor({{{0.f, 1.f}, {0.6f, 0.8f}}});   // |q-p|^2 = 2, 0.8 -> d_pos 0.8
+  auto neg = torch::tensor({{{0.8f, 0.6f}, {-1.f, 0.f}}});  // |q-n|^2 = 0.4, 4
+  auto other = torch::tensor({{0.f, -1.f}});                // |o-n|^2 = 0.64+2.56=3.2, 2
   // triplet: max(0.5 + 0.8 - 0.4, 0.5 + 0.8 - 4)_+ = 0.9
   // second:  max(0.2 + 0.8 - 3.2, 0.2 + 0.8 - 2)_+ = max(-2.2, -1.0)_+ = 0
   EXPECT_NEAR(LazyQuadrupletLoss(q, pos, neg, other).item<float>(), 0.9f, 1e-6);
   // Move the other negative next to the first negative: the second term becomes active.
-  auto close_other = torch::tensor({{0.8f, 0.5f}});          // |o-n1|^2 = 0.01
-  EXPECT_NEAR(LazyQuadrupletLoss(q, pos, neg, close_other).item<float>(), 0.9f + (0.2f + 0.8f - 0.01f), 1e-5);
+  auto close_other = torch::tensor({{0.8f, 0.5f}});  // |o-n1|^2 = 0.01
+  EXPECT_NEAR(LazyQuadrupletLoss(q, pos, neg, close_other).item<float>(),
+              0.9f + (0.2f + 0.8f - 0.01f), 1e-5);
   // Batch mean.
   auto q2 = torch::cat({q, q});
   EXPECT_NEAR(LazyQuadrupletLoss(q2, torch::cat({pos, pos}), torch::cat({neg, neg}),
-                                 torch::cat({other, close_other})).item<float>(),
+                                 torch::cat({other, close_other}))
+                  .item<float>(),
               (0.9f + 0.9f + 0.99f) / 2, 1e-5);
 }
 
 // Unit descriptors for the in-batch tests: 6 random 4-d vectors (3 places x 2 noisy views,
-// noisy enough that both losses have active terms), and the relation of each pair. Row 5 has no negative (it ignores
-// everything but its own positive), so it is no anchor.
+// noisy enough that both losses have active terms), and the relation of each pair. Row 5 has no
+// negative (it ignores everything but its own positive), so it is no anchor.
 struct InBatchCase {
   std::vector<std::vector<double>> d;
   std::vector<std::vector<int>> rel;
@@ -54,7 +56,8 @@ struct InBatchCase {
       rel[i][i] = 0;
       rel[i][i ^ 1] = 1;
     }
-    for (int j = 0; j < 6; ++j) if (j != 4) rel[5][j] = rel[j][5] = 0;
+    for (int j = 0; j < 6; ++j)
+      if (j != 4) rel[5][j] = rel[j][5] = 0;
     rel[0][2] = rel[2][0] = 0;  // between the radii
   }
   torch::Tensor D() const {
@@ -132,11 +135,13 @@ TEST(LossTest, InBatchLossesGradientsAndEdgeCases) {
   // mines nothing (every positive is more similar than every negative by more than eps) and
   // is 0 too.
   auto sep = torch::tensor({{1.f, 0.f}, {1.f, 0.f}, {-1.f, 0.f}, {-1.f, 0.f}});
-  auto rel = torch::tensor({{0, 1, -1, -1}, {1, 0, -1, -1}, {-1, -1, 0, 1}, {-1, -1, 1, 0}}, torch::kInt8);
+  auto rel =
+      torch::tensor({{0, 1, -1, -1}, {1, 0, -1, -1}, {-1, -1, 0, 1}, {-1, -1, 1, 0}}, torch::kInt8);
   EXPECT_NEAR(BatchHardTripletLoss(sep, rel, 0.2).item<double>(), 0.0, 1e-6);
   EXPECT_NEAR(MultiSimilarityLoss(sep, rel).item<double>(), 0.0, 1e-6);
   // Swap the roles: the loss is large.
-  auto swapped = torch::tensor({{0, -1, 1, 1}, {-1, 0, 1, 1}, {1, 1, 0, -1}, {1, 1, -1, 0}}, torch::kInt8);
+  auto swapped =
+      torch::tensor({{0, -1, 1, 1}, {-1, 0, 1, 1}, {1, 1, 0, -1}, {1, 1, -1, 0}}, torch::kInt8);
   EXPECT_NEAR(BatchHardTripletLoss(sep, swapped, 0.2).item<double>(), 2.2, 1e-5);
   EXPECT_GT(MultiSimilarityLoss(sep, swapped).item<double>(), 1.0);
 }
@@ -163,7 +168,8 @@ TEST(TupleTest, MiningRules) {
     std::set<int> unique(t.negatives.begin(), t.negatives.end());
     EXPECT_EQ(unique.size(), 8u);
     for (int n : t.negatives) EXPECT_GT(std::fabs(pos[n][0] - pos[3][0]), 50.0);
-    EXPECT_EQ(t.negatives[0], 41);  // the hard candidate that is a negative comes first; 70, 2 are not
+    EXPECT_EQ(t.negatives[0],
+              41);  // the hard candidate that is a negative comes first; 70, 2 are not
     ASSERT_GE(t.other_negative, 0);
     EXPECT_NE(t.other_negative, 3);
     for (int p : miner.positives(3)) EXPECT_NE(t.other_negative, p);

@@ -1,9 +1,9 @@
 #include "model/train/trainer.h"
 
+#include <gtest/gtest.h>
+
 #include <filesystem>
 #include <fstream>
-
-#include <gtest/gtest.h>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -28,7 +28,8 @@ std::string SyntheticSequence(const std::string& dir) {
   std::string pose_txt;
   for (std::size_t i = 0; i < poses.size(); ++i) {
     const auto& p = poses[i];
-    const float yaw = 2 * std::atan2(static_cast<float>(p.orientation[3]), static_cast<float>(p.orientation[0]));
+    const float yaw =
+        2 * std::atan2(static_cast<float>(p.orientation[3]), static_cast<float>(p.orientation[0]));
     lidar.seed = 11 + i;  // each pass sees other noise
     auto scan = pointcloud::ScanScene(scene, p.position[0], p.position[1], yaw, lidar);
     auto image = pointcloud::RasterizeBev(scan, pointcloud::BevRasterOptions{});
@@ -202,7 +203,9 @@ TEST(TrainerTest, InitFromCheckpointAndAugmentations) {
   TrainOptions gpu = Tiny(data, dir + "/gpu");
   gpu.device = "cuda:7";
   const auto code = Train(gpu).code();
-  EXPECT_TRUE(code == absl::StatusCode::kFailedPrecondition || code == absl::StatusCode::kInvalidArgument) << code;
+  EXPECT_TRUE(code == absl::StatusCode::kFailedPrecondition ||
+              code == absl::StatusCode::kInvalidArgument)
+      << code;
 }
 
 // In-batch losses train (finite, falling loss with mining on); the sequence cache gives
@@ -222,7 +225,8 @@ TEST(TrainerTest, InBatchLossesAndTheSequenceCache) {
   ASSERT_EQ(losses.size(), 6u);
   for (double l : losses) EXPECT_TRUE(std::isfinite(l) && l >= 0);
   std::vector<std::string> files;
-  for (const auto& e : std::filesystem::directory_iterator(dir + "/cache")) files.push_back(e.path().string());
+  for (const auto& e : std::filesystem::directory_iterator(dir + "/cache"))
+    files.push_back(e.path().string());
   ASSERT_EQ(files.size(), 1u) << "one cache file per dataset";
   // The same 10 steps without the cache, with it, and with a corrupted one.
   auto run = [&](const std::string& name, const std::string& cache) {

@@ -1,9 +1,9 @@
 #include "pointcloud/bev.h"
 
 #include <gmock/gmock.h>
-#include <cmath>
-
 #include <gtest/gtest.h>
+
+#include <cmath>
 
 #include "common/strings.h"
 #include "pointcloud/io.h"
@@ -39,8 +39,8 @@ TEST(BevTest, GridGeometryMatchesKittiBevFrames) {
 
 TEST(BevTest, RasterisesPointsToDocumentedPixels) {
   PointCloud c;
-  c.Add(1.0f, -0.5f, 0.1f);   // row 75 - floor(2.5) = 73, col 75 - floor(-1.25) = 77
-  c.Add(-0.1f, 0.1f, 0.1f);   // row 76, col 75
+  c.Add(1.0f, -0.5f, 0.1f);  // row 75 - floor(2.5) = 73, col 75 - floor(-1.25) = 77
+  c.Add(-0.1f, 0.1f, 0.1f);  // row 76, col 75
   auto img = RasterizeBev(c, NoCuts());
   ASSERT_TRUE(img.ok());
   EXPECT_EQ(img->rows, 151);
@@ -65,7 +65,7 @@ TEST(BevTest, CropsHeightCutAndMinCount) {
   PointCloud c;
   c.Add(1, 1, -1.5f);  // below the default height cut of -1.2 m
   c.Add(2, 2, 0.f);
-  c.Add(26, 0, 0.f);   // outside the default 25 m crop
+  c.Add(26, 0, 0.f);  // outside the default 25 m crop
   auto img = RasterizeBev(c, BevRasterOptions{});
   ASSERT_TRUE(img.ok());
   EXPECT_EQ(img->occupied(), 1u);
@@ -113,8 +113,7 @@ TEST(BevTest, RejectsBadImages) {
   Gray8 rect{4, 6, std::vector<uint8_t>(24, 0)};
   auto png = EncodeGray8Png(rect);
   ASSERT_TRUE(png.ok());
-  EXPECT_THAT(std::string(DecodeBevPng(*png, "r.png", g).status().message()),
-              HasSubstr("4 x 6"));
+  EXPECT_THAT(std::string(DecodeBevPng(*png, "r.png", g).status().message()), HasSubstr("4 x 6"));
   BevGridOptions bad;
   bad.cell = 0;
   EXPECT_FALSE(bad.Validate().ok());

@@ -1,10 +1,10 @@
 #include "pointcloud/dataset.h"
 
-#include <cmath>
-#include <filesystem>
-
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
+
+#include <cmath>
+#include <filesystem>
 
 #include "absl/strings/str_cat.h"
 #include "common/strings.h"
@@ -29,8 +29,8 @@ PointCloud Tiny(float offset) {
 
 TEST(QuaternionTest, YawRotation) {
   const double yaw = 0.7;
-  std::array<double, 9> r = {std::cos(yaw), -std::sin(yaw), 0, std::sin(yaw), std::cos(yaw), 0,
-                             0, 0, 1};
+  std::array<double, 9> r = {
+      std::cos(yaw), -std::sin(yaw), 0, std::sin(yaw), std::cos(yaw), 0, 0, 0, 1};
   auto q = QuaternionFromRotation(r);
   EXPECT_NEAR(q[0], std::cos(yaw / 2), 1e-12);
   EXPECT_NEAR(q[3], std::sin(yaw / 2), 1e-12);
@@ -154,11 +154,13 @@ TEST(DatasetRealDataTest, KittiBevSequencesAndCalibratedScansAgree) {
   for (const Frame& f : scans->frames) {
     const Frame& b = bev00->frames[f.index];
     EXPECT_LT(std::hypot(f.pose->position[0] - b.pose->position[0],
-                         f.pose->position[1] - b.pose->position[1]), 2.5)
+                         f.pose->position[1] - b.pose->position[1]),
+              2.5)
         << "frame " << f.index;
   }
-  EXPECT_GT(std::hypot(scans->frames.back().pose->position[0],
-                       scans->frames.back().pose->position[1]), 50.0);
+  EXPECT_GT(
+      std::hypot(scans->frames.back().pose->position[0], scans->frames.back().pose->position[1]),
+      50.0);
 }
 
 }  // namespace

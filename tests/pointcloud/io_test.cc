@@ -1,12 +1,12 @@
 #include "pointcloud/io.h"
 
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <cstring>
 #include <filesystem>
 #include <limits>
-
-#include <gmock/gmock.h>
-#include <gtest/gtest.h>
 
 #include "absl/strings/str_cat.h"
 #include "common/strings.h"
@@ -114,8 +114,8 @@ TEST(PcdTest, AsciiAndBinaryRoundTrip) {
 std::string ScrambledBinaryPcd(int points, int declared) {
   std::string header = absl::StrCat(
       "# test\nVERSION .7\nFIELDS intensity _ z x y\nSIZE 2 1 8 4 4\nTYPE U U F F F\n"
-      "COUNT 1 3 1 1 1\nWIDTH ", declared, "\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS ",
-      declared, "\nDATA binary\n");
+      "COUNT 1 3 1 1 1\nWIDTH ",
+      declared, "\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS ", declared, "\nDATA binary\n");
   std::string body;
   for (int i = 0; i < points; ++i) {
     uint16_t in = static_cast<uint16_t>(100 + i);
@@ -176,8 +176,7 @@ TEST(PcdTest, BadHeaders) {
   auto counts = ParsePcd("FIELDS x y z\nSIZE 4 4\nTYPE F F F\nWIDTH 1\nDATA ascii\n", "c.pcd");
   EXPECT_THAT(std::string(counts.status().message()), HasSubstr("3 FIELDS but 2 SIZE"));
   auto compressed = ParsePcd(
-      "FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 1\nPOINTS 1\nDATA binary_compressed\n",
-      "z.pcd");
+      "FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 1\nPOINTS 1\nDATA binary_compressed\n", "z.pcd");
   EXPECT_EQ(compressed.status().code(), absl::StatusCode::kUnimplemented);
   EXPECT_THAT(std::string(compressed.status().message()), HasSubstr("binary_compressed"));
   EXPECT_FALSE(ParsePcd("hello world\n", "junk.pcd").ok());

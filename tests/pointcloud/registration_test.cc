@@ -1,14 +1,13 @@
 #include "pointcloud/registration.h"
 
-#include <algorithm>
-#include <cmath>
-#include <cstring>
-#include <random>
-
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
 #include <Eigen/Geometry>
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <random>
 
 #include "pointcloud/dataset.h"
 #include "pointcloud/geometry.h"
@@ -96,7 +95,7 @@ TEST_P(RevisitTest, RecoversTheRelativePoseOfAnotherScanAtAnyHeading) {
 INSTANTIATE_TEST_SUITE_P(
     Headings, RevisitTest,
     ::testing::Values(Revisit{{40, 0, 0}, {41.5, 0.8, 0.1}},
-                      Revisit{{40, 0, 0}, {42.5, -0.5, kPi}},            // driven the other way
+                      Revisit{{40, 0, 0}, {42.5, -0.5, kPi}},  // driven the other way
                       Revisit{{60, 0, 0}, {58.0, 1.0, kPi / 2 + 0.3}},
                       Revisit{{160, 50, kPi / 2}, {160.5, 47.0, -kPi / 2 + 0.2}}));
 
@@ -172,7 +171,8 @@ TEST(GeometryTest, RefusesDamagedBytesNamingWhatIsWrong) {
   std::string count = good;
   count[4] = '\xff';
   count[5] = '\xff';
-  EXPECT_THAT(std::string(DecodeGeometry(count, "g").status().message()), HasSubstr("at most 4000"));
+  EXPECT_THAT(std::string(DecodeGeometry(count, "g").status().message()),
+              HasSubstr("at most 4000"));
   std::string quantum = good;
   const float nan = std::nanf("");
   std::memcpy(quantum.data() + 8, &nan, 4);
@@ -228,8 +228,9 @@ TEST(RegistrationRealDataTest, KittiBevRevisitsOf06RegisterToTheirGroundTruth) {
   auto pose = [&](int i) {
     const Pose& p = *ds->frames[i].pose;
     Eigen::Isometry3d t = Eigen::Isometry3d::Identity();
-    t.linear() = Eigen::Quaterniond(p.orientation[0], p.orientation[1], p.orientation[2], p.orientation[3])
-                     .toRotationMatrix();
+    t.linear() =
+        Eigen::Quaterniond(p.orientation[0], p.orientation[1], p.orientation[2], p.orientation[3])
+            .toRotationMatrix();
     t.translation() = Eigen::Vector3d(p.position[0], p.position[1], p.position[2]);
     return t;
   };
@@ -246,8 +247,11 @@ TEST(RegistrationRealDataTest, KittiBevRevisitsOf06RegisterToTheirGroundTruth) {
     auto r = Register(geometry(q), geometry(nearest));
     ASSERT_TRUE(r.ok());
     const Eigen::Isometry3d truth = pose(nearest).inverse() * pose(q);
-    const double t_err = (Eigen::Vector2d(r->translation[0], r->translation[1]) - truth.translation().head<2>()).norm();
-    const double yaw_err = std::abs(std::remainder(r->yaw - std::atan2(truth.linear()(1, 0), truth.linear()(0, 0)), 2 * kPi));
+    const double t_err =
+        (Eigen::Vector2d(r->translation[0], r->translation[1]) - truth.translation().head<2>())
+            .norm();
+    const double yaw_err = std::abs(
+        std::remainder(r->yaw - std::atan2(truth.linear()(1, 0), truth.linear()(0, 0)), 2 * kPi));
     good += t_err < 0.5 && yaw_err < 2 * kPi / 180 && r->fitness > 0.78;
   }
   std::printf("%d of %d revisit pairs within 0.5 m and 2 degrees, fitness > 0.78\n", good, pairs);

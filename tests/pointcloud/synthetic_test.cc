@@ -1,11 +1,11 @@
 #include "pointcloud/synthetic.h"
 
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <cstdio>
 #include <set>
 #include <tuple>
-
-#include <gtest/gtest.h>
 
 #include "pointcloud/preprocess.h"
 
@@ -50,7 +50,8 @@ TEST(SyntheticTest, DeterministicAndRotationConsistent) {
   auto overlap = [&](const PointCloud& p) {
     std::set<std::tuple<int, int, int>> cells;
     auto key = [](float x, float y, float z) {
-      return std::make_tuple(int(std::floor(x / 0.5f)), int(std::floor(y / 0.5f)), int(std::floor(z / 0.5f)));
+      return std::make_tuple(int(std::floor(x / 0.5f)), int(std::floor(y / 0.5f)),
+                             int(std::floor(z / 0.5f)));
     };
     for (std::size_t i = 0; i < a.size(); ++i)
       if (a.z(i) > ground + 0.5f) cells.insert(key(a.x(i), a.y(i), a.z(i)));
@@ -67,8 +68,8 @@ TEST(SyntheticTest, DeterministicAndRotationConsistent) {
   RotateAboutZ(forth, -M_PI / 2);
   EXPECT_GT(std::max(overlap(back), overlap(forth)), 0.9);
   EXPECT_LT(overlap(b), 0.5) << "the heading was ignored";
-  std::printf("structure overlap: turned back %.3f / %.3f, as scanned %.3f\n", overlap(back), overlap(forth),
-              overlap(b));
+  std::printf("structure overlap: turned back %.3f / %.3f, as scanned %.3f\n", overlap(back),
+              overlap(forth), overlap(b));
 }
 
 TEST(SyntheticTest, DriveLoopsBack) {

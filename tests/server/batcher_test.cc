@@ -1,10 +1,10 @@
 #include "server/batcher.h"
 
+#include <gtest/gtest.h>
+
 #include <atomic>
 #include <future>
 #include <thread>
-
-#include <gtest/gtest.h>
 
 #include "tests/server/test_util.h"
 

@@ -26,13 +26,15 @@ TEST(ServerConfigTest, DefaultsAndPrecedenceFlagOverEnvOverYaml) {
   EXPECT_EQ(d->server.core.data_dir, "./hitpr-data");
   EXPECT_EQ(d->server.max_message_bytes, 16 << 20);
   const std::string dir = hitpr::testing::TempDir("cfg");
-  ASSERT_TRUE(WriteStringToFile(dir + "/c.yaml", "listen: 0.0.0.0:1\nmax_k: 7\nmax_batch_size: 4\n").ok());
+  ASSERT_TRUE(
+      WriteStringToFile(dir + "/c.yaml", "listen: 0.0.0.0:1\nmax_k: 7\nmax_batch_size: 4\n").ok());
   auto y = Load({"--config", dir + "/c.yaml"});
   ASSERT_TRUE(y.ok()) << y.status();
   EXPECT_EQ(y->server.listen, "0.0.0.0:1");
   EXPECT_EQ(y->server.core.limits.max_k, 7);
   EXPECT_EQ(y->server.core.model.max_batch, 4);
-  auto e = Load({"--config", dir + "/c.yaml"}, {{"HITPR_MAX_K", "9"}, {"HITPR_DATA_DIR", "/tmp/x"}});
+  auto e =
+      Load({"--config", dir + "/c.yaml"}, {{"HITPR_MAX_K", "9"}, {"HITPR_DATA_DIR", "/tmp/x"}});
   EXPECT_EQ(e->server.core.limits.max_k, 9);
   EXPECT_EQ(e->server.core.data_dir, "/tmp/x");
   auto f = Load({"--config", dir + "/c.yaml", "--max-k", "11"}, {{"HITPR_MAX_K", "9"}});

@@ -1,9 +1,9 @@
 #include "server/core.h"
 
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <random>
-
-#include <gtest/gtest.h>
 
 #include "pointcloud/preprocess.h"
 #include "server/store.h"
@@ -78,7 +78,8 @@ TEST(CoreTest, StoreAndIndexAgreeAfterRandomAddsDeletesAndRestarts) {
       core = MapCore::Create(Options(dir));
       ASSERT_TRUE(core.ok()) << core.status();
     }
-    ASSERT_TRUE((*core)->CheckConsistency().ok()) << "step " << step << ": " << (*core)->CheckConsistency();
+    ASSERT_TRUE((*core)->CheckConsistency().ok())
+        << "step " << step << ": " << (*core)->CheckConsistency();
   }
   uint64_t total = 0;
   for (const auto& m : (*core)->ListMaps()) total += m.num_places;
@@ -152,11 +153,13 @@ std::vector<float> UnitDescriptor(uint64_t seed, int dim = 64) {
 // with the reason, GetStats shows it, and RebuildMap(drop_invalid) brings it back.
 TEST(CoreTest, APoisonedMapLoadsAsUnavailableAndCanBeRepaired) {
   const std::string dir = hitpr::testing::TempDir("core_poison");
-  const std::string version = (*model::DescriptorExtractor::Create(testing::TinyModel()))->model_version();
+  const std::string version =
+      (*model::DescriptorExtractor::Create(testing::TinyModel()))->model_version();
   {
     auto store = Store::Create({dir + "/hitpr.db"});
     ASSERT_TRUE(store.ok()) << store.status();
-    for (const char* name : {"good", "bad", "worse"}) ASSERT_TRUE((*store)->CreateMap({name, {}, 1.0}).ok());
+    for (const char* name : {"good", "bad", "worse"})
+      ASSERT_TRUE((*store)->CreateMap({name, {}, 1.0}).ok());
     for (const char* name : {"good", "bad", "worse"}) {
       std::vector<PlaceRecord> rows;
       for (uint64_t i = 0; i < 5; ++i) {
@@ -178,19 +181,22 @@ TEST(CoreTest, APoisonedMapLoadsAsUnavailableAndCanBeRepaired) {
   EXPECT_NEAR((*good)[0].score, 1.f, 1e-5);
   auto bad = (*core)->QueryByDescriptor("bad", UnitDescriptor(3), 1, {});
   EXPECT_EQ(bad.status().code(), absl::StatusCode::kFailedPrecondition);
-  EXPECT_NE(std::string(bad.status().message()).find("map 'bad' is unavailable: 1 stored places have non-finite "
-                                                     "descriptors (first: place "),
+  EXPECT_NE(std::string(bad.status().message())
+                .find("map 'bad' is unavailable: 1 stored places have non-finite "
+                      "descriptors (first: place "),
             std::string::npos)
       << bad.status();
   PlaceInput p;
   p.descriptor = UnitDescriptor(9);
-  EXPECT_EQ((*core)->AddPlaces("bad", {p}, deadline).status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_EQ((*core)->AddPlaces("bad", {p}, deadline).status().code(),
+            absl::StatusCode::kFailedPrecondition);
   const CoreStats stats = (*core)->Stats();
   ASSERT_EQ(stats.maps.size(), 3u);
   for (const MapStats& m : stats.maps) EXPECT_EQ(m.unavailable.empty(), m.name == "good") << m.name;
   EXPECT_TRUE((*core)->CheckConsistency().ok());
   // Repair without a restart: without drop_invalid the rebuild still cannot index it.
-  EXPECT_EQ((*core)->RebuildMap("bad", false).status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_EQ((*core)->RebuildMap("bad", false).status().code(),
+            absl::StatusCode::kFailedPrecondition);
   auto dropped = (*core)->RebuildMap("bad", true);
   ASSERT_TRUE(dropped.ok()) << dropped.status();
   EXPECT_EQ(*dropped, 1u);

@@ -1,11 +1,11 @@
 #include "server/index.h"
 
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <cstdio>
 #include <random>
 #include <set>
-
-#include <gtest/gtest.h>
 
 namespace hitpr::server {
 namespace {
@@ -23,8 +23,8 @@ std::vector<float> RandomUnit(int n, int d, uint64_t seed) {
 }
 
 // Exact top-k by brute force: an independent computation to compare against.
-std::vector<uint64_t> BruteForce(const std::vector<float>& base, int n, int d, const float* q, int k,
-                                 const std::set<uint64_t>& allowed) {
+std::vector<uint64_t> BruteForce(const std::vector<float>& base, int n, int d, const float* q,
+                                 int k, const std::set<uint64_t>& allowed) {
   std::vector<std::pair<float, uint64_t>> s;
   for (int i = 0; i < n; ++i) {
     if (!allowed.count(i + 1)) continue;
@@ -110,7 +110,8 @@ TEST(IndexTest, IvfAndHnswRecallAgainstExact) {
     for (int q = 0; q < 50; ++q) {
       std::vector<float> query(f.d);
       double norm = 0;
-      for (int j = 0; j < f.d; ++j) norm += std::pow(query[j] = f.base[q * 37 * f.d + j] + 0.3f * noise[q * f.d + j], 2);
+      for (int j = 0; j < f.d; ++j)
+        norm += std::pow(query[j] = f.base[q * 37 * f.d + j] + 0.3f * noise[q * f.d + j], 2);
       for (float& v : query) v /= static_cast<float>(std::sqrt(norm));
       auto exact = BruteForce(f.base, f.n, f.d, query.data(), 10, all);
       auto hits = (*index)->Search(query.data(), 10, {});
@@ -155,7 +156,10 @@ TEST(IndexTest, AutoSwitchesFromExactToIvfAtItsThreshold) {
   ASSERT_TRUE((*index)->Add(head, base.data(), head_meta).ok());
   EXPECT_EQ((*index)->search_kind(), "exact");
   EXPECT_FALSE((*index)->trained_ann());
-  ASSERT_TRUE((*index)->Add({ids.back()}, base.data() + static_cast<std::size_t>(n - 1) * d, {meta.back()}).ok());
+  ASSERT_TRUE(
+      (*index)
+          ->Add({ids.back()}, base.data() + static_cast<std::size_t>(n - 1) * d, {meta.back()})
+          .ok());
   EXPECT_EQ((*index)->search_kind(), "ivf");
   EXPECT_EQ((*index)->type(), "auto");
   auto noise = RandomUnit(200, d, 12);
@@ -169,7 +173,8 @@ TEST(IndexTest, AutoSwitchesFromExactToIvfAtItsThreshold) {
     std::vector<float> query(d);
     double norm = 0;
     const std::size_t src = static_cast<std::size_t>((q * 41) % n) * d;
-    for (int j = 0; j < d; ++j) norm += std::pow(query[j] = base[src + j] + 0.25f * noise[q * d + j], 2);
+    for (int j = 0; j < d; ++j)
+      norm += std::pow(query[j] = base[src + j] + 0.25f * noise[q * d + j], 2);
     for (float& v : query) v /= static_cast<float>(std::sqrt(norm));
     auto exact = BruteForce(base, n, d, query.data(), 1, all);
     auto hits = (*index)->Search(query.data(), 1, {});

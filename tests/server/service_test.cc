@@ -1,11 +1,12 @@
 #include "server/grpc/service.h"
-#include "server/grpc/server.h"
 
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+#include <netinet/in.h>
 #include <signal.h>
+#include <sys/socket.h>
 #include <sys/wait.h>
 #include <unistd.h>
-#include <netinet/in.h>
-#include <sys/socket.h>
 
 #include <atomic>
 #include <cmath>
@@ -13,15 +14,13 @@
 #include <limits>
 #include <thread>
 
-#include <gmock/gmock.h>
-#include <gtest/gtest.h>
-
+#include "common/strings.h"
 #include "grpc/health/v1/health.grpc.pb.h"
 #include "hitpr/v1/hitpr.grpc.pb.h"
 #include "pointcloud/preprocess.h"
 #include "pointcloud/synthetic.h"
+#include "server/grpc/server.h"
 #include "tests/server/test_util.h"
-#include "common/strings.h"
 #include "tests/test_support.h"
 
 namespace hitpr::server {
@@ -123,8 +122,10 @@ v1::QueryPlaceResponse Query(Running& r, const std::string& map, const PointClou
   if (f) *req.mutable_filter() = *f;
   v1::QueryPlaceResponse resp;
   auto s = r.stub->QueryPlace(Ctx().get(), req, &resp);
-  if (status) *status = s;
-  else EXPECT_TRUE(s.ok()) << s.error_message();
+  if (status)
+    *status = s;
+  else
+    EXPECT_TRUE(s.ok()) << s.error_message();
   return resp;
 }
 
@@ -142,10 +143,12 @@ TEST(ServiceTest, EveryRpc) {
     v1::CreateMapRequest again;
     again.set_name("city");
     v1::CreateMapResponse resp;
-    EXPECT_EQ(r.stub->CreateMap(Ctx().get(), again, &resp).error_code(), grpc::StatusCode::ALREADY_EXISTS);
+    EXPECT_EQ(r.stub->CreateMap(Ctx().get(), again, &resp).error_code(),
+              grpc::StatusCode::ALREADY_EXISTS);
   }
   std::vector<uint64_t> ids;
-  for (int i = 0; i < 6; ++i) ids.push_back(Add(r, "city", testing::ModelInput(i), i < 3 ? "a" : "b", i));
+  for (int i = 0; i < 6; ++i)
+    ids.push_back(Add(r, "city", testing::ModelInput(i), i < 3 ? "a" : "b", i));
   // A raw synthetic scan goes through the map's pnv pipeline.
   auto scene = pointcloud::MakeStreetScene({});
   PointCloud scan = pointcloud::ScanScene(scene, 30, 0, 0, {});
@@ -207,7 +210,8 @@ TEST(ServiceTest, EveryRpc) {
   *creq.mutable_cloud() = Wire(testing::ModelInput(2), false);
   v1::ComputeDescriptorResponse cresp;
   ASSERT_TRUE(r.stub->ComputeDescriptor(Ctx().get(), creq, &cresp).ok());
-  for (int j = 0; j < 64; ++j) EXPECT_NEAR(cresp.descriptor_values(j), gresp.descriptor_values(j), 1e-5);
+  for (int j = 0; j < 64; ++j)
+    EXPECT_NEAR(cresp.descriptor_values(j), gresp.descriptor_values(j), 1e-5);
   // Deletes by id and by session really remove results.
   v1::DeletePlacesRequest del;
   del.set_map("city");
@@ -276,7 +280,8 @@ TEST(ServiceTest, VerifiedQueriesCarryTheRelativePose) {
   for (int i = 0; i < 4; ++i) {
     v1::AddPlaceRequest req;
     req.set_map("m");
-    *req.mutable_place()->mutable_cloud() = Wire(pointcloud::ScanScene(scene, 20.f + 15 * i, 0, 0, lidar), true);
+    *req.mutable_place()->mutable_cloud() =
+        Wire(pointcloud::ScanScene(scene, 20.f + 15 * i, 0, 0, lidar), true);
     v1::AddPlaceResponse resp;
     ASSERT_TRUE(r.stub->AddPlace(Ctx().get(), req, &resp).ok());
     ids.push_back(resp.id());
@@ -301,7 +306,8 @@ TEST(ServiceTest, VerifiedQueriesCarryTheRelativePose) {
   req.set_map("m");
   req.set_k(5);
   req.set_verify(true);
-  *req.mutable_cloud() = Wire(pointcloud::ScanScene(scene, 51.f, 1.f, 3.0f, lidar), true);  // place 2, turned
+  *req.mutable_cloud() =
+      Wire(pointcloud::ScanScene(scene, 51.f, 1.f, 3.0f, lidar), true);  // place 2, turned
   v1::QueryPlaceResponse resp;
   ASSERT_TRUE(r.stub->QueryPlace(Ctx().get(), req, &resp).ok());
   ASSERT_EQ(resp.matches_size(), 5);
@@ -341,7 +347,8 @@ TEST(ServiceTest, VerifiedQueriesCarryTheRelativePose) {
     ASSERT_TRUE(r.stub->GetPlace(Ctx().get(), g, &gr).ok());
     float max_r = 0;
     const float* xyz = reinterpret_cast<const float*>(gr.geometry().data().data());
-    for (uint32_t i = 0; i < gr.geometry().num_points(); ++i) max_r = std::max(max_r, std::hypot(xyz[3 * i], xyz[3 * i + 1]));
+    for (uint32_t i = 0; i < gr.geometry().num_points(); ++i)
+      max_r = std::max(max_r, std::hypot(xyz[3 * i], xyz[3 * i + 1]));
     EXPECT_GT(max_r, 20.f);
     EXPECT_LT(max_r, 24.9f);
   }
@@ -411,7 +418,8 @@ TEST(ServiceTest, ConcurrentQueriesAreBatched) {
   v1::GetStatsResponse stats;
   ASSERT_TRUE(r.stub->GetStats(Ctx().get(), v1::GetStatsRequest(), &stats).ok());
   uint64_t multi = 0;
-  for (int i = 1; i < stats.batch_size_histogram_size(); ++i) multi += stats.batch_size_histogram(i);
+  for (int i = 1; i < stats.batch_size_histogram_size(); ++i)
+    multi += stats.batch_size_histogram(i);
   EXPECT_GT(multi, 0u) << "no forward pass held more than one request";
   EXPECT_LT(stats.batches(), 17u);
 }
@@ -596,39 +604,58 @@ void RunBadInputCatalogue(ServerConfig config) {
        grpc::StatusCode::INVALID_ARGUMENT, "not a multiple of 12"},
       {"count mismatch", query([](auto& q) { q.mutable_cloud()->set_num_points(7); }),
        grpc::StatusCode::INVALID_ARGUMENT, "num_points = 7"},
-      {"no layout", query([](auto& q) { q.mutable_cloud()->set_layout(v1::PointCloud::LAYOUT_UNSPECIFIED); }),
+      {"no layout",
+       query([](auto& q) { q.mutable_cloud()->set_layout(v1::PointCloud::LAYOUT_UNSPECIFIED); }),
        grpc::StatusCode::INVALID_ARGUMENT, "layout"},
-      {"NaN", query([nan](auto& q) { std::memcpy(q.mutable_cloud()->mutable_data()->data() + 4, &nan, 4); }),
+      {"NaN", query([nan](auto& q) {
+         std::memcpy(q.mutable_cloud()->mutable_data()->data() + 4, &nan, 4);
+       }),
        grpc::StatusCode::INVALID_ARGUMENT, "point 0 has y"},
-      {"too few raw", query([](auto& q) { *q.mutable_cloud() = Wire(testing::ModelInput(1, 10), true); }),
+      {"too few raw",
+       query([](auto& q) { *q.mutable_cloud() = Wire(testing::ModelInput(1, 10), true); }),
        grpc::StatusCode::INVALID_ARGUMENT, "at least 9 are needed (K+1 for K=8"},
-      {"wrong model input size", query([](auto& q) { *q.mutable_cloud() = Wire(testing::ModelInput(1, 100), false); }),
+      {"wrong model input size",
+       query([](auto& q) { *q.mutable_cloud() = Wire(testing::ModelInput(1, 100), false); }),
        grpc::StatusCode::INVALID_ARGUMENT, "exactly 256 points"},
-      {"too many points", query([](auto& q) { *q.mutable_cloud() = Wire(testing::ModelInput(1, 50'001), true); }),
+      {"too many points",
+       query([](auto& q) { *q.mutable_cloud() = Wire(testing::ModelInput(1, 50'001), true); }),
        grpc::StatusCode::INVALID_ARGUMENT, "50001 points; at most 50000"},
-      {"over the message limit", query([](auto& q) { *q.mutable_cloud() = Wire(testing::ModelInput(1, 1'500'000), true); }),
-       grpc::StatusCode::RESOURCE_EXHAUSTED, "bytes; at most 16777216 are accepted (max_message_bytes)"},
+      {"over the message limit",
+       query([](auto& q) { *q.mutable_cloud() = Wire(testing::ModelInput(1, 1'500'000), true); }),
+       grpc::StatusCode::RESOURCE_EXHAUSTED,
+       "bytes; at most 16777216 are accepted (max_message_bytes)"},
       {"k = 0", query([](auto& q) { q.set_k(0); }), grpc::StatusCode::INVALID_ARGUMENT, "k = 0"},
-      {"verify_k too big", query([](auto& q) { q.set_verify(true); q.set_verify_k(51); }),
+      {"verify_k too big", query([](auto& q) {
+         q.set_verify(true);
+         q.set_verify_k(51);
+       }),
        grpc::StatusCode::INVALID_ARGUMENT, "verify_k = 51; expected 1..50"},
-      {"verify_k huge", query([](auto& q) { q.set_verify(true); q.set_verify_k(4'000'000'000u); }),
+      {"verify_k huge", query([](auto& q) {
+         q.set_verify(true);
+         q.set_verify_k(4'000'000'000u);
+       }),
        grpc::StatusCode::INVALID_ARGUMENT, "verify_k = 4000000000; expected 1..50"},
       {"NaN metric scale", query([nan](auto& q) { q.mutable_cloud()->set_metric_scale(nan); }),
        grpc::StatusCode::INVALID_ARGUMENT, "cloud.metric_scale = nan"},
-      {"negative metric scale", add([](auto& a) { a.mutable_place()->mutable_cloud()->set_metric_scale(-2); }),
-       grpc::StatusCode::INVALID_ARGUMENT, "cloud.metric_scale = -2; expected metres per model unit"},
+      {"negative metric scale",
+       add([](auto& a) { a.mutable_place()->mutable_cloud()->set_metric_scale(-2); }),
+       grpc::StatusCode::INVALID_ARGUMENT,
+       "cloud.metric_scale = -2; expected metres per model unit"},
       {"far metric origin", add([](auto& a) {
          a.mutable_place()->mutable_cloud()->set_metric_scale(25);
          a.mutable_place()->mutable_cloud()->mutable_metric_origin()->set_y(1e300);
        }),
        grpc::StatusCode::INVALID_ARGUMENT, "cloud.metric_origin.y = 1e+300"},
-      {"k too big", query([](auto& q) { q.set_k(101); }), grpc::StatusCode::INVALID_ARGUMENT, "expected 1..100"},
-      {"empty map", query([](auto& q) { q.set_map(""); }), grpc::StatusCode::INVALID_ARGUMENT, "map: empty"},
+      {"k too big", query([](auto& q) { q.set_k(101); }), grpc::StatusCode::INVALID_ARGUMENT,
+       "expected 1..100"},
+      {"empty map", query([](auto& q) { q.set_map(""); }), grpc::StatusCode::INVALID_ARGUMENT,
+       "map: empty"},
       {"bad map name", query([](auto& q) { q.set_map("a b"); }), grpc::StatusCode::INVALID_ARGUMENT,
        "has the byte ' ' at offset 1"},
       // A newline or NUL in a name is escaped in the message (and so in the log line).
       {"newline in map name", query([](auto& q) { q.set_map("m\n[error] forged line"); }),
-       grpc::StatusCode::INVALID_ARGUMENT, "'m\\x0a[error] forged line' has the byte '\\x0a' at offset 1"},
+       grpc::StatusCode::INVALID_ARGUMENT,
+       "'m\\x0a[error] forged line' has the byte '\\x0a' at offset 1"},
       {"NUL in map name", query([](auto& q) { q.set_map(std::string("a\0b", 3)); }),
        grpc::StatusCode::INVALID_ARGUMENT, "'a\\x00b'"},
       // Non-ASCII: every byte of the multi-byte character escaped (valid UTF-8 on the wire).
@@ -638,23 +665,31 @@ void RunBadInputCatalogue(ServerConfig config) {
       {"model input out of range", query([](auto& q) {
          const float v = 900.f;
          std::memcpy(q.mutable_cloud()->mutable_data()->data() + 12 * 5, &v, 4);
-       }), grpc::StatusCode::INVALID_ARGUMENT, "point 5 has x = 900 but raw = false: model input coordinates must lie in [-1, 1]"},
+       }),
+       grpc::StatusCode::INVALID_ARGUMENT,
+       "point 5 has x = 900 but raw = false: model input coordinates must lie in [-1, 1]"},
       {"model input 1e30 (add)", add([](auto& a) {
          const float v = 1e30f;
          std::memcpy(a.mutable_place()->mutable_cloud()->mutable_data()->data() + 8, &v, 4);
-       }), grpc::StatusCode::INVALID_ARGUMENT, "point 0 has z = 1e+30"},
+       }),
+       grpc::StatusCode::INVALID_ARGUMENT, "point 0 has z = 1e+30"},
       {"raw cloud 3e38", query([](auto& q) {
          PointCloud c = testing::ModelInput(4, 500);
          c.mutable_xyz()[3 * 7 + 1] = 3e38f;
          *q.mutable_cloud() = Wire(c, true);
-       }), grpc::StatusCode::INVALID_ARGUMENT, "point 7 has y = 3e+38 m; raw coordinates must lie within +-100000 m"},
+       }),
+       grpc::StatusCode::INVALID_ARGUMENT,
+       "point 7 has y = 3e+38 m; raw coordinates must lie within +-100000 m"},
       {"filter min > max", query([](auto& q) {
          q.mutable_filter()->set_min_timestamp(10);
          q.mutable_filter()->set_max_timestamp(5);
-       }), grpc::StatusCode::INVALID_ARGUMENT, "filter.min_timestamp = 10 is after filter.max_timestamp = 5"},
+       }),
+       grpc::StatusCode::INVALID_ARGUMENT,
+       "filter.min_timestamp = 10 is after filter.max_timestamp = 5"},
       {"filter NaN bound", query([nan](auto& q) { q.mutable_filter()->set_max_timestamp(nan); }),
        grpc::StatusCode::INVALID_ARGUMENT, "filter.max_timestamp = nan; expected a finite number"},
-      {"filter infinite bound (by descriptor)", [&] {
+      {"filter infinite bound (by descriptor)",
+       [&] {
          v1::QueryByDescriptorRequest req;
          req.set_map("m");
          req.set_k(1);
@@ -662,87 +697,116 @@ void RunBadInputCatalogue(ServerConfig config) {
          req.mutable_filter()->set_min_timestamp(-std::numeric_limits<double>::infinity());
          v1::QueryPlaceResponse resp;
          return r.stub->QueryByDescriptor(Ctx().get(), req, &resp);
-       }, grpc::StatusCode::INVALID_ARGUMENT, "filter.min_timestamp = -inf"},
-      {"delete ids and session", [&] {
+       },
+       grpc::StatusCode::INVALID_ARGUMENT, "filter.min_timestamp = -inf"},
+      {"delete ids and session",
+       [&] {
          v1::DeletePlacesRequest req;
          req.set_map("m");
          req.add_ids(id);
          req.set_session("s");
          v1::DeletePlacesResponse resp;
          return r.stub->DeletePlaces(Ctx().get(), req, &resp);
-       }, grpc::StatusCode::INVALID_ARGUMENT, "both 1 ids and session 's' were given; expected one or the other"},
+       },
+       grpc::StatusCode::INVALID_ARGUMENT,
+       "both 1 ids and session 's' were given; expected one or the other"},
       {"ingest to an unknown map", [&] { return ingest_one("nope"); }, grpc::StatusCode::NOT_FOUND,
        "map 'nope' does not exist"},
       {"ingest without a map", [&] { return ingest_one(""); }, grpc::StatusCode::INVALID_ARGUMENT,
        "the first message of an ingest stream must name the map"},
-      {"ivf_nlist beyond any range", [&] {
+      {"ivf_nlist beyond any range",
+       [&] {
          v1::CreateMapRequest req;
          req.set_name("x");
          req.mutable_settings()->set_index_type("ivf");
          req.mutable_settings()->set_ivf_nlist(4000000000u);
          v1::CreateMapResponse resp;
          return r.stub->CreateMap(Ctx().get(), req, &resp);
-       }, grpc::StatusCode::INVALID_ARGUMENT, "settings.ivf_nlist = 4000000000; expected at most 65536"},
-      {"ivf_nlist out of range, only that field named", [&] {
+       },
+       grpc::StatusCode::INVALID_ARGUMENT,
+       "settings.ivf_nlist = 4000000000; expected at most 65536"},
+      {"ivf_nlist out of range, only that field named",
+       [&] {
          v1::CreateMapRequest req;
          req.set_name("x");
          req.mutable_settings()->set_index_type("ivf");
          req.mutable_settings()->set_ivf_nlist(70000);
          v1::CreateMapResponse resp;
          return r.stub->CreateMap(Ctx().get(), req, &resp);
-       }, grpc::StatusCode::INVALID_ARGUMENT, "settings.ivf_nlist = 70000; expected 0..65536 (0 = automatic)"},
-      {"pca_dim too big", [&] {
+       },
+       grpc::StatusCode::INVALID_ARGUMENT,
+       "settings.ivf_nlist = 70000; expected 0..65536 (0 = automatic)"},
+      {"pca_dim too big",
+       [&] {
          v1::CreateMapRequest req;
          req.set_name("x");
          req.mutable_settings()->set_index_type("ivf");
          req.mutable_settings()->set_pca_dim(65);
          v1::CreateMapResponse resp;
          return r.stub->CreateMap(Ctx().get(), req, &resp);
-       }, grpc::StatusCode::INVALID_ARGUMENT, "settings.pca_dim = 65; expected 0..64 (0 = off)"},
-      {"create a map with a newline", [&] {
+       },
+       grpc::StatusCode::INVALID_ARGUMENT, "settings.pca_dim = 65; expected 0..64 (0 = off)"},
+      {"create a map with a newline",
+       [&] {
          v1::CreateMapRequest req;
          req.set_name("x\ny");
          v1::CreateMapResponse resp;
          return r.stub->CreateMap(Ctx().get(), req, &resp);
-       }, grpc::StatusCode::INVALID_ARGUMENT, "'x\\x0ay'"},
-      {"unknown map", query([](auto& q) { q.set_map("nope"); }), grpc::StatusCode::NOT_FOUND, "'nope' does not exist"},
-      {"zero quaternion", add([](auto& a) { a.mutable_place()->mutable_pose()->mutable_position()->set_x(1); }),
+       },
+       grpc::StatusCode::INVALID_ARGUMENT, "'x\\x0ay'"},
+      {"unknown map", query([](auto& q) { q.set_map("nope"); }), grpc::StatusCode::NOT_FOUND,
+       "'nope' does not exist"},
+      {"zero quaternion",
+       add([](auto& a) { a.mutable_place()->mutable_pose()->mutable_position()->set_x(1); }),
        grpc::StatusCode::INVALID_ARGUMENT, "quaternion has zero norm"},
       {"key reused", add([](auto& a) { a.mutable_place()->set_idempotency_key("key1"); }),
        grpc::StatusCode::INVALID_ARGUMENT, "already used"},
-      {"no cloud", add([](auto& a) { a.mutable_place()->clear_cloud(); }), grpc::StatusCode::INVALID_ARGUMENT,
-       "neither a cloud nor a descriptor"},
-      {"bad descriptor", [&] {
+      {"no cloud", add([](auto& a) { a.mutable_place()->clear_cloud(); }),
+       grpc::StatusCode::INVALID_ARGUMENT, "neither a cloud nor a descriptor"},
+      {"bad descriptor",
+       [&] {
          v1::QueryByDescriptorRequest req;
          req.set_map("m");
          req.set_k(1);
          req.add_descriptor_values(1.f);
          v1::QueryPlaceResponse resp;
          return r.stub->QueryByDescriptor(Ctx().get(), req, &resp);
-       }, grpc::StatusCode::INVALID_ARGUMENT, "descriptor has 1 values; this server's model produces 64"},
-      {"unknown id", [&] {
+       },
+       grpc::StatusCode::INVALID_ARGUMENT,
+       "descriptor has 1 values; this server's model produces 64"},
+      {"unknown id",
+       [&] {
          v1::GetPlaceRequest req;
          req.set_map("m");
          req.set_id(id + 1000);
          v1::GetPlaceResponse resp;
          return r.stub->GetPlace(Ctx().get(), req, &resp);
-       }, grpc::StatusCode::NOT_FOUND, "does not exist in map 'm'"},
+       },
+       grpc::StatusCode::NOT_FOUND, "does not exist in map 'm'"},
       {"too many attributes", add([](auto& a) {
-         for (int i = 0; i < 70; ++i) (*a.mutable_place()->mutable_attributes())[std::to_string(i)] = "v";
-       }), grpc::StatusCode::INVALID_ARGUMENT, "attributes: 70 entries"},
-      {"model_version with a cloud", add([](auto& a) { a.mutable_place()->set_model_version("x"); }),
-       grpc::StatusCode::INVALID_ARGUMENT, "geometry and model_version go with a descriptor, not with a cloud"},
+         for (int i = 0; i < 70; ++i)
+           (*a.mutable_place()->mutable_attributes())[std::to_string(i)] = "v";
+       }),
+       grpc::StatusCode::INVALID_ARGUMENT, "attributes: 70 entries"},
+      {"model_version with a cloud",
+       add([](auto& a) { a.mutable_place()->set_model_version("x"); }),
+       grpc::StatusCode::INVALID_ARGUMENT,
+       "geometry and model_version go with a descriptor, not with a cloud"},
       {"a descriptor of another model", add([](auto& a) {
          a.mutable_place()->clear_cloud();
          for (int i = 0; i < 64; ++i) a.mutable_place()->add_descriptor_values(1.f);
          a.mutable_place()->set_model_version("paper-0000000000000000");
-       }), grpc::StatusCode::FAILED_PRECONDITION, "place.model_version 'paper-0000000000000000': this server runs model"},
+       }),
+       grpc::StatusCode::FAILED_PRECONDITION,
+       "place.model_version 'paper-0000000000000000': this server runs model"},
       {"a descriptor with damaged geometry", add([](auto& a) {
          a.mutable_place()->clear_cloud();
          for (int i = 0; i < 64; ++i) a.mutable_place()->add_descriptor_values(1.f);
          a.mutable_place()->set_geometry("HPG1\x05\x00\x00\x00");
-       }), grpc::StatusCode::INVALID_ARGUMENT, "place.geometry"},
-      {"export an unknown map", [&] {
+       }),
+       grpc::StatusCode::INVALID_ARGUMENT, "place.geometry"},
+      {"export an unknown map",
+       [&] {
          auto ctx = Ctx();
          v1::ExportPlacesRequest req;
          req.set_map("nope");
@@ -751,55 +815,80 @@ void RunBadInputCatalogue(ServerConfig config) {
          while (reader->Read(&p)) {
          }
          return reader->Finish();
-       }, grpc::StatusCode::NOT_FOUND, "map 'nope' does not exist"},
-      {"snapshot of an unknown map", [&] {
+       },
+       grpc::StatusCode::NOT_FOUND, "map 'nope' does not exist"},
+      {"snapshot of an unknown map",
+       [&] {
          v1::CreateSnapshotRequest req;
          req.set_map("nope");
          v1::CreateSnapshotResponse resp;
          return r.stub->CreateSnapshot(Ctx().get(), req, &resp);
-       }, grpc::StatusCode::NOT_FOUND, "map 'nope' does not exist"},
+       },
+       grpc::StatusCode::NOT_FOUND, "map 'nope' does not exist"},
       {"download an unknown snapshot", [&] { return download("snap-20260101-000000-1-1", 0); },
        grpc::StatusCode::NOT_FOUND, "snapshot 'snap-20260101-000000-1-1' does not exist"},
       {"download a path as a snapshot", [&] { return download("../hitpr.db", 0); },
        grpc::StatusCode::INVALID_ARGUMENT, "expected snap- followed by letters, digits and '-'"},
       {"download beyond the end", [&] { return download(snapshot_id, 1ull << 40); },
        grpc::StatusCode::OUT_OF_RANGE, "is beyond snapshot"},
-      {"delete an unknown snapshot", [&] {
+      {"delete an unknown snapshot",
+       [&] {
          v1::DeleteSnapshotRequest req;
          req.set_id("snap-nope");
          v1::DeleteSnapshotResponse resp;
          return r.stub->DeleteSnapshot(Ctx().get(), req, &resp);
-       }, grpc::StatusCode::NOT_FOUND, "snapshot 'snap-nope' does not exist"},
+       },
+       grpc::StatusCode::NOT_FOUND, "snapshot 'snap-nope' does not exist"},
       {"restore without options first", [&] { return restore({chunk("HITPRSNP")}); },
        grpc::StatusCode::INVALID_ARGUMENT, "the first message must carry options"},
       {"restore of nothing", [&] { return restore({}); }, grpc::StatusCode::INVALID_ARGUMENT,
        "the upload ended before its options"},
-      {"restore with total_bytes 0", [&] { return restore({options(0)}); }, grpc::StatusCode::INVALID_ARGUMENT,
-       "options.total_bytes is 0"},
-      {"restore shorter than declared", [&] { return restore({options(100), chunk(std::string(10, 'x'))}); },
-       grpc::StatusCode::INVALID_ARGUMENT, "the upload ended after 10 of 100 bytes; nothing was changed"},
-      {"restore longer than declared", [&] { return restore({options(4), chunk(std::string(10, 'x'))}); },
+      {"restore with total_bytes 0", [&] { return restore({options(0)}); },
+       grpc::StatusCode::INVALID_ARGUMENT, "options.total_bytes is 0"},
+      {"restore shorter than declared",
+       [&] {
+         return restore({options(100), chunk(std::string(10, 'x'))});
+       },
+       grpc::StatusCode::INVALID_ARGUMENT,
+       "the upload ended after 10 of 100 bytes; nothing was changed"},
+      {"restore longer than declared",
+       [&] {
+         return restore({options(4), chunk(std::string(10, 'x'))});
+       },
        grpc::StatusCode::INVALID_ARGUMENT, "received more than options.total_bytes = 4"},
-      {"restore options twice", [&] { return restore({options(4), options(4)}); }, grpc::StatusCode::INVALID_ARGUMENT,
-       "options may only come in the first message"},
-      {"restore of a file that is no snapshot", [&] { return restore({options(64), chunk(std::string(64, 'x'))}); },
+      {"restore options twice",
+       [&] {
+         return restore({options(4), options(4)});
+       },
+       grpc::StatusCode::INVALID_ARGUMENT, "options may only come in the first message"},
+      {"restore of a file that is no snapshot",
+       [&] {
+         return restore({options(64), chunk(std::string(64, 'x'))});
+       },
        grpc::StatusCode::INVALID_ARGUMENT, "is not a hitpr snapshot"},
       {"restore larger than the free disk", [&] { return restore({options(1ull << 60)}); },
        grpc::StatusCode::RESOURCE_EXHAUSTED, "free bytes"},
-      {"restore a map the snapshot lacks", [&] {
+      {"restore a map the snapshot lacks",
+       [&] {
          auto o = options(snapshot_bytes.size());
          o.mutable_options()->add_maps("nope");
          return restore({o, chunk(snapshot_bytes)});
-       }, grpc::StatusCode::NOT_FOUND, "map 'nope' is not in the snapshot"},
-      {"restore over an existing map", [&] { return restore({options(snapshot_bytes.size()), chunk(snapshot_bytes)}); },
+       },
+       grpc::StatusCode::NOT_FOUND, "map 'nope' is not in the snapshot"},
+      {"restore over an existing map",
+       [&] {
+         return restore({options(snapshot_bytes.size()), chunk(snapshot_bytes)});
+       },
        grpc::StatusCode::ALREADY_EXISTS, "map 'm' exists; restore with replace"},
-      {"bad index type", [&] {
+      {"bad index type",
+       [&] {
          v1::CreateMapRequest req;
          req.set_name("x");
          req.mutable_settings()->set_index_type("lsh");
          v1::CreateMapResponse resp;
          return r.stub->CreateMap(Ctx().get(), req, &resp);
-       }, grpc::StatusCode::INVALID_ARGUMENT, "index_type 'lsh'"},
+       },
+       grpc::StatusCode::INVALID_ARGUMENT, "index_type 'lsh'"},
   };
   for (const Case& c : cases) {
     grpc::Status s = c.call();
@@ -829,7 +918,8 @@ void RunBadInputCatalogue(ServerConfig config) {
     ASSERT_EQ(acks.size(), 2u);
     EXPECT_EQ(acks[0].code(), 0);
     EXPECT_EQ(acks[1].code(), static_cast<int>(grpc::StatusCode::INVALID_ARGUMENT));
-    EXPECT_THAT(acks[1].error(), HasSubstr("sequence 7 was already used by message 0 of this stream"));
+    EXPECT_THAT(acks[1].error(),
+                HasSubstr("sequence 7 was already used by message 0 of this stream"));
     EXPECT_EQ(acks[1].id(), 0u);
     // Undo the one place it added, so the checks below see the catalogue's map unchanged.
     v1::DeletePlacesRequest del;
@@ -845,7 +935,9 @@ void RunBadInputCatalogue(ServerConfig config) {
   EXPECT_EQ(q.matches(0).place().id(), id);
 }
 
-TEST(ServiceTest, BadInputCatalogue) { RunBadInputCatalogue(TestConfig(hitpr::testing::TempDir("svc_bad"))); }
+TEST(ServiceTest, BadInputCatalogue) {
+  RunBadInputCatalogue(TestConfig(hitpr::testing::TempDir("svc_bad")));
+}
 
 // The same catalogue against the container configuration: mutual TLS and bearer tokens on
 // (an admin token, since the catalogue creates maps); every case keeps its code and message.
@@ -858,7 +950,8 @@ TEST(ServiceTest, BadInputCatalogueWithTlsAndTokens) {
   config.tls_key = dir + "/server.key";
   config.tls_client_ca = dir + "/ca.crt";
   config.tokens = "ops admin catalogue-admin-token-0123456789";
-  g_secure = {dir + "/ca.crt", dir + "/client.crt", dir + "/client.key", "catalogue-admin-token-0123456789"};
+  g_secure = {dir + "/ca.crt", dir + "/client.crt", dir + "/client.key",
+              "catalogue-admin-token-0123456789"};
   RunBadInputCatalogue(config);
   g_secure = {};
 }
@@ -883,8 +976,9 @@ pid_t SpawnServer(const std::string& dir, int port) {
     const std::string log = dir + "/server.log";
     freopen(log.c_str(), "a", stdout);
     freopen(log.c_str(), "a", stderr);
-    execl(HITPR_SERVER_BINARY, "hitpr-server", "--listen", listen.c_str(), "--data-dir", dir.c_str(),
-          "--model", "random", "--model-config", "tiny", "--threads", "1", "--metrics-listen", "", nullptr);
+    execl(HITPR_SERVER_BINARY, "hitpr-server", "--listen", listen.c_str(), "--data-dir",
+          dir.c_str(), "--model", "random", "--model-config", "tiny", "--threads", "1",
+          "--metrics-listen", "", nullptr);
     _exit(127);
   }
   return pid;
@@ -959,7 +1053,8 @@ TEST(ServiceTest, SigkillDuringIngestLosesNoAcknowledgedPlace) {
     req.set_map("m");
     req.set_id(id);
     v1::GetPlaceResponse resp;
-    EXPECT_TRUE(stub->GetPlace(Ctx().get(), req, &resp).ok()) << "acknowledged place " << id << " lost";
+    EXPECT_TRUE(stub->GetPlace(Ctx().get(), req, &resp).ok())
+        << "acknowledged place " << id << " lost";
   }
   v1::GetStatsResponse stats;
   ASSERT_TRUE(stub->GetStats(Ctx().get(), v1::GetStatsRequest(), &stats).ok());
@@ -981,8 +1076,10 @@ struct Exit {
 Exit RunServer(const std::string& dir, std::vector<std::string> args, int seconds = 60) {
   const std::string err_path = dir + "/stderr.txt";
   std::vector<std::string> all = {"hitpr-server"};
-  for (auto [flag, value] : {std::pair<std::string, std::string>{"--model", "random"}, {"--model-config", "tiny"},
-                             {"--threads", "1"}, {"--metrics-listen", ""}}) {
+  for (auto [flag, value] : {std::pair<std::string, std::string>{"--model", "random"},
+                             {"--model-config", "tiny"},
+                             {"--threads", "1"},
+                             {"--metrics-listen", ""}}) {
     if (std::find(args.begin(), args.end(), flag) == args.end()) {
       all.push_back(flag);
       all.push_back(value);
@@ -1023,27 +1120,36 @@ TEST(StartupTest, BadConfigurationsExitWithStatus2AndOneLine) {
     EXPECT_TRUE(WriteStringToFile(path, text).ok());
     return path;
   };
-  const std::string unknown_scope = write("scope.txt", "# fleet\nops superuser aaaaaaaaaaaaaaaa1\n");
+  const std::string unknown_scope =
+      write("scope.txt", "# fleet\nops superuser aaaaaaaaaaaaaaaa1\n");
   const std::string missing_field = write("field.txt", "ops admin\n");
   const std::string short_token = write("short.txt", "ops admin abc\n");
   const std::string empty = write("empty.txt", "# nothing here\n\n");
-  const std::string twice = write("twice.txt", "a read aaaaaaaaaaaaaaaa1\nb admin aaaaaaaaaaaaaaaa1\n");
+  const std::string twice =
+      write("twice.txt", "a read aaaaaaaaaaaaaaaa1\nb admin aaaaaaaaaaaaaaaa1\n");
   struct Case {
     std::vector<std::string> args;
     std::string message;
   };
   const std::string data = "--data-dir=" + dir + "/data";
   std::vector<Case> cases = {
-      {{"--tokens-file", unknown_scope}, unknown_scope + ":2: scope 'superuser'; expected read, write or admin"},
-      {{"--tokens-file", missing_field}, missing_field + ":1: expected 'NAME SCOPE TOKEN', got 2 fields"},
-      {{"--tokens-file", dir + "/missing.txt"}, "tokens_file " + dir + "/missing.txt: " + dir + "/missing.txt: no such file"},
-      {{"--tokens-file", short_token}, short_token + ":1 ('ops'): token has 3 characters; at least 16 expected"},
+      {{"--tokens-file", unknown_scope},
+       unknown_scope + ":2: scope 'superuser'; expected read, write or admin"},
+      {{"--tokens-file", missing_field},
+       missing_field + ":1: expected 'NAME SCOPE TOKEN', got 2 fields"},
+      {{"--tokens-file", dir + "/missing.txt"},
+       "tokens_file " + dir + "/missing.txt: " + dir + "/missing.txt: no such file"},
+      {{"--tokens-file", short_token},
+       short_token + ":1 ('ops'): token has 3 characters; at least 16 expected"},
       {{"--tokens-file", empty}, empty + ": no token in it"},
       {{"--tokens-file", twice}, twice + ":2 ('b'): the same token as 'a'"},
-      {{"--tokens", "ops admin"}, "tokens (HITPR_TOKENS):1: expected 'NAME SCOPE TOKEN', got 2 fields"},
-      {{"--tls-cert", dir + "/none.crt", "--tls-key", dir + "/none.key"}, "tls_cert " + dir + "/none.crt: "},
+      {{"--tokens", "ops admin"},
+       "tokens (HITPR_TOKENS):1: expected 'NAME SCOPE TOKEN', got 2 fields"},
+      {{"--tls-cert", dir + "/none.crt", "--tls-key", dir + "/none.key"},
+       "tls_cert " + dir + "/none.crt: "},
       {{"--tls-cert", unknown_scope, "--tls-key", unknown_scope}, "no PEM certificate in it"},
-      {{"--tls-cert", unknown_scope}, "tls_cert and tls_key: both are needed for TLS (got no tls_key)"},
+      {{"--tls-cert", unknown_scope},
+       "tls_cert and tls_key: both are needed for TLS (got no tls_key)"},
       {{"--model", dir + "/no-such.pt"}, "model " + dir + "/no-such.pt: no such file"},
       {{"--metrics-listen", "nonsense"}, "metrics_listen 'nonsense': expected HOST:PORT"},
   };
@@ -1055,7 +1161,8 @@ TEST(StartupTest, BadConfigurationsExitWithStatus2AndOneLine) {
     for (const auto& a : c.args) joined += a + " ";
     EXPECT_EQ(e.status, 2) << joined << "\n" << e.err;
     EXPECT_THAT(e.err, HasSubstr(c.message)) << joined;
-    EXPECT_EQ(std::count(e.err.begin(), e.err.end(), '\n'), 1) << joined << ": not one line:\n" << e.err;
+    EXPECT_EQ(std::count(e.err.begin(), e.err.end(), '\n'), 1) << joined << ": not one line:\n"
+                                                               << e.err;
   }
 }
 
@@ -1072,8 +1179,9 @@ TEST(StartupTest, ASecondServerOnThePortOrTheDataDirectoryIsRefused) {
   // Same data directory, another port: the lock names the holder.
   Exit dir_taken = RunServer(dir, {"--listen", "127.0.0.1:0", "--data-dir", dir + "/a"});
   EXPECT_EQ(dir_taken.status, 2) << dir_taken.err;
-  EXPECT_THAT(dir_taken.err, HasSubstr("data_dir " + dir + "/a is in use by another hitpr-server (pid " +
-                                       std::to_string(first) + ","));
+  EXPECT_THAT(dir_taken.err,
+              HasSubstr("data_dir " + dir + "/a is in use by another hitpr-server (pid " +
+                        std::to_string(first) + ","));
   // The first one still serves, alone.
   EXPECT_TRUE(WaitServing(target, 5));
   // kill -9 leaves no stale lock: a restart on the same directory serves.

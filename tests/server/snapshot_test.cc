@@ -1,13 +1,13 @@
 // Snapshots and restores through MapCore (issue 14): consistency under ingest, ids, geometry,
 // answers, refusals that change nothing, retention, and maps bound to their model.
 
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
 #include <atomic>
 #include <filesystem>
 #include <fstream>
 #include <thread>
-
-#include <gmock/gmock.h>
-#include <gtest/gtest.h>
 
 #include "server/core.h"
 #include "tests/server/test_util.h"
@@ -102,7 +102,8 @@ TEST(SnapshotTest, RestoreElsewhereKeepsIdsDescriptorsGeometryAndAnswers) {
     EXPECT_EQ(pa->timestamp, pb->timestamp);
   }
   for (uint64_t q : {100, 105, 111, 203}) {
-    EXPECT_EQ(TopK(**a, q < 200 ? "city" : "park", q), TopK(**b, q < 200 ? "city" : "park", q)) << q;
+    EXPECT_EQ(TopK(**a, q < 200 ? "city" : "park", q), TopK(**b, q < 200 ? "city" : "park", q))
+        << q;
   }
   std::map<std::string, MapInfo> maps;
   for (const MapInfo& m : (*b)->ListMaps()) maps[m.record.name] = m;
@@ -152,13 +153,19 @@ TEST(SnapshotTest, RefusalsChangeNothing) {
     std::string message;
   };
   const std::vector<Case> cases = {
-      {"truncated", write("t.hps", bytes.substr(0, bytes.size() / 2)), absl::StatusCode::kInvalidArgument, "truncated"},
-      {"header only", write("h.hps", bytes.substr(0, 56)), absl::StatusCode::kInvalidArgument, "truncated"},
-      {"a flipped payload byte", write("f.hps", flipped), absl::StatusCode::kDataLoss, "SHA-256 does not match"},
-      {"a flipped meta byte", write("m.hps", meta), absl::StatusCode::kDataLoss, "SHA-256 does not match"},
-      {"not a snapshot", write("x.hps", magic), absl::StatusCode::kInvalidArgument, "not a hitpr snapshot"},
+      {"truncated", write("t.hps", bytes.substr(0, bytes.size() / 2)),
+       absl::StatusCode::kInvalidArgument, "truncated"},
+      {"header only", write("h.hps", bytes.substr(0, 56)), absl::StatusCode::kInvalidArgument,
+       "truncated"},
+      {"a flipped payload byte", write("f.hps", flipped), absl::StatusCode::kDataLoss,
+       "SHA-256 does not match"},
+      {"a flipped meta byte", write("m.hps", meta), absl::StatusCode::kDataLoss,
+       "SHA-256 does not match"},
+      {"not a snapshot", write("x.hps", magic), absl::StatusCode::kInvalidArgument,
+       "not a hitpr snapshot"},
       {"empty", write("e.hps", ""), absl::StatusCode::kInvalidArgument, "truncated"},
-      {"trailing bytes", write("l.hps", bytes + "extra"), absl::StatusCode::kInvalidArgument, "its header says"},
+      {"trailing bytes", write("l.hps", bytes + "extra"), absl::StatusCode::kInvalidArgument,
+       "its header says"},
   };
   // The target holds "m" with other content: whatever fails must leave it as it is.
   auto b = MapCore::Create(Options(dir + "/b"));
@@ -241,8 +248,10 @@ TEST(SnapshotTest, RetentionAndDeletion) {
   EXPECT_EQ((*kept)[1].id, ids[2]);
   EXPECT_EQ((*kept)[1].places, 6u);
   EXPECT_EQ((*core)->SnapshotPath(ids[0]).status().code(), absl::StatusCode::kNotFound);
-  EXPECT_EQ((*core)->SnapshotPath("../hitpr.db").status().code(), absl::StatusCode::kInvalidArgument);
-  EXPECT_EQ((*core)->SnapshotPath("snap-../../x").status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ((*core)->SnapshotPath("../hitpr.db").status().code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ((*core)->SnapshotPath("snap-../../x").status().code(),
+            absl::StatusCode::kInvalidArgument);
   ASSERT_TRUE((*core)->DeleteSnapshot(ids[1]).ok());
   EXPECT_EQ((*core)->ListSnapshots()->size(), 1u);
   EXPECT_EQ((*core)->DeleteSnapshot(ids[1]).code(), absl::StatusCode::kNotFound);

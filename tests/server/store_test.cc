@@ -1,5 +1,7 @@
 #include "server/store.h"
 
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
 #include <signal.h>
 #include <sqlite3.h>
 #include <sys/resource.h>
@@ -10,9 +12,6 @@
 #include <filesystem>
 #include <fstream>
 #include <thread>
-
-#include <gmock/gmock.h>
-#include <gtest/gtest.h>
 
 #include "absl/strings/str_cat.h"
 #include "tests/test_support.h"
@@ -110,7 +109,6 @@ TEST(StoreTest, SettingsEncoding) {
   EXPECT_FALSE(DecodeSettings("hnsw_m=x").ok());
 }
 
-
 // A schema-1 store (global AUTOINCREMENT ids, before snapshots) as session 5's server wrote it.
 void WriteSchemaOneStore(const std::string& path) {
   sqlite3* db = nullptr;
@@ -119,17 +117,24 @@ void WriteSchemaOneStore(const std::string& path) {
       "PRAGMA journal_mode=WAL;"
       "CREATE TABLE maps(name TEXT PRIMARY KEY, settings TEXT NOT NULL, created_at REAL NOT NULL);"
       "CREATE TABLE places(id INTEGER PRIMARY KEY AUTOINCREMENT, map TEXT NOT NULL REFERENCES "
-      "maps(name) ON DELETE CASCADE, session TEXT NOT NULL, timestamp REAL NOT NULL, has_pose INTEGER "
-      "NOT NULL, px REAL, py REAL, pz REAL, qw REAL, qx REAL, qy REAL, qz REAL, attributes BLOB NOT NULL, "
-      "model_version TEXT NOT NULL, idem_key TEXT, content_hash INTEGER NOT NULL, descriptor BLOB NOT "
+      "maps(name) ON DELETE CASCADE, session TEXT NOT NULL, timestamp REAL NOT NULL, has_pose "
+      "INTEGER "
+      "NOT NULL, px REAL, py REAL, pz REAL, qw REAL, qx REAL, qy REAL, qz REAL, attributes BLOB "
+      "NOT NULL, "
+      "model_version TEXT NOT NULL, idem_key TEXT, content_hash INTEGER NOT NULL, descriptor BLOB "
+      "NOT "
       "NULL, geometry BLOB);"
       "CREATE UNIQUE INDEX places_idem ON places(map, idem_key) WHERE idem_key IS NOT NULL;"
       "INSERT INTO maps VALUES('a', 'pipeline=pnv;index_type=flat', 1), ('b', 'pipeline=bev', 2);"
-      "INSERT INTO places(map, session, timestamp, has_pose, px, py, pz, qw, qx, qy, qz, attributes, "
+      "INSERT INTO places(map, session, timestamp, has_pose, px, py, pz, qw, qx, qy, qz, "
+      "attributes, "
       "model_version, idem_key, content_hash, descriptor, geometry) VALUES"
-      "('a', 's', 1, 1, 1, 2, 3, 1, 0, 0, 0, x'', 'v1', 'k1', 11, x'0000803f000000000000003f', NULL),"
-      "('b', 's', 2, 0, NULL, NULL, NULL, NULL, NULL, NULL, NULL, x'', 'v1', NULL, 12, x'000000000000803f0000003f', x'0102'),"
-      "('a', 's', 3, 0, NULL, NULL, NULL, NULL, NULL, NULL, NULL, x'', 'v1', 'k3', 13, x'0000003f0000003f0000003f', NULL);"
+      "('a', 's', 1, 1, 1, 2, 3, 1, 0, 0, 0, x'', 'v1', 'k1', 11, x'0000803f000000000000003f', "
+      "NULL),"
+      "('b', 's', 2, 0, NULL, NULL, NULL, NULL, NULL, NULL, NULL, x'', 'v1', NULL, 12, "
+      "x'000000000000803f0000003f', x'0102'),"
+      "('a', 's', 3, 0, NULL, NULL, NULL, NULL, NULL, NULL, NULL, x'', 'v1', 'k3', 13, "
+      "x'0000003f0000003f0000003f', NULL);"
       "DELETE FROM places WHERE id = 3;";  // the largest id given out is 3, the largest left 2
   char* err = nullptr;
   ASSERT_EQ(sqlite3_exec(db, sql, nullptr, nullptr, &err), SQLITE_OK) << (err ? err : "");
@@ -212,7 +217,8 @@ TEST(StoreTest, SnapshotIsConsistentWhileWritersGoOn) {
   auto wrong_dim = Store::InspectSnapshot(dir + "/all.db", 4);
   EXPECT_EQ(wrong_dim.status().code(), absl::StatusCode::kInvalidArgument);
   EXPECT_THAT(std::string(wrong_dim.status().message()), HasSubstr("is not 4 float32 values"));
-  EXPECT_EQ((*store)->WriteSnapshot(dir + "/none.db", "nope").status().code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ((*store)->WriteSnapshot(dir + "/none.db", "nope").status().code(),
+            absl::StatusCode::kNotFound);
 }
 
 TEST(StoreTest, RestoreKeepsIdsBesideOtherMapsAndIsAllOrNothing) {
@@ -261,8 +267,9 @@ TEST(StoreTest, InspectRefusesDatabasesThatAreNotSnapshots) {
   // A database with tables of another shape (e.g. a view where a table belongs).
   sqlite3* db = nullptr;
   ASSERT_EQ(sqlite3_open((dir + "/other.db").c_str(), &db), SQLITE_OK);
-  ASSERT_EQ(sqlite3_exec(db, "CREATE TABLE maps(name TEXT); CREATE VIEW places AS SELECT 1 AS id;", nullptr,
-                         nullptr, nullptr), SQLITE_OK);
+  ASSERT_EQ(sqlite3_exec(db, "CREATE TABLE maps(name TEXT); CREATE VIEW places AS SELECT 1 AS id;",
+                         nullptr, nullptr, nullptr),
+            SQLITE_OK);
   sqlite3_close(db);
   auto other = Store::InspectSnapshot(dir + "/other.db", 3);
   EXPECT_EQ(other.status().code(), absl::StatusCode::kDataLoss) << other.status();

@@ -1,11 +1,10 @@
 // Loop-closure verification in the query (issue 13), at the core: stored geometry, the
 // relative pose of the right candidate, and what is reported for places without geometry.
 
+#include <gtest/gtest.h>
 #include <sqlite3.h>
 
 #include <cmath>
-
-#include <gtest/gtest.h>
 
 #include "pointcloud/geometry.h"
 #include "pointcloud/synthetic.h"
@@ -34,7 +33,9 @@ class VerifyTest : public ::testing::Test {
                                  static_cast<float>(p.yaw), lidar);
   }
 
-  static MapCore::Deadline Later() { return std::chrono::steady_clock::now() + std::chrono::seconds(120); }
+  static MapCore::Deadline Later() {
+    return std::chrono::steady_clock::now() + std::chrono::seconds(120);
+  }
 
   std::unique_ptr<MapCore> Open(const std::string& dir) {
     CoreOptions o;
@@ -103,7 +104,8 @@ TEST_F(VerifyTest, TheRightPlaceIsVerifiedFirstWithItsRelativePoseAtAnyHeading) 
     const Planar truth = Relative(places_[i], query);
     EXPECT_NEAR(match.relative_pose.position[0], truth.x, 0.3) << "place " << i;
     EXPECT_NEAR(match.relative_pose.position[1], truth.y, 0.3) << "place " << i;
-    EXPECT_LT(std::abs(std::remainder(Yaw(match.relative_pose) - truth.yaw, 2 * kPi)), 1.0 * kPi / 180);
+    EXPECT_LT(std::abs(std::remainder(Yaw(match.relative_pose) - truth.yaw, 2 * kPi)),
+              1.0 * kPi / 180);
     EXPECT_GE(match.fitness, MapSettings::kDefaultVerifyMinFitness);
     EXPECT_LE(match.rmse, MapSettings::kDefaultVerifyMaxRmse);
   }
@@ -163,8 +165,9 @@ TEST_F(VerifyTest, PlacesWithoutGeometryAreNotVerifiableNeverRejected) {
   EXPECT_EQ((*q)[0].verification, Verification::kNotVerifiable);
   // verify_k is bounded.
   verify.k = 51;
-  EXPECT_EQ(core->Query("on", CloudInput{Scan(query, 7), true}, 1, {}, Later(), verify).status().code(),
-            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(
+      core->Query("on", CloudInput{Scan(query, 7), true}, 1, {}, Later(), verify).status().code(),
+      absl::StatusCode::kInvalidArgument);
 }
 
 TEST_F(VerifyTest, AStoreFromBeforeGeometryIsMigratedAndItsPlacesAreNotVerifiable) {
@@ -179,19 +182,21 @@ TEST_F(VerifyTest, AStoreFromBeforeGeometryIsMigratedAndItsPlacesAreNotVerifiabl
     sqlite3* db = nullptr;
     ASSERT_EQ(sqlite3_open((dir + "/hitpr.db").c_str(), &db), SQLITE_OK);
     char* err = nullptr;
-    ASSERT_EQ(sqlite3_exec(db,
-                           "CREATE TABLE old(id INTEGER PRIMARY KEY AUTOINCREMENT, map TEXT NOT NULL, "
-                           "session TEXT NOT NULL, timestamp REAL NOT NULL, has_pose INTEGER NOT NULL, px REAL, "
-                           "py REAL, pz REAL, qw REAL, qx REAL, qy REAL, qz REAL, attributes BLOB NOT NULL, "
-                           "model_version TEXT NOT NULL, idem_key TEXT, content_hash INTEGER NOT NULL, "
-                           "descriptor BLOB NOT NULL);"
-                           "INSERT INTO old SELECT id, map, session, timestamp, has_pose, px, py, pz, qw, qx, qy, "
-                           "qz, attributes, model_version, idem_key, content_hash, descriptor FROM places;"
-                           "DROP TABLE places; ALTER TABLE old RENAME TO places; DROP TABLE meta;"
-                           "UPDATE maps SET settings = "
-                           "'pipeline=pnv;index_type=auto;hnsw_m=32;ivf_nlist=0;ivf_nprobe=16;pca_dim=0'",
-                           nullptr, nullptr, &err),
-              SQLITE_OK)
+    ASSERT_EQ(
+        sqlite3_exec(
+            db,
+            "CREATE TABLE old(id INTEGER PRIMARY KEY AUTOINCREMENT, map TEXT NOT NULL, "
+            "session TEXT NOT NULL, timestamp REAL NOT NULL, has_pose INTEGER NOT NULL, px REAL, "
+            "py REAL, pz REAL, qw REAL, qx REAL, qy REAL, qz REAL, attributes BLOB NOT NULL, "
+            "model_version TEXT NOT NULL, idem_key TEXT, content_hash INTEGER NOT NULL, "
+            "descriptor BLOB NOT NULL);"
+            "INSERT INTO old SELECT id, map, session, timestamp, has_pose, px, py, pz, qw, qx, qy, "
+            "qz, attributes, model_version, idem_key, content_hash, descriptor FROM places;"
+            "DROP TABLE places; ALTER TABLE old RENAME TO places; DROP TABLE meta;"
+            "UPDATE maps SET settings = "
+            "'pipeline=pnv;index_type=auto;hnsw_m=32;ivf_nlist=0;ivf_nprobe=16;pca_dim=0'",
+            nullptr, nullptr, &err),
+        SQLITE_OK)
         << (err ? err : "");
     sqlite3_close(db);
   }

@@ -14,7 +14,7 @@ int main() {
   auto wire = hitpr::client::ToWire(c, true);
   // Nothing listens on port 1: the call must fail cleanly.
   const bool failed = !(*client)->Health().ok();
-  std::printf("consumer linked; %u point(s) encoded; health against nothing %s\n", wire.num_points(),
-              failed ? "fails as expected" : "unexpectedly succeeded");
+  std::printf("consumer linked; %u point(s) encoded; health against nothing %s\n",
+              wire.num_points(), failed ? "fails as expected" : "unexpectedly succeeded");
   return failed ? 0 : 1;
 }
