@@ -12,6 +12,12 @@ endif()
 # HITPR_MODEL_ONLY builds common/, pointcloud/ and model/ with LibTorch and CMake alone
 # (no gRPC, FAISS, SQLite, spdlog), for GPU machines that only have PyTorch's LibTorch.
 option(HITPR_MODEL_ONLY "Build only common/, pointcloud/ and model/ (LibTorch + CMake)" OFF)
+# HITPR_CLIENT_ONLY builds what a robot links (common/, pointcloud/, proto/, client/ and the
+# hitpr CLI) without LibTorch, FAISS or SQLite.
+option(HITPR_CLIENT_ONLY "Build only common/, pointcloud/, proto/ and client/ (no LibTorch, FAISS, SQLite)" OFF)
+if(HITPR_MODEL_ONLY AND HITPR_CLIENT_ONLY)
+  message(FATAL_ERROR "HITPR_MODEL_ONLY and HITPR_CLIENT_ONLY exclude each other")
+endif()
 option(HITPR_BUILD_TESTS "Build the GoogleTest suites" ON)
 # Sanitizers for every target: "address" (AddressSanitizer + UndefinedBehaviorSanitizer) or
 # "thread" (ThreadSanitizer). The system libraries (LibTorch, gRPC, FAISS) stay uninstrumented.
@@ -35,9 +41,15 @@ set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
 set(CMAKE_LIBRARY_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/lib)
 set(CMAKE_ARCHIVE_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/lib)
 
-# Warnings for our own code only (an interface target every hitpr target links privately).
+# Warnings for our own code only (an interface target every hitpr target links privately),
+# errors with GCC (what CI builds with). Sanitizer builds and clang (the fuzz targets) keep
+# them warnings: their optimisers report false positives (-Wmaybe-uninitialized and the like).
+option(HITPR_WERROR "Treat warnings in hitpr's own code as errors (GCC, no sanitizer)" ON)
 add_library(hitpr_warnings INTERFACE)
-target_compile_options(hitpr_warnings INTERFACE -Wall -Wextra -Wno-unused-parameter)
+target_compile_options(hitpr_warnings INTERFACE -Wall -Wextra -Wshadow -Wno-unused-parameter)
+if(HITPR_WERROR AND CMAKE_CXX_COMPILER_ID STREQUAL "GNU" AND HITPR_SANITIZE STREQUAL "")
+  target_compile_options(hitpr_warnings INTERFACE -Werror)
+endif()
 
 find_package(Threads REQUIRED)
 find_package(OpenMP)
@@ -59,8 +71,10 @@ find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(nanoflann REQUIRED)
 # LibTorch: found without a prefix path on Debian; on GPU machines pass
 # -DCMAKE_PREFIX_PATH=$(python3 -c 'import torch; print(torch.utils.cmake_prefix_path)').
-# Its imported targets are directory-scoped, hence found here for every folder.
-find_package(Torch REQUIRED)
+# Its imported targets are directory-scoped, hence found here for every folder that uses it.
+if(NOT HITPR_CLIENT_ONLY)
+  find_package(Torch REQUIRED)
+endif()
 
 if(HITPR_BUILD_TESTS)
   find_package(GTest REQUIRED)
@@ -72,22 +86,30 @@ if(NOT HITPR_MODEL_ONLY)
   find_package(CLI11 CONFIG REQUIRED)
   find_package(Protobuf REQUIRED)         # FindProtobuf: Debian ships no config file
   find_package(gRPC CONFIG REQUIRED)
-  find_package(faiss CONFIG REQUIRED)
-  find_package(spdlog CONFIG REQUIRED)
-  find_package(yaml-cpp CONFIG REQUIRED)
-  find_package(SQLite3 REQUIRED)
-  find_package(PkgConfig REQUIRED)
-  pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET cpp-httplib)  # Prometheus /metrics
+  if(NOT HITPR_CLIENT_ONLY)
+    find_package(faiss CONFIG REQUIRED)
+    find_package(spdlog CONFIG REQUIRED)
+    find_package(yaml-cpp CONFIG REQUIRED)
+    find_package(SQLite3 REQUIRED)
+    find_package(PkgConfig REQUIRED)
+    pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET cpp-httplib)  # Prometheus /metrics
+  endif()
 endif()
 
 add_subdirectory(common)
 add_subdirectory(pointcloud)
-add_subdirectory(model)
+if(NOT HITPR_CLIENT_ONLY)
+  add_subdirectory(model)
+endif()
 if(NOT HITPR_MODEL_ONLY)
   add_subdirectory(proto)
-  add_subdirectory(server)
+  if(NOT HITPR_CLIENT_ONLY)
+    add_subdirectory(server)
+  endif()
   add_subdirectory(client)
-  add_subdirectory(bench)
+  if(NOT HITPR_CLIENT_ONLY)
+    add_subdirectory(bench)
+  endif()
 endif()
 if(HITPR_BUILD_TESTS)
   add_subdirectory(tests)

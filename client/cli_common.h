@@ -33,6 +33,8 @@ class Progress {
         tty_(isatty(fileno(stderr))),
         start_(Clock::now()) {}
   void Update(uint64_t done) {
+    if (finished_) return;  // the end is reported once
+    finished_ = done >= total_;
     const double el = std::chrono::duration<double>(Clock::now() - start_).count();
     const double rate = el > 0 ? done / el : 0;
     const double eta = rate > 0 ? (total_ - std::min(done, total_)) / rate : 0;
@@ -63,6 +65,7 @@ class Progress {
   bool tty_;
   Clock::time_point start_;
   double next_ = 0.1;
+  bool finished_ = false;
 };
 
 }  // namespace hitpr::client

@@ -10,6 +10,7 @@
 
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "common/status.h"
 #include "common/strings.h"
 #include "grpc/health/v1/health.grpc.pb.h"
 
@@ -212,32 +213,41 @@ absl::StatusOr<uint64_t> MapClient::DeletePlaces(const v1::DeletePlacesRequest& 
   return resp.deleted();
 }
 
+template <typename Attempt>
+absl::Status MapClient::Resuming(const char* what, Attempt attempt) {
+  const auto deadline = SysClock::now() + std::chrono::milliseconds(options_.lifecycle_deadline_ms);
+  for (int i = 1;; ++i) {
+    grpc::ClientContext ctx;
+    Prepare(&ctx, deadline);
+    absl::Status local;  // a failure on this side ends the call at once
+    const grpc::Status s = attempt(&ctx, &local);
+    if (!local.ok()) return local;
+    if (s.ok()) return absl::OkStatus();
+    if (s.error_code() != grpc::StatusCode::UNAVAILABLE || i >= options_.max_attempts) {
+      return FromGrpc(s, what);
+    }
+    std::this_thread::sleep_for(
+        std::chrono::milliseconds(options_.initial_backoff_ms << std::min(i, 6)));
+  }
+}
+
 absl::Status MapClient::ExportPlaces(
     const std::string& map, bool include_geometry,
     const std::function<void(const v1::ExportedPlace&)>& on_place) {
   uint64_t after = 0;
-  const auto deadline = SysClock::now() + std::chrono::milliseconds(options_.lifecycle_deadline_ms);
-  for (int attempt = 1;; ++attempt) {
-    grpc::ClientContext ctx;
-    Prepare(&ctx, deadline);
+  return Resuming("ExportPlaces", [&](grpc::ClientContext* ctx, absl::Status*) {
     v1::ExportPlacesRequest req;
     req.set_map(map);
     req.set_after_id(after);  // resumes after the last place received
     req.set_include_geometry(include_geometry);
-    auto reader = stub_->ExportPlaces(&ctx, req);
+    auto reader = stub_->ExportPlaces(ctx, req);
     v1::ExportedPlace p;
     while (reader->Read(&p)) {
       on_place(p);
       after = p.place().id();
     }
-    const grpc::Status s = reader->Finish();
-    if (s.ok()) return absl::OkStatus();
-    if (s.error_code() != grpc::StatusCode::UNAVAILABLE || attempt >= options_.max_attempts) {
-      return FromGrpc(s, "ExportPlaces");
-    }
-    std::this_thread::sleep_for(
-        std::chrono::milliseconds(options_.initial_backoff_ms << std::min(attempt, 6)));
-  }
+    return reader->Finish();
+  });
 }
 
 absl::StatusOr<v1::SnapshotInfo> MapClient::CreateSnapshot(const std::string& map) {
@@ -275,38 +285,30 @@ absl::StatusOr<uint64_t> MapClient::DownloadSnapshot(
   std::ofstream out(part, std::ios::binary | std::ios::trunc);
   if (!out) return absl::FailedPreconditionError(absl::StrCat("cannot write ", part));
   uint64_t written = 0, total = 0;
-  const auto deadline = SysClock::now() + std::chrono::milliseconds(options_.lifecycle_deadline_ms);
-  for (int attempt = 1;; ++attempt) {
-    grpc::ClientContext ctx;
-    Prepare(&ctx, deadline);
+  HITPR_RETURN_IF_ERROR(Resuming("DownloadSnapshot", [&](grpc::ClientContext* ctx,
+                                                         absl::Status* local) {
     v1::DownloadSnapshotRequest req;
     req.set_id(id);
     req.set_offset(written);  // resumes where the last stream broke
-    auto reader = stub_->DownloadSnapshot(&ctx, req);
+    auto reader = stub_->DownloadSnapshot(ctx, req);
     v1::SnapshotChunk chunk;
-    while (reader->Read(&chunk)) {
+    while (local->ok() && reader->Read(&chunk)) {
       if (chunk.offset() != written) {
-        ctx.TryCancel();
-        return absl::DataLossError(absl::StrCat("DownloadSnapshot: chunk at offset ",
-                                                chunk.offset(), "; expected ", written));
+        *local = absl::DataLossError(absl::StrCat("DownloadSnapshot: chunk at offset ",
+                                                  chunk.offset(), "; expected ", written));
+      } else if (!out.write(chunk.data().data(),
+                            static_cast<std::streamsize>(chunk.data().size()))) {
+        *local =
+            absl::ResourceExhaustedError(absl::StrCat("writing ", part, " failed (disk full?)"));
+      } else {
+        written += chunk.data().size();
+        total = chunk.total_bytes();
+        if (progress) progress(written, total);
       }
-      out.write(chunk.data().data(), static_cast<std::streamsize>(chunk.data().size()));
-      if (!out) {
-        ctx.TryCancel();
-        return absl::ResourceExhaustedError(absl::StrCat("writing ", part, " failed (disk full?)"));
-      }
-      written += chunk.data().size();
-      total = chunk.total_bytes();
-      if (progress) progress(written, total);
     }
-    const grpc::Status s = reader->Finish();
-    if (s.ok()) break;
-    if (s.error_code() != grpc::StatusCode::UNAVAILABLE || attempt >= options_.max_attempts) {
-      return FromGrpc(s, "DownloadSnapshot");
-    }
-    std::this_thread::sleep_for(
-        std::chrono::milliseconds(options_.initial_backoff_ms << std::min(attempt, 6)));
-  }
+    if (!local->ok()) ctx->TryCancel();
+    return reader->Finish();
+  }));
   out.close();
   if (!out)
     return absl::ResourceExhaustedError(absl::StrCat("writing ", part, " failed (disk full?)"));

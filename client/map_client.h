@@ -116,6 +116,11 @@ class MapClient {
   absl::Status WithRetry(const char* what, bool retry_unavailable, Call call,
                          int64_t deadline_ms = 0);
   void Prepare(grpc::ClientContext* ctx, std::chrono::system_clock::time_point deadline) const;
+  // One streaming call that resumes from what the caller already holds, `attempt(ctx,
+  // &local)`, retried on UNAVAILABLE with backoff up to max_attempts within the lifecycle
+  // deadline; a `local` failure (a bad chunk, a full disk) ends it at once.
+  template <typename Attempt>
+  absl::Status Resuming(const char* what, Attempt attempt);
 
   MapClientOptions options_;
   void Authorize(grpc::ClientContext* ctx) const;

@@ -512,9 +512,9 @@ absl::StatusOr<Scored> EvalScanContext(const pointcloud::Dataset& dataset, int l
         for (int j = 0; j < size; ++j) d[j] = {eval::ScanContextDistance(queries[q], db[j]), j};
         const int top = std::min<int>(k, static_cast<int>(d.size()));
         std::partial_sort(d.begin(), d.begin() + top, d.end());
-        std::vector<int> out;
-        for (int i = 0; i < top; ++i) out.push_back(d[i].second);
-        return out;
+        std::vector<int> nearest;
+        for (int i = 0; i < top; ++i) nearest.push_back(d[i].second);
+        return nearest;
       },
       scoring.retrieval);
   if (scoring.f1) {

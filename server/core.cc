@@ -9,6 +9,7 @@
 #include <future>
 #include <unordered_map>
 
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
 #include "common/status.h"
@@ -26,8 +27,6 @@ constexpr std::size_t kMinGeometryPoints = 32;
 }  // namespace
 
 namespace {
-
-thread_local int64_t g_retry_after_ms = 0;
 
 double UnixNow() {
   return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
@@ -103,7 +102,18 @@ uint64_t ContentHash(const PlaceInput& p) {
   return h;
 }
 
-int64_t MapCore::LastRetryAfterMs() { return g_retry_after_ms; }
+absl::Status WithRetryAfter(absl::Status s, int64_t ms) {
+  if (s.code() == absl::StatusCode::kResourceExhausted && ms > 0) {
+    s.SetPayload(kRetryAfterPayload, absl::Cord(std::to_string(ms)));
+  }
+  return s;
+}
+
+int64_t RetryAfterMs(const absl::Status& s) {
+  const auto p = s.GetPayload(kRetryAfterPayload);
+  int64_t ms = 0;
+  return p && absl::SimpleAtoi(std::string(*p), &ms) ? ms : 0;
+}
 
 absl::StatusOr<std::unique_ptr<MapCore>> MapCore::Create(const CoreOptions& options) {
   std::unique_ptr<MapCore> core(new MapCore(options));
@@ -397,8 +407,7 @@ absl::StatusOr<std::vector<float>> MapCore::Describe(const MapRecord& map, Cloud
 absl::StatusOr<std::vector<float>> MapCore::DescribeInput(PointCloud input, Deadline deadline) {
   int64_t retry = 0;
   auto r = batcher_->Compute(std::move(input), deadline, &retry);
-  if (!r.ok() && r.status().code() == absl::StatusCode::kResourceExhausted)
-    g_retry_after_ms = retry;
+  if (!r.ok()) return WithRetryAfter(r.status(), retry);
   return r;
 }
 
@@ -554,8 +563,7 @@ absl::StatusOr<std::vector<AddResult>> MapCore::AddPlaces(const std::string& map
         [promise](absl::StatusOr<std::vector<float>> d) { promise->set_value(std::move(d)); },
         &retry);
     if (!s.ok()) {
-      if (s.code() == absl::StatusCode::kResourceExhausted) g_retry_after_ms = retry;
-      results[i].status = s;
+      results[i].status = WithRetryAfter(s, retry);
       futures[i] = {};
       continue;
     }
@@ -625,8 +633,7 @@ absl::StatusOr<std::vector<std::vector<float>>> MapCore::DescribeTurned(PointClo
   {
     int64_t retry = 0;
     if (absl::Status s = batcher_->Admit(copies, deadline, &retry); !s.ok()) {
-      g_retry_after_ms = retry;
-      return s;
+      return WithRetryAfter(s, retry);
     }
   }
   using Result = absl::StatusOr<std::vector<float>>;
@@ -642,8 +649,7 @@ absl::StatusOr<std::vector<std::vector<float>>> MapCore::DescribeTurned(PointClo
         &retry);
     if (!s.ok()) {
       // Copies already queued complete on their own (their promises live in the callbacks).
-      if (s.code() == absl::StatusCode::kResourceExhausted) g_retry_after_ms = retry;
-      return s;
+      return WithRetryAfter(s, retry);
     }
   }
   std::vector<std::vector<float>> out;
@@ -944,8 +950,20 @@ absl::StatusOr<RestoreResult> MapCore::RestoreSnapshot(const std::string& file,
   }
   // 4. Indexes from the store, then the switch.
   std::map<std::string, std::shared_ptr<MapEntry>> fresh;
-  HITPR_ASSIGN_OR_RETURN(auto records, store_->ListMaps());
-  for (const MapRecord& r : records) {
+  auto records = store_->ListMaps();
+  if (!records.ok()) {
+    // The rows are in; without the records no index can be built: the maps wait for a
+    // RebuildMap (or the next start) instead of serving their old index over new rows.
+    const std::string why(records.status().message());
+    records = std::vector<MapRecord>();
+    for (const std::string& name : maps) {
+      auto bad = std::make_shared<MapEntry>();
+      bad->record.name = name;
+      bad->unavailable = absl::StrCat("restored, but its index could not be loaded: ", why);
+      fresh[name] = std::move(bad);
+    }
+  }
+  for (const MapRecord& r : *records) {
     if (!std::binary_search(maps.begin(), maps.end(), r.name)) continue;
     auto entry = LoadMap(r, /*drop_invalid=*/false);
     if (!entry.ok()) {

@@ -140,9 +140,6 @@ class MapCore {
   // Checks that store and index hold the same ids for every map (tests, operators).
   absl::Status CheckConsistency();
 
-  // The last ResourceExhausted's suggested retry delay on this thread (for trailing metadata).
-  static int64_t LastRetryAfterMs();
-
   const Limits& limits() const { return options_.limits; }
   int descriptor_dim() const;
   int model_points() const;  // points per model-input cloud
@@ -208,6 +205,12 @@ class MapCore {
   std::map<std::string, std::shared_ptr<MapEntry>> maps_;
   std::chrono::steady_clock::time_point started_ = std::chrono::steady_clock::now();
 };
+
+// A ResourceExhausted from the core (the descriptor queue is full) carries the suggested
+// retry delay in milliseconds as this payload; the gRPC layer sends it as "retry-after-ms".
+inline constexpr char kRetryAfterPayload[] = "type.hitpr.dev/retry-after-ms";
+absl::Status WithRetryAfter(absl::Status s, int64_t ms);
+int64_t RetryAfterMs(const absl::Status& s);  // 0 when the status carries none
 
 // Map names: 1..128 characters of [A-Za-z0-9_.-].
 absl::Status ValidateMapName(const std::string& name);

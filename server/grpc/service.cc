@@ -183,7 +183,7 @@ grpc::Status MapService::Handle(const char* rpc, grpc::ServerContext* ctx,
     spdlog::warn("{} from {} failed in {:.1f} ms: {} {}", rpc, Escaped(peer), 1e3 * seconds,
                  absl::StatusCodeToString(s.code()), Escaped(s.message()));
     if (s.code() == absl::StatusCode::kResourceExhausted) {
-      const std::string hint = std::to_string(std::max<int64_t>(1, MapCore::LastRetryAfterMs()));
+      const std::string hint = std::to_string(std::max<int64_t>(1, RetryAfterMs(s)));
       ctx->AddTrailingMetadata("retry-after-ms", hint);
       if (std::string(rpc) != "IngestPlaces") ctx->AddInitialMetadata("retry-after-ms", hint);
     }

@@ -42,8 +42,11 @@ TEST(RevisitTest, QueryCopiesKeepTheBestDistance) {
   std::vector<std::array<double, 3>> pos = {{0, 0, 0}, {20, 0, 0}, {40, 0, 0}, {1, 0, 0}};
   const std::vector<float> db = {0.f, 5.f, 9.f, 4.f};
   std::vector<float> q;
-  for (float v : db) q.insert(q.end(), {v, v});  // copy 0 = database descriptor
-  q[3 * 2 + 1] = 0.2f;                           // frame 3, copy 1: near frame 0
+  for (float v : db) {  // copy 0 = database descriptor
+    q.push_back(v);
+    q.push_back(v);
+  }
+  q[3 * 2 + 1] = 0.2f;  // frame 3, copy 1: near frame 0
   RevisitOptions o;
   o.exclude = 2;  // the database of frame 3 is frames 0 and 1
   o.max_n = 2;

@@ -322,7 +322,9 @@ TEST(ServiceTest, VerifiedQueriesCarryTheRelativePose) {
   EXPECT_NEAR(2 * std::atan2(q.z(), q.w()), 3.0, 0.02);
   EXPECT_GE(best.fitness(), 0.5f);
   for (const auto& m : resp.matches()) {
-    if (m.verification() == v1::Match::VERIFICATION_REJECTED) EXPECT_FALSE(m.verified());
+    if (m.verification() == v1::Match::VERIFICATION_REJECTED) {
+      EXPECT_FALSE(m.verified());
+    }
   }
   // Geometry of both kinds of place.
   for (uint64_t id : {ids[0], ids[4]}) {
@@ -512,10 +514,10 @@ void RunBadInputCatalogue(ServerConfig config) {
     std::string message;
   };
   // Snapshot streams (docs/lifecycle.md).
-  auto download = [&r](const std::string& id, uint64_t offset) {
+  auto download = [&r](const std::string& snapshot, uint64_t offset) {
     auto ctx = Ctx();
     v1::DownloadSnapshotRequest req;
-    req.set_id(id);
+    req.set_id(snapshot);
     req.set_offset(offset);
     auto reader = r.stub->DownloadSnapshot(ctx.get(), req);
     v1::SnapshotChunk c;

@@ -115,7 +115,9 @@ TEST_F(VerifyTest, TheRightPlaceIsVerifiedFirstWithItsRelativePoseAtAnyHeading) 
   for (std::size_t i = 0; i < plain->size(); ++i) {
     EXPECT_EQ((*plain)[i].verification, Verification::kNotRequested);
     EXPECT_EQ((*plain)[i].fitness, 0);
-    if (i) EXPECT_GE((*plain)[i - 1].score, (*plain)[i].score);
+    if (i) {
+      EXPECT_GE((*plain)[i - 1].score, (*plain)[i].score);
+    }
   }
   // A place far from the query is registered and rejected, never verified.
   verify.k = 50;
