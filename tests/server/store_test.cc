@@ -14,6 +14,7 @@
 #include <thread>
 
 #include "absl/strings/str_cat.h"
+#include "server/snapshot.h"
 #include "tests/test_support.h"
 
 namespace hitpr::server {
@@ -350,6 +351,61 @@ TEST(StoreTest, SigkillDuringARestoreLeavesAllOrNothing) {
   }
   EXPECT_EQ(whole + none, 7);
   std::cerr << "restores killed: " << none << " left nothing, " << whole << " had committed\n";
+}
+
+// kill -9 at any moment of a snapshot: the store is untouched, the next start removes the
+// half-written files, and every snapshot that is listed is whole (its checksum verifies).
+TEST(StoreTest, SigkillDuringASnapshotLeavesTheStoreAndOnlyWholeSnapshots) {
+  const std::string dir = hitpr::testing::TempDir("store_snapkill");
+  {
+    auto store = Store::Create({dir + "/h.db"});
+    ASSERT_TRUE((*store)->CreateMap({"m", {}, 1}).ok());
+    for (int g = 0; g < 20; ++g) {
+      std::vector<PlaceRecord> group;
+      for (int i = 0; i < 100; ++i) group.push_back(BigPlace("m", 100 * g + i));
+      ASSERT_TRUE((*store)->InsertPlaces(group).ok());
+    }
+  }
+  int sealed = 0;
+  for (int delay_ms : {0, 5, 20, 40, 80, 160, 400}) {
+    const pid_t pid = fork();
+    ASSERT_GE(pid, 0);
+    if (pid == 0) {
+      auto store = Store::Create({dir + "/h.db"});
+      auto snaps = SnapshotDir::Create(dir + "/snapshots", 100);
+      if (!store.ok() || !snaps.ok()) _exit(1);
+      const std::string db = (*snaps)->TempPath("db");
+      auto contents = (*store)->WriteSnapshot(db, "");
+      const bool ok = contents.ok() && (*snaps)->Seal(db, *contents).ok();
+      std::filesystem::remove(db);
+      _exit(ok ? 0 : 1);
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(delay_ms));
+    kill(pid, SIGKILL);
+    int status = 0;
+    waitpid(pid, &status, 0);
+  }
+  auto snaps = SnapshotDir::Create(dir + "/snapshots", 100);
+  ASSERT_TRUE(snaps.ok());
+  for (const auto& e : std::filesystem::directory_iterator(dir + "/snapshots")) {
+    EXPECT_NE(e.path().filename().string().rfind("tmp-", 0), 0u)
+        << e.path() << " survived the start";
+  }
+  auto listed = (*snaps)->List();
+  ASSERT_TRUE(listed.ok());
+  for (const SnapshotInfo& info : *listed) {
+    auto path = (*snaps)->PathOf(info.id);
+    ASSERT_TRUE(path.ok());
+    auto whole = UnsealSnapshot(*path, dir + "/check.db");
+    EXPECT_TRUE(whole.ok()) << info.id << ": " << whole.status();
+    EXPECT_EQ(info.places, 2000u);
+    ++sealed;
+  }
+  auto store = Store::Create({dir + "/h.db"});
+  ASSERT_TRUE(store.ok()) << store.status();
+  EXPECT_EQ(*(*store)->CountPlaces("m"), 2000u);
+  std::cerr << "snapshots killed: " << 7 - sealed << " left nothing, " << sealed
+            << " were sealed\n";
 }
 
 }  // namespace
