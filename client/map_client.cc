@@ -41,8 +41,11 @@ absl::StatusOr<std::unique_ptr<MapClient>> MapClient::Create(const MapClientOpti
     auto read = [](const std::string& path, const char* what, std::string* out) -> absl::Status {
       if (path.empty()) return absl::OkStatus();
       auto text = ReadFileToString(path);
-      if (!text.ok())
-        return absl::NotFoundError(absl::StrCat("client: ", what, ": ", text.status().message()));
+      // The same code as the server gives an unreadable TLS file: a configuration error.
+      if (!text.ok()) {
+        return absl::InvalidArgumentError(
+            absl::StrCat("client: ", what, " ", path, ": ", text.status().message()));
+      }
       *out = std::move(*text);
       return absl::OkStatus();
     };

@@ -42,11 +42,6 @@ void SetComputeThreads(int threads) {
 }
 
 std::string DefaultCheckpointPath() {
-  // hitpr-server reads the same variable, where 'default' and 'random' are keywords.
-  if (const char* env = std::getenv("HITPR_MODEL");
-      env && *env && std::string(env) != "default" && std::string(env) != "random") {
-    return env;
-  }
   for (const std::string& dir :
        {std::string(HITPR_INSTALL_DATADIR), std::string(HITPR_SOURCE_DIR) + "/model/default"}) {
     if (dir.empty() || dir == "/model/default") continue;

@@ -68,8 +68,9 @@ class DescriptorExtractor {
   std::unique_ptr<Impl> impl_;
 };
 
-// Where the shipped default checkpoint lives: $HITPR_MODEL if set, else the installed or
-// source-tree path of model/default/hitpr-default.pt (empty when none is found).
+// Where the shipped default checkpoint lives: the installed or source-tree path of
+// model/default/hitpr-default.pt (empty when none is found). The library reads no
+// environment: the binaries' mains map HITPR_MODEL onto their options.
 std::string DefaultCheckpointPath();
 
 // Sets LibTorch intra-op and OpenMP thread counts together (LibTorch's first use otherwise

@@ -12,6 +12,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <iostream>
@@ -42,6 +43,16 @@
 
 namespace hitpr::model {
 namespace {
+
+// --checkpoint's default: $HITPR_MODEL when it names a file (as for hitpr-server, where
+// 'default' and 'random' are keywords), else the shipped checkpoint.
+std::string DefaultCheckpoint() {
+  if (const char* env = std::getenv("HITPR_MODEL");
+      env && *env && std::string(env) != "default" && std::string(env) != "random") {
+    return env;
+  }
+  return DefaultCheckpointPath();
+}
 
 struct Args {
   std::string command;
@@ -394,7 +405,7 @@ int Embed(const Args& args) {
     datasets.push_back(std::move(*dataset));
   }
   DescriptorExtractorOptions options;
-  options.checkpoint = args.Get("checkpoint", DefaultCheckpointPath());
+  options.checkpoint = args.Get("checkpoint", DefaultCheckpoint());
   if (options.checkpoint.empty()) {
     options.config = args.Get("config", "lite");
     std::fprintf(stderr, "hitpr-model: no default checkpoint is installed; random-initialised %s\n",
@@ -559,7 +570,7 @@ int EvalPnv(const Args& args, const std::string& root) {
     return 2;
   }
   DescriptorExtractorOptions options;
-  options.checkpoint = args.Get("checkpoint", DefaultCheckpointPath());
+  options.checkpoint = args.Get("checkpoint", DefaultCheckpoint());
   if (options.checkpoint.empty() || args.Get("methods", "hitpr") == "random") {
     options.checkpoint.clear();
     options.config = args.Get("config", "lite");
@@ -712,7 +723,7 @@ int Eval(const Args& args) {
   }
   // Methods: the model (a checkpoint), the same network with random weights, Scan Context.
   std::string methods = args.Get("methods", args.Get("method", "hitpr,random,scancontext"));
-  const std::string checkpoint = args.Get("checkpoint", DefaultCheckpointPath());
+  const std::string checkpoint = args.Get("checkpoint", DefaultCheckpoint());
   // Query-time rotation: copies per query; default: what the checkpoint's configuration says.
   int query_rotations = 0;
   if (args.values.count("query-rotations") &&

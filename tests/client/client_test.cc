@@ -27,6 +27,17 @@ MapClientOptions Fast() {
   return o;
 }
 
+// An unreadable TLS file is a configuration error, the code the server gives it too
+// (StartupTest: exit status 2), naming the option and the path.
+TEST(MapClientTest, AnUnreadableTlsFileIsInvalidArgumentNamingIt) {
+  MapClientOptions o;
+  o.tls_ca = "/nonexistent/ca.pem";
+  auto c = MapClient::Create(o);
+  ASSERT_FALSE(c.ok());
+  EXPECT_EQ(c.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(std::string(c.status().message()), HasSubstr("tls_ca /nonexistent/ca.pem"));
+}
+
 TEST(MapClientMockTest, RetriesUnavailableThenSucceeds) {
   auto stub = std::make_unique<v1::MockMapServerStub>();
   EXPECT_CALL(*stub, GetStats(_, _, _))
