@@ -44,6 +44,14 @@ uint64_t FnvStr(uint64_t h, const std::string& s) {
 
 }  // namespace
 
+absl::Status ValidatePipeline(const std::string& pipeline, const std::string& field) {
+  if (pipeline != "pnv" && pipeline != "bev" && pipeline != "bev-disc") {
+    return absl::InvalidArgumentError(
+        absl::StrCat(field, " ", Quoted(pipeline), "; expected pnv, bev or bev-disc"));
+  }
+  return absl::OkStatus();
+}
+
 absl::Status ValidateMapName(const std::string& name) {
   if (name.empty()) return absl::InvalidArgumentError("map: empty; a map name is required");
   if (name.size() > 128) {
@@ -274,10 +282,7 @@ absl::StatusOr<MapInfo> MapCore::CreateMap(const std::string& name, const MapSet
   MapSettings s = settings;
   if (s.pipeline.empty()) s.pipeline = options_.default_map_settings.pipeline;
   if (s.index_type.empty()) s.index_type = options_.default_map_settings.index_type;
-  if (s.pipeline != "pnv" && s.pipeline != "bev" && s.pipeline != "bev-disc") {
-    return absl::InvalidArgumentError(
-        absl::StrCat("settings.pipeline ", Quoted(s.pipeline), "; expected pnv, bev or bev-disc"));
-  }
+  HITPR_RETURN_IF_ERROR(ValidatePipeline(s.pipeline, "settings.pipeline"));
   HITPR_ASSIGN_OR_RETURN(auto index, MapIndex::Create(descriptor_dim(), s));
   auto entry = std::make_shared<MapEntry>();
   entry->record = {name, s, UnixNow()};
@@ -908,10 +913,10 @@ absl::StatusOr<RestoreResult> MapCore::RestoreSnapshot(const std::string& file,
       return done(
           absl::NotFoundError(absl::StrCat("map ", Quoted(name), " is not in the snapshot")));
     }
-    const std::string& pipeline = it->second->record.settings.pipeline;
-    if (pipeline != "pnv" && pipeline != "bev" && pipeline != "bev-disc") {
-      return done(absl::InvalidArgumentError(
-          absl::StrCat("the snapshot's map ", Quoted(name), " has pipeline ", Quoted(pipeline))));
+    if (auto s = ValidatePipeline(it->second->record.settings.pipeline,
+                                  absl::StrCat("the snapshot's map ", Quoted(name), " pipeline"));
+        !s.ok()) {
+      return done(s);
     }
     result.places += it->second->places;
   }

@@ -212,6 +212,9 @@ inline constexpr char kRetryAfterPayload[] = "type.hitpr.dev/retry-after-ms";
 absl::Status WithRetryAfter(absl::Status s, int64_t ms);
 int64_t RetryAfterMs(const absl::Status& s);  // 0 when the status carries none
 
+// A map's preprocessing pipeline: pnv, bev or bev-disc; `field` names it in the error.
+absl::Status ValidatePipeline(const std::string& pipeline, const std::string& field);
+
 // Map names: 1..128 characters of [A-Za-z0-9_.-].
 absl::Status ValidateMapName(const std::string& name);
 

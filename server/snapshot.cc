@@ -56,6 +56,18 @@ class OutFile {
     }
     return absl::OkStatus();
   }
+  absl::Status WriteAt(off_t offset, const void* data, std::size_t n) {
+    const char* p = static_cast<const char*>(data);
+    while (n > 0) {
+      const ssize_t w = ::pwrite(fd_, p, n, offset);
+      if (w < 0 && errno == EINTR) continue;
+      if (w <= 0) return WriteError(path_, w < 0 ? errno : ENOSPC);
+      p += w;
+      n -= static_cast<std::size_t>(w);
+      offset += w;
+    }
+    return absl::OkStatus();
+  }
   absl::Status SyncAndClose() {
     const int rc = ::fsync(fd_);
     const int err = errno;
@@ -171,34 +183,33 @@ absl::StatusOr<SnapshotInfo> SnapshotDir::Seal(const std::string& db_path,
   h.payload_bytes = fs::file_size(db_path, ec);
   if (ec)
     return absl::UnavailableError(absl::StrCat("snapshot database ", db_path, ": ", ec.message()));
-  // Checksum first (one read), then header + meta + payload (a second read, from the cache).
+  // One pass: a placeholder header, then meta and payload hashed as they are written, then
+  // the header with the checksum over the placeholder.
   Sha256 sha;
   sha.Update(meta.data(), meta.size());
   std::string buf(kChunk, '\0');
-  {
-    std::ifstream in(db_path, std::ios::binary);
-    while (in.read(buf.data(), kChunk) || in.gcount() > 0)
-      sha.Update(buf.data(), static_cast<std::size_t>(in.gcount()));
-  }
-  h.sha256 = sha.Final();
   const std::string part = TempPath("seal");
   const std::string final_path = absl::StrCat(dir_, "/", id, kSuffix);
   absl::Status s;
   {
     OutFile out(part);
     s = out.status();
-    if (s.ok()) s = out.Write(h.Encode().data(), kSnapshotHeaderBytes);
+    if (s.ok()) s = out.Write(std::string(kSnapshotHeaderBytes, '\0').data(), kSnapshotHeaderBytes);
     if (s.ok()) s = out.Write(meta.data(), meta.size());
     std::ifstream in(db_path, std::ios::binary);
     uint64_t copied = 0;
     while (s.ok() && (in.read(buf.data(), kChunk) || in.gcount() > 0)) {
-      s = out.Write(buf.data(), static_cast<std::size_t>(in.gcount()));
-      copied += static_cast<uint64_t>(in.gcount());
+      const auto n = static_cast<std::size_t>(in.gcount());
+      sha.Update(buf.data(), n);
+      s = out.Write(buf.data(), n);
+      copied += n;
     }
     if (s.ok() && copied != h.payload_bytes) {
       s = absl::UnavailableError(
           absl::StrCat("snapshot database ", db_path, " changed while sealing"));
     }
+    h.sha256 = sha.Final();
+    if (s.ok()) s = out.WriteAt(0, h.Encode().data(), kSnapshotHeaderBytes);
     if (s.ok()) s = out.SyncAndClose();
   }
   if (s.ok()) {

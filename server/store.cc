@@ -730,14 +730,11 @@ absl::StatusOr<SnapshotContents> ReadContents(sqlite3* c, const std::string& db)
     if (rc != SQLITE_DONE) return SqlError(c, "snapshot maps");
   }
   for (auto& m : out.maps) {
-    Stmt s(c,
-           absl::StrCat("SELECT COUNT(*), COALESCE(MAX(id), 0) FROM ", db, ".places WHERE map = ?")
-               .c_str());
+    Stmt s(c, absl::StrCat("SELECT COUNT(*) FROM ", db, ".places WHERE map = ?").c_str());
     HITPR_RETURN_IF_ERROR(s.status());
     s.Bind(1, m.record.name);
     if (s.Step() != SQLITE_ROW) return SqlError(c, "snapshot counts");
     m.places = static_cast<uint64_t>(s.Int(0));
-    m.max_id = static_cast<uint64_t>(s.Int(1));
     out.places += m.places;
   }
   Stmt v(c, absl::StrCat("SELECT DISTINCT model_version FROM ", db, ".places ORDER BY 1").c_str());

@@ -33,7 +33,6 @@ struct SnapshotContents {
   struct Map {
     MapRecord record;
     uint64_t places = 0;
-    uint64_t max_id = 0;
   };
   std::vector<Map> maps;
   uint64_t places = 0;
