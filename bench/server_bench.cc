@@ -16,6 +16,10 @@
 //       [--repeats 3]
 //       online snapshot, restore (into a second store) and their rates for a map of that many
 //       places, each with a descriptor of the model's size and that much stored geometry
+//   hitpr-server-bench reembed [--config lite] [--places 1000] [--repeats 3]
+//       ReembedMap's rate (places/s, from the job's start to the switch) against the model's
+//       own throughput on the same clouds (DescriptorExtractor::Extract in full batches),
+//       measured alternately; each repeat moves the map to the other of two models
 // Medians over the repeats; everything runs in one process, side by side.
 
 #include <grpcpp/grpcpp.h>
@@ -29,6 +33,7 @@
 #include <filesystem>
 #include <random>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "common/npy.h"
@@ -400,6 +405,87 @@ int Lifecycle(const std::string& config, int places, int geometry_points, int re
   return 0;
 }
 
+int Reembed(const std::string& config, int places, int repeats) {
+  using namespace hitpr::server;
+  const std::string root = "/tmp/hitpr-bench-reembed-" + std::to_string(getpid());
+  hitpr::model::DescriptorExtractorOptions m1, m2;
+  m1.config = m2.config = config;
+  m1.device = m2.device = "cpu";
+  m2.seed = 2;
+  CoreOptions o;
+  o.data_dir = root;
+  o.model = m1;
+  o.extra_models = {m2};
+  auto core = MapCore::Create(o);
+  if (!core.ok()) {
+    std::fprintf(stderr, "%s\n", core.status().ToString().c_str());
+    return 1;
+  }
+  (void)(*core)->CreateMap("m", MapSettings{});
+  const int n = (*core)->model_points();
+  std::vector<hitpr::PointCloud> clouds;
+  std::mt19937_64 rng(3);
+  std::uniform_real_distribution<float> u(-1.f, 1.f);
+  for (int done = 0; done < places;) {
+    const int g = std::min(256, places - done);
+    std::vector<PlaceInput> batch(g);
+    for (int i = 0; i < g; ++i) {
+      hitpr::PointCloud c;
+      for (int k = 0; k < n; ++k) c.Add(u(rng), u(rng), 0.2f * u(rng));
+      if (clouds.size() < 256) clouds.push_back(c);
+      batch[i].cloud = CloudInput{std::move(c), false};
+    }
+    auto r = (*core)->AddPlaces("m", std::move(batch), Clock::now() + std::chrono::minutes(30));
+    if (!r.ok()) {
+      std::fprintf(stderr, "fill: %s\n", r.status().ToString().c_str());
+      return 1;
+    }
+    done += g;
+  }
+  auto extractor = hitpr::model::DescriptorExtractor::Create(m2);
+  if (!extractor.ok()) return 1;
+  const int batch = (*extractor)->max_batch();
+  std::vector<std::string> versions = {(*core)->model_version()};
+  versions.push_back((*extractor)->model_version());
+  std::vector<double> model_rate, job_rate;
+  for (int rep = 0; rep < repeats; ++rep) {
+    // The model alone: full batches of the same clouds.
+    const auto t0 = Clock::now();
+    for (std::size_t i = 0; i + batch <= clouds.size(); i += batch) {
+      auto d = (*extractor)->Extract(absl::MakeConstSpan(clouds).subspan(i, batch));
+      if (!d.ok()) return 1;
+    }
+    model_rate.push_back((clouds.size() / batch * batch) / (Ms(t0, Clock::now()) / 1e3));
+    const auto t1 = Clock::now();
+    auto job = (*core)->ReembedMap("m", versions[(rep + 1) % 2]);
+    if (!job.ok()) {
+      std::fprintf(stderr, "reembed: %s\n", job.status().ToString().c_str());
+      return 1;
+    }
+    for (;;) {
+      auto j = (*core)->GetJob(job->record.id);
+      if (!j.ok() || j->record.state == "failed") {
+        std::fprintf(stderr, "job: %s\n", j.ok() ? j->record.error.c_str() : "lost");
+        return 1;
+      }
+      if (j->record.state == "done") break;
+      std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    }
+    job_rate.push_back(places / (Ms(t1, Clock::now()) / 1e3));
+    std::printf("  repeat %d: model %.1f clouds/s, re-embed %.1f places/s (%.2f)\n", rep + 1,
+                model_rate.back(), job_rate.back(), job_rate.back() / model_rate.back());
+    std::fflush(stdout);
+  }
+  std::printf(
+      "config %s, %d places, batches of %d: model median %.1f clouds/s, re-embed median %.1f "
+      "places/s, ratio of medians %.2f over %d\n",
+      config.c_str(), places, batch, Median(model_rate), Median(job_rate),
+      Median(job_rate) / Median(model_rate), repeats);
+  core->reset();
+  std::filesystem::remove_all(root);
+  return 0;
+}
+
 int main(int argc, char** argv) {
   hitpr::EnsurePassiveOpenMpWait(argv);
   CLI::App app{"hitpr-server-bench: server latency and index search benchmarks"};
@@ -432,11 +518,17 @@ int main(int argc, char** argv) {
   life->add_option("--geometry-points", geometry_points, "stored geometry per place")
       ->capture_default_str();
   life->add_option("--repeats", repeats)->capture_default_str();
+  auto* reembed = app.add_subcommand("reembed", "ReembedMap's rate against the model's throughput");
+  reembed->add_option("--config", config, "model configuration (random weights)")
+      ->capture_default_str();
+  reembed->add_option("--places", places)->default_val(1000);
+  reembed->add_option("--repeats", repeats)->capture_default_str();
   app.add_option("--threads", threads, "compute threads (0 = all)");
   CLI11_PARSE(app, argc, argv);
   hitpr::model::SetComputeThreads(threads);
   if (*lat) return Latency(config, places, queries);
   if (*life) return Lifecycle(config, places, geometry_points, repeats);
+  if (*reembed) return Reembed(config, places, repeats);
   if (!descriptors.empty()) return SearchReal(descriptors, fill_to, queries, exclude_recent);
   return Search(dim, sizes, queries);
 }

@@ -27,6 +27,7 @@ json SettingsJson(const v1::MapSettings& s) {
           {"ivf_nprobe", s.ivf_nprobe()},
           {"pca_dim", s.pca_dim()},
           {"store_geometry", s.store_geometry()},
+          {"store_source", s.store_source()},
           {"verify_min_fitness", s.verify_min_fitness()},
           {"verify_max_rmse", s.verify_max_rmse()}};
 }
@@ -40,6 +41,7 @@ v1::MapSettings SettingsFromJson(const json& j) {
   s.set_ivf_nprobe(j.value("ivf_nprobe", 0u));
   s.set_pca_dim(j.value("pca_dim", 0u));
   s.set_store_geometry(j.value("store_geometry", true));
+  s.set_store_source(j.value("store_source", true));
   s.set_verify_min_fitness(j.value("verify_min_fitness", 0.0));
   s.set_verify_max_rmse(j.value("verify_max_rmse", 0.0));
   return s;
@@ -286,7 +288,8 @@ int Import(MapClient& client, const MapIoArgs& a) {
 }  // namespace
 
 CLI::App* AddMapIoCommands(CLI::App& app, MapIoArgs& a) {
-  auto* map = app.add_subcommand("map", "Export a map to a folder other tools read, or import one");
+  auto* map = app.add_subcommand(
+      "map", "Export a map to a folder other tools read, import one, or re-embed a map");
   map->require_subcommand(1);
   a.exp =
       map->add_subcommand("export", "Write a map's places, descriptors and geometry to a folder");

@@ -1,5 +1,6 @@
 // hitpr: the command line of the hitpr map server.
-//   hitpr [--server HOST:PORT] <ingest|query|maps|stats|delete|health|bench|demo|snapshot|map> ...
+//   hitpr [--server HOST:PORT] <ingest|query|maps|stats|delete|health|bench|demo|snapshot|map|job>
+//   ...
 // Exit status 0 only on success; errors go to stderr with the server's message.
 
 #include <unistd.h>
@@ -21,6 +22,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "client/cli_common.h"
+#include "client/cli_job.h"
 #include "client/cli_map_io.h"
 #include "client/cli_snapshot.h"
 #include "client/map_client.h"
@@ -274,6 +276,8 @@ int Stats(MapClient& client, bool json) {
     const nlohmann::json out = {
         {"maps", maps},
         {"model_version", s->model_version()},
+        {"model_versions",
+         std::vector<std::string>(s->model_versions().begin(), s->model_versions().end())},
         {"device", s->device()},
         {"queue_depth", s->queue_depth()},
         {"queue_capacity", s->queue_capacity()},
@@ -293,6 +297,8 @@ int Stats(MapClient& client, bool json) {
   }
   std::printf("model %s on %s, up %.0f s\n", s->model_version().c_str(), s->device().c_str(),
               s->uptime_s());
+  for (int i = 1; i < s->model_versions_size(); ++i)
+    std::printf("also loaded: model %s\n", s->model_versions(i).c_str());
   std::printf(
       "queue %llu/%llu, %llu batches, %llu descriptors, mean %.1f ms per batch, rejected: "
       "%llu queue full, %llu deadline\n",
@@ -679,6 +685,8 @@ int main(int argc, char** argv) {
   auto* snapshot = AddSnapshotCommands(app, snapshot_args);
   MapIoArgs map_io_args;
   auto* map_io = AddMapIoCommands(app, map_io_args);
+  JobArgs job_args;
+  auto* job = AddJobCommands(app, *map_io, job_args);
 
   CLI11_PARSE(app, argc, argv);
   if (format == "auto" && *ingest) format = "files";
@@ -717,6 +725,7 @@ int main(int argc, char** argv) {
   }
   if (*demo) return Demo(c, kitti_bev, queries);
   if (*snapshot) return RunSnapshot(c, snapshot_args);
+  if (*job || *job_args.reembed) return RunJob(c, job_args);
   if (*map_io) return RunMapIo(c, map_io_args);
   return 2;
 }

@@ -281,6 +281,37 @@ absl::Status MapClient::DeleteSnapshot(const std::string& id) {
                    [&](grpc::ClientContext* c) { return stub_->DeleteSnapshot(c, req, &resp); });
 }
 
+absl::StatusOr<v1::Job> MapClient::ReembedMap(const std::string& map,
+                                              const std::string& model_version) {
+  v1::ReembedMapRequest req;
+  req.set_map(map);
+  req.set_model_version(model_version);
+  v1::ReembedMapResponse resp;
+  // Not retried blindly: a second start would answer ALREADY_EXISTS for the first.
+  auto s = WithRetry("ReembedMap", false,
+                     [&](grpc::ClientContext* c) { return stub_->ReembedMap(c, req, &resp); });
+  if (!s.ok()) return s;
+  return resp.job();
+}
+
+absl::StatusOr<v1::Job> MapClient::GetJob(uint64_t id) {
+  v1::GetJobRequest req;
+  req.set_id(id);
+  v1::GetJobResponse resp;
+  auto s = WithRetry("GetJob", true,
+                     [&](grpc::ClientContext* c) { return stub_->GetJob(c, req, &resp); });
+  if (!s.ok()) return s;
+  return resp.job();
+}
+
+absl::StatusOr<std::vector<v1::Job>> MapClient::ListJobs() {
+  v1::ListJobsResponse resp;
+  auto s = WithRetry("ListJobs", true,
+                     [&](grpc::ClientContext* c) { return stub_->ListJobs(c, {}, &resp); });
+  if (!s.ok()) return s;
+  return std::vector<v1::Job>(resp.jobs().begin(), resp.jobs().end());
+}
+
 absl::StatusOr<uint64_t> MapClient::DownloadSnapshot(
     const std::string& id, const std::string& path,
     const std::function<void(uint64_t, uint64_t)>& progress) {

@@ -93,6 +93,11 @@ class MapClient {
       const std::string& path, const std::vector<std::string>& maps, bool replace,
       const std::function<void(uint64_t, uint64_t)>& progress = {});
 
+  // Re-embedding (admin scope): starts a background job, which GetJob follows.
+  absl::StatusOr<v1::Job> ReembedMap(const std::string& map, const std::string& model_version);
+  absl::StatusOr<v1::Job> GetJob(uint64_t id);
+  absl::StatusOr<std::vector<v1::Job>> ListJobs();
+
   // grpc.health.v1 Check of the whole server: OK only when SERVING.
   absl::Status Health();
 

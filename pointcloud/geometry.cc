@@ -87,6 +87,55 @@ absl::StatusOr<PointCloud> DecodeGeometry(absl::string_view bytes, absl::string_
   return PointCloud(std::move(xyz));
 }
 
+namespace {
+constexpr char kSourceMagic[4] = {'H', 'P', 'M', '1'};
+}  // namespace
+
+std::string EncodeModelSource(const PointCloud& cloud, bool normalized) {
+  const uint32_t n = static_cast<uint32_t>(cloud.size());
+  const uint32_t flags = normalized ? 1u : 0u;
+  std::string out(kHeader + 12 * static_cast<std::size_t>(n), '\0');
+  std::memcpy(out.data(), kSourceMagic, 4);
+  std::memcpy(out.data() + 4, &n, 4);
+  std::memcpy(out.data() + 8, &flags, 4);
+  if (n) std::memcpy(out.data() + kHeader, cloud.xyz().data(), 12 * static_cast<std::size_t>(n));
+  return out;
+}
+
+absl::StatusOr<ModelSource> DecodeModelSource(absl::string_view bytes, absl::string_view what) {
+  if (bytes.size() < kHeader || std::memcmp(bytes.data(), kSourceMagic, 4) != 0) {
+    return absl::DataLossError(
+        absl::StrCat(what, ": not an HPM1 model source (", bytes.size(),
+                     " bytes; expected the magic 'HPM1' and a 12-byte header)"));
+  }
+  uint32_t n, flags;
+  std::memcpy(&n, bytes.data() + 4, 4);
+  std::memcpy(&flags, bytes.data() + 8, 4);
+  if (n == 0 || n > kMaxSourcePoints) {
+    return absl::DataLossError(
+        absl::StrCat(what, ": ", n, " points; expected 1..", kMaxSourcePoints));
+  }
+  if (flags > 1) {
+    return absl::DataLossError(absl::StrCat(what, ": flags ", flags, "; expected 0 or 1"));
+  }
+  if (bytes.size() != kHeader + 12 * static_cast<std::size_t>(n)) {
+    return absl::DataLossError(absl::StrCat(what, ": ", bytes.size(), " bytes for ", n,
+                                            " points; expected ", kHeader + 12 * std::size_t{n}));
+  }
+  std::vector<float> xyz(3 * static_cast<std::size_t>(n));
+  std::memcpy(xyz.data(), bytes.data() + kHeader, 12 * static_cast<std::size_t>(n));
+  for (std::size_t k = 0; k < xyz.size(); ++k) {
+    if (!std::isfinite(xyz[k])) {
+      return absl::DataLossError(
+          absl::StrCat(what, ": point ", k / 3, " has a non-finite coordinate"));
+    }
+  }
+  ModelSource out;
+  out.cloud = PointCloud(std::move(xyz));
+  out.normalized = flags & 1u;
+  return out;
+}
+
 PointCloud Denormalize(const PointCloud& model_input, const Normalization& d) {
   PointCloud out = model_input;
   absl::Span<float> xyz = out.mutable_xyz();

@@ -36,6 +36,25 @@ std::string EncodeGeometry(const PointCloud& geometry);
 // Decodes and validates (magic, count, size, quantum); `what` names the input in errors.
 absl::StatusOr<PointCloud> DecodeGeometry(absl::string_view bytes, absl::string_view what);
 
+// A place's model source ("HPM1", little-endian): what re-embedding feeds another model
+// (issue 14, docs/lifecycle.md). The cloud exactly as the model input was made from it, so
+// that a re-embedded place gets the descriptor a fresh ingest would:
+//   bytes 0-3    magic "HPM1"
+//   bytes 4-7    uint32 point count N (1..kMaxSourcePoints)
+//   bytes 8-11   uint32 flags: bit 0 set: the points are model input as a client sent it
+//                (normalised already); clear: metres, after the map's pipeline and its
+//                resampling, before its normalisation (pointcloud::NormalizeForModel)
+//   then N * 3   float32 x y z, point after point (no intensity: the model reads none).
+// 12 + 12 * 4096 = 49,164 bytes for a 4096-point model.
+inline constexpr std::size_t kMaxSourcePoints = 65536;
+struct ModelSource {
+  PointCloud cloud;
+  bool normalized = false;  // model input already (flag bit 0)
+};
+std::string EncodeModelSource(const PointCloud& cloud, bool normalized);
+// Decodes and validates (magic, count, flags, size, finite values).
+absl::StatusOr<ModelSource> DecodeModelSource(absl::string_view bytes, absl::string_view what);
+
 // The metric cloud of a model-input cloud (points clipped by the normalisation stay where the
 // clip put them).
 PointCloud Denormalize(const PointCloud& model_input, const Normalization& n);

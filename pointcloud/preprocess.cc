@@ -419,8 +419,15 @@ absl::StatusOr<PointCloud> Preprocess(const PointCloud& cloud, const PreprocessO
   return Preprocess(cloud, options, nullptr);
 }
 
+PointCloud NormalizeForModel(const PointCloud& resampled, const PreprocessOptions& options) {
+  if (!options.normalize) return resampled;
+  return options.normalize_about_sensor ? NormalizeAboutSensor(resampled, options.sensor_radius)
+                                        : NormalizePnv(resampled, 0.5f, 1.f, options.radial_clip);
+}
+
 absl::StatusOr<PointCloud> Preprocess(const PointCloud& cloud, const PreprocessOptions& options,
-                                      PointCloud* metric, Normalization* normalization) {
+                                      PointCloud* metric, Normalization* normalization,
+                                      PointCloud* source) {
   HITPR_RETURN_IF_ERROR(options.Validate());
   HITPR_RETURN_IF_ERROR(ValidateCloud(cloud, options.min_input_points, "input cloud"));
   PointCloud current = cloud;
@@ -439,18 +446,14 @@ absl::StatusOr<PointCloud> Preprocess(const PointCloud& cloud, const PreprocessO
   }
   if (metric) *metric = current;
   if (options.num_points > 0) current = ResampleToN(current, options.num_points);
+  if (source) *source = current;
   if (normalization) *normalization = Normalization{};
-  if (options.normalize) {
-    if (normalization) {
-      *normalization = options.normalize_about_sensor
-                           ? Normalization{options.sensor_radius, {0, 0, 0}}
-                           : PnvNormalization(current, 0.5f);
-    }
-    current = options.normalize_about_sensor
-                  ? NormalizeAboutSensor(current, options.sensor_radius)
-                  : NormalizePnv(current, 0.5f, 1.f, options.radial_clip);
+  if (options.normalize && normalization) {
+    *normalization = options.normalize_about_sensor
+                         ? Normalization{options.sensor_radius, {0, 0, 0}}
+                         : PnvNormalization(current, 0.5f);
   }
-  return current;
+  return NormalizeForModel(current, options);
 }
 
 }  // namespace hitpr::pointcloud

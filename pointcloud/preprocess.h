@@ -140,7 +140,15 @@ struct Normalization {
 // The normalisation NormalizePnv(cloud, mean_radius) applies (before its clip).
 Normalization PnvNormalization(const PointCloud& cloud, float mean_radius = 0.5f);
 
+// `source` (when not null) receives the cloud in metres after resampling, before
+// normalisation: what the map keeps to re-embed a place with another model (issue 14);
+// NormalizeForModel(*source, options) is then bit for bit the returned model input.
 absl::StatusOr<PointCloud> Preprocess(const PointCloud& cloud, const PreprocessOptions& options,
-                                      PointCloud* metric, Normalization* normalization = nullptr);
+                                      PointCloud* metric, Normalization* normalization = nullptr,
+                                      PointCloud* source = nullptr);
+
+// The pipeline's last step alone: its normalisation of a resampled metric cloud (a copy when
+// options.normalize is off).
+PointCloud NormalizeForModel(const PointCloud& resampled, const PreprocessOptions& options);
 
 }  // namespace hitpr::pointcloud

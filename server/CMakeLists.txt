@@ -3,6 +3,7 @@ add_library(hitpr_server_core
   auth.cc
   batcher.cc
   core.cc
+  reembed.cc
   index.cc
   metrics.cc
   snapshot.cc

@@ -4,7 +4,8 @@
 // token itself is never logged) and a scope; scopes are ordered: read < write < admin.
 //   read:  QueryPlace, QueryByDescriptor, ComputeDescriptor, GetPlace, GetStats, ListMaps
 //   write: AddPlace, IngestPlaces, DeletePlaces (and everything read may do)
-//   admin: CreateMap, DeleteMap, RebuildMap, ExportPlaces, the snapshot RPCs, and any RPC
+//   admin: CreateMap, DeleteMap, RebuildMap, ExportPlaces, the snapshot and job RPCs
+//          (ReembedMap, GetJob, ListJobs), and any RPC
 //          not named here (and everything write may do)
 // Token table text, one token per line ('#' starts a comment; blank lines are skipped):
 //   NAME SCOPE TOKEN        e.g.  robot-17 read 4f9c...e1

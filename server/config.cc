@@ -8,8 +8,11 @@
 #include <map>
 
 #include "absl/strings/ascii.h"
+#include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_split.h"
+#include "absl/strings/strip.h"
 #include "common/status.h"
 #include "model/descriptor_extractor.h"
 
@@ -69,6 +72,7 @@ absl::StatusOr<LoadedConfig> LoadServerConfig(
   std::string model = "default";
   c.metrics_listen = "127.0.0.1:9464";
   std::string model_config = "lite";
+  std::string extra_models;
   std::vector<Option> options = {
       Str("listen", "host:port to listen on (port 0 picks a free port)", &c.listen),
       Str("data_dir", "directory of the durable store", &core.data_dir),
@@ -89,6 +93,13 @@ absl::StatusOr<LoadedConfig> LoadServerConfig(
           &model),
       Str("model_config", "configuration for model=random: paper, paper-s8, lite, tiny",
           &model_config, {"paper", "paper-s8", "lite", "tiny"}),
+      Str("models",
+          "further models to load, comma-separated: checkpoint paths, 'default', or 'random:SEED' "
+          "(random weights of model_config); maps of their descriptors are served with them, and "
+          "ReembedMap moves maps between them",
+          &extra_models),
+      Num("reembed_max_rate", "re-embedding pace, places per second (0 = as fast as the model)",
+          &core.reembed_max_rate, 0.0, 1e9),
       Str("device", "auto, cpu or cuda:N", &core.model.device),
       Num("threads", "compute threads for the model and FAISS (0 = all cores)", &core.model.threads,
           0, 1024),
@@ -212,6 +223,29 @@ absl::StatusOr<LoadedConfig> LoadServerConfig(
   } else {
     core.model.checkpoint = model;
     out.model_note = absl::StrCat("checkpoint ", model);
+  }
+  core.extra_models.clear();
+  for (absl::string_view item : absl::StrSplit(extra_models, ',', absl::SkipWhitespace())) {
+    std::string name(absl::StripAsciiWhitespace(item));
+    model::DescriptorExtractorOptions m = core.model;
+    if (absl::StartsWith(name, "random:")) {
+      if (!absl::SimpleAtoi(name.substr(7), &m.seed)) {
+        return absl::InvalidArgumentError(absl::StrCat(
+            "models: '", name, "'; expected 'random:SEED' with an unsigned integer SEED"));
+      }
+      m.checkpoint = "";
+      m.config = model_config;
+    } else if (name == "default") {
+      m.checkpoint = model::DefaultCheckpointPath();
+      if (m.checkpoint.empty()) {
+        return absl::InvalidArgumentError(
+            "models: 'default', but no default checkpoint is installed "
+            "(model/default/hitpr-default.pt)");
+      }
+    } else {
+      m.checkpoint = name;
+    }
+    core.extra_models.push_back(std::move(m));
   }
   for (const Option& o : options) {
     std::string v = o.get();

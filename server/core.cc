@@ -134,14 +134,23 @@ absl::StatusOr<std::unique_ptr<MapCore>> MapCore::Create(const CoreOptions& opti
   HITPR_ASSIGN_OR_RETURN(core->store_, Store::Create({options.data_dir + "/hitpr.db"}));
   HITPR_ASSIGN_OR_RETURN(core->snapshots_, SnapshotDir::Create(options.data_dir + "/snapshots",
                                                                options.snapshot_retention));
-  HITPR_ASSIGN_OR_RETURN(auto extractor, model::DescriptorExtractor::Create(options.model));
-  spdlog::info("model {} on {} ({} threads requested), descriptor dim {}",
-               extractor->model_version(), extractor->device(), options.model.threads,
-               extractor->dim());
-  HITPR_ASSIGN_OR_RETURN(core->batcher_, Batcher::Create(options.batcher, std::move(extractor)));
+  std::vector<model::DescriptorExtractorOptions> models = {options.model};
+  models.insert(models.end(), options.extra_models.begin(), options.extra_models.end());
+  for (std::size_t i = 0; i < models.size(); ++i) {
+    HITPR_ASSIGN_OR_RETURN(auto extractor, model::DescriptorExtractor::Create(models[i]));
+    const std::string version = extractor->model_version();
+    if (core->FindModel(version)) {
+      spdlog::warn("model {} is listed twice; loaded once", version);
+      continue;
+    }
+    spdlog::info("model {}{} on {} ({} threads requested), descriptor dim {}", version,
+                 i == 0 ? " (default)" : "", extractor->device(), models[i].threads,
+                 extractor->dim());
+    HITPR_ASSIGN_OR_RETURN(auto batcher, Batcher::Create(options.batcher, std::move(extractor)));
+    core->models_.push_back(std::move(batcher));
+  }
   // Rebuild every map's index from the store.
   HITPR_ASSIGN_OR_RETURN(auto maps, core->store_->ListMaps());
-  const std::string version = core->model_version();
   for (const MapRecord& m : maps) {
     // One map's content never stops the server: a map whose index cannot be built is loaded
     // as unavailable (FAILED_PRECONDITION with the reason) and the others serve.
@@ -159,17 +168,57 @@ absl::StatusOr<std::unique_ptr<MapCore>> MapCore::Create(const CoreOptions& opti
     }
     core->maps_[m.name] = std::move(*entry);
   }
+  // Jobs that were running when the server last stopped go on.
+  HITPR_ASSIGN_OR_RETURN(auto jobs, core->store_->ListJobs());
+  std::vector<JobRecord> running;
+  for (JobRecord& j : jobs)
+    if (j.state == "running") running.push_back(std::move(j));
+  core->StartJobs(running);
   return core;
+}
+
+Batcher* MapCore::FindModel(const std::string& version) const {
+  for (const auto& m : models_)
+    if (m->extractor().model_version() == version) return m.get();
+  return nullptr;
+}
+
+std::string MapCore::LoadedModels() const {
+  std::vector<std::string> names;
+  for (std::size_t i = 0; i < models_.size(); ++i) {
+    names.push_back(absl::StrCat(Quoted(models_[i]->extractor().model_version()),
+                                 i == 0 ? " (the default)" : ""));
+  }
+  return absl::StrJoin(names, ", ");
 }
 
 absl::StatusOr<std::shared_ptr<MapCore::MapEntry>> MapCore::LoadMap(const MapRecord& m,
                                                                     bool drop_invalid,
                                                                     uint64_t* dropped) {
   const auto t0 = std::chrono::steady_clock::now();
-  const std::string version = model_version();
+  // A map is served with the model of its descriptors (issue 14): the default model for an
+  // empty map, else the one its places name, if this server loads it.
+  HITPR_ASSIGN_OR_RETURN(std::vector<std::string> versions, store_->ModelVersions(m.name));
+  if (versions.size() > 1) {
+    return absl::FailedPreconditionError(absl::StrCat(
+        "its places carry descriptors of ", versions.size(), " models (",
+        absl::StrJoin(versions, ", "),
+        "); a map never mixes two models: re-embed it (ReembedMap) or delete the others"));
+  }
+  Batcher* model = versions.empty() ? models_[0].get() : FindModel(versions[0]);
+  if (!model) {
+    return absl::FailedPreconditionError(absl::StrCat(
+        "its descriptors come from model ", Quoted(versions[0]), " but this server runs model",
+        models_.size() > 1 ? "s " : " ", LoadedModels(),
+        "; serve it with a server that loads that model (configuration `models`), or re-embed it "
+        "with one of these (ReembedMap)"));
+  }
+  const std::string version = model->extractor().model_version();
+  const int dim = model->extractor().dim();
   auto entry = std::make_shared<MapEntry>();
   entry->record = m;
-  HITPR_ASSIGN_OR_RETURN(auto index, MapIndex::Create(descriptor_dim(), m.settings));
+  entry->model = model;
+  HITPR_ASSIGN_OR_RETURN(auto index, MapIndex::Create(dim, m.settings));
   entry->index = std::move(index);
   std::vector<uint64_t> ids, invalid;
   std::vector<float> vecs;
@@ -177,7 +226,7 @@ absl::StatusOr<std::shared_ptr<MapCore::MapEntry>> MapCore::LoadMap(const MapRec
   uint64_t stale = 0, wrong_dim = 0;
   std::string stale_version;
   absl::Status scan = store_->ForEachPlace(m.name, [&](const PlaceRecord& p) {
-    if (static_cast<int>(p.descriptor.size()) != descriptor_dim()) {
+    if (static_cast<int>(p.descriptor.size()) != dim) {
       ++wrong_dim;
       return;
     }
@@ -224,7 +273,7 @@ absl::StatusOr<std::shared_ptr<MapCore::MapEntry>> MapCore::LoadMap(const MapRec
     spdlog::error(
         "map {}: {} places have descriptors of another dimension than {} and are "
         "not searchable with this model",
-        Quoted(m.name), wrong_dim, descriptor_dim());
+        Quoted(m.name), wrong_dim, dim);
   }
   return entry;
 }
@@ -247,11 +296,24 @@ absl::StatusOr<uint64_t> MapCore::RebuildMap(const std::string& name, bool drop_
   return dropped;
 }
 
-MapCore::~MapCore() = default;
+MapCore::~MapCore() {
+  {
+    std::lock_guard<std::mutex> lock(jobs_mu_);
+    stopping_ = true;
+  }
+  jobs_cv_.notify_all();
+  // A running job stops at its next page and stays "running" in the store: it resumes there.
+  if (jobs_thread_.joinable()) jobs_thread_.join();
+}
 
-int MapCore::descriptor_dim() const { return batcher_->extractor().dim(); }
-int MapCore::model_points() const { return batcher_->extractor().config().num_points; }
-std::string MapCore::model_version() const { return batcher_->extractor().model_version(); }
+int MapCore::descriptor_dim() const { return models_[0]->extractor().dim(); }
+int MapCore::model_points() const { return models_[0]->extractor().config().num_points; }
+std::string MapCore::model_version() const { return models_[0]->extractor().model_version(); }
+
+absl::StatusOr<std::string> MapCore::MapModelVersion(const std::string& map) const {
+  HITPR_ASSIGN_OR_RETURN(auto entry, FindMapEvenUnavailable(map));
+  return entry->model ? entry->model->extractor().model_version() : std::string();
+}
 
 absl::StatusOr<std::shared_ptr<MapCore::MapEntry>> MapCore::FindMapEvenUnavailable(
     const std::string& name) const {
@@ -286,20 +348,31 @@ absl::StatusOr<MapInfo> MapCore::CreateMap(const std::string& name, const MapSet
   HITPR_ASSIGN_OR_RETURN(auto index, MapIndex::Create(descriptor_dim(), s));
   auto entry = std::make_shared<MapEntry>();
   entry->record = {name, s, UnixNow()};
+  entry->model = models_[0].get();
   entry->index = std::move(index);
   std::unique_lock lock(maps_mu_);
   if (maps_.count(name))
     return absl::AlreadyExistsError(absl::StrCat("map ", Quoted(name), " already exists"));
   HITPR_RETURN_IF_ERROR(store_->CreateMap(entry->record));
   maps_[name] = entry;
-  return MapInfo{entry->record, 0, ""};
+  return MapInfo{entry->record, 0, "", model_version(), descriptor_dim(), model_points()};
 }
 
 std::vector<MapInfo> MapCore::ListMaps() const {
   std::shared_lock lock(maps_mu_);
   std::vector<MapInfo> out;
-  for (const auto& [name, e] : maps_)
-    out.push_back({e->record, e->index ? e->index->size() : 0, e->unavailable});
+  for (const auto& [name, e] : maps_) {
+    MapInfo info;
+    info.record = e->record;
+    info.num_places = e->index ? e->index->size() : 0;
+    info.unavailable = e->unavailable;
+    if (e->model) {
+      info.model_version = e->model->extractor().model_version();
+      info.descriptor_dim = e->model->extractor().dim();
+      info.model_points = e->model->extractor().config().num_points;
+    }
+    out.push_back(std::move(info));
+  }
   return out;
 }
 
@@ -328,9 +401,11 @@ absl::Status MapCore::CheckCurrent(const MapEntry& entry) const {
   return absl::OkStatus();
 }
 
-absl::StatusOr<PointCloud> MapCore::ModelInput(const MapRecord& map, CloudInput in,
-                                               PointCloud* geometry) const {
-  const int num_points = batcher_->extractor().config().num_points;
+absl::StatusOr<PointCloud> MapCore::ModelInput(const MapEntry& entry, CloudInput in,
+                                               PointCloud* geometry, std::string* source) const {
+  const MapRecord& map = entry.record;
+  const model::HiTPRConfig& config = entry.model->extractor().config();
+  const int num_points = config.num_points;
   if (static_cast<int64_t>(in.cloud.size()) > options_.limits.max_points) {
     return absl::InvalidArgumentError(absl::StrCat("cloud has ", in.cloud.size(),
                                                    " points; at most ", options_.limits.max_points,
@@ -375,6 +450,7 @@ absl::StatusOr<PointCloud> MapCore::ModelInput(const MapRecord& map, CloudInput 
       if (in.metric_scale != 0)
         *geometry = pointcloud::MakeGeometry(pointcloud::Denormalize(in.cloud, d));
     }
+    if (source) *source = pointcloud::EncodeModelSource(in.cloud, /*normalized=*/true);
     return std::move(in.cloud);
   }
   const double limit = options_.limits.max_abs_coordinate_m;
@@ -389,12 +465,14 @@ absl::StatusOr<PointCloud> MapCore::ModelInput(const MapRecord& map, CloudInput 
   }
   HITPR_ASSIGN_OR_RETURN(auto pipeline, pointcloud::NamedPipeline(map.settings.pipeline));
   pipeline.num_points = static_cast<std::size_t>(num_points);
-  const std::size_t need = static_cast<std::size_t>(batcher_->extractor().config().k) + 1;
+  const std::size_t need = static_cast<std::size_t>(config.k) + 1;
   pipeline.min_input_points = need;
   pipeline.min_points_after = need;
-  PointCloud metric;
-  auto out = pointcloud::Preprocess(in.cloud, pipeline, geometry ? &metric : nullptr);
+  PointCloud metric, resampled;
+  auto out = pointcloud::Preprocess(in.cloud, pipeline, geometry ? &metric : nullptr, nullptr,
+                                    source ? &resampled : nullptr);
   if (out.ok() && geometry) *geometry = pointcloud::MakeGeometry(metric);
+  if (out.ok() && source) *source = pointcloud::EncodeModelSource(resampled, false);
   if (!out.ok()) {
     return absl::InvalidArgumentError(absl::StrCat(out.status().message(), " (K+1 for K=", need - 1,
                                                    ", map pipeline ", Quoted(map.settings.pipeline),
@@ -403,23 +481,20 @@ absl::StatusOr<PointCloud> MapCore::ModelInput(const MapRecord& map, CloudInput 
   return out;
 }
 
-absl::StatusOr<std::vector<float>> MapCore::Describe(const MapRecord& map, CloudInput cloud,
-                                                     Deadline deadline) {
-  HITPR_ASSIGN_OR_RETURN(PointCloud input, ModelInput(map, std::move(cloud)));
-  return DescribeInput(std::move(input), deadline);
-}
-
-absl::StatusOr<std::vector<float>> MapCore::DescribeInput(PointCloud input, Deadline deadline) {
+absl::StatusOr<std::vector<float>> MapCore::DescribeInput(Batcher& model, PointCloud input,
+                                                          Deadline deadline) {
   int64_t retry = 0;
-  auto r = batcher_->Compute(std::move(input), deadline, &retry);
+  auto r = model.Compute(std::move(input), deadline, &retry);
   if (!r.ok()) return WithRetryAfter(r.status(), retry);
   return r;
 }
 
-absl::Status MapCore::ValidateDescriptor(std::vector<float>& d) const {
-  if (static_cast<int>(d.size()) != descriptor_dim()) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "descriptor has ", d.size(), " values; this server's model produces ", descriptor_dim()));
+absl::Status MapCore::ValidateDescriptor(const Batcher& model, std::vector<float>& d) const {
+  const int dim = model.extractor().dim();
+  if (static_cast<int>(d.size()) != dim) {
+    return absl::InvalidArgumentError(absl::StrCat("descriptor has ", d.size(), " values; model ",
+                                                   Quoted(model.extractor().model_version()),
+                                                   " of this map produces ", dim));
   }
   double n = 0;
   for (float v : d) {
@@ -435,7 +510,7 @@ absl::Status MapCore::ValidateDescriptor(std::vector<float>& d) const {
   return absl::OkStatus();
 }
 
-absl::Status MapCore::ValidatePlace(const PlaceInput& p) const {
+absl::Status MapCore::ValidatePlace(const MapEntry& map, const PlaceInput& p) const {
   const Limits& l = options_.limits;
   if (static_cast<int>(p.session.size()) > l.max_name_bytes) {
     return absl::InvalidArgumentError(
@@ -481,10 +556,12 @@ absl::Status MapCore::ValidatePlace(const PlaceInput& p) const {
           "place: geometry and model_version go with a descriptor, not with a cloud (the server "
           "computes both)");
     }
-    if (!p.model_version.empty() && p.model_version != model_version()) {
+    const std::string version = map.model->extractor().model_version();
+    if (!p.model_version.empty() && p.model_version != version) {
       return absl::FailedPreconditionError(
-          absl::StrCat("place.model_version ", Quoted(p.model_version), ": this server runs model ",
-                       Quoted(model_version()), "; a map never mixes descriptors of two models"));
+          absl::StrCat("place.model_version ", Quoted(p.model_version), ": map ",
+                       Quoted(map.record.name), " holds descriptors of model ", Quoted(version),
+                       "; a map never mixes descriptors of two models"));
     }
     if (!p.geometry.empty()) {
       if (auto g = pointcloud::DecodeGeometry(p.geometry, "place.geometry"); !g.ok()) {
@@ -503,10 +580,12 @@ absl::StatusOr<std::vector<AddResult>> MapCore::AddPlaces(const std::string& map
   std::vector<PlaceRecord> records(places.size());
   std::vector<bool> pending(places.size(), false);
   std::vector<std::future<absl::StatusOr<std::vector<float>>>> futures(places.size());
-  const std::string version = model_version();
+  Batcher& model = *entry->model;
+  const std::string version = model.extractor().model_version();
+  const bool reembedding = ReembedRunning(map);
   for (std::size_t i = 0; i < places.size(); ++i) {
     PlaceInput& p = places[i];
-    if (auto s = ValidatePlace(p); !s.ok()) {
+    if (auto s = ValidatePlace(*entry, p); !s.ok()) {
       results[i].status = s;
       continue;
     }
@@ -541,9 +620,17 @@ absl::StatusOr<std::vector<AddResult>> MapCore::AddPlaces(const std::string& map
       }
     }
     if (!p.cloud) {
+      if (reembedding) {
+        // It would have no model source to re-embed from, and the job's switch would fail.
+        results[i].status = absl::FailedPreconditionError(
+            absl::StrCat("map ", Quoted(map),
+                         " is being re-embedded; a place given by descriptor waits until the job "
+                         "is done (GetJob), a place given by cloud is accepted"));
+        continue;
+      }
       r.descriptor = std::move(p.descriptor);
       if (entry->record.settings.store_geometry) r.geometry = std::move(p.geometry);
-      if (auto s = ValidateDescriptor(r.descriptor); !s.ok()) {
+      if (auto s = ValidateDescriptor(model, r.descriptor); !s.ok()) {
         results[i].status = s;
         continue;
       }
@@ -551,8 +638,9 @@ absl::StatusOr<std::vector<AddResult>> MapCore::AddPlaces(const std::string& map
       continue;
     }
     PointCloud geometry;
-    auto input = ModelInput(entry->record, std::move(*p.cloud),
-                            entry->record.settings.store_geometry ? &geometry : nullptr);
+    auto input = ModelInput(*entry, std::move(*p.cloud),
+                            entry->record.settings.store_geometry ? &geometry : nullptr,
+                            entry->record.settings.store_source ? &r.source : nullptr);
     if (input.ok() && geometry.size() >= kMinGeometryPoints) {
       r.geometry = pointcloud::EncodeGeometry(geometry);
     }
@@ -563,7 +651,7 @@ absl::StatusOr<std::vector<AddResult>> MapCore::AddPlaces(const std::string& map
     auto promise = std::make_shared<std::promise<absl::StatusOr<std::vector<float>>>>();
     futures[i] = promise->get_future();
     int64_t retry = 0;
-    absl::Status s = batcher_->Submit(
+    absl::Status s = model.Submit(
         std::move(*input), deadline,
         [promise](absl::StatusOr<std::vector<float>> d) { promise->set_value(std::move(d)); },
         &retry);
@@ -632,12 +720,13 @@ absl::Status MapCore::ValidateK(int64_t k) const {
   return absl::OkStatus();
 }
 
-absl::StatusOr<std::vector<std::vector<float>>> MapCore::DescribeTurned(PointCloud input,
+absl::StatusOr<std::vector<std::vector<float>>> MapCore::DescribeTurned(Batcher& model,
+                                                                        PointCloud input,
                                                                         int copies,
                                                                         Deadline deadline) {
   {
     int64_t retry = 0;
-    if (absl::Status s = batcher_->Admit(copies, deadline, &retry); !s.ok()) {
+    if (absl::Status s = model.Admit(copies, deadline, &retry); !s.ok()) {
       return WithRetryAfter(s, retry);
     }
   }
@@ -649,7 +738,7 @@ absl::StatusOr<std::vector<std::vector<float>>> MapCore::DescribeTurned(PointClo
     auto promise = std::make_shared<std::promise<Result>>();
     futures.push_back(promise->get_future());
     int64_t retry = 0;
-    absl::Status s = batcher_->Submit(
+    absl::Status s = model.Submit(
         std::move(turned), deadline, [promise](Result r) { promise->set_value(std::move(r)); },
         &retry);
     if (!s.ok()) {
@@ -729,20 +818,21 @@ absl::StatusOr<std::vector<Match>> MapCore::Query(const std::string& map, CloudI
                                                    " (0 = ", VerifyRequest::kDefaultK, ")"));
   }
   PointCloud geometry;
-  HITPR_ASSIGN_OR_RETURN(PointCloud input, ModelInput(entry->record, std::move(cloud),
-                                                      verify.enabled ? &geometry : nullptr));
+  HITPR_ASSIGN_OR_RETURN(
+      PointCloud input, ModelInput(*entry, std::move(cloud), verify.enabled ? &geometry : nullptr));
   // Verification may promote any of its candidates, so it searches at least that many.
   const int fetch = verify.enabled ? std::max(static_cast<int>(k), static_cast<int>(verify.k))
                                    : static_cast<int>(k);
   std::vector<Match> matches;
-  const int copies = batcher_->extractor().config().query_rotations;
+  Batcher& model = *entry->model;
+  const int copies = model.extractor().config().query_rotations;
   if (copies > 1) {
-    HITPR_ASSIGN_OR_RETURN(auto turned, DescribeTurned(std::move(input), copies, deadline));
+    HITPR_ASSIGN_OR_RETURN(auto turned, DescribeTurned(model, std::move(input), copies, deadline));
     std::vector<const float*> queries;
     for (const auto& d : turned) queries.push_back(d.data());
     HITPR_ASSIGN_OR_RETURN(matches, SearchAndFetch(*entry, queries, fetch, filter));
   } else {
-    HITPR_ASSIGN_OR_RETURN(auto d, DescribeInput(std::move(input), deadline));
+    HITPR_ASSIGN_OR_RETURN(auto d, DescribeInput(model, std::move(input), deadline));
     HITPR_ASSIGN_OR_RETURN(matches, SearchAndFetch(*entry, d.data(), fetch, filter));
   }
   if (verify.enabled) HITPR_RETURN_IF_ERROR(Verify(*entry, geometry, verify, deadline, matches));
@@ -808,14 +898,15 @@ absl::StatusOr<std::vector<Match>> MapCore::QueryByDescriptor(const std::string&
   HITPR_ASSIGN_OR_RETURN(auto entry, FindMap(map));
   HITPR_RETURN_IF_ERROR(ValidateK(k));
   HITPR_RETURN_IF_ERROR(ValidateFilter(filter));
-  HITPR_RETURN_IF_ERROR(ValidateDescriptor(descriptor));
+  HITPR_RETURN_IF_ERROR(ValidateDescriptor(*entry->model, descriptor));
   return SearchAndFetch(*entry, descriptor.data(), static_cast<int>(k), filter);
 }
 
 absl::StatusOr<std::vector<float>> MapCore::ComputeDescriptor(const std::string& map,
                                                               CloudInput cloud, Deadline deadline) {
   HITPR_ASSIGN_OR_RETURN(auto entry, FindMap(map));
-  return Describe(entry->record, std::move(cloud), deadline);
+  HITPR_ASSIGN_OR_RETURN(PointCloud input, ModelInput(*entry, std::move(cloud)));
+  return DescribeInput(*entry->model, std::move(input), deadline);
 }
 
 absl::StatusOr<PlaceRecord> MapCore::GetPlace(const std::string& map, uint64_t id,
@@ -896,7 +987,9 @@ absl::StatusOr<RestoreResult> MapCore::RestoreSnapshot(const std::string& file,
   };
   // 1. Nothing is touched until the file and its database are known good.
   if (auto sealed = UnsealSnapshot(file, db); !sealed.ok()) return done(sealed.status());
-  auto contents = Store::InspectSnapshot(db, descriptor_dim());
+  // Any descriptor dimension: a map of a model this server does not load restores, and is
+  // unavailable until it is re-embedded (or served by a server that loads its model).
+  auto contents = Store::InspectSnapshot(db, 0);
   if (!contents.ok()) return done(contents.status());
   std::map<std::string, const SnapshotContents::Map*> in_snapshot;
   for (const auto& m : contents->maps) in_snapshot[m.record.name] = &m;
@@ -1022,10 +1115,20 @@ CoreStats MapCore::Stats(bool fresh_usage) const {
       }
     }
   }
-  s.batcher = batcher_->Stats();
+  s.batcher = models_[0]->Stats();
+  for (std::size_t i = 1; i < models_.size(); ++i) {
+    const BatcherStats b = models_[i]->Stats();
+    s.batcher.queue_depth += b.queue_depth;
+    s.batcher.computed += b.computed;
+  }
   s.model_version = model_version();
-  s.device = batcher_->extractor().device();
-  s.bev_pipeline = batcher_->extractor().config().bev_pipeline();
+  for (const auto& m : models_) s.model_versions.push_back(m->extractor().model_version());
+  s.device = models_[0]->extractor().device();
+  if (auto jobs = store_->ListJobs(); jobs.ok()) {
+    for (JobRecord& j : *jobs)
+      if (j.state == "running") s.jobs.push_back(std::move(j));
+  }
+  s.bev_pipeline = models_[0]->extractor().config().bev_pipeline();
   s.uptime_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - started_).count();
   return s;
 }

@@ -7,12 +7,16 @@
 
 #include <atomic>
 #include <chrono>
+#include <condition_variable>
+#include <deque>
 #include <map>
 #include <memory>
 #include <mutex>
 #include <optional>
+#include <set>
 #include <shared_mutex>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "absl/status/statusor.h"
@@ -28,7 +32,12 @@ namespace hitpr::server {
 
 struct CoreOptions {
   std::string data_dir = "./hitpr-data";
-  model::DescriptorExtractorOptions model;
+  model::DescriptorExtractorOptions model;  // the default model: new maps are bound to it
+  // Further models this server also loads (configuration `models`): a map whose descriptors
+  // come from one of them is served with it, and ReembedMap can move a map to any of them.
+  std::vector<model::DescriptorExtractorOptions> extra_models;
+  // Re-embedding's pace, places per second (0: as fast as the model goes).
+  double reembed_max_rate = 0;
   BatcherOptions batcher;
   Limits limits;
   MapSettings default_map_settings;
@@ -49,7 +58,16 @@ struct AddResult {
 struct MapInfo {
   MapRecord record;
   uint64_t num_places = 0;
-  std::string unavailable;  // empty: serving; else why the map cannot be served
+  std::string unavailable;    // empty: serving; else why the map cannot be served
+  std::string model_version;  // of its descriptors (empty: no model of this server)
+  int descriptor_dim = 0;
+  int model_points = 0;
+};
+
+// A job as GetJob reports it: the stored record, and its pace while it runs here.
+struct JobInfo {
+  JobRecord record;
+  double places_per_s = 0;
 };
 
 struct MapStats {
@@ -66,7 +84,9 @@ struct CoreStats {
   uint64_t store_file_bytes = 0;  // the database file
   uint64_t store_free_bytes = 0;  // its free pages (reclaimed after deletes)
   BatcherStats batcher;
-  std::string model_version;
+  std::string model_version;                // the default model's
+  std::vector<std::string> model_versions;  // every loaded model, the default first
+  std::vector<JobRecord> jobs;              // running ones
   std::string device;
   std::string bev_pipeline;  // the pipeline the model takes BEV-style input in
   double uptime_s = 0;
@@ -134,6 +154,18 @@ class MapCore {
   absl::StatusOr<RestoreResult> RestoreSnapshot(const std::string& file,
                                                 std::vector<std::string> maps, bool replace);
 
+  // Re-embedding (docs/lifecycle.md): recomputes every descriptor of `map` from its places'
+  // model sources with the loaded model `model_version`, in the background. The map answers
+  // from its old descriptors until the new index is complete; then one store transaction
+  // and the index switch together. Resumes after a restart. FailedPrecondition names the
+  // loaded models when `model_version` is not one of them, and counts the places without a
+  // model source (added by descriptor).
+  absl::StatusOr<JobInfo> ReembedMap(const std::string& map, const std::string& model_version);
+  absl::StatusOr<JobInfo> GetJob(uint64_t id);
+  absl::StatusOr<std::vector<JobInfo>> ListJobs();
+  // The model version a map's descriptors come from (NotFound for an unknown map).
+  absl::StatusOr<std::string> MapModelVersion(const std::string& map) const;
+
   // Disk use (stored bytes per map, file and free bytes) takes a scan of the store: it is
   // measured now with `fresh_usage` (GetStats), else at most every 10 s (metrics scrapes).
   CoreStats Stats(bool fresh_usage = false) const;
@@ -141,6 +173,7 @@ class MapCore {
   absl::Status CheckConsistency();
 
   const Limits& limits() const { return options_.limits; }
+  // Of the default model.
   int descriptor_dim() const;
   int model_points() const;  // points per model-input cloud
   std::string model_version() const;
@@ -148,6 +181,7 @@ class MapCore {
  private:
   struct MapEntry {
     MapRecord record;
+    Batcher* model = nullptr;         // its descriptors' model; null when unavailable
     std::shared_ptr<MapIndex> index;  // null when unavailable
     std::string unavailable;          // non-empty: why this map cannot be served
     // Shared by writers (add, delete), exclusive for RebuildMap.
@@ -161,6 +195,8 @@ class MapCore {
   };
   absl::Status CheckCurrent(const MapEntry& entry) const;
   explicit MapCore(const CoreOptions& options) : options_(options) {}
+  Batcher* FindModel(const std::string& version) const;  // null when not loaded
+  std::string LoadedModels() const;                      // for messages: "a (default), b"
   // Builds a map's index from the store; FailedPrecondition with the reason when it cannot.
   absl::StatusOr<std::shared_ptr<MapEntry>> LoadMap(const MapRecord& record, bool drop_invalid,
                                                     uint64_t* dropped = nullptr);
@@ -168,20 +204,21 @@ class MapCore {
   absl::StatusOr<std::shared_ptr<MapEntry>> FindMapEvenUnavailable(const std::string& name) const;
   // The model input of a request's cloud; `geometry` (when not null) receives its metric
   // copy (pointcloud/geometry.h), empty when the cloud carries no metric scale.
-  absl::StatusOr<PointCloud> ModelInput(const MapRecord& map, CloudInput cloud,
-                                        PointCloud* geometry = nullptr) const;
-  absl::StatusOr<std::vector<float>> Describe(const MapRecord& map, CloudInput cloud,
-                                              Deadline deadline);
-  absl::StatusOr<std::vector<float>> DescribeInput(PointCloud input, Deadline deadline);
+  // `source` (when not null) receives its model source (HPM1 bytes, pointcloud/geometry.h).
+  absl::StatusOr<PointCloud> ModelInput(const MapEntry& map, CloudInput cloud,
+                                        PointCloud* geometry = nullptr,
+                                        std::string* source = nullptr) const;
+  absl::StatusOr<std::vector<float>> DescribeInput(Batcher& model, PointCloud input,
+                                                   Deadline deadline);
   // Registers the query against the stored geometry of the first verify.k matches, fills
   // their verification, and moves verified ones first (stable otherwise).
   absl::Status Verify(const MapEntry& map, const PointCloud& query_geometry,
                       const VerifyRequest& verify, Deadline deadline, std::vector<Match>& matches);
-  absl::Status ValidatePlace(const PlaceInput& p) const;
+  absl::Status ValidatePlace(const MapEntry& map, const PlaceInput& p) const;
   // The descriptors of `copies` copies of the cloud's model input turned about z by
   // 360 c / copies degrees (query-time rotation), computed in one go by the batcher.
-  absl::StatusOr<std::vector<std::vector<float>>> DescribeTurned(PointCloud input, int copies,
-                                                                 Deadline deadline);
+  absl::StatusOr<std::vector<std::vector<float>>> DescribeTurned(Batcher& model, PointCloud input,
+                                                                 int copies, Deadline deadline);
   // With several query vectors (rotated copies) each place keeps its best score.
   absl::StatusOr<std::vector<Match>> SearchAndFetch(const MapEntry& map,
                                                     const std::vector<const float*>& queries, int k,
@@ -192,11 +229,22 @@ class MapCore {
   absl::StatusOr<std::vector<Match>> SearchAndFetch(const MapEntry& map, const float* q, int k,
                                                     const QueryFilter& filter);
   absl::Status ValidateK(int64_t k) const;
-  absl::Status ValidateDescriptor(std::vector<float>& d) const;
+  absl::Status ValidateDescriptor(const Batcher& model, std::vector<float>& d) const;
+
+  // Re-embedding (server/reembed.cc): one worker thread runs queued jobs in turn.
+  void StartJobs(const std::vector<JobRecord>& running);
+  void JobLoop();
+  absl::Status RunReembed(JobRecord job);  // OK: done, or stopped (resumes at the next start)
+  // The model inputs of a page of sources, re-embedded by `model` (waits for queue room).
+  absl::StatusOr<std::vector<std::pair<uint64_t, std::vector<float>>>> ReembedPage(
+      const JobRecord& job, const MapRecord& map, Batcher& model,
+      const std::vector<SourceRow>& rows);
+  bool ReembedRunning(const std::string& map) const;
+  JobInfo Live(JobRecord r) const;  // as GetJob reports it (jobs_mu_ held)
 
   CoreOptions options_;
   std::unique_ptr<Store> store_;
-  std::unique_ptr<Batcher> batcher_;
+  std::vector<std::unique_ptr<Batcher>> models_;  // the default first
   std::unique_ptr<SnapshotDir> snapshots_;
   mutable std::mutex usage_mu_;
   mutable std::optional<StoreUsage> usage_;
@@ -204,6 +252,14 @@ class MapCore {
   mutable std::shared_mutex maps_mu_;
   std::map<std::string, std::shared_ptr<MapEntry>> maps_;
   std::chrono::steady_clock::time_point started_ = std::chrono::steady_clock::now();
+  // Jobs: the queue, the maps being re-embedded and the running job's pace (jobs_mu_).
+  mutable std::mutex jobs_mu_;
+  std::condition_variable jobs_cv_;
+  std::deque<JobRecord> job_queue_;
+  std::set<std::string> reembedding_;
+  std::map<uint64_t, double> job_rate_;
+  bool stopping_ = false;
+  std::thread jobs_thread_;
 };
 
 // A ResourceExhausted from the core (the descriptor queue is full) carries the suggested

@@ -105,6 +105,11 @@ void Metrics::ObserveLifecycle(const std::string& op, bool ok, double seconds) {
       .first->second.Observe(seconds);
 }
 
+void Metrics::ObserveReembedded(uint64_t places) {
+  std::lock_guard<std::mutex> lock(mu_);
+  reembedded_ += places;
+}
+
 std::string Metrics::Render(const CoreStats* core) const {
   std::string out;
   {
@@ -145,8 +150,11 @@ std::string Metrics::Render(const CoreStats* core) const {
       absl::StrAppend(&out, "hitpr_lifecycle_total{op=\"", EscapeLabel(key.first), "\",result=\"",
                       EscapeLabel(key.second), "\"} ", n, "\n");
     }
-    Header(&out, "hitpr_lifecycle_in_progress", "gauge", "Snapshots and restores running now.");
-    for (const char* op : {"snapshot", "restore"}) {
+    Header(&out, "hitpr_lifecycle_in_progress", "gauge",
+           "Snapshots, restores and re-embedding jobs running now.");
+    Header(&out, "hitpr_reembed_places_total", "counter", "Descriptors re-embedded by jobs.");
+    absl::StrAppend(&out, "hitpr_reembed_places_total ", reembedded_, "\n");
+    for (const char* op : {"snapshot", "restore", "reembed"}) {
       auto it = lifecycle_running_.find(op);
       absl::StrAppend(&out, "hitpr_lifecycle_in_progress{op=\"", op, "\"} ",
                       it == lifecycle_running_.end() ? 0 : it->second, "\n");
@@ -186,9 +194,19 @@ std::string Metrics::Render(const CoreStats* core) const {
     absl::StrAppend(&out, "hitpr_store_file_bytes ", core->store_file_bytes, "\n");
     Header(&out, "hitpr_store_free_bytes", "gauge", "Free pages in the store's database file.");
     absl::StrAppend(&out, "hitpr_store_free_bytes ", core->store_free_bytes, "\n");
-    Header(&out, "hitpr_model_info", "gauge", "The loaded model (always 1).");
-    absl::StrAppend(&out, "hitpr_model_info{version=\"", EscapeLabel(core->model_version),
-                    "\",device=\"", EscapeLabel(core->device), "\"} 1\n");
+    Header(&out, "hitpr_reembed_progress", "gauge",
+           "Share of its places a running re-embedding job has done.");
+    for (const auto& j : core->jobs) {
+      absl::StrAppend(
+          &out, "hitpr_reembed_progress{map=\"", EscapeLabel(j.map), "\",job=\"", j.id, "\"} ",
+          Num(j.total ? std::min(1.0, static_cast<double>(j.done) / j.total) : 0.0), "\n");
+    }
+    Header(&out, "hitpr_model_info", "gauge", "The loaded models (always 1).");
+    for (const std::string& v : core->model_versions) {
+      absl::StrAppend(&out, "hitpr_model_info{version=\"", EscapeLabel(v), "\",device=\"",
+                      EscapeLabel(core->device), "\",default=\"",
+                      v == core->model_version ? "1" : "0", "\"} 1\n");
+    }
     Header(&out, "hitpr_uptime_seconds", "gauge", "Seconds since the core was loaded.");
     absl::StrAppend(&out, "hitpr_uptime_seconds ", Num(core->uptime_s), "\n");
   }

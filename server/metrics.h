@@ -17,9 +17,11 @@
 //   hitpr_map_available{map}                      gauge (0: loaded as unavailable)
 //   hitpr_model_info{version,device}              gauge (1)
 //   hitpr_uptime_seconds                          gauge
-//   hitpr_lifecycle_duration_seconds{op}          histogram (snapshot, restore)
+//   hitpr_lifecycle_duration_seconds{op}          histogram (snapshot, restore, reembed)
 //   hitpr_lifecycle_total{op,result}              counter (ok, error)
 //   hitpr_lifecycle_in_progress{op}               gauge
+//   hitpr_reembed_places_total                    counter (descriptors re-embedded)
+//   hitpr_reembed_progress{map,job}               gauge (share done of a running job)
 //   hitpr_map_stored_bytes{map}                   gauge (its rows in the store)
 //   hitpr_store_file_bytes, hitpr_store_free_bytes gauges (the database file, its free pages)
 
@@ -58,6 +60,7 @@ class Metrics {
   // Snapshot / restore: Begin when one starts, Observe when it ends.
   void BeginLifecycle(const std::string& op);
   void ObserveLifecycle(const std::string& op, bool ok, double seconds);
+  void ObserveReembedded(uint64_t places);
 
   // The whole exposition; `core` (may be null while starting) supplies the gauges.
   std::string Render(const CoreStats* core) const;
@@ -75,6 +78,7 @@ class Metrics {
   std::map<std::string, Histogram> lifecycle_seconds_;                 // op
   std::map<std::pair<std::string, std::string>, uint64_t> lifecycle_;  // (op, result)
   std::map<std::string, int64_t> lifecycle_running_;                   // op
+  uint64_t reembedded_ = 0;
 };
 
 }  // namespace hitpr::server

@@ -152,11 +152,11 @@ absl::Status ForEachId(sqlite3* db, Stmt& s, const std::string& map,
 }  // namespace
 
 std::string EncodeSettings(const MapSettings& s) {
-  return absl::StrCat("pipeline=", s.pipeline, ";index_type=", s.index_type, ";hnsw_m=", s.hnsw_m,
-                      ";ivf_nlist=", s.ivf_nlist, ";ivf_nprobe=", s.ivf_nprobe,
-                      ";pca_dim=", s.pca_dim, ";store_geometry=", s.store_geometry ? 1 : 0,
-                      ";verify_min_fitness=", s.verify_min_fitness,
-                      ";verify_max_rmse=", s.verify_max_rmse);
+  return absl::StrCat(
+      "pipeline=", s.pipeline, ";index_type=", s.index_type, ";hnsw_m=", s.hnsw_m,
+      ";ivf_nlist=", s.ivf_nlist, ";ivf_nprobe=", s.ivf_nprobe, ";pca_dim=", s.pca_dim,
+      ";store_geometry=", s.store_geometry ? 1 : 0, ";store_source=", s.store_source ? 1 : 0,
+      ";verify_min_fitness=", s.verify_min_fitness, ";verify_max_rmse=", s.verify_max_rmse);
 }
 
 absl::StatusOr<MapSettings> DecodeSettings(const std::string& text) {
@@ -175,11 +175,12 @@ absl::StatusOr<MapSettings> DecodeSettings(const std::string& text) {
       continue;
     }
     // Maps created before verification (issue 13) have none of the next three: defaults.
-    if (p[0] == "store_geometry") {
+    // ... and store_source, from re-embedding (issue 14).
+    if (p[0] == "store_geometry" || p[0] == "store_source") {
       if (p[1] != "0" && p[1] != "1") {
         return absl::DataLossError(absl::StrCat("map settings '", text, "': bad '", kv, "'"));
       }
-      s.store_geometry = p[1] == "1";
+      (p[0] == "store_geometry" ? s.store_geometry : s.store_source) = p[1] == "1";
       continue;
     }
     if (p[0] == "verify_min_fitness" || p[0] == "verify_max_rmse") {
@@ -225,8 +226,28 @@ std::string SchemaSql(absl::string_view db) {
       ".places_idem ON places(map, idem_key) "
       "WHERE idem_key IS NOT NULL;"
       "CREATE INDEX IF NOT EXISTS ",
-      db, ".places_session ON places(map, session);");
+      db,
+      ".places_session ON places(map, session);"
+      // Schema 3: each place's model source (pointcloud/geometry.h, HPM1), for re-embedding.
+      "CREATE TABLE IF NOT EXISTS ",
+      db,
+      ".sources(map TEXT NOT NULL, id INTEGER NOT NULL, data BLOB NOT NULL, "
+      "PRIMARY KEY(map, id), FOREIGN KEY(map, id) REFERENCES places(map, id) ON DELETE CASCADE) "
+      "STRICT, WITHOUT ROWID;");
 }
+
+// This server's own bookkeeping, never in a snapshot: background jobs, and the descriptors a
+// re-embedding job has computed so far (one map at a time, replaced in one transaction).
+constexpr char kJobsSql[] =
+    "CREATE TABLE IF NOT EXISTS main.jobs(id INTEGER PRIMARY KEY, kind TEXT NOT NULL, "
+    "map TEXT NOT NULL, model_version TEXT NOT NULL, state TEXT NOT NULL, done INTEGER NOT NULL, "
+    "total INTEGER NOT NULL, created_at REAL NOT NULL, finished_at REAL NOT NULL, "
+    "error TEXT NOT NULL) STRICT;"
+    "CREATE TABLE IF NOT EXISTS main.staged(map TEXT NOT NULL, id INTEGER NOT NULL, "
+    "job INTEGER NOT NULL, descriptor BLOB NOT NULL, PRIMARY KEY(map, id), "
+    "FOREIGN KEY(map, id) REFERENCES places(map, id) ON DELETE CASCADE) STRICT, WITHOUT ROWID;";
+
+constexpr char kSchemaVersion[] = "3";
 
 // Every column of a place row but the internal pk, in table order.
 constexpr char kPlaceRowColumns[] =
@@ -292,7 +313,10 @@ absl::Status Store::Migrate() {
     }
     if (s.ok()) s = Exec("DROP TABLE places_v1");
     if (s.ok()) s = Exec("DROP TABLE maps_v1");
-    if (s.ok()) s = Exec("INSERT INTO meta VALUES('schema_version', '2')");
+    if (s.ok()) s = Exec(kJobsSql);
+    if (s.ok())
+      s = Exec(absl::StrCat("INSERT INTO meta VALUES('schema_version', '", kSchemaVersion, "')")
+                   .c_str());
     if (s.ok()) s = Commit();
     if (!s.ok()) {
       Exec("ROLLBACK").IgnoreError();
@@ -302,17 +326,29 @@ absl::Status Store::Migrate() {
     HITPR_RETURN_IF_ERROR(Exec("VACUUM"));
     return absl::OkStatus();
   }
-  HITPR_RETURN_IF_ERROR(Exec(SchemaSql("main").c_str()));
-  HITPR_RETURN_IF_ERROR(Exec("INSERT OR IGNORE INTO meta VALUES('next_place_id', '1')"));
-  HITPR_RETURN_IF_ERROR(Exec("INSERT OR IGNORE INTO meta VALUES('schema_version', '2')"));
-  Stmt v(db_, "SELECT value FROM meta WHERE key = 'schema_version'");
-  HITPR_RETURN_IF_ERROR(v.status());
-  if (v.Step() != SQLITE_ROW || v.Text(0) != "2") {
-    return absl::FailedPreconditionError(
-        absl::StrCat("store ", path_, ": schema version ", v.Text(0),
-                     " is newer than this server understands (2); use a newer hitpr-server"));
+  {
+    Stmt v(db_, "SELECT value FROM meta WHERE key = 'schema_version'");
+    if (has_places && v.status().ok() && v.Step() == SQLITE_ROW && v.Text(0) != "2" &&
+        v.Text(0) != kSchemaVersion) {
+      return absl::FailedPreconditionError(
+          absl::StrCat("store ", path_, ": schema version ", v.Text(0),
+                       " is newer than this server understands (", kSchemaVersion,
+                       "); use a newer hitpr-server"));
+    }
   }
-  return absl::OkStatus();
+  // Schema 2 to 3 only adds tables (model sources, jobs): no row is copied.
+  HITPR_RETURN_IF_ERROR(Exec("BEGIN IMMEDIATE"));
+  absl::Status s = Exec(SchemaSql("main").c_str());
+  if (s.ok()) s = Exec(kJobsSql);
+  if (s.ok()) s = Exec("INSERT OR IGNORE INTO meta VALUES('next_place_id', '1')");
+  if (s.ok()) {
+    s = Exec(
+        absl::StrCat("INSERT OR REPLACE INTO meta VALUES('schema_version', '", kSchemaVersion, "')")
+            .c_str());
+  }
+  if (s.ok()) s = Commit();
+  if (!s.ok()) Exec("ROLLBACK").IgnoreError();
+  return s;
 }
 
 Store::~Store() { sqlite3_close(db_); }
@@ -416,9 +452,10 @@ absl::StatusOr<std::vector<InsertResult>> Store::InsertPlaces(std::vector<PlaceR
   Stmt ins(db_, absl::StrCat("INSERT INTO places(", kPlaceRowColumns,
                              ") VALUES(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)")
                     .c_str());
-  if (!find.status().ok() || !ins.status().ok()) {
+  Stmt src(db_, "INSERT INTO sources(map, id, data) VALUES(?, ?, ?)");
+  if (!find.status().ok() || !ins.status().ok() || !src.status().ok()) {
     Exec("ROLLBACK").IgnoreError();
-    return find.status().ok() ? ins.status() : find.status();
+    return !find.status().ok() ? find.status() : !ins.status().ok() ? ins.status() : src.status();
   }
   auto next_id = NextPlaceId();
   if (!next_id.ok()) {
@@ -482,6 +519,17 @@ absl::StatusOr<std::vector<InsertResult>> Store::InsertPlaces(std::vector<PlaceR
       absl::Status err = SqlError(db_, "insert place");
       Exec("ROLLBACK").IgnoreError();
       return err;
+    }
+    if (!p.source.empty()) {
+      src.Reset();
+      src.Bind(1, p.map);
+      src.Bind(2, static_cast<int64_t>(next));
+      src.BindBlob(3, p.source.data(), p.source.size());
+      if (src.Step() != SQLITE_DONE) {
+        absl::Status err = SqlError(db_, "insert model source");
+        Exec("ROLLBACK").IgnoreError();
+        return err;
+      }
     }
     p.id = next++;
     results[i] = {absl::OkStatus(), p.id, false};
@@ -655,6 +703,18 @@ absl::StatusOr<std::vector<PlaceRecord>> Store::ListPlaces(const std::string& ma
   return out;
 }
 
+absl::StatusOr<std::vector<std::string>> Store::ModelVersions(const std::string& map) {
+  std::lock_guard<std::mutex> lock(mu_);
+  Stmt s(db_, "SELECT DISTINCT model_version FROM places WHERE map = ? ORDER BY 1");
+  HITPR_RETURN_IF_ERROR(s.status());
+  s.Bind(1, map);
+  std::vector<std::string> out;
+  int rc;
+  while ((rc = s.Step()) == SQLITE_ROW) out.push_back(s.Text(0));
+  if (rc != SQLITE_DONE) return SqlError(db_, "model versions");
+  return out;
+}
+
 absl::StatusOr<uint64_t> Store::CountPlaces(const std::string& map) {
   std::lock_guard<std::mutex> lock(mu_);
   Stmt s(db_, "SELECT COUNT(*) FROM places WHERE map = ?");
@@ -774,6 +834,12 @@ absl::StatusOr<SnapshotContents> Store::WriteSnapshot(const std::string& out,
                      " FROM main.places", where_place, " ORDER BY map, id"),
         what);
   }
+  if (s.ok()) {
+    s = ExecOn(c.db,
+               absl::StrCat("INSERT INTO snap.sources SELECT map, id, data FROM main.sources",
+                            where_place, " ORDER BY map, id"),
+               what);
+  }
   if (s.ok()) s = ExecOn(c.db, "INSERT INTO snap.meta SELECT key, value FROM main.meta", what);
   absl::StatusOr<SnapshotContents> contents = SnapshotContents{};
   if (s.ok()) contents = ReadContents(c.db, "snap");
@@ -802,14 +868,15 @@ absl::StatusOr<SnapshotContents> Store::InspectSnapshot(const std::string& path,
         absl::StrCat(what, " fails SQLite's integrity check: ",
                      check.status().ok() ? check.Text(0) : sqlite3_errmsg(c.db)));
   }
-  // The tables must be the schema-2 tables themselves (not views or other shapes).
-  for (const char* table : {"maps", "places", "meta"}) {
+  // The tables must be the schema's tables themselves (not views or other shapes): maps,
+  // places and meta as in both versions, then (schema 3) the model sources.
+  auto check_table = [&](const char* table, absl::string_view schema) -> absl::Status {
     Stmt t(c.db, "SELECT sql FROM sqlite_master WHERE type = 'table' AND name = ?");
     HITPR_RETURN_IF_ERROR(t.status());
     t.Bind(1, std::string(table));
     if (t.Step() != SQLITE_ROW) {
       return absl::DataLossError(
-          absl::StrCat(what, " has no table '", table, "'; expected hitpr schema 2"));
+          absl::StrCat(what, " has no table '", table, "'; expected hitpr schema ", schema));
     }
     const std::string expected = [&] {
       // The expected CREATE statement, as SQLite keeps it (without IF NOT EXISTS and schema).
@@ -822,26 +889,50 @@ absl::StatusOr<SnapshotContents> Store::InspectSnapshot(const std::string& path,
       return std::string();
     }();
     if (t.Text(0) != expected) {
-      return absl::DataLossError(
-          absl::StrCat(what, ": table '", table, "' is not hitpr schema 2 (", t.Text(0), ")"));
+      return absl::DataLossError(absl::StrCat(what, ": table '", table, "' is not hitpr schema ",
+                                              schema, " (", t.Text(0), ")"));
     }
+    return absl::OkStatus();
+  };
+  for (const char* table : {"maps", "places", "meta"})
+    HITPR_RETURN_IF_ERROR(check_table(table, absl::StrCat("2 or ", kSchemaVersion)));
+  std::string version;
+  {
+    Stmt v(c.db, "SELECT value FROM meta WHERE key = 'schema_version'");
+    HITPR_RETURN_IF_ERROR(v.status());
+    if (v.Step() == SQLITE_ROW) version = v.Text(0);
   }
-  Stmt v(c.db, "SELECT value FROM meta WHERE key = 'schema_version'");
-  HITPR_RETURN_IF_ERROR(v.status());
-  if (v.Step() != SQLITE_ROW || v.Text(0) != "2") {
-    return absl::FailedPreconditionError(
-        absl::StrCat(what, ": schema version '", v.Text(0), "'; this server restores version 2"));
+  if (version != "2" && version != kSchemaVersion) {
+    return absl::FailedPreconditionError(absl::StrCat(what, ": schema version '", version,
+                                                      "'; this server restores versions 2 and ",
+                                                      kSchemaVersion));
+  }
+  if (version != "2") HITPR_RETURN_IF_ERROR(check_table("sources", version));
+  if (version != "2") {
+    Stmt orphan(c.db,
+                "SELECT map, id FROM sources WHERE length(data) < 12 OR NOT EXISTS (SELECT 1 FROM "
+                "places p WHERE p.map = sources.map AND p.id = sources.id) LIMIT 1");
+    HITPR_RETURN_IF_ERROR(orphan.status());
+    if (const int rc = orphan.Step(); rc == SQLITE_ROW) {
+      return absl::InvalidArgumentError(absl::StrCat(what, ": the model source of place ",
+                                                     orphan.Int(1), " of map '", orphan.Text(0),
+                                                     "' is invalid (too short, or no such place)"));
+    } else if (rc != SQLITE_DONE) {
+      return SqlError(c.db, "snapshot sources");
+    }
   }
   // Every row must be one this store could have written.
   Stmt bad(c.db,
-           "SELECT id, map FROM places WHERE id < 1 OR length(descriptor) != ? OR "
-           "map NOT IN (SELECT name FROM maps) OR has_pose NOT IN (0, 1) LIMIT 1");
+           "SELECT id, map FROM places WHERE id < 1 OR (?1 > 0 AND length(descriptor) != ?1) OR "
+           "length(descriptor) = 0 OR length(descriptor) % 4 != 0 OR length(descriptor) > 65536 "
+           "OR map NOT IN (SELECT name FROM maps) OR has_pose NOT IN (0, 1) LIMIT 1");
   HITPR_RETURN_IF_ERROR(bad.status());
   bad.Bind(1, static_cast<int64_t>(descriptor_dim) * 4);
   if (const int rc = bad.Step(); rc == SQLITE_ROW) {
     return absl::InvalidArgumentError(
         absl::StrCat(what, ": place ", bad.Int(0), " of map '", bad.Text(1),
-                     "' is invalid (its descriptor is not ", descriptor_dim,
+                     "' is invalid (its descriptor is not ",
+                     descriptor_dim > 0 ? absl::StrCat(descriptor_dim) : std::string("1..16384"),
                      " float32 values, its map is missing, or its id is not positive)"));
   } else if (rc != SQLITE_DONE) {
     return SqlError(c.db, "snapshot places");
@@ -862,6 +953,12 @@ absl::Status Store::RestoreSnapshot(const std::string& path, const std::vector<s
     return s;
   }
   uint64_t max_id = 0;
+  bool has_sources = false;  // a schema-2 snapshot has none
+  if (auto t = HasTable("snap", "sources"); t.ok()) {
+    has_sources = *t;
+  } else {
+    s = t.status();
+  }
   for (const std::string& name : maps) {
     if (!s.ok()) break;
     const std::string q = SqlQuote(name);
@@ -892,6 +989,13 @@ absl::Status Store::RestoreSnapshot(const std::string& path, const std::vector<s
           absl::StrCat("INSERT INTO main.places(", kPlaceRowColumns, ") SELECT ", kPlaceRowColumns,
                        " FROM snap.places WHERE map = ", q, " ORDER BY id"),
           what);
+    }
+    if (s.ok() && has_sources) {
+      s = ExecOn(db_,
+                 absl::StrCat("INSERT INTO main.sources SELECT map, id, data FROM snap.sources "
+                              "WHERE map = ",
+                              q, " ORDER BY id"),
+                 what);
     }
     if (s.ok()) {
       Stmt m(db_, "SELECT COALESCE(MAX(id), 0) FROM snap.places WHERE map = ?");
@@ -927,11 +1031,11 @@ absl::StatusOr<StoreUsage> Store::Usage() {
   u.free_bytes = static_cast<uint64_t>(pages.Int(1));
   // Per map: the bytes of its rows' values (descriptor, geometry, attributes, texts, numbers).
   Stmt s(db_,
-         "SELECT maps.name, COALESCE(SUM(length(descriptor) + COALESCE(length(geometry), 0) + "
-         "length(attributes) + length(session) + length(model_version) + "
-         "COALESCE(length(idem_key), 0) + 8 * 11), 0) FROM maps LEFT JOIN places ON places.map = "
-         "maps.name "
-         "GROUP BY maps.name");
+         "SELECT maps.name, (SELECT COALESCE(SUM(length(descriptor) + COALESCE(length(geometry), "
+         "0) + length(attributes) + length(session) + length(model_version) + "
+         "COALESCE(length(idem_key), 0) + 8 * 11), 0) FROM places WHERE places.map = maps.name) + "
+         "(SELECT COALESCE(SUM(length(data)), 0) FROM sources WHERE sources.map = maps.name) "
+         "FROM maps");
   HITPR_RETURN_IF_ERROR(s.status());
   int rc;
   while ((rc = s.Step()) == SQLITE_ROW) u.map_bytes[s.Text(0)] = static_cast<uint64_t>(s.Int(1));
@@ -944,6 +1048,205 @@ void Store::ReclaimSpace() {
   if (auto s = Exec("PRAGMA incremental_vacuum"); !s.ok()) {
     spdlog::warn("store {}: reclaiming free pages failed: {}", path_, std::string(s.message()));
   }
+}
+
+// --- Jobs and re-embedding (docs/lifecycle.md) ----------------------------------------------
+
+namespace {
+
+constexpr char kJobColumns[] =
+    "id, kind, map, model_version, state, done, total, created_at, finished_at, error";
+
+JobRecord ReadJob(Stmt& s) {
+  JobRecord j;
+  j.id = static_cast<uint64_t>(s.Int(0));
+  j.kind = s.Text(1);
+  j.map = s.Text(2);
+  j.model_version = s.Text(3);
+  j.state = s.Text(4);
+  j.done = static_cast<uint64_t>(s.Int(5));
+  j.total = static_cast<uint64_t>(s.Int(6));
+  j.created_at = s.Double(7);
+  j.finished_at = s.Double(8);
+  j.error = s.Text(9);
+  return j;
+}
+
+}  // namespace
+
+absl::StatusOr<JobRecord> Store::CreateJob(const JobRecord& job) {
+  std::lock_guard<std::mutex> lock(mu_);
+  Stmt s(db_,
+         "INSERT INTO jobs(kind, map, model_version, state, done, total, created_at, finished_at, "
+         "error) VALUES(?, ?, ?, ?, ?, ?, ?, 0, '')");
+  HITPR_RETURN_IF_ERROR(s.status());
+  s.Bind(1, job.kind);
+  s.Bind(2, job.map);
+  s.Bind(3, job.model_version);
+  s.Bind(4, job.state);
+  s.Bind(5, static_cast<int64_t>(job.done));
+  s.Bind(6, static_cast<int64_t>(job.total));
+  s.Bind(7, job.created_at);
+  if (s.Step() != SQLITE_DONE) return SqlError(db_, "create job");
+  JobRecord out = job;
+  out.id = static_cast<uint64_t>(sqlite3_last_insert_rowid(db_));
+  return out;
+}
+
+absl::StatusOr<JobRecord> Store::GetJob(uint64_t id) {
+  std::lock_guard<std::mutex> lock(mu_);
+  Stmt s(db_, absl::StrCat("SELECT ", kJobColumns, " FROM jobs WHERE id = ?").c_str());
+  HITPR_RETURN_IF_ERROR(s.status());
+  s.Bind(1, static_cast<int64_t>(std::min<uint64_t>(id, INT64_MAX)));
+  const int rc = s.Step();
+  if (rc == SQLITE_DONE) return absl::NotFoundError(absl::StrCat("job ", id, " does not exist"));
+  if (rc != SQLITE_ROW) return SqlError(db_, "get job");
+  return ReadJob(s);
+}
+
+absl::StatusOr<std::vector<JobRecord>> Store::ListJobs() {
+  std::lock_guard<std::mutex> lock(mu_);
+  Stmt s(db_, absl::StrCat("SELECT ", kJobColumns, " FROM jobs ORDER BY id").c_str());
+  HITPR_RETURN_IF_ERROR(s.status());
+  std::vector<JobRecord> out;
+  int rc;
+  while ((rc = s.Step()) == SQLITE_ROW) out.push_back(ReadJob(s));
+  if (rc != SQLITE_DONE) return SqlError(db_, "list jobs");
+  return out;
+}
+
+absl::Status Store::FailJob(uint64_t id, const std::string& error, double now) {
+  std::lock_guard<std::mutex> lock(mu_);
+  HITPR_RETURN_IF_ERROR(Exec("BEGIN IMMEDIATE"));
+  Stmt u(db_, "UPDATE jobs SET state = 'failed', error = ?, finished_at = ? WHERE id = ?");
+  Stmt d(db_, "DELETE FROM staged WHERE job = ?");
+  absl::Status s = u.status().ok() ? d.status() : u.status();
+  if (s.ok()) {
+    u.Bind(1, error);
+    u.Bind(2, now);
+    u.Bind(3, static_cast<int64_t>(id));
+    d.Bind(1, static_cast<int64_t>(id));
+    if (u.Step() != SQLITE_DONE || d.Step() != SQLITE_DONE) s = SqlError(db_, "fail job");
+  }
+  if (s.ok()) s = Commit();
+  if (!s.ok()) {
+    Exec("ROLLBACK").IgnoreError();
+    return s;
+  }
+  ReclaimSpace();
+  return absl::OkStatus();
+}
+
+absl::StatusOr<std::vector<SourceRow>> Store::ListSources(const std::string& map, uint64_t after_id,
+                                                          int limit) {
+  std::lock_guard<std::mutex> lock(mu_);
+  Stmt s(db_,
+         "SELECT p.id, s.data FROM places p LEFT JOIN sources s ON s.map = p.map AND s.id = p.id "
+         "WHERE p.map = ? AND p.id > ? ORDER BY p.id LIMIT ?");
+  HITPR_RETURN_IF_ERROR(s.status());
+  s.Bind(1, map);
+  s.Bind(2, static_cast<int64_t>(std::min<uint64_t>(after_id, INT64_MAX)));
+  s.Bind(3, static_cast<int64_t>(limit));
+  std::vector<SourceRow> out;
+  int rc;
+  while ((rc = s.Step()) == SQLITE_ROW) {
+    out.push_back({static_cast<uint64_t>(s.Int(0)), s.IsNull(1) ? std::string() : s.Blob(1)});
+  }
+  if (rc != SQLITE_DONE) return SqlError(db_, "list model sources");
+  return out;
+}
+
+absl::StatusOr<uint64_t> Store::CountWithoutSource(const std::string& map) {
+  std::lock_guard<std::mutex> lock(mu_);
+  Stmt s(db_,
+         "SELECT COUNT(*) FROM places p WHERE p.map = ? AND NOT EXISTS (SELECT 1 FROM sources s "
+         "WHERE s.map = p.map AND s.id = p.id)");
+  HITPR_RETURN_IF_ERROR(s.status());
+  s.Bind(1, map);
+  if (s.Step() != SQLITE_ROW) return SqlError(db_, "count places without source");
+  return static_cast<uint64_t>(s.Int(0));
+}
+
+absl::StatusOr<uint64_t> Store::LastStagedId(uint64_t job) {
+  std::lock_guard<std::mutex> lock(mu_);
+  Stmt s(db_, "SELECT COALESCE(MAX(id), 0) FROM staged WHERE job = ?");
+  HITPR_RETURN_IF_ERROR(s.status());
+  s.Bind(1, static_cast<int64_t>(job));
+  if (s.Step() != SQLITE_ROW) return SqlError(db_, "last staged id");
+  return static_cast<uint64_t>(s.Int(0));
+}
+
+absl::Status Store::StageDescriptors(
+    const JobRecord& job, const std::vector<std::pair<uint64_t, std::vector<float>>>& rows,
+    uint64_t done) {
+  std::lock_guard<std::mutex> lock(mu_);
+  HITPR_RETURN_IF_ERROR(Exec("BEGIN IMMEDIATE"));
+  // A place deleted since it was read has no row to stage against: skipped (not an error).
+  Stmt ins(db_,
+           "INSERT OR REPLACE INTO staged(map, id, job, descriptor) SELECT ?, ?, ?, ? WHERE "
+           "EXISTS (SELECT 1 FROM places WHERE map = ?1 AND id = ?2)");
+  Stmt upd(db_, "UPDATE jobs SET done = ? WHERE id = ? AND state = 'running'");
+  absl::Status s = ins.status().ok() ? upd.status() : ins.status();
+  for (std::size_t i = 0; s.ok() && i < rows.size(); ++i) {
+    ins.Reset();
+    ins.Bind(1, job.map);
+    ins.Bind(2, static_cast<int64_t>(rows[i].first));
+    ins.Bind(3, static_cast<int64_t>(job.id));
+    ins.BindBlob(4, rows[i].second.data(), rows[i].second.size() * sizeof(float));
+    if (ins.Step() != SQLITE_DONE) s = SqlError(db_, "stage descriptor");
+  }
+  if (s.ok()) {
+    upd.Bind(1, static_cast<int64_t>(done));
+    upd.Bind(2, static_cast<int64_t>(job.id));
+    if (upd.Step() != SQLITE_DONE) s = SqlError(db_, "job progress");
+  }
+  if (s.ok()) s = Commit();
+  if (!s.ok()) Exec("ROLLBACK").IgnoreError();
+  return s;
+}
+
+absl::StatusOr<uint64_t> Store::CompleteReembed(const JobRecord& job, double now) {
+  std::lock_guard<std::mutex> lock(mu_);
+  HITPR_RETURN_IF_ERROR(Exec("BEGIN IMMEDIATE"));
+  auto fail = [&](absl::Status e) {
+    Exec("ROLLBACK").IgnoreError();
+    return e;
+  };
+  Stmt missing(db_,
+               "SELECT COUNT(*), MIN(p.id) FROM places p WHERE p.map = ? AND NOT EXISTS (SELECT 1 "
+               "FROM staged s WHERE s.map = p.map AND s.id = p.id AND s.job = ?)");
+  HITPR_RETURN_IF_ERROR(missing.status());
+  missing.Bind(1, job.map);
+  missing.Bind(2, static_cast<int64_t>(job.id));
+  if (missing.Step() != SQLITE_ROW) return fail(SqlError(db_, "check staged descriptors"));
+  if (missing.Int(0) != 0) {
+    return fail(absl::FailedPreconditionError(
+        absl::StrCat(missing.Int(0), " places of map '", job.map,
+                     "' have no re-embedded descriptor (first: place ", missing.Int(1), ")")));
+  }
+  Stmt upd(db_,
+           "UPDATE places SET descriptor = (SELECT s.descriptor FROM staged s WHERE s.map = "
+           "places.map AND s.id = places.id), model_version = ? WHERE map = ?");
+  HITPR_RETURN_IF_ERROR(upd.status());
+  upd.Bind(1, job.model_version);
+  upd.Bind(2, job.map);
+  if (upd.Step() != SQLITE_DONE) return fail(SqlError(db_, "replace descriptors"));
+  const uint64_t n = static_cast<uint64_t>(sqlite3_changes(db_));
+  Stmt del(db_, "DELETE FROM staged WHERE map = ?");
+  HITPR_RETURN_IF_ERROR(del.status());
+  del.Bind(1, job.map);
+  if (del.Step() != SQLITE_DONE) return fail(SqlError(db_, "clear staged descriptors"));
+  Stmt fin(db_,
+           "UPDATE jobs SET state = 'done', done = ?, total = ?, finished_at = ? WHERE id = ?");
+  HITPR_RETURN_IF_ERROR(fin.status());
+  fin.Bind(1, static_cast<int64_t>(n));
+  fin.Bind(2, static_cast<int64_t>(n));
+  fin.Bind(3, now);
+  fin.Bind(4, static_cast<int64_t>(job.id));
+  if (fin.Step() != SQLITE_DONE) return fail(SqlError(db_, "finish job"));
+  if (auto s = Commit(); !s.ok()) return fail(s);
+  ReclaimSpace();
+  return n;
 }
 
 }  // namespace hitpr::server

@@ -39,6 +39,27 @@ struct SnapshotContents {
   std::vector<std::string> model_versions;  // distinct, of its places' descriptors
 };
 
+// A background job (kind "reembed"): recorded in the store, so that it resumes after a
+// restart (state "running") and its outcome stays readable.
+struct JobRecord {
+  uint64_t id = 0;
+  std::string kind;
+  std::string map;
+  std::string model_version;  // the model it re-embeds with
+  std::string state;          // running, done, failed
+  uint64_t done = 0;          // places re-embedded so far
+  uint64_t total = 0;         // places when it started (ingest meanwhile adds more)
+  double created_at = 0;      // unix seconds
+  double finished_at = 0;     // 0 while running
+  std::string error;          // why it failed
+};
+
+// One place's model source (HPM1 bytes; empty: none stored).
+struct SourceRow {
+  uint64_t id = 0;
+  std::string source;
+};
+
 // Disk use: the database file, its free pages, and the bytes of each map's rows.
 struct StoreUsage {
   uint64_t file_bytes = 0;
@@ -86,6 +107,8 @@ class Store {
                             const std::function<void(const PlaceRecord&)>& fn);
 
   absl::StatusOr<uint64_t> CountPlaces(const std::string& map);
+  // The distinct model versions of a map's descriptors, sorted.
+  absl::StatusOr<std::vector<std::string>> ModelVersions(const std::string& map);
   // Up to `limit` places with ids above `after_id`, in id order, with descriptors (and
   // geometry): a page of an export, so that writers wait for one page at most.
   absl::StatusOr<std::vector<PlaceRecord>> ListPlaces(const std::string& map, uint64_t after_id,
@@ -95,8 +118,9 @@ class Store {
   // exist) to a new SQLite database at `path`, on a connection of its own, so that ingest and
   // queries go on meanwhile. The copy is not fsynced: the caller seals it (server/snapshot.h).
   absl::StatusOr<SnapshotContents> WriteSnapshot(const std::string& path, const std::string& map);
-  // Checks a snapshot database without changing it: SQLite's quick_check, the schema-2 tables
-  // exactly, and every place row (descriptor of `descriptor_dim` floats, positive id, a map).
+  // Checks a snapshot database without changing it: SQLite's quick_check, the tables of its
+  // schema (2 or 3) exactly, and every row (descriptor of `descriptor_dim` floats, or of any
+  // size up to 16,384 floats with 0; positive id; a map; sources of existing places).
   static absl::StatusOr<SnapshotContents> InspectSnapshot(const std::string& path,
                                                           int descriptor_dim);
   // Copies `maps` (ids, descriptors, geometry, settings) from an inspected snapshot database
@@ -106,10 +130,31 @@ class Store {
                                bool replace);
   absl::StatusOr<StoreUsage> Usage();
 
+  // Jobs. CreateJob assigns the id; GetJob is NotFound for an unknown one. FailJob records
+  // the error and drops what the job had staged.
+  absl::StatusOr<JobRecord> CreateJob(const JobRecord& job);
+  absl::StatusOr<JobRecord> GetJob(uint64_t id);
+  absl::StatusOr<std::vector<JobRecord>> ListJobs();
+  absl::Status FailJob(uint64_t id, const std::string& error, double now);
+  // Re-embedding. ListSources: up to `limit` places of `map` after `after_id`, in id order,
+  // with their model sources. StageDescriptors keeps a page of new descriptors and the job's
+  // progress in one transaction (rows of places deleted meanwhile are skipped);
+  // LastStagedId is where a resumed job goes on. CompleteReembed replaces every descriptor of
+  // the map with its staged one and records the new model version, in one transaction
+  // (FailedPrecondition, changing nothing, when a place has none); returns the places.
+  absl::StatusOr<std::vector<SourceRow>> ListSources(const std::string& map, uint64_t after_id,
+                                                     int limit);
+  absl::StatusOr<uint64_t> CountWithoutSource(const std::string& map);
+  absl::Status StageDescriptors(const JobRecord& job,
+                                const std::vector<std::pair<uint64_t, std::vector<float>>>& rows,
+                                uint64_t done);
+  absl::StatusOr<uint64_t> LastStagedId(uint64_t job);
+  absl::StatusOr<uint64_t> CompleteReembed(const JobRecord& job, double now);
+
  private:
   Store(sqlite3* db, std::string path) : db_(db), path_(std::move(path)) {}
   absl::Status Exec(const char* sql);
-  absl::Status Migrate();  // to schema 2, at open
+  absl::Status Migrate();  // to schema 3, at open
   absl::StatusOr<bool> HasColumn(const char* table, const char* column);
   absl::StatusOr<bool> HasTable(const char* schema, const char* table);
   // meta.next_place_id, inside a write transaction.

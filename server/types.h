@@ -23,6 +23,9 @@ struct MapSettings {
   int pca_dim = 0;  // IVF only: PCA to this many dimensions first (0 = off)
   // Keep each place's metric geometry (pointcloud/geometry.h) for loop-closure verification.
   bool store_geometry = true;
+  // Keep each place's model source (pointcloud/geometry.h, HPM1: 49 KB for 4096 points) so
+  // that the map can be re-embedded with another model (ReembedMap).
+  bool store_source = true;
   // A verified match: fitness at least this, rmse (metres) at most this.
   double verify_min_fitness = kDefaultVerifyMinFitness;
   double verify_max_rmse = kDefaultVerifyMaxRmse;
@@ -58,6 +61,7 @@ struct PlaceRecord {
   uint64_t content_hash = 0;    // of the input, for idempotency checks
   std::vector<float> descriptor;
   std::string geometry;  // HPG1 bytes (pointcloud/geometry.h); empty: none stored
+  std::string source;    // HPM1 bytes, only when inserting (re-embedding reads it itself)
 };
 
 struct QueryFilter {

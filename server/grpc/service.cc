@@ -62,6 +62,7 @@ absl::StatusOr<MapSettings> FromProto(const v1::MapSettings& s) {
   if (s.ivf_nprobe()) m.ivf_nprobe = static_cast<int>(s.ivf_nprobe());
   m.pca_dim = static_cast<int>(s.pca_dim());
   if (s.has_store_geometry()) m.store_geometry = s.store_geometry();
+  if (s.has_store_source()) m.store_source = s.store_source();
   if (s.verify_min_fitness() != 0) {
     if (!(s.verify_min_fitness() > 0 && s.verify_min_fitness() <= 1)) {
       return absl::InvalidArgumentError(
@@ -89,6 +90,7 @@ void ToProto(const MapSettings& m, v1::MapSettings* s) {
   s->set_ivf_nprobe(m.ivf_nprobe);
   s->set_pca_dim(m.pca_dim);
   s->set_store_geometry(m.store_geometry);
+  s->set_store_source(m.store_source);
   s->set_verify_min_fitness(m.verify_min_fitness);
   s->set_verify_max_rmse(m.verify_max_rmse);
 }
@@ -114,14 +116,15 @@ void ToProto(const PlaceRecord& p, v1::Place* out) {
   out->set_idempotency_key(p.idempotency_key);
 }
 
-void ToProto(const MapInfo& m, const MapCore& core, v1::MapInfo* out) {
+void ToProto(const MapInfo& m, const MapCore&, v1::MapInfo* out) {
   out->set_name(m.record.name);
   ToProto(m.record.settings, out->mutable_settings());
   out->set_num_places(m.num_places);
-  out->set_model_version(core.model_version());
-  out->set_descriptor_dim(core.descriptor_dim());
+  // An unavailable map has no model here (empty, 0): `unavailable` says which it needs.
+  out->set_model_version(m.model_version);
+  out->set_descriptor_dim(m.descriptor_dim);
   out->set_created_at(m.record.created_at);
-  out->set_model_points(core.model_points());
+  out->set_model_points(m.model_points);
   out->set_unavailable(m.unavailable);
 }
 
@@ -284,7 +287,7 @@ grpc::Status MapService::QueryPlace(grpc::ServerContext* ctx, const v1::QueryPla
     auto m = core.Query(req->map(), std::move(*cloud), req->k(), filter, DeadlineOf(ctx), verify);
     if (!m.ok()) return m.status();
     MatchesToProto(*m, resp);
-    resp->set_model_version(core.model_version());
+    resp->set_model_version(core.MapModelVersion(req->map()).value_or(core.model_version()));
     return absl::OkStatus();
   });
 }
@@ -298,7 +301,7 @@ grpc::Status MapService::QueryByDescriptor(grpc::ServerContext* ctx,
     auto m = core.QueryByDescriptor(req->map(), std::move(d), req->k(), filter);
     if (!m.ok()) return m.status();
     MatchesToProto(*m, resp);
-    resp->set_model_version(core.model_version());
+    resp->set_model_version(core.MapModelVersion(req->map()).value_or(core.model_version()));
     return absl::OkStatus();
   });
 }
@@ -313,7 +316,7 @@ grpc::Status MapService::ComputeDescriptor(grpc::ServerContext* ctx,
     auto d = core.ComputeDescriptor(req->map(), std::move(*cloud), DeadlineOf(ctx));
     if (!d.ok()) return d.status();
     resp->mutable_descriptor_values()->Add(d->begin(), d->end());
-    resp->set_model_version(core.model_version());
+    resp->set_model_version(core.MapModelVersion(req->map()).value_or(core.model_version()));
     return absl::OkStatus();
   });
 }
@@ -383,6 +386,7 @@ grpc::Status MapService::GetStats(grpc::ServerContext* ctx, const v1::GetStatsRe
     resp->set_mean_batch_ms(s.batcher.batches ? s.batcher.total_batch_ms / s.batcher.batches : 0);
     resp->set_uptime_s(s.uptime_s);
     resp->set_bev_pipeline(s.bev_pipeline);
+    for (const std::string& v : s.model_versions) resp->add_model_versions(v);
     return absl::OkStatus();
   });
 }
@@ -447,6 +451,49 @@ grpc::Status MapService::RestoreSnapshot(grpc::ServerContext* ctx,
                                          v1::RestoreSnapshotResponse* resp) {
   return Handle("RestoreSnapshot", ctx, nullptr,
                 [&](MapCore& core) { return RunRestore(core, ctx, reader, resp); });
+}
+
+namespace {
+void ToProto(const JobInfo& j, v1::Job* out) {
+  out->set_id(j.record.id);
+  out->set_kind(j.record.kind);
+  out->set_map(j.record.map);
+  out->set_model_version(j.record.model_version);
+  out->set_state(j.record.state);
+  out->set_done(j.record.done);
+  out->set_total(j.record.total);
+  out->set_created_at(j.record.created_at);
+  out->set_finished_at(j.record.finished_at);
+  out->set_error(j.record.error);
+  out->set_places_per_s(j.places_per_s);
+}
+}  // namespace
+
+grpc::Status MapService::ReembedMap(grpc::ServerContext* ctx, const v1::ReembedMapRequest* req,
+                                    v1::ReembedMapResponse* resp) {
+  return Handle("ReembedMap", ctx, req, [&](MapCore& core) -> absl::Status {
+    HITPR_ASSIGN_OR_RETURN(JobInfo job, core.ReembedMap(req->map(), req->model_version()));
+    ToProto(job, resp->mutable_job());
+    return absl::OkStatus();
+  });
+}
+
+grpc::Status MapService::GetJob(grpc::ServerContext* ctx, const v1::GetJobRequest* req,
+                                v1::GetJobResponse* resp) {
+  return Handle("GetJob", ctx, req, [&](MapCore& core) -> absl::Status {
+    HITPR_ASSIGN_OR_RETURN(JobInfo job, core.GetJob(req->id()));
+    ToProto(job, resp->mutable_job());
+    return absl::OkStatus();
+  });
+}
+
+grpc::Status MapService::ListJobs(grpc::ServerContext* ctx, const v1::ListJobsRequest*,
+                                  v1::ListJobsResponse* resp) {
+  return Handle("ListJobs", ctx, nullptr, [&](MapCore& core) -> absl::Status {
+    HITPR_ASSIGN_OR_RETURN(auto jobs, core.ListJobs());
+    for (const JobInfo& j : jobs) ToProto(j, resp->add_jobs());
+    return absl::OkStatus();
+  });
 }
 
 }  // namespace hitpr::server

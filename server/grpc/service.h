@@ -81,6 +81,11 @@ class MapService final : public v1::MapServer::Service {
   grpc::Status RestoreSnapshot(grpc::ServerContext*,
                                grpc::ServerReader<v1::RestoreSnapshotRequest>*,
                                v1::RestoreSnapshotResponse*) override;
+  grpc::Status ReembedMap(grpc::ServerContext*, const v1::ReembedMapRequest*,
+                          v1::ReembedMapResponse*) override;
+  grpc::Status GetJob(grpc::ServerContext*, const v1::GetJobRequest*, v1::GetJobResponse*) override;
+  grpc::Status ListJobs(grpc::ServerContext*, const v1::ListJobsRequest*,
+                        v1::ListJobsResponse*) override;
 
  private:
   template <typename Fn>

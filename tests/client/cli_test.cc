@@ -345,6 +345,46 @@ TEST_F(CliTest, MapExportImportRoundTripAndRerunAddsNothing) {
   EXPECT_EQ(Places("third"), 0u);
 }
 
+TEST_F(CliTest, MapReembedWatchAndJobList) {
+  KittiBevFixture(dir_ + "/bev", 12);
+  ASSERT_EQ(Run("ingest --map city --format kitti-bev " + dir_ + "/bev").first, 0);
+  // The same store under a server that also loads a second model.
+  const std::string data_dir = server_->core() ? dir_.substr(0, dir_.rfind('/')) : "";
+  server_.reset();
+  server::ServerConfig c;
+  c.listen = "127.0.0.1:0";
+  c.core.data_dir = data_dir;
+  c.core.model.config = "tiny";
+  c.core.model.device = "cpu";
+  c.core.model.threads = 1;
+  c.core.extra_models = {c.core.model};
+  c.core.extra_models[0].seed = 2;
+  auto s = server::HitprServer::Start(c);
+  ASSERT_TRUE(s.ok()) << s.status();
+  ASSERT_TRUE((*s)->WaitReady().ok());
+  server_ = std::move(*s);
+  target_ = "127.0.0.1:" + std::to_string(server_->port());
+  auto [src, stats] = Run("stats --json");
+  ASSERT_EQ(src, 0);
+  const auto versions = nlohmann::json::parse(stats)["model_versions"];
+  ASSERT_EQ(versions.size(), 2u);
+  const std::string next = versions[1];
+  EXPECT_THAT(Run("stats").second, HasSubstr("also loaded: model " + next));
+  auto [rrc, reembed] = Run("map reembed --map city --watch --poll 0.05 --model " + next, true);
+  EXPECT_EQ(rrc, 0) << reembed;
+  EXPECT_THAT(reembed, HasSubstr("re-embedding city"));
+  EXPECT_THAT(reembed, HasSubstr("done  12/12"));
+  auto [lrc, listed] = Run("job list");
+  EXPECT_EQ(lrc, 0);
+  EXPECT_THAT(listed, HasSubstr("job 1  reembed  map city  model " + next + "  done  12/12"));
+  EXPECT_THAT(Run("maps").second, HasSubstr(next));
+  EXPECT_EQ(Run("job watch 1").first, 0);
+  auto [urc, unknown] = Run("map reembed --map city --model nope", true);
+  EXPECT_EQ(urc, 1);
+  EXPECT_THAT(unknown, HasSubstr("model 'nope' is not loaded by this server"));
+  EXPECT_EQ(Run("job watch 99").first, 1);
+}
+
 TEST_F(CliTest, IngestGivesKittiBevMapsTheModelsPipeline) {
   KittiBevFixture(dir_ + "/bev", 3);
   auto pipeline_of = [](server::HitprServer& s, const std::string& map) {

@@ -774,8 +774,7 @@ void RunBadInputCatalogue(ServerConfig config) {
          v1::QueryPlaceResponse resp;
          return r.stub->QueryByDescriptor(Ctx().get(), req, &resp);
        },
-       grpc::StatusCode::INVALID_ARGUMENT,
-       "descriptor has 1 values; this server's model produces 64"},
+       grpc::StatusCode::INVALID_ARGUMENT, "descriptor has 1 values; model 'tiny-"},
       {"unknown id",
        [&] {
          v1::GetPlaceRequest req;
@@ -800,7 +799,7 @@ void RunBadInputCatalogue(ServerConfig config) {
          a.mutable_place()->set_model_version("paper-0000000000000000");
        }),
        grpc::StatusCode::FAILED_PRECONDITION,
-       "place.model_version 'paper-0000000000000000': this server runs model"},
+       "place.model_version 'paper-0000000000000000': map 'm' holds descriptors of model"},
       {"a descriptor with damaged geometry", add([](auto& a) {
          a.mutable_place()->clear_cloud();
          for (int i = 0; i < 64; ++i) a.mutable_place()->add_descriptor_values(1.f);
@@ -841,6 +840,41 @@ void RunBadInputCatalogue(ServerConfig config) {
          return r.stub->DeleteSnapshot(Ctx().get(), req, &resp);
        },
        grpc::StatusCode::NOT_FOUND, "snapshot 'snap-nope' does not exist"},
+      {"re-embed with a model the server does not load",
+       [&] {
+         v1::ReembedMapRequest req;
+         req.set_map("m");
+         req.set_model_version("paper-0000000000000000");
+         v1::ReembedMapResponse resp;
+         return r.stub->ReembedMap(Ctx().get(), req, &resp);
+       },
+       grpc::StatusCode::FAILED_PRECONDITION,
+       "model 'paper-0000000000000000' is not loaded by this server, which runs 'tiny-"},
+      {"re-embed without a model",
+       [&] {
+         v1::ReembedMapRequest req;
+         req.set_map("m");
+         v1::ReembedMapResponse resp;
+         return r.stub->ReembedMap(Ctx().get(), req, &resp);
+       },
+       grpc::StatusCode::INVALID_ARGUMENT, "model_version: empty"},
+      {"re-embed an unknown map",
+       [&] {
+         v1::ReembedMapRequest req;
+         req.set_map("nope");
+         req.set_model_version("x");
+         v1::ReembedMapResponse resp;
+         return r.stub->ReembedMap(Ctx().get(), req, &resp);
+       },
+       grpc::StatusCode::NOT_FOUND, "map 'nope' does not exist"},
+      {"an unknown job",
+       [&] {
+         v1::GetJobRequest req;
+         req.set_id(12345);
+         v1::GetJobResponse resp;
+         return r.stub->GetJob(Ctx().get(), req, &resp);
+       },
+       grpc::StatusCode::NOT_FOUND, "job 12345 does not exist"},
       {"restore without options first", [&] { return restore({chunk("HITPRSNP")}); },
        grpc::StatusCode::INVALID_ARGUMENT, "the first message must carry options"},
       {"restore of nothing", [&] { return restore({}); }, grpc::StatusCode::INVALID_ARGUMENT,
@@ -971,16 +1005,30 @@ int FreePort() {
   return ntohs(addr.sin_port);
 }
 
-pid_t SpawnServer(const std::string& dir, int port) {
+pid_t SpawnServer(const std::string& dir, int port, std::vector<std::string> extra = {}) {
+  std::vector<std::string> args = {"hitpr-server",
+                                   "--listen",
+                                   "127.0.0.1:" + std::to_string(port),
+                                   "--data-dir",
+                                   dir,
+                                   "--model",
+                                   "random",
+                                   "--model-config",
+                                   "tiny",
+                                   "--threads",
+                                   "1",
+                                   "--metrics-listen",
+                                   ""};
+  args.insert(args.end(), extra.begin(), extra.end());
   pid_t pid = fork();
   if (pid == 0) {
-    const std::string listen = "127.0.0.1:" + std::to_string(port);
     const std::string log = dir + "/server.log";
     freopen(log.c_str(), "a", stdout);
     freopen(log.c_str(), "a", stderr);
-    execl(HITPR_SERVER_BINARY, "hitpr-server", "--listen", listen.c_str(), "--data-dir",
-          dir.c_str(), "--model", "random", "--model-config", "tiny", "--threads", "1",
-          "--metrics-listen", "", nullptr);
+    std::vector<char*> argv;
+    for (auto& a : args) argv.push_back(a.data());
+    argv.push_back(nullptr);
+    execv(HITPR_SERVER_BINARY, argv.data());
     _exit(127);
   }
   return pid;
@@ -1061,6 +1109,100 @@ TEST(ServiceTest, SigkillDuringIngestLosesNoAcknowledgedPlace) {
   v1::GetStatsResponse stats;
   ASSERT_TRUE(stub->GetStats(Ctx().get(), v1::GetStatsRequest(), &stats).ok());
   EXPECT_GE(stats.maps(0).places(), acked.size());
+  kill(pid, SIGTERM);
+  waitpid(pid, &status, 0);
+  EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << "SIGTERM should drain and exit 0";
+}
+
+// kill -9 in the middle of a re-embedding job: the restarted server resumes it, and the map
+// ends with every place re-embedded once, each descriptor the new model's (issue 14).
+TEST(ServiceTest, SigkillDuringReembedResumesTheJobAndLosesNothing) {
+  const std::string dir = hitpr::testing::TempDir("svc_kill_reembed");
+  const int port = FreePort();
+  const std::string target = "127.0.0.1:" + std::to_string(port);
+  const std::vector<std::string> extra = {"--models", "random:2", "--reembed-max-rate", "150"};
+  pid_t pid = SpawnServer(dir, port, extra);
+  ASSERT_TRUE(WaitServing(target, 60));
+  auto stub =
+      v1::MapServer::NewStub(grpc::CreateChannel(target, grpc::InsecureChannelCredentials()));
+  v1::GetStatsResponse stats;
+  ASSERT_TRUE(stub->GetStats(Ctx().get(), v1::GetStatsRequest(), &stats).ok());
+  ASSERT_EQ(stats.model_versions_size(), 2);
+  const std::string old_model = stats.model_versions(0), new_model = stats.model_versions(1);
+  {
+    v1::CreateMapRequest req;
+    req.set_name("m");
+    v1::CreateMapResponse resp;
+    ASSERT_TRUE(stub->CreateMap(Ctx().get(), req, &resp).ok());
+  }
+  constexpr int kPlaces = 400;
+  for (int i = 0; i < kPlaces; ++i) {
+    v1::AddPlaceRequest req;
+    req.set_map("m");
+    *req.mutable_place()->mutable_cloud() = Wire(testing::ModelInput(i), false);
+    v1::AddPlaceResponse resp;
+    ASSERT_TRUE(stub->AddPlace(Ctx().get(), req, &resp).ok());
+  }
+  uint64_t job_id = 0;
+  {
+    v1::ReembedMapRequest req;
+    req.set_map("m");
+    req.set_model_version(new_model);
+    v1::ReembedMapResponse resp;
+    ASSERT_TRUE(stub->ReembedMap(Ctx().get(), req, &resp).ok());
+    job_id = resp.job().id();
+    EXPECT_EQ(resp.job().total(), static_cast<uint64_t>(kPlaces));
+  }
+  v1::GetJobRequest get;
+  get.set_id(job_id);
+  v1::GetJobResponse job;
+  for (int i = 0; i < 600; ++i) {
+    ASSERT_TRUE(stub->GetJob(Ctx().get(), get, &job).ok());
+    if (job.job().done() >= 128) break;
+    usleep(10'000);
+  }
+  kill(pid, SIGKILL);
+  int status = 0;
+  waitpid(pid, &status, 0);
+  ASSERT_TRUE(WIFSIGNALED(status));
+  ASSERT_EQ(job.job().state(), "running");
+  ASSERT_LT(job.job().done(), static_cast<uint64_t>(kPlaces)) << "the job ended before the kill";
+
+  pid = SpawnServer(dir, port, {"--models", "random:2"});
+  ASSERT_TRUE(WaitServing(target, 60));
+  stub = v1::MapServer::NewStub(grpc::CreateChannel(target, grpc::InsecureChannelCredentials()));
+  for (int i = 0; i < 3000; ++i) {
+    ASSERT_TRUE(stub->GetJob(Ctx().get(), get, &job).ok());
+    if (job.job().state() != "running") break;
+    usleep(10'000);
+  }
+  ASSERT_EQ(job.job().state(), "done") << job.job().error();
+  EXPECT_EQ(job.job().done(), static_cast<uint64_t>(kPlaces));
+  v1::ListMapsResponse maps;
+  ASSERT_TRUE(stub->ListMaps(Ctx().get(), v1::ListMapsRequest(), &maps).ok());
+  ASSERT_EQ(maps.maps_size(), 1);
+  EXPECT_EQ(maps.maps(0).num_places(), static_cast<uint64_t>(kPlaces));
+  EXPECT_EQ(maps.maps(0).model_version(), new_model);
+  // Each place's descriptor is what the new model makes of its cloud.
+  for (int i = 0; i < kPlaces; i += 37) {
+    v1::GetPlaceRequest greq;
+    greq.set_map("m");
+    greq.set_id(static_cast<uint64_t>(i + 1));
+    greq.set_include_descriptor(true);
+    v1::GetPlaceResponse place;
+    ASSERT_TRUE(stub->GetPlace(Ctx().get(), greq, &place).ok());
+    EXPECT_EQ(place.place().model_version(), new_model);
+    v1::ComputeDescriptorRequest creq;
+    creq.set_map("m");
+    *creq.mutable_cloud() = Wire(testing::ModelInput(i), false);
+    v1::ComputeDescriptorResponse computed;
+    ASSERT_TRUE(stub->ComputeDescriptor(Ctx().get(), creq, &computed).ok());
+    EXPECT_EQ(computed.model_version(), new_model);
+    ASSERT_EQ(computed.descriptor_values_size(), place.descriptor_values_size());
+    for (int k = 0; k < computed.descriptor_values_size(); ++k)
+      ASSERT_NEAR(computed.descriptor_values(k), place.descriptor_values(k), 1e-5) << i;
+  }
+  EXPECT_NE(old_model, new_model);
   kill(pid, SIGTERM);
   waitpid(pid, &status, 0);
   EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << "SIGTERM should drain and exit 0";

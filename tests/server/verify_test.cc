@@ -187,6 +187,7 @@ TEST_F(VerifyTest, AStoreFromBeforeGeometryIsMigratedAndItsPlacesAreNotVerifiabl
     ASSERT_EQ(
         sqlite3_exec(
             db,
+            "DROP TABLE sources; DROP TABLE staged; DROP TABLE jobs;"
             "CREATE TABLE old(id INTEGER PRIMARY KEY AUTOINCREMENT, map TEXT NOT NULL, "
             "session TEXT NOT NULL, timestamp REAL NOT NULL, has_pose INTEGER NOT NULL, px REAL, "
             "py REAL, pz REAL, qw REAL, qx REAL, qy REAL, qz REAL, attributes BLOB NOT NULL, "
@@ -217,7 +218,7 @@ TEST_F(VerifyTest, AStoreFromBeforeGeometryIsMigratedAndItsPlacesAreNotVerifiabl
   std::vector<PlaceInput> group(1);
   group[0].cloud = CloudInput{Scan(query, 8), true};
   auto added = core->AddPlaces("m", std::move(group), Later());
-  ASSERT_TRUE(added.ok());
+  ASSERT_TRUE(added.ok()) << added.status();
   auto again = core->Query("m", CloudInput{Scan(query, 7), true}, 1, {}, Later(), verify);
   ASSERT_TRUE(again.ok());
   EXPECT_EQ((*again)[0].place.id, (*added)[0].id);

@@ -1,0 +1,302 @@
+// Re-embedding a map with another model (issue 14, docs/lifecycle.md): MapCore's job worker.
+//
+// A job reads the map's places in id order, a page at a time, turns each place's model source
+// into the new model's input exactly as ingest would have (pointcloud::NormalizeForModel),
+// computes the descriptors on that model's batcher and stages them with the job's progress in
+// one transaction. The map serves from its old descriptors meanwhile; places ingested during
+// the job get higher ids and are reached in turn. The last pages are read with the map's
+// writers held off, then one store transaction replaces every descriptor, and the new index
+// replaces the old one. After kill -9 a job goes on from its last staged place.
+
+#include <spdlog/spdlog.h>
+
+#include <algorithm>
+#include <future>
+#include <thread>
+
+#include "absl/strings/str_cat.h"
+#include "common/status.h"
+#include "common/strings.h"
+#include "pointcloud/geometry.h"
+#include "pointcloud/preprocess.h"
+#include "server/core.h"
+#include "server/metrics.h"
+
+namespace hitpr::server {
+
+namespace {
+
+constexpr int kPage = 128;  // places per staged transaction
+
+double UnixNow() {
+  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
+}
+
+}  // namespace
+
+bool MapCore::ReembedRunning(const std::string& map) const {
+  std::lock_guard<std::mutex> lock(jobs_mu_);
+  return reembedding_.count(map) > 0;
+}
+
+absl::StatusOr<JobInfo> MapCore::ReembedMap(const std::string& map,
+                                            const std::string& model_version) {
+  HITPR_ASSIGN_OR_RETURN(std::shared_ptr<MapEntry> entry, FindMapEvenUnavailable(map));
+  if (model_version.empty()) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "model_version: empty; expected one of the models this server loads: ", LoadedModels()));
+  }
+  if (!FindModel(model_version)) {
+    return absl::FailedPreconditionError(absl::StrCat(
+        "model ", Quoted(model_version), " is not loaded by this server, which runs ",
+        LoadedModels(), "; add its checkpoint to the configuration `models` and restart"));
+  }
+  if (entry->restoring) {
+    return absl::UnavailableError(
+        absl::StrCat("map ", Quoted(map), " is being restored from a snapshot; retry"));
+  }
+  HITPR_ASSIGN_OR_RETURN(uint64_t total, store_->CountPlaces(map));
+  HITPR_ASSIGN_OR_RETURN(uint64_t missing, store_->CountWithoutSource(map));
+  if (missing) {
+    return absl::FailedPreconditionError(absl::StrCat(
+        missing, " of the ", total, " places of map ", Quoted(map),
+        " have no model source to re-embed from (added by descriptor, imported, stored before "
+        "schema 3, or with settings.store_source off); re-ingest them from their clouds"));
+  }
+  std::lock_guard<std::mutex> lock(jobs_mu_);
+  if (reembedding_.count(map)) {
+    for (const JobRecord& j : job_queue_) {
+      if (j.map == map) {
+        return absl::AlreadyExistsError(
+            absl::StrCat("map ", Quoted(map), " is being re-embedded by job ", j.id));
+      }
+    }
+    return absl::AlreadyExistsError(absl::StrCat("map ", Quoted(map), " is being re-embedded"));
+  }
+  JobRecord job;
+  job.kind = "reembed";
+  job.map = map;
+  job.model_version = model_version;
+  job.state = "running";
+  job.total = total;
+  job.created_at = UnixNow();
+  HITPR_ASSIGN_OR_RETURN(job, store_->CreateJob(job));
+  spdlog::info("job {}: re-embedding map {} ({} places) with model {}", job.id, Quoted(map), total,
+               Quoted(model_version));
+  reembedding_.insert(map);
+  job_queue_.push_back(job);
+  if (!jobs_thread_.joinable()) jobs_thread_ = std::thread([this] { JobLoop(); });
+  jobs_cv_.notify_all();
+  return JobInfo{job, 0};
+}
+
+JobInfo MapCore::Live(JobRecord r) const {
+  // jobs_mu_ held. The store says "done" from the switch's transaction on, but the map
+  // serves its new index only once the worker has swapped it in: until then, running.
+  const bool in_queue = std::any_of(job_queue_.begin(), job_queue_.end(),
+                                    [&](const JobRecord& j) { return j.id == r.id; });
+  if (in_queue && r.state == "done") r.state = "running";
+  auto it = job_rate_.find(r.id);
+  return JobInfo{std::move(r), it == job_rate_.end() ? 0 : it->second};
+}
+
+absl::StatusOr<JobInfo> MapCore::GetJob(uint64_t id) {
+  HITPR_ASSIGN_OR_RETURN(JobRecord r, store_->GetJob(id));
+  std::lock_guard<std::mutex> lock(jobs_mu_);
+  return Live(std::move(r));
+}
+
+absl::StatusOr<std::vector<JobInfo>> MapCore::ListJobs() {
+  HITPR_ASSIGN_OR_RETURN(std::vector<JobRecord> all, store_->ListJobs());
+  std::lock_guard<std::mutex> lock(jobs_mu_);
+  std::vector<JobInfo> out;
+  for (JobRecord& r : all) out.push_back(Live(std::move(r)));
+  return out;
+}
+
+void MapCore::StartJobs(const std::vector<JobRecord>& running) {
+  std::lock_guard<std::mutex> lock(jobs_mu_);
+  for (const JobRecord& j : running) {
+    spdlog::info("job {}: resuming the re-embedding of map {} ({} of {} places done)", j.id,
+                 Quoted(j.map), j.done, j.total);
+    reembedding_.insert(j.map);
+    job_queue_.push_back(j);
+  }
+  if (!job_queue_.empty() && !jobs_thread_.joinable())
+    jobs_thread_ = std::thread([this] { JobLoop(); });
+}
+
+void MapCore::JobLoop() {
+  for (;;) {
+    JobRecord job;
+    {
+      std::unique_lock<std::mutex> lock(jobs_mu_);
+      jobs_cv_.wait(lock, [&] { return stopping_ || !job_queue_.empty(); });
+      if (stopping_) return;
+      job = job_queue_.front();
+    }
+    const auto t0 = std::chrono::steady_clock::now();
+    Metrics::Global().BeginLifecycle("reembed");
+    absl::Status s = RunReembed(job);
+    bool stopped;
+    {
+      std::lock_guard<std::mutex> lock(jobs_mu_);
+      stopped = stopping_;
+    }
+    const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    Metrics::Global().ObserveLifecycle("reembed", s.ok(), secs);
+    if (stopped) return;  // stays "running" in the store: the next start resumes it
+    if (!s.ok()) {
+      spdlog::error("job {}: re-embedding map {} failed after {:.1f} s: {}", job.id,
+                    Quoted(job.map), secs, std::string(s.message()));
+      if (auto f = store_->FailJob(job.id, std::string(s.message()), UnixNow()); !f.ok()) {
+        spdlog::error("job {}: recording the failure: {}", job.id, std::string(f.message()));
+      }
+    }
+    std::lock_guard<std::mutex> lock(jobs_mu_);
+    job_queue_.pop_front();
+    reembedding_.erase(job.map);
+    job_rate_.erase(job.id);
+  }
+}
+
+absl::StatusOr<std::vector<std::pair<uint64_t, std::vector<float>>>> MapCore::ReembedPage(
+    const JobRecord& job, const MapRecord& map, Batcher& model,
+    const std::vector<SourceRow>& rows) {
+  const model::HiTPRConfig& config = model.extractor().config();
+  HITPR_ASSIGN_OR_RETURN(auto pipeline, pointcloud::NamedPipeline(map.settings.pipeline));
+  pipeline.num_points = static_cast<std::size_t>(config.num_points);
+  using Result = absl::StatusOr<std::vector<float>>;
+  std::vector<std::future<Result>> futures;
+  for (const SourceRow& row : rows) {
+    if (row.source.empty()) {
+      return absl::FailedPreconditionError(
+          absl::StrCat("place ", row.id, " has no model source (added by descriptor meanwhile?)"));
+    }
+    HITPR_ASSIGN_OR_RETURN(
+        pointcloud::ModelSource src,
+        pointcloud::DecodeModelSource(row.source, absl::StrCat("place ", row.id, " model source")));
+    // The same steps as ingest: a source of another size is resampled the way the pipeline
+    // resamples (for a model of another num_points), then normalised unless it is model input.
+    PointCloud input = src.cloud.size() == pipeline.num_points
+                           ? std::move(src.cloud)
+                           : pointcloud::ResampleToN(src.cloud, pipeline.num_points);
+    if (!src.normalized) input = pointcloud::NormalizeForModel(input, pipeline);
+    for (;;) {
+      auto promise = std::make_shared<std::promise<Result>>();
+      auto future = promise->get_future();
+      int64_t retry = 0;
+      absl::Status s = model.Submit(
+          input, std::chrono::steady_clock::now() + std::chrono::minutes(10),
+          [promise](Result r) { promise->set_value(std::move(r)); }, &retry);
+      if (s.ok()) {
+        futures.push_back(std::move(future));
+        break;
+      }
+      if (s.code() != absl::StatusCode::kResourceExhausted) return s;
+      // The queue is full (live requests come first): wait as a client would, then retry.
+      std::this_thread::sleep_for(std::chrono::milliseconds(std::clamp<int64_t>(retry, 5, 1000)));
+      std::lock_guard<std::mutex> lock(jobs_mu_);
+      if (stopping_) return absl::CancelledError("server stopping");
+    }
+  }
+  std::vector<std::pair<uint64_t, std::vector<float>>> out;
+  for (std::size_t i = 0; i < futures.size(); ++i) {
+    Result r = futures[i].get();
+    if (!r.ok()) {
+      return absl::Status(r.status().code(), absl::StrCat("job ", job.id, ": place ", rows[i].id,
+                                                          ": ", r.status().message()));
+    }
+    out.emplace_back(rows[i].id, std::move(*r));
+  }
+  return out;
+}
+
+absl::Status MapCore::RunReembed(JobRecord job) {
+  Batcher* model = FindModel(job.model_version);
+  if (!model) {
+    return absl::FailedPreconditionError(absl::StrCat(
+        "model ", Quoted(job.model_version), " is not loaded (this server runs ", LoadedModels(),
+        "); load it with `models` and start the job again"));
+  }
+  auto found = FindMapEvenUnavailable(job.map);
+  if (!found.ok()) return absl::NotFoundError(absl::StrCat("map ", Quoted(job.map), " is gone"));
+  std::shared_ptr<MapEntry> entry = *found;
+  HITPR_ASSIGN_OR_RETURN(uint64_t cursor, store_->LastStagedId(job.id));
+  uint64_t done = job.done;
+  const auto started = std::chrono::steady_clock::now();
+  uint64_t done_here = 0;
+  auto stage = [&](const std::vector<SourceRow>& rows) -> absl::Status {
+    HITPR_ASSIGN_OR_RETURN(auto page, ReembedPage(job, entry->record, *model, rows));
+    done += page.size();
+    HITPR_RETURN_IF_ERROR(store_->StageDescriptors(job, page, done));
+    cursor = rows.back().id;
+    done_here += page.size();
+    Metrics::Global().ObserveReembedded(page.size());
+    const double secs =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
+    std::lock_guard<std::mutex> lock(jobs_mu_);
+    job_rate_[job.id] = secs > 0 ? done_here / secs : 0;
+    return absl::OkStatus();
+  };
+  // 1. Every place there is, while the map serves and takes new places.
+  for (;;) {
+    {
+      std::lock_guard<std::mutex> lock(jobs_mu_);
+      if (stopping_) return absl::OkStatus();
+    }
+    HITPR_ASSIGN_OR_RETURN(auto rows, store_->ListSources(job.map, cursor, kPage));
+    if (rows.empty()) break;
+    HITPR_RETURN_IF_ERROR(stage(rows));
+    if (options_.reembed_max_rate > 0) {
+      // Paced: sleep until this many places are due (in steps, so that a stop is prompt).
+      const auto due = started + std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+                                     std::chrono::duration<double>(
+                                         static_cast<double>(done_here) / options_.reembed_max_rate));
+      while (std::chrono::steady_clock::now() < due) {
+        {
+          std::lock_guard<std::mutex> lock(jobs_mu_);
+          if (stopping_) return absl::OkStatus();
+        }
+        std::this_thread::sleep_until(
+            std::min(due, std::chrono::steady_clock::now() + std::chrono::milliseconds(50)));
+      }
+    }
+  }
+  // 2. The rest with the map's writers held off, then the switch: one store transaction,
+  // then the new index (queries use the old one until the swap).
+  std::unique_lock write(entry->write_mu);
+  if (entry->retired) {
+    return absl::AbortedError(absl::StrCat("map ", Quoted(job.map),
+                                           " was deleted, rebuilt or restored during the job"));
+  }
+  for (;;) {
+    HITPR_ASSIGN_OR_RETURN(auto rows, store_->ListSources(job.map, cursor, kPage));
+    if (rows.empty()) break;
+    HITPR_RETURN_IF_ERROR(stage(rows));
+  }
+  HITPR_ASSIGN_OR_RETURN(uint64_t n, store_->CompleteReembed(job, UnixNow()));
+  auto fresh = LoadMap(entry->record, /*drop_invalid=*/false);
+  if (!fresh.ok()) {
+    // The store holds the new descriptors: the map waits for a RebuildMap or the next start.
+    auto bad = std::make_shared<MapEntry>();
+    bad->record = entry->record;
+    bad->unavailable =
+        absl::StrCat("re-embedded, but its index could not be built: ", fresh.status().message());
+    fresh = bad;
+  }
+  {
+    std::unique_lock lock(maps_mu_);
+    auto it = maps_.find(job.map);
+    if (it != maps_.end() && it->second == entry) it->second = *fresh;
+    entry->retired = true;
+  }
+  const double secs =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
+  spdlog::info("job {}: map {} re-embedded with model {}: {} places, {:.1f} s here ({:.1f}/s)",
+               job.id, Quoted(job.map), Quoted(job.model_version), n, secs,
+               secs > 0 ? done_here / secs : 0.0);
+  return absl::OkStatus();
+}
+
+}  // namespace hitpr::server
