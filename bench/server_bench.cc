@@ -448,6 +448,8 @@ int Reembed(const std::string& config, int places, int repeats) {
   std::vector<std::string> versions = {(*core)->model_version()};
   versions.push_back((*extractor)->model_version());
   std::vector<double> model_rate, job_rate;
+  // Warm-up: the first forward passes of a model allocate its buffers.
+  if (!(*extractor)->Extract(absl::MakeConstSpan(clouds).subspan(0, batch)).ok()) return 1;
   for (int rep = 0; rep < repeats; ++rep) {
     // The model alone: full batches of the same clouds.
     const auto t0 = Clock::now();

@@ -15,8 +15,7 @@ void PrintJob(const v1::Job& j) {
   std::printf("job %llu  %s  map %s  model %s  %s  %llu/%llu%s%s\n",
               static_cast<unsigned long long>(j.id()), j.kind().c_str(), j.map().c_str(),
               j.model_version().c_str(), j.state().c_str(),
-              static_cast<unsigned long long>(j.done()),
-              static_cast<unsigned long long>(j.total()),
+              static_cast<unsigned long long>(j.done()), static_cast<unsigned long long>(j.total()),
               j.state() == "running" && j.places_per_s() > 0
                   ? absl::StrFormat("  %.1f places/s", j.places_per_s()).c_str()
                   : "",

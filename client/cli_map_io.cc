@@ -89,39 +89,49 @@ int Export(MapClient& client, const MapIoArgs& a) {
   fs::remove(a.dir + "/manifest.json", ec);  // the folder is incomplete until the end
   std::ofstream places(a.dir + "/places.jsonl", std::ios::trunc);
   std::ofstream geometry(a.dir + "/geometry.bin", std::ios::binary | std::ios::trunc);
+  std::ofstream sources(a.dir + "/sources.bin", std::ios::binary | std::ios::trunc);
   std::vector<float> descriptors;
   std::set<std::string> versions;
-  uint64_t rows = 0, geometry_bytes = 0;
+  uint64_t rows = 0, geometry_bytes = 0, source_bytes = 0;
   int dim = static_cast<int>(info->descriptor_dim());
   Progress bar("export " + a.map, info->num_places());
   absl::Status bad;
-  auto s = client.ExportPlaces(a.map, !a.no_geometry, [&](const v1::ExportedPlace& p) {
-    if (p.descriptor_values_size() != dim) {
-      if (bad.ok())
-        bad = absl::DataLossError(absl::StrCat("place ", p.place().id(), " has ",
-                                               p.descriptor_values_size(),
-                                               " descriptor values; the map's model has ", dim));
-      return;
-    }
-    json j = PlaceJson(p.place(), rows);
-    if (p.geometry().empty()) {
-      j["geometry"] = nullptr;
-    } else {
-      j["geometry"] = {{"offset", geometry_bytes}, {"bytes", p.geometry().size()}};
-      geometry.write(p.geometry().data(), static_cast<std::streamsize>(p.geometry().size()));
-      geometry_bytes += p.geometry().size();
-    }
-    places << j.dump(-1, ' ', false, json::error_handler_t::replace) << "\n";
-    descriptors.insert(descriptors.end(), p.descriptor_values().begin(),
-                       p.descriptor_values().end());
-    versions.insert(p.place().model_version());
-    bar.Update(++rows);
-  });
+  auto s =
+      client.ExportPlaces(a.map, !a.no_geometry, !a.no_source, [&](const v1::ExportedPlace& p) {
+        if (p.descriptor_values_size() != dim) {
+          if (bad.ok())
+            bad = absl::DataLossError(
+                absl::StrCat("place ", p.place().id(), " has ", p.descriptor_values_size(),
+                             " descriptor values; the map's model has ", dim));
+          return;
+        }
+        json j = PlaceJson(p.place(), rows);
+        if (p.geometry().empty()) {
+          j["geometry"] = nullptr;
+        } else {
+          j["geometry"] = {{"offset", geometry_bytes}, {"bytes", p.geometry().size()}};
+          geometry.write(p.geometry().data(), static_cast<std::streamsize>(p.geometry().size()));
+          geometry_bytes += p.geometry().size();
+        }
+        if (p.source().empty()) {
+          j["source"] = nullptr;
+        } else {
+          j["source"] = {{"offset", source_bytes}, {"bytes", p.source().size()}};
+          sources.write(p.source().data(), static_cast<std::streamsize>(p.source().size()));
+          source_bytes += p.source().size();
+        }
+        places << j.dump(-1, ' ', false, json::error_handler_t::replace) << "\n";
+        descriptors.insert(descriptors.end(), p.descriptor_values().begin(),
+                           p.descriptor_values().end());
+        versions.insert(p.place().model_version());
+        bar.Update(++rows);
+      });
   if (!s.ok()) return Fail(s);
   if (!bad.ok()) return Fail(bad);
   places.close();
   geometry.close();
-  if (!places || !geometry)
+  sources.close();
+  if (!places || !geometry || !sources)
     return Fail(absl::FailedPreconditionError(absl::StrCat("writing into ", a.dir, " failed")));
   if (auto w = WriteFile(a.dir + "/descriptors.npy",
                          EncodeNpy(descriptors, static_cast<int>(rows), dim));
@@ -141,15 +151,18 @@ int Export(MapClient& client, const MapIoArgs& a) {
       {"files",
        {{"places", "places.jsonl"},
         {"descriptors", "descriptors.npy"},
-        {"geometry", "geometry.bin"}}},
+        {"geometry", "geometry.bin"},
+        {"sources", "sources.bin"}}},
   };
   if (auto w = WriteFile(a.dir + "/manifest.json", manifest.dump(2) + "\n"); !w.ok())
     return Fail(w);
   bar.Update(info->num_places());
   std::printf(
-      "exported map '%s': %llu places, %d-dimensional descriptors, %llu bytes of geometry, to %s\n",
+      "exported map '%s': %llu places, %d-dimensional descriptors, %llu bytes of geometry, %llu "
+      "bytes of model sources, to %s\n",
       a.map.c_str(), static_cast<unsigned long long>(rows), dim,
-      static_cast<unsigned long long>(geometry_bytes), a.dir.c_str());
+      static_cast<unsigned long long>(geometry_bytes),
+      static_cast<unsigned long long>(source_bytes), a.dir.c_str());
   return 0;
 }
 
@@ -184,6 +197,13 @@ absl::StatusOr<std::vector<v1::PlaceInput>> ReadExport(const std::string& dir, j
   if (!npy.ok()) return npy.status();
   auto geometry = ReadAll(dir + "/geometry.bin");
   if (!geometry.ok()) return geometry.status();
+  // Exports from before model sources have no sources.bin (and no "source" in a place).
+  std::string sources;
+  if (manifest.contains("files") && manifest["files"].contains("sources")) {
+    auto read = ReadAll(dir + "/sources.bin");
+    if (!read.ok()) return read.status();
+    sources = std::move(*read);
+  }
   std::ifstream lines(dir + "/places.jsonl");
   std::vector<v1::PlaceInput> out;
   std::string line;
@@ -231,6 +251,15 @@ absl::StatusOr<std::vector<v1::PlaceInput>> ReadExport(const std::string& dir, j
                                                          geometry->size(), " bytes)"));
         }
         p.set_geometry(geometry->substr(off, n));
+      }
+      if (j.contains("source") && !j.at("source").is_null()) {
+        const uint64_t off = j.at("source").at("offset"), n = j.at("source").at("bytes");
+        if (off > sources.size() || n > sources.size() - off) {
+          return absl::InvalidArgumentError(absl::StrCat(where, ": source [", off, ", +", n,
+                                                         ") is beyond sources.bin (",
+                                                         sources.size(), " bytes)"));
+        }
+        p.set_source(sources.substr(off, n));
       }
       out.push_back(std::move(p));
     } catch (const json::exception& e) {
@@ -296,6 +325,8 @@ CLI::App* AddMapIoCommands(CLI::App& app, MapIoArgs& a) {
   a.exp->add_option("--map", a.map, "map name")->required();
   a.exp->add_option("--out", a.dir, "folder to write")->required();
   a.exp->add_flag("--no-geometry", a.no_geometry, "leave the geometry out");
+  a.exp->add_flag("--no-source", a.no_source,
+                  "leave the model sources out (the import cannot be re-embedded then)");
   a.imp = map->add_subcommand(
       "import", "Add an exported folder's places to a map (a rerun adds nothing twice)");
   a.imp->add_option("dir", a.dir, "an export folder")->required()->check(CLI::ExistingDirectory);

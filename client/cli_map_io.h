@@ -6,6 +6,8 @@
 //   places.jsonl     one place per line, in id order (row i of descriptors.npy)
 //   descriptors.npy  float32 [places, dim]
 //   geometry.bin     the places' HPG1 geometry blobs, back to back (offsets in places.jsonl)
+//   sources.bin      the places' HPM1 model sources, back to back (offsets in places.jsonl),
+//                    so that an imported map can be re-embedded; absent in older exports
 // The manifest is written last: a folder without one is an interrupted export.
 
 #include <CLI/CLI.hpp>
@@ -21,6 +23,7 @@ struct MapIoArgs {
   std::string map;
   std::string dir;
   bool no_geometry = false;
+  bool no_source = false;
 };
 
 CLI::App* AddMapIoCommands(CLI::App& app, MapIoArgs& args);

@@ -235,7 +235,7 @@ absl::Status MapClient::Resuming(const char* what, Attempt attempt) {
 }
 
 absl::Status MapClient::ExportPlaces(
-    const std::string& map, bool include_geometry,
+    const std::string& map, bool include_geometry, bool include_source,
     const std::function<void(const v1::ExportedPlace&)>& on_place) {
   uint64_t after = 0;
   return Resuming("ExportPlaces", [&](grpc::ClientContext* ctx, absl::Status*) {
@@ -243,6 +243,7 @@ absl::Status MapClient::ExportPlaces(
     req.set_map(map);
     req.set_after_id(after);  // resumes after the last place received
     req.set_include_geometry(include_geometry);
+    req.set_include_source(include_source);
     auto reader = stub_->ExportPlaces(ctx, req);
     v1::ExportedPlace p;
     while (reader->Read(&p)) {

@@ -73,9 +73,9 @@ class MapClient {
                                                 bool with_descriptor);
   absl::StatusOr<uint64_t> DeletePlaces(const v1::DeletePlacesRequest& request);
   absl::StatusOr<v1::GetStatsResponse> GetStats();
-  // Every place of `map` in id order with its descriptor (and geometry); a broken stream
-  // resumes after the last place received, up to max_attempts times. Admin scope.
-  absl::Status ExportPlaces(const std::string& map, bool include_geometry,
+  // Every place of `map` in id order with its descriptor (and geometry, and model source); a broken
+  // stream resumes after the last place received, up to max_attempts times. Admin scope.
+  absl::Status ExportPlaces(const std::string& map, bool include_geometry, bool include_source,
                             const std::function<void(const v1::ExportedPlace&)>& on_place);
 
   // Snapshots (admin scope; docs/lifecycle.md).

@@ -107,6 +107,7 @@ uint64_t ContentHash(const PlaceInput& p) {
   }
   for (const auto& [k, v] : p.attributes) h = FnvStr(FnvStr(h, k), v);
   if (!p.geometry.empty()) h = FnvStr(h, p.geometry);  // (absent before imports: hashes unchanged)
+  if (!p.source.empty()) h = FnvStr(h, p.source);
   return h;
 }
 
@@ -550,11 +551,31 @@ absl::Status MapCore::ValidatePlace(const MapEntry& map, const PlaceInput& p) co
   if (!p.cloud && p.descriptor.empty()) {
     return absl::InvalidArgumentError("place: neither a cloud nor a descriptor was given");
   }
-  if (!p.geometry.empty() || !p.model_version.empty()) {
+  if (!p.geometry.empty() || !p.model_version.empty() || !p.source.empty()) {
     if (p.cloud) {
       return absl::InvalidArgumentError(
           "place: geometry and model_version go with a descriptor, not with a cloud (the server "
-          "computes both)");
+          "computes both; and the source)");
+    }
+    if (!p.source.empty()) {
+      auto src = pointcloud::DecodeModelSource(p.source, "place.source");
+      if (!src.ok()) return absl::InvalidArgumentError(src.status().message());
+      // What re-embedding will need of it: enough points for the model's neighbourhoods, and
+      // model input (when flagged so) inside [-1, 1].
+      const std::size_t need = static_cast<std::size_t>(map.model->extractor().config().k) + 1;
+      if (src->cloud.size() < need) {
+        return absl::InvalidArgumentError(absl::StrCat("place.source: ", src->cloud.size(),
+                                                       " points; at least ", need,
+                                                       " are expected (K+1)"));
+      }
+      if (src->normalized) {
+        for (float v : src->cloud.xyz()) {
+          if (!(std::fabs(v) <= 1.0f + 1e-5f)) {
+            return absl::InvalidArgumentError(
+                "place.source: flagged as model input but has a coordinate outside [-1, 1]");
+          }
+        }
+      }
     }
     const std::string version = map.model->extractor().model_version();
     if (!p.model_version.empty() && p.model_version != version) {
@@ -620,7 +641,7 @@ absl::StatusOr<std::vector<AddResult>> MapCore::AddPlaces(const std::string& map
       }
     }
     if (!p.cloud) {
-      if (reembedding) {
+      if (reembedding && p.source.empty()) {
         // It would have no model source to re-embed from, and the job's switch would fail.
         results[i].status = absl::FailedPreconditionError(
             absl::StrCat("map ", Quoted(map),
@@ -630,6 +651,7 @@ absl::StatusOr<std::vector<AddResult>> MapCore::AddPlaces(const std::string& map
       }
       r.descriptor = std::move(p.descriptor);
       if (entry->record.settings.store_geometry) r.geometry = std::move(p.geometry);
+      if (entry->record.settings.store_source) r.source = std::move(p.source);
       if (auto s = ValidateDescriptor(model, r.descriptor); !s.ok()) {
         results[i].status = s;
         continue;
@@ -937,9 +959,10 @@ absl::StatusOr<uint64_t> MapCore::DeletePlaces(const std::string& map,
 
 absl::StatusOr<std::vector<PlaceRecord>> MapCore::ExportPlaces(const std::string& map,
                                                                uint64_t after_id, int limit,
-                                                               bool with_geometry) {
+                                                               bool with_geometry,
+                                                               bool with_source) {
   HITPR_RETURN_IF_ERROR(FindMapEvenUnavailable(map).status());
-  return store_->ListPlaces(map, after_id, limit, with_geometry);
+  return store_->ListPlaces(map, after_id, limit, with_geometry, with_source);
 }
 
 absl::StatusOr<SnapshotInfo> MapCore::CreateSnapshot(const std::string& map) {

@@ -137,7 +137,8 @@ class MapCore {
   // Up to `limit` places of `map` (also an unavailable one) with descriptors, in id order,
   // after `after_id`: one page of an export.
   absl::StatusOr<std::vector<PlaceRecord>> ExportPlaces(const std::string& map, uint64_t after_id,
-                                                        int limit, bool with_geometry);
+                                                        int limit, bool with_geometry,
+                                                        bool with_source = false);
 
   // Snapshots (docs/lifecycle.md). CreateSnapshot copies every map (or `map` alone) while
   // ingest and queries go on, and keeps the file in data_dir/snapshots.

@@ -60,7 +60,7 @@ absl::StatusOr<JobInfo> MapCore::ReembedMap(const std::string& map,
   if (missing) {
     return absl::FailedPreconditionError(absl::StrCat(
         missing, " of the ", total, " places of map ", Quoted(map),
-        " have no model source to re-embed from (added by descriptor, imported, stored before "
+        " have no model source to re-embed from (added by descriptor without one, stored before "
         "schema 3, or with settings.store_source off); re-ingest them from their clouds"));
   }
   std::lock_guard<std::mutex> lock(jobs_mu_);
@@ -143,7 +143,8 @@ void MapCore::JobLoop() {
       std::lock_guard<std::mutex> lock(jobs_mu_);
       stopped = stopping_;
     }
-    const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    const double secs =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     Metrics::Global().ObserveLifecycle("reembed", s.ok(), secs);
     if (stopped) return;  // stays "running" in the store: the next start resumes it
     if (!s.ok()) {
@@ -215,9 +216,9 @@ absl::StatusOr<std::vector<std::pair<uint64_t, std::vector<float>>>> MapCore::Re
 absl::Status MapCore::RunReembed(JobRecord job) {
   Batcher* model = FindModel(job.model_version);
   if (!model) {
-    return absl::FailedPreconditionError(absl::StrCat(
-        "model ", Quoted(job.model_version), " is not loaded (this server runs ", LoadedModels(),
-        "); load it with `models` and start the job again"));
+    return absl::FailedPreconditionError(
+        absl::StrCat("model ", Quoted(job.model_version), " is not loaded (this server runs ",
+                     LoadedModels(), "); load it with `models` and start the job again"));
   }
   auto found = FindMapEvenUnavailable(job.map);
   if (!found.ok()) return absl::NotFoundError(absl::StrCat("map ", Quoted(job.map), " is gone"));
@@ -251,8 +252,8 @@ absl::Status MapCore::RunReembed(JobRecord job) {
     if (options_.reembed_max_rate > 0) {
       // Paced: sleep until this many places are due (in steps, so that a stop is prompt).
       const auto due = started + std::chrono::duration_cast<std::chrono::steady_clock::duration>(
-                                     std::chrono::duration<double>(
-                                         static_cast<double>(done_here) / options_.reembed_max_rate));
+                                     std::chrono::duration<double>(static_cast<double>(done_here) /
+                                                                   options_.reembed_max_rate));
       while (std::chrono::steady_clock::now() < due) {
         {
           std::lock_guard<std::mutex> lock(jobs_mu_);
@@ -267,8 +268,8 @@ absl::Status MapCore::RunReembed(JobRecord job) {
   // then the new index (queries use the old one until the swap).
   std::unique_lock write(entry->write_mu);
   if (entry->retired) {
-    return absl::AbortedError(absl::StrCat("map ", Quoted(job.map),
-                                           " was deleted, rebuilt or restored during the job"));
+    return absl::AbortedError(
+        absl::StrCat("map ", Quoted(job.map), " was deleted, rebuilt or restored during the job"));
   }
   for (;;) {
     HITPR_ASSIGN_OR_RETURN(auto rows, store_->ListSources(job.map, cursor, kPage));

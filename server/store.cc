@@ -683,11 +683,13 @@ absl::Status Store::ForEachPlace(const std::string& map,
 
 absl::StatusOr<std::vector<PlaceRecord>> Store::ListPlaces(const std::string& map,
                                                            uint64_t after_id, int limit,
-                                                           bool with_geometry) {
+                                                           bool with_geometry, bool with_source) {
   std::lock_guard<std::mutex> lock(mu_);
-  Stmt s(db_, absl::StrCat("SELECT ", kPlaceColumns,
-                           ", descriptor, geometry FROM places WHERE map = ? AND id > ? "
-                           "ORDER BY id LIMIT ?")
+  Stmt s(db_, absl::StrCat("SELECT ", kPlaceColumns, ", descriptor, geometry, ",
+                           with_source ? "(SELECT data FROM sources WHERE sources.map = "
+                                         "places.map AND sources.id = places.id)"
+                                       : "NULL",
+                           " FROM places WHERE map = ? AND id > ? ORDER BY id LIMIT ?")
                   .c_str());
   HITPR_RETURN_IF_ERROR(s.status());
   s.Bind(1, map);
@@ -698,6 +700,7 @@ absl::StatusOr<std::vector<PlaceRecord>> Store::ListPlaces(const std::string& ma
   while ((rc = s.Step()) == SQLITE_ROW) {
     out.push_back(ReadPlace(s, true));
     if (with_geometry && !s.IsNull(17)) out.back().geometry = s.Blob(17);
+    if (with_source && !s.IsNull(18)) out.back().source = s.Blob(18);
   }
   if (rc != SQLITE_DONE) return SqlError(db_, "list places");
   return out;

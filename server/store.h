@@ -112,7 +112,8 @@ class Store {
   // Up to `limit` places with ids above `after_id`, in id order, with descriptors (and
   // geometry): a page of an export, so that writers wait for one page at most.
   absl::StatusOr<std::vector<PlaceRecord>> ListPlaces(const std::string& map, uint64_t after_id,
-                                                      int limit, bool with_geometry);
+                                                      int limit, bool with_geometry,
+                                                      bool with_source = false);
 
   // Writes a consistent copy of the maps (all, or only `map`: NotFound when it does not
   // exist) to a new SQLite database at `path`, on a connection of its own, so that ingest and

@@ -61,7 +61,7 @@ struct PlaceRecord {
   uint64_t content_hash = 0;    // of the input, for idempotency checks
   std::vector<float> descriptor;
   std::string geometry;  // HPG1 bytes (pointcloud/geometry.h); empty: none stored
-  std::string source;    // HPM1 bytes, only when inserting (re-embedding reads it itself)
+  std::string source;    // HPM1 bytes (pointcloud/geometry.h): when inserting, or exported
 };
 
 struct QueryFilter {
@@ -130,6 +130,7 @@ struct PlaceInput {
   Attributes attributes;
   std::string idempotency_key;
   std::string geometry;       // with a descriptor: HPG1 bytes to keep (an import); empty: none
+  std::string source;         // with a descriptor: HPM1 bytes to keep (an import); empty: none
   std::string model_version;  // with a descriptor: the model that computed it (empty: unsaid)
 };
 

@@ -83,6 +83,7 @@ absl::StatusOr<PlaceInput> PlaceFromProto(const v1::PlaceInput& in, const Limits
   for (const auto& [k, v] : in.attributes()) p.attributes.emplace_back(k, v);
   p.idempotency_key = in.idempotency_key();
   p.geometry = in.geometry();
+  p.source = in.source();
   p.model_version = in.model_version();
   return p;
 }

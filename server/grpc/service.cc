@@ -397,13 +397,15 @@ grpc::Status MapService::ExportPlaces(grpc::ServerContext* ctx, const v1::Export
     uint64_t after = req->after_id();
     for (;;) {
       HITPR_ASSIGN_OR_RETURN(auto page,
-                             core.ExportPlaces(req->map(), after, 256, req->include_geometry()));
+                             core.ExportPlaces(req->map(), after, 256, req->include_geometry(),
+                                               req->include_source()));
       for (const PlaceRecord& p : page) {
         if (ctx->IsCancelled()) return absl::CancelledError("the client cancelled the export");
         v1::ExportedPlace out;
         ToProto(p, out.mutable_place());
         out.mutable_descriptor_values()->Add(p.descriptor.begin(), p.descriptor.end());
         out.set_geometry(p.geometry);
+        out.set_source(p.source);
         if (!writer->Write(out))
           return absl::CancelledError("the client went away during the export");
         after = p.id;

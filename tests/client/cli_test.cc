@@ -325,7 +325,15 @@ TEST_F(CliTest, MapExportImportRoundTripAndRerunAddsNothing) {
     EXPECT_EQ(b->descriptor, a->descriptor);
     EXPECT_EQ(b->geometry, a->geometry);
     EXPECT_EQ(b->attributes, a->attributes);
+    // And its model source, so that the copy can be re-embedded.
+    auto sa = server_->core()->ExportPlaces("city", id - 1, 1, false, true);
+    auto sb = server_->core()->ExportPlaces("copy", (*q)[0].place.id - 1, 1, false, true);
+    ASSERT_TRUE(sa.ok() && sb.ok() && sa->size() == 1 && sb->size() == 1);
+    EXPECT_FALSE((*sa)[0].source.empty());
+    EXPECT_EQ((*sb)[0].source, (*sa)[0].source);
   }
+  auto job = server_->core()->ReembedMap("copy", server_->core()->model_version());
+  ASSERT_TRUE(job.ok()) << job.status();
   // Another model's export is refused before anything is sent.
   auto other = manifest;
   other["model_versions"] = {"paper-0123456789abcdef"};

@@ -274,8 +274,7 @@ TEST(ReembedTest, WhatCannotBeReembeddedIsRefusedWithTheReason) {
   EXPECT_EQ(unknown.status().code(), absl::StatusCode::kFailedPrecondition);
   EXPECT_THAT(std::string(unknown.status().message()), HasSubstr(VersionOf(2)));
   EXPECT_EQ((*core)->ReembedMap("m", "").status().code(), absl::StatusCode::kInvalidArgument);
-  EXPECT_EQ((*core)->ReembedMap("nope", VersionOf(2)).status().code(),
-            absl::StatusCode::kNotFound);
+  EXPECT_EQ((*core)->ReembedMap("nope", VersionOf(2)).status().code(), absl::StatusCode::kNotFound);
   // A place given by descriptor has no model source.
   PlaceInput d;
   d.descriptor.assign(64, 0.125f);

@@ -17,6 +17,7 @@
 #include "common/strings.h"
 #include "grpc/health/v1/health.grpc.pb.h"
 #include "hitpr/v1/hitpr.grpc.pb.h"
+#include "pointcloud/geometry.h"
 #include "pointcloud/preprocess.h"
 #include "pointcloud/synthetic.h"
 #include "server/grpc/server.h"
@@ -806,6 +807,20 @@ void RunBadInputCatalogue(ServerConfig config) {
          a.mutable_place()->set_geometry("HPG1\x05\x00\x00\x00");
        }),
        grpc::StatusCode::INVALID_ARGUMENT, "place.geometry"},
+      {"a descriptor with a truncated model source", add([](auto& a) {
+         a.mutable_place()->clear_cloud();
+         for (int i = 0; i < 64; ++i) a.mutable_place()->add_descriptor_values(1.f);
+         a.mutable_place()->set_source(std::string("HPM1\x40\x00\x00\x00\x00\x00\x00\x00", 12));
+       }),
+       grpc::StatusCode::INVALID_ARGUMENT, "place.source: 12 bytes for 64 points; expected 780"},
+      {"a model source flagged as model input outside [-1, 1]", add([](auto& a) {
+         a.mutable_place()->clear_cloud();
+         for (int i = 0; i < 64; ++i) a.mutable_place()->add_descriptor_values(1.f);
+         hitpr::PointCloud c = testing::ModelInput(3);
+         c.mutable_xyz()[5] = 7.f;
+         a.mutable_place()->set_source(pointcloud::EncodeModelSource(c, true));
+       }),
+       grpc::StatusCode::INVALID_ARGUMENT, "place.source: flagged as model input"},
       {"export an unknown map",
        [&] {
          auto ctx = Ctx();
