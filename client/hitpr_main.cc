@@ -34,33 +34,6 @@
 namespace hitpr::client {
 namespace {
 
-std::string JsonEscape(const std::string& s) {
-  std::string out;
-  for (unsigned char c : s) {
-    switch (c) {
-      case '"':
-        out += "\\\"";
-        break;
-      case '\\':
-        out += "\\\\";
-        break;
-      case '\n':
-        out += "\\n";
-        break;
-      case '\t':
-        out += "\\t";
-        break;
-      default:
-        if (c < 0x20) {
-          out += absl::StrFormat("\\u%04x", c);
-        } else {
-          out += static_cast<char>(c);
-        }
-    }
-  }
-  return out;
-}
-
 // The pipeline the server's model takes BEV-style input in ("bev" from a server that does
 // not say).
 std::string ModelBevPipeline(MapClient& client) {
@@ -188,39 +161,35 @@ int Query(MapClient& client, const std::string& map, int k, const std::string& f
       continue;
     }
     if (json) {
-      std::string line = absl::StrCat("{\"file\": \"", JsonEscape(file), "\", \"matches\": [");
-      for (int i = 0; i < resp->matches_size(); ++i) {
-        const auto& m = resp->matches(i);
-        const auto& p = m.place().pose();
-        absl::StrAppend(
-            &line, i ? ", " : "", "{\"place_id\": ", m.place().id(),
-            ", \"distance\": ", absl::StrFormat("%.6g", m.distance()),
-            ", \"score\": ", absl::StrFormat("%.6g", m.score()), ", \"session\": \"",
-            JsonEscape(m.place().session()),
-            "\", \"timestamp\": ", absl::StrFormat("%.6f", m.place().timestamp()),
-            absl::StrFormat(", \"position\": [%.6f, %.6f, %.6f]", p.position().x(),
-                            p.position().y(), p.position().z()),
-            absl::StrFormat(", \"orientation\": [%.9f, %.9f, %.9f, %.9f]", p.orientation().w(),
-                            p.orientation().x(), p.orientation().y(), p.orientation().z()));
+      // One object per query file: {"file", "matches": [...]}, keys in this order.
+      using Json = nlohmann::ordered_json;
+      const auto xyz = [](const v1::Position& v) { return Json::array({v.x(), v.y(), v.z()}); };
+      const auto wxyz = [](const v1::Orientation& q) {
+        return Json::array({q.w(), q.x(), q.y(), q.z()});
+      };
+      Json matches = Json::array();
+      for (const auto& m : resp->matches()) {
+        Json j = {{"place_id", m.place().id()},
+                  {"distance", m.distance()},
+                  {"score", m.score()},
+                  {"session", m.place().session()},
+                  {"timestamp", m.place().timestamp()},
+                  {"position", xyz(m.place().pose().position())},
+                  {"orientation", wxyz(m.place().pose().orientation())}};
         if (verify) {
-          const auto& r = m.relative_pose();
-          absl::StrAppend(
-              &line, ", \"verification\": \"", Verdict(m),
-              "\", \"verified\": ", m.verified() ? "true" : "false",
-              absl::StrFormat(", \"fitness\": %.6g, \"rmse\": %.6g", m.fitness(), m.rmse()));
+          j["verification"] = Verdict(m);
+          j["verified"] = m.verified();
+          j["fitness"] = m.fitness();
+          j["rmse"] = m.rmse();
           if (m.has_relative_pose()) {
-            absl::StrAppend(
-                &line,
-                absl::StrFormat(
-                    ", \"relative_pose\": {\"position\": [%.6f, %.6f, %.6f], \"orientation\": "
-                    "[%.9f, %.9f, %.9f, %.9f]}",
-                    r.position().x(), r.position().y(), r.position().z(), r.orientation().w(),
-                    r.orientation().x(), r.orientation().y(), r.orientation().z()));
+            j["relative_pose"] = {{"position", xyz(m.relative_pose().position())},
+                                  {"orientation", wxyz(m.relative_pose().orientation())}};
           }
         }
-        line += "}";
+        matches.push_back(std::move(j));
       }
-      std::printf("%s]}\n", line.c_str());
+      const Json line = {{"file", file}, {"matches", std::move(matches)}};
+      std::printf("%s\n", line.dump(-1, ' ', false, Json::error_handler_t::replace).c_str());
     } else {
       std::printf("%s\n  %-4s %-10s %-9s %-9s %-16s %-12s %s\n", file.c_str(), "rank", "place",
                   "distance", "score", "session", "timestamp", "position");

@@ -46,7 +46,7 @@ absl::StatusOr<PointCloud> DecodeGeometry(absl::string_view bytes, absl::string_
 //                resampling, before its normalisation (pointcloud::NormalizeForModel)
 //   then N * 3   float32 x y z, point after point (no intensity: the model reads none).
 // 12 + 12 * 4096 = 49,164 bytes for a 4096-point model.
-inline constexpr std::size_t kMaxSourcePoints = 65536;
+inline constexpr std::size_t kMaxSourcePoints = 16384;
 struct ModelSource {
   PointCloud cloud;
   bool normalized = false;  // model input already (flag bit 0)

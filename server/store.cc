@@ -29,7 +29,7 @@ class Stmt {
   ~Stmt() { sqlite3_finalize(stmt_); }
   absl::Status status() const {
     if (rc_ == SQLITE_OK) return absl::OkStatus();
-    return absl::InternalError(absl::StrCat("sqlite prepare: ", sqlite3_errmsg(db_)));
+    return absl::InternalError(absl::StrCat("store: sqlite prepare: ", sqlite3_errmsg(db_)));
   }
   sqlite3_stmt* get() { return stmt_; }
   void Bind(int i, const std::string& s) {
@@ -64,8 +64,30 @@ class Stmt {
   int rc_;
 };
 
+// The code of a failed SQLite call (STYLE.md): an I/O failure, a full disk or a busy
+// database is not INTERNAL; only what should never happen is.
+absl::Status SqliteStatus(sqlite3* db, const std::string& text) {
+  switch (sqlite3_errcode(db) & 0xff) {
+    case SQLITE_FULL:
+      return absl::ResourceExhaustedError(absl::StrCat(text, " (disk full)"));
+    case SQLITE_NOMEM:
+      return absl::ResourceExhaustedError(absl::StrCat(text, " (out of memory)"));
+    case SQLITE_IOERR:
+    case SQLITE_CANTOPEN:
+      return absl::UnavailableError(absl::StrCat(text, " (is the disk full or gone?)"));
+    case SQLITE_BUSY:
+    case SQLITE_LOCKED:
+      return absl::UnavailableError(absl::StrCat(text, " (the database is busy; retry)"));
+    case SQLITE_CORRUPT:
+    case SQLITE_NOTADB:
+      return absl::DataLossError(text);
+    default:
+      return absl::InternalError(text);
+  }
+}
+
 absl::Status SqlError(sqlite3* db, absl::string_view what) {
-  return absl::InternalError(absl::StrCat("store: ", what, ": ", sqlite3_errmsg(db)));
+  return SqliteStatus(db, absl::StrCat("store: ", what, ": ", sqlite3_errmsg(db)));
 }
 
 // Attributes as a blob: for each pair, u32 key length, key, u32 value length, value.
@@ -358,7 +380,7 @@ absl::Status Store::Exec(const char* sql) {
   if (sqlite3_exec(db_, sql, nullptr, nullptr, &err) != SQLITE_OK) {
     std::string msg = err ? err : "unknown";
     sqlite3_free(err);
-    return absl::InternalError(absl::StrCat("store: '", sql, "': ", msg));
+    return SqliteStatus(db_, absl::StrCat("store: '", sql, "': ", msg));
   }
   return absl::OkStatus();
 }
@@ -740,12 +762,9 @@ absl::Status ExecOn(sqlite3* db, const std::string& sql, absl::string_view what)
   sqlite3_free(err);
   const int code = sqlite3_errcode(db) & 0xff;
   const std::string text = absl::StrCat(what, ": ", msg);
-  if (code == SQLITE_FULL) return absl::ResourceExhaustedError(absl::StrCat(text, " (disk full)"));
-  if (code == SQLITE_IOERR || code == SQLITE_CANTOPEN)
-    return absl::UnavailableError(absl::StrCat(text, " (is the disk full?)"));
-  if (code == SQLITE_CORRUPT || code == SQLITE_NOTADB) return absl::DataLossError(text);
+  // A snapshot's rows that break a constraint or a column type are bad input.
   if (code == SQLITE_CONSTRAINT || code == SQLITE_MISMATCH) return absl::InvalidArgumentError(text);
-  return absl::InternalError(text);
+  return SqliteStatus(db, text);
 }
 
 struct Connection {

@@ -73,11 +73,12 @@ absl::Status SaveCheckpoint(HiTPRNet& net, const std::string& path,
     std::error_code ec;
     std::filesystem::rename(tmp, path, ec);
     if (ec) {
-      return absl::InternalError(
+      return absl::UnavailableError(
           absl::StrCat(path, ": cannot move checkpoint into place: ", ec.message()));
     }
   } catch (const std::exception& e) {
-    return absl::InternalError(absl::StrCat(path, ": writing the checkpoint failed: ", e.what()));
+    return absl::UnavailableError(
+        absl::StrCat(path, ": writing the checkpoint failed: ", e.what()));
   }
   return absl::OkStatus();
 }

@@ -152,11 +152,11 @@ absl::Status WriteCache(const std::string& path, const std::string& key, const S
     WriteVec(out, s.neighbors, sum);
     out.write(reinterpret_cast<const char*>(&sum.h), sizeof sum.h);
     out.close();
-    if (!out) return absl::InternalError(absl::StrCat(tmp, ": write failed"));
+    if (!out) return absl::UnavailableError(absl::StrCat(tmp, ": write failed (disk full?)"));
   }
   std::error_code ec;
   fs::rename(tmp, path, ec);
-  if (ec) return absl::InternalError(absl::StrCat(path, ": ", ec.message()));
+  if (ec) return absl::UnavailableError(absl::StrCat(path, ": ", ec.message()));
   return absl::OkStatus();
 }
 
@@ -485,9 +485,17 @@ absl::Status Train(const TrainOptions& o) {
   if (resuming) {
     HITPR_ASSIGN_OR_RETURN(auto loaded, internal::LoadCheckpoint(last, &o.config));
     net = loaded.net;
-    absl::SimpleAtoi(loaded.extra["step"], &step);
-    absl::SimpleAtod(loaded.extra["best_r1"], &best_r1);
-    absl::SimpleAtod(loaded.extra["best_r1p"], &best_r1p);
+    // A resume state that cannot be read is refused: silently starting again at step 0 would
+    // throw the run away (and overwrite its checkpoints).
+    const auto damaged = [&](const char* key) {
+      return absl::DataLossError(absl::StrCat(
+          last, ": the resume state's '", key, "' is ",
+          loaded.extra.count(key) ? absl::StrCat("'", loaded.extra[key], "'") : "missing",
+          "; expected a number (a damaged checkpoint: restore it, or train without --resume)"));
+    };
+    if (!absl::SimpleAtoi(loaded.extra["step"], &step) || step < 0) return damaged("step");
+    if (!absl::SimpleAtod(loaded.extra["best_r1"], &best_r1)) return damaged("best_r1");
+    if (!absl::SimpleAtod(loaded.extra["best_r1p"], &best_r1p)) return damaged("best_r1p");
   } else {
     net = internal::HiTPRNet(o.config);
     if (!o.init.empty()) {
@@ -543,7 +551,7 @@ absl::Status Train(const TrainOptions& o) {
       torch::save(adam, optim + ".tmp");
       fs::rename(optim + ".tmp", optim);
     } catch (const std::exception& e) {
-      return absl::InternalError(absl::StrCat(optim, ": ", e.what()));
+      return absl::UnavailableError(absl::StrCat(optim, ": writing failed: ", e.what()));
     }
     return absl::OkStatus();
   };

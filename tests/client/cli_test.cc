@@ -10,7 +10,6 @@
 #include <cstdio>
 #include <filesystem>
 #include <nlohmann/json.hpp>
-#include <regex>
 
 #include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
@@ -188,10 +187,20 @@ TEST_F(CliTest, QueryStatsAndHealthOutputFormats) {
   EXPECT_EQ(rc, 0) << out;
   std::vector<std::string> lines = absl::StrSplit(out, '\n', absl::SkipEmpty());
   ASSERT_EQ(lines.size(), 2u);
-  const std::regex line_re(
-      R"(^\{"file": ".*000002\.png", "matches": \[\{"place_id": \d+, "distance": [-0-9.e]+, "score": [-0-9.e]+, "session": "bev", "timestamp": [0-9.]+, "position": \[4\.000000, 0\.000000, 0\.000000\], "orientation": \[1\.0+, 0\.0+, 0\.0+, 0\.0+\]\}, .*\]\}$)");
-  EXPECT_TRUE(std::regex_match(lines[0], line_re)) << lines[0];
-  EXPECT_EQ(std::count(lines[1].begin(), lines[1].end(), '{'), 4);  // the object + 3 matches
+  {  // One JSON object per query file, its matches with their places' metadata.
+    const auto first = nlohmann::json::parse(lines[0]);
+    EXPECT_THAT(first.at("file").get<std::string>(), HasSubstr("000002.png"));
+    ASSERT_EQ(first.at("matches").size(), 3u);
+    const auto& top = first.at("matches")[0];
+    EXPECT_GT(top.at("place_id").get<uint64_t>(), 0u);
+    EXPECT_GE(top.at("score").get<double>(), first.at("matches")[1].at("score").get<double>());
+    EXPECT_NEAR(top.at("distance").get<double>(), 2 - 2 * top.at("score").get<double>(), 1e-5);
+    EXPECT_EQ(top.at("session"), "bev");
+    EXPECT_EQ(top.at("position"), nlohmann::json::array({4.0, 0.0, 0.0}));  // frame 2's pose
+    EXPECT_EQ(top.at("orientation"), nlohmann::json::array({1.0, 0.0, 0.0, 0.0}));
+    EXPECT_FALSE(top.contains("verification"));
+    EXPECT_EQ(nlohmann::json::parse(lines[1]).at("matches").size(), 3u);
+  }
   auto [trc, table] = Run("query --map city --format kitti-bev " + dir_ + "/bev/imgs/000001.png");
   EXPECT_EQ(trc, 0);
   EXPECT_THAT(table, HasSubstr("rank"));
@@ -200,9 +209,17 @@ TEST_F(CliTest, QueryStatsAndHealthOutputFormats) {
   auto [vrc, verified] = Run("query --map city --k 2 --format kitti-bev --json --verify " + dir_ +
                              "/bev/imgs/000005.png");
   EXPECT_EQ(vrc, 0) << verified;
-  const std::regex verified_re(
-      R"(\{"place_id": \d+, [^{}]*"position": \[10\.000000, [^{}]*"verification": "verified", "verified": true, "fitness": (1|0\.9[0-9]*), "rmse": [0-9.e-]+, "relative_pose": \{"position": \[(-?0\.0[0-9]*), (-?0\.0[0-9]*), (-?0\.0[0-9]*)\], "orientation": \[(1\.0+|0\.9999[0-9]*), )");
-  EXPECT_TRUE(std::regex_search(verified, verified_re)) << verified;
+  {
+    const auto v = nlohmann::json::parse(verified).at("matches")[0];
+    EXPECT_EQ(v.at("position")[0], 10.0) << verified;  // frame 5 itself
+    EXPECT_EQ(v.at("verification"), "verified");
+    EXPECT_EQ(v.at("verified"), true);
+    EXPECT_GE(v.at("fitness").get<double>(), 0.9);
+    EXPECT_LT(v.at("rmse").get<double>(), 0.3);
+    for (int a = 0; a < 3; ++a)
+      EXPECT_LT(std::fabs(v.at("relative_pose").at("position")[a].get<double>()), 0.1) << verified;
+    EXPECT_GT(v.at("relative_pose").at("orientation")[0].get<double>(), 0.9999);
+  }
   auto [vtrc, vtable] =
       Run("query --map city --k 1 --format kitti-bev --verify " + dir_ + "/bev/imgs/000005.png");
   EXPECT_EQ(vtrc, 0);
@@ -456,7 +473,7 @@ TEST_F(CliTest, RealKittiBevFrames) {
                       "/kitti-bev/06/imgs/000030.png");
   EXPECT_EQ(qrc, 0);
   // The frame itself is in the map: it is its own best match (distance ~0).
-  EXPECT_THAT(q, HasSubstr("\"distance\": 0"));
+  EXPECT_LT(nlohmann::json::parse(q).at("matches")[0].at("distance").get<double>(), 1e-5) << q;
   // Raw KITTI scans (server-side BEV pipeline) and the real PCD files (pnv pipeline).
   auto [krc, kout] = Run("ingest --map k00 --format kitti " + data + "/kitti-scans/sequences/00");
   EXPECT_EQ(krc, 0) << kout;
@@ -468,9 +485,7 @@ TEST_F(CliTest, RealKittiBevFrames) {
                         "/kitti-scans/sequences/00/velodyne/000094.bin");
   EXPECT_EQ(qrc2, 0);
   // The same scan again: its own match, up to float rounding (batches of other sizes).
-  std::smatch m;
-  ASSERT_TRUE(std::regex_search(q2, m, std::regex(R"("distance": ([-0-9.e+]+))"))) << q2;
-  EXPECT_LT(std::stod(m[1].str()), 1e-5) << q2;
+  EXPECT_LT(nlohmann::json::parse(q2).at("matches")[0].at("distance").get<double>(), 1e-5) << q2;
 }
 
 }  // namespace

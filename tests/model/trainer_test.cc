@@ -1,5 +1,6 @@
 #include "model/train/trainer.h"
 
+#include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
 #include <filesystem>
@@ -115,6 +116,28 @@ TEST(TrainerTest, ShortRunLowersTheLossAndResumeReproducesTheState) {
   EXPECT_EQ(a->extra.at("step"), "30");
   EXPECT_EQ(b->extra.at("step"), "30");
   EXPECT_LT(MaxParameterDiff(*a, *b), 1e-5) << "resumed weights differ from the straight run";
+}
+
+// A resume state that cannot be read is refused with the field named, never restarted at 0.
+TEST(TrainerTest, ADamagedResumeStateIsRefused) {
+  const std::string dir = hitpr::testing::TempDir("trainer_damaged");
+  const std::string data = SyntheticSequence(dir + "/seq");
+  TrainOptions part = Tiny(data, dir + "/run");
+  part.steps = 10;
+  ASSERT_TRUE(Train(part).ok());
+  auto saved = internal::LoadCheckpoint(dir + "/run/last.pt");
+  ASSERT_TRUE(saved.ok()) << saved.status();
+  ASSERT_TRUE(internal::SaveCheckpoint(saved->net, dir + "/run/last.pt",
+                                       {{"step", "ten"}, {"best_r1", "0"}, {"best_r1p", "0"}})
+                  .ok());
+  TrainOptions rest = Tiny(data, dir + "/run");
+  rest.resume = true;
+  const absl::Status s = Train(rest);
+  EXPECT_EQ(s.code(), absl::StatusCode::kDataLoss) << s;
+  EXPECT_THAT(std::string(s.message()), ::testing::HasSubstr("'step' is 'ten'"));
+  auto after = internal::LoadCheckpoint(dir + "/run/last.pt");
+  ASSERT_TRUE(after.ok());
+  EXPECT_EQ(after->extra.at("step"), "ten") << "the refused run overwrote the checkpoint";
 }
 
 TEST(TrainerTest, HardNegativeMiningRuns) {
