@@ -1,6 +1,7 @@
 #pragma once
 
-// What the hitpr CLI's subcommands share: the exit code of a failure and progress bars.
+// What the hitpr CLI's subcommands share: the exit code of a failure, progress bars, and a
+// few helpers over MapClient (client/cli_common.cc).
 
 #include <unistd.h>
 
@@ -10,7 +11,9 @@
 #include <string>
 
 #include "absl/status/status.h"
+#include "absl/status/statusor.h"
 #include "absl/strings/str_format.h"
+#include "client/map_client.h"
 
 namespace hitpr::client {
 
@@ -67,5 +70,20 @@ class Progress {
   double next_ = 0.1;
   bool finished_ = false;
 };
+
+// The pipeline the server's model takes BEV-style input in ("bev" from a server that does
+// not say).
+std::string ModelBevPipeline(MapClient& client);
+
+// Creates `map` with `pipeline` (saying so on stderr), or returns the existing one's info.
+absl::StatusOr<v1::MapInfo> EnsureMap(MapClient& client, const std::string& map,
+                                      const std::string& pipeline);
+
+// A match's verification as the CLI prints it: verified, rejected, no-geometry, not-checked.
+const char* Verdict(const v1::Match& m);
+
+// The heading of a unit quaternion (w, x, y, z): radians, and degrees of an Orientation.
+double YawOfQuaternion(double w, double x, double y, double z);
+double YawDegrees(const v1::Orientation& q);
 
 }  // namespace hitpr::client

@@ -22,6 +22,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "client/cli_common.h"
+#include "client/cli_demo.h"
 #include "client/cli_job.h"
 #include "client/cli_map_io.h"
 #include "client/cli_snapshot.h"
@@ -34,32 +35,36 @@
 namespace hitpr::client {
 namespace {
 
-// The pipeline the server's model takes BEV-style input in ("bev" from a server that does
-// not say).
-std::string ModelBevPipeline(MapClient& client) {
-  auto stats = client.GetStats();
-  return stats.ok() && !stats->bev_pipeline().empty() ? stats->bev_pipeline() : "bev";
-}
+// One options struct per subcommand, filled by its CLI11 options in main.
+struct IngestArgs {
+  std::string map, session, format = "files", path;
+  int limit = 0;
+};
+struct QueryArgs {
+  std::string map, format = "auto";
+  int k = 5;
+  bool json = false, verify = false;
+  int verify_k = 10;
+  std::vector<std::string> files;
+};
+struct DeleteArgs {
+  std::string map, session;
+  std::vector<uint64_t> ids;
+  bool whole_map = false;
+};
+struct BenchArgs {
+  std::string map = "bench", format, path;
+  int concurrency = 4;
+  double duration = 10, rate = 0, ingest_share = 0;
+  bool verify = false;
+};
 
-absl::StatusOr<v1::MapInfo> EnsureMap(MapClient& client, const std::string& map,
-                                      const std::string& pipeline) {
-  v1::MapSettings settings;
-  settings.set_pipeline(pipeline);
-  auto created = client.CreateMap(map, settings);
-  if (created.ok()) {
-    std::fprintf(stderr, "created map '%s' (pipeline %s)\n", map.c_str(), pipeline.c_str());
-    return created;
-  }
-  if (created.status().code() != absl::StatusCode::kAlreadyExists) return created.status();
-  auto maps = client.ListMaps();
-  if (!maps.ok()) return maps.status();
-  for (const auto& m : maps->maps())
-    if (m.name() == map) return m;
-  return absl::NotFoundError(absl::StrCat("map '", map, "' vanished"));
-}
-
-int Ingest(MapClient& client, const std::string& map, std::string session,
-           const std::string& format, const std::string& path, int limit) {
+int Ingest(MapClient& client, const IngestArgs& a) {
+  const std::string& map = a.map;
+  const std::string& path = a.path;
+  const std::string format = a.format == "auto" ? "files" : a.format;
+  const int limit = a.limit;
+  std::string session = a.session;
   auto f = pointcloud::ParseDatasetFormat(format);
   if (!f.ok()) return Fail(f.status());
   auto dataset = pointcloud::OpenDataset(*f, path);
@@ -103,33 +108,10 @@ int Ingest(MapClient& client, const std::string& map, std::string session,
   return summary->failed + read_errors == 0 ? 0 : 1;
 }
 
-// A match's verification as the CLI prints it.
-const char* Verdict(const v1::Match& m) {
-  switch (m.verification()) {
-    case v1::Match::VERIFICATION_VERIFIED:
-      return "verified";
-    case v1::Match::VERIFICATION_REJECTED:
-      return "rejected";
-    case v1::Match::VERIFICATION_NOT_VERIFIABLE:
-      return "no-geometry";
-    case v1::Match::VERIFICATION_NOT_CHECKED:
-      return "not-checked";
-    default:
-      return "-";
-  }
-}
-
-// The heading (radians) of a unit quaternion (w, x, y, z).
-double YawOfQuaternion(double w, double x, double y, double z) {
-  return std::atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z));
-}
-
-double YawDegrees(const v1::Orientation& q) {
-  return YawOfQuaternion(q.w(), q.x(), q.y(), q.z()) * 180 / M_PI;
-}
-
-int Query(MapClient& client, const std::string& map, int k, const std::string& format, bool json,
-          const std::vector<std::string>& files, bool verify, int verify_k) {
+int Query(MapClient& client, const QueryArgs& a) {
+  const std::string& map = a.map;
+  const std::string& format = a.format;
+  const bool json = a.json, verify = a.verify;
   auto maps = client.ListMaps();
   if (!maps.ok()) return Fail(maps.status());
   int model_points = 4096;
@@ -143,7 +125,7 @@ int Query(MapClient& client, const std::string& map, int k, const std::string& f
     }
   if (!found) return Fail(absl::NotFoundError(absl::StrCat("map '", map, "' does not exist")));
   int rc = 0;
-  for (const std::string& file : files) {
+  for (const std::string& file : a.files) {
     auto cloud = QueryCloudFromFile(file, format, model_points, pipeline);
     if (!cloud.ok()) {
       rc = Fail(cloud.status());
@@ -151,9 +133,9 @@ int Query(MapClient& client, const std::string& map, int k, const std::string& f
     }
     v1::QueryPlaceRequest req;
     req.set_map(map);
-    req.set_k(static_cast<uint32_t>(k));
+    req.set_k(static_cast<uint32_t>(a.k));
     req.set_verify(verify);
-    req.set_verify_k(static_cast<uint32_t>(verify_k));
+    req.set_verify_k(static_cast<uint32_t>(a.verify_k));
     *req.mutable_cloud() = std::move(*cloud);
     auto resp = client.QueryPlace(req);
     if (!resp.ok()) {
@@ -288,9 +270,11 @@ int Stats(MapClient& client, bool json) {
   return 0;
 }
 
-int Delete(MapClient& client, const std::string& map, const std::vector<uint64_t>& ids,
-           const std::string& session, bool whole_map) {
-  if (whole_map) {
+int Delete(MapClient& client, const DeleteArgs& a) {
+  const std::string& map = a.map;
+  const std::string& session = a.session;
+  const std::vector<uint64_t>& ids = a.ids;
+  if (a.whole_map) {
     auto n = client.DeleteMap(map);
     if (!n.ok()) return Fail(n.status());
     std::printf("deleted map '%s' and its %llu places\n", map.c_str(),
@@ -311,8 +295,13 @@ int Delete(MapClient& client, const std::string& map, const std::vector<uint64_t
 }
 
 // Load generator: closed loop (rate 0) or a fixed total rate, for a bounded duration.
-int Bench(MapClient& client, const std::string& map, int concurrency, double duration, double rate,
-          double ingest_share, const std::string& format, const std::string& path, bool verify) {
+int Bench(MapClient& client, const BenchArgs& a) {
+  const std::string map = a.map.empty() ? "bench" : a.map;
+  const std::string& format = a.format;
+  const std::string& path = a.path;
+  const int concurrency = a.concurrency;
+  const double duration = a.duration, rate = a.rate, ingest_share = a.ingest_share;
+  const bool verify = a.verify;
   auto f = pointcloud::ParseDatasetFormat(format);
   if (!f.ok()) return Fail(f.status());
   auto dataset = pointcloud::OpenDataset(*f, path);
@@ -397,164 +386,6 @@ int Bench(MapClient& client, const std::string& map, int concurrency, double dur
   return 0;
 }
 
-double Dist2d(const v1::Pose& a, const pointcloud::Pose& b) {
-  return std::hypot(a.position().x() - b.position[0], a.position().y() - b.position[1]);
-}
-
-// One demo query, verified: the answer (verified candidates first), the descriptor's own top
-// candidate when verification overruled it, and the relative pose against the ground truth.
-// Returns whether the answer lies within 10 m.
-bool PrintVerifiedAnswer(const std::string& what, const v1::QueryPlaceResponse& resp,
-                         const pointcloud::Pose& truth) {
-  const auto& best = resp.matches(0);
-  const double d = Dist2d(best.place().pose(), truth);
-  std::printf("%s -> place %llu, %5.1f m away, score %.3f, %s: %s\n", what.c_str(),
-              static_cast<unsigned long long>(best.place().id()), d, best.score(), Verdict(best),
-              d <= 10.0 ? "right" : "wrong");
-  int top = 0;  // the descriptor's best
-  for (int i = 1; i < resp.matches_size(); ++i)
-    if (resp.matches(i).score() > resp.matches(top).score()) top = i;
-  if (top != 0) {
-    const auto& t = resp.matches(top);
-    std::printf(
-        "    the descriptor's top candidate, place %llu %.1f m away (score %.3f), was %s "
-        "(fitness %.2f, rmse %.2f m)\n",
-        static_cast<unsigned long long>(t.place().id()), Dist2d(t.place().pose(), truth), t.score(),
-        Verdict(t), t.fitness(), t.rmse());
-  }
-  if (best.has_relative_pose() && best.place().has_pose()) {
-    const auto& pp = best.place().pose();
-    const double yaw_p = YawOfQuaternion(pp.orientation().w(), pp.orientation().x(),
-                                         pp.orientation().y(), pp.orientation().z());
-    const double yaw_q = YawOfQuaternion(truth.orientation[0], truth.orientation[1],
-                                         truth.orientation[2], truth.orientation[3]);
-    const double dx = truth.position[0] - pp.position().x(),
-                 dy = truth.position[1] - pp.position().y();
-    const double tx = std::cos(yaw_p) * dx + std::sin(yaw_p) * dy,
-                 ty = -std::sin(yaw_p) * dx + std::cos(yaw_p) * dy;
-    const double tyaw = std::remainder(yaw_q - yaw_p, 2 * M_PI) * 180 / M_PI;
-    const auto& r = best.relative_pose();
-    std::printf(
-        "    relative pose x %.2f y %.2f m yaw %.1f deg (fitness %.2f, rmse %.2f m); ground truth "
-        "x %.2f y %.2f m yaw %.1f deg\n",
-        r.position().x(), r.position().y(), YawDegrees(r.orientation()), best.fitness(),
-        best.rmse(), tx, ty, tyaw);
-  }
-  return d <= 10.0;
-}
-
-// Builds a map from one drive and queries it with a revisit, printing what it found.
-int Demo(MapClient& client, const std::string& kitti_bev, int queries) {
-  const std::string map = "demo";
-  (void)client.DeleteMap(map);
-  int correct = 0, asked = 0;
-  if (kitti_bev.empty()) {
-    // A synthetic street loop: lap 1 is the map, lap 2 (1.5 m off lap 1's poses, other sensor
-    // noise) revisits it.
-    auto info = EnsureMap(client, map, "pnv");
-    if (!info.ok()) return Fail(info.status());
-    const auto scene = pointcloud::MakeStreetScene({});
-    const auto lap1 = pointcloud::DrivePoses(scene, 4.f, 1.f);
-    std::printf("demo: synthetic street loop of %.0f m, %zu scans on lap 1 (the map)\n",
-                2 * (scene.loop_width + scene.loop_height), lap1.size());
-    Progress progress("demo: mapping", lap1.size());
-    std::size_t i = 0, acked = 0;
-    auto summary = client.Ingest(
-        map,
-        [&]() -> std::optional<v1::PlaceInput> {
-          if (i >= lap1.size()) return std::nullopt;
-          const auto& pose = lap1[i];
-          const float yaw = 2 * std::atan2(static_cast<float>(pose.orientation[3]),
-                                           static_cast<float>(pose.orientation[0]));
-          PointCloud scan =
-              pointcloud::ScanScene(scene, pose.position[0], pose.position[1], yaw, {});
-          v1::PlaceInput p;
-          *p.mutable_cloud() = ToWire(scan, true);
-          p.set_session("lap1");
-          p.set_timestamp(static_cast<double>(i));
-          ToWire(pose, p.mutable_pose());
-          p.set_idempotency_key(absl::StrCat("lap1/", i));
-          ++i;
-          return p;
-        },
-        [&](const v1::IngestAck&) { progress.Update(++acked); });
-    if (!summary.ok()) return Fail(summary.status());
-    const auto lap2 = pointcloud::DrivePoses(scene, 4.f * lap1.size() / queries, 1.f, 1.5f);
-    pointcloud::LidarOptions other;
-    other.seed = 99;
-    for (const auto& pose : lap2) {
-      const float yaw = 2 * std::atan2(static_cast<float>(pose.orientation[3]),
-                                       static_cast<float>(pose.orientation[0]));
-      PointCloud scan =
-          pointcloud::ScanScene(scene, pose.position[0], pose.position[1], yaw, other);
-      v1::QueryPlaceRequest req;
-      req.set_map(map);
-      req.set_k(10);
-      req.set_verify(true);
-      *req.mutable_cloud() = ToWire(scan, true);
-      auto resp = client.QueryPlace(req);
-      if (!resp.ok()) return Fail(resp.status());
-      ++asked;
-      correct += PrintVerifiedAnswer(
-          absl::StrFormat("query at (%6.1f, %6.1f)", pose.position[0], pose.position[1]), *resp,
-          pose);
-    }
-  } else {
-    auto dataset = pointcloud::OpenDataset(pointcloud::DatasetFormat::kKittiBev, kitti_bev);
-    if (!dataset.ok()) return Fail(dataset.status());
-    auto info = EnsureMap(client, map, ModelBevPipeline(client));
-    if (!info.ok()) return Fail(info.status());
-    const int model_points = info->model_points() ? static_cast<int>(info->model_points()) : 4096;
-    const auto& frames = dataset->frames;
-    Progress progress("demo: mapping", frames.size());
-    std::size_t i = 0, acked = 0;
-    auto summary = client.Ingest(
-        map,
-        [&]() -> std::optional<v1::PlaceInput> {
-          while (i < frames.size()) {
-            auto p = PlaceFromFrame(*dataset, frames[i++], "drive", model_points,
-                                    info->settings().pipeline());
-            if (p.ok()) return std::move(*p);
-          }
-          return std::nullopt;
-        },
-        [&](const v1::IngestAck&) { progress.Update(++acked); });
-    if (!summary.ok()) return Fail(summary.status());
-    // Queries: frames with a true match at least 100 frames (10 s) earlier, as in the KITTI
-    // revisit protocol; the query excludes the last 10 s by a timestamp filter.
-    std::vector<std::size_t> candidates;
-    for (std::size_t q = 100; q < frames.size(); ++q) {
-      for (std::size_t j = 0; j + 100 <= q; ++j) {
-        if (std::hypot(frames[j].pose->position[0] - frames[q].pose->position[0],
-                       frames[j].pose->position[1] - frames[q].pose->position[1]) <= 10.0) {
-          candidates.push_back(q);
-          break;
-        }
-      }
-    }
-    for (int n = 0; n < queries && !candidates.empty(); ++n) {
-      const std::size_t q = candidates[n * candidates.size() / queries];
-      auto place =
-          PlaceFromFrame(*dataset, frames[q], "drive", model_points, info->settings().pipeline());
-      if (!place.ok()) return Fail(place.status());
-      v1::QueryPlaceRequest req;
-      req.set_map(map);
-      req.set_k(10);
-      req.set_verify(true);
-      *req.mutable_cloud() = place->cloud();
-      req.mutable_filter()->set_max_timestamp(frames[q].timestamp - 10.0);
-      auto resp = client.QueryPlace(req);
-      if (!resp.ok()) return Fail(resp.status());
-      ++asked;
-      correct +=
-          PrintVerifiedAnswer(absl::StrCat("query frame ", frames[q].key), *resp, *frames[q].pose);
-    }
-  }
-  std::printf("demo: %d of %d revisits recognised (recall@1 %.1f %%)\n", correct, asked,
-              asked ? 100.0 * correct / asked : 0.0);
-  return 0;
-}
-
 }  // namespace
 }  // namespace hitpr::client
 
@@ -591,64 +422,62 @@ int main(int argc, char** argv) {
     if (const char* v = std::getenv(name); v && *v) *field = v;
   }
 
-  std::string map, session, format = "files", path, kitti_bev;
-  int k = 5, limit = 0, concurrency = 4, queries = 20;
-  bool json = false, whole_map = false;
-  double duration = 10, rate = 0, ingest_share = 0;
-  std::vector<std::string> files;
-  std::vector<uint64_t> ids;
-
+  IngestArgs ingest_args;
   auto* ingest = app.add_subcommand("ingest", "Stream a submap database into a map (resumable)");
-  ingest->add_option("--map", map, "map name (created with default settings if missing)")
+  ingest
+      ->add_option("--map", ingest_args.map, "map name (created with default settings if missing)")
       ->required();
-  ingest->add_option("--session", session, "session name (default: the folder name)");
-  ingest->add_option("--format", format, "pnv|kitti|kitti-bev|files")->required();
-  ingest->add_option("--limit", limit, "at most this many frames (0 = all)");
-  ingest->add_option("path", path, "dataset folder")->required();
+  ingest->add_option("--session", ingest_args.session, "session name (default: the folder name)");
+  ingest->add_option("--format", ingest_args.format, "pnv|kitti|kitti-bev|files")->required();
+  ingest->add_option("--limit", ingest_args.limit, "at most this many frames (0 = all)");
+  ingest->add_option("path", ingest_args.path, "dataset folder")->required();
 
+  QueryArgs query_args;
   auto* query = app.add_subcommand("query", "Top-k matches of query clouds");
-  query->add_option("--map", map, "map name")->required();
-  query->add_option("--k", k, "matches per query")->capture_default_str();
-  query->add_option("--format", format, "auto|kitti|pnv|pcd|kitti-bev")->default_str("auto");
-  query->add_flag("--json", json, "one JSON object per line and query file");
-  bool verify = false;
-  int verify_k = 10;
-  query->add_flag("--verify", verify,
+  query->add_option("--map", query_args.map, "map name")->required();
+  query->add_option("--k", query_args.k, "matches per query")->capture_default_str();
+  query->add_option("--format", query_args.format, "auto|kitti|pnv|pcd|kitti-bev")
+      ->capture_default_str();
+  query->add_flag("--json", query_args.json, "one JSON object per line and query file");
+  query->add_flag("--verify", query_args.verify,
                   "register the top candidates against their stored geometry: each match gains "
                   "its relative pose, fitness, rmse and verdict, verified ones first");
-  query->add_option("--verify-k", verify_k, "candidates verified (1..50)")
+  query->add_option("--verify-k", query_args.verify_k, "candidates verified (1..50)")
       ->capture_default_str()
       ->check(CLI::Range(1, 50));
-  query->add_option("files", files, "query clouds")->required();
+  query->add_option("files", query_args.files, "query clouds")->required();
 
   auto* maps = app.add_subcommand("maps", "List maps");
+  bool stats_json = false;
   auto* stats = app.add_subcommand("stats", "Server statistics");
-  stats->add_flag("--json", json, "as one JSON object");
+  stats->add_flag("--json", stats_json, "as one JSON object");
 
+  DeleteArgs delete_args;
   auto* del = app.add_subcommand("delete", "Delete places (by ids or session) or a whole map");
-  del->add_option("--map", map, "map name")->required();
-  del->add_option("--ids", ids, "place ids")->delimiter(',');
-  del->add_option("--session", session, "every place of this session");
-  del->add_flag("--map-itself", whole_map, "delete the map and all its places");
+  del->add_option("--map", delete_args.map, "map name")->required();
+  del->add_option("--ids", delete_args.ids, "place ids")->delimiter(',');
+  del->add_option("--session", delete_args.session, "every place of this session");
+  del->add_flag("--map-itself", delete_args.whole_map, "delete the map and all its places");
 
   auto* health = app.add_subcommand("health", "Exit 0 only when the server is SERVING");
 
+  BenchArgs bench_args;
   auto* bench = app.add_subcommand("bench", "Load generator (stops by itself)");
-  bench->add_option("--map", map, "map name")->default_str("bench");
-  bench->add_option("--concurrency", concurrency)->capture_default_str();
-  bench->add_option("--duration", duration, "seconds")->capture_default_str();
-  bench->add_option("--rate", rate, "total requests/s (0 = closed loop)")->capture_default_str();
-  bench->add_option("--ingest-share", ingest_share, "share of AddPlace requests (rest: QueryPlace)")
+  bench->add_option("--map", bench_args.map, "map name")->capture_default_str();
+  bench->add_option("--concurrency", bench_args.concurrency)->capture_default_str();
+  bench->add_option("--duration", bench_args.duration, "seconds")->capture_default_str();
+  bench->add_option("--rate", bench_args.rate, "total requests/s (0 = closed loop)")
       ->capture_default_str();
-  bench->add_option("--format", format, "pnv|kitti|kitti-bev|files")->required();
-  bool bench_verify = false;
-  bench->add_flag("--verify", bench_verify, "queries ask for verification (verify_k 10)");
-  bench->add_option("path", path, "dataset folder with the payload clouds")->required();
+  bench
+      ->add_option("--ingest-share", bench_args.ingest_share,
+                   "share of AddPlace requests (rest: QueryPlace)")
+      ->capture_default_str();
+  bench->add_option("--format", bench_args.format, "pnv|kitti|kitti-bev|files")->required();
+  bench->add_flag("--verify", bench_args.verify, "queries ask for verification (verify_k 10)");
+  bench->add_option("path", bench_args.path, "dataset folder with the payload clouds")->required();
 
-  auto* demo = app.add_subcommand("demo", "Build a map from a drive and query it with a revisit");
-  demo->add_option("--kitti-bev", kitti_bev,
-                   "a kitti-bev sequence folder instead of the synthetic drive");
-  demo->add_option("--queries", queries, "revisit queries")->capture_default_str();
+  DemoArgs demo_args;
+  auto* demo = AddDemoCommand(app, demo_args);
 
   SnapshotArgs snapshot_args;
   auto* snapshot = AddSnapshotCommands(app, snapshot_args);
@@ -658,7 +487,6 @@ int main(int argc, char** argv) {
   auto* job = AddJobCommands(app, *map_io, job_args);
 
   CLI11_PARSE(app, argc, argv);
-  if (format == "auto" && *ingest) format = "files";
   if (!token_file.empty()) {
     std::ifstream in(token_file);
     std::string token;
@@ -674,11 +502,11 @@ int main(int argc, char** argv) {
     return 2;
   }
   MapClient& c = **client;
-  if (*ingest) return Ingest(c, map, session, format, path, limit);
-  if (*query) return Query(c, map, k, format, json, files, verify, verify_k);
+  if (*ingest) return Ingest(c, ingest_args);
+  if (*query) return Query(c, query_args);
   if (*maps) return Maps(c);
-  if (*stats) return Stats(c, json);
-  if (*del) return Delete(c, map, ids, session, whole_map);
+  if (*stats) return Stats(c, stats_json);
+  if (*del) return Delete(c, delete_args);
   if (*health) {
     auto s = c.Health();
     if (!s.ok()) {
@@ -688,11 +516,8 @@ int main(int argc, char** argv) {
     std::printf("SERVING\n");
     return 0;
   }
-  if (*bench) {
-    return Bench(c, map.empty() ? "bench" : map, concurrency, duration, rate, ingest_share, format,
-                 path, bench_verify);
-  }
-  if (*demo) return Demo(c, kitti_bev, queries);
+  if (*bench) return Bench(c, bench_args);
+  if (*demo) return RunDemo(c, demo_args);
   if (*snapshot) return RunSnapshot(c, snapshot_args);
   if (*job || *job_args.reembed) return RunJob(c, job_args);
   if (*map_io) return RunMapIo(c, map_io_args);

@@ -173,11 +173,23 @@ absl::StatusOr<LoadedConfig> LoadServerConfig(
           return absl::InvalidArgumentError(
               absl::StrCat(config_file, ": unknown option '", key, "'"));
         }
-        if (!kv.second.IsScalar()) {
+        std::string value;
+        if (key == "models" && kv.second.IsSequence()) {
+          // `models` may also be a YAML list of entries.
+          for (const auto& item : kv.second) {
+            if (!item.IsScalar()) {
+              return absl::InvalidArgumentError(
+                  absl::StrCat(config_file, ": option 'models': each entry must be a scalar"));
+            }
+            absl::StrAppend(&value, value.empty() ? "" : ",", item.as<std::string>());
+          }
+        } else if (!kv.second.IsScalar()) {
           return absl::InvalidArgumentError(
               absl::StrCat(config_file, ": option '", key, "' must be a scalar"));
+        } else {
+          value = kv.second.as<std::string>();
         }
-        auto s = it->set(kv.second.as<std::string>());
+        auto s = it->set(value);
         if (!s.ok())
           return absl::InvalidArgumentError(absl::StrCat(config_file, ": ", s.message()));
       }

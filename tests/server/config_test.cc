@@ -41,6 +41,32 @@ TEST(ServerConfigTest, DefaultsAndPrecedenceFlagOverEnvOverYaml) {
   EXPECT_EQ(f->server.core.limits.max_k, 11);
 }
 
+// `models`: further models as a YAML list or comma-separated, each a path or random:SEED.
+TEST(ServerConfigTest, ModelsListAndReembedRate) {
+  const std::string dir = hitpr::testing::TempDir("cfg_models");
+  ASSERT_TRUE(WriteStringToFile(dir + "/c.yaml",
+                                "model: random\nmodels:\n  - random:2\n  - /m/old.pt\n"
+                                "reembed_max_rate: 50\n")
+                  .ok());
+  auto y = Load({"--config", dir + "/c.yaml"});
+  ASSERT_TRUE(y.ok()) << y.status();
+  const CoreOptions& core = y->server.core;
+  ASSERT_EQ(core.extra_models.size(), 2u);
+  EXPECT_EQ(core.extra_models[0].checkpoint, "");
+  EXPECT_EQ(core.extra_models[0].seed, 2u);
+  EXPECT_EQ(core.extra_models[0].config, "lite");  // model_config's default
+  EXPECT_EQ(core.extra_models[1].checkpoint, "/m/old.pt");
+  EXPECT_EQ(core.reembed_max_rate, 50);
+  auto flag = Load({"--model", "random", "--models", "random:3, random:4"});
+  ASSERT_TRUE(flag.ok()) << flag.status();
+  ASSERT_EQ(flag->server.core.extra_models.size(), 2u);
+  EXPECT_EQ(flag->server.core.extra_models[1].seed, 4u);
+  EXPECT_THAT(std::string(Load({"--models", "random:x"}).status().message()),
+              HasSubstr("expected 'random:SEED'"));
+  EXPECT_THAT(std::string(Load({"--reembed-max-rate", "-1"}).status().message()),
+              HasSubstr("reembed-max-rate"));
+}
+
 TEST(ServerConfigTest, BadValuesNameTheSource) {
   EXPECT_THAT(std::string(Load({"--max-k", "zero"}).status().message()), HasSubstr("flag --max-k"));
   EXPECT_THAT(std::string(Load({}, {{"HITPR_PRECISION", "int8"}}).status().message()),
