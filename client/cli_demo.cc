@@ -122,10 +122,10 @@ absl::Status SyntheticDrive(MapClient& client, int queries, Tally& tally) {
   pointcloud::LidarOptions other;
   other.seed = 99;
   for (const auto& pose : lap2) {
-    HITPR_RETURN_IF_ERROR(AskRevisit(
-        client, ToWire(scan(pose, other), true), std::nullopt,
-        absl::StrFormat("query at (%6.1f, %6.1f)", pose.position[0], pose.position[1]), pose,
-        tally));
+    HITPR_RETURN_IF_ERROR(
+        AskRevisit(client, ToWire(scan(pose, other), true), std::nullopt,
+                   absl::StrFormat("query at (%6.1f, %6.1f)", pose.position[0], pose.position[1]),
+                   pose, tally));
   }
   return absl::OkStatus();
 }
@@ -187,8 +187,8 @@ int RunDemo(MapClient& client, const DemoArgs& a) {
   const absl::Status s = a.kitti_bev.empty() ? SyntheticDrive(client, a.queries, tally)
                                              : KittiBevDrive(client, a.kitti_bev, a.queries, tally);
   if (!s.ok()) return Fail(s);
-  std::printf("demo: %d of %d revisits recognised (recall@1 %.1f %%)\n", tally.correct,
-              tally.asked, tally.asked ? 100.0 * tally.correct / tally.asked : 0.0);
+  std::printf("demo: %d of %d revisits recognised (recall@1 %.1f %%)\n", tally.correct, tally.asked,
+              tally.asked ? 100.0 * tally.correct / tally.asked : 0.0);
   return 0;
 }
 

@@ -10,6 +10,7 @@ endif()
 
 add_library(hitpr_model
   descriptor_extractor.cc
+  eval/runner.cc
   internal/checkpoint.cc
   internal/hitpr_net.cc
   train/loss.cc

@@ -23,6 +23,7 @@
 #include <string>
 #include <vector>
 
+#include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_split.h"
@@ -35,6 +36,7 @@
 #include "model/eval/kitti_revisit.h"
 #include "model/eval/plot.h"
 #include "model/eval/pnv_protocol.h"
+#include "model/eval/runner.h"
 #include "model/eval/scan_context.h"
 #include "model/internal/hitpr_net.h"
 #include "model/train/trainer.h"
@@ -318,61 +320,11 @@ int Bench(const Args& args) {
   return 0;
 }
 
-// Descriptors of every frame (first `limit` when > 0), in frame order; with `yaw_seed` each
-// cloud is first rotated about z by a random angle drawn from that seed. With copies > 1 each
-// frame gives `copies` rows: its model input turned by 360 c / copies degrees, c = 0..copies-1
-// (query-time rotation, see HiTPRConfig::query_rotations).
-absl::StatusOr<std::vector<float>> EmbedDataset(DescriptorExtractor& extractor,
-                                                const pointcloud::Dataset& dataset, int limit,
-                                                std::optional<uint64_t> yaw_seed,
-                                                std::vector<std::array<double, 3>>* positions,
-                                                int copies = 1) {
-  // kitti-bev frames are already in the BEV form; raw KITTI scans go through the
-  // BEV-compatible pipeline so that both meet the model in the same representation.
-  HITPR_ASSIGN_OR_RETURN(
-      auto pipeline,
-      pointcloud::PipelineForInput(extractor.config().bev_pipeline(), dataset.cloud_format));
-  pipeline.num_points = static_cast<std::size_t>(extractor.config().num_points);
-  std::size_t n = dataset.frames.size();
-  if (limit > 0) n = std::min<std::size_t>(n, static_cast<std::size_t>(limit));
-  std::vector<float> descriptors;
-  std::vector<PointCloud> batch;
-  std::mt19937_64 rng(yaw_seed.value_or(0));
-  const double t0 = Now();
-  auto flush = [&]() -> absl::Status {
-    HITPR_ASSIGN_OR_RETURN(auto d, extractor.Extract(batch));
-    descriptors.insert(descriptors.end(), d.values.begin(), d.values.end());
-    batch.clear();
-    return absl::OkStatus();
-  };
-  for (std::size_t i = 0; i < n; ++i) {
-    const auto& f = dataset.frames[i];
-    if (positions) {
-      if (!f.pose) return absl::InvalidArgumentError(absl::StrCat("frame ", f.key, " has no pose"));
-      positions->push_back(f.pose->position);
-    }
-    HITPR_ASSIGN_OR_RETURN(PointCloud cloud, pointcloud::ReadFrame(dataset, f));
-    if (yaw_seed)
-      pointcloud::RotateAboutZ(cloud, std::uniform_real_distribution<double>(0, 2 * M_PI)(rng));
-    auto input = pointcloud::Preprocess(cloud, pipeline);
-    if (!input.ok())
-      return absl::InvalidArgumentError(absl::StrCat(f.path, ": ", input.status().message()));
-    for (int c = 1; c < copies; ++c) {
-      PointCloud turned = *input;
-      pointcloud::RotateAboutZ(turned, 2 * M_PI * c / copies);
-      batch.push_back(std::move(turned));
-    }
-    batch.insert(batch.end() - (copies - 1), std::move(*input));
-    if (batch.size() >= 16) HITPR_RETURN_IF_ERROR(flush());
-    if ((i + 1) % 100 == 0 || i + 1 == n) {
-      const double el = Now() - t0;
-      std::fprintf(stderr, "\rembedding %zu/%zu frames, %.1f frames/s, ETA %.0f s   ", i + 1, n,
-                   (i + 1) / el, (n - i - 1) / ((i + 1) / el));
-    }
-  }
-  if (!batch.empty()) HITPR_RETURN_IF_ERROR(flush());
-  std::fprintf(stderr, "\n");
-  return descriptors;
+// Progress of an embedding on stderr (a carriage-return line).
+void PrintEmbedProgress(std::size_t done, std::size_t total, double per_s) {
+  std::fprintf(stderr, "\rembedding %zu/%zu, %.1f/s, ETA %.0f s   ", done, total, per_s,
+               per_s > 0 ? (total - done) / per_s : 0.0);
+  if (done == total) std::fprintf(stderr, "\n");
 }
 
 int Embed(const Args& args) {
@@ -427,7 +379,8 @@ int Embed(const Args& args) {
   std::vector<float> all;
   const int dim = (*extractor)->dim();
   for (std::size_t i = 0; i < datasets.size(); ++i) {
-    auto d = EmbedDataset(**extractor, datasets[i], limit, std::nullopt, nullptr);
+    auto d = eval::EmbedDataset(**extractor, datasets[i], limit, std::nullopt, nullptr, 1,
+                                PrintEmbedProgress);
     if (!d.ok()) {
       std::cerr << "hitpr-model: " << d.status().message() << "\n";
       return 2;
@@ -448,212 +401,19 @@ int Embed(const Args& args) {
   return 0;
 }
 
-// Recall of one method under the revisit protocol; `rotate` evaluates rotated queries
-// against unrotated frames.
-// How a method is scored: the retrieval protocol (revisit or BEVPlace split) and, for
-// --protocol f1max, the LoGG3D-Net detection protocol as well.
-struct Scoring {
-  eval::RevisitOptions retrieval;
-  bool f1 = false;
-  eval::F1Options f1_options;
-};
-struct Scored {
-  eval::RevisitResult retrieval;
-  eval::F1Result f1;
-};
-
-absl::StatusOr<Scored> EvalDescriptors(DescriptorExtractor& extractor,
-                                       const pointcloud::Dataset& dataset, int limit,
-                                       std::optional<uint64_t> rotate, int copies,
-                                       const Scoring& scoring, double* seconds) {
-  std::vector<std::array<double, 3>> positions;
-  const double t0 = Now();
-  const int dim = extractor.dim();
-  HITPR_ASSIGN_OR_RETURN(auto db, EmbedDataset(extractor, dataset, limit, std::nullopt, &positions,
-                                               rotate ? 1 : copies));
-  std::vector<float> queries = db;
-  if (rotate) {
-    HITPR_ASSIGN_OR_RETURN(queries,
-                           EmbedDataset(extractor, dataset, limit, rotate, nullptr, copies));
-  } else if (copies > 1) {  // the database is copy 0 of every frame
-    std::vector<float> first;
-    for (std::size_t row = 0; row < db.size() / dim; row += copies) {
-      first.insert(first.end(), db.begin() + row * dim, db.begin() + (row + 1) * dim);
-    }
-    db = std::move(first);
-  }
-  *seconds = Now() - t0;
-  Scored out;
-  out.retrieval = eval::EvaluateRevisit(positions, queries, db, dim, scoring.retrieval, copies);
-  if (scoring.f1) {
-    out.f1 = eval::EvaluateF1Max(
-        positions, eval::Top1ByDescriptor(queries, db, dim, scoring.f1_options.exclude, copies),
-        scoring.f1_options);
-  }
-  return out;
-}
-
-absl::StatusOr<Scored> EvalScanContext(const pointcloud::Dataset& dataset, int limit,
-                                       std::optional<uint64_t> rotate, const Scoring& scoring,
-                                       double* seconds) {
-  const double t0 = Now();
-  std::size_t n = dataset.frames.size();
-  if (limit > 0) n = std::min<std::size_t>(n, static_cast<std::size_t>(limit));
-  std::vector<std::array<double, 3>> positions;
-  std::vector<eval::ScanContext> db, queries;
-  std::mt19937_64 rng(rotate.value_or(0));
-  for (std::size_t i = 0; i < n; ++i) {
-    const auto& f = dataset.frames[i];
-    if (!f.pose) return absl::InvalidArgumentError(absl::StrCat("frame ", f.key, " has no pose"));
-    HITPR_ASSIGN_OR_RETURN(PointCloud cloud, pointcloud::ReadFrame(dataset, f));
-    positions.push_back(f.pose->position);
-    db.push_back(eval::MakeScanContext(cloud));
-    if (rotate) {
-      pointcloud::RotateAboutZ(cloud, std::uniform_real_distribution<double>(0, 2 * M_PI)(rng));
-      queries.push_back(eval::MakeScanContext(cloud));
-    }
-  }
-  Scored out;
-  out.retrieval = eval::EvaluateRevisitWith(
-      positions,
-      [&](int q, int k) {
-        const int size = eval::DatabaseSize(scoring.retrieval, q);
-        if (!rotate) return eval::ScanContextNearest(db, q, size, k);
-        std::vector<std::pair<double, int>> d(std::max(size, 0));
-        for (int j = 0; j < size; ++j) d[j] = {eval::ScanContextDistance(queries[q], db[j]), j};
-        const int top = std::min<int>(k, static_cast<int>(d.size()));
-        std::partial_sort(d.begin(), d.begin() + top, d.end());
-        std::vector<int> nearest;
-        for (int i = 0; i < top; ++i) nearest.push_back(d[i].second);
-        return nearest;
-      },
-      scoring.retrieval);
-  if (scoring.f1) {
-    std::vector<std::pair<int, double>> top1(db.size(), {-1, 0.0});
-    for (std::size_t q = 0; q < db.size(); ++q) {
-      const auto& query = rotate ? queries[q] : db[q];
-      double best = std::numeric_limits<double>::infinity();
-      for (int j = 0; j <= static_cast<int>(q) - scoring.f1_options.exclude; ++j) {
-        const double d = eval::ScanContextDistance(query, db[j]);
-        if (d < best) {
-          best = d;
-          top1[q] = {j, d};
-        }
-      }
-    }
-    out.f1 = eval::EvaluateF1Max(positions, top1, scoring.f1_options);
-  }
-  *seconds = Now() - t0;
-  return out;
-}
-
-// The PointNetVLAD protocol on a benchmark_datasets folder: the runs are the folders of
-// ROOT/oxford with a pointcloud_locations_20m.csv (sorted by name), every submap is embedded
-// once (queries are a subset of their run's database), recall averaged over run pairs.
-int EvalPnv(const Args& args, const std::string& root) {
-  namespace fs = std::filesystem;
-  std::vector<std::string> runs;
-  std::error_code ec;
-  for (const auto& e : fs::directory_iterator(root + "/oxford", ec)) {
-    if (fs::is_regular_file(e.path() / "pointcloud_locations_20m.csv"))
-      runs.push_back(e.path().filename().string());
-  }
-  if (ec || runs.size() < 2) {
-    std::cerr << "hitpr-model: " << root << "/oxford: expected at least two run folders with "
-              << "pointcloud_locations_20m.csv (the PointNetVLAD benchmark_datasets layout)\n";
-    return 2;
-  }
-  std::sort(runs.begin(), runs.end());
-  auto sets = eval::BuildPnvSetsFromBenchmark(root, runs);
-  if (!sets.ok()) {
-    std::cerr << "hitpr-model: " << sets.status().message() << "\n";
-    return 2;
-  }
-  DescriptorExtractorOptions options;
-  options.checkpoint = args.Get("checkpoint", DefaultCheckpoint());
-  if (options.checkpoint.empty() || args.Get("methods", "hitpr") == "random") {
-    options.checkpoint.clear();
-    options.config = args.Get("config", "lite");
-    options.config_overrides = args.Get("set", "");
-  }
-  options.device = args.Get("device", "auto");
-  int threads = 0;
-  std::string flag_error;
-  if (!args.Int("threads", 0, 0, 1024, &threads, &flag_error)) return Usage(flag_error);
-  options.threads = threads;
-  auto extractor = DescriptorExtractor::Create(options);
-  if (!extractor.ok()) {
-    std::cerr << "hitpr-model: " << extractor.status().message() << "\n";
-    return 2;
-  }
-  // Benchmark submaps are already model input (4096 normalised points): only resampled when
-  // the configuration takes another count.
-  auto pipeline = pointcloud::NamedPipeline("none");
-  if (!pipeline.ok()) return 2;
-  pipeline->num_points = static_cast<std::size_t>((*extractor)->config().num_points);
-  const int dim = (*extractor)->dim();
-  std::vector<std::vector<float>> db(runs.size()), queries(runs.size());
-  std::size_t total = 0, done = 0;
-  for (const auto& r : sets->database) total += r.size();
-  const double t0 = Now();
-  for (std::size_t r = 0; r < runs.size(); ++r) {
-    std::vector<PointCloud> batch;
-    auto flush = [&]() -> bool {
-      auto d = (*extractor)->Extract(batch);
-      if (!d.ok()) {
-        std::cerr << "hitpr-model: " << d.status().message() << "\n";
-        return false;
-      }
-      db[r].insert(db[r].end(), d->values.begin(), d->values.end());
-      batch.clear();
-      return true;
-    };
-    for (const auto& s : sets->database[r]) {
-      pointcloud::ReadOptions ro;
-      ro.format = pointcloud::CloudFormat::kPnvBin;
-      auto cloud = pointcloud::ReadCloud(root + "/" + s.file, ro);
-      if (!cloud.ok()) {
-        std::cerr << "hitpr-model: " << cloud.status().message() << "\n";
-        return 2;
-      }
-      auto input = pointcloud::Preprocess(*cloud, *pipeline);
-      if (!input.ok()) {
-        std::cerr << "hitpr-model: " << s.file << ": " << input.status().message() << "\n";
-        return 2;
-      }
-      batch.push_back(std::move(*input));
-      if (batch.size() == 16 && !flush()) return 2;
-      if (++done % 100 == 0 || done == total) {
-        std::fprintf(stderr, "\rembedding %zu/%zu submaps, %.1f/s   ", done, total,
-                     done / (Now() - t0));
-      }
-    }
-    if (!batch.empty() && !flush()) return 2;
-    // Query rows: the same submaps' descriptors (queries are database submaps of the run).
-    std::map<std::string, int> row;
-    for (const auto& s : sets->database[r]) row[s.file] = s.index;
-    for (const auto& q : sets->queries[r]) {
-      const int i = row.at(q.file);
-      queries[r].insert(queries[r].end(), db[r].begin() + static_cast<std::ptrdiff_t>(i) * dim,
-                        db[r].begin() + static_cast<std::ptrdiff_t>(i + 1) * dim);
-    }
-  }
-  std::fprintf(stderr, "\n");
-  const auto neighbours = eval::BuildPnvNeighbours(*sets);
-  const auto result = eval::EvaluatePnv(*sets, neighbours, db, queries, dim);
+// Prints a PointNetVLAD-protocol report (and its CSV).
+int PrintPnvReport(const Args& args, const std::string& root, const eval::Report& r) {
+  const std::string& model = r.methods[0].label;
   std::printf("PointNetVLAD protocol on %s: %zu runs, %d run pairs, %lld query/run pairs\n",
-              root.c_str(), runs.size(), result.pairs, result.evaluated);
+              root.c_str(), r.runs, r.pairs, r.evaluated);
   std::printf("  %-40s %9s %10s\n", "method", "recall@1", "recall@1%");
-  std::printf("  %-40s %9.1f %10.1f\n", (*extractor)->model_version().c_str(),
-              result.recall_at.empty() ? 0.0 : result.recall_at[0], result.recall_one_percent);
+  std::printf("  %-40s %9.1f %10.1f\n", model.c_str(), r.recall_at.empty() ? 0.0 : r.recall_at[0],
+              r.recall_one_percent);
   if (args.values.count("csv")) {
     std::string csv = "method,dataset,n,recall\n";
-    for (std::size_t i = 0; i < result.recall_at.size(); ++i) {
-      absl::StrAppend(&csv, (*extractor)->model_version(), ",pnv:", root, ",", i + 1, ",",
-                      result.recall_at[i], "\n");
-    }
-    absl::StrAppend(&csv, (*extractor)->model_version(), ",pnv:", root, ",1%,",
-                    result.recall_one_percent, "\n");
+    for (std::size_t i = 0; i < r.recall_at.size(); ++i)
+      absl::StrAppend(&csv, model, ",pnv:", root, ",", i + 1, ",", r.recall_at[i], "\n");
+    absl::StrAppend(&csv, model, ",pnv:", root, ",1%,", r.recall_one_percent, "\n");
     if (auto st = WriteStringToFile(args.Get("csv", ""), csv); !st.ok()) {
       std::cerr << "hitpr-model: " << st.message() << "\n";
       return 2;
@@ -662,140 +422,65 @@ int EvalPnv(const Args& args, const std::string& root) {
   return 0;
 }
 
+// `eval`: the flags into eval::RunOptions, eval::Run, then the table, plots and CSV.
 int Eval(const Args& args) {
-  const std::string spec = args.Get("dataset", "");
-  const auto colon = spec.find(':');
+  eval::RunOptions o;
+  o.dataset = args.Get("dataset", "");
+  const auto colon = o.dataset.find(':');
   if (colon == std::string::npos) return Usage("--dataset FORMAT:PATH is required");
-  const std::string protocol =
-      args.Get("protocol", spec.substr(0, colon) == "pnv" ? "pnv" : "kitti-revisit");
-  if (protocol == "pnv") {
-    if (spec.substr(0, colon) != "pnv")
-      return Usage("--protocol pnv needs --dataset pnv:BENCHMARK_ROOT");
-    return EvalPnv(args, spec.substr(colon + 1));
-  }
-  if (protocol != "kitti-revisit" && protocol != "bevplace" && protocol != "f1max") {
-    return Usage("--protocol: kitti-revisit, bevplace, f1max or pnv");
-  }
-  Scoring scoring;
-  std::string protocol_title = "KITTI revisit protocol";
-  if (protocol == "bevplace") {
-    std::string seq = spec.substr(colon + 1);
-    while (!seq.empty() && seq.back() == '/') seq.pop_back();
-    seq = seq.substr(seq.rfind('/') + 1);
-    int n = eval::BevPlaceDatabaseFrames(seq);
-    if (args.values.count("db-frames") &&
-        (!absl::SimpleAtoi(args.Get("db-frames", ""), &n) || n < 1)) {
-      return Usage("--db-frames N: expected a positive number of database frames");
-    }
-    if (n <= 0) {
-      return Usage(absl::StrCat("--protocol bevplace: no database size is known for sequence '",
-                                seq, "' (00, 02, 05, 06); give --db-frames N"));
-    }
-    scoring.retrieval = eval::BevPlaceProtocol(n);
-    protocol_title = absl::StrCat("BEVPlace protocol (database frames 0..", n - 1,
-                                  ", queries from ", n + 200, ", 5 m)");
-  } else if (protocol == "f1max") {
-    scoring.f1 = true;
-    protocol_title =
-        "KITTI revisit protocol + LoGG3D-Net F1max (revisit 3 m, far 20 m, last 30 s excluded)";
-  }
-  auto format = pointcloud::ParseDatasetFormat(spec.substr(0, colon));
-  if (!format.ok()) return Usage(std::string(format.status().message()));
-  auto dataset = pointcloud::OpenDataset(*format, spec.substr(colon + 1));
-  if (!dataset.ok()) {
-    std::cerr << "hitpr-model: " << dataset.status().message() << "\n";
-    return 2;
-  }
-  int limit = 0, threads = 0, seed = 1;
+  o.protocol = args.Get("protocol", "");
+  const bool pnv =
+      o.protocol == "pnv" || (o.protocol.empty() && o.dataset.substr(0, colon) == "pnv");
   std::string flag_error;
-  if (!args.Int("limit", 0, 0, 1 << 30, &limit, &flag_error) ||
-      !args.Int("threads", 0, 0, 1024, &threads, &flag_error) ||
+  int seed = 1;
+  if (!args.Int("limit", 0, 0, 1 << 30, &o.limit, &flag_error) ||
+      !args.Int("threads", 0, 0, 1024, &o.threads, &flag_error) ||
       !args.Int("seed", 1, std::numeric_limits<int>::min(), std::numeric_limits<int>::max(), &seed,
-                &flag_error)) {
+                &flag_error) ||
+      !args.Int("db-frames", 0, 1, 1 << 30, &o.db_frames, &flag_error) ||
+      !args.Int("query-rotations", 0, 1, 360, &o.query_rotations, &flag_error)) {
     return Usage(flag_error);
   }
-  std::optional<uint64_t> rotate;
+  o.seed = static_cast<uint64_t>(seed);
   if (args.values.count("rotate-queries")) {
     uint64_t r = 1;
     if (!absl::SimpleAtoi(args.Get("rotate-queries", "1"), &r))
       return Usage("--rotate-queries SEED");
-    rotate = r;
+    o.rotate_queries = r;
   }
   // Methods: the model (a checkpoint), the same network with random weights, Scan Context.
-  std::string methods = args.Get("methods", args.Get("method", "hitpr,random,scancontext"));
-  const std::string checkpoint = args.Get("checkpoint", DefaultCheckpoint());
-  // Query-time rotation: copies per query; default: what the checkpoint's configuration says.
-  int query_rotations = 0;
-  if (args.values.count("query-rotations") &&
-      (!absl::SimpleAtoi(args.Get("query-rotations", ""), &query_rotations) ||
-       query_rotations < 1 || query_rotations > 360)) {
-    return Usage("--query-rotations N: expected 1..360");
+  const std::string methods =
+      args.Get("methods", args.Get("method", pnv ? "hitpr" : "hitpr,random,scancontext"));
+  o.methods = absl::StrSplit(methods, ',', absl::SkipEmpty());
+  o.checkpoint = args.Get("checkpoint", DefaultCheckpoint());
+  o.config = args.Get("config", "lite");
+  o.config_overrides = args.Get("set", "");
+  o.device = args.Get("device", "auto");
+  o.progress = PrintEmbedProgress;
+  auto report = eval::Run(o);
+  if (!report.ok()) {
+    if (report.status().code() == absl::StatusCode::kInvalidArgument &&
+        absl::StartsWith(report.status().message(), "--"))
+      return Usage(std::string(report.status().message()));
+    std::cerr << "hitpr-model: " << report.status().message() << "\n";
+    return 2;
   }
-  struct Row {
-    std::string label;
-    eval::RevisitResult result;
-    double seconds;
-    eval::F1Result f1;
-  };
-  std::vector<Row> rows;
-  std::string config_name = args.Get("config", "lite");
-  for (absl::string_view m : absl::StrSplit(methods, ',', absl::SkipEmpty())) {
-    double secs = 0;
-    if (m == "scancontext") {
-      auto r = EvalScanContext(*dataset, limit, rotate, scoring, &secs);
-      if (!r.ok()) {
-        std::cerr << "hitpr-model: " << r.status().message() << "\n";
-        return 2;
-      }
-      rows.push_back({"scan context 20x60", r->retrieval, secs, r->f1});
-      continue;
-    }
-    if (m != "hitpr" && m != "random") return Usage("--methods: hitpr, random, scancontext");
-    DescriptorExtractorOptions options;
-    options.threads = threads;
-    options.device = args.Get("device", "auto");
-    options.seed = static_cast<uint64_t>(seed);
-    if (m == "hitpr" && !checkpoint.empty()) {
-      options.checkpoint = checkpoint;
-    } else if (m == "random" || checkpoint.empty()) {
-      if (m == "hitpr" && methods.find("random") != std::string::npos) continue;  // same network
-      // A checkpoint's configuration name carries its overrides after '+'.
-      const auto plus = config_name.find('+');
-      options.config = config_name.substr(0, plus);
-      options.config_overrides =
-          plus == std::string::npos ? args.Get("set", "") : config_name.substr(plus + 1);
-    }
-    auto extractor = DescriptorExtractor::Create(options);
-    if (!extractor.ok()) {
-      std::cerr << "hitpr-model: " << extractor.status().message() << "\n";
-      return 2;
-    }
-    if (m == "hitpr") config_name = (*extractor)->config().name;
-    const int copies =
-        query_rotations > 0 ? query_rotations : (*extractor)->config().query_rotations;
-    auto r = EvalDescriptors(**extractor, *dataset, limit, rotate, copies, scoring, &secs);
-    if (!r.ok()) {
-      std::cerr << "hitpr-model: " << r.status().message() << "\n";
-      return 2;
-    }
-    rows.push_back(
-        {absl::StrCat(options.checkpoint.empty() ? "random " : "", (*extractor)->model_version(),
-                      copies > 1 ? absl::StrCat(" x", copies, " yaw") : ""),
-         r->retrieval, secs, r->f1});
-  }
-  if (rows.empty()) return Usage("no method to evaluate");
+  const std::string& spec = o.dataset;
+  if (report->pnv) return PrintPnvReport(args, spec.substr(colon + 1), *report);
+  const auto& rows = report->methods;
+  const auto& rotate = o.rotate_queries;
   std::printf(
-      "%s on %s%s: %d frames, %d queries, top 1%% = %d\n", protocol_title.c_str(), spec.c_str(),
+      "%s on %s%s: %d frames, %d queries, top 1%% = %d\n", report->title.c_str(), spec.c_str(),
       rotate ? absl::StrCat(" (queries rotated by random yaw, seed ", *rotate, ")").c_str() : "",
-      rows[0].result.frames, rows[0].result.queries, rows[0].result.one_percent_n);
+      rows[0].retrieval.frames, rows[0].retrieval.queries, rows[0].retrieval.one_percent_n);
   std::printf("  %-40s %9s %10s %9s %9s\n", "method", "recall@1", "recall@1%", "recall@5",
               "time (s)");
   for (const auto& row : rows) {
     std::printf("  %-40s %9.1f %10.1f %9.1f %9.1f\n", row.label.c_str(),
-                100 * row.result.recall_at[0], 100 * row.result.recall_one_percent,
-                100 * row.result.recall_at[4], row.seconds);
+                100 * row.retrieval.recall_at[0], 100 * row.retrieval.recall_one_percent,
+                100 * row.retrieval.recall_at[4], row.seconds);
   }
-  if (scoring.f1) {
+  if (report->f1) {
     std::printf("  %-40s %9s %10s %9s %9s  (%d queries, %d revisits)\n", "method", "F1max",
                 "precision", "recall", "threshold", rows[0].f1.queries, rows[0].f1.revisits);
     for (const auto& row : rows) {
@@ -804,7 +489,7 @@ int Eval(const Args& args) {
     }
   }
   if (args.values.count("pr-plot")) {
-    if (!scoring.f1) return Usage("--pr-plot needs --protocol f1max");
+    if (!report->f1) return Usage("--pr-plot needs --protocol f1max");
     std::vector<eval::Curve> curves;
     for (const auto& row : rows) {
       eval::Curve c{absl::StrCat(row.label, " F1 ", absl::StrFormat("%.3f", row.f1.f1max)), {}, {}};
@@ -827,12 +512,12 @@ int Eval(const Args& args) {
   if (args.values.count("csv")) {
     std::string csv = "method,dataset,rotated,n,recall\n";
     for (const auto& row : rows) {
-      for (std::size_t i = 0; i < row.result.recall_at.size(); ++i) {
+      for (std::size_t i = 0; i < row.retrieval.recall_at.size(); ++i) {
         absl::StrAppend(&csv, row.label, ",", spec, ",", rotate ? 1 : 0, ",", i + 1, ",",
-                        100 * row.result.recall_at[i], "\n");
+                        100 * row.retrieval.recall_at[i], "\n");
       }
       absl::StrAppend(&csv, row.label, ",", spec, ",", rotate ? 1 : 0, ",1%,",
-                      100 * row.result.recall_one_percent, "\n");
+                      100 * row.retrieval.recall_one_percent, "\n");
     }
     if (auto st = WriteStringToFile(args.Get("csv", ""), csv); !st.ok()) {
       std::cerr << "hitpr-model: " << st.message() << "\n";
@@ -843,7 +528,7 @@ int Eval(const Args& args) {
     std::vector<eval::Series> series;
     for (const auto& row : rows) {
       eval::Series s{row.label, {}};
-      for (double v : row.result.recall_at) s.recall.push_back(100 * v);
+      for (double v : row.retrieval.recall_at) s.recall.push_back(100 * v);
       series.push_back(std::move(s));
     }
     auto png = eval::PlotRecallPng(

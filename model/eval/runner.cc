@@ -1,0 +1,346 @@
+#include "model/eval/runner.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <filesystem>
+#include <limits>
+#include <map>
+#include <random>
+
+#include "absl/strings/str_cat.h"
+#include "common/status.h"
+#include "model/eval/pnv_protocol.h"
+#include "model/eval/scan_context.h"
+#include "pointcloud/io.h"
+#include "pointcloud/preprocess.h"
+
+namespace hitpr::model::eval {
+
+namespace {
+double Now() {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
+}
+}  // namespace
+
+absl::StatusOr<std::vector<float>> EmbedDataset(DescriptorExtractor& extractor,
+                                                const pointcloud::Dataset& dataset, int limit,
+                                                std::optional<uint64_t> yaw_seed,
+                                                std::vector<std::array<double, 3>>* positions,
+                                                int copies, const EmbedProgress& progress) {
+  // kitti-bev frames are already in the BEV form; raw KITTI scans go through the
+  // BEV-compatible pipeline so that both meet the model in the same representation.
+  HITPR_ASSIGN_OR_RETURN(
+      auto pipeline,
+      pointcloud::PipelineForInput(extractor.config().bev_pipeline(), dataset.cloud_format));
+  pipeline.num_points = static_cast<std::size_t>(extractor.config().num_points);
+  std::size_t n = dataset.frames.size();
+  if (limit > 0) n = std::min<std::size_t>(n, static_cast<std::size_t>(limit));
+  std::vector<float> descriptors;
+  std::vector<PointCloud> batch;
+  std::mt19937_64 rng(yaw_seed.value_or(0));
+  const double t0 = Now();
+  auto flush = [&]() -> absl::Status {
+    HITPR_ASSIGN_OR_RETURN(auto d, extractor.Extract(batch));
+    descriptors.insert(descriptors.end(), d.values.begin(), d.values.end());
+    batch.clear();
+    return absl::OkStatus();
+  };
+  for (std::size_t i = 0; i < n; ++i) {
+    const auto& f = dataset.frames[i];
+    if (positions) {
+      if (!f.pose) return absl::InvalidArgumentError(absl::StrCat("frame ", f.key, " has no pose"));
+      positions->push_back(f.pose->position);
+    }
+    HITPR_ASSIGN_OR_RETURN(PointCloud cloud, pointcloud::ReadFrame(dataset, f));
+    if (yaw_seed)
+      pointcloud::RotateAboutZ(cloud, std::uniform_real_distribution<double>(0, 2 * M_PI)(rng));
+    auto input = pointcloud::Preprocess(cloud, pipeline);
+    if (!input.ok())
+      return absl::InvalidArgumentError(absl::StrCat(f.path, ": ", input.status().message()));
+    for (int c = 1; c < copies; ++c) {
+      PointCloud turned = *input;
+      pointcloud::RotateAboutZ(turned, 2 * M_PI * c / copies);
+      batch.push_back(std::move(turned));
+    }
+    batch.insert(batch.end() - (copies - 1), std::move(*input));
+    if (batch.size() >= 16) HITPR_RETURN_IF_ERROR(flush());
+    if (progress && ((i + 1) % 100 == 0 || i + 1 == n)) progress(i + 1, n, (i + 1) / (Now() - t0));
+  }
+  if (!batch.empty()) HITPR_RETURN_IF_ERROR(flush());
+  return descriptors;
+}
+
+namespace {
+
+// How a method is scored: the retrieval protocol (revisit or BEVPlace split) and, for
+// --protocol f1max, the LoGG3D-Net detection protocol as well.
+struct Scoring {
+  RevisitOptions retrieval;
+  bool f1 = false;
+  F1Options f1_options;
+};
+struct Scored {
+  RevisitResult retrieval;
+  F1Result f1;
+};
+
+absl::StatusOr<Scored> EvalDescriptors(DescriptorExtractor& extractor,
+                                       const pointcloud::Dataset& dataset, int limit,
+                                       std::optional<uint64_t> rotate, int copies,
+                                       const Scoring& scoring, const EmbedProgress& progress,
+                                       double* seconds) {
+  std::vector<std::array<double, 3>> positions;
+  const double t0 = Now();
+  const int dim = extractor.dim();
+  HITPR_ASSIGN_OR_RETURN(auto db, EmbedDataset(extractor, dataset, limit, std::nullopt, &positions,
+                                               rotate ? 1 : copies, progress));
+  std::vector<float> queries = db;
+  if (rotate) {
+    HITPR_ASSIGN_OR_RETURN(queries,
+                           EmbedDataset(extractor, dataset, limit, rotate, nullptr, copies,
+                                        progress));
+  } else if (copies > 1) {  // the database is copy 0 of every frame
+    std::vector<float> first;
+    for (std::size_t row = 0; row < db.size() / dim; row += copies) {
+      first.insert(first.end(), db.begin() + row * dim, db.begin() + (row + 1) * dim);
+    }
+    db = std::move(first);
+  }
+  *seconds = Now() - t0;
+  Scored out;
+  out.retrieval = EvaluateRevisit(positions, queries, db, dim, scoring.retrieval, copies);
+  if (scoring.f1) {
+    out.f1 = EvaluateF1Max(
+        positions, Top1ByDescriptor(queries, db, dim, scoring.f1_options.exclude, copies),
+        scoring.f1_options);
+  }
+  return out;
+}
+
+absl::StatusOr<Scored> EvalScanContext(const pointcloud::Dataset& dataset, int limit,
+                                       std::optional<uint64_t> rotate, const Scoring& scoring,
+                                       double* seconds) {
+  const double t0 = Now();
+  std::size_t n = dataset.frames.size();
+  if (limit > 0) n = std::min<std::size_t>(n, static_cast<std::size_t>(limit));
+  std::vector<std::array<double, 3>> positions;
+  std::vector<ScanContext> db, queries;
+  std::mt19937_64 rng(rotate.value_or(0));
+  for (std::size_t i = 0; i < n; ++i) {
+    const auto& f = dataset.frames[i];
+    if (!f.pose) return absl::InvalidArgumentError(absl::StrCat("frame ", f.key, " has no pose"));
+    HITPR_ASSIGN_OR_RETURN(PointCloud cloud, pointcloud::ReadFrame(dataset, f));
+    positions.push_back(f.pose->position);
+    db.push_back(MakeScanContext(cloud));
+    if (rotate) {
+      pointcloud::RotateAboutZ(cloud, std::uniform_real_distribution<double>(0, 2 * M_PI)(rng));
+      queries.push_back(MakeScanContext(cloud));
+    }
+  }
+  Scored out;
+  out.retrieval = EvaluateRevisitWith(
+      positions,
+      [&](int q, int k) {
+        const int size = DatabaseSize(scoring.retrieval, q);
+        if (!rotate) return ScanContextNearest(db, q, size, k);
+        std::vector<std::pair<double, int>> d(std::max(size, 0));
+        for (int j = 0; j < size; ++j) d[j] = {ScanContextDistance(queries[q], db[j]), j};
+        const int top = std::min<int>(k, static_cast<int>(d.size()));
+        std::partial_sort(d.begin(), d.begin() + top, d.end());
+        std::vector<int> nearest;
+        for (int i = 0; i < top; ++i) nearest.push_back(d[i].second);
+        return nearest;
+      },
+      scoring.retrieval);
+  if (scoring.f1) {
+    std::vector<std::pair<int, double>> top1(db.size(), {-1, 0.0});
+    for (std::size_t q = 0; q < db.size(); ++q) {
+      const auto& query = rotate ? queries[q] : db[q];
+      double best = std::numeric_limits<double>::infinity();
+      for (int j = 0; j <= static_cast<int>(q) - scoring.f1_options.exclude; ++j) {
+        const double d = ScanContextDistance(query, db[j]);
+        if (d < best) {
+          best = d;
+          top1[q] = {j, d};
+        }
+      }
+    }
+    out.f1 = EvaluateF1Max(positions, top1, scoring.f1_options);
+  }
+  *seconds = Now() - t0;
+  return out;
+}
+
+// The PointNetVLAD protocol on a benchmark_datasets folder: the runs are the folders of
+// ROOT/oxford with a pointcloud_locations_20m.csv (sorted by name), every submap is embedded
+// once (queries are a subset of their run's database), recall averaged over run pairs.
+absl::StatusOr<Report> RunPnv(const RunOptions& o, const std::string& root) {
+  namespace fs = std::filesystem;
+  std::vector<std::string> runs;
+  std::error_code ec;
+  for (const auto& e : fs::directory_iterator(root + "/oxford", ec)) {
+    if (fs::is_regular_file(e.path() / "pointcloud_locations_20m.csv"))
+      runs.push_back(e.path().filename().string());
+  }
+  if (ec || runs.size() < 2) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        root, "/oxford: expected at least two run folders with pointcloud_locations_20m.csv (the "
+              "PointNetVLAD benchmark_datasets layout)"));
+  }
+  std::sort(runs.begin(), runs.end());
+  HITPR_ASSIGN_OR_RETURN(auto sets, BuildPnvSetsFromBenchmark(root, runs));
+  DescriptorExtractorOptions options;
+  options.checkpoint = o.checkpoint;
+  const bool random = std::find(o.methods.begin(), o.methods.end(), "random") != o.methods.end() &&
+                      o.methods.size() == 1;
+  if (options.checkpoint.empty() || random) {
+    options.checkpoint.clear();
+    options.config = o.config;
+    options.config_overrides = o.config_overrides;
+  }
+  options.device = o.device;
+  options.threads = o.threads;
+  HITPR_ASSIGN_OR_RETURN(auto extractor, DescriptorExtractor::Create(options));
+  // Benchmark submaps are already model input (4096 normalised points): only resampled when
+  // the configuration takes another count.
+  HITPR_ASSIGN_OR_RETURN(auto pipeline, pointcloud::NamedPipeline("none"));
+  pipeline.num_points = static_cast<std::size_t>(extractor->config().num_points);
+  const int dim = extractor->dim();
+  std::vector<std::vector<float>> db(runs.size()), queries(runs.size());
+  std::size_t total = 0, done = 0;
+  for (const auto& r : sets.database) total += r.size();
+  const double t0 = Now();
+  for (std::size_t r = 0; r < runs.size(); ++r) {
+    std::vector<PointCloud> batch;
+    auto flush = [&]() -> absl::Status {
+      HITPR_ASSIGN_OR_RETURN(auto d, extractor->Extract(batch));
+      db[r].insert(db[r].end(), d.values.begin(), d.values.end());
+      batch.clear();
+      return absl::OkStatus();
+    };
+    for (const auto& s : sets.database[r]) {
+      pointcloud::ReadOptions ro;
+      ro.format = pointcloud::CloudFormat::kPnvBin;
+      HITPR_ASSIGN_OR_RETURN(auto cloud, pointcloud::ReadCloud(root + "/" + s.file, ro));
+      auto input = pointcloud::Preprocess(cloud, pipeline);
+      if (!input.ok()) {
+        return absl::InvalidArgumentError(absl::StrCat(s.file, ": ", input.status().message()));
+      }
+      batch.push_back(std::move(*input));
+      if (batch.size() == 16) HITPR_RETURN_IF_ERROR(flush());
+      if (o.progress && (++done % 100 == 0 || done == total))
+        o.progress(done, total, done / (Now() - t0));
+    }
+    if (!batch.empty()) HITPR_RETURN_IF_ERROR(flush());
+    // Query rows: the same submaps' descriptors (queries are database submaps of the run).
+    std::map<std::string, int> row;
+    for (const auto& s : sets.database[r]) row[s.file] = s.index;
+    for (const auto& q : sets.queries[r]) {
+      const int i = row.at(q.file);
+      queries[r].insert(queries[r].end(), db[r].begin() + static_cast<std::ptrdiff_t>(i) * dim,
+                        db[r].begin() + static_cast<std::ptrdiff_t>(i + 1) * dim);
+    }
+  }
+  const auto result = EvaluatePnv(sets, BuildPnvNeighbours(sets), db, queries, dim);
+  Report report;
+  report.pnv = true;
+  report.title = "PointNetVLAD protocol";
+  report.runs = runs.size();
+  report.pairs = result.pairs;
+  report.evaluated = result.evaluated;
+  report.recall_at = result.recall_at;
+  report.recall_one_percent = result.recall_one_percent;
+  MethodResult m;
+  m.label = extractor->model_version();
+  m.seconds = Now() - t0;
+  report.methods.push_back(std::move(m));
+  return report;
+}
+
+}  // namespace
+
+absl::StatusOr<Report> Run(const RunOptions& o) {
+  const std::string& spec = o.dataset;
+  const auto colon = spec.find(':');
+  if (colon == std::string::npos)
+    return absl::InvalidArgumentError("--dataset FORMAT:PATH is required");
+  const std::string kind = spec.substr(0, colon), path = spec.substr(colon + 1);
+  const std::string protocol =
+      !o.protocol.empty() ? o.protocol : kind == "pnv" ? "pnv" : "kitti-revisit";
+  if (protocol == "pnv") {
+    if (kind != "pnv")
+      return absl::InvalidArgumentError("--protocol pnv needs --dataset pnv:BENCHMARK_ROOT");
+    return RunPnv(o, path);
+  }
+  if (protocol != "kitti-revisit" && protocol != "bevplace" && protocol != "f1max") {
+    return absl::InvalidArgumentError("--protocol: kitti-revisit, bevplace, f1max or pnv");
+  }
+  Scoring scoring;
+  Report report;
+  report.title = "KITTI revisit protocol";
+  if (protocol == "bevplace") {
+    std::string seq = path;
+    while (!seq.empty() && seq.back() == '/') seq.pop_back();
+    seq = seq.substr(seq.rfind('/') + 1);
+    const int n = o.db_frames > 0 ? o.db_frames : BevPlaceDatabaseFrames(seq);
+    if (n <= 0) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("--protocol bevplace: no database size is known for sequence '", seq,
+                       "' (00, 02, 05, 06); give --db-frames N"));
+    }
+    scoring.retrieval = BevPlaceProtocol(n);
+    report.title = absl::StrCat("BEVPlace protocol (database frames 0..", n - 1,
+                                ", queries from ", n + 200, ", 5 m)");
+  } else if (protocol == "f1max") {
+    scoring.f1 = true;
+    report.title =
+        "KITTI revisit protocol + LoGG3D-Net F1max (revisit 3 m, far 20 m, last 30 s excluded)";
+  }
+  report.f1 = scoring.f1;
+  HITPR_ASSIGN_OR_RETURN(auto format, pointcloud::ParseDatasetFormat(kind));
+  HITPR_ASSIGN_OR_RETURN(auto dataset, pointcloud::OpenDataset(format, path));
+  const auto has = [&](const char* m) {
+    return std::find(o.methods.begin(), o.methods.end(), m) != o.methods.end();
+  };
+  std::string config_name = o.config;
+  for (const std::string& m : o.methods) {
+    double secs = 0;
+    if (m == "scancontext") {
+      HITPR_ASSIGN_OR_RETURN(auto r, EvalScanContext(dataset, o.limit, o.rotate_queries, scoring,
+                                                     &secs));
+      report.methods.push_back({"scan context 20x60", r.retrieval, r.f1, secs});
+      continue;
+    }
+    if (m != "hitpr" && m != "random")
+      return absl::InvalidArgumentError("--methods: hitpr, random, scancontext");
+    DescriptorExtractorOptions options;
+    options.threads = o.threads;
+    options.device = o.device;
+    options.seed = o.seed;
+    if (m == "hitpr" && !o.checkpoint.empty()) {
+      options.checkpoint = o.checkpoint;
+    } else {
+      if (m == "hitpr" && has("random")) continue;  // the same network
+      // A checkpoint's configuration name carries its overrides after '+'.
+      const auto plus = config_name.find('+');
+      options.config = config_name.substr(0, plus);
+      options.config_overrides =
+          plus == std::string::npos ? o.config_overrides : config_name.substr(plus + 1);
+    }
+    HITPR_ASSIGN_OR_RETURN(auto extractor, DescriptorExtractor::Create(options));
+    if (m == "hitpr") config_name = extractor->config().name;
+    const int copies =
+        o.query_rotations > 0 ? o.query_rotations : extractor->config().query_rotations;
+    HITPR_ASSIGN_OR_RETURN(auto r, EvalDescriptors(*extractor, dataset, o.limit, o.rotate_queries,
+                                                   copies, scoring, o.progress, &secs));
+    report.methods.push_back(
+        {absl::StrCat(options.checkpoint.empty() ? "random " : "", extractor->model_version(),
+                      copies > 1 ? absl::StrCat(" x", copies, " yaw") : ""),
+         r.retrieval, r.f1, secs});
+  }
+  if (report.methods.empty()) return absl::InvalidArgumentError("no method to evaluate");
+  return report;
+}
+
+}  // namespace hitpr::model::eval
