@@ -635,7 +635,27 @@ int TrainCommand(const Args& args) {
     return Usage("train: --yaw-max DEG: expected 0..180");
   if (o.dropout < 0 || o.dropout >= 1) return Usage("train: --dropout P: expected 0 <= P < 1");
   o.resume = args.Has("--resume");
+  o.on_event = [](const train::TrainEvent& e) {
+    switch (e.kind) {
+      case train::TrainEvent::kNote:
+        std::fprintf(stderr, "\n%s\n", e.text.c_str());
+        break;
+      case train::TrainEvent::kProgress:
+        std::fprintf(stderr, "\rstep %d/%d loss %.4f lr %.2e %.2f steps/s ETA %.0f min   ", e.step,
+                     e.steps, e.loss, e.lr, e.steps_per_s,
+                     (e.steps - e.step) / std::max(e.steps_per_s, 1e-9) / 60);
+        break;
+      case train::TrainEvent::kValidation:
+        std::fprintf(stderr, "\nstep %d: validation recall@1 %.1f recall@1%% %.1f on %s\n", e.step,
+                     e.recall1, e.recall1pct, e.text.c_str());
+        break;
+      case train::TrainEvent::kEpochEnd:
+        std::fprintf(stderr, "\nend of epoch %d (step %d)\n", e.epoch, e.step);
+        break;
+    }
+  };
   auto s = train::Train(o);
+  std::fprintf(stderr, "\n");
   if (!s.ok()) {
     std::cerr << "hitpr-model: " << s.message() << "\n";
     return 1;

@@ -12,7 +12,7 @@ target_link_libraries(hitpr_server_core
   PUBLIC hitpr_model hitpr_pointcloud hitpr_common
   PRIVATE faiss SQLite::SQLite3 spdlog::spdlog hitpr_sha256 hitpr_warnings)
 
-add_library(hitpr_server_grpc grpc/service.cc grpc/server.cc grpc/ingest.cc grpc/snapshots.cc grpc/interceptor.cc grpc/decode.cc)
+add_library(hitpr_server_grpc grpc/health.cc grpc/service.cc grpc/server.cc grpc/ingest.cc grpc/snapshots.cc grpc/interceptor.cc grpc/decode.cc)
 target_link_libraries(hitpr_server_grpc
   PUBLIC hitpr_server_core hitpr_proto
   PRIVATE gRPC::grpc++_reflection PkgConfig::HTTPLIB spdlog::spdlog hitpr_warnings)

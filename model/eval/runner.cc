@@ -97,9 +97,8 @@ absl::StatusOr<Scored> EvalDescriptors(DescriptorExtractor& extractor,
                                                rotate ? 1 : copies, progress));
   std::vector<float> queries = db;
   if (rotate) {
-    HITPR_ASSIGN_OR_RETURN(queries,
-                           EmbedDataset(extractor, dataset, limit, rotate, nullptr, copies,
-                                        progress));
+    HITPR_ASSIGN_OR_RETURN(
+        queries, EmbedDataset(extractor, dataset, limit, rotate, nullptr, copies, progress));
   } else if (copies > 1) {  // the database is copy 0 of every frame
     std::vector<float> first;
     for (std::size_t row = 0; row < db.size() / dim; row += copies) {
@@ -111,9 +110,9 @@ absl::StatusOr<Scored> EvalDescriptors(DescriptorExtractor& extractor,
   Scored out;
   out.retrieval = EvaluateRevisit(positions, queries, db, dim, scoring.retrieval, copies);
   if (scoring.f1) {
-    out.f1 = EvaluateF1Max(
-        positions, Top1ByDescriptor(queries, db, dim, scoring.f1_options.exclude, copies),
-        scoring.f1_options);
+    out.f1 = EvaluateF1Max(positions,
+                           Top1ByDescriptor(queries, db, dim, scoring.f1_options.exclude, copies),
+                           scoring.f1_options);
   }
   return out;
 }
@@ -185,8 +184,9 @@ absl::StatusOr<Report> RunPnv(const RunOptions& o, const std::string& root) {
   }
   if (ec || runs.size() < 2) {
     return absl::InvalidArgumentError(absl::StrCat(
-        root, "/oxford: expected at least two run folders with pointcloud_locations_20m.csv (the "
-              "PointNetVLAD benchmark_datasets layout)"));
+        root,
+        "/oxford: expected at least two run folders with pointcloud_locations_20m.csv (the "
+        "PointNetVLAD benchmark_datasets layout)"));
   }
   std::sort(runs.begin(), runs.end());
   HITPR_ASSIGN_OR_RETURN(auto sets, BuildPnvSetsFromBenchmark(root, runs));
@@ -266,8 +266,9 @@ absl::StatusOr<Report> Run(const RunOptions& o) {
   if (colon == std::string::npos)
     return absl::InvalidArgumentError("--dataset FORMAT:PATH is required");
   const std::string kind = spec.substr(0, colon), path = spec.substr(colon + 1);
-  const std::string protocol =
-      !o.protocol.empty() ? o.protocol : kind == "pnv" ? "pnv" : "kitti-revisit";
+  const std::string protocol = !o.protocol.empty() ? o.protocol
+                               : kind == "pnv"     ? "pnv"
+                                                   : "kitti-revisit";
   if (protocol == "pnv") {
     if (kind != "pnv")
       return absl::InvalidArgumentError("--protocol pnv needs --dataset pnv:BENCHMARK_ROOT");
@@ -290,8 +291,8 @@ absl::StatusOr<Report> Run(const RunOptions& o) {
                        "' (00, 02, 05, 06); give --db-frames N"));
     }
     scoring.retrieval = BevPlaceProtocol(n);
-    report.title = absl::StrCat("BEVPlace protocol (database frames 0..", n - 1,
-                                ", queries from ", n + 200, ", 5 m)");
+    report.title = absl::StrCat("BEVPlace protocol (database frames 0..", n - 1, ", queries from ",
+                                n + 200, ", 5 m)");
   } else if (protocol == "f1max") {
     scoring.f1 = true;
     report.title =
@@ -307,8 +308,8 @@ absl::StatusOr<Report> Run(const RunOptions& o) {
   for (const std::string& m : o.methods) {
     double secs = 0;
     if (m == "scancontext") {
-      HITPR_ASSIGN_OR_RETURN(auto r, EvalScanContext(dataset, o.limit, o.rotate_queries, scoring,
-                                                     &secs));
+      HITPR_ASSIGN_OR_RETURN(auto r,
+                             EvalScanContext(dataset, o.limit, o.rotate_queries, scoring, &secs));
       report.methods.push_back({"scan context 20x60", r.retrieval, r.f1, secs});
       continue;
     }

@@ -30,8 +30,7 @@ absl::StatusOr<std::vector<float>> EmbedDataset(DescriptorExtractor& extractor,
                                                 const pointcloud::Dataset& dataset, int limit,
                                                 std::optional<uint64_t> yaw_seed,
                                                 std::vector<std::array<double, 3>>* positions,
-                                                int copies = 1,
-                                                const EmbedProgress& progress = {});
+                                                int copies = 1, const EmbedProgress& progress = {});
 
 struct RunOptions {
   std::string dataset;  // "FORMAT:PATH" (kitti-bev, kitti, pnv)
@@ -68,8 +67,8 @@ struct Report {
   std::size_t runs = 0;
   int pairs = 0;
   long long evaluated = 0;
-  std::vector<double> recall_at;   // percent
-  double recall_one_percent = 0;   // percent
+  std::vector<double> recall_at;  // percent
+  double recall_one_percent = 0;  // percent
 };
 
 // InvalidArgument for a bad option (the field named), else what reading or embedding says.

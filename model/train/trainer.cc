@@ -10,6 +10,8 @@
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <functional>
+#include <optional>
 #include <random>
 
 #include "absl/strings/numbers.h"
@@ -36,6 +38,7 @@ namespace {
 
 namespace fs = std::filesystem;
 using Clock = std::chrono::steady_clock;
+using Notify = std::function<void(const std::string&)>;
 
 // One sequence in memory: model-input clouds, their cells, positions, tuple miner.
 struct Sequence {
@@ -211,7 +214,7 @@ absl::Status ReadCache(const std::string& path, const std::string& key, Sequence
 
 absl::StatusOr<Sequence> LoadSequence(const std::string& spec, const HiTPRConfig& config,
                                       const TupleOptions& tuples, int limit,
-                                      const std::string& cache_dir, bool quiet) {
+                                      const std::string& cache_dir, const Notify& note) {
   const auto colon = spec.find(':');
   if (colon == std::string::npos) {
     return absl::InvalidArgumentError(absl::StrCat("dataset '", spec, "': expected FORMAT:PATH"));
@@ -250,9 +253,9 @@ absl::StatusOr<Sequence> LoadSequence(const std::string& spec, const HiTPRConfig
       }
     }
     cached = r.ok();
-    if (!cached && !absl::IsNotFound(r) && !quiet) {
-      std::fprintf(stderr, "%s: cache %s not used (%s); preprocessing again\n", spec.c_str(),
-                   cache.c_str(), std::string(r.message()).c_str());
+    if (!cached && !absl::IsNotFound(r)) {
+      note(absl::StrCat(spec, ": cache ", cache, " not used (", r.message(),
+                        "); preprocessing again"));
     }
   }
   if (!cached) {
@@ -265,19 +268,14 @@ absl::StatusOr<Sequence> LoadSequence(const std::string& spec, const HiTPRConfig
     for (const auto& e : errors) HITPR_RETURN_IF_ERROR(e);
     if (!cache.empty()) {
       fs::create_directories(cache_dir, ec);
-      if (absl::Status w = WriteCache(cache, key, s); !w.ok() && !quiet) {
-        std::fprintf(stderr, "%s: cache not written: %s\n", spec.c_str(),
-                     std::string(w.message()).c_str());
-      }
+      if (absl::Status w = WriteCache(cache, key, s); !w.ok())
+        note(absl::StrCat(spec, ": cache not written: ", w.message()));
     }
   }
   s.miner = std::make_unique<TupleMiner>(s.positions, tuples);
-  if (!quiet) {
-    std::fprintf(stderr, "%s: %d frames, %zu queries with >= 2 positives, %s in %.1f s\n",
-                 spec.c_str(), n, s.miner->queries().size(),
-                 cached ? "read from the cache" : "preprocessed",
-                 std::chrono::duration<double>(Clock::now() - t0).count());
-  }
+  note(absl::StrFormat("%s: %d frames, %zu queries with >= 2 positives, %s in %.1f s", spec, n,
+                       s.miner->queries().size(), cached ? "read from the cache" : "preprocessed",
+                       std::chrono::duration<double>(Clock::now() - t0).count()));
   return s;
 }
 
@@ -339,7 +337,7 @@ torch::Tensor EmbedFrames(internal::HiTPRNet& net, const Sequence& s,
 }
 
 void RefreshHardNegatives(internal::HiTPRNet& net, Sequence& s, int pool_size, uint64_t seed,
-                          bool quiet) {
+                          const Notify& note) {
   const auto t0 = Clock::now();
   std::vector<int> pool = s.miner->queries();
   std::vector<char> in(s.frames(), 0);
@@ -355,10 +353,8 @@ void RefreshHardNegatives(internal::HiTPRNet& net, Sequence& s, int pool_size, u
   s.pool_desc = EmbedFrames(net, s, pool);
   s.row_of.assign(s.frames(), -1);
   for (std::size_t r = 0; r < pool.size(); ++r) s.row_of[pool[r]] = static_cast<int>(r);
-  if (!quiet) {
-    std::fprintf(stderr, "\nhard negatives: %s: %zu frames embedded in %.1f s\n", s.name.c_str(),
-                 pool.size(), std::chrono::duration<double>(Clock::now() - t0).count());
-  }
+  note(absl::StrFormat("hard negatives: %s: %zu frames embedded in %.1f s", s.name, pool.size(),
+                       std::chrono::duration<double>(Clock::now() - t0).count()));
 }
 
 // The pool frames nearest to `query` in descriptor space, nearest first (empty without cache).
@@ -424,9 +420,64 @@ absl::Status CopyWeights(internal::HiTPRNet& from, internal::HiTPRNet& to,
   return absl::OkStatus();
 }
 
+// The training batch of the quadruplet loss, per tuple: the query, its positives, its
+// negatives and the other negative, in this order (PointNetVLAD's layout).
+struct TupleLayout {
+  static constexpr int kQuery = 0;
+  static constexpr int kPositives = 1, kNumPositives = 2;
+  static constexpr int kNegatives = kPositives + kNumPositives, kNumNegatives = 8;
+  static constexpr int kOtherNegative = kNegatives + kNumNegatives;
+  static constexpr int kSize = kOtherNegative + 1;
+};
+
 }  // namespace
 
-absl::Status Train(const TrainOptions& o) {
+struct Trainer::Impl {
+  TrainOptions o;
+  bool in_batch = false;
+  std::vector<Sequence> train;
+  std::optional<Sequence> val;
+  internal::HiTPRNet net{nullptr};
+  torch::Device device{torch::kCPU};
+  std::unique_ptr<torch::optim::Adam> adam;
+  int step = 0;
+  double best_r1 = -1, best_r1p = -1;
+  std::string last, optim, best, log_path;
+  // The batch: `b` slots of (sequence, frame), their clouds and cells, augmentation seeds.
+  int b = 0;
+  std::vector<std::pair<const Sequence*, int>> slots;
+  std::vector<float> batch_xyz;
+  std::vector<int64_t> batch_c, batch_n;
+  std::vector<uint64_t> slot_seeds;
+  std::size_t total_queries = 0;
+  int epoch_steps = 1;
+  int refreshed_at = -1;  // the step of the last hard-negative refresh
+
+  void Note(const std::string& text) const {
+    if (!o.on_event) return;
+    TrainEvent e;
+    e.text = text;
+    o.on_event(e);
+  }
+  // A sequence in proportion to its queries, then a query of it.
+  std::pair<Sequence*, int> PickQuery(std::mt19937_64& rng) {
+    std::size_t r = std::uniform_int_distribution<std::size_t>(0, total_queries - 1)(rng);
+    for (auto& cand : train) {
+      if (r < cand.miner->queries().size()) return {&cand, cand.miner->queries()[r]};
+      r -= cand.miner->queries().size();
+    }
+    return {&train.back(), train.back().miner->queries().back()};
+  }
+  void RefreshHard() {
+    const Notify note = [this](const std::string& t) { Note(t); };
+    for (auto& s : train) RefreshHardNegatives(net, s, o.hard_pool, o.seed + step, note);
+    refreshed_at = step;
+  }
+  void SampleInBatch(std::mt19937_64& rng);
+  void SampleTuples(std::mt19937_64& rng);
+};
+
+absl::StatusOr<std::unique_ptr<Trainer>> Trainer::Create(const TrainOptions& o) {
   HITPR_RETURN_IF_ERROR(o.config.Validate());
   if (o.train.empty()) return absl::InvalidArgumentError("train: no --train dataset");
   if (o.out_dir.empty()) return absl::InvalidArgumentError("train: --out DIR is required");
@@ -448,6 +499,11 @@ absl::Status Train(const TrainOptions& o) {
     return absl::InvalidArgumentError(
         absl::StrCat("train: margin ", o.margin, ": expected 0 < margin < 4"));
   }
+  auto impl = std::make_unique<Impl>();
+  Impl& t = *impl;
+  t.o = o;
+  t.in_batch = in_batch;
+  const Notify note = [&t](const std::string& text) { t.Note(text); };
   SetComputeThreads(o.threads);
   ConfigureAllocatorForTensors();
   std::error_code ec;
@@ -457,47 +513,45 @@ absl::Status Train(const TrainOptions& o) {
   tuples.exclude_window = o.exclude_window;
   tuples.positive_radius = o.positive_radius;
   tuples.negative_radius = o.negative_radius;
-  std::vector<Sequence> train;
   for (const auto& spec : o.train) {
-    HITPR_ASSIGN_OR_RETURN(
-        auto s, LoadSequence(spec, o.config, tuples, o.limit_frames, o.cache_dir, o.quiet));
+    HITPR_ASSIGN_OR_RETURN(auto s,
+                           LoadSequence(spec, o.config, tuples, o.limit_frames, o.cache_dir, note));
     if (s.miner->queries().empty()) {
       return absl::InvalidArgumentError(absl::StrCat(spec, ": no frame has 2 positives"));
     }
-    train.push_back(std::move(s));
+    t.train.push_back(std::move(s));
   }
-  std::optional<Sequence> val;
   if (!o.val.empty()) {
     TupleOptions vt = tuples;
     vt.exclude_window = 0;
     HITPR_ASSIGN_OR_RETURN(auto v,
-                           LoadSequence(o.val, o.config, vt, o.limit_frames, o.cache_dir, o.quiet));
-    val = std::move(v);
+                           LoadSequence(o.val, o.config, vt, o.limit_frames, o.cache_dir, note));
+    t.val = std::move(v);
   }
 
   torch::manual_seed(o.seed);
-  internal::HiTPRNet net(nullptr);
-  int step = 0;
-  double best_r1 = -1, best_r1p = -1;
-  const std::string last = o.out_dir + "/last.pt", optim = o.out_dir + "/last.optim.pt",
-                    best = o.out_dir + "/best.pt", log_path = o.out_dir + "/train_log.csv";
-  const bool resuming = o.resume && fs::exists(last);
+  t.last = o.out_dir + "/last.pt";
+  t.optim = o.out_dir + "/last.optim.pt";
+  t.best = o.out_dir + "/best.pt";
+  t.log_path = o.out_dir + "/train_log.csv";
+  const bool resuming = o.resume && fs::exists(t.last);
   if (resuming) {
-    HITPR_ASSIGN_OR_RETURN(auto loaded, internal::LoadCheckpoint(last, &o.config));
-    net = loaded.net;
+    HiTPRConfig config = o.config;
+    HITPR_ASSIGN_OR_RETURN(auto loaded, internal::LoadCheckpoint(t.last, &config));
+    t.net = loaded.net;
     // A resume state that cannot be read is refused: silently starting again at step 0 would
     // throw the run away (and overwrite its checkpoints).
     const auto damaged = [&](const char* key) {
       return absl::DataLossError(absl::StrCat(
-          last, ": the resume state's '", key, "' is ",
+          t.last, ": the resume state's '", key, "' is ",
           loaded.extra.count(key) ? absl::StrCat("'", loaded.extra[key], "'") : "missing",
           "; expected a number (a damaged checkpoint: restore it, or train without --resume)"));
     };
-    if (!absl::SimpleAtoi(loaded.extra["step"], &step) || step < 0) return damaged("step");
-    if (!absl::SimpleAtod(loaded.extra["best_r1"], &best_r1)) return damaged("best_r1");
-    if (!absl::SimpleAtod(loaded.extra["best_r1p"], &best_r1p)) return damaged("best_r1p");
+    if (!absl::SimpleAtoi(loaded.extra["step"], &t.step) || t.step < 0) return damaged("step");
+    if (!absl::SimpleAtod(loaded.extra["best_r1"], &t.best_r1)) return damaged("best_r1");
+    if (!absl::SimpleAtod(loaded.extra["best_r1p"], &t.best_r1p)) return damaged("best_r1p");
   } else {
-    net = internal::HiTPRNet(o.config);
+    t.net = internal::HiTPRNet(o.config);
     if (!o.init.empty()) {
       HITPR_ASSIGN_OR_RETURN(auto init, internal::LoadCheckpoint(o.init));
       HiTPRConfig same = init.config;
@@ -508,210 +562,262 @@ absl::Status Train(const TrainOptions& o) {
                                                        init.config.ToJson(), "; training ",
                                                        o.config.ToJson()));
       }
-      HITPR_RETURN_IF_ERROR(CopyWeights(init.net, net, o.init));
-      if (!o.quiet)
-        std::fprintf(stderr, "initial weights from %s (%s)\n", o.init.c_str(),
-                     init.version.c_str());
+      HITPR_RETURN_IF_ERROR(CopyWeights(init.net, t.net, o.init));
+      t.Note(absl::StrCat("initial weights from ", o.init, " (", init.version, ")"));
     }
   }
-  HITPR_ASSIGN_OR_RETURN(const torch::Device device, internal::ResolveDevice(o.device));
-  net->to(device);
-  if (!o.quiet) std::fprintf(stderr, "training on %s\n", device.str().c_str());
-  torch::optim::Adam adam(net->parameters(), torch::optim::AdamOptions(o.lr));
+  HITPR_ASSIGN_OR_RETURN(t.device, internal::ResolveDevice(o.device));
+  t.net->to(t.device);
+  t.Note(absl::StrCat("training on ", t.device.str()));
+  t.adam =
+      std::make_unique<torch::optim::Adam>(t.net->parameters(), torch::optim::AdamOptions(o.lr));
   if (resuming) {
     try {
-      torch::load(adam, optim, device);
+      torch::load(*t.adam, t.optim, t.device);
     } catch (const std::exception& e) {
-      return absl::DataLossError(absl::StrCat(optim, ": cannot restore the optimizer: ", e.what()));
+      return absl::DataLossError(
+          absl::StrCat(t.optim, ": cannot restore the optimizer: ", e.what()));
     }
-    if (!o.quiet) std::fprintf(stderr, "resumed from %s at step %d\n", last.c_str(), step);
+    t.Note(absl::StrCat("resumed from ", t.last, " at step ", t.step));
   } else {
-    std::ofstream(log_path) << "step,loss,lr,elapsed_s,val_recall1,val_recall1pct\n";
+    std::ofstream(t.log_path) << "step,loss,lr,elapsed_s,val_recall1,val_recall1pct\n";
   }
-  net->train();
-  std::ofstream log(log_path, std::ios::app);
-  const int per = 1 + 2 + 8 + 1;  // query, positives, negatives, other negative
-  const int b = in_batch ? 2 * o.batch_pairs : o.tuples_per_step * per;
-  std::vector<std::pair<const Sequence*, int>> slots(b);  // (sequence, frame) per batch slot
-  const auto& any = train[0];
-  std::vector<float> batch_xyz(static_cast<std::size_t>(b) * any.points * 3);
-  std::vector<int64_t> batch_c(static_cast<std::size_t>(b) * any.cells);
-  std::vector<int64_t> batch_n(static_cast<std::size_t>(b) * any.cells * any.k);
-  std::vector<uint64_t> slot_seeds(b);
+  t.net->train();
+  t.b = in_batch ? 2 * o.batch_pairs : o.tuples_per_step * TupleLayout::kSize;
+  t.slots.resize(t.b);
+  const auto& any = t.train[0];
+  t.batch_xyz.resize(static_cast<std::size_t>(t.b) * any.points * 3);
+  t.batch_c.resize(static_cast<std::size_t>(t.b) * any.cells);
+  t.batch_n.resize(static_cast<std::size_t>(t.b) * any.cells * any.k);
+  t.slot_seeds.resize(t.b);
+  for (const auto& s : t.train) t.total_queries += s.miner->queries().size();
+  const std::size_t per_step = in_batch ? o.batch_pairs : o.tuples_per_step;
+  t.epoch_steps =
+      static_cast<int>(std::max<std::size_t>(1, (t.total_queries + per_step - 1) / per_step));
+  // A run resumed past a refresh point rebuilds the cache from the restored weights.
+  if (o.hard_every > 0 && t.step >= o.hard_every) t.RefreshHard();
+  return std::unique_ptr<Trainer>(new Trainer(std::move(impl)));
+}
+
+Trainer::Trainer(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
+Trainer::~Trainer() = default;
+
+int Trainer::step() const { return impl_->step; }
+int Trainer::epoch_steps() const { return impl_->epoch_steps; }
+bool Trainer::has_validation() const { return impl_->val.has_value(); }
+const std::string& Trainer::log_path() const { return impl_->log_path; }
+
+// Pairs (anchor, one of its positives); every second anchor, with the mining cache, is one of
+// the previous anchor's nearest negatives (the batch then holds hard negatives).
+void Trainer::Impl::SampleInBatch(std::mt19937_64& rng) {
+  Sequence* prev_s = nullptr;
+  int prev = -1;
+  for (int j = 0; j < o.batch_pairs; ++j) {
+    Sequence* s = nullptr;
+    int anchor = -1;
+    if (j % 2 == 1 && prev_s) {
+      std::vector<int> hard;
+      for (int c : HardCandidates(*prev_s, prev, 64)) {
+        if (prev_s->miner->IsNegative(prev, c) && !prev_s->miner->positives(c).empty())
+          hard.push_back(c);
+      }
+      if (!hard.empty()) {
+        s = prev_s;
+        anchor = hard[std::uniform_int_distribution<std::size_t>(
+            0, std::min<std::size_t>(16, hard.size()) - 1)(rng)];
+      }
+    }
+    if (!s) std::tie(s, anchor) = PickQuery(rng);
+    const auto& ps = s->miner->positives(anchor);
+    slots[2 * j] = {s, anchor};
+    slots[2 * j + 1] = {s, ps[std::uniform_int_distribution<std::size_t>(0, ps.size() - 1)(rng)]};
+    prev_s = s;
+    prev = anchor;
+  }
+}
+
+void Trainer::Impl::SampleTuples(std::mt19937_64& rng) {
+  using L = TupleLayout;
+  static_assert(L::kNumPositives == 2 && L::kNumNegatives == 8, "TupleMiner's tuple sizes");
+  for (int t = 0; t < o.tuples_per_step; ++t) {
+    auto [s, query] = PickQuery(rng);
+    const Tuple tup = s->miner->Sample(query, rng, HardCandidates(*s, query, 64));
+    std::pair<const Sequence*, int>* slot = &slots[t * L::kSize];
+    slot[L::kQuery] = {s, tup.query};
+    for (int i = 0; i < L::kNumPositives; ++i) slot[L::kPositives + i] = {s, tup.positives[i]};
+    for (int i = 0; i < L::kNumNegatives; ++i) slot[L::kNegatives + i] = {s, tup.negatives[i]};
+    slot[L::kOtherNegative] = {s,
+                               tup.other_negative >= 0 ? tup.other_negative : tup.negatives.back()};
+  }
+}
+
+absl::StatusOr<TrainStep> Trainer::Step() {
+  Impl& t = *impl_;
+  const TrainOptions& o = t.o;
+  if (t.step >= o.steps) return absl::OutOfRangeError(absl::StrCat("all ", o.steps, " steps done"));
+  if (o.hard_every > 0 && t.step > 0 && t.step % o.hard_every == 0 && t.refreshed_at != t.step)
+    t.RefreshHard();
+  // The sampling of step t depends on (seed, t) alone, so a resumed run continues the same
+  // sequence of tuples.
+  std::mt19937_64 rng(o.seed * 1000003ULL + static_cast<uint64_t>(t.step));
+  if (t.in_batch) {
+    t.SampleInBatch(rng);
+  } else {
+    t.SampleTuples(rng);
+  }
+  const int b = t.b;
+  const auto& any = t.train[0];
+  for (int slot = 0; slot < b; ++slot) {
+    const Sequence* s = t.slots[slot].first;
+    const int f = t.slots[slot].second;
+    std::copy_n(s->xyz.begin() + static_cast<std::ptrdiff_t>(f) * s->points * 3, s->points * 3,
+                t.batch_xyz.begin() + static_cast<std::ptrdiff_t>(slot) * s->points * 3);
+    std::copy_n(s->centers.begin() + static_cast<std::ptrdiff_t>(f) * s->cells, s->cells,
+                t.batch_c.begin() + static_cast<std::ptrdiff_t>(slot) * s->cells);
+    std::copy_n(s->neighbors.begin() + static_cast<std::ptrdiff_t>(f) * s->cells * s->k,
+                s->cells * s->k,
+                t.batch_n.begin() + static_cast<std::ptrdiff_t>(slot) * s->cells * s->k);
+    t.slot_seeds[slot] = rng();
+  }
+  // Augmentation (with dropout: new cells) of every slot, in parallel.
+  at::parallel_for(0, b, 1, [&](int64_t begin, int64_t end) {
+    for (int64_t slot = begin; slot < end; ++slot) {
+      Augment(t.batch_xyz.data() + slot * any.points * 3, t.batch_c.data() + slot * any.cells,
+              t.batch_n.data() + slot * any.cells * any.k, any.points, any.cells, any.k,
+              t.slot_seeds[slot], o);
+    }
+  });
+  const double progress = static_cast<double>(t.step) / std::max(1, o.steps - 1);
+  const double lr = o.lr * std::pow(o.lr_final / o.lr, progress);  // exponential decay
+  for (auto& g : t.adam->param_groups())
+    static_cast<torch::optim::AdamOptions&>(g.options()).lr(lr);
+  auto pts = torch::from_blob(t.batch_xyz.data(), {b, any.points, 3}, torch::kFloat32).to(t.device);
+  auto c = torch::from_blob(t.batch_c.data(), {b, any.cells}, torch::kInt64).to(t.device);
+  auto nb = torch::from_blob(t.batch_n.data(), {b, any.cells, any.k}, torch::kInt64).to(t.device);
+  auto desc = t.net->forward(pts, c, nb);
+  torch::Tensor loss;
+  if (t.in_batch) {
+    auto rel = torch::zeros({b, b}, torch::kInt8);
+    auto* r = rel.data_ptr<int8_t>();
+    for (int i = 0; i < b; ++i) {
+      for (int j = 0; j < b; ++j) {
+        if (i == j) continue;
+        r[i * b + j] = t.slots[i].first != t.slots[j].first
+                           ? -1
+                           : static_cast<int8_t>(t.slots[i].first->miner->Relation(
+                                 t.slots[i].second, t.slots[j].second));
+      }
+    }
+    rel = rel.to(t.device);
+    loss = o.loss == "multi-similarity" ? MultiSimilarityLoss(desc, rel)
+                                        : BatchHardTripletLoss(desc, rel, o.margin);
+  } else {
+    using L = TupleLayout;
+    auto d = desc.view({o.tuples_per_step, L::kSize, -1});
+    loss = LazyQuadrupletLoss(d.select(1, L::kQuery), d.narrow(1, L::kPositives, L::kNumPositives),
+                              d.narrow(1, L::kNegatives, L::kNumNegatives),
+                              d.select(1, L::kOtherNegative));
+  }
+  t.adam->zero_grad();
+  loss.backward();
+  t.adam->step();
+  ++t.step;
+  return TrainStep{loss.item<double>(), lr};
+}
+
+absl::StatusOr<TrainValidation> Trainer::Validate() {
+  Impl& t = *impl_;
+  if (!t.val) return absl::FailedPreconditionError("train: no validation sequence (--val)");
+  const auto r = train::Validate(t.net, *t.val);
+  TrainValidation v{100 * r.recall_at[0], 100 * r.recall_one_percent, false};
+  if (r.recall_at[0] > t.best_r1 ||
+      (r.recall_at[0] == t.best_r1 && r.recall_one_percent > t.best_r1p)) {
+    t.best_r1 = r.recall_at[0];
+    t.best_r1p = r.recall_one_percent;
+    HITPR_RETURN_IF_ERROR(
+        internal::SaveCheckpoint(t.net, t.best,
+                                 {{"step", std::to_string(t.step)},
+                                  {"val_recall1", absl::StrCat(v.recall1)},
+                                  {"val_recall1pct", absl::StrCat(v.recall1pct)}}));
+    v.best = true;
+  }
+  return v;
+}
+
+absl::Status Trainer::Save() {
+  Impl& t = *impl_;
+  HITPR_RETURN_IF_ERROR(internal::SaveCheckpoint(t.net, t.last,
+                                                 {{"step", std::to_string(t.step)},
+                                                  {"best_r1", std::to_string(t.best_r1)},
+                                                  {"best_r1p", std::to_string(t.best_r1p)}}));
+  try {
+    torch::save(*t.adam, t.optim + ".tmp");
+    fs::rename(t.optim + ".tmp", t.optim);
+  } catch (const std::exception& e) {
+    return absl::UnavailableError(absl::StrCat(t.optim, ": writing failed: ", e.what()));
+  }
+  return absl::OkStatus();
+}
+
+absl::Status Train(const TrainOptions& o) {
+  HITPR_ASSIGN_OR_RETURN(auto trainer, Trainer::Create(o));
+  const auto emit = [&o](TrainEvent e) {
+    if (o.on_event) o.on_event(e);
+  };
+  std::ofstream log(trainer->log_path(), std::ios::app);
   const auto t0 = Clock::now();
-  const int start_step = step;
+  const int start_step = trainer->step();
+  const int epoch_steps = trainer->epoch_steps();
   double loss_sum = 0;
   int loss_count = 0;
-  auto save = [&](int at) -> absl::Status {
-    HITPR_RETURN_IF_ERROR(internal::SaveCheckpoint(net, last,
-                                                   {{"step", std::to_string(at)},
-                                                    {"best_r1", std::to_string(best_r1)},
-                                                    {"best_r1p", std::to_string(best_r1p)}}));
-    try {
-      torch::save(adam, optim + ".tmp");
-      fs::rename(optim + ".tmp", optim);
-    } catch (const std::exception& e) {
-      return absl::UnavailableError(absl::StrCat(optim, ": writing failed: ", e.what()));
-    }
-    return absl::OkStatus();
-  };
-  std::size_t total_queries = 0;
-  for (const auto& s : train) total_queries += s.miner->queries().size();
-  const std::size_t per_step = in_batch ? o.batch_pairs : o.tuples_per_step;
-  const int epoch_steps =
-      static_cast<int>(std::max<std::size_t>(1, (total_queries + per_step - 1) / per_step));
-  // A sequence in proportion to its queries, then a query of it.
-  auto pick_query = [&](std::mt19937_64& rng) -> std::pair<Sequence*, int> {
-    std::size_t r = std::uniform_int_distribution<std::size_t>(0, total_queries - 1)(rng);
-    for (auto& cand : train) {
-      if (r < cand.miner->queries().size()) return {&cand, cand.miner->queries()[r]};
-      r -= cand.miner->queries().size();
-    }
-    return {&train.back(), train.back().miner->queries().back()};
-  };
-  if (o.hard_every > 0 && step >= o.hard_every) {
-    for (auto& s : train) RefreshHardNegatives(net, s, o.hard_pool, o.seed + step, o.quiet);
-  }
-  while (step < o.steps) {
-    if (o.hard_every > 0 && step > 0 && step % o.hard_every == 0 && step != start_step) {
-      for (auto& s : train) RefreshHardNegatives(net, s, o.hard_pool, o.seed + step, o.quiet);
-    }
-    // The sampling of step t depends on (seed, t) alone, so a resumed run continues the
-    // same sequence of tuples.
-    std::mt19937_64 rng(o.seed * 1000003ULL + static_cast<uint64_t>(step));
-    if (in_batch) {
-      // Pairs (anchor, one of its positives); every second anchor, with the mining cache, is
-      // one of the previous anchor's nearest negatives (the batch then holds hard negatives).
-      Sequence* prev_s = nullptr;
-      int prev = -1;
-      for (int j = 0; j < o.batch_pairs; ++j) {
-        Sequence* s = nullptr;
-        int anchor = -1;
-        if (j % 2 == 1 && prev_s) {
-          std::vector<int> hard;
-          for (int c : HardCandidates(*prev_s, prev, 64)) {
-            if (prev_s->miner->IsNegative(prev, c) && !prev_s->miner->positives(c).empty())
-              hard.push_back(c);
-          }
-          if (!hard.empty()) {
-            s = prev_s;
-            anchor = hard[std::uniform_int_distribution<std::size_t>(
-                0, std::min<std::size_t>(16, hard.size()) - 1)(rng)];
-          }
-        }
-        if (!s) std::tie(s, anchor) = pick_query(rng);
-        const auto& ps = s->miner->positives(anchor);
-        slots[2 * j] = {s, anchor};
-        slots[2 * j + 1] = {s,
-                            ps[std::uniform_int_distribution<std::size_t>(0, ps.size() - 1)(rng)]};
-        prev_s = s;
-        prev = anchor;
-      }
-    } else {
-      for (int t = 0; t < o.tuples_per_step; ++t) {
-        auto [s, query] = pick_query(rng);
-        const Tuple tup = s->miner->Sample(query, rng, HardCandidates(*s, query, 64));
-        std::vector<int> frames = {tup.query};
-        frames.insert(frames.end(), tup.positives.begin(), tup.positives.end());
-        frames.insert(frames.end(), tup.negatives.begin(), tup.negatives.end());
-        frames.push_back(tup.other_negative >= 0 ? tup.other_negative : tup.negatives.back());
-        for (int i = 0; i < per; ++i) slots[t * per + i] = {s, frames[i]};
-      }
-    }
-    for (int slot = 0; slot < b; ++slot) {
-      const Sequence* s = slots[slot].first;
-      const int f = slots[slot].second;
-      std::copy_n(s->xyz.begin() + static_cast<std::ptrdiff_t>(f) * s->points * 3, s->points * 3,
-                  batch_xyz.begin() + static_cast<std::ptrdiff_t>(slot) * s->points * 3);
-      std::copy_n(s->centers.begin() + static_cast<std::ptrdiff_t>(f) * s->cells, s->cells,
-                  batch_c.begin() + static_cast<std::ptrdiff_t>(slot) * s->cells);
-      std::copy_n(s->neighbors.begin() + static_cast<std::ptrdiff_t>(f) * s->cells * s->k,
-                  s->cells * s->k,
-                  batch_n.begin() + static_cast<std::ptrdiff_t>(slot) * s->cells * s->k);
-      slot_seeds[slot] = rng();
-    }
-    // Augmentation (with dropout: new cells) of every slot, in parallel.
-    at::parallel_for(0, b, 1, [&](int64_t begin, int64_t end) {
-      for (int64_t slot = begin; slot < end; ++slot) {
-        Augment(batch_xyz.data() + slot * any.points * 3, batch_c.data() + slot * any.cells,
-                batch_n.data() + slot * any.cells * any.k, any.points, any.cells, any.k,
-                slot_seeds[slot], o);
-      }
-    });
-    const double progress = static_cast<double>(step) / std::max(1, o.steps - 1);
-    const double lr = o.lr * std::pow(o.lr_final / o.lr, progress);  // exponential decay
-    for (auto& g : adam.param_groups()) static_cast<torch::optim::AdamOptions&>(g.options()).lr(lr);
-    auto pts = torch::from_blob(batch_xyz.data(), {b, any.points, 3}, torch::kFloat32).to(device);
-    auto c = torch::from_blob(batch_c.data(), {b, any.cells}, torch::kInt64).to(device);
-    auto nb = torch::from_blob(batch_n.data(), {b, any.cells, any.k}, torch::kInt64).to(device);
-    auto desc = net->forward(pts, c, nb);
-    torch::Tensor loss;
-    if (in_batch) {
-      auto rel = torch::zeros({b, b}, torch::kInt8);
-      auto* r = rel.data_ptr<int8_t>();
-      for (int i = 0; i < b; ++i) {
-        for (int j = 0; j < b; ++j) {
-          if (i == j) continue;
-          r[i * b + j] = slots[i].first != slots[j].first
-                             ? -1
-                             : static_cast<int8_t>(slots[i].first->miner->Relation(
-                                   slots[i].second, slots[j].second));
-        }
-      }
-      rel = rel.to(device);
-      loss = o.loss == "multi-similarity" ? MultiSimilarityLoss(desc, rel)
-                                          : BatchHardTripletLoss(desc, rel, o.margin);
-    } else {
-      auto d = desc.view({o.tuples_per_step, per, -1});
-      loss = LazyQuadrupletLoss(d.select(1, 0), d.narrow(1, 1, 2), d.narrow(1, 3, 8),
-                                d.select(1, per - 1));
-    }
-    adam.zero_grad();
-    loss.backward();
-    adam.step();
-    ++step;
-    loss_sum += loss.item<double>();
+  while (trainer->step() < o.steps) {
+    HITPR_ASSIGN_OR_RETURN(TrainStep done, trainer->Step());
+    const int step = trainer->step();
+    loss_sum += done.loss;
     ++loss_count;
     const double elapsed = std::chrono::duration<double>(Clock::now() - t0).count();
     const bool epoch_end = step % epoch_steps == 0;
-    if (epoch_end && !o.quiet)
-      std::fprintf(stderr, "\nend of epoch %d (step %d)\n", step / epoch_steps, step);
-    const bool do_eval = val && (step % o.eval_every == 0 || step == o.steps || epoch_end);
-    std::string r1 = "", r1p = "";
+    if (epoch_end) {
+      TrainEvent e;
+      e.kind = TrainEvent::kEpochEnd;
+      e.step = step;
+      e.epoch = step / epoch_steps;
+      emit(e);
+    }
+    const bool do_eval =
+        trainer->has_validation() && (step % o.eval_every == 0 || step == o.steps || epoch_end);
+    std::string r1, r1p;
     if (do_eval) {
-      auto r = Validate(net, *val);
-      r1 = absl::StrCat(100 * r.recall_at[0]);
-      r1p = absl::StrCat(100 * r.recall_one_percent);
-      if (!o.quiet) {
-        std::fprintf(stderr, "\nstep %d: validation recall@1 %.1f recall@1%% %.1f on %s\n", step,
-                     100 * r.recall_at[0], 100 * r.recall_one_percent, val->name.c_str());
-      }
-      if (r.recall_at[0] > best_r1 ||
-          (r.recall_at[0] == best_r1 && r.recall_one_percent > best_r1p)) {
-        best_r1 = r.recall_at[0];
-        best_r1p = r.recall_one_percent;
-        HITPR_RETURN_IF_ERROR(internal::SaveCheckpoint(
-            net, best,
-            {{"step", std::to_string(step)}, {"val_recall1", r1}, {"val_recall1pct", r1p}}));
-      }
+      HITPR_ASSIGN_OR_RETURN(TrainValidation v, trainer->Validate());
+      r1 = absl::StrCat(v.recall1);
+      r1p = absl::StrCat(v.recall1pct);
+      TrainEvent e;
+      e.kind = TrainEvent::kValidation;
+      e.step = step;
+      e.recall1 = v.recall1;
+      e.recall1pct = v.recall1pct;
+      e.text = o.val;
+      emit(e);
     }
     if (step % 10 == 0 || do_eval || step == o.steps) {
-      log << step << "," << loss_sum / loss_count << "," << lr << "," << elapsed << "," << r1 << ","
-          << r1p << "\n";
+      log << step << "," << loss_sum / loss_count << "," << done.lr << "," << elapsed << "," << r1
+          << "," << r1p << "\n";
       log.flush();
-      if (!o.quiet) {
-        const double rate = (step - start_step) / std::max(elapsed, 1e-9);
-        std::fprintf(stderr, "\rstep %d/%d loss %.4f lr %.2e %.2f steps/s ETA %.0f min   ", step,
-                     o.steps, loss_sum / loss_count, lr, rate,
-                     (o.steps - step) / std::max(rate, 1e-9) / 60);
-      }
+      TrainEvent e;
+      e.kind = TrainEvent::kProgress;
+      e.step = step;
+      e.steps = o.steps;
+      e.loss = loss_sum / loss_count;
+      e.lr = done.lr;
+      e.steps_per_s = (step - start_step) / std::max(elapsed, 1e-9);
+      emit(e);
       loss_sum = 0;
       loss_count = 0;
     }
     if (step % o.checkpoint_every == 0 || step == o.steps || epoch_end)
-      HITPR_RETURN_IF_ERROR(save(step));
+      HITPR_RETURN_IF_ERROR(trainer->Save());
   }
-  if (!o.quiet) std::fprintf(stderr, "\n");
+  if (!log) return absl::UnavailableError(absl::StrCat(trainer->log_path(), ": writing failed"));
   return absl::OkStatus();
 }
 

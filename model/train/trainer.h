@@ -7,13 +7,31 @@
 // last.pt with the same sampling sequence. An epoch is one pass over the training queries (queries
 // / tuples_per_step steps): its end also checkpoints and validates.
 
+#include <functional>
+#include <memory>
 #include <string>
 #include <vector>
 
 #include "absl/status/status.h"
+#include "absl/status/statusor.h"
 #include "model/config.h"
 
 namespace hitpr::model::train {
+
+// What a run reports as it goes; the library prints nothing (hitpr-model prints these).
+struct TrainEvent {
+  enum Kind {
+    kNote,        // `text`: loading, caches, the device, a resume, a hard-negative refresh
+    kProgress,    // every 10 steps: `step` of `steps`, mean `loss`, `lr`, `steps_per_s`
+    kValidation,  // `recall1`, `recall1pct` (percent) at `step` on `text` (the sequence)
+    kEpochEnd,    // `epoch` ended at `step`
+  };
+  Kind kind = kNote;
+  std::string text;
+  int step = 0, steps = 0, epoch = 0;
+  double loss = 0, lr = 0, steps_per_s = 0;
+  double recall1 = 0, recall1pct = 0;
+};
 
 struct TrainOptions {
   HiTPRConfig config;
@@ -60,9 +78,49 @@ struct TrainOptions {
   int threads = 0;
   std::string device = "auto";  // auto (CUDA when there is one), cpu, cuda:N
   int limit_frames = 0;         // per dataset, for quick runs and tests (0 = all)
-  bool quiet = false;
+  std::function<void(const TrainEvent&)> on_event;  // empty: nothing is reported
 };
 
+struct TrainStep {
+  double loss = 0;  // of this step's batch
+  double lr = 0;    // the learning rate it used
+};
+
+struct TrainValidation {
+  double recall1 = 0, recall1pct = 0;  // percent
+  bool best = false;                   // the best so far: best.pt now holds these weights
+};
+
+// One training run, a step at a time. Create loads the sequences, the network (from
+// --init, or from last.pt when resuming: a damaged resume state is DataLoss, never a restart
+// at step 0) and the optimizer. Step samples a batch (PointNetVLAD tuples, or place pairs for
+// the in-batch losses), augments it and takes one optimizer step; Validate scores the
+// validation sequence under the revisit protocol (keeping best.pt); Save writes last.pt and
+// the optimizer state, from which a resume continues exactly.
+class Trainer {
+ public:
+  static absl::StatusOr<std::unique_ptr<Trainer>> Create(const TrainOptions& options);
+  ~Trainer();
+  Trainer(const Trainer&) = delete;
+  Trainer& operator=(const Trainer&) = delete;
+
+  absl::StatusOr<TrainStep> Step();            // OutOfRange once `steps` are done
+  absl::StatusOr<TrainValidation> Validate();  // FailedPrecondition without a validation set
+  absl::Status Save();
+
+  int step() const;         // steps done
+  int epoch_steps() const;  // steps per pass over the training queries
+  bool has_validation() const;
+  const std::string& log_path() const;  // train_log.csv (its header written by Create)
+
+ private:
+  struct Impl;
+  explicit Trainer(std::unique_ptr<Impl> impl);
+  std::unique_ptr<Impl> impl_;
+};
+
+// The whole schedule: Create, then Step until `steps`, validating every `eval_every` steps
+// and at each epoch's end, logging every 10 steps and checkpointing every `checkpoint_every`.
 absl::Status Train(const TrainOptions& options);
 
 }  // namespace hitpr::model::train

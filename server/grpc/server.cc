@@ -165,7 +165,8 @@ absl::StatusOr<std::unique_ptr<HitprServer>> HitprServer::Start(const ServerConf
         "that reaches {} may read, write and delete",
         config.listen);
   }
-  grpc::EnableDefaultHealthCheckService(true);
+  // Our own health service (server/grpc/health.h): NOT_SERVING from the first moment.
+  grpc::EnableDefaultHealthCheckService(false);
   grpc::reflection::InitProtoReflectionServerBuilderPlugin();
   grpc::ServerBuilder builder;
   // gRPC turns SO_REUSEPORT on by default on Linux, which lets a second process bind the same
@@ -182,6 +183,7 @@ absl::StatusOr<std::unique_ptr<HitprServer>> HitprServer::Start(const ServerConf
   s->service_.set_max_message_bytes(config.max_message_bytes);
   builder.SetMaxSendMessageSize(static_cast<int>(config.max_message_bytes));
   builder.RegisterService(&s->service_);
+  builder.RegisterService(&s->health_);
   std::vector<std::unique_ptr<grpc::experimental::ServerInterceptorFactoryInterface>> interceptors;
   interceptors.push_back(std::make_unique<RequestMetricsInterceptorFactory>());
   builder.experimental().SetInterceptorCreators(std::move(interceptors));
@@ -192,8 +194,6 @@ absl::StatusOr<std::unique_ptr<HitprServer>> HitprServer::Start(const ServerConf
         absl::StrCat("listen ", config.listen,
                      ": cannot bind (the address is in use, or not an address of this host)"));
   }
-  auto* health = s->server_->GetHealthCheckService();
-  health->SetServingStatus(false);
   spdlog::info("listening on {} (port {}, {}); loading", config.listen, s->port_,
                config.tls_cert.empty() ? "plaintext"
                                        : (config.tls_client_ca.empty() ? "TLS" : "mutual TLS"));
@@ -207,7 +207,7 @@ absl::StatusOr<std::unique_ptr<HitprServer>> HitprServer::Start(const ServerConf
       raw->core_ = std::move(*core);
       if (!raw->shut_down_) {
         raw->service_.SetCore(raw->core_.get());
-        raw->server_->GetHealthCheckService()->SetServingStatus(true);
+        raw->health_.SetServing(true);
       }
       spdlog::info("ready in {:.2f} s: SERVING",
                    std::chrono::duration<double>(Clock::now() - t0).count());
@@ -236,7 +236,7 @@ void HitprServer::Shutdown() {
   }
   if (loader_.joinable()) loader_.join();
   if (server_) {
-    server_->GetHealthCheckService()->SetServingStatus(false);
+    health_.Shutdown();  // NOT_SERVING, and every Watch ends
     service_.StartDraining();
     spdlog::info("draining: NOT_SERVING, waiting up to {:.0f} s for in-flight requests",
                  config_.drain_timeout_s);

@@ -14,6 +14,7 @@
 #include <thread>
 
 #include "absl/status/statusor.h"
+#include "server/grpc/health.h"
 #include "server/grpc/service.h"
 #include "server/server_config.h"
 
@@ -62,6 +63,7 @@ class HitprServer {
   ServerConfig config_;
   MapService service_;
   std::unique_ptr<DataDirLock> lock_;
+  HealthService health_;  // outlives server_
   std::unique_ptr<grpc::Server> server_;
   std::unique_ptr<MapCore> core_;
   std::thread loader_;

@@ -56,7 +56,6 @@ TrainOptions Tiny(const std::string& data, const std::string& out) {
   o.eval_every = 1000;
   o.exclude_window = 3;
   o.threads = 1;
-  o.quiet = true;
   return o;
 }
 

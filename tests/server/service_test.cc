@@ -130,6 +130,50 @@ v1::QueryPlaceResponse Query(Running& r, const std::string& map, const PointClou
   return resp;
 }
 
+// The health service starts NOT_SERVING (gRPC's default one answered SERVING from the moment
+// the port listened, before the model and indexes were loaded) and a drain ends its watchers.
+TEST(HealthServiceTest, StartsNotServingAndAShutdownIsFinal) {
+  HealthService h;
+  grpc::ServerContext ctx;
+  grpc::health::v1::HealthCheckRequest req;
+  grpc::health::v1::HealthCheckResponse resp;
+  ASSERT_TRUE(h.Check(&ctx, &req, &resp).ok());
+  EXPECT_EQ(resp.status(), grpc::health::v1::HealthCheckResponse::NOT_SERVING);
+  h.SetServing(true);
+  ASSERT_TRUE(h.Check(&ctx, &req, &resp).ok());
+  EXPECT_EQ(resp.status(), grpc::health::v1::HealthCheckResponse::SERVING);
+  req.set_service("hitpr.v1.MapServer");
+  ASSERT_TRUE(h.Check(&ctx, &req, &resp).ok());
+  EXPECT_EQ(resp.status(), grpc::health::v1::HealthCheckResponse::SERVING);
+  req.set_service("other.Service");
+  EXPECT_EQ(h.Check(&ctx, &req, &resp).error_code(), grpc::StatusCode::NOT_FOUND);
+  req.clear_service();
+  h.Shutdown();
+  h.SetServing(true);  // too late: a server that drains never serves again
+  ASSERT_TRUE(h.Check(&ctx, &req, &resp).ok());
+  EXPECT_EQ(resp.status(), grpc::health::v1::HealthCheckResponse::NOT_SERVING);
+}
+
+TEST(ServiceTest, HealthWatchFollowsTheServerAndEndsWithTheDrain) {
+  Running r = Start(TestConfig(hitpr::testing::TempDir("svc_watch")));
+  auto health = grpc::health::v1::Health::NewStub(r.channel);
+  grpc::ClientContext ctx;
+  grpc::health::v1::HealthCheckRequest req;
+  auto watch = health->Watch(&ctx, req);
+  grpc::health::v1::HealthCheckResponse resp;
+  ASSERT_TRUE(watch->Read(&resp));
+  EXPECT_EQ(resp.status(), grpc::health::v1::HealthCheckResponse::SERVING);
+  std::thread stop([&] { r.server->Shutdown(); });
+  const auto t0 = std::chrono::steady_clock::now();
+  std::vector<int> seen;
+  while (watch->Read(&resp)) seen.push_back(resp.status());
+  EXPECT_TRUE(watch->Finish().ok());
+  stop.join();
+  EXPECT_EQ(seen, std::vector<int>{grpc::health::v1::HealthCheckResponse::NOT_SERVING});
+  // The open watch did not hold the drain for its 2 s timeout.
+  EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(), 1.5);
+}
+
 TEST(ServiceTest, EveryRpc) {
   Running r = Start(TestConfig(hitpr::testing::TempDir("svc_all")));
   // Health: SERVING once loaded.
