@@ -81,6 +81,19 @@ struct Args {
     }
     return true;
   }
+  // --key as a finite number in [lo, hi], likewise.
+  bool Real(const std::string& key, double def, double lo, double hi, double* out,
+            std::string* error) const {
+    *out = def;
+    auto it = values.find(key);
+    if (it == values.end()) return true;
+    if (!absl::SimpleAtod(it->second, out) || !std::isfinite(*out) || *out < lo || *out > hi) {
+      *error = absl::StrCat("--", key, " = '", it->second, "'; expected a number in [", lo, ", ",
+                            hi, "]");
+      return false;
+    }
+    return true;
+  }
 };
 
 constexpr const char* kUsage =
@@ -605,35 +618,35 @@ int TrainCommand(const Args& args) {
     o.train.emplace_back(t);
   o.val = args.Get("val", "");
   o.out_dir = args.Get("out", "");
-  bool ok = absl::SimpleAtoi(args.Get("steps", "10000"), &o.steps) &&
-            absl::SimpleAtoi(args.Get("tuples-per-step", "2"), &o.tuples_per_step) &&
-            absl::SimpleAtoi(args.Get("batch-pairs", "8"), &o.batch_pairs) &&
-            absl::SimpleAtod(args.Get("margin", "0.2"), &o.margin) &&
-            absl::SimpleAtod(args.Get("lr", "5e-5"), &o.lr) &&
-            absl::SimpleAtod(args.Get("lr-final", "1e-5"), &o.lr_final) &&
-            absl::SimpleAtoi(args.Get("checkpoint-every", "200"), &o.checkpoint_every) &&
-            absl::SimpleAtoi(args.Get("eval-every", "1000"), &o.eval_every) &&
-            absl::SimpleAtoi(args.Get("exclude-window", "50"), &o.exclude_window) &&
-            absl::SimpleAtod(args.Get("jitter", "0"), &o.jitter) &&
-            absl::SimpleAtoi(args.Get("threads", "0"), &o.threads) &&
-            absl::SimpleAtoi(args.Get("limit", "0"), &o.limit_frames) &&
-            absl::SimpleAtoi(args.Get("hard-every", "0"), &o.hard_every) &&
-            absl::SimpleAtoi(args.Get("hard-pool", "2000"), &o.hard_pool) &&
-            absl::SimpleAtod(args.Get("yaw-max", "180"), &o.yaw_max_deg) &&
-            absl::SimpleAtod(args.Get("dropout", "0"), &o.dropout) &&
-            absl::SimpleAtoi(args.Get("query-rotations", "1"), &o.config.query_rotations);
+  // Every numeric flag is checked, and a bad one is named with its value.
+  std::string flag_error;
   uint64_t seed = 1;
-  ok = ok && absl::SimpleAtoi(args.Get("seed", "1"), &seed);
-  if (!ok) return Usage("train: a numeric option is not a number");
+  const bool ok = args.Int("steps", 10000, 1, 1 << 30, &o.steps, &flag_error) &&
+                  args.Int("tuples-per-step", 2, 1, 1024, &o.tuples_per_step, &flag_error) &&
+                  args.Int("batch-pairs", 8, 2, 1024, &o.batch_pairs, &flag_error) &&
+                  args.Real("margin", 0.2, 1e-9, 4.0, &o.margin, &flag_error) &&
+                  args.Real("lr", 5e-5, 1e-12, 10.0, &o.lr, &flag_error) &&
+                  args.Real("lr-final", 1e-5, 1e-12, 10.0, &o.lr_final, &flag_error) &&
+                  args.Int("checkpoint-every", 200, 1, 1 << 30, &o.checkpoint_every, &flag_error) &&
+                  args.Int("eval-every", 1000, 1, 1 << 30, &o.eval_every, &flag_error) &&
+                  args.Int("exclude-window", 50, 0, 1 << 30, &o.exclude_window, &flag_error) &&
+                  args.Real("jitter", 0.0, 0.0, 1.0, &o.jitter, &flag_error) &&
+                  args.Int("threads", 0, 0, 1024, &o.threads, &flag_error) &&
+                  args.Int("limit", 0, 0, 1 << 30, &o.limit_frames, &flag_error) &&
+                  args.Int("hard-every", 0, 0, 1 << 30, &o.hard_every, &flag_error) &&
+                  args.Int("hard-pool", 2000, 1, 1 << 30, &o.hard_pool, &flag_error) &&
+                  args.Real("yaw-max", 180.0, 0.0, 180.0, &o.yaw_max_deg, &flag_error) &&
+                  args.Real("dropout", 0.0, 0.0, 0.999, &o.dropout, &flag_error) &&
+                  args.Int("query-rotations", 1, 1, 360, &o.config.query_rotations, &flag_error) &&
+                  args.Int("seed", uint64_t{1}, uint64_t{0}, std::numeric_limits<uint64_t>::max(),
+                           &seed, &flag_error);
+  if (!ok) return Usage(absl::StrCat("train: ", flag_error));
   o.seed = seed;
   o.yaw_augment = !args.Has("--no-yaw");
   o.init = args.Get("init", "");
   o.loss = args.Get("loss", "quadruplet");
   o.cache_dir = args.Get("cache-dir", "");
   o.device = args.Get("device", "auto");
-  if (o.yaw_max_deg < 0 || o.yaw_max_deg > 180)
-    return Usage("train: --yaw-max DEG: expected 0..180");
-  if (o.dropout < 0 || o.dropout >= 1) return Usage("train: --dropout P: expected 0 <= P < 1");
   o.resume = args.Has("--resume");
   o.on_event = [](const train::TrainEvent& e) {
     switch (e.kind) {

@@ -35,7 +35,8 @@ grpc::Status HealthService::Check(grpc::ServerContext*,
                                   const grpc::health::v1::HealthCheckRequest* req,
                                   HealthCheckResponse* resp) {
   if (!Known(req->service())) {
-    return grpc::Status(grpc::StatusCode::NOT_FOUND, "unknown service '" + req->service().substr(0, 64) + "'");
+    return grpc::Status(grpc::StatusCode::NOT_FOUND,
+                        "unknown service '" + req->service().substr(0, 64) + "'");
   }
   std::lock_guard<std::mutex> lock(mu_);
   resp->set_status(serving_ ? HealthCheckResponse::SERVING : HealthCheckResponse::NOT_SERVING);
