@@ -161,8 +161,9 @@ absl::StatusOr<std::unique_ptr<MapCore>> MapCore::Create(const CoreOptions& opti
       bad->record = m;
       bad->unavailable = std::string(entry.status().message());
       spdlog::error(
-          "map {} is unavailable: {}; the other maps serve (delete it, or rebuild it "
-          "with RebuildMap drop_invalid)",
+          "map {} is unavailable: {}; the other maps serve (delete it, re-embed it with "
+          "ReembedMap, "
+          "or rebuild it with RebuildMap drop_invalid)",
           Quoted(m.name), bad->unavailable);
       core->maps_[m.name] = std::move(bad);
       continue;
@@ -333,9 +334,9 @@ absl::StatusOr<std::shared_ptr<MapCore::MapEntry>> MapCore::FindMap(const std::s
         absl::StrCat("map ", Quoted(name), " is being restored from a snapshot; retry"));
   }
   if (!entry->unavailable.empty()) {
-    return absl::FailedPreconditionError(absl::StrCat("map ", Quoted(name),
-                                                      " is unavailable: ", entry->unavailable,
-                                                      "; delete it or rebuild it (RebuildMap)"));
+    return absl::FailedPreconditionError(
+        absl::StrCat("map ", Quoted(name), " is unavailable: ", entry->unavailable,
+                     "; delete it, re-embed it (ReembedMap) or rebuild it (RebuildMap)"));
   }
   return entry;
 }

@@ -56,6 +56,11 @@ absl::StatusOr<JobInfo> MapCore::ReembedMap(const std::string& map,
         absl::StrCat("map ", Quoted(map), " is being restored from a snapshot; retry"));
   }
   HITPR_ASSIGN_OR_RETURN(uint64_t total, store_->CountPlaces(map));
+  if (total == 0) {
+    // An empty map is bound to no model's descriptors: its first places take the default's.
+    return absl::FailedPreconditionError(
+        absl::StrCat("map ", Quoted(map), " has no places to re-embed"));
+  }
   HITPR_ASSIGN_OR_RETURN(uint64_t missing, store_->CountWithoutSource(map));
   if (missing) {
     return absl::FailedPreconditionError(absl::StrCat(

@@ -269,6 +269,8 @@ TEST(ReembedTest, WhatCannotBeReembeddedIsRefusedWithTheReason) {
   auto core = MapCore::Create(Options(dir, 1, {2}));
   ASSERT_TRUE(core.ok());
   ASSERT_TRUE((*core)->CreateMap("m", {}).ok());
+  EXPECT_THAT(std::string((*core)->ReembedMap("m", VersionOf(2)).status().message()),
+              HasSubstr("has no places to re-embed"));
   Ingest(**core, "m", 0, 5);
   auto unknown = (*core)->ReembedMap("m", "paper-0123456789abcdef");
   EXPECT_EQ(unknown.status().code(), absl::StatusCode::kFailedPrecondition);

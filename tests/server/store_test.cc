@@ -222,6 +222,60 @@ TEST(StoreTest, SnapshotIsConsistentWhileWritersGoOn) {
             absl::StatusCode::kNotFound);
 }
 
+// Schema 2 (before model sources) to 3: tables are added, rows stay; a schema-2 snapshot
+// still restores (its places have no sources); sources go with their places.
+TEST(StoreTest, SchemaTwoStoresAndSnapshotsCarryOver) {
+  const std::string dir = hitpr::testing::TempDir("store_v2");
+  {
+    auto store = Store::Create({dir + "/h.db"});
+    ASSERT_TRUE(store.ok());
+    ASSERT_TRUE((*store)->CreateMap({"m", {}, 1}).ok());
+    std::vector<PlaceRecord> places;
+    for (int i = 0; i < 4; ++i) places.push_back(BigPlace("m", i));
+    places[1].source = "HPM1-test-bytes";
+    ASSERT_TRUE((*store)->InsertPlaces(places).ok());
+    ASSERT_TRUE((*store)->WriteSnapshot(dir + "/v3.db", "").ok());
+    EXPECT_EQ(*(*store)->CountWithoutSource("m"), 3u);
+    auto listed = (*store)->ListPlaces("m", 0, 10, false, true);
+    ASSERT_TRUE(listed.ok());
+    EXPECT_EQ((*listed)[1].source, "HPM1-test-bytes");
+    EXPECT_TRUE((*listed)[0].source.empty());
+    // A deleted place takes its source with it.
+    ASSERT_TRUE((*store)->DeletePlaces("m", {(*listed)[1].id}, "").ok());
+    EXPECT_EQ(*(*store)->CountWithoutSource("m"), 3u);
+  }
+  for (const std::string& file : {dir + "/h.db", dir + "/v3.db"}) {  // make both schema 2
+    sqlite3* db = nullptr;
+    ASSERT_EQ(sqlite3_open(file.c_str(), &db), SQLITE_OK);
+    sqlite3_stmt* count = nullptr;
+    ASSERT_EQ(sqlite3_prepare_v2(db, "SELECT COUNT(*) FROM sources", -1, &count, nullptr),
+              SQLITE_OK);
+    ASSERT_EQ(sqlite3_step(count), SQLITE_ROW);
+    // The store's source went with its deleted place; the snapshot (taken before) kept it.
+    EXPECT_EQ(sqlite3_column_int(count, 0), file == dir + "/h.db" ? 0 : 1) << file;
+    sqlite3_finalize(count);
+    const std::string sql =
+        std::string(
+            "DROP TABLE sources; UPDATE meta SET value = '2' WHERE key = 'schema_version';") +
+        (file == dir + "/h.db" ? "DROP TABLE staged; DROP TABLE jobs;" : "");
+    char* err = nullptr;
+    ASSERT_EQ(sqlite3_exec(db, sql.c_str(), nullptr, nullptr, &err), SQLITE_OK) << err;
+    sqlite3_close(db);
+  }
+  auto store = Store::Create({dir + "/h.db"});
+  ASSERT_TRUE(store.ok()) << store.status();
+  EXPECT_EQ(*(*store)->CountPlaces("m"), 3u);
+  EXPECT_EQ(*(*store)->CountWithoutSource("m"), 3u);
+  EXPECT_TRUE((*store)->ListJobs().ok());
+  auto inspected = Store::InspectSnapshot(dir + "/v3.db", 3);
+  ASSERT_TRUE(inspected.ok()) << inspected.status();
+  EXPECT_EQ(inspected->places, 4u);
+  auto other = Store::Create({dir + "/other.db"});
+  ASSERT_TRUE((*other)->RestoreSnapshot(dir + "/v3.db", {"m"}, false).ok());
+  EXPECT_EQ(*(*other)->CountPlaces("m"), 4u);
+  EXPECT_EQ(*(*other)->CountWithoutSource("m"), 4u);
+}
+
 TEST(StoreTest, RestoreKeepsIdsBesideOtherMapsAndIsAllOrNothing) {
   const std::string dir = hitpr::testing::TempDir("store_restore");
   auto src = Store::Create({dir + "/src.db"});
