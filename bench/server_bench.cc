@@ -13,9 +13,10 @@
 //       holds that many places, each stamped with a random frame time (other drives through
 //       the same streets, at other times)
 //   hitpr-server-bench lifecycle [--config lite] [--places 100000] [--geometry-points 4000]
-//       [--repeats 3]
+//       [--source-points 4096] [--repeats 3]
 //       online snapshot, restore (into a second store) and their rates for a map of that many
-//       places, each with a descriptor of the model's size and that much stored geometry
+//       places, each with a descriptor of the model's size, that much stored geometry and a
+//       model source of that many points
 //   hitpr-server-bench reembed [--config lite] [--places 1000] [--repeats 3]
 //       ReembedMap's rate (places/s, from the job's start to the switch) against the model's
 //       own throughput on the same clouds (DescriptorExtractor::Extract in full batches),
@@ -321,7 +322,8 @@ int SearchReal(const std::string& path, int fill_to, int queries, int exclude_re
 
 }  // namespace
 
-int Lifecycle(const std::string& config, int places, int geometry_points, int repeats) {
+int Lifecycle(const std::string& config, int places, int geometry_points, int source_points,
+              int repeats) {
   using namespace hitpr::server;
   const std::string root = "/tmp/hitpr-bench-lifecycle-" + std::to_string(getpid());
   auto options = [&](const std::string& dir) {
@@ -351,6 +353,11 @@ int Lifecycle(const std::string& config, int places, int geometry_points, int re
       hitpr::PointCloud g;
       for (int k = 0; k < geometry_points; ++k) g.Add(u(rng), u(rng), 0.05f * u(rng));
       batch[i].geometry = hitpr::pointcloud::EncodeGeometry(g);
+      if (source_points > 0) {  // what a place ingested from a cloud keeps to re-embed from
+        hitpr::PointCloud src;
+        for (int k = 0; k < source_points; ++k) src.Add(u(rng), u(rng), 0.05f * u(rng));
+        batch[i].source = hitpr::pointcloud::EncodeModelSource(src, false);
+      }
       batch[i].session = "s";
       batch[i].timestamp = done + i;
     }
@@ -391,8 +398,9 @@ int Lifecycle(const std::string& config, int places, int geometry_points, int re
   }
   const double mib = bytes / 1048576.0;
   std::printf(
-      "config %s (dim %d), %d places with %d geometry points each: fill %.1f s (%.0f places/s)\n",
-      config.c_str(), dim, places, geometry_points, fill_s, places / fill_s);
+      "config %s (dim %d), %d places with %d geometry points and a %d-point model source each: "
+      "fill %.1f s (%.0f places/s)\n",
+      config.c_str(), dim, places, geometry_points, source_points, fill_s, places / fill_s);
   std::printf("  snapshot file %.1f MiB\n", mib);
   std::printf("  CreateSnapshot:  median %.2f s (%.0f places/s, %.0f MiB/s) over %d\n",
               Median(snap_s), places / Median(snap_s), mib / Median(snap_s), repeats);
@@ -512,12 +520,15 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   search->add_option("--exclude-recent", exclude_recent, "with --descriptors: frames a query skips")
       ->capture_default_str();
-  int geometry_points = 4000, repeats = 3;
+  int geometry_points = 4000, source_points = 4096, repeats = 3;
   auto* life = app.add_subcommand("lifecycle", "online snapshot and restore of a large map");
   life->add_option("--config", config, "model configuration (its descriptor size)")
       ->capture_default_str();
   life->add_option("--places", places)->default_val(100000);
   life->add_option("--geometry-points", geometry_points, "stored geometry per place")
+      ->capture_default_str();
+  life->add_option("--source-points", source_points,
+                   "model source per place (0: none, as for places added by descriptor)")
       ->capture_default_str();
   life->add_option("--repeats", repeats)->capture_default_str();
   auto* reembed = app.add_subcommand("reembed", "ReembedMap's rate against the model's throughput");
@@ -529,7 +540,7 @@ int main(int argc, char** argv) {
   CLI11_PARSE(app, argc, argv);
   hitpr::model::SetComputeThreads(threads);
   if (*lat) return Latency(config, places, queries);
-  if (*life) return Lifecycle(config, places, geometry_points, repeats);
+  if (*life) return Lifecycle(config, places, geometry_points, source_points, repeats);
   if (*reembed) return Reembed(config, places, repeats);
   if (!descriptors.empty()) return SearchReal(descriptors, fill_to, queries, exclude_recent);
   return Search(dim, sizes, queries);
