@@ -10,6 +10,7 @@
 #include "absl/strings/str_cat.h"
 #include "client/cli_common.h"
 #include "common/npy.h"
+#include "common/status.h"
 
 namespace hitpr::client {
 namespace {
@@ -45,6 +46,28 @@ v1::MapSettings SettingsFromJson(const json& j) {
   s.set_verify_min_fitness(j.value("verify_min_fitness", 0.0));
   s.set_verify_max_rmse(j.value("verify_max_rmse", 0.0));
   return s;
+}
+
+// A place's blob (geometry, model source) in its side file: appended to `file`, and in
+// places.jsonl as {"offset", "bytes"}, or null when the place has none.
+json AppendBlob(const std::string& blob, std::ofstream& file, uint64_t& file_bytes) {
+  if (blob.empty()) return nullptr;
+  json ref = {{"offset", file_bytes}, {"bytes", blob.size()}};
+  file.write(blob.data(), static_cast<std::streamsize>(blob.size()));
+  file_bytes += blob.size();
+  return ref;
+}
+
+// The blob a place's {"offset", "bytes"} names in `file` (`file_name`); "" for null.
+absl::StatusOr<std::string> BlobAt(const json& ref, const std::string& file, const char* file_name,
+                                   const std::string& where) {
+  if (ref.is_null()) return std::string();
+  const uint64_t off = ref.at("offset"), n = ref.at("bytes");
+  if (off > file.size() || n > file.size() - off) {
+    return absl::InvalidArgumentError(absl::StrCat(where, ": [", off, ", +", n, ") is beyond ",
+                                                   file_name, " (", file.size(), " bytes)"));
+  }
+  return file.substr(off, n);
 }
 
 json PlaceJson(const v1::Place& p, uint64_t row) {
@@ -106,20 +129,8 @@ int Export(MapClient& client, const MapIoArgs& a) {
           return;
         }
         json j = PlaceJson(p.place(), rows);
-        if (p.geometry().empty()) {
-          j["geometry"] = nullptr;
-        } else {
-          j["geometry"] = {{"offset", geometry_bytes}, {"bytes", p.geometry().size()}};
-          geometry.write(p.geometry().data(), static_cast<std::streamsize>(p.geometry().size()));
-          geometry_bytes += p.geometry().size();
-        }
-        if (p.source().empty()) {
-          j["source"] = nullptr;
-        } else {
-          j["source"] = {{"offset", source_bytes}, {"bytes", p.source().size()}};
-          sources.write(p.source().data(), static_cast<std::streamsize>(p.source().size()));
-          source_bytes += p.source().size();
-        }
+        j["geometry"] = AppendBlob(p.geometry(), geometry, geometry_bytes);
+        j["source"] = AppendBlob(p.source(), sources, source_bytes);
         places << j.dump(-1, ' ', false, json::error_handler_t::replace) << "\n";
         descriptors.insert(descriptors.end(), p.descriptor_values().begin(),
                            p.descriptor_values().end());
@@ -243,23 +254,12 @@ absl::StatusOr<std::vector<v1::PlaceInput>> ReadExport(const std::string& dir, j
         pose->mutable_orientation()->set_y(q.at(2));
         pose->mutable_orientation()->set_z(q.at(3));
       }
-      if (!j.at("geometry").is_null()) {
-        const uint64_t off = j.at("geometry").at("offset"), n = j.at("geometry").at("bytes");
-        if (off > geometry->size() || n > geometry->size() - off) {
-          return absl::InvalidArgumentError(absl::StrCat(where, ": geometry [", off, ", +", n,
-                                                         ") is beyond geometry.bin (",
-                                                         geometry->size(), " bytes)"));
-        }
-        p.set_geometry(geometry->substr(off, n));
-      }
-      if (j.contains("source") && !j.at("source").is_null()) {
-        const uint64_t off = j.at("source").at("offset"), n = j.at("source").at("bytes");
-        if (off > sources.size() || n > sources.size() - off) {
-          return absl::InvalidArgumentError(absl::StrCat(where, ": source [", off, ", +", n,
-                                                         ") is beyond sources.bin (",
-                                                         sources.size(), " bytes)"));
-        }
-        p.set_source(sources.substr(off, n));
+      // "geometry" is in every export; "source" only in those since model sources.
+      HITPR_ASSIGN_OR_RETURN(*p.mutable_geometry(),
+                             BlobAt(j.at("geometry"), *geometry, "geometry.bin", where));
+      if (j.contains("source")) {
+        HITPR_ASSIGN_OR_RETURN(*p.mutable_source(),
+                               BlobAt(j.at("source"), sources, "sources.bin", where));
       }
       out.push_back(std::move(p));
     } catch (const json::exception& e) {

@@ -7,6 +7,7 @@
 #include <cstring>
 #include <filesystem>
 #include <future>
+#include <set>
 #include <unordered_map>
 
 #include "absl/strings/numbers.h"
@@ -27,10 +28,6 @@ constexpr std::size_t kMinGeometryPoints = 32;
 }  // namespace
 
 namespace {
-
-double UnixNow() {
-  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
-}
 
 uint64_t Fnv(uint64_t h, const void* data, std::size_t n) {
   const auto* p = static_cast<const unsigned char*>(data);
@@ -198,54 +195,43 @@ absl::StatusOr<std::shared_ptr<MapCore::MapEntry>> MapCore::LoadMap(const MapRec
                                                                     bool drop_invalid,
                                                                     uint64_t* dropped) {
   const auto t0 = std::chrono::steady_clock::now();
-  // A map is served with the model of its descriptors (issue 14): the default model for an
-  // empty map, else the one its places name, if this server loads it.
-  HITPR_ASSIGN_OR_RETURN(std::vector<std::string> versions, store_->ModelVersions(m.name));
-  if (versions.size() > 1) {
-    return absl::FailedPreconditionError(absl::StrCat(
-        "its places carry descriptors of ", versions.size(), " models (",
-        absl::StrJoin(versions, ", "),
-        "); a map never mixes two models: re-embed it (ReembedMap) or delete the others"));
-  }
-  Batcher* model = versions.empty() ? models_[0].get() : FindModel(versions[0]);
-  if (!model) {
-    return absl::FailedPreconditionError(absl::StrCat(
-        "its descriptors come from model ", Quoted(versions[0]), " but this server runs model",
-        models_.size() > 1 ? "s " : " ", LoadedModels(),
-        "; serve it with a server that loads that model (configuration `models`), or re-embed it "
-        "with one of these (ReembedMap)"));
-  }
-  const std::string version = model->extractor().model_version();
-  const int dim = model->extractor().dim();
-  auto entry = std::make_shared<MapEntry>();
-  entry->record = m;
-  entry->model = model;
-  HITPR_ASSIGN_OR_RETURN(auto index, MapIndex::Create(dim, m.settings));
-  entry->index = std::move(index);
+  // One scan of the store: every place's descriptor, and the models they come from.
+  std::set<std::string> versions;
   std::vector<uint64_t> ids, invalid;
   std::vector<float> vecs;
+  std::vector<std::size_t> sizes;
   std::vector<IndexedMeta> meta;
-  uint64_t stale = 0, wrong_dim = 0;
-  std::string stale_version;
   absl::Status scan = store_->ForEachPlace(m.name, [&](const PlaceRecord& p) {
-    if (static_cast<int>(p.descriptor.size()) != dim) {
-      ++wrong_dim;
-      return;
-    }
+    versions.insert(p.model_version);
     bool finite = true;
     for (float v : p.descriptor) finite = finite && std::isfinite(v);
     if (!finite) {
       invalid.push_back(p.id);
       return;
     }
-    if (p.model_version != version) {
-      if (stale++ == 0) stale_version = p.model_version;
-    }
     ids.push_back(p.id);
+    sizes.push_back(p.descriptor.size());
     vecs.insert(vecs.end(), p.descriptor.begin(), p.descriptor.end());
     meta.push_back({p.session, p.timestamp});
   });
   HITPR_RETURN_IF_ERROR(scan);
+  // A map is served with the model of its descriptors (issue 14): the default model for an
+  // empty map, else the one its places name, if this server loads it. Descriptors of two
+  // models are never mixed in one index.
+  if (versions.size() > 1) {
+    return absl::FailedPreconditionError(absl::StrCat(
+        "its places carry descriptors of ", versions.size(), " models (",
+        absl::StrJoin(versions, ", "),
+        "); a map never mixes two models: re-embed it (ReembedMap) or delete the others"));
+  }
+  Batcher* model = versions.empty() ? models_[0].get() : FindModel(*versions.begin());
+  if (!model) {
+    return absl::FailedPreconditionError(absl::StrCat(
+        "its descriptors come from model ", Quoted(*versions.begin()),
+        " but this server runs model", models_.size() > 1 ? "s " : " ", LoadedModels(),
+        "; serve it with a server that loads that model (configuration `models`), or re-embed it "
+        "with one of these (ReembedMap)"));
+  }
   if (!invalid.empty()) {
     if (!drop_invalid) {
       return absl::FailedPreconditionError(
@@ -257,14 +243,31 @@ absl::StatusOr<std::shared_ptr<MapCore::MapEntry>> MapCore::LoadMap(const MapRec
                  deleted.size());
     if (dropped) *dropped = deleted.size();
   }
-  // Descriptors of two models are never mixed in one index (issue 14): such a map does not
-  // serve until it is re-ingested with this model (or served by a server with its own).
-  if (stale) {
-    return absl::FailedPreconditionError(
-        absl::StrCat(stale, " of its ", ids.size(), " places carry descriptors of model ",
-                     Quoted(stale_version), " but this server runs model ", Quoted(version),
-                     "; serve the map with a server of that model, or re-ingest it"));
+  // Places whose descriptor has another size than the model's are left out of the index.
+  const int dim = model->extractor().dim();
+  uint64_t wrong_dim = 0;
+  if (std::any_of(sizes.begin(), sizes.end(),
+                  [&](std::size_t n) { return n != std::size_t(dim); })) {
+    std::size_t from = 0, kept = 0;
+    std::vector<float> right;
+    for (std::size_t i = 0; i < ids.size(); from += sizes[i++]) {
+      if (sizes[i] != static_cast<std::size_t>(dim)) {
+        ++wrong_dim;
+        continue;
+      }
+      ids[kept] = ids[i];
+      meta[kept++] = std::move(meta[i]);
+      right.insert(right.end(), vecs.begin() + from, vecs.begin() + from + dim);
+    }
+    ids.resize(kept);
+    meta.resize(kept);
+    vecs = std::move(right);
   }
+  auto entry = std::make_shared<MapEntry>();
+  entry->record = m;
+  entry->model = model;
+  HITPR_ASSIGN_OR_RETURN(auto index, MapIndex::Create(dim, m.settings));
+  entry->index = std::move(index);
   if (auto s = entry->index->Add(ids, vecs.data(), meta); !s.ok()) {
     return absl::FailedPreconditionError(absl::StrCat("its index cannot be built: ", s.message()));
   }
@@ -296,6 +299,10 @@ absl::StatusOr<uint64_t> MapCore::RebuildMap(const std::string& name, bool drop_
   old->retired = true;
   spdlog::info("map {}: rebuilt by request ({} invalid places dropped)", Quoted(name), dropped);
   return dropped;
+}
+
+double MapCore::UnixNow() {
+  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
 }
 
 MapCore::~MapCore() {
@@ -1139,11 +1146,20 @@ CoreStats MapCore::Stats(bool fresh_usage) const {
       }
     }
   }
+  // Every loaded model's batcher together (each has its own queue).
   s.batcher = models_[0]->Stats();
   for (std::size_t i = 1; i < models_.size(); ++i) {
     const BatcherStats b = models_[i]->Stats();
     s.batcher.queue_depth += b.queue_depth;
+    s.batcher.queue_capacity += b.queue_capacity;
+    s.batcher.batches += b.batches;
     s.batcher.computed += b.computed;
+    s.batcher.rejected_full += b.rejected_full;
+    s.batcher.rejected_deadline += b.rejected_deadline;
+    s.batcher.total_batch_ms += b.total_batch_ms;
+    if (s.batcher.histogram.size() < b.histogram.size())
+      s.batcher.histogram.resize(b.histogram.size());
+    for (std::size_t k = 0; k < b.histogram.size(); ++k) s.batcher.histogram[k] += b.histogram[k];
   }
   s.model_version = model_version();
   for (const auto& m : models_) s.model_versions.push_back(m->extractor().model_version());

@@ -196,6 +196,7 @@ class MapCore {
   };
   absl::Status CheckCurrent(const MapEntry& entry) const;
   explicit MapCore(const CoreOptions& options) : options_(options) {}
+  static double UnixNow();                               // seconds since the epoch
   Batcher* FindModel(const std::string& version) const;  // null when not loaded
   std::string LoadedModels() const;                      // for messages: "a (default), b"
   // Builds a map's index from the store; FailedPrecondition with the reason when it cannot.
@@ -239,7 +240,7 @@ class MapCore {
   // The model inputs of a page of sources, re-embedded by `model` (waits for queue room).
   absl::StatusOr<std::vector<std::pair<uint64_t, std::vector<float>>>> ReembedPage(
       const JobRecord& job, const MapRecord& map, Batcher& model,
-      const std::vector<SourceRow>& rows);
+      const std::vector<PlaceRecord>& rows);
   bool ReembedRunning(const std::string& map) const;
   JobInfo Live(JobRecord r) const;  // as GetJob reports it (jobs_mu_ held)
 

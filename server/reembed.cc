@@ -28,10 +28,6 @@ namespace {
 
 constexpr int kPage = 128;  // places per staged transaction
 
-double UnixNow() {
-  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
-}
-
 }  // namespace
 
 bool MapCore::ReembedRunning(const std::string& map) const {
@@ -168,13 +164,13 @@ void MapCore::JobLoop() {
 
 absl::StatusOr<std::vector<std::pair<uint64_t, std::vector<float>>>> MapCore::ReembedPage(
     const JobRecord& job, const MapRecord& map, Batcher& model,
-    const std::vector<SourceRow>& rows) {
+    const std::vector<PlaceRecord>& rows) {
   const model::HiTPRConfig& config = model.extractor().config();
   HITPR_ASSIGN_OR_RETURN(auto pipeline, pointcloud::NamedPipeline(map.settings.pipeline));
   pipeline.num_points = static_cast<std::size_t>(config.num_points);
   using Result = absl::StatusOr<std::vector<float>>;
   std::vector<std::future<Result>> futures;
-  for (const SourceRow& row : rows) {
+  for (const PlaceRecord& row : rows) {
     if (row.source.empty()) {
       return absl::FailedPreconditionError(
           absl::StrCat("place ", row.id, " has no model source (added by descriptor meanwhile?)"));
@@ -232,7 +228,7 @@ absl::Status MapCore::RunReembed(JobRecord job) {
   uint64_t done = job.done;
   const auto started = std::chrono::steady_clock::now();
   uint64_t done_here = 0;
-  auto stage = [&](const std::vector<SourceRow>& rows) -> absl::Status {
+  auto stage = [&](const std::vector<PlaceRecord>& rows) -> absl::Status {
     HITPR_ASSIGN_OR_RETURN(auto page, ReembedPage(job, entry->record, *model, rows));
     done += page.size();
     HITPR_RETURN_IF_ERROR(store_->StageDescriptors(job, page, done));
@@ -251,7 +247,7 @@ absl::Status MapCore::RunReembed(JobRecord job) {
       std::lock_guard<std::mutex> lock(jobs_mu_);
       if (stopping_) return absl::OkStatus();
     }
-    HITPR_ASSIGN_OR_RETURN(auto rows, store_->ListSources(job.map, cursor, kPage));
+    HITPR_ASSIGN_OR_RETURN(auto rows, store_->ListPlaces(job.map, cursor, kPage, false, true));
     if (rows.empty()) break;
     HITPR_RETURN_IF_ERROR(stage(rows));
     if (options_.reembed_max_rate > 0) {
@@ -277,7 +273,7 @@ absl::Status MapCore::RunReembed(JobRecord job) {
         absl::StrCat("map ", Quoted(job.map), " was deleted, rebuilt or restored during the job"));
   }
   for (;;) {
-    HITPR_ASSIGN_OR_RETURN(auto rows, store_->ListSources(job.map, cursor, kPage));
+    HITPR_ASSIGN_OR_RETURN(auto rows, store_->ListPlaces(job.map, cursor, kPage, false, true));
     if (rows.empty()) break;
     HITPR_RETURN_IF_ERROR(stage(rows));
   }

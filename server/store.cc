@@ -707,7 +707,9 @@ absl::StatusOr<std::vector<PlaceRecord>> Store::ListPlaces(const std::string& ma
                                                            uint64_t after_id, int limit,
                                                            bool with_geometry, bool with_source) {
   std::lock_guard<std::mutex> lock(mu_);
-  Stmt s(db_, absl::StrCat("SELECT ", kPlaceColumns, ", descriptor, geometry, ",
+  // Blobs not asked for are not selected, so their overflow pages are not read.
+  Stmt s(db_, absl::StrCat("SELECT ", kPlaceColumns, ", descriptor, ",
+                           with_geometry ? "geometry" : "NULL", ", ",
                            with_source ? "(SELECT data FROM sources WHERE sources.map = "
                                          "places.map AND sources.id = places.id)"
                                        : "NULL",
@@ -725,18 +727,6 @@ absl::StatusOr<std::vector<PlaceRecord>> Store::ListPlaces(const std::string& ma
     if (with_source && !s.IsNull(18)) out.back().source = s.Blob(18);
   }
   if (rc != SQLITE_DONE) return SqlError(db_, "list places");
-  return out;
-}
-
-absl::StatusOr<std::vector<std::string>> Store::ModelVersions(const std::string& map) {
-  std::lock_guard<std::mutex> lock(mu_);
-  Stmt s(db_, "SELECT DISTINCT model_version FROM places WHERE map = ? ORDER BY 1");
-  HITPR_RETURN_IF_ERROR(s.status());
-  s.Bind(1, map);
-  std::vector<std::string> out;
-  int rc;
-  while ((rc = s.Step()) == SQLITE_ROW) out.push_back(s.Text(0));
-  if (rc != SQLITE_DONE) return SqlError(db_, "model versions");
   return out;
 }
 
@@ -1157,25 +1147,6 @@ absl::Status Store::FailJob(uint64_t id, const std::string& error, double now) {
   }
   ReclaimSpace();
   return absl::OkStatus();
-}
-
-absl::StatusOr<std::vector<SourceRow>> Store::ListSources(const std::string& map, uint64_t after_id,
-                                                          int limit) {
-  std::lock_guard<std::mutex> lock(mu_);
-  Stmt s(db_,
-         "SELECT p.id, s.data FROM places p LEFT JOIN sources s ON s.map = p.map AND s.id = p.id "
-         "WHERE p.map = ? AND p.id > ? ORDER BY p.id LIMIT ?");
-  HITPR_RETURN_IF_ERROR(s.status());
-  s.Bind(1, map);
-  s.Bind(2, static_cast<int64_t>(std::min<uint64_t>(after_id, INT64_MAX)));
-  s.Bind(3, static_cast<int64_t>(limit));
-  std::vector<SourceRow> out;
-  int rc;
-  while ((rc = s.Step()) == SQLITE_ROW) {
-    out.push_back({static_cast<uint64_t>(s.Int(0)), s.IsNull(1) ? std::string() : s.Blob(1)});
-  }
-  if (rc != SQLITE_DONE) return SqlError(db_, "list model sources");
-  return out;
 }
 
 absl::StatusOr<uint64_t> Store::CountWithoutSource(const std::string& map) {

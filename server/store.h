@@ -54,12 +54,6 @@ struct JobRecord {
   std::string error;          // why it failed
 };
 
-// One place's model source (HPM1 bytes; empty: none stored).
-struct SourceRow {
-  uint64_t id = 0;
-  std::string source;
-};
-
 // Disk use: the database file, its free pages, and the bytes of each map's rows.
 struct StoreUsage {
   uint64_t file_bytes = 0;
@@ -107,10 +101,9 @@ class Store {
                             const std::function<void(const PlaceRecord&)>& fn);
 
   absl::StatusOr<uint64_t> CountPlaces(const std::string& map);
-  // The distinct model versions of a map's descriptors, sorted.
-  absl::StatusOr<std::vector<std::string>> ModelVersions(const std::string& map);
   // Up to `limit` places with ids above `after_id`, in id order, with descriptors (and
-  // geometry): a page of an export, so that writers wait for one page at most.
+  // geometry, and model sources): a page of an export or of a re-embedding job, so that
+  // writers wait for one page at most.
   absl::StatusOr<std::vector<PlaceRecord>> ListPlaces(const std::string& map, uint64_t after_id,
                                                       int limit, bool with_geometry,
                                                       bool with_source = false);
@@ -137,14 +130,12 @@ class Store {
   absl::StatusOr<JobRecord> GetJob(uint64_t id);
   absl::StatusOr<std::vector<JobRecord>> ListJobs();
   absl::Status FailJob(uint64_t id, const std::string& error, double now);
-  // Re-embedding. ListSources: up to `limit` places of `map` after `after_id`, in id order,
-  // with their model sources. StageDescriptors keeps a page of new descriptors and the job's
-  // progress in one transaction (rows of places deleted meanwhile are skipped);
-  // LastStagedId is where a resumed job goes on. CompleteReembed replaces every descriptor of
-  // the map with its staged one and records the new model version, in one transaction
-  // (FailedPrecondition, changing nothing, when a place has none); returns the places.
-  absl::StatusOr<std::vector<SourceRow>> ListSources(const std::string& map, uint64_t after_id,
-                                                     int limit);
+  // Re-embedding (it reads its pages with ListPlaces). StageDescriptors keeps a page of new
+  // descriptors and the job's progress in one transaction (rows of places deleted meanwhile
+  // are skipped); LastStagedId is where a resumed job goes on. CompleteReembed replaces every
+  // descriptor of the map with its staged one and records the new model version, in one
+  // transaction (FailedPrecondition, changing nothing, when a place has none); returns the
+  // places.
   absl::StatusOr<uint64_t> CountWithoutSource(const std::string& map);
   absl::Status StageDescriptors(const JobRecord& job,
                                 const std::vector<std::pair<uint64_t, std::vector<float>>>& rows,

@@ -67,6 +67,16 @@ void Ingest(MapCore& core, const std::string& map, uint64_t from, uint64_t to) {
   for (const AddResult& a : *r) ASSERT_TRUE(a.status.ok()) << a.status;
 }
 
+// Places 0..n-1 ingested into map "m" of a new server whose default model is model 2: what
+// a map re-embedded with model 2 must answer like. Null (and a failure) when that fails.
+std::unique_ptr<MapCore> FreshlyIngested(const std::string& dir, uint64_t n) {
+  auto core = MapCore::Create(Options(dir, 2));
+  EXPECT_TRUE(core.ok()) << core.status();
+  if (!core.ok() || !(*core)->CreateMap("m", {}).ok()) return nullptr;
+  Ingest(**core, "m", 0, n);
+  return std::move(*core);
+}
+
 JobInfo WaitDone(MapCore& core, uint64_t id, int seconds = 120) {
   JobInfo j;
   for (int i = 0; i < seconds * 50; ++i) {
@@ -144,18 +154,16 @@ TEST(ReembedTest, AReembeddedMapAnswersLikeAFreshIngestWithTheNewModel) {
   EXPECT_NE(before, TopK(**core, "m", 6));
 
   // The same places freshly ingested by a server whose model is the new one.
-  auto fresh = MapCore::Create(Options(dir + "/two", 2));
-  ASSERT_TRUE(fresh.ok()) << fresh.status();
-  ASSERT_TRUE((*fresh)->CreateMap("m", {}).ok());
-  Ingest(**fresh, "m", 0, 45);
-  ExpectSameAnswers(**core, "m", **fresh, "m", 45);
+  const auto fresh = FreshlyIngested(dir + "/two", 45);
+  ASSERT_NE(fresh, nullptr);
+  ExpectSameAnswers(**core, "m", *fresh, "m", 45);
 
   // After a restart the map is served with its new model (the default is still the old one).
   core->reset();
   core = MapCore::Create(Options(dir + "/one", 1, {2}));
   ASSERT_TRUE(core.ok()) << core.status();
   EXPECT_EQ(*(*core)->MapModelVersion("m"), b);
-  ExpectSameAnswers(**core, "m", **fresh, "m", 45);
+  ExpectSameAnswers(**core, "m", *fresh, "m", 45);
 }
 
 TEST(ReembedTest, TheMapServesAndTakesPlacesDuringTheJob) {
@@ -190,11 +198,9 @@ TEST(ReembedTest, TheMapServesAndTakesPlacesDuringTheJob) {
   EXPECT_EQ(done.record.done, 64u);  // the places ingested meanwhile too
   EXPECT_TRUE((*core)->CheckConsistency().ok());
 
-  auto fresh = MapCore::Create(Options(dir + "/two", 2));
-  ASSERT_TRUE(fresh.ok());
-  ASSERT_TRUE((*fresh)->CreateMap("m", {}).ok());
-  Ingest(**fresh, "m", 0, 64);
-  ExpectSameAnswers(**core, "m", **fresh, "m", 64);
+  const auto fresh = FreshlyIngested(dir + "/two", 64);
+  ASSERT_NE(fresh, nullptr);
+  ExpectSameAnswers(**core, "m", *fresh, "m", 64);
 }
 
 TEST(ReembedTest, AStoppedJobResumesAtTheNextStart) {
@@ -228,11 +234,9 @@ TEST(ReembedTest, AStoppedJobResumesAtTheNextStart) {
   const JobInfo done = WaitDone(**core, id);
   ASSERT_EQ(done.record.state, "done") << done.record.error;
   EXPECT_EQ(done.record.done, 300u);
-  auto fresh = MapCore::Create(Options(dir + "/two", 2));
-  ASSERT_TRUE(fresh.ok());
-  ASSERT_TRUE((*fresh)->CreateMap("m", {}).ok());
-  Ingest(**fresh, "m", 0, 300);
-  ExpectSameAnswers(**core, "m", **fresh, "m", 300);
+  const auto fresh = FreshlyIngested(dir + "/two", 300);
+  ASSERT_NE(fresh, nullptr);
+  ExpectSameAnswers(**core, "m", *fresh, "m", 300);
 }
 
 TEST(ReembedTest, AMapOfAModelNotLoadedWaitsAndReembeddingBringsItBack) {
