@@ -93,6 +93,7 @@ if(NOT HITPR_MODEL_ONLY)
     find_package(SQLite3 REQUIRED)
     find_package(PkgConfig REQUIRED)
     pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET cpp-httplib)  # Prometheus /metrics
+    pkg_check_modules(LIBPQ REQUIRED IMPORTED_TARGET libpq)  # the postgres store
   endif()
 endif()
 

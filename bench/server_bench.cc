@@ -21,6 +21,12 @@
 //       ReembedMap's rate (places/s, from the job's start to the switch) against the model's
 //       own throughput on the same clouds (DescriptorExtractor::Extract in full batches),
 //       measured alternately; each repeat moves the map to the other of two models
+//   hitpr-server-bench replicas --store postgresql://... [--config lite] [--places 100000]
+//       [--geometry-points 4000] [--samples 500] [--repeats 3]
+//       two replicas (in-process MapCores) over one PostgreSQL: a replica started after the
+//       map was filled, from its start to ready; and the time from an ack on one replica to
+//       the write being applied on the other (p50, p99), idle and under ingest
+//       (scripts/replica-bench.sh runs it on a throwaway PostgreSQL)
 // Medians over the repeats; everything runs in one process, side by side.
 
 #include <grpcpp/grpcpp.h>
@@ -28,6 +34,7 @@
 
 #include <CLI/CLI.hpp>
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -320,6 +327,43 @@ int SearchReal(const std::string& path, int fill_to, int queries, int exclude_re
   return 0;
 }
 
+// Adds `places` places by descriptor to map "m" (groups of 500), each with that much stored
+// geometry and a model source of that many points (0: none). False (printed) on a failure.
+bool FillMap(hitpr::server::MapCore& core, int places, int geometry_points, int source_points,
+             uint64_t* sequence = nullptr) {
+  using namespace hitpr::server;
+  const int dim = core.descriptor_dim();
+  std::mt19937_64 rng(7);
+  std::uniform_real_distribution<float> u(-40.f, 40.f);
+  for (int done = 0; done < places;) {
+    const int n = std::min(500, places - done);
+    auto vecs = RandomUnit(n, dim, 1000 + done);
+    std::vector<PlaceInput> batch(n);
+    for (int i = 0; i < n; ++i) {
+      batch[i].descriptor.assign(vecs.begin() + static_cast<std::ptrdiff_t>(i) * dim,
+                                 vecs.begin() + static_cast<std::ptrdiff_t>(i + 1) * dim);
+      hitpr::PointCloud g;
+      for (int k = 0; k < geometry_points; ++k) g.Add(u(rng), u(rng), 0.05f * u(rng));
+      batch[i].geometry = hitpr::pointcloud::EncodeGeometry(g);
+      if (source_points > 0) {  // what a place ingested from a cloud keeps to re-embed from
+        hitpr::PointCloud src;
+        for (int k = 0; k < source_points; ++k) src.Add(u(rng), u(rng), 0.05f * u(rng));
+        batch[i].source = hitpr::pointcloud::EncodeModelSource(src, false);
+      }
+      batch[i].session = "s";
+      batch[i].timestamp = done + i;
+    }
+    auto r =
+        core.AddPlaces("m", std::move(batch), Clock::now() + std::chrono::minutes(5), sequence);
+    if (!r.ok()) {
+      std::fprintf(stderr, "fill: %s\n", r.status().ToString().c_str());
+      return false;
+    }
+    done += n;
+  }
+  return true;
+}
+
 }  // namespace
 
 int Lifecycle(const std::string& config, int places, int geometry_points, int source_points,
@@ -341,33 +385,7 @@ int Lifecycle(const std::string& config, int places, int geometry_points, int so
   (void)(*a)->CreateMap("m", MapSettings{});
   const int dim = (*a)->descriptor_dim();
   const auto t_fill = Clock::now();
-  std::mt19937_64 rng(7);
-  std::uniform_real_distribution<float> u(-40.f, 40.f);
-  for (int done = 0; done < places;) {
-    const int n = std::min(500, places - done);
-    auto vecs = RandomUnit(n, dim, 1000 + done);
-    std::vector<PlaceInput> batch(n);
-    for (int i = 0; i < n; ++i) {
-      batch[i].descriptor.assign(vecs.begin() + static_cast<std::ptrdiff_t>(i) * dim,
-                                 vecs.begin() + static_cast<std::ptrdiff_t>(i + 1) * dim);
-      hitpr::PointCloud g;
-      for (int k = 0; k < geometry_points; ++k) g.Add(u(rng), u(rng), 0.05f * u(rng));
-      batch[i].geometry = hitpr::pointcloud::EncodeGeometry(g);
-      if (source_points > 0) {  // what a place ingested from a cloud keeps to re-embed from
-        hitpr::PointCloud src;
-        for (int k = 0; k < source_points; ++k) src.Add(u(rng), u(rng), 0.05f * u(rng));
-        batch[i].source = hitpr::pointcloud::EncodeModelSource(src, false);
-      }
-      batch[i].session = "s";
-      batch[i].timestamp = done + i;
-    }
-    auto r = (*a)->AddPlaces("m", std::move(batch), Clock::now() + std::chrono::minutes(5));
-    if (!r.ok()) {
-      std::fprintf(stderr, "fill: %s\n", r.status().ToString().c_str());
-      return 1;
-    }
-    done += n;
-  }
+  if (!FillMap(**a, places, geometry_points, source_points)) return 1;
   const double fill_s = Ms(t_fill, Clock::now()) / 1e3;
   std::vector<double> snap_s, restore_s;
   uint64_t bytes = 0;
@@ -408,6 +426,102 @@ int Lifecycle(const std::string& config, int places, int geometry_points, int so
       "  RestoreSnapshot: median %.2f s (%.0f places/s, %.0f MiB/s) over %d, index rebuild "
       "included\n",
       Median(restore_s), places / Median(restore_s), mib / Median(restore_s), repeats);
+  a->reset();
+  std::filesystem::remove_all(root);
+  return 0;
+}
+
+int Replicas(const std::string& config, const std::string& store, int places, int geometry_points,
+             int samples, int repeats) {
+  using namespace hitpr::server;
+  if (store.rfind("postgres", 0) != 0) {
+    std::fprintf(stderr,
+                 "replicas: --store must be a postgresql:// URL (scripts/replica-bench.sh "
+                 "starts a throwaway PostgreSQL)\n");
+    return 2;
+  }
+  const std::string root = "/tmp/hitpr-bench-replicas-" + std::to_string(getpid());
+  auto options = [&](const std::string& dir) {
+    CoreOptions o;
+    o.data_dir = root + "/" + dir;
+    o.store = store;
+    o.model.config = config;
+    o.model.device = "cpu";
+    return o;
+  };
+  auto fail = [](const char* what, const absl::Status& s) {
+    std::fprintf(stderr, "%s: %s\n", what, s.ToString().c_str());
+    return 1;
+  };
+  auto a = MapCore::Create(options("a"));
+  if (!a.ok()) return fail("replica a", a.status());
+  if (auto m = (*a)->CreateMap("m", MapSettings{}); !m.ok()) return fail("create map", m.status());
+  const auto t_fill = Clock::now();
+  uint64_t seq = 0;
+  if (!FillMap(**a, places, geometry_points, 0, &seq)) return 1;
+  const double fill_s = Ms(t_fill, Clock::now()) / 1e3;
+  std::printf(
+      "config %s, %d places with %d geometry points each, ingested through replica a in "
+      "%.1f s (%.0f places/s)\n",
+      config.c_str(), places, geometry_points, fill_s, places / fill_s);
+  // A replica started late: from its start to SERVING (index rebuilt from the store, then the
+  // change feed caught up).
+  std::vector<double> catchup_s;
+  std::unique_ptr<MapCore> b;
+  for (int rep = 0; rep < repeats; ++rep) {
+    b.reset();
+    const auto t0 = Clock::now();
+    auto late = MapCore::Create(options("b"));
+    if (!late.ok()) return fail("replica b", late.status());
+    while (!(*late)->Ready()) std::this_thread::sleep_for(std::chrono::milliseconds(1));
+    catchup_s.push_back(Ms(t0, Clock::now()) / 1e3);
+    b = std::move(*late);
+    std::printf("  repeat %d: late replica ready in %.2f s\n", rep + 1, catchup_s.back());
+  }
+  std::printf("  late replica, %d places: ready in median %.2f s over %d\n", places,
+              Median(catchup_s), repeats);
+  // Staleness: an ack on a, then the first moment b has applied its sequence; idle, and with a
+  // writer adding 64-place groups to a meanwhile.
+  const int dim = (*a)->descriptor_dim();
+  for (bool loaded : {false, true}) {
+    std::atomic<bool> stop{false};
+    std::thread writer;
+    if (loaded) {
+      writer = std::thread([&] {
+        for (int g = 0; !stop; ++g) {
+          auto vecs = RandomUnit(64, dim, 900000 + g);
+          std::vector<PlaceInput> batch(64);
+          for (int i = 0; i < 64; ++i) {
+            batch[i].descriptor.assign(vecs.begin() + i * dim, vecs.begin() + (i + 1) * dim);
+          }
+          (void)(*a)->AddPlaces("m", std::move(batch), Clock::now() + std::chrono::minutes(1));
+        }
+      });
+    }
+    std::vector<double> lag_ms;
+    for (int i = 0; i < samples; ++i) {
+      auto vecs = RandomUnit(1, dim, 500000 + i);
+      std::vector<PlaceInput> one(1);
+      one[0].descriptor = vecs;
+      uint64_t s1 = 0;
+      auto r = (*a)->AddPlaces("m", std::move(one), Clock::now() + std::chrono::minutes(1), &s1);
+      const auto acked = Clock::now();
+      if (!r.ok()) return fail("add", r.status());
+      if (auto w = b->WaitForSequence(s1, Clock::now() + std::chrono::seconds(30)); !w.ok()) {
+        return fail("wait", w);
+      }
+      lag_ms.push_back(Ms(acked, Clock::now()));
+      std::this_thread::sleep_for(std::chrono::milliseconds(10));
+    }
+    stop = true;
+    if (writer.joinable()) writer.join();
+    std::printf(
+        "  ack on a -> visible on b (%s, %d samples): p50 %.2f ms, p99 %.2f ms, max %.2f "
+        "ms\n",
+        loaded ? "a writer adding 64-place groups to a meanwhile" : "idle", samples, Median(lag_ms),
+        Pct(lag_ms, 0.99), Pct(lag_ms, 1.0));
+  }
+  b.reset();
   a->reset();
   std::filesystem::remove_all(root);
   return 0;
@@ -536,12 +650,25 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   reembed->add_option("--places", places)->default_val(1000);
   reembed->add_option("--repeats", repeats)->capture_default_str();
+  std::string store;
+  int samples = 500;
+  auto* replicas = app.add_subcommand(
+      "replicas", "two replicas over one PostgreSQL: late catch-up and ack-to-visible staleness");
+  replicas->add_option("--store", store, "postgresql:// URL of an empty database")->required();
+  replicas->add_option("--config", config, "model configuration (its descriptor size)")
+      ->capture_default_str();
+  replicas->add_option("--places", places)->default_val(100000);
+  replicas->add_option("--geometry-points", geometry_points, "stored geometry per place")
+      ->capture_default_str();
+  replicas->add_option("--samples", samples, "staleness samples per run")->capture_default_str();
+  replicas->add_option("--repeats", repeats, "late-replica starts")->capture_default_str();
   app.add_option("--threads", threads, "compute threads (0 = all)");
   CLI11_PARSE(app, argc, argv);
   hitpr::model::SetComputeThreads(threads);
   if (*lat) return Latency(config, places, queries);
   if (*life) return Lifecycle(config, places, geometry_points, source_points, repeats);
   if (*reembed) return Reembed(config, places, repeats);
+  if (*replicas) return Replicas(config, store, places, geometry_points, samples, repeats);
   if (!descriptors.empty()) return SearchReal(descriptors, fill_to, queries, exclude_recent);
   return Search(dim, sizes, queries);
 }

@@ -396,7 +396,9 @@ int main(int argc, char** argv) {
   MapClientOptions options;
   const char* env = std::getenv("HITPR_SERVER");
   if (env && *env) options.target = env;
-  app.add_option("--server", options.target, "HOST:PORT of hitpr-server [env HITPR_SERVER]")
+  app.add_option("--server", options.target,
+                 "HOST:PORT of hitpr-server, or several comma-separated replicas (failover) [env "
+                 "HITPR_SERVER]")
       ->capture_default_str();
   app.add_option("--deadline-ms", options.deadline_ms, "per-call deadline, retries included")
       ->capture_default_str();

@@ -8,8 +8,10 @@
 #include <random>
 #include <thread>
 
+#include "absl/strings/ascii.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_split.h"
 #include "common/status.h"
 #include "common/strings.h"
 #include "grpc/health/v1/health.grpc.pb.h"
@@ -62,21 +64,68 @@ absl::StatusOr<std::unique_ptr<MapClient>> MapClient::Create(const MapClientOpti
     if (c < 0x21 || c > 0x7e)
       return absl::InvalidArgumentError("client: token has a space or control character");
   }
-  auto channel = grpc::CreateCustomChannel(options.target, creds, args);
-  return std::unique_ptr<MapClient>(
-      new MapClient(options, v1::MapServer::NewStub(channel), channel));
+  // A name with several addresses (dns:///hitpr:50051, a Kubernetes headless service) is
+  // spread over all of them; one address is unaffected.
+  args.SetLoadBalancingPolicyName("round_robin");
+  // Each client its own connections (not gRPC's process-wide pool, where one client's backoff
+  // on a dead replica would hold back another's), and a replica that comes back is used again
+  // within seconds rather than gRPC's default of up to two minutes.
+  args.SetInt(GRPC_ARG_USE_LOCAL_SUBCHANNEL_POOL, 1);
+  args.SetInt(GRPC_ARG_INITIAL_RECONNECT_BACKOFF_MS, 200);
+  args.SetInt(GRPC_ARG_MAX_RECONNECT_BACKOFF_MS, 5000);
+  std::vector<Endpoint> endpoints;
+  for (absl::string_view t : absl::StrSplit(options.target, ',', absl::SkipWhitespace())) {
+    Endpoint e;
+    e.target = std::string(absl::StripAsciiWhitespace(t));
+    e.channel = grpc::CreateCustomChannel(e.target, creds, args);
+    e.stub = v1::MapServer::NewStub(e.channel);
+    endpoints.push_back(std::move(e));
+  }
+  if (endpoints.empty()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("client: target '", options.target, "' names no endpoint"));
+  }
+  return std::unique_ptr<MapClient>(new MapClient(options, std::move(endpoints)));
 }
 
 std::unique_ptr<MapClient> MapClient::CreateWithStub(
     const MapClientOptions& options, std::unique_ptr<v1::MapServer::StubInterface> stub,
     std::shared_ptr<grpc::Channel> channel) {
-  return std::unique_ptr<MapClient>(new MapClient(options, std::move(stub), std::move(channel)));
+  std::vector<Endpoint> endpoints(1);
+  endpoints[0].target = options.target;
+  endpoints[0].channel = std::move(channel);
+  endpoints[0].stub = std::move(stub);
+  return std::unique_ptr<MapClient>(new MapClient(options, std::move(endpoints)));
 }
 
-MapClient::MapClient(const MapClientOptions& options,
-                     std::unique_ptr<v1::MapServer::StubInterface> stub,
-                     std::shared_ptr<grpc::Channel> channel)
-    : options_(options), channel_(std::move(channel)), stub_(std::move(stub)) {}
+MapClient::MapClient(const MapClientOptions& options, std::vector<Endpoint> endpoints)
+    : options_(options), endpoints_(std::move(endpoints)) {}
+
+std::vector<std::string> MapClient::endpoints() const {
+  std::vector<std::string> out;
+  for (const Endpoint& e : endpoints_) out.push_back(e.target);
+  return out;
+}
+
+std::string MapClient::current_endpoint() const { return endpoints_[Current()].target; }
+
+void MapClient::Failover(std::size_t used) {
+  if (endpoints_.size() < 2) return;
+  // Only the first caller that saw `used` fail moves on; the others follow it.
+  std::size_t expected = used;
+  current_.compare_exchange_strong(expected, (used + 1) % endpoints_.size());
+}
+
+void MapClient::Saw(uint64_t sequence) {
+  uint64_t old = last_sequence_.load();
+  while (sequence > old && !last_sequence_.compare_exchange_weak(old, sequence)) {
+  }
+}
+
+uint64_t MapClient::MinSequence(uint64_t requested) const {
+  if (requested != 0 || !options_.read_your_writes) return requested;
+  return last_sequence_;
+}
 
 void MapClient::Prepare(grpc::ClientContext* ctx, SysClock::time_point deadline) const {
   ctx->set_deadline(deadline);
@@ -97,8 +146,10 @@ absl::Status MapClient::WithRetry(const char* what, bool retry_unavailable, Call
   for (int attempt = 1;; ++attempt) {
     grpc::ClientContext ctx;
     Prepare(&ctx, deadline);
+    const std::size_t used = Current();
     const grpc::Status s = call(&ctx);
     if (s.ok()) return absl::OkStatus();
+    if (s.error_code() == grpc::StatusCode::UNAVAILABLE) Failover(used);
     const bool retriable = s.error_code() == grpc::StatusCode::RESOURCE_EXHAUSTED ||
                            (retry_unavailable && s.error_code() == grpc::StatusCode::UNAVAILABLE);
     if (!retriable || attempt >= options_.max_attempts) return FromGrpc(s, what);
@@ -110,7 +161,7 @@ absl::Status MapClient::WithRetry(const char* what, bool retry_unavailable, Call
     // channel gives: such clients read the trailers only.
     std::vector<const std::multimap<grpc::string_ref, grpc::string_ref>*> sources = {
         &ctx.GetServerTrailingMetadata()};
-    if (channel_) sources.push_back(&ctx.GetServerInitialMetadata());
+    if (endpoints_[used].channel) sources.push_back(&ctx.GetServerInitialMetadata());
     for (const auto* md : sources) {
       if (auto it = md->find("retry-after-ms"); it != md->end()) {
         int64_t hint = 0;
@@ -132,15 +183,18 @@ absl::StatusOr<v1::MapInfo> MapClient::CreateMap(const std::string& name,
   *req.mutable_settings() = settings;
   v1::CreateMapResponse resp;
   auto s = WithRetry("CreateMap", true,
-                     [&](grpc::ClientContext* c) { return stub_->CreateMap(c, req, &resp); });
+                     [&](grpc::ClientContext* c) { return Stub()->CreateMap(c, req, &resp); });
   if (!s.ok()) return s;
+  Saw(resp.change_sequence());
   return resp.map();
 }
 
 absl::StatusOr<v1::ListMapsResponse> MapClient::ListMaps() {
   v1::ListMapsResponse resp;
+  v1::ListMapsRequest req;
+  req.set_min_sequence(MinSequence(0));
   auto s = WithRetry("ListMaps", true,
-                     [&](grpc::ClientContext* c) { return stub_->ListMaps(c, {}, &resp); });
+                     [&](grpc::ClientContext* c) { return Stub()->ListMaps(c, req, &resp); });
   if (!s.ok()) return s;
   return resp;
 }
@@ -150,8 +204,9 @@ absl::StatusOr<uint64_t> MapClient::DeleteMap(const std::string& name) {
   req.set_name(name);
   v1::DeleteMapResponse resp;
   auto s = WithRetry("DeleteMap", true,
-                     [&](grpc::ClientContext* c) { return stub_->DeleteMap(c, req, &resp); });
+                     [&](grpc::ClientContext* c) { return Stub()->DeleteMap(c, req, &resp); });
   if (!s.ok()) return s;
+  Saw(resp.change_sequence());
   return resp.places_deleted();
 }
 
@@ -162,24 +217,29 @@ absl::StatusOr<v1::AddPlaceResponse> MapClient::AddPlace(const std::string& map,
   *req.mutable_place() = place;
   v1::AddPlaceResponse resp;
   auto s = WithRetry("AddPlace", !place.idempotency_key().empty(),
-                     [&](grpc::ClientContext* c) { return stub_->AddPlace(c, req, &resp); });
+                     [&](grpc::ClientContext* c) { return Stub()->AddPlace(c, req, &resp); });
   if (!s.ok()) return s;
+  Saw(resp.change_sequence());
   return resp;
 }
 
-absl::StatusOr<v1::QueryPlaceResponse> MapClient::QueryPlace(const v1::QueryPlaceRequest& req) {
+absl::StatusOr<v1::QueryPlaceResponse> MapClient::QueryPlace(const v1::QueryPlaceRequest& request) {
+  v1::QueryPlaceRequest req = request;
+  req.set_min_sequence(MinSequence(request.min_sequence()));
   v1::QueryPlaceResponse resp;
   auto s = WithRetry("QueryPlace", true,
-                     [&](grpc::ClientContext* c) { return stub_->QueryPlace(c, req, &resp); });
+                     [&](grpc::ClientContext* c) { return Stub()->QueryPlace(c, req, &resp); });
   if (!s.ok()) return s;
   return resp;
 }
 
 absl::StatusOr<v1::QueryPlaceResponse> MapClient::QueryByDescriptor(
-    const v1::QueryByDescriptorRequest& req) {
+    const v1::QueryByDescriptorRequest& request) {
+  v1::QueryByDescriptorRequest req = request;
+  req.set_min_sequence(MinSequence(request.min_sequence()));
   v1::QueryPlaceResponse resp;
   auto s = WithRetry("QueryByDescriptor", true, [&](grpc::ClientContext* c) {
-    return stub_->QueryByDescriptor(c, req, &resp);
+    return Stub()->QueryByDescriptor(c, req, &resp);
   });
   if (!s.ok()) return s;
   return resp;
@@ -189,21 +249,23 @@ absl::StatusOr<v1::ComputeDescriptorResponse> MapClient::ComputeDescriptor(
     const v1::ComputeDescriptorRequest& req) {
   v1::ComputeDescriptorResponse resp;
   auto s = WithRetry("ComputeDescriptor", true, [&](grpc::ClientContext* c) {
-    return stub_->ComputeDescriptor(c, req, &resp);
+    return Stub()->ComputeDescriptor(c, req, &resp);
   });
   if (!s.ok()) return s;
   return resp;
 }
 
 absl::StatusOr<v1::GetPlaceResponse> MapClient::GetPlace(const std::string& map, uint64_t id,
-                                                         bool with_descriptor) {
+                                                         bool with_descriptor, bool with_geometry) {
   v1::GetPlaceRequest req;
   req.set_map(map);
   req.set_id(id);
   req.set_include_descriptor(with_descriptor);
+  req.set_include_geometry(with_geometry);
+  req.set_min_sequence(MinSequence(0));
   v1::GetPlaceResponse resp;
   auto s = WithRetry("GetPlace", true,
-                     [&](grpc::ClientContext* c) { return stub_->GetPlace(c, req, &resp); });
+                     [&](grpc::ClientContext* c) { return Stub()->GetPlace(c, req, &resp); });
   if (!s.ok()) return s;
   return resp;
 }
@@ -211,8 +273,9 @@ absl::StatusOr<v1::GetPlaceResponse> MapClient::GetPlace(const std::string& map,
 absl::StatusOr<uint64_t> MapClient::DeletePlaces(const v1::DeletePlacesRequest& req) {
   v1::DeletePlacesResponse resp;
   auto s = WithRetry("DeletePlaces", true,
-                     [&](grpc::ClientContext* c) { return stub_->DeletePlaces(c, req, &resp); });
+                     [&](grpc::ClientContext* c) { return Stub()->DeletePlaces(c, req, &resp); });
   if (!s.ok()) return s;
+  Saw(resp.change_sequence());
   return resp.deleted();
 }
 
@@ -223,9 +286,11 @@ absl::Status MapClient::Resuming(const char* what, Attempt attempt) {
     grpc::ClientContext ctx;
     Prepare(&ctx, deadline);
     absl::Status local;  // a failure on this side ends the call at once
+    const std::size_t used = Current();
     const grpc::Status s = attempt(&ctx, &local);
     if (!local.ok()) return local;
     if (s.ok()) return absl::OkStatus();
+    if (s.error_code() == grpc::StatusCode::UNAVAILABLE) Failover(used);
     if (s.error_code() != grpc::StatusCode::UNAVAILABLE || i >= options_.max_attempts) {
       return FromGrpc(s, what);
     }
@@ -244,7 +309,7 @@ absl::Status MapClient::ExportPlaces(
     req.set_after_id(after);  // resumes after the last place received
     req.set_include_geometry(include_geometry);
     req.set_include_source(include_source);
-    auto reader = stub_->ExportPlaces(ctx, req);
+    auto reader = Stub()->ExportPlaces(ctx, req);
     v1::ExportedPlace p;
     while (reader->Read(&p)) {
       on_place(p);
@@ -260,7 +325,7 @@ absl::StatusOr<v1::SnapshotInfo> MapClient::CreateSnapshot(const std::string& ma
   v1::CreateSnapshotResponse resp;
   auto s = WithRetry(
       "CreateSnapshot", false,
-      [&](grpc::ClientContext* c) { return stub_->CreateSnapshot(c, req, &resp); },
+      [&](grpc::ClientContext* c) { return Stub()->CreateSnapshot(c, req, &resp); },
       options_.lifecycle_deadline_ms);
   if (!s.ok()) return s;
   return resp.snapshot();
@@ -269,7 +334,7 @@ absl::StatusOr<v1::SnapshotInfo> MapClient::CreateSnapshot(const std::string& ma
 absl::StatusOr<v1::ListSnapshotsResponse> MapClient::ListSnapshots() {
   v1::ListSnapshotsResponse resp;
   auto s = WithRetry("ListSnapshots", true,
-                     [&](grpc::ClientContext* c) { return stub_->ListSnapshots(c, {}, &resp); });
+                     [&](grpc::ClientContext* c) { return Stub()->ListSnapshots(c, {}, &resp); });
   if (!s.ok()) return s;
   return resp;
 }
@@ -279,7 +344,7 @@ absl::Status MapClient::DeleteSnapshot(const std::string& id) {
   req.set_id(id);
   v1::DeleteSnapshotResponse resp;
   return WithRetry("DeleteSnapshot", true,
-                   [&](grpc::ClientContext* c) { return stub_->DeleteSnapshot(c, req, &resp); });
+                   [&](grpc::ClientContext* c) { return Stub()->DeleteSnapshot(c, req, &resp); });
 }
 
 absl::StatusOr<v1::Job> MapClient::ReembedMap(const std::string& map,
@@ -290,7 +355,7 @@ absl::StatusOr<v1::Job> MapClient::ReembedMap(const std::string& map,
   v1::ReembedMapResponse resp;
   // Not retried blindly: a second start would answer ALREADY_EXISTS for the first.
   auto s = WithRetry("ReembedMap", false,
-                     [&](grpc::ClientContext* c) { return stub_->ReembedMap(c, req, &resp); });
+                     [&](grpc::ClientContext* c) { return Stub()->ReembedMap(c, req, &resp); });
   if (!s.ok()) return s;
   return resp.job();
 }
@@ -300,7 +365,7 @@ absl::StatusOr<v1::Job> MapClient::GetJob(uint64_t id) {
   req.set_id(id);
   v1::GetJobResponse resp;
   auto s = WithRetry("GetJob", true,
-                     [&](grpc::ClientContext* c) { return stub_->GetJob(c, req, &resp); });
+                     [&](grpc::ClientContext* c) { return Stub()->GetJob(c, req, &resp); });
   if (!s.ok()) return s;
   return resp.job();
 }
@@ -308,7 +373,7 @@ absl::StatusOr<v1::Job> MapClient::GetJob(uint64_t id) {
 absl::StatusOr<std::vector<v1::Job>> MapClient::ListJobs() {
   v1::ListJobsResponse resp;
   auto s = WithRetry("ListJobs", true,
-                     [&](grpc::ClientContext* c) { return stub_->ListJobs(c, {}, &resp); });
+                     [&](grpc::ClientContext* c) { return Stub()->ListJobs(c, {}, &resp); });
   if (!s.ok()) return s;
   return std::vector<v1::Job>(resp.jobs().begin(), resp.jobs().end());
 }
@@ -325,7 +390,7 @@ absl::StatusOr<uint64_t> MapClient::DownloadSnapshot(
     v1::DownloadSnapshotRequest req;
     req.set_id(id);
     req.set_offset(written);  // resumes where the last stream broke
-    auto reader = stub_->DownloadSnapshot(ctx, req);
+    auto reader = Stub()->DownloadSnapshot(ctx, req);
     v1::SnapshotChunk chunk;
     while (local->ok() && reader->Read(&chunk)) {
       if (chunk.offset() != written) {
@@ -370,7 +435,7 @@ absl::StatusOr<v1::RestoreSnapshotResponse> MapClient::RestoreSnapshot(
   grpc::ClientContext ctx;
   Prepare(&ctx, SysClock::now() + std::chrono::milliseconds(options_.lifecycle_deadline_ms));
   v1::RestoreSnapshotResponse resp;
-  auto writer = stub_->RestoreSnapshot(&ctx, &resp);
+  auto writer = Stub()->RestoreSnapshot(&ctx, &resp);
   v1::RestoreSnapshotRequest msg;
   for (const auto& m : maps) msg.mutable_options()->add_maps(m);
   msg.mutable_options()->set_replace(replace);
@@ -396,14 +461,15 @@ absl::StatusOr<v1::RestoreSnapshotResponse> MapClient::RestoreSnapshot(
 absl::StatusOr<v1::GetStatsResponse> MapClient::GetStats() {
   v1::GetStatsResponse resp;
   auto s = WithRetry("GetStats", true,
-                     [&](grpc::ClientContext* c) { return stub_->GetStats(c, {}, &resp); });
+                     [&](grpc::ClientContext* c) { return Stub()->GetStats(c, {}, &resp); });
   if (!s.ok()) return s;
   return resp;
 }
 
 absl::Status MapClient::Health() {
-  if (!channel_) return absl::UnimplementedError("health: no channel (stub-only client)");
-  auto stub = grpc::health::v1::Health::NewStub(channel_);
+  const Endpoint& e = endpoints_[Current()];
+  if (!e.channel) return absl::UnimplementedError("health: no channel (stub-only client)");
+  auto stub = grpc::health::v1::Health::NewStub(e.channel);
   grpc::ClientContext ctx;
   ctx.set_deadline(SysClock::now() +
                    std::chrono::milliseconds(std::min<int64_t>(options_.deadline_ms, 5000)));
@@ -432,7 +498,8 @@ absl::StatusOr<IngestSummary> MapClient::Ingest(
   for (int attempt = 1;; ++attempt) {
     grpc::ClientContext ctx;
     Authorize(&ctx);
-    auto stream = stub_->IngestPlaces(&ctx);
+    const std::size_t used = Current();
+    auto stream = Stub()->IngestPlaces(&ctx);
     bool broken = false;
     std::thread reader([&] {
       v1::IngestResponse resp;
@@ -442,6 +509,7 @@ absl::StatusOr<IngestSummary> MapClient::Ingest(
           while (!unacked.empty() && unacked.front().sequence() <= a.sequence())
             unacked.pop_front();
           if (a.code() == 0) {
+            Saw(a.change_sequence());
             a.duplicate() ? ++summary.duplicates : ++summary.added;
           } else {
             ++summary.failed;
@@ -505,6 +573,8 @@ absl::StatusOr<IngestSummary> MapClient::Ingest(
         return absl::DataLossError("ingest: the stream ended with places unacknowledged");
       return FromGrpc(status, "ingest");
     }
+    // A broken stream resumes on the next replica (its keys make the resend add nothing twice).
+    if (status.error_code() == grpc::StatusCode::UNAVAILABLE) Failover(used);
     std::this_thread::sleep_for(std::chrono::milliseconds(backoff));
     backoff = std::min(backoff * 2, options_.max_backoff_ms);
   }

@@ -3,20 +3,28 @@
 // hitpr::client::MapClient: what a robot links to talk to a hitpr map server. Links proto and
 // pointcloud only (never torch or server/).
 //
-// One channel, reused. Every call has a deadline (options.deadline_ms). Calls are retried with
+// One channel per endpoint, reused: `target` may list several replicas ("h1:50051,h2:50051"),
+// and a call that meets UNAVAILABLE goes on with the next one (failover); a single DNS name is
+// balanced over all its addresses (gRPC's round_robin). Every call has a deadline
+// (options.deadline_ms). Calls are retried with
 // exponential backoff and jitter on UNAVAILABLE and on RESOURCE_EXHAUSTED (honouring the
 // server's "retry-after-ms" trailer), up to options.max_attempts, never past the deadline.
 // AddPlace is retried on UNAVAILABLE only when the place carries an idempotency key (otherwise
 // a retry could add it twice); RESOURCE_EXHAUSTED is always safe to retry (rejected before any
-// work). Thread-safe: one MapClient can serve many threads.
+// work). Read-your-writes across replicas: the client remembers the newest change sequence of
+// its own acknowledged writes and sends it as min_sequence with its reads (unless the request
+// sets its own, or options.read_your_writes is off), so a read on another replica waits until
+// that replica has the write. Thread-safe: one MapClient can serve many threads.
 
 #include <grpcpp/grpcpp.h>
 
+#include <atomic>
 #include <chrono>
 #include <functional>
 #include <memory>
 #include <optional>
 #include <string>
+#include <vector>
 
 #include "absl/status/statusor.h"
 #include "hitpr/v1/hitpr.grpc.pb.h"
@@ -24,7 +32,9 @@
 namespace hitpr::client {
 
 struct MapClientOptions {
+  // host:port, a gRPC target (dns:///name:port), or several comma-separated endpoints.
   std::string target = "127.0.0.1:50051";
+  bool read_your_writes = true;
   int64_t deadline_ms = 30'000;  // per call, retries included
   // Snapshot creation, download and restore, which take minutes for large maps.
   int64_t lifecycle_deadline_ms = 3'600'000;
@@ -70,7 +80,7 @@ class MapClient {
   absl::StatusOr<v1::ComputeDescriptorResponse> ComputeDescriptor(
       const v1::ComputeDescriptorRequest& request);
   absl::StatusOr<v1::GetPlaceResponse> GetPlace(const std::string& map, uint64_t id,
-                                                bool with_descriptor);
+                                                bool with_descriptor, bool with_geometry = false);
   absl::StatusOr<uint64_t> DeletePlaces(const v1::DeletePlacesRequest& request);
   absl::StatusOr<v1::GetStatsResponse> GetStats();
   // Every place of `map` in id order with its descriptor (and geometry, and model source); a broken
@@ -112,10 +122,26 @@ class MapClient {
                                        int window = 256);
 
   const MapClientOptions& options() const { return options_; }
+  // The endpoints (one per comma-separated target) and the one calls go to now.
+  std::vector<std::string> endpoints() const;
+  std::string current_endpoint() const;
+  // The newest change sequence of this client's acknowledged writes (0: none, or sqlite).
+  uint64_t last_sequence() const { return last_sequence_; }
 
  private:
-  MapClient(const MapClientOptions& options, std::unique_ptr<v1::MapServer::StubInterface> stub,
-            std::shared_ptr<grpc::Channel> channel);
+  struct Endpoint {
+    std::string target;
+    std::shared_ptr<grpc::Channel> channel;  // null for a stub-only test client
+    std::unique_ptr<v1::MapServer::StubInterface> stub;
+  };
+  MapClient(const MapClientOptions& options, std::vector<Endpoint> endpoints);
+  v1::MapServer::StubInterface* Stub() const { return endpoints_[Current()].stub.get(); }
+  grpc::Channel* Channel() const { return endpoints_[Current()].channel.get(); }
+  std::size_t Current() const { return current_.load() % endpoints_.size(); }
+  // After UNAVAILABLE from endpoint `used`: the next calls go to the next endpoint.
+  void Failover(std::size_t used);
+  void Saw(uint64_t sequence);  // a write's change sequence
+  uint64_t MinSequence(uint64_t requested) const;
   // Runs `call` with retries; `retry_unavailable` false for calls that are not idempotent.
   template <typename Call>
   absl::Status WithRetry(const char* what, bool retry_unavailable, Call call,
@@ -129,8 +155,9 @@ class MapClient {
 
   MapClientOptions options_;
   void Authorize(grpc::ClientContext* ctx) const;
-  std::shared_ptr<grpc::Channel> channel_;
-  std::unique_ptr<v1::MapServer::StubInterface> stub_;
+  std::vector<Endpoint> endpoints_;
+  std::atomic<std::size_t> current_{0};
+  std::atomic<uint64_t> last_sequence_{0};
 };
 
 // grpc::Status -> absl::Status, keeping the server's code and message.

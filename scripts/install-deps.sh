@@ -12,7 +12,7 @@ if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
 RUNTIME_PACKAGES=(
   libtorch1.13 libgrpc++1.51 libgrpc29 libprotobuf32 libabsl20220623
   libspdlog1.10 libfmt9 libyaml-cpp0.7 libsqlite3-0 libpng16-16 libcpp-httplib0.11 libssl3
-  libopenblas0-pthread libgomp1 libstdc++6
+  libopenblas0-pthread libgomp1 libstdc++6 libpq5
 )
 
 PACKAGES=(
@@ -28,6 +28,7 @@ PACKAGES=(
   python3-grpcio python3-grpc-tools python3-numpy python3-yaml
   libcpp-httplib-dev openssl libssl-dev
   libeigen3-dev libnanoflann-dev
+  libpq-dev postgresql
   clang libclang-rt-14-dev clang-format
 )
 

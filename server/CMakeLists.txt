@@ -1,16 +1,19 @@
-# server/: store (SQLite), index (FAISS), batcher, core and the gRPC service.
+# server/: stores (SQLite, PostgreSQL), index (FAISS), batcher, core and the gRPC service.
 add_library(hitpr_server_core
   auth.cc
   batcher.cc
   core.cc
   reembed.cc
+  replica.cc
   index.cc
   metrics.cc
   snapshot.cc
-  store.cc)
+  store.cc
+  store_postgres.cc
+  store_sqlite.cc)
 target_link_libraries(hitpr_server_core
   PUBLIC hitpr_model hitpr_pointcloud hitpr_common
-  PRIVATE faiss SQLite::SQLite3 spdlog::spdlog hitpr_sha256 hitpr_warnings)
+  PRIVATE faiss SQLite::SQLite3 PkgConfig::LIBPQ spdlog::spdlog hitpr_sha256 hitpr_warnings)
 
 add_library(hitpr_server_grpc grpc/health.cc grpc/service.cc grpc/server.cc grpc/ingest.cc grpc/snapshots.cc grpc/interceptor.cc grpc/decode.cc)
 target_link_libraries(hitpr_server_grpc

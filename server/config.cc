@@ -75,7 +75,11 @@ absl::StatusOr<LoadedConfig> LoadServerConfig(
   std::string extra_models;
   std::vector<Option> options = {
       Str("listen", "host:port to listen on (port 0 picks a free port)", &c.listen),
-      Str("data_dir", "directory of the durable store", &core.data_dir),
+      Str("data_dir", "directory of the sqlite store (and of snapshots)", &core.data_dir),
+      Str("store",
+          "the durable store: sqlite (data_dir/hitpr.db) or a postgresql://user:password@host:port/"
+          "database URL shared by replicas (docs/replicas.md)",
+          &core.store),
       Str("metrics_listen", "host:port of the Prometheus /metrics endpoint (empty = off)",
           &c.metrics_listen),
       Str("tls_cert", "PEM server certificate chain (with tls_key: TLS on)", &c.tls_cert),
@@ -134,6 +138,12 @@ absl::StatusOr<LoadedConfig> LoadServerConfig(
           {"trace", "debug", "info", "warn", "error"}),
   };
   core.model.max_batch = core.batcher.max_batch_size;
+  if (core.store != "sqlite" && !absl::StartsWith(core.store, "postgresql://") &&
+      !absl::StartsWith(core.store, "postgres://")) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("store: '", RedactUrl(core.store),
+                     "'; expected sqlite or a postgresql://user:password@host:port/database URL"));
+  }
 
   CLI::App app{"hitpr-server: the LiDAR place-recognition map server (gRPC)"};
   std::string config_file;
@@ -262,6 +272,7 @@ absl::StatusOr<LoadedConfig> LoadServerConfig(
   for (const Option& o : options) {
     std::string v = o.get();
     if (o.key == "tokens" && !v.empty()) v = "(set, not shown)";  // secrets are never logged
+    if (o.key == "store") v = RedactUrl(v);
     out.effective.emplace_back(o.key, v);
   }
   return out;

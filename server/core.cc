@@ -129,7 +129,10 @@ absl::StatusOr<std::unique_ptr<MapCore>> MapCore::Create(const CoreOptions& opti
     return absl::FailedPreconditionError(
         absl::StrCat("data directory ", options.data_dir, ": ", ec.message()));
   }
-  HITPR_ASSIGN_OR_RETURN(core->store_, Store::Create({options.data_dir + "/hitpr.db"}));
+  StoreOptions store_options;
+  store_options.path = options.data_dir + "/hitpr.db";
+  if (!options.store.empty() && options.store != "sqlite") store_options.url = options.store;
+  HITPR_ASSIGN_OR_RETURN(core->store_, Store::Create(store_options));
   HITPR_ASSIGN_OR_RETURN(core->snapshots_, SnapshotDir::Create(options.data_dir + "/snapshots",
                                                                options.snapshot_retention));
   std::vector<model::DescriptorExtractorOptions> models = {options.model};
@@ -146,6 +149,14 @@ absl::StatusOr<std::unique_ptr<MapCore>> MapCore::Create(const CoreOptions& opti
                  extractor->dim());
     HITPR_ASSIGN_OR_RETURN(auto batcher, Batcher::Create(options.batcher, std::move(extractor)));
     core->models_.push_back(std::move(batcher));
+  }
+  // A replica follows the feed from a sequence read before the maps are loaded: changes
+  // committed meanwhile are met again and change nothing.
+  if (core->store_->shared()) {
+    HITPR_ASSIGN_OR_RETURN(uint64_t seq, core->store_->LastSequence());
+    core->applied_seq_ = seq;
+    core->store_seq_ = seq;
+    core->ready_ = false;
   }
   // Rebuild every map's index from the store.
   HITPR_ASSIGN_OR_RETURN(auto maps, core->store_->ListMaps());
@@ -173,6 +184,10 @@ absl::StatusOr<std::unique_ptr<MapCore>> MapCore::Create(const CoreOptions& opti
   for (JobRecord& j : jobs)
     if (j.state == "running") running.push_back(std::move(j));
   core->StartJobs(running);
+  if (core->store_->shared()) {
+    MapCore* raw = core.get();
+    core->follow_thread_ = std::thread([raw] { raw->FollowLoop(); });
+  }
   return core;
 }
 
@@ -313,6 +328,8 @@ MapCore::~MapCore() {
   jobs_cv_.notify_all();
   // A running job stops at its next page and stays "running" in the store: it resumes there.
   if (jobs_thread_.joinable()) jobs_thread_.join();
+  stop_follow_ = true;
+  if (follow_thread_.joinable()) follow_thread_.join();
 }
 
 int MapCore::descriptor_dim() const { return models_[0]->extractor().dim(); }
@@ -362,9 +379,15 @@ absl::StatusOr<MapInfo> MapCore::CreateMap(const std::string& name, const MapSet
   std::unique_lock lock(maps_mu_);
   if (maps_.count(name))
     return absl::AlreadyExistsError(absl::StrCat("map ", Quoted(name), " already exists"));
-  HITPR_RETURN_IF_ERROR(store_->CreateMap(entry->record));
+  HITPR_ASSIGN_OR_RETURN(entry->record.incarnation, store_->CreateMap(entry->record));
   maps_[name] = entry;
-  return MapInfo{entry->record, 0, "", model_version(), descriptor_dim(), model_points()};
+  return MapInfo{entry->record,
+                 0,
+                 "",
+                 model_version(),
+                 descriptor_dim(),
+                 model_points(),
+                 entry->record.incarnation};
 }
 
 std::vector<MapInfo> MapCore::ListMaps() const {
@@ -385,7 +408,7 @@ std::vector<MapInfo> MapCore::ListMaps() const {
   return out;
 }
 
-absl::StatusOr<uint64_t> MapCore::DeleteMap(const std::string& name) {
+absl::StatusOr<uint64_t> MapCore::DeleteMap(const std::string& name, uint64_t* sequence) {
   HITPR_ASSIGN_OR_RETURN(std::shared_ptr<MapEntry> entry, FindMapEvenUnavailable(name));
   // Lock order (as in RebuildMap): the map's writer lock, then the map table.
   std::unique_lock write(entry->write_mu);
@@ -395,7 +418,7 @@ absl::StatusOr<uint64_t> MapCore::DeleteMap(const std::string& name) {
     return absl::AbortedError(
         absl::StrCat("map ", Quoted(name), " was deleted or rebuilt meanwhile"));
   }
-  HITPR_ASSIGN_OR_RETURN(uint64_t n, store_->DeleteMap(name));
+  HITPR_ASSIGN_OR_RETURN(uint64_t n, store_->DeleteMap(name, sequence));
   entry->retired = true;
   maps_.erase(it);
   return n;
@@ -603,7 +626,8 @@ absl::Status MapCore::ValidatePlace(const MapEntry& map, const PlaceInput& p) co
 
 absl::StatusOr<std::vector<AddResult>> MapCore::AddPlaces(const std::string& map,
                                                           std::vector<PlaceInput> places,
-                                                          Deadline deadline) {
+                                                          Deadline deadline, uint64_t* sequence) {
+  if (sequence) *sequence = 0;
   HITPR_ASSIGN_OR_RETURN(auto entry, FindMap(map));
   std::vector<AddResult> results(places.size());
   std::vector<PlaceRecord> records(places.size());
@@ -714,7 +738,7 @@ absl::StatusOr<std::vector<AddResult>> MapCore::AddPlaces(const std::string& map
     for (std::size_t i : where) results[i].status = s;
     return results;
   }
-  HITPR_ASSIGN_OR_RETURN(auto stored, store_->InsertPlaces(to_store));
+  HITPR_ASSIGN_OR_RETURN(auto stored, store_->InsertPlaces(to_store, sequence));
   std::vector<uint64_t> ids;
   std::vector<float> vecs;
   std::vector<IndexedMeta> meta;
@@ -947,7 +971,7 @@ absl::StatusOr<PlaceRecord> MapCore::GetPlace(const std::string& map, uint64_t i
 
 absl::StatusOr<uint64_t> MapCore::DeletePlaces(const std::string& map,
                                                const std::vector<uint64_t>& ids,
-                                               const std::string& session) {
+                                               const std::string& session, uint64_t* sequence) {
   HITPR_ASSIGN_OR_RETURN(auto entry, FindMap(map));
   if (ids.empty() && session.empty()) {
     return absl::InvalidArgumentError("delete: give ids or a session");
@@ -960,7 +984,7 @@ absl::StatusOr<uint64_t> MapCore::DeletePlaces(const std::string& map,
   }
   std::shared_lock write(entry->write_mu);
   HITPR_RETURN_IF_ERROR(CheckCurrent(*entry));
-  HITPR_ASSIGN_OR_RETURN(auto deleted, store_->DeletePlaces(map, ids, session));
+  HITPR_ASSIGN_OR_RETURN(auto deleted, store_->DeletePlaces(map, ids, session, sequence));
   entry->index->Remove(deleted);
   return deleted.size();
 }
@@ -1161,6 +1185,9 @@ CoreStats MapCore::Stats(bool fresh_usage) const {
       s.batcher.histogram.resize(b.histogram.size());
     for (std::size_t k = 0; k < b.histogram.size(); ++k) s.batcher.histogram[k] += b.histogram[k];
   }
+  s.replica = store_->shared();
+  s.applied_sequence = applied_seq_;
+  s.store_sequence = store_seq_;
   s.model_version = model_version();
   for (const auto& m : models_) s.model_versions.push_back(m->extractor().model_version());
   s.device = models_[0]->extractor().device();

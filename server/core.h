@@ -9,6 +9,7 @@
 #include <chrono>
 #include <condition_variable>
 #include <deque>
+#include <functional>
 #include <map>
 #include <memory>
 #include <mutex>
@@ -32,6 +33,9 @@ namespace hitpr::server {
 
 struct CoreOptions {
   std::string data_dir = "./hitpr-data";
+  // The durable store: "sqlite" (data_dir/hitpr.db, the default) or a postgresql:// URL,
+  // shared by any number of replicas (docs/replicas.md).
+  std::string store = "sqlite";
   model::DescriptorExtractorOptions model;  // the default model: new maps are bound to it
   // Further models this server also loads (configuration `models`): a map whose descriptors
   // come from one of them is served with it, and ReembedMap can move a map to any of them.
@@ -62,6 +66,7 @@ struct MapInfo {
   std::string model_version;  // of its descriptors (empty: no model of this server)
   int descriptor_dim = 0;
   int model_points = 0;
+  uint64_t sequence = 0;  // CreateMap: the change sequence of its creation (postgres)
 };
 
 // A job as GetJob reports it: the stored record, and its pace while it runs here.
@@ -90,6 +95,11 @@ struct CoreStats {
   std::string device;
   std::string bev_pipeline;  // the pipeline the model takes BEV-style input in
   double uptime_s = 0;
+  // Replicas (a shared store): the change sequence applied here, the newest the store had at
+  // the last look, and whether this replica follows the feed.
+  bool replica = false;
+  uint64_t applied_sequence = 0;
+  uint64_t store_sequence = 0;
 };
 
 class MapCore {
@@ -105,7 +115,7 @@ class MapCore {
   // OK when `name` is a valid name of a map that serves; else its InvalidArgument, NotFound
   // or FailedPrecondition (unavailable).
   absl::Status CheckMap(const std::string& name) const { return FindMap(name).status(); }
-  absl::StatusOr<uint64_t> DeleteMap(const std::string& name);
+  absl::StatusOr<uint64_t> DeleteMap(const std::string& name, uint64_t* sequence = nullptr);
   // Rebuilds a map's index from the store (admin): the way back for a map loaded as
   // unavailable. With drop_invalid, places whose stored descriptors cannot be indexed
   // (non-finite) are deleted first; returns how many were.
@@ -114,9 +124,11 @@ class MapCore {
   // Adds one group of places: descriptors for all of them go through the batcher together,
   // then one transaction stores them (durable when this returns), then the index. Per-place
   // results; the call itself fails only for an unknown map or a store failure.
+  // `sequence` (when not null) receives the change sequence of the group's commit (postgres;
+  // 0 on SQLite), for read-your-writes on another replica (WaitForSequence).
   absl::StatusOr<std::vector<AddResult>> AddPlaces(const std::string& map,
                                                    std::vector<PlaceInput> places,
-                                                   Deadline deadline);
+                                                   Deadline deadline, uint64_t* sequence = nullptr);
 
   // `k` is validated here (1..limits().max_k), once, for every caller.
   // With verify.enabled, the top verify.k candidates are registered against the query's
@@ -132,7 +144,16 @@ class MapCore {
   absl::StatusOr<PlaceRecord> GetPlace(const std::string& map, uint64_t id, bool with_descriptor,
                                        bool with_geometry = false);
   absl::StatusOr<uint64_t> DeletePlaces(const std::string& map, const std::vector<uint64_t>& ids,
-                                        const std::string& session);
+                                        const std::string& session, uint64_t* sequence = nullptr);
+
+  // Replicas (docs/replicas.md). WaitForSequence: OK once this server has applied change
+  // `sequence` of the store's feed (at once on SQLite, where every acknowledged write is
+  // applied before its ack), Unavailable when the deadline comes first. Ready: SQLite always;
+  // postgres once the feed is caught up after start and while the store answers. The listener
+  // hears every change of Ready (and its value now, at once).
+  absl::Status WaitForSequence(uint64_t sequence, Deadline deadline);
+  bool Ready() const { return ready_; }
+  void SetReadinessListener(std::function<void(bool)> listener);
 
   // Up to `limit` places of `map` (also an unavailable one) with descriptors, in id order,
   // after `after_id`: one page of an export.
@@ -244,8 +265,24 @@ class MapCore {
   bool ReembedRunning(const std::string& map) const;
   JobInfo Live(JobRecord r) const;  // as GetJob reports it (jobs_mu_ held)
 
+  // Replicas: the follower thread reads the store's change feed from applied_seq_ on and
+  // applies it to the indexes (its own writes, met again, change nothing).
+  void FollowLoop();
+  void ApplyChanges(const std::vector<Change>& changes);
+  void ApplyMapCreated(const Change& c);
+  void ApplyMapDeleted(const Change& c);
+  void SetReady(bool ready);
+
   CoreOptions options_;
   std::unique_ptr<Store> store_;
+  std::thread follow_thread_;
+  std::atomic<bool> stop_follow_{false};
+  std::atomic<bool> ready_{true};
+  std::atomic<uint64_t> applied_seq_{0};
+  std::atomic<uint64_t> store_seq_{0};
+  std::mutex seq_mu_;  // applied_seq_ changes are announced on seq_cv_; the listener
+  std::condition_variable seq_cv_;
+  std::function<void(bool)> ready_listener_;
   std::vector<std::unique_ptr<Batcher>> models_;  // the default first
   std::unique_ptr<SnapshotDir> snapshots_;
   mutable std::mutex usage_mu_;

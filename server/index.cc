@@ -174,18 +174,38 @@ absl::StatusOr<std::unique_ptr<MapIndex>> MapIndex::Create(int dim, const MapSet
 MapIndex::MapIndex(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
 MapIndex::~MapIndex() = default;
 
-absl::Status MapIndex::Add(const std::vector<uint64_t>& ids, const float* vectors,
-                           const std::vector<IndexedMeta>& meta) {
-  if (ids.empty()) return absl::OkStatus();
-  const std::size_t values = ids.size() * static_cast<std::size_t>(impl_->dim);
+absl::Status MapIndex::Add(const std::vector<uint64_t>& ids_in, const float* vectors_in,
+                           const std::vector<IndexedMeta>& meta_in) {
+  if (ids_in.empty()) return absl::OkStatus();
+  const std::size_t dim = static_cast<std::size_t>(impl_->dim);
+  std::unique_lock lock(impl_->mu);
+  // Ids already present are skipped: a replica applies its own writes and then meets them
+  // again in the store's change feed.
+  std::vector<uint64_t> kept_ids;
+  std::vector<float> kept_vectors;
+  std::vector<IndexedMeta> kept_meta;
+  const bool any_present = std::any_of(ids_in.begin(), ids_in.end(),
+                                       [&](uint64_t id) { return impl_->meta.count(id) > 0; });
+  if (any_present) {
+    std::unordered_set<uint64_t> seen;
+    for (std::size_t i = 0; i < ids_in.size(); ++i) {
+      if (impl_->meta.count(ids_in[i]) || !seen.insert(ids_in[i]).second) continue;
+      kept_ids.push_back(ids_in[i]);
+      kept_vectors.insert(kept_vectors.end(), vectors_in + i * dim, vectors_in + (i + 1) * dim);
+      kept_meta.push_back(meta_in[i]);
+    }
+    if (kept_ids.empty()) return absl::OkStatus();
+  }
+  const std::vector<uint64_t>& ids = any_present ? kept_ids : ids_in;
+  const float* vectors = any_present ? kept_vectors.data() : vectors_in;
+  const std::vector<IndexedMeta>& meta = any_present ? kept_meta : meta_in;
+  const std::size_t values = ids.size() * dim;
   for (std::size_t i = 0; i < values; ++i) {
     if (!std::isfinite(vectors[i])) {
-      return absl::InvalidArgumentError(
-          absl::StrCat("descriptor of place ", ids[i / impl_->dim],
-                       " has a non-finite value; nothing was indexed"));
+      return absl::InvalidArgumentError(absl::StrCat(
+          "descriptor of place ", ids[i / dim], " has a non-finite value; nothing was indexed"));
     }
   }
-  std::unique_lock lock(impl_->mu);
   std::vector<idx_t> fid(ids.begin(), ids.end());
   try {
     impl_->exact->add_with_ids(static_cast<idx_t>(ids.size()), vectors, fid.data());

@@ -32,8 +32,9 @@ class MapIndex {
   static absl::StatusOr<std::unique_ptr<MapIndex>> Create(int dim, const MapSettings& settings);
   ~MapIndex();
 
-  // `vectors`: [ids.size(), dim] unit-norm descriptors. Ids must be new. InvalidArgument (and
-  // nothing added) when a value is not finite.
+  // `vectors`: [ids.size(), dim] unit-norm descriptors. Ids already present are skipped (so
+  // that applying a change twice changes nothing). InvalidArgument (and nothing added) when a
+  // value is not finite.
   absl::Status Add(const std::vector<uint64_t>& ids, const float* vectors,
                    const std::vector<IndexedMeta>& meta);
   // Removes the ids that exist; returns how many did.

@@ -207,6 +207,18 @@ std::string Metrics::Render(const CoreStats* core) const {
                       EscapeLabel(core->device), "\",default=\"",
                       v == core->model_version ? "1" : "0", "\"} 1\n");
     }
+    if (core->replica) {
+      Header(&out, "hitpr_replica_lag_sequences", "gauge",
+             "Change sequences the store has committed that this replica has not applied yet.");
+      absl::StrAppend(&out, "hitpr_replica_lag_sequences ",
+                      core->store_sequence > core->applied_sequence
+                          ? core->store_sequence - core->applied_sequence
+                          : 0,
+                      "\n");
+      Header(&out, "hitpr_replica_applied_sequence", "gauge",
+             "The newest change sequence of the store applied by this replica.");
+      absl::StrAppend(&out, "hitpr_replica_applied_sequence ", core->applied_sequence, "\n");
+    }
     Header(&out, "hitpr_uptime_seconds", "gauge", "Seconds since the core was loaded.");
     absl::StrAppend(&out, "hitpr_uptime_seconds ", Num(core->uptime_s), "\n");
   }

@@ -24,6 +24,8 @@
 //   hitpr_reembed_progress{map,job}               gauge (share done of a running job)
 //   hitpr_map_stored_bytes{map}                   gauge (its rows in the store)
 //   hitpr_store_file_bytes, hitpr_store_free_bytes gauges (the database file, its free pages)
+//   hitpr_replica_lag_sequences                   gauge (postgres store: feed not applied yet)
+//   hitpr_replica_applied_sequence                gauge (postgres store)
 
 #include <map>
 #include <mutex>

@@ -1,25 +1,24 @@
 #pragma once
 
-// The durable store, source of truth for maps and places: one SQLite database in WAL mode
-// with synchronous=FULL, so that a committed transaction survives kill -9 and power loss.
-// Thread-safe: one connection behind a mutex (SQLite serialises writers anyway).
+// The durable store's interface, shared types and row codecs; the backends are
+// server/store_sqlite.h and server/store_postgres.h.
 
+#include <chrono>
 #include <functional>
 #include <map>
 #include <memory>
-#include <mutex>
+#include <optional>
 #include <string>
 #include <vector>
 
 #include "absl/status/statusor.h"
 #include "server/types.h"
 
-struct sqlite3;
-
 namespace hitpr::server {
 
 struct StoreOptions {
-  std::string path;  // database file; its directory must exist
+  std::string path;  // SQLite: the database file; its directory must exist
+  std::string url;   // postgresql://user[:password]@host[:port]/db[?...]: the postgres backend
 };
 
 struct InsertResult {
@@ -61,57 +60,94 @@ struct StoreUsage {
   std::map<std::string, uint64_t> map_bytes;
 };
 
+// One entry of the change feed (store = postgres): what a transaction changed, so that every
+// replica over the same database applies it to its in-memory indexes. Sequences are gap-free
+// and in commit order (each writing transaction takes the next one under a row lock).
+struct Change {
+  enum class Kind { kPlaceAdded = 1, kPlaceDeleted = 2, kMapCreated = 3, kMapDeleted = 4 };
+  uint64_t sequence = 0;
+  Kind kind = Kind::kPlaceAdded;
+  std::string map;
+  uint64_t incarnation = 0;  // of the map (MapRecord::incarnation)
+  uint64_t place_id = 0;     // place kinds
+  // kPlaceAdded: the place (with descriptor), nullopt when it is deleted since. kMapCreated:
+  // the map, nullopt when it is deleted since.
+  std::optional<PlaceRecord> place;
+  std::optional<MapRecord> map_record;
+};
+
+// The durable store: the source of truth for maps, places, model sources and jobs. Two
+// backends: SQLite (server/store_sqlite.h, one server's own file, the default) and PostgreSQL
+// (server/store_postgres.h, shared by any number of replicas, with a change feed). Every
+// write is durable when it returns. Thread-safe.
+//
+// `sequence` out-parameters receive the change sequence of the write's transaction (postgres;
+// 0 on SQLite, whose single server applies its writes before it acknowledges them).
 class Store {
  public:
+  // SQLite at options.path, or PostgreSQL when options.url is a postgresql:// URL.
   static absl::StatusOr<std::unique_ptr<Store>> Create(const StoreOptions& options);
-  ~Store();
+  virtual ~Store() = default;
 
-  absl::Status CreateMap(const MapRecord& map);  // AlreadyExists if present
-  absl::StatusOr<std::vector<MapRecord>> ListMaps();
+  // For logs: the file, or the URL without its password.
+  virtual std::string Describe() const = 0;
+  // Several servers share this store and follow its change feed (postgres).
+  virtual bool shared() const { return false; }
+
+  // AlreadyExists if present. Returns the map's incarnation (postgres: the sequence of its
+  // creation; SQLite: 0), which tells a re-created map from the one deleted before it.
+  virtual absl::StatusOr<uint64_t> CreateMap(const MapRecord& map) = 0;
+  virtual absl::StatusOr<std::vector<MapRecord>> ListMaps() = 0;
   // Deletes the map and all its places; returns the number of places deleted.
-  absl::StatusOr<uint64_t> DeleteMap(const std::string& name);
+  virtual absl::StatusOr<uint64_t> DeleteMap(const std::string& name,
+                                             uint64_t* sequence = nullptr) = 0;
 
   // Looks up an idempotency key; nullopt when unused.
-  absl::StatusOr<std::optional<std::pair<uint64_t, uint64_t>>> FindKey(
-      const std::string& map, const std::string& key);  // -> (id, content_hash)
+  virtual absl::StatusOr<std::optional<std::pair<uint64_t, uint64_t>>> FindKey(
+      const std::string& map, const std::string& key) = 0;  // -> (id, content_hash)
 
   // Inserts all places of one group in one transaction and commits it (durable on return).
   // Each place's id is assigned here (ids are never reused). A place whose idempotency key
   // already exists is a duplicate (same content hash: its original id) or an error (other
   // content); either way the rest of the group is stored.
-  absl::StatusOr<std::vector<InsertResult>> InsertPlaces(std::vector<PlaceRecord>& places);
+  virtual absl::StatusOr<std::vector<InsertResult>> InsertPlaces(std::vector<PlaceRecord>& places,
+                                                                 uint64_t* sequence = nullptr) = 0;
 
   // NotFound when the place does not exist in that map.
-  absl::StatusOr<PlaceRecord> GetPlace(const std::string& map, uint64_t id, bool with_descriptor,
-                                       bool with_geometry = false);
-  absl::StatusOr<std::vector<PlaceRecord>> GetPlaces(const std::string& map,
-                                                     const std::vector<uint64_t>& ids);
+  virtual absl::StatusOr<PlaceRecord> GetPlace(const std::string& map, uint64_t id,
+                                               bool with_descriptor,
+                                               bool with_geometry = false) = 0;
+  virtual absl::StatusOr<std::vector<PlaceRecord>> GetPlaces(const std::string& map,
+                                                             const std::vector<uint64_t>& ids) = 0;
   // The stored geometry (HPG1 bytes) of each id, in order; empty where a place has none (or
   // was deleted meanwhile).
-  absl::StatusOr<std::vector<std::string>> GetGeometries(const std::string& map,
-                                                         const std::vector<uint64_t>& ids);
+  virtual absl::StatusOr<std::vector<std::string>> GetGeometries(
+      const std::string& map, const std::vector<uint64_t>& ids) = 0;
 
   // Deletes by ids and/or session; returns the ids actually deleted.
-  absl::StatusOr<std::vector<uint64_t>> DeletePlaces(const std::string& map,
-                                                     const std::vector<uint64_t>& ids,
-                                                     const std::string& session);
+  virtual absl::StatusOr<std::vector<uint64_t>> DeletePlaces(const std::string& map,
+                                                             const std::vector<uint64_t>& ids,
+                                                             const std::string& session,
+                                                             uint64_t* sequence = nullptr) = 0;
 
   // Calls `fn` for every place of `map` (with descriptor), in id order.
-  absl::Status ForEachPlace(const std::string& map,
-                            const std::function<void(const PlaceRecord&)>& fn);
+  virtual absl::Status ForEachPlace(const std::string& map,
+                                    const std::function<void(const PlaceRecord&)>& fn) = 0;
 
-  absl::StatusOr<uint64_t> CountPlaces(const std::string& map);
+  virtual absl::StatusOr<uint64_t> CountPlaces(const std::string& map) = 0;
   // Up to `limit` places with ids above `after_id`, in id order, with descriptors (and
   // geometry, and model sources): a page of an export or of a re-embedding job, so that
   // writers wait for one page at most.
-  absl::StatusOr<std::vector<PlaceRecord>> ListPlaces(const std::string& map, uint64_t after_id,
-                                                      int limit, bool with_geometry,
-                                                      bool with_source = false);
+  virtual absl::StatusOr<std::vector<PlaceRecord>> ListPlaces(const std::string& map,
+                                                              uint64_t after_id, int limit,
+                                                              bool with_geometry,
+                                                              bool with_source = false) = 0;
 
   // Writes a consistent copy of the maps (all, or only `map`: NotFound when it does not
-  // exist) to a new SQLite database at `path`, on a connection of its own, so that ingest and
-  // queries go on meanwhile. The copy is not fsynced: the caller seals it (server/snapshot.h).
-  absl::StatusOr<SnapshotContents> WriteSnapshot(const std::string& path, const std::string& map);
+  // exist) to a new SQLite database at `path`, so that ingest and queries go on meanwhile.
+  // The copy is not fsynced: the caller seals it (server/snapshot.h).
+  virtual absl::StatusOr<SnapshotContents> WriteSnapshot(const std::string& path,
+                                                         const std::string& map) = 0;
   // Checks a snapshot database without changing it: SQLite's quick_check, the tables of its
   // schema (2 or 3) exactly, and every row (descriptor of `descriptor_dim` floats, or of any
   // size up to 16,384 floats with 0; positive id; a map; sources of existing places).
@@ -120,47 +156,56 @@ class Store {
   // Copies `maps` (ids, descriptors, geometry, settings) from an inspected snapshot database
   // into the store in one transaction: all or nothing, also across kill -9. A map that exists
   // is AlreadyExists unless `replace`, which deletes it in the same transaction.
-  absl::Status RestoreSnapshot(const std::string& path, const std::vector<std::string>& maps,
-                               bool replace);
-  absl::StatusOr<StoreUsage> Usage();
+  virtual absl::Status RestoreSnapshot(const std::string& path,
+                                       const std::vector<std::string>& maps, bool replace) = 0;
+  virtual absl::StatusOr<StoreUsage> Usage() = 0;
 
   // Jobs. CreateJob assigns the id; GetJob is NotFound for an unknown one. FailJob records
   // the error and drops what the job had staged.
-  absl::StatusOr<JobRecord> CreateJob(const JobRecord& job);
-  absl::StatusOr<JobRecord> GetJob(uint64_t id);
-  absl::StatusOr<std::vector<JobRecord>> ListJobs();
-  absl::Status FailJob(uint64_t id, const std::string& error, double now);
+  virtual absl::StatusOr<JobRecord> CreateJob(const JobRecord& job) = 0;
+  virtual absl::StatusOr<JobRecord> GetJob(uint64_t id) = 0;
+  virtual absl::StatusOr<std::vector<JobRecord>> ListJobs() = 0;
+  virtual absl::Status FailJob(uint64_t id, const std::string& error, double now) = 0;
   // Re-embedding (it reads its pages with ListPlaces). StageDescriptors keeps a page of new
   // descriptors and the job's progress in one transaction (rows of places deleted meanwhile
   // are skipped); LastStagedId is where a resumed job goes on. CompleteReembed replaces every
   // descriptor of the map with its staged one and records the new model version, in one
   // transaction (FailedPrecondition, changing nothing, when a place has none); returns the
   // places.
-  absl::StatusOr<uint64_t> CountWithoutSource(const std::string& map);
-  absl::Status StageDescriptors(const JobRecord& job,
-                                const std::vector<std::pair<uint64_t, std::vector<float>>>& rows,
-                                uint64_t done);
-  absl::StatusOr<uint64_t> LastStagedId(uint64_t job);
-  absl::StatusOr<uint64_t> CompleteReembed(const JobRecord& job, double now);
+  virtual absl::StatusOr<uint64_t> CountWithoutSource(const std::string& map) = 0;
+  virtual absl::Status StageDescriptors(
+      const JobRecord& job, const std::vector<std::pair<uint64_t, std::vector<float>>>& rows,
+      uint64_t done) = 0;
+  virtual absl::StatusOr<uint64_t> LastStagedId(uint64_t job) = 0;
+  virtual absl::StatusOr<uint64_t> CompleteReembed(const JobRecord& job, double now) = 0;
 
- private:
-  Store(sqlite3* db, std::string path) : db_(db), path_(std::move(path)) {}
-  absl::Status Exec(const char* sql);
-  absl::Status Migrate();  // to schema 3, at open
-  absl::StatusOr<bool> HasColumn(const char* table, const char* column);
-  absl::StatusOr<bool> HasTable(const char* schema, const char* table);
-  // meta.next_place_id, inside a write transaction.
-  absl::StatusOr<uint64_t> NextPlaceId();
-  absl::Status SetNextPlaceId(uint64_t next);
-  void ReclaimSpace();    // incremental vacuum after deletes (mu_ held)
-  absl::Status Commit();  // COMMIT, timed into the store-commit histogram
-  sqlite3* db_;
-  std::string path_;
-  std::mutex mu_;
+  // The change feed (shared stores; SQLite has none: 0 and nothing). LastSequence is the
+  // newest committed sequence; ChangesAfter gives every change of the transactions after
+  // `after`, at most `max_transactions` of them, in sequence order; WaitForChange returns when
+  // another transaction commits (or after `timeout`).
+  virtual absl::StatusOr<uint64_t> LastSequence() { return uint64_t{0}; }
+  virtual absl::StatusOr<std::vector<Change>> ChangesAfter(uint64_t /*after*/,
+                                                           int /*max_transactions*/) {
+    return std::vector<Change>{};
+  }
+  virtual absl::Status WaitForChange(std::chrono::milliseconds /*timeout*/) {
+    return absl::OkStatus();
+  }
 };
 
 // Settings <-> the text stored in the maps table ("key=value;..."), validated.
 std::string EncodeSettings(const MapSettings& s);
 absl::StatusOr<MapSettings> DecodeSettings(const std::string& text);
+
+// Attributes <-> their stored blob: for each pair, u32 key length, key, u32 value length, value.
+std::string EncodeAttributes(const Attributes& a);
+Attributes DecodeAttributes(const std::string& blob);
+
+// InsertPlaces' result for a place whose idempotency key `existing` = (id, content hash)
+// already holds: a duplicate with the same content, InvalidArgument with other content.
+InsertResult KeyAlreadyUsed(const PlaceRecord& p, std::pair<uint64_t, uint64_t> existing);
+
+// A store URL for logs: the password replaced by ***.
+std::string RedactUrl(const std::string& url);
 
 }  // namespace hitpr::server

@@ -40,6 +40,9 @@ struct MapRecord {
   std::string name;
   MapSettings settings;
   double created_at = 0;  // unix seconds
+  // Postgres store: the change sequence that created it, which tells a re-created map from
+  // the one of the same name deleted before it (0 on SQLite).
+  uint64_t incarnation = 0;
 };
 
 struct PoseData {

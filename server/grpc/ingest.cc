@@ -170,7 +170,8 @@ absl::Status RunIngest(MapCore& core, grpc::ServerContext* ctx,
       where.push_back(i);
     }
     if (!inputs.empty()) {
-      auto r = core.AddPlaces(map, std::move(inputs), StreamDeadline(ctx));
+      uint64_t seq = 0;
+      auto r = core.AddPlaces(map, std::move(inputs), StreamDeadline(ctx), &seq);
       if (!r.ok()) {
         // The map was deleted meanwhile, or the store failed: these places were not added.
         for (std::size_t j : where) SetError(acks[j], r.status());
@@ -181,6 +182,7 @@ absl::Status RunIngest(MapCore& core, grpc::ServerContext* ctx,
           if (!ar.status.ok()) SetError(a, ar.status);
           a.set_id(ar.id);
           a.set_duplicate(ar.duplicate);
+          if (ar.status.ok()) a.set_change_sequence(seq);
         }
       }
     }

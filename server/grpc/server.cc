@@ -207,7 +207,10 @@ absl::StatusOr<std::unique_ptr<HitprServer>> HitprServer::Start(const ServerConf
       raw->core_ = std::move(*core);
       if (!raw->shut_down_) {
         raw->service_.SetCore(raw->core_.get());
-        raw->health_.SetServing(true);
+        // SERVING once the core is ready: at once on sqlite; a replica once it has caught up
+        // with the store's change feed, and again after the store comes back.
+        // (HealthService ignores SERVING after its Shutdown.)
+        raw->core_->SetReadinessListener([raw](bool ready) { raw->health_.SetServing(ready); });
       }
       spdlog::info("ready in {:.2f} s: SERVING",
                    std::chrono::duration<double>(Clock::now() - t0).count());

@@ -215,13 +215,15 @@ grpc::Status MapService::CreateMap(grpc::ServerContext* ctx, const v1::CreateMap
     auto info = core.CreateMap(req->name(), settings);
     if (!info.ok()) return info.status();
     ToProto(*info, core, resp->mutable_map());
+    resp->set_change_sequence(info->sequence);
     return absl::OkStatus();
   });
 }
 
-grpc::Status MapService::ListMaps(grpc::ServerContext* ctx, const v1::ListMapsRequest*,
+grpc::Status MapService::ListMaps(grpc::ServerContext* ctx, const v1::ListMapsRequest* req,
                                   v1::ListMapsResponse* resp) {
   return Handle("ListMaps", ctx, nullptr, [&](MapCore& core) -> absl::Status {
+    HITPR_RETURN_IF_ERROR(core.WaitForSequence(req->min_sequence(), DeadlineOf(ctx)));
     for (const MapInfo& m : core.ListMaps()) ToProto(m, core, resp->add_maps());
     return absl::OkStatus();
   });
@@ -230,9 +232,11 @@ grpc::Status MapService::ListMaps(grpc::ServerContext* ctx, const v1::ListMapsRe
 grpc::Status MapService::DeleteMap(grpc::ServerContext* ctx, const v1::DeleteMapRequest* req,
                                    v1::DeleteMapResponse* resp) {
   return Handle("DeleteMap", ctx, req, [&](MapCore& core) -> absl::Status {
-    auto n = core.DeleteMap(req->name());
+    uint64_t seq = 0;
+    auto n = core.DeleteMap(req->name(), &seq);
     if (!n.ok()) return n.status();
     resp->set_places_deleted(*n);
+    resp->set_change_sequence(seq);
     return absl::OkStatus();
   });
 }
@@ -257,11 +261,13 @@ grpc::Status MapService::AddPlace(grpc::ServerContext* ctx, const v1::AddPlaceRe
     if (!place.ok()) return place.status();
     std::vector<PlaceInput> one;
     one.push_back(std::move(*place));
-    auto r = core.AddPlaces(req->map(), std::move(one), DeadlineOf(ctx));
+    uint64_t seq = 0;
+    auto r = core.AddPlaces(req->map(), std::move(one), DeadlineOf(ctx), &seq);
     if (!r.ok()) return r.status();
     if (!(*r)[0].status.ok()) return (*r)[0].status;
     resp->set_id((*r)[0].id);
     resp->set_duplicate((*r)[0].duplicate);
+    resp->set_change_sequence(seq);
     return absl::OkStatus();
   });
 }
@@ -278,6 +284,7 @@ grpc::Status MapService::QueryPlace(grpc::ServerContext* ctx, const v1::QueryPla
   return Handle("QueryPlace", ctx, req, [&](MapCore& core) -> absl::Status {
     if (!req->has_cloud()) return absl::InvalidArgumentError("cloud: missing");
     HITPR_ASSIGN_OR_RETURN(QueryFilter filter, FromProto(req->filter()));
+    HITPR_RETURN_IF_ERROR(core.WaitForSequence(req->min_sequence(), DeadlineOf(ctx)));
     auto cloud = DecodeCloud(req->cloud(), core.limits().max_points);
     if (!cloud.ok()) return cloud.status();
     VerifyRequest verify;
@@ -297,6 +304,7 @@ grpc::Status MapService::QueryByDescriptor(grpc::ServerContext* ctx,
                                            v1::QueryPlaceResponse* resp) {
   return Handle("QueryByDescriptor", ctx, req, [&](MapCore& core) -> absl::Status {
     HITPR_ASSIGN_OR_RETURN(QueryFilter filter, FromProto(req->filter()));
+    HITPR_RETURN_IF_ERROR(core.WaitForSequence(req->min_sequence(), DeadlineOf(ctx)));
     std::vector<float> d(req->descriptor_values().begin(), req->descriptor_values().end());
     auto m = core.QueryByDescriptor(req->map(), std::move(d), req->k(), filter);
     if (!m.ok()) return m.status();
@@ -324,6 +332,7 @@ grpc::Status MapService::ComputeDescriptor(grpc::ServerContext* ctx,
 grpc::Status MapService::GetPlace(grpc::ServerContext* ctx, const v1::GetPlaceRequest* req,
                                   v1::GetPlaceResponse* resp) {
   return Handle("GetPlace", ctx, req, [&](MapCore& core) -> absl::Status {
+    HITPR_RETURN_IF_ERROR(core.WaitForSequence(req->min_sequence(), DeadlineOf(ctx)));
     auto p =
         core.GetPlace(req->map(), req->id(), req->include_descriptor(), req->include_geometry());
     if (!p.ok()) return p.status();
@@ -351,9 +360,11 @@ grpc::Status MapService::DeletePlaces(grpc::ServerContext* ctx, const v1::Delete
                                       v1::DeletePlacesResponse* resp) {
   return Handle("DeletePlaces", ctx, req, [&](MapCore& core) -> absl::Status {
     std::vector<uint64_t> ids(req->ids().begin(), req->ids().end());
-    auto n = core.DeletePlaces(req->map(), ids, req->session());
+    uint64_t seq = 0;
+    auto n = core.DeletePlaces(req->map(), ids, req->session(), &seq);
     if (!n.ok()) return n.status();
     resp->set_deleted(*n);
+    resp->set_change_sequence(seq);
     return absl::OkStatus();
   });
 }
@@ -373,6 +384,9 @@ grpc::Status MapService::GetStats(grpc::ServerContext* ctx, const v1::GetStatsRe
       m->set_stored_bytes(ms.stored_bytes);
     }
     resp->set_store_file_bytes(s.store_file_bytes);
+    resp->set_store(s.replica ? "postgres" : "sqlite");
+    resp->set_applied_sequence(s.applied_sequence);
+    resp->set_store_sequence(s.store_sequence);
     resp->set_store_free_bytes(s.store_free_bytes);
     resp->set_model_version(s.model_version);
     resp->set_device(s.device);

@@ -128,6 +128,18 @@ if srv["healthcheck"]["test"][1:] != ["hitpr", "health"]:
     fail("compose: healthcheck must run `hitpr health`")
 if "ingest" not in compose["services"] or compose["services"]["ingest"]["command"][0] != "ingest":
     fail("compose: a one-shot ingest job is missing")
+for name in ("replica-1", "replica-2"):
+    rep = compose["services"].get(name)
+    if not rep:
+        fail(f"compose: replica service {name} is missing")
+        continue
+    for var in rep.get("environment", {}):
+        if var not in known_env:
+            fail(f"compose: {name}: unknown variable {var}")
+    if not rep["environment"].get("HITPR_STORE", "").startswith("postgresql://"):
+        fail(f"compose: {name} must use the postgres store")
+    if rep["healthcheck"]["test"][1:] != ["hitpr", "health"]:
+        fail(f"compose: {name}: healthcheck must run `hitpr health`")
 if "hitpr-data" not in compose.get("volumes", {}):
     fail("compose: the persistent volume hitpr-data is missing")
 
@@ -140,7 +152,8 @@ for f in sorted(os.listdir(kdir)):
             if d:
                 docs.append((f, d))
 kinds = {d["kind"] for _, d in docs}
-for k in ("StatefulSet", "Service", "ConfigMap", "Secret", "Job"):
+for k in ("StatefulSet", "Service", "ConfigMap", "Secret", "Job", "Deployment",
+          "HorizontalPodAutoscaler"):
     if k not in kinds:
         fail(f"k8s: no {k}")
 config = {}
@@ -150,13 +163,29 @@ for f, d in docs:
         for key in config:
             if key not in options:
                 fail(f"k8s {f}: config key {key} is no server option")
+def hitpr_workload(d):
+    if d["kind"] not in ("StatefulSet", "Deployment"):
+        return False
+    return d["spec"]["template"]["spec"]["containers"][0]["image"].startswith("hitpr")
+
+deployments = set()
 for f, d in docs:
-    if d["kind"] != "StatefulSet":
+    if not hitpr_workload(d):
         continue
     spec = d["spec"]["template"]["spec"]
-    if not d["spec"].get("volumeClaimTemplates"):
-        fail(f"k8s {f}: no PersistentVolumeClaim template")
     c = spec["containers"][0]
+    env = {e["name"]: e for e in c.get("env", [])}
+    if d["kind"] == "StatefulSet" and not d["spec"].get("volumeClaimTemplates"):
+        fail(f"k8s {f}: no PersistentVolumeClaim template")
+    if d["kind"] == "Deployment":
+        deployments.add(d["metadata"]["name"])
+        # Replicas share a postgres store: its URL (with the password) only from a Secret.
+        store = env.get("HITPR_STORE", {})
+        if "secretKeyRef" not in store.get("valueFrom", {}):
+            fail(f"k8s {f}: a Deployment of replicas needs HITPR_STORE from a Secret")
+        vols = {v["name"]: v for v in spec.get("volumes", [])}
+        if "emptyDir" not in vols.get("data", {}):
+            fail(f"k8s {f}: replicas keep nothing durable: the data volume must be an emptyDir")
     cports = {p["name"]: p["containerPort"] for p in c["ports"]}
     if cports.get("grpc") != int(config["listen"].rsplit(":", 1)[1]) or \
             cports.get("metrics") != int(config["metrics_listen"].rsplit(":", 1)[1]):
@@ -166,7 +195,7 @@ for f, d in docs:
             fail(f"k8s {f}: {probe} must exec `hitpr health`")
     mounts = {m["mountPath"]: m["name"] for m in c["volumeMounts"]}
     if mounts.get(config["data_dir"]) != "data":
-        fail(f"k8s {f}: the PVC is not mounted at data_dir {config['data_dir']}")
+        fail(f"k8s {f}: the data volume is not mounted at data_dir {config['data_dir']}")
     if not any(config["tokens_file"].startswith(p + "/") for p in mounts):
         fail(f"k8s {f}: tokens_file {config['tokens_file']} is not on a mounted volume")
     for e in c.get("env", []):
@@ -180,6 +209,15 @@ for f, d in docs:
     if "gpu" in f and ("nvidia.com/gpu" not in res.get("limits", {}) or not spec.get("nodeSelector")):
         fail(f"k8s {f}: the GPU variant needs an nvidia.com/gpu limit and a node selector")
 for f, d in docs:
+    if d["kind"] == "HorizontalPodAutoscaler":
+        target = d["spec"]["scaleTargetRef"]
+        if target["kind"] != "Deployment" or target["name"] not in deployments:
+            fail(f"k8s {f}: the autoscaler scales {target}, no Deployment of replicas")
+        metrics = [m["pods"]["metric"]["name"] for m in d["spec"]["metrics"] if m["type"] == "Pods"]
+        if "hitpr_queue_depth" not in metrics:
+            fail(f"k8s {f}: the autoscaler must follow hitpr_queue_depth")
+    if d["kind"] == "Service" and d["metadata"]["name"].startswith("hitpr-postgres"):
+        continue
     if d["kind"] == "Service":
         for p in d["spec"]["ports"]:
             if p.get("targetPort") not in ("grpc", "metrics"):

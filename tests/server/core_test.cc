@@ -135,18 +135,7 @@ TEST(CoreTest, QueryRotationsFindATurnedRevisit) {
   EXPECT_LT(1 - score[1], 0.1 * (1 - score[0]));
 }
 
-std::vector<float> UnitDescriptor(uint64_t seed, int dim = 64) {
-  std::mt19937_64 rng(seed);
-  std::normal_distribution<float> g;
-  std::vector<float> d(dim);
-  double n = 0;
-  for (float& v : d) {
-    v = g(rng);
-    n += v * v;
-  }
-  for (float& v : d) v = static_cast<float>(v / std::sqrt(n));
-  return d;
-}
+using testing::UnitDescriptor;
 
 // A store whose map "bad" holds a row that cannot be indexed (a NaN descriptor, as older
 // versions could store): start-up serves the other maps, "bad" answers FAILED_PRECONDITION
@@ -156,7 +145,7 @@ TEST(CoreTest, APoisonedMapLoadsAsUnavailableAndCanBeRepaired) {
   const std::string version =
       (*model::DescriptorExtractor::Create(testing::TinyModel()))->model_version();
   {
-    auto store = Store::Create({dir + "/hitpr.db"});
+    auto store = Store::Create({dir + "/hitpr.db", ""});
     ASSERT_TRUE(store.ok()) << store.status();
     for (const char* name : {"good", "bad", "worse"})
       ASSERT_TRUE((*store)->CreateMap({name, {}, 1.0}).ok());

@@ -21,6 +21,7 @@
 #include "pointcloud/preprocess.h"
 #include "pointcloud/synthetic.h"
 #include "server/grpc/server.h"
+#include "tests/process_util.h"
 #include "tests/server/test_util.h"
 #include "tests/test_support.h"
 
@@ -1051,18 +1052,8 @@ TEST(ServiceTest, BadInputCatalogueWithTlsAndTokens) {
   g_secure = {};
 }
 
-int FreePort() {
-  int fd = socket(AF_INET, SOCK_STREAM, 0);
-  sockaddr_in addr{};
-  addr.sin_family = AF_INET;
-  addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-  addr.sin_port = 0;
-  bind(fd, reinterpret_cast<sockaddr*>(&addr), sizeof(addr));
-  socklen_t len = sizeof(addr);
-  getsockname(fd, reinterpret_cast<sockaddr*>(&addr), &len);
-  close(fd);
-  return ntohs(addr.sin_port);
-}
+using hitpr::testing::FreePort;
+using hitpr::testing::WaitServing;
 
 pid_t SpawnServer(const std::string& dir, int port, std::vector<std::string> extra = {}) {
   std::vector<std::string> args = {"hitpr-server",
@@ -1079,34 +1070,7 @@ pid_t SpawnServer(const std::string& dir, int port, std::vector<std::string> ext
                                    "--metrics-listen",
                                    ""};
   args.insert(args.end(), extra.begin(), extra.end());
-  pid_t pid = fork();
-  if (pid == 0) {
-    const std::string log = dir + "/server.log";
-    freopen(log.c_str(), "a", stdout);
-    freopen(log.c_str(), "a", stderr);
-    std::vector<char*> argv;
-    for (auto& a : args) argv.push_back(a.data());
-    argv.push_back(nullptr);
-    execv(HITPR_SERVER_BINARY, argv.data());
-    _exit(127);
-  }
-  return pid;
-}
-
-bool WaitServing(const std::string& target, int seconds) {
-  for (int i = 0; i < seconds * 10; ++i) {
-    // A fresh channel each time: a channel that failed to connect backs off for seconds.
-    auto channel = grpc::CreateChannel(target, grpc::InsecureChannelCredentials());
-    auto health = grpc::health::v1::Health::NewStub(channel);
-    grpc::health::v1::HealthCheckRequest req;
-    grpc::health::v1::HealthCheckResponse resp;
-    if (health->Check(Ctx(500).get(), req, &resp).ok() &&
-        resp.status() == grpc::health::v1::HealthCheckResponse::SERVING) {
-      return true;
-    }
-    usleep(100'000);
-  }
-  return false;
+  return hitpr::testing::Spawn(HITPR_SERVER_BINARY, args, dir + "/server.log");
 }
 
 // kill -9 in the middle of an ingest stream: every acknowledged place is there afterwards.

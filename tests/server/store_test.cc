@@ -39,20 +39,20 @@ PlaceRecord Place(const std::string& map, const std::string& key, uint64_t hash,
 TEST(StoreTest, MapsAndPlacesRoundTripAcrossReopen) {
   const std::string dir = hitpr::testing::TempDir("store");
   {
-    auto store = Store::Create({dir + "/h.db"});
+    auto store = Store::Create({dir + "/h.db", ""});
     ASSERT_TRUE(store.ok()) << store.status();
     MapSettings s;
     s.index_type = "ivf";
     s.ivf_nprobe = 7;
     ASSERT_TRUE((*store)->CreateMap({"m", s, 100.0}).ok());
-    EXPECT_EQ((*store)->CreateMap({"m", s, 1.0}).code(), absl::StatusCode::kAlreadyExists);
+    EXPECT_EQ((*store)->CreateMap({"m", s, 1.0}).status().code(), absl::StatusCode::kAlreadyExists);
     std::vector<PlaceRecord> places = {Place("m", "k1", 5, 0.1f), Place("m", "", 6, 0.2f)};
     auto r = (*store)->InsertPlaces(places);
     ASSERT_TRUE(r.ok()) << r.status();
     EXPECT_EQ((*r)[0].id, 1u);
     EXPECT_EQ((*r)[1].id, 2u);
   }
-  auto store = Store::Create({dir + "/h.db"});
+  auto store = Store::Create({dir + "/h.db", ""});
   ASSERT_TRUE(store.ok());
   auto maps = (*store)->ListMaps();
   ASSERT_EQ(maps->size(), 1u);
@@ -71,7 +71,7 @@ TEST(StoreTest, MapsAndPlacesRoundTripAcrossReopen) {
 
 TEST(StoreTest, IdempotencyKeysAndIdsNeverReused) {
   const std::string dir = hitpr::testing::TempDir("store_idem");
-  auto store = Store::Create({dir + "/h.db"});
+  auto store = Store::Create({dir + "/h.db", ""});
   ASSERT_TRUE((*store)->CreateMap({"m", {}, 1}).ok());
   std::vector<PlaceRecord> a = {Place("m", "k", 1, 0.1f)};
   auto r1 = (*store)->InsertPlaces(a);
@@ -146,7 +146,7 @@ TEST(StoreTest, MigratesSchemaOneKeepingIdsAndNeverReusingOne) {
   const std::string dir = hitpr::testing::TempDir("store_migrate");
   WriteSchemaOneStore(dir + "/h.db");
   {
-    auto store = Store::Create({dir + "/h.db"});
+    auto store = Store::Create({dir + "/h.db", ""});
     ASSERT_TRUE(store.ok()) << store.status();
     auto a = (*store)->GetPlace("a", 1, true);
     ASSERT_TRUE(a.ok()) << a.status();
@@ -167,7 +167,7 @@ TEST(StoreTest, MigratesSchemaOneKeepingIdsAndNeverReusingOne) {
     EXPECT_EQ((*r)[1].id, 4u);
   }
   // Reopening a migrated store changes nothing.
-  auto store = Store::Create({dir + "/h.db"});
+  auto store = Store::Create({dir + "/h.db", ""});
   ASSERT_TRUE(store.ok()) << store.status();
   EXPECT_EQ(*(*store)->CountPlaces("a"), 2u);
   std::vector<PlaceRecord> next = {Place("b", "", 15, 0.3f)};
@@ -182,7 +182,7 @@ PlaceRecord BigPlace(const std::string& map, int i) {
 
 TEST(StoreTest, SnapshotIsConsistentWhileWritersGoOn) {
   const std::string dir = hitpr::testing::TempDir("store_snap");
-  auto store = Store::Create({dir + "/h.db"});
+  auto store = Store::Create({dir + "/h.db", ""});
   ASSERT_TRUE(store.ok());
   ASSERT_TRUE((*store)->CreateMap({"m", {}, 1}).ok());
   ASSERT_TRUE((*store)->CreateMap({"other", {}, 2}).ok());
@@ -227,7 +227,7 @@ TEST(StoreTest, SnapshotIsConsistentWhileWritersGoOn) {
 TEST(StoreTest, SchemaTwoStoresAndSnapshotsCarryOver) {
   const std::string dir = hitpr::testing::TempDir("store_v2");
   {
-    auto store = Store::Create({dir + "/h.db"});
+    auto store = Store::Create({dir + "/h.db", ""});
     ASSERT_TRUE(store.ok());
     ASSERT_TRUE((*store)->CreateMap({"m", {}, 1}).ok());
     std::vector<PlaceRecord> places;
@@ -262,7 +262,7 @@ TEST(StoreTest, SchemaTwoStoresAndSnapshotsCarryOver) {
     ASSERT_EQ(sqlite3_exec(db, sql.c_str(), nullptr, nullptr, &err), SQLITE_OK) << err;
     sqlite3_close(db);
   }
-  auto store = Store::Create({dir + "/h.db"});
+  auto store = Store::Create({dir + "/h.db", ""});
   ASSERT_TRUE(store.ok()) << store.status();
   EXPECT_EQ(*(*store)->CountPlaces("m"), 3u);
   EXPECT_EQ(*(*store)->CountWithoutSource("m"), 3u);
@@ -270,7 +270,7 @@ TEST(StoreTest, SchemaTwoStoresAndSnapshotsCarryOver) {
   auto inspected = Store::InspectSnapshot(dir + "/v3.db", 3);
   ASSERT_TRUE(inspected.ok()) << inspected.status();
   EXPECT_EQ(inspected->places, 4u);
-  auto other = Store::Create({dir + "/other.db"});
+  auto other = Store::Create({dir + "/other.db", ""});
   ASSERT_TRUE((*other)->RestoreSnapshot(dir + "/v3.db", {"m"}, false).ok());
   EXPECT_EQ(*(*other)->CountPlaces("m"), 4u);
   EXPECT_EQ(*(*other)->CountWithoutSource("m"), 4u);
@@ -278,14 +278,14 @@ TEST(StoreTest, SchemaTwoStoresAndSnapshotsCarryOver) {
 
 TEST(StoreTest, RestoreKeepsIdsBesideOtherMapsAndIsAllOrNothing) {
   const std::string dir = hitpr::testing::TempDir("store_restore");
-  auto src = Store::Create({dir + "/src.db"});
+  auto src = Store::Create({dir + "/src.db", ""});
   ASSERT_TRUE((*src)->CreateMap({"m", {}, 1}).ok());
   std::vector<PlaceRecord> places;
   for (int i = 0; i < 5; ++i) places.push_back(BigPlace("m", i));
   ASSERT_TRUE((*src)->InsertPlaces(places).ok());
   ASSERT_TRUE((*src)->WriteSnapshot(dir + "/snap.db", "").ok());
   // The target has its own map whose ids (1..5) are the snapshot's too.
-  auto dst = Store::Create({dir + "/dst.db"});
+  auto dst = Store::Create({dir + "/dst.db", ""});
   ASSERT_TRUE((*dst)->CreateMap({"mine", {}, 1}).ok());
   std::vector<PlaceRecord> mine;
   for (int i = 0; i < 7; ++i) mine.push_back(Place("mine", "", i, 0.5f));
@@ -333,7 +333,7 @@ TEST(StoreTest, InspectRefusesDatabasesThatAreNotSnapshots) {
 
 TEST(StoreTest, DiskFullDuringASnapshotFailsThatSnapshotOnly) {
   const std::string dir = hitpr::testing::TempDir("store_full");
-  auto store = Store::Create({dir + "/h.db"});
+  auto store = Store::Create({dir + "/h.db", ""});
   ASSERT_TRUE((*store)->CreateMap({"m", {}, 1}).ok());
   std::vector<PlaceRecord> places;
   for (int i = 0; i < 100; ++i) places.push_back(BigPlace("m", i));
@@ -366,7 +366,7 @@ TEST(StoreTest, DiskFullDuringASnapshotFailsThatSnapshotOnly) {
 TEST(StoreTest, SigkillDuringARestoreLeavesAllOrNothing) {
   const std::string dir = hitpr::testing::TempDir("store_kill");
   {
-    auto src = Store::Create({dir + "/src.db"});
+    auto src = Store::Create({dir + "/src.db", ""});
     ASSERT_TRUE((*src)->CreateMap({"m", {}, 1}).ok());
     for (int g = 0; g < 20; ++g) {
       std::vector<PlaceRecord> group;
@@ -378,11 +378,11 @@ TEST(StoreTest, SigkillDuringARestoreLeavesAllOrNothing) {
   int whole = 0, none = 0;
   for (int delay_ms : {0, 5, 20, 40, 80, 160, 400}) {
     const std::string target = absl::StrCat(dir, "/dst", delay_ms, ".db");
-    { ASSERT_TRUE(Store::Create({target}).ok()); }
+    { ASSERT_TRUE(Store::Create({target, ""}).ok()); }
     const pid_t pid = fork();
     ASSERT_GE(pid, 0);
     if (pid == 0) {
-      auto dst = Store::Create({target});
+      auto dst = Store::Create({target, ""});
       const bool ok = dst.ok() && (*dst)->RestoreSnapshot(dir + "/snap.db", {"m"}, false).ok();
       _exit(ok ? 0 : 1);
     }
@@ -390,7 +390,7 @@ TEST(StoreTest, SigkillDuringARestoreLeavesAllOrNothing) {
     kill(pid, SIGKILL);
     int status = 0;
     waitpid(pid, &status, 0);
-    auto dst = Store::Create({target});
+    auto dst = Store::Create({target, ""});
     ASSERT_TRUE(dst.ok()) << dst.status();
     auto maps = (*dst)->ListMaps();
     ASSERT_TRUE(maps.ok());
@@ -412,7 +412,7 @@ TEST(StoreTest, SigkillDuringARestoreLeavesAllOrNothing) {
 TEST(StoreTest, SigkillDuringASnapshotLeavesTheStoreAndOnlyWholeSnapshots) {
   const std::string dir = hitpr::testing::TempDir("store_snapkill");
   {
-    auto store = Store::Create({dir + "/h.db"});
+    auto store = Store::Create({dir + "/h.db", ""});
     ASSERT_TRUE((*store)->CreateMap({"m", {}, 1}).ok());
     for (int g = 0; g < 20; ++g) {
       std::vector<PlaceRecord> group;
@@ -425,7 +425,7 @@ TEST(StoreTest, SigkillDuringASnapshotLeavesTheStoreAndOnlyWholeSnapshots) {
     const pid_t pid = fork();
     ASSERT_GE(pid, 0);
     if (pid == 0) {
-      auto store = Store::Create({dir + "/h.db"});
+      auto store = Store::Create({dir + "/h.db", ""});
       auto snaps = SnapshotDir::Create(dir + "/snapshots", 100);
       if (!store.ok() || !snaps.ok()) _exit(1);
       const std::string db = (*snaps)->TempPath("db");
@@ -455,7 +455,7 @@ TEST(StoreTest, SigkillDuringASnapshotLeavesTheStoreAndOnlyWholeSnapshots) {
     EXPECT_EQ(info.places, 2000u);
     ++sealed;
   }
-  auto store = Store::Create({dir + "/h.db"});
+  auto store = Store::Create({dir + "/h.db", ""});
   ASSERT_TRUE(store.ok()) << store.status();
   EXPECT_EQ(*(*store)->CountPlaces("m"), 2000u);
   std::cerr << "snapshots killed: " << 7 - sealed << " left nothing, " << sealed
