@@ -1,7 +1,8 @@
 # hitpr map server container (CPU). Multi-stage: the build stage installs the toolchain with
 # the same script CI runs (scripts/install-deps.sh), builds with scripts/build.sh and installs
-# into /opt/hitpr; the runtime stage gets only the runtime libraries
-# (scripts/install-deps.sh --runtime), the binaries and the default model.
+# into /opt/hitpr, with every shared library the binaries load in /opt/hitpr/lib
+# (scripts/bundle-libs.sh: ldd's closure, nothing else); the runtime stage is bookworm-slim
+# with that folder: the binaries, their libraries and the default model, no package installs.
 #
 #   docker build -t hitpr .
 #   docker run -p 50051:50051 -p 9464:9464 -v hitpr-data:/var/lib/hitpr hitpr
@@ -15,13 +16,13 @@ COPY scripts/install-deps.sh scripts/install-deps.sh
 RUN bash scripts/install-deps.sh
 COPY . .
 RUN HITPR_BUILD_DIR=/build bash scripts/build.sh -DHITPR_BUILD_TESTS=OFF -DCMAKE_INSTALL_PREFIX=/opt/hitpr \
- && cmake --install /build --prefix /opt/hitpr
+ && cmake --install /build --prefix /opt/hitpr \
+ && bash scripts/bundle-libs.sh /opt/hitpr/lib/runtime /opt/hitpr/bin/*
 
 FROM debian:bookworm-slim AS runtime
-COPY scripts/install-deps.sh /tmp/install-deps.sh
-RUN bash /tmp/install-deps.sh --runtime && rm /tmp/install-deps.sh
 COPY --from=build /opt/hitpr /opt/hitpr
-RUN useradd --system --uid 10001 --home-dir /var/lib/hitpr --shell /usr/sbin/nologin hitpr \
+RUN echo /opt/hitpr/lib/runtime > /etc/ld.so.conf.d/hitpr.conf && ldconfig \
+ && useradd --system --uid 10001 --home-dir /var/lib/hitpr --shell /usr/sbin/nologin hitpr \
  && mkdir -p /var/lib/hitpr /etc/hitpr \
  && chown hitpr:hitpr /var/lib/hitpr
 ENV PATH=/opt/hitpr/bin:$PATH \

@@ -138,12 +138,6 @@ absl::StatusOr<LoadedConfig> LoadServerConfig(
           {"trace", "debug", "info", "warn", "error"}),
   };
   core.model.max_batch = core.batcher.max_batch_size;
-  if (core.store != "sqlite" && !absl::StartsWith(core.store, "postgresql://") &&
-      !absl::StartsWith(core.store, "postgres://")) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("store: '", RedactUrl(core.store),
-                     "'; expected sqlite or a postgresql://user:password@host:port/database URL"));
-  }
 
   CLI::App app{"hitpr-server: the LiDAR place-recognition map server (gRPC)"};
   std::string config_file;
@@ -226,6 +220,12 @@ absl::StatusOr<LoadedConfig> LoadServerConfig(
     }
   }
   core.model.max_batch = core.batcher.max_batch_size;
+  if (core.store != "sqlite" && !absl::StartsWith(core.store, "postgresql://") &&
+      !absl::StartsWith(core.store, "postgres://")) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("store: '", RedactUrl(core.store),
+                     "'; expected sqlite or a postgresql://user:password@host:port/database URL"));
+  }
   if (model == "random") {
     core.model.checkpoint = "";
     core.model.config = model_config;

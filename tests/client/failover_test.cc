@@ -2,6 +2,7 @@
 // streams to, and the client resuming on the other. Skips only without PostgreSQL.
 
 #include <gtest/gtest.h>
+#include <httplib.h>
 #include <signal.h>
 #include <sys/wait.h>
 
@@ -10,6 +11,7 @@
 #include <set>
 
 #include "client/map_client.h"
+#include "server/grpc/server.h"
 #include "tests/process_util.h"
 #include "tests/server/postgres_fixture.h"
 #include "tests/test_support.h"
@@ -120,6 +122,59 @@ TEST(ReplicaFailoverTest, SigkillOfOneReplicaMidIngestResumesOnTheOtherEveryFram
     waitpid(p, &status, 0);
     EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << "SIGTERM should drain, exit 0";
   }
+}
+
+// The server's health follows its store: SERVING after the first catch-up, NOT_SERVING while
+// PostgreSQL is down, SERVING again once it is back; GetStats and /metrics show the feed.
+TEST(ReplicaFailoverTest, HealthIsNotServingWhileTheStoreIsDownAndMetricsShowTheLag) {
+  server::testing::TestPostgres pg("health");
+  if (server::testing::TestPostgres::BinDir().empty()) GTEST_SKIP() << pg.error();
+  ASSERT_TRUE(pg.ok()) << pg.error();
+  server::ServerConfig c;
+  c.listen = "127.0.0.1:0";
+  c.metrics_listen = "127.0.0.1:0";
+  c.core.data_dir = hitpr::testing::TempDir("health_pg");
+  c.core.store = pg.url();
+  c.core.model.config = "tiny";
+  c.core.model.device = "cpu";
+  c.core.model.threads = 1;
+  auto srv = server::HitprServer::Start(c);
+  ASSERT_TRUE(srv.ok()) << srv.status();
+  ASSERT_TRUE((*srv)->WaitReady().ok());
+  MapClientOptions o;
+  o.target = "127.0.0.1:" + std::to_string((*srv)->port());
+  o.max_attempts = 1;
+  auto client = MapClient::Create(o);
+  ASSERT_TRUE(client.ok());
+  auto eventually = [&](bool serving, int seconds) {
+    for (int i = 0; i < seconds * 20; ++i) {
+      if ((*client)->Health().ok() == serving) return true;
+      usleep(50'000);
+    }
+    return false;
+  };
+  ASSERT_TRUE(eventually(true, 10));
+  ASSERT_TRUE((*client)->CreateMap("m").ok());
+  ASSERT_TRUE((*client)->AddPlace("m", Place(1)).ok());
+  ASSERT_TRUE((*client)->ListMaps().ok());  // with min_sequence: the feed has the add
+  auto stats = (*client)->GetStats();
+  ASSERT_TRUE(stats.ok());
+  EXPECT_EQ(stats->store(), "postgres");
+  EXPECT_EQ(stats->applied_sequence(), (*client)->last_sequence());
+  httplib::Client http("127.0.0.1", (*srv)->metrics_port());
+  auto metrics = http.Get("/metrics");
+  ASSERT_TRUE(metrics);
+  EXPECT_NE(metrics->body.find("hitpr_replica_lag_sequences 0"), std::string::npos);
+  EXPECT_NE(metrics->body.find("hitpr_replica_applied_sequence 2"), std::string::npos);
+
+  ASSERT_TRUE(pg.Stop());
+  EXPECT_TRUE(eventually(false, 10)) << "still SERVING with the store down";
+  auto refused = (*client)->AddPlace("m", Place(2));
+  EXPECT_EQ(refused.status().code(), absl::StatusCode::kUnavailable) << refused.status();
+  ASSERT_TRUE(pg.Start());
+  EXPECT_TRUE(eventually(true, 20)) << "not SERVING again after the store came back";
+  EXPECT_TRUE((*client)->AddPlace("m", Place(2)).ok());
+  (*srv)->Shutdown();
 }
 
 }  // namespace

@@ -59,11 +59,14 @@ while todo:
         if s not in ci_scripts:
             ci_scripts.add(s)
             todo.append(s)
+ci_scripts.add("scripts/bundle-libs.sh")  # run by this check, below
 for s in re.findall(r"(?:scripts/|/tmp/)([a-z0-9_-]+\.sh)", docker):
     if f"scripts/{s}" not in ci_scripts:
         fail(f"Dockerfile runs scripts/{s}, which CI (.ci/run) never runs")
-if "install-deps.sh --runtime" not in docker:
-    fail("Dockerfile: the runtime stage must install with scripts/install-deps.sh --runtime")
+runtime_stage = docker[docker.rfind("\nFROM "):]
+if "bundle-libs.sh" not in docker or "apt-get" in runtime_stage or "install-deps" in runtime_stage:
+    fail("Dockerfile: the runtime stage must ship the libraries of scripts/bundle-libs.sh, "
+         "not install packages")
 if len(re.findall(r"^FROM ", docker, re.M)) < 2:
     fail("Dockerfile: expected a multi-stage build")
 users = re.findall(r"^USER (\S+)", docker, re.M)
@@ -111,6 +114,23 @@ for binary in ("hitpr-server", "hitpr", "hitpr-model"):
         pkg = out.split(":")[0].strip()
         if pkg and pkg not in runtime | base:
             fail(f"{binary} needs {lib} from package {pkg}, which install-deps.sh --runtime does not install")
+
+# ---- the image's bundle: every library the binaries load, transitively ---------------------
+import tempfile
+with tempfile.TemporaryDirectory() as bundle:
+    bins = [os.path.join(BUILD, "bin", b) for b in ("hitpr", "hitpr-server", "hitpr-model")]
+    r = subprocess.run(["bash", os.path.join(SRC, "scripts/bundle-libs.sh"), bundle] + bins,
+                       capture_output=True, text=True)
+    if r.returncode != 0:
+        fail(f"bundle-libs.sh failed: {r.stderr.strip()}")
+    have = set(os.listdir(bundle))
+    glibc = re.compile(r"^(ld-linux-x86-64|libc|libm|libdl|libpthread|librt|libresolv|libutil|"
+                       r"libgcc_s|libstdc\+\+)\.so")
+    for f in bins + [os.path.join(bundle, l) for l in sorted(have)]:
+        out = subprocess.run(["readelf", "-d", f], capture_output=True, text=True).stdout
+        for lib in re.findall(r"\(NEEDED\)\s+Shared library: \[([^\]]+)\]", out):
+            if lib not in have and not glibc.match(lib):
+                fail(f"bundle: {os.path.basename(f)} needs {lib}, which the bundle lacks")
 
 # ---- docker-compose ----------------------------------------------------------------------
 compose = yaml.safe_load(read("deploy/docker-compose.yml"))

@@ -67,6 +67,33 @@ TEST(ServerConfigTest, ModelsListAndReembedRate) {
               HasSubstr("reembed-max-rate"));
 }
 
+// `store`: sqlite or a postgresql:// URL, whose password never reaches the effective
+// configuration (which hitpr-server logs) nor an error.
+TEST(ServerConfigTest, StoreUrlAndItsPasswordNeverShown) {
+  auto d = Load({});
+  ASSERT_TRUE(d.ok());
+  EXPECT_EQ(d->server.core.store, "sqlite");
+  auto e = Load({}, {{"HITPR_STORE", "postgresql://hitpr:hunter2-secret@db:5432/maps"}});
+  ASSERT_TRUE(e.ok()) << e.status();
+  EXPECT_EQ(e->server.core.store, "postgresql://hitpr:hunter2-secret@db:5432/maps");
+  bool listed = false;
+  for (const auto& [k, v] : e->effective) {
+    EXPECT_EQ(v.find("hunter2"), std::string::npos) << k << " = " << v;
+    if (k == "store") {
+      listed = true;
+      EXPECT_EQ(v, "postgresql://hitpr:***@db:5432/maps");
+    }
+  }
+  EXPECT_TRUE(listed);
+  auto q = Load({"--store", "postgresql://db/maps?user=u&password=hunter2-secret&sslmode=require"});
+  ASSERT_TRUE(q.ok()) << q.status();
+  for (const auto& [k, v] : q->effective) EXPECT_EQ(v.find("hunter2"), std::string::npos) << v;
+  auto bad = Load({"--store", "mysql://root:hunter2-secret@db/maps"});
+  ASSERT_FALSE(bad.ok());
+  EXPECT_THAT(std::string(bad.status().message()), HasSubstr("expected sqlite or a postgresql://"));
+  EXPECT_EQ(std::string(bad.status().message()).find("hunter2"), std::string::npos);
+}
+
 TEST(ServerConfigTest, BadValuesNameTheSource) {
   EXPECT_THAT(std::string(Load({"--max-k", "zero"}).status().message()), HasSubstr("flag --max-k"));
   EXPECT_THAT(std::string(Load({}, {{"HITPR_PRECISION", "int8"}}).status().message()),
