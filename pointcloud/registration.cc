@@ -3,6 +3,7 @@
 #include <Eigen/Core>
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <map>
 #include <memory>
 #include <nanoflann.hpp>
@@ -37,8 +38,14 @@ using KdTree =
 struct Transform4 {
   double yaw = 0;
   Eigen::Vector3d t = Eigen::Vector3d::Zero();
+};
+
+// A Transform4 with its rotation evaluated once, for applying it to many points.
+struct Posed {
+  explicit Posed(const Transform4& T) : c(std::cos(T.yaw)), s(std::sin(T.yaw)), t(T.t) {}
+  double c, s;
+  Eigen::Vector3d t;
   Eigen::Vector3d Apply(const float* p) const {
-    const double c = std::cos(yaw), s = std::sin(yaw);
     return {c * p[0] - s * p[1] + t.x(), s * p[0] + c * p[1] + t.y(), p[2] + t.z()};
   }
 };
@@ -127,13 +134,24 @@ std::vector<double> YawHypotheses(const Eigen::Ref<const Eigen::MatrixXf>& q,
   return yaws;
 }
 
-// The nearest place point to query point `q` moved by T, when within sqrt(max_sq).
-bool Nearest(const KdTree& tree, const Transform4& T, const float* q, double max_sq, uint32_t* idx,
-             float* d2) {
+// The nearest place point to query point `q` moved by T, when within sqrt(max_sq). The search
+// itself is bounded by that distance (the result set starts full at it), so a point with no
+// correspondence costs a few nodes instead of a search for its far-away nearest neighbour.
+// `bound` = SearchBound(max_sq).
+float SearchBound(double max_sq) {
+  // Points at exactly max_sq are kept, as with an unbounded search (the leaf test is strict).
+  return std::nextafter(static_cast<float>(max_sq), std::numeric_limits<float>::infinity());
+}
+bool Nearest(const KdTree& tree, const Posed& T, const float* q, double max_sq, float bound,
+             uint32_t* idx, float* d2) {
   const Eigen::Vector3d x = T.Apply(q);
   const float xf[3] = {static_cast<float>(x.x()), static_cast<float>(x.y()),
                        static_cast<float>(x.z())};
-  return tree.knnSearch(xf, 1, idx, d2) == 1 && *d2 <= max_sq;
+  nanoflann::KNNResultSet<float, uint32_t, std::size_t> result(1);
+  result.init(idx, d2);
+  *d2 = bound;
+  tree.findNeighbors(result, xf, nanoflann::SearchParams());
+  return result.size() == 1 && *d2 <= max_sq;
 }
 
 // 2-D occupancy of the place's points, cells of `cell` metres over [-extent, extent]^2.
@@ -162,35 +180,53 @@ struct Occupancy {
 };
 
 // The translation on a grid of `step` metres within +-search of the origin that puts the most
-// of the query's points, turned by `yaw`, on occupied place cells; returns that count.
+// of the query's points, turned by `yaw`, on occupied place cells; returns that count. The
+// occupancy grid's cell is `step`, so every shift is a whole number of cells: each point's cell
+// is found once, and a shift only offsets cell indices.
 int BestShift(const PointCloud& query, const Occupancy& place, double yaw, float search, float step,
               Eigen::Vector3d* t) {
   const double c = std::cos(yaw), s = std::sin(yaw);
-  std::vector<std::pair<double, double>> xy(query.size());
+  const double cell = place.cell;
+  std::vector<std::pair<int, int>> cells;  // the points' cells, unshifted
+  cells.reserve(query.size());
   for (std::size_t i = 0; i < query.size(); ++i) {
-    xy[i] = {c * query.x(i) - s * query.y(i), s * query.x(i) + c * query.y(i)};
+    const double x = c * query.x(i) - s * query.y(i), y = s * query.x(i) + c * query.y(i);
+    cells.emplace_back(static_cast<int>(std::floor((x + place.extent) / cell)),
+                       static_cast<int>(std::floor((y + place.extent) / cell)));
   }
-  int best = -1;
+  const int size = place.size;
+  auto hits_at = [&](int ox, int oy) {
+    int hits = 0;
+    for (const auto& [cx, cy] : cells) {
+      const int x = cx + ox, y = cy + oy;
+      hits += x >= 0 && y >= 0 && x < size && y < size &&
+              place.occupied[static_cast<std::size_t>(y) * size + x];
+    }
+    return hits;
+  };
+  int best = -1, best_ox = 0, best_oy = 0;
+  const int per_step = std::max(1, static_cast<int>(std::lround(step / cell)));
   // Two passes: steps of 2 * step over +-search, then `step` around the best of those.
-  auto scan = [&](double cx, double cy, double range, double grid) {
-    const int n = static_cast<int>(std::floor(range / grid));
-    const Eigen::Vector3d centre(cx, cy, 0);
+  auto scan = [&](int cx, int cy, double range, int stride) {
+    const int n =
+        static_cast<int>(std::floor(range / (stride / static_cast<double>(per_step) * step)));
     for (int iy = -n; iy <= n; ++iy) {
       for (int ix = -n; ix <= n; ++ix) {
-        const double dx = centre.x() + ix * grid, dy = centre.y() + iy * grid;
-        int hits = 0;
-        for (const auto& [x, y] : xy) hits += place.At(x + dx, y + dy);
+        const int ox = cx + ix * stride, oy = cy + iy * stride;
+        const int hits = hits_at(ox, oy);
         // Ties: the smaller shift (revisits are near).
         if (hits > best ||
-            (hits == best && dx * dx + dy * dy < t->x() * t->x() + t->y() * t->y())) {
+            (hits == best && ox * ox + oy * oy < best_ox * best_ox + best_oy * best_oy)) {
           best = hits;
-          *t = {dx, dy, 0};
+          best_ox = ox;
+          best_oy = oy;
         }
       }
     }
   };
-  scan(0, 0, search, 2 * step);
-  scan(t->x(), t->y(), 2 * step, step);
+  scan(0, 0, search, 2 * per_step);
+  scan(best_ox, best_oy, 2 * step, per_step);
+  *t = {best_ox * cell, best_oy * cell, 0};
   return best;
 }
 
@@ -199,15 +235,17 @@ int BestShift(const PointCloud& query, const Occupancy& place, double yaw, float
 int IcpStage(const PointCloud& query, const KdTree& tree, const PointCloud& place,
              float max_distance, int iterations, Transform4& T) {
   const double max_sq = static_cast<double>(max_distance) * max_distance;
+  const float bound = SearchBound(max_sq);
   int done = 0;
   for (int it = 0; it < iterations; ++it, ++done) {
+    const Posed posed(T);
     Eigen::Vector3d qs = Eigen::Vector3d::Zero(), ps = Eigen::Vector3d::Zero();
     std::vector<std::pair<Eigen::Vector3d, Eigen::Vector3d>> pairs;
     pairs.reserve(query.size());
     for (std::size_t i = 0; i < query.size(); ++i) {
       uint32_t idx;
       float d2;
-      if (!Nearest(tree, T, query.point(i), max_sq, &idx, &d2)) continue;
+      if (!Nearest(tree, posed, query.point(i), max_sq, bound, &idx, &d2)) continue;
       const float* q = query.point(i);
       const float* p = place.point(idx);
       pairs.emplace_back(Eigen::Vector3d(q[0], q[1], q[2]), Eigen::Vector3d(p[0], p[1], p[2]));
@@ -243,12 +281,14 @@ int IcpStage(const PointCloud& query, const KdTree& tree, const PointCloud& plac
 void Score(const PointCloud& query, const KdTree& tree, float inlier, const Transform4& T,
            double* fitness, double* rmse) {
   const double max_sq = static_cast<double>(inlier) * inlier;
+  const float bound = SearchBound(max_sq);
+  const Posed posed(T);
   std::size_t n = 0;
   double sum = 0;
   for (std::size_t i = 0; i < query.size(); ++i) {
     uint32_t idx;
     float d2;
-    if (Nearest(tree, T, query.point(i), max_sq, &idx, &d2)) {
+    if (Nearest(tree, posed, query.point(i), max_sq, bound, &idx, &d2)) {
       ++n;
       sum += d2;
     }

@@ -59,7 +59,7 @@ DATA="$WORK/volume"
 rm -rf "$DATA" && mkdir -p "$DATA" && chown 10001:10001 "$DATA"
 ctr=$(buildah from --pull-never localhost/hitpr:check)
 cleanup() {
-  pkill -TERM -f "hitpr-server-image-check-$PORT" 2>/dev/null || true
+  pkill -TERM -f "^hitpr-server-image-check-$PORT" 2>/dev/null || true
   sleep 1
   buildah rm "$ctr" >/dev/null 2>&1 || true
   [ "$KEEP" -eq 1 ] || buildah rmi -f localhost/hitpr:check >/dev/null 2>&1 || true
@@ -81,14 +81,14 @@ start_server() {
   exit 1
 }
 stop_server() {
-  pkill -TERM -f "hitpr-server-image-check-$PORT"
+  pkill -TERM -f "^hitpr-server-image-check-$PORT"
   local rc=0
   wait "$SERVER" || rc=$?
   [ "$rc" -eq 0 ] || { tail -20 "$WORK/server.log"; echo "image-check: FAILED: SIGTERM gave exit $rc, not 0" >&2; exit 1; }
   log "SIGTERM: drained, exit 0"
 }
 start_server
-uid=$(ps -o uid= -p "$(pgrep -f "hitpr-server-image-check-$PORT" | head -1)" | tr -d ' ')
+uid=$(ps -o uid= -p "$(pgrep -f "^hitpr-server-image-check-$PORT" | head -1)" | tr -d ' ')
 log "SERVING from outside on 127.0.0.1:$PORT, as uid $uid"
 [ "$uid" = "10001" ] || { echo "image-check: FAILED: the server runs as uid $uid, not 10001" >&2; exit 1; }
 inside=$(buildah run --isolation chroot --network host "$ctr" -- env HITPR_SERVER="127.0.0.1:$PORT" hitpr health 2>&1)
