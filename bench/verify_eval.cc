@@ -110,6 +110,10 @@ int main(int argc, char** argv) {
   app.add_option("--iterations", reg.iterations_per_stage, "ICP iterations per stage")
       ->capture_default_str()
       ->check(CLI::Range(1, 1000));
+  bool warm = false;
+  app.add_flag("--warm", warm,
+               "prepare every frame's place side once first (the server's verification cache, "
+               "warm): per-candidate times then exclude the place's k-d tree and grids");
   app.add_option("--voxel", reg.voxel, "query voxel (m)")
       ->capture_default_str()
       ->check(CLI::Range(0.05, 10.0));
@@ -157,6 +161,8 @@ int main(int argc, char** argv) {
   int queries = 0, revisits = 0, positives = 0, hit_before = 0, hit_after = 0, reverse = 0,
       reverse_before = 0, reverse_after = 0, reverse_success = 0, reverse_registered = 0;
   std::vector<double> t_errs, yaw_errs, times_ms, query_ms;
+  std::vector<pointcloud::PreparedPlace> prepared_places;  // --warm: one per frame
+  double prepare_ms = 0;
   int near_registered = 0, near_success = 0;
   struct Claim {
     double fitness;
@@ -195,13 +201,26 @@ int main(int argc, char** argv) {
     const int kk = std::min(k, db);
     std::partial_sort(dist.begin(), dist.begin() + kk, dist.end());
     std::vector<Candidate> cands;
+    if (warm && prepared_places.empty()) {
+      const auto t_prep = std::chrono::steady_clock::now();
+      for (const PointCloud& g : geometry) {
+        auto pp = pointcloud::PreparedPlace::Prepare(g, reg);
+        if (!pp.ok()) return Fail(pp.status());
+        prepared_places.push_back(std::move(*pp));
+      }
+      prepare_ms =
+          std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t_prep)
+              .count() /
+          static_cast<double>(geometry.size());
+    }
     const auto t_query = std::chrono::steady_clock::now();
     auto prepared = pointcloud::PreparedQuery::Prepare(geometry[q], reg);
     if (!prepared.ok()) return Fail(prepared.status());
     for (int c = 0; c < kk; ++c) {
       Candidate cand{dist[c].second, dist[c].first, {}, false, 0, 0};
       const auto t0 = std::chrono::steady_clock::now();
-      auto r = prepared->RegisterTo(geometry[cand.frame]);
+      auto r = warm ? prepared->RegisterTo(prepared_places[cand.frame])
+                    : prepared->RegisterTo(geometry[cand.frame]);
       times_ms.push_back(
           std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
       if (!r.ok()) continue;
@@ -309,10 +328,12 @@ int main(int argc, char** argv) {
       100.0 * reverse_after / std::max(reverse, 1),
       100.0 * reverse_success / std::max(reverse_registered, 1), reverse_registered);
   std::printf(
-      "time per registered candidate: median %.2f ms, p95 %.2f ms (%zu registrations, 1 thread); "
-      "per query (preparation + %d candidates): median %.1f ms, p95 %.1f ms\n",
-      Percentile(times_ms, 0.5), Percentile(times_ms, 0.95), times_ms.size(), k,
-      Percentile(query_ms, 0.5), Percentile(query_ms, 0.95));
+      "time per registered candidate%s: median %.2f ms, p95 %.2f ms (%zu registrations, 1 "
+      "thread); per query (preparation + %d candidates): median %.1f ms, p95 %.1f ms\n",
+      warm ? " (place sides prepared beforehand)" : "", Percentile(times_ms, 0.5),
+      Percentile(times_ms, 0.95), times_ms.size(), k, Percentile(query_ms, 0.5),
+      Percentile(query_ms, 0.95));
+  if (warm) std::printf("preparing one place side: %.2f ms (mean over every frame)\n", prepare_ms);
   if (!pr_plot.empty()) {
     auto png = model::eval::PlotCurvesPng({curve}, "VERIFIED LOOP CLOSURES", "RECALL", "PRECISION");
     if (!png.ok()) return Fail(png.status());

@@ -339,23 +339,72 @@ absl::StatusOr<PreparedQuery> PreparedQuery::Prepare(const PointCloud& query,
   return p;
 }
 
-absl::StatusOr<RegistrationResult> PreparedQuery::RegisterTo(const PointCloud& place) const {
-  const RegistrationOptions& options = options_;
+struct PreparedPlace::Impl {
+  Impl(PointCloud points, const RegistrationOptions& o)
+      : cloud(std::move(points)),
+        adaptor{cloud},
+        tree(3, adaptor, nanoflann::KDTreeSingleIndexAdaptorParams(10)),
+        polar(PolarGrid(cloud, o)),
+        occupancy(cloud, o.shift_step, o.max_range + o.shift_search),
+        options(o) {}
+  PointCloud cloud;
+  CloudAdaptor adaptor;
+  KdTree tree;  // over `cloud`, through `adaptor`: Impl never moves (held by shared_ptr)
+  Eigen::MatrixXf polar;
+  Occupancy occupancy;
+  RegistrationOptions options;
+};
+
+absl::StatusOr<PreparedPlace> PreparedPlace::Prepare(PointCloud place,
+                                                     const RegistrationOptions& options) {
+  if (absl::Status s = options.Validate(); !s.ok()) return s;
   if (place.size() < kMinPoints) {
     return absl::InvalidArgumentError(absl::StrCat("registration needs at least ", kMinPoints,
                                                    " points in each cloud (place ", place.size(),
                                                    ")"));
   }
-  CloudAdaptor adaptor{place};
-  KdTree tree(3, adaptor, nanoflann::KDTreeSingleIndexAdaptorParams(10));
+  PreparedPlace p;
+  p.impl_ = std::make_shared<const Impl>(std::move(place), options);
+  return p;
+}
+
+std::size_t PreparedPlace::size() const { return impl_ ? impl_->cloud.size() : 0; }
+
+std::size_t PreparedPlace::bytes() const {
+  if (!impl_) return 0;
+  // Points, the tree's index and nodes (about one node per 5 points, leaves of up to 10), the
+  // two grids.
+  const std::size_t n = impl_->cloud.size();
+  return sizeof(Impl) + n * 3 * sizeof(float) + n * sizeof(uint32_t) + n / 5 * 48 +
+         static_cast<std::size_t>(impl_->polar.size()) * sizeof(float) +
+         impl_->occupancy.occupied.size();
+}
+
+absl::StatusOr<RegistrationResult> PreparedQuery::RegisterTo(const PointCloud& place) const {
+  HITPR_ASSIGN_OR_RETURN(PreparedPlace prepared, PreparedPlace::Prepare(place, options_));
+  return RegisterTo(prepared);
+}
+
+absl::StatusOr<RegistrationResult> PreparedQuery::RegisterTo(const PreparedPlace& prepared) const {
+  const RegistrationOptions& options = options_;
+  if (!prepared.impl_) return absl::InvalidArgumentError("registration: an empty prepared place");
+  const PreparedPlace::Impl& P = *prepared.impl_;
+  const RegistrationOptions& po = P.options;
+  if (po.max_range != options.max_range || po.rings != options.rings ||
+      po.sectors != options.sectors || po.shift_step != options.shift_step ||
+      po.shift_search != options.shift_search) {
+    return absl::InvalidArgumentError(
+        "registration: the place was prepared with other grid options than the query");
+  }
+  const PointCloud& place = P.cloud;
+  const KdTree& tree = P.tree;
   const Eigen::Map<const Eigen::MatrixXf> query_grid(grid_.data(), options.rings, options.sectors);
   // Headings: the best sector shifts and each one turned by half a turn (a street seen the
   // other way round correlates with its mirror image almost as well); for each, the best
   // translation on the occupancy grid; the `yaw_hypotheses` best pairs go on to ICP.
-  std::vector<double> yaws =
-      YawHypotheses(query_grid, PolarGrid(place, options), options.yaw_hypotheses);
+  std::vector<double> yaws = YawHypotheses(query_grid, P.polar, options.yaw_hypotheses);
   for (std::size_t i = 0, n = yaws.size(); i < n; ++i) yaws.push_back(yaws[i] + kPi);
-  const Occupancy occupancy(place, options.shift_step, options.max_range + options.shift_search);
+  const Occupancy& occupancy = P.occupancy;
   std::vector<std::pair<int, Transform4>> starts;
   for (double yaw : yaws) {
     Transform4 T;

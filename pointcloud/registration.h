@@ -20,6 +20,7 @@
 // `inlier_distance` after alignment; rmse = the RMS distance of those inliers.
 
 #include <array>
+#include <memory>
 #include <vector>
 
 #include "absl/status/statusor.h"
@@ -61,6 +62,22 @@ struct RegistrationResult {
   std::array<double, 4> orientation() const;
 };
 
+// The place side, prepared once for any number of queries: its points, k-d tree, polar grid and
+// occupancy grid. Immutable and cheap to copy (shared); may be used from several threads.
+class PreparedPlace {
+ public:
+  // InvalidArgument when the place has too few points (< 10) or the options are invalid.
+  static absl::StatusOr<PreparedPlace> Prepare(PointCloud place,
+                                               const RegistrationOptions& options = {});
+  std::size_t bytes() const;  // the memory it holds, approximately
+  std::size_t size() const;   // points
+
+ private:
+  friend class PreparedQuery;
+  struct Impl;
+  std::shared_ptr<const Impl> impl_;
+};
+
 // The query side, prepared once for all of a query's candidates (its subsamples and polar
 // grid). Immutable once made: RegisterTo may be called from several threads.
 class PreparedQuery {
@@ -70,6 +87,8 @@ class PreparedQuery {
                                                const RegistrationOptions& options = {});
   // InvalidArgument when the place has too few points (< 10).
   absl::StatusOr<RegistrationResult> RegisterTo(const PointCloud& place) const;
+  // InvalidArgument when the place was prepared with other grid options than the query.
+  absl::StatusOr<RegistrationResult> RegisterTo(const PreparedPlace& place) const;
 
  private:
   RegistrationOptions options_;

@@ -7,6 +7,7 @@ add_library(hitpr_server_core
   replica.cc
   index.cc
   metrics.cc
+  place_cache.cc
   snapshot.cc
   store.cc
   store_postgres.cc

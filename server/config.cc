@@ -134,6 +134,9 @@ absl::StatusOr<LoadedConfig> LoadServerConfig(
           &core.default_map_settings.index_type, {"auto", "flat", "hnsw", "ivf"}),
       Num("snapshot_retention", "snapshots kept in data_dir/snapshots (older ones are deleted)",
           &core.snapshot_retention, 1, 10000),
+      Num("verify_cache_mb",
+          "prepared place geometry kept for verification across queries, MiB (0 = off)",
+          &core.verify_cache_mb, int64_t{0}, int64_t{1} << 20),
       Str("log_level", "trace, debug, info, warn, error", &out.log_level,
           {"trace", "debug", "info", "warn", "error"}),
   };

@@ -133,6 +133,8 @@ absl::StatusOr<std::unique_ptr<MapCore>> MapCore::Create(const CoreOptions& opti
   store_options.path = options.data_dir + "/hitpr.db";
   if (!options.store.empty() && options.store != "sqlite") store_options.url = options.store;
   HITPR_ASSIGN_OR_RETURN(core->store_, Store::Create(store_options));
+  core->place_cache_ =
+      std::make_unique<PlaceCache>(static_cast<std::size_t>(options.verify_cache_mb) << 20);
   HITPR_ASSIGN_OR_RETURN(core->snapshots_, SnapshotDir::Create(options.data_dir + "/snapshots",
                                                                options.snapshot_retention));
   std::vector<model::DescriptorExtractorOptions> models = {options.model};
@@ -314,6 +316,11 @@ absl::StatusOr<uint64_t> MapCore::RebuildMap(const std::string& name, bool drop_
   old->retired = true;
   spdlog::info("map {}: rebuilt by request ({} invalid places dropped)", Quoted(name), dropped);
   return dropped;
+}
+
+uint64_t MapCore::NextGeneration() {
+  static std::atomic<uint64_t> next{1};
+  return next++;
 }
 
 double MapCore::UnixNow() {
@@ -900,17 +907,30 @@ absl::Status MapCore::Verify(const MapEntry& map, const PointCloud& query_geomet
   const std::size_t n = std::min(matches.size(), static_cast<std::size_t>(verify.k));
   for (std::size_t i = n; i < matches.size(); ++i)
     matches[i].verification = Verification::kNotChecked;
-  std::vector<uint64_t> ids;
-  for (std::size_t i = 0; i < n; ++i) ids.push_back(matches[i].place.id);
-  HITPR_ASSIGN_OR_RETURN(std::vector<std::string> stored,
-                         store_->GetGeometries(map.record.name, ids));
+  // Candidates prepared by an earlier query come from the cache; the others from the store.
+  std::vector<std::optional<pointcloud::PreparedPlace>> places(n);
+  std::vector<uint64_t> missing;
+  std::vector<std::size_t> missing_at;
+  for (std::size_t i = 0; i < n; ++i) {
+    places[i] = place_cache_->Get(map.generation, matches[i].place.id);
+    if (!places[i]) {
+      missing.push_back(matches[i].place.id);
+      missing_at.push_back(i);
+    }
+  }
+  std::vector<std::string> stored(n);
+  if (!missing.empty()) {
+    HITPR_ASSIGN_OR_RETURN(std::vector<std::string> got,
+                           store_->GetGeometries(map.record.name, missing));
+    for (std::size_t j = 0; j < missing.size(); ++j) stored[missing_at[j]] = std::move(got[j]);
+  }
   const MapSettings& s = map.record.settings;
   absl::StatusOr<pointcloud::PreparedQuery> prepared = absl::FailedPreconditionError("no geometry");
   if (query_geometry.size() >= kMinGeometryPoints)
     prepared = pointcloud::PreparedQuery::Prepare(query_geometry);
   for (std::size_t i = 0; i < n; ++i) {
     Match& m = matches[i];
-    if (!prepared.ok() || stored[i].empty()) {
+    if (!prepared.ok() || (!places[i] && stored[i].empty())) {
       m.verification = Verification::kNotVerifiable;
       continue;
     }
@@ -918,16 +938,25 @@ absl::Status MapCore::Verify(const MapEntry& map, const PointCloud& query_geomet
       m.verification = Verification::kNotChecked;
       continue;
     }
-    auto place =
-        pointcloud::DecodeGeometry(stored[i], absl::StrCat("place ", m.place.id, " geometry"));
-    if (!place.ok()) {
-      // Damaged bytes in the store are the store's problem, not the query's: logged, and the
-      // candidate cannot be verified.
-      spdlog::error("map {}: {}", Quoted(map.record.name), std::string(place.status().message()));
-      m.verification = Verification::kNotVerifiable;
-      continue;
+    if (!places[i]) {
+      auto place =
+          pointcloud::DecodeGeometry(stored[i], absl::StrCat("place ", m.place.id, " geometry"));
+      if (!place.ok()) {
+        // Damaged bytes in the store are the store's problem, not the query's: logged, and the
+        // candidate cannot be verified.
+        spdlog::error("map {}: {}", Quoted(map.record.name), std::string(place.status().message()));
+        m.verification = Verification::kNotVerifiable;
+        continue;
+      }
+      auto ready = pointcloud::PreparedPlace::Prepare(std::move(*place));
+      if (!ready.ok()) {
+        m.verification = Verification::kNotVerifiable;
+        continue;
+      }
+      place_cache_->Put(map.generation, m.place.id, *ready);
+      places[i] = std::move(*ready);
     }
-    auto r = prepared->RegisterTo(*place);
+    auto r = prepared->RegisterTo(*places[i]);
     if (!r.ok()) {
       m.verification = Verification::kNotVerifiable;
       continue;
@@ -1185,6 +1214,7 @@ CoreStats MapCore::Stats(bool fresh_usage) const {
       s.batcher.histogram.resize(b.histogram.size());
     for (std::size_t k = 0; k < b.histogram.size(); ++k) s.batcher.histogram[k] += b.histogram[k];
   }
+  s.verify_cache = place_cache_->stats();
   s.replica = store_->shared();
   s.applied_sequence = applied_seq_;
   s.store_sequence = store_seq_;

@@ -25,6 +25,7 @@
 #include "model/descriptor_extractor.h"
 #include "server/batcher.h"
 #include "server/index.h"
+#include "server/place_cache.h"
 #include "server/snapshot.h"
 #include "server/store.h"
 #include "server/types.h"
@@ -46,6 +47,8 @@ struct CoreOptions {
   Limits limits;
   MapSettings default_map_settings;
   int snapshot_retention = 5;  // snapshots kept in data_dir/snapshots (the newest)
+  // Prepared place geometry kept across verified queries (server/place_cache.h), MiB.
+  int64_t verify_cache_mb = 256;
 };
 
 struct RestoreResult {
@@ -92,6 +95,7 @@ struct CoreStats {
   std::string model_version;                // the default model's
   std::vector<std::string> model_versions;  // every loaded model, the default first
   std::vector<JobRecord> jobs;              // running ones
+  PlaceCache::Stats verify_cache;
   std::string device;
   std::string bev_pipeline;  // the pipeline the model takes BEV-style input in
   double uptime_s = 0;
@@ -203,6 +207,8 @@ class MapCore {
  private:
   struct MapEntry {
     MapRecord record;
+    // Unique to this entry (a replaced map gets another): the verification cache's key.
+    const uint64_t generation = NextGeneration();
     Batcher* model = nullptr;         // its descriptors' model; null when unavailable
     std::shared_ptr<MapIndex> index;  // null when unavailable
     std::string unavailable;          // non-empty: why this map cannot be served
@@ -216,6 +222,7 @@ class MapCore {
     std::atomic<bool> restoring{false};
   };
   absl::Status CheckCurrent(const MapEntry& entry) const;
+  static uint64_t NextGeneration();
   explicit MapCore(const CoreOptions& options) : options_(options) {}
   static double UnixNow();                               // seconds since the epoch
   Batcher* FindModel(const std::string& version) const;  // null when not loaded
@@ -285,6 +292,7 @@ class MapCore {
   std::function<void(bool)> ready_listener_;
   std::vector<std::unique_ptr<Batcher>> models_;  // the default first
   std::unique_ptr<SnapshotDir> snapshots_;
+  std::unique_ptr<PlaceCache> place_cache_;
   mutable std::mutex usage_mu_;
   mutable std::optional<StoreUsage> usage_;
   mutable std::chrono::steady_clock::time_point usage_at_;

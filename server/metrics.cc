@@ -219,6 +219,15 @@ std::string Metrics::Render(const CoreStats* core) const {
              "The newest change sequence of the store applied by this replica.");
       absl::StrAppend(&out, "hitpr_replica_applied_sequence ", core->applied_sequence, "\n");
     }
+    Header(&out, "hitpr_verify_cache_lookups_total", "counter",
+           "Verification candidates looked up in the prepared-geometry cache, by result.");
+    absl::StrAppend(&out, "hitpr_verify_cache_lookups_total{result=\"hit\"} ",
+                    core->verify_cache.hits, "\n");
+    absl::StrAppend(&out, "hitpr_verify_cache_lookups_total{result=\"miss\"} ",
+                    core->verify_cache.misses, "\n");
+    Header(&out, "hitpr_verify_cache_bytes", "gauge",
+           "Memory of the prepared place geometry kept for verification.");
+    absl::StrAppend(&out, "hitpr_verify_cache_bytes ", core->verify_cache.bytes, "\n");
     Header(&out, "hitpr_uptime_seconds", "gauge", "Seconds since the core was loaded.");
     absl::StrAppend(&out, "hitpr_uptime_seconds ", Num(core->uptime_s), "\n");
   }

@@ -26,6 +26,8 @@
 //   hitpr_store_file_bytes, hitpr_store_free_bytes gauges (the database file, its free pages)
 //   hitpr_replica_lag_sequences                   gauge (postgres store: feed not applied yet)
 //   hitpr_replica_applied_sequence                gauge (postgres store)
+//   hitpr_verify_cache_lookups_total{result}      counter (hit, miss: prepared geometry)
+//   hitpr_verify_cache_bytes                      gauge
 
 #include <map>
 #include <mutex>

@@ -7,8 +7,10 @@
 #include <cmath>
 
 #include "pointcloud/geometry.h"
+#include "pointcloud/registration.h"
 #include "pointcloud/synthetic.h"
 #include "server/core.h"
+#include "server/place_cache.h"
 #include "server/store.h"
 #include "tests/server/test_util.h"
 #include "tests/test_support.h"
@@ -223,6 +225,71 @@ TEST_F(VerifyTest, AStoreFromBeforeGeometryIsMigratedAndItsPlacesAreNotVerifiabl
   ASSERT_TRUE(again.ok());
   EXPECT_EQ((*again)[0].place.id, (*added)[0].id);
   EXPECT_EQ((*again)[0].verification, Verification::kVerified);
+}
+
+}  // namespace
+}  // namespace hitpr::server
+
+namespace hitpr::server {
+namespace {
+
+// Candidates prepared by one verified query are reused by the next (the same answers, from the
+// cache), and never across a replaced map: after RebuildMap every candidate is prepared anew.
+TEST_F(VerifyTest, PreparedCandidatesAreReusedAndNeverOutliveTheirMap) {
+  const std::string dir = hitpr::testing::TempDir("verify_cache");
+  auto core = Open(dir);
+  ASSERT_TRUE(core->CreateMap("m", {}).ok());
+  AddDrive(*core, "m");
+  const Planar query{places_[2].x - 0.8, -0.9, 0.2};
+  VerifyRequest verify;
+  verify.enabled = true;
+  verify.k = 8;
+  auto first = core->Query("m", CloudInput{Scan(query, 7), true}, 8, {}, Later(), verify);
+  ASSERT_TRUE(first.ok()) << first.status();
+  const PlaceCache::Stats a = core->Stats().verify_cache;
+  EXPECT_EQ(a.hits, 0u);
+  EXPECT_EQ(a.misses, 8u);
+  EXPECT_EQ(a.entries, 8u);
+  EXPECT_GT(a.bytes, 8u * 10'000);
+  auto second = core->Query("m", CloudInput{Scan(query, 7), true}, 8, {}, Later(), verify);
+  ASSERT_TRUE(second.ok());
+  const PlaceCache::Stats b = core->Stats().verify_cache;
+  EXPECT_EQ(b.hits, 8u);
+  EXPECT_EQ(b.misses, 8u);
+  ASSERT_EQ(second->size(), first->size());
+  for (std::size_t i = 0; i < first->size(); ++i) {
+    EXPECT_EQ((*second)[i].place.id, (*first)[i].place.id);
+    EXPECT_EQ((*second)[i].verification, (*first)[i].verification);
+    EXPECT_EQ((*second)[i].fitness, (*first)[i].fitness);
+    EXPECT_EQ((*second)[i].relative_pose.position, (*first)[i].relative_pose.position);
+  }
+  ASSERT_TRUE(core->RebuildMap("m", false).ok());
+  ASSERT_TRUE(core->Query("m", CloudInput{Scan(query, 7), true}, 8, {}, Later(), verify).ok());
+  const PlaceCache::Stats c = core->Stats().verify_cache;
+  EXPECT_EQ(c.hits, 8u);
+  EXPECT_EQ(c.misses, 16u);
+}
+
+TEST(PlaceCacheTest, EvictsTheLeastRecentlyUsedBeyondItsBytes) {
+  PointCloud cloud;
+  for (int i = 0; i < 400; ++i) cloud.Add(0.1f * i, 0.05f * (i % 17), 0.01f * (i % 5));
+  auto place = pointcloud::PreparedPlace::Prepare(cloud);
+  ASSERT_TRUE(place.ok()) << place.status();
+  const std::size_t one = place->bytes();
+  PlaceCache cache(3 * one);
+  for (uint64_t id = 1; id <= 3; ++id) cache.Put(7, id, *place);
+  ASSERT_TRUE(cache.Get(7, 1).has_value());  // 1 is now the most recent
+  cache.Put(7, 4, *place);                   // over capacity: 2, the least recent, goes
+  EXPECT_FALSE(cache.Get(7, 2).has_value());
+  EXPECT_TRUE(cache.Get(7, 1).has_value());
+  EXPECT_TRUE(cache.Get(7, 3).has_value());
+  EXPECT_TRUE(cache.Get(7, 4).has_value());
+  EXPECT_FALSE(cache.Get(8, 1).has_value());  // another map generation
+  EXPECT_EQ(cache.stats().entries, 3u);
+  EXPECT_LE(cache.stats().bytes, 3 * one);
+  PlaceCache off(0);
+  off.Put(1, 1, *place);
+  EXPECT_FALSE(off.Get(1, 1).has_value());
 }
 
 }  // namespace
