@@ -22,4 +22,4 @@ export UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1"
 export TSAN_OPTIONS="halt_on_error=1:second_deadlock_stack=1:report_signal_unsafe=0:suppressions=$PWD/tests/tsan.supp"
 # The suites of the server and the client (the model's own suite trains networks, which
 # takes too long instrumented; the fuzz targets run under ASan in fuzz_smoke).
-ctest --test-dir "$dir" --output-on-failure -j2 --timeout 900 -R '^(CoreTest|ReembedTest|SnapshotTest|VerifyTest|StoreTest|IndexTest|BatcherTest|ServiceTest|StartupTest|ConfigTest|ServerConfigTest|MapClient|CliTest|SecureServerTest|MetricsTest|TokenTable)'
+ctest --test-dir "$dir" --output-on-failure -j2 --timeout 900 -R '^(CoreTest|ReembedTest|SnapshotTest|VerifyTest|StoreTest|IndexTest|BatcherTest|ServiceTest|StartupTest|ConfigTest|ServerConfigTest|MapClient|CliTest|SecureServerTest|MetricsTest|TokenTable|PostgresStoreTest|ReplicaTest|ReplicaFailoverTest|PlaceCacheTest)'
