@@ -242,6 +242,9 @@ int Stats(MapClient& client, bool json) {
         {"uptime_s", s->uptime_s()},
         {"store_file_bytes", s->store_file_bytes()},
         {"store_free_bytes", s->store_free_bytes()},
+        {"store", s->store()},
+        {"applied_sequence", s->applied_sequence()},
+        {"store_sequence", s->store_sequence()},
     };
     std::printf("%s\n", out.dump().c_str());
     return 0;
@@ -265,8 +268,19 @@ int Stats(MapClient& client, bool json) {
                 m.search().c_str(), m.stored_bytes() / 1048576.0,
                 m.unavailable().empty() ? "" : " UNAVAILABLE: ", m.unavailable().c_str());
   }
-  std::printf("store file %.1f MiB (%.1f MiB free pages)\n", s->store_file_bytes() / 1048576.0,
-              s->store_free_bytes() / 1048576.0);
+  if (s->store() == "postgres") {
+    // A replica: how far it has followed the store's change feed.
+    std::printf("store postgres: database %.1f MiB; change %llu applied of %llu (lag %llu)\n",
+                s->store_file_bytes() / 1048576.0,
+                static_cast<unsigned long long>(s->applied_sequence()),
+                static_cast<unsigned long long>(s->store_sequence()),
+                static_cast<unsigned long long>(s->store_sequence() > s->applied_sequence()
+                                                    ? s->store_sequence() - s->applied_sequence()
+                                                    : 0));
+  } else {
+    std::printf("store file %.1f MiB (%.1f MiB free pages)\n", s->store_file_bytes() / 1048576.0,
+                s->store_free_bytes() / 1048576.0);
+  }
   return 0;
 }
 
