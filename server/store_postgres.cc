@@ -164,6 +164,12 @@ class PostgresStore::Session {
   // Connected, or Unavailable with libpq's reason.
   absl::Status Connect() {
     if (conn_ && PQstatus(conn_) == CONNECTION_OK) return absl::OkStatus();
+    if (in_transaction_) {
+      // Never reconnect in the middle of a transaction: its statements would run outside it,
+      // and a COMMIT on a new connection would "succeed" with nothing committed.
+      return absl::UnavailableError(
+          "store postgres: the connection was lost inside a transaction (rolled back; retry)");
+    }
     PQfinish(conn_);
     conn_ = PQconnectdb(url_.c_str());
     if (PQstatus(conn_) != CONNECTION_OK) {
@@ -222,15 +228,17 @@ class PostgresStore::Session {
   template <typename Body>
   absl::Status Transaction(Body body) {
     HITPR_RETURN_IF_ERROR(Run("BEGIN", "begin"));
+    in_transaction_ = true;
     absl::Status s = body();
     if (s.ok()) {
       const auto t0 = std::chrono::steady_clock::now();
       s = Run("COMMIT", "commit");
       Metrics::Global().ObserveCommit(
           std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
-      return s;
+    } else if (conn_ && PQstatus(conn_) == CONNECTION_OK) {
+      Run("ROLLBACK", "rollback").IgnoreError();
     }
-    if (conn_ && PQstatus(conn_) == CONNECTION_OK) Run("ROLLBACK", "rollback").IgnoreError();
+    in_transaction_ = false;
     return s;
   }
 
@@ -277,6 +285,7 @@ class PostgresStore::Session {
   std::string url_;
   PGconn* conn_ = nullptr;
   bool fresh_ = false;
+  bool in_transaction_ = false;
 };
 
 PostgresStore::PostgresStore(std::string url)
