@@ -180,9 +180,10 @@ class Store {
   virtual absl::StatusOr<uint64_t> CompleteReembed(const JobRecord& job, double now) = 0;
 
   // The change feed (shared stores; SQLite has none: 0 and nothing). LastSequence is the
-  // newest committed sequence; ChangesAfter gives every change of the transactions after
-  // `after`, at most `max_transactions` of them, in sequence order; WaitForChange returns when
-  // another transaction commits (or after `timeout`).
+  // newest committed sequence; ChangesAfter gives every change of the transactions
+  // after + 1 .. after + max_transactions, in sequence order, which the caller keeps at or below
+  // LastSequence (a higher sequence may still be committing: it would be missed);
+  // WaitForChange returns when another transaction commits (or after `timeout`).
   virtual absl::StatusOr<uint64_t> LastSequence() { return uint64_t{0}; }
   virtual absl::StatusOr<std::vector<Change>> ChangesAfter(uint64_t /*after*/,
                                                            int /*max_transactions*/) {
