@@ -152,7 +152,8 @@ class MapCore {
 
   // Replicas (docs/replicas.md). WaitForSequence: OK once this server has applied change
   // `sequence` of the store's feed (at once on SQLite, where every acknowledged write is
-  // applied before its ack), Unavailable when the deadline comes first. Ready: SQLite always;
+  // applied before its ack), Unavailable when the deadline (or 30 s) comes first, OutOfRange
+  // for a sequence the store has not given out. Ready: SQLite always;
   // postgres once the feed is caught up after start and while the store answers. The listener
   // hears every change of Ready (and its value now, at once).
   absl::Status WaitForSequence(uint64_t sequence, Deadline deadline);

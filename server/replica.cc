@@ -17,10 +17,24 @@ namespace {
 constexpr int kMaxTransactionsPerRead = 256;
 constexpr auto kRetryDelay = std::chrono::milliseconds(500);
 constexpr auto kWakeEvery = std::chrono::milliseconds(1000);  // a lost NOTIFY costs this much
+// A read waits at most this long for its min_sequence, whatever its deadline (a request
+// without one would otherwise hold its handler thread for the deadline cap, 24 h).
+constexpr auto kMaxSequenceWait = std::chrono::seconds(30);
 }  // namespace
 
 absl::Status MapCore::WaitForSequence(uint64_t sequence, Deadline deadline) {
   if (sequence == 0 || !store_->shared() || applied_seq_ >= sequence) return absl::OkStatus();
+  if (sequence > store_seq_) {
+    // Beyond what the follower last saw: a write may have just committed elsewhere, or the
+    // number was made up. Ask the store once; a sequence no write has taken is the client's
+    // error, not something to wait for.
+    if (auto last = store_->LastSequence(); last.ok() && sequence > *last) {
+      return absl::OutOfRangeError(
+          absl::StrCat("min_sequence = ", sequence, ": the store's newest change is ", *last,
+                       "; pass the change_sequence of a write's acknowledgement"));
+    }
+  }
+  deadline = std::min(deadline, std::chrono::steady_clock::now() + kMaxSequenceWait);
   std::unique_lock<std::mutex> lock(seq_mu_);
   if (seq_cv_.wait_until(lock, deadline, [&] { return applied_seq_ >= sequence; })) {
     return absl::OkStatus();

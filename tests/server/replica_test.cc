@@ -321,8 +321,11 @@ TEST(ReplicaTest, TwoReplicasServeTheSameMapsWithReadYourWrites) {
   EXPECT_EQ(Places(A, "m"), 0u);
   for (const MapInfo& m : A.ListMaps()) EXPECT_EQ(m.record.settings.index_type, "flat");
 
-  // A replica that was never told waits until the deadline, then says UNAVAILABLE.
-  EXPECT_EQ(A.WaitForSequence(re->sequence + 1000, In(0.3)).code(), absl::StatusCode::kUnavailable);
+  // A sequence no write has taken is the client's error, answered at once, not waited for.
+  const auto t0 = Clock::now();
+  EXPECT_EQ(A.WaitForSequence(re->sequence + 1000, In(3600)).code(), absl::StatusCode::kOutOfRange);
+  EXPECT_EQ(A.WaitForSequence(UINT64_MAX, In(3600)).code(), absl::StatusCode::kOutOfRange);
+  EXPECT_LT(Clock::now() - t0, std::chrono::seconds(2));
   const CoreStats st = A.Stats();
   EXPECT_TRUE(st.replica);
   EXPECT_EQ(st.applied_sequence, re->sequence);
@@ -383,6 +386,10 @@ TEST(ReplicaTest, AStoreRestartMakesReplicasNotReadyAndLosesNothingAcknowledged)
   std::this_thread::sleep_for(std::chrono::milliseconds(500));
   ASSERT_TRUE(pg.Stop());
   EXPECT_TRUE(WaitFor([&] { return !A.Ready() && !B.Ready(); }, 10));
+  // A write the replica cannot have seen yet, with the store down: it waits until the
+  // deadline, then says UNAVAILABLE.
+  EXPECT_EQ(B.WaitForSequence(B.Stats().applied_sequence + 1, In(0.3)).code(),
+            absl::StatusCode::kUnavailable);
   std::this_thread::sleep_for(std::chrono::milliseconds(500));
   ASSERT_TRUE(pg.Start());
   EXPECT_TRUE(WaitFor([&] { return A.Ready() && B.Ready(); }, 20));

@@ -994,6 +994,21 @@ void RunBadInputCatalogue(ServerConfig config) {
       ASSERT_TRUE(ch >= 0x20 && ch < 0x7f) << c.name << ": a message byte outside printable ASCII";
     }
   }
+  // min_sequence on a sqlite server (acks carry 0; every acknowledged write is visible at once):
+  // any value, without a deadline, is answered at once.
+  {
+    v1::QueryPlaceRequest req;
+    req.set_map("m");
+    *req.mutable_cloud() = Wire(testing::ModelInput(2), false);
+    req.set_k(1);
+    req.set_min_sequence(UINT64_MAX);
+    grpc::ClientContext ctx;
+    if (!g_secure.token.empty()) ctx.AddMetadata("authorization", "Bearer " + g_secure.token);
+    v1::QueryPlaceResponse resp;
+    const auto t0 = std::chrono::steady_clock::now();
+    EXPECT_TRUE(r.stub->QueryPlace(&ctx, req, &resp).ok());
+    EXPECT_LT(std::chrono::steady_clock::now() - t0, std::chrono::seconds(10));
+  }
   // Two ingest messages with one sequence number: the second is rejected in its ack.
   {
     grpc::ClientContext ctx;
