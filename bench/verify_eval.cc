@@ -98,9 +98,18 @@ int main(int argc, char** argv) {
   app.add_option("--pr-plot", pr_plot, "precision-recall curve of `verified` (PNG)");
   app.add_option("--csv", csv, "one row per query");
   pointcloud::RegistrationOptions reg;
+  double max_ambiguity = server::MapSettings::kDefaultVerifyMaxAmbiguity;
   app.add_option("--yaw-hypotheses", reg.yaw_hypotheses, "headings tried")
       ->capture_default_str()
       ->check(CLI::Range(1, 60));
+  app.add_option("--max-ambiguity", max_ambiguity,
+                 "verified only at most this ambiguity (10 = off; default: the map default)")
+      ->capture_default_str()
+      ->check(CLI::Range(0.0, 10.0));
+  app.add_option("--orientation-hypotheses", reg.orientation_hypotheses,
+                 "headings from the orientation histograms (0 = off)")
+      ->capture_default_str()
+      ->check(CLI::Range(0, 45));
   app.add_option("--coarse-points", reg.coarse_points, "query points, coarse stages")
       ->capture_default_str()
       ->check(CLI::Range(10, 100000));
@@ -169,12 +178,13 @@ int main(int argc, char** argv) {
     bool correct;   // its relative pose within 2 m and 5 degrees
     bool positive;  // the query has a database frame within 5 m
   };
-  std::vector<Claim> claims;  // every query's best candidate by fitness among those with rmse ok
+  // Every query's best candidate by fitness among those with rmse and ambiguity within bounds.
+  std::vector<Claim> claims;
   std::FILE* out = csv.empty() ? nullptr : std::fopen(csv.c_str(), "w");
   if (out)
     std::fprintf(out,
                  "query,top1,top1_m,claim,claim_m,claim_fitness,claim_rmse,claim_t_err,claim_yaw_"
-                 "err_deg,verified\n");
+                 "err_deg,verified,claim_ambiguity\n");
   for (int q = exclude; q < frames; ++q) {
     const int db = q - exclude + 1;
     // True matches and the nearest one (for the reverse-direction split).
@@ -225,7 +235,8 @@ int main(int argc, char** argv) {
           std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
       if (!r.ok()) continue;
       cand.reg = *r;
-      cand.verified = r->fitness >= min_fitness && r->rmse <= max_rmse;
+      cand.verified =
+          r->fitness >= min_fitness && r->rmse <= max_rmse && r->ambiguity <= max_ambiguity;
       const Eigen::Isometry3d truth = pose[cand.frame].inverse() * pose[q];
       const Eigen::Vector3d t_est(r->translation[0], r->translation[1], r->translation[2]);
       cand.t_err = (t_est - truth.translation()).head<2>().norm();
@@ -248,7 +259,9 @@ int main(int argc, char** argv) {
     const bool before = !cands.empty() && metres(cands[0].frame) <= 10.0;
     const Candidate* best = nullptr;  // the best fitness among candidates with rmse in bound
     for (const auto& c : cands) {
-      if (c.reg.rmse <= max_rmse && (!best || c.reg.fitness > best->reg.fitness)) best = &c;
+      if (c.reg.rmse <= max_rmse && c.reg.ambiguity <= max_ambiguity &&
+          (!best || c.reg.fitness > best->reg.fitness))
+        best = &c;
     }
     const Candidate* first = best && best->verified ? best : (cands.empty() ? nullptr : &cands[0]);
     const bool after = first && metres(first->frame) <= 10.0;
@@ -272,12 +285,12 @@ int main(int argc, char** argv) {
     if (best)
       claims.push_back({best->reg.fitness, best->t_err < 2.0 && best->yaw_err < 5.0, positive});
     if (out) {
-      std::fprintf(out, "%d,%d,%.2f,%d,%.2f,%.4f,%.4f,%.3f,%.3f,%d\n", q,
-                   cands.empty() ? -1 : cands[0].frame,
-                   cands.empty() ? -1.0 : metres(cands[0].frame), best ? best->frame : -1,
-                   best ? metres(best->frame) : -1.0, best ? best->reg.fitness : 0.0,
-                   best ? best->reg.rmse : 0.0, best ? best->t_err : -1.0,
-                   best ? best->yaw_err : -1.0, best && best->verified);
+      std::fprintf(
+          out, "%d,%d,%.2f,%d,%.2f,%.4f,%.4f,%.3f,%.3f,%d,%.4f\n", q,
+          cands.empty() ? -1 : cands[0].frame, cands.empty() ? -1.0 : metres(cands[0].frame),
+          best ? best->frame : -1, best ? metres(best->frame) : -1.0,
+          best ? best->reg.fitness : 0.0, best ? best->reg.rmse : 0.0, best ? best->t_err : -1.0,
+          best ? best->yaw_err : -1.0, best && best->verified, best ? best->reg.ambiguity : -1.0);
     }
   }
   if (out) std::fclose(out);
@@ -307,11 +320,12 @@ int main(int argc, char** argv) {
               100.0 * hit_before / std::max(revisits, 1),
               100.0 * hit_after / std::max(revisits, 1));
   std::printf(
-      "verified (fitness >= %.2f, rmse <= %.2f m): precision %.1f, recall %.1f; F1max %.3f at "
+      "verified (fitness >= %.2f, rmse <= %.2f m, ambiguity <= %.2f): precision %.1f, recall "
+      "%.1f; F1max %.3f at "
       "fitness "
       "%.3f (P %.1f R %.1f)\n",
-      min_fitness, max_rmse, 100 * p_at_default, 100 * r_at_default, f1max, f1_t, 100 * f1_p,
-      100 * f1_r);
+      min_fitness, max_rmse, max_ambiguity, 100 * p_at_default, 100 * r_at_default, f1max, f1_t,
+      100 * f1_p, 100 * f1_r);
   std::printf("precision >= 99 %% down to fitness %.4f (recall there %.1f)\n", p99_fitness,
               100 * p99_recall);
   std::printf(

@@ -163,6 +163,7 @@ int Query(MapClient& client, const QueryArgs& a) {
           j["verified"] = m.verified();
           j["fitness"] = m.fitness();
           j["rmse"] = m.rmse();
+          j["ambiguity"] = m.ambiguity();
           if (m.has_relative_pose()) {
             j["relative_pose"] = {{"position", xyz(m.relative_pose().position())},
                                   {"orientation", wxyz(m.relative_pose().orientation())}};
@@ -185,10 +186,10 @@ int Query(MapClient& client, const QueryArgs& a) {
           const auto& r = m.relative_pose();
           if (m.has_relative_pose()) {
             std::printf(
-                "       %-11s fitness %.3f rmse %.3f m  relative pose x %.2f y %.2f z %.2f m, "
-                "yaw %.1f deg\n",
-                Verdict(m), m.fitness(), m.rmse(), r.position().x(), r.position().y(),
-                r.position().z(), YawDegrees(r.orientation()));
+                "       %-11s fitness %.3f rmse %.3f m ambiguity %.2f  relative pose x %.2f y "
+                "%.2f z %.2f m, yaw %.1f deg\n",
+                Verdict(m), m.fitness(), m.rmse(), m.ambiguity(), r.position().x(),
+                r.position().y(), r.position().z(), YawDegrees(r.orientation()));
           } else {
             std::printf("       %s\n", Verdict(m));
           }

@@ -54,6 +54,20 @@ absl::Status HiTPRConfig::Validate() const {
         absl::StrCat("config '", name, "': yaw_invariant = ", yaw_invariant,
                      "; expected 0 (off), 1 (azimuth) or 2 (isotropic)"));
   }
+  if (pool < 0 || pool > 1) {
+    return absl::InvalidArgumentError(absl::StrCat("config '", name, "': pool = ", pool,
+                                                   "; expected 0 (max) or 1 (generalised mean)"));
+  }
+  if (pair_bins < 0 || pair_bins > 256) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("config '", name, "': pair_bins = ", pair_bins, "; expected 0..256"));
+  }
+  if (pair_bins != 0 && yaw_invariant == 0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("config '", name, "': pair_bins = ", pair_bins,
+                     " needs a yaw-invariant variant (yaw_invariant 1 or 2): the paper's "
+                     "network has no cell-pair bias"));
+  }
   if (k + 1 > num_points) {
     return absl::InvalidArgumentError(
         absl::StrCat("config '", name, "': k + 1 = ", k + 1, " exceeds num_points ", num_points));
@@ -67,6 +81,8 @@ std::string HiTPRConfig::ToJson() const {
     absl::StrAppend(&out, ", \"", key, "\": ", this->*field);
   if (query_rotations != 1) absl::StrAppend(&out, ", \"query_rotations\": ", query_rotations);
   if (yaw_invariant != 0) absl::StrAppend(&out, ", \"yaw_invariant\": ", yaw_invariant);
+  if (pool != 0) absl::StrAppend(&out, ", \"pool\": ", pool);
+  if (pair_bins != 0) absl::StrAppend(&out, ", \"pair_bins\": ", pair_bins);
   out += "}";
   return out;
 }
@@ -148,7 +164,9 @@ absl::StatusOr<HiTPRConfig> HiTPRConfig::FromJson(absl::string_view json) {
   }
   for (const auto& [key, field] : std::vector<std::pair<const char*, int HiTPRConfig::*>>{
            {"query_rotations", &HiTPRConfig::query_rotations},
-           {"yaw_invariant", &HiTPRConfig::yaw_invariant}}) {  // optional fields
+           {"yaw_invariant", &HiTPRConfig::yaw_invariant},
+           {"pool", &HiTPRConfig::pool},
+           {"pair_bins", &HiTPRConfig::pair_bins}}) {  // optional fields
     auto it = values.find(key);
     if (it == values.end()) continue;
     if (!absl::SimpleAtoi(it->second, &(c.*field))) {
@@ -210,6 +228,8 @@ absl::StatusOr<HiTPRConfig> ApplyOverrides(HiTPRConfig config, absl::string_view
     auto fields = IntFields();
     fields.emplace_back("query_rotations", &HiTPRConfig::query_rotations);
     fields.emplace_back("yaw_invariant", &HiTPRConfig::yaw_invariant);
+    fields.emplace_back("pool", &HiTPRConfig::pool);
+    fields.emplace_back("pair_bins", &HiTPRConfig::pair_bins);
     for (const auto& [key, field] : fields) {
       if (kv.size() == 2 && kv[0] == key) {
         if (!absl::SimpleAtoi(kv[1], &(config.*field))) {
@@ -220,9 +240,9 @@ absl::StatusOr<HiTPRConfig> ApplyOverrides(HiTPRConfig config, absl::string_view
       }
     }
     if (!found) {
-      return absl::InvalidArgumentError(
-          absl::StrCat("config override '", item, "': expected key=value with a key of ",
-                       HiTPRConfig().ToJson(), ", query_rotations or yaw_invariant"));
+      return absl::InvalidArgumentError(absl::StrCat(
+          "config override '", item, "': expected key=value with a key of ", HiTPRConfig().ToJson(),
+          ", query_rotations, yaw_invariant, pool or pair_bins"));
     }
   }
   config.name = absl::StrCat(config.name, "+", overrides);
@@ -255,6 +275,10 @@ int64_t CountParameters(const HiTPRConfig& c) {
   }
   // Yaw-invariant variants: the cell-pair attention bias, Lin(F, M) without bias.
   if (c.yaw_invariant != 0) p += lin(c.pair_features(), c.num_long_blocks, false);
+  // pair_bins: n + 1 knots of the piecewise-linear distance bias per block.
+  if (c.pair_bins != 0) p += static_cast<int64_t>(c.pair_bins + 1) * c.num_long_blocks;
+  // GeM pooling: its exponent.
+  if (c.pool == 1) p += 1;
   // Aggregation: Lin(D_L, D_G, no bias) + BN.
   p += lin(c.d_concat(), c.d_global, false) + norm(c.d_global);
   return p;
@@ -281,6 +305,8 @@ FlopCount CountFlops(const HiTPRConfig& c) {
   if (c.yaw_invariant != 0) {
     // The pair invariants (three N x N x 2 products) and their linear bias map per pair.
     f.lrt += N * N * (6 + c.pair_features() * c.num_long_blocks);
+    // pair_bins: two knots interpolated per pair and block.
+    if (c.pair_bins != 0) f.lrt += N * N * 2 * c.num_long_blocks;
   }
   f.aggregate = N * c.d_concat() * c.d_global;
   return f;

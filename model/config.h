@@ -36,6 +36,16 @@ struct HiTPRConfig {
   // offsets reduced to lengths and heights. Serialised only when != 0 (old checkpoints keep
   // their JSON and version hashes).
   int yaw_invariant = 0;
+  // Aggregation over cells: 0 = max-pool (the paper); 1 = generalised-mean pooling,
+  // (mean_n x_n^p)^(1/p) per channel with a learned exponent p (initially 3; MinkLoc3D's
+  // GeM), which weighs every cell instead of one per channel. Serialised only when != 0.
+  int pool = 0;
+  // Yaw-invariant variants only: 0 = the cell-pair attention bias is linear in the pair
+  // invariants; n > 0 adds, per long-range block, a learned piecewise-linear function of the
+  // horizontal cell distance |d_xy| on n equal segments over [0, 2] (the model-input disc has
+  // radius 1), so a block can attend to cells at some distances more than at others, not
+  // only monotonically nearer or farther. Serialised only when != 0.
+  int pair_bins = 0;
 
   int num_cells() const { return num_points / tau; }
   // The preprocessing of kitti-bev / KITTI clouds this network is trained and evaluated with:

@@ -119,6 +119,7 @@ constexpr const char* kUsage =
     "  train --train kitti-bev:PATH[,kitti-bev:PATH] [--val kitti-bev:PATH] --out DIR\n"
     "        [--config C] [--steps 10000] [--tuples-per-step 2] [--lr 5e-5] [--lr-final 1e-5]\n"
     "        [--checkpoint-every 200] [--eval-every 1000] [--exclude-window 50] [--jitter 0]\n"
+    "        [--negative-radius 50]   (metres; positives are within 10 m)\n"
     "        [--no-yaw] [--yaw-max 180] [--dropout 0] [--hard-every 0] [--hard-pool 2000]\n"
     "        [--init CKPT] [--query-rotations 1] [--seed 1] [--threads T] [--device "
     "auto|cpu|cuda:N]\n"
@@ -631,6 +632,7 @@ int TrainCommand(const Args& args) {
                   args.Int("eval-every", 1000, 1, 1 << 30, &o.eval_every, &flag_error) &&
                   args.Int("exclude-window", 50, 0, 1 << 30, &o.exclude_window, &flag_error) &&
                   args.Real("jitter", 0.0, 0.0, 1.0, &o.jitter, &flag_error) &&
+                  args.Real("negative-radius", 50.0, 10.0, 1e6, &o.negative_radius, &flag_error) &&
                   args.Int("threads", 0, 0, 1024, &o.threads, &flag_error) &&
                   args.Int("limit", 0, 0, 1 << 30, &o.limit_frames, &flag_error) &&
                   args.Int("hard-every", 0, 0, 1 << 30, &o.hard_every, &flag_error) &&
@@ -717,6 +719,7 @@ int main(int argc, char** argv) {
         "lr",
         "lr-final",
         "margin",
+        "negative-radius",
         "out",
         "query-rotations",
         "seed",

@@ -134,6 +134,79 @@ std::vector<double> YawHypotheses(const Eigen::Ref<const Eigen::MatrixXf>& q,
   return yaws;
 }
 
+// Orientation histogram: over [0, pi) in kOrientationBins bins, the direction of the local
+// line structure around up to kOrientationSamples points of the cloud (the major axis of the
+// 2-D covariance of its neighbours within kOrientationRadius), weighted by how line-like the
+// neighbourhood is, (l1 - l2) / l1. A translation leaves it alone; a turn by yaw shifts it
+// circularly by yaw (mod pi).
+constexpr int kOrientationBins = 90;  // 2 degrees
+constexpr int kOrientationSamples = 400;
+constexpr float kOrientationRadius = 1.5f;
+std::vector<float> OrientationHistogram(const PointCloud& cloud, const KdTree& tree) {
+  std::vector<float> h(kOrientationBins, 0.f);
+  const std::size_t n = cloud.size();
+  const std::size_t stride = std::max<std::size_t>(1, n / kOrientationSamples);
+  std::vector<std::pair<uint32_t, float>> found;
+  const nanoflann::SearchParams params(32, 0.f, /*sorted=*/false);
+  for (std::size_t i = 0; i < n; i += stride) {
+    found.clear();
+    tree.radiusSearch(cloud.point(i), kOrientationRadius * kOrientationRadius, found, params);
+    if (found.size() < 5) continue;
+    double mx = 0, my = 0;
+    for (const auto& f : found) mx += cloud.x(f.first), my += cloud.y(f.first);
+    mx /= static_cast<double>(found.size());
+    my /= static_cast<double>(found.size());
+    double cxx = 0, cyy = 0, cxy = 0;
+    for (const auto& f : found) {
+      const double dx = cloud.x(f.first) - mx, dy = cloud.y(f.first) - my;
+      cxx += dx * dx, cyy += dy * dy, cxy += dx * dy;
+    }
+    const double half_diff = 0.5 * (cxx - cyy), root = std::hypot(half_diff, cxy);
+    const double l1 = 0.5 * (cxx + cyy) + root, l2 = 0.5 * (cxx + cyy) - root;
+    if (!(l1 > 0)) continue;
+    const double weight = (l1 - l2) / l1;
+    double angle = 0.5 * std::atan2(cxy, half_diff);  // the major axis, (-pi/2, pi/2]
+    if (angle < 0) angle += kPi;
+    // Linear interpolation between the two nearest bin centres.
+    const double u = angle / kPi * kOrientationBins - 0.5;
+    const double lo = std::floor(u), frac = u - lo;
+    const int a = (static_cast<int>(lo) + kOrientationBins) % kOrientationBins;
+    h[a] += static_cast<float>(weight * (1 - frac));
+    h[(a + 1) % kOrientationBins] += static_cast<float>(weight * frac);
+  }
+  // Smooth with [1 2 1] / 4 (the directions of a wall seen from two places differ by noise).
+  std::vector<float> out(kOrientationBins);
+  for (int b = 0; b < kOrientationBins; ++b) {
+    out[b] = 0.25f * h[(b + kOrientationBins - 1) % kOrientationBins] + 0.5f * h[b] +
+             0.25f * h[(b + 1) % kOrientationBins];
+  }
+  return out;
+}
+
+// The `count` best circular shifts of the query's orientation histogram onto the place's, as
+// yaw angles in [0, pi), best first; local maxima of the correlation.
+std::vector<double> OrientationHypotheses(const std::vector<float>& q, const std::vector<float>& p,
+                                          int count) {
+  const int bins = static_cast<int>(q.size());
+  std::vector<double> score(bins, 0.0);
+  for (int s = 0; s < bins; ++s) {
+    double sum = 0;
+    for (int j = 0; j < bins; ++j) sum += static_cast<double>(q[j]) * p[(j + s) % bins];
+    score[s] = sum;
+  }
+  std::vector<int> order;
+  for (int s = 0; s < bins; ++s) {
+    const double l = score[(s + bins - 1) % bins], r = score[(s + 1) % bins];
+    if (score[s] > 0 && score[s] >= l && score[s] >= r) order.push_back(s);
+  }
+  std::sort(order.begin(), order.end(),
+            [&](int a, int b) { return score[a] != score[b] ? score[a] > score[b] : a < b; });
+  if (static_cast<int>(order.size()) > count) order.resize(count);
+  std::vector<double> yaws;
+  for (int s : order) yaws.push_back(kPi * s / bins);
+  return yaws;
+}
+
 // The nearest place point to query point `q` moved by T, when within sqrt(max_sq). The search
 // itself is bounded by that distance (the result set starts full at it), so a point with no
 // correspondence costs a few nodes instead of a search for its far-away nearest neighbour.
@@ -179,31 +252,46 @@ struct Occupancy {
   }
 };
 
+// The query's points moved by T, as cells of the place's occupancy grid (each point's cell is
+// found once); At counts those on occupied cells after a shift by whole cells.
+class GridHits {
+ public:
+  GridHits(const PointCloud& query, const Occupancy& place, const Transform4& T) : place_(place) {
+    const Posed posed(T);
+    cells_.reserve(query.size());
+    for (std::size_t i = 0; i < query.size(); ++i) {
+      const Eigen::Vector3d x = posed.Apply(query.point(i));
+      cells_.emplace_back(static_cast<int>(std::floor((x.x() + place.extent) / place.cell)),
+                          static_cast<int>(std::floor((x.y() + place.extent) / place.cell)));
+    }
+  }
+  int At(int ox, int oy) const {
+    const int size = place_.size;
+    int hits = 0;
+    for (const auto& [cx, cy] : cells_) {
+      const int x = cx + ox, y = cy + oy;
+      hits += x >= 0 && y >= 0 && x < size && y < size &&
+              place_.occupied[static_cast<std::size_t>(y) * size + x];
+    }
+    return hits;
+  }
+
+ private:
+  const Occupancy& place_;
+  std::vector<std::pair<int, int>> cells_;
+};
+
 // The translation on a grid of `step` metres within +-search of the origin that puts the most
 // of the query's points, turned by `yaw`, on occupied place cells; returns that count. The
 // occupancy grid's cell is `step`, so every shift is a whole number of cells: each point's cell
 // is found once, and a shift only offsets cell indices.
 int BestShift(const PointCloud& query, const Occupancy& place, double yaw, float search, float step,
               Eigen::Vector3d* t) {
-  const double c = std::cos(yaw), s = std::sin(yaw);
+  Transform4 turn;
+  turn.yaw = yaw;
+  const GridHits grid(query, place, turn);
   const double cell = place.cell;
-  std::vector<std::pair<int, int>> cells;  // the points' cells, unshifted
-  cells.reserve(query.size());
-  for (std::size_t i = 0; i < query.size(); ++i) {
-    const double x = c * query.x(i) - s * query.y(i), y = s * query.x(i) + c * query.y(i);
-    cells.emplace_back(static_cast<int>(std::floor((x + place.extent) / cell)),
-                       static_cast<int>(std::floor((y + place.extent) / cell)));
-  }
-  const int size = place.size;
-  auto hits_at = [&](int ox, int oy) {
-    int hits = 0;
-    for (const auto& [cx, cy] : cells) {
-      const int x = cx + ox, y = cy + oy;
-      hits += x >= 0 && y >= 0 && x < size && y < size &&
-              place.occupied[static_cast<std::size_t>(y) * size + x];
-    }
-    return hits;
-  };
+  auto hits_at = [&](int ox, int oy) { return grid.At(ox, oy); };
   int best = -1, best_ox = 0, best_oy = 0;
   const int per_step = std::max(1, static_cast<int>(std::lround(step / cell)));
   // Two passes: steps of 2 * step over +-search, then `step` around the best of those.
@@ -228,6 +316,24 @@ int BestShift(const PointCloud& query, const Occupancy& place, double yaw, float
   scan(best_ox, best_oy, 2 * step, per_step);
   *t = {best_ox * cell, best_oy * cell, 0};
   return best;
+}
+
+// RegistrationResult::ambiguity for the estimate T.
+double Ambiguity(const PointCloud& query, const Occupancy& place, const Transform4& T,
+                 float search) {
+  const GridHits grid(query, place, T);
+  auto hits_at = [&](int ox, int oy) { return grid.At(ox, oy); };
+  const int at = hits_at(0, 0);
+  if (at == 0) return 1.0;
+  const int n = static_cast<int>(std::floor(search / place.cell));
+  int other = 0;
+  for (int oy = -n; oy <= n; ++oy) {
+    for (int ox = -n; ox <= n; ++ox) {
+      if (ox * ox + oy * oy < 9) continue;
+      other = std::max(other, hits_at(ox, oy));
+    }
+  }
+  return static_cast<double>(other) / at;
 }
 
 // One ICP stage: up to `iterations` closed-form 4-DoF updates with correspondences within
@@ -300,13 +406,15 @@ void Score(const PointCloud& query, const KdTree& tree, float inlier, const Tran
 }  // namespace
 
 absl::Status RegistrationOptions::Validate() const {
-  if (!(max_range > 0) || rings < 1 || sectors < 4 || yaw_hypotheses < 1 || !(voxel > 0) ||
+  if (!(max_range > 0) || rings < 1 || sectors < 4 || yaw_hypotheses < 1 ||
+      orientation_hypotheses < 0 || orientation_hypotheses > 45 || !(voxel > 0) ||
       !(shift_step > 0) || !(shift_search >= 0) || shift_search / shift_step > 100 ||
       coarse_points < 10 || fine_points < 10 || iterations_per_stage < 1 ||
       !(inlier_distance > 0) || fine_schedule.empty()) {
     return absl::InvalidArgumentError(
         "registration options: expected max_range > 0, rings >= 1, sectors >= 4, "
-        "yaw_hypotheses >= 1, voxel > 0, coarse/fine points >= 10, iterations >= 1, "
+        "yaw_hypotheses >= 1, orientation_hypotheses 0..45, voxel > 0, coarse/fine points >= 10, "
+        "iterations >= 1, "
         "inlier_distance > 0 and a fine schedule");
   }
   return absl::OkStatus();
@@ -336,6 +444,11 @@ absl::StatusOr<PreparedQuery> PreparedQuery::Prepare(const PointCloud& query,
   p.fine_ = subsample(options.fine_points);
   const Eigen::MatrixXf grid = PolarGrid(query, options);
   p.grid_.assign(grid.data(), grid.data() + grid.size());
+  if (options.orientation_hypotheses > 0) {
+    const CloudAdaptor adaptor{query};
+    const KdTree tree(3, adaptor, nanoflann::KDTreeSingleIndexAdaptorParams(10));
+    p.orientation_ = OrientationHistogram(query, tree);
+  }
   return p;
 }
 
@@ -346,13 +459,16 @@ struct PreparedPlace::Impl {
         tree(3, adaptor, nanoflann::KDTreeSingleIndexAdaptorParams(10)),
         polar(PolarGrid(cloud, o)),
         occupancy(cloud, o.shift_step, o.max_range + o.shift_search),
-        options(o) {}
+        options(o) {
+    if (o.orientation_hypotheses > 0) orientation = OrientationHistogram(cloud, tree);
+  }
   PointCloud cloud;
   CloudAdaptor adaptor;
   KdTree tree;  // over `cloud`, through `adaptor`: Impl never moves (held by shared_ptr)
   Eigen::MatrixXf polar;
   Occupancy occupancy;
   RegistrationOptions options;
+  std::vector<float> orientation;  // empty when orientation_hypotheses is 0
 };
 
 absl::StatusOr<PreparedPlace> PreparedPlace::Prepare(PointCloud place,
@@ -377,7 +493,7 @@ std::size_t PreparedPlace::bytes() const {
   const std::size_t n = impl_->cloud.size();
   return sizeof(Impl) + n * 3 * sizeof(float) + n * sizeof(uint32_t) + n / 5 * 48 +
          static_cast<std::size_t>(impl_->polar.size()) * sizeof(float) +
-         impl_->occupancy.occupied.size();
+         impl_->occupancy.occupied.size() + impl_->orientation.size() * sizeof(float);
 }
 
 absl::StatusOr<RegistrationResult> PreparedQuery::RegisterTo(const PointCloud& place) const {
@@ -392,7 +508,8 @@ absl::StatusOr<RegistrationResult> PreparedQuery::RegisterTo(const PreparedPlace
   const RegistrationOptions& po = P.options;
   if (po.max_range != options.max_range || po.rings != options.rings ||
       po.sectors != options.sectors || po.shift_step != options.shift_step ||
-      po.shift_search != options.shift_search) {
+      po.shift_search != options.shift_search ||
+      po.orientation_hypotheses != options.orientation_hypotheses) {
     return absl::InvalidArgumentError(
         "registration: the place was prepared with other grid options than the query");
   }
@@ -403,6 +520,15 @@ absl::StatusOr<RegistrationResult> PreparedQuery::RegisterTo(const PreparedPlace
   // other way round correlates with its mirror image almost as well); for each, the best
   // translation on the occupancy grid; the `yaw_hypotheses` best pairs go on to ICP.
   std::vector<double> yaws = YawHypotheses(query_grid, P.polar, options.yaw_hypotheses);
+  if (options.orientation_hypotheses > 0) {
+    for (double yaw :
+         OrientationHypotheses(orientation_, P.orientation, options.orientation_hypotheses)) {
+      // A heading the polar grid already proposed (within 4 degrees, mod pi) adds nothing.
+      bool known = false;
+      for (double y : yaws) known = known || std::abs(std::remainder(yaw - y, kPi)) < kPi / 45;
+      if (!known) yaws.push_back(yaw);
+    }
+  }
   for (std::size_t i = 0, n = yaws.size(); i < n; ++i) yaws.push_back(yaws[i] + kPi);
   const Occupancy& occupancy = P.occupancy;
   std::vector<std::pair<int, Transform4>> starts;
@@ -439,6 +565,7 @@ absl::StatusOr<RegistrationResult> PreparedQuery::RegisterTo(const PreparedPlace
     iterations += IcpStage(fine_, tree, place, d, options.iterations_per_stage, best_T);
   }
   Score(fine_, tree, options.inlier_distance, best_T, &best_fit, &best_rmse);
+  best.ambiguity = Ambiguity(fine_, occupancy, best_T, options.shift_search);
   best.translation = {best_T.t.x(), best_T.t.y(), best_T.t.z()};
   best.yaw = std::remainder(best_T.yaw, 2 * kPi);
   best.fitness = best_fit;

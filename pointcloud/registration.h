@@ -9,6 +9,8 @@
 //   1. coarse, at any heading: both clouds become ring x sector grids of the highest point
 //      above the cloud's lowest (Scan Context's polar form); the sector shift that best
 //      correlates the two grids gives `yaw_hypotheses` candidate headings;
+//      the circular correlation of the two clouds' orientation histograms (local line
+//      directions, which a translation leaves alone) gives `orientation_hypotheses` more;
 //      each heading and its half-turn get the translation (within +-shift_search) that
 //      lays most query points on the place's 2-D occupancy grid; the best pairs go on;
 //   2. fine: point-to-point ICP from each of those starts, correspondences from a
@@ -33,6 +35,11 @@ struct RegistrationOptions {
   int rings = 20;
   int sectors = 60;  // 6 degrees per sector
   int yaw_hypotheses = 2;
+  // Headings from the clouds' orientation histograms as well (0 = off): the directions of the
+  // local line structure (walls, kerbs, fences) do not depend on where the sensor stands, so
+  // their histogram gives the heading even when a revisit stands metres away or faces the
+  // other way, where the polar grid (whose every cell moves with the sensor) does not.
+  int orientation_hypotheses = 2;
   // Translation search for each heading: the occupancy grid's best shift within +-shift_search
   // metres, in steps of shift_step (also the grid's cell).
   float shift_search = 10.f;
@@ -55,6 +62,12 @@ struct RegistrationResult {
   double yaw = 0;  // radians, (-pi, pi]
   double fitness = 0;
   double rmse = 0;
+  // How well the best other translation fits, against the estimate: the share of fine query
+  // points on occupied cells of the place's 2-D grid (cells of shift_step) at the estimated
+  // heading, for the best translation at least 3 cells from the estimate within
+  // +-shift_search, over the same share at the estimate. Near 1 = another position along the
+  // street fits as well (an empty road, a row of trees): the estimate is not pinned down.
+  double ambiguity = 0;
   int iterations = 0;
   int query_points = 0;
 
@@ -93,7 +106,8 @@ class PreparedQuery {
  private:
   RegistrationOptions options_;
   PointCloud coarse_, fine_;
-  std::vector<float> grid_;  // rings x sectors, row-major
+  std::vector<float> grid_;         // rings x sectors, row-major
+  std::vector<float> orientation_;  // the orientation histogram (empty when turned off)
 };
 
 // Prepare(query).RegisterTo(place).

@@ -6,7 +6,10 @@
 # (train-runs/inv-*-ms/train_log.csv, recall@1 on kitti-bev 06 every 100 steps) compare. The
 # preprocessed frames are kept in train-runs/cache (both designs share them), so a resume
 # starts training in seconds, not the ~25 min that preprocessing 00, 02 and 06 takes here.
-#   scripts/train-invariant.sh [azimuth|isotropic|both]   (default both, in the background)
+#   scripts/train-invariant.sh [azimuth|isotropic|both|gem|bins|gem-bins|neg20]   (default both, in
+#   the background). gem, bins and gem-bins are the isotropic design with GeM pooling (pool=1),
+#   the piecewise-linear distance bias (pair_bins=16), or both (model/README.md); neg20 is the
+#   isotropic design with every frame beyond 20 m (not 50 m) a negative.
 # Environment: HITPR_TRAIN_STEPS (6000; the learning rate decays over them), HITPR_TRAIN_THREADS
 # (1 per run), HITPR_EVAL_EVERY (100 steps; one validation pass costs minutes here).
 set -euo pipefail
@@ -19,20 +22,24 @@ mkdir -p train-runs
 # Run a copy, so that rebuilding build/ while the runs go on cannot touch them.
 cp "$BIN" train-runs/.hitpr-model.tmp && mv train-runs/.hitpr-model.tmp train-runs/hitpr-model
 BIN=train-runs/hitpr-model
-run() {  # NAME MODE
+run() {  # NAME CONFIG-OVERRIDES [EXTRA TRAIN FLAGS]
   local resume=""
   [ -f "train-runs/inv-$1-ms/last.pt" ] && resume="--resume"
   # OpenBLAS keeps its own thread pool: one thread per run, or two runs oversubscribe 2 cores.
-  OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS="$THREADS" nohup "$BIN" train --config lite --set "yaw_invariant=$2" \
+  OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS="$THREADS" nohup "$BIN" train --config lite --set "$2" \
     --train "kitti-bev:$DATA/00,kitti-bev:$DATA/02" --val "kitti-bev:$DATA/06" --out "train-runs/inv-$1-ms" \
     --steps "$STEPS" --loss multi-similarity --batch-pairs 8 --lr 1e-4 --lr-final 1e-5 --checkpoint-every 25 \
     --eval-every "$EVAL_EVERY" --hard-every 400 --hard-pool 1000 --dropout 0.1 --jitter 0.005 --threads "$THREADS" \
-    --cache-dir train-runs/cache $resume >> "train-runs/inv-$1-ms.log" 2>&1 &
+    --cache-dir train-runs/cache ${3:-} $resume >> "train-runs/inv-$1-ms.log" 2>&1 &
   echo "inv-$1-ms: pid $! ${resume:-(new run)}; log train-runs/inv-$1-ms.log"
 }
 case "$which" in
-  azimuth) run azimuth 1 ;;
-  isotropic) run isotropic 2 ;;
-  both) run azimuth 1; run isotropic 2 ;;
-  *) echo "usage: train-invariant.sh [azimuth|isotropic|both]" >&2; exit 2 ;;
+  azimuth) run azimuth yaw_invariant=1 ;;
+  isotropic) run isotropic yaw_invariant=2 ;;
+  both) run azimuth yaw_invariant=1; run isotropic yaw_invariant=2 ;;
+  gem) run gem yaw_invariant=2,pool=1 ;;
+  bins) run bins yaw_invariant=2,pair_bins=16 ;;
+  gem-bins) run gem-bins yaw_invariant=2,pool=1,pair_bins=16 ;;
+  neg20) run neg20 yaw_invariant=2 "--negative-radius 20" ;;
+  *) echo "usage: train-invariant.sh [azimuth|isotropic|both|gem|bins|gem-bins|neg20]" >&2; exit 2 ;;
 esac

@@ -963,9 +963,11 @@ absl::Status MapCore::Verify(const MapEntry& map, const PointCloud& query_geomet
     }
     m.fitness = r->fitness;
     m.rmse = r->rmse;
+    m.ambiguity = r->ambiguity;
     m.relative_pose.position = r->translation;
     m.relative_pose.orientation = r->orientation();
-    m.verification = r->fitness >= s.verify_min_fitness && r->rmse <= s.verify_max_rmse
+    m.verification = r->fitness >= s.verify_min_fitness && r->rmse <= s.verify_max_rmse &&
+                             r->ambiguity <= s.verify_max_ambiguity
                          ? Verification::kVerified
                          : Verification::kRejected;
   }

@@ -29,11 +29,15 @@ struct MapSettings {
   // A verified match: fitness at least this, rmse (metres) at most this.
   double verify_min_fitness = kDefaultVerifyMinFitness;
   double verify_max_rmse = kDefaultVerifyMaxRmse;
+  // ... and ambiguity (pointcloud::RegistrationResult::ambiguity) at most this.
+  double verify_max_ambiguity = kDefaultVerifyMaxAmbiguity;
 
   // Calibrated on kitti-bev 00 (docs/verification.md): the lowest fitness with precision >= 99 %
   // was 0.76; 0.78 leaves a margin.
   static constexpr double kDefaultVerifyMinFitness = 0.78;
   static constexpr double kDefaultVerifyMaxRmse = 0.3;
+  // Calibrated on kitti-bev 00 as well (docs/verification.md, "Ambiguity").
+  static constexpr double kDefaultVerifyMaxAmbiguity = 0.92;
 };
 
 struct MapRecord {
@@ -93,6 +97,7 @@ struct Match {
   PoseData relative_pose;
   double fitness = 0;
   double rmse = 0;
+  double ambiguity = 0;
 };
 
 // QueryPlace's verification request.

@@ -250,7 +250,14 @@ HiTPRNetImpl::HiTPRNetImpl(const HiTPRConfig& c) : config_(c) {
         "pair", torch::nn::Linear(
                     torch::nn::LinearOptions(c.pair_features(), c.num_long_blocks).bias(false)));
   }
+  if (c.pair_bins != 0) {
+    // Small random knots, as the linear bias's weights start (and so that an untrained
+    // network's invariance test exercises it).
+    pair_table =
+        register_parameter("pair_table", torch::randn({c.num_long_blocks, c.pair_bins + 1}) * 0.1);
+  }
   aggregate = register_module("aggregate", LinearBnRelu(c.d_concat(), c.d_global, false));
+  if (c.pool == 1) gem_p = register_parameter("gem_p", torch::full({1}, 3.0));
 }
 
 torch::Tensor HiTPRNetImpl::Short(const torch::Tensor& points, const torch::Tensor& centers,
@@ -269,7 +276,21 @@ torch::Tensor HiTPRNetImpl::PairBias(const torch::Tensor& points, const torch::T
   auto pairs = PairInvariants(GatherRows(points, centers), config_.yaw_invariant);  // [B, F, N, N]
   const int64_t b = pairs.size(0), f = pairs.size(1), n = pairs.size(2);
   // [M, F] x [B, F, N N] -> [B, M, N, N]
-  return torch::matmul(pair->weight, pairs.view({b, f, n * n})).view({b, -1, n, n});
+  auto bias = torch::matmul(pair->weight, pairs.view({b, f, n * n})).view({b, -1, n, n});
+  if (config_.pair_bins == 0) return bias;
+  // The piecewise-linear function of |d_xy| on pair_bins segments over [0, 2]: interpolate
+  // between the two knots around each pair's distance (continuous in the distance, so float
+  // rounding near a knot moves the bias by a rounding error, not by a step).
+  const int bins = config_.pair_bins;
+  auto dxy = config_.yaw_invariant == 1 ? pairs.narrow(1, 0, 2).norm(2, 1)  // radial, tangential
+                                        : pairs.select(1, 0);               // |d_xy|
+  auto u = (dxy * (bins / 2.0)).clamp(0, bins).reshape({-1});               // [B N N]
+  auto lo = u.floor().clamp_max(bins - 1).to(torch::kInt64);
+  auto frac = (u - lo.to(u.scalar_type())).unsqueeze(1);
+  auto knots = pair_table.t();  // [bins + 1, M]
+  auto a = knots.index_select(0, lo), c = knots.index_select(0, lo + 1);
+  auto table = (a + (c - a) * frac).view({b, n, n, -1}).permute({0, 3, 1, 2});
+  return bias + table;
 }
 
 torch::Tensor HiTPRNetImpl::LongRange(const torch::Tensor& short_feats, const torch::Tensor& bias) {
@@ -284,7 +305,15 @@ torch::Tensor HiTPRNetImpl::LongRange(const torch::Tensor& short_feats, const to
 }
 
 torch::Tensor HiTPRNetImpl::Aggregate(const torch::Tensor& long_feats) {
-  auto g = std::get<0>(aggregate->forward(long_feats).max(/*dim=*/1));
+  auto x = aggregate->forward(long_feats);  // [B, N, D_G], after ReLU
+  torch::Tensor g;
+  if (config_.pool == 1) {
+    // GeM: (mean_n x^p)^(1/p), p >= 1 (p = 1 is the mean; p -> inf tends to the max).
+    auto p = gem_p.clamp_min(1.0);
+    g = x.clamp_min(1e-6).pow(p).mean(1).pow(1.0 / p);
+  } else {
+    g = std::get<0>(x.max(/*dim=*/1));
+  }
   return torch::nn::functional::normalize(
       g, torch::nn::functional::NormalizeFuncOptions().p(2).dim(1).eps(1e-12));
 }

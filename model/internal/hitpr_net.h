@@ -97,8 +97,10 @@ class HiTPRNetImpl : public torch::nn::Module {
   LinearBnRelu lrt_in1{nullptr}, lrt_in2{nullptr};
   std::vector<LongRangeBlock> blocks;
   torch::nn::Linear pair{
-      nullptr};  // yaw-invariant variants only: pair invariants -> bias per block
+      nullptr};              // yaw-invariant variants only: pair invariants -> bias per block
+  torch::Tensor pair_table;  // pair_bins only: [M, pair_bins + 1] knots of the distance bias
   LinearBnRelu aggregate{nullptr};
+  torch::Tensor gem_p;  // pool 1 only: the GeM exponent, [1]
 
  private:
   HiTPRConfig config_;

@@ -79,6 +79,14 @@ absl::StatusOr<MapSettings> FromProto(const v1::MapSettings& s) {
     }
     m.verify_max_rmse = s.verify_max_rmse();
   }
+  if (s.verify_max_ambiguity() != 0) {
+    if (!(s.verify_max_ambiguity() > 0 && s.verify_max_ambiguity() <= 10)) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("settings.verify_max_ambiguity = ", s.verify_max_ambiguity(),
+                       "; expected (0, 10] (10 = off), or 0 for the default"));
+    }
+    m.verify_max_ambiguity = s.verify_max_ambiguity();
+  }
   return m;
 }
 
@@ -93,6 +101,7 @@ void ToProto(const MapSettings& m, v1::MapSettings* s) {
   s->set_store_source(m.store_source);
   s->set_verify_min_fitness(m.verify_min_fitness);
   s->set_verify_max_rmse(m.verify_max_rmse);
+  s->set_verify_max_ambiguity(m.verify_max_ambiguity);
 }
 
 void ToProto(const PoseData& p, v1::Pose* pose) {
@@ -140,6 +149,7 @@ void MatchesToProto(const std::vector<Match>& matches, v1::QueryPlaceResponse* o
       ToProto(m.relative_pose, pm->mutable_relative_pose());
       pm->set_fitness(static_cast<float>(m.fitness));
       pm->set_rmse(static_cast<float>(m.rmse));
+      pm->set_ambiguity(static_cast<float>(m.ambiguity));
     }
   }
 }

@@ -67,6 +67,27 @@ TEST(ConfigTest, QueryRotationsIsOptionalInJson) {
   EXPECT_FALSE(ApplyOverrides(*NamedConfig("tiny"), "query_rotations=400").ok());
 }
 
+// pool and pair_bins are optional too: a configuration without them keeps its JSON (and its
+// checkpoints their version hashes); with them they round-trip, and bad values are refused.
+TEST(ConfigTest, PoolAndPairBinsAreOptionalInJson) {
+  HiTPRConfig c = *NamedConfig("lite");
+  const std::string plain = c.ToJson();
+  EXPECT_EQ(plain.find("pool"), std::string::npos);
+  EXPECT_EQ(plain.find("pair_bins"), std::string::npos);
+  auto over = ApplyOverrides(c, "yaw_invariant=2,pool=1,pair_bins=16");
+  ASSERT_TRUE(over.ok()) << over.status();
+  auto back = HiTPRConfig::FromJson(over->ToJson());
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_EQ(back->pool, 1);
+  EXPECT_EQ(back->pair_bins, 16);
+  EXPECT_EQ(*back, *over);
+  auto no_pairs = ApplyOverrides(c, "pair_bins=16");  // the paper's network has no pair bias
+  ASSERT_FALSE(no_pairs.ok());
+  EXPECT_THAT(std::string(no_pairs.status().message()), HasSubstr("pair_bins = 16"));
+  EXPECT_FALSE(ApplyOverrides(c, "pool=2").ok());
+  EXPECT_FALSE(ApplyOverrides(c, "yaw_invariant=2,pair_bins=-1").ok());
+}
+
 TEST(ConfigTest, ValidateRejectsInconsistentShapes) {
   HiTPRConfig c = *NamedConfig("tiny");
   c.tau = 7;  // 256 is not divisible by 7

@@ -34,6 +34,15 @@ TEST(NetTest, ModuleParameterCountEqualsAnalyticCount) {
     for (const auto& p : net->parameters()) n += p.numel();
     EXPECT_EQ(n, CountParameters(c)) << name;
   }
+  // The options that add parameters: the distance-bias knots and the GeM exponent.
+  for (const char* overrides :
+       {"yaw_invariant=2,pair_bins=16", "pool=1", "yaw_invariant=1,pool=1,pair_bins=4"}) {
+    HiTPRConfig c = *ApplyOverrides(*NamedConfig("tiny"), overrides);
+    HiTPRNet net(c);
+    int64_t n = 0;
+    for (const auto& p : net->parameters()) n += p.numel();
+    EXPECT_EQ(n, CountParameters(c)) << overrides;
+  }
 }
 
 TEST(NetTest, InferencePathEqualsAutogradPath) {

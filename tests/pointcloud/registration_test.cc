@@ -7,6 +7,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <optional>
 #include <random>
 
 #include "pointcloud/dataset.h"
@@ -98,6 +99,28 @@ INSTANTIATE_TEST_SUITE_P(
                       Revisit{{40, 0, 0}, {42.5, -0.5, kPi}},  // driven the other way
                       Revisit{{60, 0, 0}, {58.0, 1.0, kPi / 2 + 0.3}},
                       Revisit{{160, 50, kPi / 2}, {160.5, 47.0, -kPi / 2 + 0.2}}));
+
+// A corridor of two long, plain walls fits as well a few metres along it: the registration says
+// so (ambiguity near 1), while a street with buildings and poles pins the pose down.
+TEST(RegistrationTest, AmbiguityTellsACorridorFromADistinctPlace) {
+  auto corridor = [](float offset) {
+    PointCloud c;
+    for (float x = -28; x <= 28; x += 0.3f)
+      for (float y : {-4.f, 4.f})
+        for (float z = 0; z <= 3; z += 0.3f) c.Add(x + offset, y, z);
+    return c;
+  };
+  auto plain = Register(corridor(0.9f), corridor(0));
+  ASSERT_TRUE(plain.ok()) << plain.status();
+  EXPECT_GT(plain->fitness, 0.9);
+  EXPECT_GT(plain->ambiguity, 0.95);
+  SyntheticScene scene = MakeStreetScene(SceneOptions{});
+  auto street = Register(Scan(scene, 41, 0.5, 1.0, 2), Scan(scene, 40, 0, 0, 1));
+  ASSERT_TRUE(street.ok()) << street.status();
+  EXPECT_GT(street->fitness, 0.6);
+  EXPECT_LT(street->ambiguity, 0.8);
+  std::printf("ambiguity: corridor %.3f, street %.3f\n", plain->ambiguity, street->ambiguity);
+}
 
 TEST(RegistrationTest, AnotherPlaceFitsFarWorseThanTheSamePlace) {
   SyntheticScene scene = MakeStreetScene(SceneOptions{});
@@ -211,31 +234,48 @@ namespace {
 // Real revisits of kitti-bev 06 (the frames from 800 on drive the loop again): every pair's
 // relative pose, from geometry made as client and server make it, lies within 0.5 m and 2
 // degrees of the ground truth; frames 200 m apart do not fit.
-TEST(RegistrationRealDataTest, KittiBevRevisitsOf06RegisterToTheirGroundTruth) {
-  HITPR_REQUIRE_SHARED_DATA(data);
-  auto ds = OpenDataset(DatasetFormat::kKittiBev, data + "/kitti-bev/06");
-  ASSERT_TRUE(ds.ok()) << ds.status();
-  auto options = PipelineForInput("bev-disc", CloudFormat::kBevPng);
-  ASSERT_TRUE(options.ok());
-  auto geometry = [&](int i) {
-    auto cloud = ReadFrame(*ds, ds->frames[i]);
+// kitti-bev frames of one sequence as the client sends them (bev-disc model input, back in
+// metres) and their ground-truth poses.
+struct RealSequence {
+  Dataset ds;
+  PreprocessOptions options;
+  PointCloud Geometry(int i) const {
+    auto cloud = ReadFrame(ds, ds.frames[i]);
     EXPECT_TRUE(cloud.ok());
     Normalization n;
-    auto input = Preprocess(*cloud, *options, nullptr, &n);
+    auto input = Preprocess(*cloud, options, nullptr, &n);
     EXPECT_TRUE(input.ok());
     return MakeGeometry(Denormalize(*input, n));
-  };
-  auto pose = [&](int i) {
-    const Pose& p = *ds->frames[i].pose;
+  }
+  Eigen::Isometry3d PoseOf(int i) const {
+    const Pose& p = *ds.frames[i].pose;
     Eigen::Isometry3d t = Eigen::Isometry3d::Identity();
     t.linear() =
         Eigen::Quaterniond(p.orientation[0], p.orientation[1], p.orientation[2], p.orientation[3])
             .toRotationMatrix();
     t.translation() = Eigen::Vector3d(p.position[0], p.position[1], p.position[2]);
     return t;
-  };
+  }
+  int size() const { return static_cast<int>(ds.frames.size()); }
+};
+std::optional<RealSequence> OpenReal(const std::string& data, const std::string& seq) {
+  auto ds = OpenDataset(DatasetFormat::kKittiBev, data + "/kitti-bev/" + seq);
+  EXPECT_TRUE(ds.ok()) << ds.status();
+  auto options = PipelineForInput("bev-disc", CloudFormat::kBevPng);
+  EXPECT_TRUE(options.ok());
+  if (!ds.ok() || !options.ok()) return std::nullopt;
+  return RealSequence{std::move(*ds), *options};
+}
+double YawOf(const Eigen::Isometry3d& t) { return std::atan2(t.linear()(1, 0), t.linear()(0, 0)); }
+
+TEST(RegistrationRealDataTest, KittiBevRevisitsOf06RegisterToTheirGroundTruth) {
+  HITPR_REQUIRE_SHARED_DATA(data);
+  auto seq = OpenReal(data, "06");
+  ASSERT_TRUE(seq);
+  auto geometry = [&](int i) { return seq->Geometry(i); };
+  auto pose = [&](int i) { return seq->PoseOf(i); };
   int pairs = 0, good = 0;
-  for (int q = 800; q < static_cast<int>(ds->frames.size()); q += 20) {
+  for (int q = 800; q < seq->size(); q += 20) {
     int nearest = -1;
     double best = 3.0;
     for (int j = 0; j + 100 <= q; ++j) {
@@ -250,8 +290,7 @@ TEST(RegistrationRealDataTest, KittiBevRevisitsOf06RegisterToTheirGroundTruth) {
     const double t_err =
         (Eigen::Vector2d(r->translation[0], r->translation[1]) - truth.translation().head<2>())
             .norm();
-    const double yaw_err = std::abs(
-        std::remainder(r->yaw - std::atan2(truth.linear()(1, 0), truth.linear()(0, 0)), 2 * kPi));
+    const double yaw_err = std::abs(std::remainder(r->yaw - YawOf(truth), 2 * kPi));
     good += t_err < 0.5 && yaw_err < 2 * kPi / 180 && r->fitness > 0.78;
   }
   std::printf("%d of %d revisit pairs within 0.5 m and 2 degrees, fitness > 0.78\n", good, pairs);
@@ -260,6 +299,49 @@ TEST(RegistrationRealDataTest, KittiBevRevisitsOf06RegisterToTheirGroundTruth) {
   auto far = Register(geometry(400), geometry(0));
   ASSERT_TRUE(far.ok());
   EXPECT_LT(far->fitness, 0.5);
+}
+
+// Streets of 00 driven the other way (the nearest frame at least 100 frames earlier, within 10 m,
+// faces more than 90 degrees away): the orientation histograms' headings register more of them
+// within 2 m and 5 degrees than the polar grid's alone, whose every cell moves with the sensor.
+TEST(RegistrationRealDataTest, ReverseRevisitsOf00NeedTheOrientationHistograms) {
+  HITPR_REQUIRE_SHARED_DATA(data);
+  auto seq = OpenReal(data, "00");
+  ASSERT_TRUE(seq);
+  std::vector<Eigen::Isometry3d> poses;
+  for (int i = 0; i < seq->size(); ++i) poses.push_back(seq->PoseOf(i));
+  RegistrationOptions without;
+  without.orientation_hypotheses = 0;
+  int pairs = 0, with_ok = 0, without_ok = 0;
+  for (int q = 100; q < seq->size(); ++q) {
+    int nearest = -1;
+    double best = 10.0;
+    for (int j = 0; j + 100 <= q; ++j) {
+      const double d = (poses[j].translation() - poses[q].translation()).head<2>().norm();
+      if (d < best) best = d, nearest = j;
+    }
+    if (nearest < 0) continue;
+    const Eigen::Isometry3d truth = poses[nearest].inverse() * poses[q];
+    if (std::abs(YawOf(truth)) <= kPi / 2) continue;
+    ++pairs;
+    const PointCloud query = seq->Geometry(q), place = seq->Geometry(nearest);
+    auto success = [&](const RegistrationOptions& o) {
+      auto r = Register(query, place, o);
+      EXPECT_TRUE(r.ok()) << r.status();
+      return r.ok() &&
+             (Eigen::Vector2d(r->translation[0], r->translation[1]) - truth.translation().head<2>())
+                     .norm() < 2.0 &&
+             std::abs(std::remainder(r->yaw - YawOf(truth), 2 * kPi)) < 5 * kPi / 180;
+    };
+    with_ok += success(RegistrationOptions{});
+    without_ok += success(without);
+  }
+  std::printf(
+      "00 reverse revisits within 2 m and 5 degrees: %d of %d with the orientation "
+      "histograms, %d without\n",
+      with_ok, pairs, without_ok);
+  EXPECT_GE(pairs, 20);
+  EXPECT_GT(with_ok, without_ok + pairs / 10);
 }
 
 }  // namespace

@@ -410,7 +410,18 @@ TEST(ServiceTest, VerifiedQueriesCarryTheRelativePose) {
   EXPECT_FALSE(cr.map().settings().store_geometry());
   EXPECT_DOUBLE_EQ(cr.map().settings().verify_min_fitness(), 0.8);
   EXPECT_DOUBLE_EQ(cr.map().settings().verify_max_rmse(), MapSettings::kDefaultVerifyMaxRmse);
+  EXPECT_DOUBLE_EQ(cr.map().settings().verify_max_ambiguity(),
+                   MapSettings::kDefaultVerifyMaxAmbiguity);
+  c.set_name("off");
+  c.mutable_settings()->set_verify_max_ambiguity(10);
+  ASSERT_TRUE(r.stub->CreateMap(Ctx().get(), c, &cr).ok());
+  EXPECT_DOUBLE_EQ(cr.map().settings().verify_max_ambiguity(), 10);
   c.set_name("bad");
+  c.mutable_settings()->set_verify_max_ambiguity(-1);
+  auto bad_ambiguity = r.stub->CreateMap(Ctx().get(), c, &cr);
+  EXPECT_EQ(bad_ambiguity.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_THAT(bad_ambiguity.error_message(), HasSubstr("settings.verify_max_ambiguity = -1"));
+  c.mutable_settings()->set_verify_max_ambiguity(0);
   c.mutable_settings()->set_verify_min_fitness(1.5);
   auto bad = r.stub->CreateMap(Ctx().get(), c, &cr);
   EXPECT_EQ(bad.error_code(), grpc::StatusCode::INVALID_ARGUMENT);

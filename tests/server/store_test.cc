@@ -108,6 +108,18 @@ TEST(StoreTest, SettingsEncoding) {
   EXPECT_EQ(back->hnsw_m, 48);
   EXPECT_EQ(back->pca_dim, 64);
   EXPECT_FALSE(DecodeSettings("hnsw_m=x").ok());
+  // The verification thresholds round-trip; a map written before one of them existed gets its
+  // default.
+  s.verify_min_fitness = 0.7;
+  s.verify_max_ambiguity = 0.85;
+  back = DecodeSettings(EncodeSettings(s));
+  ASSERT_TRUE(back.ok());
+  EXPECT_DOUBLE_EQ(back->verify_min_fitness, 0.7);
+  EXPECT_DOUBLE_EQ(back->verify_max_ambiguity, 0.85);
+  auto old = DecodeSettings("pipeline=bev;verify_min_fitness=0.8;verify_max_rmse=0.3");
+  ASSERT_TRUE(old.ok());
+  EXPECT_DOUBLE_EQ(old->verify_max_ambiguity, MapSettings::kDefaultVerifyMaxAmbiguity);
+  EXPECT_FALSE(DecodeSettings("verify_max_ambiguity=nan").ok());
 }
 
 // A schema-1 store (global AUTOINCREMENT ids, before snapshots) as session 5's server wrote it.
