@@ -140,8 +140,8 @@ std::vector<double> YawHypotheses(const Eigen::Ref<const Eigen::MatrixXf>& q,
 // neighbourhood is, (l1 - l2) / l1. A translation leaves it alone; a turn by yaw shifts it
 // circularly by yaw (mod pi).
 constexpr int kOrientationBins = 90;  // 2 degrees
-constexpr int kOrientationSamples = 400;
-constexpr float kOrientationRadius = 1.5f;
+constexpr int kOrientationSamples = 200;
+constexpr float kOrientationRadius = 1.2f;
 std::vector<float> OrientationHistogram(const PointCloud& cloud, const KdTree& tree) {
   std::vector<float> h(kOrientationBins, 0.f);
   const std::size_t n = cloud.size();
@@ -325,14 +325,20 @@ double Ambiguity(const PointCloud& query, const Occupancy& place, const Transfor
   auto hits_at = [&](int ox, int oy) { return grid.At(ox, oy); };
   const int at = hits_at(0, 0);
   if (at == 0) return 1.0;
+  // The best shift at least 3 cells away: every second cell first, then every cell around the
+  // best of those (a third of the lookups of a full scan; a fit that good is no single cell).
   const int n = static_cast<int>(std::floor(search / place.cell));
-  int other = 0;
-  for (int oy = -n; oy <= n; ++oy) {
-    for (int ox = -n; ox <= n; ++ox) {
-      if (ox * ox + oy * oy < 9) continue;
-      other = std::max(other, hits_at(ox, oy));
-    }
-  }
+  int other = 0, best_ox = 0, best_oy = 0;
+  auto consider = [&](int ox, int oy) {
+    if (ox * ox + oy * oy < 9 || std::abs(ox) > n || std::abs(oy) > n) return;
+    const int hits = hits_at(ox, oy);
+    if (hits > other) other = hits, best_ox = ox, best_oy = oy;
+  };
+  for (int oy = -n; oy <= n; oy += 2)
+    for (int ox = -n; ox <= n; ox += 2) consider(ox, oy);
+  const int cx = best_ox, cy = best_oy;
+  for (int oy = cy - 1; oy <= cy + 1; ++oy)
+    for (int ox = cx - 1; ox <= cx + 1; ++ox) consider(ox, oy);
   return static_cast<double>(other) / at;
 }
 

@@ -81,7 +81,7 @@ struct QueryFilter {
 // What geometric verification said about one match.
 enum class Verification {
   kNotRequested,   // the query did not ask for verification
-  kVerified,       // registered, fitness and rmse within the map's thresholds
+  kVerified,       // registered, fitness, rmse and ambiguity within the thresholds
   kRejected,       // registered, outside the thresholds
   kNotVerifiable,  // the place or the query has no stored geometry
   kNotChecked,     // beyond verify_k, or the request's deadline came first
