@@ -291,7 +291,6 @@ int BestShift(const PointCloud& query, const Occupancy& place, double yaw, float
   turn.yaw = yaw;
   const GridHits grid(query, place, turn);
   const double cell = place.cell;
-  auto hits_at = [&](int ox, int oy) { return grid.At(ox, oy); };
   int best = -1, best_ox = 0, best_oy = 0;
   const int per_step = std::max(1, static_cast<int>(std::lround(step / cell)));
   // Two passes: steps of 2 * step over +-search, then `step` around the best of those.
@@ -301,7 +300,7 @@ int BestShift(const PointCloud& query, const Occupancy& place, double yaw, float
     for (int iy = -n; iy <= n; ++iy) {
       for (int ix = -n; ix <= n; ++ix) {
         const int ox = cx + ix * stride, oy = cy + iy * stride;
-        const int hits = hits_at(ox, oy);
+        const int hits = grid.At(ox, oy);
         // Ties: the smaller shift (revisits are near).
         if (hits > best ||
             (hits == best && ox * ox + oy * oy < best_ox * best_ox + best_oy * best_oy)) {
@@ -322,8 +321,7 @@ int BestShift(const PointCloud& query, const Occupancy& place, double yaw, float
 double Ambiguity(const PointCloud& query, const Occupancy& place, const Transform4& T,
                  float search) {
   const GridHits grid(query, place, T);
-  auto hits_at = [&](int ox, int oy) { return grid.At(ox, oy); };
-  const int at = hits_at(0, 0);
+  const int at = grid.At(0, 0);
   if (at == 0) return 1.0;
   // The best shift at least 3 cells away: every second cell first, then every cell around the
   // best of those (a third of the lookups of a full scan; a fit that good is no single cell).
@@ -331,7 +329,7 @@ double Ambiguity(const PointCloud& query, const Occupancy& place, const Transfor
   int other = 0, best_ox = 0, best_oy = 0;
   auto consider = [&](int ox, int oy) {
     if (ox * ox + oy * oy < 9 || std::abs(ox) > n || std::abs(oy) > n) return;
-    const int hits = hits_at(ox, oy);
+    const int hits = grid.At(ox, oy);
     if (hits > other) other = hits, best_ox = ox, best_oy = oy;
   };
   for (int oy = -n; oy <= n; oy += 2)

@@ -63,29 +63,27 @@ absl::StatusOr<MapSettings> FromProto(const v1::MapSettings& s) {
   m.pca_dim = static_cast<int>(s.pca_dim());
   if (s.has_store_geometry()) m.store_geometry = s.store_geometry();
   if (s.has_store_source()) m.store_source = s.store_source();
-  if (s.verify_min_fitness() != 0) {
-    if (!(s.verify_min_fitness() > 0 && s.verify_min_fitness() <= 1)) {
-      return absl::InvalidArgumentError(
-          absl::StrCat("settings.verify_min_fitness = ", s.verify_min_fitness(),
-                       "; expected a share in (0, 1], or 0 for the default"));
+  // The verification thresholds: 0 keeps the default; anything else must lie in (0, max].
+  struct Threshold {
+    const char* name;
+    double value, max;
+    const char* unit;      // after the value received
+    const char* expected;  // the message's expectation
+    double* out;
+  };
+  for (const Threshold& t : {Threshold{"verify_min_fitness", s.verify_min_fitness(), 1, "",
+                                       "a share in (0, 1]", &m.verify_min_fitness},
+                             Threshold{"verify_max_rmse", s.verify_max_rmse(), 10, " m",
+                                       "(0, 10] m", &m.verify_max_rmse},
+                             Threshold{"verify_max_ambiguity", s.verify_max_ambiguity(), 10, "",
+                                       "(0, 10] (10 = off)", &m.verify_max_ambiguity}}) {
+    if (t.value == 0) continue;
+    if (!(t.value > 0 && t.value <= t.max)) {
+      return absl::InvalidArgumentError(absl::StrCat("settings.", t.name, " = ", t.value, t.unit,
+                                                     "; expected ", t.expected,
+                                                     ", or 0 for the default"));
     }
-    m.verify_min_fitness = s.verify_min_fitness();
-  }
-  if (s.verify_max_rmse() != 0) {
-    if (!(s.verify_max_rmse() > 0 && s.verify_max_rmse() <= 10)) {
-      return absl::InvalidArgumentError(
-          absl::StrCat("settings.verify_max_rmse = ", s.verify_max_rmse(),
-                       " m; expected (0, 10] m, or 0 for the default"));
-    }
-    m.verify_max_rmse = s.verify_max_rmse();
-  }
-  if (s.verify_max_ambiguity() != 0) {
-    if (!(s.verify_max_ambiguity() > 0 && s.verify_max_ambiguity() <= 10)) {
-      return absl::InvalidArgumentError(
-          absl::StrCat("settings.verify_max_ambiguity = ", s.verify_max_ambiguity(),
-                       "; expected (0, 10] (10 = off), or 0 for the default"));
-    }
-    m.verify_max_ambiguity = s.verify_max_ambiguity();
+    *t.out = t.value;
   }
   return m;
 }

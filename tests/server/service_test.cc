@@ -795,6 +795,15 @@ void RunBadInputCatalogue(ServerConfig config) {
        },
        grpc::StatusCode::INVALID_ARGUMENT,
        "settings.ivf_nlist = 70000; expected 0..65536 (0 = automatic)"},
+      {"verify_max_ambiguity not a number",
+       [&] {
+         v1::CreateMapRequest req;
+         req.set_name("x");
+         req.mutable_settings()->set_verify_max_ambiguity(std::nan(""));
+         v1::CreateMapResponse resp;
+         return r.stub->CreateMap(Ctx().get(), req, &resp);
+       },
+       grpc::StatusCode::INVALID_ARGUMENT, "settings.verify_max_ambiguity = nan; expected (0, 10]"},
       {"pca_dim too big",
        [&] {
          v1::CreateMapRequest req;
