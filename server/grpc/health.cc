@@ -46,28 +46,40 @@ grpc::Status HealthService::Check(grpc::ServerContext*,
 grpc::Status HealthService::Watch(grpc::ServerContext* ctx,
                                   const grpc::health::v1::HealthCheckRequest* req,
                                   grpc::ServerWriter<HealthCheckResponse>* writer) {
+  return RunWatch(
+      req->service(), [writer](const HealthCheckResponse& r) { return writer->Write(r); },
+      [ctx] { return ctx->IsCancelled(); });
+}
+
+grpc::Status HealthService::RunWatch(const std::string& service,
+                                     const std::function<bool(const HealthCheckResponse&)>& write,
+                                     const std::function<bool()>& cancelled) {
   HealthCheckResponse resp;
-  if (!Known(req->service())) {
+  const bool known = Known(service);
+  if (!known) {
     // The protocol: an unknown service is watched as SERVICE_UNKNOWN, not refused.
     resp.set_status(HealthCheckResponse::SERVICE_UNKNOWN);
-    writer->Write(resp);
+    write(resp);
   }
   std::unique_lock<std::mutex> lock(mu_);
   bool first = true, last = false;
   for (;;) {
-    if (Known(req->service()) && (first || serving_ != last)) {
+    if (known && (first || serving_ != last)) {
       last = serving_;
       first = false;
       resp.set_status(last ? HealthCheckResponse::SERVING : HealthCheckResponse::NOT_SERVING);
       lock.unlock();
-      const bool ok = writer->Write(resp);
+      const bool ok = write(resp);
       lock.lock();
       if (!ok) return grpc::Status::OK;  // the client went away
+      // Look again before ending: a Shutdown while this write was in flight changed the
+      // status, and the watcher must see that NOT_SERVING before the stream ends.
+      continue;
     }
     if (shut_down_) return grpc::Status::OK;
     // Woken by a change; every 200 ms it also looks whether the client cancelled.
     cv_.wait_for(lock, std::chrono::milliseconds(200));
-    if (ctx->IsCancelled()) return grpc::Status::CANCELLED;
+    if (cancelled()) return grpc::Status::CANCELLED;
   }
 }
 

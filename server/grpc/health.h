@@ -9,7 +9,9 @@
 #include <grpcpp/grpcpp.h>
 
 #include <condition_variable>
+#include <functional>
 #include <mutex>
+#include <string>
 
 #include "grpc/health/v1/health.grpc.pb.h"
 
@@ -25,6 +27,12 @@ class HealthService final : public grpc::health::v1::Health::Service {
                      grpc::health::v1::HealthCheckResponse* resp) override;
   grpc::Status Watch(grpc::ServerContext* ctx, const grpc::health::v1::HealthCheckRequest* req,
                      grpc::ServerWriter<grpc::health::v1::HealthCheckResponse>* writer) override;
+  // Watch's loop, with the stream as two callbacks (`write` returns false once the client is
+  // gone), so that tests can drive it, e.g. shut down while a write is in flight.
+  grpc::Status RunWatch(
+      const std::string& service,
+      const std::function<bool(const grpc::health::v1::HealthCheckResponse&)>& write,
+      const std::function<bool()>& cancelled);
 
  private:
   std::mutex mu_;

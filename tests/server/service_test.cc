@@ -20,6 +20,7 @@
 #include "pointcloud/geometry.h"
 #include "pointcloud/preprocess.h"
 #include "pointcloud/synthetic.h"
+#include "server/grpc/health.h"
 #include "server/grpc/server.h"
 #include "tests/process_util.h"
 #include "tests/server/test_util.h"
@@ -173,6 +174,47 @@ TEST(ServiceTest, HealthWatchFollowsTheServerAndEndsWithTheDrain) {
   EXPECT_EQ(seen, std::vector<int>{grpc::health::v1::HealthCheckResponse::NOT_SERVING});
   // The open watch did not hold the drain for its 2 s timeout.
   EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(), 1.5);
+}
+
+// The race behind a once-flaky test: the drain starts while the watch is still writing its
+// first SERVING. The watcher must still get NOT_SERVING before the stream ends.
+TEST(ServiceTest, HealthWatchShutDownDuringAWriteStillSendsNotServing) {
+  using grpc::health::v1::HealthCheckResponse;
+  HealthService health;
+  health.SetServing(true);
+  std::vector<int> sent;
+  const grpc::Status s = health.RunWatch(
+      "",
+      [&](const HealthCheckResponse& r) {
+        sent.push_back(r.status());
+        if (sent.size() == 1) health.Shutdown();  // while the first write is in flight
+        return true;
+      },
+      [] { return false; });
+  EXPECT_TRUE(s.ok());
+  EXPECT_EQ(sent,
+            (std::vector<int>{HealthCheckResponse::SERVING, HealthCheckResponse::NOT_SERVING}));
+  // A watch of an unknown service gets SERVICE_UNKNOWN once and ends with the shutdown.
+  sent.clear();
+  EXPECT_TRUE(health
+                  .RunWatch(
+                      "other",
+                      [&](const HealthCheckResponse& r) {
+                        sent.push_back(r.status());
+                        return true;
+                      },
+                      [] { return false; })
+                  .ok());
+  EXPECT_EQ(sent, std::vector<int>{HealthCheckResponse::SERVICE_UNKNOWN});
+  // A client that went away ends the watch at once.
+  HealthService fresh;
+  int writes = 0;
+  EXPECT_TRUE(
+      fresh
+          .RunWatch(
+              "", [&](const HealthCheckResponse&) { return ++writes, false; }, [] { return false; })
+          .ok());
+  EXPECT_EQ(writes, 1);
 }
 
 TEST(ServiceTest, EveryRpc) {
