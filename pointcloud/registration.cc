@@ -35,6 +35,9 @@ using KdTree =
     nanoflann::KDTreeSingleIndexAdaptor<nanoflann::L2_Simple_Adaptor<float, CloudAdaptor>,
                                         CloudAdaptor, 3, uint32_t>;
 
+// Points per k-d tree leaf.
+constexpr std::size_t kLeafSize = 10;
+
 struct Transform4 {
   double yaw = 0;
   Eigen::Vector3d t = Eigen::Vector3d::Zero();
@@ -96,7 +99,7 @@ Eigen::MatrixXf PolarGrid(const PointCloud& cloud, const RegistrationOptions& o)
   float zmin = std::numeric_limits<float>::infinity();
   for (std::size_t i = 0; i < cloud.size(); ++i) zmin = std::min(zmin, cloud.z(i));
   for (std::size_t i = 0; i < cloud.size(); ++i) {
-    const double r = std::hypot(cloud.x(i), cloud.y(i));
+    const double x = cloud.x(i), y = cloud.y(i), r = std::sqrt(x * x + y * y);  // not hypot: slow
     if (r >= o.max_range) continue;
     const int ring = std::min(o.rings - 1, static_cast<int>(r / o.max_range * o.rings));
     const double a = std::atan2(cloud.y(i), cloud.x(i)) + kPi;  // [0, 2 pi]
@@ -215,70 +218,118 @@ float SearchBound(double max_sq) {
   // Points at exactly max_sq are kept, as with an unbounded search (the leaf test is strict).
   return std::nextafter(static_cast<float>(max_sq), std::numeric_limits<float>::infinity());
 }
-bool Nearest(const KdTree& tree, const Posed& T, const float* q, double max_sq, float bound,
-             uint32_t* idx, float* d2) {
+// `hint` (in/out): the place point that was nearest in the previous ICP iteration, or kNoHint.
+// Its distance after this move bounds the search from the start, so the tree prunes nearly
+// everything outside that ball; the answer is still the nearest point (ties aside): the true
+// nearest lies no farther than the hinted one.
+constexpr uint32_t kNoHint = std::numeric_limits<uint32_t>::max();
+bool Nearest(const KdTree& tree, const PointCloud& place, const Posed& T, const float* q,
+             double max_sq, float bound, uint32_t* hint, uint32_t* idx, float* d2) {
   const Eigen::Vector3d x = T.Apply(q);
   const float xf[3] = {static_cast<float>(x.x()), static_cast<float>(x.y()),
                        static_cast<float>(x.z())};
+  float start = bound;
+  float hinted = std::numeric_limits<float>::infinity();
+  if (hint && *hint != kNoHint) {
+    const float* p = place.point(*hint);
+    hinted = 0;
+    for (int k = 0; k < 3; ++k) hinted += (xf[k] - p[k]) * (xf[k] - p[k]);
+    // A margin over rounding: the hinted point itself passes the tree's strict test.
+    start = std::min(start, hinted * (1 + 1e-5f) + 1e-12f);
+  }
   nanoflann::KNNResultSet<float, uint32_t, std::size_t> result(1);
   result.init(idx, d2);
-  *d2 = bound;
+  *d2 = start;
   tree.findNeighbors(result, xf, nanoflann::SearchParams());
-  return result.size() == 1 && *d2 <= max_sq;
+  if (result.size() == 0 && hinted <= start) *idx = *hint, *d2 = hinted;  // rounding
+  const bool found = (result.size() == 1 || hinted <= start) && *d2 <= max_sq;
+  if (hint) *hint = found ? *idx : kNoHint;
+  return found;
 }
 
-// 2-D occupancy of the place's points, cells of `cell` metres over [-extent, extent]^2.
+// 2-D occupancy of the place's points, cells of `cell` metres over [-extent, extent]^2. GridHits
+// shifts query cells by up to `reach` cells and keeps only the query cells within `reach` of
+// the grid, so the grid is stored with 2 reach empty cells on every side: every such lookup is
+// inside the array, without a bounds test.
 struct Occupancy {
   float cell, extent;
-  int size;
-  std::vector<uint8_t> occupied;
-  Occupancy(const PointCloud& place, float cell_m, float extent_m)
+  int size, reach, margin, stride;  // margin = 2 reach, stride = size + 2 margin
+  std::vector<uint8_t> occupied;    // stride x stride, row-major, the grid at (margin, margin)
+  Occupancy(const PointCloud& place, float cell_m, float extent_m, int reach_cells)
       : cell(cell_m),
         extent(extent_m),
         size(static_cast<int>(std::ceil(2 * extent_m / cell_m))),
-        occupied(static_cast<std::size_t>(size) * size, 0) {
+        reach(reach_cells),
+        margin(2 * reach_cells),
+        stride(size + 4 * reach_cells),
+        occupied(static_cast<std::size_t>(stride) * stride, 0) {
     for (std::size_t i = 0; i < place.size(); ++i) {
       const int cx = Cell(place.x(i)), cy = Cell(place.y(i));
-      if (cx >= 0 && cy >= 0) occupied[static_cast<std::size_t>(cy) * size + cx] = 1;
+      if (cx >= 0 && cy >= 0) occupied[Index(cx, cy)] = 1;
     }
   }
+  // The cell of a coordinate in [0, size), or -1 outside the grid.
   int Cell(double v) const {
     const double c = std::floor((v + extent) / cell);
     return c >= 0 && c < size ? static_cast<int>(c) : -1;
   }
-  bool At(double x, double y) const {
-    const int cx = Cell(x), cy = Cell(y);
-    return cx >= 0 && cy >= 0 && occupied[static_cast<std::size_t>(cy) * size + cx];
+  // For cx, cy in [-margin, size + margin).
+  std::size_t Index(int cx, int cy) const {
+    return static_cast<std::size_t>(cy + margin) * stride + static_cast<std::size_t>(cx + margin);
   }
 };
 
 // The query's points moved by T, as cells of the place's occupancy grid (each point's cell is
-// found once); At counts those on occupied cells after a shift by whole cells.
+// found once); At counts those on occupied cells after a shift by whole cells. A point whose
+// cell lies more than `reach` cells outside the grid can never be shifted onto it (for shifts
+// within reach) and is left out.
 class GridHits {
  public:
   GridHits(const PointCloud& query, const Occupancy& place, const Transform4& T) : place_(place) {
     const Posed posed(T);
     cells_.reserve(query.size());
+    const double lo = -place.reach, hi = place.size + place.reach;
     for (std::size_t i = 0; i < query.size(); ++i) {
       const Eigen::Vector3d x = posed.Apply(query.point(i));
-      cells_.emplace_back(static_cast<int>(std::floor((x.x() + place.extent) / place.cell)),
-                          static_cast<int>(std::floor((x.y() + place.extent) / place.cell)));
+      const double cx = std::floor((x.x() + place.extent) / place.cell);
+      const double cy = std::floor((x.y() + place.extent) / place.cell);
+      if (cx >= lo && cy >= lo && cx < hi && cy < hi) {
+        cells_.push_back(place.Index(static_cast<int>(cx), static_cast<int>(cy)));
+      } else {
+        far_.emplace_back(cx, cy);
+      }
     }
   }
   int At(int ox, int oy) const {
-    const int size = place_.size;
+    const Occupancy& g = place_;
+    if (std::abs(ox) > g.reach || std::abs(oy) > g.reach) return AtFar(ox, oy);
+    const std::ptrdiff_t offset = static_cast<std::ptrdiff_t>(oy) * g.stride + ox;
+    const uint8_t* base = g.occupied.data() + offset;
     int hits = 0;
-    for (const auto& [cx, cy] : cells_) {
-      const int x = cx + ox, y = cy + oy;
-      hits += x >= 0 && y >= 0 && x < size && y < size &&
-              place_.occupied[static_cast<std::size_t>(y) * size + x];
-    }
+    for (std::size_t c : cells_) hits += base[c];
     return hits;
   }
 
  private:
+  // A shift beyond reach (not made by this file's searches): every point, with bounds tests.
+  int AtFar(int ox, int oy) const {
+    const Occupancy& g = place_;
+    int hits = 0;
+    auto count = [&](double cx, double cy) {
+      const double x = cx + ox, y = cy + oy;
+      hits += x >= 0 && y >= 0 && x < g.size && y < g.size &&
+              g.occupied[g.Index(static_cast<int>(x), static_cast<int>(y))];
+    };
+    for (std::size_t c : cells_) {
+      count(static_cast<double>(static_cast<int>(c % g.stride) - g.margin),
+            static_cast<double>(static_cast<int>(c / g.stride) - g.margin));
+    }
+    for (const auto& [cx, cy] : far_) count(cx, cy);
+    return hits;
+  }
   const Occupancy& place_;
-  std::vector<std::pair<int, int>> cells_;
+  std::vector<std::size_t> cells_;
+  std::vector<std::pair<double, double>> far_;  // cells of the points left out, for AtFar
 };
 
 // The translation on a grid of `step` metres within +-search of the origin that puts the most
@@ -342,8 +393,10 @@ double Ambiguity(const PointCloud& query, const Occupancy& place, const Transfor
 
 // One ICP stage: up to `iterations` closed-form 4-DoF updates with correspondences within
 // `max_distance`.
+// `hints`: one per query point, carried from iteration to iteration and stage to stage
+// (Nearest).
 int IcpStage(const PointCloud& query, const KdTree& tree, const PointCloud& place,
-             float max_distance, int iterations, Transform4& T) {
+             float max_distance, int iterations, Transform4& T, std::vector<uint32_t>& hints) {
   const double max_sq = static_cast<double>(max_distance) * max_distance;
   const float bound = SearchBound(max_sq);
   int done = 0;
@@ -355,7 +408,8 @@ int IcpStage(const PointCloud& query, const KdTree& tree, const PointCloud& plac
     for (std::size_t i = 0; i < query.size(); ++i) {
       uint32_t idx;
       float d2;
-      if (!Nearest(tree, posed, query.point(i), max_sq, bound, &idx, &d2)) continue;
+      if (!Nearest(tree, place, posed, query.point(i), max_sq, bound, &hints[i], &idx, &d2))
+        continue;
       const float* q = query.point(i);
       const float* p = place.point(idx);
       pairs.emplace_back(Eigen::Vector3d(q[0], q[1], q[2]), Eigen::Vector3d(p[0], p[1], p[2]));
@@ -388,8 +442,8 @@ int IcpStage(const PointCloud& query, const KdTree& tree, const PointCloud& plac
   return done;
 }
 
-void Score(const PointCloud& query, const KdTree& tree, float inlier, const Transform4& T,
-           double* fitness, double* rmse) {
+void Score(const PointCloud& query, const KdTree& tree, const PointCloud& place, float inlier,
+           const Transform4& T, std::vector<uint32_t>& hints, double* fitness, double* rmse) {
   const double max_sq = static_cast<double>(inlier) * inlier;
   const float bound = SearchBound(max_sq);
   const Posed posed(T);
@@ -398,7 +452,7 @@ void Score(const PointCloud& query, const KdTree& tree, float inlier, const Tran
   for (std::size_t i = 0; i < query.size(); ++i) {
     uint32_t idx;
     float d2;
-    if (Nearest(tree, posed, query.point(i), max_sq, bound, &idx, &d2)) {
+    if (Nearest(tree, place, posed, query.point(i), max_sq, bound, &hints[i], &idx, &d2)) {
       ++n;
       sum += d2;
     }
@@ -414,11 +468,12 @@ absl::Status RegistrationOptions::Validate() const {
       orientation_hypotheses < 0 || orientation_hypotheses > 45 || !(voxel > 0) ||
       !(shift_step > 0) || !(shift_search >= 0) || shift_search / shift_step > 100 ||
       coarse_points < 10 || fine_points < 10 || iterations_per_stage < 1 ||
-      !(inlier_distance > 0) || fine_schedule.empty()) {
+      !(fine_min_coarse_fitness >= 0 && fine_min_coarse_fitness <= 1) || !(inlier_distance > 0) ||
+      fine_schedule.empty()) {
     return absl::InvalidArgumentError(
         "registration options: expected max_range > 0, rings >= 1, sectors >= 4, "
         "yaw_hypotheses >= 1, orientation_hypotheses 0..45, voxel > 0, coarse/fine points >= 10, "
-        "iterations >= 1, "
+        "iterations >= 1, fine_min_coarse_fitness 0..1, "
         "inlier_distance > 0 and a fine schedule");
   }
   return absl::OkStatus();
@@ -450,7 +505,7 @@ absl::StatusOr<PreparedQuery> PreparedQuery::Prepare(const PointCloud& query,
   p.grid_.assign(grid.data(), grid.data() + grid.size());
   if (options.orientation_hypotheses > 0) {
     const CloudAdaptor adaptor{query};
-    const KdTree tree(3, adaptor, nanoflann::KDTreeSingleIndexAdaptorParams(10));
+    const KdTree tree(3, adaptor, nanoflann::KDTreeSingleIndexAdaptorParams(kLeafSize));
     p.orientation_ = OrientationHistogram(query, tree);
   }
   return p;
@@ -460,9 +515,11 @@ struct PreparedPlace::Impl {
   Impl(PointCloud points, const RegistrationOptions& o)
       : cloud(std::move(points)),
         adaptor{cloud},
-        tree(3, adaptor, nanoflann::KDTreeSingleIndexAdaptorParams(10)),
+        tree(3, adaptor, nanoflann::KDTreeSingleIndexAdaptorParams(kLeafSize)),
         polar(PolarGrid(cloud, o)),
-        occupancy(cloud, o.shift_step, o.max_range + o.shift_search),
+        // The reach of the translation searches: up to shift_search, and 2 cells around.
+        occupancy(cloud, o.shift_step, o.max_range + o.shift_search,
+                  static_cast<int>(std::ceil(o.shift_search / o.shift_step)) + 3),
         options(o) {
     if (o.orientation_hypotheses > 0) orientation = OrientationHistogram(cloud, tree);
   }
@@ -552,23 +609,30 @@ absl::StatusOr<RegistrationResult> PreparedQuery::RegisterTo(const PreparedPlace
   double best_fit = -1, best_rmse = 0;
   int iterations = 0;
   for (auto& [hits, T] : starts) {
+    std::vector<uint32_t> hints(coarse_.size(), kNoHint);
     for (float d : options.coarse_schedule) {
-      iterations += IcpStage(coarse_, tree, place, d, options.iterations_per_stage, T);
+      iterations += IcpStage(coarse_, tree, place, d, options.iterations_per_stage, T, hints);
     }
     double fit, rmse;
     Score(
-        coarse_, tree,
+        coarse_, tree, place,
         options.coarse_schedule.empty() ? options.inlier_distance : options.coarse_schedule.back(),
-        T, &fit, &rmse);
+        T, hints, &fit, &rmse);
     if (fit > best_fit) {
       best_fit = fit;
       best_T = T;
     }
   }
-  for (float d : options.fine_schedule) {
-    iterations += IcpStage(fine_, tree, place, d, options.iterations_per_stage, best_T);
+  std::vector<uint32_t> hints(fine_.size(), kNoHint);
+  // A candidate whose best coarse alignment lays few points near the place is another place:
+  // the fine stages could not make it fit, and are left out (its fitness and rmse are then
+  // measured at the coarse pose).
+  if (best_fit >= options.fine_min_coarse_fitness) {
+    for (float d : options.fine_schedule) {
+      iterations += IcpStage(fine_, tree, place, d, options.iterations_per_stage, best_T, hints);
+    }
   }
-  Score(fine_, tree, options.inlier_distance, best_T, &best_fit, &best_rmse);
+  Score(fine_, tree, place, options.inlier_distance, best_T, hints, &best_fit, &best_rmse);
   best.ambiguity = Ambiguity(fine_, occupancy, best_T, options.shift_search);
   best.translation = {best_T.t.x(), best_T.t.y(), best_T.t.z()};
   best.yaw = std::remainder(best_T.yaw, 2 * kPi);

@@ -7,6 +7,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <limits>
 #include <optional>
 #include <random>
 
@@ -145,6 +146,38 @@ TEST(RegistrationTest, RefusesTooFewPointsAndBadOptions) {
   RegistrationOptions bad;
   bad.inlier_distance = 0;
   EXPECT_EQ(Register(place, place, bad).status().code(), absl::StatusCode::kInvalidArgument);
+  for (float f : {-0.1f, 1.5f, std::numeric_limits<float>::quiet_NaN()}) {
+    RegistrationOptions o;
+    o.fine_min_coarse_fitness = f;
+    EXPECT_EQ(Register(place, place, o).status().code(), absl::StatusCode::kInvalidArgument) << f;
+  }
+}
+
+// The fine stages are left out for a candidate whose coarse alignment is hopeless, and only
+// for it: a revisit gets exactly the pose and fitness of a registration that always runs them.
+TEST(RegistrationTest, AHopelessCandidateSkipsTheFineStagesAndARevisitDoesNot) {
+  SyntheticScene scene = MakeStreetScene(SceneOptions{});
+  const PointCloud place = Scan(scene, 40, 0, 0, 1);
+  const PointCloud same = Scan(scene, 41, 0.5, 1.0, 2);
+  RegistrationOptions always;
+  always.fine_min_coarse_fitness = 0;
+  auto right = Register(same, place), right_always = Register(same, place, always);
+  ASSERT_TRUE(right.ok() && right_always.ok());
+  EXPECT_EQ(right->translation, right_always->translation);
+  EXPECT_EQ(right->yaw, right_always->yaw);
+  EXPECT_EQ(right->fitness, right_always->fitness);
+  EXPECT_EQ(right->iterations, right_always->iterations);
+  // A wall of noise has no coarse fit: its fine stages are left out on defaults.
+  PointCloud noise;
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<float> u(-25, 25), h(0, 3);
+  for (int i = 0; i < 3000; ++i) noise.Add(u(rng), u(rng), h(rng));
+  auto wrong = Register(noise, place), wrong_always = Register(noise, place, always);
+  ASSERT_TRUE(wrong.ok() && wrong_always.ok());
+  EXPECT_LT(wrong->iterations, wrong_always->iterations);
+  // Its fitness is still measured, at the coarse pose with the fine points.
+  EXPECT_LT(wrong->fitness, 0.5);
+  EXPECT_LT(wrong_always->fitness, 0.5);
 }
 
 TEST(GeometryTest, RoundTripsWithinTheQuantumAndStaysUnder24KB) {
