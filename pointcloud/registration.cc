@@ -2,6 +2,7 @@
 
 #include <Eigen/Core>
 #include <algorithm>
+#include <cassert>
 #include <cmath>
 #include <limits>
 #include <map>
@@ -99,10 +100,12 @@ Eigen::MatrixXf PolarGrid(const PointCloud& cloud, const RegistrationOptions& o)
   float zmin = std::numeric_limits<float>::infinity();
   for (std::size_t i = 0; i < cloud.size(); ++i) zmin = std::min(zmin, cloud.z(i));
   for (std::size_t i = 0; i < cloud.size(); ++i) {
-    const double x = cloud.x(i), y = cloud.y(i), r = std::sqrt(x * x + y * y);  // not hypot: slow
+    const float x = cloud.x(i), y = cloud.y(i);
+    const double r =
+        std::sqrt(static_cast<double>(x) * x + static_cast<double>(y) * y);  // not hypot: slow
     if (r >= o.max_range) continue;
     const int ring = std::min(o.rings - 1, static_cast<int>(r / o.max_range * o.rings));
-    const double a = std::atan2(cloud.y(i), cloud.x(i)) + kPi;  // [0, 2 pi]
+    const double a = std::atan2(y, x) + kPi;  // [0, 2 pi]
     const int sector = std::min(o.sectors - 1, static_cast<int>(a / (2 * kPi) * o.sectors));
     grid(ring, sector) = std::max(grid(ring, sector), cloud.z(i) - zmin + 0.1f);
   }
@@ -224,14 +227,14 @@ float SearchBound(double max_sq) {
 // nearest lies no farther than the hinted one.
 constexpr uint32_t kNoHint = std::numeric_limits<uint32_t>::max();
 bool Nearest(const KdTree& tree, const PointCloud& place, const Posed& T, const float* q,
-             double max_sq, float bound, uint32_t* hint, uint32_t* idx, float* d2) {
+             double max_sq, float bound, uint32_t& hint, uint32_t* idx, float* d2) {
   const Eigen::Vector3d x = T.Apply(q);
   const float xf[3] = {static_cast<float>(x.x()), static_cast<float>(x.y()),
                        static_cast<float>(x.z())};
   float start = bound;
   float hinted = std::numeric_limits<float>::infinity();
-  if (hint && *hint != kNoHint) {
-    const float* p = place.point(*hint);
+  if (hint != kNoHint) {
+    const float* p = place.point(hint);
     hinted = 0;
     for (int k = 0; k < 3; ++k) hinted += (xf[k] - p[k]) * (xf[k] - p[k]);
     // A margin over rounding: the hinted point itself passes the tree's strict test.
@@ -241,9 +244,9 @@ bool Nearest(const KdTree& tree, const PointCloud& place, const Posed& T, const 
   result.init(idx, d2);
   *d2 = start;
   tree.findNeighbors(result, xf, nanoflann::SearchParams());
-  if (result.size() == 0 && hinted <= start) *idx = *hint, *d2 = hinted;  // rounding
+  if (result.size() == 0 && hinted <= start) *idx = hint, *d2 = hinted;  // rounding
   const bool found = (result.size() == 1 || hinted <= start) && *d2 <= max_sq;
-  if (hint) *hint = found ? *idx : kNoHint;
+  hint = found ? *idx : kNoHint;
   return found;
 }
 
@@ -280,9 +283,10 @@ struct Occupancy {
 };
 
 // The query's points moved by T, as cells of the place's occupancy grid (each point's cell is
-// found once); At counts those on occupied cells after a shift by whole cells. A point whose
-// cell lies more than `reach` cells outside the grid can never be shifted onto it (for shifts
-// within reach) and is left out.
+// found once); At counts those on occupied cells after a shift by whole cells, at most `reach`
+// cells in each direction (BestShift and Ambiguity stay within it by construction of reach). A
+// point whose cell lies more than `reach` cells outside the grid can never be shifted onto it
+// and is left out.
 class GridHits {
  public:
   GridHits(const PointCloud& query, const Occupancy& place, const Transform4& T) : place_(place) {
@@ -293,43 +297,22 @@ class GridHits {
       const Eigen::Vector3d x = posed.Apply(query.point(i));
       const double cx = std::floor((x.x() + place.extent) / place.cell);
       const double cy = std::floor((x.y() + place.extent) / place.cell);
-      if (cx >= lo && cy >= lo && cx < hi && cy < hi) {
+      if (cx >= lo && cy >= lo && cx < hi && cy < hi)
         cells_.push_back(place.Index(static_cast<int>(cx), static_cast<int>(cy)));
-      } else {
-        far_.emplace_back(cx, cy);
-      }
     }
   }
   int At(int ox, int oy) const {
-    const Occupancy& g = place_;
-    if (std::abs(ox) > g.reach || std::abs(oy) > g.reach) return AtFar(ox, oy);
-    const std::ptrdiff_t offset = static_cast<std::ptrdiff_t>(oy) * g.stride + ox;
-    const uint8_t* base = g.occupied.data() + offset;
+    assert(std::abs(ox) <= place_.reach && std::abs(oy) <= place_.reach);
+    const uint8_t* base =
+        place_.occupied.data() + static_cast<std::ptrdiff_t>(oy) * place_.stride + ox;
     int hits = 0;
     for (std::size_t c : cells_) hits += base[c];
     return hits;
   }
 
  private:
-  // A shift beyond reach (not made by this file's searches): every point, with bounds tests.
-  int AtFar(int ox, int oy) const {
-    const Occupancy& g = place_;
-    int hits = 0;
-    auto count = [&](double cx, double cy) {
-      const double x = cx + ox, y = cy + oy;
-      hits += x >= 0 && y >= 0 && x < g.size && y < g.size &&
-              g.occupied[g.Index(static_cast<int>(x), static_cast<int>(y))];
-    };
-    for (std::size_t c : cells_) {
-      count(static_cast<double>(static_cast<int>(c % g.stride) - g.margin),
-            static_cast<double>(static_cast<int>(c / g.stride) - g.margin));
-    }
-    for (const auto& [cx, cy] : far_) count(cx, cy);
-    return hits;
-  }
   const Occupancy& place_;
-  std::vector<std::size_t> cells_;
-  std::vector<std::pair<double, double>> far_;  // cells of the points left out, for AtFar
+  std::vector<std::size_t> cells_;  // Occupancy::Index of each kept point's cell
 };
 
 // The translation on a grid of `step` metres within +-search of the origin that puts the most
@@ -408,7 +391,7 @@ int IcpStage(const PointCloud& query, const KdTree& tree, const PointCloud& plac
     for (std::size_t i = 0; i < query.size(); ++i) {
       uint32_t idx;
       float d2;
-      if (!Nearest(tree, place, posed, query.point(i), max_sq, bound, &hints[i], &idx, &d2))
+      if (!Nearest(tree, place, posed, query.point(i), max_sq, bound, hints[i], &idx, &d2))
         continue;
       const float* q = query.point(i);
       const float* p = place.point(idx);
@@ -452,7 +435,7 @@ void Score(const PointCloud& query, const KdTree& tree, const PointCloud& place,
   for (std::size_t i = 0; i < query.size(); ++i) {
     uint32_t idx;
     float d2;
-    if (Nearest(tree, place, posed, query.point(i), max_sq, bound, &hints[i], &idx, &d2)) {
+    if (Nearest(tree, place, posed, query.point(i), max_sq, bound, hints[i], &idx, &d2)) {
       ++n;
       sum += d2;
     }
