@@ -49,10 +49,10 @@ absl::Status HiTPRConfig::Validate() const {
     return absl::InvalidArgumentError(absl::StrCat(
         "config '", name, "': query_rotations = ", query_rotations, "; expected 1..360"));
   }
-  if (yaw_invariant < 0 || yaw_invariant > 2) {
+  if (yaw_invariant < 0 || yaw_invariant > 3) {
     return absl::InvalidArgumentError(
         absl::StrCat("config '", name, "': yaw_invariant = ", yaw_invariant,
-                     "; expected 0 (off), 1 (azimuth) or 2 (isotropic)"));
+                     "; expected 0 (off), 1 (azimuth), 2 (isotropic) or 3 (principal)"));
   }
   if (pool < 0 || pool > 1) {
     return absl::InvalidArgumentError(absl::StrCat("config '", name, "': pool = ", pool,
@@ -65,7 +65,7 @@ absl::Status HiTPRConfig::Validate() const {
   if (pair_bins != 0 && yaw_invariant == 0) {
     return absl::InvalidArgumentError(
         absl::StrCat("config '", name, "': pair_bins = ", pair_bins,
-                     " needs a yaw-invariant variant (yaw_invariant 1 or 2): the paper's "
+                     " needs a yaw-invariant variant (yaw_invariant 1, 2 or 3): the paper's "
                      "network has no cell-pair bias"));
   }
   if (k + 1 > num_points) {
@@ -259,7 +259,7 @@ int64_t CountParameters(const HiTPRConfig& c) {
       lin(3, c.d_embed, true) + norm(c.d_embed) + lin(c.d_embed, c.d_embed, true) + norm(c.d_embed);
   // SRT: q, k, v; delta (two layers); attention MLP (two layers); LayerNorm; output.
   p += 3 * lin(c.d_embed, c.d_attn, true);
-  p += lin(3, c.d_attn, true) + lin(c.d_attn, c.d_attn, true);
+  p += lin(c.offset_features(), c.d_attn, true) + lin(c.d_attn, c.d_attn, true);
   p += 2 * lin(c.d_attn, c.d_attn, true);
   p += norm(c.d_attn);
   p += lin(c.d_attn, c.d_short, true);
@@ -289,8 +289,9 @@ FlopCount CountFlops(const HiTPRConfig& c) {
   const double A = c.d_attn, E = c.d_embed;
   FlopCount f;
   f.embed = P * (3 * E + E * E);
-  // Per point: k and v projections, first delta layer (3 -> A).
-  const double per_point = P * (2 * E * A + 3 * A);
+  // Per point: k and v projections, first delta layer (3 -> A; the invariant variants apply
+  // it per pair, counted as per point as it always was).
+  const double per_point = P * (2 * E * A + c.offset_features() * A);
   // Per cell: q projection, output projection.
   const double per_cell = N * (E * A + A * c.d_short);
   // Per pair: second delta layer, two attention MLP layers.

@@ -33,8 +33,9 @@ struct HiTPRConfig {
   // network (absolute coordinates); 1 = "azimuth": points enter as (range, height, norm),
   // cell offsets in a frame turned with the cell centre's azimuth, cell pairs as their offsets
   // in the first cell's azimuth frame (an attention bias); 2 = "isotropic": the same with
-  // offsets reduced to lengths and heights. Serialised only when != 0 (old checkpoints keep
-  // their JSON and version hashes).
+  // offsets reduced to lengths and heights; 3 = "principal": isotropic, plus each offset's
+  // lengths along and across its cell's principal horizontal axis, weighted by the cell's
+  // anisotropy. Serialised only when != 0 (old checkpoints keep their JSON and version hashes).
   int yaw_invariant = 0;
   // Aggregation over cells: 0 = max-pool (the paper); 1 = generalised-mean pooling,
   // (mean_n x_n^p)^(1/p) per channel with a learned exponent p (initially 3; MinkLoc3D's
@@ -55,6 +56,9 @@ struct HiTPRConfig {
   // Yaw-invariant variants: invariants per cell pair, mapped linearly to one attention bias
   // per long-range block.
   int pair_features() const { return yaw_invariant == 1 ? 4 : 3; }
+  // Inputs of the short-range position encoding delta per cell neighbour: the offset (paper),
+  // or its invariants (model/README.md).
+  int offset_features() const { return yaw_invariant == 3 ? 5 : 3; }
   int d_concat() const { return d_value * num_long_blocks; }  // D_L
 
   absl::Status Validate() const;

@@ -48,7 +48,23 @@ torch::Tensor CellOffsetInvariants(const torch::Tensor& points, const torch::Ten
     auto tangential = (oxy * et.unsqueeze(2)).sum(-1, /*keepdim=*/true);
     return torch::cat({radial, tangential, oz}, -1);
   }
-  return torch::cat({oxy.norm(2, -1, true), oz, o.norm(2, -1, true)}, -1);
+  auto iso = torch::cat({oxy.norm(2, -1, true), oz, o.norm(2, -1, true)}, -1);
+  if (mode != 3) return iso;
+  // The cell's principal horizontal axis: the leading eigenvector of the second moments of
+  // its offsets, at angle t = atan2(2 cxy, cxx - cyy) / 2; it turns with the cloud (up to a
+  // sign, which the absolute values below remove). Its anisotropy
+  // s = sqrt((cxx - cyy)^2 + 4 cxy^2) / (cxx + cyy) in [0, 1] weighs the two extra lengths,
+  // so they fade to 0 where the axis is undefined (a round cell), and a turn that moves t by
+  // rounding noise there moves the features by rounding noise, not by a jump.
+  auto ox = oxy.select(-1, 0), oy = oxy.select(-1, 1);  // [B, N, K]
+  auto cxx = (ox * ox).mean(-1), cyy = (oy * oy).mean(-1), cxy = (ox * oy).mean(-1);
+  auto diff = cxx - cyy;
+  auto s = (diff * diff + 4 * cxy * cxy).sqrt() / (cxx + cyy).clamp_min(1e-12);
+  auto t = 0.5 * torch::atan2(2 * cxy, diff);
+  auto cos_t = t.cos().unsqueeze(-1), sin_t = t.sin().unsqueeze(-1);  // [B, N, 1]
+  auto along = (ox * cos_t + oy * sin_t).abs(), across = (oy * cos_t - ox * sin_t).abs();
+  auto w = s.unsqueeze(-1);
+  return torch::cat({iso, (along * w).unsqueeze(-1), (across * w).unsqueeze(-1)}, -1);
 }
 
 torch::Tensor PairInvariants(const torch::Tensor& cell_points, int mode) {
@@ -90,7 +106,7 @@ ShortRangeImpl::ShortRangeImpl(const HiTPRConfig& c) : d_attn_(c.d_attn), k_(c.k
   q = register_module("q", torch::nn::Linear(e, a));
   k = register_module("k", torch::nn::Linear(e, a));
   v = register_module("v", torch::nn::Linear(e, a));
-  delta1 = register_module("delta1", torch::nn::Linear(3, a));
+  delta1 = register_module("delta1", torch::nn::Linear(c.offset_features(), a));
   delta2 = register_module("delta2", torch::nn::Linear(a, a));
   attn1 = register_module("attn1", torch::nn::Linear(a, a));
   attn2 = register_module("attn2", torch::nn::Linear(a, a));
@@ -137,7 +153,8 @@ torch::Tensor ShortRangeImpl::ForwardInference(const torch::Tensor& points,
   const bool invariant = offsets.defined();
   auto wp =
       invariant ? torch::Tensor() : torch::matmul(points, delta1->weight.t()).reshape({b * p, a});
-  auto off = invariant ? offsets.reshape({b * n * kk, 3}).contiguous() : torch::Tensor();
+  auto off =
+      invariant ? offsets.reshape({b * n * kk, offsets.size(-1)}).contiguous() : torch::Tensor();
   auto w1t = delta1->weight.t();
   auto base = torch::arange(b, centers.options()).mul_(p).view({b, 1});
   auto cflat = (centers + base).view(-1);                                   // [B N]

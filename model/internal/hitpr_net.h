@@ -111,8 +111,11 @@ TORCH_MODULE(HiTPRNet);
 // turn of `points` about the z axis. Per point: (r, z, |p|) with r = |p_xy|, [B, P, 3]. Per
 // neighbour of a cell with centre c and offset o = p_nk - c, [B, N, K, 3]: mode 1 (azimuth)
 // (o . e_r, o . e_t, o_z) with e_r = c_xy / |c_xy| and e_t = e_z x e_r; mode 2 (isotropic)
-// (|o_xy|, o_z, |o|). Per ordered cell pair (i, j), d = c_j - c_i, [B, F, N, N]: mode 1
-// (d . e_r(i), d . e_t(i), d_z, |d|); mode 2 (|d_xy|, d_z, |d|).
+// (|o_xy|, o_z, |o|); mode 3 (principal), [B, N, K, 5]: mode 2's three and s |o . a|,
+// s |o . a_perp|, with a the cell's principal horizontal axis (the leading eigenvector of
+// its offsets' second moments) and s in [0, 1] its anisotropy. Per ordered cell pair (i, j), d =
+// c_j - c_i, [B, F, N, N]: mode 1 (d . e_r(i), d . e_t(i), d_z, |d|); modes 2 and 3 (|d_xy|, d_z,
+// |d|).
 torch::Tensor PointInvariants(const torch::Tensor& points);
 torch::Tensor CellOffsetInvariants(const torch::Tensor& points, const torch::Tensor& centers,
                                    const torch::Tensor& neighbors, int mode);

@@ -86,6 +86,15 @@ TEST(ConfigTest, PoolAndPairBinsAreOptionalInJson) {
   EXPECT_THAT(std::string(no_pairs.status().message()), HasSubstr("pair_bins = 16"));
   EXPECT_FALSE(ApplyOverrides(c, "pool=2").ok());
   EXPECT_FALSE(ApplyOverrides(c, "yaw_invariant=2,pair_bins=-1").ok());
+  // The designs: 0 (paper) to 3 (principal).
+  auto principal = ApplyOverrides(c, "yaw_invariant=3");
+  ASSERT_TRUE(principal.ok()) << principal.status();
+  EXPECT_EQ(principal->offset_features(), 5);
+  EXPECT_EQ(CountParameters(*principal),
+            CountParameters(*ApplyOverrides(c, "yaw_invariant=2")) + 2 * principal->d_attn);
+  auto four = ApplyOverrides(c, "yaw_invariant=4");
+  ASSERT_FALSE(four.ok());
+  EXPECT_THAT(std::string(four.status().message()), HasSubstr("yaw_invariant = 4"));
 }
 
 TEST(ConfigTest, ValidateRejectsInconsistentShapes) {

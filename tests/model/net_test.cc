@@ -35,14 +35,54 @@ TEST(NetTest, ModuleParameterCountEqualsAnalyticCount) {
     EXPECT_EQ(n, CountParameters(c)) << name;
   }
   // The options that add parameters: the distance-bias knots and the GeM exponent.
-  for (const char* overrides :
-       {"yaw_invariant=2,pair_bins=16", "pool=1", "yaw_invariant=1,pool=1,pair_bins=4"}) {
+  for (const char* overrides : {"yaw_invariant=2,pair_bins=16", "pool=1",
+                                "yaw_invariant=1,pool=1,pair_bins=4", "yaw_invariant=3"}) {
     HiTPRConfig c = *ApplyOverrides(*NamedConfig("tiny"), overrides);
     HiTPRNet net(c);
     int64_t n = 0;
     for (const auto& p : net->parameters()) n += p.numel();
     EXPECT_EQ(n, CountParameters(c)) << overrides;
   }
+}
+
+// The principal design's cell features (yaw_invariant 3) against hand computation: a cell whose
+// neighbours lie on one line has anisotropy 1, each offset's length along that line and 0
+// across it; a cell of four neighbours at the corners of a square has no principal axis, and
+// its two extra features are 0; turning the cloud leaves every feature as it was.
+TEST(NetTest, PrincipalCellFeaturesMatchAHandComputation) {
+  const double a = 0.3;  // the line's direction
+  std::vector<float> xyz = {0, 0, 0};
+  const std::vector<double> along = {1, -2, 0.5, 3};
+  for (double t : along) {
+    xyz.insert(xyz.end(), {static_cast<float>(t * std::cos(a)), static_cast<float>(t * std::sin(a)),
+                           static_cast<float>(0.1 * t)});
+  }
+  // Cell 2: centre (10, 0, 0), neighbours at (10 +- 1, +-1, 0).
+  xyz.insert(xyz.end(), {10, 0, 0, 11, 1, 0, 9, 1, 0, 9, -1, 0, 11, -1, 0});
+  auto points = torch::from_blob(xyz.data(), {1, 10, 3}, torch::kFloat32).clone();
+  auto centers = torch::tensor({0, 5}, torch::kInt64).view({1, 2});
+  auto neighbors = torch::tensor({1, 2, 3, 4, 6, 7, 8, 9}, torch::kInt64).view({1, 2, 4});
+  auto f = CellOffsetInvariants(points, centers, neighbors, 3);
+  ASSERT_EQ(f.sizes(), (std::vector<int64_t>{1, 2, 4, 5}));
+  for (int j = 0; j < 4; ++j) {
+    const double t = along[j];
+    EXPECT_NEAR(f[0][0][j][0].item<float>(), std::abs(t), 1e-5);                    // |o_xy|
+    EXPECT_NEAR(f[0][0][j][1].item<float>(), 0.1 * t, 1e-5);                        // o_z
+    EXPECT_NEAR(f[0][0][j][2].item<float>(), std::abs(t) * std::sqrt(1.01), 1e-5);  // |o|
+    EXPECT_NEAR(f[0][0][j][3].item<float>(), std::abs(t), 1e-5);                    // along
+    EXPECT_NEAR(f[0][0][j][4].item<float>(), 0, 1e-5);                              // across
+    EXPECT_NEAR(f[0][1][j][0].item<float>(), std::sqrt(2.0), 1e-5);
+    EXPECT_NEAR(f[0][1][j][3].item<float>(), 0, 1e-5);
+    EXPECT_NEAR(f[0][1][j][4].item<float>(), 0, 1e-5);
+  }
+  // Turned by 2 rad about z: the same features.
+  const double c = std::cos(2.0), s = std::sin(2.0);
+  auto rot = torch::tensor({c, s, 0.0, -s, c, 0.0, 0.0, 0.0, 1.0}, torch::kFloat32).view({3, 3});
+  auto turned = CellOffsetInvariants(torch::matmul(points, rot), centers, neighbors, 3);
+  EXPECT_LT((turned - f).abs().max().item<float>(), 1e-5);
+  // The isotropic design's features are the first three.
+  auto iso = CellOffsetInvariants(points, centers, neighbors, 2);
+  EXPECT_LT((iso - f.narrow(-1, 0, 3)).abs().max().item<float>(), 1e-6);
 }
 
 TEST(NetTest, InferencePathEqualsAutogradPath) {
@@ -61,6 +101,18 @@ TEST(NetTest, InferencePathEqualsAutogradPath) {
   EXPECT_EQ(fast.sizes(), (std::vector<int64_t>{3, 64}));
   auto norms = fast.norm(2, 1);
   EXPECT_LT((norms - 1).abs().max().item<float>(), 1e-5);
+  // The yaw-invariant designs feed the position encoding with invariants of 3 or 5 features.
+  for (const char* overrides : {"yaw_invariant=2", "yaw_invariant=3"}) {
+    torch::manual_seed(3);
+    HiTPRNet inv(*ApplyOverrides(Tiny(), overrides));
+    inv->eval();
+    reference = Describe(inv, pts);
+    {
+      c10::InferenceMode guard;
+      fast = Describe(inv, pts);
+    }
+    EXPECT_LT((reference.detach() - fast).abs().max().item<float>(), 1e-5) << overrides;
+  }
 }
 
 // Lazy triplet loss on unit descriptors (the training tool has the full quadruplet loss).
