@@ -116,8 +116,10 @@ int main(int argc, char** argv) {
   app.add_option("--fine-points", reg.fine_points, "query points, fine stages")
       ->capture_default_str()
       ->check(CLI::Range(10, 100000));
-  app.add_option("--fine-min-coarse-fitness", reg.fine_min_coarse_fitness,
-                 "fine stages only from a coarse fitness of at least this (0 = always)")
+  app.add_option(
+         "--fine-min-coarse-fitness", reg.fine_min_coarse_fitness,
+         "fine stages only when the best coarse pose lays at least this share of the coarse "
+         "points within 1 m (the first fine distance) of the place (0 = always)")
       ->capture_default_str()
       ->check(CLI::Range(0.0, 1.0));
   app.add_option("--iterations", reg.iterations_per_stage, "ICP iterations per stage")

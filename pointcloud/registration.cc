@@ -591,6 +591,7 @@ absl::StatusOr<RegistrationResult> PreparedQuery::RegisterTo(const PreparedPlace
   Transform4 best_T;
   double best_fit = -1, best_rmse = 0;
   int iterations = 0;
+  std::vector<uint32_t> best_hints;  // the best start's coarse partners, for the gate below
   for (auto& [hits, T] : starts) {
     std::vector<uint32_t> hints(coarse_.size(), kNoHint);
     for (float d : options.coarse_schedule) {
@@ -604,13 +605,23 @@ absl::StatusOr<RegistrationResult> PreparedQuery::RegisterTo(const PreparedPlace
     if (fit > best_fit) {
       best_fit = fit;
       best_T = T;
+      best_hints = std::move(hints);
     }
   }
+  // A candidate whose best coarse alignment lays few points within the first fine distance
+  // (1 m) of the place is another place: the fine stages could not make it fit, and are left
+  // out (its fitness and rmse are then measured at the coarse pose).
+  bool fine = true;
+  if (options.fine_min_coarse_fitness > 0) {
+    double gate_fit = 0, gate_rmse = 0;
+    if (best_hints.size() == coarse_.size()) {
+      Score(coarse_, tree, place, options.fine_schedule.front(), best_T, best_hints, &gate_fit,
+            &gate_rmse);
+    }
+    fine = gate_fit >= options.fine_min_coarse_fitness;
+  }
   std::vector<uint32_t> hints(fine_.size(), kNoHint);
-  // A candidate whose best coarse alignment lays few points near the place is another place:
-  // the fine stages could not make it fit, and are left out (its fitness and rmse are then
-  // measured at the coarse pose).
-  if (best_fit >= options.fine_min_coarse_fitness) {
+  if (fine) {
     for (float d : options.fine_schedule) {
       iterations += IcpStage(fine_, tree, place, d, options.iterations_per_stage, best_T, hints);
     }

@@ -52,11 +52,12 @@ struct RegistrationOptions {
   std::vector<float> fine_schedule = {1.f, 0.5f};
   int iterations_per_stage = 8;  // each stage also stops once the update is below 1 mm
   // The fine stages run only when the best coarse start lays at least this share of the
-  // coarse points within the last coarse distance (2 m) of the place (0 = always). Below it
-  // the candidate is another place: on kitti-bev 00 (old default model's top 10), no candidate
-  // that ended at fitness >= 0.7 had a coarse fitness under 0.81, and 4 % of all candidates
-  // are under 0.7 (02: 7 %, 06: 27 %, their lowest good ones 0.865 and 0.78).
-  float fine_min_coarse_fitness = 0.7f;
+  // coarse points within the first fine distance (fine_schedule's first, 1 m) of the place
+  // (0 = always). Below it the candidate is another place (docs/verification.md: on kitti-bev
+  // 00, 02 and 06, with the shipped model's top 10, no candidate that ended at fitness >= 0.7
+  // was under 0.735 (00; 02: 0.79, 06: 0.74), and 0.6 skips the fine stages of 50 % of the
+  // candidates on 00 (02: 41 %, 06: 67 %; 5-29 % with the 2 m share and 0.7 of session 10)).
+  float fine_min_coarse_fitness = 0.6f;
   float inlier_distance = 0.5f;
 
   absl::Status Validate() const;
