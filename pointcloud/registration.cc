@@ -614,10 +614,9 @@ absl::StatusOr<RegistrationResult> PreparedQuery::RegisterTo(const PreparedPlace
   bool fine = true;
   if (options.fine_min_coarse_fitness > 0) {
     double gate_fit = 0, gate_rmse = 0;
-    if (best_hints.size() == coarse_.size()) {
-      Score(coarse_, tree, place, options.fine_schedule.front(), best_T, best_hints, &gate_fit,
-            &gate_rmse);
-    }
+    assert(best_hints.size() == coarse_.size());  // the first start always becomes the best
+    Score(coarse_, tree, place, options.fine_schedule.front(), best_T, best_hints, &gate_fit,
+          &gate_rmse);
     fine = gate_fit >= options.fine_min_coarse_fitness;
   }
   std::vector<uint32_t> hints(fine_.size(), kNoHint);
