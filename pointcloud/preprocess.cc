@@ -235,19 +235,56 @@ PointCloud ResampleToN(const PointCloud& cloud, std::size_t n) {
   if (cloud.empty() || n == 0) return out;
   std::vector<std::pair<uint64_t, std::size_t>> ranked(cloud.size());
   for (std::size_t i = 0; i < cloud.size(); ++i) ranked[i] = {PointHash(cloud, i), i};
-  auto less = [&](const auto& a, const auto& b) {
+  std::sort(ranked.begin(), ranked.end(), [&](const auto& a, const auto& b) {
     if (a.first != b.first) return a.first < b.first;
     const float* p = cloud.point(a.second);
     const float* q = cloud.point(b.second);
     return std::lexicographical_compare(p, p + 3, q, q + 3);
-  };
-  if (cloud.size() > n) {
-    std::nth_element(ranked.begin(), ranked.begin() + n, ranked.end(), less);
-    ranked.resize(n);
+  });
+  // Runs of equal hash are points the hash cannot tell apart (the same range bin, height and
+  // intensity: on a BEV lattice, a point and its mirror images). Their order comes from their
+  // coordinates, which a turn changes, so a run is taken whole or not at all: passes over the
+  // ranking take every run that still fits (first fit), so which points are kept, and which
+  // repeated, does not depend on the heading.
+  std::vector<std::pair<std::size_t, std::size_t>> runs;  // [begin, end) in `ranked`
+  for (std::size_t b = 0; b < ranked.size();) {
+    std::size_t e = b + 1;
+    while (e < ranked.size() && ranked[e].first == ranked[b].first) ++e;
+    runs.emplace_back(b, e);
+    b = e;
   }
-  std::sort(ranked.begin(), ranked.end(), less);
   out.Reserve(n, cloud.has_intensity());
-  for (std::size_t k = 0; k < n; ++k) out.AddFrom(cloud, ranked[k % ranked.size()].second);
+  for (bool added = true; added && out.size() < n;) {
+    added = false;
+    for (const auto& [b, e] : runs) {
+      if (out.size() + (e - b) > n) continue;
+      for (std::size_t k = b; k < e; ++k) out.AddFrom(cloud, ranked[k].second);
+      added = true;
+      if (out.size() == n) break;
+    }
+  }
+  // Every run is longer than what is missing (a cloud of mirror images only): the first run's
+  // centroid makes up the rest. A centroid turns with the cloud; any one of its points would be
+  // chosen by coordinates, which a turn changes.
+  if (out.size() < n) {
+    const auto [b, e] = runs.front();
+    double sum[4] = {0, 0, 0, 0};
+    for (std::size_t k = b; k < e; ++k) {
+      const float* p = cloud.point(ranked[k].second);
+      for (int a = 0; a < 3; ++a) sum[a] += p[a];
+      if (cloud.has_intensity()) sum[3] += cloud.intensity()[ranked[k].second];
+    }
+    const double count = static_cast<double>(e - b);
+    while (out.size() < n) {
+      if (cloud.has_intensity()) {
+        out.Add(static_cast<float>(sum[0] / count), static_cast<float>(sum[1] / count),
+                static_cast<float>(sum[2] / count), static_cast<float>(sum[3] / count));
+      } else {
+        out.Add(static_cast<float>(sum[0] / count), static_cast<float>(sum[1] / count),
+                static_cast<float>(sum[2] / count));
+      }
+    }
+  }
   return out;
 }
 

@@ -61,9 +61,12 @@ PointCloud VoxelDownsample(const PointCloud& cloud, float voxel);
 
 // Exactly `n` points, deterministically and independently of the input order: points are
 // ranked by a hash of what a turn about z keeps (horizontal range quantised to 1 cm, height,
-// intensity; ties by coordinates); more than n keeps the n lowest ranks (an unbiased spatial
-// subsample), fewer repeats points in rank order until n are reached. A cloud turned about
-// the z axis therefore keeps the same points (up to range-quantum boundary cases).
+// intensity; ties by coordinates); more than n keeps the lowest ranks (an unbiased spatial
+// subsample), fewer repeats points in rank order until n are reached. Points of equal hash
+// (mirror images on a lattice) are kept or repeated together or not at all, first fit down
+// the ranking, so a cloud turned about the z axis keeps the same points and repeats the same
+// ones (up to range-quantum boundary cases). When no whole run fits what is missing, the
+// first run's centroid (which turns with the cloud) makes up the rest.
 PointCloud ResampleToN(const PointCloud& cloud, std::size_t n);
 
 // Rotates `xyz` ([n, 3] row-major) about the z axis by `angle` radians, in place.

@@ -9,7 +9,9 @@
 #include <set>
 #include <tuple>
 
+#include "pointcloud/dataset.h"
 #include "pointcloud/synthetic.h"
+#include "tests/test_support.h"
 
 namespace hitpr::pointcloud {
 namespace {
@@ -139,6 +141,74 @@ TEST(ResampleTest, PadsByRepetition) {
   for (const auto& p : distinct) EXPECT_TRUE(all.count(p));
   EXPECT_EQ(ResampleToN(Shuffled(c, 2), 4096), r);
   EXPECT_EQ(ResampleToN(PointCloud(), 10).size(), 0u);
+}
+
+// The turned copy's points, turned back, rounded to 0.1 mm: what a turn should leave alone.
+std::multiset<std::tuple<long, long, long>> TurnedBack(PointCloud c, double yaw) {
+  RotateAboutZ(c, -yaw);
+  std::multiset<std::tuple<long, long, long>> s;
+  for (std::size_t i = 0; i < c.size(); ++i)
+    s.insert({std::lround(c.x(i) * 1e4), std::lround(c.y(i) * 1e4), std::lround(c.z(i) * 1e4)});
+  return s;
+}
+
+// A BEV lattice is full of points the rank hash cannot tell apart (a point and its mirror
+// images: the same range, the same height). Cutting or repeating inside such a run by
+// coordinates kept other points in every heading (a sixth of kitti-bev 06's frames kept or
+// repeated a different point when turned); runs are taken whole, so a turned lattice keeps and
+// repeats the same points, whether the cut falls inside a run or points are repeated.
+TEST(ResampleTest, ATurnedLatticeKeepsAndRepeatsTheSamePoints) {
+  // Pixel centres of a 0.4 m grid about the sensor, as kitti-bev's (a lattice point on an axis
+  // would lie exactly on a 1 cm range boundary, which float rounding can move it across).
+  PointCloud lattice;
+  for (int i = -50; i < 50; ++i) {
+    for (int j = -50; j < 50; ++j) {
+      const int a = 2 * i + 1, b = 2 * j + 1;  // twice the centre, in pixels
+      if (a * a + b * b > 100 * 100) continue;
+      // A height that the lattice's symmetries keep, so that mirror images tie.
+      lattice.Add(0.2f * static_cast<float>(a), 0.2f * static_cast<float>(b),
+                  0.5f * static_cast<float>((a * a + b * b) % 3));
+    }
+  }
+  const std::size_t m = lattice.size();
+  for (std::size_t n : {m - 1037, m - 37, m + 555, 3 * m + 11}) {
+    const PointCloud plain = ResampleToN(lattice, n);
+    ASSERT_EQ(plain.size(), n);
+    const auto expected = TurnedBack(plain, 0);
+    for (double yaw : {0.3, 1.7, 4.0}) {
+      PointCloud turned = lattice;
+      RotateAboutZ(turned, yaw);
+      const PointCloud r = ResampleToN(turned, n);
+      ASSERT_EQ(r.size(), n);
+      EXPECT_EQ(TurnedBack(r, yaw), expected) << "n " << n << " yaw " << yaw;
+    }
+  }
+}
+
+// The same through the whole kitti-bev pipeline (disc crop, resampling to 4096 points) on real
+// frames of 06, each turned by a random yaw: the same points, turned.
+TEST(ResampleRealDataTest, TurnedKittiBevFramesKeepTheSamePoints) {
+  HITPR_REQUIRE_SHARED_DATA(data);
+  auto ds = OpenDataset(DatasetFormat::kKittiBev, data + "/kitti-bev/06");
+  ASSERT_TRUE(ds.ok()) << ds.status();
+  auto pipeline = PipelineForInput("bev-disc", ds->cloud_format);
+  ASSERT_TRUE(pipeline.ok()) << pipeline.status();
+  pipeline->num_points = 4096;
+  std::mt19937_64 rng(7);
+  int frames = 0;
+  for (std::size_t f = 0; f < ds->frames.size(); f += 5, ++frames) {
+    auto cloud = ReadFrame(*ds, ds->frames[f]);
+    ASSERT_TRUE(cloud.ok()) << cloud.status();
+    const double yaw = std::uniform_real_distribution<double>(0, 2 * M_PI)(rng);
+    PointCloud turned = *cloud;
+    RotateAboutZ(turned, yaw);
+    auto a = Preprocess(*cloud, *pipeline);
+    auto b = Preprocess(turned, *pipeline);
+    ASSERT_TRUE(a.ok() && b.ok());
+    // The bev pipeline scales by 1 / 24.9 m about the sensor: compare in its units.
+    EXPECT_EQ(TurnedBack(*b, yaw), TurnedBack(*a, 0)) << "frame " << f;
+  }
+  EXPECT_GE(frames, 200);
 }
 
 TEST(NormalizeTest, CentreScaleAndClip) {
