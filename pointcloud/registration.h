@@ -50,7 +50,12 @@ struct RegistrationOptions {
   int fine_points = 400;
   std::vector<float> coarse_schedule = {4.f, 2.f};  // max correspondence distance per stage
   std::vector<float> fine_schedule = {1.f, 0.5f};
-  int iterations_per_stage = 8;  // each stage also stops once the update is below 1 mm
+  // ICP iterations per stage; each stage also stops once the update is below 1 mm. The coarse
+  // stages rarely get there: 5 iterations (not 8, as before session 12) cost 20 % fewer
+  // registration instructions and no accuracy on kitti-bev 00, 02 and 06
+  // (docs/verification.md, "Speed, session 12").
+  int coarse_iterations = 5;
+  int iterations_per_stage = 8;  // the fine stages
   // The fine stages run only when the best coarse start lays at least this share of the
   // coarse points within the first fine distance (fine_schedule's first, 1 m) of the place
   // (0 = always). Below it the candidate is another place (docs/verification.md: on kitti-bev
@@ -116,6 +121,11 @@ class PreparedQuery {
   std::vector<float> grid_;         // rings x sectors, row-major
   std::vector<float> orientation_;  // the orientation histogram (empty when turned off)
 };
+
+namespace internal {
+// atan2(y, x) in [-pi, pi] within 1e-7 rad, for the polar grid's sectors (exposed for tests).
+double FastAtan2(double y, double x);
+}  // namespace internal
 
 // Prepare(query).RegisterTo(place).
 absl::StatusOr<RegistrationResult> Register(const PointCloud& query, const PointCloud& place,

@@ -151,6 +151,35 @@ TEST(RegistrationTest, RefusesTooFewPointsAndBadOptions) {
     o.fine_min_coarse_fitness = f;
     EXPECT_EQ(Register(place, place, o).status().code(), absl::StatusCode::kInvalidArgument) << f;
   }
+  for (int iterations : {0, -3}) {
+    RegistrationOptions coarse, fine;
+    coarse.coarse_iterations = iterations;
+    fine.iterations_per_stage = iterations;
+    EXPECT_EQ(Register(place, place, coarse).status().code(), absl::StatusCode::kInvalidArgument);
+    EXPECT_EQ(Register(place, place, fine).status().code(), absl::StatusCode::kInvalidArgument);
+  }
+}
+
+// The polar grid's arctangent agrees with std::atan2 within 1e-7 rad everywhere, including the
+// axes, the octant boundaries, signed zeros and the cut at +-pi.
+TEST(RegistrationTest, FastAtan2AgreesWithTheLibraryWithin1e7) {
+  std::mt19937 rng(3);
+  std::uniform_real_distribution<double> u(-50, 50);
+  double worst = 0;
+  for (int i = 0; i < 200000; ++i) {
+    const double x = u(rng), y = u(rng);
+    worst = std::max(worst, std::abs(internal::FastAtan2(y, x) - std::atan2(y, x)));
+  }
+  for (double x : {-3.0, -1.0, -0.0, 0.0, 1.0, 3.0}) {
+    for (double y : {-3.0, -1.0, -0.0, 0.0, 1.0, 3.0}) {
+      if (x == 0 && y == 0) continue;
+      worst = std::max(worst, std::abs(internal::FastAtan2(y, x) - std::atan2(y, x)));
+    }
+  }
+  EXPECT_LT(worst, 1e-7);
+  EXPECT_EQ(internal::FastAtan2(0.0, -1.0), std::atan2(0.0, -1.0));    // +pi
+  EXPECT_EQ(internal::FastAtan2(-0.0, -1.0), std::atan2(-0.0, -1.0));  // -pi
+  EXPECT_EQ(internal::FastAtan2(0.0, 0.0), 0.0);
 }
 
 // The fine stages are left out for a candidate whose coarse alignment is hopeless, and only
