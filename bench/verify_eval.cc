@@ -14,6 +14,12 @@
 //   the true match's) on their own, and the time per registered candidate.
 //   hitpr-verify-eval --dataset kitti-bev:PATH --descriptors D.npy [--k 10] [--limit N]
 //                     [--pipeline bev-disc|bev] [--pr-plot FILE.png] [--csv FILE]
+//                     [--rotate-queries SEED [--query-descriptors Q.npy]]
+// --rotate-queries turns every query frame about the sensor's vertical axis by a random yaw
+// (drawn as `hitpr-model eval --rotate-queries SEED` draws them) before its geometry is made,
+// while the places keep the frames as recorded; the ground truth turns with it. The candidates
+// then come from --query-descriptors (`hitpr-model embed --rotate-queries SEED`), or from
+// --descriptors when it is not given.
 
 #include <CLI/CLI.hpp>
 #include <Eigen/Geometry>
@@ -23,6 +29,7 @@
 #include <cstdio>
 #include <fstream>
 #include <numeric>
+#include <random>
 #include <sstream>
 
 #include "absl/strings/str_cat.h"
@@ -77,7 +84,9 @@ int Fail(const absl::Status& s) {
 
 int main(int argc, char** argv) {
   CLI::App app{"Loop-closure verification on a kitti-bev sequence"};
-  std::string dataset_arg, descriptors_path, pipeline = "bev-disc", pr_plot, csv;
+  std::string dataset_arg, descriptors_path, query_descriptors_path, pipeline = "bev-disc", pr_plot,
+                                                                     csv;
+  uint64_t rotate_seed = 0;
   int k = 10, limit = 0, exclude = 100, model_points = 4096;
   app.add_option("--dataset", dataset_arg, "kitti-bev:PATH")->required();
   app.add_option("--descriptors", descriptors_path,
@@ -97,6 +106,13 @@ int main(int argc, char** argv) {
       ->check(CLI::Range(64, 1 << 20));
   app.add_option("--pr-plot", pr_plot, "precision-recall curve of `verified` (PNG)");
   app.add_option("--csv", csv, "one row per query");
+  auto* rotate_opt = app.add_option(
+      "--rotate-queries", rotate_seed,
+      "turn every query frame by a random yaw from this seed (places stay as recorded)");
+  app.add_option("--query-descriptors", query_descriptors_path,
+                 "the queries' descriptors, float32 [frames, dim] (hitpr-model embed "
+                 "--rotate-queries SEED; default: --descriptors)")
+      ->needs(rotate_opt);
   pointcloud::RegistrationOptions reg;
   double max_ambiguity = server::MapSettings::kDefaultVerifyMaxAmbiguity;
   app.add_option("--yaw-hypotheses", reg.yaw_hypotheses, "headings tried")
@@ -122,7 +138,10 @@ int main(int argc, char** argv) {
          "points within 1 m (the first fine distance) of the place (0 = always)")
       ->capture_default_str()
       ->check(CLI::Range(0.0, 1.0));
-  app.add_option("--iterations", reg.iterations_per_stage, "ICP iterations per stage")
+  app.add_option("--iterations", reg.iterations_per_stage, "ICP iterations per fine stage")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 1000));
+  app.add_option("--coarse-iterations", reg.coarse_iterations, "ICP iterations per coarse stage")
       ->capture_default_str()
       ->check(CLI::Range(1, 1000));
   bool warm = false;
@@ -138,35 +157,59 @@ int main(int argc, char** argv) {
     return Fail(absl::InvalidArgumentError("--dataset: expected kitti-bev:PATH"));
   auto ds = pointcloud::OpenDataset(pointcloud::DatasetFormat::kKittiBev, dataset_arg.substr(10));
   if (!ds.ok()) return Fail(ds.status());
-  std::ifstream in(descriptors_path, std::ios::binary);
-  if (!in)
-    return Fail(absl::NotFoundError(absl::StrCat("--descriptors: cannot open ", descriptors_path)));
-  std::stringstream buf;
-  buf << in.rdbuf();
-  auto npy = DecodeNpy(buf.str(), descriptors_path);
-  if (!npy.ok()) return Fail(npy.status());
   const int frames = limit ? std::min<int>(limit, static_cast<int>(ds->frames.size()))
                            : static_cast<int>(ds->frames.size());
-  if (npy->rows < frames) {
+  auto load = [&](const char* flag, const std::string& path) -> absl::StatusOr<NpyMatrix> {
+    std::ifstream in(path, std::ios::binary);
+    if (!in) return absl::NotFoundError(absl::StrCat(flag, ": cannot open ", path));
+    std::stringstream buf;
+    buf << in.rdbuf();
+    auto m = DecodeNpy(buf.str(), path);
+    if (!m.ok()) return m.status();
+    if (m->rows < frames)
+      return absl::InvalidArgumentError(
+          absl::StrCat(flag, ": ", m->rows, " rows for ", frames, " frames"));
+    return m;
+  };
+  auto npy = load("--descriptors", descriptors_path);
+  if (!npy.ok()) return Fail(npy.status());
+  auto query_npy =
+      query_descriptors_path.empty() ? npy : load("--query-descriptors", query_descriptors_path);
+  if (!query_npy.ok()) return Fail(query_npy.status());
+  if (query_npy->cols != npy->cols)
     return Fail(absl::InvalidArgumentError(
-        absl::StrCat("--descriptors: ", npy->rows, " rows for ", frames, " frames")));
-  }
+        absl::StrCat("--query-descriptors: ", query_npy->cols, " columns, expected ", npy->cols)));
+  const bool rotate = rotate_opt->count() > 0;
   auto options = pointcloud::PipelineForInput(pipeline, pointcloud::CloudFormat::kBevPng);
   if (!options.ok()) return Fail(options.status());
   options->num_points = static_cast<std::size_t>(model_points);
 
-  std::vector<PointCloud> geometry(frames);
+  std::vector<PointCloud> geometry(frames), query_geometry(rotate ? frames : 0);
   std::vector<Eigen::Isometry3d> pose(frames);
+  std::vector<double> query_yaw(frames, 0.0);  // the query's turn (--rotate-queries)
+  std::mt19937_64 rng(rotate_seed);
+  auto make_geometry = [&](const PointCloud& cloud) -> absl::StatusOr<PointCloud> {
+    pointcloud::Normalization n;
+    auto input = pointcloud::Preprocess(cloud, *options, nullptr, &n);
+    if (!input.ok()) return input.status();
+    return pointcloud::MakeGeometry(pointcloud::Denormalize(*input, n));
+  };
   for (int i = 0; i < frames; ++i) {
     const auto& f = ds->frames[i];
     if (!f.pose) return Fail(absl::InvalidArgumentError(absl::StrCat(f.path, ": no pose")));
     pose[i] = ToIsometry(*f.pose);
     auto cloud = pointcloud::ReadFrame(*ds, f);
     if (!cloud.ok()) return Fail(cloud.status());
-    pointcloud::Normalization n;
-    auto input = pointcloud::Preprocess(*cloud, *options, nullptr, &n);
-    if (!input.ok()) return Fail(input.status());
-    geometry[i] = pointcloud::MakeGeometry(pointcloud::Denormalize(*input, n));
+    auto g = make_geometry(*cloud);
+    if (!g.ok()) return Fail(g.status());
+    geometry[i] = std::move(*g);
+    if (rotate) {
+      query_yaw[i] = std::uniform_real_distribution<double>(0, 2 * kPi)(rng);
+      pointcloud::RotateAboutZ(*cloud, query_yaw[i]);
+      auto turned = make_geometry(*cloud);
+      if (!turned.ok()) return Fail(turned.status());
+      query_geometry[i] = std::move(*turned);
+    }
     if ((i + 1) % 500 == 0) std::fprintf(stderr, "geometry %d/%d\n", i + 1, frames);
   }
   const int dim = npy->cols;
@@ -207,7 +250,7 @@ int main(int argc, char** argv) {
     positives += positive;
     // Top k by descriptor.
     std::vector<std::pair<float, int>> dist(db);
-    const float* dq = npy->values.data() + static_cast<std::size_t>(q) * dim;
+    const float* dq = query_npy->values.data() + static_cast<std::size_t>(q) * dim;
     for (int j = 0; j < db; ++j) {
       const float* dj = npy->values.data() + static_cast<std::size_t>(j) * dim;
       float s = 0;
@@ -230,7 +273,8 @@ int main(int argc, char** argv) {
           static_cast<double>(geometry.size());
     }
     const auto t_query = std::chrono::steady_clock::now();
-    auto prepared = pointcloud::PreparedQuery::Prepare(geometry[q], reg);
+    auto prepared =
+        pointcloud::PreparedQuery::Prepare(rotate ? query_geometry[q] : geometry[q], reg);
     if (!prepared.ok()) return Fail(prepared.status());
     for (int c = 0; c < kk; ++c) {
       Candidate cand{dist[c].second, dist[c].first, {}, false, 0, 0};
@@ -243,7 +287,9 @@ int main(int argc, char** argv) {
       cand.reg = *r;
       cand.verified =
           r->fitness >= min_fitness && r->rmse <= max_rmse && r->ambiguity <= max_ambiguity;
-      const Eigen::Isometry3d truth = pose[cand.frame].inverse() * pose[q];
+      // A query turned by yaw (its points Rz(yaw) p) was taken by a sensor at pose * Rz(-yaw).
+      const Eigen::Isometry3d truth = pose[cand.frame].inverse() * pose[q] *
+                                      Eigen::AngleAxisd(-query_yaw[q], Eigen::Vector3d::UnitZ());
       const Eigen::Vector3d t_est(r->translation[0], r->translation[1], r->translation[2]);
       cand.t_err = (t_est - truth.translation()).head<2>().norm();
       cand.yaw_err = std::abs(std::remainder(r->yaw - YawOf(truth.linear()), 2 * kPi)) * 180 / kPi;
@@ -320,8 +366,11 @@ int main(int argc, char** argv) {
     if (claims[i].fitness >= min_fitness) p_at_default = p, r_at_default = r;
   }
   std::printf(
-      "%s: %d frames, %d queries (%d revisits within 10 m, %d with a frame within 5 m), k = %d\n",
-      dataset_arg.c_str(), frames, queries, revisits, positives, k);
+      "%s: %d frames, %d queries (%d revisits within 10 m, %d with a frame within 5 m), k = "
+      "%d%s\n",
+      dataset_arg.c_str(), frames, queries, revisits, positives, k,
+      rotate ? absl::StrCat(", every query turned by a random yaw (seed ", rotate_seed, ")").c_str()
+             : "");
   std::printf("recall@1 (10 m): %.1f by descriptor, %.1f after verification re-ranking\n",
               100.0 * hit_before / std::max(revisits, 1),
               100.0 * hit_after / std::max(revisits, 1));

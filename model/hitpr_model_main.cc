@@ -111,11 +111,12 @@ constexpr const char* kUsage =
     "        [--query-rotations N]   (default checkpoint: the shipped model)\n"
     "        [--csv FILE]\n"
     "                                   embeds every frame and reports recall@1 / @1%\n"
-    "  embed --dataset kitti-bev:PATH|kitti:PATH [--checkpoint C] [--threads T] [--limit N] --out "
-    "FILE.npy\n"
+    "  embed --dataset kitti-bev:PATH|kitti:PATH [--checkpoint C] [--threads T] [--limit N]\n"
+    "        [--rotate-queries SEED] --out FILE.npy\n"
+    "                                   descriptors of every frame as float32 [N, D] (every\n"
+    "                                   frame turned by a random yaw with --rotate-queries)\n"
     "  plot-log --log train_log.csv --out FILE.png\n"
     "                                   the validation curve of a training run\n"
-    "                                   descriptors of every frame as float32 [N, D]\n"
     "  train --train kitti-bev:PATH[,kitti-bev:PATH] [--val kitti-bev:PATH] --out DIR\n"
     "        [--config C] [--steps 10000] [--tuples-per-step 2] [--lr 5e-5] [--lr-final 1e-5]\n"
     "        [--checkpoint-every 200] [--eval-every 1000] [--exclude-window 50] [--jitter 0]\n"
@@ -374,8 +375,15 @@ int Embed(const Args& args) {
   options.checkpoint = args.Get("checkpoint", DefaultCheckpoint());
   if (options.checkpoint.empty()) {
     options.config = args.Get("config", "lite");
-    std::fprintf(stderr, "hitpr-model: no default checkpoint is installed; random-initialised %s\n",
-                 options.config.c_str());
+    options.config_overrides = args.Get("set", "");
+    std::fprintf(
+        stderr,
+        "hitpr-model: no checkpoint (none given, none installed); random-initialised %s%s%s\n",
+        options.config.c_str(), options.config_overrides.empty() ? "" : " with ",
+        options.config_overrides.c_str());
+  } else if (args.values.count("set")) {
+    return Usage(
+        "--set: a checkpoint keeps its own configuration (--set applies with --checkpoint \"\")");
   }
   options.device = args.Get("device", "auto");
   {
@@ -390,11 +398,20 @@ int Embed(const Args& args) {
   int limit = 0;
   std::string flag_error;
   if (!args.Int("limit", 0, 0, 1 << 30, &limit, &flag_error)) return Usage(flag_error);
+  // --rotate-queries SEED: every frame turned about the sensor's vertical axis by a random yaw,
+  // drawn as `eval --rotate-queries SEED` draws its query yaws (one per frame, in order).
+  std::optional<uint64_t> rotate;
+  if (args.values.count("rotate-queries")) {
+    uint64_t r = 0;
+    if (!absl::SimpleAtoi(args.Get("rotate-queries", ""), &r))
+      return Usage("--rotate-queries SEED: expected a non-negative integer");
+    rotate = r;
+  }
   std::vector<float> all;
   const int dim = (*extractor)->dim();
   for (std::size_t i = 0; i < datasets.size(); ++i) {
-    auto d = eval::EmbedDataset(**extractor, datasets[i], limit, std::nullopt, nullptr, 1,
-                                PrintEmbedProgress);
+    auto d =
+        eval::EmbedDataset(**extractor, datasets[i], limit, rotate, nullptr, 1, PrintEmbedProgress);
     if (!d.ok()) {
       std::cerr << "hitpr-model: " << d.status().message() << "\n";
       return 2;
@@ -695,7 +712,9 @@ int main(int argc, char** argv) {
       {"info", {"config", "set"}},
       {"plot-log", {"log", "out"}},
       {"bench", {"config", "set", "batch", "device", "precision", "repeats", "threads"}},
-      {"embed", {"checkpoint", "config", "dataset", "device", "limit", "out", "threads"}},
+      {"embed",
+       {"checkpoint", "config", "dataset", "device", "limit", "out", "rotate-queries", "set",
+        "threads"}},
       {"eval",
        {"checkpoint", "config", "csv", "dataset", "db-frames", "device", "limit", "method",
         "methods", "plot", "pr-plot", "protocol", "query-rotations", "rotate-queries", "seed",

@@ -38,4 +38,31 @@ assert e.returncode == 0, e.stderr[-500:]
 assert "rows 0-3:" in e.stdout and "rows 4-7:" in e.stdout, e.stdout
 raw = open(npy, "rb").read()
 assert raw[:6] == b"\x93NUMPY" and b"(8, " in raw[:128], raw[:128]
+
+
+# embed --rotate-queries: every cloud turned about z by a random yaw. The turn-invariant design
+# gives the same descriptors (up to rounding), the paper form does not; --set applies only to a
+# random-initialised network, and a bad seed is an error.
+def embed(extra):
+    out = os.path.join(root, "turned.npy")
+    e = subprocess.run([binary, "embed", "--dataset", f"pnv:{root}", "--config", "tiny", "--checkpoint", "",
+                        "--out", out] + extra, capture_output=True, text=True)
+    assert e.returncode == 0, e.stderr[-500:]
+    raw = open(out, "rb").read()
+    header = struct.unpack("<H", raw[8:10])[0]
+    body = raw[10 + header:]
+    return struct.unpack(f"<{len(body) // 4}f", body)
+for design, bound in (("yaw_invariant=2", lambda d: d < 1e-3), ("yaw_invariant=0", lambda d: d > 1e-3)):
+    upright = embed(["--set", design])
+    turned = embed(["--set", design, "--rotate-queries", "5"])
+    assert len(upright) == len(turned) == 8 * 64, len(upright)
+    diff = max(abs(a - b) for a, b in zip(upright, turned))
+    assert bound(diff), (design, diff)
+bad = subprocess.run([binary, "embed", "--dataset", f"pnv:{root}", "--config", "tiny", "--checkpoint", "",
+                      "--rotate-queries", "x", "--out", npy], capture_output=True, text=True)
+assert bad.returncode != 0 and "--rotate-queries" in bad.stderr, bad.stderr[-300:]
+bad = subprocess.run([binary, "embed", "--dataset", f"pnv:{root}", "--checkpoint", os.path.join(root, "x.pt"),
+                      "--set", "yaw_invariant=2", "--out", npy],
+                     capture_output=True, text=True)
+assert bad.returncode != 0 and "--set" in bad.stderr, bad.stderr[-300:]
 print("pnv eval CLI OK")
