@@ -69,6 +69,11 @@ PointCloud VoxelDownsample(const PointCloud& cloud, float voxel);
 // first run's centroid (which turns with the cloud) makes up the rest.
 PointCloud ResampleToN(const PointCloud& cloud, std::size_t n);
 
+// Raised whenever a change makes Preprocess give other points for the same input, so that
+// caches of preprocessed frames (hitpr-model train --cache-dir) are not reused across it.
+// 2: ResampleToN keeps runs of equal hash whole (session 12).
+inline constexpr int kPreprocessVersion = 2;
+
 // Rotates `xyz` ([n, 3] row-major) about the z axis by `angle` radians, in place.
 void RotateAboutZ(float* xyz, std::size_t n, double angle);
 inline void RotateAboutZ(PointCloud& cloud, double angle) {

@@ -232,10 +232,11 @@ absl::StatusOr<Sequence> LoadSequence(const std::string& spec, const HiTPRConfig
   SizeSequence(s, n, config.num_points, config.num_cells(), config.k);
   const auto t0 = Clock::now();
   std::error_code ec;
-  const std::string key = absl::StrCat("dataset ", spec.substr(0, colon), ":",
-                                       fs::weakly_canonical(spec.substr(colon + 1), ec).string(),
-                                       " pipeline ", config.bev_pipeline(), " points ", s.points,
-                                       " cells ", s.cells, " k ", s.k, " frames ", n);
+  const std::string key =
+      absl::StrCat("dataset ", spec.substr(0, colon), ":",
+                   fs::weakly_canonical(spec.substr(colon + 1), ec).string(), " pipeline ",
+                   config.bev_pipeline(), " version ", pointcloud::kPreprocessVersion, " points ",
+                   s.points, " cells ", s.cells, " k ", s.k, " frames ", n);
   const std::string cache =
       cache_dir.empty() ? "" : absl::StrFormat("%s/%016x.seq", cache_dir, Fnv1a(key));
   bool cached = false;
