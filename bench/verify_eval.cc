@@ -141,6 +141,9 @@ int main(int argc, char** argv) {
   app.add_option("--iterations", reg.iterations_per_stage, "ICP iterations per fine stage")
       ->capture_default_str()
       ->check(CLI::Range(1, 1000));
+  app.add_option("--refine-headings", reg.refine_headings,
+                 "refine each heading hypothesis between the correlation's bins (0 = bin centres)")
+      ->capture_default_str();
   app.add_option("--coarse-iterations", reg.coarse_iterations, "ICP iterations per coarse stage")
       ->capture_default_str()
       ->check(CLI::Range(1, 1000));

@@ -142,10 +142,21 @@ Eigen::MatrixXf PolarGrid(const PointCloud& cloud, const RegistrationOptions& o)
   return grid;
 }
 
+// The fractional offset, in [-0.5, 0.5], of the vertex of the parabola through the scores at
+// s - 1, s and s + 1 of a local maximum at s (0 when they do not bend down): the peak between
+// the bins. A turned query's true heading lies anywhere within its bin, up to half a bin (3
+// degrees for the polar grid) from the bin's centre.
+double PeakOffset(double left, double centre, double right) {
+  const double bend = left - 2 * centre + right;
+  if (!(bend < 0)) return 0;
+  return std::clamp(0.5 * (left - right) / bend, -0.5, 0.5);
+}
+
 // The `count` best sector shifts s (a query point at sector j sits at sector j + s in the
-// place), as yaw angles, best first; local maxima of the column-cosine correlation.
+// place), as yaw angles, best first; local maxima of the column-cosine correlation, each
+// refined between the sectors when `refine`.
 std::vector<double> YawHypotheses(const Eigen::Ref<const Eigen::MatrixXf>& q,
-                                  const Eigen::MatrixXf& p, int count) {
+                                  const Eigen::MatrixXf& p, int count, bool refine) {
   const int sectors = static_cast<int>(q.cols());
   Eigen::VectorXf qn = q.colwise().norm(), pn = p.colwise().norm();
   std::vector<double> score(sectors, 0.0);
@@ -166,7 +177,12 @@ std::vector<double> YawHypotheses(const Eigen::Ref<const Eigen::MatrixXf>& q,
             [&](int a, int b) { return score[a] != score[b] ? score[a] > score[b] : a < b; });
   if (static_cast<int>(order.size()) > count) order.resize(count);
   std::vector<double> yaws;
-  for (int s : order) yaws.push_back(2 * kPi * s / sectors);
+  for (int s : order) {
+    const double offset =
+        refine ? PeakOffset(score[(s + sectors - 1) % sectors], score[s], score[(s + 1) % sectors])
+               : 0;
+    yaws.push_back(2 * kPi * (s + offset) / sectors);
+  }
   return yaws;
 }
 
@@ -222,7 +238,7 @@ std::vector<float> OrientationHistogram(const PointCloud& cloud, const KdTree& t
 // The `count` best circular shifts of the query's orientation histogram onto the place's, as
 // yaw angles in [0, pi), best first; local maxima of the correlation.
 std::vector<double> OrientationHypotheses(const std::vector<float>& q, const std::vector<float>& p,
-                                          int count) {
+                                          int count, bool refine) {
   const int bins = static_cast<int>(q.size());
   std::vector<double> score(bins, 0.0);
   for (int s = 0; s < bins; ++s) {
@@ -239,7 +255,11 @@ std::vector<double> OrientationHypotheses(const std::vector<float>& q, const std
             [&](int a, int b) { return score[a] != score[b] ? score[a] > score[b] : a < b; });
   if (static_cast<int>(order.size()) > count) order.resize(count);
   std::vector<double> yaws;
-  for (int s : order) yaws.push_back(kPi * s / bins);
+  for (int s : order) {
+    const double offset =
+        refine ? PeakOffset(score[(s + bins - 1) % bins], score[s], score[(s + 1) % bins]) : 0;
+    yaws.push_back(kPi * (s + offset) / bins);
+  }
   return yaws;
 }
 
@@ -593,10 +613,12 @@ absl::StatusOr<RegistrationResult> PreparedQuery::RegisterTo(const PreparedPlace
   // Headings: the best sector shifts and each one turned by half a turn (a street seen the
   // other way round correlates with its mirror image almost as well); for each, the best
   // translation on the occupancy grid; the `yaw_hypotheses` best pairs go on to ICP.
-  std::vector<double> yaws = YawHypotheses(query_grid, P.polar, options.yaw_hypotheses);
+  std::vector<double> yaws =
+      YawHypotheses(query_grid, P.polar, options.yaw_hypotheses, options.refine_headings);
   if (options.orientation_hypotheses > 0) {
     for (double yaw :
-         OrientationHypotheses(orientation_, P.orientation, options.orientation_hypotheses)) {
+         OrientationHypotheses(orientation_, P.orientation, options.orientation_hypotheses,
+                               options.refine_headings)) {
       // A heading the polar grid already proposed (within 4 degrees, mod pi) adds nothing.
       bool known = false;
       for (double y : yaws) known = known || std::abs(std::remainder(yaw - y, kPi)) < kPi / 45;

@@ -40,6 +40,9 @@ struct RegistrationOptions {
   // their histogram gives the heading even when a revisit stands metres away or faces the
   // other way, where the polar grid (whose every cell moves with the sensor) does not.
   int orientation_hypotheses = 2;
+  // Each heading refined between the bins of its correlation (the vertex of the parabola
+  // through the peak and its two neighbours), not the bin's centre.
+  bool refine_headings = true;
   // Translation search for each heading: the occupancy grid's best shift within +-shift_search
   // metres, in steps of shift_step (also the grid's cell).
   float shift_search = 10.f;

@@ -74,6 +74,26 @@ TEST(RegistrationTest, RecoversAKnownTurnAndShiftOfTheSameCloudExactly) {
   EXPECT_NEAR(2 * std::atan2(q[3], q[0]), r->yaw, 1e-9);
 }
 
+// A heading between two sectors of the polar grid (6 degrees wide) starts ICP from the peak
+// between them, not from a sector's centre up to 3 degrees away: with one ICP iteration per
+// stage, the refined start ends nearer the true heading than the bin centre does.
+TEST(RegistrationTest, HeadingsAreRefinedBetweenTheBins) {
+  SyntheticScene scene = MakeStreetScene(SceneOptions{});
+  const PointCloud place = Scan(scene, 40, 0, 0, 1);
+  for (double degrees : {2.7, 93.0, -146.8}) {
+    const double yaw = degrees * kPi / 180;
+    const PointCloud query = Scan(scene, 40, 0, static_cast<float>(yaw), 2);
+    RegistrationOptions refined, centres;
+    refined.coarse_iterations = centres.coarse_iterations = 1;
+    refined.iterations_per_stage = centres.iterations_per_stage = 1;
+    centres.refine_headings = false;
+    auto a = Register(query, place, refined), b = Register(query, place, centres);
+    ASSERT_TRUE(a.ok() && b.ok());
+    EXPECT_LT(AngleError(a->yaw, yaw), AngleError(b->yaw, yaw)) << degrees;
+    EXPECT_LT(AngleError(a->yaw, yaw), 1.0 * kPi / 180) << degrees;
+  }
+}
+
 struct Revisit {
   Planar place, query;
 };
