@@ -176,12 +176,15 @@ int main(int argc, char** argv) {
   };
   auto npy = load("--descriptors", descriptors_path);
   if (!npy.ok()) return Fail(npy.status());
-  auto query_npy =
-      query_descriptors_path.empty() ? npy : load("--query-descriptors", query_descriptors_path);
-  if (!query_npy.ok()) return Fail(query_npy.status());
-  if (query_npy->cols != npy->cols)
-    return Fail(absl::InvalidArgumentError(
-        absl::StrCat("--query-descriptors: ", query_npy->cols, " columns, expected ", npy->cols)));
+  absl::StatusOr<NpyMatrix> turned_npy;  // --query-descriptors, when given
+  if (!query_descriptors_path.empty()) {
+    turned_npy = load("--query-descriptors", query_descriptors_path);
+    if (!turned_npy.ok()) return Fail(turned_npy.status());
+    if (turned_npy->cols != npy->cols)
+      return Fail(absl::InvalidArgumentError(absl::StrCat("--query-descriptors: ", turned_npy->cols,
+                                                          " columns, expected ", npy->cols)));
+  }
+  const NpyMatrix& query_npy = query_descriptors_path.empty() ? *npy : *turned_npy;
   const bool rotate = rotate_opt->count() > 0;
   auto options = pointcloud::PipelineForInput(pipeline, pointcloud::CloudFormat::kBevPng);
   if (!options.ok()) return Fail(options.status());
@@ -253,7 +256,7 @@ int main(int argc, char** argv) {
     positives += positive;
     // Top k by descriptor.
     std::vector<std::pair<float, int>> dist(db);
-    const float* dq = query_npy->values.data() + static_cast<std::size_t>(q) * dim;
+    const float* dq = query_npy.values.data() + static_cast<std::size_t>(q) * dim;
     for (int j = 0; j < db; ++j) {
       const float* dj = npy->values.data() + static_cast<std::size_t>(j) * dim;
       float s = 0;

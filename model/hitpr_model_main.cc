@@ -342,6 +342,17 @@ void PrintEmbedProgress(std::size_t done, std::size_t total, double per_s) {
   if (done == total) std::fprintf(stderr, "\n");
 }
 
+// --rotate-queries SEED (embed and eval): false when the seed is not a non-negative integer.
+constexpr const char* kRotateQueriesUsage =
+    "--rotate-queries SEED: expected a non-negative integer";
+bool ParseRotateQueries(const Args& args, std::optional<uint64_t>* seed) {
+  if (!args.values.count("rotate-queries")) return true;
+  uint64_t r = 0;
+  if (!absl::SimpleAtoi(args.Get("rotate-queries", ""), &r)) return false;
+  *seed = r;
+  return true;
+}
+
 int Embed(const Args& args) {
   const std::string spec = args.Get("dataset", "");
   const auto colon = spec.find(':');
@@ -401,12 +412,7 @@ int Embed(const Args& args) {
   // --rotate-queries SEED: every frame turned about the sensor's vertical axis by a random yaw,
   // drawn as `eval --rotate-queries SEED` draws its query yaws (one per frame, in order).
   std::optional<uint64_t> rotate;
-  if (args.values.count("rotate-queries")) {
-    uint64_t r = 0;
-    if (!absl::SimpleAtoi(args.Get("rotate-queries", ""), &r))
-      return Usage("--rotate-queries SEED: expected a non-negative integer");
-    rotate = r;
-  }
+  if (!ParseRotateQueries(args, &rotate)) return Usage(kRotateQueriesUsage);
   std::vector<float> all;
   const int dim = (*extractor)->dim();
   for (std::size_t i = 0; i < datasets.size(); ++i) {
@@ -473,12 +479,7 @@ int Eval(const Args& args) {
     return Usage(flag_error);
   }
   o.seed = static_cast<uint64_t>(seed);
-  if (args.values.count("rotate-queries")) {
-    uint64_t r = 1;
-    if (!absl::SimpleAtoi(args.Get("rotate-queries", "1"), &r))
-      return Usage("--rotate-queries SEED");
-    o.rotate_queries = r;
-  }
+  if (!ParseRotateQueries(args, &o.rotate_queries)) return Usage(kRotateQueriesUsage);
   // Methods: the model (a checkpoint), the same network with random weights, Scan Context.
   const std::string methods =
       args.Get("methods", args.Get("method", pnv ? "hitpr" : "hitpr,random,scancontext"));

@@ -152,6 +152,27 @@ double PeakOffset(double left, double centre, double right) {
   return std::clamp(0.5 * (left - right) / bend, -0.5, 0.5);
 }
 
+// The `count` highest local maxima of a circular correlation (only those above 0 when
+// `positive_only`), best first (ties: the smaller shift), as shifts in bins, each refined between
+// the bins when `refine`.
+std::vector<double> BestPeaks(const std::vector<double>& score, int count, bool refine,
+                              bool positive_only) {
+  const int bins = static_cast<int>(score.size());
+  auto at = [&](int s) { return score[(s + bins) % bins]; };
+  std::vector<int> order;
+  for (int s = 0; s < bins; ++s) {
+    if ((!positive_only || score[s] > 0) && score[s] >= at(s - 1) && score[s] >= at(s + 1))
+      order.push_back(s);
+  }
+  std::sort(order.begin(), order.end(),
+            [&](int a, int b) { return score[a] != score[b] ? score[a] > score[b] : a < b; });
+  if (static_cast<int>(order.size()) > count) order.resize(count);
+  std::vector<double> peaks;
+  for (int s : order)
+    peaks.push_back(s + (refine ? PeakOffset(at(s - 1), score[s], at(s + 1)) : 0));
+  return peaks;
+}
+
 // The `count` best sector shifts s (a query point at sector j sits at sector j + s in the
 // place), as yaw angles, best first; local maxima of the column-cosine correlation, each
 // refined between the sectors when `refine`.
@@ -168,21 +189,8 @@ std::vector<double> YawHypotheses(const Eigen::Ref<const Eigen::MatrixXf>& q,
     }
     score[s] = sum;
   }
-  std::vector<int> order;
-  for (int s = 0; s < sectors; ++s) {
-    const double l = score[(s + sectors - 1) % sectors], r = score[(s + 1) % sectors];
-    if (score[s] >= l && score[s] >= r) order.push_back(s);
-  }
-  std::sort(order.begin(), order.end(),
-            [&](int a, int b) { return score[a] != score[b] ? score[a] > score[b] : a < b; });
-  if (static_cast<int>(order.size()) > count) order.resize(count);
-  std::vector<double> yaws;
-  for (int s : order) {
-    const double offset =
-        refine ? PeakOffset(score[(s + sectors - 1) % sectors], score[s], score[(s + 1) % sectors])
-               : 0;
-    yaws.push_back(2 * kPi * (s + offset) / sectors);
-  }
+  std::vector<double> yaws = BestPeaks(score, count, refine, /*positive_only=*/false);
+  for (double& y : yaws) y = 2 * kPi * y / sectors;
   return yaws;
 }
 
@@ -236,7 +244,8 @@ std::vector<float> OrientationHistogram(const PointCloud& cloud, const KdTree& t
 }
 
 // The `count` best circular shifts of the query's orientation histogram onto the place's, as
-// yaw angles in [0, pi), best first; local maxima of the correlation.
+// yaw angles in [0, pi) (refined ones may lie just outside), best first; local maxima of the
+// correlation.
 std::vector<double> OrientationHypotheses(const std::vector<float>& q, const std::vector<float>& p,
                                           int count, bool refine) {
   const int bins = static_cast<int>(q.size());
@@ -246,20 +255,8 @@ std::vector<double> OrientationHypotheses(const std::vector<float>& q, const std
     for (int j = 0; j < bins; ++j) sum += static_cast<double>(q[j]) * p[(j + s) % bins];
     score[s] = sum;
   }
-  std::vector<int> order;
-  for (int s = 0; s < bins; ++s) {
-    const double l = score[(s + bins - 1) % bins], r = score[(s + 1) % bins];
-    if (score[s] > 0 && score[s] >= l && score[s] >= r) order.push_back(s);
-  }
-  std::sort(order.begin(), order.end(),
-            [&](int a, int b) { return score[a] != score[b] ? score[a] > score[b] : a < b; });
-  if (static_cast<int>(order.size()) > count) order.resize(count);
-  std::vector<double> yaws;
-  for (int s : order) {
-    const double offset =
-        refine ? PeakOffset(score[(s + bins - 1) % bins], score[s], score[(s + 1) % bins]) : 0;
-    yaws.push_back(kPi * (s + offset) / bins);
-  }
+  std::vector<double> yaws = BestPeaks(score, count, refine, /*positive_only=*/true);
+  for (double& y : yaws) y = kPi * y / bins;
   return yaws;
 }
 
