@@ -30,7 +30,6 @@
 #include <fstream>
 #include <numeric>
 #include <random>
-#include <sstream>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -162,23 +161,11 @@ int main(int argc, char** argv) {
   if (!ds.ok()) return Fail(ds.status());
   const int frames = limit ? std::min<int>(limit, static_cast<int>(ds->frames.size()))
                            : static_cast<int>(ds->frames.size());
-  auto load = [&](const char* flag, const std::string& path) -> absl::StatusOr<NpyMatrix> {
-    std::ifstream in(path, std::ios::binary);
-    if (!in) return absl::NotFoundError(absl::StrCat(flag, ": cannot open ", path));
-    std::stringstream buf;
-    buf << in.rdbuf();
-    auto m = DecodeNpy(buf.str(), path);
-    if (!m.ok()) return m.status();
-    if (m->rows < frames)
-      return absl::InvalidArgumentError(
-          absl::StrCat(flag, ": ", m->rows, " rows for ", frames, " frames"));
-    return m;
-  };
-  auto npy = load("--descriptors", descriptors_path);
+  auto npy = ReadNpyFile(descriptors_path, "--descriptors", frames);
   if (!npy.ok()) return Fail(npy.status());
   absl::StatusOr<NpyMatrix> turned_npy;  // --query-descriptors, when given
   if (!query_descriptors_path.empty()) {
-    turned_npy = load("--query-descriptors", query_descriptors_path);
+    turned_npy = ReadNpyFile(query_descriptors_path, "--query-descriptors", frames);
     if (!turned_npy.ok()) return Fail(turned_npy.status());
     if (turned_npy->cols != npy->cols)
       return Fail(absl::InvalidArgumentError(absl::StrCat("--query-descriptors: ", turned_npy->cols,

@@ -6,6 +6,8 @@
 
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "common/status.h"
+#include "common/strings.h"
 
 namespace hitpr {
 
@@ -61,6 +63,20 @@ absl::StatusOr<NpyMatrix> DecodeNpy(absl::string_view bytes, const std::string& 
   out.values.resize(static_cast<std::size_t>(rows * cols));
   std::memcpy(out.values.data(), bytes.data() + 10 + len, data);
   return out;
+}
+
+absl::StatusOr<NpyMatrix> ReadNpyFile(const std::string& path, const std::string& what,
+                                      int min_rows) {
+  auto bytes = ReadFileToString(path);
+  if (!bytes.ok()) {
+    return absl::Status(bytes.status().code(), absl::StrCat(what, ": ", bytes.status().message()));
+  }
+  HITPR_ASSIGN_OR_RETURN(auto m, DecodeNpy(*bytes, absl::StrCat(what, ": ", path)));
+  if (m.rows < min_rows) {
+    return absl::InvalidArgumentError(
+        absl::StrCat(what, ": ", path, " has ", m.rows, " rows, expected at least ", min_rows));
+  }
+  return m;
 }
 
 }  // namespace hitpr

@@ -20,4 +20,10 @@ struct NpyMatrix {
 // InvalidArgument naming `what` and the field.
 absl::StatusOr<NpyMatrix> DecodeNpy(absl::string_view bytes, const std::string& what);
 
+// Reads and decodes the file at `path`; errors start with `what` (e.g. the flag that named the
+// file): NotFound for a missing file, InvalidArgument for one that cannot be read or decoded, and
+// InvalidArgument when it has fewer than `min_rows` rows.
+absl::StatusOr<NpyMatrix> ReadNpyFile(const std::string& path, const std::string& what,
+                                      int min_rows = 0);
+
 }  // namespace hitpr

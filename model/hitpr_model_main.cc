@@ -109,8 +109,11 @@ constexpr const char* kUsage =
     "        [--protocol kitti-revisit|bevplace|f1max|pnv] [--db-frames N] [--pr-plot FILE.png]\n"
     "        [--threads T] [--limit N] [--rotate-queries SEED]\n"
     "        [--query-rotations N]   (default checkpoint: the shipped model)\n"
-    "        [--csv FILE]\n"
+    "        [--csv FILE] [--descriptors D.npy [--query-descriptors Q.npy]]\n"
     "                                   embeds every frame and reports recall@1 / @1%\n"
+    "                                   (hitpr's rows read from D.npy, an `embed` output, when\n"
+    "                                   given; turned queries: Q.npy from `embed --rotate-queries\n"
+    "                                   SEED` with this --rotate-queries SEED)\n"
     "  embed --dataset kitti-bev:PATH|kitti:PATH [--checkpoint C] [--threads T] [--limit N]\n"
     "        [--rotate-queries SEED] --out FILE.npy\n"
     "                                   descriptors of every frame as float32 [N, D] (every\n"
@@ -488,6 +491,8 @@ int Eval(const Args& args) {
   o.config = args.Get("config", "lite");
   o.config_overrides = args.Get("set", "");
   o.device = args.Get("device", "auto");
+  o.descriptors = args.Get("descriptors", "");
+  o.query_descriptors = args.Get("query-descriptors", "");
   o.progress = PrintEmbedProgress;
   auto report = eval::Run(o);
   if (!report.ok()) {
@@ -717,9 +722,9 @@ int main(int argc, char** argv) {
        {"checkpoint", "config", "dataset", "device", "limit", "out", "rotate-queries", "set",
         "threads"}},
       {"eval",
-       {"checkpoint", "config", "csv", "dataset", "db-frames", "device", "limit", "method",
-        "methods", "plot", "pr-plot", "protocol", "query-rotations", "rotate-queries", "seed",
-        "set", "threads"}},
+       {"checkpoint", "config", "csv", "dataset", "db-frames", "descriptors", "device", "limit",
+        "method", "methods", "plot", "pr-plot", "protocol", "query-descriptors", "query-rotations",
+        "rotate-queries", "seed", "set", "threads"}},
       {"train",
        {"batch-pairs",
         "cache-dir",

@@ -9,6 +9,7 @@
 #include <random>
 
 #include "absl/strings/str_cat.h"
+#include "common/npy.h"
 #include "common/status.h"
 #include "model/eval/pnv_protocol.h"
 #include "model/eval/scan_context.h"
@@ -114,6 +115,46 @@ absl::StatusOr<Scored> EvalDescriptors(DescriptorExtractor& extractor,
                            Top1ByDescriptor(queries, db, dim, scoring.f1_options.exclude, copies),
                            scoring.f1_options);
   }
+  return out;
+}
+
+// Scores descriptors read from .npy files (one row per frame, in frame order): `db_path` for
+// the database and `query_path` for the queries (empty: the database's rows).
+absl::StatusOr<Scored> EvalPrecomputed(const pointcloud::Dataset& dataset, int limit,
+                                       const std::string& db_path, const std::string& query_path,
+                                       const Scoring& scoring, int* dim, double* seconds) {
+  const double t0 = Now();
+  int n = static_cast<int>(dataset.frames.size());
+  if (limit > 0) n = std::min(n, limit);
+  std::vector<std::array<double, 3>> positions;
+  for (int i = 0; i < n; ++i) {
+    const auto& f = dataset.frames[i];
+    if (!f.pose) return absl::InvalidArgumentError(absl::StrCat("frame ", f.key, " has no pose"));
+    positions.push_back(f.pose->position);
+  }
+  HITPR_ASSIGN_OR_RETURN(auto db, ReadNpyFile(db_path, "--descriptors", n));
+  *dim = db.cols;
+  db.values.resize(static_cast<std::size_t>(n) * db.cols);
+  std::vector<float> queries;
+  if (!query_path.empty()) {
+    HITPR_ASSIGN_OR_RETURN(auto q, ReadNpyFile(query_path, "--query-descriptors", n));
+    if (q.cols != db.cols) {
+      return absl::InvalidArgumentError(absl::StrCat("--query-descriptors: ", q.cols,
+                                                     " columns, expected ", db.cols,
+                                                     " (those of --descriptors)"));
+    }
+    q.values.resize(db.values.size());
+    queries = std::move(q.values);
+  }
+  const std::vector<float>& query_rows = query_path.empty() ? db.values : queries;
+  Scored out;
+  out.retrieval = EvaluateRevisit(positions, query_rows, db.values, db.cols, scoring.retrieval, 1);
+  if (scoring.f1) {
+    out.f1 = EvaluateF1Max(
+        positions, Top1ByDescriptor(query_rows, db.values, db.cols, scoring.f1_options.exclude, 1),
+        scoring.f1_options);
+  }
+  *seconds = Now() - t0;
   return out;
 }
 
@@ -304,9 +345,40 @@ absl::StatusOr<Report> Run(const RunOptions& o) {
   const auto has = [&](const char* m) {
     return std::find(o.methods.begin(), o.methods.end(), m) != o.methods.end();
   };
+  if (!o.descriptors.empty() && !has("hitpr"))
+    return absl::InvalidArgumentError(
+        "--descriptors: stand for the hitpr method; add it to --methods");
+  if (o.descriptors.empty() && !o.query_descriptors.empty())
+    return absl::InvalidArgumentError("--query-descriptors needs --descriptors");
+  if (!o.descriptors.empty() && o.rotate_queries && o.query_descriptors.empty()) {
+    return absl::InvalidArgumentError(
+        "--descriptors with --rotate-queries SEED needs --query-descriptors (hitpr-model embed "
+        "--rotate-queries SEED)");
+  }
+  if (!o.query_descriptors.empty() && !o.rotate_queries) {
+    return absl::InvalidArgumentError(
+        "--query-descriptors needs --rotate-queries SEED (the seed it was embedded with)");
+  }
   std::string config_name = o.config;
   for (const std::string& m : o.methods) {
     double secs = 0;
+    if (m == "hitpr" && !o.descriptors.empty()) {
+      int dim = 0;
+      HITPR_ASSIGN_OR_RETURN(auto r, EvalPrecomputed(dataset, o.limit, o.descriptors,
+                                                     o.query_descriptors, scoring, &dim, &secs));
+      report.methods.push_back(
+          {absl::StrCat("descriptors ", std::filesystem::path(o.descriptors).filename().string(),
+                        " (", dim, "-d)"),
+           r.retrieval, r.f1, secs});
+      if (has("random") && !o.checkpoint.empty()) {  // random weights of the checkpoint's network
+        DescriptorExtractorOptions options;
+        options.checkpoint = o.checkpoint;
+        options.device = o.device;
+        HITPR_ASSIGN_OR_RETURN(auto extractor, DescriptorExtractor::Create(options));
+        config_name = extractor->config().name;
+      }
+      continue;
+    }
     if (m == "scancontext") {
       HITPR_ASSIGN_OR_RETURN(auto r,
                              EvalScanContext(dataset, o.limit, o.rotate_queries, scoring, &secs));

@@ -48,6 +48,10 @@ struct RunOptions {
   uint64_t seed = 1;
   std::optional<uint64_t> rotate_queries;  // queries turned by random yaw from this seed
   int query_rotations = 0;                 // copies per query (0: the checkpoint's)
+  // hitpr's descriptors read from a float32 [frames, dim] .npy (`hitpr-model embed`) instead
+  // of embedding: the frames' (and with rotate_queries, the turned queries'
+  // `query_descriptors`, from `embed --rotate-queries` with the same seed).
+  std::string descriptors, query_descriptors;
   EmbedProgress progress;
 };
 

@@ -2,6 +2,7 @@ add_executable(hitpr_model_test
   cells_test.cc
   config_test.cc
   eval_test.cc
+  runner_test.cc
   pnv_protocol_test.cc
   train_test.cc
   trainer_test.cc

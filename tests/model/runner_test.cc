@@ -1,0 +1,126 @@
+#include "model/eval/runner.h"
+
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "common/npy.h"
+#include "common/strings.h"
+#include "tests/model/synthetic_sequence.h"
+#include "tests/test_support.h"
+
+namespace hitpr::model::eval {
+namespace {
+
+using ::testing::HasSubstr;
+
+// The tiny network with random weights (seed 1), one pass per query.
+RunOptions Tiny(const std::string& data, const std::string& protocol) {
+  RunOptions o;
+  o.dataset = data;
+  o.protocol = protocol;
+  o.methods = {"hitpr"};
+  o.config = "tiny";
+  o.threads = 1;
+  o.query_rotations = 1;
+  return o;
+}
+
+// The descriptors of every frame, as `hitpr-model embed` writes them.
+std::string Embed(const std::string& data, std::optional<uint64_t> yaw_seed,
+                  const std::string& out) {
+  DescriptorExtractorOptions options;
+  options.config = "tiny";
+  options.threads = 1;
+  auto extractor = DescriptorExtractor::Create(options);
+  EXPECT_TRUE(extractor.ok()) << extractor.status();
+  auto ds = pointcloud::OpenDataset(pointcloud::DatasetFormat::kKittiBev, data.substr(10));
+  EXPECT_TRUE(ds.ok()) << ds.status();
+  auto d = EmbedDataset(**extractor, *ds, 0, yaw_seed, nullptr);
+  EXPECT_TRUE(d.ok()) << d.status();
+  const int dim = (*extractor)->dim();
+  EXPECT_TRUE(WriteStringToFile(out, EncodeNpy(*d, static_cast<int>(d->size()) / dim, dim)).ok());
+  return out;
+}
+
+// Scoring descriptors read from `embed`'s files gives what embedding them in the run gives,
+// under every protocol, upright and with turned queries.
+TEST(RunnerTest, DescriptorsFromFilesScoreAsEmbeddedOnes) {
+  const std::string dir = testing::TempDir("runner_files");
+  const std::string data = testing::SyntheticSequence(dir + "/seq");
+  const std::string db = Embed(data, std::nullopt, dir + "/d.npy");
+  const std::string turned = Embed(data, 7, dir + "/q.npy");
+  for (const char* protocol : {"kitti-revisit", "f1max"}) {
+    std::vector<double> upright;  // the network is not turn-invariant: turned queries differ
+    for (const bool rotate : {false, true}) {
+      SCOPED_TRACE(absl::StrCat(protocol, rotate ? " turned" : ""));
+      RunOptions embedded = Tiny(data, protocol);
+      if (rotate) embedded.rotate_queries = 7;
+      RunOptions files = embedded;
+      files.descriptors = db;
+      if (rotate) files.query_descriptors = turned;
+      auto a = eval::Run(embedded);
+      auto b = eval::Run(files);
+      ASSERT_TRUE(a.ok()) << a.status();
+      ASSERT_TRUE(b.ok()) << b.status();
+      const auto &ra = a->methods.at(0), &rb = b->methods.at(0);
+      EXPECT_THAT(rb.label, HasSubstr("d.npy"));
+      ASSERT_GT(ra.retrieval.queries, 0);
+      if (!rotate) {
+        upright = ra.retrieval.recall_at;
+        ASSERT_GT(upright.back(), 0);  // a comparison of something
+      } else {
+        ASSERT_NE(ra.retrieval.recall_at, upright);  // the turned rows are the ones scored
+      }
+      EXPECT_EQ(ra.retrieval.queries, rb.retrieval.queries);
+      EXPECT_EQ(ra.retrieval.recall_at, rb.retrieval.recall_at);
+      EXPECT_EQ(ra.retrieval.recall_one_percent, rb.retrieval.recall_one_percent);
+      EXPECT_EQ(ra.f1.f1max, rb.f1.f1max);
+      EXPECT_EQ(ra.f1.threshold, rb.f1.threshold);
+    }
+  }
+}
+
+TEST(RunnerTest, DescriptorFilesAreCheckedAndNamed) {
+  const std::string dir = testing::TempDir("runner_bad_files");
+  const std::string data = testing::SyntheticSequence(dir + "/seq");
+  const std::string db = Embed(data, std::nullopt, dir + "/d.npy");
+  auto expect_error = [&](RunOptions o, absl::StatusCode code, const std::string& text) {
+    auto r = eval::Run(o);
+    ASSERT_FALSE(r.ok());
+    EXPECT_EQ(r.status().code(), code) << r.status();
+    EXPECT_THAT(r.status().message(), HasSubstr(text));
+  };
+  RunOptions o = Tiny(data, "kitti-revisit");
+  o.descriptors = dir + "/missing.npy";
+  expect_error(o, absl::StatusCode::kNotFound, "--descriptors: ");
+  // Fewer rows than frames.
+  ASSERT_TRUE(WriteStringToFile(dir + "/short.npy", EncodeNpy({1, 2, 3, 4}, 2, 2)).ok());
+  o.descriptors = dir + "/short.npy";
+  expect_error(o, absl::StatusCode::kInvalidArgument, "2 rows, expected at least");
+  ASSERT_TRUE(WriteStringToFile(dir + "/junk.npy", "not numpy").ok());
+  o.descriptors = dir + "/junk.npy";
+  expect_error(o, absl::StatusCode::kInvalidArgument, "--descriptors: " + dir + "/junk.npy");
+  // Turned queries need their own rows, and those rows the database's width.
+  o.descriptors = db;
+  o.rotate_queries = 7;
+  expect_error(o, absl::StatusCode::kInvalidArgument, "needs --query-descriptors");
+  auto wide = ReadNpyFile(db, "d");
+  ASSERT_TRUE(wide.ok());
+  std::vector<float> values(static_cast<std::size_t>(wide->rows) * (wide->cols + 1), 0.5f);
+  ASSERT_TRUE(
+      WriteStringToFile(dir + "/wide.npy", EncodeNpy(values, wide->rows, wide->cols + 1)).ok());
+  o.query_descriptors = dir + "/wide.npy";
+  expect_error(o, absl::StatusCode::kInvalidArgument, "--query-descriptors: ");
+  o.rotate_queries.reset();
+  expect_error(o, absl::StatusCode::kInvalidArgument, "--query-descriptors needs --rotate-queries");
+  o.query_descriptors.clear();
+  o.methods = {"scancontext"};
+  expect_error(o, absl::StatusCode::kInvalidArgument, "add it to --methods");
+}
+
+}  // namespace
+}  // namespace hitpr::model::eval
