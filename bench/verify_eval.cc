@@ -1,4 +1,5 @@
-// hitpr-verify-eval: loop-closure verification (issue 13) on a real kitti-bev sequence, with
+// hitpr-verify-eval: loop-closure verification (issue 13) on a real sequence with poses
+// (kitti-bev frames, raw KITTI scans, or files with a poses.csv), with
 // the server's own pieces: each frame's geometry as the client and server make it (the map
 // pipeline's model input, de-normalised, pointcloud::MakeGeometry), candidates by descriptor
 // (a `hitpr-model embed` .npy), pointcloud::Register on each of the top k, the map's default
@@ -12,7 +13,8 @@
 // - relative-pose errors of the registrations of candidates within 10 m (median, p95,
 //   success under 2 m and 5 degrees), reverse-direction revisits (heading > 90 degrees from
 //   the true match's) on their own, and the time per registered candidate.
-//   hitpr-verify-eval --dataset kitti-bev:PATH --descriptors D.npy [--k 10] [--limit N]
+//   hitpr-verify-eval --dataset kitti-bev:PATH|kitti:PATH|files:PATH --descriptors D.npy
+//                     [--k 10] [--limit N]
 //                     [--pipeline bev-disc|bev] [--pr-plot FILE.png] [--csv FILE]
 //                     [--rotate-queries SEED [--query-descriptors Q.npy]]
 // --rotate-queries turns every query frame about the sensor's vertical axis by a random yaw
@@ -82,12 +84,13 @@ int Fail(const absl::Status& s) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  CLI::App app{"Loop-closure verification on a kitti-bev sequence"};
+  CLI::App app{"Loop-closure verification on a sequence with poses (kitti-bev, KITTI scans)"};
   std::string dataset_arg, descriptors_path, query_descriptors_path, pipeline = "bev-disc", pr_plot,
                                                                      csv;
   uint64_t rotate_seed = 0;
   int k = 10, limit = 0, exclude = 100, model_points = 4096;
-  app.add_option("--dataset", dataset_arg, "kitti-bev:PATH")->required();
+  app.add_option("--dataset", dataset_arg, "kitti-bev:PATH, kitti:PATH or files:PATH (with poses)")
+      ->required();
   app.add_option("--descriptors", descriptors_path,
                  "float32 [frames, dim] .npy (hitpr-model embed)")
       ->required();
@@ -155,10 +158,26 @@ int main(int argc, char** argv) {
       ->check(CLI::Range(0.05, 10.0));
   CLI11_PARSE(app, argc, argv);
 
-  if (dataset_arg.rfind("kitti-bev:", 0) != 0)
-    return Fail(absl::InvalidArgumentError("--dataset: expected kitti-bev:PATH"));
-  auto ds = pointcloud::OpenDataset(pointcloud::DatasetFormat::kKittiBev, dataset_arg.substr(10));
+  // Any sequence of metric clouds with poses: kitti-bev frames, raw KITTI scans (through the
+  // map pipeline's rasterisation, as the client converts them), or a folder of files with a
+  // poses.csv. PointNetVLAD submaps are normalised model input, without a metric scale.
+  const auto colon = dataset_arg.find(':');
+  auto format = colon == std::string::npos
+                    ? absl::StatusOr<pointcloud::DatasetFormat>(absl::InvalidArgumentError(
+                          "expected FORMAT:PATH (kitti-bev:PATH, kitti:PATH or files:PATH)"))
+                    : pointcloud::ParseDatasetFormat(dataset_arg.substr(0, colon));
+  if (format.ok() && *format == pointcloud::DatasetFormat::kPnv) {
+    format = absl::InvalidArgumentError(
+        "pnv submaps are normalised model input without a metric scale; expected kitti-bev, "
+        "kitti or files");
+  }
+  if (!format.ok()) {
+    return Fail(absl::InvalidArgumentError(
+        absl::StrCat("--dataset ", dataset_arg, ": ", format.status().message())));
+  }
+  auto ds = pointcloud::OpenDataset(*format, dataset_arg.substr(colon + 1));
   if (!ds.ok()) return Fail(ds.status());
+  for (const std::string& w : ds->warnings) std::fprintf(stderr, "%s\n", w.c_str());
   const int frames = limit ? std::min<int>(limit, static_cast<int>(ds->frames.size()))
                            : static_cast<int>(ds->frames.size());
   auto npy = ReadNpyFile(descriptors_path, "--descriptors", frames);
@@ -173,7 +192,7 @@ int main(int argc, char** argv) {
   }
   const NpyMatrix& query_npy = query_descriptors_path.empty() ? *npy : *turned_npy;
   const bool rotate = rotate_opt->count() > 0;
-  auto options = pointcloud::PipelineForInput(pipeline, pointcloud::CloudFormat::kBevPng);
+  auto options = pointcloud::PipelineForInput(pipeline, ds->cloud_format);
   if (!options.ok()) return Fail(options.status());
   options->num_points = static_cast<std::size_t>(model_points);
 

@@ -17,6 +17,7 @@ endif()
 
 if(NOT HITPR_MODEL_ONLY)
   add_subdirectory(client)
+  add_subdirectory(bench)
   if(GRPC_PYTHON_PLUGIN)
     add_test(NAME python_example_client
       COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/python/run_example.sh ${CMAKE_BINARY_DIR} ${PROJECT_SOURCE_DIR})

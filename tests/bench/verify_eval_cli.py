@@ -1,0 +1,79 @@
+#!/usr/bin/python3
+"""hitpr-verify-eval on a generated raw KITTI sequence (kitti:PATH): 21 synthetic HDL scans along
+a street (hitpr-cloud synth), then 21 back along it the other way, 0.8 m to the side. The
+descriptors are the frames' positions, so every revisit's first candidate is its place; the
+program must register those reverse revisits to their ground-truth relative pose, reject the
+other candidates, and refuse bad input with the flag named.
+Usage: verify_eval_cli.py HITPR_CLOUD HITPR_VERIFY_EVAL"""
+import math, os, re, struct, subprocess, sys, tempfile
+
+cloud_bin, verify_bin = sys.argv[1], sys.argv[2]
+root = tempfile.mkdtemp(prefix="hitpr_verify_eval_")
+seq = os.path.join(root, "seq")
+os.makedirs(os.path.join(seq, "velodyne"))
+frames = [(10 + 3 * i, 0.0, 0.0) for i in range(21)] + [(71 - 3 * j, 0.8, math.pi) for j in range(21)]
+poses = []
+for n, (x, y, yaw) in enumerate(frames):
+    subprocess.run([cloud_bin, "synth", os.path.join(seq, "velodyne", f"{n:06d}.bin"), "--x", str(x),
+                    "--y", str(y), "--yaw", str(yaw)], check=True, capture_output=True)
+    c, s = math.cos(yaw), math.sin(yaw)
+    poses.append(f"{c} {-s} 0 {x} {s} {c} 0 {y} 0 0 1 0")
+open(os.path.join(seq, "poses.txt"), "w").write("\n".join(poses) + "\n")
+open(os.path.join(seq, "times.txt"), "w").write("\n".join(str(0.5 * n) for n in range(len(frames))) + "\n")
+# Tr = identity: the camera poses above are the LiDAR's.
+open(os.path.join(seq, "calib.txt"), "w").write("Tr: 1 0 0 0 0 1 0 0 0 0 1 0\n")
+
+
+def npy(path, rows):
+    header = "{'descr': '<f4', 'fortran_order': False, 'shape': (%d, %d), }" % (len(rows), len(rows[0]))
+    header += " " * ((64 - (10 + len(header) + 1) % 64) % 64) + "\n"
+    flat = [v for r in rows for v in r]
+    open(path, "wb").write(b"\x93NUMPY\x01\x00" + struct.pack("<H", len(header)) + header.encode() +
+                           struct.pack(f"<{len(flat)}f", *flat))
+    return path
+
+
+descriptors = npy(os.path.join(root, "d.npy"), [[x / 10, y / 10, 0.0, 0.0] for x, y, _ in frames])
+
+
+def run(*extra):
+    return subprocess.run([verify_bin, "--dataset", f"kitti:{seq}", "--descriptors", descriptors,
+                           "--exclude", "10"] + list(extra), capture_output=True, text=True)
+
+
+def number(pattern, text):
+    m = re.search(pattern, text)
+    assert m, (pattern, text)
+    return float(m.group(1))
+
+
+csv = os.path.join(root, "out.csv")
+for extra in ([], ["--rotate-queries", "3"]):
+    r = run("--csv", csv, *extra)
+    print(r.stdout, r.stderr[-500:])
+    assert r.returncode == 0, r.returncode
+    out = r.stdout
+    # Queries: frames 10..41; revisits: the second pass's frames with their place in the database.
+    assert "42 frames, 32 queries (17 revisits within 10 m, 17 with a frame within 5 m)" in out, out
+    assert number(r"recall@1 \(10 m\): [\d.]+ by descriptor, ([\d.]+) after", out) == 100.0
+    # Every revisit is the other way round; their relative poses are recovered.
+    assert number(r"reverse-direction revisits: (\d+);", out) == 17
+    assert number(r"precision ([\d.]+), recall", out) == 100.0
+    assert number(r"precision [\d.]+, recall ([\d.]+)", out) >= 90.0
+    assert number(r"translation median ([\d.]+) m", out) <= 0.3
+    assert number(r"yaw median ([\d.]+) deg", out) <= 1.0
+    lines = open(csv).read().splitlines()
+    assert lines[0].startswith("query,top1,top1_m,claim,") and len(lines) == 1 + 32, len(lines)
+
+# Bad input: the flag or field named, nothing evaluated.
+short = npy(os.path.join(root, "short.npy"), [[0.0, 0.0]] * 5)
+for argv, text in (
+    (["--dataset", f"pnv:{seq}", "--descriptors", descriptors], "without a metric scale"),
+    (["--dataset", seq, "--descriptors", descriptors], "expected FORMAT:PATH"),
+    (["--dataset", f"kitti:{root}/missing", "--descriptors", descriptors], "velodyne"),
+    (["--dataset", f"kitti:{seq}", "--descriptors", short], "--descriptors: " + short),
+    (["--dataset", f"kitti:{seq}", "--descriptors", os.path.join(root, "none.npy")], "--descriptors: "),
+):
+    bad = subprocess.run([verify_bin] + argv, capture_output=True, text=True)
+    assert bad.returncode != 0 and text in bad.stderr, (argv, bad.stderr)
+print("ok")
