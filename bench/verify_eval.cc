@@ -140,6 +140,11 @@ int main(int argc, char** argv) {
          "points within 1 m (the first fine distance) of the place (0 = always)")
       ->capture_default_str()
       ->check(CLI::Range(0.0, 1.0));
+  app.add_option("--fine-runner-up-margin", reg.fine_runner_up_margin,
+                 "the runner-up coarse start through the fine stages too when its coarse fitness "
+                 "is within this of the best's (negative = never)")
+      ->capture_default_str()
+      ->check(CLI::Range(-1.0, 1.0));
   app.add_option("--iterations", reg.iterations_per_stage, "ICP iterations per fine stage")
       ->capture_default_str()
       ->check(CLI::Range(1, 1000));

@@ -637,10 +637,13 @@ absl::StatusOr<RegistrationResult> PreparedQuery::RegisterTo(const PreparedPlace
   if (starts.size() > static_cast<std::size_t>(options.yaw_hypotheses))
     starts.resize(options.yaw_hypotheses);
   RegistrationResult best;
-  Transform4 best_T;
-  double best_fit = -1, best_rmse = 0;
+  struct Coarse {
+    Transform4 T;
+    double fit = -1;
+    std::vector<uint32_t> hints;  // the coarse partners, for the gate below
+  };
+  std::vector<Coarse> coarse;
   int iterations = 0;
-  std::vector<uint32_t> best_hints;  // the best start's coarse partners, for the gate below
   for (auto& [hits, T] : starts) {
     std::vector<uint32_t> hints(coarse_.size(), kNoHint);
     for (float d : options.coarse_schedule) {
@@ -651,30 +654,43 @@ absl::StatusOr<RegistrationResult> PreparedQuery::RegisterTo(const PreparedPlace
         coarse_, tree, place,
         options.coarse_schedule.empty() ? options.inlier_distance : options.coarse_schedule.back(),
         T, hints, &fit, &rmse);
+    coarse.push_back({T, fit, std::move(hints)});
+  }
+  // The best coarse start first (the earlier of equals), then the runner-up.
+  std::stable_sort(coarse.begin(), coarse.end(),
+                   [](const Coarse& a, const Coarse& b) { return a.fit > b.fit; });
+  std::size_t finals = 1;
+  if (coarse.size() > 1 && options.fine_runner_up_margin >= 0 &&
+      coarse[1].fit >= coarse[0].fit - options.fine_runner_up_margin)
+    finals = 2;
+  Transform4 best_T = coarse[0].T;
+  double best_fit = -1, best_rmse = 0;
+  for (std::size_t c = 0; c < finals; ++c) {
+    Transform4 T = coarse[c].T;
+    // A candidate whose coarse alignment lays few points within the first fine distance (1 m)
+    // of the place is another place: the fine stages could not make it fit, and are left out
+    // (its fitness and rmse are then measured at the coarse pose).
+    bool fine = true;
+    if (options.fine_min_coarse_fitness > 0) {
+      double gate_fit = 0, gate_rmse = 0;
+      Score(coarse_, tree, place, options.fine_schedule.front(), T, coarse[c].hints, &gate_fit,
+            &gate_rmse);
+      fine = gate_fit >= options.fine_min_coarse_fitness;
+    }
+    std::vector<uint32_t> hints(fine_.size(), kNoHint);
+    if (fine) {
+      for (float d : options.fine_schedule) {
+        iterations += IcpStage(fine_, tree, place, d, options.iterations_per_stage, T, hints);
+      }
+    }
+    double fit, rmse;
+    Score(fine_, tree, place, options.inlier_distance, T, hints, &fit, &rmse);
     if (fit > best_fit) {
       best_fit = fit;
+      best_rmse = rmse;
       best_T = T;
-      best_hints = std::move(hints);
     }
   }
-  // A candidate whose best coarse alignment lays few points within the first fine distance
-  // (1 m) of the place is another place: the fine stages could not make it fit, and are left
-  // out (its fitness and rmse are then measured at the coarse pose).
-  bool fine = true;
-  if (options.fine_min_coarse_fitness > 0) {
-    double gate_fit = 0, gate_rmse = 0;
-    assert(best_hints.size() == coarse_.size());  // the first start always becomes the best
-    Score(coarse_, tree, place, options.fine_schedule.front(), best_T, best_hints, &gate_fit,
-          &gate_rmse);
-    fine = gate_fit >= options.fine_min_coarse_fitness;
-  }
-  std::vector<uint32_t> hints(fine_.size(), kNoHint);
-  if (fine) {
-    for (float d : options.fine_schedule) {
-      iterations += IcpStage(fine_, tree, place, d, options.iterations_per_stage, best_T, hints);
-    }
-  }
-  Score(fine_, tree, place, options.inlier_distance, best_T, hints, &best_fit, &best_rmse);
   best.ambiguity = Ambiguity(fine_, occupancy, best_T, options.shift_search);
   best.translation = {best_T.t.x(), best_T.t.y(), best_T.t.z()};
   best.yaw = std::remainder(best_T.yaw, 2 * kPi);

@@ -229,6 +229,43 @@ TEST(RegistrationTest, AHopelessCandidateSkipsTheFineStagesAndARevisitDoesNot) {
   EXPECT_LT(wrong_always->fitness, 0.5);
 }
 
+// The runner-up coarse start (within fine_runner_up_margin of the best) goes through the fine
+// stages too and the better fine fitness wins: never a worse fit than the best start's alone,
+// and on streets driven the other way it runs (the half-turned start fits almost as well).
+TEST(RegistrationTest, TheRunnerUpStartNeverLowersTheFitness) {
+  SyntheticScene scene = MakeStreetScene(SceneOptions{});
+  RegistrationOptions off;
+  off.fine_runner_up_margin = -1;
+  int pairs = 0, ran = 0, better = 0, right_on = 0, right_off = 0;
+  for (float place_x = 20; place_x <= 140; place_x += 15) {
+    const PointCloud place = Scan(scene, place_x, 0, 0, 1);
+    for (float ahead : {0.f, 4.f, 8.f}) {
+      const PointCloud query = Scan(scene, place_x + ahead, 0.6f, static_cast<float>(kPi), 2);
+      auto on = Register(query, place), without = Register(query, place, off);
+      ASSERT_TRUE(on.ok() && without.ok());
+      ++pairs;
+      EXPECT_GE(on->fitness, without->fitness) << place_x << " + " << ahead;
+      EXPECT_GE(on->iterations, without->iterations);
+      ran += on->iterations > without->iterations;
+      better += on->fitness > without->fitness;
+      const Planar truth = Relative({place_x, 0, 0}, {place_x + ahead, 0.6, kPi});
+      auto right = [&](const RegistrationResult& r) {
+        return std::hypot(r.translation[0] - truth.x, r.translation[1] - truth.y) < 0.5 &&
+               AngleError(r.yaw, truth.yaw) < 2 * kPi / 180;
+      };
+      right_on += right(*on);
+      right_off += right(*without);
+    }
+  }
+  std::printf(
+      "the runner-up ran in %d of %d reverse pairs and fitted better in %d; within 0.5 m and 2 "
+      "degrees: %d with it, %d without\n",
+      ran, pairs, better, right_on, right_off);
+  EXPECT_GT(ran, 0);
+  EXPECT_GT(better, 0);
+  EXPECT_GE(right_on, right_off);
+}
+
 TEST(GeometryTest, RoundTripsWithinTheQuantumAndStaysUnder24KB) {
   std::mt19937 rng(5);
   std::uniform_real_distribution<float> u(-80.f, 80.f);
@@ -385,16 +422,19 @@ TEST(RegistrationRealDataTest, KittiBevRevisitsOf06RegisterToTheirGroundTruth) {
 
 // Streets of 00 driven the other way (the nearest frame at least 100 frames earlier, within 10 m,
 // faces more than 90 degrees away): the orientation histograms' headings register more of them
-// within 2 m and 5 degrees than the polar grid's alone, whose every cell moves with the sensor.
+// within 2 m and 5 degrees than the polar grid's alone, whose every cell moves with the sensor;
+// and the runner-up start's fine stages more than the best coarse start's alone (the
+// half-turned start often fits the street better at the coarse distances).
 TEST(RegistrationRealDataTest, ReverseRevisitsOf00NeedTheOrientationHistograms) {
   HITPR_REQUIRE_SHARED_DATA(data);
   auto seq = OpenReal(data, "00");
   ASSERT_TRUE(seq);
   std::vector<Eigen::Isometry3d> poses;
   for (int i = 0; i < seq->size(); ++i) poses.push_back(seq->PoseOf(i));
-  RegistrationOptions without;
+  RegistrationOptions without, best_start_only;
   without.orientation_hypotheses = 0;
-  int pairs = 0, with_ok = 0, without_ok = 0;
+  best_start_only.fine_runner_up_margin = -1;
+  int pairs = 0, with_ok = 0, without_ok = 0, best_start_only_ok = 0;
   for (int q = 100; q < seq->size(); ++q) {
     int nearest = -1;
     double best = 10.0;
@@ -417,13 +457,15 @@ TEST(RegistrationRealDataTest, ReverseRevisitsOf00NeedTheOrientationHistograms) 
     };
     with_ok += success(RegistrationOptions{});
     without_ok += success(without);
+    best_start_only_ok += success(best_start_only);
   }
   std::printf(
       "00 reverse revisits within 2 m and 5 degrees: %d of %d with the orientation "
-      "histograms, %d without\n",
-      with_ok, pairs, without_ok);
+      "histograms, %d without; %d with the best coarse start's fine stages only\n",
+      with_ok, pairs, without_ok, best_start_only_ok);
   EXPECT_GE(pairs, 20);
   EXPECT_GT(with_ok, without_ok + pairs / 10);
+  EXPECT_GT(with_ok, best_start_only_ok);
 }
 
 }  // namespace
