@@ -657,6 +657,7 @@ absl::StatusOr<RegistrationResult> PreparedQuery::RegisterTo(const PreparedPlace
     coarse.push_back({T, fit, std::move(hints)});
   }
   // The best coarse start first (the earlier of equals), then the runner-up.
+  assert(!coarse.empty());  // yaw_hypotheses >= 1 (Validate)
   std::stable_sort(coarse.begin(), coarse.end(),
                    [](const Coarse& a, const Coarse& b) { return a.fit > b.fit; });
   std::size_t finals = 1;
