@@ -141,8 +141,9 @@ int main(int argc, char** argv) {
       ->capture_default_str()
       ->check(CLI::Range(0.0, 1.0));
   app.add_option("--fine-runner-up-margin", reg.fine_runner_up_margin,
-                 "the runner-up coarse start through the fine stages too when its coarse fitness "
-                 "is within this of the best's (negative = never)")
+                 "the runner-up coarse start through the fine stages too when it faces more than "
+                 "a quarter turn from the best and its coarse fitness is within this of the "
+                 "best's (negative = never)")
       ->capture_default_str()
       ->check(CLI::Range(-1.0, 1.0));
   app.add_option("--iterations", reg.iterations_per_stage, "ICP iterations per fine stage")

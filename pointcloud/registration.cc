@@ -660,9 +660,12 @@ absl::StatusOr<RegistrationResult> PreparedQuery::RegisterTo(const PreparedPlace
   assert(!coarse.empty());  // yaw_hypotheses >= 1 (Validate)
   std::stable_sort(coarse.begin(), coarse.end(),
                    [](const Coarse& a, const Coarse& b) { return a.fit > b.fit; });
+  // The runner-up also goes through the fine stages when it faces the other way (more than a
+  // quarter turn from the best) and fits almost as well: a street's half-turned image.
   std::size_t finals = 1;
   if (coarse.size() > 1 && options.fine_runner_up_margin >= 0 &&
-      coarse[1].fit >= coarse[0].fit - options.fine_runner_up_margin)
+      coarse[1].fit >= coarse[0].fit - options.fine_runner_up_margin &&
+      std::abs(std::remainder(coarse[1].T.yaw - coarse[0].T.yaw, 2 * kPi)) > kPi / 2)
     finals = 2;
   Transform4 best_T = coarse[0].T;
   double best_fit = -1, best_rmse = 0;

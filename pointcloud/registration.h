@@ -66,11 +66,12 @@ struct RegistrationOptions {
   // was under 0.735 (00; 02: 0.79, 06: 0.74), and 0.6 skips the fine stages of 50 % of the
   // candidates on 00 (02: 41 %, 06: 67 %; 5-29 % with the 2 m share and 0.7 of session 10)).
   float fine_min_coarse_fitness = 0.6f;
-  // The runner-up coarse start goes through the fine stages as well when its coarse fitness is
-  // within this of the best's (negative = never, as before session 13); the better fine
-  // fitness wins. A street fits its own half-turned image almost as well at the coarse
-  // distances: on kitti-bev 00 the nearest reverse-direction revisit registers within 2 m and
-  // 5 degrees in 40 of 49 cases with it, 24 without (docs/verification.md, "Session 13").
+  // The runner-up coarse start goes through the fine stages as well when it faces more than a
+  // quarter turn away from the best and its coarse fitness is within this of the best's
+  // (negative = never, as before session 13); the better fine fitness wins. A street fits its
+  // own half-turned image almost as well at the coarse distances: on kitti-bev 00, 63 % of the
+  // reverse-direction candidates within 10 m register with it, 37.5 % without, for 0.5 % more
+  // registration instructions on 06 (docs/verification.md, "Figures, session 13").
   float fine_runner_up_margin = 0.1f;
   float inlier_distance = 0.5f;
 

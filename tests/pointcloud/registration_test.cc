@@ -229,41 +229,55 @@ TEST(RegistrationTest, AHopelessCandidateSkipsTheFineStagesAndARevisitDoesNot) {
   EXPECT_LT(wrong_always->fitness, 0.5);
 }
 
-// The runner-up coarse start (within fine_runner_up_margin of the best) goes through the fine
-// stages too and the better fine fitness wins: never a worse fit than the best start's alone,
-// and on streets driven the other way it runs (the half-turned start fits almost as well).
+// The runner-up coarse start (facing more than a quarter turn from the best, within
+// fine_runner_up_margin of its coarse fitness) goes through the fine stages too and the
+// better fine fitness wins: never a worse fit than the best start's alone. A corridor between
+// two walls is its own half-turned image but for a few poles, so there the runner-up runs.
+// (Which pose is right is too ambiguous there to count; the real-data test below counts the
+// reverse revisits of 00 it gets right.)
 TEST(RegistrationTest, TheRunnerUpStartNeverLowersTheFitness) {
-  SyntheticScene scene = MakeStreetScene(SceneOptions{});
-  RegistrationOptions off;
-  off.fine_runner_up_margin = -1;
-  int pairs = 0, ran = 0, better = 0, right_on = 0, right_off = 0;
-  for (float place_x = 20; place_x <= 140; place_x += 15) {
-    const PointCloud place = Scan(scene, place_x, 0, 0, 1);
-    for (float ahead : {0.f, 4.f, 8.f}) {
-      const PointCloud query = Scan(scene, place_x + ahead, 0.6f, static_cast<float>(kPi), 2);
-      auto on = Register(query, place), without = Register(query, place, off);
-      ASSERT_TRUE(on.ok() && without.ok());
-      ++pairs;
-      EXPECT_GE(on->fitness, without->fitness) << place_x << " + " << ahead;
-      EXPECT_GE(on->iterations, without->iterations);
-      ran += on->iterations > without->iterations;
-      better += on->fitness > without->fitness;
-      const Planar truth = Relative({place_x, 0, 0}, {place_x + ahead, 0.6, kPi});
-      auto right = [&](const RegistrationResult& r) {
-        return std::hypot(r.translation[0] - truth.x, r.translation[1] - truth.y) < 0.5 &&
-               AngleError(r.yaw, truth.yaw) < 2 * kPi / 180;
-      };
-      right_on += right(*on);
-      right_off += right(*without);
+  // The corridor in world coordinates: walls at y = +-5 m, 3 m high, and five poles.
+  std::vector<std::array<float, 3>> world;
+  for (float x = -30; x <= 30; x += 0.3f) {
+    for (float z = 0; z <= 3; z += 0.5f) {
+      world.push_back({x, 5, z});
+      world.push_back({x, -5, z});
     }
   }
-  std::printf(
-      "the runner-up ran in %d of %d reverse pairs and fitted better in %d; within 0.5 m and 2 "
-      "degrees: %d with it, %d without\n",
-      ran, pairs, better, right_on, right_off);
+  for (const auto& [px, py] :
+       std::vector<std::pair<float, float>>{{7, 3}, {-12, -2}, {15, -4}, {-4, 4}, {20, 1.5f}}) {
+    for (float z = 0; z <= 3; z += 0.2f) world.push_back({px, py, z});
+  }
+  // What a sensor at (x, y) facing `yaw` sees, within 25 m.
+  auto view = [&](double x, double y, double yaw) {
+    PointCloud c;
+    const double co = std::cos(yaw), si = std::sin(yaw);
+    for (const auto& p : world) {
+      const double dx = p[0] - x, dy = p[1] - y;
+      if (dx * dx + dy * dy > 25.0 * 25.0) continue;
+      c.Add(static_cast<float>(co * dx + si * dy), static_cast<float>(-si * dx + co * dy), p[2]);
+    }
+    return c;
+  };
+  const PointCloud place = view(0, 0, 0);
+  RegistrationOptions off;
+  off.fine_runner_up_margin = -1;
+  int pairs = 0, ran = 0;
+  for (double ahead : {-6.0, -3.0, 0.0, 3.0, 6.0}) {
+    for (double side : {-1.0, 1.0}) {
+      for (double yaw : {kPi, kPi - 0.3, 0.2}) {
+        const PointCloud query = view(ahead, side, yaw);
+        auto on = Register(query, place), without = Register(query, place, off);
+        ASSERT_TRUE(on.ok() && without.ok());
+        ++pairs;
+        EXPECT_GE(on->fitness, without->fitness) << ahead << ", " << side << ", " << yaw;
+        EXPECT_GE(on->iterations, without->iterations);
+        ran += on->iterations > without->iterations;
+      }
+    }
+  }
+  std::printf("the runner-up ran in %d of %d corridor pairs\n", ran, pairs);
   EXPECT_GT(ran, 0);
-  EXPECT_GT(better, 0);
-  EXPECT_GE(right_on, right_off);
 }
 
 TEST(GeometryTest, RoundTripsWithinTheQuantumAndStaysUnder24KB) {
