@@ -311,6 +311,8 @@ absl::StatusOr<Report> Run(const RunOptions& o) {
                                : kind == "pnv"     ? "pnv"
                                                    : "kitti-revisit";
   if (protocol == "pnv") {
+    if (!o.descriptors.empty() || !o.query_descriptors.empty())
+      return absl::InvalidArgumentError("--descriptors: not for the pnv protocol (it embeds)");
     if (kind != "pnv")
       return absl::InvalidArgumentError("--protocol pnv needs --dataset pnv:BENCHMARK_ROOT");
     return RunPnv(o, path);
@@ -347,7 +349,10 @@ absl::StatusOr<Report> Run(const RunOptions& o) {
   };
   if (!o.descriptors.empty() && !has("hitpr"))
     return absl::InvalidArgumentError(
-        "--descriptors: stand for the hitpr method; add it to --methods");
+        "--descriptors stands in for the hitpr method; add hitpr to --methods");
+  if (!o.descriptors.empty() && o.query_rotations > 1)
+    return absl::InvalidArgumentError(
+        "--descriptors holds one row per frame; --query-rotations must be 1 with it");
   if (o.descriptors.empty() && !o.query_descriptors.empty())
     return absl::InvalidArgumentError("--query-descriptors needs --descriptors");
   if (!o.descriptors.empty() && o.rotate_queries && o.query_descriptors.empty()) {

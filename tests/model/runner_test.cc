@@ -118,8 +118,14 @@ TEST(RunnerTest, DescriptorFilesAreCheckedAndNamed) {
   o.rotate_queries.reset();
   expect_error(o, absl::StatusCode::kInvalidArgument, "--query-descriptors needs --rotate-queries");
   o.query_descriptors.clear();
+  o.query_rotations = 8;
+  expect_error(o, absl::StatusCode::kInvalidArgument, "--query-rotations must be 1");
+  o.query_rotations = 1;
   o.methods = {"scancontext"};
-  expect_error(o, absl::StatusCode::kInvalidArgument, "add it to --methods");
+  expect_error(o, absl::StatusCode::kInvalidArgument, "add hitpr to --methods");
+  o.methods = {"hitpr"};
+  o.protocol = "pnv";
+  expect_error(o, absl::StatusCode::kInvalidArgument, "not for the pnv protocol");
 }
 
 }  // namespace
