@@ -70,8 +70,8 @@ struct RegistrationOptions {
   // quarter turn away from the best and its coarse fitness is within this of the best's
   // (negative = never, as before session 13); the better fine fitness wins. A street fits its
   // own half-turned image almost as well at the coarse distances: on kitti-bev 00, 63 % of the
-  // reverse-direction candidates within 10 m register with it, 37.5 % without, for 0.5 % more
-  // registration instructions on 06 (docs/verification.md, "Figures, session 13").
+  // reverse-direction candidates within 10 m register with it, 37.5 % without, for 0.5 % (06)
+  // to 3.3 % (00) more registration instructions (docs/verification.md, "Figures, session 13").
   float fine_runner_up_margin = 0.1f;
   float inlier_distance = 0.5f;
 
