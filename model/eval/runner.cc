@@ -22,6 +22,18 @@ namespace {
 double Now() {
   return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
 }
+
+// The positions of the first n frames; a frame without a pose is InvalidArgument.
+absl::StatusOr<std::vector<std::array<double, 3>>> FramePositions(const pointcloud::Dataset& d,
+                                                                  std::size_t n) {
+  std::vector<std::array<double, 3>> positions;
+  for (std::size_t i = 0; i < n; ++i) {
+    const auto& f = d.frames[i];
+    if (!f.pose) return absl::InvalidArgumentError(absl::StrCat("frame ", f.key, " has no pose"));
+    positions.push_back(f.pose->position);
+  }
+  return positions;
+}
 }  // namespace
 
 absl::StatusOr<std::vector<float>> EmbedDataset(DescriptorExtractor& extractor,
@@ -126,12 +138,7 @@ absl::StatusOr<Scored> EvalPrecomputed(const pointcloud::Dataset& dataset, int l
   const double t0 = Now();
   int n = static_cast<int>(dataset.frames.size());
   if (limit > 0) n = std::min(n, limit);
-  std::vector<std::array<double, 3>> positions;
-  for (int i = 0; i < n; ++i) {
-    const auto& f = dataset.frames[i];
-    if (!f.pose) return absl::InvalidArgumentError(absl::StrCat("frame ", f.key, " has no pose"));
-    positions.push_back(f.pose->position);
-  }
+  HITPR_ASSIGN_OR_RETURN(auto positions, FramePositions(dataset, static_cast<std::size_t>(n)));
   HITPR_ASSIGN_OR_RETURN(auto db, ReadNpyFile(db_path, "--descriptors", n));
   *dim = db.cols;
   db.values.resize(static_cast<std::size_t>(n) * db.cols);
@@ -164,14 +171,11 @@ absl::StatusOr<Scored> EvalScanContext(const pointcloud::Dataset& dataset, int l
   const double t0 = Now();
   std::size_t n = dataset.frames.size();
   if (limit > 0) n = std::min<std::size_t>(n, static_cast<std::size_t>(limit));
-  std::vector<std::array<double, 3>> positions;
+  HITPR_ASSIGN_OR_RETURN(auto positions, FramePositions(dataset, n));
   std::vector<ScanContext> db, queries;
   std::mt19937_64 rng(rotate.value_or(0));
   for (std::size_t i = 0; i < n; ++i) {
-    const auto& f = dataset.frames[i];
-    if (!f.pose) return absl::InvalidArgumentError(absl::StrCat("frame ", f.key, " has no pose"));
-    HITPR_ASSIGN_OR_RETURN(PointCloud cloud, pointcloud::ReadFrame(dataset, f));
-    positions.push_back(f.pose->position);
+    HITPR_ASSIGN_OR_RETURN(PointCloud cloud, pointcloud::ReadFrame(dataset, dataset.frames[i]));
     db.push_back(MakeScanContext(cloud));
     if (rotate) {
       pointcloud::RotateAboutZ(cloud, std::uniform_real_distribution<double>(0, 2 * M_PI)(rng));
