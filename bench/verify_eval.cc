@@ -11,9 +11,9 @@
 //   over claims, recall over the queries that have a database frame within 5 m; the
 //   precision-recall curve over the fitness threshold (PNG) and F1max;
 // - relative-pose errors of the registrations of candidates within 10 m (median, p95,
-//   success under 2 m and 5 degrees), reverse-direction revisits (heading > 90 degrees from
-//   the true match's) on their own, and the time per registered candidate.
-//   hitpr-verify-eval --dataset kitti-bev:PATH|kitti:PATH|files:PATH --descriptors D.npy
+//   success under 2 m and 5 degrees) and of the verified claims, reverse-direction revisits
+//   (heading > 90 degrees from the true match's) on their own, and the time per registered
+//   candidate. hitpr-verify-eval --dataset kitti-bev:PATH|kitti:PATH|files:PATH --descriptors D.npy
 //                     [--k 10] [--limit N]
 //                     [--pipeline bev-disc|bev] [--pr-plot FILE.png] [--csv FILE]
 //                     [--rotate-queries SEED [--query-descriptors Q.npy]]
@@ -237,6 +237,7 @@ int main(int argc, char** argv) {
   int queries = 0, revisits = 0, positives = 0, hit_before = 0, hit_after = 0, reverse = 0,
       reverse_before = 0, reverse_after = 0, reverse_success = 0, reverse_registered = 0;
   std::vector<double> t_errs, yaw_errs, times_ms, query_ms;
+  std::vector<double> verified_t_errs, verified_yaw_errs;  // of the verified claims
   std::vector<pointcloud::PreparedPlace> prepared_places;  // --warm: one per frame
   double prepare_ms = 0;
   int near_registered = 0, near_success = 0;
@@ -354,6 +355,10 @@ int main(int argc, char** argv) {
     }
     if (best)
       claims.push_back({best->reg.fitness, best->t_err < 2.0 && best->yaw_err < 5.0, positive});
+    if (best && best->verified) {
+      verified_t_errs.push_back(best->t_err);
+      verified_yaw_errs.push_back(best->yaw_err);
+    }
     if (out) {
       std::fprintf(
           out, "%d,%d,%.2f,%d,%.2f,%.4f,%.4f,%.3f,%.3f,%d,%.4f\n", q,
@@ -407,6 +412,11 @@ int main(int argc, char** argv) {
       "%.3f deg p95 %.3f deg, success (< 2 m, < 5 deg) %.1f %%\n",
       near_registered, Percentile(t_errs, 0.5), Percentile(t_errs, 0.95), Percentile(yaw_errs, 0.5),
       Percentile(yaw_errs, 0.95), 100.0 * near_success / std::max(near_registered, 1));
+  std::printf(
+      "relative pose of the %zu verified loop closures (what a back end receives): translation "
+      "median %.3f m p95 %.3f m, yaw median %.3f deg p95 %.3f deg\n",
+      verified_t_errs.size(), Percentile(verified_t_errs, 0.5), Percentile(verified_t_errs, 0.95),
+      Percentile(verified_yaw_errs, 0.5), Percentile(verified_yaw_errs, 0.95));
   std::printf(
       "reverse-direction revisits: %d; recall@1 %.1f by descriptor, %.1f after; registration "
       "success "

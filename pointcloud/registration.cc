@@ -249,10 +249,12 @@ std::vector<float> OrientationHistogram(const PointCloud& cloud, const KdTree& t
 std::vector<double> OrientationHypotheses(const std::vector<float>& q, const std::vector<float>& p,
                                           int count, bool refine) {
   const int bins = static_cast<int>(q.size());
+  std::vector<float> twice(p);  // p twice over: twice[j + s] = p[(j + s) % bins]
+  twice.insert(twice.end(), p.begin(), p.end());
   std::vector<double> score(bins, 0.0);
   for (int s = 0; s < bins; ++s) {
     double sum = 0;
-    for (int j = 0; j < bins; ++j) sum += static_cast<double>(q[j]) * p[(j + s) % bins];
+    for (int j = 0; j < bins; ++j) sum += static_cast<double>(q[j]) * twice[j + s];
     score[s] = sum;
   }
   std::vector<double> yaws = BestPeaks(score, count, refine, /*positive_only=*/true);
@@ -301,6 +303,8 @@ bool Nearest(const KdTree& tree, const PointCloud& place, const Posed& T, const 
 // shifts query cells by up to `reach` cells and keeps only the query cells within `reach` of
 // the grid, so the grid is stored with 2 reach empty cells on every side: every such lookup is
 // inside the array, without a bounds test.
+constexpr int kLatticeBlock = 16;  // cells a GridHits::Lattice row adds at a time
+constexpr std::size_t kLatticePad = kLatticeBlock;
 struct Occupancy {
   float cell, extent;
   int size, reach, margin, stride;  // margin = 2 reach, stride = size + 2 margin
@@ -312,7 +316,9 @@ struct Occupancy {
         reach(reach_cells),
         margin(2 * reach_cells),
         stride(size + 4 * reach_cells),
-        occupied(static_cast<std::size_t>(stride) * stride, 0) {
+        // kLatticePad more: GridHits::Lattice reads whole 16-cell blocks, up to 15 cells past
+        // the last cell it uses.
+        occupied(static_cast<std::size_t>(stride) * stride + kLatticePad, 0) {
     for (std::size_t i = 0; i < place.size(); ++i) {
       const int cx = Cell(place.x(i)), cy = Cell(place.y(i));
       if (cx >= 0 && cy >= 0) occupied[Index(cx, cy)] = 1;
@@ -356,8 +362,69 @@ class GridHits {
     for (std::size_t c : cells_) hits += base[c];
     return hits;
   }
+  // At(x0 + ix * step, y0 + iy * step) for ix, iy in [0, count), row-major by iy: the same
+  // counts, for a whole lattice of shifts at once. Each point adds, for each row of shifts, the
+  // contiguous run of cells that row covers, in blocks that vectorise, instead of one lookup
+  // per shift (BestShift and Ambiguity spent 14 % of a registration's instructions in At).
+  std::vector<int> Lattice(int x0, int y0, int count, int step) const {
+    // The narrowest count that cannot overflow: each point adds at most 1 per shift.
+    if (cells_.size() <= std::numeric_limits<uint8_t>::max())
+      return LatticeAs<uint8_t>(x0, y0, count, step);
+    if (cells_.size() <= std::numeric_limits<uint16_t>::max())
+      return LatticeAs<uint16_t>(x0, y0, count, step);
+    return LatticeAs<uint32_t>(x0, y0, count, step);
+  }
 
  private:
+  template <class Count>
+  std::vector<int> LatticeAs(int x0, int y0, int count, int step) const {
+    assert(count >= 1 && step >= 1);
+    assert(std::abs(x0) <= place_.reach && std::abs(y0) <= place_.reach);
+    assert(std::abs(x0 + (count - 1) * step) <= place_.reach &&
+           std::abs(y0 + (count - 1) * step) <= place_.reach);
+    const int span = (count - 1) * step + 1;  // the cells one row of shifts covers
+    const int blocks = (span + kLatticeBlock - 1) / kLatticeBlock;
+    const int width = blocks * kLatticeBlock;
+    std::vector<Count> sums(static_cast<std::size_t>(count) * width, 0);
+    const uint8_t* origin =
+        place_.occupied.data() + static_cast<std::ptrdiff_t>(y0) * place_.stride + x0;
+    const std::ptrdiff_t row_step = static_cast<std::ptrdiff_t>(step) * place_.stride;
+    // A row width known at compile time for the usual searches (+-10 cells: 1 or 2 blocks).
+    switch (blocks) {
+      case 1:
+        AddRows<Count, 1>(origin, count, row_step, width, sums.data());
+        break;
+      case 2:
+        AddRows<Count, 2>(origin, count, row_step, width, sums.data());
+        break;
+      default:
+        AddRows<Count, 0>(origin, count, row_step, width, sums.data());
+        break;
+    }
+    std::vector<int> hits(static_cast<std::size_t>(count) * count);
+    for (int iy = 0; iy < count; ++iy) {
+      for (int ix = 0; ix < count; ++ix) {
+        hits[static_cast<std::size_t>(iy) * count + ix] =
+            static_cast<int>(sums[static_cast<std::size_t>(iy) * width + ix * step]);
+      }
+    }
+    return hits;
+  }
+  // sums[iy * width + j] += the place cell j cells right of and iy * row_step cells after
+  // origin + the point's cell, for every point. kBlocks: width / kLatticeBlock (0 = not fixed).
+  template <class Count, int kBlocks>
+  void AddRows(const uint8_t* origin, int count, std::ptrdiff_t row_step, int width,
+               Count* sums) const {
+    const int w = kBlocks > 0 ? kBlocks * kLatticeBlock : width;
+    for (std::size_t c : cells_) {
+      const uint8_t* row = origin + c;
+      Count* sum = sums;
+      for (int iy = 0; iy < count; ++iy, row += row_step, sum += w) {
+        for (int j = 0; j < w; ++j) sum[j] = static_cast<Count>(sum[j] + row[j]);
+      }
+    }
+  }
+
   const Occupancy& place_;
   std::vector<std::size_t> cells_;  // Occupancy::Index of each kept point's cell
 };
@@ -378,10 +445,12 @@ int BestShift(const PointCloud& query, const Occupancy& place, double yaw, float
   auto scan = [&](int cx, int cy, double range, int stride) {
     const int n =
         static_cast<int>(std::floor(range / (stride / static_cast<double>(per_step) * step)));
+    const int side = 2 * n + 1;
+    const std::vector<int> lattice = grid.Lattice(cx - n * stride, cy - n * stride, side, stride);
     for (int iy = -n; iy <= n; ++iy) {
       for (int ix = -n; ix <= n; ++ix) {
         const int ox = cx + ix * stride, oy = cy + iy * stride;
-        const int hits = grid.At(ox, oy);
+        const int hits = lattice[static_cast<std::size_t>(iy + n) * side + (ix + n)];
         // Ties: the smaller shift (revisits are near).
         if (hits > best ||
             (hits == best && ox * ox + oy * oy < best_ox * best_ox + best_oy * best_oy)) {
@@ -413,8 +482,17 @@ double Ambiguity(const PointCloud& query, const Occupancy& place, const Transfor
     const int hits = grid.At(ox, oy);
     if (hits > other) other = hits, best_ox = ox, best_oy = oy;
   };
-  for (int oy = -n; oy <= n; oy += 2)
-    for (int ox = -n; ox <= n; ox += 2) consider(ox, oy);
+  // consider(ox, oy) for ox, oy = -n, -n + 2, ..., n, from one lattice of counts.
+  const int side = n + 1;
+  const std::vector<int> lattice = grid.Lattice(-n, -n, side, 2);
+  for (int iy = 0; iy < side; ++iy) {
+    for (int ix = 0; ix < side; ++ix) {
+      const int ox = -n + 2 * ix, oy = -n + 2 * iy;
+      if (ox * ox + oy * oy < 9) continue;
+      const int hits = lattice[static_cast<std::size_t>(iy) * side + ix];
+      if (hits > other) other = hits, best_ox = ox, best_oy = oy;
+    }
+  }
   const int cx = best_ox, cy = best_oy;
   for (int oy = cy - 1; oy <= cy + 1; ++oy)
     for (int ox = cx - 1; ox <= cx + 1; ++ox) consider(ox, oy);
@@ -574,6 +652,21 @@ absl::StatusOr<PreparedPlace> PreparedPlace::Prepare(PointCloud place,
   p.impl_ = std::make_shared<const Impl>(std::move(place), options);
   return p;
 }
+
+namespace internal {
+std::vector<int> ShiftCounts(const PointCloud& query, const PreparedPlace& place, double yaw,
+                             int x0, int y0, int count, int step, bool one_at_a_time) {
+  if (!place.impl_) return {};
+  Transform4 turn;
+  turn.yaw = yaw;
+  const GridHits grid(query, place.impl_->occupancy, turn);
+  if (!one_at_a_time) return grid.Lattice(x0, y0, count, step);
+  std::vector<int> hits;
+  for (int iy = 0; iy < count; ++iy)
+    for (int ix = 0; ix < count; ++ix) hits.push_back(grid.At(x0 + ix * step, y0 + iy * step));
+  return hits;
+}
+}  // namespace internal
 
 std::size_t PreparedPlace::size() const { return impl_ ? impl_->cloud.size() : 0; }
 

@@ -97,6 +97,18 @@ struct RegistrationResult {
   std::array<double, 4> orientation() const;
 };
 
+class PreparedPlace;
+namespace internal {
+// The counts of BestShift's and Ambiguity's translation search (exposed for tests): how many
+// of `query`'s points, turned by `yaw`, fall on occupied cells of the place's occupancy grid
+// after a shift of (x0 + ix * step, y0 + iy * step) cells, for ix, iy in [0, count),
+// row-major by iy; counted one shift at a time (`one_at_a_time`) or for the whole lattice at
+// once, as the search counts them. Every shift within the grid's reach (shift_search /
+// shift_step + 3 cells).
+std::vector<int> ShiftCounts(const PointCloud& query, const PreparedPlace& place, double yaw,
+                             int x0, int y0, int count, int step, bool one_at_a_time);
+}  // namespace internal
+
 // The place side, prepared once for any number of queries: its points, k-d tree, polar grid and
 // occupancy grid. Immutable and cheap to copy (shared); may be used from several threads.
 class PreparedPlace {
@@ -109,6 +121,8 @@ class PreparedPlace {
 
  private:
   friend class PreparedQuery;
+  friend std::vector<int> internal::ShiftCounts(const PointCloud&, const PreparedPlace&, double,
+                                                int, int, int, int, bool);
   struct Impl;
   std::shared_ptr<const Impl> impl_;
 };

@@ -62,6 +62,10 @@ for extra in ([], ["--rotate-queries", "3"]):
     assert number(r"precision [\d.]+, recall ([\d.]+)", out) >= 90.0
     assert number(r"translation median ([\d.]+) m", out) <= 0.3
     assert number(r"yaw median ([\d.]+) deg", out) <= 1.0
+    # The verified closures alone: each a reverse revisit, posed within the same bounds.
+    assert 16 <= number(r"the (\d+) verified loop closures", out) <= 17
+    assert number(r"verified loop closures .*translation median ([\d.]+) m", out) <= 0.3
+    assert number(r"verified loop closures .*yaw median ([\d.]+) deg", out) <= 1.0
     lines = open(csv).read().splitlines()
     assert lines[0].startswith("query,top1,top1_m,claim,") and len(lines) == 1 + 32, len(lines)
 

@@ -11,6 +11,7 @@
 #include <optional>
 #include <random>
 
+#include "absl/strings/str_cat.h"
 #include "pointcloud/dataset.h"
 #include "pointcloud/geometry.h"
 #include "pointcloud/preprocess.h"
@@ -200,6 +201,74 @@ TEST(RegistrationTest, FastAtan2AgreesWithTheLibraryWithin1e7) {
   EXPECT_EQ(internal::FastAtan2(0.0, -1.0), std::atan2(0.0, -1.0));    // +pi
   EXPECT_EQ(internal::FastAtan2(-0.0, -1.0), std::atan2(-0.0, -1.0));  // -pi
   EXPECT_EQ(internal::FastAtan2(0.0, 0.0), 0.0);
+}
+
+// The translation search counts a whole lattice of shifts at once. Those counts must be the
+// ones of a lookup per shift, and both the ones computed here from first principles: the query
+// points, turned, whose cell (1 m, the grid from -40 to 40 m) after the shift is a cell with a
+// place point. Query sizes take each counter width (8, 16 and 32 bits); points lie beyond the
+// grid too, and the lattices reach the edge of the search, in 1, 2 and more 16-cell blocks.
+TEST(RegistrationTest, TheLatticeOfShiftsCountsWhatEachShiftCounts) {
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<float> place_xy(-42, 42), query_xy(-60, 60), z(0, 3);
+  PointCloud place;
+  for (int i = 0; i < 2500; ++i) place.Add(place_xy(rng), place_xy(rng), z(rng));
+  struct Case {
+    float shift_search;
+    int x0, y0, count, step;
+  };
+  // Reach: shift_search / 1 m + 3 cells (13, or 33).
+  const Case cases[] = {{10, -10, -10, 11, 2}, {10, -12, -8, 5, 1}, {10, -13, -13, 27, 1},
+                        {10, -13, -13, 14, 2}, {10, 4, -3, 1, 1},   {30, -33, -33, 67, 1},
+                        {30, -32, -30, 21, 3}};
+  for (const std::size_t n : {100u, 300u, 70000u}) {
+    PointCloud query;
+    for (std::size_t i = 0; i < n; ++i) query.Add(query_xy(rng), query_xy(rng), z(rng));
+    for (const Case& c : cases) {
+      if (n > 1000 && c.count > 14) continue;  // time: a reference count per point and shift
+      RegistrationOptions options;
+      options.shift_search = c.shift_search;
+      const float extent = options.max_range + options.shift_search;
+      const int size = static_cast<int>(std::ceil(2 * extent));
+      std::vector<uint8_t> occupied(static_cast<std::size_t>(size) * size, 0);
+      for (std::size_t i = 0; i < place.size(); ++i) {
+        const double cx = std::floor((place.x(i) + extent) / 1.0);
+        const double cy = std::floor((place.y(i) + extent) / 1.0);
+        if (cx >= 0 && cy >= 0 && cx < size && cy < size)
+          occupied[static_cast<std::size_t>(cy) * size + static_cast<std::size_t>(cx)] = 1;
+      }
+      auto prepared = PreparedPlace::Prepare(place, options);
+      ASSERT_TRUE(prepared.ok()) << prepared.status();
+      for (const double yaw : {0.0, 0.7, -2.9}) {
+        std::vector<int> expected;
+        const double co = std::cos(yaw), si = std::sin(yaw);
+        for (int iy = 0; iy < c.count; ++iy) {
+          for (int ix = 0; ix < c.count; ++ix) {
+            int hits = 0;
+            for (std::size_t i = 0; i < query.size(); ++i) {
+              const double x = co * query.x(i) - si * query.y(i) + 0.0;
+              const double y = si * query.x(i) + co * query.y(i) + 0.0;
+              const double cx = std::floor((x + extent) / 1.0) + c.x0 + ix * c.step;
+              const double cy = std::floor((y + extent) / 1.0) + c.y0 + iy * c.step;
+              if (cx >= 0 && cy >= 0 && cx < size && cy < size)
+                hits +=
+                    occupied[static_cast<std::size_t>(cy) * size + static_cast<std::size_t>(cx)];
+            }
+            expected.push_back(hits);
+          }
+        }
+        const std::string where = absl::StrCat(n, " points, yaw ", yaw, ", lattice at (", c.x0,
+                                               ", ", c.y0, ") ", c.count, " x step ", c.step);
+        EXPECT_EQ(internal::ShiftCounts(query, *prepared, yaw, c.x0, c.y0, c.count, c.step, true),
+                  expected)
+            << where;
+        EXPECT_EQ(internal::ShiftCounts(query, *prepared, yaw, c.x0, c.y0, c.count, c.step, false),
+                  expected)
+            << where;
+        EXPECT_GT(*std::max_element(expected.begin(), expected.end()), 0) << where;
+      }
+    }
+  }
 }
 
 // The fine stages are left out for a candidate whose coarse alignment is hopeless, and only
