@@ -11,9 +11,10 @@
 //   over claims, recall over the queries that have a database frame within 5 m; the
 //   precision-recall curve over the fitness threshold (PNG) and F1max;
 // - relative-pose errors of the registrations of candidates within 10 m (median, p95,
-//   success under 2 m and 5 degrees) and of the verified claims, reverse-direction revisits
-//   (heading > 90 degrees from the true match's) on their own, and the time per registered
-//   candidate. hitpr-verify-eval --dataset kitti-bev:PATH|kitti:PATH|files:PATH --descriptors D.npy
+//   success under 2 m and 5 degrees) and of the verified claims alone;
+// - reverse-direction revisits (heading > 90 degrees from the true match's) on their own;
+// - the time per registered candidate.
+//   hitpr-verify-eval --dataset kitti-bev:PATH|kitti:PATH|files:PATH --descriptors D.npy
 //                     [--k 10] [--limit N]
 //                     [--pipeline bev-disc|bev] [--pr-plot FILE.png] [--csv FILE]
 //                     [--rotate-queries SEED [--query-descriptors Q.npy]]
