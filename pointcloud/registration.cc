@@ -304,7 +304,6 @@ bool Nearest(const KdTree& tree, const PointCloud& place, const Posed& T, const 
 // the grid, so the grid is stored with 2 reach empty cells on every side: every such lookup is
 // inside the array, without a bounds test.
 constexpr int kLatticeBlock = 16;  // cells a GridHits::Lattice row adds at a time
-constexpr std::size_t kLatticePad = kLatticeBlock;
 struct Occupancy {
   float cell, extent;
   int size, reach, margin, stride;  // margin = 2 reach, stride = size + 2 margin
@@ -316,9 +315,9 @@ struct Occupancy {
         reach(reach_cells),
         margin(2 * reach_cells),
         stride(size + 4 * reach_cells),
-        // kLatticePad more: GridHits::Lattice reads whole 16-cell blocks, up to 15 cells past
-        // the last cell it uses.
-        occupied(static_cast<std::size_t>(stride) * stride + kLatticePad, 0) {
+        // kLatticeBlock more: GridHits::Lattice reads whole blocks, up to kLatticeBlock - 1
+        // cells past the last cell it uses.
+        occupied(static_cast<std::size_t>(stride) * stride + kLatticeBlock, 0) {
     for (std::size_t i = 0; i < place.size(); ++i) {
       const int cx = Cell(place.x(i)), cy = Cell(place.y(i));
       if (cx >= 0 && cy >= 0) occupied[Index(cx, cy)] = 1;
@@ -477,25 +476,21 @@ double Ambiguity(const PointCloud& query, const Occupancy& place, const Transfor
   // best of those (a third of the lookups of a full scan; a fit that good is no single cell).
   const int n = static_cast<int>(std::floor(search / place.cell));
   int other = 0, best_ox = 0, best_oy = 0;
-  auto consider = [&](int ox, int oy) {
-    if (ox * ox + oy * oy < 9 || std::abs(ox) > n || std::abs(oy) > n) return;
-    const int hits = grid.At(ox, oy);
-    if (hits > other) other = hits, best_ox = ox, best_oy = oy;
-  };
-  // consider(ox, oy) for ox, oy = -n, -n + 2, ..., n, from one lattice of counts.
-  const int side = n + 1;
-  const std::vector<int> lattice = grid.Lattice(-n, -n, side, 2);
-  for (int iy = 0; iy < side; ++iy) {
-    for (int ix = 0; ix < side; ++ix) {
-      const int ox = -n + 2 * ix, oy = -n + 2 * iy;
-      if (ox * ox + oy * oy < 9) continue;
-      const int hits = lattice[static_cast<std::size_t>(iy) * side + ix];
-      if (hits > other) other = hits, best_ox = ox, best_oy = oy;
+  // Every shift (x0 + ix * step, y0 + iy * step), ix, iy in [0, count), at least 3 cells from
+  // the estimate and within +-n, from one lattice of counts.
+  auto scan = [&](int x0, int y0, int count, int step) {
+    const std::vector<int> lattice = grid.Lattice(x0, y0, count, step);
+    for (int iy = 0; iy < count; ++iy) {
+      for (int ix = 0; ix < count; ++ix) {
+        const int ox = x0 + ix * step, oy = y0 + iy * step;
+        if (ox * ox + oy * oy < 9 || std::abs(ox) > n || std::abs(oy) > n) continue;
+        const int hits = lattice[static_cast<std::size_t>(iy) * count + ix];
+        if (hits > other) other = hits, best_ox = ox, best_oy = oy;
+      }
     }
-  }
-  const int cx = best_ox, cy = best_oy;
-  for (int oy = cy - 1; oy <= cy + 1; ++oy)
-    for (int ox = cx - 1; ox <= cx + 1; ++ox) consider(ox, oy);
+  };
+  scan(-n, -n, n + 1, 2);                // -n, -n + 2, ..., n
+  scan(best_ox - 1, best_oy - 1, 3, 1);  // around the best of those (within reach: n + 1)
   return static_cast<double>(other) / at;
 }
 
