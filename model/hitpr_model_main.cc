@@ -38,6 +38,7 @@
 #include "model/eval/pnv_protocol.h"
 #include "model/eval/runner.h"
 #include "model/eval/scan_context.h"
+#include "model/internal/checkpoint.h"
 #include "model/internal/hitpr_net.h"
 #include "model/train/trainer.h"
 #include "pointcloud/dataset.h"
@@ -118,6 +119,9 @@ constexpr const char* kUsage =
     "        [--rotate-queries SEED] --out FILE.npy\n"
     "                                   descriptors of every frame as float32 [N, D] (every\n"
     "                                   frame turned by a random yaw with --rotate-queries)\n"
+    "  average --checkpoints A.pt,B.pt,... --out FILE.pt\n"
+    "                                   the mean of one configuration's weights (a run's late\n"
+    "                                   step-NNNNNN.pt files)\n"
     "  plot-log --log train_log.csv --out FILE.png\n"
     "                                   the validation curve of a training run\n"
     "  train --train kitti-bev:PATH[,kitti-bev:PATH] [--val kitti-bev:PATH] --out DIR\n"
@@ -633,6 +637,25 @@ int PlotLog(const Args& args) {
   return 0;
 }
 
+int Average(const Args& args) {
+  const std::string out = args.Get("out", "");
+  std::vector<std::string> paths =
+      absl::StrSplit(args.Get("checkpoints", ""), ',', absl::SkipEmpty());
+  if (out.empty() || paths.empty()) return Usage("average: --checkpoints and --out are required");
+  auto averaged = internal::AverageCheckpoints(paths);
+  if (!averaged.ok()) {
+    std::cerr << "hitpr-model: average: " << averaged.status().message() << "\n";
+    return 1;
+  }
+  if (auto s = internal::SaveCheckpoint(averaged->net, out, averaged->extra); !s.ok()) {
+    std::cerr << "hitpr-model: average: " << s.message() << "\n";
+    return 1;
+  }
+  std::printf("wrote %s: the mean of %zu checkpoints, version %s\n", out.c_str(), paths.size(),
+              averaged->version.c_str());
+  return 0;
+}
+
 int TrainCommand(const Args& args) {
   auto config = ConfigFromArgs(args);
   if (!config.ok()) return Usage(std::string(config.status().message()));
@@ -652,6 +675,7 @@ int TrainCommand(const Args& args) {
                   args.Real("lr", 5e-5, 1e-12, 10.0, &o.lr, &flag_error) &&
                   args.Real("lr-final", 1e-5, 1e-12, 10.0, &o.lr_final, &flag_error) &&
                   args.Int("checkpoint-every", 200, 1, 1 << 30, &o.checkpoint_every, &flag_error) &&
+                  args.Int("keep-every", 0, 0, 1 << 30, &o.keep_every, &flag_error) &&
                   args.Int("eval-every", 1000, 1, 1 << 30, &o.eval_every, &flag_error) &&
                   args.Int("exclude-window", 50, 0, 1 << 30, &o.exclude_window, &flag_error) &&
                   args.Real("jitter", 0.0, 0.0, 1.0, &o.jitter, &flag_error) &&
@@ -717,6 +741,7 @@ int main(int argc, char** argv) {
   static const std::map<std::string, std::vector<std::string>> kOptions = {
       {"info", {"config", "set"}},
       {"plot-log", {"log", "out"}},
+      {"average", {"checkpoints", "out"}},
       {"bench", {"config", "set", "batch", "device", "precision", "repeats", "threads"}},
       {"embed",
        {"checkpoint", "config", "dataset", "device", "limit", "out", "rotate-queries", "set",
@@ -739,6 +764,7 @@ int main(int argc, char** argv) {
         "hard-pool",
         "init",
         "jitter",
+        "keep-every",
         "limit",
         "loss",
         "lr",
@@ -769,6 +795,7 @@ int main(int argc, char** argv) {
     if (args.command == "train") return TrainCommand(args);
     if (args.command == "embed") return Embed(args);
     if (args.command == "plot-log") return PlotLog(args);
+    if (args.command == "average") return Average(args);
   } catch (const std::exception& e) {
     std::cerr << "hitpr-model: " << e.what() << "\n";
     return 1;

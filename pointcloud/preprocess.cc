@@ -3,7 +3,6 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
-#include <map>
 #include <numeric>
 #include <random>
 #include <tuple>
@@ -200,29 +199,55 @@ PointCloud RemoveGround(const PointCloud& cloud, const GroundOptions& options) {
   });
 }
 
-PointCloud VoxelDownsample(const PointCloud& cloud, float voxel) {
-  struct Acc {
-    double sum[4] = {0, 0, 0, 0};
-    int n = 0;
+VoxelGroups GroupByVoxel(const PointCloud& cloud, float voxel) {
+  struct Keyed {
+    int64_t key[3];
+    uint32_t index;
   };
-  std::map<std::tuple<int64_t, int64_t, int64_t>, Acc> voxels;
+  std::vector<Keyed> keyed(cloud.size());
   for (std::size_t i = 0; i < cloud.size(); ++i) {
     const float* p = cloud.point(i);
-    auto key =
-        std::make_tuple(FloorIndex(p[0], voxel), FloorIndex(p[1], voxel), FloorIndex(p[2], voxel));
-    Acc& acc = voxels[key];
-    for (int a = 0; a < 3; ++a) acc.sum[a] += p[a];
-    if (cloud.has_intensity()) acc.sum[3] += cloud.intensity()[i];
-    ++acc.n;
+    keyed[i] = {{FloorIndex(p[0], voxel), FloorIndex(p[1], voxel), FloorIndex(p[2], voxel)},
+                static_cast<uint32_t>(i)};
   }
+  auto same_voxel = [](const Keyed& a, const Keyed& b) {
+    return a.key[0] == b.key[0] && a.key[1] == b.key[1] && a.key[2] == b.key[2];
+  };
+  std::sort(keyed.begin(), keyed.end(), [](const Keyed& a, const Keyed& b) {
+    return std::tie(a.key[0], a.key[1], a.key[2], a.index) <
+           std::tie(b.key[0], b.key[1], b.key[2], b.index);
+  });
+  VoxelGroups groups;
+  groups.order.resize(keyed.size());
+  for (std::size_t i = 0; i < keyed.size(); ++i) {
+    if (i == 0 || !same_voxel(keyed[i - 1], keyed[i])) {
+      groups.starts.push_back(static_cast<uint32_t>(i));
+    }
+    groups.order[i] = keyed[i].index;
+  }
+  groups.starts.push_back(static_cast<uint32_t>(keyed.size()));
+  return groups;
+}
+
+PointCloud VoxelDownsample(const PointCloud& cloud, float voxel) {
+  const VoxelGroups groups = GroupByVoxel(cloud, voxel);
   PointCloud out;
-  out.Reserve(voxels.size(), cloud.has_intensity());
-  for (const auto& [key, acc] : voxels) {
-    const float x = static_cast<float>(acc.sum[0] / acc.n);
-    const float y = static_cast<float>(acc.sum[1] / acc.n);
-    const float z = static_cast<float>(acc.sum[2] / acc.n);
+  out.Reserve(groups.size(), cloud.has_intensity());
+  for (std::size_t v = 0; v < groups.size(); ++v) {
+    // Summed in point order, as before the grouping was a sort: the same centroids to the bit.
+    double sum[4] = {0, 0, 0, 0};
+    for (uint32_t j = groups.starts[v]; j < groups.starts[v + 1]; ++j) {
+      const uint32_t i = groups.order[j];
+      const float* p = cloud.point(i);
+      for (int a = 0; a < 3; ++a) sum[a] += p[a];
+      if (cloud.has_intensity()) sum[3] += cloud.intensity()[i];
+    }
+    const int n = static_cast<int>(groups.starts[v + 1] - groups.starts[v]);
+    const float x = static_cast<float>(sum[0] / n);
+    const float y = static_cast<float>(sum[1] / n);
+    const float z = static_cast<float>(sum[2] / n);
     if (cloud.has_intensity()) {
-      out.Add(x, y, z, static_cast<float>(acc.sum[3] / acc.n));
+      out.Add(x, y, z, static_cast<float>(sum[3] / n));
     } else {
       out.Add(x, y, z);
     }

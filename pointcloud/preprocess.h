@@ -8,6 +8,7 @@
 #include <cstdint>
 #include <limits>
 #include <string>
+#include <vector>
 
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
@@ -53,6 +54,18 @@ absl::StatusOr<Plane> FitGroundPlane(const PointCloud& cloud, const GroundOption
 // Removes the points within options.distance of the fitted ground plane (and below it).
 // A cloud with no plane found is returned unchanged.
 PointCloud RemoveGround(const PointCloud& cloud, const GroundOptions& options);
+
+// The points of `cloud` grouped by voxel of edge `voxel` metres aligned to the origin: `order`
+// holds every point index, sorted by voxel index (x, then y, then z) and, within a voxel, by
+// point index; the points of the v-th occupied voxel are order[starts[v]] ..
+// order[starts[v + 1] - 1] (`starts` ends with the point count). One sort, no per-voxel
+// allocation: what VoxelDownsample and the registration's voxel representatives build on.
+struct VoxelGroups {
+  std::vector<uint32_t> order;
+  std::vector<uint32_t> starts;
+  std::size_t size() const { return starts.empty() ? 0 : starts.size() - 1; }
+};
+VoxelGroups GroupByVoxel(const PointCloud& cloud, float voxel);
 
 // Voxel-grid downsampling: one point per occupied voxel of edge `voxel` metres aligned to the
 // origin, at the centroid of its points (intensity averaged). Output sorted by voxel index,

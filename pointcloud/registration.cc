@@ -5,10 +5,8 @@
 #include <cassert>
 #include <cmath>
 #include <limits>
-#include <map>
 #include <memory>
 #include <nanoflann.hpp>
-#include <tuple>
 #include <utility>
 
 #include "absl/strings/str_cat.h"
@@ -88,34 +86,32 @@ struct Posed {
 // coordinates), so that the query keeps its own measurements (voxel centroids would bias the
 // alignment) at an even density. Independent of the input order.
 PointCloud VoxelRepresentatives(const PointCloud& cloud, float voxel) {
-  struct Acc {
-    double sum[3] = {0, 0, 0};
-    std::vector<std::size_t> members;
-  };
-  std::map<std::tuple<int64_t, int64_t, int64_t>, Acc> voxels;
-  for (std::size_t i = 0; i < cloud.size(); ++i) {
-    const float* p = cloud.point(i);
-    Acc& a = voxels[{FloorIndex(p[0], voxel), FloorIndex(p[1], voxel), FloorIndex(p[2], voxel)}];
-    for (int k = 0; k < 3; ++k) a.sum[k] += p[k];
-    a.members.push_back(i);
-  }
+  const VoxelGroups groups = GroupByVoxel(cloud, voxel);
   PointCloud out;
-  out.Reserve(voxels.size(), false);
-  for (const auto& [key, a] : voxels) {
-    const double n = static_cast<double>(a.members.size());
-    const double c[3] = {a.sum[0] / n, a.sum[1] / n, a.sum[2] / n};
-    std::size_t best = a.members[0];
+  out.Reserve(groups.size(), false);
+  for (std::size_t v = 0; v < groups.size(); ++v) {
+    const uint32_t* first = groups.order.data() + groups.starts[v];
+    const uint32_t* last = groups.order.data() + groups.starts[v + 1];
+    double c[3] = {0, 0, 0};
+    for (const uint32_t* i = first; i != last; ++i) {
+      for (int k = 0; k < 3; ++k) c[k] += cloud.point(*i)[k];
+    }
+    const double n = static_cast<double>(last - first);
+    for (double& ck : c) ck /= n;
     auto d2 = [&](std::size_t i) {
       const float* p = cloud.point(i);
       return (p[0] - c[0]) * (p[0] - c[0]) + (p[1] - c[1]) * (p[1] - c[1]) +
              (p[2] - c[2]) * (p[2] - c[2]);
     };
-    for (std::size_t i : a.members) {
-      const float* p = cloud.point(i);
+    std::size_t best = *first;
+    double best_d2 = d2(best);
+    for (const uint32_t* i = first + 1; i != last; ++i) {
+      const double d = d2(*i);
+      const float* p = cloud.point(*i);
       const float* b = cloud.point(best);
-      if (d2(i) < d2(best) ||
-          (d2(i) == d2(best) && std::lexicographical_compare(p, p + 3, b, b + 3))) {
-        best = i;
+      if (d < best_d2 || (d == best_d2 && std::lexicographical_compare(p, p + 3, b, b + 3))) {
+        best = *i;
+        best_d2 = d;
       }
     }
     const float* p = cloud.point(best);

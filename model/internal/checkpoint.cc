@@ -7,6 +7,7 @@
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "absl/strings/str_join.h"
 #include "absl/strings/str_replace.h"
 
 namespace hitpr::model::internal {
@@ -155,6 +156,35 @@ absl::StatusOr<LoadedCheckpoint> LoadCheckpoint(const std::string& path,
     return absl::InvalidArgumentError(
         absl::StrCat("checkpoint ", path, ": not a readable LibTorch archive: ", e.what()));
   }
+  return out;
+}
+
+absl::StatusOr<LoadedCheckpoint> AverageCheckpoints(const std::vector<std::string>& paths) {
+  if (paths.empty()) return absl::InvalidArgumentError("average: no checkpoints given");
+  auto first = LoadCheckpoint(paths[0]);
+  if (!first.ok()) return first.status();
+  LoadedCheckpoint out = std::move(*first);
+  torch::NoGradGuard no_grad;
+  auto state = NamedState(out.net);
+  std::map<std::string, torch::Tensor> sums;
+  for (const auto& [name, t] : state) {
+    if (t.is_floating_point()) sums[name] = t.to(torch::kFloat64);
+  }
+  for (std::size_t i = 1; i < paths.size(); ++i) {
+    auto next = LoadCheckpoint(paths[i], &out.config);
+    if (!next.ok()) return next.status();
+    for (const auto& [name, t] : NamedState(next->net)) {
+      if (t.is_floating_point()) {
+        sums.at(name) += t.to(torch::kFloat64);
+      } else {
+        state.at(name).copy_(t);
+      }
+    }
+  }
+  const double n = static_cast<double>(paths.size());
+  for (auto& [name, sum] : sums) state.at(name).copy_((sum / n).to(state.at(name).dtype()));
+  out.version = ModelVersion(out.net);
+  out.extra = {{"averaged_from", absl::StrJoin(paths, ",")}};
   return out;
 }
 

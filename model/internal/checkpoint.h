@@ -7,6 +7,7 @@
 
 #include <map>
 #include <string>
+#include <vector>
 
 #include "absl/status/statusor.h"
 #include "model/config.h"
@@ -35,5 +36,12 @@ struct LoadedCheckpoint {
 // given, a checkpoint of another configuration is refused.
 absl::StatusOr<LoadedCheckpoint> LoadCheckpoint(const std::string& path,
                                                 const HiTPRConfig* expected = nullptr);
+
+// The element-wise mean of the parameters and floating-point buffers (batch-norm running
+// statistics included) of checkpoints of one configuration: weight averaging over one run's
+// late checkpoints (Izmailov et al. 2018, "Averaging Weights Leads to Wider Optima"). Integer
+// buffers take the last file's value; `extra` holds "averaged_from" (the files, comma-separated).
+// Fails naming the file whose configuration differs from the first's, or that cannot be read.
+absl::StatusOr<LoadedCheckpoint> AverageCheckpoints(const std::vector<std::string>& paths);
 
 }  // namespace hitpr::model::internal

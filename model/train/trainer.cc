@@ -482,9 +482,10 @@ absl::StatusOr<std::unique_ptr<Trainer>> Trainer::Create(const TrainOptions& o) 
   HITPR_RETURN_IF_ERROR(o.config.Validate());
   if (o.train.empty()) return absl::InvalidArgumentError("train: no --train dataset");
   if (o.out_dir.empty()) return absl::InvalidArgumentError("train: --out DIR is required");
-  if (o.steps < 1 || o.tuples_per_step < 1 || o.checkpoint_every < 1 || o.eval_every < 1) {
+  if (o.steps < 1 || o.tuples_per_step < 1 || o.checkpoint_every < 1 || o.eval_every < 1 ||
+      o.keep_every < 0) {
     return absl::InvalidArgumentError(
-        "train: steps, tuples_per_step, checkpoint_every, eval_every >= 1");
+        "train: steps, tuples_per_step, checkpoint_every, eval_every >= 1, keep_every >= 0");
   }
   const bool in_batch = o.loss != "quadruplet";
   if (in_batch && o.loss != "multi-similarity" && o.loss != "batch-hard") {
@@ -760,6 +761,12 @@ absl::Status Trainer::Save() {
   return absl::OkStatus();
 }
 
+absl::Status Trainer::Keep() {
+  Impl& t = *impl_;
+  return internal::SaveCheckpoint(t.net, absl::StrFormat("%s/step-%06d.pt", t.o.out_dir, t.step),
+                                  {{"step", std::to_string(t.step)}});
+}
+
 absl::Status Train(const TrainOptions& o) {
   HITPR_ASSIGN_OR_RETURN(auto trainer, Trainer::Create(o));
   const auto emit = [&o](TrainEvent e) {
@@ -817,6 +824,7 @@ absl::Status Train(const TrainOptions& o) {
     }
     if (step % o.checkpoint_every == 0 || step == o.steps || epoch_end)
       HITPR_RETURN_IF_ERROR(trainer->Save());
+    if (o.keep_every > 0 && step % o.keep_every == 0) HITPR_RETURN_IF_ERROR(trainer->Keep());
   }
   if (!log) return absl::UnavailableError(absl::StrCat(trainer->log_path(), ": writing failed"));
   return absl::OkStatus();

@@ -53,6 +53,9 @@ struct TrainOptions {
   double lr = 5e-5;  // the paper's schedule: 5e-5 decaying to 1e-5
   double lr_final = 1e-5;
   int checkpoint_every = 200;
+  // Every this many steps (0: never) the weights are also kept as step-NNNNNN.pt, for
+  // averaging a run's late checkpoints (`hitpr-model average`).
+  int keep_every = 0;
   int eval_every = 1000;
   int exclude_window = 50;  // frames: temporal neighbours are no positives (single sequences)
   double positive_radius = 10, negative_radius = 50;
@@ -107,6 +110,7 @@ class Trainer {
   absl::StatusOr<TrainStep> Step();            // OutOfRange once `steps` are done
   absl::StatusOr<TrainValidation> Validate();  // FailedPrecondition without a validation set
   absl::Status Save();
+  absl::Status Keep();  // writes the weights to step-NNNNNN.pt (this step's number)
 
   int step() const;         // steps done
   int epoch_steps() const;  // steps per pass over the training queries

@@ -8,6 +8,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
 #include "common/strings.h"
 #include "model/internal/checkpoint.h"
@@ -92,6 +93,83 @@ TEST(TrainerTest, ShortRunLowersTheLossAndResumeReproducesTheState) {
   EXPECT_EQ(a->extra.at("step"), "30");
   EXPECT_EQ(b->extra.at("step"), "30");
   EXPECT_LT(MaxParameterDiff(*a, *b), 1e-5) << "resumed weights differ from the straight run";
+}
+
+// --keep-every keeps the weights at those steps; averaging them gives the element-wise mean of
+// every parameter and batch-norm statistic, a file averaged with itself is itself (the same
+// version hash), and a checkpoint of another configuration is refused by name.
+TEST(TrainerTest, KeptCheckpointsAverageToTheirElementWiseMean) {
+  const std::string dir = hitpr::testing::TempDir("trainer_keep");
+  const std::string data = SyntheticSequence(dir + "/seq");
+  TrainOptions o = Tiny(data, dir + "/run");
+  o.steps = 20;
+  o.keep_every = 5;
+  ASSERT_TRUE(Train(o).ok());
+  std::vector<std::string> kept;
+  for (int step : {5, 10, 15, 20}) {
+    kept.push_back(absl::StrFormat("%s/run/step-%06d.pt", dir, step));
+    auto c = internal::LoadCheckpoint(kept.back());
+    ASSERT_TRUE(c.ok()) << c.status();
+    EXPECT_EQ(c->extra.at("step"), std::to_string(step));
+  }
+  EXPECT_FALSE(std::filesystem::exists(dir + "/run/step-000004.pt"));
+  auto last = internal::LoadCheckpoint(dir + "/run/last.pt");
+  auto at20 = internal::LoadCheckpoint(kept[3]);
+  ASSERT_TRUE(last.ok() && at20.ok());
+  EXPECT_EQ(last->version, at20->version);
+
+  const std::vector<std::string> late = {kept[1], kept[2], kept[3]};
+  auto mean = internal::AverageCheckpoints(late);
+  ASSERT_TRUE(mean.ok()) << mean.status();
+  EXPECT_EQ(mean->extra.at("averaged_from"), absl::StrJoin(late, ","));
+  std::vector<internal::LoadedCheckpoint> parts;
+  for (const auto& path : late) parts.push_back(*internal::LoadCheckpoint(path));
+  int checked = 0, batch_norm = 0;
+  auto expected_state = [&](const std::string& name, int part) {
+    for (const auto& p : parts[part].net->named_parameters()) {
+      if (p.key() == name) return p.value();
+    }
+    for (const auto& b : parts[part].net->named_buffers()) {
+      if (b.key() == name) return b.value();
+    }
+    ADD_FAILURE() << name;
+    return torch::Tensor();
+  };
+  std::vector<std::pair<std::string, torch::Tensor>> state;
+  for (const auto& p : mean->net->named_parameters()) state.emplace_back(p.key(), p.value());
+  for (const auto& b : mean->net->named_buffers()) state.emplace_back(b.key(), b.value());
+  for (const auto& [name, value] : state) {
+    const torch::Tensor a = expected_state(name, 0), b = expected_state(name, 1),
+                        c = expected_state(name, 2);
+    if (!value.is_floating_point()) {
+      EXPECT_TRUE(torch::equal(value, c)) << name;
+      continue;
+    }
+    // The mean in double, rounded once: within one float ulp of (a + b + c) / 3 in float.
+    const torch::Tensor want =
+        ((a.to(torch::kFloat64) + b.to(torch::kFloat64) + c.to(torch::kFloat64)) / 3)
+            .to(torch::kFloat32);
+    EXPECT_TRUE(torch::equal(value, want)) << name;
+    if (name.find("running_mean") != std::string::npos) ++batch_norm;
+    // The checkpoints really differ, so the mean is not one of them.
+    if (!torch::equal(a, c)) ++checked;
+  }
+  EXPECT_GT(checked, 10);
+  EXPECT_GT(batch_norm, 0) << "no batch-norm statistics averaged";
+
+  auto self = internal::AverageCheckpoints({kept[3], kept[3]});
+  ASSERT_TRUE(self.ok());
+  EXPECT_EQ(self->version, at20->version);
+
+  TrainOptions other = Tiny(data, dir + "/other");
+  other.steps = 5;
+  other.keep_every = 5;
+  other.config.yaw_invariant = 2;
+  ASSERT_TRUE(Train(other).ok());
+  auto mixed = internal::AverageCheckpoints({kept[3], dir + "/other/step-000005.pt"});
+  EXPECT_EQ(mixed.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_THAT(std::string(mixed.status().message()), ::testing::HasSubstr("other/step-000005.pt"));
+  EXPECT_EQ(internal::AverageCheckpoints({}).status().code(), absl::StatusCode::kInvalidArgument);
 }
 
 // A resume state that cannot be read is refused with the field named, never restarted at 0.

@@ -4,7 +4,9 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <array>
 #include <cmath>
+#include <map>
 #include <random>
 #include <set>
 #include <tuple>
@@ -112,6 +114,33 @@ TEST(VoxelTest, CentroidsExactAndOrderFree) {
   // Negative coordinates fall into their own voxels (floor, not truncation).
   PointCloud neg({-0.1f, 0, 0, 0.1f, 0, 0});
   EXPECT_EQ(VoxelDownsample(neg, 1.f).size(), 2u);
+}
+
+// The grouping by one sort against a map from voxel index to its points, built independently.
+TEST(VoxelTest, GroupsEqualAMapOfVoxelIndices) {
+  PointCloud c = RandomCloud(3000, 11);
+  for (int i = 0; i < 40; ++i) c.Add(2.f * (i % 7) - 6.f, -2.f * (i % 5), 4.f);  // on voxel edges
+  const float voxel = 2.f;  // about 3 points per voxel
+  std::map<std::array<int64_t, 3>, std::vector<uint32_t>> expected;
+  for (std::size_t i = 0; i < c.size(); ++i) {
+    std::array<int64_t, 3> key;
+    for (int k = 0; k < 3; ++k)
+      key[k] = static_cast<int64_t>(std::floor(double{c.point(i)[k]} / double{voxel}));
+    expected[key].push_back(static_cast<uint32_t>(i));
+  }
+  const VoxelGroups g = GroupByVoxel(c, voxel);
+  ASSERT_EQ(g.size(), expected.size());
+  ASSERT_EQ(g.order.size(), c.size());
+  EXPECT_EQ(g.starts.front(), 0u);
+  EXPECT_EQ(g.starts.back(), c.size());
+  std::size_t v = 0;
+  for (const auto& [key, members] : expected) {
+    const std::vector<uint32_t> got(g.order.begin() + g.starts[v],
+                                    g.order.begin() + g.starts[v + 1]);
+    EXPECT_EQ(got, members) << "voxel " << v;
+    ++v;
+  }
+  EXPECT_EQ(GroupByVoxel(PointCloud(), voxel).size(), 0u);
 }
 
 TEST(ResampleTest, DownsamplesToASubsetDeterministically) {
