@@ -15,3 +15,7 @@ gtest_discover_tests(hitpr_model_test DISCOVERY_TIMEOUT 60)
 
 add_test(NAME pnv_eval_cli COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/pnv_eval_cli.py $<TARGET_FILE:hitpr-model>)
 set_tests_properties(pnv_eval_cli PROPERTIES TIMEOUT 300)
+
+add_test(NAME average_cli COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/average_cli.py
+  $<TARGET_FILE:hitpr-model> ${PROJECT_SOURCE_DIR}/model/default/hitpr-default.pt)
+set_tests_properties(average_cli PROPERTIES TIMEOUT 300)
