@@ -26,14 +26,6 @@ std::string ShapeString(const torch::Tensor& t) {
   return s + "]";
 }
 
-// All parameters and buffers by their module names.
-std::map<std::string, torch::Tensor> NamedState(HiTPRNet& net) {
-  std::map<std::string, torch::Tensor> state;
-  for (const auto& p : net->named_parameters(/*recurse=*/true)) state[p.key()] = p.value();
-  for (const auto& b : net->named_buffers(/*recurse=*/true)) state[b.key()] = b.value();
-  return state;
-}
-
 uint64_t Fnv1a(uint64_t h, const void* data, std::size_t n) {
   const auto* p = static_cast<const unsigned char*>(data);
   for (std::size_t i = 0; i < n; ++i) {
@@ -44,6 +36,13 @@ uint64_t Fnv1a(uint64_t h, const void* data, std::size_t n) {
 }
 
 }  // namespace
+
+std::map<std::string, torch::Tensor> NamedState(HiTPRNet& net) {
+  std::map<std::string, torch::Tensor> state;
+  for (const auto& p : net->named_parameters(/*recurse=*/true)) state[p.key()] = p.value();
+  for (const auto& b : net->named_buffers(/*recurse=*/true)) state[b.key()] = b.value();
+  return state;
+}
 
 std::string ModelVersion(HiTPRNet& net) {
   const std::string json = net->config().ToJson();

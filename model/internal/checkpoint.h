@@ -15,6 +15,9 @@
 
 namespace hitpr::model::internal {
 
+// Every parameter and buffer of `net` by its module name (the tensors themselves, not copies).
+std::map<std::string, torch::Tensor> NamedState(HiTPRNet& net);
+
 // Hash of the configuration JSON and every parameter/buffer (in name order), as
 // "<config name>-<16 hex digits>".
 std::string ModelVersion(HiTPRNet& net);

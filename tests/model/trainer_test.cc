@@ -5,6 +5,7 @@
 
 #include <filesystem>
 #include <fstream>
+#include <map>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -122,30 +123,20 @@ TEST(TrainerTest, KeptCheckpointsAverageToTheirElementWiseMean) {
   auto mean = internal::AverageCheckpoints(late);
   ASSERT_TRUE(mean.ok()) << mean.status();
   EXPECT_EQ(mean->extra.at("averaged_from"), absl::StrJoin(late, ","));
-  std::vector<internal::LoadedCheckpoint> parts;
-  for (const auto& path : late) parts.push_back(*internal::LoadCheckpoint(path));
+  std::vector<std::map<std::string, torch::Tensor>> parts;
+  for (const auto& path : late) {
+    auto loaded = internal::LoadCheckpoint(path);
+    ASSERT_TRUE(loaded.ok()) << loaded.status();
+    parts.push_back(internal::NamedState(loaded->net));
+  }
   int checked = 0, batch_norm = 0;
-  auto expected_state = [&](const std::string& name, int part) {
-    for (const auto& p : parts[part].net->named_parameters()) {
-      if (p.key() == name) return p.value();
-    }
-    for (const auto& b : parts[part].net->named_buffers()) {
-      if (b.key() == name) return b.value();
-    }
-    ADD_FAILURE() << name;
-    return torch::Tensor();
-  };
-  std::vector<std::pair<std::string, torch::Tensor>> state;
-  for (const auto& p : mean->net->named_parameters()) state.emplace_back(p.key(), p.value());
-  for (const auto& b : mean->net->named_buffers()) state.emplace_back(b.key(), b.value());
-  for (const auto& [name, value] : state) {
-    const torch::Tensor a = expected_state(name, 0), b = expected_state(name, 1),
-                        c = expected_state(name, 2);
+  for (const auto& [name, value] : internal::NamedState(mean->net)) {
+    const torch::Tensor a = parts[0].at(name), b = parts[1].at(name), c = parts[2].at(name);
     if (!value.is_floating_point()) {
       EXPECT_TRUE(torch::equal(value, c)) << name;
       continue;
     }
-    // The mean in double, rounded once: within one float ulp of (a + b + c) / 3 in float.
+    // The mean taken in double and rounded to float once, to the bit.
     const torch::Tensor want =
         ((a.to(torch::kFloat64) + b.to(torch::kFloat64) + c.to(torch::kFloat64)) / 3)
             .to(torch::kFloat32);
