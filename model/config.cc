@@ -54,9 +54,10 @@ absl::Status HiTPRConfig::Validate() const {
         absl::StrCat("config '", name, "': yaw_invariant = ", yaw_invariant,
                      "; expected 0 (off), 1 (azimuth), 2 (isotropic) or 3 (principal)"));
   }
-  if (pool < 0 || pool > 1) {
-    return absl::InvalidArgumentError(absl::StrCat("config '", name, "': pool = ", pool,
-                                                   "; expected 0 (max) or 1 (generalised mean)"));
+  if (pool < 0 || pool > 2) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("config '", name, "': pool = ", pool,
+                     "; expected 0 (max), 1 (generalised mean) or 2 (NetVLAD)"));
   }
   if (pair_bins < 0 || pair_bins > 256) {
     return absl::InvalidArgumentError(
@@ -281,6 +282,12 @@ int64_t CountParameters(const HiTPRConfig& c) {
   if (c.pool == 1) p += 1;
   // Aggregation: Lin(D_L, D_G, no bias) + BN.
   p += lin(c.d_concat(), c.d_global, false) + norm(c.d_global);
+  // NetVLAD: the soft assignment Lin(D_G, C), the C centres, Lin(C D_G, D_G, no bias) + BN.
+  if (c.pool == 2) {
+    const int64_t clusters = HiTPRConfig::kVladClusters;
+    p += lin(c.d_global, clusters, true) + clusters * c.d_global +
+         lin(clusters * c.d_global, c.d_global, false) + norm(c.d_global);
+  }
   return p;
 }
 
@@ -310,6 +317,12 @@ FlopCount CountFlops(const HiTPRConfig& c) {
     if (c.pair_bins != 0) f.lrt += N * N * 2 * c.num_long_blocks;
   }
   f.aggregate = N * c.d_concat() * c.d_global;
+  if (c.pool == 2) {
+    // NetVLAD: assignment logits and the weighted residual sums per cell and cluster, then
+    // the projection of the C D_G vector.
+    const double clusters = HiTPRConfig::kVladClusters;
+    f.aggregate += 2 * N * clusters * c.d_global + clusters * c.d_global * c.d_global;
+  }
   return f;
 }
 

@@ -39,8 +39,12 @@ struct HiTPRConfig {
   int yaw_invariant = 0;
   // Aggregation over cells: 0 = max-pool (the paper); 1 = generalised-mean pooling,
   // (mean_n x_n^p)^(1/p) per channel with a learned exponent p (initially 3; MinkLoc3D's
-  // GeM), which weighs every cell instead of one per channel. Serialised only when != 0.
+  // GeM), which weighs every cell instead of one per channel; 2 = NetVLAD (Arandjelovic et
+  // al.; PointNetVLAD's aggregation): kVladClusters learned centres, each cell's residuals to
+  // them summed with soft assignments, intra- and L2-normalised, then Lin(C D_G, D_G) + BN.
+  // Serialised only when != 0.
   int pool = 0;
+  static constexpr int kVladClusters = 16;
   // Yaw-invariant variants only: 0 = the cell-pair attention bias is linear in the pair
   // invariants; n > 0 adds, per long-range block, a learned piecewise-linear function of the
   // horizontal cell distance |d_xy| on n equal segments over [0, 2] (the model-input disc has

@@ -275,6 +275,17 @@ HiTPRNetImpl::HiTPRNetImpl(const HiTPRConfig& c) : config_(c) {
   }
   aggregate = register_module("aggregate", LinearBnRelu(c.d_concat(), c.d_global, false));
   if (c.pool == 1) gem_p = register_parameter("gem_p", torch::full({1}, 3.0));
+  if (c.pool == 2) {
+    const int64_t clusters = HiTPRConfig::kVladClusters;
+    vlad_assign = register_module("vlad_assign", torch::nn::Linear(c.d_global, clusters));
+    // PointNetVLAD's initialisation: centres of unit-variance features' scale / sqrt(D).
+    vlad_centres = register_parameter(
+        "vlad_centres", torch::randn({clusters, c.d_global}) / std::sqrt(double(c.d_global)));
+    vlad_proj = register_module(
+        "vlad_proj",
+        torch::nn::Linear(torch::nn::LinearOptions(clusters * c.d_global, c.d_global).bias(false)));
+    vlad_bn = register_module("vlad_bn", torch::nn::BatchNorm1d(c.d_global));
+  }
 }
 
 torch::Tensor HiTPRNetImpl::Short(const torch::Tensor& points, const torch::Tensor& centers,
@@ -323,16 +334,27 @@ torch::Tensor HiTPRNetImpl::LongRange(const torch::Tensor& short_feats, const to
 
 torch::Tensor HiTPRNetImpl::Aggregate(const torch::Tensor& long_feats) {
   auto x = aggregate->forward(long_feats);  // [B, N, D_G], after ReLU
+  namespace F = torch::nn::functional;
   torch::Tensor g;
-  if (config_.pool == 1) {
+  if (config_.pool == 2) {
+    // NetVLAD: a [B, N, C] = softmax_c(w_c . x_n + b_c); V_c = sum_n a_nc (x_n - mu_c), each
+    // V_c L2-normalised (intra-normalisation), the whole C D_G vector L2-normalised, then
+    // projected to D_G. A sum over cells of functions of each cell's features: invariant to
+    // their order, and to a turn wherever the features are.
+    auto a = torch::softmax(vlad_assign->forward(x), -1);  // [B, N, C]
+    auto v = torch::matmul(a.transpose(1, 2), x) -         // [B, C, D_G]
+             a.sum(1).unsqueeze(-1) * vlad_centres.unsqueeze(0);
+    v = F::normalize(v, F::NormalizeFuncOptions().p(2).dim(2).eps(1e-12)).flatten(1);
+    v = F::normalize(v, F::NormalizeFuncOptions().p(2).dim(1).eps(1e-12));
+    g = vlad_bn->forward(vlad_proj->forward(v));
+  } else if (config_.pool == 1) {
     // GeM: (mean_n x^p)^(1/p), p >= 1 (p = 1 is the mean; p -> inf tends to the max).
     auto p = gem_p.clamp_min(1.0);
     g = x.clamp_min(1e-6).pow(p).mean(1).pow(1.0 / p);
   } else {
     g = std::get<0>(x.max(/*dim=*/1));
   }
-  return torch::nn::functional::normalize(
-      g, torch::nn::functional::NormalizeFuncOptions().p(2).dim(1).eps(1e-12));
+  return F::normalize(g, F::NormalizeFuncOptions().p(2).dim(1).eps(1e-12));
 }
 
 torch::Tensor HiTPRNetImpl::forward(const torch::Tensor& points, const torch::Tensor& centers,

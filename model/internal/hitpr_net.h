@@ -101,6 +101,12 @@ class HiTPRNetImpl : public torch::nn::Module {
   torch::Tensor pair_table;  // pair_bins only: [M, pair_bins + 1] knots of the distance bias
   LinearBnRelu aggregate{nullptr};
   torch::Tensor gem_p;  // pool 1 only: the GeM exponent, [1]
+  // pool 2 only (NetVLAD): soft assignment D_G -> C, centres [C, D_G], projection C D_G -> D_G
+  // and its batch norm.
+  torch::nn::Linear vlad_assign{nullptr};
+  torch::Tensor vlad_centres;
+  torch::nn::Linear vlad_proj{nullptr};
+  torch::nn::BatchNorm1d vlad_bn{nullptr};
 
  private:
   HiTPRConfig config_;

@@ -84,7 +84,10 @@ TEST(ConfigTest, PoolAndPairBinsAreOptionalInJson) {
   auto no_pairs = ApplyOverrides(c, "pair_bins=16");  // the paper's network has no pair bias
   ASSERT_FALSE(no_pairs.ok());
   EXPECT_THAT(std::string(no_pairs.status().message()), HasSubstr("pair_bins = 16"));
-  EXPECT_FALSE(ApplyOverrides(c, "pool=2").ok());
+  EXPECT_FALSE(ApplyOverrides(c, "pool=3").ok());
+  auto vlad = ApplyOverrides(c, "yaw_invariant=2,pool=2");  // NetVLAD
+  ASSERT_TRUE(vlad.ok()) << vlad.status();
+  EXPECT_EQ(HiTPRConfig::FromJson(vlad->ToJson())->pool, 2);
   EXPECT_FALSE(ApplyOverrides(c, "yaw_invariant=2,pair_bins=-1").ok());
   // The designs: 0 (paper) to 3 (principal).
   auto principal = ApplyOverrides(c, "yaw_invariant=3");

@@ -34,9 +34,10 @@ TEST(NetTest, ModuleParameterCountEqualsAnalyticCount) {
     for (const auto& p : net->parameters()) n += p.numel();
     EXPECT_EQ(n, CountParameters(c)) << name;
   }
-  // The options that add parameters: the distance-bias knots and the GeM exponent.
-  for (const char* overrides : {"yaw_invariant=2,pair_bins=16", "pool=1",
-                                "yaw_invariant=1,pool=1,pair_bins=4", "yaw_invariant=3"}) {
+  // The options that add parameters: the distance-bias knots, the GeM exponent and NetVLAD.
+  for (const char* overrides :
+       {"yaw_invariant=2,pair_bins=16", "pool=1", "yaw_invariant=1,pool=1,pair_bins=4",
+        "yaw_invariant=3", "yaw_invariant=2,pool=2"}) {
     HiTPRConfig c = *ApplyOverrides(*NamedConfig("tiny"), overrides);
     HiTPRNet net(c);
     int64_t n = 0;
@@ -83,6 +84,70 @@ TEST(NetTest, PrincipalCellFeaturesMatchAHandComputation) {
   // The isotropic design's features are the first three.
   auto iso = CellOffsetInvariants(points, centers, neighbors, 2);
   EXPECT_LT((iso - f.narrow(-1, 0, 3)).abs().max().item<float>(), 1e-6);
+}
+
+// NetVLAD (pool 2) against scalar loops over the same weights: soft assignment, residual
+// sums, intra- and L2-normalisation, projection, batch norm (eval), unit norm. Reordering the
+// cells changes nothing.
+TEST(NetTest, NetVladAggregationMatchesScalarLoops) {
+  HiTPRConfig c = *ApplyOverrides(Tiny(), "yaw_invariant=2,pool=2");
+  torch::manual_seed(5);
+  HiTPRNet net(c);
+  net->eval();
+  // Non-trivial batch-norm statistics, so that the eval-mode affine map is exercised.
+  torch::NoGradGuard no_grad;
+  net->vlad_bn->running_mean.uniform_(-0.1, 0.1);
+  net->vlad_bn->running_var.uniform_(0.5, 2.0);
+  net->vlad_bn->weight.uniform_(0.5, 1.5);
+  net->vlad_bn->bias.uniform_(-0.2, 0.2);
+  const int64_t n = c.num_cells(), d = c.d_global, cl = HiTPRConfig::kVladClusters;
+  auto long_feats = torch::randn({1, n, c.d_concat()});
+  auto got = net->Aggregate(long_feats);
+  auto x = net->aggregate->forward(long_feats)[0].to(torch::kDouble);  // [N, D]
+  auto w = net->vlad_assign->weight.to(torch::kDouble),
+       b = net->vlad_assign->bias.to(torch::kDouble);
+  auto mu = net->vlad_centres.to(torch::kDouble);
+  auto proj = net->vlad_proj->weight.to(torch::kDouble);
+  auto xa = x.accessor<double, 2>(), wa = w.accessor<double, 2>(), mua = mu.accessor<double, 2>();
+  auto ba = b.accessor<double, 1>();
+  auto pa = proj.accessor<double, 2>();
+  std::vector<double> v(cl * d, 0.0);
+  for (int64_t i = 0; i < n; ++i) {
+    std::vector<double> logit(cl);
+    double top = -1e300, sum = 0;
+    for (int64_t k = 0; k < cl; ++k) {
+      logit[k] = ba[k];
+      for (int64_t j = 0; j < d; ++j) logit[k] += wa[k][j] * xa[i][j];
+      top = std::max(top, logit[k]);
+    }
+    for (auto& l : logit) sum += (l = std::exp(l - top));
+    for (int64_t k = 0; k < cl; ++k)
+      for (int64_t j = 0; j < d; ++j) v[k * d + j] += logit[k] / sum * (xa[i][j] - mua[k][j]);
+  }
+  double all = 0;
+  for (int64_t k = 0; k < cl; ++k) {
+    double norm = 0;
+    for (int64_t j = 0; j < d; ++j) norm += v[k * d + j] * v[k * d + j];
+    norm = std::max(std::sqrt(norm), 1e-12);
+    for (int64_t j = 0; j < d; ++j) all += (v[k * d + j] /= norm) * v[k * d + j];
+  }
+  for (auto& e : v) e /= std::sqrt(all);
+  std::vector<double> g(d);
+  double gn = 0;
+  auto& bn = net->vlad_bn;
+  for (int64_t o = 0; o < d; ++o) {
+    double y = 0;
+    for (int64_t j = 0; j < cl * d; ++j) y += pa[o][j] * v[j];
+    g[o] = (y - bn->running_mean[o].item<double>()) /
+               std::sqrt(bn->running_var[o].item<double>() + bn->options.eps()) *
+               bn->weight[o].item<double>() +
+           bn->bias[o].item<double>();
+    gn += g[o] * g[o];
+  }
+  for (int64_t o = 0; o < d; ++o)
+    EXPECT_NEAR(got[0][o].item<double>(), g[o] / std::sqrt(gn), 1e-5) << o;
+  auto shuffled = long_feats.index_select(1, torch::randperm(n));
+  EXPECT_TRUE(torch::allclose(net->Aggregate(shuffled), got, 1e-5, 1e-6));
 }
 
 TEST(NetTest, InferencePathEqualsAutogradPath) {
