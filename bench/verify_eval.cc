@@ -160,10 +160,25 @@ int main(int argc, char** argv) {
   app.add_flag("--warm", warm,
                "prepare every frame's place side once first (the server's verification cache, "
                "warm): per-candidate times then exclude the place's k-d tree and grids");
+  std::string fine_metric = "point-to-point";
+  app.add_option("--fine-metric", fine_metric, "the fine stages' error")
+      ->capture_default_str()
+      ->check(CLI::IsMember({"point-to-point", "point-to-plane"}));
+  app.add_option("--normal-radius", reg.normal_radius,
+                 "point-to-plane: the neighbourhood of a query point's normal (m)")
+      ->capture_default_str()
+      ->check(CLI::Range(0.05, 10.0));
+  app.add_option("--min-planarity", reg.min_planarity,
+                 "point-to-plane: a normal only where (l1 - l0) / l2 reaches this")
+      ->capture_default_str()
+      ->check(CLI::Range(0.0, 1.0));
   app.add_option("--voxel", reg.voxel, "query voxel (m)")
       ->capture_default_str()
       ->check(CLI::Range(0.05, 10.0));
   CLI11_PARSE(app, argc, argv);
+  reg.fine_metric = fine_metric == "point-to-plane"
+                        ? pointcloud::RegistrationOptions::FineMetric::kPointToPlane
+                        : pointcloud::RegistrationOptions::FineMetric::kPointToPoint;
 
   // Any sequence of metric clouds with poses: kitti-bev frames, raw KITTI scans (through the
   // map pipeline's rasterisation, as the client converts them), or a folder of files with a
@@ -238,6 +253,7 @@ int main(int argc, char** argv) {
   int queries = 0, revisits = 0, positives = 0, hit_before = 0, hit_after = 0, reverse = 0,
       reverse_before = 0, reverse_after = 0, reverse_success = 0, reverse_registered = 0;
   std::vector<double> t_errs, yaw_errs, times_ms, query_ms;
+  int64_t icp_iterations = 0;                              // over every registration
   std::vector<double> verified_t_errs, verified_yaw_errs;  // of the verified claims
   std::vector<pointcloud::PreparedPlace> prepared_places;  // --warm: one per frame
   double prepare_ms = 0;
@@ -304,6 +320,7 @@ int main(int argc, char** argv) {
       times_ms.push_back(
           std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
       if (!r.ok()) continue;
+      icp_iterations += r->iterations;
       cand.reg = *r;
       cand.verified =
           r->fitness >= min_fitness && r->rmse <= max_rmse && r->ambiguity <= max_ambiguity;
@@ -431,6 +448,8 @@ int main(int argc, char** argv) {
       warm ? " (place sides prepared beforehand)" : "", Percentile(times_ms, 0.5),
       Percentile(times_ms, 0.95), times_ms.size(), k, Percentile(query_ms, 0.5),
       Percentile(query_ms, 0.95));
+  std::printf("ICP iterations per registration (coarse and fine stages): mean %.2f\n",
+              static_cast<double>(icp_iterations) / std::max<std::size_t>(times_ms.size(), 1));
   if (warm) std::printf("preparing one place side: %.2f ms (mean over every frame)\n", prepare_ms);
   if (!pr_plot.empty()) {
     auto png = model::eval::PlotCurvesPng({curve}, "VERIFIED LOOP CLOSURES", "RECALL", "PRECISION");

@@ -1,6 +1,8 @@
 #include "pointcloud/registration.h"
 
+#include <Eigen/Cholesky>
 #include <Eigen/Core>
+#include <Eigen/Eigenvalues>
 #include <algorithm>
 #include <cassert>
 #include <cmath>
@@ -494,12 +496,29 @@ double Ambiguity(const PointCloud& query, const Occupancy& place, const Transfor
 // `max_distance`.
 // `hints`: one per query point, carried from iteration to iteration and stage to stage
 // (Nearest).
+// `normals`, when given (one per query point, (0, 0, 0) = none): the point-to-plane update
+// (PlaneStep) instead of the closed-form point-to-point one.
+bool PlaneStep(const PointCloud& query, const KdTree& tree, const PointCloud& place,
+               const std::vector<std::array<float, 3>>& normals, double max_sq, float bound,
+               std::vector<uint32_t>& hints, Transform4& T);
 int IcpStage(const PointCloud& query, const KdTree& tree, const PointCloud& place,
-             float max_distance, int iterations, Transform4& T, std::vector<uint32_t>& hints) {
+             float max_distance, int iterations, Transform4& T, std::vector<uint32_t>& hints,
+             const std::vector<std::array<float, 3>>* normals = nullptr) {
   const double max_sq = static_cast<double>(max_distance) * max_distance;
   const float bound = SearchBound(max_sq);
   int done = 0;
   for (int it = 0; it < iterations; ++it, ++done) {
+    if (normals != nullptr) {
+      const Transform4 before = T;
+      if (!PlaneStep(query, tree, place, *normals, max_sq, bound, hints, T)) break;
+      const double change =
+          std::abs(std::remainder(T.yaw - before.yaw, 2 * kPi)) * 10 + (T.t - before.t).norm();
+      if (change < 1e-3) {
+        ++done;
+        break;
+      }
+      continue;
+    }
     const Posed posed(T);
     Eigen::Vector3d qs = Eigen::Vector3d::Zero(), ps = Eigen::Vector3d::Zero();
     std::vector<std::pair<Eigen::Vector3d, Eigen::Vector3d>> pairs;
@@ -541,6 +560,94 @@ int IcpStage(const PointCloud& query, const KdTree& tree, const PointCloud& plac
   return done;
 }
 
+// One Gauss-Newton step of 4-DoF point-to-plane ICP with the query's normals. The update
+// (theta, dt) turns the aligned query x = T q about the place's z axis and shifts it:
+// x' = R(theta) x + dt. A query point with normal n (in the place's frame m = R(T.yaw) n) and
+// partner p has the residual (R(theta) m) . (x' - p): the distance of p from the query's
+// tangent plane, which moves with the query. To first order in the update it is
+//   m . (x - p) + (m_y p_x - m_x p_y) theta + m . dt,
+// a point without a normal has the three residuals x - p + theta (-x_y, x_x, 0) + dt. The
+// normal equations get a tiny damping, so a direction that nothing constrains (a scene of
+// ground alone leaves x, y and yaw free) stays where it is. False when under 3 pairs.
+bool PlaneStep(const PointCloud& query, const KdTree& tree, const PointCloud& place,
+               const std::vector<std::array<float, 3>>& normals, double max_sq, float bound,
+               std::vector<uint32_t>& hints, Transform4& T) {
+  const Posed posed(T);
+  Eigen::Matrix4d H = Eigen::Matrix4d::Zero();
+  Eigen::Vector4d g = Eigen::Vector4d::Zero();
+  auto add = [&](const Eigen::Vector4d& J, double r) {
+    H.noalias() += J * J.transpose();
+    g += J * r;
+  };
+  int pairs = 0;
+  for (std::size_t i = 0; i < query.size(); ++i) {
+    uint32_t idx;
+    float d2;
+    if (!Nearest(tree, place, posed, query.point(i), max_sq, bound, hints[i], &idx, &d2)) continue;
+    ++pairs;
+    const Eigen::Vector3d x = posed.Apply(query.point(i));
+    const float* pf = place.point(idx);
+    const Eigen::Vector3d p(pf[0], pf[1], pf[2]);
+    const auto& n = normals[i];
+    if (n[0] != 0 || n[1] != 0 || n[2] != 0) {
+      const Eigen::Vector3d m(posed.c * n[0] - posed.s * n[1], posed.s * n[0] + posed.c * n[1],
+                              n[2]);
+      add(Eigen::Vector4d(m.y() * p.x() - m.x() * p.y(), m.x(), m.y(), m.z()), m.dot(x - p));
+    } else {
+      add(Eigen::Vector4d(-x.y(), 1, 0, 0), x.x() - p.x());
+      add(Eigen::Vector4d(x.x(), 0, 1, 0), x.y() - p.y());
+      add(Eigen::Vector4d(0, 0, 0, 1), x.z() - p.z());
+    }
+  }
+  if (pairs < 3) return false;
+  H.diagonal().array() += 1e-9 * H.trace() + 1e-12;
+  const Eigen::Vector4d delta = -H.ldlt().solve(g);
+  if (!delta.allFinite()) return false;
+  const double c = std::cos(delta[0]), s = std::sin(delta[0]);
+  T.yaw += delta[0];
+  T.t = Eigen::Vector3d(c * T.t.x() - s * T.t.y() + delta[1], s * T.t.x() + c * T.t.y() + delta[2],
+                        T.t.z() + delta[3]);
+  return true;
+}
+
+// Per point of `points`, the unit normal of its neighbourhood in `cloud` (the points within
+// `radius`, through `tree`): the covariance's eigenvector of the smallest eigenvalue, when
+// the neighbourhood is planar ((l1 - l0) / l2 >= min_planarity: its thinnest extent well
+// below the other two, which a line's or a blob's is not) and has 5 points or more;
+// (0, 0, 0) otherwise. Its sign does not matter (the residual is squared).
+std::vector<std::array<float, 3>> Normals(const PointCloud& points, const PointCloud& cloud,
+                                          const KdTree& tree, float radius, float min_planarity) {
+  std::vector<std::array<float, 3>> out(points.size(), {0.f, 0.f, 0.f});
+  std::vector<std::pair<uint32_t, float>> found;
+  const nanoflann::SearchParams params(32, 0.f, /*sorted=*/false);
+  for (std::size_t i = 0; i < points.size(); ++i) {
+    found.clear();
+    tree.radiusSearch(points.point(i), radius * radius, found, params);
+    if (found.size() < 5) continue;
+    // One pass, about the point itself (its neighbours lie within `radius` of it, so the
+    // sums stay small and the cancellation in S / n - mean mean^T harmless).
+    const float* o = points.point(i);
+    Eigen::Vector3d sum = Eigen::Vector3d::Zero();
+    Eigen::Matrix3d outer = Eigen::Matrix3d::Zero();
+    for (const auto& f : found) {
+      const float* q = cloud.point(f.first);
+      const Eigen::Vector3d d(q[0] - o[0], q[1] - o[1], q[2] - o[2]);
+      sum += d;
+      outer.noalias() += d * d.transpose();
+    }
+    const double count = static_cast<double>(found.size());
+    const Eigen::Matrix3d C = outer / count - (sum / count) * (sum / count).transpose();
+    // Eigen's iterative solver (its closed form, computeDirect, is cheaper but less accurate
+    // on nearly repeated eigenvalues).
+    const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(C);
+    const Eigen::Vector3d l = eig.eigenvalues();  // ascending
+    if (!(l[2] > 0) || (l[1] - l[0]) / l[2] < min_planarity) continue;
+    const Eigen::Vector3d n = eig.eigenvectors().col(0).normalized();
+    out[i] = {static_cast<float>(n.x()), static_cast<float>(n.y()), static_cast<float>(n.z())};
+  }
+  return out;
+}
+
 void Score(const PointCloud& query, const KdTree& tree, const PointCloud& place, float inlier,
            const Transform4& T, std::vector<uint32_t>& hints, double* fitness, double* rmse) {
   const double max_sq = static_cast<double>(inlier) * inlier;
@@ -568,12 +675,13 @@ absl::Status RegistrationOptions::Validate() const {
       !(shift_step > 0) || !(shift_search >= 0) || shift_search / shift_step > 100 ||
       coarse_points < 10 || fine_points < 10 || iterations_per_stage < 1 || coarse_iterations < 1 ||
       !(fine_min_coarse_fitness >= 0 && fine_min_coarse_fitness <= 1) || !(inlier_distance > 0) ||
-      fine_schedule.empty()) {
+      fine_schedule.empty() || !(normal_radius > 0) ||
+      !(min_planarity >= 0 && min_planarity <= 1)) {
     return absl::InvalidArgumentError(
         "registration options: expected max_range > 0, rings >= 1, sectors >= 4, "
         "yaw_hypotheses >= 1, orientation_hypotheses 0..45, voxel > 0, coarse/fine points >= 10, "
         "iterations >= 1, fine_min_coarse_fitness 0..1, "
-        "inlier_distance > 0 and a fine schedule");
+        "inlier_distance > 0, a fine schedule, normal_radius > 0 and min_planarity 0..1");
   }
   return absl::OkStatus();
 }
@@ -602,10 +710,14 @@ absl::StatusOr<PreparedQuery> PreparedQuery::Prepare(const PointCloud& query,
   p.fine_ = subsample(options.fine_points);
   const Eigen::MatrixXf grid = PolarGrid(query, options);
   p.grid_.assign(grid.data(), grid.data() + grid.size());
-  if (options.orientation_hypotheses > 0) {
+  const bool plane = options.fine_metric == RegistrationOptions::FineMetric::kPointToPlane;
+  if (options.orientation_hypotheses > 0 || plane) {
     const CloudAdaptor adaptor{query};
     const KdTree tree(3, adaptor, nanoflann::KDTreeSingleIndexAdaptorParams(kLeafSize));
-    p.orientation_ = OrientationHistogram(query, tree);
+    if (options.orientation_hypotheses > 0) p.orientation_ = OrientationHistogram(query, tree);
+    if (plane) {
+      p.fine_normals_ = Normals(p.fine_, query, tree, options.normal_radius, options.min_planarity);
+    }
   }
   return p;
 }
@@ -768,7 +880,8 @@ absl::StatusOr<RegistrationResult> PreparedQuery::RegisterTo(const PreparedPlace
     std::vector<uint32_t> hints(fine_.size(), kNoHint);
     if (fine) {
       for (float d : options.fine_schedule) {
-        iterations += IcpStage(fine_, tree, place, d, options.iterations_per_stage, T, hints);
+        iterations += IcpStage(fine_, tree, place, d, options.iterations_per_stage, T, hints,
+                               fine_normals_.empty() ? nullptr : &fine_normals_);
       }
     }
     double fit, rmse;

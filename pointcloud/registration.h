@@ -13,11 +13,14 @@
 //      directions, which a translation leaves alone) gives `orientation_hypotheses` more;
 //      each heading and its half-turn get the translation (within +-shift_search) that
 //      lays most query points on the place's 2-D occupancy grid; the best pairs go on;
-//   2. fine: point-to-point ICP from each of those starts, correspondences from a
-//      nanoflann k-d tree over the place's points, each step solved in closed form (the 2-D
-//      Procrustes rotation about z of the centred xy pairs, the translation from the
-//      centroids), with a shrinking correspondence distance; the best heading after the
-//      coarse stages goes on to the fine ones.
+//   2. ICP from each of those starts, correspondences from a nanoflann k-d tree over the
+//      place's points, with a shrinking correspondence distance. The coarse stages are
+//      point-to-point, each step in closed form (the 2-D Procrustes rotation about z of the
+//      centred xy pairs, the translation from the centroids); the best heading after them goes
+//      on to the fine stages, point-to-point as well or (`fine_metric`) point-to-plane: each
+//      fine query point with a planar neighbourhood pulls only along its own surface normal
+//      (3-D, from the query's whole cloud, turned with the estimate), the others pull as
+//      points; each step one Gauss-Newton update of (yaw, x, y, z).
 // fitness = the share of query points whose nearest place point lies within
 // `inlier_distance` after alignment; rmse = the RMS distance of those inliers.
 
@@ -74,6 +77,15 @@ struct RegistrationOptions {
   // to 3.3 % (00) more registration instructions (docs/verification.md, "Figures, session 13").
   float fine_runner_up_margin = 0.1f;
   float inlier_distance = 0.5f;
+  // The fine stages' error: point-to-point, or point-to-plane with the query's normals (a
+  // fine point's neighbours within `normal_radius` in the query's whole cloud; a point whose
+  // neighbourhood is not planar, (l1 - l0) / l2 < `min_planarity` for the covariance's
+  // eigenvalues l0 <= l1 <= l2 (a line, a blob, or the edge row of a wall), or has fewer than
+  // 5 neighbours, keeps point-to-point).
+  enum class FineMetric { kPointToPoint, kPointToPlane };
+  FineMetric fine_metric = FineMetric::kPointToPoint;
+  float normal_radius = 1.f;
+  float min_planarity = 0.3f;
 
   absl::Status Validate() const;
 };
@@ -142,6 +154,9 @@ class PreparedQuery {
  private:
   RegistrationOptions options_;
   PointCloud coarse_, fine_;
+  // Point-to-plane only: per fine point its unit normal in the query's frame, or (0, 0, 0)
+  // where its neighbourhood is not planar.
+  std::vector<std::array<float, 3>> fine_normals_;
   std::vector<float> grid_;         // rings x sectors, row-major
   std::vector<float> orientation_;  // the orientation histogram (empty when turned off)
 };

@@ -6,7 +6,7 @@
 # (train-runs/inv-*-ms/train_log.csv, recall@1 on kitti-bev 06 every 100 steps) compare. The
 # preprocessed frames are kept in train-runs/cache (both designs share them), so a resume
 # starts training in seconds, not the ~25 min that preprocessing 00, 02 and 06 takes here.
-#   scripts/train-invariant.sh [azimuth|isotropic|both|gem|bins|gem-bins|neg20|neg15|neg20-ft|principal|hard100|long|swa|pairs16|seed2|vlad|vlad-seed2|narrow|narrow-seed2]   (default both, in
+#   scripts/train-invariant.sh [azimuth|isotropic|both|gem|bins|gem-bins|neg20|neg15|neg20-ft|principal|hard100|long|swa|pairs16|seed2|vlad|vlad-seed2|narrow|narrow-seed2|aug|aug-seed2]   (default both, in
 #   the background). gem, bins and gem-bins are the isotropic design with GeM pooling (pool=1),
 #   the piecewise-linear distance bias (pair_bins=16), or both (model/README.md); neg20 is the
 #   isotropic design with every frame beyond 20 m (not 50 m) a negative (neg15: beyond 15 m); neg20-ft continues neg20's
@@ -21,7 +21,9 @@
 #   neg20's recipe from another random start (--seed 2), to measure how much one run varies;
 #   vlad and vlad-seed2 are neg20's recipe with NetVLAD aggregation (pool=2), seeds 1 and 2;
 #   narrow and narrow-seed2 are neg20's recipe with half the attention and long-range widths
-#   (d_attn, d_long, d_value 64 instead of 128), seeds 1 and 2.
+#   (d_attn, d_long, d_value 64 instead of 128), seeds 1 and 2; aug and aug-seed2 are neg20's
+#   recipe with stronger augmentation (point dropout up to 30 %, not 10 %; jitter 0.01, not
+#   0.005), seeds 1 and 2.
 # Environment: HITPR_TRAIN_STEPS (6000; the learning rate decays over them), HITPR_TRAIN_THREADS
 # (1 per run), HITPR_EVAL_EVERY (100 steps; one validation pass costs minutes here).
 set -euo pipefail
@@ -65,6 +67,8 @@ case "$which" in
   vlad-seed2) run vlad-seed2 yaw_invariant=2,pool=2 "--negative-radius 20 --seed 2" ;;
   narrow) run narrow yaw_invariant=2,d_attn=64,d_long=64,d_value=64 "--negative-radius 20" ;;
   narrow-seed2) run narrow-seed2 yaw_invariant=2,d_attn=64,d_long=64,d_value=64 "--negative-radius 20 --seed 2" ;;
+  aug) run aug yaw_invariant=2 "--negative-radius 20 --dropout 0.3 --jitter 0.01" ;;
+  aug-seed2) run aug-seed2 yaw_invariant=2 "--negative-radius 20 --dropout 0.3 --jitter 0.01 --seed 2" ;;
   pairs16) run pairs16 yaw_invariant=2 "--negative-radius 20 --batch-pairs 16 --hard-every 200" ;;
-  *) echo "usage: train-invariant.sh [azimuth|isotropic|both|gem|bins|gem-bins|neg20|neg15|neg20-ft|principal|hard100|long|swa|pairs16|seed2|vlad|vlad-seed2|narrow|narrow-seed2]" >&2; exit 2 ;;
+  *) echo "usage: train-invariant.sh [azimuth|isotropic|both|gem|bins|gem-bins|neg20|neg15|neg20-ft|principal|hard100|long|swa|pairs16|seed2|vlad|vlad-seed2|narrow|narrow-seed2|aug|aug-seed2]" >&2; exit 2 ;;
 esac

@@ -50,6 +50,12 @@ Planar Relative(Planar place, Planar query) {
   return {c * dx + s * dy, -s * dx + c * dy, std::remainder(query.yaw - place.yaw, 2 * kPi)};
 }
 
+RegistrationOptions PointToPlane() {
+  RegistrationOptions o;
+  o.fine_metric = RegistrationOptions::FineMetric::kPointToPlane;
+  return o;
+}
+
 TEST(RegistrationTest, RecoversAKnownTurnAndShiftOfTheSameCloudExactly) {
   SyntheticScene scene = MakeStreetScene(SceneOptions{});
   const PointCloud place = Scan(scene, 40, 0, 0, 1);
@@ -62,17 +68,20 @@ TEST(RegistrationTest, RecoversAKnownTurnAndShiftOfTheSameCloudExactly) {
               static_cast<float>(-std::sin(yaw) * px + std::cos(yaw) * py),
               static_cast<float>(place.z(i) - tz));
   }
-  auto r = Register(query, place);
-  ASSERT_TRUE(r.ok()) << r.status();
-  EXPECT_NEAR(r->translation[0], tx, 0.02);
-  EXPECT_NEAR(r->translation[1], ty, 0.02);
-  EXPECT_NEAR(r->translation[2], tz, 0.02);
-  EXPECT_LT(AngleError(r->yaw, yaw), 0.2 * kPi / 180);
-  EXPECT_GT(r->fitness, 0.99);
-  EXPECT_LT(r->rmse, 0.02);
-  const auto q = r->orientation();
-  EXPECT_NEAR(q[0] * q[0] + q[3] * q[3], 1.0, 1e-12);
-  EXPECT_NEAR(2 * std::atan2(q[3], q[0]), r->yaw, 1e-9);
+  for (const RegistrationOptions& options : {RegistrationOptions{}, PointToPlane()}) {
+    auto r = Register(query, place, options);
+    ASSERT_TRUE(r.ok()) << r.status();
+    SCOPED_TRACE(static_cast<int>(options.fine_metric));
+    EXPECT_NEAR(r->translation[0], tx, 0.02);
+    EXPECT_NEAR(r->translation[1], ty, 0.02);
+    EXPECT_NEAR(r->translation[2], tz, 0.02);
+    EXPECT_LT(AngleError(r->yaw, yaw), 0.2 * kPi / 180);
+    EXPECT_GT(r->fitness, 0.99);
+    EXPECT_LT(r->rmse, 0.02);
+    const auto q = r->orientation();
+    EXPECT_NEAR(q[0] * q[0] + q[3] * q[3], 1.0, 1e-12);
+    EXPECT_NEAR(2 * std::atan2(q[3], q[0]), r->yaw, 1e-9);
+  }
 }
 
 // A heading between two sectors of the polar grid (6 degrees wide) starts ICP from the peak
@@ -106,13 +115,63 @@ TEST_P(RevisitTest, RecoversTheRelativePoseOfAnotherScanAtAnyHeading) {
   const Revisit v = GetParam();
   const PointCloud place = Scan(scene, v.place.x, v.place.y, v.place.yaw, 1);
   const PointCloud query = Scan(scene, v.query.x, v.query.y, v.query.yaw, 2);
-  auto r = Register(query, place);
-  ASSERT_TRUE(r.ok()) << r.status();
-  const Planar truth = Relative(v.place, v.query);
-  EXPECT_NEAR(r->translation[0], truth.x, 0.3);
-  EXPECT_NEAR(r->translation[1], truth.y, 0.3);
-  EXPECT_LT(AngleError(r->yaw, truth.yaw), 1.0 * kPi / 180) << r->yaw << " vs " << truth.yaw;
-  EXPECT_GT(r->fitness, 0.6);
+  for (const RegistrationOptions& options : {RegistrationOptions{}, PointToPlane()}) {
+    auto r = Register(query, place, options);
+    ASSERT_TRUE(r.ok()) << r.status();
+    const Planar truth = Relative(v.place, v.query);
+    const int metric = static_cast<int>(options.fine_metric);
+    EXPECT_NEAR(r->translation[0], truth.x, 0.3) << metric;
+    EXPECT_NEAR(r->translation[1], truth.y, 0.3) << metric;
+    EXPECT_LT(AngleError(r->yaw, truth.yaw), 1.0 * kPi / 180)
+        << r->yaw << " vs " << truth.yaw << ", metric " << metric;
+    EXPECT_GT(r->fitness, 0.6) << metric;
+  }
+}
+
+// Walls sampled on a lattice, seen again through a lattice offset by half a spacing (two
+// visits never sample a wall at the same spots): point-to-point pulls each query point towards
+// a lattice point up to half a spacing away along the wall, point-to-plane only across the
+// wall, so it ends nearer the true pose. Three walls (two parallel, one across) and a few
+// posts pin down x, y and yaw; the posts' points have no plane and pull as points.
+TEST(RegistrationTest, PointToPlaneAlignsDifferentlySampledWallsBetter) {
+  auto scene = [](float offset) {
+    PointCloud c;
+    const float step = 0.5f;
+    for (float u = -20 + offset; u <= 20; u += step) {
+      for (float z = 0.2f; z <= 3; z += 0.25f) {  // dense enough that edge rows are planar
+        c.Add(u, 6, z);                           // a wall along x, to the left
+        c.Add(u * 0.5f + 2, -7, z);               // a shorter one to the right
+        c.Add(15, u * 0.3f, z);                   // a wall across, ahead
+      }
+    }
+    for (float z = 0.2f; z <= 3; z += 0.3f) {  // posts
+      c.Add(-5, 2, z), c.Add(4, -3, z), c.Add(-12, -4, z);
+    }
+    return c;
+  };
+  const PointCloud place = scene(0);
+  const PointCloud seen = scene(0.25f);
+  const double yaw = 0.35, tx = 1.2, ty = -0.7;
+  PointCloud query;  // q = R^-1 (p - t)
+  for (std::size_t i = 0; i < seen.size(); ++i) {
+    const double px = seen.x(i) - tx, py = seen.y(i) - ty;
+    query.Add(static_cast<float>(std::cos(yaw) * px + std::sin(yaw) * py),
+              static_cast<float>(-std::sin(yaw) * px + std::cos(yaw) * py), seen.z(i));
+  }
+  RegistrationOptions point;
+  point.voxel = 0.3f;  // every point of the lattice stays a query point
+  RegistrationOptions plane = point;
+  plane.fine_metric = RegistrationOptions::FineMetric::kPointToPlane;
+  auto a = Register(query, place, point), b = Register(query, place, plane);
+  ASSERT_TRUE(a.ok() && b.ok());
+  auto error = [&](const RegistrationResult& r) {
+    return std::hypot(r.translation[0] - tx, r.translation[1] - ty);
+  };
+  std::printf("point-to-point %.3f m, %.3f deg; point-to-plane %.3f m, %.3f deg\n", error(*a),
+              AngleError(a->yaw, yaw) * 180 / kPi, error(*b), AngleError(b->yaw, yaw) * 180 / kPi);
+  EXPECT_LT(error(*b), 0.05);
+  EXPECT_LT(AngleError(b->yaw, yaw), 0.2 * kPi / 180);
+  EXPECT_LT(error(*b), error(*a));
 }
 
 INSTANTIATE_TEST_SUITE_P(
@@ -171,6 +230,13 @@ TEST(RegistrationTest, RefusesTooFewPointsAndBadOptions) {
     RegistrationOptions o;
     o.fine_min_coarse_fitness = f;
     EXPECT_EQ(Register(place, place, o).status().code(), absl::StatusCode::kInvalidArgument) << f;
+    RegistrationOptions planarity = PointToPlane(), radius = PointToPlane();
+    planarity.min_planarity = f;
+    radius.normal_radius = f > 1 ? -f : f;  // -0.1, -1.5, NaN
+    EXPECT_EQ(Register(place, place, planarity).status().code(), absl::StatusCode::kInvalidArgument)
+        << f;
+    EXPECT_EQ(Register(place, place, radius).status().code(), absl::StatusCode::kInvalidArgument)
+        << f;
   }
   for (int iterations : {0, -3}) {
     RegistrationOptions coarse, fine;
