@@ -637,9 +637,8 @@ std::vector<std::array<float, 3>> Normals(const PointCloud& points, const PointC
     }
     const double count = static_cast<double>(found.size());
     const Eigen::Matrix3d C = outer / count - (sum / count) * (sum / count).transpose();
-    // Eigen's iterative solver (its closed form, computeDirect, is cheaper but less accurate
-    // on nearly repeated eigenvalues).
-    const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(C);
+    Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig;
+    eig.computeDirect(C);                         // closed form, cheaper than the iterative solver
     const Eigen::Vector3d l = eig.eigenvalues();  // ascending
     if (!(l[2] > 0) || (l[1] - l[0]) / l[2] < min_planarity) continue;
     const Eigen::Vector3d n = eig.eigenvectors().col(0).normalized();
