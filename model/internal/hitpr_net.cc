@@ -278,7 +278,7 @@ HiTPRNetImpl::HiTPRNetImpl(const HiTPRConfig& c) : config_(c) {
   if (c.pool == 2) {
     const int64_t clusters = HiTPRConfig::kVladClusters;
     vlad_assign = register_module("vlad_assign", torch::nn::Linear(c.d_global, clusters));
-    // PointNetVLAD's initialisation: centres of unit-variance features' scale / sqrt(D).
+    // Centres drawn from N(0, 1 / D_G), as PointNetVLAD initialises them.
     vlad_centres = register_parameter(
         "vlad_centres", torch::randn({clusters, c.d_global}) / std::sqrt(double(c.d_global)));
     vlad_proj = register_module(
