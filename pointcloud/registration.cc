@@ -492,74 +492,6 @@ double Ambiguity(const PointCloud& query, const Occupancy& place, const Transfor
   return static_cast<double>(other) / at;
 }
 
-// One ICP stage: up to `iterations` closed-form 4-DoF updates with correspondences within
-// `max_distance`.
-// `hints`: one per query point, carried from iteration to iteration and stage to stage
-// (Nearest).
-// `normals`, when given (one per query point, (0, 0, 0) = none): the point-to-plane update
-// (PlaneStep) instead of the closed-form point-to-point one.
-bool PlaneStep(const PointCloud& query, const KdTree& tree, const PointCloud& place,
-               const std::vector<std::array<float, 3>>& normals, double max_sq, float bound,
-               std::vector<uint32_t>& hints, Transform4& T);
-int IcpStage(const PointCloud& query, const KdTree& tree, const PointCloud& place,
-             float max_distance, int iterations, Transform4& T, std::vector<uint32_t>& hints,
-             const std::vector<std::array<float, 3>>* normals = nullptr) {
-  const double max_sq = static_cast<double>(max_distance) * max_distance;
-  const float bound = SearchBound(max_sq);
-  int done = 0;
-  for (int it = 0; it < iterations; ++it, ++done) {
-    if (normals != nullptr) {
-      const Transform4 before = T;
-      if (!PlaneStep(query, tree, place, *normals, max_sq, bound, hints, T)) break;
-      const double change =
-          std::abs(std::remainder(T.yaw - before.yaw, 2 * kPi)) * 10 + (T.t - before.t).norm();
-      if (change < 1e-3) {
-        ++done;
-        break;
-      }
-      continue;
-    }
-    const Posed posed(T);
-    Eigen::Vector3d qs = Eigen::Vector3d::Zero(), ps = Eigen::Vector3d::Zero();
-    std::vector<std::pair<Eigen::Vector3d, Eigen::Vector3d>> pairs;
-    pairs.reserve(query.size());
-    for (std::size_t i = 0; i < query.size(); ++i) {
-      uint32_t idx;
-      float d2;
-      if (!Nearest(tree, place, posed, query.point(i), max_sq, bound, hints[i], &idx, &d2))
-        continue;
-      const float* q = query.point(i);
-      const float* p = place.point(idx);
-      pairs.emplace_back(Eigen::Vector3d(q[0], q[1], q[2]), Eigen::Vector3d(p[0], p[1], p[2]));
-      qs += pairs.back().first;
-      ps += pairs.back().second;
-    }
-    if (pairs.size() < 3) break;
-    const Eigen::Vector3d qc = qs / static_cast<double>(pairs.size());
-    const Eigen::Vector3d pc = ps / static_cast<double>(pairs.size());
-    double sxx = 0, sxy = 0;  // sum of dot and cross of the centred xy pairs
-    for (const auto& [q, p] : pairs) {
-      const double ax = q.x() - qc.x(), ay = q.y() - qc.y();
-      const double bx = p.x() - pc.x(), by = p.y() - pc.y();
-      sxx += ax * bx + ay * by;
-      sxy += ax * by - ay * bx;
-    }
-    Transform4 next;
-    next.yaw = std::atan2(sxy, sxx);
-    const double c = std::cos(next.yaw), s = std::sin(next.yaw);
-    next.t = {pc.x() - (c * qc.x() - s * qc.y()), pc.y() - (s * qc.x() + c * qc.y()),
-              pc.z() - qc.z()};
-    const double change =
-        std::abs(std::remainder(next.yaw - T.yaw, 2 * kPi)) * 10 + (next.t - T.t).norm();
-    T = next;
-    if (change < 1e-3) {
-      ++done;
-      break;
-    }
-  }
-  return done;
-}
-
 // One Gauss-Newton step of 4-DoF point-to-plane ICP with the query's normals. The update
 // (theta, dt) turns the aligned query x = T q about the place's z axis and shifts it:
 // x' = R(theta) x + dt. A query point with normal n (in the place's frame m = R(T.yaw) n) and
@@ -608,6 +540,69 @@ bool PlaneStep(const PointCloud& query, const KdTree& tree, const PointCloud& pl
   T.t = Eigen::Vector3d(c * T.t.x() - s * T.t.y() + delta[1], s * T.t.x() + c * T.t.y() + delta[2],
                         T.t.z() + delta[3]);
   return true;
+}
+
+// One closed-form 4-DoF point-to-point step: with the pairs of `query` moved by T and their
+// nearest place points within sqrt(max_sq), the yaw is the 2-D Procrustes rotation of the
+// centred xy pairs and the translation follows from the centroids (z included). False when
+// under 3 pairs.
+bool PointStep(const PointCloud& query, const KdTree& tree, const PointCloud& place, double max_sq,
+               float bound, std::vector<uint32_t>& hints, Transform4& T) {
+  const Posed posed(T);
+  Eigen::Vector3d qs = Eigen::Vector3d::Zero(), ps = Eigen::Vector3d::Zero();
+  std::vector<std::pair<Eigen::Vector3d, Eigen::Vector3d>> pairs;
+  pairs.reserve(query.size());
+  for (std::size_t i = 0; i < query.size(); ++i) {
+    uint32_t idx;
+    float d2;
+    if (!Nearest(tree, place, posed, query.point(i), max_sq, bound, hints[i], &idx, &d2)) continue;
+    const float* q = query.point(i);
+    const float* p = place.point(idx);
+    pairs.emplace_back(Eigen::Vector3d(q[0], q[1], q[2]), Eigen::Vector3d(p[0], p[1], p[2]));
+    qs += pairs.back().first;
+    ps += pairs.back().second;
+  }
+  if (pairs.size() < 3) return false;
+  const Eigen::Vector3d qc = qs / static_cast<double>(pairs.size());
+  const Eigen::Vector3d pc = ps / static_cast<double>(pairs.size());
+  double sxx = 0, sxy = 0;  // sum of dot and cross of the centred xy pairs
+  for (const auto& [q, p] : pairs) {
+    const double ax = q.x() - qc.x(), ay = q.y() - qc.y();
+    const double bx = p.x() - pc.x(), by = p.y() - pc.y();
+    sxx += ax * bx + ay * by;
+    sxy += ax * by - ay * bx;
+  }
+  T.yaw = std::atan2(sxy, sxx);
+  const double c = std::cos(T.yaw), s = std::sin(T.yaw);
+  T.t = {pc.x() - (c * qc.x() - s * qc.y()), pc.y() - (s * qc.x() + c * qc.y()), pc.z() - qc.z()};
+  return true;
+}
+
+// One ICP stage: up to `iterations` 4-DoF updates with correspondences within `max_distance`,
+// point-to-point (PointStep), or point-to-plane (PlaneStep) when `normals` is given (one per
+// query point, (0, 0, 0) = none); it stops once an update moves the pose by under 1 mm.
+// `hints`: one per query point, carried from iteration to iteration and stage to stage
+// (Nearest).
+int IcpStage(const PointCloud& query, const KdTree& tree, const PointCloud& place,
+             float max_distance, int iterations, Transform4& T, std::vector<uint32_t>& hints,
+             const std::vector<std::array<float, 3>>* normals = nullptr) {
+  const double max_sq = static_cast<double>(max_distance) * max_distance;
+  const float bound = SearchBound(max_sq);
+  int done = 0;
+  for (int it = 0; it < iterations; ++it, ++done) {
+    const Transform4 before = T;
+    const bool stepped = normals != nullptr
+                             ? PlaneStep(query, tree, place, *normals, max_sq, bound, hints, T)
+                             : PointStep(query, tree, place, max_sq, bound, hints, T);
+    if (!stepped) break;
+    const double change =
+        std::abs(std::remainder(T.yaw - before.yaw, 2 * kPi)) * 10 + (T.t - before.t).norm();
+    if (change < 1e-3) {
+      ++done;
+      break;
+    }
+  }
+  return done;
 }
 
 // Per point of `points`, the unit normal of its neighbourhood in `cloud` (the points within
