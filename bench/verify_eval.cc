@@ -18,6 +18,11 @@
 //                     [--k 10] [--limit N]
 //                     [--pipeline bev-disc|bev] [--pr-plot FILE.png] [--csv FILE]
 //                     [--rotate-queries SEED [--query-descriptors Q.npy]]
+// --truth-poses POSES.txt --truth-calib FILE [--truth-calib-key KEY] measure the relative-pose
+// errors (and so whether a claim is correct) against another ground truth, KITTI's own as LiDAR
+// poses (pointcloud::ReadKittiLidarPoses), while the dataset's poses still decide which frames
+// are revisits. The kitti-bev pose.txt is not the LiDAR's pose: a reverse revisit's relative
+// pose from it is off by about 2 m (docs/verification.md, "Figures, session 17").
 // --rotate-queries turns every query frame about the sensor's vertical axis by a random yaw
 // (drawn as `hitpr-model eval --rotate-queries SEED` draws them) before its geometry is made,
 // while the places keep the frames as recorded; the ground truth turns with it. The candidates
@@ -88,6 +93,7 @@ int main(int argc, char** argv) {
   CLI::App app{"Loop-closure verification on a sequence with poses (kitti-bev, KITTI scans)"};
   std::string dataset_arg, descriptors_path, query_descriptors_path, pipeline = "bev-disc", pr_plot,
                                                                      csv;
+  std::string truth_poses, truth_calib, truth_calib_key = "Tr:";
   uint64_t rotate_seed = 0;
   int k = 10, limit = 0, exclude = 100, model_points = 4096;
   app.add_option("--dataset", dataset_arg, "kitti-bev:PATH, kitti:PATH or files:PATH (with poses)")
@@ -109,6 +115,18 @@ int main(int argc, char** argv) {
       ->check(CLI::Range(64, 1 << 20));
   app.add_option("--pr-plot", pr_plot, "precision-recall curve of `verified` (PNG)");
   app.add_option("--csv", csv, "one row per query");
+  auto* truth_opt = app.add_option(
+      "--truth-poses", truth_poses,
+      "the relative poses' ground truth: KITTI camera-0 poses (poses.txt), one per frame; the "
+      "dataset's poses still decide the revisits");
+  app.add_option("--truth-calib", truth_calib,
+                 "the velodyne-to-camera-0 Tr for --truth-poses: the 12 numbers after "
+                 "--truth-calib-key on a line of this file (KITTI's calib.txt)")
+      ->needs(truth_opt);
+  truth_opt->needs(app.get_option("--truth-calib"));
+  app.add_option("--truth-calib-key", truth_calib_key,
+                 "the key that starts the Tr line (e.g. '00 ' in kitti-scans/velo_to_cam_Tr.txt)")
+      ->capture_default_str();
   auto* rotate_opt = app.add_option(
       "--rotate-queries", rotate_seed,
       "turn every query frame by a random yaw from this seed (places stay as recorded)");
@@ -220,6 +238,17 @@ int main(int argc, char** argv) {
 
   std::vector<PointCloud> geometry(frames), query_geometry(rotate ? frames : 0);
   std::vector<Eigen::Isometry3d> pose(frames);
+  // The relative poses' ground truth: the dataset's poses, or --truth-poses.
+  std::vector<Eigen::Isometry3d> truth_pose;
+  if (!truth_poses.empty()) {
+    auto t = pointcloud::ReadKittiLidarPoses(truth_poses, truth_calib, truth_calib_key);
+    if (!t.ok()) return Fail(t.status());
+    if (t->size() < static_cast<std::size_t>(frames)) {
+      return Fail(absl::InvalidArgumentError(absl::StrCat(
+          "--truth-poses ", truth_poses, ": ", t->size(), " poses; the dataset has ", frames)));
+    }
+    for (int i = 0; i < frames; ++i) truth_pose.push_back(ToIsometry((*t)[i]));
+  }
   std::vector<double> query_yaw(frames, 0.0);  // the query's turn (--rotate-queries)
   std::mt19937_64 rng(rotate_seed);
   auto make_geometry = [&](const PointCloud& cloud) -> absl::StatusOr<PointCloud> {
@@ -246,6 +275,7 @@ int main(int argc, char** argv) {
     }
     if ((i + 1) % 500 == 0) std::fprintf(stderr, "geometry %d/%d\n", i + 1, frames);
   }
+  if (truth_pose.empty()) truth_pose = pose;
   const int dim = npy->cols;
   const double min_fitness = server::MapSettings::kDefaultVerifyMinFitness;
   const double max_rmse = server::MapSettings::kDefaultVerifyMaxRmse;
@@ -325,7 +355,7 @@ int main(int argc, char** argv) {
       cand.verified =
           r->fitness >= min_fitness && r->rmse <= max_rmse && r->ambiguity <= max_ambiguity;
       // A query turned by yaw (its points Rz(yaw) p) was taken by a sensor at pose * Rz(-yaw).
-      const Eigen::Isometry3d truth = pose[cand.frame].inverse() * pose[q] *
+      const Eigen::Isometry3d truth = truth_pose[cand.frame].inverse() * truth_pose[q] *
                                       Eigen::AngleAxisd(-query_yaw[q], Eigen::Vector3d::UnitZ());
       const Eigen::Vector3d t_est(r->translation[0], r->translation[1], r->translation[2]);
       cand.t_err = (t_est - truth.translation()).head<2>().norm();

@@ -109,8 +109,8 @@ absl::StatusOr<BevImage> RasterizeBev(const PointCloud& scan, const BevRasterOpt
   image.rows = image.cols = n;
   image.counts.assign(static_cast<std::size_t>(n) * n, 0);
   for (const auto& p : voxel_points) {
-    const int64_t row = half - FloorIndex(p[0], cell);
-    const int64_t col = half - FloorIndex(p[1], cell);
+    const int64_t row = half - ColumnIndex(p[0], cell);
+    const int64_t col = half - ColumnIndex(p[1], cell);
     if (row < 0 || row >= n || col < 0 || col >= n) continue;
     uint8_t& c = image.counts[static_cast<std::size_t>(row) * n + col];
     if (c < grid.max_count) ++c;
@@ -133,9 +133,9 @@ PointCloud LiftBev(const BevImage& image, const BevGridOptions& grid) {
     for (int c = 0; c < image.cols; ++c) {
       const int count = image.at(r, c);
       if (count == 0) continue;
-      // Invert row = half - floor(x / cell): x lies in [(half - row) cell, (half - row + 1) cell).
-      const float x = (half_r - r + 0.5f) * grid.cell;
-      const float y = (half_c - c + 0.5f) * grid.cell;
+      // Invert row = half - trunc(x / cell).
+      const float x = ColumnCentre(half_r - r, grid.cell);
+      const float y = ColumnCentre(half_c - c, grid.cell);
       for (int i = 0; i < count; ++i) cloud.Add(x, y, grid.lift_base_z + (i + 0.5f) * grid.cell);
     }
   }

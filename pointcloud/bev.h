@@ -7,10 +7,14 @@
 // frames (BEVPlace's generator): a square grid of `cell` metre columns around the sensor,
 // each holding the number of occupied `cell`-sized voxels in that column, capped at `max_count`.
 //
-// Grid geometry (as measured on ../shared/data/kitti-bev, see its README): the sensor is at
-// pixel (half, half) with half = floor(range / cell); row = half - floor(x / cell),
-// col = half - floor(y / cell) (x forward, y left). With range 30 m and 0.4 m cells the grid is
-// 151 x 151.
+// Grid geometry (measured on ../shared/data/kitti-bev against the raw scans of kitti-scans):
+// the sensor is at pixel (half, half) with half = floor(range / cell); row = half - trunc(x /
+// cell), col = half - trunc(y / cell) (x forward, y left), trunc rounding toward zero as the
+// generator's int() cast does. So the sensor's row spans -cell < x < cell, twice the others,
+// and row half - k spans [k cell, (k + 1) cell) for k >= 1, (-(|k| + 1) cell, -|k| cell] for
+// k <= -1. With range 30 m and 0.4 m cells the grid is 151 x 151. (The README of the data
+// says floor; the raw scans rasterised with floor agree with their frames at an occupied-column
+// IoU of 0.52, with trunc at 0.90: pointcloud/README.md.)
 
 #include <cstdint>
 #include <string>
@@ -22,15 +26,26 @@
 
 namespace hitpr::pointcloud {
 
-// floor(v / cell) as an integer index, clamped to +-2^40 (and NaN to the lower bound) so that
+// A whole number `q` as an integer index, clamped to +-2^40 (and NaN to the lower bound) so that
 // hostile coordinates such as 1e30 cannot overflow the float-to-integer conversion (which is
 // undefined behaviour; found by fuzz/fuzz_preprocess).
-inline int64_t FloorIndex(double v, double cell) {
+inline int64_t ClampedIndex(double q) {
   constexpr double kMax = 1099511627776.0;  // 2^40
-  const double q = std::floor(v / cell);
   if (!(q > -kMax)) return -static_cast<int64_t>(kMax);
   if (q > kMax) return static_cast<int64_t>(kMax);
   return static_cast<int64_t>(q);
+}
+
+// floor(v / cell) as an integer index, clamped (ClampedIndex).
+inline int64_t FloorIndex(double v, double cell) { return ClampedIndex(std::floor(v / cell)); }
+
+// trunc(v / cell) as an integer index (the column of coordinate v), clamped (ClampedIndex).
+inline int64_t ColumnIndex(double v, double cell) { return ClampedIndex(std::trunc(v / cell)); }
+
+// The centre of column k (the inverse of ColumnIndex): 0 for k = 0, whose column spans
+// (-cell, cell); (k + 0.5) cell for k > 0 and (k - 0.5) cell for k < 0.
+inline float ColumnCentre(int64_t k, float cell) {
+  return k == 0 ? 0.f : (static_cast<float>(k) + (k > 0 ? 0.5f : -0.5f)) * cell;
 }
 
 struct BevGridOptions {
@@ -80,7 +95,8 @@ struct BevRasterOptions {
 // Rasterises a metric scan (sensor frame) into column counts.
 absl::StatusOr<BevImage> RasterizeBev(const PointCloud& scan, const BevRasterOptions& options);
 
-// Lifts column counts to a 2.5-D cloud: `count` points stacked at the column's centre.
+// Lifts column counts to a 2.5-D cloud: `count` points stacked at the column's centre
+// (ColumnCentre).
 PointCloud LiftBev(const BevImage& image, const BevGridOptions& grid);
 
 // The kitti-bev PNG encoding: pixel = round(count * 255 / max_count); decoding inverts it

@@ -175,6 +175,30 @@ int64_t NumberFromStem(const fs::path& p, int64_t fallback) {
   return absl::SimpleAtoi(p.stem().string(), &v) ? v : fallback;
 }
 
+// The 12 numbers after `key` on the first line of `path` that starts with it; NotFound when no
+// line does.
+absl::StatusOr<std::array<double, 12>> ReadCalibration(const std::string& path,
+                                                       absl::string_view key) {
+  HITPR_ASSIGN_OR_RETURN(std::string calib, ReadFileToString(path));
+  for (absl::string_view line : absl::StrSplit(calib, '\n')) {
+    if (!absl::StartsWith(line, key)) continue;
+    std::vector<absl::string_view> tok = SplitWhitespace(line.substr(key.size()));
+    if (tok.size() != 12) {
+      return absl::InvalidArgumentError(
+          absl::StrCat(path, ": '", key, "' has ", tok.size(), " values; expected 12"));
+    }
+    std::array<double, 12> m;
+    for (int k = 0; k < 12; ++k) {
+      if (!absl::SimpleAtod(tok[k], &m[k]) || !std::isfinite(m[k])) {
+        return absl::InvalidArgumentError(
+            absl::StrCat(path, ": '", key, "' value '", tok[k], "' is not a finite number"));
+      }
+    }
+    return m;
+  }
+  return absl::NotFoundError(absl::StrCat(path, ": no line starts with '", key, "'"));
+}
+
 absl::Status OpenKittiBev(Dataset& ds) {
   const fs::path root(ds.root);
   HITPR_RETURN_IF_ERROR(RequireDir(root / "imgs", "a kitti-bev sequence has imgs/"));
@@ -228,26 +252,10 @@ absl::Status OpenKitti(Dataset& ds) {
   static constexpr Mat4 kNominalTr = {0, -1, 0, 0, 0, 0, -1, 0, 1, 0, 0, 0, 0, 0, 0, 1};
   Mat4 tr = kNominalTr;
   if (fs::exists(root / "calib.txt")) {
-    HITPR_ASSIGN_OR_RETURN(std::string calib, ReadFileToString((root / "calib.txt").string()));
-    bool found = false;
-    for (absl::string_view line : absl::StrSplit(calib, '\n')) {
-      if (!absl::StartsWith(line, "Tr:")) continue;
-      std::vector<absl::string_view> tok = SplitWhitespace(line.substr(3));
-      if (tok.size() != 12) {
-        return absl::InvalidArgumentError(absl::StrCat((root / "calib.txt").string(), ": Tr has ",
-                                                       tok.size(), " values; expected 12"));
-      }
-      std::array<double, 12> m;
-      for (int k = 0; k < 12; ++k) {
-        if (!absl::SimpleAtod(tok[k], &m[k])) {
-          return absl::InvalidArgumentError(absl::StrCat(
-              (root / "calib.txt").string(), ": Tr value '", tok[k], "' is not a number"));
-        }
-      }
-      tr = ToMat4(m);
-      found = true;
-    }
-    if (!found) tr = kNominalTr;
+    auto calib = ReadCalibration((root / "calib.txt").string(), "Tr:");
+    const bool found = calib.ok();
+    if (!found && !absl::IsNotFound(calib.status())) return calib.status();
+    if (found) tr = ToMat4(*calib);
     if (!found && !poses.empty()) {
       ds.warnings.push_back(absl::StrCat(
           (root / "calib.txt").string(),
@@ -447,6 +455,23 @@ absl::Status OpenFiles(Dataset& ds) {
 }
 
 }  // namespace
+
+absl::StatusOr<std::vector<Pose>> ReadKittiLidarPoses(const std::string& poses_path,
+                                                      const std::string& calib_path,
+                                                      absl::string_view key) {
+  using Matrix3x4 = std::array<double, 12>;
+  HITPR_ASSIGN_OR_RETURN(std::vector<Matrix3x4> poses, ReadMatrices(poses_path));
+  HITPR_ASSIGN_OR_RETURN(Matrix3x4 tr, ReadCalibration(calib_path, key));
+  const Mat4 t = ToMat4(tr), t_inv = InverseRigid(t);
+  std::vector<Pose> out;
+  out.reserve(poses.size());
+  for (std::size_t i = 0; i < poses.size(); ++i) {
+    HITPR_ASSIGN_OR_RETURN(Pose pose, PoseFromMatrix3x4(To3x4(Mul(Mul(t_inv, ToMat4(poses[i])), t)),
+                                                        absl::StrCat(poses_path, " line ", i + 1)));
+    out.push_back(pose);
+  }
+  return out;
+}
 
 absl::StatusOr<Dataset> OpenDataset(DatasetFormat format, const std::string& path) {
   Dataset ds;

@@ -53,6 +53,14 @@ absl::StatusOr<Dataset> OpenDataset(DatasetFormat format, const std::string& pat
 // Reads the cloud of one frame in the dataset's cloud format.
 absl::StatusOr<PointCloud> ReadFrame(const Dataset& dataset, const Frame& frame);
 
+// KITTI odometry ground truth as LiDAR poses: for each line of `poses_path` (a camera-0 pose,
+// 12 numbers, KITTI's poses.txt), Tr^-1 * P * Tr, with Tr (velodyne to camera 0, 3x4 row-major)
+// the 12 numbers after `key` on the first line of `calib_path` that starts with it (KITTI's
+// calib.txt: "Tr:"). Errors name the file, the line and what was expected.
+absl::StatusOr<std::vector<Pose>> ReadKittiLidarPoses(const std::string& poses_path,
+                                                      const std::string& calib_path,
+                                                      absl::string_view key = "Tr:");
+
 // Parses a 3x4 row-major pose (12 numbers) into a Pose. `what` names the input in errors.
 absl::StatusOr<Pose> PoseFromMatrix3x4(const std::array<double, 12>& m, absl::string_view what);
 

@@ -66,14 +66,18 @@ uint64_t FloatBits(float v) {
   return bits;
 }
 
-// A hash of what a turn about the sensor's z axis keeps: the horizontal range quantised to
-// kRankRangeQuantum (a turn moves it by float rounding only, ~1e-6 m, so a point changes rank
-// only when it lies that close to a quantum boundary), the height and the intensity.
-constexpr double kRankRangeQuantum = 0.01;  // metres
+// A hash of what a turn about the sensor's z axis keeps: the squared horizontal range rounded
+// to a multiple of kRankRangeSqQuantum, the height and the intensity. A turn moves r^2 by float
+// rounding only (~1e-4 m^2 at 25 m), so a point changes rank only when r^2 lies that close to
+// a quantum's edge. Lifted kitti-bev columns never do: their centres (ColumnCentre) are 0 or
+// (k + 1/2) 0.4 m along each axis, so r^2 / (0.2 m)^2 is an integer and lies mid-quantum,
+// 0.02 m^2 from either edge. (A range quantised to 1 cm put the centres of the sensor's row
+// and column, at exact multiples of 0.2 m, on the edges.)
+constexpr double kRankRangeSqQuantum = 0.04;  // m^2
 uint64_t PointHash(const PointCloud& cloud, std::size_t i) {
   const float* p = cloud.point(i);
-  const double r = std::sqrt(static_cast<double>(p[0]) * p[0] + static_cast<double>(p[1]) * p[1]);
-  const int64_t rq = FloorIndex(r, kRankRangeQuantum);
+  const double r2 = static_cast<double>(p[0]) * p[0] + static_cast<double>(p[1]) * p[1];
+  const int64_t rq = FloorIndex(r2 + 0.5 * kRankRangeSqQuantum, kRankRangeSqQuantum);
   uint64_t h = SplitMix64(0x1234567ULL ^ static_cast<uint64_t>(rq));
   h = SplitMix64(h ^ FloatBits(p[2]));
   if (cloud.has_intensity()) h = SplitMix64(h ^ FloatBits(cloud.intensity()[i]));
@@ -448,8 +452,9 @@ absl::StatusOr<PreprocessOptions> NamedPipeline(absl::string_view name) {
     o.bev = true;
     // A disc, not the generator's square: a turn about the sensor's z axis maps the disc onto
     // itself, so a place seen in another heading gives the same points. 24.9 m lies between
-    // lifted column centres (whose ranges are 0.4 m * sqrt((a+0.5)^2 + (b+0.5)^2)), so no
-    // point sits on the boundary where float rounding of a turn could move it across.
+    // lifted column centres (whose ranges are 0.4 m * sqrt(a^2 + b^2) with a, b each 0 or
+    // k + 0.5 for an integer k >= 1: ColumnCentre), so no point sits on the boundary where
+    // float rounding of a turn could move it across.
     o.crop_range = true;
     o.min_range = 0.f;
     o.max_range = 24.9f;

@@ -73,8 +73,8 @@ VoxelGroups GroupByVoxel(const PointCloud& cloud, float voxel);
 PointCloud VoxelDownsample(const PointCloud& cloud, float voxel);
 
 // Exactly `n` points, deterministically and independently of the input order: points are
-// ranked by a hash of what a turn about z keeps (horizontal range quantised to 1 cm, height,
-// intensity; ties by coordinates); more than n keeps the lowest ranks (an unbiased spatial
+// ranked by a hash of what a turn about z keeps (squared horizontal range rounded to 0.04 m^2,
+// height, intensity; ties by coordinates); more than n keeps the lowest ranks (an unbiased spatial
 // subsample), fewer repeats points in rank order until n are reached. Points of equal hash
 // (mirror images on a lattice) are kept or repeated together or not at all, first fit down
 // the ranking, so a cloud turned about the z axis keeps the same points and repeats the same
@@ -85,7 +85,9 @@ PointCloud ResampleToN(const PointCloud& cloud, std::size_t n);
 // Raised whenever a change makes Preprocess give other points for the same input, so that
 // caches of preprocessed frames (hitpr-model train --cache-dir) are not reused across it.
 // 2: ResampleToN keeps runs of equal hash whole (session 12).
-inline constexpr int kPreprocessVersion = 2;
+// 3: the BEV grid truncates toward zero (bev.h: ColumnIndex, ColumnCentre) and ResampleToN
+//    ranks by the squared range rounded to 0.04 m^2 (session 17).
+inline constexpr int kPreprocessVersion = 3;
 
 // Rotates `xyz` ([n, 3] row-major) about the z axis by `angle` radians, in place.
 void RotateAboutZ(float* xyz, std::size_t n, double angle);

@@ -971,8 +971,14 @@ absl::Status MapCore::Verify(const MapEntry& map, const PointCloud& query_geomet
                          ? Verification::kVerified
                          : Verification::kRejected;
   }
-  std::stable_partition(matches.begin(), matches.end(),
-                        [](const Match& m) { return m.verification == Verification::kVerified; });
+  // Verified matches first, the best fitness (the most of the query on the place) first among
+  // them: of two verified places along a street, the nearer overlaps more. The others keep the
+  // descriptor's order.
+  const auto verified_end = std::stable_partition(
+      matches.begin(), matches.end(),
+      [](const Match& m) { return m.verification == Verification::kVerified; });
+  std::stable_sort(matches.begin(), verified_end,
+                   [](const Match& a, const Match& b) { return a.fitness > b.fitness; });
   return absl::OkStatus();
 }
 

@@ -242,7 +242,7 @@ class MapCore {
   absl::StatusOr<std::vector<float>> DescribeInput(Batcher& model, PointCloud input,
                                                    Deadline deadline);
   // Registers the query against the stored geometry of the first verify.k matches, fills
-  // their verification, and moves verified ones first (stable otherwise).
+  // their verification, and moves verified ones first, by fitness (the others keep their order).
   absl::Status Verify(const MapEntry& map, const PointCloud& query_geometry,
                       const VerifyRequest& verify, Deadline deadline, std::vector<Match>& matches);
   absl::Status ValidatePlace(const MapEntry& map, const PlaceInput& p) const;

@@ -50,7 +50,9 @@ std::string Embed(const std::string& data, std::optional<uint64_t> yaw_seed,
 // under every protocol, upright and with turned queries.
 TEST(RunnerTest, DescriptorsFromFilesScoreAsEmbeddedOnes) {
   const std::string dir = testing::TempDir("runner_files");
-  const std::string data = testing::SyntheticSequence(dir + "/seq");
+  // Three laps: the third lap's frames have matches 100 frames back, so that there are queries
+  // enough (two laps leave one) for the scores below to compare something.
+  const std::string data = testing::SyntheticSequence(dir + "/seq", 3.f);
   const std::string db = Embed(data, std::nullopt, dir + "/d.npy");
   const std::string turned = Embed(data, 7, dir + "/q.npy");
   for (const char* protocol : {"kitti-revisit", "f1max"}) {

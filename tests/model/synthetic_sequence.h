@@ -17,11 +17,11 @@
 
 namespace hitpr::testing {
 
-// A kitti-bev-style sequence from the synthetic street: two laps of BEV frames with poses.
-inline std::string SyntheticSequence(const std::string& dir) {
+// A kitti-bev-style sequence from the synthetic street: `laps` laps of BEV frames with poses.
+inline std::string SyntheticSequence(const std::string& dir, float laps = 2.f) {
   std::filesystem::create_directories(dir + "/imgs");
   const auto scene = pointcloud::MakeStreetScene({});
-  const auto poses = pointcloud::DrivePoses(scene, 6.f, 2.f);
+  const auto poses = pointcloud::DrivePoses(scene, 6.f, laps);
   pointcloud::LidarOptions lidar;
   lidar.beams = 16;
   lidar.azimuth_steps = 360;

@@ -39,14 +39,32 @@ TEST(BevTest, GridGeometryMatchesKittiBevFrames) {
 
 TEST(BevTest, RasterisesPointsToDocumentedPixels) {
   PointCloud c;
-  c.Add(1.0f, -0.5f, 0.1f);  // row 75 - floor(2.5) = 73, col 75 - floor(-1.25) = 77
-  c.Add(-0.1f, 0.1f, 0.1f);  // row 76, col 75
+  c.Add(1.0f, -0.5f, 0.1f);    // row 75 - trunc(2.5) = 73, col 75 - trunc(-1.25) = 76
+  c.Add(-0.1f, 0.1f, 0.1f);    // row 75 - trunc(-0.25) = 75, col 75
+  c.Add(0.3f, -0.3f, 0.1f);    // the sensor's column spans (-0.4, 0.4) m: row 75, col 75
+  c.Add(-0.45f, 0.45f, 0.1f);  // row 76, col 74
   auto img = RasterizeBev(c, NoCuts());
   ASSERT_TRUE(img.ok());
   EXPECT_EQ(img->rows, 151);
-  EXPECT_EQ(img->at(73, 77), 1);
-  EXPECT_EQ(img->at(76, 75), 1);
-  EXPECT_EQ(img->occupied(), 2u);
+  EXPECT_EQ(img->at(73, 76), 1);
+  // Two points in the sensor's column, in two voxels (x < 0 and x > 0): two voxels counted.
+  EXPECT_EQ(img->at(75, 75), 2);
+  EXPECT_EQ(img->at(76, 74), 1);
+  EXPECT_EQ(img->occupied(), 3u);
+}
+
+TEST(BevTest, ColumnIndexTruncatesAndColumnCentreInvertsIt) {
+  EXPECT_EQ(ColumnIndex(0.39, 0.4), 0);
+  EXPECT_EQ(ColumnIndex(-0.39, 0.4), 0);
+  EXPECT_EQ(ColumnIndex(0.41, 0.4), 1);
+  EXPECT_EQ(ColumnIndex(-0.41, 0.4), -1);
+  EXPECT_EQ(ColumnIndex(-1e30, 0.4), -(int64_t{1} << 40));
+  EXPECT_EQ(ColumnIndex(std::nan(""), 0.4), -(int64_t{1} << 40));
+  EXPECT_FLOAT_EQ(ColumnCentre(0, 0.4f), 0.f);
+  EXPECT_FLOAT_EQ(ColumnCentre(1, 0.4f), 0.6f);    // [0.4, 0.8)
+  EXPECT_FLOAT_EQ(ColumnCentre(-1, 0.4f), -0.6f);  // (-0.8, -0.4]
+  EXPECT_FLOAT_EQ(ColumnCentre(-62, 0.4f), -25.0f);
+  for (int64_t k = -80; k <= 80; ++k) EXPECT_EQ(ColumnIndex(ColumnCentre(k, 0.4f), 0.4), k);
 }
 
 TEST(BevTest, CountsVoxelsNotPointsAndSaturates) {
@@ -58,7 +76,7 @@ TEST(BevTest, CountsVoxelsNotPointsAndSaturates) {
   auto img = RasterizeBev(c, NoCuts());
   ASSERT_TRUE(img.ok());
   EXPECT_EQ(img->at(75 - 12, 75 - 12), 1);
-  EXPECT_EQ(img->at(75 + 13, 75 - 7), 10);
+  EXPECT_EQ(img->at(75 + 12, 75 - 7), 10);  // x = -5.1: row 75 - trunc(-12.75)
 }
 
 TEST(BevTest, CropsHeightCutAndMinCount) {
@@ -85,6 +103,11 @@ TEST(BevTest, LiftThenRasteriseReproducesCounts) {
   img.counts[75 * 151 + 75] = 1;
   PointCloud lifted = LiftBev(img, g);
   EXPECT_EQ(lifted.size(), 14u);
+  // Row 40 is x in [14, 14.4) m, column 90 is y in (-6.4, -6] m; the sensor's pixel is at 0.
+  EXPECT_FLOAT_EQ(lifted.x(0), 14.2f);
+  EXPECT_FLOAT_EQ(lifted.y(0), -6.2f);
+  EXPECT_FLOAT_EQ(lifted.x(3), 0.f);
+  EXPECT_FLOAT_EQ(lifted.y(3), 0.f);
   auto again = RasterizeBev(lifted, BevRasterOptions{});
   ASSERT_TRUE(again.ok());
   EXPECT_EQ(again->counts, img.counts);
@@ -128,7 +151,8 @@ TEST(BevTest, IoUExact) {
 
 // The BEV-compatible pipeline against the real frames: each raw KITTI scan of
 // ../shared/data/kitti-scans rasterised with the default options, compared with the kitti-bev
-// PNG of the same frame number. Measured: mean IoU 0.523, min 0.497 over the 15 scans.
+// PNG of the same frame number. Measured: mean IoU 0.896, min 0.857 over the 15 scans (0.523
+// and 0.497 with floor in place of trunc: the sensor's row and column one cell wide).
 TEST(BevRealDataTest, RawScansAgreeWithKittiBevFrames) {
   HITPR_REQUIRE_SHARED_DATA(data);
   const char* ids[] = {"000000", "000001", "000002", "000003", "000004",
@@ -155,8 +179,8 @@ TEST(BevRealDataTest, RawScansAgreeWithKittiBevFrames) {
       EXPECT_GT(iou, *OccupancyIoU(*mine, *far_frame) + 0.2);
     }
   }
-  EXPECT_GE(sum / 15, 0.50);
-  EXPECT_GE(worst, 0.48);
+  EXPECT_GE(sum / 15, 0.88);
+  EXPECT_GE(worst, 0.84);
 }
 
 TEST(BevRealDataTest, LiftedFrameRasterisesBackToItself) {

@@ -3,6 +3,7 @@
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
+#include <Eigen/Geometry>
 #include <cmath>
 #include <filesystem>
 
@@ -90,6 +91,41 @@ TEST(DatasetTest, KittiFixtureAppliesCalibration) {
   Write(dir + "/times.txt", "0.0\n");
   EXPECT_THAT(std::string(OpenDataset(DatasetFormat::kKitti, dir).status().message()),
               HasSubstr("times.txt has 1 lines"));
+}
+
+// The same conversion for ground truth alone (no scans): poses.txt with Tr from a line that
+// starts with any key (the shared data keeps the Tr of each sequence as "00 v1 .. v12").
+TEST(DatasetTest, KittiLidarPosesFromPosesAndCalibration) {
+  const std::string dir = hitpr::testing::TempDir("kitti_truth");
+  Write(dir + "/poses.txt", "1 0 0 0 0 1 0 0 0 0 1 0\n0 0 1 3 0 1 0 0 -1 0 0 10\n");
+  // Tr: the nominal axes and a lever arm of 0.3 m along the camera's z (the LiDAR's x).
+  Write(dir + "/tr.txt", "# comment\n00 0 -1 0 0 0 0 -1 0 1 0 0 -0.3\n");
+  auto poses = ReadKittiLidarPoses(dir + "/poses.txt", dir + "/tr.txt", "00 ");
+  ASSERT_TRUE(poses.ok()) << poses.status();
+  ASSERT_EQ(poses->size(), 2u);
+  EXPECT_NEAR((*poses)[0].position[0], 0, 1e-12);
+  // Frame 2's camera turned by +90 degrees about its y axis (down), so the LiDAR turned by -90
+  // degrees about z (to the right); the expected pose is Tr^-1 P Tr computed with Eigen.
+  Eigen::Matrix4d tr = Eigen::Matrix4d::Identity(), p = Eigen::Matrix4d::Identity();
+  tr.topRows<3>() << 0, -1, 0, 0, 0, 0, -1, 0, 1, 0, 0, -0.3;
+  p.topRows<3>() << 0, 0, 1, 3, 0, 1, 0, 0, -1, 0, 0, 10;
+  const Eigen::Matrix4d lidar = tr.inverse() * p * tr;
+  for (int a = 0; a < 3; ++a) EXPECT_NEAR((*poses)[1].position[a], lidar(a, 3), 1e-12) << a;
+  const Eigen::Quaterniond q(lidar.topLeftCorner<3, 3>());
+  EXPECT_NEAR(std::abs(q.w() * (*poses)[1].orientation[0] + q.x() * (*poses)[1].orientation[1] +
+                       q.y() * (*poses)[1].orientation[2] + q.z() * (*poses)[1].orientation[3]),
+              1.0, 1e-12);
+  EXPECT_NEAR(std::atan2(lidar(1, 0), lidar(0, 0)), -M_PI / 2, 1e-12);
+
+  EXPECT_TRUE(absl::IsNotFound(ReadKittiLidarPoses(dir + "/poses.txt", dir + "/tr.txt").status()));
+  Write(dir + "/tr.txt", "Tr: 0 -1 0 0 0 0 -1 0 1 0 0\n");
+  EXPECT_THAT(
+      std::string(ReadKittiLidarPoses(dir + "/poses.txt", dir + "/tr.txt").status().message()),
+      HasSubstr("has 11 values; expected 12"));
+  Write(dir + "/tr.txt", "Tr: 0 -1 0 0 0 0 -1 0 1 0 0 nan\n");
+  EXPECT_THAT(
+      std::string(ReadKittiLidarPoses(dir + "/poses.txt", dir + "/tr.txt").status().message()),
+      HasSubstr("'nan' is not a finite number"));
 }
 
 TEST(DatasetTest, FilesFolderWithPosesCsv) {

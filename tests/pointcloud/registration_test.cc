@@ -86,11 +86,14 @@ TEST(RegistrationTest, RecoversAKnownTurnAndShiftOfTheSameCloudExactly) {
 
 // A heading between two sectors of the polar grid (6 degrees wide) starts ICP from the peak
 // between them, not from a sector's centre up to 3 degrees away: with one ICP iteration per
-// stage, the refined start ends nearer the true heading than the bin centre does.
+// stage, the refined starts end nearer the true headings than the bin centres do, summed over
+// headings that fall at various places between sector centres (at one heading the two can end
+// level, or either ahead by a few thousandths of a degree).
 TEST(RegistrationTest, HeadingsAreRefinedBetweenTheBins) {
   SyntheticScene scene = MakeStreetScene(SceneOptions{});
   const PointCloud place = Scan(scene, 40, 0, 0, 1);
-  for (double degrees : {2.7, 93.0, -146.8}) {
+  double refined_error = 0, centre_error = 0;
+  for (double degrees : {2.7, 93.0, -146.8, 47.4, -71.9, 161.2}) {
     const double yaw = degrees * kPi / 180;
     const PointCloud query = Scan(scene, 40, 0, static_cast<float>(yaw), 2);
     RegistrationOptions refined, centres;
@@ -99,9 +102,13 @@ TEST(RegistrationTest, HeadingsAreRefinedBetweenTheBins) {
     centres.refine_headings = false;
     auto a = Register(query, place, refined), b = Register(query, place, centres);
     ASSERT_TRUE(a.ok() && b.ok());
-    EXPECT_LT(AngleError(a->yaw, yaw), AngleError(b->yaw, yaw)) << degrees;
+    refined_error += AngleError(a->yaw, yaw);
+    centre_error += AngleError(b->yaw, yaw);
     EXPECT_LT(AngleError(a->yaw, yaw), 1.0 * kPi / 180) << degrees;
   }
+  std::printf("heading errors summed over 6 headings: refined %.4f deg, bin centres %.4f deg\n",
+              refined_error * 180 / kPi, centre_error * 180 / kPi);
+  EXPECT_LT(refined_error, 0.9 * centre_error);
 }
 
 struct Revisit {
@@ -536,6 +543,28 @@ std::optional<RealSequence> OpenReal(const std::string& data, const std::string&
 }
 double YawOf(const Eigen::Isometry3d& t) { return std::atan2(t.linear()(1, 0), t.linear()(0, 0)); }
 
+// KITTI's own ground truth of the sequence as LiDAR poses (kitti-scans: camera-0 poses and the
+// velodyne-to-camera Tr of the recording day). The kitti-bev pose.txt is not the LiDAR's pose:
+// a reverse revisit's relative pose from it is off by about 2 m, twice a lever arm of about
+// 0.9 m (docs/verification.md, "Figures, session 17"); it still decides which frames are
+// revisits, as the KITTI revisit protocol does.
+std::vector<Eigen::Isometry3d> KittiLidarPoses(const std::string& data, const std::string& seq) {
+  auto poses = ReadKittiLidarPoses(data + "/kitti-scans/sequences/" + seq + "/poses.txt",
+                                   data + "/kitti-scans/velo_to_cam_Tr.txt", seq + " ");
+  EXPECT_TRUE(poses.ok()) << poses.status();
+  std::vector<Eigen::Isometry3d> out;
+  if (!poses.ok()) return out;
+  for (const Pose& p : *poses) {
+    Eigen::Isometry3d t = Eigen::Isometry3d::Identity();
+    t.linear() =
+        Eigen::Quaterniond(p.orientation[0], p.orientation[1], p.orientation[2], p.orientation[3])
+            .toRotationMatrix();
+    t.translation() = Eigen::Vector3d(p.position[0], p.position[1], p.position[2]);
+    out.push_back(t);
+  }
+  return out;
+}
+
 TEST(RegistrationRealDataTest, KittiBevRevisitsOf06RegisterToTheirGroundTruth) {
   HITPR_REQUIRE_SHARED_DATA(data);
   auto seq = OpenReal(data, "06");
@@ -571,15 +600,17 @@ TEST(RegistrationRealDataTest, KittiBevRevisitsOf06RegisterToTheirGroundTruth) {
 
 // Streets of 00 driven the other way (the nearest frame at least 100 frames earlier, within 10 m,
 // faces more than 90 degrees away): the orientation histograms' headings register more of them
-// within 2 m and 5 degrees than the polar grid's alone, whose every cell moves with the sensor;
-// and the runner-up start's fine stages more than the best coarse start's alone (the
-// half-turned start often fits the street better at the coarse distances).
+// within 2 m and 5 degrees of KITTI's ground truth than the polar grid's alone, whose every
+// cell moves with the sensor; and the runner-up start's fine stages more than the best coarse
+// start's alone (the half-turned start often fits the street better at the coarse distances).
 TEST(RegistrationRealDataTest, ReverseRevisitsOf00NeedTheOrientationHistograms) {
   HITPR_REQUIRE_SHARED_DATA(data);
   auto seq = OpenReal(data, "00");
   ASSERT_TRUE(seq);
   std::vector<Eigen::Isometry3d> poses;
   for (int i = 0; i < seq->size(); ++i) poses.push_back(seq->PoseOf(i));
+  const std::vector<Eigen::Isometry3d> lidar = KittiLidarPoses(data, "00");
+  ASSERT_EQ(lidar.size(), poses.size());
   RegistrationOptions without, best_start_only;
   without.orientation_hypotheses = 0;
   best_start_only.fine_runner_up_margin = -1;
@@ -592,8 +623,8 @@ TEST(RegistrationRealDataTest, ReverseRevisitsOf00NeedTheOrientationHistograms) 
       if (d < best) best = d, nearest = j;
     }
     if (nearest < 0) continue;
-    const Eigen::Isometry3d truth = poses[nearest].inverse() * poses[q];
-    if (std::abs(YawOf(truth)) <= kPi / 2) continue;
+    if (std::abs(YawOf(poses[nearest].inverse() * poses[q])) <= kPi / 2) continue;
+    const Eigen::Isometry3d truth = lidar[nearest].inverse() * lidar[q];
     ++pairs;
     const PointCloud query = seq->Geometry(q), place = seq->Geometry(nearest);
     auto success = [&](const RegistrationOptions& o) {
