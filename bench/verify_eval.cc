@@ -238,8 +238,8 @@ int main(int argc, char** argv) {
 
   std::vector<PointCloud> geometry(frames), query_geometry(rotate ? frames : 0);
   std::vector<Eigen::Isometry3d> pose(frames);
-  // The relative poses' ground truth: the dataset's poses, or --truth-poses.
-  std::vector<Eigen::Isometry3d> truth_pose;
+  // --truth-poses, when given: the relative poses' ground truth (`truth_pose` below).
+  std::vector<Eigen::Isometry3d> kitti_pose;
   if (!truth_poses.empty()) {
     auto t = pointcloud::ReadKittiLidarPoses(truth_poses, truth_calib, truth_calib_key);
     if (!t.ok()) return Fail(t.status());
@@ -247,7 +247,7 @@ int main(int argc, char** argv) {
       return Fail(absl::InvalidArgumentError(absl::StrCat(
           "--truth-poses ", truth_poses, ": ", t->size(), " poses; the dataset has ", frames)));
     }
-    for (int i = 0; i < frames; ++i) truth_pose.push_back(ToIsometry((*t)[i]));
+    for (int i = 0; i < frames; ++i) kitti_pose.push_back(ToIsometry((*t)[i]));
   }
   std::vector<double> query_yaw(frames, 0.0);  // the query's turn (--rotate-queries)
   std::mt19937_64 rng(rotate_seed);
@@ -275,7 +275,7 @@ int main(int argc, char** argv) {
     }
     if ((i + 1) % 500 == 0) std::fprintf(stderr, "geometry %d/%d\n", i + 1, frames);
   }
-  if (truth_pose.empty()) truth_pose = pose;
+  const std::vector<Eigen::Isometry3d>& truth_pose = kitti_pose.empty() ? pose : kitti_pose;
   const int dim = npy->cols;
   const double min_fitness = server::MapSettings::kDefaultVerifyMinFitness;
   const double max_rmse = server::MapSettings::kDefaultVerifyMaxRmse;

@@ -506,6 +506,16 @@ TEST(GeometryTest, DenormalizeInvertsTheSensorScaling) {
 namespace hitpr::pointcloud {
 namespace {
 
+// A dataset pose as a rigid transform.
+Eigen::Isometry3d ToIsometry(const Pose& p) {
+  Eigen::Isometry3d t = Eigen::Isometry3d::Identity();
+  t.linear() =
+      Eigen::Quaterniond(p.orientation[0], p.orientation[1], p.orientation[2], p.orientation[3])
+          .toRotationMatrix();
+  t.translation() = Eigen::Vector3d(p.position[0], p.position[1], p.position[2]);
+  return t;
+}
+
 // Real revisits of kitti-bev 06 (the frames from 800 on drive the loop again): every pair's
 // relative pose, from geometry made as client and server make it, lies within 0.5 m and 2
 // degrees of the ground truth; frames 200 m apart do not fit.
@@ -522,15 +532,7 @@ struct RealSequence {
     EXPECT_TRUE(input.ok());
     return MakeGeometry(Denormalize(*input, n));
   }
-  Eigen::Isometry3d PoseOf(int i) const {
-    const Pose& p = *ds.frames[i].pose;
-    Eigen::Isometry3d t = Eigen::Isometry3d::Identity();
-    t.linear() =
-        Eigen::Quaterniond(p.orientation[0], p.orientation[1], p.orientation[2], p.orientation[3])
-            .toRotationMatrix();
-    t.translation() = Eigen::Vector3d(p.position[0], p.position[1], p.position[2]);
-    return t;
-  }
+  Eigen::Isometry3d PoseOf(int i) const { return ToIsometry(*ds.frames[i].pose); }
   int size() const { return static_cast<int>(ds.frames.size()); }
 };
 std::optional<RealSequence> OpenReal(const std::string& data, const std::string& seq) {
@@ -554,14 +556,7 @@ std::vector<Eigen::Isometry3d> KittiLidarPoses(const std::string& data, const st
   EXPECT_TRUE(poses.ok()) << poses.status();
   std::vector<Eigen::Isometry3d> out;
   if (!poses.ok()) return out;
-  for (const Pose& p : *poses) {
-    Eigen::Isometry3d t = Eigen::Isometry3d::Identity();
-    t.linear() =
-        Eigen::Quaterniond(p.orientation[0], p.orientation[1], p.orientation[2], p.orientation[3])
-            .toRotationMatrix();
-    t.translation() = Eigen::Vector3d(p.position[0], p.position[1], p.position[2]);
-    out.push_back(t);
-  }
+  for (const Pose& p : *poses) out.push_back(ToIsometry(p));
   return out;
 }
 
