@@ -549,29 +549,31 @@ bool PlaneStep(const PointCloud& query, const KdTree& tree, const PointCloud& pl
 bool PointStep(const PointCloud& query, const KdTree& tree, const PointCloud& place, double max_sq,
                float bound, std::vector<uint32_t>& hints, Transform4& T) {
   const Posed posed(T);
+  // One pass: the sums of the pairs and of their xy products, from which the centred ones
+  // follow (sum a.b = sum q.p - n qc.pc for a = q - qc, b = p - pc).
   Eigen::Vector3d qs = Eigen::Vector3d::Zero(), ps = Eigen::Vector3d::Zero();
-  std::vector<std::pair<Eigen::Vector3d, Eigen::Vector3d>> pairs;
-  pairs.reserve(query.size());
+  double dot = 0, cross = 0;  // sums of q_xy . p_xy and q_xy x p_xy
+  std::size_t n = 0;
   for (std::size_t i = 0; i < query.size(); ++i) {
     uint32_t idx;
     float d2;
     if (!Nearest(tree, place, posed, query.point(i), max_sq, bound, hints[i], &idx, &d2)) continue;
     const float* q = query.point(i);
     const float* p = place.point(idx);
-    pairs.emplace_back(Eigen::Vector3d(q[0], q[1], q[2]), Eigen::Vector3d(p[0], p[1], p[2]));
-    qs += pairs.back().first;
-    ps += pairs.back().second;
+    const double qx = q[0], qy = q[1], px = p[0], py = p[1];
+    qs += Eigen::Vector3d(qx, qy, q[2]);
+    ps += Eigen::Vector3d(px, py, p[2]);
+    dot += qx * px + qy * py;
+    cross += qx * py - qy * px;
+    ++n;
   }
-  if (pairs.size() < 3) return false;
-  const Eigen::Vector3d qc = qs / static_cast<double>(pairs.size());
-  const Eigen::Vector3d pc = ps / static_cast<double>(pairs.size());
-  double sxx = 0, sxy = 0;  // sum of dot and cross of the centred xy pairs
-  for (const auto& [q, p] : pairs) {
-    const double ax = q.x() - qc.x(), ay = q.y() - qc.y();
-    const double bx = p.x() - pc.x(), by = p.y() - pc.y();
-    sxx += ax * bx + ay * by;
-    sxy += ax * by - ay * bx;
-  }
+  if (n < 3) return false;
+  const double count = static_cast<double>(n);
+  const Eigen::Vector3d qc = qs / count;
+  const Eigen::Vector3d pc = ps / count;
+  // The centred xy pairs' sums of dot and cross products.
+  const double sxx = dot - count * (qc.x() * pc.x() + qc.y() * pc.y());
+  const double sxy = cross - count * (qc.x() * pc.y() - qc.y() * pc.x());
   T.yaw = std::atan2(sxy, sxx);
   const double c = std::cos(T.yaw), s = std::sin(T.yaw);
   T.t = {pc.x() - (c * qc.x() - s * qc.y()), pc.y() - (s * qc.x() + c * qc.y()), pc.z() - qc.z()};
@@ -642,12 +644,17 @@ std::vector<std::array<float, 3>> Normals(const PointCloud& points, const PointC
   return out;
 }
 
+// fitness = the share of `query`'s points, moved by T, whose nearest place point lies within
+// `inlier`; rmse = the RMS distance of those. With `within`, also the share within sqrt(within_sq)
+// <= inlier, from the same searches: a nearest point within the smaller distance is the one the
+// search within the larger finds.
 void Score(const PointCloud& query, const KdTree& tree, const PointCloud& place, float inlier,
-           const Transform4& T, std::vector<uint32_t>& hints, double* fitness, double* rmse) {
+           const Transform4& T, std::vector<uint32_t>& hints, double* fitness, double* rmse,
+           double within_sq = 0, double* within = nullptr) {
   const double max_sq = static_cast<double>(inlier) * inlier;
   const float bound = SearchBound(max_sq);
   const Posed posed(T);
-  std::size_t n = 0;
+  std::size_t n = 0, near = 0;
   double sum = 0;
   for (std::size_t i = 0; i < query.size(); ++i) {
     uint32_t idx;
@@ -655,10 +662,13 @@ void Score(const PointCloud& query, const KdTree& tree, const PointCloud& place,
     if (Nearest(tree, place, posed, query.point(i), max_sq, bound, hints[i], &idx, &d2)) {
       ++n;
       sum += d2;
+      if (d2 <= within_sq) ++near;
     }
   }
-  *fitness = query.empty() ? 0 : static_cast<double>(n) / static_cast<double>(query.size());
+  const double count = static_cast<double>(query.size());
+  *fitness = query.empty() ? 0 : static_cast<double>(n) / count;
   *rmse = n ? std::sqrt(sum / static_cast<double>(n)) : 0;
+  if (within != nullptr) *within = query.empty() ? 0 : static_cast<double>(near) / count;
 }
 
 }  // namespace
@@ -830,21 +840,26 @@ absl::StatusOr<RegistrationResult> PreparedQuery::RegisterTo(const PreparedPlace
   struct Coarse {
     Transform4 T;
     double fit = -1;
+    double gate = -1;             // the share within the first fine distance; -1 = not measured
     std::vector<uint32_t> hints;  // the coarse partners, for the gate below
   };
   std::vector<Coarse> coarse;
   int iterations = 0;
+  const float coarse_last =
+      options.coarse_schedule.empty() ? options.inlier_distance : options.coarse_schedule.back();
+  const float gate_distance = options.fine_schedule.front();
+  // The gate's share comes from the coarse score's searches when those reach that far (on
+  // defaults, 2 m and 1 m): the same nearest points, half the searches.
+  const bool gate_in_score = coarse_last >= gate_distance;
   for (auto& [hits, T] : starts) {
     std::vector<uint32_t> hints(coarse_.size(), kNoHint);
     for (float d : options.coarse_schedule) {
       iterations += IcpStage(coarse_, tree, place, d, options.coarse_iterations, T, hints);
     }
-    double fit, rmse;
-    Score(
-        coarse_, tree, place,
-        options.coarse_schedule.empty() ? options.inlier_distance : options.coarse_schedule.back(),
-        T, hints, &fit, &rmse);
-    coarse.push_back({T, fit, std::move(hints)});
+    double fit, rmse, gate = -1;
+    Score(coarse_, tree, place, coarse_last, T, hints, &fit, &rmse,
+          static_cast<double>(gate_distance) * gate_distance, gate_in_score ? &gate : nullptr);
+    coarse.push_back({T, fit, gate, std::move(hints)});
   }
   // The best coarse start first (the earlier of equals), then the runner-up.
   assert(!coarse.empty());  // yaw_hypotheses >= 1 (Validate)
@@ -866,9 +881,10 @@ absl::StatusOr<RegistrationResult> PreparedQuery::RegisterTo(const PreparedPlace
     // (its fitness and rmse are then measured at the coarse pose).
     bool fine = true;
     if (options.fine_min_coarse_fitness > 0) {
-      double gate_fit = 0, gate_rmse = 0;
-      Score(coarse_, tree, place, options.fine_schedule.front(), T, coarse[c].hints, &gate_fit,
-            &gate_rmse);
+      double gate_fit = coarse[c].gate, gate_rmse = 0;
+      if (gate_fit < 0) {
+        Score(coarse_, tree, place, gate_distance, T, coarse[c].hints, &gate_fit, &gate_rmse);
+      }
       fine = gate_fit >= options.fine_min_coarse_fitness;
     }
     std::vector<uint32_t> hints(fine_.size(), kNoHint);

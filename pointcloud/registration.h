@@ -59,8 +59,9 @@ struct RegistrationOptions {
   // ICP iterations per stage; each stage also stops once the update is below 1 mm. The coarse
   // stages rarely get there: 5 iterations (not 8, as before session 12) cost 20 % fewer
   // registration instructions and no accuracy on kitti-bev 00, 02 and 06
-  // (docs/verification.md, "Speed, session 12").
-  int coarse_iterations = 5;
+  // (docs/verification.md, "Speed, session 12"); 4 (session 18) 9 % fewer again, with the same
+  // verified decisions on all three ("Speed, session 18").
+  int coarse_iterations = 4;
   int iterations_per_stage = 8;  // the fine stages
   // The fine stages run only when the best coarse start lays at least this share of the
   // coarse points within the first fine distance (fine_schedule's first, 1 m) of the place
