@@ -69,6 +69,19 @@ absl::Status HiTPRConfig::Validate() const {
                      " needs a yaw-invariant variant (yaw_invariant 1, 2 or 3): the paper's "
                      "network has no cell-pair bias"));
   }
+  if (polar_rings < 0 || polar_rings > 64 || polar_orders < 0 || polar_orders > 64 ||
+      polar_weight_pct < 1 || polar_weight_pct > 10000) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "config '", name, "': polar_rings = ", polar_rings, ", polar_orders = ", polar_orders,
+        ", polar_weight_pct = ", polar_weight_pct,
+        "; expected polar_rings 0..64 (0 = off), polar_orders 0..64, polar_weight_pct 1..10000"));
+  }
+  if (polar_rings != 0 && yaw_invariant == 0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("config '", name, "': polar_rings = ", polar_rings,
+                     " needs a yaw-invariant variant (yaw_invariant 1, 2 or 3): the polar "
+                     "spectrum is taken about the sensor, on the bev-disc input"));
+  }
   if (k + 1 > num_points) {
     return absl::InvalidArgumentError(
         absl::StrCat("config '", name, "': k + 1 = ", k + 1, " exceeds num_points ", num_points));
@@ -84,6 +97,10 @@ std::string HiTPRConfig::ToJson() const {
   if (yaw_invariant != 0) absl::StrAppend(&out, ", \"yaw_invariant\": ", yaw_invariant);
   if (pool != 0) absl::StrAppend(&out, ", \"pool\": ", pool);
   if (pair_bins != 0) absl::StrAppend(&out, ", \"pair_bins\": ", pair_bins);
+  if (polar_rings != 0) {
+    absl::StrAppend(&out, ", \"polar_rings\": ", polar_rings, ", \"polar_orders\": ", polar_orders,
+                    ", \"polar_weight_pct\": ", polar_weight_pct);
+  }
   out += "}";
   return out;
 }
@@ -167,7 +184,10 @@ absl::StatusOr<HiTPRConfig> HiTPRConfig::FromJson(absl::string_view json) {
            {"query_rotations", &HiTPRConfig::query_rotations},
            {"yaw_invariant", &HiTPRConfig::yaw_invariant},
            {"pool", &HiTPRConfig::pool},
-           {"pair_bins", &HiTPRConfig::pair_bins}}) {  // optional fields
+           {"pair_bins", &HiTPRConfig::pair_bins},
+           {"polar_rings", &HiTPRConfig::polar_rings},
+           {"polar_orders", &HiTPRConfig::polar_orders},
+           {"polar_weight_pct", &HiTPRConfig::polar_weight_pct}}) {  // optional fields
     auto it = values.find(key);
     if (it == values.end()) continue;
     if (!absl::SimpleAtoi(it->second, &(c.*field))) {
@@ -231,6 +251,9 @@ absl::StatusOr<HiTPRConfig> ApplyOverrides(HiTPRConfig config, absl::string_view
     fields.emplace_back("yaw_invariant", &HiTPRConfig::yaw_invariant);
     fields.emplace_back("pool", &HiTPRConfig::pool);
     fields.emplace_back("pair_bins", &HiTPRConfig::pair_bins);
+    fields.emplace_back("polar_rings", &HiTPRConfig::polar_rings);
+    fields.emplace_back("polar_orders", &HiTPRConfig::polar_orders);
+    fields.emplace_back("polar_weight_pct", &HiTPRConfig::polar_weight_pct);
     for (const auto& [key, field] : fields) {
       if (kv.size() == 2 && kv[0] == key) {
         if (!absl::SimpleAtoi(kv[1], &(config.*field))) {
@@ -243,12 +266,33 @@ absl::StatusOr<HiTPRConfig> ApplyOverrides(HiTPRConfig config, absl::string_view
     if (!found) {
       return absl::InvalidArgumentError(absl::StrCat(
           "config override '", item, "': expected key=value with a key of ", HiTPRConfig().ToJson(),
-          ", query_rotations, yaw_invariant, pool or pair_bins"));
+          ", query_rotations, yaw_invariant, pool, pair_bins, polar_rings, polar_orders or "
+          "polar_weight_pct"));
     }
   }
-  config.name = absl::StrCat(config.name, "+", overrides);
+  // "name+a=1,b=2": the part after '+' is again a valid override list (the random-weights
+  // baseline of a checkpoint is built from it), also when overrides are applied twice.
+  config.name =
+      absl::StrCat(config.name, config.name.find('+') == std::string::npos ? "+" : ",", overrides);
   if (auto s = config.Validate(); !s.ok()) return s;
   return config;
+}
+
+absl::Status InferenceOnlyChange(const HiTPRConfig& from, const HiTPRConfig& to) {
+  auto fields = IntFields();
+  fields.emplace_back("yaw_invariant", &HiTPRConfig::yaw_invariant);
+  fields.emplace_back("pool", &HiTPRConfig::pool);
+  fields.emplace_back("pair_bins", &HiTPRConfig::pair_bins);
+  for (const auto& [key, field] : fields) {
+    if (from.*field != to.*field) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("config '", to.name, "': ", key, " = ", to.*field,
+                       " where the trained network has ", from.*field,
+                       "; only query_rotations, polar_rings, polar_orders and polar_weight_pct "
+                       "can change without training"));
+    }
+  }
+  return absl::OkStatus();
 }
 
 int64_t CountParameters(const HiTPRConfig& c) {

@@ -51,8 +51,21 @@ struct HiTPRConfig {
   // radius 1), so a block can attend to cells at some distances more than at others, not
   // only monotonically nearer or farther. Serialised only when != 0.
   int pair_bins = 0;
+  // The polar spectrum (model/polar_spectrum.h, model/README.md): 0 = off; n > 0 appends
+  // n * (polar_orders + 1) turn-invariant values, the magnitudes of the angular Fourier
+  // coefficients 0 .. polar_orders of the points' heights in n rings, to the network's
+  // descriptor, weighted polar_weight_pct / 100 against it (the whole scaled to unit norm).
+  // Inference only (no weights depend on it); needs a yaw-invariant variant (the "bev-disc"
+  // input, about the sensor). The three are serialised only when polar_rings != 0.
+  int polar_rings = 0;
+  int polar_orders = 10;
+  int polar_weight_pct = 100;
 
   int num_cells() const { return num_points / tau; }
+  // The length of a descriptor: the network's d_global, plus the polar spectrum's values.
+  int descriptor_dim() const {
+    return d_global + (polar_rings > 0 ? polar_rings * (polar_orders + 1) : 0);
+  }
   // The preprocessing of kitti-bev / KITTI clouds this network is trained and evaluated with:
   // "bev-disc" (turn-invariant, pointcloud/preprocess.h) for the yaw-invariant variants,
   // "bev" for the paper's network.
@@ -82,6 +95,11 @@ absl::StatusOr<HiTPRConfig> NamedConfig(absl::string_view name);
 // Applies "key=value,key=value" overrides (the JSON field names, e.g. "tau=8,k=16") to a
 // configuration and validates the result; the name gets a "+overrides" suffix.
 absl::StatusOr<HiTPRConfig> ApplyOverrides(HiTPRConfig config, absl::string_view overrides);
+
+// OK when `to` differs from `from` only in the name and the fields no weight depends on
+// (query_rotations, polar_rings, polar_orders, polar_weight_pct), so a trained network can
+// take it; InvalidArgument naming the first other field that differs.
+absl::Status InferenceOnlyChange(const HiTPRConfig& from, const HiTPRConfig& to);
 
 // Trainable parameters of the network for `config` (weights, biases, norm affine terms),
 // counted from the layer shapes; equals the LibTorch module's count (a test checks it).

@@ -18,6 +18,7 @@
 #include "model/internal/checkpoint.h"
 #include "model/internal/device.h"
 #include "model/internal/hitpr_net.h"
+#include "model/polar_spectrum.h"
 
 #ifndef HITPR_SOURCE_DIR
 #define HITPR_SOURCE_DIR ""
@@ -130,6 +131,14 @@ absl::StatusOr<std::unique_ptr<DescriptorExtractor>> DescriptorExtractor::Create
       impl->config = loaded.config;
       impl->net = loaded.net;
       impl->version = loaded.version;
+      if (!options.config_overrides.empty()) {
+        // Only the fields no weight depends on (the polar spectrum, query_rotations).
+        HITPR_ASSIGN_OR_RETURN(HiTPRConfig changed,
+                               ApplyOverrides(loaded.config, options.config_overrides));
+        HITPR_RETURN_IF_ERROR(impl->net->SetInferenceConfig(changed));
+        impl->config = changed;
+        impl->version = internal::ModelVersion(impl->net);
+      }
     } else {
       HITPR_ASSIGN_OR_RETURN(impl->config, NamedConfig(options.config));
       HITPR_ASSIGN_OR_RETURN(impl->config, ApplyOverrides(impl->config, options.config_overrides));
@@ -176,7 +185,8 @@ absl::StatusOr<Descriptors> DescriptorExtractor::Extract(absl::Span<const PointC
   }
   Descriptors out;
   out.count = static_cast<int>(clouds.size());
-  out.dim = impl_->config.d_global;
+  out.dim = impl_->config.descriptor_dim();
+  const int net_dim = impl_->config.d_global;
   out.values.resize(static_cast<std::size_t>(out.count) * out.dim);
   if (clouds.empty()) return out;
   std::lock_guard<std::mutex> lock(impl_->mu);
@@ -196,8 +206,19 @@ absl::StatusOr<Descriptors> DescriptorExtractor::Extract(absl::Span<const PointC
       auto desc = impl_->net->forward(dev_points.to(impl_->dtype), centers, neighbors)
                       .to(torch::kCPU, torch::kFloat32)
                       .contiguous();
-      std::copy(desc.data_ptr<float>(), desc.data_ptr<float>() + b * out.dim,
-                out.values.begin() + static_cast<std::ptrdiff_t>(start) * out.dim);
+      const float* rows = desc.data_ptr<float>();
+      for (int64_t i = 0; i < b; ++i) {
+        float* dst_row = out.values.data() + static_cast<std::size_t>(start + i) * out.dim;
+        const float* net_row = rows + i * net_dim;
+        if (impl_->config.polar_rings == 0) {
+          std::copy(net_row, net_row + net_dim, dst_row);
+          continue;
+        }
+        const std::vector<float> fused = FuseWithPolarSpectrum(
+            net_row, net_dim, clouds[start + i], impl_->config.polar_rings,
+            impl_->config.polar_orders, impl_->config.polar_weight_pct / 100.0);
+        std::copy(fused.begin(), fused.end(), dst_row);
+      }
     }
   } catch (const std::exception& e) {
     return absl::InternalError(absl::StrCat("descriptor extraction failed: ", e.what()));

@@ -24,7 +24,9 @@ struct DescriptorExtractorOptions {
   // `config` (seeded by `seed`), for tests and for the random-weights baseline.
   std::string checkpoint;
   std::string config = "paper";  // only used without a checkpoint; a checkpoint has its own
-  std::string config_overrides;  // "key=value,..." applied to `config` (see ApplyOverrides)
+  // "key=value,..." applied to `config` (see ApplyOverrides); with a checkpoint, only the
+  // fields no weight depends on (InferenceOnlyChange: the polar spectrum, query_rotations).
+  std::string config_overrides;
   uint64_t seed = 1;
   // "auto" (the first CUDA device if there is one, else the CPU), "cpu" or "cuda:N". A CUDA
   // device on a machine without one is an error, never a silent CPU fallback.
@@ -57,7 +59,7 @@ class DescriptorExtractor {
   absl::StatusOr<Descriptors> Extract(absl::Span<const PointCloud> clouds);
 
   const HiTPRConfig& config() const;
-  int dim() const { return config().d_global; }
+  int dim() const { return config().descriptor_dim(); }
   std::string model_version() const;  // "<config>-<hash of config + weights>"
   std::string device() const;         // "cpu" or "cuda:N"
   int max_batch() const;

@@ -40,6 +40,7 @@
 #include "model/eval/scan_context.h"
 #include "model/internal/checkpoint.h"
 #include "model/internal/hitpr_net.h"
+#include "model/polar_spectrum.h"
 #include "model/train/trainer.h"
 #include "pointcloud/dataset.h"
 #include "pointcloud/preprocess.h"
@@ -99,7 +100,8 @@ struct Args {
 
 constexpr const char* kUsage =
     "usage: hitpr-model <command> [options]\n"
-    "  (every command takes --set key=value,... to override configuration fields)\n"
+    "  (every command takes --set key=value,... to override configuration fields; with a\n"
+    "  checkpoint, only those no weight depends on: query_rotations and polar_*)\n"
     "  info  --config C                 parameters and GFLOP per cloud of a configuration\n"
     "  bench --config C [--device auto|cpu|cuda:N] [--batch 1,4,16] [--repeats 5]\n"
     "        [--threads T] [--precision fp32|bf16|fp16] [--json]\n"
@@ -122,6 +124,10 @@ constexpr const char* kUsage =
     "  average --checkpoints A.pt,B.pt,... --out FILE.pt\n"
     "                                   the mean of one configuration's weights (a run's late\n"
     "                                   step-NNNNNN.pt files)\n"
+    "  derive --checkpoint A.pt --set polar_rings=10,... --out FILE.pt\n"
+    "                                   the same weights with other inference-only fields (the\n"
+    "                                   polar spectrum polar_rings / polar_orders /\n"
+    "                                   polar_weight_pct, query_rotations)\n"
     "  plot-log --log train_log.csv --out FILE.png\n"
     "                                   the validation curve of a training run\n"
     "  train --train kitti-bev:PATH[,kitti-bev:PATH] [--val kitti-bev:PATH] --out DIR\n"
@@ -277,15 +283,24 @@ int Bench(const Args& args) {
     std::printf("config %s on %s (%s, %d threads): %.2f GFLOP per cloud, sgemm peak %.1f GFLOP/s\n",
                 config->name.c_str(), dev_str.c_str(), precision.c_str(), torch::get_num_threads(),
                 gflop, peak);
-    std::printf("%6s %10s %10s %9s %9s %9s %9s %9s %7s\n", "batch", "clouds/s", "ms/cloud", "cells",
-                "srt", "lrt", "agg", "GFLOP/s", "peak%");
+    std::printf("%6s %10s %10s %9s %9s %9s %9s %9s %9s %7s\n", "batch", "clouds/s", "ms/cloud",
+                "cells", "srt", "lrt", "agg", "polar", "GFLOP/s", "peak%");
   }
   for (int b : batches) {
     // Random clouds in the unit ball (normalised model input).
     auto pts = torch::randn({b, config->num_points, 3});
     pts = (pts / pts.norm(2, -1, true) * torch::rand({b, config->num_points, 1}).pow(1.0 / 3))
               .to(device);
-    std::vector<double> t_cells, t_srt, t_lrt, t_agg, t_total;
+    std::vector<double> t_cells, t_srt, t_lrt, t_agg, t_polar, t_total;
+    std::vector<std::vector<float>> cloud_xyz(b);
+    {
+      const auto cpu = pts.to(torch::kCPU).contiguous();
+      for (int i = 0; i < b; ++i) {
+        const float* begin =
+            cpu.data_ptr<float>() + static_cast<int64_t>(i) * config->num_points * 3;
+        cloud_xyz[i].assign(begin, begin + config->num_points * 3);
+      }
+    }
     for (int r = 0; r < repeats + 1; ++r) {  // the first run warms up and is not counted
       Sync(device);
       const double t0 = Now();
@@ -311,12 +326,21 @@ int Bench(const Args& args) {
       for (int64_t i = 0; i < b; i += step) net->Aggregate(l[i]);
       Sync(device);
       const double t4 = Now();
+      // The polar spectrum, when the configuration appends one (on the CPU, as Extract does).
+      if (config->polar_rings > 0) {
+        for (int64_t i = 0; i < b; ++i) {
+          const PointCloud cloud(cloud_xyz[i]);
+          (void)PolarSpectrum(cloud, config->polar_rings, config->polar_orders);
+        }
+      }
+      const double t5 = Now();
       if (r == 0) continue;
       t_cells.push_back(t1 - t0);
       t_srt.push_back(t2 - t1);
       t_lrt.push_back(t3 - t2);
       t_agg.push_back(t4 - t3);
-      t_total.push_back(t4 - t0);
+      t_polar.push_back(t5 - t4);
+      t_total.push_back(t5 - t0);
     }
     const double total = Median(t_total);
     const double per_cloud_ms = 1e3 * total / b;
@@ -326,16 +350,18 @@ int Bench(const Args& args) {
           "{\"config\": \"%s\", \"device\": \"%s\", \"precision\": \"%s\", \"threads\": %d, "
           "\"batch\": %d, \"repeats\": %d, \"clouds_per_s\": %.3f, \"ms_per_cloud\": %.3f, "
           "\"ms_cells\": %.3f, \"ms_srt\": %.3f, \"ms_lrt\": %.3f, \"ms_aggregate\": %.3f, "
+          "\"ms_polar\": %.3f, "
           "\"gflop_per_cloud\": %.4f, \"gflops\": %.2f, \"peak_gflops\": %.2f, "
           "\"peak_share\": %.4f}\n",
           config->name.c_str(), dev_str.c_str(), precision.c_str(), torch::get_num_threads(), b,
           repeats, b / total, per_cloud_ms, 1e3 * Median(t_cells) / b, 1e3 * Median(t_srt) / b,
-          1e3 * Median(t_lrt) / b, 1e3 * Median(t_agg) / b, gflop, achieved, peak, achieved / peak);
+          1e3 * Median(t_lrt) / b, 1e3 * Median(t_agg) / b, 1e3 * Median(t_polar) / b, gflop,
+          achieved, peak, achieved / peak);
     } else {
-      std::printf("%6d %10.2f %10.2f %9.2f %9.2f %9.2f %9.2f %9.1f %6.1f%%\n", b, b / total,
+      std::printf("%6d %10.2f %10.2f %9.2f %9.2f %9.2f %9.2f %9.2f %9.1f %6.1f%%\n", b, b / total,
                   per_cloud_ms, 1e3 * Median(t_cells) / b, 1e3 * Median(t_srt) / b,
-                  1e3 * Median(t_lrt) / b, 1e3 * Median(t_agg) / b, achieved,
-                  100 * achieved / peak);
+                  1e3 * Median(t_lrt) / b, 1e3 * Median(t_agg) / b, 1e3 * Median(t_polar) / b,
+                  achieved, 100 * achieved / peak);
     }
     std::fflush(stdout);
   }
@@ -399,9 +425,9 @@ int Embed(const Args& args) {
         "hitpr-model: no checkpoint (none given, none installed); random-initialised %s%s%s\n",
         options.config.c_str(), options.config_overrides.empty() ? "" : " with ",
         options.config_overrides.c_str());
-  } else if (args.values.count("set")) {
-    return Usage(
-        "--set: a checkpoint keeps its own configuration (--set applies with --checkpoint \"\")");
+  } else {
+    // Only the fields no weight depends on (the polar spectrum, query_rotations).
+    options.config_overrides = args.Get("set", "");
   }
   options.device = args.Get("device", "auto");
   {
@@ -656,6 +682,36 @@ int Average(const Args& args) {
   return 0;
 }
 
+// A trained checkpoint with other inference-only fields (the polar spectrum, query_rotations):
+// the same weights, a new configuration and version.
+int Derive(const Args& args) {
+  const std::string in = args.Get("checkpoint", ""), out = args.Get("out", "");
+  const std::string set = args.Get("set", "");
+  if (in.empty() || out.empty() || set.empty())
+    return Usage("derive: --checkpoint, --set and --out are required");
+  auto loaded = internal::LoadCheckpoint(in);
+  if (!loaded.ok()) {
+    std::cerr << "hitpr-model: derive: " << loaded.status().message() << "\n";
+    return 1;
+  }
+  auto changed = ApplyOverrides(loaded->config, set);
+  absl::Status s = changed.ok() ? loaded->net->SetInferenceConfig(*changed) : changed.status();
+  if (!s.ok()) {
+    std::cerr << "hitpr-model: derive: --set " << set << ": " << s.message() << "\n";
+    return 2;
+  }
+  std::map<std::string, std::string> extra = loaded->extra;
+  extra["derived_from"] = absl::StrCat(loaded->version, " (", in, ") with ", set);
+  if (s = internal::SaveCheckpoint(loaded->net, out, extra); !s.ok()) {
+    std::cerr << "hitpr-model: derive: " << s.message() << "\n";
+    return 1;
+  }
+  std::printf("wrote %s: %s's weights, configuration %s, version %s\n", out.c_str(),
+              loaded->version.c_str(), loaded->net->config().ToJson().c_str(),
+              internal::ModelVersion(loaded->net).c_str());
+  return 0;
+}
+
 int TrainCommand(const Args& args) {
   auto config = ConfigFromArgs(args);
   if (!config.ok()) return Usage(std::string(config.status().message()));
@@ -742,6 +798,7 @@ int main(int argc, char** argv) {
       {"info", {"config", "set"}},
       {"plot-log", {"log", "out"}},
       {"average", {"checkpoints", "out"}},
+      {"derive", {"checkpoint", "out", "set"}},
       {"bench", {"config", "set", "batch", "device", "precision", "repeats", "threads"}},
       {"embed",
        {"checkpoint", "config", "dataset", "device", "limit", "out", "rotate-queries", "set",
@@ -796,6 +853,7 @@ int main(int argc, char** argv) {
     if (args.command == "embed") return Embed(args);
     if (args.command == "plot-log") return PlotLog(args);
     if (args.command == "average") return Average(args);
+    if (args.command == "derive") return Derive(args);
   } catch (const std::exception& e) {
     std::cerr << "hitpr-model: " << e.what() << "\n";
     return 1;

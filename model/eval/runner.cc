@@ -237,6 +237,7 @@ absl::StatusOr<Report> RunPnv(const RunOptions& o, const std::string& root) {
   HITPR_ASSIGN_OR_RETURN(auto sets, BuildPnvSetsFromBenchmark(root, runs));
   DescriptorExtractorOptions options;
   options.checkpoint = o.checkpoint;
+  options.config_overrides = o.config_overrides;  // inference-only fields on a checkpoint
   const bool random = std::find(o.methods.begin(), o.methods.end(), "random") != o.methods.end() &&
                       o.methods.size() == 1;
   if (options.checkpoint.empty() || random) {
@@ -402,6 +403,7 @@ absl::StatusOr<Report> Run(const RunOptions& o) {
     options.seed = o.seed;
     if (m == "hitpr" && !o.checkpoint.empty()) {
       options.checkpoint = o.checkpoint;
+      options.config_overrides = o.config_overrides;  // inference-only fields on a checkpoint
     } else {
       if (m == "hitpr" && has("random")) continue;  // the same network
       // A checkpoint's configuration name carries its overrides after '+'.

@@ -252,6 +252,13 @@ torch::Tensor LongRangeBlockImpl::forward(const torch::Tensor& x, const torch::T
   return x + out->forward(a);
 }
 
+absl::Status HiTPRNetImpl::SetInferenceConfig(const HiTPRConfig& c) {
+  if (absl::Status s = c.Validate(); !s.ok()) return s;
+  if (absl::Status s = InferenceOnlyChange(config_, c); !s.ok()) return s;
+  config_ = c;
+  return absl::OkStatus();
+}
+
 HiTPRNetImpl::HiTPRNetImpl(const HiTPRConfig& c) : config_(c) {
   embed1 = register_module("embed1", LinearBnRelu(3, c.d_embed, true));
   embed2 = register_module("embed2", LinearBnRelu(c.d_embed, c.d_embed, true));

@@ -10,6 +10,7 @@
 
 #include <vector>
 
+#include "absl/status/status.h"
 #include "model/config.h"
 
 namespace hitpr::model::internal {
@@ -91,6 +92,10 @@ class HiTPRNetImpl : public torch::nn::Module {
   torch::Tensor Aggregate(const torch::Tensor& long_feats);  // [B, D_G], unit norm
 
   const HiTPRConfig& config() const { return config_; }
+  // Replaces the configuration by `c`, which may differ from it only in the fields no weight
+  // depends on (query_rotations, the polar spectrum's; InferenceOnlyChange): InvalidArgument
+  // naming the first other field that differs. The model version follows (ModelVersion).
+  absl::Status SetInferenceConfig(const HiTPRConfig& c);
 
   LinearBnRelu embed1{nullptr}, embed2{nullptr};
   ShortRange srt{nullptr};

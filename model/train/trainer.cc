@@ -27,6 +27,7 @@
 #include "model/internal/checkpoint.h"
 #include "model/internal/device.h"
 #include "model/internal/hitpr_net.h"
+#include "model/polar_spectrum.h"
 #include "model/train/loss.h"
 #include "model/train/tuples.h"
 #include "pointcloud/dataset.h"
@@ -368,10 +369,24 @@ std::vector<int> HardCandidates(const Sequence& s, int query, int count) {
   return out;
 }
 
+// The descriptors as the extractor makes them: with the polar spectrum appended when the
+// configuration has one (the network is trained alone; the spectrum has no weights).
 eval::RevisitResult Validate(internal::HiTPRNet& net, const Sequence& val) {
   auto d = Embed(net, val).contiguous();
   std::vector<float> desc(d.data_ptr<float>(), d.data_ptr<float>() + d.numel());
-  return eval::EvaluateRevisit(val.positions, desc, static_cast<int>(d.size(1)));
+  const HiTPRConfig& c = net->config();
+  const int net_dim = static_cast<int>(d.size(1));
+  if (c.polar_rings == 0) return eval::EvaluateRevisit(val.positions, desc, net_dim);
+  std::vector<float> fused;
+  for (int f = 0; f < val.frames(); ++f) {
+    const auto begin = val.xyz.begin() + static_cast<std::ptrdiff_t>(f) * val.points * 3;
+    const PointCloud cloud(std::vector<float>(begin, begin + val.points * 3));
+    const std::vector<float> row =
+        FuseWithPolarSpectrum(desc.data() + static_cast<std::size_t>(f) * net_dim, net_dim, cloud,
+                              c.polar_rings, c.polar_orders, c.polar_weight_pct / 100.0);
+    fused.insert(fused.end(), row.begin(), row.end());
+  }
+  return eval::EvaluateRevisit(val.positions, fused, c.descriptor_dim());
 }
 
 // Augmentation of one training cloud (a copy) in place: point dropout (then its cells are

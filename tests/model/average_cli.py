@@ -44,7 +44,7 @@ for name, ckpt in (("shipped", shipped), ("mean", out)):
     npy = os.path.join(root, name + ".npy")
     e = run("embed", "--dataset", f"kitti-bev:{seq}", "--checkpoint", ckpt, "--threads", "1", "--out", npy)
     assert e.returncode == 0, e.stderr[-800:]
-    v = re.search(r"lite\+yaw_invariant=2-[0-9a-f]{16}", e.stdout + e.stderr)
+    v = re.search(r"lite\+yaw_invariant=2[a-z0-9_=,]*-[0-9a-f]{16}", e.stdout + e.stderr)
     assert v, e.stdout + e.stderr[-800:]
     rows[name] = (v.group(0), open(npy, "rb").read())
 assert rows["mean"][0] == rows["shipped"][0] == m.group(1), (rows["mean"][0], rows["shipped"][0], m.group(1))

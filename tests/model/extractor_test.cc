@@ -156,12 +156,17 @@ TEST(DefaultModelTest, ShippedCheckpointLoads) {
   o.threads = 1;
   auto e = DescriptorExtractor::Create(o);
   ASSERT_TRUE(e.ok()) << e.status();
-  // The turn-invariant "isotropic" design (issue 12), one forward pass per query.
-  EXPECT_EQ((*e)->config().name, "lite+yaw_invariant=2");
+  // The turn-invariant "isotropic" design (issue 12), one forward pass per query, with the
+  // polar spectrum appended (8 rings x 11 orders, weight 2).
+  EXPECT_EQ((*e)->config().name,
+            "lite+yaw_invariant=2,polar_rings=8,polar_orders=10,polar_weight_pct=200");
   EXPECT_EQ((*e)->config().yaw_invariant, 2);
   EXPECT_EQ((*e)->config().query_rotations, 1);
-  EXPECT_EQ((*e)->dim(), 256);
-  EXPECT_THAT((*e)->model_version(), ::testing::StartsWith("lite+yaw_invariant=2-"));
+  EXPECT_EQ((*e)->config().polar_rings, 8);
+  EXPECT_EQ((*e)->dim(), 256 + 88);
+  EXPECT_EQ((*e)->model_version(),
+            "lite+yaw_invariant=2,polar_rings=8,polar_orders=10,polar_weight_pct=200-"
+            "f4a4f0a1b1ddac37");
 
   // Turn-invariant by construction: model input turned about z keeps its descriptor, to within
   // 1 % of the distance between two places 40 m apart (synthetic street, bev-disc pipeline).

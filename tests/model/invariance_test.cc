@@ -72,7 +72,8 @@ TEST(YawInvarianceTest, TurnedRealFramesKeepTheirDescriptor) {
   HITPR_REQUIRE_SHARED_DATA(data);
   for (const char* variant :
        {"yaw_invariant=1", "yaw_invariant=2", "yaw_invariant=2,pool=1,pair_bins=16",
-        "yaw_invariant=3", "yaw_invariant=2,pool=2"}) {
+        "yaw_invariant=3", "yaw_invariant=2,pool=2",
+        "yaw_invariant=2,polar_rings=8,polar_orders=10,polar_weight_pct=200"}) {
     const Ratios r = TurnedAgainstUnturned(data, variant);
     std::printf("%s: worst turned distance %.3g, median between places %.3g (%.2f %%)\n", variant,
                 r.worst, r.median_between, 100 * r.worst / r.median_between);

@@ -1,0 +1,66 @@
+#include "model/polar_spectrum.h"
+
+#include <algorithm>
+#include <cmath>
+#include <complex>
+
+namespace hitpr::model {
+
+std::vector<float> PolarSpectrum(const PointCloud& cloud, int rings, int orders) {
+  const int per_ring = orders + 1;
+  std::vector<std::complex<double>> c(static_cast<std::size_t>(rings) * per_ring);
+  std::vector<std::complex<double>> powers(per_ring);
+  for (std::size_t i = 0; i < cloud.size(); ++i) {
+    const float* p = cloud.point(i);
+    const double g = std::max(0.0, static_cast<double>(p[2]));
+    if (g == 0) continue;
+    const double x = p[0], y = p[1];
+    const double r = std::sqrt(x * x + y * y);
+    // e^{-i theta} = (x - i y) / r; a point on the axis has no azimuth, and only its k = 0
+    // term is turn-invariant (the others are 0 there by any continuous definition).
+    const std::complex<double> unit = r > 0 ? std::complex<double>(x / r, -y / r) : 0.0;
+    powers[0] = 1.0;
+    for (int k = 1; k < per_ring; ++k) powers[k] = powers[k - 1] * unit;
+    // Shared between the two nearest ring centres; inside the first centre and beyond the
+    // last, all to that ring.
+    const double u = r * rings - 0.5;
+    const int j0 = static_cast<int>(std::floor(u));
+    const double frac = u - j0;
+    for (int side = 0; side < 2; ++side) {
+      const int j = std::clamp(j0 + side, 0, rings - 1);
+      const double w = g * (side == 0 ? 1 - frac : frac);
+      if (w == 0) continue;
+      std::complex<double>* row = c.data() + static_cast<std::size_t>(j) * per_ring;
+      for (int k = 0; k < per_ring; ++k) row[k] += w * powers[k];
+    }
+  }
+  std::vector<float> out(c.size());
+  double norm = 0;
+  for (std::size_t q = 0; q < c.size(); ++q) {
+    const double v = std::sqrt(std::abs(c[q]));
+    out[q] = static_cast<float>(v);
+    norm += v * v;
+  }
+  if (norm > 0) {
+    const double inv = 1 / std::sqrt(norm);
+    for (float& v : out) v = static_cast<float>(v * inv);
+  }
+  return out;
+}
+
+std::vector<float> FuseWithPolarSpectrum(const float* network, int network_dim,
+                                         const PointCloud& cloud, int rings, int orders,
+                                         double weight) {
+  const std::vector<float> spectrum = PolarSpectrum(cloud, rings, orders);
+  const double scale = 1 / std::sqrt(1 + weight * weight);
+  std::vector<float> out(static_cast<std::size_t>(network_dim) + spectrum.size());
+  // The network's part is unit-norm; an all-zero spectrum leaves it so.
+  const bool empty = std::all_of(spectrum.begin(), spectrum.end(), [](float v) { return v == 0; });
+  const double net_scale = empty ? 1.0 : scale;
+  for (int i = 0; i < network_dim; ++i) out[i] = static_cast<float>(network[i] * net_scale);
+  for (std::size_t q = 0; q < spectrum.size(); ++q)
+    out[network_dim + q] = static_cast<float>(spectrum[q] * weight * scale);
+  return out;
+}
+
+}  // namespace hitpr::model
