@@ -6,7 +6,7 @@
 # (train-runs/inv-*-ms/train_log.csv, recall@1 on kitti-bev 06 every 100 steps) compare. The
 # preprocessed frames are kept in train-runs/cache (both designs share them), so a resume
 # starts training in seconds, not the ~25 min that preprocessing 00, 02 and 06 takes here.
-#   scripts/train-invariant.sh [azimuth|isotropic|both|gem|bins|gem-bins|neg20|neg15|neg20-ft|principal|hard100|long|swa|pairs16|seed2|vlad|vlad-seed2|narrow|narrow-seed2|aug|aug-seed2|lr3|lr3-seed2|trunc|trunc-seed2]   (default both, in
+#   scripts/train-invariant.sh [azimuth|isotropic|both|gem|bins|gem-bins|neg20|neg15|neg20-ft|principal|hard100|long|swa|pairs16|seed2|vlad|vlad-seed2|narrow|narrow-seed2|aug|aug-seed2|lr3|lr3-seed2|trunc|trunc-seed2|polar|polar-seed2]   (default both, in
 #   the background). gem, bins and gem-bins are the isotropic design with GeM pooling (pool=1),
 #   the piecewise-linear distance bias (pair_bins=16), or both (model/README.md); neg20 is the
 #   isotropic design with every frame beyond 20 m (not 50 m) a negative (neg15: beyond 15 m); neg20-ft continues neg20's
@@ -26,7 +26,10 @@
 #   0.005), seeds 1 and 2; lr3 and lr3-seed2 are neg20's recipe with three times the learning
 #   rate (3e-4 decaying to 3e-5, not 1e-4 to 1e-5), seeds 1 and 2; trunc and trunc-seed2 are
 #   neg20's recipe again on session 17's preprocessing (the BEV grid truncating toward zero, as
-#   the kitti-bev generator's; kPreprocessVersion 3, so the cache is made anew), seeds 1 and 2.
+#   the kitti-bev generator's; kPreprocessVersion 3, so the cache is made anew), seeds 1 and 2;
+#   polar and polar-seed2 are neg20's recipe with the shipped polar spectrum appended to the
+#   descriptor the loss, the hard-negative mining and the validation see (session 18), so the
+#   network learns beside it, seeds 1 and 2.
 # Environment: HITPR_TRAIN_STEPS (6000; the learning rate decays over them), HITPR_TRAIN_THREADS
 # (1 per run), HITPR_EVAL_EVERY (100 steps; one validation pass costs minutes here).
 set -euo pipefail
@@ -74,6 +77,8 @@ case "$which" in
   aug-seed2) run aug-seed2 yaw_invariant=2 "--negative-radius 20 --dropout 0.3 --jitter 0.01 --seed 2" ;;
   trunc) run trunc yaw_invariant=2 "--negative-radius 20" ;;
   trunc-seed2) run trunc-seed2 yaw_invariant=2 "--negative-radius 20 --seed 2" ;;
+  polar) run polar yaw_invariant=2,polar_rings=8,polar_orders=10,polar_weight_pct=200 "--negative-radius 20" ;;
+  polar-seed2) run polar-seed2 yaw_invariant=2,polar_rings=8,polar_orders=10,polar_weight_pct=200 "--negative-radius 20 --seed 2" ;;
   lr3) run lr3 yaw_invariant=2 "--negative-radius 20 --lr 3e-4 --lr-final 3e-5" ;;
   lr3-seed2) run lr3-seed2 yaw_invariant=2 "--negative-radius 20 --lr 3e-4 --lr-final 3e-5 --seed 2" ;;
   pairs16) run pairs16 yaw_invariant=2 "--negative-radius 20 --batch-pairs 16 --hard-every 200" ;;

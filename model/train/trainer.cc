@@ -309,6 +309,27 @@ torch::Tensor Embed(internal::HiTPRNet& net, const Sequence& s) {
   return torch::cat(out, 0);
 }
 
+// With the polar spectrum on (config.polar_rings > 0), the descriptors as the extractor makes
+// them: [desc, w spectrum] / sqrt(1 + w^2), the spectrum of each row's cloud (`points` xyz
+// triples at xyz[row]); gradients flow through `desc` (the spectrum has no weights). Otherwise
+// `desc` itself.
+torch::Tensor AppendSpectrum(const HiTPRConfig& c, const torch::Tensor& desc,
+                             const std::vector<const float*>& xyz, int points) {
+  if (c.polar_rings == 0) return desc;
+  const int64_t rows = static_cast<int64_t>(xyz.size());
+  const int64_t width = c.descriptor_dim() - c.d_global;
+  auto spectrum = torch::empty({rows, width}, torch::kFloat32);
+  for (int64_t i = 0; i < rows; ++i) {
+    const PointCloud cloud(
+        std::vector<float>(xyz[i], xyz[i] + static_cast<std::size_t>(points) * 3));
+    const std::vector<float> s = PolarSpectrum(cloud, c.polar_rings, c.polar_orders);
+    std::copy(s.begin(), s.end(), spectrum.data_ptr<float>() + i * width);
+  }
+  const double w = c.polar_weight_pct / 100.0;
+  return torch::cat({desc, spectrum.to(desc.device(), desc.scalar_type()) * w}, 1) /
+         std::sqrt(1 + w * w);
+}
+
 // Descriptors of the given frames in eval mode (restores train mode after).
 torch::Tensor EmbedFrames(internal::HiTPRNet& net, const Sequence& s,
                           const std::vector<int>& frames) {
@@ -331,7 +352,13 @@ torch::Tensor EmbedFrames(internal::HiTPRNet& net, const Sequence& s,
                     s.cells * s.k, nb.data_ptr<int64_t>() + i * s.cells * s.k);
       }
       const auto dev = net->parameters().front().device();
-      out.push_back(net->forward(pts.to(dev), c.to(dev), nb.to(dev)).to(torch::kCPU).clone());
+      std::vector<const float*> clouds;
+      for (int i = 0; i < b; ++i)
+        clouds.push_back(s.xyz.data() + static_cast<std::size_t>(frames[start + i]) * s.points * 3);
+      out.push_back(AppendSpectrum(net->config(), net->forward(pts.to(dev), c.to(dev), nb.to(dev)),
+                                   clouds, s.points)
+                        .to(torch::kCPU)
+                        .clone());
     }
   }
   net->train();
@@ -711,7 +738,12 @@ absl::StatusOr<TrainStep> Trainer::Step() {
   auto pts = torch::from_blob(t.batch_xyz.data(), {b, any.points, 3}, torch::kFloat32).to(t.device);
   auto c = torch::from_blob(t.batch_c.data(), {b, any.cells}, torch::kInt64).to(t.device);
   auto nb = torch::from_blob(t.batch_n.data(), {b, any.cells, any.k}, torch::kInt64).to(t.device);
-  auto desc = t.net->forward(pts, c, nb);
+  // The loss sees the descriptor as the extractor makes it: with the polar spectrum of the
+  // augmented clouds appended when the configuration has one.
+  std::vector<const float*> clouds;
+  for (int slot = 0; slot < b; ++slot)
+    clouds.push_back(t.batch_xyz.data() + static_cast<std::size_t>(slot) * any.points * 3);
+  auto desc = AppendSpectrum(t.net->config(), t.net->forward(pts, c, nb), clouds, any.points);
   torch::Tensor loss;
   if (t.in_batch) {
     auto rel = torch::zeros({b, b}, torch::kInt8);

@@ -12,6 +12,7 @@
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
 #include "common/strings.h"
+#include "model/eval/runner.h"
 #include "model/internal/checkpoint.h"
 #include "pointcloud/bev.h"
 #include "pointcloud/synthetic.h"
@@ -328,6 +329,60 @@ TEST(TrainerTest, InBatchLossesAndTheSequenceCache) {
   ASSERT_TRUE(again.ok());
   EXPECT_EQ(MaxParameterDiff(*plain, *again), 0.f);
   EXPECT_EQ(std::filesystem::file_size(files[0]), size);
+}
+
+// With the polar spectrum in the configuration, the loss, the mining and the validation see
+// the descriptor as the extractor makes it: the run differs from the same run without it, its
+// checkpoints keep the spectrum's fields, and its logged validation is the fused descriptor's,
+// the figure `eval` gives for its last checkpoint.
+TEST(TrainerTest, ThePolarSpectrumTrainsBesideTheNetwork) {
+  const std::string dir = hitpr::testing::TempDir("trainer_polar");
+  const std::string data = SyntheticSequence(dir + "/seq", 3);  // revisits to validate on
+  auto run = [&](const std::string& name, int rings) {
+    TrainOptions o = Tiny(data, dir + "/" + name);
+    o.config.yaw_invariant = 2;
+    o.config.polar_rings = rings;
+    o.config.polar_orders = 3;
+    o.config.polar_weight_pct = 200;
+    o.loss = "multi-similarity";
+    o.batch_pairs = 4;
+    o.steps = 4;  // nearly random weights: the spectrum's share shows
+    o.hard_every = 2;
+    o.hard_pool = 20;
+    o.val = data;
+    o.eval_every = 10;
+    EXPECT_TRUE(Train(o).ok()) << name;
+    return internal::LoadCheckpoint(dir + "/" + name + "/last.pt");
+  };
+  auto plain = run("plain", 0);
+  auto polar = run("polar", 4);
+  ASSERT_TRUE(plain.ok() && polar.ok());
+  EXPECT_EQ(polar->config.polar_rings, 4);
+  EXPECT_EQ(polar->config.descriptor_dim(), polar->config.d_global + 16);
+  EXPECT_GT(MaxParameterDiff(*plain, *polar), 0.f) << "the loss did not see the spectrum";
+  auto log = ReadFileToString(dir + "/polar/train_log.csv");
+  ASSERT_TRUE(log.ok());
+  std::vector<std::string> lines = absl::StrSplit(*log, '\n', absl::SkipEmpty());
+  std::vector<std::string> last = absl::StrSplit(lines.back(), ',');
+  ASSERT_EQ(last.size(), 6u) << lines.back();
+  const double logged = std::stod(last[4]);
+  // The same figure from the extractor's descriptors of the last checkpoint.
+  eval::RunOptions ro;
+  ro.dataset = data;  // "kitti-bev:PATH"
+  ro.checkpoint = dir + "/polar/last.pt";
+  ro.device = "cpu";
+  ro.methods = {"hitpr"};
+  ro.threads = 1;
+  auto report = eval::Run(ro);
+  ASSERT_TRUE(report.ok()) << report.status();
+  EXPECT_NEAR(100 * report->methods[0].retrieval.recall_at[0], logged, 1e-3);  // CSV rounding
+  // ... and not the network's alone (which the check would otherwise not tell apart).
+  ro.config_overrides = "polar_rings=0";
+  auto alone = eval::Run(ro);
+  ASSERT_TRUE(alone.ok()) << alone.status();
+  std::printf("validation recall@1: logged %.2f, network alone %.2f\n", logged,
+              100 * alone->methods[0].retrieval.recall_at[0]);
+  EXPECT_NE(100 * alone->methods[0].retrieval.recall_at[0], logged);
 }
 
 TEST(TrainerTest, BadOptionsAreErrors) {
