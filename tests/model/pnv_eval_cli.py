@@ -61,8 +61,11 @@ for design, bound in (("yaw_invariant=2", lambda d: d < 1e-3), ("yaw_invariant=0
 bad = subprocess.run([binary, "embed", "--dataset", f"pnv:{root}", "--config", "tiny", "--checkpoint", "",
                       "--rotate-queries", "x", "--out", npy], capture_output=True, text=True)
 assert bad.returncode != 0 and "--rotate-queries" in bad.stderr, bad.stderr[-300:]
-bad = subprocess.run([binary, "embed", "--dataset", f"pnv:{root}", "--checkpoint", os.path.join(root, "x.pt"),
-                      "--set", "yaw_invariant=2", "--out", npy],
+# A missing checkpoint is named (--set on a checkpoint takes only inference-only fields; the
+# refusal of others is derive_cli.py's).
+missing = os.path.join(root, "x.pt")
+bad = subprocess.run([binary, "embed", "--dataset", f"pnv:{root}", "--checkpoint", missing,
+                      "--set", "polar_rings=2", "--out", npy],
                      capture_output=True, text=True)
-assert bad.returncode != 0 and "--set" in bad.stderr, bad.stderr[-300:]
+assert bad.returncode != 0 and missing in bad.stderr, bad.stderr[-300:]
 print("pnv eval CLI OK")
