@@ -124,7 +124,7 @@ constexpr const char* kUsage =
     "  average --checkpoints A.pt,B.pt,... --out FILE.pt\n"
     "                                   the mean of one configuration's weights (a run's late\n"
     "                                   step-NNNNNN.pt files)\n"
-    "  derive --checkpoint A.pt --set polar_rings=10,... --out FILE.pt\n"
+    "  derive --checkpoint A.pt --set polar_rings=8,... --out FILE.pt\n"
     "                                   the same weights with other inference-only fields (the\n"
     "                                   polar spectrum polar_rings / polar_orders /\n"
     "                                   polar_weight_pct, query_rotations)\n"

@@ -4,6 +4,7 @@
 #include <torch/torch.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -318,16 +319,23 @@ torch::Tensor AppendSpectrum(const HiTPRConfig& c, const torch::Tensor& desc,
   if (c.polar_rings == 0) return desc;
   const int64_t rows = static_cast<int64_t>(xyz.size());
   const int64_t width = c.descriptor_dim() - c.d_global;
+  const double w = c.polar_weight_pct / 100.0;
   auto spectrum = torch::empty({rows, width}, torch::kFloat32);
+  // Per row, the network's scale: 1 / sqrt(1 + w^2), or 1 where the cloud has no height and so
+  // no spectrum (FuseWithPolarSpectrum's rule, so that training sees what Extract gives).
+  auto net_scale = torch::empty({rows, 1}, torch::kFloat32);
   for (int64_t i = 0; i < rows; ++i) {
     const PointCloud cloud(
         std::vector<float>(xyz[i], xyz[i] + static_cast<std::size_t>(points) * 3));
     const std::vector<float> s = PolarSpectrum(cloud, c.polar_rings, c.polar_orders);
     std::copy(s.begin(), s.end(), spectrum.data_ptr<float>() + i * width);
+    const bool empty = std::all_of(s.begin(), s.end(), [](float v) { return v == 0; });
+    net_scale.data_ptr<float>()[i] = static_cast<float>(empty ? 1.0 : 1 / std::sqrt(1 + w * w));
   }
-  const double w = c.polar_weight_pct / 100.0;
-  return torch::cat({desc, spectrum.to(desc.device(), desc.scalar_type()) * w}, 1) /
-         std::sqrt(1 + w * w);
+  const auto opts = desc.options();
+  return torch::cat({desc * net_scale.to(opts.device(), opts.dtype()),
+                     spectrum.to(opts.device(), opts.dtype()) * (w / std::sqrt(1 + w * w))},
+                    1);
 }
 
 // Descriptors of the given frames in eval mode (restores train mode after).
