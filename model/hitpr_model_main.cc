@@ -292,15 +292,7 @@ int Bench(const Args& args) {
     pts = (pts / pts.norm(2, -1, true) * torch::rand({b, config->num_points, 1}).pow(1.0 / 3))
               .to(device);
     std::vector<double> t_cells, t_srt, t_lrt, t_agg, t_polar, t_total;
-    std::vector<std::vector<float>> cloud_xyz(b);
-    {
-      const auto cpu = pts.to(torch::kCPU).contiguous();
-      for (int i = 0; i < b; ++i) {
-        const float* begin =
-            cpu.data_ptr<float>() + static_cast<int64_t>(i) * config->num_points * 3;
-        cloud_xyz[i].assign(begin, begin + config->num_points * 3);
-      }
-    }
+    const auto cpu_pts = pts.to(torch::kCPU).contiguous();  // the spectrum's input
     for (int r = 0; r < repeats + 1; ++r) {  // the first run warms up and is not counted
       Sync(device);
       const double t0 = Now();
@@ -328,9 +320,11 @@ int Bench(const Args& args) {
       const double t4 = Now();
       // The polar spectrum, when the configuration appends one (on the CPU, as Extract does).
       if (config->polar_rings > 0) {
+        const std::size_t per_cloud = static_cast<std::size_t>(config->num_points) * 3;
         for (int64_t i = 0; i < b; ++i) {
-          const PointCloud cloud(cloud_xyz[i]);
-          (void)PolarSpectrum(cloud, config->polar_rings, config->polar_orders);
+          (void)PolarSpectrum(
+              absl::MakeConstSpan(cpu_pts.data_ptr<float>() + i * per_cloud, per_cloud),
+              config->polar_rings, config->polar_orders);
         }
       }
       const double t5 = Now();

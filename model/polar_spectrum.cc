@@ -6,12 +6,12 @@
 
 namespace hitpr::model {
 
-std::vector<float> PolarSpectrum(const PointCloud& cloud, int rings, int orders) {
+std::vector<float> PolarSpectrum(absl::Span<const float> xyz, int rings, int orders) {
   const int per_ring = orders + 1;
   std::vector<std::complex<double>> c(static_cast<std::size_t>(rings) * per_ring);
   std::vector<std::complex<double>> powers(per_ring);
-  for (std::size_t i = 0; i < cloud.size(); ++i) {
-    const float* p = cloud.point(i);
+  for (std::size_t i = 0; i + 2 < xyz.size(); i += 3) {
+    const float* p = xyz.data() + i;
     const double g = std::max(0.0, static_cast<double>(p[2]));
     if (g == 0) continue;
     const double x = p[0], y = p[1];
@@ -48,18 +48,22 @@ std::vector<float> PolarSpectrum(const PointCloud& cloud, int rings, int orders)
   return out;
 }
 
+FusionScales PolarFusionScales(const std::vector<float>& spectrum, double weight) {
+  // The network's part is unit-norm; an all-zero spectrum leaves it so.
+  if (std::all_of(spectrum.begin(), spectrum.end(), [](float v) { return v == 0; })) return {};
+  const double scale = 1 / std::sqrt(1 + weight * weight);
+  return {scale, weight * scale};
+}
+
 std::vector<float> FuseWithPolarSpectrum(const float* network, int network_dim,
                                          const PointCloud& cloud, int rings, int orders,
                                          double weight) {
   const std::vector<float> spectrum = PolarSpectrum(cloud, rings, orders);
-  const double scale = 1 / std::sqrt(1 + weight * weight);
+  const FusionScales scales = PolarFusionScales(spectrum, weight);
   std::vector<float> out(static_cast<std::size_t>(network_dim) + spectrum.size());
-  // The network's part is unit-norm; an all-zero spectrum leaves it so.
-  const bool empty = std::all_of(spectrum.begin(), spectrum.end(), [](float v) { return v == 0; });
-  const double net_scale = empty ? 1.0 : scale;
-  for (int i = 0; i < network_dim; ++i) out[i] = static_cast<float>(network[i] * net_scale);
+  for (int i = 0; i < network_dim; ++i) out[i] = static_cast<float>(network[i] * scales.network);
   for (std::size_t q = 0; q < spectrum.size(); ++q)
-    out[network_dim + q] = static_cast<float>(spectrum[q] * weight * scale);
+    out[network_dim + q] = static_cast<float>(spectrum[q] * scales.spectrum);
   return out;
 }
 

@@ -18,16 +18,29 @@
 
 #include <vector>
 
+#include "absl/types/span.h"
 #include "common/point_cloud.h"
 
 namespace hitpr::model {
 
 // rings * (orders + 1) values, ring-major, unit L2 norm (all zero for a cloud with no height).
-std::vector<float> PolarSpectrum(const PointCloud& cloud, int rings, int orders);
+// `xyz`: x, y, z of each point in turn.
+std::vector<float> PolarSpectrum(absl::Span<const float> xyz, int rings, int orders);
+inline std::vector<float> PolarSpectrum(const PointCloud& cloud, int rings, int orders) {
+  return PolarSpectrum(cloud.xyz(), rings, orders);
+}
+
+// The factors of the fused descriptor [network * network_scale, spectrum * spectrum_scale]:
+// 1 / sqrt(1 + weight^2) and weight / sqrt(1 + weight^2), so that a unit network descriptor
+// stays unit-norm; for an all-zero spectrum (a cloud with no height), 1 for the network.
+struct FusionScales {
+  double network = 1, spectrum = 0;
+};
+FusionScales PolarFusionScales(const std::vector<float>& spectrum, double weight);
 
 // Appends PolarSpectrum(cloud) scaled by `weight` to the unit descriptor `network` and scales
 // the whole to unit norm: [network, weight * spectrum] / sqrt(1 + weight^2) (a cloud with no
-// height: [network, 0]).
+// height: [network, 0]); PolarFusionScales gives the factors.
 std::vector<float> FuseWithPolarSpectrum(const float* network, int network_dim,
                                          const PointCloud& cloud, int rings, int orders,
                                          double weight);

@@ -311,9 +311,9 @@ torch::Tensor Embed(internal::HiTPRNet& net, const Sequence& s) {
 }
 
 // With the polar spectrum on (config.polar_rings > 0), the descriptors as the extractor makes
-// them: [desc, w spectrum] / sqrt(1 + w^2), the spectrum of each row's cloud (`points` xyz
-// triples at xyz[row]); gradients flow through `desc` (the spectrum has no weights). Otherwise
-// `desc` itself.
+// them (FuseWithPolarSpectrum's factors, PolarFusionScales), the spectrum of each row's cloud
+// (`points` xyz triples at xyz[row]); gradients flow through `desc` (the spectrum has no
+// weights). Otherwise `desc` itself.
 torch::Tensor AppendSpectrum(const HiTPRConfig& c, const torch::Tensor& desc,
                              const std::vector<const float*>& xyz, int points) {
   if (c.polar_rings == 0) return desc;
@@ -321,21 +321,20 @@ torch::Tensor AppendSpectrum(const HiTPRConfig& c, const torch::Tensor& desc,
   const int64_t width = c.descriptor_dim() - c.d_global;
   const double w = c.polar_weight_pct / 100.0;
   auto spectrum = torch::empty({rows, width}, torch::kFloat32);
-  // Per row, the network's scale: 1 / sqrt(1 + w^2), or 1 where the cloud has no height and so
-  // no spectrum (FuseWithPolarSpectrum's rule, so that training sees what Extract gives).
   auto net_scale = torch::empty({rows, 1}, torch::kFloat32);
   for (int64_t i = 0; i < rows; ++i) {
-    const PointCloud cloud(
-        std::vector<float>(xyz[i], xyz[i] + static_cast<std::size_t>(points) * 3));
-    const std::vector<float> s = PolarSpectrum(cloud, c.polar_rings, c.polar_orders);
-    std::copy(s.begin(), s.end(), spectrum.data_ptr<float>() + i * width);
-    const bool empty = std::all_of(s.begin(), s.end(), [](float v) { return v == 0; });
-    net_scale.data_ptr<float>()[i] = static_cast<float>(empty ? 1.0 : 1 / std::sqrt(1 + w * w));
+    const std::vector<float> s =
+        PolarSpectrum(absl::MakeConstSpan(xyz[i], static_cast<std::size_t>(points) * 3),
+                      c.polar_rings, c.polar_orders);
+    const FusionScales scales = PolarFusionScales(s, w);
+    float* row = spectrum.data_ptr<float>() + i * width;
+    for (int64_t q = 0; q < width; ++q) row[q] = static_cast<float>(s[q] * scales.spectrum);
+    net_scale.data_ptr<float>()[i] = static_cast<float>(scales.network);
   }
   const auto opts = desc.options();
-  return torch::cat({desc * net_scale.to(opts.device(), opts.dtype()),
-                     spectrum.to(opts.device(), opts.dtype()) * (w / std::sqrt(1 + w * w))},
-                    1);
+  return torch::cat(
+      {desc * net_scale.to(opts.device(), opts.dtype()), spectrum.to(opts.device(), opts.dtype())},
+      1);
 }
 
 // Descriptors of the given frames in eval mode (restores train mode after).
@@ -405,23 +404,14 @@ std::vector<int> HardCandidates(const Sequence& s, int query, int count) {
 }
 
 // The descriptors as the extractor makes them: with the polar spectrum appended when the
-// configuration has one (the network is trained alone; the spectrum has no weights).
+// configuration has one (AppendSpectrum).
 eval::RevisitResult Validate(internal::HiTPRNet& net, const Sequence& val) {
-  auto d = Embed(net, val).contiguous();
+  std::vector<const float*> clouds;
+  for (int f = 0; f < val.frames(); ++f)
+    clouds.push_back(val.xyz.data() + static_cast<std::size_t>(f) * val.points * 3);
+  auto d = AppendSpectrum(net->config(), Embed(net, val), clouds, val.points).contiguous();
   std::vector<float> desc(d.data_ptr<float>(), d.data_ptr<float>() + d.numel());
-  const HiTPRConfig& c = net->config();
-  const int net_dim = static_cast<int>(d.size(1));
-  if (c.polar_rings == 0) return eval::EvaluateRevisit(val.positions, desc, net_dim);
-  std::vector<float> fused;
-  for (int f = 0; f < val.frames(); ++f) {
-    const auto begin = val.xyz.begin() + static_cast<std::ptrdiff_t>(f) * val.points * 3;
-    const PointCloud cloud(std::vector<float>(begin, begin + val.points * 3));
-    const std::vector<float> row =
-        FuseWithPolarSpectrum(desc.data() + static_cast<std::size_t>(f) * net_dim, net_dim, cloud,
-                              c.polar_rings, c.polar_orders, c.polar_weight_pct / 100.0);
-    fused.insert(fused.end(), row.begin(), row.end());
-  }
-  return eval::EvaluateRevisit(val.positions, fused, c.descriptor_dim());
+  return eval::EvaluateRevisit(val.positions, desc, static_cast<int>(d.size(1)));
 }
 
 // Augmentation of one training cloud (a copy) in place: point dropout (then its cells are
