@@ -2,7 +2,7 @@
 
 
 # Torch-free pieces (configuration, FLOP counting, cell generation), usable without LibTorch.
-add_library(hitpr_model_config config.cc cells.cc polar_spectrum.cc eval/kitti_revisit.cc eval/pnv_protocol.cc eval/scan_context.cc eval/plot.cc train/tuples.cc)
+add_library(hitpr_model_config config.cc cells.cc polar_spectrum.cc local_spectra.cc eval/kitti_revisit.cc eval/pnv_protocol.cc eval/scan_context.cc eval/plot.cc train/tuples.cc)
 target_link_libraries(hitpr_model_config PUBLIC hitpr_common hitpr_pointcloud PRIVATE hitpr_warnings)
 if(OpenMP_CXX_FOUND)
   target_link_libraries(hitpr_model_config PRIVATE OpenMP::OpenMP_CXX)

@@ -27,6 +27,22 @@ std::vector<std::pair<const char*, int HiTPRConfig::*>> IntFields() {
           {"d_global", &HiTPRConfig::d_global}};
 }
 
+// Fields a configuration's JSON holds only when they are on (ToJson).
+std::vector<std::pair<const char*, int HiTPRConfig::*>> OptionalFields() {
+  return {{"query_rotations", &HiTPRConfig::query_rotations},
+          {"yaw_invariant", &HiTPRConfig::yaw_invariant},
+          {"pool", &HiTPRConfig::pool},
+          {"pair_bins", &HiTPRConfig::pair_bins},
+          {"polar_rings", &HiTPRConfig::polar_rings},
+          {"polar_orders", &HiTPRConfig::polar_orders},
+          {"polar_weight_pct", &HiTPRConfig::polar_weight_pct},
+          {"local_words", &HiTPRConfig::local_words},
+          {"local_rings", &HiTPRConfig::local_rings},
+          {"local_orders", &HiTPRConfig::local_orders},
+          {"local_radius_pct", &HiTPRConfig::local_radius_pct},
+          {"local_weight_pct", &HiTPRConfig::local_weight_pct}};
+}
+
 }  // namespace
 
 absl::Status HiTPRConfig::Validate() const {
@@ -82,6 +98,22 @@ absl::Status HiTPRConfig::Validate() const {
                      " needs a yaw-invariant variant (yaw_invariant 1, 2 or 3): the polar "
                      "spectrum is taken about the sensor, on the bev-disc input"));
   }
+  if (local_words < 0 || local_words > 1024 || local_rings < 1 || local_rings > 16 ||
+      local_orders < 0 || local_orders > 16 || local_radius_pct < 1 || local_radius_pct > 200 ||
+      local_weight_pct < 1 || local_weight_pct > 10000) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "config '", name, "': local_words = ", local_words, ", local_rings = ", local_rings,
+        ", local_orders = ", local_orders, ", local_radius_pct = ", local_radius_pct,
+        ", local_weight_pct = ", local_weight_pct,
+        "; expected local_words 0..1024 (0 = off), local_rings 1..16, local_orders 0..16, "
+        "local_radius_pct 1..200, local_weight_pct 1..10000"));
+  }
+  if (local_words != 0 && yaw_invariant == 0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("config '", name, "': local_words = ", local_words,
+                     " needs a yaw-invariant variant (yaw_invariant 1, 2 or 3): the local "
+                     "spectra are taken on the bev-disc input"));
+  }
   if (k + 1 > num_points) {
     return absl::InvalidArgumentError(
         absl::StrCat("config '", name, "': k + 1 = ", k + 1, " exceeds num_points ", num_points));
@@ -100,6 +132,12 @@ std::string HiTPRConfig::ToJson() const {
   if (polar_rings != 0) {
     absl::StrAppend(&out, ", \"polar_rings\": ", polar_rings, ", \"polar_orders\": ", polar_orders,
                     ", \"polar_weight_pct\": ", polar_weight_pct);
+  }
+  if (local_words != 0) {
+    absl::StrAppend(&out, ", \"local_words\": ", local_words, ", \"local_rings\": ", local_rings,
+                    ", \"local_orders\": ", local_orders,
+                    ", \"local_radius_pct\": ", local_radius_pct,
+                    ", \"local_weight_pct\": ", local_weight_pct);
   }
   out += "}";
   return out;
@@ -180,14 +218,7 @@ absl::StatusOr<HiTPRConfig> HiTPRConfig::FromJson(absl::string_view json) {
     }
     values.erase(it);
   }
-  for (const auto& [key, field] : std::vector<std::pair<const char*, int HiTPRConfig::*>>{
-           {"query_rotations", &HiTPRConfig::query_rotations},
-           {"yaw_invariant", &HiTPRConfig::yaw_invariant},
-           {"pool", &HiTPRConfig::pool},
-           {"pair_bins", &HiTPRConfig::pair_bins},
-           {"polar_rings", &HiTPRConfig::polar_rings},
-           {"polar_orders", &HiTPRConfig::polar_orders},
-           {"polar_weight_pct", &HiTPRConfig::polar_weight_pct}}) {  // optional fields
+  for (const auto& [key, field] : OptionalFields()) {
     auto it = values.find(key);
     if (it == values.end()) continue;
     if (!absl::SimpleAtoi(it->second, &(c.*field))) {
@@ -247,13 +278,7 @@ absl::StatusOr<HiTPRConfig> ApplyOverrides(HiTPRConfig config, absl::string_view
     std::vector<absl::string_view> kv = absl::StrSplit(item, absl::MaxSplits('=', 1));
     bool found = false;
     auto fields = IntFields();
-    fields.emplace_back("query_rotations", &HiTPRConfig::query_rotations);
-    fields.emplace_back("yaw_invariant", &HiTPRConfig::yaw_invariant);
-    fields.emplace_back("pool", &HiTPRConfig::pool);
-    fields.emplace_back("pair_bins", &HiTPRConfig::pair_bins);
-    fields.emplace_back("polar_rings", &HiTPRConfig::polar_rings);
-    fields.emplace_back("polar_orders", &HiTPRConfig::polar_orders);
-    fields.emplace_back("polar_weight_pct", &HiTPRConfig::polar_weight_pct);
+    for (const auto& f : OptionalFields()) fields.push_back(f);
     for (const auto& [key, field] : fields) {
       if (kv.size() == 2 && kv[0] == key) {
         if (!absl::SimpleAtoi(kv[1], &(config.*field))) {
@@ -266,8 +291,9 @@ absl::StatusOr<HiTPRConfig> ApplyOverrides(HiTPRConfig config, absl::string_view
     if (!found) {
       return absl::InvalidArgumentError(absl::StrCat(
           "config override '", item, "': expected key=value with a key of ", HiTPRConfig().ToJson(),
-          ", query_rotations, yaw_invariant, pool, pair_bins, polar_rings, polar_orders or "
-          "polar_weight_pct"));
+          ", query_rotations, yaw_invariant, pool, pair_bins, polar_rings, polar_orders, "
+          "polar_weight_pct, local_words, local_rings, local_orders, local_radius_pct or "
+          "local_weight_pct"));
     }
   }
   // "name+a=1,b=2": the part after '+' is again a valid override list (the random-weights
@@ -288,11 +314,17 @@ absl::Status InferenceOnlyChange(const HiTPRConfig& from, const HiTPRConfig& to)
       return absl::InvalidArgumentError(
           absl::StrCat("config '", to.name, "': ", key, " = ", to.*field,
                        " where the trained network has ", from.*field,
-                       "; only query_rotations, polar_rings, polar_orders and polar_weight_pct "
-                       "can change without training"));
+                       "; only query_rotations, polar_* and local_* can change without "
+                       "training"));
     }
   }
   return absl::OkStatus();
+}
+
+bool LocalCodebookChange(const HiTPRConfig& from, const HiTPRConfig& to) {
+  return to.local_words > 0 &&
+         (from.local_words != to.local_words || from.local_rings != to.local_rings ||
+          from.local_orders != to.local_orders || from.local_radius_pct != to.local_radius_pct);
 }
 
 int64_t CountParameters(const HiTPRConfig& c) {

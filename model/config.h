@@ -60,12 +60,28 @@ struct HiTPRConfig {
   int polar_rings = 0;
   int polar_orders = 10;
   int polar_weight_pct = 100;
+  // Local spectra (model/local_spectra.h, model/README.md): 0 = off; n > 0 appends the VLAD,
+  // over an n-word codebook, of every occupied column's local spectrum (local_rings rings,
+  // angular orders 0 .. local_orders, within local_radius_pct % of the model-input disc's
+  // radius: 32 is about 8 m of the 24.9 m disc), weighted local_weight_pct / 100 against the
+  // network. The codebook is fitted on training clouds (`hitpr-model derive --codebook-from`)
+  // and stored in the checkpoint as the buffer "local_codebook"; only local_weight_pct can
+  // change without refitting it. Needs a yaw-invariant variant (the "bev-disc" input). The
+  // five are serialised only when local_words != 0.
+  int local_words = 0;
+  int local_rings = 4;
+  int local_orders = 5;
+  int local_radius_pct = 32;
+  int local_weight_pct = 100;
 
   int num_cells() const { return num_points / tau; }
-  // The length of a descriptor: the network's d_global, plus the polar spectrum's values.
-  int descriptor_dim() const {
-    return d_global + (polar_rings > 0 ? polar_rings * (polar_orders + 1) : 0);
-  }
+  int polar_dim() const { return polar_rings > 0 ? polar_rings * (polar_orders + 1) : 0; }
+  // Values of one local spectrum, and of their VLAD.
+  int local_feature_dim() const { return local_rings * (local_orders + 1); }
+  int local_dim() const { return local_words > 0 ? local_words * local_feature_dim() : 0; }
+  // The length of a descriptor: the network's d_global, plus the polar spectrum's and the
+  // local spectra's values.
+  int descriptor_dim() const { return d_global + polar_dim() + local_dim(); }
   // The preprocessing of kitti-bev / KITTI clouds this network is trained and evaluated with:
   // "bev-disc" (turn-invariant, pointcloud/preprocess.h) for the yaw-invariant variants,
   // "bev" for the paper's network.
@@ -97,9 +113,13 @@ absl::StatusOr<HiTPRConfig> NamedConfig(absl::string_view name);
 absl::StatusOr<HiTPRConfig> ApplyOverrides(HiTPRConfig config, absl::string_view overrides);
 
 // OK when `to` differs from `from` only in the name and the fields no weight depends on
-// (query_rotations, polar_rings, polar_orders, polar_weight_pct), so a trained network can
-// take it; InvalidArgument naming the first other field that differs.
+// (query_rotations, polar_*, local_*), so a trained network can take it; InvalidArgument
+// naming the first other field that differs. (A change of local_words, local_rings,
+// local_orders or local_radius_pct also needs a new codebook: LocalCodebookChange.)
 absl::Status InferenceOnlyChange(const HiTPRConfig& from, const HiTPRConfig& to);
+// True when `to` needs another local-spectra codebook than `from` (local_words > 0 in `to` and
+// any of local_words, local_rings, local_orders, local_radius_pct differs).
+bool LocalCodebookChange(const HiTPRConfig& from, const HiTPRConfig& to);
 
 // Trainable parameters of the network for `config` (weights, biases, norm affine terms),
 // counted from the layer shapes; equals the LibTorch module's count (a test checks it).

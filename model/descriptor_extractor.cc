@@ -18,7 +18,7 @@
 #include "model/internal/checkpoint.h"
 #include "model/internal/device.h"
 #include "model/internal/hitpr_net.h"
-#include "model/polar_spectrum.h"
+#include "model/local_spectra.h"
 
 #ifndef HITPR_SOURCE_DIR
 #define HITPR_SOURCE_DIR ""
@@ -60,6 +60,7 @@ struct DescriptorExtractor::Impl {
   torch::Dtype dtype = torch::kFloat32;
   std::string version;
   int max_batch = 16;
+  std::vector<float> codebook;  // the local spectra's (local_words > 0), float, CPU
   std::mutex mu;
 };
 
@@ -144,6 +145,17 @@ absl::StatusOr<std::unique_ptr<DescriptorExtractor>> DescriptorExtractor::Create
       HITPR_ASSIGN_OR_RETURN(impl->config, ApplyOverrides(impl->config, options.config_overrides));
       torch::manual_seed(options.seed);
       impl->net = internal::HiTPRNet(impl->config);
+      if (impl->config.local_words > 0) {
+        if (options.codebook_from.empty()) {
+          return absl::InvalidArgumentError(absl::StrCat(
+              "config '", impl->config.name, "': local_words = ", impl->config.local_words,
+              " needs a fitted codebook: load a checkpoint that has one (or name it as "
+              "codebook_from for a random-initialised network)"));
+        }
+        HITPR_ASSIGN_OR_RETURN(auto donor, internal::LoadCheckpoint(options.codebook_from));
+        HITPR_RETURN_IF_ERROR(
+            impl->net->SetLocalCodebook(impl->config, donor.net->LocalCodebook()));
+      }
       impl->version = internal::ModelVersion(impl->net);
     }
     if (options.query_rotations != 0) {
@@ -153,6 +165,8 @@ absl::StatusOr<std::unique_ptr<DescriptorExtractor>> DescriptorExtractor::Create
       }
       impl->config.query_rotations = options.query_rotations;  // inference only: weights unchanged
     }
+    // The handcrafted parts run on the CPU in float, whatever the network's device and dtype.
+    impl->codebook = impl->net->LocalCodebook();
     impl->net->eval();
     impl->net->to(impl->device, impl->dtype);
   } catch (const std::exception& e) {
@@ -210,13 +224,12 @@ absl::StatusOr<Descriptors> DescriptorExtractor::Extract(absl::Span<const PointC
       for (int64_t i = 0; i < b; ++i) {
         float* dst_row = out.values.data() + static_cast<std::size_t>(start + i) * out.dim;
         const float* net_row = rows + i * net_dim;
-        if (impl_->config.polar_rings == 0) {
+        if (impl_->config.polar_rings == 0 && impl_->config.local_words == 0) {
           std::copy(net_row, net_row + net_dim, dst_row);
           continue;
         }
-        const std::vector<float> fused = FuseWithPolarSpectrum(
-            net_row, net_dim, clouds[start + i], impl_->config.polar_rings,
-            impl_->config.polar_orders, impl_->config.polar_weight_pct / 100.0);
+        const std::vector<float> fused =
+            FuseHandcrafted(net_row, impl_->config, clouds[start + i].xyz(), impl_->codebook);
         std::copy(fused.begin(), fused.end(), dst_row);
       }
     }

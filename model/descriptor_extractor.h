@@ -27,6 +27,10 @@ struct DescriptorExtractorOptions {
   // "key=value,..." applied to `config` (see ApplyOverrides); with a checkpoint, only the
   // fields no weight depends on (InferenceOnlyChange: the polar spectrum, query_rotations).
   std::string config_overrides;
+  // Without a checkpoint, for a configuration with local spectra (local_words > 0): the
+  // checkpoint whose local-spectra codebook the random-initialised network takes (the random
+  // baseline of a derived model keeps its fitted handcrafted part). Required then.
+  std::string codebook_from;
   uint64_t seed = 1;
   // "auto" (the first CUDA device if there is one, else the CPU), "cpu" or "cuda:N". A CUDA
   // device on a machine without one is an error, never a silent CPU fallback.

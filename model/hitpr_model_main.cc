@@ -40,6 +40,7 @@
 #include "model/eval/scan_context.h"
 #include "model/internal/checkpoint.h"
 #include "model/internal/hitpr_net.h"
+#include "model/local_spectra.h"
 #include "model/polar_spectrum.h"
 #include "model/train/trainer.h"
 #include "pointcloud/dataset.h"
@@ -101,7 +102,7 @@ struct Args {
 constexpr const char* kUsage =
     "usage: hitpr-model <command> [options]\n"
     "  (every command takes --set key=value,... to override configuration fields; with a\n"
-    "  checkpoint, only those no weight depends on: query_rotations and polar_*)\n"
+    "  checkpoint, only those no weight depends on: query_rotations, polar_* and local_*)\n"
     "  info  --config C                 parameters and GFLOP per cloud of a configuration\n"
     "  bench --config C [--device auto|cpu|cuda:N] [--batch 1,4,16] [--repeats 5]\n"
     "        [--threads T] [--precision fp32|bf16|fp16] [--json]\n"
@@ -125,9 +126,15 @@ constexpr const char* kUsage =
     "                                   the mean of one configuration's weights (a run's late\n"
     "                                   step-NNNNNN.pt files)\n"
     "  derive --checkpoint A.pt --set polar_rings=8,... --out FILE.pt\n"
+    "         [--codebook-from kitti-bev:PATH[,kitti-bev:PATH]] [--codebook-frames 600]\n"
+    "         [--codebook-features 50000] [--seed 1]\n"
     "                                   the same weights with other inference-only fields (the\n"
     "                                   polar spectrum polar_rings / polar_orders /\n"
-    "                                   polar_weight_pct, query_rotations)\n"
+    "                                   polar_weight_pct, the local spectra local_words /\n"
+    "                                   local_rings / local_orders / local_radius_pct /\n"
+    "                                   local_weight_pct, query_rotations); --codebook-from\n"
+    "                                   fits the local spectra's k-means codebook on those\n"
+    "                                   frames (needed when local_words is set or changed)\n"
     "  plot-log --log train_log.csv --out FILE.png\n"
     "                                   the validation curve of a training run\n"
     "  train --train kitti-bev:PATH[,kitti-bev:PATH] [--val kitti-bev:PATH] --out DIR\n"
@@ -283,16 +290,31 @@ int Bench(const Args& args) {
     std::printf("config %s on %s (%s, %d threads): %.2f GFLOP per cloud, sgemm peak %.1f GFLOP/s\n",
                 config->name.c_str(), dev_str.c_str(), precision.c_str(), torch::get_num_threads(),
                 gflop, peak);
-    std::printf("%6s %10s %10s %9s %9s %9s %9s %9s %9s %7s\n", "batch", "clouds/s", "ms/cloud",
-                "cells", "srt", "lrt", "agg", "polar", "GFLOP/s", "peak%");
+    std::printf("%6s %10s %10s %9s %9s %9s %9s %9s %9s %9s %7s\n", "batch", "clouds/s", "ms/cloud",
+                "cells", "srt", "lrt", "agg", "polar", "local", "GFLOP/s", "peak%");
   }
   for (int b : batches) {
     // Random clouds in the unit ball (normalised model input).
     auto pts = torch::randn({b, config->num_points, 3});
     pts = (pts / pts.norm(2, -1, true) * torch::rand({b, config->num_points, 1}).pow(1.0 / 3))
               .to(device);
-    std::vector<double> t_cells, t_srt, t_lrt, t_agg, t_polar, t_total;
+    std::vector<double> t_cells, t_srt, t_lrt, t_agg, t_polar, t_local, t_total;
     const auto cpu_pts = pts.to(torch::kCPU).contiguous();  // the spectrum's input
+    // The local spectra's input: a real frame's model input has about a third as many
+    // voxel columns as points (kitti-bev: 1,000-1,500 columns of 4,096 points), on the
+    // 0.4 m grid of the 24.9 m disc; here 3 points per random column.
+    std::vector<float> columns;
+    const std::vector<float> codebook(static_cast<std::size_t>(config->local_dim()), 0.f);
+    {
+      std::mt19937 rng(1);
+      std::uniform_int_distribution<int> cell(-62, 62);
+      while (static_cast<int>(columns.size()) < 3 * config->num_points) {
+        const int cx = cell(rng), cy = cell(rng);
+        if (cx * cx + cy * cy > 62 * 62) continue;
+        for (int k = 0; k < 3 && static_cast<int>(columns.size()) < 3 * config->num_points; ++k)
+          columns.insert(columns.end(), {cx / 62.25f, cy / 62.25f, 0.016f * (k + 1)});
+      }
+    }
     for (int r = 0; r < repeats + 1; ++r) {  // the first run warms up and is not counted
       Sync(device);
       const double t0 = Now();
@@ -328,13 +350,20 @@ int Bench(const Args& args) {
         }
       }
       const double t5 = Now();
+      if (config->local_words > 0) {
+        const LocalSpectraOptions lo = LocalOptions(*config);
+        for (int64_t i = 0; i < b; ++i)
+          (void)LocalVlad(LocalSpectra(columns, lo), lo.dim(), codebook);
+      }
+      const double t6 = Now();
       if (r == 0) continue;
       t_cells.push_back(t1 - t0);
       t_srt.push_back(t2 - t1);
       t_lrt.push_back(t3 - t2);
       t_agg.push_back(t4 - t3);
       t_polar.push_back(t5 - t4);
-      t_total.push_back(t5 - t0);
+      t_local.push_back(t6 - t5);
+      t_total.push_back(t6 - t0);
     }
     const double total = Median(t_total);
     const double per_cloud_ms = 1e3 * total / b;
@@ -344,18 +373,18 @@ int Bench(const Args& args) {
           "{\"config\": \"%s\", \"device\": \"%s\", \"precision\": \"%s\", \"threads\": %d, "
           "\"batch\": %d, \"repeats\": %d, \"clouds_per_s\": %.3f, \"ms_per_cloud\": %.3f, "
           "\"ms_cells\": %.3f, \"ms_srt\": %.3f, \"ms_lrt\": %.3f, \"ms_aggregate\": %.3f, "
-          "\"ms_polar\": %.3f, "
+          "\"ms_polar\": %.3f, \"ms_local\": %.3f, "
           "\"gflop_per_cloud\": %.4f, \"gflops\": %.2f, \"peak_gflops\": %.2f, "
           "\"peak_share\": %.4f}\n",
           config->name.c_str(), dev_str.c_str(), precision.c_str(), torch::get_num_threads(), b,
           repeats, b / total, per_cloud_ms, 1e3 * Median(t_cells) / b, 1e3 * Median(t_srt) / b,
-          1e3 * Median(t_lrt) / b, 1e3 * Median(t_agg) / b, 1e3 * Median(t_polar) / b, gflop,
-          achieved, peak, achieved / peak);
+          1e3 * Median(t_lrt) / b, 1e3 * Median(t_agg) / b, 1e3 * Median(t_polar) / b,
+          1e3 * Median(t_local) / b, gflop, achieved, peak, achieved / peak);
     } else {
-      std::printf("%6d %10.2f %10.2f %9.2f %9.2f %9.2f %9.2f %9.2f %9.1f %6.1f%%\n", b, b / total,
-                  per_cloud_ms, 1e3 * Median(t_cells) / b, 1e3 * Median(t_srt) / b,
+      std::printf("%6d %10.2f %10.2f %9.2f %9.2f %9.2f %9.2f %9.2f %9.2f %9.1f %6.1f%%\n", b,
+                  b / total, per_cloud_ms, 1e3 * Median(t_cells) / b, 1e3 * Median(t_srt) / b,
                   1e3 * Median(t_lrt) / b, 1e3 * Median(t_agg) / b, 1e3 * Median(t_polar) / b,
-                  achieved, 100 * achieved / peak);
+                  1e3 * Median(t_local) / b, achieved, 100 * achieved / peak);
     }
     std::fflush(stdout);
   }
@@ -689,19 +718,68 @@ int Derive(const Args& args) {
     return 1;
   }
   auto changed = ApplyOverrides(loaded->config, set);
-  absl::Status s = changed.ok() ? loaded->net->SetInferenceConfig(*changed) : changed.status();
+  const std::string codebook_from = args.Get("codebook-from", "");
+  absl::Status s = changed.ok() ? absl::OkStatus() : changed.status();
+  if (s.ok() && !codebook_from.empty() && changed->local_words == 0)
+    s = absl::InvalidArgumentError("--codebook-from needs local_words > 0");
+  if (s.ok() && codebook_from.empty()) s = loaded->net->SetInferenceConfig(*changed);
   if (!s.ok()) {
     std::cerr << "hitpr-model: derive: --set " << set << ": " << s.message() << "\n";
     return 2;
   }
+  std::string fitted;
+  if (!codebook_from.empty()) {
+    // The local spectra's codebook, fitted on the model inputs of these datasets' frames.
+    std::vector<pointcloud::Dataset> datasets;
+    for (absl::string_view spec : absl::StrSplit(codebook_from, ',', absl::SkipEmpty())) {
+      const auto colon = spec.find(':');
+      auto format = colon == absl::string_view::npos
+                        ? absl::StatusOr<pointcloud::DatasetFormat>(absl::InvalidArgumentError(
+                              absl::StrCat("--codebook-from ", spec, ": expected FORMAT:PATH")))
+                        : pointcloud::ParseDatasetFormat(spec.substr(0, colon));
+      auto dataset = format.ok()
+                         ? pointcloud::OpenDataset(*format, std::string(spec.substr(colon + 1)))
+                         : absl::StatusOr<pointcloud::Dataset>(format.status());
+      if (!dataset.ok()) {
+        std::cerr << "hitpr-model: derive: " << dataset.status().message() << "\n";
+        return 2;
+      }
+      datasets.push_back(std::move(*dataset));
+    }
+    std::string flag_error;
+    int frames = 0, max_features = 0;
+    uint64_t seed = 1;
+    if (!args.Int("codebook-frames", 600, 1, 1 << 24, &frames, &flag_error) ||
+        !args.Int("codebook-features", 50000, 1, 1 << 26, &max_features, &flag_error) ||
+        !args.Int("seed", uint64_t{1}, uint64_t{0}, std::numeric_limits<uint64_t>::max(), &seed,
+                  &flag_error)) {
+      return Usage(absl::StrCat("derive: ", flag_error));
+    }
+    auto codebook = eval::FitLocalCodebook(
+        *changed, datasets, frames, static_cast<std::size_t>(max_features), seed,
+        [](std::size_t done, std::size_t total, double fps) {
+          std::fprintf(stderr, "\rcodebook: %zu/%zu frames, %.0f frames/s   ", done, total, fps);
+        });
+    std::fprintf(stderr, "\n");
+    s = codebook.ok() ? loaded->net->SetLocalCodebook(*changed, *codebook) : codebook.status();
+    if (!s.ok()) {
+      std::cerr << "hitpr-model: derive: " << s.message() << "\n";
+      return 1;
+    }
+    std::size_t available = 0;
+    for (const auto& d : datasets) available += d.frames.size();
+    fitted = absl::StrCat(", a ", changed->local_words, "-word codebook fitted on ",
+                          std::min<std::size_t>(frames, available), " frames of ", codebook_from,
+                          " (seed ", seed, ")");
+  }
   std::map<std::string, std::string> extra = loaded->extra;
-  extra["derived_from"] = absl::StrCat(loaded->version, " (", in, ") with ", set);
+  extra["derived_from"] = absl::StrCat(loaded->version, " (", in, ") with ", set, fitted);
   if (s = internal::SaveCheckpoint(loaded->net, out, extra); !s.ok()) {
     std::cerr << "hitpr-model: derive: " << s.message() << "\n";
     return 1;
   }
-  std::printf("wrote %s: %s's weights, configuration %s, version %s\n", out.c_str(),
-              loaded->version.c_str(), loaded->net->config().ToJson().c_str(),
+  std::printf("wrote %s: %s's weights%s, configuration %s, version %s\n", out.c_str(),
+              loaded->version.c_str(), fitted.c_str(), loaded->net->config().ToJson().c_str(),
               internal::ModelVersion(loaded->net).c_str());
   return 0;
 }
@@ -792,7 +870,9 @@ int main(int argc, char** argv) {
       {"info", {"config", "set"}},
       {"plot-log", {"log", "out"}},
       {"average", {"checkpoints", "out"}},
-      {"derive", {"checkpoint", "out", "set"}},
+      {"derive",
+       {"checkpoint", "out", "set", "codebook-from", "codebook-frames", "codebook-features",
+        "seed"}},
       {"bench", {"config", "set", "batch", "device", "precision", "repeats", "threads"}},
       {"embed",
        {"checkpoint", "config", "dataset", "device", "limit", "out", "rotate-queries", "set",

@@ -58,12 +58,22 @@ FusionScales PolarFusionScales(const std::vector<float>& spectrum, double weight
 std::vector<float> FuseWithPolarSpectrum(const float* network, int network_dim,
                                          const PointCloud& cloud, int rings, int orders,
                                          double weight) {
-  const std::vector<float> spectrum = PolarSpectrum(cloud, rings, orders);
-  const FusionScales scales = PolarFusionScales(spectrum, weight);
-  std::vector<float> out(static_cast<std::size_t>(network_dim) + spectrum.size());
-  for (int i = 0; i < network_dim; ++i) out[i] = static_cast<float>(network[i] * scales.network);
-  for (std::size_t q = 0; q < spectrum.size(); ++q)
-    out[network_dim + q] = static_cast<float>(spectrum[q] * scales.spectrum);
+  return FuseDescriptor(network, network_dim, PolarSpectrum(cloud, rings, orders), weight, {}, 0);
+}
+
+std::vector<float> FuseDescriptor(const float* network, int network_dim,
+                                  const std::vector<float>& polar, double polar_weight,
+                                  const std::vector<float>& local, double local_weight) {
+  auto nonzero = [](const std::vector<float>& v) {
+    return std::any_of(v.begin(), v.end(), [](float x) { return x != 0; });
+  };
+  const double wp = nonzero(polar) ? polar_weight : 0, wl = nonzero(local) ? local_weight : 0;
+  const double scale = 1 / std::sqrt(1 + wp * wp + wl * wl);
+  std::vector<float> out(static_cast<std::size_t>(network_dim) + polar.size() + local.size());
+  float* o = out.data();
+  for (int i = 0; i < network_dim; ++i) *o++ = static_cast<float>(network[i] * scale);
+  for (float v : polar) *o++ = static_cast<float>(v * wp * scale);
+  for (float v : local) *o++ = static_cast<float>(v * wl * scale);
   return out;
 }
 

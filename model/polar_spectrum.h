@@ -45,4 +45,12 @@ std::vector<float> FuseWithPolarSpectrum(const float* network, int network_dim,
                                          const PointCloud& cloud, int rings, int orders,
                                          double weight);
 
+// The fused descriptor of every part: [network, polar_weight * polar, local_weight * local]
+// / sqrt(1 + polar_weight^2 + local_weight^2), where `polar` and `local` are unit-norm (either
+// may be empty, or all zero for a cloud without it, and then adds neither values' weight nor,
+// when empty, values).
+std::vector<float> FuseDescriptor(const float* network, int network_dim,
+                                  const std::vector<float>& polar, double polar_weight,
+                                  const std::vector<float>& local, double local_weight);
+
 }  // namespace hitpr::model

@@ -13,6 +13,7 @@
 #include "common/status.h"
 #include "model/eval/pnv_protocol.h"
 #include "model/eval/scan_context.h"
+#include "model/local_spectra.h"
 #include "pointcloud/io.h"
 #include "pointcloud/preprocess.h"
 
@@ -82,6 +83,53 @@ absl::StatusOr<std::vector<float>> EmbedDataset(DescriptorExtractor& extractor,
   }
   if (!batch.empty()) HITPR_RETURN_IF_ERROR(flush());
   return descriptors;
+}
+
+absl::StatusOr<std::vector<float>> FitLocalCodebook(
+    const HiTPRConfig& config, const std::vector<pointcloud::Dataset>& datasets, int frames,
+    std::size_t max_features, uint64_t seed, const EmbedProgress& progress) {
+  if (config.local_words <= 0) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "config '", config.name, "': local_words = ", config.local_words, "; expected > 0"));
+  }
+  std::vector<std::pair<const pointcloud::Dataset*, std::size_t>> all;
+  for (const auto& d : datasets)
+    for (std::size_t i = 0; i < d.frames.size(); ++i) all.emplace_back(&d, i);
+  if (frames <= 0 || all.empty()) {
+    return absl::InvalidArgumentError(absl::StrCat("codebook: ", frames, " frames of ", all.size(),
+                                                   "; expected frames > 0 of a "
+                                                   "non-empty dataset"));
+  }
+  const std::size_t n = std::min<std::size_t>(frames, all.size());
+  const LocalSpectraOptions lo = LocalOptions(config);
+  std::vector<float> features;
+  const double t0 = Now();
+  for (std::size_t s = 0; s < n; ++s) {
+    const auto& [dataset, index] = all[s * all.size() / n];
+    const auto& f = dataset->frames[index];
+    HITPR_ASSIGN_OR_RETURN(
+        auto pipeline, pointcloud::PipelineForInput(config.bev_pipeline(), dataset->cloud_format));
+    pipeline.num_points = static_cast<std::size_t>(config.num_points);
+    HITPR_ASSIGN_OR_RETURN(PointCloud cloud, pointcloud::ReadFrame(*dataset, f));
+    auto input = pointcloud::Preprocess(cloud, pipeline);
+    if (!input.ok())
+      return absl::InvalidArgumentError(absl::StrCat(f.path, ": ", input.status().message()));
+    const std::vector<float> local = LocalSpectra(input->xyz(), lo);
+    features.insert(features.end(), local.begin(), local.end());
+    if (progress && ((s + 1) % 100 == 0 || s + 1 == n)) progress(s + 1, n, (s + 1) / (Now() - t0));
+  }
+  const int dim = lo.dim();
+  const std::size_t rows = features.size() / dim;
+  if (rows > max_features && max_features > 0) {
+    std::vector<float> kept;
+    kept.reserve(max_features * dim);
+    for (std::size_t k = 0; k < max_features; ++k) {
+      const float* row = features.data() + (k * rows / max_features) * dim;
+      kept.insert(kept.end(), row, row + dim);
+    }
+    features.swap(kept);
+  }
+  return FitCodebook(features, dim, config.local_words, seed);
 }
 
 namespace {
@@ -242,6 +290,7 @@ absl::StatusOr<Report> RunPnv(const RunOptions& o, const std::string& root) {
                       o.methods.size() == 1;
   if (options.checkpoint.empty() || random) {
     options.checkpoint.clear();
+    options.codebook_from = o.checkpoint;
     options.config = o.config;
     options.config_overrides = o.config_overrides;
   }
@@ -411,6 +460,7 @@ absl::StatusOr<Report> Run(const RunOptions& o) {
       options.config = config_name.substr(0, plus);
       options.config_overrides =
           plus == std::string::npos ? o.config_overrides : config_name.substr(plus + 1);
+      options.codebook_from = o.checkpoint;  // the handcrafted part of the checkpoint's model
     }
     HITPR_ASSIGN_OR_RETURN(auto extractor, DescriptorExtractor::Create(options));
     if (m == "hitpr") config_name = extractor->config().name;

@@ -32,6 +32,14 @@ absl::StatusOr<std::vector<float>> EmbedDataset(DescriptorExtractor& extractor,
                                                 std::vector<std::array<double, 3>>* positions,
                                                 int copies = 1, const EmbedProgress& progress = {});
 
+// The local-spectra codebook (model/local_spectra.h) for `config` (local_words > 0), fitted by
+// k-means on the model inputs of `frames` frames spread evenly over `datasets` (in order, as
+// one list), with at most `max_features` local features taken evenly from them; `seed` draws
+// the initial words. Deterministic for its arguments.
+absl::StatusOr<std::vector<float>> FitLocalCodebook(
+    const HiTPRConfig& config, const std::vector<pointcloud::Dataset>& datasets, int frames,
+    std::size_t max_features, uint64_t seed, const EmbedProgress& progress = {});
+
 struct RunOptions {
   std::string dataset;  // "FORMAT:PATH" (kitti-bev, kitti, pnv)
   // kitti-revisit, bevplace, f1max or pnv; empty: pnv for a pnv dataset, else kitti-revisit.

@@ -5,6 +5,7 @@
 #include <cmath>
 #include <cstdlib>
 
+#include "absl/strings/str_cat.h"
 #include "model/cells.h"
 
 namespace hitpr::model::internal {
@@ -255,8 +256,49 @@ torch::Tensor LongRangeBlockImpl::forward(const torch::Tensor& x, const torch::T
 absl::Status HiTPRNetImpl::SetInferenceConfig(const HiTPRConfig& c) {
   if (absl::Status s = c.Validate(); !s.ok()) return s;
   if (absl::Status s = InferenceOnlyChange(config_, c); !s.ok()) return s;
+  if (LocalCodebookChange(config_, c)) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "config '", c.name, "': local_words / local_rings / local_orders / local_radius_pct = ",
+        c.local_words, " / ", c.local_rings, " / ", c.local_orders, " / ", c.local_radius_pct,
+        " need a codebook fitted for them (hitpr-model derive --codebook-from DATASET)"));
+  }
+  if (c.local_words == 0 && local_codebook.defined()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("config '", c.name,
+                     "': local_words = 0, but this network holds a local-spectra codebook; derive "
+                     "from the checkpoint it was derived from instead"));
+  }
   config_ = c;
   return absl::OkStatus();
+}
+
+absl::Status HiTPRNetImpl::SetLocalCodebook(const HiTPRConfig& c,
+                                            const std::vector<float>& codebook) {
+  if (absl::Status s = c.Validate(); !s.ok()) return s;
+  if (absl::Status s = InferenceOnlyChange(config_, c); !s.ok()) return s;
+  if (c.local_words == 0 || codebook.size() != static_cast<std::size_t>(c.local_dim())) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("config '", c.name, "': a codebook of ", codebook.size(),
+                     " values; expected local_words x local_feature_dim = ", c.local_dim(),
+                     " (local_words > 0)"));
+  }
+  torch::NoGradGuard no_grad;
+  auto t = torch::from_blob(const_cast<float*>(codebook.data()),
+                            {c.local_words, c.local_feature_dim()}, torch::kFloat32)
+               .clone();
+  if (local_codebook.defined()) {
+    local_codebook.set_data(t.to(local_codebook.device(), local_codebook.dtype()));
+  } else {
+    local_codebook = register_buffer("local_codebook", t);
+  }
+  config_ = c;
+  return absl::OkStatus();
+}
+
+std::vector<float> HiTPRNetImpl::LocalCodebook() const {
+  if (!local_codebook.defined()) return {};
+  auto c = local_codebook.detach().to(torch::kCPU, torch::kFloat32).contiguous();
+  return std::vector<float>(c.data_ptr<float>(), c.data_ptr<float>() + c.numel());
 }
 
 HiTPRNetImpl::HiTPRNetImpl(const HiTPRConfig& c) : config_(c) {
@@ -292,6 +334,11 @@ HiTPRNetImpl::HiTPRNetImpl(const HiTPRConfig& c) : config_(c) {
         "vlad_proj",
         torch::nn::Linear(torch::nn::LinearOptions(clusters * c.d_global, c.d_global).bias(false)));
     vlad_bn = register_module("vlad_bn", torch::nn::BatchNorm1d(c.d_global));
+  }
+  if (c.local_words > 0) {
+    // Zeros until fitted (SetLocalCodebook) or loaded from a checkpoint.
+    local_codebook =
+        register_buffer("local_codebook", torch::zeros({c.local_words, c.local_feature_dim()}));
   }
 }
 

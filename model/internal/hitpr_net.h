@@ -95,7 +95,14 @@ class HiTPRNetImpl : public torch::nn::Module {
   // Replaces the configuration by `c`, which may differ from it only in the fields no weight
   // depends on (query_rotations, the polar spectrum's; InferenceOnlyChange): InvalidArgument
   // naming the first other field that differs. The model version follows (ModelVersion).
+  // A change that needs another local-spectra codebook (LocalCodebookChange), or that turns
+  // local spectra off where the network holds a codebook, is refused: SetLocalCodebook.
   absl::Status SetInferenceConfig(const HiTPRConfig& c);
+  // SetInferenceConfig(c) with `codebook` (c.local_words x c.local_feature_dim(), row-major)
+  // as the buffer "local_codebook", added where the network had none.
+  absl::Status SetLocalCodebook(const HiTPRConfig& c, const std::vector<float>& codebook);
+  // The codebook, row-major float (empty when local spectra are off).
+  std::vector<float> LocalCodebook() const;
 
   LinearBnRelu embed1{nullptr}, embed2{nullptr};
   ShortRange srt{nullptr};
@@ -112,6 +119,9 @@ class HiTPRNetImpl : public torch::nn::Module {
   torch::Tensor vlad_centres;
   torch::nn::Linear vlad_proj{nullptr};
   torch::nn::BatchNorm1d vlad_bn{nullptr};
+  // local_words > 0 only: the local spectra's VLAD codebook [local_words, local_feature_dim],
+  // a buffer (fitted by k-means, not by gradients; model/local_spectra.h).
+  torch::Tensor local_codebook;
 
  private:
   HiTPRConfig config_;

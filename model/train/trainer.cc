@@ -520,6 +520,13 @@ struct Trainer::Impl {
 
 absl::StatusOr<std::unique_ptr<Trainer>> Trainer::Create(const TrainOptions& o) {
   HITPR_RETURN_IF_ERROR(o.config.Validate());
+  if (o.config.local_words != 0) {
+    // The codebook is fitted by k-means, not by gradients, and the loss does not see it.
+    return absl::InvalidArgumentError(
+        absl::StrCat("train: config '", o.config.name, "' has local_words = ", o.config.local_words,
+                     "; train the network without local spectra, then fit their codebook with "
+                     "hitpr-model derive --codebook-from"));
+  }
   if (o.train.empty()) return absl::InvalidArgumentError("train: no --train dataset");
   if (o.out_dir.empty()) return absl::InvalidArgumentError("train: --out DIR is required");
   if (o.steps < 1 || o.tuples_per_step < 1 || o.checkpoint_every < 1 || o.eval_every < 1 ||

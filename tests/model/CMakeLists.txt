@@ -9,7 +9,8 @@ add_executable(hitpr_model_test
   extractor_test.cc
   net_test.cc
   invariance_test.cc
-  polar_spectrum_test.cc)
+  polar_spectrum_test.cc
+  local_spectra_test.cc)
 target_link_libraries(hitpr_model_test PRIVATE hitpr_model_internal hitpr_pointcloud hitpr_test_support
   GTest::gtest_main GTest::gmock hitpr_warnings)
 gtest_discover_tests(hitpr_model_test DISCOVERY_TIMEOUT 60)

@@ -157,16 +157,18 @@ TEST(DefaultModelTest, ShippedCheckpointLoads) {
   auto e = DescriptorExtractor::Create(o);
   ASSERT_TRUE(e.ok()) << e.status();
   // The turn-invariant "isotropic" design (issue 12), one forward pass per query, with the
-  // polar spectrum appended (8 rings x 11 orders, weight 2).
-  EXPECT_EQ((*e)->config().name,
-            "lite+yaw_invariant=2,polar_rings=8,polar_orders=10,polar_weight_pct=200");
+  // polar spectrum (8 rings x 11 orders, weight 2) and the local spectra's VLAD (32 words x 5
+  // rings x 8 orders, weight 2.24) appended.
+  const std::string name =
+      "lite+yaw_invariant=2,polar_rings=8,polar_orders=10,polar_weight_pct=200,local_words=32,"
+      "local_rings=5,local_orders=7,local_radius_pct=32,local_weight_pct=224";
+  EXPECT_EQ((*e)->config().name, name);
   EXPECT_EQ((*e)->config().yaw_invariant, 2);
   EXPECT_EQ((*e)->config().query_rotations, 1);
   EXPECT_EQ((*e)->config().polar_rings, 8);
-  EXPECT_EQ((*e)->dim(), 256 + 88);
-  EXPECT_EQ((*e)->model_version(),
-            "lite+yaw_invariant=2,polar_rings=8,polar_orders=10,polar_weight_pct=200-"
-            "f4a4f0a1b1ddac37");
+  EXPECT_EQ((*e)->config().local_words, 32);
+  EXPECT_EQ((*e)->dim(), 256 + 88 + 32 * 40);
+  EXPECT_EQ((*e)->model_version(), name + "-9e32760cfe761327");
 
   // Turn-invariant by construction: model input turned about z keeps its descriptor, to within
   // 1 % of the distance between two places 40 m apart (synthetic street, bev-disc pipeline).
@@ -188,6 +190,41 @@ TEST(DefaultModelTest, ShippedCheckpointLoads) {
   };
   EXPECT_GT(dist(0, 2), 0.05);
   EXPECT_LT(dist(0, 1), 0.01 * dist(0, 2)) << dist(0, 1) << " vs " << dist(0, 2);
+}
+
+// The random-weights baseline of a model with local spectra takes the checkpoint's codebook
+// (codebook_from), and cannot be made without one.
+TEST(DefaultModelTest, RandomNetworkWithTheShippedCodebook) {
+  DescriptorExtractorOptions o;
+  o.config = "lite";
+  o.config_overrides =
+      "yaw_invariant=2,polar_rings=8,polar_orders=10,polar_weight_pct=200,local_words=32,"
+      "local_rings=5,local_orders=7,local_radius_pct=32,local_weight_pct=224";
+  o.device = "cpu";
+  o.threads = 1;
+  auto none = DescriptorExtractor::Create(o);
+  ASSERT_FALSE(none.ok());
+  EXPECT_NE(none.status().message().find("codebook"), std::string::npos) << none.status();
+  o.codebook_from = DefaultCheckpointPath();
+  ASSERT_FALSE(o.codebook_from.empty());
+  auto e = DescriptorExtractor::Create(o);
+  ASSERT_TRUE(e.ok()) << e.status();
+  EXPECT_EQ((*e)->dim(), 256 + 88 + 32 * 40);
+  const auto scene = pointcloud::MakeStreetScene({});
+  auto options = pointcloud::NamedPipeline("bev-disc");
+  ASSERT_TRUE(options.ok());
+  auto a = pointcloud::Preprocess(pointcloud::ScanScene(scene, 40, 0, 0, {}), *options);
+  ASSERT_TRUE(a.ok());
+  auto d = (*e)->Extract({*a});
+  ASSERT_TRUE(d.ok()) << d.status();
+  double local = 0, all = 0;
+  for (int c = 0; c < d->dim; ++c) {
+    all += d->row(0)[c] * d->row(0)[c];
+    if (c >= 256 + 88) local += d->row(0)[c] * d->row(0)[c];
+  }
+  EXPECT_NEAR(all, 1.0, 1e-5);
+  // The local part's share: 2.24^2 / (1 + 2^2 + 2.24^2).
+  EXPECT_NEAR(local, 2.24 * 2.24 / (1 + 4 + 2.24 * 2.24), 1e-4);
 }
 
 }  // namespace

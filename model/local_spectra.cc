@@ -1,0 +1,256 @@
+#include "model/local_spectra.h"
+
+#include <algorithm>
+#include <cmath>
+#include <complex>
+#include <cstring>
+#include <limits>
+#include <random>
+
+#include "absl/strings/str_cat.h"
+#include "model/polar_spectrum.h"
+
+namespace hitpr::model {
+
+namespace {
+
+struct Column {
+  float x, y;
+  int count;
+};
+
+// The distinct (x, y) columns of the cloud and their point counts, sorted by (x, y).
+std::vector<Column> Columns(absl::Span<const float> xyz) {
+  std::vector<std::pair<float, float>> xy;
+  xy.reserve(xyz.size() / 3);
+  for (std::size_t i = 0; i + 2 < xyz.size(); i += 3) xy.emplace_back(xyz[i], xyz[i + 1]);
+  std::sort(xy.begin(), xy.end());
+  std::vector<Column> out;
+  for (std::size_t i = 0; i < xy.size();) {
+    std::size_t j = i;
+    while (j < xy.size() && xy[j] == xy[i]) ++j;
+    out.push_back({xy[i].first, xy[i].second, static_cast<int>(j - i)});
+    i = j;
+  }
+  return out;
+}
+
+float SquaredDistance(const float* a, const float* b, int dim) {
+  float s = 0;
+  for (int k = 0; k < dim; ++k) s += (a[k] - b[k]) * (a[k] - b[k]);
+  return s;
+}
+
+int Nearest(const float* f, absl::Span<const float> codebook, int dim) {
+  const int words = static_cast<int>(codebook.size() / dim);
+  int best = 0;
+  float best_d = std::numeric_limits<float>::infinity();
+  for (int w = 0; w < words; ++w) {
+    const float d = SquaredDistance(f, codebook.data() + static_cast<std::size_t>(w) * dim, dim);
+    if (d < best_d) best_d = d, best = w;
+  }
+  return best;
+}
+
+}  // namespace
+
+LocalSpectraOptions LocalOptions(const HiTPRConfig& config) {
+  LocalSpectraOptions o;
+  o.radius = config.local_radius_pct / 100.0;
+  o.rings = config.local_rings;
+  o.orders = config.local_orders;
+  return o;
+}
+
+std::vector<float> LocalSpectra(absl::Span<const float> xyz, const LocalSpectraOptions& options) {
+  const std::vector<Column> columns = Columns(xyz);
+  const int per_ring = options.orders + 1, dim = options.dim();
+  const double radius = options.radius, step = radius / options.rings;
+  // A grid of cells `radius` wide over the columns' bounding box: a centre's patch lies in
+  // the 3 x 3 cells about its own.
+  float min_x = std::numeric_limits<float>::infinity(), min_y = min_x;
+  float max_x = -min_x, max_y = -min_x;
+  for (const Column& c : columns) {
+    min_x = std::min(min_x, c.x), max_x = std::max(max_x, c.x);
+    min_y = std::min(min_y, c.y), max_y = std::max(max_y, c.y);
+  }
+  std::vector<float> out(columns.size() * dim, 0.f);
+  if (columns.empty()) return out;
+  const int gx = static_cast<int>(std::min(1e4, std::floor((max_x - min_x) / radius))) + 1;
+  const int gy = static_cast<int>(std::min(1e4, std::floor((max_y - min_y) / radius))) + 1;
+  auto cell_of = [&](float v, float lo, int n) {
+    return std::clamp(static_cast<int>(std::floor((v - lo) / radius)), 0, n - 1);
+  };
+  std::vector<std::vector<int>> grid(static_cast<std::size_t>(gx) * gy);
+  for (int i = 0; i < static_cast<int>(columns.size()); ++i) {
+    grid[static_cast<std::size_t>(cell_of(columns[i].x, min_x, gx)) * gy +
+         cell_of(columns[i].y, min_y, gy)]
+        .push_back(i);
+  }
+  const double r2_max = radius * radius;
+  const int n = static_cast<int>(columns.size());
+  // Parallel over centres: each writes its own row (a nested region inside a parallel batch
+  // loop runs serially).
+#pragma omp parallel
+  {
+    std::vector<std::complex<double>> c(dim), powers(per_ring);
+#pragma omp for schedule(static)
+    for (int i = 0; i < n; ++i) {
+      std::fill(c.begin(), c.end(), 0.0);
+      const Column& centre = columns[i];
+      const int cx = cell_of(centre.x, min_x, gx), cy = cell_of(centre.y, min_y, gy);
+      for (int ax = std::max(0, cx - 1); ax <= std::min(gx - 1, cx + 1); ++ax) {
+        for (int ay = std::max(0, cy - 1); ay <= std::min(gy - 1, cy + 1); ++ay) {
+          for (int q : grid[static_cast<std::size_t>(ax) * gy + ay]) {
+            const double dx = static_cast<double>(columns[q].x) - centre.x;
+            const double dy = static_cast<double>(columns[q].y) - centre.y;
+            const double r2 = dx * dx + dy * dy;
+            if (r2 > r2_max) continue;
+            const double r = std::sqrt(r2);
+            // The centre's own column has no azimuth: only its k = 0 term is turn-invariant.
+            const std::complex<double> unit = r > 0 ? std::complex<double>(dx / r, -dy / r) : 0.0;
+            powers[0] = 1.0;
+            for (int k = 1; k < per_ring; ++k) powers[k] = powers[k - 1] * unit;
+            const double u = r / step - 0.5;
+            const int j0 = static_cast<int>(std::floor(u));
+            const double frac = u - j0;
+            for (int side = 0; side < 2; ++side) {
+              const int j = j0 + side;
+              if (j < 0 || j >= options.rings) continue;
+              const double w = columns[q].count * (side == 0 ? 1 - frac : frac);
+              std::complex<double>* row = c.data() + static_cast<std::size_t>(j) * per_ring;
+              for (int k = 0; k < per_ring; ++k) row[k] += w * powers[k];
+            }
+          }
+        }
+      }
+      double norm = 0;
+      float* f = out.data() + static_cast<std::size_t>(i) * dim;
+      for (int q = 0; q < dim; ++q) {
+        const double v = std::sqrt(std::abs(c[q]));
+        f[q] = static_cast<float>(v);
+        norm += v * v;
+      }
+      if (norm > 0) {
+        const double inv = 1 / std::sqrt(norm);
+        for (int q = 0; q < dim; ++q) f[q] = static_cast<float>(f[q] * inv);
+      }
+    }
+  }
+  return out;
+}
+
+absl::StatusOr<std::vector<float>> FitCodebook(absl::Span<const float> features, int dim, int words,
+                                               uint64_t seed, int iterations) {
+  if (dim <= 0 || words <= 0 || features.size() % dim != 0) {
+    return absl::InvalidArgumentError(absl::StrCat("codebook: ", features.size(),
+                                                   " feature values in rows of ", dim, ", ", words,
+                                                   " words; expected whole rows and words > 0"));
+  }
+  const std::size_t n = features.size() / dim;
+  if (n < static_cast<std::size_t>(words)) {
+    return absl::InvalidArgumentError(absl::StrCat("codebook: ", n, " features for ", words,
+                                                   " words; expected at least one per word"));
+  }
+  // Initial words by k-means++ (Arthur and Vassilvitskii): the first a row drawn with the seed,
+  // each next one a row drawn with probability proportional to its squared distance to the
+  // nearest word so far, so that well-separated clusters each get a word.
+  std::mt19937_64 rng(seed);
+  std::vector<float> codebook(static_cast<std::size_t>(words) * dim);
+  std::vector<double> nearest(n, std::numeric_limits<double>::infinity());
+  std::size_t pick = std::uniform_int_distribution<std::size_t>(0, n - 1)(rng);
+  for (int w = 0; w < words; ++w) {
+    std::copy_n(features.data() + pick * dim, dim,
+                codebook.data() + static_cast<std::size_t>(w) * dim);
+    if (w + 1 == words) break;
+    double total = 0;
+    for (std::size_t i = 0; i < n; ++i) {
+      nearest[i] = std::min<double>(
+          nearest[i], SquaredDistance(features.data() + i * dim,
+                                      codebook.data() + static_cast<std::size_t>(w) * dim, dim));
+      total += nearest[i];
+    }
+    if (total <= 0) {  // every row is a word already: any row
+      pick = std::uniform_int_distribution<std::size_t>(0, n - 1)(rng);
+      continue;
+    }
+    double target = std::uniform_real_distribution<double>(0, total)(rng);
+    pick = n - 1;
+    for (std::size_t i = 0; i < n; ++i) {
+      target -= nearest[i];
+      if (target < 0 && nearest[i] > 0) {
+        pick = i;
+        break;
+      }
+    }
+  }
+  std::vector<double> sums(codebook.size());
+  std::vector<std::size_t> counts(words);
+  for (int it = 0; it < iterations; ++it) {
+    std::fill(sums.begin(), sums.end(), 0.0);
+    std::fill(counts.begin(), counts.end(), 0);
+    for (std::size_t i = 0; i < n; ++i) {
+      const float* f = features.data() + i * dim;
+      const int w = Nearest(f, codebook, dim);
+      ++counts[w];
+      for (int k = 0; k < dim; ++k) sums[static_cast<std::size_t>(w) * dim + k] += f[k];
+    }
+    for (int w = 0; w < words; ++w) {
+      if (counts[w] == 0) continue;  // an empty word keeps its place
+      for (int k = 0; k < dim; ++k) {
+        codebook[static_cast<std::size_t>(w) * dim + k] =
+            static_cast<float>(sums[static_cast<std::size_t>(w) * dim + k] / counts[w]);
+      }
+    }
+  }
+  return codebook;
+}
+
+std::vector<float> LocalVlad(absl::Span<const float> features, int dim,
+                             absl::Span<const float> codebook) {
+  std::vector<double> v(codebook.size(), 0.0);
+  const std::size_t n = dim > 0 ? features.size() / dim : 0;
+  for (std::size_t i = 0; i < n; ++i) {
+    const float* f = features.data() + i * dim;
+    const int w = Nearest(f, codebook, dim);
+    const float* centre = codebook.data() + static_cast<std::size_t>(w) * dim;
+    double* row = v.data() + static_cast<std::size_t>(w) * dim;
+    for (int k = 0; k < dim; ++k) row[k] += f[k] - centre[k];
+  }
+  // Signed square root, then each word's block to unit length, then the whole.
+  const std::size_t words = dim > 0 ? codebook.size() / dim : 0;
+  double total = 0;
+  for (std::size_t w = 0; w < words; ++w) {
+    double* row = v.data() + w * dim;
+    double norm = 0;
+    for (int k = 0; k < dim; ++k) {
+      row[k] = std::copysign(std::sqrt(std::abs(row[k])), row[k]);
+      norm += row[k] * row[k];
+    }
+    if (norm > 0) {
+      const double inv = 1 / std::sqrt(norm);
+      for (int k = 0; k < dim; ++k) row[k] *= inv;
+      total += 1;  // each non-empty block now has unit norm
+    }
+  }
+  std::vector<float> out(v.size(), 0.f);
+  if (total > 0) {
+    const double inv = 1 / std::sqrt(total);
+    for (std::size_t q = 0; q < v.size(); ++q) out[q] = static_cast<float>(v[q] * inv);
+  }
+  return out;
+}
+
+std::vector<float> FuseHandcrafted(const float* network, const HiTPRConfig& config,
+                                   absl::Span<const float> xyz, absl::Span<const float> codebook) {
+  std::vector<float> polar, local;
+  if (config.polar_rings > 0) polar = PolarSpectrum(xyz, config.polar_rings, config.polar_orders);
+  if (config.local_words > 0) {
+    const LocalSpectraOptions o = LocalOptions(config);
+    local = LocalVlad(LocalSpectra(xyz, o), o.dim(), codebook);
+  }
+  return FuseDescriptor(network, config.d_global, polar, config.polar_weight_pct / 100.0, local,
+                        config.local_weight_pct / 100.0);
+}
+
+}  // namespace hitpr::model

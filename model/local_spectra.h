@@ -1,0 +1,62 @@
+#pragma once
+
+// Local spectra: a turn- and shift-tolerant handcrafted part of the descriptor (model/README.md,
+// "Local spectra"). Torch-free.
+//
+// The polar spectrum (polar_spectrum.h) describes the scene about the sensor: a revisit from a
+// lane 3 m over, or in a turn, moves every structure to other rings. Here every occupied
+// column of the model-input cloud (the "bev-disc" form: stacks of points on a 0.4 m grid,
+// scaled onto the unit disc) is itself a centre. About a centre c, each column q within
+// `radius` adds its point count n_q to `rings` rings (tents of half-width radius / rings at
+// (j + 0.5) radius / rings) as the angular Fourier coefficients
+//
+//   c_jk(c) = sum_q w_j(|q - c|) n_q e^{-i k theta_{q - c}},  k = 0 .. orders,
+//
+// whose magnitudes do not change when the cloud turns about any vertical axis. The local
+// feature is sqrt(|c_jk|), L2-normalised. The cloud's features are then aggregated as VLAD
+// (Jegou et al.) over a codebook fitted by k-means on training clouds: per word, the sum of
+// the residuals of the features nearest it, signed-square-rooted and L2-normalised, the whole
+// L2-normalised. A sum over centres does not depend on where the sensor stood, so a revisit
+// from elsewhere in the street keeps the features of the structures both scans see.
+
+#include <cstdint>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "absl/types/span.h"
+#include "model/config.h"
+
+namespace hitpr::model {
+
+struct LocalSpectraOptions {
+  double radius = 0.32;  // model units (the 24.9 m disc is the unit disc): about 8 m
+  int rings = 4;
+  int orders = 5;  // k = 0 .. orders
+  int dim() const { return rings * (orders + 1); }
+};
+// The configuration's local_rings, local_orders and local_radius_pct.
+LocalSpectraOptions LocalOptions(const HiTPRConfig& config);
+
+// One local feature (options.dim() values, unit L2 norm) per distinct (x, y) column of the
+// cloud, in the order of the columns' first points; columns whose patch holds only themselves
+// at the centre still have their k = 0 terms. `xyz`: x, y, z of each point in turn.
+std::vector<float> LocalSpectra(absl::Span<const float> xyz, const LocalSpectraOptions& options);
+
+// k-means (k-means++ initial words, then Lloyd, `iterations` rounds; deterministic for a seed) of
+// `features` (rows of `dim`) into `words` centres, row-major. InvalidArgument when there are fewer
+// rows than words.
+absl::StatusOr<std::vector<float>> FitCodebook(absl::Span<const float> features, int dim, int words,
+                                               uint64_t seed, int iterations = 25);
+
+// VLAD of `features` (rows of `dim`) over `codebook` (words x dim): words * dim values, unit
+// L2 norm, or all zero for no features.
+std::vector<float> LocalVlad(absl::Span<const float> features, int dim,
+                             absl::Span<const float> codebook);
+
+// The descriptor as the extractor makes it from the network's unit descriptor (d_global
+// values) of the model-input cloud `xyz`: FuseDescriptor with the cloud's polar spectrum
+// (polar_rings > 0) and the VLAD of its local spectra over `codebook` (local_words > 0).
+std::vector<float> FuseHandcrafted(const float* network, const HiTPRConfig& config,
+                                   absl::Span<const float> xyz, absl::Span<const float> codebook);
+
+}  // namespace hitpr::model

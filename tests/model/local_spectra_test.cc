@@ -1,0 +1,248 @@
+// Local spectra (model/local_spectra.h): values from a hand computation, invariance of the VLAD
+// under any turn and shift of the cloud, k-means and VLAD against independent computations,
+// the three-part fusion, the configuration fields, and the codebook in a checkpoint.
+
+#include "model/local_spectra.h"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <filesystem>
+#include <random>
+
+#include "model/config.h"
+#include "model/internal/checkpoint.h"
+#include "model/polar_spectrum.h"
+#include "pointcloud/preprocess.h"
+
+namespace hitpr::model {
+namespace {
+
+double Norm(absl::Span<const float> v) {
+  double s = 0;
+  for (float x : v) s += static_cast<double>(x) * x;
+  return std::sqrt(s);
+}
+
+// Column A at the origin (1 point), column B at (0.1, 0) (2 points, at two heights); radius
+// 0.32, 4 rings (tents of half-width 0.08 at 0.04, 0.12, ...), orders 0..1.
+//   About A: A itself (r = 0) gives 0.5 of its count to ring 0, k = 0 only; B (r = 0.1,
+//   u = 0.1 / 0.08 - 0.5 = 0.75) gives 0.25 * 2 to ring 0 and 0.75 * 2 to ring 1, at azimuth 0:
+//   c_00 = 1, c_01 = 0.5, c_10 = c_11 = 1.5.
+//   About B: B itself: c_00 = 0.5 * 2 = 1; A at azimuth 180 degrees: ring 0 gets 0.25
+//   (c_00 += 0.25, c_01 += -0.25), ring 1 gets 0.75 (c_10 = 0.75, c_11 = -0.75).
+TEST(LocalSpectraTest, MatchesAHandComputation) {
+  const std::vector<float> xyz = {0.1f, 0.f, 0.02f, 0.f, 0.f, 0.05f, 0.1f, 0.f, 0.06f};
+  LocalSpectraOptions o;
+  o.radius = 0.32, o.rings = 4, o.orders = 1;
+  const std::vector<float> f = LocalSpectra(xyz, o);
+  ASSERT_EQ(f.size(), 2u * 8u);
+  // Columns in (x, y) order: A first.
+  const std::vector<std::vector<double>> magnitudes = {{1, 0.5, 1.5, 1.5, 0, 0, 0, 0},
+                                                       {1.25, 0.25, 0.75, 0.75, 0, 0, 0, 0}};
+  for (int c = 0; c < 2; ++c) {
+    double norm = 0;
+    for (double m : magnitudes[c]) norm += m;
+    for (int q = 0; q < 8; ++q) {
+      EXPECT_NEAR(f[c * 8 + q], std::sqrt(magnitudes[c][q] / norm), 1e-6) << c << " " << q;
+    }
+  }
+  // A column beyond the radius adds nothing.
+  std::vector<float> far = xyz;
+  far.insert(far.end(), {0.9f, 0.f, 0.1f});
+  const std::vector<float> g = LocalSpectra(far, o);
+  ASSERT_EQ(g.size(), 3u * 8u);
+  for (int q = 0; q < 16; ++q) EXPECT_NEAR(g[q], f[q], 1e-7) << q;
+}
+
+// A random scene of voxel columns on a grid (several points per column).
+std::vector<float> ColumnScene(int columns, uint32_t seed) {
+  std::mt19937 rng(seed);
+  std::uniform_int_distribution<int> cell(-60, 60), count(1, 6);
+  std::vector<float> xyz;
+  for (int c = 0; c < columns; ++c) {
+    const float x = cell(rng) / 62.f, y = cell(rng) / 62.f;
+    for (int k = count(rng); k > 0; --k) xyz.insert(xyz.end(), {x, y, 0.016f * k});
+  }
+  return xyz;
+}
+
+std::vector<float> Transformed(std::vector<float> xyz, double yaw, float dx, float dy) {
+  const float c = static_cast<float>(std::cos(yaw)), s = static_cast<float>(std::sin(yaw));
+  for (std::size_t i = 0; i + 2 < xyz.size(); i += 3) {
+    const float x = xyz[i], y = xyz[i + 1];
+    xyz[i] = c * x - s * y + dx;
+    xyz[i + 1] = s * x + c * y + dy;
+  }
+  return xyz;
+}
+
+TEST(LocalSpectraTest, VladIsUnchangedByAnyTurnAndShift) {
+  const std::vector<float> scene = ColumnScene(700, 11);
+  LocalSpectraOptions o;
+  const std::vector<float> features = LocalSpectra(scene, o);
+  // A codebook of other scenes (over the scene's own features, k-means makes every residual
+  // sum zero, and what is left is rounding).
+  std::vector<float> training;
+  for (uint32_t seed : {21u, 22u, 23u}) {
+    const std::vector<float> f = LocalSpectra(ColumnScene(700, seed), o);
+    training.insert(training.end(), f.begin(), f.end());
+  }
+  auto codebook = FitCodebook(training, o.dim(), 16, 3);
+  ASSERT_TRUE(codebook.ok()) << codebook.status();
+  const std::vector<float> upright = LocalVlad(features, o.dim(), *codebook);
+  ASSERT_EQ(upright.size(), 16u * o.dim());
+  EXPECT_NEAR(Norm(upright), 1.0, 1e-6);
+  for (auto [yaw, dx, dy] : {std::tuple{0.1047, 0.f, 0.f}, std::tuple{2.5, 0.3f, -0.2f},
+                             std::tuple{-3.0, -0.5f, 0.25f}}) {
+    const std::vector<float> moved =
+        LocalVlad(LocalSpectra(Transformed(scene, yaw, dx, dy), o), o.dim(), *codebook);
+    double worst = 0;
+    for (std::size_t q = 0; q < moved.size(); ++q)
+      worst = std::max(worst, static_cast<double>(std::abs(moved[q] - upright[q])));
+    EXPECT_LT(worst, 1e-4) << yaw;
+  }
+  // Another scene differs (the check can fail).
+  const std::vector<float> other =
+      LocalVlad(LocalSpectra(ColumnScene(700, 12), o), o.dim(), *codebook);
+  double d = 0;
+  for (std::size_t q = 0; q < other.size(); ++q) d += std::abs(other[q] - upright[q]);
+  EXPECT_GT(d, 1.0);
+}
+
+TEST(LocalSpectraTest, FitCodebookFindsSeparatedClusters) {
+  // Three tight clusters in 2-D: the words are their means, whatever the draw.
+  const std::vector<std::array<float, 2>> centres = {{0, 0}, {10, 0}, {0, 10}};
+  std::vector<float> features;
+  std::vector<std::array<double, 2>> sums(3, {0, 0});
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<float> jitter(-0.5f, 0.5f);
+  for (int i = 0; i < 90; ++i) {
+    const auto& c = centres[i % 3];
+    const float x = c[0] + jitter(rng), y = c[1] + jitter(rng);
+    features.insert(features.end(), {x, y});
+    sums[i % 3][0] += x, sums[i % 3][1] += y;
+  }
+  for (uint64_t seed : {1u, 2u, 3u}) {
+    auto codebook = FitCodebook(features, 2, 3, seed);
+    ASSERT_TRUE(codebook.ok()) << codebook.status();
+    for (int k = 0; k < 3; ++k) {
+      bool found = false;
+      for (int w = 0; w < 3; ++w) {
+        found |= std::abs((*codebook)[2 * w] - sums[k][0] / 30) < 1e-4 &&
+                 std::abs((*codebook)[2 * w + 1] - sums[k][1] / 30) < 1e-4;
+      }
+      EXPECT_TRUE(found) << "seed " << seed << " cluster " << k;
+    }
+  }
+  auto too_few = FitCodebook(std::vector<float>{1, 2, 3, 4}, 2, 3, 1);
+  EXPECT_EQ(too_few.status().code(), absl::StatusCode::kInvalidArgument);
+  auto ragged = FitCodebook(std::vector<float>{1, 2, 3}, 2, 1, 1);
+  EXPECT_EQ(ragged.status().code(), absl::StatusCode::kInvalidArgument);
+}
+
+// Codebook words (0, 0) and (1, 0); features (0.2, 0.1), (-0.1, 0.3) -> word 0, (0.9, -0.4) ->
+// word 1. Residual sums (0.1, 0.4) and (-0.1, -0.4); signed roots (sqrt 0.1, sqrt 0.4) and
+// their negatives; each block to unit length, then the whole by 1 / sqrt(2).
+TEST(LocalSpectraTest, VladMatchesAHandComputation) {
+  const std::vector<float> codebook = {0, 0, 1, 0};
+  const std::vector<float> features = {0.2f, 0.1f, -0.1f, 0.3f, 0.9f, -0.4f};
+  const std::vector<float> v = LocalVlad(features, 2, codebook);
+  const double a = std::sqrt(0.1), b = std::sqrt(0.4);
+  const double n = std::sqrt(a * a + b * b) * std::sqrt(2.0);
+  ASSERT_EQ(v.size(), 4u);
+  EXPECT_NEAR(v[0], a / n, 1e-6);
+  EXPECT_NEAR(v[1], b / n, 1e-6);
+  EXPECT_NEAR(v[2], -a / n, 1e-6);
+  EXPECT_NEAR(v[3], -b / n, 1e-6);
+  EXPECT_NEAR(Norm(v), 1.0, 1e-6);
+  // No features: all zero.
+  const std::vector<float> none = LocalVlad({}, 2, codebook);
+  ASSERT_EQ(none.size(), 4u);
+  EXPECT_EQ(Norm(none), 0.0);
+}
+
+TEST(LocalSpectraTest, ThreePartFusionIsUnitNormAndWeighted) {
+  std::vector<float> network(8, 0.f);
+  network[1] = 0.6f, network[5] = 0.8f;
+  const std::vector<float> polar = {0.6f, 0.8f}, local = {0.f, 1.f, 0.f};
+  const std::vector<float> f = FuseDescriptor(network.data(), 8, polar, 2.0, local, 3.0);
+  ASSERT_EQ(f.size(), 13u);
+  const double s = 1 / std::sqrt(1 + 4 + 9.0);
+  EXPECT_NEAR(Norm(f), 1.0, 1e-6);
+  EXPECT_NEAR(f[1], 0.6 * s, 1e-6);
+  EXPECT_NEAR(f[8], 0.6 * 2 * s, 1e-6);
+  EXPECT_NEAR(f[11], 3 * s, 1e-6);
+  // An all-zero part weighs nothing: [network, 0, local] / sqrt(1 + 9).
+  const std::vector<float> g =
+      FuseDescriptor(network.data(), 8, std::vector<float>(2, 0.f), 2.0, local, 3.0);
+  EXPECT_NEAR(g[1], 0.6 / std::sqrt(10.0), 1e-6);
+  EXPECT_NEAR(Norm(g), 1.0, 1e-6);
+}
+
+TEST(LocalSpectraTest, ConfigurationFields) {
+  HiTPRConfig c = *NamedConfig("lite");
+  EXPECT_EQ(c.ToJson().find("local"), std::string::npos);  // old checkpoints keep their JSON
+  auto bad = ApplyOverrides(c, "local_words=8");
+  ASSERT_FALSE(bad.ok());
+  EXPECT_NE(bad.status().message().find("yaw_invariant"), std::string::npos) << bad.status();
+  auto on =
+      ApplyOverrides(c,
+                     "yaw_invariant=2,polar_rings=8,local_words=64,local_rings=5,local_orders=7,"
+                     "local_radius_pct=32,local_weight_pct=100");
+  ASSERT_TRUE(on.ok()) << on.status();
+  EXPECT_EQ(on->local_feature_dim(), 40);
+  EXPECT_EQ(on->descriptor_dim(), 256 + 8 * 11 + 64 * 40);
+  auto back = HiTPRConfig::FromJson(on->ToJson());
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_EQ(*back, *on);
+  for (const char* o : {"yaw_invariant=2,local_words=-1", "yaw_invariant=2,local_words=1025",
+                        "yaw_invariant=2,local_words=4,local_rings=0",
+                        "yaw_invariant=2,local_words=4,local_orders=17",
+                        "yaw_invariant=2,local_words=4,local_radius_pct=0",
+                        "yaw_invariant=2,local_words=4,local_weight_pct=0"}) {
+    auto r = ApplyOverrides(c, o);
+    ASSERT_FALSE(r.ok()) << o;
+    EXPECT_NE(r.status().message().find("local_"), std::string::npos) << r.status();
+  }
+  // The weight alone needs no new codebook; the rest do.
+  auto lighter = ApplyOverrides(*on, "local_weight_pct=50");
+  ASSERT_TRUE(lighter.ok());
+  EXPECT_TRUE(InferenceOnlyChange(*on, *lighter).ok());
+  EXPECT_FALSE(LocalCodebookChange(*on, *lighter));
+  EXPECT_TRUE(LocalCodebookChange(*on, *ApplyOverrides(*on, "local_orders=6")));
+  EXPECT_TRUE(LocalCodebookChange(*ApplyOverrides(c, "yaw_invariant=2"), *on));
+}
+
+TEST(LocalSpectraTest, CodebookTravelsInTheCheckpoint) {
+  auto plain = ApplyOverrides(*NamedConfig("tiny"), "yaw_invariant=2");
+  auto on = ApplyOverrides(*plain, "local_words=4,local_rings=2,local_orders=1");
+  ASSERT_TRUE(on.ok()) << on.status();
+  internal::HiTPRNet net(*plain);
+  // Without a codebook the local fields are refused, naming the way to fit one.
+  const absl::Status refused = net->SetInferenceConfig(*on);
+  EXPECT_EQ(refused.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(refused.message().find("codebook-from"), std::string::npos) << refused;
+  EXPECT_FALSE(net->SetLocalCodebook(*on, std::vector<float>(3, 0.f)).ok());  // wrong size
+  std::vector<float> codebook(4 * 4);
+  for (std::size_t i = 0; i < codebook.size(); ++i) codebook[i] = 0.1f * i;
+  ASSERT_TRUE(net->SetLocalCodebook(*on, codebook).ok());
+  const std::string path =
+      (std::filesystem::temp_directory_path() / "hitpr_local_codebook_test.pt").string();
+  ASSERT_TRUE(internal::SaveCheckpoint(net, path).ok());
+  auto loaded = internal::LoadCheckpoint(path);
+  ASSERT_TRUE(loaded.ok()) << loaded.status();
+  EXPECT_EQ(loaded->net->LocalCodebook(), codebook);
+  EXPECT_EQ(loaded->version, internal::ModelVersion(net));
+  // The codebook is part of the version: another codebook, another version.
+  codebook[5] += 1;
+  ASSERT_TRUE(net->SetLocalCodebook(*on, codebook).ok());
+  EXPECT_NE(loaded->version, internal::ModelVersion(net));
+  // The weight changes freely; turning local spectra off on a network with a codebook does not.
+  EXPECT_TRUE(loaded->net->SetInferenceConfig(*ApplyOverrides(*on, "local_weight_pct=40")).ok());
+  EXPECT_FALSE(loaded->net->SetInferenceConfig(*plain).ok());
+  std::filesystem::remove(path);
+}
+
+}  // namespace
+}  // namespace hitpr::model
