@@ -127,7 +127,7 @@ constexpr const char* kUsage =
     "                                   step-NNNNNN.pt files)\n"
     "  derive --checkpoint A.pt --set polar_rings=8,... --out FILE.pt\n"
     "         [--codebook-from kitti-bev:PATH[,kitti-bev:PATH]] [--codebook-frames 600]\n"
-    "         [--codebook-features 50000] [--seed 1]\n"
+    "         [--codebook-features 50000] [--codebook-restarts 4] [--seed 1]\n"
     "                                   the same weights with other inference-only fields (the\n"
     "                                   polar spectrum polar_rings / polar_orders /\n"
     "                                   polar_weight_pct, the local spectra local_words /\n"
@@ -747,17 +747,19 @@ int Derive(const Args& args) {
       datasets.push_back(std::move(*dataset));
     }
     std::string flag_error;
-    int frames = 0, max_features = 0;
+    int frames = 0, max_features = 0, restarts = 0;
     uint64_t seed = 1;
     if (!args.Int("codebook-frames", 600, 1, 1 << 24, &frames, &flag_error) ||
+        !args.Int("codebook-restarts", 4, 1, 1000, &restarts, &flag_error) ||
         !args.Int("codebook-features", 50000, 1, 1 << 26, &max_features, &flag_error) ||
         !args.Int("seed", uint64_t{1}, uint64_t{0}, std::numeric_limits<uint64_t>::max(), &seed,
                   &flag_error)) {
       return Usage(absl::StrCat("derive: ", flag_error));
     }
+    double inertia = 0;
     auto codebook = eval::FitLocalCodebook(
-        *changed, datasets, frames, static_cast<std::size_t>(max_features), seed,
-        [](std::size_t done, std::size_t total, double fps) {
+        *changed, datasets, frames, static_cast<std::size_t>(max_features), seed, restarts,
+        &inertia, [](std::size_t done, std::size_t total, double fps) {
           std::fprintf(stderr, "\rcodebook: %zu/%zu frames, %.0f frames/s   ", done, total, fps);
         });
     std::fprintf(stderr, "\n");
@@ -770,7 +772,8 @@ int Derive(const Args& args) {
     for (const auto& d : datasets) available += d.frames.size();
     fitted = absl::StrCat(", a ", changed->local_words, "-word codebook fitted on ",
                           std::min<std::size_t>(frames, available), " frames of ", codebook_from,
-                          " (seed ", seed, ")");
+                          " (best of ", restarts, " k-means runs from seed ", seed, ", inertia ",
+                          absl::StrFormat("%.1f", inertia), ")");
   }
   std::map<std::string, std::string> extra = loaded->extra;
   extra["derived_from"] = absl::StrCat(loaded->version, " (", in, ") with ", set, fitted);

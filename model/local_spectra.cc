@@ -140,18 +140,13 @@ std::vector<float> LocalSpectra(absl::Span<const float> xyz, const LocalSpectraO
   return out;
 }
 
-absl::StatusOr<std::vector<float>> FitCodebook(absl::Span<const float> features, int dim, int words,
-                                               uint64_t seed, int iterations) {
-  if (dim <= 0 || words <= 0 || features.size() % dim != 0) {
-    return absl::InvalidArgumentError(absl::StrCat("codebook: ", features.size(),
-                                                   " feature values in rows of ", dim, ", ", words,
-                                                   " words; expected whole rows and words > 0"));
-  }
+namespace {
+
+// One k-means run from its seed; `inertia` receives the sum of squared distances of the rows
+// to their nearest final word.
+std::vector<float> FitOnce(absl::Span<const float> features, int dim, int words, uint64_t seed,
+                           int iterations, double* inertia) {
   const std::size_t n = features.size() / dim;
-  if (n < static_cast<std::size_t>(words)) {
-    return absl::InvalidArgumentError(absl::StrCat("codebook: ", n, " features for ", words,
-                                                   " words; expected at least one per word"));
-  }
   // Initial words by k-means++ (Arthur and Vassilvitskii): the first a row drawn with the seed,
   // each next one a row drawn with probability proportional to its squared distance to the
   // nearest word so far, so that well-separated clusters each get a word.
@@ -203,7 +198,43 @@ absl::StatusOr<std::vector<float>> FitCodebook(absl::Span<const float> features,
       }
     }
   }
+  *inertia = 0;
+  for (std::size_t i = 0; i < n; ++i) {
+    const float* f = features.data() + i * dim;
+    *inertia += SquaredDistance(
+        f, codebook.data() + static_cast<std::size_t>(Nearest(f, codebook, dim)) * dim, dim);
+  }
   return codebook;
+}
+
+}  // namespace
+
+absl::StatusOr<std::vector<float>> FitCodebook(absl::Span<const float> features, int dim, int words,
+                                               uint64_t seed, int iterations, int restarts,
+                                               double* inertia) {
+  if (dim <= 0 || words <= 0 || features.size() % dim != 0) {
+    return absl::InvalidArgumentError(absl::StrCat("codebook: ", features.size(),
+                                                   " feature values in rows of ", dim, ", ", words,
+                                                   " words; expected whole rows and words > 0"));
+  }
+  const std::size_t n = features.size() / dim;
+  if (n < static_cast<std::size_t>(words)) {
+    return absl::InvalidArgumentError(absl::StrCat("codebook: ", n, " features for ", words,
+                                                   " words; expected at least one per word"));
+  }
+  if (restarts < 1) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("codebook: ", restarts, " restarts; expected at least 1"));
+  }
+  std::vector<float> best;
+  double best_inertia = std::numeric_limits<double>::infinity();
+  for (int r = 0; r < restarts; ++r) {
+    double e = 0;
+    std::vector<float> c = FitOnce(features, dim, words, seed + r, iterations, &e);
+    if (e < best_inertia) best_inertia = e, best = std::move(c);
+  }
+  if (inertia) *inertia = best_inertia;
+  return best;
 }
 
 std::vector<float> LocalVlad(absl::Span<const float> features, int dim,

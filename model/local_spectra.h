@@ -42,11 +42,14 @@ LocalSpectraOptions LocalOptions(const HiTPRConfig& config);
 // at the centre still have their k = 0 terms. `xyz`: x, y, z of each point in turn.
 std::vector<float> LocalSpectra(absl::Span<const float> xyz, const LocalSpectraOptions& options);
 
-// k-means (k-means++ initial words, then Lloyd, `iterations` rounds; deterministic for a seed) of
-// `features` (rows of `dim`) into `words` centres, row-major. InvalidArgument when there are fewer
-// rows than words.
+// k-means of `features` (rows of `dim`) into `words` centres, row-major: k-means++ initial
+// words, then Lloyd, `iterations` rounds; of `restarts` runs (seeds seed, seed + 1, ...), the
+// one with the least inertia (the sum of squared distances of the rows to their nearest word,
+// written to `inertia` when not null). Deterministic for its arguments. InvalidArgument when
+// there are fewer rows than words.
 absl::StatusOr<std::vector<float>> FitCodebook(absl::Span<const float> features, int dim, int words,
-                                               uint64_t seed, int iterations = 25);
+                                               uint64_t seed, int iterations = 25, int restarts = 1,
+                                               double* inertia = nullptr);
 
 // VLAD of `features` (rows of `dim`) over `codebook` (words x dim): words * dim values, unit
 // L2 norm, or all zero for no features.

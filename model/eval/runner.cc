@@ -87,7 +87,8 @@ absl::StatusOr<std::vector<float>> EmbedDataset(DescriptorExtractor& extractor,
 
 absl::StatusOr<std::vector<float>> FitLocalCodebook(
     const HiTPRConfig& config, const std::vector<pointcloud::Dataset>& datasets, int frames,
-    std::size_t max_features, uint64_t seed, const EmbedProgress& progress) {
+    std::size_t max_features, uint64_t seed, int restarts, double* inertia,
+    const EmbedProgress& progress) {
   if (config.local_words <= 0) {
     return absl::InvalidArgumentError(absl::StrCat(
         "config '", config.name, "': local_words = ", config.local_words, "; expected > 0"));
@@ -129,7 +130,7 @@ absl::StatusOr<std::vector<float>> FitLocalCodebook(
     }
     features.swap(kept);
   }
-  return FitCodebook(features, dim, config.local_words, seed);
+  return FitCodebook(features, dim, config.local_words, seed, /*iterations=*/25, restarts, inertia);
 }
 
 namespace {

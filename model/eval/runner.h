@@ -34,11 +34,13 @@ absl::StatusOr<std::vector<float>> EmbedDataset(DescriptorExtractor& extractor,
 
 // The local-spectra codebook (model/local_spectra.h) for `config` (local_words > 0), fitted by
 // k-means on the model inputs of `frames` frames spread evenly over `datasets` (in order, as
-// one list), with at most `max_features` local features taken evenly from them; `seed` draws
-// the initial words. Deterministic for its arguments.
+// one list), with at most `max_features` local features taken evenly from them; the best of
+// `restarts` k-means runs from seeds `seed`, `seed` + 1, ... (FitCodebook; its inertia to
+// `inertia` when not null). Deterministic for its arguments.
 absl::StatusOr<std::vector<float>> FitLocalCodebook(
     const HiTPRConfig& config, const std::vector<pointcloud::Dataset>& datasets, int frames,
-    std::size_t max_features, uint64_t seed, const EmbedProgress& progress = {});
+    std::size_t max_features, uint64_t seed, int restarts = 1, double* inertia = nullptr,
+    const EmbedProgress& progress = {});
 
 struct RunOptions {
   std::string dataset;  // "FORMAT:PATH" (kitti-bev, kitti, pnv)

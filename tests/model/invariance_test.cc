@@ -1,8 +1,8 @@
 // Yaw invariance by construction (model/README.md, "Yaw-invariant variants"): real kitti-bev
 // frames turned by random yaws about the sensor's z axis, through the whole path (disc crop,
-// rotation-invariant resampling, cylinder clip, cells, network), give the descriptor of the
-// unturned frame to within 1 % of the median distance between different places; the paper's
-// network (yaw_invariant 0) does not, which shows that the check can fail.
+// rotation-invariant resampling, cylinder clip, cells, network, polar and local spectra), give
+// the descriptor of the unturned frame to within 1 % of the median distance between different
+// places; the paper's network (yaw_invariant 0) does not, which shows that the check can fail.
 
 #include <gtest/gtest.h>
 
@@ -36,6 +36,7 @@ Ratios TurnedAgainstUnturned(const std::string& data, const std::string& overrid
   DescriptorExtractorOptions o;
   o.config = "lite";
   o.config_overrides = overrides;
+  o.codebook_from = DefaultCheckpointPath();  // for the local spectra's codebook
   o.device = "cpu";
   o.threads = 2;
   auto extractor = DescriptorExtractor::Create(o);
@@ -73,7 +74,9 @@ TEST(YawInvarianceTest, TurnedRealFramesKeepTheirDescriptor) {
   for (const char* variant :
        {"yaw_invariant=1", "yaw_invariant=2", "yaw_invariant=2,pool=1,pair_bins=16",
         "yaw_invariant=3", "yaw_invariant=2,pool=2",
-        "yaw_invariant=2,polar_rings=8,polar_orders=10,polar_weight_pct=200"}) {
+        "yaw_invariant=2,polar_rings=8,polar_orders=10,polar_weight_pct=200",
+        "yaw_invariant=2,polar_rings=8,polar_orders=10,polar_weight_pct=200,local_words=32,"
+        "local_rings=5,local_orders=7,local_radius_pct=32,local_weight_pct=224"}) {
     const Ratios r = TurnedAgainstUnturned(data, variant);
     std::printf("%s: worst turned distance %.3g, median between places %.3g (%.2f %%)\n", variant,
                 r.worst, r.median_between, 100 * r.worst / r.median_between);

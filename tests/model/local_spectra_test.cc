@@ -8,6 +8,7 @@
 
 #include <cmath>
 #include <filesystem>
+#include <limits>
 #include <random>
 
 #include "model/config.h"
@@ -135,6 +136,35 @@ TEST(LocalSpectraTest, FitCodebookFindsSeparatedClusters) {
       EXPECT_TRUE(found) << "seed " << seed << " cluster " << k;
     }
   }
+  // Restarts keep the run with the least inertia: never more than any single run's, and
+  // the sum of squared distances to the nearest word, computed here independently.
+  std::vector<float> scene = LocalSpectra(ColumnScene(700, 31), LocalSpectraOptions{});
+  const int dim = LocalSpectraOptions{}.dim();
+  double best = 0, single_min = std::numeric_limits<double>::infinity();
+  auto restarted = FitCodebook(scene, dim, 8, 1, 25, 4, &best);
+  ASSERT_TRUE(restarted.ok()) << restarted.status();
+  for (uint64_t seed = 1; seed <= 4; ++seed) {
+    double e = 0;
+    ASSERT_TRUE(FitCodebook(scene, dim, 8, seed, 25, 1, &e).ok());
+    single_min = std::min(single_min, e);
+  }
+  EXPECT_DOUBLE_EQ(best, single_min);
+  double recomputed = 0;
+  for (std::size_t i = 0; i < scene.size() / dim; ++i) {
+    double nearest = std::numeric_limits<double>::infinity();
+    for (int w = 0; w < 8; ++w) {
+      double d = 0;
+      for (int q = 0; q < dim; ++q) {
+        const double x = scene[i * dim + q] - (*restarted)[w * dim + q];
+        d += x * x;
+      }
+      nearest = std::min(nearest, d);
+    }
+    recomputed += nearest;
+  }
+  EXPECT_NEAR(best, recomputed, 1e-3 * recomputed);
+  EXPECT_FALSE(FitCodebook(scene, dim, 8, 1, 25, 0).ok());  // no run at all
+
   auto too_few = FitCodebook(std::vector<float>{1, 2, 3, 4}, 2, 3, 1);
   EXPECT_EQ(too_few.status().code(), absl::StatusCode::kInvalidArgument);
   auto ragged = FitCodebook(std::vector<float>{1, 2, 3}, 2, 1, 1);
