@@ -93,10 +93,13 @@ std::vector<float> LocalSpectra(absl::Span<const float> xyz, const LocalSpectraO
   // loop runs serially).
 #pragma omp parallel
   {
-    std::vector<std::complex<double>> c(dim), powers(per_ring);
+    // Real and imaginary parts apart: a std::complex product goes through __muldc3 (its
+    // checks for infinities and NaN), several times slower than the same four products here.
+    std::vector<double> c_re(dim), c_im(dim), p_re(per_ring), p_im(per_ring);
 #pragma omp for schedule(static)
     for (int i = 0; i < n; ++i) {
-      std::fill(c.begin(), c.end(), 0.0);
+      std::fill(c_re.begin(), c_re.end(), 0.0);
+      std::fill(c_im.begin(), c_im.end(), 0.0);
       const Column& centre = columns[i];
       const int cx = cell_of(centre.x, min_x, gx), cy = cell_of(centre.y, min_y, gy);
       for (int ax = std::max(0, cx - 1); ax <= std::min(gx - 1, cx + 1); ++ax) {
@@ -108,9 +111,12 @@ std::vector<float> LocalSpectra(absl::Span<const float> xyz, const LocalSpectraO
             if (r2 > r2_max) continue;
             const double r = std::sqrt(r2);
             // The centre's own column has no azimuth: only its k = 0 term is turn-invariant.
-            const std::complex<double> unit = r > 0 ? std::complex<double>(dx / r, -dy / r) : 0.0;
-            powers[0] = 1.0;
-            for (int k = 1; k < per_ring; ++k) powers[k] = powers[k - 1] * unit;
+            const double u_re = r > 0 ? dx / r : 0.0, u_im = r > 0 ? -dy / r : 0.0;
+            p_re[0] = 1.0, p_im[0] = 0.0;
+            for (int k = 1; k < per_ring; ++k) {
+              p_re[k] = p_re[k - 1] * u_re - p_im[k - 1] * u_im;
+              p_im[k] = p_re[k - 1] * u_im + p_im[k - 1] * u_re;
+            }
             const double u = r / step - 0.5;
             const int j0 = static_cast<int>(std::floor(u));
             const double frac = u - j0;
@@ -118,8 +124,12 @@ std::vector<float> LocalSpectra(absl::Span<const float> xyz, const LocalSpectraO
               const int j = j0 + side;
               if (j < 0 || j >= options.rings) continue;
               const double w = columns[q].count * (side == 0 ? 1 - frac : frac);
-              std::complex<double>* row = c.data() + static_cast<std::size_t>(j) * per_ring;
-              for (int k = 0; k < per_ring; ++k) row[k] += w * powers[k];
+              double* row_re = c_re.data() + static_cast<std::size_t>(j) * per_ring;
+              double* row_im = c_im.data() + static_cast<std::size_t>(j) * per_ring;
+              for (int k = 0; k < per_ring; ++k) {
+                row_re[k] += w * p_re[k];
+                row_im[k] += w * p_im[k];
+              }
             }
           }
         }
@@ -127,7 +137,7 @@ std::vector<float> LocalSpectra(absl::Span<const float> xyz, const LocalSpectraO
       double norm = 0;
       float* f = out.data() + static_cast<std::size_t>(i) * dim;
       for (int q = 0; q < dim; ++q) {
-        const double v = std::sqrt(std::abs(c[q]));
+        const double v = std::sqrt(std::abs(std::complex<double>(c_re[q], c_im[q])));
         f[q] = static_cast<float>(v);
         norm += v * v;
       }

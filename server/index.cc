@@ -28,9 +28,12 @@ namespace {
 // "auto": exact while a flat scan is cheap, IVF from this many places on. A flat scan of 8,192
 // 256-d descriptors takes a few ms on the 2-core reference machine; IVF with nprobe 32 keeps
 // 100,000 places at about 2 ms with the exact top-1 on 200/200 real loop-closure queries and
-// 0.99 of random ones (README, index figures).
+// 0.99 of random ones (README, index figures); wider descriptors probe fewer lists.
 constexpr std::size_t kAutoIvfAt = 8192;
-constexpr int kAutoMinNprobe = 32;
+// An IVF query scans nprobe lists of dim-wide vectors. Above 512-d (the shipped 1,624-d
+// descriptor) nprobe 16 keeps 100,000 places at a p99 of 3.6 ms with the exact top-1 on
+// 200/200 real revisit queries, where 32 took 5.3 ms (docs/benchmarks.md, session 19).
+int AutoMinNprobe(int dim) { return dim > 512 ? 16 : 32; }
 
 bool IvfFamily(const std::string& type) { return type == "ivf" || type == "auto"; }
 
@@ -114,7 +117,7 @@ struct MapIndex::Impl {
       auto* ivf = new faiss::IndexIVFFlat(quantizer, d, nlist, faiss::METRIC_INNER_PRODUCT);
       ivf->own_fields = true;
       ivf->nprobe =
-          std::max(settings.index_type == "auto" ? kAutoMinNprobe : 1, settings.ivf_nprobe);
+          std::max(settings.index_type == "auto" ? AutoMinNprobe(dim) : 1, settings.ivf_nprobe);
       faiss::Index* inner = ivf;
       if (settings.pca_dim > 0) {
         auto* pca = new faiss::PCAMatrix(dim, settings.pca_dim);

@@ -137,10 +137,13 @@ TEST(IndexTest, IvfAndHnswRecallAgainstExact) {
   }
 }
 
-// The default type: exact up to 8,191 places, IVF (nprobe >= 32) from 8,192 on, with the same
-// top-1 as exact for revisit-like queries, filters still exact in what they admit.
-TEST(IndexTest, AutoSwitchesFromExactToIvfAtItsThreshold) {
-  const int n = 8192, d = 24;
+// The default type: exact up to 8,191 places, IVF (nprobe >= 32, or >= 16 above 512-d) from
+// 8,192 on, with the same top-1 as exact for revisit-like queries, filters still exact in what
+// they admit.
+class AutoIndexTest : public ::testing::TestWithParam<int> {};
+
+TEST_P(AutoIndexTest, SwitchesFromExactToIvfAtItsThreshold) {
+  const int n = 8192, d = GetParam();
   auto base = RandomUnit(n, d, 11);
   std::vector<uint64_t> ids;
   std::vector<IndexedMeta> meta;
@@ -185,7 +188,7 @@ TEST(IndexTest, AutoSwitchesFromExactToIvfAtItsThreshold) {
     ASSERT_EQ(filtered->size(), 5u);
     for (auto& h : *filtered) EXPECT_TRUE(odd.count(h.first)) << h.first;
   }
-  std::printf("auto at %d places: top-1 = exact top-1 on %d/200 queries\n", n, same);
+  std::printf("auto at %d places, %d-d: top-1 = exact top-1 on %d/200 queries\n", n, d, same);
   EXPECT_GE(same, 196);
   // nprobe below the floor is raised; a bad value is still refused with its name.
   MapSettings bad;
@@ -194,6 +197,8 @@ TEST(IndexTest, AutoSwitchesFromExactToIvfAtItsThreshold) {
   ASSERT_FALSE(refused.ok());
   EXPECT_NE(refused.status().message().find("ivf_nprobe"), std::string::npos);
 }
+
+INSTANTIATE_TEST_SUITE_P(Dims, AutoIndexTest, ::testing::Values(24, 600));
 
 TEST(IndexTest, SettingsValidated) {
   MapSettings s;
