@@ -66,20 +66,22 @@ std::vector<float> LocalSpectra(absl::Span<const float> xyz, const LocalSpectraO
   const std::vector<Column> columns = Columns(xyz);
   const int per_ring = options.orders + 1, dim = options.dim();
   const double radius = options.radius, step = radius / options.rings;
-  // A grid of cells `radius` wide over the columns' bounding box: a centre's patch lies in
-  // the 3 x 3 cells about its own.
-  float min_x = std::numeric_limits<float>::infinity(), min_y = min_x;
-  float max_x = -min_x, max_y = -min_x;
+  // A grid of cells at least `radius` wide over the columns' bounding box (at most
+  // kMaxCells a side, so that a cloud of far-flung points cannot ask for a huge grid): a
+  // centre's patch lies in the 3 x 3 cells about its own.
+  constexpr double kMaxCells = 256;
+  double min_x = std::numeric_limits<double>::infinity(), min_y = min_x;
+  double max_x = -min_x, max_y = -min_x;
   for (const Column& c : columns) {
-    min_x = std::min(min_x, c.x), max_x = std::max(max_x, c.x);
-    min_y = std::min(min_y, c.y), max_y = std::max(max_y, c.y);
+    min_x = std::min<double>(min_x, c.x), max_x = std::max<double>(max_x, c.x);
+    min_y = std::min<double>(min_y, c.y), max_y = std::max<double>(max_y, c.y);
   }
-  std::vector<float> out(columns.size() * dim, 0.f);
-  if (columns.empty()) return out;
-  const int gx = static_cast<int>(std::min(1e4, std::floor((max_x - min_x) / radius))) + 1;
-  const int gy = static_cast<int>(std::min(1e4, std::floor((max_y - min_y) / radius))) + 1;
-  auto cell_of = [&](float v, float lo, int n) {
-    return std::clamp(static_cast<int>(std::floor((v - lo) / radius)), 0, n - 1);
+  if (columns.empty()) return {};
+  const double cell = std::max(radius, std::max(max_x - min_x, max_y - min_y) / kMaxCells);
+  const int gx = static_cast<int>(std::min(kMaxCells, std::floor((max_x - min_x) / cell))) + 1;
+  const int gy = static_cast<int>(std::min(kMaxCells, std::floor((max_y - min_y) / cell))) + 1;
+  auto cell_of = [&](double v, double lo, int n) {
+    return static_cast<int>(std::clamp(std::floor((v - lo) / cell), 0.0, n - 1.0));
   };
   std::vector<std::vector<int>> grid(static_cast<std::size_t>(gx) * gy);
   for (int i = 0; i < static_cast<int>(columns.size()); ++i) {
@@ -87,8 +89,24 @@ std::vector<float> LocalSpectra(absl::Span<const float> xyz, const LocalSpectraO
          cell_of(columns[i].y, min_y, gy)]
         .push_back(i);
   }
+  // A bound on the work, for hostile input. Real frames' model inputs (every 25th frame of
+  // kitti-bev 00, 02 and 06) have at most 2,937 columns and 3.1 million candidate pairs (a
+  // column and one in the 3 x 3 cells about it); 4,096 distinct columns crowded into one patch
+  // would have 16.8 million. Beyond kMaxPairs candidate pairs only every stride-th column is a
+  // centre (all still count as neighbours).
+  constexpr std::size_t kMaxPairs = 8'000'000;
+  std::size_t pairs = 0;
+  for (const Column& c : columns) {
+    const int cx = cell_of(c.x, min_x, gx), cy = cell_of(c.y, min_y, gy);
+    for (int ax = std::max(0, cx - 1); ax <= std::min(gx - 1, cx + 1); ++ax)
+      for (int ay = std::max(0, cy - 1); ay <= std::min(gy - 1, cy + 1); ++ay)
+        pairs += grid[static_cast<std::size_t>(ax) * gy + ay].size();
+  }
+  const int stride =
+      static_cast<int>(std::max<std::size_t>(1, (pairs + kMaxPairs - 1) / kMaxPairs));
+  const int n = (static_cast<int>(columns.size()) + stride - 1) / stride;
+  std::vector<float> out(static_cast<std::size_t>(n) * dim, 0.f);
   const double r2_max = radius * radius;
-  const int n = static_cast<int>(columns.size());
   // Parallel over centres: each writes its own row (a nested region inside a parallel batch
   // loop runs serially).
 #pragma omp parallel
@@ -100,7 +118,7 @@ std::vector<float> LocalSpectra(absl::Span<const float> xyz, const LocalSpectraO
     for (int i = 0; i < n; ++i) {
       std::fill(c_re.begin(), c_re.end(), 0.0);
       std::fill(c_im.begin(), c_im.end(), 0.0);
-      const Column& centre = columns[i];
+      const Column& centre = columns[static_cast<std::size_t>(i) * stride];
       const int cx = cell_of(centre.x, min_x, gx), cy = cell_of(centre.y, min_y, gy);
       for (int ax = std::max(0, cx - 1); ax <= std::min(gx - 1, cx + 1); ++ax) {
         for (int ay = std::max(0, cy - 1); ay <= std::min(gy - 1, cy + 1); ++ay) {

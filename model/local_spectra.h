@@ -38,8 +38,10 @@ struct LocalSpectraOptions {
 LocalSpectraOptions LocalOptions(const HiTPRConfig& config);
 
 // One local feature (options.dim() values, unit L2 norm) per distinct (x, y) column of the
-// cloud, in the order of the columns' first points; columns whose patch holds only themselves
-// at the centre still have their k = 0 terms. `xyz`: x, y, z of each point in turn.
+// cloud, in (x, y) order; a column whose patch holds only itself still has its k = 0 terms.
+// The work is bounded for hostile clouds: beyond 8 million candidate (centre, neighbour)
+// pairs (real kitti-bev frames measured at most 3.1 million) only every s-th column is a
+// centre, for the least s that keeps within the bound. `xyz`: x, y, z of each point in turn.
 std::vector<float> LocalSpectra(absl::Span<const float> xyz, const LocalSpectraOptions& options);
 
 // k-means of `features` (rows of `dim`) into `words` centres, row-major: k-means++ initial

@@ -111,6 +111,31 @@ TEST(LocalSpectraTest, VladIsUnchangedByAnyTurnAndShift) {
   EXPECT_GT(d, 1.0);
 }
 
+// Hostile clouds cost bounded work: 4,096 distinct columns crowded into one patch (16.8
+// million pairs) use every third column as a centre (8 million at most); points spread over a huge
+// extent do not ask for a huge grid. A real frame's columns are all centres (the check above, and
+// here).
+TEST(LocalSpectraTest, HostileCloudsCostBoundedWork) {
+  LocalSpectraOptions o;
+  std::vector<float> crowded;
+  for (int i = 0; i < 4096; ++i)
+    crowded.insert(crowded.end(), {1e-4f * (i % 64), 1e-4f * (i / 64), 0.1f});
+  const std::vector<float> f = LocalSpectra(crowded, o);
+  EXPECT_EQ(f.size(), static_cast<std::size_t>((4096 + 2) / 3) * o.dim());
+  for (float v : f) ASSERT_TRUE(std::isfinite(v));
+  std::vector<float> far;
+  for (int i = 0; i < 4096; ++i) far.insert(far.end(), {i % 2 ? 1e30f : -1e30f, 1e6f * i, 0.f});
+  // (Their grid cells are wide, so the bound counts many candidate pairs and thins the
+  // centres, though no two columns are within the radius.)
+  const std::vector<float> g = LocalSpectra(far, o);
+  EXPECT_LE(g.size(), 4096u * o.dim());
+  EXPECT_GE(g.size(), 1024u * o.dim());
+  for (float v : g) ASSERT_TRUE(std::isfinite(v));
+  const std::vector<float> scene = ColumnScene(1300, 9);
+  const std::size_t columns = LocalSpectra(scene, o).size() / o.dim();
+  EXPECT_GT(columns, 1100u);  // every distinct column (some of the 1,300 draws coincide)
+}
+
 TEST(LocalSpectraTest, FitCodebookFindsSeparatedClusters) {
   // Three tight clusters in 2-D: the words are their means, whatever the draw.
   const std::vector<std::array<float, 2>> centres = {{0, 0}, {10, 0}, {0, 10}};
