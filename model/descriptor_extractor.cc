@@ -167,6 +167,13 @@ absl::StatusOr<std::unique_ptr<DescriptorExtractor>> DescriptorExtractor::Create
     }
     // The handcrafted parts run on the CPU in float, whatever the network's device and dtype.
     impl->codebook = impl->net->LocalCodebook();
+    for (std::size_t i = 0; i < impl->codebook.size(); ++i) {
+      if (!std::isfinite(impl->codebook[i])) {
+        return absl::InvalidArgumentError(absl::StrCat(
+            "checkpoint ", options.checkpoint.empty() ? options.codebook_from : options.checkpoint,
+            ": local_codebook value ", i, " is ", impl->codebook[i], "; expected a finite number"));
+      }
+    }
     impl->net->eval();
     impl->net->to(impl->device, impl->dtype);
   } catch (const std::exception& e) {

@@ -12,6 +12,7 @@
 #include <random>
 
 #include "model/config.h"
+#include "model/descriptor_extractor.h"
 #include "model/internal/checkpoint.h"
 #include "model/polar_spectrum.h"
 #include "pointcloud/preprocess.h"
@@ -296,6 +297,19 @@ TEST(LocalSpectraTest, CodebookTravelsInTheCheckpoint) {
   // The weight changes freely; turning local spectra off on a network with a codebook does not.
   EXPECT_TRUE(loaded->net->SetInferenceConfig(*ApplyOverrides(*on, "local_weight_pct=40")).ok());
   EXPECT_FALSE(loaded->net->SetInferenceConfig(*plain).ok());
+  // A checkpoint whose codebook is not finite (consistent with its version: the hash is
+  // computed from it) is refused by the extractor, naming the buffer.
+  codebook[7] = std::numeric_limits<float>::quiet_NaN();
+  ASSERT_TRUE(net->SetLocalCodebook(*on, codebook).ok());
+  ASSERT_TRUE(internal::SaveCheckpoint(net, path).ok());
+  DescriptorExtractorOptions o;
+  o.checkpoint = path;
+  o.device = "cpu";
+  auto refused_load = DescriptorExtractor::Create(o);
+  ASSERT_FALSE(refused_load.ok());
+  EXPECT_EQ(refused_load.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(refused_load.status().message().find("local_codebook value 7"), std::string::npos)
+      << refused_load.status();
   std::filesystem::remove(path);
 }
 
