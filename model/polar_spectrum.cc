@@ -48,10 +48,27 @@ std::vector<float> PolarSpectrum(absl::Span<const float> xyz, int rings, int ord
   return out;
 }
 
+namespace {
+
+bool AllZero(const std::vector<float>& v) {
+  return std::all_of(v.begin(), v.end(), [](float x) { return x == 0; });
+}
+
+// The one rule of the fused descriptor: the network's part is unit-norm, each handcrafted part
+// (unit-norm, or all zero and then weightless) is weighted, and the whole is scaled to unit
+// norm. Returns the common scale; `polar_weight` and `local_weight` become the effective weights.
+double FusionScale(const std::vector<float>& polar, double& polar_weight,
+                   const std::vector<float>& local, double& local_weight) {
+  if (AllZero(polar)) polar_weight = 0;
+  if (AllZero(local)) local_weight = 0;
+  return 1 / std::sqrt(1 + polar_weight * polar_weight + local_weight * local_weight);
+}
+
+}  // namespace
+
 FusionScales PolarFusionScales(const std::vector<float>& spectrum, double weight) {
-  // The network's part is unit-norm; an all-zero spectrum leaves it so.
-  if (std::all_of(spectrum.begin(), spectrum.end(), [](float v) { return v == 0; })) return {};
-  const double scale = 1 / std::sqrt(1 + weight * weight);
+  double no_local = 0;
+  const double scale = FusionScale(spectrum, weight, {}, no_local);
   return {scale, weight * scale};
 }
 
@@ -64,11 +81,8 @@ std::vector<float> FuseWithPolarSpectrum(const float* network, int network_dim,
 std::vector<float> FuseDescriptor(const float* network, int network_dim,
                                   const std::vector<float>& polar, double polar_weight,
                                   const std::vector<float>& local, double local_weight) {
-  auto nonzero = [](const std::vector<float>& v) {
-    return std::any_of(v.begin(), v.end(), [](float x) { return x != 0; });
-  };
-  const double wp = nonzero(polar) ? polar_weight : 0, wl = nonzero(local) ? local_weight : 0;
-  const double scale = 1 / std::sqrt(1 + wp * wp + wl * wl);
+  double wp = polar_weight, wl = local_weight;
+  const double scale = FusionScale(polar, wp, local, wl);
   std::vector<float> out(static_cast<std::size_t>(network_dim) + polar.size() + local.size());
   float* o = out.data();
   for (int i = 0; i < network_dim; ++i) *o++ = static_cast<float>(network[i] * scale);

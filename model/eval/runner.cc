@@ -103,16 +103,21 @@ absl::StatusOr<std::vector<float>> FitLocalCodebook(
   }
   const std::size_t n = std::min<std::size_t>(frames, all.size());
   const LocalSpectraOptions lo = LocalOptions(config);
+  // Each dataset's pipeline, once.
+  std::map<const pointcloud::Dataset*, pointcloud::PreprocessOptions> pipelines;
+  for (const auto& d : datasets) {
+    HITPR_ASSIGN_OR_RETURN(auto pipeline,
+                           pointcloud::PipelineForInput(config.bev_pipeline(), d.cloud_format));
+    pipeline.num_points = static_cast<std::size_t>(config.num_points);
+    pipelines.emplace(&d, std::move(pipeline));
+  }
   std::vector<float> features;
   const double t0 = Now();
   for (std::size_t s = 0; s < n; ++s) {
     const auto& [dataset, index] = all[s * all.size() / n];
     const auto& f = dataset->frames[index];
-    HITPR_ASSIGN_OR_RETURN(
-        auto pipeline, pointcloud::PipelineForInput(config.bev_pipeline(), dataset->cloud_format));
-    pipeline.num_points = static_cast<std::size_t>(config.num_points);
     HITPR_ASSIGN_OR_RETURN(PointCloud cloud, pointcloud::ReadFrame(*dataset, f));
-    auto input = pointcloud::Preprocess(cloud, pipeline);
+    auto input = pointcloud::Preprocess(cloud, pipelines.at(dataset));
     if (!input.ok())
       return absl::InvalidArgumentError(absl::StrCat(f.path, ": ", input.status().message()));
     const std::vector<float> local = LocalSpectra(input->xyz(), lo);
