@@ -88,10 +88,9 @@ struct FpsContext {
   }
 };
 
-int ArgMaxWithTies(const std::vector<float>& d, const FpsContext& ctx) {
+// The preferred index among those within kFpsTieRel of `best`, the largest of `d`.
+int PickAmongTies(const std::vector<float>& d, float best, const FpsContext& ctx) {
   const int n = static_cast<int>(d.size());
-  float best = d[0];
-  for (int i = 1; i < n; ++i) best = d[i] > best ? d[i] : best;
   const float floor_value = best - kFpsTieRel * best;
   int pick = -1;
   for (int i = 0; i < n; ++i) {
@@ -99,6 +98,13 @@ int ArgMaxWithTies(const std::vector<float>& d, const FpsContext& ctx) {
     if (pick < 0 || ctx.Prefer(i, pick)) pick = i;
   }
   return pick;
+}
+
+int ArgMaxWithTies(const std::vector<float>& d, const FpsContext& ctx) {
+  const int n = static_cast<int>(d.size());
+  float best = d[0];
+  for (int i = 1; i < n; ++i) best = d[i] > best ? d[i] : best;
+  return PickAmongTies(d, best, ctx);
 }
 
 FpsContext MakeFpsContext(const float* xyz, int n, const std::vector<uint64_t>& keys,
@@ -137,12 +143,30 @@ std::vector<int32_t> FarthestPointSampling(const float* xyz, int n, int m,
     const float* X = xs.data();
     const float* Y = ys.data();
     const float* Z = zs.data();
-    for (int i = 0; i < n; ++i) {
+    // The update and the running maximum in one pass, in kLanes independent maxima so that
+    // the loop vectorises (the maximum of the lanes is the maximum: no rounding involved).
+    constexpr int kLanes = 16;
+    float lane_max[kLanes];
+    std::fill_n(lane_max, kLanes, -std::numeric_limits<float>::infinity());
+    int i = 0;
+    for (; i + kLanes <= n; i += kLanes) {
+      for (int l = 0; l < kLanes; ++l) {
+        const float dx = X[i + l] - px, dy = Y[i + l] - py, dz = Z[i + l] - pz;
+        const float d = dx * dx + dy * dy + dz * dz;
+        const float v = d < md[i + l] ? d : md[i + l];
+        md[i + l] = v;
+        lane_max[l] = v > lane_max[l] ? v : lane_max[l];
+      }
+    }
+    float best = -std::numeric_limits<float>::infinity();
+    for (; i < n; ++i) {
       const float dx = X[i] - px, dy = Y[i] - py, dz = Z[i] - pz;
       const float d = dx * dx + dy * dy + dz * dz;
       md[i] = d < md[i] ? d : md[i];
+      best = md[i] > best ? md[i] : best;
     }
-    current = ArgMaxWithTies(min_d, ctx);
+    for (float v : lane_max) best = v > best ? v : best;
+    current = PickAmongTies(min_d, best, ctx);
   }
   return centers;
 }
@@ -151,6 +175,50 @@ std::vector<uint64_t> TurnKeys(const float* xyz, int n) {
   std::vector<uint64_t> keys(n);
   for (int i = 0; i < n; ++i) keys[i] = TurnKey(xyz + 3 * i);
   return keys;
+}
+
+// The points bucketed in a grid over (x, y), for the kNN search: about four points a cell,
+// at most 256 cells a side. A cloud with a non-finite coordinate gets one cell (every search
+// is then the full scan it always was).
+struct PointGrid {
+  int side = 1;
+  double min_x = 0, min_y = 0, hx = 0, hy = 0;
+  std::vector<int32_t> start;  // [side * side + 1] offsets into `items`
+  std::vector<int32_t> items;  // point indices, cell by cell
+  int CellX(float x) const { return Clamp(hx > 0 ? std::floor((x - min_x) / hx) : 0.0); }
+  int CellY(float y) const { return Clamp(hy > 0 ? std::floor((y - min_y) / hy) : 0.0); }
+  int Clamp(double v) const { return static_cast<int>(std::clamp(v, 0.0, side - 1.0)); }
+};
+
+PointGrid MakeGrid(const float* xyz, int n) {
+  PointGrid g;
+  double max_x = -std::numeric_limits<double>::infinity(), max_y = max_x;
+  g.min_x = std::numeric_limits<double>::infinity(), g.min_y = g.min_x;
+  bool finite = true;
+  for (int i = 0; i < n; ++i) {
+    const float* p = xyz + 3 * i;
+    finite = finite && std::isfinite(p[0]) && std::isfinite(p[1]) && std::isfinite(p[2]);
+    g.min_x = std::min<double>(g.min_x, p[0]), max_x = std::max<double>(max_x, p[0]);
+    g.min_y = std::min<double>(g.min_y, p[1]), max_y = std::max<double>(max_y, p[1]);
+  }
+  if (finite && n > 0) {
+    g.side = std::clamp(static_cast<int>(std::sqrt(n / 4.0)), 1, 256);
+    g.hx = (max_x - g.min_x) / g.side, g.hy = (max_y - g.min_y) / g.side;
+  } else {
+    g.min_x = g.min_y = 0;
+  }
+  const int cells = g.side * g.side;
+  std::vector<int32_t> cell(n);
+  g.start.assign(cells + 1, 0);
+  for (int i = 0; i < n; ++i) {
+    cell[i] = g.CellX(xyz[3 * i]) * g.side + g.CellY(xyz[3 * i + 1]);
+    ++g.start[cell[i] + 1];
+  }
+  for (int c = 0; c < cells; ++c) g.start[c + 1] += g.start[c];
+  g.items.resize(n);
+  std::vector<int32_t> fill(g.start.begin(), g.start.end() - 1);
+  for (int i = 0; i < n; ++i) g.items[fill[cell[i]]++] = i;
+  return g;
 }
 
 }  // namespace
@@ -163,52 +231,78 @@ Cells ComputeCells(const float* xyz, int n, int num_cells, int k) {
   const std::vector<uint64_t> keys = TurnKeys(xyz, n);
   cells.centers = FarthestPointSampling(xyz, n, num_cells, keys);
   cells.neighbors.resize(static_cast<std::size_t>(num_cells) * k);
-  // kNN per centre: one pass over vectorised squared distances keeping the k + 1 best in a
-  // max-heap of NeighbourKeys (most points are rejected by one comparison with its top). The
-  // centre itself has distance 0 and is dropped below, as is any exact duplicate of it that
-  // sorts first (coordinates equal: either is the same geometry). Parallel over centres (a
-  // nested region inside a parallel batch loop runs serially).
-  std::vector<float> xs(n), ys(n), zs(n);
-  for (int i = 0; i < n; ++i) {
-    xs[i] = xyz[3 * i];
-    ys[i] = xyz[3 * i + 1];
-    zs[i] = xyz[3 * i + 2];
-  }
+  // kNN per centre: the k points other than the centre least in the order (NeighbourKey,
+  // coordinates, index), which is ComputeCellsReference's, searched ring by ring of grid cells
+  // about the centre's own, until the k-th best so far is nearer (in quantised squared
+  // distance) than any point outside the rings can be. Parallel over centres (a nested region
+  // inside a parallel batch loop runs serially).
+  const PointGrid grid = MakeGrid(xyz, n);
+  struct Candidate {
+    uint64_t key;
+    int32_t index;
+  };
+  auto less = [&](const Candidate& a, const Candidate& b) {
+    if (a.key != b.key) return a.key < b.key;
+    const float* p = xyz + 3 * a.index;
+    const float* q = xyz + 3 * b.index;
+    if (CoordLess(p, q)) return true;
+    if (CoordLess(q, p)) return false;
+    return a.index < b.index;
+  };
 #pragma omp parallel
   {
-    std::vector<float> d(n);
-    std::vector<uint64_t> nk(n);
-    std::vector<int32_t> heap;
+    std::vector<Candidate> heap;
     heap.reserve(k + 1);
 #pragma omp for schedule(static)
     for (int c = 0; c < num_cells; ++c) {
       const int32_t ci = cells.centers[c];
-      const float px = xs[ci], py = ys[ci], pz = zs[ci];
-      for (int i = 0; i < n; ++i) {
-        const float dx = xs[i] - px, dy = ys[i] - py, dz = zs[i] - pz;
-        d[i] = dx * dx + dy * dy + dz * dz;
-      }
-      for (int i = 0; i < n; ++i) nk[i] = NeighbourKey(d[i], keys[i]);
-      auto less = [&](int32_t a, int32_t b) {
-        if (a == ci || b == ci) return a == ci && b != ci;  // the centre first
-        if (nk[a] != nk[b]) return nk[a] < nk[b];
-        return CoordLess(xyz + 3 * a, xyz + 3 * b);
-      };
+      const float* pc = xyz + 3 * ci;
+      const float px = pc[0], py = pc[1], pz = pc[2];
+      const int cx = grid.CellX(px), cy = grid.CellY(py);
       heap.clear();
-      for (int i = 0; i <= k; ++i) heap.push_back(i);
-      std::make_heap(heap.begin(), heap.end(), less);
-      for (int i = k + 1; i < n; ++i) {
-        if (i != ci && nk[i] > nk[heap.front()] && heap.front() != ci) continue;  // the common case
-        if (less(i, heap.front())) {
-          std::pop_heap(heap.begin(), heap.end(), less);
-          heap.back() = i;
-          std::push_heap(heap.begin(), heap.end(), less);
+      auto visit = [&](int gx, int gy) {
+        const int cell = gx * grid.side + gy;
+        for (int32_t t = grid.start[cell]; t < grid.start[cell + 1]; ++t) {
+          const int32_t i = grid.items[t];
+          if (i == ci) continue;
+          const float* q = xyz + 3 * i;
+          const float dx = q[0] - px, dy = q[1] - py, dz = q[2] - pz;
+          const Candidate cand{NeighbourKey(dx * dx + dy * dy + dz * dz, keys[i]), i};
+          if (static_cast<int>(heap.size()) < k) {
+            heap.push_back(cand);
+            std::push_heap(heap.begin(), heap.end(), less);
+          } else if (cand.key <= heap.front().key && less(cand, heap.front())) {
+            std::pop_heap(heap.begin(), heap.end(), less);
+            heap.back() = cand;
+            std::push_heap(heap.begin(), heap.end(), less);
+          }
         }
+      };
+      for (int r = 0;; ++r) {
+        const int x0 = cx - r, x1 = cx + r, y0 = cy - r, y1 = cy + r;
+        for (int gx = std::max(0, x0); gx <= std::min(grid.side - 1, x1); ++gx) {
+          for (int gy = std::max(0, y0); gy <= std::min(grid.side - 1, y1); ++gy) {
+            if (r > 0 && gx != x0 && gx != x1 && gy != y0 && gy != y1) continue;  // inner rings
+            visit(gx, gy);
+          }
+        }
+        // Every point outside the searched block is at least `bound` away in (x, y) from the
+        // centre (a side at the grid's edge has nothing beyond it).
+        double bound = std::numeric_limits<double>::infinity();
+        if (x0 > 0) bound = std::min(bound, px - (grid.min_x + x0 * grid.hx));
+        if (x1 < grid.side - 1) bound = std::min(bound, grid.min_x + (x1 + 1) * grid.hx - px);
+        if (y0 > 0) bound = std::min(bound, py - (grid.min_y + y0 * grid.hy));
+        if (y1 < grid.side - 1) bound = std::min(bound, grid.min_y + (y1 + 1) * grid.hy - py);
+        if (bound == std::numeric_limits<double>::infinity()) break;  // the whole grid
+        if (static_cast<int>(heap.size()) < k || bound <= 0) continue;
+        // Margins for the float squared distances and the cell assignment's rounding.
+        const double b = bound - 1e-9 * (1 + std::abs(px) + std::abs(py));
+        const uint64_t outside = NeighbourKey(static_cast<float>(b * b * (1 - 1e-6)), 0) >> 24;
+        if (b > 0 && outside > (heap.front().key >> 24)) break;
       }
       std::sort_heap(heap.begin(), heap.end(), less);
-      // The k + 1 nearest include the centre itself (first); it is dropped.
-      std::copy(heap.begin() + 1, heap.end(),
-                cells.neighbors.begin() + static_cast<std::ptrdiff_t>(c) * k);
+      for (int j = 0; j < k; ++j)
+        cells.neighbors[static_cast<std::size_t>(c) * k + j] = heap[j].index;
     }
   }
   return cells;

@@ -40,7 +40,8 @@ std::vector<std::pair<const char*, int HiTPRConfig::*>> OptionalFields() {
           {"local_rings", &HiTPRConfig::local_rings},
           {"local_orders", &HiTPRConfig::local_orders},
           {"local_radius_pct", &HiTPRConfig::local_radius_pct},
-          {"local_weight_pct", &HiTPRConfig::local_weight_pct}};
+          {"local_weight_pct", &HiTPRConfig::local_weight_pct},
+          {"local_beta", &HiTPRConfig::local_beta}};
 }
 
 }  // namespace
@@ -100,13 +101,14 @@ absl::Status HiTPRConfig::Validate() const {
   }
   if (local_words < 0 || local_words > 1024 || local_rings < 1 || local_rings > 16 ||
       local_orders < 0 || local_orders > 16 || local_radius_pct < 1 || local_radius_pct > 200 ||
-      local_weight_pct < 1 || local_weight_pct > 10000) {
+      local_weight_pct < 1 || local_weight_pct > 10000 || local_beta < 0 || local_beta > 1000000) {
     return absl::InvalidArgumentError(absl::StrCat(
         "config '", name, "': local_words = ", local_words, ", local_rings = ", local_rings,
         ", local_orders = ", local_orders, ", local_radius_pct = ", local_radius_pct,
-        ", local_weight_pct = ", local_weight_pct,
+        ", local_weight_pct = ", local_weight_pct, ", local_beta = ", local_beta,
         "; expected local_words 0..1024 (0 = off), local_rings 1..16, local_orders 0..16, "
-        "local_radius_pct 1..200, local_weight_pct 1..10000"));
+        "local_radius_pct 1..200, local_weight_pct 1..10000, local_beta 0..1000000 (0 = hard "
+        "assignment)"));
   }
   if (local_words != 0 && yaw_invariant == 0) {
     return absl::InvalidArgumentError(
@@ -138,6 +140,7 @@ std::string HiTPRConfig::ToJson() const {
                     ", \"local_orders\": ", local_orders,
                     ", \"local_radius_pct\": ", local_radius_pct,
                     ", \"local_weight_pct\": ", local_weight_pct);
+    if (local_beta != 0) absl::StrAppend(&out, ", \"local_beta\": ", local_beta);
   }
   out += "}";
   return out;
@@ -292,8 +295,8 @@ absl::StatusOr<HiTPRConfig> ApplyOverrides(HiTPRConfig config, absl::string_view
       return absl::InvalidArgumentError(absl::StrCat(
           "config override '", item, "': expected key=value with a key of ", HiTPRConfig().ToJson(),
           ", query_rotations, yaw_invariant, pool, pair_bins, polar_rings, polar_orders, "
-          "polar_weight_pct, local_words, local_rings, local_orders, local_radius_pct or "
-          "local_weight_pct"));
+          "polar_weight_pct, local_words, local_rings, local_orders, local_radius_pct, "
+          "local_weight_pct or local_beta"));
     }
   }
   // "name+a=1,b=2": the part after '+' is again a valid override list (the random-weights

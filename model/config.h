@@ -73,6 +73,11 @@ struct HiTPRConfig {
   int local_orders = 5;
   int local_radius_pct = 32;
   int local_weight_pct = 100;
+  // The VLAD's assignment of features to words: 0 = hard (each feature to its nearest word);
+  // beta > 0 = soft, weights proportional to exp(-beta * squared distance), so that the
+  // descriptor moves continuously with its features (LocalVlad). Inference only, like
+  // local_weight_pct; serialised only when local_words != 0 and local_beta != 0.
+  int local_beta = 0;
 
   int num_cells() const { return num_points / tau; }
   int polar_dim() const { return polar_rings > 0 ? polar_rings * (polar_orders + 1) : 0; }

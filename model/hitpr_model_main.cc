@@ -132,9 +132,10 @@ constexpr const char* kUsage =
     "                                   polar spectrum polar_rings / polar_orders /\n"
     "                                   polar_weight_pct, the local spectra local_words /\n"
     "                                   local_rings / local_orders / local_radius_pct /\n"
-    "                                   local_weight_pct, query_rotations); --codebook-from\n"
-    "                                   fits the local spectra's k-means codebook on those\n"
-    "                                   frames (needed when local_words is set or changed)\n"
+    "                                   local_weight_pct / local_beta, query_rotations);\n"
+    "                                   --codebook-from fits the local spectra's k-means\n"
+    "                                   codebook on those frames (needed when local_words\n"
+    "                                   is set or changed)\n"
     "  plot-log --log train_log.csv --out FILE.png\n"
     "                                   the validation curve of a training run\n"
     "  train --train kitti-bev:PATH[,kitti-bev:PATH] [--val kitti-bev:PATH] --out DIR\n"
@@ -353,7 +354,7 @@ int Bench(const Args& args) {
       if (config->local_words > 0) {
         const LocalSpectraOptions lo = LocalOptions(*config);
         for (int64_t i = 0; i < b; ++i)
-          (void)LocalVlad(LocalSpectra(columns, lo), lo.dim(), codebook);
+          (void)LocalVlad(LocalSpectra(columns, lo), lo.dim(), codebook, config->local_beta);
       }
       const double t6 = Now();
       if (r == 0) continue;

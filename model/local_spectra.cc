@@ -265,18 +265,41 @@ absl::StatusOr<std::vector<float>> FitCodebook(absl::Span<const float> features,
 }
 
 std::vector<float> LocalVlad(absl::Span<const float> features, int dim,
-                             absl::Span<const float> codebook) {
+                             absl::Span<const float> codebook, double beta) {
   std::vector<double> v(codebook.size(), 0.0);
   const std::size_t n = dim > 0 ? features.size() / dim : 0;
+  const std::size_t words = dim > 0 ? codebook.size() / dim : 0;
+  std::vector<double> d(words), a(words);
   for (std::size_t i = 0; i < n; ++i) {
     const float* f = features.data() + i * dim;
-    const int w = Nearest(f, codebook, dim);
-    const float* centre = codebook.data() + static_cast<std::size_t>(w) * dim;
-    double* row = v.data() + static_cast<std::size_t>(w) * dim;
-    for (int k = 0; k < dim; ++k) row[k] += f[k] - centre[k];
+    if (beta <= 0) {
+      const int w = Nearest(f, codebook, dim);
+      const float* centre = codebook.data() + static_cast<std::size_t>(w) * dim;
+      double* row = v.data() + static_cast<std::size_t>(w) * dim;
+      for (int k = 0; k < dim; ++k) row[k] += f[k] - centre[k];
+      continue;
+    }
+    // Soft: a_w = exp(-beta (d_w - d_min)) / sum, every word's residual weighted by a_w.
+    double d_min = std::numeric_limits<double>::infinity();
+    for (std::size_t w = 0; w < words; ++w) {
+      d[w] = SquaredDistance(f, codebook.data() + w * dim, dim);
+      d_min = std::min(d_min, d[w]);
+    }
+    double sum = 0;
+    for (std::size_t w = 0; w < words; ++w) sum += a[w] = std::exp(-beta * (d[w] - d_min));
+    for (std::size_t w = 0; w < words; ++w) {
+      const double weight = a[w] / sum;
+      if (weight == 0) continue;
+      const float* centre = codebook.data() + w * dim;
+      double* row = v.data() + w * dim;
+      for (int k = 0; k < dim; ++k) row[k] += weight * (f[k] - centre[k]);
+    }
   }
-  // Signed square root, then each word's block to unit length, then the whole.
-  const std::size_t words = dim > 0 ? codebook.size() / dim : 0;
+  // Signed square root, then each word's block to unit length, then the whole. Soft: a block
+  // is divided by max(its norm, kSoftBlockFloor) instead, so that a word that holds almost no
+  // weight (down to the exponential's underflow) stays almost zero: the VLAD is continuous in
+  // the features.
+  constexpr double kSoftBlockFloor = 0.1;
   double total = 0;
   for (std::size_t w = 0; w < words; ++w) {
     double* row = v.data() + w * dim;
@@ -285,10 +308,17 @@ std::vector<float> LocalVlad(absl::Span<const float> features, int dim,
       row[k] = std::copysign(std::sqrt(std::abs(row[k])), row[k]);
       norm += row[k] * row[k];
     }
-    if (norm > 0) {
-      const double inv = 1 / std::sqrt(norm);
+    norm = std::sqrt(norm);
+    if (beta > 0) norm = std::max(norm, kSoftBlockFloor);
+    if (beta <= 0 && norm > 0) {
+      const double inv = 1 / norm;
       for (int k = 0; k < dim; ++k) row[k] *= inv;
       total += 1;  // each non-empty block now has unit norm
+    } else if (beta > 0) {
+      for (int k = 0; k < dim; ++k) {
+        row[k] /= norm;
+        total += row[k] * row[k];
+      }
     }
   }
   std::vector<float> out(v.size(), 0.f);
@@ -305,7 +335,7 @@ std::vector<float> FuseHandcrafted(const float* network, const HiTPRConfig& conf
   if (config.polar_rings > 0) polar = PolarSpectrum(xyz, config.polar_rings, config.polar_orders);
   if (config.local_words > 0) {
     const LocalSpectraOptions o = LocalOptions(config);
-    local = LocalVlad(LocalSpectra(xyz, o), o.dim(), codebook);
+    local = LocalVlad(LocalSpectra(xyz, o), o.dim(), codebook, config.local_beta);
   }
   return FuseDescriptor(network, config.d_global, polar, config.polar_weight_pct / 100.0, local,
                         config.local_weight_pct / 100.0);

@@ -54,9 +54,13 @@ absl::StatusOr<std::vector<float>> FitCodebook(absl::Span<const float> features,
                                                double* inertia = nullptr);
 
 // VLAD of `features` (rows of `dim`) over `codebook` (words x dim): words * dim values, unit
-// L2 norm, or all zero for no features.
+// L2 norm, or all zero for no features. beta <= 0: hard assignment (each feature's residual
+// to its nearest word); beta > 0: soft, every word w takes the residual f - c_w weighted by
+// exp(-beta |f - c_w|^2), normalised over the words; then the signed square root, each word's
+// block divided by its norm (soft: by max(norm, 0.1), so that nearly empty words stay small
+// and the whole is continuous in the features), the whole to unit norm.
 std::vector<float> LocalVlad(absl::Span<const float> features, int dim,
-                             absl::Span<const float> codebook);
+                             absl::Span<const float> codebook, double beta = 0);
 
 // The descriptor as the extractor makes it from the network's unit descriptor (d_global
 // values) of the model-input cloud `xyz`: FuseDescriptor with the cloud's polar spectrum

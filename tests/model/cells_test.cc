@@ -6,6 +6,9 @@
 #include <random>
 
 #include "model/internal/hitpr_net.h"
+#include "pointcloud/dataset.h"
+#include "pointcloud/preprocess.h"
+#include "tests/test_support.h"
 
 namespace hitpr::model {
 namespace {
@@ -25,6 +28,65 @@ TEST(CellsTest, MatchesBruteForceReference) {
     Cells ref = ComputeCellsReference(xyz.data(), 300, 40, 8);
     EXPECT_EQ(fast.centers, ref.centers) << "seed " << seed;
     EXPECT_EQ(fast.neighbors, ref.neighbors) << "seed " << seed;
+  }
+}
+
+// Stacks of points on a grid, as lifted BEV frames are: exact ties of squared distance
+// everywhere, and repeated points. The grid search of the kNN must pick what sorting every
+// distance picks.
+std::vector<float> GriddedCloud(int n, uint64_t seed, float spread_x, float spread_y) {
+  std::mt19937_64 rng(seed);
+  std::uniform_int_distribution<int> cell(-40, 40), level(1, 4);
+  std::vector<float> xyz;
+  while (static_cast<int>(xyz.size()) < 3 * n) {
+    const float x = spread_x * cell(rng) / 40.f, y = spread_y * cell(rng) / 40.f;
+    xyz.insert(xyz.end(), {x, y, 0.02f * level(rng)});
+  }
+  return xyz;
+}
+
+TEST(CellsTest, GridSearchMatchesTheReferenceOnGriddedAndDegenerateClouds) {
+  struct Case {
+    const char* what;
+    std::vector<float> xyz;
+  };
+  std::vector<Case> cases = {{"gridded", GriddedCloud(1500, 9, 1.f, 1.f)},
+                             {"elongated", GriddedCloud(1500, 10, 1.f, 0.05f)},
+                             {"a line (no y extent)", GriddedCloud(600, 11, 1.f, 0.f)},
+                             {"one column", GriddedCloud(300, 12, 0.f, 0.f)}};
+  // One far outlier crowds every other point into one grid cell.
+  std::vector<float> outlier = GriddedCloud(800, 13, 1.f, 1.f);
+  outlier[0] = 1e6f, outlier[1] = -1e6f;
+  cases.push_back({"a far outlier", outlier});
+  for (const Case& c : cases) {
+    const int n = static_cast<int>(c.xyz.size() / 3);
+    Cells fast = ComputeCells(c.xyz.data(), n, n / 8, 16);
+    Cells ref = ComputeCellsReference(c.xyz.data(), n, n / 8, 16);
+    EXPECT_EQ(fast.centers, ref.centers) << c.what;
+    EXPECT_EQ(fast.neighbors, ref.neighbors) << c.what;
+  }
+}
+
+// A real frame's model input (4,096 points, 512 cells of 16), upright and turned.
+TEST(CellsTest, GridSearchMatchesTheReferenceOnARealFrame) {
+  HITPR_REQUIRE_SHARED_DATA(data);
+  auto ds = pointcloud::OpenDataset(pointcloud::DatasetFormat::kKittiBev, data + "/kitti-bev/02");
+  ASSERT_TRUE(ds.ok()) << ds.status();
+  auto pipeline = pointcloud::PipelineForInput("bev-disc", ds->cloud_format);
+  ASSERT_TRUE(pipeline.ok());
+  pipeline->num_points = 4096;
+  auto cloud = pointcloud::ReadFrame(*ds, ds->frames[1200]);
+  ASSERT_TRUE(cloud.ok()) << cloud.status();
+  for (double yaw : {0.0, 2.2}) {
+    PointCloud turned = *cloud;
+    pointcloud::RotateAboutZ(turned, yaw);
+    auto input = pointcloud::Preprocess(turned, *pipeline);
+    ASSERT_TRUE(input.ok()) << input.status();
+    const std::vector<float> xyz(input->xyz().begin(), input->xyz().end());
+    Cells fast = ComputeCells(xyz.data(), 4096, 512, 16);
+    Cells ref = ComputeCellsReference(xyz.data(), 4096, 512, 16);
+    EXPECT_EQ(fast.centers, ref.centers) << yaw;
+    EXPECT_EQ(fast.neighbors, ref.neighbors) << yaw;
   }
 }
 

@@ -218,6 +218,47 @@ TEST(LocalSpectraTest, VladMatchesAHandComputation) {
   EXPECT_EQ(Norm(none), 0.0);
 }
 
+// The same features, soft assignment with beta = 2 (numpy, independently: weights
+// exp(-2 d^2) normalised per feature, e.g. (0.7685, 0.2315) for (0.2, 0.1); residual sums
+// (0.21321, 0.28471) and (-0.35987, -0.28471); signed roots; blocks of norm 0.7056 and 0.8029,
+// both over the 0.1 floor, to unit length; the whole to unit norm).
+TEST(LocalSpectraTest, SoftVladMatchesAnIndependentComputation) {
+  const std::vector<float> codebook = {0, 0, 1, 0};
+  const std::vector<float> features = {0.2f, 0.1f, -0.1f, 0.3f, 0.9f, -0.4f};
+  const std::vector<float> v = LocalVlad(features, 2, codebook, 2.0);
+  ASSERT_EQ(v.size(), 4u);
+  EXPECT_NEAR(v[0], 0.46270836, 1e-6);
+  EXPECT_NEAR(v[1], 0.53469708, 1e-6);
+  EXPECT_NEAR(v[2], -0.52834865, 1e-6);
+  EXPECT_NEAR(v[3], -0.46994436, 1e-6);
+  // A steep beta is the hard assignment.
+  const std::vector<float> hard = LocalVlad(features, 2, codebook);
+  const std::vector<float> steep = LocalVlad(features, 2, codebook, 1e6);
+  for (int q = 0; q < 4; ++q) EXPECT_NEAR(steep[q], hard[q], 1e-6) << q;
+  EXPECT_EQ(Norm(LocalVlad({}, 2, codebook, 2.0)), 0.0);
+}
+
+// Why soft: a feature midway between two words moves by 1e-6. Hard assignment moves its whole
+// residual to the other word; soft moves the VLAD by about as little as the feature. A word
+// that holds almost no weight (here e^-400 of it) stays almost zero instead of being scaled up
+// to a unit block.
+TEST(LocalSpectraTest, SoftVladIsContinuousInTheFeatures) {
+  const std::vector<float> codebook = {0, 0, 1, 0, 10, 0};
+  const std::vector<float> left = {0.5f - 1e-6f, 0.3f, 0.1f, 0.f};
+  const std::vector<float> right = {0.5f + 1e-6f, 0.3f, 0.1f, 0.f};
+  auto distance = [](const std::vector<float>& a, const std::vector<float>& b) {
+    double s = 0;
+    for (std::size_t q = 0; q < a.size(); ++q) s += (a[q] - b[q]) * (a[q] - b[q]);
+    return std::sqrt(s);
+  };
+  EXPECT_GT(distance(LocalVlad(left, 2, codebook), LocalVlad(right, 2, codebook)), 0.3);
+  const std::vector<float> soft_left = LocalVlad(left, 2, codebook, 5.0);
+  const std::vector<float> soft_right = LocalVlad(right, 2, codebook, 5.0);
+  EXPECT_LT(distance(soft_left, soft_right), 1e-4);
+  EXPECT_NEAR(Norm(soft_left), 1.0, 1e-6);
+  EXPECT_LT(std::abs(soft_left[4]) + std::abs(soft_left[5]), 1e-6);
+}
+
 TEST(LocalSpectraTest, ThreePartFusionIsUnitNormAndWeighted) {
   std::vector<float> network(8, 0.f);
   network[1] = 0.6f, network[5] = 0.8f;
@@ -256,7 +297,8 @@ TEST(LocalSpectraTest, ConfigurationFields) {
                         "yaw_invariant=2,local_words=4,local_rings=0",
                         "yaw_invariant=2,local_words=4,local_orders=17",
                         "yaw_invariant=2,local_words=4,local_radius_pct=0",
-                        "yaw_invariant=2,local_words=4,local_weight_pct=0"}) {
+                        "yaw_invariant=2,local_words=4,local_weight_pct=0",
+                        "yaw_invariant=2,local_words=4,local_beta=-1"}) {
     auto r = ApplyOverrides(c, o);
     ASSERT_FALSE(r.ok()) << o;
     EXPECT_NE(r.status().message().find("local_"), std::string::npos) << r.status();
@@ -268,6 +310,16 @@ TEST(LocalSpectraTest, ConfigurationFields) {
   EXPECT_FALSE(LocalCodebookChange(*on, *lighter));
   EXPECT_TRUE(LocalCodebookChange(*on, *ApplyOverrides(*on, "local_orders=6")));
   EXPECT_TRUE(LocalCodebookChange(*ApplyOverrides(c, "yaw_invariant=2"), *on));
+  // Soft assignment: serialised only when on (the hard-assignment JSON is unchanged), and
+  // inference only.
+  EXPECT_EQ(on->ToJson().find("local_beta"), std::string::npos);
+  auto soft = ApplyOverrides(*on, "local_beta=1000");
+  ASSERT_TRUE(soft.ok()) << soft.status();
+  EXPECT_NE(soft->ToJson().find("\"local_beta\": 1000"), std::string::npos) << soft->ToJson();
+  EXPECT_EQ(*HiTPRConfig::FromJson(soft->ToJson()), *soft);
+  EXPECT_TRUE(InferenceOnlyChange(*on, *soft).ok());
+  EXPECT_FALSE(LocalCodebookChange(*on, *soft));
+  EXPECT_EQ(soft->descriptor_dim(), on->descriptor_dim());
 }
 
 TEST(LocalSpectraTest, CodebookTravelsInTheCheckpoint) {
