@@ -424,7 +424,18 @@ absl::StatusOr<Report> Run(const RunOptions& o) {
     return absl::InvalidArgumentError(
         "--query-descriptors needs --rotate-queries SEED (the seed it was embedded with)");
   }
+  // "random": the checkpoint's network with random weights (its configuration, overrides and
+  // handcrafted parts), whichever methods come with it and in whatever order; without a
+  // checkpoint, `config`.
   std::string config_name = o.config;
+  if (has("random") && !o.checkpoint.empty()) {
+    DescriptorExtractorOptions options;
+    options.checkpoint = o.checkpoint;
+    options.config_overrides = o.config_overrides;
+    options.device = o.device;
+    HITPR_ASSIGN_OR_RETURN(auto extractor, DescriptorExtractor::Create(options));
+    config_name = extractor->config().name;
+  }
   for (const std::string& m : o.methods) {
     double secs = 0;
     if (m == "hitpr" && !o.descriptors.empty()) {
@@ -435,13 +446,6 @@ absl::StatusOr<Report> Run(const RunOptions& o) {
           {absl::StrCat("descriptors ", std::filesystem::path(o.descriptors).filename().string(),
                         " (", dim, "-d)"),
            r.retrieval, r.f1, secs});
-      if (has("random") && !o.checkpoint.empty()) {  // random weights of the checkpoint's network
-        DescriptorExtractorOptions options;
-        options.checkpoint = o.checkpoint;
-        options.device = o.device;
-        HITPR_ASSIGN_OR_RETURN(auto extractor, DescriptorExtractor::Create(options));
-        config_name = extractor->config().name;
-      }
       continue;
     }
     if (m == "scancontext") {
@@ -469,7 +473,6 @@ absl::StatusOr<Report> Run(const RunOptions& o) {
       options.codebook_from = o.checkpoint;  // the handcrafted part of the checkpoint's model
     }
     HITPR_ASSIGN_OR_RETURN(auto extractor, DescriptorExtractor::Create(options));
-    if (m == "hitpr") config_name = extractor->config().name;
     const int copies =
         o.query_rotations > 0 ? o.query_rotations : extractor->config().query_rotations;
     HITPR_ASSIGN_OR_RETURN(auto r, EvalDescriptors(*extractor, dataset, o.limit, o.rotate_queries,

@@ -9,6 +9,8 @@
 
 #include "common/npy.h"
 #include "common/strings.h"
+#include "model/internal/checkpoint.h"
+#include "model/internal/hitpr_net.h"
 #include "tests/model/synthetic_sequence.h"
 #include "tests/test_support.h"
 
@@ -128,6 +130,39 @@ TEST(RunnerTest, DescriptorFilesAreCheckedAndNamed) {
   o.methods = {"hitpr"};
   o.protocol = "pnv";
   expect_error(o, absl::StatusCode::kInvalidArgument, "not for the pnv protocol");
+}
+
+// "random" is the checkpoint's network with random weights: its configuration (here a
+// yaw-invariant tiny network with a polar spectrum), whether or not hitpr is evaluated too, in
+// either order, and by embedding or from descriptor files.
+TEST(RunnerTest, RandomIsTheCheckpointsNetwork) {
+  const std::string dir = testing::TempDir("runner_random");
+  const std::string data = testing::SyntheticSequence(dir + "/seq");
+  auto config = ApplyOverrides(*NamedConfig("tiny"), "yaw_invariant=2,polar_rings=4");
+  ASSERT_TRUE(config.ok()) << config.status();
+  internal::HiTPRNet net(*config);
+  const std::string checkpoint = dir + "/net.pt";
+  ASSERT_TRUE(internal::SaveCheckpoint(net, checkpoint).ok());
+  const std::string db = Embed(data, std::nullopt, dir + "/d.npy");
+  for (const std::vector<std::string>& methods :
+       {std::vector<std::string>{"random"}, {"random", "hitpr"}, {"hitpr", "random"}}) {
+    for (const bool files : {false, true}) {
+      if (files && methods.size() == 1) continue;  // descriptor files stand in for hitpr
+      RunOptions o = Tiny(data, "kitti-revisit");
+      o.methods = methods;
+      o.checkpoint = checkpoint;
+      if (files) o.descriptors = db;
+      auto r = eval::Run(o);
+      ASSERT_TRUE(r.ok()) << r.status();
+      int randoms = 0;
+      for (const auto& row : r->methods) {
+        if (row.label.rfind("random ", 0) != 0) continue;
+        ++randoms;
+        EXPECT_THAT(row.label, HasSubstr("tiny+yaw_invariant=2,polar_rings=4")) << methods[0];
+      }
+      EXPECT_EQ(randoms, 1) << methods[0] << " " << files;
+    }
+  }
 }
 
 }  // namespace
