@@ -303,17 +303,24 @@ int Bench(const Args& args) {
     const auto cpu_pts = pts.to(torch::kCPU).contiguous();  // the spectrum's input
     // The local spectra's input: a real frame's model input has about a third as many
     // voxel columns as points (kitti-bev: 1,000-1,500 columns of 4,096 points), on the
-    // 0.4 m grid of the 24.9 m disc; here 3 points per random column.
-    std::vector<float> columns;
-    const std::vector<float> codebook(static_cast<std::size_t>(config->local_dim()), 0.f);
+    // 0.4 m grid of the 24.9 m disc; here 1-5 points per random column. The codebook: k-means
+    // of the cloud's own features (a codebook of zeros would make every word a tie, the soft
+    // assignment's worst case, not a real one).
+    std::vector<float> columns, codebook(static_cast<std::size_t>(config->local_dim()), 0.f);
     {
       std::mt19937 rng(1);
-      std::uniform_int_distribution<int> cell(-62, 62);
+      std::uniform_int_distribution<int> cell(-62, 62), height(1, 5);
       while (static_cast<int>(columns.size()) < 3 * config->num_points) {
         const int cx = cell(rng), cy = cell(rng);
         if (cx * cx + cy * cy > 62 * 62) continue;
-        for (int k = 0; k < 3 && static_cast<int>(columns.size()) < 3 * config->num_points; ++k)
-          columns.insert(columns.end(), {cx / 62.25f, cy / 62.25f, 0.016f * (k + 1)});
+        for (int k = height(rng);
+             k > 0 && static_cast<int>(columns.size()) < 3 * config->num_points; --k)
+          columns.insert(columns.end(), {cx / 62.25f, cy / 62.25f, 0.016f * k});
+      }
+      if (config->local_words > 0) {
+        const LocalSpectraOptions lo = LocalOptions(*config);
+        auto fitted = FitCodebook(LocalSpectra(columns, lo), lo.dim(), config->local_words, 1, 10);
+        if (fitted.ok()) codebook = std::move(*fitted);
       }
     }
     for (int r = 0; r < repeats + 1; ++r) {  // the first run warms up and is not counted

@@ -279,17 +279,24 @@ std::vector<float> LocalVlad(absl::Span<const float> features, int dim,
       for (int k = 0; k < dim; ++k) row[k] += f[k] - centre[k];
       continue;
     }
-    // Soft: a_w = exp(-beta (d_w - d_min)) / sum, every word's residual weighted by a_w.
+    // Soft: a_w = exp(-beta (d_w - d_min)) / sum, every word's residual weighted by a_w;
+    // words beyond kSoftCut in the exponent (a_w < 2e-9 of the nearest's) are left out: it
+    // moves any value of the VLAD by at most ~2.5e-4 (the signed root of 2e-9 of a residual,
+    // over the block floor), against inter-place distances near 1.
+    constexpr double kSoftCut = 20;
     double d_min = std::numeric_limits<double>::infinity();
     for (std::size_t w = 0; w < words; ++w) {
       d[w] = SquaredDistance(f, codebook.data() + w * dim, dim);
       d_min = std::min(d_min, d[w]);
     }
     double sum = 0;
-    for (std::size_t w = 0; w < words; ++w) sum += a[w] = std::exp(-beta * (d[w] - d_min));
     for (std::size_t w = 0; w < words; ++w) {
+      const double e = beta * (d[w] - d_min);
+      sum += a[w] = e > kSoftCut ? 0.0 : std::exp(-e);
+    }
+    for (std::size_t w = 0; w < words; ++w) {
+      if (a[w] == 0) continue;
       const double weight = a[w] / sum;
-      if (weight == 0) continue;
       const float* centre = codebook.data() + w * dim;
       double* row = v.data() + w * dim;
       for (int k = 0; k < dim; ++k) row[k] += weight * (f[k] - centre[k]);
