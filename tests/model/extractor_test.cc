@@ -157,18 +157,19 @@ TEST(DefaultModelTest, ShippedCheckpointLoads) {
   auto e = DescriptorExtractor::Create(o);
   ASSERT_TRUE(e.ok()) << e.status();
   // The turn-invariant "isotropic" design (issue 12), one forward pass per query, with the
-  // polar spectrum (8 rings x 11 orders, weight 2) and the local spectra's VLAD (32 words x 5
-  // rings x 8 orders, weight 2.24) appended.
+  // polar spectrum (8 rings x 11 orders, weight 2) and the local spectra's soft-assignment
+  // VLAD (32 words x 5 rings x 8 orders, beta 1000, weight 2.24) appended.
   const std::string name =
       "lite+yaw_invariant=2,polar_rings=8,polar_orders=10,polar_weight_pct=200,local_words=32,"
-      "local_rings=5,local_orders=7,local_radius_pct=32,local_weight_pct=224";
+      "local_rings=5,local_orders=7,local_radius_pct=32,local_weight_pct=224,local_beta=1000";
   EXPECT_EQ((*e)->config().name, name);
   EXPECT_EQ((*e)->config().yaw_invariant, 2);
   EXPECT_EQ((*e)->config().query_rotations, 1);
   EXPECT_EQ((*e)->config().polar_rings, 8);
   EXPECT_EQ((*e)->config().local_words, 32);
+  EXPECT_EQ((*e)->config().local_beta, 1000);
   EXPECT_EQ((*e)->dim(), 256 + 88 + 32 * 40);
-  EXPECT_EQ((*e)->model_version(), name + "-9e32760cfe761327");
+  EXPECT_EQ((*e)->model_version(), name + "-2c8f56fc2829dd44");
 
   // Turn-invariant by construction: model input turned about z keeps its descriptor, to within
   // 1 % of the distance between two places 40 m apart (synthetic street, bev-disc pipeline).
@@ -199,7 +200,7 @@ TEST(DefaultModelTest, RandomNetworkWithTheShippedCodebook) {
   o.config = "lite";
   o.config_overrides =
       "yaw_invariant=2,polar_rings=8,polar_orders=10,polar_weight_pct=200,local_words=32,"
-      "local_rings=5,local_orders=7,local_radius_pct=32,local_weight_pct=224";
+      "local_rings=5,local_orders=7,local_radius_pct=32,local_weight_pct=224,local_beta=1000";
   o.device = "cpu";
   o.threads = 1;
   auto none = DescriptorExtractor::Create(o);

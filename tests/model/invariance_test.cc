@@ -76,7 +76,9 @@ TEST(YawInvarianceTest, TurnedRealFramesKeepTheirDescriptor) {
         "yaw_invariant=3", "yaw_invariant=2,pool=2",
         "yaw_invariant=2,polar_rings=8,polar_orders=10,polar_weight_pct=200",
         "yaw_invariant=2,polar_rings=8,polar_orders=10,polar_weight_pct=200,local_words=32,"
-        "local_rings=5,local_orders=7,local_radius_pct=32,local_weight_pct=224"}) {
+        "local_rings=5,local_orders=7,local_radius_pct=32,local_weight_pct=224",
+        "yaw_invariant=2,polar_rings=8,polar_orders=10,polar_weight_pct=200,local_words=32,"
+        "local_rings=5,local_orders=7,local_radius_pct=32,local_weight_pct=224,local_beta=1000"}) {
     const Ratios r = TurnedAgainstUnturned(data, variant);
     std::printf("%s: worst turned distance %.3g, median between places %.3g (%.2f %%)\n", variant,
                 r.worst, r.median_between, 100 * r.worst / r.median_between);
