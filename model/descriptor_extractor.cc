@@ -36,9 +36,10 @@ void SetComputeThreads(int threads) {
       threads > 0 ? threads : static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
   torch::set_num_threads(n);
   omp_set_num_threads(n);
-  // OpenBLAS (pthread build) keeps its own pool, sized to the cores whatever torch was told:
-  // two 1-thread processes on 2 cores then run 4+ spinning BLAS threads (measured: training
-  // 5x slower). Weak, so that another BLAS behind libblas.so.3 still links.
+  // OpenBLAS keeps its own thread count, the cores whatever torch was told (the pthread build
+  // even its own pool: two 1-thread processes on 2 cores then ran 4+ spinning BLAS threads,
+  // training 5x slower). install-deps.sh selects the OpenMP build, which shares libgomp's
+  // threads. Weak, so that another BLAS behind libblas.so.3 still links.
   if (openblas_set_num_threads) openblas_set_num_threads(n);
 }
 

@@ -12,7 +12,7 @@ if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
 RUNTIME_PACKAGES=(
   libtorch1.13 libgrpc++1.51 libgrpc29 libprotobuf32 libabsl20220623
   libspdlog1.10 libfmt9 libyaml-cpp0.7 libsqlite3-0 libpng16-16 libcpp-httplib0.11 libssl3
-  libopenblas0-pthread libgomp1 libstdc++6 libpq5
+  libopenblas0-openmp libgomp1 libstdc++6 libpq5
 )
 
 PACKAGES=(
@@ -24,7 +24,7 @@ PACKAGES=(
   libspdlog-dev libfmt-dev
   libgtest-dev libgmock-dev libbenchmark-dev
   libcli11-dev libyaml-cpp-dev nlohmann-json3-dev libsqlite3-dev libpng-dev
-  libopenblas0-pthread
+  libopenblas0-openmp
   python3-grpcio python3-grpc-tools python3-numpy python3-yaml
   libcpp-httplib-dev openssl libssl-dev
   libeigen3-dev libnanoflann-dev
@@ -60,14 +60,18 @@ else
   echo "install-deps: all ${#PACKAGES[@]} packages already installed"
 fi
 
-# Debian's libtorch and faiss link libblas.so.3 / liblapack.so.3 through the alternatives
-# system. The reference BLAS is ~30x slower than OpenBLAS for the same LibTorch matmul.
+# Debian's libtorch and faiss link libblas.so.3 / liblapack.so.3 (and libtorch libopenblas.so.0)
+# through the alternatives system. The reference BLAS is ~30x slower than OpenBLAS for the same
+# LibTorch matmul. The OpenMP build of OpenBLAS, not the pthread one: it shares libgomp's
+# threads with LibTorch, FAISS and hitpr's own loops, where the pthread build's pool spins on
+# the cores they need (measured: the default model's forward pass 42.7 -> 35.3 ms at batch 1 on
+# 2 cores, docs/benchmarks.md), and it runs single-threaded inside their parallel regions.
 arch_triplet="$(dpkg-architecture -qDEB_HOST_MULTIARCH 2>/dev/null || gcc -dumpmachine 2>/dev/null || echo "$(uname -m)-linux-gnu")"
-openblas_dir="/usr/lib/${arch_triplet}/openblas-pthread"
-for lib in libblas.so.3 liblapack.so.3; do
+openblas_dir="/usr/lib/${arch_triplet}/openblas-openmp"
+for lib in libblas.so.3 liblapack.so.3 libopenblas.so.0; do
   target="${openblas_dir}/${lib}"
   if [ ! -e "$target" ]; then
-    echo "install-deps: ERROR: $target is missing; libopenblas0-pthread did not install" >&2
+    echo "install-deps: ERROR: $target is missing; libopenblas0-openmp did not install" >&2
     exit 1
   fi
   $SUDO update-alternatives --set "${lib}-${arch_triplet}" "$target" >/dev/null
@@ -77,4 +81,4 @@ for lib in libblas.so.3 liblapack.so.3; do
     exit 1
   fi
 done
-echo "install-deps: BLAS/LAPACK -> OpenBLAS (pthread) verified"
+echo "install-deps: BLAS/LAPACK -> OpenBLAS (OpenMP) verified"
