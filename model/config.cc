@@ -110,6 +110,12 @@ absl::Status HiTPRConfig::Validate() const {
         "local_radius_pct 1..200, local_weight_pct 1..10000, local_beta 0..1000000 (0 = hard "
         "assignment)"));
   }
+  if (local_beta != 0 && local_words == 0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("config '", name, "': local_beta = ", local_beta,
+                     " without local spectra; expected local_words > 0 (the soft assignment is "
+                     "the local spectra's)"));
+  }
   if (local_words != 0 && yaw_invariant == 0) {
     return absl::InvalidArgumentError(
         absl::StrCat("config '", name, "': local_words = ", local_words,

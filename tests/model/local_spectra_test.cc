@@ -293,12 +293,13 @@ TEST(LocalSpectraTest, ConfigurationFields) {
   auto back = HiTPRConfig::FromJson(on->ToJson());
   ASSERT_TRUE(back.ok()) << back.status();
   EXPECT_EQ(*back, *on);
-  for (const char* o : {"yaw_invariant=2,local_words=-1", "yaw_invariant=2,local_words=1025",
-                        "yaw_invariant=2,local_words=4,local_rings=0",
-                        "yaw_invariant=2,local_words=4,local_orders=17",
-                        "yaw_invariant=2,local_words=4,local_radius_pct=0",
-                        "yaw_invariant=2,local_words=4,local_weight_pct=0",
-                        "yaw_invariant=2,local_words=4,local_beta=-1"}) {
+  for (const char* o :
+       {"yaw_invariant=2,local_words=-1", "yaw_invariant=2,local_words=1025",
+        "yaw_invariant=2,local_words=4,local_rings=0",
+        "yaw_invariant=2,local_words=4,local_orders=17",
+        "yaw_invariant=2,local_words=4,local_radius_pct=0",
+        "yaw_invariant=2,local_words=4,local_weight_pct=0",
+        "yaw_invariant=2,local_words=4,local_beta=-1", "yaw_invariant=2,local_beta=1000"}) {
     auto r = ApplyOverrides(c, o);
     ASSERT_FALSE(r.ok()) << o;
     EXPECT_NE(r.status().message().find("local_"), std::string::npos) << r.status();
