@@ -40,6 +40,15 @@ float SquaredDistance(const float* a, const float* b, int dim) {
   return s;
 }
 
+// Soft assignment (LocalVlad): words beyond kSoftCut in the exponent, a_w < 2e-9 of the
+// nearest word's weight, are left out, which moves any value of the VLAD by at most ~2.5e-4
+// (the signed root of 2e-9 of a residual, over the block floor), against inter-place
+// distances near 1. A block is divided by max(its norm, kSoftBlockFloor), so that a word that
+// holds almost no weight stays almost zero instead of jumping to a unit block when its weight
+// reaches the cut: the VLAD is continuous in the features.
+constexpr double kSoftCut = 20;
+constexpr double kSoftBlockFloor = 0.1;
+
 int Nearest(const float* f, absl::Span<const float> codebook, int dim) {
   const int words = static_cast<int>(codebook.size() / dim);
   int best = 0;
@@ -279,11 +288,7 @@ std::vector<float> LocalVlad(absl::Span<const float> features, int dim,
       for (int k = 0; k < dim; ++k) row[k] += f[k] - centre[k];
       continue;
     }
-    // Soft: a_w = exp(-beta (d_w - d_min)) / sum, every word's residual weighted by a_w;
-    // words beyond kSoftCut in the exponent (a_w < 2e-9 of the nearest's) are left out: it
-    // moves any value of the VLAD by at most ~2.5e-4 (the signed root of 2e-9 of a residual,
-    // over the block floor), against inter-place distances near 1.
-    constexpr double kSoftCut = 20;
+    // Soft: a_w = exp(-beta (d_w - d_min)) / sum, every word's residual weighted by a_w.
     double d_min = std::numeric_limits<double>::infinity();
     for (std::size_t w = 0; w < words; ++w) {
       d[w] = SquaredDistance(f, codebook.data() + w * dim, dim);
@@ -302,11 +307,8 @@ std::vector<float> LocalVlad(absl::Span<const float> features, int dim,
       for (int k = 0; k < dim; ++k) row[k] += weight * (f[k] - centre[k]);
     }
   }
-  // Signed square root, then each word's block to unit length, then the whole. Soft: a block
-  // is divided by max(its norm, kSoftBlockFloor) instead, so that a word that holds almost no
-  // weight (down to the exponential's underflow) stays almost zero: the VLAD is continuous in
-  // the features.
-  constexpr double kSoftBlockFloor = 0.1;
+  // Signed square root, then each word's block to unit length (soft: divided by max(norm,
+  // kSoftBlockFloor)), then the whole.
   double total = 0;
   for (std::size_t w = 0; w < words; ++w) {
     double* row = v.data() + w * dim;
@@ -316,16 +318,16 @@ std::vector<float> LocalVlad(absl::Span<const float> features, int dim,
       norm += row[k] * row[k];
     }
     norm = std::sqrt(norm);
-    if (beta > 0) norm = std::max(norm, kSoftBlockFloor);
-    if (beta <= 0 && norm > 0) {
-      const double inv = 1 / norm;
-      for (int k = 0; k < dim; ++k) row[k] *= inv;
-      total += 1;  // each non-empty block now has unit norm
-    } else if (beta > 0) {
+    if (beta > 0) {
+      norm = std::max(norm, kSoftBlockFloor);
       for (int k = 0; k < dim; ++k) {
         row[k] /= norm;
         total += row[k] * row[k];
       }
+    } else if (norm > 0) {
+      const double inv = 1 / norm;
+      for (int k = 0; k < dim; ++k) row[k] *= inv;
+      total += 1;  // each non-empty block now has unit norm
     }
   }
   std::vector<float> out(v.size(), 0.f);
