@@ -322,6 +322,11 @@ CLI::App* AddMapIoCommands(CLI::App& app, MapIoArgs& a) {
   auto* map = app.add_subcommand(
       "map", "Export a map to a folder other tools read, import one, or re-embed a map");
   map->require_subcommand(1);
+  a.create = map->add_subcommand("create", "Create a map with a pipeline and index of your choice");
+  a.create->add_option("--map", a.map, "map name")->required();
+  a.create->add_option("--pipeline", a.pipeline,
+                       "pnv|bev|bev-disc (default: the one the server's model was made for)");
+  a.create->add_option("--index", a.index_type, "auto|flat|ivf|hnsw (default: the server's)");
   a.exp =
       map->add_subcommand("export", "Write a map's places, descriptors and geometry to a folder");
   a.exp->add_option("--map", a.map, "map name")->required();
@@ -337,7 +342,25 @@ CLI::App* AddMapIoCommands(CLI::App& app, MapIoArgs& a) {
   return map;
 }
 
+namespace {
+int Create(MapClient& client, const MapIoArgs& a) {
+  v1::MapSettings settings;
+  settings.set_pipeline(a.pipeline.empty() ? ModelBevPipeline(client) : a.pipeline);
+  if (!a.index_type.empty()) settings.set_index_type(a.index_type);
+  auto created = client.CreateMap(a.map, settings);
+  if (!created.ok()) {
+    std::fprintf(stderr, "hitpr: map create: %s\n",
+                 std::string(created.status().message()).c_str());
+    return 1;
+  }
+  std::printf("created map '%s' (pipeline %s, index %s)\n", a.map.c_str(),
+              created->settings().pipeline().c_str(), created->settings().index_type().c_str());
+  return 0;
+}
+}  // namespace
+
 int RunMapIo(MapClient& client, const MapIoArgs& a) {
+  if (*a.create) return Create(client, a);
   return *a.exp ? Export(client, a) : Import(client, a);
 }
 

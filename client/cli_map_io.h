@@ -18,9 +18,12 @@
 namespace hitpr::client {
 
 struct MapIoArgs {
+  CLI::App* create = nullptr;
   CLI::App* exp = nullptr;
   CLI::App* imp = nullptr;
   std::string map;
+  std::string pipeline;    // create: empty = the server model's
+  std::string index_type;  // create: empty = the server's default
   std::string dir;
   bool no_geometry = false;
   bool no_source = false;

@@ -37,7 +37,7 @@ namespace {
 
 // One options struct per subcommand, filled by its CLI11 options in main.
 struct IngestArgs {
-  std::string map, session, format = "files", path;
+  std::string map, session, format = "files", path, pipeline;
   int limit = 0;
 };
 struct QueryArgs {
@@ -71,8 +71,15 @@ int Ingest(MapClient& client, const IngestArgs& a) {
   if (!dataset.ok()) return Fail(dataset.status());
   for (const auto& w : dataset->warnings) std::fprintf(stderr, "warning: %s\n", w.c_str());
   if (session.empty()) session = std::filesystem::path(path).filename().string();
-  auto info = EnsureMap(client, map, PipelineForFormat(*f, ModelBevPipeline(client)));
+  const std::string pipeline =
+      a.pipeline.empty() ? PipelineForFormat(*f, ModelBevPipeline(client)) : a.pipeline;
+  auto info = EnsureMap(client, map, pipeline);
   if (!info.ok()) return Fail(info.status());
+  if (!a.pipeline.empty() && info->settings().pipeline() != a.pipeline) {
+    return Fail(absl::FailedPreconditionError(
+        absl::StrCat("map '", map, "' exists with pipeline ", info->settings().pipeline(),
+                     "; --pipeline ", a.pipeline, " applies to a map this creates")));
+  }
   const int model_points = info->model_points() ? static_cast<int>(info->model_points()) : 4096;
   std::size_t n = dataset->frames.size();
   if (limit > 0) n = std::min<std::size_t>(n, limit);
@@ -447,6 +454,9 @@ int main(int argc, char** argv) {
   ingest->add_option("--session", ingest_args.session, "session name (default: the folder name)");
   ingest->add_option("--format", ingest_args.format, "pnv|kitti|kitti-bev|files")->required();
   ingest->add_option("--limit", ingest_args.limit, "at most this many frames (0 = all)");
+  ingest->add_option("--pipeline", ingest_args.pipeline,
+                     "pipeline of a map this creates: pnv|bev|bev-disc (default: the one the "
+                     "server's model was made for; pnv for pnv submaps)");
   ingest->add_option("path", ingest_args.path, "dataset folder")->required();
 
   QueryArgs query_args;
@@ -477,6 +487,12 @@ int main(int argc, char** argv) {
   del->add_flag("--map-itself", delete_args.whole_map, "delete the map and all its places");
 
   auto* health = app.add_subcommand("health", "Exit 0 only when the server is SERVING");
+  double health_wait = 0;
+  health
+      ->add_option("--wait", health_wait,
+                   "seconds to wait for SERVING (a server that is starting or loading its "
+                   "model), polling every 0.2 s; 0 = ask once")
+      ->check(CLI::Range(0.0, 3600.0));
 
   BenchArgs bench_args;
   auto* bench = app.add_subcommand("bench", "Load generator (stops by itself)");
@@ -526,6 +542,11 @@ int main(int argc, char** argv) {
   if (*del) return Delete(c, delete_args);
   if (*health) {
     auto s = c.Health();
+    const auto until = Clock::now() + std::chrono::duration<double>(health_wait);
+    while (!s.ok() && Clock::now() < until) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(200));
+      s = c.Health();
+    }
     if (!s.ok()) {
       std::cerr << "hitpr: " << s.message() << "\n";
       return 1;

@@ -8,14 +8,8 @@
 
 namespace hitpr::client {
 
-std::string PipelineForFormat(pointcloud::DatasetFormat format, const std::string& bev_pipeline) {
-  switch (format) {
-    case pointcloud::DatasetFormat::kKittiBev:
-    case pointcloud::DatasetFormat::kKitti:
-      return bev_pipeline;
-    default:
-      return "pnv";
-  }
+std::string PipelineForFormat(pointcloud::DatasetFormat format, const std::string& model_pipeline) {
+  return format == pointcloud::DatasetFormat::kPnv ? "pnv" : model_pipeline;
 }
 
 namespace {

@@ -10,8 +10,11 @@
 
 namespace hitpr::client {
 
-// The map pipeline a format's clouds need when `hitpr ingest` creates the map: kitti-bev and
-// KITTI scans -> "bev" (the same voxel-column form), PointNetVLAD submaps and files -> "pnv".
+// The map pipeline `hitpr ingest` creates a map with: PointNetVLAD submaps (normalised model
+// input without a metric scale) -> "pnv"; every metric format (kitti-bev, KITTI scans, folders
+// of files) -> `model_pipeline`, the pipeline the server's model was made for (GetStats
+// bev_pipeline: "bev-disc" for the shipped model), so that a new map is one the model was
+// trained and measured on unless the user asks for another (`--pipeline`).
 std::string PipelineForFormat(pointcloud::DatasetFormat format,
                               const std::string& bev_pipeline = "bev");
 

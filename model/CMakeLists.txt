@@ -9,6 +9,7 @@ if(OpenMP_CXX_FOUND)
 endif()
 
 add_library(hitpr_model
+  bench_runner.cc
   descriptor_extractor.cc
   eval/runner.cc
   internal/checkpoint.cc

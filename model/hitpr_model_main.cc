@@ -31,6 +31,7 @@
 #include "common/runtime.h"
 #include "common/status.h"
 #include "common/strings.h"
+#include "model/bench_runner.h"
 #include "model/config.h"
 #include "model/descriptor_extractor.h"
 #include "model/eval/kitti_revisit.h"
@@ -59,14 +60,41 @@ std::string DefaultCheckpoint() {
   return DefaultCheckpointPath();
 }
 
+// The options a command takes: the one list that both parses its arguments and refuses any
+// other (Commands(), below), so that a flag cannot be documented and read but refused.
+struct CommandSpec {
+  std::string name;
+  std::vector<std::string> options;   // --key VALUE (or --key=VALUE)
+  std::vector<std::string> switches;  // --flag, without a value
+};
+
 struct Args {
   std::string command;
   std::map<std::string, std::string> values;
   std::vector<std::string> flags;
+  const CommandSpec* spec = nullptr;  // what the command declared; every read must be in it
+
+  // A read of an option the command does not declare is a bug of this file: it throws, so
+  // that it fails the command's tests instead of ignoring what a user typed.
+  void Declared(const std::string& key, bool is_switch) const {
+    if (spec == nullptr) return;
+    const auto& list = is_switch ? spec->switches : spec->options;
+    if (std::find(list.begin(), list.end(), key) == list.end()) {
+      throw std::logic_error(absl::StrCat("command '", spec->name, "' reads ",
+                                          is_switch ? "switch " : "option ", key,
+                                          " without declaring it"));
+    }
+  }
   bool Has(const std::string& flag) const {
+    Declared(flag, /*is_switch=*/true);
     return std::find(flags.begin(), flags.end(), flag) != flags.end();
   }
+  bool Given(const std::string& key) const {
+    Declared(key, /*is_switch=*/false);
+    return values.count(key) > 0;
+  }
   std::string Get(const std::string& key, const std::string& def) const {
+    Declared(key, /*is_switch=*/false);
     auto it = values.find(key);
     return it == values.end() ? def : it->second;
   }
@@ -74,6 +102,7 @@ struct Args {
   // flag, the value given and what was expected (never a silent 0).
   template <typename T>
   bool Int(const std::string& key, T def, T lo, T hi, T* out, std::string* error) const {
+    Declared(key, /*is_switch=*/false);
     *out = def;
     auto it = values.find(key);
     if (it == values.end()) return true;
@@ -87,6 +116,7 @@ struct Args {
   // --key as a finite number in [lo, hi], likewise.
   bool Real(const std::string& key, double def, double lo, double hi, double* out,
             std::string* error) const {
+    Declared(key, /*is_switch=*/false);
     *out = def;
     auto it = values.find(key);
     if (it == values.end()) return true;
@@ -101,25 +131,29 @@ struct Args {
 
 constexpr const char* kUsage =
     "usage: hitpr-model <command> [options]\n"
-    "  (every command takes --set key=value,... to override configuration fields; with a\n"
-    "  checkpoint, only those no weight depends on: query_rotations, polar_* and local_*)\n"
-    "  info  --config C                 parameters and GFLOP per cloud of a configuration\n"
-    "  bench --config C [--device auto|cpu|cuda:N] [--batch 1,4,16] [--repeats 5]\n"
+    "  (--set key=value,... overrides configuration fields; with a checkpoint, only those no\n"
+    "  weight depends on: query_rotations, polar_* and local_*. Every command takes --help,\n"
+    "  and --check-args, which prints the arguments as the command reads them and runs\n"
+    "  nothing; any option a command does not list is refused)\n"
+    "  info  --config C [--set S]       parameters and GFLOP per cloud of a configuration\n"
+    "  bench --config C [--set S] [--device auto|cpu|cuda:N] [--batch 1,4,16] [--repeats 5]\n"
     "        [--threads T] [--precision fp32|bf16|fp16] [--json]\n"
     "                                   throughput and a per-stage time split\n"
     "  eval  --dataset kitti-bev:PATH|kitti:PATH|pnv:BENCHMARK_ROOT [--methods "
     "hitpr,random,scancontext]\n"
+    "        [--method M]   (the same as --methods)\n"
     "        [--checkpoint FILE] [--config C [--set S]] [--seed S] [--plot FILE.png]\n"
     "        [--protocol kitti-revisit|bevplace|f1max|pnv] [--db-frames N] [--pr-plot FILE.png]\n"
-    "        [--threads T] [--limit N] [--rotate-queries SEED]\n"
+    "        [--threads T] [--limit N] [--rotate-queries SEED] [--device D]\n"
     "        [--query-rotations N]   (default checkpoint: the shipped model)\n"
     "        [--csv FILE] [--descriptors D.npy [--query-descriptors Q.npy]]\n"
     "                                   embeds every frame and reports recall@1 / @1%\n"
     "                                   (hitpr's rows read from D.npy, an `embed` output, when\n"
     "                                   given; turned queries: Q.npy from `embed --rotate-queries\n"
     "                                   SEED` with this --rotate-queries SEED)\n"
-    "  embed --dataset kitti-bev:PATH|kitti:PATH [--checkpoint C] [--threads T] [--limit N]\n"
-    "        [--rotate-queries SEED] --out FILE.npy\n"
+    "  embed --dataset kitti-bev:PATH[#FIRST-LAST]|kitti:PATH [--checkpoint C] [--threads T]\n"
+    "        [--limit N] [--rotate-queries SEED] [--config C] [--set S] [--device D] --out "
+    "FILE.npy\n"
     "                                   descriptors of every frame as float32 [N, D] (every\n"
     "                                   frame turned by a random yaw with --rotate-queries)\n"
     "  average --checkpoints A.pt,B.pt,... --out FILE.pt\n"
@@ -139,46 +173,79 @@ constexpr const char* kUsage =
     "  plot-log --log train_log.csv --out FILE.png\n"
     "                                   the validation curve of a training run\n"
     "  train --train kitti-bev:PATH[,kitti-bev:PATH] [--val kitti-bev:PATH] --out DIR\n"
-    "        [--config C] [--steps 10000] [--tuples-per-step 2] [--lr 5e-5] [--lr-final 1e-5]\n"
+    "        [--config C] [--set S] [--steps 10000] [--tuples-per-step 2] [--lr 5e-5]\n"
+    "        [--lr-final 1e-5] [--loss quadruplet|multi-similarity|batch-hard] [--batch-pairs 8]\n"
+    "        [--margin 0.2] [--keep-every 0] [--limit N]\n"
     "        [--checkpoint-every 200] [--eval-every 1000] [--exclude-window 50] [--jitter 0]\n"
     "        [--negative-radius 50]   (metres; positives are within 10 m)\n"
     "        [--no-yaw] [--yaw-max 180] [--dropout 0] [--hard-every 0] [--hard-pool 2000]\n"
     "        [--init CKPT] [--query-rotations 1] [--seed 1] [--threads T] [--device "
     "auto|cpu|cuda:N]\n"
-    "        [--cache-dir DIR] [--resume]\n"
+    "        [--cache-dir DIR] [--resume] [--val-queries-from F]\n"
+    "        (datasets take a frame range, kitti-bev:PATH#FIRST-LAST; --val-queries-from F\n"
+    "        validates only the queries from the validation dataset's F-th frame on)\n"
     "        (an epoch = queries / (tuples-per-step or batch-pairs) steps; its end checkpoints "
     "and\n"
     "        validates; --cache-dir keeps the preprocessed frames for the next run)\n"
-    "configurations: paper, paper-s8, lite, tiny\n";
+    "configurations: paper, paper-s8, lite, tiny\n"
+    "exit status: 0 done; 2 the arguments, or an input they name, are invalid or missing; 1 the\n"
+    "work failed (unreadable or damaged data, a full disk)\n";
 
+// The one mapping of a Status to an exit code: 0 for OK; 2 when the command line, or an input
+// it names, is invalid (InvalidArgument, NotFound, FailedPrecondition: fix the arguments); 1
+// when the work itself failed (unreadable or damaged data, a full disk, a bug).
+int ExitCode(const absl::Status& s) {
+  switch (s.code()) {
+    case absl::StatusCode::kOk:
+      return 0;
+    case absl::StatusCode::kInvalidArgument:
+    case absl::StatusCode::kNotFound:
+    case absl::StatusCode::kFailedPrecondition:
+      return 2;
+    default:
+      return 1;
+  }
+}
+
+// Prints "hitpr-model: [what: ]message" and returns the status's exit code.
+int Fail(const absl::Status& s, const char* what = nullptr) {
+  std::cerr << "hitpr-model: " << (what ? absl::StrCat(what, ": ") : std::string()) << s.message()
+            << "\n";
+  return ExitCode(s);
+}
+
+// An error in the arguments: the message, then the usage.
 int Usage(const std::string& error) {
   if (!error.empty()) std::cerr << "hitpr-model: " << error << "\n";
   std::cerr << kUsage;
-  return 2;
+  return ExitCode(absl::InvalidArgumentError(error));
 }
 
-bool ParseArgs(int argc, char** argv, const std::vector<std::string>& bool_flags, Args* args,
-               std::string* error) {
-  if (argc < 2) {
-    *error = "no command";
-    return false;
-  }
-  args->command = argv[1];
+// Parses argv[2..] against `spec`: a declared switch, or a declared option with its value;
+// anything else is an error naming it.
+bool ParseArgs(int argc, char** argv, const CommandSpec& spec, Args* args, std::string* error) {
+  args->spec = &spec;
   for (int i = 2; i < argc; ++i) {
-    std::string a = argv[i];
+    const std::string a = argv[i];
     if (a.rfind("--", 0) != 0) {
       *error = "unexpected argument '" + a + "'";
       return false;
     }
-    if (std::find(bool_flags.begin(), bool_flags.end(), a) != bool_flags.end()) {
+    if (a == "--help" || a == "--check-args" ||
+        std::find(spec.switches.begin(), spec.switches.end(), a) != spec.switches.end()) {
       args->flags.push_back(a);
       continue;
     }
-    auto eq = a.find('=');
+    const auto eq = a.find('=');
+    const std::string key = eq == std::string::npos ? a.substr(2) : a.substr(2, eq - 2);
+    if (std::find(spec.options.begin(), spec.options.end(), key) == spec.options.end()) {
+      *error = "'" + spec.name + "' takes no option --" + key;
+      return false;
+    }
     if (eq != std::string::npos) {
-      args->values[a.substr(2, eq - 2)] = a.substr(eq + 1);
+      args->values[key] = a.substr(eq + 1);
     } else if (i + 1 < argc) {
-      args->values[a.substr(2)] = argv[++i];
+      args->values[key] = argv[++i];
     } else {
       *error = "option " + a + " needs a value";
       return false;
@@ -209,38 +276,7 @@ int Info(const Args& args) {
   return 0;
 }
 
-double Now() {
-  return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
-}
-
-double Median(std::vector<double> v) {
-  std::sort(v.begin(), v.end());
-  const std::size_t n = v.size();
-  return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
-}
-
-void Sync(const torch::Device& d) {
-  if (d.is_cuda()) torch::cuda::synchronize(d.index());
-}
-
-// Best of several large matmuls on the same device, threads and precision: the sgemm peak
-// that achieved throughput is compared against.
-double MeasurePeak(const torch::Device& device, torch::Dtype dtype) {
-  const int64_t n = device.is_cuda() ? 8192 : 2048;
-  auto a = torch::randn({n, n}, torch::TensorOptions().device(device).dtype(dtype));
-  auto b = torch::randn({n, n}, torch::TensorOptions().device(device).dtype(dtype));
-  auto c = torch::mm(a, b);
-  Sync(device);
-  double best = 0;
-  for (int i = 0; i < 5; ++i) {
-    const double t0 = Now();
-    torch::mm_out(c, a, b);
-    Sync(device);
-    best = std::max(best, 2.0 * n * n * n / (Now() - t0) / 1e9);
-  }
-  return best;
-}
-
+// `bench`: the flags into BenchOptions, a BenchRunner, one printed row per batch size.
 int Bench(const Args& args) {
   auto config = ConfigFromArgs(args);
   if (!config.ok()) return Usage(std::string(config.status().message()));
@@ -252,130 +288,30 @@ int Bench(const Args& args) {
     }
     batches.push_back(b);
   }
-  int repeats = 5, threads = 0;
-  if (!absl::SimpleAtoi(args.Get("repeats", "5"), &repeats) || repeats < 1) {
-    return Usage("--repeats must be a positive integer");
+  BenchOptions o;
+  o.config = *config;
+  std::string flag_error;
+  if (!args.Int("repeats", 5, 1, 1 << 20, &o.repeats, &flag_error) ||
+      !args.Int("threads", 0, 0, 1024, &o.threads, &flag_error)) {
+    return Usage(flag_error);
   }
-  if (!absl::SimpleAtoi(args.Get("threads", "0"), &threads) || threads < 0) {
-    return Usage("--threads must be a non-negative integer");
-  }
+  o.device = args.Get("device", "auto");
+  o.precision = args.Get("precision", "fp32");
   const bool json = args.Has("--json");
-  const std::string device_name = args.Get("device", "auto");
-  const std::string precision = args.Get("precision", "fp32");
-  // Reuse the facade's validation of device and precision.
-  DescriptorExtractorOptions options;
-  options.config = "tiny";  // validation only; the benchmarked network is built below
-  options.device = device_name;
-  options.precision = precision;
-  options.threads = threads;
-  auto extractor = DescriptorExtractor::Create(options);
-  if (!extractor.ok()) {
-    std::cerr << "hitpr-model: " << extractor.status().message() << "\n";
-    return 2;
-  }
-  const std::string dev_str = (*extractor)->device();
-  torch::Device device(dev_str);
-  const torch::Dtype dtype = precision == "bf16"   ? torch::kBFloat16
-                             : precision == "fp16" ? torch::kFloat16
-                                                   : torch::kFloat32;
-  SetComputeThreads(threads);
-  c10::InferenceMode guard;
-  torch::manual_seed(1);
-  internal::HiTPRNet net(*config);
-  net->eval();
-  net->to(device, dtype);
-  const double peak = MeasurePeak(device, dtype);
-  const FlopCount flops = CountFlops(*config);
-  const double gflop = flops.total_gflop();
+  auto runner = BenchRunner::Create(o);
+  if (!runner.ok()) return Fail(runner.status());
+  BenchRunner& r = **runner;
   if (!json) {
     std::printf("config %s on %s (%s, %d threads): %.2f GFLOP per cloud, sgemm peak %.1f GFLOP/s\n",
-                config->name.c_str(), dev_str.c_str(), precision.c_str(), torch::get_num_threads(),
-                gflop, peak);
+                config->name.c_str(), r.device().c_str(), o.precision.c_str(), r.threads(),
+                r.gflop_per_cloud(), r.peak_gflops());
     std::printf("%6s %10s %10s %9s %9s %9s %9s %9s %9s %9s %7s\n", "batch", "clouds/s", "ms/cloud",
                 "cells", "srt", "lrt", "agg", "polar", "local", "GFLOP/s", "peak%");
   }
   for (int b : batches) {
-    // Random clouds in the unit ball (normalised model input).
-    auto pts = torch::randn({b, config->num_points, 3});
-    pts = (pts / pts.norm(2, -1, true) * torch::rand({b, config->num_points, 1}).pow(1.0 / 3))
-              .to(device);
-    std::vector<double> t_cells, t_srt, t_lrt, t_agg, t_polar, t_local, t_total;
-    const auto cpu_pts = pts.to(torch::kCPU).contiguous();  // the spectrum's input
-    // The local spectra's input: a real frame's model input has about a third as many
-    // voxel columns as points (kitti-bev: 1,000-1,500 columns of 4,096 points), on the
-    // 0.4 m grid of the 24.9 m disc; here 1-5 points per random column. The codebook: k-means
-    // of the cloud's own features (a codebook of zeros would make every word a tie, the soft
-    // assignment's worst case, not a real one).
-    std::vector<float> columns, codebook(static_cast<std::size_t>(config->local_dim()), 0.f);
-    {
-      std::mt19937 rng(1);
-      std::uniform_int_distribution<int> cell(-62, 62), height(1, 5);
-      while (static_cast<int>(columns.size()) < 3 * config->num_points) {
-        const int cx = cell(rng), cy = cell(rng);
-        if (cx * cx + cy * cy > 62 * 62) continue;
-        for (int k = height(rng);
-             k > 0 && static_cast<int>(columns.size()) < 3 * config->num_points; --k)
-          columns.insert(columns.end(), {cx / 62.25f, cy / 62.25f, 0.016f * k});
-      }
-      if (config->local_words > 0) {
-        const LocalSpectraOptions lo = LocalOptions(*config);
-        auto fitted = FitCodebook(LocalSpectra(columns, lo), lo.dim(), config->local_words, 1, 10);
-        if (fitted.ok()) codebook = std::move(*fitted);
-      }
-    }
-    for (int r = 0; r < repeats + 1; ++r) {  // the first run warms up and is not counted
-      Sync(device);
-      const double t0 = Now();
-      auto [centers, neighbors] = internal::ComputeCellsTensor(pts, config->num_cells(), config->k);
-      Sync(device);
-      const double t1 = Now();
-      // The network's forward runs CPU batches one cloud at a time; so do the stages here.
-      const int64_t step = device.is_cpu() ? 1 : b;
-      std::vector<torch::Tensor> s(b), l(b);
-      auto x = pts.to(dtype);
-      for (int64_t i = 0; i < b; i += step) {
-        auto xi = x.narrow(0, i, step);
-        s[i] = net->Short(xi, centers.narrow(0, i, step), neighbors.narrow(0, i, step));
-      }
-      Sync(device);
-      const double t2 = Now();
-      for (int64_t i = 0; i < b; i += step) {
-        l[i] =
-            net->LongRange(s[i], net->PairBias(x.narrow(0, i, step), centers.narrow(0, i, step)));
-      }
-      Sync(device);
-      const double t3 = Now();
-      for (int64_t i = 0; i < b; i += step) net->Aggregate(l[i]);
-      Sync(device);
-      const double t4 = Now();
-      // The polar spectrum, when the configuration appends one (on the CPU, as Extract does).
-      if (config->polar_rings > 0) {
-        const std::size_t per_cloud = static_cast<std::size_t>(config->num_points) * 3;
-        for (int64_t i = 0; i < b; ++i) {
-          (void)PolarSpectrum(
-              absl::MakeConstSpan(cpu_pts.data_ptr<float>() + i * per_cloud, per_cloud),
-              config->polar_rings, config->polar_orders);
-        }
-      }
-      const double t5 = Now();
-      if (config->local_words > 0) {
-        const LocalSpectraOptions lo = LocalOptions(*config);
-        for (int64_t i = 0; i < b; ++i)
-          (void)LocalVlad(LocalSpectra(columns, lo), lo.dim(), codebook, config->local_beta);
-      }
-      const double t6 = Now();
-      if (r == 0) continue;
-      t_cells.push_back(t1 - t0);
-      t_srt.push_back(t2 - t1);
-      t_lrt.push_back(t3 - t2);
-      t_agg.push_back(t4 - t3);
-      t_polar.push_back(t5 - t4);
-      t_local.push_back(t6 - t5);
-      t_total.push_back(t6 - t0);
-    }
-    const double total = Median(t_total);
-    const double per_cloud_ms = 1e3 * total / b;
-    const double achieved = gflop * b / total;
+    auto row = r.Run(b);
+    if (!row.ok()) return Fail(row.status());
+    const BenchRow& x = *row;
     if (json) {
       std::printf(
           "{\"config\": \"%s\", \"device\": \"%s\", \"precision\": \"%s\", \"threads\": %d, "
@@ -384,15 +320,14 @@ int Bench(const Args& args) {
           "\"ms_polar\": %.3f, \"ms_local\": %.3f, "
           "\"gflop_per_cloud\": %.4f, \"gflops\": %.2f, \"peak_gflops\": %.2f, "
           "\"peak_share\": %.4f}\n",
-          config->name.c_str(), dev_str.c_str(), precision.c_str(), torch::get_num_threads(), b,
-          repeats, b / total, per_cloud_ms, 1e3 * Median(t_cells) / b, 1e3 * Median(t_srt) / b,
-          1e3 * Median(t_lrt) / b, 1e3 * Median(t_agg) / b, 1e3 * Median(t_polar) / b,
-          1e3 * Median(t_local) / b, gflop, achieved, peak, achieved / peak);
+          config->name.c_str(), r.device().c_str(), o.precision.c_str(), r.threads(), b, o.repeats,
+          x.clouds_per_s, x.ms_per_cloud, x.ms_cells, x.ms_srt, x.ms_lrt, x.ms_aggregate,
+          x.ms_polar, x.ms_local, r.gflop_per_cloud(), x.gflops, r.peak_gflops(),
+          x.gflops / r.peak_gflops());
     } else {
       std::printf("%6d %10.2f %10.2f %9.2f %9.2f %9.2f %9.2f %9.2f %9.2f %9.1f %6.1f%%\n", b,
-                  b / total, per_cloud_ms, 1e3 * Median(t_cells) / b, 1e3 * Median(t_srt) / b,
-                  1e3 * Median(t_lrt) / b, 1e3 * Median(t_agg) / b, 1e3 * Median(t_polar) / b,
-                  1e3 * Median(t_local) / b, achieved, 100 * achieved / peak);
+                  x.clouds_per_s, x.ms_per_cloud, x.ms_cells, x.ms_srt, x.ms_lrt, x.ms_aggregate,
+                  x.ms_polar, x.ms_local, x.gflops, 100 * x.gflops / r.peak_gflops());
     }
     std::fflush(stdout);
   }
@@ -410,7 +345,7 @@ void PrintEmbedProgress(std::size_t done, std::size_t total, double per_s) {
 constexpr const char* kRotateQueriesUsage =
     "--rotate-queries SEED: expected a non-negative integer";
 bool ParseRotateQueries(const Args& args, std::optional<uint64_t>* seed) {
-  if (!args.values.count("rotate-queries")) return true;
+  if (!args.Given("rotate-queries")) return true;
   uint64_t r = 0;
   if (!absl::SimpleAtoi(args.Get("rotate-queries", ""), &r)) return false;
   *seed = r;
@@ -421,12 +356,12 @@ int Embed(const Args& args) {
   const std::string spec = args.Get("dataset", "");
   const auto colon = spec.find(':');
   if (colon == std::string::npos) return Usage("--dataset FORMAT:PATH is required");
-  if (!args.values.count("out")) return Usage("--out FILE.npy is required");
-  auto format = pointcloud::ParseDatasetFormat(spec.substr(0, colon));
-  if (!format.ok()) return Usage(std::string(format.status().message()));
+  if (!args.Given("out")) return Usage("--out FILE.npy is required");
+  auto parsed = pointcloud::ParseDatasetSpec(spec);
+  if (!parsed.ok()) return Usage(std::string(parsed.status().message()));
   // pnv:ROOT of a benchmark_datasets folder: every run under ROOT/oxford, in name order.
-  std::vector<std::string> paths = {spec.substr(colon + 1)};
-  if (*format == pointcloud::DatasetFormat::kPnv) {
+  std::vector<std::string> paths = {parsed->path};
+  if (parsed->format == pointcloud::DatasetFormat::kPnv) {
     std::error_code ec;
     std::vector<std::string> runs;
     for (const auto& e : std::filesystem::directory_iterator(paths[0] + "/oxford", ec)) {
@@ -439,10 +374,11 @@ int Embed(const Args& args) {
   }
   std::vector<pointcloud::Dataset> datasets;
   for (const auto& p : paths) {
-    auto dataset = pointcloud::OpenDataset(*format, p);
+    pointcloud::DatasetSpec one = *parsed;
+    one.path = p;
+    auto dataset = pointcloud::OpenDatasetSpec(one);
     if (!dataset.ok()) {
-      std::cerr << "hitpr-model: " << dataset.status().message() << "\n";
-      return 2;
+      return Fail(dataset.status());
     }
     datasets.push_back(std::move(*dataset));
   }
@@ -467,8 +403,7 @@ int Embed(const Args& args) {
   }
   auto extractor = DescriptorExtractor::Create(options);
   if (!extractor.ok()) {
-    std::cerr << "hitpr-model: " << extractor.status().message() << "\n";
-    return 2;
+    return Fail(extractor.status());
   }
   int limit = 0;
   std::string flag_error;
@@ -483,8 +418,7 @@ int Embed(const Args& args) {
     auto d =
         eval::EmbedDataset(**extractor, datasets[i], limit, rotate, nullptr, 1, PrintEmbedProgress);
     if (!d.ok()) {
-      std::cerr << "hitpr-model: " << d.status().message() << "\n";
-      return 2;
+      return Fail(d.status());
     }
     if (datasets.size() > 1) {
       std::printf("rows %zu-%zu: %s\n", all.size() / dim, (all.size() + d->size()) / dim - 1,
@@ -494,8 +428,7 @@ int Embed(const Args& args) {
   }
   const int rows = static_cast<int>(all.size() / dim);
   if (auto s = WriteStringToFile(args.Get("out", ""), EncodeNpy(all, rows, dim)); !s.ok()) {
-    std::cerr << "hitpr-model: " << s.message() << "\n";
-    return 2;
+    return Fail(s);
   }
   std::printf("wrote %d x %d descriptors (%s) to %s\n", rows, dim,
               (*extractor)->model_version().c_str(), args.Get("out", "").c_str());
@@ -510,14 +443,13 @@ int PrintPnvReport(const Args& args, const std::string& root, const eval::Report
   std::printf("  %-40s %9s %10s\n", "method", "recall@1", "recall@1%");
   std::printf("  %-40s %9.1f %10.1f\n", model.c_str(), r.recall_at.empty() ? 0.0 : r.recall_at[0],
               r.recall_one_percent);
-  if (args.values.count("csv")) {
+  if (args.Given("csv")) {
     std::string csv = "method,dataset,n,recall\n";
     for (std::size_t i = 0; i < r.recall_at.size(); ++i)
       absl::StrAppend(&csv, model, ",pnv:", root, ",", i + 1, ",", r.recall_at[i], "\n");
     absl::StrAppend(&csv, model, ",pnv:", root, ",1%,", r.recall_one_percent, "\n");
     if (auto st = WriteStringToFile(args.Get("csv", ""), csv); !st.ok()) {
-      std::cerr << "hitpr-model: " << st.message() << "\n";
-      return 2;
+      return Fail(st);
     }
   }
   return 0;
@@ -556,13 +488,7 @@ int Eval(const Args& args) {
   o.query_descriptors = args.Get("query-descriptors", "");
   o.progress = PrintEmbedProgress;
   auto report = eval::Run(o);
-  if (!report.ok()) {
-    if (report.status().code() == absl::StatusCode::kInvalidArgument &&
-        absl::StartsWith(report.status().message(), "--"))
-      return Usage(std::string(report.status().message()));
-    std::cerr << "hitpr-model: " << report.status().message() << "\n";
-    return 2;
-  }
+  if (!report.ok()) return Fail(report.status());
   const std::string& spec = o.dataset;
   if (report->pnv) return PrintPnvReport(args, spec.substr(colon + 1), *report);
   const auto& rows = report->methods;
@@ -586,7 +512,7 @@ int Eval(const Args& args) {
                   row.f1.precision, row.f1.recall, row.f1.threshold);
     }
   }
-  if (args.values.count("pr-plot")) {
+  if (args.Given("pr-plot")) {
     if (!report->f1) return Usage("--pr-plot needs --protocol f1max");
     std::vector<eval::Curve> curves;
     for (const auto& row : rows) {
@@ -603,11 +529,11 @@ int Eval(const Args& args) {
                                          rotate ? " ROTATED" : ""),
                             "RECALL %", "PRECISION %");
     if (!png.ok() || !WriteStringToFile(args.Get("pr-plot", ""), *png).ok()) {
-      std::cerr << "hitpr-model: cannot write the plot " << args.Get("pr-plot", "") << "\n";
-      return 2;
+      return Fail(
+          absl::UnavailableError(absl::StrCat("cannot write the plot ", args.Get("pr-plot", ""))));
     }
   }
-  if (args.values.count("csv")) {
+  if (args.Given("csv")) {
     std::string csv = "method,dataset,rotated,n,recall\n";
     for (const auto& row : rows) {
       for (std::size_t i = 0; i < row.retrieval.recall_at.size(); ++i) {
@@ -618,11 +544,10 @@ int Eval(const Args& args) {
                       100 * row.retrieval.recall_one_percent, "\n");
     }
     if (auto st = WriteStringToFile(args.Get("csv", ""), csv); !st.ok()) {
-      std::cerr << "hitpr-model: " << st.message() << "\n";
-      return 2;
+      return Fail(st);
     }
   }
-  if (args.values.count("plot")) {
+  if (args.Given("plot")) {
     std::vector<eval::Series> series;
     for (const auto& row : rows) {
       eval::Series s{row.label, {}};
@@ -633,8 +558,8 @@ int Eval(const Args& args) {
         series,
         absl::StrCat("RECALL@N ", spec.substr(spec.rfind('/') + 1), rotate ? " ROTATED" : ""));
     if (!png.ok() || !WriteStringToFile(args.Get("plot", ""), *png).ok()) {
-      std::cerr << "hitpr-model: cannot write the plot " << args.Get("plot", "") << "\n";
-      return 2;
+      return Fail(
+          absl::UnavailableError(absl::StrCat("cannot write the plot ", args.Get("plot", ""))));
     }
   }
   return 0;
@@ -648,31 +573,28 @@ int PlotLog(const Args& args) {
     return Usage("plot-log needs --log train_log.csv and --out FILE.png");
   std::ifstream in(log);
   if (!in) {
-    std::cerr << "hitpr-model: cannot read " << log << "\n";
-    return 2;
+    return Fail(absl::NotFoundError(absl::StrCat("cannot read ", log)));
   }
   eval::Curve r1{"RECALL@1", {}, {}}, r1pct{"RECALL@1%", {}, {}};
   std::string line;
   std::getline(in, line);
   if (line.rfind("step,loss,lr,elapsed_s,val_recall1,val_recall1pct", 0) != 0) {
-    std::cerr << "hitpr-model: " << log << ": header '" << line
-              << "'; expected step,loss,lr,elapsed_s,val_recall1,val_recall1pct\n";
-    return 2;
+    return Fail(absl::InvalidArgumentError(absl::StrCat(
+        log, ": header '", line, "'; expected step,loss,lr,elapsed_s,val_recall1,val_recall1pct")));
   }
   double last_step = 0;
   for (int n = 2; std::getline(in, line); ++n) {
     std::vector<std::string> v = absl::StrSplit(line, ',');
     double step, a, b;
     if (v.size() < 6 || !absl::SimpleAtod(v[0], &step)) {
-      std::cerr << "hitpr-model: " << log << ":" << n << ": expected 6 comma-separated fields\n";
-      return 2;
+      return Fail(absl::InvalidArgumentError(
+          absl::StrCat(log, ":", n, ": expected 6 comma-separated fields")));
     }
     last_step = std::max(last_step, step);
     if (v[4].empty()) continue;  // no validation at this step
     if (!absl::SimpleAtod(v[4], &a) || !absl::SimpleAtod(v[5], &b)) {
-      std::cerr << "hitpr-model: " << log << ":" << n << ": recall values '" << v[4] << "', '"
-                << v[5] << "' are not numbers\n";
-      return 2;
+      return Fail(absl::InvalidArgumentError(
+          absl::StrCat(log, ":", n, ": recall values '", v[4], "', '", v[5], "' are not numbers")));
     }
     r1.x.push_back(step);
     r1.y.push_back(a);
@@ -680,13 +602,11 @@ int PlotLog(const Args& args) {
     r1pct.y.push_back(b);
   }
   if (r1.x.empty()) {
-    std::cerr << "hitpr-model: " << log << ": no validation rows\n";
-    return 2;
+    return Fail(absl::InvalidArgumentError(absl::StrCat(log, ": no validation rows")));
   }
   auto png = eval::PlotCurvesPng({r1, r1pct}, "VALIDATION", "TRAINING STEP", "RECALL %", last_step);
   if (!png.ok()) {
-    std::cerr << "hitpr-model: " << png.status().message() << "\n";
-    return 1;
+    return Fail(png.status());
   }
   std::ofstream(out, std::ios::binary) << *png;
   std::printf("wrote %s (%zu validation points, steps up to %.0f)\n", out.c_str(), r1.x.size(),
@@ -701,12 +621,10 @@ int Average(const Args& args) {
   if (out.empty() || paths.empty()) return Usage("average: --checkpoints and --out are required");
   auto averaged = internal::AverageCheckpoints(paths);
   if (!averaged.ok()) {
-    std::cerr << "hitpr-model: average: " << averaged.status().message() << "\n";
-    return 1;
+    return Fail(averaged.status(), "average");
   }
   if (auto s = internal::SaveCheckpoint(averaged->net, out, averaged->extra); !s.ok()) {
-    std::cerr << "hitpr-model: average: " << s.message() << "\n";
-    return 1;
+    return Fail(s, "average");
   }
   std::printf("wrote %s: the mean of %zu checkpoints, version %s\n", out.c_str(), paths.size(),
               averaged->version.c_str());
@@ -722,8 +640,7 @@ int Derive(const Args& args) {
     return Usage("derive: --checkpoint, --set and --out are required");
   auto loaded = internal::LoadCheckpoint(in);
   if (!loaded.ok()) {
-    std::cerr << "hitpr-model: derive: " << loaded.status().message() << "\n";
-    return 1;
+    return Fail(loaded.status(), "derive");
   }
   auto changed = ApplyOverrides(loaded->config, set);
   const std::string codebook_from = args.Get("codebook-from", "");
@@ -732,25 +649,17 @@ int Derive(const Args& args) {
     s = absl::InvalidArgumentError("--codebook-from needs local_words > 0");
   if (s.ok() && codebook_from.empty()) s = loaded->net->SetInferenceConfig(*changed);
   if (!s.ok()) {
-    std::cerr << "hitpr-model: derive: --set " << set << ": " << s.message() << "\n";
-    return 2;
+    return Fail(absl::InvalidArgumentError(absl::StrCat("--set ", set, ": ", s.message())),
+                "derive");
   }
   std::string fitted;
   if (!codebook_from.empty()) {
     // The local spectra's codebook, fitted on the model inputs of these datasets' frames.
     std::vector<pointcloud::Dataset> datasets;
     for (absl::string_view spec : absl::StrSplit(codebook_from, ',', absl::SkipEmpty())) {
-      const auto colon = spec.find(':');
-      auto format = colon == absl::string_view::npos
-                        ? absl::StatusOr<pointcloud::DatasetFormat>(absl::InvalidArgumentError(
-                              absl::StrCat("--codebook-from ", spec, ": expected FORMAT:PATH")))
-                        : pointcloud::ParseDatasetFormat(spec.substr(0, colon));
-      auto dataset = format.ok()
-                         ? pointcloud::OpenDataset(*format, std::string(spec.substr(colon + 1)))
-                         : absl::StatusOr<pointcloud::Dataset>(format.status());
+      auto dataset = pointcloud::OpenDatasetSpec(spec);
       if (!dataset.ok()) {
-        std::cerr << "hitpr-model: derive: " << dataset.status().message() << "\n";
-        return 2;
+        return Fail(dataset.status(), "derive");
       }
       datasets.push_back(std::move(*dataset));
     }
@@ -773,8 +682,7 @@ int Derive(const Args& args) {
     std::fprintf(stderr, "\n");
     s = codebook.ok() ? loaded->net->SetLocalCodebook(*changed, *codebook) : codebook.status();
     if (!s.ok()) {
-      std::cerr << "hitpr-model: derive: " << s.message() << "\n";
-      return 1;
+      return Fail(s, "derive");
     }
     std::size_t available = 0;
     for (const auto& d : datasets) available += d.frames.size();
@@ -786,8 +694,7 @@ int Derive(const Args& args) {
   std::map<std::string, std::string> extra = loaded->extra;
   extra["derived_from"] = absl::StrCat(loaded->version, " (", in, ") with ", set, fitted);
   if (s = internal::SaveCheckpoint(loaded->net, out, extra); !s.ok()) {
-    std::cerr << "hitpr-model: derive: " << s.message() << "\n";
-    return 1;
+    return Fail(s, "derive");
   }
   std::printf("wrote %s: %s's weights%s, configuration %s, version %s\n", out.c_str(),
               loaded->version.c_str(), fitted.c_str(), loaded->net->config().ToJson().c_str(),
@@ -817,6 +724,7 @@ int TrainCommand(const Args& args) {
                   args.Int("keep-every", 0, 0, 1 << 30, &o.keep_every, &flag_error) &&
                   args.Int("eval-every", 1000, 1, 1 << 30, &o.eval_every, &flag_error) &&
                   args.Int("exclude-window", 50, 0, 1 << 30, &o.exclude_window, &flag_error) &&
+                  args.Int("val-queries-from", 0, 0, 1 << 30, &o.val_queries_from, &flag_error) &&
                   args.Real("jitter", 0.0, 0.0, 1.0, &o.jitter, &flag_error) &&
                   args.Real("negative-radius", 50.0, 10.0, 1e6, &o.negative_radius, &flag_error) &&
                   args.Int("threads", 0, 0, 1024, &o.threads, &flag_error) &&
@@ -858,10 +766,78 @@ int TrainCommand(const Args& args) {
   auto s = train::Train(o);
   std::fprintf(stderr, "\n");
   if (!s.ok()) {
-    std::cerr << "hitpr-model: " << s.message() << "\n";
-    return 1;
+    return Fail(s);
   }
   return 0;
+}
+
+// Every command with the options it takes (the documentation is kUsage; a test checks that
+// the two list the same flags).
+struct Command {
+  CommandSpec spec;
+  int (*run)(const Args&);
+};
+
+const std::vector<Command>& Commands() {
+  static const std::vector<Command> commands = {
+      {{"info", {"config", "set"}, {}}, Info},
+      {{"plot-log", {"log", "out"}, {}}, PlotLog},
+      {{"average", {"checkpoints", "out"}, {}}, Average},
+      {{"derive",
+        {"checkpoint", "out", "set", "codebook-from", "codebook-frames", "codebook-features",
+         "codebook-restarts", "seed"},
+        {}},
+       Derive},
+      {{"bench",
+        {"config", "set", "batch", "device", "precision", "repeats", "threads"},
+        {"--json"}},
+       Bench},
+      {{"embed",
+        {"checkpoint", "config", "dataset", "device", "limit", "out", "rotate-queries", "set",
+         "threads"},
+        {}},
+       Embed},
+      {{"eval",
+        {"checkpoint", "config", "csv", "dataset", "db-frames", "descriptors", "device", "limit",
+         "method", "methods", "plot", "pr-plot", "protocol", "query-descriptors", "query-rotations",
+         "rotate-queries", "seed", "set", "threads"},
+        {}},
+       Eval},
+      {{"train",
+        {"batch-pairs",
+         "cache-dir",
+         "checkpoint-every",
+         "config",
+         "set",
+         "device",
+         "dropout",
+         "eval-every",
+         "exclude-window",
+         "hard-every",
+         "hard-pool",
+         "init",
+         "jitter",
+         "keep-every",
+         "limit",
+         "loss",
+         "lr",
+         "lr-final",
+         "margin",
+         "negative-radius",
+         "out",
+         "query-rotations",
+         "seed",
+         "steps",
+         "threads",
+         "train",
+         "tuples-per-step",
+         "val",
+         "val-queries-from",
+         "yaw-max"},
+        {"--resume", "--no-yaw"}},
+       TrainCommand},
+  };
+  return commands;
 }
 
 }  // namespace
@@ -870,78 +846,30 @@ int TrainCommand(const Args& args) {
 int main(int argc, char** argv) {
   hitpr::EnsurePassiveOpenMpWait(argv);
   using namespace hitpr::model;
+  if (argc < 2) return Usage("no command");
+  const std::string command = argv[1];
+  if (command == "--help" || command == "help") return Usage("") && 0;
+  const auto& commands = Commands();
+  auto it = std::find_if(commands.begin(), commands.end(),
+                         [&](const Command& c) { return c.spec.name == command; });
+  if (it == commands.end()) return Usage("unknown command '" + command + "'");
   Args args;
+  args.command = command;
   std::string error;
-  if (!ParseArgs(argc, argv, {"--json", "--help", "--resume", "--no-yaw"}, &args, &error))
-    return Usage(error);
-  if (args.command == "--help" || args.command == "help" || args.Has("--help"))
+  if (!ParseArgs(argc, argv, it->spec, &args, &error)) return Usage(error);
+  if (std::find(args.flags.begin(), args.flags.end(), "--help") != args.flags.end())
     return Usage("") && 0;
-  // Every option a command does not take is an error, not silently ignored.
-  static const std::map<std::string, std::vector<std::string>> kOptions = {
-      {"info", {"config", "set"}},
-      {"plot-log", {"log", "out"}},
-      {"average", {"checkpoints", "out"}},
-      {"derive",
-       {"checkpoint", "out", "set", "codebook-from", "codebook-frames", "codebook-features",
-        "seed"}},
-      {"bench", {"config", "set", "batch", "device", "precision", "repeats", "threads"}},
-      {"embed",
-       {"checkpoint", "config", "dataset", "device", "limit", "out", "rotate-queries", "set",
-        "threads"}},
-      {"eval",
-       {"checkpoint", "config", "csv", "dataset", "db-frames", "descriptors", "device", "limit",
-        "method", "methods", "plot", "pr-plot", "protocol", "query-descriptors", "query-rotations",
-        "rotate-queries", "seed", "set", "threads"}},
-      {"train",
-       {"batch-pairs",
-        "cache-dir",
-        "checkpoint-every",
-        "config",
-        "set",
-        "device",
-        "dropout",
-        "eval-every",
-        "exclude-window",
-        "hard-every",
-        "hard-pool",
-        "init",
-        "jitter",
-        "keep-every",
-        "limit",
-        "loss",
-        "lr",
-        "lr-final",
-        "margin",
-        "negative-radius",
-        "out",
-        "query-rotations",
-        "seed",
-        "steps",
-        "threads",
-        "train",
-        "tuples-per-step",
-        "val",
-        "yaw-max"}},
-  };
-  if (auto known = kOptions.find(args.command); known != kOptions.end()) {
-    for (const auto& [key, value] : args.values) {
-      if (std::find(known->second.begin(), known->second.end(), key) == known->second.end()) {
-        return Usage("'" + args.command + "' takes no option --" + key);
-      }
-    }
+  if (std::find(args.flags.begin(), args.flags.end(), "--check-args") != args.flags.end()) {
+    // The arguments as the command would read them; nothing runs.
+    for (const auto& [key, value] : args.values)
+      std::printf("--%s %s\n", key.c_str(), value.c_str());
+    for (const auto& flag : args.flags)
+      if (flag != "--check-args") std::printf("%s\n", flag.c_str());
+    return 0;
   }
   try {
-    if (args.command == "info") return Info(args);
-    if (args.command == "bench") return Bench(args);
-    if (args.command == "eval") return Eval(args);
-    if (args.command == "train") return TrainCommand(args);
-    if (args.command == "embed") return Embed(args);
-    if (args.command == "plot-log") return PlotLog(args);
-    if (args.command == "average") return Average(args);
-    if (args.command == "derive") return Derive(args);
+    return it->run(args);
   } catch (const std::exception& e) {
-    std::cerr << "hitpr-model: " << e.what() << "\n";
-    return 1;
+    return Fail(absl::InternalError(e.what()));
   }
-  return Usage("unknown command '" + args.command + "'");
 }

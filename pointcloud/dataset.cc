@@ -42,6 +42,60 @@ const char* DatasetFormatName(DatasetFormat format) {
   return "unknown";
 }
 
+absl::StatusOr<DatasetSpec> ParseDatasetSpec(absl::string_view spec) {
+  const auto colon = spec.find(':');
+  if (colon == absl::string_view::npos || colon == 0 || colon + 1 == spec.size()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("dataset '", spec,
+                     "': expected FORMAT:PATH or FORMAT:PATH#FIRST-LAST (e.g. kitti-bev:00)"));
+  }
+  DatasetSpec out;
+  HITPR_ASSIGN_OR_RETURN(out.format, ParseDatasetFormat(spec.substr(0, colon)));
+  absl::string_view path = spec.substr(colon + 1);
+  const auto hash = path.rfind('#');
+  if (hash != absl::string_view::npos) {
+    const absl::string_view range = path.substr(hash + 1);
+    const auto dash = range.find('-');
+    int64_t first = 0, last = 0;
+    const auto digits = [](absl::string_view t) {
+      return !t.empty() &&
+             std::all_of(t.begin(), t.end(), [](char c) { return c >= '0' && c <= '9'; });
+    };
+    if (dash != absl::string_view::npos && digits(range.substr(0, dash)) &&
+        digits(range.substr(dash + 1)) && absl::SimpleAtoi(range.substr(0, dash), &first) &&
+        absl::SimpleAtoi(range.substr(dash + 1), &last)) {
+      if (last < first) {
+        return absl::InvalidArgumentError(absl::StrCat("dataset '", spec, "': frame range ", range,
+                                                       " is empty; expected FIRST <= LAST"));
+      }
+      out.first = first;
+      out.last = last;
+      path = path.substr(0, hash);
+    }
+  }
+  out.path = std::string(path);
+  return out;
+}
+
+absl::StatusOr<Dataset> OpenDatasetSpec(const DatasetSpec& spec) {
+  HITPR_ASSIGN_OR_RETURN(Dataset ds, OpenDataset(spec.format, spec.path));
+  if (!spec.ranged()) return ds;
+  const auto n = static_cast<int64_t>(ds.frames.size());
+  if (spec.first >= n) {
+    return absl::InvalidArgumentError(absl::StrCat("dataset ", spec.path,
+                                                   ": frame range starts at ", spec.first,
+                                                   " but it has ", n, " frames"));
+  }
+  const int64_t end = spec.last < 0 ? n : std::min(n, spec.last + 1);
+  ds.frames = std::vector<Frame>(ds.frames.begin() + spec.first, ds.frames.begin() + end);
+  return ds;
+}
+
+absl::StatusOr<Dataset> OpenDatasetSpec(absl::string_view spec) {
+  HITPR_ASSIGN_OR_RETURN(DatasetSpec parsed, ParseDatasetSpec(spec));
+  return OpenDatasetSpec(parsed);
+}
+
 std::array<double, 4> QuaternionFromRotation(const std::array<double, 9>& r) {
   // Shepperd's method: pick the largest diagonal term for numerical stability.
   const double tr = r[0] + r[4] + r[8];

@@ -5,6 +5,7 @@
 // clouds are read on demand with ReadFrame.
 
 #include <array>
+#include <cstdint>
 #include <optional>
 #include <string>
 #include <vector>
@@ -49,6 +50,25 @@ struct Dataset {
 
 // Opens the dataset at `path`. Errors name the file and line that is malformed.
 absl::StatusOr<Dataset> OpenDataset(DatasetFormat format, const std::string& path);
+
+// A dataset named on a command line: "FORMAT:PATH", optionally with a range of frames
+// "FORMAT:PATH#FIRST-LAST" (0-based positions in the dataset's frame order, both included; for
+// kitti-bev and KITTI sequences the position is the frame number). A '#' not followed by
+// digits, '-' and digits to the end belongs to the path.
+struct DatasetSpec {
+  DatasetFormat format = DatasetFormat::kFiles;
+  std::string path;
+  int64_t first = 0;
+  int64_t last = -1;  // -1: to the end
+  bool ranged() const { return first != 0 || last != -1; }
+};
+// InvalidArgument naming the spec when the format is unknown, the colon is missing or the
+// range is empty (LAST < FIRST).
+absl::StatusOr<DatasetSpec> ParseDatasetSpec(absl::string_view spec);
+// OpenDataset, then only the frames of the range (their index and key unchanged);
+// InvalidArgument when the range starts beyond the last frame.
+absl::StatusOr<Dataset> OpenDatasetSpec(const DatasetSpec& spec);
+absl::StatusOr<Dataset> OpenDatasetSpec(absl::string_view spec);
 
 // Reads the cloud of one frame in the dataset's cloud format.
 absl::StatusOr<PointCloud> ReadFrame(const Dataset& dataset, const Frame& frame);

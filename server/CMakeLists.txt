@@ -3,6 +3,7 @@ add_library(hitpr_server_core
   auth.cc
   batcher.cc
   core.cc
+  core_metrics.cc
   reembed.cc
   replica.cc
   index.cc
@@ -10,6 +11,7 @@ add_library(hitpr_server_core
   place_cache.cc
   snapshot.cc
   store.cc
+  store_factory.cc
   store_postgres.cc
   store_sqlite.cc)
 target_link_libraries(hitpr_server_core

@@ -19,6 +19,7 @@
 #include "pointcloud/preprocess.h"
 #include "pointcloud/registration.h"
 #include "server/metrics.h"
+#include "server/store_factory.h"
 
 namespace hitpr::server {
 
@@ -132,7 +133,7 @@ absl::StatusOr<std::unique_ptr<MapCore>> MapCore::Create(const CoreOptions& opti
   StoreOptions store_options;
   store_options.path = options.data_dir + "/hitpr.db";
   if (!options.store.empty() && options.store != "sqlite") store_options.url = options.store;
-  HITPR_ASSIGN_OR_RETURN(core->store_, Store::Create(store_options));
+  HITPR_ASSIGN_OR_RETURN(core->store_, OpenStore(store_options));
   core->place_cache_ =
       std::make_unique<PlaceCache>(static_cast<std::size_t>(options.verify_cache_mb) << 20);
   HITPR_ASSIGN_OR_RETURN(core->snapshots_, SnapshotDir::Create(options.data_dir + "/snapshots",
@@ -181,11 +182,13 @@ absl::StatusOr<std::unique_ptr<MapCore>> MapCore::Create(const CoreOptions& opti
     core->maps_[m.name] = std::move(*entry);
   }
   // Jobs that were running when the server last stopped go on.
-  HITPR_ASSIGN_OR_RETURN(auto jobs, core->store_->ListJobs());
-  std::vector<JobRecord> running;
-  for (JobRecord& j : jobs)
-    if (j.state == "running") running.push_back(std::move(j));
-  core->StartJobs(running);
+  if (JobStore* job_store = core->store_->jobs()) {
+    HITPR_ASSIGN_OR_RETURN(auto jobs, job_store->ListJobs());
+    std::vector<JobRecord> running;
+    for (JobRecord& j : jobs)
+      if (j.state == "running") running.push_back(std::move(j));
+    core->StartJobs(running);
+  }
   if (core->store_->shared()) {
     MapCore* raw = core.get();
     core->follow_thread_ = std::thread([raw] { raw->FollowLoop(); });
@@ -1034,12 +1037,39 @@ absl::StatusOr<std::vector<PlaceRecord>> MapCore::ExportPlaces(const std::string
   return store_->ListPlaces(map, after_id, limit, with_geometry, with_source);
 }
 
+namespace {
+// What a server whose store lacks a capability answers, with what to do instead.
+absl::Status NoSnapshots(const Store& store) {
+  return absl::UnimplementedError(absl::StrCat(
+      "snapshots are not supported on the ", StoreKindName(store.kind()),
+      " store: back the database up with its own tools (pg_dump, pg_basebackup, or the "
+      "operator's backups), or copy a map with `hitpr map export` / `hitpr map import`"));
+}
+absl::Status NoJobs(const Store& store) {
+  return absl::UnimplementedError(absl::StrCat(
+      "re-embedding is not supported on the ", StoreKindName(store.kind()),
+      " store (it runs on the sqlite store): export the map, re-ingest it with the new model, "
+      "or use a sqlite server for the move"));
+}
+}  // namespace
+
+absl::Status MapCore::CheckSnapshotsSupported() const {
+  return store_->snapshots() != nullptr ? absl::OkStatus() : NoSnapshots(*store_);
+}
+
+absl::StatusOr<JobStore*> MapCore::Jobs() const {
+  if (JobStore* jobs = store_->jobs()) return jobs;
+  return NoJobs(*store_);
+}
+
 absl::StatusOr<SnapshotInfo> MapCore::CreateSnapshot(const std::string& map) {
+  SnapshotStore* snapshot_store = store_->snapshots();
+  if (snapshot_store == nullptr) return NoSnapshots(*store_);
   if (!map.empty()) HITPR_RETURN_IF_ERROR(FindMapEvenUnavailable(map).status());
   const auto t0 = std::chrono::steady_clock::now();
   Metrics::Global().BeginLifecycle("snapshot");
   const std::string db = snapshots_->TempPath("db");
-  auto contents = store_->WriteSnapshot(db, map);
+  auto contents = snapshot_store->WriteSnapshot(db, map);
   absl::StatusOr<SnapshotInfo> info = contents.ok()
                                           ? snapshots_->Seal(db, *contents)
                                           : absl::StatusOr<SnapshotInfo>(contents.status());
@@ -1061,6 +1091,8 @@ absl::StatusOr<SnapshotInfo> MapCore::CreateSnapshot(const std::string& map) {
 absl::StatusOr<RestoreResult> MapCore::RestoreSnapshot(const std::string& file,
                                                        std::vector<std::string> maps,
                                                        bool replace) {
+  SnapshotStore* snapshot_store = store_->snapshots();
+  if (snapshot_store == nullptr) return NoSnapshots(*store_);
   const auto t0 = std::chrono::steady_clock::now();
   Metrics::Global().BeginLifecycle("restore");
   const std::string db = snapshots_->TempPath("restore");
@@ -1081,7 +1113,7 @@ absl::StatusOr<RestoreResult> MapCore::RestoreSnapshot(const std::string& file,
   if (auto sealed = UnsealSnapshot(file, db); !sealed.ok()) return done(sealed.status());
   // Any descriptor dimension: a map of a model this server does not load restores, and is
   // unavailable until it is re-embedded (or served by a server that loads its model).
-  auto contents = Store::InspectSnapshot(db, 0);
+  auto contents = InspectSnapshot(db, 0);
   if (!contents.ok()) return done(contents.status());
   std::map<std::string, const SnapshotContents::Map*> in_snapshot;
   for (const auto& m : contents->maps) in_snapshot[m.record.name] = &m;
@@ -1130,7 +1162,7 @@ absl::StatusOr<RestoreResult> MapCore::RestoreSnapshot(const std::string& file,
   }
   for (auto& e : old) e->restoring = true;
   // 3. One transaction.
-  if (auto s = store_->RestoreSnapshot(db, maps, replace); !s.ok()) {
+  if (auto s = snapshot_store->RestoreSnapshot(db, maps, replace); !s.ok()) {
     for (auto& e : old) e->restoring = false;
     if (s.code() == absl::StatusCode::kInvalidArgument) {
       s = absl::AbortedError(absl::StrCat("restore: ", s.message(),
@@ -1224,14 +1256,17 @@ CoreStats MapCore::Stats(bool fresh_usage) const {
   }
   s.verify_cache = place_cache_->stats();
   s.replica = store_->shared();
+  s.store = store_->kind();
   s.applied_sequence = applied_seq_;
   s.store_sequence = store_seq_;
   s.model_version = model_version();
   for (const auto& m : models_) s.model_versions.push_back(m->extractor().model_version());
   s.device = models_[0]->extractor().device();
-  if (auto jobs = store_->ListJobs(); jobs.ok()) {
-    for (JobRecord& j : *jobs)
-      if (j.state == "running") s.jobs.push_back(std::move(j));
+  if (JobStore* job_store = store_->jobs()) {
+    if (auto jobs = job_store->ListJobs(); jobs.ok()) {
+      for (JobRecord& j : *jobs)
+        if (j.state == "running") s.jobs.push_back(std::move(j));
+    }
   }
   s.bev_pipeline = models_[0]->extractor().config().bev_pipeline();
   s.uptime_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - started_).count();

@@ -102,6 +102,7 @@ struct CoreStats {
   // Replicas (a shared store): the change sequence applied here, the newest the store had at
   // the last look, and whether this replica follows the feed.
   bool replica = false;
+  StoreKind store = StoreKind::kSqlite;
   uint64_t applied_sequence = 0;
   uint64_t store_sequence = 0;
 };
@@ -173,6 +174,9 @@ class MapCore {
   absl::Status DeleteSnapshot(const std::string& id) { return snapshots_->Delete(id); }
   // The file of a kept snapshot, for downloading it.
   absl::StatusOr<std::string> SnapshotPath(const std::string& id) { return snapshots_->PathOf(id); }
+  // OK when this server's store can take and restore snapshots; else Unimplemented with what
+  // to do instead (the postgres store: the database's own backups).
+  absl::Status CheckSnapshotsSupported() const;
   // Where an upload is spooled before RestoreSnapshot (the caller removes it).
   std::string SnapshotUploadPath() { return snapshots_->TempPath("upload"); }
   // Restores `maps` (empty: all) from a snapshot file: checksum and content are checked before
@@ -271,6 +275,8 @@ class MapCore {
       const JobRecord& job, const MapRecord& map, Batcher& model,
       const std::vector<PlaceRecord>& rows);
   bool ReembedRunning(const std::string& map) const;
+  // The store's job capability; Unimplemented with what to do instead where it has none.
+  absl::StatusOr<JobStore*> Jobs() const;
   JobInfo Live(JobRecord r) const;  // as GetJob reports it (jobs_mu_ held)
 
   // Replicas: the follower thread reads the store's change feed from applied_seq_ on and

@@ -1,8 +1,9 @@
 #pragma once
 
-// Process-wide Prometheus metrics (torch-free, gRPC-free): counters and histograms recorded
-// where things happen (service, batcher, store), gauges read from the core at scrape time,
-// rendered in the Prometheus text exposition format (version 0.0.4).
+// Process-wide Prometheus metrics (torch-free, gRPC-free, below the core): the counters and
+// histograms recorded where things happen (service, batcher, store), rendered in the
+// Prometheus text exposition format (version 0.0.4). The gauges read from the core at scrape
+// time are rendered above it, by server/core_metrics.h, with the same family writer.
 //
 //   hitpr_requests_total{method,code}             counter (final code of every RPC)
 //   hitpr_ingest_places_total{code}               counter (each place of an ingest stream)
@@ -10,24 +11,10 @@
 //   hitpr_batch_size                              histogram (clouds per forward pass)
 //   hitpr_model_batch_duration_seconds            histogram (model time per batch)
 //   hitpr_store_commit_duration_seconds           histogram (SQLite COMMIT incl. fsync)
-//   hitpr_queue_depth, hitpr_queue_capacity       gauges (descriptor queue, requests)
-//   hitpr_rejected_total{reason}                  counter (queue_full, deadline)
-//   hitpr_descriptors_computed_total              counter
-//   hitpr_index_places{map,index}                 gauge
-//   hitpr_map_available{map}                      gauge (0: loaded as unavailable)
-//   hitpr_model_info{version,device}              gauge (1)
-//   hitpr_uptime_seconds                          gauge
 //   hitpr_lifecycle_duration_seconds{op}          histogram (snapshot, restore, reembed)
 //   hitpr_lifecycle_total{op,result}              counter (ok, error)
 //   hitpr_lifecycle_in_progress{op}               gauge
 //   hitpr_reembed_places_total                    counter (descriptors re-embedded)
-//   hitpr_reembed_progress{map,job}               gauge (share done of a running job)
-//   hitpr_map_stored_bytes{map}                   gauge (its rows in the store)
-//   hitpr_store_file_bytes, hitpr_store_free_bytes gauges (the database file, its free pages)
-//   hitpr_replica_lag_sequences                   gauge (postgres store: feed not applied yet)
-//   hitpr_replica_applied_sequence                gauge (postgres store)
-//   hitpr_verify_cache_lookups_total{result}      counter (hit, miss: prepared geometry)
-//   hitpr_verify_cache_bytes                      gauge
 
 #include <map>
 #include <mutex>
@@ -36,7 +23,15 @@
 
 namespace hitpr::server {
 
-struct CoreStats;
+// One sample of a family: its labels (name, value) in order, and its value.
+struct Sample {
+  std::vector<std::pair<std::string, std::string>> labels;
+  double value = 0;
+};
+
+// Writes one family: "# HELP", "# TYPE", then a line per sample (label values escaped).
+void RenderFamily(const std::string& name, const char* type, const char* help,
+                  const std::vector<Sample>& samples, std::string* out);
 
 class Histogram {
  public:
@@ -66,8 +61,8 @@ class Metrics {
   void ObserveLifecycle(const std::string& op, bool ok, double seconds);
   void ObserveReembedded(uint64_t places);
 
-  // The whole exposition; `core` (may be null while starting) supplies the gauges.
-  std::string Render(const CoreStats* core) const;
+  // Every counter and histogram of the registry.
+  std::string Render() const;
 
   // Escapes a label value (backslash, quote, newline) for the text format.
   static std::string EscapeLabel(const std::string& v);

@@ -38,6 +38,7 @@ bool MapCore::ReembedRunning(const std::string& map) const {
 absl::StatusOr<JobInfo> MapCore::ReembedMap(const std::string& map,
                                             const std::string& model_version) {
   HITPR_ASSIGN_OR_RETURN(std::shared_ptr<MapEntry> entry, FindMapEvenUnavailable(map));
+  HITPR_ASSIGN_OR_RETURN(JobStore * job_store, Jobs());
   if (model_version.empty()) {
     return absl::InvalidArgumentError(absl::StrCat(
         "model_version: empty; expected one of the models this server loads: ", LoadedModels()));
@@ -81,7 +82,7 @@ absl::StatusOr<JobInfo> MapCore::ReembedMap(const std::string& map,
   job.state = "running";
   job.total = total;
   job.created_at = UnixNow();
-  HITPR_ASSIGN_OR_RETURN(job, store_->CreateJob(job));
+  HITPR_ASSIGN_OR_RETURN(job, job_store->CreateJob(job));
   spdlog::info("job {}: re-embedding map {} ({} places) with model {}", job.id, Quoted(map), total,
                Quoted(model_version));
   reembedding_.insert(map);
@@ -102,13 +103,20 @@ JobInfo MapCore::Live(JobRecord r) const {
 }
 
 absl::StatusOr<JobInfo> MapCore::GetJob(uint64_t id) {
-  HITPR_ASSIGN_OR_RETURN(JobRecord r, store_->GetJob(id));
+  JobStore* job_store = store_->jobs();
+  if (job_store == nullptr) {
+    return absl::NotFoundError(absl::StrCat("job ", id, " does not exist (the ",
+                                            StoreKindName(store_->kind()), " store runs no jobs)"));
+  }
+  HITPR_ASSIGN_OR_RETURN(JobRecord r, job_store->GetJob(id));
   std::lock_guard<std::mutex> lock(jobs_mu_);
   return Live(std::move(r));
 }
 
 absl::StatusOr<std::vector<JobInfo>> MapCore::ListJobs() {
-  HITPR_ASSIGN_OR_RETURN(std::vector<JobRecord> all, store_->ListJobs());
+  JobStore* job_store = store_->jobs();
+  if (job_store == nullptr) return std::vector<JobInfo>{};  // no jobs on this store
+  HITPR_ASSIGN_OR_RETURN(std::vector<JobRecord> all, job_store->ListJobs());
   std::lock_guard<std::mutex> lock(jobs_mu_);
   std::vector<JobInfo> out;
   for (JobRecord& r : all) out.push_back(Live(std::move(r)));
@@ -151,7 +159,7 @@ void MapCore::JobLoop() {
     if (!s.ok()) {
       spdlog::error("job {}: re-embedding map {} failed after {:.1f} s: {}", job.id,
                     Quoted(job.map), secs, std::string(s.message()));
-      if (auto f = store_->FailJob(job.id, std::string(s.message()), UnixNow()); !f.ok()) {
+      if (auto f = store_->jobs()->FailJob(job.id, std::string(s.message()), UnixNow()); !f.ok()) {
         spdlog::error("job {}: recording the failure: {}", job.id, std::string(f.message()));
       }
     }
@@ -224,14 +232,14 @@ absl::Status MapCore::RunReembed(JobRecord job) {
   auto found = FindMapEvenUnavailable(job.map);
   if (!found.ok()) return absl::NotFoundError(absl::StrCat("map ", Quoted(job.map), " is gone"));
   std::shared_ptr<MapEntry> entry = *found;
-  HITPR_ASSIGN_OR_RETURN(uint64_t cursor, store_->LastStagedId(job.id));
+  HITPR_ASSIGN_OR_RETURN(uint64_t cursor, store_->jobs()->LastStagedId(job.id));
   uint64_t done = job.done;
   const auto started = std::chrono::steady_clock::now();
   uint64_t done_here = 0;
   auto stage = [&](const std::vector<PlaceRecord>& rows) -> absl::Status {
     HITPR_ASSIGN_OR_RETURN(auto page, ReembedPage(job, entry->record, *model, rows));
     done += page.size();
-    HITPR_RETURN_IF_ERROR(store_->StageDescriptors(job, page, done));
+    HITPR_RETURN_IF_ERROR(store_->jobs()->StageDescriptors(job, page, done));
     cursor = rows.back().id;
     done_here += page.size();
     Metrics::Global().ObserveReembedded(page.size());
@@ -277,7 +285,7 @@ absl::Status MapCore::RunReembed(JobRecord job) {
     if (rows.empty()) break;
     HITPR_RETURN_IF_ERROR(stage(rows));
   }
-  HITPR_ASSIGN_OR_RETURN(uint64_t n, store_->CompleteReembed(job, UnixNow()));
+  HITPR_ASSIGN_OR_RETURN(uint64_t n, store_->jobs()->CompleteReembed(job, UnixNow()));
   auto fresh = LoadMap(entry->record, /*drop_invalid=*/false);
   if (!fresh.ok()) {
     // The store holds the new descriptors: the map waits for a RebuildMap or the next start.

@@ -174,7 +174,7 @@ absl::StatusOr<SnapshotInfo> SnapshotDir::Seal(const std::string& db_path,
       {"maps", absl::StrJoin(names, ",")},
       {"places", absl::StrCat(contents.places)},
       {"model_versions", absl::StrJoin(contents.model_versions, ",")},
-      {"store_schema", "2"},
+      {"store_schema", contents.schema_version},
   };
   const std::string meta = EncodeSnapshotMeta(meta_kv);
   std::error_code ec;

@@ -8,24 +8,17 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
 #include "common/status.h"
-#include "server/store_postgres.h"
-#include "server/store_sqlite.h"
 
 namespace hitpr::server {
 
-absl::StatusOr<std::unique_ptr<Store>> Store::Create(const StoreOptions& options) {
-  if (!options.url.empty()) {
-    if (!absl::StartsWith(options.url, "postgresql://") &&
-        !absl::StartsWith(options.url, "postgres://")) {
-      return absl::InvalidArgumentError(absl::StrCat(
-          "store ", RedactUrl(options.url),
-          ": expected 'sqlite' or a postgresql://user:password@host:port/database URL"));
-    }
-    HITPR_ASSIGN_OR_RETURN(auto pg, PostgresStore::Open(options));
-    return std::unique_ptr<Store>(std::move(pg));
+const char* StoreKindName(StoreKind kind) {
+  switch (kind) {
+    case StoreKind::kSqlite:
+      return "sqlite";
+    case StoreKind::kPostgres:
+      return "postgres";
   }
-  HITPR_ASSIGN_OR_RETURN(auto sqlite, SqliteStore::Open(options));
-  return std::unique_ptr<Store>(std::move(sqlite));
+  return "unknown";
 }
 
 InsertResult KeyAlreadyUsed(const PlaceRecord& p, std::pair<uint64_t, uint64_t> existing) {

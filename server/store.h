@@ -1,7 +1,8 @@
 #pragma once
 
-// The durable store's interface, shared types and row codecs; the backends are
-// server/store_sqlite.h and server/store_postgres.h.
+// The durable store's interface by capability (places and the change feed, snapshots, jobs),
+// shared types and row codecs. The backends are server/store_sqlite.h and
+// server/store_postgres.h; server/store_factory.h opens one from options.
 
 #include <chrono>
 #include <functional>
@@ -27,7 +28,7 @@ struct InsertResult {
   bool duplicate = false;
 };
 
-// What a snapshot database holds (Store::WriteSnapshot, Store::InspectSnapshot).
+// What a snapshot database holds (SnapshotStore::WriteSnapshot, InspectSnapshot).
 struct SnapshotContents {
   struct Map {
     MapRecord record;
@@ -36,6 +37,7 @@ struct SnapshotContents {
   std::vector<Map> maps;
   uint64_t places = 0;
   std::vector<std::string> model_versions;  // distinct, of its places' descriptors
+  std::string schema_version;               // of the snapshot database's tables ("2", "3")
 };
 
 // A background job (kind "reembed"): recorded in the store, so that it resumes after a
@@ -76,23 +78,78 @@ struct Change {
   std::optional<MapRecord> map_record;
 };
 
-// The durable store: the source of truth for maps, places, model sources and jobs. Two
-// backends: SQLite (server/store_sqlite.h, one server's own file, the default) and PostgreSQL
-// (server/store_postgres.h, shared by any number of replicas, with a change feed). Every
-// write is durable when it returns. Thread-safe.
+enum class StoreKind { kSqlite, kPostgres };
+const char* StoreKindName(StoreKind kind);  // "sqlite", "postgres"
+
+// Capability: consistent copies of the maps into a SQLite snapshot database, and restores
+// from one (docs/lifecycle.md). SQLite has it; PostgreSQL does not (the database's own
+// backups do that).
+class SnapshotStore {
+ public:
+  virtual ~SnapshotStore() = default;
+  // Writes a consistent copy of the maps (all, or only `map`: NotFound when it does not
+  // exist) to a new SQLite database at `path`, so that ingest and queries go on meanwhile.
+  // The copy is not fsynced: the caller seals it (server/snapshot.h).
+  virtual absl::StatusOr<SnapshotContents> WriteSnapshot(const std::string& path,
+                                                         const std::string& map) = 0;
+  // Copies `maps` (ids, descriptors, geometry, settings) from an inspected snapshot database
+  // into the store in one transaction: all or nothing, also across kill -9. A map that exists
+  // is AlreadyExists unless `replace`, which deletes it in the same transaction.
+  virtual absl::Status RestoreSnapshot(const std::string& path,
+                                       const std::vector<std::string>& maps, bool replace) = 0;
+};
+
+// Checks a snapshot database without changing it: SQLite's quick_check, the tables of its
+// schema (2 or 3) exactly, and every row: a positive id, a map, sources of existing places,
+// and a descriptor of `descriptor_dim` floats (0: of 1 to 16,384 floats, the same length for
+// every place of one map and model version). Any backend's server may inspect a snapshot.
+absl::StatusOr<SnapshotContents> InspectSnapshot(const std::string& path, int descriptor_dim);
+
+// Capability: background jobs (kind "reembed"), recorded in the store so that they resume
+// after a restart, and the staging of a re-embedding's descriptors. SQLite has it.
+class JobStore {
+ public:
+  virtual ~JobStore() = default;
+  // CreateJob assigns the id; GetJob is NotFound for an unknown one. FailJob records the
+  // error and drops what the job had staged.
+  virtual absl::StatusOr<JobRecord> CreateJob(const JobRecord& job) = 0;
+  virtual absl::StatusOr<JobRecord> GetJob(uint64_t id) = 0;
+  virtual absl::StatusOr<std::vector<JobRecord>> ListJobs() = 0;
+  virtual absl::Status FailJob(uint64_t id, const std::string& error, double now) = 0;
+  // Re-embedding (it reads its pages with Store::ListPlaces). StageDescriptors keeps a page
+  // of new descriptors and the job's progress in one transaction (rows of places deleted
+  // meanwhile are skipped); LastStagedId is where a resumed job goes on. CompleteReembed
+  // replaces every descriptor of the map with its staged one and records the new model
+  // version, in one transaction (FailedPrecondition, changing nothing, when a place has
+  // none); returns the places.
+  virtual absl::Status StageDescriptors(
+      const JobRecord& job, const std::vector<std::pair<uint64_t, std::vector<float>>>& rows,
+      uint64_t done) = 0;
+  virtual absl::StatusOr<uint64_t> LastStagedId(uint64_t job) = 0;
+  virtual absl::StatusOr<uint64_t> CompleteReembed(const JobRecord& job, double now) = 0;
+};
+
+// The durable store: the source of truth for maps, places and model sources, with the change
+// feed where several servers share it. Two backends: SQLite (server/store_sqlite.h, one
+// server's own file, the default, with snapshots and jobs) and PostgreSQL
+// (server/store_postgres.h, shared by any number of replicas, with a change feed); OpenStore
+// (server/store_factory.h) opens either. A backend offers the capabilities it has through
+// snapshots() and jobs(). Every write is durable when it returns. Thread-safe.
 //
 // `sequence` out-parameters receive the change sequence of the write's transaction (postgres;
 // 0 on SQLite, whose single server applies its writes before it acknowledges them).
 class Store {
  public:
-  // SQLite at options.path, or PostgreSQL when options.url is a postgresql:// URL.
-  static absl::StatusOr<std::unique_ptr<Store>> Create(const StoreOptions& options);
   virtual ~Store() = default;
 
+  virtual StoreKind kind() const = 0;
   // For logs: the file, or the URL without its password.
   virtual std::string Describe() const = 0;
   // Several servers share this store and follow its change feed (postgres).
   virtual bool shared() const { return false; }
+  // The capabilities: null where the backend has none.
+  virtual SnapshotStore* snapshots() { return nullptr; }
+  virtual JobStore* jobs() { return nullptr; }
 
   // AlreadyExists if present. Returns the map's incarnation (postgres: the sequence of its
   // creation; SQLite: 0), which tells a re-created map from the one deleted before it.
@@ -109,7 +166,8 @@ class Store {
   // Inserts all places of one group in one transaction and commits it (durable on return).
   // Each place's id is assigned here (ids are never reused). A place whose idempotency key
   // already exists is a duplicate (same content hash: its original id) or an error (other
-  // content); either way the rest of the group is stored.
+  // content); either way the rest of the group is stored. The store alone decides what a
+  // duplicate is.
   virtual absl::StatusOr<std::vector<InsertResult>> InsertPlaces(std::vector<PlaceRecord>& places,
                                                                  uint64_t* sequence = nullptr) = 0;
 
@@ -135,6 +193,9 @@ class Store {
                                     const std::function<void(const PlaceRecord&)>& fn) = 0;
 
   virtual absl::StatusOr<uint64_t> CountPlaces(const std::string& map) = 0;
+  // Places of `map` stored without a model source (added by descriptor): a re-embedding
+  // cannot recompute them.
+  virtual absl::StatusOr<uint64_t> CountWithoutSource(const std::string& map) = 0;
   // Up to `limit` places with ids above `after_id`, in id order, with descriptors (and
   // geometry, and model sources): a page of an export or of a re-embedding job, so that
   // writers wait for one page at most.
@@ -142,42 +203,7 @@ class Store {
                                                               uint64_t after_id, int limit,
                                                               bool with_geometry,
                                                               bool with_source = false) = 0;
-
-  // Writes a consistent copy of the maps (all, or only `map`: NotFound when it does not
-  // exist) to a new SQLite database at `path`, so that ingest and queries go on meanwhile.
-  // The copy is not fsynced: the caller seals it (server/snapshot.h).
-  virtual absl::StatusOr<SnapshotContents> WriteSnapshot(const std::string& path,
-                                                         const std::string& map) = 0;
-  // Checks a snapshot database without changing it: SQLite's quick_check, the tables of its
-  // schema (2 or 3) exactly, and every row (descriptor of `descriptor_dim` floats, or of any
-  // size up to 16,384 floats with 0; positive id; a map; sources of existing places).
-  static absl::StatusOr<SnapshotContents> InspectSnapshot(const std::string& path,
-                                                          int descriptor_dim);
-  // Copies `maps` (ids, descriptors, geometry, settings) from an inspected snapshot database
-  // into the store in one transaction: all or nothing, also across kill -9. A map that exists
-  // is AlreadyExists unless `replace`, which deletes it in the same transaction.
-  virtual absl::Status RestoreSnapshot(const std::string& path,
-                                       const std::vector<std::string>& maps, bool replace) = 0;
   virtual absl::StatusOr<StoreUsage> Usage() = 0;
-
-  // Jobs. CreateJob assigns the id; GetJob is NotFound for an unknown one. FailJob records
-  // the error and drops what the job had staged.
-  virtual absl::StatusOr<JobRecord> CreateJob(const JobRecord& job) = 0;
-  virtual absl::StatusOr<JobRecord> GetJob(uint64_t id) = 0;
-  virtual absl::StatusOr<std::vector<JobRecord>> ListJobs() = 0;
-  virtual absl::Status FailJob(uint64_t id, const std::string& error, double now) = 0;
-  // Re-embedding (it reads its pages with ListPlaces). StageDescriptors keeps a page of new
-  // descriptors and the job's progress in one transaction (rows of places deleted meanwhile
-  // are skipped); LastStagedId is where a resumed job goes on. CompleteReembed replaces every
-  // descriptor of the map with its staged one and records the new model version, in one
-  // transaction (FailedPrecondition, changing nothing, when a place has none); returns the
-  // places.
-  virtual absl::StatusOr<uint64_t> CountWithoutSource(const std::string& map) = 0;
-  virtual absl::Status StageDescriptors(
-      const JobRecord& job, const std::vector<std::pair<uint64_t, std::vector<float>>>& rows,
-      uint64_t done) = 0;
-  virtual absl::StatusOr<uint64_t> LastStagedId(uint64_t job) = 0;
-  virtual absl::StatusOr<uint64_t> CompleteReembed(const JobRecord& job, double now) = 0;
 
   // The change feed (shared stores; SQLite has none: 0 and nothing). LastSequence is the
   // newest committed sequence; ChangesAfter gives every change of the transactions

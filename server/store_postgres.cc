@@ -55,14 +55,6 @@ constexpr char kPlaceColumns[] =
     "p.attributes, p.model_version, p.idem_key, p.content_hash";
 constexpr int kPlaceColumnCount = 16;
 
-const char* kUnsupportedSnapshots =
-    "snapshots are not supported on the postgres store: back the database up with its own "
-    "tools (pg_dump, pg_basebackup, or the operator's backups), or copy a map with `hitpr map "
-    "export` / `hitpr map import`";
-const char* kUnsupportedJobs =
-    "re-embedding is not supported on the postgres store yet (it runs on the sqlite store): "
-    "export the map, re-ingest it with the new model, or use a sqlite server for the move";
-
 // One query parameter: text, or binary (bytea), or NULL.
 struct Param {
   std::string value;
@@ -678,16 +670,6 @@ absl::StatusOr<std::vector<PlaceRecord>> PostgresStore::ListPlaces(const std::st
   return out;
 }
 
-absl::StatusOr<SnapshotContents> PostgresStore::WriteSnapshot(const std::string&,
-                                                              const std::string&) {
-  return absl::UnimplementedError(kUnsupportedSnapshots);
-}
-
-absl::Status PostgresStore::RestoreSnapshot(const std::string&, const std::vector<std::string>&,
-                                            bool) {
-  return absl::UnimplementedError(kUnsupportedSnapshots);
-}
-
 absl::StatusOr<StoreUsage> PostgresStore::Usage() {
   std::lock_guard<std::mutex> lock(mu_);
   StoreUsage u;
@@ -707,22 +689,6 @@ absl::StatusOr<StoreUsage> PostgresStore::Usage() {
   return u;
 }
 
-absl::StatusOr<JobRecord> PostgresStore::CreateJob(const JobRecord&) {
-  return absl::UnimplementedError(kUnsupportedJobs);
-}
-
-absl::StatusOr<JobRecord> PostgresStore::GetJob(uint64_t id) {
-  return absl::NotFoundError(absl::StrCat("job ", id, " does not exist (", kUnsupportedJobs, ")"));
-}
-
-absl::StatusOr<std::vector<JobRecord>> PostgresStore::ListJobs() {
-  return std::vector<JobRecord>{};
-}
-
-absl::Status PostgresStore::FailJob(uint64_t, const std::string&, double) {
-  return absl::UnimplementedError(kUnsupportedJobs);
-}
-
 absl::StatusOr<uint64_t> PostgresStore::CountWithoutSource(const std::string& map) {
   std::lock_guard<std::mutex> lock(mu_);
   HITPR_ASSIGN_OR_RETURN(
@@ -730,19 +696,6 @@ absl::StatusOr<uint64_t> PostgresStore::CountWithoutSource(const std::string& ma
                             "(SELECT 1 FROM hitpr_sources s WHERE s.map = p.map AND s.id = p.id)",
                             {Param::Text(map)}, "count without source"));
   return r.u64(0, 0);
-}
-
-absl::Status PostgresStore::StageDescriptors(
-    const JobRecord&, const std::vector<std::pair<uint64_t, std::vector<float>>>&, uint64_t) {
-  return absl::UnimplementedError(kUnsupportedJobs);
-}
-
-absl::StatusOr<uint64_t> PostgresStore::LastStagedId(uint64_t) {
-  return absl::UnimplementedError(kUnsupportedJobs);
-}
-
-absl::StatusOr<uint64_t> PostgresStore::CompleteReembed(const JobRecord&, double) {
-  return absl::UnimplementedError(kUnsupportedJobs);
 }
 
 absl::StatusOr<uint64_t> PostgresStore::LastSequence() {

@@ -7,8 +7,8 @@
 // (ChangesAfter, WaitForChange). Idempotency keys are a unique index; a lost connection is
 // UNAVAILABLE (nothing is acknowledged that did not commit) and the next call reconnects.
 // Tables are prefixed hitpr_, so the database may hold other things too.
-// Not on this backend (yet): snapshots (the database's own backups do that) and re-embedding
-// jobs; both answer UNIMPLEMENTED with the reason.
+// Not on this backend: the snapshot and job capabilities (snapshots() and jobs() are null;
+// the database's own backups take snapshots' place, and re-embedding is not offered here).
 
 #include <memory>
 #include <mutex>
@@ -29,6 +29,7 @@ class PostgresStore final : public Store {
                                                              double wait_s = 30);
   ~PostgresStore() override;
 
+  StoreKind kind() const override { return StoreKind::kPostgres; }
   std::string Describe() const override;
   bool shared() const override { return true; }
   absl::StatusOr<uint64_t> CreateMap(const MapRecord& map) override;
@@ -55,21 +56,8 @@ class PostgresStore final : public Store {
   absl::StatusOr<std::vector<PlaceRecord>> ListPlaces(const std::string& map, uint64_t after_id,
                                                       int limit, bool with_geometry,
                                                       bool with_source = false) override;
-  absl::StatusOr<SnapshotContents> WriteSnapshot(const std::string& path,
-                                                 const std::string& map) override;
-  absl::Status RestoreSnapshot(const std::string& path, const std::vector<std::string>& maps,
-                               bool replace) override;
   absl::StatusOr<StoreUsage> Usage() override;
-  absl::StatusOr<JobRecord> CreateJob(const JobRecord& job) override;
-  absl::StatusOr<JobRecord> GetJob(uint64_t id) override;
-  absl::StatusOr<std::vector<JobRecord>> ListJobs() override;
-  absl::Status FailJob(uint64_t id, const std::string& error, double now) override;
   absl::StatusOr<uint64_t> CountWithoutSource(const std::string& map) override;
-  absl::Status StageDescriptors(const JobRecord& job,
-                                const std::vector<std::pair<uint64_t, std::vector<float>>>& rows,
-                                uint64_t done) override;
-  absl::StatusOr<uint64_t> LastStagedId(uint64_t job) override;
-  absl::StatusOr<uint64_t> CompleteReembed(const JobRecord& job, double now) override;
 
   absl::StatusOr<uint64_t> LastSequence() override;
   absl::StatusOr<std::vector<Change>> ChangesAfter(uint64_t after, int max_transactions) override;

@@ -737,6 +737,12 @@ absl::StatusOr<SnapshotContents> ReadContents(sqlite3* c, const std::string& db)
   Stmt v(c, absl::StrCat("SELECT DISTINCT model_version FROM ", db, ".places ORDER BY 1").c_str());
   HITPR_RETURN_IF_ERROR(v.status());
   while (v.Step() == SQLITE_ROW) out.model_versions.push_back(v.Text(0));
+  Stmt schema(c,
+              absl::StrCat("SELECT value FROM ", db, ".meta WHERE key = 'schema_version'").c_str());
+  HITPR_RETURN_IF_ERROR(schema.status());
+  // A snapshot database written by WriteSnapshot has the store's schema (its tables are made
+  // by SchemaSql); one without the meta row is schema 2's.
+  out.schema_version = schema.Step() == SQLITE_ROW ? schema.Text(0) : std::string(kSchemaVersion);
   return out;
 }
 
@@ -794,8 +800,7 @@ absl::StatusOr<SnapshotContents> SqliteStore::WriteSnapshot(const std::string& o
   return contents;
 }
 
-absl::StatusOr<SnapshotContents> Store::InspectSnapshot(const std::string& path,
-                                                        int descriptor_dim) {
+absl::StatusOr<SnapshotContents> InspectSnapshot(const std::string& path, int descriptor_dim) {
   Connection c;
   HITPR_RETURN_IF_ERROR(OpenConnection(path, SQLITE_OPEN_READONLY, c));
   const std::string what = absl::StrCat("snapshot database ", path);
@@ -873,6 +878,21 @@ absl::StatusOr<SnapshotContents> Store::InspectSnapshot(const std::string& path,
                      " float32 values, its map is missing, or its id is not positive)"));
   } else if (rc != SQLITE_DONE) {
     return SqlError(c.db, "snapshot places");
+  }
+  // One map's descriptors of one model all have that model's length: a row a few bytes short
+  // (its checksum recomputed to match) would otherwise restore and never be found.
+  Stmt uneven(c.db,
+              "SELECT map, model_version, MIN(length(descriptor)), MAX(length(descriptor)) FROM "
+              "places GROUP BY map, model_version HAVING MIN(length(descriptor)) != "
+              "MAX(length(descriptor)) LIMIT 1");
+  HITPR_RETURN_IF_ERROR(uneven.status());
+  if (const int rc = uneven.Step(); rc == SQLITE_ROW) {
+    return absl::InvalidArgumentError(
+        absl::StrCat(what, ": map '", uneven.Text(0), "' holds descriptors of model '",
+                     uneven.Text(1), "' of different lengths (", uneven.Int(2) / 4, " to ",
+                     uneven.Int(3) / 4, " float32 values); expected one length per map and model"));
+  } else if (rc != SQLITE_DONE) {
+    return SqlError(c.db, "snapshot descriptor lengths");
   }
   return ReadContents(c.db, "main");
 }

@@ -15,12 +15,16 @@ struct sqlite3;
 
 namespace hitpr::server {
 
-class SqliteStore final : public Store {
+// Every capability: places, snapshots and jobs.
+class SqliteStore final : public Store, public SnapshotStore, public JobStore {
  public:
   static absl::StatusOr<std::unique_ptr<SqliteStore>> Open(const StoreOptions& options);
   ~SqliteStore() override;
 
+  StoreKind kind() const override { return StoreKind::kSqlite; }
   std::string Describe() const override { return path_; }
+  SnapshotStore* snapshots() override { return this; }
+  JobStore* jobs() override { return this; }
   absl::StatusOr<uint64_t> CreateMap(const MapRecord& map) override;
   absl::StatusOr<std::vector<MapRecord>> ListMaps() override;
   absl::StatusOr<uint64_t> DeleteMap(const std::string& name,

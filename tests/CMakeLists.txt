@@ -26,6 +26,11 @@ if(NOT HITPR_MODEL_ONLY)
 endif()
 
 if(NOT HITPR_MODEL_ONLY)
+  # The README's Quick start block, extracted from README.md and run as written.
+  add_test(NAME readme_quickstart
+    COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/readme/quickstart_test.py ${PROJECT_SOURCE_DIR}
+            $<TARGET_FILE_DIR:hitpr-server>)
+  set_tests_properties(readme_quickstart PROPERTIES TIMEOUT 600)
   add_test(NAME deploy_manifests
     COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/deploy/check_deploy.py ${PROJECT_SOURCE_DIR} ${CMAKE_BINARY_DIR})
   set_tests_properties(deploy_manifests PROPERTIES TIMEOUT 120)

@@ -21,14 +21,16 @@ struct RevisitOptions {
   int max_n = 25;  // recall@1..max_n is reported
   // A fixed split instead of the sliding database (the BEVPlace protocol): database = frames
   // [0, database_end), queries = frames >= query_begin; recall@1% then takes 1 % of the
-  // database. -1: the sliding database of frames <= q - exclude.
+  // database. -1: the sliding database of frames <= q - exclude (queries still only from
+  // query_begin on: a leave-out of the first frames as queries).
   int database_end = -1;
   int query_begin = 0;
 };
 
 // The number of database frames of query q (the database is always frames 0 .. n - 1).
 inline int DatabaseSize(const RevisitOptions& o, int q) {
-  return o.database_end >= 0 ? (q >= o.query_begin ? o.database_end : 0) : q - o.exclude + 1;
+  if (q < o.query_begin) return 0;
+  return o.database_end >= 0 ? o.database_end : q - o.exclude + 1;
 }
 
 // The BEVPlace protocol (zjuluolun/BEVPlace2's tables): the first N frames are the database

@@ -363,10 +363,10 @@ absl::StatusOr<Report> RunPnv(const RunOptions& o, const std::string& root) {
 
 absl::StatusOr<Report> Run(const RunOptions& o) {
   const std::string& spec = o.dataset;
-  const auto colon = spec.find(':');
-  if (colon == std::string::npos)
+  if (spec.find(':') == std::string::npos)
     return absl::InvalidArgumentError("--dataset FORMAT:PATH is required");
-  const std::string kind = spec.substr(0, colon), path = spec.substr(colon + 1);
+  HITPR_ASSIGN_OR_RETURN(const pointcloud::DatasetSpec parsed, pointcloud::ParseDatasetSpec(spec));
+  const std::string kind = pointcloud::DatasetFormatName(parsed.format), path = parsed.path;
   const std::string protocol = !o.protocol.empty() ? o.protocol
                                : kind == "pnv"     ? "pnv"
                                                    : "kitti-revisit";
@@ -402,8 +402,7 @@ absl::StatusOr<Report> Run(const RunOptions& o) {
         "KITTI revisit protocol + LoGG3D-Net F1max (revisit 3 m, far 20 m, last 30 s excluded)";
   }
   report.f1 = scoring.f1;
-  HITPR_ASSIGN_OR_RETURN(auto format, pointcloud::ParseDatasetFormat(kind));
-  HITPR_ASSIGN_OR_RETURN(auto dataset, pointcloud::OpenDataset(format, path));
+  HITPR_ASSIGN_OR_RETURN(auto dataset, pointcloud::OpenDatasetSpec(parsed));
   const auto has = [&](const char* m) {
     return std::find(o.methods.begin(), o.methods.end(), m) != o.methods.end();
   };

@@ -217,12 +217,8 @@ absl::Status ReadCache(const std::string& path, const std::string& key, Sequence
 absl::StatusOr<Sequence> LoadSequence(const std::string& spec, const HiTPRConfig& config,
                                       const TupleOptions& tuples, int limit,
                                       const std::string& cache_dir, const Notify& note) {
-  const auto colon = spec.find(':');
-  if (colon == std::string::npos) {
-    return absl::InvalidArgumentError(absl::StrCat("dataset '", spec, "': expected FORMAT:PATH"));
-  }
-  HITPR_ASSIGN_OR_RETURN(auto format, pointcloud::ParseDatasetFormat(spec.substr(0, colon)));
-  HITPR_ASSIGN_OR_RETURN(auto ds, pointcloud::OpenDataset(format, spec.substr(colon + 1)));
+  HITPR_ASSIGN_OR_RETURN(const pointcloud::DatasetSpec parsed, pointcloud::ParseDatasetSpec(spec));
+  HITPR_ASSIGN_OR_RETURN(auto ds, pointcloud::OpenDatasetSpec(parsed));
   HITPR_ASSIGN_OR_RETURN(auto pipeline,
                          pointcloud::PipelineForInput(config.bev_pipeline(), ds.cloud_format));
   pipeline.num_points = static_cast<std::size_t>(config.num_points);
@@ -235,10 +231,11 @@ absl::StatusOr<Sequence> LoadSequence(const std::string& spec, const HiTPRConfig
   const auto t0 = Clock::now();
   std::error_code ec;
   const std::string key =
-      absl::StrCat("dataset ", spec.substr(0, colon), ":",
-                   fs::weakly_canonical(spec.substr(colon + 1), ec).string(), " pipeline ",
-                   config.bev_pipeline(), " version ", pointcloud::kPreprocessVersion, " points ",
-                   s.points, " cells ", s.cells, " k ", s.k, " frames ", n);
+      absl::StrCat("dataset ", pointcloud::DatasetFormatName(parsed.format), ":",
+                   fs::weakly_canonical(parsed.path, ec).string(),
+                   parsed.ranged() ? absl::StrCat("#", parsed.first, "-", parsed.last) : "",
+                   " pipeline ", config.bev_pipeline(), " version ", pointcloud::kPreprocessVersion,
+                   " points ", s.points, " cells ", s.cells, " k ", s.k, " frames ", n);
   const std::string cache =
       cache_dir.empty() ? "" : absl::StrFormat("%s/%016x.seq", cache_dir, Fnv1a(key));
   bool cached = false;
@@ -405,13 +402,15 @@ std::vector<int> HardCandidates(const Sequence& s, int query, int count) {
 
 // The descriptors as the extractor makes them: with the polar spectrum appended when the
 // configuration has one (AppendSpectrum).
-eval::RevisitResult Validate(internal::HiTPRNet& net, const Sequence& val) {
+eval::RevisitResult Validate(internal::HiTPRNet& net, const Sequence& val, int queries_from) {
   std::vector<const float*> clouds;
   for (int f = 0; f < val.frames(); ++f)
     clouds.push_back(val.xyz.data() + static_cast<std::size_t>(f) * val.points * 3);
   auto d = AppendSpectrum(net->config(), Embed(net, val), clouds, val.points).contiguous();
   std::vector<float> desc(d.data_ptr<float>(), d.data_ptr<float>() + d.numel());
-  return eval::EvaluateRevisit(val.positions, desc, static_cast<int>(d.size(1)));
+  eval::RevisitOptions options;
+  options.query_begin = queries_from;
+  return eval::EvaluateRevisit(val.positions, desc, static_cast<int>(d.size(1)), options);
 }
 
 // Augmentation of one training cloud (a copy) in place: point dropout (then its cells are
@@ -782,7 +781,7 @@ absl::StatusOr<TrainStep> Trainer::Step() {
 absl::StatusOr<TrainValidation> Trainer::Validate() {
   Impl& t = *impl_;
   if (!t.val) return absl::FailedPreconditionError("train: no validation sequence (--val)");
-  const auto r = train::Validate(t.net, *t.val);
+  const auto r = train::Validate(t.net, *t.val, t.o.val_queries_from);
   TrainValidation v{100 * r.recall_at[0], 100 * r.recall_one_percent, false};
   if (r.recall_at[0] > t.best_r1 ||
       (r.recall_at[0] == t.best_r1 && r.recall_one_percent > t.best_r1p)) {

@@ -58,6 +58,9 @@ struct TrainOptions {
   int keep_every = 0;
   int eval_every = 1000;
   int exclude_window = 50;  // frames: temporal neighbours are no positives (single sequences)
+  // Validation queries are the frames from this position of `val` on (its earlier frames are
+  // database only): a leave-out validation over a range whose first part trains.
+  int val_queries_from = 0;
   double positive_radius = 10, negative_radius = 50;
   bool yaw_augment = true;   // a random rotation about z per training cloud
   double yaw_max_deg = 180;  // ... uniform in [-yaw_max_deg, yaw_max_deg] (180: any heading)

@@ -6,6 +6,16 @@
 
 namespace hitpr::server {
 
+absl::Status CheckMessageSize(const google::protobuf::Message& message, int64_t limit,
+                              const char* what) {
+  const std::size_t bytes = message.ByteSizeLong();
+  if (limit > 0 && bytes > static_cast<std::size_t>(limit)) {
+    return absl::ResourceExhaustedError(absl::StrCat(what, " of ", bytes, " bytes; at most ", limit,
+                                                     " are accepted (max_message_bytes)"));
+  }
+  return absl::OkStatus();
+}
+
 absl::StatusOr<CloudInput> DecodeCloud(const v1::PointCloud& cloud, int64_t max_points,
                                        const char* field) {
   int stride = 0;

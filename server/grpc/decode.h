@@ -11,6 +11,12 @@
 
 namespace hitpr::server {
 
+// ResourceExhausted when `message` is over `limit` bytes (0 = no limit): the one size rule of
+// every RPC, unary or streamed, each streamed message on its own. `what` names it in the error
+// ("request", "ingest message", "restore message").
+absl::Status CheckMessageSize(const google::protobuf::Message& message, int64_t limit,
+                              const char* what = "request");
+
 // Decodes a wire cloud, checking the byte length against layout and num_points before
 // copying. `max_points` bounds the allocation.
 absl::StatusOr<CloudInput> DecodeCloud(const v1::PointCloud& cloud, int64_t max_points,

@@ -102,14 +102,8 @@ class StreamReader {
 absl::Status RunIngest(MapCore& core, grpc::ServerContext* ctx,
                        grpc::ServerReaderWriter<v1::IngestResponse, v1::IngestRequest>* stream,
                        int64_t max_message_bytes) {
-  auto too_big = [&](const v1::IngestRequest& m) -> absl::Status {
-    const std::size_t bytes = m.ByteSizeLong();
-    if (max_message_bytes > 0 && bytes > static_cast<std::size_t>(max_message_bytes)) {
-      return absl::ResourceExhaustedError(absl::StrCat("ingest message of ", bytes,
-                                                       " bytes; at most ", max_message_bytes,
-                                                       " are accepted (max_message_bytes)"));
-    }
-    return absl::OkStatus();
+  auto too_big = [&](const v1::IngestRequest& m) {
+    return CheckMessageSize(m, max_message_bytes, "ingest message");
   };
   // The first message decides the map, before any thread starts: an unknown map ends the
   // stream with its own code (not CANCELLED).

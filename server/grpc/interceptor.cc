@@ -5,6 +5,9 @@
 #include <string>
 
 #include "absl/status/status.h"
+#include "absl/strings/str_cat.h"
+#include "google/protobuf/descriptor.h"
+#include "hitpr/v1/hitpr.grpc.pb.h"
 #include "server/metrics.h"
 
 namespace hitpr::server {
@@ -38,22 +41,23 @@ class RequestMetricsInterceptor : public grpc::experimental::Interceptor {
 }  // namespace
 
 std::string MethodLabel(const char* full_method) {
-  static const std::set<std::string> known = {
-      "/hitpr.v1.MapServer/CreateMap",
-      "/hitpr.v1.MapServer/ListMaps",
-      "/hitpr.v1.MapServer/DeleteMap",
-      "/hitpr.v1.MapServer/RebuildMap",
-      "/hitpr.v1.MapServer/AddPlace",
-      "/hitpr.v1.MapServer/IngestPlaces",
-      "/hitpr.v1.MapServer/QueryPlace",
-      "/hitpr.v1.MapServer/QueryByDescriptor",
-      "/hitpr.v1.MapServer/ComputeDescriptor",
-      "/hitpr.v1.MapServer/GetPlace",
-      "/hitpr.v1.MapServer/DeletePlaces",
-      "/hitpr.v1.MapServer/GetStats",
-      "/grpc.health.v1.Health/Check",
-      "/grpc.health.v1.Health/Watch",
-      "/grpc.reflection.v1alpha.ServerReflection/ServerReflectionInfo"};
+  // Every method of the services this server registers, from their generated descriptors, so
+  // that a new RPC is labelled by its name without a list to keep in step.
+  static const std::set<std::string> known = [] {
+    std::set<std::string> names;
+    const auto* pool = google::protobuf::DescriptorPool::generated_pool();
+    for (const char* service : {"hitpr.v1.MapServer", "grpc.health.v1.Health",
+                                "grpc.reflection.v1alpha.ServerReflection"}) {
+      const google::protobuf::ServiceDescriptor* d = pool->FindServiceByName(service);
+      if (d == nullptr) continue;  // reflection's descriptor is linked only with its plugin
+      for (int i = 0; i < d->method_count(); ++i) {
+        names.insert(absl::StrCat("/", service, "/", d->method(i)->name()));
+      }
+    }
+    // The reflection plugin's descriptor may be absent from the generated pool.
+    names.insert("/grpc.reflection.v1alpha.ServerReflection/ServerReflectionInfo");
+    return names;
+  }();
   const std::string m = full_method ? full_method : "";
   if (!known.count(m)) return "unknown";
   return m.substr(m.rfind('/') + 1);

@@ -19,8 +19,8 @@
 #include "absl/strings/strip.h"
 #include "common/status.h"
 #include "common/strings.h"
+#include "server/core_metrics.h"
 #include "server/grpc/interceptor.h"
-#include "server/metrics.h"
 
 namespace hitpr::server {
 
@@ -285,7 +285,7 @@ absl::Status HitprServer::StartMetrics() {
     MapCore* core = self->service_.core();
     std::optional<CoreStats> stats;
     if (core) stats = core->Stats();
-    res.set_content(Metrics::Global().Render(stats ? &*stats : nullptr),
+    res.set_content(RenderMetrics(stats ? &*stats : nullptr),
                     "text/plain; version=0.0.4; charset=utf-8");
   });
   metrics_port_ = port == 0 ? metrics_http_->bind_to_any_port(host)

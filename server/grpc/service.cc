@@ -161,15 +161,6 @@ grpc::Status ToGrpcStatus(const absl::Status& s) {
   return grpc::Status(Code(s.code()), Escaped(s.message()));
 }
 
-absl::Status CheckMessageSize(const google::protobuf::Message& m, int64_t limit) {
-  const std::size_t bytes = m.ByteSizeLong();
-  if (limit > 0 && bytes > static_cast<std::size_t>(limit)) {
-    return absl::ResourceExhaustedError(absl::StrCat("request of ", bytes, " bytes; at most ",
-                                                     limit, " are accepted (max_message_bytes)"));
-  }
-  return absl::OkStatus();
-}
-
 template <typename Fn>
 grpc::Status MapService::Handle(const char* rpc, grpc::ServerContext* ctx,
                                 const google::protobuf::Message* req, Fn fn) {
@@ -392,7 +383,7 @@ grpc::Status MapService::GetStats(grpc::ServerContext* ctx, const v1::GetStatsRe
       m->set_stored_bytes(ms.stored_bytes);
     }
     resp->set_store_file_bytes(s.store_file_bytes);
-    resp->set_store(s.replica ? "postgres" : "sqlite");
+    resp->set_store(StoreKindName(s.store));
     resp->set_applied_sequence(s.applied_sequence);
     resp->set_store_sequence(s.store_sequence);
     resp->set_store_free_bytes(s.store_free_bytes);
@@ -473,8 +464,9 @@ grpc::Status MapService::DownloadSnapshot(grpc::ServerContext* ctx,
 grpc::Status MapService::RestoreSnapshot(grpc::ServerContext* ctx,
                                          grpc::ServerReader<v1::RestoreSnapshotRequest>* reader,
                                          v1::RestoreSnapshotResponse* resp) {
-  return Handle("RestoreSnapshot", ctx, nullptr,
-                [&](MapCore& core) { return RunRestore(core, ctx, reader, resp); });
+  return Handle("RestoreSnapshot", ctx, nullptr, [&](MapCore& core) {
+    return RunRestore(core, ctx, reader, resp, max_message_bytes_);
+  });
 }
 
 namespace {

@@ -1,5 +1,6 @@
 #include "server/grpc/snapshots.h"
 
+#include <spdlog/spdlog.h>
 #include <sys/statvfs.h>
 
 #include <filesystem>
@@ -7,6 +8,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "common/status.h"
+#include "server/grpc/decode.h"
 
 namespace hitpr::server {
 
@@ -69,10 +71,13 @@ absl::Status RunDownload(MapCore& core, grpc::ServerContext* ctx,
 
 absl::Status RunRestore(MapCore& core, grpc::ServerContext* ctx,
                         grpc::ServerReader<v1::RestoreSnapshotRequest>* reader,
-                        v1::RestoreSnapshotResponse* resp) {
+                        v1::RestoreSnapshotResponse* resp, int64_t max_message_bytes) {
+  // Refused before the upload when this server's store cannot restore at all.
+  HITPR_RETURN_IF_ERROR(core.CheckSnapshotsSupported());
   v1::RestoreSnapshotRequest msg;
   if (!reader->Read(&msg))
     return absl::InvalidArgumentError("restore: the upload ended before its options");
+  HITPR_RETURN_IF_ERROR(CheckMessageSize(msg, max_message_bytes, "restore message"));
   if (!msg.has_options()) {
     return absl::InvalidArgumentError(
         "restore: the first message must carry options (maps, replace, total_bytes)");
@@ -89,17 +94,27 @@ absl::Status RunRestore(MapCore& core, grpc::ServerContext* ctx,
   const std::string dir = std::filesystem::path(spool.path).parent_path().string();
   if (::statvfs(dir.c_str(), &fs) == 0) {
     const uint64_t free_bytes = static_cast<uint64_t>(fs.f_bavail) * fs.f_frsize;
-    if (free_bytes / 3 < total) {
-      return absl::ResourceExhaustedError(absl::StrCat("restore: an upload of ", total,
-                                                       " bytes needs ", 3 * total, " free bytes; ",
-                                                       free_bytes, " are free"));
+    // total > free / 3, without computing 3 * total (which wraps for a hostile total).
+    if (total > free_bytes / 3) {
+      spdlog::warn(
+          "restore refused: an upload of {} bytes needs 3 times that free in {}; {} "
+          "bytes are free",
+          total, dir, free_bytes);
+      return absl::ResourceExhaustedError(
+          absl::StrCat("restore: an upload of ", total,
+                       " bytes needs three times that much free disk space on the server, which "
+                       "it does not have"));
     }
   }
   std::ofstream out(spool.path, std::ios::binary | std::ios::trunc);
-  if (!out) return absl::UnavailableError(absl::StrCat("restore: cannot write ", spool.path));
+  if (!out) {
+    spdlog::error("restore: cannot write the upload spool {}", spool.path);
+    return absl::UnavailableError("restore: the server cannot spool the upload");
+  }
   uint64_t received = 0;
   while (reader->Read(&msg)) {
     if (ctx->IsCancelled()) return absl::CancelledError("the client cancelled the restore");
+    HITPR_RETURN_IF_ERROR(CheckMessageSize(msg, max_message_bytes, "restore message"));
     if (!msg.has_chunk() && msg.has_options()) {
       return absl::InvalidArgumentError("restore: options may only come in the first message");
     }
@@ -109,9 +124,10 @@ absl::Status RunRestore(MapCore& core, grpc::ServerContext* ctx,
           absl::StrCat("restore: received more than options.total_bytes = ", total));
     }
     out.write(msg.chunk().data(), static_cast<std::streamsize>(msg.chunk().size()));
-    if (!out)
-      return absl::ResourceExhaustedError(
-          absl::StrCat("restore: writing the upload failed (disk full?)"));
+    if (!out) {
+      spdlog::error("restore: writing the upload spool {} failed", spool.path);
+      return absl::ResourceExhaustedError("restore: writing the upload failed (disk full?)");
+    }
   }
   if (ctx->IsCancelled()) return absl::CancelledError("the client cancelled the restore");
   if (received != total) {

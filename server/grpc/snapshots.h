@@ -18,8 +18,11 @@ absl::Status RunDownload(MapCore& core, grpc::ServerContext* ctx,
                          const v1::DownloadSnapshotRequest& req,
                          grpc::ServerWriter<v1::SnapshotChunk>* writer);
 
+// Every message is held to `max_message_bytes` (0 = no limit), as every other RPC's. A store
+// without snapshots (postgres) is refused before the upload is read. The caller sees what was
+// wrong with its upload; the server's paths and free space go to the server's log only.
 absl::Status RunRestore(MapCore& core, grpc::ServerContext* ctx,
                         grpc::ServerReader<v1::RestoreSnapshotRequest>* reader,
-                        v1::RestoreSnapshotResponse* resp);
+                        v1::RestoreSnapshotResponse* resp, int64_t max_message_bytes);
 
 }  // namespace hitpr::server

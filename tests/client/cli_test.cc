@@ -75,7 +75,7 @@ class CliTest : public ::testing::Test {
   static uint64_t FinishedIngests() {
     uint64_t n = 0;
     const std::string prefix = "hitpr_requests_total{method=\"IngestPlaces\",";
-    for (absl::string_view line : absl::StrSplit(server::Metrics::Global().Render(nullptr), '\n')) {
+    for (absl::string_view line : absl::StrSplit(server::Metrics::Global().Render(), '\n')) {
       if (!absl::StartsWith(line, prefix)) continue;
       uint64_t v = 0;
       if (absl::SimpleAtoi(line.substr(line.rfind(' ') + 1), &v)) n += v;
@@ -169,11 +169,33 @@ TEST_F(CliTest, IngestEveryFormatAndRerunAddsNothing) {
     EXPECT_THAT(out2, HasSubstr(absl::StrCat("0 added, ", c.n, " already there"))) << c.format;
     EXPECT_EQ(Places("m-" + c.format), c.n);
   }
+  // Every metric format gets the pipeline of the server's model (this test's paper-style
+  // network: "bev"); only PointNetVLAD submaps, normalised without a metric scale, "pnv".
   auto maps = server_->core()->ListMaps();
   for (const auto& m : maps) {
-    const std::string want =
-        (m.record.name == "m-kitti-bev" || m.record.name == "m-kitti") ? "bev" : "pnv";
+    const std::string want = m.record.name == "m-pnv" ? "pnv" : "bev";
     EXPECT_EQ(m.record.settings.pipeline, want) << m.record.name;
+  }
+  // A pipeline asked for: the map is created with it; `map create` likewise, with an index.
+  ASSERT_EQ(Run("ingest --map m-asked --pipeline pnv --format files " + dir_ + "/files").first, 0);
+  auto [rc_create, out_create] = Run("map create --map m-created --pipeline bev-disc --index flat");
+  EXPECT_EQ(rc_create, 0) << out_create;
+  EXPECT_THAT(out_create, HasSubstr("created map 'm-created' (pipeline bev-disc, index flat)"));
+  // An existing map keeps its pipeline: asking for another is refused, nothing added.
+  auto [rc_other, out_other] =
+      Run("ingest --map m-asked --pipeline bev --format files " + dir_ + "/files", true);
+  EXPECT_NE(rc_other, 0);
+  EXPECT_THAT(out_other, HasSubstr("exists with pipeline pnv"));
+  EXPECT_NE(Run("map create --map m-bad --pipeline lidar").first, 0);
+  auto [rc_maps, out_maps] = Run("maps");
+  EXPECT_EQ(rc_maps, 0);
+  EXPECT_THAT(out_maps, ::testing::ContainsRegex("m-created +0 +bev-disc +flat"));
+  for (const auto& m : server_->core()->ListMaps()) {
+    if (m.record.name == "m-asked") {
+      EXPECT_EQ(m.record.settings.pipeline, "pnv");
+    } else if (m.record.name == "m-created") {
+      EXPECT_EQ(m.record.settings.pipeline, "bev-disc");
+    }
   }
   // A missing folder: exit status non-zero, nothing added.
   EXPECT_NE(Run("ingest --map m-x --format kitti " + dir_ + "/nope").first, 0);

@@ -1,6 +1,8 @@
-// Replicas over one PostgreSQL (issue 15), as real processes: kill -9 of the replica an ingest
-// streams to, and the client resuming on the other. Skips only without PostgreSQL.
+// Replicas over one PostgreSQL, as real processes: kill -9 of the replica an ingest streams to,
+// and the client resuming on the other; health, metrics and refusals of a replica whose store
+// lacks a capability. Skips only without PostgreSQL.
 
+#include <grpcpp/grpcpp.h>
 #include <gtest/gtest.h>
 #include <httplib.h>
 #include <signal.h>
@@ -11,6 +13,7 @@
 #include <set>
 
 #include "client/map_client.h"
+#include "hitpr/v1/hitpr.grpc.pb.h"
 #include "server/grpc/server.h"
 #include "tests/process_util.h"
 #include "tests/server/postgres_fixture.h"
@@ -166,6 +169,26 @@ TEST(ReplicaFailoverTest, HealthIsNotServingWhileTheStoreIsDownAndMetricsShowThe
   ASSERT_TRUE(metrics);
   EXPECT_NE(metrics->body.find("hitpr_replica_lag_sequences 0"), std::string::npos);
   EXPECT_NE(metrics->body.find("hitpr_replica_applied_sequence 2"), std::string::npos);
+
+  // A restore is refused before its upload is read: this store takes no snapshots. (Were the
+  // upload read, this one, options without the 1,000 bytes they announce, would fail as short.)
+  {
+    auto stub =
+        v1::MapServer::NewStub(grpc::CreateChannel(o.target, grpc::InsecureChannelCredentials()));
+    grpc::ClientContext ctx;
+    ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
+    v1::RestoreSnapshotResponse resp;
+    auto writer = stub->RestoreSnapshot(&ctx, &resp);
+    v1::RestoreSnapshotRequest first;
+    first.mutable_options()->set_total_bytes(1000);
+    writer->Write(first);
+    writer->WritesDone();
+    const grpc::Status st = writer->Finish();
+    EXPECT_EQ(st.error_code(), grpc::StatusCode::UNIMPLEMENTED) << st.error_message();
+    EXPECT_NE(st.error_message().find("snapshots are not supported on the postgres store"),
+              std::string::npos)
+        << st.error_message();
+  }
 
   ASSERT_TRUE(pg.Stop());
   EXPECT_TRUE(eventually(false, 10)) << "still SERVING with the store down";

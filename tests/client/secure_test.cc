@@ -69,7 +69,7 @@ TEST(SecureServerTest, MutualTlsTokensScopesAndMetrics) {
   c.tokens =
       absl::StrCat("ops admin ", kAdmin, "; mapper write ", kWriter, "; robot read ", kReader);
   // Counters are process-wide: this test checks what its own calls added to them.
-  const std::string before = server::Metrics::Global().Render(nullptr);
+  const std::string before = server::Metrics::Global().Render();
   auto srv = server::HitprServer::Start(c);
   ASSERT_TRUE(srv.ok()) << srv.status();
   ASSERT_TRUE((*srv)->WaitReady().ok());

@@ -25,3 +25,6 @@ set_tests_properties(average_cli PROPERTIES TIMEOUT 300)
 add_test(NAME derive_cli COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/derive_cli.py
   $<TARGET_FILE:hitpr-model> ${PROJECT_SOURCE_DIR}/model/default/hitpr-default.pt)
 set_tests_properties(derive_cli PROPERTIES TIMEOUT 300)
+
+add_test(NAME model_cli_flags COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/cli_flags.py $<TARGET_FILE:hitpr-model>)
+set_tests_properties(model_cli_flags PROPERTIES TIMEOUT 120)

@@ -54,7 +54,7 @@ assert rows["mean"][1] == rows["shipped"][1], "the mean of one file twice embeds
 # option `average` does not take is refused.
 missing = os.path.join(root, "nope.pt")
 bad = run("average", "--checkpoints", f"{shipped},{missing}", "--out", os.path.join(root, "x.pt"))
-assert bad.returncode == 1 and missing in bad.stderr, (bad.returncode, bad.stderr)
+assert bad.returncode == 2 and missing in bad.stderr, (bad.returncode, bad.stderr)
 assert not os.path.exists(os.path.join(root, "x.pt"))
 usage = run("average", "--checkpoints", shipped)
 assert usage.returncode == 2 and "--checkpoints and --out are required" in usage.stderr, usage.stderr

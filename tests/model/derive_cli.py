@@ -139,5 +139,5 @@ usage = run("derive", "--checkpoint", shipped, "--out", bad_out)
 assert usage.returncode == 2 and "--checkpoint, --set and --out are required" in usage.stderr, usage.stderr
 missing = os.path.join(root, "nope.pt")
 gone = run("derive", "--checkpoint", missing, "--set", "polar_rings=2", "--out", bad_out)
-assert gone.returncode == 1 and missing in gone.stderr, gone.stderr
+assert gone.returncode == 2 and missing in gone.stderr, gone.stderr
 print("derive_cli: ok")

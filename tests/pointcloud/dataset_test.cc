@@ -67,6 +67,57 @@ TEST(DatasetTest, KittiBevFixture) {
   EXPECT_THAT(std::string(bad.status().message()), HasSubstr("line 2 has 7 values"));
 }
 
+TEST(DatasetSpecTest, ParsesFormatPathAndFrameRange) {
+  auto plain = ParseDatasetSpec("kitti-bev:/data/00");
+  ASSERT_TRUE(plain.ok()) << plain.status();
+  EXPECT_EQ(plain->format, DatasetFormat::kKittiBev);
+  EXPECT_EQ(plain->path, "/data/00");
+  EXPECT_FALSE(plain->ranged());
+  auto ranged = ParseDatasetSpec("kitti-bev:/data/00#0-2999");
+  ASSERT_TRUE(ranged.ok()) << ranged.status();
+  EXPECT_EQ(ranged->path, "/data/00");
+  EXPECT_EQ(ranged->first, 0);
+  EXPECT_EQ(ranged->last, 2999);
+  EXPECT_TRUE(ranged->ranged());
+  // A '#' that is not a range belongs to the path.
+  auto hash_path = ParseDatasetSpec("files:/scans/run#2");
+  ASSERT_TRUE(hash_path.ok());
+  EXPECT_EQ(hash_path->path, "/scans/run#2");
+  EXPECT_FALSE(hash_path->ranged());
+  EXPECT_THAT(std::string(ParseDatasetSpec("kitti-bev:/d#9-3").status().message()),
+              HasSubstr("is empty"));
+  EXPECT_THAT(std::string(ParseDatasetSpec("/data/00").status().message()),
+              HasSubstr("expected FORMAT:PATH"));
+  EXPECT_THAT(std::string(ParseDatasetSpec("velodyne:/d").status().message()),
+              HasSubstr("'velodyne' is unknown"));
+}
+
+TEST(DatasetSpecTest, RangeKeepsFrameNumbers) {
+  const std::string dir = hitpr::testing::TempDir("kittibev-range");
+  Gray8 img{151, 151, std::vector<uint8_t>(151 * 151, 0)};
+  img.pixels[70 * 151 + 70] = 255;
+  auto png = EncodeGray8Png(img);
+  ASSERT_TRUE(png.ok());
+  std::string poses;
+  for (int i = 0; i < 5; ++i) {
+    Write(absl::StrCat(dir, "/imgs/00000", i, ".png"), *png);
+    poses += absl::StrCat("1 0 0 ", i, " 0 1 0 0 0 0 1 0\n");
+  }
+  Write(dir + "/pose.txt", poses);
+  auto ds = OpenDatasetSpec(absl::StrCat("kitti-bev:", dir, "#1-3"));
+  ASSERT_TRUE(ds.ok()) << ds.status();
+  ASSERT_EQ(ds->frames.size(), 3u);
+  EXPECT_EQ(ds->frames[0].index, 1);
+  EXPECT_EQ(ds->frames[2].index, 3);
+  EXPECT_DOUBLE_EQ(ds->frames[2].pose->position[0], 3.0);
+  auto tail = OpenDatasetSpec(absl::StrCat("kitti-bev:", dir, "#3-99"));
+  ASSERT_TRUE(tail.ok());
+  EXPECT_EQ(tail->frames.size(), 2u);
+  EXPECT_THAT(
+      std::string(OpenDatasetSpec(absl::StrCat("kitti-bev:", dir, "#5-9")).status().message()),
+      HasSubstr("has 5 frames"));
+}
+
 TEST(DatasetTest, KittiFixtureAppliesCalibration) {
   const std::string dir = hitpr::testing::TempDir("kitti");
   Write(dir + "/velodyne/000000.bin", SerializeKittiBin(Tiny(0)));

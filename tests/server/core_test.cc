@@ -7,6 +7,7 @@
 
 #include "pointcloud/preprocess.h"
 #include "server/store.h"
+#include "server/store_factory.h"
 #include "tests/server/poisoned_model.h"
 #include "tests/server/test_util.h"
 #include "tests/test_support.h"
@@ -145,7 +146,7 @@ TEST(CoreTest, APoisonedMapLoadsAsUnavailableAndCanBeRepaired) {
   const std::string version =
       (*model::DescriptorExtractor::Create(testing::TinyModel()))->model_version();
   {
-    auto store = Store::Create({dir + "/hitpr.db", ""});
+    auto store = OpenStore({dir + "/hitpr.db", ""});
     ASSERT_TRUE(store.ok()) << store.status();
     for (const char* name : {"good", "bad", "worse"})
       ASSERT_TRUE((*store)->CreateMap({name, {}, 1.0}).ok());

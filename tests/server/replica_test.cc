@@ -13,6 +13,7 @@
 
 #include "server/core.h"
 #include "server/store.h"
+#include "server/store_factory.h"
 #include "tests/server/postgres_fixture.h"
 #include "tests/server/test_util.h"
 #include "tests/test_support.h"
@@ -52,7 +53,7 @@ PlaceRecord Record(const std::string& map, uint64_t seed, const std::string& key
 
 TEST(PostgresStoreTest, KeepsPlacesKeysDeletesAndAGapFreeChangeFeed) {
   HITPR_START_POSTGRES(pg, "store");
-  auto opened = Store::Create({"", pg.url()});
+  auto opened = OpenStore({"", pg.url()});
   ASSERT_TRUE(opened.ok()) << opened.status();
   Store& store = **opened;
   EXPECT_TRUE(store.shared());
@@ -158,12 +159,14 @@ TEST(PostgresStoreTest, KeepsPlacesKeysDeletesAndAGapFreeChangeFeed) {
   ASSERT_EQ(gone->size(), 1u);
   EXPECT_EQ((*gone)[0].kind, Change::Kind::kMapDeleted);
   EXPECT_EQ((*gone)[0].incarnation, 1u);
-  // Not on this backend: said so, not faked.
-  EXPECT_EQ(store.WriteSnapshot("/tmp/x", "").status().code(), absl::StatusCode::kUnimplemented);
+  // Not on this backend: the capabilities are absent, not faked.
+  EXPECT_EQ(store.kind(), StoreKind::kPostgres);
+  EXPECT_EQ(store.snapshots(), nullptr);
+  EXPECT_EQ(store.jobs(), nullptr);
 
   // Reopening migrates nothing and keeps the counters.
   opened->reset();
-  auto again = Store::Create({"", pg.url()});
+  auto again = OpenStore({"", pg.url()});
   ASSERT_TRUE(again.ok()) << again.status();
   EXPECT_EQ(*(*again)->LastSequence(), map_seq);
 }
@@ -172,8 +175,8 @@ TEST(PostgresStoreTest, KeepsPlacesKeysDeletesAndAGapFreeChangeFeed) {
 // place's change once, and one idempotency key gives one place across both.
 TEST(PostgresStoreTest, ConcurrentReplicasWriteGapFreeSequencesAndShareKeys) {
   HITPR_START_POSTGRES(pg, "concurrent");
-  auto s1 = Store::Create({"", pg.url()});
-  auto s2 = Store::Create({"", pg.url()});
+  auto s1 = OpenStore({"", pg.url()});
+  auto s2 = OpenStore({"", pg.url()});
   ASSERT_TRUE(s1.ok() && s2.ok());
   ASSERT_TRUE((*s1)->CreateMap({"m", MapSettings{}, 1}).ok());
   std::map<std::string, std::set<uint64_t>> ids_by_key;
@@ -329,6 +332,19 @@ TEST(ReplicaTest, TwoReplicasServeTheSameMapsWithReadYourWrites) {
   const CoreStats st = A.Stats();
   EXPECT_TRUE(st.replica);
   EXPECT_EQ(st.applied_sequence, re->sequence);
+
+  // Snapshots and jobs are capabilities this store lacks: refused with what to do instead.
+  EXPECT_EQ(A.CheckSnapshotsSupported().code(), absl::StatusCode::kUnimplemented);
+  auto snap = A.CreateSnapshot("");
+  EXPECT_EQ(snap.status().code(), absl::StatusCode::kUnimplemented);
+  EXPECT_NE(std::string(snap.status().message()).find("pg_dump"), std::string::npos);
+  EXPECT_EQ(A.RestoreSnapshot(dir + "/none.hps", {}, false).status().code(),
+            absl::StatusCode::kUnimplemented);
+  EXPECT_EQ(A.ReembedMap("m", A.model_version()).status().code(), absl::StatusCode::kUnimplemented);
+  auto jobs = A.ListJobs();
+  ASSERT_TRUE(jobs.ok());
+  EXPECT_TRUE(jobs->empty());
+  EXPECT_EQ(A.GetJob(1).status().code(), absl::StatusCode::kNotFound);
 }
 
 // A replica started after the others have written catches up before it says it is ready.

@@ -21,6 +21,7 @@
 #include "pointcloud/preprocess.h"
 #include "pointcloud/synthetic.h"
 #include "server/grpc/health.h"
+#include "server/grpc/interceptor.h"
 #include "server/grpc/server.h"
 #include "tests/process_util.h"
 #include "tests/server/test_util.h"
@@ -1025,7 +1026,21 @@ void RunBadInputCatalogue(ServerConfig config) {
        },
        grpc::StatusCode::INVALID_ARGUMENT, "is not a hitpr snapshot"},
       {"restore larger than the free disk", [&] { return restore({options(1ull << 60)}); },
-       grpc::StatusCode::RESOURCE_EXHAUSTED, "free bytes"},
+       grpc::StatusCode::RESOURCE_EXHAUSTED,
+       "an upload of 1152921504606846976 bytes needs three times that much free disk space on "
+       "the server, which it does not have"},
+      // Three times this wraps around in 64 bits: still refused, for what it is.
+      {"restore whose size times three overflows",
+       [&] { return restore({options(0x5555555555555556ull)}); },
+       grpc::StatusCode::RESOURCE_EXHAUSTED,
+       "an upload of 6148914691236517206 bytes needs three times that much free disk space on "
+       "the server, which it does not have"},
+      {"restore message over max_message_bytes",
+       [&] {
+         return restore({options(20 << 20), chunk(std::string(17 << 20, 'x'))});
+       },
+       grpc::StatusCode::RESOURCE_EXHAUSTED,
+       "restore message of 17825797 bytes; at most 16777216 are accepted (max_message_bytes)"},
       {"restore a map the snapshot lacks",
        [&] {
          auto o = options(snapshot_bytes.size());
@@ -1106,6 +1121,28 @@ void RunBadInputCatalogue(ServerConfig config) {
   auto q = Query(r, "m", testing::ModelInput(1), 5);
   ASSERT_EQ(q.matches_size(), 1);
   EXPECT_EQ(q.matches(0).place().id(), id);
+}
+
+// /metrics labels every RPC of the service by its name: the snapshot, export, re-embedding and
+// job RPCs too; any other path is "unknown", so clients cannot grow the label set.
+TEST(MetricsLabelTest, EveryRpcHasItsOwnLabel) {
+  for (const char* rpc :
+       {"ExportPlaces", "CreateSnapshot", "ListSnapshots", "DeleteSnapshot", "DownloadSnapshot",
+        "RestoreSnapshot", "ReembedMap", "GetJob", "ListJobs", "QueryPlace", "IngestPlaces"}) {
+    EXPECT_EQ(MethodLabel(absl::StrCat("/hitpr.v1.MapServer/", rpc).c_str()), rpc);
+  }
+  const auto* service =
+      google::protobuf::DescriptorPool::generated_pool()->FindServiceByName("hitpr.v1.MapServer");
+  ASSERT_NE(service, nullptr);
+  EXPECT_EQ(service->method_count(), 21);
+  for (int i = 0; i < service->method_count(); ++i) {
+    const std::string name = service->method(i)->name();
+    EXPECT_EQ(MethodLabel(absl::StrCat("/hitpr.v1.MapServer/", name).c_str()), name);
+  }
+  EXPECT_EQ(MethodLabel("/grpc.health.v1.Health/Check"), "Check");
+  EXPECT_EQ(MethodLabel("/hitpr.v1.MapServer/Nope"), "unknown");
+  EXPECT_EQ(MethodLabel("/evil\n\"label/x"), "unknown");
+  EXPECT_EQ(MethodLabel(nullptr), "unknown");
 }
 
 TEST(ServiceTest, BadInputCatalogue) {

@@ -1,14 +1,19 @@
-// Snapshots and restores through MapCore (issue 14): consistency under ingest, ids, geometry,
-// answers, refusals that change nothing, retention, and maps bound to their model.
+// Snapshots and restores through MapCore: consistency under ingest, ids, geometry, answers,
+// refusals that change nothing (also of a file re-sealed with a valid checksum), retention,
+// and maps bound to their model.
+
+#include "server/snapshot.h"
 
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
+#include <sqlite3.h>
 
 #include <atomic>
 #include <filesystem>
 #include <fstream>
 #include <thread>
 
+#include "common/snapshot_file.h"
 #include "server/core.h"
 #include "tests/server/test_util.h"
 #include "tests/test_support.h"
@@ -194,6 +199,51 @@ TEST(SnapshotTest, RefusalsChangeNothing) {
   EXPECT_EQ(TopK(**b, "m", 2), TopK(**a, "m", 2));
   EXPECT_EQ((*b)->ListMaps()[0].num_places, ids.size());
   ASSERT_TRUE((*b)->CheckConsistency().ok());
+}
+
+// A hostile client can change a snapshot's database and seal it again with a checksum that
+// matches: the content checks must refuse it on their own.
+TEST(SnapshotTest, AResealedDescriptorFourBytesShortIsRefused) {
+  const std::string dir = hitpr::testing::TempDir("snap_short");
+  auto a = MapCore::Create(Options(dir + "/a"));
+  ASSERT_TRUE((*a)->CreateMap("m", {}).ok());
+  Add(**a, "m", 1, 3);
+  const std::string file = Snapshot(**a);
+  // The header names the schema of the payload it carries.
+  {
+    std::ifstream in(file, std::ios::binary);
+    std::string bytes((std::istreambuf_iterator<char>(in)), {});
+    auto h = SnapshotHeader::Decode(bytes, file);
+    ASSERT_TRUE(h.ok()) << h.status();
+    auto meta = DecodeSnapshotMeta(bytes.substr(kSnapshotHeaderBytes, h->meta_bytes));
+    EXPECT_EQ(meta["store_schema"], "3");
+  }
+  const std::string db = dir + "/payload.db";
+  ASSERT_TRUE(UnsealSnapshot(file, db).ok());
+  {
+    sqlite3* c = nullptr;
+    ASSERT_EQ(sqlite3_open(db.c_str(), &c), SQLITE_OK);
+    ASSERT_EQ(sqlite3_exec(c,
+                           "UPDATE places SET descriptor = substr(descriptor, 1, "
+                           "length(descriptor) - 4) WHERE id = (SELECT MIN(id) FROM places)",
+                           nullptr, nullptr, nullptr),
+              SQLITE_OK);
+    sqlite3_close(c);
+  }
+  SnapshotContents contents;
+  contents.places = 3;
+  contents.schema_version = "3";
+  auto resealer = SnapshotDir::Create(dir + "/reseal", 5);
+  ASSERT_TRUE(resealer.ok());
+  auto resealed = (*resealer)->Seal(db, contents);
+  ASSERT_TRUE(resealed.ok()) << resealed.status();
+  auto path = (*resealer)->PathOf(resealed->id);
+  ASSERT_TRUE(path.ok());
+  auto b = MapCore::Create(Options(dir + "/b"));
+  auto r = (*b)->RestoreSnapshot(*path, {}, false);
+  EXPECT_EQ(r.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(std::string(r.status().message()), HasSubstr("of different lengths"));
+  EXPECT_TRUE((*b)->ListMaps().empty()) << "a refused restore changed the store";
 }
 
 TEST(SnapshotTest, SnapshotDuringIngestRestoresWholeGroups) {

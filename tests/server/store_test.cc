@@ -15,6 +15,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "server/snapshot.h"
+#include "server/store_factory.h"
 #include "tests/test_support.h"
 
 namespace hitpr::server {
@@ -39,7 +40,7 @@ PlaceRecord Place(const std::string& map, const std::string& key, uint64_t hash,
 TEST(StoreTest, MapsAndPlacesRoundTripAcrossReopen) {
   const std::string dir = hitpr::testing::TempDir("store");
   {
-    auto store = Store::Create({dir + "/h.db", ""});
+    auto store = OpenStore({dir + "/h.db", ""});
     ASSERT_TRUE(store.ok()) << store.status();
     MapSettings s;
     s.index_type = "ivf";
@@ -52,7 +53,7 @@ TEST(StoreTest, MapsAndPlacesRoundTripAcrossReopen) {
     EXPECT_EQ((*r)[0].id, 1u);
     EXPECT_EQ((*r)[1].id, 2u);
   }
-  auto store = Store::Create({dir + "/h.db", ""});
+  auto store = OpenStore({dir + "/h.db", ""});
   ASSERT_TRUE(store.ok());
   auto maps = (*store)->ListMaps();
   ASSERT_EQ(maps->size(), 1u);
@@ -71,7 +72,7 @@ TEST(StoreTest, MapsAndPlacesRoundTripAcrossReopen) {
 
 TEST(StoreTest, IdempotencyKeysAndIdsNeverReused) {
   const std::string dir = hitpr::testing::TempDir("store_idem");
-  auto store = Store::Create({dir + "/h.db", ""});
+  auto store = OpenStore({dir + "/h.db", ""});
   ASSERT_TRUE((*store)->CreateMap({"m", {}, 1}).ok());
   std::vector<PlaceRecord> a = {Place("m", "k", 1, 0.1f)};
   auto r1 = (*store)->InsertPlaces(a);
@@ -158,7 +159,7 @@ TEST(StoreTest, MigratesSchemaOneKeepingIdsAndNeverReusingOne) {
   const std::string dir = hitpr::testing::TempDir("store_migrate");
   WriteSchemaOneStore(dir + "/h.db");
   {
-    auto store = Store::Create({dir + "/h.db", ""});
+    auto store = OpenStore({dir + "/h.db", ""});
     ASSERT_TRUE(store.ok()) << store.status();
     auto a = (*store)->GetPlace("a", 1, true);
     ASSERT_TRUE(a.ok()) << a.status();
@@ -179,7 +180,7 @@ TEST(StoreTest, MigratesSchemaOneKeepingIdsAndNeverReusingOne) {
     EXPECT_EQ((*r)[1].id, 4u);
   }
   // Reopening a migrated store changes nothing.
-  auto store = Store::Create({dir + "/h.db", ""});
+  auto store = OpenStore({dir + "/h.db", ""});
   ASSERT_TRUE(store.ok()) << store.status();
   EXPECT_EQ(*(*store)->CountPlaces("a"), 2u);
   std::vector<PlaceRecord> next = {Place("b", "", 15, 0.3f)};
@@ -194,7 +195,7 @@ PlaceRecord BigPlace(const std::string& map, int i) {
 
 TEST(StoreTest, SnapshotIsConsistentWhileWritersGoOn) {
   const std::string dir = hitpr::testing::TempDir("store_snap");
-  auto store = Store::Create({dir + "/h.db", ""});
+  auto store = OpenStore({dir + "/h.db", ""});
   ASSERT_TRUE(store.ok());
   ASSERT_TRUE((*store)->CreateMap({"m", {}, 1}).ok());
   ASSERT_TRUE((*store)->CreateMap({"other", {}, 2}).ok());
@@ -210,8 +211,8 @@ TEST(StoreTest, SnapshotIsConsistentWhileWritersGoOn) {
     }
   });
   while (groups < 20) std::this_thread::sleep_for(std::chrono::milliseconds(1));
-  auto all = (*store)->WriteSnapshot(dir + "/all.db", "");
-  auto one = (*store)->WriteSnapshot(dir + "/one.db", "m");
+  auto all = (*store)->snapshots()->WriteSnapshot(dir + "/all.db", "");
+  auto one = (*store)->snapshots()->WriteSnapshot(dir + "/one.db", "m");
   stop = true;
   writer.join();
   ASSERT_TRUE(all.ok()) << all.status();
@@ -223,14 +224,31 @@ TEST(StoreTest, SnapshotIsConsistentWhileWritersGoOn) {
   EXPECT_EQ(one->maps[0].record.name, "m");
   EXPECT_EQ(one->places % 10, 0u);
   EXPECT_EQ(one->model_versions, std::vector<std::string>{"tiny-1"});
-  auto inspected = Store::InspectSnapshot(dir + "/all.db", 3);
+  auto inspected = InspectSnapshot(dir + "/all.db", 3);
   ASSERT_TRUE(inspected.ok()) << inspected.status();
   EXPECT_EQ(inspected->places, all->places);
   // The wrong descriptor size is refused, naming a place.
-  auto wrong_dim = Store::InspectSnapshot(dir + "/all.db", 4);
+  auto wrong_dim = InspectSnapshot(dir + "/all.db", 4);
   EXPECT_EQ(wrong_dim.status().code(), absl::StatusCode::kInvalidArgument);
   EXPECT_THAT(std::string(wrong_dim.status().message()), HasSubstr("is not 4 float32 values"));
-  EXPECT_EQ((*store)->WriteSnapshot(dir + "/none.db", "nope").status().code(),
+  // One descriptor 4 bytes short is refused also where any length is accepted (a restore of
+  // a map of a model this server does not load): it could never be found.
+  {
+    sqlite3* db = nullptr;
+    ASSERT_EQ(sqlite3_open((dir + "/one.db").c_str(), &db), SQLITE_OK);
+    ASSERT_EQ(sqlite3_exec(db,
+                           "UPDATE places SET descriptor = substr(descriptor, 1, "
+                           "length(descriptor) - 4) WHERE id = (SELECT MIN(id) FROM places)",
+                           nullptr, nullptr, nullptr),
+              SQLITE_OK);
+    sqlite3_close(db);
+  }
+  auto uneven = InspectSnapshot(dir + "/one.db", 0);
+  EXPECT_EQ(uneven.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(
+      std::string(uneven.status().message()),
+      HasSubstr("map 'm' holds descriptors of model 'tiny-1' of different lengths (2 to 3"));
+  EXPECT_EQ((*store)->snapshots()->WriteSnapshot(dir + "/none.db", "nope").status().code(),
             absl::StatusCode::kNotFound);
 }
 
@@ -239,14 +257,14 @@ TEST(StoreTest, SnapshotIsConsistentWhileWritersGoOn) {
 TEST(StoreTest, SchemaTwoStoresAndSnapshotsCarryOver) {
   const std::string dir = hitpr::testing::TempDir("store_v2");
   {
-    auto store = Store::Create({dir + "/h.db", ""});
+    auto store = OpenStore({dir + "/h.db", ""});
     ASSERT_TRUE(store.ok());
     ASSERT_TRUE((*store)->CreateMap({"m", {}, 1}).ok());
     std::vector<PlaceRecord> places;
     for (int i = 0; i < 4; ++i) places.push_back(BigPlace("m", i));
     places[1].source = "HPM1-test-bytes";
     ASSERT_TRUE((*store)->InsertPlaces(places).ok());
-    ASSERT_TRUE((*store)->WriteSnapshot(dir + "/v3.db", "").ok());
+    ASSERT_TRUE((*store)->snapshots()->WriteSnapshot(dir + "/v3.db", "").ok());
     EXPECT_EQ(*(*store)->CountWithoutSource("m"), 3u);
     auto listed = (*store)->ListPlaces("m", 0, 10, false, true);
     ASSERT_TRUE(listed.ok());
@@ -274,35 +292,37 @@ TEST(StoreTest, SchemaTwoStoresAndSnapshotsCarryOver) {
     ASSERT_EQ(sqlite3_exec(db, sql.c_str(), nullptr, nullptr, &err), SQLITE_OK) << err;
     sqlite3_close(db);
   }
-  auto store = Store::Create({dir + "/h.db", ""});
+  auto store = OpenStore({dir + "/h.db", ""});
   ASSERT_TRUE(store.ok()) << store.status();
   EXPECT_EQ(*(*store)->CountPlaces("m"), 3u);
   EXPECT_EQ(*(*store)->CountWithoutSource("m"), 3u);
-  EXPECT_TRUE((*store)->ListJobs().ok());
-  auto inspected = Store::InspectSnapshot(dir + "/v3.db", 3);
+  EXPECT_EQ((*store)->kind(), StoreKind::kSqlite);
+  ASSERT_NE((*store)->jobs(), nullptr);
+  EXPECT_TRUE((*store)->jobs()->ListJobs().ok());
+  auto inspected = InspectSnapshot(dir + "/v3.db", 3);
   ASSERT_TRUE(inspected.ok()) << inspected.status();
   EXPECT_EQ(inspected->places, 4u);
-  auto other = Store::Create({dir + "/other.db", ""});
-  ASSERT_TRUE((*other)->RestoreSnapshot(dir + "/v3.db", {"m"}, false).ok());
+  auto other = OpenStore({dir + "/other.db", ""});
+  ASSERT_TRUE((*other)->snapshots()->RestoreSnapshot(dir + "/v3.db", {"m"}, false).ok());
   EXPECT_EQ(*(*other)->CountPlaces("m"), 4u);
   EXPECT_EQ(*(*other)->CountWithoutSource("m"), 4u);
 }
 
 TEST(StoreTest, RestoreKeepsIdsBesideOtherMapsAndIsAllOrNothing) {
   const std::string dir = hitpr::testing::TempDir("store_restore");
-  auto src = Store::Create({dir + "/src.db", ""});
+  auto src = OpenStore({dir + "/src.db", ""});
   ASSERT_TRUE((*src)->CreateMap({"m", {}, 1}).ok());
   std::vector<PlaceRecord> places;
   for (int i = 0; i < 5; ++i) places.push_back(BigPlace("m", i));
   ASSERT_TRUE((*src)->InsertPlaces(places).ok());
-  ASSERT_TRUE((*src)->WriteSnapshot(dir + "/snap.db", "").ok());
+  ASSERT_TRUE((*src)->snapshots()->WriteSnapshot(dir + "/snap.db", "").ok());
   // The target has its own map whose ids (1..5) are the snapshot's too.
-  auto dst = Store::Create({dir + "/dst.db", ""});
+  auto dst = OpenStore({dir + "/dst.db", ""});
   ASSERT_TRUE((*dst)->CreateMap({"mine", {}, 1}).ok());
   std::vector<PlaceRecord> mine;
   for (int i = 0; i < 7; ++i) mine.push_back(Place("mine", "", i, 0.5f));
   ASSERT_TRUE((*dst)->InsertPlaces(mine).ok());
-  ASSERT_TRUE((*dst)->RestoreSnapshot(dir + "/snap.db", {"m"}, false).ok());
+  ASSERT_TRUE((*dst)->snapshots()->RestoreSnapshot(dir + "/snap.db", {"m"}, false).ok());
   for (int i = 0; i < 5; ++i) {
     auto p = (*dst)->GetPlace("m", places[i].id, true, true);
     ASSERT_TRUE(p.ok()) << p.status();
@@ -312,10 +332,10 @@ TEST(StoreTest, RestoreKeepsIdsBesideOtherMapsAndIsAllOrNothing) {
   }
   EXPECT_EQ(*(*dst)->CountPlaces("mine"), 7u);
   // Again without replace: refused, nothing changed; with replace: the same content.
-  auto again = (*dst)->RestoreSnapshot(dir + "/snap.db", {"m"}, false);
+  auto again = (*dst)->snapshots()->RestoreSnapshot(dir + "/snap.db", {"m"}, false);
   EXPECT_EQ(again.code(), absl::StatusCode::kAlreadyExists);
   ASSERT_TRUE((*dst)->DeletePlaces("m", {places[0].id}, "").ok());
-  ASSERT_TRUE((*dst)->RestoreSnapshot(dir + "/snap.db", {"m"}, true).ok());
+  ASSERT_TRUE((*dst)->snapshots()->RestoreSnapshot(dir + "/snap.db", {"m"}, true).ok());
   EXPECT_EQ(*(*dst)->CountPlaces("m"), 5u);
   // Fresh ids continue after the largest id of both.
   std::vector<PlaceRecord> fresh = {Place("m", "", 99, 0.7f)};
@@ -328,7 +348,7 @@ TEST(StoreTest, InspectRefusesDatabasesThatAreNotSnapshots) {
     std::ofstream junk(dir + "/junk.db", std::ios::binary);
     junk << std::string(8192, 'x');
   }
-  auto junk = Store::InspectSnapshot(dir + "/junk.db", 3);
+  auto junk = InspectSnapshot(dir + "/junk.db", 3);
   EXPECT_FALSE(junk.ok());
   EXPECT_THAT(std::string(junk.status().message()), HasSubstr("junk.db"));
   // A database with tables of another shape (e.g. a view where a table belongs).
@@ -338,14 +358,14 @@ TEST(StoreTest, InspectRefusesDatabasesThatAreNotSnapshots) {
                          nullptr, nullptr, nullptr),
             SQLITE_OK);
   sqlite3_close(db);
-  auto other = Store::InspectSnapshot(dir + "/other.db", 3);
+  auto other = InspectSnapshot(dir + "/other.db", 3);
   EXPECT_EQ(other.status().code(), absl::StatusCode::kDataLoss) << other.status();
   EXPECT_THAT(std::string(other.status().message()), HasSubstr("is not hitpr schema 2"));
 }
 
 TEST(StoreTest, DiskFullDuringASnapshotFailsThatSnapshotOnly) {
   const std::string dir = hitpr::testing::TempDir("store_full");
-  auto store = Store::Create({dir + "/h.db", ""});
+  auto store = OpenStore({dir + "/h.db", ""});
   ASSERT_TRUE((*store)->CreateMap({"m", {}, 1}).ok());
   std::vector<PlaceRecord> places;
   for (int i = 0; i < 100; ++i) places.push_back(BigPlace("m", i));
@@ -357,7 +377,7 @@ TEST(StoreTest, DiskFullDuringASnapshotFailsThatSnapshotOnly) {
   rlimit tight = old;
   tight.rlim_cur = 64 * 1024;
   ASSERT_EQ(setrlimit(RLIMIT_FSIZE, &tight), 0);
-  auto full = (*store)->WriteSnapshot(dir + "/snap.db", "");
+  auto full = (*store)->snapshots()->WriteSnapshot(dir + "/snap.db", "");
   ASSERT_EQ(setrlimit(RLIMIT_FSIZE, &old), 0);
   ASSERT_FALSE(full.ok());
   std::cerr << "full disk: " << full.status() << "\n";
@@ -368,7 +388,7 @@ TEST(StoreTest, DiskFullDuringASnapshotFailsThatSnapshotOnly) {
   // The store goes on: writes, and the next snapshot.
   std::vector<PlaceRecord> more = {BigPlace("m", 500)};
   ASSERT_TRUE((*store)->InsertPlaces(more).ok());
-  auto ok = (*store)->WriteSnapshot(dir + "/snap.db", "");
+  auto ok = (*store)->snapshots()->WriteSnapshot(dir + "/snap.db", "");
   ASSERT_TRUE(ok.ok()) << ok.status();
   EXPECT_EQ(ok->places, 101u);
 }
@@ -378,31 +398,32 @@ TEST(StoreTest, DiskFullDuringASnapshotFailsThatSnapshotOnly) {
 TEST(StoreTest, SigkillDuringARestoreLeavesAllOrNothing) {
   const std::string dir = hitpr::testing::TempDir("store_kill");
   {
-    auto src = Store::Create({dir + "/src.db", ""});
+    auto src = OpenStore({dir + "/src.db", ""});
     ASSERT_TRUE((*src)->CreateMap({"m", {}, 1}).ok());
     for (int g = 0; g < 20; ++g) {
       std::vector<PlaceRecord> group;
       for (int i = 0; i < 100; ++i) group.push_back(BigPlace("m", 100 * g + i));
       ASSERT_TRUE((*src)->InsertPlaces(group).ok());
     }
-    ASSERT_TRUE((*src)->WriteSnapshot(dir + "/snap.db", "").ok());
+    ASSERT_TRUE((*src)->snapshots()->WriteSnapshot(dir + "/snap.db", "").ok());
   }
   int whole = 0, none = 0;
   for (int delay_ms : {0, 5, 20, 40, 80, 160, 400}) {
     const std::string target = absl::StrCat(dir, "/dst", delay_ms, ".db");
-    { ASSERT_TRUE(Store::Create({target, ""}).ok()); }
+    { ASSERT_TRUE(OpenStore({target, ""}).ok()); }
     const pid_t pid = fork();
     ASSERT_GE(pid, 0);
     if (pid == 0) {
-      auto dst = Store::Create({target, ""});
-      const bool ok = dst.ok() && (*dst)->RestoreSnapshot(dir + "/snap.db", {"m"}, false).ok();
+      auto dst = OpenStore({target, ""});
+      const bool ok =
+          dst.ok() && (*dst)->snapshots()->RestoreSnapshot(dir + "/snap.db", {"m"}, false).ok();
       _exit(ok ? 0 : 1);
     }
     std::this_thread::sleep_for(std::chrono::milliseconds(delay_ms));
     kill(pid, SIGKILL);
     int status = 0;
     waitpid(pid, &status, 0);
-    auto dst = Store::Create({target, ""});
+    auto dst = OpenStore({target, ""});
     ASSERT_TRUE(dst.ok()) << dst.status();
     auto maps = (*dst)->ListMaps();
     ASSERT_TRUE(maps.ok());
@@ -424,7 +445,7 @@ TEST(StoreTest, SigkillDuringARestoreLeavesAllOrNothing) {
 TEST(StoreTest, SigkillDuringASnapshotLeavesTheStoreAndOnlyWholeSnapshots) {
   const std::string dir = hitpr::testing::TempDir("store_snapkill");
   {
-    auto store = Store::Create({dir + "/h.db", ""});
+    auto store = OpenStore({dir + "/h.db", ""});
     ASSERT_TRUE((*store)->CreateMap({"m", {}, 1}).ok());
     for (int g = 0; g < 20; ++g) {
       std::vector<PlaceRecord> group;
@@ -437,11 +458,11 @@ TEST(StoreTest, SigkillDuringASnapshotLeavesTheStoreAndOnlyWholeSnapshots) {
     const pid_t pid = fork();
     ASSERT_GE(pid, 0);
     if (pid == 0) {
-      auto store = Store::Create({dir + "/h.db", ""});
+      auto store = OpenStore({dir + "/h.db", ""});
       auto snaps = SnapshotDir::Create(dir + "/snapshots", 100);
       if (!store.ok() || !snaps.ok()) _exit(1);
       const std::string db = (*snaps)->TempPath("db");
-      auto contents = (*store)->WriteSnapshot(db, "");
+      auto contents = (*store)->snapshots()->WriteSnapshot(db, "");
       const bool ok = contents.ok() && (*snaps)->Seal(db, *contents).ok();
       std::filesystem::remove(db);
       _exit(ok ? 0 : 1);
@@ -467,7 +488,7 @@ TEST(StoreTest, SigkillDuringASnapshotLeavesTheStoreAndOnlyWholeSnapshots) {
     EXPECT_EQ(info.places, 2000u);
     ++sealed;
   }
-  auto store = Store::Create({dir + "/h.db", ""});
+  auto store = OpenStore({dir + "/h.db", ""});
   ASSERT_TRUE(store.ok()) << store.status();
   EXPECT_EQ(*(*store)->CountPlaces("m"), 2000u);
   std::cerr << "snapshots killed: " << 7 - sealed << " left nothing, " << sealed

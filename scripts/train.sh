@@ -1,0 +1,45 @@
+#!/usr/bin/env bash
+# Long training runs, resumable: run the same command again after any stop and the run goes on
+# from its last checkpoint (train-runs/RECIPE/last.pt, every 25 steps). Runs in the background;
+# its log is train-runs/RECIPE.log, its validation curve train-runs/RECIPE/train_log.csv.
+#   scripts/train.sh RECIPE
+# Recipes:
+#   split-lite   the lite network alone (isotropic, yaw-invariant; its output is the
+#                descriptor) on the published split: trained on kitti-bev 00 frames 0-2399,
+#                validated on the queries of frames 2400-2999 against 00 frames 0-2999 (a
+#                leave-out inside the first 3,000 frames; 02 and 06 are never seen).
+#   split-paper  the paper's configuration (2.72 M parameters, absolute coordinates, the "bev"
+#                pipeline) on the same split.
+#   kitti-0206   the recipe of the shipped network: lite, isotropic, trained on 00 + 02,
+#                validated on 06 (every frame beyond 20 m a negative).
+# Every recipe: multi-similarity loss over batches of 8 place pairs, hard negatives mined every
+# 400 steps, point dropout up to 10 %, jitter 0.005, learning rate 1e-4 decaying to 1e-5 over
+# HITPR_TRAIN_STEPS. The preprocessed frames are kept in train-runs/cache, so a resume starts
+# in seconds.
+# Environment: HITPR_TRAIN_STEPS (6000), HITPR_TRAIN_THREADS (1), HITPR_EVAL_EVERY (200).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+BIN="${HITPR_BUILD_DIR:-build}/bin/hitpr-model"
+DATA="${HITPR_SHARED_DATA:-../shared/data}/kitti-bev"
+recipe="${1:-}"
+STEPS="${HITPR_TRAIN_STEPS:-6000}" THREADS="${HITPR_TRAIN_THREADS:-1}" EVAL_EVERY="${HITPR_EVAL_EVERY:-200}"
+SPLIT=(--train "kitti-bev:$DATA/00#0-2399" --val "kitti-bev:$DATA/00#0-2999" --val-queries-from 2400
+  --exclude-window 0)
+case "$recipe" in
+  split-lite) config=(--config lite --set yaw_invariant=2) data=("${SPLIT[@]}") ;;
+  split-paper) config=(--config paper) data=("${SPLIT[@]}") ;;
+  kitti-0206) config=(--config lite --set yaw_invariant=2)
+    data=(--train "kitti-bev:$DATA/00,kitti-bev:$DATA/02" --val "kitti-bev:$DATA/06") ;;
+  *) echo "usage: scripts/train.sh split-lite|split-paper|kitti-0206" >&2; exit 2 ;;
+esac
+mkdir -p train-runs
+# Run a copy, so that rebuilding build/ while the run goes on cannot touch it.
+cp "$BIN" "train-runs/.hitpr-model.$recipe.tmp" && mv "train-runs/.hitpr-model.$recipe.tmp" "train-runs/hitpr-model.$recipe"
+resume=()
+[ -f "train-runs/$recipe/last.pt" ] && resume=(--resume)
+OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS="$THREADS" nohup "train-runs/hitpr-model.$recipe" train "${config[@]}" \
+  "${data[@]}" --out "train-runs/$recipe" --steps "$STEPS" --loss multi-similarity --batch-pairs 8 \
+  --lr 1e-4 --lr-final 1e-5 --checkpoint-every 25 --eval-every "$EVAL_EVERY" --hard-every 400 \
+  --hard-pool 1000 --dropout 0.1 --jitter 0.005 --negative-radius 20 --threads "$THREADS" \
+  --cache-dir train-runs/cache "${resume[@]}" >> "train-runs/$recipe.log" 2>&1 &
+echo "$recipe: pid $! ${resume[*]:-(new run)}; log train-runs/$recipe.log"
