@@ -1,4 +1,4 @@
-// hitpr-verify-eval: loop-closure verification (issue 13) on a real sequence with poses
+// hitpr-verify-eval: loop-closure verification on a real sequence with poses
 // (kitti-bev frames, raw KITTI scans, or files with a poses.csv), with
 // the server's own pieces: each frame's geometry as the client and server make it (the map
 // pipeline's model input, de-normalised, pointcloud::MakeGeometry), candidates by descriptor
@@ -22,7 +22,7 @@
 // errors (and so whether a claim is correct) against another ground truth, KITTI's own as LiDAR
 // poses (pointcloud::ReadKittiLidarPoses), while the dataset's poses still decide which frames
 // are revisits. The kitti-bev pose.txt is not the LiDAR's pose: a reverse revisit's relative
-// pose from it is off by about 2 m (docs/verification.md, "Figures, session 17").
+// pose from it is off by about 2 m (docs/verification.md, "Ground truth").
 // --rotate-queries turns every query frame about the sensor's vertical axis by a random yaw
 // (drawn as `hitpr-model eval --rotate-queries SEED` draws them) before its geometry is made,
 // while the places keep the frames as recorded; the ground truth turns with it. The candidates

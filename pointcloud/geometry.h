@@ -1,7 +1,8 @@
 #pragma once
 
 // The compact metric copy of a place's cloud that loop-closure verification registers against
-// (issue 13): metres, sensor frame, after the map's preprocessing and before normalisation.
+// (docs/verification.md): metres, sensor frame, after the map's preprocessing and before
+// normalisation.
 //
 // Wire / store layout ("HPG1", little-endian, documented in docs/geometry.md):
 //   bytes 0-3   magic "HPG1"
@@ -37,7 +38,7 @@ std::string EncodeGeometry(const PointCloud& geometry);
 absl::StatusOr<PointCloud> DecodeGeometry(absl::string_view bytes, absl::string_view what);
 
 // A place's model source ("HPM1", little-endian): what re-embedding feeds another model
-// (issue 14, docs/lifecycle.md). The cloud exactly as the model input was made from it, so
+// (docs/lifecycle.md). The cloud exactly as the model input was made from it, so
 // that a re-embedded place gets the descriptor a fresh ingest would:
 //   bytes 0-3    magic "HPM1"
 //   bytes 4-7    uint32 point count N (1..kMaxSourcePoints)

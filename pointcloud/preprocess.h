@@ -84,9 +84,9 @@ PointCloud ResampleToN(const PointCloud& cloud, std::size_t n);
 
 // Raised whenever a change makes Preprocess give other points for the same input, so that
 // caches of preprocessed frames (hitpr-model train --cache-dir) are not reused across it.
-// 2: ResampleToN keeps runs of equal hash whole (session 12).
+// 2: ResampleToN keeps runs of equal hash whole.
 // 3: the BEV grid truncates toward zero (bev.h: ColumnIndex, ColumnCentre) and ResampleToN
-//    ranks by the squared range rounded to 0.04 m^2 (session 17).
+//    ranks by the squared range rounded to 0.04 m^2.
 inline constexpr int kPreprocessVersion = 3;
 
 // Rotates `xyz` ([n, 3] row-major) about the z axis by `angle` radians, in place.
@@ -164,7 +164,7 @@ struct Normalization {
 Normalization PnvNormalization(const PointCloud& cloud, float mean_radius = 0.5f);
 
 // `source` (when not null) receives the cloud in metres after resampling, before
-// normalisation: what the map keeps to re-embed a place with another model (issue 14);
+// normalisation: what the map keeps to re-embed a place with another model (docs/lifecycle.md);
 // NormalizeForModel(*source, options) is then bit for bit the returned model input.
 absl::StatusOr<PointCloud> Preprocess(const PointCloud& cloud, const PreprocessOptions& options,
                                       PointCloud* metric, Normalization* normalization = nullptr,

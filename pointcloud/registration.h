@@ -1,7 +1,8 @@
 #pragma once
 
-// Geometric verification of a loop-closure candidate (issue 13): the query sensor's pose in the
-// candidate place's sensor frame, with a measure of how well the two clouds agree there.
+// Geometric verification of a loop-closure candidate (docs/verification.md): the query sensor's
+// pose in the candidate place's sensor frame, with a measure of how well the two clouds agree
+// there.
 //
 // A ground robot's revisit differs from the stored place by a turn about the vertical axis
 // (any heading: a street driven the other way) and a few metres; roll and pitch stay small.
@@ -57,10 +58,9 @@ struct RegistrationOptions {
   std::vector<float> coarse_schedule = {4.f, 2.f};  // max correspondence distance per stage
   std::vector<float> fine_schedule = {1.f, 0.5f};
   // ICP iterations per stage; each stage also stops once the update is below 1 mm. The coarse
-  // stages rarely get there: 5 iterations (not 8, as before session 12) cost 20 % fewer
-  // registration instructions and no accuracy on kitti-bev 00, 02 and 06
-  // (docs/verification.md, "Speed, session 12"); 4 (session 18) 9 % fewer again, with the same
-  // verified decisions on all three ("Speed, session 18").
+  // stages rarely get there: 4 iterations cost 27 % fewer registration instructions than 8,
+  // with the same verified decisions on kitti-bev 00, 02 and 06 (docs/verification.md,
+  // "Speed").
   int coarse_iterations = 4;
   int iterations_per_stage = 8;  // the fine stages
   // The fine stages run only when the best coarse start lays at least this share of the
@@ -68,14 +68,14 @@ struct RegistrationOptions {
   // (0 = always). Below it the candidate is another place (docs/verification.md: on kitti-bev
   // 00, 02 and 06, with the shipped model's top 10, no candidate that ended at fitness >= 0.7
   // was under 0.735 (00; 02: 0.79, 06: 0.74), and 0.6 skips the fine stages of 50 % of the
-  // candidates on 00 (02: 41 %, 06: 67 %; 5-29 % with the 2 m share and 0.7 of session 10)).
+  // candidates on 00 (02: 41 %, 06: 67 %)).
   float fine_min_coarse_fitness = 0.6f;
   // The runner-up coarse start goes through the fine stages as well when it faces more than a
   // quarter turn away from the best and its coarse fitness is within this of the best's
-  // (negative = never, as before session 13); the better fine fitness wins. A street fits its
+  // (negative = never); the better fine fitness wins. A street fits its
   // own half-turned image almost as well at the coarse distances: on kitti-bev 00, 63 % of the
   // reverse-direction candidates within 10 m register with it, 37.5 % without, for 0.5 % (06)
-  // to 3.3 % (00) more registration instructions (docs/verification.md, "Figures, session 13").
+  // to 3.3 % (00) more registration instructions (docs/verification.md, "Reverse revisits").
   float fine_runner_up_margin = 0.1f;
   float inlier_distance = 0.5f;
   // The fine stages' error: point-to-point, or point-to-plane with the query's normals (a

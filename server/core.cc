@@ -235,7 +235,7 @@ absl::StatusOr<std::shared_ptr<MapCore::MapEntry>> MapCore::LoadMap(const MapRec
     meta.push_back({p.session, p.timestamp});
   });
   HITPR_RETURN_IF_ERROR(scan);
-  // A map is served with the model of its descriptors (issue 14): the default model for an
+  // A map is served with the model of its descriptors (docs/lifecycle.md): the default model for an
   // empty map, else the one its places name, if this server loads it. Descriptors of two
   // models are never mixed in one index.
   if (versions.size() > 1) {

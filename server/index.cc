@@ -32,7 +32,7 @@ namespace {
 constexpr std::size_t kAutoIvfAt = 8192;
 // An IVF query scans nprobe lists of dim-wide vectors. Above 512-d (the shipped 1,624-d
 // descriptor) nprobe 16 keeps 100,000 places at a p99 of 3.6 ms with the exact top-1 on
-// 200/200 real revisit queries, where 32 took 5.3 ms (docs/benchmarks.md, session 19).
+// 200/200 real revisit queries, where 32 took 5.3 ms (docs/benchmarks.md, "Search").
 int AutoMinNprobe(int dim) { return dim > 512 ? 16 : 32; }
 
 bool IvfFamily(const std::string& type) { return type == "ivf" || type == "auto"; }

@@ -5,7 +5,8 @@
 // dead, then it is rebuilt), "ivf" (inverted lists, optionally after PCA; exact until the map
 // has 1,024 places, then trained on the map's own descriptors and re-trained each time the map
 // has grown 4x since), "auto" (the default: exact until 8,192 places, where a flat scan starts
-// to cost milliseconds, then ivf with nprobe at least 32). ANN types keep an exact copy for
+// to cost milliseconds, then ivf probing at least 32 lists at 512-d or fewer and 16 above:
+// AutoMinNprobe in index.cc). ANN types keep an exact copy for
 // rebuilds and for filters that the ANN candidates cannot satisfy; filtered exact search tests
 // the filter inside FAISS's scan.
 // Thread safety: searches take a shared lock, mutations an exclusive one. FAISS types stop

@@ -1,4 +1,4 @@
-// Re-embedding a map with another model (issue 14, docs/lifecycle.md): MapCore's job worker.
+// Re-embedding a map with another model (docs/lifecycle.md): MapCore's job worker.
 //
 // A job reads the map's places in id order, a page at a time, turns each place's model source
 // into the new model's input exactly as ingest would have (pointcloud::NormalizeForModel),

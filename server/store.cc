@@ -105,8 +105,8 @@ absl::StatusOr<MapSettings> DecodeSettings(const std::string& text) {
       s.index_type = p[1];
       continue;
     }
-    // Maps created before verification (issue 13) have none of the next three: defaults.
-    // ... and store_source, from re-embedding (issue 14).
+    // Maps created before verification have none of the next three (defaults), nor
+    // store_source (from re-embedding).
     if (p[0] == "store_geometry" || p[0] == "store_source") {
       if (p[1] != "0" && p[1] != "1") {
         return absl::DataLossError(absl::StrCat("map settings '", text, "': bad '", kv, "'"));
@@ -114,7 +114,7 @@ absl::StatusOr<MapSettings> DecodeSettings(const std::string& text) {
       (p[0] == "store_geometry" ? s.store_geometry : s.store_source) = p[1] == "1";
       continue;
     }
-    // ... and verify_max_ambiguity, from session 9.
+    // ... nor verify_max_ambiguity.
     if (p[0] == "verify_min_fitness" || p[0] == "verify_max_rmse" ||
         p[0] == "verify_max_ambiguity") {
       double* v = p[0] == "verify_min_fitness" ? &s.verify_min_fitness

@@ -232,7 +232,7 @@ absl::Status SqliteStore::Migrate() {
   HITPR_ASSIGN_OR_RETURN(bool has_places, HasTable("main", "places"));
   HITPR_ASSIGN_OR_RETURN(bool has_pk, HasColumn("places", "pk"));
   if (has_places && !has_pk) {
-    // Schema 1 (before snapshots, issue 14): ids were the table's AUTOINCREMENT rowid, global
+    // Schema 1 (before snapshots): ids were the table's AUTOINCREMENT rowid, global
     // across maps. Copy the rows into the schema-2 table in one transaction; the next fresh id
     // continues after the largest id ever given out, so no id is reused.
     HITPR_ASSIGN_OR_RETURN(bool has_geometry, HasColumn("places", "geometry"));

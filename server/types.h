@@ -36,7 +36,7 @@ struct MapSettings {
   // was 0.76; 0.78 leaves a margin.
   static constexpr double kDefaultVerifyMinFitness = 0.78;
   static constexpr double kDefaultVerifyMaxRmse = 0.3;
-  // Calibrated on kitti-bev 00 as well (docs/verification.md, "Ambiguity").
+  // Calibrated on kitti-bev 00 as well (docs/verification.md, "Thresholds").
   static constexpr double kDefaultVerifyMaxAmbiguity = 0.92;
 };
 

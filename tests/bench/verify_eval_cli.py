@@ -61,7 +61,7 @@ for extra in ([], ["--rotate-queries", "3"]):
     assert number(r"precision ([\d.]+), recall", out) == 100.0
     # At most 2 of the 17 unverified: the synthetic street is nearly its own mirror image, and a
     # reverse revisit's registration can settle on the half-turned heading (2 of 17 with the
-    # truncating BEV grid of session 17, 1 of 17 before).
+    # truncating BEV grid).
     assert number(r"precision [\d.]+, recall ([\d.]+)", out) >= 88.0
     assert number(r"translation median ([\d.]+) m", out) <= 0.3
     assert number(r"yaw median ([\d.]+) deg", out) <= 1.0

@@ -156,7 +156,7 @@ TEST(DefaultModelTest, ShippedCheckpointLoads) {
   o.threads = 1;
   auto e = DescriptorExtractor::Create(o);
   ASSERT_TRUE(e.ok()) << e.status();
-  // The turn-invariant "isotropic" design (issue 12), one forward pass per query, with the
+  // The turn-invariant "isotropic" design, one forward pass per query, with the
   // polar spectrum (8 rings x 11 orders, weight 2) and the local spectra's soft-assignment
   // VLAD (32 words x 5 rings x 8 orders, beta 1000, weight 2.24) appended.
   const std::string name =

@@ -80,13 +80,9 @@ TEST(YawInvarianceTest, TurnedRealFramesKeepTheirDescriptor) {
         "yaw_invariant=2,polar_rings=8,polar_orders=10,polar_weight_pct=200,local_words=32,"
         "local_rings=5,local_orders=7,local_radius_pct=32,local_weight_pct=224,local_beta=1000"}) {
     const Ratios r = TurnedAgainstUnturned(data, variant);
-    std::printf("%s: worst turned distance %.3g, median between places %.3g (%.2f %%)\n", variant,
-                r.worst, r.median_between, 100 * r.worst / r.median_between);
     EXPECT_LE(r.worst, 0.01 * r.median_between) << variant;
   }
   const Ratios paper = TurnedAgainstUnturned(data, "");
-  std::printf("paper network: worst turned distance %.3g, median between places %.3g (%.1f %%)\n",
-              paper.worst, paper.median_between, 100 * paper.worst / paper.median_between);
   EXPECT_GT(paper.worst, 0.1 * paper.median_between) << "the check could not fail";
 }
 

@@ -77,7 +77,6 @@ TEST(TrainerTest, ShortRunLowersTheLossAndResumeReproducesTheState) {
   // Each logged loss is the mean of 10 steps: noisy, so compare the first and last five.
   const double first = (losses[0] + losses[1] + losses[2] + losses[3] + losses[4]) / 5;
   const double last = (losses[10] + losses[11] + losses[12] + losses[13] + losses[14]) / 5;
-  std::printf("mean loss of steps 1-50: %.4f, of steps 101-150: %.4f\n", first, last);
   // Seeded; measured 0.4435 -> 0.3482 on Debian 12's LibTorch 1.13.1+dfsg-4.
   EXPECT_LT(last, 0.9 * first) << "loss did not go down";
   TrainOptions straight = Tiny(data, dir + "/a");
@@ -380,8 +379,6 @@ TEST(TrainerTest, ThePolarSpectrumTrainsBesideTheNetwork) {
   ro.config_overrides = "polar_rings=0";
   auto alone = eval::Run(ro);
   ASSERT_TRUE(alone.ok()) << alone.status();
-  std::printf("validation recall@1: logged %.2f, network alone %.2f\n", logged,
-              100 * alone->methods[0].retrieval.recall_at[0]);
   EXPECT_NE(100 * alone->methods[0].retrieval.recall_at[0], logged);
 }
 

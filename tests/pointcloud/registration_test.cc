@@ -106,8 +106,6 @@ TEST(RegistrationTest, HeadingsAreRefinedBetweenTheBins) {
     centre_error += AngleError(b->yaw, yaw);
     EXPECT_LT(AngleError(a->yaw, yaw), 1.0 * kPi / 180) << degrees;
   }
-  std::printf("heading errors summed over 6 headings: refined %.4f deg, bin centres %.4f deg\n",
-              refined_error * 180 / kPi, centre_error * 180 / kPi);
   EXPECT_LT(refined_error, 0.9 * centre_error);
 }
 
@@ -174,8 +172,6 @@ TEST(RegistrationTest, PointToPlaneAlignsDifferentlySampledWallsBetter) {
   auto error = [&](const RegistrationResult& r) {
     return std::hypot(r.translation[0] - tx, r.translation[1] - ty);
   };
-  std::printf("point-to-point %.3f m, %.3f deg; point-to-plane %.3f m, %.3f deg\n", error(*a),
-              AngleError(a->yaw, yaw) * 180 / kPi, error(*b), AngleError(b->yaw, yaw) * 180 / kPi);
   EXPECT_LT(error(*b), 0.05);
   EXPECT_LT(AngleError(b->yaw, yaw), 0.2 * kPi / 180);
   EXPECT_LT(error(*b), error(*a));
@@ -207,7 +203,6 @@ TEST(RegistrationTest, AmbiguityTellsACorridorFromADistinctPlace) {
   ASSERT_TRUE(street.ok()) << street.status();
   EXPECT_GT(street->fitness, 0.6);
   EXPECT_LT(street->ambiguity, 0.8);
-  std::printf("ambiguity: corridor %.3f, street %.3f\n", plain->ambiguity, street->ambiguity);
 }
 
 TEST(RegistrationTest, AnotherPlaceFitsFarWorseThanTheSamePlace) {
@@ -418,7 +413,6 @@ TEST(RegistrationTest, TheRunnerUpStartNeverLowersTheFitness) {
       }
     }
   }
-  std::printf("the runner-up ran in %d of %d corridor pairs\n", ran, pairs);
   EXPECT_GT(ran, 0);
 }
 
@@ -548,7 +542,7 @@ double YawOf(const Eigen::Isometry3d& t) { return std::atan2(t.linear()(1, 0), t
 // KITTI's own ground truth of the sequence as LiDAR poses (kitti-scans: camera-0 poses and the
 // velodyne-to-camera Tr of the recording day). The kitti-bev pose.txt is not the LiDAR's pose:
 // a reverse revisit's relative pose from it is off by about 2 m, twice a lever arm of about
-// 0.9 m (docs/verification.md, "Figures, session 17"); it still decides which frames are
+// 0.9 m (docs/verification.md, "Ground truth"); it still decides which frames are
 // revisits, as the KITTI revisit protocol does.
 std::vector<Eigen::Isometry3d> KittiLidarPoses(const std::string& data, const std::string& seq) {
   auto poses = ReadKittiLidarPoses(data + "/kitti-scans/sequences/" + seq + "/poses.txt",
@@ -585,7 +579,6 @@ TEST(RegistrationRealDataTest, KittiBevRevisitsOf06RegisterToTheirGroundTruth) {
     const double yaw_err = std::abs(std::remainder(r->yaw - YawOf(truth), 2 * kPi));
     good += t_err < 0.5 && yaw_err < 2 * kPi / 180 && r->fitness > 0.78;
   }
-  std::printf("%d of %d revisit pairs within 0.5 m and 2 degrees, fitness > 0.78\n", good, pairs);
   EXPECT_GE(pairs, 8);
   EXPECT_GE(good, pairs - 1);
   auto far = Register(geometry(400), geometry(0));
@@ -634,10 +627,6 @@ TEST(RegistrationRealDataTest, ReverseRevisitsOf00NeedTheOrientationHistograms) 
     without_ok += success(without);
     best_start_only_ok += success(best_start_only);
   }
-  std::printf(
-      "00 reverse revisits within 2 m and 5 degrees: %d of %d with the orientation "
-      "histograms, %d without; %d with the best coarse start's fine stages only\n",
-      with_ok, pairs, without_ok, best_start_only_ok);
   EXPECT_GE(pairs, 20);
   EXPECT_GT(with_ok, without_ok + pairs / 10);
   EXPECT_GT(with_ok, best_start_only_ok);

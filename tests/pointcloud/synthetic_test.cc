@@ -68,8 +68,6 @@ TEST(SyntheticTest, DeterministicAndRotationConsistent) {
   RotateAboutZ(forth, -M_PI / 2);
   EXPECT_GT(std::max(overlap(back), overlap(forth)), 0.9);
   EXPECT_LT(overlap(b), 0.5) << "the heading was ignored";
-  std::printf("structure overlap: turned back %.3f / %.3f, as scanned %.3f\n", overlap(back),
-              overlap(forth), overlap(b));
 }
 
 TEST(SyntheticTest, DriveLoopsBack) {

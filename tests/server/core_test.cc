@@ -131,8 +131,6 @@ TEST(CoreTest, QueryRotationsFindATurnedRevisit) {
     }
   }
   // Random-initialised descriptors are all close together, so compare distances 1 - score.
-  std::printf("1 - score of the turned revisit: %.3g without, %.3g with 4 query rotations\n",
-              1 - score[0], 1 - score[1]);
   EXPECT_LT(1 - score[1], 0.1 * (1 - score[0]));
 }
 

@@ -122,7 +122,6 @@ TEST(IndexTest, IvfAndHnswRecallAgainstExact) {
       total += 10;
     }
     const double recall = static_cast<double>(found) / total;
-    std::printf("%s recall@10 against exact: %.3f\n", type, recall);
     EXPECT_GT(recall, 0.75) << type;  // measured: ivf 0.812 (nprobe 32 of 178 lists), hnsw 0.994
     // Deletes: removed ids never come back.
     std::vector<uint64_t> gone;
@@ -188,7 +187,6 @@ TEST_P(AutoIndexTest, SwitchesFromExactToIvfAtItsThreshold) {
     ASSERT_EQ(filtered->size(), 5u);
     for (auto& h : *filtered) EXPECT_TRUE(odd.count(h.first)) << h.first;
   }
-  std::printf("auto at %d places, %d-d: top-1 = exact top-1 on %d/200 queries\n", n, d, same);
   EXPECT_GE(same, 196);
   // nprobe below the floor is raised; a bad value is still refused with its name.
   MapSettings bad;

@@ -1,4 +1,4 @@
-// Re-embedding a map with another model (issue 14): a re-embedded map answers like a map
+// Re-embedding a map with another model (docs/lifecycle.md): a re-embedded map answers like a map
 // freshly ingested with the new model, it serves and takes places during the job, a restart
 // resumes the job, and what cannot be re-embedded is refused with the reason.
 

@@ -1,4 +1,4 @@
-// The postgres store and replicas over it (issue 15), against a real PostgreSQL started by
+// The postgres store and replicas over it (docs/replicas.md), against a real PostgreSQL started by
 // the test (postgres_fixture.h). Skips only when PostgreSQL is not installed.
 
 #include <gtest/gtest.h>

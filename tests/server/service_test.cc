@@ -1252,7 +1252,7 @@ TEST(ServiceTest, SigkillDuringIngestLosesNoAcknowledgedPlace) {
 }
 
 // kill -9 in the middle of a re-embedding job: the restarted server resumes it, and the map
-// ends with every place re-embedded once, each descriptor the new model's (issue 14).
+// ends with every place re-embedded once, each descriptor the new model's.
 TEST(ServiceTest, SigkillDuringReembedResumesTheJobAndLosesNothing) {
   const std::string dir = hitpr::testing::TempDir("svc_kill_reembed");
   const int port = FreePort();

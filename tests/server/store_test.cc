@@ -123,7 +123,7 @@ TEST(StoreTest, SettingsEncoding) {
   EXPECT_FALSE(DecodeSettings("verify_max_ambiguity=nan").ok());
 }
 
-// A schema-1 store (global AUTOINCREMENT ids, before snapshots) as session 5's server wrote it.
+// A schema-1 store (global AUTOINCREMENT ids, before snapshots) as the first servers wrote it.
 void WriteSchemaOneStore(const std::string& path) {
   sqlite3* db = nullptr;
   ASSERT_EQ(sqlite3_open(path.c_str(), &db), SQLITE_OK);
@@ -380,7 +380,6 @@ TEST(StoreTest, DiskFullDuringASnapshotFailsThatSnapshotOnly) {
   auto full = (*store)->snapshots()->WriteSnapshot(dir + "/snap.db", "");
   ASSERT_EQ(setrlimit(RLIMIT_FSIZE, &old), 0);
   ASSERT_FALSE(full.ok());
-  std::cerr << "full disk: " << full.status() << "\n";
   EXPECT_TRUE(full.status().code() == absl::StatusCode::kResourceExhausted ||
               full.status().code() == absl::StatusCode::kUnavailable)
       << full.status();
@@ -437,7 +436,6 @@ TEST(StoreTest, SigkillDuringARestoreLeavesAllOrNothing) {
     }
   }
   EXPECT_EQ(whole + none, 7);
-  std::cerr << "restores killed: " << none << " left nothing, " << whole << " had committed\n";
 }
 
 // kill -9 at any moment of a snapshot: the store is untouched, the next start removes the
@@ -491,8 +489,6 @@ TEST(StoreTest, SigkillDuringASnapshotLeavesTheStoreAndOnlyWholeSnapshots) {
   auto store = OpenStore({dir + "/h.db", ""});
   ASSERT_TRUE(store.ok()) << store.status();
   EXPECT_EQ(*(*store)->CountPlaces("m"), 2000u);
-  std::cerr << "snapshots killed: " << 7 - sealed << " left nothing, " << sealed
-            << " were sealed\n";
 }
 
 }  // namespace

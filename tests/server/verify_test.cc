@@ -1,4 +1,4 @@
-// Loop-closure verification in the query (issue 13), at the core: stored geometry, the
+// Loop-closure verification in the query, at the core: stored geometry, the
 // relative pose of the right candidate, and what is reported for places without geometry.
 
 #include <gtest/gtest.h>
