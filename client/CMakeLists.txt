@@ -18,7 +18,10 @@ install(TARGETS hitpr_client hitpr_proto hitpr_pointcloud hitpr_common hitpr_war
         RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 install(TARGETS hitpr RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 foreach(dir client common pointcloud)
-  install(DIRECTORY ${PROJECT_SOURCE_DIR}/${dir}/ DESTINATION include/${dir} FILES_MATCHING PATTERN "*.h")
+  # Verification (pointcloud/registration.h, target hitpr_registration) is the server's: not
+  # installed with the client.
+  install(DIRECTORY ${PROJECT_SOURCE_DIR}/${dir}/ DESTINATION include/${dir} FILES_MATCHING PATTERN "*.h"
+          PATTERN "registration.h" EXCLUDE)
 endforeach()
 install(DIRECTORY ${CMAKE_BINARY_DIR}/proto/gen/ DESTINATION include FILES_MATCHING PATTERN "*.h")
 install(EXPORT hitprClientTargets NAMESPACE hitpr:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/hitprClient)

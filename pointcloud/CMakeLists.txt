@@ -4,7 +4,6 @@ add_library(hitpr_pointcloud
   geometry.cc
   io.cc
   preprocess.cc
-  registration.cc
   synthetic.cc
 )
 target_link_libraries(hitpr_pointcloud
@@ -12,6 +11,14 @@ target_link_libraries(hitpr_pointcloud
   PRIVATE PNG::PNG absl::str_format hitpr_warnings
   # Header-only: needed to build this library, not by whoever links it (hitprClient consumers).
   $<BUILD_INTERFACE:Eigen3::Eigen> $<BUILD_INTERFACE:nanoflann::nanoflann>)
+
+# Loop-closure verification (registration.h): a target of its own, so that the installed client
+# library, which links hitpr_pointcloud, ships no verification code. The server and
+# hitpr-verify-eval link it.
+add_library(hitpr_registration registration.cc)
+target_link_libraries(hitpr_registration
+  PUBLIC hitpr_pointcloud
+  PRIVATE absl::str_format hitpr_warnings Eigen3::Eigen nanoflann::nanoflann)
 
 if(NOT HITPR_MODEL_ONLY)
   add_executable(hitpr-cloud hitpr_cloud_main.cc)
