@@ -2,6 +2,7 @@
 add_library(hitpr_server_core
   auth.cc
   batcher.cc
+  change_follower.cc
   core.cc
   core_metrics.cc
   reembed.cc

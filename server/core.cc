@@ -156,10 +156,11 @@ absl::StatusOr<std::unique_ptr<MapCore>> MapCore::Create(const CoreOptions& opti
   // A replica follows the feed from a sequence read before the maps are loaded: changes
   // committed meanwhile are met again and change nothing.
   if (core->store_->shared()) {
-    HITPR_ASSIGN_OR_RETURN(uint64_t seq, core->store_->LastSequence());
-    core->applied_seq_ = seq;
-    core->store_seq_ = seq;
-    core->ready_ = false;
+    MapCore* raw = core.get();
+    HITPR_ASSIGN_OR_RETURN(core->follower_,
+                           ChangeFollower::Create(*core->store_, [raw](const auto& changes) {
+                             raw->ApplyChanges(changes);
+                           }));
   }
   // Rebuild every map's index from the store.
   HITPR_ASSIGN_OR_RETURN(auto maps, core->store_->ListMaps());
@@ -189,10 +190,7 @@ absl::StatusOr<std::unique_ptr<MapCore>> MapCore::Create(const CoreOptions& opti
       if (j.state == "running") running.push_back(std::move(j));
     core->StartJobs(running);
   }
-  if (core->store_->shared()) {
-    MapCore* raw = core.get();
-    core->follow_thread_ = std::thread([raw] { raw->FollowLoop(); });
-  }
+  if (core->follower_) core->follower_->Start();
   return core;
 }
 
@@ -338,8 +336,8 @@ MapCore::~MapCore() {
   jobs_cv_.notify_all();
   // A running job stops at its next page and stays "running" in the store: it resumes there.
   if (jobs_thread_.joinable()) jobs_thread_.join();
-  stop_follow_ = true;
-  if (follow_thread_.joinable()) follow_thread_.join();
+  // Before any member goes: the follower's thread applies changes to the maps.
+  follower_.reset();
 }
 
 int MapCore::descriptor_dim() const { return models_[0]->extractor().dim(); }
@@ -634,119 +632,125 @@ absl::Status MapCore::ValidatePlace(const MapEntry& map, const PlaceInput& p) co
   return absl::OkStatus();
 }
 
+PlaceRecord MapCore::RecordOf(const MapEntry& entry, PlaceInput& p) const {
+  std::sort(p.attributes.begin(), p.attributes.end());
+  PlaceRecord r;
+  r.map = entry.record.name;
+  r.session = p.session;
+  r.timestamp = p.timestamp;
+  r.pose = p.pose;
+  if (r.pose) {
+    double n = 0;
+    for (double v : r.pose->orientation) n += v * v;
+    for (double& v : r.pose->orientation) v /= std::sqrt(n);
+  }
+  r.attributes = p.attributes;
+  r.model_version = entry.model->extractor().model_version();
+  r.idempotency_key = p.idempotency_key;
+  r.content_hash = ContentHash(p);
+  return r;
+}
+
+absl::Status MapCore::StartDescriptor(const MapEntry& entry, PlaceInput& p, bool reembedding,
+                                      Deadline deadline, PendingPlace& out) {
+  const MapSettings& settings = entry.record.settings;
+  Batcher& model = *entry.model;
+  if (!p.cloud) {
+    if (reembedding && p.source.empty()) {
+      // It would have no model source to re-embed from, and the job's switch would fail.
+      return absl::FailedPreconditionError(
+          absl::StrCat("map ", Quoted(entry.record.name),
+                       " is being re-embedded; a place given by descriptor waits until the job "
+                       "is done (GetJob), a place given by cloud is accepted"));
+    }
+    out.record.descriptor = std::move(p.descriptor);
+    if (settings.store_geometry) out.record.geometry = std::move(p.geometry);
+    if (settings.store_source) out.record.source = std::move(p.source);
+    return ValidateDescriptor(model, out.record.descriptor);
+  }
+  PointCloud geometry;
+  HITPR_ASSIGN_OR_RETURN(
+      PointCloud input,
+      ModelInput(entry, std::move(*p.cloud), settings.store_geometry ? &geometry : nullptr,
+                 settings.store_source ? &out.record.source : nullptr));
+  if (geometry.size() >= kMinGeometryPoints)
+    out.record.geometry = pointcloud::EncodeGeometry(geometry);
+  auto promise = std::make_shared<std::promise<absl::StatusOr<std::vector<float>>>>();
+  out.descriptor = promise->get_future();
+  int64_t retry = 0;
+  absl::Status s = model.Submit(
+      std::move(input), deadline,
+      [promise](absl::StatusOr<std::vector<float>> d) { promise->set_value(std::move(d)); },
+      &retry);
+  if (!s.ok()) {
+    out.descriptor = {};
+    return WithRetryAfter(s, retry);
+  }
+  return absl::OkStatus();
+}
+
 absl::StatusOr<std::vector<AddResult>> MapCore::AddPlaces(const std::string& map,
                                                           std::vector<PlaceInput> places,
                                                           Deadline deadline, uint64_t* sequence) {
   if (sequence) *sequence = 0;
   HITPR_ASSIGN_OR_RETURN(auto entry, FindMap(map));
   std::vector<AddResult> results(places.size());
-  std::vector<PlaceRecord> records(places.size());
-  std::vector<bool> pending(places.size(), false);
-  std::vector<std::future<absl::StatusOr<std::vector<float>>>> futures(places.size());
-  Batcher& model = *entry->model;
-  const std::string version = model.extractor().model_version();
+  std::vector<PendingPlace> pending(places.size());
   const bool reembedding = ReembedRunning(map);
+  // 1. Validate each place and start its descriptor (the batcher computes them together).
   for (std::size_t i = 0; i < places.size(); ++i) {
     PlaceInput& p = places[i];
     if (auto s = ValidatePlace(*entry, p); !s.ok()) {
       results[i].status = s;
       continue;
     }
-    std::sort(p.attributes.begin(), p.attributes.end());
-    PlaceRecord& r = records[i];
-    r.map = map;
-    r.session = p.session;
-    r.timestamp = p.timestamp;
-    r.pose = p.pose;
-    if (r.pose) {
-      double n = 0;
-      for (double v : r.pose->orientation) n += v * v;
-      for (double& v : r.pose->orientation) v /= std::sqrt(n);
-    }
-    r.attributes = p.attributes;
-    r.model_version = version;
-    r.idempotency_key = p.idempotency_key;
-    r.content_hash = ContentHash(p);
-    // A key seen before needs no descriptor: answer from the store.
+    pending[i].record = RecordOf(*entry, p);
+    // A key seen before needs no descriptor: what it is (a duplicate, or a key reused with
+    // other content) is the store's rule, KeyAlreadyUsed.
     if (!p.idempotency_key.empty()) {
-      auto found = store_->FindKey(map, p.idempotency_key);
-      if (!found.ok()) return found.status();
-      if (found->has_value()) {
-        if ((*found)->second == r.content_hash) {
-          results[i] = {absl::OkStatus(), (*found)->first, true};
-        } else {
-          results[i].status = absl::InvalidArgumentError(absl::StrCat(
-              "idempotency_key ", Quoted(p.idempotency_key), " was already used in map ",
-              Quoted(map), " for a place with other content (place ", (*found)->first, ")"));
-        }
+      HITPR_ASSIGN_OR_RETURN(auto found, store_->FindKey(map, p.idempotency_key));
+      if (found.has_value()) {
+        const InsertResult known = KeyAlreadyUsed(pending[i].record, *found);
+        results[i] = {known.status, known.id, known.duplicate};
         continue;
       }
     }
-    if (!p.cloud) {
-      if (reembedding && p.source.empty()) {
-        // It would have no model source to re-embed from, and the job's switch would fail.
-        results[i].status = absl::FailedPreconditionError(
-            absl::StrCat("map ", Quoted(map),
-                         " is being re-embedded; a place given by descriptor waits until the job "
-                         "is done (GetJob), a place given by cloud is accepted"));
-        continue;
-      }
-      r.descriptor = std::move(p.descriptor);
-      if (entry->record.settings.store_geometry) r.geometry = std::move(p.geometry);
-      if (entry->record.settings.store_source) r.source = std::move(p.source);
-      if (auto s = ValidateDescriptor(model, r.descriptor); !s.ok()) {
-        results[i].status = s;
-        continue;
-      }
-      pending[i] = true;
+    if (auto s = StartDescriptor(*entry, p, reembedding, deadline, pending[i]); !s.ok()) {
+      results[i].status = s;
       continue;
     }
-    PointCloud geometry;
-    auto input = ModelInput(*entry, std::move(*p.cloud),
-                            entry->record.settings.store_geometry ? &geometry : nullptr,
-                            entry->record.settings.store_source ? &r.source : nullptr);
-    if (input.ok() && geometry.size() >= kMinGeometryPoints) {
-      r.geometry = pointcloud::EncodeGeometry(geometry);
-    }
-    if (!input.ok()) {
-      results[i].status = input.status();
-      continue;
-    }
-    auto promise = std::make_shared<std::promise<absl::StatusOr<std::vector<float>>>>();
-    futures[i] = promise->get_future();
-    int64_t retry = 0;
-    absl::Status s = model.Submit(
-        std::move(*input), deadline,
-        [promise](absl::StatusOr<std::vector<float>> d) { promise->set_value(std::move(d)); },
-        &retry);
-    if (!s.ok()) {
-      results[i].status = WithRetryAfter(s, retry);
-      futures[i] = {};
-      continue;
-    }
-    pending[i] = true;
+    pending[i].started = true;
   }
-  // Collect descriptors, then store the group in one transaction.
+  // 2. Collect the descriptors.
   std::vector<PlaceRecord> to_store;
   std::vector<std::size_t> where;
   for (std::size_t i = 0; i < places.size(); ++i) {
-    if (!pending[i]) continue;
-    if (futures[i].valid()) {
-      auto d = futures[i].get();
+    if (!pending[i].started) continue;
+    if (pending[i].descriptor.valid()) {
+      auto d = pending[i].descriptor.get();
       if (!d.ok()) {
         results[i].status = d.status();
         continue;
       }
-      records[i].descriptor = std::move(*d);
+      pending[i].record.descriptor = std::move(*d);
     }
-    to_store.push_back(std::move(records[i]));
+    to_store.push_back(std::move(pending[i].record));
     where.push_back(i);
   }
   if (to_store.empty()) return results;
-  std::shared_lock write(entry->write_mu);  // a RebuildMap of this map waits for the group
-  if (absl::Status s = CheckCurrent(*entry); !s.ok()) {
+  // 3. One transaction, then the index.
+  HITPR_RETURN_IF_ERROR(CommitAndIndex(*entry, to_store, where, results, sequence));
+  return results;
+}
+
+absl::Status MapCore::CommitAndIndex(MapEntry& entry, std::vector<PlaceRecord>& to_store,
+                                     const std::vector<std::size_t>& where,
+                                     std::vector<AddResult>& results, uint64_t* sequence) {
+  const std::string& map = entry.record.name;
+  std::shared_lock write(entry.write_mu);  // a RebuildMap of this map waits for the group
+  if (absl::Status s = CheckCurrent(entry); !s.ok()) {
     for (std::size_t i : where) results[i].status = s;
-    return results;
+    return absl::OkStatus();
   }
   HITPR_ASSIGN_OR_RETURN(auto stored, store_->InsertPlaces(to_store, sequence));
   std::vector<uint64_t> ids;
@@ -760,20 +764,20 @@ absl::StatusOr<std::vector<AddResult>> MapCore::AddPlaces(const std::string& map
       meta.push_back({to_store[j].session, to_store[j].timestamp});
     }
   }
-  if (auto s = entry->index->Add(ids, vecs.data(), meta); !s.ok()) {
+  if (auto s = entry.index->Add(ids, vecs.data(), meta); !s.ok()) {
     // The places are durable and acknowledged as such; the index is rebuilt from the store
     // (RebuildMap, or the next start). The index's own text stays in the log.
     spdlog::error("map {}: {} stored places could not be indexed: {}", Quoted(map), ids.size(),
                   std::string(s.message()));
   }
-  if (std::string e = entry->index->TakeTrainingError(); !e.empty()) {
+  if (std::string e = entry.index->TakeTrainingError(); !e.empty()) {
     // Index (re)training is the index's problem: it keeps answering exactly meanwhile.
     spdlog::error(
         "map {}: ANN training failed ({}); the map is searched exactly until a later "
         "training succeeds",
         Quoted(map), e);
   }
-  return results;
+  return absl::OkStatus();
 }
 
 absl::Status MapCore::ValidateK(int64_t k) const {
@@ -1257,8 +1261,8 @@ CoreStats MapCore::Stats(bool fresh_usage) const {
   s.verify_cache = place_cache_->stats();
   s.replica = store_->shared();
   s.store = store_->kind();
-  s.applied_sequence = applied_seq_;
-  s.store_sequence = store_seq_;
+  s.applied_sequence = follower_ ? follower_->applied_sequence() : 0;
+  s.store_sequence = follower_ ? follower_->store_sequence() : 0;
   s.model_version = model_version();
   for (const auto& m : models_) s.model_versions.push_back(m->extractor().model_version());
   s.device = models_[0]->extractor().device();

@@ -10,6 +10,7 @@
 #include <condition_variable>
 #include <deque>
 #include <functional>
+#include <future>
 #include <map>
 #include <memory>
 #include <mutex>
@@ -24,6 +25,7 @@
 #include "common/point_cloud.h"
 #include "model/descriptor_extractor.h"
 #include "server/batcher.h"
+#include "server/change_follower.h"
 #include "server/index.h"
 #include "server/place_cache.h"
 #include "server/snapshot.h"
@@ -158,7 +160,7 @@ class MapCore {
   // postgres once the feed is caught up after start and while the store answers. The listener
   // hears every change of Ready (and its value now, at once).
   absl::Status WaitForSequence(uint64_t sequence, Deadline deadline);
-  bool Ready() const { return ready_; }
+  bool Ready() const { return !follower_ || follower_->ready(); }
   void SetReadinessListener(std::function<void(bool)> listener);
 
   // Up to `limit` places of `map` (also an unavailable one) with descriptors, in id order,
@@ -250,6 +252,20 @@ class MapCore {
   absl::Status Verify(const MapEntry& map, const PointCloud& query_geometry,
                       const VerifyRequest& verify, Deadline deadline, std::vector<Match>& matches);
   absl::Status ValidatePlace(const MapEntry& map, const PlaceInput& p) const;
+  // AddPlaces, step by step: a place's record (its metadata, sorted attributes, unit
+  // quaternion, content hash); its descriptor started (a cloud submitted to the batcher) or
+  // taken from the request; the group committed in one transaction, then indexed.
+  struct PendingPlace {
+    PlaceRecord record;
+    std::future<absl::StatusOr<std::vector<float>>> descriptor;  // invalid: given, not computed
+    bool started = false;
+  };
+  PlaceRecord RecordOf(const MapEntry& map, PlaceInput& p) const;
+  absl::Status StartDescriptor(const MapEntry& map, PlaceInput& p, bool reembedding,
+                               Deadline deadline, PendingPlace& out);
+  absl::Status CommitAndIndex(MapEntry& map, std::vector<PlaceRecord>& to_store,
+                              const std::vector<std::size_t>& where,
+                              std::vector<AddResult>& results, uint64_t* sequence);
   // The descriptors of `copies` copies of the cloud's model input turned about z by
   // 360 c / copies degrees (query-time rotation), computed in one go by the batcher.
   absl::StatusOr<std::vector<std::vector<float>>> DescribeTurned(Batcher& model, PointCloud input,
@@ -279,27 +295,18 @@ class MapCore {
   absl::StatusOr<JobStore*> Jobs() const;
   JobInfo Live(JobRecord r) const;  // as GetJob reports it (jobs_mu_ held)
 
-  // Replicas: the follower thread reads the store's change feed from applied_seq_ on and
-  // applies it to the indexes (its own writes, met again, change nothing).
-  void FollowLoop();
+  // Replicas: the follower reads the store's change feed; the core applies it to the indexes
+  // (its own writes, met again, change nothing). Null on a store without a feed (SQLite).
   void ApplyChanges(const std::vector<Change>& changes);
   void ApplyMapCreated(const Change& c);
   void ApplyMapDeleted(const Change& c);
-  void SetReady(bool ready);
 
   CoreOptions options_;
   std::unique_ptr<Store> store_;
-  std::thread follow_thread_;
-  std::atomic<bool> stop_follow_{false};
-  std::atomic<bool> ready_{true};
-  std::atomic<uint64_t> applied_seq_{0};
-  std::atomic<uint64_t> store_seq_{0};
-  std::mutex seq_mu_;  // applied_seq_ changes are announced on seq_cv_; the listener
-  std::condition_variable seq_cv_;
-  std::function<void(bool)> ready_listener_;
   std::vector<std::unique_ptr<Batcher>> models_;  // the default first
   std::unique_ptr<SnapshotDir> snapshots_;
   std::unique_ptr<PlaceCache> place_cache_;
+  std::unique_ptr<ChangeFollower> follower_;  // destroyed first: its thread calls ApplyChanges
   mutable std::mutex usage_mu_;
   mutable std::optional<StoreUsage> usage_;
   mutable std::chrono::steady_clock::time_point usage_at_;

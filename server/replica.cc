@@ -1,5 +1,5 @@
-// Replicas over a shared store (docs/replicas.md): MapCore's follower of the change feed,
-// read-your-writes and readiness.
+// Replicas over a shared store (docs/replicas.md): how MapCore applies the change feed that its
+// ChangeFollower (server/change_follower.h) reads to its maps and indexes.
 
 #include <algorithm>
 #include <chrono>
@@ -13,94 +13,15 @@
 
 namespace hitpr::server {
 
-namespace {
-constexpr int kMaxTransactionsPerRead = 256;
-constexpr auto kRetryDelay = std::chrono::milliseconds(500);
-constexpr auto kWakeEvery = std::chrono::milliseconds(1000);  // a lost NOTIFY costs this much
-// A read waits at most this long for its min_sequence, whatever its deadline (a request
-// without one would otherwise hold its handler thread for the deadline cap, 24 h).
-constexpr auto kMaxSequenceWait = std::chrono::seconds(30);
-}  // namespace
-
 absl::Status MapCore::WaitForSequence(uint64_t sequence, Deadline deadline) {
-  if (sequence == 0 || !store_->shared() || applied_seq_ >= sequence) return absl::OkStatus();
-  if (sequence > store_seq_) {
-    // Beyond what the follower last saw: a write may have just committed elsewhere, or the
-    // number was made up. Ask the store once; a sequence no write has taken is the client's
-    // error, not something to wait for.
-    if (auto last = store_->LastSequence(); last.ok() && sequence > *last) {
-      return absl::OutOfRangeError(
-          absl::StrCat("min_sequence = ", sequence, ": the store's newest change is ", *last,
-                       "; pass the change_sequence of a write's acknowledgement"));
-    }
-  }
-  deadline = std::min(deadline, std::chrono::steady_clock::now() + kMaxSequenceWait);
-  std::unique_lock<std::mutex> lock(seq_mu_);
-  if (seq_cv_.wait_until(lock, deadline, [&] { return applied_seq_ >= sequence; })) {
-    return absl::OkStatus();
-  }
-  return absl::UnavailableError(absl::StrCat(
-      "min_sequence = ", sequence, ": this replica has applied the store's changes up to ",
-      applied_seq_.load(), " only (the store is at ", store_seq_.load(),
-      "); retry, or ask another replica"));
+  return follower_ ? follower_->WaitForSequence(sequence, deadline) : absl::OkStatus();
 }
 
 void MapCore::SetReadinessListener(std::function<void(bool)> listener) {
-  std::lock_guard<std::mutex> lock(seq_mu_);
-  ready_listener_ = std::move(listener);
-  if (ready_listener_) ready_listener_(ready_);
-}
-
-void MapCore::SetReady(bool ready) {
-  std::lock_guard<std::mutex> lock(seq_mu_);
-  if (ready_ == ready) return;
-  ready_ = ready;
-  if (ready) {
-    spdlog::info("replica: caught up with the store at change {}: SERVING", applied_seq_.load());
-  } else {
-    spdlog::warn(
-        "replica: the store does not answer: NOT_SERVING until it does and the feed is "
-        "caught up");
-  }
-  if (ready_listener_) ready_listener_(ready);
-}
-
-void MapCore::FollowLoop() {
-  std::string last_error;
-  while (!stop_follow_) {
-    auto fail = [&](const absl::Status& s) {
-      if (std::string(s.message()) != last_error) {
-        last_error = std::string(s.message());
-        spdlog::error("replica: following the store's changes: {}", last_error);
-      }
-      SetReady(false);
-      std::this_thread::sleep_for(kRetryDelay);
-    };
-    auto last = store_->LastSequence();
-    if (!last.ok()) {
-      fail(last.status());
-      continue;
-    }
-    store_seq_ = *last;
-    const uint64_t applied = applied_seq_;
-    if (applied >= *last) {
-      last_error.clear();
-      SetReady(true);
-      if (auto w = store_->WaitForChange(kWakeEvery); !w.ok()) fail(w);
-      continue;
-    }
-    const int n = static_cast<int>(std::min<uint64_t>(kMaxTransactionsPerRead, *last - applied));
-    auto changes = store_->ChangesAfter(applied, n);
-    if (!changes.ok()) {
-      fail(changes.status());
-      continue;
-    }
-    ApplyChanges(*changes);
-    {
-      std::lock_guard<std::mutex> lock(seq_mu_);
-      applied_seq_ = applied + static_cast<uint64_t>(n);
-    }
-    seq_cv_.notify_all();
+  if (follower_) {
+    follower_->SetReadinessListener(std::move(listener));
+  } else if (listener) {
+    listener(true);
   }
 }
 

@@ -8,6 +8,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
 #include "common/status.h"
+#include "common/strings.h"
 
 namespace hitpr::server {
 
@@ -25,8 +26,8 @@ InsertResult KeyAlreadyUsed(const PlaceRecord& p, std::pair<uint64_t, uint64_t> 
   if (existing.second == p.content_hash) return {absl::OkStatus(), existing.first, true};
   InsertResult r;
   r.status = absl::InvalidArgumentError(
-      absl::StrCat("idempotency_key '", p.idempotency_key, "' was already used in map '", p.map,
-                   "' for a place with other content (place ", existing.first, ")"));
+      absl::StrCat("idempotency_key ", Quoted(p.idempotency_key), " was already used in map ",
+                   Quoted(p.map), " for a place with other content (place ", existing.first, ")"));
   return r;
 }
 

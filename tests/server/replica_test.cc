@@ -3,14 +3,17 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <atomic>
 #include <chrono>
 #include <cmath>
 #include <map>
+#include <mutex>
 #include <random>
 #include <set>
 #include <thread>
 
+#include "server/change_follower.h"
 #include "server/core.h"
 #include "server/store.h"
 #include "server/store_factory.h"
@@ -256,6 +259,55 @@ uint64_t Places(const MapCore& core, const std::string& map) {
   for (const MapInfo& m : core.ListMaps())
     if (m.record.name == map) return m.num_places;
   return 0;
+}
+
+// The follower alone, over a real feed: it hands over each change once, in sequence order,
+// answers read-your-writes, refuses a sequence no write took, and is ready once caught up.
+TEST(ChangeFollowerTest, HandsOverTheFeedInOrderAndWaitsForSequences) {
+  HITPR_START_POSTGRES(pg, "follower");
+  auto opened = OpenStore({"", pg.url()});
+  ASSERT_TRUE(opened.ok()) << opened.status();
+  Store& store = **opened;
+  MapRecord before;
+  before.name = "before";
+  ASSERT_TRUE(store.CreateMap(before).ok());  // committed before the follower: not its change
+  std::mutex mu;
+  std::vector<uint64_t> seen;
+  auto follower = ChangeFollower::Create(store, [&](const std::vector<Change>& changes) {
+    std::lock_guard<std::mutex> lock(mu);
+    for (const Change& c : changes) seen.push_back(c.sequence);
+  });
+  ASSERT_TRUE(follower.ok()) << follower.status();
+  EXPECT_FALSE((*follower)->ready());
+  std::vector<bool> heard;
+  (*follower)->SetReadinessListener([&](bool r) {
+    std::lock_guard<std::mutex> lock(mu);
+    heard.push_back(r);
+  });
+  const uint64_t start = (*follower)->applied_sequence();
+  (*follower)->Start();
+  MapRecord m;
+  m.name = "m";
+  auto created = store.CreateMap(m);
+  ASSERT_TRUE(created.ok());
+  std::vector<PlaceRecord> group = {Record("m", 1, "k1"), Record("m", 2, "k2")};
+  uint64_t seq = 0;
+  ASSERT_TRUE(store.InsertPlaces(group, &seq).ok());
+  ASSERT_GT(seq, start);
+  EXPECT_TRUE((*follower)->WaitForSequence(seq, Clock::now() + std::chrono::seconds(10)).ok());
+  EXPECT_GE((*follower)->applied_sequence(), seq);
+  EXPECT_EQ(
+      (*follower)->WaitForSequence(seq + 1000, Clock::now() + std::chrono::seconds(10)).code(),
+      absl::StatusCode::kOutOfRange);
+  ASSERT_TRUE(WaitFor([&] { return (*follower)->ready(); }, 10));
+  std::lock_guard<std::mutex> lock(mu);
+  ASSERT_FALSE(seen.empty());
+  EXPECT_GT(seen.front(), start) << "a change committed before the follower was handed over";
+  EXPECT_TRUE(std::is_sorted(seen.begin(), seen.end()));
+  EXPECT_EQ(seen.back(), seq);
+  ASSERT_FALSE(heard.empty());
+  EXPECT_FALSE(heard.front());  // the listener hears the state at once, then each change
+  EXPECT_TRUE(heard.back());
 }
 
 // Two servers over one PostgreSQL: each write on one is seen by the other once it has applied
