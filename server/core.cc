@@ -177,10 +177,10 @@ absl::StatusOr<std::unique_ptr<MapCore>> MapCore::Create(const CoreOptions& opti
           "ReembedMap, "
           "or rebuild it with RebuildMap drop_invalid)",
           Quoted(m.name), bad->unavailable);
-      core->maps_[m.name] = std::move(bad);
+      core->registry_.PutAll({std::move(bad)});
       continue;
     }
-    core->maps_[m.name] = std::move(*entry);
+    core->registry_.PutAll({std::move(*entry)});
   }
   // Jobs that were running when the server last stopped go on.
   if (JobStore* job_store = core->store_->jobs()) {
@@ -209,9 +209,8 @@ std::string MapCore::LoadedModels() const {
   return absl::StrJoin(names, ", ");
 }
 
-absl::StatusOr<std::shared_ptr<MapCore::MapEntry>> MapCore::LoadMap(const MapRecord& m,
-                                                                    bool drop_invalid,
-                                                                    uint64_t* dropped) {
+absl::StatusOr<std::shared_ptr<MapEntry>> MapCore::LoadMap(const MapRecord& m, bool drop_invalid,
+                                                           uint64_t* dropped) {
   const auto t0 = std::chrono::steady_clock::now();
   // One scan of the store: every place's descriptor, and the models they come from.
   std::set<std::string> versions;
@@ -307,21 +306,17 @@ absl::StatusOr<uint64_t> MapCore::RebuildMap(const std::string& name, bool drop_
   std::unique_lock write(old->write_mu);
   uint64_t dropped = 0;
   HITPR_ASSIGN_OR_RETURN(auto entry, LoadMap(old->record, drop_invalid, &dropped));
-  std::unique_lock lock(maps_mu_);
-  auto it = maps_.find(name);
-  if (it == maps_.end() || it->second != old) {
-    return absl::AbortedError(
-        absl::StrCat("map ", Quoted(name), " was deleted or rebuilt meanwhile"));
-  }
-  it->second = std::move(entry);
-  old->retired = true;
+  HITPR_RETURN_IF_ERROR(registry_.Update(name, [&](MapRegistry::Entry& slot) {
+    if (slot != old) {
+      return absl::AbortedError(
+          absl::StrCat("map ", Quoted(name), " was deleted or rebuilt meanwhile"));
+    }
+    slot = std::move(entry);
+    old->retired = true;
+    return absl::OkStatus();
+  }));
   spdlog::info("map {}: rebuilt by request ({} invalid places dropped)", Quoted(name), dropped);
   return dropped;
-}
-
-uint64_t MapCore::NextGeneration() {
-  static std::atomic<uint64_t> next{1};
-  return next++;
 }
 
 double MapCore::UnixNow() {
@@ -349,28 +344,30 @@ absl::StatusOr<std::string> MapCore::MapModelVersion(const std::string& map) con
   return entry->model ? entry->model->extractor().model_version() : std::string();
 }
 
-absl::StatusOr<std::shared_ptr<MapCore::MapEntry>> MapCore::FindMapEvenUnavailable(
+absl::StatusOr<std::shared_ptr<MapEntry>> MapCore::FindMapEvenUnavailable(
     const std::string& name) const {
   HITPR_RETURN_IF_ERROR(ValidateMapName(name));
-  std::shared_lock lock(maps_mu_);
-  auto it = maps_.find(name);
-  if (it == maps_.end())
-    return absl::NotFoundError(absl::StrCat("map ", Quoted(name), " does not exist"));
-  return it->second;
+  MapRegistry::Entry entry = registry_.Get(name);
+  if (!entry) return absl::NotFoundError(absl::StrCat("map ", Quoted(name), " does not exist"));
+  return entry;
 }
 
-absl::StatusOr<std::shared_ptr<MapCore::MapEntry>> MapCore::FindMap(const std::string& name) const {
+absl::StatusOr<std::shared_ptr<MapEntry>> MapCore::FindMap(const std::string& name) const {
   HITPR_ASSIGN_OR_RETURN(std::shared_ptr<MapEntry> entry, FindMapEvenUnavailable(name));
-  if (entry->restoring) {
-    return absl::UnavailableError(
-        absl::StrCat("map ", Quoted(name), " is being restored from a snapshot; retry"));
+  switch (entry->state()) {
+    case MapState::kServing:
+      return entry;
+    case MapState::kRestoring:
+      return absl::UnavailableError(
+          absl::StrCat("map ", Quoted(name), " is being restored from a snapshot; retry"));
+    case MapState::kUnavailable:
+      return absl::FailedPreconditionError(
+          absl::StrCat("map ", Quoted(name), " is unavailable: ", entry->unavailable,
+                       "; delete it, re-embed it (ReembedMap) or rebuild it (RebuildMap)"));
+    case MapState::kRetired:
+      break;
   }
-  if (!entry->unavailable.empty()) {
-    return absl::FailedPreconditionError(
-        absl::StrCat("map ", Quoted(name), " is unavailable: ", entry->unavailable,
-                     "; delete it, re-embed it (ReembedMap) or rebuild it (RebuildMap)"));
-  }
-  return entry;
+  return absl::AbortedError(absl::StrCat("map ", Quoted(name), " was just replaced; retry"));
 }
 
 absl::StatusOr<MapInfo> MapCore::CreateMap(const std::string& name, const MapSettings& settings) {
@@ -384,11 +381,13 @@ absl::StatusOr<MapInfo> MapCore::CreateMap(const std::string& name, const MapSet
   entry->record = {name, s, UnixNow()};
   entry->model = models_[0].get();
   entry->index = std::move(index);
-  std::unique_lock lock(maps_mu_);
-  if (maps_.count(name))
-    return absl::AlreadyExistsError(absl::StrCat("map ", Quoted(name), " already exists"));
-  HITPR_ASSIGN_OR_RETURN(entry->record.incarnation, store_->CreateMap(entry->record));
-  maps_[name] = entry;
+  HITPR_RETURN_IF_ERROR(registry_.Update(name, [&](MapRegistry::Entry& slot) -> absl::Status {
+    if (slot)
+      return absl::AlreadyExistsError(absl::StrCat("map ", Quoted(name), " already exists"));
+    HITPR_ASSIGN_OR_RETURN(entry->record.incarnation, store_->CreateMap(entry->record));
+    slot = entry;
+    return absl::OkStatus();
+  }));
   return MapInfo{entry->record,
                  0,
                  "",
@@ -399,9 +398,8 @@ absl::StatusOr<MapInfo> MapCore::CreateMap(const std::string& name, const MapSet
 }
 
 std::vector<MapInfo> MapCore::ListMaps() const {
-  std::shared_lock lock(maps_mu_);
   std::vector<MapInfo> out;
-  for (const auto& [name, e] : maps_) {
+  for (const MapRegistry::Entry& e : registry_.All()) {
     MapInfo info;
     info.record = e->record;
     info.num_places = e->index ? e->index->size() : 0;
@@ -420,15 +418,17 @@ absl::StatusOr<uint64_t> MapCore::DeleteMap(const std::string& name, uint64_t* s
   HITPR_ASSIGN_OR_RETURN(std::shared_ptr<MapEntry> entry, FindMapEvenUnavailable(name));
   // Lock order (as in RebuildMap): the map's writer lock, then the map table.
   std::unique_lock write(entry->write_mu);
-  std::unique_lock lock(maps_mu_);
-  auto it = maps_.find(name);
-  if (it == maps_.end() || it->second != entry) {
-    return absl::AbortedError(
-        absl::StrCat("map ", Quoted(name), " was deleted or rebuilt meanwhile"));
-  }
-  HITPR_ASSIGN_OR_RETURN(uint64_t n, store_->DeleteMap(name, sequence));
-  entry->retired = true;
-  maps_.erase(it);
+  uint64_t n = 0;
+  HITPR_RETURN_IF_ERROR(registry_.Update(name, [&](MapRegistry::Entry& slot) -> absl::Status {
+    if (slot != entry) {
+      return absl::AbortedError(
+          absl::StrCat("map ", Quoted(name), " was deleted or rebuilt meanwhile"));
+    }
+    HITPR_ASSIGN_OR_RETURN(n, store_->DeleteMap(name, sequence));
+    entry->retired = true;
+    slot = nullptr;
+    return absl::OkStatus();
+  }));
   return n;
 }
 
@@ -1144,18 +1144,15 @@ absl::StatusOr<RestoreResult> MapCore::RestoreSnapshot(const std::string& file,
   // 2. The maps it replaces: their writers wait (lock order: writer locks by name, then the
   // map table), their readers are told to retry.
   std::vector<std::shared_ptr<MapEntry>> old;
-  {
-    std::shared_lock lock(maps_mu_);
-    for (const std::string& name : maps) {
-      auto it = maps_.find(name);
-      if (it == maps_.end()) continue;
-      if (!replace) {
-        return done(absl::AlreadyExistsError(absl::StrCat(
-            "map ", Quoted(name),
-            " exists; restore with replace to overwrite it, or restore the others by name")));
-      }
-      old.push_back(it->second);
+  for (const std::string& name : maps) {
+    MapRegistry::Entry existing = registry_.Get(name);
+    if (!existing) continue;
+    if (!replace) {
+      return done(absl::AlreadyExistsError(absl::StrCat(
+          "map ", Quoted(name),
+          " exists; restore with replace to overwrite it, or restore the others by name")));
     }
+    old.push_back(std::move(existing));
   }
   std::vector<std::unique_lock<std::shared_mutex>> writers;
   for (auto& e : old) writers.emplace_back(e->write_mu);
@@ -1202,9 +1199,10 @@ absl::StatusOr<RestoreResult> MapCore::RestoreSnapshot(const std::string& file,
     fresh[r.name] = std::move(*entry);
   }
   {
-    std::unique_lock lock(maps_mu_);
+    std::vector<MapRegistry::Entry> switched;
+    for (auto& [name, entry] : fresh) switched.push_back(entry);
     for (auto& e : old) e->retired = true;
-    for (auto& [name, entry] : fresh) maps_[name] = entry;
+    registry_.PutAll(switched);
   }
   result.maps = maps;
   spdlog::info("restored {} maps ({} places) from a snapshot in {:.2f} s{}", maps.size(),
@@ -1217,12 +1215,10 @@ absl::StatusOr<RestoreResult> MapCore::RestoreSnapshot(const std::string& file,
 
 CoreStats MapCore::Stats(bool fresh_usage) const {
   CoreStats s;
-  {
-    std::shared_lock lock(maps_mu_);
-    for (const auto& [name, e] : maps_) {
-      s.maps.push_back({name, e->index ? e->index->size() : 0, e->record.settings.index_type,
-                        e->unavailable, e->index ? e->index->search_kind() : "exact"});
-    }
+  for (const MapRegistry::Entry& e : registry_.All()) {
+    s.maps.push_back({e->record.name, e->index ? e->index->size() : 0,
+                      e->record.settings.index_type, e->unavailable,
+                      e->index ? e->index->search_kind() : "exact"});
   }
   {
     // Disk use takes a scan of the store: for scrapes, at most one every 10 s.
@@ -1278,9 +1274,9 @@ CoreStats MapCore::Stats(bool fresh_usage) const {
 }
 
 absl::Status MapCore::CheckConsistency() {
-  std::shared_lock lock(maps_mu_);
-  for (const auto& [name, e] : maps_) {
+  for (const MapRegistry::Entry& e : registry_.All()) {
     if (!e->unavailable.empty()) continue;
+    const std::string& name = e->record.name;
     std::vector<uint64_t> stored;
     HITPR_RETURN_IF_ERROR(
         store_->ForEachPlace(name, [&](const PlaceRecord& p) { stored.push_back(p.id); }));

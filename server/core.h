@@ -27,6 +27,7 @@
 #include "server/batcher.h"
 #include "server/change_follower.h"
 #include "server/index.h"
+#include "server/map_registry.h"
 #include "server/place_cache.h"
 #include "server/snapshot.h"
 #include "server/store.h"
@@ -212,24 +213,7 @@ class MapCore {
   std::string model_version() const;
 
  private:
-  struct MapEntry {
-    MapRecord record;
-    // Unique to this entry (a replaced map gets another): the verification cache's key.
-    const uint64_t generation = NextGeneration();
-    Batcher* model = nullptr;         // its descriptors' model; null when unavailable
-    std::shared_ptr<MapIndex> index;  // null when unavailable
-    std::string unavailable;          // non-empty: why this map cannot be served
-    // Shared by writers (add, delete), exclusive for RebuildMap.
-    std::shared_mutex write_mu;
-    // Set (under write_mu) when the entry is replaced or deleted: a writer that waited on
-    // write_mu must not write to it.
-    std::atomic<bool> retired{false};
-    // Set while a restore replaces this map: requests answer Unavailable instead of mixing
-    // the old index with the new rows.
-    std::atomic<bool> restoring{false};
-  };
   absl::Status CheckCurrent(const MapEntry& entry) const;
-  static uint64_t NextGeneration();
   explicit MapCore(const CoreOptions& options) : options_(options) {}
   static double UnixNow();                               // seconds since the epoch
   Batcher* FindModel(const std::string& version) const;  // null when not loaded
@@ -310,8 +294,7 @@ class MapCore {
   mutable std::mutex usage_mu_;
   mutable std::optional<StoreUsage> usage_;
   mutable std::chrono::steady_clock::time_point usage_at_;
-  mutable std::shared_mutex maps_mu_;
-  std::map<std::string, std::shared_ptr<MapEntry>> maps_;
+  MapRegistry registry_;  // the maps; lock order: a map's write_mu, then the registry
   std::chrono::steady_clock::time_point started_ = std::chrono::steady_clock::now();
   // Jobs: the queue, the maps being re-embedded and the running job's pace (jobs_mu_).
   mutable std::mutex jobs_mu_;

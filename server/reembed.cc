@@ -295,12 +295,14 @@ absl::Status MapCore::RunReembed(JobRecord job) {
         absl::StrCat("re-embedded, but its index could not be built: ", fresh.status().message());
     fresh = bad;
   }
-  {
-    std::unique_lock lock(maps_mu_);
-    auto it = maps_.find(job.map);
-    if (it != maps_.end() && it->second == entry) it->second = *fresh;
-    entry->retired = true;
-  }
+  registry_
+      .Update(job.map,
+              [&](MapRegistry::Entry& slot) {
+                if (slot == entry) slot = *fresh;
+                entry->retired = true;
+                return absl::OkStatus();
+              })
+      .IgnoreError();
   const double secs =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
   spdlog::info("job {}: map {} re-embedded with model {}: {} places, {:.1f} s here ({:.1f}/s)",

@@ -45,15 +45,8 @@ void MapCore::ApplyChanges(const std::vector<Change>& changes) {
            changes[j].incarnation == c.incarnation) {
       ++j;
     }
-    std::shared_ptr<MapEntry> entry;
-    {
-      std::shared_lock lock(maps_mu_);
-      auto it = maps_.find(c.map);
-      if (it != maps_.end() && it->second->record.incarnation == c.incarnation &&
-          it->second->index) {
-        entry = it->second;
-      }
-    }
+    std::shared_ptr<MapEntry> entry = registry_.Get(c.map);
+    if (entry && (entry->record.incarnation != c.incarnation || !entry->index)) entry = nullptr;
     if (entry) {
       std::shared_lock write(entry->write_mu);
       if (!entry->retired) {
@@ -93,10 +86,8 @@ void MapCore::ApplyChanges(const std::vector<Change>& changes) {
 
 void MapCore::ApplyMapCreated(const Change& c) {
   if (!c.map_record) return;  // deleted since: its deletion follows in the feed
-  {
-    std::shared_lock lock(maps_mu_);
-    auto it = maps_.find(c.map);
-    if (it != maps_.end() && it->second->record.incarnation >= c.incarnation) return;
+  if (auto known = registry_.Get(c.map); known && known->record.incarnation >= c.incarnation) {
+    return;
   }
   // Its places so far come with it; their own changes follow and change nothing.
   std::shared_ptr<MapEntry> entry;
@@ -108,31 +99,38 @@ void MapCore::ApplyMapCreated(const Change& c) {
     entry->unavailable = std::string(loaded.status().message());
     spdlog::error("replica: map {} is unavailable: {}", Quoted(c.map), entry->unavailable);
   }
-  std::unique_lock lock(maps_mu_);
-  auto it = maps_.find(c.map);
-  if (it != maps_.end()) {
-    if (it->second->record.incarnation >= c.incarnation) return;
-    it->second->retired = true;  // an older map of that name, deleted meanwhile
-  }
-  maps_[c.map] = std::move(entry);
-  spdlog::info("replica: map {} created (change {})", Quoted(c.map), c.sequence);
+  bool created = false;
+  registry_
+      .Update(c.map,
+              [&](MapRegistry::Entry& slot) {
+                if (slot) {
+                  if (slot->record.incarnation >= c.incarnation) return absl::OkStatus();
+                  slot->retired = true;  // an older map of that name, deleted meanwhile
+                }
+                slot = std::move(entry);
+                created = true;
+                return absl::OkStatus();
+              })
+      .IgnoreError();
+  if (created) spdlog::info("replica: map {} created (change {})", Quoted(c.map), c.sequence);
 }
 
 void MapCore::ApplyMapDeleted(const Change& c) {
-  std::shared_ptr<MapEntry> entry;
-  {
-    std::shared_lock lock(maps_mu_);
-    auto it = maps_.find(c.map);
-    if (it == maps_.end() || it->second->record.incarnation > c.incarnation) return;
-    entry = it->second;
-  }
+  std::shared_ptr<MapEntry> entry = registry_.Get(c.map);
+  if (!entry || entry->record.incarnation > c.incarnation) return;
   std::unique_lock write(entry->write_mu);
-  std::unique_lock lock(maps_mu_);
-  auto it = maps_.find(c.map);
-  if (it == maps_.end() || it->second != entry) return;
-  entry->retired = true;
-  maps_.erase(it);
-  spdlog::info("replica: map {} deleted (change {})", Quoted(c.map), c.sequence);
+  bool deleted = false;
+  registry_
+      .Update(c.map,
+              [&](MapRegistry::Entry& slot) {
+                if (slot != entry) return absl::OkStatus();
+                entry->retired = true;
+                slot = nullptr;
+                deleted = true;
+                return absl::OkStatus();
+              })
+      .IgnoreError();
+  if (deleted) spdlog::info("replica: map {} deleted (change {})", Quoted(c.map), c.sequence);
 }
 
 }  // namespace hitpr::server

@@ -6,6 +6,7 @@
 #include <random>
 
 #include "pointcloud/preprocess.h"
+#include "server/map_registry.h"
 #include "server/store.h"
 #include "server/store_factory.h"
 #include "tests/server/poisoned_model.h"
@@ -256,6 +257,62 @@ TEST(CoreTest, AFailedIvfTrainingKeepsEveryPlaceAndExactSearch) {
     ASSERT_TRUE(m.ok()) << m.status();
     EXPECT_EQ((*m)[0].place.id, ids[i]);
   }
+}
+
+// The map table on its own: one slot per name, Update's callback decides under the lock, a
+// null slot removes the map, PutAll switches several maps at once and retires what it replaces.
+TEST(MapRegistryTest, UpdateDecidesUnderTheLockAndPutAllRetiresWhatItReplaces) {
+  MapRegistry registry;
+  auto make = [](const std::string& name) {
+    auto e = std::make_shared<MapEntry>();
+    e->record.name = name;
+    return e;
+  };
+  auto a = make("a");
+  EXPECT_EQ(registry.Get("a"), nullptr);
+  ASSERT_TRUE(registry
+                  .Update("a",
+                          [&](MapRegistry::Entry& slot) {
+                            EXPECT_EQ(slot, nullptr);
+                            slot = a;
+                            return absl::OkStatus();
+                          })
+                  .ok());
+  EXPECT_EQ(registry.Get("a"), a);
+  EXPECT_EQ(a->state(), MapState::kServing);
+  // A refusal leaves the slot as it was, and its status comes back.
+  EXPECT_EQ(registry
+                .Update("a",
+                        [&](MapRegistry::Entry& slot) {
+                          return slot ? absl::AlreadyExistsError("exists") : absl::OkStatus();
+                        })
+                .code(),
+            absl::StatusCode::kAlreadyExists);
+  EXPECT_EQ(registry.Get("a"), a);
+  auto a2 = make("a"), b = make("b");
+  registry.PutAll({a2, b});
+  EXPECT_EQ(registry.Get("a"), a2);
+  EXPECT_TRUE(a->retired);
+  EXPECT_EQ(a->state(), MapState::kRetired);
+  EXPECT_FALSE(a2->retired);
+  ASSERT_EQ(registry.All().size(), 2u);
+  EXPECT_EQ(registry.All()[0]->record.name, "a");
+  ASSERT_TRUE(registry
+                  .Update("b",
+                          [&](MapRegistry::Entry& slot) {
+                            slot = nullptr;
+                            return absl::OkStatus();
+                          })
+                  .ok());
+  EXPECT_EQ(registry.Get("b"), nullptr);
+  EXPECT_EQ(registry.All().size(), 1u);
+  // The state and its reason.
+  a2->unavailable = "no model";
+  EXPECT_EQ(a2->state(), MapState::kUnavailable);
+  a2->restoring = true;
+  EXPECT_EQ(a2->state(), MapState::kRestoring);
+  EXPECT_STREQ(MapStateName(MapState::kUnavailable), "unavailable");
+  EXPECT_NE(make("c")->generation, make("c")->generation);
 }
 
 }  // namespace
