@@ -8,3 +8,6 @@ target_compile_definitions(hitpr_server_test PRIVATE
   HITPR_SERVER_BINARY="$<TARGET_FILE:hitpr-server>")
 add_dependencies(hitpr_server_test hitpr-server)
 gtest_discover_tests(hitpr_server_test DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)
+
+add_test(NAME server_include_graph
+  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/include_graph.py ${PROJECT_SOURCE_DIR})
