@@ -588,11 +588,11 @@ int Reembed(const std::string& config, int places, int repeats) {
     }
     for (;;) {
       auto j = (*core)->GetJob(job->record.id);
-      if (!j.ok() || j->record.state == "failed") {
+      if (!j.ok() || j->record.state == hitpr::server::JobState::kFailed) {
         std::fprintf(stderr, "job: %s\n", j.ok() ? j->record.error.c_str() : "lost");
         return 1;
       }
-      if (j->record.state == "done") break;
+      if (j->record.state == hitpr::server::JobState::kDone) break;
       std::this_thread::sleep_for(std::chrono::milliseconds(20));
     }
     job_rate.push_back(places / (Ms(t1, Clock::now()) / 1e3));

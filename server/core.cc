@@ -184,10 +184,16 @@ absl::StatusOr<std::unique_ptr<MapCore>> MapCore::Create(const CoreOptions& opti
   }
   // Jobs that were running when the server last stopped go on.
   if (JobStore* job_store = core->store_->jobs()) {
-    HITPR_ASSIGN_OR_RETURN(auto jobs, job_store->ListJobs());
+    auto jobs = job_store->ListJobs();
+    if (!jobs.ok() && jobs.status().code() != absl::StatusCode::kDataLoss) return jobs.status();
+    if (!jobs.ok()) {
+      // A damaged jobs table stops no map from serving: the jobs are not resumed, and say so.
+      spdlog::error("jobs are not resumed: {}", std::string(jobs.status().message()));
+      jobs = std::vector<JobRecord>();
+    }
     std::vector<JobRecord> running;
-    for (JobRecord& j : jobs)
-      if (j.state == "running") running.push_back(std::move(j));
+    for (JobRecord& j : *jobs)
+      if (j.state == JobState::kRunning) running.push_back(std::move(j));
     core->StartJobs(running);
   }
   if (core->follower_) core->follower_->Start();
@@ -1265,7 +1271,7 @@ CoreStats MapCore::Stats(bool fresh_usage) const {
   if (JobStore* job_store = store_->jobs()) {
     if (auto jobs = job_store->ListJobs(); jobs.ok()) {
       for (JobRecord& j : *jobs)
-        if (j.state == "running") s.jobs.push_back(std::move(j));
+        if (j.state == JobState::kRunning) s.jobs.push_back(std::move(j));
     }
   }
   s.bev_pipeline = models_[0]->extractor().config().bev_pipeline();

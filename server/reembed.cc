@@ -76,10 +76,10 @@ absl::StatusOr<JobInfo> MapCore::ReembedMap(const std::string& map,
     return absl::AlreadyExistsError(absl::StrCat("map ", Quoted(map), " is being re-embedded"));
   }
   JobRecord job;
-  job.kind = "reembed";
+  job.kind = JobKind::kReembed;
   job.map = map;
   job.model_version = model_version;
-  job.state = "running";
+  job.state = JobState::kRunning;
   job.total = total;
   job.created_at = UnixNow();
   HITPR_ASSIGN_OR_RETURN(job, job_store->CreateJob(job));
@@ -97,7 +97,7 @@ JobInfo MapCore::Live(JobRecord r) const {
   // serves its new index only once the worker has swapped it in: until then, running.
   const bool in_queue = std::any_of(job_queue_.begin(), job_queue_.end(),
                                     [&](const JobRecord& j) { return j.id == r.id; });
-  if (in_queue && r.state == "done") r.state = "running";
+  if (in_queue && r.state == JobState::kDone) r.state = JobState::kRunning;
   auto it = job_rate_.find(r.id);
   return JobInfo{std::move(r), it == job_rate_.end() ? 0 : it->second};
 }

@@ -12,6 +12,39 @@
 
 namespace hitpr::server {
 
+const char* JobKindName(JobKind kind) {
+  switch (kind) {
+    case JobKind::kReembed:
+      return "reembed";
+  }
+  return "unknown";
+}
+
+const char* JobStateName(JobState state) {
+  switch (state) {
+    case JobState::kRunning:
+      return "running";
+    case JobState::kDone:
+      return "done";
+    case JobState::kFailed:
+      return "failed";
+  }
+  return "unknown";
+}
+
+absl::StatusOr<JobKind> ParseJobKind(absl::string_view name) {
+  if (name == "reembed") return JobKind::kReembed;
+  return absl::DataLossError(
+      absl::StrCat("job kind ", Quoted(name), " is unknown; expected reembed"));
+}
+
+absl::StatusOr<JobState> ParseJobState(absl::string_view name) {
+  for (JobState s : {JobState::kRunning, JobState::kDone, JobState::kFailed})
+    if (name == JobStateName(s)) return s;
+  return absl::DataLossError(
+      absl::StrCat("job state ", Quoted(name), " is unknown; expected running, done or failed"));
+}
+
 const char* StoreKindName(StoreKind kind) {
   switch (kind) {
     case StoreKind::kSqlite:

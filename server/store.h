@@ -13,6 +13,7 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
 #include "server/types.h"
 
 namespace hitpr::server {
@@ -40,19 +41,28 @@ struct SnapshotContents {
   std::string schema_version;               // of the snapshot database's tables ("2", "3")
 };
 
-// A background job (kind "reembed"): recorded in the store, so that it resumes after a
-// restart (state "running") and its outcome stays readable.
+enum class JobKind { kReembed };
+enum class JobState { kRunning, kDone, kFailed };
+// The names in the store's jobs table and on the wire: "reembed"; "running", "done", "failed".
+const char* JobKindName(JobKind kind);
+const char* JobStateName(JobState state);
+// DataLoss naming the text for a name this build does not know (a damaged or newer store).
+absl::StatusOr<JobKind> ParseJobKind(absl::string_view name);
+absl::StatusOr<JobState> ParseJobState(absl::string_view name);
+
+// A background job: recorded in the store, so that it resumes after a restart (kRunning) and
+// its outcome stays readable.
 struct JobRecord {
   uint64_t id = 0;
-  std::string kind;
+  JobKind kind = JobKind::kReembed;
   std::string map;
   std::string model_version;  // the model it re-embeds with
-  std::string state;          // running, done, failed
-  uint64_t done = 0;          // places re-embedded so far
-  uint64_t total = 0;         // places when it started (ingest meanwhile adds more)
-  double created_at = 0;      // unix seconds
-  double finished_at = 0;     // 0 while running
-  std::string error;          // why it failed
+  JobState state = JobState::kRunning;
+  uint64_t done = 0;       // places re-embedded so far
+  uint64_t total = 0;      // places when it started (ingest meanwhile adds more)
+  double created_at = 0;   // unix seconds
+  double finished_at = 0;  // 0 while running
+  std::string error;       // why it failed
 };
 
 // Disk use: the database file, its free pages, and the bytes of each map's rows.

@@ -1014,13 +1014,13 @@ namespace {
 constexpr char kJobColumns[] =
     "id, kind, map, model_version, state, done, total, created_at, finished_at, error";
 
-JobRecord ReadJob(Stmt& s) {
+absl::StatusOr<JobRecord> ReadJob(Stmt& s) {
   JobRecord j;
   j.id = static_cast<uint64_t>(s.Int(0));
-  j.kind = s.Text(1);
+  HITPR_ASSIGN_OR_RETURN(j.kind, ParseJobKind(s.Text(1)));
   j.map = s.Text(2);
   j.model_version = s.Text(3);
-  j.state = s.Text(4);
+  HITPR_ASSIGN_OR_RETURN(j.state, ParseJobState(s.Text(4)));
   j.done = static_cast<uint64_t>(s.Int(5));
   j.total = static_cast<uint64_t>(s.Int(6));
   j.created_at = s.Double(7);
@@ -1037,10 +1037,10 @@ absl::StatusOr<JobRecord> SqliteStore::CreateJob(const JobRecord& job) {
          "INSERT INTO jobs(kind, map, model_version, state, done, total, created_at, finished_at, "
          "error) VALUES(?, ?, ?, ?, ?, ?, ?, 0, '')");
   HITPR_RETURN_IF_ERROR(s.status());
-  s.Bind(1, job.kind);
+  s.Bind(1, std::string(JobKindName(job.kind)));
   s.Bind(2, job.map);
   s.Bind(3, job.model_version);
-  s.Bind(4, job.state);
+  s.Bind(4, std::string(JobStateName(job.state)));
   s.Bind(5, static_cast<int64_t>(job.done));
   s.Bind(6, static_cast<int64_t>(job.total));
   s.Bind(7, job.created_at);
@@ -1067,7 +1067,10 @@ absl::StatusOr<std::vector<JobRecord>> SqliteStore::ListJobs() {
   HITPR_RETURN_IF_ERROR(s.status());
   std::vector<JobRecord> out;
   int rc;
-  while ((rc = s.Step()) == SQLITE_ROW) out.push_back(ReadJob(s));
+  while ((rc = s.Step()) == SQLITE_ROW) {
+    HITPR_ASSIGN_OR_RETURN(JobRecord j, ReadJob(s));
+    out.push_back(std::move(j));
+  }
   if (rc != SQLITE_DONE) return SqlError(db_, "list jobs");
   return out;
 }

@@ -472,10 +472,10 @@ grpc::Status MapService::RestoreSnapshot(grpc::ServerContext* ctx,
 namespace {
 void ToProto(const JobInfo& j, v1::Job* out) {
   out->set_id(j.record.id);
-  out->set_kind(j.record.kind);
+  out->set_kind(JobKindName(j.record.kind));
   out->set_map(j.record.map);
   out->set_model_version(j.record.model_version);
-  out->set_state(j.record.state);
+  out->set_state(JobStateName(j.record.state));
   out->set_done(j.record.done);
   out->set_total(j.record.total);
   out->set_created_at(j.record.created_at);

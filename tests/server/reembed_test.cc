@@ -84,7 +84,7 @@ JobInfo WaitDone(MapCore& core, uint64_t id, int seconds = 120) {
     EXPECT_TRUE(g.ok()) << g.status();
     if (!g.ok()) return j;
     j = *g;
-    if (j.record.state != "running") return j;
+    if (j.record.state != JobState::kRunning) return j;
     std::this_thread::sleep_for(std::chrono::milliseconds(20));
   }
   ADD_FAILURE() << "job " << id << " still running after " << seconds << " s";
@@ -146,7 +146,7 @@ TEST(ReembedTest, AReembeddedMapAnswersLikeAFreshIngestWithTheNewModel) {
   ASSERT_TRUE(job.ok()) << job.status();
   EXPECT_EQ(job->record.total, 45u);
   const JobInfo done = WaitDone(**core, job->record.id);
-  ASSERT_EQ(done.record.state, "done") << done.record.error;
+  ASSERT_EQ(done.record.state, JobState::kDone) << done.record.error;
   EXPECT_EQ(done.record.done, 45u);
   EXPECT_EQ(*(*core)->MapModelVersion("m"), b);
   EXPECT_TRUE((*core)->CheckConsistency().ok());
@@ -191,10 +191,10 @@ TEST(ReembedTest, TheMapServesAndTakesPlacesDuringTheJob) {
   EXPECT_THAT(std::string((*refused)[0].status.message()), HasSubstr("re-embedded"));
   auto running = (*core)->GetJob(job->record.id);
   ASSERT_TRUE(running.ok());
-  EXPECT_EQ(running->record.state, "running");
+  EXPECT_EQ(running->record.state, JobState::kRunning);
   EXPECT_LT(running->record.done, 64u);
   const JobInfo done = WaitDone(**core, job->record.id);
-  ASSERT_EQ(done.record.state, "done") << done.record.error;
+  ASSERT_EQ(done.record.state, JobState::kDone) << done.record.error;
   EXPECT_EQ(done.record.done, 64u);  // the places ingested meanwhile too
   EXPECT_TRUE((*core)->CheckConsistency().ok());
 
@@ -232,7 +232,7 @@ TEST(ReembedTest, AStoppedJobResumesAtTheNextStart) {
   EXPECT_GE(stopped->record.done, 128u);
   EXPECT_LT(stopped->record.done, 300u);
   const JobInfo done = WaitDone(**core, id);
-  ASSERT_EQ(done.record.state, "done") << done.record.error;
+  ASSERT_EQ(done.record.state, JobState::kDone) << done.record.error;
   EXPECT_EQ(done.record.done, 300u);
   const auto fresh = FreshlyIngested(dir + "/two", 300);
   ASSERT_NE(fresh, nullptr);
@@ -263,7 +263,7 @@ TEST(ReembedTest, AMapOfAModelNotLoadedWaitsAndReembeddingBringsItBack) {
   auto job = (*core)->ReembedMap("m", b);
   ASSERT_TRUE(job.ok()) << job.status();
   const JobInfo done = WaitDone(**core, job->record.id);
-  ASSERT_EQ(done.record.state, "done") << done.record.error;
+  ASSERT_EQ(done.record.state, JobState::kDone) << done.record.error;
   EXPECT_EQ(TopK(**core, "m", 1).size(), 1u);
   EXPECT_EQ(*(*core)->MapModelVersion("m"), b);
 }

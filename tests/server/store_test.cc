@@ -491,5 +491,45 @@ TEST(StoreTest, SigkillDuringASnapshotLeavesTheStoreAndOnlyWholeSnapshots) {
   EXPECT_EQ(*(*store)->CountPlaces("m"), 2000u);
 }
 
+// Job kinds and states are enums inside the server, names in the jobs table: a name this build
+// does not know (a damaged or newer store) is DataLoss naming it, never a job in a made-up state.
+TEST(StoreTest, JobStatesRoundTripAndAnUnknownOneIsRefused) {
+  const std::string dir = hitpr::testing::TempDir("store_jobs");
+  auto store = OpenStore({dir + "/h.db", ""});
+  ASSERT_TRUE(store.ok()) << store.status();
+  JobStore* jobs = (*store)->jobs();
+  ASSERT_NE(jobs, nullptr);
+  JobRecord job;
+  job.map = "m";
+  job.model_version = "v";
+  job.state = JobState::kRunning;
+  auto created = jobs->CreateJob(job);
+  ASSERT_TRUE(created.ok()) << created.status();
+  ASSERT_TRUE(jobs->FailJob(created->id, "boom", 1.0).ok());
+  auto failed = jobs->GetJob(created->id);
+  ASSERT_TRUE(failed.ok());
+  EXPECT_EQ(failed->state, JobState::kFailed);
+  EXPECT_EQ(failed->kind, JobKind::kReembed);
+  EXPECT_STREQ(JobStateName(failed->state), "failed");
+  for (JobState st : {JobState::kRunning, JobState::kDone, JobState::kFailed}) {
+    auto parsed = ParseJobState(JobStateName(st));
+    ASSERT_TRUE(parsed.ok());
+    EXPECT_EQ(*parsed, st);
+  }
+  store->reset();
+  {
+    sqlite3* db = nullptr;
+    ASSERT_EQ(sqlite3_open((dir + "/h.db").c_str(), &db), SQLITE_OK);
+    ASSERT_EQ(sqlite3_exec(db, "UPDATE jobs SET state = 'paused'", nullptr, nullptr, nullptr),
+              SQLITE_OK);
+    sqlite3_close(db);
+  }
+  auto reopened = OpenStore({dir + "/h.db", ""});
+  ASSERT_TRUE(reopened.ok());
+  auto listed = (*reopened)->jobs()->ListJobs();
+  EXPECT_EQ(listed.status().code(), absl::StatusCode::kDataLoss);
+  EXPECT_THAT(std::string(listed.status().message()), HasSubstr("job state 'paused' is unknown"));
+}
+
 }  // namespace
 }  // namespace hitpr::server
