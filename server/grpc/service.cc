@@ -163,7 +163,7 @@ grpc::Status ToGrpcStatus(const absl::Status& s) {
 
 template <typename Fn>
 grpc::Status MapService::Handle(const char* rpc, grpc::ServerContext* ctx,
-                                const google::protobuf::Message* req, Fn fn) {
+                                const google::protobuf::Message* req, Fn fn, Responses responses) {
   const auto t0 = Clock::now();
   const std::string peer = ctx->peer();  // now: later (a cancelled stream) it reads "unknown"
   absl::Status s = Admit(rpc, ctx);
@@ -187,7 +187,7 @@ grpc::Status MapService::Handle(const char* rpc, grpc::ServerContext* ctx,
     if (s.code() == absl::StatusCode::kResourceExhausted) {
       const std::string hint = std::to_string(std::max<int64_t>(1, RetryAfterMs(s)));
       ctx->AddTrailingMetadata("retry-after-ms", hint);
-      if (std::string(rpc) != "IngestPlaces") ctx->AddInitialMetadata("retry-after-ms", hint);
+      if (responses == Responses::kOne) ctx->AddInitialMetadata("retry-after-ms", hint);
     }
   } else if (1e3 * seconds > slow_ms_) {
     spdlog::info("slow request: {} from {} took {:.1f} ms", rpc, Escaped(peer), 1e3 * seconds);
@@ -274,8 +274,10 @@ grpc::Status MapService::AddPlace(grpc::ServerContext* ctx, const v1::AddPlaceRe
 grpc::Status MapService::IngestPlaces(
     grpc::ServerContext* ctx,
     grpc::ServerReaderWriter<v1::IngestResponse, v1::IngestRequest>* stream) {
-  return Handle("IngestPlaces", ctx, nullptr,
-                [&](MapCore& core) { return RunIngest(core, ctx, stream, max_message_bytes_); });
+  return Handle(
+      "IngestPlaces", ctx, nullptr,
+      [&](MapCore& core) { return RunIngest(core, ctx, stream, max_message_bytes_); },
+      Responses::kStream);
 }
 
 grpc::Status MapService::QueryPlace(grpc::ServerContext* ctx, const v1::QueryPlaceRequest* req,
@@ -406,26 +408,29 @@ grpc::Status MapService::GetStats(grpc::ServerContext* ctx, const v1::GetStatsRe
 
 grpc::Status MapService::ExportPlaces(grpc::ServerContext* ctx, const v1::ExportPlacesRequest* req,
                                       grpc::ServerWriter<v1::ExportedPlace>* writer) {
-  return Handle("ExportPlaces", ctx, req, [&](MapCore& core) -> absl::Status {
-    uint64_t after = req->after_id();
-    for (;;) {
-      HITPR_ASSIGN_OR_RETURN(auto page,
-                             core.ExportPlaces(req->map(), after, 256, req->include_geometry(),
-                                               req->include_source()));
-      for (const PlaceRecord& p : page) {
-        if (ctx->IsCancelled()) return absl::CancelledError("the client cancelled the export");
-        v1::ExportedPlace out;
-        ToProto(p, out.mutable_place());
-        out.mutable_descriptor_values()->Add(p.descriptor.begin(), p.descriptor.end());
-        out.set_geometry(p.geometry);
-        out.set_source(p.source);
-        if (!writer->Write(out))
-          return absl::CancelledError("the client went away during the export");
-        after = p.id;
-      }
-      if (page.size() < 256) return absl::OkStatus();
-    }
-  });
+  return Handle(
+      "ExportPlaces", ctx, req,
+      [&](MapCore& core) -> absl::Status {
+        uint64_t after = req->after_id();
+        for (;;) {
+          HITPR_ASSIGN_OR_RETURN(auto page,
+                                 core.ExportPlaces(req->map(), after, 256, req->include_geometry(),
+                                                   req->include_source()));
+          for (const PlaceRecord& p : page) {
+            if (ctx->IsCancelled()) return absl::CancelledError("the client cancelled the export");
+            v1::ExportedPlace out;
+            ToProto(p, out.mutable_place());
+            out.mutable_descriptor_values()->Add(p.descriptor.begin(), p.descriptor.end());
+            out.set_geometry(p.geometry);
+            out.set_source(p.source);
+            if (!writer->Write(out))
+              return absl::CancelledError("the client went away during the export");
+            after = p.id;
+          }
+          if (page.size() < 256) return absl::OkStatus();
+        }
+      },
+      Responses::kStream);
 }
 
 grpc::Status MapService::CreateSnapshot(grpc::ServerContext* ctx,
@@ -457,8 +462,9 @@ grpc::Status MapService::DeleteSnapshot(grpc::ServerContext* ctx,
 grpc::Status MapService::DownloadSnapshot(grpc::ServerContext* ctx,
                                           const v1::DownloadSnapshotRequest* req,
                                           grpc::ServerWriter<v1::SnapshotChunk>* writer) {
-  return Handle("DownloadSnapshot", ctx, req,
-                [&](MapCore& core) { return RunDownload(core, ctx, *req, writer); });
+  return Handle(
+      "DownloadSnapshot", ctx, req,
+      [&](MapCore& core) { return RunDownload(core, ctx, *req, writer); }, Responses::kStream);
 }
 
 grpc::Status MapService::RestoreSnapshot(grpc::ServerContext* ctx,

@@ -88,9 +88,14 @@ class MapService final : public v1::MapServer::Service {
                         v1::ListJobsResponse*) override;
 
  private:
+  // How an RPC answers: one response (its initial metadata can still carry a retry hint when
+  // it fails), or a stream of them (the metadata may be gone with the first message: the
+  // hint goes in the trailers only).
+  enum class Responses { kOne, kStream };
   template <typename Fn>
   grpc::Status Handle(const char* rpc, grpc::ServerContext* ctx,
-                      const google::protobuf::Message* req, Fn fn);
+                      const google::protobuf::Message* req, Fn fn,
+                      Responses responses = Responses::kOne);
   // UNAUTHENTICATED / PERMISSION_DENIED before anything else runs when tokens are set.
   absl::Status Admit(const char* rpc, const grpc::ServerContext* ctx) const;
   std::shared_ptr<const TokenTable> tokens_;
