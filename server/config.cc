@@ -62,6 +62,127 @@ Option Str(const std::string& key, const std::string& help, std::string* target,
 
 std::string EnvName(const std::string& key) { return "HITPR_" + absl::AsciiStrToUpper(key); }
 
+// The YAML file's options (a mapping of keys as named; `models` also as a list).
+absl::Status ApplyYaml(const std::string& config_file, const std::vector<Option>& options) {
+  if (config_file.empty()) return absl::OkStatus();
+  try {
+    YAML::Node root = YAML::LoadFile(config_file);
+    if (!root.IsMap())
+      return absl::InvalidArgumentError(
+          absl::StrCat(config_file, ": expected a mapping of options"));
+    for (const auto& kv : root) {
+      const std::string key = kv.first.as<std::string>();
+      auto it = std::find_if(options.begin(), options.end(),
+                             [&](const Option& o) { return o.key == key; });
+      if (it == options.end()) {
+        return absl::InvalidArgumentError(
+            absl::StrCat(config_file, ": unknown option '", key, "'"));
+      }
+      std::string value;
+      if (key == "models" && kv.second.IsSequence()) {
+        // `models` may also be a YAML list of entries.
+        for (const auto& item : kv.second) {
+          if (!item.IsScalar()) {
+            return absl::InvalidArgumentError(
+                absl::StrCat(config_file, ": option 'models': each entry must be a scalar"));
+          }
+          absl::StrAppend(&value, value.empty() ? "" : ",", item.as<std::string>());
+        }
+      } else if (!kv.second.IsScalar()) {
+        return absl::InvalidArgumentError(
+            absl::StrCat(config_file, ": option '", key, "' must be a scalar"));
+      } else {
+        value = kv.second.as<std::string>();
+      }
+      auto s = it->set(value);
+      if (!s.ok()) return absl::InvalidArgumentError(absl::StrCat(config_file, ": ", s.message()));
+    }
+  } catch (const YAML::Exception& e) {
+    return absl::InvalidArgumentError(absl::StrCat(config_file, ": ", e.what()));
+  }
+  return absl::OkStatus();
+}
+
+// HITPR_<KEY> variables.
+absl::Status ApplyEnvironment(const std::vector<std::pair<std::string, std::string>>& env,
+                              const std::vector<Option>& options) {
+  for (const Option& o : options) {
+    for (const auto& [k, v] : env) {
+      if (k == EnvName(o.key)) {
+        auto s = o.set(v);
+        if (!s.ok())
+          return absl::InvalidArgumentError(absl::StrCat("environment ", k, ": ", s.message()));
+      }
+    }
+  }
+  return absl::OkStatus();
+}
+
+// --key-name flags given on the command line.
+absl::Status ApplyFlags(const CLI::App& app, std::map<std::string, std::string>& flags,
+                        const std::vector<Option>& options) {
+  for (const Option& o : options) {
+    std::string flag = "--" + o.key;
+    std::replace(flag.begin(), flag.end(), '_', '-');
+    if (app.count(flag) > 0) {
+      auto s = o.set(flags[o.key]);
+      if (!s.ok())
+        return absl::InvalidArgumentError(absl::StrCat("flag ", flag, ": ", s.message()));
+    }
+  }
+  return absl::OkStatus();
+}
+
+// `model` (default, random or a checkpoint) and `models` (more of them) into the extractor
+// options; `note` says what was chosen, for the start-up log.
+absl::Status ResolveModels(const std::string& model, const std::string& model_config,
+                           const std::string& extra_models, CoreOptions& core, std::string* note) {
+  if (model == "random") {
+    core.model.checkpoint = "";
+    core.model.config = model_config;
+    *note = absl::StrCat("random-initialised weights of configuration '", model_config,
+                         "' (model=random)");
+  } else if (model == "default") {
+    core.model.checkpoint = model::DefaultCheckpointPath();
+    if (core.model.checkpoint.empty()) {
+      core.model.config = model_config;
+      *note = absl::StrCat(
+          "no default checkpoint is installed (model/default/hitpr-default.pt): using "
+          "random-initialised weights of configuration '",
+          model_config, "'; pass --model PATH");
+    } else {
+      *note = absl::StrCat("default checkpoint ", core.model.checkpoint);
+    }
+  } else {
+    core.model.checkpoint = model;
+    *note = absl::StrCat("checkpoint ", model);
+  }
+  core.extra_models.clear();
+  for (absl::string_view item : absl::StrSplit(extra_models, ',', absl::SkipWhitespace())) {
+    std::string name(absl::StripAsciiWhitespace(item));
+    model::DescriptorExtractorOptions m = core.model;
+    if (absl::StartsWith(name, "random:")) {
+      if (!absl::SimpleAtoi(name.substr(7), &m.seed)) {
+        return absl::InvalidArgumentError(absl::StrCat(
+            "models: '", name, "'; expected 'random:SEED' with an unsigned integer SEED"));
+      }
+      m.checkpoint = "";
+      m.config = model_config;
+    } else if (name == "default") {
+      m.checkpoint = model::DefaultCheckpointPath();
+      if (m.checkpoint.empty()) {
+        return absl::InvalidArgumentError(
+            "models: 'default', but no default checkpoint is installed "
+            "(model/default/hitpr-default.pt)");
+      }
+    } else {
+      m.checkpoint = name;
+    }
+    core.extra_models.push_back(std::move(m));
+  }
+  return absl::OkStatus();
+}
+
 }  // namespace
 
 absl::StatusOr<LoadedConfig> LoadServerConfig(
@@ -166,62 +287,9 @@ absl::StatusOr<LoadedConfig> LoadServerConfig(
     if (k == "HITPR_CONFIG" && config_file.empty()) config_file = v;
   }
   // Defaults < YAML < environment < flags.
-  if (!config_file.empty()) {
-    try {
-      YAML::Node root = YAML::LoadFile(config_file);
-      if (!root.IsMap())
-        return absl::InvalidArgumentError(
-            absl::StrCat(config_file, ": expected a mapping of options"));
-      for (const auto& kv : root) {
-        const std::string key = kv.first.as<std::string>();
-        auto it = std::find_if(options.begin(), options.end(),
-                               [&](const Option& o) { return o.key == key; });
-        if (it == options.end()) {
-          return absl::InvalidArgumentError(
-              absl::StrCat(config_file, ": unknown option '", key, "'"));
-        }
-        std::string value;
-        if (key == "models" && kv.second.IsSequence()) {
-          // `models` may also be a YAML list of entries.
-          for (const auto& item : kv.second) {
-            if (!item.IsScalar()) {
-              return absl::InvalidArgumentError(
-                  absl::StrCat(config_file, ": option 'models': each entry must be a scalar"));
-            }
-            absl::StrAppend(&value, value.empty() ? "" : ",", item.as<std::string>());
-          }
-        } else if (!kv.second.IsScalar()) {
-          return absl::InvalidArgumentError(
-              absl::StrCat(config_file, ": option '", key, "' must be a scalar"));
-        } else {
-          value = kv.second.as<std::string>();
-        }
-        auto s = it->set(value);
-        if (!s.ok())
-          return absl::InvalidArgumentError(absl::StrCat(config_file, ": ", s.message()));
-      }
-    } catch (const YAML::Exception& e) {
-      return absl::InvalidArgumentError(absl::StrCat(config_file, ": ", e.what()));
-    }
-  }
-  for (const Option& o : options) {
-    for (const auto& [k, v] : env) {
-      if (k == EnvName(o.key)) {
-        auto s = o.set(v);
-        if (!s.ok())
-          return absl::InvalidArgumentError(absl::StrCat("environment ", k, ": ", s.message()));
-      }
-    }
-  }
-  for (const Option& o : options) {
-    std::string flag = "--" + o.key;
-    std::replace(flag.begin(), flag.end(), '_', '-');
-    if (app.count(flag) > 0) {
-      auto s = o.set(flags[o.key]);
-      if (!s.ok())
-        return absl::InvalidArgumentError(absl::StrCat("flag ", flag, ": ", s.message()));
-    }
-  }
+  HITPR_RETURN_IF_ERROR(ApplyYaml(config_file, options));
+  HITPR_RETURN_IF_ERROR(ApplyEnvironment(env, options));
+  HITPR_RETURN_IF_ERROR(ApplyFlags(app, flags, options));
   core.model.max_batch = core.batcher.max_batch_size;
   if (core.store != "sqlite" && !absl::StartsWith(core.store, "postgresql://") &&
       !absl::StartsWith(core.store, "postgres://")) {
@@ -229,49 +297,7 @@ absl::StatusOr<LoadedConfig> LoadServerConfig(
         absl::StrCat("store: '", RedactUrl(core.store),
                      "'; expected sqlite or a postgresql://user:password@host:port/database URL"));
   }
-  if (model == "random") {
-    core.model.checkpoint = "";
-    core.model.config = model_config;
-    out.model_note = absl::StrCat("random-initialised weights of configuration '", model_config,
-                                  "' (model=random)");
-  } else if (model == "default") {
-    core.model.checkpoint = model::DefaultCheckpointPath();
-    if (core.model.checkpoint.empty()) {
-      core.model.config = model_config;
-      out.model_note = absl::StrCat(
-          "no default checkpoint is installed (model/default/hitpr-default.pt): using "
-          "random-initialised weights of configuration '",
-          model_config, "'; pass --model PATH");
-    } else {
-      out.model_note = absl::StrCat("default checkpoint ", core.model.checkpoint);
-    }
-  } else {
-    core.model.checkpoint = model;
-    out.model_note = absl::StrCat("checkpoint ", model);
-  }
-  core.extra_models.clear();
-  for (absl::string_view item : absl::StrSplit(extra_models, ',', absl::SkipWhitespace())) {
-    std::string name(absl::StripAsciiWhitespace(item));
-    model::DescriptorExtractorOptions m = core.model;
-    if (absl::StartsWith(name, "random:")) {
-      if (!absl::SimpleAtoi(name.substr(7), &m.seed)) {
-        return absl::InvalidArgumentError(absl::StrCat(
-            "models: '", name, "'; expected 'random:SEED' with an unsigned integer SEED"));
-      }
-      m.checkpoint = "";
-      m.config = model_config;
-    } else if (name == "default") {
-      m.checkpoint = model::DefaultCheckpointPath();
-      if (m.checkpoint.empty()) {
-        return absl::InvalidArgumentError(
-            "models: 'default', but no default checkpoint is installed "
-            "(model/default/hitpr-default.pt)");
-      }
-    } else {
-      m.checkpoint = name;
-    }
-    core.extra_models.push_back(std::move(m));
-  }
+  HITPR_RETURN_IF_ERROR(ResolveModels(model, model_config, extra_models, core, &out.model_note));
   for (const Option& o : options) {
     std::string v = o.get();
     if (o.key == "tokens" && !v.empty()) v = "(set, not shown)";  // secrets are never logged
