@@ -8,6 +8,7 @@ add_library(hitpr_server_core
   reembed.cc
   replica.cc
   index.cc
+  job_queue.cc
   map_registry.cc
   metrics.cc
   place_cache.cc

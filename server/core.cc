@@ -124,6 +124,12 @@ int64_t RetryAfterMs(const absl::Status& s) {
 
 absl::StatusOr<std::unique_ptr<MapCore>> MapCore::Create(const CoreOptions& options) {
   std::unique_ptr<MapCore> core(new MapCore(options));
+  {
+    MapCore* raw = core.get();
+    core->jobs_ = std::make_unique<JobQueue>(
+        [raw](const JobRecord& job) { return raw->RunJob(job); },
+        [raw](const JobRecord& job, const absl::Status& s) { raw->FailJob(job, s); });
+  }
   std::error_code ec;
   std::filesystem::create_directories(options.data_dir, ec);
   if (ec) {
@@ -330,13 +336,8 @@ double MapCore::UnixNow() {
 }
 
 MapCore::~MapCore() {
-  {
-    std::lock_guard<std::mutex> lock(jobs_mu_);
-    stopping_ = true;
-  }
-  jobs_cv_.notify_all();
   // A running job stops at its next page and stays "running" in the store: it resumes there.
-  if (jobs_thread_.joinable()) jobs_thread_.join();
+  if (jobs_) jobs_->Stop();
   // Before any member goes: the follower's thread applies changes to the maps.
   follower_.reset();
 }

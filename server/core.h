@@ -27,6 +27,7 @@
 #include "server/batcher.h"
 #include "server/change_follower.h"
 #include "server/index.h"
+#include "server/job_queue.h"
 #include "server/map_registry.h"
 #include "server/place_cache.h"
 #include "server/snapshot.h"
@@ -73,12 +74,6 @@ struct MapInfo {
   int descriptor_dim = 0;
   int model_points = 0;
   uint64_t sequence = 0;  // CreateMap: the change sequence of its creation (postgres)
-};
-
-// A job as GetJob reports it: the stored record, and its pace while it runs here.
-struct JobInfo {
-  JobRecord record;
-  double places_per_s = 0;
 };
 
 struct MapStats {
@@ -266,10 +261,12 @@ class MapCore {
   absl::Status ValidateK(int64_t k) const;
   absl::Status ValidateDescriptor(const Batcher& model, std::vector<float>& d) const;
 
-  // Re-embedding (server/reembed.cc): one worker thread runs queued jobs in turn.
+  // Re-embedding (server/reembed.cc): the JobQueue's worker runs queued jobs in turn.
   void StartJobs(const std::vector<JobRecord>& running);
-  void JobLoop();
-  absl::Status RunReembed(JobRecord job);  // OK: done, or stopped (resumes at the next start)
+  absl::Status RunJob(const JobRecord& job);  // RunReembed, timed and logged
+  void FailJob(const JobRecord& job, const absl::Status& s);
+  absl::Status RunReembed(
+      const JobRecord& job);  // OK: done, or stopped (resumes at the next start)
   // The model inputs of a page of sources, re-embedded by `model` (waits for queue room).
   absl::StatusOr<std::vector<std::pair<uint64_t, std::vector<float>>>> ReembedPage(
       const JobRecord& job, const MapRecord& map, Batcher& model,
@@ -277,7 +274,6 @@ class MapCore {
   bool ReembedRunning(const std::string& map) const;
   // The store's job capability; Unimplemented with what to do instead where it has none.
   absl::StatusOr<JobStore*> Jobs() const;
-  JobInfo Live(JobRecord r) const;  // as GetJob reports it (jobs_mu_ held)
 
   // Replicas: the follower reads the store's change feed; the core applies it to the indexes
   // (its own writes, met again, change nothing). Null on a store without a feed (SQLite).
@@ -296,14 +292,8 @@ class MapCore {
   mutable std::chrono::steady_clock::time_point usage_at_;
   MapRegistry registry_;  // the maps; lock order: a map's write_mu, then the registry
   std::chrono::steady_clock::time_point started_ = std::chrono::steady_clock::now();
-  // Jobs: the queue, the maps being re-embedded and the running job's pace (jobs_mu_).
-  mutable std::mutex jobs_mu_;
-  std::condition_variable jobs_cv_;
-  std::deque<JobRecord> job_queue_;
-  std::set<std::string> reembedding_;
-  std::map<uint64_t, double> job_rate_;
-  bool stopping_ = false;
-  std::thread jobs_thread_;
+  // Background jobs; stopped first in the destructor (its worker uses everything above).
+  std::unique_ptr<JobQueue> jobs_;
 };
 
 // A ResourceExhausted from the core (the descriptor queue is full) carries the suggested

@@ -30,10 +30,7 @@ constexpr int kPage = 128;  // places per staged transaction
 
 }  // namespace
 
-bool MapCore::ReembedRunning(const std::string& map) const {
-  std::lock_guard<std::mutex> lock(jobs_mu_);
-  return reembedding_.count(map) > 0;
-}
+bool MapCore::ReembedRunning(const std::string& map) const { return jobs_->Busy(map); }
 
 absl::StatusOr<JobInfo> MapCore::ReembedMap(const std::string& map,
                                             const std::string& model_version) {
@@ -65,16 +62,6 @@ absl::StatusOr<JobInfo> MapCore::ReembedMap(const std::string& map,
         " have no model source to re-embed from (added by descriptor without one, stored before "
         "schema 3, or with settings.store_source off); re-ingest them from their clouds"));
   }
-  std::lock_guard<std::mutex> lock(jobs_mu_);
-  if (reembedding_.count(map)) {
-    for (const JobRecord& j : job_queue_) {
-      if (j.map == map) {
-        return absl::AlreadyExistsError(
-            absl::StrCat("map ", Quoted(map), " is being re-embedded by job ", j.id));
-      }
-    }
-    return absl::AlreadyExistsError(absl::StrCat("map ", Quoted(map), " is being re-embedded"));
-  }
   JobRecord job;
   job.kind = JobKind::kReembed;
   job.map = map;
@@ -82,24 +69,10 @@ absl::StatusOr<JobInfo> MapCore::ReembedMap(const std::string& map,
   job.state = JobState::kRunning;
   job.total = total;
   job.created_at = UnixNow();
-  HITPR_ASSIGN_OR_RETURN(job, job_store->CreateJob(job));
+  HITPR_ASSIGN_OR_RETURN(job, jobs_->Submit(map, [&] { return job_store->CreateJob(job); }));
   spdlog::info("job {}: re-embedding map {} ({} places) with model {}", job.id, Quoted(map), total,
                Quoted(model_version));
-  reembedding_.insert(map);
-  job_queue_.push_back(job);
-  if (!jobs_thread_.joinable()) jobs_thread_ = std::thread([this] { JobLoop(); });
-  jobs_cv_.notify_all();
   return JobInfo{job, 0};
-}
-
-JobInfo MapCore::Live(JobRecord r) const {
-  // jobs_mu_ held. The store says "done" from the switch's transaction on, but the map
-  // serves its new index only once the worker has swapped it in: until then, running.
-  const bool in_queue = std::any_of(job_queue_.begin(), job_queue_.end(),
-                                    [&](const JobRecord& j) { return j.id == r.id; });
-  if (in_queue && r.state == JobState::kDone) r.state = JobState::kRunning;
-  auto it = job_rate_.find(r.id);
-  return JobInfo{std::move(r), it == job_rate_.end() ? 0 : it->second};
 }
 
 absl::StatusOr<JobInfo> MapCore::GetJob(uint64_t id) {
@@ -109,64 +82,42 @@ absl::StatusOr<JobInfo> MapCore::GetJob(uint64_t id) {
                                             StoreKindName(store_->kind()), " store runs no jobs)"));
   }
   HITPR_ASSIGN_OR_RETURN(JobRecord r, job_store->GetJob(id));
-  std::lock_guard<std::mutex> lock(jobs_mu_);
-  return Live(std::move(r));
+  return jobs_->Live(std::move(r));
 }
 
 absl::StatusOr<std::vector<JobInfo>> MapCore::ListJobs() {
   JobStore* job_store = store_->jobs();
   if (job_store == nullptr) return std::vector<JobInfo>{};  // no jobs on this store
   HITPR_ASSIGN_OR_RETURN(std::vector<JobRecord> all, job_store->ListJobs());
-  std::lock_guard<std::mutex> lock(jobs_mu_);
   std::vector<JobInfo> out;
-  for (JobRecord& r : all) out.push_back(Live(std::move(r)));
+  for (JobRecord& r : all) out.push_back(jobs_->Live(std::move(r)));
   return out;
 }
 
 void MapCore::StartJobs(const std::vector<JobRecord>& running) {
-  std::lock_guard<std::mutex> lock(jobs_mu_);
   for (const JobRecord& j : running) {
     spdlog::info("job {}: resuming the re-embedding of map {} ({} of {} places done)", j.id,
                  Quoted(j.map), j.done, j.total);
-    reembedding_.insert(j.map);
-    job_queue_.push_back(j);
   }
-  if (!job_queue_.empty() && !jobs_thread_.joinable())
-    jobs_thread_ = std::thread([this] { JobLoop(); });
+  jobs_->Resume(running);
 }
 
-void MapCore::JobLoop() {
-  for (;;) {
-    JobRecord job;
-    {
-      std::unique_lock<std::mutex> lock(jobs_mu_);
-      jobs_cv_.wait(lock, [&] { return stopping_ || !job_queue_.empty(); });
-      if (stopping_) return;
-      job = job_queue_.front();
-    }
-    const auto t0 = std::chrono::steady_clock::now();
-    Metrics::Global().BeginLifecycle("reembed");
-    absl::Status s = RunReembed(job);
-    bool stopped;
-    {
-      std::lock_guard<std::mutex> lock(jobs_mu_);
-      stopped = stopping_;
-    }
-    const double secs =
-        std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    Metrics::Global().ObserveLifecycle("reembed", s.ok(), secs);
-    if (stopped) return;  // stays "running" in the store: the next start resumes it
-    if (!s.ok()) {
-      spdlog::error("job {}: re-embedding map {} failed after {:.1f} s: {}", job.id,
-                    Quoted(job.map), secs, std::string(s.message()));
-      if (auto f = store_->jobs()->FailJob(job.id, std::string(s.message()), UnixNow()); !f.ok()) {
-        spdlog::error("job {}: recording the failure: {}", job.id, std::string(f.message()));
-      }
-    }
-    std::lock_guard<std::mutex> lock(jobs_mu_);
-    job_queue_.pop_front();
-    reembedding_.erase(job.map);
-    job_rate_.erase(job.id);
+absl::Status MapCore::RunJob(const JobRecord& job) {
+  const auto t0 = std::chrono::steady_clock::now();
+  Metrics::Global().BeginLifecycle("reembed");
+  absl::Status s = RunReembed(job);
+  const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  Metrics::Global().ObserveLifecycle("reembed", s.ok(), secs);
+  if (!s.ok() && !jobs_->stopping()) {
+    spdlog::error("job {}: re-embedding map {} failed after {:.1f} s: {}", job.id, Quoted(job.map),
+                  secs, std::string(s.message()));
+  }
+  return s;
+}
+
+void MapCore::FailJob(const JobRecord& job, const absl::Status& s) {
+  if (auto f = store_->jobs()->FailJob(job.id, std::string(s.message()), UnixNow()); !f.ok()) {
+    spdlog::error("job {}: recording the failure: {}", job.id, std::string(f.message()));
   }
 }
 
@@ -206,8 +157,7 @@ absl::StatusOr<std::vector<std::pair<uint64_t, std::vector<float>>>> MapCore::Re
       if (s.code() != absl::StatusCode::kResourceExhausted) return s;
       // The queue is full (live requests come first): wait as a client would, then retry.
       std::this_thread::sleep_for(std::chrono::milliseconds(std::clamp<int64_t>(retry, 5, 1000)));
-      std::lock_guard<std::mutex> lock(jobs_mu_);
-      if (stopping_) return absl::CancelledError("server stopping");
+      if (jobs_->stopping()) return absl::CancelledError("server stopping");
     }
   }
   std::vector<std::pair<uint64_t, std::vector<float>>> out;
@@ -222,7 +172,7 @@ absl::StatusOr<std::vector<std::pair<uint64_t, std::vector<float>>>> MapCore::Re
   return out;
 }
 
-absl::Status MapCore::RunReembed(JobRecord job) {
+absl::Status MapCore::RunReembed(const JobRecord& job) {
   Batcher* model = FindModel(job.model_version);
   if (!model) {
     return absl::FailedPreconditionError(
@@ -245,16 +195,12 @@ absl::Status MapCore::RunReembed(JobRecord job) {
     Metrics::Global().ObserveReembedded(page.size());
     const double secs =
         std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
-    std::lock_guard<std::mutex> lock(jobs_mu_);
-    job_rate_[job.id] = secs > 0 ? done_here / secs : 0;
+    jobs_->SetRate(job.id, secs > 0 ? done_here / secs : 0);
     return absl::OkStatus();
   };
   // 1. Every place there is, while the map serves and takes new places.
   for (;;) {
-    {
-      std::lock_guard<std::mutex> lock(jobs_mu_);
-      if (stopping_) return absl::OkStatus();
-    }
+    if (jobs_->stopping()) return absl::OkStatus();
     HITPR_ASSIGN_OR_RETURN(auto rows, store_->ListPlaces(job.map, cursor, kPage, false, true));
     if (rows.empty()) break;
     HITPR_RETURN_IF_ERROR(stage(rows));
@@ -264,10 +210,7 @@ absl::Status MapCore::RunReembed(JobRecord job) {
                                      std::chrono::duration<double>(static_cast<double>(done_here) /
                                                                    options_.reembed_max_rate));
       while (std::chrono::steady_clock::now() < due) {
-        {
-          std::lock_guard<std::mutex> lock(jobs_mu_);
-          if (stopping_) return absl::OkStatus();
-        }
+        if (jobs_->stopping()) return absl::OkStatus();
         std::this_thread::sleep_until(
             std::min(due, std::chrono::steady_clock::now() + std::chrono::milliseconds(50)));
       }

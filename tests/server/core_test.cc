@@ -3,9 +3,13 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <condition_variable>
+#include <mutex>
 #include <random>
+#include <thread>
 
 #include "pointcloud/preprocess.h"
+#include "server/job_queue.h"
 #include "server/map_registry.h"
 #include "server/store.h"
 #include "server/store_factory.h"
@@ -313,6 +317,65 @@ TEST(MapRegistryTest, UpdateDecidesUnderTheLockAndPutAllRetiresWhatItReplaces) {
   EXPECT_EQ(a2->state(), MapState::kRestoring);
   EXPECT_STREQ(MapStateName(MapState::kUnavailable), "unavailable");
   EXPECT_NE(make("c")->generation, make("c")->generation);
+}
+
+// The job queue on its own: one job per map at a time (refused with the job named), jobs run in
+// turn on one worker, a failure is recorded, a queued job reads as running, Stop waits.
+TEST(JobQueueTest, OneJobPerMapRunInTurnFailuresRecorded) {
+  std::mutex mu;
+  std::condition_variable cv;
+  bool release = false;
+  std::vector<uint64_t> ran, failed;
+  JobQueue queue(
+      [&](const JobRecord& job) {
+        std::unique_lock<std::mutex> lock(mu);
+        cv.wait(lock, [&] { return release; });
+        ran.push_back(job.id);
+        return job.id == 2 ? absl::InternalError("boom") : absl::OkStatus();
+      },
+      [&](const JobRecord& job, const absl::Status& s) {
+        std::lock_guard<std::mutex> lock(mu);
+        EXPECT_EQ(s.message(), "boom");
+        failed.push_back(job.id);
+      });
+  uint64_t next = 1;
+  auto create = [&](const std::string& map) {
+    return [&, map]() -> absl::StatusOr<JobRecord> {
+      JobRecord j;
+      j.id = next++;
+      j.map = map;
+      j.state = JobState::kDone;  // as the store may say before the switch
+      return j;
+    };
+  };
+  auto a = queue.Submit("a", create("a"));
+  ASSERT_TRUE(a.ok());
+  auto again = queue.Submit("a", create("a"));
+  EXPECT_EQ(again.status().code(), absl::StatusCode::kAlreadyExists);
+  EXPECT_NE(std::string(again.status().message()).find("by job 1"), std::string::npos);
+  EXPECT_EQ(next, 2u) << "a refused job was recorded";
+  ASSERT_TRUE(queue.Submit("b", create("b")).ok());
+  EXPECT_TRUE(queue.Busy("a"));
+  EXPECT_EQ(queue.Live(*a).record.state, JobState::kRunning);
+  queue.SetRate(1, 12.5);
+  EXPECT_DOUBLE_EQ(queue.Live(*a).places_per_s, 12.5);
+  {
+    std::lock_guard<std::mutex> lock(mu);
+    release = true;
+  }
+  cv.notify_all();
+  for (int i = 0; i < 500 && (queue.Busy("a") || queue.Busy("b")); ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  EXPECT_FALSE(queue.Busy("a"));
+  EXPECT_FALSE(queue.Busy("b"));
+  queue.Stop();
+  EXPECT_TRUE(queue.stopping());
+  std::lock_guard<std::mutex> lock(mu);
+  EXPECT_EQ(ran, (std::vector<uint64_t>{1, 2}));
+  EXPECT_EQ(failed, (std::vector<uint64_t>{2}));
+  // Once done, the store's word stands.
+  EXPECT_EQ(queue.Live(*a).record.state, JobState::kDone);
 }
 
 }  // namespace
