@@ -96,7 +96,8 @@ int main(int argc, char** argv) {
   std::string truth_poses, truth_calib, truth_calib_key = "Tr:";
   uint64_t rotate_seed = 0;
   int k = 10, limit = 0, exclude = 100, model_points = 4096;
-  app.add_option("--dataset", dataset_arg, "kitti-bev:PATH, kitti:PATH or files:PATH (with poses)")
+  app.add_option("--dataset", dataset_arg,
+                 "kitti-bev:PATH, kitti:PATH or files:PATH (with poses), optionally #FIRST-LAST")
       ->required();
   app.add_option("--descriptors", descriptors_path,
                  "float32 [frames, dim] .npy (hitpr-model embed)")
@@ -201,21 +202,17 @@ int main(int argc, char** argv) {
   // Any sequence of metric clouds with poses: kitti-bev frames, raw KITTI scans (through the
   // map pipeline's rasterisation, as the client converts them), or a folder of files with a
   // poses.csv. PointNetVLAD submaps are normalised model input, without a metric scale.
-  const auto colon = dataset_arg.find(':');
-  auto format = colon == std::string::npos
-                    ? absl::StatusOr<pointcloud::DatasetFormat>(absl::InvalidArgumentError(
-                          "expected FORMAT:PATH (kitti-bev:PATH, kitti:PATH or files:PATH)"))
-                    : pointcloud::ParseDatasetFormat(dataset_arg.substr(0, colon));
-  if (format.ok() && *format == pointcloud::DatasetFormat::kPnv) {
-    format = absl::InvalidArgumentError(
+  auto spec = pointcloud::ParseDatasetSpec(dataset_arg);
+  if (spec.ok() && spec->format == pointcloud::DatasetFormat::kPnv) {
+    spec = absl::InvalidArgumentError(
         "pnv submaps are normalised model input without a metric scale; expected kitti-bev, "
         "kitti or files");
   }
-  if (!format.ok()) {
+  if (!spec.ok()) {
     return Fail(absl::InvalidArgumentError(
-        absl::StrCat("--dataset ", dataset_arg, ": ", format.status().message())));
+        absl::StrCat("--dataset ", dataset_arg, ": ", spec.status().message())));
   }
-  auto ds = pointcloud::OpenDataset(*format, dataset_arg.substr(colon + 1));
+  auto ds = pointcloud::OpenDatasetSpec(*spec);
   if (!ds.ok()) return Fail(ds.status());
   for (const std::string& w : ds->warnings) std::fprintf(stderr, "%s\n", w.c_str());
   const int frames = limit ? std::min<int>(limit, static_cast<int>(ds->frames.size()))

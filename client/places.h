@@ -16,7 +16,7 @@ namespace hitpr::client {
 // bev_pipeline: "bev-disc" for the shipped model), so that a new map is one the model was
 // trained and measured on unless the user asks for another (`--pipeline`).
 std::string PipelineForFormat(pointcloud::DatasetFormat format,
-                              const std::string& bev_pipeline = "bev");
+                              const std::string& model_pipeline = "bev");
 
 // Reads one frame and builds its PlaceInput: the cloud (kitti-bev frames and PNV submaps are
 // preprocessed here into `model_points`-point model input, raw = false; KITTI scans and files

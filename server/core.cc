@@ -1208,8 +1208,7 @@ absl::StatusOr<RestoreResult> MapCore::RestoreSnapshot(const std::string& file,
   {
     std::vector<MapRegistry::Entry> switched;
     for (auto& [name, entry] : fresh) switched.push_back(entry);
-    for (auto& e : old) e->retired = true;
-    registry_.PutAll(switched);
+    registry_.PutAll(switched);  // retires the entries it replaces: every one of `old`
   }
   result.maps = maps;
   spdlog::info("restored {} maps ({} places) from a snapshot in {:.2f} s{}", maps.size(),

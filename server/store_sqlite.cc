@@ -740,8 +740,8 @@ absl::StatusOr<SnapshotContents> ReadContents(sqlite3* c, const std::string& db)
   Stmt schema(c,
               absl::StrCat("SELECT value FROM ", db, ".meta WHERE key = 'schema_version'").c_str());
   HITPR_RETURN_IF_ERROR(schema.status());
-  // A snapshot database written by WriteSnapshot has the store's schema (its tables are made
-  // by SchemaSql); one without the meta row is schema 2's.
+  // WriteSnapshot copies the store's meta, schema_version included, and InspectSnapshot
+  // refuses a snapshot without it: the row is always there; the store's own is the fallback.
   out.schema_version = schema.Step() == SQLITE_ROW ? schema.Text(0) : std::string(kSchemaVersion);
   return out;
 }

@@ -46,15 +46,14 @@ std::string MethodLabel(const char* full_method) {
   static const std::set<std::string> known = [] {
     std::set<std::string> names;
     const auto* pool = google::protobuf::DescriptorPool::generated_pool();
-    for (const char* service : {"hitpr.v1.MapServer", "grpc.health.v1.Health",
-                                "grpc.reflection.v1alpha.ServerReflection"}) {
+    for (const char* service : {"hitpr.v1.MapServer", "grpc.health.v1.Health"}) {
       const google::protobuf::ServiceDescriptor* d = pool->FindServiceByName(service);
-      if (d == nullptr) continue;  // reflection's descriptor is linked only with its plugin
+      if (d == nullptr) continue;
       for (int i = 0; i < d->method_count(); ++i) {
         names.insert(absl::StrCat("/", service, "/", d->method(i)->name()));
       }
     }
-    // The reflection plugin's descriptor may be absent from the generated pool.
+    // Reflection comes with gRPC's plugin, whose descriptor is not in the generated pool.
     names.insert("/grpc.reflection.v1alpha.ServerReflection/ServerReflectionInfo");
     return names;
   }();

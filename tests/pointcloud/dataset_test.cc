@@ -8,6 +8,7 @@
 #include <filesystem>
 
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
 #include "common/strings.h"
 #include "tests/test_support.h"
 
@@ -20,6 +21,15 @@ namespace fs = std::filesystem;
 void Write(const std::string& path, const std::string& data) {
   fs::create_directories(fs::path(path).parent_path());
   ASSERT_TRUE(WriteStringToFile(path, data).ok());
+}
+
+// Frames NNNNNN.png of DIR/imgs, each one full column of 10 voxels near the centre.
+void WriteBevFrames(const std::string& dir, int n) {
+  Gray8 img{151, 151, std::vector<uint8_t>(151 * 151, 0)};
+  img.pixels[70 * 151 + 70] = 255;
+  auto png = EncodeGray8Png(img);
+  ASSERT_TRUE(png.ok());
+  for (int i = 0; i < n; ++i) Write(absl::StrFormat("%s/imgs/%06d.png", dir, i), *png);
 }
 
 PointCloud Tiny(float offset) {
@@ -43,11 +53,7 @@ TEST(QuaternionTest, YawRotation) {
 
 TEST(DatasetTest, KittiBevFixture) {
   const std::string dir = hitpr::testing::TempDir("kittibev");
-  Gray8 img{151, 151, std::vector<uint8_t>(151 * 151, 0)};
-  img.pixels[70 * 151 + 70] = 255;
-  auto png = EncodeGray8Png(img);
-  ASSERT_TRUE(png.ok());
-  for (int i = 0; i < 3; ++i) Write(absl::StrCat(dir, "/imgs/00000", i, ".png"), *png);
+  WriteBevFrames(dir, 3);
   Write(dir + "/pose.txt",
         "1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 1.5 0 1 0 -2 0 0 1 0.25\n0 -1 0 3 1 0 0 4 0 0 1 0\n");
   auto ds = OpenDataset(DatasetFormat::kKittiBev, dir);
@@ -94,15 +100,9 @@ TEST(DatasetSpecTest, ParsesFormatPathAndFrameRange) {
 
 TEST(DatasetSpecTest, RangeKeepsFrameNumbers) {
   const std::string dir = hitpr::testing::TempDir("kittibev-range");
-  Gray8 img{151, 151, std::vector<uint8_t>(151 * 151, 0)};
-  img.pixels[70 * 151 + 70] = 255;
-  auto png = EncodeGray8Png(img);
-  ASSERT_TRUE(png.ok());
+  WriteBevFrames(dir, 5);
   std::string poses;
-  for (int i = 0; i < 5; ++i) {
-    Write(absl::StrCat(dir, "/imgs/00000", i, ".png"), *png);
-    poses += absl::StrCat("1 0 0 ", i, " 0 1 0 0 0 0 1 0\n");
-  }
+  for (int i = 0; i < 5; ++i) poses += absl::StrCat("1 0 0 ", i, " 0 1 0 0 0 0 1 0\n");
   Write(dir + "/pose.txt", poses);
   auto ds = OpenDatasetSpec(absl::StrCat("kitti-bev:", dir, "#1-3"));
   ASSERT_TRUE(ds.ok()) << ds.status();
