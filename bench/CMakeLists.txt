@@ -2,6 +2,6 @@ add_executable(hitpr-server-bench server_bench.cc)
 target_link_libraries(hitpr-server-bench PRIVATE hitpr_server_grpc hitpr_model_config CLI11::CLI11 hitpr_warnings)
 
 # Loop-closure verification on real kitti-bev frames (docs/verification.md).
-add_executable(hitpr-verify-eval verify_eval.cc)
+add_executable(hitpr-verify-eval verify_eval.cc verify_eval_runner.cc)
 target_link_libraries(hitpr-verify-eval PRIVATE hitpr_registration hitpr_pointcloud hitpr_model_config CLI11::CLI11
   Eigen3::Eigen absl::str_format hitpr_warnings)

@@ -194,7 +194,7 @@ int Search(int dim, const std::vector<int>& sizes, int queries) {
         continue;
       }
       MapSettings s;
-      s.index_type = type;
+      s.index_type = *ParseIndexType(type, "index type");
       if (v.nprobe) s.ivf_nprobe = v.nprobe;
       auto index = MapIndex::Create(dim, s);
       const auto b0 = Clock::now();
@@ -297,7 +297,7 @@ int SearchReal(const std::string& path, int fill_to, int queries, int exclude_re
   for (Variant v :
        {Variant{"flat", 0}, Variant{"auto", 0}, Variant{"ivf", 16}, Variant{"ivf", 32}}) {
     MapSettings s;
-    s.index_type = v.type;
+    s.index_type = *ParseIndexType(v.type, "index type");
     if (v.nprobe) s.ivf_nprobe = v.nprobe;
     auto index = MapIndex::Create(d, s);
     const auto b0 = Clock::now();

@@ -16,7 +16,8 @@ add_library(hitpr_server_core
   store.cc
   store_factory.cc
   store_postgres.cc
-  store_sqlite.cc)
+  store_sqlite.cc
+  types.cc)
 target_link_libraries(hitpr_server_core
   PUBLIC hitpr_model hitpr_pointcloud hitpr_registration hitpr_common
   PRIVATE faiss SQLite::SQLite3 PkgConfig::LIBPQ spdlog::spdlog hitpr_sha256 hitpr_warnings)

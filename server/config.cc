@@ -11,6 +11,7 @@
 #include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
 #include "absl/strings/strip.h"
 #include "common/status.h"
@@ -58,6 +59,26 @@ Option Str(const std::string& key, const std::string& help, std::string* target,
             return absl::OkStatus();
           },
           [target] { return *target; }};
+}
+
+// One of an enum's names (`all`, named by `name`), stored as the enum.
+template <typename E, std::size_t N>
+Option Choice(const std::string& key, const std::string& help, E* target, const E (&all)[N],
+              const char* (*name)(E)) {
+  std::vector<std::string> names;
+  for (E e : all) names.push_back(name(e));
+  return {key, help,
+          [key, target, names, &all](const std::string& v) -> absl::Status {
+            for (std::size_t i = 0; i < N; ++i) {
+              if (v == names[i]) {
+                *target = all[i];
+                return absl::OkStatus();
+              }
+            }
+            return absl::InvalidArgumentError(absl::StrCat(
+                "configuration '", key, "' = '", v, "'; expected one of ", absl::StrJoin(names, ", ")));
+          },
+          [target, name] { return std::string(name(*target)); }};
 }
 
 std::string EnvName(const std::string& key) { return "HITPR_" + absl::AsciiStrToUpper(key); }
@@ -249,10 +270,10 @@ absl::StatusOr<LoadedConfig> LoadServerConfig(
       Num("slow_request_ms", "requests slower than this are logged", &c.slow_request_ms, 0.0, 1e9),
       Num("drain_timeout_s", "how long SIGTERM waits for in-flight requests", &c.drain_timeout_s,
           0.0, 3600.0),
-      Str("default_pipeline", "pipeline of maps created without one",
-          &core.default_map_settings.pipeline, {"pnv", "bev", "bev-disc"}),
-      Str("default_index", "index type of maps created without one",
-          &core.default_map_settings.index_type, {"auto", "flat", "hnsw", "ivf"}),
+      Choice("default_pipeline", "pipeline of maps created without one",
+             &core.default_map_settings.pipeline, kPipelines, &PipelineName),
+      Choice("default_index", "index type of maps created without one",
+             &core.default_map_settings.index_type, kIndexTypes, &IndexTypeName),
       Num("snapshot_retention", "snapshots kept in data_dir/snapshots (older ones are deleted)",
           &core.snapshot_retention, 1, 10000),
       Num("verify_cache_mb",

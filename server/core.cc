@@ -42,14 +42,6 @@ uint64_t FnvStr(uint64_t h, const std::string& s) {
 
 }  // namespace
 
-absl::Status ValidatePipeline(const std::string& pipeline, const std::string& field) {
-  if (pipeline != "pnv" && pipeline != "bev" && pipeline != "bev-disc") {
-    return absl::InvalidArgumentError(
-        absl::StrCat(field, " ", Quoted(pipeline), "; expected pnv, bev or bev-disc"));
-  }
-  return absl::OkStatus();
-}
-
 absl::Status ValidateMapName(const std::string& name) {
   if (name.empty()) return absl::InvalidArgumentError("map: empty; a map name is required");
   if (name.size() > 128) {
@@ -302,7 +294,7 @@ absl::StatusOr<std::shared_ptr<MapEntry>> MapCore::LoadMap(const MapRecord& m, b
   }
   const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   spdlog::info("map {}: rebuilt {} index of {} places from the store in {:.3f} s", Quoted(m.name),
-               m.settings.index_type, ids.size(), s);
+               IndexTypeName(m.settings.index_type), ids.size(), s);
   if (wrong_dim) {
     spdlog::error(
         "map {}: {} places have descriptors of another dimension than {} and are "
@@ -379,10 +371,7 @@ absl::StatusOr<std::shared_ptr<MapEntry>> MapCore::FindMap(const std::string& na
 
 absl::StatusOr<MapInfo> MapCore::CreateMap(const std::string& name, const MapSettings& settings) {
   HITPR_RETURN_IF_ERROR(ValidateMapName(name));
-  MapSettings s = settings;
-  if (s.pipeline.empty()) s.pipeline = options_.default_map_settings.pipeline;
-  if (s.index_type.empty()) s.index_type = options_.default_map_settings.index_type;
-  HITPR_RETURN_IF_ERROR(ValidatePipeline(s.pipeline, "settings.pipeline"));
+  const MapSettings& s = settings;
   HITPR_ASSIGN_OR_RETURN(auto index, MapIndex::Create(descriptor_dim(), s));
   auto entry = std::make_shared<MapEntry>();
   entry->record = {name, s, UnixNow()};
@@ -510,7 +499,7 @@ absl::StatusOr<PointCloud> MapCore::ModelInput(const MapEntry& entry, CloudInput
                                                      limit, " m of the sensor"));
     }
   }
-  HITPR_ASSIGN_OR_RETURN(auto pipeline, pointcloud::NamedPipeline(map.settings.pipeline));
+  HITPR_ASSIGN_OR_RETURN(auto pipeline, pointcloud::NamedPipeline(PipelineName(map.settings.pipeline)));
   pipeline.num_points = static_cast<std::size_t>(num_points);
   const std::size_t need = static_cast<std::size_t>(config.k) + 1;
   pipeline.min_input_points = need;
@@ -522,7 +511,7 @@ absl::StatusOr<PointCloud> MapCore::ModelInput(const MapEntry& entry, CloudInput
   if (out.ok() && source) *source = pointcloud::EncodeModelSource(resampled, false);
   if (!out.ok()) {
     return absl::InvalidArgumentError(absl::StrCat(out.status().message(), " (K+1 for K=", need - 1,
-                                                   ", map pipeline ", Quoted(map.settings.pipeline),
+                                                   ", map pipeline ", PipelineName(map.settings.pipeline),
                                                    ")"));
   }
   return out;
@@ -1140,11 +1129,6 @@ absl::StatusOr<RestoreResult> MapCore::RestoreSnapshot(const std::string& file,
     if (it == in_snapshot.end()) {
       return done(
           absl::NotFoundError(absl::StrCat("map ", Quoted(name), " is not in the snapshot")));
-    }
-    if (auto s = ValidatePipeline(it->second->record.settings.pipeline,
-                                  absl::StrCat("the snapshot's map ", Quoted(name), " pipeline"));
-        !s.ok()) {
-      return done(s);
     }
     result.places += it->second->places;
   }

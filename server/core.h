@@ -79,7 +79,7 @@ struct MapInfo {
 struct MapStats {
   std::string name;
   uint64_t places = 0;  // in its index
-  std::string index_type;
+  IndexType index_type = IndexType::kAuto;
   std::string unavailable;    // empty: serving; else why not
   std::string search;         // what answers queries now: exact, ivf or hnsw
   uint64_t stored_bytes = 0;  // the bytes of its places' rows in the store
@@ -202,6 +202,8 @@ class MapCore {
   absl::Status CheckConsistency();
 
   const Limits& limits() const { return options_.limits; }
+  // What a map created without a pipeline or an index type gets.
+  const MapSettings& default_map_settings() const { return options_.default_map_settings; }
   // Of the default model.
   int descriptor_dim() const;
   int model_points() const;  // points per model-input cloud
@@ -301,9 +303,6 @@ class MapCore {
 inline constexpr char kRetryAfterPayload[] = "type.hitpr.dev/retry-after-ms";
 absl::Status WithRetryAfter(absl::Status s, int64_t ms);
 int64_t RetryAfterMs(const absl::Status& s);  // 0 when the status carries none
-
-// A map's preprocessing pipeline: pnv, bev or bev-disc; `field` names it in the error.
-absl::Status ValidatePipeline(const std::string& pipeline, const std::string& field);
 
 // Map names: 1..128 characters of [A-Za-z0-9_.-].
 absl::Status ValidateMapName(const std::string& name);

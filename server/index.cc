@@ -35,7 +35,7 @@ constexpr std::size_t kAutoIvfAt = 8192;
 // 200/200 real revisit queries, where 32 took 5.3 ms (docs/benchmarks.md, "Search").
 int AutoMinNprobe(int dim) { return dim > 512 ? 16 : 32; }
 
-bool IvfFamily(const std::string& type) { return type == "ivf" || type == "auto"; }
+bool IvfFamily(IndexType type) { return type == IndexType::kIvf || type == IndexType::kAuto; }
 
 bool Unfiltered(const QueryFilter& f) {
   return f.include_sessions.empty() && f.exclude_sessions.empty() && !f.min_timestamp &&
@@ -58,7 +58,7 @@ struct MapIndex::Impl {
   std::unordered_map<uint64_t, IndexedMeta> meta;
 
   // IVF types: the size from which the ANN structure exists.
-  std::size_t IvfMinPlaces() const { return settings.index_type == "auto" ? kAutoIvfAt : 1024; }
+  std::size_t IvfMinPlaces() const { return settings.index_type == IndexType::kAuto ? kAutoIvfAt : 1024; }
 
   bool Passes(uint64_t id, const QueryFilter& f) const {
     if (tombstones.count(id)) return false;
@@ -97,7 +97,7 @@ struct MapIndex::Impl {
     ann.reset();
     tombstones.clear();
     const idx_t n = exact->ntotal;
-    if (settings.index_type == "hnsw") {
+    if (settings.index_type == IndexType::kHnsw) {
       if (n == 0) return;
       auto* graph = new faiss::IndexHNSWFlat(dim, settings.hnsw_m, faiss::METRIC_INNER_PRODUCT);
       auto map = std::make_unique<faiss::IndexIDMap2>(graph);
@@ -117,7 +117,7 @@ struct MapIndex::Impl {
       auto* ivf = new faiss::IndexIVFFlat(quantizer, d, nlist, faiss::METRIC_INNER_PRODUCT);
       ivf->own_fields = true;
       ivf->nprobe =
-          std::max(settings.index_type == "auto" ? AutoMinNprobe(dim) : 1, settings.ivf_nprobe);
+          std::max(settings.index_type == IndexType::kAuto ? AutoMinNprobe(dim) : 1, settings.ivf_nprobe);
       faiss::Index* inner = ivf;
       if (settings.pca_dim > 0) {
         auto* pca = new faiss::PCAMatrix(dim, settings.pca_dim);
@@ -141,12 +141,7 @@ struct MapIndex::Impl {
 
 absl::StatusOr<std::unique_ptr<MapIndex>> MapIndex::Create(int dim, const MapSettings& settings) {
   if (dim < 1) return absl::InvalidArgumentError(absl::StrCat("index dim ", dim));
-  if (settings.index_type != "flat" && settings.index_type != "hnsw" &&
-      !IvfFamily(settings.index_type)) {
-    return absl::InvalidArgumentError(absl::StrCat("settings.index_type '", settings.index_type,
-                                                   "'; expected auto, flat, hnsw or ivf"));
-  }
-  if (settings.index_type == "hnsw" && (settings.hnsw_m < 4 || settings.hnsw_m > 256)) {
+  if (settings.index_type == IndexType::kHnsw && (settings.hnsw_m < 4 || settings.hnsw_m > 256)) {
     return absl::InvalidArgumentError(
         absl::StrCat("settings.hnsw_m = ", settings.hnsw_m, "; expected 4..256"));
   }
@@ -218,8 +213,8 @@ absl::Status MapIndex::Add(const std::vector<uint64_t>& ids_in, const float* vec
   }
   // The exact index holds the places now; the ANN structure is an accelerator whose failure
   // falls back to exact search instead of failing the add.
-  const std::string& type = impl_->settings.index_type;
-  if (type == "hnsw") {
+  const IndexType type = impl_->settings.index_type;
+  if (type == IndexType::kHnsw) {
     if (!impl_->ann) {
       impl_->RebuildAnnOrFallBack();
     } else {
@@ -255,7 +250,7 @@ std::size_t MapIndex::Remove(const std::vector<uint64_t>& ids) {
   faiss::IDSelectorBatch sel(fid.size(), fid.data());
   const std::size_t removed = impl_->exact->remove_ids(sel);
   if (impl_->ann) {
-    if (impl_->settings.index_type == "hnsw") {
+    if (impl_->settings.index_type == IndexType::kHnsw) {
       // HNSW graphs cannot drop nodes: tombstone them, rebuild when a quarter is dead.
       for (idx_t id : fid) impl_->tombstones.insert(static_cast<uint64_t>(id));
       if (impl_->tombstones.size() * 4 > static_cast<std::size_t>(impl_->ann->ntotal)) {
@@ -353,11 +348,11 @@ std::size_t MapIndex::size() const {
   return static_cast<std::size_t>(impl_->exact->ntotal);
 }
 int MapIndex::dim() const { return impl_->dim; }
-std::string MapIndex::type() const { return impl_->settings.index_type; }
+IndexType MapIndex::type() const { return impl_->settings.index_type; }
 std::string MapIndex::search_kind() const {
   std::shared_lock lock(impl_->mu);
   if (!impl_->ann) return "exact";
-  return impl_->settings.index_type == "hnsw" ? "hnsw" : "ivf";
+  return impl_->settings.index_type == IndexType::kHnsw ? "hnsw" : "ivf";
 }
 bool MapIndex::trained_ann() const {
   std::shared_lock lock(impl_->mu);

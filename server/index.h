@@ -48,7 +48,7 @@ class MapIndex {
 
   std::size_t size() const;
   int dim() const;
-  std::string type() const;
+  IndexType type() const;
   std::vector<uint64_t> Ids() const;  // sorted
   bool trained_ann() const;           // ivf: trained; hnsw: graph present
   std::string search_kind() const;    // what answers queries now: "exact", "ivf" or "hnsw"

@@ -117,7 +117,7 @@ Attributes DecodeAttributes(const std::string& blob) {
 
 std::string EncodeSettings(const MapSettings& s) {
   return absl::StrCat(
-      "pipeline=", s.pipeline, ";index_type=", s.index_type, ";hnsw_m=", s.hnsw_m,
+      "pipeline=", PipelineName(s.pipeline), ";index_type=", IndexTypeName(s.index_type), ";hnsw_m=", s.hnsw_m,
       ";ivf_nlist=", s.ivf_nlist, ";ivf_nprobe=", s.ivf_nprobe, ";pca_dim=", s.pca_dim,
       ";store_geometry=", s.store_geometry ? 1 : 0, ";store_source=", s.store_source ? 1 : 0,
       ";verify_min_fitness=", s.verify_min_fitness, ";verify_max_rmse=", s.verify_max_rmse,
@@ -131,12 +131,19 @@ absl::StatusOr<MapSettings> DecodeSettings(const std::string& text) {
     if (p.size() != 2) return absl::DataLossError(absl::StrCat("map settings '", text, "'"));
     int* ints[] = {&s.hnsw_m, &s.ivf_nlist, &s.ivf_nprobe, &s.pca_dim};
     const char* names[] = {"hnsw_m", "ivf_nlist", "ivf_nprobe", "pca_dim"};
-    if (p[0] == "pipeline") {
-      s.pipeline = p[1];
-      continue;
-    }
-    if (p[0] == "index_type") {
-      s.index_type = p[1];
+    if (p[0] == "pipeline" || p[0] == "index_type") {
+      const std::string field = absl::StrCat("map settings '", text, "': ", p[0]);
+      absl::Status bad;
+      if (p[0] == "pipeline") {
+        auto v = ParsePipeline(p[1], field);
+        if (v.ok()) s.pipeline = *v;
+        bad = v.status();
+      } else {
+        auto v = ParseIndexType(p[1], field);
+        if (v.ok()) s.index_type = *v;
+        bad = v.status();
+      }
+      if (!bad.ok()) return absl::DataLossError(bad.message());
       continue;
     }
     // Maps created before verification have none of the next three (defaults), nor

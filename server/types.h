@@ -4,19 +4,41 @@
 
 #include <array>
 #include <cstdint>
+#include <iosfwd>
 #include <optional>
 #include <string>
 #include <utility>
 #include <vector>
 
+#include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
 #include "common/point_cloud.h"
 
 namespace hitpr::server {
 
+// How a map preprocesses raw clouds into model input (pointcloud::NamedPipeline). Names appear
+// only at the edges (the wire, the configuration, the store's settings text).
+enum class Pipeline { kPnv, kBev, kBevDisc };
+inline constexpr Pipeline kPipelines[] = {Pipeline::kPnv, Pipeline::kBev, Pipeline::kBevDisc};
+const char* PipelineName(Pipeline p);  // "pnv", "bev", "bev-disc"
+// INVALID_ARGUMENT "<field> '<name>'; expected pnv, bev or bev-disc" for any other name.
+absl::StatusOr<Pipeline> ParsePipeline(absl::string_view name, absl::string_view field);
+
+// The map's search structure (server/index.h).
+enum class IndexType { kAuto, kFlat, kHnsw, kIvf };
+inline constexpr IndexType kIndexTypes[] = {IndexType::kAuto, IndexType::kFlat, IndexType::kHnsw,
+                                            IndexType::kIvf};
+const char* IndexTypeName(IndexType t);  // "auto", "flat", "hnsw", "ivf"
+// INVALID_ARGUMENT "<field> '<name>'; expected auto, flat, hnsw or ivf" for any other name.
+absl::StatusOr<IndexType> ParseIndexType(absl::string_view name, absl::string_view field);
+
+std::ostream& operator<<(std::ostream& os, Pipeline p);   // its name
+std::ostream& operator<<(std::ostream& os, IndexType t);  // its name
+
 struct MapSettings {
-  std::string pipeline = "pnv";  // preprocessing of raw clouds: "pnv" or "bev"
-  std::string index_type =
-      "auto";  // "auto" (flat, then ivf from 8,192 places), "flat", "hnsw", "ivf"
+  Pipeline pipeline = Pipeline::kPnv;
+  // kAuto: flat, then IVF from 8,192 places.
+  IndexType index_type = IndexType::kAuto;
   int hnsw_m = 32;
   int ivf_nlist = 0;  // 0: about 4 * sqrt(places), re-trained as the map grows
   int ivf_nprobe = 16;

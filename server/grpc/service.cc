@@ -41,10 +41,17 @@ absl::StatusOr<QueryFilter> FromProto(const v1::QueryFilter& f) {
   return q;
 }
 
-absl::StatusOr<MapSettings> FromProto(const v1::MapSettings& s) {
+// `defaults`: the server's pipeline and index type, for a request that names neither.
+absl::StatusOr<MapSettings> FromProto(const v1::MapSettings& s, const MapSettings& defaults) {
   MapSettings m;
-  m.pipeline = s.pipeline();
-  m.index_type = s.index_type();
+  m.pipeline = defaults.pipeline;
+  m.index_type = defaults.index_type;
+  if (!s.pipeline().empty()) {
+    HITPR_ASSIGN_OR_RETURN(m.pipeline, ParsePipeline(s.pipeline(), "settings.pipeline"));
+  }
+  if (!s.index_type().empty()) {
+    HITPR_ASSIGN_OR_RETURN(m.index_type, ParseIndexType(s.index_type(), "settings.index_type"));
+  }
   // The index checks each setting's range and names it; values beyond any range are refused
   // here with the value received (never a clamped value the client did not send).
   for (auto [name, value] : {std::pair<const char*, uint32_t>{"hnsw_m", s.hnsw_m()},
@@ -89,8 +96,8 @@ absl::StatusOr<MapSettings> FromProto(const v1::MapSettings& s) {
 }
 
 void ToProto(const MapSettings& m, v1::MapSettings* s) {
-  s->set_pipeline(m.pipeline);
-  s->set_index_type(m.index_type);
+  s->set_pipeline(PipelineName(m.pipeline));
+  s->set_index_type(IndexTypeName(m.index_type));
   s->set_hnsw_m(m.hnsw_m);
   s->set_ivf_nlist(m.ivf_nlist);
   s->set_ivf_nprobe(m.ivf_nprobe);
@@ -210,7 +217,7 @@ grpc::Status MapService::CreateMap(grpc::ServerContext* ctx, const v1::CreateMap
                                    v1::CreateMapResponse* resp) {
   return Handle("CreateMap", ctx, req, [&](MapCore& core) -> absl::Status {
     HITPR_RETURN_IF_ERROR(ValidateMapName(req->name()));
-    HITPR_ASSIGN_OR_RETURN(MapSettings settings, FromProto(req->settings()));
+    HITPR_ASSIGN_OR_RETURN(MapSettings settings, FromProto(req->settings(), core.default_map_settings()));
     auto info = core.CreateMap(req->name(), settings);
     if (!info.ok()) return info.status();
     ToProto(*info, core, resp->mutable_map());
@@ -378,7 +385,7 @@ grpc::Status MapService::GetStats(grpc::ServerContext* ctx, const v1::GetStatsRe
       auto* m = resp->add_maps();
       m->set_name(ms.name);
       m->set_places(ms.places);
-      m->set_index_type(ms.index_type);
+      m->set_index_type(IndexTypeName(ms.index_type));
       m->set_search(ms.search);
       m->set_index_size(ms.places);
       m->set_unavailable(ms.unavailable);

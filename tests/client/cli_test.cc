@@ -173,7 +173,8 @@ TEST_F(CliTest, IngestEveryFormatAndRerunAddsNothing) {
   // network: "bev"); only PointNetVLAD submaps, normalised without a metric scale, "pnv".
   auto maps = server_->core()->ListMaps();
   for (const auto& m : maps) {
-    const std::string want = m.record.name == "m-pnv" ? "pnv" : "bev";
+    const server::Pipeline want =
+        m.record.name == "m-pnv" ? server::Pipeline::kPnv : server::Pipeline::kBev;
     EXPECT_EQ(m.record.settings.pipeline, want) << m.record.name;
   }
   // A pipeline asked for: the map is created with it; `map create` likewise, with an index.
@@ -192,9 +193,9 @@ TEST_F(CliTest, IngestEveryFormatAndRerunAddsNothing) {
   EXPECT_THAT(out_maps, ::testing::ContainsRegex("m-created +0 +bev-disc +flat"));
   for (const auto& m : server_->core()->ListMaps()) {
     if (m.record.name == "m-asked") {
-      EXPECT_EQ(m.record.settings.pipeline, "pnv");
+      EXPECT_EQ(m.record.settings.pipeline, server::Pipeline::kPnv);
     } else if (m.record.name == "m-created") {
-      EXPECT_EQ(m.record.settings.pipeline, "bev-disc");
+      EXPECT_EQ(m.record.settings.pipeline, server::Pipeline::kBevDisc);
     }
   }
   // A missing folder: exit status non-zero, nothing added.
@@ -333,7 +334,7 @@ TEST_F(CliTest, MapExportImportRoundTripAndRerunAddsNothing) {
   const auto manifest = nlohmann::json::parse(*ReadFileToString(out + "/manifest.json"));
   EXPECT_EQ(manifest["places"], 7);
   EXPECT_EQ(manifest["settings"]["pipeline"],
-            server_->core()->ListMaps()[0].record.settings.pipeline);
+            server::PipelineName(server_->core()->ListMaps()[0].record.settings.pipeline));
   // The documented Python reader (python/read_export.py) reads it with numpy.
   if (std::system("/usr/bin/python3 -c 'import numpy' 2>/dev/null") == 0) {
     FILE* p = popen(
@@ -436,7 +437,7 @@ TEST_F(CliTest, IngestGivesKittiBevMapsTheModelsPipeline) {
   KittiBevFixture(dir_ + "/bev", 3);
   auto pipeline_of = [](server::HitprServer& s, const std::string& map) {
     for (const auto& m : s.core()->ListMaps())
-      if (m.record.name == map) return m.record.settings.pipeline;
+      if (m.record.name == map) return std::string(server::PipelineName(m.record.settings.pipeline));
     return std::string("(no map)");
   };
   ASSERT_EQ(Run("ingest --map plain --format kitti-bev " + dir_ + "/bev").first, 0);

@@ -36,7 +36,7 @@ TEST(CoreTest, StoreAndIndexAgreeAfterRandomAddsDeletesAndRestarts) {
   auto core = MapCore::Create(Options(dir));
   ASSERT_TRUE(core.ok()) << core.status();
   MapSettings hnsw;
-  hnsw.index_type = "hnsw";
+  hnsw.index_type = IndexType::kHnsw;
   ASSERT_TRUE((*core)->CreateMap("flat", {}).ok());
   ASSERT_TRUE((*core)->CreateMap("graph", hnsw).ok());
   std::vector<std::pair<std::string, uint64_t>> live;
@@ -235,7 +235,7 @@ TEST(CoreTest, AFailedIvfTrainingKeepsEveryPlaceAndExactSearch) {
   auto core = MapCore::Create(Options(dir));
   ASSERT_TRUE(core.ok()) << core.status();
   MapSettings ivf;
-  ivf.index_type = "ivf";
+  ivf.index_type = IndexType::kIvf;
   ivf.ivf_nlist = 4096;  // k-means needs at least 4096 training points; 1,100 are there
   ASSERT_TRUE((*core)->CreateMap("m", ivf).ok());
   const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(60);

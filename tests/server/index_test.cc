@@ -54,7 +54,7 @@ struct Fixture {
 TEST(IndexTest, FlatMatchesBruteForceWithFiltersAndDeletes) {
   Fixture f;
   MapSettings flat;
-  flat.index_type = "flat";
+  flat.index_type = IndexType::kFlat;
   auto index = MapIndex::Create(f.d, flat);
   ASSERT_TRUE(index.ok());
   ASSERT_TRUE((*index)->Add(f.ids, f.base.data(), f.meta).ok());
@@ -95,7 +95,7 @@ TEST(IndexTest, FlatMatchesBruteForceWithFiltersAndDeletes) {
 
 TEST(IndexTest, IvfAndHnswRecallAgainstExact) {
   Fixture f;
-  for (const char* type : {"ivf", "hnsw"}) {
+  for (IndexType type : {IndexType::kIvf, IndexType::kHnsw}) {
     MapSettings s;
     s.index_type = type;
     s.ivf_nprobe = 32;
@@ -150,7 +150,7 @@ TEST_P(AutoIndexTest, SwitchesFromExactToIvfAtItsThreshold) {
     ids.push_back(i + 1);
     meta.push_back({i % 2 ? "odd" : "even", static_cast<double>(i)});
   }
-  ASSERT_EQ(MapSettings{}.index_type, "auto");
+  ASSERT_EQ(MapSettings{}.index_type, IndexType::kAuto);
   auto index = MapIndex::Create(d, MapSettings{});
   ASSERT_TRUE(index.ok());
   std::vector<uint64_t> head(ids.begin(), ids.end() - 1);
@@ -163,7 +163,7 @@ TEST_P(AutoIndexTest, SwitchesFromExactToIvfAtItsThreshold) {
           ->Add({ids.back()}, base.data() + static_cast<std::size_t>(n - 1) * d, {meta.back()})
           .ok());
   EXPECT_EQ((*index)->search_kind(), "ivf");
-  EXPECT_EQ((*index)->type(), "auto");
+  EXPECT_EQ((*index)->type(), IndexType::kAuto);
   auto noise = RandomUnit(200, d, 12);
   std::set<uint64_t> all(ids.begin(), ids.end()), odd;
   for (uint64_t id : ids)
@@ -200,14 +200,29 @@ INSTANTIATE_TEST_SUITE_P(Dims, AutoIndexTest, ::testing::Values(24, 600));
 
 TEST(IndexTest, SettingsValidated) {
   MapSettings s;
-  s.index_type = "lsh";
-  EXPECT_FALSE(MapIndex::Create(8, s).ok());
-  s.index_type = "hnsw";
+  s.index_type = IndexType::kHnsw;
   s.hnsw_m = 1;
   EXPECT_FALSE(MapIndex::Create(8, s).ok());
-  s.index_type = "ivf";
+  s.index_type = IndexType::kIvf;
   s.pca_dim = 9;
   EXPECT_FALSE(MapIndex::Create(8, s).ok());
+}
+
+// Names are parsed at the edges; each name round-trips, anything else is refused naming the field
+// and every name expected.
+TEST(IndexTest, TypeAndPipelineNames) {
+  for (IndexType t : kIndexTypes) EXPECT_EQ(*ParseIndexType(IndexTypeName(t), "f"), t);
+  for (Pipeline p : kPipelines) EXPECT_EQ(*ParsePipeline(PipelineName(p), "f"), p);
+  EXPECT_EQ(IndexTypeName(IndexType::kHnsw), std::string("hnsw"));
+  EXPECT_EQ(PipelineName(Pipeline::kBevDisc), std::string("bev-disc"));
+  auto bad = ParseIndexType("lsh", "settings.index_type");
+  ASSERT_FALSE(bad.ok());
+  EXPECT_EQ(bad.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(bad.status().message(), "settings.index_type 'lsh'; expected auto, flat, hnsw or ivf");
+  auto bad_pipeline = ParsePipeline("BEV", "settings.pipeline");
+  ASSERT_FALSE(bad_pipeline.ok());
+  EXPECT_EQ(bad_pipeline.status().message(),
+            "settings.pipeline 'BEV'; expected pnv, bev or bev-disc");
 }
 
 }  // namespace

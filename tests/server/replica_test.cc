@@ -64,7 +64,7 @@ TEST(PostgresStoreTest, KeepsPlacesKeysDeletesAndAGapFreeChangeFeed) {
   EXPECT_NE(store.Describe().find("***"), std::string::npos) << store.Describe();
 
   MapRecord m{"m", MapSettings{}, 1234.5};
-  m.settings.index_type = "hnsw";
+  m.settings.index_type = IndexType::kHnsw;
   auto inc = store.CreateMap(m);
   ASSERT_TRUE(inc.ok()) << inc.status();
   EXPECT_EQ(*inc, 1u);  // the first change of a new store
@@ -114,7 +114,7 @@ TEST(PostgresStoreTest, KeepsPlacesKeysDeletesAndAGapFreeChangeFeed) {
   auto maps = store.ListMaps();
   ASSERT_TRUE(maps.ok());
   ASSERT_EQ(maps->size(), 1u);
-  EXPECT_EQ((*maps)[0].settings.index_type, "hnsw");
+  EXPECT_EQ((*maps)[0].settings.index_type, IndexType::kHnsw);
   EXPECT_EQ((*maps)[0].incarnation, 1u);
   EXPECT_EQ((*maps)[0].created_at, 1234.5);
 
@@ -137,7 +137,7 @@ TEST(PostgresStoreTest, KeepsPlacesKeysDeletesAndAGapFreeChangeFeed) {
   ASSERT_EQ(changes->size(), 4u);
   EXPECT_EQ((*changes)[0].kind, Change::Kind::kMapCreated);
   ASSERT_TRUE((*changes)[0].map_record.has_value());
-  EXPECT_EQ((*changes)[0].map_record->settings.index_type, "hnsw");
+  EXPECT_EQ((*changes)[0].map_record->settings.index_type, IndexType::kHnsw);
   EXPECT_EQ((*changes)[1].kind, Change::Kind::kPlaceAdded);
   EXPECT_EQ((*changes)[1].sequence, 2u);
   EXPECT_EQ((*changes)[1].place_id, a);
@@ -368,13 +368,13 @@ TEST(ReplicaTest, TwoReplicasServeTheSameMapsWithReadYourWrites) {
   ASSERT_TRUE(B.WaitForSequence(drop_seq, In(5)).ok());
   EXPECT_EQ(B.CheckMap("m").code(), absl::StatusCode::kNotFound);
   MapSettings flat;
-  flat.index_type = "flat";
+  flat.index_type = IndexType::kFlat;
   auto re = B.CreateMap("m", flat);
   ASSERT_TRUE(re.ok()) << re.status();
   ASSERT_TRUE(A.WaitForSequence(re->sequence, In(5)).ok());
   ASSERT_TRUE(A.CheckMap("m").ok());
   EXPECT_EQ(Places(A, "m"), 0u);
-  for (const MapInfo& m : A.ListMaps()) EXPECT_EQ(m.record.settings.index_type, "flat");
+  for (const MapInfo& m : A.ListMaps()) EXPECT_EQ(m.record.settings.index_type, IndexType::kFlat);
 
   // A sequence no write has taken is the client's error, answered at once, not waited for.
   const auto t0 = Clock::now();

@@ -75,7 +75,7 @@ TEST(SnapshotTest, RestoreElsewhereKeepsIdsDescriptorsGeometryAndAnswers) {
   ASSERT_TRUE(a.ok()) << a.status();
   ASSERT_TRUE((*a)->CreateMap("city", {}).ok());
   MapSettings hnsw;
-  hnsw.index_type = "hnsw";
+  hnsw.index_type = IndexType::kHnsw;
   ASSERT_TRUE((*a)->CreateMap("park", hnsw).ok());
   const auto city = Add(**a, "city", 100, 12);
   Add(**a, "park", 200, 5);
@@ -113,7 +113,7 @@ TEST(SnapshotTest, RestoreElsewhereKeepsIdsDescriptorsGeometryAndAnswers) {
   std::map<std::string, MapInfo> maps;
   for (const MapInfo& m : (*b)->ListMaps()) maps[m.record.name] = m;
   ASSERT_EQ(maps.size(), 3u);
-  EXPECT_EQ(maps["park"].record.settings.index_type, "hnsw");
+  EXPECT_EQ(maps["park"].record.settings.index_type, IndexType::kHnsw);
   EXPECT_EQ(maps["city"].num_places, 11u);
   EXPECT_EQ(maps["mine"].num_places, 20u);  // its own map is untouched
   ASSERT_TRUE((*b)->CheckConsistency().ok());

@@ -43,7 +43,7 @@ TEST(StoreTest, MapsAndPlacesRoundTripAcrossReopen) {
     auto store = OpenStore({dir + "/h.db", ""});
     ASSERT_TRUE(store.ok()) << store.status();
     MapSettings s;
-    s.index_type = "ivf";
+    s.index_type = IndexType::kIvf;
     s.ivf_nprobe = 7;
     ASSERT_TRUE((*store)->CreateMap({"m", s, 100.0}).ok());
     EXPECT_EQ((*store)->CreateMap({"m", s, 1.0}).status().code(), absl::StatusCode::kAlreadyExists);
@@ -57,7 +57,7 @@ TEST(StoreTest, MapsAndPlacesRoundTripAcrossReopen) {
   ASSERT_TRUE(store.ok());
   auto maps = (*store)->ListMaps();
   ASSERT_EQ(maps->size(), 1u);
-  EXPECT_EQ((*maps)[0].settings.index_type, "ivf");
+  EXPECT_EQ((*maps)[0].settings.index_type, IndexType::kIvf);
   EXPECT_EQ((*maps)[0].settings.ivf_nprobe, 7);
   EXPECT_DOUBLE_EQ((*maps)[0].created_at, 100.0);
   auto p = (*store)->GetPlace("m", 1, true);
@@ -100,12 +100,12 @@ TEST(StoreTest, IdempotencyKeysAndIdsNeverReused) {
 
 TEST(StoreTest, SettingsEncoding) {
   MapSettings s;
-  s.pipeline = "bev";
+  s.pipeline = Pipeline::kBev;
   s.hnsw_m = 48;
   s.pca_dim = 64;
   auto back = DecodeSettings(EncodeSettings(s));
   ASSERT_TRUE(back.ok());
-  EXPECT_EQ(back->pipeline, "bev");
+  EXPECT_EQ(back->pipeline, Pipeline::kBev);
   EXPECT_EQ(back->hnsw_m, 48);
   EXPECT_EQ(back->pca_dim, 64);
   EXPECT_FALSE(DecodeSettings("hnsw_m=x").ok());

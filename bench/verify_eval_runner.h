@@ -1,0 +1,90 @@
+#pragma once
+
+// The loop-closure verification evaluation behind hitpr-verify-eval (bench/verify_eval.cc), with
+// the server's own pieces: each frame's geometry as the client and server make it (the map
+// pipeline's model input, de-normalised, pointcloud::MakeGeometry), candidates by descriptor
+// (a `hitpr-model embed` .npy), pointcloud::Register on each of the top k, the map's default
+// thresholds, the KITTI revisit protocol's database (frames <= q - exclude).
+
+#include <cstdint>
+#include <cstdio>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "model/eval/plot.h"
+#include "pointcloud/registration.h"
+#include "server/types.h"
+
+namespace hitpr::bench {
+
+struct VerifyEvalOptions {
+  std::string dataset;      // kitti-bev:PATH, kitti:PATH or files:PATH, optionally #FIRST-LAST
+  std::string descriptors;  // float32 [frames, dim] .npy
+  std::string query_descriptors;  // with rotate_seed: the turned queries' descriptors
+  std::string pipeline = "bev-disc";
+  int model_points = 4096;
+  int k = 10;         // candidates verified per query
+  int limit = 0;      // the first N frames only (0 = all)
+  int exclude = 100;  // database = frames <= q - exclude
+  // The relative poses' ground truth: KITTI camera-0 poses and the velodyne-to-camera Tr (the
+  // 12 numbers after truth_calib_key on a line of truth_calib); empty: the dataset's poses.
+  std::string truth_poses, truth_calib, truth_calib_key = "Tr:";
+  // Turn every query frame about the vertical axis by a random yaw from this seed; the places
+  // keep the frames as recorded, the ground truth turns with the query.
+  std::optional<uint64_t> rotate_seed;
+  pointcloud::RegistrationOptions registration;
+  double min_fitness = server::MapSettings::kDefaultVerifyMinFitness;
+  double max_rmse = server::MapSettings::kDefaultVerifyMaxRmse;
+  double max_ambiguity = server::MapSettings::kDefaultVerifyMaxAmbiguity;
+  // Prepare every frame's place side once first (the server's cache, warm).
+  bool warm = false;
+};
+
+// One query's outcome (a CSV row): its top-1 by descriptor and its claim, the best candidate by
+// fitness among those with rmse and ambiguity within bounds (-1 frames: none).
+struct VerifyEvalQuery {
+  int query = 0;
+  int top1 = -1;
+  double top1_m = -1;
+  int claim = -1;
+  double claim_m = -1, claim_fitness = 0, claim_rmse = 0, claim_t_err = -1, claim_yaw_err_deg = -1,
+         claim_ambiguity = -1;
+  bool verified = false;
+};
+
+struct VerifyEvalReport {
+  std::string dataset;
+  int frames = 0, queries = 0, k = 0;
+  int revisits = 0;   // a database frame within 10 m
+  int positives = 0;  // ... within 5 m
+  std::optional<uint64_t> rotate_seed;
+  int hit_before = 0, hit_after = 0;  // recall@1 (10 m) by descriptor, after re-ranking
+  double min_fitness = 0, max_rmse = 0, max_ambiguity = 0;
+  // The loop-closure decision over the fitness threshold.
+  double precision_at_default = 0, recall_at_default = 0;
+  double f1max = 0, f1_fitness = 0, f1_precision = 0, f1_recall = 0;
+  double p99_fitness = 0,
+         p99_recall = 0;     // the lowest threshold with precision >= 99 % (NaN: none)
+  model::eval::Curve curve;  // recall (x) against precision (y), in percent
+  // Relative-pose errors of the registrations of candidates within 10 m, and of the verified
+  // claims alone (what a back end receives).
+  std::vector<double> near_t_err, near_yaw_err, verified_t_err, verified_yaw_err;
+  int near_success = 0;  // < 2 m and < 5 degrees
+  // Reverse-direction revisits (heading > 90 degrees from the true match's).
+  int reverse = 0, reverse_before = 0, reverse_after = 0, reverse_registered = 0,
+      reverse_success = 0;
+  std::vector<double> registration_ms, query_ms;
+  int64_t icp_iterations = 0;
+  bool warm = false;
+  double prepare_ms = 0;  // warm: preparing one place side, mean
+  std::vector<VerifyEvalQuery> rows;
+
+  void Print(std::FILE* out) const;
+  absl::Status WriteCsv(const std::string& path) const;
+};
+
+absl::StatusOr<VerifyEvalReport> RunVerifyEval(const VerifyEvalOptions& options);
+
+}  // namespace hitpr::bench
