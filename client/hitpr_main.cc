@@ -232,8 +232,19 @@ int Stats(MapClient& client, bool json) {
                       {"stored_bytes", m.stored_bytes()},
                       {"unavailable", m.unavailable()}});
     }
+    nlohmann::json models = nlohmann::json::array();
+    for (const auto& m : s->models()) {
+      // The configuration as an object (it is JSON), not as a string inside the JSON.
+      nlohmann::json config = nlohmann::json::parse(m.config_json(), nullptr, false);
+      models.push_back(
+          {{"version", m.version()},
+           {"id", m.id()},
+           {"config", config.is_discarded() ? nlohmann::json(m.config_json()) : config},
+           {"descriptor_dim", m.descriptor_dim()}});
+    }
     const nlohmann::json out = {
         {"maps", maps},
+        {"models", models},
         {"model_version", s->model_version()},
         {"model_versions",
          std::vector<std::string>(s->model_versions().begin(), s->model_versions().end())},
@@ -257,10 +268,15 @@ int Stats(MapClient& client, bool json) {
     std::printf("%s\n", out.dump().c_str());
     return 0;
   }
-  std::printf("model %s on %s, up %.0f s\n", s->model_version().c_str(), s->device().c_str(),
-              s->uptime_s());
-  for (int i = 1; i < s->model_versions_size(); ++i)
-    std::printf("also loaded: model %s\n", s->model_versions(i).c_str());
+  for (int i = 0; i < s->models_size(); ++i) {
+    const auto& m = s->models(i);
+    if (i == 0) {
+      std::printf("model %s (%s) on %s, up %.0f s\n", m.id().c_str(), m.version().c_str(),
+                  s->device().c_str(), s->uptime_s());
+    } else {
+      std::printf("also loaded: model %s (%s)\n", m.id().c_str(), m.version().c_str());
+    }
+  }
   std::printf(
       "queue %llu/%llu, %llu batches, %llu descriptors, mean %.1f ms per batch, rejected: "
       "%llu queue full, %llu deadline\n",

@@ -125,7 +125,7 @@ absl::StatusOr<BenchRow> BenchRunner::Run(int b) {
   // the 24.9 m disc; here 1-5 points per random column. The codebook: k-means of the cloud's
   // own features (a codebook of zeros would make every word a tie, the soft assignment's
   // worst case, not a real one).
-  std::vector<float> columns, codebook(static_cast<std::size_t>(config.local_dim()), 0.f);
+  std::vector<float> columns, codebook(static_cast<std::size_t>(config.local.vlad_dim()), 0.f);
   {
     std::mt19937 rng(1);
     std::uniform_int_distribution<int> cell(-62, 62), height(1, 5);
@@ -136,9 +136,10 @@ absl::StatusOr<BenchRow> BenchRunner::Run(int b) {
            --k)
         columns.insert(columns.end(), {cx / 62.25f, cy / 62.25f, 0.016f * k});
     }
-    if (config.local_words > 0) {
-      const LocalSpectraOptions lo = LocalOptions(config);
-      auto fitted = FitCodebook(LocalSpectra(columns, lo), lo.dim(), config.local_words, 1, 10);
+    if (config.local.words > 0) {
+      const LocalSpectraOptions& lo = config.local;
+      auto fitted =
+          FitCodebook(LocalSpectra(columns, lo), lo.feature_dim(), config.local.words, 1, 10);
       if (fitted.ok()) codebook = std::move(*fitted);
     }
   }
@@ -167,19 +168,19 @@ absl::StatusOr<BenchRow> BenchRunner::Run(int b) {
     Sync(device);
     const double t4 = Now();
     // The polar spectrum, when the configuration appends one (on the CPU, as Extract does).
-    if (config.polar_rings > 0) {
+    if (config.polar.rings > 0) {
       const std::size_t per_cloud = static_cast<std::size_t>(config.num_points) * 3;
       for (int64_t i = 0; i < b; ++i) {
         (void)PolarSpectrum(
             absl::MakeConstSpan(cpu_pts.data_ptr<float>() + i * per_cloud, per_cloud),
-            config.polar_rings, config.polar_orders);
+            config.polar.rings, config.polar.orders);
       }
     }
     const double t5 = Now();
-    if (config.local_words > 0) {
-      const LocalSpectraOptions lo = LocalOptions(config);
+    if (config.local.words > 0) {
+      const LocalSpectraOptions& lo = config.local;
       for (int64_t i = 0; i < b; ++i)
-        (void)LocalVlad(LocalSpectra(columns, lo), lo.dim(), codebook, config.local_beta);
+        (void)LocalVlad(LocalSpectra(columns, lo), lo.feature_dim(), codebook, config.local.beta);
     }
     const double t6 = Now();
     if (r == 0) continue;

@@ -1,6 +1,7 @@
 #include "model/config.h"
 
 #include <cctype>
+#include <cmath>
 #include <map>
 #include <vector>
 
@@ -12,45 +13,117 @@ namespace hitpr::model {
 
 namespace {
 
-// The integer fields, in serialisation order.
-std::vector<std::pair<const char*, int HiTPRConfig::*>> IntFields() {
-  return {{"num_points", &HiTPRConfig::num_points},
-          {"tau", &HiTPRConfig::tau},
-          {"k", &HiTPRConfig::k},
-          {"d_embed", &HiTPRConfig::d_embed},
-          {"d_attn", &HiTPRConfig::d_attn},
-          {"d_short", &HiTPRConfig::d_short},
-          {"d_long", &HiTPRConfig::d_long},
-          {"d_key", &HiTPRConfig::d_key},
-          {"d_value", &HiTPRConfig::d_value},
-          {"num_long_blocks", &HiTPRConfig::num_long_blocks},
-          {"d_global", &HiTPRConfig::d_global}};
+// One integer of the JSON form: how to read it from a configuration and write it back.
+struct Field {
+  const char* key;
+  int (*get)(const HiTPRConfig&);
+  void (*set)(HiTPRConfig&, int);
+};
+
+#define HITPR_FIELD(key, member)                             \
+  Field {                                                    \
+    key, [](const HiTPRConfig& c) { return int{c.member}; }, \
+        [](HiTPRConfig& c, int v) { c.member = v; }          \
+  }
+#define HITPR_ENUM_FIELD(key, member, Enum)                               \
+  Field {                                                                 \
+    key, [](const HiTPRConfig& c) { return static_cast<int>(c.member); }, \
+        [](HiTPRConfig& c, int v) { c.member = static_cast<Enum>(v); }    \
+  }
+// A share held as a double, written in whole percent (Validate keeps it whole).
+#define HITPR_PCT_FIELD(key, member)                                                         \
+  Field {                                                                                    \
+    key, [](const HiTPRConfig& c) { return static_cast<int>(std::lround(c.member * 100)); }, \
+        [](HiTPRConfig& c, int v) { c.member = v / 100.0; }                                  \
+  }
+
+// The network's widths, always written, in serialisation order.
+const std::vector<Field>& WidthFields() {
+  static const std::vector<Field> fields = {HITPR_FIELD("num_points", num_points),
+                                            HITPR_FIELD("tau", tau),
+                                            HITPR_FIELD("k", k),
+                                            HITPR_FIELD("d_embed", d_embed),
+                                            HITPR_FIELD("d_attn", d_attn),
+                                            HITPR_FIELD("d_short", d_short),
+                                            HITPR_FIELD("d_long", d_long),
+                                            HITPR_FIELD("d_key", d_key),
+                                            HITPR_FIELD("d_value", d_value),
+                                            HITPR_FIELD("num_long_blocks", num_long_blocks),
+                                            HITPR_FIELD("d_global", d_global)};
+  return fields;
 }
 
-// Fields a configuration's JSON holds only when they are on (ToJson).
-std::vector<std::pair<const char*, int HiTPRConfig::*>> OptionalFields() {
-  return {{"query_rotations", &HiTPRConfig::query_rotations},
-          {"yaw_invariant", &HiTPRConfig::yaw_invariant},
-          {"pool", &HiTPRConfig::pool},
-          {"pair_bins", &HiTPRConfig::pair_bins},
-          {"polar_rings", &HiTPRConfig::polar_rings},
-          {"polar_orders", &HiTPRConfig::polar_orders},
-          {"polar_weight_pct", &HiTPRConfig::polar_weight_pct},
-          {"local_words", &HiTPRConfig::local_words},
-          {"local_rings", &HiTPRConfig::local_rings},
-          {"local_orders", &HiTPRConfig::local_orders},
-          {"local_radius_pct", &HiTPRConfig::local_radius_pct},
-          {"local_weight_pct", &HiTPRConfig::local_weight_pct},
-          {"local_beta", &HiTPRConfig::local_beta}};
+// The variant's fields (weights depend on them), written only when not the paper's value.
+const std::vector<Field>& VariantFields() {
+  static const std::vector<Field> fields = {
+      HITPR_ENUM_FIELD("yaw_invariant", yaw_invariant, YawInvariance),
+      HITPR_ENUM_FIELD("pool", pool, Pooling), HITPR_FIELD("pair_bins", pair_bins)};
+  return fields;
 }
+
+// The fields no weight depends on, in serialisation order.
+const std::vector<Field>& InferenceFields() {
+  static const std::vector<Field> fields = {HITPR_FIELD("query_rotations", query_rotations),
+                                            HITPR_FIELD("polar_rings", polar.rings),
+                                            HITPR_FIELD("polar_orders", polar.orders),
+                                            HITPR_PCT_FIELD("polar_weight_pct", polar.weight),
+                                            HITPR_FIELD("local_words", local.words),
+                                            HITPR_FIELD("local_rings", local.rings),
+                                            HITPR_FIELD("local_orders", local.orders),
+                                            HITPR_PCT_FIELD("local_radius_pct", local.radius),
+                                            HITPR_PCT_FIELD("local_weight_pct", local.weight),
+                                            HITPR_FIELD("local_beta", local.beta)};
+  return fields;
+}
+
+#undef HITPR_FIELD
+#undef HITPR_ENUM_FIELD
+#undef HITPR_PCT_FIELD
+
+// Every field, widths first.
+std::vector<Field> AllFields() {
+  std::vector<Field> all = WidthFields();
+  for (const auto* group : {&VariantFields(), &InferenceFields()})
+    all.insert(all.end(), group->begin(), group->end());
+  return all;
+}
+
+// True when `share` is a whole percent (as the JSON form holds it).
+bool WholePercent(double share) { return std::abs(share * 100 - std::round(share * 100)) < 1e-6; }
 
 }  // namespace
 
+const char* YawInvarianceName(YawInvariance y) {
+  switch (y) {
+    case YawInvariance::kNone:
+      return "none";
+    case YawInvariance::kAzimuth:
+      return "azimuth";
+    case YawInvariance::kIsotropic:
+      return "isotropic";
+    case YawInvariance::kPrincipal:
+      return "principal";
+  }
+  return "unknown";
+}
+
+const char* PoolingName(Pooling p) {
+  switch (p) {
+    case Pooling::kMax:
+      return "max";
+    case Pooling::kGeneralisedMean:
+      return "gem";
+    case Pooling::kNetVlad:
+      return "netvlad";
+  }
+  return "unknown";
+}
+
 absl::Status HiTPRConfig::Validate() const {
-  for (const auto& [key, field] : IntFields()) {
-    if (this->*field < 1 || this->*field > 1 << 20) {
+  for (const Field& f : WidthFields()) {
+    if (f.get(*this) < 1 || f.get(*this) > 1 << 20) {
       return absl::InvalidArgumentError(
-          absl::StrCat("config '", name, "': ", key, " = ", this->*field, "; expected 1..2^20"));
+          absl::StrCat("config '", name, "': ", f.key, " = ", f.get(*this), "; expected 1..2^20"));
     }
   }
   if (num_points % tau != 0) {
@@ -66,59 +139,62 @@ absl::Status HiTPRConfig::Validate() const {
     return absl::InvalidArgumentError(absl::StrCat(
         "config '", name, "': query_rotations = ", query_rotations, "; expected 1..360"));
   }
-  if (yaw_invariant < 0 || yaw_invariant > 3) {
+  const int yaw = static_cast<int>(yaw_invariant);
+  if (yaw < 0 || yaw > 3) {
     return absl::InvalidArgumentError(
-        absl::StrCat("config '", name, "': yaw_invariant = ", yaw_invariant,
+        absl::StrCat("config '", name, "': yaw_invariant = ", yaw,
                      "; expected 0 (off), 1 (azimuth), 2 (isotropic) or 3 (principal)"));
   }
-  if (pool < 0 || pool > 2) {
+  if (static_cast<int>(pool) < 0 || static_cast<int>(pool) > 2) {
     return absl::InvalidArgumentError(
-        absl::StrCat("config '", name, "': pool = ", pool,
+        absl::StrCat("config '", name, "': pool = ", static_cast<int>(pool),
                      "; expected 0 (max), 1 (generalised mean) or 2 (NetVLAD)"));
   }
   if (pair_bins < 0 || pair_bins > 256) {
     return absl::InvalidArgumentError(
         absl::StrCat("config '", name, "': pair_bins = ", pair_bins, "; expected 0..256"));
   }
-  if (pair_bins != 0 && yaw_invariant == 0) {
+  if (pair_bins != 0 && !yaw_invariant_variant()) {
     return absl::InvalidArgumentError(
         absl::StrCat("config '", name, "': pair_bins = ", pair_bins,
                      " needs a yaw-invariant variant (yaw_invariant 1, 2 or 3): the paper's "
                      "network has no cell-pair bias"));
   }
-  if (polar_rings < 0 || polar_rings > 64 || polar_orders < 0 || polar_orders > 64 ||
-      polar_weight_pct < 1 || polar_weight_pct > 10000) {
+  if (polar.rings < 0 || polar.rings > 64 || polar.orders < 0 || polar.orders > 64 ||
+      !(polar.weight >= 0.01 && polar.weight <= 100) || !WholePercent(polar.weight)) {
     return absl::InvalidArgumentError(absl::StrCat(
-        "config '", name, "': polar_rings = ", polar_rings, ", polar_orders = ", polar_orders,
-        ", polar_weight_pct = ", polar_weight_pct,
-        "; expected polar_rings 0..64 (0 = off), polar_orders 0..64, polar_weight_pct 1..10000"));
+        "config '", name, "': polar_rings = ", polar.rings, ", polar_orders = ", polar.orders,
+        ", polar weight = ", polar.weight,
+        "; expected polar_rings 0..64 (0 = off), polar_orders 0..64, polar_weight_pct 1..10000 "
+        "(a whole percent)"));
   }
-  if (polar_rings != 0 && yaw_invariant == 0) {
+  if (polar.rings != 0 && !yaw_invariant_variant()) {
     return absl::InvalidArgumentError(
-        absl::StrCat("config '", name, "': polar_rings = ", polar_rings,
+        absl::StrCat("config '", name, "': polar_rings = ", polar.rings,
                      " needs a yaw-invariant variant (yaw_invariant 1, 2 or 3): the polar "
                      "spectrum is taken about the sensor, on the bev-disc input"));
   }
-  if (local_words < 0 || local_words > 1024 || local_rings < 1 || local_rings > 16 ||
-      local_orders < 0 || local_orders > 16 || local_radius_pct < 1 || local_radius_pct > 200 ||
-      local_weight_pct < 1 || local_weight_pct > 10000 || local_beta < 0 || local_beta > 1000000) {
+  if (local.words < 0 || local.words > 1024 || local.rings < 1 || local.rings > 16 ||
+      local.orders < 0 || local.orders > 16 || !(local.radius >= 0.01 && local.radius <= 2) ||
+      !WholePercent(local.radius) || !(local.weight >= 0.01 && local.weight <= 100) ||
+      !WholePercent(local.weight) || local.beta < 0 || local.beta > 1000000) {
     return absl::InvalidArgumentError(absl::StrCat(
-        "config '", name, "': local_words = ", local_words, ", local_rings = ", local_rings,
-        ", local_orders = ", local_orders, ", local_radius_pct = ", local_radius_pct,
-        ", local_weight_pct = ", local_weight_pct, ", local_beta = ", local_beta,
+        "config '", name, "': local_words = ", local.words, ", local_rings = ", local.rings,
+        ", local_orders = ", local.orders, ", local radius = ", local.radius,
+        ", local weight = ", local.weight, ", local_beta = ", local.beta,
         "; expected local_words 0..1024 (0 = off), local_rings 1..16, local_orders 0..16, "
-        "local_radius_pct 1..200, local_weight_pct 1..10000, local_beta 0..1000000 (0 = hard "
-        "assignment)"));
+        "local_radius_pct 1..200, local_weight_pct 1..10000 (whole percents), local_beta "
+        "0..1000000 (0 = hard assignment)"));
   }
-  if (local_beta != 0 && local_words == 0) {
+  if (local.beta != 0 && local.words == 0) {
     return absl::InvalidArgumentError(
-        absl::StrCat("config '", name, "': local_beta = ", local_beta,
+        absl::StrCat("config '", name, "': local_beta = ", local.beta,
                      " without local spectra; expected local_words > 0 (the soft assignment is "
                      "the local spectra's)"));
   }
-  if (local_words != 0 && yaw_invariant == 0) {
+  if (local.words != 0 && !yaw_invariant_variant()) {
     return absl::InvalidArgumentError(
-        absl::StrCat("config '", name, "': local_words = ", local_words,
+        absl::StrCat("config '", name, "': local_words = ", local.words,
                      " needs a yaw-invariant variant (yaw_invariant 1, 2 or 3): the local "
                      "spectra are taken on the bev-disc input"));
   }
@@ -131,25 +207,32 @@ absl::Status HiTPRConfig::Validate() const {
 
 std::string HiTPRConfig::ToJson() const {
   std::string out = absl::StrCat("{\"name\": \"", name, "\"");
-  for (const auto& [key, field] : IntFields())
-    absl::StrAppend(&out, ", \"", key, "\": ", this->*field);
-  if (query_rotations != 1) absl::StrAppend(&out, ", \"query_rotations\": ", query_rotations);
-  if (yaw_invariant != 0) absl::StrAppend(&out, ", \"yaw_invariant\": ", yaw_invariant);
-  if (pool != 0) absl::StrAppend(&out, ", \"pool\": ", pool);
-  if (pair_bins != 0) absl::StrAppend(&out, ", \"pair_bins\": ", pair_bins);
-  if (polar_rings != 0) {
-    absl::StrAppend(&out, ", \"polar_rings\": ", polar_rings, ", \"polar_orders\": ", polar_orders,
-                    ", \"polar_weight_pct\": ", polar_weight_pct);
-  }
-  if (local_words != 0) {
-    absl::StrAppend(&out, ", \"local_words\": ", local_words, ", \"local_rings\": ", local_rings,
-                    ", \"local_orders\": ", local_orders,
-                    ", \"local_radius_pct\": ", local_radius_pct,
-                    ", \"local_weight_pct\": ", local_weight_pct);
-    if (local_beta != 0) absl::StrAppend(&out, ", \"local_beta\": ", local_beta);
+  auto write = [&](const Field& f) { absl::StrAppend(&out, ", \"", f.key, "\": ", f.get(*this)); };
+  for (const Field& f : WidthFields()) write(f);
+  // Only what is on, in the order the fields were added over time, so that the JSON (and the
+  // version hash) of every configuration stays what it was when it was first written.
+  const std::vector<Field>& inference = InferenceFields();
+  if (query_rotations != 1) write(inference[0]);
+  for (const Field& f : VariantFields())
+    if (f.get(*this) != 0) write(f);
+  if (polar.rings != 0)
+    for (std::size_t i = 1; i <= 3; ++i) write(inference[i]);
+  if (local.words != 0) {
+    for (std::size_t i = 4; i <= 8; ++i) write(inference[i]);
+    if (local.beta != 0) write(inference[9]);
   }
   out += "}";
   return out;
+}
+
+std::string HiTPRConfig::ShortId() const {
+  std::string id = name;
+  if (yaw_invariant_variant()) absl::StrAppend(&id, " ", YawInvarianceName(yaw_invariant));
+  if (pool != Pooling::kMax) absl::StrAppend(&id, " ", PoolingName(pool), "-pool");
+  if (polar.rings > 0) absl::StrAppend(&id, " +polar ", polar.rings, "x", polar.orders + 1);
+  if (local.words > 0) absl::StrAppend(&id, " +local ", local.words, "x", local.feature_dim());
+  absl::StrAppend(&id, " (", descriptor_dim(), "-d)");
+  return id;
 }
 
 absl::StatusOr<HiTPRConfig> HiTPRConfig::FromJson(absl::string_view json) {
@@ -215,25 +298,21 @@ absl::StatusOr<HiTPRConfig> HiTPRConfig::FromJson(absl::string_view json) {
   }
   c.name = name->second.substr(1);
   values.erase(name);
-  for (const auto& [key, field] : IntFields()) {
-    auto it = values.find(key);
+  const std::size_t required = WidthFields().size();
+  const std::vector<Field> fields = AllFields();
+  for (std::size_t f = 0; f < fields.size(); ++f) {
+    auto it = values.find(fields[f].key);
     if (it == values.end()) {
+      if (f >= required) continue;  // optional: the default
       return absl::InvalidArgumentError(
-          absl::StrCat("model config JSON: missing field '", key, "'"));
+          absl::StrCat("model config JSON: missing field '", fields[f].key, "'"));
     }
-    if (!absl::SimpleAtoi(it->second, &(c.*field))) {
-      return absl::InvalidArgumentError(absl::StrCat("model config JSON: field '", key,
+    int v = 0;
+    if (!absl::SimpleAtoi(it->second, &v)) {
+      return absl::InvalidArgumentError(absl::StrCat("model config JSON: field '", fields[f].key,
                                                      "' = ", it->second, "; expected an integer"));
     }
-    values.erase(it);
-  }
-  for (const auto& [key, field] : OptionalFields()) {
-    auto it = values.find(key);
-    if (it == values.end()) continue;
-    if (!absl::SimpleAtoi(it->second, &(c.*field))) {
-      return absl::InvalidArgumentError(absl::StrCat("model config JSON: field '", key,
-                                                     "' = ", it->second, "; expected an integer"));
-    }
+    fields[f].set(c, v);
     values.erase(it);
   }
   if (!values.empty()) {
@@ -286,16 +365,24 @@ absl::StatusOr<HiTPRConfig> ApplyOverrides(HiTPRConfig config, absl::string_view
   for (absl::string_view item : absl::StrSplit(overrides, ',', absl::SkipEmpty())) {
     std::vector<absl::string_view> kv = absl::StrSplit(item, absl::MaxSplits('=', 1));
     bool found = false;
-    auto fields = IntFields();
-    for (const auto& f : OptionalFields()) fields.push_back(f);
-    for (const auto& [key, field] : fields) {
-      if (kv.size() == 2 && kv[0] == key) {
-        if (!absl::SimpleAtoi(kv[1], &(config.*field))) {
-          return absl::InvalidArgumentError(
-              absl::StrCat("config override '", item, "': expected an integer value"));
+    for (const Field& f : AllFields()) {
+      if (kv.size() != 2 || kv[0] != f.key) continue;
+      int v = 0;
+      bool named = false;  // yaw_invariant and pool also by name
+      for (int e = 0; e <= 3 && !named; ++e) {
+        if ((kv[0] == "yaw_invariant" &&
+             kv[1] == YawInvarianceName(static_cast<YawInvariance>(e))) ||
+            (kv[0] == "pool" && e <= 2 && kv[1] == PoolingName(static_cast<Pooling>(e)))) {
+          v = e;
+          named = true;
         }
-        found = true;
       }
+      if (!named && !absl::SimpleAtoi(kv[1], &v)) {
+        return absl::InvalidArgumentError(
+            absl::StrCat("config override '", item, "': expected an integer value"));
+      }
+      f.set(config, v);
+      found = true;
     }
     if (!found) {
       return absl::InvalidArgumentError(absl::StrCat(
@@ -314,15 +401,13 @@ absl::StatusOr<HiTPRConfig> ApplyOverrides(HiTPRConfig config, absl::string_view
 }
 
 absl::Status InferenceOnlyChange(const HiTPRConfig& from, const HiTPRConfig& to) {
-  auto fields = IntFields();
-  fields.emplace_back("yaw_invariant", &HiTPRConfig::yaw_invariant);
-  fields.emplace_back("pool", &HiTPRConfig::pool);
-  fields.emplace_back("pair_bins", &HiTPRConfig::pair_bins);
-  for (const auto& [key, field] : fields) {
-    if (from.*field != to.*field) {
+  std::vector<Field> fields = WidthFields();
+  fields.insert(fields.end(), VariantFields().begin(), VariantFields().end());
+  for (const Field& f : fields) {
+    if (f.get(from) != f.get(to)) {
       return absl::InvalidArgumentError(
-          absl::StrCat("config '", to.name, "': ", key, " = ", to.*field,
-                       " where the trained network has ", from.*field,
+          absl::StrCat("config '", to.name, "': ", f.key, " = ", f.get(to),
+                       " where the trained network has ", f.get(from),
                        "; only query_rotations, polar_* and local_* can change without "
                        "training"));
     }
@@ -331,9 +416,10 @@ absl::Status InferenceOnlyChange(const HiTPRConfig& from, const HiTPRConfig& to)
 }
 
 bool LocalCodebookChange(const HiTPRConfig& from, const HiTPRConfig& to) {
-  return to.local_words > 0 &&
-         (from.local_words != to.local_words || from.local_rings != to.local_rings ||
-          from.local_orders != to.local_orders || from.local_radius_pct != to.local_radius_pct);
+  return to.local.words > 0 &&
+         (from.local.words != to.local.words || from.local.rings != to.local.rings ||
+          from.local.orders != to.local.orders ||
+          std::lround(from.local.radius * 100) != std::lround(to.local.radius * 100));
 }
 
 int64_t CountParameters(const HiTPRConfig& c) {
@@ -360,15 +446,15 @@ int64_t CountParameters(const HiTPRConfig& c) {
          norm(c.d_value);
   }
   // Yaw-invariant variants: the cell-pair attention bias, Lin(F, M) without bias.
-  if (c.yaw_invariant != 0) p += lin(c.pair_features(), c.num_long_blocks, false);
+  if (c.yaw_invariant_variant()) p += lin(c.pair_features(), c.num_long_blocks, false);
   // pair_bins: n + 1 knots of the piecewise-linear distance bias per block.
   if (c.pair_bins != 0) p += static_cast<int64_t>(c.pair_bins + 1) * c.num_long_blocks;
   // GeM pooling: its exponent.
-  if (c.pool == 1) p += 1;
+  if (c.pool == Pooling::kGeneralisedMean) p += 1;
   // Aggregation: Lin(D_L, D_G, no bias) + BN.
   p += lin(c.d_concat(), c.d_global, false) + norm(c.d_global);
   // NetVLAD: the soft assignment Lin(D_G, C), the C centres, Lin(C D_G, D_G, no bias) + BN.
-  if (c.pool == 2) {
+  if (c.pool == Pooling::kNetVlad) {
     const int64_t clusters = HiTPRConfig::kVladClusters;
     p += lin(c.d_global, clusters, true) + clusters * c.d_global +
          lin(clusters * c.d_global, c.d_global, false) + norm(c.d_global);
@@ -395,14 +481,14 @@ FlopCount CountFlops(const HiTPRConfig& c) {
     f.lrt += N * (2 * in * c.d_key + in * c.d_value + c.d_value * c.d_value);  // projections
     f.lrt += N * N * (c.d_key + c.d_value);                                    // Q K^T and A V
   }
-  if (c.yaw_invariant != 0) {
+  if (c.yaw_invariant_variant()) {
     // The pair invariants (three N x N x 2 products) and their linear bias map per pair.
     f.lrt += N * N * (6 + c.pair_features() * c.num_long_blocks);
     // pair_bins: two knots interpolated per pair and block.
     if (c.pair_bins != 0) f.lrt += N * N * 2 * c.num_long_blocks;
   }
   f.aggregate = N * c.d_concat() * c.d_global;
-  if (c.pool == 2) {
+  if (c.pool == Pooling::kNetVlad) {
     // NetVLAD: assignment logits and the weighted residual sums per cell and cluster, then
     // the projection of the C D_G vector.
     const double clusters = HiTPRConfig::kVladClusters;

@@ -11,6 +11,69 @@
 
 namespace hitpr::model {
 
+// Yaw invariance by construction (model/README.md, "Yaw-invariant variants"). JSON
+// "yaw_invariant": the number beside each.
+enum class YawInvariance {
+  kNone = 0,  // the paper's network: absolute coordinates
+  // Points enter as (range, height, norm), cell offsets in a frame turned with the cell
+  // centre's azimuth, cell pairs as their offsets in the first cell's azimuth frame (an
+  // attention bias).
+  kAzimuth = 1,
+  kIsotropic = 2,  // as kAzimuth, with offsets reduced to lengths and heights
+  // kIsotropic, plus each offset's lengths along and across its cell's principal horizontal
+  // axis, weighted by the cell's anisotropy.
+  kPrincipal = 3,
+};
+const char* YawInvarianceName(YawInvariance y);  // none, azimuth, isotropic, principal
+
+// The aggregation over cells. JSON "pool": the number beside each.
+enum class Pooling {
+  kMax = 0,  // the paper
+  // Generalised-mean pooling, (mean_n x_n^p)^(1/p) per channel with a learned exponent p
+  // (initially 3; MinkLoc3D's GeM), which weighs every cell instead of one per channel.
+  kGeneralisedMean = 1,
+  // NetVLAD (Arandjelovic et al.; PointNetVLAD's aggregation): kVladClusters learned centres,
+  // each cell's residuals to them summed with soft assignments, intra- and L2-normalised, then
+  // Lin(C D_G, D_G) + BN.
+  kNetVlad = 2,
+};
+const char* PoolingName(Pooling p);  // max, gem, netvlad
+
+// The polar spectrum (model/polar_spectrum.h, model/README.md): rings * (orders + 1)
+// turn-invariant values, the magnitudes of the angular Fourier coefficients 0 .. orders of the
+// points' heights in `rings` rings, appended to the network's descriptor with `weight` against
+// it (the whole scaled to unit norm). Inference only (no weights depend on it); needs a
+// yaw-invariant variant (the "bev-disc" input, about the sensor). JSON polar_rings,
+// polar_orders, polar_weight_pct (the weight in whole percent), only when rings != 0.
+struct PolarSpectrumOptions {
+  int rings = 0;  // 0 = off
+  int orders = 10;
+  double weight = 1.0;
+  int dim() const { return rings > 0 ? rings * (orders + 1) : 0; }
+};
+
+// Local spectra (model/local_spectra.h, model/README.md): the VLAD, over a `words`-word codebook,
+// of every occupied column's local spectrum (`rings` rings, angular orders 0 .. `orders`, within
+// `radius` of the model-input disc's radius: 0.32 is about 8 m of the 24.9 m disc), appended
+// with `weight` against the network. The codebook is fitted on training clouds (`hitpr-model
+// derive --codebook-from`) and stored in the checkpoint as the buffer "local_codebook"; only
+// weight and beta can change without refitting it. Needs a yaw-invariant variant. JSON
+// local_words, local_rings, local_orders, local_radius_pct, local_weight_pct (whole percent),
+// only when words != 0; local_beta only when it is not 0 as well.
+struct LocalSpectraOptions {
+  int words = 0;  // 0 = off
+  int rings = 4;
+  int orders = 5;
+  double radius = 0.32;
+  double weight = 1.0;
+  // The assignment of features to words: 0 = hard (each feature to its nearest word); beta > 0
+  // = soft, weights proportional to exp(-beta * squared distance), so that the descriptor moves
+  // continuously with its features (LocalVlad). Inference only.
+  int beta = 0;
+  int feature_dim() const { return rings * (orders + 1); }  // values of one local spectrum
+  int vlad_dim() const { return words > 0 ? words * feature_dim() : 0; }  // ... of their VLAD
+};
+
 struct HiTPRConfig {
   std::string name = "paper";
   int num_points = 4096;    // points per input cloud
@@ -29,21 +92,9 @@ struct HiTPRConfig {
   // revisited in another heading is still found. 1 = off. Serialised only when != 1, so the
   // JSON (and version) of a configuration without it is what it always was.
   int query_rotations = 1;
-  // Yaw invariance by construction (model/README.md, "Yaw-invariant variants"): 0 = the paper's
-  // network (absolute coordinates); 1 = "azimuth": points enter as (range, height, norm),
-  // cell offsets in a frame turned with the cell centre's azimuth, cell pairs as their offsets
-  // in the first cell's azimuth frame (an attention bias); 2 = "isotropic": the same with
-  // offsets reduced to lengths and heights; 3 = "principal": isotropic, plus each offset's
-  // lengths along and across its cell's principal horizontal axis, weighted by the cell's
-  // anisotropy. Serialised only when != 0 (old checkpoints keep their JSON and version hashes).
-  int yaw_invariant = 0;
-  // Aggregation over cells: 0 = max-pool (the paper); 1 = generalised-mean pooling,
-  // (mean_n x_n^p)^(1/p) per channel with a learned exponent p (initially 3; MinkLoc3D's
-  // GeM), which weighs every cell instead of one per channel; 2 = NetVLAD (Arandjelovic et
-  // al.; PointNetVLAD's aggregation): kVladClusters learned centres, each cell's residuals to
-  // them summed with soft assignments, intra- and L2-normalised, then Lin(C D_G, D_G) + BN.
-  // Serialised only when != 0.
-  int pool = 0;
+  // Serialised only when not kNone (old checkpoints keep their JSON and version hashes).
+  YawInvariance yaw_invariant = YawInvariance::kNone;
+  Pooling pool = Pooling::kMax;  // serialised only when not kMax
   static constexpr int kVladClusters = 16;
   // Yaw-invariant variants only: 0 = the cell-pair attention bias is linear in the pair
   // invariants; n > 0 adds, per long-range block, a learned piecewise-linear function of the
@@ -51,59 +102,35 @@ struct HiTPRConfig {
   // radius 1), so a block can attend to cells at some distances more than at others, not
   // only monotonically nearer or farther. Serialised only when != 0.
   int pair_bins = 0;
-  // The polar spectrum (model/polar_spectrum.h, model/README.md): 0 = off; n > 0 appends
-  // n * (polar_orders + 1) turn-invariant values, the magnitudes of the angular Fourier
-  // coefficients 0 .. polar_orders of the points' heights in n rings, to the network's
-  // descriptor, weighted polar_weight_pct / 100 against it (the whole scaled to unit norm).
-  // Inference only (no weights depend on it); needs a yaw-invariant variant (the "bev-disc"
-  // input, about the sensor). The three are serialised only when polar_rings != 0.
-  int polar_rings = 0;
-  int polar_orders = 10;
-  int polar_weight_pct = 100;
-  // Local spectra (model/local_spectra.h, model/README.md): 0 = off; n > 0 appends the VLAD,
-  // over an n-word codebook, of every occupied column's local spectrum (local_rings rings,
-  // angular orders 0 .. local_orders, within local_radius_pct % of the model-input disc's
-  // radius: 32 is about 8 m of the 24.9 m disc), weighted local_weight_pct / 100 against the
-  // network. The codebook is fitted on training clouds (`hitpr-model derive --codebook-from`)
-  // and stored in the checkpoint as the buffer "local_codebook"; only local_weight_pct can
-  // change without refitting it. Needs a yaw-invariant variant (the "bev-disc" input). The
-  // five are serialised only when local_words != 0.
-  int local_words = 0;
-  int local_rings = 4;
-  int local_orders = 5;
-  int local_radius_pct = 32;
-  int local_weight_pct = 100;
-  // The VLAD's assignment of features to words: 0 = hard (each feature to its nearest word);
-  // beta > 0 = soft, weights proportional to exp(-beta * squared distance), so that the
-  // descriptor moves continuously with its features (LocalVlad). Inference only, like
-  // local_weight_pct; serialised only when local_words != 0 and local_beta != 0.
-  int local_beta = 0;
+  PolarSpectrumOptions polar;
+  LocalSpectraOptions local;
 
+  bool yaw_invariant_variant() const { return yaw_invariant != YawInvariance::kNone; }
   int num_cells() const { return num_points / tau; }
-  int polar_dim() const { return polar_rings > 0 ? polar_rings * (polar_orders + 1) : 0; }
-  // Values of one local spectrum, and of their VLAD.
-  int local_feature_dim() const { return local_rings * (local_orders + 1); }
-  int local_dim() const { return local_words > 0 ? local_words * local_feature_dim() : 0; }
   // The length of a descriptor: the network's d_global, plus the polar spectrum's and the
   // local spectra's values.
-  int descriptor_dim() const { return d_global + polar_dim() + local_dim(); }
+  int descriptor_dim() const { return d_global + polar.dim() + local.vlad_dim(); }
   // The preprocessing of kitti-bev / KITTI clouds this network is trained and evaluated with:
   // "bev-disc" (turn-invariant, pointcloud/preprocess.h) for the yaw-invariant variants,
   // "bev" for the paper's network.
-  const char* bev_pipeline() const { return yaw_invariant != 0 ? "bev-disc" : "bev"; }
+  const char* bev_pipeline() const { return yaw_invariant_variant() ? "bev-disc" : "bev"; }
   // Yaw-invariant variants: invariants per cell pair, mapped linearly to one attention bias
   // per long-range block.
-  int pair_features() const { return yaw_invariant == 1 ? 4 : 3; }
+  int pair_features() const { return yaw_invariant == YawInvariance::kAzimuth ? 4 : 3; }
   // Inputs of the short-range position encoding delta per cell neighbour: the offset (paper),
   // or its invariants (model/README.md).
-  int offset_features() const { return yaw_invariant == 3 ? 5 : 3; }
+  int offset_features() const { return yaw_invariant == YawInvariance::kPrincipal ? 5 : 3; }
   int d_concat() const { return d_value * num_long_blocks; }  // D_L
 
   absl::Status Validate() const;
 
-  // Flat JSON object with every field; ParseJson accepts exactly that form (unknown keys and
+  // Flat JSON object of integers with every field (enums as their numbers, weights and the
+  // local radius in whole percent); FromJson accepts exactly that form (unknown keys and
   // missing keys are errors, so a checkpoint cannot silently mean another network).
   std::string ToJson() const;
+  // For people and logs: the name, the variant and the appended parts, e.g. "lite isotropic
+  // +polar 8x11 +local 40x24 (1624-d)". The full configuration is ToJson().
+  std::string ShortId() const;
   static absl::StatusOr<HiTPRConfig> FromJson(absl::string_view json);
 
   bool operator==(const HiTPRConfig& o) const { return ToJson() == o.ToJson(); }
@@ -113,17 +140,18 @@ struct HiTPRConfig {
 // (the CPU configuration chosen by measurement, see model/README.md), "tiny" (for tests).
 absl::StatusOr<HiTPRConfig> NamedConfig(absl::string_view name);
 
-// Applies "key=value,key=value" overrides (the JSON field names, e.g. "tau=8,k=16") to a
-// configuration and validates the result; the name gets a "+overrides" suffix.
+// Applies "key=value,key=value" overrides (the JSON field names and values, e.g. "tau=8,k=16";
+// yaw_invariant and pool also by name, "yaw_invariant=isotropic") to a configuration and
+// validates the result; the name gets a "+overrides" suffix.
 absl::StatusOr<HiTPRConfig> ApplyOverrides(HiTPRConfig config, absl::string_view overrides);
 
 // OK when `to` differs from `from` only in the name and the fields no weight depends on
-// (query_rotations, polar_*, local_*), so a trained network can take it; InvalidArgument
-// naming the first other field that differs. (A change of local_words, local_rings,
-// local_orders or local_radius_pct also needs a new codebook: LocalCodebookChange.)
+// (query_rotations, polar, local), so a trained network can take it; InvalidArgument
+// naming the first other field that differs. (A change of the local spectra's words, rings,
+// orders or radius also needs a new codebook: LocalCodebookChange.)
 absl::Status InferenceOnlyChange(const HiTPRConfig& from, const HiTPRConfig& to);
-// True when `to` needs another local-spectra codebook than `from` (local_words > 0 in `to` and
-// any of local_words, local_rings, local_orders, local_radius_pct differs).
+// True when `to` needs another local-spectra codebook than `from` (local.words > 0 in `to` and
+// any of local.words, rings, orders, radius differs).
 bool LocalCodebookChange(const HiTPRConfig& from, const HiTPRConfig& to);
 
 // Trainable parameters of the network for `config` (weights, biases, norm affine terms),

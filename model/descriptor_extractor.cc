@@ -146,10 +146,10 @@ absl::StatusOr<std::unique_ptr<DescriptorExtractor>> DescriptorExtractor::Create
       HITPR_ASSIGN_OR_RETURN(impl->config, ApplyOverrides(impl->config, options.config_overrides));
       torch::manual_seed(options.seed);
       impl->net = internal::HiTPRNet(impl->config);
-      if (impl->config.local_words > 0) {
+      if (impl->config.local.words > 0) {
         if (options.codebook_from.empty()) {
           return absl::InvalidArgumentError(absl::StrCat(
-              "config '", impl->config.name, "': local_words = ", impl->config.local_words,
+              "config '", impl->config.name, "': local_words = ", impl->config.local.words,
               " needs a fitted codebook: load a checkpoint that has one (or name it as "
               "codebook_from for a random-initialised network)"));
         }
@@ -232,7 +232,7 @@ absl::StatusOr<Descriptors> DescriptorExtractor::Extract(absl::Span<const PointC
       for (int64_t i = 0; i < b; ++i) {
         float* dst_row = out.values.data() + static_cast<std::size_t>(start + i) * out.dim;
         const float* net_row = rows + i * net_dim;
-        if (impl_->config.polar_rings == 0 && impl_->config.local_words == 0) {
+        if (impl_->config.polar.rings == 0 && impl_->config.local.words == 0) {
           std::copy(net_row, net_row + net_dim, dst_row);
           continue;
         }

@@ -645,7 +645,7 @@ int Derive(const Args& args) {
   auto changed = ApplyOverrides(loaded->config, set);
   const std::string codebook_from = args.Get("codebook-from", "");
   absl::Status s = changed.ok() ? absl::OkStatus() : changed.status();
-  if (s.ok() && !codebook_from.empty() && changed->local_words == 0)
+  if (s.ok() && !codebook_from.empty() && changed->local.words == 0)
     s = absl::InvalidArgumentError("--codebook-from needs local_words > 0");
   if (s.ok() && codebook_from.empty()) s = loaded->net->SetInferenceConfig(*changed);
   if (!s.ok()) {
@@ -686,7 +686,7 @@ int Derive(const Args& args) {
     }
     std::size_t available = 0;
     for (const auto& d : datasets) available += d.frames.size();
-    fitted = absl::StrCat(", a ", changed->local_words, "-word codebook fitted on ",
+    fitted = absl::StrCat(", a ", changed->local.words, "-word codebook fitted on ",
                           std::min<std::size_t>(frames, available), " frames of ", codebook_from,
                           " (best of ", restarts, " k-means runs from seed ", seed, ", inertia ",
                           absl::StrFormat("%.1f", inertia), ")");

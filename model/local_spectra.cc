@@ -62,17 +62,9 @@ int Nearest(const float* f, absl::Span<const float> codebook, int dim) {
 
 }  // namespace
 
-LocalSpectraOptions LocalOptions(const HiTPRConfig& config) {
-  LocalSpectraOptions o;
-  o.radius = config.local_radius_pct / 100.0;
-  o.rings = config.local_rings;
-  o.orders = config.local_orders;
-  return o;
-}
-
 std::vector<float> LocalSpectra(absl::Span<const float> xyz, const LocalSpectraOptions& options) {
   const std::vector<Column> columns = Columns(xyz);
-  const int per_ring = options.orders + 1, dim = options.dim();
+  const int per_ring = options.orders + 1, dim = options.feature_dim();
   const double radius = options.radius, step = radius / options.rings;
   // A grid of cells at least `radius` wide over the columns' bounding box (at most
   // kMaxCells a side, so that a cloud of far-flung points cannot ask for a huge grid): a
@@ -341,13 +333,13 @@ std::vector<float> LocalVlad(absl::Span<const float> features, int dim,
 std::vector<float> FuseHandcrafted(const float* network, const HiTPRConfig& config,
                                    absl::Span<const float> xyz, absl::Span<const float> codebook) {
   std::vector<float> polar, local;
-  if (config.polar_rings > 0) polar = PolarSpectrum(xyz, config.polar_rings, config.polar_orders);
-  if (config.local_words > 0) {
-    const LocalSpectraOptions o = LocalOptions(config);
-    local = LocalVlad(LocalSpectra(xyz, o), o.dim(), codebook, config.local_beta);
+  if (config.polar.rings > 0) polar = PolarSpectrum(xyz, config.polar.rings, config.polar.orders);
+  if (config.local.words > 0) {
+    const LocalSpectraOptions& o = config.local;
+    local = LocalVlad(LocalSpectra(xyz, o), o.feature_dim(), codebook, o.beta);
   }
-  return FuseDescriptor(network, config.d_global, polar, config.polar_weight_pct / 100.0, local,
-                        config.local_weight_pct / 100.0);
+  return FuseDescriptor(network, config.d_global, polar, config.polar.weight, local,
+                        config.local.weight);
 }
 
 }  // namespace hitpr::model

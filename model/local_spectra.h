@@ -28,20 +28,13 @@
 
 namespace hitpr::model {
 
-struct LocalSpectraOptions {
-  double radius = 0.32;  // model units (the 24.9 m disc is the unit disc): about 8 m
-  int rings = 4;
-  int orders = 5;  // k = 0 .. orders
-  int dim() const { return rings * (orders + 1); }
-};
-// The configuration's local_rings, local_orders and local_radius_pct.
-LocalSpectraOptions LocalOptions(const HiTPRConfig& config);
-
-// One local feature (options.dim() values, unit L2 norm) per distinct (x, y) column of the
+// One local feature (options.feature_dim() values, unit L2 norm) per distinct (x, y) column of the
 // cloud, in (x, y) order; a column whose patch holds only itself still has its k = 0 terms.
 // The work is bounded for hostile clouds: beyond 8 million candidate (centre, neighbour)
 // pairs (real kitti-bev frames measured at most 3.1 million) only every s-th column is a
 // centre, for the least s that keeps within the bound. `xyz`: x, y, z of each point in turn.
+// options.radius in model units (the 24.9 m disc is the unit disc: 0.32 is about 8 m); its
+// words, weight and beta are the VLAD's, not used here.
 std::vector<float> LocalSpectra(absl::Span<const float> xyz, const LocalSpectraOptions& options);
 
 // k-means of `features` (rows of `dim`) into `words` centres, row-major: k-means++ initial

@@ -67,18 +67,19 @@ Option Choice(const std::string& key, const std::string& help, E* target, const 
               const char* (*name)(E)) {
   std::vector<std::string> names;
   for (E e : all) names.push_back(name(e));
-  return {key, help,
-          [key, target, names, &all](const std::string& v) -> absl::Status {
-            for (std::size_t i = 0; i < N; ++i) {
-              if (v == names[i]) {
-                *target = all[i];
-                return absl::OkStatus();
-              }
-            }
-            return absl::InvalidArgumentError(absl::StrCat(
-                "configuration '", key, "' = '", v, "'; expected one of ", absl::StrJoin(names, ", ")));
-          },
-          [target, name] { return std::string(name(*target)); }};
+  return {
+      key, help,
+      [key, target, names, &all](const std::string& v) -> absl::Status {
+        for (std::size_t i = 0; i < N; ++i) {
+          if (v == names[i]) {
+            *target = all[i];
+            return absl::OkStatus();
+          }
+        }
+        return absl::InvalidArgumentError(absl::StrCat(
+            "configuration '", key, "' = '", v, "'; expected one of ", absl::StrJoin(names, ", ")));
+      },
+      [target, name] { return std::string(name(*target)); }};
 }
 
 std::string EnvName(const std::string& key) { return "HITPR_" + absl::AsciiStrToUpper(key); }

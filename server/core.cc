@@ -145,9 +145,8 @@ absl::StatusOr<std::unique_ptr<MapCore>> MapCore::Create(const CoreOptions& opti
       spdlog::warn("model {} is listed twice; loaded once", version);
       continue;
     }
-    spdlog::info("model {}{} on {} ({} threads requested), descriptor dim {}", version,
-                 i == 0 ? " (default)" : "", extractor->device(), models[i].threads,
-                 extractor->dim());
+    spdlog::info("model {}{}: {} on {} ({} threads requested)", version, i == 0 ? " (default)" : "",
+                 extractor->config().ShortId(), extractor->device(), models[i].threads);
     HITPR_ASSIGN_OR_RETURN(auto batcher, Batcher::Create(options.batcher, std::move(extractor)));
     core->models_.push_back(std::move(batcher));
   }
@@ -499,7 +498,8 @@ absl::StatusOr<PointCloud> MapCore::ModelInput(const MapEntry& entry, CloudInput
                                                      limit, " m of the sensor"));
     }
   }
-  HITPR_ASSIGN_OR_RETURN(auto pipeline, pointcloud::NamedPipeline(PipelineName(map.settings.pipeline)));
+  HITPR_ASSIGN_OR_RETURN(auto pipeline,
+                         pointcloud::NamedPipeline(PipelineName(map.settings.pipeline)));
   pipeline.num_points = static_cast<std::size_t>(num_points);
   const std::size_t need = static_cast<std::size_t>(config.k) + 1;
   pipeline.min_input_points = need;
@@ -511,8 +511,8 @@ absl::StatusOr<PointCloud> MapCore::ModelInput(const MapEntry& entry, CloudInput
   if (out.ok() && source) *source = pointcloud::EncodeModelSource(resampled, false);
   if (!out.ok()) {
     return absl::InvalidArgumentError(absl::StrCat(out.status().message(), " (K+1 for K=", need - 1,
-                                                   ", map pipeline ", PipelineName(map.settings.pipeline),
-                                                   ")"));
+                                                   ", map pipeline ",
+                                                   PipelineName(map.settings.pipeline), ")"));
   }
   return out;
 }
@@ -1250,7 +1250,11 @@ CoreStats MapCore::Stats(bool fresh_usage) const {
   s.applied_sequence = follower_ ? follower_->applied_sequence() : 0;
   s.store_sequence = follower_ ? follower_->store_sequence() : 0;
   s.model_version = model_version();
-  for (const auto& m : models_) s.model_versions.push_back(m->extractor().model_version());
+  for (const auto& m : models_) {
+    const model::DescriptorExtractor& e = m->extractor();
+    s.model_versions.push_back(e.model_version());
+    s.models.push_back({e.model_version(), e.config().ShortId(), e.config().ToJson(), e.dim()});
+  }
   s.device = models_[0]->extractor().device();
   if (JobStore* job_store = store_->jobs()) {
     if (auto jobs = job_store->ListJobs(); jobs.ok()) {

@@ -92,7 +92,14 @@ struct CoreStats {
   BatcherStats batcher;
   std::string model_version;                // the default model's
   std::vector<std::string> model_versions;  // every loaded model, the default first
-  std::vector<JobRecord> jobs;              // running ones
+  struct Model {
+    std::string version;
+    std::string id;           // for people (model::HiTPRConfig::ShortId)
+    std::string config_json;  // the full configuration, as its checkpoint holds it
+    int descriptor_dim = 0;
+  };
+  std::vector<Model> models;    // as model_versions
+  std::vector<JobRecord> jobs;  // running ones
   PlaceCache::Stats verify_cache;
   std::string device;
   std::string bev_pipeline;  // the pipeline the model takes BEV-style input in

@@ -40,8 +40,8 @@ const std::vector<Family>& Families() {
        [](const CoreStats& c) {
          std::vector<Sample> out;
          for (const MapStats& m : c.maps)
-           out.push_back(
-               {{{"map", m.name}, {"index", IndexTypeName(m.index_type)}}, static_cast<double>(m.places)});
+           out.push_back({{{"map", m.name}, {"index", IndexTypeName(m.index_type)}},
+                          static_cast<double>(m.places)});
          return out;
        }},
       {"hitpr_map_available", "gauge", "1 when a map serves, 0 when it loaded as unavailable.",

@@ -58,7 +58,9 @@ struct MapIndex::Impl {
   std::unordered_map<uint64_t, IndexedMeta> meta;
 
   // IVF types: the size from which the ANN structure exists.
-  std::size_t IvfMinPlaces() const { return settings.index_type == IndexType::kAuto ? kAutoIvfAt : 1024; }
+  std::size_t IvfMinPlaces() const {
+    return settings.index_type == IndexType::kAuto ? kAutoIvfAt : 1024;
+  }
 
   bool Passes(uint64_t id, const QueryFilter& f) const {
     if (tombstones.count(id)) return false;
@@ -116,8 +118,8 @@ struct MapIndex::Impl {
       auto* quantizer = new faiss::IndexFlatIP(d);
       auto* ivf = new faiss::IndexIVFFlat(quantizer, d, nlist, faiss::METRIC_INNER_PRODUCT);
       ivf->own_fields = true;
-      ivf->nprobe =
-          std::max(settings.index_type == IndexType::kAuto ? AutoMinNprobe(dim) : 1, settings.ivf_nprobe);
+      ivf->nprobe = std::max(settings.index_type == IndexType::kAuto ? AutoMinNprobe(dim) : 1,
+                             settings.ivf_nprobe);
       faiss::Index* inner = ivf;
       if (settings.pca_dim > 0) {
         auto* pca = new faiss::PCAMatrix(dim, settings.pca_dim);

@@ -125,7 +125,8 @@ absl::StatusOr<std::vector<std::pair<uint64_t, std::vector<float>>>> MapCore::Re
     const JobRecord& job, const MapRecord& map, Batcher& model,
     const std::vector<PlaceRecord>& rows) {
   const model::HiTPRConfig& config = model.extractor().config();
-  HITPR_ASSIGN_OR_RETURN(auto pipeline, pointcloud::NamedPipeline(PipelineName(map.settings.pipeline)));
+  HITPR_ASSIGN_OR_RETURN(auto pipeline,
+                         pointcloud::NamedPipeline(PipelineName(map.settings.pipeline)));
   pipeline.num_points = static_cast<std::size_t>(config.num_points);
   using Result = absl::StatusOr<std::vector<float>>;
   std::vector<std::future<Result>> futures;

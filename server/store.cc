@@ -117,11 +117,11 @@ Attributes DecodeAttributes(const std::string& blob) {
 
 std::string EncodeSettings(const MapSettings& s) {
   return absl::StrCat(
-      "pipeline=", PipelineName(s.pipeline), ";index_type=", IndexTypeName(s.index_type), ";hnsw_m=", s.hnsw_m,
-      ";ivf_nlist=", s.ivf_nlist, ";ivf_nprobe=", s.ivf_nprobe, ";pca_dim=", s.pca_dim,
-      ";store_geometry=", s.store_geometry ? 1 : 0, ";store_source=", s.store_source ? 1 : 0,
-      ";verify_min_fitness=", s.verify_min_fitness, ";verify_max_rmse=", s.verify_max_rmse,
-      ";verify_max_ambiguity=", s.verify_max_ambiguity);
+      "pipeline=", PipelineName(s.pipeline), ";index_type=", IndexTypeName(s.index_type),
+      ";hnsw_m=", s.hnsw_m, ";ivf_nlist=", s.ivf_nlist, ";ivf_nprobe=", s.ivf_nprobe,
+      ";pca_dim=", s.pca_dim, ";store_geometry=", s.store_geometry ? 1 : 0,
+      ";store_source=", s.store_source ? 1 : 0, ";verify_min_fitness=", s.verify_min_fitness,
+      ";verify_max_rmse=", s.verify_max_rmse, ";verify_max_ambiguity=", s.verify_max_ambiguity);
 }
 
 absl::StatusOr<MapSettings> DecodeSettings(const std::string& text) {

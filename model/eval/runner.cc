@@ -89,9 +89,9 @@ absl::StatusOr<std::vector<float>> FitLocalCodebook(
     const HiTPRConfig& config, const std::vector<pointcloud::Dataset>& datasets, int frames,
     std::size_t max_features, uint64_t seed, int restarts, double* inertia,
     const EmbedProgress& progress) {
-  if (config.local_words <= 0) {
+  if (config.local.words <= 0) {
     return absl::InvalidArgumentError(absl::StrCat(
-        "config '", config.name, "': local_words = ", config.local_words, "; expected > 0"));
+        "config '", config.name, "': local_words = ", config.local.words, "; expected > 0"));
   }
   std::vector<std::pair<const pointcloud::Dataset*, std::size_t>> all;
   for (const auto& d : datasets)
@@ -102,7 +102,7 @@ absl::StatusOr<std::vector<float>> FitLocalCodebook(
                                                    "non-empty dataset"));
   }
   const std::size_t n = std::min<std::size_t>(frames, all.size());
-  const LocalSpectraOptions lo = LocalOptions(config);
+  const LocalSpectraOptions& lo = config.local;
   // Each dataset's pipeline, once.
   std::map<const pointcloud::Dataset*, pointcloud::PreprocessOptions> pipelines;
   for (const auto& d : datasets) {
@@ -124,7 +124,7 @@ absl::StatusOr<std::vector<float>> FitLocalCodebook(
     features.insert(features.end(), local.begin(), local.end());
     if (progress && ((s + 1) % 100 == 0 || s + 1 == n)) progress(s + 1, n, (s + 1) / (Now() - t0));
   }
-  const int dim = lo.dim();
+  const int dim = lo.feature_dim();
   const std::size_t rows = features.size() / dim;
   if (rows > max_features && max_features > 0) {
     std::vector<float> kept;
@@ -135,7 +135,7 @@ absl::StatusOr<std::vector<float>> FitLocalCodebook(
     }
     features.swap(kept);
   }
-  return FitCodebook(features, dim, config.local_words, seed, /*iterations=*/25, restarts, inertia);
+  return FitCodebook(features, dim, config.local.words, seed, /*iterations=*/25, restarts, inertia);
 }
 
 namespace {

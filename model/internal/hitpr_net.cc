@@ -39,18 +39,18 @@ torch::Tensor PointInvariants(const torch::Tensor& points) {
 }
 
 torch::Tensor CellOffsetInvariants(const torch::Tensor& points, const torch::Tensor& centers,
-                                   const torch::Tensor& neighbors, int mode) {
+                                   const torch::Tensor& neighbors, YawInvariance mode) {
   auto c = GatherRows(points, centers);                     // [B, N, 3]
   auto o = GatherRows(points, neighbors) - c.unsqueeze(2);  // [B, N, K, 3]
   auto oxy = o.narrow(-1, 0, 2), oz = o.narrow(-1, 2, 1);
-  if (mode == 1) {
+  if (mode == YawInvariance::kAzimuth) {
     auto [er, et] = AzimuthFrame(c);
     auto radial = (oxy * er.unsqueeze(2)).sum(-1, /*keepdim=*/true);
     auto tangential = (oxy * et.unsqueeze(2)).sum(-1, /*keepdim=*/true);
     return torch::cat({radial, tangential, oz}, -1);
   }
   auto iso = torch::cat({oxy.norm(2, -1, true), oz, o.norm(2, -1, true)}, -1);
-  if (mode != 3) return iso;
+  if (mode != YawInvariance::kPrincipal) return iso;
   // The cell's principal horizontal axis: the leading eigenvector of the second moments of
   // its offsets, at angle t = atan2(2 cxy, cxx - cyy) / 2; it turns with the cloud (up to a
   // sign, which the absolute values below remove). Its anisotropy
@@ -68,7 +68,7 @@ torch::Tensor CellOffsetInvariants(const torch::Tensor& points, const torch::Ten
   return torch::cat({iso, (along * w).unsqueeze(-1), (across * w).unsqueeze(-1)}, -1);
 }
 
-torch::Tensor PairInvariants(const torch::Tensor& cell_points, int mode) {
+torch::Tensor PairInvariants(const torch::Tensor& cell_points, YawInvariance mode) {
   // Built from outer products rather than an explicit [B, N, N, 3] difference tensor: with
   // d = c_j - c_i, d . e(i) = e(i) . c_j - e(i) . c_i.
   auto cxy = cell_points.narrow(-1, 0, 2),
@@ -78,7 +78,7 @@ torch::Tensor PairInvariants(const torch::Tensor& cell_points, int mode) {
   auto dist = (sq + sq.transpose(1, 2) - 2 * torch::bmm(cell_points, cell_points.transpose(1, 2)))
                   .clamp_min(0)
                   .sqrt();  // [B, i, j]
-  if (mode == 1) {
+  if (mode == YawInvariance::kAzimuth) {
     auto [er, et] = AzimuthFrame(cell_points);
     auto radial = torch::bmm(er, cxy.transpose(1, 2)) - (er * cxy).sum(-1, /*keepdim=*/true);
     auto tangential = torch::bmm(et, cxy.transpose(1, 2)) - (et * cxy).sum(-1, /*keepdim=*/true);
@@ -258,11 +258,12 @@ absl::Status HiTPRNetImpl::SetInferenceConfig(const HiTPRConfig& c) {
   if (absl::Status s = InferenceOnlyChange(config_, c); !s.ok()) return s;
   if (LocalCodebookChange(config_, c)) {
     return absl::InvalidArgumentError(absl::StrCat(
-        "config '", c.name, "': local_words / local_rings / local_orders / local_radius_pct = ",
-        c.local_words, " / ", c.local_rings, " / ", c.local_orders, " / ", c.local_radius_pct,
+        "config '", c.name,
+        "': local_words / local_rings / local_orders / local_radius_pct = ", c.local.words, " / ",
+        c.local.rings, " / ", c.local.orders, " / ", std::lround(c.local.radius * 100),
         " need a codebook fitted for them (hitpr-model derive --codebook-from DATASET)"));
   }
-  if (c.local_words == 0 && local_codebook.defined()) {
+  if (c.local.words == 0 && local_codebook.defined()) {
     return absl::InvalidArgumentError(
         absl::StrCat("config '", c.name,
                      "': local_words = 0, but this network holds a local-spectra codebook; derive "
@@ -276,15 +277,15 @@ absl::Status HiTPRNetImpl::SetLocalCodebook(const HiTPRConfig& c,
                                             const std::vector<float>& codebook) {
   if (absl::Status s = c.Validate(); !s.ok()) return s;
   if (absl::Status s = InferenceOnlyChange(config_, c); !s.ok()) return s;
-  if (c.local_words == 0 || codebook.size() != static_cast<std::size_t>(c.local_dim())) {
+  if (c.local.words == 0 || codebook.size() != static_cast<std::size_t>(c.local.vlad_dim())) {
     return absl::InvalidArgumentError(
         absl::StrCat("config '", c.name, "': a codebook of ", codebook.size(),
-                     " values; expected local_words x local_feature_dim = ", c.local_dim(),
+                     " values; expected local_words x local_feature_dim = ", c.local.vlad_dim(),
                      " (local_words > 0)"));
   }
   torch::NoGradGuard no_grad;
   auto t = torch::from_blob(const_cast<float*>(codebook.data()),
-                            {c.local_words, c.local_feature_dim()}, torch::kFloat32)
+                            {c.local.words, c.local.feature_dim()}, torch::kFloat32)
                .clone();
   if (local_codebook.defined()) {
     local_codebook.set_data(t.to(local_codebook.device(), local_codebook.dtype()));
@@ -310,7 +311,7 @@ HiTPRNetImpl::HiTPRNetImpl(const HiTPRConfig& c) : config_(c) {
   for (int m = 0; m < c.num_long_blocks; ++m) {
     blocks.push_back(register_module("lrt_block" + std::to_string(m), LongRangeBlock(c)));
   }
-  if (c.yaw_invariant != 0) {
+  if (c.yaw_invariant_variant()) {
     // Linear in the pair invariants and without bias (a constant cancels in the softmax).
     pair = register_module(
         "pair", torch::nn::Linear(
@@ -323,8 +324,9 @@ HiTPRNetImpl::HiTPRNetImpl(const HiTPRConfig& c) : config_(c) {
         register_parameter("pair_table", torch::randn({c.num_long_blocks, c.pair_bins + 1}) * 0.1);
   }
   aggregate = register_module("aggregate", LinearBnRelu(c.d_concat(), c.d_global, false));
-  if (c.pool == 1) gem_p = register_parameter("gem_p", torch::full({1}, 3.0));
-  if (c.pool == 2) {
+  if (c.pool == Pooling::kGeneralisedMean)
+    gem_p = register_parameter("gem_p", torch::full({1}, 3.0));
+  if (c.pool == Pooling::kNetVlad) {
     const int64_t clusters = HiTPRConfig::kVladClusters;
     vlad_assign = register_module("vlad_assign", torch::nn::Linear(c.d_global, clusters));
     // Centres drawn from N(0, 1 / D_G), as PointNetVLAD initialises them.
@@ -335,17 +337,17 @@ HiTPRNetImpl::HiTPRNetImpl(const HiTPRConfig& c) : config_(c) {
         torch::nn::Linear(torch::nn::LinearOptions(clusters * c.d_global, c.d_global).bias(false)));
     vlad_bn = register_module("vlad_bn", torch::nn::BatchNorm1d(c.d_global));
   }
-  if (c.local_words > 0) {
+  if (c.local.words > 0) {
     // Zeros until fitted (SetLocalCodebook) or loaded from a checkpoint.
     local_codebook =
-        register_buffer("local_codebook", torch::zeros({c.local_words, c.local_feature_dim()}));
+        register_buffer("local_codebook", torch::zeros({c.local.words, c.local.feature_dim()}));
   }
 }
 
 torch::Tensor HiTPRNetImpl::Short(const torch::Tensor& points, const torch::Tensor& centers,
                                   const torch::Tensor& neighbors) {
-  const int mode = config_.yaw_invariant;
-  if (mode == 0) {
+  const YawInvariance mode = config_.yaw_invariant;
+  if (mode == YawInvariance::kNone) {
     return srt->forward(points, embed2->forward(embed1->forward(points)), centers, neighbors);
   }
   auto feats = embed2->forward(embed1->forward(PointInvariants(points)));
@@ -354,7 +356,7 @@ torch::Tensor HiTPRNetImpl::Short(const torch::Tensor& points, const torch::Tens
 }
 
 torch::Tensor HiTPRNetImpl::PairBias(const torch::Tensor& points, const torch::Tensor& centers) {
-  if (config_.yaw_invariant == 0) return {};
+  if (!config_.yaw_invariant_variant()) return {};
   auto pairs = PairInvariants(GatherRows(points, centers), config_.yaw_invariant);  // [B, F, N, N]
   const int64_t b = pairs.size(0), f = pairs.size(1), n = pairs.size(2);
   // [M, F] x [B, F, N N] -> [B, M, N, N]
@@ -364,9 +366,10 @@ torch::Tensor HiTPRNetImpl::PairBias(const torch::Tensor& points, const torch::T
   // between the two knots around each pair's distance (continuous in the distance, so float
   // rounding near a knot moves the bias by a rounding error, not by a step).
   const int bins = config_.pair_bins;
-  auto dxy = config_.yaw_invariant == 1 ? pairs.narrow(1, 0, 2).norm(2, 1)  // radial, tangential
-                                        : pairs.select(1, 0);               // |d_xy|
-  auto u = (dxy * (bins / 2.0)).clamp(0, bins).reshape({-1});               // [B N N]
+  auto dxy = config_.yaw_invariant == YawInvariance::kAzimuth
+                 ? pairs.narrow(1, 0, 2).norm(2, 1)            // radial, tangential
+                 : pairs.select(1, 0);                         // |d_xy|
+  auto u = (dxy * (bins / 2.0)).clamp(0, bins).reshape({-1});  // [B N N]
   auto lo = u.floor().clamp_max(bins - 1).to(torch::kInt64);
   auto frac = (u - lo.to(u.scalar_type())).unsqueeze(1);
   auto knots = pair_table.t();  // [bins + 1, M]
@@ -390,7 +393,7 @@ torch::Tensor HiTPRNetImpl::Aggregate(const torch::Tensor& long_feats) {
   auto x = aggregate->forward(long_feats);  // [B, N, D_G], after ReLU
   namespace F = torch::nn::functional;
   torch::Tensor g;
-  if (config_.pool == 2) {
+  if (config_.pool == Pooling::kNetVlad) {
     // NetVLAD: a [B, N, C] = softmax_c(w_c . x_n + b_c); V_c = sum_n a_nc (x_n - mu_c), each
     // V_c L2-normalised (intra-normalisation), the whole C D_G vector L2-normalised, then
     // projected to D_G. A sum over cells of functions of each cell's features: invariant to
@@ -401,7 +404,7 @@ torch::Tensor HiTPRNetImpl::Aggregate(const torch::Tensor& long_feats) {
     v = F::normalize(v, F::NormalizeFuncOptions().p(2).dim(2).eps(1e-12)).flatten(1);
     v = F::normalize(v, F::NormalizeFuncOptions().p(2).dim(1).eps(1e-12));
     g = vlad_bn->forward(vlad_proj->forward(v));
-  } else if (config_.pool == 1) {
+  } else if (config_.pool == Pooling::kGeneralisedMean) {
     // GeM: (mean_n x^p)^(1/p), p >= 1 (p = 1 is the mean; p -> inf tends to the max).
     auto p = gem_p.clamp_min(1.0);
     g = x.clamp_min(1e-6).pow(p).mean(1).pow(1.0 / p);

@@ -135,12 +135,12 @@ TORCH_MODULE(HiTPRNet);
 // (|o_xy|, o_z, |o|); mode 3 (principal), [B, N, K, 5]: mode 2's three and s |o . a|,
 // s |o . a_perp|, with a the cell's principal horizontal axis (the leading eigenvector of
 // its offsets' second moments) and s in [0, 1] its anisotropy. Per ordered cell pair (i, j), d =
-// c_j - c_i, [B, F, N, N]: mode 1 (d . e_r(i), d . e_t(i), d_z, |d|); modes 2 and 3 (|d_xy|, d_z,
-// |d|).
+// c_j - c_i, [B, F, N, N]: kAzimuth (d . e_r(i), d . e_t(i), d_z, |d|); kIsotropic and kPrincipal
+// (|d_xy|, d_z, |d|).
 torch::Tensor PointInvariants(const torch::Tensor& points);
 torch::Tensor CellOffsetInvariants(const torch::Tensor& points, const torch::Tensor& centers,
-                                   const torch::Tensor& neighbors, int mode);
-torch::Tensor PairInvariants(const torch::Tensor& cell_points, int mode);
+                                   const torch::Tensor& neighbors, YawInvariance mode);
+torch::Tensor PairInvariants(const torch::Tensor& cell_points, YawInvariance mode);
 
 // Cell generation for a batch: points [B, P, 3] -> (centers [B, N], neighbors [B, N, K])
 // int64 on the points' device. CPU: the tight C++ implementation of model/cells.h, parallel

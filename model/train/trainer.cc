@@ -313,16 +313,16 @@ torch::Tensor Embed(internal::HiTPRNet& net, const Sequence& s) {
 // weights). Otherwise `desc` itself.
 torch::Tensor AppendSpectrum(const HiTPRConfig& c, const torch::Tensor& desc,
                              const std::vector<const float*>& xyz, int points) {
-  if (c.polar_rings == 0) return desc;
+  if (c.polar.rings == 0) return desc;
   const int64_t rows = static_cast<int64_t>(xyz.size());
   const int64_t width = c.descriptor_dim() - c.d_global;
-  const double w = c.polar_weight_pct / 100.0;
+  const double w = c.polar.weight;
   auto spectrum = torch::empty({rows, width}, torch::kFloat32);
   auto net_scale = torch::empty({rows, 1}, torch::kFloat32);
   for (int64_t i = 0; i < rows; ++i) {
     const std::vector<float> s =
         PolarSpectrum(absl::MakeConstSpan(xyz[i], static_cast<std::size_t>(points) * 3),
-                      c.polar_rings, c.polar_orders);
+                      c.polar.rings, c.polar.orders);
     const FusionScales scales = PolarFusionScales(s, w);
     float* row = spectrum.data_ptr<float>() + i * width;
     for (int64_t q = 0; q < width; ++q) row[q] = static_cast<float>(s[q] * scales.spectrum);
@@ -519,10 +519,10 @@ struct Trainer::Impl {
 
 absl::StatusOr<std::unique_ptr<Trainer>> Trainer::Create(const TrainOptions& o) {
   HITPR_RETURN_IF_ERROR(o.config.Validate());
-  if (o.config.local_words != 0) {
+  if (o.config.local.words != 0) {
     // The codebook is fitted by k-means, not by gradients, and the loss does not see it.
     return absl::InvalidArgumentError(
-        absl::StrCat("train: config '", o.config.name, "' has local_words = ", o.config.local_words,
+        absl::StrCat("train: config '", o.config.name, "' has local_words = ", o.config.local.words,
                      "; train the network without local spectra, then fit their codebook with "
                      "hitpr-model derive --codebook-from"));
   }

@@ -217,7 +217,8 @@ grpc::Status MapService::CreateMap(grpc::ServerContext* ctx, const v1::CreateMap
                                    v1::CreateMapResponse* resp) {
   return Handle("CreateMap", ctx, req, [&](MapCore& core) -> absl::Status {
     HITPR_RETURN_IF_ERROR(ValidateMapName(req->name()));
-    HITPR_ASSIGN_OR_RETURN(MapSettings settings, FromProto(req->settings(), core.default_map_settings()));
+    HITPR_ASSIGN_OR_RETURN(MapSettings settings,
+                           FromProto(req->settings(), core.default_map_settings()));
     auto info = core.CreateMap(req->name(), settings);
     if (!info.ok()) return info.status();
     ToProto(*info, core, resp->mutable_map());
@@ -409,6 +410,13 @@ grpc::Status MapService::GetStats(grpc::ServerContext* ctx, const v1::GetStatsRe
     resp->set_uptime_s(s.uptime_s);
     resp->set_bev_pipeline(s.bev_pipeline);
     for (const std::string& v : s.model_versions) resp->add_model_versions(v);
+    for (const CoreStats::Model& m : s.models) {
+      auto* out = resp->add_models();
+      out->set_version(m.version);
+      out->set_id(m.id);
+      out->set_config_json(m.config_json);
+      out->set_descriptor_dim(static_cast<uint32_t>(m.descriptor_dim));
+    }
     return absl::OkStatus();
   });
 }

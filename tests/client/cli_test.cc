@@ -417,7 +417,15 @@ TEST_F(CliTest, MapReembedWatchAndJobList) {
   const auto versions = nlohmann::json::parse(stats)["model_versions"];
   ASSERT_EQ(versions.size(), 2u);
   const std::string next = versions[1];
-  EXPECT_THAT(Run("stats").second, HasSubstr("also loaded: model " + next));
+  // Each model with its short id for people and its full configuration.
+  const auto models = nlohmann::json::parse(stats)["models"];
+  ASSERT_EQ(models.size(), 2u);
+  EXPECT_EQ(models[1]["version"], next);
+  EXPECT_EQ(models[1]["config"]["num_points"], 256);  // the tiny configuration, as an object
+  const std::string id = models[1]["id"];
+  EXPECT_THAT(id, ::testing::StartsWith("tiny"));
+  EXPECT_THAT(id, ::testing::EndsWith("-d)"));
+  EXPECT_THAT(Run("stats").second, HasSubstr("also loaded: model " + id + " (" + next + ")"));
   auto [rrc, reembed] = Run("map reembed --map city --watch --poll 0.05 --model " + next, true);
   EXPECT_EQ(rrc, 0) << reembed;
   EXPECT_THAT(reembed, HasSubstr("re-embedding city"));
@@ -437,7 +445,8 @@ TEST_F(CliTest, IngestGivesKittiBevMapsTheModelsPipeline) {
   KittiBevFixture(dir_ + "/bev", 3);
   auto pipeline_of = [](server::HitprServer& s, const std::string& map) {
     for (const auto& m : s.core()->ListMaps())
-      if (m.record.name == map) return std::string(server::PipelineName(m.record.settings.pipeline));
+      if (m.record.name == map)
+        return std::string(server::PipelineName(m.record.settings.pipeline));
     return std::string("(no map)");
   };
   ASSERT_EQ(Run("ingest --map plain --format kitti-bev " + dir_ + "/bev").first, 0);

@@ -78,7 +78,7 @@ TEST(ConfigTest, PoolAndPairBinsAreOptionalInJson) {
   ASSERT_TRUE(over.ok()) << over.status();
   auto back = HiTPRConfig::FromJson(over->ToJson());
   ASSERT_TRUE(back.ok()) << back.status();
-  EXPECT_EQ(back->pool, 1);
+  EXPECT_EQ(back->pool, Pooling::kGeneralisedMean);
   EXPECT_EQ(back->pair_bins, 16);
   EXPECT_EQ(*back, *over);
   auto no_pairs = ApplyOverrides(c, "pair_bins=16");  // the paper's network has no pair bias
@@ -87,7 +87,7 @@ TEST(ConfigTest, PoolAndPairBinsAreOptionalInJson) {
   EXPECT_FALSE(ApplyOverrides(c, "pool=3").ok());
   auto vlad = ApplyOverrides(c, "yaw_invariant=2,pool=2");  // NetVLAD
   ASSERT_TRUE(vlad.ok()) << vlad.status();
-  EXPECT_EQ(HiTPRConfig::FromJson(vlad->ToJson())->pool, 2);
+  EXPECT_EQ(HiTPRConfig::FromJson(vlad->ToJson())->pool, Pooling::kNetVlad);
   EXPECT_FALSE(ApplyOverrides(c, "yaw_invariant=2,pair_bins=-1").ok());
   // The designs: 0 (paper) to 3 (principal).
   auto principal = ApplyOverrides(c, "yaw_invariant=3");
@@ -98,6 +98,44 @@ TEST(ConfigTest, PoolAndPairBinsAreOptionalInJson) {
   auto four = ApplyOverrides(c, "yaw_invariant=4");
   ASSERT_FALSE(four.ok());
   EXPECT_THAT(std::string(four.status().message()), HasSubstr("yaw_invariant = 4"));
+}
+
+// The JSON form is the checkpoints' identity: a configuration with every optional part on, as
+// the shipped default's was written, reads back and writes out byte for byte (so its version
+// hash stays), and the nested options hold what the keys say.
+TEST(ConfigTest, EveryPartRoundTripsItsJsonExactly) {
+  const std::string json =
+      "{\"name\": \"lite+yaw_invariant=2\", \"num_points\": 4096, \"tau\": 8, \"k\": 16, "
+      "\"d_embed\": 64, \"d_attn\": 128, \"d_short\": 64, \"d_long\": 128, \"d_key\": 64, "
+      "\"d_value\": 128, \"num_long_blocks\": 4, \"d_global\": 256, \"query_rotations\": 8, "
+      "\"yaw_invariant\": 2, \"pool\": 1, \"pair_bins\": 4, \"polar_rings\": 8, "
+      "\"polar_orders\": 10, \"polar_weight_pct\": 200, \"local_words\": 40, "
+      "\"local_rings\": 4, \"local_orders\": 5, \"local_radius_pct\": 32, "
+      "\"local_weight_pct\": 224, \"local_beta\": 30}";
+  auto c = HiTPRConfig::FromJson(json);
+  ASSERT_TRUE(c.ok()) << c.status();
+  EXPECT_EQ(c->ToJson(), json);
+  EXPECT_EQ(c->yaw_invariant, YawInvariance::kIsotropic);
+  EXPECT_EQ(c->pool, Pooling::kGeneralisedMean);
+  EXPECT_DOUBLE_EQ(c->polar.weight, 2.0);
+  EXPECT_DOUBLE_EQ(c->local.weight, 2.24);
+  EXPECT_DOUBLE_EQ(c->local.radius, 0.32);
+  EXPECT_EQ(c->local.beta, 30);
+  EXPECT_EQ(c->polar.dim(), 88);
+  EXPECT_EQ(c->local.feature_dim(), 24);
+  EXPECT_EQ(c->descriptor_dim(), 256 + 88 + 960);
+  EXPECT_EQ(c->ShortId(),
+            "lite+yaw_invariant=2 isotropic gem-pool +polar 8x11 +local 40x24 (1304-d)");
+  // A weight that is not a whole percent has no JSON form: refused, naming it.
+  HiTPRConfig bad = *c;
+  bad.local.weight = 2.245;
+  EXPECT_THAT(std::string(bad.Validate().message()), HasSubstr("local weight = 2.245"));
+  // The enums by name in overrides, as by number.
+  auto named = ApplyOverrides(*NamedConfig("lite"), "yaw_invariant=principal,pool=netvlad");
+  ASSERT_TRUE(named.ok()) << named.status();
+  EXPECT_EQ(named->yaw_invariant, YawInvariance::kPrincipal);
+  EXPECT_EQ(named->pool, Pooling::kNetVlad);
+  EXPECT_EQ(NamedConfig("paper")->ShortId(), "paper (1024-d)");
 }
 
 TEST(ConfigTest, ValidateRejectsInconsistentShapes) {

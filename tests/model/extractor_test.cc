@@ -163,11 +163,11 @@ TEST(DefaultModelTest, ShippedCheckpointLoads) {
       "lite+yaw_invariant=2,polar_rings=8,polar_orders=10,polar_weight_pct=200,local_words=32,"
       "local_rings=5,local_orders=7,local_radius_pct=32,local_weight_pct=224,local_beta=1000";
   EXPECT_EQ((*e)->config().name, name);
-  EXPECT_EQ((*e)->config().yaw_invariant, 2);
+  EXPECT_EQ((*e)->config().yaw_invariant, YawInvariance::kIsotropic);
   EXPECT_EQ((*e)->config().query_rotations, 1);
-  EXPECT_EQ((*e)->config().polar_rings, 8);
-  EXPECT_EQ((*e)->config().local_words, 32);
-  EXPECT_EQ((*e)->config().local_beta, 1000);
+  EXPECT_EQ((*e)->config().polar.rings, 8);
+  EXPECT_EQ((*e)->config().local.words, 32);
+  EXPECT_EQ((*e)->config().local.beta, 1000);
   EXPECT_EQ((*e)->dim(), 256 + 88 + 32 * 40);
   EXPECT_EQ((*e)->model_version(), name + "-2c8f56fc2829dd44");
 

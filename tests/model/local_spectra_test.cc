@@ -90,15 +90,15 @@ TEST(LocalSpectraTest, VladIsUnchangedByAnyTurnAndShift) {
     const std::vector<float> f = LocalSpectra(ColumnScene(700, seed), o);
     training.insert(training.end(), f.begin(), f.end());
   }
-  auto codebook = FitCodebook(training, o.dim(), 16, 3);
+  auto codebook = FitCodebook(training, o.feature_dim(), 16, 3);
   ASSERT_TRUE(codebook.ok()) << codebook.status();
-  const std::vector<float> upright = LocalVlad(features, o.dim(), *codebook);
-  ASSERT_EQ(upright.size(), 16u * o.dim());
+  const std::vector<float> upright = LocalVlad(features, o.feature_dim(), *codebook);
+  ASSERT_EQ(upright.size(), 16u * o.feature_dim());
   EXPECT_NEAR(Norm(upright), 1.0, 1e-6);
   for (auto [yaw, dx, dy] : {std::tuple{0.1047, 0.f, 0.f}, std::tuple{2.5, 0.3f, -0.2f},
                              std::tuple{-3.0, -0.5f, 0.25f}}) {
     const std::vector<float> moved =
-        LocalVlad(LocalSpectra(Transformed(scene, yaw, dx, dy), o), o.dim(), *codebook);
+        LocalVlad(LocalSpectra(Transformed(scene, yaw, dx, dy), o), o.feature_dim(), *codebook);
     double worst = 0;
     for (std::size_t q = 0; q < moved.size(); ++q)
       worst = std::max(worst, static_cast<double>(std::abs(moved[q] - upright[q])));
@@ -106,7 +106,7 @@ TEST(LocalSpectraTest, VladIsUnchangedByAnyTurnAndShift) {
   }
   // Another scene differs (the check can fail).
   const std::vector<float> other =
-      LocalVlad(LocalSpectra(ColumnScene(700, 12), o), o.dim(), *codebook);
+      LocalVlad(LocalSpectra(ColumnScene(700, 12), o), o.feature_dim(), *codebook);
   double d = 0;
   for (std::size_t q = 0; q < other.size(); ++q) d += std::abs(other[q] - upright[q]);
   EXPECT_GT(d, 1.0);
@@ -122,18 +122,18 @@ TEST(LocalSpectraTest, HostileCloudsCostBoundedWork) {
   for (int i = 0; i < 4096; ++i)
     crowded.insert(crowded.end(), {1e-4f * (i % 64), 1e-4f * (i / 64), 0.1f});
   const std::vector<float> f = LocalSpectra(crowded, o);
-  EXPECT_EQ(f.size(), static_cast<std::size_t>((4096 + 2) / 3) * o.dim());
+  EXPECT_EQ(f.size(), static_cast<std::size_t>((4096 + 2) / 3) * o.feature_dim());
   for (float v : f) ASSERT_TRUE(std::isfinite(v));
   std::vector<float> far;
   for (int i = 0; i < 4096; ++i) far.insert(far.end(), {i % 2 ? 1e30f : -1e30f, 1e6f * i, 0.f});
   // (Their grid cells are wide, so the bound counts many candidate pairs and thins the
   // centres, though no two columns are within the radius.)
   const std::vector<float> g = LocalSpectra(far, o);
-  EXPECT_LE(g.size(), 4096u * o.dim());
-  EXPECT_GE(g.size(), 1024u * o.dim());
+  EXPECT_LE(g.size(), 4096u * o.feature_dim());
+  EXPECT_GE(g.size(), 1024u * o.feature_dim());
   for (float v : g) ASSERT_TRUE(std::isfinite(v));
   const std::vector<float> scene = ColumnScene(1300, 9);
-  const std::size_t columns = LocalSpectra(scene, o).size() / o.dim();
+  const std::size_t columns = LocalSpectra(scene, o).size() / o.feature_dim();
   EXPECT_GT(columns, 1100u);  // every distinct column (some of the 1,300 draws coincide)
 }
 
@@ -165,7 +165,7 @@ TEST(LocalSpectraTest, FitCodebookFindsSeparatedClusters) {
   // Restarts keep the run with the least inertia: never more than any single run's, and
   // the sum of squared distances to the nearest word, computed here independently.
   std::vector<float> scene = LocalSpectra(ColumnScene(700, 31), LocalSpectraOptions{});
-  const int dim = LocalSpectraOptions{}.dim();
+  const int dim = LocalSpectraOptions{}.feature_dim();
   double best = 0, single_min = std::numeric_limits<double>::infinity();
   auto restarted = FitCodebook(scene, dim, 8, 1, 25, 4, &best);
   ASSERT_TRUE(restarted.ok()) << restarted.status();
@@ -288,7 +288,7 @@ TEST(LocalSpectraTest, ConfigurationFields) {
                      "yaw_invariant=2,polar_rings=8,local_words=64,local_rings=5,local_orders=7,"
                      "local_radius_pct=32,local_weight_pct=100");
   ASSERT_TRUE(on.ok()) << on.status();
-  EXPECT_EQ(on->local_feature_dim(), 40);
+  EXPECT_EQ(on->local.feature_dim(), 40);
   EXPECT_EQ(on->descriptor_dim(), 256 + 8 * 11 + 64 * 40);
   auto back = HiTPRConfig::FromJson(on->ToJson());
   ASSERT_TRUE(back.ok()) << back.status();

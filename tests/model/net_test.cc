@@ -63,7 +63,7 @@ TEST(NetTest, PrincipalCellFeaturesMatchAHandComputation) {
   auto points = torch::from_blob(xyz.data(), {1, 10, 3}, torch::kFloat32).clone();
   auto centers = torch::tensor({0, 5}, torch::kInt64).view({1, 2});
   auto neighbors = torch::tensor({1, 2, 3, 4, 6, 7, 8, 9}, torch::kInt64).view({1, 2, 4});
-  auto f = CellOffsetInvariants(points, centers, neighbors, 3);
+  auto f = CellOffsetInvariants(points, centers, neighbors, YawInvariance::kPrincipal);
   ASSERT_EQ(f.sizes(), (std::vector<int64_t>{1, 2, 4, 5}));
   for (int j = 0; j < 4; ++j) {
     const double t = along[j];
@@ -79,10 +79,11 @@ TEST(NetTest, PrincipalCellFeaturesMatchAHandComputation) {
   // Turned by 2 rad about z: the same features.
   const double c = std::cos(2.0), s = std::sin(2.0);
   auto rot = torch::tensor({c, s, 0.0, -s, c, 0.0, 0.0, 0.0, 1.0}, torch::kFloat32).view({3, 3});
-  auto turned = CellOffsetInvariants(torch::matmul(points, rot), centers, neighbors, 3);
+  auto turned = CellOffsetInvariants(torch::matmul(points, rot), centers, neighbors,
+                                     YawInvariance::kPrincipal);
   EXPECT_LT((turned - f).abs().max().item<float>(), 1e-5);
   // The isotropic design's features are the first three.
-  auto iso = CellOffsetInvariants(points, centers, neighbors, 2);
+  auto iso = CellOffsetInvariants(points, centers, neighbors, YawInvariance::kIsotropic);
   EXPECT_LT((iso - f.narrow(-1, 0, 3)).abs().max().item<float>(), 1e-6);
 }
 

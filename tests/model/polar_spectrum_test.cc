@@ -137,7 +137,7 @@ TEST(PolarSpectrumTest, ConfigurationFields) {
   auto back = HiTPRConfig::FromJson(polar->ToJson());
   ASSERT_TRUE(back.ok()) << back.status();
   EXPECT_EQ(*back, *polar);
-  EXPECT_EQ(back->polar_weight_pct, 200);
+  EXPECT_DOUBLE_EQ(back->polar.weight, 2.0);
   for (const char* o : {"yaw_invariant=2,polar_rings=65", "yaw_invariant=2,polar_rings=-1",
                         "yaw_invariant=2,polar_rings=4,polar_orders=65",
                         "yaw_invariant=2,polar_rings=4,polar_weight_pct=0"}) {

@@ -70,7 +70,8 @@ TEST(TrainerTest, ShortRunLowersTheLossAndResumeReproducesTheState) {
   // the lazy quadruplet's 2 tuples per step are too noisy for in 150 steps (measured: no trend).
   longer.loss = "multi-similarity";
   longer.batch_pairs = 4;
-  longer.config.yaw_invariant = 1;  // the shipped design; turns cannot be what it fails to learn
+  longer.config.yaw_invariant =
+      YawInvariance::kAzimuth;  // yaw-invariant: turns cannot be what it fails to learn
   ASSERT_TRUE(Train(longer).ok());
   auto losses = LoggedLosses(dir + "/long");
   ASSERT_EQ(losses.size(), 15u);
@@ -155,7 +156,7 @@ TEST(TrainerTest, KeptCheckpointsAverageToTheirElementWiseMean) {
   TrainOptions other = Tiny(data, dir + "/other");
   other.steps = 5;
   other.keep_every = 5;
-  other.config.yaw_invariant = 2;
+  other.config.yaw_invariant = YawInvariance::kIsotropic;
   ASSERT_TRUE(Train(other).ok());
   auto mixed = internal::AverageCheckpoints({kept[3], dir + "/other/step-000005.pt"});
   EXPECT_EQ(mixed.status().code(), absl::StatusCode::kFailedPrecondition);
@@ -339,10 +340,10 @@ TEST(TrainerTest, ThePolarSpectrumTrainsBesideTheNetwork) {
   const std::string data = SyntheticSequence(dir + "/seq", 3);  // revisits to validate on
   auto run = [&](const std::string& name, int rings) {
     TrainOptions o = Tiny(data, dir + "/" + name);
-    o.config.yaw_invariant = 2;
-    o.config.polar_rings = rings;
-    o.config.polar_orders = 3;
-    o.config.polar_weight_pct = 200;
+    o.config.yaw_invariant = YawInvariance::kIsotropic;
+    o.config.polar.rings = rings;
+    o.config.polar.orders = 3;
+    o.config.polar.weight = 2.0;
     o.loss = "multi-similarity";
     o.batch_pairs = 4;
     o.steps = 4;  // nearly random weights: the spectrum's share shows
@@ -356,7 +357,7 @@ TEST(TrainerTest, ThePolarSpectrumTrainsBesideTheNetwork) {
   auto plain = run("plain", 0);
   auto polar = run("polar", 4);
   ASSERT_TRUE(plain.ok() && polar.ok());
-  EXPECT_EQ(polar->config.polar_rings, 4);
+  EXPECT_EQ(polar->config.polar.rings, 4);
   EXPECT_EQ(polar->config.descriptor_dim(), polar->config.d_global + 16);
   EXPECT_GT(MaxParameterDiff(*plain, *polar), 0.f) << "the loss did not see the spectrum";
   auto log = ReadFileToString(dir + "/polar/train_log.csv");
