@@ -3,5 +3,5 @@ target_link_libraries(hitpr-server-bench PRIVATE hitpr_server_grpc hitpr_model_c
 
 # Loop-closure verification on real kitti-bev frames (docs/verification.md).
 add_executable(hitpr-verify-eval verify_eval.cc verify_eval_runner.cc)
-target_link_libraries(hitpr-verify-eval PRIVATE hitpr_registration hitpr_pointcloud hitpr_model_config CLI11::CLI11
+target_link_libraries(hitpr-verify-eval PRIVATE hitpr_verification hitpr_registration hitpr_pointcloud hitpr_model_config CLI11::CLI11
   Eigen3::Eigen absl::str_format hitpr_warnings)

@@ -92,6 +92,18 @@ int main(int argc, char** argv) {
   app.add_option("--yaw-hypotheses", reg.yaw_hypotheses, "headings tried")
       ->capture_default_str()
       ->check(CLI::Range(1, 60));
+  app.add_option("--min-overlap", o.min_overlap,
+                 "verified only at least this overlap (0 = off; default: the map default)")
+      ->capture_default_str()
+      ->check(CLI::Range(0.0, 1.0));
+  app.add_option("--query-fov", o.query_fov_deg,
+                 "queries keep only the points within +-FOV/2 degrees of forward (360 = all)")
+      ->capture_default_str()
+      ->check(CLI::Range(1.0, 360.0));
+  app.add_option("--query-max-points", o.query_max_points,
+                 "queries keep at most this many raw points (0 = all), after --query-fov")
+      ->capture_default_str()
+      ->check(CLI::NonNegativeNumber);
   app.add_option("--max-ambiguity", o.max_ambiguity,
                  "verified only at most this ambiguity (10 = off; default: the map default)")
       ->capture_default_str()

@@ -12,6 +12,7 @@
 #include "pointcloud/dataset.h"
 #include "pointcloud/geometry.h"
 #include "pointcloud/preprocess.h"
+#include "server/verification.h"
 
 namespace hitpr::bench {
 
@@ -22,6 +23,7 @@ constexpr double kRevisitM = 10.0;   // recall@1 and the near candidates
 constexpr double kPositiveM = 5.0;   // a query the decision should close
 constexpr double kSuccessM = 2.0;    // a correct relative pose: translation ...
 constexpr double kSuccessDeg = 5.0;  // ... and yaw
+constexpr double kFalseM = 20.0;     // a verified claim this far away is a false loop closure
 
 using Clock = std::chrono::steady_clock;
 
@@ -47,6 +49,19 @@ double Percentile(std::vector<double> v, double p) {
   const std::size_t i =
       std::min(v.size() - 1, static_cast<std::size_t>(std::floor(p * (v.size() - 1) + 0.5)));
   return v[i];
+}
+
+// The points within +-fov_deg / 2 of the forward axis (+x), then at most max_points of them.
+PointCloud CropQuery(const PointCloud& cloud, double fov_deg, int max_points) {
+  PointCloud out;
+  const double half = fov_deg / 2 * kPi / 180;
+  for (std::size_t i = 0; i < cloud.size(); ++i) {
+    const float* p = cloud.point(i);
+    if (fov_deg >= 360 || std::abs(std::atan2(p[1], p[0])) <= half) out.AddFrom(cloud, i);
+  }
+  if (max_points > 0 && out.size() > static_cast<std::size_t>(max_points))
+    out = pointcloud::ResampleToN(out, static_cast<std::size_t>(max_points));
+  return out;
 }
 
 // What the evaluation reads: every frame's geometry (and the turned queries'), poses, the
@@ -109,7 +124,8 @@ absl::StatusOr<Inputs> LoadInputs(const VerifyEvalOptions& o) {
   in.geometry.resize(in.frames);
   in.pose.resize(in.frames);
   in.query_yaw.assign(in.frames, 0.0);
-  if (o.rotate_seed) in.query_geometry.resize(in.frames);
+  const bool crop = o.query_fov_deg < 360 || o.query_max_points > 0;
+  if (o.rotate_seed || crop) in.query_geometry.resize(in.frames);
   std::mt19937_64 rng(o.rotate_seed.value_or(0));
   for (int i = 0; i < in.frames; ++i) {
     const auto& f = ds.frames[i];
@@ -117,10 +133,15 @@ absl::StatusOr<Inputs> LoadInputs(const VerifyEvalOptions& o) {
     in.pose[i] = ToIsometry(*f.pose);
     HITPR_ASSIGN_OR_RETURN(auto cloud, pointcloud::ReadFrame(ds, f));
     HITPR_ASSIGN_OR_RETURN(in.geometry[i], make_geometry(cloud));
-    if (o.rotate_seed) {
-      in.query_yaw[i] = std::uniform_real_distribution<double>(0, 2 * kPi)(rng);
-      pointcloud::RotateAboutZ(cloud, in.query_yaw[i]);
-      HITPR_ASSIGN_OR_RETURN(in.query_geometry[i], make_geometry(cloud));
+    if (o.rotate_seed || crop) {
+      PointCloud query = crop ? CropQuery(cloud, o.query_fov_deg, o.query_max_points) : cloud;
+      if (o.rotate_seed) {
+        in.query_yaw[i] = std::uniform_real_distribution<double>(0, 2 * kPi)(rng);
+        pointcloud::RotateAboutZ(query, in.query_yaw[i]);
+      }
+      auto g = make_geometry(query);
+      // A query the pipeline cannot use (too few points left) has no geometry: not verifiable.
+      if (g.ok()) in.query_geometry[i] = std::move(*g);
     }
     if ((i + 1) % 500 == 0) std::fprintf(stderr, "geometry %d/%d\n", i + 1, in.frames);
   }
@@ -204,7 +225,15 @@ absl::StatusOr<VerifyEvalReport> RunVerifyEval(const VerifyEvalOptions& o) {
   r.min_fitness = o.min_fitness;
   r.max_rmse = o.max_rmse;
   r.max_ambiguity = o.max_ambiguity;
+  r.min_overlap = o.min_overlap;
+  r.query_fov_deg = o.query_fov_deg;
+  r.query_max_points = o.query_max_points;
   r.warm = o.warm;
+  server::MapSettings thresholds;  // the map's decision, with these bounds
+  thresholds.verify_min_fitness = o.min_fitness;
+  thresholds.verify_max_rmse = o.max_rmse;
+  thresholds.verify_max_ambiguity = o.max_ambiguity;
+  thresholds.verify_min_overlap = o.min_overlap;
   std::vector<pointcloud::PreparedPlace> prepared_places;  // warm: one per frame
   if (o.warm && o.exclude < in.frames) {
     const auto t_prep = Clock::now();
@@ -230,20 +259,19 @@ absl::StatusOr<VerifyEvalReport> RunVerifyEval(const VerifyEvalOptions& o) {
     r.revisits += revisit;
     r.positives += positive;
     const auto t_query = Clock::now();
-    HITPR_ASSIGN_OR_RETURN(auto prepared,
-                           pointcloud::PreparedQuery::Prepare(in.query_cloud(q), reg));
+    auto prepared = pointcloud::PreparedQuery::Prepare(in.query_cloud(q), reg);
+    if (!prepared.ok() && in.query_cloud(q).size() >= 10) return prepared.status();
     std::vector<Candidate> cands;
-    for (int frame : TopK(in, q, db, o.k)) {
+    for (int frame : prepared.ok() ? TopK(in, q, db, o.k) : std::vector<int>{}) {
       const auto t0 = Clock::now();
-      auto reg_result = o.warm ? prepared.RegisterTo(prepared_places[frame])
-                               : prepared.RegisterTo(in.geometry[frame]);
+      auto reg_result = o.warm ? prepared->RegisterTo(prepared_places[frame])
+                               : prepared->RegisterTo(in.geometry[frame]);
       r.registration_ms.push_back(Ms(t0));
       if (!reg_result.ok()) continue;
       const pointcloud::RegistrationResult& res = *reg_result;
       r.icp_iterations += res.iterations;
       Candidate cand{frame, res, false, 0, 0};
-      cand.verified = res.fitness >= o.min_fitness && res.rmse <= o.max_rmse &&
-                      res.ambiguity <= o.max_ambiguity;
+      cand.verified = server::RejectionReason(res, thresholds).empty();
       // A query turned by yaw (its points Rz(yaw) p) was taken by a sensor at pose * Rz(-yaw).
       const Eigen::Isometry3d truth = in.truth_pose[frame].inverse() * in.truth_pose[q] *
                                       Eigen::AngleAxisd(-in.query_yaw[q], Eigen::Vector3d::UnitZ());
@@ -285,8 +313,20 @@ absl::StatusOr<VerifyEvalReport> RunVerifyEval(const VerifyEvalOptions& o) {
       }
     }
     if (best) {
-      claims.push_back(
-          {best->reg.fitness, best->t_err < kSuccessM && best->yaw_err < kSuccessDeg, positive});
+      const bool correct = best->t_err < kSuccessM && best->yaw_err < kSuccessDeg;
+      claims.push_back({best->reg.fitness, correct, positive});
+      const bool far = in.Metres(best->frame, q) > kFalseM;
+      if (correct) r.correct_overlap.push_back(best->reg.overlap);
+      if (far) r.far_overlap.push_back(best->reg.overlap);
+      if (best->verified) {
+        ++r.verified_claims;
+        r.verified_correct += correct;
+        r.verified_correct_positive += correct && positive;
+        if (far) {
+          ++r.verified_far;
+          r.verified_far_max_fitness = std::max(r.verified_far_max_fitness, best->reg.fitness);
+        }
+      }
     }
     if (best && best->verified) {
       r.verified_t_err.push_back(best->t_err);
@@ -294,6 +334,7 @@ absl::StatusOr<VerifyEvalReport> RunVerifyEval(const VerifyEvalOptions& o) {
     }
     VerifyEvalQuery row;
     row.query = q;
+    row.query_points = static_cast<int>(in.query_cloud(q).size());
     if (!cands.empty()) row.top1 = cands[0].frame, row.top1_m = in.Metres(cands[0].frame, q);
     if (best) {
       row.claim = best->frame;
@@ -303,6 +344,8 @@ absl::StatusOr<VerifyEvalReport> RunVerifyEval(const VerifyEvalOptions& o) {
       row.claim_t_err = best->t_err;
       row.claim_yaw_err_deg = best->yaw_err;
       row.claim_ambiguity = best->reg.ambiguity;
+      row.claim_overlap = best->reg.overlap;
+      row.claim_overlap_points = best->reg.overlap_points;
       row.verified = best->verified;
     }
     r.rows.push_back(row);
@@ -314,13 +357,15 @@ absl::StatusOr<VerifyEvalReport> RunVerifyEval(const VerifyEvalOptions& o) {
 absl::Status VerifyEvalReport::WriteCsv(const std::string& path) const {
   std::FILE* out = std::fopen(path.c_str(), "w");
   if (!out) return absl::InvalidArgumentError(absl::StrCat("--csv ", path, ": cannot be written"));
-  std::fprintf(out,
-               "query,top1,top1_m,claim,claim_m,claim_fitness,claim_rmse,claim_t_err,claim_yaw_"
-               "err_deg,verified,claim_ambiguity\n");
+  std::fprintf(
+      out,
+      "query,top1,top1_m,claim,claim_m,claim_fitness,claim_rmse,claim_t_err,claim_yaw_"
+      "err_deg,verified,claim_ambiguity,claim_overlap,query_points,claim_overlap_points\n");
   for (const VerifyEvalQuery& q : rows) {
-    std::fprintf(out, "%d,%d,%.2f,%d,%.2f,%.4f,%.4f,%.3f,%.3f,%d,%.4f\n", q.query, q.top1, q.top1_m,
-                 q.claim, q.claim_m, q.claim_fitness, q.claim_rmse, q.claim_t_err,
-                 q.claim_yaw_err_deg, q.verified ? 1 : 0, q.claim_ambiguity);
+    std::fprintf(out, "%d,%d,%.2f,%d,%.2f,%.4f,%.4f,%.3f,%.3f,%d,%.4f,%.4f,%d,%d\n", q.query,
+                 q.top1, q.top1_m, q.claim, q.claim_m, q.claim_fitness, q.claim_rmse, q.claim_t_err,
+                 q.claim_yaw_err_deg, q.verified ? 1 : 0, q.claim_ambiguity, q.claim_overlap,
+                 q.query_points, q.claim_overlap_points);
   }
   return std::fclose(out) == 0
              ? absl::OkStatus()
@@ -336,14 +381,35 @@ void VerifyEvalReport::Print(std::FILE* out) const {
       rotate_seed
           ? absl::StrCat(", every query turned by a random yaw (seed ", *rotate_seed, ")").c_str()
           : "");
+  if (query_fov_deg < 360 || query_max_points > 0) {
+    std::fprintf(out, "queries: the points within +-%.0f deg of forward, at most %d of them\n",
+                 query_fov_deg / 2, query_max_points);
+  }
   std::fprintf(out, "recall@1 (10 m): %.1f by descriptor, %.1f after verification re-ranking\n",
                100.0 * hit_before / std::max(revisits, 1),
                100.0 * hit_after / std::max(revisits, 1));
   std::fprintf(out,
-               "verified (fitness >= %.2f, rmse <= %.2f m, ambiguity <= %.2f): precision %.1f, "
+               "claims by fitness >= %.2f (rmse <= %.2f m, ambiguity <= %.2f): precision %.1f, "
                "recall %.1f; F1max %.3f at fitness %.3f (P %.1f R %.1f)\n",
                min_fitness, max_rmse, max_ambiguity, 100 * precision_at_default,
                100 * recall_at_default, f1max, f1_fitness, 100 * f1_precision, 100 * f1_recall);
+  std::fprintf(out,
+               "the decision (server/verification.h, overlap >= %.2f): %d verified, precision "
+               "%.1f, recall %.1f\n",
+               min_overlap, verified_claims,
+               100.0 * verified_correct / std::max(verified_claims, 1),
+               100.0 * verified_correct_positive / std::max(positives, 1));
+  std::fprintf(out,
+               "false loop closures (verified claims more than 20 m away): %d of %d verified "
+               "claims (their best fitness %.3f); overlap >= %.2f required\n",
+               verified_far, verified_claims, verified_far_max_fitness, min_overlap);
+  std::fprintf(out,
+               "claim overlap: correct claims median %.3f p5 %.3f p1 %.3f (%zu); claims more than "
+               "20 m away median %.3f p95 %.3f max %.3f (%zu)\n",
+               Percentile(correct_overlap, 0.5), Percentile(correct_overlap, 0.05),
+               Percentile(correct_overlap, 0.01), correct_overlap.size(),
+               Percentile(far_overlap, 0.5), Percentile(far_overlap, 0.95),
+               Percentile(far_overlap, 1.0), far_overlap.size());
   std::fprintf(out, "precision >= 99 %% down to fitness %.4f (recall there %.1f)\n", p99_fitness,
                100 * p99_recall);
   std::fprintf(out,

@@ -34,10 +34,16 @@ struct VerifyEvalOptions {
   // Turn every query frame about the vertical axis by a random yaw from this seed; the places
   // keep the frames as recorded, the ground truth turns with the query.
   std::optional<uint64_t> rotate_seed;
+  // Queries as another sensor would see the place: only the points within +-query_fov_deg / 2
+  // of the sensor's forward axis (360 = all), then at most query_max_points of them (a
+  // deterministic subsample; 0 = all), before the geometry is made. The places keep the frames.
+  double query_fov_deg = 360;
+  int query_max_points = 0;
   pointcloud::RegistrationOptions registration;
   double min_fitness = server::MapSettings::kDefaultVerifyMinFitness;
   double max_rmse = server::MapSettings::kDefaultVerifyMaxRmse;
   double max_ambiguity = server::MapSettings::kDefaultVerifyMaxAmbiguity;
+  double min_overlap = server::MapSettings::kDefaultVerifyMinOverlap;
   // Prepare every frame's place side once first (the server's cache, warm).
   bool warm = false;
 };
@@ -50,7 +56,9 @@ struct VerifyEvalQuery {
   double top1_m = -1;
   int claim = -1;
   double claim_m = -1, claim_fitness = 0, claim_rmse = 0, claim_t_err = -1, claim_yaw_err_deg = -1,
-         claim_ambiguity = -1;
+         claim_ambiguity = -1, claim_overlap = -1;
+  int query_points = 0;          // the query's geometry
+  int claim_overlap_points = 0;  // the claim's place points where the query looked
   bool verified = false;
 };
 
@@ -61,7 +69,16 @@ struct VerifyEvalReport {
   int positives = 0;  // ... within 5 m
   std::optional<uint64_t> rotate_seed;
   int hit_before = 0, hit_after = 0;  // recall@1 (10 m) by descriptor, after re-ranking
-  double min_fitness = 0, max_rmse = 0, max_ambiguity = 0;
+  double min_fitness = 0, max_rmse = 0, max_ambiguity = 0, min_overlap = 0;
+  double query_fov_deg = 360;
+  int query_max_points = 0;
+  // False loop closures: verified claims whose place lies more than 20 m from the query.
+  int verified_claims = 0, verified_far = 0;
+  int verified_correct = 0, verified_correct_positive = 0;  // the decision's precision and recall
+  double verified_far_max_fitness = 0;
+  // The overlap of the correct claims, and of the claims more than 20 m away (before the
+  // overlap bound).
+  std::vector<double> correct_overlap, far_overlap;
   // The loop-closure decision over the fitness threshold.
   double precision_at_default = 0, recall_at_default = 0;
   double f1max = 0, f1_fitness = 0, f1_precision = 0, f1_recall = 0;

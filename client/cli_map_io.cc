@@ -31,7 +31,8 @@ json SettingsJson(const v1::MapSettings& s) {
           {"store_source", s.store_source()},
           {"verify_min_fitness", s.verify_min_fitness()},
           {"verify_max_rmse", s.verify_max_rmse()},
-          {"verify_max_ambiguity", s.verify_max_ambiguity()}};
+          {"verify_max_ambiguity", s.verify_max_ambiguity()},
+          {"verify_min_overlap", s.verify_min_overlap()}};
 }
 
 v1::MapSettings SettingsFromJson(const json& j) {
@@ -47,6 +48,7 @@ v1::MapSettings SettingsFromJson(const json& j) {
   s.set_verify_min_fitness(j.value("verify_min_fitness", 0.0));
   s.set_verify_max_rmse(j.value("verify_max_rmse", 0.0));
   s.set_verify_max_ambiguity(j.value("verify_max_ambiguity", 0.0));
+  s.set_verify_min_overlap(j.value("verify_min_overlap", 0.0));
   return s;
 }
 

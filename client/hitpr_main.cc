@@ -171,6 +171,8 @@ int Query(MapClient& client, const QueryArgs& a) {
           j["fitness"] = m.fitness();
           j["rmse"] = m.rmse();
           j["ambiguity"] = m.ambiguity();
+          j["overlap"] = m.overlap();
+          if (!m.verification_reason().empty()) j["reason"] = m.verification_reason();
           if (m.has_relative_pose()) {
             j["relative_pose"] = {{"position", xyz(m.relative_pose().position())},
                                   {"orientation", wxyz(m.relative_pose().orientation())}};
@@ -193,13 +195,15 @@ int Query(MapClient& client, const QueryArgs& a) {
           const auto& r = m.relative_pose();
           if (m.has_relative_pose()) {
             std::printf(
-                "       %-11s fitness %.3f rmse %.3f m ambiguity %.2f  relative pose x %.2f y "
-                "%.2f z %.2f m, yaw %.1f deg\n",
-                Verdict(m), m.fitness(), m.rmse(), m.ambiguity(), r.position().x(),
+                "       %-11s fitness %.3f rmse %.3f m ambiguity %.2f overlap %.2f  relative pose "
+                "x %.2f y %.2f z %.2f m, yaw %.1f deg\n",
+                Verdict(m), m.fitness(), m.rmse(), m.ambiguity(), m.overlap(), r.position().x(),
                 r.position().y(), r.position().z(), YawDegrees(r.orientation()));
           } else {
             std::printf("       %s\n", Verdict(m));
           }
+          if (!m.verification_reason().empty())
+            std::printf("       (%s)\n", m.verification_reason().c_str());
         }
       }
     }

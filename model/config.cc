@@ -226,7 +226,8 @@ std::string HiTPRConfig::ToJson() const {
 }
 
 std::string HiTPRConfig::ShortId() const {
-  std::string id = name;
+  // The preset's name without its override list (the parts below say what the overrides made).
+  std::string id = name.substr(0, name.find('+'));
   if (yaw_invariant_variant()) absl::StrAppend(&id, " ", YawInvarianceName(yaw_invariant));
   if (pool != Pooling::kMax) absl::StrAppend(&id, " ", PoolingName(pool), "-pool");
   if (polar.rings > 0) absl::StrAppend(&id, " +polar ", polar.rings, "x", polar.orders + 1);

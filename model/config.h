@@ -128,8 +128,9 @@ struct HiTPRConfig {
   // local radius in whole percent); FromJson accepts exactly that form (unknown keys and
   // missing keys are errors, so a checkpoint cannot silently mean another network).
   std::string ToJson() const;
-  // For people and logs: the name, the variant and the appended parts, e.g. "lite isotropic
-  // +polar 8x11 +local 40x24 (1624-d)". The full configuration is ToJson().
+  // For people and logs: the preset's name (without "+overrides"), the variant and the
+  // appended parts, e.g. "lite isotropic +polar 8x11 +local 32x40 (1624-d)". The full
+  // configuration is ToJson(), and the model version tells two configurations apart.
   std::string ShortId() const;
   static absl::StatusOr<HiTPRConfig> FromJson(absl::string_view json);
 

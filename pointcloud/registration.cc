@@ -9,6 +9,7 @@
 #include <limits>
 #include <memory>
 #include <nanoflann.hpp>
+#include <unordered_set>
 #include <utility>
 
 #include "absl/strings/str_cat.h"
@@ -671,7 +672,90 @@ void Score(const PointCloud& query, const KdTree& tree, const PointCloud& place,
   if (within != nullptr) *within = query.empty() ? 0 : static_cast<double>(near) / count;
 }
 
+// The overlap's cells (metres): a place point is explained when a query point lies in its cell
+// or in one of the 26 around it (within 0.5 to 1.5 m: the query's points are one per 0.6 m
+// voxel); sectors of the query's azimuth coverage.
+constexpr float kOverlapCell = 0.5f;
+constexpr int kOverlapSectors = 72;
+
+int64_t OverlapKey(int64_t ix, int64_t iy, int64_t iz) {
+  return (ix & 0x1FFFFF) | ((iy & 0x1FFFFF) << 21) | ((iz & 0x1FFFFF) << 42);
+}
+
+int OverlapSector(double x, double y) {
+  const double a = internal::FastAtan2(y, x);  // [-pi, pi]
+  return std::clamp(static_cast<int>((a + kPi) / (2 * kPi) * kOverlapSectors), 0,
+                    kOverlapSectors - 1);
+}
+
 }  // namespace
+
+// What the query saw: its occupied cells, the azimuth sectors it has points in (and their
+// neighbours), its horizontal reach (the 95th percentile of its points' horizontal ranges) and
+// its height band.
+struct PreparedQuery::Coverage {
+  std::unordered_set<int64_t> cells;
+  std::array<bool, kOverlapSectors> sectors{};
+  double max_range = 0, min_z = 0, max_z = 0;
+
+  explicit Coverage(const PointCloud& query) {
+    std::vector<double> ranges;
+    std::array<bool, kOverlapSectors> seen{};
+    min_z = std::numeric_limits<double>::max();
+    max_z = std::numeric_limits<double>::lowest();
+    for (std::size_t i = 0; i < query.size(); ++i) {
+      const float* p = query.point(i);
+      cells.insert(OverlapKey(static_cast<int64_t>(std::floor(p[0] / kOverlapCell)),
+                              static_cast<int64_t>(std::floor(p[1] / kOverlapCell)),
+                              static_cast<int64_t>(std::floor(p[2] / kOverlapCell))));
+      const double r = std::hypot(p[0], p[1]);
+      ranges.push_back(r);
+      if (r >= 1.0) seen[OverlapSector(p[0], p[1])] = true;
+      min_z = std::min(min_z, static_cast<double>(p[2]));
+      max_z = std::max(max_z, static_cast<double>(p[2]));
+    }
+    for (int s = 0; s < kOverlapSectors; ++s) {
+      sectors[s] = seen[s] || seen[(s + 1) % kOverlapSectors] ||
+                   seen[(s + kOverlapSectors - 1) % kOverlapSectors];
+    }
+    if (!ranges.empty()) {
+      const std::size_t at = (ranges.size() - 1) * 95 / 100;
+      std::nth_element(ranges.begin(), ranges.begin() + static_cast<std::ptrdiff_t>(at),
+                       ranges.end());
+      max_range = ranges[at];
+    }
+  }
+
+  bool Occupied(double x, double y, double z) const {
+    const int64_t ix = static_cast<int64_t>(std::floor(x / kOverlapCell));
+    const int64_t iy = static_cast<int64_t>(std::floor(y / kOverlapCell));
+    const int64_t iz = static_cast<int64_t>(std::floor(z / kOverlapCell));
+    for (int64_t dx = -1; dx <= 1; ++dx)
+      for (int64_t dy = -1; dy <= 1; ++dy)
+        for (int64_t dz = -1; dz <= 1; ++dz)
+          if (cells.count(OverlapKey(ix + dx, iy + dy, iz + dz))) return true;
+    return false;
+  }
+
+  // Of `place` (in the place's frame), with p_place = Rz(yaw) q + t: the points inside the
+  // coverage, and the share of them explained.
+  void Overlap(const PointCloud& place, const Transform4& T, double* overlap, int* covered) const {
+    const double c = std::cos(T.yaw), s = std::sin(T.yaw);
+    int in = 0, explained = 0;
+    for (std::size_t i = 0; i < place.size(); ++i) {
+      const float* p = place.point(i);
+      const double dx = p[0] - T.t.x(), dy = p[1] - T.t.y(), z = p[2] - T.t.z();
+      const double x = c * dx + s * dy, y = -s * dx + c * dy;  // Rz(-yaw) (p - t)
+      const double r = std::hypot(x, y);
+      if (r < 1.0 || r > max_range || z < min_z - 0.5 || z > max_z + 0.5) continue;
+      if (!sectors[OverlapSector(x, y)]) continue;
+      ++in;
+      explained += Occupied(x, y, z);
+    }
+    *covered = in;
+    *overlap = in ? static_cast<double>(explained) / in : 0;
+  }
+};
 
 absl::Status RegistrationOptions::Validate() const {
   if (!(max_range > 0) || rings < 1 || sectors < 4 || yaw_hypotheses < 1 ||
@@ -712,6 +796,7 @@ absl::StatusOr<PreparedQuery> PreparedQuery::Prepare(const PointCloud& query,
   };
   p.coarse_ = subsample(options.coarse_points);
   p.fine_ = subsample(options.fine_points);
+  p.coverage_ = std::make_shared<const Coverage>(voxels);
   const Eigen::MatrixXf grid = PolarGrid(query, options);
   p.grid_.assign(grid.data(), grid.data() + grid.size());
   const bool plane = options.fine_metric == RegistrationOptions::FineMetric::kPointToPlane;
@@ -735,7 +820,10 @@ struct PreparedPlace::Impl {
         // The reach of the translation searches: up to shift_search, and 2 cells around.
         occupancy(cloud, o.shift_step, o.max_range + o.shift_search,
                   static_cast<int>(std::ceil(o.shift_search / o.shift_step)) + 3),
-        options(o) {
+        options(o),
+        overlap_sample(cloud.size() > RegistrationResult::kOverlapSample
+                           ? ResampleToN(cloud, RegistrationResult::kOverlapSample)
+                           : cloud) {
     if (o.orientation_hypotheses > 0) orientation = OrientationHistogram(cloud, tree);
   }
   PointCloud cloud;
@@ -745,6 +833,7 @@ struct PreparedPlace::Impl {
   Occupancy occupancy;
   RegistrationOptions options;
   std::vector<float> orientation;  // empty when orientation_hypotheses is 0
+  PointCloud overlap_sample;       // the points the overlap looks at
 };
 
 absl::StatusOr<PreparedPlace> PreparedPlace::Prepare(PointCloud place,
@@ -784,7 +873,8 @@ std::size_t PreparedPlace::bytes() const {
   const std::size_t n = impl_->cloud.size();
   return sizeof(Impl) + n * 3 * sizeof(float) + n * sizeof(uint32_t) + n / 5 * 48 +
          static_cast<std::size_t>(impl_->polar.size()) * sizeof(float) +
-         impl_->occupancy.occupied.size() + impl_->orientation.size() * sizeof(float);
+         impl_->occupancy.occupied.size() + impl_->orientation.size() * sizeof(float) +
+         impl_->overlap_sample.size() * 3 * sizeof(float);
 }
 
 absl::StatusOr<RegistrationResult> PreparedQuery::RegisterTo(const PointCloud& place) const {
@@ -903,6 +993,8 @@ absl::StatusOr<RegistrationResult> PreparedQuery::RegisterTo(const PreparedPlace
     }
   }
   best.ambiguity = Ambiguity(fine_, occupancy, best_T, options.shift_search);
+  coverage_->Overlap(P.overlap_sample, best_T, &best.overlap, &best.overlap_points);
+  best.place_points = static_cast<int>(place.size());
   best.translation = {best_T.t.x(), best_T.t.y(), best_T.t.z()};
   best.yaw = std::remainder(best_T.yaw, 2 * kPi);
   best.fitness = best_fit;
@@ -911,6 +1003,18 @@ absl::StatusOr<RegistrationResult> PreparedQuery::RegisterTo(const PreparedPlace
   best.query_points = static_cast<int>(fine_.size());
   return best;
 }
+
+namespace internal {
+double Overlap(const PointCloud& query, const PointCloud& place, double yaw,
+               const std::array<double, 3>& translation, int* covered) {
+  Transform4 T;
+  T.yaw = yaw;
+  T.t = Eigen::Vector3d(translation[0], translation[1], translation[2]);
+  double overlap = 0;
+  PreparedQuery::Coverage(query).Overlap(place, T, &overlap, covered);
+  return overlap;
+}
+}  // namespace internal
 
 absl::StatusOr<RegistrationResult> Register(const PointCloud& query, const PointCloud& place,
                                             const RegistrationOptions& options) {

@@ -24,6 +24,12 @@
 //      points; each step one Gauss-Newton update of (yaw, x, y, z).
 // fitness = the share of query points whose nearest place point lies within
 // `inlier_distance` after alignment; rmse = the RMS distance of those inliers.
+// overlap = the same question the other way round, within what the query could have seen: of
+// the place's points (a subsample) that fall, in the query's frame, inside the query's
+// coverage (its occupied azimuth sectors, within its horizontal range and height band), the
+// share with a query point near them. Fitness alone is high for a sparse or narrow query laid
+// on a dense place (most of its points land near something); overlap is then low, because most
+// of what the place holds where the query looked is not in the query.
 
 #include <array>
 #include <memory>
@@ -103,6 +109,12 @@ struct RegistrationResult {
   // +-shift_search, over the same share at the estimate. Near 1 = another position along the
   // street fits as well (an empty road, a row of trees): the estimate is not pinned down.
   double ambiguity = 0;
+  // The share of the place's covered points explained by the query (see the top of this file);
+  // 0 when none is covered. overlap_points: how many were covered (of at most kOverlapSample).
+  double overlap = 0;
+  int overlap_points = 0;
+  int place_points = 0;  // the place's points (overlap_points are of a subsample of them)
+  static constexpr int kOverlapSample = 600;
   int iterations = 0;
   int query_points = 0;
 
@@ -112,6 +124,11 @@ struct RegistrationResult {
 
 class PreparedPlace;
 namespace internal {
+// RegistrationResult::overlap of `place` for a query whose (voxelled) points are `query`, at
+// p_place = Rz(yaw) q + translation; `covered`: the place points inside the query's coverage.
+// Exposed for tests: every place point is looked at (RegisterTo looks at a subsample).
+double Overlap(const PointCloud& query, const PointCloud& place, double yaw,
+               const std::array<double, 3>& translation, int* covered);
 // The counts of BestShift's and Ambiguity's translation search (exposed for tests): how many
 // of `query`'s points, turned by `yaw`, fall on occupied cells of the place's occupancy grid
 // after a shift of (x0 + ix * step, y0 + iy * step) cells, for ix, iy in [0, count),
@@ -160,6 +177,10 @@ class PreparedQuery {
   std::vector<std::array<float, 3>> fine_normals_;
   std::vector<float> grid_;         // rings x sectors, row-major
   std::vector<float> orientation_;  // the orientation histogram (empty when turned off)
+  struct Coverage;                  // what the query saw, for the overlap
+  std::shared_ptr<const Coverage> coverage_;
+  friend double internal::Overlap(const PointCloud&, const PointCloud&, double,
+                                  const std::array<double, 3>&, int*);
 };
 
 namespace internal {

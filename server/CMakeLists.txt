@@ -1,4 +1,9 @@
 # server/: stores (SQLite, PostgreSQL), index (FAISS), batcher, core and the gRPC service.
+# The loop-closure decision alone (hitpr-verify-eval applies it too).
+add_library(hitpr_verification verification.cc types.cc)
+target_link_libraries(hitpr_verification PUBLIC hitpr_registration hitpr_common absl::str_format
+  PRIVATE hitpr_warnings)
+
 add_library(hitpr_server_core
   auth.cc
   batcher.cc
@@ -16,10 +21,9 @@ add_library(hitpr_server_core
   store.cc
   store_factory.cc
   store_postgres.cc
-  store_sqlite.cc
-  types.cc)
+  store_sqlite.cc)
 target_link_libraries(hitpr_server_core
-  PUBLIC hitpr_model hitpr_pointcloud hitpr_registration hitpr_common
+  PUBLIC hitpr_model hitpr_pointcloud hitpr_registration hitpr_verification hitpr_common
   PRIVATE faiss SQLite::SQLite3 PkgConfig::LIBPQ spdlog::spdlog hitpr_sha256 hitpr_warnings)
 
 add_library(hitpr_server_grpc grpc/health.cc grpc/service.cc grpc/server.cc grpc/ingest.cc grpc/snapshots.cc grpc/interceptor.cc grpc/decode.cc)

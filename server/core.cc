@@ -20,6 +20,7 @@
 #include "pointcloud/registration.h"
 #include "server/metrics.h"
 #include "server/store_factory.h"
+#include "server/verification.h"
 
 namespace hitpr::server {
 
@@ -928,13 +929,21 @@ absl::Status MapCore::Verify(const MapEntry& map, const PointCloud& query_geomet
     for (std::size_t j = 0; j < missing.size(); ++j) stored[missing_at[j]] = std::move(got[j]);
   }
   const MapSettings& s = map.record.settings;
-  absl::StatusOr<pointcloud::PreparedQuery> prepared = absl::FailedPreconditionError("no geometry");
+  absl::StatusOr<pointcloud::PreparedQuery> prepared = absl::FailedPreconditionError(
+      absl::StrCat("the query keeps ", query_geometry.size(), " geometry points; at least ",
+                   kMinGeometryPoints, " are needed"));
   if (query_geometry.size() >= kMinGeometryPoints)
     prepared = pointcloud::PreparedQuery::Prepare(query_geometry);
   for (std::size_t i = 0; i < n; ++i) {
     Match& m = matches[i];
-    if (!prepared.ok() || (!places[i] && stored[i].empty())) {
+    if (!prepared.ok()) {
       m.verification = Verification::kNotVerifiable;
+      m.verification_reason = std::string(prepared.status().message());
+      continue;
+    }
+    if (!places[i] && stored[i].empty()) {
+      m.verification = Verification::kNotVerifiable;
+      m.verification_reason = "the place has no stored geometry";
       continue;
     }
     if (std::chrono::steady_clock::now() >= deadline) {
@@ -949,11 +958,13 @@ absl::Status MapCore::Verify(const MapEntry& map, const PointCloud& query_geomet
         // candidate cannot be verified.
         spdlog::error("map {}: {}", Quoted(map.record.name), std::string(place.status().message()));
         m.verification = Verification::kNotVerifiable;
+        m.verification_reason = "the place's stored geometry is damaged";
         continue;
       }
       auto ready = pointcloud::PreparedPlace::Prepare(std::move(*place));
       if (!ready.ok()) {
         m.verification = Verification::kNotVerifiable;
+        m.verification_reason = std::string(ready.status().message());
         continue;
       }
       place_cache_->Put(map.generation, m.place.id, *ready);
@@ -962,17 +973,18 @@ absl::Status MapCore::Verify(const MapEntry& map, const PointCloud& query_geomet
     auto r = prepared->RegisterTo(*places[i]);
     if (!r.ok()) {
       m.verification = Verification::kNotVerifiable;
+      m.verification_reason = std::string(r.status().message());
       continue;
     }
     m.fitness = r->fitness;
     m.rmse = r->rmse;
     m.ambiguity = r->ambiguity;
+    m.overlap = r->overlap;
     m.relative_pose.position = r->translation;
     m.relative_pose.orientation = r->orientation();
-    m.verification = r->fitness >= s.verify_min_fitness && r->rmse <= s.verify_max_rmse &&
-                             r->ambiguity <= s.verify_max_ambiguity
-                         ? Verification::kVerified
-                         : Verification::kRejected;
+    m.verification_reason = RejectionReason(*r, s);
+    m.verification =
+        m.verification_reason.empty() ? Verification::kVerified : Verification::kRejected;
   }
   // Verified matches first, the best fitness (the most of the query on the place) first among
   // them: of two verified places along a street, the nearer overlaps more. The others keep the

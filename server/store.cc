@@ -121,7 +121,8 @@ std::string EncodeSettings(const MapSettings& s) {
       ";hnsw_m=", s.hnsw_m, ";ivf_nlist=", s.ivf_nlist, ";ivf_nprobe=", s.ivf_nprobe,
       ";pca_dim=", s.pca_dim, ";store_geometry=", s.store_geometry ? 1 : 0,
       ";store_source=", s.store_source ? 1 : 0, ";verify_min_fitness=", s.verify_min_fitness,
-      ";verify_max_rmse=", s.verify_max_rmse, ";verify_max_ambiguity=", s.verify_max_ambiguity);
+      ";verify_max_rmse=", s.verify_max_rmse, ";verify_max_ambiguity=", s.verify_max_ambiguity,
+      ";verify_min_overlap=", s.verify_min_overlap);
 }
 
 absl::StatusOr<MapSettings> DecodeSettings(const std::string& text) {
@@ -155,12 +156,13 @@ absl::StatusOr<MapSettings> DecodeSettings(const std::string& text) {
       (p[0] == "store_geometry" ? s.store_geometry : s.store_source) = p[1] == "1";
       continue;
     }
-    // ... nor verify_max_ambiguity.
+    // ... nor verify_max_ambiguity, nor verify_min_overlap (those maps take today's default).
     if (p[0] == "verify_min_fitness" || p[0] == "verify_max_rmse" ||
-        p[0] == "verify_max_ambiguity") {
-      double* v = p[0] == "verify_min_fitness" ? &s.verify_min_fitness
-                  : p[0] == "verify_max_rmse"  ? &s.verify_max_rmse
-                                               : &s.verify_max_ambiguity;
+        p[0] == "verify_max_ambiguity" || p[0] == "verify_min_overlap") {
+      double* v = p[0] == "verify_min_fitness"     ? &s.verify_min_fitness
+                  : p[0] == "verify_max_rmse"      ? &s.verify_max_rmse
+                  : p[0] == "verify_max_ambiguity" ? &s.verify_max_ambiguity
+                                                   : &s.verify_min_overlap;
       if (!absl::SimpleAtod(p[1], v) || !std::isfinite(*v)) {
         return absl::DataLossError(absl::StrCat("map settings '", text, "': bad '", kv, "'"));
       }

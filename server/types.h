@@ -53,6 +53,9 @@ struct MapSettings {
   double verify_max_rmse = kDefaultVerifyMaxRmse;
   // ... and ambiguity (pointcloud::RegistrationResult::ambiguity) at most this.
   double verify_max_ambiguity = kDefaultVerifyMaxAmbiguity;
+  // ... and overlap (pointcloud::RegistrationResult::overlap: the share of the place's points
+  // where the query looked that the query explains) at least this.
+  double verify_min_overlap = kDefaultVerifyMinOverlap;
 
   // Calibrated on kitti-bev 00 (docs/verification.md): the lowest fitness with precision >= 99 %
   // was 0.76; 0.78 leaves a margin.
@@ -60,6 +63,16 @@ struct MapSettings {
   static constexpr double kDefaultVerifyMaxRmse = 0.3;
   // Calibrated on kitti-bev 00 as well (docs/verification.md, "Thresholds").
   static constexpr double kDefaultVerifyMaxAmbiguity = 0.92;
+  static constexpr double kAmbiguityOff = 10;  // verify_max_ambiguity at this: no ambiguity check
+  // The share of the place's sampled points (pointcloud::RegistrationResult::kOverlapSample)
+  // that the query must explain (server/verification.h; docs/verification.md, "The decision").
+  static constexpr double kMinCorroboratedPlaceShare = 0.15;
+  // Chosen on kitti-bev 00 frames 0-2999 (docs/verification.md, "The decision"): every correct
+  // claim of a full scan had an overlap of at least 0.88.
+  static constexpr double kDefaultVerifyMinOverlap = 0.5;
+  // ... and overlap at least ambiguity plus this (chosen there as well: 0.03 was the least that
+  // left no verified claim more than 20 m away on 40-, 70- and 120-degree views).
+  static constexpr double kOverlapOverAmbiguity = 0.05;
 };
 
 struct MapRecord {
@@ -120,6 +133,8 @@ struct Match {
   double fitness = 0;
   double rmse = 0;
   double ambiguity = 0;
+  double overlap = 0;
+  std::string verification_reason;  // kRejected / kNotVerifiable: why
 };
 
 // QueryPlace's verification request.

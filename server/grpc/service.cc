@@ -83,7 +83,9 @@ absl::StatusOr<MapSettings> FromProto(const v1::MapSettings& s, const MapSetting
                              Threshold{"verify_max_rmse", s.verify_max_rmse(), 10, " m",
                                        "(0, 10] m", &m.verify_max_rmse},
                              Threshold{"verify_max_ambiguity", s.verify_max_ambiguity(), 10, "",
-                                       "(0, 10] (10 = off)", &m.verify_max_ambiguity}}) {
+                                       "(0, 10] (10 = off)", &m.verify_max_ambiguity},
+                             Threshold{"verify_min_overlap", s.verify_min_overlap(), 1, "",
+                                       "a share in (0, 1]", &m.verify_min_overlap}}) {
     if (t.value == 0) continue;
     if (!(t.value > 0 && t.value <= t.max)) {
       return absl::InvalidArgumentError(absl::StrCat("settings.", t.name, " = ", t.value, t.unit,
@@ -107,6 +109,7 @@ void ToProto(const MapSettings& m, v1::MapSettings* s) {
   s->set_verify_min_fitness(m.verify_min_fitness);
   s->set_verify_max_rmse(m.verify_max_rmse);
   s->set_verify_max_ambiguity(m.verify_max_ambiguity);
+  s->set_verify_min_overlap(m.verify_min_overlap);
 }
 
 void ToProto(const PoseData& p, v1::Pose* pose) {
@@ -155,7 +158,9 @@ void MatchesToProto(const std::vector<Match>& matches, v1::QueryPlaceResponse* o
       pm->set_fitness(static_cast<float>(m.fitness));
       pm->set_rmse(static_cast<float>(m.rmse));
       pm->set_ambiguity(static_cast<float>(m.ambiguity));
+      pm->set_overlap(static_cast<float>(m.overlap));
     }
+    pm->set_verification_reason(m.verification_reason);
   }
 }
 

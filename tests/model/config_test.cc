@@ -124,8 +124,7 @@ TEST(ConfigTest, EveryPartRoundTripsItsJsonExactly) {
   EXPECT_EQ(c->polar.dim(), 88);
   EXPECT_EQ(c->local.feature_dim(), 24);
   EXPECT_EQ(c->descriptor_dim(), 256 + 88 + 960);
-  EXPECT_EQ(c->ShortId(),
-            "lite+yaw_invariant=2 isotropic gem-pool +polar 8x11 +local 40x24 (1304-d)");
+  EXPECT_EQ(c->ShortId(), "lite isotropic gem-pool +polar 8x11 +local 40x24 (1304-d)");
   // A weight that is not a whole percent has no JSON form: refused, naming it.
   HiTPRConfig bad = *c;
   bad.local.weight = 2.245;

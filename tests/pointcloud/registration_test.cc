@@ -217,6 +217,70 @@ TEST(RegistrationTest, AnotherPlaceFitsFarWorseThanTheSamePlace) {
   EXPECT_LT(wrong->fitness, 0.5 * right->fitness) << wrong->fitness << " vs " << right->fitness;
 }
 
+// The overlap counted by hand: a query that saw one wall (x 5..15 m at y = 3, z 0..2, points
+// every 0.25 m). The place holds that wall, a pole where the query looked (x 10, y 6: inside
+// the wall's azimuth sectors and range, 3 m from the wall, so unexplained), a wall behind the
+// sensor (y = -3: outside the query's sectors) and points beyond its reach (x 40): covered are
+// the first wall and the pole, explained the wall alone.
+TEST(RegistrationTest, OverlapCountsThePlacePointsWhereTheQueryLookedAndExplains) {
+  PointCloud wall, place;
+  int wall_points = 0;
+  for (float x = 5; x <= 15.001f; x += 0.25f) {
+    for (float z = 0; z <= 2.001f; z += 0.25f) {
+      wall.Add(x, 3, z);
+      place.Add(x, 3, z);
+      ++wall_points;
+      place.Add(x, -3, z);  // behind: another azimuth
+    }
+  }
+  const int pole_points = 9;
+  for (int i = 0; i < pole_points; ++i) place.Add(10, 6, 0.25f * i);
+  for (float z = 0; z <= 2; z += 0.5f) place.Add(40, 3, z);  // beyond the query's range
+  int covered = 0;
+  const double overlap = internal::Overlap(wall, place, 0, {0, 0, 0}, &covered);
+  // The wall's far end lies beyond the query's 95th-percentile range: those few place points
+  // are not covered, on either side of the count.
+  EXPECT_LE(covered, wall_points + pole_points);
+  EXPECT_GE(covered, wall_points * 9 / 10 + pole_points);
+  EXPECT_DOUBLE_EQ(overlap, static_cast<double>(covered - pole_points) / covered);
+  // The same place moved by a known pose, with the pose given: the same count. Shifted by 2 m
+  // instead (the wrong pose), the wall is no longer explained.
+  PointCloud moved;
+  const double yaw = 0.7, tx = 3, ty = -2;
+  for (std::size_t i = 0; i < place.size(); ++i) {
+    const float* p = place.point(i);
+    moved.Add(static_cast<float>(std::cos(yaw) * p[0] - std::sin(yaw) * p[1] + tx),
+              static_cast<float>(std::sin(yaw) * p[0] + std::cos(yaw) * p[1] + ty), p[2]);
+  }
+  int moved_covered = 0;
+  EXPECT_NEAR(internal::Overlap(wall, moved, yaw, {tx, ty, 0}, &moved_covered), overlap, 1e-9);
+  EXPECT_EQ(moved_covered, covered);
+  EXPECT_LT(internal::Overlap(wall, place, 0, {0, 2, 0}, &covered), 0.2);
+}
+
+// A narrow view of a place against the whole place: fitness and overlap are both high; the
+// same narrow view registered on another place may fit (its few points land near something),
+// but explains little of what that place holds where it looked.
+TEST(RegistrationTest, OverlapIsHighForTheSamePlaceSeenNarrowly) {
+  SyntheticScene scene = MakeStreetScene(SceneOptions{});
+  const PointCloud place = Scan(scene, 40, 0, 0, 1);
+  const PointCloud full = Scan(scene, 41, 0.5, 0.3, 2);
+  PointCloud wedge;  // +-35 degrees of forward
+  for (std::size_t i = 0; i < full.size(); ++i) {
+    if (std::abs(std::atan2(full.y(i), full.x(i))) <= 35 * kPi / 180) wedge.AddFrom(full, i);
+  }
+  auto same = Register(wedge, place);
+  ASSERT_TRUE(same.ok()) << same.status();
+  EXPECT_GT(same->overlap, 0.7);
+  EXPECT_GT(same->overlap_points, 30);
+  auto whole = Register(full, place);
+  ASSERT_TRUE(whole.ok());
+  EXPECT_GT(whole->overlap, 0.7);
+  auto other = Register(wedge, Scan(scene, 120, 100, kPi, 3));
+  ASSERT_TRUE(other.ok());
+  EXPECT_LT(other->overlap, same->overlap - 0.2) << other->overlap << " vs " << same->overlap;
+}
+
 TEST(RegistrationTest, RefusesTooFewPointsAndBadOptions) {
   PointCloud few;
   for (int i = 0; i < 5; ++i) few.Add(static_cast<float>(i), 0, 0);

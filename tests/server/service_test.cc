@@ -410,9 +410,12 @@ TEST(ServiceTest, VerifiedQueriesCarryTheRelativePose) {
   const auto& q = best.relative_pose().orientation();
   EXPECT_NEAR(2 * std::atan2(q.z(), q.w()), 3.0, 0.02);
   EXPECT_GE(best.fitness(), 0.5f);
+  EXPECT_GE(best.overlap(), MapSettings::kDefaultVerifyMinOverlap);
+  EXPECT_EQ(best.verification_reason(), "");
   for (const auto& m : resp.matches()) {
     if (m.verification() == v1::Match::VERIFICATION_REJECTED) {
       EXPECT_FALSE(m.verified());
+      EXPECT_NE(m.verification_reason(), "");  // the bound it missed travels with it
     }
   }
   // Geometry of both kinds of place.
@@ -455,6 +458,17 @@ TEST(ServiceTest, VerifiedQueriesCarryTheRelativePose) {
   EXPECT_DOUBLE_EQ(cr.map().settings().verify_max_rmse(), MapSettings::kDefaultVerifyMaxRmse);
   EXPECT_DOUBLE_EQ(cr.map().settings().verify_max_ambiguity(),
                    MapSettings::kDefaultVerifyMaxAmbiguity);
+  EXPECT_DOUBLE_EQ(cr.map().settings().verify_min_overlap(), MapSettings::kDefaultVerifyMinOverlap);
+  c.set_name("overlap");
+  c.mutable_settings()->set_verify_min_overlap(0.7);
+  ASSERT_TRUE(r.stub->CreateMap(Ctx().get(), c, &cr).ok());
+  EXPECT_DOUBLE_EQ(cr.map().settings().verify_min_overlap(), 0.7);
+  c.mutable_settings()->set_verify_min_overlap(1.5);
+  c.set_name("bad-overlap");
+  auto bad_overlap = r.stub->CreateMap(Ctx().get(), c, &cr);
+  EXPECT_EQ(bad_overlap.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_THAT(bad_overlap.error_message(), HasSubstr("settings.verify_min_overlap = 1.5"));
+  c.mutable_settings()->set_verify_min_overlap(0);
   c.set_name("off");
   c.mutable_settings()->set_verify_max_ambiguity(10);
   ASSERT_TRUE(r.stub->CreateMap(Ctx().get(), c, &cr).ok());

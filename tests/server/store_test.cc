@@ -113,13 +113,16 @@ TEST(StoreTest, SettingsEncoding) {
   // default.
   s.verify_min_fitness = 0.7;
   s.verify_max_ambiguity = 0.85;
+  s.verify_min_overlap = 0.65;
   back = DecodeSettings(EncodeSettings(s));
   ASSERT_TRUE(back.ok());
   EXPECT_DOUBLE_EQ(back->verify_min_fitness, 0.7);
   EXPECT_DOUBLE_EQ(back->verify_max_ambiguity, 0.85);
+  EXPECT_DOUBLE_EQ(back->verify_min_overlap, 0.65);
   auto old = DecodeSettings("pipeline=bev;verify_min_fitness=0.8;verify_max_rmse=0.3");
   ASSERT_TRUE(old.ok());
   EXPECT_DOUBLE_EQ(old->verify_max_ambiguity, MapSettings::kDefaultVerifyMaxAmbiguity);
+  EXPECT_DOUBLE_EQ(old->verify_min_overlap, MapSettings::kDefaultVerifyMinOverlap);
   EXPECT_FALSE(DecodeSettings("verify_max_ambiguity=nan").ok());
 }
 

@@ -1,6 +1,7 @@
 // Loop-closure verification in the query, at the core: stored geometry, the
 // relative pose of the right candidate, and what is reported for places without geometry.
 
+#include <gmock/gmock.h>
 #include <gtest/gtest.h>
 #include <sqlite3.h>
 
@@ -12,6 +13,7 @@
 #include "server/core.h"
 #include "server/place_cache.h"
 #include "server/store.h"
+#include "server/verification.h"
 #include "tests/server/test_util.h"
 #include "tests/test_support.h"
 
@@ -110,6 +112,9 @@ TEST_F(VerifyTest, TheRightPlaceIsVerifiedFirstWithItsRelativePoseAtAnyHeading) 
               1.0 * kPi / 180);
     EXPECT_GE(match.fitness, MapSettings::kDefaultVerifyMinFitness);
     EXPECT_LE(match.rmse, MapSettings::kDefaultVerifyMaxRmse);
+    EXPECT_GE(match.overlap, MapSettings::kDefaultVerifyMinOverlap);
+    EXPECT_GE(match.overlap, match.ambiguity + MapSettings::kOverlapOverAmbiguity);
+    EXPECT_EQ(match.verification_reason, "");
   }
   // Without verify nothing is registered, and the order is the descriptor's.
   auto plain = core->Query("m", CloudInput{Scan(query, 7), true}, 8, {}, Later());
@@ -125,7 +130,24 @@ TEST_F(VerifyTest, TheRightPlaceIsVerifiedFirstWithItsRelativePoseAtAnyHeading) 
   verify.k = 50;
   auto far = core->Query("m", CloudInput{Scan({120, 100, 0.3}, 9), true}, 8, {}, Later(), verify);
   ASSERT_TRUE(far.ok());
-  for (const Match& match : *far) EXPECT_EQ(match.verification, Verification::kRejected);
+  for (const Match& match : *far) {
+    EXPECT_EQ(match.verification, Verification::kRejected);
+    EXPECT_NE(match.verification_reason, "");  // which bound it missed, with the values
+  }
+  // A query too sparse to verify says so, on every candidate it cannot check.
+  PointCloud sparse;
+  const PointCloud full = Scan(query, 7);
+  for (std::size_t i = 0; i < full.size() && sparse.size() < 40; i += full.size() / 40)
+    sparse.AddFrom(full, i);
+  auto thin = core->Query("m", CloudInput{sparse, true}, 2, {}, Later(), verify);
+  if (thin.ok()) {  // the pipeline may refuse so few points outright: that is an answer too
+    for (const Match& match : *thin) {
+      EXPECT_EQ(match.verification, Verification::kNotVerifiable);
+      EXPECT_THAT(match.verification_reason, ::testing::HasSubstr("geometry points; at least"));
+    }
+  } else {
+    EXPECT_EQ(thin.status().code(), absl::StatusCode::kInvalidArgument);
+  }
   // The geometry is durable: after a restart the same query verifies the same place.
   core.reset();
   core = Open(dir);
@@ -158,6 +180,7 @@ TEST_F(VerifyTest, PlacesWithoutGeometryAreNotVerifiableNeverRejected) {
   ASSERT_EQ(m->size(), 4u);
   EXPECT_EQ((*m)[0].verification, Verification::kNotVerifiable);
   EXPECT_EQ((*m)[1].verification, Verification::kNotVerifiable);
+  EXPECT_EQ((*m)[0].verification_reason, "the place has no stored geometry");
   EXPECT_EQ((*m)[2].verification, Verification::kNotChecked);  // beyond verify_k
   // Model input without a metric scale has no geometry either (a PointNetVLAD submap).
   ASSERT_TRUE(core->CreateMap("on", {}).ok());
@@ -268,6 +291,38 @@ TEST_F(VerifyTest, PreparedCandidatesAreReusedAndNeverOutliveTheirMap) {
   const PlaceCache::Stats c = core->Stats().verify_cache;
   EXPECT_EQ(c.hits, 8u);
   EXPECT_EQ(c.misses, 16u);
+}
+
+// The decision's rule, bound by bound, with the values in the reason.
+TEST(VerificationTest, TheDecisionNamesEveryBoundItMisses) {
+  MapSettings s;  // the defaults
+  pointcloud::RegistrationResult r;
+  r.fitness = 0.9;
+  r.rmse = 0.2;
+  r.ambiguity = 0.6;
+  r.overlap = 0.8;
+  r.overlap_points = 400;
+  r.place_points = 3000;  // sampled: 600; 15 % of them: 90
+  EXPECT_EQ(RejectionReason(r, s), "");
+  r.overlap = 0.64;  // below ambiguity + 0.05
+  EXPECT_EQ(RejectionReason(r, s),
+            "overlap 0.64 < ambiguity 0.60 + 0.05 (another position fits the query about as "
+            "well as this pose explains the place)");
+  s.verify_max_ambiguity = MapSettings::kAmbiguityOff;  // that comparison goes with the check
+  EXPECT_EQ(RejectionReason(r, s), "");
+  s = MapSettings{};
+  r.overlap = 0.8;
+  r.overlap_points = 100;  // explains 80 of 600 sampled: a narrow view
+  EXPECT_EQ(RejectionReason(r, s),
+            "the query corroborates 80 of the 600 place points looked at; at least 90 are needed "
+            "(too narrow or too sparse a view to close a loop)");
+  r.place_points = 200;  // a small place: 15 % of its 200 points is 30
+  EXPECT_EQ(RejectionReason(r, s), "");
+  r.fitness = 0.5;
+  r.overlap = 0.3;
+  EXPECT_EQ(RejectionReason(r, s),
+            "fitness 0.50 < 0.78; overlap 0.30 < 0.50 (of 100 place points where the query "
+            "looked)");
 }
 
 TEST(PlaceCacheTest, EvictsTheLeastRecentlyUsedBeyondItsBytes) {

@@ -1,0 +1,43 @@
+#include "server/verification.h"
+
+#include <algorithm>
+#include <cmath>
+#include <vector>
+
+#include "absl/strings/str_format.h"
+#include "absl/strings/str_join.h"
+
+namespace hitpr::server {
+
+std::string RejectionReason(const pointcloud::RegistrationResult& r, const MapSettings& s) {
+  std::vector<std::string> why;
+  if (r.fitness < s.verify_min_fitness)
+    why.push_back(absl::StrFormat("fitness %.2f < %.2f", r.fitness, s.verify_min_fitness));
+  if (r.rmse > s.verify_max_rmse)
+    why.push_back(absl::StrFormat("rmse %.2f m > %.2f m", r.rmse, s.verify_max_rmse));
+  if (r.ambiguity > s.verify_max_ambiguity)
+    why.push_back(absl::StrFormat("ambiguity %.2f > %.2f", r.ambiguity, s.verify_max_ambiguity));
+  if (r.overlap < s.verify_min_overlap) {
+    why.push_back(absl::StrFormat("overlap %.2f < %.2f (of %d place points where the query looked)",
+                                  r.overlap, s.verify_min_overlap, r.overlap_points));
+  } else if (s.verify_max_ambiguity < MapSettings::kAmbiguityOff &&
+             r.overlap < r.ambiguity + MapSettings::kOverlapOverAmbiguity) {
+    why.push_back(absl::StrFormat(
+        "overlap %.2f < ambiguity %.2f + %.2f (another position fits the query about as well as "
+        "this pose explains the place)",
+        r.overlap, r.ambiguity, MapSettings::kOverlapOverAmbiguity));
+  }
+  const int sampled = std::min<int>(r.place_points, pointcloud::RegistrationResult::kOverlapSample);
+  const int explained = static_cast<int>(std::lround(r.overlap * r.overlap_points));
+  const int needed =
+      static_cast<int>(std::ceil(MapSettings::kMinCorroboratedPlaceShare * sampled - 1e-9));
+  if (explained < needed) {
+    why.push_back(absl::StrFormat(
+        "the query corroborates %d of the %d place points looked at; at least %d are needed (too "
+        "narrow or too sparse a view to close a loop)",
+        explained, sampled, needed));
+  }
+  return absl::StrJoin(why, "; ");
+}
+
+}  // namespace hitpr::server

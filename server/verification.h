@@ -1,0 +1,29 @@
+#pragma once
+
+// The loop-closure decision on one registration (docs/verification.md, "The decision"): the
+// one rule that the server and hitpr-verify-eval both apply. Plain types only: no core, no
+// store, no proto.
+
+#include <string>
+
+#include "pointcloud/registration.h"
+#include "server/types.h"
+
+namespace hitpr::server {
+
+// Why a registration is not a verified loop closure under a map's thresholds, each bound it
+// misses with its value, e.g. "fitness 0.61 < 0.78; overlap 0.20 < 0.60 (of 212 place points
+// where the query looked)"; empty: verified. A match is verified when
+//   fitness >= verify_min_fitness, rmse <= verify_max_rmse, ambiguity <= verify_max_ambiguity,
+//   overlap >= verify_min_overlap,
+//   and, unless the ambiguity check is off (verify_max_ambiguity >= 10),
+//   overlap >= ambiguity + kOverlapOverAmbiguity:
+//   the pose must explain more of what the place holds where the query looked than another
+//   position a few metres along explains of the query. A narrow or sparse view of a street
+//   fits many streets (high fitness, ambiguity near 1) but explains little of each;
+//   and the place points the query explains (overlap x overlap_points) are at least
+//   kMinCorroboratedPlaceShare of the place's sampled points: a view that corroborates a small
+//   part of a place (a 40-degree wedge, a few hundred points) cannot close a loop.
+std::string RejectionReason(const pointcloud::RegistrationResult& r, const MapSettings& s);
+
+}  // namespace hitpr::server
