@@ -11,6 +11,9 @@ namespace hitpr::server {
 
 std::string RejectionReason(const pointcloud::RegistrationResult& r, const MapSettings& s) {
   std::vector<std::string> why;
+  const int sampled = std::min<int>(r.place_points, pointcloud::RegistrationResult::kOverlapSample);
+  // A partial view: the query looked at less of the place than kPartialViewShare of it.
+  const bool partial = r.overlap_points < MapSettings::kPartialViewShare * sampled;
   if (r.fitness < s.verify_min_fitness)
     why.push_back(absl::StrFormat("fitness %.2f < %.2f", r.fitness, s.verify_min_fitness));
   if (r.rmse > s.verify_max_rmse)
@@ -20,20 +23,21 @@ std::string RejectionReason(const pointcloud::RegistrationResult& r, const MapSe
   if (r.overlap < s.verify_min_overlap) {
     why.push_back(absl::StrFormat("overlap %.2f < %.2f (of %d place points where the query looked)",
                                   r.overlap, s.verify_min_overlap, r.overlap_points));
-  } else if (s.verify_max_ambiguity < MapSettings::kAmbiguityOff &&
-             r.overlap < r.ambiguity + MapSettings::kOverlapOverAmbiguity) {
-    why.push_back(absl::StrFormat(
-        "overlap %.2f < ambiguity %.2f + %.2f (another position fits the query about as well as "
-        "this pose explains the place)",
-        r.overlap, r.ambiguity, MapSettings::kOverlapOverAmbiguity));
   }
-  const int sampled = std::min<int>(r.place_points, pointcloud::RegistrationResult::kOverlapSample);
+  if (partial && s.verify_max_ambiguity < MapSettings::kAmbiguityOff &&
+      r.overlap >= s.verify_min_overlap &&
+      r.overlap < r.ambiguity + MapSettings::kOverlapOverAmbiguity) {
+    why.push_back(absl::StrFormat(
+        "a partial view (%d of %d place points where it looked): overlap %.2f < ambiguity %.2f "
+        "+ %.2f (another position fits the query about as well as this pose explains the place)",
+        r.overlap_points, sampled, r.overlap, r.ambiguity, MapSettings::kOverlapOverAmbiguity));
+  }
   const int explained = static_cast<int>(std::lround(r.overlap * r.overlap_points));
   const int needed =
       static_cast<int>(std::ceil(MapSettings::kMinCorroboratedPlaceShare * sampled - 1e-9));
   if (explained < needed) {
     why.push_back(absl::StrFormat(
-        "the query corroborates %d of the %d place points looked at; at least %d are needed (too "
+        "the query corroborates %d of the place's %d sampled points; at least %d are needed (too "
         "narrow or too sparse a view to close a loop)",
         explained, sampled, needed));
   }

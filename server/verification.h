@@ -16,7 +16,8 @@ namespace hitpr::server {
 // where the query looked)"; empty: verified. A match is verified when
 //   fitness >= verify_min_fitness, rmse <= verify_max_rmse, ambiguity <= verify_max_ambiguity,
 //   overlap >= verify_min_overlap,
-//   and, unless the ambiguity check is off (verify_max_ambiguity >= 10),
+//   and, for a partial view (the query looked at less than kPartialViewShare of the place's
+//   sampled points) unless the ambiguity check is off (verify_max_ambiguity >= 10),
 //   overlap >= ambiguity + kOverlapOverAmbiguity:
 //   the pose must explain more of what the place holds where the query looked than another
 //   position a few metres along explains of the query. A narrow or sparse view of a street

@@ -113,7 +113,6 @@ TEST_F(VerifyTest, TheRightPlaceIsVerifiedFirstWithItsRelativePoseAtAnyHeading) 
     EXPECT_GE(match.fitness, MapSettings::kDefaultVerifyMinFitness);
     EXPECT_LE(match.rmse, MapSettings::kDefaultVerifyMaxRmse);
     EXPECT_GE(match.overlap, MapSettings::kDefaultVerifyMinOverlap);
-    EXPECT_GE(match.overlap, match.ambiguity + MapSettings::kOverlapOverAmbiguity);
     EXPECT_EQ(match.verification_reason, "");
   }
   // Without verify nothing is registered, and the order is the descriptor's.
@@ -304,17 +303,21 @@ TEST(VerificationTest, TheDecisionNamesEveryBoundItMisses) {
   r.overlap_points = 400;
   r.place_points = 3000;  // sampled: 600; 15 % of them: 90
   EXPECT_EQ(RejectionReason(r, s), "");
-  r.overlap = 0.64;  // below ambiguity + 0.05
+  r.overlap = 0.64;  // below ambiguity + 0.05, on a partial view (400 of 600 < 70 %)
   EXPECT_EQ(RejectionReason(r, s),
-            "overlap 0.64 < ambiguity 0.60 + 0.05 (another position fits the query about as "
-            "well as this pose explains the place)");
+            "a partial view (400 of 600 place points where it looked): overlap 0.64 < ambiguity "
+            "0.60 + 0.05 (another position fits the query about as well as this pose explains "
+            "the place)");
+  r.overlap_points = 450;  // 75 %: a full view, where the comparison does not apply
+  EXPECT_EQ(RejectionReason(r, s), "");
+  r.overlap_points = 400;
   s.verify_max_ambiguity = MapSettings::kAmbiguityOff;  // that comparison goes with the check
   EXPECT_EQ(RejectionReason(r, s), "");
   s = MapSettings{};
   r.overlap = 0.8;
   r.overlap_points = 100;  // explains 80 of 600 sampled: a narrow view
   EXPECT_EQ(RejectionReason(r, s),
-            "the query corroborates 80 of the 600 place points looked at; at least 90 are needed "
+            "the query corroborates 80 of the place's 600 sampled points; at least 90 are needed "
             "(too narrow or too sparse a view to close a loop)");
   r.place_points = 200;  // a small place: 15 % of its 200 points is 30
   EXPECT_EQ(RejectionReason(r, s), "");
