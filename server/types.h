@@ -74,11 +74,12 @@ struct MapSettings {
   // left no verified claim more than 20 m away on 40-, 70- and 120-degree views).
   static constexpr double kOverlapOverAmbiguity = 0.05;
   // ... for a partial view: one that looked at less than this share of the place's sampled
-  // points (full KITTI scans look at 90-98 %, 120-degree views at about 40 %; chosen on 00
-  // frames 0-2999 as the least, 0.5, plus a margin: 0.5 left 2 claims more than 20 m away on
-  // 120-degree views, 0.7 none; applied to every view it cost 02's full scans 17 of 198 right
-  // verifications, here none).
-  static constexpr double kPartialViewShare = 0.7;
+  // points (full KITTI scans look at 87-98 %, 120-degree views at about 40 %, 270-degree ones
+  // at about 70 %). Chosen on 00 frames 0-2999: 0.75 was the least that left no claim more
+  // than 20 m away on 120- to 270-degree views; 0.8 leaves a margin. Applied to every view, the
+  // comparison cost 02's full scans 17 of their 198 right verifications; as a partial-view
+  // rule, none.
+  static constexpr double kPartialViewShare = 0.8;
 };
 
 struct MapRecord {

@@ -308,7 +308,7 @@ TEST(VerificationTest, TheDecisionNamesEveryBoundItMisses) {
             "a partial view (400 of 600 place points where it looked): overlap 0.64 < ambiguity "
             "0.60 + 0.05 (another position fits the query about as well as this pose explains "
             "the place)");
-  r.overlap_points = 450;  // 75 %: a full view, where the comparison does not apply
+  r.overlap_points = 500;  // 83 %: a full view, where the comparison does not apply
   EXPECT_EQ(RejectionReason(r, s), "");
   r.overlap_points = 400;
   s.verify_max_ambiguity = MapSettings::kAmbiguityOff;  // that comparison goes with the check
