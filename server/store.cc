@@ -132,19 +132,18 @@ absl::StatusOr<MapSettings> DecodeSettings(const std::string& text) {
     if (p.size() != 2) return absl::DataLossError(absl::StrCat("map settings '", text, "'"));
     int* ints[] = {&s.hnsw_m, &s.ivf_nlist, &s.ivf_nprobe, &s.pca_dim};
     const char* names[] = {"hnsw_m", "ivf_nlist", "ivf_nprobe", "pca_dim"};
-    if (p[0] == "pipeline" || p[0] == "index_type") {
-      const std::string field = absl::StrCat("map settings '", text, "': ", p[0]);
-      absl::Status bad;
-      if (p[0] == "pipeline") {
-        auto v = ParsePipeline(p[1], field);
-        if (v.ok()) s.pipeline = *v;
-        bad = v.status();
-      } else {
-        auto v = ParseIndexType(p[1], field);
-        if (v.ok()) s.index_type = *v;
-        bad = v.status();
-      }
-      if (!bad.ok()) return absl::DataLossError(bad.message());
+    // A stored name the server does not know is damage, not a bad request.
+    auto damaged = [&](const absl::Status& bad) { return absl::DataLossError(bad.message()); };
+    if (p[0] == "pipeline") {
+      auto v = ParsePipeline(p[1], absl::StrCat("map settings '", text, "': pipeline"));
+      if (!v.ok()) return damaged(v.status());
+      s.pipeline = *v;
+      continue;
+    }
+    if (p[0] == "index_type") {
+      auto v = ParseIndexType(p[1], absl::StrCat("map settings '", text, "': index_type"));
+      if (!v.ok()) return damaged(v.status());
+      s.index_type = *v;
       continue;
     }
     // Maps created before verification have none of the next three (defaults), nor

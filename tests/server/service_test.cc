@@ -1076,6 +1076,25 @@ void RunBadInputCatalogue(ServerConfig config) {
          return r.stub->CreateMap(Ctx().get(), req, &resp);
        },
        grpc::StatusCode::INVALID_ARGUMENT, "index_type 'lsh'"},
+      {"pipeline unknown",
+       [&] {
+         v1::CreateMapRequest req;
+         req.set_name("x");
+         req.mutable_settings()->set_pipeline("BEV");
+         v1::CreateMapResponse resp;
+         return r.stub->CreateMap(Ctx().get(), req, &resp);
+       },
+       grpc::StatusCode::INVALID_ARGUMENT,
+       "settings.pipeline 'BEV'; expected pnv, bev or bev-disc"},
+      {"verify_min_overlap out of range",
+       [&] {
+         v1::CreateMapRequest req;
+         req.set_name("x");
+         req.mutable_settings()->set_verify_min_overlap(-0.5);
+         v1::CreateMapResponse resp;
+         return r.stub->CreateMap(Ctx().get(), req, &resp);
+       },
+       grpc::StatusCode::INVALID_ARGUMENT, "settings.verify_min_overlap = -0.5"},
   };
   for (const Case& c : cases) {
     grpc::Status s = c.call();
