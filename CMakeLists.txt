@@ -90,10 +90,35 @@ if(NOT HITPR_MODEL_ONLY)
     find_package(faiss CONFIG REQUIRED)
     find_package(spdlog CONFIG REQUIRED)
     find_package(yaml-cpp CONFIG REQUIRED)
-    find_package(SQLite3 REQUIRED)
-    find_package(PkgConfig REQUIRED)
     pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET cpp-httplib)  # Prometheus /metrics
     pkg_check_modules(LIBPQ REQUIRED IMPORTED_TARGET libpq)  # the postgres store
+  endif()
+  # bag/: ROS 2 bags need SQLite, lz4 and zstd; ROS 1 bags Debian's librosbag (optional: without
+  # it `--format rosbag` says so).
+  find_package(SQLite3 REQUIRED)
+  find_package(PkgConfig REQUIRED)
+  pkg_check_modules(LZ4 REQUIRED IMPORTED_TARGET liblz4)
+  pkg_check_modules(ZSTD REQUIRED IMPORTED_TARGET libzstd)
+  find_package(ZLIB REQUIRED)
+  # Debian's rosbag.pc requires a pluginlib.pc that no package ships: the libraries by name.
+  # Its bag.h includes pluginlib (Debian packages ROS 2's), which includes class_loader,
+  # rcpputils, rcutils and ament_index_cpp, each under a folder of its own name.
+  find_path(ROSBAG_INCLUDE_DIR rosbag/bag.h)
+  set(ROSBAG_INCLUDE_DIRS ${ROSBAG_INCLUDE_DIR})
+  foreach(dep pluginlib class_loader rcpputils rcutils ament_index_cpp)
+    find_path(ROSBAG_${dep}_DIR NAMES ${dep} PATH_SUFFIXES ${dep} NO_CACHE)
+    if(ROSBAG_${dep}_DIR)
+      list(APPEND ROSBAG_INCLUDE_DIRS ${ROSBAG_${dep}_DIR})
+    endif()
+  endforeach()
+  find_library(ROSBAG_LIBRARY rosbag)
+  find_library(ROSBAG_STORAGE_LIBRARY rosbag_storage)
+  find_library(ROSTIME_LIBRARY rostime)
+  find_library(ROSCPP_SERIALIZATION_LIBRARY roscpp_serialization)
+  find_library(ROS_CPP_COMMON_LIBRARY cpp_common)
+  if(ROSBAG_INCLUDE_DIR AND ROSBAG_LIBRARY AND ROSBAG_STORAGE_LIBRARY AND ROSTIME_LIBRARY
+     AND ROSCPP_SERIALIZATION_LIBRARY AND ROS_CPP_COMMON_LIBRARY)
+    set(ROSBAG_FOUND TRUE)
   endif()
 endif()
 
@@ -104,6 +129,7 @@ if(NOT HITPR_CLIENT_ONLY)
 endif()
 if(NOT HITPR_MODEL_ONLY)
   add_subdirectory(proto)
+  add_subdirectory(bag)
   if(NOT HITPR_CLIENT_ONLY)
     add_subdirectory(server)
   endif()

@@ -20,6 +20,27 @@ v1::PointCloud ToWire(const PointCloud& cloud, bool raw) {
   return w;
 }
 
+v1::PointCloud ToWire(const PointCloud2View& cloud, bool raw) {
+  v1::PointCloud w;
+  w.set_layout(v1::PointCloud::POINTCLOUD2);
+  w.set_raw(raw);
+  w.set_data(cloud.data.data(), cloud.data.size());
+  w.set_height(cloud.height);
+  w.set_width(cloud.width);
+  w.set_point_step(cloud.point_step);
+  w.set_row_step(cloud.row_step);
+  w.set_is_bigendian(cloud.is_bigendian);
+  w.set_is_dense(cloud.is_dense);
+  for (const PointField& f : cloud.fields) {
+    v1::PointField* o = w.add_fields();
+    o->set_name(f.name);
+    o->set_offset(f.offset);
+    o->set_datatype(f.datatype);
+    o->set_count(f.count);
+  }
+  return w;
+}
+
 void ToWire(const pointcloud::Pose& pose, v1::Pose* out) {
   out->mutable_position()->set_x(pose.position[0]);
   out->mutable_position()->set_y(pose.position[1]);

@@ -1,6 +1,7 @@
 add_library(hitpr_common
   npy.cc
   point_cloud.cc
+  point_cloud2.cc
   runtime.cc
   strings.cc
 )

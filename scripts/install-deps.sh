@@ -13,6 +13,8 @@ RUNTIME_PACKAGES=(
   libtorch1.13 libgrpc++1.51 libgrpc29 libprotobuf32 libabsl20220623
   libspdlog1.10 libfmt9 libyaml-cpp0.7 libsqlite3-0 libpng16-16 libcpp-httplib0.11 libssl3
   libopenblas0-openmp libgomp1 libstdc++6 libpq5
+  liblz4-1 libzstd1 zlib1g
+  librosbag4d librosbag-storage4d libroscpp-serialization0d librostime1d libcpp-common0d
 )
 
 PACKAGES=(
@@ -30,6 +32,12 @@ PACKAGES=(
   libeigen3-dev libnanoflann-dev
   libpq-dev postgresql
   clang libclang-rt-14-dev clang-format
+  liblz4-dev libzstd-dev zlib1g-dev sqlite3
+  # ROS 1 (Debian's): bags through librosbag, the hitpr_ros node and its test (roscore), and
+  # the independent bag writer of the tests (python3-rosbag with the message modules).
+  librosbag-dev libroscpp-dev ros-core libsensor-msgs-dev libnav-msgs-dev libgeometry-msgs-dev
+  libstd-msgs-dev ros-message-generation catkin python3-genmsg python3-gencpp
+  python3-rosbag python3-sensor-msgs python3-nav-msgs python3-geometry-msgs
 )
 
 if [ "${1:-}" = "--runtime" ]; then
@@ -82,3 +90,18 @@ for lib in libblas.so.3 liblapack.so.3 libopenblas.so.0; do
   fi
 done
 echo "install-deps: BLAS/LAPACK -> OpenBLAS (OpenMP) verified"
+
+# The tests' independent ROS 2 bag writers (npm: @mcap/core, @foxglove/rosmsg2-serialization,
+# @foxglove/cdr), pinned by tests/bag/writers/package-lock.json. Node and npm come with the
+# machine, not from Debian here; without them the bag tests that need these writers skip.
+if [ "${1:-}" = "" ]; then
+  writers="$(cd "$(dirname "$0")/.." && pwd)/tests/bag/writers"
+  if command -v npm > /dev/null 2>&1; then
+    if [ ! -d "$writers/node_modules/@mcap/core" ]; then
+      (cd "$writers" && npm ci --no-audit --no-fund --loglevel=error)
+    fi
+    echo "install-deps: test bag writers in $writers/node_modules"
+  else
+    echo "install-deps: WARNING: no npm; the ROS 2 bag tests will skip" >&2
+  fi
+fi

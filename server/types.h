@@ -171,6 +171,7 @@ struct CloudInput {
   // normalisation), so that its geometry can be kept. 0: unknown (no geometry).
   double metric_scale = 0;
   std::array<double, 3> metric_origin{0, 0, 0};
+  uint64_t points_dropped = 0;  // non-finite points of a PointCloud2 the decoder dropped
 };
 
 struct PlaceInput {

@@ -6,6 +6,9 @@ target_compile_definitions(hitpr_test_support INTERFACE
 
 add_subdirectory(common)
 add_subdirectory(pointcloud)
+if(NOT HITPR_MODEL_ONLY)
+  add_subdirectory(bag)
+endif()
 # The suites below need the model and the server (the client's run against a real one).
 if(HITPR_CLIENT_ONLY)
   return()

@@ -3,6 +3,8 @@
 #include <cstring>
 
 #include "absl/strings/str_cat.h"
+#include "common/point_cloud2.h"
+#include "common/status.h"
 
 namespace hitpr::server {
 
@@ -16,8 +18,57 @@ absl::Status CheckMessageSize(const google::protobuf::Message& message, int64_t 
   return absl::OkStatus();
 }
 
+namespace {
+
+// Model-input metadata (raw = false) of any layout.
+void SetMetric(const v1::PointCloud& cloud, CloudInput* in) {
+  in->raw = cloud.raw();
+  if (!in->raw) {
+    in->metric_scale = cloud.metric_scale();
+    in->metric_origin = {cloud.metric_origin().x(), cloud.metric_origin().y(),
+                         cloud.metric_origin().z()};
+  }
+}
+
+absl::StatusOr<CloudInput> DecodeCloud2(const v1::PointCloud& cloud, int64_t max_points,
+                                        const char* field) {
+  PointCloud2View view;
+  view.height = cloud.height();
+  view.width = cloud.width();
+  view.point_step = cloud.point_step();
+  view.row_step = cloud.row_step();
+  view.is_bigendian = cloud.is_bigendian();
+  view.is_dense = cloud.is_dense();
+  view.data = cloud.data();
+  if (cloud.fields_size() > 64) {
+    return absl::InvalidArgumentError(
+        absl::StrCat(field, ".fields: ", cloud.fields_size(), " fields; at most 64"));
+  }
+  for (const v1::PointField& f : cloud.fields()) {
+    view.fields.push_back({f.name(), f.offset(), f.datatype(), f.count()});
+  }
+  const uint64_t points = uint64_t{cloud.height()} * cloud.width();
+  if (cloud.num_points() != 0 && cloud.num_points() != points) {
+    return absl::InvalidArgumentError(absl::StrCat(field, ".num_points = ", cloud.num_points(),
+                                                   "; expected 0 or height x width = ", points));
+  }
+  PointCloud2Options options;
+  options.what = field;
+  options.max_points = max_points;
+  PointCloud2Stats stats;
+  HITPR_ASSIGN_OR_RETURN(PointCloud decoded, DecodePointCloud2(view, options, &stats));
+  CloudInput in;
+  in.cloud = std::move(decoded);
+  in.points_dropped = stats.non_finite;
+  SetMetric(cloud, &in);
+  return in;
+}
+
+}  // namespace
+
 absl::StatusOr<CloudInput> DecodeCloud(const v1::PointCloud& cloud, int64_t max_points,
                                        const char* field) {
+  if (cloud.layout() == v1::PointCloud::POINTCLOUD2) return DecodeCloud2(cloud, max_points, field);
   int stride = 0;
   switch (cloud.layout()) {
     case v1::PointCloud::XYZ:
@@ -27,8 +78,9 @@ absl::StatusOr<CloudInput> DecodeCloud(const v1::PointCloud& cloud, int64_t max_
       stride = 16;
       break;
     default:
-      return absl::InvalidArgumentError(absl::StrCat(
-          field, ".layout: ", static_cast<int>(cloud.layout()), "; expected XYZ (1) or XYZI (2)"));
+      return absl::InvalidArgumentError(
+          absl::StrCat(field, ".layout: ", static_cast<int>(cloud.layout()),
+                       "; expected XYZ (1), XYZI (2) or POINTCLOUD2 (3)"));
   }
   const std::string& data = cloud.data();
   if (data.size() % stride != 0) {
@@ -58,12 +110,7 @@ absl::StatusOr<CloudInput> DecodeCloud(const v1::PointCloud& cloud, int64_t max_
   }
   CloudInput in;
   in.cloud = PointCloud(std::move(xyz), std::move(intensity));
-  in.raw = cloud.raw();
-  if (!in.raw) {
-    in.metric_scale = cloud.metric_scale();
-    in.metric_origin = {cloud.metric_origin().x(), cloud.metric_origin().y(),
-                        cloud.metric_origin().z()};
-  }
+  SetMetric(cloud, &in);
   if (auto s = in.cloud.Validate(field); !s.ok()) return s;
   return in;
 }

@@ -160,6 +160,7 @@ absl::Status RunIngest(MapCore& core, grpc::ServerContext* ctx,
         SetError(ack, p.status());
         continue;
       }
+      if (p->cloud) ack.set_points_dropped(p->cloud->points_dropped);
       inputs.push_back(std::move(*p));
       where.push_back(i);
     }

@@ -271,6 +271,7 @@ grpc::Status MapService::AddPlace(grpc::ServerContext* ctx, const v1::AddPlaceRe
     if (!req->has_place()) return absl::InvalidArgumentError("place: missing");
     auto place = PlaceFromProto(req->place(), core.limits());
     if (!place.ok()) return place.status();
+    const uint64_t dropped = place->cloud ? place->cloud->points_dropped : 0;
     std::vector<PlaceInput> one;
     one.push_back(std::move(*place));
     uint64_t seq = 0;
@@ -280,6 +281,7 @@ grpc::Status MapService::AddPlace(grpc::ServerContext* ctx, const v1::AddPlaceRe
     resp->set_id((*r)[0].id);
     resp->set_duplicate((*r)[0].duplicate);
     resp->set_change_sequence(seq);
+    resp->set_points_dropped(dropped);
     return absl::OkStatus();
   });
 }
@@ -301,6 +303,7 @@ grpc::Status MapService::QueryPlace(grpc::ServerContext* ctx, const v1::QueryPla
     HITPR_RETURN_IF_ERROR(core.WaitForSequence(req->min_sequence(), DeadlineOf(ctx)));
     auto cloud = DecodeCloud(req->cloud(), core.limits().max_points);
     if (!cloud.ok()) return cloud.status();
+    resp->set_points_dropped(cloud->points_dropped);
     VerifyRequest verify;
     verify.enabled = req->verify();
     verify.k =
@@ -335,6 +338,7 @@ grpc::Status MapService::ComputeDescriptor(grpc::ServerContext* ctx,
     if (!req->has_cloud()) return absl::InvalidArgumentError("cloud: missing");
     auto cloud = DecodeCloud(req->cloud(), core.limits().max_points);
     if (!cloud.ok()) return cloud.status();
+    resp->set_points_dropped(cloud->points_dropped);
     auto d = core.ComputeDescriptor(req->map(), std::move(*cloud), DeadlineOf(ctx));
     if (!d.ok()) return d.status();
     resp->mutable_descriptor_values()->Add(d->begin(), d->end());

@@ -1,4 +1,4 @@
-add_executable(hitpr_common_test point_cloud_test.cc strings_test.cc)
+add_executable(hitpr_common_test point_cloud_test.cc point_cloud2_test.cc strings_test.cc)
 target_link_libraries(hitpr_common_test PRIVATE hitpr_common hitpr_test_support GTest::gtest_main
   hitpr_warnings)
 gtest_discover_tests(hitpr_common_test)
