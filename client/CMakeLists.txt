@@ -4,8 +4,8 @@ target_include_directories(hitpr_client PUBLIC
   $<BUILD_INTERFACE:${PROJECT_SOURCE_DIR}> $<INSTALL_INTERFACE:include>)
 target_link_libraries(hitpr_client PUBLIC hitpr_proto hitpr_pointcloud PRIVATE hitpr_warnings)
 
-add_executable(hitpr hitpr_main.cc cli_common.cc cli_demo.cc cli_job.cc cli_map_io.cc cli_snapshot.cc)
-target_link_libraries(hitpr PRIVATE hitpr_client hitpr_sha256 CLI11::CLI11 absl::str_format absl::time hitpr_warnings)
+add_executable(hitpr hitpr_main.cc cli_bag.cc cli_common.cc cli_demo.cc cli_job.cc cli_map_io.cc cli_snapshot.cc)
+target_link_libraries(hitpr PRIVATE hitpr_client hitpr_bag hitpr_sha256 CLI11::CLI11 absl::str_format absl::time hitpr_warnings)
 
 # Installable client: a robot project does find_package(hitprClient) and links
 # hitpr::hitpr_client (proto + pointcloud + common; no torch, no server).

@@ -21,6 +21,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "client/cli_bag.h"
 #include "client/cli_common.h"
 #include "client/cli_demo.h"
 #include "client/cli_job.h"
@@ -39,10 +40,12 @@ namespace {
 struct IngestArgs {
   std::string map, session, format = "files", path, pipeline;
   int limit = 0;
+  BagArgs bag;
 };
 struct QueryArgs {
   std::string map, format = "auto";
-  int k = 5;
+  int k = 5, limit = 0;
+  BagArgs bag;
   bool json = false, verify = false;
   int verify_k = 10;
   std::vector<std::string> files;
@@ -60,6 +63,9 @@ struct BenchArgs {
 };
 
 int Ingest(MapClient& client, const IngestArgs& a) {
+  if (a.format == "rosbag" || a.format == "rosbag2") {
+    return IngestBag(client, {a.map, a.session, a.format, a.path, a.pipeline, a.limit, a.bag});
+  }
   const std::string& map = a.map;
   const std::string& path = a.path;
   const std::string format = a.format == "auto" ? "files" : a.format;
@@ -115,10 +121,83 @@ int Ingest(MapClient& client, const IngestArgs& a) {
   return summary->failed + read_errors == 0 ? 0 : 1;
 }
 
+// Queries one cloud and prints its matches under `label` (a file, or a bag's cloud key).
+int QueryOne(MapClient& client, const QueryArgs& a, const std::string& label,
+             v1::PointCloud cloud) {
+  const bool json = a.json, verify = a.verify;
+  v1::QueryPlaceRequest req;
+  req.set_map(a.map);
+  req.set_k(static_cast<uint32_t>(a.k));
+  req.set_verify(verify);
+  req.set_verify_k(static_cast<uint32_t>(a.verify_k));
+  *req.mutable_cloud() = std::move(cloud);
+  auto resp = client.QueryPlace(req);
+  if (!resp.ok()) return Fail(resp.status());
+  const std::string& file = label;
+  if (json) {
+    // One object per query file: {"file", "matches": [...]}, keys in this order.
+    using Json = nlohmann::ordered_json;
+    const auto xyz = [](const v1::Position& v) { return Json::array({v.x(), v.y(), v.z()}); };
+    const auto wxyz = [](const v1::Orientation& q) {
+      return Json::array({q.w(), q.x(), q.y(), q.z()});
+    };
+    Json matches = Json::array();
+    for (const auto& m : resp->matches()) {
+      Json j = {{"place_id", m.place().id()},
+                {"distance", m.distance()},
+                {"score", m.score()},
+                {"session", m.place().session()},
+                {"timestamp", m.place().timestamp()},
+                {"position", xyz(m.place().pose().position())},
+                {"orientation", wxyz(m.place().pose().orientation())}};
+      if (verify) {
+        j["verification"] = Verdict(m);
+        j["verified"] = m.verified();
+        j["fitness"] = m.fitness();
+        j["rmse"] = m.rmse();
+        j["ambiguity"] = m.ambiguity();
+        j["overlap"] = m.overlap();
+        if (!m.verification_reason().empty()) j["reason"] = m.verification_reason();
+        if (m.has_relative_pose()) {
+          j["relative_pose"] = {{"position", xyz(m.relative_pose().position())},
+                                {"orientation", wxyz(m.relative_pose().orientation())}};
+        }
+      }
+      matches.push_back(std::move(j));
+    }
+    const Json line = {{"file", file}, {"matches", std::move(matches)}};
+    std::printf("%s\n", line.dump(-1, ' ', false, Json::error_handler_t::replace).c_str());
+  } else {
+    std::printf("%s\n  %-4s %-10s %-9s %-9s %-16s %-12s %s\n", file.c_str(), "rank", "place",
+                "distance", "score", "session", "timestamp", "position");
+    for (int i = 0; i < resp->matches_size(); ++i) {
+      const auto& m = resp->matches(i);
+      const auto& pos = m.place().pose().position();
+      std::printf("  %-4d %-10llu %-9.4f %-9.4f %-16s %-12.3f (%.1f, %.1f, %.1f)\n", i + 1,
+                  static_cast<unsigned long long>(m.place().id()), m.distance(), m.score(),
+                  m.place().session().c_str(), m.place().timestamp(), pos.x(), pos.y(), pos.z());
+      if (verify) {
+        const auto& r = m.relative_pose();
+        if (m.has_relative_pose()) {
+          std::printf(
+              "       %-11s fitness %.3f rmse %.3f m ambiguity %.2f overlap %.2f  relative pose "
+              "x %.2f y %.2f z %.2f m, yaw %.1f deg\n",
+              Verdict(m), m.fitness(), m.rmse(), m.ambiguity(), m.overlap(), r.position().x(),
+              r.position().y(), r.position().z(), YawDegrees(r.orientation()));
+        } else {
+          std::printf("       %s\n", Verdict(m));
+        }
+        if (!m.verification_reason().empty())
+          std::printf("       (%s)\n", m.verification_reason().c_str());
+      }
+    }
+  }
+  return 0;
+}
+
 int Query(MapClient& client, const QueryArgs& a) {
   const std::string& map = a.map;
   const std::string& format = a.format;
-  const bool json = a.json, verify = a.verify;
   auto maps = client.ListMaps();
   if (!maps.ok()) return Fail(maps.status());
   int model_points = 4096;
@@ -131,6 +210,12 @@ int Query(MapClient& client, const QueryArgs& a) {
       pipeline = m.settings().pipeline();
     }
   if (!found) return Fail(absl::NotFoundError(absl::StrCat("map '", map, "' does not exist")));
+  if (a.format == "rosbag" || a.format == "rosbag2") {
+    return QueryBag(a.bag, a.format, a.files, a.limit,
+                    [&](const std::string& label, v1::PointCloud cloud) {
+                      return QueryOne(client, a, label, std::move(cloud));
+                    });
+  }
   int rc = 0;
   for (const std::string& file : a.files) {
     auto cloud = QueryCloudFromFile(file, format, model_points, pipeline);
@@ -138,75 +223,7 @@ int Query(MapClient& client, const QueryArgs& a) {
       rc = Fail(cloud.status());
       continue;
     }
-    v1::QueryPlaceRequest req;
-    req.set_map(map);
-    req.set_k(static_cast<uint32_t>(a.k));
-    req.set_verify(verify);
-    req.set_verify_k(static_cast<uint32_t>(a.verify_k));
-    *req.mutable_cloud() = std::move(*cloud);
-    auto resp = client.QueryPlace(req);
-    if (!resp.ok()) {
-      rc = Fail(resp.status());
-      continue;
-    }
-    if (json) {
-      // One object per query file: {"file", "matches": [...]}, keys in this order.
-      using Json = nlohmann::ordered_json;
-      const auto xyz = [](const v1::Position& v) { return Json::array({v.x(), v.y(), v.z()}); };
-      const auto wxyz = [](const v1::Orientation& q) {
-        return Json::array({q.w(), q.x(), q.y(), q.z()});
-      };
-      Json matches = Json::array();
-      for (const auto& m : resp->matches()) {
-        Json j = {{"place_id", m.place().id()},
-                  {"distance", m.distance()},
-                  {"score", m.score()},
-                  {"session", m.place().session()},
-                  {"timestamp", m.place().timestamp()},
-                  {"position", xyz(m.place().pose().position())},
-                  {"orientation", wxyz(m.place().pose().orientation())}};
-        if (verify) {
-          j["verification"] = Verdict(m);
-          j["verified"] = m.verified();
-          j["fitness"] = m.fitness();
-          j["rmse"] = m.rmse();
-          j["ambiguity"] = m.ambiguity();
-          j["overlap"] = m.overlap();
-          if (!m.verification_reason().empty()) j["reason"] = m.verification_reason();
-          if (m.has_relative_pose()) {
-            j["relative_pose"] = {{"position", xyz(m.relative_pose().position())},
-                                  {"orientation", wxyz(m.relative_pose().orientation())}};
-          }
-        }
-        matches.push_back(std::move(j));
-      }
-      const Json line = {{"file", file}, {"matches", std::move(matches)}};
-      std::printf("%s\n", line.dump(-1, ' ', false, Json::error_handler_t::replace).c_str());
-    } else {
-      std::printf("%s\n  %-4s %-10s %-9s %-9s %-16s %-12s %s\n", file.c_str(), "rank", "place",
-                  "distance", "score", "session", "timestamp", "position");
-      for (int i = 0; i < resp->matches_size(); ++i) {
-        const auto& m = resp->matches(i);
-        const auto& pos = m.place().pose().position();
-        std::printf("  %-4d %-10llu %-9.4f %-9.4f %-16s %-12.3f (%.1f, %.1f, %.1f)\n", i + 1,
-                    static_cast<unsigned long long>(m.place().id()), m.distance(), m.score(),
-                    m.place().session().c_str(), m.place().timestamp(), pos.x(), pos.y(), pos.z());
-        if (verify) {
-          const auto& r = m.relative_pose();
-          if (m.has_relative_pose()) {
-            std::printf(
-                "       %-11s fitness %.3f rmse %.3f m ambiguity %.2f overlap %.2f  relative pose "
-                "x %.2f y %.2f z %.2f m, yaw %.1f deg\n",
-                Verdict(m), m.fitness(), m.rmse(), m.ambiguity(), m.overlap(), r.position().x(),
-                r.position().y(), r.position().z(), YawDegrees(r.orientation()));
-          } else {
-            std::printf("       %s\n", Verdict(m));
-          }
-          if (!m.verification_reason().empty())
-            std::printf("       (%s)\n", m.verification_reason().c_str());
-        }
-      }
-    }
+    if (int r = QueryOne(client, a, file, std::move(*cloud)); r != 0) rc = r;
   }
   return rc;
 }
@@ -472,19 +489,27 @@ int main(int argc, char** argv) {
       ->add_option("--map", ingest_args.map, "map name (created with default settings if missing)")
       ->required();
   ingest->add_option("--session", ingest_args.session, "session name (default: the folder name)");
-  ingest->add_option("--format", ingest_args.format, "pnv|kitti|kitti-bev|files")->required();
+  ingest->add_option("--format", ingest_args.format, "pnv|kitti|kitti-bev|files|rosbag|rosbag2")
+      ->required();
   ingest->add_option("--limit", ingest_args.limit, "at most this many frames (0 = all)");
+  AddBagOptions(ingest, &ingest_args.bag);
   ingest->add_option("--pipeline", ingest_args.pipeline,
                      "pipeline of a map this creates: pnv|bev|bev-disc (default: the one the "
                      "server's model was made for; pnv for pnv submaps)");
-  ingest->add_option("path", ingest_args.path, "dataset folder")->required();
+  ingest
+      ->add_option("path", ingest_args.path,
+                   "dataset folder; a ROS 1 .bag; a ROS 2 .mcap or .db3 file or bag directory")
+      ->required();
 
   QueryArgs query_args;
   auto* query = app.add_subcommand("query", "Top-k matches of query clouds");
   query->add_option("--map", query_args.map, "map name")->required();
   query->add_option("--k", query_args.k, "matches per query")->capture_default_str();
-  query->add_option("--format", query_args.format, "auto|kitti|pnv|pcd|kitti-bev")
+  query->add_option("--format", query_args.format, "auto|kitti|pnv|pcd|kitti-bev|rosbag|rosbag2")
       ->capture_default_str();
+  query->add_option("--limit", query_args.limit,
+                    "rosbag/rosbag2: at most this many clouds per bag (0 = all)");
+  AddBagOptions(query, &query_args.bag);
   query->add_flag("--json", query_args.json, "one JSON object per line and query file");
   query->add_flag("--verify", query_args.verify,
                   "register the top candidates against their stored geometry: each match gains "
@@ -492,7 +517,7 @@ int main(int argc, char** argv) {
   query->add_option("--verify-k", query_args.verify_k, "candidates verified (1..50)")
       ->capture_default_str()
       ->check(CLI::Range(1, 50));
-  query->add_option("files", query_args.files, "query clouds")->required();
+  query->add_option("files", query_args.files, "query clouds (or bags)")->required();
 
   auto* maps = app.add_subcommand("maps", "List maps");
   bool stats_json = false;

@@ -1,6 +1,16 @@
 #!/usr/bin/python3
-"""Writes the scenario of writers/scenario.mjs as a ROS 1 bag with Debian's python3-rosbag and
-the sensor_msgs / nav_msgs Python messages: /usr/bin/python3 write_ros1.py OUT.bag [none|bz2|lz4]"""
+"""ROS 1 bags for hitpr's tests, written with Debian's python3-rosbag and the sensor_msgs /
+nav_msgs Python messages, never with hitpr's own code.
+
+  write_ros1.py OUT.bag [none|bz2|lz4]
+      the scenario of writers/scenario.mjs (checked point for point by tests/bag/bag_test.cc)
+  write_ros1.py OUT.bag --drive DIR
+      a drive as an Ouster driver records it: DIR/clouds.txt lists "stamp file.bin" lines (KITTI
+      .bin: x y z intensity float32), DIR/poses.tum the odometry (t x y z qx qy qz qw). Each cloud
+      becomes an organised 16-row PointCloud2 of 48-byte points on /os_cloud_node/points with a
+      NaN point after every 10th return and NaN padding to full rows (is_dense false); each pose
+      a nav_msgs/Odometry on /odom.
+"""
 import math
 import struct
 import sys
@@ -30,8 +40,71 @@ def cloud_data(i):
     return bytes(buf)
 
 
+def ouster_cloud(points):
+    """points: list of (x, y, z, i); returns (height, width, data)."""
+    nan = float("nan")
+    rows = []
+    for n, p in enumerate(points):
+        rows.append(p)
+        if (n + 1) % 10 == 0:
+            rows.append((nan, nan, nan, 0.0))
+    height = 16
+    while len(rows) % height:
+        rows.append((nan, nan, nan, 0.0))
+    width = len(rows) // height
+    buf = bytearray(len(rows) * POINT_STEP)
+    for n, (x, y, z, i) in enumerate(rows):
+        at = n * POINT_STEP
+        struct.pack_into("<fff", buf, at, x, y, z)
+        struct.pack_into("<fIHHHxxI", buf, at + 16, i, 0, int(min(i, 1.0) * 255), n // width, 0,
+                         0 if math.isnan(x) else int(1000 * math.sqrt(x * x + y * y)))
+    return height, width, bytes(buf)
+
+
+def write_drive(out, folder):
+    events = []
+    with open(folder + "/clouds.txt") as f:
+        for line in f:
+            stamp, name = line.split()
+            events.append((int(round(float(stamp) * 1e9)), "cloud", folder + "/" + name))
+    with open(folder + "/poses.tum") as f:
+        for line in f:
+            v = [float(x) for x in line.split()]
+            events.append((int(round(v[0] * 1e9)), "pose", v[1:]))
+    events.sort(key=lambda e: e[0])
+    with rosbag.Bag(out, "w", compression="lz4") as bag:
+        for ns, kind, what in events:
+            stamp = genpy.Time(ns // 10**9, ns % 10**9)
+            if kind == "cloud":
+                with open(what, "rb") as c:
+                    raw = c.read()
+                pts = [struct.unpack_from("<ffff", raw, 16 * k) for k in range(len(raw) // 16)]
+                m = PointCloud2()
+                m.header.stamp = stamp
+                m.header.frame_id = "os_sensor"
+                m.height, m.width, m.data = ouster_cloud(pts)
+                m.fields = [PointField(name, off, dt, 1) for name, off, dt in FIELDS]
+                m.is_bigendian = False
+                m.point_step, m.row_step = POINT_STEP, POINT_STEP * m.width
+                m.is_dense = False
+                bag.write("/os_cloud_node/points", m, t=stamp)
+            else:
+                m = Odometry()
+                m.header.stamp = stamp
+                m.header.frame_id = "odom"
+                m.child_frame_id = "base_link"
+                p = m.pose.pose
+                p.position.x, p.position.y, p.position.z = what[0], what[1], what[2]
+                q = p.orientation
+                q.x, q.y, q.z, q.w = what[3], what[4], what[5], what[6]
+                bag.write("/odom", m, t=stamp)
+
+
 def main():
     out = sys.argv[1]
+    if len(sys.argv) > 3 and sys.argv[2] == "--drive":
+        write_drive(out, sys.argv[3])
+        return
     compression = sys.argv[2] if len(sys.argv) > 2 else "lz4"
     events = []
     for i in range(NUM_CLOUDS):

@@ -10,6 +10,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <nlohmann/json.hpp>
+#include <set>
 
 #include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
@@ -200,6 +201,112 @@ TEST_F(CliTest, IngestEveryFormatAndRerunAddsNothing) {
   }
   // A missing folder: exit status non-zero, nothing added.
   EXPECT_NE(Run("ingest --map m-x --format kitti " + dir_ + "/nope").first, 0);
+}
+
+// A ROS 1 bag recorded the way an Ouster driver writes it (48-byte points with NaN returns,
+// is_dense false, odometry beside it), written by python3-rosbag: one command ingests every
+// cloud as a place with its interpolated pose and stamp; a rerun adds nothing; --every-m thins
+// it; query takes the bag too.
+TEST_F(CliTest, IngestRosbagAsAnOusterDriverRecordsIt) {
+  if (std::system("/usr/bin/python3 -c 'import rosbag, sensor_msgs.msg, nav_msgs.msg' "
+                  "> /dev/null 2>&1") != 0) {
+    GTEST_SKIP() << "python3-rosbag is absent (scripts/install-deps.sh installs it)";
+  }
+  const std::string drive = dir_ + "/drive";
+  fs::create_directories(drive);
+  const auto scene = pointcloud::MakeStreetScene({});
+  pointcloud::LidarOptions lidar;
+  lidar.beams = 16;
+  lidar.azimuth_steps = 360;
+  const auto start = pointcloud::DrivePoses(scene, 1.f, 0.05f)[0];
+  const double yaw0 = 2 * std::atan2(start.orientation[3], start.orientation[0]);
+  // 10 m/s along the heading; clouds at 10 Hz from t = 50 s, odometry at 20 Hz between them.
+  auto at = [&](double t) {
+    const double d = 10 * (t - 50);
+    return std::array<double, 2>{start.position[0] + d * std::cos(yaw0),
+                                 start.position[1] + d * std::sin(yaw0)};
+  };
+  std::string clouds, poses;
+  std::vector<uint64_t> dropped;
+  for (int i = 0; i < 10; ++i) {
+    const double t = 50 + 0.1 * i;
+    const auto xy = at(t);
+    PointCloud scan =
+        pointcloud::ScanScene(scene, static_cast<float>(xy[0]), static_cast<float>(xy[1]),
+                              static_cast<float>(yaw0), lidar);
+    const std::string name = absl::StrFormat("%06d.bin", i);
+    ASSERT_TRUE(WriteStringToFile(drive + "/" + name, pointcloud::SerializeKittiBin(scan)).ok());
+    absl::StrAppend(&clouds, absl::StrFormat("%.3f %s\n", t, name));
+    const uint64_t n = scan.size(), nan = n / 10;
+    dropped.push_back(nan + (16 - (n + nan) % 16) % 16);
+  }
+  for (int j = 0; j < 21; ++j) {
+    const double t = 49.975 + 0.05 * j;
+    const auto xy = at(t);
+    absl::StrAppend(&poses, absl::StrFormat("%.3f %.9f %.9f 0 0 0 %.12f %.12f\n", t, xy[0], xy[1],
+                                            std::sin(yaw0 / 2), std::cos(yaw0 / 2)));
+  }
+  ASSERT_TRUE(WriteStringToFile(drive + "/clouds.txt", clouds).ok());
+  ASSERT_TRUE(WriteStringToFile(drive + "/poses.tum", poses).ok());
+  const std::string bag = dir_ + "/ouster_drive.bag";
+  ASSERT_EQ(std::system(absl::StrCat("/usr/bin/python3 ", HITPR_SOURCE_DIR,
+                                     "/tests/bag/write_ros1.py ", bag, " --drive ", drive)
+                            .c_str()),
+            0);
+
+  auto [rc, out] = Run("ingest --map ouster --format rosbag " + bag, true);
+  if (absl::StrContains(out, "built without librosbag")) GTEST_SKIP() << out;
+  ASSERT_EQ(rc, 0) << out;
+  uint64_t total_dropped = 0;
+  for (uint64_t d : dropped) total_dropped += d;
+  EXPECT_THAT(out, HasSubstr("clouds from /os_cloud_node/points (sensor_msgs/PointCloud2, 10 "
+                             "messages); poses from /odom (nav_msgs/Odometry, 21 messages)"));
+  EXPECT_THAT(out, HasSubstr("10 added, 0 already there"));
+  EXPECT_THAT(out, HasSubstr(absl::StrCat("clouds read 10: 0 skipped without a pose, 0 skipped "
+                                          "by --every-m/--every-deg, 0 unreadable; ",
+                                          total_dropped, " NaN/Inf points dropped")));
+  ASSERT_EQ(Places("ouster"), 10u);
+  std::set<int64_t> stamps_ms;
+  for (uint64_t id = 1; id <= 10; ++id) {
+    auto p = server_->core()->GetPlace("ouster", id, false, false);
+    ASSERT_TRUE(p.ok()) << p.status();
+    const int i = static_cast<int>(std::lround((p->timestamp - 50) * 10));
+    stamps_ms.insert(std::llround(p->timestamp * 1000));
+    EXPECT_NEAR(p->timestamp, 50 + 0.1 * i, 1e-9);
+    EXPECT_EQ(p->session, "ouster_drive.bag");
+    ASSERT_TRUE(p->pose.has_value());
+    const auto xy = at(p->timestamp);  // the odometry is linear: interpolation is exact
+    EXPECT_NEAR(p->pose->position[0], xy[0], 1e-6) << "place " << id;
+    EXPECT_NEAR(p->pose->position[1], xy[1], 1e-6) << "place " << id;
+    EXPECT_NEAR(2 * std::atan2(p->pose->orientation[3], p->pose->orientation[0]), yaw0, 1e-9);
+  }
+  EXPECT_EQ(stamps_ms.size(), 10u) << "every cloud a place of its own";
+
+  auto [rc2, again] = Run("ingest --map ouster --format rosbag " + bag);
+  EXPECT_EQ(rc2, 0) << again;
+  EXPECT_THAT(again, HasSubstr("0 added, 10 already there"));
+  EXPECT_EQ(Places("ouster"), 10u);
+
+  // 1 m between clouds: a place every 3 m keeps clouds 0, 3, 6, 9.
+  auto [rc3, spaced] = Run("ingest --map ouster-3m --format rosbag --every-m 3 " + bag);
+  EXPECT_EQ(rc3, 0) << spaced;
+  EXPECT_THAT(spaced, HasSubstr("4 added"));
+  EXPECT_THAT(spaced, HasSubstr("6 skipped by --every-m/--every-deg"));
+  EXPECT_EQ(Places("ouster-3m"), 4u);
+
+  auto [qrc, q] = Run("query --map ouster --k 1 --limit 2 --format rosbag " + bag);
+  EXPECT_EQ(qrc, 0) << q;
+  EXPECT_THAT(q, HasSubstr(bag + ":/os_cloud_node/points@50000000000"));
+  EXPECT_THAT(q, HasSubstr(bag + ":/os_cloud_node/points@50100000000"));
+
+  // Errors name the input and what was expected.
+  auto [erc, err] = Run("ingest --map x --format rosbag --topic /points " + bag, true);
+  EXPECT_NE(erc, 0);
+  EXPECT_THAT(err, HasSubstr("no topic '/points'; its topics: /odom (nav_msgs/Odometry, 21 "
+                             "messages), /os_cloud_node/points"));
+  auto [frc, ferr] = Run("ingest --map x --format rosbag2 " + bag, true);
+  EXPECT_EQ(frc, 2);
+  EXPECT_THAT(ferr, HasSubstr("a ROS 2 bag file ends in .mcap or .db3"));
 }
 
 TEST_F(CliTest, QueryStatsAndHealthOutputFormats) {

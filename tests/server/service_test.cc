@@ -41,6 +41,50 @@ v1::PointCloud Wire(const PointCloud& c, bool raw) {
   return w;
 }
 
+// `c` in the Ouster driver's 48-byte PointCloud2 layout (x y z at 0/4/8, intensity float32 at
+// 16, ring uint16 at 26, other bytes filler), organised 4 rows, with a NaN point after every
+// `nan_every` points (0: none): the bytes written here, field by field.
+v1::PointCloud Cloud2(const PointCloud& c, bool raw, int nan_every, int* nans = nullptr) {
+  std::vector<std::array<float, 4>> pts;
+  const float nan = std::nanf("");
+  int n_nan = 0;
+  for (std::size_t i = 0; i < c.size(); ++i) {
+    pts.push_back({c.x(i), c.y(i), c.z(i), 0.5f * static_cast<float>(i % 7)});
+    if (nan_every > 0 && (i + 1) % nan_every == 0) {
+      pts.push_back({nan, nan, nan, 0.f});
+      ++n_nan;
+    }
+  }
+  while (pts.size() % 4 != 0) {
+    pts.push_back({nan, nan, nan, 0.f});
+    ++n_nan;
+  }
+  if (nans != nullptr) *nans = n_nan;
+  v1::PointCloud w;
+  w.set_layout(v1::PointCloud::POINTCLOUD2);
+  w.set_raw(raw);
+  w.set_height(4);
+  w.set_width(static_cast<uint32_t>(pts.size() / 4));
+  w.set_point_step(48);
+  w.set_row_step(48 * w.width());
+  const std::pair<const char*, std::array<uint32_t, 2>> fields[] = {
+      {"x", {0, 7}}, {"y", {4, 7}}, {"z", {8, 7}}, {"intensity", {16, 7}}, {"ring", {26, 4}}};
+  for (const auto& [name, od] : fields) {
+    v1::PointField* f = w.add_fields();
+    f->set_name(name);
+    f->set_offset(od[0]);
+    f->set_datatype(od[1]);
+    f->set_count(1);
+  }
+  std::string data(pts.size() * 48, '\x11');
+  for (std::size_t i = 0; i < pts.size(); ++i) {
+    for (int k = 0; k < 3; ++k) std::memcpy(data.data() + 48 * i + 4 * k, &pts[i][k], 4);
+    std::memcpy(data.data() + 48 * i + 16, &pts[i][3], 4);
+  }
+  w.set_data(data);
+  return w;
+}
+
 ServerConfig TestConfig(const std::string& dir) {
   ServerConfig c;
   c.listen = "127.0.0.1:0";
@@ -301,6 +345,36 @@ TEST(ServiceTest, EveryRpc) {
   ASSERT_TRUE(r.stub->ComputeDescriptor(Ctx().get(), creq, &cresp).ok());
   for (int j = 0; j < 64; ++j)
     EXPECT_NEAR(cresp.descriptor_values(j), gresp.descriptor_values(j), 1e-5);
+  EXPECT_EQ(cresp.points_dropped(), 0u);
+  // The same cloud as a driver's PointCloud2 with NaN returns: the NaNs are dropped and
+  // counted, and the descriptor is the packed cloud's.
+  int nans = 0;
+  *creq.mutable_cloud() = Cloud2(testing::ModelInput(2), false, 9, &nans);
+  ASSERT_GT(nans, 20);
+  v1::ComputeDescriptorResponse c2;
+  ASSERT_TRUE(r.stub->ComputeDescriptor(Ctx().get(), creq, &c2).ok());
+  EXPECT_EQ(c2.points_dropped(), static_cast<uint64_t>(nans));
+  for (int j = 0; j < 64; ++j)
+    EXPECT_NEAR(c2.descriptor_values(j), gresp.descriptor_values(j), 1e-5);
+  v1::AddPlaceRequest a2;
+  a2.set_map("city");
+  *a2.mutable_place()->mutable_cloud() = Cloud2(testing::ModelInput(2), false, 9);
+  v1::AddPlaceResponse a2r;
+  ASSERT_TRUE(r.stub->AddPlace(Ctx().get(), a2, &a2r).ok());
+  EXPECT_EQ(a2r.points_dropped(), static_cast<uint64_t>(nans));
+  v1::QueryPlaceRequest q2;
+  q2.set_map("city");
+  q2.set_k(1);
+  *q2.mutable_cloud() = Cloud2(testing::ModelInput(2), false, 9);
+  v1::QueryPlaceResponse q2r;
+  ASSERT_TRUE(r.stub->QueryPlace(Ctx().get(), q2, &q2r).ok());
+  EXPECT_EQ(q2r.points_dropped(), static_cast<uint64_t>(nans));
+  EXPECT_NEAR(q2r.matches(0).distance(), 0, 1e-5);
+  v1::DeletePlacesRequest undo;
+  undo.set_map("city");
+  undo.add_ids(a2r.id());
+  v1::DeletePlacesResponse undone;
+  ASSERT_TRUE(r.stub->DeletePlaces(Ctx().get(), undo, &undone).ok());
   // Deletes by id and by session really remove results.
   v1::DeletePlacesRequest del;
   del.set_map("city");
@@ -741,6 +815,50 @@ void RunBadInputCatalogue(ServerConfig config) {
        grpc::StatusCode::RESOURCE_EXHAUSTED,
        "bytes; at most 16777216 are accepted (max_message_bytes)"},
       {"k = 0", query([](auto& q) { q.set_k(0); }), grpc::StatusCode::INVALID_ARGUMENT, "k = 0"},
+      // PointCloud2 layouts that lie.
+      {"PointCloud2 field past point_step", query([](auto& q) {
+         *q.mutable_cloud() = Cloud2(testing::ModelInput(2), false, 0);
+         q.mutable_cloud()->mutable_fields(4)->set_offset(47);
+       }),
+       grpc::StatusCode::INVALID_ARGUMENT,
+       "cloud.fields[4] 'ring': bytes 47..49 end past point_step 48"},
+      {"PointCloud2 overlapping fields", query([](auto& q) {
+         *q.mutable_cloud() = Cloud2(testing::ModelInput(2), false, 0);
+         q.mutable_cloud()->mutable_fields(1)->set_offset(2);
+       }),
+       grpc::StatusCode::INVALID_ARGUMENT,
+       "cloud.fields[1] 'y': offset 2 overlaps 'x' (bytes 0..4)"},
+      {"PointCloud2 short data", query([](auto& q) {
+         *q.mutable_cloud() = Cloud2(testing::ModelInput(2), false, 0);
+         q.mutable_cloud()->mutable_data()->resize(48 * 256 - 5);
+       }),
+       grpc::StatusCode::INVALID_ARGUMENT,
+       "cloud.data: 12283 bytes; expected row_step x height = 3072 x 4 = 12288"},
+      {"PointCloud2 unknown datatype", query([](auto& q) {
+         *q.mutable_cloud() = Cloud2(testing::ModelInput(2), false, 0);
+         q.mutable_cloud()->mutable_fields(3)->set_datatype(11);
+       }),
+       grpc::StatusCode::INVALID_ARGUMENT,
+       "cloud.fields[3] 'intensity'.datatype: 11; expected 1..8"},
+      {"PointCloud2 x as int16", query([](auto& q) {
+         *q.mutable_cloud() = Cloud2(testing::ModelInput(2), false, 0);
+         q.mutable_cloud()->mutable_fields(0)->set_datatype(3);
+       }),
+       grpc::StatusCode::INVALID_ARGUMENT,
+       "cloud.fields[0] 'x': datatype 3 count 1; expected FLOAT32"},
+      {"PointCloud2 num_points", query([](auto& q) {
+         *q.mutable_cloud() = Cloud2(testing::ModelInput(2), false, 0);
+         q.mutable_cloud()->set_num_points(3);
+       }),
+       grpc::StatusCode::INVALID_ARGUMENT,
+       "cloud.num_points = 3; expected 0 or height x width = 256"},
+      {"PointCloud2 too many points", query([](auto& q) {
+         *q.mutable_cloud() = Cloud2(testing::ModelInput(2), false, 0);
+         q.mutable_cloud()->set_height(1u << 20);
+         q.mutable_cloud()->set_width(1u << 20);
+       }),
+       grpc::StatusCode::INVALID_ARGUMENT,
+       "points (height 1048576 x width 1048576); at most 50000"},
       {"verify_k too big", query([](auto& q) {
          q.set_verify(true);
          q.set_verify_k(51);
