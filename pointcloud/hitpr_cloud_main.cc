@@ -4,8 +4,10 @@
 //   hitpr-cloud prep IN OUT --pipeline pnv|bev
 //   hitpr-cloud bev-iou SCAN.bin IMAGE.png   agreement of the BEV pipeline with a frame
 //   hitpr-cloud synth OUT            a synthetic street scan (no real data needed)
+//   hitpr-cloud synth-drive DIR      a synthetic drive: scans, their stamps and poses
 
 #include <CLI/CLI.hpp>
+#include <cmath>
 #include <cstdio>
 #include <iostream>
 #include <string>
@@ -130,6 +132,51 @@ int Synth(const std::string& out, float x, float y, float yaw) {
   return 0;
 }
 
+// A drive round the synthetic street loop at `speed` m/s, a scan every `spacing` metres for
+// `laps` laps (a second lap revisits the first's places): DIR/NNNNNN.bin (KITTI), DIR/clouds.txt
+// ("stamp file" per line, seconds from 100 s) and DIR/poses.tum (two odometry samples 10 ms
+// either side of each scan, both the scan's pose).
+struct DriveArgs {
+  float spacing = 4, laps = 1.25f, speed = 4, loop_width = 40, loop_height = 30;
+  int beams = 16, azimuth_steps = 360;
+};
+int SynthDrive(const std::string& dir, const DriveArgs& a) {
+  if (!(a.spacing > 0) || !(a.laps > 0) || !(a.speed > 0) || a.beams < 1 || a.azimuth_steps < 1) {
+    return Fail(absl::InvalidArgumentError(
+        "synth-drive: --spacing, --laps, --speed, --beams and --azimuth-steps must be positive"));
+  }
+  SceneOptions so;
+  so.loop_width = a.loop_width;
+  so.loop_height = a.loop_height;
+  const SyntheticScene scene = MakeStreetScene(so);
+  const auto poses = DrivePoses(scene, a.spacing, a.laps);
+  std::string clouds, tum;
+  for (std::size_t i = 0; i < poses.size(); ++i) {
+    LidarOptions lidar;
+    lidar.beams = a.beams;
+    lidar.azimuth_steps = a.azimuth_steps;
+    lidar.seed = 11 + i;
+    const auto& p = poses[i];
+    const float yaw =
+        2 * std::atan2(static_cast<float>(p.orientation[3]), static_cast<float>(p.orientation[0]));
+    const PointCloud scan = ScanScene(scene, p.position[0], p.position[1], yaw, lidar);
+    const std::string name = absl::StrFormat("%06d.bin", i);
+    if (auto s = WriteCloud(scan, dir + "/" + name); !s.ok()) return Fail(s);
+    const double t = 100 + i * a.spacing / a.speed;
+    absl::StrAppendFormat(&clouds, "%.6f %s\n", t, name);
+    for (const double dt : {-0.01, 0.01}) {
+      absl::StrAppendFormat(&tum, "%.6f %.6f %.6f %.6f %.12f %.12f %.12f %.12f\n", t + dt,
+                            p.position[0], p.position[1], p.position[2], p.orientation[1],
+                            p.orientation[2], p.orientation[3], p.orientation[0]);
+    }
+  }
+  if (auto s = WriteStringToFile(dir + "/clouds.txt", clouds); !s.ok()) return Fail(s);
+  if (auto s = WriteStringToFile(dir + "/poses.tum", tum); !s.ok()) return Fail(s);
+  std::printf("wrote a synthetic drive of %zu scans (%.0f m loop, %.2f laps) to %s\n", poses.size(),
+              2 * (a.loop_width + a.loop_height), a.laps, dir.c_str());
+  return 0;
+}
+
 }  // namespace
 }  // namespace hitpr::pointcloud
 
@@ -171,7 +218,19 @@ int main(int argc, char** argv) {
   synth->add_option("--y", y, "Sensor y in the scene (m)")->capture_default_str();
   synth->add_option("--yaw", yaw, "Heading (rad)")->capture_default_str();
 
+  DriveArgs drive_args;
+  auto* drive = app.add_subcommand("synth-drive", "Write a synthetic drive (scans, stamps, poses)");
+  drive->add_option("dir", out, "Output folder (must exist)")->required();
+  drive->add_option("--spacing", drive_args.spacing, "metres between scans")->capture_default_str();
+  drive->add_option("--laps", drive_args.laps, "laps of the loop")->capture_default_str();
+  drive->add_option("--speed", drive_args.speed, "m/s (sets the stamps)")->capture_default_str();
+  drive->add_option("--loop-width", drive_args.loop_width, "m")->capture_default_str();
+  drive->add_option("--loop-height", drive_args.loop_height, "m")->capture_default_str();
+  drive->add_option("--beams", drive_args.beams)->capture_default_str();
+  drive->add_option("--azimuth-steps", drive_args.azimuth_steps)->capture_default_str();
+
   CLI11_PARSE(app, argc, argv);
+  if (*drive) return SynthDrive(out, drive_args);
   if (*info) return Info(in, in_format);
   if (*convert) return Convert(in, out, in_format, out_format, ascii);
   if (*prep) return Prep(in, out, in_format, pipeline, points);

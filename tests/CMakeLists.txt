@@ -34,6 +34,13 @@ if(NOT HITPR_MODEL_ONLY)
     COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/readme/quickstart_test.py ${PROJECT_SOURCE_DIR}
             $<TARGET_FILE_DIR:hitpr-server>)
   set_tests_properties(readme_quickstart PROPERTIES TIMEOUT 600)
+  # hitpr_ros against a real roscore and hitpr-server, a bag played with rosbag play.
+  if(HITPR_ROS_NODE)
+    add_test(NAME ros_node
+      COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/ros/node_test.py ${PROJECT_SOURCE_DIR}
+              $<TARGET_FILE_DIR:hitpr-server>)
+    set_tests_properties(ros_node PROPERTIES TIMEOUT 600)
+  endif()
   add_test(NAME deploy_manifests
     COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/deploy/check_deploy.py ${PROJECT_SOURCE_DIR} ${CMAKE_BINARY_DIR})
   set_tests_properties(deploy_manifests PROPERTIES TIMEOUT 120)
