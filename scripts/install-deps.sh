@@ -37,7 +37,7 @@ PACKAGES=(
   # the independent bag writer of the tests (python3-rosbag with the message modules).
   librosbag-dev libroscpp-dev ros-core libsensor-msgs-dev libnav-msgs-dev libgeometry-msgs-dev
   libstd-msgs-dev ros-message-generation catkin python3-genmsg python3-gencpp
-  python3-rosbag python3-sensor-msgs python3-nav-msgs python3-geometry-msgs
+  python3-rosbag python3-sensor-msgs python3-nav-msgs python3-geometry-msgs python3-tf2-msgs
 )
 
 if [ "${1:-}" = "--runtime" ]; then

@@ -138,7 +138,10 @@ TEST_F(BagTest, TopicsAreListedWithTypesAndCounts) {
     ASSERT_TRUE(r.ok()) << b.name << ": " << r.status();
     std::map<std::string, std::pair<std::string, uint64_t>> got;
     for (const auto& t : (*r)->Topics()) got[t.name] = {t.type, t.messages};
-    ASSERT_EQ(got.size(), 2u) << b.name;
+    ASSERT_EQ(got.size(), 4u) << b.name;
+    EXPECT_TRUE(IsTfType(got["/tf"].first)) << b.name;
+    EXPECT_EQ(got["/tf"].second, 26u) << b.name;
+    EXPECT_EQ(got["/tf_static"].second, 1u) << b.name;
     EXPECT_TRUE(IsCloudType(got[kCloudTopic].first)) << b.name << ": " << got[kCloudTopic].first;
     EXPECT_EQ(got[kCloudTopic].second, 12u) << b.name;
     EXPECT_TRUE(IsPoseType(got["/odom"].first)) << b.name;
@@ -175,6 +178,65 @@ TEST_F(BagTest, EveryCloudDecodesPointForPointWithItsInterpolatedPose) {
     EXPECT_EQ((*s)->counts().no_pose, 0u);
     EXPECT_EQ((*s)->counts().unreadable, 0u);
   }
+}
+
+// The same poses from /tf: odom -> base_link (moving) -> os_sensor (static, 1.5 m up).
+TEST_F(BagTest, PosesFromTheTfTree) {
+  for (const auto& b : *bags_) {
+    BagSourceOptions o;
+    o.format = b.format;
+    o.path = b.path;
+    o.fixed_frame = "odom";
+    o.base_frame = "os_sensor";
+    auto s = BagSource::Create(o);
+    ASSERT_TRUE(s.ok()) << b.name << ": " << s.status();
+    EXPECT_THAT((*s)->description(), HasSubstr("poses of 'os_sensor' in 'odom' from /tf"));
+    int n = 0;
+    for (;;) {
+      auto p = (*s)->Next();
+      ASSERT_TRUE(p.ok()) << p.status();
+      if (!p->has_value()) break;
+      ASSERT_TRUE((*p)->pose.has_value());
+      ExpectPoseAt(*(*p)->pose, (*p)->stamp_ns, b.name + " tf");
+      EXPECT_NEAR((*p)->pose->position[2], 1.5, 1e-12) << b.name;
+      ++n;
+    }
+    EXPECT_EQ(n, kClouds) << b.name;
+    o.base_frame = "camera";
+    s = BagSource::Create(o);
+    ASSERT_TRUE(s.ok());
+    auto none = (*s)->Next();
+    ASSERT_TRUE(none.ok());
+    EXPECT_FALSE(none->has_value());
+    EXPECT_EQ((*s)->counts().no_pose, 12u) << "a frame the tree lacks: every cloud without a pose";
+  }
+}
+
+TEST_F(BagTest, SeveralCloudOrPoseTopicsMustBeChosen) {
+  const std::string db = *dir_ + "/two.db3";
+  const std::string sql =
+      "CREATE TABLE topics(id INTEGER PRIMARY KEY, name TEXT, type TEXT, serialization_format "
+      "TEXT, offered_qos_profiles TEXT); CREATE TABLE messages(id INTEGER PRIMARY KEY, topic_id "
+      "INTEGER, timestamp INTEGER, data BLOB); INSERT INTO topics VALUES (1, '/front', "
+      "'sensor_msgs/msg/PointCloud2', 'cdr', ''), (2, '/rear', 'sensor_msgs/msg/PointCloud2', "
+      "'cdr', ''), (3, '/odom', 'nav_msgs/msg/Odometry', 'cdr', ''), (4, '/gps_pose', "
+      "'geometry_msgs/msg/PoseStamped', 'cdr', '');";
+  ASSERT_EQ(std::system(("sqlite3 " + db + " \"" + sql + "\"").c_str()), 0);
+  BagSourceOptions o;
+  o.path = db;
+  auto s = BagSource::Create(o);
+  ASSERT_FALSE(s.ok());
+  EXPECT_THAT(std::string(s.status().message()),
+              HasSubstr("2 PointCloud2 topics; choose one with --topic: /front "
+                        "(sensor_msgs/msg/PointCloud2, 0 messages), /rear"));
+  o.topic = "/rear";
+  s = BagSource::Create(o);
+  ASSERT_FALSE(s.ok());
+  EXPECT_THAT(std::string(s.status().message()),
+              HasSubstr("2 pose topics; choose one with --pose-topic: /odom"));
+  o.pose_topic = "/gps_pose";
+  s = BagSource::Create(o);
+  EXPECT_TRUE(s.ok()) << s.status();
 }
 
 TEST_F(BagTest, KeyframesEveryHalfMetre) {

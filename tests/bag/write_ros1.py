@@ -18,7 +18,9 @@ import sys
 import genpy
 import rosbag
 from nav_msgs.msg import Odometry
+from geometry_msgs.msg import TransformStamped
 from sensor_msgs.msg import PointCloud2, PointField
+from tf2_msgs.msg import TFMessage
 
 NUM_CLOUDS, HEIGHT, WIDTH, POINT_STEP = 12, 4, 8, 48
 FIELDS = [("x", 0, 7), ("y", 4, 7), ("z", 8, 7), ("intensity", 16, 7), ("t", 20, 6),
@@ -115,6 +117,14 @@ def main():
         events.append((ns, "pose", j))
     events.sort()
     with rosbag.Bag(out, "w", compression=compression, chunk_threshold=4096) as bag:
+        first = genpy.Time(999930000000 // 10**9, 999930000000 % 10**9)
+        static = TransformStamped()
+        static.header.stamp = first
+        static.header.frame_id = "base_link"
+        static.child_frame_id = "os_sensor"
+        static.transform.translation.z = 1.5
+        static.transform.rotation.w = 1.0
+        bag.write("/tf_static", TFMessage([static]), t=first)
         for ns, kind, n in events:
             stamp = genpy.Time(ns // 10**9, ns % 10**9)
             if kind == "cloud":
@@ -139,6 +149,14 @@ def main():
                 m.pose.pose.orientation.z = math.sin(yaw / 2)
                 m.pose.pose.orientation.w = math.cos(yaw / 2)
                 bag.write("/odom", m, t=stamp)
+                tf = TransformStamped()
+                tf.header.stamp = stamp
+                tf.header.frame_id = "odom"
+                tf.child_frame_id = "base_link"
+                tf.transform.translation.x = 2 * t
+                tf.transform.rotation.z = math.sin(yaw / 2)
+                tf.transform.rotation.w = math.cos(yaw / 2)
+                bag.write("/tf", TFMessage([tf]), t=stamp)
 
 
 if __name__ == "__main__":

@@ -10,6 +10,8 @@
 // z = 0.125 (k + r), intensity = 10 k + r + i.
 // Odometry: topic /odom, frame odom, child base_link, stamped 999.93 s + 0.05 s * j for
 // j = 0 .. 2 NUM_CLOUDS + 1: x = 2 (t - 1000), y = z = 0, yaw = 0.1 (t - 1000) rad.
+// The same motion on /tf (odom -> base_link at the odometry's stamps), and on /tf_static
+// base_link -> os_sensor, 1.5 m up (SENSOR_Z).
 export const NUM_CLOUDS = 12;
 export const HEIGHT = 4;
 export const WIDTH = 8;
@@ -45,6 +47,7 @@ export const FIELDS = [
 ];
 
 export const NUM_POSES = 2 * NUM_CLOUDS + 2;
+export const SENSOR_Z = 1.5;
 // Stamp of pose j in nanoseconds (BigInt) and its pose.
 export function poseStampNs(j) {
   return 999930000000n + BigInt(j) * 50000000n;

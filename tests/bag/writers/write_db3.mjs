@@ -15,6 +15,18 @@ lines.push("CREATE TABLE messages(id INTEGER PRIMARY KEY, topic_id INTEGER NOT N
 lines.push("CREATE INDEX timestamp_idx ON messages (timestamp ASC);");
 lines.push("INSERT INTO topics VALUES (1, '/os_cloud_node/points', 'sensor_msgs/msg/PointCloud2', 'cdr', '');");
 lines.push("INSERT INTO topics VALUES (2, '/odom', 'nav_msgs/msg/Odometry', 'cdr', '');");
+lines.push("INSERT INTO topics VALUES (3, '/tf', 'tf2_msgs/msg/TFMessage', 'cdr', '');");
+lines.push("INSERT INTO topics VALUES (4, '/tf_static', 'tf2_msgs/msg/TFMessage', 'cdr', '');");
+
+// tf2_msgs/TFMessage with one transform.
+function tf(sec, nsec, parent, child, t, q) {
+  const w = new CdrWriter();
+  w.sequenceLength(1);
+  header(w, sec, nsec, parent);
+  w.string(child);
+  for (const v of [...t, ...q]) w.float64(v);
+  return Buffer.from(w.data).toString("hex");
+}
 
 function header(w, sec, nsec, frame) {
   w.int32(sec);
@@ -54,6 +66,11 @@ for (let j = 0; j < S.NUM_POSES; ++j) {
   for (const v of [2, 0, 0, 0, 0, 0.1]) w.float64(v);
   for (let k = 0; k < 36; ++k) w.float64(0);
   lines.push(`INSERT INTO messages VALUES (${id++}, 2, ${S.poseStampNs(j)}, X'${Buffer.from(w.data).toString("hex")}');`);
+  lines.push(`INSERT INTO messages VALUES (${id++}, 3, ${S.poseStampNs(j)}, X'${tf(s.sec, s.nsec, "odom", "base_link", [p.x, p.y, p.z], [p.qx, p.qy, p.qz, p.qw])}');`);
+}
+{
+  const s = S.splitNs(S.poseStampNs(0));
+  lines.push(`INSERT INTO messages VALUES (${id++}, 4, ${S.poseStampNs(0)}, X'${tf(s.sec, s.nsec, "base_link", "os_sensor", [0, 0, S.SENSOR_Z], [0, 0, 0, 1])}');`);
 }
 lines.push("COMMIT;");
 process.stdout.write(lines.join("\n") + "\n");

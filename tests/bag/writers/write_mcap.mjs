@@ -79,6 +79,28 @@ float64 x
 float64 y
 float64 z${HEADER}`;
 
+const TF_DEF = `geometry_msgs/TransformStamped[] transforms
+================================================================================
+MSG: geometry_msgs/TransformStamped
+std_msgs/Header header
+string child_frame_id
+geometry_msgs/Transform transform
+================================================================================
+MSG: geometry_msgs/Transform
+geometry_msgs/Vector3 translation
+geometry_msgs/Quaternion rotation
+================================================================================
+MSG: geometry_msgs/Vector3
+float64 x
+float64 y
+float64 z
+================================================================================
+MSG: geometry_msgs/Quaternion
+float64 x
+float64 y
+float64 z
+float64 w${HEADER}`;
+
 await zstd.isLoaded;
 const handle = await open(out, "w");
 let position = 0n;
@@ -105,6 +127,13 @@ const cloudChannel = await writer.registerChannel({ topic: "/os_cloud_node/point
   schemaId: cloudSchema, messageEncoding: "cdr", metadata: new Map() });
 const odomChannel = await writer.registerChannel({ topic: "/odom", schemaId: odomSchema,
   messageEncoding: "cdr", metadata: new Map() });
+const tfSchema = await writer.registerSchema({ name: "tf2_msgs/msg/TFMessage",
+  encoding: "ros2msg", data: new TextEncoder().encode(TF_DEF) });
+const tfChannel = await writer.registerChannel({ topic: "/tf", schemaId: tfSchema,
+  messageEncoding: "cdr", metadata: new Map() });
+const tfStaticChannel = await writer.registerChannel({ topic: "/tf_static", schemaId: tfSchema,
+  messageEncoding: "cdr", metadata: new Map() });
+const tfWriter = new MessageWriter(parse(TF_DEF, { ros2: true }));
 const cloudWriter = new MessageWriter(parse(CLOUD_DEF, { ros2: true }));
 const odomWriter = new MessageWriter(parse(ODOM_DEF, { ros2: true }));
 
@@ -114,6 +143,16 @@ for (let i = 0; i < S.NUM_CLOUDS; ++i) events.push({ t: S.cloudStampNs(i), cloud
 for (let j = 0; j < S.NUM_POSES; ++j) events.push({ t: S.poseStampNs(j), pose: j });
 events.sort((a, b) => (a.t < b.t ? -1 : a.t > b.t ? 1 : 0));
 let seq = 0;
+{
+  const s = S.splitNs(S.poseStampNs(0));
+  const data = tfWriter.writeMessage({ transforms: [{
+    header: { stamp: { sec: s.sec, nanosec: s.nsec }, frame_id: "base_link" },
+    child_frame_id: "os_sensor",
+    transform: { translation: { x: 0, y: 0, z: S.SENSOR_Z }, rotation: { x: 0, y: 0, z: 0, w: 1 } },
+  }] });
+  await writer.addMessage({ channelId: tfStaticChannel, sequence: seq++, logTime: S.poseStampNs(0),
+    publishTime: S.poseStampNs(0), data });
+}
 for (const e of events) {
   if (e.cloud !== undefined) {
     const s = S.cloudStamp(e.cloud);
@@ -140,6 +179,14 @@ for (const e of events) {
     });
     await writer.addMessage({ channelId: odomChannel, sequence: seq++, logTime: e.t,
       publishTime: e.t, data });
+    const tf = tfWriter.writeMessage({ transforms: [{
+      header: { stamp: { sec: s.sec, nanosec: s.nsec }, frame_id: "odom" },
+      child_frame_id: "base_link",
+      transform: { translation: { x: p.x, y: p.y, z: p.z },
+        rotation: { x: p.qx, y: p.qy, z: p.qz, w: p.qw } },
+    }] });
+    await writer.addMessage({ channelId: tfChannel, sequence: seq++, logTime: e.t,
+      publishTime: e.t, data: tf });
   }
 }
 await writer.end();
