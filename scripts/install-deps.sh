@@ -94,8 +94,8 @@ echo "install-deps: BLAS/LAPACK -> OpenBLAS (OpenMP) verified"
 # The tests' independent ROS 2 bag writers (npm: @mcap/core, @foxglove/rosmsg2-serialization,
 # @foxglove/cdr), pinned by tests/bag/writers/package-lock.json. Node and npm come with the
 # machine, not from Debian here; without them the bag tests that need these writers skip.
-if [ "${1:-}" = "" ]; then
-  writers="$(cd "$(dirname "$0")/.." && pwd)/tests/bag/writers"
+writers="$(cd "$(dirname "$0")/.." && pwd)/tests/bag/writers"
+if [ "${1:-}" = "" ] && [ -f "$writers/package-lock.json" ]; then  # not in the image's build stage
   if command -v npm > /dev/null 2>&1; then
     if [ ! -d "$writers/node_modules/@mcap/core" ]; then
       (cd "$writers" && npm ci --no-audit --no-fund --loglevel=error)
