@@ -11,6 +11,7 @@
 #include "client/cli_common.h"
 #include "common/npy.h"
 #include "common/status.h"
+#include "pointcloud/sensors.h"
 
 namespace hitpr::client {
 namespace {
@@ -32,7 +33,8 @@ json SettingsJson(const v1::MapSettings& s) {
           {"verify_min_fitness", s.verify_min_fitness()},
           {"verify_max_rmse", s.verify_max_rmse()},
           {"verify_max_ambiguity", s.verify_max_ambiguity()},
-          {"verify_min_overlap", s.verify_min_overlap()}};
+          {"verify_min_overlap", s.verify_min_overlap()},
+          {"sensor", s.sensor()}};
 }
 
 v1::MapSettings SettingsFromJson(const json& j) {
@@ -49,6 +51,7 @@ v1::MapSettings SettingsFromJson(const json& j) {
   s.set_verify_max_rmse(j.value("verify_max_rmse", 0.0));
   s.set_verify_max_ambiguity(j.value("verify_max_ambiguity", 0.0));
   s.set_verify_min_overlap(j.value("verify_min_overlap", 0.0));
+  s.set_sensor(j.value("sensor", ""));
   return s;
 }
 
@@ -327,7 +330,12 @@ CLI::App* AddMapIoCommands(CLI::App& app, MapIoArgs& a) {
   a.create = map->add_subcommand("create", "Create a map with a pipeline and index of your choice");
   a.create->add_option("--map", a.map, "map name")->required();
   a.create->add_option("--pipeline", a.pipeline,
-                       "pnv|bev|bev-disc (default: the one the server's model was made for)");
+                       "pnv|bev|bev-disc (default: the sensor profile's, else the one the server's "
+                       "model was made for)");
+  a.create->add_option("--sensor", a.sensor,
+                       "sensor profile (hitpr map sensors lists them): sets the pipeline and "
+                       "refuses scans too sparse to be places");
+  a.sensors = map->add_subcommand("sensors", "List the sensor profiles and what each sets");
   a.create->add_option("--index", a.index_type, "auto|flat|ivf|hnsw (default: the server's)");
   a.exp =
       map->add_subcommand("export", "Write a map's places, descriptors and geometry to a folder");
@@ -347,7 +355,17 @@ CLI::App* AddMapIoCommands(CLI::App& app, MapIoArgs& a) {
 namespace {
 int Create(MapClient& client, const MapIoArgs& a) {
   v1::MapSettings settings;
-  settings.set_pipeline(a.pipeline.empty() ? ModelBevPipeline(client) : a.pipeline);
+  if (!a.sensor.empty()) {
+    // Checked here too, so that a typo lists the names before anything is sent.
+    auto profile = pointcloud::FindSensorProfile(a.sensor, "--sensor");
+    if (!profile.ok()) return Fail(profile.status());
+    settings.set_sensor(a.sensor);
+  }
+  if (!a.pipeline.empty()) {
+    settings.set_pipeline(a.pipeline);
+  } else if (a.sensor.empty()) {
+    settings.set_pipeline(ModelBevPipeline(client));
+  }
   if (!a.index_type.empty()) settings.set_index_type(a.index_type);
   auto created = client.CreateMap(a.map, settings);
   if (!created.ok()) {
@@ -355,14 +373,29 @@ int Create(MapClient& client, const MapIoArgs& a) {
                  std::string(created.status().message()).c_str());
     return 1;
   }
-  std::printf("created map '%s' (pipeline %s, index %s)\n", a.map.c_str(),
-              created->settings().pipeline().c_str(), created->settings().index_type().c_str());
+  std::printf("created map '%s' (pipeline %s, index %s%s%s)\n", a.map.c_str(),
+              created->settings().pipeline().c_str(), created->settings().index_type().c_str(),
+              created->settings().sensor().empty() ? "" : ", sensor ",
+              created->settings().sensor().c_str());
+  return 0;
+}
+
+int Sensors() {
+  std::printf("%-15s %-9s %10s %9s %9s  %s\n", "sensor", "pipeline", "min points", "min kept",
+              "intensity", "description");
+  for (const auto& p : pointcloud::SensorProfiles()) {
+    std::printf("%-15s %-9s %10d %9d %9.0f  %s%s\n", p.name.c_str(), p.pipeline.c_str(),
+                p.min_points, p.min_kept, p.intensity_max, p.description.c_str(),
+                p.level ? "" : " [not level: verification stays 4-DoF]");
+  }
+  std::printf("every pipeline ignores intensity (descriptors and verification are geometric)\n");
   return 0;
 }
 }  // namespace
 
 int RunMapIo(MapClient& client, const MapIoArgs& a) {
   if (*a.create) return Create(client, a);
+  if (*a.sensors) return Sensors();
   return *a.exp ? Export(client, a) : Import(client, a);
 }
 

@@ -21,7 +21,9 @@ struct MapIoArgs {
   CLI::App* create = nullptr;
   CLI::App* exp = nullptr;
   CLI::App* imp = nullptr;
+  CLI::App* sensors = nullptr;
   std::string map;
+  std::string sensor;      // create: a sensor profile (pointcloud/sensors.h)
   std::string pipeline;    // create: empty = the server model's
   std::string index_type;  // create: empty = the server's default
   std::string dir;

@@ -4,6 +4,7 @@ add_library(hitpr_pointcloud
   geometry.cc
   io.cc
   preprocess.cc
+  sensors.cc
   synthetic.cc
 )
 target_link_libraries(hitpr_pointcloud

@@ -18,6 +18,7 @@
 #include "pointcloud/geometry.h"
 #include "pointcloud/preprocess.h"
 #include "pointcloud/registration.h"
+#include "pointcloud/sensors.h"
 #include "server/metrics.h"
 #include "server/store_factory.h"
 #include "server/verification.h"
@@ -505,9 +506,29 @@ absl::StatusOr<PointCloud> MapCore::ModelInput(const MapEntry& entry, CloudInput
   const std::size_t need = static_cast<std::size_t>(config.k) + 1;
   pipeline.min_input_points = need;
   pipeline.min_points_after = need;
+  // A sensor profile refuses a scan too sparse to be a place, saying why (a client cannot
+  // otherwise tell a faulty scan from a place that never matches).
+  const pointcloud::SensorProfile* profile = nullptr;
+  if (!map.settings.sensor.empty()) {
+    HITPR_ASSIGN_OR_RETURN(profile, pointcloud::FindSensorProfile(map.settings.sensor));
+    if (in.cloud.size() < static_cast<std::size_t>(profile->min_points)) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "cloud: ", in.cloud.size(), " points; a map of sensor profile '", profile->name,
+          "' needs at least ", profile->min_points,
+          " per scan (a sparser scan is a fault, not a place: a dropped packet, a blocked view)"));
+    }
+  }
   PointCloud metric, resampled;
-  auto out = pointcloud::Preprocess(in.cloud, pipeline, geometry ? &metric : nullptr, nullptr,
-                                    source ? &resampled : nullptr);
+  auto out =
+      pointcloud::Preprocess(in.cloud, pipeline, &metric, nullptr, source ? &resampled : nullptr);
+  if (out.ok() && profile != nullptr &&
+      metric.size() < static_cast<std::size_t>(profile->min_kept)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("cloud: ", metric.size(), " of its ", in.cloud.size(),
+                     " points are left after pipeline ", PipelineName(map.settings.pipeline),
+                     "'s crop; a map of sensor profile '", profile->name, "' needs at least ",
+                     profile->min_kept, " (too little within range to be matched or verified)"));
+  }
   if (out.ok() && geometry) *geometry = pointcloud::MakeGeometry(metric);
   if (out.ok() && source) *source = pointcloud::EncodeModelSource(resampled, false);
   if (!out.ok()) {

@@ -9,6 +9,7 @@
 #include "absl/strings/str_split.h"
 #include "common/status.h"
 #include "common/strings.h"
+#include "pointcloud/sensors.h"
 
 namespace hitpr::server {
 
@@ -122,7 +123,7 @@ std::string EncodeSettings(const MapSettings& s) {
       ";pca_dim=", s.pca_dim, ";store_geometry=", s.store_geometry ? 1 : 0,
       ";store_source=", s.store_source ? 1 : 0, ";verify_min_fitness=", s.verify_min_fitness,
       ";verify_max_rmse=", s.verify_max_rmse, ";verify_max_ambiguity=", s.verify_max_ambiguity,
-      ";verify_min_overlap=", s.verify_min_overlap);
+      ";verify_min_overlap=", s.verify_min_overlap, s.sensor.empty() ? "" : ";sensor=", s.sensor);
 }
 
 absl::StatusOr<MapSettings> DecodeSettings(const std::string& text) {
@@ -144,6 +145,12 @@ absl::StatusOr<MapSettings> DecodeSettings(const std::string& text) {
       auto v = ParseIndexType(p[1], absl::StrCat("map settings '", text, "': index_type"));
       if (!v.ok()) return damaged(v.status());
       s.index_type = *v;
+      continue;
+    }
+    if (p[0] == "sensor") {  // maps made without a profile have none
+      auto v = pointcloud::FindSensorProfile(p[1], absl::StrCat("map settings '", text, "'"));
+      if (!v.ok()) return damaged(v.status());
+      s.sensor = p[1];
       continue;
     }
     // Maps created before verification have none of the next three (defaults), nor

@@ -56,6 +56,8 @@ struct MapSettings {
   // ... and overlap (pointcloud::RegistrationResult::overlap: the share of the place's points
   // where the query looked that the query explains) at least this.
   double verify_min_overlap = kDefaultVerifyMinOverlap;
+  // A sensor profile's name (pointcloud/sensors.h); empty: none.
+  std::string sensor;
 
   // Calibrated on kitti-bev 00 (docs/verification.md): the lowest fitness with precision >= 99 %
   // was 0.76; 0.78 leaves a margin.

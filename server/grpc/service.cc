@@ -9,6 +9,7 @@
 #include "common/status.h"
 #include "common/strings.h"
 #include "pointcloud/geometry.h"
+#include "pointcloud/sensors.h"
 #include "server/grpc/decode.h"
 #include "server/grpc/ingest.h"
 #include "server/grpc/snapshots.h"
@@ -94,6 +95,14 @@ absl::StatusOr<MapSettings> FromProto(const v1::MapSettings& s, const MapSetting
     }
     *t.out = t.value;
   }
+  if (!s.sensor().empty()) {
+    HITPR_ASSIGN_OR_RETURN(const pointcloud::SensorProfile* profile,
+                           pointcloud::FindSensorProfile(s.sensor(), "settings.sensor"));
+    m.sensor = profile->name;
+    if (s.pipeline().empty()) {
+      HITPR_ASSIGN_OR_RETURN(m.pipeline, ParsePipeline(profile->pipeline, "settings.sensor"));
+    }
+  }
   return m;
 }
 
@@ -110,6 +119,7 @@ void ToProto(const MapSettings& m, v1::MapSettings* s) {
   s->set_verify_max_rmse(m.verify_max_rmse);
   s->set_verify_max_ambiguity(m.verify_max_ambiguity);
   s->set_verify_min_overlap(m.verify_min_overlap);
+  s->set_sensor(m.sensor);
 }
 
 void ToProto(const PoseData& p, v1::Pose* pose) {

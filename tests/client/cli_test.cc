@@ -189,6 +189,17 @@ TEST_F(CliTest, IngestEveryFormatAndRerunAddsNothing) {
   EXPECT_NE(rc_other, 0);
   EXPECT_THAT(out_other, HasSubstr("exists with pipeline pnv"));
   EXPECT_NE(Run("map create --map m-bad --pipeline lidar").first, 0);
+  // A sensor profile sets the pipeline; a typo lists the profiles before anything is sent.
+  auto [rc_sensor, out_sensor] = Run("map create --map m-ouster --sensor ouster64");
+  EXPECT_EQ(rc_sensor, 0) << out_sensor;
+  EXPECT_THAT(out_sensor,
+              HasSubstr("created map 'm-ouster' (pipeline bev-disc, index auto, sensor ouster64)"));
+  auto [rc_typo, out_typo] = Run("map create --map m-typo --sensor ouster65", true);
+  EXPECT_EQ(rc_typo, 2);
+  EXPECT_THAT(out_typo, HasSubstr("--sensor: sensor 'ouster65' has no profile; expected one of "));
+  auto [rc_list, out_list] = Run("map sensors");
+  EXPECT_EQ(rc_list, 0);
+  EXPECT_THAT(out_list, ::testing::ContainsRegex("livox-avia +bev-disc +1000 +150"));
   auto [rc_maps, out_maps] = Run("maps");
   EXPECT_EQ(rc_maps, 0);
   EXPECT_THAT(out_maps, ::testing::ContainsRegex("m-created +0 +bev-disc +flat"));

@@ -262,6 +262,73 @@ TEST(ServiceTest, HealthWatchShutDownDuringAWriteStillSendsNotServing) {
   EXPECT_EQ(writes, 1);
 }
 
+// Sensor profiles: a map made for a sensor takes the profile's pipeline, shows the profile,
+// and refuses scans too sparse to be places, saying why; an unknown profile lists the names.
+TEST(ServiceTest, SensorProfilesSetThePipelineAndRefuseSparseScans) {
+  Running r = Start(TestConfig(hitpr::testing::TempDir("sensor_profiles")));
+  v1::CreateMapRequest c;
+  c.set_name("robot");
+  c.mutable_settings()->set_sensor("vlp16");
+  v1::CreateMapResponse cr;
+  ASSERT_TRUE(r.stub->CreateMap(Ctx().get(), c, &cr).ok());
+  EXPECT_EQ(cr.map().settings().pipeline(), "bev-disc");
+  EXPECT_EQ(cr.map().settings().sensor(), "vlp16");
+  v1::ListMapsResponse maps;
+  ASSERT_TRUE(r.stub->ListMaps(Ctx().get(), v1::ListMapsRequest(), &maps).ok());
+  EXPECT_EQ(maps.maps(0).settings().sensor(), "vlp16");
+  // A pipeline named beside the profile wins; the profile's minima still apply.
+  c.set_name("robot-pnv");
+  c.mutable_settings()->set_pipeline("pnv");
+  ASSERT_TRUE(r.stub->CreateMap(Ctx().get(), c, &cr).ok());
+  EXPECT_EQ(cr.map().settings().pipeline(), "pnv");
+  c.set_name("typo");
+  c.mutable_settings()->set_sensor("vlp17");
+  auto bad = r.stub->CreateMap(Ctx().get(), c, &cr);
+  EXPECT_EQ(bad.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_THAT(bad.error_message(), HasSubstr("settings.sensor: sensor 'vlp17' has no profile; "
+                                             "expected one of hdl64, hdl32, vlp32, vlp16"));
+
+  const auto scene = pointcloud::MakeStreetScene({});
+  const PointCloud scan = pointcloud::ScanScene(scene, 20, 0, 0, {});
+  ASSERT_GT(scan.size(), 10'000u);
+  auto add = [&](const PointCloud& cloud) {
+    v1::AddPlaceRequest a;
+    a.set_map("robot");
+    *a.mutable_place()->mutable_cloud() = Wire(cloud, true);
+    v1::AddPlaceResponse resp;
+    return r.stub->AddPlace(Ctx().get(), a, &resp);
+  };
+  EXPECT_TRUE(add(scan).ok());
+  PointCloud sparse;
+  for (std::size_t i = 0; i < 500; ++i) sparse.AddFrom(scan, i * (scan.size() / 500));
+  auto s1 = add(sparse);
+  EXPECT_EQ(s1.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_THAT(s1.error_message(), HasSubstr("cloud: 500 points; a map of sensor profile 'vlp16' "
+                                            "needs at least 2000 per scan"));
+  // 3,000 points, but only 100 within the pipeline's 24.9 m disc, one per column.
+  PointCloud far;
+  for (int i = 0; i < 2900; ++i)
+    far.Add(40.f * std::cos(i * 0.002f), 40.f * std::sin(i * 0.002f), 0);
+  for (int i = 0; i < 100; ++i)
+    far.Add(10.f * std::cos(i * 0.0628f), 10.f * std::sin(i * 0.0628f), 0);
+  auto s2 = add(far);
+  EXPECT_EQ(s2.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_THAT(s2.error_message(), HasSubstr("of its 3000 points are left after pipeline bev-disc's "
+                                            "crop; a map of sensor profile 'vlp16' needs at least "
+                                            "200"));
+  // Queries are held to the same rule, and the server keeps serving.
+  v1::QueryPlaceRequest q;
+  q.set_map("robot");
+  q.set_k(1);
+  *q.mutable_cloud() = Wire(sparse, true);
+  v1::QueryPlaceResponse qr;
+  EXPECT_EQ(r.stub->QueryPlace(Ctx().get(), q, &qr).error_code(),
+            grpc::StatusCode::INVALID_ARGUMENT);
+  *q.mutable_cloud() = Wire(scan, true);
+  ASSERT_TRUE(r.stub->QueryPlace(Ctx().get(), q, &qr).ok());
+  EXPECT_NEAR(qr.matches(0).distance(), 0, 1e-4);
+}
+
 TEST(ServiceTest, EveryRpc) {
   Running r = Start(TestConfig(hitpr::testing::TempDir("svc_all")));
   // Health: SERVING once loaded.

@@ -124,6 +124,14 @@ TEST(StoreTest, SettingsEncoding) {
   EXPECT_DOUBLE_EQ(old->verify_max_ambiguity, MapSettings::kDefaultVerifyMaxAmbiguity);
   EXPECT_DOUBLE_EQ(old->verify_min_overlap, MapSettings::kDefaultVerifyMinOverlap);
   EXPECT_FALSE(DecodeSettings("verify_max_ambiguity=nan").ok());
+  // The sensor profile round-trips; a map without one has none; an unknown one is damage.
+  EXPECT_EQ(old->sensor, "");
+  s.sensor = "ouster64";
+  back = DecodeSettings(EncodeSettings(s));
+  ASSERT_TRUE(back.ok());
+  EXPECT_EQ(back->sensor, "ouster64");
+  auto damaged = DecodeSettings("pipeline=bev-disc;sensor=ouster65");
+  EXPECT_EQ(damaged.status().code(), absl::StatusCode::kDataLoss);
 }
 
 // A schema-1 store (global AUTOINCREMENT ids, before snapshots) as the first servers wrote it.
