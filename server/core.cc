@@ -137,7 +137,7 @@ absl::StatusOr<std::unique_ptr<MapCore>> MapCore::Create(const CoreOptions& opti
   core->place_cache_ =
       std::make_unique<PlaceCache>(static_cast<std::size_t>(options.verify_cache_mb) << 20);
   HITPR_ASSIGN_OR_RETURN(core->snapshots_, SnapshotDir::Create(options.data_dir + "/snapshots",
-                                                               options.snapshot_retention));
+                                                               options.snapshot_retention, options.snapshot_retention_bytes));
   std::vector<model::DescriptorExtractorOptions> models = {options.model};
   models.insert(models.end(), options.extra_models.begin(), options.extra_models.end());
   for (std::size_t i = 0; i < models.size(); ++i) {

@@ -51,6 +51,7 @@ struct CoreOptions {
   Limits limits;
   MapSettings default_map_settings;
   int snapshot_retention = 5;  // snapshots kept in data_dir/snapshots (the newest)
+  int64_t snapshot_retention_bytes = 0;  // and at most this many bytes of them (0 = no limit)
   // Prepared place geometry kept across verified queries (server/place_cache.h), MiB.
   int64_t verify_cache_mb = 256;
 };

@@ -126,10 +126,15 @@ absl::StatusOr<std::string> ReadExactly(std::ifstream& in, std::size_t n, const 
 }  // namespace
 
 absl::StatusOr<std::unique_ptr<SnapshotDir>> SnapshotDir::Create(const std::string& dir,
-                                                                 int retention) {
+                                                                 int retention,
+                                                                 int64_t retention_bytes) {
   if (retention < 1) {
     return absl::InvalidArgumentError(
         absl::StrCat("snapshot_retention ", retention, "; expected at least 1"));
+  }
+  if (retention_bytes < 0) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "snapshot_retention_bytes ", retention_bytes, "; expected 0 (no limit) or more"));
   }
   std::error_code ec;
   fs::create_directories(dir, ec);
@@ -143,7 +148,7 @@ absl::StatusOr<std::unique_ptr<SnapshotDir>> SnapshotDir::Create(const std::stri
       fs::remove(e.path(), ec);
     }
   }
-  return std::unique_ptr<SnapshotDir>(new SnapshotDir(dir, retention));
+  return std::unique_ptr<SnapshotDir>(new SnapshotDir(dir, retention, retention_bytes));
 }
 
 std::string SnapshotDir::TempPath(const std::string& what) {
@@ -224,10 +229,25 @@ absl::StatusOr<SnapshotInfo> SnapshotDir::Seal(const std::string& db_path,
   SnapshotInfo info = InfoFromMeta(meta_kv);
   info.bytes = h.file_bytes();
   info.sha256 = HexDigest(h.sha256);
-  // Retention: the newest `retention_` stay.
+  // Retention: the newest `retention_` stay, and of those the newest that fit in
+  // `retention_bytes_` (the newest always).
   if (auto all = List(); all.ok()) {
-    for (std::size_t i = 0; i + retention_ < all->size(); ++i) {
-      spdlog::info("snapshots: deleting {} (retention {})", (*all)[i].id, retention_);
+    std::size_t first_kept = all->size() > static_cast<std::size_t>(retention_)
+                                 ? all->size() - static_cast<std::size_t>(retention_)
+                                 : 0;
+    if (retention_bytes_ > 0) {
+      uint64_t bytes = 0;
+      for (std::size_t i = all->size(); i-- > first_kept;) {
+        bytes += (*all)[i].bytes;
+        if (bytes > static_cast<uint64_t>(retention_bytes_) && i + 1 < all->size()) {
+          first_kept = i + 1;
+          break;
+        }
+      }
+    }
+    for (std::size_t i = 0; i < first_kept; ++i) {
+      spdlog::info("snapshots: deleting {} (retention {} snapshots, {} bytes)", (*all)[i].id,
+                   retention_, retention_bytes_);
       Delete((*all)[i].id).IgnoreError();
     }
   }

@@ -28,8 +28,10 @@ struct SnapshotInfo {
 class SnapshotDir {
  public:
   // `dir` is created; temporaries a crash left behind (tmp-*) are removed. Keeps the newest
-  // `retention` (>= 1) snapshots: Seal deletes older ones.
-  static absl::StatusOr<std::unique_ptr<SnapshotDir>> Create(const std::string& dir, int retention);
+  // `retention` (>= 1) snapshots, and, when `retention_bytes` > 0, no more than that many bytes
+  // of them (the newest is always kept, whatever its size): Seal deletes the older ones.
+  static absl::StatusOr<std::unique_ptr<SnapshotDir>> Create(const std::string& dir, int retention,
+                                                             int64_t retention_bytes = 0);
 
   // A new temporary file name in the directory (the caller removes it).
   std::string TempPath(const std::string& what);
@@ -42,9 +44,11 @@ class SnapshotDir {
   absl::StatusOr<std::string> PathOf(const std::string& id);
 
  private:
-  SnapshotDir(std::string dir, int retention) : dir_(std::move(dir)), retention_(retention) {}
+  SnapshotDir(std::string dir, int retention, int64_t retention_bytes)
+      : dir_(std::move(dir)), retention_(retention), retention_bytes_(retention_bytes) {}
   std::string dir_;
   int retention_;
+  int64_t retention_bytes_;
   std::mutex mu_;
   uint64_t counter_ = 0;
 };

@@ -308,6 +308,47 @@ TEST(SnapshotTest, RetentionAndDeletion) {
   EXPECT_EQ((*core)->CreateSnapshot("nope").status().code(), absl::StatusCode::kNotFound);
 }
 
+// Retention in bytes: of the snapshots the count keeps, the newest that fit in the byte budget
+// stay; the newest is kept even when it alone is over.
+TEST(SnapshotTest, RetentionInBytes) {
+  const std::string dir = hitpr::testing::TempDir("snap_bytes");
+  uint64_t one = 0;
+  {
+    auto probe = MapCore::Create(Options(dir + "/probe"));
+    ASSERT_TRUE((*probe)->CreateMap("m", {}).ok());
+    Add(**probe, "m", 0, 2);
+    one = (*probe)->CreateSnapshot("m")->bytes;
+  }
+  ASSERT_GT(one, 0u);
+  CoreOptions o = Options(dir + "/a");
+  o.snapshot_retention = 10;
+  o.snapshot_retention_bytes = static_cast<int64_t>(2.5 * one);  // two snapshots of this size
+  auto core = MapCore::Create(o);
+  ASSERT_TRUE(core.ok()) << core.status();
+  ASSERT_TRUE((*core)->CreateMap("m", {}).ok());
+  Add(**core, "m", 0, 2);
+  std::vector<std::string> ids;
+  for (int i = 0; i < 4; ++i) ids.push_back((*core)->CreateSnapshot("m")->id);
+  auto kept = (*core)->ListSnapshots();
+  ASSERT_EQ(kept->size(), 2u);
+  EXPECT_EQ((*kept)[0].id, ids[2]);
+  EXPECT_EQ((*kept)[1].id, ids[3]);
+  // A budget below one snapshot keeps the newest alone.
+  CoreOptions tiny = Options(dir + "/b");
+  tiny.snapshot_retention_bytes = 1;
+  auto small = MapCore::Create(tiny);
+  ASSERT_TRUE((*small)->CreateMap("m", {}).ok());
+  Add(**small, "m", 0, 2);
+  (*small)->CreateSnapshot("m").IgnoreError();
+  const std::string newest = (*small)->CreateSnapshot("m")->id;
+  kept = (*small)->ListSnapshots();
+  ASSERT_EQ(kept->size(), 1u);
+  EXPECT_EQ((*kept)[0].id, newest);
+  CoreOptions bad = Options(dir + "/c");
+  bad.snapshot_retention_bytes = -1;
+  EXPECT_EQ(MapCore::Create(bad).status().code(), absl::StatusCode::kInvalidArgument);
+}
+
 // Descriptors of two models are never mixed: a map whose places another model described
 // loads unavailable, naming both versions, and the server's other maps serve.
 TEST(SnapshotTest, AMapOfAnotherModelIsUnavailableNamingBothVersions) {
