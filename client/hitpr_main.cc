@@ -21,6 +21,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "absl/time/time.h"
 #include "client/cli_bag.h"
 #include "client/cli_common.h"
 #include "client/cli_demo.h"
@@ -251,6 +252,8 @@ int Stats(MapClient& client, bool json) {
                       {"index_type", m.index_type()},
                       {"search", m.search()},
                       {"stored_bytes", m.stored_bytes()},
+                      {"index_bytes", m.index_bytes()},
+                      {"index_trained_at", m.index_trained_at()},
                       {"unavailable", m.unavailable()}});
     }
     nlohmann::json models = nlohmann::json::array();
@@ -308,9 +311,18 @@ int Stats(MapClient& client, bool json) {
       static_cast<unsigned long long>(s->rejected_queue_full()),
       static_cast<unsigned long long>(s->rejected_deadline()));
   for (const auto& m : s->maps()) {
-    std::printf("  %-24s %10llu places (%s, searched %s, %.1f MiB stored)%s%s\n", m.name().c_str(),
-                static_cast<unsigned long long>(m.places()), m.index_type().c_str(),
-                m.search().c_str(), m.stored_bytes() / 1048576.0,
+    std::string trained;
+    if (m.index_trained_at() > 0) {
+      trained = absl::StrCat(
+          ", trained ",
+          absl::FormatTime("%Y-%m-%d %H:%M:%S UTC",
+                           absl::FromUnixSeconds(static_cast<int64_t>(m.index_trained_at())),
+                           absl::UTCTimeZone()));
+    }
+    std::printf("  %-24s %10llu places (%s, searched %s%s, index %.1f MiB, %.1f MiB stored)%s%s\n",
+                m.name().c_str(), static_cast<unsigned long long>(m.places()),
+                m.index_type().c_str(), m.search().c_str(), trained.c_str(),
+                m.index_bytes() / 1048576.0, m.stored_bytes() / 1048576.0,
                 m.unavailable().empty() ? "" : " UNAVAILABLE: ", m.unavailable().c_str());
   }
   if (s->store() == "postgres") {

@@ -137,7 +137,8 @@ absl::StatusOr<std::unique_ptr<MapCore>> MapCore::Create(const CoreOptions& opti
   core->place_cache_ =
       std::make_unique<PlaceCache>(static_cast<std::size_t>(options.verify_cache_mb) << 20);
   HITPR_ASSIGN_OR_RETURN(core->snapshots_, SnapshotDir::Create(options.data_dir + "/snapshots",
-                                                               options.snapshot_retention, options.snapshot_retention_bytes));
+                                                               options.snapshot_retention,
+                                                               options.snapshot_retention_bytes));
   std::vector<model::DescriptorExtractorOptions> models = {options.model};
   models.insert(models.end(), options.extra_models.begin(), options.extra_models.end());
   for (std::size_t i = 0; i < models.size(); ++i) {
@@ -1239,9 +1240,10 @@ absl::StatusOr<RestoreResult> MapCore::RestoreSnapshot(const std::string& file,
 CoreStats MapCore::Stats(bool fresh_usage) const {
   CoreStats s;
   for (const MapRegistry::Entry& e : registry_.All()) {
-    s.maps.push_back({e->record.name, e->index ? e->index->size() : 0,
-                      e->record.settings.index_type, e->unavailable,
-                      e->index ? e->index->search_kind() : "exact"});
+    s.maps.push_back(
+        {e->record.name, e->index ? e->index->size() : 0, e->record.settings.index_type,
+         e->unavailable, e->index ? e->index->search_kind() : "exact", 0,
+         e->index ? e->index->memory_bytes() : 0, e->index ? e->index->trained_at() : 0});
   }
   {
     // Disk use takes a scan of the store: for scrapes, at most one every 10 s.

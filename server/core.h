@@ -50,7 +50,7 @@ struct CoreOptions {
   BatcherOptions batcher;
   Limits limits;
   MapSettings default_map_settings;
-  int snapshot_retention = 5;  // snapshots kept in data_dir/snapshots (the newest)
+  int snapshot_retention = 5;            // snapshots kept in data_dir/snapshots (the newest)
   int64_t snapshot_retention_bytes = 0;  // and at most this many bytes of them (0 = no limit)
   // Prepared place geometry kept across verified queries (server/place_cache.h), MiB.
   int64_t verify_cache_mb = 256;
@@ -81,9 +81,11 @@ struct MapStats {
   std::string name;
   uint64_t places = 0;  // in its index
   IndexType index_type = IndexType::kAuto;
-  std::string unavailable;    // empty: serving; else why not
-  std::string search;         // what answers queries now: exact, ivf or hnsw
-  uint64_t stored_bytes = 0;  // the bytes of its places' rows in the store
+  std::string unavailable;      // empty: serving; else why not
+  std::string search;           // what answers queries now: exact, ivf or hnsw
+  uint64_t stored_bytes = 0;    // the bytes of its places' rows in the store
+  uint64_t index_bytes = 0;     // MapIndex::memory_bytes
+  double index_trained_at = 0;  // MapIndex::trained_at (0: exact, never trained)
 };
 
 struct CoreStats {

@@ -51,6 +51,22 @@ const std::vector<Family>& Families() {
            out.push_back({{{"map", m.name}}, m.unavailable.empty() ? 1.0 : 0.0});
          return out;
        }},
+      {"hitpr_index_bytes", "gauge",
+       "Resident bytes of each map's index (exact copy, filter metadata, ANN structure).",
+       [](const CoreStats& c) {
+         std::vector<Sample> out;
+         for (const MapStats& m : c.maps)
+           out.push_back({{{"map", m.name}, {"index", IndexTypeName(m.index_type)}},
+                          static_cast<double>(m.index_bytes)});
+         return out;
+       }},
+      {"hitpr_index_trained_timestamp_seconds", "gauge",
+       "Unix time of each map's last ANN (re)training (0: searched exactly).",
+       [](const CoreStats& c) {
+         std::vector<Sample> out;
+         for (const MapStats& m : c.maps) out.push_back({{{"map", m.name}}, m.index_trained_at});
+         return out;
+       }},
       {"hitpr_map_stored_bytes", "gauge",
        "Bytes of each map's rows in the store (refreshed every 10 s).",
        [](const CoreStats& c) {

@@ -10,6 +10,7 @@
 #include <faiss/impl/IDSelector.h>
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <functional>
 #include <shared_mutex>
@@ -37,6 +38,10 @@ int AutoMinNprobe(int dim) { return dim > 512 ? 16 : 32; }
 
 bool IvfFamily(IndexType type) { return type == IndexType::kIvf || type == IndexType::kAuto; }
 
+double NowSeconds() {
+  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
+}
+
 bool Unfiltered(const QueryFilter& f) {
   return f.include_sessions.empty() && f.exclude_sessions.empty() && !f.min_timestamp &&
          !f.max_timestamp;
@@ -55,6 +60,9 @@ struct MapIndex::Impl {
   std::size_t trained_at = 0;               // ivf: size when last trained
   std::size_t retry_at = 0;                 // ivf: after a failed training, the size to retry at
   std::string training_error;               // the last failed (re)training, until taken
+  double built_at = 0;                      // unix seconds of the last ANN (re)build; 0: none
+  // The ANN structure's bytes: per vector it holds, and fixed (centroids, PCA matrix).
+  std::size_t ann_bytes_per_vector = 0, ann_fixed_bytes = 0;
   std::unordered_map<uint64_t, IndexedMeta> meta;
 
   // IVF types: the size from which the ANN structure exists.
@@ -108,6 +116,12 @@ struct MapIndex::Impl {
       exact->index->reconstruct_n(0, n, all.data());
       map->add_with_ids(n, all.data(), exact->id_map.data());
       ann = std::move(map);
+      // Each vector, its level-0 links (2M) and upper levels (about 1 / M of the nodes, M
+      // links each), and its id.
+      ann_bytes_per_vector =
+          static_cast<std::size_t>(dim) * 4 + 2 * settings.hnsw_m * 4 + 4 + 8 + 8;
+      ann_fixed_bytes = 0;
+      built_at = NowSeconds();
     } else if (IvfFamily(settings.index_type)) {
       if (static_cast<std::size_t>(n) < IvfMinPlaces()) return;  // exact until there is enough data
       const int nlist =
@@ -137,6 +151,10 @@ struct MapIndex::Impl {
       map->add_with_ids(n, all.data(), exact->id_map.data());
       ann = std::move(map);
       trained_at = static_cast<std::size_t>(n);
+      ann_bytes_per_vector = static_cast<std::size_t>(d) * 4 + 8 + 8;  // code, list id, id map
+      ann_fixed_bytes = static_cast<std::size_t>(nlist) * d * 4 +
+                        (settings.pca_dim > 0 ? static_cast<std::size_t>(dim) * d * 4 : 0);
+      built_at = NowSeconds();
     }
   }
 };
@@ -356,6 +374,26 @@ std::string MapIndex::search_kind() const {
   if (!impl_->ann) return "exact";
   return impl_->settings.index_type == IndexType::kHnsw ? "hnsw" : "ivf";
 }
+std::size_t MapIndex::memory_bytes() const {
+  std::shared_lock lock(impl_->mu);
+  const std::size_t n = static_cast<std::size_t>(impl_->exact->ntotal);
+  // The exact copy (floats and ids), the filter metadata (an entry, its session string and
+  // the hash table's node, about 96 bytes each plus the session), the ANN structure.
+  std::size_t bytes = n * (static_cast<std::size_t>(impl_->dim) * 4 + 8);
+  for (const auto& [id, m] : impl_->meta) bytes += 96 + m.session.capacity();
+  bytes += impl_->tombstones.size() * 32;
+  if (impl_->ann) {
+    bytes += static_cast<std::size_t>(impl_->ann->ntotal) * impl_->ann_bytes_per_vector +
+             impl_->ann_fixed_bytes;
+  }
+  return bytes;
+}
+
+double MapIndex::trained_at() const {
+  std::shared_lock lock(impl_->mu);
+  return impl_->ann ? impl_->built_at : 0;
+}
+
 bool MapIndex::trained_ann() const {
   std::shared_lock lock(impl_->mu);
   return impl_->ann != nullptr;

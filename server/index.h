@@ -51,7 +51,12 @@ class MapIndex {
   IndexType type() const;
   std::vector<uint64_t> Ids() const;  // sorted
   bool trained_ann() const;           // ivf: trained; hnsw: graph present
-  std::string search_kind() const;    // what answers queries now: "exact", "ivf" or "hnsw"
+  // Resident bytes of the index, estimated from what it holds (the exact float copy, the
+  // filter metadata, the ANN structure's vectors, links and centroids).
+  std::size_t memory_bytes() const;
+  // Unix seconds of the last ANN (re)build or training; 0 while the map is searched exactly.
+  double trained_at() const;
+  std::string search_kind() const;  // what answers queries now: "exact", "ivf" or "hnsw"
   // The text of the last failed ANN (re)training since the previous call, or empty. A failed
   // training never fails Add: the index answers exactly (as flat) until a later training,
   // retried once the map has doubled, succeeds.

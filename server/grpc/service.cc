@@ -410,6 +410,8 @@ grpc::Status MapService::GetStats(grpc::ServerContext* ctx, const v1::GetStatsRe
       m->set_index_size(ms.places);
       m->set_unavailable(ms.unavailable);
       m->set_stored_bytes(ms.stored_bytes);
+      m->set_index_bytes(ms.index_bytes);
+      m->set_index_trained_at(ms.index_trained_at);
     }
     resp->set_store_file_bytes(s.store_file_bytes);
     resp->set_store(StoreKindName(s.store));

@@ -7,6 +7,9 @@
 #include <random>
 #include <set>
 
+#include "absl/time/clock.h"
+#include "absl/time/time.h"
+
 namespace hitpr::server {
 namespace {
 
@@ -158,12 +161,22 @@ TEST_P(AutoIndexTest, SwitchesFromExactToIvfAtItsThreshold) {
   ASSERT_TRUE((*index)->Add(head, base.data(), head_meta).ok());
   EXPECT_EQ((*index)->search_kind(), "exact");
   EXPECT_FALSE((*index)->trained_ann());
+  EXPECT_EQ((*index)->trained_at(), 0);
+  // Exact: the float copy and ids, plus the filter metadata (96 bytes and the session each).
+  const std::size_t exact_floats = static_cast<std::size_t>(n - 1) * (d * 4 + 8);
+  EXPECT_GE((*index)->memory_bytes(), exact_floats + static_cast<std::size_t>(n - 1) * 96);
+  EXPECT_LE((*index)->memory_bytes(), exact_floats + static_cast<std::size_t>(n - 1) * 150);
+  const double before = absl::ToDoubleSeconds(absl::Now() - absl::UnixEpoch());
   ASSERT_TRUE(
       (*index)
           ->Add({ids.back()}, base.data() + static_cast<std::size_t>(n - 1) * d, {meta.back()})
           .ok());
   EXPECT_EQ((*index)->search_kind(), "ivf");
   EXPECT_EQ((*index)->type(), IndexType::kAuto);
+  // Trained now; the IVF lists hold a second float copy, and the centroids.
+  EXPECT_GE((*index)->trained_at(), before - 1);
+  EXPECT_LE((*index)->trained_at(), absl::ToDoubleSeconds(absl::Now() - absl::UnixEpoch()) + 1);
+  EXPECT_GE((*index)->memory_bytes(), 2 * static_cast<std::size_t>(n) * d * 4);
   auto noise = RandomUnit(200, d, 12);
   std::set<uint64_t> all(ids.begin(), ids.end()), odd;
   for (uint64_t id : ids)
