@@ -1,6 +1,10 @@
 #include "server/change_follower.h"
 
+#include <unistd.h>
+
 #include <algorithm>
+#include <cstdio>
+#include <random>
 
 #include "absl/strings/str_cat.h"
 #include "common/status.h"
@@ -17,9 +21,36 @@ constexpr auto kWakeEvery = std::chrono::milliseconds(1000);  // a lost NOTIFY c
 constexpr auto kMaxSequenceWait = std::chrono::seconds(30);
 }  // namespace
 
-absl::StatusOr<std::unique_ptr<ChangeFollower>> ChangeFollower::Create(Store& store, Apply apply) {
+absl::StatusOr<std::unique_ptr<ChangeFollower>> ChangeFollower::Create(
+    Store& store, Apply apply, std::chrono::seconds expiry,
+    std::chrono::milliseconds report_every) {
+  // Registered before reading the newest sequence, so the feed after it is kept from here on.
+  char host[256] = {};
+  if (gethostname(host, sizeof(host) - 1) != 0) std::snprintf(host, sizeof(host), "unknown");
+  std::random_device rd;
+  const std::string name =
+      absl::StrCat(host, "/", getpid(), "/", absl::Hex(rd() ^ (uint64_t{rd()} << 32)));
+  HITPR_ASSIGN_OR_RETURN(uint64_t before, store.LastSequence());
+  HITPR_RETURN_IF_ERROR(store.ReportApplied(name, before, expiry).status());
   HITPR_ASSIGN_OR_RETURN(uint64_t seq, store.LastSequence());
-  return std::unique_ptr<ChangeFollower>(new ChangeFollower(store, std::move(apply), seq));
+  // Between the two reads others may have pruned up to `seq`; this follower reports `seq` at
+  // once and was registered at `before` <= seq meanwhile, which kept (before, seq] and on.
+  auto f = std::unique_ptr<ChangeFollower>(
+      new ChangeFollower(store, std::move(apply), seq, name, expiry, report_every));
+  f->Report();
+  return f;
+}
+
+void ChangeFollower::Report() {
+  auto pruned = store_.ReportApplied(name_, applied_seq_, expiry_);
+  reported_at_ = std::chrono::steady_clock::now();
+  if (!pruned.ok()) {
+    spdlog::warn("replica {}: reporting change {} applied: {}", name_, applied_seq_.load(),
+                 std::string(pruned.status().message()));
+  } else if (*pruned > 0) {
+    spdlog::info("replica {}: the change feed is pruned below change {} ({} rows)", name_,
+                 applied_seq_.load(), *pruned);
+  }
 }
 
 ChangeFollower::~ChangeFollower() {
@@ -77,6 +108,7 @@ void ChangeFollower::SetReady(bool ready) {
 void ChangeFollower::Loop() {
   std::string last_error;
   while (!stop_) {
+    if (std::chrono::steady_clock::now() - reported_at_ >= report_every_) Report();
     auto fail = [&](const absl::Status& s) {
       if (std::string(s.message()) != last_error) {
         last_error = std::string(s.message());
@@ -100,6 +132,15 @@ void ChangeFollower::Loop() {
     }
     const int n = static_cast<int>(std::min<uint64_t>(kMaxTransactionsPerRead, *last - applied));
     auto changes = store_.ChangesAfter(applied, n);
+    if (!changes.ok() && changes.status().code() == absl::StatusCode::kFailedPrecondition) {
+      // Pruned past this replica: what it missed is gone from the feed. It serves no more
+      // (it cannot catch up) and says why, until it is restarted.
+      spdlog::error("replica {}: {}", name_, std::string(changes.status().message()));
+      pruned_past_ = true;
+      SetReady(false);
+      while (!stop_) std::this_thread::sleep_for(kRetryDelay);
+      return;
+    }
     if (!changes.ok()) {
       fail(changes.status());
       continue;

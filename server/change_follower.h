@@ -29,7 +29,14 @@ class ChangeFollower {
   // Reads the store's newest sequence now: the changes after it are the follower's (what was
   // committed before, the caller loads from the store itself; a change met twice must change
   // nothing). Not ready until Start()'s thread has caught up. `store` must outlive it.
-  static absl::StatusOr<std::unique_ptr<ChangeFollower>> Create(Store& store, Apply apply);
+  // The follower registers at once (Store::ReportApplied, as `name`, unique to the process)
+  // with that sequence, so that the feed after it is kept while the caller loads, and reports
+  // what it applied every `report_every`; replicas silent for `expiry` are forgotten and the
+  // changes every remaining one applied are deleted. A follower that finds the feed pruned
+  // past it stays NOT_SERVING and says so: it must restart.
+  static absl::StatusOr<std::unique_ptr<ChangeFollower>> Create(
+      Store& store, Apply apply, std::chrono::seconds expiry = std::chrono::hours(1),
+      std::chrono::milliseconds report_every = std::chrono::seconds(10));
   ~ChangeFollower();  // stops and joins the thread
 
   void Start();
@@ -44,8 +51,16 @@ class ChangeFollower {
   uint64_t store_sequence() const { return store_seq_; }  // the newest at the last look
 
  private:
-  ChangeFollower(Store& store, Apply apply, uint64_t start)
-      : store_(store), apply_(std::move(apply)), applied_seq_(start), store_seq_(start) {}
+  ChangeFollower(Store& store, Apply apply, uint64_t start, std::string name,
+                 std::chrono::seconds expiry, std::chrono::milliseconds report_every)
+      : store_(store),
+        apply_(std::move(apply)),
+        applied_seq_(start),
+        store_seq_(start),
+        name_(std::move(name)),
+        expiry_(expiry),
+        report_every_(report_every) {}
+  void Report();  // ReportApplied, logging what it pruned or why it failed
   void Loop();
   void SetReady(bool ready);
 
@@ -56,7 +71,12 @@ class ChangeFollower {
   std::atomic<bool> ready_{false};
   std::atomic<uint64_t> applied_seq_;
   std::atomic<uint64_t> store_seq_;
-  std::mutex mu_;  // applied_seq_ changes are announced on cv_; the listener
+  const std::string name_;
+  const std::chrono::seconds expiry_;
+  const std::chrono::milliseconds report_every_;
+  std::chrono::steady_clock::time_point reported_at_{};
+  bool pruned_past_ = false;  // the feed no longer holds what this follower needs
+  std::mutex mu_;             // applied_seq_ changes are announced on cv_; the listener
   std::condition_variable cv_;
   std::function<void(bool)> listener_;
 };

@@ -228,6 +228,16 @@ class Store {
   virtual absl::Status WaitForChange(std::chrono::milliseconds /*timeout*/) {
     return absl::OkStatus();
   }
+  // Replicas say what they applied: `replica` (unique to the process) has applied every change
+  // up to `applied`. Replicas not heard from within `expiry` are forgotten; the changes every
+  // remaining one has applied are deleted, so the feed stays bounded; returns how many rows
+  // went. A ChangesAfter below what was deleted is then FailedPrecondition (the replica must
+  // restart and load the tables). SQLite: no feed, nothing to do.
+  virtual absl::StatusOr<uint64_t> ReportApplied(const std::string& /*replica*/,
+                                                 uint64_t /*applied*/,
+                                                 std::chrono::seconds /*expiry*/) {
+    return uint64_t{0};
+  }
 };
 
 // Settings <-> the text stored in the maps table ("key=value;..."), validated.

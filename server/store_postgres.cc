@@ -44,6 +44,10 @@ constexpr char kSchemaSql[] =
     "CREATE TABLE IF NOT EXISTS hitpr_changes(seq int8 NOT NULL, kind int2 NOT NULL, map text "
     "NOT NULL, incarnation int8 NOT NULL, place_id int8 NOT NULL);"
     "CREATE INDEX IF NOT EXISTS hitpr_changes_seq ON hitpr_changes(seq);"
+    // What each replica has applied of the feed, and when it said so: the feed is kept from the
+    // oldest applied sequence of the replicas heard from recently (ReportApplied).
+    "CREATE TABLE IF NOT EXISTS hitpr_replicas(name text PRIMARY KEY, applied int8 NOT NULL, "
+    "seen_at timestamptz NOT NULL DEFAULT now());"
     "INSERT INTO hitpr_meta VALUES('sequence', '0'), ('next_place_id', '1') ON CONFLICT DO "
     "NOTHING;";
 // pg_advisory_lock key of schema migration ("hitpr" in ASCII).
@@ -707,9 +711,57 @@ absl::StatusOr<uint64_t> PostgresStore::LastSequence() {
   return r.u64(0, 0);
 }
 
+absl::StatusOr<uint64_t> PostgresStore::ReportApplied(const std::string& replica, uint64_t applied,
+                                                      std::chrono::seconds expiry) {
+  std::lock_guard<std::mutex> lock(mu_);
+  Session& s = *main_;
+  uint64_t pruned = 0;
+  absl::Status st = s.Transaction([&]() -> absl::Status {
+    HITPR_RETURN_IF_ERROR(
+        s.Exec("INSERT INTO hitpr_replicas(name, applied) VALUES($1, $2) ON CONFLICT(name) DO "
+               "UPDATE SET applied = excluded.applied, seen_at = now()",
+               {Param::Text(replica), Param::U64(applied)}, "report applied")
+            .status());
+    HITPR_RETURN_IF_ERROR(
+        s.Exec("DELETE FROM hitpr_replicas WHERE seen_at < now() - make_interval(secs => $1)",
+               {Param::Int(expiry.count())}, "expire replicas")
+            .status());
+    // Every change at or below the oldest applied sequence has reached every live replica;
+    // replicas that start later load the tables themselves and follow from the newest change.
+    HITPR_ASSIGN_OR_RETURN(
+        Result floor, s.Exec("SELECT coalesce(min(applied), 0) FROM hitpr_replicas", {}, "floor"));
+    const uint64_t through = floor.u64(0, 0);
+    HITPR_ASSIGN_OR_RETURN(
+        Result gone, s.Exec("WITH d AS (DELETE FROM hitpr_changes WHERE seq <= $1 RETURNING 1) "
+                            "SELECT count(*) FROM d",
+                            {Param::U64(through)}, "prune changes"));
+    pruned = gone.u64(0, 0);
+    return s
+        .Exec(
+            "INSERT INTO hitpr_meta VALUES('pruned_through', $1) ON CONFLICT(key) DO UPDATE SET "
+            "value = greatest(hitpr_meta.value::int8, excluded.value::int8)::text",
+            {Param::U64(through)}, "pruned through")
+        .status();
+  });
+  HITPR_RETURN_IF_ERROR(st);
+  return pruned;
+}
+
 absl::StatusOr<std::vector<Change>> PostgresStore::ChangesAfter(uint64_t after,
                                                                 int max_transactions) {
   std::lock_guard<std::mutex> lock(mu_);
+  {
+    HITPR_ASSIGN_OR_RETURN(
+        Result p, main_->Exec("SELECT value::int8 FROM hitpr_meta WHERE key = 'pruned_through'", {},
+                              "pruned through"));
+    if (p.rows() == 1 && after < p.u64(0, 0)) {
+      return absl::FailedPreconditionError(absl::StrCat(
+          "store ", Describe(), ": the change feed is kept from change ", p.u64(0, 0) + 1,
+          " on, and this replica has applied up to ", after,
+          " only (it was not heard from for longer than the replicas' expiry); restart it: a "
+          "starting replica loads the maps from the tables"));
+    }
+  }
   // Sequences are gap-free and visible in commit order, so a range of them is a range of
   // whole transactions. Added places and created maps come with their rows as they are now:
   // none when deleted since (a later change of the feed says so too).

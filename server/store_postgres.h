@@ -61,6 +61,8 @@ class PostgresStore final : public Store {
 
   absl::StatusOr<uint64_t> LastSequence() override;
   absl::StatusOr<std::vector<Change>> ChangesAfter(uint64_t after, int max_transactions) override;
+  absl::StatusOr<uint64_t> ReportApplied(const std::string& replica, uint64_t applied,
+                                         std::chrono::seconds expiry) override;
   absl::Status WaitForChange(std::chrono::milliseconds timeout) override;
 
  private:

@@ -1,6 +1,7 @@
 // The postgres store and replicas over it (docs/replicas.md), against a real PostgreSQL started by
 // the test (postgres_fixture.h). Skips only when PostgreSQL is not installed.
 
+#include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
 #include <algorithm>
@@ -308,6 +309,88 @@ TEST(ChangeFollowerTest, HandsOverTheFeedInOrderAndWaitsForSequences) {
   ASSERT_FALSE(heard.empty());
   EXPECT_FALSE(heard.front());  // the listener hears the state at once, then each change
   EXPECT_TRUE(heard.back());
+}
+
+// The change feed stays bounded: the changes every replica has applied are deleted; a replica
+// not heard from within the expiry is forgotten (it no longer holds the feed back); one that
+// finds the feed pruned past it refuses to go on (FailedPrecondition, NOT_SERVING) instead of
+// skipping what it missed.
+TEST(ChangeFollowerTest, TheFeedIsPrunedBelowEveryLiveReplica) {
+  HITPR_START_POSTGRES(pg, "prune");
+  auto opened = OpenStore({"", pg.url()});
+  ASSERT_TRUE(opened.ok()) << opened.status();
+  Store& store = **opened;
+  MapRecord m;
+  m.name = "m";
+  ASSERT_TRUE(store.CreateMap(m).ok());
+  uint64_t last = 0;
+  for (uint64_t i = 1; i <= 10; ++i) {
+    std::vector<PlaceRecord> one = {Record("m", i)};
+    ASSERT_TRUE(store.InsertPlaces(one, &last).ok());
+  }
+  ASSERT_EQ(last, 11u);  // one map, ten inserts: gap-free
+  // Two replicas, at 4 and 8: changes 1..4 go, 5.. stay.
+  ASSERT_EQ(*store.ReportApplied("a", 4, std::chrono::seconds(3600)), 4u);
+  EXPECT_EQ(*store.ReportApplied("b", 8, std::chrono::seconds(3600)), 0u);  // a holds it at 4
+  auto kept = store.ChangesAfter(4, 100);
+  ASSERT_TRUE(kept.ok()) << kept.status();
+  ASSERT_EQ(kept->size(), 7u);
+  EXPECT_EQ(kept->front().sequence, 5u);
+  auto gone = store.ChangesAfter(3, 100);
+  EXPECT_EQ(gone.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_THAT(
+      std::string(gone.status().message()),
+      ::testing::HasSubstr("the change feed is kept from change 5 on, and this replica has applied "
+                           "up to 3 only"));
+  // a goes silent: after the expiry only b counts, and the feed is kept after 8.
+  std::this_thread::sleep_for(std::chrono::milliseconds(1200));
+  EXPECT_EQ(*store.ReportApplied("b", 8, std::chrono::seconds(1)), 4u);
+  EXPECT_EQ(store.ChangesAfter(8, 100)->size(), 3u);
+  EXPECT_EQ(store.ChangesAfter(4, 100).status().code(), absl::StatusCode::kFailedPrecondition);
+
+  // A live follower registers at once and holds the feed from where it starts.
+  std::atomic<int> applied{0};
+  auto follower = ChangeFollower::Create(
+      store, [&](const std::vector<Change>& c) { applied += static_cast<int>(c.size()); },
+      std::chrono::seconds(3600), std::chrono::milliseconds(50));
+  ASSERT_TRUE(follower.ok()) << follower.status();
+  EXPECT_EQ((*follower)->applied_sequence(), 11u);
+  (*follower)->Start();
+  ASSERT_TRUE(WaitFor([&] { return (*follower)->ready(); }, 10));
+  // New writes reach it and, reported, are pruned once b has them too.
+  std::vector<PlaceRecord> more = {Record("m", 20)};
+  ASSERT_TRUE(store.InsertPlaces(more, &last).ok());
+  EXPECT_TRUE((*follower)->WaitForSequence(last, Clock::now() + std::chrono::seconds(10)).ok());
+  EXPECT_EQ(applied.load(), 1);
+  ASSERT_TRUE(store.ReportApplied("b", last, std::chrono::seconds(3600)).ok());
+  ASSERT_TRUE(WaitFor(
+      [&] {
+        return store.ChangesAfter(last - 1, 10).status().code() ==
+               absl::StatusCode::kFailedPrecondition;
+      },
+      10))
+      << "the follower's reports did not let the feed go below change " << last;
+
+  // A follower silent past the expiry (made, not started) is forgotten; the feed is pruned past
+  // it; started then, it stays NOT_SERVING and applies nothing rather than skip the changes.
+  std::atomic<int> late_applied{0};
+  auto late = ChangeFollower::Create(
+      store, [&](const std::vector<Change>& c) { late_applied += static_cast<int>(c.size()); },
+      std::chrono::seconds(3600), std::chrono::milliseconds(50));
+  ASSERT_TRUE(late.ok());
+  const uint64_t late_start = (*late)->applied_sequence();
+  std::vector<PlaceRecord> after = {Record("m", 21)};
+  ASSERT_TRUE(store.InsertPlaces(after, &last).ok());
+  std::this_thread::sleep_for(std::chrono::milliseconds(1200));
+  follower->reset();  // the first follower stops reporting too
+  ASSERT_TRUE(store.ReportApplied("b", last, std::chrono::seconds(1)).ok());
+  ASSERT_EQ(store.ChangesAfter(late_start, 10).status().code(),
+            absl::StatusCode::kFailedPrecondition);
+  (*late)->Start();
+  std::this_thread::sleep_for(std::chrono::milliseconds(500));
+  EXPECT_FALSE((*late)->ready());
+  EXPECT_EQ((*late)->applied_sequence(), late_start);
+  EXPECT_EQ(late_applied.load(), 0);
 }
 
 // Two servers over one PostgreSQL: each write on one is seen by the other once it has applied
