@@ -1,5 +1,5 @@
-# libFuzzer targets (clang only): the PCD / KITTI .bin / PNV .bin readers, preprocessing, and
-# gRPC request decoding/validation. A separate project so that only the code under test is
+# libFuzzer targets (clang only): the PCD / KITTI .bin / PNV .bin readers, preprocessing,
+# gRPC request decoding/validation (PointCloud2 layouts included), and the ROS message decoders. A separate project so that only the code under test is
 # built with the fuzzer and sanitizers (no LibTorch, no FAISS):
 #   CXX=clang++ cmake -S fuzz -B build-fuzz -G Ninja && ninja -C build-fuzz
 # scripts/fuzz.sh builds and runs them.
@@ -36,8 +36,12 @@ add_subdirectory(${ROOT}/proto proto)
 add_library(hitpr_decode ${ROOT}/server/grpc/decode.cc)
 target_link_libraries(hitpr_decode PUBLIC hitpr_proto hitpr_common)
 
-foreach(t pcd bin preprocess request)
+add_library(hitpr_ros_messages ${ROOT}/bag/messages.cc)
+target_link_libraries(hitpr_ros_messages PUBLIC hitpr_pointcloud hitpr_common absl::statusor)
+
+foreach(t pcd bin preprocess request ros)
   add_executable(fuzz_${t} fuzz_${t}.cc)
-  target_link_libraries(fuzz_${t} PRIVATE hitpr_pointcloud hitpr_decode absl::str_format)
+  target_link_libraries(fuzz_${t} PRIVATE hitpr_pointcloud hitpr_decode hitpr_ros_messages
+                        absl::str_format)
   target_link_options(fuzz_${t} PRIVATE -fsanitize=fuzzer,address,undefined)
 endforeach()

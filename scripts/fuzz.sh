@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Builds the libFuzzer targets in fuzz/ with clang (ASan + UBSan) into build-fuzz/ and runs
 # each for SECONDS (default 60) from a corpus seeded with generated valid inputs.
-#   scripts/fuzz.sh [SECONDS] [TARGET...]     targets: pcd bin preprocess request
+#   scripts/fuzz.sh [SECONDS] [TARGET...]     targets: pcd bin preprocess request ros
 # Crashes are written to build-fuzz/crashes/<target>/ and make the script fail. Add each, once
 # fixed, to fuzz/regressions/<target>/: those inputs replay before every run.
 set -euo pipefail
@@ -9,7 +9,7 @@ cd "$(dirname "$0")/.."
 SECONDS_EACH="${1:-60}"
 shift || true
 TARGETS=("$@")
-[ "${#TARGETS[@]}" -gt 0 ] || TARGETS=(pcd bin preprocess request)
+[ "${#TARGETS[@]}" -gt 0 ] || TARGETS=(pcd bin preprocess request ros)
 B="${HITPR_FUZZ_BUILD_DIR:-build-fuzz}"
 CXX=clang++ cmake -S fuzz -B "$B" -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo >/dev/null
 if ! ninja -C "$B" $(printf "fuzz_%s " "${TARGETS[@]}") > "$B/build.log" 2>&1; then
@@ -18,7 +18,7 @@ if ! ninja -C "$B" $(printf "fuzz_%s " "${TARGETS[@]}") > "$B/build.log" 2>&1; t
 fi
 # Seeds: small valid files of each kind.
 seed="$B/seeds"
-mkdir -p "$seed/pcd" "$seed/bin" "$seed/preprocess" "$seed/request"
+mkdir -p "$seed/pcd" "$seed/bin" "$seed/preprocess" "$seed/request" "$seed/ros"
 printf '# .PCD v0.7\nVERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 3\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 3\nDATA ascii\n1 2 3\n4 5 6\n-1 0.5 2\n' > "$seed/pcd/ascii.pcd"
 /usr/bin/python3 - "$seed" <<'PY'
 import struct, sys, random
@@ -49,6 +49,16 @@ place = field(1, 2, cloud) + field(3, 2, b"session") + attr + field(8, 2, b"s/42
 open(f"{d}/request/ingest.pb", "wb").write(field(1, 2, b"map") + field(2, 2, place) + field(3, 0, varint(1)))
 desc = field(2, 2, struct.pack("<4f", 0.5, 0.5, 0.5, 0.5))
 open(f"{d}/request/descriptor.pb", "wb").write(field(2, 2, desc))
+# A ROS 1 PointCloud2 of two x y z float32 points (selector 0), and a ROS 1 Odometry (2).
+def rstr(s):
+    return struct.pack("<I", len(s)) + s
+hdr = struct.pack("<III", 1, 100, 0) + rstr(b"lidar")
+fields = struct.pack("<I", 3) + b"".join(rstr(n) + struct.pack("<IBI", o, 7, 1) for n, o in ((b"x", 0), (b"y", 4), (b"z", 8)))
+body = struct.pack("<6f", 1, 2, 3, float("nan"), 5, 6)
+msg = hdr + struct.pack("<II", 1, 2) + fields + bytes([0]) + struct.pack("<II", 12, 24) + rstr(body) + bytes([0])
+open(f"{d}/ros/cloud_ros1.bin", "wb").write(bytes([0]) + msg)
+odom = hdr + rstr(b"base_link") + struct.pack("<7d", 1, 2, 3, 0, 0, 0, 1) + bytes(36 * 8)
+open(f"{d}/ros/odom_ros1.bin", "wb").write(bytes([2]) + odom)
 PY
 status=0
 for t in "${TARGETS[@]}"; do
