@@ -94,9 +94,17 @@ int IngestBag(MapClient& client, const BagIngestArgs& a) {
   bag::BagSource& src = **source;
   std::fprintf(stderr, "%s: %s\n", a.path.c_str(), src.description().c_str());
   const std::string session = a.session.empty() ? BagName(a.path) : a.session;
-  const std::string pipeline = a.pipeline.empty() ? ModelBevPipeline(client) : a.pipeline;
-  auto info = EnsureMap(client, a.map, pipeline);
+  // A sensor profile picks the pipeline of a map this creates unless one is named.
+  const std::string pipeline = !a.pipeline.empty() ? a.pipeline
+                               : a.sensor.empty()  ? ModelBevPipeline(client)
+                                                   : "";
+  auto info = EnsureMap(client, a.map, pipeline, a.sensor);
   if (!info.ok()) return Fail(info.status());
+  if (!a.sensor.empty() && info->settings().sensor() != a.sensor) {
+    return Fail(absl::FailedPreconditionError(
+        absl::StrCat("map '", a.map, "' exists with sensor profile '", info->settings().sensor(),
+                     "'; --sensor ", a.sensor, " applies to a map this creates")));
+  }
   Progress progress("ingest " + a.map, src.cloud_messages());
   absl::Status read_error;
   uint64_t sent = 0;

@@ -22,7 +22,7 @@ struct BagArgs {
 void AddBagOptions(CLI::App* command, BagArgs* args);
 
 struct BagIngestArgs {
-  std::string map, session, format, path, pipeline;
+  std::string map, session, format, path, pipeline, sensor;
   int limit = 0;
   BagArgs bag;
 };

@@ -15,12 +15,15 @@ std::string ModelBevPipeline(MapClient& client) {
 }
 
 absl::StatusOr<v1::MapInfo> EnsureMap(MapClient& client, const std::string& map,
-                                      const std::string& pipeline) {
+                                      const std::string& pipeline, const std::string& sensor) {
   v1::MapSettings settings;
   settings.set_pipeline(pipeline);
+  settings.set_sensor(sensor);
   auto created = client.CreateMap(map, settings);
   if (created.ok()) {
-    std::fprintf(stderr, "created map '%s' (pipeline %s)\n", map.c_str(), pipeline.c_str());
+    std::fprintf(stderr, "created map '%s' (pipeline %s%s%s)\n", map.c_str(),
+                 created->settings().pipeline().c_str(), sensor.empty() ? "" : ", sensor ",
+                 sensor.c_str());
     return created;
   }
   if (created.status().code() != absl::StatusCode::kAlreadyExists) return created.status();

@@ -75,9 +75,10 @@ class Progress {
 // not say).
 std::string ModelBevPipeline(MapClient& client);
 
-// Creates `map` with `pipeline` (saying so on stderr), or returns the existing one's info.
+// Creates `map` with `pipeline` (empty: the sensor profile's) and sensor profile `sensor`
+// (empty: none), saying so on stderr, or returns the existing one's info.
 absl::StatusOr<v1::MapInfo> EnsureMap(MapClient& client, const std::string& map,
-                                      const std::string& pipeline);
+                                      const std::string& pipeline, const std::string& sensor = "");
 
 // A match's verification as the CLI prints it: verified, rejected, no-geometry, not-checked.
 const char* Verdict(const v1::Match& m);

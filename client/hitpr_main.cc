@@ -39,7 +39,7 @@ namespace {
 
 // One options struct per subcommand, filled by its CLI11 options in main.
 struct IngestArgs {
-  std::string map, session, format = "files", path, pipeline;
+  std::string map, session, format = "files", path, pipeline, sensor;
   int limit = 0;
   BagArgs bag;
 };
@@ -65,7 +65,8 @@ struct BenchArgs {
 
 int Ingest(MapClient& client, const IngestArgs& a) {
   if (a.format == "rosbag" || a.format == "rosbag2") {
-    return IngestBag(client, {a.map, a.session, a.format, a.path, a.pipeline, a.limit, a.bag});
+    return IngestBag(client,
+                     {a.map, a.session, a.format, a.path, a.pipeline, a.sensor, a.limit, a.bag});
   }
   const std::string& map = a.map;
   const std::string& path = a.path;
@@ -78,10 +79,16 @@ int Ingest(MapClient& client, const IngestArgs& a) {
   if (!dataset.ok()) return Fail(dataset.status());
   for (const auto& w : dataset->warnings) std::fprintf(stderr, "warning: %s\n", w.c_str());
   if (session.empty()) session = std::filesystem::path(path).filename().string();
-  const std::string pipeline =
-      a.pipeline.empty() ? PipelineForFormat(*f, ModelBevPipeline(client)) : a.pipeline;
-  auto info = EnsureMap(client, map, pipeline);
+  const std::string pipeline = !a.pipeline.empty() ? a.pipeline
+                               : a.sensor.empty()  ? PipelineForFormat(*f, ModelBevPipeline(client))
+                                                   : "";
+  auto info = EnsureMap(client, map, pipeline, a.sensor);
   if (!info.ok()) return Fail(info.status());
+  if (!a.sensor.empty() && info->settings().sensor() != a.sensor) {
+    return Fail(absl::FailedPreconditionError(
+        absl::StrCat("map '", map, "' exists with sensor profile '", info->settings().sensor(),
+                     "'; --sensor ", a.sensor, " applies to a map this creates")));
+  }
   if (!a.pipeline.empty() && info->settings().pipeline() != a.pipeline) {
     return Fail(absl::FailedPreconditionError(
         absl::StrCat("map '", map, "' exists with pipeline ", info->settings().pipeline(),
@@ -505,6 +512,9 @@ int main(int argc, char** argv) {
       ->required();
   ingest->add_option("--limit", ingest_args.limit, "at most this many frames (0 = all)");
   AddBagOptions(ingest, &ingest_args.bag);
+  ingest->add_option("--sensor", ingest_args.sensor,
+                     "sensor profile of a map this creates (hitpr map sensors): sets its "
+                     "pipeline and refuses scans too sparse to be places");
   ingest->add_option("--pipeline", ingest_args.pipeline,
                      "pipeline of a map this creates: pnv|bev|bev-disc (default: the one the "
                      "server's model was made for; pnv for pnv submaps)");

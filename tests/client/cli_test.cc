@@ -298,12 +298,19 @@ TEST_F(CliTest, IngestRosbagAsAnOusterDriverRecordsIt) {
   EXPECT_THAT(again, HasSubstr("0 added, 10 already there"));
   EXPECT_EQ(Places("ouster"), 10u);
 
-  // 1 m between clouds: a place every 3 m keeps clouds 0, 3, 6, 9.
-  auto [rc3, spaced] = Run("ingest --map ouster-3m --format rosbag --every-m 3 " + bag);
+  // 1 m between clouds: a place every 3 m keeps clouds 0, 3, 6, 9; the map is made for the
+  // sensor (its profile: bev-disc; the scans are above its minima).
+  auto [rc3, spaced] =
+      Run("ingest --map ouster-3m --format rosbag --every-m 3 --sensor ouster32 " + bag, true);
   EXPECT_EQ(rc3, 0) << spaced;
   EXPECT_THAT(spaced, HasSubstr("4 added"));
   EXPECT_THAT(spaced, HasSubstr("6 skipped by --every-m/--every-deg"));
   EXPECT_EQ(Places("ouster-3m"), 4u);
+  EXPECT_THAT(spaced, HasSubstr("created map 'ouster-3m' (pipeline bev-disc, sensor ouster32)"));
+  auto [rc4, other] = Run("ingest --map ouster-3m --format rosbag --sensor vlp16 " + bag, true);
+  EXPECT_NE(rc4, 0);
+  EXPECT_THAT(other, HasSubstr("exists with sensor profile 'ouster32'; --sensor vlp16 applies to "
+                               "a map this creates"));
 
   auto [qrc, q] = Run("query --map ouster --k 1 --limit 2 --format rosbag " + bag);
   EXPECT_EQ(qrc, 0) << q;
