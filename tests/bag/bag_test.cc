@@ -239,44 +239,39 @@ TEST_F(BagTest, SeveralCloudOrPoseTopicsMustBeChosen) {
   EXPECT_TRUE(s.ok()) << s.status();
 }
 
+// The message numbers of the places `b` gives with `keyframes`, and the clouds spaced out.
+std::pair<std::vector<uint64_t>, uint64_t> Kept(const Written& b,
+                                                const KeyframeOptions& keyframes) {
+  BagSourceOptions o;
+  o.format = b.format;
+  o.path = b.path;
+  o.keyframes = keyframes;
+  auto s = BagSource::Create(o);
+  EXPECT_TRUE(s.ok()) << s.status();
+  std::vector<uint64_t> kept;
+  while (s.ok()) {
+    auto p = (*s)->Next();
+    EXPECT_TRUE(p.ok()) << p.status();
+    if (!p.ok() || !p->has_value()) break;
+    kept.push_back((*p)->message);
+  }
+  return {kept, s.ok() ? (*s)->counts().spaced : 0};
+}
+
 TEST_F(BagTest, KeyframesEveryHalfMetre) {
   // 0.2 m between clouds: travelled 0.2, 0.4, 0.6 -> clouds 0, 3, 6, 9 become places.
   for (const auto& b : *bags_) {
-    BagSourceOptions o;
-    o.format = b.format;
-    o.path = b.path;
-    o.keyframes.every_m = 0.5;
-    auto s = BagSource::Create(o);
-    ASSERT_TRUE(s.ok()) << s.status();
-    std::vector<uint64_t> kept;
-    for (;;) {
-      auto p = (*s)->Next();
-      ASSERT_TRUE(p.ok());
-      if (!p->has_value()) break;
-      kept.push_back((*p)->message);
-    }
+    const auto [kept, spaced] = Kept(b, {/*every_m=*/0.5, /*every_deg=*/0});
     EXPECT_EQ(kept, (std::vector<uint64_t>{0, 3, 6, 9})) << b.name;
-    EXPECT_EQ((*s)->counts().spaced, 8u) << b.name;
+    EXPECT_EQ(spaced, 8u) << b.name;
   }
 }
 
 TEST_F(BagTest, KeyframesEveryDegreesTurned) {
   // yaw 0.1 rad/s: 0.573 degrees between clouds; every 1.5 degrees -> every third cloud.
-  const auto& b = bags_->front();
-  BagSourceOptions o;
-  o.format = b.format;
-  o.path = b.path;
-  o.keyframes.every_deg = 1.5;
-  auto s = BagSource::Create(o);
-  ASSERT_TRUE(s.ok());
-  std::vector<uint64_t> kept;
-  for (;;) {
-    auto p = (*s)->Next();
-    ASSERT_TRUE(p.ok());
-    if (!p->has_value()) break;
-    kept.push_back((*p)->message);
-  }
-  EXPECT_EQ(kept, (std::vector<uint64_t>{0, 3, 6, 9})) << b.name;
+  const auto [kept, spaced] = Kept(bags_->front(), {/*every_m=*/0, /*every_deg=*/1.5});
+  EXPECT_EQ(kept, (std::vector<uint64_t>{0, 3, 6, 9}));
+  EXPECT_EQ(spaced, 8u);
 }
 
 TEST_F(BagTest, CloudsWithoutAPoseWithinTheGapAreSkippedAndCounted) {

@@ -10,6 +10,20 @@ import * as S from "./scenario.mjs";
 
 const [out, compression = "zstd"] = process.argv.slice(2);
 
+// The dependency definitions a schema's text carries after its own fields.
+const VECTOR3 = `
+================================================================================
+MSG: geometry_msgs/Vector3
+float64 x
+float64 y
+float64 z`;
+const QUATERNION = `
+================================================================================
+MSG: geometry_msgs/Quaternion
+float64 x
+float64 y
+float64 z
+float64 w`;
 const HEADER = `
 ================================================================================
 MSG: std_msgs/Header
@@ -58,13 +72,7 @@ geometry_msgs/Quaternion orientation
 MSG: geometry_msgs/Point
 float64 x
 float64 y
-float64 z
-================================================================================
-MSG: geometry_msgs/Quaternion
-float64 x
-float64 y
-float64 z
-float64 w
+float64 z${QUATERNION}
 ================================================================================
 MSG: geometry_msgs/TwistWithCovariance
 geometry_msgs/Twist twist
@@ -72,12 +80,7 @@ float64[36] covariance
 ================================================================================
 MSG: geometry_msgs/Twist
 geometry_msgs/Vector3 linear
-geometry_msgs/Vector3 angular
-================================================================================
-MSG: geometry_msgs/Vector3
-float64 x
-float64 y
-float64 z${HEADER}`;
+geometry_msgs/Vector3 angular${VECTOR3}${HEADER}`;
 
 const TF_DEF = `geometry_msgs/TransformStamped[] transforms
 ================================================================================
@@ -88,18 +91,7 @@ geometry_msgs/Transform transform
 ================================================================================
 MSG: geometry_msgs/Transform
 geometry_msgs/Vector3 translation
-geometry_msgs/Quaternion rotation
-================================================================================
-MSG: geometry_msgs/Vector3
-float64 x
-float64 y
-float64 z
-================================================================================
-MSG: geometry_msgs/Quaternion
-float64 x
-float64 y
-float64 z
-float64 w${HEADER}`;
+geometry_msgs/Quaternion rotation${VECTOR3}${QUATERNION}${HEADER}`;
 
 await zstd.isLoaded;
 const handle = await open(out, "w");
