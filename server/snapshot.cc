@@ -133,8 +133,8 @@ absl::StatusOr<std::unique_ptr<SnapshotDir>> SnapshotDir::Create(const std::stri
         absl::StrCat("snapshot_retention ", retention, "; expected at least 1"));
   }
   if (retention_bytes < 0) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "snapshot_retention_bytes ", retention_bytes, "; expected 0 (no limit) or more"));
+    return absl::InvalidArgumentError(absl::StrCat("snapshot_retention_bytes ", retention_bytes,
+                                                   "; expected 0 (no limit) or more"));
   }
   std::error_code ec;
   fs::create_directories(dir, ec);
