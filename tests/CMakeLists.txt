@@ -41,6 +41,12 @@ if(NOT HITPR_MODEL_ONLY)
               $<TARGET_FILE_DIR:hitpr-server>)
     set_tests_properties(ros_node PROPERTIES TIMEOUT 600)
   endif()
+  # The ROS 2 example against the client library (ROS 2 itself stands in: tests/ros/ros2_stubs).
+  add_test(NAME ros2_example_compiles
+    COMMAND ${CMAKE_CXX_COMPILER} -std=c++17 -fsyntax-only -Wall -Wextra -Werror
+            -I${CMAKE_CURRENT_SOURCE_DIR}/ros/ros2_stubs -I${PROJECT_SOURCE_DIR}
+            -I${CMAKE_BINARY_DIR}/proto/gen
+            ${PROJECT_SOURCE_DIR}/examples/ros2/hitpr_ros2/src/hitpr_ros2_node.cpp)
   add_test(NAME deploy_manifests
     COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/deploy/check_deploy.py ${PROJECT_SOURCE_DIR} ${CMAKE_BINARY_DIR})
   set_tests_properties(deploy_manifests PROPERTIES TIMEOUT 120)
