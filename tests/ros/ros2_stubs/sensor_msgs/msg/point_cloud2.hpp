@@ -18,7 +18,6 @@ struct PointField {
   uint32_t count;
 };
 struct PointCloud2 {
-  std::shared_ptr<const PointCloud2> dummy;
   std_msgs::msg::Header header;
   uint32_t height, width;
   std::vector<PointField> fields;
