@@ -336,6 +336,42 @@ TEST_F(BagTest, PosesFromATumFileInsteadOfTheTopic) {
   EXPECT_NEAR((*p)->pose->position[1], 5.0, 1e-12);
 }
 
+// A split ROS 2 bag (a folder of files, in natural name order, MCAP and .db3 mixed): topics
+// merged by name, every file's messages once.
+TEST_F(BagTest, ABagFolderIsReadFileByFile) {
+  std::string mcap, db3;
+  for (const auto& b : *bags_) {
+    if (b.name == "mcap lz4") mcap = b.path;
+    if (b.name == "db3") db3 = b.path;
+  }
+  if (mcap.empty() || db3.empty()) GTEST_SKIP() << "no ROS 2 writer";
+  const std::string folder = *dir_ + "/split";
+  std::filesystem::create_directories(folder);
+  std::filesystem::copy_file(mcap, folder + "/run_0.mcap");
+  std::filesystem::copy_file(db3, folder + "/run_2.db3");
+  std::filesystem::copy_file(mcap, folder + "/run_10.mcap");
+  std::ofstream(folder + "/metadata.yaml") << "rosbag2_bagfile_information: {}\n";
+  auto r = OpenBag(BagFormat::kRosbag2, folder);
+  ASSERT_TRUE(r.ok()) << r.status();
+  std::map<std::string, uint64_t> counts;
+  for (const auto& t : (*r)->Topics()) counts[t.name] = t.messages;
+  EXPECT_EQ(counts[kCloudTopic], 36u);
+  EXPECT_EQ(counts["/odom"], 78u);
+  BagSourceOptions o;
+  o.path = folder;
+  auto s = BagSource::Create(o);
+  ASSERT_TRUE(s.ok()) << s.status();
+  int n = 0;
+  for (;;) {
+    auto p = (*s)->Next();
+    ASSERT_TRUE(p.ok()) << p.status();
+    if (!p->has_value()) break;
+    EXPECT_EQ((*p)->cloud, ExpectedCloud(n % kClouds)) << "cloud " << n;
+    ++n;
+  }
+  EXPECT_EQ(n, 36);
+}
+
 // A damaged MCAP chunk is an error naming the file and the record, not a crash or a silent
 // skip; a file cut mid-record likewise.
 TEST_F(BagTest, DamagedMcapIsRefusedNamingTheRecord) {
