@@ -318,10 +318,10 @@ int SearchReal(const std::string& path, int fill_to, int queries, int exclude_re
     }
     std::printf(
         "%zu places, %-4s%s (searched %s): build %.1f s, search median %.3f ms, p99 %.3f ms, "
-        "top-1 = exact top-1 on %d/%d queries (%.1f %%)\n",
+        "top-1 = exact top-1 on %d/%d queries (%.1f %%), index %.0f MiB\n",
         ids.size(), v.type, v.nprobe ? (" nprobe " + std::to_string(v.nprobe)).c_str() : "",
         (*index)->search_kind().c_str(), build_s, Median(lat), Pct(lat, 0.99), same, queries,
-        100.0 * same / queries);
+        100.0 * same / queries, (*index)->memory_bytes() / 1048576.0);
     std::fflush(stdout);
   }
   return 0;

@@ -5,9 +5,11 @@
 #include <faiss/IndexIDMap.h>
 #include <faiss/IndexIVFFlat.h>
 #include <faiss/IndexPreTransform.h>
+#include <faiss/IndexScalarQuantizer.h>
 #include <faiss/VectorTransform.h>
 #include <faiss/impl/AuxIndexStructures.h>
 #include <faiss/impl/IDSelector.h>
+#include <faiss/utils/distances.h>
 
 #include <algorithm>
 #include <chrono>
@@ -119,7 +121,7 @@ struct MapIndex::Impl {
       // Each vector, its level-0 links (2M) and upper levels (about 1 / M of the nodes, M
       // links each), and its id.
       ann_bytes_per_vector =
-          static_cast<std::size_t>(dim) * 4 + 2 * settings.hnsw_m * 4 + 4 + 8 + 8;
+          static_cast<std::size_t>(dim) * 4 + 2 * settings.hnsw_m * 4 + 4 + 8 + 8 + 40;
       ann_fixed_bytes = 0;
       built_at = NowSeconds();
     } else if (IvfFamily(settings.index_type)) {
@@ -130,7 +132,10 @@ struct MapIndex::Impl {
               : std::clamp(static_cast<int>(4 * std::sqrt(static_cast<double>(n))), 16, 65536);
       const int d = settings.pca_dim > 0 ? settings.pca_dim : dim;
       auto* quantizer = new faiss::IndexFlatIP(d);
-      auto* ivf = new faiss::IndexIVFFlat(quantizer, d, nlist, faiss::METRIC_INNER_PRODUCT);
+      // 8-bit scalar-quantised codes (a quarter of a float copy); the candidates are re-ranked
+      // with the exact copy's floats (Search), so the order of what is returned is exact.
+      auto* ivf = new faiss::IndexIVFScalarQuantizer(
+          quantizer, d, nlist, faiss::ScalarQuantizer::QT_8bit, faiss::METRIC_INNER_PRODUCT);
       ivf->own_fields = true;
       ivf->nprobe = std::max(settings.index_type == IndexType::kAuto ? AutoMinNprobe(dim) : 1,
                              settings.ivf_nprobe);
@@ -151,7 +156,8 @@ struct MapIndex::Impl {
       map->add_with_ids(n, all.data(), exact->id_map.data());
       ann = std::move(map);
       trained_at = static_cast<std::size_t>(n);
-      ann_bytes_per_vector = static_cast<std::size_t>(d) * 4 + 8 + 8;  // code, list id, id map
+      // The code, its id in the list, the id map's entry and its reverse-map node.
+      ann_bytes_per_vector = static_cast<std::size_t>(d) + 8 + 8 + 40;
       ann_fixed_bytes = static_cast<std::size_t>(nlist) * d * 4 +
                         (settings.pca_dim > 0 ? static_cast<std::size_t>(dim) * d * 4 : 0);
       built_at = NowSeconds();
@@ -304,15 +310,30 @@ absl::StatusOr<std::vector<std::pair<uint64_t, float>>> MapIndex::Search(
   std::vector<std::pair<uint64_t, float>> out;
   const idx_t total = impl_->exact->ntotal;
   if (k <= 0 || total == 0) return out;
-  auto run = [&](faiss::Index* index, idx_t fetch) {
+  // `rerank`: the candidates' scores are approximate (IVF's 8-bit codes); each passing one is
+  // scored again from the exact copy's floats and the best k kept, so the order returned is
+  // the exact order of the candidates.
+  auto run = [&](faiss::Index* index, idx_t fetch, bool rerank = false) {
     std::vector<float> dist(fetch);
     std::vector<idx_t> labels(fetch);
     index->search(1, query, fetch, dist.data(), labels.data());
     out.clear();
-    for (idx_t i = 0; i < fetch && static_cast<int>(out.size()) < k; ++i) {
+    std::vector<float> v(static_cast<std::size_t>(impl_->dim));
+    for (idx_t i = 0; i < fetch && (rerank || static_cast<int>(out.size()) < k); ++i) {
       if (labels[i] < 0) continue;
       const uint64_t id = static_cast<uint64_t>(labels[i]);
-      if (impl_->Passes(id, filter)) out.emplace_back(id, dist[i]);
+      if (!impl_->Passes(id, filter)) continue;
+      float score = dist[i];
+      if (rerank) {
+        impl_->exact->reconstruct(labels[i], v.data());
+        score = faiss::fvec_inner_product(query, v.data(), v.size());
+      }
+      out.emplace_back(id, score);
+    }
+    if (rerank) {
+      std::stable_sort(out.begin(), out.end(),
+                       [](const auto& a, const auto& b) { return a.second > b.second; });
+      if (static_cast<int>(out.size()) > k) out.resize(static_cast<std::size_t>(k));
     }
   };
   // Exact search of the places that pass the filter, tested during one scan: a filter that
@@ -351,8 +372,9 @@ absl::StatusOr<std::vector<std::pair<uint64_t, float>>> MapIndex::Search(
     idx_t fetch = std::min<idx_t>(total + static_cast<idx_t>(impl_->tombstones.size()),
                                   4 * static_cast<idx_t>(k) + 16);
     const idx_t limit = std::min<idx_t>(ann->ntotal, 4096);
+    const bool rerank = impl_->settings.index_type != IndexType::kHnsw;  // HNSW scores are exact
     for (;;) {
-      run(ann, std::min(fetch, std::max<idx_t>(1, ann->ntotal)));
+      run(ann, std::min(fetch, std::max<idx_t>(1, ann->ntotal)), rerank);
       if (static_cast<int>(out.size()) >= k || fetch >= limit) break;
       fetch = std::min(fetch * 2, limit);
     }
@@ -379,7 +401,7 @@ std::size_t MapIndex::memory_bytes() const {
   const std::size_t n = static_cast<std::size_t>(impl_->exact->ntotal);
   // The exact copy (floats and ids), the filter metadata (an entry, its session string and
   // the hash table's node, about 96 bytes each plus the session), the ANN structure.
-  std::size_t bytes = n * (static_cast<std::size_t>(impl_->dim) * 4 + 8);
+  std::size_t bytes = n * (static_cast<std::size_t>(impl_->dim) * 4 + 8 + 40);
   for (const auto& [id, m] : impl_->meta) bytes += 96 + m.session.capacity();
   bytes += impl_->tombstones.size() * 32;
   if (impl_->ann) {

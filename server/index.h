@@ -2,7 +2,9 @@
 
 // One FAISS index per map: inner product on unit descriptors (= 1 - squared L2 / 2).
 // Types: "flat" (exact), "hnsw" (HNSW graph; deletes are tombstones until 25 % of the graph is
-// dead, then it is rebuilt), "ivf" (inverted lists, optionally after PCA; exact until the map
+// dead, then it is rebuilt), "ivf" (inverted lists of 8-bit scalar-quantised codes, a quarter
+// of a float copy, optionally after PCA, the candidates re-ranked from the exact floats; exact
+// until the map
 // has 1,024 places, then trained on the map's own descriptors and re-trained each time the map
 // has grown 4x since), "auto" (the default: exact until 8,192 places, where a flat scan starts
 // to cost milliseconds, then ivf probing at least 32 lists at 512-d or fewer and 16 above:

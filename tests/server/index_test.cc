@@ -162,8 +162,9 @@ TEST_P(AutoIndexTest, SwitchesFromExactToIvfAtItsThreshold) {
   EXPECT_EQ((*index)->search_kind(), "exact");
   EXPECT_FALSE((*index)->trained_ann());
   EXPECT_EQ((*index)->trained_at(), 0);
-  // Exact: the float copy and ids, plus the filter metadata (96 bytes and the session each).
-  const std::size_t exact_floats = static_cast<std::size_t>(n - 1) * (d * 4 + 8);
+  // Exact: the float copy and ids (and the id map), plus the filter metadata (96 bytes and the
+  // session each).
+  const std::size_t exact_floats = static_cast<std::size_t>(n - 1) * (d * 4 + 8 + 40);
   EXPECT_GE((*index)->memory_bytes(), exact_floats + static_cast<std::size_t>(n - 1) * 96);
   EXPECT_LE((*index)->memory_bytes(), exact_floats + static_cast<std::size_t>(n - 1) * 150);
   const double before = absl::ToDoubleSeconds(absl::Now() - absl::UnixEpoch());
@@ -173,10 +174,12 @@ TEST_P(AutoIndexTest, SwitchesFromExactToIvfAtItsThreshold) {
           .ok());
   EXPECT_EQ((*index)->search_kind(), "ivf");
   EXPECT_EQ((*index)->type(), IndexType::kAuto);
-  // Trained now; the IVF lists hold a second float copy, and the centroids.
+  // Trained now; the IVF lists hold a byte per value (a quarter of the float copy), and the
+  // centroids.
   EXPECT_GE((*index)->trained_at(), before - 1);
   EXPECT_LE((*index)->trained_at(), absl::ToDoubleSeconds(absl::Now() - absl::UnixEpoch()) + 1);
-  EXPECT_GE((*index)->memory_bytes(), 2 * static_cast<std::size_t>(n) * d * 4);
+  EXPECT_GE((*index)->memory_bytes(), static_cast<std::size_t>(n) * (d * 4 + d));
+  EXPECT_LT((*index)->memory_bytes(), static_cast<std::size_t>(n) * (d * 4 + d + 400) + (1u << 22));
   auto noise = RandomUnit(200, d, 12);
   std::set<uint64_t> all(ids.begin(), ids.end()), odd;
   for (uint64_t id : ids)
