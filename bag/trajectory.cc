@@ -194,10 +194,9 @@ absl::StatusOr<PoseFile> ReadPoseFile(const std::string& path, PoseFileFormat fo
         return absl::InvalidArgumentError(
             absl::StrCat(where, ": ", v.size(), " values; expected 12 (a 3x4 matrix, row-major)"));
       }
-      Eigen::Matrix3d r;
-      r << v[0], v[1], v[2], v[4], v[5], v[6], v[8], v[9], v[10];
-      pose = Make({v[3], v[7], v[11]}, Eigen::Quaterniond(r));
-      HITPR_RETURN_IF_ERROR(CheckPose(pose, where));
+      std::array<double, 12> m;
+      std::copy(v.begin(), v.end(), m.begin());
+      HITPR_ASSIGN_OR_RETURN(pose, pointcloud::PoseFromMatrix3x4(m, where));
       out.by_index.push_back(pose);
       continue;
     }

@@ -3,6 +3,7 @@
 #include <hitpr_ros/LoopClosure.h>
 
 #include <cmath>
+#include <optional>
 
 #include "absl/strings/str_cat.h"
 #include "client/wire.h"
@@ -104,13 +105,16 @@ void HitprRosNode::OnCloud(const sensor_msgs::PointCloud2ConstPtr& msg) {
 // the worker.
 void HitprRosNode::ResolvePending(bool flush) {
   const auto gap = static_cast<int64_t>(options_.max_pose_gap_s * 1e9);
+  std::optional<bag::Trajectory> tr;  // of the window as it is now, made once for this call
   while (!pending_.empty()) {
     const int64_t t = Ns(pending_.front()->header.stamp);
     if (!flush && (odom_window_.empty() || odom_window_.back().first < t)) return;
-    bag::Trajectory tr;
-    for (const auto& [s, p] : odom_window_) tr.Add(s, p);
-    tr.Finish();
-    auto pose = tr.At(t, gap);
+    if (!tr) {
+      tr.emplace();
+      for (const auto& [s, p] : odom_window_) tr->Add(s, p);
+      tr->Finish();
+    }
+    auto pose = tr->At(t, gap);
     auto cloud = pending_.front();
     pending_.pop_front();
     if (!pose) {

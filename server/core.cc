@@ -520,8 +520,8 @@ absl::StatusOr<PointCloud> MapCore::ModelInput(const MapEntry& entry, CloudInput
     }
   }
   PointCloud metric, resampled;
-  auto out =
-      pointcloud::Preprocess(in.cloud, pipeline, &metric, nullptr, source ? &resampled : nullptr);
+  auto out = pointcloud::Preprocess(in.cloud, pipeline, geometry || profile ? &metric : nullptr,
+                                    nullptr, source ? &resampled : nullptr);
   if (out.ok() && profile != nullptr &&
       metric.size() < static_cast<std::size_t>(profile->min_kept)) {
     return absl::InvalidArgumentError(

@@ -66,6 +66,10 @@ struct MapIndex::Impl {
   // The ANN structure's bytes: per vector it holds, and fixed (centroids, PCA matrix).
   std::size_t ann_bytes_per_vector = 0, ann_fixed_bytes = 0;
   std::unordered_map<uint64_t, IndexedMeta> meta;
+  // The filter metadata's bytes (MetaBytes of each entry), kept as entries come and go.
+  std::size_t meta_bytes = 0;
+  // An entry, its session string and the hash table's node.
+  static std::size_t MetaBytes(const IndexedMeta& m) { return 96 + m.session.capacity(); }
 
   // IVF types: the size from which the ANN structure exists.
   std::size_t IvfMinPlaces() const {
@@ -233,7 +237,11 @@ absl::Status MapIndex::Add(const std::vector<uint64_t>& ids_in, const float* vec
   std::vector<idx_t> fid(ids.begin(), ids.end());
   try {
     impl_->exact->add_with_ids(static_cast<idx_t>(ids.size()), vectors, fid.data());
-    for (std::size_t i = 0; i < ids.size(); ++i) impl_->meta[ids[i]] = meta[i];
+    for (std::size_t i = 0; i < ids.size(); ++i) {
+      IndexedMeta& m = impl_->meta[ids[i]];
+      m = meta[i];
+      impl_->meta_bytes += Impl::MetaBytes(m);
+    }
   } catch (const std::exception& e) {
     return absl::InternalError(absl::StrCat("index add failed: ", e.what()));
   }
@@ -270,8 +278,13 @@ absl::Status MapIndex::Add(const std::vector<uint64_t>& ids_in, const float* vec
 std::size_t MapIndex::Remove(const std::vector<uint64_t>& ids) {
   std::unique_lock lock(impl_->mu);
   std::vector<idx_t> fid;
-  for (uint64_t id : ids)
-    if (impl_->meta.erase(id)) fid.push_back(static_cast<idx_t>(id));
+  for (uint64_t id : ids) {
+    auto it = impl_->meta.find(id);
+    if (it == impl_->meta.end()) continue;
+    impl_->meta_bytes -= Impl::MetaBytes(it->second);
+    impl_->meta.erase(it);
+    fid.push_back(static_cast<idx_t>(id));
+  }
   if (fid.empty()) return 0;
   faiss::IDSelectorBatch sel(fid.size(), fid.data());
   const std::size_t removed = impl_->exact->remove_ids(sel);
@@ -399,10 +412,8 @@ std::string MapIndex::search_kind() const {
 std::size_t MapIndex::memory_bytes() const {
   std::shared_lock lock(impl_->mu);
   const std::size_t n = static_cast<std::size_t>(impl_->exact->ntotal);
-  // The exact copy (floats and ids), the filter metadata (an entry, its session string and
-  // the hash table's node, about 96 bytes each plus the session), the ANN structure.
-  std::size_t bytes = n * (static_cast<std::size_t>(impl_->dim) * 4 + 8 + 40);
-  for (const auto& [id, m] : impl_->meta) bytes += 96 + m.session.capacity();
+  // The exact copy (floats, ids and the id map), the filter metadata, the ANN structure.
+  std::size_t bytes = n * (static_cast<std::size_t>(impl_->dim) * 4 + 8 + 40) + impl_->meta_bytes;
   bytes += impl_->tombstones.size() * 32;
   if (impl_->ann) {
     bytes += static_cast<std::size_t>(impl_->ann->ntotal) * impl_->ann_bytes_per_vector +
