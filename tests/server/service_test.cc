@@ -1015,6 +1015,16 @@ void RunBadInputCatalogue(ServerConfig config) {
        "map 'nope' does not exist"},
       {"ingest without a map", [&] { return ingest_one(""); }, grpc::StatusCode::INVALID_ARGUMENT,
        "the first message of an ingest stream must name the map"},
+      {"unknown sensor profile",
+       [&] {
+         v1::CreateMapRequest req;
+         req.set_name("x");
+         req.mutable_settings()->set_sensor("velodyne\n");
+         v1::CreateMapResponse resp;
+         return r.stub->CreateMap(Ctx().get(), req, &resp);
+       },
+       grpc::StatusCode::INVALID_ARGUMENT,
+       "settings.sensor: sensor 'velodyne\\x0a' has no profile; expected one of hdl64"},
       {"ivf_nlist beyond any range",
        [&] {
          v1::CreateMapRequest req;
