@@ -34,7 +34,8 @@ json SettingsJson(const v1::MapSettings& s) {
           {"verify_max_rmse", s.verify_max_rmse()},
           {"verify_max_ambiguity", s.verify_max_ambiguity()},
           {"verify_min_overlap", s.verify_min_overlap()},
-          {"sensor", s.sensor()}};
+          {"sensor", s.sensor()},
+          {"verify_dof", s.verify_dof()}};
 }
 
 v1::MapSettings SettingsFromJson(const json& j) {
@@ -52,6 +53,7 @@ v1::MapSettings SettingsFromJson(const json& j) {
   s.set_verify_max_ambiguity(j.value("verify_max_ambiguity", 0.0));
   s.set_verify_min_overlap(j.value("verify_min_overlap", 0.0));
   s.set_sensor(j.value("sensor", ""));
+  s.set_verify_dof(j.value("verify_dof", 0u));
   return s;
 }
 
@@ -335,6 +337,12 @@ CLI::App* AddMapIoCommands(CLI::App& app, MapIoArgs& a) {
   a.create->add_option("--sensor", a.sensor,
                        "sensor profile (hitpr map sensors lists them): sets the pipeline and "
                        "refuses scans too sparse to be places");
+  a.create
+      ->add_option("--verify-dof", a.verify_dof,
+                   "4: verify in x, y, z and yaw (a level sensor); 6: level each scan by its "
+                   "ground plane first, relative poses with roll and pitch (default: the "
+                   "sensor profile's, else 4)")
+      ->check(CLI::IsMember({4u, 6u}));
   a.sensors = map->add_subcommand("sensors", "List the sensor profiles and what each sets");
   a.create->add_option("--index", a.index_type, "auto|flat|ivf|hnsw (default: the server's)");
   a.exp =
@@ -367,16 +375,17 @@ int Create(MapClient& client, const MapIoArgs& a) {
     settings.set_pipeline(ModelBevPipeline(client));
   }
   if (!a.index_type.empty()) settings.set_index_type(a.index_type);
+  settings.set_verify_dof(a.verify_dof);
   auto created = client.CreateMap(a.map, settings);
   if (!created.ok()) {
     std::fprintf(stderr, "hitpr: map create: %s\n",
                  std::string(created.status().message()).c_str());
     return 1;
   }
-  std::printf("created map '%s' (pipeline %s, index %s%s%s)\n", a.map.c_str(),
+  std::printf("created map '%s' (pipeline %s, index %s%s%s, verification %u-DoF)\n", a.map.c_str(),
               created->settings().pipeline().c_str(), created->settings().index_type().c_str(),
               created->settings().sensor().empty() ? "" : ", sensor ",
-              created->settings().sensor().c_str());
+              created->settings().sensor().c_str(), created->settings().verify_dof());
   return 0;
 }
 
@@ -386,7 +395,7 @@ int Sensors() {
   for (const auto& p : pointcloud::SensorProfiles()) {
     std::printf("%-15s %-9s %10d %9d %9.0f  %s%s\n", p.name.c_str(), p.pipeline.c_str(),
                 p.min_points, p.min_kept, p.intensity_max, p.description.c_str(),
-                p.level ? "" : " [not level: verification stays 4-DoF]");
+                p.level ? "" : " [not level: scans levelled, 6-DoF verification]");
   }
   std::printf("every pipeline ignores intensity (descriptors and verification are geometric)\n");
   return 0;

@@ -23,9 +23,10 @@ struct MapIoArgs {
   CLI::App* imp = nullptr;
   CLI::App* sensors = nullptr;
   std::string map;
-  std::string sensor;      // create: a sensor profile (pointcloud/sensors.h)
-  std::string pipeline;    // create: empty = the server model's
-  std::string index_type;  // create: empty = the server's default
+  std::string sensor;       // create: a sensor profile (pointcloud/sensors.h)
+  uint32_t verify_dof = 0;  // create: 4 or 6 (0: the profile's choice)
+  std::string pipeline;     // create: empty = the server model's
+  std::string index_type;   // create: empty = the server's default
   std::string dir;
   bool no_geometry = false;
   bool no_source = false;

@@ -3,6 +3,7 @@ add_library(hitpr_pointcloud
   dataset.cc
   geometry.cc
   io.cc
+  levelling.cc
   preprocess.cc
   sensors.cc
   synthetic.cc

@@ -12,7 +12,9 @@ namespace hitpr::pointcloud {
 namespace {
 
 constexpr char kMagic[4] = {'H', 'P', 'G', '1'};
+constexpr char kLevelledMagic[4] = {'H', 'P', 'G', '2'};
 constexpr std::size_t kHeader = 12;
+constexpr std::size_t kLevellingBytes = 16;  // HPG2: float32 w x y z after the header
 
 bool Quantize(float v, int16_t* out) {
   const double q = std::round(static_cast<double>(v) / kGeometryQuantum);
@@ -36,15 +38,23 @@ PointCloud MakeGeometry(const PointCloud& metric) {
   return kept;
 }
 
-std::string EncodeGeometry(const PointCloud& geometry) {
+std::string EncodeGeometry(const PointCloud& geometry, const Quaternion& levelling) {
   PointCloud g =
       geometry.size() > kMaxGeometryPoints ? ResampleToN(geometry, kMaxGeometryPoints) : geometry;
-  std::string out(kHeader, '\0');
-  std::memcpy(out.data(), kMagic, 4);
+  const bool levelled = levelling != kIdentityRotation;
+  const std::size_t header = kHeader + (levelled ? kLevellingBytes : 0);
+  std::string out(header, '\0');
+  std::memcpy(out.data(), levelled ? kLevelledMagic : kMagic, 4);
   const float quantum = kGeometryQuantum;
   std::memcpy(out.data() + 8, &quantum, 4);
+  if (levelled) {
+    for (int k = 0; k < 4; ++k) {
+      const float v = static_cast<float>(levelling[k]);
+      std::memcpy(out.data() + kHeader + 4 * k, &v, 4);
+    }
+  }
   uint32_t n = 0;
-  out.reserve(kHeader + 6 * g.size());
+  out.reserve(header + 6 * g.size());
   for (std::size_t i = 0; i < g.size(); ++i) {
     int16_t v[3];
     const float* p = g.point(i);
@@ -56,11 +66,14 @@ std::string EncodeGeometry(const PointCloud& geometry) {
   return out;
 }
 
-absl::StatusOr<PointCloud> DecodeGeometry(absl::string_view bytes, absl::string_view what) {
-  if (bytes.size() < kHeader || std::memcmp(bytes.data(), kMagic, 4) != 0) {
-    return absl::DataLossError(
-        absl::StrCat(what, ": not an HPG1 geometry (", bytes.size(),
-                     " bytes; expected the magic 'HPG1' and a 12-byte header)"));
+absl::StatusOr<PointCloud> DecodeGeometry(absl::string_view bytes, absl::string_view what,
+                                          Quaternion* levelling) {
+  const bool levelled = bytes.size() >= 4 && std::memcmp(bytes.data(), kLevelledMagic, 4) == 0;
+  const std::size_t header = kHeader + (levelled ? kLevellingBytes : 0);
+  if (bytes.size() < header || (!levelled && std::memcmp(bytes.data(), kMagic, 4) != 0)) {
+    return absl::DataLossError(absl::StrCat(
+        what, ": not an HPG1 or HPG2 geometry (", bytes.size(),
+        " bytes; expected the magic 'HPG1' and a 12-byte header, or 'HPG2' and 28 bytes)"));
   }
   uint32_t n;
   float quantum;
@@ -74,14 +87,31 @@ absl::StatusOr<PointCloud> DecodeGeometry(absl::string_view bytes, absl::string_
     return absl::DataLossError(
         absl::StrCat(what, ": quantum ", quantum, " m; expected a value in (0, 1]"));
   }
-  if (bytes.size() != kHeader + 6 * static_cast<std::size_t>(n)) {
+  if (bytes.size() != header + 6 * static_cast<std::size_t>(n)) {
     return absl::DataLossError(absl::StrCat(what, ": ", bytes.size(), " bytes for ", n,
-                                            " points; expected ", kHeader + 6 * std::size_t{n}));
+                                            " points; expected ", header + 6 * std::size_t{n}));
   }
+  Quaternion q = kIdentityRotation;
+  if (levelled) {
+    double norm = 0;
+    for (int k = 0; k < 4; ++k) {
+      float v;
+      std::memcpy(&v, bytes.data() + kHeader + 4 * k, 4);
+      q[k] = v;
+      norm += q[k] * q[k];
+    }
+    norm = std::sqrt(norm);
+    if (!(std::fabs(norm - 1) <= 1e-3)) {
+      return absl::DataLossError(absl::StrCat(what, ": levelling rotation of norm ", norm,
+                                              "; expected a unit quaternion"));
+    }
+    for (double& v : q) v /= norm;
+  }
+  if (levelling) *levelling = q;
   std::vector<float> xyz(3 * static_cast<std::size_t>(n));
   for (std::size_t k = 0; k < xyz.size(); ++k) {
     int16_t v;
-    std::memcpy(&v, bytes.data() + kHeader + 2 * k, 2);
+    std::memcpy(&v, bytes.data() + header + 2 * k, 2);
     xyz[k] = static_cast<float>(v) * quantum;
   }
   return PointCloud(std::move(xyz));

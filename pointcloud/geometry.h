@@ -10,6 +10,9 @@
 //   bytes 8-11  float32 quantum q, metres per unit (kGeometryQuantum)
 //   then N * 3  int16 x y z, point after point; a coordinate is value * q metres.
 // So a place costs at most 12 + 6 * 4000 = 24,012 bytes.
+// A place of a levelled map (pointcloud/levelling.h) whose scan was turned is "HPG2": the same
+// with 16 bytes more after the quantum, the levelling rotation as float32 w x y z, and the
+// points in the levelled frame (24,028 bytes at most).
 
 #include <cstddef>
 #include <string>
@@ -17,6 +20,7 @@
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
 #include "common/point_cloud.h"
+#include "pointcloud/levelling.h"
 #include "pointcloud/preprocess.h"
 
 namespace hitpr::pointcloud {
@@ -32,10 +36,15 @@ PointCloud MakeGeometry(const PointCloud& metric);
 
 // Encodes a cloud made by MakeGeometry (any cloud: points beyond the range are dropped, and
 // more than kMaxGeometryPoints are subsampled).
-std::string EncodeGeometry(const PointCloud& geometry);
+// `levelling`: the rotation that levelled the scan (HPG2), or the identity (HPG1).
+std::string EncodeGeometry(const PointCloud& geometry,
+                           const Quaternion& levelling = kIdentityRotation);
 
-// Decodes and validates (magic, count, size, quantum); `what` names the input in errors.
-absl::StatusOr<PointCloud> DecodeGeometry(absl::string_view bytes, absl::string_view what);
+// Decodes and validates (magic, count, size, quantum, a unit levelling rotation); `what` names
+// the input in errors. `levelling`, when given, receives the stored rotation (the identity
+// for HPG1).
+absl::StatusOr<PointCloud> DecodeGeometry(absl::string_view bytes, absl::string_view what,
+                                          Quaternion* levelling = nullptr);
 
 // A place's model source ("HPM1", little-endian): what re-embedding feeds another model
 // (docs/lifecycle.md). The cloud exactly as the model input was made from it, so

@@ -133,6 +133,7 @@ absl::StatusOr<Plane> FitGroundPlane(const PointCloud& cloud, const GroundOption
       for (double& x : n) x = -x;
     if (n[2] < cos_tilt) continue;
     const double d = -(n[0] * a[0] + n[1] * a[1] + n[2] * a[2]);
+    if (d < options.min_sensor_height) continue;
     std::size_t inliers = 0;
     for (std::size_t k = 0; k < order.size(); k += stride) {
       const float* p = cloud.point(order[k]);
@@ -184,7 +185,7 @@ absl::StatusOr<Plane> FitGroundPlane(const PointCloud& cloud, const GroundOption
     // z = a x + b y + g  <=>  -a x - b y + z - g = 0
     double n[3] = {-sol[0], -sol[1], 1.0};
     const double norm = std::sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
-    if (n[2] / norm >= cos_tilt) {
+    if (n[2] / norm >= cos_tilt && -sol[2] / norm >= options.min_sensor_height) {
       best.normal = {n[0] / norm, n[1] / norm, n[2] / norm};
       best.d = -sol[2] / norm;
     }

@@ -36,6 +36,9 @@ struct GroundOptions {
   // Only points below this height (sensor frame) can seed hypotheses: ground lies below a
   // roof-mounted sensor, and a wall or car roof must not win the fit.
   float seed_max_z = std::numeric_limits<float>::infinity();
+  // Planes whose signed distance from the sensor (the origin, along the upward normal) is less
+  // than this are rejected: the ground lies below the sensor. -infinity: any.
+  float min_sensor_height = -std::numeric_limits<float>::infinity();
   uint64_t seed = 1;  // RNG seed: the same input gives the same output
 };
 

@@ -22,11 +22,22 @@ def read_export(folder):
 
 
 def decode_geometry(blob):
-    """HPG1: magic, uint32 N, float32 quantum (metres), then N int16 x, y, z."""
+    """HPG1: magic, uint32 N, float32 quantum (metres), then N int16 x, y, z (sensor frame).
+    HPG2 (a levelled map's place): the same with float32 w, x, y, z of the levelling rotation L
+    after the quantum, and the points in the levelled frame; returned in the sensor frame
+    (L^-1 p)."""
     magic, n, quantum = struct.unpack_from("<4sIf", blob)
-    assert magic == b"HPG1"
-    xyz = np.frombuffer(blob, dtype="<i2", count=3 * n, offset=12).reshape(n, 3)
-    return xyz.astype(np.float32) * quantum
+    assert magic in (b"HPG1", b"HPG2")
+    offset = 12 if magic == b"HPG1" else 28
+    xyz = np.frombuffer(blob, dtype="<i2", count=3 * n, offset=offset).reshape(n, 3)
+    xyz = xyz.astype(np.float64) * quantum
+    if magic == b"HPG2":
+        w, x, y, z = struct.unpack_from("<4f", blob, 12)
+        rot = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+        xyz = xyz @ rot  # rows times L = L^T p: back to the sensor frame
+    return xyz.astype(np.float32)
 
 
 if __name__ == "__main__":

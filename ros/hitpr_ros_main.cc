@@ -1,7 +1,8 @@
 // hitpr_ros: see node.h. Parameters (private, ~name): server, token, token_file, tls_ca, map,
 // session, every_m, every_deg, k, verify_k, closures_per_cloud, exclude_recent_s, min_fitness,
-// max_rmse, min_overlap, max_pose_gap, add_places, queue. Topics: points (sensor_msgs/PointCloud2)
-// and odom (nav_msgs/Odometry) in, ~loop_closures (hitpr_ros/LoopClosure) out; remap them.
+// max_rmse, min_overlap, sensor, verify_dof, max_pose_gap, add_places, queue. Topics: points
+// (sensor_msgs/PointCloud2) and odom (nav_msgs/Odometry) in, ~loop_closures (hitpr_ros/LoopClosure)
+// out; remap them.
 
 #include <fstream>
 
@@ -34,6 +35,8 @@ int main(int argc, char** argv) {
   pnh.param("min_fitness", o.min_fitness, o.min_fitness);
   pnh.param("max_rmse", o.max_rmse, o.max_rmse);
   pnh.param("min_overlap", o.min_overlap, o.min_overlap);
+  pnh.param("sensor", o.sensor, o.sensor);
+  pnh.param("verify_dof", o.verify_dof, o.verify_dof);
   pnh.param("max_pose_gap", o.max_pose_gap_s, o.max_pose_gap_s);
   pnh.param("add_places", o.add_places, o.add_places);
   pnh.param("queue", o.queue, o.queue);

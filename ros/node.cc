@@ -144,6 +144,8 @@ absl::Status HitprRosNode::EnsureMap() {
   if (options_.min_fitness > 0) settings.set_verify_min_fitness(options_.min_fitness);
   if (options_.max_rmse > 0) settings.set_verify_max_rmse(options_.max_rmse);
   if (options_.min_overlap > 0) settings.set_verify_min_overlap(options_.min_overlap);
+  settings.set_sensor(options_.sensor);
+  if (options_.verify_dof > 0) settings.set_verify_dof(static_cast<uint32_t>(options_.verify_dof));
   auto created = client_->CreateMap(options_.map, settings);
   if (!created.ok() && created.status().code() != absl::StatusCode::kAlreadyExists) {
     return created.status();

@@ -38,6 +38,10 @@ struct NodeOptions {
   double exclude_recent_s = 20;
   // Set on a map this node creates (0: the server's defaults).
   double min_fitness = 0, max_rmse = 0, min_overlap = 0;
+  // ... and its sensor profile ("" none: the server's pipeline) and verification degrees of
+  // freedom (0: the profile's; 6 levels every scan, for handheld and legged robots).
+  std::string sensor;
+  int verify_dof = 0;
   double max_pose_gap_s = 0.2;  // odometry within this of the cloud's stamp, both sides
   bool add_places = true;       // false: query only (a robot localising on a fixed map)
   int queue = 4;                // keyframes waiting for the worker

@@ -16,6 +16,7 @@
 #include "common/status.h"
 #include "common/strings.h"
 #include "pointcloud/geometry.h"
+#include "pointcloud/levelling.h"
 #include "pointcloud/preprocess.h"
 #include "pointcloud/registration.h"
 #include "pointcloud/sensors.h"
@@ -440,7 +441,9 @@ absl::Status MapCore::CheckCurrent(const MapEntry& entry) const {
 }
 
 absl::StatusOr<PointCloud> MapCore::ModelInput(const MapEntry& entry, CloudInput in,
-                                               PointCloud* geometry, std::string* source) const {
+                                               PointCloud* geometry, std::string* source,
+                                               pointcloud::Quaternion* levelling) const {
+  if (levelling) *levelling = pointcloud::kIdentityRotation;
   const MapRecord& map = entry.record;
   const model::HiTPRConfig& config = entry.model->extractor().config();
   const int num_points = config.num_points;
@@ -517,6 +520,15 @@ absl::StatusOr<PointCloud> MapCore::ModelInput(const MapEntry& entry, CloudInput
           "cloud: ", in.cloud.size(), " points; a map of sensor profile '", profile->name,
           "' needs at least ", profile->min_points,
           " per scan (a sparser scan is a fault, not a place: a dropped packet, a blocked view)"));
+    }
+  }
+  if (map.settings.verify_dof == 6) {
+    // A tilted sensor: level the scan by its ground plane first, so that the descriptor and
+    // the geometry see a level scene. No plane found (a scan of a wall): kept as it is.
+    auto level = pointcloud::EstimateLevelling(in.cloud);
+    if (level.ok()) {
+      in.cloud = pointcloud::Rotated(in.cloud, level->rotation);
+      if (levelling) *levelling = level->rotation;
     }
   }
   PointCloud metric, resampled;
@@ -688,12 +700,13 @@ absl::Status MapCore::StartDescriptor(const MapEntry& entry, PlaceInput& p, bool
     return ValidateDescriptor(model, out.record.descriptor);
   }
   PointCloud geometry;
+  pointcloud::Quaternion levelling;
   HITPR_ASSIGN_OR_RETURN(
       PointCloud input,
       ModelInput(entry, std::move(*p.cloud), settings.store_geometry ? &geometry : nullptr,
-                 settings.store_source ? &out.record.source : nullptr));
+                 settings.store_source ? &out.record.source : nullptr, &levelling));
   if (geometry.size() >= kMinGeometryPoints)
-    out.record.geometry = pointcloud::EncodeGeometry(geometry);
+    out.record.geometry = pointcloud::EncodeGeometry(geometry, levelling);
   auto promise = std::make_shared<std::promise<absl::StatusOr<std::vector<float>>>>();
   out.descriptor = promise->get_future();
   int64_t retry = 0;
@@ -905,8 +918,10 @@ absl::StatusOr<std::vector<Match>> MapCore::Query(const std::string& map, CloudI
                                                    " (0 = ", VerifyRequest::kDefaultK, ")"));
   }
   PointCloud geometry;
-  HITPR_ASSIGN_OR_RETURN(
-      PointCloud input, ModelInput(*entry, std::move(cloud), verify.enabled ? &geometry : nullptr));
+  pointcloud::Quaternion levelling;
+  HITPR_ASSIGN_OR_RETURN(PointCloud input,
+                         ModelInput(*entry, std::move(cloud), verify.enabled ? &geometry : nullptr,
+                                    nullptr, &levelling));
   // Verification may promote any of its candidates, so it searches at least that many.
   const int fetch = verify.enabled ? std::max(static_cast<int>(k), static_cast<int>(verify.k))
                                    : static_cast<int>(k);
@@ -922,19 +937,21 @@ absl::StatusOr<std::vector<Match>> MapCore::Query(const std::string& map, CloudI
     HITPR_ASSIGN_OR_RETURN(auto d, DescribeInput(model, std::move(input), deadline));
     HITPR_ASSIGN_OR_RETURN(matches, SearchAndFetch(*entry, d.data(), fetch, filter));
   }
-  if (verify.enabled) HITPR_RETURN_IF_ERROR(Verify(*entry, geometry, verify, deadline, matches));
+  if (verify.enabled)
+    HITPR_RETURN_IF_ERROR(Verify(*entry, geometry, levelling, verify, deadline, matches));
   if (matches.size() > static_cast<std::size_t>(k)) matches.resize(static_cast<std::size_t>(k));
   return matches;
 }
 
 absl::Status MapCore::Verify(const MapEntry& map, const PointCloud& query_geometry,
+                             const pointcloud::Quaternion& query_levelling,
                              const VerifyRequest& verify, Deadline deadline,
                              std::vector<Match>& matches) {
   const std::size_t n = std::min(matches.size(), static_cast<std::size_t>(verify.k));
   for (std::size_t i = n; i < matches.size(); ++i)
     matches[i].verification = Verification::kNotChecked;
   // Candidates prepared by an earlier query come from the cache; the others from the store.
-  std::vector<std::optional<pointcloud::PreparedPlace>> places(n);
+  std::vector<std::optional<PlaceCache::Prepared>> places(n);
   std::vector<uint64_t> missing;
   std::vector<std::size_t> missing_at;
   for (std::size_t i = 0; i < n; ++i) {
@@ -973,8 +990,9 @@ absl::Status MapCore::Verify(const MapEntry& map, const PointCloud& query_geomet
       continue;
     }
     if (!places[i]) {
-      auto place =
-          pointcloud::DecodeGeometry(stored[i], absl::StrCat("place ", m.place.id, " geometry"));
+      pointcloud::Quaternion place_levelling;
+      auto place = pointcloud::DecodeGeometry(
+          stored[i], absl::StrCat("place ", m.place.id, " geometry"), &place_levelling);
       if (!place.ok()) {
         // Damaged bytes in the store are the store's problem, not the query's: logged, and the
         // candidate cannot be verified.
@@ -989,10 +1007,10 @@ absl::Status MapCore::Verify(const MapEntry& map, const PointCloud& query_geomet
         m.verification_reason = std::string(ready.status().message());
         continue;
       }
-      place_cache_->Put(map.generation, m.place.id, *ready);
-      places[i] = std::move(*ready);
+      places[i] = PlaceCache::Prepared{std::move(*ready), place_levelling};
+      place_cache_->Put(map.generation, m.place.id, *places[i]);
     }
-    auto r = prepared->RegisterTo(*places[i]);
+    auto r = prepared->RegisterTo(places[i]->place);
     if (!r.ok()) {
       m.verification = Verification::kNotVerifiable;
       m.verification_reason = std::string(r.status().message());
@@ -1002,8 +1020,12 @@ absl::Status MapCore::Verify(const MapEntry& map, const PointCloud& query_geomet
     m.rmse = r->rmse;
     m.ambiguity = r->ambiguity;
     m.overlap = r->overlap;
-    m.relative_pose.position = r->translation;
-    m.relative_pose.orientation = r->orientation();
+    // Registered in the levelled frames (x, y, z, yaw); back in the sensors' own frames the
+    // pose carries the roll and pitch of both levellings (identities on a 4-DoF map).
+    const pointcloud::RigidTransform pose =
+        pointcloud::ComposeLevelled(r->yaw, r->translation, places[i]->levelling, query_levelling);
+    m.relative_pose.position = pose.translation;
+    m.relative_pose.orientation = pose.rotation;
     m.verification_reason = RejectionReason(*r, s);
     m.verification =
         m.verification_reason.empty() ? Verification::kVerified : Verification::kRejected;

@@ -233,15 +233,22 @@ class MapCore {
   // The model input of a request's cloud; `geometry` (when not null) receives its metric
   // copy (pointcloud/geometry.h), empty when the cloud carries no metric scale.
   // `source` (when not null) receives its model source (HPM1 bytes, pointcloud/geometry.h).
+  // On a 6-DoF map a raw cloud is levelled first (pointcloud/levelling.h): everything is made
+  // from the levelled cloud, and `levelling` (when not null) receives the rotation (the
+  // identity when the map is 4-DoF, the cloud is model input, or no ground plane was found).
   absl::StatusOr<PointCloud> ModelInput(const MapEntry& map, CloudInput cloud,
                                         PointCloud* geometry = nullptr,
-                                        std::string* source = nullptr) const;
+                                        std::string* source = nullptr,
+                                        pointcloud::Quaternion* levelling = nullptr) const;
   absl::StatusOr<std::vector<float>> DescribeInput(Batcher& model, PointCloud input,
                                                    Deadline deadline);
   // Registers the query against the stored geometry of the first verify.k matches, fills
   // their verification, and moves verified ones first, by fitness (the others keep their order).
+  // `query_levelling`: the query's levelling rotation (ModelInput); relative poses are composed
+  // back to the sensors' own frames with it and each place's.
   absl::Status Verify(const MapEntry& map, const PointCloud& query_geometry,
-                      const VerifyRequest& verify, Deadline deadline, std::vector<Match>& matches);
+                      const pointcloud::Quaternion& query_levelling, const VerifyRequest& verify,
+                      Deadline deadline, std::vector<Match>& matches);
   absl::Status ValidatePlace(const MapEntry& map, const PlaceInput& p) const;
   // AddPlaces, step by step: a place's record (its metadata, sorted attributes, unit
   // quaternion, content hash); its descriptor started (a cloud submitted to the batcher) or

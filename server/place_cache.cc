@@ -2,7 +2,7 @@
 
 namespace hitpr::server {
 
-std::optional<pointcloud::PreparedPlace> PlaceCache::Get(uint64_t generation, uint64_t id) {
+std::optional<PlaceCache::Prepared> PlaceCache::Get(uint64_t generation, uint64_t id) {
   std::lock_guard<std::mutex> lock(mu_);
   auto it = where_.find({generation, id});
   if (it == where_.end()) {
@@ -14,8 +14,8 @@ std::optional<pointcloud::PreparedPlace> PlaceCache::Get(uint64_t generation, ui
   return it->second->place;
 }
 
-void PlaceCache::Put(uint64_t generation, uint64_t id, pointcloud::PreparedPlace place) {
-  const std::size_t bytes = place.bytes();
+void PlaceCache::Put(uint64_t generation, uint64_t id, Prepared place) {
+  const std::size_t bytes = place.place.bytes();
   if (bytes > capacity_) return;
   std::lock_guard<std::mutex> lock(mu_);
   const Key key{generation, id};

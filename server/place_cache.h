@@ -16,6 +16,7 @@
 #include <unordered_map>
 #include <utility>
 
+#include "pointcloud/levelling.h"
 #include "pointcloud/registration.h"
 
 namespace hitpr::server {
@@ -24,8 +25,14 @@ class PlaceCache {
  public:
   explicit PlaceCache(std::size_t capacity_bytes) : capacity_(capacity_bytes) {}
 
-  std::optional<pointcloud::PreparedPlace> Get(uint64_t generation, uint64_t id);
-  void Put(uint64_t generation, uint64_t id, pointcloud::PreparedPlace place);
+  // A place ready to register against, with the rotation that levelled its scan (the
+  // identity on a 4-DoF map; pointcloud/levelling.h).
+  struct Prepared {
+    pointcloud::PreparedPlace place;
+    pointcloud::Quaternion levelling = pointcloud::kIdentityRotation;
+  };
+  std::optional<Prepared> Get(uint64_t generation, uint64_t id);
+  void Put(uint64_t generation, uint64_t id, Prepared place);
 
   struct Stats {
     uint64_t hits = 0, misses = 0, entries = 0, bytes = 0;
@@ -41,7 +48,7 @@ class PlaceCache {
   };
   struct Entry {
     Key key;
-    pointcloud::PreparedPlace place;
+    Prepared place;
     std::size_t bytes;
   };
   const std::size_t capacity_;

@@ -123,7 +123,8 @@ std::string EncodeSettings(const MapSettings& s) {
       ";pca_dim=", s.pca_dim, ";store_geometry=", s.store_geometry ? 1 : 0,
       ";store_source=", s.store_source ? 1 : 0, ";verify_min_fitness=", s.verify_min_fitness,
       ";verify_max_rmse=", s.verify_max_rmse, ";verify_max_ambiguity=", s.verify_max_ambiguity,
-      ";verify_min_overlap=", s.verify_min_overlap, s.sensor.empty() ? "" : ";sensor=", s.sensor);
+      ";verify_min_overlap=", s.verify_min_overlap, s.sensor.empty() ? "" : ";sensor=", s.sensor,
+      s.verify_dof == 4 ? "" : ";verify_dof=", s.verify_dof == 4 ? "" : absl::StrCat(s.verify_dof));
 }
 
 absl::StatusOr<MapSettings> DecodeSettings(const std::string& text) {
@@ -145,6 +146,13 @@ absl::StatusOr<MapSettings> DecodeSettings(const std::string& text) {
       auto v = ParseIndexType(p[1], absl::StrCat("map settings '", text, "': index_type"));
       if (!v.ok()) return damaged(v.status());
       s.index_type = *v;
+      continue;
+    }
+    if (p[0] == "verify_dof") {  // 4-degree maps have none
+      if (p[1] != "6") {
+        return absl::DataLossError(absl::StrCat("map settings '", text, "': bad '", kv, "'"));
+      }
+      s.verify_dof = 6;
       continue;
     }
     if (p[0] == "sensor") {  // maps made without a profile have none

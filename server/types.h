@@ -58,6 +58,9 @@ struct MapSettings {
   double verify_min_overlap = kDefaultVerifyMinOverlap;
   // A sensor profile's name (pointcloud/sensors.h); empty: none.
   std::string sensor;
+  // 4: verification in x, y, z, yaw on the scans as sent; 6: each raw scan levelled by its
+  // ground plane first (pointcloud/levelling.h), relative poses with roll and pitch.
+  int verify_dof = 4;
 
   // Calibrated on kitti-bev 00 (docs/verification.md): the lowest fitness with precision >= 99 %
   // was 0.76; 0.78 leaves a margin.

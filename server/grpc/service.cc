@@ -9,6 +9,7 @@
 #include "common/status.h"
 #include "common/strings.h"
 #include "pointcloud/geometry.h"
+#include "pointcloud/levelling.h"
 #include "pointcloud/sensors.h"
 #include "server/grpc/decode.h"
 #include "server/grpc/ingest.h"
@@ -102,6 +103,16 @@ absl::StatusOr<MapSettings> FromProto(const v1::MapSettings& s, const MapSetting
     if (s.pipeline().empty()) {
       HITPR_ASSIGN_OR_RETURN(m.pipeline, ParsePipeline(profile->pipeline, "settings.sensor"));
     }
+    if (!profile->level) m.verify_dof = 6;
+  }
+  if (s.verify_dof() != 0) {
+    if (s.verify_dof() != 4 && s.verify_dof() != 6) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("settings.verify_dof = ", s.verify_dof(),
+                       "; expected 4 (a level sensor), 6 (tilted: scans levelled by their "
+                       "ground plane), or 0 for the sensor profile's choice"));
+    }
+    m.verify_dof = static_cast<int>(s.verify_dof());
   }
   return m;
 }
@@ -120,6 +131,7 @@ void ToProto(const MapSettings& m, v1::MapSettings* s) {
   s->set_verify_max_ambiguity(m.verify_max_ambiguity);
   s->set_verify_min_overlap(m.verify_min_overlap);
   s->set_sensor(m.sensor);
+  s->set_verify_dof(static_cast<uint32_t>(m.verify_dof));
 }
 
 void ToProto(const PoseData& p, v1::Pose* pose) {
@@ -367,7 +379,13 @@ grpc::Status MapService::GetPlace(grpc::ServerContext* ctx, const v1::GetPlaceRe
     ToProto(*p, resp->mutable_place());
     resp->mutable_descriptor_values()->Add(p->descriptor.begin(), p->descriptor.end());
     if (!p->geometry.empty()) {
-      auto g = pointcloud::DecodeGeometry(p->geometry, absl::StrCat("place ", p->id, " geometry"));
+      pointcloud::Quaternion levelling;
+      auto g = pointcloud::DecodeGeometry(p->geometry, absl::StrCat("place ", p->id, " geometry"),
+                                          &levelling);
+      // A levelled place's geometry is kept in its levelled frame; the client gets it back in
+      // the sensor's own frame, like every other cloud of the API.
+      if (g.ok() && levelling != pointcloud::kIdentityRotation)
+        *g = pointcloud::Rotated(*g, pointcloud::Conjugate(levelling));
       if (!g.ok()) {
         spdlog::error("map {}: {}", Quoted(req->map()), std::string(g.status().message()));
         return absl::DataLossError(

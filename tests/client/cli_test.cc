@@ -182,7 +182,9 @@ TEST_F(CliTest, IngestEveryFormatAndRerunAddsNothing) {
   ASSERT_EQ(Run("ingest --map m-asked --pipeline pnv --format files " + dir_ + "/files").first, 0);
   auto [rc_create, out_create] = Run("map create --map m-created --pipeline bev-disc --index flat");
   EXPECT_EQ(rc_create, 0) << out_create;
-  EXPECT_THAT(out_create, HasSubstr("created map 'm-created' (pipeline bev-disc, index flat)"));
+  EXPECT_THAT(
+      out_create,
+      HasSubstr("created map 'm-created' (pipeline bev-disc, index flat, verification 4-DoF)"));
   // An existing map keeps its pipeline: asking for another is refused, nothing added.
   auto [rc_other, out_other] =
       Run("ingest --map m-asked --pipeline bev --format files " + dir_ + "/files", true);
@@ -193,7 +195,15 @@ TEST_F(CliTest, IngestEveryFormatAndRerunAddsNothing) {
   auto [rc_sensor, out_sensor] = Run("map create --map m-ouster --sensor ouster64");
   EXPECT_EQ(rc_sensor, 0) << out_sensor;
   EXPECT_THAT(out_sensor,
-              HasSubstr("created map 'm-ouster' (pipeline bev-disc, index auto, sensor ouster64)"));
+              HasSubstr("created map 'm-ouster' (pipeline bev-disc, index auto, sensor ouster64, "
+                        "verification 4-DoF)"));
+  auto [rc_six, out_six] = Run("map create --map m-legged --sensor livox-mid360");
+  EXPECT_EQ(rc_six, 0) << out_six;
+  EXPECT_THAT(out_six, HasSubstr("sensor livox-mid360, verification 6-DoF)"));
+  auto [rc_four, out_four] = Run("map create --map m-flat --sensor livox-mid360 --verify-dof 4");
+  EXPECT_EQ(rc_four, 0) << out_four;
+  EXPECT_THAT(out_four, HasSubstr("verification 4-DoF)"));
+  EXPECT_NE(Run("map create --map m-five --verify-dof 5", true).first, 0);
   auto [rc_typo, out_typo] = Run("map create --map m-typo --sensor ouster65", true);
   EXPECT_EQ(rc_typo, 2);
   EXPECT_THAT(out_typo, HasSubstr("--sensor: sensor 'ouster65' has no profile; expected one of "));

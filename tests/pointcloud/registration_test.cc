@@ -518,7 +518,7 @@ TEST(GeometryTest, RefusesDamagedBytesNamingWhatIsWrong) {
   for (int i = 0; i < 20; ++i) c.Add(static_cast<float>(i), 0, 0);
   const std::string good = EncodeGeometry(c);
   EXPECT_THAT(std::string(DecodeGeometry("", "place 7").status().message()),
-              HasSubstr("place 7: not an HPG1 geometry"));
+              HasSubstr("place 7: not an HPG1 or HPG2 geometry"));
   std::string magic = good;
   magic[0] = 'X';
   EXPECT_EQ(DecodeGeometry(magic, "g").status().code(), absl::StatusCode::kDataLoss);

@@ -273,6 +273,7 @@ TEST(ServiceTest, SensorProfilesSetThePipelineAndRefuseSparseScans) {
   ASSERT_TRUE(r.stub->CreateMap(Ctx().get(), c, &cr).ok());
   EXPECT_EQ(cr.map().settings().pipeline(), "bev-disc");
   EXPECT_EQ(cr.map().settings().sensor(), "vlp16");
+  EXPECT_EQ(cr.map().settings().verify_dof(), 4u);  // a car's sensor: level
   v1::ListMapsResponse maps;
   ASSERT_TRUE(r.stub->ListMaps(Ctx().get(), v1::ListMapsRequest(), &maps).ok());
   EXPECT_EQ(maps.maps(0).settings().sensor(), "vlp16");
@@ -281,6 +282,17 @@ TEST(ServiceTest, SensorProfilesSetThePipelineAndRefuseSparseScans) {
   c.mutable_settings()->set_pipeline("pnv");
   ASSERT_TRUE(r.stub->CreateMap(Ctx().get(), c, &cr).ok());
   EXPECT_EQ(cr.map().settings().pipeline(), "pnv");
+  // A handheld or legged sensor's profile levels each scan: 6 degrees of freedom, unless the
+  // request says 4.
+  c.set_name("handheld");
+  c.mutable_settings()->set_sensor("livox-mid360");
+  ASSERT_TRUE(r.stub->CreateMap(Ctx().get(), c, &cr).ok());
+  EXPECT_EQ(cr.map().settings().verify_dof(), 6u);
+  c.set_name("handheld-flat");
+  c.mutable_settings()->set_verify_dof(4);
+  ASSERT_TRUE(r.stub->CreateMap(Ctx().get(), c, &cr).ok());
+  EXPECT_EQ(cr.map().settings().verify_dof(), 4u);
+  c.mutable_settings()->clear_verify_dof();
   c.set_name("typo");
   c.mutable_settings()->set_sensor("vlp17");
   auto bad = r.stub->CreateMap(Ctx().get(), c, &cr);
@@ -1025,6 +1037,16 @@ void RunBadInputCatalogue(ServerConfig config) {
        },
        grpc::StatusCode::INVALID_ARGUMENT,
        "settings.sensor: sensor 'velodyne\\x0a' has no profile; expected one of hdl64"},
+      {"verification in 5 degrees of freedom",
+       [&] {
+         v1::CreateMapRequest req;
+         req.set_name("x");
+         req.mutable_settings()->set_verify_dof(5);
+         v1::CreateMapResponse resp;
+         return r.stub->CreateMap(Ctx().get(), req, &resp);
+       },
+       grpc::StatusCode::INVALID_ARGUMENT,
+       "settings.verify_dof = 5; expected 4 (a level sensor), 6 (tilted"},
       {"ivf_nlist beyond any range",
        [&] {
          v1::CreateMapRequest req;

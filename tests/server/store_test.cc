@@ -132,6 +132,16 @@ TEST(StoreTest, SettingsEncoding) {
   EXPECT_EQ(back->sensor, "ouster64");
   auto damaged = DecodeSettings("pipeline=bev-disc;sensor=ouster65");
   EXPECT_EQ(damaged.status().code(), absl::StatusCode::kDataLoss);
+  // 6-degree verification round-trips; a 4-degree map's text has no such field (maps written
+  // before it existed are 4-degree maps).
+  EXPECT_EQ(old->verify_dof, 4);
+  EXPECT_THAT(EncodeSettings(s), ::testing::Not(::testing::HasSubstr("verify_dof")));
+  s.verify_dof = 6;
+  back = DecodeSettings(EncodeSettings(s));
+  ASSERT_TRUE(back.ok());
+  EXPECT_EQ(back->verify_dof, 6);
+  EXPECT_EQ(DecodeSettings("pipeline=pnv;verify_dof=5").status().code(),
+            absl::StatusCode::kDataLoss);
 }
 
 // A schema-1 store (global AUTOINCREMENT ids, before snapshots) as the first servers wrote it.

@@ -6,8 +6,10 @@
 #include <sqlite3.h>
 
 #include <cmath>
+#include <map>
 
 #include "pointcloud/geometry.h"
+#include "pointcloud/levelling.h"
 #include "pointcloud/registration.h"
 #include "pointcloud/synthetic.h"
 #include "server/core.h"
@@ -161,6 +163,117 @@ TEST_F(VerifyTest, TheRightPlaceIsVerifiedFirstWithItsRelativePoseAtAnyHeading) 
   auto g = pointcloud::DecodeGeometry(place->geometry, "place");
   ASSERT_TRUE(g.ok()) << g.status();
   EXPECT_GT(g->size(), 500u);
+}
+
+// A handheld or legged sensor: every scan tilted (roll and pitch up to 18 degrees). On a map
+// made for 6 degrees of freedom each scan is levelled by its ground plane, the right place is
+// verified, and the relative pose carries the roll and pitch between the two sensors; a
+// 4-degree map can never report them.
+TEST_F(VerifyTest, TiltedScansAreVerifiedInSixDegreesOnALevelledMap) {
+  using pointcloud::Conjugate;
+  using pointcloud::FromRollPitchYaw;
+  using pointcloud::Multiply;
+  using pointcloud::Quaternion;
+  const double deg = kPi / 180;
+  auto tilt_of = [&](int i) {
+    return FromRollPitchYaw((i % 3 - 1) * 15 * deg, (i % 4 - 1.5) * 10 * deg, 0);
+  };
+  auto tilted = [&](const Planar& at, const Quaternion& tilt, uint64_t seed) {
+    return pointcloud::Rotated(Scan(at, seed), Conjugate(tilt));
+  };
+  auto place_at = [](int i) { return Planar{20.0 + 12 * i, 0, 0}; };
+  const std::string dir = hitpr::testing::TempDir("verify_6dof");
+  auto core = Open(dir);
+  MapSettings six, four;
+  six.verify_dof = 6;
+  ASSERT_TRUE(core->CreateMap("six", six).ok());
+  ASSERT_TRUE(core->CreateMap("four", four).ok());
+  std::map<std::string, std::vector<uint64_t>> ids;
+  for (const std::string map : {"six", "four"}) {
+    std::vector<PlaceInput> group;
+    for (int i = 0; i < 8; ++i) {
+      PlaceInput p;
+      p.cloud = CloudInput{tilted(place_at(i), tilt_of(i), 100 + i), true};
+      group.push_back(std::move(p));
+    }
+    auto added = core->AddPlaces(map, std::move(group), Later());
+    ASSERT_TRUE(added.ok()) << added.status();
+    for (const auto& r : *added) {
+      ASSERT_TRUE(r.status.ok()) << r.status;
+      ids[map].push_back(r.id);
+    }
+  }
+  auto angle = [](const Quaternion& a, const Quaternion& b) {
+    const double d = std::fabs(a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]);
+    return 2 * std::acos(std::min(1.0, d));
+  };
+  // How far a rotation tips the vertical: no turn about z alone comes closer to it than this.
+  auto tilt = [](const Quaternion& q) {
+    return std::acos(std::min(1.0, pointcloud::RotateVector(q, {0, 0, 1})[2]));
+  };
+  // 1 m beside place 4, driven the same way and the other way, the sensor rolled 12 and
+  // pitched -18 degrees.
+  const Quaternion query_tilt = FromRollPitchYaw(12 * deg, -18 * deg, 0);
+  const std::vector<Planar> queries = {{20.0 + 12 * 4 + 1.0, 1.0, 0.1},
+                                       {20.0 + 12 * 4 + 1.0, 1.0, 2.9}};
+  // The truth: W_place^-1 W_query, with W = (Rz(yaw) tilt, (x, y, sensor height)).
+  struct Truth {
+    Quaternion rotation;
+    std::array<double, 3> translation;
+  };
+  auto truth_of = [&](int i, const Planar& q) {
+    const Quaternion place_world = Multiply(pointcloud::YawRotation(place_at(i).yaw), tilt_of(i));
+    const Quaternion query_world = Multiply(pointcloud::YawRotation(q.yaw), query_tilt);
+    return Truth{Multiply(Conjugate(place_world), query_world),
+                 pointcloud::RotateVector(Conjugate(place_world),
+                                          {q.x - place_at(i).x, q.y - place_at(i).y, 0.0})};
+  };
+  VerifyRequest verify;
+  verify.enabled = true;
+  verify.k = 8;
+  auto check = [&](MapCore& c) {
+    for (const Planar& q : queries) {
+      auto m = c.Query("six", CloudInput{tilted(q, query_tilt, 7), true}, 8, {}, Later(), verify);
+      ASSERT_TRUE(m.ok()) << m.status();
+      EXPECT_EQ((*m)[0].place.id, ids["six"][4]) << "heading " << q.yaw;
+      EXPECT_EQ((*m)[0].verification, Verification::kVerified) << (*m)[0].verification_reason;
+      // Every verified match carries its place's true relative pose in 6 degrees of freedom.
+      for (const Match& x : *m) {
+        if (x.verification != Verification::kVerified) continue;
+        const int i =
+            std::find(ids["six"].begin(), ids["six"].end(), x.place.id) - ids["six"].begin();
+        const Truth t = truth_of(i, q);
+        ASSERT_GT(tilt(t.rotation), 5 * deg);  // roll and pitch between them must be reported
+        EXPECT_LT(angle(x.relative_pose.orientation, t.rotation), 1.0 * deg) << "place " << i;
+        for (int k = 0; k < 3; ++k)
+          EXPECT_NEAR(x.relative_pose.position[k], t.translation[k], 0.2) << "place " << i;
+      }
+    }
+  };
+  check(*core);
+  auto place = core->GetPlace("six", ids["six"][4], false, true);
+  ASSERT_TRUE(place.ok());
+  EXPECT_EQ(place->geometry.substr(0, 4), "HPG2");  // stored with its levelling rotation
+  // The 4-degree map registers the tilted scans as they are: whatever it verifies, its pose
+  // has no roll or pitch, so it is never the truth.
+  for (const Planar& q : queries) {
+    auto flat =
+        core->Query("four", CloudInput{tilted(q, query_tilt, 7), true}, 8, {}, Later(), verify);
+    ASSERT_TRUE(flat.ok()) << flat.status();
+    for (const Match& x : *flat) {
+      if (x.verification != Verification::kVerified) continue;
+      const int i =
+          std::find(ids["four"].begin(), ids["four"].end(), x.place.id) - ids["four"].begin();
+      EXPECT_LT(tilt(x.relative_pose.orientation), 1e-6);
+      EXPECT_GT(angle(x.relative_pose.orientation, truth_of(i, q).rotation), 5 * deg);
+    }
+  }
+  // The setting and the rotations are durable.
+  core.reset();
+  core = Open(dir);
+  for (const MapInfo& e : core->ListMaps())
+    EXPECT_EQ(e.record.settings.verify_dof, e.record.name == "six" ? 6 : 4) << e.record.name;
+  check(*core);
 }
 
 TEST_F(VerifyTest, PlacesWithoutGeometryAreNotVerifiableNeverRejected) {
@@ -335,18 +448,22 @@ TEST(PlaceCacheTest, EvictsTheLeastRecentlyUsedBeyondItsBytes) {
   ASSERT_TRUE(place.ok()) << place.status();
   const std::size_t one = place->bytes();
   PlaceCache cache(3 * one);
-  for (uint64_t id = 1; id <= 3; ++id) cache.Put(7, id, *place);
+  for (uint64_t id = 1; id <= 3; ++id) cache.Put(7, id, {*place});
   ASSERT_TRUE(cache.Get(7, 1).has_value());  // 1 is now the most recent
-  cache.Put(7, 4, *place);                   // over capacity: 2, the least recent, goes
+  cache.Put(7, 4, {*place});                 // over capacity: 2, the least recent, goes
   EXPECT_FALSE(cache.Get(7, 2).has_value());
   EXPECT_TRUE(cache.Get(7, 1).has_value());
   EXPECT_TRUE(cache.Get(7, 3).has_value());
   EXPECT_TRUE(cache.Get(7, 4).has_value());
   EXPECT_FALSE(cache.Get(8, 1).has_value());  // another map generation
+  const pointcloud::Quaternion tilted = pointcloud::FromRollPitchYaw(0.1, -0.2, 0);
+  cache.Put(7, 5, {*place, tilted});  // a levelled place keeps its rotation
+  ASSERT_TRUE(cache.Get(7, 5).has_value());
+  EXPECT_EQ(cache.Get(7, 5)->levelling, tilted);
   EXPECT_EQ(cache.stats().entries, 3u);
   EXPECT_LE(cache.stats().bytes, 3 * one);
   PlaceCache off(0);
-  off.Put(1, 1, *place);
+  off.Put(1, 1, {*place});
   EXPECT_FALSE(off.Get(1, 1).has_value());
 }
 
