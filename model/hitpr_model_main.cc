@@ -146,7 +146,7 @@ constexpr const char* kUsage =
     "        [--protocol kitti-revisit|bevplace|f1max|pnv] [--db-frames N] [--pr-plot FILE.png]\n"
     "        [--threads T] [--limit N] [--rotate-queries SEED] [--device D]\n"
     "        [--query-rotations N]   (default checkpoint: the shipped model)\n"
-    "        [--csv FILE] [--descriptors D.npy [--query-descriptors Q.npy]]\n"
+    "        [--csv FILE] [--descriptors D.npy [--query-descriptors Q.npy]] [--reverse-only]\n"
     "                                   embeds every frame and reports recall@1 / @1%\n"
     "                                   (hitpr's rows read from D.npy, an `embed` output, when\n"
     "                                   given; turned queries: Q.npy from `embed --rotate-queries\n"
@@ -486,6 +486,7 @@ int Eval(const Args& args) {
   o.device = args.Get("device", "auto");
   o.descriptors = args.Get("descriptors", "");
   o.query_descriptors = args.Get("query-descriptors", "");
+  o.reverse_only = args.Has("--reverse-only");
   o.progress = PrintEmbedProgress;
   auto report = eval::Run(o);
   if (!report.ok()) return Fail(report.status());
@@ -801,7 +802,7 @@ const std::vector<Command>& Commands() {
         {"checkpoint", "config", "csv", "dataset", "db-frames", "descriptors", "device", "limit",
          "method", "methods", "plot", "pr-plot", "protocol", "query-descriptors", "query-rotations",
          "rotate-queries", "seed", "set", "threads"},
-        {}},
+        {"--reverse-only"}},
        Eval},
       {{"train",
         {"batch-pairs",

@@ -34,6 +34,11 @@ if(NOT HITPR_MODEL_ONLY)
     COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/readme/quickstart_test.py ${PROJECT_SOURCE_DIR}
             $<TARGET_FILE_DIR:hitpr-server>)
   set_tests_properties(readme_quickstart PROPERTIES TIMEOUT 600)
+  # The paper configuration trained by the project's trainer, then served by hitpr-server.
+  add_test(NAME paper_checkpoint_served
+    COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/model/paper_serve_test.py
+            $<TARGET_FILE_DIR:hitpr-server>)
+  set_tests_properties(paper_checkpoint_served PROPERTIES TIMEOUT 600)
   # hitpr_ros against a real roscore and hitpr-server, a bag played with rosbag play.
   if(HITPR_ROS_NODE)
     add_test(NAME ros_node

@@ -28,6 +28,22 @@ RevisitResult EvaluateRevisitWith(const std::vector<std::array<double, 3>>& posi
     bool any = false;
     for (int j = 0; j < db && !any; ++j) any = close(j, q);
     if (!any) continue;
+    if (!options.reverse_orientations.empty()) {
+      // The nearest true match, and the angle of the turn between the two frames.
+      int nearest_j = -1;
+      double best = std::numeric_limits<double>::infinity();
+      for (int j = 0; j < db; ++j) {
+        const double dx = positions[j][0] - positions[q][0], dy = positions[j][1] - positions[q][1];
+        if (dx * dx + dy * dy < best) {
+          best = dx * dx + dy * dy;
+          nearest_j = j;
+        }
+      }
+      const auto& a = options.reverse_orientations[q];
+      const auto& b = options.reverse_orientations[nearest_j];
+      const double dot = std::fabs(a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]);
+      if (2 * std::acos(std::min(1.0, dot)) <= M_PI / 2) continue;
+    }
     ++r.queries;
     const std::vector<int> ranked = nearest(q, max_n);
     for (std::size_t rank = 0; rank < ranked.size(); ++rank) {

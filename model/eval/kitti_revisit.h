@@ -25,6 +25,10 @@ struct RevisitOptions {
   // query_begin on: a leave-out of the first frames as queries).
   int database_end = -1;
   int query_begin = 0;
+  // Reverse revisits only: with the frames' orientations (unit quaternions w, x, y, z, one per
+  // position), a query counts only when its nearest true match is turned more than 90
+  // degrees from it. Empty: every query.
+  std::vector<std::array<double, 4>> reverse_orientations;
 };
 
 // The number of database frames of query q (the database is always frames 0 .. n - 1).

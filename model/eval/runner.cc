@@ -403,6 +403,13 @@ absl::StatusOr<Report> Run(const RunOptions& o) {
   }
   report.f1 = scoring.f1;
   HITPR_ASSIGN_OR_RETURN(auto dataset, pointcloud::OpenDatasetSpec(parsed));
+  if (o.reverse_only) {
+    for (const auto& f : dataset.frames) {
+      if (!f.pose) return absl::InvalidArgumentError(absl::StrCat("frame ", f.key, " has no pose"));
+      scoring.retrieval.reverse_orientations.push_back(f.pose->orientation);
+    }
+    report.title += ", reverse revisits only (the nearest true match turned more than 90 deg)";
+  }
   const auto has = [&](const char* m) {
     return std::find(o.methods.begin(), o.methods.end(), m) != o.methods.end();
   };

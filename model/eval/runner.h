@@ -62,6 +62,9 @@ struct RunOptions {
   // of embedding: the frames' (and with rotate_queries, the turned queries'
   // `query_descriptors`, from `embed --rotate-queries` with the same seed).
   std::string descriptors, query_descriptors;
+  // Retrieval counts only reverse revisits: queries whose nearest true match is turned more
+  // than 90 degrees from them (a street driven the other way). F1max is unchanged.
+  bool reverse_only = false;
   EmbedProgress progress;
 };
 

@@ -273,7 +273,7 @@ absl::StatusOr<Sequence> LoadSequence(const std::string& spec, const HiTPRConfig
     }
   }
   s.miner = std::make_unique<TupleMiner>(s.positions, tuples);
-  note(absl::StrFormat("%s: %d frames, %zu queries with >= 2 positives, %s in %.1f s", spec, n,
+  note(absl::StrFormat("%s: %d frames, %zu queries (>= 2 positives, >= 8 negatives), %s in %.1f s", spec, n,
                        s.miner->queries().size(), cached ? "read from the cache" : "preprocessed",
                        std::chrono::duration<double>(Clock::now() - t0).count()));
   return s;
@@ -565,7 +565,10 @@ absl::StatusOr<std::unique_ptr<Trainer>> Trainer::Create(const TrainOptions& o) 
     HITPR_ASSIGN_OR_RETURN(auto s,
                            LoadSequence(spec, o.config, tuples, o.limit_frames, o.cache_dir, note));
     if (s.miner->queries().empty()) {
-      return absl::InvalidArgumentError(absl::StrCat(spec, ": no frame has 2 positives"));
+      return absl::InvalidArgumentError(absl::StrCat(
+          spec, ": no frame has ", tuples.num_positives, " positives (within ",
+          tuples.positive_radius, " m, beyond the exclude window) and ", tuples.num_negatives,
+          " negatives (beyond ", tuples.negative_radius, " m; --negative-radius)"));
     }
     t.train.push_back(std::move(s));
   }

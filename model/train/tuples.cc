@@ -12,11 +12,16 @@ TupleMiner::TupleMiner(std::vector<std::array<double, 3>> positions, const Tuple
   positives_.resize(n);
   const double r2 = options.positive_radius * options.positive_radius;
   for (int i = 0; i < n; ++i) {
+    int negatives = 0;
     for (int j = 0; j < n; ++j) {
+      if (IsNegative(i, j)) ++negatives;
       if (j == i || std::abs(i - j) <= options.exclude_window) continue;
       if (Dist2(i, j) <= r2) positives_[i].push_back(j);
     }
-    if (static_cast<int>(positives_[i].size()) >= options.num_positives) queries_.push_back(i);
+    if (static_cast<int>(positives_[i].size()) >= options.num_positives &&
+        negatives >= options.num_negatives) {
+      queries_.push_back(i);
+    }
   }
 }
 
@@ -54,6 +59,11 @@ Tuple TupleMiner::Sample(int query, std::mt19937_64& rng, const std::vector<int>
   for (int tries = 0;
        static_cast<int>(t.negatives.size()) < options_.num_negatives && tries < 100 * n; ++tries) {
     const int j = pick(rng);
+    if (IsNegative(query, j) && chosen.insert(j).second) t.negatives.push_back(j);
+  }
+  // Negatives so rare that random picks missed them: the first ones in frame order (a query
+  // has at least num_negatives).
+  for (int j = 0; j < n && static_cast<int>(t.negatives.size()) < options_.num_negatives; ++j) {
     if (IsNegative(query, j) && chosen.insert(j).second) t.negatives.push_back(j);
   }
   // The other negative: not the query, nor a positive of the query or of any negative.

@@ -36,7 +36,8 @@ class TupleMiner {
   TupleMiner(std::vector<std::array<double, 3>> positions, const TupleOptions& options);
 
   const std::vector<int>& positives(int i) const { return positives_[i]; }
-  // Frames that can be queries: at least num_positives positives.
+  // Frames that can be queries: at least num_positives positives and num_negatives negatives
+  // (a tuple is never short of either).
   const std::vector<int>& queries() const { return queries_; }
   bool IsNegative(int i, int j) const;
   // For in-batch losses: 1 when frames i and j show the same place (within positive_radius;

@@ -57,6 +57,33 @@ TEST(RevisitTest, QueryCopiesKeepTheBestDistance) {
   EXPECT_DOUBLE_EQ(two.recall_at[0], 1.0);
 }
 
+// Reverse revisits: the hand-made drive's revisits 10, 12 and 14 face the other way; only they
+// are queries, and the recall is theirs (10 and 12 are found, 14 comes 6th).
+TEST(RevisitTest, ReverseOnlyKeepsTheQueriesFacingTheOtherWay) {
+  std::vector<std::array<double, 3>> pos;
+  for (int i = 0; i < 10; ++i) pos.push_back({20.0 * i, 0, 0});
+  for (int i = 0; i < 5; ++i) pos.push_back({20.0 * i + 1, 0, 0});
+  std::vector<float> d(15);
+  for (int i = 0; i < 10; ++i) d[i] = static_cast<float>(i);
+  d[10] = 0.1f;
+  d[11] = 1.1f;
+  d[12] = 2.1f;
+  d[13] = 7.f;
+  d[14] = 8.9f;
+  RevisitOptions o;
+  o.exclude = 5;
+  o.max_n = 6;
+  for (int i = 0; i < 15; ++i) {
+    // Headings: along +x, the revisits 10, 12, 14 turned by 180 deg, 11 by 80 deg (not reverse).
+    const double yaw = i == 10 || i == 12 || i == 14 ? M_PI : i == 11 ? 80 * M_PI / 180 : 0.0;
+    o.reverse_orientations.push_back({std::cos(yaw / 2), 0, 0, std::sin(yaw / 2)});
+  }
+  RevisitResult r = EvaluateRevisit(pos, d, 1, o);
+  EXPECT_EQ(r.queries, 3);
+  EXPECT_DOUBLE_EQ(r.recall_at[0], 2.0 / 3);
+  EXPECT_DOUBLE_EQ(r.recall_at[5], 3.0 / 3);
+}
+
 TEST(RevisitTest, DatabaseExcludesRecentFrames) {
   // Standing still: every frame is within 10 m of every other, but only frames at least
   // `exclude` earlier count, so the first `exclude` frames are no queries.

@@ -180,5 +180,33 @@ TEST(TupleTest, MiningRules) {
   }
 }
 
+// A query always gets its full tuple: a frame with fewer than 8 negatives in the sequence is
+// no query (before, a short loop with no frame beyond the negative radius gave tuples short of
+// negatives, and the trainer read past them), and exactly 8 negatives are all found.
+TEST(TupleTest, QueriesHaveEnoughNegativesAndGetThemAll) {
+  // A 60 m line every 2 m, revisited 1 m beside; only frames within 6 m of either end have
+  // frames beyond 50 m: frame 0 (x 0) has x 52..60 (5 frames) plus their revisits (4), 9.
+  std::vector<std::array<double, 3>> pos;
+  for (int i = 0; i <= 30; ++i) pos.push_back({2.0 * i, 0, 0});
+  for (int i = 0; i <= 30; ++i) pos.push_back({2.0 * i + 1, 0, 0});
+  TupleOptions o;
+  o.exclude_window = 3;
+  TupleMiner miner(pos, o);
+  const auto& q = miner.queries();
+  ASSERT_FALSE(q.empty());
+  for (int i : q) {
+    int negatives = 0;
+    for (std::size_t j = 0; j < pos.size(); ++j) negatives += std::fabs(pos[j][0] - pos[i][0]) > 50;
+    EXPECT_GE(negatives, 8) << "frame " << i;
+  }
+  EXPECT_EQ(std::count(q.begin(), q.end(), 15), 0);  // mid-line: nothing beyond 50 m
+  std::mt19937_64 rng(4);
+  for (int i : q) {
+    Tuple t = miner.Sample(i, rng);
+    ASSERT_EQ(t.negatives.size(), 8u) << "frame " << i;
+    for (int n : t.negatives) EXPECT_GT(std::fabs(pos[n][0] - pos[i][0]), 50.0);
+  }
+}
+
 }  // namespace
 }  // namespace hitpr::model::train
