@@ -273,8 +273,9 @@ absl::StatusOr<Sequence> LoadSequence(const std::string& spec, const HiTPRConfig
     }
   }
   s.miner = std::make_unique<TupleMiner>(s.positions, tuples);
-  note(absl::StrFormat("%s: %d frames, %zu queries (>= 2 positives, >= 8 negatives), %s in %.1f s", spec, n,
-                       s.miner->queries().size(), cached ? "read from the cache" : "preprocessed",
+  note(absl::StrFormat("%s: %d frames, %zu queries (>= 2 positives, >= 8 negatives), %s in %.1f s",
+                       spec, n, s.miner->queries().size(),
+                       cached ? "read from the cache" : "preprocessed",
                        std::chrono::duration<double>(Clock::now() - t0).count()));
   return s;
 }
