@@ -28,6 +28,9 @@ q "$DATA/pcd/16line_2.pcd" > "$work/vlp_pair.jsonl"
 q "$DATA/pcd/16line.pcd" > "$work/vlp_other.jsonl"
 q "$DATA"/kitti-scans/sequences/00/velodyne/*.bin > "$work/hdl64.jsonl"
 for v in beams32 beams16 fov120 fov70; do q "$work/views/$v"/*.bin > "$work/$v.jsonl"; done
+# Narrow views again, verifying 50 candidates: a wedge's descriptor ranks its place lower, and
+# verification moves a verified match first.
+for v in fov120 fov70; do q --verify-k 50 "$work/views/$v"/*.bin > "$work/$v-k50.jsonl"; done
 q "$DATA"/ouster-mulran/scans/*.pcd > "$work/ouster.jsonl"
 /usr/bin/python3 - "$work" "$DATA/kitti-bev/00/pose.txt" <<'PY'
 import json, math, os, sys
@@ -57,6 +60,9 @@ report("VLP-16 unrelated scan (16line)", "VLP-16, 360 deg", "vlp_other", same="n
 for view, label in [("hdl64", "HDL-64, 64 beams, 360 deg"), ("beams32", "32 beams, 360 deg"),
                     ("beams16", "16 beams, 360 deg"), ("fov120", "64 beams, 120 deg forward"),
                     ("fov70", "64 beams, 70 deg forward")]:
+    report("kitti-scans 00, 15 raw scans", label, view)
+for view, label in [("fov120-k50", "64 beams, 120 deg forward, 50 verified"),
+                    ("fov70-k50", "64 beams, 70 deg forward, 50 verified")]:
     report("kitti-scans 00, 15 raw scans", label, view)
 report("ouster-mulran, 331 scans (another city)", "Ouster OS1-64, 360 deg", "ouster", same="none")
 PY

@@ -393,9 +393,11 @@ int Sensors() {
   std::printf("%-15s %-9s %10s %9s %9s  %s\n", "sensor", "pipeline", "min points", "min kept",
               "intensity", "description");
   for (const auto& p : pointcloud::SensorProfiles()) {
-    std::printf("%-15s %-9s %10d %9d %9.0f  %s%s\n", p.name.c_str(), p.pipeline.c_str(),
-                p.min_points, p.min_kept, p.intensity_max, p.description.c_str(),
-                p.level ? "" : " [not level: scans levelled, 6-DoF verification]");
+    std::printf(
+        "%-15s %-9s %10d %9d %9.0f  %s%s%s\n", p.name.c_str(), p.pipeline.c_str(), p.min_points,
+        p.min_kept, p.intensity_max, p.description.c_str(),
+        p.level ? "" : " [not level: scans levelled, 6-DoF verification]",
+        p.verify_k > 0 ? absl::StrCat(" [verifies ", p.verify_k, " candidates]").c_str() : "");
   }
   std::printf("every pipeline ignores intensity (descriptors and verification are geometric)\n");
   return 0;

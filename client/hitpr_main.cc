@@ -48,7 +48,7 @@ struct QueryArgs {
   int k = 5, limit = 0;
   BagArgs bag;
   bool json = false, verify = false;
-  int verify_k = 10;
+  int verify_k = 0;  // 0: the map's default
   std::vector<std::string> files;
 };
 struct DeleteArgs {
@@ -536,9 +536,10 @@ int main(int argc, char** argv) {
   query->add_flag("--verify", query_args.verify,
                   "register the top candidates against their stored geometry: each match gains "
                   "its relative pose, fitness, rmse and verdict, verified ones first");
-  query->add_option("--verify-k", query_args.verify_k, "candidates verified (1..50)")
-      ->capture_default_str()
-      ->check(CLI::Range(1, 50));
+  query
+      ->add_option("--verify-k", query_args.verify_k,
+                   "candidates verified (1..50; default: the map's, 10 or its sensor profile's)")
+      ->check(CLI::Range(0, 50));
   query->add_option("files", query_args.files, "query clouds (or bags)")->required();
 
   auto* maps = app.add_subcommand("maps", "List maps");

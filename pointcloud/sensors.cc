@@ -25,11 +25,11 @@ const std::vector<SensorProfile>& SensorProfiles() {
       {"hesai-xt32", "Hesai PandarXT-32: 32 beams, 360 x 31 deg", "bev-disc", 3000, 200, 255},
       {"hesai-pandar64", "Hesai Pandar64: 64 beams, 360 x 40 deg", "bev-disc", 5000, 200, 255},
       {"livox-avia", "Livox Avia: non-repetitive, 70.4 x 77.2 deg forward (often handheld)",
-       "bev-disc", 1000, 150, 255, /*level=*/false},
+       "bev-disc", 1000, 150, 255, /*level=*/false, /*verify_k=*/50},
       {"livox-mid360", "Livox Mid-360: non-repetitive, 360 x 59 deg (robots, legged)", "bev-disc",
        1000, 150, 255, /*level=*/false},
       {"livox-hap", "Livox HAP: non-repetitive, 120 x 25 deg forward (cars)", "bev-disc", 1000, 150,
-       255},
+       255, /*level=*/true, /*verify_k=*/50},
   };
   return kProfiles;
 }

@@ -27,6 +27,9 @@ struct SensorProfile {
   int min_kept = 0;
   double intensity_max = 1;  // the driver's intensity scale (informational)
   bool level = true;         // usually mounted level (cars); false: handheld, legged
+  // Candidates a query verifies when it leaves verify_k at 0 (0: the server's 10). A narrow
+  // view's descriptor ranks its place lower (docs/sensors.md, figures).
+  int verify_k = 0;
 };
 
 // Every profile, in a fixed order.

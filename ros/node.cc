@@ -39,10 +39,10 @@ absl::StatusOr<std::unique_ptr<HitprRosNode>> HitprRosNode::Create(const NodeOpt
                                                                    ros::NodeHandle& nh,
                                                                    ros::NodeHandle& private_nh) {
   if (!(options.every_m >= 0) || !(options.every_deg >= 0) || options.k < 1 ||
-      options.verify_k < 1 || options.verify_k > 50 || options.queue < 1 ||
+      options.verify_k < 0 || options.verify_k > 50 || options.queue < 1 ||
       options.closures_per_cloud < 1 || !(options.max_pose_gap_s > 0)) {
     return absl::InvalidArgumentError(
-        "hitpr_ros: every_m and every_deg must be >= 0, k >= 1, verify_k in 1..50, queue >= 1, "
+        "hitpr_ros: every_m and every_deg must be >= 0, k >= 1, verify_k in 0..50, queue >= 1, "
         "closures_per_cloud >= 1, max_pose_gap > 0");
   }
   auto node = std::unique_ptr<HitprRosNode>(new HitprRosNode(options));

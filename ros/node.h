@@ -30,7 +30,7 @@ struct NodeOptions {
   std::string session;              // empty: "<node name>-<start time>"
   double every_m = 2.0;             // a keyframe every this many metres
   double every_deg = 0;             // and every this many degrees (0: off)
-  int k = 5, verify_k = 10;
+  int k = 5, verify_k = 0;          // verify_k 0: the map's default (10, or its sensor profile's)
   // Verified matches published per cloud, best first (several: neighbouring places that also
   // register, each a constraint of its own).
   int closures_per_cloud = 1;

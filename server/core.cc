@@ -29,6 +29,16 @@ namespace hitpr::server {
 namespace {
 // Fewer metric points than this are no geometry to register against.
 constexpr std::size_t kMinGeometryPoints = 32;
+
+// Candidates verified when a query leaves verify_k at 0: the map's sensor profile's (narrow
+// views rank their place lower), else VerifyRequest::kDefaultK.
+int64_t DefaultVerifyK(const MapSettings& s) {
+  if (!s.sensor.empty()) {
+    auto profile = pointcloud::FindSensorProfile(s.sensor);
+    if (profile.ok() && (*profile)->verify_k > 0) return (*profile)->verify_k;
+  }
+  return VerifyRequest::kDefaultK;
+}
 }  // namespace
 
 namespace {
@@ -908,14 +918,15 @@ absl::StatusOr<std::vector<Match>> MapCore::SearchAndFetch(const MapEntry& map,
 
 absl::StatusOr<std::vector<Match>> MapCore::Query(const std::string& map, CloudInput cloud,
                                                   int64_t k, const QueryFilter& filter,
-                                                  Deadline deadline, const VerifyRequest& verify) {
+                                                  Deadline deadline, VerifyRequest verify) {
   HITPR_ASSIGN_OR_RETURN(auto entry, FindMap(map));
   HITPR_RETURN_IF_ERROR(ValidateK(k));
   HITPR_RETURN_IF_ERROR(ValidateFilter(filter));
+  if (verify.enabled && verify.k == 0) verify.k = DefaultVerifyK(entry->record.settings);
   if (verify.enabled && (verify.k < 1 || verify.k > VerifyRequest::kMaxVerifyK)) {
-    return absl::InvalidArgumentError(absl::StrCat("verify_k = ", verify.k, "; expected 1..",
-                                                   VerifyRequest::kMaxVerifyK,
-                                                   " (0 = ", VerifyRequest::kDefaultK, ")"));
+    return absl::InvalidArgumentError(absl::StrCat(
+        "verify_k = ", verify.k, "; expected 1..", VerifyRequest::kMaxVerifyK,
+        " (0 = the map's default: ", VerifyRequest::kDefaultK, ", or its sensor profile's)"));
   }
   PointCloud geometry;
   pointcloud::Quaternion levelling;

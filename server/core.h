@@ -145,10 +145,11 @@ class MapCore {
 
   // `k` is validated here (1..limits().max_k), once, for every caller.
   // With verify.enabled, the top verify.k candidates are registered against the query's
-  // geometry on the calling thread (bounded by the deadline) and verified ones rank first.
+  // geometry on the calling thread (bounded by the deadline) and verified ones rank first;
+  // verify.k 0: the map's default (its sensor profile's verify_k, else kDefaultK).
   absl::StatusOr<std::vector<Match>> Query(const std::string& map, CloudInput cloud, int64_t k,
                                            const QueryFilter& filter, Deadline deadline,
-                                           const VerifyRequest& verify = {});
+                                           VerifyRequest verify = {});
   absl::StatusOr<std::vector<Match>> QueryByDescriptor(const std::string& map,
                                                        std::vector<float> descriptor, int64_t k,
                                                        const QueryFilter& filter);

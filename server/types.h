@@ -152,7 +152,8 @@ struct Match {
 // QueryPlace's verification request.
 struct VerifyRequest {
   bool enabled = false;
-  int64_t k = 10;  // candidates verified (1..kMaxVerifyK; checked by MapCore::Query)
+  // Candidates verified (1..kMaxVerifyK; checked by MapCore::Query); 0: the map's default.
+  int64_t k = 10;
   static constexpr int kDefaultK = 10;
   static constexpr int kMaxVerifyK = 50;
 };

@@ -328,8 +328,7 @@ grpc::Status MapService::QueryPlace(grpc::ServerContext* ctx, const v1::QueryPla
     resp->set_points_dropped(cloud->points_dropped);
     VerifyRequest verify;
     verify.enabled = req->verify();
-    verify.k =
-        req->verify_k() == 0 ? VerifyRequest::kDefaultK : static_cast<int64_t>(req->verify_k());
+    verify.k = static_cast<int64_t>(req->verify_k());  // 0: the map's default
     auto m = core.Query(req->map(), std::move(*cloud), req->k(), filter, DeadlineOf(ctx), verify);
     if (!m.ok()) return m.status();
     MatchesToProto(*m, resp);

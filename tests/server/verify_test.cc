@@ -309,6 +309,37 @@ TEST_F(VerifyTest, PlacesWithoutGeometryAreNotVerifiableNeverRejected) {
       absl::StatusCode::kInvalidArgument);
 }
 
+// verify_k 0 takes the map's default: 10, or its sensor profile's (a narrow-view Livox: 50).
+TEST_F(VerifyTest, ADefaultVerifyKComesFromTheSensorProfile) {
+  auto core = Open(hitpr::testing::TempDir("verify_default_k"));
+  MapSettings plain, wedge;
+  plain.store_geometry = wedge.store_geometry = false;  // every checked one: not verifiable
+  wedge.sensor = "livox-hap";
+  ASSERT_TRUE(core->CreateMap("plain", plain).ok());
+  ASSERT_TRUE(core->CreateMap("wedge", wedge).ok());
+  for (const std::string map : {"plain", "wedge"}) {
+    std::vector<PlaceInput> group;
+    for (int i = 0; i < 14; ++i) {
+      PlaceInput p;
+      p.cloud = CloudInput{Scan({10.0 + 10 * i, 0, 0}, 200 + i), true};
+      group.push_back(std::move(p));
+    }
+    ASSERT_TRUE(core->AddPlaces(map, std::move(group), Later()).ok());
+  }
+  VerifyRequest verify;
+  verify.enabled = true;
+  verify.k = 0;
+  for (const auto& [map, checked] : {std::pair{"plain", 10}, {"wedge", 14}}) {
+    auto m = core->Query(map, CloudInput{Scan({40, 0.5, 0.1}, 7), true}, 14, {}, Later(), verify);
+    ASSERT_TRUE(m.ok()) << m.status();
+    ASSERT_EQ(m->size(), 14u);
+    const auto not_checked = std::count_if(m->begin(), m->end(), [](const Match& x) {
+      return x.verification == Verification::kNotChecked;
+    });
+    EXPECT_EQ(not_checked, 14 - checked) << map;
+  }
+}
+
 TEST_F(VerifyTest, AStoreFromBeforeGeometryIsMigratedAndItsPlacesAreNotVerifiable) {
   const std::string dir = hitpr::testing::TempDir("verify_migrate");
   {
