@@ -9,8 +9,9 @@
 # then every frame of 00, 02 and 06 is embedded and evaluated under the BEVPlace protocol
 # (00: database 0-2,999, queries from 3,200), the KITTI revisit protocol and F1max, for the
 # fused descriptor and for its parts alone (columns of the same embedding, renormalised), and
-# the network's part with random weights on 02.
-# Usage: bench/split_default.sh [NETWORK.pt] [OUT_DIR]   (about 1 hour on 1 thread)
+# the network's part with random weights on 02, and the reverse revisits of 00 and 02.
+# Usage: bench/split_default.sh [NETWORK.pt] [OUT_DIR]   (about 40 minutes on 1 thread)
+# Only what is missing is fitted and embedded again; the figures are all written again.
 #   NETWORK.pt: train-runs/split-lite/best.pt; OUT_DIR: train-runs/split-default
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -62,4 +63,13 @@ for proto in bevplace kitti-revisit; do
   "$M" eval --dataset "kitti-bev:$DATA/02" --checkpoint "$OUT/seed1.pt" --methods random \
     --protocol "$proto" --threads "$T" >> "$OUT/figures.txt" 2>&1
 done
+# Reverse revisits of 00 and 02 (the nearest true match turned more than 90 degrees), as their
+# own row.
+for s in 1 2 3; do for q in 00 02; do for part in "" .net .local; do
+  for proto in kitti-revisit bevplace; do
+    echo "== seed $s seq $q part ${part:-.fused} protocol $proto-reverse" >> "$OUT/figures.txt"
+    "$M" eval --dataset "kitti-bev:$DATA/$q" --descriptors "$OUT/seed$s-$q$part.npy" \
+      --methods hitpr --protocol "$proto" --reverse-only --threads "$T" >> "$OUT/figures.txt" 2>&1
+  done
+done; done; done
 echo "done $(date -u +%FT%TZ)" >> "$OUT/figures.txt"
