@@ -27,6 +27,16 @@
 //       map was filled, from its start to ready; and the time from an ack on one replica to
 //       the write being applied on the other (p50, p99), idle and under ingest
 //       (scripts/replica-bench.sh runs it on a throwaway PostgreSQL)
+//   hitpr-server-bench scale [--places 100000] [--checkpoint default] [--descriptors F.npy]
+//       [--queries 200] [--geometry-points 4000] [--source-points 4096]
+//       one map of that many places of the model's descriptor (real rows of F.npy, each place
+//       one of them plus noise; random unit vectors without it), each with stored geometry and
+//       a model source as a cloud ingest keeps: the ingest rate (by descriptor, so the store's
+//       and index's cost, not the model's) over the first and the last tenth, resident memory
+//       (steady after the fill, and the process's peak), bytes per place on disk, search p50 /
+//       p99 of single queries (a stored place's descriptor plus noise) with their top-1 against
+//       exact search, the time from a restart to the map answering, and snapshot and restore
+//       times. One size per run, so that the peak is that size's.
 // Medians over the repeats; everything runs in one process, side by side.
 
 #include <grpcpp/grpcpp.h>
@@ -48,6 +58,7 @@
 #include "common/runtime.h"
 #include "common/strings.h"
 #include "hitpr/v1/hitpr.grpc.pb.h"
+#include "model/descriptor_extractor.h"
 #include "pointcloud/geometry.h"
 #include "server/grpc/server.h"
 #include "server/index.h"
@@ -364,7 +375,217 @@ bool FillMap(hitpr::server::MapCore& core, int places, int geometry_points, int 
   return true;
 }
 
+// VmRSS and VmHWM of this process, MiB.
+std::pair<double, double> ResidentMiB() {
+  auto text = hitpr::ReadFileToString("/proc/self/status");
+  double rss = 0, hwm = 0;
+  if (!text.ok()) return {0, 0};
+  for (const std::string& key : {std::string("VmRSS:"), std::string("VmHWM:")}) {
+    const auto at = text->find(key);
+    if (at == std::string::npos) continue;
+    const double kb = std::atof(text->c_str() + at + key.size());
+    (key == "VmRSS:" ? rss : hwm) = kb / 1024;
+  }
+  return {rss, hwm};
+}
+
+uint64_t DiskBytes(const std::string& dir) {
+  uint64_t total = 0;
+  std::error_code ec;
+  for (const auto& e : std::filesystem::recursive_directory_iterator(dir, ec)) {
+    if (e.is_regular_file(ec)) total += e.file_size(ec);
+  }
+  return total;
+}
+
 }  // namespace
+
+int Scale(const std::string& checkpoint, int places, const std::string& npy, int queries,
+          int geometry_points, int source_points) {
+  using namespace hitpr::server;
+  const std::string root = "/tmp/hitpr-bench-scale-" + std::to_string(getpid());
+  auto options = [&](const std::string& dir) {
+    CoreOptions o;
+    o.data_dir = root + "/" + dir;
+    o.model.checkpoint =
+        checkpoint == "default" ? hitpr::model::DefaultCheckpointPath() : checkpoint;
+    o.model.device = "cpu";
+    return o;
+  };
+  auto core = MapCore::Create(options("a"));
+  if (!core.ok()) {
+    std::fprintf(stderr, "%s\n", core.status().ToString().c_str());
+    return 1;
+  }
+  const int dim = (*core)->descriptor_dim();
+  // The descriptor pool: real rows, or random unit vectors.
+  std::vector<float> pool;
+  int pool_rows = 1000;
+  if (!npy.empty()) {
+    auto bytes = hitpr::ReadFileToString(npy);
+    auto m = bytes.ok() ? hitpr::DecodeNpy(*bytes, npy)
+                        : absl::StatusOr<hitpr::NpyMatrix>(bytes.status());
+    if (!m.ok() || m->cols != dim) {
+      std::fprintf(stderr, "%s: %s\n", npy.c_str(),
+                   m.ok() ? ("has " + std::to_string(m->cols) +
+                             " columns; the model's descriptor has " + std::to_string(dim))
+                                .c_str()
+                          : std::string(m.status().message()).c_str());
+      return 1;
+    }
+    pool = std::move(m->values);
+    pool_rows = m->rows;
+  } else {
+    pool = RandomUnit(pool_rows, dim, 3);
+  }
+  // Place i (0-based): pool row (i * 7919) mod rows, plus noise of a tenth of its norm.
+  auto descriptor = [&](int i, float noise, uint64_t salt) {
+    const int r = static_cast<int>((static_cast<int64_t>(i) * 7919) % pool_rows);
+    std::vector<float> v(pool.begin() + static_cast<std::ptrdiff_t>(r) * dim,
+                         pool.begin() + static_cast<std::ptrdiff_t>(r + 1) * dim);
+    std::mt19937_64 rng(static_cast<uint64_t>(i) * 1000003ULL + salt);
+    std::normal_distribution<float> g(0.f, noise / std::sqrt(static_cast<float>(dim)));
+    double norm = 0;
+    for (float& x : v) norm += std::pow(x += g(rng), 2);
+    for (float& x : v) x /= static_cast<float>(std::sqrt(norm));
+    return v;
+  };
+  (void)(*core)->CreateMap("m", MapSettings{});
+  const auto [rss0, hwm0] = ResidentMiB();
+  std::mt19937_64 rng(7);
+  std::uniform_real_distribution<float> u(-40.f, 40.f);
+  std::vector<double> group_rate;  // places/s of each group of 500
+  const auto t_fill = Clock::now();
+  for (int done = 0; done < places;) {
+    const int n = std::min(500, places - done);
+    std::vector<PlaceInput> batch(n);
+    for (int i = 0; i < n; ++i) {
+      batch[i].descriptor = descriptor(done + i, 0.1f, 1);
+      hitpr::PointCloud g, src;
+      for (int k = 0; k < geometry_points; ++k) g.Add(u(rng), u(rng), 0.05f * u(rng));
+      batch[i].geometry = hitpr::pointcloud::EncodeGeometry(g);
+      for (int k = 0; k < source_points; ++k) src.Add(u(rng), u(rng), 0.05f * u(rng));
+      if (source_points > 0) batch[i].source = hitpr::pointcloud::EncodeModelSource(src, false);
+      batch[i].session = "s";
+      batch[i].timestamp = done + i;
+    }
+    const auto t0 = Clock::now();
+    auto r = (*core)->AddPlaces("m", std::move(batch), Clock::now() + std::chrono::minutes(5));
+    if (!r.ok()) {
+      std::fprintf(stderr, "fill: %s\n", r.status().ToString().c_str());
+      return 1;
+    }
+    group_rate.push_back(n / (Ms(t0, Clock::now()) / 1e3));
+    done += n;
+    if (done % 20000 == 0 || done == places) {
+      std::fprintf(stderr, "\rfill %d/%d", done, places);
+    }
+  }
+  std::fprintf(stderr, "\n");
+  const double fill_s = Ms(t_fill, Clock::now()) / 1e3;
+  const std::size_t tenth = std::max<std::size_t>(1, group_rate.size() / 10);
+  const double first_rate =
+      Median(std::vector<double>(group_rate.begin(), group_rate.begin() + tenth));
+  const double last_rate = Median(std::vector<double>(group_rate.end() - tenth, group_rate.end()));
+  // Queries: stored places' descriptors plus a little noise; their exact top-1 by brute force.
+  std::vector<std::vector<float>> qs;
+  std::vector<int> made_from;
+  for (int q = 0; q < queries; ++q) {
+    made_from.push_back(static_cast<int>(static_cast<int64_t>(q) * places / queries));
+    qs.push_back(descriptor(made_from.back(), 0.1f, 99));
+  }
+  std::vector<double> lat;
+  std::vector<uint64_t> got(queries, 0);
+  for (int rep = 0; rep < 2; ++rep) {  // the first pass warms the index's pages
+    lat.clear();
+    for (int q = 0; q < queries; ++q) {
+      const auto t0 = Clock::now();
+      auto m = (*core)->QueryByDescriptor("m", qs[q], 1, {});
+      lat.push_back(Ms(t0, Clock::now()));
+      if (m.ok() && !m->empty()) got[q] = (*m)[0].place.id;
+    }
+  }
+  const auto [rss1, hwm1] = ResidentMiB();
+  std::string search_kind = "?";
+  double index_mib = 0;
+  for (const MapStats& s : (*core)->Stats().maps) {
+    if (s.name == "m") {
+      search_kind = s.search;
+      index_mib = s.index_bytes / 1048576.0;
+    }
+  }
+  const uint64_t disk = DiskBytes(root + "/a");
+  std::vector<double> best(queries, 1e30);
+  std::vector<uint64_t> exact(queries, 0);
+  for (int i = 0; i < places; ++i) {
+    const std::vector<float> v = descriptor(i, 0.1f, 1);
+    for (int q = 0; q < queries; ++q) {
+      double s = 0;
+      for (int k = 0; k < dim; ++k) s += (v[k] - qs[q][k]) * (v[k] - qs[q][k]);
+      if (s < best[q]) {
+        best[q] = s;
+        exact[q] = static_cast<uint64_t>(i) + 1;  // ids from 1, in fill order
+      }
+    }
+  }
+  int same = 0, own = 0;
+  for (int q = 0; q < queries; ++q) {
+    same += got[q] == exact[q];
+    own += got[q] == static_cast<uint64_t>(made_from[q]) + 1;
+  }
+  // A restart: from MapCore::Create to the map answering.
+  core->reset();
+  const auto t_start = Clock::now();
+  auto again = MapCore::Create(options("a"));
+  if (!again.ok()) {
+    std::fprintf(stderr, "restart: %s\n", again.status().ToString().c_str());
+    return 1;
+  }
+  while (!(*again)->QueryByDescriptor("m", qs[0], 1, {}).ok()) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  const double start_s = Ms(t_start, Clock::now()) / 1e3;
+  const auto t_snap = Clock::now();
+  auto snap = (*again)->CreateSnapshot("");
+  const double snap_s = Ms(t_snap, Clock::now()) / 1e3;
+  double restore_s = 0;
+  uint64_t snap_bytes = 0;
+  if (snap.ok()) {
+    snap_bytes = snap->bytes;
+    auto b = MapCore::Create(options("b"));
+    const auto t0 = Clock::now();
+    auto r = b.ok() ? (*b)->RestoreSnapshot(*(*again)->SnapshotPath(snap->id), {}, false)
+                    : absl::StatusOr<RestoreResult>(b.status());
+    restore_s = Ms(t0, Clock::now()) / 1e3;
+    if (!r.ok()) std::fprintf(stderr, "restore: %s\n", r.status().ToString().c_str());
+  } else {
+    std::fprintf(stderr, "snapshot: %s\n", snap.status().ToString().c_str());
+  }
+  std::printf(
+      "scale: %d places of %d-d (%s), %d geometry points and a %d-point model source each\n",
+      places, dim, npy.empty() ? "random unit vectors" : npy.c_str(), geometry_points,
+      source_points);
+  std::printf(
+      "  ingest by descriptor: %.1f s, %.0f places/s over the first tenth, %.0f over the "
+      "last\n",
+      fill_s, first_rate, last_rate);
+  std::printf(
+      "  resident: %.0f MiB before the fill, %.0f MiB after it (peak %.0f MiB); index %s, "
+      "%.0f MiB\n",
+      rss0, rss1, hwm1, search_kind.c_str(), index_mib);
+  std::printf("  disk: %.2f GiB, %.1f KB per place\n", disk / 1073741824.0, disk / 1000.0 / places);
+  std::printf(
+      "  search (k 1, %d queries): p50 %.2f ms, p99 %.2f ms; top-1 = exact top-1 on %d "
+      "(%.1f %%), = the place it was made from on %d\n",
+      queries, Median(lat), Pct(lat, 0.99), same, 100.0 * same / queries, own);
+  std::printf("  restart to answering: %.1f s\n", start_s);
+  std::printf("  snapshot %.1f s (%.2f GiB), restore %.1f s\n", snap_s, snap_bytes / 1073741824.0,
+              restore_s);
+  again->reset();
+  std::filesystem::remove_all(root);
+  (void)hwm0;
+  return 0;
+}
 
 int Lifecycle(const std::string& config, int places, int geometry_points, int source_points,
               int repeats) {
@@ -662,12 +883,27 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   replicas->add_option("--samples", samples, "staleness samples per run")->capture_default_str();
   replicas->add_option("--repeats", repeats, "late-replica starts")->capture_default_str();
+  std::string checkpoint = "default";
+  auto* scale = app.add_subcommand(
+      "scale", "one map at a size: ingest rate, memory, disk, search, restart, snapshot");
+  scale->add_option("--places", places)->default_val(100000);
+  scale->add_option("--checkpoint", checkpoint, "the model (its descriptor size)")
+      ->capture_default_str();
+  scale->add_option("--descriptors", descriptors, "real descriptors (.npy [N, D] float32)");
+  scale->add_option("--queries", queries)->default_val(200);
+  scale->add_option("--geometry-points", geometry_points, "stored geometry per place")
+      ->capture_default_str();
+  scale->add_option("--source-points", source_points, "model source per place (0: none)")
+      ->capture_default_str();
   app.add_option("--threads", threads, "compute threads (0 = all)");
   CLI11_PARSE(app, argc, argv);
   hitpr::model::SetComputeThreads(threads);
   if (*lat) return Latency(config, places, queries);
   if (*life) return Lifecycle(config, places, geometry_points, source_points, repeats);
   if (*reembed) return Reembed(config, places, repeats);
+  if (*scale) {
+    return Scale(checkpoint, places, descriptors, queries, geometry_points, source_points);
+  }
   if (*replicas) return Replicas(config, store, places, geometry_points, samples, repeats);
   if (!descriptors.empty()) return SearchReal(descriptors, fill_to, queries, exclude_recent);
   return Search(dim, sizes, queries);
