@@ -32,6 +32,7 @@
 #include "client/places.h"
 #include "client/wire.h"
 #include "pointcloud/dataset.h"
+#include "pointcloud/levelling.h"
 #include "pointcloud/synthetic.h"
 
 namespace hitpr::client {
@@ -187,11 +188,18 @@ int QueryOne(MapClient& client, const QueryArgs& a, const std::string& label,
       if (verify) {
         const auto& r = m.relative_pose();
         if (m.has_relative_pose()) {
+          // A 6-degree map's pose carries roll and pitch too (docs/sensors.md).
+          const auto& q = r.orientation();
+          const auto rpy = pointcloud::RollPitchYaw({q.w(), q.x(), q.y(), q.z()});
+          const double roll = rpy[0] * 180 / M_PI, pitch = rpy[1] * 180 / M_PI;
+          const std::string tilt = std::fabs(roll) >= 0.05 || std::fabs(pitch) >= 0.05
+                                       ? absl::StrFormat(", roll %.1f pitch %.1f deg", roll, pitch)
+                                       : std::string();
           std::printf(
               "       %-11s fitness %.3f rmse %.3f m ambiguity %.2f overlap %.2f  relative pose "
-              "x %.2f y %.2f z %.2f m, yaw %.1f deg\n",
+              "x %.2f y %.2f z %.2f m, yaw %.1f deg%s\n",
               Verdict(m), m.fitness(), m.rmse(), m.ambiguity(), m.overlap(), r.position().x(),
-              r.position().y(), r.position().z(), YawDegrees(r.orientation()));
+              r.position().y(), r.position().z(), YawDegrees(r.orientation()), tilt.c_str());
         } else {
           std::printf("       %s\n", Verdict(m));
         }

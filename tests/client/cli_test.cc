@@ -19,6 +19,7 @@
 #include "absl/strings/str_split.h"
 #include "common/strings.h"
 #include "pointcloud/io.h"
+#include "pointcloud/levelling.h"
 #include "pointcloud/synthetic.h"
 #include "server/grpc/server.h"
 #include "server/metrics.h"
@@ -200,6 +201,24 @@ TEST_F(CliTest, IngestEveryFormatAndRerunAddsNothing) {
   auto [rc_six, out_six] = Run("map create --map m-legged --sensor livox-mid360");
   EXPECT_EQ(rc_six, 0) << out_six;
   EXPECT_THAT(out_six, HasSubstr("sensor livox-mid360, verification 6-DoF)"));
+  // A legged robot's tilted scans: the verified pose prints its roll and pitch.
+  {
+    const auto street = pointcloud::MakeStreetScene({});
+    const std::string tilted = dir_ + "/tilted";
+    fs::create_directories(tilted + "/place");
+    auto scan = [&](float x, double roll, double pitch) {
+      return pointcloud::Rotated(pointcloud::ScanScene(street, x, 0, 0, {}),
+                                 pointcloud::Conjugate(pointcloud::FromRollPitchYaw(
+                                     roll * M_PI / 180, pitch * M_PI / 180, 0)));
+    };
+    ASSERT_TRUE(pointcloud::WriteCloud(scan(50, 0, -10), tilted + "/place/a.bin").ok());
+    ASSERT_TRUE(pointcloud::WriteCloud(scan(51, 8, 0), tilted + "/query.bin").ok());
+    ASSERT_EQ(Run("ingest --map m-legged --format files " + tilted + "/place").first, 0);
+    auto [rc_q, out_q] = Run("query --map m-legged --k 1 --verify " + tilted + "/query.bin");
+    EXPECT_EQ(rc_q, 0) << out_q;
+    EXPECT_THAT(out_q, HasSubstr("verified"));
+    EXPECT_THAT(out_q, ::testing::ContainsRegex("roll 8\\.[0-9] pitch 1?[0-9]\\.[0-9] deg"));
+  }
   auto [rc_four, out_four] = Run("map create --map m-flat --sensor livox-mid360 --verify-dof 4");
   EXPECT_EQ(rc_four, 0) << out_four;
   EXPECT_THAT(out_four, HasSubstr("verification 4-DoF)"));
