@@ -3,6 +3,7 @@
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <cstring>
 #include <filesystem>
@@ -302,9 +303,12 @@ absl::StatusOr<std::shared_ptr<MapEntry>> MapCore::LoadMap(const MapRecord& m, b
   entry->model = model;
   HITPR_ASSIGN_OR_RETURN(auto index, MapIndex::Create(dim, m.settings));
   entry->index = std::move(index);
+  const std::string version = model->extractor().model_version();
+  LoadKeptTraining(*entry, version);
   if (auto s = entry->index->Add(ids, vecs.data(), meta); !s.ok()) {
     return absl::FailedPreconditionError(absl::StrCat("its index cannot be built: ", s.message()));
   }
+  KeepTraining(*entry, version);
   const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   spdlog::info("map {}: rebuilt {} index of {} places from the store in {:.3f} s", Quoted(m.name),
                IndexTypeName(m.settings.index_type), ids.size(), s);
@@ -315,6 +319,71 @@ absl::StatusOr<std::shared_ptr<MapEntry>> MapCore::LoadMap(const MapRecord& m, b
         Quoted(m.name), wrong_dim, dim);
   }
   return entry;
+}
+
+std::string MapCore::TrainingPath(const std::string& map) const {
+  return absl::StrCat(options_.data_dir, "/index/",
+                      absl::Hex(FnvStr(0xcbf29ce484222325ULL, map), absl::kZeroPad16), ".training");
+}
+
+namespace {
+void AppendField(std::string& out, const std::string& s) {
+  const uint32_t n = static_cast<uint32_t>(s.size());
+  out.append(reinterpret_cast<const char*>(&n), 4);
+  out.append(s);
+}
+bool ReadField(const std::string& in, std::size_t& at, std::string* s) {
+  uint32_t n;
+  if (at + 4 > in.size()) return false;
+  std::memcpy(&n, in.data() + at, 4);
+  if (at + 4 + n > in.size()) return false;
+  s->assign(in.data() + at + 4, n);
+  at += 4 + n;
+  return true;
+}
+}  // namespace
+
+void MapCore::LoadKeptTraining(MapEntry& entry, const std::string& model_version) const {
+  const std::string path = TrainingPath(entry.record.name);
+  if (!std::filesystem::exists(path)) return;
+  auto bytes = ReadFileToString(path);
+  std::string name, version;
+  std::size_t at = 0;
+  if (!bytes.ok() || !ReadField(*bytes, at, &name) || !ReadField(*bytes, at, &version)) {
+    spdlog::warn("map {}: {}: unreadable index training; the index trains again",
+                 Quoted(entry.record.name), path);
+    return;
+  }
+  if (name != entry.record.name || version != model_version) return;  // another map or model
+  if (auto s = entry.index->UseTraining(bytes->substr(at)); !s.ok()) {
+    spdlog::warn("map {}: {}: {}; the index trains again", Quoted(entry.record.name), path,
+                 std::string(s.message()));
+  }
+}
+
+void MapCore::KeepTraining(MapEntry& entry, const std::string& model_version) const {
+  const double at = entry.index->trained_at();
+  if (at <= 0 || entry.kept_training_at.exchange(at) == at) return;  // none, or kept already
+  const std::string index = entry.index->TrainingBytes();
+  if (index.empty()) return;
+  std::string out;
+  AppendField(out, entry.record.name);
+  AppendField(out, model_version);
+  out += index;
+  const std::string path = TrainingPath(entry.record.name);
+  std::error_code ec;
+  std::filesystem::create_directories(options_.data_dir + "/index", ec);
+  // Its own temporary name: two writers of two trainings never share one (the rename is atomic;
+  // either training is a valid one to start from).
+  static std::atomic<uint64_t> serial{0};
+  const std::string tmp = absl::StrCat(path, ".", serial.fetch_add(1), ".tmp");
+  if (auto s = WriteStringToFile(tmp, out); !s.ok()) {
+    spdlog::warn("map {}: keeping the index training: {}", Quoted(entry.record.name),
+                 std::string(s.message()));
+    return;
+  }
+  std::filesystem::rename(tmp, path, ec);
+  if (ec) spdlog::warn("map {}: {}: {}", Quoted(entry.record.name), path, ec.message());
 }
 
 absl::StatusOr<uint64_t> MapCore::RebuildMap(const std::string& name, bool drop_invalid) {
@@ -438,6 +507,8 @@ absl::StatusOr<uint64_t> MapCore::DeleteMap(const std::string& name, uint64_t* s
     slot = nullptr;
     return absl::OkStatus();
   }));
+  std::error_code ec;
+  std::filesystem::remove(TrainingPath(name), ec);
   return n;
 }
 
@@ -812,6 +883,7 @@ absl::Status MapCore::CommitAndIndex(MapEntry& entry, std::vector<PlaceRecord>& 
     spdlog::error("map {}: {} stored places could not be indexed: {}", Quoted(map), ids.size(),
                   std::string(s.message()));
   }
+  KeepTraining(entry, entry.model->extractor().model_version());
   if (std::string e = entry.index->TakeTrainingError(); !e.empty()) {
     // Index (re)training is the index's problem: it keeps answering exactly meanwhile.
     spdlog::error(

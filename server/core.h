@@ -150,6 +150,8 @@ class MapCore {
   absl::StatusOr<std::vector<Match>> Query(const std::string& map, CloudInput cloud, int64_t k,
                                            const QueryFilter& filter, Deadline deadline,
                                            VerifyRequest verify = {});
+  // Where the map's IVF training is kept across restarts (data_dir/index/; KeepTraining).
+  std::string TrainingPath(const std::string& map) const;
   absl::StatusOr<std::vector<Match>> QueryByDescriptor(const std::string& map,
                                                        std::vector<float> descriptor, int64_t k,
                                                        const QueryFilter& filter);
@@ -229,6 +231,13 @@ class MapCore {
   // Builds a map's index from the store; FailedPrecondition with the reason when it cannot.
   absl::StatusOr<std::shared_ptr<MapEntry>> LoadMap(const MapRecord& record, bool drop_invalid,
                                                     uint64_t* dropped = nullptr);
+  // The map's IVF training kept across restarts: data_dir/index/<hash of the name>.training,
+  // its map name and model version, then MapIndex::TrainingBytes. LoadKeptTraining hands a
+  // matching one to a fresh index before its first Add (a start-up then adds the stored
+  // descriptors to the kept centroids instead of training again); KeepTraining writes the
+  // current one after an Add that (re)trained. Failures are logged: the index just trains.
+  void LoadKeptTraining(MapEntry& entry, const std::string& model_version) const;
+  void KeepTraining(MapEntry& entry, const std::string& model_version) const;
   absl::StatusOr<std::shared_ptr<MapEntry>> FindMap(const std::string& name) const;  // serving maps
   absl::StatusOr<std::shared_ptr<MapEntry>> FindMapEvenUnavailable(const std::string& name) const;
   // The model input of a request's cloud; `geometry` (when not null) receives its metric

@@ -7,13 +7,17 @@
 #include <faiss/IndexPreTransform.h>
 #include <faiss/IndexScalarQuantizer.h>
 #include <faiss/VectorTransform.h>
+#include <faiss/clone_index.h>
 #include <faiss/impl/AuxIndexStructures.h>
 #include <faiss/impl/IDSelector.h>
+#include <faiss/impl/io.h>
+#include <faiss/index_io.h>
 #include <faiss/utils/distances.h>
 
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstring>
 #include <functional>
 #include <shared_mutex>
 #include <unordered_map>
@@ -62,7 +66,12 @@ struct MapIndex::Impl {
   std::size_t trained_at = 0;               // ivf: size when last trained
   std::size_t retry_at = 0;                 // ivf: after a failed training, the size to retry at
   std::string training_error;               // the last failed (re)training, until taken
-  double built_at = 0;                      // unix seconds of the last ANN (re)build; 0: none
+  // A training kept across a restart (UseTraining), used by the next IVF build instead of
+  // training again; its trained_at size and built_at time.
+  std::unique_ptr<faiss::Index> kept_training;
+  std::size_t kept_trained_at = 0;
+  double kept_built_at = 0;
+  double built_at = 0;  // unix seconds of the last ANN (re)build; 0: none
   // The ANN structure's bytes: per vector it holds, and fixed (centroids, PCA matrix).
   std::size_t ann_bytes_per_vector = 0, ann_fixed_bytes = 0;
   std::unordered_map<uint64_t, IndexedMeta> meta;
@@ -152,19 +161,30 @@ struct MapIndex::Impl {
       }
       std::vector<float> all(static_cast<std::size_t>(n) * dim);
       exact->index->reconstruct_n(0, n, all.data());
-      // Train on at most 64 points per list (FAISS's own guidance tops out at 256).
-      const idx_t train_n = std::min<idx_t>(n, static_cast<idx_t>(nlist) * 64);
-      inner->train(train_n, all.data());
+      const bool reuse = kept_training && static_cast<std::size_t>(n) < 4 * kept_trained_at;
+      if (reuse) {  // the training kept across a restart: no k-means again
+        delete inner;
+        inner = kept_training.release();
+        ivf = dynamic_cast<faiss::IndexIVFScalarQuantizer*>(
+            settings.pca_dim > 0 ? dynamic_cast<faiss::IndexPreTransform*>(inner)->index : inner);
+        ivf->nprobe = std::max(settings.index_type == IndexType::kAuto ? AutoMinNprobe(dim) : 1,
+                               settings.ivf_nprobe);
+      } else {
+        kept_training.reset();
+        // Train on at most 64 points per list (FAISS's own guidance tops out at 256).
+        const idx_t train_n = std::min<idx_t>(n, static_cast<idx_t>(nlist) * 64);
+        inner->train(train_n, all.data());
+      }
       auto map = std::make_unique<faiss::IndexIDMap2>(inner);
       map->own_fields = true;
       map->add_with_ids(n, all.data(), exact->id_map.data());
       ann = std::move(map);
-      trained_at = static_cast<std::size_t>(n);
+      trained_at = reuse ? kept_trained_at : static_cast<std::size_t>(n);
       // The code, its id in the list, the id map's entry and its reverse-map node.
       ann_bytes_per_vector = static_cast<std::size_t>(d) + 8 + 8 + 40;
-      ann_fixed_bytes = static_cast<std::size_t>(nlist) * d * 4 +
+      ann_fixed_bytes = static_cast<std::size_t>(ivf->nlist) * d * 4 +
                         (settings.pca_dim > 0 ? static_cast<std::size_t>(dim) * d * 4 : 0);
-      built_at = NowSeconds();
+      built_at = reuse ? kept_built_at : NowSeconds();
     }
   }
 };
@@ -435,6 +455,85 @@ bool MapIndex::trained_ann() const {
 std::string MapIndex::TakeTrainingError() {
   std::unique_lock lock(impl_->mu);
   return std::exchange(impl_->training_error, std::string());
+}
+
+namespace {
+// The header of MapIndex::TrainingBytes: magic, the size it was trained at, when, the
+// descriptor size and the PCA size; then FAISS's own serialisation of the empty index.
+constexpr char kTrainingMagic[4] = {'H', 'P', 'T', '1'};
+struct TrainingHeader {
+  char magic[4];
+  uint32_t dim, pca_dim;
+  uint64_t trained_at;
+  double built_at;
+};
+}  // namespace
+
+std::string MapIndex::TrainingBytes() const {
+  std::shared_lock lock(impl_->mu);
+  if (!impl_->ann || !IvfFamily(impl_->settings.index_type)) return "";
+  const auto* map = dynamic_cast<const faiss::IndexIDMap2*>(impl_->ann.get());
+  if (!map) return "";
+  try {
+    std::unique_ptr<faiss::Index> empty(faiss::clone_index(map->index));
+    empty->reset();  // the centroids and quantiser ranges stay; the lists go
+    faiss::VectorIOWriter w;
+    faiss::write_index(empty.get(), &w);
+    TrainingHeader h{};
+    std::memcpy(h.magic, kTrainingMagic, 4);
+    h.dim = static_cast<uint32_t>(impl_->dim);
+    h.pca_dim = static_cast<uint32_t>(impl_->settings.pca_dim);
+    h.trained_at = impl_->trained_at;
+    h.built_at = impl_->built_at;
+    std::string out(sizeof(h), '\0');
+    std::memcpy(out.data(), &h, sizeof(h));
+    out.append(reinterpret_cast<const char*>(w.data.data()), w.data.size());
+    return out;
+  } catch (const std::exception&) {
+    return "";
+  }
+}
+
+absl::Status MapIndex::UseTraining(const std::string& bytes) {
+  TrainingHeader h{};
+  if (bytes.size() <= sizeof(h)) {
+    return absl::InvalidArgumentError(absl::StrCat("index training: ", bytes.size(), " bytes"));
+  }
+  std::memcpy(&h, bytes.data(), sizeof(h));
+  if (std::memcmp(h.magic, kTrainingMagic, 4) != 0) {
+    return absl::InvalidArgumentError("index training: not an HPT1 training");
+  }
+  if (!IvfFamily(impl_->settings.index_type) || h.dim != static_cast<uint32_t>(impl_->dim) ||
+      h.pca_dim != static_cast<uint32_t>(impl_->settings.pca_dim) || h.trained_at == 0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("index training: made for ", h.dim, "-d descriptors, PCA ", h.pca_dim,
+                     "; this index is ", IndexTypeName(impl_->settings.index_type), " of ",
+                     impl_->dim, "-d, PCA ", impl_->settings.pca_dim));
+  }
+  std::unique_ptr<faiss::Index> index;
+  try {
+    faiss::VectorIOReader r;
+    r.data.assign(bytes.begin() + sizeof(h), bytes.end());
+    index.reset(faiss::read_index(&r));
+  } catch (const std::exception& e) {
+    return absl::InvalidArgumentError(absl::StrCat("index training: ", e.what()));
+  }
+  faiss::Index* inner = index.get();
+  if (impl_->settings.pca_dim > 0) {
+    auto* pre = dynamic_cast<faiss::IndexPreTransform*>(inner);
+    inner = pre ? pre->index : nullptr;
+  }
+  auto* ivf = dynamic_cast<faiss::IndexIVFScalarQuantizer*>(inner);
+  if (!ivf || !index->is_trained || index->d != impl_->dim || index->ntotal != 0 ||
+      ivf->metric_type != faiss::METRIC_INNER_PRODUCT) {
+    return absl::InvalidArgumentError(
+        "index training: not an empty, trained inner-product IVF index of this size");
+  }
+  std::unique_lock lock(impl_->mu);
+  impl_->kept_training = std::move(index);
+  impl_->kept_trained_at = h.trained_at;
+  impl_->kept_built_at = h.built_at;
+  return absl::OkStatus();
 }
 
 std::vector<uint64_t> MapIndex::Ids() const {

@@ -6,13 +6,12 @@
 // of a float copy, optionally after PCA, the candidates re-ranked from the exact floats; exact
 // until the map
 // has 1,024 places, then trained on the map's own descriptors and re-trained each time the map
-// has grown 4x since), "auto" (the default: exact until 8,192 places, where a flat scan starts
-// to cost milliseconds, then ivf probing at least 32 lists at 512-d or fewer and 16 above:
-// AutoMinNprobe in index.cc). ANN types keep an exact copy for
-// rebuilds and for filters that the ANN candidates cannot satisfy; filtered exact search tests
-// the filter inside FAISS's scan.
-// Thread safety: searches take a shared lock, mutations an exclusive one. FAISS types stop
-// here (pimpl).
+// has grown 4x since; a training can be kept across restarts: TrainingBytes / UseTraining), "auto"
+// (the default: exact until 8,192 places, where a flat scan starts to cost milliseconds, then ivf
+// probing at least 32 lists at 512-d or fewer and 16 above: AutoMinNprobe in index.cc). ANN types
+// keep an exact copy for rebuilds and for filters that the ANN candidates cannot satisfy; filtered
+// exact search tests the filter inside FAISS's scan. Thread safety: searches take a shared lock,
+// mutations an exclusive one. FAISS types stop here (pimpl).
 
 #include <cstdint>
 #include <memory>
@@ -63,6 +62,15 @@ class MapIndex {
   // training never fails Add: the index answers exactly (as flat) until a later training,
   // retried once the map has doubled, succeeds.
   std::string TakeTrainingError();
+
+  // The IVF training (coarse centroids, scalar-quantiser ranges, PCA), without the lists, as
+  // bytes to keep across restarts; empty while there is none (exact search, flat, hnsw).
+  std::string TrainingBytes() const;
+  // Uses a kept training instead of training again the next time the IVF structure is built
+  // (the first Add of a map loaded from the store), unless the map has grown 4x since it was
+  // made; the search is then the one the training gave before the restart. InvalidArgument
+  // (and nothing kept) when the bytes are not a training of this index's type and sizes.
+  absl::Status UseTraining(const std::string& bytes);
 
  private:
   struct Impl;

@@ -41,6 +41,9 @@ struct MapEntry {
   std::atomic<bool> retired{false};
   // Set while a restore replaces this map.
   std::atomic<bool> restoring{false};
+  // The index training (MapIndex::trained_at) last written to or read from the data
+  // directory (MapCore::KeepTraining); -1: none.
+  std::atomic<double> kept_training_at{-1};
 
   // restoring, then retired, then unavailable, else serving.
   MapState state() const;

@@ -77,6 +77,7 @@ void MapCore::ApplyChanges(const std::vector<Change>& changes) {
             spdlog::error("replica: map {}: {} places could not be indexed: {}", Quoted(c.map),
                           ids.size(), std::string(s.message()));
           }
+          if (entry->model) KeepTraining(*entry, entry->model->extractor().model_version());
         }
       }
     }

@@ -4,10 +4,13 @@
 
 #include <cmath>
 #include <condition_variable>
+#include <filesystem>
 #include <mutex>
 #include <random>
 #include <thread>
 
+#include "absl/time/clock.h"
+#include "common/strings.h"
 #include "pointcloud/preprocess.h"
 #include "server/job_queue.h"
 #include "server/map_registry.h"
@@ -261,6 +264,62 @@ TEST(CoreTest, AFailedIvfTrainingKeepsEveryPlaceAndExactSearch) {
     ASSERT_TRUE(m.ok()) << m.status();
     EXPECT_EQ((*m)[0].place.id, ids[i]);
   }
+}
+
+// A restart reuses the map's kept IVF training: the index is not trained again (the same
+// training time in the stats), answers as before, and deleting the map deletes the file.
+TEST(CoreTest, ARestartKeepsTheIvfTrainingAndAnswersAsBefore) {
+  const std::string dir = hitpr::testing::TempDir("core_ivf_keep");
+  auto core = MapCore::Create(Options(dir));
+  ASSERT_TRUE(core.ok()) << core.status();
+  MapSettings ivf;
+  ivf.index_type = IndexType::kIvf;
+  ivf.ivf_nprobe = 2;  // few lists probed: another training would answer differently
+  ASSERT_TRUE((*core)->CreateMap("m", ivf).ok());
+  std::vector<PlaceInput> places;
+  for (int i = 0; i < 1500; ++i) {
+    PlaceInput p;
+    p.descriptor = UnitDescriptor(i);
+    places.push_back(std::move(p));
+  }
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(60);
+  ASSERT_TRUE((*core)->AddPlaces("m", std::move(places), deadline).ok());
+  auto trained_at = [](MapCore& c) {
+    for (const MapStats& s : c.Stats().maps) return s.index_trained_at;
+    return 0.0;
+  };
+  const double before = trained_at(**core);
+  ASSERT_GT(before, 0);
+  std::vector<std::vector<Match>> answers;
+  for (int i = 0; i < 40; ++i) {
+    auto m = (*core)->QueryByDescriptor("m", UnitDescriptor(5000 + i), 5, {});
+    ASSERT_TRUE(m.ok()) << m.status();
+    answers.push_back(*m);
+  }
+  const std::string kept = (*core)->TrainingPath("m");
+  EXPECT_TRUE(std::filesystem::exists(kept)) << kept;
+  core->reset();
+  absl::SleepFor(absl::Milliseconds(20));
+  core = MapCore::Create(Options(dir));
+  ASSERT_TRUE(core.ok()) << core.status();
+  EXPECT_EQ(trained_at(**core), before);  // loaded, not trained again
+  for (int i = 0; i < 40; ++i) {
+    auto m = (*core)->QueryByDescriptor("m", UnitDescriptor(5000 + i), 5, {});
+    ASSERT_TRUE(m.ok());
+    ASSERT_EQ(m->size(), answers[i].size());
+    for (std::size_t r = 0; r < m->size(); ++r) {
+      EXPECT_EQ((*m)[r].place.id, answers[i][r].place.id) << "query " << i << " rank " << r;
+    }
+  }
+  // A damaged file is ignored (logged): the index trains again and serves.
+  ASSERT_TRUE(WriteStringToFile(kept, "HPT1 damaged").ok());
+  core->reset();
+  core = MapCore::Create(Options(dir));
+  ASSERT_TRUE(core.ok()) << core.status();
+  EXPECT_GT(trained_at(**core), before);
+  EXPECT_TRUE((*core)->QueryByDescriptor("m", UnitDescriptor(1), 1, {}).ok());
+  ASSERT_TRUE((*core)->DeleteMap("m").ok());
+  EXPECT_FALSE(std::filesystem::exists(kept));
 }
 
 // The map table on its own: one slot per name, Update's callback decides under the lock, a

@@ -96,6 +96,56 @@ TEST(IndexTest, FlatMatchesBruteForceWithFiltersAndDeletes) {
   EXPECT_EQ((*index)->size(), 1995u);
 }
 
+// An IVF training kept across a restart: a fresh index given it answers every query exactly
+// as the trained one did (same centroids, same codes), keeps its training time and size, and
+// refuses trainings of another shape.
+TEST(IndexTest, AKeptIvfTrainingGivesTheSameSearchWithoutTrainingAgain) {
+  Fixture f;
+  for (int pca : {0, 16}) {
+    MapSettings s;
+    s.index_type = IndexType::kIvf;
+    s.ivf_nprobe = 4;  // few lists probed: another training would answer differently
+    s.pca_dim = pca;
+    auto trained = MapIndex::Create(f.d, s);
+    ASSERT_TRUE(trained.ok());
+    EXPECT_EQ((*trained)->TrainingBytes(), "");  // nothing trained yet
+    ASSERT_TRUE((*trained)->Add(f.ids, f.base.data(), f.meta).ok());
+    const std::string bytes = (*trained)->TrainingBytes();
+    ASSERT_FALSE(bytes.empty());
+    absl::SleepFor(absl::Milliseconds(20));
+    auto restarted = MapIndex::Create(f.d, s);
+    ASSERT_TRUE((*restarted)->UseTraining(bytes).ok());
+    ASSERT_TRUE((*restarted)->Add(f.ids, f.base.data(), f.meta).ok());
+    EXPECT_EQ((*restarted)->trained_at(), (*trained)->trained_at());  // not trained again
+    auto fresh = MapIndex::Create(f.d, s);  // what training again gives, for contrast
+    ASSERT_TRUE((*fresh)->Add(f.ids, f.base.data(), f.meta).ok());
+    EXPECT_NE((*fresh)->trained_at(), (*trained)->trained_at());
+    auto noise = RandomUnit(100, f.d, 9);
+    for (int q = 0; q < 100; ++q) {
+      std::vector<float> query(f.d);
+      double norm = 0;
+      for (int j = 0; j < f.d; ++j)
+        norm += std::pow(query[j] = f.base[q * 19 * f.d + j] + 0.5f * noise[q * f.d + j], 2);
+      for (float& v : query) v /= static_cast<float>(std::sqrt(norm));
+      auto a = (*trained)->Search(query.data(), 10, {});
+      auto b = (*restarted)->Search(query.data(), 10, {});
+      ASSERT_TRUE(a.ok() && b.ok());
+      ASSERT_EQ(*a, *b) << "query " << q << " pca " << pca;
+    }
+    // Another size, another PCA, another type, damaged bytes: refused, nothing kept.
+    auto wide = MapIndex::Create(f.d * 2, s);
+    EXPECT_EQ((*wide)->UseTraining(bytes).code(), absl::StatusCode::kInvalidArgument);
+    MapSettings other = s;
+    other.pca_dim = pca ? 0 : 8;
+    EXPECT_FALSE((*MapIndex::Create(f.d, other))->UseTraining(bytes).ok());
+    MapSettings flat;
+    flat.index_type = IndexType::kFlat;
+    EXPECT_FALSE((*MapIndex::Create(f.d, flat))->UseTraining(bytes).ok());
+    std::string damaged = bytes.substr(0, bytes.size() / 2);
+    EXPECT_FALSE((*MapIndex::Create(f.d, s))->UseTraining(damaged).ok());
+  }
+}
+
 TEST(IndexTest, IvfAndHnswRecallAgainstExact) {
   Fixture f;
   for (IndexType type : {IndexType::kIvf, IndexType::kHnsw}) {
