@@ -451,7 +451,7 @@ int Scale(const std::string& checkpoint, int places, const std::string& npy, int
     return v;
   };
   (void)(*core)->CreateMap("m", MapSettings{});
-  const auto [rss0, hwm0] = ResidentMiB();
+  const double rss0 = ResidentMiB().first;
   std::mt19937_64 rng(7);
   std::uniform_real_distribution<float> u(-40.f, 40.f);
   std::vector<double> group_rate;  // places/s of each group of 500
@@ -583,7 +583,6 @@ int Scale(const std::string& checkpoint, int places, const std::string& npy, int
               restore_s);
   again->reset();
   std::filesystem::remove_all(root);
-  (void)hwm0;
   return 0;
 }
 

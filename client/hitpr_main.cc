@@ -199,7 +199,7 @@ int QueryOne(MapClient& client, const QueryArgs& a, const std::string& label,
               "       %-11s fitness %.3f rmse %.3f m ambiguity %.2f overlap %.2f  relative pose "
               "x %.2f y %.2f z %.2f m, yaw %.1f deg%s\n",
               Verdict(m), m.fitness(), m.rmse(), m.ambiguity(), m.overlap(), r.position().x(),
-              r.position().y(), r.position().z(), YawDegrees(r.orientation()), tilt.c_str());
+              r.position().y(), r.position().z(), rpy[2] * 180 / M_PI, tilt.c_str());
         } else {
           std::printf("       %s\n", Verdict(m));
         }

@@ -144,33 +144,35 @@ struct MapIndex::Impl {
               ? settings.ivf_nlist
               : std::clamp(static_cast<int>(4 * std::sqrt(static_cast<double>(n))), 16, 65536);
       const int d = settings.pca_dim > 0 ? settings.pca_dim : dim;
-      auto* quantizer = new faiss::IndexFlatIP(d);
-      // 8-bit scalar-quantised codes (a quarter of a float copy); the candidates are re-ranked
-      // with the exact copy's floats (Search), so the order of what is returned is exact.
-      auto* ivf = new faiss::IndexIVFScalarQuantizer(
-          quantizer, d, nlist, faiss::ScalarQuantizer::QT_8bit, faiss::METRIC_INNER_PRODUCT);
-      ivf->own_fields = true;
-      ivf->nprobe = std::max(settings.index_type == IndexType::kAuto ? AutoMinNprobe(dim) : 1,
-                             settings.ivf_nprobe);
-      faiss::Index* inner = ivf;
-      if (settings.pca_dim > 0) {
-        auto* pca = new faiss::PCAMatrix(dim, settings.pca_dim);
-        auto* pre = new faiss::IndexPreTransform(pca, ivf);
-        pre->own_fields = true;
-        inner = pre;
-      }
-      std::vector<float> all(static_cast<std::size_t>(n) * dim);
-      exact->index->reconstruct_n(0, n, all.data());
+      // The training kept across a restart (no k-means again), or a new one.
       const bool reuse = kept_training && static_cast<std::size_t>(n) < 4 * kept_trained_at;
-      if (reuse) {  // the training kept across a restart: no k-means again
-        delete inner;
+      faiss::Index* inner = nullptr;
+      faiss::IndexIVFScalarQuantizer* ivf = nullptr;
+      if (reuse) {
         inner = kept_training.release();
         ivf = dynamic_cast<faiss::IndexIVFScalarQuantizer*>(
             settings.pca_dim > 0 ? dynamic_cast<faiss::IndexPreTransform*>(inner)->index : inner);
-        ivf->nprobe = std::max(settings.index_type == IndexType::kAuto ? AutoMinNprobe(dim) : 1,
-                               settings.ivf_nprobe);
       } else {
         kept_training.reset();
+        auto* quantizer = new faiss::IndexFlatIP(d);
+        // 8-bit scalar-quantised codes (a quarter of a float copy); the candidates are
+        // re-ranked with the exact copy's floats (Search), so the order returned is exact.
+        ivf = new faiss::IndexIVFScalarQuantizer(
+            quantizer, d, nlist, faiss::ScalarQuantizer::QT_8bit, faiss::METRIC_INNER_PRODUCT);
+        ivf->own_fields = true;
+        inner = ivf;
+        if (settings.pca_dim > 0) {
+          auto* pca = new faiss::PCAMatrix(dim, settings.pca_dim);
+          auto* pre = new faiss::IndexPreTransform(pca, ivf);
+          pre->own_fields = true;
+          inner = pre;
+        }
+      }
+      ivf->nprobe = std::max(settings.index_type == IndexType::kAuto ? AutoMinNprobe(dim) : 1,
+                             settings.ivf_nprobe);
+      std::vector<float> all(static_cast<std::size_t>(n) * dim);
+      exact->index->reconstruct_n(0, n, all.data());
+      if (!reuse) {
         // Train on at most 64 points per list (FAISS's own guidance tops out at 256).
         const idx_t train_n = std::min<idx_t>(n, static_cast<idx_t>(nlist) * 64);
         inner->train(train_n, all.data());
