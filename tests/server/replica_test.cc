@@ -301,6 +301,14 @@ TEST(ChangeFollowerTest, HandsOverTheFeedInOrderAndWaitsForSequences) {
       (*follower)->WaitForSequence(seq + 1000, Clock::now() + std::chrono::seconds(10)).code(),
       absl::StatusCode::kOutOfRange);
   ASSERT_TRUE(WaitFor([&] { return (*follower)->ready(); }, 10));
+  // ready() flips before the listener is called with it (both inside SetReady): wait for the
+  // call too, or the check below races it.
+  WaitFor(
+      [&] {
+        std::lock_guard<std::mutex> lock(mu);
+        return !heard.empty() && heard.back();
+      },
+      10);
   std::lock_guard<std::mutex> lock(mu);
   ASSERT_FALSE(seen.empty());
   EXPECT_GT(seen.front(), start) << "a change committed before the follower was handed over";
