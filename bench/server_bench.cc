@@ -28,13 +28,14 @@
 //       the write being applied on the other (p50, p99), idle and under ingest
 //       (scripts/replica-bench.sh runs it on a throwaway PostgreSQL)
 //   hitpr-server-bench scale [--places 100000] [--checkpoint default] [--descriptors F.npy]
-//       [--queries 200] [--geometry-points 4000] [--source-points 4096]
+//       [--queries 200] [--scans DIR] [--pipeline bev-disc]
 //       one map of that many places of the model's descriptor (real rows of F.npy, each place
-//       one of them plus noise; random unit vectors without it), each with stored geometry and
-//       a model source as a cloud ingest keeps: the ingest rate (by descriptor, so the store's
-//       and index's cost, not the model's) over the first and the last tenth, resident memory
-//       (steady after the fill, and the process's peak), bytes per place on disk, search p50 /
-//       p99 of single queries (a stored place's descriptor plus noise) with their top-1 against
+//       one of them plus noise; random unit vectors without it), each with the packed geometry
+//       and model source that a cloud ingest keeps, of one of 200 scans of DIR (synthetic
+//       street scans without it) through the pipeline: the ingest rate (by descriptor, so the
+//       store's and index's cost, not the model's) over the first and the last tenth, resident
+//       memory (steady after the fill, and the process's peak), bytes per place on disk, search p50
+//       / p99 of single queries (a stored place's descriptor plus noise) with their top-1 against
 //       exact search, the time from a restart to the map answering, and snapshot and restore
 //       times. One size per run, so that the peak is that size's.
 // Medians over the repeats; everything runs in one process, side by side.
@@ -60,6 +61,10 @@
 #include "hitpr/v1/hitpr.grpc.pb.h"
 #include "model/descriptor_extractor.h"
 #include "pointcloud/geometry.h"
+#include "pointcloud/io.h"
+#include "pointcloud/packed.h"
+#include "pointcloud/preprocess.h"
+#include "pointcloud/synthetic.h"
 #include "server/grpc/server.h"
 #include "server/index.h"
 
@@ -400,8 +405,52 @@ uint64_t DiskBytes(const std::string& dir) {
 
 }  // namespace
 
+// What a place keeps besides its descriptor, as a cloud ingest keeps it: the packed model
+// source and geometry of up to `limit` scans of `dir` (raw KITTI .bin / .pcd, sorted by name)
+// through `pipeline`, or of synthetic street scans without a folder.
+struct StoredPayload {
+  std::string source, geometry;
+};
+std::vector<StoredPayload> PayloadPool(const std::string& dir, const std::string& pipeline_name,
+                                       int limit) {
+  namespace pc = hitpr::pointcloud;
+  std::vector<StoredPayload> pool;
+  auto pipeline = pc::NamedPipeline(pipeline_name);
+  if (!pipeline.ok()) {
+    std::fprintf(stderr, "%s\n", pipeline.status().ToString().c_str());
+    return pool;
+  }
+  std::vector<hitpr::PointCloud> scans;
+  if (!dir.empty()) {
+    std::vector<std::string> files;
+    for (const auto& e : std::filesystem::directory_iterator(dir)) {
+      if (e.is_regular_file()) files.push_back(e.path().string());
+    }
+    std::sort(files.begin(), files.end());
+    for (const std::string& f : files) {
+      if (static_cast<int>(scans.size()) >= limit) break;
+      auto c = pc::ReadCloud(f);
+      if (c.ok()) scans.push_back(std::move(*c));
+    }
+  } else {
+    const pc::SyntheticScene scene = pc::MakeStreetScene(pc::SceneOptions{});
+    for (int i = 0; i < limit; ++i) {
+      pc::LidarOptions lidar;
+      lidar.seed = static_cast<uint64_t>(i) + 1;
+      scans.push_back(pc::ScanScene(scene, 5.f + 1.5f * i, 0.f, 0.1f * i, lidar));
+    }
+  }
+  for (const hitpr::PointCloud& scan : scans) {
+    hitpr::PointCloud metric, resampled;
+    if (!pc::Preprocess(scan, *pipeline, &metric, nullptr, &resampled).ok()) continue;
+    pool.push_back(
+        {pc::PackModelSource(resampled, false), pc::PackGeometry(pc::MakeGeometry(metric))});
+  }
+  return pool;
+}
+
 int Scale(const std::string& checkpoint, int places, const std::string& npy, int queries,
-          int geometry_points, int source_points) {
+          const std::string& scans, const std::string& pipeline) {
   using namespace hitpr::server;
   const std::string root = "/tmp/hitpr-bench-scale-" + std::to_string(getpid());
   auto options = [&](const std::string& dir) {
@@ -450,10 +499,19 @@ int Scale(const std::string& checkpoint, int places, const std::string& npy, int
     for (float& x : v) x /= static_cast<float>(std::sqrt(norm));
     return v;
   };
-  (void)(*core)->CreateMap("m", MapSettings{});
+  const std::vector<StoredPayload> payloads = PayloadPool(scans, pipeline, 200);
+  if (payloads.empty()) {
+    std::fprintf(stderr, "scale: no scan of %s went through pipeline %s\n",
+                 scans.empty() ? "the synthetic street" : scans.c_str(), pipeline.c_str());
+    return 1;
+  }
+  double payload_bytes = 0;
+  for (const StoredPayload& p : payloads) payload_bytes += p.source.size() + p.geometry.size();
+  payload_bytes /= payloads.size();
+  MapSettings settings;
+  if (auto p = ParsePipeline(pipeline, "--pipeline"); p.ok()) settings.pipeline = *p;
+  (void)(*core)->CreateMap("m", settings);
   const double rss0 = ResidentMiB().first;
-  std::mt19937_64 rng(7);
-  std::uniform_real_distribution<float> u(-40.f, 40.f);
   std::vector<double> group_rate;  // places/s of each group of 500
   const auto t_fill = Clock::now();
   for (int done = 0; done < places;) {
@@ -461,11 +519,9 @@ int Scale(const std::string& checkpoint, int places, const std::string& npy, int
     std::vector<PlaceInput> batch(n);
     for (int i = 0; i < n; ++i) {
       batch[i].descriptor = descriptor(done + i, 0.1f, 1);
-      hitpr::PointCloud g, src;
-      for (int k = 0; k < geometry_points; ++k) g.Add(u(rng), u(rng), 0.05f * u(rng));
-      batch[i].geometry = hitpr::pointcloud::EncodeGeometry(g);
-      for (int k = 0; k < source_points; ++k) src.Add(u(rng), u(rng), 0.05f * u(rng));
-      if (source_points > 0) batch[i].source = hitpr::pointcloud::EncodeModelSource(src, false);
+      const StoredPayload& payload = payloads[(done + i) % payloads.size()];
+      batch[i].geometry = payload.geometry;
+      batch[i].source = payload.source;
       batch[i].session = "s";
       batch[i].timestamp = done + i;
     }
@@ -562,9 +618,10 @@ int Scale(const std::string& checkpoint, int places, const std::string& npy, int
     std::fprintf(stderr, "snapshot: %s\n", snap.status().ToString().c_str());
   }
   std::printf(
-      "scale: %d places of %d-d (%s), %d geometry points and a %d-point model source each\n",
-      places, dim, npy.empty() ? "random unit vectors" : npy.c_str(), geometry_points,
-      source_points);
+      "scale: %d places of %d-d (%s), each with the model source and geometry of one of %zu "
+      "scans of %s through pipeline %s (%.0f bytes a place on average)\n",
+      places, dim, npy.empty() ? "random unit vectors" : npy.c_str(), payloads.size(),
+      scans.empty() ? "the synthetic street" : scans.c_str(), pipeline.c_str(), payload_bytes);
   std::printf(
       "  ingest by descriptor: %.1f s, %.0f places/s over the first tenth, %.0f over the "
       "last\n",
@@ -890,9 +947,11 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   scale->add_option("--descriptors", descriptors, "real descriptors (.npy [N, D] float32)");
   scale->add_option("--queries", queries)->default_val(200);
-  scale->add_option("--geometry-points", geometry_points, "stored geometry per place")
-      ->capture_default_str();
-  scale->add_option("--source-points", source_points, "model source per place (0: none)")
+  std::string scans, pipeline = "bev-disc";
+  scale->add_option("--scans", scans,
+                    "raw scans (a folder of KITTI .bin / .pcd) whose packed model source and "
+                    "geometry the places keep (default: synthetic street scans)");
+  scale->add_option("--pipeline", pipeline, "the map's pipeline (what the CLI picks for HDL-64)")
       ->capture_default_str();
   app.add_option("--threads", threads, "compute threads (0 = all)");
   CLI11_PARSE(app, argc, argv);
@@ -901,7 +960,7 @@ int main(int argc, char** argv) {
   if (*life) return Lifecycle(config, places, geometry_points, source_points, repeats);
   if (*reembed) return Reembed(config, places, repeats);
   if (*scale) {
-    return Scale(checkpoint, places, descriptors, queries, geometry_points, source_points);
+    return Scale(checkpoint, places, descriptors, queries, scans, pipeline);
   }
   if (*replicas) return Replicas(config, store, places, geometry_points, samples, repeats);
   if (!descriptors.empty()) return SearchReal(descriptors, fill_to, queries, exclude_recent);

@@ -5,8 +5,9 @@
 //   manifest.json    format "hitpr-map-export", version 1, the map's settings, counts, models
 //   places.jsonl     one place per line, in id order (row i of descriptors.npy)
 //   descriptors.npy  float32 [places, dim]
-//   geometry.bin     the places' HPG1 geometry blobs, back to back (offsets in places.jsonl)
-//   sources.bin      the places' HPM1 model sources, back to back (offsets in places.jsonl),
+//   geometry.bin     the places' HPG1 / HPG2 geometry blobs, back to back (offsets in places.jsonl)
+//   sources.bin      the places' HPM2 (or HPM1) model sources, back to back (offsets in
+//   places.jsonl),
 //                    so that an imported map can be re-embedded; absent in older exports
 // The manifest is written last: a folder without one is an interrupted export.
 

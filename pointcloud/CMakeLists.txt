@@ -23,6 +23,13 @@ target_link_libraries(hitpr_registration
   PRIVATE absl::str_format hitpr_warnings Eigen3::Eigen nanoflann::nanoflann)
 
 if(NOT HITPR_MODEL_ONLY)
+  # The compact layouts the store keeps (packed.h): a target of its own, so that the client
+  # library needs no zstd.
+  add_library(hitpr_packed packed.cc)
+  target_link_libraries(hitpr_packed
+    PUBLIC hitpr_pointcloud
+    PRIVATE PkgConfig::ZSTD absl::str_format hitpr_warnings)
+
   add_executable(hitpr-cloud hitpr_cloud_main.cc)
   target_link_libraries(hitpr-cloud PRIVATE hitpr_pointcloud CLI11::CLI11 absl::str_format hitpr_warnings)
 endif()

@@ -23,7 +23,7 @@ add_library(hitpr_server_core
   store_postgres.cc
   store_sqlite.cc)
 target_link_libraries(hitpr_server_core
-  PUBLIC hitpr_model hitpr_pointcloud hitpr_registration hitpr_verification hitpr_common
+  PUBLIC hitpr_model hitpr_pointcloud hitpr_packed hitpr_registration hitpr_verification hitpr_common
   PRIVATE faiss SQLite::SQLite3 PkgConfig::LIBPQ spdlog::spdlog hitpr_sha256 hitpr_warnings)
 
 add_library(hitpr_server_grpc grpc/health.cc grpc/service.cc grpc/server.cc grpc/ingest.cc grpc/snapshots.cc grpc/interceptor.cc grpc/decode.cc)

@@ -283,6 +283,10 @@ absl::StatusOr<LoadedConfig> LoadServerConfig(
       Num("verify_cache_mb",
           "prepared place geometry kept for verification across queries, MiB (0 = off)",
           &core.verify_cache_mb, int64_t{0}, int64_t{1} << 20),
+      Num("index_exact_in_memory_max",
+          "places up to which an IVF map keeps its exact descriptors in memory; past it, in a "
+          "file of data_dir/index read back per query (0 = always in memory)",
+          &core.index_exact_in_memory_max, int64_t{0}, int64_t{1} << 40),
       Str("log_level", "trace, debug, info, warn, error", &out.log_level,
           {"trace", "debug", "info", "warn", "error"}),
   };

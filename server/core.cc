@@ -1,6 +1,7 @@
 #include "server/core.h"
 
 #include <spdlog/spdlog.h>
+#include <unistd.h>
 
 #include <algorithm>
 #include <atomic>
@@ -18,6 +19,7 @@
 #include "common/strings.h"
 #include "pointcloud/geometry.h"
 #include "pointcloud/levelling.h"
+#include "pointcloud/packed.h"
 #include "pointcloud/preprocess.h"
 #include "pointcloud/registration.h"
 #include "pointcloud/sensors.h"
@@ -142,6 +144,14 @@ absl::StatusOr<std::unique_ptr<MapCore>> MapCore::Create(const CoreOptions& opti
     return absl::FailedPreconditionError(
         absl::StrCat("data directory ", options.data_dir, ": ", ec.message()));
   }
+  // Exact copies left by a process that did not stop cleanly (IndexStorage): caches of the
+  // store, made again below.
+  for (const auto& e : std::filesystem::directory_iterator(options.data_dir + "/index", ec)) {
+    if (e.path().extension() == ".vectors") std::filesystem::remove(e.path(), ec);
+  }
+  ec.clear();
+  std::filesystem::create_directories(options.data_dir + "/index", ec);
+  ec.clear();
   StoreOptions store_options;
   store_options.path = options.data_dir + "/hitpr.db";
   if (!options.store.empty() && options.store != "sqlite") store_options.url = options.store;
@@ -230,43 +240,84 @@ std::string MapCore::LoadedModels() const {
 absl::StatusOr<std::shared_ptr<MapEntry>> MapCore::LoadMap(const MapRecord& m, bool drop_invalid,
                                                            uint64_t* dropped) {
   const auto t0 = std::chrono::steady_clock::now();
-  // One scan of the store: every place's descriptor, and the models they come from.
+  // One scan of the store, added to the index in blocks (so that no full copy of the map's
+  // descriptors is ever held beside the index); the ANN structure is built once at the end.
+  // A map is served with the model of its descriptors (docs/lifecycle.md): the default model
+  // for an empty map, else the one its places name, if this server loads it. Descriptors of
+  // two models are never mixed in one index.
   std::set<std::string> versions;
-  std::vector<uint64_t> ids, invalid;
+  std::vector<uint64_t> invalid;
+  Batcher* model = nullptr;
+  std::unique_ptr<MapIndex> index;
+  absl::Status failed;
+  uint64_t wrong_dim = 0, indexed = 0;
+  std::vector<uint64_t> ids;
   std::vector<float> vecs;
-  std::vector<std::size_t> sizes;
   std::vector<IndexedMeta> meta;
+  auto start_index = [&](Batcher* with) {
+    model = with;
+    auto made = MapIndex::Create(model->extractor().dim(), m.settings, IndexStorageFor(m.name));
+    if (!made.ok()) {
+      failed = made.status();
+      return;
+    }
+    index = std::move(*made);
+    LoadKeptTraining(*index, m.name, model->extractor().model_version());
+    index->BeginBulkAdd();
+  };
+  auto flush = [&]() {
+    if (failed.ok() && index && !ids.empty()) {
+      if (auto s = index->Add(ids, vecs.data(), meta); !s.ok()) {
+        failed =
+            absl::FailedPreconditionError(absl::StrCat("its index cannot be built: ", s.message()));
+      }
+      indexed += ids.size();
+    }
+    ids.clear();
+    vecs.clear();
+    meta.clear();
+  };
+  constexpr std::size_t kBlock = 16384;
   absl::Status scan = store_->ForEachPlace(m.name, [&](const PlaceRecord& p) {
     versions.insert(p.model_version);
+    if (!failed.ok() || versions.size() > 1) return;
+    if (!model) {
+      Batcher* found = FindModel(p.model_version);
+      if (!found) {
+        failed = absl::FailedPreconditionError(absl::StrCat(
+            "its descriptors come from model ", Quoted(p.model_version),
+            " but this server runs model", models_.size() > 1 ? "s " : " ", LoadedModels(),
+            "; serve it with a server that loads that model (configuration `models`), or re-embed "
+            "it with one of these (ReembedMap)"));
+        return;
+      }
+      start_index(found);
+      if (!failed.ok()) return;
+    }
     bool finite = true;
     for (float v : p.descriptor) finite = finite && std::isfinite(v);
     if (!finite) {
       invalid.push_back(p.id);
       return;
     }
+    // Places whose descriptor has another size than the model's are left out of the index.
+    if (p.descriptor.size() != static_cast<std::size_t>(model->extractor().dim())) {
+      ++wrong_dim;
+      return;
+    }
     ids.push_back(p.id);
-    sizes.push_back(p.descriptor.size());
     vecs.insert(vecs.end(), p.descriptor.begin(), p.descriptor.end());
     meta.push_back({p.session, p.timestamp});
+    if (ids.size() >= kBlock) flush();
   });
   HITPR_RETURN_IF_ERROR(scan);
-  // A map is served with the model of its descriptors (docs/lifecycle.md): the default model for an
-  // empty map, else the one its places name, if this server loads it. Descriptors of two
-  // models are never mixed in one index.
   if (versions.size() > 1) {
     return absl::FailedPreconditionError(absl::StrCat(
         "its places carry descriptors of ", versions.size(), " models (",
         absl::StrJoin(versions, ", "),
         "); a map never mixes two models: re-embed it (ReembedMap) or delete the others"));
   }
-  Batcher* model = versions.empty() ? models_[0].get() : FindModel(*versions.begin());
-  if (!model) {
-    return absl::FailedPreconditionError(absl::StrCat(
-        "its descriptors come from model ", Quoted(*versions.begin()),
-        " but this server runs model", models_.size() > 1 ? "s " : " ", LoadedModels(),
-        "; serve it with a server that loads that model (configuration `models`), or re-embed it "
-        "with one of these (ReembedMap)"));
-  }
+  HITPR_RETURN_IF_ERROR(failed);
   if (!invalid.empty()) {
     if (!drop_invalid) {
       return absl::FailedPreconditionError(
@@ -278,45 +329,26 @@ absl::StatusOr<std::shared_ptr<MapEntry>> MapCore::LoadMap(const MapRecord& m, b
                  deleted.size());
     if (dropped) *dropped = deleted.size();
   }
-  // Places whose descriptor has another size than the model's are left out of the index.
-  const int dim = model->extractor().dim();
-  uint64_t wrong_dim = 0;
-  if (std::any_of(sizes.begin(), sizes.end(),
-                  [&](std::size_t n) { return n != std::size_t(dim); })) {
-    std::size_t from = 0, kept = 0;
-    std::vector<float> right;
-    for (std::size_t i = 0; i < ids.size(); from += sizes[i++]) {
-      if (sizes[i] != static_cast<std::size_t>(dim)) {
-        ++wrong_dim;
-        continue;
-      }
-      ids[kept] = ids[i];
-      meta[kept++] = std::move(meta[i]);
-      right.insert(right.end(), vecs.begin() + from, vecs.begin() + from + dim);
-    }
-    ids.resize(kept);
-    meta.resize(kept);
-    vecs = std::move(right);
-  }
+  if (!model) start_index(models_[0].get());  // an empty map
+  HITPR_RETURN_IF_ERROR(failed);
+  flush();
+  HITPR_RETURN_IF_ERROR(failed);
+  index->EndBulkAdd();
   auto entry = std::make_shared<MapEntry>();
   entry->record = m;
   entry->model = model;
-  HITPR_ASSIGN_OR_RETURN(auto index, MapIndex::Create(dim, m.settings));
   entry->index = std::move(index);
   const std::string version = model->extractor().model_version();
-  LoadKeptTraining(*entry, version);
-  if (auto s = entry->index->Add(ids, vecs.data(), meta); !s.ok()) {
-    return absl::FailedPreconditionError(absl::StrCat("its index cannot be built: ", s.message()));
-  }
   KeepTraining(*entry, version);
   const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  spdlog::info("map {}: rebuilt {} index of {} places from the store in {:.3f} s", Quoted(m.name),
-               IndexTypeName(m.settings.index_type), ids.size(), s);
+  spdlog::info("map {}: rebuilt {} index of {} places from the store in {:.3f} s{}", Quoted(m.name),
+               IndexTypeName(m.settings.index_type), indexed, s,
+               entry->index->exact_in_file() ? " (exact copy in its file)" : "");
   if (wrong_dim) {
     spdlog::error(
         "map {}: {} places have descriptors of another dimension than {} and are "
         "not searchable with this model",
-        Quoted(m.name), wrong_dim, dim);
+        Quoted(m.name), wrong_dim, model->extractor().dim());
   }
   return entry;
 }
@@ -343,20 +375,34 @@ bool ReadField(const std::string& in, std::size_t& at, std::string* s) {
 }
 }  // namespace
 
-void MapCore::LoadKeptTraining(MapEntry& entry, const std::string& model_version) const {
-  const std::string path = TrainingPath(entry.record.name);
+IndexStorage MapCore::IndexStorageFor(const std::string& map) const {
+  IndexStorage storage;
+  if (options_.index_exact_in_memory_max == 0) return storage;
+  // Its own name: two indexes of one map live at once while a re-embedding or a rebuild
+  // swaps them; each removes its own file.
+  static std::atomic<uint64_t> serial{0};
+  storage.exact_file = absl::StrCat(options_.data_dir, "/index/",
+                                    absl::Hex(FnvStr(0xcbf29ce484222325ULL, map), absl::kZeroPad16),
+                                    ".", getpid(), ".", serial.fetch_add(1), ".vectors");
+  storage.exact_in_memory_max = static_cast<std::size_t>(options_.index_exact_in_memory_max);
+  return storage;
+}
+
+void MapCore::LoadKeptTraining(MapIndex& index, const std::string& map,
+                               const std::string& model_version) const {
+  const std::string path = TrainingPath(map);
   if (!std::filesystem::exists(path)) return;
   auto bytes = ReadFileToString(path);
   std::string name, version;
   std::size_t at = 0;
   if (!bytes.ok() || !ReadField(*bytes, at, &name) || !ReadField(*bytes, at, &version)) {
-    spdlog::warn("map {}: {}: unreadable index training; the index trains again",
-                 Quoted(entry.record.name), path);
+    spdlog::warn("map {}: {}: unreadable index training; the index trains again", Quoted(map),
+                 path);
     return;
   }
-  if (name != entry.record.name || version != model_version) return;  // another map or model
-  if (auto s = entry.index->UseTraining(bytes->substr(at)); !s.ok()) {
-    spdlog::warn("map {}: {}: {}; the index trains again", Quoted(entry.record.name), path,
+  if (name != map || version != model_version) return;  // another map or model
+  if (auto s = index.UseTraining(bytes->substr(at)); !s.ok()) {
+    spdlog::warn("map {}: {}: {}; the index trains again", Quoted(map), path,
                  std::string(s.message()));
   }
 }
@@ -454,7 +500,7 @@ absl::StatusOr<std::shared_ptr<MapEntry>> MapCore::FindMap(const std::string& na
 absl::StatusOr<MapInfo> MapCore::CreateMap(const std::string& name, const MapSettings& settings) {
   HITPR_RETURN_IF_ERROR(ValidateMapName(name));
   const MapSettings& s = settings;
-  HITPR_ASSIGN_OR_RETURN(auto index, MapIndex::Create(descriptor_dim(), s));
+  HITPR_ASSIGN_OR_RETURN(auto index, MapIndex::Create(descriptor_dim(), s, IndexStorageFor(name)));
   auto entry = std::make_shared<MapEntry>();
   entry->record = {name, s, UnixNow()};
   entry->model = models_[0].get();
@@ -572,7 +618,7 @@ absl::StatusOr<PointCloud> MapCore::ModelInput(const MapEntry& entry, CloudInput
       if (in.metric_scale != 0)
         *geometry = pointcloud::MakeGeometry(pointcloud::Denormalize(in.cloud, d));
     }
-    if (source) *source = pointcloud::EncodeModelSource(in.cloud, /*normalized=*/true);
+    if (source) *source = pointcloud::PackModelSource(in.cloud, /*normalized=*/true);
     return std::move(in.cloud);
   }
   const double limit = options_.limits.max_abs_coordinate_m;
@@ -624,7 +670,7 @@ absl::StatusOr<PointCloud> MapCore::ModelInput(const MapEntry& entry, CloudInput
                      profile->min_kept, " (too little within range to be matched or verified)"));
   }
   if (out.ok() && geometry) *geometry = pointcloud::MakeGeometry(metric);
-  if (out.ok() && source) *source = pointcloud::EncodeModelSource(resampled, false);
+  if (out.ok() && source) *source = pointcloud::PackModelSource(resampled, false);
   if (!out.ok()) {
     return absl::InvalidArgumentError(absl::StrCat(out.status().message(), " (K+1 for K=", need - 1,
                                                    ", map pipeline ",
@@ -709,7 +755,7 @@ absl::Status MapCore::ValidatePlace(const MapEntry& map, const PlaceInput& p) co
           "computes both; and the source)");
     }
     if (!p.source.empty()) {
-      auto src = pointcloud::DecodeModelSource(p.source, "place.source");
+      auto src = pointcloud::UnpackModelSource(p.source, "place.source");
       if (!src.ok()) return absl::InvalidArgumentError(src.status().message());
       // What re-embedding will need of it: enough points for the model's neighbourhoods, and
       // model input (when flagged so) inside [-1, 1].
@@ -736,7 +782,7 @@ absl::Status MapCore::ValidatePlace(const MapEntry& map, const PlaceInput& p) co
                        "; a map never mixes descriptors of two models"));
     }
     if (!p.geometry.empty()) {
-      if (auto g = pointcloud::DecodeGeometry(p.geometry, "place.geometry"); !g.ok()) {
+      if (auto g = pointcloud::UnpackGeometry(p.geometry, "place.geometry"); !g.ok()) {
         return absl::InvalidArgumentError(g.status().message());
       }
     }
@@ -776,7 +822,11 @@ absl::Status MapCore::StartDescriptor(const MapEntry& entry, PlaceInput& p, bool
                        "is done (GetJob), a place given by cloud is accepted"));
     }
     out.record.descriptor = std::move(p.descriptor);
-    if (settings.store_geometry) out.record.geometry = std::move(p.geometry);
+    if (settings.store_geometry && !p.geometry.empty()) {
+      // Kept compact (HPG3) whatever layout the import brought; validated already.
+      HITPR_ASSIGN_OR_RETURN(out.record.geometry,
+                             pointcloud::PackedGeometry(p.geometry, "place.geometry"));
+    }
     if (settings.store_source) out.record.source = std::move(p.source);
     return ValidateDescriptor(model, out.record.descriptor);
   }
@@ -787,7 +837,7 @@ absl::Status MapCore::StartDescriptor(const MapEntry& entry, PlaceInput& p, bool
       ModelInput(entry, std::move(*p.cloud), settings.store_geometry ? &geometry : nullptr,
                  settings.store_source ? &out.record.source : nullptr, &levelling));
   if (geometry.size() >= kMinGeometryPoints)
-    out.record.geometry = pointcloud::EncodeGeometry(geometry, levelling);
+    out.record.geometry = pointcloud::PackGeometry(geometry, levelling);
   auto promise = std::make_shared<std::promise<absl::StatusOr<std::vector<float>>>>();
   out.descriptor = promise->get_future();
   int64_t retry = 0;
@@ -1074,7 +1124,7 @@ absl::Status MapCore::Verify(const MapEntry& map, const PointCloud& query_geomet
     }
     if (!places[i]) {
       pointcloud::Quaternion place_levelling;
-      auto place = pointcloud::DecodeGeometry(
+      auto place = pointcloud::UnpackGeometry(
           stored[i], absl::StrCat("place ", m.place.id, " geometry"), &place_levelling);
       if (!place.ok()) {
         // Damaged bytes in the store are the store's problem, not the query's: logged, and the

@@ -54,6 +54,11 @@ struct CoreOptions {
   int64_t snapshot_retention_bytes = 0;  // and at most this many bytes of them (0 = no limit)
   // Prepared place geometry kept across verified queries (server/place_cache.h), MiB.
   int64_t verify_cache_mb = 256;
+  // An IVF map ("auto" past 8,192 places, "ivf") keeps the exact float copy of its
+  // descriptors in memory up to this many places, then in a file of data_dir/index/ read back
+  // with pread (server/index.h, IndexStorage): memory then holds its 8-bit codes. 0: always
+  // in memory.
+  int64_t index_exact_in_memory_max = 65536;
 };
 
 struct RestoreResult {
@@ -236,13 +241,17 @@ class MapCore {
   // matching one to a fresh index before its first Add (a start-up then adds the stored
   // descriptors to the kept centroids instead of training again); KeepTraining writes the
   // current one after an Add that (re)trained. Failures are logged: the index just trains.
-  void LoadKeptTraining(MapEntry& entry, const std::string& model_version) const;
+  void LoadKeptTraining(MapIndex& index, const std::string& map,
+                        const std::string& model_version) const;
+  // Where a new index of `map` keeps its exact copy past CoreOptions::index_exact_in_memory_max
+  // places: a file of its own in data_dir/index/ (server/index.h, IndexStorage).
+  IndexStorage IndexStorageFor(const std::string& map) const;
   void KeepTraining(MapEntry& entry, const std::string& model_version) const;
   absl::StatusOr<std::shared_ptr<MapEntry>> FindMap(const std::string& name) const;  // serving maps
   absl::StatusOr<std::shared_ptr<MapEntry>> FindMapEvenUnavailable(const std::string& name) const;
   // The model input of a request's cloud; `geometry` (when not null) receives its metric
   // copy (pointcloud/geometry.h), empty when the cloud carries no metric scale.
-  // `source` (when not null) receives its model source (HPM1 bytes, pointcloud/geometry.h).
+  // `source` (when not null) receives its model source (HPM2 bytes, pointcloud/packed.h).
   // On a 6-DoF map a raw cloud is levelled first (pointcloud/levelling.h): everything is made
   // from the levelled cloud, and `levelling` (when not null) receives the rotation (the
   // identity when the map is 4-DoF, the cloud is model input, or no ground plane was found).

@@ -13,13 +13,17 @@
 #include <faiss/impl/io.h>
 #include <faiss/index_io.h>
 #include <faiss/utils/distances.h>
+#include <fcntl.h>
+#include <unistd.h>
 
 #include <algorithm>
+#include <cerrno>
 #include <chrono>
 #include <cmath>
 #include <cstring>
 #include <functional>
 #include <shared_mutex>
+#include <stdexcept>
 #include <unordered_map>
 #include <unordered_set>
 #include <utility>
@@ -55,13 +59,208 @@ bool Unfiltered(const QueryFilter& f) {
 
 }  // namespace
 
+// The exact copy of a map's descriptors, by position: in memory (a flat FAISS index), or in a
+// file of float rows that is read back with pread (MoveToFile), so that a large IVF map keeps
+// only its 8-bit codes in memory; the kernel's page cache holds what fits, outside the
+// process. The file is a cache of the store, made again at every start and removed with the
+// index. Removing a place moves the last row into its place, as FAISS's flat index does.
+class ExactCopy {
+ public:
+  explicit ExactCopy(int dim) : dim_(dim) {
+    auto* flat = new faiss::IndexFlatIP(dim);
+    memory_ = std::make_unique<faiss::IndexIDMap2>(flat);
+    memory_->own_fields = true;
+  }
+  ~ExactCopy() {
+    if (fd_ >= 0) {
+      ::close(fd_);
+      ::unlink(path_.c_str());
+    }
+  }
+
+  idx_t size() const { return memory_ ? memory_->ntotal : static_cast<idx_t>(ids_.size()); }
+  bool on_disk() const { return fd_ >= 0; }
+  const std::string& path() const { return path_; }
+  // Position -> place id.
+  const std::vector<idx_t>& ids() const { return memory_ ? memory_->id_map : ids_; }
+  std::size_t row_bytes() const { return static_cast<std::size_t>(dim_) * sizeof(float); }
+  // Resident bytes: the floats in memory, or the id maps of a file.
+  std::size_t memory_bytes() const {
+    const std::size_t n = static_cast<std::size_t>(size());
+    return on_disk() ? n * (8 + 40) : n * (row_bytes() + 8 + 40);
+  }
+
+  void Add(idx_t n, const float* vectors, const idx_t* ids) {
+    if (memory_) {
+      memory_->add_with_ids(n, vectors, ids);
+      return;
+    }
+    WriteRows(static_cast<idx_t>(ids_.size()), n, vectors);
+    for (idx_t i = 0; i < n; ++i) {
+      pos_[ids[i]] = static_cast<idx_t>(ids_.size());
+      ids_.push_back(ids[i]);
+    }
+  }
+
+  std::size_t Remove(const std::vector<idx_t>& ids) {
+    if (memory_) {
+      faiss::IDSelectorBatch sel(ids.size(), ids.data());
+      return memory_->remove_ids(sel);
+    }
+    std::size_t removed = 0;
+    std::vector<float> row(static_cast<std::size_t>(dim_));
+    for (idx_t id : ids) {
+      auto it = pos_.find(id);
+      if (it == pos_.end()) continue;
+      const idx_t at = it->second, last = static_cast<idx_t>(ids_.size()) - 1;
+      pos_.erase(it);
+      if (at != last) {
+        ReadRows(last, 1, row.data());
+        WriteRows(at, 1, row.data());
+        ids_[at] = ids_[last];
+        pos_[ids_[at]] = at;
+      }
+      ids_.pop_back();
+      ++removed;
+    }
+    if (removed && ::ftruncate(fd_, static_cast<off_t>(ids_.size() * row_bytes())) != 0) {
+      throw std::runtime_error("exact copy: ftruncate " + path_ + ": " + std::strerror(errno));
+    }
+    return removed;
+  }
+
+  void Reconstruct(idx_t id, float* out) const {
+    if (memory_) {
+      memory_->reconstruct(id, out);
+      return;
+    }
+    auto it = pos_.find(id);
+    if (it == pos_.end()) throw std::runtime_error("exact copy: no place " + std::to_string(id));
+    ReadRows(it->second, 1, out);
+  }
+  // Rows [from, from + n) by position.
+  void ReconstructRange(idx_t from, idx_t n, float* out) const {
+    if (memory_) {
+      memory_->index->reconstruct_n(from, n, out);
+      return;
+    }
+    ReadRows(from, n, out);
+  }
+
+  // The k best positions that pass `sel` (null: all), by one scan: (inner product, position).
+  void Search(const float* query, idx_t k, const faiss::IDSelector* sel, float* dist,
+              idx_t* pos) const {
+    if (memory_) {
+      faiss::SearchParameters params;
+      params.sel = const_cast<faiss::IDSelector*>(sel);
+      memory_->index->search(1, query, k, dist, pos, sel ? &params : nullptr);
+      return;
+    }
+    // A min-heap of the best k, scanned in blocks of rows.
+    std::vector<std::pair<float, idx_t>> heap;
+    auto worse = [](const auto& a, const auto& b) { return a.first > b.first; };
+    constexpr idx_t kBlock = 4096;
+    std::vector<float> rows(static_cast<std::size_t>(kBlock) * dim_), scores(kBlock);
+    const idx_t total = size();
+    for (idx_t from = 0; from < total; from += kBlock) {
+      const idx_t n = std::min(kBlock, total - from);
+      ReadRows(from, n, rows.data());
+      faiss::fvec_inner_products_ny(scores.data(), query, rows.data(), dim_, n);
+      for (idx_t i = 0; i < n; ++i) {
+        if (sel && !sel->is_member(from + i)) continue;
+        if (static_cast<idx_t>(heap.size()) < k) {
+          heap.emplace_back(scores[i], from + i);
+          std::push_heap(heap.begin(), heap.end(), worse);
+        } else if (scores[i] > heap.front().first) {
+          std::pop_heap(heap.begin(), heap.end(), worse);
+          heap.back() = {scores[i], from + i};
+          std::push_heap(heap.begin(), heap.end(), worse);
+        }
+      }
+    }
+    std::sort_heap(heap.begin(), heap.end(), worse);  // best first
+    for (idx_t i = 0; i < k; ++i) {
+      dist[i] = i < static_cast<idx_t>(heap.size()) ? heap[i].first : -1e30f;
+      pos[i] = i < static_cast<idx_t>(heap.size()) ? heap[i].second : -1;
+    }
+  }
+
+  // Moves the rows to a new file at `path` (and the id maps out of FAISS); the floats leave
+  // memory.
+  void MoveToFile(const std::string& path) {
+    if (!memory_) return;
+    const int fd = ::open(path.c_str(), O_RDWR | O_CREAT | O_TRUNC | O_CLOEXEC, 0600);
+    if (fd < 0) throw std::runtime_error("exact copy: open " + path + ": " + std::strerror(errno));
+    fd_ = fd;
+    path_ = path;
+    const idx_t n = memory_->ntotal;
+    constexpr idx_t kBlock = 8192;
+    std::vector<float> rows(static_cast<std::size_t>(kBlock) * dim_);
+    try {
+      for (idx_t from = 0; from < n; from += kBlock) {
+        const idx_t m = std::min(kBlock, n - from);
+        memory_->index->reconstruct_n(from, m, rows.data());
+        WriteRows(from, m, rows.data());
+      }
+    } catch (...) {
+      ::close(fd_);
+      ::unlink(path_.c_str());
+      fd_ = -1;
+      throw;
+    }
+    ids_ = memory_->id_map;
+    pos_.reserve(ids_.size());
+    for (std::size_t i = 0; i < ids_.size(); ++i) pos_[ids_[i]] = static_cast<idx_t>(i);
+    memory_.reset();
+  }
+
+ private:
+  void WriteRows(idx_t from, idx_t n, const float* rows) const {
+    const char* p = reinterpret_cast<const char*>(rows);
+    std::size_t left = static_cast<std::size_t>(n) * row_bytes();
+    off_t at = static_cast<off_t>(from) * static_cast<off_t>(row_bytes());
+    while (left > 0) {
+      const ssize_t w = ::pwrite(fd_, p, left, at);
+      if (w < 0 && errno == EINTR) continue;
+      if (w <= 0)
+        throw std::runtime_error("exact copy: write " + path_ + ": " + std::strerror(errno));
+      p += w;
+      left -= static_cast<std::size_t>(w);
+      at += w;
+    }
+  }
+  void ReadRows(idx_t from, idx_t n, float* rows) const {
+    char* p = reinterpret_cast<char*>(rows);
+    std::size_t left = static_cast<std::size_t>(n) * row_bytes();
+    off_t at = static_cast<off_t>(from) * static_cast<off_t>(row_bytes());
+    while (left > 0) {
+      const ssize_t r = ::pread(fd_, p, left, at);
+      if (r < 0 && errno == EINTR) continue;
+      if (r <= 0)
+        throw std::runtime_error("exact copy: read " + path_ + ": " + std::strerror(errno));
+      p += r;
+      left -= static_cast<std::size_t>(r);
+      at += r;
+    }
+  }
+
+  int dim_;
+  std::unique_ptr<faiss::IndexIDMap2> memory_;  // null once in a file
+  int fd_ = -1;
+  std::string path_;
+  std::vector<idx_t> ids_;                // file: position -> id
+  std::unordered_map<idx_t, idx_t> pos_;  // file: id -> position
+};
+
 struct MapIndex::Impl {
   int dim = 0;
   MapSettings settings;
   mutable std::shared_mutex mu;
-  // Exact index: the only one for "flat"; storage and fallback for the ANN types.
-  std::unique_ptr<faiss::IndexIDMap2> exact;
-  std::unique_ptr<faiss::Index> ann;        // hnsw / ivf (wrapped in an IndexIDMap2)
+  // Exact copy: the only index of "flat"; storage, re-ranking and fallback for the ANN types.
+  std::unique_ptr<ExactCopy> exact;
+  IndexStorage storage;
+  bool bulk = false;                        // BeginBulkAdd: the ANN structure waits for EndBulkAdd
+  std::unique_ptr<faiss::Index> ann;        // hnsw (in an IndexIDMap2) / ivf (ids in its lists)
   std::unordered_set<uint64_t> tombstones;  // hnsw: deleted but still in the graph
   std::size_t trained_at = 0;               // ivf: size when last trained
   std::size_t retry_at = 0;                 // ivf: after a failed training, the size to retry at
@@ -104,6 +303,24 @@ struct MapIndex::Impl {
     return true;
   }
 
+  // An IVF map past storage.exact_in_memory_max places keeps its exact copy in the file
+  // storage.exact_file (ExactCopy::MoveToFile).
+  // A failure (the file cannot be written) keeps the copy in memory, recorded in
+  // training_error, and is not tried again.
+  void MaybeMoveExactToFile() {
+    if (exact->on_disk() || storage.exact_file.empty() || storage.exact_in_memory_max == 0 ||
+        !IvfFamily(settings.index_type) ||
+        static_cast<std::size_t>(exact->size()) <= storage.exact_in_memory_max) {
+      return;
+    }
+    try {
+      exact->MoveToFile(storage.exact_file);
+    } catch (const std::exception& e) {
+      training_error = absl::StrCat("the exact copy stays in memory: ", e.what());
+      storage.exact_in_memory_max = 0;
+    }
+  }
+
   // Rebuilds the ANN structure; a failure (FAISS throws) leaves none, so the map is searched
   // exactly, and is recorded in training_error.
   void RebuildAnnOrFallBack() {
@@ -114,22 +331,22 @@ struct MapIndex::Impl {
       ann.reset();
       tombstones.clear();
       training_error = e.what();
-      retry_at = 2 * static_cast<std::size_t>(exact->ntotal);
+      retry_at = 2 * static_cast<std::size_t>(exact->size());
     }
   }
 
   void RebuildAnn() {
     ann.reset();
     tombstones.clear();
-    const idx_t n = exact->ntotal;
+    const idx_t n = exact->size();
     if (settings.index_type == IndexType::kHnsw) {
       if (n == 0) return;
       auto* graph = new faiss::IndexHNSWFlat(dim, settings.hnsw_m, faiss::METRIC_INNER_PRODUCT);
       auto map = std::make_unique<faiss::IndexIDMap2>(graph);
       map->own_fields = true;
       std::vector<float> all(static_cast<std::size_t>(n) * dim);
-      exact->index->reconstruct_n(0, n, all.data());
-      map->add_with_ids(n, all.data(), exact->id_map.data());
+      exact->ReconstructRange(0, n, all.data());
+      map->add_with_ids(n, all.data(), exact->ids().data());
       ann = std::move(map);
       // Each vector, its level-0 links (2M) and upper levels (about 1 / M of the nodes, M
       // links each), and its id.
@@ -168,22 +385,42 @@ struct MapIndex::Impl {
           inner = pre;
         }
       }
+      std::unique_ptr<faiss::Index> owned(inner);
       ivf->nprobe = std::max(settings.index_type == IndexType::kAuto ? AutoMinNprobe(dim) : 1,
                              settings.ivf_nprobe);
-      std::vector<float> all(static_cast<std::size_t>(n) * dim);
-      exact->index->reconstruct_n(0, n, all.data());
+      const std::size_t row = static_cast<std::size_t>(dim) * sizeof(float);
       if (!reuse) {
-        // Train on at most 64 points per list (FAISS's own guidance tops out at 256).
-        const idx_t train_n = std::min<idx_t>(n, static_cast<idx_t>(nlist) * 64);
-        inner->train(train_n, all.data());
+        // Train on at most 64 points per list (FAISS's own guidance tops out at 256), and on
+        // at most 512 MB of them unless that leaves fewer than 39 per list (where FAISS's
+        // k-means warns): at 1 M places of 1,624-d, 156,000 rows (1 GB) for 4,000 lists. The
+        // rows are spread evenly over the map, not its first ones.
+        const idx_t cap = std::max<idx_t>(static_cast<idx_t>(nlist) * 39,
+                                          static_cast<idx_t>((std::size_t{512} << 20) / row));
+        const idx_t train_n = std::min<idx_t>({n, static_cast<idx_t>(nlist) * 64, cap});
+        std::vector<float> sample(static_cast<std::size_t>(train_n) * dim);
+        if (train_n == n) {
+          exact->ReconstructRange(0, n, sample.data());
+        } else {
+          for (idx_t i = 0; i < train_n; ++i)
+            exact->ReconstructRange(i * n / train_n, 1, sample.data() + i * dim);
+        }
+        owned->train(train_n, sample.data());
       }
-      auto map = std::make_unique<faiss::IndexIDMap2>(inner);
-      map->own_fields = true;
-      map->add_with_ids(n, all.data(), exact->id_map.data());
-      ann = std::move(map);
+      // The place ids go into the inverted lists themselves (IVF takes ids natively). Not an
+      // IndexIDMap2 around it: that maps positions to ids, and an IVF removal does not shift
+      // the positions of the entries left, so after a delete the map named the wrong places.
+      // Added in blocks, so that no second full copy of the descriptors is ever made.
+      constexpr idx_t kBlock = 16384;
+      std::vector<float> block(static_cast<std::size_t>(std::min(kBlock, n)) * dim);
+      for (idx_t from = 0; from < n; from += kBlock) {
+        const idx_t m = std::min(kBlock, n - from);
+        exact->ReconstructRange(from, m, block.data());
+        owned->add_with_ids(m, block.data(), exact->ids().data() + from);
+      }
+      ann = std::move(owned);
       trained_at = reuse ? kept_trained_at : static_cast<std::size_t>(n);
-      // The code, its id in the list, the id map's entry and its reverse-map node.
-      ann_bytes_per_vector = static_cast<std::size_t>(d) + 8 + 8 + 40;
+      // The code and its id in the list.
+      ann_bytes_per_vector = static_cast<std::size_t>(d) + 8;
       ann_fixed_bytes = static_cast<std::size_t>(ivf->nlist) * d * 4 +
                         (settings.pca_dim > 0 ? static_cast<std::size_t>(dim) * d * 4 : 0);
       built_at = reuse ? kept_built_at : NowSeconds();
@@ -191,7 +428,8 @@ struct MapIndex::Impl {
   }
 };
 
-absl::StatusOr<std::unique_ptr<MapIndex>> MapIndex::Create(int dim, const MapSettings& settings) {
+absl::StatusOr<std::unique_ptr<MapIndex>> MapIndex::Create(int dim, const MapSettings& settings,
+                                                           const IndexStorage& storage) {
   if (dim < 1) return absl::InvalidArgumentError(absl::StrCat("index dim ", dim));
   if (settings.index_type == IndexType::kHnsw && (settings.hnsw_m < 4 || settings.hnsw_m > 256)) {
     return absl::InvalidArgumentError(
@@ -215,9 +453,8 @@ absl::StatusOr<std::unique_ptr<MapIndex>> MapIndex::Create(int dim, const MapSet
   auto impl = std::make_unique<Impl>();
   impl->dim = dim;
   impl->settings = settings;
-  auto* flat = new faiss::IndexFlatIP(dim);
-  impl->exact = std::make_unique<faiss::IndexIDMap2>(flat);
-  impl->exact->own_fields = true;
+  impl->storage = storage;
+  impl->exact = std::make_unique<ExactCopy>(dim);
   return std::unique_ptr<MapIndex>(new MapIndex(std::move(impl)));
 }
 
@@ -258,7 +495,7 @@ absl::Status MapIndex::Add(const std::vector<uint64_t>& ids_in, const float* vec
   }
   std::vector<idx_t> fid(ids.begin(), ids.end());
   try {
-    impl_->exact->add_with_ids(static_cast<idx_t>(ids.size()), vectors, fid.data());
+    impl_->exact->Add(static_cast<idx_t>(ids.size()), vectors, fid.data());
     for (std::size_t i = 0; i < ids.size(); ++i) {
       IndexedMeta& m = impl_->meta[ids[i]];
       m = meta[i];
@@ -270,6 +507,8 @@ absl::Status MapIndex::Add(const std::vector<uint64_t>& ids_in, const float* vec
   // The exact index holds the places now; the ANN structure is an accelerator whose failure
   // falls back to exact search instead of failing the add.
   const IndexType type = impl_->settings.index_type;
+  impl_->MaybeMoveExactToFile();
+  if (impl_->bulk) return absl::OkStatus();  // EndBulkAdd builds the ANN structure
   if (type == IndexType::kHnsw) {
     if (!impl_->ann) {
       impl_->RebuildAnnOrFallBack();
@@ -281,7 +520,7 @@ absl::Status MapIndex::Add(const std::vector<uint64_t>& ids_in, const float* vec
       }
     }
   } else if (IvfFamily(type)) {
-    const std::size_t n = static_cast<std::size_t>(impl_->exact->ntotal);
+    const std::size_t n = static_cast<std::size_t>(impl_->exact->size());
     const bool due = !impl_->ann ? (n >= impl_->IvfMinPlaces() && n >= impl_->retry_at)
                                  : n >= 4 * impl_->trained_at;
     if (due) {
@@ -297,6 +536,31 @@ absl::Status MapIndex::Add(const std::vector<uint64_t>& ids_in, const float* vec
   return absl::OkStatus();
 }
 
+void MapIndex::BeginBulkAdd() {
+  std::unique_lock lock(impl_->mu);
+  impl_->bulk = true;
+}
+
+void MapIndex::EndBulkAdd() {
+  std::unique_lock lock(impl_->mu);
+  if (!impl_->bulk) return;
+  impl_->bulk = false;
+  const std::size_t n = static_cast<std::size_t>(impl_->exact->size());
+  const IndexType type = impl_->settings.index_type;
+  if (type == IndexType::kHnsw) {
+    if (n > 0) impl_->RebuildAnnOrFallBack();
+  } else if (IvfFamily(type)) {
+    const bool due = !impl_->ann ? (n >= impl_->IvfMinPlaces() && n >= impl_->retry_at)
+                                 : n >= 4 * impl_->trained_at;
+    if (due) impl_->RebuildAnnOrFallBack();
+  }
+}
+
+bool MapIndex::exact_in_file() const {
+  std::shared_lock lock(impl_->mu);
+  return impl_->exact->on_disk();
+}
+
 std::size_t MapIndex::Remove(const std::vector<uint64_t>& ids) {
   std::unique_lock lock(impl_->mu);
   std::vector<idx_t> fid;
@@ -309,7 +573,7 @@ std::size_t MapIndex::Remove(const std::vector<uint64_t>& ids) {
   }
   if (fid.empty()) return 0;
   faiss::IDSelectorBatch sel(fid.size(), fid.data());
-  const std::size_t removed = impl_->exact->remove_ids(sel);
+  const std::size_t removed = impl_->exact->Remove(fid);
   if (impl_->ann) {
     if (impl_->settings.index_type == IndexType::kHnsw) {
       // HNSW graphs cannot drop nodes: tombstone them, rebuild when a quarter is dead.
@@ -343,7 +607,7 @@ absl::StatusOr<std::vector<std::pair<uint64_t, float>>> MapIndex::Search(
     const float* query, int k, const QueryFilter& filter) const {
   std::shared_lock lock(impl_->mu);
   std::vector<std::pair<uint64_t, float>> out;
-  const idx_t total = impl_->exact->ntotal;
+  const idx_t total = impl_->exact->size();
   if (k <= 0 || total == 0) return out;
   // `rerank`: the candidates' scores are approximate (IVF's 8-bit codes); each passing one is
   // scored again from the exact copy's floats and the best k kept, so the order returned is
@@ -360,7 +624,7 @@ absl::StatusOr<std::vector<std::pair<uint64_t, float>>> MapIndex::Search(
       if (!impl_->Passes(id, filter)) continue;
       float score = dist[i];
       if (rerank) {
-        impl_->exact->reconstruct(labels[i], v.data());
+        impl_->exact->Reconstruct(labels[i], v.data());
         score = faiss::fvec_inner_product(query, v.data(), v.size());
       }
       out.emplace_back(id, score);
@@ -376,29 +640,25 @@ absl::StatusOr<std::vector<std::pair<uint64_t, float>>> MapIndex::Search(
   // neighbours are all recent) costs one scan, where over-fetching doubled up to a full sort
   // of the map (487 ms median at 100 k places, hitpr-server-bench search --descriptors).
   auto exact_filtered = [&]() {
+    const std::vector<idx_t>& ids = impl_->exact->ids();
     FilterSelector sel;
-    sel.id_map = &impl_->exact->id_map;
+    sel.id_map = &ids;
     sel.passes = [&](uint64_t id) { return impl_->Passes(id, filter); };
-    faiss::SearchParameters params;
-    params.sel = &sel;
     const idx_t fetch = std::min<idx_t>(k, total);
     std::vector<float> dist(fetch);
     std::vector<idx_t> pos(fetch);
-    impl_->exact->index->search(1, query, fetch, dist.data(), pos.data(), &params);
+    impl_->exact->Search(query, fetch, Unfiltered(filter) ? nullptr : &sel, dist.data(),
+                         pos.data());
     out.clear();
     for (idx_t i = 0; i < fetch; ++i) {
-      if (pos[i] >= 0 && static_cast<std::size_t>(pos[i]) < impl_->exact->id_map.size()) {
-        out.emplace_back(static_cast<uint64_t>(impl_->exact->id_map[pos[i]]), dist[i]);
+      if (pos[i] >= 0 && static_cast<std::size_t>(pos[i]) < ids.size()) {
+        out.emplace_back(static_cast<uint64_t>(ids[pos[i]]), dist[i]);
       }
     }
   };
   try {
     if (!impl_->ann) {
-      if (Unfiltered(filter)) {
-        run(impl_->exact.get(), std::min<idx_t>(total, k));
-      } else {
-        exact_filtered();
-      }
+      exact_filtered();
       return out;
     }
     // ANN: over-fetch for filters, from 4k + 16 candidates doubling to at most 4,096; what
@@ -422,7 +682,7 @@ absl::StatusOr<std::vector<std::pair<uint64_t, float>>> MapIndex::Search(
 
 std::size_t MapIndex::size() const {
   std::shared_lock lock(impl_->mu);
-  return static_cast<std::size_t>(impl_->exact->ntotal);
+  return static_cast<std::size_t>(impl_->exact->size());
 }
 int MapIndex::dim() const { return impl_->dim; }
 IndexType MapIndex::type() const { return impl_->settings.index_type; }
@@ -433,9 +693,9 @@ std::string MapIndex::search_kind() const {
 }
 std::size_t MapIndex::memory_bytes() const {
   std::shared_lock lock(impl_->mu);
-  const std::size_t n = static_cast<std::size_t>(impl_->exact->ntotal);
-  // The exact copy (floats, ids and the id map), the filter metadata, the ANN structure.
-  std::size_t bytes = n * (static_cast<std::size_t>(impl_->dim) * 4 + 8 + 40) + impl_->meta_bytes;
+  // The exact copy (floats, or only the id maps of a file), the filter metadata, the ANN
+  // structure.
+  std::size_t bytes = impl_->exact->memory_bytes() + impl_->meta_bytes;
   bytes += impl_->tombstones.size() * 32;
   if (impl_->ann) {
     bytes += static_cast<std::size_t>(impl_->ann->ntotal) * impl_->ann_bytes_per_vector +
@@ -474,10 +734,8 @@ struct TrainingHeader {
 std::string MapIndex::TrainingBytes() const {
   std::shared_lock lock(impl_->mu);
   if (!impl_->ann || !IvfFamily(impl_->settings.index_type)) return "";
-  const auto* map = dynamic_cast<const faiss::IndexIDMap2*>(impl_->ann.get());
-  if (!map) return "";
   try {
-    std::unique_ptr<faiss::Index> empty(faiss::clone_index(map->index));
+    std::unique_ptr<faiss::Index> empty(faiss::clone_index(impl_->ann.get()));
     empty->reset();  // the centroids and quantiser ranges stay; the lists go
     faiss::VectorIOWriter w;
     faiss::write_index(empty.get(), &w);
@@ -540,7 +798,8 @@ absl::Status MapIndex::UseTraining(const std::string& bytes) {
 
 std::vector<uint64_t> MapIndex::Ids() const {
   std::shared_lock lock(impl_->mu);
-  std::vector<uint64_t> ids(impl_->exact->id_map.begin(), impl_->exact->id_map.end());
+  const std::vector<idx_t>& all = impl_->exact->ids();
+  std::vector<uint64_t> ids(all.begin(), all.end());
   std::sort(ids.begin(), ids.end());
   return ids;
 }

@@ -9,8 +9,10 @@
 // has grown 4x since; a training can be kept across restarts: TrainingBytes / UseTraining), "auto"
 // (the default: exact until 8,192 places, where a flat scan starts to cost milliseconds, then ivf
 // probing at least 32 lists at 512-d or fewer and 16 above: AutoMinNprobe in index.cc). ANN types
-// keep an exact copy for rebuilds and for filters that the ANN candidates cannot satisfy; filtered
-// exact search tests the filter inside FAISS's scan. Thread safety: searches take a shared lock,
+// keep an exact copy for re-ranking, rebuilds and filters that the ANN candidates cannot
+// satisfy; filtered exact search tests the filter during its one scan. An IVF map past
+// IndexStorage::exact_in_memory_max places keeps that copy in a file instead (IndexStorage), so
+// that memory holds its 8-bit codes only. Thread safety: searches take a shared lock,
 // mutations an exclusive one. FAISS types stop here (pimpl).
 
 #include <cstdint>
@@ -29,9 +31,19 @@ struct IndexedMeta {
   double timestamp = 0;
 };
 
+// Where the exact copy of an IVF map ("ivf", "auto") lives: in memory up to exact_in_memory_max
+// places, then in `exact_file` (float rows, read back with pread: the kernel's page cache
+// holds what fits, outside the process). The file is a cache of the store: the index creates
+// it, and removes it when it is destroyed. Empty path or 0: always in memory.
+struct IndexStorage {
+  std::string exact_file;
+  std::size_t exact_in_memory_max = 0;
+};
+
 class MapIndex {
  public:
-  static absl::StatusOr<std::unique_ptr<MapIndex>> Create(int dim, const MapSettings& settings);
+  static absl::StatusOr<std::unique_ptr<MapIndex>> Create(int dim, const MapSettings& settings,
+                                                          const IndexStorage& storage = {});
   ~MapIndex();
 
   // `vectors`: [ids.size(), dim] unit-norm descriptors. Ids already present are skipped (so
@@ -39,6 +51,12 @@ class MapIndex {
   // value is not finite.
   absl::Status Add(const std::vector<uint64_t>& ids, const float* vectors,
                    const std::vector<IndexedMeta>& meta);
+  // Between these, Add only keeps the descriptors (and moves them to the file when due); the ANN
+  // structure is built once, by EndBulkAdd: a map loaded from the store in blocks trains once.
+  void BeginBulkAdd();
+  void EndBulkAdd();
+  // The exact copy is in its file (IndexStorage).
+  bool exact_in_file() const;
   // Removes the ids that exist; returns how many did.
   std::size_t Remove(const std::vector<uint64_t>& ids);
 

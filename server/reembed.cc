@@ -18,6 +18,7 @@
 #include "common/status.h"
 #include "common/strings.h"
 #include "pointcloud/geometry.h"
+#include "pointcloud/packed.h"
 #include "pointcloud/preprocess.h"
 #include "server/core.h"
 #include "server/metrics.h"
@@ -137,7 +138,7 @@ absl::StatusOr<std::vector<std::pair<uint64_t, std::vector<float>>>> MapCore::Re
     }
     HITPR_ASSIGN_OR_RETURN(
         pointcloud::ModelSource src,
-        pointcloud::DecodeModelSource(row.source, absl::StrCat("place ", row.id, " model source")));
+        pointcloud::UnpackModelSource(row.source, absl::StrCat("place ", row.id, " model source")));
     // The same steps as ingest: a source of another size is resampled the way the pipeline
     // resamples (for a model of another num_points), then normalised unless it is model input.
     PointCloud input = src.cloud.size() == pipeline.num_points

@@ -187,8 +187,8 @@ class Store {
                                                bool with_geometry = false) = 0;
   virtual absl::StatusOr<std::vector<PlaceRecord>> GetPlaces(const std::string& map,
                                                              const std::vector<uint64_t>& ids) = 0;
-  // The stored geometry (HPG1 bytes) of each id, in order; empty where a place has none (or
-  // was deleted meanwhile).
+  // The stored geometry (HPG3 bytes, or HPG1 / HPG2 of older places) of each id, in order; empty
+  // where a place has none (or was deleted meanwhile).
   virtual absl::StatusOr<std::vector<std::string>> GetGeometries(
       const std::string& map, const std::vector<uint64_t>& ids) = 0;
 

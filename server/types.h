@@ -45,8 +45,8 @@ struct MapSettings {
   int pca_dim = 0;  // IVF only: PCA to this many dimensions first (0 = off)
   // Keep each place's metric geometry (pointcloud/geometry.h) for loop-closure verification.
   bool store_geometry = true;
-  // Keep each place's model source (pointcloud/geometry.h, HPM1: 49 KB for 4096 points) so
-  // that the map can be re-embedded with another model (ReembedMap).
+  // Keep each place's model source (pointcloud/packed.h, HPM2: 2.9 KB of a KITTI scan through
+  // bev-disc) so that the map can be re-embedded with another model (ReembedMap).
   bool store_source = true;
   // A verified match: fitness at least this, rmse (metres) at most this.
   double verify_min_fitness = kDefaultVerifyMinFitness;
@@ -114,8 +114,8 @@ struct PlaceRecord {
   std::string idempotency_key;  // empty: none
   uint64_t content_hash = 0;    // of the input, for idempotency checks
   std::vector<float> descriptor;
-  std::string geometry;  // HPG1 bytes (pointcloud/geometry.h); empty: none stored
-  std::string source;    // HPM1 bytes (pointcloud/geometry.h): when inserting, or exported
+  std::string geometry;  // HPG3 bytes (pointcloud/packed.h; HPG1 / HPG2 stored before); empty: none
+  std::string source;  // HPM2 bytes (pointcloud/packed.h; HPM1 before): when inserting, or exported
 };
 
 struct QueryFilter {
@@ -188,8 +188,8 @@ struct PlaceInput {
   std::optional<PoseData> pose;
   Attributes attributes;
   std::string idempotency_key;
-  std::string geometry;       // with a descriptor: HPG1 bytes to keep (an import); empty: none
-  std::string source;         // with a descriptor: HPM1 bytes to keep (an import); empty: none
+  std::string geometry;       // with a descriptor: HPG1/2/3 bytes to keep (an import); empty: none
+  std::string source;         // with a descriptor: HPM1/2 bytes to keep (an import); empty: none
   std::string model_version;  // with a descriptor: the model that computed it (empty: unsaid)
 };
 

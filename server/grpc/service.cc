@@ -10,6 +10,7 @@
 #include "common/strings.h"
 #include "pointcloud/geometry.h"
 #include "pointcloud/levelling.h"
+#include "pointcloud/packed.h"
 #include "pointcloud/sensors.h"
 #include "server/grpc/decode.h"
 #include "server/grpc/ingest.h"
@@ -379,7 +380,7 @@ grpc::Status MapService::GetPlace(grpc::ServerContext* ctx, const v1::GetPlaceRe
     resp->mutable_descriptor_values()->Add(p->descriptor.begin(), p->descriptor.end());
     if (!p->geometry.empty()) {
       pointcloud::Quaternion levelling;
-      auto g = pointcloud::DecodeGeometry(p->geometry, absl::StrCat("place ", p->id, " geometry"),
+      auto g = pointcloud::UnpackGeometry(p->geometry, absl::StrCat("place ", p->id, " geometry"),
                                           &levelling);
       // A levelled place's geometry is kept in its levelled frame; the client gets it back in
       // the sensor's own frame, like every other cloud of the API.
@@ -474,7 +475,18 @@ grpc::Status MapService::ExportPlaces(grpc::ServerContext* ctx, const v1::Export
             v1::ExportedPlace out;
             ToProto(p, out.mutable_place());
             out.mutable_descriptor_values()->Add(p.descriptor.begin(), p.descriptor.end());
-            out.set_geometry(p.geometry);
+            if (!p.geometry.empty()) {
+              // The export file carries the plain layout (HPG1 / HPG2), readable without zstd.
+              auto plain =
+                  pointcloud::PlainGeometry(p.geometry, absl::StrCat("place ", p.id, " geometry"));
+              if (!plain.ok()) {
+                spdlog::error("map {}: {}", Quoted(req->map()),
+                              std::string(plain.status().message()));
+                return absl::DataLossError(
+                    absl::StrCat("place ", p.id, ": its stored geometry is damaged"));
+              }
+              out.set_geometry(std::move(*plain));
+            }
             out.set_source(p.source);
             if (!writer->Write(out))
               return absl::CancelledError("the client went away during the export");

@@ -322,6 +322,64 @@ TEST(CoreTest, ARestartKeepsTheIvfTrainingAndAnswersAsBefore) {
   EXPECT_FALSE(std::filesystem::exists(kept));
 }
 
+// Past CoreOptions::index_exact_in_memory_max places an IVF map keeps its exact copy in a file
+// of data_dir/index/: it answers as before a restart, which makes the file again from the
+// store (a stale one of a crashed process is removed), and deleting the map removes it.
+TEST(CoreTest, AnIvfMapPastTheThresholdKeepsItsExactCopyInAFile) {
+  const std::string dir = hitpr::testing::TempDir("core_exact_file");
+  CoreOptions options = Options(dir);
+  options.index_exact_in_memory_max = 1000;
+  auto vector_files = [&] {
+    int n = 0;
+    for (const auto& e : std::filesystem::directory_iterator(dir + "/index"))
+      n += e.path().extension() == ".vectors";
+    return n;
+  };
+  auto core = MapCore::Create(options);
+  ASSERT_TRUE(core.ok()) << core.status();
+  MapSettings ivf;
+  ivf.index_type = IndexType::kIvf;
+  ivf.ivf_nprobe = 2;
+  ASSERT_TRUE((*core)->CreateMap("m", ivf).ok());
+  std::vector<PlaceInput> places;
+  for (int i = 0; i < 1500; ++i) {
+    PlaceInput p;
+    p.descriptor = UnitDescriptor(i);
+    places.push_back(std::move(p));
+  }
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(60);
+  ASSERT_TRUE((*core)->AddPlaces("m", std::move(places), deadline).ok());
+  EXPECT_EQ(vector_files(), 1);
+  std::vector<std::vector<Match>> answers;
+  for (int i = 0; i < 40; ++i) {
+    auto m = (*core)->QueryByDescriptor("m", UnitDescriptor(i * 37), 5, {});
+    ASSERT_TRUE(m.ok()) << m.status();
+    ASSERT_EQ((*m)[0].place.id, static_cast<uint64_t>(i * 37 + 1));  // its own place, exactly
+    answers.push_back(*m);
+  }
+  core->reset();
+  EXPECT_EQ(vector_files(), 0);  // removed with the index
+  ASSERT_TRUE(WriteStringToFile(dir + "/index/0123.99.0.vectors", "stale").ok());
+  core = MapCore::Create(options);
+  ASSERT_TRUE(core.ok()) << core.status();
+  EXPECT_EQ(vector_files(), 1);  // the stale one gone, the map's made again
+  for (int i = 0; i < 40; ++i) {
+    auto m = (*core)->QueryByDescriptor("m", UnitDescriptor(i * 37), 5, {});
+    ASSERT_TRUE(m.ok());
+    ASSERT_EQ(m->size(), answers[i].size());
+    for (std::size_t r = 0; r < m->size(); ++r) {
+      EXPECT_EQ((*m)[r].place.id, answers[i][r].place.id) << "query " << i << " rank " << r;
+      EXPECT_FLOAT_EQ((*m)[r].score, answers[i][r].score);
+    }
+  }
+  ASSERT_TRUE((*core)->DeletePlaces("m", {38}, "").ok());
+  auto m = (*core)->QueryByDescriptor("m", UnitDescriptor(37), 1, {});
+  ASSERT_TRUE(m.ok());
+  EXPECT_NE((*m)[0].place.id, 38u);
+  ASSERT_TRUE((*core)->DeleteMap("m").ok());
+  EXPECT_EQ(vector_files(), 0);
+}
+
 // The map table on its own: one slot per name, Update's callback decides under the lock, a
 // null slot removes the map, PutAll switches several maps at once and retires what it replaces.
 TEST(MapRegistryTest, UpdateDecidesUnderTheLockAndPutAllRetiresWhatItReplaces) {

@@ -1,9 +1,11 @@
 #include "server/index.h"
 
 #include <gtest/gtest.h>
+#include <unistd.h>
 
 #include <cmath>
 #include <cstdio>
+#include <filesystem>
 #include <random>
 #include <set>
 
@@ -143,6 +145,120 @@ TEST(IndexTest, AKeptIvfTrainingGivesTheSameSearchWithoutTrainingAgain) {
     EXPECT_FALSE((*MapIndex::Create(f.d, flat))->UseTraining(bytes).ok());
     std::string damaged = bytes.substr(0, bytes.size() / 2);
     EXPECT_FALSE((*MapIndex::Create(f.d, s))->UseTraining(damaged).ok());
+  }
+}
+
+// The exact copy in a file (IndexStorage): past the threshold an IVF map answers exactly as
+// the same map with its copy in memory (same ids, same scores), filtered and unfiltered, after
+// deletes too; its file holds a row per place, memory no longer holds the floats, and the
+// file goes with the index.
+TEST(IndexTest, AnExactCopyInItsFileAnswersAsInMemory) {
+  Fixture f;
+  MapSettings s;
+  s.index_type = IndexType::kIvf;
+  s.ivf_nprobe = 4;
+  const std::string path = ::testing::TempDir() + "/exact-" + std::to_string(getpid()) + ".vectors";
+  IndexStorage storage{path, 1500};
+  auto memory = MapIndex::Create(f.d, s);
+  auto filed = MapIndex::Create(f.d, s, storage);
+  ASSERT_TRUE(memory.ok() && filed.ok());
+  // In two halves: the move to the file happens between them.
+  const std::size_t half = f.ids.size() / 2;
+  for (auto* index : {memory->get(), filed->get()}) {
+    std::vector<uint64_t> a(f.ids.begin(), f.ids.begin() + half),
+        b(f.ids.begin() + half, f.ids.end());
+    std::vector<IndexedMeta> ma(f.meta.begin(), f.meta.begin() + half),
+        mb(f.meta.begin() + half, f.meta.end());
+    ASSERT_TRUE(index->Add(a, f.base.data(), ma).ok());
+    EXPECT_FALSE(index->exact_in_file());
+    ASSERT_TRUE(index->Add(b, f.base.data() + half * f.d, mb).ok());
+  }
+  EXPECT_FALSE((*memory)->exact_in_file());
+  EXPECT_TRUE((*filed)->exact_in_file());
+  ASSERT_TRUE(std::filesystem::exists(path));
+  EXPECT_EQ(std::filesystem::file_size(path), f.ids.size() * f.d * sizeof(float));
+  EXPECT_EQ((*memory)->memory_bytes() - (*filed)->memory_bytes(),
+            f.ids.size() * f.d * sizeof(float));
+  QueryFilter odd;
+  odd.include_sessions = {"odd"};
+  QueryFilter late;  // leaves fewer than k places: the exact scan of the file fills them
+  late.min_timestamp = 1995;
+  auto compare = [&](const char* when) {
+    auto queries = RandomUnit(30, f.d, 7);
+    for (int q = 0; q < 30; ++q) {
+      for (const QueryFilter& filter : {QueryFilter{}, odd, late}) {
+        auto a = (*memory)->Search(&queries[q * f.d], 10, filter);
+        auto b = (*filed)->Search(&queries[q * f.d], 10, filter);
+        ASSERT_TRUE(a.ok() && b.ok()) << when;
+        ASSERT_EQ(*a, *b) << when << " query " << q;
+      }
+    }
+    EXPECT_EQ((*memory)->Ids(), (*filed)->Ids()) << when;
+  };
+  compare("filled");
+  // Deletes move the last rows into the holes; the answers stay the same.
+  std::vector<uint64_t> gone;
+  for (uint64_t id = 3; id <= 2000; id += 7) gone.push_back(id);
+  EXPECT_EQ((*memory)->Remove(gone), gone.size());
+  EXPECT_EQ((*filed)->Remove(gone), gone.size());
+  EXPECT_EQ(std::filesystem::file_size(path), (f.ids.size() - gone.size()) * f.d * sizeof(float));
+  compare("after deletes");
+  // A place's own descriptor finds it, with its exact score.
+  auto self_mem = (*memory)->Search(&f.base[999 * f.d], 1, {});
+  ASSERT_TRUE(self_mem.ok() && self_mem->size() == 1);
+  EXPECT_EQ((*self_mem)[0].first, 1000u) << "memory";
+  auto self = (*filed)->Search(&f.base[999 * f.d], 1, {});
+  ASSERT_TRUE(self.ok() && self->size() == 1);
+  EXPECT_EQ((*self)[0].first, 1000u);
+  EXPECT_NEAR((*self)[0].second, 1.0, 1e-5);
+  filed->reset();
+  EXPECT_FALSE(std::filesystem::exists(path));
+}
+
+TEST(IndexTest, AnExactCopyThatCannotBeWrittenStaysInMemory) {
+  Fixture f;
+  MapSettings s;
+  s.index_type = IndexType::kIvf;
+  auto index = MapIndex::Create(f.d, s, IndexStorage{"/nonexistent-dir/x.vectors", 100});
+  ASSERT_TRUE(index.ok());
+  ASSERT_TRUE((*index)->Add(f.ids, f.base.data(), f.meta).ok());
+  EXPECT_FALSE((*index)->exact_in_file());
+  EXPECT_NE((*index)->TakeTrainingError().find("the exact copy stays in memory"),
+            std::string::npos);
+  auto hits = (*index)->Search(f.base.data(), 1, {});
+  ASSERT_TRUE(hits.ok() && !hits->empty());
+  EXPECT_EQ((*hits)[0].first, 1u);
+}
+
+// A bulk load (a start-up, in blocks) trains once, at its end, and answers as one Add of
+// everything would.
+TEST(IndexTest, ABulkAddTrainsOnceAtItsEnd) {
+  Fixture f;
+  MapSettings s;
+  s.index_type = IndexType::kIvf;
+  s.ivf_nprobe = 4;
+  auto bulk = MapIndex::Create(f.d, s);
+  auto whole = MapIndex::Create(f.d, s);
+  ASSERT_TRUE(bulk.ok() && whole.ok());
+  ASSERT_TRUE((*whole)->Add(f.ids, f.base.data(), f.meta).ok());
+  (*bulk)->BeginBulkAdd();
+  for (std::size_t from = 0; from < f.ids.size(); from += 300) {
+    const std::size_t to = std::min(f.ids.size(), from + 300);
+    std::vector<uint64_t> ids(f.ids.begin() + from, f.ids.begin() + to);
+    std::vector<IndexedMeta> meta(f.meta.begin() + from, f.meta.begin() + to);
+    ASSERT_TRUE((*bulk)->Add(ids, f.base.data() + from * f.d, meta).ok());
+    EXPECT_FALSE((*bulk)->trained_ann());  // 1,024 places passed: still no training
+  }
+  EXPECT_EQ((*bulk)->search_kind(), "exact");
+  (*bulk)->EndBulkAdd();
+  EXPECT_TRUE((*bulk)->trained_ann());
+  // Trained on the same places, once: the same training, so the same answers.
+  EXPECT_EQ((*bulk)->TrainingBytes().substr(32),
+            (*whole)->TrainingBytes().substr(32));  // past the header
+  auto queries = RandomUnit(20, f.d, 8);
+  for (int q = 0; q < 20; ++q) {
+    EXPECT_EQ(*(*bulk)->Search(&queries[q * f.d], 10, {}),
+              *(*whole)->Search(&queries[q * f.d], 10, {}));
   }
 }
 

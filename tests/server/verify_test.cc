@@ -10,6 +10,7 @@
 
 #include "pointcloud/geometry.h"
 #include "pointcloud/levelling.h"
+#include "pointcloud/packed.h"
 #include "pointcloud/registration.h"
 #include "pointcloud/synthetic.h"
 #include "server/core.h"
@@ -159,10 +160,11 @@ TEST_F(VerifyTest, TheRightPlaceIsVerifiedFirstWithItsRelativePoseAtAnyHeading) 
   EXPECT_EQ((*again)[0].verification, Verification::kVerified);
   auto place = core->GetPlace("m", ids[4], false, true);
   ASSERT_TRUE(place.ok());
-  EXPECT_LE(place->geometry.size(), 24u * 1024);
-  auto g = pointcloud::DecodeGeometry(place->geometry, "place");
+  EXPECT_EQ(place->geometry.substr(0, 4), "HPG3");  // kept packed
+  auto g = pointcloud::UnpackGeometry(place->geometry, "place");
   ASSERT_TRUE(g.ok()) << g.status();
   EXPECT_GT(g->size(), 500u);
+  EXPECT_LT(place->geometry.size(), 12 + 6 * g->size());  // smaller than the plain layout
 }
 
 // A handheld or legged sensor: every scan tilted (roll and pitch up to 18 degrees). On a map
@@ -253,7 +255,9 @@ TEST_F(VerifyTest, TiltedScansAreVerifiedInSixDegreesOnALevelledMap) {
   check(*core);
   auto place = core->GetPlace("six", ids["six"][4], false, true);
   ASSERT_TRUE(place.ok());
-  EXPECT_EQ(place->geometry.substr(0, 4), "HPG2");  // stored with its levelling rotation
+  pointcloud::Quaternion stored_levelling;
+  ASSERT_TRUE(pointcloud::UnpackGeometry(place->geometry, "six", &stored_levelling).ok());
+  EXPECT_NE(stored_levelling, pointcloud::kIdentityRotation);  // kept with its levelling rotation
   // The 4-degree map registers the tilted scans as they are: whatever it verifies, its pose
   // has no roll or pitch, so it is never the truth.
   for (const Planar& q : queries) {
