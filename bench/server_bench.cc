@@ -28,7 +28,7 @@
 //       the write being applied on the other (p50, p99), idle and under ingest
 //       (scripts/replica-bench.sh runs it on a throwaway PostgreSQL)
 //   hitpr-server-bench scale [--places 100000] [--checkpoint default] [--descriptors F.npy]
-//       [--queries 200] [--scans DIR] [--pipeline bev-disc]
+//       [--queries 200] [--scans DIR] [--pipeline bev-disc] [--skip-snapshot]
 //       one map of that many places of the model's descriptor (real rows of F.npy, each place
 //       one of them plus noise; random unit vectors without it), each with the packed geometry
 //       and model source that a cloud ingest keeps, of one of 200 scans of DIR (synthetic
@@ -450,7 +450,7 @@ std::vector<StoredPayload> PayloadPool(const std::string& dir, const std::string
 }
 
 int Scale(const std::string& checkpoint, int places, const std::string& npy, int queries,
-          const std::string& scans, const std::string& pipeline) {
+          const std::string& scans, const std::string& pipeline, bool skip_snapshot) {
   using namespace hitpr::server;
   const std::string root = "/tmp/hitpr-bench-scale-" + std::to_string(getpid());
   auto options = [&](const std::string& dir) {
@@ -571,6 +571,7 @@ int Scale(const std::string& checkpoint, int places, const std::string& npy, int
     }
   }
   const uint64_t disk = DiskBytes(root + "/a");
+  const uint64_t index_disk = DiskBytes(root + "/a/index");  // the exact copy's file, the training
   std::vector<double> best(queries, 1e30);
   std::vector<uint64_t> exact(queries, 0);
   for (int i = 0; i < places; ++i) {
@@ -601,11 +602,26 @@ int Scale(const std::string& checkpoint, int places, const std::string& npy, int
     std::this_thread::sleep_for(std::chrono::milliseconds(20));
   }
   const double start_s = Ms(t_start, Clock::now()) / 1e3;
-  const auto t_snap = Clock::now();
-  auto snap = (*again)->CreateSnapshot("");
-  const double snap_s = Ms(t_snap, Clock::now()) / 1e3;
-  double restore_s = 0;
+  // The restarted map: its memory, and the same queries again.
+  const double rss_restarted = ResidentMiB().first;
+  std::vector<double> lat2;
+  int same2 = 0;
+  for (int rep = 0; rep < 2; ++rep) {
+    lat2.clear();
+    same2 = 0;
+    for (int q = 0; q < queries; ++q) {
+      const auto t0 = Clock::now();
+      auto m = (*again)->QueryByDescriptor("m", qs[q], 1, {});
+      lat2.push_back(Ms(t0, Clock::now()));
+      same2 += m.ok() && !m->empty() && (*m)[0].place.id == exact[q];
+    }
+  }
+  double snap_s = 0, restore_s = 0;
   uint64_t snap_bytes = 0;
+  const auto t_snap = Clock::now();
+  auto snap = skip_snapshot ? absl::StatusOr<SnapshotInfo>(absl::CancelledError("skipped"))
+                            : (*again)->CreateSnapshot("");
+  snap_s = Ms(t_snap, Clock::now()) / 1e3;
   if (snap.ok()) {
     snap_bytes = snap->bytes;
     auto b = MapCore::Create(options("b"));
@@ -614,7 +630,7 @@ int Scale(const std::string& checkpoint, int places, const std::string& npy, int
                     : absl::StatusOr<RestoreResult>(b.status());
     restore_s = Ms(t0, Clock::now()) / 1e3;
     if (!r.ok()) std::fprintf(stderr, "restore: %s\n", r.status().ToString().c_str());
-  } else {
+  } else if (!skip_snapshot) {
     std::fprintf(stderr, "snapshot: %s\n", snap.status().ToString().c_str());
   }
   std::printf(
@@ -630,14 +646,23 @@ int Scale(const std::string& checkpoint, int places, const std::string& npy, int
       "  resident: %.0f MiB before the fill, %.0f MiB after it (peak %.0f MiB); index %s, "
       "%.0f MiB\n",
       rss0, rss1, hwm1, search_kind.c_str(), index_mib);
-  std::printf("  disk: %.2f GiB, %.1f KB per place\n", disk / 1073741824.0, disk / 1000.0 / places);
+  std::printf(
+      "  disk: %.2f GiB, %.1f KB per place (the store %.1f KB, data_dir/index %.1f KB: the IVF "
+      "training and the exact copy's file)\n",
+      disk / 1073741824.0, disk / 1000.0 / places, (disk - index_disk) / 1000.0 / places,
+      index_disk / 1000.0 / places);
   std::printf(
       "  search (k 1, %d queries): p50 %.2f ms, p99 %.2f ms; top-1 = exact top-1 on %d "
       "(%.1f %%), = the place it was made from on %d\n",
       queries, Median(lat), Pct(lat, 0.99), same, 100.0 * same / queries, own);
-  std::printf("  restart to answering: %.1f s\n", start_s);
-  std::printf("  snapshot %.1f s (%.2f GiB), restore %.1f s\n", snap_s, snap_bytes / 1073741824.0,
-              restore_s);
+  std::printf(
+      "  restart to answering: %.1f s; then resident %.0f MiB, search p50 %.2f ms, p99 %.2f ms, "
+      "top-1 = exact top-1 on %d\n",
+      start_s, rss_restarted, Median(lat2), Pct(lat2, 0.99), same2);
+  if (!skip_snapshot) {
+    std::printf("  snapshot %.1f s (%.2f GiB), restore %.1f s\n", snap_s, snap_bytes / 1073741824.0,
+                restore_s);
+  }
   again->reset();
   std::filesystem::remove_all(root);
   return 0;
@@ -953,6 +978,9 @@ int main(int argc, char** argv) {
                     "geometry the places keep (default: synthetic street scans)");
   scale->add_option("--pipeline", pipeline, "the map's pipeline (what the CLI picks for HDL-64)")
       ->capture_default_str();
+  bool skip_snapshot = false;
+  scale->add_flag("--skip-snapshot", skip_snapshot,
+                  "no snapshot and restore (they need twice the store's disk again)");
   app.add_option("--threads", threads, "compute threads (0 = all)");
   CLI11_PARSE(app, argc, argv);
   hitpr::model::SetComputeThreads(threads);
@@ -960,7 +988,7 @@ int main(int argc, char** argv) {
   if (*life) return Lifecycle(config, places, geometry_points, source_points, repeats);
   if (*reembed) return Reembed(config, places, repeats);
   if (*scale) {
-    return Scale(checkpoint, places, descriptors, queries, scans, pipeline);
+    return Scale(checkpoint, places, descriptors, queries, scans, pipeline, skip_snapshot);
   }
   if (*replicas) return Replicas(config, store, places, geometry_points, samples, repeats);
   if (!descriptors.empty()) return SearchReal(descriptors, fill_to, queries, exclude_recent);

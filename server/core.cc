@@ -404,7 +404,33 @@ void MapCore::LoadKeptTraining(MapIndex& index, const std::string& map,
   if (auto s = index.UseTraining(bytes->substr(at)); !s.ok()) {
     spdlog::warn("map {}: {}: {}; the index trains again", Quoted(map), path,
                  std::string(s.message()));
+    return;
   }
+  // The places' lists under that training, as the last clean stop left them.
+  const std::string lists = ListsPath(map);
+  if (!std::filesystem::exists(lists)) return;
+  auto kept = ReadFileToString(lists);
+  at = 0;
+  if (!kept.ok() || !ReadField(*kept, at, &name) || !ReadField(*kept, at, &version) ||
+      name != map || version != model_version) {
+    return;
+  }
+  if (auto s = index.UseListAssignments(kept->substr(at)); !s.ok()) {
+    spdlog::info("map {}: {}: {}; the places' lists are searched again", Quoted(map), lists,
+                 std::string(s.message()));
+  }
+}
+
+std::string MapCore::ListsPath(const std::string& map) const {
+  std::string path = TrainingPath(map);
+  return path.substr(0, path.size() - std::string(".training").size()) + ".lists";
+}
+
+void MapCore::KeepListAssignments(MapEntry& entry) const {
+  if (!entry.index || !entry.model) return;
+  const std::string lists = entry.index->ListAssignmentBytes();
+  if (lists.empty()) return;
+  WriteKept(ListsPath(entry.record.name), entry, entry.model->extractor().model_version(), lists);
 }
 
 void MapCore::KeepTraining(MapEntry& entry, const std::string& model_version) const {
@@ -412,11 +438,15 @@ void MapCore::KeepTraining(MapEntry& entry, const std::string& model_version) co
   if (at <= 0 || entry.kept_training_at.exchange(at) == at) return;  // none, or kept already
   const std::string index = entry.index->TrainingBytes();
   if (index.empty()) return;
+  WriteKept(TrainingPath(entry.record.name), entry, model_version, index);
+}
+
+void MapCore::WriteKept(const std::string& path, const MapEntry& entry,
+                        const std::string& model_version, const std::string& payload) const {
   std::string out;
   AppendField(out, entry.record.name);
   AppendField(out, model_version);
-  out += index;
-  const std::string path = TrainingPath(entry.record.name);
+  out += payload;
   std::error_code ec;
   std::filesystem::create_directories(options_.data_dir + "/index", ec);
   // Its own temporary name: two writers of two trainings never share one (the rename is atomic;
@@ -424,7 +454,7 @@ void MapCore::KeepTraining(MapEntry& entry, const std::string& model_version) co
   static std::atomic<uint64_t> serial{0};
   const std::string tmp = absl::StrCat(path, ".", serial.fetch_add(1), ".tmp");
   if (auto s = WriteStringToFile(tmp, out); !s.ok()) {
-    spdlog::warn("map {}: keeping the index training: {}", Quoted(entry.record.name),
+    spdlog::warn("map {}: keeping {}: {}", Quoted(entry.record.name), path,
                  std::string(s.message()));
     return;
   }
@@ -460,6 +490,11 @@ MapCore::~MapCore() {
   if (jobs_) jobs_->Stop();
   // Before any member goes: the follower's thread applies changes to the maps.
   follower_.reset();
+  // Each IVF map's list of every place, so that the next start need not search the centroids
+  // for them (a start-up of a million places: most of its time).
+  for (const MapRegistry::Entry& e : registry_.All()) {
+    if (e && e->unavailable.empty()) KeepListAssignments(*e);
+  }
 }
 
 int MapCore::descriptor_dim() const { return models_[0]->extractor().dim(); }
@@ -555,6 +590,7 @@ absl::StatusOr<uint64_t> MapCore::DeleteMap(const std::string& name, uint64_t* s
   }));
   std::error_code ec;
   std::filesystem::remove(TrainingPath(name), ec);
+  std::filesystem::remove(ListsPath(name), ec);
   return n;
 }
 

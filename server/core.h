@@ -247,6 +247,15 @@ class MapCore {
   // places: a file of its own in data_dir/index/ (server/index.h, IndexStorage).
   IndexStorage IndexStorageFor(const std::string& map) const;
   void KeepTraining(MapEntry& entry, const std::string& model_version) const;
+  // Beside the training: data_dir/index/<hash>.lists, the inverted list of every place
+  // (MapIndex::ListAssignmentBytes), written at a clean stop and handed to the index with the
+  // training it was made under (a start then adds the stored descriptors to those lists
+  // without searching the centroids; a place added since, after a kill, is searched).
+  std::string ListsPath(const std::string& map) const;
+  void KeepListAssignments(MapEntry& entry) const;
+  // `payload` after the map's name and model version, written to `path` atomically.
+  void WriteKept(const std::string& path, const MapEntry& entry, const std::string& model_version,
+                 const std::string& payload) const;
   absl::StatusOr<std::shared_ptr<MapEntry>> FindMap(const std::string& name) const;  // serving maps
   absl::StatusOr<std::shared_ptr<MapEntry>> FindMapEvenUnavailable(const std::string& name) const;
   // The model input of a request's cloud; `geometry` (when not null) receives its metric

@@ -12,6 +12,7 @@
 #include <faiss/impl/IDSelector.h>
 #include <faiss/impl/io.h>
 #include <faiss/index_io.h>
+#include <faiss/invlists/InvertedLists.h>
 #include <faiss/utils/distances.h>
 #include <fcntl.h>
 #include <unistd.h>
@@ -271,6 +272,9 @@ struct MapIndex::Impl {
   std::size_t kept_trained_at = 0;
   double kept_built_at = 0;
   double built_at = 0;  // unix seconds of the last ANN (re)build; 0: none
+  // The inverted list of each place under the kept training (UseListAssignments), sorted by
+  // id: a build from that training takes them instead of searching the centroids again.
+  std::vector<std::pair<idx_t, idx_t>> kept_lists;
   // The ANN structure's bytes: per vector it holds, and fixed (centroids, PCA matrix).
   std::size_t ann_bytes_per_vector = 0, ann_fixed_bytes = 0;
   std::unordered_map<uint64_t, IndexedMeta> meta;
@@ -412,10 +416,48 @@ struct MapIndex::Impl {
       // Added in blocks, so that no second full copy of the descriptors is ever made.
       constexpr idx_t kBlock = 16384;
       std::vector<float> block(static_cast<std::size_t>(std::min(kBlock, n)) * dim);
+      // A kept training's list of each place (UseListAssignments): no centroid search for
+      // the places it names, which at a million places is most of a start's time.
+      const bool assigned = reuse && settings.pca_dim == 0 && !kept_lists.empty();
+      std::vector<idx_t> lists;
       for (idx_t from = 0; from < n; from += kBlock) {
         const idx_t m = std::min(kBlock, n - from);
         exact->ReconstructRange(from, m, block.data());
-        owned->add_with_ids(m, block.data(), exact->ids().data() + from);
+        const idx_t* ids = exact->ids().data() + from;
+        if (!assigned) {
+          owned->add_with_ids(m, block.data(), ids);
+          continue;
+        }
+        lists.assign(static_cast<std::size_t>(m), -1);
+        std::vector<idx_t> missing;
+        for (idx_t i = 0; i < m; ++i) {
+          auto it = std::lower_bound(kept_lists.begin(), kept_lists.end(),
+                                     std::make_pair(ids[i], idx_t{-1}));
+          if (it != kept_lists.end() && it->first == ids[i]) {
+            lists[i] = it->second;
+          } else {
+            missing.push_back(i);
+          }
+        }
+        if (!missing.empty()) {
+          std::vector<float> rows(missing.size() * static_cast<std::size_t>(dim));
+          for (std::size_t k = 0; k < missing.size(); ++k)
+            std::copy_n(block.data() + missing[k] * dim, dim, rows.data() + k * dim);
+          std::vector<idx_t> got(missing.size());
+          ivf->quantizer->assign(static_cast<idx_t>(missing.size()), rows.data(), got.data());
+          for (std::size_t k = 0; k < missing.size(); ++k) lists[missing[k]] = got[k];
+        }
+        ivf->add_core(m, block.data(), ids, lists.data());
+      }
+      kept_lists.clear();
+      kept_lists.shrink_to_fit();
+      // The lists grew by doubling while they were filled: give back what they do not use
+      // (up to half of the codes' memory), so that a loaded map holds what it needs.
+      if (auto* array = dynamic_cast<faiss::ArrayInvertedLists*>(ivf->invlists)) {
+        for (std::size_t l = 0; l < array->nlist; ++l) {
+          array->codes[l].shrink_to_fit();
+          array->ids[l].shrink_to_fit();
+        }
       }
       ann = std::move(owned);
       trained_at = reuse ? kept_trained_at : static_cast<std::size_t>(n);
@@ -793,6 +835,90 @@ absl::Status MapIndex::UseTraining(const std::string& bytes) {
   impl_->kept_training = std::move(index);
   impl_->kept_trained_at = h.trained_at;
   impl_->kept_built_at = h.built_at;
+  return absl::OkStatus();
+}
+
+namespace {
+// The header of MapIndex::ListAssignmentBytes: magic, the training it belongs to (trained_at,
+// built_at), the pair count; then (uint64 id, uint32 list) pairs sorted by id.
+constexpr char kListsMagic[4] = {'H', 'P', 'L', '1'};
+struct ListsHeader {
+  char magic[4];
+  uint32_t reserved;
+  uint64_t trained_at;
+  double built_at;
+  uint64_t count;
+};
+}  // namespace
+
+std::string MapIndex::ListAssignmentBytes() const {
+  std::shared_lock lock(impl_->mu);
+  if (!impl_->ann || !IvfFamily(impl_->settings.index_type) || impl_->settings.pca_dim > 0)
+    return "";
+  const auto* ivf = dynamic_cast<const faiss::IndexIVF*>(impl_->ann.get());
+  if (!ivf) return "";
+  std::vector<std::pair<uint64_t, uint32_t>> pairs;
+  pairs.reserve(static_cast<std::size_t>(ivf->ntotal));
+  for (std::size_t l = 0; l < ivf->nlist; ++l) {
+    const std::size_t size = ivf->invlists->list_size(l);
+    faiss::InvertedLists::ScopedIds ids(ivf->invlists, l);
+    for (std::size_t k = 0; k < size; ++k)
+      pairs.emplace_back(static_cast<uint64_t>(ids[k]), static_cast<uint32_t>(l));
+  }
+  std::sort(pairs.begin(), pairs.end());
+  ListsHeader h{};
+  std::memcpy(h.magic, kListsMagic, 4);
+  h.trained_at = impl_->trained_at;
+  h.built_at = impl_->built_at;
+  h.count = pairs.size();
+  std::string out(sizeof(h) + 12 * pairs.size(), '\0');
+  std::memcpy(out.data(), &h, sizeof(h));
+  char* at = out.data() + sizeof(h);
+  for (const auto& [id, list] : pairs) {
+    std::memcpy(at, &id, 8);
+    std::memcpy(at + 8, &list, 4);
+    at += 12;
+  }
+  return out;
+}
+
+absl::Status MapIndex::UseListAssignments(const std::string& bytes) {
+  ListsHeader h{};
+  if (bytes.size() < sizeof(h)) {
+    return absl::InvalidArgumentError(absl::StrCat("list assignments: ", bytes.size(), " bytes"));
+  }
+  std::memcpy(&h, bytes.data(), sizeof(h));
+  if (std::memcmp(h.magic, kListsMagic, 4) != 0 || bytes.size() != sizeof(h) + 12 * h.count) {
+    return absl::InvalidArgumentError("list assignments: not an HPL1 file of its stated size");
+  }
+  std::unique_lock lock(impl_->mu);
+  const auto* ivf = impl_->kept_training
+                        ? dynamic_cast<const faiss::IndexIVF*>(impl_->kept_training.get())
+                        : nullptr;
+  if (!ivf || h.trained_at != impl_->kept_trained_at || h.built_at != impl_->kept_built_at) {
+    return absl::InvalidArgumentError(
+        "list assignments: not of the kept training (UseTraining first, with the training they "
+        "were made under)");
+  }
+  std::vector<std::pair<idx_t, idx_t>> lists(static_cast<std::size_t>(h.count));
+  const char* at = bytes.data() + sizeof(h);
+  for (auto& [id, list] : lists) {
+    uint64_t i;
+    uint32_t l;
+    std::memcpy(&i, at, 8);
+    std::memcpy(&l, at + 8, 4);
+    at += 12;
+    if (l >= ivf->nlist) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("list assignments: list ", l, " of an index of ", ivf->nlist));
+    }
+    id = static_cast<idx_t>(i);
+    list = static_cast<idx_t>(l);
+  }
+  if (!std::is_sorted(lists.begin(), lists.end())) {
+    return absl::InvalidArgumentError("list assignments: not sorted by id");
+  }
+  impl_->kept_lists = std::move(lists);
   return absl::OkStatus();
 }
 

@@ -89,6 +89,14 @@ class MapIndex {
   // made; the search is then the one the training gave before the restart. InvalidArgument
   // (and nothing kept) when the bytes are not a training of this index's type and sizes.
   absl::Status UseTraining(const std::string& bytes);
+  // The inverted list each place is in, under the current IVF training (no PCA), as bytes to
+  // keep across restarts; empty where there is none. UseListAssignments, after UseTraining of
+  // the training they were made under, lets the next build put those places in those lists
+  // without searching the centroids (what a fresh search would give: the same training, the
+  // same descriptors); places it does not name are searched as before, and ones it names that
+  // are gone are ignored. InvalidArgument (nothing kept) for bytes of another training.
+  std::string ListAssignmentBytes() const;
+  absl::Status UseListAssignments(const std::string& bytes);
 
  private:
   struct Impl;

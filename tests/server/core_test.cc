@@ -359,6 +359,10 @@ TEST(CoreTest, AnIvfMapPastTheThresholdKeepsItsExactCopyInAFile) {
   }
   core->reset();
   EXPECT_EQ(vector_files(), 0);  // removed with the index
+  int lists = 0;                 // the places' lists, kept at the stop for the next start
+  for (const auto& e : std::filesystem::directory_iterator(dir + "/index"))
+    lists += e.path().extension() == ".lists";
+  EXPECT_EQ(lists, 1);
   ASSERT_TRUE(WriteStringToFile(dir + "/index/0123.99.0.vectors", "stale").ok());
   core = MapCore::Create(options);
   ASSERT_TRUE(core.ok()) << core.status();

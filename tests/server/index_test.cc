@@ -5,6 +5,7 @@
 
 #include <cmath>
 #include <cstdio>
+#include <cstring>
 #include <filesystem>
 #include <random>
 #include <set>
@@ -260,6 +261,58 @@ TEST(IndexTest, ABulkAddTrainsOnceAtItsEnd) {
     EXPECT_EQ(*(*bulk)->Search(&queries[q * f.d], 10, {}),
               *(*whole)->Search(&queries[q * f.d], 10, {}));
   }
+}
+
+// The places' lists kept with the training: a fresh index given both puts every place in its
+// list without searching the centroids and answers exactly as the trained one; lists it does
+// not name (a place added since) are searched; lists of another training are refused; and
+// they are really used (lists that put every place in one list answer otherwise).
+TEST(IndexTest, KeptListAssignmentsBuildTheSameIndexWithoutSearchingTheCentroids) {
+  Fixture f;
+  MapSettings s;
+  s.index_type = IndexType::kIvf;
+  s.ivf_nprobe = 4;
+  auto trained = MapIndex::Create(f.d, s);
+  ASSERT_TRUE((*trained)->Add(f.ids, f.base.data(), f.meta).ok());
+  const std::string training = (*trained)->TrainingBytes();
+  const std::string lists = (*trained)->ListAssignmentBytes();
+  ASSERT_EQ(lists.size(), 32 + 12 * f.ids.size());
+  auto queries = RandomUnit(40, f.d, 11);
+  auto answers = [&](MapIndex& index) {
+    std::vector<std::vector<std::pair<uint64_t, float>>> out;
+    for (int q = 0; q < 40; ++q) out.push_back(*index.Search(&queries[q * f.d], 10, {}));
+    return out;
+  };
+  const auto want = answers(**trained);
+  // The lists name the first 1,900 places only: the last 100 are searched.
+  std::string partial = lists.substr(0, 32 + 12 * 1900);
+  const uint64_t count = 1900;
+  std::memcpy(partial.data() + 24, &count, 8);
+  for (const std::string& kept : {lists, partial}) {
+    auto restarted = MapIndex::Create(f.d, s);
+    ASSERT_TRUE((*restarted)->UseTraining(training).ok());
+    ASSERT_TRUE((*restarted)->UseListAssignments(kept).ok());
+    ASSERT_TRUE((*restarted)->Add(f.ids, f.base.data(), f.meta).ok());
+    EXPECT_EQ(answers(**restarted), want);
+    EXPECT_EQ((*restarted)->ListAssignmentBytes(), lists);
+  }
+  // Every place in list 0: another index, other answers (the lists were used).
+  std::string one = lists;
+  for (std::size_t i = 0; i < f.ids.size(); ++i) std::memset(one.data() + 32 + 12 * i + 8, 0, 4);
+  auto lumped = MapIndex::Create(f.d, s);
+  ASSERT_TRUE((*lumped)->UseTraining(training).ok());
+  ASSERT_TRUE((*lumped)->UseListAssignments(one).ok());
+  ASSERT_TRUE((*lumped)->Add(f.ids, f.base.data(), f.meta).ok());
+  EXPECT_NE(answers(**lumped), want);
+  // Without the training they were made under, or damaged: refused.
+  auto bare = MapIndex::Create(f.d, s);
+  EXPECT_EQ((*bare)->UseListAssignments(lists).code(), absl::StatusCode::kInvalidArgument);
+  ASSERT_TRUE((*bare)->UseTraining(training).ok());
+  EXPECT_FALSE((*bare)->UseListAssignments(lists.substr(0, lists.size() - 1)).ok());
+  std::string far = lists;
+  const uint32_t big = 1u << 30;
+  std::memcpy(far.data() + 32 + 8, &big, 4);
+  EXPECT_FALSE((*bare)->UseListAssignments(far).ok());
 }
 
 TEST(IndexTest, IvfAndHnswRecallAgainstExact) {
