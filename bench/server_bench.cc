@@ -28,7 +28,7 @@
 //       the write being applied on the other (p50, p99), idle and under ingest
 //       (scripts/replica-bench.sh runs it on a throwaway PostgreSQL)
 //   hitpr-server-bench scale [--places 100000] [--checkpoint default] [--descriptors F.npy]
-//       [--queries 200] [--scans DIR] [--pipeline bev-disc] [--skip-snapshot]
+//       [--queries 200] [--scans DIR] [--pipeline bev-disc] [--skip-snapshot] [--pca-dim 0]
 //       one map of that many places of the model's descriptor (real rows of F.npy, each place
 //       one of them plus noise; random unit vectors without it), each with the packed geometry
 //       and model source that a cloud ingest keeps, of one of 200 scans of DIR (synthetic
@@ -450,7 +450,7 @@ std::vector<StoredPayload> PayloadPool(const std::string& dir, const std::string
 }
 
 int Scale(const std::string& checkpoint, int places, const std::string& npy, int queries,
-          const std::string& scans, const std::string& pipeline, bool skip_snapshot) {
+          const std::string& scans, const std::string& pipeline, bool skip_snapshot, int pca_dim) {
   using namespace hitpr::server;
   const std::string root = "/tmp/hitpr-bench-scale-" + std::to_string(getpid());
   auto options = [&](const std::string& dir) {
@@ -510,6 +510,7 @@ int Scale(const std::string& checkpoint, int places, const std::string& npy, int
   payload_bytes /= payloads.size();
   MapSettings settings;
   if (auto p = ParsePipeline(pipeline, "--pipeline"); p.ok()) settings.pipeline = *p;
+  settings.pca_dim = pca_dim;
   (void)(*core)->CreateMap("m", settings);
   const double rss0 = ResidentMiB().first;
   std::vector<double> group_rate;  // places/s of each group of 500
@@ -979,6 +980,9 @@ int main(int argc, char** argv) {
   scale->add_option("--pipeline", pipeline, "the map's pipeline (what the CLI picks for HDL-64)")
       ->capture_default_str();
   bool skip_snapshot = false;
+  int pca_dim = 0;
+  scale->add_option("--pca-dim", pca_dim, "the map's pca_dim (IVF codes after PCA; 0: off)")
+      ->capture_default_str();
   scale->add_flag("--skip-snapshot", skip_snapshot,
                   "no snapshot and restore (they need twice the store's disk again)");
   app.add_option("--threads", threads, "compute threads (0 = all)");
@@ -988,7 +992,7 @@ int main(int argc, char** argv) {
   if (*life) return Lifecycle(config, places, geometry_points, source_points, repeats);
   if (*reembed) return Reembed(config, places, repeats);
   if (*scale) {
-    return Scale(checkpoint, places, descriptors, queries, scans, pipeline, skip_snapshot);
+    return Scale(checkpoint, places, descriptors, queries, scans, pipeline, skip_snapshot, pca_dim);
   }
   if (*replicas) return Replicas(config, store, places, geometry_points, samples, repeats);
   if (!descriptors.empty()) return SearchReal(descriptors, fill_to, queries, exclude_recent);

@@ -345,6 +345,10 @@ CLI::App* AddMapIoCommands(CLI::App& app, MapIoArgs& a) {
       ->check(CLI::IsMember({4u, 6u}));
   a.sensors = map->add_subcommand("sensors", "List the sensor profiles and what each sets");
   a.create->add_option("--index", a.index_type, "auto|flat|ivf|hnsw (default: the server's)");
+  a.create->add_option("--pca-dim", a.pca_dim,
+                       "IVF maps: their 8-bit codes after PCA to this many dimensions, 128 "
+                       "candidates re-ranked exactly (docs/benchmarks.md, \"Scale\"; default 0: "
+                       "off)");
   a.exp =
       map->add_subcommand("export", "Write a map's places, descriptors and geometry to a folder");
   a.exp->add_option("--map", a.map, "map name")->required();
@@ -375,6 +379,7 @@ int Create(MapClient& client, const MapIoArgs& a) {
     settings.set_pipeline(ModelBevPipeline(client));
   }
   if (!a.index_type.empty()) settings.set_index_type(a.index_type);
+  settings.set_pca_dim(a.pca_dim);
   settings.set_verify_dof(a.verify_dof);
   auto created = client.CreateMap(a.map, settings);
   if (!created.ok()) {

@@ -47,6 +47,12 @@ constexpr std::size_t kAutoIvfAt = 8192;
 // 200/200 real revisit queries, where 32 took 5.3 ms (docs/benchmarks.md, "Search").
 int AutoMinNprobe(int dim) { return dim > 512 ? 16 : 32; }
 
+// Candidates re-ranked from the exact copy when the IVF codes come after PCA: at 100 k places
+// of the 1,624-d descriptor with pca_dim 512, the 20 of 4k + 16 gave the exact top-1 on 184 of
+// 200 queries, 128 on 199 (as without PCA), at 2.0 ms median against 4.9 ms without PCA
+// (hitpr-server-bench scale --pca-dim 512; docs/benchmarks.md, "Scale").
+constexpr idx_t kPcaRerank = 128;
+
 bool IvfFamily(IndexType type) { return type == IndexType::kIvf || type == IndexType::kAuto; }
 
 double NowSeconds() {
@@ -327,9 +333,11 @@ struct MapIndex::Impl {
 
   // Rebuilds the ANN structure; a failure (FAISS throws) leaves none, so the map is searched
   // exactly, and is recorded in training_error.
-  void RebuildAnnOrFallBack() {
+  // `fitted`: the lists give back their growth slack afterwards (a bulk load, after which a map
+  // mostly answers; a map growing by Adds would only grow them again, by doubling).
+  void RebuildAnnOrFallBack(bool fitted = false) {
     try {
-      RebuildAnn();
+      RebuildAnn(fitted);
       retry_at = 0;
     } catch (const std::exception& e) {
       ann.reset();
@@ -339,7 +347,7 @@ struct MapIndex::Impl {
     }
   }
 
-  void RebuildAnn() {
+  void RebuildAnn(bool fitted) {
     ann.reset();
     tombstones.clear();
     const idx_t n = exact->size();
@@ -451,9 +459,10 @@ struct MapIndex::Impl {
       }
       kept_lists.clear();
       kept_lists.shrink_to_fit();
-      // The lists grew by doubling while they were filled: give back what they do not use
-      // (up to half of the codes' memory), so that a loaded map holds what it needs.
-      if (auto* array = dynamic_cast<faiss::ArrayInvertedLists*>(ivf->invlists)) {
+      // The lists grew by doubling while they were filled: after a bulk load, give back what
+      // they do not use (up to half of the codes' memory).
+      auto* array = fitted ? dynamic_cast<faiss::ArrayInvertedLists*>(ivf->invlists) : nullptr;
+      if (array) {
         for (std::size_t l = 0; l < array->nlist; ++l) {
           array->codes[l].shrink_to_fit();
           array->ids[l].shrink_to_fit();
@@ -594,7 +603,7 @@ void MapIndex::EndBulkAdd() {
   } else if (IvfFamily(type)) {
     const bool due = !impl_->ann ? (n >= impl_->IvfMinPlaces() && n >= impl_->retry_at)
                                  : n >= 4 * impl_->trained_at;
-    if (due) impl_->RebuildAnnOrFallBack();
+    if (due) impl_->RebuildAnnOrFallBack(/*fitted=*/true);
   }
 }
 
@@ -706,8 +715,12 @@ absl::StatusOr<std::vector<std::pair<uint64_t, float>>> MapIndex::Search(
     // ANN: over-fetch for filters, from 4k + 16 candidates doubling to at most 4,096; what
     // the candidates cannot fill comes from the exact index.
     faiss::Index* ann = impl_->ann.get();
-    idx_t fetch = std::min<idx_t>(total + static_cast<idx_t>(impl_->tombstones.size()),
-                                  4 * static_cast<idx_t>(k) + 16);
+    // Codes after PCA rank more coarsely: more candidates are re-ranked (preads of the exact
+    // copy, or lookups in memory).
+    const idx_t first = impl_->settings.pca_dim > 0
+                            ? std::max<idx_t>(4 * static_cast<idx_t>(k) + 16, kPcaRerank)
+                            : 4 * static_cast<idx_t>(k) + 16;
+    idx_t fetch = std::min<idx_t>(total + static_cast<idx_t>(impl_->tombstones.size()), first);
     const idx_t limit = std::min<idx_t>(ann->ntotal, 4096);
     const bool rerank = impl_->settings.index_type != IndexType::kHnsw;  // HNSW scores are exact
     for (;;) {

@@ -192,6 +192,14 @@ TEST_F(CliTest, IngestEveryFormatAndRerunAddsNothing) {
   EXPECT_NE(rc_other, 0);
   EXPECT_THAT(out_other, HasSubstr("exists with pipeline pnv"));
   EXPECT_NE(Run("map create --map m-bad --pipeline lidar").first, 0);
+  // IVF codes after PCA, named at creation; more dimensions than the descriptor's refused.
+  ASSERT_EQ(Run("map create --map m-pca --index ivf --pca-dim 8").first, 0);
+  for (const auto& m : server_->core()->ListMaps()) {
+    if (m.record.name == "m-pca") {
+      EXPECT_EQ(m.record.settings.pca_dim, 8);
+    }
+  }
+  EXPECT_NE(Run("map create --map m-pca-big --index ivf --pca-dim 100000", true).first, 0);
   // A sensor profile sets the pipeline; a typo lists the profiles before anything is sent.
   auto [rc_sensor, out_sensor] = Run("map create --map m-ouster --sensor ouster64");
   EXPECT_EQ(rc_sensor, 0) << out_sensor;

@@ -266,16 +266,13 @@ TEST(CoreTest, AFailedIvfTrainingKeepsEveryPlaceAndExactSearch) {
   }
 }
 
-// A restart reuses the map's kept IVF training: the index is not trained again (the same
-// training time in the stats), answers as before, and deleting the map deletes the file.
-TEST(CoreTest, ARestartKeepsTheIvfTrainingAndAnswersAsBefore) {
-  const std::string dir = hitpr::testing::TempDir("core_ivf_keep");
-  auto core = MapCore::Create(Options(dir));
-  ASSERT_TRUE(core.ok()) << core.status();
+// Map "m": IVF probing 2 lists (few: another training would answer differently), 1,500 places
+// of UnitDescriptor(0..1499), ids 1..1500.
+void MakeIvfMapOf1500(MapCore& core) {
   MapSettings ivf;
   ivf.index_type = IndexType::kIvf;
-  ivf.ivf_nprobe = 2;  // few lists probed: another training would answer differently
-  ASSERT_TRUE((*core)->CreateMap("m", ivf).ok());
+  ivf.ivf_nprobe = 2;
+  ASSERT_TRUE(core.CreateMap("m", ivf).ok());
   std::vector<PlaceInput> places;
   for (int i = 0; i < 1500; ++i) {
     PlaceInput p;
@@ -283,7 +280,16 @@ TEST(CoreTest, ARestartKeepsTheIvfTrainingAndAnswersAsBefore) {
     places.push_back(std::move(p));
   }
   const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(60);
-  ASSERT_TRUE((*core)->AddPlaces("m", std::move(places), deadline).ok());
+  ASSERT_TRUE(core.AddPlaces("m", std::move(places), deadline).ok());
+}
+
+// A restart reuses the map's kept IVF training: the index is not trained again (the same
+// training time in the stats), answers as before, and deleting the map deletes the file.
+TEST(CoreTest, ARestartKeepsTheIvfTrainingAndAnswersAsBefore) {
+  const std::string dir = hitpr::testing::TempDir("core_ivf_keep");
+  auto core = MapCore::Create(Options(dir));
+  ASSERT_TRUE(core.ok()) << core.status();
+  ASSERT_NO_FATAL_FAILURE(MakeIvfMapOf1500(**core));
   auto trained_at = [](MapCore& c) {
     for (const MapStats& s : c.Stats().maps) return s.index_trained_at;
     return 0.0;
@@ -337,18 +343,7 @@ TEST(CoreTest, AnIvfMapPastTheThresholdKeepsItsExactCopyInAFile) {
   };
   auto core = MapCore::Create(options);
   ASSERT_TRUE(core.ok()) << core.status();
-  MapSettings ivf;
-  ivf.index_type = IndexType::kIvf;
-  ivf.ivf_nprobe = 2;
-  ASSERT_TRUE((*core)->CreateMap("m", ivf).ok());
-  std::vector<PlaceInput> places;
-  for (int i = 0; i < 1500; ++i) {
-    PlaceInput p;
-    p.descriptor = UnitDescriptor(i);
-    places.push_back(std::move(p));
-  }
-  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(60);
-  ASSERT_TRUE((*core)->AddPlaces("m", std::move(places), deadline).ok());
+  ASSERT_NO_FATAL_FAILURE(MakeIvfMapOf1500(**core));
   EXPECT_EQ(vector_files(), 1);
   std::vector<std::vector<Match>> answers;
   for (int i = 0; i < 40; ++i) {
