@@ -5,6 +5,7 @@
 #include <cstring>
 
 #include "absl/strings/str_cat.h"
+#include "common/status.h"
 #include "pointcloud/preprocess.h"
 
 namespace hitpr::pointcloud {
@@ -16,14 +17,32 @@ constexpr char kLevelledMagic[4] = {'H', 'P', 'G', '2'};
 constexpr std::size_t kHeader = 12;
 constexpr std::size_t kLevellingBytes = 16;  // HPG2: float32 w x y z after the header
 
-bool Quantize(float v, int16_t* out) {
+}  // namespace
+
+bool QuantizeGeometry(float v, int16_t* out) {
   const double q = std::round(static_cast<double>(v) / kGeometryQuantum);
   if (!(q >= -32767 && q <= 32767)) return false;  // also false for NaN
   *out = static_cast<int16_t>(q);
   return true;
 }
 
-}  // namespace
+absl::StatusOr<Quaternion> DecodeLevelling(const char* bytes, absl::string_view what) {
+  Quaternion q;
+  double norm = 0;
+  for (int k = 0; k < 4; ++k) {
+    float v;
+    std::memcpy(&v, bytes + 4 * k, 4);
+    q[k] = v;
+    norm += q[k] * q[k];
+  }
+  norm = std::sqrt(norm);
+  if (!(std::fabs(norm - 1) <= 1e-3)) {
+    return absl::DataLossError(
+        absl::StrCat(what, ": levelling rotation of norm ", norm, "; expected a unit quaternion"));
+  }
+  for (double& v : q) v /= norm;
+  return q;
+}
 
 PointCloud MakeGeometry(const PointCloud& metric) {
   PointCloud voxels = VoxelDownsample(metric, kGeometryVoxel);
@@ -32,7 +51,8 @@ PointCloud MakeGeometry(const PointCloud& metric) {
   int16_t q;
   for (std::size_t i = 0; i < voxels.size(); ++i) {
     const float* p = voxels.point(i);
-    if (Quantize(p[0], &q) && Quantize(p[1], &q) && Quantize(p[2], &q)) kept.Add(p[0], p[1], p[2]);
+    if (QuantizeGeometry(p[0], &q) && QuantizeGeometry(p[1], &q) && QuantizeGeometry(p[2], &q))
+      kept.Add(p[0], p[1], p[2]);
   }
   if (kept.size() > kMaxGeometryPoints) kept = ResampleToN(kept, kMaxGeometryPoints);
   return kept;
@@ -58,7 +78,9 @@ std::string EncodeGeometry(const PointCloud& geometry, const Quaternion& levelli
   for (std::size_t i = 0; i < g.size(); ++i) {
     int16_t v[3];
     const float* p = g.point(i);
-    if (!Quantize(p[0], &v[0]) || !Quantize(p[1], &v[1]) || !Quantize(p[2], &v[2])) continue;
+    if (!QuantizeGeometry(p[0], &v[0]) || !QuantizeGeometry(p[1], &v[1]) ||
+        !QuantizeGeometry(p[2], &v[2]))
+      continue;
     out.append(reinterpret_cast<const char*>(v), sizeof(v));
     ++n;
   }
@@ -93,19 +115,7 @@ absl::StatusOr<PointCloud> DecodeGeometry(absl::string_view bytes, absl::string_
   }
   Quaternion q = kIdentityRotation;
   if (levelled) {
-    double norm = 0;
-    for (int k = 0; k < 4; ++k) {
-      float v;
-      std::memcpy(&v, bytes.data() + kHeader + 4 * k, 4);
-      q[k] = v;
-      norm += q[k] * q[k];
-    }
-    norm = std::sqrt(norm);
-    if (!(std::fabs(norm - 1) <= 1e-3)) {
-      return absl::DataLossError(absl::StrCat(what, ": levelling rotation of norm ", norm,
-                                              "; expected a unit quaternion"));
-    }
-    for (double& v : q) v /= norm;
+    HITPR_ASSIGN_OR_RETURN(q, DecodeLevelling(bytes.data() + kHeader, what));
   }
   if (levelling) *levelling = q;
   std::vector<float> xyz(3 * static_cast<std::size_t>(n));

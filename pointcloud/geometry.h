@@ -65,6 +65,13 @@ std::string EncodeModelSource(const PointCloud& cloud, bool normalized);
 // Decodes and validates (magic, count, flags, size, finite values).
 absl::StatusOr<ModelSource> DecodeModelSource(absl::string_view bytes, absl::string_view what);
 
+// What the geometry layouts share (HPG2 here, HPG3 in pointcloud/packed.h): a coordinate in
+// kGeometryQuantum steps (false beyond the int16 range, and for NaN), and the levelling
+// rotation read from 16 bytes (float32 w x y z), normalised; DataLoss unless it is a unit
+// quaternion to 1e-3.
+bool QuantizeGeometry(float v, int16_t* out);
+absl::StatusOr<Quaternion> DecodeLevelling(const char* bytes, absl::string_view what);
+
 // The metric cloud of a model-input cloud (points clipped by the normalisation stay where the
 // clip put them).
 PointCloud Denormalize(const PointCloud& model_input, const Normalization& n);

@@ -330,13 +330,10 @@ std::string PackGeometry(const PointCloud& geometry, const Quaternion& levelling
   for (std::size_t i = 0; i < g.size(); ++i) {
     const float* p = g.point(i);
     Point v;
-    bool inside = true;
-    for (int a = 0; a < 3; ++a) {
-      const double s = std::round(static_cast<double>(p[a]) / kGeometryQuantum);
-      inside = inside && s >= -32767 && s <= 32767;  // false for NaN
-      if (inside) v[a] = static_cast<int16_t>(s);
+    if (QuantizeGeometry(p[0], &v[0]) && QuantizeGeometry(p[1], &v[1]) &&
+        QuantizeGeometry(p[2], &v[2])) {
+      points.push_back(v);
     }
-    if (inside) points.push_back(v);
   }
   std::sort(points.begin(), points.end());
   const bool levelled = levelling != kIdentityRotation;
@@ -382,17 +379,7 @@ absl::StatusOr<PointCloud> UnpackGeometry(absl::string_view bytes, absl::string_
       return absl::DataLossError(absl::StrCat(what, ": ", bytes.size(),
                                               " bytes; a levelled HPG3 geometry has 36 of header"));
     }
-    double norm = 0;
-    for (int k = 0; k < 4; ++k) {
-      rotation[k] = Get<float>(bytes, at + 4 * k);
-      norm += rotation[k] * rotation[k];
-    }
-    norm = std::sqrt(norm);
-    if (!(std::fabs(norm - 1) <= 1e-3)) {
-      return absl::DataLossError(absl::StrCat(what, ": levelling rotation of norm ", norm,
-                                              "; expected a unit quaternion"));
-    }
-    for (double& v : rotation) v /= norm;
+    HITPR_ASSIGN_OR_RETURN(rotation, DecodeLevelling(bytes.data() + at, what));
     at += 16;
   }
   const uint32_t block = Get<uint32_t>(bytes, at);

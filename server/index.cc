@@ -223,31 +223,24 @@ class ExactCopy {
 
  private:
   void WriteRows(idx_t from, idx_t n, const float* rows) const {
-    const char* p = reinterpret_cast<const char*>(rows);
-    std::size_t left = static_cast<std::size_t>(n) * row_bytes();
-    off_t at = static_cast<off_t>(from) * static_cast<off_t>(row_bytes());
-    while (left > 0) {
-      const ssize_t w = ::pwrite(fd_, p, left, at);
-      if (w < 0 && errno == EINTR) continue;
-      if (w <= 0)
-        throw std::runtime_error("exact copy: write " + path_ + ": " + std::strerror(errno));
-      p += w;
-      left -= static_cast<std::size_t>(w);
-      at += w;
-    }
+    Transfer(from, n, const_cast<float*>(rows), /*write=*/true);
   }
-  void ReadRows(idx_t from, idx_t n, float* rows) const {
+  void ReadRows(idx_t from, idx_t n, float* rows) const { Transfer(from, n, rows, false); }
+  // pwrite / pread of rows [from, from + n), retried until whole.
+  void Transfer(idx_t from, idx_t n, float* rows, bool write) const {
     char* p = reinterpret_cast<char*>(rows);
     std::size_t left = static_cast<std::size_t>(n) * row_bytes();
     off_t at = static_cast<off_t>(from) * static_cast<off_t>(row_bytes());
     while (left > 0) {
-      const ssize_t r = ::pread(fd_, p, left, at);
-      if (r < 0 && errno == EINTR) continue;
-      if (r <= 0)
-        throw std::runtime_error("exact copy: read " + path_ + ": " + std::strerror(errno));
-      p += r;
-      left -= static_cast<std::size_t>(r);
-      at += r;
+      const ssize_t done = write ? ::pwrite(fd_, p, left, at) : ::pread(fd_, p, left, at);
+      if (done < 0 && errno == EINTR) continue;
+      if (done <= 0) {
+        throw std::runtime_error(std::string("exact copy: ") + (write ? "write " : "read ") +
+                                 path_ + ": " + std::strerror(errno));
+      }
+      p += done;
+      left -= static_cast<std::size_t>(done);
+      at += done;
     }
   }
 
@@ -690,7 +683,7 @@ absl::StatusOr<std::vector<std::pair<uint64_t, float>>> MapIndex::Search(
   // rejects the nearest places (a loop-closure query skipping the last frames, whose nearest
   // neighbours are all recent) costs one scan, where over-fetching doubled up to a full sort
   // of the map (487 ms median at 100 k places, hitpr-server-bench search --descriptors).
-  auto exact_filtered = [&]() {
+  auto exact_search = [&]() {
     const std::vector<idx_t>& ids = impl_->exact->ids();
     FilterSelector sel;
     sel.id_map = &ids;
@@ -709,7 +702,7 @@ absl::StatusOr<std::vector<std::pair<uint64_t, float>>> MapIndex::Search(
   };
   try {
     if (!impl_->ann) {
-      exact_filtered();
+      exact_search();
       return out;
     }
     // ANN: over-fetch for filters, from 4k + 16 candidates doubling to at most 4,096; what
@@ -728,7 +721,7 @@ absl::StatusOr<std::vector<std::pair<uint64_t, float>>> MapIndex::Search(
       if (static_cast<int>(out.size()) >= k || fetch >= limit) break;
       fetch = std::min(fetch * 2, limit);
     }
-    if (static_cast<int>(out.size()) < k) exact_filtered();
+    if (static_cast<int>(out.size()) < k) exact_search();
   } catch (const std::exception& e) {
     return absl::InternalError(absl::StrCat("index search failed: ", e.what()));
   }

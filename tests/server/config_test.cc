@@ -103,6 +103,13 @@ TEST(ServerConfigTest, BadValuesNameTheSource) {
   EXPECT_THAT(std::string(Load({"--config", dir + "/c.yaml"}).status().message()),
               HasSubstr("unknown option 'lisen'"));
   EXPECT_FALSE(Load({"--no-such-flag", "1"}).ok());
+  // Where an IVF map's exact copy goes: a count of places, 0 = always in memory.
+  auto exact = Load({"--index-exact-in-memory-max", "1000"});
+  ASSERT_TRUE(exact.ok()) << exact.status();
+  EXPECT_EQ(exact->server.core.index_exact_in_memory_max, 1000);
+  EXPECT_EQ(Load({})->server.core.index_exact_in_memory_max, 65536);
+  EXPECT_THAT(std::string(Load({"--index-exact-in-memory-max", "-1"}).status().message()),
+              HasSubstr("--index-exact-in-memory-max"));
 }
 
 }  // namespace

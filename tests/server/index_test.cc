@@ -57,6 +57,16 @@ struct Fixture {
   }
 };
 
+// Stored vector `row` plus `scale` times `noise` (f.d values), normalised: a query near it.
+std::vector<float> NoisyQuery(const Fixture& f, int row, float scale, const float* noise) {
+  std::vector<float> query(f.d);
+  double norm = 0;
+  for (int j = 0; j < f.d; ++j)
+    norm += std::pow(query[j] = f.base[row * f.d + j] + scale * noise[j], 2);
+  for (float& v : query) v /= static_cast<float>(std::sqrt(norm));
+  return query;
+}
+
 TEST(IndexTest, FlatMatchesBruteForceWithFiltersAndDeletes) {
   Fixture f;
   MapSettings flat;
@@ -125,11 +135,7 @@ TEST(IndexTest, AKeptIvfTrainingGivesTheSameSearchWithoutTrainingAgain) {
     EXPECT_NE((*fresh)->trained_at(), (*trained)->trained_at());
     auto noise = RandomUnit(100, f.d, 9);
     for (int q = 0; q < 100; ++q) {
-      std::vector<float> query(f.d);
-      double norm = 0;
-      for (int j = 0; j < f.d; ++j)
-        norm += std::pow(query[j] = f.base[q * 19 * f.d + j] + 0.5f * noise[q * f.d + j], 2);
-      for (float& v : query) v /= static_cast<float>(std::sqrt(norm));
+      const std::vector<float> query = NoisyQuery(f, q * 19, 0.5f, &noise[q * f.d]);
       auto a = (*trained)->Search(query.data(), 10, {});
       auto b = (*restarted)->Search(query.data(), 10, {});
       ASSERT_TRUE(a.ok() && b.ok());
@@ -330,11 +336,7 @@ TEST(IndexTest, IvfAndHnswRecallAgainstExact) {
     std::set<uint64_t> all(f.ids.begin(), f.ids.end());
     int found = 0, total = 0;
     for (int q = 0; q < 50; ++q) {
-      std::vector<float> query(f.d);
-      double norm = 0;
-      for (int j = 0; j < f.d; ++j)
-        norm += std::pow(query[j] = f.base[q * 37 * f.d + j] + 0.3f * noise[q * f.d + j], 2);
-      for (float& v : query) v /= static_cast<float>(std::sqrt(norm));
+      const std::vector<float> query = NoisyQuery(f, q * 37, 0.3f, &noise[q * f.d]);
       auto exact = BruteForce(f.base, f.n, f.d, query.data(), 10, all);
       auto hits = (*index)->Search(query.data(), 10, {});
       ASSERT_EQ(hits->size(), 10u);
