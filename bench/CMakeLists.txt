@@ -1,5 +1,5 @@
 add_executable(hitpr-server-bench server_bench.cc)
-target_link_libraries(hitpr-server-bench PRIVATE hitpr_server_grpc hitpr_model_config CLI11::CLI11 hitpr_warnings)
+target_link_libraries(hitpr-server-bench PRIVATE hitpr_server_grpc faiss hitpr_model_config CLI11::CLI11 hitpr_warnings)
 
 # Loop-closure verification on real kitti-bev frames (docs/verification.md).
 add_executable(hitpr-verify-eval verify_eval.cc verify_eval_runner.cc)

@@ -5,13 +5,18 @@
 //   hitpr-server-bench search [--dim 1024] [--sizes 10000,100000] [--queries 200]
 //       search latency per index type (flat, ivf, hnsw) and ANN recall@10 against exact
 //   hitpr-server-bench search --descriptors FILE.npy [--fill-to 100000] [--queries 200]
-//       [--exclude-recent 50]
+//       [--exclude-recent 50] [--variants auto,ivf16,ivf32]
 //       the same on real descriptors (hitpr-model embed of one sequence, frame order): the
 //       queries are frames of the second half, held out of the map, each searching the places
 //       at least --exclude-recent frames older (a loop-closure query: not the last few
 //       frames; -1: no filter); --fill-to adds noisy copies of the other frames until the map
 //       holds that many places, each stamped with a random frame time (other drives through
 //       the same streets, at other times)
+//   hitpr-server-bench ivf-scan [--descriptors F.npy] [--places 1000000] [--nlist 4000]
+//       [--nprobe 16] [--queries 200]
+//       FAISS's own search of an IVF map's 8-bit codes against the project's scan
+//       (server/ivf_scan.h) on the same index, alternately query by query (noisy copies of
+//       F.npy's rows; random unit vectors of --dim without it)
 //   hitpr-server-bench lifecycle [--config lite] [--places 100000] [--geometry-points 4000]
 //       [--source-points 4096] [--repeats 3]
 //       online snapshot, restore (into a second store) and their rates for a map of that many
@@ -40,6 +45,8 @@
 //       times. One size per run, so that the peak is that size's.
 // Medians over the repeats; everything runs in one process, side by side.
 
+#include <faiss/IndexFlat.h>
+#include <faiss/IndexScalarQuantizer.h>
 #include <grpcpp/grpcpp.h>
 #include <unistd.h>
 
@@ -67,6 +74,7 @@
 #include "pointcloud/synthetic.h"
 #include "server/grpc/server.h"
 #include "server/index.h"
+#include "server/ivf_scan.h"
 
 namespace {
 
@@ -246,7 +254,8 @@ int Search(int dim, const std::vector<int>& sizes, int queries) {
 }
 
 // Search latency and top-1 agreement with exact search on real descriptors (see the top).
-int SearchReal(const std::string& path, int fill_to, int queries, int exclude_recent) {
+int SearchReal(const std::string& path, int fill_to, int queries, int exclude_recent,
+               const std::vector<std::string>& variants) {
   using namespace hitpr::server;
   auto bytes = hitpr::ReadFileToString(path);
   if (!bytes.ok()) {
@@ -310,8 +319,15 @@ int SearchReal(const std::string& path, int fill_to, int queries, int exclude_re
     const char* type;
     int nprobe;
   };
-  for (Variant v :
-       {Variant{"flat", 0}, Variant{"auto", 0}, Variant{"ivf", 16}, Variant{"ivf", 32}}) {
+  const std::vector<std::pair<std::string, Variant>> all = {{"flat", Variant{"flat", 0}},
+                                                            {"auto", Variant{"auto", 0}},
+                                                            {"ivf16", Variant{"ivf", 16}},
+                                                            {"ivf32", Variant{"ivf", 32}}};
+  for (const auto& [name, v] : all) {
+    // flat always runs first: it is what the others are compared with.
+    if (name != "flat" && std::find(variants.begin(), variants.end(), name) == variants.end()) {
+      continue;
+    }
     MapSettings s;
     s.index_type = *ParseIndexType(v.type, "index type");
     if (v.nprobe) s.ivf_nprobe = v.nprobe;
@@ -340,6 +356,90 @@ int SearchReal(const std::string& path, int fill_to, int queries, int exclude_re
         100.0 * same / queries, (*index)->memory_bytes() / 1048576.0);
     std::fflush(stdout);
   }
+  return 0;
+}
+
+// FAISS's own IVF search against the project's scan (server/ivf_scan.h) on one index built as
+// index.cc builds an IVF map's (8-bit codes by residual, inner product), alternately query by
+// query: latency of each, their ratio, and whether they return the same top-20.
+int IvfScanBench(const std::string& path, int places, int dim, int nlist, int nprobe, int queries) {
+  std::vector<float> rows;  // the real rows the places are noisy copies of (or none)
+  int n_rows = 0;
+  if (!path.empty()) {
+    auto m = hitpr::ReadNpyFile(path, "--descriptors", 1);
+    if (!m.ok()) {
+      std::fprintf(stderr, "%s\n", std::string(m.status().message()).c_str());
+      return 1;
+    }
+    rows = std::move(m->values);
+    n_rows = m->rows;
+    dim = m->cols;
+  }
+  if (nlist < 1 || nprobe < 1 || places < nlist * 39 || queries < 1) {
+    std::fprintf(stderr, "need --places at least 39 x --nlist, and positive sizes\n");
+    return 1;
+  }
+  // A real row plus noise of a tenth of its norm (random unit vectors without --descriptors).
+  auto make = [&](std::size_t count, uint64_t seed) {
+    if (rows.empty()) return RandomUnit(count, dim, seed);
+    std::mt19937_64 rng(seed);
+    std::normal_distribution<float> g(0.f, 0.1f / std::sqrt(static_cast<float>(dim)));
+    std::vector<float> out(count * dim);
+    for (std::size_t i = 0; i < count; ++i) {
+      const float* r = rows.data() + (rng() % n_rows) * dim;
+      float* v = out.data() + i * dim;
+      double norm = 0;
+      for (int j = 0; j < dim; ++j) norm += std::pow(v[j] = r[j] + g(rng), 2);
+      for (int j = 0; j < dim; ++j) v[j] /= static_cast<float>(std::sqrt(norm));
+    }
+    return out;
+  };
+  const auto base = make(places, 11);
+  const auto qs = make(queries, 12);
+  auto* quantizer = new faiss::IndexFlatIP(dim);
+  faiss::IndexIVFScalarQuantizer ivf(quantizer, dim, nlist, faiss::ScalarQuantizer::QT_8bit,
+                                     faiss::METRIC_INNER_PRODUCT);
+  ivf.own_fields = true;
+  const auto t0 = Clock::now();
+  const int train_n = std::min(places, nlist * 39);
+  std::vector<float> sample(static_cast<std::size_t>(train_n) * dim);
+  for (int i = 0; i < train_n; ++i) {
+    std::copy_n(base.data() + static_cast<std::size_t>(i) * places / train_n * dim, dim,
+                sample.data() + static_cast<std::size_t>(i) * dim);
+  }
+  ivf.train(train_n, sample.data());
+  ivf.add(places, base.data());
+  ivf.nprobe = nprobe;
+  std::printf("%d places of %d-d%s, %d lists, %d probed: built in %.0f s\n", places, dim,
+              rows.empty() ? " (random)" : " (noisy copies of real rows)", nlist, nprobe,
+              Ms(t0, Clock::now()) / 1e3);
+  constexpr int k = 20;
+  std::vector<double> theirs, ours;
+  int same = 0, same_top1 = 0;
+  float max_gap = 0;
+  for (int q = 0; q < queries; ++q) {
+    const float* query = qs.data() + static_cast<std::size_t>(q) * dim;
+    std::vector<float> fd(k), md(k);
+    std::vector<faiss::Index::idx_t> fl(k), ml(k);
+    const auto a = Clock::now();
+    ivf.search(1, query, k, fd.data(), fl.data());
+    const auto b = Clock::now();
+    hitpr::server::ScanIvf(ivf, query, k, {}, md.data(), ml.data());
+    const auto c = Clock::now();
+    theirs.push_back(Ms(a, b));
+    ours.push_back(Ms(b, c));
+    same += fl == ml;
+    same_top1 += fl[0] == ml[0];
+    // Where the lists differ, by how much the scores at each rank do (near-ties swapped by
+    // float rounding differ by little).
+    for (int i = 0; i < k; ++i) max_gap = std::max(max_gap, std::abs(fd[i] - md[i]));
+  }
+  std::printf(
+      "FAISS search median %.3f ms (p99 %.3f), ScanIvf median %.3f ms (p99 %.3f), ratio of "
+      "medians %.2f; the same top-1 on %d/%d queries, the same top-%d on %d; the scores at "
+      "each rank within %.2g\n",
+      Median(theirs), Pct(theirs, 0.99), Median(ours), Pct(ours, 0.99),
+      Median(theirs) / Median(ours), same_top1, queries, k, same, static_cast<double>(max_gap));
   return 0;
 }
 
@@ -937,6 +1037,13 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   search->add_option("--exclude-recent", exclude_recent, "with --descriptors: frames a query skips")
       ->capture_default_str();
+  std::vector<std::string> variants = {"auto", "ivf16", "ivf32"};
+  search
+      ->add_option("--variants", variants,
+                   "with --descriptors: indexes compared with flat (auto, ivf16, ivf32)")
+      ->delimiter(',')
+      ->check(CLI::IsMember({"auto", "ivf16", "ivf32"}))
+      ->capture_default_str();
   int geometry_points = 4000, source_points = 4096, repeats = 3;
   auto* life = app.add_subcommand("lifecycle", "online snapshot and restore of a large map");
   life->add_option("--config", config, "model configuration (its descriptor size)")
@@ -985,9 +1092,18 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   scale->add_flag("--skip-snapshot", skip_snapshot,
                   "no snapshot and restore (they need twice the store's disk again)");
+  int nlist = 4000, nprobe = 16;
+  auto* scan = app.add_subcommand("ivf-scan", "FAISS's IVF search against the project's scan");
+  scan->add_option("--descriptors", descriptors, "real descriptors (.npy [N, D] float32)");
+  scan->add_option("--places", places)->default_val(1000000);
+  scan->add_option("--dim", dim, "without --descriptors")->default_val(1624);
+  scan->add_option("--nlist", nlist, "lists (what auto gives 1 M places)")->capture_default_str();
+  scan->add_option("--nprobe", nprobe, "lists probed (auto's at 1,624-d)")->capture_default_str();
+  scan->add_option("--queries", queries)->default_val(200);
   app.add_option("--threads", threads, "compute threads (0 = all)");
   CLI11_PARSE(app, argc, argv);
   hitpr::model::SetComputeThreads(threads);
+  if (*scan) return IvfScanBench(descriptors, places, dim, nlist, nprobe, queries);
   if (*lat) return Latency(config, places, queries);
   if (*life) return Lifecycle(config, places, geometry_points, source_points, repeats);
   if (*reembed) return Reembed(config, places, repeats);
@@ -995,6 +1111,7 @@ int main(int argc, char** argv) {
     return Scale(checkpoint, places, descriptors, queries, scans, pipeline, skip_snapshot, pca_dim);
   }
   if (*replicas) return Replicas(config, store, places, geometry_points, samples, repeats);
-  if (!descriptors.empty()) return SearchReal(descriptors, fill_to, queries, exclude_recent);
+  if (!descriptors.empty())
+    return SearchReal(descriptors, fill_to, queries, exclude_recent, variants);
   return Search(dim, sizes, queries);
 }

@@ -13,6 +13,7 @@ add_library(hitpr_server_core
   reembed.cc
   replica.cc
   index.cc
+  ivf_scan.cc
   job_queue.cc
   map_registry.cc
   metrics.cc
@@ -25,6 +26,10 @@ add_library(hitpr_server_core
 target_link_libraries(hitpr_server_core
   PUBLIC hitpr_model hitpr_pointcloud hitpr_packed hitpr_registration hitpr_verification hitpr_common
   PRIVATE faiss SQLite::SQLite3 PkgConfig::LIBPQ spdlog::spdlog hitpr_sha256 hitpr_warnings)
+
+# The IVF scan's dot products vectorise their reductions (omp simd, no OpenMP runtime) for each
+# target_clones target.
+set_source_files_properties(ivf_scan.cc PROPERTIES COMPILE_OPTIONS -fopenmp-simd)
 
 add_library(hitpr_server_grpc grpc/health.cc grpc/service.cc grpc/server.cc grpc/ingest.cc grpc/snapshots.cc grpc/interceptor.cc grpc/decode.cc)
 target_link_libraries(hitpr_server_grpc

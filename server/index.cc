@@ -13,7 +13,6 @@
 #include <faiss/impl/io.h>
 #include <faiss/index_io.h>
 #include <faiss/invlists/InvertedLists.h>
-#include <faiss/utils/distances.h>
 #include <fcntl.h>
 #include <unistd.h>
 
@@ -30,6 +29,7 @@
 #include <utility>
 
 #include "absl/strings/str_cat.h"
+#include "server/ivf_scan.h"
 
 namespace hitpr::server {
 
@@ -155,32 +155,31 @@ class ExactCopy {
   }
 
   // The k best positions that pass `sel` (null: all), by one scan: (inner product, position).
+  // The rows are scored with DotFloats (ivf_scan.h), vectorised for the CPU at hand: FAISS's
+  // baseline build scores a single query one float at a time.
   void Search(const float* query, idx_t k, const faiss::IDSelector* sel, float* dist,
               idx_t* pos) const {
-    if (memory_) {
-      faiss::SearchParameters params;
-      params.sel = const_cast<faiss::IDSelector*>(sel);
-      memory_->index->search(1, query, k, dist, pos, sel ? &params : nullptr);
-      return;
-    }
-    // A min-heap of the best k, scanned in blocks of rows.
+    // A min-heap of the best k, scanned in blocks of rows (read from the file, or in place).
     std::vector<std::pair<float, idx_t>> heap;
     auto worse = [](const auto& a, const auto& b) { return a.first > b.first; };
     constexpr idx_t kBlock = 4096;
-    std::vector<float> rows(static_cast<std::size_t>(kBlock) * dim_), scores(kBlock);
+    const float* in_memory =
+        memory_ ? dynamic_cast<const faiss::IndexFlat&>(*memory_->index).get_xb() : nullptr;
+    std::vector<float> rows(in_memory ? 0 : static_cast<std::size_t>(kBlock) * dim_);
     const idx_t total = size();
     for (idx_t from = 0; from < total; from += kBlock) {
       const idx_t n = std::min(kBlock, total - from);
-      ReadRows(from, n, rows.data());
-      faiss::fvec_inner_products_ny(scores.data(), query, rows.data(), dim_, n);
+      const float* block = in_memory ? in_memory + from * dim_ : rows.data();
+      if (!in_memory) ReadRows(from, n, rows.data());
       for (idx_t i = 0; i < n; ++i) {
         if (sel && !sel->is_member(from + i)) continue;
+        const float score = DotFloats(query, block + i * dim_, dim_);
         if (static_cast<idx_t>(heap.size()) < k) {
-          heap.emplace_back(scores[i], from + i);
+          heap.emplace_back(score, from + i);
           std::push_heap(heap.begin(), heap.end(), worse);
-        } else if (scores[i] > heap.front().first) {
+        } else if (score > heap.front().first) {
           std::pop_heap(heap.begin(), heap.end(), worse);
-          heap.back() = {scores[i], from + i};
+          heap.back() = {score, from + i};
           std::push_heap(heap.begin(), heap.end(), worse);
         }
       }
@@ -659,7 +658,16 @@ absl::StatusOr<std::vector<std::pair<uint64_t, float>>> MapIndex::Search(
   auto run = [&](faiss::Index* index, idx_t fetch, bool rerank = false) {
     std::vector<float> dist(fetch);
     std::vector<idx_t> labels(fetch);
-    index->search(1, query, fetch, dist.data(), labels.data());
+    if (CanScanIvf(*index)) {
+      // The filter is tested during the scan: the fetch best are the fetch best that pass.
+      std::function<bool(int64_t)> keep;
+      if (!Unfiltered(filter) || !impl_->tombstones.empty()) {
+        keep = [&](int64_t id) { return impl_->Passes(static_cast<uint64_t>(id), filter); };
+      }
+      ScanIvf(*index, query, fetch, keep, dist.data(), labels.data());
+    } else {
+      index->search(1, query, fetch, dist.data(), labels.data());
+    }
     out.clear();
     std::vector<float> v(static_cast<std::size_t>(impl_->dim));
     for (idx_t i = 0; i < fetch && (rerank || static_cast<int>(out.size()) < k); ++i) {
@@ -669,7 +677,7 @@ absl::StatusOr<std::vector<std::pair<uint64_t, float>>> MapIndex::Search(
       float score = dist[i];
       if (rerank) {
         impl_->exact->Reconstruct(labels[i], v.data());
-        score = faiss::fvec_inner_product(query, v.data(), v.size());
+        score = DotFloats(query, v.data(), static_cast<int>(v.size()));
       }
       out.emplace_back(id, score);
     }
@@ -705,8 +713,9 @@ absl::StatusOr<std::vector<std::pair<uint64_t, float>>> MapIndex::Search(
       exact_search();
       return out;
     }
-    // ANN: over-fetch for filters, from 4k + 16 candidates doubling to at most 4,096; what
-    // the candidates cannot fill comes from the exact index.
+    // ANN: 4k + 16 candidates. IVF tests the filter in its scan (ScanIvf); HNSW over-fetches
+    // for filters, doubling to at most 4,096. What the candidates cannot fill comes from the
+    // exact index.
     faiss::Index* ann = impl_->ann.get();
     // Codes after PCA rank more coarsely: more candidates are re-ranked (preads of the exact
     // copy, or lookups in memory).

@@ -12,8 +12,9 @@
 // keep an exact copy for re-ranking, rebuilds and filters that the ANN candidates cannot
 // satisfy; filtered exact search tests the filter during its one scan. An IVF map past
 // IndexStorage::exact_in_memory_max places keeps that copy in a file instead (IndexStorage), so
-// that memory holds its 8-bit codes only. Thread safety: searches take a shared lock,
-// mutations an exclusive one. FAISS types stop here (pimpl).
+// that memory holds its 8-bit codes only. IVF codes and exact copies are scanned by the
+// project's own vectorised loops (ivf_scan.h), not FAISS's. Thread safety: searches take a shared
+// lock, mutations an exclusive one. FAISS types stop here (pimpl).
 
 #include <cstdint>
 #include <memory>

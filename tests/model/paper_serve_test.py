@@ -64,11 +64,13 @@ try:
     stats = json.loads(run(h + ["stats", "--json"]))
     text = json.dumps(stats)
     assert "paper+num_points=1024" in text, text[:2000]
-    # Frame 7's scan finds frame 7's place (ids start at 1, in frame order), at distance 0.
+    # Frame 7's scan finds frame 7's place (ids start at 1, in frame order), at distance 0 up
+    # to float rounding (a unit float vector's inner product with itself is 1 within about
+    # 1e-7; the next place here is 3.7e-5 away).
     q = json.loads(run(h + ["query", "--map", "m", "--k", "3", "--json",
                             os.path.join(seq, "velodyne", "000007.bin")]).splitlines()[0])
     top = q["matches"][0]
-    assert top["place_id"] == 8 and top["distance"] < 1e-9, q
+    assert top["place_id"] == 8 and top["distance"] < 2e-6, q
     assert abs(top["position"][0] - float(rows[7].split()[3])) < 1e-6, (top, rows[7])
     print(f"paper checkpoint served: {frames} places, frame 7 at rank 1 (distance {top['distance']})")
 finally:

@@ -1,0 +1,141 @@
+#include "server/ivf_scan.h"
+
+#include <faiss/IndexFlat.h>
+#include <faiss/IndexIVF.h>
+#include <faiss/IndexPreTransform.h>
+#include <faiss/IndexScalarQuantizer.h>
+
+#include <algorithm>
+#include <limits>
+#include <memory>
+#include <utility>
+#include <vector>
+
+namespace hitpr::server {
+
+// Built with -fopenmp-simd (server/CMakeLists.txt): the reductions vectorise, in the order the
+// pragma allows, for each target the loader may pick.
+__attribute__((target_clones("avx512f", "avx2", "default"))) float DotFloats(const float* a,
+                                                                             const float* b,
+                                                                             int n) {
+  float s = 0;
+#pragma omp simd reduction(+ : s)
+  for (int i = 0; i < n; ++i) s += a[i] * b[i];
+  return s;
+}
+
+__attribute__((target_clones("avx512f", "avx2", "default"))) float DotBytes(const float* a,
+                                                                            const uint8_t* b,
+                                                                            int n) {
+  float s = 0;
+#pragma omp simd reduction(+ : s)
+  for (int i = 0; i < n; ++i) s += a[i] * static_cast<float>(b[i]);
+  return s;
+}
+
+namespace {
+
+using idx_t = faiss::Index::idx_t;
+
+// The IVF index under any pre-transforms, or null when it is not one this file scans.
+const faiss::IndexIVFScalarQuantizer* ScannableIvf(const faiss::Index& index) {
+  const faiss::Index* inner = &index;
+  if (const auto* pre = dynamic_cast<const faiss::IndexPreTransform*>(inner)) inner = pre->index;
+  const auto* ivf = dynamic_cast<const faiss::IndexIVFScalarQuantizer*>(inner);
+  if (!ivf || ivf->metric_type != faiss::METRIC_INNER_PRODUCT ||
+      ivf->sq.qtype != faiss::ScalarQuantizer::QT_8bit ||
+      ivf->sq.trained.size() != 2 * static_cast<std::size_t>(ivf->d) ||
+      ivf->code_size != static_cast<std::size_t>(ivf->d) || !ivf->is_trained) {
+    return nullptr;
+  }
+  return ivf;
+}
+
+// Best-first order of (score, label); a min-heap keeps the k best seen.
+bool Better(const std::pair<float, idx_t>& a, const std::pair<float, idx_t>& b) {
+  return a.first > b.first || (a.first == b.first && a.second < b.second);
+}
+
+}  // namespace
+
+bool CanScanIvf(const faiss::Index& index) { return ScannableIvf(index) != nullptr; }
+
+void ScanIvf(const faiss::Index& index, const float* query, int64_t k,
+             const std::function<bool(int64_t)>& keep, float* dist, int64_t* labels, int nprobe) {
+  const faiss::IndexIVFScalarQuantizer* ivf = ScannableIvf(index);
+  for (int64_t i = 0; i < k; ++i) {
+    dist[i] = -std::numeric_limits<float>::infinity();
+    labels[i] = -1;
+  }
+  if (!ivf || k <= 0) return;
+  // The query in the IVF's space (PCA and the like applied).
+  std::unique_ptr<const float[]> transformed;
+  const float* q = query;
+  if (const auto* pre = dynamic_cast<const faiss::IndexPreTransform*>(&index)) {
+    const float* x = pre->apply_chain(1, query);
+    if (x != query) transformed.reset(x);
+    q = x;
+  }
+  const int d = static_cast<int>(ivf->d);
+  const idx_t nlist = static_cast<idx_t>(ivf->nlist);
+  const idx_t probe = std::min<idx_t>(nprobe > 0 ? nprobe : static_cast<idx_t>(ivf->nprobe), nlist);
+
+  // Coarse: the probe best centroids by inner product.
+  std::vector<std::pair<float, idx_t>> lists;
+  if (const auto* flat = dynamic_cast<const faiss::IndexFlat*>(ivf->quantizer);
+      flat && flat->metric_type == faiss::METRIC_INNER_PRODUCT && flat->ntotal == nlist) {
+    const float* c = flat->get_xb();
+    lists.resize(static_cast<std::size_t>(nlist));
+    for (idx_t l = 0; l < nlist; ++l) lists[l] = {DotFloats(q, c + l * d, d), l};
+    std::partial_sort(lists.begin(), lists.begin() + probe, lists.end(), Better);
+    lists.resize(static_cast<std::size_t>(probe));
+  } else {
+    std::vector<float> cd(static_cast<std::size_t>(probe));
+    std::vector<idx_t> cl(static_cast<std::size_t>(probe));
+    ivf->quantizer->search(1, q, probe, cd.data(), cl.data());
+    for (idx_t i = 0; i < probe; ++i) {
+      if (cl[i] >= 0) lists.emplace_back(cd[i], cl[i]);
+    }
+  }
+
+  // A code c decodes to vmin + (c + 0.5) / 255 * vdiff per component (FAISS's 8-bit
+  // non-uniform quantiser), so <q, decoded> = <q, vmin + vdiff / 510> + <q * vdiff / 255, c>.
+  const float* vmin = ivf->sq.trained.data();
+  const float* vdiff = vmin + d;
+  std::vector<float> scaled(static_cast<std::size_t>(d));
+  double offset = 0;
+  for (int i = 0; i < d; ++i) {
+    scaled[i] = q[i] * vdiff[i] / 255.0f;
+    offset += static_cast<double>(q[i]) * (vmin[i] + 0.5f * vdiff[i] / 255.0f);
+  }
+
+  std::vector<std::pair<float, idx_t>> heap;  // min-heap under Better: the worst kept on top
+  heap.reserve(static_cast<std::size_t>(k) + 1);
+  for (const auto& [coarse, l] : lists) {
+    const std::size_t size = ivf->invlists->list_size(static_cast<std::size_t>(l));
+    if (size == 0) continue;
+    faiss::InvertedLists::ScopedCodes codes(ivf->invlists, static_cast<std::size_t>(l));
+    faiss::InvertedLists::ScopedIds ids(ivf->invlists, static_cast<std::size_t>(l));
+    const float base = static_cast<float>(offset) + (ivf->by_residual ? coarse : 0.0f);
+    for (std::size_t j = 0; j < size; ++j) {
+      const idx_t id = ids[j];
+      if (keep && !keep(id)) continue;
+      const float s = base + DotBytes(scaled.data(), codes.get() + j * d, d);
+      if (static_cast<int64_t>(heap.size()) < k) {
+        heap.emplace_back(s, id);
+        std::push_heap(heap.begin(), heap.end(), Better);
+      } else if (Better({s, id}, heap.front())) {
+        std::pop_heap(heap.begin(), heap.end(), Better);
+        heap.back() = {s, id};
+        std::push_heap(heap.begin(), heap.end(), Better);
+      }
+    }
+  }
+  std::sort(heap.begin(), heap.end(), Better);
+  for (std::size_t i = 0; i < heap.size(); ++i) {
+    dist[i] = heap[i].first;
+    labels[i] = heap[i].second;
+  }
+}
+
+}  // namespace hitpr::server

@@ -1,0 +1,40 @@
+#pragma once
+
+// The search of an IVF map's 8-bit codes (faiss::IndexIVFScalarQuantizer, QT_8bit, inner
+// product, by residual or not, optionally after a faiss::IndexPreTransform such as PCA),
+// computed here rather than by FAISS's own scanner. The Debian build of FAISS is compiled for
+// the x86-64 baseline, so its code scan decodes one component at a time, and its coarse search
+// scores the centroids one float at a time: at a million places of the 1,624-d descriptor
+// (4,000 lists, 16 probed) they took 9-12 ms of a query. Here both are dot products compiled
+// for the CPU at hand (AVX-512, AVX2 or the baseline, chosen when the program loads), the
+// codes' affine decoding folded into the query once per search (docs/benchmarks.md,
+// "Scale"). The scores are FAISS's up to float rounding; the candidates are the ones FAISS
+// would return, as tests/server/ivf_scan_test.cc checks against FAISS's own search.
+//
+// Internal to server/ (FAISS types; index.cc uses it).
+
+#include <cstdint>
+#include <functional>
+
+namespace faiss {
+struct Index;
+}
+
+namespace hitpr::server {
+
+// Inner product of n floats, and of n floats with n bytes (each byte taken as its value).
+float DotFloats(const float* a, const float* b, int n);
+float DotBytes(const float* a, const uint8_t* b, int n);
+
+// Whether ScanIvf can search `index` (the kinds above); otherwise use index.search.
+bool CanScanIvf(const faiss::Index& index);
+
+// What index.search(1, query, k, ...) returns, with `keep` (may be empty) applied to each
+// code's id during the scan, so that the k best are the k best that pass: `dist` and `labels`
+// hold k entries, best first, padded with -1 labels when fewer candidates (that pass) are in
+// the probed lists. `nprobe` 0: the index's own.
+void ScanIvf(const faiss::Index& index, const float* query, int64_t k,
+             const std::function<bool(int64_t)>& keep, float* dist, int64_t* labels,
+             int nprobe = 0);
+
+}  // namespace hitpr::server

@@ -1,0 +1,191 @@
+#include "server/ivf_scan.h"
+
+#include <faiss/IndexFlat.h>
+#include <faiss/IndexIVFFlat.h>
+#include <faiss/IndexPreTransform.h>
+#include <faiss/IndexScalarQuantizer.h>
+#include <faiss/VectorTransform.h>
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <memory>
+#include <random>
+#include <vector>
+
+namespace hitpr::server {
+namespace {
+
+using idx_t = faiss::Index::idx_t;
+
+// n unit vectors around 40 centres, so that the lists differ in size as real maps' do.
+std::vector<float> Clustered(int n, int d, uint64_t seed) {
+  std::mt19937_64 rng(seed);
+  std::normal_distribution<float> g;
+  std::vector<float> centres(static_cast<std::size_t>(40) * d);
+  for (float& c : centres) c = g(rng);
+  std::vector<float> v(static_cast<std::size_t>(n) * d);
+  for (int i = 0; i < n; ++i) {
+    const std::size_t c = rng() % 40;
+    double norm = 0;
+    for (int j = 0; j < d; ++j) norm += std::pow(v[i * d + j] = centres[c * d + j] + g(rng), 2);
+    for (int j = 0; j < d; ++j) v[i * d + j] /= static_cast<float>(std::sqrt(norm));
+  }
+  return v;
+}
+
+struct Built {
+  std::unique_ptr<faiss::Index> index;
+  faiss::IndexIVF* ivf = nullptr;
+};
+
+// An IVF-SQ8 inner-product index of `base` (ids 1000 + row), optionally after PCA to pca_dim.
+Built Build(const std::vector<float>& base, int d, bool by_residual, int pca_dim = 0) {
+  const int n = static_cast<int>(base.size()) / d;
+  const int code_d = pca_dim > 0 ? pca_dim : d;
+  auto* quantizer = new faiss::IndexFlatIP(code_d);
+  auto* ivf =
+      new faiss::IndexIVFScalarQuantizer(quantizer, code_d, 32, faiss::ScalarQuantizer::QT_8bit,
+                                         faiss::METRIC_INNER_PRODUCT, by_residual);
+  ivf->own_fields = true;
+  Built b;
+  b.ivf = ivf;
+  if (pca_dim > 0) {
+    auto* pre = new faiss::IndexPreTransform(new faiss::PCAMatrix(d, pca_dim), ivf);
+    pre->own_fields = true;
+    b.index.reset(pre);
+  } else {
+    b.index.reset(ivf);
+  }
+  b.index->train(n, base.data());
+  std::vector<idx_t> ids(n);
+  for (int i = 0; i < n; ++i) ids[i] = 1000 + i;
+  b.index->add_with_ids(n, base.data(), ids.data());
+  return b;
+}
+
+// ScanIvf against FAISS's own search of the same index: the same labels in the same order, and
+// the same scores up to float rounding.
+void ExpectSameAsFaiss(const Built& b, const std::vector<float>& queries, int d, int k) {
+  const int nq = static_cast<int>(queries.size()) / d;
+  for (int q = 0; q < nq; ++q) {
+    std::vector<float> fd(k), md(k);
+    std::vector<idx_t> fl(k), ml(k);
+    b.index->search(1, &queries[q * d], k, fd.data(), fl.data());
+    ScanIvf(*b.index, &queries[q * d], k, {}, md.data(), ml.data());
+    for (int i = 0; i < k; ++i) {
+      ASSERT_EQ(ml[i], fl[i]) << "query " << q << " rank " << i;
+      if (fl[i] >= 0) {
+        EXPECT_NEAR(md[i], fd[i], 1e-4) << "query " << q << " rank " << i;
+      }
+    }
+  }
+}
+
+TEST(IvfScanTest, DotProductsMatchADoubleLoopAtEveryLength) {
+  std::mt19937_64 rng(3);
+  std::normal_distribution<float> g;
+  for (int n = 0; n <= 70; ++n) {
+    std::vector<float> a(n), b(n);
+    std::vector<uint8_t> c(n);
+    double want_f = 0, want_b = 0;
+    for (int i = 0; i < n; ++i) {
+      a[i] = g(rng);
+      b[i] = g(rng);
+      c[i] = static_cast<uint8_t>(rng() % 256);
+      want_f += static_cast<double>(a[i]) * b[i];
+      want_b += static_cast<double>(a[i]) * c[i];
+    }
+    EXPECT_NEAR(DotFloats(a.data(), b.data(), n), want_f, 1e-4) << n;
+    EXPECT_NEAR(DotBytes(a.data(), c.data(), n), want_b, 1e-2) << n;
+  }
+}
+
+TEST(IvfScanTest, FindsWhatFaissFindsByResidualOrNot) {
+  for (int d : {37, 200}) {
+    const auto base = Clustered(3000, d, 1);
+    const auto queries = Clustered(25, d, 2);
+    for (bool residual : {true, false}) {
+      SCOPED_TRACE(testing::Message() << "d " << d << " residual " << residual);
+      Built b = Build(base, d, residual);
+      ASSERT_TRUE(CanScanIvf(*b.index));
+      for (int nprobe : {1, 4, 32}) {
+        b.ivf->nprobe = nprobe;
+        ExpectSameAsFaiss(b, queries, d, 10);
+      }
+    }
+  }
+}
+
+TEST(IvfScanTest, FindsWhatFaissFindsAfterPca) {
+  const int d = 64;
+  const auto base = Clustered(3000, d, 4);
+  const auto queries = Clustered(25, d, 5);
+  Built b = Build(base, d, true, 16);
+  ASSERT_TRUE(CanScanIvf(*b.index));
+  b.ivf->nprobe = 6;
+  ExpectSameAsFaiss(b, queries, d, 20);
+}
+
+TEST(IvfScanTest, PadsWithMinusOneWhenTheProbedListsHoldFewerThanK) {
+  const int d = 24;
+  const auto base = Clustered(1500, d, 6);
+  Built b = Build(base, d, true);
+  b.ivf->nprobe = 1;
+  const int k = 1500;  // more than any one list holds
+  std::vector<float> md(k);
+  std::vector<idx_t> ml(k);
+  ScanIvf(*b.index, base.data(), k, {}, md.data(), ml.data());
+  int found = 0;
+  while (found < k && ml[found] >= 0) ++found;
+  EXPECT_GT(found, 0);
+  EXPECT_LT(found, k);
+  for (int i = found; i < k; ++i) EXPECT_EQ(ml[i], -1);
+  ExpectSameAsFaiss(b, std::vector<float>(base.begin(), base.begin() + 3 * d), d, k);
+}
+
+TEST(IvfScanTest, TheFilterGivesTheBestThatPassOfAllProbedCandidates) {
+  const int d = 40;
+  const auto base = Clustered(3000, d, 7);
+  const auto queries = Clustered(10, d, 8);
+  Built b = Build(base, d, true);
+  b.ivf->nprobe = 5;
+  auto keep = [](int64_t id) { return id % 3 == 0; };
+  for (int q = 0; q < 10; ++q) {
+    // Every candidate of the probed lists from FAISS, then the filter: the independent answer.
+    const int all = 3000;
+    std::vector<float> fd(all);
+    std::vector<idx_t> fl(all);
+    b.index->search(1, &queries[q * d], all, fd.data(), fl.data());
+    std::vector<idx_t> want;
+    for (int i = 0; i < all && static_cast<int>(want.size()) < 10; ++i) {
+      if (fl[i] >= 0 && keep(fl[i])) want.push_back(fl[i]);
+    }
+    ASSERT_EQ(want.size(), 10u);
+    std::vector<float> md(10);
+    std::vector<idx_t> ml(10);
+    ScanIvf(*b.index, &queries[q * d], 10, keep, md.data(), ml.data());
+    EXPECT_EQ(std::vector<idx_t>(ml.begin(), ml.end()), want) << "query " << q;
+  }
+}
+
+TEST(IvfScanTest, OtherIndexKindsAreLeftToFaiss) {
+  const int d = 16;
+  faiss::IndexFlatIP quantizer(d);
+  faiss::IndexIVFFlat flat_lists(&quantizer, d, 8, faiss::METRIC_INNER_PRODUCT);
+  EXPECT_FALSE(CanScanIvf(flat_lists));
+  faiss::IndexFlatL2 l2_quantizer(d);
+  faiss::IndexIVFScalarQuantizer l2(&l2_quantizer, d, 8, faiss::ScalarQuantizer::QT_8bit,
+                                    faiss::METRIC_L2);
+  EXPECT_FALSE(CanScanIvf(l2));
+  faiss::IndexIVFScalarQuantizer four_bit(&quantizer, d, 8, faiss::ScalarQuantizer::QT_4bit,
+                                          faiss::METRIC_INNER_PRODUCT);
+  EXPECT_FALSE(CanScanIvf(four_bit));
+  faiss::IndexIVFScalarQuantizer untrained(&quantizer, d, 8, faiss::ScalarQuantizer::QT_8bit,
+                                           faiss::METRIC_INNER_PRODUCT);
+  EXPECT_FALSE(CanScanIvf(untrained));
+  faiss::IndexFlatIP flat(d);
+  EXPECT_FALSE(CanScanIvf(flat));
+}
+
+}  // namespace
+}  // namespace hitpr::server
