@@ -14,6 +14,7 @@
 #include <faiss/index_io.h>
 #include <faiss/invlists/InvertedLists.h>
 #include <fcntl.h>
+#include <malloc.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -337,6 +338,10 @@ struct MapIndex::Impl {
       training_error = e.what();
       retry_at = 2 * static_cast<std::size_t>(exact->size());
     }
+    // The old structure, the training sample and the blocks are freed now: give their pages
+    // back to the kernel (glibc keeps freed memory in its arenas otherwise, and a map
+    // retrained or loaded at a million places left hundreds of MiB resident that no one used).
+    malloc_trim(0);
   }
 
   void RebuildAnn(bool fitted) {
@@ -502,7 +507,10 @@ absl::StatusOr<std::unique_ptr<MapIndex>> MapIndex::Create(int dim, const MapSet
 }
 
 MapIndex::MapIndex(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
-MapIndex::~MapIndex() = default;
+MapIndex::~MapIndex() {
+  impl_.reset();
+  malloc_trim(0);  // as after a rebuild: a swapped-out or deleted map's pages go back
+}
 
 absl::Status MapIndex::Add(const std::vector<uint64_t>& ids_in, const float* vectors_in,
                            const std::vector<IndexedMeta>& meta_in) {
