@@ -666,15 +666,13 @@ absl::StatusOr<std::vector<std::pair<uint64_t, float>>> MapIndex::Search(
   auto run = [&](faiss::Index* index, idx_t fetch, bool rerank = false) {
     std::vector<float> dist(fetch);
     std::vector<idx_t> labels(fetch);
-    if (CanScanIvf(*index)) {
-      // The filter is tested during the scan: the fetch best are the fetch best that pass.
-      std::function<bool(int64_t)> keep;
-      if (!Unfiltered(filter) || !impl_->tombstones.empty()) {
-        keep = [&](int64_t id) { return impl_->Passes(static_cast<uint64_t>(id), filter); };
-      }
-      ScanIvf(*index, query, fetch, keep, dist.data(), labels.data());
-    } else {
-      index->search(1, query, fetch, dist.data(), labels.data());
+    // IVF tests the filter during its scan: the fetch best are the fetch best that pass.
+    std::function<bool(int64_t)> keep;
+    if (!Unfiltered(filter)) {
+      keep = [&](int64_t id) { return impl_->Passes(static_cast<uint64_t>(id), filter); };
+    }
+    if (!ScanIvf(*index, query, fetch, keep, dist.data(), labels.data())) {
+      index->search(1, query, fetch, dist.data(), labels.data());  // HNSW
     }
     out.clear();
     std::vector<float> v(static_cast<std::size_t>(impl_->dim));

@@ -60,14 +60,15 @@ bool Better(const std::pair<float, idx_t>& a, const std::pair<float, idx_t>& b) 
 
 bool CanScanIvf(const faiss::Index& index) { return ScannableIvf(index) != nullptr; }
 
-void ScanIvf(const faiss::Index& index, const float* query, int64_t k,
+bool ScanIvf(const faiss::Index& index, const float* query, int64_t k,
              const std::function<bool(int64_t)>& keep, float* dist, int64_t* labels, int nprobe) {
   const faiss::IndexIVFScalarQuantizer* ivf = ScannableIvf(index);
   for (int64_t i = 0; i < k; ++i) {
     dist[i] = -std::numeric_limits<float>::infinity();
     labels[i] = -1;
   }
-  if (!ivf || k <= 0) return;
+  if (!ivf) return false;
+  if (k <= 0) return true;
   // The query in the IVF's space (PCA and the like applied).
   std::unique_ptr<const float[]> transformed;
   const float* q = query;
@@ -136,6 +137,7 @@ void ScanIvf(const faiss::Index& index, const float* query, int64_t k,
     dist[i] = heap[i].first;
     labels[i] = heap[i].second;
   }
+  return true;
 }
 
 }  // namespace hitpr::server

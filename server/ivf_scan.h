@@ -32,8 +32,9 @@ bool CanScanIvf(const faiss::Index& index);
 // What index.search(1, query, k, ...) returns, with `keep` (may be empty) applied to each
 // code's id during the scan, so that the k best are the k best that pass: `dist` and `labels`
 // hold k entries, best first, padded with -1 labels when fewer candidates (that pass) are in
-// the probed lists. `nprobe` 0: the index's own.
-void ScanIvf(const faiss::Index& index, const float* query, int64_t k,
+// the probed lists. `nprobe` 0: the index's own. False (and nothing found) when `index` is not
+// one CanScanIvf accepts: the caller then asks FAISS.
+bool ScanIvf(const faiss::Index& index, const float* query, int64_t k,
              const std::function<bool(int64_t)>& keep, float* dist, int64_t* labels,
              int nprobe = 0);
 

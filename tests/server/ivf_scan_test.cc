@@ -71,7 +71,7 @@ void ExpectSameAsFaiss(const Built& b, const std::vector<float>& queries, int d,
     std::vector<float> fd(k), md(k);
     std::vector<idx_t> fl(k), ml(k);
     b.index->search(1, &queries[q * d], k, fd.data(), fl.data());
-    ScanIvf(*b.index, &queries[q * d], k, {}, md.data(), ml.data());
+    ASSERT_TRUE(ScanIvf(*b.index, &queries[q * d], k, {}, md.data(), ml.data()));
     for (int i = 0; i < k; ++i) {
       ASSERT_EQ(ml[i], fl[i]) << "query " << q << " rank " << i;
       if (fl[i] >= 0) {
@@ -185,6 +185,11 @@ TEST(IvfScanTest, OtherIndexKindsAreLeftToFaiss) {
   EXPECT_FALSE(CanScanIvf(untrained));
   faiss::IndexFlatIP flat(d);
   EXPECT_FALSE(CanScanIvf(flat));
+  float dist = 0;
+  int64_t label = 0;
+  const std::vector<float> query(d, 0.25f);
+  EXPECT_FALSE(ScanIvf(flat, query.data(), 1, {}, &dist, &label));
+  EXPECT_EQ(label, -1);
 }
 
 }  // namespace
