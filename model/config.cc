@@ -57,7 +57,8 @@ const std::vector<Field>& WidthFields() {
 const std::vector<Field>& VariantFields() {
   static const std::vector<Field> fields = {
       HITPR_ENUM_FIELD("yaw_invariant", yaw_invariant, YawInvariance),
-      HITPR_ENUM_FIELD("pool", pool, Pooling), HITPR_FIELD("pair_bins", pair_bins)};
+      HITPR_ENUM_FIELD("pool", pool, Pooling), HITPR_FIELD("pair_bins", pair_bins),
+      HITPR_FIELD("local_input", local_input)};
   return fields;
 }
 
@@ -186,6 +187,16 @@ absl::Status HiTPRConfig::Validate() const {
         "local_radius_pct 1..200, local_weight_pct 1..10000 (whole percents), local_beta "
         "0..1000000 (0 = hard assignment)"));
   }
+  if (local_input != 0 && local_input != 1) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "config '", name, "': local_input = ", local_input, "; expected 0 (off) or 1 (on)"));
+  }
+  if (local_input != 0 && !yaw_invariant_variant()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("config '", name,
+                     "': local_input = 1 needs a yaw-invariant variant (yaw_invariant 1, 2 or 3): "
+                     "the local spectra are taken on the bev-disc input"));
+  }
   if (local.beta != 0 && local.words == 0) {
     return absl::InvalidArgumentError(
         absl::StrCat("config '", name, "': local_beta = ", local.beta,
@@ -220,6 +231,8 @@ std::string HiTPRConfig::ToJson() const {
   if (local.words != 0) {
     for (std::size_t i = 4; i <= 8; ++i) write(inference[i]);
     if (local.beta != 0) write(inference[9]);
+  } else if (local_input != 0) {
+    for (std::size_t i = 5; i <= 7; ++i) write(inference[i]);  // the input's rings, orders, radius
   }
   out += "}";
   return out;
@@ -230,6 +243,7 @@ std::string HiTPRConfig::ShortId() const {
   std::string id = name.substr(0, name.find('+'));
   if (yaw_invariant_variant()) absl::StrAppend(&id, " ", YawInvarianceName(yaw_invariant));
   if (pool != Pooling::kMax) absl::StrAppend(&id, " ", PoolingName(pool), "-pool");
+  if (local_input != 0) absl::StrAppend(&id, " local-input ", local.feature_dim());
   if (polar.rings > 0) absl::StrAppend(&id, " +polar ", polar.rings, "x", polar.orders + 1);
   if (local.words > 0) absl::StrAppend(&id, " +local ", local.words, "x", local.feature_dim());
   absl::StrAppend(&id, " (", descriptor_dim(), "-d)");
@@ -388,7 +402,8 @@ absl::StatusOr<HiTPRConfig> ApplyOverrides(HiTPRConfig config, absl::string_view
     if (!found) {
       return absl::InvalidArgumentError(absl::StrCat(
           "config override '", item, "': expected key=value with a key of ", HiTPRConfig().ToJson(),
-          ", query_rotations, yaw_invariant, pool, pair_bins, polar_rings, polar_orders, "
+          ", query_rotations, yaw_invariant, pool, pair_bins, local_input, polar_rings, "
+          "polar_orders, "
           "polar_weight_pct, local_words, local_rings, local_orders, local_radius_pct, "
           "local_weight_pct or local_beta"));
     }
@@ -413,6 +428,16 @@ absl::Status InferenceOnlyChange(const HiTPRConfig& from, const HiTPRConfig& to)
                        "training"));
     }
   }
+  // The network's input holds the local spectra: their shape is not an inference setting.
+  if (from.local_input != 0 &&
+      (from.local.rings != to.local.rings || from.local.orders != to.local.orders ||
+       std::lround(from.local.radius * 100) != std::lround(to.local.radius * 100))) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "config '", to.name, "': local_rings/local_orders/local_radius_pct = ", to.local.rings, "/",
+        to.local.orders, "/", std::lround(to.local.radius * 100),
+        " where the trained network's input (local_input) has ", from.local.rings, "/",
+        from.local.orders, "/", std::lround(from.local.radius * 100)));
+  }
   return absl::OkStatus();
 }
 
@@ -428,8 +453,8 @@ int64_t CountParameters(const HiTPRConfig& c) {
   auto norm = [](int64_t ch) { return 2 * ch; };
   int64_t p = 0;
   // Embedding: Lin(3, D_I) + BN + ReLU, Lin(D_I, D_I) + BN + ReLU.
-  p +=
-      lin(3, c.d_embed, true) + norm(c.d_embed) + lin(c.d_embed, c.d_embed, true) + norm(c.d_embed);
+  p += lin(c.point_features(), c.d_embed, true) + norm(c.d_embed) +
+       lin(c.d_embed, c.d_embed, true) + norm(c.d_embed);
   // SRT: q, k, v; delta (two layers); attention MLP (two layers); LayerNorm; output.
   p += 3 * lin(c.d_embed, c.d_attn, true);
   p += lin(c.offset_features(), c.d_attn, true) + lin(c.d_attn, c.d_attn, true);
@@ -467,7 +492,7 @@ FlopCount CountFlops(const HiTPRConfig& c) {
   const double P = c.num_points, N = c.num_cells(), K = c.k;
   const double A = c.d_attn, E = c.d_embed;
   FlopCount f;
-  f.embed = P * (3 * E + E * E);
+  f.embed = P * (c.point_features() * E + E * E);
   // Per point: k and v projections, first delta layer (3 -> A; the invariant variants apply
   // it per pair, counted as per point as it always was).
   const double per_point = P * (2 * E * A + c.offset_features() * A);

@@ -102,6 +102,13 @@ struct HiTPRConfig {
   // radius 1), so a block can attend to cells at some distances more than at others, not
   // only monotonically nearer or farther. Serialised only when != 0.
   int pair_bins = 0;
+  // 1: every point enters the embedding with the local spectrum of its column (the local
+  // options' rings, orders and radius; model/README.md, "Local spectra as the input") beside
+  // its (range, height, norm), so the cells, both transformers and the pooling work on
+  // turn- and shift-invariant local shape. Needs a yaw-invariant variant. Weights depend on
+  // it (the embedding's input width). Serialised only when != 0, with local_rings,
+  // local_orders and local_radius_pct.
+  int local_input = 0;
   PolarSpectrumOptions polar;
   LocalSpectraOptions local;
 
@@ -121,6 +128,9 @@ struct HiTPRConfig {
   // or its invariants (model/README.md).
   int offset_features() const { return yaw_invariant == YawInvariance::kPrincipal ? 5 : 3; }
   int d_concat() const { return d_value * num_long_blocks; }  // D_L
+  // Inputs of the point embedding: (x, y, z) or (r, z, |p|), and the local spectrum of the
+  // point's column when local_input is on.
+  int point_features() const { return 3 + (local_input != 0 ? local.feature_dim() : 0); }
 
   absl::Status Validate() const;
 

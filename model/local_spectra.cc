@@ -168,6 +168,41 @@ std::vector<float> LocalSpectra(absl::Span<const float> xyz, const LocalSpectraO
   return out;
 }
 
+std::vector<float> LocalSpectraPerPoint(absl::Span<const float> xyz,
+                                        const LocalSpectraOptions& options) {
+  const std::size_t points = xyz.size() / 3;
+  const int dim = options.feature_dim();
+  std::vector<float> out(points * dim, 0.f);
+  const std::vector<float> rows = LocalSpectra(xyz, options);
+  if (rows.empty()) return out;
+  // The points by (x, y), as Columns sorts them: the c-th run of equal (x, y) is column c.
+  std::vector<std::size_t> order(points);
+  for (std::size_t i = 0; i < points; ++i) order[i] = i;
+  auto xy = [&](std::size_t i) { return std::make_pair(xyz[3 * i], xyz[3 * i + 1]); };
+  std::sort(order.begin(), order.end(), [&](std::size_t a, std::size_t b) {
+    return xy(a) < xy(b) || (xy(a) == xy(b) && a < b);
+  });
+  const std::size_t n_rows = rows.size() / dim;
+  std::size_t columns = 0;
+  for (std::size_t i = 0; i < points;) {
+    std::size_t j = i;
+    while (j < points && xy(order[j]) == xy(order[i])) ++j;
+    ++columns;
+    i = j;
+  }
+  const std::size_t stride = (columns + n_rows - 1) / n_rows;  // LocalSpectra's, 1 normally
+  std::size_t column = 0;
+  for (std::size_t i = 0; i < points;) {
+    std::size_t j = i;
+    while (j < points && xy(order[j]) == xy(order[i])) ++j;
+    const float* row = rows.data() + std::min(column / stride, n_rows - 1) * dim;
+    for (std::size_t q = i; q < j; ++q) std::copy_n(row, dim, out.data() + order[q] * dim);
+    ++column;
+    i = j;
+  }
+  return out;
+}
+
 namespace {
 
 // One k-means run from its seed; `inertia` receives the sum of squared distances of the rows

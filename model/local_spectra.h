@@ -37,6 +37,13 @@ namespace hitpr::model {
 // words, weight and beta are the VLAD's, not used here.
 std::vector<float> LocalSpectra(absl::Span<const float> xyz, const LocalSpectraOptions& options);
 
+// The local spectrum of every point's column: points x options.feature_dim() values, in the
+// points' order (LocalSpectra's rows spread back over the points of each column), the input of
+// a network with local_input (model/README.md). Where LocalSpectra's work bound made only every
+// s-th column a centre, a column takes the row of a centre near it in (x, y) order.
+std::vector<float> LocalSpectraPerPoint(absl::Span<const float> xyz,
+                                        const LocalSpectraOptions& options);
+
 // k-means of `features` (rows of `dim`) into `words` centres, row-major: k-means++ initial
 // words, then Lloyd, `iterations` rounds; of `restarts` runs (seeds seed, seed + 1, ...), the
 // one with the least inertia (the sum of squared distances of the rows to their nearest word,

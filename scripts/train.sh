@@ -10,10 +10,15 @@
 #                leave-out inside the first 3,000 frames; 02 and 06 are never seen).
 #   split-paper  the paper's configuration (2.72 M parameters, absolute coordinates, the "bev"
 #                pipeline) on the same split.
+#   split-local  the lite network with local spectra as its input (local_input: each point
+#                enters with its column's local spectrum, 5 rings, orders 0-7, 8 m), max-pooled;
+#                its output is the descriptor; the published split as split-lite. No jitter
+#                (it would break the columns the spectra are taken on).
+#   split-local-vlad  split-local with NetVLAD pooling.
 #   kitti-0206   the recipe of the shipped network: lite, isotropic, trained on 00 + 02,
 #                validated on 06 (every frame beyond 20 m a negative).
 # Every recipe: multi-similarity loss over batches of 8 place pairs, hard negatives mined every
-# 400 steps, point dropout up to 10 %, jitter 0.005, learning rate 1e-4 decaying to 1e-5 over
+# 400 steps, point dropout up to 10 %, jitter 0.005 (none for split-local*), learning rate 1e-4 decaying to 1e-5 over
 # HITPR_TRAIN_STEPS. The preprocessed frames are kept in train-runs/cache, so a resume starts
 # in seconds.
 # Environment: HITPR_TRAIN_STEPS (6000), HITPR_TRAIN_THREADS (1), HITPR_EVAL_EVERY (200).
@@ -25,12 +30,17 @@ recipe="${1:-}"
 STEPS="${HITPR_TRAIN_STEPS:-6000}" THREADS="${HITPR_TRAIN_THREADS:-1}" EVAL_EVERY="${HITPR_EVAL_EVERY:-200}"
 SPLIT=(--train "kitti-bev:$DATA/00#0-2399" --val "kitti-bev:$DATA/00#0-2999" --val-queries-from 2400
   --exclude-window 0)
+JITTER=0.005
+LOCAL=yaw_invariant=2,local_input=1,local_rings=5,local_orders=7,local_radius_pct=32
 case "$recipe" in
   split-lite) config=(--config lite --set yaw_invariant=2) data=("${SPLIT[@]}") ;;
+  split-local) config=(--config lite --set "$LOCAL") data=("${SPLIT[@]}") JITTER=0 ;;
+  split-local-vlad) config=(--config lite --set "$LOCAL,pool=netvlad") data=("${SPLIT[@]}") JITTER=0 ;;
   split-paper) config=(--config paper) data=("${SPLIT[@]}") ;;
   kitti-0206) config=(--config lite --set yaw_invariant=2)
     data=(--train "kitti-bev:$DATA/00,kitti-bev:$DATA/02" --val "kitti-bev:$DATA/06") ;;
-  *) echo "usage: scripts/train.sh split-lite|split-paper|kitti-0206" >&2; exit 2 ;;
+  *) echo "usage: scripts/train.sh split-lite|split-local|split-local-vlad|split-paper|kitti-0206" >&2
+    exit 2 ;;
 esac
 mkdir -p train-runs
 # Run a copy, so that rebuilding build/ while the run goes on cannot touch it.
@@ -40,6 +50,6 @@ resume=()
 OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS="$THREADS" nohup "train-runs/hitpr-model.$recipe" train "${config[@]}" \
   "${data[@]}" --out "train-runs/$recipe" --steps "$STEPS" --loss multi-similarity --batch-pairs 8 \
   --lr 1e-4 --lr-final 1e-5 --checkpoint-every 25 --eval-every "$EVAL_EVERY" --hard-every 400 \
-  --hard-pool 1000 --dropout 0.1 --jitter 0.005 --negative-radius 20 --threads "$THREADS" \
+  --hard-pool 1000 --dropout 0.1 --jitter "$JITTER" --negative-radius 20 --threads "$THREADS" \
   --cache-dir train-runs/cache "${resume[@]}" >> "train-runs/$recipe.log" 2>&1 &
 echo "$recipe: pid $! ${resume[*]:-(new run)}; log train-runs/$recipe.log"

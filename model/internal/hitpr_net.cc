@@ -6,7 +6,9 @@
 #include <cstdlib>
 
 #include "absl/strings/str_cat.h"
+#include "absl/types/span.h"
 #include "model/cells.h"
+#include "model/local_spectra.h"
 
 namespace hitpr::model::internal {
 
@@ -32,6 +34,24 @@ std::pair<torch::Tensor, torch::Tensor> AzimuthFrame(const torch::Tensor& c) {
 }
 
 }  // namespace
+
+torch::Tensor LocalInputs(const torch::Tensor& points, const HiTPRConfig& config) {
+  // Computed on the CPU, without gradients (a function of the coordinates' lattice, not
+  // differentiable), one cloud per task.
+  auto pts = points.detach().to(torch::kCPU, torch::kFloat32).contiguous();
+  const int64_t b = pts.size(0), p = pts.size(1), dim = config.local.feature_dim();
+  auto out = torch::empty({b, p, dim}, torch::kFloat32);
+  const float* src = pts.data_ptr<float>();
+  float* dst = out.data_ptr<float>();
+  at::parallel_for(0, b, 1, [&](int64_t begin, int64_t end) {
+    for (int64_t i = begin; i < end; ++i) {
+      const std::vector<float> f = LocalSpectraPerPoint(
+          absl::MakeConstSpan(src + i * p * 3, static_cast<std::size_t>(p * 3)), config.local);
+      std::copy(f.begin(), f.end(), dst + i * p * dim);
+    }
+  });
+  return out.to(points.device(), points.scalar_type());
+}
 
 torch::Tensor PointInvariants(const torch::Tensor& points) {
   auto r = points.narrow(-1, 0, 2).norm(2, -1, /*keepdim=*/true);
@@ -303,7 +323,7 @@ std::vector<float> HiTPRNetImpl::LocalCodebook() const {
 }
 
 HiTPRNetImpl::HiTPRNetImpl(const HiTPRConfig& c) : config_(c) {
-  embed1 = register_module("embed1", LinearBnRelu(3, c.d_embed, true));
+  embed1 = register_module("embed1", LinearBnRelu(c.point_features(), c.d_embed, true));
   embed2 = register_module("embed2", LinearBnRelu(c.d_embed, c.d_embed, true));
   srt = register_module("srt", ShortRange(c));
   lrt_in1 = register_module("lrt_in1", LinearBnRelu(c.d_short, c.d_long, false));
@@ -350,7 +370,9 @@ torch::Tensor HiTPRNetImpl::Short(const torch::Tensor& points, const torch::Tens
   if (mode == YawInvariance::kNone) {
     return srt->forward(points, embed2->forward(embed1->forward(points)), centers, neighbors);
   }
-  auto feats = embed2->forward(embed1->forward(PointInvariants(points)));
+  auto inputs = PointInvariants(points);
+  if (config_.local_input != 0) inputs = torch::cat({inputs, LocalInputs(points, config_)}, -1);
+  auto feats = embed2->forward(embed1->forward(inputs));
   return srt->forward(points, feats, centers, neighbors,
                       CellOffsetInvariants(points, centers, neighbors, mode));
 }

@@ -138,6 +138,10 @@ TORCH_MODULE(HiTPRNet);
 // c_j - c_i, [B, F, N, N]: kAzimuth (d . e_r(i), d . e_t(i), d_z, |d|); kIsotropic and kPrincipal
 // (|d_xy|, d_z, |d|).
 torch::Tensor PointInvariants(const torch::Tensor& points);
+// local_input: the local spectrum of every point's column (LocalSpectraPerPoint with
+// config.local), [B, P, local.feature_dim()], on the points' device; invariant to a turn about
+// any vertical axis and to a shift. No gradient flows through it.
+torch::Tensor LocalInputs(const torch::Tensor& points, const HiTPRConfig& config);
 torch::Tensor CellOffsetInvariants(const torch::Tensor& points, const torch::Tensor& centers,
                                    const torch::Tensor& neighbors, YawInvariance mode);
 torch::Tensor PairInvariants(const torch::Tensor& cell_points, YawInvariance mode);

@@ -6,6 +6,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <filesystem>
 #include <limits>
@@ -135,6 +136,78 @@ TEST(LocalSpectraTest, HostileCloudsCostBoundedWork) {
   const std::vector<float> scene = ColumnScene(1300, 9);
   const std::size_t columns = LocalSpectra(scene, o).size() / o.feature_dim();
   EXPECT_GT(columns, 1100u);  // every distinct column (some of the 1,300 draws coincide)
+}
+
+// The per-point form (a network's local_input): every point carries the row of its own column,
+// found here by an independent search of the sorted distinct (x, y); a permutation of the points
+// permutes the rows with them; a turn and a shift of the scene leave every point's row as it was.
+TEST(LocalSpectraTest, PerPointRowsAreTheirColumnsRows) {
+  const std::vector<float> scene = ColumnScene(400, 5);
+  LocalSpectraOptions o;
+  const int dim = o.feature_dim();
+  const std::vector<float> rows = LocalSpectra(scene, o);
+  const std::vector<float> per_point = LocalSpectraPerPoint(scene, o);
+  const std::size_t points = scene.size() / 3;
+  ASSERT_EQ(per_point.size(), points * dim);
+  std::vector<std::pair<float, float>> columns;
+  for (std::size_t i = 0; i < points; ++i) columns.emplace_back(scene[3 * i], scene[3 * i + 1]);
+  std::sort(columns.begin(), columns.end());
+  columns.erase(std::unique(columns.begin(), columns.end()), columns.end());
+  ASSERT_EQ(rows.size(), columns.size() * dim);
+  for (std::size_t i = 0; i < points; ++i) {
+    const auto at = std::lower_bound(columns.begin(), columns.end(),
+                                     std::make_pair(scene[3 * i], scene[3 * i + 1]));
+    const std::size_t c = static_cast<std::size_t>(at - columns.begin());
+    for (int q = 0; q < dim; ++q) ASSERT_EQ(per_point[i * dim + q], rows[c * dim + q]) << i;
+  }
+  std::vector<std::size_t> perm(points);
+  for (std::size_t i = 0; i < points; ++i) perm[i] = i;
+  std::shuffle(perm.begin(), perm.end(), std::mt19937(4));
+  std::vector<float> shuffled(scene.size());
+  for (std::size_t i = 0; i < points; ++i)
+    std::copy_n(scene.data() + 3 * perm[i], 3, shuffled.data() + 3 * i);
+  const std::vector<float> again = LocalSpectraPerPoint(shuffled, o);
+  for (std::size_t i = 0; i < points; ++i)
+    for (int q = 0; q < dim; ++q) ASSERT_EQ(again[i * dim + q], per_point[perm[i] * dim + q]);
+  const std::vector<float> moved = LocalSpectraPerPoint(Transformed(scene, 2.2, 0.2f, -0.1f), o);
+  double worst = 0;
+  for (std::size_t q = 0; q < moved.size(); ++q)
+    worst = std::max(worst, static_cast<double>(std::abs(moved[q] - per_point[q])));
+  EXPECT_LT(worst, 1e-4);
+  // Another scene's points differ (the check can fail).
+  const std::vector<float> other = LocalSpectraPerPoint(ColumnScene(400, 6), o);
+  double d = 0;
+  for (std::size_t q = 0; q < std::min(other.size(), moved.size()); ++q)
+    d += std::abs(other[q] - per_point[q]);
+  EXPECT_GT(d, 1.0);
+  EXPECT_TRUE(LocalSpectraPerPoint({}, o).empty());
+}
+
+TEST(LocalSpectraTest, InputFieldsAreTheNetworksShape) {
+  HiTPRConfig c = *NamedConfig("lite");
+  auto bad = ApplyOverrides(c, "local_input=1");
+  ASSERT_FALSE(bad.ok());
+  EXPECT_NE(bad.status().message().find("yaw-invariant"), std::string::npos) << bad.status();
+  auto two = ApplyOverrides(c, "yaw_invariant=2,local_input=2");
+  ASSERT_FALSE(two.ok());
+  EXPECT_NE(two.status().message().find("local_input = 2"), std::string::npos) << two.status();
+  auto on = ApplyOverrides(c, "yaw_invariant=2,local_input=1,local_rings=5,local_orders=7");
+  ASSERT_TRUE(on.ok()) << on.status();
+  EXPECT_EQ(on->point_features(), 3 + 40);
+  EXPECT_EQ(on->descriptor_dim(), 256);  // nothing appended
+  const std::string json = on->ToJson();
+  for (const char* key : {"\"local_input\": 1", "\"local_rings\": 5", "\"local_orders\": 7",
+                          "\"local_radius_pct\": 32"})
+    EXPECT_NE(json.find(key), std::string::npos) << key << " in " << json;
+  EXPECT_EQ(json.find("local_words"), std::string::npos) << json;
+  EXPECT_EQ(*HiTPRConfig::FromJson(json), *on);
+  // The input's shape needs training; the network's other inference fields do not.
+  auto rings = InferenceOnlyChange(*on, *ApplyOverrides(*on, "local_rings=4"));
+  ASSERT_FALSE(rings.ok());
+  EXPECT_NE(rings.message().find("local_input"), std::string::npos) << rings;
+  EXPECT_FALSE(InferenceOnlyChange(*on, *ApplyOverrides(*on, "local_radius_pct=40")).ok());
+  EXPECT_TRUE(InferenceOnlyChange(*on, *ApplyOverrides(*on, "polar_rings=8")).ok());
+  EXPECT_FALSE(InferenceOnlyChange(*ApplyOverrides(c, "yaw_invariant=2"), *on).ok());
 }
 
 TEST(LocalSpectraTest, FitCodebookFindsSeparatedClusters) {

@@ -7,6 +7,7 @@
 #include "common/strings.h"
 #include "model/internal/checkpoint.h"
 #include "model/internal/hitpr_net.h"
+#include "model/local_spectra.h"
 #include "tests/test_support.h"
 
 namespace hitpr::model::internal {
@@ -37,7 +38,8 @@ TEST(NetTest, ModuleParameterCountEqualsAnalyticCount) {
   // The options that add parameters: the distance-bias knots, the GeM exponent and NetVLAD.
   for (const char* overrides :
        {"yaw_invariant=2,pair_bins=16", "pool=1", "yaw_invariant=1,pool=1,pair_bins=4",
-        "yaw_invariant=3", "yaw_invariant=2,pool=2"}) {
+        "yaw_invariant=3", "yaw_invariant=2,pool=2", "yaw_invariant=2,local_input=1",
+        "yaw_invariant=1,local_input=1,local_rings=2,local_orders=3,pool=2"}) {
     HiTPRConfig c = *ApplyOverrides(*NamedConfig("tiny"), overrides);
     HiTPRNet net(c);
     int64_t n = 0;
@@ -168,7 +170,8 @@ TEST(NetTest, InferencePathEqualsAutogradPath) {
   auto norms = fast.norm(2, 1);
   EXPECT_LT((norms - 1).abs().max().item<float>(), 1e-5);
   // The yaw-invariant designs feed the position encoding with invariants of 3 or 5 features.
-  for (const char* overrides : {"yaw_invariant=2", "yaw_invariant=3"}) {
+  for (const char* overrides :
+       {"yaw_invariant=2", "yaw_invariant=3", "yaw_invariant=2,local_input=1"}) {
     torch::manual_seed(3);
     HiTPRNet inv(*ApplyOverrides(Tiny(), overrides));
     inv->eval();
@@ -179,6 +182,37 @@ TEST(NetTest, InferencePathEqualsAutogradPath) {
     }
     EXPECT_LT((reference.detach() - fast).abs().max().item<float>(), 1e-5) << overrides;
   }
+}
+
+// local_input: each cloud of a batch gets LocalSpectraPerPoint of its own points, and the
+// embedding's extra input columns get gradients (they are used).
+TEST(NetTest, LocalInputsAreEachCloudsPerPointSpectra) {
+  HiTPRConfig c =
+      *ApplyOverrides(Tiny(), "yaw_invariant=2,local_input=1,local_rings=3,local_orders=2");
+  // Points on a coarse lattice, several per column, as the bev-disc input stacks them.
+  torch::manual_seed(8);
+  auto pts = (torch::randint(-8, 9, {2, 256, 3}) / 10.0).to(torch::kFloat32);
+  auto f = LocalInputs(pts, c);
+  ASSERT_EQ(f.sizes(), (std::vector<int64_t>{2, 256, 9}));
+  for (int64_t b = 0; b < 2; ++b) {
+    auto cloud = pts[b].contiguous();
+    const std::vector<float> want = LocalSpectraPerPoint(
+        absl::MakeConstSpan(cloud.data_ptr<float>(), static_cast<std::size_t>(cloud.numel())),
+        c.local);
+    auto got = f[b].contiguous();
+    ASSERT_EQ(static_cast<std::size_t>(got.numel()), want.size());
+    for (std::size_t i = 0; i < want.size(); ++i) ASSERT_EQ(got.data_ptr<float>()[i], want[i]) << i;
+  }
+  EXPECT_GT(f.abs().sum().item<float>(), 0.f);
+  torch::manual_seed(9);
+  HiTPRNet net(c);
+  net->train();
+  auto d = Describe(net, pts);
+  (d[0] - d[1]).pow(2).sum().backward();
+  auto g = net->embed1->lin->weight.grad();
+  ASSERT_TRUE(g.defined());
+  EXPECT_EQ(g.size(1), 3 + 9);
+  EXPECT_GT(g.narrow(1, 3, 9).abs().sum().item<float>(), 0.f);
 }
 
 // Lazy triplet loss on unit descriptors (the training tool has the full quadruplet loss).
