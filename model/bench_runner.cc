@@ -164,7 +164,12 @@ absl::StatusOr<BenchRow> BenchRunner::Run(int b) {
     }
     Sync(device);
     const double t3 = Now();
-    for (int64_t i = 0; i < b; i += step) net->Aggregate(l[i]);
+    for (int64_t i = 0; i < b; i += step) {
+      net->Aggregate(l[i], config.local_input == 2
+                               ? internal::CentreLocalInputs(x.narrow(0, i, step),
+                                                             centers.narrow(0, i, step), config)
+                               : torch::Tensor());
+    }
     Sync(device);
     const double t4 = Now();
     // The polar spectrum, when the configuration appends one (on the CPU, as Extract does).

@@ -187,14 +187,15 @@ absl::Status HiTPRConfig::Validate() const {
         "local_radius_pct 1..200, local_weight_pct 1..10000 (whole percents), local_beta "
         "0..1000000 (0 = hard assignment)"));
   }
-  if (local_input != 0 && local_input != 1) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "config '", name, "': local_input = ", local_input, "; expected 0 (off) or 1 (on)"));
+  if (local_input < 0 || local_input > 2) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("config '", name, "': local_input = ", local_input,
+                     "; expected 0 (off), 1 (the embedding's input) or 2 (and the pooling's)"));
   }
   if (local_input != 0 && !yaw_invariant_variant()) {
     return absl::InvalidArgumentError(
         absl::StrCat("config '", name,
-                     "': local_input = 1 needs a yaw-invariant variant (yaw_invariant 1, 2 or 3): "
+                     "': local_input needs a yaw-invariant variant (yaw_invariant 1, 2 or 3): "
                      "the local spectra are taken on the bev-disc input"));
   }
   if (local.beta != 0 && local.words == 0) {
@@ -479,11 +480,14 @@ int64_t CountParameters(const HiTPRConfig& c) {
   if (c.pool == Pooling::kGeneralisedMean) p += 1;
   // Aggregation: Lin(D_L, D_G, no bias) + BN.
   p += lin(c.d_concat(), c.d_global, false) + norm(c.d_global);
-  // NetVLAD: the soft assignment Lin(D_G, C), the C centres, Lin(C D_G, D_G, no bias) + BN.
+  // local_input 2: the batch norm of the centres' spectra at the pooling.
+  if (c.local_input == 2) p += norm(c.local.feature_dim());
+  // NetVLAD over F = pool_features(): the soft assignment Lin(F, C), the C centres,
+  // Lin(C F, D_G, no bias) + BN.
   if (c.pool == Pooling::kNetVlad) {
-    const int64_t clusters = HiTPRConfig::kVladClusters;
-    p += lin(c.d_global, clusters, true) + clusters * c.d_global +
-         lin(clusters * c.d_global, c.d_global, false) + norm(c.d_global);
+    const int64_t clusters = HiTPRConfig::kVladClusters, f = c.pool_features();
+    p += lin(f, clusters, true) + clusters * f + lin(clusters * f, c.d_global, false) +
+         norm(c.d_global);
   }
   return p;
 }
@@ -518,7 +522,7 @@ FlopCount CountFlops(const HiTPRConfig& c) {
     // NetVLAD: assignment logits and the weighted residual sums per cell and cluster, then
     // the projection of the C D_G vector.
     const double clusters = HiTPRConfig::kVladClusters;
-    f.aggregate += 2 * N * clusters * c.d_global + clusters * c.d_global * c.d_global;
+    f.aggregate += 2 * N * clusters * c.pool_features() + clusters * c.pool_features() * c.d_global;
   }
   return f;
 }

@@ -105,9 +105,11 @@ struct HiTPRConfig {
   // 1: every point enters the embedding with the local spectrum of its column (the local
   // options' rings, orders and radius; model/README.md, "Local spectra as the input") beside
   // its (range, height, norm), so the cells, both transformers and the pooling work on
-  // turn- and shift-invariant local shape. Needs a yaw-invariant variant. Weights depend on
-  // it (the embedding's input width). Serialised only when != 0, with local_rings,
-  // local_orders and local_radius_pct.
+  // turn- and shift-invariant local shape. 2: as 1, and each cell's centre spectrum (batch
+  // normalised) also joins the cell's features at the pooling, beside the transformers'
+  // output. Needs a yaw-invariant variant. Weights depend on it (the embedding's and the
+  // pooling's input widths). Serialised only when != 0, with local_rings, local_orders and
+  // local_radius_pct.
   int local_input = 0;
   PolarSpectrumOptions polar;
   LocalSpectraOptions local;
@@ -131,6 +133,8 @@ struct HiTPRConfig {
   // Inputs of the point embedding: (x, y, z) or (r, z, |p|), and the local spectrum of the
   // point's column when local_input is on.
   int point_features() const { return 3 + (local_input != 0 ? local.feature_dim() : 0); }
+  // Features of a cell at the pooling: d_global, and its centre's spectrum with local_input 2.
+  int pool_features() const { return d_global + (local_input == 2 ? local.feature_dim() : 0); }
 
   absl::Status Validate() const;
 

@@ -15,6 +15,8 @@
 #                its output is the descriptor; the published split as split-lite. No jitter
 #                (it would break the columns the spectra are taken on).
 #   split-local-vlad  split-local with NetVLAD pooling.
+#   split-local-skip  split-local-vlad with each cell centre's spectrum beside the transformers'
+#                output at the pooling (local_input=2).
 #   kitti-0206   the recipe of the shipped network: lite, isotropic, trained on 00 + 02,
 #                validated on 06 (every frame beyond 20 m a negative).
 # Every recipe: multi-similarity loss over batches of 8 place pairs, hard negatives mined every
@@ -36,10 +38,12 @@ case "$recipe" in
   split-lite) config=(--config lite --set yaw_invariant=2) data=("${SPLIT[@]}") ;;
   split-local) config=(--config lite --set "$LOCAL") data=("${SPLIT[@]}") JITTER=0 ;;
   split-local-vlad) config=(--config lite --set "$LOCAL,pool=netvlad") data=("${SPLIT[@]}") JITTER=0 ;;
+  split-local-skip) config=(--config lite --set "${LOCAL/local_input=1/local_input=2},pool=netvlad")
+    data=("${SPLIT[@]}") JITTER=0 ;;
   split-paper) config=(--config paper) data=("${SPLIT[@]}") ;;
   kitti-0206) config=(--config lite --set yaw_invariant=2)
     data=(--train "kitti-bev:$DATA/00,kitti-bev:$DATA/02" --val "kitti-bev:$DATA/06") ;;
-  *) echo "usage: scripts/train.sh split-lite|split-local|split-local-vlad|split-paper|kitti-0206" >&2
+  *) echo "usage: scripts/train.sh split-lite|split-local|split-local-vlad|split-local-skip|split-paper|kitti-0206" >&2
     exit 2 ;;
 esac
 mkdir -p train-runs

@@ -53,6 +53,11 @@ torch::Tensor LocalInputs(const torch::Tensor& points, const HiTPRConfig& config
   return out.to(points.device(), points.scalar_type());
 }
 
+torch::Tensor CentreLocalInputs(const torch::Tensor& points, const torch::Tensor& centers,
+                                const HiTPRConfig& config) {
+  return GatherRows(LocalInputs(points, config), centers);
+}
+
 torch::Tensor PointInvariants(const torch::Tensor& points) {
   auto r = points.narrow(-1, 0, 2).norm(2, -1, /*keepdim=*/true);
   return torch::cat({r, points.narrow(-1, 2, 1), points.norm(2, -1, /*keepdim=*/true)}, -1);
@@ -348,15 +353,18 @@ HiTPRNetImpl::HiTPRNetImpl(const HiTPRConfig& c) : config_(c) {
     gem_p = register_parameter("gem_p", torch::full({1}, 3.0));
   if (c.pool == Pooling::kNetVlad) {
     const int64_t clusters = HiTPRConfig::kVladClusters;
-    vlad_assign = register_module("vlad_assign", torch::nn::Linear(c.d_global, clusters));
-    // Centres drawn from N(0, 1 / D_G), as PointNetVLAD initialises them.
-    vlad_centres = register_parameter(
-        "vlad_centres", torch::randn({clusters, c.d_global}) / std::sqrt(double(c.d_global)));
+    const int64_t f = c.pool_features();
+    vlad_assign = register_module("vlad_assign", torch::nn::Linear(f, clusters));
+    // Centres drawn from N(0, 1 / F), as PointNetVLAD initialises them.
+    vlad_centres =
+        register_parameter("vlad_centres", torch::randn({clusters, f}) / std::sqrt(double(f)));
     vlad_proj = register_module(
         "vlad_proj",
-        torch::nn::Linear(torch::nn::LinearOptions(clusters * c.d_global, c.d_global).bias(false)));
+        torch::nn::Linear(torch::nn::LinearOptions(clusters * f, c.d_global).bias(false)));
     vlad_bn = register_module("vlad_bn", torch::nn::BatchNorm1d(c.d_global));
   }
+  if (c.local_input == 2)
+    local_bn = register_module("local_bn", torch::nn::BatchNorm1d(c.local.feature_dim()));
   if (c.local.words > 0) {
     // Zeros until fitted (SetLocalCodebook) or loaded from a checkpoint.
     local_codebook =
@@ -365,13 +373,14 @@ HiTPRNetImpl::HiTPRNetImpl(const HiTPRConfig& c) : config_(c) {
 }
 
 torch::Tensor HiTPRNetImpl::Short(const torch::Tensor& points, const torch::Tensor& centers,
-                                  const torch::Tensor& neighbors) {
+                                  const torch::Tensor& neighbors, const torch::Tensor& local) {
   const YawInvariance mode = config_.yaw_invariant;
   if (mode == YawInvariance::kNone) {
     return srt->forward(points, embed2->forward(embed1->forward(points)), centers, neighbors);
   }
   auto inputs = PointInvariants(points);
-  if (config_.local_input != 0) inputs = torch::cat({inputs, LocalInputs(points, config_)}, -1);
+  if (config_.local_input != 0)
+    inputs = torch::cat({inputs, local.defined() ? local : LocalInputs(points, config_)}, -1);
   auto feats = embed2->forward(embed1->forward(inputs));
   return srt->forward(points, feats, centers, neighbors,
                       CellOffsetInvariants(points, centers, neighbors, mode));
@@ -411,9 +420,18 @@ torch::Tensor HiTPRNetImpl::LongRange(const torch::Tensor& short_feats, const to
   return torch::cat(outs, /*dim=*/-1);  // Eq. 6: D_L = M * d_value
 }
 
-torch::Tensor HiTPRNetImpl::Aggregate(const torch::Tensor& long_feats) {
+torch::Tensor HiTPRNetImpl::Aggregate(const torch::Tensor& long_feats,
+                                      const torch::Tensor& centre_local) {
   auto x = aggregate->forward(long_feats);  // [B, N, D_G], after ReLU
   namespace F = torch::nn::functional;
+  if (config_.local_input == 2) {
+    TORCH_CHECK(centre_local.defined(), "local_input 2: Aggregate needs the centres' spectra");
+    // The centres' spectra beside the transformers' output, batch normalised per component
+    // (over the batch and the cells), so that both halves weigh alike at the pooling.
+    const int64_t b = centre_local.size(0), n = centre_local.size(1), f = centre_local.size(2);
+    auto s = local_bn->forward(centre_local.reshape({b * n, f})).view({b, n, f});
+    x = torch::cat({x, s}, -1);
+  }
   torch::Tensor g;
   if (config_.pool == Pooling::kNetVlad) {
     // NetVLAD: a [B, N, C] = softmax_c(w_c . x_n + b_c); V_c = sum_n a_nc (x_n - mu_c), each
@@ -449,7 +467,11 @@ torch::Tensor HiTPRNetImpl::forward(const torch::Tensor& points, const torch::Te
     }
     return torch::cat(out, 0);
   }
-  return Aggregate(LongRange(Short(points, centers, neighbors), PairBias(points, centers)));
+  if (config_.local_input == 0)
+    return Aggregate(LongRange(Short(points, centers, neighbors), PairBias(points, centers)));
+  auto local = LocalInputs(points, config_);  // once for the embedding and the pooling
+  return Aggregate(LongRange(Short(points, centers, neighbors, local), PairBias(points, centers)),
+                   config_.local_input == 2 ? GatherRows(local, centers) : torch::Tensor());
 }
 
 std::pair<torch::Tensor, torch::Tensor> ComputeCellsTensor(const torch::Tensor& points,

@@ -82,14 +82,18 @@ class HiTPRNetImpl : public torch::nn::Module {
   // The stages, for benchmarks: Short -> (PairBias) -> LongRange -> Aggregate.
   // points [B, P, 3], centers [B, N], neighbors [B, N, K] -> [B, N, D_S]: the point embedding
   // and the short-range transformer.
+  // `local`: LocalInputs(points, config) when the caller has it (local_input only; computed
+  // here when undefined).
   torch::Tensor Short(const torch::Tensor& points, const torch::Tensor& centers,
-                      const torch::Tensor& neighbors);
+                      const torch::Tensor& neighbors, const torch::Tensor& local = {});
   // points [B, P, 3], centers [B, N] -> [B, M, N, N] attention bias per long-range block from
   // the cell pairs' invariant offsets; undefined for the paper's network (yaw_invariant 0).
   torch::Tensor PairBias(const torch::Tensor& points, const torch::Tensor& centers);
   // [B, N, D_S] (+ bias [B, M, N, N] or undefined) -> [B, N, D_L]
   torch::Tensor LongRange(const torch::Tensor& short_feats, const torch::Tensor& bias = {});
-  torch::Tensor Aggregate(const torch::Tensor& long_feats);  // [B, D_G], unit norm
+  // -> [B, D_G], unit norm. centre_local [B, N, F]: the cell centres' LocalInputs rows
+  // (local_input 2 only, where the pooling takes them).
+  torch::Tensor Aggregate(const torch::Tensor& long_feats, const torch::Tensor& centre_local = {});
 
   const HiTPRConfig& config() const { return config_; }
   // Replaces the configuration by `c`, which may differ from it only in the fields no weight
@@ -122,6 +126,7 @@ class HiTPRNetImpl : public torch::nn::Module {
   // local_words > 0 only: the local spectra's VLAD codebook [local_words, local_feature_dim],
   // a buffer (fitted by k-means, not by gradients; model/local_spectra.h).
   torch::Tensor local_codebook;
+  torch::nn::BatchNorm1d local_bn{nullptr};  // local_input 2 only: the centres' spectra
 
  private:
   HiTPRConfig config_;
@@ -142,6 +147,9 @@ torch::Tensor PointInvariants(const torch::Tensor& points);
 // config.local), [B, P, local.feature_dim()], on the points' device; invariant to a turn about
 // any vertical axis and to a shift. No gradient flows through it.
 torch::Tensor LocalInputs(const torch::Tensor& points, const HiTPRConfig& config);
+// The cell centres' rows of LocalInputs, [B, N, F] (what Aggregate takes with local_input 2).
+torch::Tensor CentreLocalInputs(const torch::Tensor& points, const torch::Tensor& centers,
+                                const HiTPRConfig& config);
 torch::Tensor CellOffsetInvariants(const torch::Tensor& points, const torch::Tensor& centers,
                                    const torch::Tensor& neighbors, YawInvariance mode);
 torch::Tensor PairInvariants(const torch::Tensor& cell_points, YawInvariance mode);

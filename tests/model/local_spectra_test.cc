@@ -188,12 +188,18 @@ TEST(LocalSpectraTest, InputFieldsAreTheNetworksShape) {
   auto bad = ApplyOverrides(c, "local_input=1");
   ASSERT_FALSE(bad.ok());
   EXPECT_NE(bad.status().message().find("yaw-invariant"), std::string::npos) << bad.status();
-  auto two = ApplyOverrides(c, "yaw_invariant=2,local_input=2");
-  ASSERT_FALSE(two.ok());
-  EXPECT_NE(two.status().message().find("local_input = 2"), std::string::npos) << two.status();
+  auto three = ApplyOverrides(c, "yaw_invariant=2,local_input=3");
+  ASSERT_FALSE(three.ok());
+  EXPECT_NE(three.status().message().find("local_input = 3"), std::string::npos) << three.status();
+  auto pooled = ApplyOverrides(c, "yaw_invariant=2,local_input=2,local_rings=5,local_orders=7");
+  ASSERT_TRUE(pooled.ok()) << pooled.status();
+  EXPECT_EQ(pooled->pool_features(), 256 + 40);
+  EXPECT_EQ(pooled->descriptor_dim(), 256);
+  EXPECT_EQ(*HiTPRConfig::FromJson(pooled->ToJson()), *pooled);
   auto on = ApplyOverrides(c, "yaw_invariant=2,local_input=1,local_rings=5,local_orders=7");
   ASSERT_TRUE(on.ok()) << on.status();
   EXPECT_EQ(on->point_features(), 3 + 40);
+  EXPECT_EQ(on->pool_features(), 256);
   EXPECT_EQ(on->descriptor_dim(), 256);  // nothing appended
   const std::string json = on->ToJson();
   for (const char* key : {"\"local_input\": 1", "\"local_rings\": 5", "\"local_orders\": 7",

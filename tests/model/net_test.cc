@@ -39,7 +39,8 @@ TEST(NetTest, ModuleParameterCountEqualsAnalyticCount) {
   for (const char* overrides :
        {"yaw_invariant=2,pair_bins=16", "pool=1", "yaw_invariant=1,pool=1,pair_bins=4",
         "yaw_invariant=3", "yaw_invariant=2,pool=2", "yaw_invariant=2,local_input=1",
-        "yaw_invariant=1,local_input=1,local_rings=2,local_orders=3,pool=2"}) {
+        "yaw_invariant=1,local_input=1,local_rings=2,local_orders=3,pool=2",
+        "yaw_invariant=2,local_input=2,pool=2", "yaw_invariant=2,local_input=2"}) {
     HiTPRConfig c = *ApplyOverrides(*NamedConfig("tiny"), overrides);
     HiTPRNet net(c);
     int64_t n = 0;
@@ -171,7 +172,8 @@ TEST(NetTest, InferencePathEqualsAutogradPath) {
   EXPECT_LT((norms - 1).abs().max().item<float>(), 1e-5);
   // The yaw-invariant designs feed the position encoding with invariants of 3 or 5 features.
   for (const char* overrides :
-       {"yaw_invariant=2", "yaw_invariant=3", "yaw_invariant=2,local_input=1"}) {
+       {"yaw_invariant=2", "yaw_invariant=3", "yaw_invariant=2,local_input=1",
+        "yaw_invariant=2,local_input=2,pool=2"}) {
     torch::manual_seed(3);
     HiTPRNet inv(*ApplyOverrides(Tiny(), overrides));
     inv->eval();
