@@ -3,7 +3,9 @@
 checkpoint (2.72 M parameters, absolute coordinates; one step on a synthetic KITTI-format drive,
 at 1,024 points a cloud so that it fits a test's minute), hitpr-server serves it, `hitpr ingest
 --format kitti` stores the drive, and a query of one of its scans finds that scan's place at
-rank 1 at distance 0. Usage: paper_serve_test.py BIN_DIR"""
+rank 1 at distance 0. The same for the lite network with local spectra as its input and at its
+pooling (local_input 2, NetVLAD, turn-invariant: the bev-disc pipeline), whose output is the
+whole descriptor. Usage: paper_serve_test.py BIN_DIR"""
 import json, os, shutil, signal, socket, subprocess, sys, tempfile
 
 bin_dir = sys.argv[1]
@@ -37,43 +39,53 @@ open(os.path.join(seq, "calib.txt"), "w").write("Tr: 1 0 0 0 0 1 0 0 0 0 1 0\n")
 frames = len(rows)
 assert frames >= 30, frames
 
-# One training step of the paper configuration (the loop is 140 m round: negatives beyond 20 m).
-out = os.path.join(work, "run")
-log = run([f"{bin_dir}/hitpr-model", "train", "--config", "paper", "--set", "num_points=1024",
-           "--train", f"kitti:{seq}", "--out", out, "--steps", "1", "--tuples-per-step", "1",
-           "--threads", "2", "--checkpoint-every", "1", "--eval-every", "1000",
-           "--exclude-window", "3", "--negative-radius", "20"])
-checkpoint = os.path.join(out, "last.pt")
-assert os.path.getsize(checkpoint) > 10_000_000, os.path.getsize(checkpoint)  # 2.72 M floats
-info = run([f"{bin_dir}/hitpr-model", "info", "--config", "paper"])
-assert "2,721,408" in info or "2721408" in info, info
+def serve(config, overrides, expect_name, label):
+    """One training step of `config` (the loop is 140 m round: negatives beyond 20 m), served."""
+    out = os.path.join(work, "run-" + label)
+    run([f"{bin_dir}/hitpr-model", "train", "--config", config, "--set", overrides,
+         "--train", f"kitti:{seq}", "--out", out, "--steps", "1", "--tuples-per-step", "1",
+         "--threads", "2", "--checkpoint-every", "1", "--eval-every", "1000",
+         "--exclude-window", "3", "--negative-radius", "20"])
+    checkpoint = os.path.join(out, "last.pt")
+    if config == "paper":
+        assert os.path.getsize(checkpoint) > 10_000_000, os.path.getsize(checkpoint)  # 2.72 M floats
+        info = run([f"{bin_dir}/hitpr-model", "info", "--config", "paper"])
+        assert "2,721,408" in info or "2721408" in info, info
 
-# hitpr-server on that checkpoint.
-s = socket.socket()
-s.bind(("127.0.0.1", 0))
-port = s.getsockname()[1]
-s.close()
-server = subprocess.Popen([f"{bin_dir}/hitpr-server", "--listen", f"127.0.0.1:{port}",
-                           "--metrics-listen", "", "--data-dir", os.path.join(work, "data"),
-                           "--model", checkpoint], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    # hitpr-server on that checkpoint.
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    server = subprocess.Popen([f"{bin_dir}/hitpr-server", "--listen", f"127.0.0.1:{port}",
+                               "--metrics-listen", "", "--data-dir", os.path.join(work, "data-" + label),
+                               "--model", checkpoint], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        h = [f"{bin_dir}/hitpr", "--server", f"127.0.0.1:{port}"]
+        assert run(h + ["health", "--wait", "120"]).strip() == "SERVING"
+        ingest = run(h + ["ingest", "--map", "m", "--format", "kitti", seq])
+        assert f"{frames} added, 0 already there (skipped), 0 failed" in ingest, ingest
+        stats = json.loads(run(h + ["stats", "--json"]))
+        text = json.dumps(stats)
+        assert expect_name in text, text[:2000]
+        # Frame 7's scan finds frame 7's place (ids start at 1, in frame order), at distance 0 up
+        # to float rounding (a unit float vector's inner product with itself is 1 within about
+        # 1e-7; the next place here is 3.7e-5 away).
+        q = json.loads(run(h + ["query", "--map", "m", "--k", "3", "--json",
+                                os.path.join(seq, "velodyne", "000007.bin")]).splitlines()[0])
+        top = q["matches"][0]
+        assert top["place_id"] == 8 and top["distance"] < 2e-6, q
+        assert abs(top["position"][0] - float(rows[7].split()[3])) < 1e-6, (top, rows[7])
+        print(f"{label} checkpoint served: {frames} places, frame 7 at rank 1 "
+              f"(distance {top['distance']})")
+    finally:
+        server.send_signal(signal.SIGTERM)
+        server.wait(timeout=60)
+
+
 try:
-    h = [f"{bin_dir}/hitpr", "--server", f"127.0.0.1:{port}"]
-    assert run(h + ["health", "--wait", "120"]).strip() == "SERVING"
-    ingest = run(h + ["ingest", "--map", "m", "--format", "kitti", seq])
-    assert f"{frames} added, 0 already there (skipped), 0 failed" in ingest, ingest
-    stats = json.loads(run(h + ["stats", "--json"]))
-    text = json.dumps(stats)
-    assert "paper+num_points=1024" in text, text[:2000]
-    # Frame 7's scan finds frame 7's place (ids start at 1, in frame order), at distance 0 up
-    # to float rounding (a unit float vector's inner product with itself is 1 within about
-    # 1e-7; the next place here is 3.7e-5 away).
-    q = json.loads(run(h + ["query", "--map", "m", "--k", "3", "--json",
-                            os.path.join(seq, "velodyne", "000007.bin")]).splitlines()[0])
-    top = q["matches"][0]
-    assert top["place_id"] == 8 and top["distance"] < 2e-6, q
-    assert abs(top["position"][0] - float(rows[7].split()[3])) < 1e-6, (top, rows[7])
-    print(f"paper checkpoint served: {frames} places, frame 7 at rank 1 (distance {top['distance']})")
+    serve("paper", "num_points=1024", "paper+num_points=1024", "paper")
+    serve("lite", "yaw_invariant=2,local_input=2,pool=netvlad,local_rings=5,local_orders=7",
+          "local_input", "local-input")
 finally:
-    server.send_signal(signal.SIGTERM)
-    server.wait(timeout=60)
     shutil.rmtree(work, ignore_errors=True)
