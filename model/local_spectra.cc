@@ -182,23 +182,16 @@ std::vector<float> LocalSpectraPerPoint(absl::Span<const float> xyz,
   std::sort(order.begin(), order.end(), [&](std::size_t a, std::size_t b) {
     return xy(a) < xy(b) || (xy(a) == xy(b) && a < b);
   });
-  const std::size_t n_rows = rows.size() / dim;
-  std::size_t columns = 0;
-  for (std::size_t i = 0; i < points;) {
-    std::size_t j = i;
-    while (j < points && xy(order[j]) == xy(order[i])) ++j;
-    ++columns;
-    i = j;
-  }
+  std::vector<std::size_t> starts;  // where each column's run of `order` begins
+  for (std::size_t i = 0; i < points; ++i)
+    if (i == 0 || xy(order[i]) != xy(order[i - 1])) starts.push_back(i);
+  starts.push_back(points);
+  const std::size_t n_rows = rows.size() / dim, columns = starts.size() - 1;
   const std::size_t stride = (columns + n_rows - 1) / n_rows;  // LocalSpectra's, 1 normally
-  std::size_t column = 0;
-  for (std::size_t i = 0; i < points;) {
-    std::size_t j = i;
-    while (j < points && xy(order[j]) == xy(order[i])) ++j;
-    const float* row = rows.data() + std::min(column / stride, n_rows - 1) * dim;
-    for (std::size_t q = i; q < j; ++q) std::copy_n(row, dim, out.data() + order[q] * dim);
-    ++column;
-    i = j;
+  for (std::size_t c = 0; c < columns; ++c) {
+    const float* row = rows.data() + std::min(c / stride, n_rows - 1) * dim;
+    for (std::size_t q = starts[c]; q < starts[c + 1]; ++q)
+      std::copy_n(row, dim, out.data() + order[q] * dim);
   }
   return out;
 }

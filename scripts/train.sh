@@ -17,13 +17,15 @@
 #   split-local-vlad  split-local with NetVLAD pooling.
 #   split-local-skip  split-local-vlad with each cell centre's spectrum beside the transformers'
 #                output at the pooling (local_input=2).
+#   split-local-skip-easy  split-local-skip without hard negatives (in-batch negatives only).
 #   kitti-0206   the recipe of the shipped network: lite, isotropic, trained on 00 + 02,
 #                validated on 06 (every frame beyond 20 m a negative).
 # Every recipe: multi-similarity loss over batches of 8 place pairs, hard negatives mined every
 # 400 steps, point dropout up to 10 %, jitter 0.005 (none for split-local*), learning rate 1e-4 decaying to 1e-5 over
 # HITPR_TRAIN_STEPS. The preprocessed frames are kept in train-runs/cache, so a resume starts
 # in seconds.
-# Environment: HITPR_TRAIN_STEPS (6000), HITPR_TRAIN_THREADS (1), HITPR_EVAL_EVERY (200).
+# Environment: HITPR_TRAIN_STEPS (6000), HITPR_TRAIN_THREADS (1), HITPR_EVAL_EVERY (200),
+# HITPR_TRAIN_INIT (a checkpoint a new run starts from).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN="${HITPR_BUILD_DIR:-build}/bin/hitpr-model"
@@ -32,7 +34,7 @@ recipe="${1:-}"
 STEPS="${HITPR_TRAIN_STEPS:-6000}" THREADS="${HITPR_TRAIN_THREADS:-1}" EVAL_EVERY="${HITPR_EVAL_EVERY:-200}"
 SPLIT=(--train "kitti-bev:$DATA/00#0-2399" --val "kitti-bev:$DATA/00#0-2999" --val-queries-from 2400
   --exclude-window 0)
-JITTER=0.005
+JITTER=0.005 HARD=400
 LOCAL=yaw_invariant=2,local_input=1,local_rings=5,local_orders=7,local_radius_pct=32
 case "$recipe" in
   split-lite) config=(--config lite --set yaw_invariant=2) data=("${SPLIT[@]}") ;;
@@ -40,10 +42,12 @@ case "$recipe" in
   split-local-vlad) config=(--config lite --set "$LOCAL,pool=netvlad") data=("${SPLIT[@]}") JITTER=0 ;;
   split-local-skip) config=(--config lite --set "${LOCAL/local_input=1/local_input=2},pool=netvlad")
     data=("${SPLIT[@]}") JITTER=0 ;;
+  split-local-skip-easy) config=(--config lite --set "${LOCAL/local_input=1/local_input=2},pool=netvlad")
+    data=("${SPLIT[@]}") JITTER=0 HARD=0 ;;
   split-paper) config=(--config paper) data=("${SPLIT[@]}") ;;
   kitti-0206) config=(--config lite --set yaw_invariant=2)
     data=(--train "kitti-bev:$DATA/00,kitti-bev:$DATA/02" --val "kitti-bev:$DATA/06") ;;
-  *) echo "usage: scripts/train.sh split-lite|split-local|split-local-vlad|split-local-skip|split-paper|kitti-0206" >&2
+  *) echo "usage: scripts/train.sh split-lite|split-local|split-local-vlad|split-local-skip|split-local-skip-easy|split-paper|kitti-0206" >&2
     exit 2 ;;
 esac
 mkdir -p train-runs
@@ -51,9 +55,11 @@ mkdir -p train-runs
 cp "$BIN" "train-runs/.hitpr-model.$recipe.tmp" && mv "train-runs/.hitpr-model.$recipe.tmp" "train-runs/hitpr-model.$recipe"
 resume=()
 [ -f "train-runs/$recipe/last.pt" ] && resume=(--resume)
+# HITPR_TRAIN_INIT=CKPT: a new run starts from those weights (a fresh optimiser and schedule).
+[ -z "${resume[*]}" ] && [ -n "${HITPR_TRAIN_INIT:-}" ] && resume=(--init "$HITPR_TRAIN_INIT")
 OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS="$THREADS" nohup "train-runs/hitpr-model.$recipe" train "${config[@]}" \
   "${data[@]}" --out "train-runs/$recipe" --steps "$STEPS" --loss multi-similarity --batch-pairs 8 \
-  --lr 1e-4 --lr-final 1e-5 --checkpoint-every 25 --eval-every "$EVAL_EVERY" --hard-every 400 \
+  --lr 1e-4 --lr-final 1e-5 --checkpoint-every 25 --eval-every "$EVAL_EVERY" --hard-every "$HARD" \
   --hard-pool 1000 --dropout 0.1 --jitter "$JITTER" --negative-radius 20 --threads "$THREADS" \
   --cache-dir train-runs/cache "${resume[@]}" >> "train-runs/$recipe.log" 2>&1 &
 echo "$recipe: pid $! ${resume[*]:-(new run)}; log train-runs/$recipe.log"
