@@ -165,7 +165,7 @@ absl::StatusOr<BenchRow> BenchRunner::Run(int b) {
     Sync(device);
     const double t3 = Now();
     for (int64_t i = 0; i < b; i += step) {
-      net->Aggregate(l[i], config.local_input == 2
+      net->Aggregate(l[i], config.local_pooled()
                                ? internal::CentreLocalInputs(x.narrow(0, i, step),
                                                              centers.narrow(0, i, step), config)
                                : torch::Tensor());

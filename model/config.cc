@@ -187,10 +187,11 @@ absl::Status HiTPRConfig::Validate() const {
         "local_radius_pct 1..200, local_weight_pct 1..10000 (whole percents), local_beta "
         "0..1000000 (0 = hard assignment)"));
   }
-  if (local_input < 0 || local_input > 2) {
+  if (local_input < 0 || local_input > 3) {
     return absl::InvalidArgumentError(
         absl::StrCat("config '", name, "': local_input = ", local_input,
-                     "; expected 0 (off), 1 (the embedding's input) or 2 (and the pooling's)"));
+                     "; expected 0 (off), 1 (the embedding's input), 2 (and the pooling's) or 3 "
+                     "(as 2, without the points' ranges)"));
   }
   if (local_input != 0 && !yaw_invariant_variant()) {
     return absl::InvalidArgumentError(
@@ -480,8 +481,8 @@ int64_t CountParameters(const HiTPRConfig& c) {
   if (c.pool == Pooling::kGeneralisedMean) p += 1;
   // Aggregation: Lin(D_L, D_G, no bias) + BN.
   p += lin(c.d_concat(), c.d_global, false) + norm(c.d_global);
-  // local_input 2: the batch norm of the centres' spectra at the pooling.
-  if (c.local_input == 2) p += norm(c.local.feature_dim());
+  // local_input 2 and 3: the batch norm of the centres' spectra at the pooling.
+  if (c.local_pooled()) p += norm(c.local.feature_dim());
   // NetVLAD over F = pool_features(): the soft assignment Lin(F, C), the C centres,
   // Lin(C F, D_G, no bias) + BN.
   if (c.pool == Pooling::kNetVlad) {

@@ -107,9 +107,11 @@ struct HiTPRConfig {
   // its (range, height, norm), so the cells, both transformers and the pooling work on
   // turn- and shift-invariant local shape. 2: as 1, and each cell's centre spectrum (batch
   // normalised) also joins the cell's features at the pooling, beside the transformers'
-  // output. Needs a yaw-invariant variant. Weights depend on it (the embedding's and the
-  // pooling's input widths). Serialised only when != 0, with local_rings, local_orders and
-  // local_radius_pct.
+  // output. 3: as 2, with the sensor-relative terms r and |p| left out of the points' input
+  // (only the height z beside the spectrum), so that nothing a point brings in changes when the
+  // sensor stands elsewhere in the street. Needs a yaw-invariant variant. Weights depend on it (the
+  // embedding's and the pooling's input widths). Serialised only when != 0, with local_rings,
+  // local_orders and local_radius_pct.
   int local_input = 0;
   PolarSpectrumOptions polar;
   LocalSpectraOptions local;
@@ -132,9 +134,13 @@ struct HiTPRConfig {
   int d_concat() const { return d_value * num_long_blocks; }  // D_L
   // Inputs of the point embedding: (x, y, z) or (r, z, |p|), and the local spectrum of the
   // point's column when local_input is on.
-  int point_features() const { return 3 + (local_input != 0 ? local.feature_dim() : 0); }
-  // Features of a cell at the pooling: d_global, and its centre's spectrum with local_input 2.
-  int pool_features() const { return d_global + (local_input == 2 ? local.feature_dim() : 0); }
+  int point_features() const {
+    return (local_input == 3 ? 1 : 3) + (local_input != 0 ? local.feature_dim() : 0);
+  }
+  // local_input 2 and 3: the cell centres' spectra join the pooling.
+  bool local_pooled() const { return local_input >= 2; }
+  // Features of a cell at the pooling: d_global, and its centre's spectrum when local_pooled.
+  int pool_features() const { return d_global + (local_pooled() ? local.feature_dim() : 0); }
 
   absl::Status Validate() const;
 

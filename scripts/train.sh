@@ -18,6 +18,8 @@
 #   split-local-skip  split-local-vlad with each cell centre's spectrum beside the transformers'
 #                output at the pooling (local_input=2).
 #   split-local-skip-easy  split-local-skip without hard negatives (in-batch negatives only).
+#   split-local-shift  split-local-skip with points entering as (height, spectrum) only, no
+#                ranges from the sensor (local_input=3).
 #   kitti-0206   the recipe of the shipped network: lite, isotropic, trained on 00 + 02,
 #                validated on 06 (every frame beyond 20 m a negative).
 # Every recipe: multi-similarity loss over batches of 8 place pairs, hard negatives mined every
@@ -42,12 +44,14 @@ case "$recipe" in
   split-local-vlad) config=(--config lite --set "$LOCAL,pool=netvlad") data=("${SPLIT[@]}") JITTER=0 ;;
   split-local-skip) config=(--config lite --set "${LOCAL/local_input=1/local_input=2},pool=netvlad")
     data=("${SPLIT[@]}") JITTER=0 ;;
+  split-local-shift) config=(--config lite --set "${LOCAL/local_input=1/local_input=3},pool=netvlad")
+    data=("${SPLIT[@]}") JITTER=0 ;;
   split-local-skip-easy) config=(--config lite --set "${LOCAL/local_input=1/local_input=2},pool=netvlad")
     data=("${SPLIT[@]}") JITTER=0 HARD=0 ;;
   split-paper) config=(--config paper) data=("${SPLIT[@]}") ;;
   kitti-0206) config=(--config lite --set yaw_invariant=2)
     data=(--train "kitti-bev:$DATA/00,kitti-bev:$DATA/02" --val "kitti-bev:$DATA/06") ;;
-  *) echo "usage: scripts/train.sh split-lite|split-local|split-local-vlad|split-local-skip|split-local-skip-easy|split-paper|kitti-0206" >&2
+  *) echo "usage: scripts/train.sh split-lite|split-local|split-local-vlad|split-local-skip|split-local-skip-easy|split-local-shift|split-paper|kitti-0206" >&2
     exit 2 ;;
 esac
 mkdir -p train-runs

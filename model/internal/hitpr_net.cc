@@ -363,7 +363,7 @@ HiTPRNetImpl::HiTPRNetImpl(const HiTPRConfig& c) : config_(c) {
         torch::nn::Linear(torch::nn::LinearOptions(clusters * f, c.d_global).bias(false)));
     vlad_bn = register_module("vlad_bn", torch::nn::BatchNorm1d(c.d_global));
   }
-  if (c.local_input == 2)
+  if (c.local_pooled())
     local_bn = register_module("local_bn", torch::nn::BatchNorm1d(c.local.feature_dim()));
   if (c.local.words > 0) {
     // Zeros until fitted (SetLocalCodebook) or loaded from a checkpoint.
@@ -379,6 +379,7 @@ torch::Tensor HiTPRNetImpl::Short(const torch::Tensor& points, const torch::Tens
     return srt->forward(points, embed2->forward(embed1->forward(points)), centers, neighbors);
   }
   auto inputs = PointInvariants(points);
+  if (config_.local_input == 3) inputs = inputs.narrow(-1, 1, 1).contiguous();  // z alone
   if (config_.local_input != 0)
     inputs = torch::cat({inputs, local.defined() ? local : LocalInputs(points, config_)}, -1);
   auto feats = embed2->forward(embed1->forward(inputs));
@@ -424,8 +425,8 @@ torch::Tensor HiTPRNetImpl::Aggregate(const torch::Tensor& long_feats,
                                       const torch::Tensor& centre_local) {
   auto x = aggregate->forward(long_feats);  // [B, N, D_G], after ReLU
   namespace F = torch::nn::functional;
-  if (config_.local_input == 2) {
-    TORCH_CHECK(centre_local.defined(), "local_input 2: Aggregate needs the centres' spectra");
+  if (config_.local_pooled()) {
+    TORCH_CHECK(centre_local.defined(), "local_input 2/3: Aggregate needs the centres' spectra");
     // The centres' spectra beside the transformers' output, batch normalised per component
     // (over the batch and the cells), so that both halves weigh alike at the pooling.
     const int64_t b = centre_local.size(0), n = centre_local.size(1), f = centre_local.size(2);
@@ -471,7 +472,7 @@ torch::Tensor HiTPRNetImpl::forward(const torch::Tensor& points, const torch::Te
     return Aggregate(LongRange(Short(points, centers, neighbors), PairBias(points, centers)));
   auto local = LocalInputs(points, config_);  // once for the embedding and the pooling
   return Aggregate(LongRange(Short(points, centers, neighbors, local), PairBias(points, centers)),
-                   config_.local_input == 2 ? GatherRows(local, centers) : torch::Tensor());
+                   config_.local_pooled() ? GatherRows(local, centers) : torch::Tensor());
 }
 
 std::pair<torch::Tensor, torch::Tensor> ComputeCellsTensor(const torch::Tensor& points,

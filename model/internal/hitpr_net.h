@@ -92,7 +92,7 @@ class HiTPRNetImpl : public torch::nn::Module {
   // [B, N, D_S] (+ bias [B, M, N, N] or undefined) -> [B, N, D_L]
   torch::Tensor LongRange(const torch::Tensor& short_feats, const torch::Tensor& bias = {});
   // -> [B, D_G], unit norm. centre_local [B, N, F]: the cell centres' LocalInputs rows
-  // (local_input 2 only, where the pooling takes them).
+  // (local_input 2 and 3, where the pooling takes them).
   torch::Tensor Aggregate(const torch::Tensor& long_feats, const torch::Tensor& centre_local = {});
 
   const HiTPRConfig& config() const { return config_; }
@@ -126,7 +126,7 @@ class HiTPRNetImpl : public torch::nn::Module {
   // local_words > 0 only: the local spectra's VLAD codebook [local_words, local_feature_dim],
   // a buffer (fitted by k-means, not by gradients; model/local_spectra.h).
   torch::Tensor local_codebook;
-  torch::nn::BatchNorm1d local_bn{nullptr};  // local_input 2 only: the centres' spectra
+  torch::nn::BatchNorm1d local_bn{nullptr};  // local_input 2 and 3: the centres' spectra
 
  private:
   HiTPRConfig config_;

@@ -188,9 +188,13 @@ TEST(LocalSpectraTest, InputFieldsAreTheNetworksShape) {
   auto bad = ApplyOverrides(c, "local_input=1");
   ASSERT_FALSE(bad.ok());
   EXPECT_NE(bad.status().message().find("yaw-invariant"), std::string::npos) << bad.status();
-  auto three = ApplyOverrides(c, "yaw_invariant=2,local_input=3");
-  ASSERT_FALSE(three.ok());
-  EXPECT_NE(three.status().message().find("local_input = 3"), std::string::npos) << three.status();
+  auto four = ApplyOverrides(c, "yaw_invariant=2,local_input=4");
+  ASSERT_FALSE(four.ok());
+  EXPECT_NE(four.status().message().find("local_input = 4"), std::string::npos) << four.status();
+  auto heights = ApplyOverrides(c, "yaw_invariant=2,local_input=3,local_rings=5,local_orders=7");
+  ASSERT_TRUE(heights.ok()) << heights.status();
+  EXPECT_EQ(heights->point_features(), 1 + 40);  // the height and the spectrum
+  EXPECT_EQ(heights->pool_features(), 256 + 40);
   auto pooled = ApplyOverrides(c, "yaw_invariant=2,local_input=2,local_rings=5,local_orders=7");
   ASSERT_TRUE(pooled.ok()) << pooled.status();
   EXPECT_EQ(pooled->pool_features(), 256 + 40);

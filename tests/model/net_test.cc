@@ -40,7 +40,8 @@ TEST(NetTest, ModuleParameterCountEqualsAnalyticCount) {
        {"yaw_invariant=2,pair_bins=16", "pool=1", "yaw_invariant=1,pool=1,pair_bins=4",
         "yaw_invariant=3", "yaw_invariant=2,pool=2", "yaw_invariant=2,local_input=1",
         "yaw_invariant=1,local_input=1,local_rings=2,local_orders=3,pool=2",
-        "yaw_invariant=2,local_input=2,pool=2", "yaw_invariant=2,local_input=2"}) {
+        "yaw_invariant=2,local_input=2,pool=2", "yaw_invariant=2,local_input=2",
+        "yaw_invariant=2,local_input=3,pool=2"}) {
     HiTPRConfig c = *ApplyOverrides(*NamedConfig("tiny"), overrides);
     HiTPRNet net(c);
     int64_t n = 0;
@@ -173,7 +174,7 @@ TEST(NetTest, InferencePathEqualsAutogradPath) {
   // The yaw-invariant designs feed the position encoding with invariants of 3 or 5 features.
   for (const char* overrides :
        {"yaw_invariant=2", "yaw_invariant=3", "yaw_invariant=2,local_input=1",
-        "yaw_invariant=2,local_input=2,pool=2"}) {
+        "yaw_invariant=2,local_input=2,pool=2", "yaw_invariant=2,local_input=3"}) {
     torch::manual_seed(3);
     HiTPRNet inv(*ApplyOverrides(Tiny(), overrides));
     inv->eval();
