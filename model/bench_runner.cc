@@ -143,19 +143,37 @@ absl::StatusOr<BenchRow> BenchRunner::Run(int b) {
       if (fitted.ok()) codebook = std::move(*fitted);
     }
   }
+  // A network that takes the local spectra as its input gets that column cloud as well: random
+  // points have a column each, 3x a real frame's, and would overstate its cost as much.
+  if (config.local_input != 0) {
+    pts = torch::from_blob(columns.data(), {1, config.num_points, 3}, torch::kFloat32)
+              .repeat({b, 1, 1})
+              .to(device);
+  }
   for (int r = 0; r < impl_->o.repeats + 1; ++r) {  // the first run warms up and is not counted
     Sync(device);
     const double t0 = Now();
     auto [centers, neighbors] = internal::ComputeCellsTensor(pts, config.num_cells(), config.k);
     Sync(device);
-    const double t1 = Now();
+    const double t_cells_done = Now();
     // The network's forward runs CPU batches one cloud at a time; so do the stages here.
     const int64_t step = device.is_cpu() ? 1 : b;
-    std::vector<torch::Tensor> s(b), l(b);
+    std::vector<torch::Tensor> s(b), l(b), in(b);
     auto x = pts.to(dtype);
+    // local_input: the points' local spectra, once per cloud as the forward pass computes them
+    // (counted in the "local" column).
+    double local_inputs = 0;
+    if (config.local_input != 0) {
+      const double a = Now();
+      for (int64_t i = 0; i < b; i += step)
+        in[i] = internal::LocalInputs(x.narrow(0, i, step), config);
+      Sync(device);
+      local_inputs = Now() - a;
+    }
+    const double t1 = Now();
     for (int64_t i = 0; i < b; i += step) {
       auto xi = x.narrow(0, i, step);
-      s[i] = net->Short(xi, centers.narrow(0, i, step), neighbors.narrow(0, i, step));
+      s[i] = net->Short(xi, centers.narrow(0, i, step), neighbors.narrow(0, i, step), in[i]);
     }
     Sync(device);
     const double t2 = Now();
@@ -166,8 +184,7 @@ absl::StatusOr<BenchRow> BenchRunner::Run(int b) {
     const double t3 = Now();
     for (int64_t i = 0; i < b; i += step) {
       net->Aggregate(l[i], config.local_pooled()
-                               ? internal::CentreLocalInputs(x.narrow(0, i, step),
-                                                             centers.narrow(0, i, step), config)
+                               ? internal::CentreRows(in[i], centers.narrow(0, i, step))
                                : torch::Tensor());
     }
     Sync(device);
@@ -189,12 +206,12 @@ absl::StatusOr<BenchRow> BenchRunner::Run(int b) {
     }
     const double t6 = Now();
     if (r == 0) continue;
-    t_cells.push_back(t1 - t0);
+    t_cells.push_back(t_cells_done - t0);
     t_srt.push_back(t2 - t1);
     t_lrt.push_back(t3 - t2);
     t_agg.push_back(t4 - t3);
     t_polar.push_back(t5 - t4);
-    t_local.push_back(t6 - t5);
+    t_local.push_back(t6 - t5 + local_inputs);
     t_total.push_back(t6 - t0);
   }
   const double total = Median(t_total);

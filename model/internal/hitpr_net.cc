@@ -53,9 +53,8 @@ torch::Tensor LocalInputs(const torch::Tensor& points, const HiTPRConfig& config
   return out.to(points.device(), points.scalar_type());
 }
 
-torch::Tensor CentreLocalInputs(const torch::Tensor& points, const torch::Tensor& centers,
-                                const HiTPRConfig& config) {
-  return GatherRows(LocalInputs(points, config), centers);
+torch::Tensor CentreRows(const torch::Tensor& x, const torch::Tensor& centers) {
+  return GatherRows(x, centers);
 }
 
 torch::Tensor PointInvariants(const torch::Tensor& points) {

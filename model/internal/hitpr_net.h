@@ -147,9 +147,9 @@ torch::Tensor PointInvariants(const torch::Tensor& points);
 // config.local), [B, P, local.feature_dim()], on the points' device; invariant to a turn about
 // any vertical axis and to a shift. No gradient flows through it.
 torch::Tensor LocalInputs(const torch::Tensor& points, const HiTPRConfig& config);
-// The cell centres' rows of LocalInputs, [B, N, F] (what Aggregate takes with local_input 2).
-torch::Tensor CentreLocalInputs(const torch::Tensor& points, const torch::Tensor& centers,
-                                const HiTPRConfig& config);
+// x [B, P, F] (LocalInputs), centers [B, N] -> the centres' rows [B, N, F] (what Aggregate
+// takes with local_input 2 and 3).
+torch::Tensor CentreRows(const torch::Tensor& x, const torch::Tensor& centers);
 torch::Tensor CellOffsetInvariants(const torch::Tensor& points, const torch::Tensor& centers,
                                    const torch::Tensor& neighbors, YawInvariance mode);
 torch::Tensor PairInvariants(const torch::Tensor& cell_points, YawInvariance mode);
