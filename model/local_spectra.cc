@@ -18,17 +18,24 @@ struct Column {
   int count;
 };
 
-// The distinct (x, y) columns of the cloud and their point counts, sorted by (x, y).
-std::vector<Column> Columns(absl::Span<const float> xyz) {
-  std::vector<std::pair<float, float>> xy;
-  xy.reserve(xyz.size() / 3);
-  for (std::size_t i = 0; i + 2 < xyz.size(); i += 3) xy.emplace_back(xyz[i], xyz[i + 1]);
+// The distinct (x, y) columns of the cloud and their point counts, sorted by (x, y); with
+// `column_of`, also each point's column (its index in the result).
+std::vector<Column> Columns(absl::Span<const float> xyz, std::vector<int>* column_of = nullptr) {
+  const std::size_t points = xyz.size() / 3;
+  std::vector<std::pair<std::pair<float, float>, int>> xy;  // ((x, y), point)
+  xy.reserve(points);
+  for (std::size_t i = 0; i < points; ++i)
+    xy.push_back({{xyz[3 * i], xyz[3 * i + 1]}, static_cast<int>(i)});
   std::sort(xy.begin(), xy.end());
+  if (column_of) column_of->assign(points, 0);
   std::vector<Column> out;
   for (std::size_t i = 0; i < xy.size();) {
     std::size_t j = i;
-    while (j < xy.size() && xy[j] == xy[i]) ++j;
-    out.push_back({xy[i].first, xy[i].second, static_cast<int>(j - i)});
+    while (j < xy.size() && xy[j].first == xy[i].first) {
+      if (column_of) (*column_of)[xy[j].second] = static_cast<int>(out.size());
+      ++j;
+    }
+    out.push_back({xy[i].first.first, xy[i].first.second, static_cast<int>(j - i)});
     i = j;
   }
   return out;
@@ -60,10 +67,10 @@ int Nearest(const float* f, absl::Span<const float> codebook, int dim) {
   return best;
 }
 
-}  // namespace
-
-std::vector<float> LocalSpectra(absl::Span<const float> xyz, const LocalSpectraOptions& options) {
-  const std::vector<Column> columns = Columns(xyz);
+// LocalSpectra of the cloud's columns; `stride_out` receives the stride of its work bound
+// (centre i is column i * stride).
+std::vector<float> ColumnSpectra(const std::vector<Column>& columns,
+                                 const LocalSpectraOptions& options, int* stride_out) {
   const int per_ring = options.orders + 1, dim = options.feature_dim();
   const double radius = options.radius, step = radius / options.rings;
   // A grid of cells at least `radius` wide over the columns' bounding box (at most
@@ -104,6 +111,7 @@ std::vector<float> LocalSpectra(absl::Span<const float> xyz, const LocalSpectraO
   }
   const int stride =
       static_cast<int>(std::max<std::size_t>(1, (pairs + kMaxPairs - 1) / kMaxPairs));
+  *stride_out = stride;
   const int n = (static_cast<int>(columns.size()) + stride - 1) / stride;
   std::vector<float> out(static_cast<std::size_t>(n) * dim, 0.f);
   const double r2_max = radius * radius;
@@ -168,30 +176,27 @@ std::vector<float> LocalSpectra(absl::Span<const float> xyz, const LocalSpectraO
   return out;
 }
 
+}  // namespace
+
+std::vector<float> LocalSpectra(absl::Span<const float> xyz, const LocalSpectraOptions& options) {
+  int stride = 1;
+  return ColumnSpectra(Columns(xyz), options, &stride);
+}
+
 std::vector<float> LocalSpectraPerPoint(absl::Span<const float> xyz,
                                         const LocalSpectraOptions& options) {
-  const std::size_t points = xyz.size() / 3;
   const int dim = options.feature_dim();
-  std::vector<float> out(points * dim, 0.f);
-  const std::vector<float> rows = LocalSpectra(xyz, options);
+  std::vector<int> column_of;
+  const std::vector<Column> columns = Columns(xyz, &column_of);
+  int stride = 1;
+  const std::vector<float> rows = ColumnSpectra(columns, options, &stride);
+  std::vector<float> out(column_of.size() * dim, 0.f);
   if (rows.empty()) return out;
-  // The points by (x, y), as Columns sorts them: the c-th run of equal (x, y) is column c.
-  std::vector<std::size_t> order(points);
-  for (std::size_t i = 0; i < points; ++i) order[i] = i;
-  auto xy = [&](std::size_t i) { return std::make_pair(xyz[3 * i], xyz[3 * i + 1]); };
-  std::sort(order.begin(), order.end(), [&](std::size_t a, std::size_t b) {
-    return xy(a) < xy(b) || (xy(a) == xy(b) && a < b);
-  });
-  std::vector<std::size_t> starts;  // where each column's run of `order` begins
-  for (std::size_t i = 0; i < points; ++i)
-    if (i == 0 || xy(order[i]) != xy(order[i - 1])) starts.push_back(i);
-  starts.push_back(points);
-  const std::size_t n_rows = rows.size() / dim, columns = starts.size() - 1;
-  const std::size_t stride = (columns + n_rows - 1) / n_rows;  // LocalSpectra's, 1 normally
-  for (std::size_t c = 0; c < columns; ++c) {
-    const float* row = rows.data() + std::min(c / stride, n_rows - 1) * dim;
-    for (std::size_t q = starts[c]; q < starts[c + 1]; ++q)
-      std::copy_n(row, dim, out.data() + order[q] * dim);
+  const std::size_t n_rows = rows.size() / dim;
+  for (std::size_t p = 0; p < column_of.size(); ++p) {
+    // Centre i is column i * stride: a column between two centres takes the one before it.
+    const std::size_t row = std::min<std::size_t>(column_of[p] / stride, n_rows - 1);
+    std::copy_n(rows.data() + row * dim, dim, out.data() + p * dim);
   }
   return out;
 }

@@ -40,7 +40,7 @@ std::vector<float> LocalSpectra(absl::Span<const float> xyz, const LocalSpectraO
 // The local spectrum of every point's column: points x options.feature_dim() values, in the
 // points' order (LocalSpectra's rows spread back over the points of each column), the input of
 // a network with local_input (model/README.md). Where LocalSpectra's work bound made only every
-// s-th column a centre, a column takes the row of a centre near it in (x, y) order.
+// s-th column a centre, a column takes the row of the centre before it in (x, y) order.
 std::vector<float> LocalSpectraPerPoint(absl::Span<const float> xyz,
                                         const LocalSpectraOptions& options);
 
