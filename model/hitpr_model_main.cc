@@ -181,9 +181,11 @@ constexpr const char* kUsage =
     "        [--no-yaw] [--yaw-max 180] [--dropout 0] [--hard-every 0] [--hard-pool 2000]\n"
     "        [--init CKPT] [--query-rotations 1] [--seed 1] [--threads T] [--device "
     "auto|cpu|cuda:N]\n"
-    "        [--cache-dir DIR] [--resume] [--val-queries-from F]\n"
+    "        [--cache-dir DIR] [--resume] [--val-queries-from F] [--vlad-init CLOUDS]\n"
     "        (datasets take a frame range, kitti-bev:PATH#FIRST-LAST; --val-queries-from F\n"
-    "        validates only the queries from the validation dataset's F-th frame on)\n"
+    "        validates only the queries from the validation dataset's F-th frame on;\n"
+    "        --vlad-init N fits a NetVLAD pooling's centres by k-means on N training clouds\n"
+    "        and validates them as step 0)\n"
     "        (an epoch = queries / (tuples-per-step or batch-pairs) steps; its end checkpoints "
     "and\n"
     "        validates; --cache-dir keeps the preprocessed frames for the next run)\n"
@@ -734,6 +736,7 @@ int TrainCommand(const Args& args) {
                   args.Int("hard-pool", 2000, 1, 1 << 30, &o.hard_pool, &flag_error) &&
                   args.Real("yaw-max", 180.0, 0.0, 180.0, &o.yaw_max_deg, &flag_error) &&
                   args.Real("dropout", 0.0, 0.0, 0.999, &o.dropout, &flag_error) &&
+                  args.Int("vlad-init", 0, 0, 1 << 20, &o.vlad_init, &flag_error) &&
                   args.Int("query-rotations", 1, 1, 360, &o.config.query_rotations, &flag_error) &&
                   args.Int("seed", uint64_t{1}, uint64_t{0}, std::numeric_limits<uint64_t>::max(),
                            &seed, &flag_error);
@@ -834,6 +837,7 @@ const std::vector<Command>& Commands() {
          "tuples-per-step",
          "val",
          "val-queries-from",
+         "vlad-init",
          "yaw-max"},
         {"--resume", "--no-yaw"}},
        TrainCommand},

@@ -20,6 +20,9 @@
 #   split-local-skip-easy  split-local-skip without hard negatives (in-batch negatives only).
 #   split-local-shift  split-local-skip with points entering as (height, spectrum) only, no
 #                ranges from the sensor (local_input=3).
+#   split-local-skip-kmeans, split-local-vlad-kmeans  split-local-skip and split-local-vlad with
+#                the NetVLAD centres fitted by k-means on 200 training clouds (--vlad-init;
+#                on the centres' spectra for skip, on every pooled feature for vlad).
 #   kitti-0206   the recipe of the shipped network: lite, isotropic, trained on 00 + 02,
 #                validated on 06 (every frame beyond 20 m a negative).
 # Every recipe: multi-similarity loss over batches of 8 place pairs, hard negatives mined every
@@ -36,7 +39,7 @@ recipe="${1:-}"
 STEPS="${HITPR_TRAIN_STEPS:-6000}" THREADS="${HITPR_TRAIN_THREADS:-1}" EVAL_EVERY="${HITPR_EVAL_EVERY:-200}"
 SPLIT=(--train "kitti-bev:$DATA/00#0-2399" --val "kitti-bev:$DATA/00#0-2999" --val-queries-from 2400
   --exclude-window 0)
-JITTER=0.005 HARD=400
+JITTER=0.005 HARD=400 VLADINIT=0
 LOCAL=yaw_invariant=2,local_input=1,local_rings=5,local_orders=7,local_radius_pct=32
 case "$recipe" in
   split-lite) config=(--config lite --set yaw_invariant=2) data=("${SPLIT[@]}") ;;
@@ -48,10 +51,14 @@ case "$recipe" in
     data=("${SPLIT[@]}") JITTER=0 ;;
   split-local-skip-easy) config=(--config lite --set "${LOCAL/local_input=1/local_input=2},pool=netvlad")
     data=("${SPLIT[@]}") JITTER=0 HARD=0 ;;
+  split-local-skip-kmeans) config=(--config lite --set "${LOCAL/local_input=1/local_input=2},pool=netvlad")
+    data=("${SPLIT[@]}") JITTER=0 VLADINIT=200 ;;
+  split-local-vlad-kmeans) config=(--config lite --set "$LOCAL,pool=netvlad") data=("${SPLIT[@]}")
+    JITTER=0 VLADINIT=200 ;;
   split-paper) config=(--config paper) data=("${SPLIT[@]}") ;;
   kitti-0206) config=(--config lite --set yaw_invariant=2)
     data=(--train "kitti-bev:$DATA/00,kitti-bev:$DATA/02" --val "kitti-bev:$DATA/06") ;;
-  *) echo "usage: scripts/train.sh split-lite|split-local|split-local-vlad|split-local-skip|split-local-skip-easy|split-local-shift|split-paper|kitti-0206" >&2
+  *) echo "usage: scripts/train.sh split-lite|split-local|split-local-vlad|split-local-skip|split-local-skip-easy|split-local-shift|split-local-skip-kmeans|split-local-vlad-kmeans|split-paper|kitti-0206" >&2
     exit 2 ;;
 esac
 mkdir -p train-runs
@@ -65,5 +72,5 @@ OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS="$THREADS" nohup "train-runs/hitpr-model.
   "${data[@]}" --out "train-runs/$recipe" --steps "$STEPS" --loss multi-similarity --batch-pairs 8 \
   --lr 1e-4 --lr-final 1e-5 --checkpoint-every 25 --eval-every "$EVAL_EVERY" --hard-every "$HARD" \
   --hard-pool 1000 --dropout 0.1 --jitter "$JITTER" --negative-radius 20 --threads "$THREADS" \
-  --cache-dir train-runs/cache "${resume[@]}" >> "train-runs/$recipe.log" 2>&1 &
+  --cache-dir train-runs/cache --vlad-init "$VLADINIT" "${resume[@]}" >> "train-runs/$recipe.log" 2>&1 &
 echo "$recipe: pid $! ${resume[*]:-(new run)}; log train-runs/$recipe.log"

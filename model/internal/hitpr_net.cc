@@ -7,6 +7,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/types/span.h"
+#include "common/status.h"
 #include "model/cells.h"
 #include "model/local_spectra.h"
 
@@ -420,10 +421,9 @@ torch::Tensor HiTPRNetImpl::LongRange(const torch::Tensor& short_feats, const to
   return torch::cat(outs, /*dim=*/-1);  // Eq. 6: D_L = M * d_value
 }
 
-torch::Tensor HiTPRNetImpl::Aggregate(const torch::Tensor& long_feats,
-                                      const torch::Tensor& centre_local) {
+torch::Tensor HiTPRNetImpl::PoolInputs(const torch::Tensor& long_feats,
+                                       const torch::Tensor& centre_local) {
   auto x = aggregate->forward(long_feats);  // [B, N, D_G], after ReLU
-  namespace F = torch::nn::functional;
   if (config_.local_pooled()) {
     TORCH_CHECK(centre_local.defined(), "local_input 2/3: Aggregate needs the centres' spectra");
     // The centres' spectra beside the transformers' output, batch normalised per component
@@ -432,6 +432,64 @@ torch::Tensor HiTPRNetImpl::Aggregate(const torch::Tensor& long_feats,
     auto s = local_bn->forward(centre_local.reshape({b * n, f})).view({b, n, f});
     x = torch::cat({x, s}, -1);
   }
+  return x;
+}
+
+torch::Tensor HiTPRNetImpl::PoolInputs(const torch::Tensor& points, const torch::Tensor& centers,
+                                       const torch::Tensor& neighbors) {
+  if (config_.local_input == 0)
+    return PoolInputs(LongRange(Short(points, centers, neighbors), PairBias(points, centers)));
+  auto local = LocalInputs(points, config_);
+  return PoolInputs(LongRange(Short(points, centers, neighbors, local), PairBias(points, centers)),
+                    config_.local_pooled() ? GatherRows(local, centers) : torch::Tensor());
+}
+
+absl::Status HiTPRNetImpl::InitVlad(const torch::Tensor& rows, uint64_t seed) {
+  if (config_.pool != Pooling::kNetVlad)
+    return absl::FailedPreconditionError("InitVlad: the network's pooling is not netvlad");
+  const int64_t f = config_.pool_features(), clusters = HiTPRConfig::kVladClusters;
+  if (rows.dim() != 2 || rows.size(1) != f || rows.size(0) < clusters) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("InitVlad: rows are [", rows.dim() > 0 ? rows.size(0) : 0, ", ",
+                     rows.dim() > 1 ? rows.size(1) : 0, "]; expected at least ", clusters,
+                     " rows of the ", f, " pooled features"));
+  }
+  // The words are fitted on the spectra where the pooling takes them (local_input 2 and 3),
+  // on every feature otherwise; the centres are their rows' means over every feature.
+  const int64_t from = config_.local_pooled() ? f - config_.local.feature_dim() : 0;
+  auto x = rows.to(torch::kCPU, torch::kFloat32).contiguous();
+  auto part = x.narrow(1, from, f - from).contiguous();
+  const int dim = static_cast<int>(f - from);
+  HITPR_ASSIGN_OR_RETURN(auto words,
+                         FitCodebook(absl::MakeConstSpan(part.data_ptr<float>(), part.numel()), dim,
+                                     static_cast<int>(clusters), seed));
+  auto c = torch::from_blob(words.data(), {clusters, dim}, torch::kFloat32).clone();
+  auto d = (part.pow(2).sum(1, true) - 2 * part.matmul(c.t()) + c.pow(2).sum(1).unsqueeze(0))
+               .clamp_min(0);  // [M, C]
+  auto [sorted, order] = d.topk(2, 1, /*largest=*/false);
+  auto nearest = order.select(1, 0);
+  // Sharpness: at the median gap between a row's two nearest words, their logits differ by 3
+  // (the nearest takes e^3 = 20 times the second's weight).
+  const double gap = (sorted.select(1, 1) - sorted.select(1, 0)).median().item<double>();
+  const double alpha = 3.0 / std::max(gap, 1e-6);
+  auto centres = torch::zeros({clusters, f});
+  centres.index_add_(0, nearest, x);
+  auto counts = torch::bincount(nearest, {}, clusters).to(torch::kFloat32).clamp_min(1);
+  centres /= counts.unsqueeze(1);
+  auto w = torch::zeros({clusters, f});
+  w.narrow(1, from, dim).copy_(2 * alpha * c);
+  torch::NoGradGuard no_grad;
+  const auto dev = vlad_centres.device();
+  vlad_centres.copy_(centres.to(dev));
+  vlad_assign->weight.copy_(w.to(dev));
+  vlad_assign->bias.copy_((-alpha * c.pow(2).sum(1)).to(dev));
+  return absl::OkStatus();
+}
+
+torch::Tensor HiTPRNetImpl::Aggregate(const torch::Tensor& long_feats,
+                                      const torch::Tensor& centre_local) {
+  auto x = PoolInputs(long_feats, centre_local);
+  namespace F = torch::nn::functional;
   torch::Tensor g;
   if (config_.pool == Pooling::kNetVlad) {
     // NetVLAD: a [B, N, C] = softmax_c(w_c . x_n + b_c); V_c = sum_n a_nc (x_n - mu_c), each

@@ -94,6 +94,20 @@ class HiTPRNetImpl : public torch::nn::Module {
   // -> [B, D_G], unit norm. centre_local [B, N, F]: the cell centres' LocalInputs rows
   // (local_input 2 and 3, where the pooling takes them).
   torch::Tensor Aggregate(const torch::Tensor& long_feats, const torch::Tensor& centre_local = {});
+  // What the pooling takes: [B, N, pool_features()], the aggregation's output with, for
+  // local_input 2 and 3, the centres' normalised spectra beside it.
+  torch::Tensor PoolInputs(const torch::Tensor& long_feats, const torch::Tensor& centre_local = {});
+  // ... of whole clouds, as forward() computes them.
+  torch::Tensor PoolInputs(const torch::Tensor& points, const torch::Tensor& centers,
+                           const torch::Tensor& neighbors);
+  // NetVLAD only: its centres and soft assignment from k-means of `rows` [M, pool_features()]
+  // (PoolInputs of training clouds), instead of random ones. The words are fitted on the
+  // spectra where the pooling takes them (local_input 2 and 3), else on every feature; each
+  // centre is its rows' mean; the assignment is softmax_c(-alpha |x - c|^2) over the fitted
+  // part, alpha such that a row's two nearest words differ by 3 in the logits at the median
+  // gap. FailedPrecondition for another pooling, InvalidArgument for rows of another width or
+  // fewer rows than clusters.
+  absl::Status InitVlad(const torch::Tensor& rows, uint64_t seed);
 
   const HiTPRConfig& config() const { return config_; }
   // Replaces the configuration by `c`, which may differ from it only in the fields no weight

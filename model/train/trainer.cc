@@ -335,6 +335,27 @@ torch::Tensor AppendSpectrum(const HiTPRConfig& c, const torch::Tensor& desc,
       1);
 }
 
+// The clouds and cells of frames[start, start + b) of `s`, on `dev`.
+struct FrameBatch {
+  torch::Tensor points, centers, neighbors;
+};
+FrameBatch Frames(const Sequence& s, const std::vector<int>& frames, std::size_t start, int b,
+                  const torch::Device& dev) {
+  auto pts = torch::empty({b, s.points, 3});
+  auto c = torch::empty({b, s.cells}, torch::kInt64);
+  auto nb = torch::empty({b, s.cells, s.k}, torch::kInt64);
+  for (int i = 0; i < b; ++i) {
+    const int f = frames[start + i];
+    std::copy_n(s.xyz.begin() + static_cast<std::ptrdiff_t>(f) * s.points * 3, s.points * 3,
+                pts.data_ptr<float>() + i * s.points * 3);
+    std::copy_n(s.centers.begin() + static_cast<std::ptrdiff_t>(f) * s.cells, s.cells,
+                c.data_ptr<int64_t>() + i * s.cells);
+    std::copy_n(s.neighbors.begin() + static_cast<std::ptrdiff_t>(f) * s.cells * s.k, s.cells * s.k,
+                nb.data_ptr<int64_t>() + i * s.cells * s.k);
+  }
+  return {pts.to(dev), c.to(dev), nb.to(dev)};
+}
+
 // Descriptors of the given frames in eval mode (restores train mode after).
 torch::Tensor EmbedFrames(internal::HiTPRNet& net, const Sequence& s,
                           const std::vector<int>& frames) {
@@ -342,31 +363,35 @@ torch::Tensor EmbedFrames(internal::HiTPRNet& net, const Sequence& s,
   std::vector<torch::Tensor> out;
   {
     torch::NoGradGuard no_grad;
+    const auto dev = net->parameters().front().device();
     for (std::size_t start = 0; start < frames.size(); start += 16) {
       const int b = static_cast<int>(std::min<std::size_t>(16, frames.size() - start));
-      auto pts = torch::empty({b, s.points, 3});
-      auto c = torch::empty({b, s.cells}, torch::kInt64);
-      auto nb = torch::empty({b, s.cells, s.k}, torch::kInt64);
-      for (int i = 0; i < b; ++i) {
-        const int f = frames[start + i];
-        std::copy_n(s.xyz.begin() + static_cast<std::ptrdiff_t>(f) * s.points * 3, s.points * 3,
-                    pts.data_ptr<float>() + i * s.points * 3);
-        std::copy_n(s.centers.begin() + static_cast<std::ptrdiff_t>(f) * s.cells, s.cells,
-                    c.data_ptr<int64_t>() + i * s.cells);
-        std::copy_n(s.neighbors.begin() + static_cast<std::ptrdiff_t>(f) * s.cells * s.k,
-                    s.cells * s.k, nb.data_ptr<int64_t>() + i * s.cells * s.k);
-      }
-      const auto dev = net->parameters().front().device();
+      const FrameBatch in = Frames(s, frames, start, b, dev);
       std::vector<const float*> clouds;
       for (int i = 0; i < b; ++i)
         clouds.push_back(s.xyz.data() + static_cast<std::size_t>(frames[start + i]) * s.points * 3);
-      out.push_back(AppendSpectrum(net->config(), net->forward(pts.to(dev), c.to(dev), nb.to(dev)),
+      out.push_back(AppendSpectrum(net->config(), net->forward(in.points, in.centers, in.neighbors),
                                    clouds, s.points)
                         .to(torch::kCPU)
                         .clone());
     }
   }
   net->train();
+  return torch::cat(out, 0);
+}
+
+// What the pooling takes from the given frames ([frames x cells, pool_features()]), in train
+// mode (batch statistics, as training sees them) without gradients.
+torch::Tensor PoolRows(internal::HiTPRNet& net, const Sequence& s, const std::vector<int>& frames) {
+  torch::NoGradGuard no_grad;
+  std::vector<torch::Tensor> out;
+  const auto dev = net->parameters().front().device();
+  for (std::size_t start = 0; start < frames.size(); start += 16) {
+    const int b = static_cast<int>(std::min<std::size_t>(16, frames.size() - start));
+    const FrameBatch in = Frames(s, frames, start, b, dev);
+    auto x = net->PoolInputs(in.points, in.centers, in.neighbors);
+    out.push_back(x.reshape({-1, x.size(-1)}).to(torch::kCPU).clone());
+  }
   return torch::cat(out, 0);
 }
 
@@ -540,6 +565,11 @@ absl::StatusOr<std::unique_ptr<Trainer>> Trainer::Create(const TrainOptions& o) 
         absl::StrCat("train: loss ", Quoted(o.loss),
                      " is unknown; expected quadruplet, multi-similarity or batch-hard"));
   }
+  if (o.vlad_init != 0 && (o.vlad_init < 0 || o.config.pool != Pooling::kNetVlad)) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "train: --vlad-init ", o.vlad_init, " needs a positive cloud count and pool=netvlad (the ",
+        "configuration's pool is ", PoolingName(o.config.pool), ")"));
+  }
   if (in_batch && (o.batch_pairs < 2 || o.batch_pairs > 1024)) {
     return absl::InvalidArgumentError(
         absl::StrCat("train: batch_pairs ", o.batch_pairs, ": expected 2 to 1024"));
@@ -621,6 +651,27 @@ absl::StatusOr<std::unique_ptr<Trainer>> Trainer::Create(const TrainOptions& o) 
   HITPR_ASSIGN_OR_RETURN(t.device, internal::ResolveDevice(o.device));
   t.net->to(t.device);
   t.Note(absl::StrCat("training on ", t.device.str()));
+  if (o.vlad_init > 0 && !resuming && o.init.empty()) {
+    // Frames spread evenly over the training sequences' frames, in proportion to their sizes.
+    const auto t0 = Clock::now();
+    int total = 0;
+    for (const auto& s : t.train) total += s.frames();
+    std::vector<torch::Tensor> rows;
+    t.net->train();
+    for (const auto& s : t.train) {
+      const int n = std::max(
+          1, static_cast<int>(std::llround(static_cast<double>(o.vlad_init) * s.frames() / total)));
+      std::vector<int> frames;
+      for (int i = 0; i < n; ++i)
+        frames.push_back(static_cast<int>(static_cast<int64_t>(i) * s.frames() / n));
+      rows.push_back(PoolRows(t.net, s, frames));
+    }
+    auto all = torch::cat(rows, 0);
+    HITPR_RETURN_IF_ERROR(t.net->InitVlad(all, o.seed));
+    t.Note(absl::StrFormat("NetVLAD centres: k-means of %lld pooled rows of %d clouds in %.1f s",
+                           static_cast<long long>(all.size(0)), o.vlad_init,
+                           std::chrono::duration<double>(Clock::now() - t0).count()));
+  }
   t.adam =
       std::make_unique<torch::optim::Adam>(t.net->parameters(), torch::optim::AdamOptions(o.lr));
   if (resuming) {
@@ -833,6 +884,18 @@ absl::Status Train(const TrainOptions& o) {
   const int epoch_steps = trainer->epoch_steps();
   double loss_sum = 0;
   int loss_count = 0;
+  if (o.vlad_init > 0 && start_step == 0 && o.init.empty() && trainer->has_validation()) {
+    // The fitted pooling's starting point, the row every later one is compared with.
+    HITPR_ASSIGN_OR_RETURN(TrainValidation v, trainer->Validate());
+    log << "0,,," << std::chrono::duration<double>(Clock::now() - t0).count() << "," << v.recall1
+        << "," << v.recall1pct << "\n";
+    TrainEvent e;
+    e.kind = TrainEvent::kValidation;
+    e.recall1 = v.recall1;
+    e.recall1pct = v.recall1pct;
+    e.text = o.val;
+    emit(e);
+  }
   while (trainer->step() < o.steps) {
     HITPR_ASSIGN_OR_RETURN(TrainStep done, trainer->Step());
     const int step = trainer->step();

@@ -72,6 +72,11 @@ struct TrainOptions {
   // Initial weights (fine-tuning): a checkpoint of the same network (query_rotations and the
   // name may differ). Ignored when resuming.
   std::string init;
+  // NetVLAD pooling only: a new run (not a resume, not --init) fits the pooling's centres and
+  // soft assignment by k-means on what the pooling takes from this many training clouds
+  // (HiTPRNet::InitVlad), spread evenly over the training frames, and validates the result as
+  // step 0 (0 = random centres, as PointNetVLAD).
+  int vlad_init = 0;
   // Hard-negative mining: every `hard_every` steps (0 = off) the training frames' descriptors
   // are refreshed (every query plus up to `hard_pool` other frames per sequence) and half of
   // each tuple's negatives are the query's nearest negatives in descriptor space. After a

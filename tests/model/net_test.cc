@@ -218,6 +218,54 @@ TEST(NetTest, LocalInputsAreEachCloudsPerPointSpectra) {
   EXPECT_GT(g.narrow(1, 3, 9).abs().sum().item<float>(), 0.f);
 }
 
+// k-means initialisation of the NetVLAD pooling: on rows in 16 well-separated clusters of
+// their spectrum columns (local_input 2), every row's soft assignment picks its own cluster
+// with the most weight, each centre is its cluster's mean over every column, and the
+// assignment ignores the transformer columns.
+TEST(NetTest, VladInitFitsItsCentresToTheClustersOfThePooledRows) {
+  HiTPRConfig c = *ApplyOverrides(
+      Tiny(), "yaw_invariant=2,local_input=2,local_rings=3,local_orders=2,pool=netvlad");
+  torch::manual_seed(3);
+  HiTPRNet net(c);
+  const int64_t f = c.pool_features(), spec = c.local.feature_dim(), g = f - spec;
+  const int64_t clusters = HiTPRConfig::kVladClusters, per = 20;
+  ASSERT_EQ(clusters, 16);
+  ASSERT_EQ(spec, 9);
+  auto rows = torch::randn({clusters * per, f});
+  for (int64_t k = 0; k < clusters; ++k) {
+    auto block = rows.narrow(0, k * per, per);
+    block.narrow(1, 0, g).add_(static_cast<double>(k));  // cluster means differ there too
+    auto s = block.narrow(1, g, spec);
+    s.mul_(0.1);
+    s.select(1, k % spec).add_(k < spec ? 10.0 : -10.0);
+  }
+  ASSERT_TRUE(net->InitVlad(rows, 1).ok());
+  auto a = torch::softmax(net->vlad_assign->forward(rows), -1);  // [M, C]
+  auto [top, word] = a.max(1);
+  // The two nearest words' logits differ by 3 at the median gap: here, every row's own word
+  // takes about e^3 = 20 times the next one's weight.
+  auto two = std::get<0>(a.topk(2, 1));
+  EXPECT_GT((two.select(1, 0) / two.select(1, 1)).min().item<float>(), 10.f);
+  for (int64_t k = 0; k < clusters; ++k) {
+    const int64_t w = word[k * per].item<int64_t>();
+    for (int64_t i = 0; i < per; ++i) ASSERT_EQ(word[k * per + i].item<int64_t>(), w) << k;
+    for (int64_t j = 0; j < k; ++j) ASSERT_NE(word[j * per].item<int64_t>(), w) << j << " " << k;
+    auto mean = rows.narrow(0, k * per, per).mean(0);
+    EXPECT_LT((net->vlad_centres[w] - mean).abs().max().item<float>(), 1e-4f) << k;
+  }
+  EXPECT_EQ(net->vlad_assign->weight.narrow(1, 0, g).abs().max().item<float>(), 0.f);
+  // The pooling still makes unit descriptors.
+  auto d = Describe(net, (torch::randint(-8, 9, {2, 256, 3}) / 10.0).to(torch::kFloat32));
+  EXPECT_NEAR(d.norm(2, 1).min().item<float>(), 1.f, 1e-5f);
+  // Rows of another width, too few rows, another pooling.
+  EXPECT_EQ(net->InitVlad(torch::randn({100, f + 1}), 1).code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(net->InitVlad(torch::randn({clusters - 1, f}), 1).code(),
+            absl::StatusCode::kInvalidArgument);
+  HiTPRNet max_pooled(*ApplyOverrides(Tiny(), "yaw_invariant=2,local_input=2,local_rings=3"));
+  EXPECT_EQ(max_pooled->InitVlad(rows, 1).code(), absl::StatusCode::kFailedPrecondition);
+}
+
 // Lazy triplet loss on unit descriptors (the training tool has the full quadruplet loss).
 torch::Tensor Triplet(const torch::Tensor& d, double margin) {
   auto q = d[0], pos = d[1], neg = d[2];

@@ -383,6 +383,72 @@ TEST(TrainerTest, ThePolarSpectrumTrainsBesideTheNetwork) {
   EXPECT_NE(100 * alone->methods[0].retrieval.recall_at[0], logged);
 }
 
+// --vlad-init: a new run fits its NetVLAD centres before the first step and logs their
+// validation as step 0, the figure `eval` gives for those weights; the centres differ from the
+// random ones of the same run without it; a resumed run does not fit them again.
+TEST(TrainerTest, VladInitFitsTheCentresAndValidatesThemAsStepZero) {
+  const std::string dir = hitpr::testing::TempDir("trainer_vlad_init");
+  const std::string data = SyntheticSequence(dir + "/seq", 3);
+  auto options = [&](const std::string& name, int init) {
+    TrainOptions o = Tiny(data, dir + "/" + name);
+    o.config = *ApplyOverrides(o.config,
+                               "yaw_invariant=2,local_input=2,local_rings=3,"
+                               "local_orders=2,pool=netvlad");
+    o.loss = "multi-similarity";
+    o.batch_pairs = 4;
+    o.steps = 2;
+    o.checkpoint_every = 1;
+    o.val = data;
+    o.eval_every = 100;
+    o.vlad_init = init;
+    return o;
+  };
+  ASSERT_TRUE(Train(options("fitted", 12)).ok());
+  ASSERT_TRUE(Train(options("random", 0)).ok());
+  auto log = ReadFileToString(dir + "/fitted/train_log.csv");
+  ASSERT_TRUE(log.ok());
+  std::vector<std::string> lines = absl::StrSplit(*log, '\n', absl::SkipEmpty());
+  ASSERT_GE(lines.size(), 2u);
+  std::vector<std::string> first = absl::StrSplit(lines[1], ',');
+  ASSERT_EQ(first.size(), 6u) << lines[1];
+  EXPECT_EQ(first[0], "0");
+  const double logged = std::stod(first[4]);
+  // best.pt holds the weights of the best validation: step 0's unless a step beat it.
+  auto best = internal::LoadCheckpoint(dir + "/fitted/best.pt");
+  ASSERT_TRUE(best.ok()) << best.status();
+  if (best->extra["step"] == "0") {
+    eval::RunOptions ro;
+    ro.dataset = data;
+    ro.checkpoint = dir + "/fitted/best.pt";
+    ro.device = "cpu";
+    ro.methods = {"hitpr"};
+    ro.threads = 1;
+    auto report = eval::Run(ro);
+    ASSERT_TRUE(report.ok()) << report.status();
+    EXPECT_NEAR(100 * report->methods[0].retrieval.recall_at[0], logged, 1e-3);
+  }
+  auto fitted = internal::LoadCheckpoint(dir + "/fitted/last.pt");
+  auto random = internal::LoadCheckpoint(dir + "/random/last.pt");
+  ASSERT_TRUE(fitted.ok() && random.ok());
+  EXPECT_GT((fitted->net->vlad_centres - random->net->vlad_centres).abs().max().item<float>(),
+            0.1f);
+  // A resume goes on from the checkpoint: no second fit, no second step-0 row.
+  TrainOptions more = options("fitted", 12);
+  more.steps = 3;
+  more.resume = true;
+  std::vector<std::string> notes;
+  more.on_event = [&](const TrainEvent& e) { notes.push_back(e.text); };
+  ASSERT_TRUE(Train(more).ok());
+  for (const auto& n : notes) EXPECT_THAT(n, ::testing::Not(::testing::HasSubstr("k-means")));
+  log = ReadFileToString(dir + "/fitted/train_log.csv");
+  ASSERT_TRUE(log.ok());
+  EXPECT_EQ(std::count(log->begin(), log->end(), '\n'), static_cast<long>(lines.size()) + 1);
+  // Without a NetVLAD pooling it is refused before any work.
+  TrainOptions bad = options("bad", 12);
+  bad.config.pool = Pooling::kMax;
+  EXPECT_EQ(Train(bad).code(), absl::StatusCode::kInvalidArgument);
+}
+
 TEST(TrainerTest, BadOptionsAreErrors) {
   TrainOptions o;
   o.config = *NamedConfig("tiny");
