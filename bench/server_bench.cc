@@ -26,10 +26,11 @@
 //       ReembedMap's rate (places/s, from the job's start to the switch) against the model's
 //       own throughput on the same clouds (DescriptorExtractor::Extract in full batches),
 //       measured alternately; each repeat moves the map to the other of two models
-//   hitpr-server-bench replicas --store postgresql://... [--config lite] [--places 100000]
-//       [--geometry-points 4000] [--samples 500] [--repeats 3]
-//       two replicas (in-process MapCores) over one PostgreSQL: a replica started after the
-//       map was filled, from its start to ready; and the time from an ack on one replica to
+//   hitpr-server-bench replicas --store postgresql://... [--config lite | --checkpoint default]
+//       [--places 100000] [--geometry-points 4000] [--samples 500] [--repeats 3]
+//       two replicas (in-process MapCores) over one PostgreSQL: a replica joining after the
+//       map was filled (an empty data_dir each time), from its start to ready; and the time
+//       from an ack on one replica to
 //       the write being applied on the other (p50, p99), idle and under ingest
 //       (scripts/replica-bench.sh runs it on a throwaway PostgreSQL)
 //   hitpr-server-bench scale [--places 100000] [--checkpoint default] [--descriptors F.npy]
@@ -834,8 +835,8 @@ int Lifecycle(const std::string& config, int places, int geometry_points, int so
   return 0;
 }
 
-int Replicas(const std::string& config, const std::string& store, int places, int geometry_points,
-             int samples, int repeats) {
+int Replicas(const std::string& config, const std::string& checkpoint, const std::string& store,
+             int places, int geometry_points, int samples, int repeats) {
   using namespace hitpr::server;
   if (store.rfind("postgres", 0) != 0) {
     std::fprintf(stderr,
@@ -848,7 +849,12 @@ int Replicas(const std::string& config, const std::string& store, int places, in
     CoreOptions o;
     o.data_dir = root + "/" + dir;
     o.store = store;
-    o.model.config = config;
+    if (checkpoint.empty()) {
+      o.model.config = config;
+    } else {
+      o.model.checkpoint =
+          checkpoint == "default" ? hitpr::model::DefaultCheckpointPath() : checkpoint;
+    }
     o.model.device = "cpu";
     return o;
   };
@@ -864,24 +870,29 @@ int Replicas(const std::string& config, const std::string& store, int places, in
   if (!FillMap(**a, places, geometry_points, 0, &seq)) return 1;
   const double fill_s = Ms(t_fill, Clock::now()) / 1e3;
   std::printf(
-      "config %s, %d places with %d geometry points each, ingested through replica a in "
+      "model %s (%d-d), %d places with %d geometry points each, ingested through replica a in "
       "%.1f s (%.0f places/s)\n",
-      config.c_str(), places, geometry_points, fill_s, places / fill_s);
-  // A replica started late: from its start to SERVING (index rebuilt from the store, then the
-  // change feed caught up).
+      checkpoint.empty() ? config.c_str() : checkpoint.c_str(), (*a)->descriptor_dim(), places,
+      geometry_points, fill_s, places / fill_s);
+  // A replica joining: from its start to SERVING (index rebuilt from the store, with the IVF
+  // training and lists the store keeps, then the change feed caught up), each time with an
+  // empty data_dir of its own, so that nothing of an earlier start is at hand.
   std::vector<double> catchup_s;
   std::unique_ptr<MapCore> b;
   for (int rep = 0; rep < repeats; ++rep) {
     b.reset();
+    std::filesystem::remove_all(root + "/b" + std::to_string(rep));
     const auto t0 = Clock::now();
-    auto late = MapCore::Create(options("b"));
+    auto late = MapCore::Create(options("b" + std::to_string(rep + 1)));
     if (!late.ok()) return fail("replica b", late.status());
     while (!(*late)->Ready()) std::this_thread::sleep_for(std::chrono::milliseconds(1));
     catchup_s.push_back(Ms(t0, Clock::now()) / 1e3);
     b = std::move(*late);
-    std::printf("  repeat %d: late replica ready in %.2f s\n", rep + 1, catchup_s.back());
+    const auto [rss, peak] = ResidentMiB();
+    std::printf("  repeat %d: joining replica ready in %.2f s (process resident %.0f MiB)\n",
+                rep + 1, catchup_s.back(), rss);
   }
-  std::printf("  late replica, %d places: ready in median %.2f s over %d\n", places,
+  std::printf("  joining replica, %d places: ready in median %.2f s over %d\n", places,
               Median(catchup_s), repeats);
   // Staleness: an ack on a, then the first moment b has applied its sequence; idle, and with a
   // writer adding 64-place groups to a meanwhile.
@@ -1067,6 +1078,10 @@ int main(int argc, char** argv) {
   replicas->add_option("--store", store, "postgresql:// URL of an empty database")->required();
   replicas->add_option("--config", config, "model configuration (its descriptor size)")
       ->capture_default_str();
+  std::string replica_checkpoint;
+  replicas->add_option(
+      "--checkpoint", replica_checkpoint,
+      "a checkpoint instead (default: the shipped model), for its descriptor size");
   replicas->add_option("--places", places)->default_val(100000);
   replicas->add_option("--geometry-points", geometry_points, "stored geometry per place")
       ->capture_default_str();
@@ -1110,7 +1125,8 @@ int main(int argc, char** argv) {
   if (*scale) {
     return Scale(checkpoint, places, descriptors, queries, scans, pipeline, skip_snapshot, pca_dim);
   }
-  if (*replicas) return Replicas(config, store, places, geometry_points, samples, repeats);
+  if (*replicas)
+    return Replicas(config, replica_checkpoint, store, places, geometry_points, samples, repeats);
   if (!descriptors.empty())
     return SearchReal(descriptors, fill_to, queries, exclude_recent, variants);
   return Search(dim, sizes, queries);

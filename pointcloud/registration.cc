@@ -439,28 +439,27 @@ int BestShift(const PointCloud& query, const Occupancy& place, double yaw, float
   const double cell = place.cell;
   int best = -1, best_ox = 0, best_oy = 0;
   const int per_step = std::max(1, static_cast<int>(std::lround(step / cell)));
-  // Two passes: steps of 2 * step over +-search, then `step` around the best of those.
-  auto scan = [&](int cx, int cy, double range, int stride) {
-    const int n =
-        static_cast<int>(std::floor(range / (stride / static_cast<double>(per_step) * step)));
-    const int side = 2 * n + 1;
-    const std::vector<int> lattice = grid.Lattice(cx - n * stride, cy - n * stride, side, stride);
-    for (int iy = -n; iy <= n; ++iy) {
-      for (int ix = -n; ix <= n; ++ix) {
-        const int ox = cx + ix * stride, oy = cy + iy * stride;
-        const int hits = lattice[static_cast<std::size_t>(iy + n) * side + (ix + n)];
-        // Ties: the smaller shift (revisits are near).
-        if (hits > best ||
-            (hits == best && ox * ox + oy * oy < best_ox * best_ox + best_oy * best_oy)) {
-          best = hits;
-          best_ox = ox;
-          best_oy = oy;
-        }
+  // Every shift of `step` within +-search, in one lattice. A coarser first pass (every second
+  // shift, then `step` around the best of those) missed true shifts an odd number of cells
+  // away in both directions: a wall's points then all land in the next cells, the right
+  // heading got few hits and lost its start to a wrong one (docs/verification.md, "Heading
+  // search"). The whole lattice costs the same rows of cells per point, twice as many of them.
+  const int n = static_cast<int>(std::floor(search / step));
+  const int side = 2 * n + 1;
+  const std::vector<int> lattice = grid.Lattice(-n * per_step, -n * per_step, side, per_step);
+  for (int iy = -n; iy <= n; ++iy) {
+    for (int ix = -n; ix <= n; ++ix) {
+      const int ox = ix * per_step, oy = iy * per_step;
+      const int hits = lattice[static_cast<std::size_t>(iy + n) * side + (ix + n)];
+      // Ties: the smaller shift (revisits are near).
+      if (hits > best ||
+          (hits == best && ox * ox + oy * oy < best_ox * best_ox + best_oy * best_oy)) {
+        best = hits;
+        best_ox = ox;
+        best_oy = oy;
       }
     }
-  };
-  scan(0, 0, search, 2 * per_step);
-  scan(best_ox, best_oy, 2 * step, per_step);
+  }
   *t = {best_ox * cell, best_oy * cell, 0};
   return best;
 }

@@ -388,35 +388,55 @@ IndexStorage MapCore::IndexStorageFor(const std::string& map) const {
   return storage;
 }
 
+std::optional<std::string> MapCore::ReadKept(const std::string& path, const std::string& kind,
+                                             const std::string& map,
+                                             const std::string& model_version) const {
+  // The payload of kept bytes when they are this map's under this model.
+  const auto payload = [&](const std::string& bytes,
+                           const std::string& where) -> std::optional<std::string> {
+    std::string name, version;
+    std::size_t at = 0;
+    if (!ReadField(bytes, at, &name) || !ReadField(bytes, at, &version)) {
+      spdlog::warn("map {}: {}: unreadable index {}; not used", Quoted(map), where, kind);
+      return std::nullopt;
+    }
+    if (name != map || version != model_version) return std::nullopt;  // another map or model
+    return bytes.substr(at);
+  };
+  if (std::filesystem::exists(path)) {
+    if (auto bytes = ReadFileToString(path); bytes.ok()) {
+      if (auto p = payload(*bytes, path)) return p;
+    }
+  }
+  // A server without its own copy (a replica joining, a new data_dir) takes the shared one.
+  if (!store_->shared()) return std::nullopt;
+  auto kept = store_->GetIndexData(map, kind);
+  if (!kept.ok()) {
+    spdlog::warn("map {}: reading the index {} from the store: {}", Quoted(map), kind,
+                 std::string(kept.status().message()));
+    return std::nullopt;
+  }
+  if (!kept->has_value()) return std::nullopt;
+  auto p = payload(**kept, absl::StrCat("the store's ", kind));
+  if (p) spdlog::info("map {}: index {} from the store", Quoted(map), kind);
+  return p;
+}
+
 void MapCore::LoadKeptTraining(MapIndex& index, const std::string& map,
                                const std::string& model_version) const {
-  const std::string path = TrainingPath(map);
-  if (!std::filesystem::exists(path)) return;
-  auto bytes = ReadFileToString(path);
-  std::string name, version;
-  std::size_t at = 0;
-  if (!bytes.ok() || !ReadField(*bytes, at, &name) || !ReadField(*bytes, at, &version)) {
-    spdlog::warn("map {}: {}: unreadable index training; the index trains again", Quoted(map),
-                 path);
-    return;
-  }
-  if (name != map || version != model_version) return;  // another map or model
-  if (auto s = index.UseTraining(bytes->substr(at)); !s.ok()) {
-    spdlog::warn("map {}: {}: {}; the index trains again", Quoted(map), path,
+  const auto training = ReadKept(TrainingPath(map), "training", map, model_version);
+  if (!training) return;
+  if (auto s = index.UseTraining(*training); !s.ok()) {
+    spdlog::warn("map {}: kept index training: {}; the index trains again", Quoted(map),
                  std::string(s.message()));
     return;
   }
-  // The places' lists under that training, as the last clean stop left them.
-  const std::string lists = ListsPath(map);
-  if (!std::filesystem::exists(lists)) return;
-  auto kept = ReadFileToString(lists);
-  at = 0;
-  if (!kept.ok() || !ReadField(*kept, at, &name) || !ReadField(*kept, at, &version) ||
-      name != map || version != model_version) {
-    return;
-  }
-  if (auto s = index.UseListAssignments(kept->substr(at)); !s.ok()) {
-    spdlog::info("map {}: {}: {}; the places' lists are searched again", Quoted(map), lists,
+  // The places' lists under that training, as the last clean stop (or, from a shared store,
+  // the last training) left them.
+  const auto lists = ReadKept(ListsPath(map), "lists", map, model_version);
+  if (!lists) return;
+  if (auto s = index.UseListAssignments(*lists); !s.ok()) {
+    spdlog::info("map {}: kept lists: {}; the places' lists are searched again", Quoted(map),
                  std::string(s.message()));
   }
 }
@@ -430,7 +450,8 @@ void MapCore::KeepListAssignments(MapEntry& entry) const {
   if (!entry.index || !entry.model) return;
   const std::string lists = entry.index->ListAssignmentBytes();
   if (lists.empty()) return;
-  WriteKept(ListsPath(entry.record.name), entry, entry.model->extractor().model_version(), lists);
+  WriteKept(ListsPath(entry.record.name), "lists", entry, entry.model->extractor().model_version(),
+            lists);
 }
 
 void MapCore::KeepTraining(MapEntry& entry, const std::string& model_version) const {
@@ -438,15 +459,45 @@ void MapCore::KeepTraining(MapEntry& entry, const std::string& model_version) co
   if (at <= 0 || entry.kept_training_at.exchange(at) == at) return;  // none, or kept already
   const std::string index = entry.index->TrainingBytes();
   if (index.empty()) return;
-  WriteKept(TrainingPath(entry.record.name), entry, model_version, index);
+  WriteKept(TrainingPath(entry.record.name), "training", entry, model_version, index);
+  // A shared store also gets the lists under this training at once: a replica that joins
+  // before any clean stop then need not search the centroids for the places trained on.
+  if (store_->shared()) {
+    const std::string lists = entry.index->ListAssignmentBytes();
+    if (!lists.empty()) PutKept("lists", entry, model_version, lists);
+  }
 }
 
-void MapCore::WriteKept(const std::string& path, const MapEntry& entry,
-                        const std::string& model_version, const std::string& payload) const {
+namespace {
+std::string KeptBytes(const std::string& map, const std::string& model_version,
+                      const std::string& payload) {
   std::string out;
-  AppendField(out, entry.record.name);
+  AppendField(out, map);
   AppendField(out, model_version);
   out += payload;
+  return out;
+}
+}  // namespace
+
+void MapCore::PutKept(const std::string& kind, const MapEntry& entry,
+                      const std::string& model_version, const std::string& payload) const {
+  const auto t0 = std::chrono::steady_clock::now();
+  if (auto s = store_->PutIndexData(entry.record.name, kind,
+                                    KeptBytes(entry.record.name, model_version, payload));
+      !s.ok()) {
+    spdlog::warn("map {}: keeping the index {} in the store: {}", Quoted(entry.record.name), kind,
+                 std::string(s.message()));
+    return;
+  }
+  spdlog::info("map {}: index {} kept in the store ({} bytes, {:.2f} s)", Quoted(entry.record.name),
+               kind, payload.size(),
+               std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+}
+
+void MapCore::WriteKept(const std::string& path, const std::string& kind, const MapEntry& entry,
+                        const std::string& model_version, const std::string& payload) const {
+  if (store_->shared()) PutKept(kind, entry, model_version, payload);
+  const std::string out = KeptBytes(entry.record.name, model_version, payload);
   std::error_code ec;
   std::filesystem::create_directories(options_.data_dir + "/index", ec);
   // Its own temporary name: two writers of two trainings never share one (the rename is atomic;

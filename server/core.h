@@ -253,9 +253,17 @@ class MapCore {
   // without searching the centroids; a place added since, after a kill, is searched).
   std::string ListsPath(const std::string& map) const;
   void KeepListAssignments(MapEntry& entry) const;
-  // `payload` after the map's name and model version, written to `path` atomically.
-  void WriteKept(const std::string& path, const MapEntry& entry, const std::string& model_version,
-                 const std::string& payload) const;
+  // `payload` after the map's name and model version, written to `path` atomically, and on a
+  // shared store also kept there as `kind` ("training", "lists": Store::PutIndexData), so that
+  // a replica joining need not train or search again (PutKept). ReadKept: the payload of
+  // `path`, else of the shared store's `kind`, when it is this map's under this model.
+  void WriteKept(const std::string& path, const std::string& kind, const MapEntry& entry,
+                 const std::string& model_version, const std::string& payload) const;
+  void PutKept(const std::string& kind, const MapEntry& entry, const std::string& model_version,
+               const std::string& payload) const;
+  std::optional<std::string> ReadKept(const std::string& path, const std::string& kind,
+                                      const std::string& map,
+                                      const std::string& model_version) const;
   absl::StatusOr<std::shared_ptr<MapEntry>> FindMap(const std::string& name) const;  // serving maps
   absl::StatusOr<std::shared_ptr<MapEntry>> FindMapEvenUnavailable(const std::string& name) const;
   // The model input of a request's cloud; `geometry` (when not null) receives its metric

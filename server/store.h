@@ -238,6 +238,21 @@ class Store {
                                                  std::chrono::seconds /*expiry*/) {
     return uint64_t{0};
   }
+
+  // A map's index data kept with a shared store (postgres), so that a server without its own
+  // copy, a replica joining, need not make it again: `kind` "training" (its IVF training) or
+  // "lists" (its places' inverted lists), as MapCore writes them (the map's name and model
+  // version, then MapIndex's bytes; it checks them when reading). Put replaces; Get is nullopt
+  // where none is kept; both go with the map. SQLite (a server's own file, whose data_dir
+  // keeps them): nothing is kept.
+  virtual absl::Status PutIndexData(const std::string& /*map*/, const std::string& /*kind*/,
+                                    const std::string& /*bytes*/) {
+    return absl::OkStatus();
+  }
+  virtual absl::StatusOr<std::optional<std::string>> GetIndexData(const std::string& /*map*/,
+                                                                  const std::string& /*kind*/) {
+    return std::optional<std::string>();
+  }
 };
 
 // Settings <-> the text stored in the maps table ("key=value;..."), validated.

@@ -48,6 +48,10 @@ constexpr char kSchemaSql[] =
     // oldest applied sequence of the replicas heard from recently (ReportApplied).
     "CREATE TABLE IF NOT EXISTS hitpr_replicas(name text PRIMARY KEY, applied int8 NOT NULL, "
     "seen_at timestamptz NOT NULL DEFAULT now());"
+    // Index data kept for servers that have none of their own (Store::PutIndexData). Added
+    // within schema 1: a server that does not know the table leaves it alone.
+    "CREATE TABLE IF NOT EXISTS hitpr_index_data(map text NOT NULL REFERENCES hitpr_maps(name) "
+    "ON DELETE CASCADE, kind text NOT NULL, data bytea NOT NULL, PRIMARY KEY(map, kind));"
     "INSERT INTO hitpr_meta VALUES('sequence', '0'), ('next_place_id', '1') ON CONFLICT DO "
     "NOTHING;";
 // pg_advisory_lock key of schema migration ("hitpr" in ASCII).
@@ -745,6 +749,27 @@ absl::StatusOr<uint64_t> PostgresStore::ReportApplied(const std::string& replica
   });
   HITPR_RETURN_IF_ERROR(st);
   return pruned;
+}
+
+absl::Status PostgresStore::PutIndexData(const std::string& map, const std::string& kind,
+                                         const std::string& bytes) {
+  std::lock_guard<std::mutex> lock(mu_);
+  return main_
+      ->Exec(
+          "INSERT INTO hitpr_index_data(map, kind, data) VALUES($1, $2, $3) ON CONFLICT(map, "
+          "kind) DO UPDATE SET data = excluded.data",
+          {Param::Text(map), Param::Text(kind), Param::Bytes(bytes)}, "put index data")
+      .status();
+}
+
+absl::StatusOr<std::optional<std::string>> PostgresStore::GetIndexData(const std::string& map,
+                                                                       const std::string& kind) {
+  std::lock_guard<std::mutex> lock(mu_);
+  HITPR_ASSIGN_OR_RETURN(
+      Result r, main_->Exec("SELECT data FROM hitpr_index_data WHERE map = $1 AND kind = $2",
+                            {Param::Text(map), Param::Text(kind)}, "get index data"));
+  if (r.rows() == 0) return std::optional<std::string>();
+  return std::optional<std::string>(r.bytes(0, 0));
 }
 
 absl::StatusOr<std::vector<Change>> PostgresStore::ChangesAfter(uint64_t after,

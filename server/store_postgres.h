@@ -64,6 +64,10 @@ class PostgresStore final : public Store {
   absl::StatusOr<uint64_t> ReportApplied(const std::string& replica, uint64_t applied,
                                          std::chrono::seconds expiry) override;
   absl::Status WaitForChange(std::chrono::milliseconds timeout) override;
+  absl::Status PutIndexData(const std::string& map, const std::string& kind,
+                            const std::string& bytes) override;
+  absl::StatusOr<std::optional<std::string>> GetIndexData(const std::string& map,
+                                                          const std::string& kind) override;
 
  private:
   class Session;  // one connection and its calls (store_postgres.cc)

@@ -62,9 +62,10 @@ struct MapSettings {
   // ground plane first (pointcloud/levelling.h), relative poses with roll and pitch.
   int verify_dof = 4;
 
-  // Calibrated on kitti-bev 00 (docs/verification.md): the lowest fitness with precision >= 99 %
-  // was 0.76; 0.78 leaves a margin.
-  static constexpr double kDefaultVerifyMinFitness = 0.78;
+  // Above every claim more than 20 m away on kitti-bev 00, 02 and 06 under the full translation
+  // search (the highest 0.785, on 02), with a margin (docs/verification.md, "Thresholds"). Maps
+  // keep the bound they were made with (their settings hold it).
+  static constexpr double kDefaultVerifyMinFitness = 0.80;
   static constexpr double kDefaultVerifyMaxRmse = 0.3;
   // Calibrated on kitti-bev 00 as well (docs/verification.md, "Thresholds").
   static constexpr double kDefaultVerifyMaxAmbiguity = 0.92;

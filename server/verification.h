@@ -12,7 +12,7 @@
 namespace hitpr::server {
 
 // Why a registration is not a verified loop closure under a map's thresholds, each bound it
-// misses with its value, e.g. "fitness 0.61 < 0.78; overlap 0.20 < 0.60 (of 212 place points
+// misses with its value, e.g. "fitness 0.61 < 0.80; overlap 0.20 < 0.60 (of 212 place points
 // where the query looked)"; empty: verified. A match is verified when
 //   fitness >= verify_min_fitness, rmse <= verify_max_rmse, ambiguity <= verify_max_ambiguity,
 //   overlap >= verify_min_overlap,

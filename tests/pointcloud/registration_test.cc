@@ -133,6 +133,38 @@ TEST_P(RevisitTest, RecoversTheRelativePoseOfAnotherScanAtAnyHeading) {
   }
 }
 
+// A level query beside a place of the synthetic street (1 m along it, 1 m across), at headings
+// within 30 degrees of the place's and of its opposite, every 3 degrees, at 7 places: every one
+// registers to its true pose. The translation search once tried every second shift first and
+// missed shifts an odd number of cells away in both directions: 61 of 752 such queries (every
+// 1.3 degrees) registered 90 or 180 degrees off or metres away, in both driving directions.
+TEST(RegistrationTest, AQueryBesideAPlaceRegistersAtEveryHeadingEitherWay) {
+  SyntheticScene scene = MakeStreetScene(SceneOptions{});
+  int wrong = 0, total = 0;
+  for (int i = 1; i < 8; ++i) {
+    const Planar place{20.0 + 12 * i, 0, 0};
+    const PointCloud p = Scan(scene, place.x, place.y, place.yaw, 100 + i);
+    for (double base : {0.0, 180.0}) {
+      for (double deg = base - 30; deg <= base + 30; deg += 3) {
+        const Planar q{place.x + 1.0, 1.0, deg * kPi / 180};
+        auto r = Register(Scan(scene, q.x, q.y, q.yaw, 7), p, RegistrationOptions{});
+        ASSERT_TRUE(r.ok()) << r.status();
+        const Planar t = Relative(place, q);
+        ++total;
+        if (AngleError(r->yaw, t.yaw) > 2 * kPi / 180 ||
+            std::hypot(r->translation[0] - t.x, r->translation[1] - t.y) > 0.3) {
+          ++wrong;
+          ADD_FAILURE() << "place " << i << ", heading " << deg << " deg: yaw "
+                        << r->yaw * 180 / kPi << " deg, translation (" << r->translation[0] << ", "
+                        << r->translation[1] << ") against (" << t.x << ", " << t.y << "), fitness "
+                        << r->fitness;
+        }
+      }
+    }
+  }
+  EXPECT_EQ(wrong, 0) << "of " << total;
+}
+
 // Walls sampled on a lattice, seen again through a lattice offset by half a spacing (two
 // visits never sample a wall at the same spots): point-to-point pulls each query point towards
 // a lattice point up to half a spacing away along the wall, point-to-plane only across the

@@ -512,6 +512,76 @@ TEST(ReplicaTest, ALateReplicaCatchesUpBeforeItIsReady) {
   EXPECT_TRUE((*b)->CheckConsistency().ok()) << (*b)->CheckConsistency();
 }
 
+// A replica joining with an empty data_dir takes a map's IVF training and its places' lists
+// from the store instead of training (and searching the centroids) again: the same training
+// time, the same answers. The store keeps one of each per map, replaced by the next, gone with
+// the map; damaged bytes there are ignored and the joining replica trains.
+TEST(ReplicaTest, AJoiningReplicaTakesTheIvfTrainingFromTheStore) {
+  HITPR_START_POSTGRES(pg, "join");
+  const std::string dir = hitpr::testing::TempDir("replica_join");
+  auto a = MapCore::Create(ReplicaOptions(dir + "/a", pg.url()));
+  ASSERT_TRUE(a.ok()) << a.status();
+  MapCore& A = **a;
+  const int dim = A.descriptor_dim();
+  MapSettings ivf;
+  ivf.index_type = IndexType::kIvf;
+  ivf.ivf_nprobe = 2;
+  ASSERT_TRUE(A.CreateMap("m", ivf).ok());
+  uint64_t seq = 0;
+  ASSERT_TRUE(A.AddPlaces("m", ByDescriptor(0, 1500, dim), In(60), &seq).ok());
+  auto trained_at = [](MapCore& c) {
+    for (const MapStats& st : c.Stats().maps) return st.index_trained_at;
+    return 0.0;
+  };
+  const double trained = trained_at(A);
+  ASSERT_GT(trained, 0);
+  auto answers = [&](MapCore& c) {
+    std::vector<std::vector<uint64_t>> out;
+    for (int i = 0; i < 40; ++i) {
+      auto m = c.QueryByDescriptor("m", Unit(5000 + i, dim), 5, QueryFilter{});
+      EXPECT_TRUE(m.ok()) << m.status();
+      out.emplace_back();
+      if (m.ok())
+        for (const Match& x : *m) out.back().push_back(x.place.id);
+    }
+    return out;
+  };
+  const auto before = answers(A);
+  auto opened = OpenStore({"", pg.url()});
+  ASSERT_TRUE(opened.ok()) << opened.status();
+  Store& store = **opened;
+  for (const char* kind : {"training", "lists"}) {
+    auto kept = store.GetIndexData("m", kind);
+    ASSERT_TRUE(kept.ok()) << kept.status();
+    EXPECT_TRUE(kept->has_value()) << kind;
+  }
+  auto b = MapCore::Create(ReplicaOptions(dir + "/b", pg.url()));
+  ASSERT_TRUE(b.ok()) << b.status();
+  ASSERT_TRUE(WaitFor([&] { return (*b)->Ready(); }, 30));
+  EXPECT_EQ(trained_at(**b), trained) << "the joining replica trained again";
+  EXPECT_EQ(answers(**b), before);
+  b->reset();
+  // Damaged bytes in the store: a replica joining then trains, and serves.
+  ASSERT_TRUE(store.PutIndexData("m", "training", "damaged").ok());
+  auto replaced = store.GetIndexData("m", "training");
+  ASSERT_TRUE(replaced.ok() && replaced->has_value());
+  EXPECT_EQ(**replaced, "damaged");
+  auto c = MapCore::Create(ReplicaOptions(dir + "/c", pg.url()));
+  ASSERT_TRUE(c.ok()) << c.status();
+  ASSERT_TRUE(WaitFor([&] { return (*c)->Ready(); }, 30));
+  EXPECT_GT(trained_at(**c), trained);
+  EXPECT_EQ(Places(**c, "m"), 1500u);
+  c->reset();
+  // Gone with the map.
+  ASSERT_TRUE(A.DeleteMap("m").ok());
+  for (const char* kind : {"training", "lists"}) {
+    auto kept = store.GetIndexData("m", kind);
+    ASSERT_TRUE(kept.ok()) << kept.status();
+    EXPECT_FALSE(kept->has_value()) << kind;
+  }
+  EXPECT_FALSE(store.PutIndexData("m", "training", "x").ok()) << "kept for a map that is gone";
+}
+
 // PostgreSQL stops under load: replicas go not-ready, writes fail as UNAVAILABLE (never
 // acknowledged), and once it is back they are ready again with every acknowledged place.
 TEST(ReplicaTest, AStoreRestartMakesReplicasNotReadyAndLosesNothingAcknowledged) {

@@ -472,7 +472,7 @@ TEST(VerificationTest, TheDecisionNamesEveryBoundItMisses) {
   r.fitness = 0.5;
   r.overlap = 0.3;
   EXPECT_EQ(RejectionReason(r, s),
-            "fitness 0.50 < 0.78; overlap 0.30 < 0.50 (of 100 place points where the query "
+            "fitness 0.50 < 0.80; overlap 0.30 < 0.50 (of 100 place points where the query "
             "looked)");
 }
 
