@@ -185,7 +185,8 @@ constexpr const char* kUsage =
     "        (datasets take a frame range, kitti-bev:PATH#FIRST-LAST; --val-queries-from F\n"
     "        validates only the queries from the validation dataset's F-th frame on;\n"
     "        --vlad-init N fits a NetVLAD pooling's centres by k-means on N training clouds\n"
-    "        and validates them as step 0)\n"
+    "        and validates them as step 0; --stop-at S ends the run after step S, with the\n"
+    "        learning-rate schedule of --steps)\n"
     "        (an epoch = queries / (tuples-per-step or batch-pairs) steps; its end checkpoints "
     "and\n"
     "        validates; --cache-dir keeps the preprocessed frames for the next run)\n"
@@ -737,6 +738,7 @@ int TrainCommand(const Args& args) {
                   args.Real("yaw-max", 180.0, 0.0, 180.0, &o.yaw_max_deg, &flag_error) &&
                   args.Real("dropout", 0.0, 0.0, 0.999, &o.dropout, &flag_error) &&
                   args.Int("vlad-init", 0, 0, 1 << 20, &o.vlad_init, &flag_error) &&
+                  args.Int("stop-at", 0, 0, 1 << 30, &o.stop_at, &flag_error) &&
                   args.Int("query-rotations", 1, 1, 360, &o.config.query_rotations, &flag_error) &&
                   args.Int("seed", uint64_t{1}, uint64_t{0}, std::numeric_limits<uint64_t>::max(),
                            &seed, &flag_error);
@@ -832,6 +834,7 @@ const std::vector<Command>& Commands() {
          "query-rotations",
          "seed",
          "steps",
+         "stop-at",
          "threads",
          "train",
          "tuples-per-step",

@@ -30,7 +30,9 @@
 # HITPR_TRAIN_STEPS. The preprocessed frames are kept in train-runs/cache, so a resume starts
 # in seconds.
 # Environment: HITPR_TRAIN_STEPS (6000), HITPR_TRAIN_THREADS (1), HITPR_EVAL_EVERY (200),
-# HITPR_TRAIN_INIT (a checkpoint a new run starts from).
+# HITPR_TRAIN_INIT (a checkpoint a new run starts from), HITPR_TRAIN_SEED (1; another seed runs
+# in train-runs/RECIPE-seedN), HITPR_TRAIN_STOP_AT (0; a step after whose checkpoint the run
+# stops, keeping the schedule of HITPR_TRAIN_STEPS).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN="${HITPR_BUILD_DIR:-build}/bin/hitpr-model"
@@ -61,16 +63,20 @@ case "$recipe" in
   *) echo "usage: scripts/train.sh split-lite|split-local|split-local-vlad|split-local-skip|split-local-skip-easy|split-local-shift|split-local-skip-kmeans|split-local-vlad-kmeans|split-paper|kitti-0206" >&2
     exit 2 ;;
 esac
+SEED="${HITPR_TRAIN_SEED:-1}" STOP_AT="${HITPR_TRAIN_STOP_AT:-0}"
+run="$recipe"
+[ "$SEED" != 1 ] && run="$recipe-seed$SEED"
 mkdir -p train-runs
 # Run a copy, so that rebuilding build/ while the run goes on cannot touch it.
-cp "$BIN" "train-runs/.hitpr-model.$recipe.tmp" && mv "train-runs/.hitpr-model.$recipe.tmp" "train-runs/hitpr-model.$recipe"
+cp "$BIN" "train-runs/.hitpr-model.$run.tmp" && mv "train-runs/.hitpr-model.$run.tmp" "train-runs/hitpr-model.$run"
 resume=()
-[ -f "train-runs/$recipe/last.pt" ] && resume=(--resume)
+[ -f "train-runs/$run/last.pt" ] && resume=(--resume)
 # HITPR_TRAIN_INIT=CKPT: a new run starts from those weights (a fresh optimiser and schedule).
 [ -z "${resume[*]}" ] && [ -n "${HITPR_TRAIN_INIT:-}" ] && resume=(--init "$HITPR_TRAIN_INIT")
-OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS="$THREADS" nohup "train-runs/hitpr-model.$recipe" train "${config[@]}" \
-  "${data[@]}" --out "train-runs/$recipe" --steps "$STEPS" --loss multi-similarity --batch-pairs 8 \
+OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS="$THREADS" nohup "train-runs/hitpr-model.$run" train "${config[@]}" \
+  "${data[@]}" --out "train-runs/$run" --steps "$STEPS" --loss multi-similarity --batch-pairs 8 \
   --lr 1e-4 --lr-final 1e-5 --checkpoint-every 25 --eval-every "$EVAL_EVERY" --hard-every "$HARD" \
   --hard-pool 1000 --dropout 0.1 --jitter "$JITTER" --negative-radius 20 --threads "$THREADS" \
-  --cache-dir train-runs/cache --vlad-init "$VLADINIT" "${resume[@]}" >> "train-runs/$recipe.log" 2>&1 &
-echo "$recipe: pid $! ${resume[*]:-(new run)}; log train-runs/$recipe.log"
+  --cache-dir train-runs/cache --vlad-init "$VLADINIT" --seed "$SEED" --stop-at "$STOP_AT" \
+  "${resume[@]}" >> "train-runs/$run.log" 2>&1 &
+echo "$run: pid $! ${resume[*]:-(new run)}; log train-runs/$run.log"

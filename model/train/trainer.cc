@@ -896,7 +896,8 @@ absl::Status Train(const TrainOptions& o) {
     e.text = o.val;
     emit(e);
   }
-  while (trainer->step() < o.steps) {
+  const int last_step = o.stop_at > 0 ? std::min(o.stop_at, o.steps) : o.steps;
+  while (trainer->step() < last_step) {
     HITPR_ASSIGN_OR_RETURN(TrainStep done, trainer->Step());
     const int step = trainer->step();
     loss_sum += done.loss;
@@ -911,7 +912,8 @@ absl::Status Train(const TrainOptions& o) {
       emit(e);
     }
     const bool do_eval =
-        trainer->has_validation() && (step % o.eval_every == 0 || step == o.steps || epoch_end);
+        trainer->has_validation() &&
+        (step % o.eval_every == 0 || step == o.steps || step == last_step || epoch_end);
     std::string r1, r1p;
     if (do_eval) {
       HITPR_ASSIGN_OR_RETURN(TrainValidation v, trainer->Validate());
@@ -925,7 +927,7 @@ absl::Status Train(const TrainOptions& o) {
       e.text = o.val;
       emit(e);
     }
-    if (step % 10 == 0 || do_eval || step == o.steps) {
+    if (step % 10 == 0 || do_eval || step == last_step) {
       log << step << "," << loss_sum / loss_count << "," << done.lr << "," << elapsed << "," << r1
           << "," << r1p << "\n";
       log.flush();
@@ -940,7 +942,7 @@ absl::Status Train(const TrainOptions& o) {
       loss_sum = 0;
       loss_count = 0;
     }
-    if (step % o.checkpoint_every == 0 || step == o.steps || epoch_end)
+    if (step % o.checkpoint_every == 0 || step == last_step || epoch_end)
       HITPR_RETURN_IF_ERROR(trainer->Save());
     if (o.keep_every > 0 && step % o.keep_every == 0) HITPR_RETURN_IF_ERROR(trainer->Keep());
   }

@@ -39,6 +39,9 @@ struct TrainOptions {
   std::string val;                 // same form; empty: no validation
   std::string out_dir;
   int steps = 10000;
+  // Stop after this step (0 = at `steps`), checkpointed and validated, with the learning-rate
+  // schedule still that of `steps`: a run cut where an earlier one peaked.
+  int stop_at = 0;
   // "quadruplet": tuples_per_step PointNetVLAD tuples of 12 clouds per step. "multi-similarity"
   // or "batch-hard": batch_pairs (anchor, positive) pairs per step, every pair of the batch
   // used (loss.h); with hard-negative mining on, every second anchor is one of the previous

@@ -97,6 +97,43 @@ TEST(TrainerTest, ShortRunLowersTheLossAndResumeReproducesTheState) {
   EXPECT_LT(MaxParameterDiff(*a, *b), 1e-5) << "resumed weights differ from the straight run";
 }
 
+// --stop-at ends a run early with the learning-rate schedule of its --steps: resumed to the
+// end it reproduces the straight run, which a run of fewer --steps resumed does not (its
+// schedule decayed faster).
+TEST(TrainerTest, StopAtEndsTheRunWithTheScheduleOfItsSteps) {
+  const std::string dir = hitpr::testing::TempDir("trainer_stop_at");
+  const std::string data = SyntheticSequence(dir + "/seq");
+  auto options = [&](const std::string& name) {
+    TrainOptions o = Tiny(data, dir + "/" + name);
+    o.lr = 1e-3;
+    o.lr_final = 1e-4;
+    o.steps = 24;
+    return o;
+  };
+  ASSERT_TRUE(Train(options("straight")).ok());
+  TrainOptions stopped = options("stopped");
+  stopped.stop_at = 12;
+  ASSERT_TRUE(Train(stopped).ok());
+  auto at_stop = internal::LoadCheckpoint(dir + "/stopped/last.pt");
+  ASSERT_TRUE(at_stop.ok());
+  EXPECT_EQ(at_stop->extra.at("step"), "12");
+  TrainOptions shorter = options("shorter");
+  shorter.steps = 12;
+  ASSERT_TRUE(Train(shorter).ok());
+  for (const std::string name : {"stopped", "shorter"}) {
+    TrainOptions rest = options(name);
+    rest.resume = true;
+    ASSERT_TRUE(Train(rest).ok()) << name;
+  }
+  auto straight = internal::LoadCheckpoint(dir + "/straight/last.pt");
+  auto resumed = internal::LoadCheckpoint(dir + "/stopped/last.pt");
+  auto other = internal::LoadCheckpoint(dir + "/shorter/last.pt");
+  ASSERT_TRUE(straight.ok() && resumed.ok() && other.ok());
+  EXPECT_EQ(resumed->extra.at("step"), "24");
+  EXPECT_LT(MaxParameterDiff(*straight, *resumed), 1e-5);
+  EXPECT_GT(MaxParameterDiff(*straight, *other), 1e-4);
+}
+
 // --keep-every keeps the weights at those steps; averaging them gives the element-wise mean of
 // every parameter and batch-norm statistic, a file averaged with itself is itself (the same
 // version hash), and a checkpoint of another configuration is refused by name.
