@@ -8,6 +8,7 @@
 # Usage: bench/split_network.sh [NETWORK.pt] [OUT_DIR]   (about 20 minutes on 1 thread)
 #   NETWORK.pt: train-runs/split-local/best.pt; OUT_DIR: train-runs/split-network
 # Embeddings already in OUT_DIR are reused; the figures are all written again.
+# HITPR_SKIP_RANDOM=1 leaves the random-weight rows out.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 B="${HITPR_BUILD_DIR:-build}/bin"
@@ -32,7 +33,8 @@ for q in 00 02; do for proto in kitti-revisit bevplace; do
   "$M" eval --dataset "kitti-bev:$DATA/$q" --descriptors "$OUT/net-$q.npy" --methods hitpr \
     --protocol "$proto" --reverse-only --threads "$T" >> "$OUT/figures.txt" 2>&1
 done; done
-for s in 1 2 3; do
+# HITPR_SKIP_RANDOM=1: no random-weight rows (another seed of a network measured with them).
+[ "${HITPR_SKIP_RANDOM:-0}" = 1 ] || for s in 1 2 3; do
   echo "== random seed $s seq 02 protocol bevplace" >> "$OUT/figures.txt"
   "$M" eval --dataset "kitti-bev:$DATA/02" --checkpoint "$NET" --methods random --seed "$s" \
     --protocol bevplace --threads "$T" >> "$OUT/figures.txt" 2>&1

@@ -570,6 +570,13 @@ absl::StatusOr<std::unique_ptr<Trainer>> Trainer::Create(const TrainOptions& o) 
         "train: --vlad-init ", o.vlad_init, " needs a positive cloud count and pool=netvlad (the ",
         "configuration's pool is ", PoolingName(o.config.pool), ")"));
   }
+  if (o.config.local_input != 0 && o.jitter > 0) {
+    // Jitter moves each point on its own, so the points of one voxel column no longer share
+    // their column: the local spectra the network is given would be of another scene.
+    return absl::InvalidArgumentError(absl::StrCat(
+        "train: --jitter ", o.jitter, " with local_input ", o.config.local_input,
+        ": jitter breaks the columns the local spectra are taken on; expected --jitter 0"));
+  }
   if (in_batch && (o.batch_pairs < 2 || o.batch_pairs > 1024)) {
     return absl::InvalidArgumentError(
         absl::StrCat("train: batch_pairs ", o.batch_pairs, ": expected 2 to 1024"));

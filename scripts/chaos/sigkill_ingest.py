@@ -9,7 +9,10 @@ the server restarted, and the script checks: every acknowledged place is there w
 (GetPlace), nothing is stored twice (place count == distinct keys), and store == index (a
 descriptor query of each of 200 sampled places returns that place first). Prints the figures
 as one JSON line. Aims only at 127.0.0.1; bounded in rounds and time.
-Usage: sigkill_ingest.py BUILD_DIR [--rounds 20] [--places 5000] [--seed 1]
+--prefill N first fills the map with N places by descriptor (no kills), so that the kills and
+restarts happen on a map of that size (a million: the scale benchmark's kill -9 check); the
+check then also counts them and looks up a sample of 1,000. A prefilled map is flat.
+Usage: sigkill_ingest.py BUILD_DIR [--rounds 20] [--places 5000] [--seed 1] [--prefill 0]
 """
 import argparse, json, os, random, shutil, signal, socket, struct, subprocess, sys, tempfile, time
 
@@ -18,6 +21,7 @@ ap.add_argument("build")
 ap.add_argument("--rounds", type=int, default=20)
 ap.add_argument("--places", type=int, default=5000)
 ap.add_argument("--seed", type=int, default=1)
+ap.add_argument("--prefill", type=int, default=0)
 args = ap.parse_args()
 sys.path.insert(0, os.path.join(args.build, "python"))
 import grpc  # noqa: E402
@@ -45,7 +49,7 @@ def start():
     proc = subprocess.Popen([os.path.join(args.build, "bin", "hitpr-server"), "--listen", target, "--data-dir", data_dir,
                              "--model", "random", "--model-config", "tiny", "--threads", "1", "--metrics-listen", "",
                              "--log-level", "warn"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    while time.time() - t0 < 60:
+    while time.time() - t0 < 600:
         # A fresh channel per try: a failed connect would otherwise back off for seconds.
         ch = grpc.insecure_channel(target)
         try:
@@ -54,7 +58,7 @@ def start():
         except grpc.RpcError:
             ch.close()
             time.sleep(0.02)
-    raise SystemExit("server did not become SERVING in 60 s")
+    raise SystemExit("server did not become SERVING in 600 s")
 
 
 def place(i):
@@ -64,6 +68,29 @@ def place(i):
                                 session="chaos", timestamp=i, idempotency_key=f"chaos/{i}")
 
 
+def prefill(stub):
+    """args.prefill places by descriptor (random unit vectors of the tiny model's 64-d), keys
+    fill/i, in one stream; returns {i: id} of the acknowledged ones."""
+    import numpy as np
+    dim = 64
+    def requests():
+        gen = np.random.default_rng(args.seed)
+        for start in range(0, args.prefill, 10000):
+            block = gen.standard_normal((min(10000, args.prefill - start), dim)).astype(np.float32)
+            block /= np.linalg.norm(block, axis=1, keepdims=True)
+            for j, row in enumerate(block):
+                i = start + j
+                yield hitpr_pb2.IngestRequest(map="chaos", sequence=i, place=hitpr_pb2.PlaceInput(
+                    descriptor_values=row.tolist(), session="fill", timestamp=i, idempotency_key=f"fill/{i}"))
+    got = {}
+    for resp in stub.IngestPlaces(requests(), timeout=3600):
+        for a in resp.acks:
+            if a.code == 0:
+                got[a.sequence] = a.id
+    return got
+
+
+prefill_acked, prefill_s = {}, 0.0
 acked = {}  # index -> id
 restart_s = []
 lost_connection_rounds = 0
@@ -73,7 +100,15 @@ for rnd in range(args.rounds + 1):
         restart_s.append(up)
     stub = hitpr_pb2_grpc.MapServerStub(ch)
     if rnd == 0:
-        stub.CreateMap(hitpr_pb2.CreateMapRequest(name="chaos"), timeout=10)
+        # Prefilled: an exact index, so that the store == index check below is exact at any size
+        # (an IVF index's 8-bit codes cannot rank the random model's near-identical descriptors
+        # of the chaos clouds).
+        settings = hitpr_pb2.MapSettings(index_type="flat" if args.prefill else "")
+        stub.CreateMap(hitpr_pb2.CreateMapRequest(name="chaos", settings=settings), timeout=10)
+        if args.prefill:
+            t_fill = time.time()
+            prefill_acked = prefill(stub)
+            prefill_s = time.time() - t_fill
     todo = [i for i in range(args.places) if i not in acked]
     last_round = rnd == args.rounds
 
@@ -107,7 +142,7 @@ for rnd in range(args.rounds + 1):
         ch.close()
     else:
         proc.send_signal(signal.SIGTERM)
-        proc.wait(timeout=60)
+        proc.wait(timeout=300)
         ch.close()
 
 # Verify after a final restart.
@@ -121,7 +156,15 @@ for i, pid in acked.items():
             missing += 1
     except grpc.RpcError:
         missing += 1
+for i in rng.sample(sorted(prefill_acked), min(1000, len(prefill_acked))):
+    try:
+        p = stub.GetPlace(hitpr_pb2.GetPlaceRequest(map="chaos", id=prefill_acked[i]), timeout=10).place
+        if p.idempotency_key != f"fill/{i}":
+            missing += 1
+    except grpc.RpcError:
+        missing += 1
 stored = [m for m in stub.ListMaps(hitpr_pb2.ListMapsRequest(), timeout=10).maps if m.name == "chaos"][0].num_places
+stored -= len(prefill_acked)
 mismatch = 0
 for i in rng.sample(sorted(acked), min(200, len(acked))):
     got = stub.GetPlace(hitpr_pb2.GetPlaceRequest(map="chaos", id=acked[i], include_descriptor=True), timeout=10)
@@ -129,13 +172,14 @@ for i in rng.sample(sorted(acked), min(200, len(acked))):
     if not q.matches or q.matches[0].place.id != acked[i]:
         mismatch += 1
 proc.send_signal(signal.SIGTERM)
-proc.wait(timeout=60)
+proc.wait(timeout=300)
 shutil.rmtree(data_dir, ignore_errors=True)
 restart_s.sort()
-result = {"rounds": args.rounds, "places": args.places, "acknowledged": len(acked), "acknowledged_lost": missing,
+result = {"rounds": args.rounds, "places": args.places, "prefill": args.prefill, "prefill_acknowledged": len(prefill_acked),
+          "prefill_s": round(prefill_s, 1), "acknowledged": len(acked), "acknowledged_lost": missing,
           "stored": stored, "stored_twice": stored - len(acked), "index_mismatch_of_200": mismatch,
           "restart_s_median": round(restart_s[len(restart_s) // 2], 3) if restart_s else None,
           "restart_s_max": round(restart_s[-1], 3) if restart_s else None, "streams_broken_by_kill": lost_connection_rounds}
 print(json.dumps(result))
-ok = missing == 0 and stored == len(acked) == args.places and mismatch == 0
+ok = missing == 0 and stored == len(acked) == args.places and mismatch == 0 and len(prefill_acked) == args.prefill
 sys.exit(0 if ok else 1)

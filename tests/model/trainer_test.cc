@@ -503,6 +503,15 @@ TEST(TrainerTest, BadOptionsAreErrors) {
   bad.batch_pairs = 8;
   bad.margin = 0;
   EXPECT_EQ(Train(bad).code(), absl::StatusCode::kInvalidArgument);
+  // Jitter with local spectra as the input (it would move points out of their columns).
+  bad = o;
+  bad.config = *ApplyOverrides(o.config, "yaw_invariant=2,local_input=1,local_rings=3");
+  bad.jitter = 0.005;
+  const absl::Status jittered = Train(bad);
+  EXPECT_EQ(jittered.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(std::string(jittered.message()), ::testing::HasSubstr("--jitter"));
+  bad.jitter = 0;
+  EXPECT_EQ(Train(bad).code(), absl::StatusCode::kNotFound);  // only the missing data now
 }
 
 }  // namespace
