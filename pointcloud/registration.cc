@@ -442,7 +442,7 @@ int BestShift(const PointCloud& query, const Occupancy& place, double yaw, float
   // Every shift of `step` within +-search, in one lattice. A coarser first pass (every second
   // shift, then `step` around the best of those) missed true shifts an odd number of cells
   // away in both directions: a wall's points then all land in the next cells, the right
-  // heading got few hits and lost its start to a wrong one (docs/verification.md, "Heading
+  // heading got few hits and lost its start to a wrong one (docs/verification.md, "Translation
   // search"). The whole lattice costs the same rows of cells per point, twice as many of them.
   const int n = static_cast<int>(std::floor(search / step));
   const int side = 2 * n + 1;
