@@ -888,7 +888,7 @@ int Replicas(const std::string& config, const std::string& checkpoint, const std
     while (!(*late)->Ready()) std::this_thread::sleep_for(std::chrono::milliseconds(1));
     catchup_s.push_back(Ms(t0, Clock::now()) / 1e3);
     b = std::move(*late);
-    const auto [rss, peak] = ResidentMiB();
+    const double rss = ResidentMiB().first;
     std::printf("  repeat %d: joining replica ready in %.2f s (process resident %.0f MiB)\n",
                 rep + 1, catchup_s.back(), rss);
   }

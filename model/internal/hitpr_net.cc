@@ -439,7 +439,7 @@ torch::Tensor HiTPRNetImpl::PoolInputs(const torch::Tensor& points, const torch:
                                        const torch::Tensor& neighbors) {
   if (config_.local_input == 0)
     return PoolInputs(LongRange(Short(points, centers, neighbors), PairBias(points, centers)));
-  auto local = LocalInputs(points, config_);
+  auto local = LocalInputs(points, config_);  // once for the embedding and the pooling
   return PoolInputs(LongRange(Short(points, centers, neighbors, local), PairBias(points, centers)),
                     config_.local_pooled() ? GatherRows(local, centers) : torch::Tensor());
 }
@@ -488,7 +488,10 @@ absl::Status HiTPRNetImpl::InitVlad(const torch::Tensor& rows, uint64_t seed) {
 
 torch::Tensor HiTPRNetImpl::Aggregate(const torch::Tensor& long_feats,
                                       const torch::Tensor& centre_local) {
-  auto x = PoolInputs(long_feats, centre_local);
+  return Pool(PoolInputs(long_feats, centre_local));
+}
+
+torch::Tensor HiTPRNetImpl::Pool(const torch::Tensor& x) {
   namespace F = torch::nn::functional;
   torch::Tensor g;
   if (config_.pool == Pooling::kNetVlad) {
@@ -525,11 +528,7 @@ torch::Tensor HiTPRNetImpl::forward(const torch::Tensor& points, const torch::Te
     }
     return torch::cat(out, 0);
   }
-  if (config_.local_input == 0)
-    return Aggregate(LongRange(Short(points, centers, neighbors), PairBias(points, centers)));
-  auto local = LocalInputs(points, config_);  // once for the embedding and the pooling
-  return Aggregate(LongRange(Short(points, centers, neighbors, local), PairBias(points, centers)),
-                   config_.local_pooled() ? GatherRows(local, centers) : torch::Tensor());
+  return Pool(PoolInputs(points, centers, neighbors));
 }
 
 std::pair<torch::Tensor, torch::Tensor> ComputeCellsTensor(const torch::Tensor& points,

@@ -100,6 +100,8 @@ class HiTPRNetImpl : public torch::nn::Module {
   // ... of whole clouds, as forward() computes them.
   torch::Tensor PoolInputs(const torch::Tensor& points, const torch::Tensor& centers,
                            const torch::Tensor& neighbors);
+  // PoolInputs -> [B, D_G], unit norm: the pooling (max, GeM or NetVLAD).
+  torch::Tensor Pool(const torch::Tensor& pool_inputs);
   // NetVLAD only: its centres and soft assignment from k-means of `rows` [M, pool_features()]
   // (PoolInputs of training clouds), instead of random ones. The words are fitted on the
   // spectra where the pooling takes them (local_input 2 and 3), else on every feature; each

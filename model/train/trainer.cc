@@ -518,6 +518,7 @@ struct Trainer::Impl {
   std::size_t total_queries = 0;
   int epoch_steps = 1;
   int refreshed_at = -1;  // the step of the last hard-negative refresh
+  bool vlad_fitted = false;
 
   void Note(const std::string& text) const {
     if (!o.on_event) return;
@@ -675,6 +676,7 @@ absl::StatusOr<std::unique_ptr<Trainer>> Trainer::Create(const TrainOptions& o) 
     }
     auto all = torch::cat(rows, 0);
     HITPR_RETURN_IF_ERROR(t.net->InitVlad(all, o.seed));
+    t.vlad_fitted = true;
     t.Note(absl::StrFormat("NetVLAD centres: k-means of %lld pooled rows of %d clouds in %.1f s",
                            static_cast<long long>(all.size(0)), o.vlad_init,
                            std::chrono::duration<double>(Clock::now() - t0).count()));
@@ -715,6 +717,7 @@ Trainer::~Trainer() = default;
 int Trainer::step() const { return impl_->step; }
 int Trainer::epoch_steps() const { return impl_->epoch_steps; }
 bool Trainer::has_validation() const { return impl_->val.has_value(); }
+bool Trainer::vlad_fitted() const { return impl_->vlad_fitted; }
 const std::string& Trainer::log_path() const { return impl_->log_path; }
 
 // Pairs (anchor, one of its positives); every second anchor, with the mining cache, is one of
@@ -891,7 +894,7 @@ absl::Status Train(const TrainOptions& o) {
   const int epoch_steps = trainer->epoch_steps();
   double loss_sum = 0;
   int loss_count = 0;
-  if (o.vlad_init > 0 && start_step == 0 && o.init.empty() && trainer->has_validation()) {
+  if (trainer->vlad_fitted() && trainer->has_validation()) {
     // The fitted pooling's starting point, the row every later one is compared with.
     HITPR_ASSIGN_OR_RETURN(TrainValidation v, trainer->Validate());
     log << "0,,," << std::chrono::duration<double>(Clock::now() - t0).count() << "," << v.recall1

@@ -126,6 +126,7 @@ class Trainer {
   int step() const;         // steps done
   int epoch_steps() const;  // steps per pass over the training queries
   bool has_validation() const;
+  bool vlad_fitted() const;  // this run fitted its NetVLAD centres (--vlad-init) at its start
   const std::string& log_path() const;  // train_log.csv (its header written by Create)
 
  private:

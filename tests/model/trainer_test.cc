@@ -50,6 +50,22 @@ std::vector<double> LoggedLosses(const std::string& out) {
   return losses;
 }
 
+// recall@1 (percent) of `checkpoint`'s descriptors on `data`, as `hitpr-model eval` gives it;
+// `overrides`: inference-only config changes.
+double EvalRecall(const std::string& data, const std::string& checkpoint,
+                  const std::string& overrides = "") {
+  eval::RunOptions ro;
+  ro.dataset = data;  // "kitti-bev:PATH"
+  ro.checkpoint = checkpoint;
+  ro.device = "cpu";
+  ro.methods = {"hitpr"};
+  ro.threads = 1;
+  ro.config_overrides = overrides;
+  auto report = eval::Run(ro);
+  EXPECT_TRUE(report.ok()) << report.status();
+  return report.ok() ? 100 * report->methods[0].retrieval.recall_at[0] : -1;
+}
+
 // Largest absolute difference between the parameters of two checkpoints of one network.
 float MaxParameterDiff(internal::LoadedCheckpoint& a, internal::LoadedCheckpoint& b) {
   auto pb = b.net->named_parameters();
@@ -404,20 +420,11 @@ TEST(TrainerTest, ThePolarSpectrumTrainsBesideTheNetwork) {
   ASSERT_EQ(last.size(), 6u) << lines.back();
   const double logged = std::stod(last[4]);
   // The same figure from the extractor's descriptors of the last checkpoint.
-  eval::RunOptions ro;
-  ro.dataset = data;  // "kitti-bev:PATH"
-  ro.checkpoint = dir + "/polar/last.pt";
-  ro.device = "cpu";
-  ro.methods = {"hitpr"};
-  ro.threads = 1;
-  auto report = eval::Run(ro);
-  ASSERT_TRUE(report.ok()) << report.status();
-  EXPECT_NEAR(100 * report->methods[0].retrieval.recall_at[0], logged, 1e-3);  // CSV rounding
+  EXPECT_NEAR(EvalRecall(data, dir + "/polar/last.pt"), logged, 1e-3);  // CSV rounding
   // ... and not the network's alone (which the check would otherwise not tell apart).
-  ro.config_overrides = "polar_rings=0";
-  auto alone = eval::Run(ro);
-  ASSERT_TRUE(alone.ok()) << alone.status();
-  EXPECT_NE(100 * alone->methods[0].retrieval.recall_at[0], logged);
+  const double alone = EvalRecall(data, dir + "/polar/last.pt", "polar_rings=0");
+  EXPECT_GE(alone, 0);
+  EXPECT_NE(alone, logged);
 }
 
 // --vlad-init: a new run fits its NetVLAD centres before the first step and logs their
@@ -454,15 +461,7 @@ TEST(TrainerTest, VladInitFitsTheCentresAndValidatesThemAsStepZero) {
   auto best = internal::LoadCheckpoint(dir + "/fitted/best.pt");
   ASSERT_TRUE(best.ok()) << best.status();
   if (best->extra["step"] == "0") {
-    eval::RunOptions ro;
-    ro.dataset = data;
-    ro.checkpoint = dir + "/fitted/best.pt";
-    ro.device = "cpu";
-    ro.methods = {"hitpr"};
-    ro.threads = 1;
-    auto report = eval::Run(ro);
-    ASSERT_TRUE(report.ok()) << report.status();
-    EXPECT_NEAR(100 * report->methods[0].retrieval.recall_at[0], logged, 1e-3);
+    EXPECT_NEAR(EvalRecall(data, dir + "/fitted/best.pt"), logged, 1e-3);
   }
   auto fitted = internal::LoadCheckpoint(dir + "/fitted/last.pt");
   auto random = internal::LoadCheckpoint(dir + "/random/last.pt");
