@@ -116,6 +116,8 @@ const char* PoolingName(Pooling p) {
       return "gem";
     case Pooling::kNetVlad:
       return "netvlad";
+    case Pooling::kResidualVlad:
+      return "rvlad";
   }
   return "unknown";
 }
@@ -146,10 +148,16 @@ absl::Status HiTPRConfig::Validate() const {
         absl::StrCat("config '", name, "': yaw_invariant = ", yaw,
                      "; expected 0 (off), 1 (azimuth), 2 (isotropic) or 3 (principal)"));
   }
-  if (static_cast<int>(pool) < 0 || static_cast<int>(pool) > 2) {
+  if (static_cast<int>(pool) < 0 || static_cast<int>(pool) > 3) {
     return absl::InvalidArgumentError(
         absl::StrCat("config '", name, "': pool = ", static_cast<int>(pool),
-                     "; expected 0 (max), 1 (generalised mean) or 2 (NetVLAD)"));
+                     "; expected 0 (max), 1 (generalised mean), 2 (NetVLAD) or 3 (residual VLAD)"));
+  }
+  if (pool == Pooling::kResidualVlad && local_input == 0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("config '", name,
+                     "': pool = 3 (rvlad) needs local_input 1, 2 or 3: its words are taken "
+                     "on the cells' local spectra"));
   }
   if (pair_bins < 0 || pair_bins > 256) {
     return absl::InvalidArgumentError(
@@ -389,7 +397,7 @@ absl::StatusOr<HiTPRConfig> ApplyOverrides(HiTPRConfig config, absl::string_view
       for (int e = 0; e <= 3 && !named; ++e) {
         if ((kv[0] == "yaw_invariant" &&
              kv[1] == YawInvarianceName(static_cast<YawInvariance>(e))) ||
-            (kv[0] == "pool" && e <= 2 && kv[1] == PoolingName(static_cast<Pooling>(e)))) {
+            (kv[0] == "pool" && kv[1] == PoolingName(static_cast<Pooling>(e)))) {
           v = e;
           named = true;
         }
@@ -481,8 +489,14 @@ int64_t CountParameters(const HiTPRConfig& c) {
   if (c.pool == Pooling::kGeneralisedMean) p += 1;
   // Aggregation: Lin(D_L, D_G, no bias) + BN.
   p += lin(c.d_concat(), c.d_global, false) + norm(c.d_global);
-  // local_input 2 and 3: the batch norm of the centres' spectra at the pooling.
-  if (c.local_pooled()) p += norm(c.local.feature_dim());
+  // local_input 2 and 3: the batch norm of the centres' spectra at the pooling (not with the
+  // residual VLAD, which takes them as they are).
+  if (c.local_pooled() && c.pool != Pooling::kResidualVlad) p += norm(c.local.feature_dim());
+  // Residual VLAD: W_r (d_global -> F, no bias), the words [W, F], the sharpness.
+  if (c.pool == Pooling::kResidualVlad) {
+    const int64_t f = c.local.feature_dim(), words = HiTPRConfig::kResidualVladWords;
+    p += lin(c.d_global, f, false) + words * f + 1;
+  }
   // NetVLAD over F = pool_features(): the soft assignment Lin(F, C), the C centres,
   // Lin(C F, D_G, no bias) + BN.
   if (c.pool == Pooling::kNetVlad) {
@@ -524,6 +538,11 @@ FlopCount CountFlops(const HiTPRConfig& c) {
     // the projection of the C D_G vector.
     const double clusters = HiTPRConfig::kVladClusters;
     f.aggregate += 2 * N * clusters * c.pool_features() + clusters * c.pool_features() * c.d_global;
+  }
+  if (c.pool == Pooling::kResidualVlad) {
+    // W_r h_n, the squared distances to the words and the weighted residual sums per cell.
+    const double f_dim = c.local.feature_dim(), words = HiTPRConfig::kResidualVladWords;
+    f.aggregate += N * c.d_global * f_dim + 2 * N * words * f_dim;
   }
   return f;
 }

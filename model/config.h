@@ -36,8 +36,16 @@ enum class Pooling {
   // each cell's residuals to them summed with soft assignments, intra- and L2-normalised, then
   // Lin(C D_G, D_G) + BN.
   kNetVlad = 2,
+  // The residual VLAD of the cells' local shape (model/README.md, "The residual VLAD"): each
+  // cell n's feature is its centre's local spectrum plus a learned linear map of the
+  // transformers' output, f_n = s(c_n) + W_r h_n (W_r starts at zero); the features' VLAD over
+  // kResidualVladWords learned words with a learned sharpness (soft assignment
+  // softmax_w(-beta |f_n - c_w|^2)), signed square root, each word's block divided by
+  // max(norm, 0.1), the whole to unit norm, is the descriptor (kResidualVladWords x F values,
+  // no projection). Needs local_input.
+  kResidualVlad = 3,
 };
-const char* PoolingName(Pooling p);  // max, gem, netvlad
+const char* PoolingName(Pooling p);  // max, gem, netvlad, rvlad
 
 // The polar spectrum (model/polar_spectrum.h, model/README.md): rings * (orders + 1)
 // turn-invariant values, the magnitudes of the angular Fourier coefficients 0 .. orders of the
@@ -96,6 +104,7 @@ struct HiTPRConfig {
   YawInvariance yaw_invariant = YawInvariance::kNone;
   Pooling pool = Pooling::kMax;  // serialised only when not kMax
   static constexpr int kVladClusters = 16;
+  static constexpr int kResidualVladWords = 32;
   // Yaw-invariant variants only: 0 = the cell-pair attention bias is linear in the pair
   // invariants; n > 0 adds, per long-range block, a learned piecewise-linear function of the
   // horizontal cell distance |d_xy| on n equal segments over [0, 2] (the model-input disc has
@@ -118,9 +127,14 @@ struct HiTPRConfig {
 
   bool yaw_invariant_variant() const { return yaw_invariant != YawInvariance::kNone; }
   int num_cells() const { return num_points / tau; }
-  // The length of a descriptor: the network's d_global, plus the polar spectrum's and the
-  // local spectra's values.
-  int descriptor_dim() const { return d_global + polar.dim() + local.vlad_dim(); }
+  // The length of the network's own descriptor: d_global, or the residual VLAD's
+  // kResidualVladWords x the local spectrum's values.
+  int net_dim() const {
+    return pool == Pooling::kResidualVlad ? kResidualVladWords * local.feature_dim() : d_global;
+  }
+  // The length of a descriptor: the network's, plus the polar spectrum's and the local
+  // spectra's values.
+  int descriptor_dim() const { return net_dim() + polar.dim() + local.vlad_dim(); }
   // The preprocessing of kitti-bev / KITTI clouds this network is trained and evaluated with:
   // "bev-disc" (turn-invariant, pointcloud/preprocess.h) for the yaw-invariant variants,
   // "bev" for the paper's network.
@@ -137,8 +151,8 @@ struct HiTPRConfig {
   int point_features() const {
     return (local_input == 3 ? 1 : 3) + (local_input != 0 ? local.feature_dim() : 0);
   }
-  // local_input 2 and 3: the cell centres' spectra join the pooling.
-  bool local_pooled() const { return local_input >= 2; }
+  // local_input 2 and 3, and the residual VLAD: the cell centres' spectra join the pooling.
+  bool local_pooled() const { return local_input >= 2 || pool == Pooling::kResidualVlad; }
   // Features of a cell at the pooling: d_global, and its centre's spectrum when local_pooled.
   int pool_features() const { return d_global + (local_pooled() ? local.feature_dim() : 0); }
 

@@ -208,7 +208,7 @@ absl::StatusOr<Descriptors> DescriptorExtractor::Extract(absl::Span<const PointC
   Descriptors out;
   out.count = static_cast<int>(clouds.size());
   out.dim = impl_->config.descriptor_dim();
-  const int net_dim = impl_->config.d_global;
+  const int net_dim = impl_->config.net_dim();
   out.values.resize(static_cast<std::size_t>(out.count) * out.dim);
   if (clouds.empty()) return out;
   std::lock_guard<std::mutex> lock(impl_->mu);

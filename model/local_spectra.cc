@@ -371,7 +371,7 @@ std::vector<float> FuseHandcrafted(const float* network, const HiTPRConfig& conf
     const LocalSpectraOptions& o = config.local;
     local = LocalVlad(LocalSpectra(xyz, o), o.feature_dim(), codebook, o.beta);
   }
-  return FuseDescriptor(network, config.d_global, polar, config.polar.weight, local,
+  return FuseDescriptor(network, config.net_dim(), polar, config.polar.weight, local,
                         config.local.weight);
 }
 

@@ -23,6 +23,9 @@
 #   split-local-skip-kmeans, split-local-vlad-kmeans  split-local-skip and split-local-vlad with
 #                the NetVLAD centres fitted by k-means on 200 training clouds (--vlad-init;
 #                on the centres' spectra for skip, on every pooled feature for vlad).
+#   split-local-rvlad  the lite network with local spectra as its input and the residual VLAD
+#                as its pooling (pool=rvlad: the cells' spectra plus a learned map of the
+#                transformers' output, the words fitted by k-means on 200 training clouds).
 #   kitti-0206   the recipe of the shipped network: lite, isotropic, trained on 00 + 02,
 #                validated on 06 (every frame beyond 20 m a negative).
 # Every recipe: multi-similarity loss over batches of 8 place pairs, hard negatives mined every
@@ -32,7 +35,9 @@
 # Environment: HITPR_TRAIN_STEPS (6000), HITPR_TRAIN_THREADS (1), HITPR_EVAL_EVERY (200),
 # HITPR_TRAIN_INIT (a checkpoint a new run starts from), HITPR_TRAIN_SEED (1; another seed runs
 # in train-runs/RECIPE-seedN), HITPR_TRAIN_STOP_AT (0; a step after whose checkpoint the run
-# stops, keeping the schedule of HITPR_TRAIN_STEPS).
+# stops, keeping the schedule of HITPR_TRAIN_STEPS), HITPR_TRAIN_LR (1e-4: the first learning
+# rate; it decays to a tenth of it), HITPR_TRAIN_RUN (the run's folder name under train-runs/,
+# for another setting of the same recipe).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN="${HITPR_BUILD_DIR:-build}/bin/hitpr-model"
@@ -57,15 +62,19 @@ case "$recipe" in
     data=("${SPLIT[@]}") JITTER=0 VLADINIT=200 ;;
   split-local-vlad-kmeans) config=(--config lite --set "$LOCAL,pool=netvlad") data=("${SPLIT[@]}")
     JITTER=0 VLADINIT=200 ;;
+  split-local-rvlad) config=(--config lite --set "$LOCAL,pool=rvlad") data=("${SPLIT[@]}")
+    JITTER=0 VLADINIT=200 ;;
   split-paper) config=(--config paper) data=("${SPLIT[@]}") ;;
   kitti-0206) config=(--config lite --set yaw_invariant=2)
     data=(--train "kitti-bev:$DATA/00,kitti-bev:$DATA/02" --val "kitti-bev:$DATA/06") ;;
-  *) echo "usage: scripts/train.sh split-lite|split-local|split-local-vlad|split-local-skip|split-local-skip-easy|split-local-shift|split-local-skip-kmeans|split-local-vlad-kmeans|split-paper|kitti-0206" >&2
+  *) echo "usage: scripts/train.sh split-lite|split-local|split-local-vlad|split-local-skip|split-local-skip-easy|split-local-shift|split-local-skip-kmeans|split-local-vlad-kmeans|split-local-rvlad|split-paper|kitti-0206" >&2
     exit 2 ;;
 esac
 SEED="${HITPR_TRAIN_SEED:-1}" STOP_AT="${HITPR_TRAIN_STOP_AT:-0}"
-run="$recipe"
-[ "$SEED" != 1 ] && run="$recipe-seed$SEED"
+LR="${HITPR_TRAIN_LR:-1e-4}"
+LR_FINAL=$(awk -v lr="$LR" 'BEGIN { printf "%g", lr / 10 }')
+run="${HITPR_TRAIN_RUN:-$recipe}"
+[ "$SEED" != 1 ] && run="$run-seed$SEED"
 mkdir -p train-runs
 # Run a copy, so that rebuilding build/ while the run goes on cannot touch it.
 cp "$BIN" "train-runs/.hitpr-model.$run.tmp" && mv "train-runs/.hitpr-model.$run.tmp" "train-runs/hitpr-model.$run"
@@ -75,7 +84,7 @@ resume=()
 [ -z "${resume[*]}" ] && [ -n "${HITPR_TRAIN_INIT:-}" ] && resume=(--init "$HITPR_TRAIN_INIT")
 OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS="$THREADS" nohup "train-runs/hitpr-model.$run" train "${config[@]}" \
   "${data[@]}" --out "train-runs/$run" --steps "$STEPS" --loss multi-similarity --batch-pairs 8 \
-  --lr 1e-4 --lr-final 1e-5 --checkpoint-every 25 --eval-every "$EVAL_EVERY" --hard-every "$HARD" \
+  --lr "$LR" --lr-final "$LR_FINAL" --checkpoint-every 25 --eval-every "$EVAL_EVERY" --hard-every "$HARD" \
   --hard-pool 1000 --dropout 0.1 --jitter "$JITTER" --negative-radius 20 --threads "$THREADS" \
   --cache-dir train-runs/cache --vlad-init "$VLADINIT" --seed "$SEED" --stop-at "$STOP_AT" \
   "${resume[@]}" >> "train-runs/$run.log" 2>&1 &

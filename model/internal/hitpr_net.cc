@@ -363,8 +363,22 @@ HiTPRNetImpl::HiTPRNetImpl(const HiTPRConfig& c) : config_(c) {
         torch::nn::Linear(torch::nn::LinearOptions(clusters * f, c.d_global).bias(false)));
     vlad_bn = register_module("vlad_bn", torch::nn::BatchNorm1d(c.d_global));
   }
-  if (c.local_pooled())
+  if (c.pool == Pooling::kResidualVlad) {
+    const int64_t f = c.local.feature_dim();
+    rvlad_context = register_module(
+        "rvlad_context", torch::nn::Linear(torch::nn::LinearOptions(c.d_global, f).bias(false)));
+    torch::NoGradGuard no_grad;
+    rvlad_context->weight.zero_();  // at first the features are the spectra themselves
+    // Random words on the positive orthant's unit sphere, where the spectra lie (fitted by
+    // k-means instead with `train --vlad-init`).
+    rvlad_words = register_parameter(
+        "rvlad_words",
+        torch::nn::functional::normalize(torch::rand({HiTPRConfig::kResidualVladWords, f}),
+                                         torch::nn::functional::NormalizeFuncOptions().dim(1)));
+    rvlad_log_beta = register_parameter("rvlad_log_beta", torch::full({1}, std::log(10.0)));
+  } else if (c.local_pooled()) {
     local_bn = register_module("local_bn", torch::nn::BatchNorm1d(c.local.feature_dim()));
+  }
   if (c.local.words > 0) {
     // Zeros until fitted (SetLocalCodebook) or loaded from a checkpoint.
     local_codebook =
@@ -428,8 +442,10 @@ torch::Tensor HiTPRNetImpl::PoolInputs(const torch::Tensor& long_feats,
     TORCH_CHECK(centre_local.defined(), "local_input 2/3: Aggregate needs the centres' spectra");
     // The centres' spectra beside the transformers' output, batch normalised per component
     // (over the batch and the cells), so that both halves weigh alike at the pooling.
+    // The residual VLAD takes the spectra as they are (its words live among them).
     const int64_t b = centre_local.size(0), n = centre_local.size(1), f = centre_local.size(2);
-    auto s = local_bn->forward(centre_local.reshape({b * n, f})).view({b, n, f});
+    auto s = local_bn ? local_bn->forward(centre_local.reshape({b * n, f})).view({b, n, f})
+                      : centre_local;
     x = torch::cat({x, s}, -1);
   }
   return x;
@@ -445,9 +461,11 @@ torch::Tensor HiTPRNetImpl::PoolInputs(const torch::Tensor& points, const torch:
 }
 
 absl::Status HiTPRNetImpl::InitVlad(const torch::Tensor& rows, uint64_t seed) {
-  if (config_.pool != Pooling::kNetVlad)
-    return absl::FailedPreconditionError("InitVlad: the network's pooling is not netvlad");
-  const int64_t f = config_.pool_features(), clusters = HiTPRConfig::kVladClusters;
+  const bool residual = config_.pool == Pooling::kResidualVlad;
+  if (config_.pool != Pooling::kNetVlad && !residual)
+    return absl::FailedPreconditionError("InitVlad: the network's pooling is not netvlad or rvlad");
+  const int64_t f = config_.pool_features();
+  const int64_t clusters = residual ? HiTPRConfig::kResidualVladWords : HiTPRConfig::kVladClusters;
   if (rows.dim() != 2 || rows.size(1) != f || rows.size(0) < clusters) {
     return absl::InvalidArgumentError(
         absl::StrCat("InitVlad: rows are [", rows.dim() > 0 ? rows.size(0) : 0, ", ",
@@ -472,13 +490,18 @@ absl::Status HiTPRNetImpl::InitVlad(const torch::Tensor& rows, uint64_t seed) {
   // (the nearest takes e^3 = 20 times the second's weight).
   const double gap = (sorted.select(1, 1) - sorted.select(1, 0)).median().item<double>();
   const double alpha = 3.0 / std::max(gap, 1e-6);
+  torch::NoGradGuard no_grad;
+  if (residual) {
+    rvlad_words.copy_(c.to(rvlad_words.device()));
+    rvlad_log_beta.fill_(std::log(alpha));
+    return absl::OkStatus();
+  }
   auto centres = torch::zeros({clusters, f});
   centres.index_add_(0, nearest, x);
   auto counts = torch::bincount(nearest, {}, clusters).to(torch::kFloat32).clamp_min(1);
   centres /= counts.unsqueeze(1);
   auto w = torch::zeros({clusters, f});
   w.narrow(1, from, dim).copy_(2 * alpha * c);
-  torch::NoGradGuard no_grad;
   const auto dev = vlad_centres.device();
   vlad_centres.copy_(centres.to(dev));
   vlad_assign->weight.copy_(w.to(dev));
@@ -505,6 +528,24 @@ torch::Tensor HiTPRNetImpl::Pool(const torch::Tensor& x) {
     v = F::normalize(v, F::NormalizeFuncOptions().p(2).dim(2).eps(1e-12)).flatten(1);
     v = F::normalize(v, F::NormalizeFuncOptions().p(2).dim(1).eps(1e-12));
     g = vlad_bn->forward(vlad_proj->forward(v));
+  } else if (config_.pool == Pooling::kResidualVlad) {
+    // f_n = s_n + W_r h_n; a_nw = softmax_w(-beta |f_n - c_w|^2); V_w = sum_n a_nw (f_n - c_w);
+    // signed square root (smoothed at 0, so that its gradient stays finite:
+    // sign(v) (sqrt(|v| + e) - sqrt(e)), e = 1e-6), each block / max(norm, 0.1), then the
+    // whole to unit norm below: LocalVlad's steps (model/local_spectra.h) on learned features.
+    const int64_t fd = config_.local.feature_dim();
+    auto h = x.narrow(-1, 0, config_.d_global);
+    auto f = x.narrow(-1, config_.d_global, fd) + rvlad_context->forward(h);  // [B, N, F]
+    auto d = (f.pow(2).sum(-1, true) - 2 * torch::matmul(f, rvlad_words.t()) +
+              rvlad_words.pow(2).sum(1).view({1, 1, -1}))
+                 .clamp_min(0);                              // [B, N, W]
+    auto a = torch::softmax(-rvlad_log_beta.exp() * d, -1);  // [B, N, W]
+    auto v = torch::matmul(a.transpose(1, 2), f) -           // [B, W, F]
+             a.sum(1).unsqueeze(-1) * rvlad_words.unsqueeze(0);
+    constexpr double kEps = 1e-6;
+    v = v.sign() * ((v.abs() + kEps).sqrt() - std::sqrt(kEps));
+    v = v / v.norm(2, -1, /*keepdim=*/true).clamp_min(0.1);
+    g = v.flatten(1);
   } else if (config_.pool == Pooling::kGeneralisedMean) {
     // GeM: (mean_n x^p)^(1/p), p >= 1 (p = 1 is the mean; p -> inf tends to the max).
     auto p = gem_p.clamp_min(1.0);

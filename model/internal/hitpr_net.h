@@ -102,13 +102,14 @@ class HiTPRNetImpl : public torch::nn::Module {
                            const torch::Tensor& neighbors);
   // PoolInputs -> [B, D_G], unit norm: the pooling (max, GeM or NetVLAD).
   torch::Tensor Pool(const torch::Tensor& pool_inputs);
-  // NetVLAD only: its centres and soft assignment from k-means of `rows` [M, pool_features()]
-  // (PoolInputs of training clouds), instead of random ones. The words are fitted on the
-  // spectra where the pooling takes them (local_input 2 and 3), else on every feature; each
-  // centre is its rows' mean; the assignment is softmax_c(-alpha |x - c|^2) over the fitted
-  // part, alpha such that a row's two nearest words differ by 3 in the logits at the median
-  // gap. FailedPrecondition for another pooling, InvalidArgument for rows of another width or
-  // fewer rows than clusters.
+  // NetVLAD and the residual VLAD only: their centres and soft assignment from k-means of
+  // `rows` [M, pool_features()] (PoolInputs of training clouds), instead of random ones. The
+  // words are fitted on the spectra where the pooling takes them (local_input 2 and 3, rvlad),
+  // else on every feature; each NetVLAD centre is its rows' mean, each rvlad word the k-means
+  // centre; the assignment is softmax_c(-alpha |x - c|^2) over the fitted part, alpha such
+  // that a row's two nearest words differ by 3 in the logits at the median gap (rvlad: beta =
+  // alpha). FailedPrecondition for another pooling, InvalidArgument for rows of another width
+  // or fewer rows than clusters.
   absl::Status InitVlad(const torch::Tensor& rows, uint64_t seed);
 
   const HiTPRConfig& config() const { return config_; }
@@ -139,6 +140,11 @@ class HiTPRNetImpl : public torch::nn::Module {
   torch::Tensor vlad_centres;
   torch::nn::Linear vlad_proj{nullptr};
   torch::nn::BatchNorm1d vlad_bn{nullptr};
+  // pool 3 only (residual VLAD): W_r (d_global -> F, no bias; zeros at first), the words
+  // [kResidualVladWords, F] and the log of the assignment's sharpness beta, [1].
+  torch::nn::Linear rvlad_context{nullptr};
+  torch::Tensor rvlad_words;
+  torch::Tensor rvlad_log_beta;
   // local_words > 0 only: the local spectra's VLAD codebook [local_words, local_feature_dim],
   // a buffer (fitted by k-means, not by gradients; model/local_spectra.h).
   torch::Tensor local_codebook;

@@ -316,7 +316,7 @@ torch::Tensor AppendSpectrum(const HiTPRConfig& c, const torch::Tensor& desc,
                              const std::vector<const float*>& xyz, int points) {
   if (c.polar.rings == 0) return desc;
   const int64_t rows = static_cast<int64_t>(xyz.size());
-  const int64_t width = c.descriptor_dim() - c.d_global;
+  const int64_t width = c.descriptor_dim() - c.net_dim();
   const double w = c.polar.weight;
   auto spectrum = torch::empty({rows, width}, torch::kFloat32);
   auto net_scale = torch::empty({rows, 1}, torch::kFloat32);
@@ -566,10 +566,12 @@ absl::StatusOr<std::unique_ptr<Trainer>> Trainer::Create(const TrainOptions& o) 
         absl::StrCat("train: loss ", Quoted(o.loss),
                      " is unknown; expected quadruplet, multi-similarity or batch-hard"));
   }
-  if (o.vlad_init != 0 && (o.vlad_init < 0 || o.config.pool != Pooling::kNetVlad)) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "train: --vlad-init ", o.vlad_init, " needs a positive cloud count and pool=netvlad (the ",
-        "configuration's pool is ", PoolingName(o.config.pool), ")"));
+  if (o.vlad_init != 0 && (o.vlad_init < 0 || (o.config.pool != Pooling::kNetVlad &&
+                                               o.config.pool != Pooling::kResidualVlad))) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("train: --vlad-init ", o.vlad_init,
+                     " needs a positive cloud count and pool=netvlad or rvlad (the ",
+                     "configuration's pool is ", PoolingName(o.config.pool), ")"));
   }
   if (o.config.local_input != 0 && o.jitter > 0) {
     // Jitter moves each point on its own, so the points of one voxel column no longer share

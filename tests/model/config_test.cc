@@ -84,7 +84,18 @@ TEST(ConfigTest, PoolAndPairBinsAreOptionalInJson) {
   auto no_pairs = ApplyOverrides(c, "pair_bins=16");  // the paper's network has no pair bias
   ASSERT_FALSE(no_pairs.ok());
   EXPECT_THAT(std::string(no_pairs.status().message()), HasSubstr("pair_bins = 16"));
-  EXPECT_FALSE(ApplyOverrides(c, "pool=3").ok());
+  EXPECT_FALSE(ApplyOverrides(c, "pool=4").ok());
+  // The residual VLAD needs the local spectra as input; its descriptor is its words' VLAD.
+  auto bare_rvlad = ApplyOverrides(c, "yaw_invariant=2,pool=rvlad");
+  ASSERT_FALSE(bare_rvlad.ok());
+  EXPECT_THAT(std::string(bare_rvlad.status().message()), HasSubstr("needs local_input"));
+  auto rvlad =
+      ApplyOverrides(c, "yaw_invariant=2,local_input=1,local_rings=5,local_orders=7,pool=rvlad");
+  ASSERT_TRUE(rvlad.ok()) << rvlad.status();
+  EXPECT_EQ(rvlad->pool, Pooling::kResidualVlad);
+  EXPECT_EQ(*HiTPRConfig::FromJson(rvlad->ToJson()), *rvlad);
+  EXPECT_EQ(rvlad->descriptor_dim(), HiTPRConfig::kResidualVladWords * 40);
+  EXPECT_THAT(rvlad->ShortId(), HasSubstr("rvlad-pool"));
   auto vlad = ApplyOverrides(c, "yaw_invariant=2,pool=2");  // NetVLAD
   ASSERT_TRUE(vlad.ok()) << vlad.status();
   EXPECT_EQ(HiTPRConfig::FromJson(vlad->ToJson())->pool, Pooling::kNetVlad);

@@ -76,6 +76,8 @@ TEST(YawInvarianceTest, TurnedRealFramesKeepTheirDescriptor) {
         "yaw_invariant=3", "yaw_invariant=2,pool=2",
         "yaw_invariant=2,local_input=1,local_rings=5,local_orders=7,local_radius_pct=32",
         "yaw_invariant=2,local_input=2,local_rings=5,local_orders=7,local_radius_pct=32,pool=2",
+        "yaw_invariant=2,local_input=1,local_rings=5,local_orders=7,local_radius_pct=32,"
+        "pool=rvlad",
         "yaw_invariant=2,polar_rings=8,polar_orders=10,polar_weight_pct=200",
         "yaw_invariant=2,polar_rings=8,polar_orders=10,polar_weight_pct=200,local_words=32,"
         "local_rings=5,local_orders=7,local_radius_pct=32,local_weight_pct=224",

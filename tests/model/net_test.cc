@@ -41,7 +41,8 @@ TEST(NetTest, ModuleParameterCountEqualsAnalyticCount) {
         "yaw_invariant=3", "yaw_invariant=2,pool=2", "yaw_invariant=2,local_input=1",
         "yaw_invariant=1,local_input=1,local_rings=2,local_orders=3,pool=2",
         "yaw_invariant=2,local_input=2,pool=2", "yaw_invariant=2,local_input=2",
-        "yaw_invariant=2,local_input=3,pool=2"}) {
+        "yaw_invariant=2,local_input=3,pool=2", "yaw_invariant=2,local_input=1,pool=rvlad",
+        "yaw_invariant=2,local_input=2,pool=rvlad"}) {
     HiTPRConfig c = *ApplyOverrides(*NamedConfig("tiny"), overrides);
     HiTPRNet net(c);
     int64_t n = 0;
@@ -174,7 +175,8 @@ TEST(NetTest, InferencePathEqualsAutogradPath) {
   // The yaw-invariant designs feed the position encoding with invariants of 3 or 5 features.
   for (const char* overrides :
        {"yaw_invariant=2", "yaw_invariant=3", "yaw_invariant=2,local_input=1",
-        "yaw_invariant=2,local_input=2,pool=2", "yaw_invariant=2,local_input=3"}) {
+        "yaw_invariant=2,local_input=2,pool=2", "yaw_invariant=2,local_input=3",
+        "yaw_invariant=2,local_input=1,pool=rvlad"}) {
     torch::manual_seed(3);
     HiTPRNet inv(*ApplyOverrides(Tiny(), overrides));
     inv->eval();
@@ -264,6 +266,91 @@ TEST(NetTest, VladInitFitsItsCentresToTheClustersOfThePooledRows) {
             absl::StatusCode::kInvalidArgument);
   HiTPRNet max_pooled(*ApplyOverrides(Tiny(), "yaw_invariant=2,local_input=2,local_rings=3"));
   EXPECT_EQ(max_pooled->InitVlad(rows, 1).code(), absl::StatusCode::kFailedPrecondition);
+}
+
+// The residual VLAD with its context map at zero (as it starts) is LocalVlad, the handcrafted
+// soft VLAD, of the cell centres' spectra with the network's words and sharpness; a non-zero
+// context map moves the features, the descriptor with them, and takes gradients; k-means
+// initialisation puts the words on the clusters of the spectra columns and leaves the
+// context map at zero.
+TEST(NetTest, ResidualVladStartsAsTheHandcraftedVladOfTheCentresSpectra) {
+  HiTPRConfig c = *ApplyOverrides(
+      Tiny(), "yaw_invariant=2,local_input=1,local_rings=3,local_orders=2,pool=rvlad");
+  const int64_t fd = c.local.feature_dim(), words = HiTPRConfig::kResidualVladWords;
+  ASSERT_EQ(c.net_dim(), words * fd);
+  ASSERT_EQ(c.descriptor_dim(), words * fd);
+  torch::manual_seed(4);
+  HiTPRNet net(c);
+  net->eval();
+  EXPECT_EQ(net->rvlad_context->weight.abs().max().item<float>(), 0.f);
+  auto pts = (torch::randint(-8, 9, {2, 256, 3}) / 10.0).to(torch::kFloat32);
+  auto [centers, neighbors] = ComputeCellsTensor(pts, c.num_cells(), c.k);
+  torch::Tensor x, got;
+  {
+    torch::NoGradGuard no_grad;
+    // Words on a few of the centres' own spectra, so that the assignment is not uniform.
+    x = net->PoolInputs(pts, centers, neighbors);
+    auto s0 = x[0].narrow(1, c.d_global, fd);
+    for (int64_t w = 0; w < words; ++w) net->rvlad_words[w].copy_(s0[(w * 7) % s0.size(0)]);
+    net->rvlad_log_beta.fill_(std::log(40.0));
+    got = net->Pool(x);
+  }
+  ASSERT_EQ(got.sizes(), (std::vector<int64_t>{2, words * fd}));
+  auto codebook = net->rvlad_words.contiguous();
+  std::vector<float> book(codebook.data_ptr<float>(),
+                          codebook.data_ptr<float>() + codebook.numel());
+  for (int64_t b = 0; b < 2; ++b) {
+    // The spectra of the centres as LocalInputs computes them (an independent path: the
+    // per-point rows gathered here, not through PoolInputs).
+    auto spectra = CentreRows(LocalInputs(pts, c), centers)[b].contiguous();
+    std::vector<float> feats(spectra.data_ptr<float>(),
+                             spectra.data_ptr<float>() + spectra.numel());
+    const std::vector<float> want = LocalVlad(feats, static_cast<int>(fd), book, 40.0);
+    ASSERT_EQ(static_cast<int64_t>(want.size()), words * fd);
+    double worst = 0;
+    for (int64_t q = 0; q < words * fd; ++q)
+      worst = std::max(worst, std::abs(double(want[q]) - got[b][q].item<double>()));
+    EXPECT_LT(worst, 2e-3) << b;
+  }
+  // The context map moves the features: another descriptor, and gradients reach it and the
+  // transformers behind it.
+  {
+    torch::NoGradGuard no_grad;
+    net->rvlad_context->weight.normal_(0, 0.05);
+  }
+  net->train();
+  auto moved = net->forward(pts, centers, neighbors);
+  EXPECT_GT((moved.detach() - got).abs().max().item<float>(), 1e-3f);
+  moved.pow(3).sum().backward();
+  EXPECT_GT(net->rvlad_context->weight.grad().abs().max().item<float>(), 0.f);
+  EXPECT_GT(net->rvlad_words.grad().abs().max().item<float>(), 0.f);
+  EXPECT_GT(net->rvlad_log_beta.grad().abs().max().item<float>(), 0.f);
+  EXPECT_GT(net->aggregate->lin->weight.grad().abs().max().item<float>(), 0.f);
+  // k-means: rows in 32 clusters of their spectrum columns.
+  HiTPRNet fresh(c);
+  const int64_t f = c.pool_features(), per = 10;
+  auto rows = torch::randn({words * per, f});
+  for (int64_t k = 0; k < words; ++k) {
+    auto s = rows.narrow(0, k * per, per).narrow(1, c.d_global, fd);
+    s.mul_(0.01);
+    s.select(1, k % fd).add_(1.0 + k / fd);
+  }
+  ASSERT_TRUE(fresh->InitVlad(rows, 1).ok());
+  EXPECT_EQ(fresh->rvlad_context->weight.abs().max().item<float>(), 0.f);
+  for (int64_t k = 0; k < words; ++k) {
+    auto mean = rows.narrow(0, k * per, per).narrow(1, c.d_global, fd).mean(0);
+    auto dist = (fresh->rvlad_words - mean.unsqueeze(0)).pow(2).sum(1);
+    EXPECT_LT(dist.min().item<float>(), 1e-4f) << k;
+  }
+  // The sharpness: at the median gap between a row's two nearest words, their logits differ
+  // by 3.
+  auto spec = rows.narrow(1, c.d_global, fd);
+  auto d2 = (spec.unsqueeze(1) - fresh->rvlad_words.detach().unsqueeze(0)).pow(2).sum(-1);
+  auto two = std::get<0>(d2.topk(2, 1, /*largest=*/false));
+  const double gap = (two.select(1, 1) - two.select(1, 0)).median().item<double>();
+  EXPECT_NEAR(std::exp(fresh->rvlad_log_beta.item<double>()) * gap, 3.0, 1e-3);
+  EXPECT_EQ(fresh->InitVlad(torch::randn({words - 1, f}), 1).code(),
+            absl::StatusCode::kInvalidArgument);
 }
 
 // Lazy triplet loss on unit descriptors (the training tool has the full quadruplet loss).
