@@ -42,8 +42,10 @@
 //       store's and index's cost, not the model's) over the first and the last tenth, resident
 //       memory (steady after the fill, and the process's peak), bytes per place on disk, search p50
 //       / p99 of single queries (a stored place's descriptor plus noise) with their top-1 against
-//       exact search, the time from a restart to the map answering, and snapshot and restore
-//       times. One size per run, so that the peak is that size's.
+//       exact search, the time from a restart to the map answering, a re-embedding's switch
+//       (the index built again beside the serving one: its time and resident peak, queries
+//       answered meanwhile), and snapshot and restore times. One size per run, so that the
+//       peak is that size's.
 // Medians over the repeats; everything runs in one process, side by side.
 
 #include <faiss/IndexFlat.h>
@@ -718,6 +720,34 @@ int Scale(const std::string& checkpoint, int places, const std::string& npy, int
       same2 += m.ok() && !m->empty() && (*m)[0].place.id == exact[q];
     }
   }
+  // A re-embedding's switch: the map's index built again from the store beside the one that
+  // serves (RebuildMap runs the switch's own LoadMap), with queries going on from another
+  // thread; the peak is the process's high-water mark over the switch alone (reset through
+  // /proc/self/clear_refs).
+  const bool peak_reset = [] {
+    std::FILE* f = std::fopen("/proc/self/clear_refs", "w");
+    if (f == nullptr) return false;
+    const bool ok = std::fputs("5", f) >= 0;
+    return std::fclose(f) == 0 && ok;
+  }();
+  std::atomic<bool> switching{true};
+  std::atomic<int> during_ok{0}, during_failed{0};
+  std::vector<double> lat_during;
+  std::thread asker([&] {
+    for (int q = 0; switching.load(); q = (q + 1) % queries) {
+      const auto t0 = Clock::now();
+      auto m = (*again)->QueryByDescriptor("m", qs[q], 1, {});
+      lat_during.push_back(Ms(t0, Clock::now()));
+      (m.ok() && !m->empty() ? during_ok : during_failed)++;
+    }
+  });
+  const auto t_switch = Clock::now();
+  auto rebuilt = (*again)->RebuildMap("m", false);
+  const double switch_s = Ms(t_switch, Clock::now()) / 1e3;
+  switching = false;
+  asker.join();
+  const auto [rss_switched, hwm_switch] = ResidentMiB();
+  if (!rebuilt.ok()) std::fprintf(stderr, "switch: %s\n", rebuilt.status().ToString().c_str());
   double snap_s = 0, restore_s = 0;
   uint64_t snap_bytes = 0;
   const auto t_snap = Clock::now();
@@ -761,6 +791,14 @@ int Scale(const std::string& checkpoint, int places, const std::string& npy, int
       "  restart to answering: %.1f s; then resident %.0f MiB, search p50 %.2f ms, p99 %.2f ms, "
       "top-1 = exact top-1 on %d\n",
       start_s, rss_restarted, Median(lat2), Pct(lat2, 0.99), same2);
+  std::printf(
+      "  a re-embedding's switch (the index built again beside the serving one): %.1f s%s; "
+      "resident peak %.0f MiB (%s), %.2fx the restarted map's %.0f MiB; then %.0f MiB; %d "
+      "queries answered meanwhile (p50 %.2f ms, p99 %.2f ms), %d failed\n",
+      switch_s, rebuilt.ok() ? "" : " (failed)", hwm_switch,
+      peak_reset ? "over the switch alone" : "the process's, clear_refs refused",
+      rss_restarted > 0 ? hwm_switch / rss_restarted : 0.0, rss_restarted, rss_switched,
+      during_ok.load(), Median(lat_during), Pct(lat_during, 0.99), during_failed.load());
   if (!skip_snapshot) {
     std::printf("  snapshot %.1f s (%.2f GiB), restore %.1f s\n", snap_s, snap_bytes / 1073741824.0,
                 restore_s);
