@@ -5,7 +5,7 @@ at 1,024 points a cloud so that it fits a test's minute), hitpr-server serves it
 --format kitti` stores the drive, and a query of one of its scans finds that scan's place at
 rank 1 at distance 0. The same for the lite network with local spectra as its input and at its
 pooling (local_input 2, NetVLAD, turn-invariant: the bev-disc pipeline), whose output is the
-whole descriptor. Usage: paper_serve_test.py BIN_DIR"""
+whole descriptor, and for the residual VLAD (pool=rvlad, 1,280 values). Usage: paper_serve_test.py BIN_DIR"""
 import json, os, shutil, signal, socket, subprocess, sys, tempfile
 
 bin_dir = sys.argv[1]
@@ -87,5 +87,8 @@ try:
     serve("paper", "num_points=1024", "paper+num_points=1024", "paper")
     serve("lite", "yaw_invariant=2,local_input=2,pool=netvlad,local_rings=5,local_orders=7",
           "local_input", "local-input")
+    # The residual VLAD: its 1,280 values (32 words x 40) are the whole descriptor.
+    serve("lite", "yaw_invariant=2,local_input=1,pool=rvlad,local_rings=5,local_orders=7",
+          "rvlad-pool local-input 40 (1280-d)", "rvlad")
 finally:
     shutil.rmtree(work, ignore_errors=True)
