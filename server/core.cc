@@ -254,6 +254,9 @@ absl::StatusOr<std::shared_ptr<MapEntry>> MapCore::LoadMap(const MapRecord& m, b
   std::vector<uint64_t> ids;
   std::vector<float> vecs;
   std::vector<IndexedMeta> meta;
+  // How many places are coming (for the index to put its exact copy straight in its file);
+  // 0 where the store cannot say.
+  const std::size_t expected = store_->CountPlaces(m.name).value_or(0);
   auto start_index = [&](Batcher* with) {
     model = with;
     auto made = MapIndex::Create(model->extractor().dim(), m.settings, IndexStorageFor(m.name));
@@ -263,7 +266,7 @@ absl::StatusOr<std::shared_ptr<MapEntry>> MapCore::LoadMap(const MapRecord& m, b
     }
     index = std::move(*made);
     LoadKeptTraining(*index, m.name, model->extractor().model_version());
-    index->BeginBulkAdd();
+    index->BeginBulkAdd(expected);
   };
   auto flush = [&]() {
     if (failed.ok() && index && !ids.empty()) {

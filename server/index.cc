@@ -310,10 +310,11 @@ struct MapIndex::Impl {
   // storage.exact_file (ExactCopy::MoveToFile).
   // A failure (the file cannot be written) keeps the copy in memory, recorded in
   // training_error, and is not tried again.
-  void MaybeMoveExactToFile() {
+  // `coming`: places about to be added (BeginBulkAdd), counted as if they were there.
+  void MaybeMoveExactToFile(std::size_t coming = 0) {
     if (exact->on_disk() || storage.exact_file.empty() || storage.exact_in_memory_max == 0 ||
         !IvfFamily(settings.index_type) ||
-        static_cast<std::size_t>(exact->size()) <= storage.exact_in_memory_max) {
+        static_cast<std::size_t>(exact->size()) + coming <= storage.exact_in_memory_max) {
       return;
     }
     try {
@@ -605,9 +606,10 @@ absl::Status MapIndex::Add(const std::vector<uint64_t>& ids_in, const float* vec
   return absl::OkStatus();
 }
 
-void MapIndex::BeginBulkAdd() {
+void MapIndex::BeginBulkAdd(std::size_t expected) {
   std::unique_lock lock(impl_->mu);
   impl_->bulk = true;
+  impl_->MaybeMoveExactToFile(expected);
 }
 
 void MapIndex::EndBulkAdd() {

@@ -54,7 +54,10 @@ class MapIndex {
                    const std::vector<IndexedMeta>& meta);
   // Between these, Add only keeps the descriptors (and moves them to the file when due); the ANN
   // structure is built once, by EndBulkAdd: a map loaded from the store in blocks trains once.
-  void BeginBulkAdd();
+  // `expected`: the places about to come; past the storage's exact_in_memory_max the exact
+  // copy goes to its file before the first of them, so that a load never holds the first
+  // exact_in_memory_max rows in memory (and their growth by doubling) beside a serving index.
+  void BeginBulkAdd(std::size_t expected = 0);
   void EndBulkAdd();
   // The exact copy is in its file (IndexStorage).
   bool exact_in_file() const;
