@@ -269,6 +269,46 @@ TEST(IndexTest, ABulkAddTrainsOnceAtItsEnd) {
   }
 }
 
+// A bulk load told that more places come than its storage keeps in memory puts the exact copy
+// in its file before the first of them (never holding those rows in memory), and answers as an
+// index filled in memory does; told fewer, it keeps them in memory.
+TEST(IndexTest, ABulkLoadPastTheMemoryBoundWritesTheExactCopyStraightToItsFile) {
+  Fixture f;
+  MapSettings s;
+  s.index_type = IndexType::kIvf;
+  s.ivf_nprobe = 4;
+  const std::string path =
+      ::testing::TempDir() + "/bulk-exact-" + std::to_string(getpid()) + ".vectors";
+  auto filed = MapIndex::Create(f.d, s, IndexStorage{path, 1500});
+  auto small = MapIndex::Create(f.d, s, IndexStorage{path + ".small", 1500});
+  auto memory = MapIndex::Create(f.d, s);
+  ASSERT_TRUE(filed.ok() && small.ok() && memory.ok());
+  (*filed)->BeginBulkAdd(f.ids.size());
+  EXPECT_TRUE((*filed)->exact_in_file());
+  EXPECT_EQ(std::filesystem::file_size(path), 0u);
+  (*small)->BeginBulkAdd(1000);
+  EXPECT_FALSE((*small)->exact_in_file());
+  (*memory)->BeginBulkAdd(f.ids.size());
+  for (auto* index : {filed->get(), memory->get()}) {
+    for (std::size_t from = 0; from < f.ids.size(); from += 300) {
+      const std::size_t to = std::min(f.ids.size(), from + 300);
+      std::vector<uint64_t> ids(f.ids.begin() + from, f.ids.begin() + to);
+      std::vector<IndexedMeta> meta(f.meta.begin() + from, f.meta.begin() + to);
+      ASSERT_TRUE(index->Add(ids, f.base.data() + from * f.d, meta).ok());
+    }
+    index->EndBulkAdd();
+  }
+  EXPECT_FALSE((*memory)->exact_in_file());
+  EXPECT_EQ(std::filesystem::file_size(path), f.ids.size() * f.d * sizeof(float));
+  EXPECT_EQ((*memory)->memory_bytes() - (*filed)->memory_bytes(),
+            f.ids.size() * f.d * sizeof(float));
+  auto queries = RandomUnit(20, f.d, 9);
+  for (int q = 0; q < 20; ++q) {
+    EXPECT_EQ(*(*filed)->Search(&queries[q * f.d], 10, {}),
+              *(*memory)->Search(&queries[q * f.d], 10, {}));
+  }
+}
+
 // The places' lists kept with the training: a fresh index given both puts every place in its
 // list without searching the centroids and answers exactly as the trained one; lists it does
 // not name (a place added since) are searched; lists of another training are refused; and
