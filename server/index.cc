@@ -419,66 +419,48 @@ struct MapIndex::Impl {
       // The place ids go into the inverted lists themselves (IVF takes ids natively). Not an
       // IndexIDMap2 around it: that maps positions to ids, and an IVF removal does not shift
       // the positions of the entries left, so after a delete the map named the wrong places.
-      // Read in blocks, so that no second full copy of the descriptors is ever made.
+      // Added in blocks, so that no second full copy of the descriptors is ever made.
       constexpr idx_t kBlock = 16384;
       std::vector<float> block(static_cast<std::size_t>(std::min(kBlock, n)) * dim);
-      auto* array = dynamic_cast<faiss::ArrayInvertedLists*>(ivf->invlists);
-      if (settings.pca_dim > 0 || array == nullptr) {
-        for (idx_t from = 0; from < n; from += kBlock) {
-          const idx_t m = std::min(kBlock, n - from);
-          exact->ReconstructRange(from, m, block.data());
-          owned->add_with_ids(m, block.data(), exact->ids().data() + from);
+      // A kept training's list of each place (UseListAssignments): no centroid search for
+      // the places it names, which at a million places is most of a start's time.
+      const bool assigned = reuse && settings.pca_dim == 0 && !kept_lists.empty();
+      std::vector<idx_t> lists;
+      for (idx_t from = 0; from < n; from += kBlock) {
+        const idx_t m = std::min(kBlock, n - from);
+        exact->ReconstructRange(from, m, block.data());
+        const idx_t* ids = exact->ids().data() + from;
+        if (!assigned) {
+          owned->add_with_ids(m, block.data(), ids);
+          continue;
         }
-      } else {
-        // Two passes: every place's list first (a kept training's list of each place where
-        // UseListAssignments gave one, which at a million places saves most of a start's
-        // time; the nearest centroid otherwise), then each list sized to its places before
-        // the codes go in. Filled by doubling instead, the lists held up to twice the codes'
-        // memory while the index was built, beside the index still serving (a re-embedding's
-        // switch at a million places peaked at 5.3 GB).
-        const bool assigned = reuse && !kept_lists.empty();
-        std::vector<idx_t> lists(static_cast<std::size_t>(n), -1);
-        for (idx_t from = 0; from < n; from += kBlock) {
-          const idx_t m = std::min(kBlock, n - from);
-          const idx_t* ids = exact->ids().data() + from;
-          std::vector<idx_t> missing;
-          for (idx_t i = 0; i < m; ++i) {
-            auto it = assigned ? std::lower_bound(kept_lists.begin(), kept_lists.end(),
-                                                  std::make_pair(ids[i], idx_t{-1}))
-                               : kept_lists.end();
-            if (it != kept_lists.end() && it->first == ids[i]) {
-              lists[from + i] = it->second;
-            } else {
-              missing.push_back(i);
-            }
+        lists.assign(static_cast<std::size_t>(m), -1);
+        std::vector<idx_t> missing;
+        for (idx_t i = 0; i < m; ++i) {
+          auto it = std::lower_bound(kept_lists.begin(), kept_lists.end(),
+                                     std::make_pair(ids[i], idx_t{-1}));
+          if (it != kept_lists.end() && it->first == ids[i]) {
+            lists[i] = it->second;
+          } else {
+            missing.push_back(i);
           }
-          if (missing.empty()) continue;
-          exact->ReconstructRange(from, m, block.data());
+        }
+        if (!missing.empty()) {
           std::vector<float> rows(missing.size() * static_cast<std::size_t>(dim));
           for (std::size_t k = 0; k < missing.size(); ++k)
             std::copy_n(block.data() + missing[k] * dim, dim, rows.data() + k * dim);
           std::vector<idx_t> got(missing.size());
           ivf->quantizer->assign(static_cast<idx_t>(missing.size()), rows.data(), got.data());
-          for (std::size_t k = 0; k < missing.size(); ++k) lists[from + missing[k]] = got[k];
+          for (std::size_t k = 0; k < missing.size(); ++k) lists[missing[k]] = got[k];
         }
-        std::vector<std::size_t> sizes(array->nlist, 0);
-        for (idx_t l : lists)
-          if (l >= 0) ++sizes[static_cast<std::size_t>(l)];
-        for (std::size_t l = 0; l < array->nlist; ++l) {
-          array->codes[l].reserve(array->codes[l].size() + sizes[l] * array->code_size);
-          array->ids[l].reserve(array->ids[l].size() + sizes[l]);
-        }
-        for (idx_t from = 0; from < n; from += kBlock) {
-          const idx_t m = std::min(kBlock, n - from);
-          exact->ReconstructRange(from, m, block.data());
-          ivf->add_core(m, block.data(), exact->ids().data() + from, lists.data() + from);
-        }
+        ivf->add_core(m, block.data(), ids, lists.data());
       }
       kept_lists.clear();
       kept_lists.shrink_to_fit();
-      if (fitted && array != nullptr && settings.pca_dim > 0) {
-        // With PCA the lists grew by doubling: after a bulk load, give back what they do not
-        // use (up to half of the codes' memory).
+      // The lists grew by doubling while they were filled: after a bulk load, give back what
+      // they do not use (up to half of the codes' memory).
+      auto* array = fitted ? dynamic_cast<faiss::ArrayInvertedLists*>(ivf->invlists) : nullptr;
+      if (array) {
         for (std::size_t l = 0; l < array->nlist; ++l) {
           array->codes[l].shrink_to_fit();
           array->ids[l].shrink_to_fit();
