@@ -35,6 +35,7 @@
 //       (scripts/replica-bench.sh runs it on a throwaway PostgreSQL)
 //   hitpr-server-bench scale [--places 100000] [--checkpoint default] [--descriptors F.npy]
 //       [--queries 200] [--scans DIR] [--pipeline bev-disc] [--skip-snapshot] [--pca-dim 0]
+//       [--switch-retrains]
 //       one map of that many places of the model's descriptor (real rows of F.npy, each place
 //       one of them plus noise; random unit vectors without it), each with the packed geometry
 //       and model source that a cloud ingest keeps, of one of 200 scans of DIR (synthetic
@@ -553,7 +554,8 @@ std::vector<StoredPayload> PayloadPool(const std::string& dir, const std::string
 }
 
 int Scale(const std::string& checkpoint, int places, const std::string& npy, int queries,
-          const std::string& scans, const std::string& pipeline, bool skip_snapshot, int pca_dim) {
+          const std::string& scans, const std::string& pipeline, bool skip_snapshot, int pca_dim,
+          bool switch_retrains) {
   using namespace hitpr::server;
   const std::string root = "/tmp/hitpr-bench-scale-" + std::to_string(getpid());
   auto options = [&](const std::string& dir) {
@@ -724,6 +726,16 @@ int Scale(const std::string& checkpoint, int places, const std::string& npy, int
   // serves (RebuildMap runs the switch's own LoadMap), with queries going on from another
   // thread; the peak is the process's high-water mark over the switch alone (reset through
   // /proc/self/clear_refs).
+  // --switch-retrains: the kept training and lists removed first, so that the switch trains the
+  // index and searches every place's list again, as a re-embedding to another model does (no
+  // training is kept for a model the map has never been served with).
+  if (switch_retrains) {
+    std::error_code ec;
+    for (const auto& e : std::filesystem::directory_iterator(root + "/a/index", ec)) {
+      if (e.path().extension() == ".training" || e.path().extension() == ".lists")
+        std::filesystem::remove(e.path(), ec);
+    }
+  }
   const bool peak_reset = [] {
     std::FILE* f = std::fopen("/proc/self/clear_refs", "w");
     if (f == nullptr) return false;
@@ -792,10 +804,11 @@ int Scale(const std::string& checkpoint, int places, const std::string& npy, int
       "top-1 = exact top-1 on %d\n",
       start_s, rss_restarted, Median(lat2), Pct(lat2, 0.99), same2);
   std::printf(
-      "  a re-embedding's switch (the index built again beside the serving one): %.1f s%s; "
+      "  a re-embedding's switch (the index built again beside the serving one%s): %.1f s%s; "
       "resident peak %.0f MiB (%s), %.2fx the restarted map's %.0f MiB; then %.0f MiB; %d "
       "queries answered meanwhile (p50 %.2f ms, p99 %.2f ms), %d failed\n",
-      switch_s, rebuilt.ok() ? "" : " (failed)", hwm_switch,
+      switch_retrains ? ", trained anew" : ", with the kept training", switch_s,
+      rebuilt.ok() ? "" : " (failed)", hwm_switch,
       peak_reset ? "over the switch alone" : "the process's, clear_refs refused",
       rss_restarted > 0 ? hwm_switch / rss_restarted : 0.0, rss_restarted, rss_switched,
       during_ok.load(), Median(lat_during), Pct(lat_during, 0.99), during_failed.load());
@@ -1145,6 +1158,10 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   scale->add_flag("--skip-snapshot", skip_snapshot,
                   "no snapshot and restore (they need twice the store's disk again)");
+  bool switch_retrains = false;
+  scale->add_flag("--switch-retrains", switch_retrains,
+                  "the re-embedding's switch trains the index again (as one to another model "
+                  "does) instead of using the kept training");
   int nlist = 4000, nprobe = 16;
   auto* scan = app.add_subcommand("ivf-scan", "FAISS's IVF search against the project's scan");
   scan->add_option("--descriptors", descriptors, "real descriptors (.npy [N, D] float32)");
@@ -1161,7 +1178,8 @@ int main(int argc, char** argv) {
   if (*life) return Lifecycle(config, places, geometry_points, source_points, repeats);
   if (*reembed) return Reembed(config, places, repeats);
   if (*scale) {
-    return Scale(checkpoint, places, descriptors, queries, scans, pipeline, skip_snapshot, pca_dim);
+    return Scale(checkpoint, places, descriptors, queries, scans, pipeline, skip_snapshot, pca_dim,
+                 switch_retrains);
   }
   if (*replicas)
     return Replicas(config, replica_checkpoint, store, places, geometry_points, samples, repeats);

@@ -491,7 +491,7 @@ int64_t CountParameters(const HiTPRConfig& c) {
   p += lin(c.d_concat(), c.d_global, false) + norm(c.d_global);
   // local_input 2 and 3: the batch norm of the centres' spectra at the pooling (not with the
   // residual VLAD, which takes them as they are).
-  if (c.local_pooled() && c.pool != Pooling::kResidualVlad) p += norm(c.local.feature_dim());
+  if (c.local_pooled_normalised()) p += norm(c.local.feature_dim());
   // Residual VLAD: W_r (d_global -> F, no bias), the words [W, F], the sharpness.
   if (c.pool == Pooling::kResidualVlad) {
     const int64_t f = c.local.feature_dim(), words = HiTPRConfig::kResidualVladWords;

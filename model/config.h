@@ -153,6 +153,9 @@ struct HiTPRConfig {
   }
   // local_input 2 and 3, and the residual VLAD: the cell centres' spectra join the pooling.
   bool local_pooled() const { return local_input >= 2 || pool == Pooling::kResidualVlad; }
+  // The centres' spectra are batch-normalised before the pooling (a BatchNorm1d of their
+  // size): local_pooled, except the residual VLAD, which takes them as they are.
+  bool local_pooled_normalised() const { return local_pooled() && pool != Pooling::kResidualVlad; }
   // Features of a cell at the pooling: d_global, and its centre's spectrum when local_pooled.
   int pool_features() const { return d_global + (local_pooled() ? local.feature_dim() : 0); }
 

@@ -183,12 +183,14 @@ constexpr const char* kUsage =
     "auto|cpu|cuda:N]\n"
     "        [--cache-dir DIR] [--resume] [--val-queries-from F] [--vlad-init CLOUDS] [--stop-at "
     "S]\n"
+    "        [--freeze PREFIXES]\n"
     "        (datasets take a frame range, kitti-bev:PATH#FIRST-LAST; --val-queries-from F\n"
     "        validates only the queries from the validation dataset's F-th frame on;\n"
     "        --vlad-init N fits a NetVLAD (or rvlad) pooling's centres by k-means on N training "
     "clouds\n"
     "        and validates them as step 0; --stop-at S ends the run after step S, with the\n"
-    "        learning-rate schedule of --steps)\n"
+    "        learning-rate schedule of --steps; --freeze P1,P2 keeps the parameters whose names\n"
+    "        start with those prefixes at their values, e.g. rvlad_words,rvlad_log_beta)\n"
     "        (an epoch = queries / (tuples-per-step or batch-pairs) steps; its end checkpoints "
     "and\n"
     "        validates; --cache-dir keeps the preprocessed frames for the next run)\n"
@@ -748,6 +750,8 @@ int TrainCommand(const Args& args) {
   o.seed = seed;
   o.yaw_augment = !args.Has("--no-yaw");
   o.init = args.Get("init", "");
+  for (absl::string_view f : absl::StrSplit(args.Get("freeze", ""), ',', absl::SkipEmpty()))
+    o.freeze.emplace_back(f);
   o.loss = args.Get("loss", "quadruplet");
   o.cache_dir = args.Get("cache-dir", "");
   o.device = args.Get("device", "auto");
@@ -821,6 +825,7 @@ const std::vector<Command>& Commands() {
          "dropout",
          "eval-every",
          "exclude-window",
+         "freeze",
          "hard-every",
          "hard-pool",
          "init",

@@ -37,7 +37,8 @@
 # in train-runs/RECIPE-seedN), HITPR_TRAIN_STOP_AT (0; a step after whose checkpoint the run
 # stops, keeping the schedule of HITPR_TRAIN_STEPS), HITPR_TRAIN_LR (1e-4: the first learning
 # rate; it decays to a tenth of it), HITPR_TRAIN_RUN (the run's folder name under train-runs/,
-# for another setting of the same recipe).
+# for another setting of the same recipe), HITPR_TRAIN_FREEZE (parameter-name prefixes that keep
+# their values, e.g. rvlad_words,rvlad_log_beta: `train --freeze`).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN="${HITPR_BUILD_DIR:-build}/bin/hitpr-model"
@@ -78,6 +79,8 @@ run="${HITPR_TRAIN_RUN:-$recipe}"
 mkdir -p train-runs
 # Run a copy, so that rebuilding build/ while the run goes on cannot touch it.
 cp "$BIN" "train-runs/.hitpr-model.$run.tmp" && mv "train-runs/.hitpr-model.$run.tmp" "train-runs/hitpr-model.$run"
+freeze=()
+[ -n "${HITPR_TRAIN_FREEZE:-}" ] && freeze=(--freeze "$HITPR_TRAIN_FREEZE")
 resume=()
 [ -f "train-runs/$run/last.pt" ] && resume=(--resume)
 # HITPR_TRAIN_INIT=CKPT: a new run starts from those weights (a fresh optimiser and schedule).
@@ -87,5 +90,5 @@ OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS="$THREADS" nohup "train-runs/hitpr-model.
   --lr "$LR" --lr-final "$LR_FINAL" --checkpoint-every 25 --eval-every "$EVAL_EVERY" --hard-every "$HARD" \
   --hard-pool 1000 --dropout 0.1 --jitter "$JITTER" --negative-radius 20 --threads "$THREADS" \
   --cache-dir train-runs/cache --vlad-init "$VLADINIT" --seed "$SEED" --stop-at "$STOP_AT" \
-  "${resume[@]}" >> "train-runs/$run.log" 2>&1 &
+  "${freeze[@]}" "${resume[@]}" >> "train-runs/$run.log" 2>&1 &
 echo "$run: pid $! ${resume[*]:-(new run)}; log train-runs/$run.log"

@@ -238,7 +238,7 @@ std::string MapCore::LoadedModels() const {
 }
 
 absl::StatusOr<std::shared_ptr<MapEntry>> MapCore::LoadMap(const MapRecord& m, bool drop_invalid,
-                                                           uint64_t* dropped) {
+                                                           uint64_t* dropped, bool beside_serving) {
   const auto t0 = std::chrono::steady_clock::now();
   // One scan of the store, added to the index in blocks (so that no full copy of the map's
   // descriptors is ever held beside the index); the ANN structure is built once at the end.
@@ -266,7 +266,7 @@ absl::StatusOr<std::shared_ptr<MapEntry>> MapCore::LoadMap(const MapRecord& m, b
     }
     index = std::move(*made);
     LoadKeptTraining(*index, m.name, model->extractor().model_version());
-    index->BeginBulkAdd(expected);
+    index->BeginBulkAdd(expected, beside_serving);
   };
   auto flush = [&]() {
     if (failed.ok() && index && !ids.empty()) {
@@ -344,9 +344,10 @@ absl::StatusOr<std::shared_ptr<MapEntry>> MapCore::LoadMap(const MapRecord& m, b
   const std::string version = model->extractor().model_version();
   KeepTraining(*entry, version);
   const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  spdlog::info("map {}: rebuilt {} index of {} places from the store in {:.3f} s{}", Quoted(m.name),
-               IndexTypeName(m.settings.index_type), indexed, s,
-               entry->index->exact_in_file() ? " (exact copy in its file)" : "");
+  spdlog::info("map {}: rebuilt {} index of {} places from the store in {:.3f} s{}{}",
+               Quoted(m.name), IndexTypeName(m.settings.index_type), indexed, s,
+               entry->index->exact_in_file() ? " (exact copy in its file)" : "",
+               entry->index->staged() ? " (lists staged in a file until the switch)" : "");
   if (wrong_dim) {
     spdlog::error(
         "map {}: {} places have descriptors of another dimension than {} and are "
@@ -518,21 +519,40 @@ void MapCore::WriteKept(const std::string& path, const std::string& kind, const 
 
 absl::StatusOr<uint64_t> MapCore::RebuildMap(const std::string& name, bool drop_invalid) {
   HITPR_ASSIGN_OR_RETURN(std::shared_ptr<MapEntry> old, FindMapEvenUnavailable(name));
-  // Writers to this map are excluded while its index is rebuilt from the store.
-  std::unique_lock write(old->write_mu);
   uint64_t dropped = 0;
-  HITPR_ASSIGN_OR_RETURN(auto entry, LoadMap(old->record, drop_invalid, &dropped));
-  HITPR_RETURN_IF_ERROR(registry_.Update(name, [&](MapRegistry::Entry& slot) {
-    if (slot != old) {
-      return absl::AbortedError(
-          absl::StrCat("map ", Quoted(name), " was deleted or rebuilt meanwhile"));
-    }
-    slot = std::move(entry);
-    old->retired = true;
-    return absl::OkStatus();
-  }));
+  std::shared_ptr<MapEntry> entry;
+  {
+    // Writers to this map are excluded while its index is rebuilt from the store.
+    std::unique_lock write(old->write_mu);
+    HITPR_ASSIGN_OR_RETURN(entry, LoadMap(old->record, drop_invalid, &dropped,
+                                          /*beside_serving=*/true));
+    HITPR_RETURN_IF_ERROR(registry_.Update(name, [&](MapRegistry::Entry& slot) {
+      if (slot != old) {
+        return absl::AbortedError(
+            absl::StrCat("map ", Quoted(name), " was deleted or rebuilt meanwhile"));
+      }
+      slot = entry;
+      old->retired = true;
+      return absl::OkStatus();
+    }));
+  }
+  SwitchTo(old, entry);
   spdlog::info("map {}: rebuilt by request ({} invalid places dropped)", Quoted(name), dropped);
   return dropped;
+}
+
+void MapCore::SwitchTo(std::shared_ptr<MapEntry>& old, const std::shared_ptr<MapEntry>& fresh) {
+  old.reset();
+  if (!fresh->index || !fresh->index->staged()) return;
+  const auto t0 = std::chrono::steady_clock::now();
+  fresh->index->Materialize();
+  if (const std::string e = fresh->index->TakeTrainingError(); !e.empty()) {
+    spdlog::warn("map {}: {}", Quoted(fresh->record.name), e);
+  }
+  spdlog::info("map {}: switched to its new index, lists read back in {:.3f} s",
+               Quoted(fresh->record.name),
+               std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+  if (fresh->model) KeepTraining(*fresh, fresh->model->extractor().model_version());
 }
 
 double MapCore::UnixNow() {

@@ -234,8 +234,16 @@ class MapCore {
   Batcher* FindModel(const std::string& version) const;  // null when not loaded
   std::string LoadedModels() const;                      // for messages: "a (default), b"
   // Builds a map's index from the store; FailedPrecondition with the reason when it cannot.
+  // `beside_serving`: another index of the map serves meanwhile (a rebuild, a re-embedding's
+  // switch): the new one is staged (MapIndex::BeginBulkAdd), and SwitchTo materialises it
+  // once the registry holds it and the old entry is let go.
   absl::StatusOr<std::shared_ptr<MapEntry>> LoadMap(const MapRecord& record, bool drop_invalid,
-                                                    uint64_t* dropped = nullptr);
+                                                    uint64_t* dropped = nullptr,
+                                                    bool beside_serving = false);
+  // After a staged LoadMap's entry replaced `old` in the registry: lets `old` go (the caller's
+  // reference; its index is freed once the queries holding it end), then reads the new
+  // index's lists back and keeps its training.
+  void SwitchTo(std::shared_ptr<MapEntry>& old, const std::shared_ptr<MapEntry>& fresh);
   // The map's IVF training kept across restarts: data_dir/index/<hash of the name>.training,
   // its map name and model version, then MapIndex::TrainingBytes. LoadKeptTraining hands a
   // matching one to a fresh index before its first Add (a start-up then adds the stored

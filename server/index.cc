@@ -7,7 +7,6 @@
 #include <faiss/IndexPreTransform.h>
 #include <faiss/IndexScalarQuantizer.h>
 #include <faiss/VectorTransform.h>
-#include <faiss/clone_index.h>
 #include <faiss/impl/AuxIndexStructures.h>
 #include <faiss/impl/IDSelector.h>
 #include <faiss/impl/io.h>
@@ -21,8 +20,10 @@
 #include <cerrno>
 #include <chrono>
 #include <cmath>
+#include <cstdio>
 #include <cstring>
 #include <functional>
+#include <memory>
 #include <shared_mutex>
 #include <stdexcept>
 #include <unordered_map>
@@ -274,6 +275,26 @@ struct MapIndex::Impl {
   // The inverted list of each place under the kept training (UseListAssignments), sorted by
   // id: a build from that training takes them instead of searching the centroids again.
   std::vector<std::pair<idx_t, idx_t>> kept_lists;
+  // A bulk load beside a serving index (BeginBulkAdd's beside_serving): the file the IVF
+  // lists' entries go to instead of memory (`stage_file`, set until EndBulkAdd), then the
+  // built structure without its entries (`staged`, its IVF part `staged_ivf`) and each
+  // entry's list in file order, until MaterializeLocked reads the entries back into lists
+  // of their exact sizes. While staged, `ann` is null.
+  std::string stage_file;
+  std::string staged_file;
+  std::unique_ptr<faiss::Index> staged;
+  faiss::IndexIVFScalarQuantizer* staged_ivf = nullptr;
+  std::vector<idx_t> staged_lists;
+
+  ~Impl() { DropStaged(); }
+
+  void DropStaged() {
+    staged.reset();
+    staged_ivf = nullptr;
+    std::vector<idx_t>().swap(staged_lists);
+    if (!staged_file.empty()) std::remove(staged_file.c_str());
+    staged_file.clear();
+  }
   // The ANN structure's bytes: per vector it holds, and fixed (centroids, PCA matrix).
   std::size_t ann_bytes_per_vector = 0, ann_fixed_bytes = 0;
   std::unordered_map<uint64_t, IndexedMeta> meta;
@@ -338,6 +359,19 @@ struct MapIndex::Impl {
       tombstones.clear();
       training_error = e.what();
       retry_at = 2 * static_cast<std::size_t>(exact->size());
+      if (!stage_file.empty()) {
+        // The staging file could not be written (a full disk): built in memory instead.
+        std::remove(stage_file.c_str());
+        stage_file.clear();
+        training_error = absl::StrCat(e.what(), "; built in memory instead");
+        try {
+          RebuildAnn(fitted);
+          retry_at = 0;
+        } catch (const std::exception& again) {
+          ann.reset();
+          training_error = again.what();
+        }
+      }
     }
     // The old structure, the training sample and the blocks are freed now: give their pages
     // back to the kernel (glibc keeps freed memory in its arenas otherwise, and a map
@@ -347,6 +381,7 @@ struct MapIndex::Impl {
 
   void RebuildAnn(bool fitted) {
     ann.reset();
+    DropStaged();
     tombstones.clear();
     const idx_t n = exact->size();
     if (settings.index_type == IndexType::kHnsw) {
@@ -425,48 +460,96 @@ struct MapIndex::Impl {
       // A kept training's list of each place (UseListAssignments): no centroid search for
       // the places it names, which at a million places is most of a start's time.
       const bool assigned = reuse && settings.pca_dim == 0 && !kept_lists.empty();
-      std::vector<idx_t> lists;
+      auto* pre =
+          settings.pca_dim > 0 ? dynamic_cast<faiss::IndexPreTransform*>(owned.get()) : nullptr;
+      // Beside a serving index, the entries go to the staging file: memory then holds the
+      // serving index's codes and this one's list numbers only (8 bytes a place).
+      std::FILE* stage = nullptr;
+      if (fitted && !stage_file.empty() &&
+          dynamic_cast<faiss::ArrayInvertedLists*>(ivf->invlists) != nullptr) {
+        stage = std::fopen(stage_file.c_str(), "wb");  // on failure: built in memory
+      }
+      struct Closer {
+        std::FILE*& f;
+        ~Closer() {
+          if (f) std::fclose(f);
+        }
+      } closer{stage};
+      std::vector<idx_t> lists, all_lists;
+      std::vector<uint8_t> codes;
       for (idx_t from = 0; from < n; from += kBlock) {
         const idx_t m = std::min(kBlock, n - from);
         exact->ReconstructRange(from, m, block.data());
         const idx_t* ids = exact->ids().data() + from;
-        if (!assigned) {
-          owned->add_with_ids(m, block.data(), ids);
-          continue;
-        }
+        // What the IVF part sees: the rows after PCA, where there is one.
+        const float* x = pre ? pre->apply_chain(m, block.data()) : block.data();
+        std::unique_ptr<const float[]> transformed(x != block.data() ? x : nullptr);
         lists.assign(static_cast<std::size_t>(m), -1);
         std::vector<idx_t> missing;
         for (idx_t i = 0; i < m; ++i) {
-          auto it = std::lower_bound(kept_lists.begin(), kept_lists.end(),
-                                     std::make_pair(ids[i], idx_t{-1}));
+          auto it = assigned ? std::lower_bound(kept_lists.begin(), kept_lists.end(),
+                                                std::make_pair(ids[i], idx_t{-1}))
+                             : kept_lists.end();
           if (it != kept_lists.end() && it->first == ids[i]) {
             lists[i] = it->second;
           } else {
             missing.push_back(i);
           }
         }
-        if (!missing.empty()) {
-          std::vector<float> rows(missing.size() * static_cast<std::size_t>(dim));
+        if (static_cast<idx_t>(missing.size()) == m) {
+          ivf->quantizer->assign(m, x, lists.data());
+        } else if (!missing.empty()) {
+          std::vector<float> rows(missing.size() * static_cast<std::size_t>(d));
           for (std::size_t k = 0; k < missing.size(); ++k)
-            std::copy_n(block.data() + missing[k] * dim, dim, rows.data() + k * dim);
+            std::copy_n(x + missing[k] * d, d, rows.data() + k * d);
           std::vector<idx_t> got(missing.size());
           ivf->quantizer->assign(static_cast<idx_t>(missing.size()), rows.data(), got.data());
           for (std::size_t k = 0; k < missing.size(); ++k) lists[missing[k]] = got[k];
         }
-        ivf->add_core(m, block.data(), ids, lists.data());
+        if (!stage) {
+          ivf->add_core(m, x, ids, lists.data());
+          continue;
+        }
+        // The same codes add_core makes (residuals to the list's centroid, 8-bit), each entry
+        // written as its id then its code.
+        const std::size_t cs = ivf->code_size;
+        codes.resize(static_cast<std::size_t>(m) * cs);
+        ivf->encode_vectors(m, x, lists.data(), codes.data(), /*include_listnos=*/false);
+        for (idx_t i = 0; i < m; ++i) {
+          if (std::fwrite(&ids[i], sizeof(idx_t), 1, stage) != 1 ||
+              std::fwrite(codes.data() + i * cs, 1, cs, stage) != cs) {
+            throw std::runtime_error(absl::StrCat(
+                stage_file, ": cannot write the staged lists: ", std::strerror(errno)));
+          }
+        }
+        all_lists.insert(all_lists.end(), lists.begin(), lists.end());
       }
+      if (pre) pre->ntotal = ivf->ntotal;
       kept_lists.clear();
       kept_lists.shrink_to_fit();
-      // The lists grew by doubling while they were filled: after a bulk load, give back what
-      // they do not use (up to half of the codes' memory).
-      auto* array = fitted ? dynamic_cast<faiss::ArrayInvertedLists*>(ivf->invlists) : nullptr;
-      if (array) {
-        for (std::size_t l = 0; l < array->nlist; ++l) {
-          array->codes[l].shrink_to_fit();
-          array->ids[l].shrink_to_fit();
+      if (stage) {
+        if (std::fclose(std::exchange(stage, nullptr)) != 0) {
+          throw std::runtime_error(
+              absl::StrCat(stage_file, ": cannot write the staged lists: ", std::strerror(errno)));
         }
+        // Built, without its entries: MaterializeLocked reads them back.
+        DropStaged();
+        staged_file = stage_file;
+        staged_ivf = ivf;
+        staged = std::move(owned);
+        staged_lists = std::move(all_lists);
+      } else {
+        // The lists grew by doubling while they were filled: after a bulk load, give back
+        // what they do not use (up to half of the codes' memory).
+        auto* array = fitted ? dynamic_cast<faiss::ArrayInvertedLists*>(ivf->invlists) : nullptr;
+        if (array) {
+          for (std::size_t l = 0; l < array->nlist; ++l) {
+            array->codes[l].shrink_to_fit();
+            array->ids[l].shrink_to_fit();
+          }
+        }
+        ann = std::move(owned);
       }
-      ann = std::move(owned);
       trained_at = reuse ? kept_trained_at : static_cast<std::size_t>(n);
       // The code and its id in the list.
       ann_bytes_per_vector = static_cast<std::size_t>(d) + 8;
@@ -474,6 +557,62 @@ struct MapIndex::Impl {
                         (settings.pca_dim > 0 ? static_cast<std::size_t>(dim) * d * 4 : 0);
       built_at = reuse ? kept_built_at : NowSeconds();
     }
+  }
+
+  // A staged build (BeginBulkAdd beside_serving) becomes the index that answers: each list
+  // sized exactly to its entries (no growth slack), then filled from the staging file in the
+  // order a build in memory adds them, so the lists are the same. A failure builds the lists
+  // in memory instead (RebuildAnnOrFallBack). Under the exclusive lock.
+  void MaterializeLocked() {
+    if (!staged) return;
+    try {
+      auto* array = dynamic_cast<faiss::ArrayInvertedLists*>(staged_ivf->invlists);
+      const std::size_t cs = staged_ivf->code_size;
+      const std::size_t n = staged_lists.size();
+      std::vector<std::size_t> fill(array->nlist, 0);
+      for (idx_t l : staged_lists) ++fill[static_cast<std::size_t>(l)];
+      for (std::size_t l = 0; l < array->nlist; ++l) {
+        std::vector<uint8_t>(fill[l] * cs).swap(array->codes[l]);
+        std::vector<idx_t>(fill[l]).swap(array->ids[l]);
+        fill[l] = 0;
+      }
+      std::FILE* f = std::fopen(staged_file.c_str(), "rb");
+      if (!f) {
+        throw std::runtime_error(
+            absl::StrCat(staged_file, ": cannot read the staged lists: ", std::strerror(errno)));
+      }
+      std::unique_ptr<std::FILE, int (*)(std::FILE*)> closer(f, &std::fclose);
+      const std::size_t record = sizeof(idx_t) + cs;
+      constexpr std::size_t kChunk = 4096;
+      std::vector<uint8_t> buf(kChunk * record);
+      for (std::size_t at = 0; at < n; at += kChunk) {
+        const std::size_t m = std::min(kChunk, n - at);
+        if (std::fread(buf.data(), record, m, f) != m) {
+          throw std::runtime_error(
+              absl::StrCat(staged_file, ": the staged lists end early, at entry ", at));
+        }
+        for (std::size_t i = 0; i < m; ++i) {
+          const std::size_t l = static_cast<std::size_t>(staged_lists[at + i]);
+          const std::size_t slot = fill[l]++;
+          std::memcpy(&array->ids[l][slot], buf.data() + i * record, sizeof(idx_t));
+          std::memcpy(array->codes[l].data() + slot * cs, buf.data() + i * record + sizeof(idx_t),
+                      cs);
+        }
+      }
+      staged_ivf->ntotal = static_cast<idx_t>(n);
+      staged->ntotal = static_cast<idx_t>(n);
+      ann = std::move(staged);
+      tombstones.clear();
+      DropStaged();
+    } catch (const std::exception& e) {
+      DropStaged();
+      training_error = absl::StrCat("the staged index could not be read back (", e.what(),
+                                    "); built in memory instead");
+      const std::string error = training_error;
+      RebuildAnnOrFallBack(/*fitted=*/true);
+      if (training_error.empty()) training_error = error;
+    }
+    malloc_trim(0);
   }
 };
 
@@ -518,6 +657,7 @@ absl::Status MapIndex::Add(const std::vector<uint64_t>& ids_in, const float* vec
   if (ids_in.empty()) return absl::OkStatus();
   const std::size_t dim = static_cast<std::size_t>(impl_->dim);
   std::unique_lock lock(impl_->mu);
+  impl_->MaterializeLocked();
   // Ids already present are skipped: a replica applies its own writes and then meets them
   // again in the store's change feed.
   std::vector<uint64_t> kept_ids;
@@ -588,10 +728,26 @@ absl::Status MapIndex::Add(const std::vector<uint64_t>& ids_in, const float* vec
   return absl::OkStatus();
 }
 
-void MapIndex::BeginBulkAdd(std::size_t expected) {
+void MapIndex::BeginBulkAdd(std::size_t expected, bool beside_serving) {
   std::unique_lock lock(impl_->mu);
+  impl_->MaterializeLocked();
   impl_->bulk = true;
   impl_->MaybeMoveExactToFile(expected);
+  impl_->stage_file.clear();
+  if (beside_serving && IvfFamily(impl_->settings.index_type) &&
+      !impl_->storage.exact_file.empty()) {
+    impl_->stage_file = impl_->storage.exact_file + ".staged";
+  }
+}
+
+void MapIndex::Materialize() {
+  std::unique_lock lock(impl_->mu);
+  impl_->MaterializeLocked();
+}
+
+bool MapIndex::staged() const {
+  std::shared_lock lock(impl_->mu);
+  return impl_->staged != nullptr;
 }
 
 void MapIndex::EndBulkAdd() {
@@ -607,6 +763,7 @@ void MapIndex::EndBulkAdd() {
                                  : n >= 4 * impl_->trained_at;
     if (due) impl_->RebuildAnnOrFallBack(/*fitted=*/true);
   }
+  impl_->stage_file.clear();
 }
 
 bool MapIndex::exact_in_file() const {
@@ -616,6 +773,7 @@ bool MapIndex::exact_in_file() const {
 
 std::size_t MapIndex::Remove(const std::vector<uint64_t>& ids) {
   std::unique_lock lock(impl_->mu);
+  impl_->MaterializeLocked();
   std::vector<idx_t> fid;
   for (uint64_t id : ids) {
     auto it = impl_->meta.find(id);
@@ -659,6 +817,15 @@ struct FilterSelector : faiss::IDSelector {
 absl::StatusOr<std::vector<std::pair<uint64_t, float>>> MapIndex::Search(
     const float* query, int k, const QueryFilter& filter) const {
   std::shared_lock lock(impl_->mu);
+  while (impl_->staged) {
+    // The first query after a staged build reads the lists back (once; the others wait).
+    lock.unlock();
+    {
+      std::unique_lock exclusive(impl_->mu);
+      impl_->MaterializeLocked();
+    }
+    lock.lock();
+  }
   std::vector<std::pair<uint64_t, float>> out;
   const idx_t total = impl_->exact->size();
   if (k <= 0 || total == 0) return out;
@@ -797,13 +964,33 @@ struct TrainingHeader {
 }  // namespace
 
 std::string MapIndex::TrainingBytes() const {
-  std::shared_lock lock(impl_->mu);
+  // Exclusive: the index is written with empty lists in place of its own for a moment (a copy
+  // of the index without them costs nothing; a clone copied every code first, 1.6 GB at a
+  // million places).
+  std::unique_lock lock(impl_->mu);
   if (!impl_->ann || !IvfFamily(impl_->settings.index_type)) return "";
+  faiss::Index* outer = impl_->ann.get();
+  auto* pre = dynamic_cast<faiss::IndexPreTransform*>(outer);
+  auto* ivf = dynamic_cast<faiss::IndexIVF*>(pre ? pre->index : outer);
+  if (!ivf) return "";
+  faiss::ArrayInvertedLists empty_lists(ivf->nlist, ivf->code_size);
+  struct Swap {
+    faiss::IndexIVF* ivf;
+    faiss::IndexPreTransform* pre;
+    faiss::InvertedLists* lists;
+    idx_t ntotal;
+    ~Swap() {
+      ivf->invlists = lists;
+      ivf->ntotal = ntotal;
+      if (pre) pre->ntotal = ntotal;
+    }
+  } swap{ivf, pre, ivf->invlists, ivf->ntotal};
+  ivf->invlists = &empty_lists;  // the centroids and quantiser ranges stay; the lists go
+  ivf->ntotal = 0;
+  if (pre) pre->ntotal = 0;
   try {
-    std::unique_ptr<faiss::Index> empty(faiss::clone_index(impl_->ann.get()));
-    empty->reset();  // the centroids and quantiser ranges stay; the lists go
     faiss::VectorIOWriter w;
-    faiss::write_index(empty.get(), &w);
+    faiss::write_index(outer, &w);
     TrainingHeader h{};
     std::memcpy(h.magic, kTrainingMagic, 4);
     h.dim = static_cast<uint32_t>(impl_->dim);

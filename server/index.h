@@ -57,8 +57,17 @@ class MapIndex {
   // `expected`: the places about to come; past the storage's exact_in_memory_max the exact
   // copy goes to its file before the first of them, so that a load never holds the first
   // exact_in_memory_max rows in memory (and their growth by doubling) beside a serving index.
-  void BeginBulkAdd(std::size_t expected = 0);
+  // `beside_serving`: the load happens while another index of the map serves (a rebuild, a
+  // re-embedding's switch). An IVF index with an exact file (IndexStorage) then writes its
+  // lists' entries to a staging file beside it instead of memory, and reads them back into
+  // lists of their exact sizes on Materialize (or on the first Search, Add or Remove), once
+  // the caller has let the serving index go: the two never hold their codes together.
+  void BeginBulkAdd(std::size_t expected = 0, bool beside_serving = false);
   void EndBulkAdd();
+  // A staged build's lists read back (a no-op otherwise); a failure to read them builds them
+  // in memory (reported by TakeTrainingError).
+  void Materialize();
+  bool staged() const;  // built by a staged bulk load, not yet materialised
   // The exact copy is in its file (IndexStorage).
   bool exact_in_file() const;
   // Removes the ids that exist; returns how many did.

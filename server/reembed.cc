@@ -231,7 +231,7 @@ absl::Status MapCore::RunReembed(const JobRecord& job) {
     HITPR_RETURN_IF_ERROR(stage(rows));
   }
   HITPR_ASSIGN_OR_RETURN(uint64_t n, store_->jobs()->CompleteReembed(job, UnixNow()));
-  auto fresh = LoadMap(entry->record, /*drop_invalid=*/false);
+  auto fresh = LoadMap(entry->record, /*drop_invalid=*/false, nullptr, /*beside_serving=*/true);
   if (!fresh.ok()) {
     // The store holds the new descriptors: the map waits for a RebuildMap or the next start.
     auto bad = std::make_shared<MapEntry>();
@@ -240,14 +240,21 @@ absl::Status MapCore::RunReembed(const JobRecord& job) {
         absl::StrCat("re-embedded, but its index could not be built: ", fresh.status().message());
     fresh = bad;
   }
+  bool installed = false;
   registry_
       .Update(job.map,
               [&](MapRegistry::Entry& slot) {
-                if (slot == entry) slot = *fresh;
+                if (slot == entry) {
+                  slot = *fresh;
+                  installed = true;
+                }
                 entry->retired = true;
                 return absl::OkStatus();
               })
       .IgnoreError();
+  // The old index goes, then the new one's lists come back from their staging file.
+  write.unlock();
+  if (installed) SwitchTo(entry, *fresh);
   const double secs =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
   spdlog::info("job {}: map {} re-embedded with model {}: {} places, {:.1f} s here ({:.1f}/s)",

@@ -376,7 +376,8 @@ HiTPRNetImpl::HiTPRNetImpl(const HiTPRConfig& c) : config_(c) {
         torch::nn::functional::normalize(torch::rand({HiTPRConfig::kResidualVladWords, f}),
                                          torch::nn::functional::NormalizeFuncOptions().dim(1)));
     rvlad_log_beta = register_parameter("rvlad_log_beta", torch::full({1}, std::log(10.0)));
-  } else if (c.local_pooled()) {
+  }
+  if (c.local_pooled_normalised()) {
     local_bn = register_module("local_bn", torch::nn::BatchNorm1d(c.local.feature_dim()));
   }
   if (c.local.words > 0) {
@@ -439,13 +440,15 @@ torch::Tensor HiTPRNetImpl::PoolInputs(const torch::Tensor& long_feats,
                                        const torch::Tensor& centre_local) {
   auto x = aggregate->forward(long_feats);  // [B, N, D_G], after ReLU
   if (config_.local_pooled()) {
-    TORCH_CHECK(centre_local.defined(), "local_input 2/3: Aggregate needs the centres' spectra");
+    TORCH_CHECK(centre_local.defined(),
+                "local_input 2/3 or pool=rvlad: the pooling needs the centres' spectra");
     // The centres' spectra beside the transformers' output, batch normalised per component
     // (over the batch and the cells), so that both halves weigh alike at the pooling.
     // The residual VLAD takes the spectra as they are (its words live among them).
     const int64_t b = centre_local.size(0), n = centre_local.size(1), f = centre_local.size(2);
-    auto s = local_bn ? local_bn->forward(centre_local.reshape({b * n, f})).view({b, n, f})
-                      : centre_local;
+    auto s = config_.local_pooled_normalised()
+                 ? local_bn->forward(centre_local.reshape({b * n, f})).view({b, n, f})
+                 : centre_local;
     x = torch::cat({x, s}, -1);
   }
   return x;

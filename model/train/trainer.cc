@@ -15,9 +15,11 @@
 #include <optional>
 #include <random>
 
+#include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "absl/strings/str_join.h"
 #include "absl/strings/string_view.h"
 #include "common/runtime.h"
 #include "common/status.h"
@@ -683,8 +685,43 @@ absl::StatusOr<std::unique_ptr<Trainer>> Trainer::Create(const TrainOptions& o) 
                            static_cast<long long>(all.size(0)), o.vlad_init,
                            std::chrono::duration<double>(Clock::now() - t0).count()));
   }
-  t.adam =
-      std::make_unique<torch::optim::Adam>(t.net->parameters(), torch::optim::AdamOptions(o.lr));
+  std::vector<torch::Tensor> trainable;
+  {
+    std::vector<int> matched(o.freeze.size(), 0);
+    int frozen = 0;
+    for (auto& item : t.net->named_parameters()) {
+      bool freeze = false;
+      for (size_t i = 0; i < o.freeze.size(); ++i) {
+        if (absl::StartsWith(item.key(), o.freeze[i])) {
+          freeze = true;
+          ++matched[i];
+        }
+      }
+      if (freeze) {
+        item.value().set_requires_grad(false);
+        frozen += static_cast<int>(item.value().numel());
+      } else {
+        trainable.push_back(item.value());
+      }
+    }
+    for (size_t i = 0; i < o.freeze.size(); ++i) {
+      if (matched[i] == 0) {
+        std::vector<std::string> names;
+        for (const auto& item : t.net->named_parameters()) names.push_back(item.key());
+        return absl::InvalidArgumentError(
+            absl::StrCat("train: --freeze ", Quoted(o.freeze[i]),
+                         " names no parameter of this configuration; its parameters are ",
+                         absl::StrJoin(names, ", ")));
+      }
+    }
+    if (trainable.empty()) {
+      return absl::InvalidArgumentError("train: --freeze leaves no parameter to train");
+    }
+    if (!o.freeze.empty()) {
+      t.Note(absl::StrCat("frozen: ", frozen, " values (", absl::StrJoin(o.freeze, ", "), ")"));
+    }
+  }
+  t.adam = std::make_unique<torch::optim::Adam>(trainable, torch::optim::AdamOptions(o.lr));
   if (resuming) {
     try {
       torch::load(*t.adam, t.optim, t.device);

@@ -80,6 +80,10 @@ struct TrainOptions {
   // (HiTPRNet::InitVlad), spread evenly over the training frames, and validates the result as
   // step 0 (0 = random centres, as PointNetVLAD).
   int vlad_init = 0;
+  // Parameters whose names start with one of these prefixes (HiTPRNet's named_parameters, e.g.
+  // "rvlad_words") keep their values: they get no gradient and are not in the optimiser. Each
+  // prefix must name at least one parameter, and at least one parameter must stay trainable.
+  std::vector<std::string> freeze;
   // Hard-negative mining: every `hard_every` steps (0 = off) the training frames' descriptors
   // are refreshed (every query plus up to `hard_pool` other frames per sequence) and half of
   // each tuple's negatives are the query's nearest negatives in descriptor space. After a

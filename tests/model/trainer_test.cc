@@ -7,6 +7,7 @@
 #include <fstream>
 #include <map>
 
+#include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
@@ -483,6 +484,47 @@ TEST(TrainerTest, VladInitFitsTheCentresAndValidatesThemAsStepZero) {
   TrainOptions bad = options("bad", 12);
   bad.config.pool = Pooling::kMax;
   EXPECT_EQ(Train(bad).code(), absl::StatusCode::kInvalidArgument);
+}
+
+// --freeze keeps the parameters it names at their values while the rest train; a prefix that
+// names no parameter, or one that leaves nothing to train, is refused by name.
+TEST(TrainerTest, FrozenParametersKeepTheirValues) {
+  const std::string dir = hitpr::testing::TempDir("trainer_freeze");
+  const std::string data = SyntheticSequence(dir + "/seq");
+  TrainOptions start = Tiny(data, dir + "/start");
+  start.steps = 1;
+  ASSERT_TRUE(Train(start).ok());
+  TrainOptions frozen = Tiny(data, dir + "/frozen");
+  frozen.steps = 5;
+  frozen.init = dir + "/start/last.pt";
+  frozen.freeze = {"embed1."};
+  ASSERT_TRUE(Train(frozen).ok());
+  auto before = internal::LoadCheckpoint(dir + "/start/last.pt");
+  auto after = internal::LoadCheckpoint(dir + "/frozen/last.pt");
+  ASSERT_TRUE(before.ok() && after.ok());
+  auto was = before->net->named_parameters();
+  int kept = 0, moved = 0;
+  for (const auto& p : after->net->named_parameters()) {
+    const float diff = (p.value() - was[p.key()]).abs().max().item<float>();
+    if (absl::StartsWith(p.key(), "embed1.")) {
+      EXPECT_EQ(diff, 0.0f) << p.key();
+      ++kept;
+    } else {
+      moved += diff > 1e-6f;
+    }
+  }
+  EXPECT_GE(kept, 2);   // embed1's linear weight and bias (and its norm's)
+  EXPECT_GE(moved, 4);  // the rest trained
+  TrainOptions bad = frozen;
+  bad.out_dir = dir + "/bad";
+  bad.freeze = {"embed1.", "no_such_layer"};
+  const absl::Status unknown = Train(bad);
+  EXPECT_EQ(unknown.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(std::string(unknown.message()), ::testing::HasSubstr("no_such_layer"));
+  bad.freeze = {""};  // every parameter
+  const absl::Status all = Train(bad);
+  EXPECT_EQ(all.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(std::string(all.message()), ::testing::HasSubstr("no parameter to train"));
 }
 
 TEST(TrainerTest, BadOptionsAreErrors) {

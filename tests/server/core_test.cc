@@ -352,6 +352,20 @@ TEST(CoreTest, AnIvfMapPastTheThresholdKeepsItsExactCopyInAFile) {
     ASSERT_EQ((*m)[0].place.id, static_cast<uint64_t>(i * 37 + 1));  // its own place, exactly
     answers.push_back(*m);
   }
+  // A rebuild beside the serving index stages the new one's lists in a file, switches, reads
+  // them back: the same answers, one exact copy's file left, no staging file.
+  ASSERT_TRUE((*core)->RebuildMap("m", false).ok());
+  EXPECT_EQ(vector_files(), 1);
+  for (const auto& e : std::filesystem::directory_iterator(dir + "/index"))
+    EXPECT_NE(e.path().extension(), ".staged") << e.path();
+  for (int i = 0; i < 40; ++i) {
+    auto m = (*core)->QueryByDescriptor("m", UnitDescriptor(i * 37), 5, {});
+    ASSERT_TRUE(m.ok()) << m.status();
+    ASSERT_EQ(m->size(), answers[i].size());
+    for (std::size_t r = 0; r < m->size(); ++r) {
+      EXPECT_EQ((*m)[r].place.id, answers[i][r].place.id) << "query " << i << " rank " << r;
+    }
+  }
   core->reset();
   EXPECT_EQ(vector_files(), 0);  // removed with the index
   int lists = 0;                 // the places' lists, kept at the stop for the next start

@@ -1,5 +1,6 @@
 #include "server/index.h"
 
+#include <gmock/gmock.h>
 #include <gtest/gtest.h>
 #include <unistd.h>
 
@@ -307,6 +308,120 @@ TEST(IndexTest, ABulkLoadPastTheMemoryBoundWritesTheExactCopyStraightToItsFile) 
     EXPECT_EQ(*(*filed)->Search(&queries[q * f.d], 10, {}),
               *(*memory)->Search(&queries[q * f.d], 10, {}));
   }
+}
+
+// A bulk load beside a serving index writes its lists' entries to a staging file (memory
+// holds none of its codes), answers nothing from them until they are read back (Materialize,
+// or the first Search / Add), and then is the index a load in memory builds: the same lists,
+// the same training, the same answers; the staging file is gone. With PCA as without.
+TEST(IndexTest, AStagedBulkLoadIsTheIndexALoadInMemoryBuildsOnceMaterialised) {
+  Fixture f;
+  auto queries = RandomUnit(20, f.d, 13);
+  for (int pca : {0, 16}) {
+    SCOPED_TRACE(pca);
+    MapSettings s;
+    s.index_type = IndexType::kIvf;
+    s.ivf_nprobe = 4;
+    s.pca_dim = pca;
+    const std::string path = ::testing::TempDir() + "/staged-" + std::to_string(getpid()) + "-" +
+                             std::to_string(pca) + ".vectors";
+    auto load = [&](MapIndex& index, bool beside) {
+      index.BeginBulkAdd(f.ids.size(), beside);
+      for (std::size_t from = 0; from < f.ids.size(); from += 300) {
+        const std::size_t to = std::min(f.ids.size(), from + 300);
+        std::vector<uint64_t> ids(f.ids.begin() + from, f.ids.begin() + to);
+        std::vector<IndexedMeta> meta(f.meta.begin() + from, f.meta.begin() + to);
+        ASSERT_TRUE(index.Add(ids, f.base.data() + from * f.d, meta).ok());
+      }
+      index.EndBulkAdd();
+    };
+    auto memory = MapIndex::Create(f.d, s, IndexStorage{path + ".m", 1500});
+    auto staged = MapIndex::Create(f.d, s, IndexStorage{path, 1500});
+    ASSERT_TRUE(memory.ok() && staged.ok());
+    ASSERT_NO_FATAL_FAILURE(load(**memory, false));
+    ASSERT_NO_FATAL_FAILURE(load(**staged, true));
+    EXPECT_FALSE((*memory)->staged());
+    EXPECT_FALSE(std::filesystem::exists(path + ".m.staged"));
+    ASSERT_TRUE((*staged)->staged());
+    // Each entry as its id (8 bytes) and its 8-bit code (one byte a dimension after PCA).
+    const std::size_t code = pca > 0 ? pca : f.d;
+    EXPECT_EQ(std::filesystem::file_size(path + ".staged"), f.ids.size() * (8 + code));
+    EXPECT_FALSE((*staged)->trained_ann());
+    EXPECT_GE((*memory)->memory_bytes() - (*staged)->memory_bytes(), f.ids.size() * (8 + code));
+    (*staged)->Materialize();
+    EXPECT_FALSE((*staged)->staged());
+    EXPECT_TRUE((*staged)->trained_ann());
+    EXPECT_FALSE(std::filesystem::exists(path + ".staged"));
+    // The same centroids and quantiser, the same list for every place (past the 32-byte
+    // headers, which carry when each was built).
+    EXPECT_TRUE((*staged)->TrainingBytes().substr(32) == (*memory)->TrainingBytes().substr(32));
+    if (pca == 0) {
+      const std::string a = (*staged)->ListAssignmentBytes(), b = (*memory)->ListAssignmentBytes();
+      ASSERT_EQ(a.size(), 32 + 12 * f.ids.size());
+      EXPECT_TRUE(a.substr(32) == b.substr(32));
+    }
+    EXPECT_EQ((*staged)->memory_bytes(), (*memory)->memory_bytes());
+    for (int q = 0; q < 20; ++q) {
+      EXPECT_EQ(*(*staged)->Search(&queries[q * f.d], 10, {}),
+                *(*memory)->Search(&queries[q * f.d], 10, {}));
+    }
+    EXPECT_EQ((*staged)->TakeTrainingError(), "");
+    // The first query materialises a staged index by itself.
+    auto lazy = MapIndex::Create(f.d, s, IndexStorage{path + ".l", 1500});
+    ASSERT_NO_FATAL_FAILURE(load(**lazy, true));
+    ASSERT_TRUE((*lazy)->staged());
+    EXPECT_EQ(*(*lazy)->Search(&queries[0], 10, {}), *(*memory)->Search(&queries[0], 10, {}));
+    EXPECT_FALSE((*lazy)->staged());
+    // So does an add, which then lands in its list.
+    auto added = MapIndex::Create(f.d, s, IndexStorage{path + ".a", 1500});
+    ASSERT_NO_FATAL_FAILURE(load(**added, true));
+    ASSERT_TRUE((*added)->staged());
+    ASSERT_TRUE((*added)->Add({999999}, &queries[f.d], {{"s", 0}}).ok());
+    EXPECT_FALSE((*added)->staged());
+    auto top = (*added)->Search(&queries[f.d], 1, {});
+    ASSERT_TRUE(top.ok());
+    EXPECT_EQ((*top)[0].first, 999999u);
+  }
+}
+
+// A staged load whose staging file cannot be made is built in memory; one whose staging file is
+// lost before it is read back is built again in memory, says so, and answers the same.
+TEST(IndexTest, AStagedLoadThatLosesItsFileIsBuiltInMemory) {
+  Fixture f;
+  MapSettings s;
+  s.index_type = IndexType::kIvf;
+  s.ivf_nprobe = 4;
+  const std::string path = ::testing::TempDir() + "/staged-lost-" + std::to_string(getpid());
+  auto memory = MapIndex::Create(f.d, s);
+  ASSERT_TRUE((*memory)->Add(f.ids, f.base.data(), f.meta).ok());
+  auto queries = RandomUnit(10, f.d, 17);
+  auto same = [&](MapIndex& index) {
+    for (int q = 0; q < 10; ++q) {
+      EXPECT_EQ(*index.Search(&queries[q * f.d], 10, {}),
+                *(*memory)->Search(&queries[q * f.d], 10, {}));
+    }
+  };
+  // The staging file's name is taken by a folder.
+  std::filesystem::create_directories(path + "-a.vectors.staged");
+  auto blocked = MapIndex::Create(f.d, s, IndexStorage{path + "-a.vectors", 1500});
+  (*blocked)->BeginBulkAdd(f.ids.size(), true);
+  ASSERT_TRUE((*blocked)->Add(f.ids, f.base.data(), f.meta).ok());
+  (*blocked)->EndBulkAdd();
+  EXPECT_FALSE((*blocked)->staged());
+  EXPECT_TRUE((*blocked)->trained_ann());
+  same(**blocked);
+  std::filesystem::remove_all(path + "-a.vectors.staged");
+  auto lost = MapIndex::Create(f.d, s, IndexStorage{path + "-b.vectors", 1500});
+  (*lost)->BeginBulkAdd(f.ids.size(), true);
+  ASSERT_TRUE((*lost)->Add(f.ids, f.base.data(), f.meta).ok());
+  (*lost)->EndBulkAdd();
+  ASSERT_TRUE((*lost)->staged());
+  std::filesystem::remove(path + "-b.vectors.staged");
+  (*lost)->Materialize();
+  EXPECT_FALSE((*lost)->staged());
+  EXPECT_TRUE((*lost)->trained_ann());
+  EXPECT_THAT((*lost)->TakeTrainingError(), ::testing::HasSubstr("could not be read back"));
+  same(**lost);
 }
 
 // The places' lists kept with the training: a fresh index given both puts every place in its
