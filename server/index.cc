@@ -449,7 +449,16 @@ struct MapIndex::Impl {
           for (idx_t i = 0; i < train_n; ++i)
             exact->ReconstructRange(i * n / train_n, 1, sample.data() + i * dim);
         }
-        owned->train(train_n, sample.data());
+        if (settings.pca_dim > 0) {
+          owned->train(train_n, sample.data());
+        } else {
+          // What IndexIVF::train does, without the copies of the sample its quantiser's
+          // training makes (ivf_scan.h, TrainIvfResidualByBlocks): 1.3 GB at a million places,
+          // on top of the serving index during a re-embedding's switch.
+          ivf->train_q1(static_cast<std::size_t>(train_n), sample.data(), false, ivf->metric_type);
+          TrainIvfResidualByBlocks(*ivf, train_n, sample.data());
+          ivf->is_trained = true;
+        }
       }
       // The place ids go into the inverted lists themselves (IVF takes ids natively). Not an
       // IndexIDMap2 around it: that maps positions to ids, and an IVF removal does not shift

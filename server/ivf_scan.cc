@@ -4,8 +4,11 @@
 #include <faiss/IndexIVF.h>
 #include <faiss/IndexPreTransform.h>
 #include <faiss/IndexScalarQuantizer.h>
+#include <faiss/utils/random.h>
 
 #include <algorithm>
+#include <cmath>
+#include <cstring>
 #include <limits>
 #include <memory>
 #include <utility>
@@ -138,6 +141,58 @@ bool ScanIvf(const faiss::Index& index, const float* query, int64_t k,
     labels[i] = heap[i].second;
   }
   return true;
+}
+
+void TrainIvfResidualByBlocks(faiss::IndexIVFScalarQuantizer& ivf, int64_t n, const float* x) {
+  faiss::ScalarQuantizer& sq = ivf.sq;
+  if (sq.qtype != faiss::ScalarQuantizer::QT_8bit ||
+      sq.rangestat != faiss::ScalarQuantizer::RS_minmax || sq.rangestat_arg != 0 ||
+      !ivf.by_residual) {
+    ivf.train_residual(n, x);
+    return;
+  }
+  const int d = ivf.d;
+  // The rows FAISS trains on: all of them, or the first 100,000 of a permutation with seed 1234
+  // (fvecs_maybe_subsample).
+  constexpr int64_t kMaxRows = 100000;
+  const int64_t rows = std::min(n, kMaxRows);
+  std::vector<int> perm;
+  if (n > kMaxRows) {
+    perm.resize(static_cast<std::size_t>(n));
+    faiss::rand_perm(perm.data(), static_cast<std::size_t>(n), 1234);
+  }
+  std::vector<float> lo(static_cast<std::size_t>(d), HUGE_VALF);
+  std::vector<float> hi(static_cast<std::size_t>(d), -HUGE_VALF);
+  constexpr int64_t kBlock = 8192;
+  const std::size_t block = static_cast<std::size_t>(std::min(kBlock, rows));
+  std::vector<float> in(block * d), residuals(block * d);
+  std::vector<faiss::Index::idx_t> lists(block);
+  for (int64_t from = 0; from < rows; from += kBlock) {
+    const int64_t m = std::min(kBlock, rows - from);
+    const float* batch = x + from * d;
+    if (!perm.empty()) {
+      for (int64_t i = 0; i < m; ++i) {
+        std::memcpy(in.data() + i * d, x + static_cast<int64_t>(perm[from + i]) * d,
+                    sizeof(float) * d);
+      }
+      batch = in.data();
+    }
+    ivf.quantizer->assign(m, batch, lists.data());
+    ivf.quantizer->compute_residual_n(m, batch, residuals.data(), lists.data());
+    for (int64_t i = 0; i < m; ++i) {
+      const float* r = residuals.data() + i * d;
+      for (int j = 0; j < d; ++j) {
+        lo[j] = std::min(lo[j], r[j]);
+        hi[j] = std::max(hi[j], r[j]);
+      }
+    }
+  }
+  // FAISS's layout of an 8-bit per-dimension range: the d minima, then the d ranges.
+  sq.trained.resize(2 * static_cast<std::size_t>(d));
+  for (int j = 0; j < d; ++j) {
+    sq.trained[j] = lo[j];
+    sq.trained[d + j] = hi[j] - lo[j];
+  }
 }
 
 }  // namespace hitpr::server

@@ -18,7 +18,8 @@
 
 namespace faiss {
 struct Index;
-}
+struct IndexIVFScalarQuantizer;
+}  // namespace faiss
 
 namespace hitpr::server {
 
@@ -37,5 +38,15 @@ bool CanScanIvf(const faiss::Index& index);
 bool ScanIvf(const faiss::Index& index, const float* query, int64_t k,
              const std::function<bool(int64_t)>& keep, float* dist, int64_t* labels,
              int nprobe = 0);
+
+// The second half of IndexIVF::train for an index whose coarse quantiser is trained
+// (train_q1): the scalar quantiser's training from the rows' residuals to their lists'
+// centroids. FAISS's own (ScalarQuantizer::train_residual) copies up to 100,000 of the n rows
+// (drawn by rand_perm, seed 1234), then makes all their residuals at once: 1.3 GB at 1,624-d.
+// For QT_8bit with the RS_minmax range statistic (what index.cc builds) the training is each
+// dimension's minimum and range over those residuals, which this computes from the same rows
+// a block at a time, giving the same values (tests/server/ivf_scan_test.cc); any other kind
+// is handed to FAISS's own.
+void TrainIvfResidualByBlocks(faiss::IndexIVFScalarQuantizer& ivf, int64_t n, const float* x);
 
 }  // namespace hitpr::server

@@ -168,6 +168,37 @@ TEST(IvfScanTest, TheFilterGivesTheBestThatPassOfAllProbedCandidates) {
   }
 }
 
+// The quantiser's training a block at a time is FAISS's own, to the bit: below FAISS's
+// 100,000-row subsample and above it (where FAISS trains on a permutation's first 100,000).
+TEST(IvfScanTest, TrainingTheQuantiserByBlocksGivesFaisssOwnTraining) {
+  const int d = 8;
+  for (int n : {3000, 130000}) {
+    SCOPED_TRACE(n);
+    const auto x = Clustered(n, d, 7);
+    auto make = [&] {
+      auto* quantizer = new faiss::IndexFlatIP(d);
+      auto ivf = std::make_unique<faiss::IndexIVFScalarQuantizer>(
+          quantizer, d, 32, faiss::ScalarQuantizer::QT_8bit, faiss::METRIC_INNER_PRODUCT);
+      ivf->own_fields = true;
+      return ivf;
+    };
+    auto faiss_own = make();
+    faiss_own->train(n, x.data());
+    auto blocks = make();
+    blocks->train_q1(static_cast<std::size_t>(n), x.data(), false, blocks->metric_type);
+    TrainIvfResidualByBlocks(*blocks, n, x.data());
+    ASSERT_EQ(blocks->sq.trained.size(), 2u * d);
+    EXPECT_EQ(blocks->sq.trained, faiss_own->sq.trained);
+    // And the codes they make are the same.
+    std::vector<idx_t> lists(100);
+    faiss_own->quantizer->assign(100, x.data(), lists.data());
+    std::vector<uint8_t> a(100 * faiss_own->code_size), b(a.size());
+    faiss_own->encode_vectors(100, x.data(), lists.data(), a.data());
+    blocks->encode_vectors(100, x.data(), lists.data(), b.data());
+    EXPECT_EQ(a, b);
+  }
+}
+
 TEST(IvfScanTest, OtherIndexKindsAreLeftToFaiss) {
   const int d = 16;
   faiss::IndexFlatIP quantizer(d);
