@@ -1478,7 +1478,11 @@ absl::StatusOr<RestoreResult> MapCore::RestoreSnapshot(const std::string& file,
   }
   for (const MapRecord& r : *records) {
     if (!std::binary_search(maps.begin(), maps.end(), r.name)) continue;
-    auto entry = LoadMap(r, /*drop_invalid=*/false);
+    // A map that replaces a serving one builds beside it (staged lists, read back after the
+    // switch), so that the two indexes' codes are not held at once.
+    const bool replacing = std::any_of(old.begin(), old.end(),
+                                       [&](const auto& e) { return e->record.name == r.name; });
+    auto entry = LoadMap(r, /*drop_invalid=*/false, nullptr, /*beside_serving=*/replacing);
     if (!entry.ok()) {
       auto bad = std::make_shared<MapEntry>();
       bad->record = r;
@@ -1492,6 +1496,12 @@ absl::StatusOr<RestoreResult> MapCore::RestoreSnapshot(const std::string& file,
     std::vector<MapRegistry::Entry> switched;
     for (auto& [name, entry] : fresh) switched.push_back(entry);
     registry_.PutAll(switched);  // retires the entries it replaces: every one of `old`
+  }
+  writers.clear();
+  old.clear();
+  for (auto& [name, entry] : fresh) {
+    std::shared_ptr<MapEntry> none;
+    SwitchTo(none, entry);
   }
   result.maps = maps;
   spdlog::info("restored {} maps ({} places) from a snapshot in {:.2f} s{}", maps.size(),

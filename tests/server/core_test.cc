@@ -354,18 +354,31 @@ TEST(CoreTest, AnIvfMapPastTheThresholdKeepsItsExactCopyInAFile) {
   }
   // A rebuild beside the serving index stages the new one's lists in a file, switches, reads
   // them back: the same answers, one exact copy's file left, no staging file.
-  ASSERT_TRUE((*core)->RebuildMap("m", false).ok());
-  EXPECT_EQ(vector_files(), 1);
-  for (const auto& e : std::filesystem::directory_iterator(dir + "/index"))
-    EXPECT_NE(e.path().extension(), ".staged") << e.path();
-  for (int i = 0; i < 40; ++i) {
-    auto m = (*core)->QueryByDescriptor("m", UnitDescriptor(i * 37), 5, {});
-    ASSERT_TRUE(m.ok()) << m.status();
-    ASSERT_EQ(m->size(), answers[i].size());
-    for (std::size_t r = 0; r < m->size(); ++r) {
-      EXPECT_EQ((*m)[r].place.id, answers[i][r].place.id) << "query " << i << " rank " << r;
+  auto same_answers = [&](const std::string& after) {
+    EXPECT_EQ(vector_files(), 1) << after;
+    for (const auto& e : std::filesystem::directory_iterator(dir + "/index"))
+      EXPECT_NE(e.path().extension(), ".staged") << after << ": " << e.path();
+    for (int i = 0; i < 40; ++i) {
+      auto m = (*core)->QueryByDescriptor("m", UnitDescriptor(i * 37), 5, {});
+      ASSERT_TRUE(m.ok()) << after << ": " << m.status();
+      ASSERT_EQ(m->size(), answers[i].size()) << after;
+      for (std::size_t r = 0; r < m->size(); ++r) {
+        EXPECT_EQ((*m)[r].place.id, answers[i][r].place.id)
+            << after << ": query " << i << " rank " << r;
+      }
     }
-  }
+  };
+  ASSERT_TRUE((*core)->RebuildMap("m", false).ok());
+  same_answers("the rebuild");
+  // A snapshot restored over the serving map builds beside it the same way.
+  auto snapshot = (*core)->CreateSnapshot("m");
+  ASSERT_TRUE(snapshot.ok()) << snapshot.status();
+  auto snapshot_file = (*core)->SnapshotPath(snapshot->id);
+  ASSERT_TRUE(snapshot_file.ok()) << snapshot_file.status();
+  auto restored = (*core)->RestoreSnapshot(*snapshot_file, {"m"}, /*replace=*/true);
+  ASSERT_TRUE(restored.ok()) << restored.status();
+  EXPECT_EQ(restored->places, 1500u);
+  same_answers("the restore");
   core->reset();
   EXPECT_EQ(vector_files(), 0);  // removed with the index
   int lists = 0;                 // the places' lists, kept at the stop for the next start
