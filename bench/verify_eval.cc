@@ -14,6 +14,7 @@
 //   hitpr-verify-eval --dataset kitti-bev:PATH|kitti:PATH|files:PATH --descriptors D.npy
 //                     [--k 10] [--limit N]
 //                     [--pipeline bev-disc|bev] [--pr-plot FILE.png] [--csv FILE]
+//                     [--candidates-csv FILE]
 //                     [--rotate-queries SEED [--query-descriptors Q.npy]]
 // --truth-poses POSES.txt --truth-calib FILE [--truth-calib-key KEY] measure the relative-pose
 // errors (and so whether a claim is correct) against another ground truth, KITTI's own as LiDAR
@@ -47,7 +48,7 @@ int main(int argc, char** argv) {
   using namespace hitpr;
   bench::VerifyEvalOptions o;
   CLI::App app{"Loop-closure verification on a sequence with poses (kitti-bev, KITTI scans)"};
-  std::string pr_plot, csv;
+  std::string pr_plot, csv, candidates_csv;
   uint64_t rotate_seed = 0;
   app.add_option("--dataset", o.dataset,
                  "kitti-bev:PATH, kitti:PATH or files:PATH (with poses), optionally #FIRST-LAST")
@@ -69,6 +70,8 @@ int main(int argc, char** argv) {
       ->check(CLI::Range(64, 1 << 20));
   app.add_option("--pr-plot", pr_plot, "precision-recall curve of `verified` (PNG)");
   app.add_option("--csv", csv, "one row per query");
+  app.add_option("--candidates-csv", candidates_csv,
+                 "one row per registered candidate (every query's top k, the descriptor's order)");
   auto* truth_opt = app.add_option(
       "--truth-poses", o.truth_poses,
       "the relative poses' ground truth: KITTI camera-0 poses (poses.txt), one per frame; the "
@@ -164,6 +167,9 @@ int main(int argc, char** argv) {
   if (rotate_opt->count() > 0) o.rotate_seed = rotate_seed;
   auto report = bench::RunVerifyEval(o);
   if (!report.ok()) return Fail(report.status());
+  if (!candidates_csv.empty()) {
+    if (auto s = report->WriteCandidatesCsv(candidates_csv); !s.ok()) return Fail(s);
+  }
   if (!csv.empty()) {
     if (auto s = report->WriteCsv(csv); !s.ok()) return Fail(s);
   }

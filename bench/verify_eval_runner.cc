@@ -262,6 +262,7 @@ absl::StatusOr<VerifyEvalReport> RunVerifyEval(const VerifyEvalOptions& o) {
     auto prepared = pointcloud::PreparedQuery::Prepare(in.query_cloud(q), reg);
     if (!prepared.ok() && in.query_cloud(q).size() >= 10) return prepared.status();
     std::vector<Candidate> cands;
+    const std::size_t first_candidate = r.candidates.size();
     for (int frame : prepared.ok() ? TopK(in, q, db, o.k) : std::vector<int>{}) {
       const auto t0 = Clock::now();
       auto reg_result = o.warm ? prepared->RegisterTo(prepared_places[frame])
@@ -271,7 +272,6 @@ absl::StatusOr<VerifyEvalReport> RunVerifyEval(const VerifyEvalOptions& o) {
       const pointcloud::RegistrationResult& res = *reg_result;
       r.icp_iterations += res.iterations;
       Candidate cand{frame, res, false, 0, 0};
-      cand.verified = server::RejectionReason(res, thresholds).empty();
       // A query turned by yaw (its points Rz(yaw) p) was taken by a sensor at pose * Rz(-yaw).
       const Eigen::Isometry3d truth = in.truth_pose[frame].inverse() * in.truth_pose[q] *
                                       Eigen::AngleAxisd(-in.query_yaw[q], Eigen::Vector3d::UnitZ());
@@ -279,6 +279,8 @@ absl::StatusOr<VerifyEvalReport> RunVerifyEval(const VerifyEvalOptions& o) {
       cand.t_err = (t_est - truth.translation()).head<2>().norm();
       cand.yaw_err = std::abs(std::remainder(res.yaw - YawOf(truth.linear()), 2 * kPi)) * 180 / kPi;
       cands.push_back(cand);
+      r.candidates.push_back({q, static_cast<int>(r.candidates.size() - first_candidate), frame,
+                              in.Metres(frame, q), res, cand.t_err, cand.yaw_err, false});
       if (in.Metres(frame, q) <= kRevisitM) {
         r.near_t_err.push_back(cand.t_err);
         r.near_yaw_err.push_back(cand.yaw_err);
@@ -286,6 +288,25 @@ absl::StatusOr<VerifyEvalReport> RunVerifyEval(const VerifyEvalOptions& o) {
       }
     }
     r.query_ms.push_back(Ms(t_query));
+    {  // The server's decision, on each candidate and across them.
+      std::vector<const pointcloud::RegistrationResult*> results;
+      for (const auto& c : cands) results.push_back(&c.reg);
+      const std::vector<std::string> reasons = server::DecideCandidates(results, thresholds);
+      for (std::size_t i = 0; i < cands.size(); ++i) {
+        cands[i].verified = reasons[i].empty();
+        r.candidates[first_candidate + i].verified = cands[i].verified;
+      }
+    }
+    bool any_far = false, any_right = false;
+    for (const auto& c : cands) {
+      if (!c.verified) continue;
+      const bool far = in.Metres(c.frame, q) > kFalseM;
+      r.any_verified_far_candidates += far;
+      any_far = any_far || far;
+      any_right = any_right || (c.t_err < kSuccessM && c.yaw_err < kSuccessDeg);
+    }
+    r.any_verified_far_queries += any_far;
+    r.any_verified_right_queries += any_right;
     const bool before = !cands.empty() && in.Metres(cands[0].frame, q) <= kRevisitM;
     const Candidate* best = nullptr;
     for (const auto& c : cands) {
@@ -372,6 +393,26 @@ absl::Status VerifyEvalReport::WriteCsv(const std::string& path) const {
              : absl::InternalError(absl::StrCat("--csv ", path, ": the write failed"));
 }
 
+absl::Status VerifyEvalReport::WriteCandidatesCsv(const std::string& path) const {
+  std::FILE* out = std::fopen(path.c_str(), "w");
+  if (!out) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("--candidates-csv ", path, ": cannot be written"));
+  }
+  std::fprintf(out,
+               "query,rank,frame,metres,fitness,rmse,ambiguity,overlap,overlap_points,place_"
+               "points,query_points,t_err,yaw_err_deg,verified\n");
+  for (const VerifyEvalCandidate& c : candidates) {
+    std::fprintf(out, "%d,%d,%d,%.2f,%.4f,%.4f,%.4f,%.4f,%d,%d,%d,%.3f,%.3f,%d\n", c.query, c.rank,
+                 c.frame, c.metres, c.reg.fitness, c.reg.rmse, c.reg.ambiguity, c.reg.overlap,
+                 c.reg.overlap_points, c.reg.place_points, c.reg.query_points, c.t_err,
+                 c.yaw_err_deg, c.verified ? 1 : 0);
+  }
+  return std::fclose(out) == 0
+             ? absl::OkStatus()
+             : absl::InternalError(absl::StrCat("--candidates-csv ", path, ": the write failed"));
+}
+
 void VerifyEvalReport::Print(std::FILE* out) const {
   std::fprintf(
       out,
@@ -403,6 +444,11 @@ void VerifyEvalReport::Print(std::FILE* out) const {
                "false loop closures (verified claims more than 20 m away): %d of %d verified "
                "claims (their best fitness %.3f); overlap >= %.2f required\n",
                verified_far, verified_claims, verified_far_max_fitness, min_overlap);
+  std::fprintf(out,
+               "as the server answers (every verified candidate): %d queries with a verified "
+               "candidate more than 20 m away (%d candidates); %d queries with a right one (< 2 m, "
+               "< 5 deg)\n",
+               any_verified_far_queries, any_verified_far_candidates, any_verified_right_queries);
   std::fprintf(out,
                "claim overlap: correct claims median %.3f p5 %.3f p1 %.3f (%zu); claims more than "
                "20 m away median %.3f p95 %.3f max %.3f (%zu)\n",

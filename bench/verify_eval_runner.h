@@ -62,6 +62,16 @@ struct VerifyEvalQuery {
   bool verified = false;
 };
 
+// One registered candidate (a --candidates-csv row): every candidate of every query, in the
+// descriptor's order, with its registration and the decision on it alone.
+struct VerifyEvalCandidate {
+  int query = 0, rank = 0, frame = 0;
+  double metres = 0;  // the candidate's distance from the query (the dataset's poses)
+  pointcloud::RegistrationResult reg;
+  double t_err = 0, yaw_err_deg = 0;  // against the ground truth's relative pose
+  bool verified = false;
+};
+
 struct VerifyEvalReport {
   std::string dataset;
   int frames = 0, queries = 0, k = 0;
@@ -76,6 +86,10 @@ struct VerifyEvalReport {
   int verified_claims = 0, verified_far = 0;
   int verified_correct = 0, verified_correct_positive = 0;  // the decision's precision and recall
   double verified_far_max_fitness = 0;
+  // What the server answers: every candidate that passes the decision is VERIFIED, not only
+  // the claim. Queries with a verified candidate more than 20 m away (and those candidates),
+  // and queries with a right verified candidate (within 2 m and 5 degrees of the truth).
+  int any_verified_far_queries = 0, any_verified_far_candidates = 0, any_verified_right_queries = 0;
   // The overlap of the correct claims, and of the claims more than 20 m away (before the
   // overlap bound).
   std::vector<double> correct_overlap, far_overlap;
@@ -97,9 +111,11 @@ struct VerifyEvalReport {
   bool warm = false;
   double prepare_ms = 0;  // warm: preparing one place side, mean
   std::vector<VerifyEvalQuery> rows;
+  std::vector<VerifyEvalCandidate> candidates;
 
   void Print(std::FILE* out) const;
   absl::Status WriteCsv(const std::string& path) const;
+  absl::Status WriteCandidatesCsv(const std::string& path) const;
 };
 
 absl::StatusOr<VerifyEvalReport> RunVerifyEval(const VerifyEvalOptions& options);

@@ -9,6 +9,7 @@
 #include <cstring>
 #include <filesystem>
 #include <future>
+#include <optional>
 #include <set>
 #include <unordered_map>
 
@@ -1216,6 +1217,7 @@ absl::Status MapCore::Verify(const MapEntry& map, const PointCloud& query_geomet
                    kMinGeometryPoints, " are needed"));
   if (query_geometry.size() >= kMinGeometryPoints)
     prepared = pointcloud::PreparedQuery::Prepare(query_geometry);
+  std::vector<std::optional<pointcloud::RegistrationResult>> registered(n);
   for (std::size_t i = 0; i < n; ++i) {
     Match& m = matches[i];
     if (!prepared.ok()) {
@@ -1269,9 +1271,18 @@ absl::Status MapCore::Verify(const MapEntry& map, const PointCloud& query_geomet
         pointcloud::ComposeLevelled(r->yaw, r->translation, places[i]->levelling, query_levelling);
     m.relative_pose.position = pose.translation;
     m.relative_pose.orientation = pose.rotation;
-    m.verification_reason = RejectionReason(*r, s);
-    m.verification =
-        m.verification_reason.empty() ? Verification::kVerified : Verification::kRejected;
+    registered[i] = *r;
+  }
+  // The decision on each candidate and across them (server/verification.h).
+  std::vector<const pointcloud::RegistrationResult*> results(n, nullptr);
+  for (std::size_t i = 0; i < n; ++i)
+    if (registered[i]) results[i] = &*registered[i];
+  const std::vector<std::string> reasons = DecideCandidates(results, s);
+  for (std::size_t i = 0; i < n; ++i) {
+    if (!registered[i]) continue;
+    matches[i].verification_reason = reasons[i];
+    matches[i].verification =
+        reasons[i].empty() ? Verification::kVerified : Verification::kRejected;
   }
   // Verified matches first, the best fitness (the most of the query on the place) first among
   // them: of two verified places along a street, the nearer overlaps more. The others keep the

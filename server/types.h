@@ -72,20 +72,35 @@ struct MapSettings {
   static constexpr double kAmbiguityOff = 10;  // verify_max_ambiguity at this: no ambiguity check
   // The share of the place's sampled points (pointcloud::RegistrationResult::kOverlapSample)
   // that the query must explain (server/verification.h; docs/verification.md, "The decision").
-  static constexpr double kMinCorroboratedPlaceShare = 0.15;
-  // Chosen on kitti-bev 00 frames 0-2999 (docs/verification.md, "The decision"): every correct
-  // claim of a full scan had an overlap of at least 0.88.
-  static constexpr double kDefaultVerifyMinOverlap = 0.5;
+  // 0.15 was the least that left no verified claim more than 20 m away on 00 frames 0-2999 as
+  // 40-degree views; counting every verified candidate (as the server answers), 02's 40- and
+  // 70-degree views kept 20 such queries, and 0.2 is part of the rule that leaves none.
+  static constexpr double kMinCorroboratedPlaceShare = 0.20;
+  // On kitti-bev 00 frames 0-2999 every correct claim of a full scan had an overlap of at
+  // least 0.88; 02's 270-degree views (which look at more than kPartialViewShare of the place)
+  // kept 4 verified places more than 20 m away at overlap 0.76-0.79. It was 0.5; maps keep the
+  // bound they were made with.
+  static constexpr double kDefaultVerifyMinOverlap = 0.8;
   // ... and overlap at least ambiguity plus this (chosen there as well: 0.03 was the least that
   // left no verified claim more than 20 m away on 40-, 70- and 120-degree views).
   static constexpr double kOverlapOverAmbiguity = 0.05;
   // ... for a partial view: one that looked at less than this share of the place's sampled
   // points (full KITTI scans look at 87-98 %, 120-degree views at about 40 %, 270-degree ones
-  // at about 70 %). Chosen on 00 frames 0-2999: 0.75 was the least that left no claim more
+  // at about 70-85 %). Chosen on 00 frames 0-2999: 0.75 was the least that left no claim more
   // than 20 m away on 120- to 270-degree views; 0.8 leaves a margin. Applied to every view, the
   // comparison cost 02's full scans 17 of their 198 right verifications; as a partial-view
   // rule, none.
   static constexpr double kPartialViewShare = 0.8;
+  // A partial view also needs fitness at least verify_min_fitness plus this, and overlap at
+  // least kPartialViewMinOverlap: a narrow view fits a similar street about as well as its own
+  // (docs/verification.md, "Partial views").
+  static constexpr double kPartialViewFitnessMargin = 0.05;
+  static constexpr double kPartialViewMinOverlap = 0.85;
+  // Across a query's candidates: a candidate is not verified when another one fits the query
+  // better by more than this and is too ambiguous (ambiguity above verify_max_ambiguity, rmse
+  // within its bound): the query lies on a stretch that many positions fit, and a lesser fit
+  // elsewhere on it is no evidence (on 02, a place 23 m along such a road was verified).
+  static constexpr double kAmbiguousBetterFitMargin = 0.05;
 };
 
 struct MapRecord {

@@ -24,6 +24,21 @@ std::string RejectionReason(const pointcloud::RegistrationResult& r, const MapSe
     why.push_back(absl::StrFormat("overlap %.2f < %.2f (of %d place points where the query looked)",
                                   r.overlap, s.verify_min_overlap, r.overlap_points));
   }
+  if (partial && r.fitness >= s.verify_min_fitness &&
+      r.fitness < s.verify_min_fitness + MapSettings::kPartialViewFitnessMargin) {
+    why.push_back(absl::StrFormat(
+        "a partial view (%d of %d place points where it looked): fitness %.2f < %.2f (a "
+        "narrow view fits a similar street almost as well as its own)",
+        r.overlap_points, sampled, r.fitness,
+        s.verify_min_fitness + MapSettings::kPartialViewFitnessMargin));
+  }
+  if (partial && r.overlap >= s.verify_min_overlap &&
+      r.overlap < MapSettings::kPartialViewMinOverlap) {
+    why.push_back(
+        absl::StrFormat("a partial view (%d of %d place points where it looked): "
+                        "overlap %.2f < %.2f",
+                        r.overlap_points, sampled, r.overlap, MapSettings::kPartialViewMinOverlap));
+  }
   if (partial && s.verify_max_ambiguity < MapSettings::kAmbiguityOff &&
       r.overlap >= s.verify_min_overlap &&
       r.overlap < r.ambiguity + MapSettings::kOverlapOverAmbiguity) {
@@ -42,6 +57,38 @@ std::string RejectionReason(const pointcloud::RegistrationResult& r, const MapSe
         explained, sampled, needed));
   }
   return absl::StrJoin(why, "; ");
+}
+
+std::vector<std::string> DecideCandidates(
+    const std::vector<const pointcloud::RegistrationResult*>& registered, const MapSettings& s) {
+  std::vector<std::string> reasons(registered.size());
+  // The best fit among the registered candidates too ambiguous to be trusted.
+  const pointcloud::RegistrationResult* ambiguous = nullptr;
+  int ambiguous_at = -1;
+  for (std::size_t i = 0; i < registered.size(); ++i) {
+    const pointcloud::RegistrationResult* r = registered[i];
+    if (r == nullptr) continue;
+    reasons[i] = RejectionReason(*r, s);
+    if (s.verify_max_ambiguity < MapSettings::kAmbiguityOff &&
+        r->ambiguity > s.verify_max_ambiguity && r->rmse <= s.verify_max_rmse &&
+        (ambiguous == nullptr || r->fitness > ambiguous->fitness)) {
+      ambiguous = r;
+      ambiguous_at = static_cast<int>(i);
+    }
+  }
+  if (ambiguous == nullptr) return reasons;
+  for (std::size_t i = 0; i < registered.size(); ++i) {
+    const pointcloud::RegistrationResult* r = registered[i];
+    if (r == nullptr || !reasons[i].empty() ||
+        r->fitness + MapSettings::kAmbiguousBetterFitMargin >= ambiguous->fitness)
+      continue;
+    reasons[i] = absl::StrFormat(
+        "the candidate ranked %d fits the query better (fitness %.2f against %.2f) but is "
+        "ambiguous (%.2f > %.2f): the query lies where many positions fit",
+        ambiguous_at + 1, ambiguous->fitness, r->fitness, ambiguous->ambiguity,
+        s.verify_max_ambiguity);
+  }
+  return reasons;
 }
 
 }  // namespace hitpr::server

@@ -5,6 +5,7 @@
 // store, no proto.
 
 #include <string>
+#include <vector>
 
 #include "pointcloud/registration.h"
 #include "server/types.h"
@@ -17,7 +18,9 @@ namespace hitpr::server {
 //   fitness >= verify_min_fitness, rmse <= verify_max_rmse, ambiguity <= verify_max_ambiguity,
 //   overlap >= verify_min_overlap,
 //   and, for a partial view (the query looked at less than kPartialViewShare of the place's
-//   sampled points) unless the ambiguity check is off (verify_max_ambiguity >= 10),
+//   sampled points), fitness >= verify_min_fitness + kPartialViewFitnessMargin and
+//   overlap >= kPartialViewMinOverlap (a narrow view fits a similar street almost as well as
+//   its own), and, unless the ambiguity check is off (verify_max_ambiguity >= 10),
 //   overlap >= ambiguity + kOverlapOverAmbiguity:
 //   the pose must explain more of what the place holds where the query looked than another
 //   position a few metres along explains of the query. A narrow or sparse view of a street
@@ -26,5 +29,14 @@ namespace hitpr::server {
 //   kMinCorroboratedPlaceShare of the place's sampled points: a view that corroborates a small
 //   part of a place (a 40-degree wedge, a few hundred points) cannot close a loop.
 std::string RejectionReason(const pointcloud::RegistrationResult& r, const MapSettings& s);
+
+// The decision on all of one query's registered candidates (nullptr: not registered), each
+// reason as RejectionReason gives it, empty: verified. Across candidates, one that passes on
+// its own is still rejected when another registered candidate fits the query better by more
+// than kAmbiguousBetterFitMargin with its rmse within bound and its ambiguity above
+// verify_max_ambiguity (unless the ambiguity check is off): the query lies on a stretch that
+// many positions fit, and a lesser fit on it is no evidence.
+std::vector<std::string> DecideCandidates(
+    const std::vector<const pointcloud::RegistrationResult*>& registered, const MapSettings& s);
 
 }  // namespace hitpr::server

@@ -447,33 +447,95 @@ TEST(VerificationTest, TheDecisionNamesEveryBoundItMisses) {
   r.fitness = 0.9;
   r.rmse = 0.2;
   r.ambiguity = 0.6;
-  r.overlap = 0.8;
-  r.overlap_points = 400;
-  r.place_points = 3000;  // sampled: 600; 15 % of them: 90
+  r.overlap = 0.9;
+  r.overlap_points = 400;  // a partial view: 400 of 600 sampled < 80 %
+  r.place_points = 3000;   // sampled: 600; 20 % of them: 120
   EXPECT_EQ(RejectionReason(r, s), "");
-  r.overlap = 0.64;  // below ambiguity + 0.05, on a partial view (400 of 600 < 70 %)
+  r.overlap = 0.82;  // above the map's 0.80, below a partial view's 0.85
   EXPECT_EQ(RejectionReason(r, s),
-            "a partial view (400 of 600 place points where it looked): overlap 0.64 < ambiguity "
-            "0.60 + 0.05 (another position fits the query about as well as this pose explains "
+            "a partial view (400 of 600 place points where it looked): overlap 0.82 < 0.85");
+  r.overlap_points = 500;  // 83 %: a full view, which needs the map's bound alone
+  EXPECT_EQ(RejectionReason(r, s), "");
+  r.overlap = 0.79;
+  EXPECT_EQ(RejectionReason(r, s),
+            "overlap 0.79 < 0.80 (of 500 place points where the query looked)");
+  r.overlap_points = 400;
+  r.overlap = 0.86;
+  r.ambiguity = 0.84;  // a partial view's overlap must beat its ambiguity by 0.05
+  EXPECT_EQ(RejectionReason(r, s),
+            "a partial view (400 of 600 place points where it looked): overlap 0.86 < ambiguity "
+            "0.84 + 0.05 (another position fits the query about as well as this pose explains "
             "the place)");
-  r.overlap_points = 500;  // 83 %: a full view, where the comparison does not apply
+  r.overlap_points = 500;  // not on a full view
   EXPECT_EQ(RejectionReason(r, s), "");
   r.overlap_points = 400;
   s.verify_max_ambiguity = MapSettings::kAmbiguityOff;  // that comparison goes with the check
   EXPECT_EQ(RejectionReason(r, s), "");
   s = MapSettings{};
-  r.overlap = 0.8;
-  r.overlap_points = 100;  // explains 80 of 600 sampled: a narrow view
+  r.ambiguity = 0.6;
+  r.fitness = 0.83;  // above the map's 0.80, below a partial view's 0.85
   EXPECT_EQ(RejectionReason(r, s),
-            "the query corroborates 80 of the place's 600 sampled points; at least 90 are needed "
-            "(too narrow or too sparse a view to close a loop)");
-  r.place_points = 200;  // a small place: 15 % of its 200 points is 30
+            "a partial view (400 of 600 place points where it looked): fitness 0.83 < 0.85 (a "
+            "narrow view fits a similar street almost as well as its own)");
+  r.overlap_points = 500;
+  EXPECT_EQ(RejectionReason(r, s), "");
+  r.fitness = 0.9;
+  r.overlap = 0.9;
+  r.overlap_points = 120;  // explains 108 of 600 sampled: a narrow view
+  EXPECT_EQ(RejectionReason(r, s),
+            "the query corroborates 108 of the place's 600 sampled points; at least 120 are "
+            "needed (too narrow or too sparse a view to close a loop)");
+  r.place_points = 200;  // a small place: 20 % of its 200 points is 40
   EXPECT_EQ(RejectionReason(r, s), "");
   r.fitness = 0.5;
   r.overlap = 0.3;
   EXPECT_EQ(RejectionReason(r, s),
-            "fitness 0.50 < 0.80; overlap 0.30 < 0.50 (of 100 place points where the query "
-            "looked)");
+            "fitness 0.50 < 0.80; overlap 0.30 < 0.80 (of 120 place points where the query "
+            "looked); the query corroborates 36 of the place's 200 sampled points; at least 40 "
+            "are needed (too narrow or too sparse a view to close a loop)");
+  MapSettings old;  // a map made with the bounds of before keeps them
+  old.verify_min_overlap = 0.5;
+  old.verify_min_fitness = 0.78;
+  r.fitness = 0.79;
+  r.overlap = 0.6;
+  r.overlap_points = 190;  // a full view of the small place: its bounds alone
+  EXPECT_EQ(RejectionReason(r, old), "");
+}
+
+// Across one query's candidates: a lesser fit is not verified where a better fit is ambiguous.
+TEST(VerificationTest, ALesserFitIsNotVerifiedWhereABetterFitIsAmbiguous) {
+  MapSettings s;
+  auto result = [](double fitness, double ambiguity, double rmse) {
+    pointcloud::RegistrationResult r;
+    r.fitness = fitness;
+    r.rmse = rmse;
+    r.ambiguity = ambiguity;
+    r.overlap = 0.95;
+    r.overlap_points = 560;  // full views
+    r.place_points = 4000;
+    return r;
+  };
+  const auto lesser = result(0.86, 0.80, 0.2);  // verified on its own
+  auto better = result(0.95, 0.95, 0.2);        // fits better, too ambiguous
+  const auto close = result(0.92, 0.60, 0.2);   // within 0.05 of the ambiguous fit
+  ASSERT_EQ(RejectionReason(lesser, s), "");
+  ASSERT_EQ(RejectionReason(close, s), "");
+  auto reasons = DecideCandidates({&lesser, nullptr, &better, &close}, s);
+  ASSERT_EQ(reasons.size(), 4u);
+  EXPECT_EQ(reasons[0],
+            "the candidate ranked 3 fits the query better (fitness 0.95 against 0.86) but is "
+            "ambiguous (0.95 > 0.92): the query lies where many positions fit");
+  EXPECT_EQ(reasons[1], "");  // not registered: nothing decided
+  EXPECT_EQ(reasons[2], RejectionReason(better, s));
+  EXPECT_EQ(reasons[3], "");  // no better fit by more than 0.05
+  // An ambiguous fit whose rmse is out of bounds is no fit; with the check off, nothing is
+  // ambiguous.
+  better.rmse = 0.4;
+  EXPECT_EQ(DecideCandidates({&lesser, &better}, s)[0], "");
+  better.rmse = 0.2;
+  s.verify_max_ambiguity = MapSettings::kAmbiguityOff;
+  EXPECT_EQ(DecideCandidates({&lesser, &better}, s)[0], "");
+  EXPECT_TRUE(DecideCandidates({}, s).empty());
 }
 
 TEST(PlaceCacheTest, EvictsTheLeastRecentlyUsedBeyondItsBytes) {
