@@ -76,26 +76,29 @@ struct MapSettings {
   // 40-degree views; counting every verified candidate (as the server answers), 02's 40- and
   // 70-degree views kept 20 such queries, and 0.2 is part of the rule that leaves none.
   static constexpr double kMinCorroboratedPlaceShare = 0.20;
-  // On kitti-bev 00 frames 0-2999 every correct claim of a full scan had an overlap of at
-  // least 0.88; 02's 270-degree views (which look at more than kPartialViewShare of the place)
-  // kept 4 verified places more than 20 m away at overlap 0.76-0.79. It was 0.5; maps keep the
-  // bound they were made with.
-  static constexpr double kDefaultVerifyMinOverlap = 0.8;
+  // Chosen on kitti-bev 00 frames 0-2999 (docs/verification.md, "The decision"): every correct
+  // claim of a full scan had an overlap of at least 0.88. A raw scan against a map of kitti-bev
+  // frames explains less (0.80-0.87 for the HDL-64 itself, 0.68-0.82 at 16 beams), so 0.5.
+  static constexpr double kDefaultVerifyMinOverlap = 0.5;
   // ... and overlap at least ambiguity plus this (chosen there as well: 0.03 was the least that
   // left no verified claim more than 20 m away on 40-, 70- and 120-degree views).
   static constexpr double kOverlapOverAmbiguity = 0.05;
+  // On every view, overlap at least ambiguity minus this (unless the ambiguity check is off):
+  // 02's 270-degree views, which look at more than kPartialViewShare of the place, kept 4
+  // verified places more than 20 m away at overlap 0.76-0.79 and ambiguity 0.90-0.92. 0 and
+  // 0.05 removed them too, at more cost; full scans' right claims sit at overlap 0.88-1.
+  static constexpr double kOverlapUnderAmbiguity = 0.10;
   // ... for a partial view: one that looked at less than this share of the place's sampled
   // points (full KITTI scans look at 87-98 %, 120-degree views at about 40 %, 270-degree ones
-  // at about 70-85 %). Chosen on 00 frames 0-2999: 0.75 was the least that left no claim more
+  // at about 70-86 %). Chosen on 00 frames 0-2999: 0.75 was the least that left no claim more
   // than 20 m away on 120- to 270-degree views; 0.8 leaves a margin. Applied to every view, the
   // comparison cost 02's full scans 17 of their 198 right verifications; as a partial-view
   // rule, none.
   static constexpr double kPartialViewShare = 0.8;
-  // A partial view also needs fitness at least verify_min_fitness plus this, and overlap at
-  // least kPartialViewMinOverlap: a narrow view fits a similar street about as well as its own
-  // (docs/verification.md, "Partial views").
-  static constexpr double kPartialViewFitnessMargin = 0.05;
-  static constexpr double kPartialViewMinOverlap = 0.85;
+  // A partial view's overlap over ambiguity is also taken on average over the candidates whose
+  // fitness is at least its own minus this, itself included: a view that fits several places
+  // about as well is no evidence for one of them (docs/verification.md, "Thresholds").
+  static constexpr double kPartialViewPeerFitness = 0.05;
   // Across a query's candidates: a candidate is not verified when another one fits the query
   // better by more than this and is too ambiguous (ambiguity above verify_max_ambiguity, rmse
   // within its bound): the query lies on a stretch that many positions fit, and a lesser fit

@@ -9,11 +9,23 @@
 
 namespace hitpr::server {
 
+namespace {
+
+int Sampled(const pointcloud::RegistrationResult& r) {
+  return std::min<int>(r.place_points, pointcloud::RegistrationResult::kOverlapSample);
+}
+
+// A partial view: the query looked at less of the place than kPartialViewShare of it.
+bool Partial(const pointcloud::RegistrationResult& r) {
+  return r.overlap_points < MapSettings::kPartialViewShare * Sampled(r);
+}
+
+}  // namespace
+
 std::string RejectionReason(const pointcloud::RegistrationResult& r, const MapSettings& s) {
   std::vector<std::string> why;
-  const int sampled = std::min<int>(r.place_points, pointcloud::RegistrationResult::kOverlapSample);
-  // A partial view: the query looked at less of the place than kPartialViewShare of it.
-  const bool partial = r.overlap_points < MapSettings::kPartialViewShare * sampled;
+  const int sampled = Sampled(r);
+  const bool partial = Partial(r);
   if (r.fitness < s.verify_min_fitness)
     why.push_back(absl::StrFormat("fitness %.2f < %.2f", r.fitness, s.verify_min_fitness));
   if (r.rmse > s.verify_max_rmse)
@@ -24,20 +36,13 @@ std::string RejectionReason(const pointcloud::RegistrationResult& r, const MapSe
     why.push_back(absl::StrFormat("overlap %.2f < %.2f (of %d place points where the query looked)",
                                   r.overlap, s.verify_min_overlap, r.overlap_points));
   }
-  if (partial && r.fitness >= s.verify_min_fitness &&
-      r.fitness < s.verify_min_fitness + MapSettings::kPartialViewFitnessMargin) {
+  if (!partial && s.verify_max_ambiguity < MapSettings::kAmbiguityOff &&
+      r.overlap >= s.verify_min_overlap && r.ambiguity <= s.verify_max_ambiguity &&
+      r.overlap < r.ambiguity - MapSettings::kOverlapUnderAmbiguity) {
     why.push_back(absl::StrFormat(
-        "a partial view (%d of %d place points where it looked): fitness %.2f < %.2f (a "
-        "narrow view fits a similar street almost as well as its own)",
-        r.overlap_points, sampled, r.fitness,
-        s.verify_min_fitness + MapSettings::kPartialViewFitnessMargin));
-  }
-  if (partial && r.overlap >= s.verify_min_overlap &&
-      r.overlap < MapSettings::kPartialViewMinOverlap) {
-    why.push_back(
-        absl::StrFormat("a partial view (%d of %d place points where it looked): "
-                        "overlap %.2f < %.2f",
-                        r.overlap_points, sampled, r.overlap, MapSettings::kPartialViewMinOverlap));
+        "overlap %.2f < ambiguity %.2f - %.2f (another position fits the query better than this "
+        "pose explains the place)",
+        r.overlap, r.ambiguity, MapSettings::kOverlapUnderAmbiguity));
   }
   if (partial && s.verify_max_ambiguity < MapSettings::kAmbiguityOff &&
       r.overlap >= s.verify_min_overlap &&
@@ -76,17 +81,39 @@ std::vector<std::string> DecideCandidates(
       ambiguous_at = static_cast<int>(i);
     }
   }
-  if (ambiguous == nullptr) return reasons;
+  if (s.verify_max_ambiguity >= MapSettings::kAmbiguityOff) return reasons;
   for (std::size_t i = 0; i < registered.size(); ++i) {
     const pointcloud::RegistrationResult* r = registered[i];
-    if (r == nullptr || !reasons[i].empty() ||
-        r->fitness + MapSettings::kAmbiguousBetterFitMargin >= ambiguous->fitness)
+    if (r == nullptr || !reasons[i].empty()) continue;
+    if (ambiguous != nullptr &&
+        r->fitness + MapSettings::kAmbiguousBetterFitMargin < ambiguous->fitness) {
+      reasons[i] = absl::StrFormat(
+          "the candidate ranked %d fits the query better (fitness %.2f against %.2f) but is "
+          "ambiguous (%.2f > %.2f): the query lies where many positions fit",
+          ambiguous_at + 1, ambiguous->fitness, r->fitness, ambiguous->ambiguity,
+          s.verify_max_ambiguity);
       continue;
-    reasons[i] = absl::StrFormat(
-        "the candidate ranked %d fits the query better (fitness %.2f against %.2f) but is "
-        "ambiguous (%.2f > %.2f): the query lies where many positions fit",
-        ambiguous_at + 1, ambiguous->fitness, r->fitness, ambiguous->ambiguity,
-        s.verify_max_ambiguity);
+    }
+    if (!Partial(*r)) continue;
+    // A partial view's overlap over ambiguity, on average over the candidates that fit it
+    // about as well (itself included).
+    double sum = 0;
+    int peers = 0;
+    for (const pointcloud::RegistrationResult* p : registered) {
+      if (p == nullptr || p->rmse > s.verify_max_rmse ||
+          p->fitness < r->fitness - MapSettings::kPartialViewPeerFitness)
+        continue;
+      sum += p->overlap - p->ambiguity;
+      ++peers;
+    }
+    if (sum / peers < MapSettings::kOverlapOverAmbiguity) {
+      reasons[i] = absl::StrFormat(
+          "a partial view: the %d candidates that fit it about as well (fitness within %.2f) "
+          "have overlap - ambiguity %.2f on average, < %.2f (the view fits several places "
+          "about as well)",
+          peers, MapSettings::kPartialViewPeerFitness, sum / peers,
+          MapSettings::kOverlapOverAmbiguity);
+    }
   }
   return reasons;
 }

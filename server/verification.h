@@ -16,11 +16,11 @@ namespace hitpr::server {
 // misses with its value, e.g. "fitness 0.61 < 0.80; overlap 0.20 < 0.60 (of 212 place points
 // where the query looked)"; empty: verified. A match is verified when
 //   fitness >= verify_min_fitness, rmse <= verify_max_rmse, ambiguity <= verify_max_ambiguity,
-//   overlap >= verify_min_overlap,
-//   and, for a partial view (the query looked at less than kPartialViewShare of the place's
-//   sampled points), fitness >= verify_min_fitness + kPartialViewFitnessMargin and
-//   overlap >= kPartialViewMinOverlap (a narrow view fits a similar street almost as well as
-//   its own), and, unless the ambiguity check is off (verify_max_ambiguity >= 10),
+//   overlap >= verify_min_overlap;
+//   for a full view, unless the ambiguity check is off (verify_max_ambiguity >= 10),
+//   overlap >= ambiguity - kOverlapUnderAmbiguity;
+//   for a partial view (the query looked at less than kPartialViewShare of the place's
+//   sampled points), unless the ambiguity check is off,
 //   overlap >= ambiguity + kOverlapOverAmbiguity:
 //   the pose must explain more of what the place holds where the query looked than another
 //   position a few metres along explains of the query. A narrow or sparse view of a street
@@ -35,7 +35,10 @@ std::string RejectionReason(const pointcloud::RegistrationResult& r, const MapSe
 // its own is still rejected when another registered candidate fits the query better by more
 // than kAmbiguousBetterFitMargin with its rmse within bound and its ambiguity above
 // verify_max_ambiguity (unless the ambiguity check is off): the query lies on a stretch that
-// many positions fit, and a lesser fit on it is no evidence.
+// many positions fit, and a lesser fit on it is no evidence. And a partial view that passes
+// is still rejected when, on average over the registered candidates whose fitness is at least
+// its own minus kPartialViewPeerFitness (itself included, rmse within bound), overlap -
+// ambiguity < kOverlapOverAmbiguity: the view fits several places about as well.
 std::vector<std::string> DecideCandidates(
     const std::vector<const pointcloud::RegistrationResult*>& registered, const MapSettings& s);
 

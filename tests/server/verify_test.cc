@@ -447,59 +447,44 @@ TEST(VerificationTest, TheDecisionNamesEveryBoundItMisses) {
   r.fitness = 0.9;
   r.rmse = 0.2;
   r.ambiguity = 0.6;
-  r.overlap = 0.9;
+  r.overlap = 0.8;
   r.overlap_points = 400;  // a partial view: 400 of 600 sampled < 80 %
   r.place_points = 3000;   // sampled: 600; 20 % of them: 120
   EXPECT_EQ(RejectionReason(r, s), "");
-  r.overlap = 0.82;  // above the map's 0.80, below a partial view's 0.85
+  r.overlap = 0.64;  // below ambiguity + 0.05, on a partial view
   EXPECT_EQ(RejectionReason(r, s),
-            "a partial view (400 of 600 place points where it looked): overlap 0.82 < 0.85");
-  r.overlap_points = 500;  // 83 %: a full view, which needs the map's bound alone
-  EXPECT_EQ(RejectionReason(r, s), "");
-  r.overlap = 0.79;
-  EXPECT_EQ(RejectionReason(r, s),
-            "overlap 0.79 < 0.80 (of 500 place points where the query looked)");
-  r.overlap_points = 400;
-  r.overlap = 0.86;
-  r.ambiguity = 0.84;  // a partial view's overlap must beat its ambiguity by 0.05
-  EXPECT_EQ(RejectionReason(r, s),
-            "a partial view (400 of 600 place points where it looked): overlap 0.86 < ambiguity "
-            "0.84 + 0.05 (another position fits the query about as well as this pose explains "
+            "a partial view (400 of 600 place points where it looked): overlap 0.64 < ambiguity "
+            "0.60 + 0.05 (another position fits the query about as well as this pose explains "
             "the place)");
-  r.overlap_points = 500;  // not on a full view
+  r.overlap_points = 500;  // 83 %: a full view, where overlap need only reach ambiguity - 0.1
+  EXPECT_EQ(RejectionReason(r, s), "");
+  r.ambiguity = 0.76;
+  EXPECT_EQ(RejectionReason(r, s),
+            "overlap 0.64 < ambiguity 0.76 - 0.10 (another position fits the query better than "
+            "this pose explains the place)");
+  s.verify_max_ambiguity = MapSettings::kAmbiguityOff;  // those comparisons go with the check
   EXPECT_EQ(RejectionReason(r, s), "");
   r.overlap_points = 400;
-  s.verify_max_ambiguity = MapSettings::kAmbiguityOff;  // that comparison goes with the check
   EXPECT_EQ(RejectionReason(r, s), "");
   s = MapSettings{};
   r.ambiguity = 0.6;
-  r.fitness = 0.83;  // above the map's 0.80, below a partial view's 0.85
+  r.overlap = 0.8;
+  r.overlap_points = 140;  // explains 112 of 600 sampled: a narrow view
   EXPECT_EQ(RejectionReason(r, s),
-            "a partial view (400 of 600 place points where it looked): fitness 0.83 < 0.85 (a "
-            "narrow view fits a similar street almost as well as its own)");
-  r.overlap_points = 500;
-  EXPECT_EQ(RejectionReason(r, s), "");
-  r.fitness = 0.9;
-  r.overlap = 0.9;
-  r.overlap_points = 120;  // explains 108 of 600 sampled: a narrow view
-  EXPECT_EQ(RejectionReason(r, s),
-            "the query corroborates 108 of the place's 600 sampled points; at least 120 are "
+            "the query corroborates 112 of the place's 600 sampled points; at least 120 are "
             "needed (too narrow or too sparse a view to close a loop)");
   r.place_points = 200;  // a small place: 20 % of its 200 points is 40
   EXPECT_EQ(RejectionReason(r, s), "");
   r.fitness = 0.5;
   r.overlap = 0.3;
   EXPECT_EQ(RejectionReason(r, s),
-            "fitness 0.50 < 0.80; overlap 0.30 < 0.80 (of 120 place points where the query "
-            "looked); the query corroborates 36 of the place's 200 sampled points; at least 40 "
+            "fitness 0.50 < 0.80; overlap 0.30 < 0.50 (of 140 place points where the query "
+            "looked)");
+  r.overlap = 0.25;  // 35 of the small place's 200: below its 40 as well
+  EXPECT_EQ(RejectionReason(r, s),
+            "fitness 0.50 < 0.80; overlap 0.25 < 0.50 (of 140 place points where the query "
+            "looked); the query corroborates 35 of the place's 200 sampled points; at least 40 "
             "are needed (too narrow or too sparse a view to close a loop)");
-  MapSettings old;  // a map made with the bounds of before keeps them
-  old.verify_min_overlap = 0.5;
-  old.verify_min_fitness = 0.78;
-  r.fitness = 0.79;
-  r.overlap = 0.6;
-  r.overlap_points = 190;  // a full view of the small place: its bounds alone
-  EXPECT_EQ(RejectionReason(r, old), "");
 }
 
 // Across one query's candidates: a lesser fit is not verified where a better fit is ambiguous.
@@ -536,6 +521,44 @@ TEST(VerificationTest, ALesserFitIsNotVerifiedWhereABetterFitIsAmbiguous) {
   s.verify_max_ambiguity = MapSettings::kAmbiguityOff;
   EXPECT_EQ(DecideCandidates({&lesser, &better}, s)[0], "");
   EXPECT_TRUE(DecideCandidates({}, s).empty());
+}
+
+// A partial view that passes on its own is not verified when the candidates that fit it about
+// as well explain their places no better, on average, than other positions fit the query.
+TEST(VerificationTest, APartialViewThatFitsSeveralPlacesAboutAsWellIsNotVerified) {
+  MapSettings s;
+  auto wedge = [](double fitness, double ambiguity, double overlap) {
+    pointcloud::RegistrationResult r;
+    r.fitness = fitness;
+    r.rmse = 0.25;
+    r.ambiguity = ambiguity;
+    r.overlap = overlap;
+    r.overlap_points = 180;  // of 600 sampled: a 70-degree view
+    r.place_points = 4000;
+    return r;
+  };
+  const auto passes = wedge(0.92, 0.72, 0.84);  // overlap - ambiguity 0.12
+  ASSERT_EQ(RejectionReason(passes, s), "");
+  const auto peer1 = wedge(0.93, 0.84, 0.78), peer2 = wedge(0.90, 0.86, 0.74);  // -0.06, -0.12
+  const auto weak = wedge(0.86, 0.40, 0.95);  // fits worse by more than 0.05: not a peer
+  auto reasons = DecideCandidates({&peer1, &passes, &peer2, &weak}, s);
+  EXPECT_EQ(reasons[1],
+            "a partial view: the 3 candidates that fit it about as well (fitness within 0.05) "
+            "have overlap - ambiguity -0.02 on average, < 0.05 (the view fits several places "
+            "about as well)");
+  EXPECT_EQ(reasons[3], "");  // its peers: all four, 0.55, -0.06, 0.12, -0.12, average 0.12
+  // Alone, or beside peers that explain their places, it is verified.
+  EXPECT_EQ(DecideCandidates({&passes, &weak}, s)[0], "");
+  const auto good_peer = wedge(0.91, 0.60, 0.85);
+  EXPECT_EQ(DecideCandidates({&passes, &good_peer, &peer1}, s)[0], "");
+  // A full view is judged on its own.
+  auto full = passes;
+  full.overlap_points = 560;
+  auto full_peer = peer1;
+  full_peer.overlap_points = 560;
+  EXPECT_EQ(DecideCandidates({&full, &full_peer}, s)[0], "");
+  s.verify_max_ambiguity = MapSettings::kAmbiguityOff;
+  EXPECT_EQ(DecideCandidates({&peer1, &passes, &peer2}, s)[1], "");
 }
 
 TEST(PlaceCacheTest, EvictsTheLeastRecentlyUsedBeyondItsBytes) {
