@@ -48,8 +48,9 @@ def number(pattern, text):
 
 
 csv = os.path.join(root, "out.csv")
+candidates_csv = os.path.join(root, "candidates.csv")
 for extra in ([], ["--rotate-queries", "3"]):
-    r = run("--csv", csv, *extra)
+    r = run("--csv", csv, "--candidates-csv", candidates_csv, *extra)
     print(r.stdout, r.stderr[-500:])
     assert r.returncode == 0, r.returncode
     out = r.stdout
@@ -71,6 +72,32 @@ for extra in ([], ["--rotate-queries", "3"]):
     assert number(r"verified loop closures .*yaw median ([\d.]+) deg", out) <= 1.0
     lines = open(csv).read().splitlines()
     assert lines[0].startswith("query,top1,top1_m,claim,") and len(lines) == 1 + 32, len(lines)
+    # One row per registered candidate, in the descriptor's order; the server's count (every
+    # verified candidate) read back from the rows, and each verified claim among them.
+    rows = [l.split(",") for l in open(candidates_csv).read().splitlines()]
+    head = rows[0]
+    assert head[:4] == ["query", "rank", "frame", "metres"] and head[-1] == "verified", head
+    col = {name: i for i, name in enumerate(head)}
+    by_query = {}
+    for row in rows[1:]:
+        by_query.setdefault(int(row[col["query"]]), []).append(row)
+    assert sorted(by_query) == list(range(10, 42)), sorted(by_query)
+    for q, cands in by_query.items():
+        assert [int(c[col["rank"]]) for c in cands] == list(range(len(cands))), q
+        assert len(cands) == min(10, q - 10 + 1), (q, len(cands))  # the database: frames <= q - 10
+    far = sum(any(c[col["verified"]] == "1" and float(c[col["metres"]]) > 20 for c in cands)
+              for cands in by_query.values())
+    right = sum(any(c[col["verified"]] == "1" and float(c[col["t_err"]]) < 2 and float(c[col["yaw_err_deg"]]) < 5
+                    for c in cands) for cands in by_query.values())
+    server = re.search(r"as the server answers \(every verified candidate\): (\d+) queries with a verified "
+                       r"candidate more than 20 m away \((\d+) candidates\); (\d+) queries with a right one", out)
+    assert server, out
+    assert (far, right) == (int(server.group(1)), int(server.group(3))), (far, right, server.group(0))
+    assert right >= 15, right
+    for line in lines[1:]:
+        f = line.split(",")
+        if f[9] == "1":  # a verified claim is a verified candidate of its query
+            assert any(c[col["frame"]] == f[3] and c[col["verified"]] == "1" for c in by_query[int(f[0])]), line
 
 # Another ground truth for the relative poses: the same poses as KITTI camera poses with a Tr
 # that is the identity gives the same figures; a Tr that moves the LiDAR 1 m forward of the
