@@ -74,13 +74,13 @@ std::vector<std::string> DecideCandidates(
     const pointcloud::RegistrationResult* r = registered[i];
     if (r == nullptr) continue;
     reasons[i] = RejectionReason(*r, s);
-    if (s.verify_max_ambiguity < MapSettings::kAmbiguityOff &&
-        r->ambiguity > s.verify_max_ambiguity && r->rmse <= s.verify_max_rmse &&
+    if (r->ambiguity > s.verify_max_ambiguity && r->rmse <= s.verify_max_rmse &&
         (ambiguous == nullptr || r->fitness > ambiguous->fitness)) {
       ambiguous = r;
       ambiguous_at = static_cast<int>(i);
     }
   }
+  // Both comparisons across candidates go with the ambiguity check.
   if (s.verify_max_ambiguity >= MapSettings::kAmbiguityOff) return reasons;
   for (std::size_t i = 0; i < registered.size(); ++i) {
     const pointcloud::RegistrationResult* r = registered[i];

@@ -115,7 +115,7 @@ assert moved.returncode == 0, moved.stderr
 assert "17 revisits within 10 m" in moved.stdout and number(r"recall@1 \(10 m\): ([\d.]+)", moved.stdout) == 100.0
 assert number(r"translation median ([\d.]+) m", moved.stdout) > 1.5, moved.stdout
 
-# Bad input: the flag or field named, nothing evaluated.
+# Bad input: the flag or field named (an output that cannot be written after the evaluation).
 short = npy(os.path.join(root, "short.npy"), [[0.0, 0.0]] * 5)
 for argv, text in (
     (["--dataset", f"pnv:{seq}", "--descriptors", descriptors], "without a metric scale"),
@@ -129,6 +129,8 @@ for argv, text in (
       "--truth-calib", os.path.join(root, "tr.txt"), "--truth-calib-key", "07 "], "times.txt"),
     (["--dataset", f"kitti:{seq}", "--descriptors", descriptors, "--truth-poses", os.path.join(seq, "poses.txt"),
       "--truth-calib", os.path.join(root, "tr.txt"), "--truth-calib-key", "09 "], "no line starts with '09 '"),
+    (["--dataset", f"kitti:{seq}", "--descriptors", descriptors, "--exclude", "10", "--candidates-csv",
+      os.path.join(root, "missing", "c.csv")], "--candidates-csv " + os.path.join(root, "missing", "c.csv")),
 ):
     bad = subprocess.run([verify_bin] + argv, capture_output=True, text=True)
     assert bad.returncode != 0 and text in bad.stderr, (argv, bad.stderr)
