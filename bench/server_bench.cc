@@ -45,8 +45,9 @@
 //       / p99 of single queries (a stored place's descriptor plus noise) with their top-1 against
 //       exact search, the time from a restart to the map answering, a re-embedding's switch
 //       (the index built again beside the serving one: its time and resident peak, queries
-//       answered meanwhile), and snapshot and restore times. One size per run, so that the
-//       peak is that size's.
+//       answered meanwhile, and the longest a write waited; --switch-retrains: trained anew
+//       first, from the stored descriptors, as a re-embedding does from its staged ones), and
+//       snapshot and restore times. One size per run, so that the peak is that size's.
 // Medians over the repeats; everything runs in one process, side by side.
 
 #include <faiss/IndexFlat.h>
@@ -726,16 +727,10 @@ int Scale(const std::string& checkpoint, int places, const std::string& npy, int
   // serves (RebuildMap runs the switch's own LoadMap), with queries going on from another
   // thread; the peak is the process's high-water mark over the switch alone (reset through
   // /proc/self/clear_refs).
-  // --switch-retrains: the kept training and lists removed first, so that the switch trains the
-  // index and searches every place's list again, as a re-embedding to another model does (no
-  // training is kept for a model the map has never been served with).
-  if (switch_retrains) {
-    std::error_code ec;
-    for (const auto& e : std::filesystem::directory_iterator(root + "/a/index", ec)) {
-      if (e.path().extension() == ".training" || e.path().extension() == ".lists")
-        std::filesystem::remove(e.path(), ec);
-    }
-  }
+  // --switch-retrains: trained anew, as a re-embedding to another model is (no training is
+  // kept for a model the map has never been served with): RebuildMap's retrain makes the
+  // training and every place's list from the stored descriptors while the map takes writes,
+  // as the job does from its staged ones (MapIndex::Prepare), then switches.
   const bool peak_reset = [] {
     std::FILE* f = std::fopen("/proc/self/clear_refs", "w");
     if (f == nullptr) return false;
@@ -753,11 +748,30 @@ int Scale(const std::string& checkpoint, int places, const std::string& npy, int
       (m.ok() && !m->empty() ? during_ok : during_failed)++;
     }
   });
+  // And a writer: a place by descriptor every 100 ms; its longest wait is how long the switch
+  // held the map's writers off.
+  std::vector<double> write_waits;
+  int written = 0;
+  std::thread writer([&] {
+    for (int i = 0; switching.load(); ++i) {
+      PlaceInput p;
+      p.descriptor = descriptor(i, 0.1f, 7);
+      p.session = "w";
+      const auto t0 = Clock::now();
+      auto r = (*again)->AddPlaces("m", {std::move(p)}, Clock::now() + std::chrono::minutes(30));
+      write_waits.push_back(Ms(t0, Clock::now()));
+      written += r.ok() && (*r)[0].status.ok();
+      std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    }
+  });
   const auto t_switch = Clock::now();
-  auto rebuilt = (*again)->RebuildMap("m", false);
+  auto rebuilt = (*again)->RebuildMap("m", false, /*retrain=*/switch_retrains);
   const double switch_s = Ms(t_switch, Clock::now()) / 1e3;
   switching = false;
   asker.join();
+  writer.join();
+  const double longest_write_s =
+      write_waits.empty() ? 0 : *std::max_element(write_waits.begin(), write_waits.end()) / 1e3;
   const auto [rss_switched, hwm_switch] = ResidentMiB();
   if (!rebuilt.ok()) std::fprintf(stderr, "switch: %s\n", rebuilt.status().ToString().c_str());
   double snap_s = 0, restore_s = 0;
@@ -806,12 +820,15 @@ int Scale(const std::string& checkpoint, int places, const std::string& npy, int
   std::printf(
       "  a re-embedding's switch (the index built again beside the serving one%s): %.1f s%s; "
       "resident peak %.0f MiB (%s), %.2fx the restarted map's %.0f MiB; then %.0f MiB; %d "
-      "queries answered meanwhile (p50 %.2f ms, p99 %.2f ms), %d failed\n",
-      switch_retrains ? ", trained anew" : ", with the kept training", switch_s,
-      rebuilt.ok() ? "" : " (failed)", hwm_switch,
+      "queries answered meanwhile (p50 %.2f ms, p99 %.2f ms), %d failed; %d places written "
+      "meanwhile, the longest write waited %.1f s\n",
+      switch_retrains ? ", trained anew first from the stored descriptors"
+                      : ", with the kept training",
+      switch_s, rebuilt.ok() ? "" : " (failed)", hwm_switch,
       peak_reset ? "over the switch alone" : "the process's, clear_refs refused",
       rss_restarted > 0 ? hwm_switch / rss_restarted : 0.0, rss_restarted, rss_switched,
-      during_ok.load(), Median(lat_during), Pct(lat_during, 0.99), during_failed.load());
+      during_ok.load(), Median(lat_during), Pct(lat_during, 0.99), during_failed.load(), written,
+      longest_write_s);
   if (!skip_snapshot) {
     std::printf("  snapshot %.1f s (%.2f GiB), restore %.1f s\n", snap_s, snap_bytes / 1073741824.0,
                 restore_s);
@@ -1160,8 +1177,8 @@ int main(int argc, char** argv) {
                   "no snapshot and restore (they need twice the store's disk again)");
   bool switch_retrains = false;
   scale->add_flag("--switch-retrains", switch_retrains,
-                  "the re-embedding's switch trains the index again (as one to another model "
-                  "does) instead of using the kept training");
+                  "the re-embedding's switch is trained anew first (as one to another model "
+                  "is), from the stored descriptors, instead of using the kept training");
   int nlist = 4000, nprobe = 16;
   auto* scan = app.add_subcommand("ivf-scan", "FAISS's IVF search against the project's scan");
   scan->add_option("--descriptors", descriptors, "real descriptors (.npy [N, D] float32)");

@@ -239,7 +239,8 @@ std::string MapCore::LoadedModels() const {
 }
 
 absl::StatusOr<std::shared_ptr<MapEntry>> MapCore::LoadMap(const MapRecord& m, bool drop_invalid,
-                                                           uint64_t* dropped, bool beside_serving) {
+                                                           uint64_t* dropped, bool beside_serving,
+                                                           const MapIndex::Prepared* prepared) {
   const auto t0 = std::chrono::steady_clock::now();
   // One scan of the store, added to the index in blocks (so that no full copy of the map's
   // descriptors is ever held beside the index); the ANN structure is built once at the end.
@@ -266,7 +267,20 @@ absl::StatusOr<std::shared_ptr<MapEntry>> MapCore::LoadMap(const MapRecord& m, b
       return;
     }
     index = std::move(*made);
-    LoadKeptTraining(*index, m.name, model->extractor().model_version());
+    // A training made ahead replaces the kept one (an empty one: the index trains anew).
+    if (!prepared) {
+      LoadKeptTraining(*index, m.name, model->extractor().model_version());
+    } else if (!prepared->training.empty()) {
+      if (auto s = index->UseTraining(prepared->training); !s.ok()) {
+        spdlog::warn("map {}: the index training made ahead: {}; the index trains", Quoted(m.name),
+                     std::string(s.message()));
+      } else if (!prepared->lists.empty()) {
+        if (auto l = index->UseListAssignments(prepared->lists); !l.ok()) {
+          spdlog::warn("map {}: the lists made ahead: {}; they are searched", Quoted(m.name),
+                       std::string(l.message()));
+        }
+      }
+    }
     index->BeginBulkAdd(expected, beside_serving);
   };
   auto flush = [&]() {
@@ -518,15 +532,60 @@ void MapCore::WriteKept(const std::string& path, const std::string& kind, const 
   if (ec) spdlog::warn("map {}: {}: {}", Quoted(entry.record.name), path, ec.message());
 }
 
-absl::StatusOr<uint64_t> MapCore::RebuildMap(const std::string& name, bool drop_invalid) {
+std::optional<MapIndex::Prepared> MapCore::PrepareIndex(const MapRecord& m, int dim, std::size_t n,
+                                                        const MapIndex::RowScan& scan,
+                                                        const std::string& why) const {
+  const auto t0 = std::chrono::steady_clock::now();
+  auto prepared = MapIndex::Prepare(dim, m.settings, n, scan);
+  const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  if (!prepared.ok()) {
+    spdlog::warn(
+        "map {}: the new index's training for {} could not be made ahead ({}); its "
+        "switch trains it",
+        Quoted(m.name), why, std::string(prepared.status().message()));
+    return std::nullopt;
+  }
+  if (!prepared->training.empty()) {
+    spdlog::info("map {}: the new index's training for {} made ahead from {} places in {:.1f} s",
+                 Quoted(m.name), why, n, secs);
+  }
+  return std::move(*prepared);
+}
+
+absl::StatusOr<uint64_t> MapCore::RebuildMap(const std::string& name, bool drop_invalid,
+                                             bool retrain) {
   HITPR_ASSIGN_OR_RETURN(std::shared_ptr<MapEntry> old, FindMapEvenUnavailable(name));
   uint64_t dropped = 0;
   std::shared_ptr<MapEntry> entry;
+  // With `retrain`: the new training from the stored descriptors, while the map still takes
+  // writes (the rows a page at a time, so that the store is not held).
+  std::optional<MapIndex::Prepared> prepared;
+  const IndexType type = old->record.settings.index_type;
+  if (retrain && old->model && (type == IndexType::kIvf || type == IndexType::kAuto)) {
+    const int dim = old->model->extractor().dim();
+    auto scan = [&](const MapIndex::RowVisitor& visit) -> absl::Status {
+      uint64_t after = 0;
+      for (;;) {
+        HITPR_ASSIGN_OR_RETURN(auto rows, store_->ListPlaces(name, after, 1024, false, false));
+        if (rows.empty()) return absl::OkStatus();
+        for (const PlaceRecord& p : rows) {
+          if (p.descriptor.size() == static_cast<std::size_t>(dim))
+            visit(p.id, p.descriptor.data());
+        }
+        after = rows.back().id;
+      }
+    };
+    HITPR_ASSIGN_OR_RETURN(uint64_t n, store_->CountPlaces(name));
+    prepared = PrepareIndex(old->record, dim, n, scan, "a rebuild");
+    // Without it, the switch trains anew too: the kept training is not used.
+    if (!prepared) prepared.emplace();
+  }
   {
     // Writers to this map are excluded while its index is rebuilt from the store.
     std::unique_lock write(old->write_mu);
-    HITPR_ASSIGN_OR_RETURN(entry, LoadMap(old->record, drop_invalid, &dropped,
-                                          /*beside_serving=*/true));
+    HITPR_ASSIGN_OR_RETURN(entry,
+                           LoadMap(old->record, drop_invalid, &dropped,
+                                   /*beside_serving=*/true, prepared ? &*prepared : nullptr));
     HITPR_RETURN_IF_ERROR(registry_.Update(name, [&](MapRegistry::Entry& slot) {
       if (slot != old) {
         return absl::AbortedError(

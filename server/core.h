@@ -136,8 +136,13 @@ class MapCore {
   absl::StatusOr<uint64_t> DeleteMap(const std::string& name, uint64_t* sequence = nullptr);
   // Rebuilds a map's index from the store (admin): the way back for a map loaded as
   // unavailable. With drop_invalid, places whose stored descriptors cannot be indexed
-  // (non-finite) are deleted first; returns how many were.
-  absl::StatusOr<uint64_t> RebuildMap(const std::string& name, bool drop_invalid);
+  // (non-finite) are deleted first; returns how many were. With `retrain`, an IVF map's index
+  // is trained anew (instead of from its kept training) from the stored descriptors before
+  // the map's writers are held off, so that the switch itself trains nothing, as a
+  // re-embedding's does; where that training cannot be made (the map changed meanwhile, an
+  // invalid row) the switch trains.
+  absl::StatusOr<uint64_t> RebuildMap(const std::string& name, bool drop_invalid,
+                                      bool retrain = false);
 
   // Adds one group of places: descriptors for all of them go through the batcher together,
   // then one transaction stores them (durable when this returns), then the index. Per-place
@@ -237,9 +242,18 @@ class MapCore {
   // `beside_serving`: another index of the map serves meanwhile (a rebuild, a re-embedding's
   // switch): the new one is staged (MapIndex::BeginBulkAdd), and SwitchTo materialises it
   // once the registry holds it and the old entry is let go.
+  // `prepared` (PrepareIndex): the training and lists the new index takes instead of the
+  // kept ones.
   absl::StatusOr<std::shared_ptr<MapEntry>> LoadMap(const MapRecord& record, bool drop_invalid,
                                                     uint64_t* dropped = nullptr,
-                                                    bool beside_serving = false);
+                                                    bool beside_serving = false,
+                                                    const MapIndex::Prepared* prepared = nullptr);
+  // A new index's training and lists made ahead of its switch (MapIndex::Prepare) from the n
+  // rows of `scan`, timed and logged; nullopt (the switch then trains, as before) where it
+  // cannot be made, with the reason logged.
+  std::optional<MapIndex::Prepared> PrepareIndex(const MapRecord& record, int dim, std::size_t n,
+                                                 const MapIndex::RowScan& scan,
+                                                 const std::string& why) const;
   // After a staged LoadMap's entry replaced `old` in the registry: lets `old` go (the caller's
   // reference; its index is freed once the queries holding it end), then reads the new
   // index's lists back and keeps its training.

@@ -66,6 +66,125 @@ bool Unfiltered(const QueryFilter& f) {
          !f.max_timestamp;
 }
 
+// IVF types: the size from which the ANN structure exists.
+std::size_t IvfMinPlacesFor(const MapSettings& settings) {
+  return settings.index_type == IndexType::kAuto ? kAutoIvfAt : 1024;
+}
+
+// The untrained IVF structure a build makes for n rows: nlist from n unless the settings name
+// it, 8-bit scalar-quantised codes, PCA first where the settings ask. `ivf` receives its IVF
+// part (owned by the returned index).
+std::unique_ptr<faiss::Index> NewIvfStructure(int dim, const MapSettings& settings, idx_t n,
+                                              faiss::IndexIVFScalarQuantizer** ivf) {
+  const int nlist =
+      settings.ivf_nlist > 0
+          ? settings.ivf_nlist
+          : std::clamp(static_cast<int>(4 * std::sqrt(static_cast<double>(n))), 16, 65536);
+  const int d = settings.pca_dim > 0 ? settings.pca_dim : dim;
+  auto* quantizer = new faiss::IndexFlatIP(d);
+  // 8-bit scalar-quantised codes (a quarter of a float copy); the candidates are re-ranked
+  // with the exact copy's floats (Search), so the order returned is exact.
+  *ivf = new faiss::IndexIVFScalarQuantizer(quantizer, d, nlist, faiss::ScalarQuantizer::QT_8bit,
+                                            faiss::METRIC_INNER_PRODUCT);
+  (*ivf)->own_fields = true;
+  std::unique_ptr<faiss::Index> owned(*ivf);
+  if (settings.pca_dim > 0) {
+    auto* pca = new faiss::PCAMatrix(dim, settings.pca_dim);
+    auto* pre = new faiss::IndexPreTransform(pca, owned.release());
+    pre->own_fields = true;
+    owned.reset(pre);
+  }
+  return owned;
+}
+
+// How many of n rows a build trains on: at most 64 points per list (FAISS's own guidance tops
+// out at 256), and at most 512 MB of them unless that leaves fewer than 39 per list (where
+// FAISS's k-means warns): at 1 M places of 1,624-d, 156,000 rows (1 GB) for 4,000 lists. The
+// rows are spread evenly over the map, not its first ones: row i * n / train_n, i < train_n.
+idx_t IvfTrainRows(idx_t n, std::size_t nlist, int dim) {
+  const std::size_t row = static_cast<std::size_t>(dim) * sizeof(float);
+  const idx_t cap = std::max<idx_t>(static_cast<idx_t>(nlist) * 39,
+                                    static_cast<idx_t>((std::size_t{512} << 20) / row));
+  return std::min<idx_t>({n, static_cast<idx_t>(nlist) * 64, cap});
+}
+
+// Trains the structure NewIvfStructure made on train_n rows of the map's descriptors.
+void TrainIvfStructure(faiss::Index& owned, faiss::IndexIVFScalarQuantizer& ivf,
+                       const MapSettings& settings, idx_t train_n, const float* sample) {
+  if (settings.pca_dim > 0) {
+    owned.train(train_n, sample);
+    return;
+  }
+  // What IndexIVF::train does, without the copies of the sample its quantiser's training
+  // makes (ivf_scan.h, TrainIvfResidualByBlocks): 1.3 GB at a million places, on top of the
+  // serving index during a re-embedding's switch.
+  ivf.train_q1(static_cast<std::size_t>(train_n), sample, false, ivf.metric_type);
+  TrainIvfResidualByBlocks(ivf, train_n, sample);
+  ivf.is_trained = true;
+}
+
+// The header of the training bytes (MapIndex::TrainingBytes): magic, the size it was trained
+// at, when, the descriptor size and the PCA size; then FAISS's own serialisation of the index
+// without its lists.
+constexpr char kTrainingMagic[4] = {'H', 'P', 'T', '1'};
+struct TrainingHeader {
+  char magic[4];
+  uint32_t dim, pca_dim;
+  uint64_t trained_at;
+  double built_at;
+};
+
+// `outer` must hold no entries (its lists empty). Empty on a FAISS failure.
+std::string SerializeTraining(const faiss::Index* outer, int dim, int pca_dim,
+                              std::size_t trained_at, double built_at) {
+  try {
+    faiss::VectorIOWriter w;
+    faiss::write_index(outer, &w);
+    TrainingHeader h{};
+    std::memcpy(h.magic, kTrainingMagic, 4);
+    h.dim = static_cast<uint32_t>(dim);
+    h.pca_dim = static_cast<uint32_t>(pca_dim);
+    h.trained_at = trained_at;
+    h.built_at = built_at;
+    std::string out(sizeof(h), '\0');
+    std::memcpy(out.data(), &h, sizeof(h));
+    out.append(reinterpret_cast<const char*>(w.data.data()), w.data.size());
+    return out;
+  } catch (const std::exception&) {
+    return "";
+  }
+}
+
+// The header of the list assignments (MapIndex::ListAssignmentBytes): magic, the training they
+// belong to (trained_at, built_at), the pair count; then (uint64 id, uint32 list) pairs sorted
+// by id.
+constexpr char kListsMagic[4] = {'H', 'P', 'L', '1'};
+struct ListsHeader {
+  char magic[4];
+  uint32_t reserved;
+  uint64_t trained_at;
+  double built_at;
+  uint64_t count;
+};
+
+std::string SerializeLists(const std::vector<std::pair<uint64_t, uint32_t>>& sorted,
+                           std::size_t trained_at, double built_at) {
+  ListsHeader h{};
+  std::memcpy(h.magic, kListsMagic, 4);
+  h.trained_at = trained_at;
+  h.built_at = built_at;
+  h.count = sorted.size();
+  std::string out(sizeof(h) + 12 * sorted.size(), '\0');
+  std::memcpy(out.data(), &h, sizeof(h));
+  char* at = out.data() + sizeof(h);
+  for (const auto& [id, list] : sorted) {
+    std::memcpy(at, &id, 8);
+    std::memcpy(at + 8, &list, 4);
+    at += 12;
+  }
+  return out;
+}
+
 }  // namespace
 
 // The exact copy of a map's descriptors, by position: in memory (a flat FAISS index), or in a
@@ -304,9 +423,7 @@ struct MapIndex::Impl {
   static std::size_t MetaBytes(const IndexedMeta& m) { return 96 + m.session.capacity(); }
 
   // IVF types: the size from which the ANN structure exists.
-  std::size_t IvfMinPlaces() const {
-    return settings.index_type == IndexType::kAuto ? kAutoIvfAt : 1024;
-  }
+  std::size_t IvfMinPlaces() const { return IvfMinPlacesFor(settings); }
 
   bool Passes(uint64_t id, const QueryFilter& f) const {
     if (tombstones.count(id)) return false;
@@ -401,47 +518,24 @@ struct MapIndex::Impl {
       built_at = NowSeconds();
     } else if (IvfFamily(settings.index_type)) {
       if (static_cast<std::size_t>(n) < IvfMinPlaces()) return;  // exact until there is enough data
-      const int nlist =
-          settings.ivf_nlist > 0
-              ? settings.ivf_nlist
-              : std::clamp(static_cast<int>(4 * std::sqrt(static_cast<double>(n))), 16, 65536);
       const int d = settings.pca_dim > 0 ? settings.pca_dim : dim;
-      // The training kept across a restart (no k-means again), or a new one.
+      // The training kept across a restart or made ahead (no k-means again), or a new one.
       const bool reuse = kept_training && static_cast<std::size_t>(n) < 4 * kept_trained_at;
-      faiss::Index* inner = nullptr;
       faiss::IndexIVFScalarQuantizer* ivf = nullptr;
+      std::unique_ptr<faiss::Index> owned;
       if (reuse) {
-        inner = kept_training.release();
+        owned = std::move(kept_training);
         ivf = dynamic_cast<faiss::IndexIVFScalarQuantizer*>(
-            settings.pca_dim > 0 ? dynamic_cast<faiss::IndexPreTransform*>(inner)->index : inner);
+            settings.pca_dim > 0 ? dynamic_cast<faiss::IndexPreTransform*>(owned.get())->index
+                                 : owned.get());
       } else {
         kept_training.reset();
-        auto* quantizer = new faiss::IndexFlatIP(d);
-        // 8-bit scalar-quantised codes (a quarter of a float copy); the candidates are
-        // re-ranked with the exact copy's floats (Search), so the order returned is exact.
-        ivf = new faiss::IndexIVFScalarQuantizer(
-            quantizer, d, nlist, faiss::ScalarQuantizer::QT_8bit, faiss::METRIC_INNER_PRODUCT);
-        ivf->own_fields = true;
-        inner = ivf;
-        if (settings.pca_dim > 0) {
-          auto* pca = new faiss::PCAMatrix(dim, settings.pca_dim);
-          auto* pre = new faiss::IndexPreTransform(pca, ivf);
-          pre->own_fields = true;
-          inner = pre;
-        }
+        owned = NewIvfStructure(dim, settings, n, &ivf);
       }
-      std::unique_ptr<faiss::Index> owned(inner);
       ivf->nprobe = std::max(settings.index_type == IndexType::kAuto ? AutoMinNprobe(dim) : 1,
                              settings.ivf_nprobe);
-      const std::size_t row = static_cast<std::size_t>(dim) * sizeof(float);
       if (!reuse) {
-        // Train on at most 64 points per list (FAISS's own guidance tops out at 256), and on
-        // at most 512 MB of them unless that leaves fewer than 39 per list (where FAISS's
-        // k-means warns): at 1 M places of 1,624-d, 156,000 rows (1 GB) for 4,000 lists. The
-        // rows are spread evenly over the map, not its first ones.
-        const idx_t cap = std::max<idx_t>(static_cast<idx_t>(nlist) * 39,
-                                          static_cast<idx_t>((std::size_t{512} << 20) / row));
-        const idx_t train_n = std::min<idx_t>({n, static_cast<idx_t>(nlist) * 64, cap});
+        const idx_t train_n = IvfTrainRows(n, ivf->nlist, dim);
         std::vector<float> sample(static_cast<std::size_t>(train_n) * dim);
         if (train_n == n) {
           exact->ReconstructRange(0, n, sample.data());
@@ -449,16 +543,7 @@ struct MapIndex::Impl {
           for (idx_t i = 0; i < train_n; ++i)
             exact->ReconstructRange(i * n / train_n, 1, sample.data() + i * dim);
         }
-        if (settings.pca_dim > 0) {
-          owned->train(train_n, sample.data());
-        } else {
-          // What IndexIVF::train does, without the copies of the sample its quantiser's
-          // training makes (ivf_scan.h, TrainIvfResidualByBlocks): 1.3 GB at a million places,
-          // on top of the serving index during a re-embedding's switch.
-          ivf->train_q1(static_cast<std::size_t>(train_n), sample.data(), false, ivf->metric_type);
-          TrainIvfResidualByBlocks(*ivf, train_n, sample.data());
-          ivf->is_trained = true;
-        }
+        TrainIvfStructure(*owned, *ivf, settings, train_n, sample.data());
       }
       // The place ids go into the inverted lists themselves (IVF takes ids natively). Not an
       // IndexIDMap2 around it: that maps positions to ids, and an IVF removal does not shift
@@ -960,18 +1045,6 @@ std::string MapIndex::TakeTrainingError() {
   return std::exchange(impl_->training_error, std::string());
 }
 
-namespace {
-// The header of MapIndex::TrainingBytes: magic, the size it was trained at, when, the
-// descriptor size and the PCA size; then FAISS's own serialisation of the empty index.
-constexpr char kTrainingMagic[4] = {'H', 'P', 'T', '1'};
-struct TrainingHeader {
-  char magic[4];
-  uint32_t dim, pca_dim;
-  uint64_t trained_at;
-  double built_at;
-};
-}  // namespace
-
 std::string MapIndex::TrainingBytes() const {
   // Exclusive: the index is written with empty lists in place of its own for a moment (a copy
   // of the index without them costs nothing; a clone copied every code first, 1.6 GB at a
@@ -997,22 +1070,8 @@ std::string MapIndex::TrainingBytes() const {
   ivf->invlists = &empty_lists;  // the centroids and quantiser ranges stay; the lists go
   ivf->ntotal = 0;
   if (pre) pre->ntotal = 0;
-  try {
-    faiss::VectorIOWriter w;
-    faiss::write_index(outer, &w);
-    TrainingHeader h{};
-    std::memcpy(h.magic, kTrainingMagic, 4);
-    h.dim = static_cast<uint32_t>(impl_->dim);
-    h.pca_dim = static_cast<uint32_t>(impl_->settings.pca_dim);
-    h.trained_at = impl_->trained_at;
-    h.built_at = impl_->built_at;
-    std::string out(sizeof(h), '\0');
-    std::memcpy(out.data(), &h, sizeof(h));
-    out.append(reinterpret_cast<const char*>(w.data.data()), w.data.size());
-    return out;
-  } catch (const std::exception&) {
-    return "";
-  }
+  return SerializeTraining(outer, impl_->dim, impl_->settings.pca_dim, impl_->trained_at,
+                           impl_->built_at);
 }
 
 absl::Status MapIndex::UseTraining(const std::string& bytes) {
@@ -1057,19 +1116,6 @@ absl::Status MapIndex::UseTraining(const std::string& bytes) {
   return absl::OkStatus();
 }
 
-namespace {
-// The header of MapIndex::ListAssignmentBytes: magic, the training it belongs to (trained_at,
-// built_at), the pair count; then (uint64 id, uint32 list) pairs sorted by id.
-constexpr char kListsMagic[4] = {'H', 'P', 'L', '1'};
-struct ListsHeader {
-  char magic[4];
-  uint32_t reserved;
-  uint64_t trained_at;
-  double built_at;
-  uint64_t count;
-};
-}  // namespace
-
 std::string MapIndex::ListAssignmentBytes() const {
   std::shared_lock lock(impl_->mu);
   if (!impl_->ann || !IvfFamily(impl_->settings.index_type) || impl_->settings.pca_dim > 0)
@@ -1085,20 +1131,7 @@ std::string MapIndex::ListAssignmentBytes() const {
       pairs.emplace_back(static_cast<uint64_t>(ids[k]), static_cast<uint32_t>(l));
   }
   std::sort(pairs.begin(), pairs.end());
-  ListsHeader h{};
-  std::memcpy(h.magic, kListsMagic, 4);
-  h.trained_at = impl_->trained_at;
-  h.built_at = impl_->built_at;
-  h.count = pairs.size();
-  std::string out(sizeof(h) + 12 * pairs.size(), '\0');
-  std::memcpy(out.data(), &h, sizeof(h));
-  char* at = out.data() + sizeof(h);
-  for (const auto& [id, list] : pairs) {
-    std::memcpy(at, &id, 8);
-    std::memcpy(at + 8, &list, 4);
-    at += 12;
-  }
-  return out;
+  return SerializeLists(pairs, impl_->trained_at, impl_->built_at);
 }
 
 absl::Status MapIndex::UseListAssignments(const std::string& bytes) {
@@ -1139,6 +1172,79 @@ absl::Status MapIndex::UseListAssignments(const std::string& bytes) {
   }
   impl_->kept_lists = std::move(lists);
   return absl::OkStatus();
+}
+
+absl::StatusOr<MapIndex::Prepared> MapIndex::Prepare(int dim, const MapSettings& settings,
+                                                     std::size_t n, const RowScan& scan) {
+  Prepared out;
+  if (!IvfFamily(settings.index_type) || n < IvfMinPlacesFor(settings)) return out;
+  const idx_t rows = static_cast<idx_t>(n);
+  try {
+    faiss::IndexIVFScalarQuantizer* ivf = nullptr;
+    std::unique_ptr<faiss::Index> owned = NewIvfStructure(dim, settings, rows, &ivf);
+    ivf->nprobe = std::max(settings.index_type == IndexType::kAuto ? AutoMinNprobe(dim) : 1,
+                           settings.ivf_nprobe);
+    {
+      // The rows a build samples (IvfTrainRows): row i * n / train_n.
+      const idx_t train_n = IvfTrainRows(rows, ivf->nlist, dim);
+      std::vector<float> sample(static_cast<std::size_t>(train_n) * dim);
+      idx_t seen = 0, taken = 0;
+      if (absl::Status s = scan([&](uint64_t, const float* row) {
+            if (taken < train_n && seen == taken * rows / train_n) {
+              std::copy_n(row, dim, sample.data() + static_cast<std::size_t>(taken) * dim);
+              ++taken;
+            }
+            ++seen;
+          });
+          !s.ok()) {
+        return s;
+      }
+      // Rows added since n was counted come after the sampled ones; where rows went (places
+      // deleted meanwhile), the training is made on those sampled, if enough are left.
+      if (taken < static_cast<idx_t>(ivf->nlist)) {
+        return absl::FailedPreconditionError(
+            absl::StrCat("the rows went while the index training was made: ", seen, " read, ", n,
+                         " expected, too few for ", ivf->nlist, " lists"));
+      }
+      TrainIvfStructure(*owned, *ivf, settings, taken, sample.data());
+    }
+    const double built_at = NowSeconds();
+    out.training = SerializeTraining(owned.get(), dim, settings.pca_dim, n, built_at);
+    if (out.training.empty()) {
+      return absl::InternalError("the index training made ahead could not be written");
+    }
+    if (settings.pca_dim > 0) return out;  // lists are kept without PCA only
+    // Each row's list: the centroid search a build would make, a block at a time.
+    constexpr std::size_t kBlock = 16384;
+    std::vector<std::pair<uint64_t, uint32_t>> pairs;
+    pairs.reserve(n);
+    const std::size_t block_rows = std::min(kBlock, n);
+    std::vector<float> block(block_rows * static_cast<std::size_t>(dim));
+    std::vector<uint64_t> ids;
+    std::vector<idx_t> lists;
+    auto flush = [&] {
+      const idx_t m = static_cast<idx_t>(ids.size());
+      lists.resize(ids.size());
+      if (m > 0) ivf->quantizer->assign(m, block.data(), lists.data());
+      for (std::size_t i = 0; i < ids.size(); ++i)
+        pairs.emplace_back(ids[i], static_cast<uint32_t>(lists[i]));
+      ids.clear();
+    };
+    if (absl::Status s = scan([&](uint64_t id, const float* row) {
+          std::copy_n(row, dim, block.data() + ids.size() * dim);
+          ids.push_back(id);
+          if (ids.size() == block_rows) flush();
+        });
+        !s.ok()) {
+      return s;
+    }
+    flush();
+    std::sort(pairs.begin(), pairs.end());
+    out.lists = SerializeLists(pairs, n, built_at);
+    return out;
+  } catch (const std::exception& e) {
+    return absl::InternalError(absl::StrCat("making the index training ahead: ", e.what()));
+  }
 }
 
 std::vector<uint64_t> MapIndex::Ids() const {

@@ -17,6 +17,7 @@
 // lock, mutations an exclusive one. FAISS types stop here (pimpl).
 
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <string>
 #include <utility>
@@ -110,6 +111,26 @@ class MapIndex {
   // are gone are ignored. InvalidArgument (nothing kept) for bytes of another training.
   std::string ListAssignmentBytes() const;
   absl::Status UseListAssignments(const std::string& bytes);
+
+  // A training made ahead of a build, from the rows the build will hold, so that the build
+  // trains nothing: a re-embedding trains its new index from its staged descriptors while the
+  // map serves, instead of in its switch with the map's writers held off. `training` is what
+  // a build of these `n` rows of `dim` would train (the same rows sampled, the same
+  // k-means), as TrainingBytes; `lists`, without PCA, each row's list under it, as
+  // ListAssignmentBytes. Hand them to UseTraining and UseListAssignments of the index the
+  // rows then go into. `scan(visit)` calls visit(id, row) for every row, in the order the
+  // build adds them (a load from the store: id order); it is called twice, and an error it
+  // returns is returned. The map may change meanwhile: rows after the first n are not sampled
+  // (their lists are made); where fewer than n come, the training is made on the rows sampled
+  // (FailedPrecondition when fewer than its lists). Both empty where these settings build no
+  // trained structure at n rows (flat, hnsw, IVF below its size).
+  struct Prepared {
+    std::string training, lists;
+  };
+  using RowVisitor = std::function<void(uint64_t id, const float* row)>;
+  using RowScan = std::function<absl::Status(const RowVisitor& visit)>;
+  static absl::StatusOr<Prepared> Prepare(int dim, const MapSettings& settings, std::size_t n,
+                                          const RowScan& scan);
 
  private:
   struct Impl;

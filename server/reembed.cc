@@ -12,6 +12,7 @@
 
 #include <algorithm>
 #include <future>
+#include <optional>
 #include <thread>
 
 #include "absl/strings/str_cat.h"
@@ -218,7 +219,37 @@ absl::Status MapCore::RunReembed(const JobRecord& job) {
       }
     }
   }
-  // 2. The rest with the map's writers held off, then the switch: one store transaction,
+  // 2. The new index's training and lists from the staged descriptors, while the map still
+  // serves and takes new places: its switch then trains nothing with the writers held off
+  // (at a million places, the k-means and a centroid search for every place took 409 s
+  // there). Places staged after this are searched at the switch.
+  std::optional<MapIndex::Prepared> prepared;
+  const IndexType type = entry->record.settings.index_type;
+  if (type == IndexType::kIvf || type == IndexType::kAuto) {
+    const int dim = model->extractor().dim();
+    auto scan = [&](const MapIndex::RowVisitor& visit) -> absl::Status {
+      uint64_t after = 0;
+      for (;;) {
+        if (jobs_->stopping()) return absl::CancelledError("server stopping");
+        HITPR_ASSIGN_OR_RETURN(auto rows, store_->jobs()->ListStaged(job, after, 1024));
+        if (rows.empty()) return absl::OkStatus();
+        for (const auto& [id, descriptor] : rows) {
+          if (descriptor.size() != static_cast<std::size_t>(dim)) {
+            return absl::FailedPreconditionError(
+                absl::StrCat("place ", id, "'s staged descriptor has ", descriptor.size(),
+                             " values, not ", dim));
+          }
+          visit(id, descriptor.data());
+        }
+        after = rows.back().first;
+      }
+    };
+    HITPR_ASSIGN_OR_RETURN(uint64_t staged, store_->jobs()->CountStaged(job));
+    prepared = PrepareIndex(entry->record, dim, staged, scan,
+                            absl::StrCat("job ", job.id, "'s model ", Quoted(job.model_version)));
+    if (jobs_->stopping()) return absl::OkStatus();
+  }
+  // 3. The rest with the map's writers held off, then the switch: one store transaction,
   // then the new index (queries use the old one until the swap).
   std::unique_lock write(entry->write_mu);
   if (entry->retired) {
@@ -231,7 +262,8 @@ absl::Status MapCore::RunReembed(const JobRecord& job) {
     HITPR_RETURN_IF_ERROR(stage(rows));
   }
   HITPR_ASSIGN_OR_RETURN(uint64_t n, store_->jobs()->CompleteReembed(job, UnixNow()));
-  auto fresh = LoadMap(entry->record, /*drop_invalid=*/false, nullptr, /*beside_serving=*/true);
+  auto fresh = LoadMap(entry->record, /*drop_invalid=*/false, nullptr, /*beside_serving=*/true,
+                       prepared ? &*prepared : nullptr);
   if (!fresh.ok()) {
     // The store holds the new descriptors: the map waits for a RebuildMap or the next start.
     auto bad = std::make_shared<MapEntry>();

@@ -136,6 +136,11 @@ class JobStore {
       const JobRecord& job, const std::vector<std::pair<uint64_t, std::vector<float>>>& rows,
       uint64_t done) = 0;
   virtual absl::StatusOr<uint64_t> LastStagedId(uint64_t job) = 0;
+  // What a job has staged, in id order: up to `limit` rows after `after_id`; and how many
+  // rows (a re-embedding trains its new index from them before its switch).
+  virtual absl::StatusOr<std::vector<std::pair<uint64_t, std::vector<float>>>> ListStaged(
+      const JobRecord& job, uint64_t after_id, int limit) = 0;
+  virtual absl::StatusOr<uint64_t> CountStaged(const JobRecord& job) = 0;
   virtual absl::StatusOr<uint64_t> CompleteReembed(const JobRecord& job, double now) = 0;
 };
 

@@ -1117,6 +1117,39 @@ absl::StatusOr<uint64_t> SqliteStore::LastStagedId(uint64_t job) {
   return static_cast<uint64_t>(s.Int(0));
 }
 
+absl::StatusOr<std::vector<std::pair<uint64_t, std::vector<float>>>> SqliteStore::ListStaged(
+    const JobRecord& job, uint64_t after_id, int limit) {
+  std::lock_guard<std::mutex> lock(mu_);
+  Stmt s(db_,
+         "SELECT id, descriptor FROM staged WHERE map = ? AND job = ? AND id > ? ORDER BY id "
+         "LIMIT ?");
+  HITPR_RETURN_IF_ERROR(s.status());
+  s.Bind(1, job.map);
+  s.Bind(2, static_cast<int64_t>(job.id));
+  s.Bind(3, static_cast<int64_t>(std::min<uint64_t>(after_id, INT64_MAX)));
+  s.Bind(4, static_cast<int64_t>(limit));
+  std::vector<std::pair<uint64_t, std::vector<float>>> out;
+  int rc;
+  while ((rc = s.Step()) == SQLITE_ROW) {
+    const std::string blob = s.Blob(1);
+    std::vector<float> v(blob.size() / sizeof(float));
+    std::memcpy(v.data(), blob.data(), v.size() * sizeof(float));
+    out.emplace_back(static_cast<uint64_t>(s.Int(0)), std::move(v));
+  }
+  if (rc != SQLITE_DONE) return SqlError(db_, "list staged descriptors");
+  return out;
+}
+
+absl::StatusOr<uint64_t> SqliteStore::CountStaged(const JobRecord& job) {
+  std::lock_guard<std::mutex> lock(mu_);
+  Stmt s(db_, "SELECT COUNT(*) FROM staged WHERE map = ? AND job = ?");
+  HITPR_RETURN_IF_ERROR(s.status());
+  s.Bind(1, job.map);
+  s.Bind(2, static_cast<int64_t>(job.id));
+  if (s.Step() != SQLITE_ROW) return SqlError(db_, "count staged descriptors");
+  return static_cast<uint64_t>(s.Int(0));
+}
+
 absl::Status SqliteStore::StageDescriptors(
     const JobRecord& job, const std::vector<std::pair<uint64_t, std::vector<float>>>& rows,
     uint64_t done) {

@@ -63,6 +63,9 @@ class SqliteStore final : public Store, public SnapshotStore, public JobStore {
                                 const std::vector<std::pair<uint64_t, std::vector<float>>>& rows,
                                 uint64_t done) override;
   absl::StatusOr<uint64_t> LastStagedId(uint64_t job) override;
+  absl::StatusOr<std::vector<std::pair<uint64_t, std::vector<float>>>> ListStaged(
+      const JobRecord& job, uint64_t after_id, int limit) override;
+  absl::StatusOr<uint64_t> CountStaged(const JobRecord& job) override;
   absl::StatusOr<uint64_t> CompleteReembed(const JobRecord& job, double now) override;
 
  private:

@@ -476,6 +476,112 @@ TEST(IndexTest, KeptListAssignmentsBuildTheSameIndexWithoutSearchingTheCentroids
   EXPECT_FALSE((*bare)->UseListAssignments(far).ok());
 }
 
+// MapIndex::Prepare: the training a re-embedding makes from its staged rows before its switch
+// is the one a build of those rows makes (every row sampled, or every n / train_n-th), with
+// PCA and without; with its lists, an index loaded from the rows answers as the built one and
+// searches no centroid; a scan that changes, fails, or settings with nothing to train.
+TEST(IndexTest, ATrainingMadeAheadIsTheTrainingABuildOfTheSameRowsMakes) {
+  Fixture f;
+  auto queries = RandomUnit(40, f.d, 12);
+  auto answers = [&](MapIndex& index) {
+    std::vector<std::vector<std::pair<uint64_t, float>>> out;
+    for (int q = 0; q < 40; ++q) out.push_back(*index.Search(&queries[q * f.d], 10, {}));
+    return out;
+  };
+  int scans = 0;
+  auto rows = [&](int n) {
+    return [&, n](const MapIndex::RowVisitor& visit) {
+      ++scans;
+      for (int i = 0; i < n; ++i) visit(f.ids[i], &f.base[static_cast<std::size_t>(i) * f.d]);
+      return absl::OkStatus();
+    };
+  };
+  // The headers' bytes but their build time (TrainingBytes: 24-31; lists: 16-23).
+  auto without = [](std::string bytes, std::size_t at) {
+    return bytes.size() < at + 8 ? bytes : bytes.erase(at, 8);
+  };
+  for (int pca : {0, 16}) {
+    // nlist 16: 1,024 of the 2,000 rows sampled; 0: about 4 sqrt(n) lists, every row.
+    for (int nlist : {16, 0}) {
+      SCOPED_TRACE(::testing::Message() << "pca " << pca << " nlist " << nlist);
+      MapSettings s;
+      s.index_type = IndexType::kIvf;
+      s.ivf_nprobe = 2;  // few lists probed: another training would answer differently
+      s.ivf_nlist = nlist;
+      s.pca_dim = pca;
+      auto built = MapIndex::Create(f.d, s);
+      ASSERT_TRUE(built.ok());
+      (*built)->BeginBulkAdd(f.ids.size());
+      ASSERT_TRUE((*built)->Add(f.ids, f.base.data(), f.meta).ok());
+      (*built)->EndBulkAdd();
+      const std::string training = (*built)->TrainingBytes();
+      ASSERT_FALSE(training.empty());
+      scans = 0;
+      auto prepared = MapIndex::Prepare(f.d, s, f.ids.size(), rows(f.n));
+      ASSERT_TRUE(prepared.ok()) << prepared.status();
+      EXPECT_EQ(scans, pca ? 1 : 2);  // the sample, then (without PCA) each row's list
+      EXPECT_EQ(without(prepared->training, 24), without(training, 24));
+      if (pca) {
+        EXPECT_EQ(prepared->lists, "");
+      } else {
+        EXPECT_EQ(without(prepared->lists, 16), without((*built)->ListAssignmentBytes(), 16));
+      }
+      // Loaded with it: the built index's answers, under the prepared training.
+      auto loaded = MapIndex::Create(f.d, s);
+      ASSERT_TRUE((*loaded)->UseTraining(prepared->training).ok());
+      if (!pca) {
+        ASSERT_TRUE((*loaded)->UseListAssignments(prepared->lists).ok());
+      }
+      (*loaded)->BeginBulkAdd(f.ids.size());
+      ASSERT_TRUE((*loaded)->Add(f.ids, f.base.data(), f.meta).ok());
+      (*loaded)->EndBulkAdd();
+      EXPECT_EQ(answers(**loaded), answers(**built));
+      EXPECT_EQ((*loaded)->TrainingBytes(), prepared->training);  // not trained again
+      EXPECT_NE((*loaded)->trained_at(), (*built)->trained_at());
+    }
+  }
+  MapSettings s;
+  s.index_type = IndexType::kIvf;
+  s.ivf_nlist = 16;
+  // The map grew meanwhile (rows 1,501-2,000 added after 1,500 were counted): the training of
+  // the 1,500 it was made for, and a list for every row.
+  auto first = MapIndex::Create(f.d, s);
+  const std::vector<uint64_t> ids1500(f.ids.begin(), f.ids.begin() + 1500);
+  const std::vector<IndexedMeta> meta1500(f.meta.begin(), f.meta.begin() + 1500);
+  (*first)->BeginBulkAdd(1500);
+  ASSERT_TRUE((*first)->Add(ids1500, f.base.data(), meta1500).ok());
+  (*first)->EndBulkAdd();
+  auto grew = MapIndex::Prepare(f.d, s, 1500, rows(f.n));
+  ASSERT_TRUE(grew.ok()) << grew.status();
+  EXPECT_EQ(without(grew->training, 24), without((*first)->TrainingBytes(), 24));
+  EXPECT_EQ(grew->lists.size(), 32 + 12 * f.ids.size());
+  // Rows went (places deleted meanwhile): trained on those sampled while they cover its lists.
+  auto shrank = MapIndex::Prepare(f.d, s, f.ids.size(), rows(1000));
+  ASSERT_TRUE(shrank.ok()) << shrank.status();
+  EXPECT_FALSE(shrank->training.empty());
+  EXPECT_EQ(shrank->lists.size(), 32 + 12 * 1000);
+  auto gone = MapIndex::Prepare(f.d, s, f.ids.size(), rows(20));
+  EXPECT_EQ(gone.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_THAT(std::string(gone.status().message()),
+              ::testing::HasSubstr("20 read, 2000 expected, too few for 16 lists"));
+  // The scan's own error is the answer.
+  auto failing = MapIndex::Prepare(f.d, s, f.ids.size(), [](const MapIndex::RowVisitor&) {
+    return absl::CancelledError("server stopping");
+  });
+  EXPECT_EQ(failing.status().code(), absl::StatusCode::kCancelled);
+  // Nothing to train: below IVF's size, or another index type; the rows are not read.
+  scans = 0;
+  auto small = MapIndex::Prepare(f.d, s, 1000, rows(1000));
+  ASSERT_TRUE(small.ok());
+  EXPECT_TRUE(small->training.empty() && small->lists.empty());
+  MapSettings flat;
+  flat.index_type = IndexType::kFlat;
+  auto none = MapIndex::Prepare(f.d, flat, f.ids.size(), rows(f.n));
+  ASSERT_TRUE(none.ok());
+  EXPECT_TRUE(none->training.empty());
+  EXPECT_EQ(scans, 0);
+}
+
 TEST(IndexTest, IvfAndHnswRecallAgainstExact) {
   Fixture f;
   for (IndexType type : {IndexType::kIvf, IndexType::kHnsw}) {

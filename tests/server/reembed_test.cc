@@ -166,6 +166,78 @@ TEST(ReembedTest, AReembeddedMapAnswersLikeAFreshIngestWithTheNewModel) {
   ExpectSameAnswers(**core, "m", *fresh, "m", 45);
 }
 
+// An IVF map: the job trains the new index from its staged descriptors before its switch
+// (MapIndex::Prepare), so the index it switches to was trained before the job's one store
+// transaction (its finished_at), not in the switch with the writers held off; the map then
+// answers as a fresh ingest with the new model (every list probed: the answers are exact),
+// also after a restart. A rebuild that retrains trains anew, a plain one keeps the training.
+TEST(ReembedTest, AnIvfMapsNewIndexIsTrainedBeforeItsSwitch) {
+  const std::string dir = hitpr::testing::TempDir("reembed_ivf");
+  const std::string b = VersionOf(2);
+  MapSettings ivf;
+  ivf.index_type = IndexType::kIvf;
+  ivf.ivf_nlist = 8;
+  ivf.ivf_nprobe = 8;
+  constexpr uint64_t kPlaces = 1100;  // IVF from 1,024 places
+  auto ingest = [&](MapCore& core) {
+    ASSERT_TRUE(core.CreateMap("m", ivf).ok());
+    for (uint64_t from = 0; from < kPlaces; from += 100) {
+      std::vector<PlaceInput> group;
+      for (uint64_t i = from; i < from + 100; ++i) {
+        PlaceInput p;
+        p.cloud = CloudInput{testing::ModelInput(5000 + i), false};
+        p.session = "s";
+        p.timestamp = static_cast<double>(i);
+        group.push_back(std::move(p));
+      }
+      auto r = core.AddPlaces("m", std::move(group), Later());
+      ASSERT_TRUE(r.ok()) << r.status();
+      for (const AddResult& a : *r) ASSERT_TRUE(a.status.ok()) << a.status;
+    }
+  };
+  auto stats = [](MapCore& core) {
+    for (const MapStats& m : core.Stats().maps) {
+      if (m.name == "m") return m;
+    }
+    return MapStats{};
+  };
+  auto core = MapCore::Create(Options(dir + "/one", 1, {2}));
+  ASSERT_TRUE(core.ok()) << core.status();
+  ingest(**core);
+  ASSERT_EQ(stats(**core).search, "ivf");
+  auto job = (*core)->ReembedMap("m", b);
+  ASSERT_TRUE(job.ok()) << job.status();
+  const JobInfo done = WaitDone(**core, job->record.id);
+  ASSERT_EQ(done.record.state, JobState::kDone) << done.record.error;
+  const MapStats after = stats(**core);
+  EXPECT_EQ(after.search, "ivf");
+  EXPECT_GT(after.index_trained_at, job->record.created_at);
+  EXPECT_LT(after.index_trained_at, done.record.finished_at);  // trained before the switch
+  EXPECT_TRUE((*core)->CheckConsistency().ok());
+
+  auto fresh = MapCore::Create(Options(dir + "/two", 2));
+  ASSERT_TRUE(fresh.ok()) << fresh.status();
+  ingest(**fresh);
+  ExpectSameAnswers(**core, "m", **fresh, "m", kPlaces);
+
+  // A rebuild keeps the training; one that retrains makes a new one, before the switch.
+  ASSERT_TRUE((*core)->RebuildMap("m", false).ok());
+  EXPECT_EQ(stats(**core).index_trained_at, after.index_trained_at);
+  ASSERT_TRUE((*core)->RebuildMap("m", false, /*retrain=*/true).ok());
+  const MapStats retrained = stats(**core);
+  EXPECT_GT(retrained.index_trained_at, after.index_trained_at);
+  EXPECT_EQ(retrained.search, "ivf");
+  ExpectSameAnswers(**core, "m", **fresh, "m", kPlaces);
+
+  // After a restart: the new model's training kept, the same answers.
+  core->reset();
+  core = MapCore::Create(Options(dir + "/one", 1, {2}));
+  ASSERT_TRUE(core.ok()) << core.status();
+  EXPECT_EQ(*(*core)->MapModelVersion("m"), b);
+  EXPECT_EQ(stats(**core).index_trained_at, retrained.index_trained_at);
+  ExpectSameAnswers(**core, "m", **fresh, "m", kPlaces);
+}
+
 TEST(ReembedTest, TheMapServesAndTakesPlacesDuringTheJob) {
   const std::string dir = hitpr::testing::TempDir("reembed_live");
   const std::string a = VersionOf(1), b = VersionOf(2);
