@@ -185,6 +185,38 @@ std::string SerializeLists(const std::vector<std::pair<uint64_t, uint32_t>>& sor
   return out;
 }
 
+// Adds rows to an IVF structure (after its PCA, where there is one) as add_with_ids does, but
+// a full list grows by an eighth of its entries (at least 8) instead of doubling: a load or a
+// rebuild leaves every list at its exact size, and the first write to each would double it,
+// up to as much again as every code (1.6 GB at a million places of the 1,624-d descriptor).
+void AddToIvf(faiss::Index& ann, idx_t n, const float* x, const idx_t* ids) {
+  auto* pre = dynamic_cast<faiss::IndexPreTransform*>(&ann);
+  auto* ivf = dynamic_cast<faiss::IndexIVF*>(pre ? pre->index : &ann);
+  auto* array = ivf ? dynamic_cast<faiss::ArrayInvertedLists*>(ivf->invlists) : nullptr;
+  if (array == nullptr || n <= 0) {
+    ann.add_with_ids(n, x, ids);
+    return;
+  }
+  const float* xt = pre ? pre->apply_chain(n, x) : x;
+  std::unique_ptr<const float[]> transformed(xt != x ? xt : nullptr);
+  std::vector<idx_t> lists(static_cast<std::size_t>(n));
+  ivf->quantizer->assign(n, xt, lists.data());
+  std::unordered_map<idx_t, std::size_t> more;
+  for (idx_t l : lists) {
+    if (l >= 0) ++more[l];
+  }
+  for (const auto& [l, k] : more) {
+    std::vector<idx_t>& list_ids = array->ids[static_cast<std::size_t>(l)];
+    const std::size_t need = list_ids.size() + k;
+    if (need <= list_ids.capacity()) continue;
+    const std::size_t room = need + std::max<std::size_t>(8, list_ids.size() / 8);
+    list_ids.reserve(room);
+    array->codes[static_cast<std::size_t>(l)].reserve(room * array->code_size);
+  }
+  ivf->add_core(n, xt, ids, lists.data());
+  if (pre) pre->ntotal = ivf->ntotal;
+}
+
 }  // namespace
 
 // The exact copy of a map's descriptors, by position: in memory (a flat FAISS index), or in a
@@ -813,7 +845,7 @@ absl::Status MapIndex::Add(const std::vector<uint64_t>& ids_in, const float* vec
       impl_->RebuildAnnOrFallBack();
     } else if (impl_->ann) {
       try {
-        impl_->ann->add_with_ids(static_cast<idx_t>(ids.size()), vectors, fid.data());
+        AddToIvf(*impl_->ann, static_cast<idx_t>(ids.size()), vectors, fid.data());
       } catch (const std::exception&) {
         impl_->RebuildAnnOrFallBack();
       }
@@ -1023,11 +1055,18 @@ std::size_t MapIndex::memory_bytes() const {
   // structure.
   std::size_t bytes = impl_->exact->memory_bytes() + impl_->meta_bytes;
   bytes += impl_->tombstones.size() * 32;
-  if (impl_->ann) {
-    bytes += static_cast<std::size_t>(impl_->ann->ntotal) * impl_->ann_bytes_per_vector +
-             impl_->ann_fixed_bytes;
+  if (!impl_->ann) return bytes;
+  // IVF lists: what they hold room for (their growth slack too), not only their entries.
+  auto* pre = dynamic_cast<const faiss::IndexPreTransform*>(impl_->ann.get());
+  auto* ivf = dynamic_cast<const faiss::IndexIVF*>(pre ? pre->index : impl_->ann.get());
+  auto* array = ivf ? dynamic_cast<const faiss::ArrayInvertedLists*>(ivf->invlists) : nullptr;
+  if (array) {
+    for (std::size_t l = 0; l < array->nlist; ++l)
+      bytes += array->ids[l].capacity() * sizeof(idx_t) + array->codes[l].capacity();
+    return bytes + impl_->ann_fixed_bytes;
   }
-  return bytes;
+  return bytes + static_cast<std::size_t>(impl_->ann->ntotal) * impl_->ann_bytes_per_vector +
+         impl_->ann_fixed_bytes;
 }
 
 double MapIndex::trained_at() const {

@@ -582,6 +582,50 @@ TEST(IndexTest, ATrainingMadeAheadIsTheTrainingABuildOfTheSameRowsMakes) {
   EXPECT_EQ(scans, 0);
 }
 
+// After a load every IVF list is at its exact size; a write to a full list grows it by an
+// eighth (at least 8 entries), not double: writes to every list of a loaded map add about an
+// eighth of the lists' bytes (doubling would add all of them). memory_bytes counts what the
+// lists hold room for. The places written are found (every list probed: exact answers).
+TEST(IndexTest, AWriteToAFullIvfListGrowsItByAnEighthNotTwofold) {
+  Fixture f;
+  const int loaded = 1800;
+  for (int pca : {0, 16}) {
+    SCOPED_TRACE(::testing::Message() << "pca " << pca);
+    MapSettings s;
+    s.index_type = IndexType::kIvf;
+    s.ivf_nlist = 8;  // about 225 entries a list
+    s.ivf_nprobe = 8;
+    s.pca_dim = pca;
+    auto index = MapIndex::Create(f.d, s);
+    ASSERT_TRUE(index.ok());
+    const std::vector<uint64_t> ids(f.ids.begin(), f.ids.begin() + loaded);
+    const std::vector<IndexedMeta> meta(f.meta.begin(), f.meta.begin() + loaded);
+    (*index)->BeginBulkAdd(loaded);
+    ASSERT_TRUE((*index)->Add(ids, f.base.data(), meta).ok());
+    (*index)->EndBulkAdd();
+    const std::size_t before = (*index)->memory_bytes();
+    // A list entry: its 8-bit code (one byte a dimension after PCA) and its id.
+    const std::size_t entry = static_cast<std::size_t>(pca ? pca : f.d) + 8;
+    for (int i = loaded; i < f.n; ++i) {
+      ASSERT_TRUE(
+          (*index)->Add({f.ids[i]}, &f.base[static_cast<std::size_t>(i) * f.d], {f.meta[i]}).ok());
+    }
+    // The exact copy and the metadata grow by their rows; the lists by what they make room for.
+    const std::size_t exact_and_meta = static_cast<std::size_t>(f.n - loaded) * (f.d * 4 + 48 + 96);
+    const std::size_t lists_now = (*index)->memory_bytes() - before - exact_and_meta;
+    const std::size_t written = static_cast<std::size_t>(f.n - loaded) * entry;
+    const std::size_t lists_loaded = static_cast<std::size_t>(loaded) * entry;
+    EXPECT_GE(lists_now + 64 * entry, written);
+    EXPECT_LE(lists_now, written + lists_loaded / 8 + 8 * 8 * entry) << "lists grew twofold?";
+    for (int i = loaded; i < f.n; i += 37) {
+      auto hit = (*index)->Search(&f.base[static_cast<std::size_t>(i) * f.d], 1, {});
+      ASSERT_TRUE(hit.ok());
+      ASSERT_EQ(hit->size(), 1u);
+      EXPECT_EQ((*hit)[0].first, f.ids[i]);
+    }
+  }
+}
+
 TEST(IndexTest, IvfAndHnswRecallAgainstExact) {
   Fixture f;
   for (IndexType type : {IndexType::kIvf, IndexType::kHnsw}) {
