@@ -17,6 +17,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <atomic>
 #include <cerrno>
 #include <chrono>
 #include <cmath>
@@ -185,10 +186,18 @@ std::string SerializeLists(const std::vector<std::pair<uint64_t, uint32_t>>& sor
   return out;
 }
 
+// The bytes of IVF list buffers let go by growth since the last malloc_trim (AddToIvf).
+std::atomic<std::size_t> released_list_bytes{0};
+constexpr std::size_t kTrimAfterReleased = std::size_t{64} << 20;
+
 // Adds rows to an IVF structure (after its PCA, where there is one) as add_with_ids does, but
 // a full list grows by an eighth of its entries (at least 8) instead of doubling: a load or a
 // rebuild leaves every list at its exact size, and the first write to each would double it,
 // up to as much again as every code (1.6 GB at a million places of the 1,624-d descriptor).
+// The buffers a growth lets go (hundreds of KB each at a million places) stay in glibc's
+// arenas as holes the next, larger buffer does not fit: with writes going on, a million-place
+// map's resident memory grew by about 1 MB a write (1.2 GB over a re-embedding's switch).
+// Every 64 MB of them, malloc_trim gives their pages back.
 void AddToIvf(faiss::Index& ann, idx_t n, const float* x, const idx_t* ids) {
   auto* pre = dynamic_cast<faiss::IndexPreTransform*>(&ann);
   auto* ivf = dynamic_cast<faiss::IndexIVF*>(pre ? pre->index : &ann);
@@ -210,11 +219,17 @@ void AddToIvf(faiss::Index& ann, idx_t n, const float* x, const idx_t* ids) {
     const std::size_t need = list_ids.size() + k;
     if (need <= list_ids.capacity()) continue;
     const std::size_t room = need + std::max<std::size_t>(8, list_ids.size() / 8);
+    std::vector<uint8_t>& codes = array->codes[static_cast<std::size_t>(l)];
+    released_list_bytes += list_ids.capacity() * sizeof(idx_t) + codes.capacity();
     list_ids.reserve(room);
-    array->codes[static_cast<std::size_t>(l)].reserve(room * array->code_size);
+    codes.reserve(room * array->code_size);
   }
   ivf->add_core(n, xt, ids, lists.data());
   if (pre) pre->ntotal = ivf->ntotal;
+  if (released_list_bytes.load() >= kTrimAfterReleased) {
+    released_list_bytes = 0;
+    malloc_trim(0);
+  }
 }
 
 }  // namespace
