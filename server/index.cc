@@ -99,9 +99,10 @@ std::unique_ptr<faiss::Index> NewIvfStructure(int dim, const MapSettings& settin
 }
 
 // How many of n rows a build trains on: at most 64 points per list (FAISS's own guidance tops
-// out at 256), and at most 512 MB of them unless that leaves fewer than 39 per list (where
-// FAISS's k-means warns): at 1 M places of 1,624-d, 156,000 rows (1 GB) for 4,000 lists. The
-// rows are spread evenly over the map, not its first ones: row i * n / train_n, i < train_n.
+// out at 256), and at most 512 MB of them as floats unless that leaves fewer than 39 per list
+// (where FAISS's k-means warns): at 1 M places of 1,624-d, 156,000 rows for 4,000 lists (1 GB
+// as floats, held at 16 bits: 507 MB). The rows are spread evenly over the map, not its first
+// ones: row i * n / train_n, i < train_n.
 idx_t IvfTrainRows(idx_t n, std::size_t nlist, int dim) {
   const std::size_t row = static_cast<std::size_t>(dim) * sizeof(float);
   const idx_t cap = std::max<idx_t>(static_cast<idx_t>(nlist) * 39,
@@ -109,19 +110,13 @@ idx_t IvfTrainRows(idx_t n, std::size_t nlist, int dim) {
   return std::min<idx_t>({n, static_cast<idx_t>(nlist) * 64, cap});
 }
 
-// Trains the structure NewIvfStructure made on train_n rows of the map's descriptors.
+// Trains the structure NewIvfStructure made on the sampled rows of the map's descriptors
+// (TrainIvfFromHalfRows: without the copies of the sample FAISS's quantiser training makes,
+// 1.3 GB at a million places, and with the sample itself at 16 bits, 507 MB where floats took
+// 1 GB, both on top of the serving index during a re-embedding's switch).
 void TrainIvfStructure(faiss::Index& owned, faiss::IndexIVFScalarQuantizer& ivf,
-                       const MapSettings& settings, idx_t train_n, const float* sample) {
-  if (settings.pca_dim > 0) {
-    owned.train(train_n, sample);
-    return;
-  }
-  // What IndexIVF::train does, without the copies of the sample its quantiser's training
-  // makes (ivf_scan.h, TrainIvfResidualByBlocks): 1.3 GB at a million places, on top of the
-  // serving index during a re-embedding's switch.
-  ivf.train_q1(static_cast<std::size_t>(train_n), sample, false, ivf.metric_type);
-  TrainIvfResidualByBlocks(ivf, train_n, sample);
-  ivf.is_trained = true;
+                       const HalfRows& sample) {
+  TrainIvfFromHalfRows(owned, ivf, sample);
 }
 
 // The header of the training bytes (MapIndex::TrainingBytes): magic, the size it was trained
@@ -583,14 +578,13 @@ struct MapIndex::Impl {
                              settings.ivf_nprobe);
       if (!reuse) {
         const idx_t train_n = IvfTrainRows(n, ivf->nlist, dim);
-        std::vector<float> sample(static_cast<std::size_t>(train_n) * dim);
-        if (train_n == n) {
-          exact->ReconstructRange(0, n, sample.data());
-        } else {
-          for (idx_t i = 0; i < train_n; ++i)
-            exact->ReconstructRange(i * n / train_n, 1, sample.data() + i * dim);
+        HalfRows sample(dim, train_n);
+        std::vector<float> row(static_cast<std::size_t>(dim));
+        for (idx_t i = 0; i < train_n; ++i) {
+          exact->ReconstructRange(i * n / train_n, 1, row.data());
+          sample.Append(row.data());
         }
-        TrainIvfStructure(*owned, *ivf, settings, train_n, sample.data());
+        TrainIvfStructure(*owned, *ivf, sample);
       }
       // The place ids go into the inverted lists themselves (IVF takes ids natively). Not an
       // IndexIDMap2 around it: that maps positions to ids, and an IVF removal does not shift
@@ -1241,11 +1235,11 @@ absl::StatusOr<MapIndex::Prepared> MapIndex::Prepare(int dim, const MapSettings&
     {
       // The rows a build samples (IvfTrainRows): row i * n / train_n.
       const idx_t train_n = IvfTrainRows(rows, ivf->nlist, dim);
-      std::vector<float> sample(static_cast<std::size_t>(train_n) * dim);
+      HalfRows sample(dim, train_n);
       idx_t seen = 0, taken = 0;
       if (absl::Status s = scan([&](uint64_t, const float* row) {
             if (taken < train_n && seen == taken * rows / train_n) {
-              std::copy_n(row, dim, sample.data() + static_cast<std::size_t>(taken) * dim);
+              sample.Append(row);
               ++taken;
             }
             ++seen;
@@ -1260,7 +1254,7 @@ absl::StatusOr<MapIndex::Prepared> MapIndex::Prepare(int dim, const MapSettings&
             absl::StrCat("the rows went while the index training was made: ", seen, " read, ", n,
                          " expected, too few for ", ivf->nlist, " lists"));
       }
-      TrainIvfStructure(*owned, *ivf, settings, taken, sample.data());
+      TrainIvfStructure(*owned, *ivf, sample);
     }
     const double built_at = NowSeconds();
     out.training = SerializeTraining(owned.get(), dim, settings.pca_dim, n, built_at);

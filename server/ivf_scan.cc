@@ -4,6 +4,9 @@
 #include <faiss/IndexIVF.h>
 #include <faiss/IndexPreTransform.h>
 #include <faiss/IndexScalarQuantizer.h>
+#include <faiss/Clustering.h>
+#include <faiss/impl/FaissAssert.h>
+#include <faiss/utils/fp16.h>
 #include <faiss/utils/random.h>
 
 #include <algorithm>
@@ -11,6 +14,7 @@
 #include <cstring>
 #include <limits>
 #include <memory>
+#include <stdexcept>
 #include <utility>
 #include <vector>
 
@@ -143,14 +147,12 @@ bool ScanIvf(const faiss::Index& index, const float* query, int64_t k,
   return true;
 }
 
-void TrainIvfResidualByBlocks(faiss::IndexIVFScalarQuantizer& ivf, int64_t n, const float* x) {
+namespace {
+
+// TrainIvfResidualByBlocks over rows that `fetch` writes as floats (row index, destination).
+void TrainResidualRows(faiss::IndexIVFScalarQuantizer& ivf, int64_t n,
+                       const std::function<void(int64_t, float*)>& fetch) {
   faiss::ScalarQuantizer& sq = ivf.sq;
-  if (sq.qtype != faiss::ScalarQuantizer::QT_8bit ||
-      sq.rangestat != faiss::ScalarQuantizer::RS_minmax || sq.rangestat_arg != 0 ||
-      !ivf.by_residual) {
-    ivf.train_residual(n, x);
-    return;
-  }
   const int d = ivf.d;
   // The rows FAISS trains on: all of them, or the first 100,000 of a permutation with seed 1234
   // (fvecs_maybe_subsample).
@@ -169,16 +171,11 @@ void TrainIvfResidualByBlocks(faiss::IndexIVFScalarQuantizer& ivf, int64_t n, co
   std::vector<faiss::Index::idx_t> lists(block);
   for (int64_t from = 0; from < rows; from += kBlock) {
     const int64_t m = std::min(kBlock, rows - from);
-    const float* batch = x + from * d;
-    if (!perm.empty()) {
-      for (int64_t i = 0; i < m; ++i) {
-        std::memcpy(in.data() + i * d, x + static_cast<int64_t>(perm[from + i]) * d,
-                    sizeof(float) * d);
-      }
-      batch = in.data();
+    for (int64_t i = 0; i < m; ++i) {
+      fetch(perm.empty() ? from + i : static_cast<int64_t>(perm[from + i]), in.data() + i * d);
     }
-    ivf.quantizer->assign(m, batch, lists.data());
-    ivf.quantizer->compute_residual_n(m, batch, residuals.data(), lists.data());
+    ivf.quantizer->assign(m, in.data(), lists.data());
+    ivf.quantizer->compute_residual_n(m, in.data(), residuals.data(), lists.data());
     for (int64_t i = 0; i < m; ++i) {
       const float* r = residuals.data() + i * d;
       for (int j = 0; j < d; ++j) {
@@ -193,6 +190,108 @@ void TrainIvfResidualByBlocks(faiss::IndexIVFScalarQuantizer& ivf, int64_t n, co
     sq.trained[j] = lo[j];
     sq.trained[d + j] = hi[j] - lo[j];
   }
+}
+
+bool ResidualByBlocks(const faiss::IndexIVFScalarQuantizer& ivf) {
+  const faiss::ScalarQuantizer& sq = ivf.sq;
+  return sq.qtype == faiss::ScalarQuantizer::QT_8bit &&
+         sq.rangestat == faiss::ScalarQuantizer::RS_minmax && sq.rangestat_arg == 0 &&
+         ivf.by_residual;
+}
+
+// A codec for faiss::Clustering::train_encoded: HalfRows' codes to floats, scaled back.
+struct HalfCodec : faiss::Index {
+  HalfCodec(int dim, int exponent) : faiss::Index(dim), scale(std::ldexp(1.0f, exponent)) {}
+  float scale;
+  std::size_t sa_code_size() const override { return static_cast<std::size_t>(d) * 2; }
+  void sa_decode(idx_t n, const uint8_t* bytes, float* x) const override {
+    const std::size_t values = static_cast<std::size_t>(n) * d;
+    for (std::size_t i = 0; i < values; ++i) {
+      uint16_t h;
+      std::memcpy(&h, bytes + 2 * i, 2);
+      x[i] = faiss::decode_fp16(h) * scale;
+    }
+  }
+  void add(idx_t, const float*) override { FAISS_THROW_MSG("HalfCodec only decodes"); }
+  void search(idx_t, const float*, idx_t, float*, idx_t*,
+              const faiss::SearchParameters*) const override {
+    FAISS_THROW_MSG("HalfCodec only decodes");
+  }
+  void reset() override {}
+};
+
+}  // namespace
+
+void TrainIvfResidualByBlocks(faiss::IndexIVFScalarQuantizer& ivf, int64_t n, const float* x) {
+  if (!ResidualByBlocks(ivf)) {
+    ivf.train_residual(n, x);
+    return;
+  }
+  const int d = ivf.d;
+  TrainResidualRows(ivf, n, [&](int64_t row, float* out) {
+    std::memcpy(out, x + row * d, sizeof(float) * d);
+  });
+}
+
+HalfRows::HalfRows(int d, int64_t capacity) : d_(d), capacity_(capacity) {
+  codes_.resize(static_cast<std::size_t>(capacity) * d);
+}
+
+void HalfRows::Append(const float* row) {
+  if (n_ >= capacity_) throw std::length_error("HalfRows: more rows than its capacity");
+  float top = 0;
+  for (int j = 0; j < d_; ++j) top = std::max(top, std::fabs(row[j]));
+  if (!scaled_ && top > 0) {
+    // The first row with a non-zero value puts its largest magnitude in [0.5, 1).
+    std::frexp(top, &exponent_);
+    scaled_ = true;
+  }
+  // Kept at most 2^15 after scaling (fp16 reaches 65,504): a larger value raises the exponent,
+  // and the rows held are re-encoded at it.
+  if (top > std::ldexp(32768.0f, exponent_)) {
+    int e = 0;
+    std::frexp(top, &e);  // top < 2^e
+    const int raised = e - 15;
+    const float down = std::ldexp(1.0f, exponent_ - raised);
+    const std::size_t held = static_cast<std::size_t>(n_) * d_;
+    for (std::size_t i = 0; i < held; ++i) {
+      codes_[i] = faiss::encode_fp16(faiss::decode_fp16(codes_[i]) * down);
+    }
+    exponent_ = raised;
+  }
+  const float inv = std::ldexp(1.0f, -exponent_);
+  uint16_t* out = codes_.data() + static_cast<std::size_t>(n_) * d_;
+  for (int j = 0; j < d_; ++j) out[j] = faiss::encode_fp16(row[j] * inv);
+  ++n_;
+}
+
+void HalfRows::Decode(int64_t first, int64_t n, float* out) const {
+  HalfCodec(d_, exponent_)
+      .sa_decode(n, reinterpret_cast<const uint8_t*>(codes_.data() + first * d_), out);
+}
+
+void TrainIvfFromHalfRows(faiss::Index& owned, faiss::IndexIVFScalarQuantizer& ivf,
+                          const HalfRows& sample) {
+  const int64_t n = sample.size();
+  if (&owned != &ivf || !ResidualByBlocks(ivf)) {
+    std::vector<float> x(static_cast<std::size_t>(n) * sample.d());
+    sample.Decode(0, n, x.data());
+    owned.train(n, x.data());
+    return;
+  }
+  const HalfCodec codec(sample.d(), sample.exponent());
+  // Level1Quantizer::train_q1 for a quantiser that does not train alone, its k-means fed a
+  // block of FAISS's own search size (4,096 queries) at a time, so its searches are the ones a
+  // float sample gets.
+  faiss::ClusteringParameters cp = ivf.cp;
+  cp.decode_block_size = 4096;
+  faiss::Clustering clustering(ivf.d, static_cast<int>(ivf.nlist), cp);
+  ivf.quantizer->reset();
+  clustering.train_encoded(n, reinterpret_cast<const uint8_t*>(sample.codes()), &codec,
+                           *ivf.quantizer);
+  ivf.quantizer->is_trained = true;
+  TrainResidualRows(ivf, n, [&](int64_t row, float* out) { sample.Decode(row, 1, out); });
+  ivf.is_trained = true;
 }
 
 }  // namespace hitpr::server

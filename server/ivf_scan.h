@@ -15,6 +15,7 @@
 
 #include <cstdint>
 #include <functional>
+#include <vector>
 
 namespace faiss {
 struct Index;
@@ -48,5 +49,42 @@ bool ScanIvf(const faiss::Index& index, const float* query, int64_t k,
 // a block at a time, giving the same values (tests/server/ivf_scan_test.cc); any other kind
 // is handed to FAISS's own.
 void TrainIvfResidualByBlocks(faiss::IndexIVFScalarQuantizer& ivf, int64_t n, const float* x);
+
+// An IVF training sample held as 16-bit floats: half the memory of the floats, which at a million
+// places of the 1,624-d descriptor is the difference between a 1 GB and a 507 MB sample beside
+// the serving index while a re-embedding trains its new one. Value v of a row is kept as
+// fp16(v / 2^exponent()); the exponent follows the largest magnitude appended (the first row's
+// puts its largest value near 1, a later row out of range re-encodes the rows held at a larger
+// exponent), so no finite row overflows, and each value is kept to fp16's precision relative to
+// the largest magnitude held (about 5e-4 of it; what is below 2^-24 of it becomes 0). Decoding
+// multiplies by a power of two, exactly.
+class HalfRows {
+ public:
+  HalfRows(int d, int64_t capacity);
+  int d() const { return d_; }
+  int64_t size() const { return n_; }
+  int exponent() const { return exponent_; }
+  // Appends one row of d finite floats (at most capacity rows).
+  void Append(const float* row);
+  // Rows [first, first + n) as floats.
+  void Decode(int64_t first, int64_t n, float* out) const;
+  // The rows' 16-bit codes, d per row (what the codec of TrainIvfFromHalfRows decodes).
+  const uint16_t* codes() const { return codes_.data(); }
+
+ private:
+  int d_;
+  int64_t capacity_;
+  int64_t n_ = 0;
+  int exponent_ = 0;
+  bool scaled_ = false;  // exponent_ set by the first row
+  std::vector<uint16_t> codes_;
+};
+
+// IndexIVF::train (the coarse k-means, then TrainIvfResidualByBlocks) on the rows of `sample`,
+// decoded a block of 4,096 at a time: the training FAISS makes from those rows as floats (the
+// same k-means blocks, tests/server/ivf_scan_test.cc), without ever holding them as floats.
+// An index with a pre-transform (PCA) is handed the decoded rows whole.
+void TrainIvfFromHalfRows(faiss::Index& owned, faiss::IndexIVFScalarQuantizer& ivf,
+                          const HalfRows& sample);
 
 }  // namespace hitpr::server

@@ -7,9 +7,11 @@
 #include <faiss/VectorTransform.h>
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <memory>
 #include <random>
+#include <stdexcept>
 #include <vector>
 
 namespace hitpr::server {
@@ -197,6 +199,123 @@ TEST(IvfScanTest, TrainingTheQuantiserByBlocksGivesFaisssOwnTraining) {
     blocks->encode_vectors(100, x.data(), lists.data(), b.data());
     EXPECT_EQ(a, b);
   }
+}
+
+// A sample held at 16 bits decodes each value to fp16's precision of its row's scale, and a
+// row of a much larger scale re-encodes the rows held, so that neither overflows.
+TEST(IvfScanTest, HalfRowsKeepEachRowToSixteenBitPrecision) {
+  const int d = 16;
+  std::mt19937_64 rng(3);
+  std::normal_distribution<float> g;
+  std::vector<std::vector<float>> rows;
+  for (float scale : {0.0f, 1e-3f, 1.0f, 3e4f, 1e9f, 2.0f, 1e30f, 1e-20f}) {
+    std::vector<float> r(d);
+    for (float& v : r) v = g(rng) * scale;
+    rows.push_back(r);
+  }
+  HalfRows half(d, static_cast<int64_t>(rows.size()));
+  for (const auto& r : rows) half.Append(r.data());
+  EXPECT_EQ(half.size(), static_cast<int64_t>(rows.size()));
+  EXPECT_THROW(half.Append(rows[0].data()), std::length_error);
+  std::vector<float> out(rows.size() * d);
+  half.Decode(0, half.size(), out.data());
+  // The largest row sets the exponent: every value within fp16's rounding (2^-11) of it, or
+  // of the value where it is below the scale's largest.
+  float top = 0;
+  for (const auto& r : rows)
+    for (float v : r) top = std::max(top, std::fabs(v));
+  for (std::size_t i = 0; i < rows.size(); ++i) {
+    for (int j = 0; j < d; ++j) {
+      const float v = rows[i][j], w = out[i * d + j];
+      EXPECT_TRUE(std::isfinite(w)) << i << "," << j;
+      if (std::fabs(v) > top * 1e-4f) {
+        // Re-encoded once per raise: within two roundings.
+        EXPECT_NEAR(w, v, std::fabs(v) * 2.0f / 2048.0f) << "row " << i << ", value " << j;
+      }
+    }
+  }
+  // A row of the map's own scale, alone, comes back to fp16's precision; a value fp16 holds
+  // exactly comes back exactly.
+  HalfRows one(4, 1);
+  const float exact[4] = {0.5f, -0.25f, 0.75f, 1.0f / 1024};
+  one.Append(exact);
+  float back[4];
+  one.Decode(0, 1, back);
+  for (int j = 0; j < 4; ++j) EXPECT_EQ(back[j], exact[j]);
+}
+
+// Training from a 16-bit sample is FAISS's own training on the sample's rows as floats, to the
+// bit: the coarse centroids, the quantiser's ranges, the codes. Below and above FAISS's
+// 100,000-row subsample of the quantiser's training, and for a map whose rows' scale raises
+// the sample's exponent.
+TEST(IvfScanTest, TrainingFromHalfRowsIsFaisssTrainingOfTheDecodedRows) {
+  const int d = 8;
+  for (int n : {3000, 130000}) {
+    for (float scale : {1.0f, 1e6f}) {
+      SCOPED_TRACE(testing::Message() << n << " rows, scale " << scale);
+      auto x = Clustered(n, d, 11);
+      // The scale reaches the sample after its first rows, raising its exponent.
+      for (std::size_t i = static_cast<std::size_t>(d) * 10; i < x.size(); ++i) x[i] *= scale;
+      HalfRows half(d, n);
+      for (int i = 0; i < n; ++i) half.Append(x.data() + static_cast<std::size_t>(i) * d);
+      std::vector<float> decoded(x.size());
+      half.Decode(0, n, decoded.data());
+      auto make = [&] {
+        auto* quantizer = new faiss::IndexFlatIP(d);
+        auto ivf = std::make_unique<faiss::IndexIVFScalarQuantizer>(
+            quantizer, d, 32, faiss::ScalarQuantizer::QT_8bit, faiss::METRIC_INNER_PRODUCT);
+        ivf->own_fields = true;
+        return ivf;
+      };
+      auto faiss_own = make();
+      faiss_own->train(n, decoded.data());
+      auto from_half = make();
+      TrainIvfFromHalfRows(*from_half, *from_half, half);
+      ASSERT_TRUE(from_half->is_trained);
+      ASSERT_EQ(from_half->quantizer->ntotal, 32);
+      std::vector<float> a(32 * d), b(32 * d);
+      faiss_own->quantizer->reconstruct_n(0, 32, a.data());
+      from_half->quantizer->reconstruct_n(0, 32, b.data());
+      EXPECT_EQ(a, b);
+      EXPECT_EQ(from_half->sq.trained, faiss_own->sq.trained);
+      std::vector<idx_t> lists(100);
+      faiss_own->quantizer->assign(100, decoded.data(), lists.data());
+      std::vector<uint8_t> ca(100 * faiss_own->code_size), cb(ca.size());
+      faiss_own->encode_vectors(100, decoded.data(), lists.data(), ca.data());
+      from_half->encode_vectors(100, decoded.data(), lists.data(), cb.data());
+      EXPECT_EQ(ca, cb);
+    }
+  }
+}
+
+// With a pre-transform (PCA) the sample is decoded and handed to the index's own training.
+TEST(IvfScanTest, TrainingFromHalfRowsWithPcaIsTheIndexsOwnOnTheDecodedRows) {
+  const int d = 16, n = 4000;
+  const auto x = Clustered(n, d, 5);
+  HalfRows half(d, n);
+  for (int i = 0; i < n; ++i) half.Append(x.data() + static_cast<std::size_t>(i) * d);
+  std::vector<float> decoded(x.size());
+  half.Decode(0, n, decoded.data());
+  auto make = [&](faiss::IndexIVFScalarQuantizer** ivf) {
+    auto* quantizer = new faiss::IndexFlatIP(8);
+    *ivf = new faiss::IndexIVFScalarQuantizer(quantizer, 8, 16, faiss::ScalarQuantizer::QT_8bit,
+                                              faiss::METRIC_INNER_PRODUCT);
+    (*ivf)->own_fields = true;
+    auto pre = std::make_unique<faiss::IndexPreTransform>(new faiss::PCAMatrix(d, 8), *ivf);
+    pre->own_fields = true;
+    return pre;
+  };
+  faiss::IndexIVFScalarQuantizer *ivf_a = nullptr, *ivf_b = nullptr;
+  auto own = make(&ivf_a);
+  own->train(n, decoded.data());
+  auto from_half = make(&ivf_b);
+  TrainIvfFromHalfRows(*from_half, *ivf_b, half);
+  ASSERT_TRUE(from_half->is_trained);
+  std::vector<float> a(16 * 8), b(16 * 8);
+  ivf_a->quantizer->reconstruct_n(0, 16, a.data());
+  ivf_b->quantizer->reconstruct_n(0, 16, b.data());
+  EXPECT_EQ(a, b);
+  EXPECT_EQ(ivf_a->sq.trained, ivf_b->sq.trained);
 }
 
 TEST(IvfScanTest, OtherIndexKindsAreLeftToFaiss) {
