@@ -8,6 +8,7 @@
 #include <sstream>
 
 #include "absl/strings/str_cat.h"
+#include "absl/time/time.h"
 #include "client/cli_common.h"
 #include "common/npy.h"
 #include "common/status.h"
@@ -327,7 +328,8 @@ int Import(MapClient& client, const MapIoArgs& a) {
 
 CLI::App* AddMapIoCommands(CLI::App& app, MapIoArgs& a) {
   auto* map = app.add_subcommand(
-      "map", "Export a map to a folder other tools read, import one, or re-embed a map");
+      "map",
+      "Create a map, export it to a folder other tools read, import one, rebuild or re-embed it");
   map->require_subcommand(1);
   a.create = map->add_subcommand("create", "Create a map with a pipeline and index of your choice");
   a.create->add_option("--map", a.map, "map name")->required();
@@ -349,6 +351,16 @@ CLI::App* AddMapIoCommands(CLI::App& app, MapIoArgs& a) {
                        "IVF maps: their 8-bit codes after PCA to this many dimensions, 128 "
                        "candidates re-ranked exactly (docs/benchmarks.md, \"Scale\"; default 0: "
                        "off)");
+  a.rebuild = map->add_subcommand(
+      "rebuild",
+      "Rebuild a map's index from the store (admin): the repair of an unavailable map, "
+      "or a new IVF training");
+  a.rebuild->add_option("--map", a.map, "map name")->required();
+  a.rebuild->add_flag("--drop-invalid", a.drop_invalid,
+                      "delete the places whose stored descriptors cannot be indexed first");
+  a.rebuild->add_flag("--retrain", a.retrain,
+                      "IVF maps: train the index anew from the stored descriptors (the map takes "
+                      "writes meanwhile) instead of keeping its training");
   a.exp =
       map->add_subcommand("export", "Write a map's places, descriptors and geometry to a folder");
   a.exp->add_option("--map", a.map, "map name")->required();
@@ -394,6 +406,26 @@ int Create(MapClient& client, const MapIoArgs& a) {
   return 0;
 }
 
+int Rebuild(MapClient& client, const MapIoArgs& a) {
+  auto r = client.RebuildMap(a.map, a.drop_invalid, a.retrain);
+  if (!r.ok()) {
+    std::fprintf(stderr, "hitpr: map rebuild: %s\n", std::string(r.status().message()).c_str());
+    return 1;
+  }
+  std::string trained = "searched exactly";
+  if (r->index_trained_at() > 0) {
+    trained = "trained " +
+              absl::FormatTime("%Y-%m-%d %H:%M:%S UTC",
+                               absl::FromUnixSeconds(static_cast<int64_t>(r->index_trained_at())),
+                               absl::UTCTimeZone());
+  }
+  std::printf("rebuilt map '%s': %llu places, %llu invalid dropped, index %s (%s)\n", a.map.c_str(),
+              static_cast<unsigned long long>(r->num_places()),
+              static_cast<unsigned long long>(r->places_dropped()), r->index_type().c_str(),
+              trained.c_str());
+  return 0;
+}
+
 int Sensors() {
   std::printf("%-15s %-9s %10s %9s %9s  %s\n", "sensor", "pipeline", "min points", "min kept",
               "intensity", "description");
@@ -412,6 +444,7 @@ int Sensors() {
 int RunMapIo(MapClient& client, const MapIoArgs& a) {
   if (*a.create) return Create(client, a);
   if (*a.sensors) return Sensors();
+  if (*a.rebuild) return Rebuild(client, a);
   return *a.exp ? Export(client, a) : Import(client, a);
 }
 

@@ -23,6 +23,9 @@ struct MapIoArgs {
   CLI::App* exp = nullptr;
   CLI::App* imp = nullptr;
   CLI::App* sensors = nullptr;
+  CLI::App* rebuild = nullptr;
+  bool drop_invalid = false;  // rebuild
+  bool retrain = false;       // rebuild
   std::string map;
   std::string sensor;       // create: a sensor profile (pointcloud/sensors.h)
   uint32_t verify_dof = 0;  // create: 4 or 6 (0: the profile's choice)

@@ -210,6 +210,21 @@ absl::StatusOr<uint64_t> MapClient::DeleteMap(const std::string& name) {
   return resp.places_deleted();
 }
 
+absl::StatusOr<v1::RebuildMapResponse> MapClient::RebuildMap(const std::string& name,
+                                                             bool drop_invalid, bool retrain) {
+  v1::RebuildMapRequest req;
+  req.set_name(name);
+  req.set_drop_invalid(drop_invalid);
+  req.set_retrain(retrain);
+  v1::RebuildMapResponse resp;
+  auto s = WithRetry(
+      "RebuildMap", false,
+      [&](grpc::ClientContext* c) { return Stub()->RebuildMap(c, req, &resp); },
+      options_.lifecycle_deadline_ms);
+  if (!s.ok()) return s;
+  return resp;
+}
+
 absl::StatusOr<v1::AddPlaceResponse> MapClient::AddPlace(const std::string& map,
                                                          const v1::PlaceInput& place) {
   v1::AddPlaceRequest req;

@@ -72,6 +72,10 @@ class MapClient {
                                         const v1::MapSettings& settings = {});
   absl::StatusOr<v1::ListMapsResponse> ListMaps();
   absl::StatusOr<uint64_t> DeleteMap(const std::string& name);
+  // Rebuilds a map's index from the store (admin; RebuildMapRequest), within
+  // lifecycle_deadline_ms: at a million places a retraining takes minutes. Not retried.
+  absl::StatusOr<v1::RebuildMapResponse> RebuildMap(const std::string& name, bool drop_invalid,
+                                                    bool retrain);
   absl::StatusOr<v1::AddPlaceResponse> AddPlace(const std::string& map,
                                                 const v1::PlaceInput& place);
   absl::StatusOr<v1::QueryPlaceResponse> QueryPlace(const v1::QueryPlaceRequest& request);

@@ -279,10 +279,14 @@ grpc::Status MapService::DeleteMap(grpc::ServerContext* ctx, const v1::DeleteMap
 grpc::Status MapService::RebuildMap(grpc::ServerContext* ctx, const v1::RebuildMapRequest* req,
                                     v1::RebuildMapResponse* resp) {
   return Handle("RebuildMap", ctx, req, [&](MapCore& core) -> absl::Status {
-    HITPR_ASSIGN_OR_RETURN(uint64_t dropped, core.RebuildMap(req->name(), req->drop_invalid()));
+    HITPR_ASSIGN_OR_RETURN(uint64_t dropped,
+                           core.RebuildMap(req->name(), req->drop_invalid(), req->retrain()));
     resp->set_places_dropped(dropped);
-    for (const MapInfo& m : core.ListMaps()) {
-      if (m.record.name == req->name()) resp->set_num_places(m.num_places);
+    for (const MapStats& m : core.Stats(/*fresh_usage=*/false).maps) {
+      if (m.name != req->name()) continue;
+      resp->set_num_places(m.places);
+      resp->set_index_type(IndexTypeName(m.index_type));
+      resp->set_index_trained_at(m.index_trained_at);
     }
     return absl::OkStatus();
   });

@@ -11,18 +11,21 @@
 #include <filesystem>
 #include <nlohmann/json.hpp>
 #include <set>
+#include <thread>
 
 #include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_split.h"
+#include "absl/time/time.h"
 #include "common/strings.h"
 #include "pointcloud/io.h"
 #include "pointcloud/levelling.h"
 #include "pointcloud/synthetic.h"
 #include "server/grpc/server.h"
 #include "server/metrics.h"
+#include "tests/server/test_util.h"
 #include "tests/test_support.h"
 
 namespace hitpr::client {
@@ -601,6 +604,56 @@ TEST_F(CliTest, MapReembedWatchAndJobList) {
   EXPECT_EQ(urc, 1);
   EXPECT_THAT(unknown, HasSubstr("model 'nope' is not loaded by this server"));
   EXPECT_EQ(Run("job watch 99").first, 1);
+}
+
+// `map rebuild` rebuilds a map's index from the store: a plain rebuild keeps an IVF map's
+// training, --retrain makes a new one (its time printed, as GetStats has it); an unknown map is
+// refused with its name.
+TEST_F(CliTest, MapRebuildKeepsOrRetrainsTheIndex) {
+  server::MapSettings ivf;
+  ivf.index_type = server::IndexType::kIvf;
+  ivf.ivf_nlist = 8;
+  auto* core = server_->core();
+  ASSERT_TRUE(core->CreateMap("m", ivf).ok());
+  constexpr uint64_t kPlaces = 1100;  // IVF from 1,024 places
+  std::vector<server::PlaceInput> places;
+  for (uint64_t i = 0; i < kPlaces; ++i) {
+    server::PlaceInput p;
+    p.descriptor = server::testing::UnitDescriptor(100 + i);
+    p.session = "s";
+    places.push_back(std::move(p));
+  }
+  auto added = core->AddPlaces("m", std::move(places),
+                               std::chrono::steady_clock::now() + std::chrono::seconds(120));
+  ASSERT_TRUE(added.ok()) << added.status();
+  for (const auto& a : *added) ASSERT_TRUE(a.status.ok()) << a.status;
+  auto trained_at = [&] {
+    for (const auto& m : core->Stats().maps)
+      if (m.name == "m") return std::make_pair(m.search, m.index_trained_at);
+    return std::make_pair(std::string(), 0.0);
+  };
+  const auto before = trained_at();
+  ASSERT_EQ(before.first, "ivf");
+  ASSERT_GT(before.second, 0);
+  auto [rc, out] = Run("map rebuild --map m", true);
+  EXPECT_EQ(rc, 0) << out;
+  EXPECT_THAT(out,
+              HasSubstr("rebuilt map 'm': 1100 places, 0 invalid dropped, index ivf (trained "));
+  EXPECT_EQ(trained_at().second, before.second);
+  std::this_thread::sleep_for(std::chrono::milliseconds(1100));  // a later second to print
+  auto [rrc, rout] = Run("map rebuild --map m --retrain", true);
+  EXPECT_EQ(rrc, 0) << rout;
+  const auto after = trained_at();
+  EXPECT_EQ(after.first, "ivf");
+  EXPECT_GT(after.second, before.second);
+  const std::string when = absl::FormatTime(
+      "%Y-%m-%d %H:%M:%S UTC", absl::FromUnixSeconds(static_cast<int64_t>(after.second)),
+      absl::UTCTimeZone());
+  EXPECT_THAT(rout, HasSubstr("index ivf (trained " + when + ")"));
+  auto [nrc, nout] = Run("map rebuild --map nope", true);
+  EXPECT_EQ(nrc, 1);
+  EXPECT_THAT(nout, HasSubstr("map rebuild: "));
+  EXPECT_THAT(nout, HasSubstr("'nope'"));
 }
 
 TEST_F(CliTest, IngestGivesKittiBevMapsTheModelsPipeline) {
