@@ -1,10 +1,10 @@
 #include "server/ivf_scan.h"
 
+#include <faiss/Clustering.h>
 #include <faiss/IndexFlat.h>
 #include <faiss/IndexIVF.h>
 #include <faiss/IndexPreTransform.h>
 #include <faiss/IndexScalarQuantizer.h>
-#include <faiss/Clustering.h>
 #include <faiss/impl/FaissAssert.h>
 #include <faiss/utils/fp16.h>
 #include <faiss/utils/random.h>
@@ -228,9 +228,8 @@ void TrainIvfResidualByBlocks(faiss::IndexIVFScalarQuantizer& ivf, int64_t n, co
     return;
   }
   const int d = ivf.d;
-  TrainResidualRows(ivf, n, [&](int64_t row, float* out) {
-    std::memcpy(out, x + row * d, sizeof(float) * d);
-  });
+  TrainResidualRows(
+      ivf, n, [&](int64_t row, float* out) { std::memcpy(out, x + row * d, sizeof(float) * d); });
 }
 
 HalfRows::HalfRows(int d, int64_t capacity) : d_(d), capacity_(capacity) {
