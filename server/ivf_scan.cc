@@ -239,7 +239,11 @@ HalfRows::HalfRows(int d, int64_t capacity) : d_(d), capacity_(capacity) {
 void HalfRows::Append(const float* row) {
   if (n_ >= capacity_) throw std::length_error("HalfRows: more rows than its capacity");
   float top = 0;
-  for (int j = 0; j < d_; ++j) top = std::max(top, std::fabs(row[j]));
+  for (int j = 0; j < d_; ++j) {
+    // As FAISS's k-means refuses a float sample with them (its codec path does not look).
+    if (!std::isfinite(row[j])) throw std::invalid_argument("input contains NaN's or Inf's");
+    top = std::max(top, std::fabs(row[j]));
+  }
   if (!scaled_ && top > 0) {
     // The first row with a non-zero value puts its largest magnitude in [0.5, 1).
     std::frexp(top, &exponent_);

@@ -64,7 +64,8 @@ class HalfRows {
   int d() const { return d_; }
   int64_t size() const { return n_; }
   int exponent() const { return exponent_; }
-  // Appends one row of d finite floats (at most capacity rows).
+  // Appends one row of d floats (at most capacity rows; std::length_error past it,
+  // std::invalid_argument for a value that is not finite).
   void Append(const float* row);
   // Rows [first, first + n) as floats.
   void Decode(int64_t first, int64_t n, float* out) const;

@@ -217,6 +217,11 @@ TEST(IvfScanTest, HalfRowsKeepEachRowToSixteenBitPrecision) {
   for (const auto& r : rows) half.Append(r.data());
   EXPECT_EQ(half.size(), static_cast<int64_t>(rows.size()));
   EXPECT_THROW(half.Append(rows[0].data()), std::length_error);
+  HalfRows finite(2, 2);
+  const float nan_row[2] = {0.5f, std::nanf("")}, inf_row[2] = {HUGE_VALF, 1.0f};
+  EXPECT_THROW(finite.Append(nan_row), std::invalid_argument);
+  EXPECT_THROW(finite.Append(inf_row), std::invalid_argument);
+  EXPECT_EQ(finite.size(), 0);
   std::vector<float> out(rows.size() * d);
   half.Decode(0, half.size(), out.data());
   // The largest row sets the exponent: every value within fp16's rounding (2^-11) of it, or
