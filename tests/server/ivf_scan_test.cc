@@ -170,6 +170,26 @@ TEST(IvfScanTest, TheFilterGivesTheBestThatPassOfAllProbedCandidates) {
   }
 }
 
+// An untrained IVF index of 8-bit codes by inner product, as index.cc builds.
+std::unique_ptr<faiss::IndexIVFScalarQuantizer> Ivf8(int d, int nlist) {
+  auto ivf = std::make_unique<faiss::IndexIVFScalarQuantizer>(new faiss::IndexFlatIP(d), d, nlist,
+                                                              faiss::ScalarQuantizer::QT_8bit,
+                                                              faiss::METRIC_INNER_PRODUCT);
+  ivf->own_fields = true;
+  return ivf;
+}
+
+// Two trained indexes make the same codes of x's first 100 rows (in a's lists).
+void ExpectSameCodes(const faiss::IndexIVFScalarQuantizer& a,
+                     const faiss::IndexIVFScalarQuantizer& b, const float* x) {
+  std::vector<idx_t> lists(100);
+  a.quantizer->assign(100, x, lists.data());
+  std::vector<uint8_t> ca(100 * a.code_size), cb(ca.size());
+  a.encode_vectors(100, x, lists.data(), ca.data());
+  b.encode_vectors(100, x, lists.data(), cb.data());
+  EXPECT_EQ(ca, cb);
+}
+
 // The quantiser's training a block at a time is FAISS's own, to the bit: below FAISS's
 // 100,000-row subsample and above it (where FAISS trains on a permutation's first 100,000).
 TEST(IvfScanTest, TrainingTheQuantiserByBlocksGivesFaisssOwnTraining) {
@@ -177,27 +197,14 @@ TEST(IvfScanTest, TrainingTheQuantiserByBlocksGivesFaisssOwnTraining) {
   for (int n : {3000, 130000}) {
     SCOPED_TRACE(n);
     const auto x = Clustered(n, d, 7);
-    auto make = [&] {
-      auto* quantizer = new faiss::IndexFlatIP(d);
-      auto ivf = std::make_unique<faiss::IndexIVFScalarQuantizer>(
-          quantizer, d, 32, faiss::ScalarQuantizer::QT_8bit, faiss::METRIC_INNER_PRODUCT);
-      ivf->own_fields = true;
-      return ivf;
-    };
-    auto faiss_own = make();
+    auto faiss_own = Ivf8(d, 32);
     faiss_own->train(n, x.data());
-    auto blocks = make();
+    auto blocks = Ivf8(d, 32);
     blocks->train_q1(static_cast<std::size_t>(n), x.data(), false, blocks->metric_type);
     TrainIvfResidualByBlocks(*blocks, n, x.data());
     ASSERT_EQ(blocks->sq.trained.size(), 2u * d);
     EXPECT_EQ(blocks->sq.trained, faiss_own->sq.trained);
-    // And the codes they make are the same.
-    std::vector<idx_t> lists(100);
-    faiss_own->quantizer->assign(100, x.data(), lists.data());
-    std::vector<uint8_t> a(100 * faiss_own->code_size), b(a.size());
-    faiss_own->encode_vectors(100, x.data(), lists.data(), a.data());
-    blocks->encode_vectors(100, x.data(), lists.data(), b.data());
-    EXPECT_EQ(a, b);
+    ExpectSameCodes(*faiss_own, *blocks, x.data());
   }
 }
 
@@ -265,16 +272,9 @@ TEST(IvfScanTest, TrainingFromHalfRowsIsFaisssTrainingOfTheDecodedRows) {
       for (int i = 0; i < n; ++i) half.Append(x.data() + static_cast<std::size_t>(i) * d);
       std::vector<float> decoded(x.size());
       half.Decode(0, n, decoded.data());
-      auto make = [&] {
-        auto* quantizer = new faiss::IndexFlatIP(d);
-        auto ivf = std::make_unique<faiss::IndexIVFScalarQuantizer>(
-            quantizer, d, 32, faiss::ScalarQuantizer::QT_8bit, faiss::METRIC_INNER_PRODUCT);
-        ivf->own_fields = true;
-        return ivf;
-      };
-      auto faiss_own = make();
+      auto faiss_own = Ivf8(d, 32);
       faiss_own->train(n, decoded.data());
-      auto from_half = make();
+      auto from_half = Ivf8(d, 32);
       TrainIvfFromHalfRows(*from_half, *from_half, half);
       ASSERT_TRUE(from_half->is_trained);
       ASSERT_EQ(from_half->quantizer->ntotal, 32);
@@ -283,12 +283,7 @@ TEST(IvfScanTest, TrainingFromHalfRowsIsFaisssTrainingOfTheDecodedRows) {
       from_half->quantizer->reconstruct_n(0, 32, b.data());
       EXPECT_EQ(a, b);
       EXPECT_EQ(from_half->sq.trained, faiss_own->sq.trained);
-      std::vector<idx_t> lists(100);
-      faiss_own->quantizer->assign(100, decoded.data(), lists.data());
-      std::vector<uint8_t> ca(100 * faiss_own->code_size), cb(ca.size());
-      faiss_own->encode_vectors(100, decoded.data(), lists.data(), ca.data());
-      from_half->encode_vectors(100, decoded.data(), lists.data(), cb.data());
-      EXPECT_EQ(ca, cb);
+      ExpectSameCodes(*faiss_own, *from_half, decoded.data());
     }
   }
 }
