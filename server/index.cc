@@ -110,15 +110,6 @@ idx_t IvfTrainRows(idx_t n, std::size_t nlist, int dim) {
   return std::min<idx_t>({n, static_cast<idx_t>(nlist) * 64, cap});
 }
 
-// Trains the structure NewIvfStructure made on the sampled rows of the map's descriptors
-// (TrainIvfFromHalfRows: without the copies of the sample FAISS's quantiser training makes,
-// 1.3 GB at a million places, and with the sample itself at 16 bits, 507 MB where floats took
-// 1 GB, both on top of the serving index during a re-embedding's switch).
-void TrainIvfStructure(faiss::Index& owned, faiss::IndexIVFScalarQuantizer& ivf,
-                       const HalfRows& sample) {
-  TrainIvfFromHalfRows(owned, ivf, sample);
-}
-
 // The header of the training bytes (MapIndex::TrainingBytes): magic, the size it was trained
 // at, when, the descriptor size and the PCA size; then FAISS's own serialisation of the index
 // without its lists.
@@ -584,7 +575,7 @@ struct MapIndex::Impl {
           exact->ReconstructRange(i * n / train_n, 1, row.data());
           sample.Append(row.data());
         }
-        TrainIvfStructure(*owned, *ivf, sample);
+        TrainIvfFromHalfRows(*owned, *ivf, sample);
       }
       // The place ids go into the inverted lists themselves (IVF takes ids natively). Not an
       // IndexIDMap2 around it: that maps positions to ids, and an IVF removal does not shift
@@ -1236,11 +1227,10 @@ absl::StatusOr<MapIndex::Prepared> MapIndex::Prepare(int dim, const MapSettings&
       // The rows a build samples (IvfTrainRows): row i * n / train_n.
       const idx_t train_n = IvfTrainRows(rows, ivf->nlist, dim);
       HalfRows sample(dim, train_n);
-      idx_t seen = 0, taken = 0;
+      idx_t seen = 0;
       if (absl::Status s = scan([&](uint64_t, const float* row) {
-            if (taken < train_n && seen == taken * rows / train_n) {
+            if (sample.size() < train_n && seen == sample.size() * rows / train_n) {
               sample.Append(row);
-              ++taken;
             }
             ++seen;
           });
@@ -1249,12 +1239,12 @@ absl::StatusOr<MapIndex::Prepared> MapIndex::Prepare(int dim, const MapSettings&
       }
       // Rows added since n was counted come after the sampled ones; where rows went (places
       // deleted meanwhile), the training is made on those sampled, if enough are left.
-      if (taken < static_cast<idx_t>(ivf->nlist)) {
+      if (sample.size() < static_cast<idx_t>(ivf->nlist)) {
         return absl::FailedPreconditionError(
             absl::StrCat("the rows went while the index training was made: ", seen, " read, ", n,
                          " expected, too few for ", ivf->nlist, " lists"));
       }
-      TrainIvfStructure(*owned, *ivf, sample);
+      TrainIvfFromHalfRows(*owned, *ivf, sample);
     }
     const double built_at = NowSeconds();
     out.training = SerializeTraining(owned.get(), dim, settings.pca_dim, n, built_at);

@@ -149,7 +149,8 @@ bool ScanIvf(const faiss::Index& index, const float* query, int64_t k,
 
 namespace {
 
-// TrainIvfResidualByBlocks over rows that `fetch` writes as floats (row index, destination).
+// The 8-bit quantiser's ranges (TrainIvfFromHalfRows) over rows that `fetch` writes as floats
+// (row index, destination).
 void TrainResidualRows(faiss::IndexIVFScalarQuantizer& ivf, int64_t n,
                        const std::function<void(int64_t, float*)>& fetch) {
   faiss::ScalarQuantizer& sq = ivf.sq;
@@ -199,18 +200,23 @@ bool ResidualByBlocks(const faiss::IndexIVFScalarQuantizer& ivf) {
          ivf.by_residual;
 }
 
+// `values` 16-bit codes to floats, times 2^exponent.
+void DecodeHalves(const uint8_t* bytes, std::size_t values, int exponent, float* x) {
+  const float scale = std::ldexp(1.0f, exponent);
+  for (std::size_t i = 0; i < values; ++i) {
+    uint16_t h;
+    std::memcpy(&h, bytes + 2 * i, 2);
+    x[i] = faiss::decode_fp16(h) * scale;
+  }
+}
+
 // A codec for faiss::Clustering::train_encoded: HalfRows' codes to floats, scaled back.
 struct HalfCodec : faiss::Index {
-  HalfCodec(int dim, int exponent) : faiss::Index(dim), scale(std::ldexp(1.0f, exponent)) {}
-  float scale;
+  HalfCodec(int dim, int exponent_) : faiss::Index(dim), exponent(exponent_) {}
+  int exponent;
   std::size_t sa_code_size() const override { return static_cast<std::size_t>(d) * 2; }
   void sa_decode(idx_t n, const uint8_t* bytes, float* x) const override {
-    const std::size_t values = static_cast<std::size_t>(n) * d;
-    for (std::size_t i = 0; i < values; ++i) {
-      uint16_t h;
-      std::memcpy(&h, bytes + 2 * i, 2);
-      x[i] = faiss::decode_fp16(h) * scale;
-    }
+    DecodeHalves(bytes, static_cast<std::size_t>(n) * d, exponent, x);
   }
   void add(idx_t, const float*) override { FAISS_THROW_MSG("HalfCodec only decodes"); }
   void search(idx_t, const float*, idx_t, float*, idx_t*,
@@ -221,16 +227,6 @@ struct HalfCodec : faiss::Index {
 };
 
 }  // namespace
-
-void TrainIvfResidualByBlocks(faiss::IndexIVFScalarQuantizer& ivf, int64_t n, const float* x) {
-  if (!ResidualByBlocks(ivf)) {
-    ivf.train_residual(n, x);
-    return;
-  }
-  const int d = ivf.d;
-  TrainResidualRows(
-      ivf, n, [&](int64_t row, float* out) { std::memcpy(out, x + row * d, sizeof(float) * d); });
-}
 
 HalfRows::HalfRows(int d, int64_t capacity) : d_(d), capacity_(capacity) {
   codes_.resize(static_cast<std::size_t>(capacity) * d);
@@ -269,8 +265,8 @@ void HalfRows::Append(const float* row) {
 }
 
 void HalfRows::Decode(int64_t first, int64_t n, float* out) const {
-  HalfCodec(d_, exponent_)
-      .sa_decode(n, reinterpret_cast<const uint8_t*>(codes_.data() + first * d_), out);
+  DecodeHalves(reinterpret_cast<const uint8_t*>(codes_.data() + first * d_),
+               static_cast<std::size_t>(n) * d_, exponent_, out);
 }
 
 void TrainIvfFromHalfRows(faiss::Index& owned, faiss::IndexIVFScalarQuantizer& ivf,

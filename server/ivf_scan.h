@@ -40,16 +40,6 @@ bool ScanIvf(const faiss::Index& index, const float* query, int64_t k,
              const std::function<bool(int64_t)>& keep, float* dist, int64_t* labels,
              int nprobe = 0);
 
-// The second half of IndexIVF::train for an index whose coarse quantiser is trained
-// (train_q1): the scalar quantiser's training from the rows' residuals to their lists'
-// centroids. FAISS's own (ScalarQuantizer::train_residual) copies up to 100,000 of the n rows
-// (drawn by rand_perm, seed 1234), then makes all their residuals at once: 1.3 GB at 1,624-d.
-// For QT_8bit with the RS_minmax range statistic (what index.cc builds) the training is each
-// dimension's minimum and range over those residuals, which this computes from the same rows
-// a block at a time, giving the same values (tests/server/ivf_scan_test.cc); any other kind
-// is handed to FAISS's own.
-void TrainIvfResidualByBlocks(faiss::IndexIVFScalarQuantizer& ivf, int64_t n, const float* x);
-
 // An IVF training sample held as 16-bit floats: half the memory of the floats, which at a million
 // places of the 1,624-d descriptor is the difference between a 1 GB and a 507 MB sample beside
 // the serving index while a re-embedding trains its new one. Value v of a row is kept as
@@ -81,10 +71,15 @@ class HalfRows {
   std::vector<uint16_t> codes_;
 };
 
-// IndexIVF::train (the coarse k-means, then TrainIvfResidualByBlocks) on the rows of `sample`,
-// decoded a block of 4,096 at a time: the training FAISS makes from those rows as floats (the
-// same k-means blocks, tests/server/ivf_scan_test.cc), without ever holding them as floats.
-// An index with a pre-transform (PCA) is handed the decoded rows whole.
+// IndexIVF::train on the rows of `sample`, without ever holding them as floats: the coarse
+// k-means fed 4,096 decoded rows at a time (FAISS's own search blocks), then the 8-bit
+// quantiser's ranges. FAISS's own ScalarQuantizer::train_residual copies up to 100,000 of the
+// rows (drawn by rand_perm, seed 1234) and makes all their residuals at once, 1.3 GB at 1,624-d;
+// for QT_8bit with the RS_minmax range statistic (what index.cc builds) the training is each
+// dimension's minimum and range over those residuals, computed here from the same rows a block
+// at a time. The result is FAISS's training of the decoded rows, to the bit
+// (tests/server/ivf_scan_test.cc). An index with a pre-transform (PCA), or of another kind,
+// is handed the decoded rows whole.
 void TrainIvfFromHalfRows(faiss::Index& owned, faiss::IndexIVFScalarQuantizer& ivf,
                           const HalfRows& sample);
 

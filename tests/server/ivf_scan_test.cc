@@ -190,24 +190,6 @@ void ExpectSameCodes(const faiss::IndexIVFScalarQuantizer& a,
   EXPECT_EQ(ca, cb);
 }
 
-// The quantiser's training a block at a time is FAISS's own, to the bit: below FAISS's
-// 100,000-row subsample and above it (where FAISS trains on a permutation's first 100,000).
-TEST(IvfScanTest, TrainingTheQuantiserByBlocksGivesFaisssOwnTraining) {
-  const int d = 8;
-  for (int n : {3000, 130000}) {
-    SCOPED_TRACE(n);
-    const auto x = Clustered(n, d, 7);
-    auto faiss_own = Ivf8(d, 32);
-    faiss_own->train(n, x.data());
-    auto blocks = Ivf8(d, 32);
-    blocks->train_q1(static_cast<std::size_t>(n), x.data(), false, blocks->metric_type);
-    TrainIvfResidualByBlocks(*blocks, n, x.data());
-    ASSERT_EQ(blocks->sq.trained.size(), 2u * d);
-    EXPECT_EQ(blocks->sq.trained, faiss_own->sq.trained);
-    ExpectSameCodes(*faiss_own, *blocks, x.data());
-  }
-}
-
 // A sample held at 16 bits decodes each value to fp16's precision of its row's scale, and a
 // row of a much larger scale re-encodes the rows held, so that neither overflows.
 TEST(IvfScanTest, HalfRowsKeepEachRowToSixteenBitPrecision) {
