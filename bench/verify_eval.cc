@@ -15,7 +15,8 @@
 //                     [--k 10] [--limit N]
 //                     [--pipeline bev-disc|bev] [--pr-plot FILE.png] [--csv FILE]
 //                     [--candidates-csv FILE]
-//                     [--rotate-queries SEED [--query-descriptors Q.npy]]
+//                     [--rotate-queries SEED] [--query-fov DEG] [--place-fov DEG]
+//                     [--query-descriptors Q.npy]
 // --truth-poses POSES.txt --truth-calib FILE [--truth-calib-key KEY] measure the relative-pose
 // errors (and so whether a claim is correct) against another ground truth, KITTI's own as LiDAR
 // poses (pointcloud::ReadKittiLidarPoses), while the dataset's poses still decide which frames
@@ -25,7 +26,9 @@
 // (drawn as `hitpr-model eval --rotate-queries SEED` draws them) before its geometry is made,
 // while the places keep the frames as recorded; the ground truth turns with it. The candidates
 // then come from --query-descriptors (`hitpr-model embed --rotate-queries SEED`), or from
-// --descriptors when it is not given.
+// --descriptors when it is not given. --query-fov and --place-fov keep only a forward wedge of
+// the queries and of the places (a solid-state sensor's view, a map made with one); the
+// queries' own descriptors then come from `hitpr-model embed --query-fov DEG`.
 
 #include <CLI/CLI.hpp>
 #include <cstdio>
@@ -88,9 +91,8 @@ int main(int argc, char** argv) {
       "--rotate-queries", rotate_seed,
       "turn every query frame by a random yaw from this seed (places stay as recorded)");
   app.add_option("--query-descriptors", o.query_descriptors,
-                 "the queries' descriptors, float32 [frames, dim] (hitpr-model embed "
-                 "--rotate-queries SEED; default: --descriptors)")
-      ->needs(rotate_opt);
+                 "the queries' descriptors, float32 [frames, dim] (hitpr-model embed with the "
+                 "same --rotate-queries SEED and --query-fov; default: --descriptors)");
   pointcloud::RegistrationOptions& reg = o.registration;
   app.add_option("--yaw-hypotheses", reg.yaw_hypotheses, "headings tried")
       ->capture_default_str()
@@ -101,6 +103,11 @@ int main(int argc, char** argv) {
       ->check(CLI::Range(0.0, 1.0));
   app.add_option("--query-fov", o.query_fov_deg,
                  "queries keep only the points within +-FOV/2 degrees of forward (360 = all)")
+      ->capture_default_str()
+      ->check(CLI::Range(1.0, 360.0));
+  app.add_option("--place-fov", o.place_fov_deg,
+                 "places keep only the points within +-FOV/2 degrees of forward (360 = all): "
+                 "a map made by a forward-looking sensor")
       ->capture_default_str()
       ->check(CLI::Range(1.0, 360.0));
   app.add_option("--query-max-points", o.query_max_points,

@@ -53,12 +53,7 @@ double Percentile(std::vector<double> v, double p) {
 
 // The points within +-fov_deg / 2 of the forward axis (+x), then at most max_points of them.
 PointCloud CropQuery(const PointCloud& cloud, double fov_deg, int max_points) {
-  PointCloud out;
-  const double half = fov_deg / 2 * kPi / 180;
-  for (std::size_t i = 0; i < cloud.size(); ++i) {
-    const float* p = cloud.point(i);
-    if (fov_deg >= 360 || std::abs(std::atan2(p[1], p[0])) <= half) out.AddFrom(cloud, i);
-  }
+  PointCloud out = pointcloud::CropToFieldOfView(cloud, fov_deg);
   if (max_points > 0 && out.size() > static_cast<std::size_t>(max_points))
     out = pointcloud::ResampleToN(out, static_cast<std::size_t>(max_points));
   return out;
@@ -132,7 +127,14 @@ absl::StatusOr<Inputs> LoadInputs(const VerifyEvalOptions& o) {
     if (!f.pose) return absl::InvalidArgumentError(absl::StrCat(f.path, ": no pose"));
     in.pose[i] = ToIsometry(*f.pose);
     HITPR_ASSIGN_OR_RETURN(auto cloud, pointcloud::ReadFrame(ds, f));
-    HITPR_ASSIGN_OR_RETURN(in.geometry[i], make_geometry(cloud));
+    if (o.place_fov_deg < 360) {
+      // A view the pipeline cannot use is no place (the server refuses it): no geometry, so it
+      // never verifies.
+      auto place = make_geometry(pointcloud::CropToFieldOfView(cloud, o.place_fov_deg));
+      if (place.ok()) in.geometry[i] = std::move(*place);
+    } else {
+      HITPR_ASSIGN_OR_RETURN(in.geometry[i], make_geometry(cloud));
+    }
     if (o.rotate_seed || crop) {
       PointCloud query = crop ? CropQuery(cloud, o.query_fov_deg, o.query_max_points) : cloud;
       if (o.rotate_seed) {
@@ -228,6 +230,7 @@ absl::StatusOr<VerifyEvalReport> RunVerifyEval(const VerifyEvalOptions& o) {
   r.min_overlap = o.min_overlap;
   r.query_fov_deg = o.query_fov_deg;
   r.query_max_points = o.query_max_points;
+  r.place_fov_deg = o.place_fov_deg;
   r.warm = o.warm;
   server::MapSettings thresholds;  // the map's decision, with these bounds
   thresholds.verify_min_fitness = o.min_fitness;
@@ -401,12 +404,12 @@ absl::Status VerifyEvalReport::WriteCandidatesCsv(const std::string& path) const
   }
   std::fprintf(out,
                "query,rank,frame,metres,fitness,rmse,ambiguity,overlap,overlap_points,place_"
-               "points,query_points,t_err,yaw_err_deg,verified\n");
+               "points,query_points,t_err,yaw_err_deg,verified,view_share\n");
   for (const VerifyEvalCandidate& c : candidates) {
-    std::fprintf(out, "%d,%d,%d,%.2f,%.4f,%.4f,%.4f,%.4f,%d,%d,%d,%.3f,%.3f,%d\n", c.query, c.rank,
-                 c.frame, c.metres, c.reg.fitness, c.reg.rmse, c.reg.ambiguity, c.reg.overlap,
-                 c.reg.overlap_points, c.reg.place_points, c.reg.query_points, c.t_err,
-                 c.yaw_err_deg, c.verified ? 1 : 0);
+    std::fprintf(out, "%d,%d,%d,%.2f,%.4f,%.4f,%.4f,%.4f,%d,%d,%d,%.3f,%.3f,%d,%.3f\n", c.query,
+                 c.rank, c.frame, c.metres, c.reg.fitness, c.reg.rmse, c.reg.ambiguity,
+                 c.reg.overlap, c.reg.overlap_points, c.reg.place_points, c.reg.query_points,
+                 c.t_err, c.yaw_err_deg, c.verified ? 1 : 0, c.reg.view_share);
   }
   return std::fclose(out) == 0
              ? absl::OkStatus()
@@ -425,6 +428,9 @@ void VerifyEvalReport::Print(std::FILE* out) const {
   if (query_fov_deg < 360 || query_max_points > 0) {
     std::fprintf(out, "queries: the points within +-%.0f deg of forward, at most %d of them\n",
                  query_fov_deg / 2, query_max_points);
+  }
+  if (place_fov_deg < 360) {
+    std::fprintf(out, "places: the points within +-%.0f deg of forward\n", place_fov_deg / 2);
   }
   std::fprintf(out, "recall@1 (10 m): %.1f by descriptor, %.1f after verification re-ranking\n",
                100.0 * hit_before / std::max(revisits, 1),

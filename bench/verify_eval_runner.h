@@ -39,6 +39,9 @@ struct VerifyEvalOptions {
   // deterministic subsample; 0 = all), before the geometry is made. The places keep the frames.
   double query_fov_deg = 360;
   int query_max_points = 0;
+  // Places as a forward-looking sensor maps them: each place's geometry from its points within
+  // +-place_fov_deg / 2 of forward (360 = all), as a map made with that sensor holds it.
+  double place_fov_deg = 360;
   pointcloud::RegistrationOptions registration;
   double min_fitness = server::MapSettings::kDefaultVerifyMinFitness;
   double max_rmse = server::MapSettings::kDefaultVerifyMaxRmse;
@@ -82,6 +85,7 @@ struct VerifyEvalReport {
   double min_fitness = 0, max_rmse = 0, max_ambiguity = 0, min_overlap = 0;
   double query_fov_deg = 360;
   int query_max_points = 0;
+  double place_fov_deg = 360;
   // False loop closures: verified claims whose place lies more than 20 m from the query.
   int verified_claims = 0, verified_far = 0;
   int verified_correct = 0, verified_correct_positive = 0;  // the decision's precision and recall

@@ -145,17 +145,20 @@ constexpr const char* kUsage =
     "        [--checkpoint FILE] [--config C [--set S]] [--seed S] [--plot FILE.png]\n"
     "        [--protocol kitti-revisit|bevplace|f1max|pnv] [--db-frames N] [--pr-plot FILE.png]\n"
     "        [--threads T] [--limit N] [--rotate-queries SEED] [--device D]\n"
-    "        [--query-rotations N]   (default checkpoint: the shipped model)\n"
+    "        [--query-rotations N] [--query-fov DEG]   (default checkpoint: the shipped model)\n"
     "        [--csv FILE] [--descriptors D.npy [--query-descriptors Q.npy]] [--reverse-only]\n"
     "                                   embeds every frame and reports recall@1 / @1%\n"
     "                                   (hitpr's rows read from D.npy, an `embed` output, when\n"
     "                                   given; turned queries: Q.npy from `embed --rotate-queries\n"
-    "                                   SEED` with this --rotate-queries SEED)\n"
+    "                                   SEED` with this --rotate-queries SEED, views: from `embed\n"
+    "                                   --query-fov DEG` with this --query-fov DEG)\n"
     "  embed --dataset kitti-bev:PATH[#FIRST-LAST]|kitti:PATH [--checkpoint C] [--threads T]\n"
-    "        [--limit N] [--rotate-queries SEED] [--config C] [--set S] [--device D] --out "
-    "FILE.npy\n"
+    "        [--limit N] [--rotate-queries SEED] [--query-fov DEG] [--config C] [--set S]\n"
+    "        [--device D] --out FILE.npy\n"
     "                                   descriptors of every frame as float32 [N, D] (every\n"
-    "                                   frame turned by a random yaw with --rotate-queries)\n"
+    "                                   frame turned by a random yaw with --rotate-queries;\n"
+    "                                   only its points within +-DEG/2 of forward with\n"
+    "                                   --query-fov, as a forward-looking sensor sees it)\n"
     "  average --checkpoints A.pt,B.pt,... --out FILE.pt\n"
     "                                   the mean of one configuration's weights (a run's late\n"
     "                                   step-NNNNNN.pt files)\n"
@@ -413,8 +416,12 @@ int Embed(const Args& args) {
     return Fail(extractor.status());
   }
   int limit = 0;
+  double fov = 360;
   std::string flag_error;
-  if (!args.Int("limit", 0, 0, 1 << 30, &limit, &flag_error)) return Usage(flag_error);
+  if (!args.Int("limit", 0, 0, 1 << 30, &limit, &flag_error) ||
+      !args.Real("query-fov", 360, 1, 360, &fov, &flag_error)) {
+    return Usage(flag_error);
+  }
   // --rotate-queries SEED: every frame turned about the sensor's vertical axis by a random yaw,
   // drawn as `eval --rotate-queries SEED` draws its query yaws (one per frame, in order).
   std::optional<uint64_t> rotate;
@@ -422,8 +429,8 @@ int Embed(const Args& args) {
   std::vector<float> all;
   const int dim = (*extractor)->dim();
   for (std::size_t i = 0; i < datasets.size(); ++i) {
-    auto d =
-        eval::EmbedDataset(**extractor, datasets[i], limit, rotate, nullptr, 1, PrintEmbedProgress);
+    auto d = eval::EmbedDataset(**extractor, datasets[i], limit, rotate, nullptr, 1,
+                                PrintEmbedProgress, fov);
     if (!d.ok()) {
       return Fail(d.status());
     }
@@ -478,7 +485,8 @@ int Eval(const Args& args) {
       !args.Int("seed", 1, std::numeric_limits<int>::min(), std::numeric_limits<int>::max(), &seed,
                 &flag_error) ||
       !args.Int("db-frames", 0, 1, 1 << 30, &o.db_frames, &flag_error) ||
-      !args.Int("query-rotations", 0, 1, 360, &o.query_rotations, &flag_error)) {
+      !args.Int("query-rotations", 0, 1, 360, &o.query_rotations, &flag_error) ||
+      !args.Real("query-fov", 360, 1, 360, &o.query_fov_deg, &flag_error)) {
     return Usage(flag_error);
   }
   o.seed = static_cast<uint64_t>(seed);
@@ -502,8 +510,11 @@ int Eval(const Args& args) {
   const auto& rows = report->methods;
   const auto& rotate = o.rotate_queries;
   std::printf(
-      "%s on %s%s: %d frames, %d queries, top 1%% = %d\n", report->title.c_str(), spec.c_str(),
+      "%s on %s%s%s: %d frames, %d queries, top 1%% = %d\n", report->title.c_str(), spec.c_str(),
       rotate ? absl::StrCat(" (queries rotated by random yaw, seed ", *rotate, ")").c_str() : "",
+      o.query_fov_deg < 360
+          ? absl::StrCat(" (queries seen over ", o.query_fov_deg, " degrees forward)").c_str()
+          : "",
       rows[0].retrieval.frames, rows[0].retrieval.queries, rows[0].retrieval.one_percent_n);
   std::printf("  %-40s %9s %10s %9s %9s\n", "method", "recall@1", "recall@1%", "recall@5",
               "time (s)");
@@ -805,14 +816,31 @@ const std::vector<Command>& Commands() {
         {"--json"}},
        Bench},
       {{"embed",
-        {"checkpoint", "config", "dataset", "device", "limit", "out", "rotate-queries", "set",
-         "threads"},
+        {"checkpoint", "config", "dataset", "device", "limit", "out", "query-fov", "rotate-queries",
+         "set", "threads"},
         {}},
        Embed},
       {{"eval",
-        {"checkpoint", "config", "csv", "dataset", "db-frames", "descriptors", "device", "limit",
-         "method", "methods", "plot", "pr-plot", "protocol", "query-descriptors", "query-rotations",
-         "rotate-queries", "seed", "set", "threads"},
+        {"checkpoint",
+         "config",
+         "csv",
+         "dataset",
+         "db-frames",
+         "descriptors",
+         "device",
+         "limit",
+         "method",
+         "methods",
+         "plot",
+         "pr-plot",
+         "protocol",
+         "query-descriptors",
+         "query-fov",
+         "query-rotations",
+         "rotate-queries",
+         "seed",
+         "set",
+         "threads"},
         {"--reverse-only"}},
        Eval},
       {{"train",

@@ -327,6 +327,17 @@ void RotateAboutZ(float* xyz, std::size_t n, double angle) {
   }
 }
 
+PointCloud CropToFieldOfView(const PointCloud& cloud, double fov_deg) {
+  if (fov_deg >= 360) return cloud;
+  PointCloud out;
+  const double half = fov_deg / 2 * M_PI / 180;
+  for (std::size_t i = 0; i < cloud.size(); ++i) {
+    const float* p = cloud.point(i);
+    if (std::abs(std::atan2(p[1], p[0])) <= half) out.AddFrom(cloud, i);
+  }
+  return out;
+}
+
 namespace {
 
 // Centroid and mean distance to it (PointNetVLAD's normalisation statistics).

@@ -98,6 +98,10 @@ inline void RotateAboutZ(PointCloud& cloud, double angle) {
   RotateAboutZ(cloud.mutable_xyz().data(), cloud.size(), angle);
 }
 
+// The points within +-fov_deg / 2 of the sensor's forward axis (+x), as a forward-looking
+// sensor with that horizontal field of view would see the scene (every point at 360 or more).
+PointCloud CropToFieldOfView(const PointCloud& cloud, double fov_deg);
+
 // PointNetVLAD benchmark normalisation: centre on the centroid, scale so that the mean
 // distance to the centre is `mean_radius`, clip every coordinate to [-clip, clip]. With
 // `radial`, the horizontal part of a point is first shortened to length `clip` (a cylinder,

@@ -695,11 +695,11 @@ int OverlapSector(double x, double y) {
 struct PreparedQuery::Coverage {
   std::unordered_set<int64_t> cells;
   std::array<bool, kOverlapSectors> sectors{};
+  std::array<bool, kOverlapSectors> seen{};  // the sectors with a point beyond 1 m, not widened
   double max_range = 0, min_z = 0, max_z = 0;
 
   explicit Coverage(const PointCloud& query) {
     std::vector<double> ranges;
-    std::array<bool, kOverlapSectors> seen{};
     min_z = std::numeric_limits<double>::max();
     max_z = std::numeric_limits<double>::lowest();
     for (std::size_t i = 0; i < query.size(); ++i) {
@@ -723,6 +723,17 @@ struct PreparedQuery::Coverage {
                        ranges.end());
       max_range = ranges[at];
     }
+  }
+
+  // The share of the azimuth the query looked into: all but the longest run of sectors without
+  // a point (around the circle), over all of them.
+  double ViewShare() const {
+    int longest = 0, run = 0;
+    for (int s = 0; s < 2 * kOverlapSectors; ++s) {  // twice round: a run may wrap
+      run = seen[s % kOverlapSectors] ? 0 : run + 1;
+      longest = std::max(longest, std::min(run, kOverlapSectors));
+    }
+    return static_cast<double>(kOverlapSectors - longest) / kOverlapSectors;
   }
 
   bool Occupied(double x, double y, double z) const {
@@ -926,6 +937,7 @@ absl::StatusOr<RegistrationResult> PreparedQuery::RegisterTo(const PreparedPlace
   if (starts.size() > static_cast<std::size_t>(options.yaw_hypotheses))
     starts.resize(options.yaw_hypotheses);
   RegistrationResult best;
+  best.view_share = coverage_->ViewShare();
   struct Coarse {
     Transform4 T;
     double fit = -1;

@@ -117,6 +117,12 @@ struct RegistrationResult {
   static constexpr int kOverlapSample = 600;
   int iterations = 0;
   int query_points = 0;
+  // The share of the azimuth around the query's sensor that it looked into: of 72 sectors of
+  // 5 degrees, all but the longest run (around the circle) without a query point beyond 1 m,
+  // over 72 (a 70-degree view about 0.19, a 120-degree one 0.33; a scan along an open road,
+  // empty ahead and behind, still more than half). The query's own field of view, whatever
+  // the place's. 1 (a whole view) unless measured.
+  double view_share = 1;
 
   // Unit quaternion (w, x, y, z) of the yaw.
   std::array<double, 4> orientation() const;

@@ -52,6 +52,23 @@ std::string RejectionReason(const pointcloud::RegistrationResult& r, const MapSe
         "+ %.2f (another position fits the query about as well as this pose explains the place)",
         r.overlap_points, sampled, r.overlap, r.ambiguity, MapSettings::kOverlapOverAmbiguity));
   }
+  if (r.view_share < MapSettings::kNarrowViewShare) {
+    const bool ambiguity_on = s.verify_max_ambiguity < MapSettings::kAmbiguityOff;
+    if (r.fitness >= s.verify_min_fitness && r.fitness < MapSettings::kNarrowViewMinFitness) {
+      why.push_back(absl::StrFormat(
+          "a narrow view (it looked into %.0f%% of the azimuth): fitness %.2f < %.2f",
+          100 * r.view_share, r.fitness, MapSettings::kNarrowViewMinFitness));
+    }
+    if (ambiguity_on && !partial && r.ambiguity <= s.verify_max_ambiguity &&
+        r.ambiguity > MapSettings::kNarrowViewMaxAmbiguity) {
+      why.push_back(absl::StrFormat(
+          "a narrow view of a narrow place (it looked into %.0f%% of the azimuth and at %d of "
+          "the place's %d sampled points): ambiguity %.2f > %.2f (a narrow view of a street "
+          "fits many streets)",
+          100 * r.view_share, r.overlap_points, sampled, r.ambiguity,
+          MapSettings::kNarrowViewMaxAmbiguity));
+    }
+  }
   const int explained = static_cast<int>(std::lround(r.overlap * r.overlap_points));
   const int needed =
       static_cast<int>(std::ceil(MapSettings::kMinCorroboratedPlaceShare * sampled - 1e-9));

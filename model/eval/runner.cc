@@ -41,7 +41,8 @@ absl::StatusOr<std::vector<float>> EmbedDataset(DescriptorExtractor& extractor,
                                                 const pointcloud::Dataset& dataset, int limit,
                                                 std::optional<uint64_t> yaw_seed,
                                                 std::vector<std::array<double, 3>>* positions,
-                                                int copies, const EmbedProgress& progress) {
+                                                int copies, const EmbedProgress& progress,
+                                                double fov_deg) {
   // kitti-bev frames are already in the BEV form; raw KITTI scans go through the
   // BEV-compatible pipeline so that both meet the model in the same representation.
   HITPR_ASSIGN_OR_RETURN(
@@ -54,7 +55,9 @@ absl::StatusOr<std::vector<float>> EmbedDataset(DescriptorExtractor& extractor,
   std::vector<PointCloud> batch;
   std::mt19937_64 rng(yaw_seed.value_or(0));
   const double t0 = Now();
+  int unusable_views = 0;
   auto flush = [&]() -> absl::Status {
+    if (batch.empty()) return absl::OkStatus();
     HITPR_ASSIGN_OR_RETURN(auto d, extractor.Extract(batch));
     descriptors.insert(descriptors.end(), d.values.begin(), d.values.end());
     batch.clear();
@@ -69,7 +72,16 @@ absl::StatusOr<std::vector<float>> EmbedDataset(DescriptorExtractor& extractor,
     HITPR_ASSIGN_OR_RETURN(PointCloud cloud, pointcloud::ReadFrame(dataset, f));
     if (yaw_seed)
       pointcloud::RotateAboutZ(cloud, std::uniform_real_distribution<double>(0, 2 * M_PI)(rng));
+    if (fov_deg < 360) cloud = pointcloud::CropToFieldOfView(cloud, fov_deg);
     auto input = pointcloud::Preprocess(cloud, pipeline);
+    if (!input.ok() && fov_deg < 360) {
+      // Too little of the place in view for the pipeline: a server refuses such a cloud, so
+      // the frame is no place and finds none (a row of zeros, as far from every row as any).
+      HITPR_RETURN_IF_ERROR(flush());
+      descriptors.resize(descriptors.size() + copies * extractor.dim(), 0.f);
+      ++unusable_views;
+      continue;
+    }
     if (!input.ok())
       return absl::InvalidArgumentError(absl::StrCat(f.path, ": ", input.status().message()));
     for (int c = 1; c < copies; ++c) {
@@ -81,7 +93,13 @@ absl::StatusOr<std::vector<float>> EmbedDataset(DescriptorExtractor& extractor,
     if (batch.size() >= 16) HITPR_RETURN_IF_ERROR(flush());
     if (progress && ((i + 1) % 100 == 0 || i + 1 == n)) progress(i + 1, n, (i + 1) / (Now() - t0));
   }
-  if (!batch.empty()) HITPR_RETURN_IF_ERROR(flush());
+  HITPR_RETURN_IF_ERROR(flush());
+  if (unusable_views > 0) {
+    std::fprintf(stderr,
+                 "%s: %d of %zu frames keep too few points within the %g-degree view for the "
+                 "pipeline; their rows are zeros\n",
+                 dataset.root.c_str(), unusable_views, n, fov_deg);
+  }
   return descriptors;
 }
 
@@ -154,18 +172,18 @@ struct Scored {
 
 absl::StatusOr<Scored> EvalDescriptors(DescriptorExtractor& extractor,
                                        const pointcloud::Dataset& dataset, int limit,
-                                       std::optional<uint64_t> rotate, int copies,
+                                       std::optional<uint64_t> rotate, double fov_deg, int copies,
                                        const Scoring& scoring, const EmbedProgress& progress,
                                        double* seconds) {
   std::vector<std::array<double, 3>> positions;
   const double t0 = Now();
   const int dim = extractor.dim();
   HITPR_ASSIGN_OR_RETURN(auto db, EmbedDataset(extractor, dataset, limit, std::nullopt, &positions,
-                                               rotate ? 1 : copies, progress));
+                                               rotate || fov_deg < 360 ? 1 : copies, progress));
   std::vector<float> queries = db;
-  if (rotate) {
-    HITPR_ASSIGN_OR_RETURN(
-        queries, EmbedDataset(extractor, dataset, limit, rotate, nullptr, copies, progress));
+  if (rotate || fov_deg < 360) {
+    HITPR_ASSIGN_OR_RETURN(queries, EmbedDataset(extractor, dataset, limit, rotate, nullptr, copies,
+                                                 progress, fov_deg));
   } else if (copies > 1) {  // the database is copy 0 of every frame
     std::vector<float> first;
     for (std::size_t row = 0; row < db.size() / dim; row += copies) {
@@ -220,8 +238,8 @@ absl::StatusOr<Scored> EvalPrecomputed(const pointcloud::Dataset& dataset, int l
 }
 
 absl::StatusOr<Scored> EvalScanContext(const pointcloud::Dataset& dataset, int limit,
-                                       std::optional<uint64_t> rotate, const Scoring& scoring,
-                                       double* seconds) {
+                                       std::optional<uint64_t> rotate, double fov_deg,
+                                       const Scoring& scoring, double* seconds) {
   const double t0 = Now();
   std::size_t n = dataset.frames.size();
   if (limit > 0) n = std::min<std::size_t>(n, static_cast<std::size_t>(limit));
@@ -231,17 +249,19 @@ absl::StatusOr<Scored> EvalScanContext(const pointcloud::Dataset& dataset, int l
   for (std::size_t i = 0; i < n; ++i) {
     HITPR_ASSIGN_OR_RETURN(PointCloud cloud, pointcloud::ReadFrame(dataset, dataset.frames[i]));
     db.push_back(MakeScanContext(cloud));
-    if (rotate) {
-      pointcloud::RotateAboutZ(cloud, std::uniform_real_distribution<double>(0, 2 * M_PI)(rng));
-      queries.push_back(MakeScanContext(cloud));
+    if (rotate || fov_deg < 360) {
+      if (rotate)
+        pointcloud::RotateAboutZ(cloud, std::uniform_real_distribution<double>(0, 2 * M_PI)(rng));
+      queries.push_back(MakeScanContext(pointcloud::CropToFieldOfView(cloud, fov_deg)));
     }
   }
+  const bool own_queries = !queries.empty();
   Scored out;
   out.retrieval = EvaluateRevisitWith(
       positions,
       [&](int q, int k) {
         const int size = DatabaseSize(scoring.retrieval, q);
-        if (!rotate) return ScanContextNearest(db, q, size, k);
+        if (!own_queries) return ScanContextNearest(db, q, size, k);
         std::vector<std::pair<double, int>> d(std::max(size, 0));
         for (int j = 0; j < size; ++j) d[j] = {ScanContextDistance(queries[q], db[j]), j};
         const int top = std::min<int>(k, static_cast<int>(d.size()));
@@ -254,7 +274,7 @@ absl::StatusOr<Scored> EvalScanContext(const pointcloud::Dataset& dataset, int l
   if (scoring.f1) {
     std::vector<std::pair<int, double>> top1(db.size(), {-1, 0.0});
     for (std::size_t q = 0; q < db.size(); ++q) {
-      const auto& query = rotate ? queries[q] : db[q];
+      const auto& query = own_queries ? queries[q] : db[q];
       double best = std::numeric_limits<double>::infinity();
       for (int j = 0; j <= static_cast<int>(q) - scoring.f1_options.exclude; ++j) {
         const double d = ScanContextDistance(query, db[j]);
@@ -421,14 +441,19 @@ absl::StatusOr<Report> Run(const RunOptions& o) {
         "--descriptors holds one row per frame; --query-rotations must be 1 with it");
   if (o.descriptors.empty() && !o.query_descriptors.empty())
     return absl::InvalidArgumentError("--query-descriptors needs --descriptors");
-  if (!o.descriptors.empty() && o.rotate_queries && o.query_descriptors.empty()) {
+  if (!(o.query_fov_deg > 0 && o.query_fov_deg <= 360))
     return absl::InvalidArgumentError(
-        "--descriptors with --rotate-queries SEED needs --query-descriptors (hitpr-model embed "
-        "--rotate-queries SEED)");
+        absl::StrCat("--query-fov = ", o.query_fov_deg, "; expected degrees in (0, 360]"));
+  const bool own_queries = o.rotate_queries || o.query_fov_deg < 360;
+  if (!o.descriptors.empty() && own_queries && o.query_descriptors.empty()) {
+    return absl::InvalidArgumentError(
+        "--descriptors with --rotate-queries SEED or --query-fov DEG needs --query-descriptors "
+        "(hitpr-model embed with the same --rotate-queries SEED and --query-fov DEG)");
   }
-  if (!o.query_descriptors.empty() && !o.rotate_queries) {
+  if (!o.query_descriptors.empty() && !own_queries) {
     return absl::InvalidArgumentError(
-        "--query-descriptors needs --rotate-queries SEED (the seed it was embedded with)");
+        "--query-descriptors needs --rotate-queries SEED or --query-fov DEG (those it was "
+        "embedded with)");
   }
   // "random": the checkpoint's network with random weights (its configuration, overrides and
   // handcrafted parts), whichever methods come with it and in whatever order; without a
@@ -455,8 +480,8 @@ absl::StatusOr<Report> Run(const RunOptions& o) {
       continue;
     }
     if (m == "scancontext") {
-      HITPR_ASSIGN_OR_RETURN(auto r,
-                             EvalScanContext(dataset, o.limit, o.rotate_queries, scoring, &secs));
+      HITPR_ASSIGN_OR_RETURN(auto r, EvalScanContext(dataset, o.limit, o.rotate_queries,
+                                                     o.query_fov_deg, scoring, &secs));
       report.methods.push_back({"scan context 20x60", r.retrieval, r.f1, secs});
       continue;
     }
@@ -481,8 +506,9 @@ absl::StatusOr<Report> Run(const RunOptions& o) {
     HITPR_ASSIGN_OR_RETURN(auto extractor, DescriptorExtractor::Create(options));
     const int copies =
         o.query_rotations > 0 ? o.query_rotations : extractor->config().query_rotations;
-    HITPR_ASSIGN_OR_RETURN(auto r, EvalDescriptors(*extractor, dataset, o.limit, o.rotate_queries,
-                                                   copies, scoring, o.progress, &secs));
+    HITPR_ASSIGN_OR_RETURN(
+        auto r, EvalDescriptors(*extractor, dataset, o.limit, o.rotate_queries, o.query_fov_deg,
+                                copies, scoring, o.progress, &secs));
     report.methods.push_back(
         {absl::StrCat(options.checkpoint.empty() ? "random " : "", extractor->model_version(),
                       copies > 1 ? absl::StrCat(" x", copies, " yaw") : ""),

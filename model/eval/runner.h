@@ -25,12 +25,16 @@ using EmbedProgress = std::function<void(std::size_t, std::size_t, double)>;
 // row-major. With `yaw_seed` each cloud is first turned about z by a random angle from that
 // seed. With copies > 1 each frame gives `copies` rows: its model input turned by
 // 360 c / copies degrees, c = 0..copies-1 (query-time rotation). `positions` (when not null)
-// receives each frame's position; a frame without a pose is then InvalidArgument.
+// receives each frame's position; a frame without a pose is then InvalidArgument. With
+// fov_deg < 360 each cloud (turned first, when turned) keeps only its points within +-fov_deg / 2
+// of forward (pointcloud::CropToFieldOfView), as a forward-looking sensor would see the place;
+// a view the pipeline cannot use (too few points) gives rows of zeros, counted on stderr.
 absl::StatusOr<std::vector<float>> EmbedDataset(DescriptorExtractor& extractor,
                                                 const pointcloud::Dataset& dataset, int limit,
                                                 std::optional<uint64_t> yaw_seed,
                                                 std::vector<std::array<double, 3>>* positions,
-                                                int copies = 1, const EmbedProgress& progress = {});
+                                                int copies = 1, const EmbedProgress& progress = {},
+                                                double fov_deg = 360);
 
 // The local-spectra codebook (model/local_spectra.h) for `config` (local_words > 0), fitted by
 // k-means on the model inputs of `frames` frames spread evenly over `datasets` (in order, as
@@ -58,9 +62,13 @@ struct RunOptions {
   uint64_t seed = 1;
   std::optional<uint64_t> rotate_queries;  // queries turned by random yaw from this seed
   int query_rotations = 0;                 // copies per query (0: the checkpoint's)
+  // Queries as a forward-looking sensor sees the place: only their points within
+  // +-query_fov_deg / 2 of forward (360: whole); the database keeps whole frames.
+  double query_fov_deg = 360;
   // hitpr's descriptors read from a float32 [frames, dim] .npy (`hitpr-model embed`) instead
-  // of embedding: the frames' (and with rotate_queries, the turned queries'
-  // `query_descriptors`, from `embed --rotate-queries` with the same seed).
+  // of embedding: the frames' (and with rotate_queries or query_fov_deg, the queries'
+  // `query_descriptors`, from `embed --rotate-queries` with the same seed and `--query-fov`
+  // with the same field of view).
   std::string descriptors, query_descriptors;
   // Retrieval counts only reverse revisits: queries whose nearest true match is turned more
   // than 90 degrees from them (a street driven the other way). F1max is unchanged.

@@ -32,8 +32,8 @@ RunOptions Tiny(const std::string& data, const std::string& protocol) {
 }
 
 // The descriptors of every frame, as `hitpr-model embed` writes them.
-std::string Embed(const std::string& data, std::optional<uint64_t> yaw_seed,
-                  const std::string& out) {
+std::string Embed(const std::string& data, std::optional<uint64_t> yaw_seed, const std::string& out,
+                  double fov_deg = 360) {
   DescriptorExtractorOptions options;
   options.config = "tiny";
   options.threads = 1;
@@ -41,7 +41,7 @@ std::string Embed(const std::string& data, std::optional<uint64_t> yaw_seed,
   EXPECT_TRUE(extractor.ok()) << extractor.status();
   auto ds = pointcloud::OpenDataset(pointcloud::DatasetFormat::kKittiBev, data.substr(10));
   EXPECT_TRUE(ds.ok()) << ds.status();
-  auto d = EmbedDataset(**extractor, *ds, 0, yaw_seed, nullptr);
+  auto d = EmbedDataset(**extractor, *ds, 0, yaw_seed, nullptr, 1, {}, fov_deg);
   EXPECT_TRUE(d.ok()) << d.status();
   const int dim = (*extractor)->dim();
   EXPECT_TRUE(WriteStringToFile(out, EncodeNpy(*d, static_cast<int>(d->size()) / dim, dim)).ok());
@@ -86,6 +86,51 @@ TEST(RunnerTest, DescriptorsFromFilesScoreAsEmbeddedOnes) {
       EXPECT_EQ(ra.f1.threshold, rb.f1.threshold);
     }
   }
+}
+
+// Queries seen over a forward wedge (--query-fov): the views' rows from `embed --query-fov`
+// score as the views embedded in the run; they are not the whole frames' rows, and a view too
+// sparse for the pipeline is a row of zeros.
+TEST(RunnerTest, ForwardViewsFromFilesScoreAsEmbeddedOnes) {
+  const std::string dir = testing::TempDir("runner_views");
+  const std::string data = testing::SyntheticSequence(dir + "/seq", 3.f);
+  const std::string db = Embed(data, std::nullopt, dir + "/d.npy");
+  const std::string views = Embed(data, std::nullopt, dir + "/v.npy", 120);
+  auto whole = ReadNpyFile(db, "d");
+  auto wedge = ReadNpyFile(views, "v");
+  ASSERT_TRUE(whole.ok() && wedge.ok());
+  ASSERT_EQ(whole->values.size(), wedge->values.size());
+  EXPECT_NE(whole->values, wedge->values);
+  RunOptions embedded = Tiny(data, "kitti-revisit");
+  embedded.query_fov_deg = 120;
+  RunOptions files = embedded;
+  files.descriptors = db;
+  files.query_descriptors = views;
+  auto a = eval::Run(embedded);
+  auto b = eval::Run(files);
+  ASSERT_TRUE(a.ok()) << a.status();
+  ASSERT_TRUE(b.ok()) << b.status();
+  ASSERT_GT(a->methods.at(0).retrieval.queries, 0);
+  EXPECT_EQ(a->methods.at(0).retrieval.recall_at, b->methods.at(0).retrieval.recall_at);
+  // Without the views' rows, or with them but no field of view, it is refused.
+  files.query_descriptors.clear();
+  auto c = eval::Run(files);
+  ASSERT_FALSE(c.ok());
+  EXPECT_THAT(c.status().message(), HasSubstr("--query-fov DEG needs --query-descriptors"));
+  files.query_descriptors = views;
+  files.query_fov_deg = 360;
+  c = eval::Run(files);
+  ASSERT_FALSE(c.ok());
+  EXPECT_THAT(c.status().message(), HasSubstr("--query-descriptors needs --rotate-queries"));
+  files.query_fov_deg = 0;
+  c = eval::Run(files);
+  ASSERT_FALSE(c.ok());
+  EXPECT_THAT(c.status().message(), HasSubstr("--query-fov = 0; expected degrees in (0, 360]"));
+  // A 1-degree view keeps too few points: zeros, not a failure.
+  auto sliver = ReadNpyFile(Embed(data, std::nullopt, dir + "/s.npy", 1), "s");
+  ASSERT_TRUE(sliver.ok());
+  ASSERT_EQ(sliver->values.size(), whole->values.size());
+  for (float v : sliver->values) ASSERT_EQ(v, 0.f);
 }
 
 TEST(RunnerTest, DescriptorFilesAreCheckedAndNamed) {

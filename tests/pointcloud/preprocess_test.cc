@@ -61,6 +61,26 @@ TEST(CropTest, RangeAndBoxExact) {
   EXPECT_EQ(b.size(), 3u);  // (1,0,5), (3,4,0), (0.5,0.5,0.5); inclusive bounds
 }
 
+// The forward wedge: the points within +-fov/2 of +x, in order, with their other fields.
+TEST(CropTest, FieldOfViewKeepsTheForwardWedgeInOrder) {
+  PointCloud c;
+  const int degrees[] = {0, 34, 36, -34, -36, 90, 180, -120, 59};
+  for (int i = 0; i < 9; ++i) {
+    const double a = degrees[i] * 3.14159265358979323846 / 180;
+    c.Add(static_cast<float>(10 * std::cos(a)), static_cast<float>(10 * std::sin(a)), 0.5f * i,
+          static_cast<float>(i));
+  }
+  const PointCloud wedge = CropToFieldOfView(c, 70);
+  ASSERT_EQ(wedge.size(), 3u);  // 0, 34, -34 degrees
+  EXPECT_FLOAT_EQ(wedge.intensity()[0], 0);
+  EXPECT_FLOAT_EQ(wedge.intensity()[1], 1);
+  EXPECT_FLOAT_EQ(wedge.intensity()[2], 3);
+  EXPECT_FLOAT_EQ(wedge.z(2), 1.5f);
+  EXPECT_EQ(CropToFieldOfView(c, 120).size(), 6u);  // and 36, -36, 59
+  EXPECT_EQ(CropToFieldOfView(c, 360).size(), 9u);
+  EXPECT_EQ(CropToFieldOfView(PointCloud(), 70).size(), 0u);
+}
+
 // A sloped road plane z = 0.05 x - 1.7 with noise, plus a box of "building" points.
 PointCloud RoadAndBox(uint64_t seed) {
   std::mt19937_64 rng(seed);

@@ -313,6 +313,53 @@ TEST(RegistrationTest, OverlapIsHighForTheSamePlaceSeenNarrowly) {
   EXPECT_LT(other->overlap, same->overlap - 0.2) << other->overlap << " vs " << same->overlap;
 }
 
+// view_share is the query's own field of view: of 72 sectors of 5 degrees, all but the longest
+// run without a point beyond 1 m; the place does not change it.
+TEST(RegistrationTest, TheViewShareIsTheAzimuthTheQueryLookedInto) {
+  SyntheticScene scene = MakeStreetScene(SceneOptions{});
+  const PointCloud place = Scan(scene, 40, 0, 0, 1);
+  const PointCloud other = Scan(scene, 120, 100, kPi, 3);
+  // Points 20 m out every 3 degrees (1 m apart: one per voxel) over [first, last] degrees.
+  auto arc = [](PointCloud* c, int first, int last) {
+    for (int a = first; a <= last; a += 3) {
+      c->Add(static_cast<float>(20 * std::cos(a * kPi / 180)),
+             static_cast<float>(20 * std::sin(a * kPi / 180)), static_cast<float>(a % 7) * 0.3f);
+    }
+  };
+  PointCloud wedge;  // -29..31 (off the sectors' edges): sectors 30-42 of [-180, 180), 13 of 72
+  arc(&wedge, -29, 31);
+  for (const PointCloud* p : {&place, &other}) {
+    auto r = Register(wedge, *p);
+    ASSERT_TRUE(r.ok()) << r.status();
+    EXPECT_DOUBLE_EQ(r->view_share, 13.0 / 72);
+  }
+  // Ahead and behind (151..211: sectors 66-71 and 0-6): two gaps of 23 sectors, so 49 of 72.
+  PointCloud both = wedge;
+  arc(&both, 151, 211);
+  auto r = Register(both, place);
+  ASSERT_TRUE(r.ok());
+  EXPECT_DOUBLE_EQ(r->view_share, 49.0 / 72);
+  // Points within 1 m of the sensor do not widen it.
+  PointCloud near = wedge;
+  for (int a = 0; a < 360; a += 30) {
+    near.Add(0.8f * static_cast<float>(std::cos(a * kPi / 180)),
+             0.8f * static_cast<float>(std::sin(a * kPi / 180)), 0.2f);
+  }
+  r = Register(near, place);
+  ASSERT_TRUE(r.ok());
+  EXPECT_DOUBLE_EQ(r->view_share, 13.0 / 72);
+  // A whole scan of the street (empty along the road ahead: the longest gap 110 degrees), and a
+  // 70-degree view of it.
+  const PointCloud full = Scan(scene, 41, 0.5, 0.3, 2);
+  r = Register(full, place);
+  ASSERT_TRUE(r.ok());
+  EXPECT_DOUBLE_EQ(r->view_share, 50.0 / 72);
+  r = Register(CropToFieldOfView(full, 70), place);
+  ASSERT_TRUE(r.ok());
+  EXPECT_LE(r->view_share, 70.0 / 360 + 1e-9);
+  EXPECT_GE(r->view_share, 60.0 / 360);
+}
+
 TEST(RegistrationTest, RefusesTooFewPointsAndBadOptions) {
   PointCloud few;
   for (int i = 0; i < 5; ++i) few.Add(static_cast<float>(i), 0, 0);

@@ -487,6 +487,61 @@ TEST(VerificationTest, TheDecisionNamesEveryBoundItMisses) {
             "are needed (too narrow or too sparse a view to close a loop)");
 }
 
+// A narrow view (the query's own field of view, whatever the place) must fit better and be less
+// ambiguous: a map made with a narrow sensor holds narrow places, which such a query looks at
+// whole.
+TEST(VerificationTest, ANarrowViewMustFitWellAndBeUnambiguous) {
+  MapSettings s;
+  pointcloud::RegistrationResult r;
+  r.fitness = 0.88;
+  r.rmse = 0.2;
+  r.ambiguity = 0.75;
+  r.overlap = 0.95;
+  r.overlap_points = 580;  // the whole narrow place: a full view by the place's share
+  r.place_points = 900;
+  ASSERT_EQ(r.view_share, 1);  // unmeasured: a whole view
+  EXPECT_EQ(RejectionReason(r, s), "");
+  r.view_share = 0.5;  // half the azimuth (a 180-degree view) is not narrow, nor 40 %
+  EXPECT_EQ(RejectionReason(r, s), "");
+  r.view_share = 0.4;
+  EXPECT_EQ(RejectionReason(r, s), "");
+  r.view_share = 0.39;
+  EXPECT_NE(RejectionReason(r, s), "");
+  r.view_share = 14.0 / 72;  // a 70-degree view
+  const std::string narrow_place =
+      "a narrow view of a narrow place (it looked into 19% of the azimuth and at 580 of the "
+      "place's 600 sampled points): ambiguity 0.75 > 0.65 (a narrow view of a street fits many "
+      "streets)";
+  EXPECT_EQ(
+      RejectionReason(r, s),
+      "a narrow view (it looked into 19% of the azimuth): fitness 0.88 < 0.90; " + narrow_place);
+  r.fitness = 0.90;
+  EXPECT_EQ(RejectionReason(r, s), narrow_place);
+  r.ambiguity = 0.65;
+  EXPECT_EQ(RejectionReason(r, s), "");
+  // A narrow view of a whole place (a partial view) keeps the partial-view rules' ambiguity;
+  // the fitness bound still holds.
+  r.ambiguity = 0.75;
+  r.overlap_points = 150;  // of 600 sampled; explains 142, above 20 % of them
+  EXPECT_EQ(RejectionReason(r, s), "");
+  r.fitness = 0.89;
+  EXPECT_EQ(RejectionReason(r, s),
+            "a narrow view (it looked into 19% of the azimuth): fitness 0.89 < 0.90");
+  // With the ambiguity check off only the fitness bound is left; a bound the map's own
+  // threshold already misses is named once, by it.
+  r.overlap_points = 580;
+  r.fitness = 0.90;
+  r.ambiguity = 0.95;
+  s.verify_max_ambiguity = MapSettings::kAmbiguityOff;
+  EXPECT_EQ(RejectionReason(r, s), "");
+  r.fitness = 0.85;
+  EXPECT_EQ(RejectionReason(r, s),
+            "a narrow view (it looked into 19% of the azimuth): fitness 0.85 < 0.90");
+  s = MapSettings{};
+  r.fitness = 0.7;
+  EXPECT_EQ(RejectionReason(r, s), "fitness 0.70 < 0.80; ambiguity 0.95 > 0.92");
+}
+
 // Across one query's candidates: a lesser fit is not verified where a better fit is ambiguous.
 TEST(VerificationTest, ALesserFitIsNotVerifiedWhereABetterFitIsAmbiguous) {
   MapSettings s;
