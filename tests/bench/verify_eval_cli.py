@@ -76,8 +76,15 @@ for extra in ([], ["--rotate-queries", "3"]):
     # verified candidate) read back from the rows, and each verified claim among them.
     rows = [l.split(",") for l in open(candidates_csv).read().splitlines()]
     head = rows[0]
-    assert head[:4] == ["query", "rank", "frame", "metres"] and head[-1] == "verified", head
+    assert head[:4] == ["query", "rank", "frame", "metres"] and head[-2:] == ["verified", "view_share"], head
     col = {name: i for i, name in enumerate(head)}
+    # The view share is the query's own: one value per query; these whole scans of a street with
+    # nothing ahead or behind look into 0.45-0.7 of the azimuth (real ones at least 0.76), over
+    # twice a 70-degree view.
+    for row in rows[1:]:
+        assert 0.4 <= float(row[col["view_share"]]) <= 1.0, row
+    assert len({(row[col["query"]], row[col["view_share"]]) for row in rows[1:]}) == \
+        len({row[col["query"]] for row in rows[1:]})
     by_query = {}
     for row in rows[1:]:
         by_query.setdefault(int(row[col["query"]]), []).append(row)
@@ -98,6 +105,19 @@ for extra in ([], ["--rotate-queries", "3"]):
         f = line.split(",")
         if f[9] == "1":  # a verified claim is a verified candidate of its query
             assert any(c[col["frame"]] == f[3] and c[col["verified"]] == "1" for c in by_query[int(f[0])]), line
+
+# Queries and places cut to a 70-degree forward view (a map made with a narrow sensor): every
+# query is a narrow view, and whatever is verified fits at least the narrow-view bound.
+r = run("--query-fov", "70", "--place-fov", "70", "--candidates-csv", candidates_csv)
+assert r.returncode == 0, r.stderr
+assert "places: the points within +-35 deg of forward" in r.stdout, r.stdout
+rows = [l.split(",") for l in open(candidates_csv).read().splitlines()]
+col = {name: i for i, name in enumerate(rows[0])}
+assert len(rows) > 1
+for row in rows[1:]:
+    assert float(row[col["view_share"]]) <= 0.23, row  # 70 degrees and a sector either side
+    if row[col["verified"]] == "1":
+        assert float(row[col["fitness"]]) >= 0.90, row
 
 # Another ground truth for the relative poses: the same poses as KITTI camera poses with a Tr
 # that is the identity gives the same figures; a Tr that moves the LiDAR 1 m forward of the
