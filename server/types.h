@@ -106,18 +106,21 @@ struct MapSettings {
   static constexpr double kAmbiguousBetterFitMargin = 0.05;
   // A narrow view: the query looked into less than this share of the azimuth around its
   // sensor (pointcloud::RegistrationResult::view_share; a 70-degree view about 0.19, a
-  // 120-degree one 0.33, a 180-degree one 0.40-0.50, whole scans at least 0.82 on 02 and 0.76
-  // on 06), whatever the place. A map made with such a sensor holds narrow places, which a
-  // narrow query looks at whole, so the partial-view rules do not see it: on 02, 70-degree
-  // views of a 70-degree map verified places more than 20 m away in 448 queries, 120-degree
-  // ones in 265 and 180-degree ones in 190 (straight roads between trees fit each other). A
-  // narrow view must fit at least kNarrowViewMinFitness, and one that looked at its place whole
-  // (not a partial view) must, unless the ambiguity check is off, have an ambiguity of at most
-  // kNarrowViewMaxAmbiguity. Chosen on 00 frames 0-2,999 and 02 as 70- and 120-degree views of
-  // maps of either view and of whole frames: the loosest pair that left no verified place more
-  // than 20 m away, with fitness 0.02 above the highest such fit of a partial view (0.878); it
-  // leaves none of 02's 180-degree ones either (docs/verification.md, "Narrow views").
-  static constexpr double kNarrowViewShare = 0.6;
+  // 120-degree one 0.33, a 180-degree one 0.40-0.50, a 270-degree one 0.68-0.75, real whole
+  // scans at least 0.82 on 02, 0.875 on 00 frames 0-2,999 and 0.764 on 06), whatever the place.
+  // A map made with such a sensor holds views like the query's, which it looks at whole, so the
+  // partial-view rules do not see it: on 02, views of a map of the same views verified places
+  // more than 20 m away in 448 queries at 70 degrees, 265 at 120, 190 at 180 and 76 at 270
+  // (straight roads between trees fit each other); whole scans, none. A narrow view must fit
+  // at least kNarrowViewMinFitness, and one that looked at its place whole (not a partial
+  // view) must, unless the ambiguity check is off, have an ambiguity of at most
+  // kNarrowViewMaxAmbiguity. The two bounds were chosen on 00 frames 0-2,999 and 02 as 70- and
+  // 120-degree views of maps of either view and of whole frames: the loosest pair that left no
+  // verified place more than 20 m away, with fitness 0.02 above the highest such fit of a
+  // partial view (0.878); they leave none of 02's 180- and 270-degree ones either. 0.8 is the
+  // least share that takes in 270-degree views; it costs 06's whole scans 3 of 270 closed
+  // queries (docs/verification.md, "Narrow views").
+  static constexpr double kNarrowViewShare = 0.8;
   static constexpr double kNarrowViewMinFitness = 0.90;
   static constexpr double kNarrowViewMaxAmbiguity = 0.65;
 };

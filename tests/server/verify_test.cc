@@ -501,9 +501,9 @@ TEST(VerificationTest, ANarrowViewMustFitWellAndBeUnambiguous) {
   r.place_points = 900;
   ASSERT_EQ(r.view_share, 1);  // unmeasured: a whole view
   EXPECT_EQ(RejectionReason(r, s), "");
-  r.view_share = 0.6;  // 60 % of the azimuth is not narrow; a 180-degree view (0.5) is
+  r.view_share = 0.8;  // 80 % of the azimuth is not narrow; a 270-degree view (0.75) is
   EXPECT_EQ(RejectionReason(r, s), "");
-  r.view_share = 0.59;
+  r.view_share = 0.79;
   EXPECT_NE(RejectionReason(r, s), "");
   r.view_share = 14.0 / 72;  // a 70-degree view
   const std::string narrow_place =
