@@ -404,12 +404,13 @@ absl::Status VerifyEvalReport::WriteCandidatesCsv(const std::string& path) const
   }
   std::fprintf(out,
                "query,rank,frame,metres,fitness,rmse,ambiguity,overlap,overlap_points,place_"
-               "points,query_points,t_err,yaw_err_deg,verified,view_share\n");
+               "points,query_points,t_err,yaw_err_deg,verified,view_share,place_view_share\n");
   for (const VerifyEvalCandidate& c : candidates) {
-    std::fprintf(out, "%d,%d,%d,%.2f,%.4f,%.4f,%.4f,%.4f,%d,%d,%d,%.3f,%.3f,%d,%.3f\n", c.query,
-                 c.rank, c.frame, c.metres, c.reg.fitness, c.reg.rmse, c.reg.ambiguity,
+    std::fprintf(out, "%d,%d,%d,%.2f,%.4f,%.4f,%.4f,%.4f,%d,%d,%d,%.3f,%.3f,%d,%.3f,%.3f\n",
+                 c.query, c.rank, c.frame, c.metres, c.reg.fitness, c.reg.rmse, c.reg.ambiguity,
                  c.reg.overlap, c.reg.overlap_points, c.reg.place_points, c.reg.query_points,
-                 c.t_err, c.yaw_err_deg, c.verified ? 1 : 0, c.reg.view_share);
+                 c.t_err, c.yaw_err_deg, c.verified ? 1 : 0, c.reg.view_share,
+                 c.reg.place_view_share);
   }
   return std::fclose(out) == 0
              ? absl::OkStatus()

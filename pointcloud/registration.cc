@@ -687,6 +687,26 @@ int OverlapSector(double x, double y) {
                     kOverlapSectors - 1);
 }
 
+// The share of the azimuth a cloud looked into around its sensor (the origin): all but the
+// longest run (around the circle) of the sectors without a point beyond 1 m, over all of them.
+double AzimuthShare(const std::array<bool, kOverlapSectors>& seen) {
+  int longest = 0, run = 0;
+  for (int s = 0; s < 2 * kOverlapSectors; ++s) {  // twice round: a run may wrap
+    run = seen[s % kOverlapSectors] ? 0 : run + 1;
+    longest = std::max(longest, std::min(run, kOverlapSectors));
+  }
+  return static_cast<double>(kOverlapSectors - longest) / kOverlapSectors;
+}
+
+double AzimuthShare(const PointCloud& cloud) {
+  std::array<bool, kOverlapSectors> seen{};
+  for (std::size_t i = 0; i < cloud.size(); ++i) {
+    const float* p = cloud.point(i);
+    if (std::hypot(p[0], p[1]) >= 1.0) seen[OverlapSector(p[0], p[1])] = true;
+  }
+  return AzimuthShare(seen);
+}
+
 }  // namespace
 
 // What the query saw: its occupied cells, the azimuth sectors it has points in (and their
@@ -725,16 +745,7 @@ struct PreparedQuery::Coverage {
     }
   }
 
-  // The share of the azimuth the query looked into: all but the longest run of sectors without
-  // a point (around the circle), over all of them.
-  double ViewShare() const {
-    int longest = 0, run = 0;
-    for (int s = 0; s < 2 * kOverlapSectors; ++s) {  // twice round: a run may wrap
-      run = seen[s % kOverlapSectors] ? 0 : run + 1;
-      longest = std::max(longest, std::min(run, kOverlapSectors));
-    }
-    return static_cast<double>(kOverlapSectors - longest) / kOverlapSectors;
-  }
+  double ViewShare() const { return AzimuthShare(seen); }
 
   bool Occupied(double x, double y, double z) const {
     const int64_t ix = static_cast<int64_t>(std::floor(x / kOverlapCell));
@@ -833,7 +844,8 @@ struct PreparedPlace::Impl {
         options(o),
         overlap_sample(cloud.size() > RegistrationResult::kOverlapSample
                            ? ResampleToN(cloud, RegistrationResult::kOverlapSample)
-                           : cloud) {
+                           : cloud),
+        view_share(AzimuthShare(cloud)) {
     if (o.orientation_hypotheses > 0) orientation = OrientationHistogram(cloud, tree);
   }
   PointCloud cloud;
@@ -844,6 +856,7 @@ struct PreparedPlace::Impl {
   RegistrationOptions options;
   std::vector<float> orientation;  // empty when orientation_hypotheses is 0
   PointCloud overlap_sample;       // the points the overlap looks at
+  double view_share;               // RegistrationResult::place_view_share
 };
 
 absl::StatusOr<PreparedPlace> PreparedPlace::Prepare(PointCloud place,
@@ -938,6 +951,7 @@ absl::StatusOr<RegistrationResult> PreparedQuery::RegisterTo(const PreparedPlace
     starts.resize(options.yaw_hypotheses);
   RegistrationResult best;
   best.view_share = coverage_->ViewShare();
+  best.place_view_share = P.view_share;
   struct Coarse {
     Transform4 T;
     double fit = -1;

@@ -123,6 +123,9 @@ struct RegistrationResult {
   // empty ahead and behind, still more than half). The query's own field of view, whatever
   // the place's. 1 (a whole view) unless measured.
   double view_share = 1;
+  // The same share of the place's own cloud around its sensor (the place's origin): a map made
+  // with a narrow sensor holds narrow places. 1 unless measured.
+  double place_view_share = 1;
 
   // Unit quaternion (w, x, y, z) of the yaw.
   std::array<double, 4> orientation() const;

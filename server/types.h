@@ -118,9 +118,18 @@ struct MapSettings {
   // 120-degree views of maps of either view and of whole frames: the loosest pair that left no
   // verified place more than 20 m away, with fitness 0.02 above the highest such fit of a
   // partial view (0.878); they leave none of 02's 180- and 270-degree ones either. 0.8 is the
-  // least share that takes in 270-degree views; it costs 06's whole scans 3 of 270 closed
-  // queries (docs/verification.md, "Narrow views").
+  // least share that takes in 270-degree views. A narrow view of a whole place (its own share,
+  // RegistrationResult::place_view_share, at least kNarrowViewShare) looks at part of it, which
+  // the partial-view rules judge, so these bounds apply to it only when it is narrower than
+  // kNarrowViewOfWholePlaceShare: 0.6 lies between the widest 180-degree view measured (0.50)
+  // and the narrowest 270-degree one (0.68). 270-degree views of whole frames had no verified
+  // place more than 20 m away on 00, 02 or 06 without these bounds, which cost them a third of
+  // their closed queries; 120- and 180-degree views had none either, but the one false closure
+  // against whole frames measured (0.878 on 00) and the reported Livox ones (fitness up to
+  // 0.94) were 70-degree views, and no real sensor between 70 and 270 degrees was measured, so
+  // they keep the bounds (docs/verification.md, "Narrow views").
   static constexpr double kNarrowViewShare = 0.8;
+  static constexpr double kNarrowViewOfWholePlaceShare = 0.6;
   static constexpr double kNarrowViewMinFitness = 0.90;
   static constexpr double kNarrowViewMaxAmbiguity = 0.65;
 };

@@ -20,6 +20,15 @@ bool Partial(const pointcloud::RegistrationResult& r) {
   return r.overlap_points < MapSettings::kPartialViewShare * Sampled(r);
 }
 
+// A narrow view that the narrow-view bounds judge: any narrow view of a narrow place (a map
+// made with such a sensor), and one narrower than kNarrowViewOfWholePlaceShare of a whole
+// place (a wider one looks at part of it, which the partial-view rules judge).
+bool JudgedNarrow(const pointcloud::RegistrationResult& r) {
+  if (r.view_share >= MapSettings::kNarrowViewShare) return false;
+  return r.place_view_share < MapSettings::kNarrowViewShare ||
+         r.view_share < MapSettings::kNarrowViewOfWholePlaceShare;
+}
+
 }  // namespace
 
 std::string RejectionReason(const pointcloud::RegistrationResult& r, const MapSettings& s) {
@@ -52,7 +61,7 @@ std::string RejectionReason(const pointcloud::RegistrationResult& r, const MapSe
         "+ %.2f (another position fits the query about as well as this pose explains the place)",
         r.overlap_points, sampled, r.overlap, r.ambiguity, MapSettings::kOverlapOverAmbiguity));
   }
-  if (r.view_share < MapSettings::kNarrowViewShare) {
+  if (JudgedNarrow(r)) {
     const bool ambiguity_on = s.verify_max_ambiguity < MapSettings::kAmbiguityOff;
     if (r.fitness >= s.verify_min_fitness && r.fitness < MapSettings::kNarrowViewMinFitness) {
       why.push_back(absl::StrFormat(

@@ -29,9 +29,10 @@ namespace hitpr::server {
 //   kMinCorroboratedPlaceShare of the place's sampled points: a view that corroborates a small
 //   part of a place (a 40-degree wedge, a few hundred points) cannot close a loop;
 //   and a narrow view (the query looked into less than kNarrowViewShare of the azimuth around
-//   its sensor, whatever the place) needs fitness >= kNarrowViewMinFitness, and one that
-//   looked at its place whole (a map made with the same narrow sensor), unless the ambiguity
-//   check is off, ambiguity <= kNarrowViewMaxAmbiguity.
+//   its sensor) of a narrow place (the place's own share below kNarrowViewShare), or one
+//   narrower than kNarrowViewOfWholePlaceShare of any place, needs fitness >=
+//   kNarrowViewMinFitness, and one that looked at its place whole (a map made with the same
+//   narrow sensor), unless the ambiguity check is off, ambiguity <= kNarrowViewMaxAmbiguity.
 std::string RejectionReason(const pointcloud::RegistrationResult& r, const MapSettings& s);
 
 // The decision on all of one query's registered candidates (nullptr: not registered), each

@@ -76,13 +76,17 @@ for extra in ([], ["--rotate-queries", "3"]):
     # verified candidate) read back from the rows, and each verified claim among them.
     rows = [l.split(",") for l in open(candidates_csv).read().splitlines()]
     head = rows[0]
-    assert head[:4] == ["query", "rank", "frame", "metres"] and head[-2:] == ["verified", "view_share"], head
+    assert head[:4] == ["query", "rank", "frame", "metres"] and head[-3:] == ["verified", "view_share", "place_view_share"], head
     col = {name: i for i, name in enumerate(head)}
     # The view share is the query's own: one value per query; these whole scans of a street with
     # nothing ahead or behind look into 0.45-0.7 of the azimuth (real ones at least 0.76), over
     # twice a 70-degree view.
+    # The place's share is its own cloud's, measured the same way.
     for row in rows[1:]:
         assert 0.4 <= float(row[col["view_share"]]) <= 1.0, row
+        assert 0.4 <= float(row[col["place_view_share"]]) <= 1.0, row
+    assert len({(row[col["frame"]], row[col["place_view_share"]]) for row in rows[1:]}) == \
+        len({row[col["frame"]] for row in rows[1:]})
     assert len({(row[col["query"]], row[col["view_share"]]) for row in rows[1:]}) == \
         len({row[col["query"]] for row in rows[1:]})
     by_query = {}
@@ -116,6 +120,7 @@ col = {name: i for i, name in enumerate(rows[0])}
 assert len(rows) > 1
 for row in rows[1:]:
     assert float(row[col["view_share"]]) <= 0.23, row  # 70 degrees and a sector either side
+    assert float(row[col["place_view_share"]]) <= 0.23, row  # the places too
     if row[col["verified"]] == "1":
         assert float(row[col["fitness"]]) >= 0.90, row
 

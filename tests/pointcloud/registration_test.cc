@@ -358,6 +358,21 @@ TEST(RegistrationTest, TheViewShareIsTheAzimuthTheQueryLookedInto) {
   ASSERT_TRUE(r.ok());
   EXPECT_LE(r->view_share, 70.0 / 360 + 1e-9);
   EXPECT_GE(r->view_share, 60.0 / 360);
+  // place_view_share is the same measure of the place's own cloud, whatever the query.
+  for (const PointCloud* q : {&place, &full}) {
+    for (const auto& [p, share] : std::vector<std::pair<const PointCloud*, double>>{
+             {&wedge, 13.0 / 72}, {&both, 49.0 / 72}, {&near, 13.0 / 72}}) {
+      r = Register(*q, *p);
+      ASSERT_TRUE(r.ok()) << r.status();
+      EXPECT_DOUBLE_EQ(r->place_view_share, share);
+    }
+  }
+  r = Register(full, place);
+  ASSERT_TRUE(r.ok());
+  auto as_query = Register(place, other);
+  ASSERT_TRUE(as_query.ok());
+  EXPECT_DOUBLE_EQ(r->place_view_share, as_query->view_share);
+  EXPECT_LT(r->place_view_share, 1);
 }
 
 TEST(RegistrationTest, RefusesTooFewPointsAndBadOptions) {

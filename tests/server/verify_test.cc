@@ -487,7 +487,7 @@ TEST(VerificationTest, TheDecisionNamesEveryBoundItMisses) {
             "are needed (too narrow or too sparse a view to close a loop)");
 }
 
-// A narrow view (the query's own field of view, whatever the place) must fit better and be less
+// A narrow view (the query's own field of view) of a narrow place must fit better and be less
 // ambiguous: a map made with a narrow sensor holds narrow places, which such a query looks at
 // whole.
 TEST(VerificationTest, ANarrowViewMustFitWellAndBeUnambiguous) {
@@ -500,6 +500,9 @@ TEST(VerificationTest, ANarrowViewMustFitWellAndBeUnambiguous) {
   r.overlap_points = 580;  // the whole narrow place: a full view by the place's share
   r.place_points = 900;
   ASSERT_EQ(r.view_share, 1);  // unmeasured: a whole view
+  ASSERT_EQ(r.place_view_share, 1);
+  EXPECT_EQ(RejectionReason(r, s), "");
+  r.place_view_share = 0.79;  // a narrow place: whatever the query's share below 0.8
   EXPECT_EQ(RejectionReason(r, s), "");
   r.view_share = 0.8;  // 80 % of the azimuth is not narrow; a 270-degree view (0.75) is
   EXPECT_EQ(RejectionReason(r, s), "");
@@ -538,6 +541,40 @@ TEST(VerificationTest, ANarrowViewMustFitWellAndBeUnambiguous) {
   s = MapSettings{};
   r.fitness = 0.7;
   EXPECT_EQ(RejectionReason(r, s), "fitness 0.70 < 0.80; ambiguity 0.95 > 0.92");
+}
+
+// Of a whole place, a narrow view is a partial view: the narrow-view bounds judge it only
+// below kNarrowViewOfWholePlaceShare (a 270-degree view of a whole scan does not need them;
+// a 70-degree one does).
+TEST(VerificationTest, AWideViewOfAWholePlaceIsJudgedAsAPartialView) {
+  MapSettings s;
+  pointcloud::RegistrationResult r;
+  r.fitness = 0.88;
+  r.rmse = 0.2;
+  r.ambiguity = 0.75;
+  r.overlap = 0.95;
+  r.overlap_points = 580;  // of 600 sampled: not a partial view by the points
+  r.place_points = 4000;
+  r.place_view_share = 0.8;  // a whole place: its share at least kNarrowViewShare
+  r.view_share = 0.79;
+  EXPECT_EQ(RejectionReason(r, s), "");
+  r.view_share = 0.6;
+  EXPECT_EQ(RejectionReason(r, s), "");
+  r.view_share = 0.59;
+  r.overlap_points = 400;  // such a view looks at part of a whole place
+  EXPECT_EQ(RejectionReason(r, s),
+            "a narrow view (it looked into 59% of the azimuth): fitness 0.88 < 0.90");
+  r.fitness = 0.90;
+  EXPECT_EQ(RejectionReason(r, s), "");
+  r.fitness = 0.88;
+  r.overlap_points = 580;
+  r.view_share = 0.79;
+  r.place_view_share = 0.79;  // the same view of a narrow place
+  EXPECT_EQ(RejectionReason(r, s),
+            "a narrow view (it looked into 79% of the azimuth): fitness 0.88 < 0.90; a narrow "
+            "view of a narrow place (it looked into 79% of the azimuth and at 580 of the "
+            "place's 600 sampled points): ambiguity 0.75 > 0.65 (a narrow view of a street fits "
+            "many streets)");
 }
 
 // Across one query's candidates: a lesser fit is not verified where a better fit is ambiguous.
