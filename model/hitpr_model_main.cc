@@ -145,7 +145,8 @@ constexpr const char* kUsage =
     "        [--checkpoint FILE] [--config C [--set S]] [--seed S] [--plot FILE.png]\n"
     "        [--protocol kitti-revisit|bevplace|f1max|pnv] [--db-frames N] [--pr-plot FILE.png]\n"
     "        [--threads T] [--limit N] [--rotate-queries SEED] [--device D]\n"
-    "        [--query-rotations N] [--query-fov DEG]   (default checkpoint: the shipped model)\n"
+    "        [--query-rotations N] [--query-fov DEG]   (default checkpoint: the shipped model;\n"
+    "        --config C alone: C with random weights)\n"
     "        [--csv FILE] [--descriptors D.npy [--query-descriptors Q.npy]] [--reverse-only]\n"
     "                                   embeds every frame and reports recall@1 / @1%\n"
     "                                   (hitpr's rows read from D.npy, an `embed` output, when\n"
@@ -154,7 +155,7 @@ constexpr const char* kUsage =
     "                                   --query-fov DEG` with this --query-fov DEG)\n"
     "  embed --dataset kitti-bev:PATH[#FIRST-LAST]|kitti:PATH [--checkpoint C] [--threads T]\n"
     "        [--limit N] [--rotate-queries SEED] [--query-fov DEG] [--config C] [--set S]\n"
-    "        [--device D] --out FILE.npy\n"
+    "        [--device D] --out FILE.npy   (--config C alone: C with random weights)\n"
     "                                   descriptors of every frame as float32 [N, D] (every\n"
     "                                   frame turned by a random yaw with --rotate-queries;\n"
     "                                   only its points within +-DEG/2 of forward with\n"
@@ -351,6 +352,23 @@ void PrintEmbedProgress(std::size_t done, std::size_t total, double per_s) {
   if (done == total) std::fprintf(stderr, "\n");
 }
 
+// --checkpoint of embed and eval: the one given; with --config alone, none (that
+// configuration's network with random weights, as info and bench take it); else the default.
+// A checkpoint beside --config is refused rather than one of them ignored: a checkpoint
+// carries its own configuration.
+bool CheckpointArg(const Args& args, std::string* checkpoint, std::string* error) {
+  const bool config = args.Given("config");
+  *checkpoint = args.Get("checkpoint", config ? "" : DefaultCheckpoint());
+  if (config && !checkpoint->empty()) {
+    *error = absl::StrCat("--config ", args.Get("config", ""), " with --checkpoint ", *checkpoint,
+                          ": a checkpoint carries its own configuration (--config alone is that "
+                          "configuration with random weights; --set changes a checkpoint's "
+                          "inference-only fields)");
+    return false;
+  }
+  return true;
+}
+
 // --rotate-queries SEED (embed and eval): false when the seed is not a non-negative integer.
 constexpr const char* kRotateQueriesUsage =
     "--rotate-queries SEED: expected a non-negative integer";
@@ -393,15 +411,15 @@ int Embed(const Args& args) {
     datasets.push_back(std::move(*dataset));
   }
   DescriptorExtractorOptions options;
-  options.checkpoint = args.Get("checkpoint", DefaultCheckpoint());
+  if (std::string error; !CheckpointArg(args, &options.checkpoint, &error)) return Usage(error);
   if (options.checkpoint.empty()) {
     options.config = args.Get("config", "lite");
     options.config_overrides = args.Get("set", "");
-    std::fprintf(
-        stderr,
-        "hitpr-model: no checkpoint (none given, none installed); random-initialised %s%s%s\n",
-        options.config.c_str(), options.config_overrides.empty() ? "" : " with ",
-        options.config_overrides.c_str());
+    std::fprintf(stderr,
+                 "hitpr-model: no checkpoint (--config alone, or none given and none installed); "
+                 "random-initialised %s%s%s\n",
+                 options.config.c_str(), options.config_overrides.empty() ? "" : " with ",
+                 options.config_overrides.c_str());
   } else {
     // Only the fields no weight depends on (the polar spectrum, query_rotations).
     options.config_overrides = args.Get("set", "");
@@ -495,7 +513,7 @@ int Eval(const Args& args) {
   const std::string methods =
       args.Get("methods", args.Get("method", pnv ? "hitpr" : "hitpr,random,scancontext"));
   o.methods = absl::StrSplit(methods, ',', absl::SkipEmpty());
-  o.checkpoint = args.Get("checkpoint", DefaultCheckpoint());
+  if (!CheckpointArg(args, &o.checkpoint, &flag_error)) return Usage(flag_error);
   o.config = args.Get("config", "lite");
   o.config_overrides = args.Get("set", "");
   o.device = args.Get("device", "auto");

@@ -68,4 +68,18 @@ bad = subprocess.run([binary, "embed", "--dataset", f"pnv:{root}", "--checkpoint
                       "--set", "polar_rings=2", "--out", npy],
                      capture_output=True, text=True)
 assert bad.returncode != 0 and missing in bad.stderr, bad.stderr[-300:]
+# --config alone is that configuration with random weights, not the shipped checkpoint: the
+# same descriptors as with an empty --checkpoint (in a folder with no installed model either
+# way: HITPR_MODEL names none); beside a checkpoint it is refused, not ignored.
+alone = os.path.join(root, "alone.npy")
+e = subprocess.run([binary, "embed", "--dataset", f"pnv:{root}", "--config", "tiny", "--out", alone],
+                   capture_output=True, text=True)
+assert e.returncode == 0, e.stderr[-500:]
+assert "random-initialised tiny" in e.stderr, e.stderr[-300:]
+assert open(alone, "rb").read() == raw
+for command in (["embed", "--out", npy], ["eval", "--methods", "random"]):
+    bad = subprocess.run([binary, command[0], "--dataset", f"pnv:{root}", "--config", "tiny",
+                          "--checkpoint", missing] + command[1:], capture_output=True, text=True)
+    assert bad.returncode == 2 and "a checkpoint carries its own configuration" in bad.stderr, \
+        bad.stderr[-300:]
 print("pnv eval CLI OK")
