@@ -490,16 +490,23 @@ TEST(VerificationTest, TheDecisionNamesEveryBoundItMisses) {
 // A narrow view (the query's own field of view) of a narrow place must fit better and be less
 // ambiguous: a map made with a narrow sensor holds narrow places, which such a query looks at
 // whole.
-TEST(VerificationTest, ANarrowViewMustFitWellAndBeUnambiguous) {
-  MapSettings s;
+// A fit of 580 of a place's 600 sampled points (a full view by the points) that passes every
+// bound but the narrow-view ones (fitness 0.88, ambiguity 0.75).
+pointcloud::RegistrationResult NarrowViewFit(int place_points) {
   pointcloud::RegistrationResult r;
   r.fitness = 0.88;
   r.rmse = 0.2;
   r.ambiguity = 0.75;
   r.overlap = 0.95;
-  r.overlap_points = 580;  // the whole narrow place: a full view by the place's share
-  r.place_points = 900;
-  ASSERT_EQ(r.view_share, 1);  // unmeasured: a whole view
+  r.overlap_points = 580;
+  r.place_points = place_points;
+  return r;
+}
+
+TEST(VerificationTest, ANarrowViewMustFitWellAndBeUnambiguous) {
+  MapSettings s;
+  pointcloud::RegistrationResult r = NarrowViewFit(900);  // the whole narrow place
+  ASSERT_EQ(r.view_share, 1);                             // unmeasured: a whole view
   ASSERT_EQ(r.place_view_share, 1);
   EXPECT_EQ(RejectionReason(r, s), "");
   r.place_view_share = 0.79;  // a narrow place: whatever the query's share below 0.8
@@ -548,13 +555,7 @@ TEST(VerificationTest, ANarrowViewMustFitWellAndBeUnambiguous) {
 // a 70-degree one does).
 TEST(VerificationTest, AWideViewOfAWholePlaceIsJudgedAsAPartialView) {
   MapSettings s;
-  pointcloud::RegistrationResult r;
-  r.fitness = 0.88;
-  r.rmse = 0.2;
-  r.ambiguity = 0.75;
-  r.overlap = 0.95;
-  r.overlap_points = 580;  // of 600 sampled: not a partial view by the points
-  r.place_points = 4000;
+  pointcloud::RegistrationResult r = NarrowViewFit(4000);
   r.place_view_share = 0.8;  // a whole place: its share at least kNarrowViewShare
   r.view_share = 0.79;
   EXPECT_EQ(RejectionReason(r, s), "");
