@@ -687,8 +687,18 @@ int OverlapSector(double x, double y) {
                     kOverlapSectors - 1);
 }
 
-// The share of the azimuth a cloud looked into around its sensor (the origin): all but the
-// longest run (around the circle) of the sectors without a point beyond 1 m, over all of them.
+// The sectors around a cloud's sensor (its origin) with a point beyond 1 m.
+std::array<bool, kOverlapSectors> SeenSectors(const PointCloud& cloud) {
+  std::array<bool, kOverlapSectors> seen{};
+  for (std::size_t i = 0; i < cloud.size(); ++i) {
+    const float* p = cloud.point(i);
+    if (std::hypot(p[0], p[1]) >= 1.0) seen[OverlapSector(p[0], p[1])] = true;
+  }
+  return seen;
+}
+
+// The share of the azimuth a cloud looked into: all but the longest run (around the circle) of
+// the sectors it saw nothing in, over all of them.
 double AzimuthShare(const std::array<bool, kOverlapSectors>& seen) {
   int longest = 0, run = 0;
   for (int s = 0; s < 2 * kOverlapSectors; ++s) {  // twice round: a run may wrap
@@ -696,15 +706,6 @@ double AzimuthShare(const std::array<bool, kOverlapSectors>& seen) {
     longest = std::max(longest, std::min(run, kOverlapSectors));
   }
   return static_cast<double>(kOverlapSectors - longest) / kOverlapSectors;
-}
-
-double AzimuthShare(const PointCloud& cloud) {
-  std::array<bool, kOverlapSectors> seen{};
-  for (std::size_t i = 0; i < cloud.size(); ++i) {
-    const float* p = cloud.point(i);
-    if (std::hypot(p[0], p[1]) >= 1.0) seen[OverlapSector(p[0], p[1])] = true;
-  }
-  return AzimuthShare(seen);
 }
 
 }  // namespace
@@ -715,10 +716,10 @@ double AzimuthShare(const PointCloud& cloud) {
 struct PreparedQuery::Coverage {
   std::unordered_set<int64_t> cells;
   std::array<bool, kOverlapSectors> sectors{};
-  std::array<bool, kOverlapSectors> seen{};  // the sectors with a point beyond 1 m, not widened
+  std::array<bool, kOverlapSectors> seen;  // SeenSectors: not widened
   double max_range = 0, min_z = 0, max_z = 0;
 
-  explicit Coverage(const PointCloud& query) {
+  explicit Coverage(const PointCloud& query) : seen(SeenSectors(query)) {
     std::vector<double> ranges;
     min_z = std::numeric_limits<double>::max();
     max_z = std::numeric_limits<double>::lowest();
@@ -727,9 +728,7 @@ struct PreparedQuery::Coverage {
       cells.insert(OverlapKey(static_cast<int64_t>(std::floor(p[0] / kOverlapCell)),
                               static_cast<int64_t>(std::floor(p[1] / kOverlapCell)),
                               static_cast<int64_t>(std::floor(p[2] / kOverlapCell))));
-      const double r = std::hypot(p[0], p[1]);
-      ranges.push_back(r);
-      if (r >= 1.0) seen[OverlapSector(p[0], p[1])] = true;
+      ranges.push_back(std::hypot(p[0], p[1]));
       min_z = std::min(min_z, static_cast<double>(p[2]));
       max_z = std::max(max_z, static_cast<double>(p[2]));
     }
@@ -845,7 +844,7 @@ struct PreparedPlace::Impl {
         overlap_sample(cloud.size() > RegistrationResult::kOverlapSample
                            ? ResampleToN(cloud, RegistrationResult::kOverlapSample)
                            : cloud),
-        view_share(AzimuthShare(cloud)) {
+        view_share(AzimuthShare(SeenSectors(cloud))) {
     if (o.orientation_hypotheses > 0) orientation = OrientationHistogram(cloud, tree);
   }
   PointCloud cloud;

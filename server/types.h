@@ -107,7 +107,7 @@ struct MapSettings {
   // A narrow view: the query looked into less than this share of the azimuth around its
   // sensor (pointcloud::RegistrationResult::view_share; a 70-degree view about 0.19, a
   // 120-degree one 0.33, a 180-degree one 0.40-0.50, a 270-degree one 0.68-0.75, real whole
-  // scans at least 0.82 on 02, 0.875 on 00 frames 0-2,999 and 0.764 on 06), whatever the place.
+  // scans at least 0.82 on 02, 0.875 on 00 frames 0-2,999 and 0.764 on 06).
   // A map made with such a sensor holds views like the query's, which it looks at whole, so the
   // partial-view rules do not see it: on 02, views of a map of the same views verified places
   // more than 20 m away in 448 queries at 70 degrees, 265 at 120, 190 at 180 and 76 at 270

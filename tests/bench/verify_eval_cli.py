@@ -80,15 +80,15 @@ for extra in ([], ["--rotate-queries", "3"]):
     col = {name: i for i, name in enumerate(head)}
     # The view share is the query's own: one value per query; these whole scans of a street with
     # nothing ahead or behind look into 0.45-0.7 of the azimuth (real ones at least 0.76), over
-    # twice a 70-degree view.
-    # The place's share is its own cloud's, measured the same way.
+    # twice a 70-degree view. The place's share is its own cloud's, measured the same way: one
+    # value per place.
     for row in rows[1:]:
         assert 0.4 <= float(row[col["view_share"]]) <= 1.0, row
         assert 0.4 <= float(row[col["place_view_share"]]) <= 1.0, row
-    assert len({(row[col["frame"]], row[col["place_view_share"]]) for row in rows[1:]}) == \
-        len({row[col["frame"]] for row in rows[1:]})
     assert len({(row[col["query"]], row[col["view_share"]]) for row in rows[1:]}) == \
         len({row[col["query"]] for row in rows[1:]})
+    assert len({(row[col["frame"]], row[col["place_view_share"]]) for row in rows[1:]}) == \
+        len({row[col["frame"]] for row in rows[1:]})
     by_query = {}
     for row in rows[1:]:
         by_query.setdefault(int(row[col["query"]]), []).append(row)

@@ -487,9 +487,6 @@ TEST(VerificationTest, TheDecisionNamesEveryBoundItMisses) {
             "are needed (too narrow or too sparse a view to close a loop)");
 }
 
-// A narrow view (the query's own field of view) of a narrow place must fit better and be less
-// ambiguous: a map made with a narrow sensor holds narrow places, which such a query looks at
-// whole.
 // A fit of 580 of a place's 600 sampled points (a full view by the points) that passes every
 // bound but the narrow-view ones (fitness 0.88, ambiguity 0.75).
 pointcloud::RegistrationResult NarrowViewFit(int place_points) {
@@ -503,6 +500,9 @@ pointcloud::RegistrationResult NarrowViewFit(int place_points) {
   return r;
 }
 
+// A narrow view (the query's own field of view) of a narrow place must fit better and be less
+// ambiguous: a map made with a narrow sensor holds narrow places, which such a query looks at
+// whole.
 TEST(VerificationTest, ANarrowViewMustFitWellAndBeUnambiguous) {
   MapSettings s;
   pointcloud::RegistrationResult r = NarrowViewFit(900);  // the whole narrow place
