@@ -36,7 +36,8 @@ json SettingsJson(const v1::MapSettings& s) {
           {"verify_max_ambiguity", s.verify_max_ambiguity()},
           {"verify_min_overlap", s.verify_min_overlap()},
           {"sensor", s.sensor()},
-          {"verify_dof", s.verify_dof()}};
+          {"verify_dof", s.verify_dof()},
+          {"place_views", s.place_views()}};
 }
 
 v1::MapSettings SettingsFromJson(const json& j) {
@@ -55,6 +56,7 @@ v1::MapSettings SettingsFromJson(const json& j) {
   s.set_verify_min_overlap(j.value("verify_min_overlap", 0.0));
   s.set_sensor(j.value("sensor", ""));
   s.set_verify_dof(j.value("verify_dof", 0u));
+  s.set_place_views(j.value("place_views", 0u));
   return s;
 }
 
@@ -345,6 +347,14 @@ CLI::App* AddMapIoCommands(CLI::App& app, MapIoArgs& a) {
                    "ground plane first, relative poses with roll and pitch (default: the "
                    "sensor profile's, else 4)")
       ->check(CLI::IsMember({4u, 6u}));
+  a.create
+      ->add_option("--place-views", a.place_views,
+                   "also keep each place's views as a forward-looking sensor facing this many "
+                   "headings would see it (90 degrees wide), so that narrow scans (a Livox "
+                   "wedge) find this map of whole scans; each view costs a forward pass per "
+                   "place added and a descriptor stored (docs/sensors.md, \"Place views\"; "
+                   "default 0: none)")
+      ->check(CLI::Range(0u, 8u));
   a.sensors = map->add_subcommand("sensors", "List the sensor profiles and what each sets");
   a.create->add_option("--index", a.index_type, "auto|flat|ivf|hnsw (default: the server's)");
   a.create->add_option("--pca-dim", a.pca_dim,
@@ -393,16 +403,22 @@ int Create(MapClient& client, const MapIoArgs& a) {
   if (!a.index_type.empty()) settings.set_index_type(a.index_type);
   settings.set_pca_dim(a.pca_dim);
   settings.set_verify_dof(a.verify_dof);
+  settings.set_place_views(a.place_views);
   auto created = client.CreateMap(a.map, settings);
   if (!created.ok()) {
     std::fprintf(stderr, "hitpr: map create: %s\n",
                  std::string(created.status().message()).c_str());
     return 1;
   }
-  std::printf("created map '%s' (pipeline %s, index %s%s%s, verification %u-DoF)\n", a.map.c_str(),
-              created->settings().pipeline().c_str(), created->settings().index_type().c_str(),
-              created->settings().sensor().empty() ? "" : ", sensor ",
-              created->settings().sensor().c_str(), created->settings().verify_dof());
+  const std::string views =
+      created->settings().place_views() == 0
+          ? std::string()
+          : absl::StrCat(", ", created->settings().place_views(), " place views");
+  std::printf(
+      "created map '%s' (pipeline %s, index %s%s%s, verification %u-DoF%s)\n", a.map.c_str(),
+      created->settings().pipeline().c_str(), created->settings().index_type().c_str(),
+      created->settings().sensor().empty() ? "" : ", sensor ", created->settings().sensor().c_str(),
+      created->settings().verify_dof(), views.c_str());
   return 0;
 }
 

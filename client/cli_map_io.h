@@ -27,11 +27,12 @@ struct MapIoArgs {
   bool drop_invalid = false;  // rebuild
   bool retrain = false;       // rebuild
   std::string map;
-  std::string sensor;       // create: a sensor profile (pointcloud/sensors.h)
-  uint32_t verify_dof = 0;  // create: 4 or 6 (0: the profile's choice)
-  std::string pipeline;     // create: empty = the server model's
-  std::string index_type;   // create: empty = the server's default
-  uint32_t pca_dim = 0;     // create: IVF codes after PCA to this many dimensions (0: off)
+  std::string sensor;        // create: a sensor profile (pointcloud/sensors.h)
+  uint32_t verify_dof = 0;   // create: 4 or 6 (0: the profile's choice)
+  uint32_t place_views = 0;  // create: views kept per place (0: none)
+  std::string pipeline;      // create: empty = the server model's
+  std::string index_type;    // create: empty = the server's default
+  uint32_t pca_dim = 0;      // create: IVF codes after PCA to this many dimensions (0: off)
   std::string dir;
   bool no_geometry = false;
   bool no_source = false;

@@ -155,11 +155,14 @@ constexpr const char* kUsage =
     "                                   --query-fov DEG` with this --query-fov DEG)\n"
     "  embed --dataset kitti-bev:PATH[#FIRST-LAST]|kitti:PATH [--checkpoint C] [--threads T]\n"
     "        [--limit N] [--rotate-queries SEED] [--query-fov DEG] [--config C] [--set S]\n"
-    "        [--device D] --out FILE.npy   (--config C alone: C with random weights)\n"
+    "        [--device D] [--place-views N [--place-view-fov DEG]] --out FILE.npy\n"
+    "                                   (--config C alone: C with random weights)\n"
     "                                   descriptors of every frame as float32 [N, D] (every\n"
     "                                   frame turned by a random yaw with --rotate-queries;\n"
     "                                   only its points within +-DEG/2 of forward with\n"
-    "                                   --query-fov, as a forward-looking sensor sees it)\n"
+    "                                   --query-fov, as a forward-looking sensor sees it;\n"
+    "                                   N rows per frame with --place-views N: the place views\n"
+    "                                   a map with that setting keeps, DEG (90) wide)\n"
     "  average --checkpoints A.pt,B.pt,... --out FILE.pt\n"
     "                                   the mean of one configuration's weights (a run's late\n"
     "                                   step-NNNNNN.pt files)\n"
@@ -433,12 +436,19 @@ int Embed(const Args& args) {
   if (!extractor.ok()) {
     return Fail(extractor.status());
   }
-  int limit = 0;
-  double fov = 360;
+  int limit = 0, place_views = 0;
+  double fov = 360, place_view_fov = 90;
   std::string flag_error;
   if (!args.Int("limit", 0, 0, 1 << 30, &limit, &flag_error) ||
-      !args.Real("query-fov", 360, 1, 360, &fov, &flag_error)) {
+      !args.Real("query-fov", 360, 1, 360, &fov, &flag_error) ||
+      !args.Int("place-views", 0, 0, 16, &place_views, &flag_error) ||
+      !args.Real("place-view-fov", 90, 1, 360, &place_view_fov, &flag_error)) {
     return Usage(flag_error);
+  }
+  if (place_views > 0 && (fov < 360 || args.Given("rotate-queries"))) {
+    return Usage(
+        "--place-views describes the whole frames' views; not with --query-fov or "
+        "--rotate-queries");
   }
   // --rotate-queries SEED: every frame turned about the sensor's vertical axis by a random yaw,
   // drawn as `eval --rotate-queries SEED` draws its query yaws (one per frame, in order).
@@ -448,7 +458,7 @@ int Embed(const Args& args) {
   const int dim = (*extractor)->dim();
   for (std::size_t i = 0; i < datasets.size(); ++i) {
     auto d = eval::EmbedDataset(**extractor, datasets[i], limit, rotate, nullptr, 1,
-                                PrintEmbedProgress, fov);
+                                PrintEmbedProgress, fov, place_views, place_view_fov);
     if (!d.ok()) {
       return Fail(d.status());
     }
@@ -834,8 +844,8 @@ const std::vector<Command>& Commands() {
         {"--json"}},
        Bench},
       {{"embed",
-        {"checkpoint", "config", "dataset", "device", "limit", "out", "query-fov", "rotate-queries",
-         "set", "threads"},
+        {"checkpoint", "config", "dataset", "device", "limit", "out", "place-views",
+         "place-view-fov", "query-fov", "rotate-queries", "set", "threads"},
         {}},
        Embed},
       {{"eval",

@@ -338,6 +338,23 @@ PointCloud CropToFieldOfView(const PointCloud& cloud, double fov_deg) {
   return out;
 }
 
+std::vector<std::optional<PointCloud>> PlaceViewClouds(const PointCloud& source, int views,
+                                                       double fov_deg, std::size_t n,
+                                                       std::size_t min_points) {
+  std::vector<std::optional<PointCloud>> out;
+  for (int v = 0; v < views; ++v) {
+    PointCloud turned = source;
+    if (v > 0) RotateAboutZ(turned, -2 * M_PI * v / views);
+    PointCloud view = CropToFieldOfView(turned, fov_deg);
+    if (view.size() < std::max<std::size_t>(min_points, 1)) {
+      out.emplace_back(std::nullopt);
+      continue;
+    }
+    out.emplace_back(ResampleToN(view, n));
+  }
+  return out;
+}
+
 namespace {
 
 // Centroid and mean distance to it (PointNetVLAD's normalisation statistics).

@@ -7,6 +7,7 @@
 #include <array>
 #include <cstdint>
 #include <limits>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -101,6 +102,16 @@ inline void RotateAboutZ(PointCloud& cloud, double angle) {
 // The points within +-fov_deg / 2 of the sensor's forward axis (+x), as a forward-looking
 // sensor with that horizontal field of view would see the scene (every point at 360 or more).
 PointCloud CropToFieldOfView(const PointCloud& cloud, double fov_deg);
+
+// The views of a place a forward-looking sensor could have had of it (a map's place views,
+// docs/sensors.md): for v = 0 .. views - 1, `source` (a place's resampled cloud, in metres or in
+// model units about the sensor) turned by -360 v / views degrees about z, so that heading
+// 360 v / views looks forward, cut to +-fov_deg / 2 of forward, resampled to n points
+// (ResampleToN). A view that keeps fewer than `min_points` points is nullopt (too little in
+// that direction to describe).
+std::vector<std::optional<PointCloud>> PlaceViewClouds(const PointCloud& source, int views,
+                                                       double fov_deg, std::size_t n,
+                                                       std::size_t min_points);
 
 // PointNetVLAD benchmark normalisation: centre on the centroid, scale so that the mean
 // distance to the centre is `mean_radius`, clip every coordinate to [-clip, clip]. With

@@ -18,6 +18,7 @@ add_library(hitpr_server_core
   map_registry.cc
   metrics.cc
   place_cache.cc
+  place_views.cc
   snapshot.cc
   store.cc
   store_factory.cc

@@ -11,7 +11,6 @@
 #include <future>
 #include <optional>
 #include <set>
-#include <unordered_map>
 
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
@@ -25,6 +24,7 @@
 #include "pointcloud/registration.h"
 #include "pointcloud/sensors.h"
 #include "server/metrics.h"
+#include "server/place_views.h"
 #include "server/store_factory.h"
 #include "server/verification.h"
 
@@ -250,12 +250,10 @@ absl::StatusOr<std::shared_ptr<MapEntry>> MapCore::LoadMap(const MapRecord& m, b
   std::set<std::string> versions;
   std::vector<uint64_t> invalid;
   Batcher* model = nullptr;
-  std::unique_ptr<MapIndex> index;
+  std::unique_ptr<MapIndex> index, views;
+  std::optional<IndexRows> rows;
   absl::Status failed;
   uint64_t wrong_dim = 0, indexed = 0;
-  std::vector<uint64_t> ids;
-  std::vector<float> vecs;
-  std::vector<IndexedMeta> meta;
   // How many places are coming (for the index to put its exact copy straight in its file);
   // 0 where the store cannot say.
   const std::size_t expected = store_->CountPlaces(m.name).value_or(0);
@@ -267,6 +265,16 @@ absl::StatusOr<std::shared_ptr<MapEntry>> MapCore::LoadMap(const MapRecord& m, b
       return;
     }
     index = std::move(*made);
+    rows.emplace(model->extractor().dim(), m.settings.place_views);
+    if (m.settings.place_views > 0) {
+      auto v = MapIndex::Create(model->extractor().dim(), m.settings);
+      if (!v.ok()) {
+        failed = v.status();
+        return;
+      }
+      views = std::move(*v);
+      views->BeginBulkAdd();
+    }
     // A training made ahead replaces the kept one (an empty one: the index trains anew).
     if (!prepared) {
       LoadKeptTraining(*index, m.name, model->extractor().model_version());
@@ -284,16 +292,13 @@ absl::StatusOr<std::shared_ptr<MapEntry>> MapCore::LoadMap(const MapRecord& m, b
     index->BeginBulkAdd(expected, beside_serving);
   };
   auto flush = [&]() {
-    if (failed.ok() && index && !ids.empty()) {
-      if (auto s = index->Add(ids, vecs.data(), meta); !s.ok()) {
+    if (failed.ok() && index && rows && rows->size() > 0) {
+      indexed += rows->size();
+      if (auto s = rows->AddTo(*index, views.get()); !s.ok()) {
         failed =
             absl::FailedPreconditionError(absl::StrCat("its index cannot be built: ", s.message()));
       }
-      indexed += ids.size();
     }
-    ids.clear();
-    vecs.clear();
-    meta.clear();
   };
   constexpr std::size_t kBlock = 16384;
   absl::Status scan = store_->ForEachPlace(m.name, [&](const PlaceRecord& p) {
@@ -318,15 +323,13 @@ absl::StatusOr<std::shared_ptr<MapEntry>> MapCore::LoadMap(const MapRecord& m, b
       invalid.push_back(p.id);
       return;
     }
-    // Places whose descriptor has another size than the model's are left out of the index.
-    if (p.descriptor.size() != static_cast<std::size_t>(model->extractor().dim())) {
+    // Places whose descriptor has another size than the model's (with the map's views, or
+    // without) are left out of the index.
+    if (!rows->Add(p.id, p.descriptor, {p.session, p.timestamp})) {
       ++wrong_dim;
       return;
     }
-    ids.push_back(p.id);
-    vecs.insert(vecs.end(), p.descriptor.begin(), p.descriptor.end());
-    meta.push_back({p.session, p.timestamp});
-    if (ids.size() >= kBlock) flush();
+    if (rows->size() >= kBlock) flush();
   });
   HITPR_RETURN_IF_ERROR(scan);
   if (versions.size() > 1) {
@@ -352,10 +355,12 @@ absl::StatusOr<std::shared_ptr<MapEntry>> MapCore::LoadMap(const MapRecord& m, b
   flush();
   HITPR_RETURN_IF_ERROR(failed);
   index->EndBulkAdd();
+  if (views) views->EndBulkAdd();
   auto entry = std::make_shared<MapEntry>();
   entry->record = m;
   entry->model = model;
   entry->index = std::move(index);
+  entry->views = std::move(views);
   const std::string version = model->extractor().model_version();
   KeepTraining(*entry, version);
   const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
@@ -569,7 +574,8 @@ absl::StatusOr<uint64_t> MapCore::RebuildMap(const std::string& name, bool drop_
         HITPR_ASSIGN_OR_RETURN(auto rows, store_->ListPlaces(name, after, 1024, false, false));
         if (rows.empty()) return absl::OkStatus();
         for (const PlaceRecord& p : rows) {
-          if (p.descriptor.size() == static_cast<std::size_t>(dim))
+          // The place's own descriptor (its views, if any, follow it).
+          if (StoredViews(p.descriptor.size(), dim, old->record.settings.place_views) >= 0)
             visit(p.id, p.descriptor.data());
         }
         after = rows.back().id;
@@ -669,11 +675,21 @@ absl::StatusOr<std::shared_ptr<MapEntry>> MapCore::FindMap(const std::string& na
 absl::StatusOr<MapInfo> MapCore::CreateMap(const std::string& name, const MapSettings& settings) {
   HITPR_RETURN_IF_ERROR(ValidateMapName(name));
   const MapSettings& s = settings;
+  if (s.place_views < 0 || s.place_views > MapSettings::kMaxPlaceViews ||
+      static_cast<int64_t>(descriptor_dim()) * (1 + s.place_views) > kMaxStoredValues) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "settings.place_views = ", s.place_views, "; expected 0 to ", MapSettings::kMaxPlaceViews,
+        ", and at most ", kMaxStoredValues, " values per place with model ",
+        Quoted(model_version()), "'s ", descriptor_dim(), "-d descriptor"));
+  }
   HITPR_ASSIGN_OR_RETURN(auto index, MapIndex::Create(descriptor_dim(), s, IndexStorageFor(name)));
   auto entry = std::make_shared<MapEntry>();
   entry->record = {name, s, UnixNow()};
   entry->model = models_[0].get();
   entry->index = std::move(index);
+  if (s.place_views > 0) {
+    HITPR_ASSIGN_OR_RETURN(entry->views, MapIndex::Create(descriptor_dim(), s));
+  }
   HITPR_RETURN_IF_ERROR(registry_.Update(name, [&](MapRegistry::Entry& slot) -> absl::Status {
     if (slot)
       return absl::AlreadyExistsError(absl::StrCat("map ", Quoted(name), " already exists"));
@@ -997,17 +1013,26 @@ absl::Status MapCore::StartDescriptor(const MapEntry& entry, PlaceInput& p, bool
       HITPR_ASSIGN_OR_RETURN(out.record.geometry,
                              pointcloud::PackedGeometry(p.geometry, "place.geometry"));
     }
+    HITPR_RETURN_IF_ERROR(ValidateDescriptor(model, out.record.descriptor));
+    // An imported place of a map with views gets them from its source (an export carries
+    // the descriptor alone).
+    if (settings.place_views > 0 && !p.source.empty())
+      HITPR_RETURN_IF_ERROR(StartViews(entry, p.source, deadline, out));
     if (settings.store_source) out.record.source = std::move(p.source);
-    return ValidateDescriptor(model, out.record.descriptor);
+    return absl::OkStatus();
   }
   PointCloud geometry;
   pointcloud::Quaternion levelling;
+  const bool views = settings.place_views > 0;
+  std::string source;
   HITPR_ASSIGN_OR_RETURN(
       PointCloud input,
       ModelInput(entry, std::move(*p.cloud), settings.store_geometry ? &geometry : nullptr,
-                 settings.store_source ? &out.record.source : nullptr, &levelling));
+                 settings.store_source || views ? &source : nullptr, &levelling));
   if (geometry.size() >= kMinGeometryPoints)
     out.record.geometry = pointcloud::PackGeometry(geometry, levelling);
+  if (views) HITPR_RETURN_IF_ERROR(StartViews(entry, source, deadline, out));
+  if (settings.store_source) out.record.source = std::move(source);
   auto promise = std::make_shared<std::promise<absl::StatusOr<std::vector<float>>>>();
   out.descriptor = promise->get_future();
   int64_t retry = 0;
@@ -1018,6 +1043,42 @@ absl::Status MapCore::StartDescriptor(const MapEntry& entry, PlaceInput& p, bool
   if (!s.ok()) {
     out.descriptor = {};
     return WithRetryAfter(s, retry);
+  }
+  return absl::OkStatus();
+}
+
+absl::Status MapCore::StartViews(const MapEntry& entry, const std::string& source,
+                                 Deadline deadline, PendingPlace& out) {
+  Batcher& model = *entry.model;
+  const model::HiTPRConfig& config = model.extractor().config();
+  HITPR_ASSIGN_OR_RETURN(auto src, pointcloud::UnpackModelSource(source, "place.source"));
+  HITPR_ASSIGN_OR_RETURN(auto pipeline,
+                         pointcloud::NamedPipeline(PipelineName(entry.record.settings.pipeline)));
+  pipeline.num_points = static_cast<std::size_t>(config.num_points);
+  auto inputs = PlaceViewInputs(src, pipeline, entry.record.settings.place_views,
+                                static_cast<std::size_t>(config.k) + 1);
+  int64_t retry = 0;
+  int present = 0;
+  for (const auto& in : inputs) present += in.has_value();
+  if (absl::Status s = model.Admit(present, deadline, &retry); !s.ok())
+    return WithRetryAfter(s, retry);
+  out.views.clear();
+  for (auto& in : inputs) {
+    if (!in) {
+      out.views.emplace_back(std::nullopt);
+      continue;
+    }
+    auto promise = std::make_shared<std::promise<absl::StatusOr<std::vector<float>>>>();
+    out.views.emplace_back(promise->get_future());
+    absl::Status s = model.Submit(
+        std::move(*in), deadline,
+        [promise](absl::StatusOr<std::vector<float>> d) { promise->set_value(std::move(d)); },
+        &retry);
+    // Views already queued complete on their own (their promises live in the callbacks).
+    if (!s.ok()) {
+      out.views.clear();
+      return WithRetryAfter(s, retry);
+    }
   }
   return absl::OkStatus();
 }
@@ -1067,6 +1128,29 @@ absl::StatusOr<std::vector<AddResult>> MapCore::AddPlaces(const std::string& map
       }
       pending[i].record.descriptor = std::move(*d);
     }
+    if (const int n = entry->record.settings.place_views; n > 0) {
+      // Every place of a map with views stores them (zeros for none: a place given by
+      // descriptor without a source), so that its rows have one length.
+      std::vector<std::optional<std::vector<float>>> views;
+      if (pending[i].views.empty()) views.resize(static_cast<std::size_t>(n));
+      absl::Status failed;
+      for (auto& v : pending[i].views) {
+        if (!v) {
+          views.emplace_back(std::nullopt);
+          continue;
+        }
+        auto d = v->get();
+        if (!d.ok() && failed.ok()) failed = d.status();
+        views.emplace_back(d.ok() ? std::optional<std::vector<float>>(std::move(*d))
+                                  : std::nullopt);
+      }
+      if (!failed.ok()) {
+        results[i].status = failed;
+        continue;
+      }
+      pending[i].record.descriptor =
+          StoredDescriptor(std::move(pending[i].record.descriptor), views);
+    }
     to_store.push_back(std::move(pending[i].record));
     where.push_back(i);
   }
@@ -1086,21 +1170,18 @@ absl::Status MapCore::CommitAndIndex(MapEntry& entry, std::vector<PlaceRecord>& 
     return absl::OkStatus();
   }
   HITPR_ASSIGN_OR_RETURN(auto stored, store_->InsertPlaces(to_store, sequence));
-  std::vector<uint64_t> ids;
-  std::vector<float> vecs;
-  std::vector<IndexedMeta> meta;
+  IndexRows rows(entry.index->dim(), entry.record.settings.place_views);
   for (std::size_t j = 0; j < stored.size(); ++j) {
     results[where[j]] = {stored[j].status, stored[j].id, stored[j].duplicate};
     if (stored[j].status.ok() && !stored[j].duplicate) {
-      ids.push_back(stored[j].id);
-      vecs.insert(vecs.end(), to_store[j].descriptor.begin(), to_store[j].descriptor.end());
-      meta.push_back({to_store[j].session, to_store[j].timestamp});
+      rows.Add(stored[j].id, to_store[j].descriptor, {to_store[j].session, to_store[j].timestamp});
     }
   }
-  if (auto s = entry.index->Add(ids, vecs.data(), meta); !s.ok()) {
+  const std::size_t n = rows.size();
+  if (auto s = rows.AddTo(*entry.index, entry.views.get()); !s.ok()) {
     // The places are durable and acknowledged as such; the index is rebuilt from the store
     // (RebuildMap, or the next start). The index's own text stays in the log.
-    spdlog::error("map {}: {} stored places could not be indexed: {}", Quoted(map), ids.size(),
+    spdlog::error("map {}: {} stored places could not be indexed: {}", Quoted(map), n,
                   std::string(s.message()));
   }
   KeepTraining(entry, entry.model->extractor().model_version());
@@ -1160,21 +1241,19 @@ absl::StatusOr<std::vector<std::vector<float>>> MapCore::DescribeTurned(Batcher&
 absl::StatusOr<std::vector<std::pair<uint64_t, float>>> MapCore::SearchAll(
     const MapEntry& map, const std::vector<const float*>& queries, int k,
     const QueryFilter& filter) {
-  if (queries.size() == 1) return map.index->Search(queries[0], k, filter);
-  std::unordered_map<uint64_t, float> best;
+  if (queries.size() == 1 && !map.views) return map.index->Search(queries[0], k, filter);
+  // Each place with its best score over the query's copies, its own descriptor's and its views'.
+  std::vector<std::pair<uint64_t, float>> all;
   for (const float* q : queries) {
     HITPR_ASSIGN_OR_RETURN(auto hits, map.index->Search(q, k, filter));
-    for (const auto& [id, score] : hits) {
-      auto [it, inserted] = best.emplace(id, score);
-      if (!inserted) it->second = std::max(it->second, score);
+    all.insert(all.end(), hits.begin(), hits.end());
+    if (map.views) {
+      HITPR_ASSIGN_OR_RETURN(
+          auto seen, SearchViews(*map.views, q, k, map.record.settings.place_views, filter));
+      all.insert(all.end(), seen.begin(), seen.end());
     }
   }
-  std::vector<std::pair<uint64_t, float>> merged(best.begin(), best.end());
-  std::sort(merged.begin(), merged.end(), [](const auto& a, const auto& b) {
-    return a.second != b.second ? a.second > b.second : a.first < b.first;
-  });
-  if (merged.size() > static_cast<std::size_t>(k)) merged.resize(k);
-  return merged;
+  return MergeBest(std::move(all), k);
 }
 
 absl::StatusOr<std::vector<Match>> MapCore::SearchAndFetch(const MapEntry& map, const float* q,
@@ -1375,7 +1454,9 @@ absl::StatusOr<std::vector<float>> MapCore::ComputeDescriptor(const std::string&
 absl::StatusOr<PlaceRecord> MapCore::GetPlace(const std::string& map, uint64_t id,
                                               bool with_descriptor, bool with_geometry) {
   HITPR_ASSIGN_OR_RETURN(auto entry, FindMap(map));
-  return store_->GetPlace(map, id, with_descriptor, with_geometry);
+  HITPR_ASSIGN_OR_RETURN(PlaceRecord p, store_->GetPlace(map, id, with_descriptor, with_geometry));
+  DropViews(p.descriptor, entry->index->dim(), entry->record.settings.place_views);
+  return p;
 }
 
 absl::StatusOr<uint64_t> MapCore::DeletePlaces(const std::string& map,
@@ -1395,6 +1476,7 @@ absl::StatusOr<uint64_t> MapCore::DeletePlaces(const std::string& map,
   HITPR_RETURN_IF_ERROR(CheckCurrent(*entry));
   HITPR_ASSIGN_OR_RETURN(auto deleted, store_->DeletePlaces(map, ids, session, sequence));
   entry->index->Remove(deleted);
+  if (entry->views) entry->views->Remove(ViewIdsOf(deleted, entry->record.settings.place_views));
   return deleted.size();
 }
 
@@ -1402,8 +1484,14 @@ absl::StatusOr<std::vector<PlaceRecord>> MapCore::ExportPlaces(const std::string
                                                                uint64_t after_id, int limit,
                                                                bool with_geometry,
                                                                bool with_source) {
-  HITPR_RETURN_IF_ERROR(FindMapEvenUnavailable(map).status());
-  return store_->ListPlaces(map, after_id, limit, with_geometry, with_source);
+  HITPR_ASSIGN_OR_RETURN(auto entry, FindMapEvenUnavailable(map));
+  HITPR_ASSIGN_OR_RETURN(auto places,
+                         store_->ListPlaces(map, after_id, limit, with_geometry, with_source));
+  // An export carries each place's descriptor alone; an import makes the views anew from the
+  // source (StartDescriptor).
+  const int dim = entry->model ? entry->model->extractor().dim() : descriptor_dim();
+  for (PlaceRecord& p : places) DropViews(p.descriptor, dim, entry->record.settings.place_views);
+  return places;
 }
 
 namespace {
@@ -1659,6 +1747,15 @@ absl::Status MapCore::CheckConsistency() {
       return absl::InternalError(absl::StrCat("map ", Quoted(name), ": store has ", stored.size(),
                                               " places, index ", indexed.size(),
                                               " (or other ids)"));
+    }
+    // Every indexed view is of a stored place (a view too empty to describe has none).
+    if (e->views) {
+      for (uint64_t v : e->views->Ids()) {
+        if (!std::binary_search(stored.begin(), stored.end(), PlaceOfView(v))) {
+          return absl::InternalError(absl::StrCat("map ", Quoted(name), ": a view of place ",
+                                                  PlaceOfView(v), ", which the store lacks"));
+        }
+      }
     }
   }
   return absl::OkStatus();

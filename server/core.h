@@ -314,8 +314,14 @@ class MapCore {
   struct PendingPlace {
     PlaceRecord record;
     std::future<absl::StatusOr<std::vector<float>>> descriptor;  // invalid: given, not computed
+    // A map with place views: one per view, nullopt for a view too empty to describe.
+    std::vector<std::optional<std::future<absl::StatusOr<std::vector<float>>>>> views;
     bool started = false;
   };
+  // Starts the descriptors of the place views (server/place_views.h) of a place whose model
+  // source is `source` (packed).
+  absl::Status StartViews(const MapEntry& map, const std::string& source, Deadline deadline,
+                          PendingPlace& out);
   PlaceRecord RecordOf(const MapEntry& map, PlaceInput& p) const;
   absl::Status StartDescriptor(const MapEntry& map, PlaceInput& p, bool reembedding,
                                Deadline deadline, PendingPlace& out);

@@ -34,7 +34,9 @@ struct MapEntry {
   const uint64_t generation = NextGeneration();
   Batcher* model = nullptr;         // its descriptors' model; null when unavailable
   std::shared_ptr<MapIndex> index;  // null when unavailable
-  std::string unavailable;          // non-empty: why this map cannot be served
+  // Its places' views (server/place_views.h) on a map with place_views; else null.
+  std::shared_ptr<MapIndex> views;
+  std::string unavailable;  // non-empty: why this map cannot be served
   // Shared by writers (add, delete), exclusive for RebuildMap.
   std::shared_mutex write_mu;
   // Set (under write_mu) when the entry is replaced or deleted.

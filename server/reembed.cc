@@ -23,6 +23,7 @@
 #include "pointcloud/preprocess.h"
 #include "server/core.h"
 #include "server/metrics.h"
+#include "server/place_views.h"
 
 namespace hitpr::server {
 
@@ -131,7 +132,25 @@ absl::StatusOr<std::vector<std::pair<uint64_t, std::vector<float>>>> MapCore::Re
                          pointcloud::NamedPipeline(PipelineName(map.settings.pipeline)));
   pipeline.num_points = static_cast<std::size_t>(config.num_points);
   using Result = absl::StatusOr<std::vector<float>>;
-  std::vector<std::future<Result>> futures;
+  // Per place: its descriptor's future, then its views' (a map with place views), invalid for
+  // a view too empty to describe.
+  std::vector<std::vector<std::future<Result>>> futures;
+  const int views = map.settings.place_views;
+  auto submit = [&](PointCloud input) -> absl::StatusOr<std::future<Result>> {
+    for (;;) {
+      auto promise = std::make_shared<std::promise<Result>>();
+      auto future = promise->get_future();
+      int64_t retry = 0;
+      absl::Status s = model.Submit(
+          input, std::chrono::steady_clock::now() + std::chrono::minutes(10),
+          [promise](Result r) { promise->set_value(std::move(r)); }, &retry);
+      if (s.ok()) return future;
+      if (s.code() != absl::StatusCode::kResourceExhausted) return s;
+      // The queue is full (live requests come first): wait as a client would, then retry.
+      std::this_thread::sleep_for(std::chrono::milliseconds(std::clamp<int64_t>(retry, 5, 1000)));
+      if (jobs_->stopping()) return absl::CancelledError("server stopping");
+    }
+  };
   for (const PlaceRecord& row : rows) {
     if (row.source.empty()) {
       return absl::FailedPreconditionError(
@@ -140,37 +159,50 @@ absl::StatusOr<std::vector<std::pair<uint64_t, std::vector<float>>>> MapCore::Re
     HITPR_ASSIGN_OR_RETURN(
         pointcloud::ModelSource src,
         pointcloud::UnpackModelSource(row.source, absl::StrCat("place ", row.id, " model source")));
+    // Its views anew, from the same source (server/place_views.h), before the source moves.
+    std::vector<std::optional<PointCloud>> view_inputs;
+    if (views > 0)
+      view_inputs = PlaceViewInputs(src, pipeline, views, static_cast<std::size_t>(config.k) + 1);
     // The same steps as ingest: a source of another size is resampled the way the pipeline
     // resamples (for a model of another num_points), then normalised unless it is model input.
     PointCloud input = src.cloud.size() == pipeline.num_points
                            ? std::move(src.cloud)
                            : pointcloud::ResampleToN(src.cloud, pipeline.num_points);
     if (!src.normalized) input = pointcloud::NormalizeForModel(input, pipeline);
-    for (;;) {
-      auto promise = std::make_shared<std::promise<Result>>();
-      auto future = promise->get_future();
-      int64_t retry = 0;
-      absl::Status s = model.Submit(
-          input, std::chrono::steady_clock::now() + std::chrono::minutes(10),
-          [promise](Result r) { promise->set_value(std::move(r)); }, &retry);
-      if (s.ok()) {
-        futures.push_back(std::move(future));
-        break;
+    futures.emplace_back();
+    HITPR_ASSIGN_OR_RETURN(auto whole, submit(std::move(input)));
+    futures.back().push_back(std::move(whole));
+    for (auto& view : view_inputs) {
+      if (!view) {
+        futures.back().emplace_back();
+        continue;
       }
-      if (s.code() != absl::StatusCode::kResourceExhausted) return s;
-      // The queue is full (live requests come first): wait as a client would, then retry.
-      std::this_thread::sleep_for(std::chrono::milliseconds(std::clamp<int64_t>(retry, 5, 1000)));
-      if (jobs_->stopping()) return absl::CancelledError("server stopping");
+      HITPR_ASSIGN_OR_RETURN(auto f, submit(std::move(*view)));
+      futures.back().push_back(std::move(f));
     }
   }
   std::vector<std::pair<uint64_t, std::vector<float>>> out;
   for (std::size_t i = 0; i < futures.size(); ++i) {
-    Result r = futures[i].get();
-    if (!r.ok()) {
-      return absl::Status(r.status().code(), absl::StrCat("job ", job.id, ": place ", rows[i].id,
-                                                          ": ", r.status().message()));
+    std::vector<float> descriptor;
+    std::vector<std::optional<std::vector<float>>> seen;
+    for (std::size_t v = 0; v < futures[i].size(); ++v) {
+      if (!futures[i][v].valid()) {
+        seen.emplace_back(std::nullopt);
+        continue;
+      }
+      Result r = futures[i][v].get();
+      if (!r.ok()) {
+        return absl::Status(r.status().code(), absl::StrCat("job ", job.id, ": place ", rows[i].id,
+                                                            ": ", r.status().message()));
+      }
+      if (v == 0) {
+        descriptor = std::move(*r);
+      } else {
+        seen.emplace_back(std::move(*r));
+      }
     }
-    out.emplace_back(rows[i].id, std::move(*r));
+    out.emplace_back(rows[i].id, views > 0 ? StoredDescriptor(std::move(descriptor), seen)
+                                           : std::move(descriptor));
   }
   return out;
 }
@@ -234,10 +266,13 @@ absl::Status MapCore::RunReembed(const JobRecord& job) {
         HITPR_ASSIGN_OR_RETURN(auto rows, store_->jobs()->ListStaged(job, after, 1024));
         if (rows.empty()) return absl::OkStatus();
         for (const auto& [id, descriptor] : rows) {
-          if (descriptor.size() != static_cast<std::size_t>(dim)) {
-            return absl::FailedPreconditionError(
-                absl::StrCat("place ", id, "'s staged descriptor has ", descriptor.size(),
-                             " values, not ", dim));
+          if (StoredViews(descriptor.size(), dim, entry->record.settings.place_views) < 0) {
+            return absl::FailedPreconditionError(absl::StrCat(
+                "place ", id, "'s staged descriptor has ", descriptor.size(), " values, not ", dim,
+                entry->record.settings.place_views > 0
+                    ? absl::StrCat(" or ", dim * (1 + entry->record.settings.place_views),
+                                   " (with its views)")
+                    : std::string()));
           }
           visit(id, descriptor.data());
         }

@@ -9,6 +9,7 @@
 #include "common/status.h"
 #include "common/strings.h"
 #include "server/core.h"
+#include "server/place_views.h"
 #include "spdlog/spdlog.h"
 
 namespace hitpr::server {
@@ -54,28 +55,25 @@ void MapCore::ApplyChanges(const std::vector<Change>& changes) {
           std::vector<uint64_t> ids;
           for (std::size_t k = i; k < j; ++k) ids.push_back(changes[k].place_id);
           entry->index->Remove(ids);
+          if (entry->views)
+            entry->views->Remove(ViewIdsOf(ids, entry->record.settings.place_views));
         } else {
-          const std::size_t dim = static_cast<std::size_t>(entry->index->dim());
-          std::vector<uint64_t> ids;
-          std::vector<float> vecs;
-          std::vector<IndexedMeta> meta;
+          const int dim = entry->index->dim();
+          IndexRows rows(dim, entry->record.settings.place_views);
           for (std::size_t k = i; k < j; ++k) {
             const auto& p = changes[k].place;
             if (!p) continue;  // deleted since
-            if (p->descriptor.size() != dim) {
+            if (!rows.Add(p->id, p->descriptor, {p->session, p->timestamp})) {
               spdlog::error(
-                  "replica: map {}: place {} has a {}-d descriptor, the index {}-d; "
+                  "replica: map {}: place {} has a descriptor of {} values, the index {}-d; "
                   "not indexed",
                   Quoted(c.map), p->id, p->descriptor.size(), dim);
-              continue;
             }
-            ids.push_back(p->id);
-            vecs.insert(vecs.end(), p->descriptor.begin(), p->descriptor.end());
-            meta.push_back({p->session, p->timestamp});
           }
-          if (auto s = entry->index->Add(ids, vecs.data(), meta); !s.ok()) {
-            spdlog::error("replica: map {}: {} places could not be indexed: {}", Quoted(c.map),
-                          ids.size(), std::string(s.message()));
+          const std::size_t n = rows.size();
+          if (auto s = rows.AddTo(*entry->index, entry->views.get()); !s.ok()) {
+            spdlog::error("replica: map {}: {} places could not be indexed: {}", Quoted(c.map), n,
+                          std::string(s.message()));
           }
           if (entry->model) KeepTraining(*entry, entry->model->extractor().model_version());
         }

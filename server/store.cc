@@ -124,7 +124,9 @@ std::string EncodeSettings(const MapSettings& s) {
       ";store_source=", s.store_source ? 1 : 0, ";verify_min_fitness=", s.verify_min_fitness,
       ";verify_max_rmse=", s.verify_max_rmse, ";verify_max_ambiguity=", s.verify_max_ambiguity,
       ";verify_min_overlap=", s.verify_min_overlap, s.sensor.empty() ? "" : ";sensor=", s.sensor,
-      s.verify_dof == 4 ? "" : ";verify_dof=", s.verify_dof == 4 ? "" : absl::StrCat(s.verify_dof));
+      s.verify_dof == 4 ? "" : ";verify_dof=", s.verify_dof == 4 ? "" : absl::StrCat(s.verify_dof),
+      s.place_views == 0 ? "" : ";place_views=",
+      s.place_views == 0 ? "" : absl::StrCat(s.place_views));
 }
 
 absl::StatusOr<MapSettings> DecodeSettings(const std::string& text) {
@@ -153,6 +155,14 @@ absl::StatusOr<MapSettings> DecodeSettings(const std::string& text) {
         return absl::DataLossError(absl::StrCat("map settings '", text, "': bad '", kv, "'"));
       }
       s.verify_dof = 6;
+      continue;
+    }
+    if (p[0] == "place_views") {  // maps without place views have none
+      int n = 0;
+      if (!absl::SimpleAtoi(p[1], &n) || n < 1 || n > MapSettings::kMaxPlaceViews) {
+        return absl::DataLossError(absl::StrCat("map settings '", text, "': bad '", kv, "'"));
+      }
+      s.place_views = n;
       continue;
     }
     if (p[0] == "sensor") {  // maps made without a profile have none

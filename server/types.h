@@ -61,6 +61,12 @@ struct MapSettings {
   // 4: verification in x, y, z, yaw on the scans as sent; 6: each raw scan levelled by its
   // ground plane first (pointcloud/levelling.h), relative poses with roll and pitch.
   int verify_dof = 4;
+  // Each place also keeps this many views of itself, as a forward-looking sensor facing each of
+  // `place_views` evenly spaced headings would see it (server/place_views.h), searched beside
+  // the places so that a narrow query (a Livox wedge) finds a map of whole scans. 0: none.
+  int place_views = 0;
+  // At most this many (a place's row then holds at most 16,384 floats of a 1,624-d model).
+  static constexpr int kMaxPlaceViews = 8;
 
   // Above every claim more than 20 m away on kitti-bev 00, 02 and 06 under the full translation
   // search (the highest 0.785, on 02), with a margin (docs/verification.md, "Thresholds"). Maps

@@ -37,12 +37,10 @@ absl::StatusOr<std::vector<std::array<double, 3>>> FramePositions(const pointclo
 }
 }  // namespace
 
-absl::StatusOr<std::vector<float>> EmbedDataset(DescriptorExtractor& extractor,
-                                                const pointcloud::Dataset& dataset, int limit,
-                                                std::optional<uint64_t> yaw_seed,
-                                                std::vector<std::array<double, 3>>* positions,
-                                                int copies, const EmbedProgress& progress,
-                                                double fov_deg) {
+absl::StatusOr<std::vector<float>> EmbedDataset(
+    DescriptorExtractor& extractor, const pointcloud::Dataset& dataset, int limit,
+    std::optional<uint64_t> yaw_seed, std::vector<std::array<double, 3>>* positions, int copies,
+    const EmbedProgress& progress, double fov_deg, int place_views, double place_view_fov_deg) {
   // kitti-bev frames are already in the BEV form; raw KITTI scans go through the
   // BEV-compatible pipeline so that both meet the model in the same representation.
   HITPR_ASSIGN_OR_RETURN(
@@ -73,6 +71,29 @@ absl::StatusOr<std::vector<float>> EmbedDataset(DescriptorExtractor& extractor,
     if (yaw_seed)
       pointcloud::RotateAboutZ(cloud, std::uniform_real_distribution<double>(0, 2 * M_PI)(rng));
     if (fov_deg < 360) cloud = pointcloud::CropToFieldOfView(cloud, fov_deg);
+    if (place_views > 0) {
+      PointCloud source;
+      auto whole = pointcloud::Preprocess(cloud, pipeline, nullptr, nullptr, &source);
+      if (!whole.ok())
+        return absl::InvalidArgumentError(absl::StrCat(f.path, ": ", whole.status().message()));
+      const auto views =
+          pointcloud::PlaceViewClouds(source, place_views, place_view_fov_deg, pipeline.num_points,
+                                      static_cast<std::size_t>(extractor.config().k) + 1);
+      for (const auto& view : views) {
+        if (!view) {
+          // Rows stay in frame order: what is batched goes first.
+          HITPR_RETURN_IF_ERROR(flush());
+          descriptors.resize(descriptors.size() + extractor.dim(), 0.f);
+          ++unusable_views;
+          continue;
+        }
+        batch.push_back(pointcloud::NormalizeForModel(*view, pipeline));
+        if (batch.size() >= 16) HITPR_RETURN_IF_ERROR(flush());
+      }
+      if (progress && ((i + 1) % 100 == 0 || i + 1 == n))
+        progress(i + 1, n, (i + 1) / (Now() - t0));
+      continue;
+    }
     auto input = pointcloud::Preprocess(cloud, pipeline);
     if (!input.ok() && fov_deg < 360) {
       // Too little of the place in view for the pipeline: a server refuses such a cloud, so
@@ -94,7 +115,10 @@ absl::StatusOr<std::vector<float>> EmbedDataset(DescriptorExtractor& extractor,
     if (progress && ((i + 1) % 100 == 0 || i + 1 == n)) progress(i + 1, n, (i + 1) / (Now() - t0));
   }
   HITPR_RETURN_IF_ERROR(flush());
-  if (unusable_views > 0) {
+  if (unusable_views > 0 && place_views > 0) {
+    std::fprintf(stderr, "%s: %d of %zu place views keep too few points; their rows are zeros\n",
+                 dataset.root.c_str(), unusable_views, n * place_views);
+  } else if (unusable_views > 0) {
     std::fprintf(stderr,
                  "%s: %d of %zu frames keep too few points within the %g-degree view for the "
                  "pipeline; their rows are zeros\n",

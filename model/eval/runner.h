@@ -29,12 +29,17 @@ using EmbedProgress = std::function<void(std::size_t, std::size_t, double)>;
 // fov_deg < 360 each cloud (turned first, when turned) keeps only its points within +-fov_deg / 2
 // of forward (pointcloud::CropToFieldOfView), as a forward-looking sensor would see the place;
 // a view the pipeline cannot use (too few points) gives rows of zeros, counted on stderr.
+// With place_views > 0 each frame gives instead the place_views rows of its place views
+// (pointcloud::PlaceViewClouds of its model source, place_view_fov_deg wide, as a map with
+// that setting stores them; copies and fov_deg are then 1 and 360); a view too empty to
+// describe is a row of zeros.
 absl::StatusOr<std::vector<float>> EmbedDataset(DescriptorExtractor& extractor,
                                                 const pointcloud::Dataset& dataset, int limit,
                                                 std::optional<uint64_t> yaw_seed,
                                                 std::vector<std::array<double, 3>>* positions,
                                                 int copies = 1, const EmbedProgress& progress = {},
-                                                double fov_deg = 360);
+                                                double fov_deg = 360, int place_views = 0,
+                                                double place_view_fov_deg = 90);
 
 // The local-spectra codebook (model/local_spectra.h) for `config` (local_words > 0), fitted by
 // k-means on the model inputs of `frames` frames spread evenly over `datasets` (in order, as

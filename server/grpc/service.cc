@@ -115,6 +115,12 @@ absl::StatusOr<MapSettings> FromProto(const v1::MapSettings& s, const MapSetting
     }
     m.verify_dof = static_cast<int>(s.verify_dof());
   }
+  if (s.place_views() > static_cast<uint32_t>(MapSettings::kMaxPlaceViews)) {
+    return absl::InvalidArgumentError(absl::StrCat("settings.place_views = ", s.place_views(),
+                                                   "; expected 0 (none) to ",
+                                                   MapSettings::kMaxPlaceViews));
+  }
+  m.place_views = static_cast<int>(s.place_views());
   return m;
 }
 
@@ -133,6 +139,7 @@ void ToProto(const MapSettings& m, v1::MapSettings* s) {
   s->set_verify_min_overlap(m.verify_min_overlap);
   s->set_sensor(m.sensor);
   s->set_verify_dof(static_cast<uint32_t>(m.verify_dof));
+  s->set_place_views(static_cast<uint32_t>(m.place_views));
 }
 
 void ToProto(const PoseData& p, v1::Pose* pose) {

@@ -234,6 +234,10 @@ TEST_F(CliTest, IngestEveryFormatAndRerunAddsNothing) {
   EXPECT_EQ(rc_four, 0) << out_four;
   EXPECT_THAT(out_four, HasSubstr("verification 4-DoF)"));
   EXPECT_NE(Run("map create --map m-five --verify-dof 5", true).first, 0);
+  auto [rc_views, out_views] = Run("map create --map m-views --place-views 8");
+  EXPECT_EQ(rc_views, 0) << out_views;
+  EXPECT_THAT(out_views, HasSubstr("verification 4-DoF, 8 place views)"));
+  EXPECT_NE(Run("map create --map m-nine --place-views 9", true).first, 0);
   auto [rc_typo, out_typo] = Run("map create --map m-typo --sensor ouster65", true);
   EXPECT_EQ(rc_typo, 2);
   EXPECT_THAT(out_typo, HasSubstr("--sensor: sensor 'ouster65' has no profile; expected one of "));

@@ -81,6 +81,44 @@ TEST(CropTest, FieldOfViewKeepsTheForwardWedgeInOrder) {
   EXPECT_EQ(CropToFieldOfView(PointCloud(), 70).size(), 0u);
 }
 
+// Place views: view v holds the points within +-fov/2 of heading 360 v / views, turned so that
+// that heading is forward, resampled to n; a view with too few points is nullopt.
+TEST(CropTest, PlaceViewsAreTheWedgesAboutEvenlySpacedHeadingsTurnedForward) {
+  PointCloud c;
+  // Points at 10 m, every 10 degrees (none on a wedge's edge, 45 + 90 v), intensity = degrees.
+  for (int deg = 0; deg < 360; deg += 10) {
+    const double a = deg * 3.14159265358979323846 / 180;
+    c.Add(static_cast<float>(10 * std::cos(a)), static_cast<float>(10 * std::sin(a)), 1.f,
+          static_cast<float>(deg));
+  }
+  const auto views = PlaceViewClouds(c, 4, 90, 12, 3);
+  ASSERT_EQ(views.size(), 4u);
+  for (int v = 0; v < 4; ++v) {
+    ASSERT_TRUE(views[v].has_value());
+    ASSERT_EQ(views[v]->size(), 12u);  // 9 points within +-45 degrees, 3 of them repeated
+    std::set<int> seen;
+    for (std::size_t i = 0; i < views[v]->size(); ++i) {
+      const int deg = static_cast<int>(views[v]->intensity()[i]);
+      seen.insert(deg);
+      // Its heading relative to the view's, and where it lies now: turned by -90 v.
+      const double rel = std::remainder(deg - 90.0 * v, 360.0);
+      EXPECT_LE(std::abs(rel), 45) << "view " << v << " has the point at " << deg;
+      const float* p = views[v]->point(i);
+      EXPECT_NEAR(std::atan2(p[1], p[0]) * 180 / 3.14159265358979323846, rel, 1e-3);
+      EXPECT_NEAR(std::hypot(p[0], p[1]), 10, 1e-4);
+      EXPECT_FLOAT_EQ(p[2], 1.f);
+    }
+    EXPECT_EQ(seen.size(), 9u) << "view " << v;
+  }
+  // Too few points in a direction: that view is missing, the others are not.
+  PointCloud half;
+  for (std::size_t i = 0; i < c.size(); ++i)
+    if (c.x(i) > 0) half.AddFrom(c, i);
+  const auto some = PlaceViewClouds(half, 4, 90, 12, 3);
+  EXPECT_TRUE(some[0].has_value());
+  EXPECT_FALSE(some[2].has_value());  // facing -x: nothing there
+}
+
 // A sloped road plane z = 0.05 x - 1.7 with noise, plus a box of "building" points.
 PointCloud RoadAndBox(uint64_t seed) {
   std::mt19937_64 rng(seed);

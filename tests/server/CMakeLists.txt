@@ -1,4 +1,4 @@
-add_executable(hitpr_server_test core_test.cc reembed_test.cc verify_test.cc store_test.cc snapshot_test.cc index_test.cc batcher_test.cc service_test.cc
+add_executable(hitpr_server_test core_test.cc reembed_test.cc verify_test.cc place_views_test.cc store_test.cc snapshot_test.cc index_test.cc batcher_test.cc service_test.cc
   replica_test.cc
   poisoned_model.cc
   config_test.cc

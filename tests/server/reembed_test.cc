@@ -9,8 +9,11 @@
 #include <random>
 #include <thread>
 
+#include "pointcloud/packed.h"
+#include "pointcloud/preprocess.h"
 #include "pointcloud/synthetic.h"
 #include "server/core.h"
+#include "server/place_views.h"
 #include "tests/server/test_util.h"
 #include "tests/test_support.h"
 
@@ -164,6 +167,49 @@ TEST(ReembedTest, AReembeddedMapAnswersLikeAFreshIngestWithTheNewModel) {
   ASSERT_TRUE(core.ok()) << core.status();
   EXPECT_EQ(*(*core)->MapModelVersion("m"), b);
   ExpectSameAnswers(**core, "m", *fresh, "m", 45);
+}
+
+// A map with place views: the job makes each place's views anew with the new model, from the
+// same source, so that the map answers (through its views too) like a fresh ingest.
+TEST(ReembedTest, AMapWithPlaceViewsGetsItsViewsAnew) {
+  const std::string dir = hitpr::testing::TempDir("reembed_views");
+  MapSettings views;
+  views.pipeline = Pipeline::kBevDisc;
+  views.place_views = 8;
+  auto core = MapCore::Create(Options(dir + "/one", 1, {2}));
+  ASSERT_TRUE(core.ok()) << core.status();
+  ASSERT_TRUE((*core)->CreateMap("v", views).ok());
+  Ingest(**core, "v", 0, 12);
+  auto job = (*core)->ReembedMap("v", VersionOf(2));
+  ASSERT_TRUE(job.ok()) << job.status();
+  const JobInfo done = WaitDone(**core, job->record.id);
+  ASSERT_EQ(done.record.state, JobState::kDone) << done.record.error;
+  EXPECT_TRUE((*core)->CheckConsistency().ok());
+  auto fresh = MapCore::Create(Options(dir + "/two", 2));
+  ASSERT_TRUE(fresh.ok()) << fresh.status();
+  ASSERT_TRUE((*fresh)->CreateMap("v", views).ok());
+  Ingest(**fresh, "v", 0, 12);
+  ExpectSameAnswers(**core, "v", **fresh, "v", 12);
+  // A place's own view under the new model finds it through the re-embedded views (score 1).
+  auto page = (*fresh)->ExportPlaces("v", 0, 12, false, true);
+  ASSERT_TRUE(page.ok());
+  auto pipeline = pointcloud::NamedPipeline("bev-disc");
+  pipeline->num_points = 256;  // the tiny model's
+  int checked = 0;
+  for (const PlaceRecord& p : *page) {
+    auto src = pointcloud::UnpackModelSource(p.source, "source");
+    ASSERT_TRUE(src.ok()) << src.status();
+    auto inputs = PlaceViewInputs(*src, *pipeline, 8, 9);
+    if (!inputs[3]) continue;
+    auto d = (*fresh)->ComputeDescriptor("v", CloudInput{*inputs[3], false}, Later());
+    ASSERT_TRUE(d.ok()) << d.status();
+    auto hits = (*core)->QueryByDescriptor("v", *d, 1, {});
+    ASSERT_TRUE(hits.ok());
+    EXPECT_EQ((*hits)[0].place.id, p.id);
+    EXPECT_NEAR((*hits)[0].score, 1.f, 1e-5);
+    ++checked;
+  }
+  EXPECT_GE(checked, 6);
 }
 
 // An IVF map: the job trains the new index from its staged descriptors before its switch

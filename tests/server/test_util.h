@@ -1,11 +1,17 @@
 #pragma once
 
+#include <gtest/gtest.h>
+
+#include <chrono>
 #include <cmath>
+#include <memory>
 #include <random>
+#include <string>
 #include <vector>
 
 #include "common/point_cloud.h"
 #include "model/descriptor_extractor.h"
+#include "server/core.h"
 
 namespace hitpr::server::testing {
 
@@ -39,6 +45,35 @@ inline model::DescriptorExtractorOptions TinyModel() {
   o.threads = 1;
   o.max_batch = 8;
   return o;
+}
+
+// A core on `dir` serving the tiny model (a failure is reported; null then).
+inline std::unique_ptr<MapCore> OpenTinyCore(const std::string& dir) {
+  CoreOptions o;
+  o.data_dir = dir;
+  o.model = TinyModel();
+  auto core = MapCore::Create(o);
+  EXPECT_TRUE(core.ok()) << core.status();
+  return core.ok() ? std::move(*core) : nullptr;
+}
+
+// A deadline no test reaches.
+inline MapCore::Deadline Later() {
+  return std::chrono::steady_clock::now() + std::chrono::seconds(120);
+}
+
+// Adds `group` to `map`, expecting every place to be added; their ids.
+inline std::vector<uint64_t> AddAll(MapCore& core, const std::string& map,
+                                    std::vector<PlaceInput> group) {
+  auto added = core.AddPlaces(map, std::move(group), Later());
+  EXPECT_TRUE(added.ok()) << added.status();
+  std::vector<uint64_t> ids;
+  if (!added.ok()) return ids;
+  for (const auto& r : *added) {
+    EXPECT_TRUE(r.status.ok()) << r.status;
+    ids.push_back(r.id);
+  }
+  return ids;
 }
 
 }  // namespace hitpr::server::testing

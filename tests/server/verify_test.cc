@@ -40,18 +40,8 @@ class VerifyTest : public ::testing::Test {
                                  static_cast<float>(p.yaw), lidar);
   }
 
-  static MapCore::Deadline Later() {
-    return std::chrono::steady_clock::now() + std::chrono::seconds(120);
-  }
-
-  std::unique_ptr<MapCore> Open(const std::string& dir) {
-    CoreOptions o;
-    o.data_dir = dir;
-    o.model = testing::TinyModel();
-    auto core = MapCore::Create(o);
-    EXPECT_TRUE(core.ok()) << core.status();
-    return std::move(*core);
-  }
+  static MapCore::Deadline Later() { return testing::Later(); }
+  std::unique_ptr<MapCore> Open(const std::string& dir) { return testing::OpenTinyCore(dir); }
 
   // Places every 12 m along the loop's first side, heading along the road.
   std::vector<uint64_t> AddDrive(MapCore& core, const std::string& map) {
@@ -63,14 +53,7 @@ class VerifyTest : public ::testing::Test {
       p.timestamp = i;
       group.push_back(std::move(p));
     }
-    auto added = core.AddPlaces(map, std::move(group), Later());
-    EXPECT_TRUE(added.ok()) << added.status();
-    std::vector<uint64_t> ids;
-    for (const auto& r : *added) {
-      EXPECT_TRUE(r.status.ok()) << r.status;
-      ids.push_back(r.id);
-    }
-    return ids;
+    return testing::AddAll(core, map, std::move(group));
   }
 
   pointcloud::SyntheticScene scene_;
