@@ -710,6 +710,8 @@ double AzimuthShare(const std::array<bool, kOverlapSectors>& seen) {
 
 }  // namespace
 
+double ViewShare(const PointCloud& cloud) { return AzimuthShare(SeenSectors(cloud)); }
+
 // What the query saw: its occupied cells, the azimuth sectors it has points in (and their
 // neighbours), its horizontal reach (the 95th percentile of its points' horizontal ranges) and
 // its height band.

@@ -131,6 +131,9 @@ struct RegistrationResult {
   std::array<double, 4> orientation() const;
 };
 
+// RegistrationResult::view_share of a metric cloud about its sensor (its origin).
+double ViewShare(const PointCloud& cloud);
+
 class PreparedPlace;
 namespace internal {
 // RegistrationResult::overlap of `place` for a query whose (voxelled) points are `query`, at

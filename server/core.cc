@@ -9,6 +9,7 @@
 #include <cstring>
 #include <filesystem>
 #include <future>
+#include <limits>
 #include <optional>
 #include <set>
 
@@ -1091,9 +1092,25 @@ absl::StatusOr<std::vector<AddResult>> MapCore::AddPlaces(const std::string& map
   std::vector<AddResult> results(places.size());
   std::vector<PendingPlace> pending(places.size());
   const bool reembedding = ReembedRunning(map);
+  // A map with place views computes 1 + place_views clouds per place: a group then keeps at
+  // most half the batcher's queue in flight, waiting for what it started before it starts
+  // more, so that one ingest group never fills the queue by itself.
+  const std::size_t per_place = 1 + static_cast<std::size_t>(entry->record.settings.place_views);
+  const std::size_t budget =
+      per_place > 1 ? std::max<std::size_t>(per_place, entry->model->Stats().queue_capacity / 2)
+                    : std::numeric_limits<std::size_t>::max();
+  std::size_t in_flight = 0, waited = 0;
   // 1. Validate each place and start its descriptor (the batcher computes them together).
   for (std::size_t i = 0; i < places.size(); ++i) {
     PlaceInput& p = places[i];
+    if (in_flight + per_place > budget) {
+      for (; waited < i; ++waited) {
+        if (pending[waited].descriptor.valid()) pending[waited].descriptor.wait();
+        for (auto& v : pending[waited].views)
+          if (v) v->wait();
+      }
+      in_flight = 0;
+    }
     if (auto s = ValidatePlace(*entry, p); !s.ok()) {
       results[i].status = s;
       continue;
@@ -1114,6 +1131,7 @@ absl::StatusOr<std::vector<AddResult>> MapCore::AddPlaces(const std::string& map
       continue;
     }
     pending[i].started = true;
+    in_flight += per_place;
   }
   // 2. Collect the descriptors.
   std::vector<PlaceRecord> to_store;
@@ -1239,15 +1257,16 @@ absl::StatusOr<std::vector<std::vector<float>>> MapCore::DescribeTurned(Batcher&
 }
 
 absl::StatusOr<std::vector<std::pair<uint64_t, float>>> MapCore::SearchAll(
-    const MapEntry& map, const std::vector<const float*>& queries, int k,
-    const QueryFilter& filter) {
-  if (queries.size() == 1 && !map.views) return map.index->Search(queries[0], k, filter);
+    const MapEntry& map, const std::vector<const float*>& queries, int k, const QueryFilter& filter,
+    bool with_views) {
+  const bool views = with_views && map.views;
+  if (queries.size() == 1 && !views) return map.index->Search(queries[0], k, filter);
   // Each place with its best score over the query's copies, its own descriptor's and its views'.
   std::vector<std::pair<uint64_t, float>> all;
   for (const float* q : queries) {
     HITPR_ASSIGN_OR_RETURN(auto hits, map.index->Search(q, k, filter));
     all.insert(all.end(), hits.begin(), hits.end());
-    if (map.views) {
+    if (views) {
       HITPR_ASSIGN_OR_RETURN(
           auto seen, SearchViews(*map.views, q, k, map.record.settings.place_views, filter));
       all.insert(all.end(), seen.begin(), seen.end());
@@ -1257,21 +1276,23 @@ absl::StatusOr<std::vector<std::pair<uint64_t, float>>> MapCore::SearchAll(
 }
 
 absl::StatusOr<std::vector<Match>> MapCore::SearchAndFetch(const MapEntry& map, const float* q,
-                                                           int k, const QueryFilter& filter) {
-  return SearchAndFetch(map, std::vector<const float*>{q}, k, filter);
+                                                           int k, const QueryFilter& filter,
+                                                           bool with_views) {
+  return SearchAndFetch(map, std::vector<const float*>{q}, k, filter, with_views);
 }
 
 absl::StatusOr<std::vector<Match>> MapCore::SearchAndFetch(const MapEntry& map,
                                                            const std::vector<const float*>& queries,
-                                                           int k, const QueryFilter& filter) {
-  HITPR_ASSIGN_OR_RETURN(auto hits, SearchAll(map, queries, k, filter));
+                                                           int k, const QueryFilter& filter,
+                                                           bool with_views) {
+  HITPR_ASSIGN_OR_RETURN(auto hits, SearchAll(map, queries, k, filter, with_views));
   std::vector<uint64_t> ids;
   for (const auto& h : hits) ids.push_back(h.first);
   auto places = store_->GetPlaces(map.record.name, ids);
   if (!places.ok()) {
     // A place deleted between the search and the fetch: retry once against the new state.
     if (places.status().code() != absl::StatusCode::kNotFound) return places.status();
-    HITPR_ASSIGN_OR_RETURN(hits, SearchAll(map, queries, k, filter));
+    HITPR_ASSIGN_OR_RETURN(hits, SearchAll(map, queries, k, filter, with_views));
     ids.clear();
     for (const auto& h : hits) ids.push_back(h.first);
     HITPR_ASSIGN_OR_RETURN(places, store_->GetPlaces(map.record.name, ids));
@@ -1301,9 +1322,15 @@ absl::StatusOr<std::vector<Match>> MapCore::Query(const std::string& map, CloudI
   }
   PointCloud geometry;
   pointcloud::Quaternion levelling;
-  HITPR_ASSIGN_OR_RETURN(PointCloud input,
-                         ModelInput(*entry, std::move(cloud), verify.enabled ? &geometry : nullptr,
-                                    nullptr, &levelling));
+  HITPR_ASSIGN_OR_RETURN(
+      PointCloud input,
+      ModelInput(*entry, std::move(cloud), verify.enabled || entry->views ? &geometry : nullptr,
+                 nullptr, &levelling));
+  // A map's place views answer a narrow query (a forward-looking sensor's); a wider one looks
+  // at places whole. Without a metric cloud to tell, the views are searched too.
+  const bool with_views =
+      entry->views && (geometry.empty() ||
+                       pointcloud::ViewShare(geometry) < MapSettings::kNarrowViewOfWholePlaceShare);
   // Verification may promote any of its candidates, so it searches at least that many.
   const int fetch = verify.enabled ? std::max(static_cast<int>(k), static_cast<int>(verify.k))
                                    : static_cast<int>(k);
@@ -1314,10 +1341,10 @@ absl::StatusOr<std::vector<Match>> MapCore::Query(const std::string& map, CloudI
     HITPR_ASSIGN_OR_RETURN(auto turned, DescribeTurned(model, std::move(input), copies, deadline));
     std::vector<const float*> queries;
     for (const auto& d : turned) queries.push_back(d.data());
-    HITPR_ASSIGN_OR_RETURN(matches, SearchAndFetch(*entry, queries, fetch, filter));
+    HITPR_ASSIGN_OR_RETURN(matches, SearchAndFetch(*entry, queries, fetch, filter, with_views));
   } else {
     HITPR_ASSIGN_OR_RETURN(auto d, DescribeInput(model, std::move(input), deadline));
-    HITPR_ASSIGN_OR_RETURN(matches, SearchAndFetch(*entry, d.data(), fetch, filter));
+    HITPR_ASSIGN_OR_RETURN(matches, SearchAndFetch(*entry, d.data(), fetch, filter, with_views));
   }
   if (verify.enabled)
     HITPR_RETURN_IF_ERROR(Verify(*entry, geometry, levelling, verify, deadline, matches));

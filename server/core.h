@@ -332,15 +332,18 @@ class MapCore {
   // 360 c / copies degrees (query-time rotation), computed in one go by the batcher.
   absl::StatusOr<std::vector<std::vector<float>>> DescribeTurned(Batcher& model, PointCloud input,
                                                                  int copies, Deadline deadline);
-  // With several query vectors (rotated copies) each place keeps its best score.
+  // With several query vectors (rotated copies) each place keeps its best score; with
+  // `with_views` on a map with place views, its views' too (server/place_views.h).
   absl::StatusOr<std::vector<Match>> SearchAndFetch(const MapEntry& map,
                                                     const std::vector<const float*>& queries, int k,
-                                                    const QueryFilter& filter);
+                                                    const QueryFilter& filter,
+                                                    bool with_views = true);
   absl::StatusOr<std::vector<std::pair<uint64_t, float>>> SearchAll(
       const MapEntry& map, const std::vector<const float*>& queries, int k,
-      const QueryFilter& filter);
+      const QueryFilter& filter, bool with_views);
   absl::StatusOr<std::vector<Match>> SearchAndFetch(const MapEntry& map, const float* q, int k,
-                                                    const QueryFilter& filter);
+                                                    const QueryFilter& filter,
+                                                    bool with_views = true);
   absl::Status ValidateK(int64_t k) const;
   absl::Status ValidateDescriptor(const Batcher& model, std::vector<float>& d) const;
 

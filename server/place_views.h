@@ -25,7 +25,7 @@
 
 namespace hitpr::server {
 
-// Chosen on kitti-bev 02 and 00 (docs/sensors.md, "Place views").
+// Chosen on kitti-bev 02 against 120 (docs/sensors.md, "Place views").
 inline constexpr double kPlaceViewFovDeg = 90;
 
 inline uint64_t ViewId(uint64_t place, int view) {

@@ -48,6 +48,14 @@ absl::StatusOr<JobInfo> MapCore::ReembedMap(const std::string& map,
         "model ", Quoted(model_version), " is not loaded by this server, which runs ",
         LoadedModels(), "; add its checkpoint to the configuration `models` and restart"));
   }
+  if (const int views = entry->record.settings.place_views;
+      static_cast<int64_t>(FindModel(model_version)->extractor().dim()) * (1 + views) >
+      kMaxStoredValues) {
+    return absl::FailedPreconditionError(absl::StrCat(
+        "model ", Quoted(model_version), "'s ", FindModel(model_version)->extractor().dim(),
+        "-d descriptors with map ", Quoted(map), "'s ", views, " place views exceed ",
+        kMaxStoredValues, " values per place"));
+  }
   if (entry->restoring) {
     return absl::UnavailableError(
         absl::StrCat("map ", Quoted(map), " is being restored from a snapshot; retry"));

@@ -137,6 +137,32 @@ TEST_F(PlaceViewsTest, EachPlaceIsFoundByItsOwnViewsAcrossARestartUntilDeleted) 
     ASSERT_TRUE(hits.ok());
     EXPECT_LT((*hits)[0].score, 1.f - 1e-5f);
   }
+  // A whole scan looks at places whole: the map with views answers it as the map without them.
+  // A narrow view (a 90-degree wedge of it) is answered by the views too: every place scores
+  // at least what it scores without them, and some more.
+  auto scores = [&](const std::string& map, const std::vector<uint64_t>& of, const PointCloud& c) {
+    auto m = core->Query(map, CloudInput{c, true}, 6, {}, Later());
+    EXPECT_TRUE(m.ok()) << m.status();
+    std::vector<float> out(of.size(), -2.f);
+    if (!m.ok()) return out;
+    for (const Match& match : *m)
+      for (std::size_t i = 0; i < of.size(); ++i)
+        if (match.place.id == of[i]) out[i] = match.score;
+    return out;
+  };
+  const PointCloud whole = Scan(20.f + 12 * 2 + 1.f, 7);
+  const auto whole_views = scores("views", ids, whole),
+             whole_plain = scores("plain", plain_ids, whole);
+  for (std::size_t i = 0; i < ids.size(); ++i) EXPECT_NEAR(whole_views[i], whole_plain[i], 1e-5);
+  const PointCloud wedge = pointcloud::CropToFieldOfView(whole, 90);
+  const auto wedge_views = scores("views", ids, wedge),
+             wedge_plain = scores("plain", plain_ids, wedge);
+  int higher = 0;
+  for (std::size_t i = 0; i < ids.size(); ++i) {
+    EXPECT_GE(wedge_views[i], wedge_plain[i] - 1e-5f) << "place " << i;
+    higher += wedge_views[i] > wedge_plain[i] + 1e-6f;
+  }
+  EXPECT_GT(higher, 0);
   // Kept in the store: a restart searches the same views.
   core.reset();
   core = Open(dir);
@@ -173,6 +199,22 @@ TEST_F(PlaceViewsTest, EachPlaceIsFoundByItsOwnViewsAcrossARestartUntilDeleted) 
   auto hits = core->QueryByDescriptor("views", gone, 6, {});
   ASSERT_TRUE(hits.ok());
   for (const Match& m : *hits) EXPECT_NE(m.place.id, ids[4]);
+}
+
+// A group of places whose views outnumber the batcher's queue is added whole: the group waits
+// for what it started before it starts more.
+TEST_F(PlaceViewsTest, AGroupLargerThanTheQueueIsAddedWhole) {
+  CoreOptions o;
+  o.data_dir = hitpr::testing::TempDir("place_views_queue");
+  o.model = testing::TinyModel();
+  o.batcher.max_queue_requests = 20;  // two places' clouds (1 + 8 each), not three
+  auto core = MapCore::Create(o);
+  ASSERT_TRUE(core.ok()) << core.status();
+  MapSettings with;
+  with.pipeline = Pipeline::kBevDisc;
+  with.place_views = 8;
+  ASSERT_TRUE((*core)->CreateMap("views", with).ok());
+  EXPECT_EQ(AddDrive(**core, "views").size(), 6u);  // 54 clouds through a queue of 20
 }
 
 }  // namespace
