@@ -5,10 +5,12 @@
 // source turned so that heading 360 v / N looks forward and cut to a kPlaceViewFovDeg-wide
 // wedge (pointcloud::PlaceViewClouds), as a forward-looking sensor (a Livox wedge) facing that
 // way would see it. They are stored after the descriptor in the place's row (N + 1
-// descriptors of the model's size; a place added by descriptor without a model source has
-// its descriptor alone, a view too empty to describe is zeros) and searched in a second
-// index beside the map's, of the map's index type, whose ids are ViewId(place, v). A query's score
-// for a place is the better of the place's and its best view's. The API shows the descriptor alone.
+// descriptors of the model's size, so that a map's rows have one length; zeros for a view too
+// empty to describe, and for every view of a place added by descriptor without a model
+// source) and searched in a second index beside the map's, of the map's index type, whose ids
+// are ViewId(place, v). A narrow query (MapCore::Query: one that looks into less than
+// MapSettings::kNarrowViewOfWholePlaceShare of the azimuth) scores a place by the better of
+// its descriptor and its best view. The API shows the descriptor alone.
 
 #include <cstdint>
 #include <optional>
