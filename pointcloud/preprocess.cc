@@ -521,6 +521,24 @@ PointCloud NormalizeForModel(const PointCloud& resampled, const PreprocessOption
                                         : NormalizePnv(resampled, 0.5f, 1.f, options.radial_clip);
 }
 
+std::vector<std::optional<PointCloud>> PlaceViewInputs(const PointCloud& source, bool normalized,
+                                                       const PreprocessOptions& pipeline, int views,
+                                                       double fov_deg, std::size_t min_points) {
+  PointCloud cloud = source;
+  bool normalize = !normalized;
+  if (normalized && pipeline.normalize && pipeline.normalize_about_sensor) {
+    // Model input about the sensor is the metric cloud over the radius (within the disc).
+    for (float& v : cloud.mutable_xyz()) v *= pipeline.sensor_radius;
+    normalize = true;
+  }
+  auto clouds = PlaceViewClouds(cloud, views, fov_deg, pipeline.num_points, min_points);
+  if (normalize) {
+    for (auto& c : clouds)
+      if (c) *c = NormalizeForModel(*c, pipeline);
+  }
+  return clouds;
+}
+
 absl::StatusOr<PointCloud> Preprocess(const PointCloud& cloud, const PreprocessOptions& options,
                                       PointCloud* metric, Normalization* normalization,
                                       PointCloud* source) {

@@ -192,4 +192,12 @@ absl::StatusOr<PointCloud> Preprocess(const PointCloud& cloud, const PreprocessO
 // options.normalize is off).
 PointCloud NormalizeForModel(const PointCloud& resampled, const PreprocessOptions& options);
 
+// The model inputs of a place's views: PlaceViewClouds of `source`, a place's resampled cloud
+// in metres or, when `normalized`, its model input (about the sensor when the pipeline
+// normalises about it: scaled back by its radius first), each then normalised as the pipeline
+// normalises; model input of another normalisation is cut as it is.
+std::vector<std::optional<PointCloud>> PlaceViewInputs(const PointCloud& source, bool normalized,
+                                                       const PreprocessOptions& pipeline, int views,
+                                                       double fov_deg, std::size_t min_points);
+
 }  // namespace hitpr::pointcloud

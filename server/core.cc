@@ -132,6 +132,35 @@ int64_t RetryAfterMs(const absl::Status& s) {
   return p && absl::SimpleAtoi(std::string(*p), &ms) ? ms : 0;
 }
 
+using DescriptorFuture = std::future<absl::StatusOr<std::vector<float>>>;
+
+// Queues `clouds` on the batcher as one request's, admitted together (Batcher::Admit); a cloud
+// that is nullopt gets no future. Clouds already queued when a later one is refused complete
+// on their own (their promises live in the callbacks).
+absl::StatusOr<std::vector<std::optional<DescriptorFuture>>> SubmitTogether(
+    Batcher& model, std::vector<std::optional<PointCloud>> clouds, MapCore::Deadline deadline) {
+  int64_t retry = 0;
+  int present = 0;
+  for (const auto& c : clouds) present += c.has_value();
+  if (absl::Status s = model.Admit(present, deadline, &retry); !s.ok())
+    return WithRetryAfter(s, retry);
+  std::vector<std::optional<DescriptorFuture>> out;
+  for (auto& c : clouds) {
+    if (!c) {
+      out.emplace_back(std::nullopt);
+      continue;
+    }
+    auto promise = std::make_shared<std::promise<absl::StatusOr<std::vector<float>>>>();
+    out.emplace_back(promise->get_future());
+    absl::Status s = model.Submit(
+        std::move(*c), deadline,
+        [promise](absl::StatusOr<std::vector<float>> d) { promise->set_value(std::move(d)); },
+        &retry);
+    if (!s.ok()) return WithRetryAfter(s, retry);
+  }
+  return out;
+}
+
 absl::StatusOr<std::unique_ptr<MapCore>> MapCore::Create(const CoreOptions& options) {
   std::unique_ptr<MapCore> core(new MapCore(options));
   {
@@ -1056,31 +1085,11 @@ absl::Status MapCore::StartViews(const MapEntry& entry, const std::string& sourc
   HITPR_ASSIGN_OR_RETURN(auto pipeline,
                          pointcloud::NamedPipeline(PipelineName(entry.record.settings.pipeline)));
   pipeline.num_points = static_cast<std::size_t>(config.num_points);
-  auto inputs = PlaceViewInputs(src, pipeline, entry.record.settings.place_views,
-                                static_cast<std::size_t>(config.k) + 1);
-  int64_t retry = 0;
-  int present = 0;
-  for (const auto& in : inputs) present += in.has_value();
-  if (absl::Status s = model.Admit(present, deadline, &retry); !s.ok())
-    return WithRetryAfter(s, retry);
-  out.views.clear();
-  for (auto& in : inputs) {
-    if (!in) {
-      out.views.emplace_back(std::nullopt);
-      continue;
-    }
-    auto promise = std::make_shared<std::promise<absl::StatusOr<std::vector<float>>>>();
-    out.views.emplace_back(promise->get_future());
-    absl::Status s = model.Submit(
-        std::move(*in), deadline,
-        [promise](absl::StatusOr<std::vector<float>> d) { promise->set_value(std::move(d)); },
-        &retry);
-    // Views already queued complete on their own (their promises live in the callbacks).
-    if (!s.ok()) {
-      out.views.clear();
-      return WithRetryAfter(s, retry);
-    }
-  }
+  HITPR_ASSIGN_OR_RETURN(
+      out.views, SubmitTogether(model,
+                                PlaceViewInputs(src, pipeline, entry.record.settings.place_views,
+                                                static_cast<std::size_t>(config.k) + 1),
+                                deadline));
   return absl::OkStatus();
 }
 
@@ -1225,31 +1234,16 @@ absl::StatusOr<std::vector<std::vector<float>>> MapCore::DescribeTurned(Batcher&
                                                                         PointCloud input,
                                                                         int copies,
                                                                         Deadline deadline) {
-  {
-    int64_t retry = 0;
-    if (absl::Status s = model.Admit(copies, deadline, &retry); !s.ok()) {
-      return WithRetryAfter(s, retry);
-    }
-  }
-  using Result = absl::StatusOr<std::vector<float>>;
-  std::vector<std::future<Result>> futures;
+  std::vector<std::optional<PointCloud>> clouds;
   for (int c = 0; c < copies; ++c) {
     PointCloud turned = c + 1 < copies ? input : std::move(input);
     if (c > 0) pointcloud::RotateAboutZ(turned, 2 * M_PI * c / copies);
-    auto promise = std::make_shared<std::promise<Result>>();
-    futures.push_back(promise->get_future());
-    int64_t retry = 0;
-    absl::Status s = model.Submit(
-        std::move(turned), deadline, [promise](Result r) { promise->set_value(std::move(r)); },
-        &retry);
-    if (!s.ok()) {
-      // Copies already queued complete on their own (their promises live in the callbacks).
-      return WithRetryAfter(s, retry);
-    }
+    clouds.emplace_back(std::move(turned));
   }
+  HITPR_ASSIGN_OR_RETURN(auto futures, SubmitTogether(model, std::move(clouds), deadline));
   std::vector<std::vector<float>> out;
   for (auto& f : futures) {
-    Result r = f.get();
+    auto r = f->get();
     if (!r.ok()) return r.status();
     out.push_back(std::move(*r));
   }

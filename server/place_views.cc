@@ -17,20 +17,8 @@ int StoredViews(std::size_t size, int dim, int views) {
 std::vector<std::optional<PointCloud>> PlaceViewInputs(
     const pointcloud::ModelSource& source, const pointcloud::PreprocessOptions& pipeline, int views,
     std::size_t min_points) {
-  PointCloud cloud = source.cloud;
-  bool normalize = !source.normalized;
-  if (source.normalized && pipeline.normalize && pipeline.normalize_about_sensor) {
-    // Model input about the sensor is the metric cloud over the radius (within the disc).
-    for (float& v : cloud.mutable_xyz()) v *= pipeline.sensor_radius;
-    normalize = true;
-  }
-  auto clouds =
-      pointcloud::PlaceViewClouds(cloud, views, kPlaceViewFovDeg, pipeline.num_points, min_points);
-  if (normalize) {
-    for (auto& c : clouds)
-      if (c) *c = pointcloud::NormalizeForModel(*c, pipeline);
-  }
-  return clouds;
+  return pointcloud::PlaceViewInputs(source.cloud, source.normalized, pipeline, views,
+                                     kPlaceViewFovDeg, min_points);
 }
 
 void DropViews(std::vector<float>& stored, int dim, int views) {

@@ -46,11 +46,9 @@ inline constexpr int64_t kMaxStoredValues = 16384;
 // views, -1 for any other size.
 int StoredViews(std::size_t size, int dim, int views);
 
-// The model inputs of a place's views from its model source, as re-embedding reads the
-// source: a metric source (or model input about the sensor, scaled back by the pipeline's
-// radius) is cut into views and each normalised by the pipeline; model input of another
-// normalisation is cut as it is. `pipeline.num_points` is the model's. nullopt: a view with
-// fewer than `min_points` points.
+// The model inputs of a place's views from its model source (pointcloud::PlaceViewInputs,
+// kPlaceViewFovDeg wide). `pipeline.num_points` is the model's. nullopt: a view with fewer
+// than `min_points` points.
 std::vector<std::optional<PointCloud>> PlaceViewInputs(
     const pointcloud::ModelSource& source, const pointcloud::PreprocessOptions& pipeline, int views,
     std::size_t min_points);

@@ -76,10 +76,11 @@ absl::StatusOr<std::vector<float>> EmbedDataset(
       auto whole = pointcloud::Preprocess(cloud, pipeline, nullptr, nullptr, &source);
       if (!whole.ok())
         return absl::InvalidArgumentError(absl::StrCat(f.path, ": ", whole.status().message()));
-      const auto views =
-          pointcloud::PlaceViewClouds(source, place_views, place_view_fov_deg, pipeline.num_points,
-                                      static_cast<std::size_t>(extractor.config().k) + 1);
-      for (const auto& view : views) {
+      // The server's own cut (server/place_views.h), of the metric source.
+      auto views = pointcloud::PlaceViewInputs(source, /*normalized=*/false, pipeline, place_views,
+                                               place_view_fov_deg,
+                                               static_cast<std::size_t>(extractor.config().k) + 1);
+      for (auto& view : views) {
         if (!view) {
           // Rows stay in frame order: what is batched goes first.
           HITPR_RETURN_IF_ERROR(flush());
@@ -87,7 +88,7 @@ absl::StatusOr<std::vector<float>> EmbedDataset(
           ++unusable_views;
           continue;
         }
-        batch.push_back(pointcloud::NormalizeForModel(*view, pipeline));
+        batch.push_back(std::move(*view));
         if (batch.size() >= 16) HITPR_RETURN_IF_ERROR(flush());
       }
       if (progress && ((i + 1) % 100 == 0 || i + 1 == n))

@@ -30,7 +30,7 @@ using EmbedProgress = std::function<void(std::size_t, std::size_t, double)>;
 // of forward (pointcloud::CropToFieldOfView), as a forward-looking sensor would see the place;
 // a view the pipeline cannot use (too few points) gives rows of zeros, counted on stderr.
 // With place_views > 0 each frame gives instead the place_views rows of its place views
-// (pointcloud::PlaceViewClouds of its model source, place_view_fov_deg wide, as a map with
+// (pointcloud::PlaceViewInputs of its model source, place_view_fov_deg wide, as a map with
 // that setting stores them; copies and fov_deg are then 1 and 360); a view too empty to
 // describe is a row of zeros.
 absl::StatusOr<std::vector<float>> EmbedDataset(DescriptorExtractor& extractor,

@@ -1047,6 +1047,16 @@ void RunBadInputCatalogue(ServerConfig config) {
        },
        grpc::StatusCode::INVALID_ARGUMENT,
        "settings.verify_dof = 5; expected 4 (a level sensor), 6 (tilted"},
+      {"more place views than a place's row holds",
+       [&] {
+         v1::CreateMapRequest req;
+         req.set_name("x");
+         req.mutable_settings()->set_place_views(4000000000u);
+         v1::CreateMapResponse resp;
+         return r.stub->CreateMap(Ctx().get(), req, &resp);
+       },
+       grpc::StatusCode::INVALID_ARGUMENT,
+       "settings.place_views = 4000000000; expected 0 (none) to 8"},
       {"ivf_nlist beyond any range",
        [&] {
          v1::CreateMapRequest req;
