@@ -1697,7 +1697,8 @@ CoreStats MapCore::Stats(bool fresh_usage) const {
     s.maps.push_back(
         {e->record.name, e->index ? e->index->size() : 0, e->record.settings.index_type,
          e->unavailable, e->index ? e->index->search_kind() : "exact", 0,
-         e->index ? e->index->memory_bytes() : 0, e->index ? e->index->trained_at() : 0});
+         (e->index ? e->index->memory_bytes() : 0) + (e->views ? e->views->memory_bytes() : 0),
+         e->index ? e->index->trained_at() : 0});
   }
   {
     // Disk use takes a scan of the store: for scrapes, at most one every 10 s.

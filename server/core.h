@@ -89,7 +89,7 @@ struct MapStats {
   std::string unavailable;      // empty: serving; else why not
   std::string search;           // what answers queries now: exact, ivf or hnsw
   uint64_t stored_bytes = 0;    // the bytes of its places' rows in the store
-  uint64_t index_bytes = 0;     // MapIndex::memory_bytes
+  uint64_t index_bytes = 0;     // MapIndex::memory_bytes, its place views' index included
   double index_trained_at = 0;  // MapIndex::trained_at (0: exact, never trained)
 };
 

@@ -52,7 +52,8 @@ const std::vector<Family>& Families() {
          return out;
        }},
       {"hitpr_index_bytes", "gauge",
-       "Resident bytes of each map's index (exact copy, filter metadata, ANN structure).",
+       "Resident bytes of each map's index (exact copy, filter metadata, ANN structure, place "
+       "views).",
        [](const CoreStats& c) {
          std::vector<Sample> out;
          for (const MapStats& m : c.maps)

@@ -199,6 +199,15 @@ TEST_F(PlaceViewsTest, EachPlaceIsFoundByItsOwnViewsAcrossARestartUntilDeleted) 
   auto hits = core->QueryByDescriptor("views", gone, 6, {});
   ASSERT_TRUE(hits.ok());
   for (const Match& m : *hits) EXPECT_NE(m.place.id, ids[4]);
+  // Its memory counts the views' index: the same places with 8 views take about 9 times the
+  // bytes of the map without them (each view one more row of the descriptor's size).
+  uint64_t with_bytes = 0, plain_bytes = 0;
+  for (const MapStats& m : core->Stats(false).maps) {
+    if (m.name == "copy") with_bytes = m.index_bytes;
+    if (m.name == "plain") plain_bytes = m.index_bytes;
+  }
+  ASSERT_GT(plain_bytes, 0u);
+  EXPECT_GT(with_bytes, 6 * plain_bytes);
 }
 
 // A group of places whose views outnumber the batcher's queue is added whole: the group waits
