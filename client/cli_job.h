@@ -1,6 +1,7 @@
 #pragma once
 
-// `hitpr map reembed --map M --model VERSION [--watch]` and `hitpr job watch ID | list`
+// `hitpr map reembed --map M --model VERSION [--place-views N] [--watch]` and
+// `hitpr job watch ID | list`
 // (docs/lifecycle.md): background jobs on the server, followed with a progress bar.
 
 #include <CLI/CLI.hpp>
@@ -17,6 +18,7 @@ struct JobArgs {
   CLI::App* list = nullptr;
   std::string map;
   std::string model;
+  int place_views = -1;  // reembed --place-views; -1: not given
   uint64_t id = 0;
   bool follow = false;  // reembed --watch
   double poll_s = 1;

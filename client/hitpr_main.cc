@@ -247,11 +247,13 @@ int Query(MapClient& client, const QueryArgs& a) {
 int Maps(MapClient& client) {
   auto maps = client.ListMaps();
   if (!maps.ok()) return Fail(maps.status());
-  std::printf("%-24s %10s %-9s %-6s %s\n", "map", "places", "pipeline", "index", "model");
+  std::printf("%-24s %10s %-9s %-6s %5s %s\n", "map", "places", "pipeline", "index", "views",
+              "model");
   for (const auto& m : maps->maps()) {
-    std::printf("%-24s %10llu %-9s %-6s %s\n", m.name().c_str(),
+    std::printf("%-24s %10llu %-9s %-6s %5u %s\n", m.name().c_str(),
                 static_cast<unsigned long long>(m.num_places()), m.settings().pipeline().c_str(),
-                m.settings().index_type().c_str(), m.model_version().c_str());
+                m.settings().index_type().c_str(), m.settings().place_views(),
+                m.model_version().c_str());
   }
   return 0;
 }

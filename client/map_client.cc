@@ -363,10 +363,12 @@ absl::Status MapClient::DeleteSnapshot(const std::string& id) {
 }
 
 absl::StatusOr<v1::Job> MapClient::ReembedMap(const std::string& map,
-                                              const std::string& model_version) {
+                                              const std::string& model_version,
+                                              std::optional<uint32_t> place_views) {
   v1::ReembedMapRequest req;
   req.set_map(map);
   req.set_model_version(model_version);
+  if (place_views) req.set_place_views(*place_views);
   v1::ReembedMapResponse resp;
   // Not retried blindly: a second start would answer ALREADY_EXISTS for the first.
   auto s = WithRetry("ReembedMap", false,

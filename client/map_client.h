@@ -107,8 +107,11 @@ class MapClient {
       const std::string& path, const std::vector<std::string>& maps, bool replace,
       const std::function<void(uint64_t, uint64_t)>& progress = {});
 
-  // Re-embedding (admin scope): starts a background job, which GetJob follows.
-  absl::StatusOr<v1::Job> ReembedMap(const std::string& map, const std::string& model_version);
+  // Re-embedding (admin scope): starts a background job, which GetJob follows. `place_views`:
+  // the map's place views after it (absent: unchanged; with it, an empty `model_version` is
+  // the map's own model).
+  absl::StatusOr<v1::Job> ReembedMap(const std::string& map, const std::string& model_version,
+                                     std::optional<uint32_t> place_views = std::nullopt);
   absl::StatusOr<v1::Job> GetJob(uint64_t id);
   absl::StatusOr<std::vector<v1::Job>> ListJobs();
 

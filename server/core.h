@@ -211,8 +211,12 @@ class MapCore {
   // from its old descriptors until the new index is complete; then one store transaction
   // and the index switch together. Resumes after a restart. FailedPrecondition names the
   // loaded models when `model_version` is not one of them, and counts the places without a
-  // model source (added by descriptor).
-  absl::StatusOr<JobInfo> ReembedMap(const std::string& map, const std::string& model_version);
+  // model source (added by descriptor). `place_views`, when set, is the map's place views
+  // after the job (0 to MapSettings::kMaxPlaceViews, else InvalidArgument): the views are made
+  // anew with the descriptors and the settings change at the switch; with it, an empty
+  // `model_version` is the map's own model.
+  absl::StatusOr<JobInfo> ReembedMap(const std::string& map, std::string model_version,
+                                     std::optional<int64_t> place_views = std::nullopt);
   absl::StatusOr<JobInfo> GetJob(uint64_t id);
   absl::StatusOr<std::vector<JobInfo>> ListJobs();
   // The model version a map's descriptors come from (NotFound for an unknown map).

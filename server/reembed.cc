@@ -35,10 +35,16 @@ constexpr int kPage = 128;  // places per staged transaction
 
 bool MapCore::ReembedRunning(const std::string& map) const { return jobs_->Busy(map); }
 
-absl::StatusOr<JobInfo> MapCore::ReembedMap(const std::string& map,
-                                            const std::string& model_version) {
+absl::StatusOr<JobInfo> MapCore::ReembedMap(const std::string& map, std::string model_version,
+                                            std::optional<int64_t> place_views) {
   HITPR_ASSIGN_OR_RETURN(std::shared_ptr<MapEntry> entry, FindMapEvenUnavailable(map));
   HITPR_ASSIGN_OR_RETURN(JobStore * job_store, Jobs());
+  if (place_views && (*place_views < 0 || *place_views > MapSettings::kMaxPlaceViews)) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "place_views: ", *place_views, "; expected 0 to ", MapSettings::kMaxPlaceViews));
+  }
+  if (model_version.empty() && place_views && entry->model)
+    model_version = entry->model->extractor().model_version();
   if (model_version.empty()) {
     return absl::InvalidArgumentError(absl::StrCat(
         "model_version: empty; expected one of the models this server loads: ", LoadedModels()));
@@ -48,7 +54,7 @@ absl::StatusOr<JobInfo> MapCore::ReembedMap(const std::string& map,
         "model ", Quoted(model_version), " is not loaded by this server, which runs ",
         LoadedModels(), "; add its checkpoint to the configuration `models` and restart"));
   }
-  if (const int views = entry->record.settings.place_views;
+  if (const int views = static_cast<int>(place_views.value_or(entry->record.settings.place_views));
       static_cast<int64_t>(FindModel(model_version)->extractor().dim()) * (1 + views) >
       kMaxStoredValues) {
     return absl::FailedPreconditionError(absl::StrCat(
@@ -77,12 +83,16 @@ absl::StatusOr<JobInfo> MapCore::ReembedMap(const std::string& map,
   job.kind = JobKind::kReembed;
   job.map = map;
   job.model_version = model_version;
+  job.place_views = static_cast<int>(place_views.value_or(-1));
   job.state = JobState::kRunning;
   job.total = total;
   job.created_at = UnixNow();
   HITPR_ASSIGN_OR_RETURN(job, jobs_->Submit(map, [&] { return job_store->CreateJob(job); }));
-  spdlog::info("job {}: re-embedding map {} ({} places) with model {}", job.id, Quoted(map), total,
-               Quoted(model_version));
+  spdlog::info("job {}: re-embedding map {} ({} places) with model {}{}", job.id, Quoted(map),
+               total, Quoted(model_version),
+               place_views ? absl::StrCat(", place views ", entry->record.settings.place_views,
+                                          " -> ", *place_views)
+                           : std::string());
   return JobInfo{job, 0};
 }
 
@@ -225,12 +235,15 @@ absl::Status MapCore::RunReembed(const JobRecord& job) {
   auto found = FindMapEvenUnavailable(job.map);
   if (!found.ok()) return absl::NotFoundError(absl::StrCat("map ", Quoted(job.map), " is gone"));
   std::shared_ptr<MapEntry> entry = *found;
+  // The map as it will be after the switch: its place views may change with the job.
+  MapRecord target = entry->record;
+  if (job.place_views >= 0) target.settings.place_views = job.place_views;
   HITPR_ASSIGN_OR_RETURN(uint64_t cursor, store_->jobs()->LastStagedId(job.id));
   uint64_t done = job.done;
   const auto started = std::chrono::steady_clock::now();
   uint64_t done_here = 0;
   auto stage = [&](const std::vector<PlaceRecord>& rows) -> absl::Status {
-    HITPR_ASSIGN_OR_RETURN(auto page, ReembedPage(job, entry->record, *model, rows));
+    HITPR_ASSIGN_OR_RETURN(auto page, ReembedPage(job, target, *model, rows));
     done += page.size();
     HITPR_RETURN_IF_ERROR(store_->jobs()->StageDescriptors(job, page, done));
     cursor = rows.back().id;
@@ -264,7 +277,7 @@ absl::Status MapCore::RunReembed(const JobRecord& job) {
   // (at a million places, the k-means and a centroid search for every place took 409 s
   // there). Places staged after this are searched at the switch.
   std::optional<MapIndex::Prepared> prepared;
-  const IndexType type = entry->record.settings.index_type;
+  const IndexType type = target.settings.index_type;
   if (type == IndexType::kIvf || type == IndexType::kAuto) {
     const int dim = model->extractor().dim();
     auto scan = [&](const MapIndex::RowVisitor& visit) -> absl::Status {
@@ -274,11 +287,11 @@ absl::Status MapCore::RunReembed(const JobRecord& job) {
         HITPR_ASSIGN_OR_RETURN(auto rows, store_->jobs()->ListStaged(job, after, 1024));
         if (rows.empty()) return absl::OkStatus();
         for (const auto& [id, descriptor] : rows) {
-          if (StoredViews(descriptor.size(), dim, entry->record.settings.place_views) < 0) {
+          if (StoredViews(descriptor.size(), dim, target.settings.place_views) < 0) {
             return absl::FailedPreconditionError(absl::StrCat(
                 "place ", id, "'s staged descriptor has ", descriptor.size(), " values, not ", dim,
-                entry->record.settings.place_views > 0
-                    ? absl::StrCat(" or ", dim * (1 + entry->record.settings.place_views),
+                target.settings.place_views > 0
+                    ? absl::StrCat(" or ", dim * (1 + target.settings.place_views),
                                    " (with its views)")
                     : std::string()));
           }
@@ -288,7 +301,7 @@ absl::Status MapCore::RunReembed(const JobRecord& job) {
       }
     };
     HITPR_ASSIGN_OR_RETURN(uint64_t staged, store_->jobs()->CountStaged(job));
-    prepared = PrepareIndex(entry->record, dim, staged, scan,
+    prepared = PrepareIndex(target, dim, staged, scan,
                             absl::StrCat("job ", job.id, "'s model ", Quoted(job.model_version)));
     if (jobs_->stopping()) return absl::OkStatus();
   }
@@ -305,12 +318,12 @@ absl::Status MapCore::RunReembed(const JobRecord& job) {
     HITPR_RETURN_IF_ERROR(stage(rows));
   }
   HITPR_ASSIGN_OR_RETURN(uint64_t n, store_->jobs()->CompleteReembed(job, UnixNow()));
-  auto fresh = LoadMap(entry->record, /*drop_invalid=*/false, nullptr, /*beside_serving=*/true,
+  auto fresh = LoadMap(target, /*drop_invalid=*/false, nullptr, /*beside_serving=*/true,
                        prepared ? &*prepared : nullptr);
   if (!fresh.ok()) {
     // The store holds the new descriptors: the map waits for a RebuildMap or the next start.
     auto bad = std::make_shared<MapEntry>();
-    bad->record = entry->record;
+    bad->record = target;
     bad->unavailable =
         absl::StrCat("re-embedded, but its index could not be built: ", fresh.status().message());
     fresh = bad;

@@ -57,6 +57,7 @@ struct JobRecord {
   JobKind kind = JobKind::kReembed;
   std::string map;
   std::string model_version;  // the model it re-embeds with
+  int place_views = -1;       // the map's place views after the job; -1: unchanged
   JobState state = JobState::kRunning;
   uint64_t done = 0;       // places re-embedded so far
   uint64_t total = 0;      // places when it started (ingest meanwhile adds more)

@@ -189,7 +189,7 @@ constexpr char kJobsSql[] =
     "CREATE TABLE IF NOT EXISTS main.jobs(id INTEGER PRIMARY KEY, kind TEXT NOT NULL, "
     "map TEXT NOT NULL, model_version TEXT NOT NULL, state TEXT NOT NULL, done INTEGER NOT NULL, "
     "total INTEGER NOT NULL, created_at REAL NOT NULL, finished_at REAL NOT NULL, "
-    "error TEXT NOT NULL) STRICT;"
+    "error TEXT NOT NULL, place_views INTEGER NOT NULL DEFAULT -1) STRICT;"
     "CREATE TABLE IF NOT EXISTS main.staged(map TEXT NOT NULL, id INTEGER NOT NULL, "
     "job INTEGER NOT NULL, descriptor BLOB NOT NULL, PRIMARY KEY(map, id), "
     "FOREIGN KEY(map, id) REFERENCES places(map, id) ON DELETE CASCADE) STRICT, WITHOUT ROWID;";
@@ -287,6 +287,19 @@ absl::Status SqliteStore::Migrate() {
   HITPR_RETURN_IF_ERROR(Exec("BEGIN IMMEDIATE"));
   absl::Status s = Exec(SchemaSql("main").c_str());
   if (s.ok()) s = Exec(kJobsSql);
+  if (s.ok()) {
+    // A jobs table from before re-embedding could set place views gains that column.
+    Stmt c(db_, "SELECT 1 FROM pragma_table_info('jobs') WHERE name = 'place_views'");
+    s = c.status();
+    if (s.ok()) {
+      const int rc = c.Step();
+      if (rc == SQLITE_DONE) {
+        s = Exec("ALTER TABLE jobs ADD COLUMN place_views INTEGER NOT NULL DEFAULT -1");
+      } else if (rc != SQLITE_ROW) {
+        s = SqlError(db_, "jobs table columns");
+      }
+    }
+  }
   if (s.ok()) s = Exec("INSERT OR IGNORE INTO meta VALUES('next_place_id', '1')");
   if (s.ok()) {
     s = Exec(
@@ -1012,7 +1025,8 @@ void SqliteStore::ReclaimSpace() {
 namespace {
 
 constexpr char kJobColumns[] =
-    "id, kind, map, model_version, state, done, total, created_at, finished_at, error";
+    "id, kind, map, model_version, state, done, total, created_at, finished_at, error, "
+    "place_views";
 
 absl::StatusOr<JobRecord> ReadJob(Stmt& s) {
   JobRecord j;
@@ -1026,6 +1040,7 @@ absl::StatusOr<JobRecord> ReadJob(Stmt& s) {
   j.created_at = s.Double(7);
   j.finished_at = s.Double(8);
   j.error = s.Text(9);
+  j.place_views = static_cast<int>(s.Int(10));
   return j;
 }
 
@@ -1035,7 +1050,7 @@ absl::StatusOr<JobRecord> SqliteStore::CreateJob(const JobRecord& job) {
   std::lock_guard<std::mutex> lock(mu_);
   Stmt s(db_,
          "INSERT INTO jobs(kind, map, model_version, state, done, total, created_at, finished_at, "
-         "error) VALUES(?, ?, ?, ?, ?, ?, ?, 0, '')");
+         "error, place_views) VALUES(?, ?, ?, ?, ?, ?, ?, 0, '', ?)");
   HITPR_RETURN_IF_ERROR(s.status());
   s.Bind(1, std::string(JobKindName(job.kind)));
   s.Bind(2, job.map);
@@ -1044,6 +1059,7 @@ absl::StatusOr<JobRecord> SqliteStore::CreateJob(const JobRecord& job) {
   s.Bind(5, static_cast<int64_t>(job.done));
   s.Bind(6, static_cast<int64_t>(job.total));
   s.Bind(7, job.created_at);
+  s.Bind(8, static_cast<int64_t>(job.place_views));
   if (s.Step() != SQLITE_DONE) return SqlError(db_, "create job");
   JobRecord out = job;
   out.id = static_cast<uint64_t>(sqlite3_last_insert_rowid(db_));
@@ -1189,7 +1205,7 @@ absl::StatusOr<uint64_t> SqliteStore::CompleteReembed(const JobRecord& job, doub
   Stmt missing(db_,
                "SELECT COUNT(*), MIN(p.id) FROM places p WHERE p.map = ? AND NOT EXISTS (SELECT 1 "
                "FROM staged s WHERE s.map = p.map AND s.id = p.id AND s.job = ?)");
-  HITPR_RETURN_IF_ERROR(missing.status());
+  if (!missing.status().ok()) return fail(missing.status());
   missing.Bind(1, job.map);
   missing.Bind(2, static_cast<int64_t>(job.id));
   if (missing.Step() != SQLITE_ROW) return fail(SqlError(db_, "check staged descriptors"));
@@ -1201,18 +1217,33 @@ absl::StatusOr<uint64_t> SqliteStore::CompleteReembed(const JobRecord& job, doub
   Stmt upd(db_,
            "UPDATE places SET descriptor = (SELECT s.descriptor FROM staged s WHERE s.map = "
            "places.map AND s.id = places.id), model_version = ? WHERE map = ?");
-  HITPR_RETURN_IF_ERROR(upd.status());
+  if (!upd.status().ok()) return fail(upd.status());
   upd.Bind(1, job.model_version);
   upd.Bind(2, job.map);
   if (upd.Step() != SQLITE_DONE) return fail(SqlError(db_, "replace descriptors"));
   const uint64_t n = static_cast<uint64_t>(sqlite3_changes(db_));
+  if (job.place_views >= 0) {
+    // The map's place views change with its descriptors, in the same transaction.
+    Stmt get(db_, "SELECT settings FROM maps WHERE name = ?");
+    if (!get.status().ok()) return fail(get.status());
+    get.Bind(1, job.map);
+    if (get.Step() != SQLITE_ROW) return fail(SqlError(db_, "read the map's settings"));
+    auto settings = DecodeSettings(get.Text(0));
+    if (!settings.ok()) return fail(settings.status());
+    settings->place_views = job.place_views;
+    Stmt set(db_, "UPDATE maps SET settings = ? WHERE name = ?");
+    if (!set.status().ok()) return fail(set.status());
+    set.Bind(1, EncodeSettings(*settings));
+    set.Bind(2, job.map);
+    if (set.Step() != SQLITE_DONE) return fail(SqlError(db_, "set the map's place views"));
+  }
   Stmt del(db_, "DELETE FROM staged WHERE map = ?");
-  HITPR_RETURN_IF_ERROR(del.status());
+  if (!del.status().ok()) return fail(del.status());
   del.Bind(1, job.map);
   if (del.Step() != SQLITE_DONE) return fail(SqlError(db_, "clear staged descriptors"));
   Stmt fin(db_,
            "UPDATE jobs SET state = 'done', done = ?, total = ?, finished_at = ? WHERE id = ?");
-  HITPR_RETURN_IF_ERROR(fin.status());
+  if (!fin.status().ok()) return fail(fin.status());
   fin.Bind(1, static_cast<int64_t>(n));
   fin.Bind(2, static_cast<int64_t>(n));
   fin.Bind(3, now);

@@ -564,13 +564,18 @@ void ToProto(const JobInfo& j, v1::Job* out) {
   out->set_finished_at(j.record.finished_at);
   out->set_error(j.record.error);
   out->set_places_per_s(j.places_per_s);
+  out->set_place_views(j.record.place_views);
 }
 }  // namespace
 
 grpc::Status MapService::ReembedMap(grpc::ServerContext* ctx, const v1::ReembedMapRequest* req,
                                     v1::ReembedMapResponse* resp) {
   return Handle("ReembedMap", ctx, req, [&](MapCore& core) -> absl::Status {
-    HITPR_ASSIGN_OR_RETURN(JobInfo job, core.ReembedMap(req->map(), req->model_version()));
+    HITPR_ASSIGN_OR_RETURN(
+        JobInfo job,
+        core.ReembedMap(
+            req->map(), req->model_version(),
+            req->has_place_views() ? std::optional<int64_t>(req->place_views()) : std::nullopt));
     ToProto(job, resp->mutable_job());
     return absl::OkStatus();
   });

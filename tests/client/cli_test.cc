@@ -246,7 +246,7 @@ TEST_F(CliTest, IngestEveryFormatAndRerunAddsNothing) {
   EXPECT_THAT(out_list, ::testing::ContainsRegex("livox-avia +bev-disc +1000 +150"));
   auto [rc_maps, out_maps] = Run("maps");
   EXPECT_EQ(rc_maps, 0);
-  EXPECT_THAT(out_maps, ::testing::ContainsRegex("m-created +0 +bev-disc +flat"));
+  EXPECT_THAT(out_maps, ::testing::ContainsRegex("m-created +0 +bev-disc +flat +0 "));
   for (const auto& m : server_->core()->ListMaps()) {
     if (m.record.name == "m-asked") {
       EXPECT_EQ(m.record.settings.pipeline, server::Pipeline::kPnv);
@@ -608,6 +608,15 @@ TEST_F(CliTest, MapReembedWatchAndJobList) {
   EXPECT_EQ(urc, 1);
   EXPECT_THAT(unknown, HasSubstr("model 'nope' is not loaded by this server"));
   EXPECT_EQ(Run("job watch 99").first, 1);
+  // Place views turned on with the map's own model: the job says so, and so does `maps`.
+  auto [vrc, views] = Run("map reembed --map city --place-views 8 --watch --poll 0.05", true);
+  EXPECT_EQ(vrc, 0) << views;
+  EXPECT_THAT(views, HasSubstr("model " + next + "  place views 8  done  12/12"));
+  EXPECT_THAT(Run("maps").second, ::testing::ContainsRegex("city +12 +[a-z-]+ +[a-z]+ +8 " + next));
+  auto [nrc, neither] = Run("map reembed --map city", true);
+  EXPECT_NE(nrc, 0);
+  EXPECT_THAT(neither, HasSubstr("--model"));
+  EXPECT_NE(Run("map reembed --map city --place-views 9", true).first, 0);
 }
 
 // `map rebuild` rebuilds a map's index from the store: a plain rebuild keeps an IVF map's

@@ -212,6 +212,109 @@ TEST(ReembedTest, AMapWithPlaceViewsGetsItsViewsAnew) {
   EXPECT_GE(checked, 6);
 }
 
+// Place views turned on for a map made without them, then off again, by re-embedding with
+// the map's own model: each time the map answers as one created with those views, its settings
+// say so, and a restart keeps them; the job records the views it sets.
+TEST(ReembedTest, PlaceViewsAreTurnedOnAndOffWithTheMapsOwnModel) {
+  const std::string dir = hitpr::testing::TempDir("reembed_views_on");
+  MapSettings plain, views;
+  plain.pipeline = views.pipeline = Pipeline::kBevDisc;
+  views.place_views = 8;
+  auto core = MapCore::Create(Options(dir + "/one", 1));
+  ASSERT_TRUE(core.ok()) << core.status();
+  ASSERT_TRUE((*core)->CreateMap("m", plain).ok());
+  Ingest(**core, "m", 0, 12);
+  // The same places in a map made with views, on another server (the same place ids).
+  auto made = MapCore::Create(Options(dir + "/two", 1));
+  ASSERT_TRUE(made.ok()) << made.status();
+  ASSERT_TRUE((*made)->CreateMap("m", views).ok());
+  Ingest(**made, "m", 0, 12);
+  for (int64_t bad : {int64_t{-1}, int64_t{9}, int64_t{4000000000}}) {
+    auto refused = (*core)->ReembedMap("m", "", bad);
+    EXPECT_EQ(refused.status().code(), absl::StatusCode::kInvalidArgument) << bad;
+    EXPECT_THAT(refused.status().message(), HasSubstr("place_views")) << bad;
+  }
+  // Without place views nothing names the model.
+  EXPECT_EQ((*core)->ReembedMap("m", "").status().code(), absl::StatusCode::kInvalidArgument);
+  auto views_of = [](MapCore& c, const std::string& map) {
+    for (const MapInfo& m : c.ListMaps())
+      if (m.record.name == map) return m.record.settings.place_views;
+    return -1;
+  };
+  // Each place's fourth view as a query: the score of the place it was cut from.
+  auto view_scores = [](MapCore& c, const std::string& map) {
+    std::vector<float> out;
+    auto page = c.ExportPlaces(map, 0, 12, false, true);
+    EXPECT_TRUE(page.ok());
+    if (!page.ok()) return out;
+    auto pipeline = pointcloud::NamedPipeline("bev-disc");
+    pipeline->num_points = 256;  // the tiny model's
+    for (const PlaceRecord& p : *page) {
+      auto src = pointcloud::UnpackModelSource(p.source, "source");
+      EXPECT_TRUE(src.ok()) << src.status();
+      if (!src.ok()) return out;
+      auto inputs = PlaceViewInputs(*src, *pipeline, 8, 9);
+      if (!inputs[3]) continue;
+      auto d = c.ComputeDescriptor(map, CloudInput{*inputs[3], false}, Later());
+      EXPECT_TRUE(d.ok()) << d.status();
+      if (!d.ok()) return out;
+      auto hits = c.QueryByDescriptor(map, *d, 12, {});
+      EXPECT_TRUE(hits.ok());
+      if (!hits.ok()) return out;
+      float score = -2.f;
+      for (const Match& m : *hits)
+        if (m.place.id == p.id) score = m.score;
+      out.push_back(score);
+    }
+    return out;
+  };
+  auto all_near_one = [](const std::vector<float>& scores) {
+    int n = 0;
+    for (float s : scores) n += std::fabs(s - 1.f) < 1e-5f;
+    return n;
+  };
+  const auto before = view_scores(**core, "m");
+  ASSERT_GE(before.size(), 6u);
+  EXPECT_EQ(all_near_one(before), 0);
+  auto job = (*core)->ReembedMap("m", "", 8);
+  ASSERT_TRUE(job.ok()) << job.status();
+  EXPECT_EQ(job->record.model_version, VersionOf(1));
+  EXPECT_EQ(job->record.place_views, 8);
+  JobInfo done = WaitDone(**core, job->record.id);
+  ASSERT_EQ(done.record.state, JobState::kDone) << done.record.error;
+  EXPECT_TRUE((*core)->CheckConsistency().ok());
+  EXPECT_EQ(views_of(**core, "m"), 8);
+  ExpectSameAnswers(**core, "m", **made, "m", 12);
+  const auto on = view_scores(**core, "m");
+  EXPECT_EQ(all_near_one(on), static_cast<int>(on.size()));
+  EXPECT_EQ(on.size(), before.size());
+  // Kept across a restart: the settings, the views, the job's record.
+  core->reset();
+  core = MapCore::Create(Options(dir + "/one", 1));
+  ASSERT_TRUE(core.ok()) << core.status();
+  EXPECT_EQ(views_of(**core, "m"), 8);
+  EXPECT_EQ(all_near_one(view_scores(**core, "m")), static_cast<int>(on.size()));
+  auto again = (*core)->GetJob(job->record.id);
+  ASSERT_TRUE(again.ok()) << again.status();
+  EXPECT_EQ(again->record.place_views, 8);
+  // Off again: the map answers as the one made without views.
+  auto off = (*core)->ReembedMap("m", VersionOf(1), 0);
+  ASSERT_TRUE(off.ok()) << off.status();
+  done = WaitDone(**core, off->record.id);
+  ASSERT_EQ(done.record.state, JobState::kDone) << done.record.error;
+  EXPECT_EQ(views_of(**core, "m"), 0);
+  EXPECT_EQ(all_near_one(view_scores(**core, "m")), 0);
+  EXPECT_TRUE((*core)->CheckConsistency().ok());
+  // A plain re-embedding keeps the map's views as they are.
+  auto keep = (*made)->ReembedMap("m", VersionOf(1));
+  ASSERT_TRUE(keep.ok()) << keep.status();
+  EXPECT_EQ(keep->record.place_views, -1);
+  done = WaitDone(**made, keep->record.id);
+  ASSERT_EQ(done.record.state, JobState::kDone) << done.record.error;
+  EXPECT_EQ(views_of(**made, "m"), 8);
+  EXPECT_EQ(all_near_one(view_scores(**made, "m")), static_cast<int>(on.size()));
+}
+
 // An IVF map: the job trains the new index from its staged descriptors before its switch
 // (MapIndex::Prepare), so the index it switches to was trained before the job's one store
 // transaction (its finished_at), not in the switch with the writers held off; the map then

@@ -1222,6 +1222,15 @@ void RunBadInputCatalogue(ServerConfig config) {
          return r.stub->ReembedMap(Ctx().get(), req, &resp);
        },
        grpc::StatusCode::INVALID_ARGUMENT, "model_version: empty"},
+      {"re-embed into more place views than a place keeps",
+       [&] {
+         v1::ReembedMapRequest req;
+         req.set_map("m");
+         req.set_place_views(4000000000u);
+         v1::ReembedMapResponse resp;
+         return r.stub->ReembedMap(Ctx().get(), req, &resp);
+       },
+       grpc::StatusCode::INVALID_ARGUMENT, "place_views: 4000000000; expected 0 to 8"},
       {"re-embed an unknown map",
        [&] {
          v1::ReembedMapRequest req;

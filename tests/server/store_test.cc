@@ -329,6 +329,45 @@ TEST(StoreTest, SchemaTwoStoresAndSnapshotsCarryOver) {
   EXPECT_EQ(*(*other)->CountWithoutSource("m"), 4u);
 }
 
+// A jobs table from before jobs could set a map's place views gains the column (-1 for the
+// jobs it holds), and a job's place views round-trip.
+TEST(StoreTest, AnOlderJobsTableGainsThePlaceViewsColumn) {
+  const std::string dir = hitpr::testing::TempDir("store_jobs_columns");
+  {
+    auto store = OpenStore({dir + "/s.db", ""});
+    ASSERT_TRUE(store.ok()) << store.status();
+  }
+  sqlite3* db = nullptr;
+  ASSERT_EQ(sqlite3_open((dir + "/s.db").c_str(), &db), SQLITE_OK);
+  char* err = nullptr;
+  ASSERT_EQ(sqlite3_exec(db,
+                         "DROP TABLE staged; DROP TABLE jobs; CREATE TABLE jobs(id INTEGER PRIMARY "
+                         "KEY, kind TEXT NOT NULL, map TEXT NOT NULL, model_version TEXT NOT NULL, "
+                         "state TEXT NOT NULL, done INTEGER NOT NULL, total INTEGER NOT NULL, "
+                         "created_at REAL NOT NULL, finished_at REAL NOT NULL, error TEXT NOT "
+                         "NULL) STRICT; INSERT INTO jobs VALUES(1, 'reembed', 'm', 'v', 'done', 3, "
+                         "3, 1.0, 2.0, '');",
+                         nullptr, nullptr, &err),
+            SQLITE_OK)
+      << err;
+  sqlite3_close(db);
+  auto store = OpenStore({dir + "/s.db", ""});
+  ASSERT_TRUE(store.ok()) << store.status();
+  auto old = (*store)->jobs()->GetJob(1);
+  ASSERT_TRUE(old.ok()) << old.status();
+  EXPECT_EQ(old->place_views, -1);
+  EXPECT_EQ(old->done, 3u);
+  JobRecord j;
+  j.map = "m";
+  j.model_version = "v";
+  j.place_views = 8;
+  auto created = (*store)->jobs()->CreateJob(j);
+  ASSERT_TRUE(created.ok()) << created.status();
+  auto back = (*store)->jobs()->GetJob(created->id);
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_EQ(back->place_views, 8);
+}
+
 TEST(StoreTest, RestoreKeepsIdsBesideOtherMapsAndIsAllOrNothing) {
   const std::string dir = hitpr::testing::TempDir("store_restore");
   auto src = OpenStore({dir + "/src.db", ""});
