@@ -8,5 +8,5 @@ target_link_libraries(hitpr-verify-eval PRIVATE hitpr_verification hitpr_registr
 
 # The local spectra's VLAD per radial shell of columns (model/default/README.md).
 add_executable(hitpr-shell-vlad shell_vlad.cc)
-target_link_libraries(hitpr-shell-vlad PRIVATE hitpr_model_config hitpr_pointcloud absl::statusor
-  absl::strings hitpr_warnings)
+target_link_libraries(hitpr-shell-vlad PRIVATE hitpr_model hitpr_model_config hitpr_pointcloud
+  absl::statusor absl::strings hitpr_warnings)

@@ -2,13 +2,13 @@
 // lost"): for every frame of kitti-bev 00, 02 and 06, the VLAD of all its columns' local
 // spectra, then for each cut c (in model units: the unit disc is 24.9 m) the VLADs of the
 // columns nearer the sensor than c and of the rest. The codebook (32 words, the shipped local
-// settings: 5 rings, orders 0-7, radius 0.32, beta 1000) is fitted by k-means on every 5th
-// frame of 00 frames 0-2,999 (4 restarts from seed 1). Writes OUT/SEQ.f32: per frame, 7 rows
+// settings: 5 rings, orders 0-7, radius 0.32, beta 1000) is the one `hitpr-model derive
+// --codebook-from kitti-bev:ROOT/00#0-2999 --seed 1` fits (eval::FitLocalCodebook on its
+// defaults: 600 frames, 50,000 features, 4 restarts). Writes OUT/SEQ.f32: per frame, 7 rows
 // of 1,280 float32 (whole; inner and outer at cut 0.25; at 0.4; at 0.55);
 // bench/shell_vlad_eval.py scores them.
 //   hitpr-shell-vlad KITTI_BEV_ROOT OUT_DIR   (about 3 minutes on one thread)
 
-#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <fstream>
@@ -19,6 +19,7 @@
 #include "absl/status/statusor.h"
 #include "absl/strings/str_cat.h"
 #include "model/config.h"
+#include "model/eval/runner.h"
 #include "model/local_spectra.h"
 #include "pointcloud/dataset.h"
 #include "pointcloud/preprocess.h"
@@ -53,15 +54,6 @@ absl::StatusOr<std::vector<std::vector<float>>> ModelInputs(const std::string& s
   return out;
 }
 
-// The distinct (x, y) columns in (x, y) order: the order of LocalSpectra's rows.
-std::vector<std::pair<float, float>> Columns(const std::vector<float>& xyz) {
-  std::vector<std::pair<float, float>> xy;
-  for (std::size_t i = 0; i < xyz.size() / 3; ++i) xy.emplace_back(xyz[3 * i], xyz[3 * i + 1]);
-  std::sort(xy.begin(), xy.end());
-  xy.erase(std::unique(xy.begin(), xy.end()), xy.end());
-  return xy;
-}
-
 int Fail(const absl::Status& s) {
   std::fprintf(stderr, "hitpr-shell-vlad: %s\n", std::string(s.message()).c_str());
   return 1;
@@ -75,24 +67,23 @@ int main(int argc, char** argv) {
     return 2;
   }
   const std::string root = argv[1], out_dir = argv[2];
-  hitpr::model::LocalSpectraOptions o;
-  o.words = 32;
-  o.rings = 5;
-  o.orders = 7;
-  o.radius = 0.32;
-  o.beta = 1000;
-  const int dim = o.feature_dim();
-  auto train = ModelInputs(absl::StrCat("kitti-bev:", root, "/00#0-2999"));
-  if (!train.ok()) return Fail(train.status());
-  std::vector<float> features;
-  for (std::size_t i = 0; i < train->size(); i += 5) {
-    const std::vector<float> s = hitpr::model::LocalSpectra((*train)[i], o);
-    features.insert(features.end(), s.begin(), s.end());
+  auto config = hitpr::model::NamedConfig("lite");
+  if (config.ok()) {
+    config = hitpr::model::ApplyOverrides(
+        *config,
+        "yaw_invariant=2,local_words=32,local_rings=5,local_orders=7,local_radius_pct=32,"
+        "local_beta=1000");
   }
+  if (!config.ok()) return Fail(config.status());
+  const hitpr::model::LocalSpectraOptions& o = config->local;
+  const int dim = o.feature_dim();
+  auto train = hitpr::pointcloud::OpenDatasetSpec(absl::StrCat("kitti-bev:", root, "/00#0-2999"));
+  if (!train.ok()) return Fail(train.status());
   double inertia = 0;
-  auto codebook = hitpr::model::FitCodebook(features, dim, o.words, 1, 25, 4, &inertia);
+  auto codebook =
+      hitpr::model::eval::FitLocalCodebook(*config, {*train}, 600, 50000, 1, 4, &inertia);
   if (!codebook.ok()) return Fail(codebook.status());
-  std::fprintf(stderr, "codebook: %zu rows, inertia %.1f\n", features.size() / dim, inertia);
+  std::fprintf(stderr, "codebook: inertia %.1f\n", inertia);
   constexpr double kCuts[] = {0.25, 0.4, 0.55};
   for (const char* seq : {"00", "02", "06"}) {
     auto frames = ModelInputs(absl::StrCat("kitti-bev:", root, "/", seq));
@@ -105,7 +96,7 @@ int main(int argc, char** argv) {
     };
     for (const std::vector<float>& xyz : *frames) {
       const std::vector<float> s = hitpr::model::LocalSpectra(xyz, o);
-      const auto columns = Columns(xyz);
+      const auto columns = hitpr::model::LocalSpectraColumns(xyz);
       if (columns.size() * dim != s.size()) {
         return Fail(absl::InternalError("the columns and the local spectra's rows differ"));
       }

@@ -183,6 +183,12 @@ std::vector<float> LocalSpectra(absl::Span<const float> xyz, const LocalSpectraO
   return ColumnSpectra(Columns(xyz), options, &stride);
 }
 
+std::vector<std::pair<float, float>> LocalSpectraColumns(absl::Span<const float> xyz) {
+  std::vector<std::pair<float, float>> out;
+  for (const Column& c : Columns(xyz)) out.emplace_back(c.x, c.y);
+  return out;
+}
+
 std::vector<float> LocalSpectraPerPoint(absl::Span<const float> xyz,
                                         const LocalSpectraOptions& options) {
   const int dim = options.feature_dim();

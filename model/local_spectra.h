@@ -20,6 +20,7 @@
 // from elsewhere in the street keeps the features of the structures both scans see.
 
 #include <cstdint>
+#include <utility>
 #include <vector>
 
 #include "absl/status/statusor.h"
@@ -36,6 +37,10 @@ namespace hitpr::model {
 // options.radius in model units (the 24.9 m disc is the unit disc: 0.32 is about 8 m); its
 // words, weight and beta are the VLAD's, not used here.
 std::vector<float> LocalSpectra(absl::Span<const float> xyz, const LocalSpectraOptions& options);
+
+// The cloud's distinct (x, y) columns in (x, y) order: the centre of each of LocalSpectra's
+// rows (more than its rows only where its work bound made every s-th column a centre).
+std::vector<std::pair<float, float>> LocalSpectraColumns(absl::Span<const float> xyz);
 
 // The local spectrum of every point's column: points x options.feature_dim() values, in the
 // points' order (LocalSpectra's rows spread back over the points of each column), the input of
