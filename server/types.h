@@ -82,6 +82,15 @@ struct MapSettings {
   // 40-degree views; counting every verified candidate (as the server answers), 02's 40- and
   // 70-degree views kept 20 such queries, and 0.2 is part of the rule that leaves none.
   static constexpr double kMinCorroboratedPlaceShare = 0.20;
+  // ... and for a narrow view of a whole place (the query looked into less than
+  // kNarrowViewOfWholePlaceShare of the azimuth, the place into at least kNarrowViewShare),
+  // this share instead: such a view can see only its sector of the place (a 70-degree wedge
+  // about a fifth of it), and the narrow-view bounds below judge it too, which they did not
+  // when the 0.2 was chosen. On 00 frames 0-2999 and 02 as 40-, 70-, 120- and 180-degree
+  // views of whole frames (every verified candidate counted), 0.10 left one verified place
+  // more than 20 m away (00 at 40 degrees: 65 of 600 points, 203 m away), 0.11 none; 0.12
+  // leaves a margin (docs/verification.md, "Narrow views").
+  static constexpr double kMinCorroboratedNarrowViewShare = 0.12;
   // Chosen on kitti-bev 00 frames 0-2999 (docs/verification.md, "The decision"): every correct
   // claim of a full scan had an overlap of at least 0.88. A raw scan against a map of kitti-bev
   // frames explains less (0.80-0.87 for the HDL-64 itself, 0.68-0.82 at 16 beams), so 0.5.

@@ -29,6 +29,12 @@ bool JudgedNarrow(const pointcloud::RegistrationResult& r) {
          r.view_share < MapSettings::kNarrowViewOfWholePlaceShare;
 }
 
+// A narrow view judged by the narrow-view bounds whose place is whole: it can corroborate only
+// its sector of the place, so it needs kMinCorroboratedNarrowViewShare of it.
+bool NarrowOfWholePlace(const pointcloud::RegistrationResult& r) {
+  return JudgedNarrow(r) && r.place_view_share >= MapSettings::kNarrowViewShare;
+}
+
 }  // namespace
 
 std::string RejectionReason(const pointcloud::RegistrationResult& r, const MapSettings& s) {
@@ -79,13 +85,22 @@ std::string RejectionReason(const pointcloud::RegistrationResult& r, const MapSe
     }
   }
   const int explained = static_cast<int>(std::lround(r.overlap * r.overlap_points));
-  const int needed =
-      static_cast<int>(std::ceil(MapSettings::kMinCorroboratedPlaceShare * sampled - 1e-9));
+  const bool narrow_of_whole = NarrowOfWholePlace(r);
+  const double share = narrow_of_whole ? MapSettings::kMinCorroboratedNarrowViewShare
+                                       : MapSettings::kMinCorroboratedPlaceShare;
+  const int needed = static_cast<int>(std::ceil(share * sampled - 1e-9));
   if (explained < needed) {
-    why.push_back(absl::StrFormat(
-        "the query corroborates %d of the place's %d sampled points; at least %d are needed (too "
-        "narrow or too sparse a view to close a loop)",
-        explained, sampled, needed));
+    why.push_back(
+        narrow_of_whole
+            ? absl::StrFormat(
+                  "a narrow view of a whole place (it looked into %.0f%% of the azimuth): the "
+                  "query corroborates %d of the place's %d sampled points; at least %d are "
+                  "needed (%.0f%%: too little of the place to close a loop)",
+                  100 * r.view_share, explained, sampled, needed, 100 * share)
+            : absl::StrFormat(
+                  "the query corroborates %d of the place's %d sampled points; at least %d are "
+                  "needed (too narrow or too sparse a view to close a loop)",
+                  explained, sampled, needed));
   }
   return absl::StrJoin(why, "; ");
 }

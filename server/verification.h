@@ -26,8 +26,11 @@ namespace hitpr::server {
 //   position a few metres along explains of the query. A narrow or sparse view of a street
 //   fits many streets (high fitness, ambiguity near 1) but explains little of each;
 //   and the place points the query explains (overlap x overlap_points) are at least
-//   kMinCorroboratedPlaceShare of the place's sampled points: a view that corroborates a small
-//   part of a place (a 40-degree wedge, a few hundred points) cannot close a loop;
+//   kMinCorroboratedPlaceShare of the place's sampled points (kMinCorroboratedNarrowViewShare
+//   for a view narrower than kNarrowViewOfWholePlaceShare of a whole place, which the
+//   narrow-view bounds judge as well and which sees only its sector of the place): a view that
+//   corroborates a small part of a place (a 40-degree wedge, a few hundred points) cannot
+//   close a loop;
 //   and a narrow view (the query looked into less than kNarrowViewShare of the azimuth around
 //   its sensor) of a narrow place (the place's own share below kNarrowViewShare), or one
 //   narrower than kNarrowViewOfWholePlaceShare of any place, needs fitness >=

@@ -561,6 +561,45 @@ TEST(VerificationTest, AWideViewOfAWholePlaceIsJudgedAsAPartialView) {
             "many streets)");
 }
 
+// A narrow view of a whole place sees only its sector of it: it must corroborate 12 % of the
+// place's sampled points, not 20 %; a wider view, or any view of a narrow place, keeps 20 %.
+TEST(VerificationTest, ANarrowViewOfAWholePlaceNeedsLessOfThePlaceCorroborated) {
+  MapSettings s;
+  pointcloud::RegistrationResult r;
+  r.fitness = 0.92;  // above the narrow-view fitness bound
+  r.rmse = 0.2;
+  r.ambiguity = 0.5;
+  r.overlap = 0.8;
+  r.overlap_points = 90;  // explains 72 of 600 sampled: 12 % of them
+  r.place_points = 3000;
+  r.view_share = 14.0 / 72;  // a 70-degree view
+  r.place_view_share = 1;    // of a whole place
+  EXPECT_EQ(RejectionReason(r, s), "");
+  r.overlap_points = 89;  // explains 71
+  EXPECT_EQ(RejectionReason(r, s),
+            "a narrow view of a whole place (it looked into 19% of the azimuth): the query "
+            "corroborates 71 of the place's 600 sampled points; at least 72 are needed (12%: too "
+            "little of the place to close a loop)");
+  r.overlap_points = 90;
+  const std::string twenty_percent =
+      "the query corroborates 72 of the place's 600 sampled points; at least 120 are needed "
+      "(too narrow or too sparse a view to close a loop)";
+  r.view_share = 0.6;  // not narrow of a whole place: the partial-view rules judge it
+  EXPECT_EQ(RejectionReason(r, s), twenty_percent);
+  r.view_share = 14.0 / 72;
+  r.place_view_share = 0.79;  // a narrow place: a map made with the same narrow sensor
+  EXPECT_EQ(RejectionReason(r, s), twenty_percent);
+  r.place_view_share = 1;
+  r.place_points = 300;   // a small place: 12 % of its 300 points is 36
+  r.overlap_points = 45;  // explains 36
+  EXPECT_EQ(RejectionReason(r, s), "");
+  r.overlap_points = 44;  // explains 35
+  EXPECT_EQ(RejectionReason(r, s),
+            "a narrow view of a whole place (it looked into 19% of the azimuth): the query "
+            "corroborates 35 of the place's 300 sampled points; at least 36 are needed (12%: too "
+            "little of the place to close a loop)");
+}
+
 // Across one query's candidates: a lesser fit is not verified where a better fit is ambiguous.
 TEST(VerificationTest, ALesserFitIsNotVerifiedWhereABetterFitIsAmbiguous) {
   MapSettings s;
