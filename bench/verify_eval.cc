@@ -16,7 +16,8 @@
 //                     [--pipeline bev-disc|bev] [--pr-plot FILE.png] [--csv FILE]
 //                     [--candidates-csv FILE]
 //                     [--rotate-queries SEED] [--query-fov DEG] [--place-fov DEG]
-//                     [--query-descriptors Q.npy]
+//                     [--query-descriptors Q.npy] [--place-view-descriptors V.npy
+//                     [--place-views 8]]
 // --truth-poses POSES.txt --truth-calib FILE [--truth-calib-key KEY] measure the relative-pose
 // errors (and so whether a claim is correct) against another ground truth, KITTI's own as LiDAR
 // poses (pointcloud::ReadKittiLidarPoses), while the dataset's poses still decide which frames
@@ -29,6 +30,9 @@
 // --descriptors when it is not given. --query-fov and --place-fov keep only a forward wedge of
 // the queries and of the places (a solid-state sensor's view, a map made with one); the
 // queries' own descriptors then come from `hitpr-model embed --query-fov DEG`.
+// --place-view-descriptors (`hitpr-model embed --place-views N`) makes the database a map with
+// place views: a narrow query ranks each place by its descriptor or its nearest view, as the
+// server searches such a map (docs/sensors.md, "Place views"); verification is unchanged.
 
 #include <CLI/CLI.hpp>
 #include <cstdio>
@@ -93,6 +97,15 @@ int main(int argc, char** argv) {
   app.add_option("--query-descriptors", o.query_descriptors,
                  "the queries' descriptors, float32 [frames, dim] (hitpr-model embed with the "
                  "same --rotate-queries SEED and --query-fov; default: --descriptors)");
+  auto* views_opt = app.add_option(
+      "--place-view-descriptors", o.place_view_descriptors,
+      "a map with place views: float32 [frames x N, dim] (hitpr-model embed --place-views N); "
+      "a narrow query (less than 60 % of the azimuth) ranks each place by its descriptor or its "
+      "nearest view, as the server does");
+  app.add_option("--place-views", o.place_views, "views per place in --place-view-descriptors")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 8))
+      ->needs(views_opt);
   pointcloud::RegistrationOptions& reg = o.registration;
   app.add_option("--yaw-hypotheses", reg.yaw_hypotheses, "headings tried")
       ->capture_default_str()

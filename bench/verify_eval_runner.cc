@@ -64,6 +64,8 @@ PointCloud CropQuery(const PointCloud& cloud, double fov_deg, int max_points) {
 struct Inputs {
   int frames = 0;
   NpyMatrix descriptors, query_descriptors;  // query_descriptors: empty when the same
+  NpyMatrix views;                           // place views: empty when none
+  int views_per_place = 0;
   std::vector<PointCloud> geometry, query_geometry;
   std::vector<Eigen::Isometry3d> pose;        // the dataset's: which frames are revisits
   std::vector<Eigen::Isometry3d> truth_pose;  // the relative poses' ground truth
@@ -108,6 +110,21 @@ absl::StatusOr<Inputs> LoadInputs(const VerifyEvalOptions& o) {
           absl::StrCat("--query-descriptors: ", in.query_descriptors.cols, " columns, expected ",
                        in.descriptors.cols));
     }
+  }
+  if (!o.place_view_descriptors.empty()) {
+    if (o.place_views < 1 || o.place_views > server::MapSettings::kMaxPlaceViews) {
+      return absl::InvalidArgumentError(absl::StrCat("--place-views ", o.place_views,
+                                                     ": expected 1 to ",
+                                                     server::MapSettings::kMaxPlaceViews));
+    }
+    HITPR_ASSIGN_OR_RETURN(in.views,
+                           ReadNpyFile(o.place_view_descriptors, "--place-view-descriptors",
+                                       in.frames * o.place_views));
+    if (in.views.cols != in.descriptors.cols) {
+      return absl::InvalidArgumentError(absl::StrCat("--place-view-descriptors: ", in.views.cols,
+                                                     " columns, expected ", in.descriptors.cols));
+    }
+    in.views_per_place = o.place_views;
   }
   HITPR_ASSIGN_OR_RETURN(auto pipeline, pointcloud::PipelineForInput(o.pipeline, ds.cloud_format));
   pipeline.num_points = static_cast<std::size_t>(o.model_points);
@@ -174,15 +191,26 @@ struct Claim {
   bool positive;  // the query has a database frame within 5 m
 };
 
-// The top k of the database (frames 0..db-1) by descriptor distance to query q.
-std::vector<int> TopK(const Inputs& in, int q, int db, int k) {
+// The top k of the database (frames 0..db-1) by descriptor distance to query q; with
+// `with_views`, each frame at the nearer of its descriptor and its nearest place view (the
+// all-zero views, which the server leaves out, skipped).
+std::vector<int> TopK(const Inputs& in, int q, int db, int k, bool with_views) {
   const int dim = in.descriptors.cols;
   std::vector<std::pair<float, int>> dist(db);
   const float* dq = in.queries().values.data() + static_cast<std::size_t>(q) * dim;
-  for (int j = 0; j < db; ++j) {
-    const float* dj = in.descriptors.values.data() + static_cast<std::size_t>(j) * dim;
+  auto squared = [&](const float* d) {
     float s = 0;
-    for (int c = 0; c < dim; ++c) s += (dq[c] - dj[c]) * (dq[c] - dj[c]);
+    for (int c = 0; c < dim; ++c) s += (dq[c] - d[c]) * (dq[c] - d[c]);
+    return s;
+  };
+  for (int j = 0; j < db; ++j) {
+    float s = squared(in.descriptors.values.data() + static_cast<std::size_t>(j) * dim);
+    for (int v = 0; with_views && v < in.views_per_place; ++v) {
+      const float* dv =
+          in.views.values.data() + (static_cast<std::size_t>(j) * in.views_per_place + v) * dim;
+      if (std::all_of(dv, dv + dim, [](float x) { return x == 0.f; })) continue;
+      s = std::min(s, squared(dv));
+    }
     dist[j] = {s, j};
   }
   const int kk = std::min(k, db);
@@ -231,6 +259,7 @@ absl::StatusOr<VerifyEvalReport> RunVerifyEval(const VerifyEvalOptions& o) {
   r.query_fov_deg = o.query_fov_deg;
   r.query_max_points = o.query_max_points;
   r.place_fov_deg = o.place_fov_deg;
+  r.place_views = o.place_view_descriptors.empty() ? 0 : o.place_views;
   r.warm = o.warm;
   server::MapSettings thresholds;  // the map's decision, with these bounds
   thresholds.verify_min_fitness = o.min_fitness;
@@ -266,7 +295,12 @@ absl::StatusOr<VerifyEvalReport> RunVerifyEval(const VerifyEvalOptions& o) {
     if (!prepared.ok() && in.query_cloud(q).size() >= 10) return prepared.status();
     std::vector<Candidate> cands;
     const std::size_t first_candidate = r.candidates.size();
-    for (int frame : prepared.ok() ? TopK(in, q, db, o.k) : std::vector<int>{}) {
+    // A map with place views answers a narrow query with them too (server/core.cc's rule).
+    const bool with_views =
+        in.views_per_place > 0 && pointcloud::ViewShare(in.query_cloud(q)) <
+                                      server::MapSettings::kNarrowViewOfWholePlaceShare;
+    r.view_queries += with_views;
+    for (int frame : prepared.ok() ? TopK(in, q, db, o.k, with_views) : std::vector<int>{}) {
       const auto t0 = Clock::now();
       auto reg_result = o.warm ? prepared->RegisterTo(prepared_places[frame])
                                : prepared->RegisterTo(in.geometry[frame]);
@@ -432,6 +466,10 @@ void VerifyEvalReport::Print(std::FILE* out) const {
   }
   if (place_fov_deg < 360) {
     std::fprintf(out, "places: the points within +-%.0f deg of forward\n", place_fov_deg / 2);
+  }
+  if (place_views > 0) {
+    std::fprintf(out, "place views: %d per place, searched for %d narrow queries of %d\n",
+                 place_views, view_queries, queries);
   }
   std::fprintf(out, "recall@1 (10 m): %.1f by descriptor, %.1f after verification re-ranking\n",
                100.0 * hit_before / std::max(revisits, 1),

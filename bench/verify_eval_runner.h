@@ -23,6 +23,14 @@ struct VerifyEvalOptions {
   std::string dataset;      // kitti-bev:PATH, kitti:PATH or files:PATH, optionally #FIRST-LAST
   std::string descriptors;  // float32 [frames, dim] .npy
   std::string query_descriptors;  // with rotate_seed: the turned queries' descriptors
+  // A map with place views (docs/sensors.md, "Place views"): `place_views` descriptors per
+  // frame, float32 [frames x place_views, dim] (`hitpr-model embed --place-views N`), frame f's
+  // at rows f x N ... f x N + N - 1. A narrow query (pointcloud::ViewShare of its cloud below
+  // MapSettings::kNarrowViewOfWholePlaceShare) ranks each place by the nearer of its
+  // descriptor and its nearest view that is not all zeros, as the server searches such a map;
+  // empty: no views.
+  std::string place_view_descriptors;
+  int place_views = 8;
   std::string pipeline = "bev-disc";
   int model_points = 4096;
   int k = 10;         // candidates verified per query
@@ -86,6 +94,8 @@ struct VerifyEvalReport {
   double query_fov_deg = 360;
   int query_max_points = 0;
   double place_fov_deg = 360;
+  int place_views = 0;   // views per place searched for narrow queries (0: none)
+  int view_queries = 0;  // queries that searched the place views
   // False loop closures: verified claims whose place lies more than 20 m from the query.
   int verified_claims = 0, verified_far = 0;
   int verified_correct = 0, verified_correct_positive = 0;  // the decision's precision and recall

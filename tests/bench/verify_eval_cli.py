@@ -124,6 +124,40 @@ for row in rows[1:]:
     if row[col["verified"]] == "1":
         assert float(row[col["fitness"]]) >= 0.90, row
 
+# A map with place views (2 per place): place j's second view is frame j + 10's descriptor, so
+# a narrow query q, which searches the views, finds place q - 10 first at distance 0, where its
+# descriptor alone finds its nearest frame; the first views are all zeros, which are skipped.
+views = npy(os.path.join(root, "views.npy"),
+            [v for j in range(len(frames)) for v in ([0.0] * 4, [frames[j + 10][0] / 10, frames[j + 10][1] / 10, 0.0, 0.0]
+                                                      if j + 10 < len(frames) else [0.0] * 4)])
+def top1(out_csv):
+    return {int(l.split(",")[0]): int(l.split(",")[1]) for l in open(out_csv).read().splitlines()[1:]}
+for fov in ("70", "360"):
+    plain_run = run("--query-fov", fov, "--csv", csv, "--candidates-csv", candidates_csv)
+    assert plain_run.returncode == 0, plain_run.stderr
+    plain_top = top1(csv)
+    shares = {}
+    for l in open(candidates_csv).read().splitlines()[1:]:
+        f = l.split(",")
+        shares[int(f[0])] = float(f[14])
+    viewed = run("--query-fov", fov, "--csv", csv, "--place-view-descriptors", views, "--place-views", "2")
+    assert viewed.returncode == 0, viewed.stderr
+    narrow = {q for q, share in shares.items() if share < 0.6}
+    assert f"place views: 2 per place, searched for {len(narrow)} narrow queries of 32" in viewed.stdout, viewed.stdout
+    if fov == "70":
+        assert len(narrow) == 32, shares
+    for q, t in top1(csv).items():
+        assert t == (q - 10 if q in narrow else plain_top[q]), (fov, q, t, plain_top[q])
+for argv, text in (
+    (["--place-view-descriptors", descriptors, "--place-views", "2"], "--place-view-descriptors: "),
+    (["--place-view-descriptors", npy(os.path.join(root, "narrow.npy"), [[0.0, 0.0]] * 42), "--place-views", "1"],
+     "--place-view-descriptors: 2 columns, expected 4"),
+    (["--place-views", "2"], "--place-view-descriptors"),
+    (["--place-view-descriptors", views, "--place-views", "9"], "--place-views"),
+):
+    bad = run(*argv)
+    assert bad.returncode != 0 and text in bad.stderr, (argv, bad.stderr)
+
 # Another ground truth for the relative poses: the same poses as KITTI camera poses with a Tr
 # that is the identity gives the same figures; a Tr that moves the LiDAR 1 m forward of the
 # camera leaves the revisits alone and moves every reverse revisit's true relative pose by 2 m.
