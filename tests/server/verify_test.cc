@@ -8,6 +8,7 @@
 #include <cmath>
 #include <map>
 
+#include "absl/strings/str_format.h"
 #include "pointcloud/geometry.h"
 #include "pointcloud/levelling.h"
 #include "pointcloud/packed.h"
@@ -575,11 +576,15 @@ TEST(VerificationTest, ANarrowViewOfAWholePlaceNeedsLessOfThePlaceCorroborated) 
   r.view_share = 14.0 / 72;  // a 70-degree view
   r.place_view_share = 1;    // of a whole place
   EXPECT_EQ(RejectionReason(r, s), "");
+  const auto too_little = [](int explained, int sampled, int needed) {
+    return absl::StrFormat(
+        "a narrow view of a whole place (it looked into 19%% of the azimuth): the query "
+        "corroborates %d of the place's %d sampled points; at least %d are needed (12%%: too "
+        "little of the place to close a loop)",
+        explained, sampled, needed);
+  };
   r.overlap_points = 89;  // explains 71
-  EXPECT_EQ(RejectionReason(r, s),
-            "a narrow view of a whole place (it looked into 19% of the azimuth): the query "
-            "corroborates 71 of the place's 600 sampled points; at least 72 are needed (12%: too "
-            "little of the place to close a loop)");
+  EXPECT_EQ(RejectionReason(r, s), too_little(71, 600, 72));
   r.overlap_points = 90;
   const std::string twenty_percent =
       "the query corroborates 72 of the place's 600 sampled points; at least 120 are needed "
@@ -594,10 +599,7 @@ TEST(VerificationTest, ANarrowViewOfAWholePlaceNeedsLessOfThePlaceCorroborated) 
   r.overlap_points = 45;  // explains 36
   EXPECT_EQ(RejectionReason(r, s), "");
   r.overlap_points = 44;  // explains 35
-  EXPECT_EQ(RejectionReason(r, s),
-            "a narrow view of a whole place (it looked into 19% of the azimuth): the query "
-            "corroborates 35 of the place's 300 sampled points; at least 36 are needed (12%: too "
-            "little of the place to close a loop)");
+  EXPECT_EQ(RejectionReason(r, s), too_little(35, 300, 36));
 }
 
 // Across one query's candidates: a lesser fit is not verified where a better fit is ambiguous.
