@@ -66,6 +66,7 @@ struct Inputs {
   NpyMatrix descriptors, query_descriptors;  // query_descriptors: empty when the same
   NpyMatrix views;                           // place views: empty when none
   int views_per_place = 0;
+  std::vector<char> view_present;  // per view row: not all zeros (the server leaves those out)
   std::vector<PointCloud> geometry, query_geometry;
   std::vector<Eigen::Isometry3d> pose;        // the dataset's: which frames are revisits
   std::vector<Eigen::Isometry3d> truth_pose;  // the relative poses' ground truth
@@ -125,6 +126,12 @@ absl::StatusOr<Inputs> LoadInputs(const VerifyEvalOptions& o) {
                                                      " columns, expected ", in.descriptors.cols));
     }
     in.views_per_place = o.place_views;
+    const int dim = in.views.cols;
+    in.view_present.resize(static_cast<std::size_t>(in.frames) * o.place_views);
+    for (std::size_t v = 0; v < in.view_present.size(); ++v) {
+      const float* row = in.views.values.data() + v * dim;
+      in.view_present[v] = !std::all_of(row, row + dim, [](float x) { return x == 0.f; });
+    }
   }
   HITPR_ASSIGN_OR_RETURN(auto pipeline, pointcloud::PipelineForInput(o.pipeline, ds.cloud_format));
   pipeline.num_points = static_cast<std::size_t>(o.model_points);
@@ -206,10 +213,8 @@ std::vector<int> TopK(const Inputs& in, int q, int db, int k, bool with_views) {
   for (int j = 0; j < db; ++j) {
     float s = squared(in.descriptors.values.data() + static_cast<std::size_t>(j) * dim);
     for (int v = 0; with_views && v < in.views_per_place; ++v) {
-      const float* dv =
-          in.views.values.data() + (static_cast<std::size_t>(j) * in.views_per_place + v) * dim;
-      if (std::all_of(dv, dv + dim, [](float x) { return x == 0.f; })) continue;
-      s = std::min(s, squared(dv));
+      const std::size_t row = static_cast<std::size_t>(j) * in.views_per_place + v;
+      if (in.view_present[row]) s = std::min(s, squared(in.views.values.data() + row * dim));
     }
     dist[j] = {s, j};
   }
